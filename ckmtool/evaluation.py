@@ -98,6 +98,7 @@ def rollout(
     obs_transform: Callable[[np.ndarray], np.ndarray] | None = None,
     record: set[int] | None = None,
     on_progress: Callable[[int, int], None] | None = None,
+    on_step: Callable[[np.ndarray, np.ndarray], None] | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Fly every layout once with deterministic actions. Returns ``(episodes, trajectories)``.
 
@@ -106,6 +107,8 @@ def rollout(
     ``record`` lists layout seeds whose per-slot trajectory is kept. A policy with a method
     ``begin(config, true_m [n, U, 3], reported_m [n, U, 3])`` (metres) has it called once per batch,
     right after the reset, with the true and reported user positions of the batch's ``n`` missions.
+    ``on_step(obs, active)`` is called each slot after the policy acted, with the batch's raw
+    observations ``[n, D]`` (before ``obs_transform``) and which missions are still flying ``[n]``.
     """
     from ckmtool.env.core import MissionBatch
 
@@ -132,10 +135,12 @@ def rollout(
         returns = np.zeros(n)
         t = 0
         while active.any():
-            obs = mb.observation()
+            obs = raw_obs = mb.observation()
             if obs_transform is not None:
                 obs = obs_transform(obs)
             actions = _act(policy, obs)
+            if on_step is not None:
+                on_step(raw_obs, active.copy())
             rewards, terminated, truncated = mb.step(actions, gens)
             t += 1
             returns += np.where(active, rewards, 0.0)

@@ -5,6 +5,7 @@ The wrapper stack, in one place (:func:`make_training_env`)::
     UavCommVecEnv(n_envs)          # N missions stepped together (ckmtool.env)
       -> VecMonitor                # episode return / length in info["episode"]
       -> PotentialShaping          # optional, reward_shaping = "potential"
+      -> VecSortUsers              # optional, user_order = "priority" (ckmtool.env.observation)
       -> VecNormalize              # optional observation / reward normalisation (saved with the model)
 
 SB3 is used as a library: ``PPO`` is configured through keyword arguments, ``policy_kwargs`` and
@@ -21,10 +22,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNormalize
 
 from ckmtool.config import ConfigError
+from ckmtool.env.observation import USER_ORDERS, observation_transform
 
 KNOWLEDGE = ("oracle", "los", "ckm", "pec", "os")
 SHAPING = ("none", "potential")
@@ -74,6 +76,22 @@ class TrainPolicyParams:
     """'none' (the paper's reward) or 'potential' (adds w (Phi(s') - Phi(s)), see PotentialShaping)."""
     shaping_weight: float = 1.0
     """Scale of the potential Phi (see PotentialShaping)."""
+    user_order: str = "index"
+    """Order of the user blocks the policy sees: 'index' (fixed, the paper's) or 'priority'
+    (re-sorted every slot, most urgent user first; see ckmtool.env.observation)."""
+    imitation_missions: int = 0
+    """Warm start (0 = off, the paper): missions of the oracle planner whose (observation, action)
+    pairs pre-train the actor by behaviour cloning before PPO (see ckmtool.imitation)."""
+    dagger_rounds: int = 0
+    """DAgger rounds after the cloning: the actor flies, the planner labels the states it visits."""
+    dagger_missions: int = 200
+    """Missions flown per DAgger round."""
+    imitation_epochs: int = 30
+    """Passes over the demonstrations per cloning fit."""
+    imitation_lr: float = 1e-3
+    """Adam learning rate of the cloning fits."""
+    critic_warmup_episodes: int = 0
+    """PPO episodes at the start during which only the critic learns (the cloned actor is frozen)."""
     home_radius_m: float = 25.0
     """The mission ends when all payloads are delivered and the UAV is this close to home. [m]"""
     robust_ckm: str = "ckm/robust-cep5"
@@ -90,12 +108,30 @@ class TrainPolicyParams:
             raise ConfigError(
                 f"reward_shaping must be one of {', '.join(SHAPING)}, got {self.reward_shaping!r}"
             )
+        if self.user_order not in USER_ORDERS:
+            raise ConfigError(f"user_order must be one of {', '.join(USER_ORDERS)}, got {self.user_order!r}")
         if self.cep_m < 0:
             raise ConfigError(f"cep_m must be >= 0 m, got {self.cep_m}")
-        for name in ("episodes", "n_envs", "n_steps", "batch_size", "n_epochs", "checkpoint_every_episodes"):
+        if self.imitation_missions > 0 and self.normalize_obs:
+            raise ConfigError(
+                "train_policy.imitation_missions needs normalize_obs: false (the cloned actor sees raw observations)"
+            )
+        for name in ("imitation_missions", "dagger_rounds", "critic_warmup_episodes"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"train_policy.{name} must be >= 0, got {getattr(self, name)}")
+        for name in (
+            "episodes",
+            "n_envs",
+            "n_steps",
+            "batch_size",
+            "n_epochs",
+            "checkpoint_every_episodes",
+            "dagger_missions",
+            "imitation_epochs",
+        ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"train_policy.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("learning_rate", "clip_range", "home_radius_m"):
+        for name in ("learning_rate", "clip_range", "home_radius_m", "imitation_lr"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"train_policy.{name} must be > 0, got {getattr(self, name)}")
         if not 0 < self.gamma <= 1 or not 0 < self.gae_lambda <= 1:
@@ -174,6 +210,24 @@ class PotentialShaping(VecEnvWrapper):
         return obs, rewards.astype(np.float32), dones, infos
 
 
+class VecSortUsers(VecEnvWrapper):
+    """Applies :func:`ckmtool.env.observation.sort_users` to every observation (``user_order = "priority"``)."""
+
+    def __init__(self, venv):
+        super().__init__(venv)
+        self._transform = observation_transform("priority")
+
+    def reset(self):
+        return self._transform(self.venv.reset())
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        for info in infos:
+            if "terminal_observation" in info:
+                info["terminal_observation"] = self._transform(info["terminal_observation"])
+        return self._transform(obs), rewards, dones, infos
+
+
 def make_training_env(env_kwargs: dict, params: TrainPolicyParams, seed: int, *, training: bool = True):
     """The whole wrapper stack (see module docstring)."""
     from ckmtool.env import UavCommVecEnv
@@ -190,6 +244,8 @@ def make_training_env(env_kwargs: dict, params: TrainPolicyParams, seed: int, *,
             n_users=core.n_users,
             diag_m=float(np.linalg.norm(core.scene.size_m)),
         )
+    if params.user_order == "priority":
+        venv = VecSortUsers(venv)
     if params.normalize_obs or params.normalize_reward:
         venv = VecNormalize(
             venv,
@@ -238,6 +294,7 @@ class EpisodeLogger(BaseCallback):
         self.checkpoint_every = checkpoint_every
         self.fingerprint = fingerprint
         self.on_episode = on_episode
+        self.imitation: list = []
 
     def _on_step(self) -> bool:
         for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
@@ -259,24 +316,58 @@ class EpisodeLogger(BaseCallback):
             if self.on_episode is not None:
                 self.on_episode(len(self.rows))
             if self.checkpoint_dir is not None and len(self.rows) % self.checkpoint_every == 0:
-                save_checkpoint(self.checkpoint_dir, self.model, self.rows, self.fingerprint)
+                save_checkpoint(self.checkpoint_dir, self.model, self.rows, self.fingerprint, self.imitation)
         return len(self.rows) < self.n_episodes
 
     def frame(self) -> pd.DataFrame:
         return pd.DataFrame(self.rows, columns=EPISODE_COLUMNS).iloc[: self.n_episodes]
 
 
-def save_checkpoint(folder: Path, model: PPO, rows: list, fingerprint: str) -> None:
+class CriticWarmup(BaseCallback):
+    """Freezes the actor (hidden layers, mean head, log std) until ``episodes`` episodes have ended.
+
+    After a warm start (ckmtool.imitation) the critic knows nothing: the first PPO updates would
+    follow advantages from a random value function and undo the cloned actor. While frozen, PPO
+    updates only the critic, from roll-outs of the cloned actor.
+    """
+
+    def __init__(self, episodes: int, done_so_far: int = 0):
+        super().__init__()
+        self.episodes = episodes
+        self.count = done_so_far
+        self._frozen: list = []
+
+    def _on_training_start(self) -> None:
+        if self.count < self.episodes:
+            from ckmtool.imitation import actor_parameters
+
+            self._frozen = actor_parameters(self.model.policy) + [self.model.policy.log_std]
+            for p in self._frozen:
+                p.requires_grad_(False)
+
+    def _on_step(self) -> bool:
+        self.count += int(np.sum(self.locals["dones"]))
+        if self._frozen and self.count >= self.episodes:
+            for p in self._frozen:
+                p.requires_grad_(True)
+            self._frozen = []
+        return True
+
+
+def save_checkpoint(
+    folder: Path, model: PPO, rows: list, fingerprint: str, imitation: list | None = None
+) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     model.save(folder / "model.zip")
     env = model.get_env()
     if isinstance(env, VecNormalize):
         env.save(str(folder / "vecnormalize.pkl"))
-    (folder / "state.json").write_text(json.dumps({"fingerprint": fingerprint, "rows": rows}))
+    state = {"fingerprint": fingerprint, "rows": rows, "imitation": imitation or []}
+    (folder / "state.json").write_text(json.dumps(state))
 
 
 def load_checkpoint(folder: Path | None, fingerprint: str):
-    """``(model_path, vecnormalize_path, rows)`` of a matching checkpoint, else None."""
+    """``(model_path, vecnormalize_path, rows, imitation)`` of a matching checkpoint, else None."""
     if folder is None or not (folder / "state.json").exists():
         return None
     try:
@@ -286,7 +377,7 @@ def load_checkpoint(folder: Path | None, fingerprint: str):
     if state.get("fingerprint") != fingerprint or not (folder / "model.zip").exists():
         return None
     vn = folder / "vecnormalize.pkl"
-    return folder / "model.zip", (vn if vn.exists() else None), state["rows"]
+    return folder / "model.zip", (vn if vn.exists() else None), state["rows"], state.get("imitation", [])
 
 
 def train_ppo(
@@ -298,17 +389,20 @@ def train_ppo(
     fingerprint: str = "",
     on_episode: Callable[[int], None] | None = None,
     tensorboard_log: str | None = None,
+    on_imitation_round: Callable[[int], None] | None = None,
 ):
-    """Train PPO for ``params.episodes`` episodes. Returns ``(model, venv, episodes DataFrame)``.
+    """Train PPO for ``params.episodes`` episodes. Returns ``(model, venv, episodes DataFrame, imitation)``.
 
-    A matching checkpoint in ``checkpoint_dir`` is resumed (model weights, optimiser state,
-    VecNormalize statistics and the episode log so far).
+    With ``params.imitation_missions > 0`` a new model's actor is first warm-started from the oracle
+    planner (:func:`ckmtool.imitation.warm_start`); ``imitation`` is its per-round report (a list of
+    dicts, empty without a warm start or when resuming). A matching checkpoint in ``checkpoint_dir``
+    is resumed (model weights, optimiser state, VecNormalize statistics and the episode log so far).
     """
     venv = make_training_env(env_kwargs, params, seed)
     resume = load_checkpoint(checkpoint_dir, fingerprint)
     rows: list = []
     if resume is not None:
-        model_path, vn_path, rows = resume
+        model_path, vn_path, rows, imitation = resume
         if vn_path is not None and isinstance(venv, VecNormalize):
             venv = VecNormalize.load(str(vn_path), venv.venv)
         model = PPO.load(model_path, env=venv, device="cpu")
@@ -322,6 +416,23 @@ def train_ppo(
             tensorboard_log=tensorboard_log,
             **params.ppo_kwargs(),
         )
+    if resume is None:
+        imitation = []
+    if resume is None and params.imitation_missions > 0:
+        from ckmtool.imitation import warm_start
+
+        imitation = warm_start(
+            model,
+            venv.unwrapped.config,
+            missions=params.imitation_missions,
+            dagger_rounds=params.dagger_rounds,
+            dagger_missions=params.dagger_missions,
+            epochs=params.imitation_epochs,
+            lr=params.imitation_lr,
+            seed=seed,
+            transform=observation_transform(params.user_order),
+            on_round=on_imitation_round,
+        ).rounds
     logger = EpisodeLogger(
         params.episodes,
         rows=rows,
@@ -330,8 +441,14 @@ def train_ppo(
         fingerprint=fingerprint,
         on_episode=on_episode,
     )
+    logger.imitation = imitation
     if len(rows) < params.episodes:
         t_max = env_kwargs.get("kinematics").t_max_slots if env_kwargs.get("kinematics") else 160
         budget = (params.episodes - len(rows) + params.n_envs) * t_max + params.n_steps * params.n_envs
-        model.learn(total_timesteps=budget, callback=logger, reset_num_timesteps=resume is None)
-    return model, venv, logger.frame()
+        callbacks = [logger]
+        if params.critic_warmup_episodes > 0:
+            callbacks.append(CriticWarmup(params.critic_warmup_episodes, done_so_far=len(rows)))
+        model.learn(
+            total_timesteps=budget, callback=CallbackList(callbacks), reset_num_timesteps=resume is None
+        )
+    return model, venv, logger.frame(), imitation

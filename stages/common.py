@@ -56,6 +56,13 @@ def ensure_writable(folder: Path) -> Path:
 @contextmanager
 def progress_bar(description: str, total: int) -> Iterator[Callable[[int, int], None]]:
     """A rich progress bar; yields ``update(done, total)`` for the library's progress callbacks."""
+    with progress_bars((description, total)) as (update,):
+        yield update
+
+
+@contextmanager
+def progress_bars(*tasks: tuple[str, int]) -> Iterator[list[Callable[[int, int], None]]]:
+    """Several bars in one rich display (one live display at a time); yields one ``update`` per task."""
     disable = os.environ.get("CKMTOOL_NO_PROGRESS") == "1"
     columns = (
         TextColumn("[bold]{task.description}"),
@@ -64,12 +71,15 @@ def progress_bar(description: str, total: int) -> Iterator[Callable[[int, int], 
         TimeElapsedColumn(),
     )
     with Progress(*columns, transient=False, disable=disable) as progress:
-        task = progress.add_task(description, total=total)
+        updates = []
+        for description, total in tasks:
+            task = progress.add_task(description, total=total)
 
-        def update(done: int, new_total: int | None = None) -> None:
-            progress.update(task, completed=done, total=new_total or total)
+            def update(done: int, new_total: int | None = None, task=task, total=total) -> None:
+                progress.update(task, completed=done, total=new_total or total)
 
-        yield update
+            updates.append(update)
+        yield updates
 
 
 def report_errors(func):

@@ -19,6 +19,7 @@ import typer
 
 from ckmtool.artifacts import ArtifactError, provenance, read_scene, register_schema, write_json, write_table
 from ckmtool.config import BaseParams, to_dict
+from ckmtool.env.observation import observation_transform
 from ckmtool.evaluation import (
     SUMMARY_KEYS,
     EvaluateParams,
@@ -116,14 +117,26 @@ def load_policy(folder: Path, expected_obs: int):
             f"the environment has {expected_obs}"
         )
     model = PPO.load(folder / "model.zip", device="cpu")
-    transform = None
+    try:  # the training wrapper stack: users re-ordered first, then VecNormalize
+        transforms = [observation_transform(info.get("user_order", "index"))]
+    except ValueError as exc:
+        raise ArtifactError(f"policy {folder}: {exc}") from None
     if info.get("vecnormalize") and (folder / "vecnormalize.pkl").exists():
         import pickle
 
         with open(folder / "vecnormalize.pkl", "rb") as fh:
             vn = pickle.load(fh)  # SB3's own VecNormalize format
         if vn.norm_obs:
-            transform = vn.normalize_obs
+            transforms.append(vn.normalize_obs)
+    transforms = [t for t in transforms if t is not None]
+    if not transforms:
+        return model, None, info
+
+    def transform(obs):
+        for t in transforms:
+            obs = t(obs)
+        return obs
+
     return model, transform, info
 
 

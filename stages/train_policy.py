@@ -38,7 +38,7 @@ from stages.common import (
     SeedOpt,
     ensure_writable,
     load_params,
-    progress_bar,
+    progress_bars,
     report_errors,
     stream_rng,
 )
@@ -122,8 +122,12 @@ def run(
     fingerprint = hashlib.sha256(json.dumps(all_params, sort_keys=True).encode()).hexdigest()
     ckpt = out / ".checkpoints" / f"policy-{params.run_name}"
     seed = int(stream_rng(base.seed, RNG_PPO).integers(2**31))
-    with progress_bar(f"PPO {params.run_name} (episodes)", params.episodes) as update:
-        model, venv, episodes = train_ppo(
+    bars = [(f"PPO {params.run_name} (episodes)", params.episodes)]
+    if params.imitation_missions > 0:
+        bars.insert(0, (f"warm start {params.run_name} (rounds)", params.dagger_rounds + 1))
+    with progress_bars(*bars) as updates:
+        update, on_round = updates[-1], (updates[0] if len(updates) > 1 else None)
+        model, venv, episodes, imitation = train_ppo(
             env_kwargs,
             params,
             seed=seed,
@@ -131,6 +135,7 @@ def run(
             fingerprint=fingerprint,
             on_episode=update,
             tensorboard_log=tensorboard_log,
+            on_imitation_round=on_round,
         )
     scene = env_kwargs["scene"]
     info = {
@@ -145,6 +150,8 @@ def run(
         "episodes": len(episodes),
         "timesteps": int(model.num_timesteps),
         "vecnormalize": hasattr(venv, "obs_rms"),
+        "user_order": params.user_order,
+        "imitation": imitation,
         "params": all_params,
     }
     with atomic_folder(target) as tmp:
@@ -176,6 +183,19 @@ def command(
     reward_shaping: Annotated[
         str | None, typer.Option(help="'none' (paper reward) or 'potential' (potential-based shaping).")
     ] = None,
+    user_order: Annotated[
+        str | None,
+        typer.Option(
+            help="'index' (users in fixed order, the paper's) or 'priority' (most urgent user first)."
+        ),
+    ] = None,
+    imitation_missions: Annotated[
+        int | None,
+        typer.Option(help="Warm start: planner missions cloned into the actor before PPO (0 = off). [count]"),
+    ] = None,
+    dagger_rounds: Annotated[
+        int | None, typer.Option(help="DAgger rounds after the cloning (warm start only). [count]")
+    ] = None,
     threads: Annotated[
         int, typer.Option(help="torch CPU threads (1 is fastest on 2 busy cores). [count]")
     ] = 1,
@@ -195,6 +215,9 @@ def command(
         "train_policy.n_envs": n_envs,
         "train_policy.learning_rate": learning_rate,
         "train_policy.reward_shaping": reward_shaping,
+        "train_policy.user_order": user_order,
+        "train_policy.imitation_missions": imitation_missions,
+        "train_policy.dagger_rounds": dagger_rounds,
     }
     base, stage = load_params(params, "train_policy", profile=profile, overrides=overrides)
     folder = run(base, stage, out, profile=profile, tensorboard_log=str(tensorboard) if tensorboard else None)

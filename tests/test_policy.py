@@ -198,7 +198,7 @@ def test_tiny_ppo_beats_a_random_policy_on_one_user():
         reward_shaping="potential",
         log_std_init=-1.0,
     )
-    model, _, log = train_ppo(kw, p, seed=0)
+    model, _, log, _ = train_ppo(kw, p, seed=0)
     assert len(log) == 300
     layouts = make_layouts(scene, 50, 5, n_users=1, height_m=(200.0, 250.0))
     cfg = make_config(**kw)
@@ -245,19 +245,19 @@ def test_killed_training_resumes_from_its_checkpoint(tmp_path):
         checkpoint_every_episodes=2,
     )
     ckpt = tmp_path / "ckpt"
-    _, _, first = train_ppo(kw, p, seed=0, checkpoint_dir=ckpt, fingerprint="run-a")
+    _, _, first, _ = train_ppo(kw, p, seed=0, checkpoint_dir=ckpt, fingerprint="run-a")
     assert (ckpt / "model.zip").exists() and (ckpt / "state.json").exists()
     saved = json.loads((ckpt / "state.json").read_text())["rows"]
     import dataclasses
 
     longer = dataclasses.replace(p, episodes=6)
-    _, _, resumed = train_ppo(kw, longer, seed=0, checkpoint_dir=ckpt, fingerprint="run-a")
+    _, _, resumed, _ = train_ppo(kw, longer, seed=0, checkpoint_dir=ckpt, fingerprint="run-a")
     assert len(resumed) == 6
     pd.testing.assert_frame_equal(
         resumed.iloc[: len(saved)], pd.DataFrame(saved)[resumed.columns], check_dtype=False
     )
     # another run's checkpoint is not used
-    _, _, fresh = train_ppo(kw, p, seed=0, checkpoint_dir=ckpt, fingerprint="run-b")
+    _, _, fresh, _ = train_ppo(kw, p, seed=0, checkpoint_dir=ckpt, fingerprint="run-b")
     assert fresh.timesteps.iloc[0] < resumed.timesteps.iloc[len(saved)]
 
 

@@ -1,0 +1,114 @@
+"""How long the paper profile's policy stages take on this machine, measured on short slices.
+
+``make reproduce`` (``dvc repro`` on the paper profile) trains 8 PPO policies for 40 000 episodes each
+and evaluates 9 policies on 500 layouts: days on 2 cores, too long to run for a timing. This script
+times the same code at the paper's settings on a slice and scales linearly:
+
+* ``train-policy``: ``ckmtool.policy.train_ppo`` with the paper profile's ``train_policy`` section
+  (8 environments, 160-step roll-outs, 10 epochs, batch 256; only ``episodes`` is cut), per knowledge
+  variant; seconds per episode x 40 000 x the number of runs of that variant in ``dvc.yaml``.
+* ``evaluate``: ``ckmtool.evaluation.rollout`` of the trained-size actor (96-256-256-4) on the
+  paper's 500 layouts, cut to ``--eval-episodes``, scaled to 500 per policy.
+
+Linear scaling is exact for the environment and the PPO update (fixed work per episode); an
+untrained policy flies every mission to ``T_max`` (160 slots), as PPO does early in training, so the
+slice is a slight over-estimate once the policy succeeds earlier.
+
+Run from the repository root after ``ckmtool gen-data`` and both ``train-ckm`` runs (the CKM
+variants need the maps)::
+
+    python benchmarks/paper_profile.py --out artifacts
+
+Prints one JSON line per measurement and a final line with the totals.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+# runs per knowledge variant in dvc.yaml's train-policy matrix (evaluate flies the same runs + planner)
+RUNS = {"oracle": 1, "los": 1, "ckm": 4, "pec": 1, "os": 1}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("artifacts"), help="artifacts root with data/ and ckm/")
+    ap.add_argument("--params", type=Path, default=Path("params.yaml"))
+    ap.add_argument("--episodes", type=int, default=48, help="training episodes timed per variant")
+    ap.add_argument("--eval-episodes", type=int, default=50, help="evaluation layouts timed per variant")
+    ap.add_argument("--knowledge", nargs="*", default=list(RUNS), help="variants to time")
+    args = ap.parse_args()
+
+    from ckmtool.env.core import make_config
+    from ckmtool.evaluation import make_layouts, rollout
+    from ckmtool.policy import train_ppo
+    from stages.common import load_params
+    from stages.train_policy import env_kwargs_for
+
+    torch.set_num_threads(1)
+    base, paper = load_params(args.params, "train_policy", profile=None, overrides={})
+    evaluate_params = load_params(args.params, "evaluate", profile=None, overrides={})[1]
+    total_train_s = total_eval_s = 0.0
+    for knowledge in args.knowledge:
+        params = replace(
+            paper,
+            knowledge=knowledge,
+            cep_m=0.0 if knowledge == "oracle" else 5.0,
+            episodes=args.episodes,
+            checkpoint_every_episodes=10**9,
+        )
+        kwargs = env_kwargs_for(base, params, args.out)
+        t0 = time.perf_counter()
+        model, _, episodes, _ = train_ppo(kwargs, params, seed=0)
+        train_s = (time.perf_counter() - t0) / len(episodes)
+        projected_train_h = train_s * paper.episodes * RUNS[knowledge] / 3600
+
+        config = make_config(**kwargs)
+        layouts = make_layouts(
+            config.scene, args.eval_episodes, evaluate_params.layout_seed, n_users=config.n_users
+        )
+        t0 = time.perf_counter()
+        rollout(model, config, layouts, batch=evaluate_params.batch)
+        eval_s = (time.perf_counter() - t0) / len(layouts)
+        projected_eval_h = eval_s * evaluate_params.n_episodes * RUNS[knowledge] / 3600
+        total_train_s += projected_train_h * 3600
+        total_eval_s += projected_eval_h * 3600
+        print(
+            json.dumps(
+                {
+                    "benchmark": "paper_profile",
+                    "knowledge": knowledge,
+                    "runs": RUNS[knowledge],
+                    "episodes_timed": len(episodes),
+                    "train_s_per_episode": round(train_s, 4),
+                    "train_h_projected": round(projected_train_h, 2),
+                    "eval_episodes_timed": len(layouts),
+                    "eval_s_per_episode": round(eval_s, 4),
+                    "eval_h_projected": round(projected_eval_h, 3),
+                    "torch_threads": torch.get_num_threads(),
+                }
+            ),
+            flush=True,
+        )
+    print(
+        json.dumps(
+            {
+                "benchmark": "paper_profile_total",
+                "train_policy_h": round(total_train_s / 3600, 2),
+                "evaluate_h": round(total_eval_s / 3600, 2),
+                "episodes_per_policy": paper.episodes,
+                "eval_episodes_per_policy": evaluate_params.n_episodes,
+            }
+        ),
+        flush=True,
+    )
+
+
+if __name__ == "__main__":
+    main()

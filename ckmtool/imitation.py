@@ -1,0 +1,217 @@
+r"""Warm start of the PPO actor from the oracle planner: behaviour cloning, then DAgger.
+
+**(choice, off by default)** PPO alone learns the paper's mission slowly on 2 cores (README, "Policy
+training"). With ``train_policy.imitation_missions > 0`` the actor of the SB3 model is first fitted to
+the actions of :class:`ckmtool.planners.OraclePlanner` (a non-learned policy that knows the true
+channel), then PPO trains it as usual:
+
+1. **Behaviour cloning** (Pomerleau 1991): the planner flies ``imitation_missions`` training layouts;
+   every (observation, planner action) pair of a flying mission is kept.
+2. **DAgger** (Ross, Gordon, Bagnell 2011), ``dagger_rounds`` times: the *actor* flies
+   ``dagger_missions`` new layouts (deterministic actions) while the planner, stepped on the same
+   observations, labels each visited state with the action it would take there (it steers to its
+   current waypoint from wherever the UAV is). The pairs join the data set and the actor is fitted
+   again on all of it. This corrects the drift of pure cloning: the actor learns what to do in the
+   states its own mistakes lead to.
+
+The fit minimises, over the actor's mean action ``mu = action_net(pi_net(obs))``,
+``(mu_a - a_a)^2 + (2 / pi^2) (1 - cos(pi (mu_theta - a_theta))) + (mu_phi - a_phi)^2 + (mu_P - a_P)^2``:
+squared error, except for the heading, whose action ``theta / pi - 1`` wraps (-1 and +1 are both
++x), so its error is measured on the circle (the factor makes it ``(mu_theta - a_theta)^2`` for small
+errors). The log standard deviation is not fitted; PPO keeps ``log_std_init``.
+
+The planner acts on the env's raw observation; the actor sees it after the policy's observation
+transform (``user_order``). Training layouts come from ``ckmtool.evaluation.make_layouts`` with the
+training seed, never the evaluation's ``layout_seed``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ckmtool.evaluation import make_layouts, rollout
+
+
+@dataclass
+class Demonstrations:
+    """Observations (as the actor sees them) ``[m, D]`` and planner actions ``[m, 4]``."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    def extend(self, other: Demonstrations) -> Demonstrations:
+        return Demonstrations(
+            np.concatenate([self.obs, other.obs]), np.concatenate([self.actions, other.actions])
+        )
+
+
+class _Labeller:
+    """A roll-out policy: the planner labels every state, the actor (if any) chooses the action."""
+
+    def __init__(self, planner, actor, transform):
+        self.planner, self.actor, self.transform = planner, actor, transform
+        self.labels = None
+
+    def begin(self, config, true_m, reported_m) -> None:
+        self.planner.begin(config, true_m, reported_m)
+
+    def predict(self, obs, deterministic: bool = True):
+        self.labels, _ = self.planner.predict(obs)
+        if self.actor is None:
+            return self.labels, None
+        seen = obs if self.transform is None else self.transform(obs)
+        return self.actor.predict(seen, deterministic=True)[0], None
+
+
+def collect(
+    config,
+    layouts,
+    *,
+    actor=None,
+    transform: Callable[[np.ndarray], np.ndarray] | None = None,
+    planner_factory: Callable[[], object] | None = None,
+    batch: int = 50,
+) -> tuple[Demonstrations, float]:
+    """Fly ``layouts`` (planner, or ``actor`` if given) and return the planner-labelled states and
+    the success rate of the flights.
+
+    ``actor`` is anything with ``predict(obs, deterministic)`` (an SB3 model); it sees
+    ``transform(obs)``; the stored observations are transformed the same way.
+    """
+    from ckmtool.planners import OraclePlanner
+
+    make_planner = planner_factory or OraclePlanner
+    obs_parts, act_parts = [], []
+    labeller = _Labeller(make_planner(), actor, transform)
+
+    def record(raw_obs, active):
+        seen = raw_obs if transform is None else transform(raw_obs)
+        obs_parts.append(np.asarray(seen, dtype=np.float32)[active])
+        act_parts.append(np.asarray(labeller.labels, dtype=np.float32)[active])
+
+    episodes, _ = rollout(labeller, config, layouts, batch=batch, on_step=record)
+    demos = Demonstrations(np.concatenate(obs_parts), np.concatenate(act_parts))
+    return demos, float(episodes.success.mean())
+
+
+def imitation_loss(mu: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per-sample loss of mean actions ``mu [m, 4]`` against planner actions (see module docstring)."""
+    heading = (2.0 / np.pi**2) * (1.0 - torch.cos(np.pi * (mu[:, 1] - target[:, 1])))
+    return (mu[:, 0] - target[:, 0]) ** 2 + heading + ((mu[:, 2:] - target[:, 2:]) ** 2).sum(dim=1)
+
+
+def actor_mean(policy, obs: torch.Tensor) -> torch.Tensor:
+    """Mean action of an SB3 ``ActorCriticPolicy`` (before clipping to the action space)."""
+    features = policy.extract_features(obs, policy.pi_features_extractor)
+    return policy.action_net(policy.mlp_extractor.forward_actor(features))
+
+
+def actor_parameters(policy) -> list[torch.nn.Parameter]:
+    """The actor's weights (hidden layers and mean head) of an SB3 ``ActorCriticPolicy`` with separate networks."""
+    return list(policy.mlp_extractor.policy_net.parameters()) + list(policy.action_net.parameters())
+
+
+def fit_actor(
+    policy, demos: Demonstrations, *, epochs: int, lr: float, batch_size: int = 512, seed: int = 0
+) -> float:
+    """Fit the actor's mean to ``demos`` with Adam; returns the last epoch's mean loss."""
+    params = actor_parameters(policy)
+    opt = torch.optim.Adam(params, lr=lr)
+    obs = torch.as_tensor(demos.obs, dtype=torch.float32)
+    target = torch.as_tensor(demos.actions, dtype=torch.float32)
+    gen = torch.Generator().manual_seed(int(seed))
+    policy.set_training_mode(True)
+    loss_sum = 0.0
+    for _ in range(epochs):
+        perm = torch.randperm(len(obs), generator=gen)
+        loss_sum = 0.0
+        for start in range(0, len(obs), batch_size):
+            idx = perm[start : start + batch_size]
+            loss = imitation_loss(actor_mean(policy, obs[idx]), target[idx]).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            loss_sum += float(loss.detach()) * len(idx)
+    policy.set_training_mode(False)
+    return loss_sum / max(len(obs), 1)
+
+
+@dataclass
+class ImitationReport:
+    """What the warm start did, one row per round (written to ``policy.json``)."""
+
+    rounds: list[dict] = field(default_factory=list)
+
+
+def warm_start(
+    model,
+    config,
+    *,
+    missions: int,
+    dagger_rounds: int,
+    dagger_missions: int,
+    epochs: int,
+    lr: float,
+    seed: int,
+    transform: Callable[[np.ndarray], np.ndarray] | None = None,
+    batch: int = 50,
+    on_round: Callable[[int], None] | None = None,
+) -> ImitationReport:
+    """Behaviour cloning on ``missions`` planner flights, then ``dagger_rounds`` DAgger rounds (module docstring).
+
+    ``model`` is an SB3 PPO model whose actor is fitted in place; ``config`` the training env's
+    :class:`~ckmtool.env.core.MissionConfig`. Layout seeds ``[seed, round]`` keep every round's
+    layouts distinct.
+    """
+    report = ImitationReport()
+    scene, n_users, heights = config.scene, config.n_users, config.scenario.user_height_m
+
+    def layouts(round_: int, n: int):
+        return make_layouts(
+            scene,
+            n,
+            int(np.random.SeedSequence([seed, round_]).generate_state(1)[0]),
+            n_users=n_users,
+            height_m=heights,
+        )
+
+    demos, success = collect(config, layouts(0, missions), transform=transform, batch=batch)
+    loss = fit_actor(model.policy, demos, epochs=epochs, lr=lr, seed=seed)
+    report.rounds.append(
+        {
+            "round": 0,
+            "flown_by": "planner",
+            "missions": missions,
+            "success": success,
+            "pairs": len(demos),
+            "loss": loss,
+        }
+    )
+    if on_round is not None:
+        on_round(1)
+    for r in range(1, dagger_rounds + 1):
+        new, success = collect(
+            config, layouts(r, dagger_missions), actor=model, transform=transform, batch=batch
+        )
+        demos = demos.extend(new)
+        loss = fit_actor(model.policy, demos, epochs=epochs, lr=lr, seed=seed + r)
+        report.rounds.append(
+            {
+                "round": r,
+                "flown_by": "actor",
+                "missions": dagger_missions,
+                "success": success,
+                "pairs": len(demos),
+                "loss": loss,
+            }
+        )
+        if on_round is not None:
+            on_round(r + 1)
+    return report

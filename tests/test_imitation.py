@@ -1,0 +1,214 @@
+"""User ordering of the observation, the behaviour-cloning / DAgger warm start, the critic warm-up."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from ckmtool.config import ConfigError, Radio, Scenario
+from ckmtool.env.observation import observation_transform, priority_order, sort_users
+from ckmtool.evaluation import make_layouts, rollout
+from ckmtool.imitation import Demonstrations, collect, fit_actor, imitation_loss
+from ckmtool.policy import TrainPolicyParams
+from ckmtool.scene import Scene
+from stages.cli import app
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _obs(users):
+    """An observation with UAV block 0.1..0.6 and user blocks (x, y, z, alpha, eta, distance)."""
+    return np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6] + [v for u in users for v in u], dtype=np.float32)
+
+
+def test_priority_order_hand_case():
+    obs = _obs(
+        [
+            (0.0, 0.0, 0.0, 1.0, 0.5, 0.10),  # 0: waiting, associated, near
+            (0.1, 0.1, 0.1, 0.0, 0.0, 0.05),  # 1: served
+            (0.2, 0.2, 0.2, 0.0, 1.0, 0.40),  # 2: waiting, not associated, far
+            (0.3, 0.3, 0.3, 0.0, 0.7, 0.30),  # 3: waiting, not associated, nearer
+            (0.4, 0.4, 0.4, 1.0, 0.2, 0.90),  # 4: waiting, associated, far
+        ]
+    )
+    # not associated (nearest first): 3, 2; associated: 0, 4; served: 1
+    assert list(priority_order(obs)) == [3, 2, 0, 4, 1]
+    out = sort_users(obs)
+    assert out.shape == obs.shape and out.dtype == obs.dtype
+    np.testing.assert_array_equal(out[:6], obs[:6])  # UAV block untouched
+    np.testing.assert_array_equal(out[6:12], obs[6 + 3 * 6 : 6 + 4 * 6])  # user 3 first
+
+
+def test_sort_users_ignores_the_index_order_and_batches():
+    rng = np.random.default_rng(3)
+    obs = rng.random((4, 6 + 6 * 15)).astype(np.float32)
+    obs[:, 6 + 3 :: 6] = rng.random((4, 15)) > 0.5  # alpha is 0 or 1
+    perm = rng.permutation(15)
+    permuted = np.concatenate([obs[:, :6], obs[:, 6:].reshape(4, 15, 6)[:, perm].reshape(4, -1)], axis=1)
+    np.testing.assert_array_equal(sort_users(obs), sort_users(permuted))
+    np.testing.assert_array_equal(sort_users(obs)[1], sort_users(obs[1]))
+    assert observation_transform("index") is None
+    with pytest.raises(ValueError, match="user_order"):
+        observation_transform("random")
+
+
+def test_imitation_loss_hand_values():
+    target = torch.tensor([[0.5, 1.0, 0.0, 1.0], [0.0, 0.5, 0.0, 1.0]])
+    mu = torch.tensor([[0.0, -1.0, 0.5, 1.0], [0.0, 0.0, 0.0, 1.0]])
+    loss = imitation_loss(mu, target)
+    # row 0: 0.25 (accel) + 0 (heading -1 and +1 are both +x) + 0.25 (phi)
+    # row 1: heading off by a quarter turn: (2 / pi^2)(1 - cos(pi / 2)) = 0.2026
+    assert loss[0].item() == pytest.approx(0.5, abs=1e-6)
+    assert loss[1].item() == pytest.approx(2 / math.pi**2, abs=1e-6)
+    # small heading errors cost about their square, like the other components
+    small = imitation_loss(torch.tensor([[0.0, 0.01, 0.0, 0.0]]), torch.zeros(1, 4))
+    assert small.item() == pytest.approx(1e-4, rel=1e-3)
+
+
+def _one_user_kw():
+    size = (1000.0, 200.0, 750.0)
+    return dict(
+        knowledge="oracle",
+        scene=Scene(size_m=size),
+        scenario=Scenario(size_m=size, n_users=1, user_height_m=(200.0, 250.0)),
+        radio=Radio(p_min_dbm=-60.0),
+        n_users=1,
+    )
+
+
+def _model(kw, **params):
+    from stable_baselines3 import PPO
+
+    from ckmtool.env import UavCommVecEnv
+
+    p = TrainPolicyParams(knowledge="oracle", cep_m=0, n_steps=32, batch_size=32, **params)
+    return PPO("MlpPolicy", UavCommVecEnv(2, **kw), seed=0, device="cpu", **p.ppo_kwargs())
+
+
+def test_fit_actor_learns_the_planner_and_beats_the_untrained_actor():
+    """One user in a corridor, reachable only within ~240 m: cloning 30 planner missions (the planner
+    succeeds on all) must make the actor succeed where the untrained actor does not. Measured
+    when written: untrained 0 %, cloned 100 % of 20 fresh layouts."""
+    from ckmtool.env.core import make_config
+
+    kw = _one_user_kw()
+    cfg = make_config(**kw)
+    train = make_layouts(kw["scene"], 30, 1, n_users=1, height_m=(200.0, 250.0))
+    test = make_layouts(kw["scene"], 20, 2, n_users=1, height_m=(200.0, 250.0))
+    demos, planner_success = collect(cfg, train)
+    assert planner_success == 1.0
+    assert demos.obs.shape[1] == 12 and demos.actions.shape[1] == 4 and len(demos) > 30
+    model = _model(kw)
+    before, _ = rollout(model, cfg, test)
+    first = fit_actor(model.policy, demos, epochs=1, lr=1e-3)
+    last = fit_actor(model.policy, demos, epochs=60, lr=1e-3)
+    assert last < first
+    after, _ = rollout(model, cfg, test)
+    assert after.success.mean() > before.success.mean()
+    assert after.success.mean() >= 0.8
+
+
+def test_dagger_labels_the_states_the_actor_visits():
+    """An actor that only hovers stays home: DAgger records those home states, labelled with the
+    planner's action there (full thrust away from home)."""
+    from ckmtool.env.core import make_config
+
+    class Hover:
+        def predict(self, obs, deterministic=True):
+            return np.tile([-1.0, -1.0, 0.0, 1.0], (len(obs), 1)).astype(np.float32), None
+
+    kw = _one_user_kw()
+    cfg = make_config(**kw)
+    layouts = make_layouts(kw["scene"], 2, 4, n_users=1, height_m=(200.0, 250.0))
+    demos, success = collect(cfg, layouts, actor=Hover())
+    assert success == 0.0 and len(demos) == 2 * 160  # never succeeds: every slot of both missions
+    np.testing.assert_allclose(demos.obs[:, :2], 0.0)  # the UAV never left home (x = y = 0)
+    assert np.all(demos.actions[:, 0] == 1.0)  # the planner's label: accelerate
+
+
+def test_critic_warmup_freezes_only_the_actor():
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from ckmtool.imitation import actor_parameters
+    from ckmtool.policy import CriticWarmup, EpisodeLogger
+
+    model = _model(_one_user_kw(), n_epochs=2)
+    actor0 = [p.detach().clone() for p in actor_parameters(model.policy)]
+    critic0 = [p.detach().clone() for p in model.policy.mlp_extractor.value_net.parameters()]
+    warm = CriticWarmup(10**6)
+    model.learn(total_timesteps=128, callback=CallbackList([EpisodeLogger(10**6), warm]))
+    for a, b in zip(actor0, actor_parameters(model.policy), strict=True):
+        assert torch.equal(a, b)
+    changed = [
+        not torch.equal(a, b)
+        for a, b in zip(critic0, model.policy.mlp_extractor.value_net.parameters(), strict=True)
+    ]
+    assert any(changed)
+
+
+def test_params_validation():
+    with pytest.raises(ConfigError, match="user_order"):
+        TrainPolicyParams(user_order="random")
+    with pytest.raises(ConfigError, match="normalize_obs"):
+        TrainPolicyParams(imitation_missions=10, normalize_obs=True)
+    with pytest.raises(ConfigError, match="dagger_rounds"):
+        TrainPolicyParams(dagger_rounds=-1)
+
+
+def test_demonstrations_extend():
+    a = Demonstrations(np.zeros((2, 3)), np.zeros((2, 4)))
+    b = Demonstrations(np.ones((1, 3)), np.ones((1, 4)))
+    c = a.extend(b)
+    assert len(c) == 3 and c.obs[-1, 0] == 1.0
+
+
+def test_warm_start_cli_records_rounds_and_evaluate_reorders(tmp_path):
+    """train-policy with a warm start and priority order writes the rounds to policy.json;
+    evaluate applies the same user order (an unknown order in policy.json is refused)."""
+    params = tmp_path / "params.yaml"
+    shutil.copy(ROOT / "params.yaml", params)
+    out = tmp_path / "art"
+    common = ["--params", str(params), "--profile", "small", "--out", str(out)]
+    runner = CliRunner()
+    r = runner.invoke(
+        app,
+        [
+            "train-policy",
+            *common,
+            "--knowledge",
+            "oracle",
+            "--cep",
+            "0",
+            "--episodes",
+            "2",
+            "--n-envs",
+            "2",
+            "--user-order",
+            "priority",
+            "--imitation-missions",
+            "4",
+            "--dagger-rounds",
+            "1",
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    info = json.loads((out / "policy" / "oracle-cep0" / "policy.json").read_text())
+    assert info["user_order"] == "priority"
+    assert [row["flown_by"] for row in info["imitation"]] == ["planner", "actor"]
+    r = runner.invoke(
+        app, ["evaluate", *common, "--policies", "oracle-cep0", "--n-episodes", "2", "--no-dynamic"]
+    )
+    assert r.exit_code == 0, r.output
+    info["user_order"] = "shuffled"
+    (out / "policy" / "oracle-cep0" / "policy.json").write_text(json.dumps(info))
+    r = runner.invoke(
+        app, ["evaluate", *common, "--policies", "oracle-cep0", "--n-episodes", "2", "--no-dynamic"]
+    )
+    assert r.exit_code != 0 and "user_order" in r.output
