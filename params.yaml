@@ -135,13 +135,26 @@ profiles:
       n_epochs: 2
       learning_rate: 3.0e-4
       checkpoint_every_episodes: 20
+      user_order: priority               # a small warm start, so that the demo's policies fly
+      imitation_missions: 40
+      dagger_rounds: 1
+      dagger_missions: 40
+      imitation_epochs: 20
+      critic_warmup_episodes: 40
     evaluate:
       n_episodes: 20
       batch: 20
   fast:                                  # tuned for a 2-core laptop (see README, "Policy training")
     train_policy:
-      episodes: 10000
-      learning_rate: 3.0e-4
-      log_std_init: -1.0                 # std 0.37: coherent flight instead of a random walk
+      episodes: 2000                     # PPO episodes after the warm start
+      learning_rate: 1.0e-4
+      log_std_init: -2.0                 # std 0.14: PPO explores around the cloned actor
       reward_shaping: potential
+      user_order: priority               # most urgent user first (ckmtool.env.observation)
+      imitation_missions: 1000           # warm start: clone the greedy policy ...
+      imitation_expert: greedy
+      dagger_rounds: 6                   # ... then 6 DAgger rounds of 300 missions
+      dagger_missions: 300
+      imitation_epochs: 20
+      critic_warmup_episodes: 400        # PPO trains only the critic first
 

@@ -45,6 +45,7 @@ def main() -> None:
     ap.add_argument("--knowledge", nargs="*", default=list(RUNS), help="variants to time")
     args = ap.parse_args()
 
+    from ckmtool.artifacts import ArtifactError
     from ckmtool.env.core import make_config
     from ckmtool.evaluation import make_layouts, rollout
     from ckmtool.policy import train_ppo
@@ -63,7 +64,11 @@ def main() -> None:
             episodes=args.episodes,
             checkpoint_every_episodes=10**9,
         )
-        kwargs = env_kwargs_for(base, params, args.out)
+        try:
+            kwargs = env_kwargs_for(base, params, args.out)
+        except ArtifactError as exc:  # no CKM yet: say so instead of failing `make bench`
+            print(json.dumps({"benchmark": "paper_profile", "knowledge": knowledge, "skipped": str(exc)}))
+            continue
         t0 = time.perf_counter()
         model, _, episodes, _ = train_ppo(kwargs, params, seed=0)
         train_s = (time.perf_counter() - t0) / len(episodes)

@@ -37,7 +37,8 @@ class EvaluateParams:
     """Policy runs (folders under <out>/policy/) to evaluate; ``planner`` is the non-learned
     reference that knows the true channel (ckmtool.planners.OraclePlanner) and
     ``planner-<knowledge>-cep<k>`` the same planner planning from that knowledge (e.g. los, ckm, pec)
-    at the reported positions — a comparison of channel knowledge without PPO."""
+    at the reported positions — a comparison of channel knowledge without PPO; ``greedy`` and
+    ``greedy-<knowledge>-cep<k>`` the observation-only ckmtool.planners.GreedyPolicy."""
     n_episodes: int = 500
     """Layouts per policy (paper: results averaged over 500 runs)."""
     layout_seed: int = 1000

@@ -1,18 +1,23 @@
-r"""Warm start of the PPO actor from the oracle planner: behaviour cloning, then DAgger.
+r"""Warm start of the PPO actor from a non-learned expert: behaviour cloning, then DAgger.
 
 **(choice, off by default)** PPO alone learns the paper's mission slowly on 2 cores (README, "Policy
 training"). With ``train_policy.imitation_missions > 0`` the actor of the SB3 model is first fitted to
-the actions of :class:`ckmtool.planners.OraclePlanner` (a non-learned policy that knows the true
-channel), then PPO trains it as usual:
+the actions of an expert (``imitation_expert``), then PPO trains it as usual. Experts:
 
-1. **Behaviour cloning** (Pomerleau 1991): the planner flies ``imitation_missions`` training layouts;
-   every (observation, planner action) pair of a flying mission is kept.
+* ``greedy`` -- :class:`ckmtool.planners.GreedyPolicy`, a function of the observation alone (hover
+  while an associated user is receiving, else fly at the nearest waiting one), so the actor can
+  copy it;
+* ``planner`` -- :class:`ckmtool.planners.OraclePlanner`, faster, but its hover points come from the
+  true channel, which the actor never observes: measured, the cloned actor then falls into
+  oscillations it cannot get out of (README, "Policy training").
+
+1. **Behaviour cloning** (Pomerleau 1991): the expert flies ``imitation_missions`` training layouts;
+   every (observation, expert action) pair of a flying mission is kept.
 2. **DAgger** (Ross, Gordon, Bagnell 2011), ``dagger_rounds`` times: the *actor* flies
-   ``dagger_missions`` new layouts (deterministic actions) while the planner, stepped on the same
-   observations, labels each visited state with the action it would take there (it steers to its
-   current waypoint from wherever the UAV is). The pairs join the data set and the actor is fitted
-   again on all of it. This corrects the drift of pure cloning: the actor learns what to do in the
-   states its own mistakes lead to.
+   ``dagger_missions`` new layouts (deterministic actions) while the expert, stepped on the same
+   observations, labels each visited state with the action it would take there. The pairs join the
+   data set and the actor is fitted again on all of it. This corrects the drift of pure cloning: the
+   actor learns what to do in the states its own mistakes lead to.
 
 The fit minimises, over the actor's mean action ``mu = action_net(pi_net(obs))``,
 ``(mu_a - a_a)^2 + (2 / pi^2) (1 - cos(pi (mu_theta - a_theta))) + (mu_phi - a_phi)^2 + (mu_P - a_P)^2``:
@@ -20,7 +25,7 @@ squared error, except for the heading, whose action ``theta / pi - 1`` wraps (-1
 +x), so its error is measured on the circle (the factor makes it ``(mu_theta - a_theta)^2`` for small
 errors). The log standard deviation is not fitted; PPO keeps ``log_std_init``.
 
-The planner acts on the env's raw observation; the actor sees it after the policy's observation
+The expert acts on the env's raw observation; the actor sees it after the policy's observation
 transform (``user_order``). Training layouts come from ``ckmtool.evaluation.make_layouts`` with the
 training seed, never the evaluation's ``layout_seed``.
 """
@@ -38,7 +43,7 @@ from ckmtool.evaluation import make_layouts, rollout
 
 @dataclass
 class Demonstrations:
-    """Observations (as the actor sees them) ``[m, D]`` and planner actions ``[m, 4]``."""
+    """Observations (as the actor sees them) ``[m, D]`` and expert actions ``[m, 4]``."""
 
     obs: np.ndarray
     actions: np.ndarray
@@ -52,18 +57,32 @@ class Demonstrations:
         )
 
 
-class _Labeller:
-    """A roll-out policy: the planner labels every state, the actor (if any) chooses the action."""
+EXPERTS = ("greedy", "planner")
 
-    def __init__(self, planner, actor, transform):
-        self.planner, self.actor, self.transform = planner, actor, transform
+
+def make_expert(name: str):
+    """A fresh expert policy by name (see module docstring)."""
+    from ckmtool.planners import GreedyPolicy, OraclePlanner
+
+    if name == "greedy":
+        return GreedyPolicy()
+    if name == "planner":
+        return OraclePlanner()
+    raise ValueError(f"unknown imitation expert {name!r}; choose one of {', '.join(EXPERTS)}")
+
+
+class _Labeller:
+    """A roll-out policy: the expert labels every state, the actor (if any) chooses the action."""
+
+    def __init__(self, expert, actor, transform):
+        self.expert, self.actor, self.transform = expert, actor, transform
         self.labels = None
 
     def begin(self, config, true_m, reported_m) -> None:
-        self.planner.begin(config, true_m, reported_m)
+        self.expert.begin(config, true_m, reported_m)
 
     def predict(self, obs, deterministic: bool = True):
-        self.labels, _ = self.planner.predict(obs)
+        self.labels, _ = self.expert.predict(obs)
         if self.actor is None:
             return self.labels, None
         seen = obs if self.transform is None else self.transform(obs)
@@ -76,20 +95,17 @@ def collect(
     *,
     actor=None,
     transform: Callable[[np.ndarray], np.ndarray] | None = None,
-    planner_factory: Callable[[], object] | None = None,
+    expert: str = "greedy",
     batch: int = 50,
 ) -> tuple[Demonstrations, float]:
-    """Fly ``layouts`` (planner, or ``actor`` if given) and return the planner-labelled states and
+    """Fly ``layouts`` (the expert, or ``actor`` if given) and return the expert-labelled states and
     the success rate of the flights.
 
     ``actor`` is anything with ``predict(obs, deterministic)`` (an SB3 model); it sees
     ``transform(obs)``; the stored observations are transformed the same way.
     """
-    from ckmtool.planners import OraclePlanner
-
-    make_planner = planner_factory or OraclePlanner
     obs_parts, act_parts = [], []
-    labeller = _Labeller(make_planner(), actor, transform)
+    labeller = _Labeller(make_expert(expert), actor, transform)
 
     def record(raw_obs, active):
         seen = raw_obs if transform is None else transform(raw_obs)
@@ -102,7 +118,7 @@ def collect(
 
 
 def imitation_loss(mu: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Per-sample loss of mean actions ``mu [m, 4]`` against planner actions (see module docstring)."""
+    """Per-sample loss of mean actions ``mu [m, 4]`` against expert actions (see module docstring)."""
     heading = (2.0 / np.pi**2) * (1.0 - torch.cos(np.pi * (mu[:, 1] - target[:, 1])))
     return (mu[:, 0] - target[:, 0]) ** 2 + heading + ((mu[:, 2:] - target[:, 2:]) ** 2).sum(dim=1)
 
@@ -160,11 +176,12 @@ def warm_start(
     epochs: int,
     lr: float,
     seed: int,
+    expert: str = "greedy",
     transform: Callable[[np.ndarray], np.ndarray] | None = None,
     batch: int = 50,
     on_round: Callable[[int], None] | None = None,
 ) -> ImitationReport:
-    """Behaviour cloning on ``missions`` planner flights, then ``dagger_rounds`` DAgger rounds (module docstring).
+    """Behaviour cloning on ``missions`` expert flights, then ``dagger_rounds`` DAgger rounds (module docstring).
 
     ``model`` is an SB3 PPO model whose actor is fitted in place; ``config`` the training env's
     :class:`~ckmtool.env.core.MissionConfig`. Layout seeds ``[seed, round]`` keep every round's
@@ -182,12 +199,12 @@ def warm_start(
             height_m=heights,
         )
 
-    demos, success = collect(config, layouts(0, missions), transform=transform, batch=batch)
+    demos, success = collect(config, layouts(0, missions), transform=transform, expert=expert, batch=batch)
     loss = fit_actor(model.policy, demos, epochs=epochs, lr=lr, seed=seed)
     report.rounds.append(
         {
             "round": 0,
-            "flown_by": "planner",
+            "flown_by": expert,
             "missions": missions,
             "success": success,
             "pairs": len(demos),
@@ -198,7 +215,7 @@ def warm_start(
         on_round(1)
     for r in range(1, dagger_rounds + 1):
         new, success = collect(
-            config, layouts(r, dagger_missions), actor=model, transform=transform, batch=batch
+            config, layouts(r, dagger_missions), actor=model, transform=transform, expert=expert, batch=batch
         )
         demos = demos.extend(new)
         loss = fit_actor(model.policy, demos, epochs=epochs, lr=lr, seed=seed + r)

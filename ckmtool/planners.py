@@ -13,6 +13,8 @@ for ``a_max = 20 m/s^2``, ``v_max = 50 m/s``, ``dt = 1 s``.
 * :class:`OraclePlanner` -- greedy hover waypoints that cover every user, a short tour from home,
   full-speed flight with a braking profile, hover until the waypoint's users are served, then home.
   A policy for :func:`ckmtool.evaluation.rollout` (it learns the layouts through ``begin``).
+* :class:`GreedyPolicy` -- from the observation alone: hover while an associated user is receiving,
+  else fly at the nearest waiting one; home when done.
 * :func:`lower_bound_s` / :func:`lower_bound` -- a per-layout bound on the completion time that no
   policy can beat (see :func:`lower_bound` for the argument and where it is loose).
 * :func:`max_distance_m`, :func:`min_slots`, :func:`stopping_distance_m`, :func:`braking_speed_mps`
@@ -32,6 +34,8 @@ from ckmtool.units import dbm_to_watt, free_space_path_loss_db
 
 __all__ = [
     "OraclePlanner",
+    "GreedyPolicy",
+    "steer_action",
     "LowerBound",
     "lower_bound",
     "lower_bound_s",
@@ -686,11 +690,7 @@ class OraclePlanner:
 
     def _act(self, m: _Mission, obs: np.ndarray) -> np.ndarray:
         c = self.config
-        kin = c.kinematics
-        lx, ly, _ = c.scenario.size_m
-        h_lo, h_hi = c.scenario.altitude_m
-        pos = np.array([obs[0] * lx, obs[1] * ly, obs[2] * (h_hi - h_lo) + h_lo])
-        speed = float(obs[3]) * kin.v_max_mps
+        pos, speed = uav_state(obs, c)
         payload = obs[6 + 4 :: 6]  # remaining payload fraction per user
         left = payload > 0
         while not m.home:
@@ -716,7 +716,7 @@ class OraclePlanner:
                     m.k, m.hover = m.k + 1, 0
                     continue
                 m.hover += 1
-                return np.array([-1.0, -1.0, 0.0, 1.0])  # hover: brake to 0, stay
+                return HOVER_ACTION.copy()
             return self._steer(pos, speed, target, stop=True)
         return self._steer(pos, speed, c.home_m, stop=False)
 
@@ -737,17 +737,96 @@ class OraclePlanner:
                     m.covered[fb, i] = True
 
     def _steer(self, pos, speed: float, target, *, stop: bool) -> np.ndarray:
-        """Action towards ``target``; with ``stop``, the braking profile that ends at rest on it."""
-        kin = self.config.kinematics
-        dv = kin.a_max_mps2 * kin.slot_s
-        delta = np.asarray(target, dtype=float) - pos
-        d = float(np.linalg.norm(delta))
-        want = min(speed + dv, kin.v_max_mps)
-        if stop:
-            want = min(want, braking_speed_mps(max(d - speed * kin.slot_s, 0.0), kin))
-        accel = np.clip((max(want, 0.0) - speed) / dv, -1.0, 1.0)
-        if d < 1e-9:
-            return np.array([accel, -1.0, 0.0, 1.0])
-        theta = math.atan2(delta[1], delta[0]) % (2 * math.pi)
-        phi = math.atan2(delta[2], math.hypot(delta[0], delta[1]))
-        return np.array([accel, theta / math.pi - 1.0, phi / (math.pi / 2), 1.0])
+        return steer_action(pos, speed, target, self.config.kinematics, stop=stop)
+
+
+def steer_action(pos, speed: float, target, kin: Kinematics, *, stop: bool) -> np.ndarray:
+    """Action ``[4]`` straight at ``target`` at full thrust; with ``stop``, the braking profile that ends
+    at rest on it (next speed ``min(V + a_max dt, v_max, braking_speed(d - V dt))``). Power +1 (P_max)."""
+    dv = kin.a_max_mps2 * kin.slot_s
+    delta = np.asarray(target, dtype=float) - pos
+    d = float(np.linalg.norm(delta))
+    want = min(speed + dv, kin.v_max_mps)
+    if stop:
+        want = min(want, braking_speed_mps(max(d - speed * kin.slot_s, 0.0), kin))
+    accel = np.clip((max(want, 0.0) - speed) / dv, -1.0, 1.0)
+    if d < 1e-9:
+        return np.array([accel, -1.0, 0.0, 1.0])
+    theta = math.atan2(delta[1], delta[0]) % (2 * math.pi)
+    phi = math.atan2(delta[2], math.hypot(delta[0], delta[1]))
+    return np.array([accel, theta / math.pi - 1.0, phi / (math.pi / 2), 1.0])
+
+
+def uav_state(obs: np.ndarray, config) -> tuple[np.ndarray, float]:
+    """UAV position [m] and speed [m/s] decoded from an observation (the env's scaling)."""
+    lx, ly, _ = config.scenario.size_m
+    h_lo, h_hi = config.scenario.altitude_m
+    pos = np.array([obs[0] * lx, obs[1] * ly, obs[2] * (h_hi - h_lo) + h_lo])
+    return pos, float(obs[3]) * config.kinematics.v_max_mps
+
+
+HOVER_ACTION = np.array([-1.0, -1.0, 0.0, 1.0])
+"""Brake to rest (and stay), full power."""
+
+
+class GreedyPolicy:
+    r"""Nearest-user greedy policy from the observation alone: a second non-learned reference.
+
+    Each slot, with the users in :func:`ckmtool.env.observation.priority_order`:
+
+    * every payload delivered: fly home at full speed;
+    * some waiting user is associated (``alpha_i = 1``) **and** has already received bits
+      (``0 < eta_i < 1``): the link is real, hover (brake to rest) and transmit at P_max;
+    * otherwise: fly at the reported horizontal position of the first user of the priority order
+      (the nearest waiting user not associated, else the nearest associated one), at the current
+      altitude, with the braking profile of :func:`steer_action`.
+
+    The ``eta_i < 1`` test makes it robust to wrong beliefs without memory: the env associates and
+    delivers in the same slot, so an associated user whose payload is still full was not reached
+    (belief above, truth below P_min), and the UAV keeps flying towards it instead of hovering until
+    ``T_max``. With the oracle, association implies delivery and the test changes nothing.
+
+    It knows only what the observation shows (reported positions, the knowledge's association,
+    payloads), so ``greedy-<knowledge>-cep<k>`` in ``ckmtool evaluate`` compares knowledge variants
+    without PPO and without planning. Being a function of the observation, it is also the default
+    expert of the imitation warm start (``ckmtool.imitation``): an MLP can copy it, unlike the
+    :class:`OraclePlanner`, whose waypoints depend on the true channel the actor never sees.
+
+    Parameters
+    ----------
+    config : MissionConfig, optional
+        Mission settings for decoding the observation; :meth:`begin` (called by
+        :func:`ckmtool.evaluation.rollout`) sets it too.
+    """
+
+    def __init__(self, config=None):
+        self.config = config
+
+    def begin(self, config, true_m=None, reported_m=None) -> None:
+        """Store the mission settings (the layout itself is not used)."""
+        self.config = config
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        """Actions ``[n, 4]`` (or ``[4]``) for observations ``[n, D]`` (or ``[D]``); SB3-style signature."""
+        from ckmtool.env.observation import sort_users
+
+        if self.config is None:
+            raise RuntimeError("GreedyPolicy needs the mission config: GreedyPolicy(config) or begin(config)")
+        obs = np.asarray(obs, dtype=float)
+        single = obs.ndim == 1
+        ordered = sort_users(obs.reshape(-1, obs.shape[-1]))
+        out = np.array([self._act(o) for o in ordered], dtype=np.float32)
+        return (out[0] if single else out), None
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        c = self.config
+        pos, speed = uav_state(obs, c)
+        users = obs[6:].reshape(-1, 6)
+        waiting = users[:, 4] > 0
+        if not waiting.any():
+            return steer_action(pos, speed, c.home_m, c.kinematics, stop=False)
+        if (waiting & (users[:, 3] > 0.5) & (users[:, 4] < 1.0)).any():
+            return HOVER_ACTION.copy()  # an associated user is receiving: stay
+        lx, ly, _ = c.scenario.size_m
+        target = np.array([users[0, 0] * lx, users[0, 1] * ly, pos[2]])  # first of the priority order
+        return steer_action(pos, speed, target, c.kinematics, stop=True)

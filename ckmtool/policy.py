@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNorma
 
 from ckmtool.config import ConfigError
 from ckmtool.env.observation import USER_ORDERS, observation_transform
+from ckmtool.imitation import EXPERTS
 
 KNOWLEDGE = ("oracle", "los", "ckm", "pec", "os")
 SHAPING = ("none", "potential")
@@ -80,10 +81,12 @@ class TrainPolicyParams:
     """Order of the user blocks the policy sees: 'index' (fixed, the paper's) or 'priority'
     (re-sorted every slot, most urgent user first; see ckmtool.env.observation)."""
     imitation_missions: int = 0
-    """Warm start (0 = off, the paper): missions of the oracle planner whose (observation, action)
-    pairs pre-train the actor by behaviour cloning before PPO (see ckmtool.imitation)."""
+    """Warm start (0 = off, the paper): missions of the expert whose (observation, action) pairs
+    pre-train the actor by behaviour cloning before PPO (see ckmtool.imitation)."""
+    imitation_expert: str = "greedy"
+    """Expert of the warm start: 'greedy' (ckmtool.planners.GreedyPolicy) or 'planner' (OraclePlanner)."""
     dagger_rounds: int = 0
-    """DAgger rounds after the cloning: the actor flies, the planner labels the states it visits."""
+    """DAgger rounds after the cloning: the actor flies, the expert labels the states it visits."""
     dagger_missions: int = 200
     """Missions flown per DAgger round."""
     imitation_epochs: int = 30
@@ -110,6 +113,10 @@ class TrainPolicyParams:
             )
         if self.user_order not in USER_ORDERS:
             raise ConfigError(f"user_order must be one of {', '.join(USER_ORDERS)}, got {self.user_order!r}")
+        if self.imitation_expert not in EXPERTS:
+            raise ConfigError(
+                f"imitation_expert must be one of {', '.join(EXPERTS)}, got {self.imitation_expert!r}"
+            )
         if self.cep_m < 0:
             raise ConfigError(f"cep_m must be >= 0 m, got {self.cep_m}")
         if self.imitation_missions > 0 and self.normalize_obs:
@@ -393,8 +400,8 @@ def train_ppo(
 ):
     """Train PPO for ``params.episodes`` episodes. Returns ``(model, venv, episodes DataFrame, imitation)``.
 
-    With ``params.imitation_missions > 0`` a new model's actor is first warm-started from the oracle
-    planner (:func:`ckmtool.imitation.warm_start`); ``imitation`` is its per-round report (a list of
+    With ``params.imitation_missions > 0`` a new model's actor is first warm-started from a
+    non-learned expert (:func:`ckmtool.imitation.warm_start`); ``imitation`` is its per-round report (a list of
     dicts, empty without a warm start or when resuming). A matching checkpoint in ``checkpoint_dir``
     is resumed (model weights, optimiser state, VecNormalize statistics and the episode log so far).
     """
@@ -430,6 +437,7 @@ def train_ppo(
             epochs=params.imitation_epochs,
             lr=params.imitation_lr,
             seed=seed,
+            expert=params.imitation_expert,
             transform=observation_transform(params.user_order),
             on_round=on_imitation_round,
         ).rounds

@@ -28,7 +28,7 @@ from ckmtool.evaluation import (
     rollout,
     summarize,
 )
-from ckmtool.planners import OraclePlanner, lower_bound_s
+from ckmtool.planners import GreedyPolicy, OraclePlanner, lower_bound_s
 from ckmtool.policy import TrainPolicyParams
 from stages.common import (
     OutOpt,
@@ -45,6 +45,9 @@ from stages.train_policy import env_kwargs_for, mission_scene
 STAGE = "evaluate"
 PLANNER = "planner"
 """Policy name of the non-learned reference (ckmtool.planners.OraclePlanner: knows the true channel)."""
+GREEDY = "greedy"
+"""Policy name of the observation-only reference (ckmtool.planners.GreedyPolicy)."""
+REFERENCES = (PLANNER, GREEDY)
 BOUND_KEYS = ("n_users", "home_radius_m", "scenario", "radio", "kinematics", "channel_options")
 
 
@@ -141,13 +144,15 @@ def load_policy(folder: Path, expected_obs: int):
 
 
 def is_planner(name: str) -> bool:
-    return name == PLANNER or name.startswith(PLANNER + "-")
+    """A non-learned reference: ``planner``, ``greedy`` or ``<reference>-<knowledge>-cep<k>``."""
+    return any(name == ref or name.startswith(ref + "-") for ref in REFERENCES)
 
 
 def planner_spec(name: str) -> tuple[str, float]:
-    """``planner`` -> ("oracle", 0): plans from the true channel; ``planner-<knowledge>-cep<k>`` ->
-    the planner that plans from that knowledge at the reported positions (CEP k)."""
-    if name == PLANNER:
+    """``planner`` / ``greedy`` -> ("oracle", 0); ``planner-<knowledge>-cep<k>`` -> the planner that
+    plans from that knowledge at the reported positions (CEP k); ``greedy-<knowledge>-cep<k>`` -> the
+    greedy policy flying on that knowledge's association (CEP k)."""
+    if name in REFERENCES:
         return "oracle", 0.0
     try:
         _, knowledge, cep = name.split("-")
@@ -155,7 +160,16 @@ def planner_spec(name: str) -> tuple[str, float]:
             raise ValueError
         return knowledge, float(cep[3:])
     except ValueError:
-        raise ArtifactError(f"planner name {name!r} must look like planner-<knowledge>-cep<k>") from None
+        raise ArtifactError(
+            f"reference name {name!r} must look like planner-<knowledge>-cep<k> or greedy-<knowledge>-cep<k>"
+        ) from None
+
+
+def reference_policy(name: str):
+    """The non-learned policy object of a reference name (see :func:`planner_spec`)."""
+    if name.startswith(GREEDY):
+        return GreedyPolicy()
+    return OraclePlanner(use_belief=name != PLANNER)
 
 
 def _ratio_to_bound(eps: pd.DataFrame) -> float:
@@ -268,7 +282,7 @@ def run(
         knowledge, cep_m = knowledge_of(run_name)
         info = {"knowledge": knowledge, "cep_m": cep_m}
         if is_planner(run_name):
-            model, transform = OraclePlanner(use_belief=run_name != PLANNER), None
+            model, transform = reference_policy(run_name), None
         else:
             model, transform, _ = load_policy(out / "policy" / run_name, config.observation_space().shape[0])
         lays = layouts[world]

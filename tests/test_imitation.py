@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -201,7 +202,7 @@ def test_warm_start_cli_records_rounds_and_evaluate_reorders(tmp_path):
     assert r.exit_code == 0, r.output
     info = json.loads((out / "policy" / "oracle-cep0" / "policy.json").read_text())
     assert info["user_order"] == "priority"
-    assert [row["flown_by"] for row in info["imitation"]] == ["planner", "actor"]
+    assert [row["flown_by"] for row in info["imitation"]] == ["greedy", "actor"]
     r = runner.invoke(
         app, ["evaluate", *common, "--policies", "oracle-cep0", "--n-episodes", "2", "--no-dynamic"]
     )
@@ -212,3 +213,61 @@ def test_warm_start_cli_records_rounds_and_evaluate_reorders(tmp_path):
         app, ["evaluate", *common, "--policies", "oracle-cep0", "--n-episodes", "2", "--no-dynamic"]
     )
     assert r.exit_code != 0 and "user_order" in r.output
+
+
+def _greedy_cfg():
+    from ckmtool.env.core import make_config
+
+    return make_config("oracle", scene=Scene(), n_users=2)
+
+
+def _greedy_obs(users, uav=(0.0, 0.0, 0.0, 0.0)):
+    """UAV (x, y, z, V) scaled; heading entries 0; users (x, y, z, alpha, eta, distance)."""
+    return np.array([*uav, 0.0, 0.5] + [v for u in users for v in u], dtype=np.float32)
+
+
+def test_greedy_policy_hand_cases():
+    from ckmtool.planners import HOVER_ACTION, GreedyPolicy
+
+    pol = GreedyPolicy(_greedy_cfg())
+    # two waiting users, none associated: fly at the nearer one (x = 1000 m, y = 0: heading +x, u = -1)
+    obs = _greedy_obs([(0.0, 1.0, 0.0, 0.0, 1.0, 0.9), (1.0, 0.0, 0.0, 0.0, 1.0, 0.7)])
+    a, _ = pol.predict(obs)
+    assert a[0] == pytest.approx(1.0) and a[1] == pytest.approx(-1.0) and a[2] == pytest.approx(0.0)
+    # the far user is associated and receiving (payload 0.5 left): hover
+    obs = _greedy_obs([(0.0, 1.0, 0.0, 1.0, 0.5, 0.9), (1.0, 0.0, 0.0, 0.0, 1.0, 0.7)])
+    np.testing.assert_array_equal(pol.predict(obs)[0], HOVER_ACTION)
+    # associated but nothing received (belief above, truth below P_min): keep flying at the near one
+    obs = _greedy_obs([(0.0, 1.0, 0.0, 1.0, 1.0, 0.9), (1.0, 0.0, 0.0, 0.0, 1.0, 0.7)])
+    assert pol.predict(obs)[0][1] == pytest.approx(-1.0)
+    # everything delivered, UAV at (500, 500, 250) at rest: home is at 225 degrees, theta / pi - 1 = 0.25
+    obs = _greedy_obs(
+        [(0.0, 1.0, 0.0, 0.0, 0.0, 0.9), (1.0, 0.0, 0.0, 0.0, 0.0, 0.7)], uav=(0.5, 0.5, 0.0, 0.0)
+    )
+    a, _ = pol.predict(obs[None])
+    assert a.shape == (1, 4) and a[0, 1] == pytest.approx(0.25) and a[0, 0] == pytest.approx(1.0)
+    with pytest.raises(RuntimeError, match="config"):
+        GreedyPolicy().predict(obs)
+
+
+def test_greedy_policy_serves_the_corridor_user_and_evaluate_knows_it(tmp_path):
+    from ckmtool.env.core import make_config
+    from ckmtool.planners import GreedyPolicy
+
+    kw = _one_user_kw()
+    cfg = make_config(**kw)
+    eps, _ = rollout(
+        GreedyPolicy(), cfg, make_layouts(kw["scene"], 10, 3, n_users=1, height_m=(200.0, 250.0))
+    )
+    assert eps.success.all()
+    params = tmp_path / "params.yaml"
+    shutil.copy(ROOT / "params.yaml", params)
+    common = ["--params", str(params), "--profile", "small", "--out", str(tmp_path / "art")]
+    r = CliRunner().invoke(
+        app,
+        ["evaluate", *common, "--policies", "greedy,greedy-los-cep5", "--n-episodes", "2", "--no-dynamic"],
+    )
+    assert r.exit_code == 0, r.output
+    ep = pd.read_parquet(tmp_path / "art" / "eval" / "episodes.parquet")
+    assert list(dict.fromkeys(ep.policy)) == ["greedy", "greedy-los-cep5"]
+    assert set(ep[ep.policy == "greedy-los-cep5"].knowledge) == {"los"}

@@ -12,6 +12,7 @@ summary.md), ``ckm-update`` (incremental update metrics), ``bench`` (JSON lines 
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import sys
 from pathlib import Path
@@ -55,6 +56,20 @@ def bench_table(rows: list[dict]) -> str:
             out.append(
                 f"| CKM gain_interval | {r['users']} users x K={r['k']} | {r['ms_per_call']:.1f} ms/call |"
             )
+        elif b == "paper_profile" and "skipped" not in r:
+            out.append(
+                f"| paper profile, train-policy | {r['knowledge']} x {r['runs']} run(s) | "
+                f"{r['train_s_per_episode']:.3f} s/episode: {r['train_h_projected']:.1f} h for {r['runs']} x 40 000 episodes |"
+            )
+            out.append(
+                f"| paper profile, evaluate | {r['knowledge']} x {r['runs']} run(s) | "
+                f"{r['eval_s_per_episode']:.3f} s/episode |"
+            )
+        elif b == "paper_profile_total":
+            out.append(
+                f"| paper profile, total | train-policy (8 policies) + evaluate | "
+                f"{r['train_policy_h']:.1f} h + {r['evaluate_h']:.2f} h |"
+            )
         elif b == "train_ckm":
             out.append(
                 f"| CKM training | {r['kind']}, batch {r['batch_size']} | {r['samples_per_s'] / 1e3:.1f} k samples/s |"
@@ -89,8 +104,6 @@ def main() -> None:
         text = (args.artifacts / "eval" / "summary.md").read_text()
         body = "\n".join(line.replace("## ", "#### ") for line in text.splitlines()[1:]).strip()
     elif args.block == "ckm-update":
-        import json
-
         m = json.loads((args.artifacts / "ckm" / "robust-cep5-updated" / "metrics.json").read_text())
         rows = ["| test users of | before update | after update |", "|---|---:|---:|"]
         for scene in ("new_scene", "old_scene"):
