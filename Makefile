@@ -11,7 +11,7 @@ OUT ?= artifacts/small
 SMALL := --profile small --out $(OUT)
 POLICIES := oracle:0 los:5 ckm:0 ckm:1 ckm:5 ckm:10 pec:5 os:5
 
-.PHONY: install demo test lint format reproduce bench clean readme-figures
+.PHONY: install demo fast test lint format reproduce bench clean readme-figures
 
 install: $(STAMP)
 
@@ -21,19 +21,30 @@ $(STAMP): pyproject.toml
 	$(BIN)/python tools/check_torch.py
 	@touch $(STAMP)
 
-# The whole pipeline on the small profile (same stage code as `dvc repro`, smaller numbers).
-demo: $(STAMP)
-	ckmtool gen-data $(SMALL)
-	ckmtool train-ckm $(SMALL) --kind robust
-	ckmtool train-ckm $(SMALL) --kind plain
-	ckmtool eval-ckm $(SMALL)
-	ckmtool train-ckm $(SMALL) --kind robust --init-from $(OUT)/ckm/robust-cep5 \
-	  --data $(OUT)/data/pathloss_damaged.parquet --name robust-cep5-updated
+# The whole chain, one recipe for every profile: $(1) options of the data and CKM stages,
+# $(2) options of train-policy and evaluate, $(3) the artifacts folder.
+define pipeline
+	ckmtool gen-data $(1)
+	ckmtool train-ckm $(1) --kind robust
+	ckmtool train-ckm $(1) --kind plain
+	ckmtool eval-ckm $(1)
+	ckmtool train-ckm $(1) --kind robust --init-from $(3)/ckm/robust-cep5 \
+	  --data $(3)/data/pathloss_damaged.parquet --name robust-cep5-updated
 	@for p in $(POLICIES); do \
-	  ckmtool train-policy $(SMALL) --knowledge $${p%%:*} --cep $${p##*:} || exit 1; done
-	ckmtool evaluate $(SMALL)
-	ckmtool figures --out $(OUT)
-	@echo "demo artifacts: $(OUT)/  (figures: $(OUT)/figures/, CKM sweep: $(OUT)/ckm_eval/cep_sweep.parquet)"
+	  ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} || exit 1; done
+	ckmtool evaluate $(2)
+	ckmtool figures --out $(3)
+	@echo "artifacts: $(3)/  (figures: $(3)/figures/, summary: $(3)/eval/summary.md, CKM sweep: $(3)/ckm_eval/cep_sweep.parquet)"
+endef
+
+# The small profile (same stage code as `dvc repro`, smaller numbers): minutes.
+demo: $(STAMP)
+	$(call pipeline,$(SMALL),$(SMALL),$(OUT))
+
+# Paper-size data and CKMs, policies on the `fast` profile (README, "Policy results"): about 2 h on 2 cores.
+FAST_OUT ?= artifacts
+fast: $(STAMP)
+	$(call pipeline,--out $(FAST_OUT),--profile fast --out $(FAST_OUT),$(FAST_OUT))
 
 test: $(STAMP)
 	$(BIN)/python tools/check_torch.py

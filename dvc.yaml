@@ -108,7 +108,10 @@ stages:
         - ckmtool/env/core.py
         - ckmtool/env/uav_comm.py
         - ckmtool/env/vec.py
+        - ckmtool/env/observation.py
         - ckmtool/policy.py
+        - ckmtool/imitation.py
+        - ckmtool/planners.py
         - stages/train_policy.py
       params:
         - base
@@ -124,6 +127,8 @@ stages:
       - artifacts/ckm/plain
       - ckmtool/evaluation.py
       - ckmtool/env/core.py
+      - ckmtool/env/observation.py
+      - ckmtool/planners.py
       - stages/evaluate.py
     params:
       - base

@@ -106,7 +106,7 @@ train_policy:                            # paper profile (Table I); `fast` and `
   checkpoint_every_episodes: 500
 
 evaluate:
-  policies: [planner, oracle-cep0, los-cep5, ckm-cep0, ckm-cep1, ckm-cep5, ckm-cep10, pec-cep5, os-cep5]
+  policies: [planner, greedy, oracle-cep0, los-cep5, ckm-cep0, ckm-cep1, ckm-cep5, ckm-cep10, pec-cep5, os-cep5]
   n_episodes: 500                        # paper: averages over 500 runs
   layout_seed: 1000                      # evaluation layouts, distinct from training
   batch: 50
@@ -147,13 +147,13 @@ profiles:
   fast:                                  # tuned for a 2-core laptop (see README, "Policy training")
     train_policy:
       episodes: 2000                     # PPO episodes after the warm start
-      learning_rate: 1.0e-4
-      log_std_init: -2.0                 # std 0.14: PPO explores around the cloned actor
+      learning_rate: 3.0e-5
+      log_std_init: -3.0                 # std 0.05: PPO explores close to the cloned actor
       reward_shaping: potential
       user_order: priority               # most urgent user first (ckmtool.env.observation)
       imitation_missions: 1000           # warm start: clone the greedy policy ...
       imitation_expert: greedy
-      dagger_rounds: 6                   # ... then 6 DAgger rounds of 300 missions
+      dagger_rounds: 10                  # ... then 10 DAgger rounds of 300 missions
       dagger_missions: 300
       imitation_epochs: 20
       critic_warmup_episodes: 400        # PPO trains only the critic first

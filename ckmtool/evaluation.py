@@ -25,6 +25,7 @@ class EvaluateParams:
 
     policies: tuple[str, ...] = (
         "planner",
+        "greedy",
         "oracle-cep0",
         "los-cep5",
         "ckm-cep0",
