@@ -65,8 +65,10 @@ reproduce: $(STAMP)
 	$(BIN)/dvc repro
 
 # Copy the figures shown in README.md from the artifacts that made them (see README for the commands).
-README_FIGURES := artifacts/figures/ckm_rmse_vs_cep.png artifacts/figures/fig7_ckm_predictions.png \
-  artifacts/figures/fig9_convergence_oracle-cep0.png
+README_FIGURES := $(addprefix artifacts/figures/,ckm_rmse_vs_cep.png fig7_ckm_predictions.png \
+  fig9_convergence_oracle-cep0.png fig9_convergence_pec-cep5.png fig6_ckm_trajectories_shortest.png \
+  fig6_ckm_trajectories_median.png fig77_pec_ckm_los.png fig8_damaged_pec_os.png fig10_power_payload.png \
+  flight_time_vs_cep.png)
 readme-figures:
 	@mkdir -p docs/figures
 	cp $(README_FIGURES) docs/figures/
