@@ -41,7 +41,7 @@ endef
 demo: $(STAMP)
 	$(call pipeline,$(SMALL),$(SMALL),$(OUT))
 
-# Paper-size data and CKMs, policies on the `fast` profile (README, "Policy results"): about 2 h on 2 cores.
+# Paper-size data and CKMs, policies on the `fast` profile (README, "Policy results"): 2-3 h on 2 cores.
 FAST_OUT ?= artifacts
 fast: $(STAMP)
 	$(call pipeline,--out $(FAST_OUT),--profile fast --out $(FAST_OUT),$(FAST_OUT))
