@@ -6,7 +6,7 @@ times the same code at the paper's settings on a slice and scales linearly:
 
 * ``train-policy``: ``ckmtool.policy.train_ppo`` with the paper profile's ``train_policy`` section
   (8 environments, 160-step roll-outs, 10 epochs, batch 256; only ``episodes`` is cut), per knowledge
-  variant; seconds per episode x 40 000 x the number of runs of that variant in ``dvc.yaml``.
+  variant; seconds per episode x 40 000 x the number of runs of that variant in ``evaluate.policies``.
 * ``evaluate``: ``ckmtool.evaluation.rollout`` of the trained-size actor (96-256-256-4) on the
   paper's 500 layouts, cut to ``--eval-episodes``, scaled to 500 per policy.
 
@@ -27,13 +27,11 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections import Counter
 from dataclasses import replace
 from pathlib import Path
 
 import torch
-
-# runs per knowledge variant in dvc.yaml's train-policy matrix (evaluate flies the same runs + planner)
-RUNS = {"oracle": 1, "los": 1, "ckm": 4, "pec": 1, "os": 1}
 
 
 def main() -> None:
@@ -42,7 +40,7 @@ def main() -> None:
     ap.add_argument("--params", type=Path, default=Path("params.yaml"))
     ap.add_argument("--episodes", type=int, default=48, help="training episodes timed per variant")
     ap.add_argument("--eval-episodes", type=int, default=50, help="evaluation layouts timed per variant")
-    ap.add_argument("--knowledge", nargs="*", default=list(RUNS), help="variants to time")
+    ap.add_argument("--knowledge", nargs="*", help="variants to time (default: all the paper evaluates)")
     args = ap.parse_args()
 
     from ckmtool.artifacts import ArtifactError
@@ -50,13 +48,16 @@ def main() -> None:
     from ckmtool.evaluation import make_layouts, rollout
     from ckmtool.policy import train_ppo
     from stages.common import load_params
+    from stages.evaluate import is_planner
     from stages.train_policy import env_kwargs_for
 
     torch.set_num_threads(1)
     base, paper = load_params(args.params, "train_policy", profile=None, overrides={})
     evaluate_params = load_params(args.params, "evaluate", profile=None, overrides={})[1]
+    # trained runs per knowledge variant: the evaluated policies (`<knowledge>-cep<k>`), references aside
+    runs = Counter(name.split("-")[0] for name in evaluate_params.policies if not is_planner(name))
     total_train_s = total_eval_s = 0.0
-    for knowledge in args.knowledge:
+    for knowledge in args.knowledge or list(runs):
         params = replace(
             paper,
             knowledge=knowledge,
@@ -72,7 +73,7 @@ def main() -> None:
         t0 = time.perf_counter()
         model, _, episodes, _ = train_ppo(kwargs, params, seed=0)
         train_s = (time.perf_counter() - t0) / len(episodes)
-        projected_train_h = train_s * paper.episodes * RUNS[knowledge] / 3600
+        projected_train_h = train_s * paper.episodes * runs[knowledge] / 3600
 
         config = make_config(**kwargs)
         layouts = make_layouts(
@@ -81,7 +82,7 @@ def main() -> None:
         t0 = time.perf_counter()
         rollout(model, config, layouts, batch=evaluate_params.batch)
         eval_s = (time.perf_counter() - t0) / len(layouts)
-        projected_eval_h = eval_s * evaluate_params.n_episodes * RUNS[knowledge] / 3600
+        projected_eval_h = eval_s * evaluate_params.n_episodes * runs[knowledge] / 3600
         total_train_s += projected_train_h * 3600
         total_eval_s += projected_eval_h * 3600
         print(
@@ -89,7 +90,7 @@ def main() -> None:
                 {
                     "benchmark": "paper_profile",
                     "knowledge": knowledge,
-                    "runs": RUNS[knowledge],
+                    "runs": runs[knowledge],
                     "episodes_timed": len(episodes),
                     "train_s_per_episode": round(train_s, 4),
                     "train_h_projected": round(projected_train_h, 2),

@@ -33,7 +33,7 @@ training seed, never the evaluation's ``layout_seed``.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -159,13 +159,6 @@ def fit_actor(
     return loss_sum / max(len(obs), 1)
 
 
-@dataclass
-class ImitationReport:
-    """What the warm start did, one row per round (written to ``policy.json``)."""
-
-    rounds: list[dict] = field(default_factory=list)
-
-
 def warm_start(
     model,
     config,
@@ -180,14 +173,15 @@ def warm_start(
     transform: Callable[[np.ndarray], np.ndarray] | None = None,
     batch: int = 50,
     on_round: Callable[[int], None] | None = None,
-) -> ImitationReport:
+) -> list[dict]:
     """Behaviour cloning on ``missions`` expert flights, then ``dagger_rounds`` DAgger rounds (module docstring).
 
     ``model`` is an SB3 PPO model whose actor is fitted in place; ``config`` the training env's
     :class:`~ckmtool.env.core.MissionConfig`. Layout seeds ``[seed, round]`` keep every round's
-    layouts distinct.
+    layouts distinct. Returns one dict per round (written to ``policy.json``): who flew, how many
+    missions, their success rate, the labelled pairs so far and the last fit's loss.
     """
-    report = ImitationReport()
+    report = []
     scene, n_users, heights = config.scene, config.n_users, config.scenario.user_height_m
 
     def layouts(round_: int, n: int):
@@ -199,31 +193,20 @@ def warm_start(
             height_m=heights,
         )
 
-    demos, success = collect(config, layouts(0, missions), transform=transform, expert=expert, batch=batch)
-    loss = fit_actor(model.policy, demos, epochs=epochs, lr=lr, seed=seed)
-    report.rounds.append(
-        {
-            "round": 0,
-            "flown_by": expert,
-            "missions": missions,
-            "success": success,
-            "pairs": len(demos),
-            "loss": loss,
-        }
-    )
-    if on_round is not None:
-        on_round(1)
-    for r in range(1, dagger_rounds + 1):
+    demos = None
+    for r in range(dagger_rounds + 1):  # round 0: the expert flies (cloning); then the actor (DAgger)
+        n = missions if r == 0 else dagger_missions
+        actor = None if r == 0 else model
         new, success = collect(
-            config, layouts(r, dagger_missions), actor=model, transform=transform, expert=expert, batch=batch
+            config, layouts(r, n), actor=actor, transform=transform, expert=expert, batch=batch
         )
-        demos = demos.extend(new)
+        demos = new if demos is None else demos.extend(new)
         loss = fit_actor(model.policy, demos, epochs=epochs, lr=lr, seed=seed + r)
-        report.rounds.append(
+        report.append(
             {
                 "round": r,
-                "flown_by": "actor",
-                "missions": dagger_missions,
+                "flown_by": expert if r == 0 else "actor",
+                "missions": n,
                 "success": success,
                 "pairs": len(demos),
                 "loss": loss,

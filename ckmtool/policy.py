@@ -293,6 +293,7 @@ class EpisodeLogger(BaseCallback):
         checkpoint_every: int = 500,
         fingerprint: str = "",
         on_episode: Callable[[int], None] | None = None,
+        imitation: list | None = None,
     ):
         super().__init__()
         self.n_episodes = n_episodes
@@ -301,7 +302,7 @@ class EpisodeLogger(BaseCallback):
         self.checkpoint_every = checkpoint_every
         self.fingerprint = fingerprint
         self.on_episode = on_episode
-        self.imitation: list = []
+        self.imitation = imitation or []  # the warm start's report, saved with every checkpoint
 
     def _on_step(self) -> bool:
         for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
@@ -409,7 +410,7 @@ def train_ppo(
     resume = load_checkpoint(checkpoint_dir, fingerprint)
     rows: list = []
     if resume is not None:
-        model_path, vn_path, rows, imitation = resume
+        model_path, vn_path, rows, _ = resume
         if vn_path is not None and isinstance(venv, VecNormalize):
             venv = VecNormalize.load(str(vn_path), venv.venv)
         model = PPO.load(model_path, env=venv, device="cpu")
@@ -423,8 +424,7 @@ def train_ppo(
             tensorboard_log=tensorboard_log,
             **params.ppo_kwargs(),
         )
-    if resume is None:
-        imitation = []
+    imitation = resume[3] if resume is not None else []
     if resume is None and params.imitation_missions > 0:
         from ckmtool.imitation import warm_start
 
@@ -440,7 +440,7 @@ def train_ppo(
             expert=params.imitation_expert,
             transform=observation_transform(params.user_order),
             on_round=on_imitation_round,
-        ).rounds
+        )
     logger = EpisodeLogger(
         params.episodes,
         rows=rows,
@@ -448,8 +448,8 @@ def train_ppo(
         checkpoint_every=params.checkpoint_every_episodes,
         fingerprint=fingerprint,
         on_episode=on_episode,
+        imitation=imitation,
     )
-    logger.imitation = imitation
     if len(rows) < params.episodes:
         t_max = env_kwargs.get("kinematics").t_max_slots if env_kwargs.get("kinematics") else 160
         budget = (params.episodes - len(rows) + params.n_envs) * t_max + params.n_steps * params.n_envs

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -20,8 +18,6 @@ from ckmtool.imitation import Demonstrations, collect, fit_actor, imitation_loss
 from ckmtool.policy import TrainPolicyParams
 from ckmtool.scene import Scene
 from stages.cli import app
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _obs(users):
@@ -170,13 +166,11 @@ def test_demonstrations_extend():
     assert len(c) == 3 and c.obs[-1, 0] == 1.0
 
 
-def test_warm_start_cli_records_rounds_and_evaluate_reorders(tmp_path):
+def test_warm_start_cli_records_rounds_and_evaluate_reorders(tmp_path, params_file):
     """train-policy with a warm start and priority order writes the rounds to policy.json;
     evaluate applies the same user order (an unknown order in policy.json is refused)."""
-    params = tmp_path / "params.yaml"
-    shutil.copy(ROOT / "params.yaml", params)
     out = tmp_path / "art"
-    common = ["--params", str(params), "--profile", "small", "--out", str(out)]
+    common = ["--params", str(params_file), "--profile", "small", "--out", str(out)]
     runner = CliRunner()
     r = runner.invoke(
         app,
@@ -250,7 +244,7 @@ def test_greedy_policy_hand_cases():
         GreedyPolicy().predict(obs)
 
 
-def test_greedy_policy_serves_the_corridor_user_and_evaluate_knows_it(tmp_path):
+def test_greedy_policy_serves_the_corridor_user_and_evaluate_knows_it(tmp_path, params_file):
     from ckmtool.env.core import make_config
     from ckmtool.planners import GreedyPolicy
 
@@ -260,9 +254,7 @@ def test_greedy_policy_serves_the_corridor_user_and_evaluate_knows_it(tmp_path):
         GreedyPolicy(), cfg, make_layouts(kw["scene"], 10, 3, n_users=1, height_m=(200.0, 250.0))
     )
     assert eps.success.all()
-    params = tmp_path / "params.yaml"
-    shutil.copy(ROOT / "params.yaml", params)
-    common = ["--params", str(params), "--profile", "small", "--out", str(tmp_path / "art")]
+    common = ["--params", str(params_file), "--profile", "small", "--out", str(tmp_path / "art")]
     r = CliRunner().invoke(
         app,
         ["evaluate", *common, "--policies", "greedy,greedy-los-cep5", "--n-episodes", "2", "--no-dynamic"],

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -16,7 +14,6 @@ from ckmtool.scene import Scene
 from stages.cli import app
 
 runner = CliRunner()
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_mean_ci_hand_value():
@@ -88,13 +85,6 @@ def test_rollout_same_layouts_for_every_policy():
     assert list(eps1.layout_seed) == [0, 1, 2, 3]
     assert (eps1.flight_time_s == 160).all() and not eps1.success.any()  # it never flies home... it is home
     assert set(traj.layout_seed) == {0} and len(traj) == 160
-
-
-@pytest.fixture
-def params_file(tmp_path):
-    dst = tmp_path / "params.yaml"
-    shutil.copy(ROOT / "params.yaml", dst)
-    return dst
 
 
 def test_train_policy_and_evaluate_cli(tmp_path, params_file):
