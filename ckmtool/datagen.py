@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 import pandas as pd
 
-from ckmtool.channel import world_channel
+from ckmtool.channel import World
 from ckmtool.config import ChannelOptions, Kinematics, Radio, Scenario
 from ckmtool.scene import Scene
 
@@ -102,17 +102,10 @@ def collect_pathloss(
     n_rows = len(uav)
     chunk = 65536
     cols: dict[str, list[np.ndarray]] = {k: [] for k in TERM_COLUMNS}
+    world = World.from_config(scene, radio, channel)
     for start in range(0, n_rows, chunk):
         sl = slice(start, min(start + chunk, n_rows))
-        terms = world_channel(
-            scene,
-            uav[sl],
-            gu[sl],
-            frequency_hz=radio.frequency_hz,
-            shadowing=channel.shadowing,
-            vegetation=channel.vegetation,
-            ground_reflection=channel.ground_reflection,
-        )
+        terms = world.terms(uav[sl], gu[sl])
         for name in TERM_COLUMNS:
             cols[name].append(np.asarray(getattr(terms, name)))
         if on_progress is not None:

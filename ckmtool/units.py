@@ -11,6 +11,9 @@ import numpy as np
 SPEED_OF_LIGHT_MPS = 299_792_458.0
 """Speed of light in vacuum. [m/s]"""
 
+EPSILON_0_F_PER_M = 8.8541878128e-12
+"""Vacuum permittivity eps0 (CODATA 2018). [F/m]"""
+
 
 def db_to_linear(value_db):
     """Power ratio from decibels: ``10 ** (x / 10)``."""
@@ -40,9 +43,9 @@ def wavelength_m(frequency_hz: float) -> float:
 
 
 def free_space_path_loss_db(distance_m, frequency_hz: float):
-    """Free-space path loss (Friis), ``FSPL = 20 log10(4 pi d f / c)``. [dB]
+    """Free-space path loss (Friis). [dB]
 
-    Reference: ITU-R P.525-4, eq. (4). Example: 100 m at 2 GHz gives 78.46 dB.
+    Also exported as ``ckmtool.channel.free_space_path_loss_db`` (the world model's first term).
 
     Parameters
     ----------
@@ -50,6 +53,23 @@ def free_space_path_loss_db(distance_m, frequency_hz: float):
         Transmitter-receiver distance, > 0. [m]
     frequency_hz : float
         Carrier frequency. [Hz]
+
+    Returns
+    -------
+    numpy.ndarray
+        Path loss (positive), same shape as ``distance_m``. [dB]
+
+    Notes
+    -----
+    .. math::
+
+        L_\\mathrm{FS} = 20 \\log_{10} \\frac{4 \\pi d f}{c}
+
+    Example: 100 m at 2 GHz gives 78.46 dB. The world model floors ``d`` at 1 m.
+
+    References
+    ----------
+    .. [1] ITU-R P.525-4 (2019), *Calculation of free-space attenuation*, eq. (4).
     """
     d = np.asarray(distance_m, dtype=float)
     return 20.0 * np.log10(4.0 * np.pi * d * frequency_hz / SPEED_OF_LIGHT_MPS)

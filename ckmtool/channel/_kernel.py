@@ -1,29 +1,10 @@
-"""The world channel model: a deterministic, site-specific UAV-to-ground propagation model.
+"""Private float32 kernel of the world model: slab tests, knife edges, blocking, threads, cache.
 
-The paper labels its data with a commercial ray tracer; ``ckmtool`` ships this vectorised model as
-the embedded default ("the world"). For a UAV at ``q`` and a ground user (GU) at ``w``:
-
-.. math::
-
-    G = -\\bigl(L_\\mathrm{FS}(d) + L_\\mathrm{diff} + L_\\mathrm{veg}\\bigr) + X_\\sigma \\;[+ R]
-
-* ``L_FS`` -- free-space path loss, ITU-R P.525-4: ``20 log10(4 pi d f / c)``, ``d >= 1 m``.
-* ``L_diff`` -- building diffraction. Every building near the straight ray is three knife edges:
-  over the roof and round either vertical side. Each edge has a signed clearance ``h`` (positive:
-  the straight ray is on the shadow side of the edge) and the Fresnel-Kirchhoff parameter
-  ``v = h sqrt(2 (d1 + d2) / (lambda d1 d2))``; its loss is the ITU-R P.526-15 eq. (31)
-  approximation ``J(v) = 6.9 + 20 log10(sqrt((v - 0.1)^2 + 1) + v - 0.1)`` for ``v > -0.78``, else 0.
-  The three paths are added in power, ``L_b = max(0, -10 log10 sum_k 10^(-J_k / 10))``, and the
-  buildings along one ray are combined by summing their losses (the Epstein-Peterson sum, each edge
-  referred to the terminal-to-terminal line), capped at ``ChannelParams.max_diffraction_db``.
-* ``L_veg`` -- foliage: the ray's summed path length inside plant boxes, Weissberger's modified
-  exponential decay model, capped at ``ChannelParams.max_vegetation_db``.
-* ``X_sigma`` -- log-normal shadowing, ``sigma_LoS`` or ``sigma_NLoS`` times a unit-variance Gaussian
-  random field of the GU's horizontal position with exponential correlation (Gudmundson), seeded by
-  ``scene.seed``: a deterministic function of position.
-* ``R`` -- optional ground-reflected ray (two-ray power sum, ITU-R P.2040 Fresnel coefficients).
-
-``docs/channel.md`` gives the formulas, constants and references in full.
+Only :func:`evaluate` is meant to be called from outside this module (by ``world.py``). The pairs
+are grouped by mirror octant and by the number of relevant buildings, every block is tested only
+against the boxes that can touch it, and the three-edge diffraction runs only on the few
+(pair, building) candidates inside the Fresnel margin (``docs/channel.md``, sections 2 and 7). A
+pair's result does not depend on the other pairs of the call, on the blocking or on threading.
 """
 
 from __future__ import annotations
@@ -32,28 +13,16 @@ import os
 import threading
 import weakref
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
+from ckmtool.channel.formulas import KNIFE_EDGE_V_MIN, ground_reflection_coefficient, weissberger_loss_db
+from ckmtool.channel.params import ChannelParams
+from ckmtool.channel.shadowing import _interp, _table_for
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db, wavelength_m
 
-__all__ = [
-    "ChannelParams",
-    "ChannelTerms",
-    "world_channel",
-    "world_gain_db",
-    "knife_edge_loss_db",
-    "weissberger_loss_db",
-    "foliage_depth_m",
-    "shadowing_field",
-    "ground_reflection_coefficient",
-]
-
-KNIFE_EDGE_V_MIN = -0.78
-"""Below this Fresnel-Kirchhoff parameter the knife-edge loss is zero (ITU-R P.526-15 eq. 31)."""
+__all__ = ["evaluate"]
 
 _J_SCALE = 10.0 ** (-0.69)  # 10^(-6.9 / 10): J(v) = 6.9 + 20 log10 r  <=>  10^(-J/10) = _J_SCALE / r^2
 _MIN_DISTANCE_M = 1.0  # FSPL guard: d -> max(d, 1 m)
@@ -63,222 +32,6 @@ _SUB_BLOCK = 1024  # pairs per building slab test inside a block
 _SLAB_ELEMENTS = 1 << 18  # at most this many (pair, box) elements per slab test
 _DEFAULT_WORKERS = min(os.cpu_count() or 1, 8)
 _SMALL_BLOCK = 256  # windows up to this size run as one block of mixed directions
-_SHADOW_STREAM = 0x5AD0  # mixed into scene.seed so the shadowing stream is not reused elsewhere
-
-# Weissberger (1982) coefficients, f in GHz and depth d in m
-_WB_LINEAR = 0.45  # L = 0.45 f^0.284 d            (0 <= d <= 14 m)
-_WB_POWER = 1.33  # L = 1.33 f^0.284 d^0.588      (14 < d <= 400 m)
-_WB_FEXP, _WB_DEXP = 0.284, 0.588
-_WB_BREAK_M = (_WB_POWER / _WB_LINEAR) ** (1.0 / (1.0 - _WB_DEXP))  # 13.88 m: the two branches meet
-
-
-@dataclass(frozen=True)
-class ChannelParams:
-    """Constants of the world model (defaults documented in ``docs/channel.md``)."""
-
-    sigma_los_db: float = 4.0
-    """Shadowing standard deviation of LoS links, 3GPP TR 38.901 Table 7.4.1-1 (UMa LoS). [dB]"""
-    sigma_nlos_db: float = 6.0
-    """Shadowing standard deviation of NLoS links, 3GPP TR 38.901 Table 7.4.1-1 (UMa NLoS) and
-    TR 36.777 Table B-2 (UMa-AV NLoS). [dB]"""
-    shadow_corr_m: float = 50.0
-    """Decorrelation distance of the shadowing field, ``rho(r) = exp(-r / d_corr)``; 3GPP TR 38.901
-    Table 7.5-6 (UMa NLoS shadow-fading correlation distance). [m]"""
-    shadow_features: int = 1024
-    """Random Fourier features of the shadowing field."""
-    shadow_grid_m: float = 1.0
-    """Lattice step on which the field is tabulated and bilinearly interpolated (coarsened so that
-    the table stays below ~4 M nodes on very large scenes). [m]"""
-    max_diffraction_db: float = 40.0
-    """Cap of the total building diffraction loss. [dB]"""
-    max_vegetation_db: float = 30.0
-    """Cap of the foliage loss (Weissberger reaches it at ~143 m of foliage at 2 GHz). [dB]"""
-    ground_material: tuple[float, float, float, float] = (15.0, -0.1, 0.035, 1.63)
-    """Ground for the reflected ray: ITU-R P.2040-3 Table 3 ``(a, b, c, d)`` with
-    ``eps_r = a f^b``, ``sigma = c f^d`` (f in GHz); default "medium dry ground" (1-10 GHz)."""
-    chunk_pairs: int = 4096
-    """Pairs per vectorised block (sized for the CPU cache)."""
-    workers: int | None = 1
-    """Threads for large inputs (``None``: ``min(os.cpu_count(), 8)``). Default 1: on the 2-core
-    development machine, with its other core busy, threads were ~10 % slower (benchmarks/world_model.py)."""
-
-    def __post_init__(self):
-        for name in ("sigma_los_db", "sigma_nlos_db", "max_diffraction_db", "max_vegetation_db"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("shadow_corr_m", "shadow_grid_m"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.shadow_features < 1 or self.chunk_pairs < 1:
-            raise ValueError("shadow_features and chunk_pairs must be >= 1")
-        if self.workers is not None and self.workers < 1:
-            raise ValueError(f"workers must be >= 1 or None, got {self.workers}")
-
-
-@dataclass(frozen=True)
-class ChannelTerms:
-    """Per-pair output of :func:`world_channel`; every field is an array ``[n]``.
-
-    ``gain_db = -(fspl_db + diffraction_db + vegetation_db) + shadow_db + reflection_db``.
-    """
-
-    gain_db: np.ndarray
-    """Channel gain (negative). [dB]"""
-    los: np.ndarray
-    """True when no building intersects the straight UAV-GU segment. [bool]"""
-    fspl_db: np.ndarray
-    """Free-space path loss, ITU-R P.525. [dB]"""
-    diffraction_db: np.ndarray
-    """Building diffraction loss (roof and side knife edges). [dB]"""
-    vegetation_db: np.ndarray
-    """Foliage loss, Weissberger. [dB]"""
-    shadow_db: np.ndarray
-    """Log-normal shadowing (zero mean). [dB]"""
-    reflection_db: np.ndarray
-    """Power gain of the ground-reflected ray, ``10 log10(1 + |Gamma|^2 (d / d_r)^2)`` (0 when off). [dB]"""
-
-
-# ---------------------------------------------------------------------------------------- formulas
-def knife_edge_loss_db(v):
-    """Single knife-edge diffraction loss ``J(v)``. [dB]
-
-    ``J(v) = 6.9 + 20 log10(sqrt((v - 0.1)^2 + 1) + v - 0.1)`` for ``v > -0.78``, else 0
-    (ITU-R P.526-15, eq. (31)). ``J(0) = 6.03 dB`` (grazing), ``J(1) = 13.93 dB``.
-
-    Parameters
-    ----------
-    v : array_like
-        Fresnel-Kirchhoff diffraction parameter ``v = h sqrt(2 (d1 + d2) / (lambda d1 d2))``. [-]
-    """
-    v = np.asarray(v, dtype=float)
-    a = np.maximum(v, KNIFE_EDGE_V_MIN) - 0.1
-    return np.where(v > KNIFE_EDGE_V_MIN, 6.9 + 20.0 * np.log10(np.sqrt(a * a + 1.0) + a), 0.0)
-
-
-def weissberger_loss_db(depth_m, frequency_hz: float = 2e9, *, cap_db: float | None = None):
-    """Foliage loss of Weissberger's modified exponential decay model. [dB]
-
-    With ``f`` in GHz and the foliage depth ``d`` in metres (Weissberger 1982; valid 230 MHz-95 GHz):
-    ``L = 0.45 f^0.284 d`` for ``0 <= d <= 14 m`` and ``L = 1.33 f^0.284 d^0.588`` for
-    ``14 < d <= 400 m``. The two branches are joined where they meet (``d = 13.88 m``, a 0.03 dB
-    difference from the literal 14 m break) so that the loss is continuous and non-decreasing.
-
-    Parameters
-    ----------
-    depth_m : array_like
-        Path length through foliage, >= 0. [m]
-    frequency_hz : float
-        Carrier frequency. [Hz]
-    cap_db : float, optional
-        Upper limit of the loss. [dB]
-    """
-    d = np.maximum(np.asarray(depth_m, dtype=float), 0.0)
-    ff = (frequency_hz / 1e9) ** _WB_FEXP
-    loss = np.atleast_1d(_WB_LINEAR * ff * d)
-    deep = np.atleast_1d(d > _WB_BREAK_M)
-    loss[deep] = _WB_POWER * ff * np.power(np.atleast_1d(d)[deep], _WB_DEXP)
-    loss = loss.reshape(d.shape)
-    return loss if cap_db is None else np.minimum(loss, cap_db)
-
-
-def ground_reflection_coefficient(grazing_rad, frequency_hz: float, material=(15.0, -0.1, 0.035, 1.63)):
-    """Polarisation-averaged power reflection coefficient ``(|Gamma_TE|^2 + |Gamma_TM|^2) / 2``. [-]
-
-    Fresnel coefficients of a flat dielectric half-space (ITU-R P.2040-3) with complex
-    relative permittivity ``eta = eps_r - j sigma / (2 pi f eps0)``, ``eps_r = a f^b``,
-    ``sigma = c f^d`` (f in GHz, ITU-R P.2040-3 Table 3):
-    ``Gamma_TE = (sin psi - sqrt(eta - cos^2 psi)) / (sin psi + sqrt(eta - cos^2 psi))``,
-    ``Gamma_TM = (eta sin psi - sqrt(eta - cos^2 psi)) / (eta sin psi + sqrt(eta - cos^2 psi))``.
-
-    Parameters
-    ----------
-    grazing_rad : array_like
-        Grazing angle psi between the ray and the ground. [rad]
-    frequency_hz : float
-        Carrier frequency. [Hz]
-    material : tuple of 4 floats
-        ITU-R P.2040 ``(a, b, c, d)``; default "medium dry ground".
-    """
-    a, b, c, d = material
-    f_ghz = frequency_hz / 1e9
-    eta = a * f_ghz**b - 1j * 17.98 * c * f_ghz**d / f_ghz
-    psi = np.asarray(grazing_rad, dtype=float)
-    sin, cos2 = np.sin(psi), np.cos(psi) ** 2
-    root = np.sqrt(eta - cos2)
-    te = (sin - root) / (sin + root)
-    tm = (eta * sin - root) / (eta * sin + root)
-    return 0.5 * (np.abs(te) ** 2 + np.abs(tm) ** 2)
-
-
-# ---------------------------------------------------------------------------------------- shadowing
-@lru_cache(maxsize=16)
-def _shadow_table(seed: int, lx: float, ly: float, corr_m: float, n_features: int, step_m: float):
-    """Unit-variance field tabulated on a lattice over the scene: ``(table [ny, nx], step)``.
-
-    Random Fourier features (Rahimi & Recht 2007) of the 2-D exponential kernel
-    ``rho(r) = exp(-r / d_corr)``: its spectral density is the bivariate Cauchy law, sampled as
-    ``k = g / (d_corr |w|)`` with ``g ~ N(0, I_2)``, ``w ~ N(0, 1)``; phases ``phi ~ U[0, 2 pi)``;
-    ``F(x) = sqrt(2 / M) sum_m cos(k_m . x + phi_m)``. On the lattice the sum separates into two
-    matrix products, ``cos(kx x + ky y + phi) = cos(kx x) cos(ky y + phi) - sin(kx x) sin(ky y + phi)``.
-    The table is then standardised to zero mean and unit variance over the scene.
-    """
-    rng = np.random.default_rng([seed, _SHADOW_STREAM])
-    g = rng.standard_normal((n_features, 2))
-    w = np.abs(rng.standard_normal(n_features))
-    k = g / (corr_m * np.maximum(w, 1e-12))[:, None]
-    phi = rng.uniform(0.0, 2.0 * np.pi, n_features)
-    step = max(step_m, np.sqrt(lx * ly / 4e6))
-    xs = np.arange(int(np.ceil(lx / step)) + 2) * step
-    ys = np.arange(int(np.ceil(ly / step)) + 2) * step
-    ax = np.outer(xs, k[:, 0])
-    ay = np.outer(ys, k[:, 1]) + phi
-    f32 = np.float32
-    table = np.cos(ay).astype(f32) @ np.cos(ax).astype(f32).T  # [ny, nx]
-    table -= np.sin(ay).astype(f32) @ np.sin(ax).astype(f32).T
-    table = table.astype(float)
-    table -= table.mean()
-    table /= table.std()
-    table = table.astype(f32)
-    table.setflags(write=False)
-    return table, step
-
-
-def shadowing_field(scene: Scene, xy_m, params: ChannelParams | None = None) -> np.ndarray:
-    """Unit-variance shadowing field of ``scene`` at horizontal positions ``xy_m [n, 2]``. [-, n]
-
-    A deterministic function of position and ``scene.seed`` (same seed, same field): random Fourier
-    features of the exponential correlation ``exp(-r / d_corr)`` (Gudmundson 1991) tabulated on a
-    ``params.shadow_grid_m`` lattice over the scene and bilinearly interpolated; positions outside
-    the scene take the value at the nearest edge. Multiply by sigma to get dB.
-    """
-    params = params or ChannelParams()
-    xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
-    if not np.all(np.isfinite(xy)):
-        raise ValueError("xy_m contains NaN or infinite values")
-    table, step = _table_for(scene, params)
-    return _interp(table, step, xy[:, 0], xy[:, 1]).astype(float)
-
-
-def _table_for(scene: Scene, params: ChannelParams):
-    lx, ly, _ = scene.size_m
-    return _shadow_table(
-        scene.seed, lx, ly, params.shadow_corr_m, params.shadow_features, params.shadow_grid_m
-    )
-
-
-def _interp(table: np.ndarray, step: float, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Bilinear interpolation of ``table [ny, nx]`` (lattice step ``step``) at ``(x, y)``. [float32]"""
-    f32 = np.float32
-    ny, nx = table.shape
-    gx = np.clip(x.astype(f32) * f32(1.0 / step), f32(0), f32(nx - 1.001))
-    gy = np.clip(y.astype(f32) * f32(1.0 / step), f32(0), f32(ny - 1.001))
-    ix, iy = gx.astype(np.int32), gy.astype(np.int32)
-    fx, fy = gx - ix, gy - iy
-    flat = table.ravel()
-    i00 = iy * nx + ix
-    top = flat[i00] + (flat[i00 + 1] - flat[i00]) * fx
-    bot = flat[i00 + nx] + (flat[i00 + nx + 1] - flat[i00 + nx]) * fx
-    return top + (bot - top) * fy
 
 
 # ---------------------------------------------------------------------------------------- geometry
@@ -399,12 +152,26 @@ def _slab_any_direction(p: _Pairs, boxes: np.ndarray, grow: np.ndarray | None, r
     g = np.float32(0) if grow is None else grow[r, None]
     x0, y0, x1, y1, top = (boxes[None, :, i] for i in range(5))
     ax, ay, az = p.ax[r, None], p.ay[r, None], p.az[r, None]
-    tx0, tx1 = (x0 - (ax + g)) * p.ix[r, None], (x1 - (ax - g)) * p.ix[r, None]
-    ty0, ty1 = (y0 - (ay + g)) * p.iy[r, None], (y1 - (ay - g)) * p.iy[r, None]
+    lo, hi = _footprint_interval(x0, y0, x1, y1, ax + g, ax - g, ay + g, ay - g, p.ix[r, None], p.iy[r, None])
     tz = (top - (az - g)) * p.iz[r, None]
-    t_in = np.maximum(np.maximum(np.minimum(tx0, tx1), np.minimum(ty0, ty1)), np.maximum(tz, 0))
-    t_out = np.minimum(np.minimum(np.maximum(tx0, tx1), np.maximum(ty0, ty1)), np.float32(1))
+    t_in = np.maximum(lo, np.maximum(tz, 0))
+    t_out = np.minimum(hi, np.float32(1))
     return t_in, t_out, np.empty_like(t_in), np.empty(t_in.shape, bool)
+
+
+def _footprint_interval(x0, y0, x1, y1, xl, xh, yl, yh, ix, iy):
+    """Parameters ``(lo, hi)`` between which the 2-D line ``a + t d`` runs inside ``[x0, x1] x [y0, y1]``.
+
+    Any direction; ``ix, iy`` are ``1 / d`` (see :func:`_inv`). ``xl, xh`` (``yl, yh``) are ``a_x``
+    (``a_y``) as seen from the low and the high side of the box, e.g. ``a_x + g`` and ``a_x - g``
+    for a box grown by ``g``. The line meets the footprint iff ``lo <= hi``.
+    """
+    tx0, tx1 = (x0 - xl) * ix, (x1 - xh) * ix
+    ty0, ty1 = (y0 - yl) * iy, (y1 - yh) * iy
+    return (
+        np.maximum(np.minimum(tx0, tx1), np.minimum(ty0, ty1)),
+        np.minimum(np.maximum(tx0, tx1), np.maximum(ty0, ty1)),
+    )
 
 
 def _t1t(t):
@@ -425,11 +192,9 @@ def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray):
     x0, y0, x1, y1, top = (b[:, i] for i in range(5))
 
     # Roof: 2-D crossing of the footprint, t in [t_in, t_out]; the worst of its two ends (max v).
-    ix, iy = p.ix[idx], p.iy[idx]
-    tx0, tx1 = (x0 - ax) * ix, (x1 - ax) * ix
-    ty0, ty1 = (y0 - ay) * iy, (y1 - ay) * iy
-    t_in = np.maximum(np.maximum(np.minimum(tx0, tx1), np.minimum(ty0, ty1)), f32(0))
-    t_out = np.minimum(np.minimum(np.maximum(tx0, tx1), np.maximum(ty0, ty1)), f32(1))
+    lo, hi = _footprint_interval(x0, y0, x1, y1, ax, ax, ay, ay, p.ix[idx], p.iy[idx])
+    t_in = np.maximum(lo, f32(0))
+    t_out = np.minimum(hi, f32(1))
     crossing = t_in <= t_out
     h_in = top - (az + t_in * dz)
     h_out = top - (az + t_out * dz)
@@ -446,10 +211,7 @@ def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray):
     inx, iny = _inv(-ey), _inv(ex)  # the lines run along n = (-ey, ex)
     chords = []
     for px, py in ((ax, ay), (bx, by)):
-        wx0, wx1 = (x0 - px) * inx, (x1 - px) * inx
-        wy0, wy1 = (y0 - py) * iny, (y1 - py) * iny
-        lo = np.maximum(np.minimum(wx0, wx1), np.minimum(wy0, wy1))
-        hi = np.minimum(np.maximum(wx0, wx1), np.maximum(wy0, wy1))
+        lo, hi = _footprint_interval(x0, y0, x1, y1, px, px, py, py, inx, iny)
         chords.append((lo, hi, lo <= hi))
     (lo0, hi0, ok0), (lod, hid, okd) = chords
     zeros, ones = np.zeros_like(dh), np.ones_like(dh)
@@ -681,118 +443,38 @@ def _rows_per_slab(n_boxes: int) -> int:
     return max(16, min(_SUB_BLOCK, _SLAB_ELEMENTS // max(n_boxes, 1)))
 
 
-def _check_points(uav_m, gu_m):
-    uav = np.asarray(uav_m, dtype=float)
-    gu = np.asarray(gu_m, dtype=float)
-    for name, arr in (("uav_m", uav), ("gu_m", gu)):
-        if arr.ndim not in (1, 2) or arr.shape[-1] != 3:
-            raise ValueError(f"{name} must have shape [3] or [n, 3] (x, y, z in metres), got {arr.shape}")
-        if not np.isfinite(arr.sum()) and not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name} contains NaN or infinite values")
-    uav, gu = uav.reshape(-1, 3), gu.reshape(-1, 3)
-    if len(uav) != len(gu) and 1 not in (len(uav), len(gu)):
-        raise ValueError(
-            f"uav_m and gu_m must have the same number of rows (or one row), got {len(uav)} and {len(gu)}"
-        )
-    return np.broadcast_arrays(uav, gu)  # a single row stays a stride-0 view
-
-
-def foliage_depth_m(scene: Scene, uav_m, gu_m) -> np.ndarray:
-    """Length of the straight UAV-GU segment inside plant boxes, summed over plants. [m, n]"""
-    uav, gu = _check_points(uav_m, gu_m)
-    empty = Scene(plants=scene.plants, size_m=scene.size_m, seed=scene.seed)
-    model = _Model(empty, 2e9, ChannelParams(), shadowing=False)
-    out = _outputs(len(uav), vegetation=True, shadowing=False, depth=True)
-    if len(uav):
-        _evaluate(model, uav, gu, out, vegetation=True, shadowing=False, frequency_hz=2e9)
-    return out["depth_m"]
-
-
-# ---------------------------------------------------------------------------------------- public API
-def world_channel(
+def evaluate(
     scene: Scene,
-    uav_m,
-    gu_m,
+    uav: np.ndarray,
+    gu: np.ndarray,
     *,
-    frequency_hz: float = 2e9,
-    shadowing: bool = True,
-    vegetation: bool = True,
-    ground_reflection: bool = False,
-    params: ChannelParams | None = None,
-) -> ChannelTerms:
-    """World-model channel between UAV and ground-user positions, with every loss term.
+    frequency_hz: float,
+    params: ChannelParams,
+    shadowing: bool,
+    vegetation: bool,
+    ground_reflection: bool,
+    depth: bool = False,
+    cached: bool = True,
+) -> dict:
+    """Every term of the world model for checked pairs ``uav, gu [n, 3]`` (float64). [dict of ``[n]``]
 
-    ``gain_db = -(fspl_db + diffraction_db + vegetation_db) + shadow_db + reflection_db``; see the
-    module docstring and ``docs/channel.md`` for the formulas and references. A pair's result does
-    not depend on the other pairs of the call or on threading.
-
-    Parameters
-    ----------
-    scene : Scene
-        Buildings, plants and the shadowing seed.
-    uav_m : array_like [n, 3] or [3]
-        UAV positions (x, y, z); one row broadcasts against all users. [m]
-    gu_m : array_like [n, 3] or [3]
-        Ground-user positions (x, y, z); one row broadcasts against all UAV positions. [m]
-    frequency_hz : float
-        Carrier frequency. [Hz]
-    shadowing : bool
-        Add the spatially consistent log-normal shadowing.
-    vegetation : bool
-        Add the foliage loss of plant boxes.
-    ground_reflection : bool
-        Add a ground-reflected ray to LoS links (incoherent two-ray power sum).
-    params : ChannelParams, optional
-        Model constants (sigma, correlation distance, caps, ...).
-
-    Returns
-    -------
-    ChannelTerms
-        Arrays ``[n]`` (float64; ``los`` bool).
-
-    Raises
-    ------
-    ValueError
-        On NaN/infinite positions, wrong shapes or a non-positive frequency.
+    Returns the fields of :class:`~ckmtool.channel.params.ChannelTerms` as a dict, plus ``depth_m``
+    (foliage depth) when ``depth``. ``cached=False`` builds a one-off model instead of using the
+    per-scene cache (for throw-away scenes).
     """
-    if not (np.isfinite(frequency_hz) and frequency_hz > 0):
-        raise ValueError(f"frequency_hz must be a finite number > 0, got {frequency_hz}")
-    params = params or ChannelParams()
-    uav, gu = _check_points(uav_m, gu_m)
     n = len(uav)
-    model = _model_for(scene, float(frequency_hz), params, bool(shadowing))
-    out = _outputs(n, vegetation=vegetation, shadowing=shadowing)
+    if cached:
+        model = _model_for(scene, float(frequency_hz), params, bool(shadowing))
+    else:
+        model = _Model(scene, frequency_hz, params, shadowing=shadowing)
+    out = _outputs(n, vegetation=vegetation, shadowing=shadowing, depth=depth)
     if n:
         _evaluate(model, uav, gu, out, vegetation=vegetation, shadowing=shadowing, frequency_hz=frequency_hz)
     if ground_reflection and n:
         refl = _reflection_db(model, uav, gu, out["los"], frequency_hz)
         out["reflection_db"] = refl
         out["gain_db"] += refl
-    return ChannelTerms(**out)
-
-
-def world_gain_db(
-    scene: Scene,
-    uav_m,
-    gu_m,
-    *,
-    frequency_hz: float = 2e9,
-    shadowing: bool = True,
-    vegetation: bool = True,
-    ground_reflection: bool = False,
-    params: ChannelParams | None = None,
-) -> np.ndarray:
-    """World-model channel gain ``[n]``, i.e. ``world_channel(...).gain_db``. [dB]"""
-    return world_channel(
-        scene,
-        uav_m,
-        gu_m,
-        frequency_hz=frequency_hz,
-        shadowing=shadowing,
-        vegetation=vegetation,
-        ground_reflection=ground_reflection,
-        params=params,
-    ).gain_db
+    return out
 
 
 def _reflection_db(model: _Model, uav, gu, los, frequency_hz):
