@@ -1,4 +1,4 @@
-"""Throughput of the world channel model (``ckmtool.channel.world_channel``).
+"""Throughput of the world channel model (``ckmtool.channel.World.terms``).
 
 Prints one JSON object per line: pairs per second for 1e5 and 1e6 (UAV, user) pairs on a random
 60-building, 40-plant city (``Scene.random(SceneParams(n_buildings=60, n_plants=40), rng(0))``), UAVs
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from ckmtool.channel import ChannelParams, world_channel
+from ckmtool.channel import ChannelParams, World
 from ckmtool.scene import Scene, SceneParams
 
 
@@ -40,7 +40,7 @@ def main(argv=None) -> None:
 
     scene = Scene.random(SceneParams(n_buildings=60, n_plants=40), np.random.default_rng(0))
     t0 = time.perf_counter()
-    world_channel(scene, [500.0, 500.0, 500.0], [10.0, 10.0, 1.5])
+    World(scene).terms([500.0, 500.0, 500.0], [10.0, 10.0, 1.5])
     cold = time.perf_counter() - t0
     info = {
         "machine": platform.machine(),
@@ -54,11 +54,11 @@ def main(argv=None) -> None:
         for n in args.sizes:
             uav, gu = _pairs(scene, n, np.random.default_rng(1), height)
             for workers in (1, None):  # None: one thread per CPU
-                params = ChannelParams(workers=workers)
+                world = World(scene, params=ChannelParams(workers=workers))
                 best = np.inf
                 for _ in range(args.repeats):
                     t = time.perf_counter()
-                    terms = world_channel(scene, uav, gu, params=params)
+                    terms = world.terms(uav, gu)
                     best = min(best, time.perf_counter() - t)
                 print(
                     json.dumps(

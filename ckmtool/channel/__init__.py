@@ -44,7 +44,12 @@ from ckmtool.channel.formulas import (
     knife_edge_loss_db,
     weissberger_loss_db,
 )
-from ckmtool.channel.materials import ITU_P2040, complex_permittivity, material_coefficients, material_properties
+from ckmtool.channel.materials import (
+    ITU_P2040,
+    complex_permittivity,
+    material_coefficients,
+    material_properties,
+)
 from ckmtool.channel.params import ChannelParams, ChannelTerms
 from ckmtool.channel.shadowing import shadowing_field
 from ckmtool.channel.world import (

@@ -59,9 +59,13 @@ class ChannelParams:
         if self.workers is not None and self.workers < 1:
             raise ValueError(f"workers must be >= 1 or None, got {self.workers}")
         if len(self.ground_material) != 4 or not all(np.isfinite(v) for v in self.ground_material):
-            raise ValueError(f"ground_material must be 4 finite numbers (a, b, c, d), got {self.ground_material}")
+            raise ValueError(
+                f"ground_material must be 4 finite numbers (a, b, c, d), got {self.ground_material}"
+            )
         if not self.ground_material[0] > 0 or self.ground_material[2] < 0:
-            raise ValueError(f"ground_material needs a > 0 (eps_r) and c >= 0 (sigma), got {self.ground_material}")
+            raise ValueError(
+                f"ground_material needs a > 0 (eps_r) and c >= 0 (sigma), got {self.ground_material}"
+            )
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,156 @@
+"""The World object: same numbers as the functional API, config factory, protocol, received-power bound."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ckmtool.channel import ChannelModel, ChannelParams, World, foliage_depth_m, world_channel, world_gain_db
+from ckmtool.config import ChannelOptions, ConfigError, Radio, build, to_dict
+from ckmtool.planners import _rx_upper_bound_dbm
+from ckmtool.scene import Scene, SceneParams
+
+TERMS = ("gain_db", "los", "fspl_db", "diffraction_db", "vegetation_db", "shadow_db", "reflection_db")
+
+
+@pytest.fixture(scope="module")
+def city():
+    rng = np.random.default_rng(3)
+    scene = Scene.random(SceneParams(n_buildings=40, n_plants=30), rng)
+    n = 3000
+    uav = np.column_stack([rng.uniform(0, 1000, n), rng.uniform(0, 1000, n), rng.uniform(250, 750, n)])
+    gu = scene.sample_ground_users(n, rng, height_m=(0.0, 250.0))
+    gu[::3, 2] = 1.5
+    return scene, uav, gu
+
+
+@pytest.mark.parametrize(
+    "shadowing, vegetation, ground_reflection", list(itertools.product([False, True], repeat=3))
+)
+def test_world_equals_world_gain_db_bit_for_bit(city, shadowing, vegetation, ground_reflection):
+    scene, uav, gu = city
+    opts = dict(shadowing=shadowing, vegetation=vegetation, ground_reflection=ground_reflection)
+    world = World(scene, frequency_hz=3.5e9, **opts)
+    old = world_gain_db(scene, uav, gu, frequency_hz=3.5e9, **opts)
+    new = world.gain_db(uav, gu)
+    assert new.dtype == old.dtype == np.float64
+    assert new.tobytes() == old.tobytes()
+    terms, ref = world.terms(uav, gu), world_channel(scene, uav, gu, frequency_hz=3.5e9, **opts)
+    for name in TERMS:
+        assert getattr(terms, name).tobytes() == getattr(ref, name).tobytes(), name
+    # the switches do what they say
+    assert (np.any(terms.shadow_db != 0)) == shadowing
+    assert (np.any(terms.vegetation_db != 0)) == vegetation
+    assert (np.any(terms.reflection_db != 0)) == ground_reflection
+
+
+def test_from_config_reads_radio_and_channel_options(city):
+    scene, uav, gu = city
+    radio = Radio(frequency_hz=5.8e9, p_max_dbm=20.0)
+    opts = ChannelOptions(shadowing=False, vegetation=True, ground_reflection=True)
+    world = World.from_config(scene, radio, opts)
+    assert (world.frequency_hz, world.shadowing, world.vegetation, world.ground_reflection) == (
+        5.8e9,
+        False,
+        True,
+        True,
+    )
+    assert world.params == ChannelParams()
+    ref = world_gain_db(scene, uav, gu, frequency_hz=5.8e9, shadowing=False, ground_reflection=True)
+    assert world.gain_db(uav, gu).tobytes() == ref.tobytes()
+    custom = ChannelParams(sigma_los_db=2.0)
+    assert World.from_config(scene, radio, opts, custom).params is custom
+
+
+def test_world_is_a_channel_model_and_compares_by_identity():
+    world = World(Scene())
+    assert isinstance(world, ChannelModel)
+    assert world != World(Scene()) and world == world
+    assert hash(world) == hash(world)  # usable as a dict key without hashing the scene
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        world.frequency_hz = 1e9
+    assert World(Scene(), params=None).params == ChannelParams()
+
+
+@pytest.mark.parametrize("bad", [0.0, -1e9, float("nan"), float("inf")])
+def test_world_rejects_a_bad_frequency(bad):
+    with pytest.raises(ValueError, match="frequency_hz"):
+        World(Scene(), frequency_hz=bad)
+    with pytest.raises(ValueError, match="frequency_hz"):
+        world_channel(Scene(), [0, 0, 100.0], [0, 0, 0.0], frequency_hz=bad)
+
+
+@pytest.mark.parametrize("shadowing, ground_reflection", list(itertools.product([False, True], repeat=2)))
+def test_rx_upper_bound_equals_the_planners_bound_and_holds(city, shadowing, ground_reflection):
+    scene, uav, gu = city
+    radio = Radio()
+    opts = ChannelOptions(shadowing=shadowing, ground_reflection=ground_reflection)
+    low, high = np.array([0.0, 0.0, 250.0]), np.array([1000.0, 1000.0, 750.0])
+    users = gu[:15]
+    config = SimpleNamespace(scene=scene, radio=radio, channel_options=opts, low_m=low, high_m=high)
+    world = World.from_config(scene, radio, opts)
+    bound = world.rx_upper_bound_dbm(users, radio.p_max_dbm, low, high)
+    assert bound.tobytes() == _rx_upper_bound_dbm(config, users).tobytes()
+    # no UAV position in the volume receives more than the bound
+    rx = radio.p_max_dbm + world.gain_db(np.repeat(uav[:200], 15, axis=0), np.tile(users, (200, 1)))
+    assert np.all(rx.reshape(200, 15) <= bound[None, :] + 1e-9)
+
+
+def test_foliage_depth_takes_params_and_does_not_depend_on_them(city):
+    scene, uav, gu = city
+    ref = foliage_depth_m(scene, uav, gu)
+    small = foliage_depth_m(scene, uav, gu, params=ChannelParams(chunk_pairs=64, workers=2))
+    assert small.tobytes() == ref.tobytes()
+    assert np.any(ref > 0)
+
+
+def test_channel_params_build_from_a_params_mapping():
+    p = build(
+        ChannelParams, {"sigma_nlos_db": 8, "ground_material": [30.0, -0.4, 0.15, 1.30], "workers": None}
+    )
+    assert p.sigma_nlos_db == 8.0 and p.ground_material == (30.0, -0.4, 0.15, 1.30) and p.workers is None
+    assert build(ChannelParams, to_dict(ChannelParams())) == ChannelParams()
+    with pytest.raises(ConfigError, match="shadow_corr_m"):
+        build(ChannelParams, {"shadow_corr_m": 0})
+    with pytest.raises(ConfigError, match="unknown"):
+        build(ChannelParams, {"sigma_db": 1.0})
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"sigma_los_db": -1.0},
+        {"shadow_grid_m": 0.0},
+        {"shadow_features": 0},
+        {"chunk_pairs": 0},
+        {"workers": 0},
+        {"ground_material": (15.0, -0.1, 0.035)},
+        {"ground_material": (0.0, 0.0, 0.0, 0.0)},
+        {"ground_material": (15.0, -0.1, float("nan"), 1.63)},
+    ],
+)
+def test_channel_params_validation(bad):
+    with pytest.raises(ValueError):
+        ChannelParams(**bad)
+
+
+def test_every_channel_params_field_has_a_docstring():
+    import ast
+    import inspect
+
+    from ckmtool.channel import params as module
+
+    tree = ast.parse(inspect.getsource(module))
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "ChannelParams")
+    documented = {
+        stmt.target.id
+        for stmt, nxt in zip(cls.body, cls.body[1:], strict=False)
+        if isinstance(stmt, ast.AnnAssign)
+        and isinstance(nxt, ast.Expr)
+        and isinstance(nxt.value, ast.Constant)
+    }
+    assert documented == {f.name for f in dataclasses.fields(ChannelParams)}
