@@ -5,7 +5,7 @@ stages:
     cmd: ckmtool gen-data --params params.yaml --out artifacts
     deps:
       - ckmtool/scene.py
-      - ckmtool/channel.py
+      - ckmtool/channel
       - ckmtool/datagen.py
       - ckmtool/units.py
       - ckmtool/config.py

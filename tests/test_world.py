@@ -154,3 +154,13 @@ def test_every_channel_params_field_has_a_docstring():
         and isinstance(nxt.value, ast.Constant)
     }
     assert documented == {f.name for f in dataclasses.fields(ChannelParams)}
+
+
+def test_public_names_are_importable_from_the_package():
+    import ckmtool.channel as channel
+    import ckmtool.units as units
+
+    missing = [name for name in channel.__all__ if not hasattr(channel, name)]
+    assert missing == []
+    assert channel.free_space_path_loss_db is units.free_space_path_loss_db
+    assert channel.free_space_path_loss_db(100.0, 2e9) == pytest.approx(78.46, abs=0.01)
