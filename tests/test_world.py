@@ -9,10 +9,19 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ckmtool.channel import ChannelModel, ChannelParams, World, foliage_depth_m, world_channel, world_gain_db
+from ckmtool.channel import (
+    ChannelModel,
+    ChannelParams,
+    World,
+    foliage_depth_m,
+    shadowing_field,
+    world_channel,
+    world_gain_db,
+)
 from ckmtool.config import ChannelOptions, ConfigError, Radio, build, to_dict
 from ckmtool.planners import _rx_upper_bound_dbm
 from ckmtool.scene import Scene, SceneParams
+from ckmtool.units import free_space_path_loss_db
 
 TERMS = ("gain_db", "los", "fspl_db", "diffraction_db", "vegetation_db", "shadow_db", "reflection_db")
 
@@ -94,7 +103,17 @@ def test_rx_upper_bound_equals_the_planners_bound_and_holds(city, shadowing, gro
     config = SimpleNamespace(scene=scene, radio=radio, channel_options=opts, low_m=low, high_m=high)
     world = World.from_config(scene, radio, opts)
     bound = world.rx_upper_bound_dbm(users, radio.p_max_dbm, low, high)
+    # the planners' implementation it was moved from (until the planners call World)
     assert bound.tobytes() == _rx_upper_bound_dbm(config, users).tobytes()
+    # by hand: P_max - FSPL(distance to the box) + max(sigma_LoS z, sigma_NLoS z) + 3.01 dB
+    d_min = np.maximum(np.linalg.norm(users - np.clip(users, low, high), axis=-1), 1.0)
+    expected = radio.p_max_dbm - free_space_path_loss_db(d_min, radio.frequency_hz)
+    if shadowing:
+        z = shadowing_field(scene, users[:, :2])
+        expected = expected + np.maximum(4.0 * z, 6.0 * z)
+    if ground_reflection:
+        expected = expected + 10.0 * np.log10(2.0)
+    np.testing.assert_allclose(bound, expected, rtol=0, atol=1e-12)
     # no UAV position in the volume receives more than the bound
     rx = radio.p_max_dbm + world.gain_db(np.repeat(uav[:200], 15, axis=0), np.tile(users, (200, 1)))
     assert np.all(rx.reshape(200, 15) <= bound[None, :] + 1e-9)
