@@ -9,7 +9,10 @@ export PATH := $(CURDIR)/$(BIN):$(PATH)
 export CKMTOOL_NO_PROGRESS ?= 0
 OUT ?= artifacts/small
 SMALL := --profile small --out $(OUT)
-POLICIES := oracle:0 los:5 ckm:0 ckm:1 ckm:5 ckm:10 pec:5 os:5
+# The policy runs as <knowledge>:<cep>, read from params.yaml's train_policy_runs (the one list; dvc.yaml
+# loops over it too). Recursive (=): expanded when a recipe runs, after the venv exists.
+POLICIES = $(shell $(BIN)/python -c 'from ckmtool.config import policy_runs, read_params_file; \
+  print(*(f"{k}:{c:g}" for k, c in policy_runs(read_params_file("params.yaml")).values()))')
 
 .PHONY: install demo fast test lint format reproduce bench clean readme-figures
 
@@ -30,8 +33,8 @@ define pipeline
 	ckmtool eval-ckm $(1)
 	ckmtool train-ckm $(1) --kind robust --init-from $(3)/ckm/robust-cep5 \
 	  --data $(3)/data/pathloss_damaged.parquet --name robust-cep5-updated
-	@for p in $(POLICIES); do \
-	  ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} || exit 1; done
+	@runs="$(POLICIES)"; test -n "$$runs" || { echo "error: no train_policy_runs in params.yaml" >&2; exit 1; }; \
+	for p in $$runs; do ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} || exit 1; done
 	ckmtool evaluate $(2)
 	ckmtool figures --out $(3)
 	@echo "artifacts: $(3)/  (figures: $(3)/figures/, summary: $(3)/eval/summary.md, CKM sweep: $(3)/ckm_eval/cep_sweep.parquet)"

@@ -1,17 +1,22 @@
 # `dvc repro` regenerates every artifact from params.yaml (the paper profile); `make demo` runs the
 # same stage code on the small profile. DVC calls the `ckmtool` on PATH: use `make reproduce`.
+# Each stage lists the params keys it reads and every module its stage module imports, directly or
+# not (a sub-package as one folder); tests/test_dvc.py checks both against the code.
 stages:
   gen-data:
     cmd: ckmtool gen-data --params params.yaml --out artifacts
     deps:
-      - ckmtool/scene.py
-      - ckmtool/channel.py
-      - ckmtool/datagen.py
-      - ckmtool/units.py
-      - ckmtool/config.py
+      - ckmtool/__init__.py
       - ckmtool/artifacts.py
-      - stages/gen_data.py
+      - ckmtool/channel.py
+      - ckmtool/config.py
+      - ckmtool/datagen.py
+      - ckmtool/errors.py
+      - ckmtool/scene.py
+      - ckmtool/units.py
+      - stages/__init__.py
       - stages/common.py
+      - stages/gen_data.py
     params:
       - base.seed
       - base.scenario
@@ -19,6 +24,7 @@ stages:
       - base.kinematics
       - base.channel
       - base.scene
+      - base.channel_model
       - gen_data
     outs:
       - artifacts/data
@@ -36,12 +42,17 @@ stages:
       deps:
         - artifacts/data/pathloss.parquet
         - artifacts/data/scene.parquet
-        - ckmtool/ckm/features.py
-        - ckmtool/ckm/model.py
-        - ckmtool/ckm/training.py
-        - ckmtool/ckm/params.py
-        - ckmtool/ckm/evaluation.py
+        - ckmtool/__init__.py
+        - ckmtool/artifacts.py
+        - ckmtool/channel.py
+        - ckmtool/ckm
+        - ckmtool/config.py
+        - ckmtool/errors.py
         - ckmtool/positioning.py
+        - ckmtool/scene.py
+        - ckmtool/units.py
+        - stages/__init__.py
+        - stages/common.py
         - stages/train_ckm.py
       params:
         - base.seed
@@ -59,8 +70,17 @@ stages:
       - artifacts/data/scene_damaged.parquet
       - artifacts/data/pathloss.parquet
       - artifacts/ckm/robust-cep5
-      - ckmtool/ckm/training.py
-      - ckmtool/ckm/model.py
+      - ckmtool/__init__.py
+      - ckmtool/artifacts.py
+      - ckmtool/channel.py
+      - ckmtool/ckm
+      - ckmtool/config.py
+      - ckmtool/errors.py
+      - ckmtool/positioning.py
+      - ckmtool/scene.py
+      - ckmtool/units.py
+      - stages/__init__.py
+      - stages/common.py
       - stages/train_ckm.py
     params:
       - base.seed
@@ -75,9 +95,20 @@ stages:
       - artifacts/data/scene.parquet
       - artifacts/ckm/robust-cep5
       - artifacts/ckm/plain
+      - ckmtool/__init__.py
+      - ckmtool/artifacts.py
       - ckmtool/baselines.py
-      - ckmtool/ckm/evaluation.py
+      - ckmtool/channel.py
+      - ckmtool/ckm
+      - ckmtool/config.py
+      - ckmtool/errors.py
+      - ckmtool/positioning.py
+      - ckmtool/scene.py
+      - ckmtool/units.py
+      - stages/__init__.py
+      - stages/common.py
       - stages/eval_ckm.py
+      - stages/train_ckm.py
     params:
       - base.seed
       - base.radio
@@ -90,28 +121,32 @@ stages:
           cache: false
 
   train-policy:  # the policies the paper compares, plus the oracle upper bound
-    foreach:
-      oracle-cep0: {knowledge: oracle, cep: 0}
-      los-cep5: {knowledge: los, cep: 5}
-      ckm-cep0: {knowledge: ckm, cep: 0}
-      ckm-cep1: {knowledge: ckm, cep: 1}
-      ckm-cep5: {knowledge: ckm, cep: 5}
-      ckm-cep10: {knowledge: ckm, cep: 10}
-      pec-cep5: {knowledge: pec, cep: 5}
-      os-cep5: {knowledge: os, cep: 5}
+    foreach: ${train_policy_runs}  # params.yaml: run name -> {knowledge, cep}
     do:
       cmd: ckmtool train-policy --params params.yaml --out artifacts --knowledge ${item.knowledge} --cep ${item.cep}
       deps:
         - artifacts/data/scene.parquet
         - artifacts/ckm/robust-cep5
         - artifacts/ckm/plain
-        - ckmtool/env/core.py
-        - ckmtool/env/uav_comm.py
-        - ckmtool/env/vec.py
-        - ckmtool/env/observation.py
-        - ckmtool/policy.py
+        - ckmtool/__init__.py
+        - ckmtool/artifacts.py
+        - ckmtool/baselines.py
+        - ckmtool/channel.py
+        - ckmtool/ckm
+        - ckmtool/config.py
+        - ckmtool/datagen.py
+        - ckmtool/env
+        - ckmtool/errors.py
+        - ckmtool/evaluation.py
         - ckmtool/imitation.py
         - ckmtool/planners.py
+        - ckmtool/policy.py
+        - ckmtool/positioning.py
+        - ckmtool/scene.py
+        - ckmtool/units.py
+        - stages/__init__.py
+        - stages/common.py
+        - stages/gen_data.py
         - stages/train_policy.py
       params:
         - base
@@ -123,24 +158,40 @@ stages:
     cmd: ckmtool evaluate --params params.yaml --out artifacts
     deps:
       - artifacts/policy
+      - artifacts/data/scene.parquet
+      - artifacts/data/scene_damaged.parquet
       - artifacts/ckm/robust-cep5
+      - artifacts/ckm/robust-cep5-updated
       - artifacts/ckm/plain
+      - artifacts/ckm_eval/cep_sweep.parquet  # the CKM claims of summary.md
+      - ckmtool/__init__.py
+      - ckmtool/artifacts.py
+      - ckmtool/baselines.py
+      - ckmtool/channel.py
+      - ckmtool/ckm
+      - ckmtool/config.py
+      - ckmtool/datagen.py
+      - ckmtool/env
+      - ckmtool/errors.py
       - ckmtool/evaluation.py
-      - ckmtool/env/core.py
-      - ckmtool/env/observation.py
+      - ckmtool/imitation.py
       - ckmtool/planners.py
+      - ckmtool/policy.py
+      - ckmtool/positioning.py
+      - ckmtool/report.py
+      - ckmtool/scene.py
+      - ckmtool/units.py
+      - stages/__init__.py
+      - stages/common.py
       - stages/evaluate.py
+      - stages/gen_data.py
+      - stages/train_policy.py
     params:
       - base
       - evaluate
       - train_policy
     outs:
-      - artifacts/eval/episodes.parquet
-      - artifacts/eval/trajectories.parquet
-      - artifacts/eval/summary.parquet
-    metrics:
-      - artifacts/eval/metrics.json:
-          cache: false
+      - artifacts/eval  # episodes, trajectories, summary, users, paired (.parquet), summary.md, metrics.json
 
   figures:
     cmd: ckmtool figures --out artifacts
@@ -148,10 +199,40 @@ stages:
       - artifacts/ckm_eval/cep_sweep.parquet
       - artifacts/ckm_eval/predictions.parquet
       - artifacts/policy
+      - artifacts/eval
+      - artifacts/data/scene.parquet
+      - artifacts/data/scene_damaged.parquet
+      - ckmtool/__init__.py
+      - ckmtool/artifacts.py
+      - ckmtool/baselines.py
+      - ckmtool/channel.py
+      - ckmtool/ckm
+      - ckmtool/config.py
+      - ckmtool/datagen.py
+      - ckmtool/env
+      - ckmtool/errors.py
+      - ckmtool/evaluation.py
+      - ckmtool/imitation.py
+      - ckmtool/planners.py
       - ckmtool/plotting.py
+      - ckmtool/plotting_mission.py
+      - ckmtool/policy.py
+      - ckmtool/positioning.py
+      - ckmtool/report.py
+      - ckmtool/scene.py
+      - ckmtool/units.py
+      - stages/__init__.py
+      - stages/common.py
+      - stages/evaluate.py
       - stages/figures.py
+      - stages/gen_data.py
+      - stages/train_policy.py
     outs:
       - artifacts/figures
+
+# `dvc metrics show` reads these (top-level metrics may point inside an output folder).
+metrics:
+  - artifacts/eval/metrics.json
 
 # `dvc plots show` renders these images (top-level plots may point inside an output folder).
 plots:

@@ -1,4 +1,5 @@
-# ckmtool parameters: one section per stage plus the shared `base`.
+# ckmtool parameters: one section per stage plus the shared `base`. The top level is the paper
+# profile, and it equals the defaults of the parameter dataclasses (tests/test_config.py).
 # dvc.yaml lists the exact keys each stage reads; command-line flags override single keys.
 # `profiles:` overlays sections for smaller runs (`ckmtool <stage> --profile small`).
 base:
@@ -26,7 +27,7 @@ base:
     vegetation: true
     ground_reflection: false
   scene:                                 # random city (ITU-R P.1410 style), see README
-    size_m: [1000.0, 1000.0, 750.0]
+    size_m: [1000.0, 1000.0, 750.0]      # must equal scenario.size_m (unless scenario.scene_file)
     n_buildings: 60
     building_side_m: [20.0, 60.0]
     building_height_scale_m: 60.0
@@ -35,6 +36,17 @@ base:
     plant_side_m: [10.0, 40.0]
     plant_height_m: [5.0, 25.0]
     keep_clear_m: 50.0
+  channel_model:                         # world-model constants: ckmtool.channel.ChannelParams, docs/channel.md
+    sigma_los_db: 4.0                    # 3GPP TR 38.901 Table 7.4.1-1 (UMa LoS) [dB]
+    sigma_nlos_db: 6.0                   # 3GPP TR 38.901 Table 7.4.1-1 (UMa NLoS) [dB]
+    shadow_corr_m: 50.0                  # 3GPP TR 38.901 Table 7.5-6 [m]
+    shadow_features: 1024
+    shadow_grid_m: 1.0                   # [m]
+    max_diffraction_db: 40.0             # [dB]
+    max_vegetation_db: 30.0              # [dB]
+    ground_material: [15.0, -0.1, 0.035, 1.63]  # ITU-R P.2040-3 Table 3, medium dry ground
+    chunk_pairs: 4096                    # performance only
+    workers: 1                           # performance only (null: min(cpu_count, 8) threads)
 
 gen_data:
   n_uav_positions: 20000
@@ -59,12 +71,13 @@ train_ckm:
     patience: 8
     lr_decay_factor: 0.5
     lr_decay_patience: 3
-    width: 256
-    n_blocks: 3
-    scene_dim: 32
-    max_buildings: 64
-    max_plants: 48
-    geometry_features: true              # choice: + log-distance, horizontal distance, elevation sine
+    architecture:                        # ckmtool.ckm.model.CkmArchitecture
+      width: 256
+      n_blocks: 3
+      scene_dim: 32
+      max_buildings: 64
+      max_plants: 48
+      geometry_features: true            # choice: + log-distance, horizontal distance, elevation sine
 
 eval_ckm:
   ceps_m: [0, 1, 2, 5, 10, 15, 20, 25]
@@ -105,7 +118,21 @@ train_policy:                            # paper profile (Table I); `fast` and `
   plain_ckm: ckm/plain
   checkpoint_every_episodes: 500
 
+# The policy runs that train-policy trains, declared once: dvc.yaml loops over them (`foreach`), the
+# Makefile reads them, and evaluate.policies flies them (tests/test_dvc.py checks that it lists them
+# all, in this order). A name is the run's folder <knowledge>-cep<cep> (ckmtool.config.policy_runs).
+train_policy_runs:
+  oracle-cep0: {knowledge: oracle, cep: 0}
+  los-cep5: {knowledge: los, cep: 5}
+  ckm-cep0: {knowledge: ckm, cep: 0}
+  ckm-cep1: {knowledge: ckm, cep: 1}
+  ckm-cep5: {knowledge: ckm, cep: 5}
+  ckm-cep10: {knowledge: ckm, cep: 10}
+  pec-cep5: {knowledge: pec, cep: 5}
+  os-cep5: {knowledge: os, cep: 5}
+
 evaluate:
+  # the two references (planner, greedy), then every run of train_policy_runs
   policies: [planner, greedy, oracle-cep0, los-cep5, ckm-cep0, ckm-cep1, ckm-cep5, ckm-cep10, pec-cep5, os-cep5]
   n_episodes: 500                        # paper: averages over 500 runs
   layout_seed: 1000                      # evaluation layouts, distinct from training
@@ -119,9 +146,10 @@ profiles:
     train_ckm:
       model:
         epochs: 8
-        width: 64
-        n_blocks: 2
         batch_size: 512
+        architecture:
+          width: 64
+          n_blocks: 2
     eval_ckm:
       ceps_m: [0, 5, 10, 25]
       baseline_train_rows: 20000

@@ -1,9 +1,11 @@
 """Typed, validated parameter objects and the ``params.yaml`` loader.
 
-``params.yaml`` has one section per stage plus a shared ``base`` section, and an optional
-``profiles`` section whose entries overlay the stage sections (``--profile small``). Every section
-maps onto a frozen dataclass below; unknown keys and wrong types are rejected with a message that
-names the key. Derived quantities (noise power in watts, ...) are properties, never stored fields.
+``params.yaml`` has one section per stage plus a shared ``base`` section, an optional ``profiles``
+section whose entries overlay the stage sections (``--profile small``), and the list of policy runs
+``train_policy_runs`` (:func:`policy_runs`). Every section maps onto a frozen dataclass below; unknown
+keys and wrong types are rejected with a message that names the key. Derived quantities (noise power
+in watts, ...) are properties, never stored fields. The dataclass defaults are the paper profile, i.e.
+the top level of the project's ``params.yaml`` (``tests/test_config.py`` checks this).
 """
 
 from __future__ import annotations
@@ -18,11 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from ckmtool.scene import SceneParams
+from ckmtool.channel import ChannelParams
+from ckmtool.errors import UserError
+from ckmtool.scene import DEFAULT_SIZE_M, SceneParams
 from ckmtool.units import dbm_to_watt
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError):
     """A parameter file or override is invalid."""
 
 
@@ -30,7 +34,7 @@ class ConfigError(ValueError):
 class Scenario:
     """Geometry of the mission (paper Sec. IV-A)."""
 
-    size_m: tuple[float, float, float] = (1000.0, 1000.0, 750.0)
+    size_m: tuple[float, float, float] = DEFAULT_SIZE_M
     """Extent of the cuboid (x, y, z). [m]"""
     altitude_m: tuple[float, float] = (250.0, 750.0)
     """Allowed UAV altitude [H_min, H_max]. [m]"""
@@ -75,6 +79,11 @@ class Radio:
         for name in ("frequency_hz", "bandwidth_hz", "payload_bits"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.p_min_dbm < self.p_max_dbm:
+            raise ConfigError(
+                f"p_min_dbm ({self.p_min_dbm}) must be < p_max_dbm ({self.p_max_dbm}): "
+                "the received-power threshold must lie below the transmit power"
+            )
 
     @property
     def noise_w(self) -> float:
@@ -127,10 +136,26 @@ class BaseParams:
     seed: int = 0
     """Master seed; every stage derives its generators from it."""
     scenario: Scenario = field(default_factory=Scenario)
+    """Mission geometry (Scenario)."""
     radio: Radio = field(default_factory=Radio)
+    """Radio parameters (Radio)."""
     kinematics: Kinematics = field(default_factory=Kinematics)
+    """UAV motion limits (Kinematics)."""
     channel: ChannelOptions = field(default_factory=ChannelOptions)
+    """Switches of the world channel model (ChannelOptions)."""
     scene: SceneParams = field(default_factory=SceneParams)
+    """The random city (ckmtool.scene.SceneParams); unused with ``scenario.scene_file``."""
+    channel_model: ChannelParams = field(default_factory=ChannelParams)
+    """Constants of the world channel model (ckmtool.channel.ChannelParams; docs/channel.md)."""
+
+    def __post_init__(self):
+        # A random city drawn in another box than the UAV's flight area would be silently wrong (the
+        # scene-file case is checked against scenario.size_m when the file is read).
+        if self.scenario.scene_file is None and tuple(self.scene.size_m) != tuple(self.scenario.size_m):
+            raise ConfigError(
+                f"base.scene.size_m {list(self.scene.size_m)} must equal base.scenario.size_m "
+                f"{list(self.scenario.size_m)} (the random city fills the mission cuboid)"
+            )
 
 
 @dataclass(frozen=True)
@@ -143,7 +168,7 @@ class GenDataParams:
     """UAV positions per trajectory; each trajectory flies over a new batch of users."""
     users_per_batch: int = 15
     """Ground users drawn anew for every trajectory."""
-    damaged: bool = False
+    damaged: bool = True
     """Also simulate a damaged city (paper Fig. 8) and write pathloss_damaged.parquet."""
     damaged_fraction: float = 0.3
     """Share of the tallest buildings that are damaged."""
@@ -169,10 +194,41 @@ SECTIONS: dict[str, type | str] = {
 }
 """Known ``params.yaml`` sections and the dataclass each maps to."""
 
+RUNS_KEY = "train_policy_runs"
+"""Top-level ``params.yaml`` key of the policy runs: ``<run name>: {knowledge: ..., cep: ...}``. It is
+the one list of runs: ``dvc.yaml`` loops over it (``foreach``) and the ``Makefile`` reads it."""
 
-def register_section(name: str, cls: type | str) -> None:
-    """Make a stage's parameter dataclass known to the loader (a class or ``"module:Class"``)."""
-    SECTIONS[name] = cls
+
+def policy_runs(raw: dict) -> dict[str, tuple[str, float]]:
+    """The policy runs of a raw params mapping: ``{run name: (knowledge, cep_m)}``, in file order.
+
+    Each name must be the run's folder name ``<knowledge>-cep<cep>`` (``TrainPolicyParams.run_name``),
+    so that ``dvc.yaml`` can name the output folder after it. Whether ``knowledge`` is a known
+    variant is checked when the run is trained (``TrainPolicyParams``). A file without the key has
+    no runs.
+    """
+    runs = raw.get(RUNS_KEY)
+    if runs is None:
+        return {}
+    if not isinstance(runs, dict):
+        raise ConfigError(f"{RUNS_KEY} must map run names to {{knowledge, cep}}, got {type(runs).__name__}")
+    out = {}
+    for name, spec in runs.items():
+        where = f"{RUNS_KEY}.{name}"
+        if not isinstance(spec, dict) or set(spec) != {"knowledge", "cep"}:
+            raise ConfigError(
+                f"{where}: expected a mapping with exactly the keys cep and knowledge, got {spec!r}"
+            )
+        knowledge = _coerce(spec["knowledge"], str, f"{where}.knowledge")
+        cep_m = _coerce(spec["cep"], float, f"{where}.cep")
+        if cep_m < 0:
+            raise ConfigError(f"{where}.cep must be >= 0, got {cep_m}")
+        if name != f"{knowledge}-cep{cep_m:g}":
+            raise ConfigError(
+                f"{where}: the run name must be {knowledge}-cep{cep_m:g} (<knowledge>-cep<cep>)"
+            )
+        out[name] = (knowledge, cep_m)
+    return out
 
 
 def section_class(name: str) -> type:
@@ -298,9 +354,11 @@ def read_params_file(path: str | Path) -> dict:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: top level must be a mapping of sections")
-    unknown = sorted(set(data) - set(SECTIONS) - {"profiles"})
+    known = [*SECTIONS, "profiles", RUNS_KEY]
+    unknown = sorted(set(data) - set(known))
     if unknown:
-        raise ConfigError(f"{path}: unknown section(s) {unknown}; known: {sorted([*SECTIONS, 'profiles'])}")
+        raise ConfigError(f"{path}: unknown section(s) {unknown}; known: {sorted(known)}")
+    policy_runs(data)  # validated here, so that every stage rejects a malformed list
     return data
 
 
@@ -310,7 +368,7 @@ def resolve(raw: dict, section: str, *, profile: str | None = None, overrides: d
     ``profile`` overlays ``raw['profiles'][profile]`` on the sections; ``overrides`` maps dotted keys
     (``"gen_data.n_uav_positions"``, ``"base.seed"``) to values set on top (CLI flags).
     """
-    merged = {k: v for k, v in raw.items() if k != "profiles"}
+    merged = {k: v for k, v in raw.items() if k not in ("profiles", RUNS_KEY)}
     if profile:
         profiles = raw.get("profiles") or {}
         if profile not in profiles:

@@ -28,6 +28,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNorma
 from ckmtool.config import ConfigError
 from ckmtool.env.observation import USER_ORDERS, observation_transform
 from ckmtool.imitation import EXPERTS
+from ckmtool.positioning import CONVENTIONS
 
 KNOWLEDGE = ("oracle", "los", "ckm", "pec", "os")
 SHAPING = ("none", "potential")
@@ -107,6 +108,10 @@ class TrainPolicyParams:
     def __post_init__(self):
         if self.knowledge not in KNOWLEDGE:
             raise ConfigError(f"unknown knowledge {self.knowledge!r}; choose one of {', '.join(KNOWLEDGE)}")
+        if self.convention not in CONVENTIONS:
+            raise ConfigError(
+                f"train_policy.convention must be one of {', '.join(CONVENTIONS)}, got {self.convention!r}"
+            )
         if self.reward_shaping not in SHAPING:
             raise ConfigError(
                 f"reward_shaping must be one of {', '.join(SHAPING)}, got {self.reward_shaping!r}"

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ckmtool.scene import DEFAULT_SIZE_M
+
 CONVENTIONS = ("paper", "circular", "spherical")
 
 # sigma = CEP / divisor; the third column says which axes are perturbed.
@@ -61,7 +63,7 @@ def report_positions(
     cep_m: float,
     convention: str,
     rng: np.random.Generator | None,
-    size_m=(1000.0, 1000.0, 750.0),
+    size_m=DEFAULT_SIZE_M,
 ) -> np.ndarray:
     """Reported (erroneous) positions: true positions plus CEP error, clipped to the scene box."""
     true_m = np.asarray(true_m, dtype=float).reshape(-1, 3)

@@ -22,13 +22,15 @@ from pathlib import Path
 import numpy as np
 
 BOX_COLUMNS = ("x_min_m", "y_min_m", "x_max_m", "y_max_m", "height_m")
+DEFAULT_SIZE_M = (1000.0, 1000.0, 750.0)
+"""Default scene extent (x, y, z), the paper's 1 km x 1 km x 750 m cuboid (Sec. IV-A). [m]"""
 
 
 @dataclass(frozen=True)
 class SceneParams:
     """Parameters of a random city (``Scene.random``)."""
 
-    size_m: tuple[float, float, float] = (1000.0, 1000.0, 750.0)
+    size_m: tuple[float, float, float] = DEFAULT_SIZE_M
     """Scene extent (x, y, z). [m]"""
     n_buildings: int = 60
     """Number of buildings (P.1410 beta: buildings per km^2 times the area)."""
@@ -101,7 +103,7 @@ class Scene:
 
     buildings: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
     plants: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
-    size_m: tuple[float, float, float] = (1000.0, 1000.0, 750.0)
+    size_m: tuple[float, float, float] = DEFAULT_SIZE_M
     seed: int = 0
 
     def __post_init__(self):
@@ -280,7 +282,7 @@ class Scene:
         return cls(
             buildings=data.get("buildings") or np.zeros((0, 5)),
             plants=data.get("plants") or np.zeros((0, 5)),
-            size_m=tuple(data.get("size_m", (1000.0, 1000.0, 750.0))),
+            size_m=tuple(data.get("size_m", DEFAULT_SIZE_M)),
             seed=int(data.get("seed", 0)),
         )
 

@@ -7,6 +7,7 @@ module well under a minute on two cores.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -37,7 +38,8 @@ torch.set_num_threads(1)
 STEP_DB = 20.0
 STEP_X_M = 500.0
 STEP_RANGE_M = (450.0, 550.0)  # GU x range: every user is within reach of the step at CEP 10
-SMALL = dict(width=32, n_blocks=1, batch_size=64, patience=50)
+SMALL = dict(architecture=CkmArchitecture(width=32, n_blocks=1), batch_size=64, patience=50)
+ARCH64 = CkmArchitecture(width=64, n_blocks=2)
 
 
 def empty_scene(seed: int = 0) -> Scene:
@@ -103,7 +105,9 @@ def step_models(scene):
     te = synthetic_frame(scene, 4000, 1, rng, x_range=STEP_RANGE_M, first_id=20_000)
     models = {}
     for kind in ("plain", "robust"):
-        cfg = CkmTrainConfig(kind=kind, cep_m=10.0, epochs=30, batch_size=256, width=64, n_blocks=2, lr=3e-3)
+        cfg = CkmTrainConfig(
+            kind=kind, cep_m=10.0, epochs=30, batch_size=256, architecture=ARCH64, lr=3e-3, patience=10
+        )
         models[kind], _ = train_ckm(tr, va, {scene.scene_id: scene}, cfg, seed=0)
     return models, tr, te
 
@@ -282,8 +286,12 @@ def test_check_compatible(tiny, scene):
     ],
 )
 def test_bad_config_values_raise(field, value):
+    arch_fields = {f.name for f in dataclasses.fields(CkmArchitecture)}
     with pytest.raises(ValueError, match=field):
-        CkmTrainConfig(**{field: value})
+        if field in arch_fields:
+            CkmTrainConfig(architecture=CkmArchitecture(**{field: value}))
+        else:
+            CkmTrainConfig(**{field: value})
 
 
 def test_check_frame_errors(tiny, scene):
@@ -316,7 +324,7 @@ def test_split_by_user_has_no_overlap(scene):
 def test_overfits_a_small_batch(scene):
     """64 rows, one full batch per epoch: the training loss falls by at least 1000x in 150 steps (observed ~1e7)."""
     df = synthetic_frame(scene, 8, 8, np.random.default_rng(4))
-    cfg = CkmTrainConfig(kind="plain", epochs=150, batch_size=64, width=64, n_blocks=2, lr=3e-3, patience=150)
+    cfg = CkmTrainConfig(kind="plain", epochs=150, batch_size=64, architecture=ARCH64, lr=3e-3, patience=150)
     ckm, log = train_ckm(df, df, {scene.scene_id: scene}, cfg, seed=0)
     assert list(log.columns)[:3] == ["epoch", "train_loss", "train_rmse_db"] and len(log) == 150
     assert log["train_loss"].iloc[-1] < log["train_loss"].iloc[0] / 1000
@@ -411,7 +419,7 @@ def test_incremental_update_starts_from_the_old_map(step_models):
     rng = np.random.default_rng(11)
     new_tr = synthetic_frame(new_scene, 60, 8, rng, x_range=STEP_RANGE_M, first_id=50_000)
     new_va = synthetic_frame(new_scene, 20, 8, rng, x_range=STEP_RANGE_M, first_id=60_000)
-    cfg = CkmTrainConfig(cep_m=10.0, epochs=1, batch_size=256, width=64, n_blocks=2, lr=1e-3)
+    cfg = CkmTrainConfig(cep_m=10.0, epochs=1, batch_size=256, architecture=ARCH64, lr=1e-3)
     scenes = {new_scene.scene_id: new_scene}
     updated, log_upd = train_ckm(new_tr, new_va, scenes, cfg, init_from=old, seed=0)
     fresh, log_fresh = train_ckm(new_tr, new_va, scenes, cfg, seed=0)
@@ -419,8 +427,9 @@ def test_incremental_update_starts_from_the_old_map(step_models):
     assert set(updated.scene_ids) == {*old.scene_ids, new_scene.scene_id}
     assert updated.training["init_from"]["data_hash"] == old.data_hash
     assert log_upd["val_rmse_clean_db"].iloc[0] < 0.5 * log_fresh["val_rmse_clean_db"].iloc[0]
+    other_shape = CkmTrainConfig(epochs=1, architecture=CkmArchitecture(width=32))
     with pytest.raises(ValueError, match="architecture"):
-        train_ckm(new_tr, new_va, scenes, CkmTrainConfig(epochs=1, width=32), init_from=old, seed=0)
+        train_ckm(new_tr, new_va, scenes, other_shape, init_from=old, seed=0)
 
 
 # ---------------------------------------------------------------------- uncertainty

@@ -21,13 +21,15 @@ class TrainCkmParams:
     max_train_rows: int = 0
     """Use at most this many training rows (0 = all); for quick experiments."""
     model: CkmTrainConfig = field(default_factory=CkmTrainConfig)
-    """Network and optimiser (ckmtool.ckm.training.CkmTrainConfig)."""
+    """Optimiser, noise model and network (ckmtool.ckm.training.CkmTrainConfig; the network shape is
+    ``train_ckm.model.architecture``, ckmtool.ckm.model.CkmArchitecture)."""
 
     def __post_init__(self):
         f = self.split_fractions
-        if min(f) < 0 or f[0] <= 0 or f[2] <= 0 or abs(sum(f) - 1) > 1e-9:
+        # every part must hold users: training needs validation rows (early stopping) too
+        if min(f) <= 0 or abs(sum(f) - 1) > 1e-9:
             raise ConfigError(
-                f"train_ckm.split_fractions must be >= 0 (train, test > 0) and sum to 1, got {list(f)}"
+                f"train_ckm.split_fractions must be > 0 (train, validation, test) and sum to 1, got {list(f)}"
             )
         if self.max_train_rows < 0:
             raise ConfigError(f"train_ckm.max_train_rows must be >= 0, got {self.max_train_rows}")

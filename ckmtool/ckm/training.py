@@ -23,7 +23,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +66,7 @@ CHECKPOINT_NAME = "checkpoint.pt"
 
 @dataclass(frozen=True)
 class CkmTrainConfig:
-    """Parameters of ``train_ckm`` (one ``params.yaml`` section)."""
+    """How a CKM is trained: the ``train_ckm.model`` subsection of ``params.yaml``."""
 
     kind: str = "robust"
     """'robust' (CEP noise on a share of the inputs, flagged) or 'plain' (clean inputs only)."""
@@ -76,7 +76,7 @@ class CkmTrainConfig:
     """CEP convention: 'paper', 'circular' or 'spherical' (see ckmtool.positioning)."""
     noisy_fraction: float = 0.5
     """Share of each batch given noisy GU positions and flag 1 (robust only; the paper's half)."""
-    epochs: int = 100
+    epochs: int = 60
     """Maximum number of passes over the training data."""
     batch_size: int = 1024
     """Rows per optimiser step."""
@@ -84,24 +84,14 @@ class CkmTrainConfig:
     """Initial learning rate of AdamW."""
     weight_decay: float = 1e-5
     """AdamW decoupled weight decay."""
-    patience: int = 10
+    patience: int = 8
     """Stop after this many epochs without a better validation score."""
     lr_decay_factor: float = 0.5
     """Multiply the learning rate by this when the validation score stalls (1 = constant)."""
     lr_decay_patience: int = 3
     """Epochs without improvement before the learning rate is decayed."""
-    width: int = 256
-    """Hidden width of the residual MLP."""
-    n_blocks: int = 3
-    """Number of residual blocks."""
-    scene_dim: int = 32
-    """Outputs of the scene-encoding projection (0: raw encoding into the first layer)."""
-    max_buildings: int = 64
-    """Building slots in the scene encoding."""
-    max_plants: int = 48
-    """Plant slots in the scene encoding."""
-    geometry_features: bool = True
-    """Add log-distance, horizontal distance and elevation sine to the paper's 7 inputs (choice)."""
+    architecture: CkmArchitecture = field(default_factory=CkmArchitecture)
+    """Shape of the network and of its scene encoding (``train_ckm.model.architecture``)."""
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -126,19 +116,21 @@ class CkmTrainConfig:
         _check_int("batch_size", self.batch_size, 2)  # BatchNorm needs 2 rows
         _check_int("patience", self.patience, 1)
         _check_int("lr_decay_patience", self.lr_decay_patience, 1)
-        _ = self.architecture  # validates width, n_blocks, scene_dim, max_buildings, max_plants
+        if not isinstance(self.architecture, CkmArchitecture):
+            raise ValueError(
+                f"architecture must be a CkmArchitecture, got {type(self.architecture).__name__}"
+            )
 
-    @property
-    def architecture(self) -> CkmArchitecture:
-        """The network shape these parameters ask for."""
-        return CkmArchitecture(
-            width=self.width,
-            n_blocks=self.n_blocks,
-            scene_dim=self.scene_dim,
-            max_buildings=self.max_buildings,
-            max_plants=self.max_plants,
-            geometry_features=self.geometry_features,
-        )
+    def record(self) -> dict:
+        """The parameters as one flat dict: the architecture's fields in place of ``architecture``.
+
+        This is the layout of ``training.config`` in ``ckm.json`` (format version 1) and of the
+        checkpoint fingerprint, both written before the architecture was nested; the key order is
+        the old field order (``architecture`` is the last field).
+        """
+        flat = asdict(self)
+        architecture = flat.pop("architecture")
+        return {**flat, **architecture}
 
 
 # ---------------------------------------------------------------------- data
@@ -311,7 +303,7 @@ def train_ckm(
     if init_from is not None and init_from.architecture != arch:
         raise ValueError(
             f"init_from has architecture {asdict(init_from.architecture)} but the config asks for "
-            f"{asdict(arch)}; set the config's width/n_blocks/scene_dim/max_* to match"
+            f"{asdict(arch)}; set the config's architecture to match"
         )
     train, val = _Table(train_df, scenes, arch), _Table(val_df, scenes, arch)
     robust = config.kind == "robust"
@@ -343,7 +335,7 @@ def train_ckm(
     tables_hash = data_hash(train_df, val_df)
     fingerprint = hashlib.sha256(
         json.dumps(
-            {"config": asdict(config), "seed": seed, "data": tables_hash, "init": init_hash},
+            {"config": config.record(), "seed": seed, "data": tables_hash, "init": init_hash},
             sort_keys=True,
         ).encode()
     ).hexdigest()
@@ -439,7 +431,7 @@ def train_ckm(
     model.eval()
     best_row = next((r for r in log_rows if r["epoch"] == best_epoch), {})
     training = {
-        "config": asdict(config),
+        "config": config.record(),
         "seed": seed,
         "epochs_run": len(log_rows),
         "best_epoch": best_epoch,
