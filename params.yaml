@@ -113,6 +113,14 @@ train_policy:                            # paper profile (Table I); `fast` and `
   normalize_reward: true
   reward_shaping: none                   # the paper's reward; `potential` adds potential-based shaping
   shaping_weight: 1.0
+  user_order: index                      # the paper's fixed user order; `priority`: most urgent first
+  imitation_missions: 0                  # warm start off (the paper); see profiles.fast
+  imitation_expert: greedy
+  dagger_rounds: 0
+  dagger_missions: 200
+  imitation_epochs: 30
+  imitation_lr: 1.0e-3
+  critic_warmup_episodes: 0
   home_radius_m: 25.0
   robust_ckm: ckm/robust-cep5
   plain_ckm: ckm/plain
@@ -137,6 +145,10 @@ evaluate:
   n_episodes: 500                        # paper: averages over 500 runs
   layout_seed: 1000                      # evaluation layouts, distinct from training
   batch: 50
+  dynamic: true                          # also fly the damaged city (paper Fig. 8)
+  updated_ckm: ckm/robust-cep5-updated
+  dynamic_pec: pec-cep5                  # flown as pec-damaged with the updated map
+  dynamic_os: os-cep5                    # flown as os-damaged with the stale map
 
 profiles:
   small:                                 # demo and CI: the same stages with smaller numbers

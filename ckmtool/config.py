@@ -368,7 +368,7 @@ def resolve(raw: dict, section: str, *, profile: str | None = None, overrides: d
     ``profile`` overlays ``raw['profiles'][profile]`` on the sections; ``overrides`` maps dotted keys
     (``"gen_data.n_uav_positions"``, ``"base.seed"``) to values set on top (CLI flags).
     """
-    merged = {k: v for k, v in raw.items() if k not in ("profiles", RUNS_KEY)}
+    merged = copy.deepcopy({k: v for k, v in raw.items() if k not in ("profiles", RUNS_KEY)})
     if profile:
         profiles = raw.get("profiles") or {}
         if profile not in profiles:

@@ -1,6 +1,22 @@
+import dataclasses
+import typing
+
 import pytest
 
-from ckmtool.config import ConfigError, read_params_file, resolve
+from ckmtool.channel import ChannelParams
+from ckmtool.config import (
+    SECTIONS,
+    BaseParams,
+    ConfigError,
+    GenDataParams,
+    build,
+    policy_runs,
+    read_params_file,
+    resolve,
+    section_class,
+    to_dict,
+)
+from ckmtool.errors import UserError
 
 
 def test_project_params_resolve(params_file):
@@ -45,3 +61,164 @@ def test_bad_params_are_rejected(tmp_path, text, match):
 def test_unknown_profile(params_file):
     with pytest.raises(ConfigError, match="unknown profile"):
         resolve(read_params_file(params_file), "gen_data", profile="huge")
+
+
+# ---------------------------------------------------------------------- defaults = the paper profile
+def _fields(obj, prefix=""):
+    """Every leaf field of a (nested) parameter dataclass: ``{"dotted.name": value}``."""
+    out = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            out.update(_fields(value, f"{prefix}{f.name}."))
+        else:
+            out[f"{prefix}{f.name}"] = value
+    return out
+
+
+@pytest.mark.parametrize("section", sorted(SECTIONS))
+def test_defaults_are_the_paper_profile(params_file, section):
+    """Will fail if a default drifts from the top level of params.yaml (or the file from a default)."""
+    raw = read_params_file(params_file)
+    cls = section_class(section)
+    from_file = build(cls, raw[section], section)
+    defaults = build(cls, {}, section)
+    assert _fields(from_file) == _fields(defaults)
+    assert from_file == defaults
+
+
+def test_params_yaml_spells_out_every_key(params_file):
+    """The top level of params.yaml names every field of every section, nested ones included."""
+    raw = read_params_file(params_file)
+
+    def missing(cls, data, where):
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if f.name not in data:
+                yield f"{where}.{f.name}"
+            elif dataclasses.is_dataclass(hints[f.name]):
+                yield from missing(hints[f.name], data[f.name], f"{where}.{f.name}")
+
+    assert [key for s in SECTIONS for key in missing(section_class(s), raw[s], s)] == []
+
+
+def test_library_defaults_train_like_the_cli():
+    """A library user's CkmTrainConfig() / GenDataParams() is the paper profile (review 2.6)."""
+    from ckmtool.ckm.training import CkmTrainConfig
+
+    assert (CkmTrainConfig().epochs, CkmTrainConfig().patience) == (60, 8)
+    assert GenDataParams().damaged is True
+    assert BaseParams().channel_model == ChannelParams()
+
+
+# ---------------------------------------------------------------------- nested sections
+def test_ckm_architecture_is_nested_and_flattened_for_the_record(params_file):
+    from ckmtool.ckm.model import CkmArchitecture
+
+    raw = read_params_file(params_file)
+    _, paper = resolve(raw, "train_ckm")
+    _, small = resolve(raw, "train_ckm", profile="small")
+    assert paper.model.architecture == CkmArchitecture()
+    assert small.model.architecture == CkmArchitecture(width=64, n_blocks=2)
+    # ckm.json (format 1) and the checkpoint fingerprint keep the flat layout, in the old key order
+    record = small.model.record()
+    assert "architecture" not in record and record["width"] == 64 and record["n_blocks"] == 2
+    assert list(record)[-6:] == [f.name for f in dataclasses.fields(CkmArchitecture)]
+    assert list(record)[:-6] == [f.name for f in dataclasses.fields(small.model)][:-1]
+
+
+def test_channel_model_is_validated_and_recorded(params_file):
+    raw = read_params_file(params_file)
+    base, _ = resolve(raw, "gen_data", overrides={"base.channel_model.sigma_los_db": 5.0})
+    assert base.channel_model == ChannelParams(sigma_los_db=5.0)
+    assert to_dict(base)["channel_model"]["sigma_los_db"] == 5.0  # provenance
+    assert resolve(raw, "gen_data")[0].channel_model == ChannelParams()  # raw is left untouched
+    params_file.write_text(params_file.read_text().replace("    workers: 1 ", "    workers: null "))
+    assert resolve(read_params_file(params_file), "gen_data")[0].channel_model.workers is None
+    with pytest.raises(ConfigError, match="base.channel_model: shadow_corr_m must be > 0"):
+        resolve(raw, "gen_data", overrides={"base.channel_model.shadow_corr_m": 0.0})
+
+
+# ---------------------------------------------------------------------- cross-field checks
+@pytest.mark.parametrize(
+    "overrides, match",
+    [
+        (
+            {"base.scene.size_m": [500.0, 500.0, 750.0]},
+            r"base.scene.size_m .* must equal base.scenario.size_m",
+        ),
+        ({"base.scenario.size_m": [2000.0, 2000.0, 750.0]}, r"base.scene.size_m .* must equal"),
+        ({"base.radio.p_min_dbm": 30.0}, "p_min_dbm .* must be < p_max_dbm"),
+        ({"base.radio.p_max_dbm": -80.0}, "p_min_dbm .* must be < p_max_dbm"),
+        ({"base.scenario.altitude_m": [250.0, 250.0]}, "H_min must be < H_max"),
+    ],
+)
+def test_base_cross_field_checks(params_file, overrides, match):
+    with pytest.raises(ConfigError, match=match):
+        resolve(read_params_file(params_file), "gen_data", overrides=overrides)
+
+
+def test_scene_and_scenario_size_agree_when_both_change(params_file):
+    size = [2000.0, 2000.0, 750.0]
+    overrides = {"base.scene.size_m": size, "base.scenario.size_m": size}
+    base, _ = resolve(read_params_file(params_file), "gen_data", overrides=overrides)
+    assert base.scene.size_m == base.scenario.size_m == tuple(size)
+
+
+def test_scene_file_needs_no_random_city_size(params_file):
+    """With a scene file the random city is unused (the file's size is checked when it is read)."""
+    overrides = {"base.scenario.size_m": [500.0, 500.0, 750.0], "base.scenario.scene_file": "city.yaml"}
+    base, _ = resolve(read_params_file(params_file), "gen_data", overrides=overrides)
+    assert base.scenario.size_m != base.scene.size_m
+
+
+@pytest.mark.parametrize(
+    "section, overrides, match",
+    [
+        ("train_policy", {"train_policy.convention": "elliptic"}, "train_policy.convention must be one of"),
+        ("train_ckm", {"train_ckm.split_fractions": [0.9, 0.0, 0.1]}, "split_fractions must be > 0"),
+        ("train_ckm", {"train_ckm.model.architecture.width": 0}, "train_ckm.model.architecture: width"),
+        ("train_ckm", {"train_ckm.model.width": 64}, "unknown key"),
+    ],
+)
+def test_section_checks_name_the_key(params_file, section, overrides, match):
+    with pytest.raises(ConfigError, match=match):
+        resolve(read_params_file(params_file), section, overrides=overrides)
+
+
+def test_config_error_is_a_user_error():
+    assert issubclass(ConfigError, UserError) and issubclass(UserError, ValueError)
+
+
+# ---------------------------------------------------------------------- the policy runs
+def test_policy_runs_are_read_in_order(params_file):
+    from ckmtool.policy import KNOWLEDGE, TrainPolicyParams
+
+    runs = policy_runs(read_params_file(params_file))
+    assert list(runs)[:2] == ["oracle-cep0", "los-cep5"]
+    for name, (knowledge, cep_m) in runs.items():
+        assert knowledge in KNOWLEDGE
+        assert TrainPolicyParams(knowledge=knowledge, cep_m=cep_m).run_name == name
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("train_policy_runs: [pec-cep5]\n", "must map run names"),
+        ("train_policy_runs: {pec-cep5: {knowledge: pec}}\n", "exactly the keys"),
+        ("train_policy_runs: {pec-cep5: {knowledge: pec, cep: 4}}\n", "must be pec-cep4"),
+        ("train_policy_runs: {pec-cep-1: {knowledge: pec, cep: -1}}\n", "cep must be >= 0"),
+        ("train_policy_runs: {pec-cep5: {knowledge: pec, cep: five}}\n", "expected a number"),
+    ],
+)
+def test_bad_policy_runs_are_rejected(tmp_path, text, match):
+    p = tmp_path / "params.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        read_params_file(p)
+
+
+def test_a_file_without_runs_has_none(tmp_path):
+    p = tmp_path / "params.yaml"
+    p.write_text("gen_data: {}\n")
+    assert policy_runs(read_params_file(p)) == {}

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from ckmtool.positioning import error_sigma_m, report_positions, sample_position_error
+from ckmtool.scene import DEFAULT_SIZE_M
 
 N = 200_000
 
@@ -50,6 +51,11 @@ def test_reported_positions_are_clipped(rng):
     true = np.array([[0.0, 0.0, 0.0], [1000.0, 1000.0, 750.0]])
     rep = report_positions(true, 50.0, "paper", rng)
     assert (rep >= 0).all() and (rep <= [1000, 1000, 750]).all()
+
+
+def test_default_clip_box_is_the_default_scene(rng):
+    far = np.array([[-100.0, -100.0, -100.0], [5000.0, 5000.0, 5000.0]])
+    np.testing.assert_array_equal(report_positions(far, 0.0, "paper", rng), [[0, 0, 0], DEFAULT_SIZE_M])
 
 
 def test_seeded():

@@ -1,7 +1,16 @@
 import numpy as np
 import pytest
 
-from ckmtool.scene import Scene, SceneParams
+from ckmtool.scene import DEFAULT_SIZE_M, Scene, SceneParams
+
+
+def test_one_default_size():
+    """Scene, random city, scene file and mission cuboid share one default extent (the paper's)."""
+    from ckmtool.config import Scenario
+
+    assert DEFAULT_SIZE_M == (1000.0, 1000.0, 750.0)
+    assert Scene().size_m == SceneParams().size_m == Scenario().size_m == DEFAULT_SIZE_M
+    assert Scene.from_dict({}).size_m == DEFAULT_SIZE_M
 
 
 def test_empty_scene_is_valid_free_space():

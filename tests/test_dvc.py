@@ -1,0 +1,251 @@
+"""``dvc.yaml`` against the code: complete code dependencies, real params keys, one list of policy runs.
+
+Each stage's code dependencies are derived, not listed here: the stage module is the one that defines
+the ``ckmtool`` sub-command of its ``cmd`` (``stages.cli``), and a static scan of ``import``
+statements (function-level imports included) follows every ``ckmtool``/``stages`` module from it.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ckmtool.config import SECTIONS, policy_runs, read_params_file
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("ckmtool", "stages")
+DVC = yaml.safe_load((ROOT / "dvc.yaml").read_text())
+PARAMS = read_params_file(ROOT / "params.yaml")
+
+READS = {
+    "gen-data": {
+        "base.seed",
+        "base.scenario",
+        "base.radio.frequency_hz",
+        "base.kinematics",
+        "base.channel",
+        "base.channel_model",
+        "base.scene",
+        "gen_data",
+    },
+    "train-ckm": {"base.seed", "train_ckm"},
+    "update-ckm": {"base.seed", "train_ckm"},
+    "eval-ckm": {"base.seed", "base.radio", "eval_ckm"},
+    "train-policy": {"base", "train_policy"},
+    "evaluate": {"base", "evaluate", "train_policy"},
+    "figures": set(),
+}
+"""The params keys each stage's code reads (a section or a sub-section); dvc.yaml must cover them."""
+
+
+# ---------------------------------------------------------------------- dvc.yaml, expanded
+def _lookup(data, dotted: str):
+    for key in dotted.split("."):
+        data = data[key]
+    return data
+
+
+def _substitute(value, key, item):
+    if isinstance(value, str):
+
+        def one(m):
+            name = m.group(1)
+            if name == "key":
+                return str(key)
+            if name == "item":
+                return str(item)
+            if name.startswith("item."):
+                return str(_lookup(item, name[len("item.") :]))
+            return str(_lookup(PARAMS, name))
+
+        return re.sub(r"\$\{([^}]+)\}", one, value)
+    if isinstance(value, list):
+        return [_substitute(v, key, item) for v in value]
+    if isinstance(value, dict):
+        return {_substitute(k, key, item): _substitute(v, key, item) for k, v in value.items()}
+    return value
+
+
+def _expanded_stages() -> dict[str, tuple[str, dict]]:
+    """``{dvc stage name: (stage group, definition)}`` with ``foreach`` unrolled as DVC does it."""
+    out = {}
+    for group, stage in DVC["stages"].items():
+        if "foreach" not in stage:
+            out[group] = (group, stage)
+            continue
+        items = stage["foreach"]
+        if isinstance(items, str):  # "${params key}"
+            items = _lookup(PARAMS, re.fullmatch(r"\$\{(.+)\}", items).group(1))
+        pairs = items.items() if isinstance(items, dict) else enumerate(items)
+        for key, item in pairs:
+            out[f"{group}@{key}"] = (group, _substitute(stage["do"], key, item))
+    return out
+
+
+STAGES = _expanded_stages()
+
+
+def _paths(entries) -> list[str]:
+    """Paths of a deps/outs/metrics list (entries may be ``{path: options}``)."""
+    return [next(iter(e)) if isinstance(e, dict) else e for e in entries or []]
+
+
+def _covers(folder_or_file: str, path: str) -> bool:
+    return path == folder_or_file or path.startswith(folder_or_file.rstrip("/") + "/")
+
+
+# ---------------------------------------------------------------------- imports, statically
+def _module_file(name: str) -> Path | None:
+    path = ROOT.joinpath(*name.split("."))
+    if (path / "__init__.py").is_file():
+        return path / "__init__.py"
+    if path.with_suffix(".py").is_file():
+        return path.with_suffix(".py")
+    return None
+
+
+def _imported_names(name: str):
+    path = _module_file(name)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            yield from (a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[: len(parts) - node.level + 1])
+                base = f"{base}.{node.module}" if node.module else base
+            else:
+                base = node.module
+            yield base
+            yield from (f"{base}.{a.name}" for a in node.names)  # the names may be sub-modules
+
+
+def module_closure(start: str) -> set[str]:
+    """Files (relative to the project) of every project module ``start`` imports, directly or not,
+    with the packages whose ``__init__`` runs on the way."""
+    seen, todo = set(), [start]
+    while todo:
+        name = todo.pop()
+        if name in seen or name.split(".")[0] not in PACKAGES or _module_file(name) is None:
+            continue
+        seen.add(name)
+        parts = name.split(".")
+        todo.extend(".".join(parts[:i]) for i in range(1, len(parts)))
+        todo.extend(_imported_names(name))
+    return {_module_file(n).relative_to(ROOT).as_posix() for n in seen}
+
+
+def _command_modules() -> dict[str, str]:
+    """``{ckmtool sub-command: module that defines it}``, from the CLI itself."""
+    from stages.cli import app
+
+    return {info.name: info.callback.__module__ for info in app.registered_commands}
+
+
+def _stage_module(stage: dict) -> str:
+    words = shlex.split(stage["cmd"])
+    assert words[0] == "ckmtool", f"cmd must call ckmtool: {stage['cmd']}"
+    return _command_modules()[words[1]]
+
+
+# ---------------------------------------------------------------------- tests
+def test_closure_scan_sees_function_level_imports():
+    files = module_closure("stages.evaluate")
+    assert "ckmtool/report.py" in files  # imported inside write_report only
+    assert {"ckmtool/__init__.py", "stages/common.py"} <= files
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_code_dependencies_are_complete(name):
+    _, stage = STAGES[name]
+    deps = _paths(stage.get("deps"))
+    missing = sorted(f for f in module_closure(_stage_module(stage)) if not any(_covers(d, f) for d in deps))
+    assert missing == [], f"dvc.yaml stage {name} lacks these deps (a file, or its folder): {missing}"
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_code_dependencies_exist(name):
+    _, stage = STAGES[name]
+    source = [d for d in _paths(stage.get("deps")) if d.split("/")[0] in PACKAGES]
+    assert [d for d in source if not (ROOT / d).exists()] == []
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_artifact_dependencies_are_produced_upstream(name):
+    """Every artifact a stage reads is (inside, or a folder of) an output of another stage."""
+    _, stage = STAGES[name]
+    outs = {n: _paths(s.get("outs")) + _paths(s.get("metrics")) for n, (_, s) in STAGES.items() if n != name}
+    for dep in _paths(stage.get("deps")):
+        if dep.startswith("artifacts/"):
+            producers = [
+                n for n, paths in outs.items() if any(_covers(o, dep) or _covers(dep, o) for o in paths)
+            ]
+            assert producers, f"{name}: no stage writes {dep}"
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_params_are_real_keys_and_cover_what_the_stage_reads(name):
+    group, stage = STAGES[name]
+    declared = stage.get("params") or []
+    for key in declared:
+        assert isinstance(key, str), f"{name}: params of other files are not expected ({key!r})"
+        try:
+            _lookup(PARAMS, key)
+        except (KeyError, TypeError):
+            pytest.fail(f"{name}: params key {key!r} is not in params.yaml")
+    uncovered = sorted(r for r in READS[group] if not any(r == k or r.startswith(f"{k}.") for k in declared))
+    assert uncovered == [], f"{name} reads {uncovered} but dvc.yaml does not list them"
+
+
+def test_every_stage_is_known():
+    assert {group for group, _ in STAGES.values()} == set(READS)
+
+
+@pytest.mark.parametrize("group", sorted(READS))
+def test_reads_include_the_sections_the_stage_resolves(group):
+    """Sections named in the stage module's ``load_params``/``resolve`` calls are among its READS."""
+    stage = next(s for g, s in STAGES.values() if g == group)
+    path = _module_file(_stage_module(stage))
+    resolved = {
+        arg.value
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.Call)
+        and getattr(node.func, "id", getattr(node.func, "attr", "")) in ("load_params", "resolve")
+        for arg in node.args
+        if isinstance(arg, ast.Constant) and arg.value in SECTIONS
+    }
+    assert resolved <= {r.split(".")[0] for r in READS[group]}
+
+
+# ---------------------------------------------------------------------- the policy runs, declared once
+def test_train_policy_loops_over_the_declared_runs():
+    assert DVC["stages"]["train-policy"]["foreach"] == "${train_policy_runs}"
+    trained = sorted(n.split("@", 1)[1] for n, (g, _) in STAGES.items() if g == "train-policy")
+    assert trained == sorted(policy_runs(PARAMS))
+    for name, (_, stage) in STAGES.items():
+        if name.startswith("train-policy@"):
+            run = name.split("@", 1)[1]
+            assert _paths(stage["outs"]) == [f"artifacts/policy/{run}"]
+
+
+def test_evaluate_flies_every_declared_run():
+    """evaluate.policies = the non-learned references, then every run of train_policy_runs in order."""
+    learned = [p for p in PARAMS["evaluate"]["policies"] if p.split("-")[0] not in ("planner", "greedy")]
+    assert learned == list(policy_runs(PARAMS))
+
+
+def test_makefile_reads_the_declared_runs():
+    text = (ROOT / "Makefile").read_text().replace("\\\n", " ")
+    line = re.search(r"^POLICIES\s*=\s*\$\(shell (.*)\)\s*$", text, re.M)
+    assert line, "the Makefile's POLICIES must be read from params.yaml"
+    command = line.group(1).replace("$(BIN)/python", shlex.quote(sys.executable))
+    out = subprocess.run(command, shell=True, cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    assert out.split() == [f"{k}:{c:g}" for k, c in policy_runs(PARAMS).values()]
