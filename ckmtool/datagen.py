@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 import pandas as pd
 
-from ckmtool.channel import World
+from ckmtool.channel import ChannelParams, World
 from ckmtool.config import ChannelOptions, Kinematics, Radio, Scenario
 from ckmtool.scene import Scene
 
@@ -75,6 +75,7 @@ def collect_pathloss(
     radio: Radio,
     channel: ChannelOptions,
     rng: np.random.Generator,
+    channel_params: ChannelParams | None = None,
     gu_id_offset: int = 0,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> pd.DataFrame:
@@ -83,6 +84,7 @@ def collect_pathloss(
     ``n_uav_positions`` is split into ``ceil(n / trajectory_steps)`` trajectories (the last one is
     shortened). Columns follow the ``pathloss`` schema of :mod:`ckmtool.artifacts`.
     ``on_progress(done_rows, total_rows)`` is called after each chunk of channel evaluations.
+    ``channel_params`` are the world model's constants (``base.channel_model``; default: the paper's).
     """
     n_traj = -(-n_uav_positions // trajectory_steps)
     paths = random_trajectories(n_traj, trajectory_steps, scenario, kinematics, rng)
@@ -102,7 +104,7 @@ def collect_pathloss(
     n_rows = len(uav)
     chunk = 65536
     cols: dict[str, list[np.ndarray]] = {k: [] for k in TERM_COLUMNS}
-    world = World.from_config(scene, radio, channel)
+    world = World.from_config(scene, radio, channel, channel_params)
     for start in range(0, n_rows, chunk):
         sl = slice(start, min(start + chunk, n_rows))
         terms = world.terms(uav[sl], gu[sl])
