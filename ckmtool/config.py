@@ -86,6 +86,23 @@ class Radio:
         """Maximum transmit power. [W]"""
         return float(dbm_to_watt(self.p_max_dbm))
 
+    def bits_per_slot(self, rx_power_w, slot_s: float):
+        """Shannon bits of one user in one slot, ``B log2(1 + P_R / sigma^2) dt``. [bit]
+
+        Parameters
+        ----------
+        rx_power_w : float or ndarray
+            Received power ``P_R``. [W]
+        slot_s : float
+            Slot length ``dt``. [s]
+
+        Returns
+        -------
+        float or ndarray
+            Bits delivered at that received power (same shape as ``rx_power_w``). [bit]
+        """
+        return self.bandwidth_hz * np.log2(1.0 + rx_power_w / self.noise_w) * slot_s
+
 
 @dataclass(frozen=True)
 class Kinematics:

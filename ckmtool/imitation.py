@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ckmtool.env.spaces import ActionCodec
 from ckmtool.evaluation import make_layouts, rollout
 
 
@@ -118,9 +119,14 @@ def collect(
 
 
 def imitation_loss(mu: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Per-sample loss of mean actions ``mu [m, 4]`` against expert actions (see module docstring)."""
-    heading = (2.0 / np.pi**2) * (1.0 - torch.cos(np.pi * (mu[:, 1] - target[:, 1])))
-    return (mu[:, 0] - target[:, 0]) ** 2 + heading + ((mu[:, 2:] - target[:, 2:]) ** 2).sum(dim=1)
+    """Per-sample loss of mean actions ``mu [m, 4]`` against expert actions (see module docstring).
+
+    Squared error on every :class:`~ckmtool.env.spaces.ActionCodec` entry but the heading, which is
+    measured on the circle (elevation and power: the entries from ``ELEVATION`` on).
+    """
+    a, h, rest = ActionCodec.ACCEL, ActionCodec.HEADING, slice(ActionCodec.ELEVATION, None)
+    heading = (2.0 / np.pi**2) * (1.0 - torch.cos(np.pi * (mu[:, h] - target[:, h])))
+    return (mu[:, a] - target[:, a]) ** 2 + heading + ((mu[:, rest] - target[:, rest]) ** 2).sum(dim=1)
 
 
 def actor_mean(policy, obs: torch.Tensor) -> torch.Tensor:

@@ -1,41 +1,42 @@
-r"""Non-learned references for the UAV mission: an oracle waypoint planner and a completion-time lower bound.
+r"""Non-learned references for the UAV mission: an oracle waypoint planner and a greedy policy.
 
-Both know the TRUE channel (:func:`ckmtool.channel.world_gain_db` at the true user positions) and the
-env's discrete kinematics (:class:`~ckmtool.env.UavCommEnv`, slot ``dt``)::
-
-    q[t+1] = clip(q[t] + V[t] dt e[t])          e[t]: any unit vector, chosen by the action of slot t
-    V[t+1] = clip(V[t] + a[t] dt, 0, v_max)     |a[t]| <= a_max
-
-so the UAV moves with the CURRENT speed and can turn instantly: from rest (``V[0] = 0``) the largest
-distance after ``t`` slots is ``sum_{s<t} min(v_max, a_max s dt) dt`` -- 0, 20, 60, 110, 160, ... m
-for ``a_max = 20 m/s^2``, ``v_max = 50 m/s``, ``dt = 1 s``.
+The planner knows the TRUE channel (:func:`ckmtool.channel.world_gain_db` at the true user positions)
+and both know the env's discrete kinematics (:mod:`ckmtool.kinematics`: the UAV moves with the
+CURRENT speed and can turn instantly); both read the observation through
+:class:`ckmtool.env.spaces.ObsLayout` and write actions through :class:`ckmtool.env.spaces.ActionCodec`.
 
 * :class:`OraclePlanner` -- greedy hover waypoints that cover every user, a short tour from home,
   full-speed flight with a braking profile, hover until the waypoint's users are served, then home.
   A policy for :func:`ckmtool.evaluation.rollout` (it learns the layouts through ``begin``).
 * :class:`GreedyPolicy` -- from the observation alone: hover while an associated user is receiving,
   else fly at the nearest waiting one; home when done.
-* :func:`lower_bound_s` / :func:`lower_bound` -- a per-layout bound on the completion time that no
-  policy can beat (see :func:`lower_bound` for the argument and where it is loose).
-* :func:`max_distance_m`, :func:`min_slots`, :func:`stopping_distance_m`, :func:`braking_speed_mps`
-  -- the discrete kinematics both rest on.
+
+Re-exported for existing imports: :func:`~ckmtool.bounds.lower_bound_s`,
+:func:`~ckmtool.bounds.lower_bound`, :class:`~ckmtool.bounds.LowerBound`,
+:func:`~ckmtool.bounds.candidate_grid` (the completion-time lower bound, :mod:`ckmtool.bounds`);
+:func:`~ckmtool.kinematics.max_distance_m`, :func:`~ckmtool.kinematics.min_slots`,
+:func:`~ckmtool.kinematics.stopping_distance_m`, :func:`~ckmtool.kinematics.braking_speed_mps`,
+:func:`~ckmtool.kinematics.steer_action` (:mod:`ckmtool.kinematics`); ``HOVER_ACTION``
+(:mod:`ckmtool.env.spaces`).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ckmtool.channel import ChannelParams, shadowing_field, world_gain_db
-from ckmtool.config import Kinematics
-from ckmtool.units import dbm_to_watt, free_space_path_loss_db
+from ckmtool.bounds import LowerBound, _gain_db, candidate_grid, lower_bound, lower_bound_s
+from ckmtool.env.spaces import HOVER_ACTION, ObsLayout
+from ckmtool.kinematics import braking_speed_mps, max_distance_m, min_slots, steer_action, stopping_distance_m
+from ckmtool.units import dbm_to_watt
 
+# The lower bound (ckmtool.bounds) and the kinematics (ckmtool.kinematics) are re-exported here.
 __all__ = [
     "OraclePlanner",
     "GreedyPolicy",
     "steer_action",
+    "HOVER_ACTION",
     "LowerBound",
     "lower_bound",
     "lower_bound_s",
@@ -45,345 +46,8 @@ __all__ = [
     "braking_speed_mps",
     "candidate_grid",
 ]
-
-# The env's world call (ckmtool.env.core._WORLD_PARAMS): default constants, one thread.
-_WORLD_PARAMS = ChannelParams(workers=1)
-_EPS_M = 1e-9  # distance comparisons: max_distance_m(t) >= d - _EPS_M
 _ARRIVE_M = 0.5  # at a waypoint when closer than this ...
 _ARRIVE_MPS = 0.5  # ... and slower than this
-_MAX_REFLECTION_DB = 10.0 * math.log10(2.0)  # ground ray: 10 log10(1 + |Gamma|^2 (d/d_r)^2) <= 3.01 dB
-
-
-# ---------------------------------------------------------------------------------------- kinematics
-def _speed_cap_mps(slot, kin: Kinematics):
-    """Largest possible speed at slot ``slot`` after starting at rest at slot 0: ``min(v_max, a_max slot dt)``. [m/s]"""
-    return np.minimum(kin.v_max_mps, kin.a_max_mps2 * np.asarray(slot, dtype=float) * kin.slot_s)
-
-
-def max_distance_m(n_slots: int, kinematics: Kinematics | None = None, start_slot: int = 0) -> float:
-    """Largest distance the UAV can cover in slots ``start_slot .. start_slot + n_slots - 1``. [m]
-
-    The UAV is at rest at slot 0, so its speed at slot ``s`` is at most ``min(v_max, a_max s dt)``
-    and the move of slot ``s`` (made with that speed) at most ``min(v_max, a_max s dt) dt``.
-
-    Parameters
-    ----------
-    n_slots : int
-        Number of slots (moves). [slots]
-    kinematics : Kinematics, optional
-        ``v_max``, ``a_max``, ``dt`` (default: :class:`ckmtool.config.Kinematics`).
-    start_slot : int
-        Slot of the first move; 0 = from rest. [slots]
-
-    Returns
-    -------
-    float
-        The distance; from rest 0, 20, 60, 110 m after 1, 2, 3, 4 slots with the defaults. [m]
-    """
-    kin = kinematics or Kinematics()
-    if n_slots <= 0:
-        return 0.0
-    s = np.arange(start_slot, start_slot + int(n_slots))
-    return float(np.sum(_speed_cap_mps(s, kin)) * kin.slot_s)
-
-
-def min_slots(distance_m: float, kinematics: Kinematics | None = None, start_slot: int = 0) -> int:
-    """Fewest slots ``k >= 0`` with ``max_distance_m(k, kinematics, start_slot) >= distance_m``. [slots]
-
-    The UAV need not stop at the end (a lower bound on reaching, not on hovering at, a point).
-
-    Parameters
-    ----------
-    distance_m : float
-        Distance to cover (<= 0 needs 0 slots). [m]
-    kinematics : Kinematics, optional
-        ``v_max``, ``a_max``, ``dt`` (default: :class:`ckmtool.config.Kinematics`).
-    start_slot : int
-        Slot of the first move (the speed bound grows with the slot index); 0 = from rest. [slots]
-
-    Returns
-    -------
-    int
-        Number of slots. [slots]
-    """
-    kin = kinematics or Kinematics()
-    if not distance_m > _EPS_M:
-        return 0
-    dt, v_max, a = kin.slot_s, kin.v_max_mps, kin.a_max_mps2
-    covered, k = 0.0, 0
-    # acceleration phase: the cap a s dt grows until it reaches v_max (at most v_max / (a dt) + 1 slots)
-    while covered < distance_m - _EPS_M:
-        cap = min(v_max, a * (start_slot + k) * dt)
-        if cap >= v_max:  # cruise: the rest at v_max dt per slot
-            return k + max(0, math.ceil((distance_m - covered) / (v_max * dt) - 1e-12))
-        covered += cap * dt
-        k += 1
-    return k
-
-
-def stopping_distance_m(speed_mps: float, kinematics: Kinematics | None = None) -> float:
-    """Shortest distance in which the UAV comes to rest from speed ``speed_mps``. [m]
-
-    Braking at ``a_max`` the moves are ``V, V - a dt, V - 2 a dt, ...`` (positive terms, times
-    ``dt``); after the last one the speed is 0. The UAV can stop at any distance at least as long.
-
-    Parameters
-    ----------
-    speed_mps : float
-        Current speed ``V[t]``. [m/s]
-    kinematics : Kinematics, optional
-        ``a_max``, ``dt`` (default: :class:`ckmtool.config.Kinematics`).
-
-    Returns
-    -------
-    float
-        The distance, ``sum_j max(V - j a dt, 0) dt``; 90 m from 50 m/s with the defaults. [m]
-    """
-    kin = kinematics or Kinematics()
-    dv = kin.a_max_mps2 * kin.slot_s
-    v = max(float(speed_mps), 0.0)
-    n = math.ceil(v / dv - 1e-12) if v > 0 else 0
-    j = np.arange(n)
-    return float(np.sum(np.maximum(v - j * dv, 0.0)) * kin.slot_s)
-
-
-def braking_speed_mps(distance_m: float, kinematics: Kinematics | None = None) -> float:
-    """Largest speed from which the UAV can still come to rest within ``distance_m``. [m/s]
-
-    The inverse of :func:`stopping_distance_m` (not capped at ``v_max``): on ``(k, k + 1] a dt`` the
-    stopping distance is ``((k + 1) V - a dt k (k + 1) / 2) dt``.
-
-    Parameters
-    ----------
-    distance_m : float
-        Distance left. [m]
-    kinematics : Kinematics, optional
-        ``a_max``, ``dt`` (default: :class:`ckmtool.config.Kinematics`).
-
-    Returns
-    -------
-    float
-        The speed; 20 m/s for 20 m, 50 m/s for 90 m with the defaults. [m/s]
-    """
-    kin = kinematics or Kinematics()
-    dv = kin.a_max_mps2 * kin.slot_s
-    r = max(float(distance_m), 0.0) / kin.slot_s
-    k = 0
-    while True:
-        v = (r + dv * k * (k + 1) / 2) / (k + 1)
-        if v <= (k + 1) * dv:
-            return v
-        k += 1
-
-
-# ---------------------------------------------------------------------------------------- channel
-def candidate_grid(config, spacing_m: float, altitudes) -> tuple[np.ndarray, np.ndarray]:
-    """Grid of UAV positions in the allowed volume, and its cell size.
-
-    Parameters
-    ----------
-    config : MissionConfig
-        The mission (allowed volume ``config.low_m .. config.high_m``).
-    spacing_m : float
-        Horizontal spacing (rounded so that the grid spans the area exactly). [m]
-    altitudes : int or float
-        Number of altitude levels (int, >= 2, evenly from H_min to H_max) or a vertical spacing in
-        metres (float). [-] or [m]
-
-    Returns
-    -------
-    points : ndarray [P, 3]
-        Grid nodes (x, y, z). [m]
-    cell : ndarray [3]
-        Node spacing per axis. [m]
-    """
-    lo, hi = config.low_m, config.high_m
-    axes, cell = [], []
-    for d in range(3):
-        span = hi[d] - lo[d]
-        if d < 2:
-            n = max(1, round(span / spacing_m)) + 1
-        elif isinstance(altitudes, int | np.integer):
-            n = max(2, int(altitudes))
-        else:
-            n = max(1, round(span / float(altitudes))) + 1
-        axes.append(np.linspace(lo[d], hi[d], n))
-        cell.append(span / (n - 1))
-    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    return pts, np.array(cell)
-
-
-def _gain_db(config, uav_m: np.ndarray, gu_m: np.ndarray) -> np.ndarray:
-    """World gain of every (UAV point, user) pair, ONE world call: ``[P, 3] x [..., U, 3] -> [..., P, U]``. [dB]"""
-    gu = np.asarray(gu_m, dtype=float)
-    lead, u = gu.shape[:-2], gu.shape[-2]
-    gu = gu.reshape(-1, u, 3)
-    m, p = len(gu), len(uav_m)
-    uav = np.broadcast_to(uav_m[None, :, None, :], (m, p, u, 3)).reshape(-1, 3)
-    g = np.broadcast_to(gu[:, None, :, :], (m, p, u, 3)).reshape(-1, 3)
-    opts = config.channel_options
-    out = world_gain_db(
-        config.scene,
-        uav,
-        g,
-        frequency_hz=config.radio.frequency_hz,
-        shadowing=opts.shadowing,
-        vegetation=opts.vegetation,
-        ground_reflection=opts.ground_reflection,
-        params=_WORLD_PARAMS,
-    )
-    return out.reshape(*lead, p, u)
-
-
-def _rx_upper_bound_dbm(config, true_m: np.ndarray) -> np.ndarray:
-    """Upper bound of the received power of each user anywhere in the allowed volume, at P_max. [dBm, U]
-
-    ``gain = -(FSPL + L_diff + L_veg) + X + R`` with ``L_diff, L_veg >= 0``, ``X = sigma z(GU)`` where
-    sigma is ``sigma_LoS`` or ``sigma_NLoS`` and ``z`` depends on the user's position only, and the
-    ground ray ``R <= 10 log10 2``. FSPL grows with distance, so ``gain <= -FSPL(d_min) +
-    max(sigma_LoS z, sigma_NLoS z) + R_max`` with ``d_min`` the user's distance to the volume.
-    """
-    true = np.asarray(true_m, dtype=float)
-    nearest = np.clip(true, config.low_m, config.high_m)
-    d_min = np.maximum(np.linalg.norm(true - nearest, axis=-1), 1.0)
-    fspl = free_space_path_loss_db(d_min, config.radio.frequency_hz)
-    bound = config.radio.p_max_dbm - np.asarray(fspl, dtype=float)
-    opts = config.channel_options
-    if opts.shadowing:
-        z = shadowing_field(config.scene, true[:, :2], _WORLD_PARAMS)
-        bound = bound + np.maximum(_WORLD_PARAMS.sigma_los_db * z, _WORLD_PARAMS.sigma_nlos_db * z)
-    if opts.ground_reflection:
-        bound = bound + _MAX_REFLECTION_DB
-    return bound
-
-
-# ---------------------------------------------------------------------------------------- lower bound
-@dataclass(frozen=True)
-class LowerBound:
-    """Per-user terms of :func:`lower_bound` (arrays ``[U]``) and the bound itself."""
-
-    distance_m: np.ndarray
-    """Conservative distance from home to the user's coverage region (``inf``: no covered node). [m]"""
-    service_slots: np.ndarray
-    """Fewest slots in which the payload can be delivered, at the best received power anywhere. [slots]"""
-    rx_max_dbm: np.ndarray
-    """Upper bound of the received power anywhere (at P_max). [dBm]"""
-    slots: np.ndarray
-    """Bound per user: first covered slot + service - 1 + return. [slots]"""
-    time_s: float
-    """The bound: the largest user bound (at least one slot), times the slot length. [s]"""
-
-
-def lower_bound(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: float = 50.0) -> LowerBound:
-    r"""Lower bound on the completion time of one layout that no policy can beat.
-
-    For each user ``i`` (``C_i``: allowed UAV positions with ``P_max + G_i >= P_min``, G the world
-    gain at the TRUE position; ``D_i``: distance from home to ``C_i``; ``R``: ``home_radius_m``):
-
-    1. Bits reach user ``i`` in slot ``t`` only if the UAV is in ``C_i`` after the move of slot ``t``
-       (delivery needs the TRUE received power >= P_min, whatever the knowledge or power mode; the
-       transmit power is at most P_max). The UAV's distance from home after ``t`` slots is at most
-       ``F(t) = sum_{s<t} min(v_max, a_max s dt) dt`` (speed at slot s <= a_max s dt; clipping to
-       the volume only shortens moves), so the first such slot is ``t1 >= max(1, min{t: F(t) >= D_i})``.
-    2. Each slot delivers at most ``B log2(1 + P_R,max / sigma^2) dt`` bits, ``P_R,max`` an upper bound
-       of the received power anywhere (:func:`_rx_upper_bound_dbm`: free-space loss at the user's
-       distance to the volume + the largest shadowing term + the ground ray; every other loss is
-       >= 0), so at least ``n_i = ceil(payload / that)`` (>= 1) slots in ``C_i`` are needed; the last
-       is ``t2 >= t1 + n_i - 1``.
-    3. At the success slot ``T`` the UAV is within ``R`` of home and at slot ``t2`` at least ``D_i``
-       from it, so ``sum_{s=t2}^{T-1} min(v_max, a_max s dt) dt >= D_i - R``: ``T >= t2 +
-       min_slots(D_i - R, start_slot=t2)`` (``T >= t2`` when ``D_i <= R``). The smallest ``T`` over
-       all admissible ``t2 >= t1 + n_i - 1`` is at ``t2 = t1 + n_i - 1`` (later ``t2`` never helps).
-
-    The bound is ``max_i T_i`` slots (at least one), times ``dt``.
-
-    ``D_i`` is computed on a grid (``spacing_m`` horizontally, ``altitude_step_m`` vertically; ONE
-    world call for grid x users): for every covered node ``g`` the distance from home to the lower
-    corner ``max(g - cell, low)`` of the cell below it -- since home ``(0, 0, H_min)`` is the lower
-    corner of the volume, that corner is the point nearest home of all 8 cells that touch ``g``. This
-    is exact under one assumption: **every grid cell that meets ``C_i`` has a covered corner**, i.e.
-    the coverage region has no pocket that slips between the nodes. This is weaker (safer) than the
-    usual "subtract the half-diagonal", which assumes that every covered point's nearest node -- a
-    corner of its cell -- is covered. Checked on 12 default-city layouts x 15 users: the plain
-    distance on a 10 m x 10 m grid was never below the corrected one of the default 25 m x 50 m
-    grid. A user with no
-    covered node gets ``D_i = inf`` (the bound is then ``inf``: no policy covers it, under the same
-    assumption). Only this step is approximate; steps 1-3 hold exactly.
-
-    Where it is loose: (a) each user is treated alone -- one trip must visit every ``C_i`` (a
-    travelling-salesman tour), the bound only the farthest; (b) the UAV may keep full speed and turn
-    instantly (the env allows instant turns, but a policy that hovers must brake); (c) service is
-    counted at the best received power of the whole volume, reached at the nearest point of ``C_i``
-    (in fact near the edge of ``C_i`` the rate is lowest); (d) the grid correction gives away up to a
-    cell diagonal.
-
-    Parameters
-    ----------
-    config : MissionConfig
-        The mission (scene, radio, kinematics, channel options, ``home_radius_m``).
-    true_m : array_like [U, 3]
-        True user positions. [m]
-    spacing_m : float
-        Horizontal grid spacing. [m]
-    altitude_step_m : float
-        Vertical grid spacing. [m]
-
-    Returns
-    -------
-    LowerBound
-        The per-user terms and ``time_s``.
-    """
-    true = np.asarray(true_m, dtype=float).reshape(-1, 3)
-    kin, radio = config.kinematics, config.radio
-    pts, cell = candidate_grid(config, spacing_m, float(altitude_step_m))
-    rx = radio.p_max_dbm + _gain_db(config, pts, true)  # [P, U]
-    covered = rx >= radio.p_min_dbm
-    corner = np.maximum(pts - cell, config.low_m)
-    corner_d = np.linalg.norm(corner - config.home_m, axis=1)  # [P]
-    dist = np.where(covered, corner_d[:, None], np.inf).min(axis=0)  # [U]
-
-    rx_max = _rx_upper_bound_dbm(config, true)
-    snr = dbm_to_watt(rx_max) / radio.noise_w
-    bits_per_slot = radio.bandwidth_hz * np.log2(1.0 + snr) * kin.slot_s
-    service = np.maximum(1, np.ceil(radio.payload_bits / bits_per_slot - 1e-9)).astype(int)
-
-    slots = np.empty(len(true))
-    for i, (d, n_s) in enumerate(zip(dist, service, strict=True)):
-        if not np.isfinite(d):
-            slots[i] = np.inf
-            continue
-        t1 = max(1, min_slots(d, kin))
-        t2 = t1 + int(n_s) - 1
-        back = min_slots(d - config.home_radius_m, kin, start_slot=t2) if d > config.home_radius_m else 0
-        slots[i] = t2 + back
-    total = max(1.0, float(slots.max())) if len(slots) else 1.0
-    return LowerBound(
-        distance_m=dist,
-        service_slots=service,
-        rx_max_dbm=rx_max,
-        slots=slots,
-        time_s=total * kin.slot_s,
-    )
-
-
-def lower_bound_s(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: float = 50.0) -> float:
-    """Lower bound on one layout's completion time, :attr:`LowerBound.time_s` of :func:`lower_bound`. [s]
-
-    Parameters
-    ----------
-    config : MissionConfig
-        The mission.
-    true_m : array_like [U, 3]
-        True user positions. [m]
-    spacing_m, altitude_step_m : float
-        Grid spacing, horizontal and vertical. [m]
-
-    Returns
-    -------
-    float
-        The bound (``inf`` when some user has no covered grid node). [s]
-    """
-    return lower_bound(config, true_m, spacing_m=spacing_m, altitude_step_m=altitude_step_m).time_s
 
 
 # ---------------------------------------------------------------------------------------- planner
@@ -542,7 +206,7 @@ class OraclePlanner:
             true = true[None]
         reported = true if reported_m is None else np.asarray(reported_m, dtype=float).reshape(true.shape)
         self.config = config
-        self.points, _ = candidate_grid(config, self.spacing_m, self.n_altitudes)
+        self.points, _ = candidate_grid(config, self.spacing_m, n_altitudes=self.n_altitudes)
         world = _gain_db(config, self.points, true)  # [n, P, U] true gain
         self.missions = []
         for j, w in enumerate(world):
@@ -653,10 +317,8 @@ class OraclePlanner:
         kin, radio = self.config.kinematics, self.config.radio
         p = self.points[cand]
         detour = np.linalg.norm(p - prev, axis=1) + np.linalg.norm(p - nxt, axis=1)
-        snr = dbm_to_watt(m.rx_dbm[np.ix_(cand, group)]) / radio.noise_w
-        slots = np.ceil(radio.payload_bits / (radio.bandwidth_hz * np.log2(1.0 + snr) * kin.slot_s)).max(
-            axis=1
-        )
+        rx_w = dbm_to_watt(m.rx_dbm[np.ix_(cand, group)])
+        slots = np.ceil(radio.payload_bits / radio.bits_per_slot(rx_w, kin.slot_s)).max(axis=1)
         return detour + slots * kin.v_max_mps * kin.slot_s
 
     # ------------------------------------------------------------------ acting
@@ -690,8 +352,9 @@ class OraclePlanner:
 
     def _act(self, m: _Mission, obs: np.ndarray) -> np.ndarray:
         c = self.config
-        pos, speed = uav_state(obs, c)
-        payload = obs[6 + 4 :: 6]  # remaining payload fraction per user
+        layout = ObsLayout(c.n_users)
+        pos, speed = layout.uav_state(obs, c)
+        payload = layout.users(obs)[:, layout.PAYLOAD]  # remaining payload fraction per user
         left = payload > 0
         while not m.home:
             if m.k >= len(m.waypoints):
@@ -739,34 +402,6 @@ class OraclePlanner:
     def _steer(self, pos, speed: float, target, *, stop: bool) -> np.ndarray:
         return steer_action(pos, speed, target, self.config.kinematics, stop=stop)
 
-
-def steer_action(pos, speed: float, target, kin: Kinematics, *, stop: bool) -> np.ndarray:
-    """Action ``[4]`` straight at ``target`` at full thrust; with ``stop``, the braking profile that ends
-    at rest on it (next speed ``min(V + a_max dt, v_max, braking_speed(d - V dt))``). Power +1 (P_max)."""
-    dv = kin.a_max_mps2 * kin.slot_s
-    delta = np.asarray(target, dtype=float) - pos
-    d = float(np.linalg.norm(delta))
-    want = min(speed + dv, kin.v_max_mps)
-    if stop:
-        want = min(want, braking_speed_mps(max(d - speed * kin.slot_s, 0.0), kin))
-    accel = np.clip((max(want, 0.0) - speed) / dv, -1.0, 1.0)
-    if d < 1e-9:
-        return np.array([accel, -1.0, 0.0, 1.0])
-    theta = math.atan2(delta[1], delta[0]) % (2 * math.pi)
-    phi = math.atan2(delta[2], math.hypot(delta[0], delta[1]))
-    return np.array([accel, theta / math.pi - 1.0, phi / (math.pi / 2), 1.0])
-
-
-def uav_state(obs: np.ndarray, config) -> tuple[np.ndarray, float]:
-    """UAV position [m] and speed [m/s] decoded from an observation (the env's scaling)."""
-    lx, ly, _ = config.scenario.size_m
-    h_lo, h_hi = config.scenario.altitude_m
-    pos = np.array([obs[0] * lx, obs[1] * ly, obs[2] * (h_hi - h_lo) + h_lo])
-    return pos, float(obs[3]) * config.kinematics.v_max_mps
-
-
-HOVER_ACTION = np.array([-1.0, -1.0, 0.0, 1.0])
-"""Brake to rest (and stay), full power."""
 
 
 class GreedyPolicy:
@@ -820,13 +455,16 @@ class GreedyPolicy:
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
         c = self.config
-        pos, speed = uav_state(obs, c)
-        users = obs[6:].reshape(-1, 6)
-        waiting = users[:, 4] > 0
+        layout = ObsLayout(c.n_users)
+        pos, speed = layout.uav_state(obs, c)
+        users = layout.users(obs)
+        payload = users[:, layout.PAYLOAD]
+        waiting = payload > 0
         if not waiting.any():
             return steer_action(pos, speed, c.home_m, c.kinematics, stop=False)
-        if (waiting & (users[:, 3] > 0.5) & (users[:, 4] < 1.0)).any():
+        if (waiting & (users[:, layout.ALPHA] > 0.5) & (payload < 1.0)).any():
             return HOVER_ACTION.copy()  # an associated user is receiving: stay
         lx, ly, _ = c.scenario.size_m
-        target = np.array([users[0, 0] * lx, users[0, 1] * ly, pos[2]])  # first of the priority order
+        first = users[0]  # first of the priority order
+        target = np.array([first[layout.GU_X] * lx, first[layout.GU_Y] * ly, pos[2]])
         return steer_action(pos, speed, target, c.kinematics, stop=True)

@@ -25,6 +25,7 @@ from gymnasium import spaces
 
 from ckmtool.channel import ChannelParams, world_gain_db
 from ckmtool.config import ChannelOptions, Kinematics, Radio, Scenario
+from ckmtool.env.spaces import ACTION_DIM, N_UAV_FEATURES, N_USER_FEATURES, ActionCodec, ObsLayout
 from ckmtool.positioning import CONVENTIONS, report_positions
 from ckmtool.scene import Scene, SceneParams
 from ckmtool.units import db_to_linear, dbm_to_watt
@@ -39,9 +40,7 @@ _CKM_KIND = {"ckm": "plain", "pec": "robust", "os": "robust"}
 # One thread per world call: a step's few hundred pairs cost less than starting a thread pool.
 _WORLD_PARAMS = ChannelParams(workers=1)
 _CLIP_TOLERANCE_M = 1e-6  # cos(3 pi / 2) = -1.8e-16 must not count as leaving x = 0
-N_UAV_FEATURES = 6
-N_USER_FEATURES = 6
-ACTION_DIM = 4
+# N_UAV_FEATURES, N_USER_FEATURES, ACTION_DIM: the observation and action layout, ckmtool.env.spaces
 
 
 # ------------------------------------------------------------------------------------- knowledge
@@ -522,11 +521,7 @@ class MissionBatch:
         """
         c, k, r = self.config, self.config.kinematics, self.config.radio
         n, u, dt = self.n, c.n_users, k.slot_s
-        a = np.clip(np.asarray(actions, dtype=float).reshape(n, ACTION_DIM), -1.0, 1.0)
-        accel = a[:, 0] * k.a_max_mps2
-        theta = (a[:, 1] + 1.0) * np.pi  # -1 -> 0 rad (+x), 0 -> pi (-x), +1 -> 2 pi
-        phi = a[:, 2] * (np.pi / 2)
-        power_fraction = (a[:, 3] + 1.0) / 2  # of P_max, in linear power
+        accel, theta, phi, power_fraction = ActionCodec.decode(actions, n, k.a_max_mps2)
 
         # eq. (1): move with the current speed V[t] along the new heading
         cos_phi = np.cos(phi)
@@ -587,7 +582,7 @@ class MissionBatch:
             power_w = np.where(assoc, p_t[:, None], 0.0)
         rx_true_w = power_w * true_gain
         delivered = assoc & (rx_true_w >= self._p_min_w)  # bits flow only above the TRUE threshold
-        bits = np.where(delivered, r.bandwidth_hz * np.log2(1.0 + rx_true_w / self._noise_w) * dt, 0.0)
+        bits = np.where(delivered, r.bits_per_slot(rx_true_w, dt), 0.0)
         payload = np.maximum(self.payload_bits - bits, 0.0)
         n_new = np.count_nonzero(active & (payload <= 0), axis=1)
 
@@ -614,35 +609,8 @@ class MissionBatch:
 
     # -------------------------------------------------------------- views
     def observation(self, rows=None) -> np.ndarray:
-        """Observations ``[N, 6 + 6 n_users]`` (float32, clipped to [0, 1]); see the env docstring."""
-        sel = slice(None) if rows is None else np.asarray(rows)
-        c = self.config
-        h_lo, h_hi = c.scenario.altitude_m
-        pos = self.position_m[sel]
-        m = len(pos)
-        uav = np.column_stack(
-            [
-                pos[:, 0] / self._size_m[0],
-                pos[:, 1] / self._size_m[1],
-                (pos[:, 2] - h_lo) / (h_hi - h_lo),
-                self.speed_mps[sel] / c.kinematics.v_max_mps,
-                self.theta_rad[sel] / (2 * np.pi),
-                (self.phi_rad[sel] + np.pi / 2) / np.pi,
-            ]
-        )
-        rep = self.gu_reported_m[sel]
-        dist = np.linalg.norm(rep - pos[:, None, :], axis=2) / self._diagonal_m
-        users = np.concatenate(
-            [
-                rep / self._size_m,
-                self.association[sel][..., None],
-                (self.payload_bits[sel] / c.radio.payload_bits)[..., None],
-                dist[..., None],
-            ],
-            axis=2,
-        ).reshape(m, -1)
-        obs = np.concatenate([uav, users], axis=1)
-        return np.clip(obs, 0.0, 1.0).astype(np.float32)
+        """Observations ``[N, 6 + 6 n_users]`` (float32, clipped to [0, 1]): :meth:`ObsLayout.encode`."""
+        return ObsLayout(self.config.n_users).encode(self, rows)
 
     def info(self, i: int) -> dict:
         """Diagnostics of mission ``i`` (copies; see the env docstring)."""

@@ -19,33 +19,31 @@ from __future__ import annotations
 
 import numpy as np
 
-from ckmtool.env.core import N_UAV_FEATURES, N_USER_FEATURES
+from ckmtool.env.spaces import ObsLayout
 
 USER_ORDERS = ("index", "priority")
 """``index``: users in their fixed order (the paper's layout); ``priority``: see the module docstring."""
-
-_ALPHA, _PAYLOAD, _DISTANCE = 3, 4, 5  # offsets inside a user block (x, y, z, alpha, eta, distance)
 
 
 def priority_order(obs: np.ndarray) -> np.ndarray:
     """Permutation ``[..., n_users]`` of the user blocks of ``obs [..., 6 + 6 n_users]`` (see module)."""
     obs = np.asarray(obs)
-    users = obs[..., N_UAV_FEATURES:].reshape(*obs.shape[:-1], -1, N_USER_FEATURES)
-    waiting = users[..., _PAYLOAD] > 0
-    covered = users[..., _ALPHA] > 0.5
+    layout = ObsLayout.of(obs)
+    users = layout.users(obs)
+    waiting = users[..., layout.PAYLOAD] > 0
+    covered = users[..., layout.ALPHA] > 0.5
     group = np.where(waiting, np.where(covered, 1.0, 0.0), 2.0)
     # distance is scaled to [0, 1]: group * 2 + distance sorts by group first, then distance
-    return np.argsort(group * 2.0 + users[..., _DISTANCE], axis=-1, kind="stable")
+    return np.argsort(group * 2.0 + users[..., layout.DISTANCE], axis=-1, kind="stable")
 
 
 def sort_users(obs: np.ndarray) -> np.ndarray:
     """``obs`` with its user blocks in :func:`priority_order` (same shape and dtype)."""
     obs = np.asarray(obs)
-    lead = obs.shape[:-1]
-    users = obs[..., N_UAV_FEATURES:].reshape(*lead, -1, N_USER_FEATURES)
+    layout = ObsLayout.of(obs)
     order = priority_order(obs)
-    sorted_users = np.take_along_axis(users, order[..., None], axis=-2)
-    return np.concatenate([obs[..., :N_UAV_FEATURES], sorted_users.reshape(*lead, -1)], axis=-1)
+    sorted_users = np.take_along_axis(layout.users(obs), order[..., None], axis=-2)
+    return layout.with_users(obs, sorted_users)
 
 
 def observation_transform(user_order: str):
