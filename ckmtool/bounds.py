@@ -238,4 +238,3 @@ def lower_bound_s(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: f
         The bound (``inf`` when some user has no covered grid node). [s]
     """
     return lower_bound(config, true_m, spacing_m=spacing_m, altitude_step_m=altitude_step_m).time_s
-

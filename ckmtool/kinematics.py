@@ -156,7 +156,6 @@ def braking_speed_mps(distance_m: float, kinematics: Kinematics | None = None) -
         k += 1
 
 
-
 def steer_action(pos, speed: float, target, kin: Kinematics, *, stop: bool) -> np.ndarray:
     """Action ``[4]`` straight at ``target`` at full thrust; with ``stop``, the braking profile that ends
     at rest on it (next speed ``min(V + a_max dt, v_max, braking_speed(d - V dt))``). Power +1 (P_max)."""

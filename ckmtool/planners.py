@@ -403,7 +403,6 @@ class OraclePlanner:
         return steer_action(pos, speed, target, self.config.kinematics, stop=stop)
 
 
-
 class GreedyPolicy:
     r"""Nearest-user greedy policy from the observation alone: a second non-learned reference.
 

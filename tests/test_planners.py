@@ -1,127 +1,24 @@
-"""The oracle planner, the completion-time lower bound and the discrete kinematics they rest on."""
+"""The oracle planner (lower bound: tests/test_bounds.py; kinematics: tests/test_kinematics.py)."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from ckmtool.config import ChannelOptions, Kinematics, Radio
+from ckmtool.config import ChannelOptions, Radio
 from ckmtool.env import UavCommEnv
 from ckmtool.env.core import default_scene, make_config
 from ckmtool.evaluation import make_layouts, rollout
-from ckmtool.planners import (
-    OraclePlanner,
-    braking_speed_mps,
-    lower_bound,
-    lower_bound_s,
-    max_distance_m,
-    min_slots,
-    stopping_distance_m,
-)
+from ckmtool.planners import OraclePlanner, lower_bound_s
 from ckmtool.scene import Scene
-from ckmtool.units import free_space_path_loss_db
 
 FREE = ChannelOptions(shadowing=False, vegetation=False)
 
 
 def _free_config(n_users: int):
     return make_config("oracle", scene=Scene(), n_users=n_users, channel_options=FREE)
-
-
-# ------------------------------------------------------------------------------------ kinematics
-def test_max_distance_from_rest_matches_the_env_kinematics():
-    # move with the current speed, then V += 20 (capped at 50): moves 0, 20, 40, 50, 50, ...
-    assert [max_distance_m(t) for t in range(1, 7)] == [0.0, 20.0, 60.0, 110.0, 160.0, 210.0]
-    assert max_distance_m(0) == 0.0
-    # starting at slot 2 (speed <= 40 there): 40 + 50
-    assert max_distance_m(2, start_slot=2) == 90.0
-    env = UavCommEnv("oracle")
-    env.reset(seed=0)
-    dist = []
-    for _ in range(6):
-        *_, info = env.step(np.array([1.0, -1.0, 0.0, -1.0], np.float32))  # full thrust along +x
-        dist.append(info["uav_position_m"][0])
-    assert np.allclose(dist, [0, 20, 60, 110, 160, 210])
-
-
-def test_min_slots_is_the_inverse_of_max_distance():
-    assert [min_slots(d) for d in (0.0, 1e-12, 0.5, 20.0, 20.5, 60.0, 110.0, 110.1, 160.0)] == [
-        0,
-        0,
-        2,
-        2,
-        3,
-        3,
-        4,
-        5,
-        5,
-    ]
-    assert min_slots(100.0, start_slot=10) == 2  # already at full speed: 50 m per slot
-    assert min_slots(30.0, start_slot=1) == 2  # 20 + 40
-    kin = Kinematics(v_max_mps=10.0, a_max_mps2=5.0, slot_s=2.0)  # moves 0, 20, 20, ...
-    assert max_distance_m(3, kin) == 40.0
-    assert min_slots(40.0, kin) == 3
-    for d in np.linspace(0.1, 1500.0, 37):
-        k = min_slots(d)
-        assert max_distance_m(k) >= d > max_distance_m(k - 1)
-
-
-def test_stopping_distance_and_braking_speed():
-    assert stopping_distance_m(0.0) == 0.0
-    assert stopping_distance_m(20.0) == 20.0
-    assert stopping_distance_m(50.0) == 90.0  # 50 + 30 + 10
-    assert braking_speed_mps(20.0) == pytest.approx(20.0)
-    assert braking_speed_mps(90.0) == pytest.approx(50.0)
-    for v in (3.0, 25.0, 41.0, 77.0):
-        assert braking_speed_mps(stopping_distance_m(v)) == pytest.approx(v)
-
-
-# ------------------------------------------------------------------------------------ lower bound
-def _service_slots(distance_m: float) -> int:
-    r = Radio()
-    rx_dbm = r.p_max_dbm - float(free_space_path_loss_db(distance_m, r.frequency_hz))
-    rate = r.bandwidth_hz * math.log2(1 + 10 ** ((rx_dbm - r.noise_dbm) / 10))
-    return max(1, math.ceil(r.payload_bits / rate))
-
-
-def test_bound_of_a_user_below_home_is_its_service_time():
-    cfg = _free_config(1)
-    b = lower_bound(cfg, [[0.0, 0.0, 0.0]])
-    # free space, 250 m below home: -60.4 dBm at P_max -> 14.5 Mbit/s -> 2 slots, no flight at all
-    assert b.distance_m[0] == 0.0
-    assert b.service_slots[0] == _service_slots(250.0) == 2
-    assert b.time_s == 2.0
-    # a user the UAV can almost touch (within 4.6 m: one slot delivers 26 Mbit) still costs one slot
-    assert lower_bound_s(cfg, [[0.0, 0.0, 248.0]]) == 1.0
-
-
-def test_bound_of_a_far_user_adds_the_flight_out_and_back():
-    cfg = _free_config(1)
-    b = lower_bound(cfg, [[1000.0, 1000.0, 0.0]])
-    d = b.distance_m[0]
-    assert 0 < d < math.dist((0, 0, 250), (1000, 1000, 0))  # coverage reaches ~750 m from the user
-    t1 = max(1, min_slots(d))
-    t2 = t1 + int(b.service_slots[0]) - 1
-    assert b.time_s == t2 + min_slots(d - cfg.home_radius_m, start_slot=t2)
-
-
-def test_bound_never_above_the_oracle_planner():
-    scene = default_scene()
-    cfg = make_config("oracle", scene=scene)
-    layouts = make_layouts(scene, 10, 77, n_users=15)
-    eps, _ = rollout(OraclePlanner(), cfg, layouts, batch=10)
-    bounds = np.array(
-        [lower_bound_s(cfg, lay.true_m, spacing_m=50.0, altitude_step_m=100.0) for lay in layouts]
-    )
-    ok = eps.success.to_numpy()
-    assert ok.sum() >= 9
-    assert np.all(bounds[ok] <= eps.flight_time_s.to_numpy()[ok])
-    assert np.all(bounds >= 2.0)  # at least one service time
-    fine = np.array([lower_bound_s(cfg, lay.true_m) for lay in layouts[:2]])  # the default grid
-    assert np.all(fine[ok[:2]] <= eps.flight_time_s.to_numpy()[:2][ok[:2]])
 
 
 # ------------------------------------------------------------------------------------ planner
@@ -224,3 +121,19 @@ def test_belief_planner_gives_up_on_a_user_it_never_serves():
     assert m.home and m.replans == 2 and m.tried.sum() == 3  # one hover point per plan, each dropped
     end = traj.iloc[-1][["x_m", "y_m", "z_m"]].to_numpy(float)
     assert np.linalg.norm(end - cfg.home_m) <= cfg.home_radius_m
+
+
+def test_planners_re_exports_the_split_modules():
+    import ckmtool.bounds
+    import ckmtool.env.spaces
+    import ckmtool.kinematics
+    import ckmtool.planners
+
+    for name in ckmtool.planners.__all__:
+        obj = getattr(ckmtool.planners, name)
+        homes = [
+            m
+            for m in (ckmtool.bounds, ckmtool.kinematics, ckmtool.env.spaces)
+            if getattr(m, name, None) is obj
+        ]
+        assert homes or obj.__module__ == "ckmtool.planners", name

@@ -10,7 +10,9 @@
 
 :class:`UavCommEnv` is one mission (gymnasium API); :class:`UavCommVecEnv` steps N missions with one
 world-model call and one CKM call per step (SB3 ``VecEnv`` API; imported lazily because it needs
-stable-baselines3). Both run the same physics, :class:`ckmtool.env.core.MissionBatch`.
+stable-baselines3). Both run the same physics, :class:`ckmtool.env.core.MissionBatch`;
+:class:`ObsLayout` and :class:`ActionCodec` (:mod:`ckmtool.env.spaces`) are the observation layout and
+action mapping every policy and planner reads and writes through.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from __future__ import annotations
 import gymnasium
 
 from ckmtool.env.core import KNOWLEDGE_VARIANTS, POWER_MODES, MissionBatch, MissionConfig, make_config
+from ckmtool.env.spaces import ActionCodec, ObsLayout
 from ckmtool.env.uav_comm import UavCommEnv
 
 ENV_ID = "ckmtool/UavComm-v0"
@@ -25,6 +28,8 @@ ENV_ID = "ckmtool/UavComm-v0"
 
 __all__ = [
     "ENV_ID",
+    "ActionCodec",
+    "ObsLayout",
     "KNOWLEDGE_VARIANTS",
     "POWER_MODES",
     "MissionBatch",

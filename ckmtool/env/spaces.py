@@ -264,7 +264,9 @@ class ActionCodec:
         power_fraction : float
             Transmit power as a fraction of P_max (1: P_max). [-]
         """
-        return np.array([thrust, theta_rad / math.pi - 1.0, phi_rad / (math.pi / 2), 2.0 * power_fraction - 1.0])
+        return np.array(
+            [thrust, theta_rad / math.pi - 1.0, phi_rad / (math.pi / 2), 2.0 * power_fraction - 1.0]
+        )
 
 
 HOVER_ACTION = ActionCodec.encode(-1.0, 0.0, 0.0, 1.0)

@@ -65,7 +65,8 @@ class UavCommEnv(ConfigViews, gym.Env):
 
     ``Box(0, 1, (6 + 6 n_users,), float32)`` -- 96 values for 15 users; every entry is clipped to
     [0, 1]. ``(Lx, Ly, Lz) = scenario.size_m = (1000, 1000, 750) m``; ``D = sqrt(Lx^2 + Ly^2 + Lz^2)``
-    = 1600.8 m is the scene diagonal.
+    = 1600.8 m is the scene diagonal. The layout is :class:`ckmtool.env.spaces.ObsLayout` (named
+    offsets, views, encoding; ``tests/test_spaces.py`` checks this table against it).
 
     | Index        | Observation                                  | Scaling                    | Unit  |
     |--------------|----------------------------------------------|----------------------------|-------|
@@ -84,7 +85,8 @@ class UavCommEnv(ConfigViews, gym.Env):
 
     ## Action Space
 
-    ``Box(-1, 1, (4,), float32)``; actions are clipped to [-1, 1] inside ``step``.
+    ``Box(-1, 1, (4,), float32)``; actions are clipped to [-1, 1] inside ``step``. The mapping is
+    :class:`ckmtool.env.spaces.ActionCodec` (``decode`` in the env, ``encode`` in the planners).
 
     | Index | Action                 | Physical value                          | Unit   |
     |-------|------------------------|-----------------------------------------|--------|
