@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import TYPE_CHECKING, ClassVar, NamedTuple
 
 import numpy as np
@@ -162,8 +163,7 @@ class ObsLayout:
         """
         sel = slice(None) if rows is None else np.asarray(rows)
         c = batch.config
-        size_m = np.array(c.scenario.size_m, dtype=float)
-        diagonal_m = float(np.linalg.norm(size_m))
+        size_m, diagonal_m = _scene_scale(tuple(c.scenario.size_m))
         h_lo, h_hi = c.scenario.altitude_m
         pos = batch.position_m[sel]
         m = len(pos)
@@ -198,6 +198,14 @@ class ObsLayout:
         h_lo, h_hi = config.scenario.altitude_m
         pos = np.array([obs[cls.X] * lx, obs[cls.Y] * ly, obs[cls.Z] * (h_hi - h_lo) + h_lo])
         return pos, float(obs[cls.SPEED]) * config.kinematics.v_max_mps
+
+
+@lru_cache(maxsize=16)
+def _scene_scale(size_m: tuple) -> tuple[np.ndarray, float]:
+    """``(Lx, Ly, Lz)`` as an array and the scene diagonal ``D`` (cached: read-only, never modify). [m]"""
+    size = np.array(size_m, dtype=float)
+    size.flags.writeable = False
+    return size, float(np.linalg.norm(size))
 
 
 # ----------------------------------------------------------------------------------- action
