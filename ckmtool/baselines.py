@@ -1,9 +1,13 @@
 """Channel-gain baselines: the LoS-probability model, KNN and ANN radio maps.
 
-Every predictor follows one protocol, :class:`GainPredictor` (the neural CKM follows it too)::
+Every predictor follows the protocol :class:`ckmtool.knowledge.GainPredictor` (as do the oracle
+and the neural CKM); the baselines are also fitted (:class:`ckmtool.knowledge.TrainableGainPredictor`)
+and need nothing from the query context::
 
     model = make_baseline("knn").fit(uav_m, gu_m, gain_db)   # fit returns the model itself
     gain_db = model.predict_gain_db(uav_m, gu_m)              # [n] dB, gain = -path loss
+
+:func:`ckmtool.knowledge.make_predictor` builds them with the run's radio (frequency) and scene.
 
 Positions are metres in the scene frame, ``uav_m`` ``[n, 3]`` or a single ``[3]`` position broadcast
 against ``gu_m`` ``[n, 3]``; gains are dB (negative numbers, see :mod:`ckmtool.units`).
@@ -50,7 +54,6 @@ the training split.
 from __future__ import annotations
 
 import math
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 from sklearn.compose import TransformedTargetRegressor
@@ -60,6 +63,12 @@ from sklearn.neural_network import MLPRegressor
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
+from ckmtool.knowledge import (
+    DEFAULT_CONTEXT,
+    GainPredictor,  # noqa: F401  (re-exported: the protocol used to live here)
+    QueryContext,
+    TrainableGainPredictor,
+)
 from ckmtool.units import free_space_path_loss_db
 
 DEFAULT_SIZE_M = (1000.0, 1000.0, 750.0)
@@ -77,27 +86,6 @@ BASELINE_NAMES: tuple[str, ...] = ("knn", "ann", "los-fit", "los-preset") + tupl
     f"los-{p}" for p in LOS_PRESETS
 )
 """Every name :func:`make_baseline` accepts."""
-
-
-@runtime_checkable
-class GainPredictor(Protocol):
-    """Protocol shared by every channel-gain predictor (baselines and the neural CKM).
-
-    Attributes
-    ----------
-    name : str
-        Short method name used in evaluation tables (e.g. ``"knn"``).
-    """
-
-    name: str
-
-    def fit(self, uav_m: np.ndarray, gu_m: np.ndarray, gain_db: np.ndarray) -> GainPredictor:
-        """Fit to ``gain_db`` [n] (dB) measured between ``uav_m`` and ``gu_m`` (m); return ``self``."""
-        ...
-
-    def predict_gain_db(self, uav_m: np.ndarray, gu_m: np.ndarray) -> np.ndarray:
-        """Predicted channel gain [n] in dB (``-path loss``)."""
-        ...
 
 
 # ---------------------------------------------------------------------------------------- inputs
@@ -292,8 +280,8 @@ class LosProbabilityModel:
         d, _, theta = geometry(uav_m, gu_m, self.min_distance_m)
         return self._path_loss(free_space_path_loss_db(d, self.frequency_hz), theta, self.params)
 
-    def predict_gain_db(self, uav_m, gu_m) -> np.ndarray:
-        """Mean channel gain ``-path_loss_db`` [n]. [dB]"""
+    def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
+        """Mean channel gain ``-path_loss_db`` [n] (``ctx`` is not needed). [dB]"""
         return -self.path_loss_db(uav_m, gu_m)
 
     @staticmethod
@@ -419,8 +407,8 @@ class _SklearnGainModel:
         self.estimator_.fit(self._features(uav, gu), y)
         return self
 
-    def predict_gain_db(self, uav_m, gu_m) -> np.ndarray:
-        """Predicted channel gain [n]. [dB]"""
+    def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
+        """Predicted channel gain [n] (``ctx`` is not needed). [dB]"""
         if not hasattr(self, "estimator_"):
             raise NotFittedError(f"{type(self).__name__} is not fitted yet; call fit() first")
         x = self._features(uav_m, gu_m)
@@ -527,7 +515,7 @@ class AnnGainModel(_SklearnGainModel):
 
 
 # ------------------------------------------------------------------------------------- factory
-def make_baseline(name: str, **kw) -> GainPredictor:
+def make_baseline(name: str, **kw) -> TrainableGainPredictor:
     """Build a baseline by method name (see :data:`BASELINE_NAMES`); ``kw`` go to its constructor.
 
     ``"los-fit"`` is a trainable :class:`LosProbabilityModel` starting from the urban preset;

@@ -566,8 +566,11 @@ class OraclePlanner:
         p, u = world_db.shape
         uav = np.broadcast_to(self.points[:, None, :], (p, u, 3)).reshape(-1, 3)
         gu = np.broadcast_to(reported_m[None, :, :], (p, u, 3)).reshape(-1, 3)
+        from ckmtool.knowledge import QueryContext
+
         rng = np.random.default_rng(self.belief_seed)
-        out = config.predictor.predict_gain_db(uav, gu, world_db.reshape(-1), rng)
+        ctx = QueryContext(cep_m=config.cep_m, rng=rng, truth_db=world_db.reshape(-1))
+        out = config.predictor.predict_gain_db(uav, gu, ctx=ctx)
         return np.asarray(out, dtype=float).reshape(p, u)
 
     def _fallback(self, config, reported_m: np.ndarray) -> np.ndarray:

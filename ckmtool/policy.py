@@ -28,8 +28,8 @@ from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNorma
 from ckmtool.config import ConfigError
 from ckmtool.env.observation import USER_ORDERS, observation_transform
 from ckmtool.imitation import EXPERTS
+from ckmtool.knowledge import KNOWLEDGE
 
-KNOWLEDGE = ("oracle", "los", "ckm", "pec", "os")
 SHAPING = ("none", "potential")
 
 

@@ -28,6 +28,7 @@ from ckmtool.ckm import (
     split_by_user,
     train_ckm,
 )
+from ckmtool.knowledge import QueryContext
 from ckmtool.positioning import error_sigma_m, report_positions
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db
@@ -38,6 +39,11 @@ STEP_DB = 20.0
 STEP_X_M = 500.0
 STEP_RANGE_M = (450.0, 550.0)  # GU x range: every user is within reach of the step at CEP 10
 SMALL = dict(width=32, n_blocks=1, batch_size=64, patience=50)
+
+
+def noisy_ctx(scene) -> QueryContext:
+    """Query context of reported (CEP 5 m) positions in ``scene``: a robust map gets flag 1."""
+    return QueryContext(scene=scene, cep_m=5.0)
 
 
 def empty_scene(seed: int = 0) -> Scene:
@@ -158,20 +164,21 @@ def test_flat_forward_matches_predict(tiny, scene):
     )
     with torch.inference_mode():
         flat = ckm.model(x).numpy() * ckm.label_std_db + ckm.label_mean_db
-    np.testing.assert_allclose(ckm.predict_gain_db(uav, gu, 1, scene), flat, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(ckm.predict_gain_db(uav, gu, ctx=noisy_ctx(scene)), flat, rtol=1e-5, atol=1e-4)
 
 
 # ---------------------------------------------------------------------- Ckm object
 def test_predict_shapes_broadcast_and_plain_ignores_flag(tiny, scene, step_models):
     ckm = tiny[0]
     gu = np.random.default_rng(0).uniform(0, 250, (15, 3))
-    one = ckm.predict_gain_db([10.0, 20.0, 300.0], gu, 1, scene)
-    many = ckm.predict_gain_db(np.tile([10.0, 20.0, 300.0], (15, 1)), gu, np.ones(15), scene)
+    one = ckm.predict_gain_db([10.0, 20.0, 300.0], gu, ctx=noisy_ctx(scene))
+    many = ckm.predict_gain_db(np.tile([10.0, 20.0, 300.0], (15, 1)), gu, ctx=noisy_ctx(scene))
     assert one.shape == (15,) and one.dtype == np.float64
     np.testing.assert_array_equal(one, many)
     plain = step_models[0]["plain"]
     np.testing.assert_array_equal(
-        plain.predict_gain_db(gu, gu + 300, 1, scene), plain.predict_gain_db(gu, gu + 300, 0, scene)
+        plain.predict_gain_db(gu, gu + 300, ctx=noisy_ctx(scene)),
+        plain.predict_gain_db(gu, gu + 300, ctx=QueryContext(scene=scene)),
     )
 
 
@@ -183,7 +190,8 @@ def test_save_load_round_trip(tiny, scene, tmp_path):
     rng = np.random.default_rng(2)
     uav, gu = rng.uniform(0, 700, (300, 3)), rng.uniform(0, 700, (300, 3))
     np.testing.assert_array_equal(
-        back.predict_gain_db(uav, gu, 1, scene), ckm.predict_gain_db(uav, gu, 1, scene)
+        back.predict_gain_db(uav, gu, ctx=noisy_ctx(scene)),
+        ckm.predict_gain_db(uav, gu, ctx=noisy_ctx(scene)),
     )
     assert weights_equal(back.model, ckm.model)
     for attr in ("architecture", "label_mean_db", "label_std_db", "kind", "cep_m", "convention"):
@@ -256,7 +264,7 @@ def test_check_compatible(tiny, scene):
     with pytest.raises(ValueError, match="encodes at most 64"):
         ckm.check_compatible(crowded)
     with pytest.raises(ValueError, match="encodes at most 64"):
-        ckm.predict_gain_db([0, 0, 300], [1, 1, 1], 0, crowded)
+        ckm.predict_gain_db([0, 0, 300], [1, 1, 1], ctx=QueryContext(scene=crowded))
 
 
 # ---------------------------------------------------------------------- configuration and data
@@ -343,11 +351,11 @@ def test_robust_beats_plain_on_noisy_inputs(step_models, scene):
 
     plain, robust = models["plain"], models["robust"]
     clean_plain, clean_robust = (
-        rmse(plain.predict_gain_db(uav, gu, 0, scene)),
-        rmse(robust.predict_gain_db(uav, gu, 0, scene)),
+        rmse(plain.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene))),
+        rmse(robust.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene))),
     )
-    noisy_plain = rmse(plain.predict_gain_db(uav, gu_noisy, 1, scene))
-    noisy_robust = rmse(robust.predict_gain_db(uav, gu_noisy, 1, scene))
+    noisy_plain = rmse(plain.predict_gain_db(uav, gu_noisy, ctx=QueryContext(scene=scene, cep_m=10.0)))
+    noisy_robust = rmse(robust.predict_gain_db(uav, gu_noisy, ctx=QueryContext(scene=scene, cep_m=10.0)))
     # Bayes predictor of the step given the noisy x (uniform prior on STEP_RANGE_M)
     s, xn = error_sigma_m(10.0, "paper"), gu_noisy[:, 0]
     lo, hi = STEP_RANGE_M

@@ -211,7 +211,7 @@ def test_belief_planner_gives_up_on_a_user_it_never_serves():
     class _Optimist:  # believes every pair is served; the truth (free space, 1.4 km away) disagrees
         name = "optimist"
 
-        def predict_gain_db(self, uav_m, gu_reported_m, world_true_db, rng):
+        def predict_gain_db(self, uav_m, gu_m, *, ctx):
             return np.zeros(len(uav_m))
 
     cfg = replace(_free_config(1), predictor=_Optimist())

@@ -11,11 +11,11 @@ and is scored against the world-model gain at the *true* position:
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
+from ckmtool.knowledge import CkmPoint, GainPredictor, QueryContext
 from ckmtool.positioning import report_positions
 
 UAV_COLUMNS = ["uav_x_m", "uav_y_m", "uav_z_m"]
@@ -41,34 +41,18 @@ def gain_metrics(pred_db, true_db, *, p_max_dbm: float = 26.0, p_min_dbm: float 
     }
 
 
-@dataclass
-class CkmMethod:
-    """Adapter giving a :class:`~ckmtool.ckm.model.Ckm` the baselines' ``predict_gain_db(uav, gu)`` call.
-
-    ``noisy`` sets the flag the CKM is given: a robust CKM is told (flag = 1) that the positions
-    are erroneous whenever CEP > 0; a plain CKM always gets flag 0.
-    """
-
-    ckm: object
-    scene: object
-    noisy: bool = False
-
-    @property
-    def name(self) -> str:
-        return self.ckm.kind
-
-    def predict_gain_db(self, uav_m, gu_m):
-        flag = 1.0 if (self.noisy and self.ckm.kind == "robust") else 0.0
-        return self.ckm.predict_gain_db(uav_m, gu_m, flag, self.scene)
+CkmMethod = CkmPoint
+"""Former name of :class:`ckmtool.knowledge.CkmPoint` (``CkmMethod(ckm, scene)``), kept for old callers."""
 
 
 def cep_sweep(
-    methods: Mapping[str, object],
+    methods: Mapping[str, GainPredictor],
     test_df: pd.DataFrame,
     *,
     ceps_m,
     convention: str,
     rng: np.random.Generator,
+    scene=None,
     size_m=(1000.0, 1000.0, 750.0),
     p_max_dbm: float = 26.0,
     p_min_dbm: float = -70.0,
@@ -76,9 +60,13 @@ def cep_sweep(
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Score every method at every CEP on the same reported positions.
 
-    ``methods`` maps a name to an object with ``predict_gain_db(uav_m, gu_m)`` (a baseline) or a
-    :class:`CkmMethod`. Returns ``(sweep, samples)``: one tidy row per (method, CEP) with the metrics
-    and ``n``, and ``keep_samples`` per-sample predictions per (method, CEP) for figures.
+    ``methods`` maps a name to a :class:`~ckmtool.knowledge.GainPredictor` (e.g. from
+    :func:`ckmtool.knowledge.make_predictor`); each is queried at the reported positions with
+    ``ctx=QueryContext(scene=scene, cep_m=cep)``, so a CKM gets the noise flag of
+    :func:`ckmtool.knowledge.noise_flag` (``scene`` is needed only by a bare
+    :class:`~ckmtool.ckm.model.Ckm`). Returns ``(sweep, samples)``: one tidy row per (method, CEP)
+    with the metrics and ``n``, and ``keep_samples`` per-sample predictions per (method, CEP) for
+    figures.
     """
     uav = test_df[UAV_COLUMNS].to_numpy(float)
     gu = test_df[GU_COLUMNS].to_numpy(float)
@@ -87,10 +75,9 @@ def cep_sweep(
     rows, samples = [], []
     for cep in ceps_m:
         reported = report_positions(gu, float(cep), convention, rng, size_m)
+        ctx = QueryContext(scene=scene, cep_m=float(cep))
         for name, method in methods.items():
-            if isinstance(method, CkmMethod):
-                method = CkmMethod(method.ckm, method.scene, noisy=cep > 0)
-            pred = np.asarray(method.predict_gain_db(uav, reported), dtype=float)
+            pred = np.asarray(method.predict_gain_db(uav, reported, ctx=ctx), dtype=float)
             m = gain_metrics(pred, truth, p_max_dbm=p_max_dbm, p_min_dbm=p_min_dbm)
             rows.append({"method": name, "cep_m": float(cep), "convention": convention, **m, "n": len(truth)})
             if len(keep):

@@ -38,6 +38,7 @@ from ckmtool.ckm.features import (
     position_features,
     scene_encoding,
 )
+from ckmtool.knowledge import DEFAULT_CONTEXT, QueryContext, noise_flag
 from ckmtool.positioning import CONVENTIONS
 
 FORMAT = "ckmtool.ckm"
@@ -295,8 +296,10 @@ class Ckm:
         return enc
 
     # ------------------------------------------------------------------ inference
-    def predict_gain_db(self, uav_m, gu_m, flag, scene) -> np.ndarray:
-        """Predicted channel gain for UAV-GU position pairs in ``scene``. [dB, n]
+    def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
+        """Predicted channel gain for UAV-GU position pairs in ``ctx.scene``. [dB, n]
+
+        The :class:`ckmtool.knowledge.GainPredictor` call of a bare CKM.
 
         Parameters
         ----------
@@ -304,15 +307,17 @@ class Ckm:
             UAV positions (one position is broadcast). [m]
         gu_m : array_like [n, 3] or [3]
             Ground-user positions as known to the UAV (true or reported). [m]
-        flag : float or array_like [n]
-            Noise flag: 1 when ``gu_m`` is a noisy (CEP) fix, 0 when exact. A ``plain`` CKM never
-            saw flag = 1 in training and always uses 0.
-        scene : Scene
-            The city; its encoding is computed once and cached by ``scene_id``. A scene the CKM
-            cannot be trusted on raises ``ValueError`` (see :meth:`check_compatible`).
+        ctx : QueryContext
+            ``ctx.scene`` is the city (required); its encoding is computed once and cached by
+            ``scene_id``, and a scene the CKM cannot be trusted on raises ``ValueError`` (see
+            :meth:`check_compatible`). ``ctx.cep_m`` sets the noise flag
+            (:func:`ckmtool.knowledge.noise_flag`: 1 when ``gu_m`` is a noisy fix and the map is
+            robust; a ``plain`` CKM never saw flag 1 in training and always gets 0).
         """
-        if self.kind == "plain":
-            flag = 0.0
+        scene = ctx.scene
+        if scene is None:
+            raise ValueError("Ckm.predict_gain_db needs the city: pass ctx=QueryContext(scene=...)")
+        flag = noise_flag(self.kind, ctx.noisy)
         pos = torch.from_numpy(
             position_features(uav_m, gu_m, flag, scene.size_m, geometry=self.architecture.geometry_features)
         )

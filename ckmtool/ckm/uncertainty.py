@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ckmtool.knowledge import QueryContext
 from ckmtool.positioning import report_positions
 
 
@@ -26,9 +27,11 @@ def gain_interval(
     k: int = 32,
     level: float = 0.9,
     rng: np.random.Generator,
-    flag: float = 1,
 ) -> dict:
     """Median and central ``level`` interval of the gain over the positioning error. [dB]
+
+    The CKMs are queried at the candidates with ``QueryContext(scene=scene, cep_m=cep_m)``, so a
+    robust map gets the noise flag 1 when ``cep_m > 0`` (:func:`ckmtool.knowledge.noise_flag`).
 
     Parameters
     ----------
@@ -49,8 +52,6 @@ def gain_interval(
         Probability mass of the central interval, in (0, 1).
     rng : numpy.random.Generator
         Draws the candidate positions.
-    flag : float
-        Noise flag passed to the CKM at the candidate positions.
 
     Returns
     -------
@@ -71,10 +72,11 @@ def gain_interval(
     gu, uav = np.broadcast_to(gu, (n, 3)), np.broadcast_to(uav, (n, 3))
     # rows ordered user-major: user i's candidates are rows i*k .. i*k + k - 1
     uav_rows = np.repeat(uav, k, axis=0)
+    ctx = QueryContext(scene=scene, cep_m=cep_m)
     samples = []
     for model in ckms:
         candidates = report_positions(np.repeat(gu, k, axis=0), cep_m, convention, rng, scene.size_m)
-        samples.append(model.predict_gain_db(uav_rows, candidates, flag, scene).reshape(n, k))
+        samples.append(model.predict_gain_db(uav_rows, candidates, ctx=ctx).reshape(n, k))
     pooled = np.concatenate(samples, axis=1)
     tail = 0.5 * (1.0 - level)
     low, median, high = np.quantile(pooled, [tail, 0.5, 1.0 - tail], axis=1)

@@ -18,23 +18,23 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
 from ckmtool.channel import ChannelParams, world_gain_db
 from ckmtool.config import ChannelOptions, Kinematics, Radio, Scenario
+from ckmtool.knowledge import CKM_KNOWLEDGE, KNOWLEDGE, QueryContext, make_predictor, resolve_ckm
 from ckmtool.positioning import CONVENTIONS, report_positions
 from ckmtool.scene import Scene, SceneParams
 from ckmtool.units import db_to_linear, dbm_to_watt
 
-KNOWLEDGE_VARIANTS = ("oracle", "los", "ckm", "pec", "os")
-"""Channel knowledge the UAV decides with (see :class:`~ckmtool.env.UavCommEnv`)."""
+KNOWLEDGE_VARIANTS = KNOWLEDGE
+"""Channel knowledge the UAV decides with (see :class:`~ckmtool.env.UavCommEnv`), from ckmtool.knowledge."""
 POWER_MODES = ("action", "schedule")
 """``action``: the 4th action sets the transmit power; ``schedule``: online power scheduling."""
-CKM_VARIANTS = ("ckm", "pec", "os")
-_CKM_KIND = {"ckm": "plain", "pec": "robust", "os": "robust"}
+CKM_VARIANTS = CKM_KNOWLEDGE
 
 # One thread per world call: a step's few hundred pairs cost less than starting a thread pool.
 _WORLD_PARAMS = ChannelParams(workers=1)
@@ -42,86 +42,6 @@ _CLIP_TOLERANCE_M = 1e-6  # cos(3 pi / 2) = -1.8e-16 must not count as leaving x
 N_UAV_FEATURES = 6
 N_USER_FEATURES = 6
 ACTION_DIM = 4
-
-
-# ------------------------------------------------------------------------------------- knowledge
-class Knowledge(Protocol):
-    """What the UAV believes the channel gain of each (UAV, GU) pair is."""
-
-    name: str
-
-    def predict_gain_db(self, uav_m, gu_reported_m, world_true_db, rng) -> np.ndarray:
-        """Believed gain ``[m]`` for rows of UAV positions ``[m, 3]`` and reported GU positions. [dB]
-
-        ``world_true_db`` is the true gain of the same rows (only the oracle may use it); ``rng``
-        draws any randomness (uncertainty samples), row block ``i`` from mission ``i``'s generator.
-        """
-        ...
-
-
-class _Oracle:
-    """The world model at the TRUE positions: the upper bound."""
-
-    name = "oracle"
-
-    def predict_gain_db(self, uav_m, gu_reported_m, world_true_db, rng):
-        return world_true_db
-
-
-class _LosModel:
-    """Al-Hourani LoS-probability model (urban preset) at the reported positions."""
-
-    name = "los"
-
-    def __init__(self, frequency_hz: float):
-        from ckmtool.baselines import LosProbabilityModel
-
-        self.model = LosProbabilityModel.preset("urban", frequency_hz)
-
-    def predict_gain_db(self, uav_m, gu_reported_m, world_true_db, rng):
-        return self.model.predict_gain_db(uav_m, gu_reported_m)
-
-
-class _CkmPoint:
-    """One CKM prediction per pair at the reported position (``ckm``: flag 0; ``os``: flag 1 if CEP > 0)."""
-
-    def __init__(self, name: str, ckm, scene: Scene, flag: float):
-        self.name, self.ckm, self.scene, self.flag = name, ckm, scene, flag
-
-    def predict_gain_db(self, uav_m, gu_reported_m, world_true_db, rng):
-        return np.asarray(self.ckm.predict_gain_db(uav_m, gu_reported_m, self.flag, self.scene), dtype=float)
-
-
-class _CkmMedian:
-    """``pec``: median of the robust CKM over ``k`` positions drawn around the reported one.
-
-    :func:`ckmtool.ckm.uncertainty.gain_interval` evaluates all rows x ``k`` samples in one forward
-    pass. With CEP = 0 every sample is the reported position, so ``k = 1`` is used.
-    """
-
-    name = "pec"
-
-    def __init__(self, ckm, scene: Scene, flag: float, cep_m: float, convention: str, k: int):
-        from ckmtool.ckm.uncertainty import gain_interval
-
-        self._interval = gain_interval
-        self.ckm, self.scene, self.flag = ckm, scene, flag
-        self.cep_m, self.convention = cep_m, convention
-        self.k = k if cep_m > 0 else 1
-
-    def predict_gain_db(self, uav_m, gu_reported_m, world_true_db, rng):
-        out = self._interval(
-            self.ckm,
-            uav_m,
-            gu_reported_m,
-            self.scene,
-            cep_m=self.cep_m,
-            convention=self.convention,
-            k=self.k,
-            rng=rng,
-            flag=self.flag,
-        )
-        return out["median_db"]
 
 
 # ------------------------------------------------------------------------------------- config
@@ -308,21 +228,18 @@ def make_config(
         belief_scene = scene
     if not isinstance(belief_scene, Scene) or tuple(belief_scene.size_m) != size:
         raise ValueError("belief_scene must be a ckmtool.scene.Scene of the scenario's size")
-    flag = 1.0 if cep_m > 0 else 0.0
-    if knowledge in CKM_VARIANTS:
-        ckm = _resolve_ckm(knowledge, ckm, ckm_path, belief_scene)
-    else:
-        ckm = None  # oracle and los need no artifact; a ckm / ckm_path given for a sweep is ignored
-    if knowledge == "oracle":
-        predictor = _Oracle()
-    elif knowledge == "los":
-        predictor = _LosModel(radio.frequency_hz)
-    elif knowledge == "ckm":
-        predictor = _CkmPoint("ckm", ckm, belief_scene, 0.0)
-    elif knowledge == "os":
-        predictor = _CkmPoint("os", ckm, belief_scene, flag)
-    else:
-        predictor = _CkmMedian(ckm, belief_scene, flag, cep_m, convention, int(uncertainty_k))
+    # the knowledge: ckm / pec / os load and check their map (kind, scene) once, here
+    ckm = resolve_ckm(knowledge, ckm=ckm, ckm_folder=ckm_path, scene=belief_scene)
+    predictor = make_predictor(
+        knowledge,
+        radio=radio,
+        scene=scene,
+        belief_scene=belief_scene,
+        ckm=ckm,
+        cep_m=cep_m,
+        convention=convention,
+        uncertainty_k=int(uncertainty_k),
+    )
     return MissionConfig(
         knowledge=knowledge,
         power=power,
@@ -343,35 +260,6 @@ def make_config(
         predictor=predictor,
         ckm=ckm,
     )
-
-
-def _resolve_ckm(knowledge: str, ckm, ckm_path, scene: Scene):
-    want = _CKM_KIND[knowledge]
-    if ckm is not None and ckm_path is not None:
-        raise ValueError("give either ckm (a loaded CKM) or ckm_path (its folder), not both")
-    if ckm is None:
-        if ckm_path is None:
-            raise ValueError(
-                f"knowledge={knowledge!r} needs a {want} CKM: pass ckm_path=<folder written by train-ckm> "
-                "or ckm=<loaded Ckm>"
-            )
-        from ckmtool.ckm.model import Ckm
-
-        ckm = Ckm.load(ckm_path)
-    if not callable(getattr(ckm, "predict_gain_db", None)):
-        raise ValueError(
-            f"ckm must have a predict_gain_db(uav_m, gu_m, flag, scene) method, got {type(ckm).__name__}"
-        )
-    kind = getattr(ckm, "kind", None)
-    if kind != want:
-        raise ValueError(
-            f"knowledge={knowledge!r} needs a {want} CKM, got kind={kind!r} "
-            f"({'ckm' if want == 'plain' else 'pec/os'} variants use the {want} map)"
-        )
-    check = getattr(ckm, "check_compatible", None)
-    if callable(check):
-        check(scene)  # fail now, not at the first step, on a scene the map cannot encode
-    return ckm
 
 
 # ------------------------------------------------------------------------------------- randomness
@@ -570,7 +458,9 @@ class MissionBatch:
             )
             rng = _joint_rng(generators, active.sum(axis=1))
             belief_db = c.predictor.predict_gain_db(
-                uav_rows, self.gu_reported_m.reshape(-1, 3)[rows], true_db, rng
+                uav_rows,
+                self.gu_reported_m.reshape(-1, 3)[rows],
+                ctx=QueryContext(cep_m=c.cep_m, rng=rng, truth_db=true_db),
             )
             true_gain[rows] = db_to_linear(true_db)
             belief_gain[rows] = db_to_linear(np.asarray(belief_db, dtype=float))
