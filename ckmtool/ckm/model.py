@@ -296,6 +296,11 @@ class Ckm:
         return enc
 
     # ------------------------------------------------------------------ inference
+    @property
+    def name(self) -> str:
+        """Method name of the map (:class:`ckmtool.knowledge.GainPredictor`): its kind."""
+        return self.kind
+
     def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
         """Predicted channel gain for UAV-GU position pairs in ``ctx.scene``. [dB, n]
 
