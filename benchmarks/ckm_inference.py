@@ -19,6 +19,7 @@ import pandas as pd
 import torch
 
 from ckmtool.ckm import Ckm, CkmTrainConfig, gain_interval, train_ckm
+from ckmtool.knowledge import QueryContext
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db
 
@@ -70,11 +71,12 @@ def main() -> None:
         "cpu_count": os.cpu_count(),
     }
     params = sum(p.numel() for p in ckm.model.parameters())
+    ctx = QueryContext(scene=scene, cep_m=5.0)  # reported positions (noise flag of a robust map)
 
     for n in (15, 120, 1920, 100_000):
         uav, gu = _positions(scene, n, rng)
-        ckm.predict_gain_db(uav, gu, 1, scene)  # warm-up (and scene-encoding cache)
-        sec = _best_seconds(lambda u=uav, g=gu: ckm.predict_gain_db(u, g, 1, scene), args.repeats)
+        ckm.predict_gain_db(uav, gu, ctx=ctx)  # warm-up (and scene-encoding cache)
+        sec = _best_seconds(lambda u=uav, g=gu: ckm.predict_gain_db(u, g, ctx=ctx), args.repeats)
         print(
             json.dumps(
                 {

@@ -265,9 +265,10 @@ def check_ckm(
     if scene is not None:
         if require_trained:
             if not ckm.trained_on(scene):
+                name = f"CKM {source}" if source is not None else "the CKM"
                 raise ArtifactError(
-                    f"CKM{where} was not trained on scene {scene.scene_id} "
-                    f"(trained on: {', '.join(ckm.scene_ids) or 'none'}); retrain it on this data"
+                    f"{name} was trained on scene(s) {list(ckm.scene_ids)}, not on {scene.scene_id}; "
+                    "retrain it on this data"
                 )
         else:
             check = getattr(ckm, "check_compatible", None)

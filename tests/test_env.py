@@ -13,7 +13,7 @@ import ckmtool.env
 import ckmtool.env.core as core
 from ckmtool.config import ChannelOptions, Kinematics, Radio
 from ckmtool.env import ENV_ID, UavCommEnv
-from ckmtool.knowledge import noise_flag
+from ckmtool.knowledge import DEFAULT_CONTEXT, noise_flag
 from ckmtool.scene import Scene
 from ckmtool.units import SPEED_OF_LIGHT_MPS, dbm_to_watt
 
@@ -42,7 +42,7 @@ class FakeCkm:
         self.kind, self.gain_db, self.offset_db = kind, gain_db, offset_db
         self.calls: list[tuple[int, float]] = []
 
-    def predict_gain_db(self, uav_m, gu_m, *, ctx):
+    def predict_gain_db(self, uav_m, gu_m, *, ctx=DEFAULT_CONTEXT):
         uav, gu = np.broadcast_arrays(np.atleast_2d(uav_m), np.atleast_2d(gu_m))
         self.calls.append((len(gu), noise_flag(self.kind, ctx.noisy)))  # the flag a Ckm would use
         if self.gain_db is not None:

@@ -247,7 +247,7 @@ def test_load_ckm_checks_kind_scene_and_data(tmp_path):
     with pytest.raises(ArtifactError, match="needs a CKM: not a ckmtool CKM.*run `ckmtool train-ckm`"):
         load_ckm(tmp_path / "missing")
     other = Scene(size_m=(1000.0, 1000.0, 750.0), seed=9)
-    with pytest.raises(ArtifactError, match=f"not trained on scene {other.scene_id}"):
+    with pytest.raises(ArtifactError, match=f"not on {other.scene_id}; retrain"):
         load_ckm(tmp_path / "m", scene=other)
     assert load_ckm(tmp_path / "m", scene=other, require_trained=False).kind == "robust"  # fits: generalises
     data.write_bytes(b"other rows")

@@ -12,6 +12,7 @@ from ckmtool.config import ChannelOptions, Kinematics, Radio
 from ckmtool.env import UavCommEnv
 from ckmtool.env.core import default_scene, make_config
 from ckmtool.evaluation import make_layouts, rollout
+from ckmtool.knowledge import DEFAULT_CONTEXT
 from ckmtool.planners import (
     OraclePlanner,
     braking_speed_mps,
@@ -211,7 +212,7 @@ def test_belief_planner_gives_up_on_a_user_it_never_serves():
     class _Optimist:  # believes every pair is served; the truth (free space, 1.4 km away) disagrees
         name = "optimist"
 
-        def predict_gain_db(self, uav_m, gu_m, *, ctx):
+        def predict_gain_db(self, uav_m, gu_m, *, ctx=DEFAULT_CONTEXT):
             return np.zeros(len(uav_m))
 
     cfg = replace(_free_config(1), predictor=_Optimist())
