@@ -10,20 +10,14 @@ the env's discrete kinematics (:mod:`ckmtool.kinematics`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from ckmtool.channel import ChannelParams, shadowing_field, world_gain_db
 from ckmtool.kinematics import min_slots
-from ckmtool.units import dbm_to_watt, free_space_path_loss_db
+from ckmtool.units import dbm_to_watt
 
 __all__ = ["LowerBound", "candidate_grid", "lower_bound", "lower_bound_s"]
-
-# The env's world call (ckmtool.env.core._WORLD_PARAMS): default constants, one thread.
-_WORLD_PARAMS = ChannelParams(workers=1)
-_MAX_REFLECTION_DB = 10.0 * math.log10(2.0)  # ground ray: 10 log10(1 + |Gamma|^2 (d/d_r)^2) <= 3.01 dB
 
 
 def candidate_grid(
@@ -77,40 +71,16 @@ def _gain_db(config, uav_m: np.ndarray, gu_m: np.ndarray) -> np.ndarray:
     m, p = len(gu), len(uav_m)
     uav = np.broadcast_to(uav_m[None, :, None, :], (m, p, u, 3)).reshape(-1, 3)
     g = np.broadcast_to(gu[:, None, :, :], (m, p, u, 3)).reshape(-1, 3)
-    opts = config.channel_options
-    out = world_gain_db(
-        config.scene,
-        uav,
-        g,
-        frequency_hz=config.radio.frequency_hz,
-        shadowing=opts.shadowing,
-        vegetation=opts.vegetation,
-        ground_reflection=opts.ground_reflection,
-        params=_WORLD_PARAMS,
-    )
+    out = config.world.gain_db(uav, g)
     return out.reshape(*lead, p, u)
 
 
 def _rx_upper_bound_dbm(config, true_m: np.ndarray) -> np.ndarray:
     """Upper bound of the received power of each user anywhere in the allowed volume, at P_max. [dBm, U]
 
-    ``gain = -(FSPL + L_diff + L_veg) + X + R`` with ``L_diff, L_veg >= 0``, ``X = sigma z(GU)`` where
-    sigma is ``sigma_LoS`` or ``sigma_NLoS`` and ``z`` depends on the user's position only, and the
-    ground ray ``R <= 10 log10 2``. FSPL grows with distance, so ``gain <= -FSPL(d_min) +
-    max(sigma_LoS z, sigma_NLoS z) + R_max`` with ``d_min`` the user's distance to the volume.
+    See :meth:`ckmtool.channel.World.rx_upper_bound_dbm`.
     """
-    true = np.asarray(true_m, dtype=float)
-    nearest = np.clip(true, config.low_m, config.high_m)
-    d_min = np.maximum(np.linalg.norm(true - nearest, axis=-1), 1.0)
-    fspl = free_space_path_loss_db(d_min, config.radio.frequency_hz)
-    bound = config.radio.p_max_dbm - np.asarray(fspl, dtype=float)
-    opts = config.channel_options
-    if opts.shadowing:
-        z = shadowing_field(config.scene, true[:, :2], _WORLD_PARAMS)
-        bound = bound + np.maximum(_WORLD_PARAMS.sigma_los_db * z, _WORLD_PARAMS.sigma_nlos_db * z)
-    if opts.ground_reflection:
-        bound = bound + _MAX_REFLECTION_DB
-    return bound
+    return config.world.rx_upper_bound_dbm(true_m, config.radio.p_max_dbm, config.low_m, config.high_m)
 
 
 @dataclass(frozen=True)

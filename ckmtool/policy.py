@@ -28,9 +28,9 @@ from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNorma
 from ckmtool.config import ConfigError
 from ckmtool.env.observation import USER_ORDERS, observation_transform
 from ckmtool.imitation import EXPERTS
+from ckmtool.knowledge import KNOWLEDGE
 from ckmtool.positioning import CONVENTIONS
 
-KNOWLEDGE = ("oracle", "los", "ckm", "pec", "os")
 SHAPING = ("none", "potential")
 
 

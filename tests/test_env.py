@@ -11,8 +11,10 @@ import pytest
 
 import ckmtool.env
 import ckmtool.env.core as core
+from ckmtool.channel import World
 from ckmtool.config import ChannelOptions, Kinematics, Radio
 from ckmtool.env import ENV_ID, UavCommEnv
+from ckmtool.knowledge import DEFAULT_CONTEXT, noise_flag
 from ckmtool.scene import Scene
 from ckmtool.units import SPEED_OF_LIGHT_MPS, dbm_to_watt
 
@@ -41,9 +43,9 @@ class FakeCkm:
         self.kind, self.gain_db, self.offset_db = kind, gain_db, offset_db
         self.calls: list[tuple[int, float]] = []
 
-    def predict_gain_db(self, uav_m, gu_m, flag, scene):
+    def predict_gain_db(self, uav_m, gu_m, *, ctx=DEFAULT_CONTEXT):
         uav, gu = np.broadcast_arrays(np.atleast_2d(uav_m), np.atleast_2d(gu_m))
-        self.calls.append((len(gu), float(flag)))
+        self.calls.append((len(gu), noise_flag(self.kind, ctx.noisy)))  # the flag a Ckm would use
         if self.gain_db is not None:
             return np.full(len(gu), float(self.gain_db))
         return -fspl_db(np.maximum(np.linalg.norm(uav - gu, axis=1), 1.0)) + self.offset_db
@@ -376,7 +378,7 @@ def test_reported_positions_once_per_episode_by_default():
 
 
 # ------------------------------------------------------------------------------------- VecEnv
-def test_vecenv_equals_single_envs(monkeypatch):
+def test_vecenv_equals_single_envs():
     n, seed = 3, 11
     ckm = FakeCkm("robust", offset_db=-8.0)
     kw = {
@@ -387,13 +389,17 @@ def test_vecenv_equals_single_envs(monkeypatch):
         "kinematics": Kinematics(t_max_slots=12),
     }
     world_calls = []
-    real_world = core.world_gain_db
+    real_world = World.from_config(core.default_scene(), Radio(), ChannelOptions())
 
-    def counting_world(*args, **kwargs):
-        world_calls.append(len(args[1]))
-        return real_world(*args, **kwargs)
+    class CountingWorld:  # a ChannelModel that records the size of each call
+        def terms(self, uav_m, gu_m):
+            return real_world.terms(uav_m, gu_m)
 
-    monkeypatch.setattr(core, "world_gain_db", counting_world)
+        def gain_db(self, uav_m, gu_m):
+            world_calls.append(len(uav_m))
+            return real_world.gain_db(uav_m, gu_m)
+
+    kw["world"] = CountingWorld()
     # mission 0 has a user right below home: done at once, so the missions have unequal row counts
     true = core.default_scene().sample_ground_users(15, np.random.default_rng(5))
     true[0] = [0, 0, 249]

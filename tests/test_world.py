@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -19,7 +18,6 @@ from ckmtool.channel import (
     world_gain_db,
 )
 from ckmtool.config import ChannelOptions, ConfigError, Radio, build, to_dict
-from ckmtool.planners import _rx_upper_bound_dbm
 from ckmtool.scene import Scene, SceneParams
 from ckmtool.units import free_space_path_loss_db
 
@@ -94,17 +92,14 @@ def test_world_rejects_a_bad_frequency(bad):
 
 
 @pytest.mark.parametrize("shadowing, ground_reflection", list(itertools.product([False, True], repeat=2)))
-def test_rx_upper_bound_equals_the_planners_bound_and_holds(city, shadowing, ground_reflection):
+def test_rx_upper_bound_by_hand_and_holds(city, shadowing, ground_reflection):
     scene, uav, gu = city
     radio = Radio()
     opts = ChannelOptions(shadowing=shadowing, ground_reflection=ground_reflection)
     low, high = np.array([0.0, 0.0, 250.0]), np.array([1000.0, 1000.0, 750.0])
     users = gu[:15]
-    config = SimpleNamespace(scene=scene, radio=radio, channel_options=opts, low_m=low, high_m=high)
     world = World.from_config(scene, radio, opts)
     bound = world.rx_upper_bound_dbm(users, radio.p_max_dbm, low, high)
-    # the planners' implementation it was moved from (until the planners call World)
-    assert bound.tobytes() == _rx_upper_bound_dbm(config, users).tobytes()
     # by hand: P_max - FSPL(distance to the box) + max(sigma_LoS z, sigma_NLoS z) + 3.01 dB
     d_min = np.maximum(np.linalg.norm(users - np.clip(users, low, high), axis=-1), 1.0)
     expected = radio.p_max_dbm - free_space_path_loss_db(d_min, radio.frequency_hz)
