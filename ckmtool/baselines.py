@@ -69,9 +69,9 @@ from ckmtool.knowledge import (
     QueryContext,
     TrainableGainPredictor,
 )
+from ckmtool.scene import DEFAULT_SIZE_M
 from ckmtool.units import free_space_path_loss_db
 
-DEFAULT_SIZE_M = (1000.0, 1000.0, 750.0)
 """Default scene extent used to normalise positions, as in :class:`ckmtool.scene.SceneParams`. [m]"""
 
 LOS_PRESETS: dict[str, tuple[float, float, float, float]] = {

@@ -17,6 +17,7 @@ import pandas as pd
 
 from ckmtool.knowledge import CkmPoint, GainPredictor, QueryContext
 from ckmtool.positioning import report_positions
+from ckmtool.scene import DEFAULT_SIZE_M
 
 UAV_COLUMNS = ["uav_x_m", "uav_y_m", "uav_z_m"]
 GU_COLUMNS = ["gu_x_m", "gu_y_m", "gu_z_m"]
@@ -53,7 +54,7 @@ def cep_sweep(
     convention: str,
     rng: np.random.Generator,
     scene=None,
-    size_m=(1000.0, 1000.0, 750.0),
+    size_m=DEFAULT_SIZE_M,
     p_max_dbm: float = 26.0,
     p_min_dbm: float = -70.0,
     keep_samples: int = 0,

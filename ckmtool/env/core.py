@@ -28,7 +28,7 @@ from ckmtool.config import ChannelOptions, Kinematics, Radio, Scenario
 from ckmtool.env.spaces import ACTION_DIM, N_UAV_FEATURES, N_USER_FEATURES, ActionCodec, ObsLayout
 from ckmtool.knowledge import CKM_KNOWLEDGE, KNOWLEDGE, QueryContext, make_predictor, resolve_ckm
 from ckmtool.positioning import CONVENTIONS, report_positions
-from ckmtool.scene import Scene, SceneParams
+from ckmtool.scene import DEFAULT_SIZE_M, Scene, SceneParams
 from ckmtool.units import db_to_linear, dbm_to_watt
 
 KNOWLEDGE_VARIANTS = KNOWLEDGE
@@ -43,7 +43,7 @@ _CLIP_TOLERANCE_M = 1e-6  # cos(3 pi / 2) = -1.8e-16 must not count as leaving x
 
 # ------------------------------------------------------------------------------------- config
 @lru_cache(maxsize=8)
-def default_scene(size_m: tuple[float, float, float] = (1000.0, 1000.0, 750.0)) -> Scene:
+def default_scene(size_m: tuple[float, float, float] = DEFAULT_SIZE_M) -> Scene:
     """The default city: ``Scene.random(SceneParams(size_m=size_m), np.random.default_rng(0))``."""
     return Scene.random(SceneParams(size_m=size_m), np.random.default_rng(0))
 
