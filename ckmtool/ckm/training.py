@@ -32,6 +32,7 @@ import torch
 
 from ckmtool.ckm.features import position_features, scene_encoding
 from ckmtool.ckm.model import KINDS, Ckm, CkmArchitecture, ResidualMlp, _check_int, state_dict_hash
+from ckmtool.knowledge import noise_flag
 from ckmtool.positioning import CONVENTIONS, report_positions
 
 REQUIRED_COLUMNS = (
@@ -324,7 +325,7 @@ def train_ckm(
     val_rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     val_pos_clean = val.features(val.gu_m, 0.0)
     val_gu_noisy = val.reported(np.arange(len(val)), config.cep_m, config.convention, val_rng)
-    val_pos_noisy = val.features(val_gu_noisy, 1.0 if robust else 0.0)
+    val_pos_noisy = val.features(val_gu_noisy, noise_flag(config.kind, noisy=True))
 
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(

@@ -135,7 +135,8 @@ class UavCommEnv(ConfigViews, gym.Env):
       CEP model around the reported one, :func:`ckmtool.ckm.uncertainty.gain_interval`, with online
       power scheduling). ``oracle`` and ``los`` need no artifact.
     * ``ckm_path`` / ``ckm`` -- a CKM folder (``Ckm.load``) or an already-loaded CKM (anything with
-      ``kind`` and ``predict_gain_db(uav_m, gu_m, flag, scene)``); required by ``ckm`` (kind
+      ``kind`` and the :class:`ckmtool.knowledge.GainPredictor` method
+      ``predict_gain_db(uav_m, gu_m, *, ctx)``); required by ``ckm`` (kind
       ``plain``), ``pec`` and ``os`` (kind ``robust``); ignored by ``oracle`` and ``los``.
     * ``cep_m`` (0), ``convention`` (``"paper"``) -- GPS error of the reported positions.
     * ``scene`` -- the city (default: ``Scene.random(SceneParams(), np.random.default_rng(0))``).
