@@ -25,11 +25,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ckmtool import __version__
+from ckmtool.errors import UserError
 
 META_KEY = b"ckmtool"
 
 
-class ArtifactError(ValueError):
+class ArtifactError(UserError):
     """An artifact is missing, foreign, corrupt or has the wrong schema."""
 
 
@@ -67,17 +68,20 @@ SCHEMAS: dict[str, pa.Schema] = {
         ]
     ),
 }
-"""Fixed schemas by name; stages may register more with :func:`register_schema`."""
+"""Schemas of the world-data tables; the stage tables are declared in :mod:`ckmtool.pipeline.schemas`."""
 
 
-NONFINITE_OK: dict[str, set[str]] = {}
-"""Per schema, the float columns where NaN / inf is a legitimate value (e.g. "no success")."""
+def table_schema(name: str) -> tuple[pa.Schema, frozenset[str]]:
+    """The Arrow schema of table ``name`` and its columns where NaN / inf is legitimate."""
+    if name in SCHEMAS:
+        return SCHEMAS[name], frozenset()
+    from ckmtool.pipeline.schemas import stage_schema
 
-
-def register_schema(name: str, schema: pa.Schema, *, nonfinite_ok=()) -> None:
-    """Register a table schema; ``nonfinite_ok`` names columns that may hold NaN or inf."""
-    SCHEMAS[name] = schema
-    NONFINITE_OK[name] = set(nonfinite_ok)
+    try:
+        found = stage_schema(name)
+    except KeyError:
+        raise ArtifactError(f"unknown table schema {name!r}") from None
+    return found.schema, found.nonfinite_ok
 
 
 # ------------------------------------------------------------------------------------------ provenance
@@ -168,7 +172,7 @@ def atomic_write_bytes(path: str | Path, write) -> Path:
 
 def write_table(df: pd.DataFrame, path: str | Path, *, schema: str, meta: dict) -> Path:
     """Write ``df`` as Parquet with schema ``schema`` (cast, column order enforced) and metadata."""
-    sch = SCHEMAS[schema]
+    sch, _ = table_schema(schema)
     missing = [n for n in sch.names if n not in df.columns]
     if missing:
         raise ArtifactError(f"table for schema {schema!r} needs columns {missing}")
@@ -209,7 +213,7 @@ def read_table(path: str | Path, *, schema: str, allow_nan: Iterable[str] = ()) 
         table = pq.read_table(path)
     except (pa.ArrowInvalid, OSError) as exc:
         raise ArtifactError(f"{path} is corrupt ({exc})") from None
-    want = SCHEMAS[schema]
+    want, nonfinite_ok = table_schema(schema)
     missing = [f.name for f in want if f.name not in table.schema.names]
     if missing:
         raise ArtifactError(f"{path}: needs columns {missing}, found {table.schema.names}")
@@ -218,7 +222,7 @@ def read_table(path: str | Path, *, schema: str, allow_nan: Iterable[str] = ()) 
         if got != f.type and {got, f.type} != {pa.string(), pa.large_string()}:
             raise ArtifactError(f"{path}: column {f.name!r} has type {got}, expected {f.type}")
     df = table.to_pandas()
-    skip = set(allow_nan) | NONFINITE_OK.get(schema, set())
+    skip = set(allow_nan) | nonfinite_ok
     for name in df.columns:
         if name in skip or not pd.api.types.is_float_dtype(df[name]):
             continue

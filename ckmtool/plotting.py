@@ -5,13 +5,12 @@
 from __future__ import annotations
 
 import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")
-matplotlib.rcParams["svg.hashsalt"] = "ckmtool"  # reproducible SVG ids
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
+SVG_HASH_SALT = "ckmtool"
+"""``svg.hashsalt`` of every saved SVG (reproducible element ids)."""
 
 METHOD_STYLE = {
     "robust": dict(color="tab:green", marker="o", label="robust CKM (PEC)"),
@@ -135,9 +134,10 @@ def save_figure(fig, stem) -> list:
     for ext in ("png", "svg"):
         path = stem.with_suffix(f".{ext}")
         meta = {"Date": None} if ext == "svg" else {"Software": None}
-        atomic_write_bytes(
-            path, lambda tmp, ext=ext, meta=meta: fig.savefig(tmp, format=ext, dpi=130, metadata=meta)
-        )
+        with matplotlib.rc_context({"svg.hashsalt": SVG_HASH_SALT}):
+            atomic_write_bytes(
+                path, lambda tmp, ext=ext, meta=meta: fig.savefig(tmp, format=ext, dpi=130, metadata=meta)
+            )
         paths.append(path)
     plt.close(fig)
     return paths

@@ -10,21 +10,18 @@ from ``episodes`` (:func:`pick_episode`), the home point ``q0`` is prepended to 
 
 from __future__ import annotations
 
-import re
 from collections.abc import Mapping, Sequence
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from matplotlib.collections import PatchCollection
+from matplotlib.patches import Rectangle
+from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from matplotlib.collections import PatchCollection  # noqa: E402
-from matplotlib.patches import Rectangle  # noqa: E402
-from mpl_toolkits.mplot3d.art3d import Line3DCollection  # noqa: E402
-
-from ckmtool.plotting import save_figure  # noqa: E402,F401  (re-exported for callers)
+from ckmtool.errors import UserError
+from ckmtool.pipeline.runs import DAMAGED, ORIGINAL, POLICY, RunName
+from ckmtool.plotting import save_figure  # noqa: F401  (re-exported for callers)
 
 KNOWLEDGE_STYLE = {
     "pec": dict(color="tab:green", marker="o", label="PEC-PPO (robust CKM)"),
@@ -41,9 +38,21 @@ DEFAULT_HOME_M = (0.0, 0.0, 250.0)
 """The UAV's start and home ``q0 = (0, 0, H_min)`` with the default ``H_min = 250 m``."""
 
 
+def _run_name(policy: str) -> RunName | None:
+    try:
+        return RunName.parse(policy)
+    except UserError:
+        return None
+
+
 def knowledge_of(policy: str) -> str:
-    """``"pec-cep5"`` -> ``"pec"``; ``"os-damaged"`` -> ``"os"``."""
-    return policy.split("-", 1)[0]
+    """``"pec-cep5"`` -> ``"pec"``; ``"os-damaged"`` -> ``"os"``; ``"planner-ckm-cep5"`` -> ``"planner"``.
+
+    The style key of a policy: the knowledge of a trained run, the kind of a reference (the first
+    part of a name that is no run name).
+    """
+    run = _run_name(policy)
+    return run.prefix if run is not None else str(policy).split("-", 1)[0]
 
 
 def _policy_colors(policies: Sequence[str]) -> dict[str, str]:
@@ -376,9 +385,9 @@ def power_payload_figure(
 
 def _cep_series(summary: pd.DataFrame):
     """``(knowledge, rows)`` for the ``<knowledge>-cep<k>`` policies, then ``(policy, row)`` for others."""
-    named = summary.policy.str.match(r"^[a-z]+-cep[0-9.]+$") & (
-        summary.policy.map(knowledge_of) == summary.knowledge
-    )
+    runs = summary.policy.map(_run_name)
+    trained = runs.map(lambda r: r is not None and r.kind == POLICY and r.world == ORIGINAL).astype(bool)
+    named = trained & (summary.policy.map(knowledge_of) == summary.knowledge)
     series = [(k, g.sort_values("cep_m")) for k, g in summary[named].groupby("knowledge", sort=False)]
     others = [(p, g) for p, g in summary[~named].groupby("policy", sort=False)]
     return series, others
@@ -457,6 +466,6 @@ def flight_time_vs_cep_figure(summary: pd.DataFrame, *, t_max_s: float = 160.0, 
 
 def damaged_policies(policies) -> list[str]:
     """Policy names of the damaged-city runs (``<knowledge>-damaged``), PEC first then OS."""
-    names = [p for p in policies if re.fullmatch(r"[a-z]+-damaged", str(p))]
+    names = [p for p in policies if (r := _run_name(str(p))) is not None and r.world == DAMAGED]
     order = {"pec": 0, "os": 1}
     return sorted(names, key=lambda p: (order.get(knowledge_of(p), 2), p))

@@ -147,7 +147,9 @@ class TrainPolicyParams:
     @property
     def run_name(self) -> str:
         """Folder name ``<knowledge>-cep<k>`` (e.g. ``pec-cep5``)."""
-        return f"{self.knowledge}-cep{self.cep_m:g}"
+        from ckmtool.pipeline.runs import RunName
+
+        return str(RunName.policy(self.knowledge, self.cep_m))
 
     def ppo_kwargs(self) -> dict:
         """Keyword arguments of ``stable_baselines3.PPO``."""

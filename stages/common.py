@@ -1,21 +1,23 @@
-"""What every stage shares: parameter resolution, output checks, progress bars, error reporting."""
+"""What every stage shares: options, parameter resolution (``--set``), progress bars, error reporting.
+
+A stage is a typer signature and one call into :mod:`ckmtool.pipeline`; this module does the rest.
+"""
 
 from __future__ import annotations
 
 import functools
 import os
-import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from ckmtool.artifacts import ArtifactError
 from ckmtool.config import ConfigError, read_params_file, resolve
+from ckmtool.errors import UserError
+from ckmtool.pipeline.params_doc import section_keys
 
 # ------------------------------------------------------------------------------------------ options
 ParamsOpt = Annotated[
@@ -30,29 +32,68 @@ OutOpt = Annotated[Path, typer.Option("--out", help="Artifacts root folder; the 
 SeedOpt = Annotated[int | None, typer.Option("--seed", help="Master seed (base.seed).")]
 
 
-def load_params(params_path: Path, section: str, *, profile: str | None, overrides: dict):
-    """Typed ``(base, stage)`` parameters and the raw merged dict for provenance."""
+def set_help(*sections: str) -> str:
+    """Help of ``--set``: the accepted keys of ``sections`` with the first line of their docstring."""
+    keys = [f"{key} ({doc})" if doc else key for s in sections for key, doc in section_keys(s)]
+    return (
+        "Set any parameter, SECTION.KEY=VALUE (repeatable; VALUE is YAML, e.g. 0.5, true, [0, 5]); "
+        "flags win over --set. Keys: " + "; ".join(keys)
+    )
+
+
+def SetOpt(*sections: str):  # noqa: N802  (a type factory, used like the Opt aliases)
+    """The ``--set`` option of a stage that reads ``sections`` (``base`` and its own)."""
+    return Annotated[list[str] | None, typer.Option("--set", help=set_help(*sections), metavar="KEY=VALUE")]
+
+
+def parse_sets(items: list[str] | None, sections: tuple[str, ...]) -> dict:
+    """``{"section.key": value}`` from ``--set`` items; unknown keys are a :class:`UserError`."""
+    import yaml
+
+    known = {key for s in sections for key, _ in section_keys(s)}
+    out = {}
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise UserError(f"--set {item!r}: write SECTION.KEY=VALUE")
+        if key not in known:
+            raise UserError(f"--set {key}: unknown key for this stage (see --help for the accepted keys)")
+        try:
+            out[key] = yaml.safe_load(text) if text.strip() else ""
+        except yaml.YAMLError:
+            raise UserError(f"--set {key}: cannot read value {text!r}") from None
+    return out
+
+
+def load_params(
+    params_path: Path,
+    section: str,
+    *,
+    profile: str | None,
+    overrides: dict | None = None,
+    sets: list[str] | None = None,
+    set_sections: tuple[str, ...] | None = None,
+):
+    """Typed ``(base, stage)`` parameters of ``section`` from the parameter file.
+
+    ``sets`` (``--set`` items, keys of ``set_sections``, default ``base`` and ``section``) are applied
+    first, then ``overrides`` (the stage's flags: ``{"section.key": value or None}``).
+    """
     raw = read_params_file(params_path)
-    return resolve(raw, section, profile=profile, overrides=overrides)
+    merged = parse_sets(sets, set_sections or ("base", section))
+    merged.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    return resolve(raw, section, profile=profile, overrides=merged)
 
 
-def stream_rng(seed: int, stream: int) -> np.random.Generator:
-    """Independent generator number ``stream`` of a master seed (no hidden global state)."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stream,)))
+def echo_written(written: dict | list, label: str | None = None) -> None:
+    """The ``wrote <name>: <path>`` lines of a stage."""
+    items = written.items() if isinstance(written, dict) else ((label, p) for p in written)
+    for name, path in items:
+        typer.echo(f"wrote {name}: {path}")
 
 
-def ensure_writable(folder: Path) -> Path:
-    """Create ``folder`` and check that files can be written there, before any long work."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(dir=folder, prefix=".probe")
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as exc:
-        raise OSError(f"output folder {folder} is not writable ({exc.strerror or exc})") from None
-    return folder
-
-
+# ------------------------------------------------------------------------------------------ progress
 @contextmanager
 def progress_bar(description: str, total: int) -> Iterator[Callable[[int, int], None]]:
     """A rich progress bar; yields ``update(done, total)`` for the library's progress callbacks."""
@@ -62,7 +103,10 @@ def progress_bar(description: str, total: int) -> Iterator[Callable[[int, int], 
 
 @contextmanager
 def progress_bars(*tasks: tuple[str, int]) -> Iterator[list[Callable[[int, int], None]]]:
-    """Several bars in one rich display (one live display at a time); yields one ``update`` per task."""
+    """Several bars in one rich display (one live display at a time); yields one ``update`` per task.
+
+    This is the ``progress`` callable of :mod:`ckmtool.pipeline.support`.
+    """
     disable = os.environ.get("CKMTOOL_NO_PROGRESS") == "1"
     columns = (
         TextColumn("[bold]{task.description}"),
@@ -82,14 +126,24 @@ def progress_bars(*tasks: tuple[str, int]) -> Iterator[list[Callable[[int, int],
         yield updates
 
 
+# ------------------------------------------------------------------------------------------ errors
+EXPECTED_ERRORS: tuple[type[BaseException], ...] = (
+    UserError,
+    ConfigError,
+    OSError,  # file system (FileNotFoundError included)
+    ValueError,  # TODO(lead): drop once the library raises UserError for bad input
+)
+"""What becomes one ``error:`` line and exit code 2; anything else is a bug and keeps its traceback."""
+
+
 def report_errors(func):
-    """Turn expected failures into one ``error: ...`` line on stderr and exit code 2."""
+    """Turn expected failures (:data:`EXPECTED_ERRORS`) into one ``error: ...`` line on stderr, exit 2."""
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
         try:
             return func(*args, **kwargs)
-        except (ConfigError, ArtifactError, ValueError, FileNotFoundError, OSError) as exc:
+        except EXPECTED_ERRORS as exc:
             message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             typer.echo(f"error: {message}", err=True)
             raise typer.Exit(code=2) from None
@@ -97,25 +151,8 @@ def report_errors(func):
     return wrapper
 
 
-def scene_path_for(data_path: Path) -> Path:
-    """``pathloss<suffix>.parquet`` -> ``scene<suffix>.parquet`` in the same folder."""
-    name = data_path.name
-    suffix = name[len("pathloss") :] if name.startswith("pathloss") else ".parquet"
-    return data_path.with_name("scene" + suffix)
+def set_threads(threads: int) -> None:
+    """torch CPU threads of a stage."""
+    import torch
 
-
-def load_dataset(data_path: Path, scene_path: Path | None = None):
-    """A ``pathloss`` table and the scene it was simulated in; refuses a mismatched pair."""
-    from ckmtool.artifacts import read_scene, read_table
-
-    df, meta = read_table(data_path, schema="pathloss")
-    scene_path = scene_path or scene_path_for(data_path)
-    scene = read_scene(scene_path)
-    ids = set(df["scene_id"].unique())
-    if ids != {scene.scene_id}:
-        raise ArtifactError(
-            f"{data_path} was simulated in scene(s) {sorted(ids)}, but {scene_path} is scene {scene.scene_id}"
-        )
-    if len(df) == 0:
-        raise ArtifactError(f"{data_path} has no rows")
-    return df, scene, meta
+    torch.set_num_threads(threads)

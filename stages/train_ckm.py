@@ -6,146 +6,32 @@ Outputs (``<out>/ckm/<name>/``): ``model.pt`` + ``ckm.json`` (the CKM), ``log.pa
 per epoch), ``metrics.json`` (test-user RMSE, clean and at the training CEP; for an update also the
 error on the new scene before/after and on the old scene after). The whole folder is written to a
 temporary sibling and renamed into place; checkpoints live in ``<out>/.checkpoints/`` until the run
-finishes, so a killed run resumes where it stopped.
+finishes, so a killed run resumes where it stopped. Logic: :mod:`ckmtool.pipeline.train_ckm`.
 """
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from typing import Annotated
 
-import pyarrow as pa
 import typer
 
-from ckmtool.artifacts import atomic_folder, file_sha256, provenance, register_schema, write_json, write_table
-from ckmtool.ckm.evaluation import CkmMethod, cep_sweep
-from ckmtool.ckm.model import Ckm
-from ckmtool.ckm.params import TrainCkmParams
-from ckmtool.ckm.training import split_by_user, train_ckm
-from ckmtool.config import BaseParams, to_dict
+from ckmtool.pipeline.layout import CKM_METRICS
 from stages.common import (
     OutOpt,
     ParamsOpt,
     ProfileOpt,
     SeedOpt,
-    ensure_writable,
-    load_dataset,
+    SetOpt,
     load_params,
-    progress_bar,
+    progress_bars,
     report_errors,
-    stream_rng,
+    set_threads,
 )
 
-STAGE = "train-ckm"
-RNG_SPLIT, RNG_TRAIN, RNG_TEST_NOISE = 11, 12, 13
-
-register_schema(
-    "ckm_log",
-    pa.schema(
-        [
-            ("epoch", pa.int64()),
-            ("train_loss", pa.float64()),
-            ("val_rmse_clean_db", pa.float64()),
-            ("val_rmse_noisy_db", pa.float64()),
-            ("lr", pa.float64()),
-            ("seconds", pa.float64()),
-        ]
-    ),
-)
-
-
-def default_name(kind: str, cep_m: float) -> str:
-    """Folder name of a CKM: ``robust-cep5`` or ``plain``."""
-    return f"robust-cep{cep_m:g}" if kind == "robust" else "plain"
-
-
-def split(df, fractions, seed: int):
-    """Train / validation / test parts by user, reproducible from the master seed (eval-ckm reuses it)."""
-    return split_by_user(df, tuple(fractions), rng=stream_rng(seed, RNG_SPLIT))
-
-
-def test_scores(ckm: Ckm, test_df, scene, cep_m: float, convention: str, seed: int) -> dict[str, float]:
-    """RMSE on the test users: clean positions, and reported positions at the CEP."""
-    sweep, _ = cep_sweep(
-        {"ckm": CkmMethod(ckm, scene)},
-        test_df,
-        ceps_m=sorted({0.0, float(cep_m)}),
-        convention=convention,
-        rng=stream_rng(seed, RNG_TEST_NOISE),
-        size_m=scene.size_m,
-    )
-    clean = sweep.loc[sweep.cep_m == 0.0, "rmse_db"].iloc[0]
-    noisy = sweep.loc[sweep.cep_m == float(cep_m), "rmse_db"].iloc[0]
-    return {"rmse_clean_db": float(clean), f"rmse_cep{cep_m:g}_db": float(noisy)}
-
-
-def run(
-    base: BaseParams,
-    params: TrainCkmParams,
-    out: Path,
-    *,
-    data_path: Path | None = None,
-    scene_path: Path | None = None,
-    init_from: Path | None = None,
-    reference_data: Path | None = None,
-    name: str | None = None,
-) -> Path:
-    """Train (or update) a CKM and write its folder; returns the folder."""
-    cfg = params.model
-    data_path = data_path or out / "data" / "pathloss.parquet"
-    name = name or default_name(cfg.kind, cfg.cep_m)
-    target = out / "ckm" / name
-    ensure_writable(target.parent)
-    df, scene, _ = load_dataset(data_path, scene_path)
-    init = Ckm.load(init_from) if init_from else None
-    train_df, val_df, test_df = split(df, params.split_fractions, base.seed)
-    if params.max_train_rows and len(train_df) > params.max_train_rows:
-        train_df = train_df.sample(params.max_train_rows, random_state=base.seed).sort_index()
-    metrics: dict = {"kind": cfg.kind, "cep_m": cfg.cep_m, "convention": cfg.convention}
-    args = (cfg.cep_m, cfg.convention, base.seed)
-    if init is not None:
-        init.check_compatible(scene)
-        metrics["new_scene_before"] = test_scores(init, test_df, scene, *args)
-    ckpt = out / ".checkpoints" / f"ckm-{name}"
-    with progress_bar(f"training {name} CKM (epochs)", cfg.epochs) as update:
-        ckm, log = train_ckm(
-            train_df,
-            val_df,
-            {scene.scene_id: scene},
-            cfg,
-            init_from=init,
-            checkpoint_dir=ckpt,
-            on_epoch=lambda row: update(int(row["epoch"])),
-            seed=int(stream_rng(base.seed, RNG_TRAIN).integers(2**31)),
-        )
-    metrics["test"] = test_scores(ckm, test_df, scene, *args)
-    metrics["test_rows"] = len(test_df)
-    metrics["epochs_run"] = len(log)
-    inputs = [data_path]
-    if init is not None:
-        metrics["new_scene_after"] = metrics.pop("test")
-        ref_path = reference_data or out / "data" / "pathloss.parquet"
-        ref_df, ref_scene, _ = load_dataset(ref_path)
-        _, _, ref_test = split(ref_df, params.split_fractions, base.seed)
-        metrics["old_scene_after"] = test_scores(ckm, ref_test, ref_scene, *args)
-        metrics["old_scene_before"] = test_scores(init, ref_test, ref_scene, *args)
-        inputs += [init_from / "model.pt", ref_path]
-    all_params = {"base": to_dict(base), "train_ckm": to_dict(params)}
-    ckm.training["source"] = {
-        "data_file": data_path.name,
-        "data_sha256": file_sha256(data_path),
-        "split_seed": base.seed,
-        "split_fractions": list(params.split_fractions),
-        "init_from": str(init_from) if init_from else None,
-    }
-    with atomic_folder(target) as tmp:
-        ckm.save(tmp)
-        meta = provenance(stage=STAGE, schema="ckm_log", params=all_params, seed=base.seed, inputs=inputs)
-        write_table(log, tmp / "log.parquet", schema="ckm_log", meta=meta)
-        write_json(metrics, tmp / "metrics.json")
-    shutil.rmtree(ckpt, ignore_errors=True)
-    return target
+SECTIONS = ("base", "train_ckm")
+TrainCkmSetOpt = SetOpt(*SECTIONS)
+FileOpt = dict(dir_okay=False)
 
 
 @report_errors
@@ -165,30 +51,28 @@ def command(
     batch_size: Annotated[int | None, typer.Option(help="Rows per optimiser step. [count]")] = None,
     lr: Annotated[float | None, typer.Option(help="Learning rate of AdamW. [1]")] = None,
     data: Annotated[
-        Path | None,
-        typer.Option(help="pathloss table (default <out>/data/pathloss.parquet).", dir_okay=False),
+        Path | None, typer.Option(help="pathloss table (default <out>/data/pathloss.parquet).", **FileOpt)
     ] = None,
     scene: Annotated[
-        Path | None, typer.Option(help="Scene of --data (default: scene*.parquet beside it).", dir_okay=False)
+        Path | None, typer.Option(help="Scene of --data (default: scene*.parquet beside it).", **FileOpt)
     ] = None,
     init_from: Annotated[
         Path | None, typer.Option(help="Saved CKM folder to continue training from (incremental update).")
     ] = None,
     reference_data: Annotated[
         Path | None,
-        typer.Option(
-            help="With --init-from: the old scene's table, scored after the update.", dir_okay=False
-        ),
+        typer.Option(help="With --init-from: the old scene's table, scored after the update.", **FileOpt),
     ] = None,
     name: Annotated[
         str | None, typer.Option(help="Output folder name under <out>/ckm/ (default robust-cep<k> or plain).")
     ] = None,
     threads: Annotated[int, typer.Option(help="torch CPU threads. [count]")] = 1,
+    sets: TrainCkmSetOpt = None,
 ) -> None:
     """Train the channel knowledge map (residual MLP) on the simulated data."""
-    import torch
+    set_threads(threads)
+    from ckmtool.pipeline import train_ckm
 
-    torch.set_num_threads(threads)
     overrides = {
         "base.seed": seed,
         "train_ckm.model.kind": kind,
@@ -198,8 +82,8 @@ def command(
         "train_ckm.model.batch_size": batch_size,
         "train_ckm.model.lr": lr,
     }
-    base, stage = load_params(params, "train_ckm", profile=profile, overrides=overrides)
-    folder = run(
+    base, stage = load_params(params, "train_ckm", profile=profile, overrides=overrides, sets=sets)
+    folder = train_ckm.run(
         base,
         stage,
         out,
@@ -208,7 +92,7 @@ def command(
         init_from=init_from,
         reference_data=reference_data,
         name=name,
+        progress=progress_bars,
     )
     typer.echo(f"wrote CKM: {folder}")
-    metrics = (folder / "metrics.json").read_text()
-    typer.echo(metrics.strip())
+    typer.echo((folder / CKM_METRICS).read_text().strip())

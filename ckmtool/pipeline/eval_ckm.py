@@ -1,0 +1,140 @@
+"""Step ``eval-ckm``: CEP sweep of the CKMs and the KNN / ANN / LoS-probability baselines.
+
+Writes ``ckm_eval/cep_sweep.parquet``, ``predictions.parquet`` and ``metrics.json``. Every method is
+given the same reported positions of the same test users; the test users are the ones the CKMs
+never saw (the split recorded in the CKM is recomputed and checked).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ckmtool.artifacts import ArtifactError, provenance, write_json, write_table
+from ckmtool.baselines import make_baseline
+from ckmtool.ckm.evaluation import GU_COLUMNS, UAV_COLUMNS, CkmMethod, cep_sweep
+from ckmtool.ckm.params import EvalCkmParams
+from ckmtool.config import BaseParams, to_dict
+from ckmtool.pipeline.inputs import load_ckm_for, load_dataset
+from ckmtool.pipeline.layout import CKM_MODEL, ArtifactLayout
+from ckmtool.pipeline.support import Progress, ensure_writable, one_bar, stream_rng
+from ckmtool.pipeline.train_ckm import split
+
+STAGE = "eval-ckm"
+RNG_SUBSAMPLE, RNG_SWEEP = 21, 22
+CKM_METHODS = ("robust", "plain")
+"""Method names of the two CKMs (the other methods are baselines, ckmtool.baselines)."""
+DEFAULT_SPLIT = (0.8, 0.1, 0.1)
+"""Train / validation / test fractions when no CKM is evaluated (else the CKMs' own split)."""
+
+
+def baseline_kwargs(name: str, base: BaseParams, params: EvalCkmParams, scene) -> dict:
+    """Constructor keywords of baseline ``name`` (the one place that builds them)."""
+    if name == "knn":
+        return {"n_neighbors": params.knn_neighbors, "size_m": scene.size_m}
+    if name == "ann":
+        return {"hidden_layer_sizes": tuple(params.ann_hidden), "size_m": scene.size_m}
+    kwargs = {"preset": params.los_preset} if name == "los-preset" else {}
+    if name.startswith("los-"):  # the LoS models' free-space loss at the simulated frequency
+        kwargs["frequency_hz"] = base.radio.frequency_hz
+    return kwargs
+
+
+def _ckm_split(ckms: dict, seed: int):
+    """``(fractions, split_seed)`` the CKMs were trained with (refusing CKMs that disagree)."""
+    sources = [c.training["source"] for c in ckms.values()]
+    fractions = next((s["split_fractions"] for s in sources), DEFAULT_SPLIT)
+    split_seed = next((s["split_seed"] for s in sources), seed)
+    seeds = {s["split_seed"] for s in sources}
+    if len(seeds) > 1:
+        raise ArtifactError(f"the CKMs were trained with different split seeds {sorted(seeds)}")
+    return fractions, split_seed
+
+
+def _fit_baselines(names, base, params, scene, train_df, progress) -> dict:
+    methods = {}
+    with one_bar(progress, "fitting baselines", len(names)) as update:
+        for i, name in enumerate(names):
+            model = make_baseline(name, **baseline_kwargs(name, base, params, scene))
+            model.fit(
+                train_df[UAV_COLUMNS].to_numpy(float),
+                train_df[GU_COLUMNS].to_numpy(float),
+                train_df["gain_db"].to_numpy(float),
+            )
+            methods[name] = model
+            update(i + 1)
+    return methods
+
+
+def run(
+    base: BaseParams,
+    params: EvalCkmParams,
+    layout: ArtifactLayout | Path,
+    *,
+    data_path: Path | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Path]:
+    """Score every method; returns the written paths (``cep_sweep``, ``predictions``, ``metrics``)."""
+    layout = ArtifactLayout.of(layout)
+    data_path = data_path or layout.pathloss()
+    ensure_writable(layout.ckm_eval_dir)
+    df, scene, _ = load_dataset(data_path)
+    folders = {"robust": layout.resolve(params.robust_ckm), "plain": layout.resolve(params.plain_ckm)}
+    ckms = {k: load_ckm_for(folders[k], scene, data_path) for k in CKM_METHODS if k in params.methods}
+    fractions, split_seed = _ckm_split(ckms, base.seed)
+    train_df, _, test_df = split(df, fractions, split_seed)  # the very split train-ckm used
+    sub = stream_rng(base.seed, RNG_SUBSAMPLE)
+    if params.baseline_train_rows and len(train_df) > params.baseline_train_rows:
+        train_df = train_df.iloc[
+            np.sort(sub.choice(len(train_df), params.baseline_train_rows, replace=False))
+        ]
+    if params.max_test_rows and len(test_df) > params.max_test_rows:
+        test_df = test_df.iloc[np.sort(sub.choice(len(test_df), params.max_test_rows, replace=False))]
+
+    baselines = [m for m in params.methods if m not in CKM_METHODS]
+    methods = _fit_baselines(baselines, base, params, scene, train_df, progress)
+    methods.update({kind: CkmMethod(ckm, scene) for kind, ckm in ckms.items()})
+    methods = {m: methods[m] for m in params.methods}
+    sweep, samples = cep_sweep(
+        methods,
+        test_df,
+        ceps_m=params.ceps_m,
+        convention=params.convention,
+        rng=stream_rng(base.seed, RNG_SWEEP),
+        size_m=scene.size_m,
+        p_max_dbm=base.radio.p_max_dbm,
+        p_min_dbm=base.radio.p_min_dbm,
+        keep_samples=params.prediction_samples,
+    )
+    all_params = {"base": to_dict(base), "eval_ckm": to_dict(params)}
+    inputs = [data_path, *(folders[k] / CKM_MODEL for k in CKM_METHODS if k in ckms)]
+    meta = provenance(stage=STAGE, schema="cep_sweep", params=all_params, seed=base.seed, inputs=inputs)
+    written = {
+        "cep_sweep": write_table(sweep, layout.cep_sweep, schema="cep_sweep", meta=meta),
+        "predictions": write_table(
+            samples,
+            layout.ckm_predictions,
+            schema="ckm_predictions",
+            meta={**meta, "schema": "ckm_predictions"},
+        ),
+    }
+    metrics = {
+        m: {
+            f"cep{c:g}": {"rmse_db": round(r, 4), "decision_accuracy": round(a, 4)}
+            for c, r, a in zip(g.cep_m, g.rmse_db, g.decision_accuracy, strict=True)
+        }
+        for m, g in sweep.groupby("method", sort=False)
+    }
+    written["metrics"] = write_json(metrics, layout.ckm_eval_metrics)
+    return written
+
+
+def format_table(sweep, metric: str = "rmse_db") -> str:
+    """Markdown table method x CEP of one metric (used by the README generator)."""
+    pivot = sweep.pivot(index="method", columns="cep_m", values=metric)
+    pivot = pivot.reindex([m for m in sweep.method.unique()])
+    head = "| method | " + " | ".join(f"CEP {c:g} m" for c in pivot.columns) + " |"
+    sep = "|---|" + "---:|" * len(pivot.columns)
+    rows = [f"| {m} | " + " | ".join(f"{v:.2f}" for v in pivot.loc[m]) + " |" for m in pivot.index]
+    return "\n".join([head, sep, *rows])

@@ -1,0 +1,316 @@
+"""Step ``evaluate``: every policy of ``evaluate.policies`` on the same seeded layouts (paired comparison).
+
+Writes ``eval/episodes.parquet`` (one row per episode), ``trajectories.parquet`` (per slot),
+``summary.parquet`` (mean and 95 % CI per policy), ``users.parquet``, ``paired.parquet``,
+``summary.md`` and ``metrics.json``.
+
+A trained run flies with the CEP convention and home radius recorded in its ``policy.json``; the
+references (``planner``, ``greedy``, ...) with those of the ``train_policy`` parameters given.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ckmtool.artifacts import atomic_write_bytes, provenance, read_scene, read_table, write_json, write_table
+from ckmtool.config import BaseParams, to_dict
+from ckmtool.evaluation import EvaluateParams, Layout, make_layouts, paired_differences, rollout, summarize
+from ckmtool.pipeline.inputs import env_kwargs_for, mission_scene
+from ckmtool.pipeline.layout import POLICY_EPISODES, ArtifactLayout
+from ckmtool.pipeline.policy_io import load_policy, read_policy_info
+from ckmtool.pipeline.runs import DAMAGED, GREEDY, ORIGINAL, RunName
+from ckmtool.pipeline.support import Progress, ensure_writable, one_bar
+
+STAGE = "evaluate"
+BOUND_KEYS = ("n_users", "home_radius_m", "scenario", "radio", "kinematics", "channel_options")
+"""Mission settings of the lower bound (taken from the first job)."""
+CONVERGENCE_RUNS = (RunName.policy("pec", 5.0), RunName.policy("oracle", 0.0))
+"""Training logs checked by the report's convergence claim, the first that exists."""
+
+
+@dataclass(frozen=True)
+class EvalJob:
+    """One row group of the evaluation: a policy flown on one world's layouts."""
+
+    name: str
+    """Name in the tables' ``policy`` column (the run's name, or ``pec-damaged`` / ``os-damaged``)."""
+    run: RunName
+    """The run flown: a trained policy folder or a non-learned reference."""
+    world: str
+    """``original`` or ``damaged`` (the city flown in)."""
+    knowledge: str
+    """Channel knowledge of the run."""
+    cep_m: float
+    """CEP of the run's reported positions. [m]"""
+    env_kwargs: dict
+    """Keyword arguments of ``ckmtool.env.core.make_config`` (the mission)."""
+
+
+# ------------------------------------------------------------------------------------------ the plan
+def _run_params(run: RunName, policy_params, layout: ArtifactLayout):
+    """``TrainPolicyParams`` a run flies with: knowledge and CEP of the run; a trained run also takes
+    its convention and home radius from its ``policy.json``."""
+    if run.is_reference:
+        knowledge, cep_m = run.spec
+        return dataclasses.replace(policy_params, knowledge=knowledge, cep_m=cep_m)
+    info = read_policy_info(layout.policy(run))
+    recorded = (info.get("params") or {}).get("train_policy") or {}
+    return dataclasses.replace(
+        policy_params,
+        knowledge=info["knowledge"],
+        cep_m=float(info["cep_m"]),
+        convention=info.get("convention", policy_params.convention),
+        home_radius_m=float(recorded.get("home_radius_m", policy_params.home_radius_m)),
+    )
+
+
+def _job(name, run, world, base, policy_params, layout, *, scene, ckm_folder=None, fly_in=None) -> EvalJob:
+    rp = _run_params(run, policy_params, layout)
+    kwargs = env_kwargs_for(base, rp, layout, scene=scene, ckm_folder=ckm_folder)
+    if fly_in is not None:  # the mission flies in ``fly_in``; the knowledge believes in ``scene``
+        kwargs.update(scene=fly_in, belief_scene=scene)
+    return EvalJob(str(name), run, world, rp.knowledge, float(rp.cep_m), kwargs)
+
+
+def plan(
+    base: BaseParams, params: EvaluateParams, layout: ArtifactLayout, *, policy_params, scene
+) -> list[EvalJob]:
+    """The jobs: every run of ``params.policies`` in the original city, then (``params.dynamic``,
+    when the damaged scene and the updated CKM exist) ``pec-damaged`` and ``os-damaged``."""
+    jobs = [
+        _job(name, RunName.parse(name), ORIGINAL, base, policy_params, layout, scene=scene)
+        for name in params.policies
+    ]
+    damaged_path = layout.scene(damaged=True)
+    updated = layout.resolve(params.updated_ckm)
+    if params.dynamic and damaged_path.exists() and (updated / "ckm.json").exists():
+        damaged = read_scene(damaged_path)
+        jobs.append(
+            _job(
+                RunName.damaged("pec"),
+                RunName.parse(params.dynamic_pec),
+                DAMAGED,
+                base,
+                policy_params,
+                layout,
+                scene=damaged,
+                ckm_folder=updated,
+                fly_in=damaged,
+            )
+        )
+        # the stale map believes in the old city
+        jobs.append(
+            _job(
+                RunName.damaged("os"),
+                RunName.parse(params.dynamic_os),
+                DAMAGED,
+                base,
+                policy_params,
+                layout,
+                scene=scene,
+                fly_in=damaged,
+            )
+        )
+    return jobs
+
+
+def _world_layouts(base, params, scene, jobs) -> tuple[dict[str, list[Layout]], dict]:
+    """Seeded layouts and the scene of each world flown."""
+    scenes = {ORIGINAL: scene}
+    damaged = [j for j in jobs if j.world == DAMAGED]
+    if damaged:
+        scenes[DAMAGED] = damaged[-1].env_kwargs["scene"]
+    layouts = {
+        world: make_layouts(
+            sc,
+            params.n_episodes,
+            params.layout_seed,
+            n_users=base.scenario.n_users,
+            height_m=base.scenario.user_height_m,
+        )
+        for world, sc in scenes.items()
+    }
+    return layouts, scenes
+
+
+def _lower_bounds(jobs, layouts, scenes, progress) -> dict[str, dict[int, float]]:
+    """Per world, the flight-time lower bound of each layout (the first job's mission settings)."""
+    from ckmtool.env.core import make_config
+    from ckmtool.planners import lower_bound_s
+
+    bounds = {}
+    for world, lays in layouts.items():
+        settings = {k: v for k, v in jobs[0].env_kwargs.items() if k in BOUND_KEYS}
+        cfg = make_config(knowledge="oracle", **settings, scene=scenes[world])
+        with one_bar(progress, f"lower bounds ({world} city)", len(lays)) as update:
+            bounds[world] = {}
+            for i, lay in enumerate(lays):
+                bounds[world][lay.seed] = lower_bound_s(cfg, lay.true_m)
+                update(i + 1)
+    return bounds
+
+
+def reference_policy(run: RunName):
+    """The non-learned policy object of a reference run."""
+    from ckmtool.planners import GreedyPolicy, OraclePlanner
+
+    if run.kind == GREEDY:
+        return GreedyPolicy()
+    return OraclePlanner(use_belief=run.knowledge is not None)
+
+
+def _ratio_to_bound(eps: pd.DataFrame) -> float:
+    """Mean flight time / lower bound over the successful episodes (NaN without any)."""
+    ok = eps[eps.success & np.isfinite(eps.lower_bound_s)]
+    return float((ok.flight_time_s / ok.lower_bound_s).mean()) if len(ok) else float("nan")
+
+
+def _fly(job: EvalJob, layout, lays, bounds, params, t_max_s, progress):
+    """Roll a job out; returns its episodes, trajectories and summary row."""
+    from ckmtool.env.core import make_config
+
+    config = make_config(**job.env_kwargs)
+    if job.run.is_reference:
+        model, transform = reference_policy(job.run), None
+    else:
+        model, transform, _ = load_policy(layout.policy(job.run), config.observation_space().shape[0])
+    with one_bar(progress, f"evaluating {job.name}", len(lays)) as update:
+        eps, traj = rollout(
+            model,
+            config,
+            lays,
+            batch=params.batch,
+            obs_transform=transform,
+            record={lay.seed for lay in lays},
+            on_progress=update,
+        )
+    eps["lower_bound_s"] = eps.layout_seed.map(bounds).astype(float)
+    eps.insert(0, "world", job.world)
+    eps.insert(0, "cep_m", job.cep_m)
+    eps.insert(0, "knowledge", job.knowledge)
+    eps.insert(0, "policy", job.name)
+    row = {
+        "policy": job.name,
+        "knowledge": job.knowledge,
+        "cep_m": job.cep_m,
+        **summarize(eps, t_max_s),
+        "flight_time_over_bound": _ratio_to_bound(eps),
+    }
+    return eps, traj.assign(policy=job.name), row
+
+
+def _users_table(jobs, layouts, n_users: int) -> pd.DataFrame:
+    """True user positions of every job's layouts."""
+    return pd.concat(
+        [
+            pd.DataFrame(
+                {
+                    "policy": job.name,
+                    "layout_seed": np.repeat([lay.seed for lay in layouts[job.world]], n_users),
+                    **{
+                        f"gu_{axis}_m": np.concatenate([lay.true_m[:, k] for lay in layouts[job.world]])
+                        for k, axis in enumerate("xyz")
+                    },
+                }
+            )
+            for job in jobs
+        ],
+        ignore_index=True,
+    )
+
+
+def write_report(
+    layout: ArtifactLayout, summary: pd.DataFrame, paired: pd.DataFrame, *, params_profile
+) -> Path:
+    """``summary.md``: the policy table and the paper's claims, from the tables only."""
+    from ckmtool.report import summary_markdown
+
+    sweep = read_table(layout.cep_sweep, schema="cep_sweep")[0] if layout.cep_sweep.exists() else None
+    convergence = None
+    for run in CONVERGENCE_RUNS:
+        log = layout.policy(run) / POLICY_EPISODES
+        if log.exists():
+            convergence = read_table(log, schema="policy_episodes")[0]
+            break
+    text = summary_markdown(
+        summary,
+        paired,
+        sweep,
+        convergence,
+        profile=params_profile or "paper",
+        provenance=f"artifacts under {layout.root}",
+    )
+    return atomic_write_bytes(layout.eval_report, lambda tmp: tmp.write_text(text))
+
+
+def _metrics(summary_rows) -> dict:
+    return {
+        r["policy"]: {
+            k: (round(v, 4) if isinstance(v, float) and np.isfinite(v) else v)
+            for k, v in r.items()
+            if k != "policy"
+        }
+        for r in summary_rows
+    }
+
+
+# ------------------------------------------------------------------------------------------ the step
+def run(
+    base: BaseParams,
+    params: EvaluateParams,
+    layout: ArtifactLayout | Path,
+    *,
+    policy_params,
+    profile: str | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Path]:
+    """Evaluate every job of :func:`plan`; returns the written paths by name.
+
+    ``policy_params`` (:class:`ckmtool.policy.TrainPolicyParams`) gives the CKM folders and the
+    references' convention and home radius.
+    """
+    layout = ArtifactLayout.of(layout)
+    ensure_writable(layout.eval_dir)
+    scene = mission_scene(base, layout)
+    t_max_s = base.kinematics.t_max_slots * base.kinematics.slot_s
+    jobs = plan(base, params, layout, policy_params=policy_params, scene=scene)
+    layouts, scenes = _world_layouts(base, params, scene, jobs)
+    bounds = _lower_bounds(jobs, layouts, scenes, progress)
+    frames, trajectories, summary = [], [], []
+    for job in jobs:
+        eps, traj, row = _fly(job, layout, layouts[job.world], bounds[job.world], params, t_max_s, progress)
+        frames.append(eps)
+        trajectories.append(traj)
+        summary.append(row)
+    episodes = pd.concat(frames, ignore_index=True)
+    all_params = {"base": to_dict(base), "evaluate": to_dict(params)}
+    meta = provenance(stage=STAGE, schema="eval_episodes", params=all_params, seed=params.layout_seed)
+    written = {
+        "episodes": write_table(episodes, layout.eval_table("episodes"), schema="eval_episodes", meta=meta)
+    }
+    written["trajectories"] = write_table(
+        pd.concat(trajectories, ignore_index=True),
+        layout.eval_table("trajectories"),
+        schema="eval_trajectories",
+        meta=meta,
+    )
+    summary_df = pd.DataFrame(summary)
+    meta = {**meta, "schema": "eval_summary"}
+    written["summary"] = write_table(
+        summary_df, layout.eval_table("summary"), schema="eval_summary", meta=meta
+    )
+    # pairs only within one world: the layouts of the damaged city are other users
+    paired = pd.concat(
+        [paired_differences(g, t_max_s) for _, g in episodes.groupby("world", sort=False)], ignore_index=True
+    )
+    users = _users_table(jobs, layouts, base.scenario.n_users)
+    written["users"] = write_table(users, layout.eval_table("users"), schema="eval_users", meta=meta)
+    written["paired"] = write_table(paired, layout.eval_table("paired"), schema="eval_paired", meta=meta)
+    written["report"] = write_report(layout, summary_df, paired, params_profile=profile)
+    written["metrics"] = write_json(_metrics(summary), layout.eval_metrics)
+    return written

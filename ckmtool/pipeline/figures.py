@@ -1,0 +1,159 @@
+"""Step ``figures``: every figure from the Parquet artifacts that exist (PNG + SVG).
+
+Inputs: ``ckm_eval/cep_sweep.parquet`` and ``predictions.parquet``, ``policy/*/episodes.parquet``,
+``eval/{episodes,trajectories,summary,users}.parquet`` and the scenes ``data/scene.parquet`` /
+``scene_damaged.parquet`` (each figure when its inputs exist). Writes ``figures/*.png|svg``.
+Nothing is recomputed: a figure is a view of a table. T_max and the home point are read from the
+parameters recorded in the evaluation tables.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ckmtool.artifacts import read_scene, read_table
+from ckmtool.pipeline.layout import POLICY_INFO, ArtifactLayout
+from ckmtool.pipeline.runs import RunName
+from ckmtool.pipeline.support import ensure_writable
+
+FIG6_POLICIES = tuple(str(RunName.policy("ckm", c)) for c in (0, 1, 5, 10))
+"""Fig. 6: CKM-PPO under CEP = 0, 1, 5, 10 m."""
+FIG77_POLICIES = tuple(str(RunName.policy(k, 5)) for k in ("pec", "ckm", "los"))
+"""Fig. "77": PEC-, CKM- and LoS-PPO under CEP = 5 m."""
+FIG10_POLICIES = tuple(str(RunName.policy(k, 5)) for k in ("os", "pec"))
+"""Fig. 10: power and payload of OS- and PEC-PPO under CEP = 5 m."""
+FIG10_REFERENCE = str(RunName.policy("pec", 5))
+"""The policy whose median layout Fig. 10 draws (when evaluated)."""
+FIG7_CEPS_M = (5.0, 10.0)
+"""CEPs of the prediction scatter (Fig. 7). [m]"""
+
+
+def mission_settings(meta: dict) -> dict:
+    """``t_max_s`` and ``home_m`` of the missions, from a table's recorded parameters."""
+    from ckmtool.config import BaseParams, build
+
+    base = build(BaseParams, (meta.get("params") or {}).get("base"), "base")
+    return {
+        "t_max_s": base.kinematics.t_max_slots * base.kinematics.slot_s,
+        "home_m": (0.0, 0.0, float(base.scenario.altitude_m[0])),
+    }
+
+
+def run(layout: ArtifactLayout | Path) -> list[Path]:
+    """Draw every figure whose inputs exist; returns the written files."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only; set here, not at library import
+    from ckmtool import plotting
+
+    layout = ArtifactLayout.of(layout)
+    folder = ensure_writable(layout.figures_dir)
+    written: list[Path] = []
+    if layout.cep_sweep.exists():
+        sweep, _ = read_table(layout.cep_sweep, schema="cep_sweep")
+        fig = plotting.cep_sweep_figure(sweep, "rmse_db")
+        written += plotting.save_figure(fig, folder / "ckm_rmse_vs_cep")
+        fig = plotting.cep_sweep_figure(sweep, "decision_accuracy")
+        written += plotting.save_figure(fig, folder / "ckm_decision_accuracy_vs_cep")
+    if layout.ckm_predictions.exists():
+        samples, _ = read_table(layout.ckm_predictions, schema="ckm_predictions")
+        fig = plotting.fig7_predictions(samples, FIG7_CEPS_M)
+        written += plotting.save_figure(fig, folder / "fig7_ckm_predictions")
+    for log in layout.policy_logs():
+        episodes, _ = read_table(log, schema="policy_episodes")
+        run_name = log.parent.name
+        profile = json.loads((log.parent / POLICY_INFO).read_text()).get("profile", "?")
+        fig = plotting.fig9_convergence(
+            episodes, title=f"PPO convergence, {run_name} ({profile} profile; paper Fig. 9)"
+        )
+        written += plotting.save_figure(fig, folder / f"fig9_convergence_{run_name}")
+    written += _mission_figures(layout, folder)
+    if not written:
+        raise FileNotFoundError(f"no artifacts to draw under {layout.root} (run the pipeline stages first)")
+    return written
+
+
+def _mission_figures(layout: ArtifactLayout, folder: Path) -> list[Path]:
+    """Figs. 6, "77", 8, 10 and flight time vs CEP from ``eval/`` (each when its inputs exist).
+
+    A trajectory figure is drawn with those of its policies that were evaluated (the title names the
+    missing ones) and skipped when none were. ``eval/users.parquet`` (layout_seed, gu_x_m,
+    gu_y_m[, gu_z_m, policy]), when present, adds the true GU positions.
+    """
+    import pandas as pd
+    import pyarrow as pa
+
+    from ckmtool import plotting
+    from ckmtool import plotting_mission as pm
+    from ckmtool.artifacts import table_schema
+
+    written: list[Path] = []
+    summary_path = layout.eval_table("summary")
+    if summary_path.exists():
+        floats = [f.name for f in table_schema("eval_summary")[0] if pa.types.is_floating(f.type)]
+        summary, meta = read_table(summary_path, schema="eval_summary", allow_nan=floats)
+        t_max_s = mission_settings(meta)["t_max_s"]
+        fig = pm.flight_time_vs_cep_figure(summary, t_max_s=t_max_s)
+        written += plotting.save_figure(fig, folder / "flight_time_vs_cep")
+    traj_path, episodes_path = layout.eval_table("trajectories"), layout.eval_table("episodes")
+    if not (traj_path.exists() and episodes_path.exists()):
+        return written
+    traj, _ = read_table(traj_path, schema="eval_trajectories")
+    episodes, meta = read_table(episodes_path, schema="eval_episodes")
+    home_m = mission_settings(meta)["home_m"]
+    present = set(traj.policy) & set(episodes.policy)
+    users_path = layout.eval_table("users")
+    users = pd.read_parquet(users_path) if users_path.exists() else None
+
+    def scene_at(damaged: bool):
+        path = layout.scene(damaged)
+        return read_scene(path) if path.exists() else None
+
+    def title(base: str, wanted) -> str:
+        missing = [p for p in wanted if p not in present]
+        return base + (f"; not evaluated: {', '.join(missing)}" if missing else "")
+
+    def trajectories(policies, scene, pick, text):
+        fig = pm.trajectories_figure(
+            traj, scene, policies, pick=pick, episodes=episodes, users=users, title=text, home_m=home_m
+        )
+        return fig
+
+    scene = scene_at(False)
+    fig6 = [p for p in FIG6_POLICIES if p in present]
+    if fig6:
+        text = title("Trajectories of CKM-PPO under CEP = 0, 1, 5, 10 m (paper Fig. 6)", FIG6_POLICIES)
+        for pick in pm.PICKS:
+            fig = trajectories(fig6, scene, pick, text)
+            written += plotting.save_figure(fig, folder / f"fig6_ckm_trajectories_{pick}")
+    fig77 = [p for p in FIG77_POLICIES if p in present]
+    if fig77:
+        text = title(
+            'Trajectories of PEC-, CKM- and LoS-PPO under CEP = 5 m (paper Fig. "77")', FIG77_POLICIES
+        )
+        written += plotting.save_figure(
+            trajectories(fig77, scene, "shortest", text), folder / "fig77_pec_ckm_los"
+        )
+    fig8 = pm.damaged_policies(present)
+    if fig8:
+        text = "Trajectories of PEC- and OS-PPO, tall buildings partly damaged (paper Fig. 8)"
+        fig = trajectories(fig8, scene_at(True), "shortest", text)
+        written += plotting.save_figure(fig, folder / "fig8_damaged_pec_os")
+    fig10 = [p for p in FIG10_POLICIES if p in present]
+    if fig10:
+        common = set.intersection(*(set(traj.loc[traj.policy == p, "layout_seed"]) for p in fig10))
+        if common:
+            ref = FIG10_REFERENCE if FIG10_REFERENCE in fig10 else fig10[0]
+            seed = int(pm.pick_episode(episodes, ref, "median", layouts=sorted(common)).layout_seed)
+            fig = pm.power_payload_figure(
+                traj,
+                fig10,
+                seed,
+                title=title(
+                    f"Transmit power and GU payload over time, {ref}'s median layout (paper Fig. 10)",
+                    FIG10_POLICIES,
+                ),
+            )
+            written += plotting.save_figure(fig, folder / "fig10_power_payload")
+    return written

@@ -1,0 +1,90 @@
+"""Step ``gen-data``: simulate the measurement campaign in the world channel model.
+
+Writes ``data/scene.parquet`` and ``data/pathloss.parquet`` and, with ``gen_data.damaged``, the
+``_damaged`` pair (see :class:`~ckmtool.pipeline.layout.ArtifactLayout`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ckmtool.artifacts import provenance, write_scene, write_table
+from ckmtool.config import BaseParams, ConfigError, GenDataParams, to_dict
+from ckmtool.datagen import collect_pathloss
+from ckmtool.pipeline.layout import DAMAGED_SUFFIX, ArtifactLayout
+from ckmtool.pipeline.support import Progress, ensure_writable, one_bar, stream_rng
+from ckmtool.scene import Scene
+
+STAGE = "gen-data"
+# Random streams of the master seed used by this stage (stable: changing them changes the data).
+RNG_SCENE, RNG_CAMPAIGN, RNG_DAMAGE, RNG_DAMAGED_CAMPAIGN = 1, 2, 3, 4
+DAMAGED_GU_ID_OFFSET = 10_000_000
+"""Added to the user ids of the damaged-city campaign (they are other users)."""
+
+
+def build_scene(base: BaseParams) -> Scene:
+    """The scene a run uses: the user's scene file, or a random city drawn from ``base.seed``."""
+    if base.scenario.scene_file:
+        scene = Scene.from_file(base.scenario.scene_file)
+        if tuple(scene.size_m) != tuple(base.scenario.size_m):
+            raise ConfigError(
+                f"scene file {base.scenario.scene_file} has size_m {list(scene.size_m)}, "
+                f"but base.scenario.size_m is {list(base.scenario.size_m)}"
+            )
+        return scene
+    return Scene.random(base.scene, stream_rng(base.seed, RNG_SCENE))
+
+
+def run(
+    base: BaseParams,
+    params: GenDataParams,
+    layout: ArtifactLayout | Path,
+    *,
+    progress: Progress | None = None,
+) -> dict[str, Path]:
+    """Simulate and write the data set(s); returns the written paths by name.
+
+    Names: ``scene``, ``pathloss`` and, with ``params.damaged``, ``scene_damaged``, ``pathloss_damaged``.
+    """
+    layout = ArtifactLayout.of(layout)
+    ensure_writable(layout.data_dir)
+    scene = build_scene(base)
+    all_params = {"base": to_dict(base), "gen_data": to_dict(params)}
+    inputs = [base.scenario.scene_file] if base.scenario.scene_file else []
+    jobs = [(False, scene, params.n_uav_positions, RNG_CAMPAIGN, 0)]
+    if params.damaged:
+        damaged = scene.damaged(params.damaged_fraction, stream_rng(base.seed, RNG_DAMAGE))
+        jobs.append(
+            (True, damaged, params.damaged_n_uav_positions, RNG_DAMAGED_CAMPAIGN, DAMAGED_GU_ID_OFFSET)
+        )
+    results = []
+    for is_damaged, sc, n_pos, stream, offset in jobs:
+        rows = n_pos * params.users_per_batch
+        label = "simulating channel" + (" (damaged city)" if is_damaged else "")
+        with one_bar(progress, label, rows) as update:
+            df = collect_pathloss(
+                sc,
+                n_uav_positions=n_pos,
+                trajectory_steps=params.trajectory_steps,
+                users_per_batch=params.users_per_batch,
+                scenario=base.scenario,
+                kinematics=base.kinematics,
+                radio=base.radio,
+                channel=base.channel,
+                rng=stream_rng(base.seed, stream),
+                gu_id_offset=offset,
+                on_progress=update,
+            )
+        results.append((is_damaged, sc, df))
+    written: dict[str, Path] = {}
+    # Everything is computed before the first write, so a failure above leaves no artifact.
+    for is_damaged, sc, df in results:
+        suffix = DAMAGED_SUFFIX if is_damaged else ""
+        meta = provenance(stage=STAGE, schema="scene", params=all_params, seed=base.seed, inputs=inputs)
+        written[f"scene{suffix}"] = write_scene(sc, layout.scene(is_damaged), meta=meta)
+        meta = provenance(stage=STAGE, schema="pathloss", params=all_params, seed=base.seed, inputs=inputs)
+        meta["scene"] = sc.metadata()
+        written[f"pathloss{suffix}"] = write_table(
+            df, layout.pathloss(is_damaged), schema="pathloss", meta=meta
+        )
+    return written

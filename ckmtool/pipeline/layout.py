@@ -1,0 +1,137 @@
+"""Where every artifact of the pipeline lives under the artifacts root (``--out``, default ``artifacts/``).
+
+::
+
+    data/scene.parquet, pathloss.parquet, scene_damaged.parquet, pathloss_damaged.parquet   gen-data
+    ckm/<name>/{model.pt, ckm.json, log.parquet, metrics.json}                             train-ckm
+    ckm_eval/{cep_sweep.parquet, predictions.parquet, metrics.json}                        eval-ckm
+    policy/<run>/{model.zip, vecnormalize.pkl, episodes.parquet, policy.json}              train-policy
+    eval/{episodes, trajectories, summary, users, paired}.parquet, summary.md, metrics.json evaluate
+    figures/*.png|svg                                                                      figures
+    .checkpoints/<kind>-<name>/                                  resumable checkpoints of a running stage
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+DAMAGED_SUFFIX = "_damaged"
+"""File-name suffix of the damaged-city scene and data set."""
+
+# files inside a CKM folder (the model files themselves are written by ckmtool.ckm.model.Ckm.save)
+CKM_MODEL, CKM_INFO, CKM_LOG, CKM_METRICS = "model.pt", "ckm.json", "log.parquet", "metrics.json"
+# files inside a policy folder
+POLICY_MODEL, POLICY_VECNORMALIZE = "model.zip", "vecnormalize.pkl"
+POLICY_EPISODES, POLICY_INFO = "episodes.parquet", "policy.json"
+
+
+def scene_path_for(data_path: Path) -> Path:
+    """``pathloss<suffix>.parquet`` -> ``scene<suffix>.parquet`` in the same folder."""
+    data_path = Path(data_path)
+    name = data_path.name
+    suffix = name[len("pathloss") :] if name.startswith("pathloss") else ".parquet"
+    return data_path.with_name("scene" + suffix)
+
+
+@dataclass(frozen=True)
+class ArtifactLayout:
+    """Every folder and file name the stages read and write, under ``root``."""
+
+    root: Path
+    """The artifacts root (the stages' ``--out``)."""
+
+    def __post_init__(self):
+        object.__setattr__(self, "root", Path(self.root))
+
+    @classmethod
+    def of(cls, where: ArtifactLayout | str | Path) -> ArtifactLayout:
+        """A layout, or the layout rooted at a path."""
+        return where if isinstance(where, ArtifactLayout) else cls(Path(where))
+
+    def resolve(self, relative: str | Path) -> Path:
+        """A path given relative to the root in ``params.yaml`` (e.g. ``ckm/robust-cep5``)."""
+        return self.root / relative
+
+    # ---------------------------------------------------------------------------------- gen-data
+    @property
+    def data_dir(self) -> Path:
+        return self.root / "data"
+
+    def scene(self, damaged: bool = False) -> Path:
+        """``data/scene.parquet`` (or ``scene_damaged.parquet``)."""
+        return self.data_dir / f"scene{DAMAGED_SUFFIX if damaged else ''}.parquet"
+
+    def pathloss(self, damaged: bool = False) -> Path:
+        """``data/pathloss.parquet`` (or ``pathloss_damaged.parquet``)."""
+        return self.data_dir / f"pathloss{DAMAGED_SUFFIX if damaged else ''}.parquet"
+
+    # ---------------------------------------------------------------------------------- train-ckm
+    @property
+    def ckm_dir(self) -> Path:
+        return self.root / "ckm"
+
+    def ckm(self, name: str) -> Path:
+        """The folder of the CKM ``name`` (``ckm/<name>/``)."""
+        return self.ckm_dir / name
+
+    # ---------------------------------------------------------------------------------- eval-ckm
+    @property
+    def ckm_eval_dir(self) -> Path:
+        return self.root / "ckm_eval"
+
+    @property
+    def cep_sweep(self) -> Path:
+        return self.ckm_eval_dir / "cep_sweep.parquet"
+
+    @property
+    def ckm_predictions(self) -> Path:
+        return self.ckm_eval_dir / "predictions.parquet"
+
+    @property
+    def ckm_eval_metrics(self) -> Path:
+        return self.ckm_eval_dir / "metrics.json"
+
+    # ---------------------------------------------------------------------------------- train-policy
+    @property
+    def policy_dir(self) -> Path:
+        return self.root / "policy"
+
+    def policy(self, run) -> Path:
+        """The folder of a trained run (a :class:`~ckmtool.pipeline.runs.RunName` or its text)."""
+        return self.policy_dir / str(run)
+
+    def policy_logs(self) -> list[Path]:
+        """Every ``policy/*/episodes.parquet``, sorted."""
+        return sorted(self.policy_dir.glob(f"*/{POLICY_EPISODES}"))
+
+    # ---------------------------------------------------------------------------------- evaluate
+    @property
+    def eval_dir(self) -> Path:
+        return self.root / "eval"
+
+    def eval_table(self, name: str) -> Path:
+        """``eval/<name>.parquet`` (episodes, trajectories, summary, users, paired)."""
+        return self.eval_dir / f"{name}.parquet"
+
+    @property
+    def eval_report(self) -> Path:
+        return self.eval_dir / "summary.md"
+
+    @property
+    def eval_metrics(self) -> Path:
+        return self.eval_dir / "metrics.json"
+
+    # ---------------------------------------------------------------------------------- figures
+    @property
+    def figures_dir(self) -> Path:
+        return self.root / "figures"
+
+    # ---------------------------------------------------------------------------------- checkpoints
+    @property
+    def checkpoints_dir(self) -> Path:
+        return self.root / ".checkpoints"
+
+    def checkpoint(self, kind: str, name) -> Path:
+        """Checkpoints of a running stage: ``.checkpoints/<kind>-<name>/`` (kind ``ckm`` or ``policy``)."""
+        return self.checkpoints_dir / f"{kind}-{name}"

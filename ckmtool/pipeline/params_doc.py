@@ -1,0 +1,101 @@
+"""The keys of a ``params.yaml`` section and their documentation, read from the dataclasses' source.
+
+The attribute docstrings (a string right after a field) are read with :mod:`ast` from the module
+source, without importing it (the sections of the torch stages must not slow down ``--help``).
+"""
+
+from __future__ import annotations
+
+import ast
+import functools
+import importlib.util
+import re
+from pathlib import Path
+
+
+def _section_source(section: str) -> tuple[str, str]:
+    """``(module, class name)`` of a section's dataclass (ckmtool.config.SECTIONS), without importing it."""
+    from ckmtool.config import SECTIONS
+
+    cls = SECTIONS[section]
+    if isinstance(cls, str):
+        module, name = cls.split(":")
+        return module, name
+    return cls.__module__, cls.__qualname__
+
+
+@functools.cache
+def _module_tree(module: str) -> tuple[ast.Module, str]:
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        raise LookupError(f"module {module} not found")
+    return ast.parse(Path(spec.origin).read_text()), module
+
+
+def _find_class(module: str, name: str) -> tuple[ast.ClassDef, str] | None:
+    """The class ``name`` as seen from ``module``: defined there or imported with ``from x import``."""
+    tree, _ = _module_tree(module)
+    for node in tree.body:
+        if isinstance(node, ast.ClassDef) and node.name == name:
+            return node, module
+    for node in tree.body:
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            for alias in node.names:
+                if (alias.asname or alias.name) == name:
+                    return _find_class(node.module, alias.name)
+    return None
+
+
+def _annotation_names(annotation: ast.expr) -> list[str]:
+    return [n.id for n in ast.walk(annotation) if isinstance(n, ast.Name)]
+
+
+_SENTENCE_END = re.compile(r"(?<!Fig)(?<!eq)(?<!e\.g)(?<!i\.e)\.\s+(?=[A-Z(])")
+
+
+def _first_sentence(doc: str) -> str:
+    text = " ".join(doc.split())
+    m = _SENTENCE_END.search(text)
+    return text if m is None else text[: m.start() + 1]
+
+
+def class_keys(module: str, name: str, prefix: str = "") -> list[tuple[str, str]]:
+    """``(dotted key, first sentence of its docstring)`` of every leaf field of a dataclass.
+
+    A field whose annotation names another class with fields (e.g. ``Scenario``) is expanded.
+    """
+    found = _find_class(module, name)
+    if found is None:
+        return []
+    cls, where = found
+    out: list[tuple[str, str]] = []
+    body = cls.body
+    for i, node in enumerate(body):
+        if not (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)):
+            continue
+        key = f"{prefix}{node.target.id}"
+        nested = []
+        for candidate in _annotation_names(node.annotation):
+            if candidate[:1].isupper() and candidate not in ("Any",):
+                nested = class_keys(where, candidate, prefix=key + ".")
+                if nested:
+                    break
+        if nested:
+            out += nested
+            continue
+        doc = ""
+        nxt = body[i + 1] if i + 1 < len(body) else None
+        if (
+            isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            doc = _first_sentence(nxt.value.value)
+        out.append((key, doc))
+    return out
+
+
+def section_keys(section: str) -> list[tuple[str, str]]:
+    """``("<section>.<key>", doc)`` for every settable key of a ``params.yaml`` section."""
+    module, name = _section_source(section)
+    return class_keys(module, name, prefix=f"{section}.")

@@ -1,0 +1,52 @@
+"""What every pipeline step shares: random streams, output checks and the progress protocol.
+
+Progress protocol: a step takes ``progress``, a callable ``progress(*tasks)`` with ``tasks`` pairs
+``(description, total)``, returning a context manager that yields one ``update(done, total=None)``
+per task (``stages.common.progress_bars`` draws them as rich bars). None means no progress.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager
+from pathlib import Path
+
+import numpy as np
+
+Update = Callable[..., None]
+"""``update(done, total=None)``: a step's progress."""
+Progress = Callable[..., AbstractContextManager[list[Update]]]
+"""``progress(*(description, total)) -> context manager yielding one update per task``."""
+
+
+@contextmanager
+def no_progress(*tasks: tuple[str, int]) -> Iterator[list[Update]]:
+    """The silent progress: one no-op update per task."""
+    yield [lambda done, total=None: None for _ in tasks]
+
+
+@contextmanager
+def one_bar(progress: Progress | None, description: str, total: int) -> Iterator[Update]:
+    """A single task of ``progress`` (or a no-op): yields its ``update``."""
+    with (progress or no_progress)((description, total)) as (update,):
+        yield update
+
+
+def stream_rng(seed: int, stream: int) -> np.random.Generator:
+    """Independent generator number ``stream`` of a master seed (no hidden global state)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stream,)))
+
+
+def ensure_writable(folder: Path) -> Path:
+    """Create ``folder`` and check that files can be written there, before any long work."""
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".probe")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise OSError(f"output folder {folder} is not writable ({exc.strerror or exc})") from None
+    return folder

@@ -1,0 +1,118 @@
+"""Step ``train-ckm``: train a robust or plain CKM, or update one on data from a changed scene.
+
+Writes ``ckm/<name>/`` (the CKM, ``log.parquet``, ``metrics.json``) in one rename; checkpoints live
+in ``.checkpoints/ckm-<name>/`` until the run finishes, so a killed run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from ckmtool.artifacts import atomic_folder, file_sha256, provenance, write_json, write_table
+from ckmtool.ckm.evaluation import CkmMethod, cep_sweep
+from ckmtool.ckm.model import Ckm
+from ckmtool.ckm.params import TrainCkmParams
+from ckmtool.ckm.training import split_by_user, train_ckm
+from ckmtool.config import BaseParams, to_dict
+from ckmtool.pipeline.inputs import load_dataset
+from ckmtool.pipeline.layout import CKM_LOG, CKM_METRICS, CKM_MODEL, ArtifactLayout
+from ckmtool.pipeline.support import Progress, ensure_writable, one_bar, stream_rng
+
+STAGE = "train-ckm"
+RNG_SPLIT, RNG_TRAIN, RNG_TEST_NOISE = 11, 12, 13
+
+
+def default_name(kind: str, cep_m: float) -> str:
+    """Folder name of a CKM: ``robust-cep5`` or ``plain``."""
+    return f"robust-cep{cep_m:g}" if kind == "robust" else "plain"
+
+
+def split(df, fractions, seed: int):
+    """Train / validation / test parts by user, reproducible from the master seed (eval-ckm reuses it)."""
+    return split_by_user(df, tuple(fractions), rng=stream_rng(seed, RNG_SPLIT))
+
+
+def test_scores(ckm: Ckm, test_df, scene, cep_m: float, convention: str, seed: int) -> dict[str, float]:
+    """RMSE on the test users: clean positions, and reported positions at the CEP."""
+    sweep, _ = cep_sweep(
+        {"ckm": CkmMethod(ckm, scene)},
+        test_df,
+        ceps_m=sorted({0.0, float(cep_m)}),
+        convention=convention,
+        rng=stream_rng(seed, RNG_TEST_NOISE),
+        size_m=scene.size_m,
+    )
+    clean = sweep.loc[sweep.cep_m == 0.0, "rmse_db"].iloc[0]
+    noisy = sweep.loc[sweep.cep_m == float(cep_m), "rmse_db"].iloc[0]
+    return {"rmse_clean_db": float(clean), f"rmse_cep{cep_m:g}_db": float(noisy)}
+
+
+def run(
+    base: BaseParams,
+    params: TrainCkmParams,
+    layout: ArtifactLayout | Path,
+    *,
+    data_path: Path | None = None,
+    scene_path: Path | None = None,
+    init_from: Path | None = None,
+    reference_data: Path | None = None,
+    name: str | None = None,
+    progress: Progress | None = None,
+) -> Path:
+    """Train (or update) a CKM and write its folder; returns the folder."""
+    layout = ArtifactLayout.of(layout)
+    cfg = params.model
+    data_path = data_path or layout.pathloss()
+    name = name or default_name(cfg.kind, cfg.cep_m)
+    target = layout.ckm(name)
+    ensure_writable(target.parent)
+    df, scene, _ = load_dataset(data_path, scene_path)
+    init = Ckm.load(init_from) if init_from else None
+    train_df, val_df, test_df = split(df, params.split_fractions, base.seed)
+    if params.max_train_rows and len(train_df) > params.max_train_rows:
+        train_df = train_df.sample(params.max_train_rows, random_state=base.seed).sort_index()
+    metrics: dict = {"kind": cfg.kind, "cep_m": cfg.cep_m, "convention": cfg.convention}
+    args = (cfg.cep_m, cfg.convention, base.seed)
+    if init is not None:
+        init.check_compatible(scene)
+        metrics["new_scene_before"] = test_scores(init, test_df, scene, *args)
+    ckpt = layout.checkpoint("ckm", name)
+    with one_bar(progress, f"training {name} CKM (epochs)", cfg.epochs) as update:
+        ckm, log = train_ckm(
+            train_df,
+            val_df,
+            {scene.scene_id: scene},
+            cfg,
+            init_from=init,
+            checkpoint_dir=ckpt,
+            on_epoch=lambda row: update(int(row["epoch"])),
+            seed=int(stream_rng(base.seed, RNG_TRAIN).integers(2**31)),
+        )
+    metrics["test"] = test_scores(ckm, test_df, scene, *args)
+    metrics["test_rows"] = len(test_df)
+    metrics["epochs_run"] = len(log)
+    inputs = [data_path]
+    if init is not None:
+        metrics["new_scene_after"] = metrics.pop("test")
+        ref_path = reference_data or layout.pathloss()
+        ref_df, ref_scene, _ = load_dataset(ref_path)
+        _, _, ref_test = split(ref_df, params.split_fractions, base.seed)
+        metrics["old_scene_after"] = test_scores(ckm, ref_test, ref_scene, *args)
+        metrics["old_scene_before"] = test_scores(init, ref_test, ref_scene, *args)
+        inputs += [init_from / CKM_MODEL, ref_path]
+    all_params = {"base": to_dict(base), "train_ckm": to_dict(params)}
+    ckm.training["source"] = {
+        "data_file": data_path.name,
+        "data_sha256": file_sha256(data_path),
+        "split_seed": base.seed,
+        "split_fractions": list(params.split_fractions),
+        "init_from": str(init_from) if init_from else None,
+    }
+    with atomic_folder(target) as tmp:
+        ckm.save(tmp)
+        meta = provenance(stage=STAGE, schema="ckm_log", params=all_params, seed=base.seed, inputs=inputs)
+        write_table(log, tmp / CKM_LOG, schema="ckm_log", meta=meta)
+        write_json(metrics, tmp / CKM_METRICS)
+    shutil.rmtree(ckpt, ignore_errors=True)
+    return target

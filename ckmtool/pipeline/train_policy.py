@@ -1,0 +1,81 @@
+"""Step ``train-policy``: PPO flies the mission with one kind of channel knowledge.
+
+Writes ``policy/<knowledge>-cep<k>/`` (see :mod:`ckmtool.pipeline.policy_io`); checkpoints under
+``.checkpoints/policy-<run>/`` let a killed run resume.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+from ckmtool.artifacts import provenance
+from ckmtool.config import BaseParams, to_dict
+from ckmtool.pipeline.inputs import env_kwargs_for
+from ckmtool.pipeline.layout import ArtifactLayout
+from ckmtool.pipeline.policy_io import save_policy
+from ckmtool.pipeline.support import Progress, ensure_writable, no_progress, stream_rng
+
+STAGE = "train-policy"
+RNG_PPO = 31
+
+
+def run(
+    base: BaseParams,
+    params,
+    layout: ArtifactLayout | Path,
+    *,
+    profile: str | None = None,
+    tensorboard_log: str | None = None,
+    progress: Progress | None = None,
+) -> Path:
+    """Train a PPO policy (``params``: :class:`ckmtool.policy.TrainPolicyParams`); returns its folder."""
+    from ckmtool.policy import train_ppo
+
+    layout = ArtifactLayout.of(layout)
+    run_name = params.run_name
+    target = layout.policy(run_name)
+    ensure_writable(target.parent)
+    env_kwargs = env_kwargs_for(base, params, layout)
+    all_params = {"base": to_dict(base), "train_policy": to_dict(params)}
+    fingerprint = hashlib.sha256(json.dumps(all_params, sort_keys=True).encode()).hexdigest()
+    ckpt = layout.checkpoint("policy", run_name)
+    seed = int(stream_rng(base.seed, RNG_PPO).integers(2**31))
+    bars = [(f"PPO {run_name} (episodes)", params.episodes)]
+    if params.imitation_missions > 0:
+        bars.insert(0, (f"warm start {run_name} (rounds)", params.dagger_rounds + 1))
+    with (progress or no_progress)(*bars) as updates:
+        update, on_round = updates[-1], (updates[0] if len(updates) > 1 else None)
+        model, venv, episodes, imitation = train_ppo(
+            env_kwargs,
+            params,
+            seed=seed,
+            checkpoint_dir=ckpt,
+            fingerprint=fingerprint,
+            on_episode=update,
+            tensorboard_log=tensorboard_log,
+            on_imitation_round=on_round,
+        )
+    scene = env_kwargs["scene"]
+    info = {
+        "knowledge": params.knowledge,
+        "cep_m": params.cep_m,
+        "convention": params.convention,
+        "observation_size": int(venv.observation_space.shape[0]),
+        "action_size": int(venv.action_space.shape[0]),
+        "n_users": base.scenario.n_users,
+        "scene_id": scene.scene_id,
+        "profile": profile or "default",
+        "episodes": len(episodes),
+        "timesteps": int(model.num_timesteps),
+        "vecnormalize": hasattr(venv, "obs_rms"),
+        "user_order": params.user_order,
+        "imitation": imitation,
+        "params": all_params,
+    }
+    meta = provenance(stage=STAGE, schema="policy_episodes", params=all_params, seed=base.seed)
+    save_policy(target, model, venv, episodes, info, meta=meta)
+    shutil.rmtree(ckpt, ignore_errors=True)
+    return target
