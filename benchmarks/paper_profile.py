@@ -44,18 +44,20 @@ def main() -> None:
     args = ap.parse_args()
 
     from ckmtool.artifacts import ArtifactError
+    from ckmtool.config import read_params_file, resolve
     from ckmtool.env.core import make_config
     from ckmtool.evaluation import make_layouts, rollout
+    from ckmtool.pipeline.inputs import env_kwargs_for
+    from ckmtool.pipeline.runs import RunName
     from ckmtool.policy import train_ppo
-    from stages.common import load_params
-    from stages.evaluate import is_planner
-    from stages.train_policy import env_kwargs_for
 
     torch.set_num_threads(1)
-    base, paper = load_params(args.params, "train_policy", profile=None, overrides={})
-    evaluate_params = load_params(args.params, "evaluate", profile=None, overrides={})[1]
+    raw = read_params_file(args.params)
+    base, paper = resolve(raw, "train_policy")
+    evaluate_params = resolve(raw, "evaluate")[1]
     # trained runs per knowledge variant: the evaluated policies (`<knowledge>-cep<k>`), references aside
-    runs = Counter(name.split("-")[0] for name in evaluate_params.policies if not is_planner(name))
+    named = [RunName.parse(name) for name in evaluate_params.policies]
+    runs = Counter(run.knowledge for run in named if not run.is_reference)
     total_train_s = total_eval_s = 0.0
     for knowledge in args.knowledge or list(runs):
         params = replace(

@@ -86,6 +86,12 @@ def make_layouts(scene, n: int, seed: int, *, n_users: int, height_m=(0.0, 250.0
     return out
 
 
+MISSION_STREAM = 7
+"""Second seed word of each mission's generator ``default_rng([layout.seed, MISSION_STREAM])``, the
+one :func:`rollout` passes to ``MissionBatch.reset_rows`` and ``step`` (fixed: changing it changes
+every evaluation)."""
+
+
 def _act(policy, obs: np.ndarray) -> np.ndarray:
     out = policy.predict(obs, deterministic=True)
     return np.asarray(out[0] if isinstance(out, tuple) else out, dtype=np.float32)
@@ -121,7 +127,7 @@ def rollout(
         chunk = layouts[start : start + batch]
         n = len(chunk)
         mb = MissionBatch(config, n)
-        gens = [np.random.default_rng([lay.seed, 7]) for lay in chunk]
+        gens = [np.random.default_rng([lay.seed, MISSION_STREAM]) for lay in chunk]
         opts = [
             {
                 "gu_true_position_m": lay.true_m,

@@ -3,12 +3,39 @@
 A claim is marked **holds** only when the 95 % confidence interval of the relevant (paired)
 difference excludes zero in the paper's direction, **does not hold** otherwise, and
 **not evaluated** when the runs it needs are missing. Nothing here is hand-written.
+
+Two claims use other rules:
+
+- *Robust CKM beats plain* compares the RMSE point estimates of ``eval-ckm`` at every CEP > 0:
+  **holds** when robust is lower at all of them, **partly** at some, **does not hold** at none.
+- *PPO converges near 50 s* reads the last :data:`CONVERGENCE_TAIL_DIVISOR`-th (5 %) of the training
+  episodes of the log given: **holds** when their success rate is at least
+  :data:`CONVERGENCE_MIN_SUCCESS` and the 95 % CI of their flight time overlaps
+  :data:`CONVERGENCE_TARGET_S` ± :data:`CONVERGENCE_TOLERANCE_S`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+
+from ckmtool.pipeline.runs import RunName
+
+CONVERGENCE_TARGET_S = 50.0
+"""The paper's completion time after convergence (Fig. 9). [s]"""
+CONVERGENCE_TOLERANCE_S = 10.0
+"""Half-width of the band around :data:`CONVERGENCE_TARGET_S` the CI must overlap. [s]"""
+CONVERGENCE_MIN_SUCCESS = 0.9
+"""Least success rate of the converged episodes."""
+CONVERGENCE_TAIL_DIVISOR = 20
+"""The convergence claim reads the last ``len(log) // 20`` episodes (5 %; at least one)."""
+
+CKM = {c: str(RunName.policy("ckm", c)) for c in (0, 5, 10)}
+"""CKM-PPO runs by CEP."""
+PEC_5, LOS_5, OS_5 = (str(RunName.policy(k, 5)) for k in ("pec", "los", "os"))
+"""PEC-, LoS- and OS-PPO runs at CEP 5 m."""
+PEC_DAMAGED, OS_DAMAGED = str(RunName.damaged("pec")), str(RunName.damaged("os"))
+"""The damaged-city jobs."""
 
 
 def _fmt(m, lo, hi, digits=1) -> str:
@@ -98,12 +125,12 @@ def claims(
     out.append(
         (
             "CKM-PPO flight time grows with CEP (CEP 0 < CEP 10)",
-            *_less(paired, "ckm-cep0", "ckm-cep10", "flight_time_capped_s", "s"),
+            *_less(paired, CKM[0], CKM[10], "flight_time_capped_s", "s"),
         )
     )
     # 3. at CEP 5: PEC < CKM < LoS
-    v1, e1 = _less(paired, "pec-cep5", "ckm-cep5", "flight_time_capped_s", "s")
-    v2, e2 = _less(paired, "ckm-cep5", "los-cep5", "flight_time_capped_s", "s")
+    v1, e1 = _less(paired, PEC_5, CKM[5], "flight_time_capped_s", "s")
+    v2, e2 = _less(paired, CKM[5], LOS_5, "flight_time_capped_s", "s")
     both = (
         "holds"
         if v1 == v2 == "holds"
@@ -112,14 +139,18 @@ def claims(
     out.append(("At CEP 5 m flight time PEC < CKM < LoS", both, f"{e1}; {e2}"))
     # 4. convergence near 50 s
     if convergence is not None and len(convergence):
-        tail = convergence.iloc[-max(1, len(convergence) // 20) :]
+        tail = convergence.iloc[-max(1, len(convergence) // CONVERGENCE_TAIL_DIVISOR) :]
         ok = tail[tail.success]
         rate = tail.success.mean()
         if len(ok) >= 2:
             from ckmtool.evaluation import mean_ci
 
             m, lo, hi = mean_ci(ok.flight_time_s)
-            verdict = "holds" if (rate >= 0.9 and lo <= 60 and hi >= 40) else "does not hold"
+            near = (
+                lo <= CONVERGENCE_TARGET_S + CONVERGENCE_TOLERANCE_S
+                and hi >= CONVERGENCE_TARGET_S - CONVERGENCE_TOLERANCE_S
+            )
+            verdict = "holds" if (rate >= CONVERGENCE_MIN_SUCCESS and near) else "does not hold"
             ev = f"last {len(tail)} training episodes: success {rate:.0%}, flight time {m:.1f} s [{lo:.1f}, {hi:.1f}]"
         else:
             verdict, ev = "does not hold", f"last {len(tail)} training episodes: success {rate:.0%}"
@@ -132,14 +163,14 @@ def claims(
     out.append(
         (
             "After damage, PEC (updated map) is faster than OS (stale map)",
-            *_less(paired, "pec-damaged", "os-damaged", "flight_time_capped_s", "s"),
+            *_less(paired, PEC_DAMAGED, OS_DAMAGED, "flight_time_capped_s", "s"),
         )
     )
     # 6. scheduling saves energy
     out.append(
         (
             "Online power scheduling saves energy (PEC < OS at CEP 5)",
-            *_less(paired, "pec-cep5", "os-cep5", "energy_j", "J"),
+            *_less(paired, PEC_5, OS_5, "energy_j", "J"),
         )
     )
     return out

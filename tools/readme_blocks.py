@@ -22,9 +22,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def ckm_sweep_block(art: Path) -> str:
     from ckmtool.artifacts import read_meta, read_table
-    from stages.eval_ckm import format_table
+    from ckmtool.pipeline import ArtifactLayout
+    from ckmtool.pipeline.eval_ckm import format_table
 
-    path = art / "ckm_eval" / "cep_sweep.parquet"
+    path = ArtifactLayout(art).cep_sweep
     sweep, _ = read_table(path, schema="cep_sweep")
     meta = read_meta(path)
     base = meta["params"]["base"]
@@ -98,13 +99,16 @@ def main() -> None:
     ap.add_argument("--name", help="README block name (default: the block kind)")
     ap.add_argument("--command", required=True, help="the command that produced the artifacts")
     args = ap.parse_args()
+    from ckmtool.pipeline import ArtifactLayout
+    from ckmtool.pipeline.layout import CKM_METRICS
+
     if args.block == "ckm-sweep":
         body = ckm_sweep_block(args.artifacts)
     elif args.block == "eval-summary":
-        text = (args.artifacts / "eval" / "summary.md").read_text()
+        text = ArtifactLayout(args.artifacts).eval_report.read_text()
         body = "\n".join(line.replace("## ", "#### ") for line in text.splitlines()[1:]).strip()
     elif args.block == "ckm-update":
-        m = json.loads((args.artifacts / "ckm" / "robust-cep5-updated" / "metrics.json").read_text())
+        m = json.loads((ArtifactLayout(args.artifacts).ckm("robust-cep5-updated") / CKM_METRICS).read_text())
         rows = ["| test users of | before update | after update |", "|---|---:|---:|"]
         for scene in ("new_scene", "old_scene"):
             b, a = m[f"{scene}_before"], m[f"{scene}_after"]
