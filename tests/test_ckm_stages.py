@@ -132,3 +132,64 @@ def test_corrupt_ckm_is_refused(pipeline, tmp_path):
     shutil.copytree(out, bad)
     (bad / "ckm" / "plain" / "ckm.json").write_text("{not json")
     _err(["eval-ckm", "--params", common[1], "--profile", "small", "--out", str(bad)], "ckm.json")
+
+
+def test_ckm_log_keeps_the_train_rmse_column(pipeline):
+    out, _ = pipeline
+    log, _ = read_table(out / "ckm" / "plain" / "log.parquet", schema="ckm_log")
+    from ckmtool.ckm.training import LOG_COLUMNS
+
+    assert tuple(log.columns) == LOG_COLUMNS  # train_rmse_db was dropped before the schemas came from it
+    assert (log.train_rmse_db > 0).all()
+
+
+def test_set_option_changes_an_output_and_flags_win(pipeline, tmp_path):
+    _, common = pipeline
+    params = common[1]
+    other = tmp_path / "set"
+    base = ["gen-data", "--params", params, "--profile", "small", "--out", str(other), *TINY_DATA]
+    _ok([*base[:-2], "--set", "gen_data.users_per_batch=4", "--set", "base.seed=3"])
+    df, meta = read_table(other / "data" / "pathloss.parquet", schema="pathloss")
+    assert len(df) == 120 * 4 and meta["params"]["base"]["seed"] == 3
+    _ok([*base, "--set", "gen_data.users_per_batch=4"])  # the flag (10) wins over --set
+    assert len(read_table(other / "data" / "pathloss.parquet", schema="pathloss")[0]) == 120 * 10
+
+
+def test_set_option_bad_keys(pipeline):
+    _, common = pipeline
+    _err(["gen-data", *common, "--set", "gen_data.nope=1"], "unknown key")
+    _err(["gen-data", *common, "--set", "train_ckm.model.epochs=1"], "unknown key")  # not this stage's
+    _err(["gen-data", *common, "--set", "gen_data.users_per_batch"], "SECTION.KEY=VALUE")
+    _err(["gen-data", *common, "--set", "gen_data.users_per_batch=many"], "expected an integer")
+
+
+def test_set_help_lists_the_stage_keys():
+    r = runner.invoke(app, ["eval-ckm", "--help"], env={"COLUMNS": "400"})
+    assert r.exit_code == 0
+    assert "eval_ckm.ceps_m" in r.output and "base.radio.frequency_hz" in r.output
+    assert "train_policy." not in r.output
+
+
+def test_los_baselines_use_the_simulated_frequency(pipeline, tmp_path):
+    """eval-ckm scores the LoS models at base.radio.frequency_hz (they used to fall back to 2 GHz)."""
+    import dataclasses
+
+    from ckmtool.config import read_params_file, resolve
+    from ckmtool.pipeline import eval_ckm
+
+    out, common = pipeline
+    base, params = resolve(read_params_file(common[1]), "eval_ckm", profile="small")
+    params = dataclasses.replace(params, methods=("los-preset", "los-fit"), ceps_m=(0.0,))
+    sweeps = {}
+    for frequency_hz in (base.radio.frequency_hz, 2.0 * base.radio.frequency_hz):
+        root = tmp_path / f"f{frequency_hz:g}"
+        shutil.copytree(out / "data", root / "data")
+        radio = dataclasses.replace(base.radio, frequency_hz=frequency_hz)
+        written = eval_ckm.run(dataclasses.replace(base, radio=radio), params, root)
+        sweeps[frequency_hz] = read_table(written["cep_sweep"], schema="cep_sweep")[0].set_index("method")
+    low, high = sweeps.values()
+    # free-space loss grows by 20 log10(2) = 6.02 dB: the preset's predictions move by that much
+    assert high.loc["los-preset", "bias_db"] == pytest.approx(
+        low.loc["los-preset", "bias_db"] - 6.0206, abs=1e-3
+    )
+    assert high.loc["los-fit", "rmse_db"] != low.loc["los-fit", "rmse_db"]

@@ -248,7 +248,6 @@ def test_save_figure_writes_png_and_svg(tmp_path, traj, episodes, scene):
 
 # ------------------------------------------------------------------------------------------ stage
 def _write_artifacts(out, traj, episodes, summary, scene, users=None):
-    import stages.evaluate  # noqa: F401  (registers the eval_* schemas)
     from ckmtool.artifacts import provenance, write_scene, write_table
 
     meta = provenance(stage="test", schema="x", params={}, seed=0)
@@ -269,7 +268,7 @@ def _write_artifacts(out, traj, episodes, summary, scene, users=None):
 
 
 def test_figures_stage_draws_mission_figures(tmp_path, traj, episodes, summary, scene, users):
-    from stages import figures
+    from ckmtool.pipeline import figures
 
     _write_artifacts(tmp_path, traj, episodes, summary, scene, users)
     written = figures.run(tmp_path)
@@ -286,7 +285,7 @@ def test_figures_stage_draws_mission_figures(tmp_path, traj, episodes, summary, 
 
 
 def test_figures_stage_skips_missing_policies(tmp_path, traj, episodes, scene):
-    from stages import figures
+    from ckmtool.pipeline import figures
 
     keep = ["os-cep5"]  # no CKM, PEC, LoS or damaged runs and no summary: only Fig. 10 (one panel)
     _write_artifacts(

@@ -1,4 +1,4 @@
-"""Policy training and evaluation: statistics against hand values, paired layouts, CLI, bad input."""
+"""Policy training and evaluation: paired layouts, CLI, bad input (statistics: test_evaluation.py)."""
 
 from __future__ import annotations
 
@@ -9,41 +9,11 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from ckmtool.evaluation import make_layouts, mean_ci, rollout, summarize, wilson_ci
+from ckmtool.evaluation import make_layouts, rollout
 from ckmtool.scene import Scene
 from stages.cli import app
 
 runner = CliRunner()
-
-
-def test_mean_ci_hand_value():
-    # mean 3, s = 1.5811, t(0.975, 4) = 2.7764: half width 2.7764 * 1.5811 / sqrt(5) = 1.9632
-    m, lo, hi = mean_ci([1, 2, 3, 4, 5])
-    assert m == 3 and lo == pytest.approx(1.0368, abs=1e-4) and hi == pytest.approx(4.9632, abs=1e-4)
-    assert mean_ci([7.0]) == (7.0, 7.0, 7.0)
-
-
-def test_wilson_ci_hand_value():
-    # 8 of 10 at 95 %: the textbook Wilson interval is (0.4902, 0.9433)
-    p, lo, hi = wilson_ci(8, 10)
-    assert p == 0.8 and lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
-    assert wilson_ci(0, 20)[1] == pytest.approx(0.0, abs=1e-12)
-
-
-def test_summary_counts_failures_as_t_max():
-    eps = pd.DataFrame(
-        {
-            "flight_time_s": [40.0, 60.0, 160.0],
-            "success": [True, True, False],
-            "energy_j": [1.0, 2.0, 3.0],
-            "failed_attempts": [0, 1, 2],
-            "served": [15, 15, 9],
-        }
-    )
-    s = summarize(eps, t_max_s=160.0)
-    assert s["flight_time_success_s"] == 50.0
-    assert s["flight_time_capped_s"] == pytest.approx((40 + 60 + 160) / 3)
-    assert s["success_rate"] == pytest.approx(2 / 3)
 
 
 def test_layouts_are_seeded_and_paired(rng):
@@ -196,27 +166,6 @@ def test_tiny_ppo_beats_a_random_policy_on_one_user():
     rand, _ = rollout(_Random(0), cfg, layouts)
     assert ppo.reward.mean() > rand.reward.mean()
     assert ppo.success.mean() > rand.success.mean()
-
-
-def test_paired_differences_hand_case():
-    from ckmtool.evaluation import paired_differences
-
-    eps = pd.DataFrame(
-        {
-            "policy": ["a"] * 3 + ["b"] * 3,
-            "layout_seed": [0, 1, 2] * 2,
-            "flight_time_s": [50.0, 60.0, 160.0, 40.0, 70.0, 55.0],
-            "success": [True, True, False, True, True, True],
-            "energy_j": [1.0, 1.0, 1.0, 2.0, 2.0, 2.0],
-            "failed_attempts": [0, 0, 0, 0, 0, 0],
-        }
-    )
-    d = paired_differences(eps, t_max_s=160.0).set_index("metric")
-    # flight-time differences a - b per layout: 10, -10, 105 -> mean 35
-    assert d.loc["flight_time_capped_s", "mean_diff"] == pytest.approx(35.0)
-    assert d.loc["success", "mean_diff"] == pytest.approx(-1 / 3)
-    assert d.loc["energy_j", "mean_diff"] == pytest.approx(-1.0)
-    assert d.loc["energy_j", "low"] == pytest.approx(-1.0)  # no spread, zero-width interval
 
 
 def test_killed_training_resumes_from_its_checkpoint(tmp_path):

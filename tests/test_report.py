@@ -1,0 +1,138 @@
+"""The claims of ``summary.md`` (ckmtool.report) on hand-built summary / paired / sweep tables."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from ckmtool.report import CONVERGENCE_TAIL_DIVISOR, claims, policy_table, summary_markdown
+
+NOT = "not evaluated"
+
+
+def _paired(*rows):
+    """``(a, b, metric, mean, low, high)`` rows as a paired table."""
+    cols = ["policy_a", "policy_b", "metric", "mean_diff", "low", "high"]
+    return pd.DataFrame([dict(zip(cols, r, strict=True), n=10) for r in rows])
+
+
+def _sweep(robust, plain):
+    """RMSE of robust and plain at CEP 0, 5, 10."""
+    rows = []
+    for method, values in (("robust", robust), ("plain", plain)):
+        rows += [
+            {"method": method, "cep_m": c, "rmse_db": v}
+            for c, v in zip((0.0, 5.0, 10.0), values, strict=True)
+        ]
+    return pd.DataFrame(rows)
+
+
+def _verdicts(**kw):
+    return {claim.split(" (")[0]: verdict for claim, verdict, _ in claims(**kw)}
+
+
+def _verdict(text, **kw):
+    hits = [v for claim, v, _ in claims(**kw) if claim.startswith(text)]
+    assert len(hits) == 1, text
+    return hits[0]
+
+
+FT = "flight_time_capped_s"
+
+
+def test_nothing_evaluated():
+    assert set(_verdicts(paired=None, sweep=None).values()) == {NOT}
+
+
+@pytest.mark.parametrize(
+    "robust, plain, verdict",
+    [
+        ((3, 4, 5), (3, 6, 8), "holds"),
+        ((3, 7, 5), (3, 6, 8), "partly"),
+        ((3, 7, 9), (3, 6, 8), "does not hold"),
+    ],
+)
+def test_robust_beats_plain(robust, plain, verdict):
+    assert _verdict("Robust CKM predicts", paired=None, sweep=_sweep(robust, plain)) == verdict
+
+
+@pytest.mark.parametrize(
+    "row, verdict",
+    [
+        (("ckm-cep0", "ckm-cep10", FT, -5.0, -8.0, -2.0), "holds"),
+        (("ckm-cep0", "ckm-cep10", FT, -1.0, -3.0, 1.0), "does not hold"),  # CI straddles zero
+        (("ckm-cep10", "ckm-cep0", FT, 5.0, 2.0, 8.0), "holds"),  # the pair stored the other way round
+        (("ckm-cep0", "ckm-cep5", FT, -5.0, -8.0, -2.0), NOT),
+    ],
+)
+def test_flight_time_grows_with_cep(row, verdict):
+    assert _verdict("CKM-PPO flight time grows", paired=_paired(row), sweep=None) == verdict
+
+
+@pytest.mark.parametrize(
+    "pec_ckm, ckm_los, verdict",
+    [
+        ((-3.0, -5.0, -1.0), (-3.0, -5.0, -1.0), "holds"),
+        ((-3.0, -5.0, -1.0), (1.0, -1.0, 3.0), "does not hold"),
+        ((1.0, -1.0, 3.0), (-3.0, -5.0, -1.0), "does not hold"),
+        ((-3.0, -5.0, -1.0), None, NOT),
+    ],
+)
+def test_pec_ckm_los_ordering(pec_ckm, ckm_los, verdict):
+    rows = [("pec-cep5", "ckm-cep5", FT, *pec_ckm)]
+    if ckm_los is not None:
+        rows.append(("ckm-cep5", "los-cep5", FT, *ckm_los))
+    assert _verdict("At CEP 5 m flight time PEC < CKM < LoS", paired=_paired(*rows), sweep=None) == verdict
+
+
+def test_damaged_city_and_energy_claims():
+    paired = _paired(
+        ("pec-damaged", "os-damaged", FT, -4.0, -6.0, -2.0),
+        ("pec-cep5", "os-cep5", "energy_j", 3.0, 1.0, 5.0),
+    )
+    assert _verdict("After damage, PEC", paired=paired, sweep=None) == "holds"
+    assert _verdict("Online power scheduling", paired=paired, sweep=None) == "does not hold"
+
+
+def _log(n, flight_time_s, success=True):
+    return pd.DataFrame({"flight_time_s": flight_time_s, "success": [success] * n})
+
+
+def test_convergence_claim_reads_the_last_five_percent():
+    assert CONVERGENCE_TAIL_DIVISOR == 20
+    n = 100
+    near = list(range(200, 200 - (n - 5), -1)) + [48.0, 50.0, 52.0, 49.0, 51.0]  # only the tail is near 50 s
+    assert _verdict("PPO converges", paired=None, sweep=None, convergence=_log(n, near)) == "holds"
+    far = [50.0] * (n - 5) + [90.0, 92.0, 91.0, 89.0, 90.0]
+    assert _verdict("PPO converges", paired=None, sweep=None, convergence=_log(n, far)) == "does not hold"
+    failing = _log(n, [50.0] * n, success=False)
+    assert _verdict("PPO converges", paired=None, sweep=None, convergence=failing) == "does not hold"
+    assert _verdict("PPO converges", paired=None, sweep=None, convergence=None) == NOT
+
+
+def test_summary_markdown_has_every_policy_and_claim():
+    summary = pd.DataFrame(
+        [
+            {
+                "policy": "pec-cep5",
+                "knowledge": "pec",
+                "cep_m": 5.0,
+                "n": 3,
+                **{
+                    f"{k}{s}": 1.0
+                    for k in (
+                        "success_rate",
+                        "flight_time_success_s",
+                        "flight_time_capped_s",
+                        "energy_j",
+                        "failed_attempts",
+                    )
+                    for s in ("", "_low", "_high")
+                },
+                "flight_time_over_bound": 1.25,
+            }
+        ]
+    )
+    assert "| pec-cep5 | pec | 5 | 3 |" in policy_table(summary)
+    text = summary_markdown(summary, _paired(), None, None, profile="small", provenance="test")
+    assert "## The paper's claims" in text and text.count("**not evaluated**") == 6
