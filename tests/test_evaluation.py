@@ -60,3 +60,48 @@ def test_paired_differences_hand_case():
 def test_mission_stream_is_the_historic_seven():
     # changing the stream changes every evaluation table (results must stay reproducible)
     assert MISSION_STREAM == 7
+
+
+def test_trained_runs_fly_with_the_convention_and_home_radius_of_their_policy_json(tmp_path):
+    """evaluate takes a trained run's convention and home radius from its policy.json; the references
+    take the train_policy parameters given."""
+    import json
+
+    from ckmtool.config import BaseParams
+    from ckmtool.evaluation import EvaluateParams
+    from ckmtool.pipeline import ArtifactLayout
+    from ckmtool.pipeline.evaluate import plan
+    from ckmtool.policy import TrainPolicyParams
+    from ckmtool.scene import Scene
+
+    layout = ArtifactLayout(tmp_path)
+    folder = layout.policy("oracle-cep0")
+    folder.mkdir(parents=True)
+    recorded = {"train_policy": {"home_radius_m": 40.0, "convention": "circular"}}
+    info = {"knowledge": "oracle", "cep_m": 0.0, "convention": "circular", "params": recorded}
+    (folder / "policy.json").write_text(json.dumps(info))
+    params = EvaluateParams(policies=("oracle-cep0", "planner-los-cep5"), dynamic=False)
+    current = TrainPolicyParams(convention="paper", home_radius_m=25.0)
+    trained, reference = plan(BaseParams(), params, layout, policy_params=current, scene=Scene())
+    assert (trained.env_kwargs["convention"], trained.env_kwargs["home_radius_m"]) == ("circular", 40.0)
+    assert (reference.env_kwargs["convention"], reference.env_kwargs["home_radius_m"]) == ("paper", 25.0)
+    assert (reference.knowledge, reference.cep_m, str(reference.run)) == ("los", 5.0, "planner-los-cep5")
+
+
+def test_figures_read_t_max_and_home_from_the_recorded_parameters():
+    from ckmtool.pipeline.figures import mission_settings
+
+    meta = {
+        "params": {
+            "base": {"kinematics": {"t_max_slots": 90, "slot_s": 2.0}, "scenario": {"altitude_m": [300, 700]}}
+        }
+    }
+    assert mission_settings(meta) == {"t_max_s": 180.0, "home_m": (0.0, 0.0, 300.0)}
+    assert mission_settings({"params": {}}) == {"t_max_s": 160.0, "home_m": (0.0, 0.0, 250.0)}
+
+
+def test_artifact_errors_are_user_errors():
+    from ckmtool.artifacts import ArtifactError
+    from ckmtool.errors import UserError
+
+    assert issubclass(ArtifactError, UserError) and issubclass(UserError, ValueError)

@@ -21,7 +21,7 @@ from ckmtool.artifacts import atomic_write_bytes, provenance, read_scene, read_t
 from ckmtool.config import BaseParams, to_dict
 from ckmtool.evaluation import EvaluateParams, Layout, make_layouts, paired_differences, rollout, summarize
 from ckmtool.pipeline.inputs import env_kwargs_for, mission_scene
-from ckmtool.pipeline.layout import POLICY_EPISODES, ArtifactLayout
+from ckmtool.pipeline.layout import CKM_INFO, POLICY_EPISODES, ArtifactLayout
 from ckmtool.pipeline.policy_io import load_policy, read_policy_info
 from ckmtool.pipeline.runs import DAMAGED, GREEDY, ORIGINAL, RunName
 from ckmtool.pipeline.support import Progress, ensure_writable, one_bar
@@ -69,53 +69,28 @@ def _run_params(run: RunName, policy_params, layout: ArtifactLayout):
     )
 
 
-def _job(name, run, world, base, policy_params, layout, *, scene, ckm_folder=None, fly_in=None) -> EvalJob:
-    rp = _run_params(run, policy_params, layout)
-    kwargs = env_kwargs_for(base, rp, layout, scene=scene, ckm_folder=ckm_folder)
-    if fly_in is not None:  # the mission flies in ``fly_in``; the knowledge believes in ``scene``
-        kwargs.update(scene=fly_in, belief_scene=scene)
-    return EvalJob(str(name), run, world, rp.knowledge, float(rp.cep_m), kwargs)
-
-
 def plan(
     base: BaseParams, params: EvaluateParams, layout: ArtifactLayout, *, policy_params, scene
 ) -> list[EvalJob]:
     """The jobs: every run of ``params.policies`` in the original city, then (``params.dynamic``,
     when the damaged scene and the updated CKM exist) ``pec-damaged`` and ``os-damaged``."""
-    jobs = [
-        _job(name, RunName.parse(name), ORIGINAL, base, policy_params, layout, scene=scene)
-        for name in params.policies
-    ]
+
+    def job(name, run_text, world, *, belief, ckm_folder=None, fly_in=None) -> EvalJob:
+        run = RunName.parse(run_text)
+        rp = _run_params(run, policy_params, layout)
+        kwargs = env_kwargs_for(base, rp, layout, scene=belief, ckm_folder=ckm_folder)
+        if fly_in is not None:  # the mission flies in ``fly_in``; the knowledge believes in ``belief``
+            kwargs.update(scene=fly_in, belief_scene=belief)
+        return EvalJob(str(name), run, world, rp.knowledge, float(rp.cep_m), kwargs)
+
+    jobs = [job(name, name, ORIGINAL, belief=scene) for name in params.policies]
     damaged_path = layout.scene(damaged=True)
     updated = layout.resolve(params.updated_ckm)
-    if params.dynamic and damaged_path.exists() and (updated / "ckm.json").exists():
+    if params.dynamic and damaged_path.exists() and (updated / CKM_INFO).exists():
         damaged = read_scene(damaged_path)
-        jobs.append(
-            _job(
-                RunName.damaged("pec"),
-                RunName.parse(params.dynamic_pec),
-                DAMAGED,
-                base,
-                policy_params,
-                layout,
-                scene=damaged,
-                ckm_folder=updated,
-                fly_in=damaged,
-            )
-        )
-        # the stale map believes in the old city
-        jobs.append(
-            _job(
-                RunName.damaged("os"),
-                RunName.parse(params.dynamic_os),
-                DAMAGED,
-                base,
-                policy_params,
-                layout,
-                scene=scene,
-                fly_in=damaged,
-            )
-        )
+        pec, os_ = RunName.damaged("pec"), RunName.damaged("os")
+        jobs.append(job(pec, params.dynamic_pec, DAMAGED, belief=damaged, ckm_folder=updated, fly_in=damaged))
+        jobs.append(job(os_, params.dynamic_os, DAMAGED, belief=scene, fly_in=damaged))  # the stale map
     return jobs
 
 

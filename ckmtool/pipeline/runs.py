@@ -111,6 +111,8 @@ class RunName:
                     cep_m = float(groups["cep"])
                 except ValueError:
                     break
+            if groups.get("kind") is None and groups.get("knowledge") in REFERENCES:
+                break  # "planner-cep5": a reference needs its knowledge
             run = cls(groups.get("kind") or POLICY, groups.get("knowledge"), cep_m, world)
             if str(run) != text:
                 raise UserError(f"run name {text!r}: write the CEP as {run}")
