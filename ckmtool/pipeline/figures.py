@@ -41,10 +41,10 @@ def mission_settings(meta: dict) -> dict:
 
 
 def run(layout: ArtifactLayout | Path) -> list[Path]:
-    """Draw every figure whose inputs exist; returns the written files."""
-    import matplotlib
+    """Draw every figure whose inputs exist; returns the written files.
 
-    matplotlib.use("Agg")  # files only; set here, not at library import
+    Uses the current matplotlib backend (the ``figures`` stage selects Agg, files only).
+    """
     from ckmtool import plotting
 
     layout = ArtifactLayout.of(layout)
