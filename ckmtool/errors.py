@@ -1,5 +1,11 @@
-"""Error types of ckmtool: user errors (bad input) versus bugs."""
+"""The error classes of the library/CLI boundary.
+
+The command line (``stages/common.report_errors``) turns a :class:`UserError` into one
+``error: ...`` line and exit code 2; any other exception is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
 
 
 class UserError(ValueError):
-    """Bad input from the user (a parameter, a file, an option): the CLI prints one ``error:`` line and exits 2."""
+    """Bad input from the user (parameters, names, artifacts): one error line, exit 2."""
