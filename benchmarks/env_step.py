@@ -25,12 +25,12 @@ import time
 import numpy as np
 
 
-def _ckm_for(knowledge: str):
+def _ckm_for(kind: str):
     from ckmtool.ckm.model import Ckm
 
     # label mean -300 dB: the map predicts no link anywhere, so no user is ever served and every step
     # evaluates all users (x k samples for pec): the worst case, independent of the random actions.
-    return Ckm(kind="plain" if knowledge == "ckm" else "robust", label_mean_db=-300.0)
+    return Ckm(kind=kind, label_mean_db=-300.0)
 
 
 def _time(step, reset, n_envs: int, steps: int, rng: np.random.Generator) -> float:
@@ -58,12 +58,14 @@ def main() -> None:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from ckmtool.env import UavCommEnv, UavCommVecEnv
+    from ckmtool.knowledge import required_ckm_kind
 
     torch.set_num_threads(args.torch_threads)
     for knowledge in args.variants.split(","):
         kw = {"knowledge": knowledge, "cep_m": args.cep}
-        if knowledge in ("ckm", "pec", "os"):
-            kw["ckm"] = _ckm_for(knowledge)
+        kind = required_ckm_kind(knowledge)
+        if kind is not None:
+            kw["ckm"] = _ckm_for(kind)
         cases = []
         env = UavCommEnv(**kw)
 

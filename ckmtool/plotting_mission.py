@@ -22,6 +22,7 @@ from mpl_toolkits.mplot3d.art3d import Line3DCollection
 from ckmtool.errors import UserError
 from ckmtool.pipeline.runs import DAMAGED, ORIGINAL, POLICY, RunName
 from ckmtool.plotting import save_figure  # noqa: F401  (re-exported for callers)
+from ckmtool.scene import DEFAULT_SIZE_M
 
 KNOWLEDGE_STYLE = {
     "pec": dict(color="tab:green", marker="o", label="PEC-PPO (robust CKM)"),
@@ -241,7 +242,7 @@ def trajectories_figure(
         raise ValueError(f"trajectories table has no policy {missing}; it holds {sorted(set(traj.policy))}")
     if layout_seeds is None and episodes is None:
         raise ValueError("give episodes (to pick from) or layout_seeds")
-    size = scene.size_m if scene is not None else (1000.0, 1000.0, 750.0)
+    size = scene.size_m if scene is not None else DEFAULT_SIZE_M
     colors = _policy_colors(policies)
     chosen: dict[str, tuple[int, pd.Series | None]] = {}
     for p in policies:

@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from ckmtool.artifacts import ArtifactError, provenance, write_json, write_table
-from ckmtool.baselines import make_baseline
-from ckmtool.ckm.evaluation import GU_COLUMNS, UAV_COLUMNS, CkmMethod, cep_sweep
+from ckmtool.ckm.evaluation import cep_sweep
 from ckmtool.ckm.params import EvalCkmParams
 from ckmtool.config import BaseParams, to_dict
-from ckmtool.pipeline.inputs import load_ckm_for, load_dataset
+from ckmtool.knowledge import load_ckm, make_predictor
+from ckmtool.pipeline.inputs import load_dataset
 from ckmtool.pipeline.layout import CKM_MODEL, ArtifactLayout
 from ckmtool.pipeline.support import Progress, ensure_writable, one_bar, stream_rng
 from ckmtool.pipeline.train_ckm import split
@@ -27,18 +27,6 @@ CKM_METHODS = ("robust", "plain")
 """Method names of the two CKMs (the other methods are baselines, ckmtool.baselines)."""
 DEFAULT_SPLIT = (0.8, 0.1, 0.1)
 """Train / validation / test fractions when no CKM is evaluated (else the CKMs' own split)."""
-
-
-def baseline_kwargs(name: str, base: BaseParams, params: EvalCkmParams, scene) -> dict:
-    """Constructor keywords of baseline ``name`` (the one place that builds them)."""
-    if name == "knn":
-        return {"n_neighbors": params.knn_neighbors, "size_m": scene.size_m}
-    if name == "ann":
-        return {"hidden_layer_sizes": tuple(params.ann_hidden), "size_m": scene.size_m}
-    kwargs = {"preset": params.los_preset} if name == "los-preset" else {}
-    if name.startswith("los-"):  # the LoS models' free-space loss at the simulated frequency
-        kwargs["frequency_hz"] = base.radio.frequency_hz
-    return kwargs
 
 
 def _ckm_split(ckms: dict, seed: int):
@@ -53,16 +41,19 @@ def _ckm_split(ckms: dict, seed: int):
 
 
 def _fit_baselines(names, base, params, scene, train_df, progress) -> dict:
+    """The baselines of ``eval_ckm.methods``, fitted to ``train_df`` (ckmtool.knowledge.make_predictor)."""
     methods = {}
     with one_bar(progress, "fitting baselines", len(names)) as update:
         for i, name in enumerate(names):
-            model = make_baseline(name, **baseline_kwargs(name, base, params, scene))
-            model.fit(
-                train_df[UAV_COLUMNS].to_numpy(float),
-                train_df[GU_COLUMNS].to_numpy(float),
-                train_df["gain_db"].to_numpy(float),
+            methods[name] = make_predictor(
+                name,
+                radio=base.radio,
+                scene=scene,
+                train_df=train_df,
+                knn_neighbors=params.knn_neighbors,
+                ann_hidden=params.ann_hidden,
+                los_preset=params.los_preset,
             )
-            methods[name] = model
             update(i + 1)
     return methods
 
@@ -81,7 +72,11 @@ def run(
     ensure_writable(layout.ckm_eval_dir)
     df, scene, _ = load_dataset(data_path)
     folders = {"robust": layout.resolve(params.robust_ckm), "plain": layout.resolve(params.plain_ckm)}
-    ckms = {k: load_ckm_for(folders[k], scene, data_path) for k in CKM_METHODS if k in params.methods}
+    ckms = {
+        k: load_ckm(folders[k], kind=k, scene=scene, data_path=data_path, purpose=f"method {k!r}")
+        for k in CKM_METHODS
+        if k in params.methods
+    }
     fractions, split_seed = _ckm_split(ckms, base.seed)
     train_df, _, test_df = split(df, fractions, split_seed)  # the very split train-ckm used
     sub = stream_rng(base.seed, RNG_SUBSAMPLE)
@@ -94,7 +89,9 @@ def run(
 
     baselines = [m for m in params.methods if m not in CKM_METHODS]
     methods = _fit_baselines(baselines, base, params, scene, train_df, progress)
-    methods.update({kind: CkmMethod(ckm, scene) for kind, ckm in ckms.items()})
+    methods.update(
+        {kind: make_predictor(kind, radio=base.radio, scene=scene, ckm=ckm) for kind, ckm in ckms.items()}
+    )
     methods = {m: methods[m] for m in params.methods}
     sweep, samples = cep_sweep(
         methods,

@@ -27,7 +27,15 @@ from ckmtool.pipeline.runs import DAMAGED, GREEDY, ORIGINAL, RunName
 from ckmtool.pipeline.support import Progress, ensure_writable, one_bar
 
 STAGE = "evaluate"
-BOUND_KEYS = ("n_users", "home_radius_m", "scenario", "radio", "kinematics", "channel_options")
+BOUND_KEYS = (
+    "n_users",
+    "home_radius_m",
+    "scenario",
+    "radio",
+    "kinematics",
+    "channel_options",
+    "channel_params",
+)
 """Mission settings of the lower bound (taken from the first job)."""
 CONVERGENCE_RUNS = (RunName.policy("pec", 5.0), RunName.policy("oracle", 0.0))
 """Training logs checked by the report's convergence claim, the first that exists."""

@@ -71,6 +71,7 @@ def run(
                 kinematics=base.kinematics,
                 radio=base.radio,
                 channel=base.channel,
+                channel_params=base.channel_model,
                 rng=stream_rng(base.seed, stream),
                 gu_id_offset=offset,
                 on_progress=update,

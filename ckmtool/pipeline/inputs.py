@@ -4,12 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ckmtool.artifacts import ArtifactError, file_sha256, read_scene, read_table
+from ckmtool.artifacts import ArtifactError, read_scene, read_table
 from ckmtool.config import BaseParams
-from ckmtool.pipeline.layout import CKM_INFO, ArtifactLayout, scene_path_for
-
-CKM_KIND_OF_KNOWLEDGE = {"ckm": "plain", "pec": "robust", "os": "robust"}
-"""The kind of CKM a policy's channel knowledge flies with (the other knowledges need none)."""
+from ckmtool.knowledge import load_ckm, required_ckm_kind
+from ckmtool.pipeline.layout import ArtifactLayout, scene_path_for
 
 
 def load_dataset(data_path: Path, scene_path: Path | None = None):
@@ -28,24 +26,6 @@ def load_dataset(data_path: Path, scene_path: Path | None = None):
     if len(df) == 0:
         raise ArtifactError(f"{data_path} has no rows")
     return df, scene, meta
-
-
-def load_ckm_for(folder: Path, scene, data_path: Path):
-    """Load a CKM and refuse one trained on another scene or data set."""
-    from ckmtool.ckm.model import Ckm
-
-    if not folder.exists():
-        raise ArtifactError(f"CKM folder not found: {folder} (run `ckmtool train-ckm` first)")
-    ckm = Ckm.load(folder)
-    if not ckm.trained_on(scene):
-        raise ArtifactError(
-            f"CKM {folder} was trained on scene(s) {list(ckm.scene_ids)}, not on {scene.scene_id}; "
-            "retrain it on this data"
-        )
-    source = ckm.training.get("source") or {}
-    if source.get("data_sha256") != file_sha256(data_path):
-        raise ArtifactError(f"CKM {folder} was trained on another data set than {data_path}; retrain it")
-    return ckm
 
 
 def mission_scene(base: BaseParams, layout: ArtifactLayout | Path):
@@ -77,21 +57,12 @@ def env_kwargs_for(
         radio=base.radio,
         kinematics=base.kinematics,
         channel_options=base.channel,
+        channel_params=base.channel_model,
     )
-    want = CKM_KIND_OF_KNOWLEDGE.get(params.knowledge)
+    want = required_ckm_kind(params.knowledge)
     if want is not None:
         rel = params.plain_ckm if want == "plain" else params.robust_ckm
         folder = ckm_folder or layout.resolve(rel)
-        if not (folder / CKM_INFO).exists():
-            raise ArtifactError(
-                f"knowledge {params.knowledge!r} needs a CKM, none at {folder} (run train-ckm)"
-            )
-        from ckmtool.ckm.model import Ckm
-
-        ckm = Ckm.load(folder)
-        if ckm.kind != want:
-            raise ArtifactError(f"knowledge {params.knowledge!r} needs a {want} CKM, {folder} is {ckm.kind}")
-        if not ckm.trained_on(scene):
-            raise ArtifactError(f"CKM {folder} was not trained on the mission's scene {scene.scene_id}")
-        kwargs["ckm"] = ckm
+        purpose = f"knowledge {params.knowledge!r}"
+        kwargs["ckm"] = load_ckm(folder, kind=want, scene=scene, purpose=purpose)
     return kwargs

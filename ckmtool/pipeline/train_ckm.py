@@ -10,11 +10,12 @@ import shutil
 from pathlib import Path
 
 from ckmtool.artifacts import atomic_folder, file_sha256, provenance, write_json, write_table
-from ckmtool.ckm.evaluation import CkmMethod, cep_sweep
+from ckmtool.ckm.evaluation import cep_sweep
 from ckmtool.ckm.model import Ckm
 from ckmtool.ckm.params import TrainCkmParams
 from ckmtool.ckm.training import split_by_user, train_ckm
 from ckmtool.config import BaseParams, to_dict
+from ckmtool.knowledge import CkmPoint
 from ckmtool.pipeline.inputs import load_dataset
 from ckmtool.pipeline.layout import CKM_LOG, CKM_METRICS, CKM_MODEL, ArtifactLayout
 from ckmtool.pipeline.support import Progress, ensure_writable, one_bar, stream_rng
@@ -36,7 +37,7 @@ def split(df, fractions, seed: int):
 def test_scores(ckm: Ckm, test_df, scene, cep_m: float, convention: str, seed: int) -> dict[str, float]:
     """RMSE on the test users: clean positions, and reported positions at the CEP."""
     sweep, _ = cep_sweep(
-        {"ckm": CkmMethod(ckm, scene)},
+        {"ckm": CkmPoint(ckm, scene)},
         test_df,
         ceps_m=sorted({0.0, float(cep_m)}),
         convention=convention,
