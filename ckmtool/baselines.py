@@ -63,6 +63,7 @@ from sklearn.neural_network import MLPRegressor
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
+from ckmtool.errors import UserError
 from ckmtool.knowledge import (
     DEFAULT_CONTEXT,
     GainPredictor,  # noqa: F401  (re-exported: the protocol used to live here)
@@ -95,18 +96,18 @@ def _as_positions(uav_m, gu_m) -> tuple[np.ndarray, np.ndarray]:
     gu = np.asarray(gu_m, dtype=float)
     for label, arr in (("uav_m", uav), ("gu_m", gu)):
         if arr.ndim not in (1, 2) or arr.shape[-1] != 3:
-            raise ValueError(f"{label} must have shape [3] or [n, 3] (x, y, z in metres), got {arr.shape}")
+            raise UserError(f"{label} must have shape [3] or [n, 3] (x, y, z in metres), got {arr.shape}")
     uav2, gu2 = np.atleast_2d(uav), np.atleast_2d(gu)
     try:
         n = np.broadcast_shapes(uav2.shape, gu2.shape)[0]
     except ValueError:
-        raise ValueError(
+        raise UserError(
             f"uav_m {uav.shape} and gu_m {gu.shape} do not broadcast: need the same n, or a single [3] position"
         ) from None
     for label, arr in (("uav_m", uav2), ("gu_m", gu2)):
         if not np.all(np.isfinite(arr)):
             bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
-            raise ValueError(f"{label} contains NaN or infinite values (first at row {bad})")
+            raise UserError(f"{label} contains NaN or infinite values (first at row {bad})")
     return np.broadcast_to(uav2, (n, 3)), np.broadcast_to(gu2, (n, 3))
 
 
@@ -114,13 +115,13 @@ def _as_training_data(uav_m, gu_m, gain_db) -> tuple[np.ndarray, np.ndarray, np.
     uav, gu = _as_positions(uav_m, gu_m)
     y = np.asarray(gain_db, dtype=float)
     if y.ndim != 1 or len(y) != len(uav):
-        raise ValueError(f"gain_db must have shape [{len(uav)}] to match the positions, got {y.shape}")
+        raise UserError(f"gain_db must have shape [{len(uav)}] to match the positions, got {y.shape}")
     if not np.all(np.isfinite(y)):
-        raise ValueError(
+        raise UserError(
             f"gain_db contains NaN or infinite values (first at index {np.flatnonzero(~np.isfinite(y))[0]})"
         )
     if len(y) == 0:
-        raise ValueError("cannot fit on an empty data set")
+        raise UserError("cannot fit on an empty data set")
     return uav, gu, y
 
 
@@ -223,17 +224,17 @@ class LosProbabilityModel:
     def _check(self) -> None:
         vals = dict(zip(self.PARAM_NAMES, self.params, strict=True))
         if not all(math.isfinite(v) for v in vals.values()):
-            raise ValueError(f"LoS parameters must be finite, got {vals}")
+            raise UserError(f"LoS parameters must be finite, got {vals}")
         if not (self.a > 0 and self.b > 0):
-            raise ValueError(f"LoS parameters a and b must be > 0, got a={self.a}, b={self.b}")
+            raise UserError(f"LoS parameters a and b must be > 0, got a={self.a}, b={self.b}")
         if self.eta_los_db < 0 or self.eta_nlos_db < 0:
-            raise ValueError(
+            raise UserError(
                 f"excess losses must be >= 0 dB, got eta_los_db={self.eta_los_db}, eta_nlos_db={self.eta_nlos_db}"
             )
         if not (math.isfinite(self.frequency_hz) and self.frequency_hz > 0):
-            raise ValueError(f"frequency_hz must be > 0, got {self.frequency_hz}")
+            raise UserError(f"frequency_hz must be > 0, got {self.frequency_hz}")
         if not self.min_distance_m > 0:
-            raise ValueError(f"min_distance_m must be > 0, got {self.min_distance_m}")
+            raise UserError(f"min_distance_m must be > 0, got {self.min_distance_m}")
 
     @property
     def params(self) -> tuple[float, float, float, float]:
@@ -265,7 +266,7 @@ class LosProbabilityModel:
             ``"los-<preset>"``.
         """
         if name not in LOS_PRESETS:
-            raise ValueError(f"unknown LoS preset {name!r}; choose one of {', '.join(LOS_PRESETS)}")
+            raise UserError(f"unknown LoS preset {name!r}; choose one of {', '.join(LOS_PRESETS)}")
         kw.setdefault("name", f"los-{name}")
         return cls(*LOS_PRESETS[name], frequency_hz, trainable=trainable, **kw)
 
@@ -317,7 +318,7 @@ class LosProbabilityModel:
         except ImportError as exc:  # pragma: no cover - scipy ships with scikit-learn
             raise ImportError("LosProbabilityModel.fit needs scipy (a scikit-learn dependency)") from exc
         if len(y) < 4:
-            raise ValueError(f"need at least 4 samples to fit 4 LoS parameters, got {len(y)}")
+            raise UserError(f"need at least 4 samples to fit 4 LoS parameters, got {len(y)}")
         d, _, theta = geometry(uav, gu, self.min_distance_m)
         fspl = free_space_path_loss_db(d, self.frequency_hz)
 
@@ -354,10 +355,10 @@ class LosProbabilityModel:
     def from_dict(cls, data: dict) -> LosProbabilityModel:
         """Inverse of :meth:`to_dict`."""
         if data.get("kind", "los-probability") != "los-probability":
-            raise ValueError(f"not a LoS-probability model description (kind={data.get('kind')!r})")
+            raise UserError(f"not a LoS-probability model description (kind={data.get('kind')!r})")
         missing = [k for k in cls.PARAM_NAMES if k not in data]
         if missing:
-            raise ValueError(f"LoS model description lacks {', '.join(missing)}")
+            raise UserError(f"LoS model description lacks {', '.join(missing)}")
         return cls(
             *(data[k] for k in cls.PARAM_NAMES),
             data.get("frequency_hz", 2e9),
@@ -371,7 +372,7 @@ class LosProbabilityModel:
 def _check_size(size_m) -> tuple[float, float, float]:
     size = tuple(float(s) for s in size_m)
     if len(size) != 3 or not all(math.isfinite(s) and s > 0 for s in size):
-        raise ValueError(f"size_m must be three positive lengths, got {size_m}")
+        raise UserError(f"size_m must be three positive lengths, got {size_m}")
     return size
 
 
@@ -436,9 +437,9 @@ class KnnGainModel(_SklearnGainModel):
 
     def __init__(self, n_neighbors: int = 10, weights: str = "distance", size_m=DEFAULT_SIZE_M):
         if int(n_neighbors) < 1:
-            raise ValueError(f"n_neighbors must be >= 1, got {n_neighbors}")
+            raise UserError(f"n_neighbors must be >= 1, got {n_neighbors}")
         if weights not in ("distance", "uniform"):
-            raise ValueError(f"weights must be 'distance' or 'uniform', got {weights!r}")
+            raise UserError(f"weights must be 'distance' or 'uniform', got {weights!r}")
         self.n_neighbors = int(n_neighbors)
         self.weights = weights
         self.size_m = _check_size(size_m)
@@ -448,7 +449,7 @@ class KnnGainModel(_SklearnGainModel):
 
     def _make_estimator(self, n_samples):
         if n_samples < self.n_neighbors:
-            raise ValueError(f"KNN needs at least n_neighbors={self.n_neighbors} samples, got {n_samples}")
+            raise UserError(f"KNN needs at least n_neighbors={self.n_neighbors} samples, got {n_samples}")
         return KNeighborsRegressor(n_neighbors=self.n_neighbors, weights=self.weights)
 
 
@@ -539,4 +540,4 @@ def make_baseline(name: str, **kw) -> TrainableGainPredictor:
         return LosProbabilityModel.preset(preset, trainable=False, name="los-preset", **kw)
     if name.startswith("los-") and name[4:] in LOS_PRESETS:
         return LosProbabilityModel.preset(name[4:], trainable=False, name=name, **kw)
-    raise ValueError(f"unknown method {name!r}; choose one of {', '.join(BASELINE_NAMES)}")
+    raise UserError(f"unknown method {name!r}; choose one of {', '.join(BASELINE_NAMES)}")

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ckmtool.errors import UserError
 from ckmtool.kinematics import min_slots
 from ckmtool.units import dbm_to_watt
 
@@ -46,7 +47,7 @@ def candidate_grid(
         Node spacing per axis. [m]
     """
     if (n_altitudes is None) == (altitude_step_m is None):
-        raise ValueError("candidate_grid needs exactly one of n_altitudes and altitude_step_m")
+        raise UserError("candidate_grid needs exactly one of n_altitudes and altitude_step_m")
     lo, hi = config.low_m, config.high_m
     axes, cell = [], []
     for d in range(3):

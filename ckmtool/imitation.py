@@ -39,6 +39,7 @@ import numpy as np
 import torch
 
 from ckmtool.env.spaces import ActionCodec
+from ckmtool.errors import UserError
 from ckmtool.evaluation import make_layouts, rollout
 
 
@@ -69,7 +70,7 @@ def make_expert(name: str):
         return GreedyPolicy()
     if name == "planner":
         return OraclePlanner()
-    raise ValueError(f"unknown imitation expert {name!r}; choose one of {', '.join(EXPERTS)}")
+    raise UserError(f"unknown imitation expert {name!r}; choose one of {', '.join(EXPERTS)}")
 
 
 class _Labeller:

@@ -39,6 +39,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from ckmtool.errors import UserError
+
 KNOWLEDGE: tuple[str, ...] = ("oracle", "los", "ckm", "pec", "os")
 """Channel knowledge the UAV decides with (see :class:`~ckmtool.env.UavCommEnv`)."""
 CKM_KNOWLEDGE: tuple[str, ...] = ("ckm", "pec", "os")
@@ -138,7 +140,7 @@ class Oracle:
     def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
         """``ctx.truth_db`` (the positions are ignored). [dB]"""
         if ctx.truth_db is None:
-            raise ValueError("the oracle predictor needs the true gain: pass ctx=QueryContext(truth_db=...)")
+            raise UserError("the oracle predictor needs the true gain: pass ctx=QueryContext(truth_db=...)")
         return ctx.truth_db
 
 
@@ -200,7 +202,7 @@ class CkmMedian:
     def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
         """Median gain over the candidates (needs ``ctx.rng``). [dB]"""
         if ctx.rng is None:
-            raise ValueError(f"{self.name} draws uncertainty samples: pass ctx=QueryContext(rng=...)")
+            raise UserError(f"{self.name} draws uncertainty samples: pass ctx=QueryContext(rng=...)")
         out = self._interval(
             self.ckm,
             uav_m,
@@ -253,7 +255,7 @@ def check_ckm(
 
     where = f" at {source}" if source is not None else ""
     if not callable(getattr(ckm, "predict_gain_db", None)):
-        raise ValueError(
+        raise UserError(
             f"{purpose} needs a CKM with predict_gain_db(uav_m, gu_m, *, ctx), got {type(ckm).__name__}"
         )
     got = getattr(ckm, "kind", None)
@@ -337,10 +339,10 @@ def resolve_ckm(name: str, *, ckm=None, ckm_folder=None, scene=None):
         return None  # oracle, los and the baselines need no artifact; a ckm given for a sweep is ignored
     purpose = f"knowledge={name!r}" if name in KNOWLEDGE else f"method {name!r}"
     if ckm is not None and ckm_folder is not None:
-        raise ValueError("give either ckm (a loaded CKM) or ckm_path / ckm_folder (its folder), not both")
+        raise UserError("give either ckm (a loaded CKM) or ckm_path / ckm_folder (its folder), not both")
     if ckm is None:
         if ckm_folder is None:
-            raise ValueError(
+            raise UserError(
                 f"{purpose} needs a {want} CKM: pass ckm_path=<folder written by train-ckm> or ckm=<loaded Ckm>"
             )
         return load_ckm(ckm_folder, kind=want, scene=scene, require_trained=False, purpose=purpose)
@@ -403,7 +405,7 @@ def make_predictor(
     from ckmtool.config import Radio
 
     if not isinstance(radio, Radio):
-        raise ValueError(f"radio must be a ckmtool.config.Radio, got {type(radio).__name__}")
+        raise UserError(f"radio must be a ckmtool.config.Radio, got {type(radio).__name__}")
     belief_scene = scene if belief_scene is None else belief_scene
     if name == "oracle":
         return Oracle()
@@ -423,7 +425,7 @@ def _baseline(name, radio, scene, train_df, knn_neighbors, ann_hidden, los_prese
     from ckmtool.baselines import BASELINE_NAMES, make_baseline
 
     if name not in BASELINE_NAMES:
-        raise ValueError(f"unknown predictor {name!r}; choose one of {', '.join(predictor_names())}")
+        raise UserError(f"unknown predictor {name!r}; choose one of {', '.join(predictor_names())}")
     if name == "knn":
         model = make_baseline(name, n_neighbors=knn_neighbors, size_m=scene.size_m)
     elif name == "ann":
@@ -434,7 +436,7 @@ def _baseline(name, radio, scene, train_df, knn_neighbors, ann_hidden, los_prese
         model = make_baseline(name, frequency_hz=radio.frequency_hz)
     if train_df is None:
         if name in ("knn", "ann", "los-fit"):
-            raise ValueError(f"method {name!r} is fitted to data: pass train_df=<pathloss rows>")
+            raise UserError(f"method {name!r} is fitted to data: pass train_df=<pathloss rows>")
         return model
     from ckmtool.ckm.evaluation import GU_COLUMNS, UAV_COLUMNS
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from ckmtool.bounds import LowerBound, _gain_db, candidate_grid, lower_bound, lower_bound_s
 from ckmtool.env.spaces import HOVER_ACTION, ObsLayout
+from ckmtool.errors import UserError
 from ckmtool.kinematics import braking_speed_mps, max_distance_m, min_slots, steer_action, stopping_distance_m
 from ckmtool.units import dbm_to_watt
 
@@ -349,7 +350,7 @@ class OraclePlanner:
         single = obs.ndim == 1
         obs = obs.reshape(-1, obs.shape[-1])
         if len(obs) != len(self.missions):
-            raise ValueError(f"got {len(obs)} observations for {len(self.missions)} planned missions")
+            raise UserError(f"got {len(obs)} observations for {len(self.missions)} planned missions")
         out = np.array([self._act(m, o) for m, o in zip(self.missions, obs, strict=True)], np.float32)
         return (out[0] if single else out), None
 

@@ -9,6 +9,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from ckmtool.errors import UserError
+
 SVG_HASH_SALT = "ckmtool"
 """``svg.hashsalt`` of every saved SVG (reproducible element ids)."""
 
@@ -57,7 +59,7 @@ def fig7_predictions(samples: pd.DataFrame, ceps_m=(5.0, 10.0), *, n_show: int =
     """
     ceps_m = [c for c in ceps_m if c in set(samples.cep_m)]
     if not ceps_m:
-        raise ValueError("predictions table has none of the requested CEP values")
+        raise UserError("predictions table has none of the requested CEP values")
     fig, axes = plt.subplots(1, len(ceps_m), figsize=(6.0 * len(ceps_m), 4.0), squeeze=False, sharey=True)
     for ax, cep in zip(axes[0], ceps_m, strict=True):
         at = samples[samples.cep_m == cep]
@@ -102,7 +104,7 @@ def fig9_convergence(episodes: pd.DataFrame, *, title: str = "", window: int | N
     (default: 2 % of the run, at least 1).
     """
     if len(episodes) == 0:
-        raise ValueError("episode log is empty")
+        raise UserError("episode log is empty")
     window = window or max(1, len(episodes) // 50)
     ep = episodes.episode.to_numpy()
     fig, ax1 = plt.subplots(figsize=(6.4, 4.0))

@@ -79,12 +79,12 @@ def pick_episode(
     The returned row has an extra field ``pool``: ``"successes"`` or ``"all episodes"``.
     """
     if pick not in PICKS:
-        raise ValueError(f"pick must be one of {PICKS}, got {pick!r}")
+        raise UserError(f"pick must be one of {PICKS}, got {pick!r}")
     ep = episodes[episodes.policy == policy]
     if layouts is not None:
         ep = ep[ep.layout_seed.isin(list(layouts))]
     if ep.empty:
-        raise ValueError(f"no evaluated episode of policy {policy!r} (with a recorded trajectory)")
+        raise UserError(f"no evaluated episode of policy {policy!r} (with a recorded trajectory)")
     ok = ep[ep.success.astype(bool)]
     pool, name = (ok, "successes") if len(ok) else (ep, "all episodes")
     pool = pool.sort_values(["flight_time_s", "layout_seed"], kind="stable")
@@ -104,7 +104,7 @@ def _path(traj: pd.DataFrame, policy: str, seed: int, home_m) -> np.ndarray:
     """Recorded positions ``[n, 3]`` of one episode with the home point prepended."""
     t = traj[(traj.policy == policy) & (traj.layout_seed == seed)].sort_values("t_s")
     if t.empty:
-        raise ValueError(f"no recorded trajectory for policy {policy!r}, layout {seed}")
+        raise UserError(f"no recorded trajectory for policy {policy!r}, layout {seed}")
     return np.vstack([np.asarray(home_m, float)[None, :], t[["x_m", "y_m", "z_m"]].to_numpy(float)])
 
 
@@ -236,12 +236,12 @@ def trajectories_figure(
     """
     policies = list(policies)
     if not policies:
-        raise ValueError("no policies to draw")
+        raise UserError("no policies to draw")
     missing = [p for p in policies if p not in set(traj.policy)]
     if missing:
-        raise ValueError(f"trajectories table has no policy {missing}; it holds {sorted(set(traj.policy))}")
+        raise UserError(f"trajectories table has no policy {missing}; it holds {sorted(set(traj.policy))}")
     if layout_seeds is None and episodes is None:
-        raise ValueError("give episodes (to pick from) or layout_seeds")
+        raise UserError("give episodes (to pick from) or layout_seeds")
     size = scene.size_m if scene is not None else DEFAULT_SIZE_M
     colors = _policy_colors(policies)
     chosen: dict[str, tuple[int, pd.Series | None]] = {}
@@ -254,7 +254,7 @@ def trajectories_figure(
                 row = hit.iloc[0] if len(hit) else None
         else:
             if episodes is None:
-                raise ValueError(f"no layout seed for {p!r} and no episodes to pick from")
+                raise UserError(f"no layout seed for {p!r} and no episodes to pick from")
             recorded = traj.loc[traj.policy == p, "layout_seed"].unique()
             row = pick_episode(episodes, p, pick, layouts=recorded)
             seed = int(row.layout_seed)
@@ -344,15 +344,15 @@ def power_payload_figure(
     has a twin axis (payload, Mbit), so the figure has ``2 * len(policies)`` axes.
     """
     if power_unit not in ("W", "dBm"):
-        raise ValueError(f"power_unit must be 'W' or 'dBm', got {power_unit!r}")
+        raise UserError(f"power_unit must be 'W' or 'dBm', got {power_unit!r}")
     policies = list(policies)
     if not policies:
-        raise ValueError("no policies to draw")
+        raise UserError("no policies to draw")
     fig, axes = plt.subplots(1, len(policies), figsize=(5.6 * len(policies), 4.0), squeeze=False)
     for i, (ax, p) in enumerate(zip(axes[0], policies, strict=True)):
         t = traj[(traj.policy == p) & (traj.layout_seed == layout_seed)].sort_values("t_s")
         if t.empty:
-            raise ValueError(f"no recorded trajectory for policy {p!r}, layout {layout_seed}")
+            raise UserError(f"no recorded trajectory for policy {p!r}, layout {layout_seed}")
         power_w = t.transmit_power_w.to_numpy(float)
         if power_unit == "dBm":
             power = np.full_like(power_w, np.nan)
@@ -404,7 +404,7 @@ def flight_time_vs_cep_figure(summary: pd.DataFrame, *, t_max_s: float = 160.0, 
     labelled by name. Points at the same CEP are spread slightly sideways to keep bars apart.
     """
     if len(summary) == 0:
-        raise ValueError("summary table is empty")
+        raise UserError("summary table is empty")
     panels = (
         ("flight_time_success_s", "mean flight time [s]", "(a) successful missions only", 1.0),
         ("flight_time_capped_s", "mean flight time [s]", f"(b) failures counted as {t_max_s:g} s", 1.0),

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ckmtool.errors import UserError
 from ckmtool.scene import DEFAULT_SIZE_M
 
 CONVENTIONS = ("paper", "circular", "spherical")
@@ -47,12 +48,12 @@ def sample_position_error(
     """
     _check(cep_m, convention)
     if n < 0:
-        raise ValueError(f"n must be >= 0, got {n}")
+        raise UserError(f"n must be >= 0, got {n}")
     out = np.zeros((n, 3))
     if cep_m == 0 or n == 0:
         return out
     if rng is None:
-        raise ValueError("rng is required when cep_m > 0 (randomness is always passed in)")
+        raise UserError("rng is required when cep_m > 0 (randomness is always passed in)")
     k = _AXES[convention]
     out[:, :k] = rng.normal(0.0, error_sigma_m(cep_m, convention), size=(n, k))
     return out
@@ -73,6 +74,6 @@ def report_positions(
 
 def _check(cep_m: float, convention: str) -> None:
     if convention not in _DIVISOR:
-        raise ValueError(f"unknown CEP convention {convention!r}; choose one of {', '.join(CONVENTIONS)}")
+        raise UserError(f"unknown CEP convention {convention!r}; choose one of {', '.join(CONVENTIONS)}")
     if not np.isfinite(cep_m) or cep_m < 0:
-        raise ValueError(f"CEP must be a finite number >= 0 m, got {cep_m}")
+        raise UserError(f"CEP must be a finite number >= 0 m, got {cep_m}")

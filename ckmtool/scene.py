@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ckmtool.errors import UserError
+
 BOX_COLUMNS = ("x_min_m", "y_min_m", "x_max_m", "y_max_m", "height_m")
 DEFAULT_SIZE_M = (1000.0, 1000.0, 750.0)
 """Default scene extent (x, y, z), the paper's 1 km x 1 km x 750 m cuboid (Sec. IV-A). [m]"""
@@ -51,16 +53,16 @@ class SceneParams:
 
     def __post_init__(self):
         if len(self.size_m) != 3 or min(self.size_m) <= 0:
-            raise ValueError(f"size_m must be three positive lengths, got {self.size_m}")
+            raise UserError(f"size_m must be three positive lengths, got {self.size_m}")
         for name in ("n_buildings", "n_plants"):
             if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+                raise UserError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("building_side_m", "building_height_m", "plant_side_m", "plant_height_m"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
-                raise ValueError(f"{name} must satisfy 0 < low <= high, got {(lo, hi)}")
+                raise UserError(f"{name} must satisfy 0 < low <= high, got {(lo, hi)}")
         if self.building_height_scale_m <= 0:
-            raise ValueError("building_height_scale_m must be > 0")
+            raise UserError("building_height_scale_m must be > 0")
 
 
 def _as_boxes(name: str, boxes, size_m) -> np.ndarray:
@@ -68,20 +70,20 @@ def _as_boxes(name: str, boxes, size_m) -> np.ndarray:
     if arr.size == 0:
         return np.zeros((0, 5))
     if arr.ndim != 2 or arr.shape[1] != 5:
-        raise ValueError(
+        raise UserError(
             f"{name} must have shape [n, 5] (x_min, y_min, x_max, y_max, height_m), got {arr.shape}"
         )
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains NaN or infinite values")
+        raise UserError(f"{name} contains NaN or infinite values")
     bad = np.flatnonzero((arr[:, 0] >= arr[:, 2]) | (arr[:, 1] >= arr[:, 3]) | (arr[:, 4] <= 0))
     if bad.size:
-        raise ValueError(f"{name} row {bad[0]} is malformed: need x_min < x_max, y_min < y_max, height_m > 0")
+        raise UserError(f"{name} row {bad[0]} is malformed: need x_min < x_max, y_min < y_max, height_m > 0")
     lx, ly, lz = size_m
     out = np.flatnonzero(
         (arr[:, 0] < 0) | (arr[:, 1] < 0) | (arr[:, 2] > lx) | (arr[:, 3] > ly) | (arr[:, 4] > lz)
     )
     if out.size:
-        raise ValueError(f"{name} row {out[0]} lies outside the scene [0, {lx}] x [0, {ly}] x [0, {lz}] m")
+        raise UserError(f"{name} row {out[0]} lies outside the scene [0, {lx}] x [0, {ly}] x [0, {lz}] m")
     return arr
 
 
@@ -109,7 +111,7 @@ class Scene:
     def __post_init__(self):
         size = tuple(float(s) for s in self.size_m)
         if len(size) != 3 or min(size) <= 0:
-            raise ValueError(f"size_m must be three positive lengths, got {self.size_m}")
+            raise UserError(f"size_m must be three positive lengths, got {self.size_m}")
         object.__setattr__(self, "size_m", size)
         object.__setattr__(self, "buildings", _as_boxes("buildings", self.buildings, size))
         object.__setattr__(self, "plants", _as_boxes("plants", self.plants, size))
@@ -173,7 +175,7 @@ class Scene:
         small-scale environment), so only the buildings change.
         """
         if not 0 <= fraction <= 1:
-            raise ValueError(f"fraction must be in [0, 1], got {fraction}")
+            raise UserError(f"fraction must be in [0, 1], got {fraction}")
         n = int(round(fraction * len(self.buildings)))
         if n == 0:
             return self
@@ -213,10 +215,10 @@ class Scene:
         towers); ``height_m=(1.5, 1.5)`` gives users at street level.
         """
         if n < 0:
-            raise ValueError(f"n must be >= 0, got {n}")
+            raise UserError(f"n must be >= 0, got {n}")
         lo, hi = height_m
         if not 0 <= lo <= hi <= self.size_m[2]:
-            raise ValueError(f"height_m must satisfy 0 <= low <= high <= {self.size_m[2]}, got {height_m}")
+            raise UserError(f"height_m must satisfy 0 <= low <= high <= {self.size_m[2]}, got {height_m}")
         lx, ly, _ = self.size_m
         out = np.zeros((0, 3))
         for _ in range(1000):
@@ -232,7 +234,7 @@ class Scene:
             )
             out = np.vstack([out, cand[~self.inside_building(cand)]])
         if len(out) < n:
-            raise ValueError("could not place ground users outside buildings: the scene is too dense")
+            raise UserError("could not place ground users outside buildings: the scene is too dense")
         return out[:n]
 
     # ------------------------------------------------------------------ I/O
@@ -254,10 +256,10 @@ class Scene:
         """Inverse of :meth:`to_frame`."""
         missing = [c for c in ("kind", *BOX_COLUMNS) if c not in df.columns]
         if missing:
-            raise ValueError(f"scene table needs columns {['kind', *BOX_COLUMNS]}, missing {missing}")
+            raise UserError(f"scene table needs columns {['kind', *BOX_COLUMNS]}, missing {missing}")
         kinds = set(df["kind"].unique()) - {"building", "plant"}
         if kinds:
-            raise ValueError(f"scene table has unknown kind(s) {sorted(kinds)}; expected building or plant")
+            raise UserError(f"scene table has unknown kind(s) {sorted(kinds)}; expected building or plant")
         b = df.loc[df["kind"] == "building", list(BOX_COLUMNS)].to_numpy(float)
         p = df.loc[df["kind"] == "plant", list(BOX_COLUMNS)].to_numpy(float)
         return cls(buildings=b, plants=p, size_m=tuple(size_m), seed=int(seed))
@@ -275,10 +277,10 @@ class Scene:
     def from_dict(cls, data: dict) -> Scene:
         """Build from the YAML scene-file format (see README, "Your own scene")."""
         if not isinstance(data, dict):
-            raise ValueError("scene file must be a mapping with keys size_m, seed, buildings, plants")
+            raise UserError("scene file must be a mapping with keys size_m, seed, buildings, plants")
         unknown = set(data) - {"size_m", "seed", "buildings", "plants"}
         if unknown:
-            raise ValueError(f"scene file has unknown key(s) {sorted(unknown)}")
+            raise UserError(f"scene file has unknown key(s) {sorted(unknown)}")
         return cls(
             buildings=data.get("buildings") or np.zeros((0, 5)),
             plants=data.get("plants") or np.zeros((0, 5)),
@@ -298,13 +300,13 @@ class Scene:
             try:
                 data = yaml.safe_load(path.read_text())
             except yaml.YAMLError as exc:
-                raise ValueError(f"scene file {path} is not valid YAML: {exc}") from None
+                raise UserError(f"scene file {path} is not valid YAML: {exc}") from None
             return cls.from_dict(data)
         if path.suffix == ".parquet":
             from ckmtool.artifacts import read_scene
 
             return read_scene(path)
-        raise ValueError(f"scene file must be .yaml, .yml or .parquet, got {path.name}")
+        raise UserError(f"scene file must be .yaml, .yml or .parquet, got {path.name}")
 
 
 def _draw_boxes(rng, n, side_range, area, keep_clear_m, avoid) -> np.ndarray:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ckmtool.errors import UserError
+
 SPEED_OF_LIGHT_MPS = 299_792_458.0
 """Speed of light in vacuum. [m/s]"""
 
@@ -38,7 +40,7 @@ def watt_to_dbm(power_w):
 def wavelength_m(frequency_hz: float) -> float:
     """Free-space wavelength ``c / f``. [m]"""
     if not frequency_hz > 0:
-        raise ValueError(f"frequency_hz must be > 0, got {frequency_hz}")
+        raise UserError(f"frequency_hz must be > 0, got {frequency_hz}")
     return SPEED_OF_LIGHT_MPS / frequency_hz
 
 

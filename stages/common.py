@@ -131,7 +131,6 @@ EXPECTED_ERRORS: tuple[type[BaseException], ...] = (
     UserError,
     ConfigError,
     OSError,  # file system (FileNotFoundError included)
-    ValueError,  # TODO(lead): drop once the library raises UserError for bad input
 )
 """What becomes one ``error:`` line and exit code 2; anything else is a bug and keeps its traceback."""
 

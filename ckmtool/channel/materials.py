@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 
+from ckmtool.errors import UserError
 from ckmtool.units import EPSILON_0_F_PER_M
 
 __all__ = [
@@ -83,13 +84,13 @@ def material_coefficients(name: str, frequency_hz: float) -> tuple[float, float,
         For an unknown material or a frequency outside every tabulated range of it.
     """
     if name not in ITU_P2040:
-        raise ValueError(f"unknown ITU-R P.2040 material {name!r}; known: {sorted(ITU_P2040)}")
+        raise UserError(f"unknown ITU-R P.2040 material {name!r}; known: {sorted(ITU_P2040)}")
     f_ghz = frequency_hz / 1e9
     for (f_min, f_max), coefficients in ITU_P2040[name].items():
         if f_min <= f_ghz <= f_max:
             return coefficients
     ranges = ", ".join(f"{lo:g}-{hi:g} GHz" for lo, hi in ITU_P2040[name])
-    raise ValueError(f"ITU-R P.2040 material {name!r} is tabulated for {ranges} only, got {f_ghz:g} GHz")
+    raise UserError(f"ITU-R P.2040 material {name!r} is tabulated for {ranges} only, got {f_ghz:g} GHz")
 
 
 def material_properties(name: str, frequency_hz: float) -> tuple[float, float]:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ckmtool.channel.materials import ITU_P2040
+from ckmtool.errors import UserError
 
 __all__ = ["ChannelParams", "ChannelTerms"]
 
@@ -50,20 +51,20 @@ class ChannelParams:
     def __post_init__(self):
         for name in ("sigma_los_db", "sigma_nlos_db", "max_diffraction_db", "max_vegetation_db"):
             if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+                raise UserError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("shadow_corr_m", "shadow_grid_m"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+                raise UserError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.shadow_features < 1 or self.chunk_pairs < 1:
-            raise ValueError("shadow_features and chunk_pairs must be >= 1")
+            raise UserError("shadow_features and chunk_pairs must be >= 1")
         if self.workers is not None and self.workers < 1:
-            raise ValueError(f"workers must be >= 1 or None, got {self.workers}")
+            raise UserError(f"workers must be >= 1 or None, got {self.workers}")
         if len(self.ground_material) != 4 or not all(np.isfinite(v) for v in self.ground_material):
-            raise ValueError(
+            raise UserError(
                 f"ground_material must be 4 finite numbers (a, b, c, d), got {self.ground_material}"
             )
         if not self.ground_material[0] > 0 or self.ground_material[2] < 0:
-            raise ValueError(
+            raise UserError(
                 f"ground_material needs a > 0 (eps_r) and c >= 0 (sigma), got {self.ground_material}"
             )
 

@@ -11,6 +11,7 @@ from functools import lru_cache
 import numpy as np
 
 from ckmtool.channel.params import ChannelParams
+from ckmtool.errors import UserError
 from ckmtool.scene import Scene
 
 __all__ = ["shadowing_field"]
@@ -95,7 +96,7 @@ def shadowing_field(scene: Scene, xy_m, params: ChannelParams | None = None) -> 
     params = params or ChannelParams()
     xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
     if not np.all(np.isfinite(xy)):
-        raise ValueError("xy_m contains NaN or infinite values")
+        raise UserError("xy_m contains NaN or infinite values")
     table, step = _table_for(scene, params)
     return _interp(table, step, xy[:, 0], xy[:, 1]).astype(float)
 

@@ -12,6 +12,7 @@ import numpy as np
 from ckmtool.channel import _kernel
 from ckmtool.channel.params import ChannelParams, ChannelTerms
 from ckmtool.channel.shadowing import shadowing_field
+from ckmtool.errors import UserError
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db
 
@@ -84,7 +85,7 @@ class World:
     def __post_init__(self):
         f = self.frequency_hz
         if not (np.isfinite(f) and f > 0):
-            raise ValueError(f"frequency_hz must be a finite number > 0, got {f}")
+            raise UserError(f"frequency_hz must be a finite number > 0, got {f}")
         if self.params is None:
             object.__setattr__(self, "params", ChannelParams())
 
@@ -266,12 +267,12 @@ def _check_points(uav_m, gu_m):
     gu = np.asarray(gu_m, dtype=float)
     for name, arr in (("uav_m", uav), ("gu_m", gu)):
         if arr.ndim not in (1, 2) or arr.shape[-1] != 3:
-            raise ValueError(f"{name} must have shape [3] or [n, 3] (x, y, z in metres), got {arr.shape}")
+            raise UserError(f"{name} must have shape [3] or [n, 3] (x, y, z in metres), got {arr.shape}")
         if not np.isfinite(arr.sum()) and not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name} contains NaN or infinite values")
+            raise UserError(f"{name} contains NaN or infinite values")
     uav, gu = uav.reshape(-1, 3), gu.reshape(-1, 3)
     if len(uav) != len(gu) and 1 not in (len(uav), len(gu)):
-        raise ValueError(
+        raise UserError(
             f"uav_m and gu_m must have the same number of rows (or one row), got {len(uav)} and {len(gu)}"
         )
     return np.broadcast_arrays(uav, gu)  # a single row stays a stride-0 view

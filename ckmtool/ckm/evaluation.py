@@ -15,6 +15,7 @@ from collections.abc import Mapping
 import numpy as np
 import pandas as pd
 
+from ckmtool.errors import UserError
 from ckmtool.knowledge import CkmPoint, GainPredictor, QueryContext
 from ckmtool.positioning import report_positions
 from ckmtool.scene import DEFAULT_SIZE_M
@@ -28,9 +29,9 @@ def gain_metrics(pred_db, true_db, *, p_max_dbm: float = 26.0, p_min_dbm: float 
     pred_db = np.asarray(pred_db, dtype=float)
     true_db = np.asarray(true_db, dtype=float)
     if pred_db.shape != true_db.shape or pred_db.size == 0:
-        raise ValueError(f"predictions {pred_db.shape} and truth {true_db.shape} must be non-empty and alike")
+        raise UserError(f"predictions {pred_db.shape} and truth {true_db.shape} must be non-empty and alike")
     if not np.all(np.isfinite(pred_db)):
-        raise ValueError("predictions contain NaN or infinite values")
+        raise UserError("predictions contain NaN or infinite values")
     err = pred_db - true_db
     decide = lambda g: p_max_dbm + g >= p_min_dbm  # noqa: E731
     return {

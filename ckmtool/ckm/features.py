@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ckmtool.errors import UserError
+
 N_POSITION_FEATURES = 7
 N_GEOMETRY_FEATURES = 3  # log-distance, horizontal distance, sine of the elevation angle
 """UAV xyz, GU xyz and the noise flag (the paper's 7 inputs)."""
@@ -76,7 +78,7 @@ def scene_encoding(scene, max_buildings: int = 64, max_plants: int = 48) -> np.n
     ndarray [5 * (max_buildings + max_plants)], float32
     """
     if max_buildings < 0 or max_plants < 0:
-        raise ValueError(f"max_buildings and max_plants must be >= 0, got {max_buildings}, {max_plants}")
+        raise UserError(f"max_buildings and max_plants must be >= 0, got {max_buildings}, {max_plants}")
     b, p = scene.buildings, scene.plants
     b_imp = b[:, 4] if len(b) else np.zeros(0)
     p_imp = (p[:, 2] - p[:, 0]) * (p[:, 3] - p[:, 1]) * p[:, 4] if len(p) else np.zeros(0)
@@ -114,14 +116,14 @@ def position_features(uav_m, gu_m, flag, size_m, *, geometry: bool = False) -> n
     uav = np.asarray(uav_m, dtype=np.float64)
     gu = np.asarray(gu_m, dtype=np.float64)
     if uav.shape[-1:] != (3,) or gu.shape[-1:] != (3,) or uav.ndim > 2 or gu.ndim > 2:
-        raise ValueError(f"positions must have shape [n, 3] or [3], got {uav.shape} and {gu.shape}")
+        raise UserError(f"positions must have shape [n, 3] or [3], got {uav.shape} and {gu.shape}")
     uav, gu = uav.reshape(-1, 3), gu.reshape(-1, 3)
     n = max(len(uav), len(gu))
     if len(uav) not in (1, n) or len(gu) not in (1, n):
-        raise ValueError(f"UAV and GU positions do not broadcast: {len(uav)} vs {len(gu)} rows")
+        raise UserError(f"UAV and GU positions do not broadcast: {len(uav)} vs {len(gu)} rows")
     flag = np.asarray(flag, dtype=np.float64).reshape(-1)
     if len(flag) not in (1, n):
-        raise ValueError(f"flag must be a scalar or have {n} entries, got {len(flag)}")
+        raise UserError(f"flag must be a scalar or have {n} entries, got {len(flag)}")
     size = np.asarray(size_m, dtype=np.float64)
     scale = 1.0 / size
     out = np.empty((n, N_POSITION_FEATURES + (N_GEOMETRY_FEATURES if geometry else 0)), dtype=np.float32)
@@ -136,7 +138,7 @@ def position_features(uav_m, gu_m, flag, size_m, *, geometry: bool = False) -> n
         out[:, 8] = np.hypot(delta[:, 0], delta[:, 1]) / diag
         out[:, 9] = delta[:, 2] / d
     if not np.all(np.isfinite(out)):
-        raise ValueError("positions or flag contain NaN or infinite values")
+        raise UserError("positions or flag contain NaN or infinite values")
     return out
 
 

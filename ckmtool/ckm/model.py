@@ -38,6 +38,7 @@ from ckmtool.ckm.features import (
     position_features,
     scene_encoding,
 )
+from ckmtool.errors import UserError
 from ckmtool.knowledge import DEFAULT_CONTEXT, QueryContext, noise_flag
 from ckmtool.positioning import CONVENTIONS
 
@@ -51,7 +52,7 @@ rows stay in cache (on one CPU thread 8192 rows ran 1.7x faster than 65536, benc
 
 def _check_int(name: str, value, low: int) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        raise UserError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -164,7 +165,7 @@ class ResidualMlp(nn.Module):
         """Standardised gain ``[n]`` from the flat features ``[n, 7 + E]`` of ``build_features``."""
         pos, enc = x[:, : self.n_position], x[:, self.n_position :]
         if enc.shape[1] != self.encoding_dim:
-            raise ValueError(
+            raise UserError(
                 f"features need {self.n_position} + {self.encoding_dim} columns, got {x.shape[1]}"
             )
         return self.forward_projected(pos, self.project_scene(enc), torch.arange(len(x)))
@@ -228,11 +229,11 @@ class Ckm:
     ):
         self.architecture = architecture or CkmArchitecture()
         if kind not in KINDS:
-            raise ValueError(f"unknown CKM kind {kind!r}; choose one of {', '.join(KINDS)}")
+            raise UserError(f"unknown CKM kind {kind!r}; choose one of {', '.join(KINDS)}")
         if convention not in CONVENTIONS:
-            raise ValueError(f"unknown CEP convention {convention!r}; choose one of {', '.join(CONVENTIONS)}")
+            raise UserError(f"unknown CEP convention {convention!r}; choose one of {', '.join(CONVENTIONS)}")
         if not (np.isfinite(label_std_db) and label_std_db > 0 and np.isfinite(label_mean_db)):
-            raise ValueError(
+            raise UserError(
                 f"label normalisation must be finite with std > 0, got {label_mean_db}, {label_std_db}"
             )
         self.model = model if model is not None else self.architecture.build()
@@ -267,17 +268,17 @@ class Ckm:
             return
         trained = ", ".join(self.scene_ids) or "none"
         if require_trained:
-            raise ValueError(f"CKM was not trained on scene {scene.scene_id} (trained on: {trained})")
+            raise UserError(f"CKM was not trained on scene {scene.scene_id} (trained on: {trained})")
         size = tuple(float(v) for v in scene.size_m)
         if self.scene_sizes_m and size not in self.scene_sizes_m:
-            raise ValueError(
+            raise UserError(
                 f"scene {scene.scene_id} has size {size} m but the CKM was trained on sizes "
                 f"{list(self.scene_sizes_m)} m"
             )
         arch = self.architecture
         over_b, over_p = encoding_overflow(scene, arch.max_buildings, arch.max_plants)
         if arch.encoding_dim and (over_b or over_p):
-            raise ValueError(
+            raise UserError(
                 f"scene {scene.scene_id} has {len(scene.buildings)} buildings and {len(scene.plants)} plants "
                 f"but the CKM encodes at most {arch.max_buildings} and {arch.max_plants}, and it was not "
                 f"trained on this scene (trained on: {trained})"
@@ -321,7 +322,7 @@ class Ckm:
         """
         scene = ctx.scene
         if scene is None:
-            raise ValueError("Ckm.predict_gain_db needs the city: pass ctx=QueryContext(scene=...)")
+            raise UserError("Ckm.predict_gain_db needs the city: pass ctx=QueryContext(scene=...)")
         flag = noise_flag(self.kind, ctx.noisy)
         pos = torch.from_numpy(
             position_features(uav_m, gu_m, flag, scene.size_m, geometry=self.architecture.geometry_features)
@@ -382,32 +383,32 @@ class Ckm:
         directory = Path(directory)
         meta_path, model_path = directory / "ckm.json", directory / "model.pt"
         if not directory.is_dir():
-            raise ValueError(f"not a ckmtool CKM: {directory} is not a directory")
+            raise UserError(f"not a ckmtool CKM: {directory} is not a directory")
         if not meta_path.is_file():
-            raise ValueError(f"not a ckmtool CKM: {meta_path} missing")
+            raise UserError(f"not a ckmtool CKM: {meta_path} missing")
         try:
             meta = json.loads(meta_path.read_text())
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ValueError(
+            raise UserError(
                 f"not a ckmtool CKM: {meta_path} is not valid JSON ({_first_line(exc)})"
             ) from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise ValueError(f"not a ckmtool CKM: {meta_path} has no format '{FORMAT}'")
+            raise UserError(f"not a ckmtool CKM: {meta_path} has no format '{FORMAT}'")
         if meta.get("format_version") != FORMAT_VERSION:
-            raise ValueError(
+            raise UserError(
                 f"{meta_path}: CKM format version {meta.get('format_version')!r} is not supported "
                 f"(this ckmtool reads version {FORMAT_VERSION})"
             )
         if not model_path.is_file():
-            raise ValueError(f"not a complete ckmtool CKM: {model_path} missing")
+            raise UserError(f"not a complete ckmtool CKM: {model_path} missing")
         if meta.get("model_sha256") != file_sha256(model_path):
-            raise ValueError(
+            raise UserError(
                 f"{model_path} does not belong to {meta_path} (SHA-256 mismatch: corrupt or foreign)"
             )
         try:
             state = torch.load(model_path, map_location="cpu", weights_only=True)
         except Exception as exc:  # torch raises many types for a bad file
-            raise ValueError(f"cannot read CKM weights {model_path}: {_first_line(exc)}") from None
+            raise UserError(f"cannot read CKM weights {model_path}: {_first_line(exc)}") from None
         try:
             arch = CkmArchitecture(**{"geometry_features": False, **meta["architecture"]})
             model = arch.build()
@@ -426,9 +427,9 @@ class Ckm:
                 training=meta["training"],
             )
         except KeyError as exc:
-            raise ValueError(f"{meta_path} lacks the key {exc}") from None
+            raise UserError(f"{meta_path} lacks the key {exc}") from None
         except (TypeError, ValueError, RuntimeError, AttributeError) as exc:
-            raise ValueError(f"{directory} is not a valid ckmtool CKM: {_first_line(exc)}") from None
+            raise UserError(f"{directory} is not a valid ckmtool CKM: {_first_line(exc)}") from None
         return ckm
 
     def __repr__(self) -> str:

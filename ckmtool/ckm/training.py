@@ -32,6 +32,7 @@ import torch
 
 from ckmtool.ckm.features import position_features, scene_encoding
 from ckmtool.ckm.model import KINDS, Ckm, CkmArchitecture, ResidualMlp, _check_int, state_dict_hash
+from ckmtool.errors import UserError
 from ckmtool.knowledge import noise_flag
 from ckmtool.positioning import CONVENTIONS, report_positions
 
@@ -96,31 +97,29 @@ class CkmTrainConfig:
 
     def __post_init__(self):
         if self.kind not in KINDS:
-            raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
+            raise UserError(f"kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
         if self.convention not in CONVENTIONS:
-            raise ValueError(f"convention must be one of {', '.join(CONVENTIONS)}, got {self.convention!r}")
+            raise UserError(f"convention must be one of {', '.join(CONVENTIONS)}, got {self.convention!r}")
         for name in ("cep_m", "noisy_fraction", "lr", "weight_decay", "lr_decay_factor"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"{name} must be a finite number, got {value!r}")
+                raise UserError(f"{name} must be a finite number, got {value!r}")
         if self.cep_m < 0:
-            raise ValueError(f"cep_m must be >= 0 m, got {self.cep_m}")
+            raise UserError(f"cep_m must be >= 0 m, got {self.cep_m}")
         if not 0 <= self.noisy_fraction <= 1:
-            raise ValueError(f"noisy_fraction must be in [0, 1], got {self.noisy_fraction}")
+            raise UserError(f"noisy_fraction must be in [0, 1], got {self.noisy_fraction}")
         if self.lr <= 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
+            raise UserError(f"lr must be > 0, got {self.lr}")
         if self.weight_decay < 0:
-            raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay}")
+            raise UserError(f"weight_decay must be >= 0, got {self.weight_decay}")
         if not 0 < self.lr_decay_factor <= 1:
-            raise ValueError(f"lr_decay_factor must be in (0, 1], got {self.lr_decay_factor}")
+            raise UserError(f"lr_decay_factor must be in (0, 1], got {self.lr_decay_factor}")
         _check_int("epochs", self.epochs, 1)
         _check_int("batch_size", self.batch_size, 2)  # BatchNorm needs 2 rows
         _check_int("patience", self.patience, 1)
         _check_int("lr_decay_patience", self.lr_decay_patience, 1)
         if not isinstance(self.architecture, CkmArchitecture):
-            raise ValueError(
-                f"architecture must be a CkmArchitecture, got {type(self.architecture).__name__}"
-            )
+            raise UserError(f"architecture must be a CkmArchitecture, got {type(self.architecture).__name__}")
 
     def record(self) -> dict:
         """The parameters as one flat dict: the architecture's fields in place of ``architecture``.
@@ -138,21 +137,21 @@ class CkmTrainConfig:
 def check_frame(df: pd.DataFrame, scenes: dict, name: str = "data") -> None:
     """Raise ``ValueError`` unless ``df`` is a non-empty CKM table whose scenes are all in ``scenes``."""
     if not isinstance(df, pd.DataFrame):
-        raise ValueError(f"{name} must be a pandas DataFrame, got {type(df).__name__}")
+        raise UserError(f"{name} must be a pandas DataFrame, got {type(df).__name__}")
     missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
     if missing:
-        raise ValueError(f"{name} needs columns {list(REQUIRED_COLUMNS)}, missing {missing}")
+        raise UserError(f"{name} needs columns {list(REQUIRED_COLUMNS)}, missing {missing}")
     if len(df) == 0:
-        raise ValueError(f"{name} has no rows")
+        raise UserError(f"{name} has no rows")
     numeric = df[UAV_COLUMNS + GU_COLUMNS + ["gain_db"]].to_numpy(dtype=float)
     if not np.all(np.isfinite(numeric)):
-        raise ValueError(f"{name} contains NaN or infinite positions or gains")
+        raise UserError(f"{name} contains NaN or infinite positions or gains")
     unknown = sorted(set(df["scene_id"].astype(str).unique()) - set(scenes))
     if unknown:
-        raise ValueError(f"{name} has scene_id(s) {unknown} not among the scenes given ({sorted(scenes)})")
+        raise UserError(f"{name} has scene_id(s) {unknown} not among the scenes given ({sorted(scenes)})")
     for sid, scene in scenes.items():
         if scene.scene_id != sid:
-            raise ValueError(f"scenes[{sid!r}] is a scene with id {scene.scene_id}: keys must be scene ids")
+            raise UserError(f"scenes[{sid!r}] is a scene with id {scene.scene_id}: keys must be scene ids")
 
 
 def data_hash(*frames: pd.DataFrame) -> str:
@@ -296,13 +295,13 @@ def train_ckm(
         The CKM with the best validation weights, and one log row per epoch (``LOG_COLUMNS``).
     """
     if not isinstance(config, CkmTrainConfig):
-        raise ValueError(f"config must be a CkmTrainConfig, got {type(config).__name__}")
+        raise UserError(f"config must be a CkmTrainConfig, got {type(config).__name__}")
     _check_int("seed", seed, 0)
     check_frame(train_df, scenes, "train_df")
     check_frame(val_df, scenes, "val_df")
     arch = config.architecture
     if init_from is not None and init_from.architecture != arch:
-        raise ValueError(
+        raise UserError(
             f"init_from has architecture {asdict(init_from.architecture)} but the config asks for "
             f"{asdict(arch)}; set the config's architecture to match"
         )
@@ -384,7 +383,7 @@ def train_ckm(
             count += len(pred)
         train_loss = total / max(count, 1)
         if not math.isfinite(train_loss):
-            raise ValueError(f"CKM training diverged (loss {train_loss} in epoch {epoch}); lower lr")
+            raise UserError(f"CKM training diverged (loss {train_loss} in epoch {epoch}); lower lr")
 
         rmse_clean = _rmse_db(model, val, val_pos_clean, mean, std)
         rmse_noisy = _rmse_db(model, val, val_pos_noisy, mean, std)
@@ -479,9 +478,9 @@ def split_by_user(
         or np.any(fractions < 0)
         or not np.isclose(fractions.sum(), 1)
     ):
-        raise ValueError(f"fractions must be >= 0 and sum to 1, got {fractions.tolist()}")
+        raise UserError(f"fractions must be >= 0 and sum to 1, got {fractions.tolist()}")
     if "gu_id" not in df.columns:
-        raise ValueError(f"split_by_user needs a gu_id column, found {list(df.columns)}")
+        raise UserError(f"split_by_user needs a gu_id column, found {list(df.columns)}")
     users = rng.permutation(np.unique(df["gu_id"].to_numpy()))
     cuts = np.round(np.cumsum(fractions) * len(users)).astype(int)
     cuts[-1] = len(users)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ckmtool.errors import UserError
 from ckmtool.knowledge import QueryContext
 from ckmtool.positioning import report_positions
 
@@ -58,17 +59,17 @@ def gain_interval(
     dict with ``median_db``, ``low_db``, ``high_db``: ndarrays [n]
     """
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-        raise ValueError(f"k must be an integer >= 1, got {k!r}")
+        raise UserError(f"k must be an integer >= 1, got {k!r}")
     if not 0 < level < 1:
-        raise ValueError(f"level must be in (0, 1), got {level}")
+        raise UserError(f"level must be in (0, 1), got {level}")
     ckms = list(ckm) if isinstance(ckm, (list, tuple)) else [ckm]
     if not ckms:
-        raise ValueError("gain_interval needs at least one CKM")
+        raise UserError("gain_interval needs at least one CKM")
     gu = np.asarray(gu_reported_m, dtype=float).reshape(-1, 3)
     uav = np.asarray(uav_m, dtype=float).reshape(-1, 3)
     n = max(len(gu), len(uav))
     if len(gu) not in (1, n) or len(uav) not in (1, n):
-        raise ValueError(f"UAV and GU positions do not broadcast: {len(uav)} vs {len(gu)} rows")
+        raise UserError(f"UAV and GU positions do not broadcast: {len(uav)} vs {len(gu)} rows")
     gu, uav = np.broadcast_to(gu, (n, 3)), np.broadcast_to(uav, (n, 3))
     # rows ordered user-major: user i's candidates are rows i*k .. i*k + k - 1
     uav_rows = np.repeat(uav, k, axis=0)

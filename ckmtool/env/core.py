@@ -26,6 +26,7 @@ from gymnasium import spaces
 from ckmtool.channel import ChannelModel, ChannelParams, World
 from ckmtool.config import ChannelOptions, Kinematics, Radio, Scenario
 from ckmtool.env.spaces import ACTION_DIM, N_UAV_FEATURES, N_USER_FEATURES, ActionCodec, ObsLayout
+from ckmtool.errors import UserError
 from ckmtool.knowledge import CKM_KNOWLEDGE, KNOWLEDGE, QueryContext, make_predictor, resolve_ckm
 from ckmtool.positioning import CONVENTIONS, report_positions
 from ckmtool.scene import DEFAULT_SIZE_M, Scene, SceneParams
@@ -50,9 +51,9 @@ def default_scene(size_m: tuple[float, float, float] = DEFAULT_SIZE_M) -> Scene:
 
 def _non_negative(name: str, value) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.number) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
+        raise UserError(f"{name} must be a finite number, got {value!r}")
     if value < 0:
-        raise ValueError(f"{name} must be >= 0, got {value}")
+        raise UserError(f"{name} must be >= 0, got {value}")
     return float(value)
 
 
@@ -185,24 +186,24 @@ def make_config(
     embedded world model by another :class:`ckmtool.channel.ChannelModel` of the same ``scene``.
     """
     if knowledge not in KNOWLEDGE_VARIANTS:
-        raise ValueError(f"unknown knowledge {knowledge!r}; choose one of {', '.join(KNOWLEDGE_VARIANTS)}")
+        raise UserError(f"unknown knowledge {knowledge!r}; choose one of {', '.join(KNOWLEDGE_VARIANTS)}")
     if power is None:
         power = "schedule" if knowledge == "pec" else "action"
     if power not in POWER_MODES:
-        raise ValueError(f"unknown power mode {power!r}; choose one of {', '.join(POWER_MODES)}")
+        raise UserError(f"unknown power mode {power!r}; choose one of {', '.join(POWER_MODES)}")
     if convention not in CONVENTIONS:
-        raise ValueError(f"unknown CEP convention {convention!r}; choose one of {', '.join(CONVENTIONS)}")
+        raise UserError(f"unknown CEP convention {convention!r}; choose one of {', '.join(CONVENTIONS)}")
     cep_m = _non_negative("cep_m (CEP of the reported GU positions, metres)", cep_m)
     r1, r2, r3 = (_non_negative(n, v) for n, v in (("r1", r1), ("r2", r2), ("r3", r3)))
     home_radius_m = _non_negative("home_radius_m", home_radius_m)
     if home_radius_m == 0:
-        raise ValueError("home_radius_m must be > 0 (the UAV can never land exactly on the home point)")
+        raise UserError("home_radius_m must be > 0 (the UAV can never land exactly on the home point)")
     if (
         isinstance(uncertainty_k, bool)
         or not isinstance(uncertainty_k, int | np.integer)
         or uncertainty_k < 1
     ):
-        raise ValueError(f"uncertainty_k must be an integer >= 1, got {uncertainty_k!r}")
+        raise UserError(f"uncertainty_k must be an integer >= 1, got {uncertainty_k!r}")
     scenario = scenario if scenario is not None else Scenario()
     radio = radio if radio is not None else Radio()
     kinematics = kinematics if kinematics is not None else Kinematics()
@@ -214,27 +215,27 @@ def make_config(
         ("channel_options", channel_options, ChannelOptions),
     ):
         if not isinstance(value, cls):
-            raise ValueError(f"{name} must be a ckmtool.config.{cls.__name__}, got {type(value).__name__}")
+            raise UserError(f"{name} must be a ckmtool.config.{cls.__name__}, got {type(value).__name__}")
     if n_users is None:
         n_users = scenario.n_users
     if isinstance(n_users, bool) or not isinstance(n_users, int | np.integer) or n_users < 1:
-        raise ValueError(f"n_users must be an integer >= 1, got {n_users!r}")
+        raise UserError(f"n_users must be an integer >= 1, got {n_users!r}")
     size = tuple(float(s) for s in scenario.size_m)
     if scene is None:
         scene = default_scene(size)
     if not isinstance(scene, Scene):
-        raise ValueError(f"scene must be a ckmtool.scene.Scene, got {type(scene).__name__}")
+        raise UserError(f"scene must be a ckmtool.scene.Scene, got {type(scene).__name__}")
     if tuple(scene.size_m) != size:
-        raise ValueError(f"scene size {scene.size_m} m differs from scenario.size_m {size} m")
+        raise UserError(f"scene size {scene.size_m} m differs from scenario.size_m {size} m")
 
     if belief_scene is None:
         belief_scene = scene
     if not isinstance(belief_scene, Scene) or tuple(belief_scene.size_m) != size:
-        raise ValueError("belief_scene must be a ckmtool.scene.Scene of the scenario's size")
+        raise UserError("belief_scene must be a ckmtool.scene.Scene of the scenario's size")
     if world is None:
         world = World.from_config(scene, radio, channel_options, channel_params)
     elif not isinstance(world, ChannelModel):
-        raise ValueError(f"world must be a ckmtool.channel.ChannelModel, got {type(world).__name__}")
+        raise UserError(f"world must be a ckmtool.channel.ChannelModel, got {type(world).__name__}")
     # the knowledge: ckm / pec / os load and check their map (kind, scene) once, here
     ckm = resolve_ckm(knowledge, ckm=ckm, ckm_folder=ckm_path, scene=belief_scene)
     predictor = make_predictor(
@@ -291,7 +292,7 @@ class _StackedRng:
         def draw(*args, size, **kwargs):
             size = (size,) if np.isscalar(size) else tuple(size)
             if total == 0 or size[0] % total:
-                raise ValueError(f"cannot split {size[0]} draws over missions with row counts {self._counts}")
+                raise UserError(f"cannot split {size[0]} draws over missions with row counts {self._counts}")
             per_row = size[0] // total
             parts = [
                 getattr(g, name)(*args, size=(c * per_row, *size[1:]), **kwargs)
@@ -311,11 +312,11 @@ def _joint_rng(generators: Sequence[np.random.Generator], counts: Sequence[int])
 def _positions(name: str, value, n_users: int, size_m) -> np.ndarray:
     arr = np.array(value, dtype=float)
     if arr.shape != (n_users, 3):
-        raise ValueError(f"reset option {name} must have shape ({n_users}, 3), got {arr.shape}")
+        raise UserError(f"reset option {name} must have shape ({n_users}, 3), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"reset option {name} contains NaN or infinite values")
+        raise UserError(f"reset option {name} contains NaN or infinite values")
     if np.any(arr < 0) or np.any(arr > np.asarray(size_m)):
-        raise ValueError(f"reset option {name} has positions outside the scene [0, {list(size_m)}] m")
+        raise UserError(f"reset option {name} has positions outside the scene [0, {list(size_m)}] m")
     return arr
 
 
@@ -335,7 +336,7 @@ class MissionBatch:
 
     def __init__(self, config: MissionConfig, n: int):
         if n < 1:
-            raise ValueError(f"number of environments must be >= 1, got {n}")
+            raise UserError(f"number of environments must be >= 1, got {n}")
         self.config = c = config
         self.n = n
         u = c.n_users
@@ -377,11 +378,11 @@ class MissionBatch:
             opts = dict((options[j] if options is not None else None) or {})
             unknown = sorted(set(opts) - set(RESET_OPTIONS))
             if unknown:
-                raise ValueError(f"unknown reset option(s) {unknown}; known: {list(RESET_OPTIONS)}")
+                raise UserError(f"unknown reset option(s) {unknown}; known: {list(RESET_OPTIONS)}")
             if "gu_true_position_m" in opts:
                 true = _positions("gu_true_position_m", opts["gu_true_position_m"], c.n_users, self._size_m)
             elif "gu_reported_position_m" in opts:
-                raise ValueError("reset option gu_reported_position_m needs gu_true_position_m as well")
+                raise UserError("reset option gu_reported_position_m needs gu_true_position_m as well")
             else:
                 true = c.scene.sample_ground_users(c.n_users, rng, height_m=c.scenario.user_height_m)
             if "gu_reported_position_m" in opts:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from ckmtool.env.spaces import ObsLayout
+from ckmtool.errors import UserError
 
 USER_ORDERS = ("index", "priority")
 """``index``: users in their fixed order (the paper's layout); ``priority``: see the module docstring."""
@@ -49,5 +50,5 @@ def sort_users(obs: np.ndarray) -> np.ndarray:
 def observation_transform(user_order: str):
     """The transform for ``user_order`` (``None`` for ``index``); raises ValueError on unknown names."""
     if user_order not in USER_ORDERS:
-        raise ValueError(f"unknown user_order {user_order!r}; choose one of {', '.join(USER_ORDERS)}")
+        raise UserError(f"unknown user_order {user_order!r}; choose one of {', '.join(USER_ORDERS)}")
     return sort_users if user_order == "priority" else None

@@ -25,6 +25,8 @@ from typing import TYPE_CHECKING, ClassVar, NamedTuple
 
 import numpy as np
 
+from ckmtool.errors import UserError
+
 if TYPE_CHECKING:
     from ckmtool.env.core import MissionBatch, MissionConfig
 
@@ -119,7 +121,7 @@ class ObsLayout:
         """The layout of an observation ``[..., D]`` (``n_users`` from ``D``)."""
         d = np.shape(obs)[-1] - N_UAV_FEATURES
         if d < 0 or d % N_USER_FEATURES:
-            raise ValueError(f"observation length {d + N_UAV_FEATURES} is not 6 + 6 n_users")
+            raise UserError(f"observation length {d + N_UAV_FEATURES} is not 6 + 6 n_users")
         return cls(d // N_USER_FEATURES)
 
     @property
@@ -145,7 +147,7 @@ class ObsLayout:
         """The user blocks ``[..., n_users, 6]`` of ``obs [..., D]`` (a view for contiguous ``obs``)."""
         obs = np.asarray(obs)
         if obs.shape[-1] != self.size:
-            raise ValueError(f"observation length {obs.shape[-1]} != 6 + 6 * {self.n_users}")
+            raise UserError(f"observation length {obs.shape[-1]} != 6 + 6 * {self.n_users}")
         return obs[..., N_UAV_FEATURES:].reshape(*obs.shape[:-1], self.n_users, N_USER_FEATURES)
 
     def with_users(self, obs, users) -> np.ndarray:

@@ -17,6 +17,7 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from ckmtool.env.core import ConfigViews, MissionBatch, make_config
+from ckmtool.errors import UserError
 
 
 class UavCommVecEnv(ConfigViews, VecEnv):
@@ -33,7 +34,7 @@ class UavCommVecEnv(ConfigViews, VecEnv):
 
     def __init__(self, n_envs: int = 8, **env_kwargs):
         if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
-            raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
+            raise UserError(f"n_envs must be an integer >= 1, got {n_envs!r}")
         self.config = make_config(**env_kwargs)
         self._batch = MissionBatch(self.config, int(n_envs))
         self.render_mode = None  # read by VecEnv.__init__ through get_attr
