@@ -8,11 +8,17 @@ stages:
     deps:
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
+      - ckmtool/baselines.py
       - ckmtool/channel
+      - ckmtool/ckm
       - ckmtool/config.py
       - ckmtool/datagen.py
       - ckmtool/errors.py
+      - ckmtool/knowledge.py
+      - ckmtool/pipeline
+      - ckmtool/positioning.py
       - ckmtool/scene.py
+      - ckmtool/schemas.py
       - ckmtool/units.py
       - stages/__init__.py
       - stages/common.py
@@ -44,12 +50,16 @@ stages:
         - artifacts/data/scene.parquet
         - ckmtool/__init__.py
         - ckmtool/artifacts.py
+        - ckmtool/baselines.py
         - ckmtool/channel
         - ckmtool/ckm
         - ckmtool/config.py
         - ckmtool/errors.py
+        - ckmtool/knowledge.py
+        - ckmtool/pipeline
         - ckmtool/positioning.py
         - ckmtool/scene.py
+        - ckmtool/schemas.py
         - ckmtool/units.py
         - stages/__init__.py
         - stages/common.py
@@ -72,12 +82,16 @@ stages:
       - artifacts/ckm/robust-cep5
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
+      - ckmtool/baselines.py
       - ckmtool/channel
       - ckmtool/ckm
       - ckmtool/config.py
       - ckmtool/errors.py
+      - ckmtool/knowledge.py
+      - ckmtool/pipeline
       - ckmtool/positioning.py
       - ckmtool/scene.py
+      - ckmtool/schemas.py
       - ckmtool/units.py
       - stages/__init__.py
       - stages/common.py
@@ -102,13 +116,15 @@ stages:
       - ckmtool/ckm
       - ckmtool/config.py
       - ckmtool/errors.py
+      - ckmtool/knowledge.py
+      - ckmtool/pipeline
       - ckmtool/positioning.py
       - ckmtool/scene.py
+      - ckmtool/schemas.py
       - ckmtool/units.py
       - stages/__init__.py
       - stages/common.py
       - stages/eval_ckm.py
-      - stages/train_ckm.py
     params:
       - base.seed
       - base.radio
@@ -131,22 +147,25 @@ stages:
         - ckmtool/__init__.py
         - ckmtool/artifacts.py
         - ckmtool/baselines.py
+        - ckmtool/bounds.py
         - ckmtool/channel
         - ckmtool/ckm
         - ckmtool/config.py
-        - ckmtool/datagen.py
         - ckmtool/env
         - ckmtool/errors.py
         - ckmtool/evaluation.py
         - ckmtool/imitation.py
+        - ckmtool/kinematics.py
+        - ckmtool/knowledge.py
+        - ckmtool/pipeline
         - ckmtool/planners.py
         - ckmtool/policy.py
         - ckmtool/positioning.py
         - ckmtool/scene.py
+        - ckmtool/schemas.py
         - ckmtool/units.py
         - stages/__init__.py
         - stages/common.py
-        - stages/gen_data.py
         - stages/train_policy.py
       params:
         - base
@@ -167,25 +186,25 @@ stages:
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
       - ckmtool/baselines.py
+      - ckmtool/bounds.py
       - ckmtool/channel
       - ckmtool/ckm
       - ckmtool/config.py
-      - ckmtool/datagen.py
       - ckmtool/env
       - ckmtool/errors.py
       - ckmtool/evaluation.py
-      - ckmtool/imitation.py
+      - ckmtool/kinematics.py
+      - ckmtool/knowledge.py
+      - ckmtool/pipeline
       - ckmtool/planners.py
-      - ckmtool/policy.py
       - ckmtool/positioning.py
       - ckmtool/report.py
       - ckmtool/scene.py
+      - ckmtool/schemas.py
       - ckmtool/units.py
       - stages/__init__.py
       - stages/common.py
       - stages/evaluate.py
-      - stages/gen_data.py
-      - stages/train_policy.py
     params:
       - base
       - evaluate
@@ -204,29 +223,18 @@ stages:
       - artifacts/data/scene_damaged.parquet
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
-      - ckmtool/baselines.py
       - ckmtool/channel
-      - ckmtool/ckm
       - ckmtool/config.py
-      - ckmtool/datagen.py
-      - ckmtool/env
       - ckmtool/errors.py
-      - ckmtool/evaluation.py
-      - ckmtool/imitation.py
-      - ckmtool/planners.py
+      - ckmtool/pipeline
       - ckmtool/plotting.py
       - ckmtool/plotting_mission.py
-      - ckmtool/policy.py
-      - ckmtool/positioning.py
-      - ckmtool/report.py
       - ckmtool/scene.py
+      - ckmtool/schemas.py
       - ckmtool/units.py
       - stages/__init__.py
       - stages/common.py
-      - stages/evaluate.py
       - stages/figures.py
-      - stages/gen_data.py
-      - stages/train_policy.py
     outs:
       - artifacts/figures
 

@@ -26,6 +26,7 @@ import pyarrow.parquet as pq
 
 from ckmtool import __version__
 from ckmtool.errors import UserError
+from ckmtool.schemas import stage_schema
 
 META_KEY = b"ckmtool"
 
@@ -35,48 +36,8 @@ class ArtifactError(UserError):
 
 
 # ------------------------------------------------------------------------------------------ schemas
-SCHEMAS: dict[str, pa.Schema] = {
-    "scene": pa.schema(
-        [
-            ("kind", pa.string()),
-            ("x_min_m", pa.float64()),
-            ("y_min_m", pa.float64()),
-            ("x_max_m", pa.float64()),
-            ("y_max_m", pa.float64()),
-            ("height_m", pa.float64()),
-        ]
-    ),
-    "pathloss": pa.schema(
-        [
-            ("trajectory_id", pa.int64()),
-            ("t_s", pa.float64()),
-            ("gu_id", pa.int64()),
-            ("uav_x_m", pa.float64()),
-            ("uav_y_m", pa.float64()),
-            ("uav_z_m", pa.float64()),
-            ("gu_x_m", pa.float64()),
-            ("gu_y_m", pa.float64()),
-            ("gu_z_m", pa.float64()),
-            ("gain_db", pa.float64()),
-            ("los", pa.bool_()),
-            ("fspl_db", pa.float64()),
-            ("diffraction_db", pa.float64()),
-            ("vegetation_db", pa.float64()),
-            ("shadow_db", pa.float64()),
-            ("reflection_db", pa.float64()),
-            ("scene_id", pa.string()),
-        ]
-    ),
-}
-"""Schemas of the world-data tables; the stage tables are declared in :mod:`ckmtool.pipeline.schemas`."""
-
-
 def table_schema(name: str) -> tuple[pa.Schema, frozenset[str]]:
-    """The Arrow schema of table ``name`` and its columns where NaN / inf is legitimate."""
-    if name in SCHEMAS:
-        return SCHEMAS[name], frozenset()
-    from ckmtool.pipeline.schemas import stage_schema
-
+    """The Arrow schema of table ``name`` (:mod:`ckmtool.schemas`) and its columns where NaN / inf is legitimate."""
     try:
         found = stage_schema(name)
     except KeyError:

@@ -16,6 +16,7 @@ import pandas as pd
 from ckmtool.channel import ChannelParams, World
 from ckmtool.config import ChannelOptions, Kinematics, Radio, Scenario
 from ckmtool.scene import Scene
+from ckmtool.schemas import TERM_COLUMNS
 
 
 def random_trajectories(
@@ -127,6 +128,3 @@ def collect_pathloss(
             "scene_id": scene.scene_id,
         }
     )
-
-
-TERM_COLUMNS = ("gain_db", "los", "fspl_db", "diffraction_db", "vegetation_db", "shadow_db", "reflection_db")

@@ -213,13 +213,6 @@ def wilson_ci(successes: int, n: int, level: float = 0.95) -> tuple[float, float
     return (p, max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half)))
 
 
-SUMMARY_KEYS = ["n", "success_rate", "success_rate_low", "success_rate_high"] + [
-    f"{name}{suffix}"
-    for name in ("flight_time_success_s", "flight_time_capped_s", "energy_j", "failed_attempts", "served")
-    for suffix in ("", "_low", "_high")
-]
-
-
 def summarize(episodes: pd.DataFrame, t_max_s: float, level: float = 0.95) -> dict:
     """Mean and CI of flight time (successes only, and failures counted as T_max), success, energy, failures."""
     ok = episodes[episodes.success]

@@ -438,7 +438,7 @@ def _baseline(name, radio, scene, train_df, knn_neighbors, ann_hidden, los_prese
         if name in ("knn", "ann", "los-fit"):
             raise UserError(f"method {name!r} is fitted to data: pass train_df=<pathloss rows>")
         return model
-    from ckmtool.ckm.evaluation import GU_COLUMNS, UAV_COLUMNS
+    from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
 
     return model.fit(
         train_df[UAV_COLUMNS].to_numpy(float),

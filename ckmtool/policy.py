@@ -30,6 +30,7 @@ from ckmtool.env.observation import USER_ORDERS, observation_transform
 from ckmtool.imitation import EXPERTS
 from ckmtool.knowledge import KNOWLEDGE
 from ckmtool.positioning import CONVENTIONS
+from ckmtool.schemas import EPISODE_COLUMNS
 
 SHAPING = ("none", "potential")
 
@@ -269,19 +270,6 @@ def make_training_env(env_kwargs: dict, params: TrainPolicyParams, seed: int, *,
             gamma=params.gamma,
         )
     return venv
-
-
-EPISODE_COLUMNS = [
-    "episode",
-    "timesteps",
-    "flight_time_s",
-    "reward",
-    "success",
-    "served",
-    "energy_j",
-    "failed_attempts",
-    "boundary_hits",
-]
 
 
 class EpisodeLogger(BaseCallback):

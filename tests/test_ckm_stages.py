@@ -137,7 +137,7 @@ def test_corrupt_ckm_is_refused(pipeline, tmp_path):
 def test_ckm_log_keeps_the_train_rmse_column(pipeline):
     out, _ = pipeline
     log, _ = read_table(out / "ckm" / "plain" / "log.parquet", schema="ckm_log")
-    from ckmtool.ckm.training import LOG_COLUMNS
+    from ckmtool.schemas import LOG_COLUMNS
 
     assert tuple(log.columns) == LOG_COLUMNS  # train_rmse_db was dropped before the schemas came from it
     assert (log.train_rmse_db > 0).all()

@@ -126,7 +126,7 @@ def users() -> pd.DataFrame:
 
 @pytest.fixture
 def summary() -> pd.DataFrame:
-    from ckmtool.evaluation import SUMMARY_KEYS
+    from ckmtool.schemas import SUMMARY_KEYS
 
     rows = []
     for i, p in enumerate(POLICIES):

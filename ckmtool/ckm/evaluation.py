@@ -19,9 +19,7 @@ from ckmtool.errors import UserError
 from ckmtool.knowledge import CkmPoint, GainPredictor, QueryContext
 from ckmtool.positioning import report_positions
 from ckmtool.scene import DEFAULT_SIZE_M
-
-UAV_COLUMNS = ["uav_x_m", "uav_y_m", "uav_z_m"]
-GU_COLUMNS = ["gu_x_m", "gu_y_m", "gu_z_m"]
+from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
 
 
 def gain_metrics(pred_db, true_db, *, p_max_dbm: float = 26.0, p_min_dbm: float = -70.0) -> dict[str, float]:

@@ -35,33 +35,9 @@ from ckmtool.ckm.model import KINDS, Ckm, CkmArchitecture, ResidualMlp, _check_i
 from ckmtool.errors import UserError
 from ckmtool.knowledge import noise_flag
 from ckmtool.positioning import CONVENTIONS, report_positions
+from ckmtool.schemas import GU_COLUMNS, LOG_COLUMNS, UAV_COLUMNS
 
-REQUIRED_COLUMNS = (
-    "uav_x_m",
-    "uav_y_m",
-    "uav_z_m",
-    "gu_x_m",
-    "gu_y_m",
-    "gu_z_m",
-    "gain_db",
-    "gu_id",
-    "scene_id",
-)
-UAV_COLUMNS = ["uav_x_m", "uav_y_m", "uav_z_m"]
-GU_COLUMNS = ["gu_x_m", "gu_y_m", "gu_z_m"]
-LOG_COLUMNS = (
-    "epoch",
-    "train_loss",
-    "train_rmse_db",
-    "val_rmse_clean_db",
-    "val_rmse_noisy_db",
-    "lr",
-    "seconds",
-)
-"""Per-epoch log: epoch (0-based); train_loss (mean MSE of the standardised label over the epoch's
-training batches, noisy rows included, BatchNorm in training mode); train_rmse_db (the same as an RMSE
-in dB); val_rmse_clean_db / val_rmse_noisy_db (validation RMSE on exact / CEP-noisy positions, eval
-mode); lr (learning rate used in the epoch); seconds (wall time of the epoch, validation included)."""
+REQUIRED_COLUMNS = (*UAV_COLUMNS, *GU_COLUMNS, "gain_db", "gu_id", "scene_id")
 EVAL_BATCH_ROWS = 8192
 CHECKPOINT_NAME = "checkpoint.pt"
 

@@ -7,12 +7,11 @@ Each step module has ``run(base, params, layout, *, progress=None, ...)`` return
   :mod:`~ckmtool.pipeline.evaluate` and :mod:`~ckmtool.pipeline.figures` (``run(layout)``);
 - :mod:`~ckmtool.pipeline.layout` (:class:`ArtifactLayout`: every artifact path),
   :mod:`~ckmtool.pipeline.runs` (:class:`RunName`: the run-name grammar),
-  :mod:`~ckmtool.pipeline.schemas` (every stage table's schema),
   :mod:`~ckmtool.pipeline.inputs` (reading and checking inputs),
   :mod:`~ckmtool.pipeline.policy_io` (policy folders), :mod:`~ckmtool.pipeline.support`
   (random streams, the progress protocol) and :mod:`~ckmtool.pipeline.params_doc` (parameter keys).
 
-The step modules are imported on demand (several need torch); this package imports only the light ones.
+Every table's columns and schema are in :mod:`ckmtool.schemas`. The step modules are imported on demand (several need torch); this package imports only the light ones.
 """
 
 from __future__ import annotations

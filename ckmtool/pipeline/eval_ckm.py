@@ -18,11 +18,10 @@ from ckmtool.config import BaseParams, to_dict
 from ckmtool.knowledge import load_ckm, make_predictor
 from ckmtool.pipeline.inputs import load_dataset
 from ckmtool.pipeline.layout import CKM_MODEL, ArtifactLayout
-from ckmtool.pipeline.support import Progress, ensure_writable, one_bar, stream_rng
+from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
 from ckmtool.pipeline.train_ckm import split
 
 STAGE = "eval-ckm"
-RNG_SUBSAMPLE, RNG_SWEEP = 21, 22
 CKM_METHODS = ("robust", "plain")
 """Method names of the two CKMs (the other methods are baselines, ckmtool.baselines)."""
 DEFAULT_SPLIT = (0.8, 0.1, 0.1)
@@ -79,7 +78,7 @@ def run(
     }
     fractions, split_seed = _ckm_split(ckms, base.seed)
     train_df, _, test_df = split(df, fractions, split_seed)  # the very split train-ckm used
-    sub = stream_rng(base.seed, RNG_SUBSAMPLE)
+    sub = stream_rng(base.seed, Stream.SUBSAMPLE)
     if params.baseline_train_rows and len(train_df) > params.baseline_train_rows:
         train_df = train_df.iloc[
             np.sort(sub.choice(len(train_df), params.baseline_train_rows, replace=False))
@@ -98,7 +97,7 @@ def run(
         test_df,
         ceps_m=params.ceps_m,
         convention=params.convention,
-        rng=stream_rng(base.seed, RNG_SWEEP),
+        rng=stream_rng(base.seed, Stream.SWEEP),
         size_m=scene.size_m,
         p_max_dbm=base.radio.p_max_dbm,
         p_min_dbm=base.radio.p_min_dbm,

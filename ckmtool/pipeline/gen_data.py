@@ -9,30 +9,15 @@ from __future__ import annotations
 from pathlib import Path
 
 from ckmtool.artifacts import provenance, write_scene, write_table
-from ckmtool.config import BaseParams, ConfigError, GenDataParams, to_dict
+from ckmtool.config import BaseParams, GenDataParams, to_dict
 from ckmtool.datagen import collect_pathloss
+from ckmtool.pipeline.inputs import build_scene
 from ckmtool.pipeline.layout import DAMAGED_SUFFIX, ArtifactLayout
-from ckmtool.pipeline.support import Progress, ensure_writable, one_bar, stream_rng
-from ckmtool.scene import Scene
+from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
 
 STAGE = "gen-data"
-# Random streams of the master seed used by this stage (stable: changing them changes the data).
-RNG_SCENE, RNG_CAMPAIGN, RNG_DAMAGE, RNG_DAMAGED_CAMPAIGN = 1, 2, 3, 4
 DAMAGED_GU_ID_OFFSET = 10_000_000
 """Added to the user ids of the damaged-city campaign (they are other users)."""
-
-
-def build_scene(base: BaseParams) -> Scene:
-    """The scene a run uses: the user's scene file, or a random city drawn from ``base.seed``."""
-    if base.scenario.scene_file:
-        scene = Scene.from_file(base.scenario.scene_file)
-        if tuple(scene.size_m) != tuple(base.scenario.size_m):
-            raise ConfigError(
-                f"scene file {base.scenario.scene_file} has size_m {list(scene.size_m)}, "
-                f"but base.scenario.size_m is {list(base.scenario.size_m)}"
-            )
-        return scene
-    return Scene.random(base.scene, stream_rng(base.seed, RNG_SCENE))
 
 
 def run(
@@ -51,11 +36,11 @@ def run(
     scene = build_scene(base)
     all_params = {"base": to_dict(base), "gen_data": to_dict(params)}
     inputs = [base.scenario.scene_file] if base.scenario.scene_file else []
-    jobs = [(False, scene, params.n_uav_positions, RNG_CAMPAIGN, 0)]
+    jobs = [(False, scene, params.n_uav_positions, Stream.CAMPAIGN, 0)]
     if params.damaged:
-        damaged = scene.damaged(params.damaged_fraction, stream_rng(base.seed, RNG_DAMAGE))
+        damaged = scene.damaged(params.damaged_fraction, stream_rng(base.seed, Stream.DAMAGE))
         jobs.append(
-            (True, damaged, params.damaged_n_uav_positions, RNG_DAMAGED_CAMPAIGN, DAMAGED_GU_ID_OFFSET)
+            (True, damaged, params.damaged_n_uav_positions, Stream.DAMAGED_CAMPAIGN, DAMAGED_GU_ID_OFFSET)
         )
     results = []
     for is_damaged, sc, n_pos, stream, offset in jobs:

@@ -5,9 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from ckmtool.artifacts import ArtifactError, read_scene, read_table
-from ckmtool.config import BaseParams
+from ckmtool.config import BaseParams, ConfigError
 from ckmtool.knowledge import load_ckm, required_ckm_kind
 from ckmtool.pipeline.layout import ArtifactLayout, scene_path_for
+from ckmtool.pipeline.support import Stream, stream_rng
+from ckmtool.scene import Scene
 
 
 def load_dataset(data_path: Path, scene_path: Path | None = None):
@@ -28,10 +30,21 @@ def load_dataset(data_path: Path, scene_path: Path | None = None):
     return df, scene, meta
 
 
+def build_scene(base: BaseParams) -> Scene:
+    """The scene a run uses: the user's scene file, or a random city drawn from ``base.seed``."""
+    if base.scenario.scene_file:
+        scene = Scene.from_file(base.scenario.scene_file)
+        if tuple(scene.size_m) != tuple(base.scenario.size_m):
+            raise ConfigError(
+                f"scene file {base.scenario.scene_file} has size_m {list(scene.size_m)}, "
+                f"but base.scenario.size_m is {list(base.scenario.size_m)}"
+            )
+        return scene
+    return Scene.random(base.scene, stream_rng(base.seed, Stream.SCENE))
+
+
 def mission_scene(base: BaseParams, layout: ArtifactLayout | Path):
     """The city of the mission: the one gen-data simulated (and the CKMs learnt), else the random one."""
-    from ckmtool.pipeline.gen_data import build_scene
-
     path = ArtifactLayout.of(layout).scene()
     return read_scene(path) if path.exists() else build_scene(base)
 

@@ -7,6 +7,7 @@ per task (``stages.common.progress_bars`` draws them as rich bars). None means n
 
 from __future__ import annotations
 
+import enum
 import os
 import tempfile
 from collections.abc import Callable, Iterator
@@ -32,6 +33,23 @@ def one_bar(progress: Progress | None, description: str, total: int) -> Iterator
     """A single task of ``progress`` (or a no-op): yields its ``update``."""
     with (progress or no_progress)((description, total)) as (update,):
         yield update
+
+
+@enum.unique
+class Stream(enum.IntEnum):
+    """Every random stream a pipeline step draws from the master seed, one id each (``enum.unique``
+    refuses a second claim). Stable: changing an id changes the step's output."""
+
+    SCENE = 1  # gen-data: the random city
+    CAMPAIGN = 2  # gen-data: UAV trajectories and users
+    DAMAGE = 3  # gen-data: the damaged city
+    DAMAGED_CAMPAIGN = 4  # gen-data: the campaign in the damaged city
+    SPLIT = 11  # train-ckm: user split
+    TRAIN = 12  # train-ckm: training
+    TEST_NOISE = 13  # train-ckm: CEP noise of the test scores
+    SUBSAMPLE = 21  # eval-ckm: row subsampling
+    SWEEP = 22  # eval-ckm: CEP sweep
+    PPO = 31  # train-policy
 
 
 def stream_rng(seed: int, stream: int) -> np.random.Generator:

@@ -18,10 +18,9 @@ from ckmtool.config import BaseParams, to_dict
 from ckmtool.knowledge import CkmPoint
 from ckmtool.pipeline.inputs import load_dataset
 from ckmtool.pipeline.layout import CKM_LOG, CKM_METRICS, CKM_MODEL, ArtifactLayout
-from ckmtool.pipeline.support import Progress, ensure_writable, one_bar, stream_rng
+from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
 
 STAGE = "train-ckm"
-RNG_SPLIT, RNG_TRAIN, RNG_TEST_NOISE = 11, 12, 13
 
 
 def default_name(kind: str, cep_m: float) -> str:
@@ -31,7 +30,7 @@ def default_name(kind: str, cep_m: float) -> str:
 
 def split(df, fractions, seed: int):
     """Train / validation / test parts by user, reproducible from the master seed (eval-ckm reuses it)."""
-    return split_by_user(df, tuple(fractions), rng=stream_rng(seed, RNG_SPLIT))
+    return split_by_user(df, tuple(fractions), rng=stream_rng(seed, Stream.SPLIT))
 
 
 def test_scores(ckm: Ckm, test_df, scene, cep_m: float, convention: str, seed: int) -> dict[str, float]:
@@ -41,7 +40,7 @@ def test_scores(ckm: Ckm, test_df, scene, cep_m: float, convention: str, seed: i
         test_df,
         ceps_m=sorted({0.0, float(cep_m)}),
         convention=convention,
-        rng=stream_rng(seed, RNG_TEST_NOISE),
+        rng=stream_rng(seed, Stream.TEST_NOISE),
         size_m=scene.size_m,
     )
     clean = sweep.loc[sweep.cep_m == 0.0, "rmse_db"].iloc[0]
@@ -88,7 +87,7 @@ def run(
             init_from=init,
             checkpoint_dir=ckpt,
             on_epoch=lambda row: update(int(row["epoch"])),
-            seed=int(stream_rng(base.seed, RNG_TRAIN).integers(2**31)),
+            seed=int(stream_rng(base.seed, Stream.TRAIN).integers(2**31)),
         )
     metrics["test"] = test_scores(ckm, test_df, scene, *args)
     metrics["test_rows"] = len(test_df)

@@ -16,10 +16,9 @@ from ckmtool.config import BaseParams, to_dict
 from ckmtool.pipeline.inputs import env_kwargs_for
 from ckmtool.pipeline.layout import ArtifactLayout
 from ckmtool.pipeline.policy_io import save_policy
-from ckmtool.pipeline.support import Progress, ensure_writable, no_progress, stream_rng
+from ckmtool.pipeline.support import Progress, Stream, ensure_writable, no_progress, stream_rng
 
 STAGE = "train-policy"
-RNG_PPO = 31
 
 
 def run(
@@ -42,7 +41,7 @@ def run(
     all_params = {"base": to_dict(base), "train_policy": to_dict(params)}
     fingerprint = hashlib.sha256(json.dumps(all_params, sort_keys=True).encode()).hexdigest()
     ckpt = layout.checkpoint("policy", run_name)
-    seed = int(stream_rng(base.seed, RNG_PPO).integers(2**31))
+    seed = int(stream_rng(base.seed, Stream.PPO).integers(2**31))
     bars = [(f"PPO {run_name} (episodes)", params.episodes)]
     if params.imitation_missions > 0:
         bars.insert(0, (f"warm start {run_name} (rounds)", params.dagger_rounds + 1))

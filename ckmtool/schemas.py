@@ -1,8 +1,9 @@
-"""The Parquet schema of every stage table, built from the column list its producer already has.
+"""The columns and Parquet schema of every table ckmtool writes: one place for each.
 
-Nothing is registered at import time: :func:`ckmtool.artifacts.table_schema` looks a name up in
-``ckmtool.artifacts.SCHEMAS`` (scene, pathloss) and then here, building a schema on first use (the
-producers' modules need torch / stable-baselines3, which gen-data must not import).
+The producers import their column lists from here (``ckmtool.datagen`` the pathloss terms,
+``ckmtool.ckm.training`` the CKM log, ``ckmtool.policy`` the training episodes,
+``ckmtool.evaluation`` the summary keys), and :func:`ckmtool.artifacts.table_schema` reads the schemas
+here. The module needs pyarrow only, so reading a table never imports torch or stable-baselines3.
 """
 
 from __future__ import annotations
@@ -26,15 +27,64 @@ def _typed(columns, types: dict[str, pa.DataType]) -> pa.Schema:
     return pa.schema([(c, types.get(c, pa.float64())) for c in columns])
 
 
-def _ckm_log() -> TableSchema:
-    from ckmtool.ckm.training import LOG_COLUMNS
+# ------------------------------------------------------------------------------ world data (gen-data)
+SCENE_COLUMNS = ("kind", "x_min_m", "y_min_m", "x_max_m", "y_max_m", "height_m")
+"""``data/scene.parquet``: one row per box, ``kind`` building or plant (ckmtool.scene.Scene)."""
+UAV_COLUMNS = ["uav_x_m", "uav_y_m", "uav_z_m"]
+"""UAV position columns of a pathloss table. [m]"""
+GU_COLUMNS = ["gu_x_m", "gu_y_m", "gu_z_m"]
+"""Ground-user position columns of a pathloss table. [m]"""
+TERM_COLUMNS = ("gain_db", "los", "fspl_db", "diffraction_db", "vegetation_db", "shadow_db", "reflection_db")
+"""The world model's terms per pair (ckmtool.channel.ChannelTerms), in pathloss order."""
+PATHLOSS_COLUMNS = ("trajectory_id", "t_s", "gu_id", *UAV_COLUMNS, *GU_COLUMNS, *TERM_COLUMNS, "scene_id")
+"""``data/pathloss.parquet``: one row per (UAV position, user) pair (ckmtool.datagen.collect_pathloss)."""
 
+
+def _scene() -> TableSchema:
+    return TableSchema(_typed(SCENE_COLUMNS, {"kind": pa.string()}))
+
+
+def _pathloss() -> TableSchema:
+    ints = dict.fromkeys(("trajectory_id", "gu_id"), pa.int64())
+    return TableSchema(_typed(PATHLOSS_COLUMNS, {**ints, "los": pa.bool_(), "scene_id": pa.string()}))
+
+
+# ------------------------------------------------------------------------------ CKM (train-ckm, eval-ckm)
+LOG_COLUMNS = (
+    "epoch",
+    "train_loss",
+    "train_rmse_db",
+    "val_rmse_clean_db",
+    "val_rmse_noisy_db",
+    "lr",
+    "seconds",
+)
+"""Per-epoch log: epoch (0-based); train_loss (mean MSE of the standardised label over the epoch's
+training batches, noisy rows included, BatchNorm in training mode); train_rmse_db (the same as an RMSE
+in dB); val_rmse_clean_db / val_rmse_noisy_db (validation RMSE on exact / CEP-noisy positions, eval
+mode); lr (learning rate used in the epoch); seconds (wall time of the epoch, validation included)."""
+
+
+def _ckm_log() -> TableSchema:
     return TableSchema(_typed(LOG_COLUMNS, {"epoch": pa.int64()}))
 
 
-def _policy_episodes() -> TableSchema:
-    from ckmtool.policy import EPISODE_COLUMNS
+# ------------------------------------------------------------------------------ policies (train-policy)
+EPISODE_COLUMNS = (
+    "episode",
+    "timesteps",
+    "flight_time_s",
+    "reward",
+    "success",
+    "served",
+    "energy_j",
+    "failed_attempts",
+    "boundary_hits",
+)
+"""``policy/<run>/episodes.parquet``: one row per training episode (ckmtool.policy.EpisodeLogger)."""
 
+
+def _policy_episodes() -> TableSchema:
     ints = ("episode", "timesteps", "served", "failed_attempts", "boundary_hits")
     return TableSchema(_typed(EPISODE_COLUMNS, {**dict.fromkeys(ints, pa.int64()), "success": pa.bool_()}))
 
@@ -74,6 +124,13 @@ def _ckm_predictions() -> TableSchema:
     return TableSchema(_typed(CKM_PREDICTION_COLUMNS, {"method": pa.string(), **ints}))
 
 
+# ------------------------------------------------------------------------------ evaluation (evaluate)
+SUMMARY_KEYS = ["n", "success_rate", "success_rate_low", "success_rate_high"] + [
+    f"{name}{suffix}"
+    for name in ("flight_time_success_s", "flight_time_capped_s", "energy_j", "failed_attempts", "served")
+    for suffix in ("", "_low", "_high")
+]
+"""What ckmtool.evaluation.summarize returns per policy: counts, rates and means with their 95 % CI."""
 SUMMARY_LEAD = ("policy", "knowledge", "cep_m")
 """Identifying columns of ``eval/summary.parquet``, before ckmtool.evaluation.SUMMARY_KEYS."""
 SUMMARY_TAIL = ("flight_time_over_bound",)
@@ -116,8 +173,6 @@ _INTS = dict.fromkeys(("n", "layout_seed", "served", "failed_attempts", "boundar
 
 
 def _eval_summary() -> TableSchema:
-    from ckmtool.evaluation import SUMMARY_KEYS
-
     columns = (*SUMMARY_LEAD, "n", *(k for k in SUMMARY_KEYS if k != "n"), *SUMMARY_TAIL)
     floats = frozenset(k for k in SUMMARY_KEYS if k != "n") | frozenset(SUMMARY_TAIL)
     types = {"policy": pa.string(), "knowledge": pa.string(), "n": pa.int64()}  # the rest are means
@@ -135,6 +190,8 @@ def _simple(columns) -> TableSchema:
 
 
 _BUILDERS = {
+    "scene": _scene,
+    "pathloss": _pathloss,
     "ckm_log": _ckm_log,
     "policy_episodes": _policy_episodes,
     "cep_sweep": _cep_sweep,
@@ -146,10 +203,10 @@ _BUILDERS = {
     "eval_paired": lambda: _simple(EVAL_PAIRED_COLUMNS),
 }
 NAMES = tuple(_BUILDERS)
-"""The stage table schemas declared here."""
+"""Every table schema ckmtool reads and writes."""
 
 
 @functools.cache
 def stage_schema(name: str) -> TableSchema:
-    """The schema of stage table ``name``; KeyError when there is none."""
+    """The schema of table ``name``; KeyError when there is none."""
     return _BUILDERS[name]()
