@@ -16,7 +16,7 @@ import pandas as pd
 from ckmtool.channel import ChannelParams, World
 from ckmtool.config import ChannelOptions, Kinematics, Radio, Scenario
 from ckmtool.scene import Scene
-from ckmtool.schemas import TERM_COLUMNS
+from ckmtool.schemas import GU_COLUMNS, TERM_COLUMNS, UAV_COLUMNS
 
 
 def random_trajectories(
@@ -118,12 +118,8 @@ def collect_pathloss(
             "trajectory_id": np.concatenate(traj_parts),
             "t_s": np.concatenate(t_parts).astype(float),
             "gu_id": np.concatenate(id_parts).astype(np.int64),
-            "uav_x_m": uav[:, 0],
-            "uav_y_m": uav[:, 1],
-            "uav_z_m": uav[:, 2],
-            "gu_x_m": gu[:, 0],
-            "gu_y_m": gu[:, 1],
-            "gu_z_m": gu[:, 2],
+            **dict(zip(UAV_COLUMNS, uav.T, strict=True)),
+            **dict(zip(GU_COLUMNS, gu.T, strict=True)),
             **{name: np.concatenate(v) for name, v in cols.items()},
             "scene_id": scene.scene_id,
         }

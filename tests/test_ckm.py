@@ -32,6 +32,7 @@ from ckmtool.ckm import (
 from ckmtool.knowledge import QueryContext
 from ckmtool.positioning import error_sigma_m, report_positions
 from ckmtool.scene import Scene
+from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
 from ckmtool.units import free_space_path_loss_db
 
 torch.set_num_threads(1)
@@ -68,12 +69,8 @@ def synthetic_frame(scene, n_users, per_user, rng, *, x_range=(0.0, 1000.0), fir
     )
     return pd.DataFrame(
         {
-            "uav_x_m": uav[:, 0],
-            "uav_y_m": uav[:, 1],
-            "uav_z_m": uav[:, 2],
-            "gu_x_m": gu[:, 0],
-            "gu_y_m": gu[:, 1],
-            "gu_z_m": gu[:, 2],
+            **dict(zip(UAV_COLUMNS, uav.T, strict=True)),
+            **dict(zip(GU_COLUMNS, gu.T, strict=True)),
             "gain_db": true_gain_db(uav, gu),
             "gu_id": np.repeat(np.arange(first_id, first_id + n_users), per_user).astype(np.int64),
             "scene_id": scene.scene_id,
