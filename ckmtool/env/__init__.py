@@ -1,12 +1,12 @@
-"""Gymnasium environment of the UAV communication mission (the paper's MDP, DESIGN.md §6).
+"""Gymnasium environment of the UAV communication mission (the paper's MDP; README "The mission as an MDP").
 
 ``import ckmtool.env`` registers ``ckmtool/UavComm-v0``::
 
     import gymnasium as gym
     import ckmtool.env
 
-    env = gym.make("ckmtool/UavComm-v0", knowledge="pec", ckm_path="artifacts/train_ckm/robust", cep_m=5)
-    vec = ckmtool.env.UavCommVecEnv(8, knowledge="pec", ckm_path="artifacts/train_ckm/robust", cep_m=5)
+    env = gym.make("ckmtool/UavComm-v0", knowledge="pec", ckm_path="artifacts/ckm/robust-cep5", cep_m=5)
+    vec = ckmtool.env.UavCommVecEnv(8, knowledge="pec", ckm_path="artifacts/ckm/robust-cep5", cep_m=5)
 
 :class:`UavCommEnv` is one mission (gymnasium API); :class:`UavCommVecEnv` steps N missions with one
 world-model call and one CKM call per step (SB3 ``VecEnv`` API; imported lazily because it needs

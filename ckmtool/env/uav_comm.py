@@ -12,7 +12,7 @@ class UavCommEnv(ConfigViews, gym.Env):
     r"""A UAV base station serves ground users (GUs) and flies home, deciding with imperfect channel knowledge.
 
     Paper: "Positioning Error Compensation by Channel Knowledge Map in UAV Communication Missions",
-    Sec. III-B/C ("MDP Formulation"); ``DESIGN.md`` §6. Choices not fixed by the paper are marked
+    Sec. III-B/C ("MDP Formulation"); README "The mission as an MDP". Choices not fixed by the paper are marked
     **(choice)**.
 
     ## Description
@@ -48,7 +48,7 @@ class UavCommEnv(ConfigViews, gym.Env):
     * ``"schedule"`` (online power scheduling; default for ``pec``): ``P_T,i = P_max`` when the
       believed received power at P_max clears the threshold, ``P_max * G_hat_i >= P_min`` (for
       ``pec``, ``G_hat_i`` is the median of the uncertainty interval; the paper's
-      ``I_med >= P_max - P_min`` is read as ``P_max + I_med >= P_min``, DESIGN.md §6), else 0; 0 once
+      ``I_med >= P_max - P_min`` is read as ``P_max + I_med >= P_min``), else 0; 0 once
       ``eta_i = 0``. The power action ``u_3`` is ignored.
 
     Energy **(choice)**: ``energy_j = sum_t sum_i P_T,i[t] dt`` -- power is spent only on the users
@@ -148,6 +148,9 @@ class UavCommEnv(ConfigViews, gym.Env):
     * ``report_every_step`` -- redraw the reported positions every slot (default: once per episode).
     * ``uncertainty_k`` -- samples per user for ``pec`` (16; 1 when CEP = 0).
     * ``scenario``, ``radio``, ``kinematics``, ``channel_options`` -- :mod:`ckmtool.config` dataclasses.
+    * ``channel_params`` -- the world model's constants (:class:`ckmtool.channel.ChannelParams`,
+      ``base.channel_model``); ``world`` -- another :class:`ckmtool.channel.ChannelModel` of ``scene``
+      as the true channel (default: :class:`ckmtool.channel.World` built from the settings above).
 
     Settings are readable as ``env.config`` (:class:`~ckmtool.env.core.MissionConfig`) and
     ``env.knowledge``, ``env.cep_m``, ``env.scene``, ``env.n_users``, ``env.radio``, ``env.home_m``, ...
