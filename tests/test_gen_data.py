@@ -157,3 +157,22 @@ def test_rows_are_unique_pairs(tmp_path, params_file):
     _run(["gen-data", "--params", str(params_file), "--out", str(out), "--no-damaged", *TINY])
     df = pd.read_parquet(out / "data" / "pathloss.parquet")
     assert not df.duplicated(["trajectory_id", "t_s", "gu_id"]).any()
+
+
+def test_world_constants_from_params_reach_the_simulation(tmp_path, params_file):
+    """base.channel_model is the world's ChannelParams: doubling sigma_LoS doubles the LoS shadowing,
+    and the value is recorded in the table's provenance."""
+    tables = {}
+    for sigma in (4.0, 8.0):
+        out = tmp_path / f"s{sigma:g}"
+        args = ["gen-data", "--params", str(params_file), "--out", str(out), "--no-damaged", *TINY]
+        r = _run([*args, "--set", f"base.channel_model.sigma_los_db={sigma}"])
+        assert r.exit_code == 0, r.output
+        tables[sigma] = read_table(out / "data" / "pathloss.parquet", schema="pathloss")
+    (a, meta_a), (b, meta_b) = tables[4.0], tables[8.0]
+    assert meta_a["params"]["base"]["channel_model"]["sigma_los_db"] == 4.0
+    assert meta_b["params"]["base"]["channel_model"]["sigma_los_db"] == 8.0
+    los = a.los.to_numpy()
+    assert los.any()
+    np.testing.assert_allclose(b.shadow_db[los], 2.0 * a.shadow_db[los], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(b.shadow_db[~los], a.shadow_db[~los])  # sigma_NLoS unchanged (if any)
