@@ -124,6 +124,8 @@ train_policy:                            # paper profile (Table I); `fast` and `
   home_radius_m: 25.0
   robust_ckm: ckm/robust-cep5
   plain_ckm: ckm/plain
+  truth: world                         # who decides delivery: world model, or ckm (paper Sec. III-D)
+  truth_ckm: ckm/robust-cep5           # the CKM that decides it with truth: ckm (flag 0, true positions)
   checkpoint_every_episodes: 500
 
 # The policy runs that train-policy trains, declared once: dvc.yaml loops over them (`foreach`), the
@@ -149,6 +151,8 @@ evaluate:
   updated_ckm: ckm/robust-cep5-updated
   dynamic_pec: pec-cep5                  # flown as pec-damaged with the updated map
   dynamic_os: os-cep5                    # flown as os-damaged with the stale map
+  truth: world                           # who decides delivery: world model, or ckm (paper Sec. III-D)
+  truth_ckm: ckm/robust-cep5             # truth: ckm in the original city (updated_ckm in the damaged one)
 
 profiles:
   small:                                 # demo and CI: the same stages with smaller numbers

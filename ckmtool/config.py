@@ -134,6 +134,18 @@ class Kinematics:
             raise ConfigError(f"t_max_slots must be > 0, got {self.t_max_slots}")
 
 
+TRUTHS: tuple[str, ...] = ("world", "ckm")
+"""Who decides delivery: ``world`` -- the world channel model at the true positions (default);
+``ckm`` -- the paper's setting (Sec. III-D: "the original position and a tag indicating flag=0 are
+inputted into the CKM to calculate the communication rate"), a CKM at the true positions, flag 0
+(:class:`ckmtool.knowledge.CkmChannel`)."""
+TRUTH_LABELS = {
+    "world": "truth: world model",
+    "ckm": "truth: CKM at the true positions (paper Sec. III-D)",
+}
+"""How summaries and figure titles name each truth mode."""
+
+
 @dataclass(frozen=True)
 class ChannelOptions:
     """Switches of the world channel model (ckmtool.channel)."""

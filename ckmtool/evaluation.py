@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from ckmtool.config import ConfigError
+from ckmtool.config import TRUTHS, ConfigError
 from ckmtool.positioning import _AXES, error_sigma_m
 
 
@@ -54,8 +54,16 @@ class EvaluateParams:
     """Policy run flown as ``pec-damaged`` (updated map)."""
     dynamic_os: str = "os-cep5"
     """Policy run flown as ``os-damaged`` (stale map: the UAV still believes in the old city)."""
+    truth: str = "world"
+    """Who decides delivery in every job: 'world' (the world model) or 'ckm' (the paper's setting:
+    ``truth_ckm`` in the original city, ``updated_ckm`` in the damaged one, at the true positions,
+    flag 0). The lower bound is a bound of the world model: NaN with 'ckm'."""
+    truth_ckm: str = "ckm/robust-cep5"
+    """CKM that decides delivery in the original city when ``truth`` is 'ckm' (artifacts-relative)."""
 
     def __post_init__(self):
+        if self.truth not in TRUTHS:
+            raise ConfigError(f"evaluate.truth must be one of {', '.join(TRUTHS)}, got {self.truth!r}")
         if not self.policies:
             raise ConfigError("evaluate.policies must not be empty")
         if self.n_episodes <= 0 or self.batch <= 0:

@@ -170,6 +170,29 @@ class CkmPoint:
         return np.asarray(self.ckm.predict_gain_db(uav_m, gu_m, ctx=ctx), dtype=float)
 
 
+class CkmChannel:
+    """The paper's truth as a :class:`ckmtool.channel.ChannelModel`: a CKM at the TRUE position, flag 0.
+
+    With ``truth: ckm`` the mission's delivery is decided by this instead of the world model, so
+    belief and truth differ only by the positioning error (and, for the plain map, by the map).
+
+    Parameters
+    ----------
+    ckm : Ckm
+        The map that decides delivery (trained on ``scene``).
+    scene : Scene
+        The city flown in.
+    """
+
+    def __init__(self, ckm, scene):
+        self.ckm, self.scene = ckm, scene
+        self._ctx = QueryContext(scene=scene, cep_m=0.0)  # exact positions: flag 0
+
+    def gain_db(self, uav_m, gu_m) -> np.ndarray:
+        """The CKM's gain at the true user positions ``gu_m``. [dB]"""
+        return np.asarray(self.ckm.predict_gain_db(uav_m, gu_m, ctx=self._ctx), dtype=float)
+
+
 class CkmMedian:
     """``pec``: median of the CKM over ``k`` positions drawn around the reported one.
 

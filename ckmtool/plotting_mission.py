@@ -394,7 +394,9 @@ def _cep_series(summary: pd.DataFrame):
     return series, others
 
 
-def flight_time_vs_cep_figure(summary: pd.DataFrame, *, t_max_s: float = 160.0, title: str | None = None):
+def flight_time_vs_cep_figure(
+    summary: pd.DataFrame, *, t_max_s: float = 160.0, title: str | None = None, subtitle: str | None = None
+):
     """Mean flight time and success rate vs CEP with 95 % CIs (``summary.parquet``), three panels.
 
     (a) flight time of the successful missions, (b) flight time with failures counted as
@@ -460,7 +462,10 @@ def flight_time_vs_cep_figure(summary: pd.DataFrame, *, t_max_s: float = 160.0, 
         if len(n) == 1
         else f"{int(n.min())}-{int(n.max())} missions per policy"
     )
-    fig.suptitle(title or f"Mission flight time and success vs positioning error (mean, 95 % CI; {runs})")
+    extra = f"; {subtitle}" if subtitle else ""
+    fig.suptitle(
+        title or f"Mission flight time and success vs positioning error (mean, 95 % CI; {runs}{extra})"
+    )
     fig.tight_layout(rect=(0, 0.05 * int(np.ceil(len(labels) / 4)) + 0.01, 1, 1))
     return fig
 

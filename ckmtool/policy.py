@@ -25,7 +25,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNormalize
 
-from ckmtool.config import ConfigError
+from ckmtool.config import TRUTHS, ConfigError
 from ckmtool.env.observation import USER_ORDERS, observation_transform
 from ckmtool.imitation import EXPERTS
 from ckmtool.knowledge import KNOWLEDGE
@@ -103,6 +103,11 @@ class TrainPolicyParams:
     """Robust CKM folder (pec, os), relative to the artifacts root."""
     plain_ckm: str = "ckm/plain"
     """Plain CKM folder (ckm), relative to the artifacts root."""
+    truth: str = "world"
+    """Who decides delivery: 'world' (the world model at the true positions) or 'ckm' (the paper's
+    Sec. III-D: the CKM ``truth_ckm`` at the true positions with flag 0)."""
+    truth_ckm: str = "ckm/robust-cep5"
+    """CKM folder that decides delivery when ``truth`` is 'ckm', relative to the artifacts root."""
     checkpoint_every_episodes: int = 500
     """Checkpoint period; a killed run resumes from the last one."""
 
@@ -113,6 +118,8 @@ class TrainPolicyParams:
             raise ConfigError(
                 f"train_policy.convention must be one of {', '.join(CONVENTIONS)}, got {self.convention!r}"
             )
+        if self.truth not in TRUTHS:
+            raise ConfigError(f"train_policy.truth must be one of {', '.join(TRUTHS)}, got {self.truth!r}")
         if self.reward_shaping not in SHAPING:
             raise ConfigError(
                 f"reward_shaping must be one of {', '.join(SHAPING)}, got {self.reward_shaping!r}"

@@ -140,6 +140,7 @@ EVAL_EPISODE_COLUMNS = (
     "knowledge",
     "cep_m",
     "world",
+    "truth",
     "layout_seed",
     "flight_time_s",
     "success",
@@ -150,7 +151,7 @@ EVAL_EPISODE_COLUMNS = (
     "reward",
     "lower_bound_s",
 )
-"""``eval/episodes.parquet``: job, knowledge, CEP and world, then ckmtool.evaluation.rollout's episode row."""
+"""``eval/episodes.parquet``: job, knowledge, CEP, world (city) and truth (who decided delivery), then ckmtool.evaluation.rollout's episode row."""
 EVAL_TRAJECTORY_COLUMNS = (
     "policy",
     "layout_seed",
@@ -168,7 +169,9 @@ EVAL_USER_COLUMNS = ("policy", "layout_seed", "gu_x_m", "gu_y_m", "gu_z_m")
 EVAL_PAIRED_COLUMNS = ("policy_a", "policy_b", "metric", "mean_diff", "low", "high", "n")
 """``eval/paired.parquet`` (ckmtool.evaluation.paired_differences)."""
 
-_STRINGS = dict.fromkeys(("policy", "knowledge", "world", "policy_a", "policy_b", "metric"), pa.string())
+_STRINGS = dict.fromkeys(
+    ("policy", "knowledge", "world", "truth", "policy_a", "policy_b", "metric"), pa.string()
+)
 _INTS = dict.fromkeys(("n", "layout_seed", "served", "failed_attempts", "boundary_hits"), pa.int64())
 
 

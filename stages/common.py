@@ -29,6 +29,12 @@ ProfileOpt = Annotated[
     typer.Option("--profile", help="Overlay a profile from params.yaml (e.g. 'small' for demo/CI)."),
 ]
 OutOpt = Annotated[Path, typer.Option("--out", help="Artifacts root folder; the stage writes a sub-folder.")]
+TruthOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="Who decides delivery: world (the world model) or ckm (the CKM at the true positions)."
+    ),
+]
 SeedOpt = Annotated[int | None, typer.Option("--seed", help="Master seed (base.seed).")]
 
 

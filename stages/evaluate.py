@@ -19,6 +19,7 @@ from stages.common import (
     ProfileOpt,
     SeedOpt,
     SetOpt,
+    TruthOpt,
     echo_written,
     load_params,
     progress_bars,
@@ -54,6 +55,7 @@ def command(
     dynamic_os: Annotated[
         str | None, typer.Option(help="Run flown as os-damaged (a policy run or planner-os-cep<k>).")
     ] = None,
+    truth: TruthOpt = None,
     threads: Annotated[int, typer.Option(help="torch CPU threads. [count]")] = 1,
     sets: EvaluateSetOpt = None,
 ) -> None:
@@ -65,6 +67,7 @@ def command(
 
     overrides = {
         "base.seed": seed,
+        "evaluate.truth": truth,
         "evaluate.policies": [p.strip() for p in policies.split(",") if p.strip()] if policies else None,
         "evaluate.n_episodes": n_episodes,
         "evaluate.dynamic": dynamic,

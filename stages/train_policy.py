@@ -23,6 +23,7 @@ from stages.common import (
     ProfileOpt,
     SeedOpt,
     SetOpt,
+    TruthOpt,
     load_params,
     progress_bars,
     report_errors,
@@ -64,6 +65,7 @@ def command(
     dagger_rounds: Annotated[
         int | None, typer.Option(help="DAgger rounds after the cloning (warm start only). [count]")
     ] = None,
+    truth: TruthOpt = None,
     threads: Annotated[
         int, typer.Option(help="torch CPU threads (1 is fastest on 2 busy cores). [count]")
     ] = 1,
@@ -79,6 +81,7 @@ def command(
 
     overrides = {
         "base.seed": seed,
+        "train_policy.truth": truth,
         "train_policy.knowledge": knowledge,
         "train_policy.cep_m": cep,
         "train_policy.episodes": episodes,

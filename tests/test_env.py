@@ -213,6 +213,30 @@ def test_bits_of_one_slot_by_hand():
     assert reward == 0.0 and not terminated and not truncated
 
 
+def test_truth_ckm_decides_delivery_at_the_true_position_with_flag_0():
+    """truth='ckm' (paper Sec. III-D): the CKM at the TRUE position, flag 0, is the channel. A map that
+    says -60 dB everywhere serves FAR (which the world model cannot: -75.6 dBm) at the hand-computed
+    rate, and the oracle's belief is that same truth."""
+    truth = FakeCkm("robust", gain_db=-60.0)
+    env, *_ = start([NEAR, FAR], truth="ckm", truth_ckm=truth)
+    assert env.config.truth == "ckm"
+    *_, info = env.step(HOLD)
+    np.testing.assert_allclose(info["bits_delivered"], [bits_per_slot(-60.0)] * 2, rtol=1e-12)
+    assert info["association"].tolist() == [True, True]
+    assert truth.calls == [(2, 0.0)]  # one call per step, both users, flag 0 (exact positions)
+    # truth 'world' (the default) with the same map is unaffected by it
+    env, *_ = start([NEAR, FAR])
+    *_, info = env.step(HOLD)
+    assert info["association"].tolist() == [True, False]
+
+
+def test_truth_ckm_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="truth_ckm"):
+        UavCommEnv("oracle", truth="ckm", **FREE)
+    with pytest.raises(ValueError, match="unknown truth"):
+        UavCommEnv("oracle", truth="ray", **FREE)
+
+
 def test_power_action_is_linear_fraction_of_p_max():
     env, *_ = start([NEAR])
     *_, info = env.step(act(power=0.0))  # (0 + 1) / 2 of P_max in watts

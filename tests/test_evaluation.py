@@ -93,11 +93,23 @@ def test_figures_read_t_max_and_home_from_the_recorded_parameters():
 
     meta = {
         "params": {
-            "base": {"kinematics": {"t_max_slots": 90, "slot_s": 2.0}, "scenario": {"altitude_m": [300, 700]}}
+            "base": {
+                "kinematics": {"t_max_slots": 90, "slot_s": 2.0},
+                "scenario": {"altitude_m": [300, 700]},
+            },
+            "evaluate": {"truth": "ckm"},
         }
     }
-    assert mission_settings(meta) == {"t_max_s": 180.0, "home_m": (0.0, 0.0, 300.0)}
-    assert mission_settings({"params": {}}) == {"t_max_s": 160.0, "home_m": (0.0, 0.0, 250.0)}
+    assert mission_settings(meta) == {
+        "t_max_s": 180.0,
+        "home_m": (0.0, 0.0, 300.0),
+        "truth": "truth: CKM at the true positions (paper Sec. III-D)",
+    }
+    assert mission_settings({"params": {}}) == {
+        "t_max_s": 160.0,
+        "home_m": (0.0, 0.0, 250.0),
+        "truth": "truth: world model",
+    }
 
 
 def test_artifact_errors_are_user_errors():

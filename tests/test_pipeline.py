@@ -81,3 +81,13 @@ def test_small_pipeline_end_to_end(tmp_path):
         "flight_time_vs_cep",
     ):
         assert (out / "figures" / f"{stem}.png").exists(), stem
+    assert set(eps.truth) == {"world"} and "truth: world model" in report
+
+    # the paper's truth: the CKM at the true positions decides delivery (the updated map in the
+    # damaged city); the world model's lower bound does not apply
+    ckm_out = out / "eval"
+    _ok(["evaluate", *c, "--policies", "planner,pec-cep5,os-cep5", "--n-episodes", "3", "--truth", "ckm"])
+    eps = pd.read_parquet(ckm_out / "episodes.parquet")
+    assert set(eps.truth) == {"ckm"} and eps.lower_bound_s.isna().all()
+    assert set(eps.policy) == {"planner", "pec-cep5", "os-cep5", "pec-damaged", "os-damaged"}
+    assert "truth: CKM at the true positions" in (ckm_out / "summary.md").read_text()

@@ -253,7 +253,7 @@ def _write_artifacts(out, traj, episodes, summary, scene, users=None):
     meta = provenance(stage="test", schema="x", params={}, seed=0)
     world = ["damaged" if name.endswith("-damaged") else "original" for name in episodes.policy]
     write_table(
-        episodes.assign(world=world, lower_bound_s=0.7 * episodes.flight_time_s),
+        episodes.assign(world=world, truth="world", lower_bound_s=0.7 * episodes.flight_time_s),
         out / "eval" / "episodes.parquet",
         schema="eval_episodes",
         meta=meta,

@@ -36,15 +36,13 @@ _DEPTH_FREQUENCY_HZ = 2e9  # foliage_depth_m: any value; with no buildings the w
 
 @runtime_checkable
 class ChannelModel(Protocol):
-    """What a channel backend offers: the gain and its terms for (UAV, user) pairs.
+    """What the mission needs of a channel backend: the gain of (UAV, user) pairs.
 
-    :class:`World` is the embedded backend; another one (e.g. a ray tracer such as Sionna RT) is
-    one more class with these two methods.
+    :class:`World` is the embedded backend (it also gives every loss term, :meth:`World.terms`, which
+    ``gen-data`` writes); another one (e.g. a ray tracer such as Sionna RT, or the paper's own truth,
+    a CKM queried at the true position: :class:`ckmtool.knowledge.CkmChannel`) is one more class with
+    this method.
     """
-
-    def terms(self, uav_m, gu_m) -> ChannelTerms:
-        """Every loss term for pairs ``uav_m, gu_m [n, 3]`` (or one ``[3]`` row). [m -> dB]"""
-        ...
 
     def gain_db(self, uav_m, gu_m) -> np.ndarray:
         """Channel gain ``[n]`` for pairs ``uav_m, gu_m [n, 3]``. [dB]"""

@@ -24,10 +24,18 @@ import numpy as np
 from gymnasium import spaces
 
 from ckmtool.channel import ChannelModel, ChannelParams, World
-from ckmtool.config import ChannelOptions, Kinematics, Radio, Scenario
+from ckmtool.config import TRUTHS, ChannelOptions, Kinematics, Radio, Scenario
 from ckmtool.env.spaces import ACTION_DIM, N_UAV_FEATURES, N_USER_FEATURES, ActionCodec, ObsLayout
 from ckmtool.errors import UserError
-from ckmtool.knowledge import CKM_KNOWLEDGE, KNOWLEDGE, QueryContext, make_predictor, resolve_ckm
+from ckmtool.knowledge import (
+    CKM_KNOWLEDGE,
+    KNOWLEDGE,
+    CkmChannel,
+    QueryContext,
+    load_ckm,
+    make_predictor,
+    resolve_ckm,
+)
 from ckmtool.positioning import CONVENTIONS, report_positions
 from ckmtool.scene import DEFAULT_SIZE_M, Scene, SceneParams
 from ckmtool.units import db_to_linear, dbm_to_watt
@@ -80,6 +88,8 @@ class MissionConfig:
     world: ChannelModel = field(repr=False)
     """The true channel (:class:`ckmtool.channel.World` unless another backend was given)."""
     predictor: Any = field(repr=False)
+    truth: str = "world"
+    """Who decides delivery (:data:`ckmtool.config.TRUTHS`): the world model or a CKM."""
     ckm: Any = field(default=None, repr=False)
 
     @property
@@ -175,6 +185,8 @@ def make_config(
     channel_options: ChannelOptions | None = None,
     channel_params: ChannelParams | None = None,
     world: ChannelModel | None = None,
+    truth: str = "world",
+    truth_ckm=None,
     belief_scene: Scene | None = None,
 ) -> MissionConfig:
     """Validate the environment keywords (see :class:`~ckmtool.env.UavCommEnv`) and build the knowledge.
@@ -184,6 +196,8 @@ def make_config(
     belief_scene=original``: the world has changed, the UAV's map has not.
     ``channel_params`` are the world model's constants (``base.channel_model``); ``world`` replaces the
     embedded world model by another :class:`ckmtool.channel.ChannelModel` of the same ``scene``.
+    ``truth="ckm"`` is the paper's setting: delivery is decided by ``truth_ckm`` (a CKM or its folder,
+    trained on ``scene``) at the true positions with flag 0 (:class:`ckmtool.knowledge.CkmChannel`).
     """
     if knowledge not in KNOWLEDGE_VARIANTS:
         raise UserError(f"unknown knowledge {knowledge!r}; choose one of {', '.join(KNOWLEDGE_VARIANTS)}")
@@ -232,7 +246,19 @@ def make_config(
         belief_scene = scene
     if not isinstance(belief_scene, Scene) or tuple(belief_scene.size_m) != size:
         raise UserError("belief_scene must be a ckmtool.scene.Scene of the scenario's size")
-    if world is None:
+    if truth not in TRUTHS:
+        raise UserError(f"unknown truth {truth!r}; choose one of {', '.join(TRUTHS)}")
+    if truth == "ckm":
+        if world is not None:
+            raise UserError("give either world= or truth='ckm' (the CKM is then the world), not both")
+        if truth_ckm is None:
+            raise UserError("truth 'ckm' needs truth_ckm (a CKM trained on the scene, or its folder)")
+        if not hasattr(truth_ckm, "predict_gain_db"):
+            truth_ckm = load_ckm(truth_ckm, scene=scene, purpose="truth 'ckm'")
+        elif hasattr(truth_ckm, "trained_on") and not truth_ckm.trained_on(scene):
+            raise UserError("truth_ckm was not trained on the mission's scene")
+        world = CkmChannel(truth_ckm, scene)
+    elif world is None:
         world = World.from_config(scene, radio, channel_options, channel_params)
     elif not isinstance(world, ChannelModel):
         raise UserError(f"world must be a ckmtool.channel.ChannelModel, got {type(world).__name__}")
@@ -266,6 +292,7 @@ def make_config(
         kinematics=kinematics,
         channel_options=channel_options,
         world=world,
+        truth=truth,
         predictor=predictor,
         ckm=ckm,
     )

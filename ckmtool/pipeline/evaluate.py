@@ -60,9 +60,11 @@ class EvalJob:
 
 
 # ------------------------------------------------------------------------------------------ the plan
-def _run_params(run: RunName, policy_params, layout: ArtifactLayout):
+def _run_params(run: RunName, policy_params, layout: ArtifactLayout, truth):
     """``TrainPolicyParams`` a run flies with: knowledge and CEP of the run; a trained run also takes
-    its convention and home radius from its ``policy.json``."""
+    its convention and home radius from its ``policy.json``; ``truth`` (``evaluate.truth``,
+    ``evaluate.truth_ckm``) decides delivery for every run."""
+    policy_params = dataclasses.replace(policy_params, truth=truth[0], truth_ckm=truth[1])
     if run.is_reference:
         knowledge, cep_m = run.spec
         return dataclasses.replace(policy_params, knowledge=knowledge, cep_m=cep_m)
@@ -83,17 +85,27 @@ def plan(
     """The jobs: every run of ``params.policies`` in the original city, then (``params.dynamic``,
     when the damaged scene and the updated CKM exist) ``pec-damaged`` and ``os-damaged``."""
 
+    truth = (params.truth, params.truth_ckm)
+
     def job(name, run_text, world, *, belief, ckm_folder=None, fly_in=None) -> EvalJob:
         run = RunName.parse(run_text)
-        rp = _run_params(run, policy_params, layout)
-        kwargs = env_kwargs_for(base, rp, layout, scene=belief, ckm_folder=ckm_folder)
+        rp = _run_params(run, policy_params, layout, truth)
+        kwargs = env_kwargs_for(
+            base,
+            rp,
+            layout,
+            scene=belief,
+            ckm_folder=ckm_folder,
+            truth_ckm_folder=None if fly_in is None else updated,  # the map updated on the city flown in
+            truth_scene=fly_in,
+        )
         if fly_in is not None:  # the mission flies in ``fly_in``; the knowledge believes in ``belief``
             kwargs.update(scene=fly_in, belief_scene=belief)
         return EvalJob(str(name), run, world, rp.knowledge, float(rp.cep_m), kwargs)
 
-    jobs = [job(name, name, ORIGINAL, belief=scene) for name in params.policies]
     damaged_path = layout.scene(damaged=True)
     updated = layout.resolve(params.updated_ckm)
+    jobs = [job(name, name, ORIGINAL, belief=scene) for name in params.policies]
     if params.dynamic and damaged_path.exists() and (updated / CKM_INFO).exists():
         damaged = read_scene(damaged_path)
         pec, os_ = RunName.damaged("pec"), RunName.damaged("os")
@@ -127,6 +139,8 @@ def _lower_bounds(jobs, layouts, scenes, progress) -> dict[str, dict[int, float]
     from ckmtool.planners import lower_bound_s
 
     bounds = {}
+    if jobs[0].env_kwargs.get("truth", "world") != "world":  # a bound of the world model only
+        return {world: {lay.seed: float("nan") for lay in lays} for world, lays in layouts.items()}
     for world, lays in layouts.items():
         settings = {k: v for k, v in jobs[0].env_kwargs.items() if k in BOUND_KEYS}
         cfg = make_config(knowledge="oracle", **settings, scene=scenes[world])
@@ -173,6 +187,7 @@ def _fly(job: EvalJob, layout, lays, bounds, params, t_max_s, progress):
             on_progress=update,
         )
     eps["lower_bound_s"] = eps.layout_seed.map(bounds).astype(float)
+    eps.insert(0, "truth", job.env_kwargs.get("truth", "world"))
     eps.insert(0, "world", job.world)
     eps.insert(0, "cep_m", job.cep_m)
     eps.insert(0, "knowledge", job.knowledge)
@@ -208,7 +223,7 @@ def _users_table(jobs, layouts, n_users: int) -> pd.DataFrame:
 
 
 def write_report(
-    layout: ArtifactLayout, summary: pd.DataFrame, paired: pd.DataFrame, *, params_profile
+    layout: ArtifactLayout, summary: pd.DataFrame, paired: pd.DataFrame, *, params_profile, truth="world"
 ) -> Path:
     """``summary.md``: the policy table and the paper's claims, from the tables only."""
     from ckmtool.report import summary_markdown
@@ -227,6 +242,7 @@ def write_report(
         convergence,
         profile=params_profile or "paper",
         provenance=f"artifacts under {layout.root}",
+        truth=truth,
     )
     return atomic_write_bytes(layout.eval_report, lambda tmp: tmp.write_text(text))
 
@@ -294,6 +310,6 @@ def run(
     users = _users_table(jobs, layouts, base.scenario.n_users)
     written["users"] = write_table(users, layout.eval_table("users"), schema="eval_users", meta=meta)
     written["paired"] = write_table(paired, layout.eval_table("paired"), schema="eval_paired", meta=meta)
-    written["report"] = write_report(layout, summary_df, paired, params_profile=profile)
+    written["report"] = write_report(layout, summary_df, paired, params_profile=profile, truth=params.truth)
     written["metrics"] = write_json(_metrics(summary), layout.eval_metrics)
     return written

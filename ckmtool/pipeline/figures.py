@@ -30,13 +30,16 @@ FIG7_CEPS_M = (5.0, 10.0)
 
 
 def mission_settings(meta: dict) -> dict:
-    """``t_max_s`` and ``home_m`` of the missions, from a table's recorded parameters."""
-    from ckmtool.config import BaseParams, build
+    """``t_max_s``, ``home_m`` and the truth label of the missions, from a table's recorded parameters."""
+    from ckmtool.config import TRUTH_LABELS, BaseParams, build
 
-    base = build(BaseParams, (meta.get("params") or {}).get("base"), "base")
+    params = meta.get("params") or {}
+    base = build(BaseParams, params.get("base"), "base")
+    truth = (params.get("evaluate") or {}).get("truth", "world")
     return {
         "t_max_s": base.kinematics.t_max_slots * base.kinematics.slot_s,
         "home_m": (0.0, 0.0, float(base.scenario.altitude_m[0])),
+        "truth": TRUTH_LABELS.get(truth, f"truth: {truth}"),
     }
 
 
@@ -93,15 +96,16 @@ def _mission_figures(layout: ArtifactLayout, folder: Path) -> list[Path]:
     if summary_path.exists():
         floats = [f.name for f in table_schema("eval_summary")[0] if pa.types.is_floating(f.type)]
         summary, meta = read_table(summary_path, schema="eval_summary", allow_nan=floats)
-        t_max_s = mission_settings(meta)["t_max_s"]
-        fig = pm.flight_time_vs_cep_figure(summary, t_max_s=t_max_s)
+        settings = mission_settings(meta)
+        fig = pm.flight_time_vs_cep_figure(summary, t_max_s=settings["t_max_s"], subtitle=settings["truth"])
         written += plotting.save_figure(fig, folder / "flight_time_vs_cep")
     traj_path, episodes_path = layout.eval_table("trajectories"), layout.eval_table("episodes")
     if not (traj_path.exists() and episodes_path.exists()):
         return written
     traj, _ = read_table(traj_path, schema="eval_trajectories")
     episodes, meta = read_table(episodes_path, schema="eval_episodes")
-    home_m = mission_settings(meta)["home_m"]
+    settings = mission_settings(meta)
+    home_m = settings["home_m"]
     present = set(traj.policy) & set(episodes.policy)
     users_path = layout.eval_table("users")
     users = pd.read_parquet(users_path) if users_path.exists() else None
@@ -110,9 +114,11 @@ def _mission_figures(layout: ArtifactLayout, folder: Path) -> list[Path]:
         path = layout.scene(damaged)
         return read_scene(path) if path.exists() else None
 
-    def title(base: str, wanted) -> str:
+    def title(base: str, wanted=()) -> str:
         missing = [p for p in wanted if p not in present]
-        return base + (f"; not evaluated: {', '.join(missing)}" if missing else "")
+        return (
+            base + f" ({settings['truth']})" + (f"; not evaluated: {', '.join(missing)}" if missing else "")
+        )
 
     def trajectories(policies, scene, pick, text):
         fig = pm.trajectories_figure(
@@ -137,7 +143,7 @@ def _mission_figures(layout: ArtifactLayout, folder: Path) -> list[Path]:
         )
     fig8 = pm.damaged_policies(present)
     if fig8:
-        text = "Trajectories of PEC- and OS-PPO, tall buildings partly damaged (paper Fig. 8)"
+        text = title("Trajectories of PEC- and OS-PPO, tall buildings partly damaged (paper Fig. 8)")
         fig = trajectories(fig8, scene_at(True), "shortest", text)
         written += plotting.save_figure(fig, folder / "fig8_damaged_pec_os")
     fig10 = [p for p in FIG10_POLICIES if p in present]

@@ -50,12 +50,21 @@ def mission_scene(base: BaseParams, layout: ArtifactLayout | Path):
 
 
 def env_kwargs_for(
-    base: BaseParams, params, layout: ArtifactLayout | Path, *, scene=None, ckm_folder=None
+    base: BaseParams,
+    params,
+    layout: ArtifactLayout | Path,
+    *,
+    scene=None,
+    ckm_folder=None,
+    truth_ckm_folder=None,
+    truth_scene=None,
 ) -> dict:
     """Keyword arguments of :class:`ckmtool.env.UavCommEnv` for a run.
 
     ``params`` is a :class:`ckmtool.policy.TrainPolicyParams`; ``ckm_folder`` overrides the CKM its
-    knowledge flies with (``train_policy.plain_ckm`` / ``robust_ckm`` under the root).
+    knowledge flies with (``train_policy.plain_ckm`` / ``robust_ckm`` under the root), and
+    ``truth_ckm_folder`` the CKM that decides delivery with ``truth: ckm`` (``train_policy.truth_ckm``),
+    checked against ``truth_scene``, the city flown in (default ``scene``).
     """
     layout = ArtifactLayout.of(layout)
     scene = scene if scene is not None else mission_scene(base, layout)
@@ -71,7 +80,14 @@ def env_kwargs_for(
         kinematics=base.kinematics,
         channel_options=base.channel,
         channel_params=base.channel_model,
+        truth=params.truth,
     )
+    if params.truth == "ckm":
+        kwargs["truth_ckm"] = load_ckm(
+            truth_ckm_folder or layout.resolve(params.truth_ckm),
+            scene=truth_scene if truth_scene is not None else scene,
+            purpose="truth 'ckm'",
+        )
     want = required_ckm_kind(params.knowledge)
     if want is not None:
         rel = params.plain_ckm if want == "plain" else params.robust_ckm
