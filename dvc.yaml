@@ -150,6 +150,7 @@ stages:
         - ckmtool/bounds.py
         - ckmtool/channel
         - ckmtool/ckm
+        - ckmtool/compensation.py
         - ckmtool/config.py
         - ckmtool/env
         - ckmtool/errors.py
@@ -189,6 +190,7 @@ stages:
       - ckmtool/bounds.py
       - ckmtool/channel
       - ckmtool/ckm
+      - ckmtool/compensation.py
       - ckmtool/config.py
       - ckmtool/env
       - ckmtool/errors.py

@@ -126,6 +126,7 @@ train_policy:                            # paper profile (Table I); `fast` and `
   plain_ckm: ckm/plain
   truth: world                         # who decides delivery: world model, or ckm (paper Sec. III-D)
   truth_ckm: ckm/robust-cep5           # the CKM that decides it with truth: ckm (flag 0, true positions)
+  compensation: none                   # online belief correction from link outcomes: none (paper) | offset
   checkpoint_every_episodes: 500
 
 # The policy runs that train-policy trains, declared once: dvc.yaml loops over them (`foreach`), the
@@ -153,6 +154,7 @@ evaluate:
   dynamic_os: os-cep5                    # flown as os-damaged with the stale map
   truth: world                           # who decides delivery: world model, or ckm (paper Sec. III-D)
   truth_ckm: ckm/robust-cep5             # truth: ckm in the original city (updated_ckm in the damaged one)
+  compensation: none                     # online belief correction of every job: none | offset
 
 profiles:
   small:                                 # demo and CI: the same stages with smaller numbers

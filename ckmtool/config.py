@@ -112,6 +112,13 @@ class Radio:
         """
         return self.bandwidth_hz * np.log2(1.0 + rx_power_w / self.noise_w) * slot_s
 
+    def rx_power_w(self, bits, slot_s: float):
+        """The received power a slot's bits reveal, ``sigma^2 (2^(b / (B dt)) - 1)``: inverse of
+        :meth:`bits_per_slot` (what a base station learns from the achieved rate). [W]"""
+        return self.noise_w * np.expm1(
+            np.asarray(bits, dtype=float) / (self.bandwidth_hz * slot_s) * np.log(2.0)
+        )
+
 
 @dataclass(frozen=True)
 class Kinematics:

@@ -60,8 +60,14 @@ class EvaluateParams:
     flag 0). The lower bound is a bound of the world model: NaN with 'ckm'."""
     truth_ckm: str = "ckm/robust-cep5"
     """CKM that decides delivery in the original city when ``truth`` is 'ckm' (artifacts-relative)."""
+    compensation: str = "none"
+    """Online belief correction of every job ('none' or 'offset', ckmtool.compensation)."""
 
     def __post_init__(self):
+        from ckmtool.compensation import COMPENSATIONS
+
+        if self.compensation not in COMPENSATIONS:
+            raise ConfigError(f"evaluate.compensation must be one of {', '.join(COMPENSATIONS)}")
         if self.truth not in TRUTHS:
             raise ConfigError(f"evaluate.truth must be one of {', '.join(TRUTHS)}, got {self.truth!r}")
         if not self.policies:

@@ -25,6 +25,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNormalize
 
+from ckmtool.compensation import COMPENSATIONS
 from ckmtool.config import TRUTHS, ConfigError
 from ckmtool.env.observation import USER_ORDERS, observation_transform
 from ckmtool.imitation import EXPERTS
@@ -108,6 +109,9 @@ class TrainPolicyParams:
     Sec. III-D: the CKM ``truth_ckm`` at the true positions with flag 0)."""
     truth_ckm: str = "ckm/robust-cep5"
     """CKM folder that decides delivery when ``truth`` is 'ckm', relative to the artifacts root."""
+    compensation: str = "none"
+    """Online belief correction from the link outcomes: 'none' (paper) or 'offset'
+    (ckmtool.compensation: per-user offset from delivered rates and failed links)."""
     checkpoint_every_episodes: int = 500
     """Checkpoint period; a killed run resumes from the last one."""
 
@@ -117,6 +121,10 @@ class TrainPolicyParams:
         if self.convention not in CONVENTIONS:
             raise ConfigError(
                 f"train_policy.convention must be one of {', '.join(CONVENTIONS)}, got {self.convention!r}"
+            )
+        if self.compensation not in COMPENSATIONS:
+            raise ConfigError(
+                f"train_policy.compensation must be one of {', '.join(COMPENSATIONS)}, got {self.compensation!r}"
             )
         if self.truth not in TRUTHS:
             raise ConfigError(f"train_policy.truth must be one of {', '.join(TRUTHS)}, got {self.truth!r}")

@@ -24,6 +24,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ckmtool.channel import ChannelModel, ChannelParams, World
+from ckmtool.compensation import COMPENSATIONS, make_compensation
 from ckmtool.config import TRUTHS, ChannelOptions, Kinematics, Radio, Scenario
 from ckmtool.env.spaces import ACTION_DIM, N_UAV_FEATURES, N_USER_FEATURES, ActionCodec, ObsLayout
 from ckmtool.errors import UserError
@@ -90,6 +91,8 @@ class MissionConfig:
     predictor: Any = field(repr=False)
     truth: str = "world"
     """Who decides delivery (:data:`ckmtool.config.TRUTHS`): the world model or a CKM."""
+    compensation: str = "none"
+    """Online belief correction from the link outcomes (:mod:`ckmtool.compensation`)."""
     ckm: Any = field(default=None, repr=False)
 
     @property
@@ -187,6 +190,7 @@ def make_config(
     world: ChannelModel | None = None,
     truth: str = "world",
     truth_ckm=None,
+    compensation: str = "none",
     belief_scene: Scene | None = None,
 ) -> MissionConfig:
     """Validate the environment keywords (see :class:`~ckmtool.env.UavCommEnv`) and build the knowledge.
@@ -198,6 +202,8 @@ def make_config(
     embedded world model by another :class:`ckmtool.channel.ChannelModel` of the same ``scene``.
     ``truth="ckm"`` is the paper's setting: delivery is decided by ``truth_ckm`` (a CKM or its folder,
     trained on ``scene``) at the true positions with flag 0 (:class:`ckmtool.knowledge.CkmChannel`).
+    ``compensation="offset"`` corrects the belief online with what the links told the UAV
+    (:mod:`ckmtool.compensation`); ``"none"`` is the paper's.
     """
     if knowledge not in KNOWLEDGE_VARIANTS:
         raise UserError(f"unknown knowledge {knowledge!r}; choose one of {', '.join(KNOWLEDGE_VARIANTS)}")
@@ -246,6 +252,8 @@ def make_config(
         belief_scene = scene
     if not isinstance(belief_scene, Scene) or tuple(belief_scene.size_m) != size:
         raise UserError("belief_scene must be a ckmtool.scene.Scene of the scenario's size")
+    if compensation not in COMPENSATIONS:
+        raise UserError(f"unknown compensation {compensation!r}; choose one of {', '.join(COMPENSATIONS)}")
     if truth not in TRUTHS:
         raise UserError(f"unknown truth {truth!r}; choose one of {', '.join(TRUTHS)}")
     if truth == "ckm":
@@ -293,6 +301,7 @@ def make_config(
         channel_options=channel_options,
         world=world,
         truth=truth,
+        compensation=compensation,
         predictor=predictor,
         ckm=ckm,
     )
@@ -383,6 +392,7 @@ class MissionBatch:
         self.boundary_hits = np.zeros(n, dtype=np.int64)
         self.success = np.zeros(n, dtype=bool)
         self.reward_terms = np.zeros((n, 3))
+        self.compensation = make_compensation(c.compensation, n, u)
         # constants
         lx, ly, lz = c.scenario.size_m
         self._size_m = np.array([lx, ly, lz])
@@ -434,6 +444,8 @@ class MissionBatch:
             self.boundary_hits[i] = 0
             self.success[i] = False
             self.reward_terms[i] = 0.0
+            if self.compensation is not None:
+                self.compensation.reset(i)
 
     # -------------------------------------------------------------- step
     def step(self, actions, generators: Sequence[np.random.Generator]):
@@ -484,8 +496,13 @@ class MissionBatch:
                 self.gu_reported_m.reshape(-1, 3)[rows],
                 ctx=QueryContext(cep_m=c.cep_m, rng=rng, truth_db=true_db),
             )
+            belief_db = np.asarray(belief_db, dtype=float)
+            raw_belief_db = np.full(n * u, np.nan)
+            raw_belief_db[rows] = belief_db
+            if self.compensation is not None:
+                belief_db = self.compensation.correct(belief_db, rows)
             true_gain[rows] = db_to_linear(true_db)
-            belief_gain[rows] = db_to_linear(np.asarray(belief_db, dtype=float))
+            belief_gain[rows] = db_to_linear(belief_db)
         true_gain = true_gain.reshape(n, u)
         belief_gain = belief_gain.reshape(n, u)
 
@@ -501,6 +518,8 @@ class MissionBatch:
         delivered = assoc & (rx_true_w >= self._p_min_w)  # bits flow only above the TRUE threshold
         bits = np.where(delivered, r.bits_per_slot(rx_true_w, dt), 0.0)
         payload = np.maximum(self.payload_bits - bits, 0.0)
+        if self.compensation is not None and len(rows):
+            self._compensate(raw_belief_db.reshape(n, u), bits, assoc, delivered, power_w, dt)
         n_new = np.count_nonzero(active & (payload <= 0), axis=1)
 
         self.payload_bits = payload
@@ -523,6 +542,15 @@ class MissionBatch:
         terminated = success
         truncated = (self.t >= k.t_max_slots) & ~success
         return r1 + r2 + r3, terminated, truncated
+
+    def _compensate(self, raw_belief_db, bits, assoc, delivered, power_w, dt) -> None:
+        """Feed the slot's link outcomes to the compensation: the true gain that the achieved rate
+        reveals (delivered) and the threshold a failed link stayed below (``ckmtool.compensation``)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p_t = np.where(assoc, power_w, np.nan)
+            observed_db = 10.0 * np.log10(self.config.radio.rx_power_w(bits, dt) / p_t)
+            threshold_db = 10.0 * np.log10(self._p_min_w / p_t)
+        self.compensation.update(raw_belief_db, observed_db, delivered, assoc & ~delivered, threshold_db)
 
     # -------------------------------------------------------------- views
     def observation(self, rows=None) -> np.ndarray:

@@ -63,8 +63,11 @@ class EvalJob:
 def _run_params(run: RunName, policy_params, layout: ArtifactLayout, truth):
     """``TrainPolicyParams`` a run flies with: knowledge and CEP of the run; a trained run also takes
     its convention and home radius from its ``policy.json``; ``truth`` (``evaluate.truth``,
-    ``evaluate.truth_ckm``) decides delivery for every run."""
-    policy_params = dataclasses.replace(policy_params, truth=truth[0], truth_ckm=truth[1])
+    ``evaluate.truth_ckm``, ``evaluate.compensation``) decides delivery and the belief correction
+    of every run."""
+    policy_params = dataclasses.replace(
+        policy_params, truth=truth[0], truth_ckm=truth[1], compensation=truth[2]
+    )
     if run.is_reference:
         knowledge, cep_m = run.spec
         return dataclasses.replace(policy_params, knowledge=knowledge, cep_m=cep_m)
@@ -85,7 +88,7 @@ def plan(
     """The jobs: every run of ``params.policies`` in the original city, then (``params.dynamic``,
     when the damaged scene and the updated CKM exist) ``pec-damaged`` and ``os-damaged``."""
 
-    truth = (params.truth, params.truth_ckm)
+    truth = (params.truth, params.truth_ckm, params.compensation)
 
     def job(name, run_text, world, *, belief, ckm_folder=None, fly_in=None) -> EvalJob:
         run = RunName.parse(run_text)

@@ -81,6 +81,7 @@ def env_kwargs_for(
         channel_options=base.channel,
         channel_params=base.channel_model,
         truth=params.truth,
+        compensation=params.compensation,
     )
     if params.truth == "ckm":
         kwargs["truth_ckm"] = load_ckm(

@@ -1,0 +1,103 @@
+r"""Online positioning-error compensation: the UAV corrects its belief with what its links told it.
+
+The UAV decides with its belief, the map at the *reported* user position; delivery is decided by the
+truth at the *true* position. The difference is mostly the positioning error (a user's error is drawn
+once per mission, so the belief error of one user is strongly correlated from slot to slot), and after
+every slot a base station knows, for every user it transmitted to:
+
+* **delivered** -- the achieved rate. Inverting Shannon's formula gives the true received power
+  exactly, :math:`P_R = \sigma^2 (2^{b / (B \Delta t)} - 1)` (:meth:`ckmtool.config.Radio.rx_power_w`),
+  so the true gain :math:`g = P_R / P_T` is *observed*, and so is the belief error
+  :math:`r = g_\mathrm{dB} - \hat g_\mathrm{dB}`;
+* **failed** -- associated (belief above the threshold) but nothing arrived: the truth is below the
+  threshold, :math:`g_\mathrm{dB} < P_\min - P_T` (dB), a *censored* observation of the error,
+  :math:`r < P_\min - P_T - \hat g_\mathrm{dB}`.
+
+:class:`OffsetCompensation` (``compensation: offset``) keeps one additive correction per user,
+:math:`b_i`, and believes :math:`\hat g_i + b_i`:
+
+* after a delivery, :math:`b_i` is the mean of the observed errors :math:`r` of that user so far (the
+  maximum-likelihood offset under Gaussian errors of the same user; the censored observations are
+  then superseded by exact ones);
+* after a failure with no delivery yet, :math:`b_i \leftarrow \min(b_i, P_\min - P_T - \hat g_i - m)`
+  with a margin :math:`m` = ``CENSOR_MARGIN_DB``: the corrected belief at that position drops just
+  below the threshold, so the UAV stops holding a link that does not deliver and looks elsewhere
+  (the livelock of a partly served user believed reachable but truly not).
+
+It is a per-user bias model, the simplest sequential estimator of a constant error; its limit is that
+the map's error also varies with the UAV position, which a constant offset does not follow. References:
+the censored (Tobit) observation model, J. Tobin, "Estimation of relationships for limited dependent
+variables", Econometrica 26(1), 1958; the running mean as the recursive least-squares estimate of a
+constant, e.g. S. Haykin, *Adaptive Filter Theory*, ch. 9.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ckmtool.errors import UserError
+
+COMPENSATIONS = ("none", "offset")
+"""``none``: the belief is the map's (paper); ``offset``: :class:`OffsetCompensation`."""
+CENSOR_MARGIN_DB = 1.0
+"""After a failed link, the corrected belief at that position is this far below the threshold. [dB]"""
+
+
+class OffsetCompensation:
+    """Per-user additive belief corrections of ``n`` missions with ``u`` users (see the module docstring).
+
+    Parameters
+    ----------
+    n, u : int
+        Missions and users per mission.
+    margin_db : float
+        :data:`CENSOR_MARGIN_DB`. [dB]
+    """
+
+    def __init__(self, n: int, u: int, margin_db: float = CENSOR_MARGIN_DB):
+        self.margin_db = float(margin_db)
+        self.offset_db = np.zeros((n, u))
+        self._sum_db = np.zeros((n, u))
+        self._count = np.zeros((n, u), dtype=np.int64)
+
+    def reset(self, i: int) -> None:
+        """A new mission in row ``i``: no correction."""
+        self.offset_db[i] = 0.0
+        self._sum_db[i] = 0.0
+        self._count[i] = 0
+
+    def correct(self, belief_db: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """The corrected belief of the flat pair indices ``rows`` (``row = mission * u + user``). [dB]"""
+        return belief_db + self.offset_db.ravel()[rows]
+
+    def update(self, raw_belief_db, observed_db, delivered, failed, threshold_db) -> None:
+        """Learn from one slot (arrays ``[n, u]``; entries outside ``delivered | failed`` are ignored).
+
+        Parameters
+        ----------
+        raw_belief_db : ndarray
+            The map's belief (uncorrected). [dB]
+        observed_db : ndarray
+            The true gain recovered from the achieved rate, where delivered. [dB]
+        delivered, failed : ndarray of bool
+            Bits arrived / associated but nothing arrived.
+        threshold_db : ndarray
+            ``P_min - P_T``: the gain a delivery needs at the transmit power used. [dB]
+        """
+        if delivered.any():
+            residual = np.where(delivered, observed_db - raw_belief_db, 0.0)
+            self._sum_db += residual
+            self._count += delivered
+            seen = self._count > 0
+            self.offset_db[seen] = self._sum_db[seen] / self._count[seen]
+        censored = failed & (self._count == 0)
+        if censored.any():
+            cap = threshold_db - raw_belief_db - self.margin_db
+            self.offset_db[censored] = np.minimum(self.offset_db[censored], cap[censored])
+
+
+def make_compensation(name: str, n: int, u: int) -> OffsetCompensation | None:
+    """The compensation ``name`` (:data:`COMPENSATIONS`) for ``n`` missions of ``u`` users; None for ``none``."""
+    if name not in COMPENSATIONS:
+        raise UserError(f"unknown compensation {name!r}; choose one of {', '.join(COMPENSATIONS)}")
+    return None if name == "none" else OffsetCompensation(n, u)

@@ -1,0 +1,61 @@
+"""Online positioning-error compensation (ckmtool.compensation) against hand-computed cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_env import FAR, HOLD, NEAR, RADIO, FakeCkm, fspl_db, start
+
+from ckmtool.compensation import CENSOR_MARGIN_DB, OffsetCompensation, make_compensation
+
+
+def test_rate_reveals_the_received_power():
+    p = np.array([1e-12, 3e-10, 2e-9])
+    np.testing.assert_allclose(RADIO.rx_power_w(RADIO.bits_per_slot(p, 1.0), 1.0), p, rtol=1e-12)
+    assert RADIO.rx_power_w(0.0, 1.0) == 0.0
+
+
+def test_a_delivery_makes_the_belief_the_truth_for_that_user():
+    """Belief -50 dB everywhere, truth -FSPL(250 m) = -86.42 dB: after one delivered slot the offset is
+    the observed error, so the corrected belief equals the truth at that position."""
+    env, *_ = start([NEAR], knowledge="ckm", ckm=FakeCkm("plain", gain_db=-50.0), compensation="offset")
+    env.step(HOLD)
+    offset = env._batch.compensation.offset_db[0, 0]
+    assert offset == pytest.approx(-fspl_db(250.0) - (-50.0), abs=1e-9)
+
+
+def test_a_failed_link_is_dropped_after_one_slot():
+    """FAR is believed reachable (26 dBm - 50 dB = -24 dBm) but truly at -75.6 dBm < -70 dBm. Without
+    compensation the UAV tries it every slot; with it the censored update puts the belief
+    CENSOR_MARGIN_DB below the threshold after the first failure, and it stops trying."""
+    counts = {}
+    for comp in ("none", "offset"):
+        env, *_ = start([FAR], knowledge="ckm", ckm=FakeCkm("plain", gain_db=-50.0), compensation=comp)
+        for _ in range(3):
+            *_, info = env.step(HOLD)
+        counts[comp] = info["failed_attempts"]
+    assert counts == {"none": 3, "offset": 1}
+    cap = (RADIO.p_min_dbm - RADIO.p_max_dbm) - (-50.0) - CENSOR_MARGIN_DB
+    assert env._batch.compensation.offset_db[0, 0] == pytest.approx(cap)
+
+
+def test_deliveries_supersede_the_censored_bound_and_average():
+    comp = OffsetCompensation(1, 2)
+    raw = np.array([[-60.0, -60.0]])
+    thr = np.array([[-96.0, -96.0]])
+    none = np.zeros((1, 2), dtype=bool)
+    comp.update(raw, np.full((1, 2), np.nan), none, np.array([[True, True]]), thr)
+    np.testing.assert_allclose(comp.offset_db, [[-37.0, -37.0]])  # -96 - (-60) - 1
+    comp.update(raw, np.array([[-70.0, np.nan]]), np.array([[True, False]]), none, thr)
+    comp.update(raw, np.array([[-64.0, np.nan]]), np.array([[True, False]]), none, thr)
+    np.testing.assert_allclose(comp.offset_db, [[-7.0, -37.0]])  # mean of -10 and -4; user 1 unchanged
+    comp.reset(0)
+    np.testing.assert_array_equal(comp.offset_db, 0.0)
+
+
+def test_compensation_off_is_the_paper_and_bad_names_are_refused():
+    assert make_compensation("none", 2, 3) is None
+    with pytest.raises(ValueError, match="unknown compensation"):
+        make_compensation("kalman", 2, 3)
+    with pytest.raises(ValueError, match="unknown compensation"):
+        start([NEAR], compensation="kalman")
