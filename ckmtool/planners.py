@@ -452,8 +452,10 @@ class GreedyPolicy:
             raise RuntimeError("GreedyPolicy needs the mission config: GreedyPolicy(config) or begin(config)")
         obs = np.asarray(obs, dtype=float)
         single = obs.ndim == 1
-        ordered = sort_users(obs.reshape(-1, obs.shape[-1]))
-        out = np.array([self._act(o) for o in ordered], dtype=np.float32)
+        layout = self.config.obs_layout
+        ordered = sort_users(obs.reshape(-1, obs.shape[-1]), feedback=layout.feedback)
+        act = self._act_feedback if layout.feedback else self._act
+        out = np.array([act(o) for o in ordered], dtype=np.float32)
         return (out[0] if single else out), None
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
@@ -467,6 +469,23 @@ class GreedyPolicy:
             return steer_action(pos, speed, c.home_m, c.kinematics, stop=False)
         if (waiting & (users[:, layout.ALPHA] > 0.5) & (payload < 1.0)).any():
             return HOVER_ACTION.copy()  # an associated user is receiving: stay
+        lx, ly, _ = c.scenario.size_m
+        first = users[0]  # first of the priority order
+        target = np.array([first[layout.GU_X] * lx, first[layout.GU_Y] * ly, pos[2]])
+        return steer_action(pos, speed, target, c.kinematics, stop=True)
+
+    def _act_feedback(self, obs: np.ndarray) -> np.ndarray:
+        """One action from an observation with the link feedback (users in priority order)."""
+        c = self.config
+        layout = c.obs_layout
+        pos, speed = layout.uav_state(obs, c)
+        users = layout.users(obs)
+        waiting = users[:, layout.PAYLOAD] > 0
+        if not waiting.any():
+            return steer_action(pos, speed, c.home_m, c.kinematics, stop=False)
+        link = users[:, layout.LINK]
+        if (waiting & (link > 0.75)).any():
+            return HOVER_ACTION.copy()  # bits flowed in the last slot: stay while they do
         lx, ly, _ = c.scenario.size_m
         first = users[0]  # first of the priority order
         target = np.array([first[layout.GU_X] * lx, first[layout.GU_Y] * ly, pos[2]])

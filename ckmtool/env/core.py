@@ -25,7 +25,7 @@ from gymnasium import spaces
 
 from ckmtool.channel import ChannelModel, ChannelParams, World
 from ckmtool.config import ChannelOptions, Kinematics, Radio, Scenario
-from ckmtool.env.spaces import ACTION_DIM, N_UAV_FEATURES, N_USER_FEATURES, ActionCodec, ObsLayout
+from ckmtool.env.spaces import ACTION_DIM, N_UAV_FEATURES, N_USER_FEATURES, ActionCodec, ObsLayout  # noqa: F401
 from ckmtool.errors import UserError
 from ckmtool.knowledge import CKM_KNOWLEDGE, KNOWLEDGE, QueryContext, make_predictor, resolve_ckm
 from ckmtool.positioning import CONVENTIONS, report_positions
@@ -81,6 +81,8 @@ class MissionConfig:
     """The true channel (:class:`ckmtool.channel.World` unless another backend was given)."""
     predictor: Any = field(repr=False)
     ckm: Any = field(default=None, repr=False)
+    link_feedback: bool = False
+    """Whether each user block of the observation carries the link feedback (:class:`ObsLayout`)."""
 
     @property
     def home_m(self) -> np.ndarray:
@@ -99,8 +101,13 @@ class MissionConfig:
         return np.array([lx, ly, self.scenario.altitude_m[1]])
 
     @property
+    def obs_layout(self) -> ObsLayout:
+        """The observation layout of these missions (``n_users``, ``link_feedback``)."""
+        return ObsLayout(self.n_users, self.link_feedback)
+
+    @property
     def obs_dim(self) -> int:
-        return N_UAV_FEATURES + N_USER_FEATURES * self.n_users
+        return self.obs_layout.size
 
     def observation_space(self) -> spaces.Box:
         return spaces.Box(0.0, 1.0, shape=(self.obs_dim,), dtype=np.float32)
@@ -176,6 +183,8 @@ def make_config(
     channel_params: ChannelParams | None = None,
     world: ChannelModel | None = None,
     belief_scene: Scene | None = None,
+    link_feedback: bool = False,
+    predictor=None,
 ) -> MissionConfig:
     """Validate the environment keywords (see :class:`~ckmtool.env.UavCommEnv`) and build the knowledge.
 
@@ -184,6 +193,10 @@ def make_config(
     belief_scene=original``: the world has changed, the UAV's map has not.
     ``channel_params`` are the world model's constants (``base.channel_model``); ``world`` replaces the
     embedded world model by another :class:`ckmtool.channel.ChannelModel` of the same ``scene``.
+    ``link_feedback`` adds the link feedback to each user block of the observation
+    (:class:`~ckmtool.env.spaces.ObsLayout`). ``predictor`` replaces the knowledge's belief by any
+    :class:`ckmtool.knowledge.GainPredictor` (``knowledge`` then only names the run and picks the
+    default ``power``; a test double or a what-if map).
     """
     if knowledge not in KNOWLEDGE_VARIANTS:
         raise UserError(f"unknown knowledge {knowledge!r}; choose one of {', '.join(KNOWLEDGE_VARIANTS)}")
@@ -238,16 +251,22 @@ def make_config(
         raise UserError(f"world must be a ckmtool.channel.ChannelModel, got {type(world).__name__}")
     # the knowledge: ckm / pec / os load and check their map (kind, scene) once, here
     ckm = resolve_ckm(knowledge, ckm=ckm, ckm_folder=ckm_path, scene=belief_scene)
-    predictor = make_predictor(
-        knowledge,
-        radio=radio,
-        scene=scene,
-        belief_scene=belief_scene,
-        ckm=ckm,
-        cep_m=cep_m,
-        convention=convention,
-        uncertainty_k=int(uncertainty_k),
-    )
+    if predictor is not None:
+        if not callable(getattr(predictor, "predict_gain_db", None)):
+            raise UserError("predictor must have a method predict_gain_db(uav_m, gu_m, *, ctx)")
+    else:
+        predictor = make_predictor(
+            knowledge,
+            radio=radio,
+            scene=scene,
+            belief_scene=belief_scene,
+            ckm=ckm,
+            cep_m=cep_m,
+            convention=convention,
+            uncertainty_k=int(uncertainty_k),
+        )
+    if not isinstance(link_feedback, bool | np.bool_):
+        raise UserError(f"link_feedback must be true or false, got {link_feedback!r}")
     return MissionConfig(
         knowledge=knowledge,
         power=power,
@@ -268,6 +287,7 @@ def make_config(
         world=world,
         predictor=predictor,
         ckm=ckm,
+        link_feedback=bool(link_feedback),
     )
 
 
@@ -499,8 +519,8 @@ class MissionBatch:
 
     # -------------------------------------------------------------- views
     def observation(self, rows=None) -> np.ndarray:
-        """Observations ``[N, 6 + 6 n_users]`` (float32, clipped to [0, 1]): :meth:`ObsLayout.encode`."""
-        return ObsLayout(self.config.n_users).encode(self, rows)
+        """Observations ``[N, D]`` (float32, clipped to [0, 1]): :meth:`ObsLayout.encode` of ``config.obs_layout``."""
+        return self.config.obs_layout.encode(self, rows)
 
     def info(self, i: int) -> dict:
         """Diagnostics of mission ``i`` (copies; see the env docstring)."""

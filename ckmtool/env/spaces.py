@@ -1,8 +1,9 @@
 """The one codec of the UAV mission's MDP: observation layout and action mapping.
 
 :class:`ObsLayout` owns the observation vector of :class:`~ckmtool.env.UavCommEnv` (6 UAV values,
-then 6 values per ground user; the "Observation Space" table of the env docstring is checked
-against :attr:`ObsLayout.UAV_FIELDS` / :attr:`ObsLayout.USER_FIELDS` by the tests): the named
+then 6 values per ground user, 8 with link feedback; the "Observation Space" table of the env
+docstring is checked against :attr:`ObsLayout.UAV_FIELDS` / :attr:`ObsLayout.USER_FIELDS` /
+:attr:`ObsLayout.FEEDBACK_FIELDS` by the tests): the named
 offsets, the views :meth:`ObsLayout.uav` / :meth:`ObsLayout.users`, the encoding of a
 :class:`~ckmtool.env.core.MissionBatch` (:meth:`ObsLayout.encode`) and the decoding of the UAV's
 position and speed (:meth:`ObsLayout.uav_state`).
@@ -33,18 +34,30 @@ if TYPE_CHECKING:
 __all__ = [
     "ACTION_DIM",
     "N_UAV_FEATURES",
+    "N_FEEDBACK_FEATURES",
     "N_USER_FEATURES",
     "ActionCodec",
     "DecodedAction",
     "ObsField",
     "HOVER_ACTION",
+    "LINK_DELIVERED",
+    "LINK_FAILED",
+    "LINK_NOT_TRIED",
     "ObsLayout",
 ]
 
 N_UAV_FEATURES = 6
 """Values of the UAV block at the start of the observation."""
 N_USER_FEATURES = 6
-"""Values of each user block."""
+"""Values of each user block (the paper's layout)."""
+N_FEEDBACK_FEATURES = 2
+"""Values the link feedback adds to each user block (``link_feedback=True``)."""
+LINK_NOT_TRIED = 0.0
+"""Link state of a user the UAV did not transmit to in the last slot (``alpha_i = 0``)."""
+LINK_FAILED = 0.5
+"""Link state of an associated user that received nothing (belief above, truth below P_min)."""
+LINK_DELIVERED = 1.0
+"""Link state of a user that received bits in the last slot."""
 ACTION_DIM = 4
 """Length of the action vector."""
 
@@ -65,14 +78,23 @@ class ObsField(NamedTuple):
 # ----------------------------------------------------------------------------------- observation
 @dataclass(frozen=True)
 class ObsLayout:
-    """Layout of the observation ``Box(0, 1, (6 + 6 n_users,), float32)`` of the UAV mission.
+    """Layout of the observation ``Box(0, 1, (6 + B n_users,), float32)`` of the UAV mission.
 
     ``obs[..., UAV]`` is the UAV block (fields ``X, Y, Z, SPEED, HEADING, ELEVATION``); user ``i``'s
-    block is ``users(obs)[..., i, :]`` (fields ``GU_X, GU_Y, GU_Z, ALPHA, PAYLOAD, DISTANCE``).
+    block is ``users(obs)[..., i, :]`` (fields ``GU_X, GU_Y, GU_Z, ALPHA, PAYLOAD, DISTANCE``, and
+    with ``feedback`` also ``LAST_BITS, LINK``); ``B = user_block`` is 6 (the paper) or 8.
+
+    The link feedback is what a base station knows after a slot: the bits each user received in it
+    (``LAST_BITS``, as a fraction of the payload ``eta = 26 Mbit``, the scale of ``PAYLOAD``) and the
+    link state (``LINK``: :data:`LINK_NOT_TRIED` 0, :data:`LINK_FAILED` 0.5 -- associated but
+    nothing delivered --, :data:`LINK_DELIVERED` 1). The length of an observation does not tell
+    the two layouts apart (6 + 8 * 15 = 6 + 6 * 20), so whoever reads one says which it is.
     """
 
     n_users: int
     """Number of ground users (user blocks)."""
+    feedback: bool = False
+    """Whether each user block carries the link feedback (``LAST_BITS``, ``LINK``)."""
 
     # UAV block: offsets into obs[..., UAV]
     X: ClassVar[int] = 0
@@ -88,11 +110,14 @@ class ObsLayout:
     ALPHA: ClassVar[int] = 3
     PAYLOAD: ClassVar[int] = 4
     DISTANCE: ClassVar[int] = 5
+    # link feedback (feedback=True only)
+    LAST_BITS: ClassVar[int] = 6
+    LINK: ClassVar[int] = 7
 
     UAV: ClassVar[slice] = slice(0, N_UAV_FEATURES)
     """The UAV block of an observation."""
     USER_BLOCK: ClassVar[int] = N_USER_FEATURES
-    """Values per user block."""
+    """Values per user block of the paper's layout (see :attr:`user_block`)."""
     LOW: ClassVar[float] = 0.0
     """Every observation entry is clipped to ``[LOW, HIGH]``."""
     HIGH: ClassVar[float] = 1.0
@@ -115,26 +140,44 @@ class ObsLayout:
         ObsField(5, "distance UAV -> GU i (reported position)", "d_i / D", "m"),
     )
     """One user block (user ``i``), as in the env docstring's table."""
+    FEEDBACK_FIELDS: ClassVar[tuple[ObsField, ...]] = (
+        ObsField(6, "GU i bits delivered in the last slot", "bits_i / 26 Mbit", "bit"),
+        ObsField(7, "GU i link state in the last slot", "0 not tried, 0.5 failed, 1 delivered", "-"),
+    )
+    """What the link feedback appends to each user block, as in the env docstring's second table."""
 
     @classmethod
-    def of(cls, obs) -> ObsLayout:
-        """The layout of an observation ``[..., D]`` (``n_users`` from ``D``)."""
+    def of(cls, obs, *, feedback: bool = False) -> ObsLayout:
+        """The layout of an observation ``[..., D]`` (``n_users`` from ``D`` and ``feedback``)."""
+        block = N_USER_FEATURES + (N_FEEDBACK_FEATURES if feedback else 0)
         d = np.shape(obs)[-1] - N_UAV_FEATURES
-        if d < 0 or d % N_USER_FEATURES:
-            raise UserError(f"observation length {d + N_UAV_FEATURES} is not 6 + 6 n_users")
-        return cls(d // N_USER_FEATURES)
+        if d < 0 or d % block:
+            raise UserError(f"observation length {d + N_UAV_FEATURES} is not 6 + {block} n_users")
+        return cls(d // block, bool(feedback))
+
+    @property
+    def user_block(self) -> int:
+        """Values per user block: 6, or 8 with :attr:`feedback`."""
+        return N_USER_FEATURES + (N_FEEDBACK_FEATURES if self.feedback else 0)
+
+    @property
+    def user_fields(self) -> tuple[ObsField, ...]:
+        """The fields of one user block: :attr:`USER_FIELDS` (+ :attr:`FEEDBACK_FIELDS`)."""
+        return self.USER_FIELDS + (self.FEEDBACK_FIELDS if self.feedback else ())
 
     @property
     def size(self) -> int:
-        """Length ``6 + 6 n_users`` of the observation vector."""
-        return N_UAV_FEATURES + N_USER_FEATURES * self.n_users
+        """Length ``6 + user_block * n_users`` of the observation vector."""
+        return N_UAV_FEATURES + self.user_block * self.n_users
 
     def table(self) -> list[tuple[str, str, str, str]]:
-        """Rows ``(index, description, scaling, unit)`` of the env docstring's observation table."""
+        """Rows ``(index, description, scaling, unit)`` of the env docstring's observation table
+        (with :attr:`feedback`: the rows of its link-feedback table)."""
+        block = self.user_block
         rows = [(str(f.offset), f.description, f.scaling, f.unit) for f in self.UAV_FIELDS]
         rows += [
-            (f"{N_UAV_FEATURES + f.offset} + {N_USER_FEATURES}i", f.description, f.scaling, f.unit)
-            for f in self.USER_FIELDS
+            (f"{N_UAV_FEATURES + f.offset} + {block}i", f.description, f.scaling, f.unit)
+            for f in self.user_fields
         ]
         return rows
 
@@ -144,24 +187,25 @@ class ObsLayout:
         return np.asarray(obs)[..., self.UAV]
 
     def users(self, obs) -> np.ndarray:
-        """The user blocks ``[..., n_users, 6]`` of ``obs [..., D]`` (a view for contiguous ``obs``)."""
+        """The user blocks ``[..., n_users, user_block]`` of ``obs [..., D]`` (a view for contiguous ``obs``)."""
         obs = np.asarray(obs)
         if obs.shape[-1] != self.size:
-            raise UserError(f"observation length {obs.shape[-1]} != 6 + 6 * {self.n_users}")
-        return obs[..., N_UAV_FEATURES:].reshape(*obs.shape[:-1], self.n_users, N_USER_FEATURES)
+            raise UserError(f"observation length {obs.shape[-1]} != 6 + {self.user_block} * {self.n_users}")
+        return obs[..., N_UAV_FEATURES:].reshape(*obs.shape[:-1], self.n_users, self.user_block)
 
     def with_users(self, obs, users) -> np.ndarray:
-        """``obs [..., D]`` with its user blocks replaced by ``users [..., n_users, 6]`` (a new array)."""
+        """``obs [..., D]`` with its user blocks replaced by ``users [..., n_users, user_block]`` (a new array)."""
         obs = np.asarray(obs)
         lead = obs.shape[:-1]
         return np.concatenate([obs[..., self.UAV], np.asarray(users).reshape(*lead, -1)], axis=-1)
 
     # -------------------------------------------------------------- encode / decode
     def encode(self, batch: MissionBatch, rows=None) -> np.ndarray:
-        """Observations ``[N, 6 + 6 n_users]`` of the missions ``rows`` (all by default) of ``batch``.
+        """Observations ``[N, size]`` of the missions ``rows`` (all by default) of ``batch``.
 
-        float32, clipped to ``[0, 1]``; the scaling of each entry is in :attr:`UAV_FIELDS` and
-        :attr:`USER_FIELDS`.
+        float32, clipped to ``[0, 1]``; the scaling of each entry is in :attr:`UAV_FIELDS`,
+        :attr:`USER_FIELDS` and (with :attr:`feedback`) :attr:`FEEDBACK_FIELDS`, read from the
+        batch's last slot (``association`` and ``bits_delivered``).
         """
         sel = slice(None) if rows is None else np.asarray(rows)
         c = batch.config
@@ -181,15 +225,18 @@ class ObsLayout:
         )
         rep = batch.gu_reported_m[sel]
         dist = np.linalg.norm(rep - pos[:, None, :], axis=2) / diagonal_m
-        users = np.concatenate(
-            [
-                rep / size_m,
-                batch.association[sel][..., None],
-                (batch.payload_bits[sel] / c.radio.payload_bits)[..., None],
-                dist[..., None],
-            ],
-            axis=2,
-        ).reshape(m, -1)
+        fields = [
+            rep / size_m,
+            batch.association[sel][..., None],
+            (batch.payload_bits[sel] / c.radio.payload_bits)[..., None],
+            dist[..., None],
+        ]
+        if self.feedback:
+            bits = batch.bits_delivered[sel]
+            assoc = batch.association[sel]
+            link = np.where(bits > 0, LINK_DELIVERED, np.where(assoc, LINK_FAILED, LINK_NOT_TRIED))
+            fields += [(bits / c.radio.payload_bits)[..., None], link[..., None]]
+        users = np.concatenate(fields, axis=2).reshape(m, -1)
         obs = np.concatenate([uav, users], axis=1)
         return np.clip(obs, self.LOW, self.HIGH).astype(np.float32)
 

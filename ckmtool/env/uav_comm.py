@@ -83,6 +83,21 @@ class UavCommEnv(ConfigViews, gym.Env):
     | 10 + 6i      | GU i remaining payload eta_i                 | eta_i / 26 Mbit            | bit   |
     | 11 + 6i      | distance UAV -> GU i (reported position)     | d_i / D                    | m     |
 
+    ### Link feedback
+
+    With ``link_feedback=True`` (off by default and in the paper) each user block also carries what
+    a base station knows after a slot, so the observation is ``Box(0, 1, (6 + 8 n_users,), float32)``
+    (126 values for 15 users): the six fields above at ``6 + 8i`` ... ``11 + 8i``, then
+
+    | Index        | Observation                                  | Scaling                    | Unit  |
+    |--------------|----------------------------------------------|----------------------------|-------|
+    | 12 + 8i      | GU i bits delivered in the last slot         | bits_i / 26 Mbit           | bit   |
+    | 13 + 8i      | GU i link state in the last slot             | 0 not tried, 0.5 failed, 1 delivered | - |
+
+    "failed": associated (``alpha_i = 1``) but nothing delivered (belief above, truth below P_min);
+    both are 0 at reset. Without it nothing in the observation tells the UAV that bits stopped
+    flowing (README, "The mission as an MDP").
+
     ## Action Space
 
     ``Box(-1, 1, (4,), float32)``; actions are clipped to [-1, 1] inside ``step``. The mapping is
@@ -148,6 +163,9 @@ class UavCommEnv(ConfigViews, gym.Env):
     * ``report_every_step`` -- redraw the reported positions every slot (default: once per episode).
     * ``uncertainty_k`` -- samples per user for ``pec`` (16; 1 when CEP = 0).
     * ``scenario``, ``radio``, ``kinematics``, ``channel_options`` -- :mod:`ckmtool.config` dataclasses.
+    * ``link_feedback`` -- add the link feedback to each user block (see above; default False).
+    * ``predictor`` -- any :class:`ckmtool.knowledge.GainPredictor` as the UAV's belief instead of
+      the one ``knowledge`` builds (``knowledge`` then only names the run and picks ``power``).
     * ``channel_params`` -- the world model's constants (:class:`ckmtool.channel.ChannelParams`,
       ``base.channel_model``); ``world`` -- another :class:`ckmtool.channel.ChannelModel` of ``scene``
       as the true channel (default: :class:`ckmtool.channel.World` built from the settings above).

@@ -1,0 +1,83 @@
+"""GreedyPolicy with and without link feedback under a fixed per-user map error (project issue 10).
+
+On ``--n`` layouts of the default city, the UAV's belief is the exact world gain at the true
+position plus a fixed per-user offset of ``sigma`` dB (drawn once per layout and user from
+``N(0, sigma^2)``: ``sigma * z`` with ``z`` from ``default_rng([seed, layout])``, so every sigma
+sees the same error directions); CEP 0, so belief and truth differ only by that offset. The world
+decides delivery. Prints one JSON line per (sigma, feedback): success rate and mean flight time of
+the successes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from ckmtool.env.core import make_config
+from ckmtool.evaluation import make_layouts, rollout
+from ckmtool.knowledge import QueryContext
+from ckmtool.planners import GreedyPolicy
+
+SIGMAS_DB = (0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0)
+
+
+class OffsetTruth:
+    """Belief = ``ctx.truth_db`` + a fixed offset per user, looked up by the user's (exact) position."""
+
+    name = "truth+offset"
+
+    def __init__(self, positions_m: np.ndarray, offsets_db: np.ndarray):
+        self._offset = {
+            tuple(p): float(o)
+            for p, o in zip(positions_m.reshape(-1, 3), offsets_db.reshape(-1), strict=True)
+        }
+
+    def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext) -> np.ndarray:
+        gu = np.asarray(gu_m, dtype=float).reshape(-1, 3)
+        return np.asarray(ctx.truth_db, dtype=float) + np.array([self._offset[tuple(g)] for g in gu])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=100, help="layouts (default 100)")
+    ap.add_argument("--seed", type=int, default=2024, help="seed of the layouts and offsets")
+    ap.add_argument("--sigmas", type=float, nargs="*", default=SIGMAS_DB, help="map errors [dB]")
+    args = ap.parse_args()
+
+    base = make_config("oracle")
+    layouts = make_layouts(
+        base.scene, args.n, args.seed, n_users=base.n_users, height_m=base.scenario.user_height_m
+    )
+    true = np.stack([lay.true_m for lay in layouts])
+    z = np.stack([np.random.default_rng([args.seed, k]).standard_normal(base.n_users) for k in range(args.n)])
+    for sigma in args.sigmas:
+        predictor = OffsetTruth(true, sigma * z)
+        for feedback in (False, True):
+            config = make_config("oracle", predictor=predictor, link_feedback=feedback)
+            t0 = time.perf_counter()
+            eps, _ = rollout(GreedyPolicy(config), config, layouts, batch=50)
+            ok = eps[eps.success]
+            print(
+                json.dumps(
+                    {
+                        "benchmark": "greedy_feedback",
+                        "sigma_db": sigma,
+                        "link_feedback": feedback,
+                        "n": len(eps),
+                        "success_rate": round(float(eps.success.mean()), 3),
+                        "flight_time_success_s": round(float(ok.flight_time_s.mean()), 2)
+                        if len(ok)
+                        else None,
+                        "failed_attempts": round(float(eps.failed_attempts.mean()), 1),
+                        "wall_s": round(time.perf_counter() - t0, 1),
+                    }
+                ),
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
