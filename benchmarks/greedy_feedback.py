@@ -5,7 +5,8 @@ position plus a fixed per-user offset of ``sigma`` dB (drawn once per layout and
 ``N(0, sigma^2)``: ``sigma * z`` with ``z`` from ``default_rng([seed, layout])``, so every sigma
 sees the same error directions); CEP 0, so belief and truth differ only by that offset. The world
 decides delivery. Prints one JSON line per (sigma, feedback): success rate and mean flight time of
-the successes.
+the successes. ``--planner`` also flies the OraclePlanner in belief mode (planning from the same
+belief), which cannot livelock but with feedback leaves a silent hover sooner.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from ckmtool.env.core import make_config
 from ckmtool.evaluation import make_layouts, rollout
 from ckmtool.knowledge import QueryContext
-from ckmtool.planners import GreedyPolicy
+from ckmtool.planners import GreedyPolicy, OraclePlanner
 
 SIGMAS_DB = (0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0)
 
@@ -45,6 +46,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=100, help="layouts (default 100)")
     ap.add_argument("--seed", type=int, default=2024, help="seed of the layouts and offsets")
     ap.add_argument("--sigmas", type=float, nargs="*", default=SIGMAS_DB, help="map errors [dB]")
+    ap.add_argument("--planner", action="store_true", help="also fly OraclePlanner(use_belief=True)")
     args = ap.parse_args()
 
     base = make_config("oracle")
@@ -55,15 +57,18 @@ def main() -> None:
     z = np.stack([np.random.default_rng([args.seed, k]).standard_normal(base.n_users) for k in range(args.n)])
     for sigma in args.sigmas:
         predictor = OffsetTruth(true, sigma * z)
-        for feedback in (False, True):
+        policies = ("greedy", "planner") if args.planner else ("greedy",)
+        for name, feedback in ((p, f) for p in policies for f in (False, True)):
             config = make_config("oracle", predictor=predictor, link_feedback=feedback)
+            policy = GreedyPolicy(config) if name == "greedy" else OraclePlanner(use_belief=True)
             t0 = time.perf_counter()
-            eps, _ = rollout(GreedyPolicy(config), config, layouts, batch=50)
+            eps, _ = rollout(policy, config, layouts, batch=50)
             ok = eps[eps.success]
             print(
                 json.dumps(
                     {
                         "benchmark": "greedy_feedback",
+                        "policy": name,
                         "sigma_db": sigma,
                         "link_feedback": feedback,
                         "n": len(eps),

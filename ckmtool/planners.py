@@ -9,7 +9,8 @@ CURRENT speed and can turn instantly); both read the observation through
   full-speed flight with a braking profile, hover until the waypoint's users are served, then home.
   A policy for :func:`ckmtool.evaluation.rollout` (it learns the layouts through ``begin``).
 * :class:`GreedyPolicy` -- from the observation alone: hover while an associated user is receiving,
-  else fly at the nearest waiting one; home when done.
+  else fly at the nearest waiting one; home when done. With link feedback in the observation it
+  hovers only while bits flow (no livelock on a wrong belief).
 
 Re-exported for existing imports: :func:`~ckmtool.bounds.lower_bound_s`,
 :func:`~ckmtool.bounds.lower_bound`, :class:`~ckmtool.bounds.LowerBound`,
@@ -90,6 +91,7 @@ class _Mission:
     fallback: np.ndarray | None = None  # [U] belief mode: candidate tried when none is believed to cover
     tried: np.ndarray | None = None  # [P, U] belief mode: hovered here without any bits (timed out)
     payload_at_arrival: np.ndarray | None = None  # [U] remaining payload fraction when the hover began
+    idle: int = 0  # link feedback: hover slots in a row in which no user of the waypoint received bits
     k: int = 0  # current waypoint
     hover: int = 0  # slots hovered at the current waypoint
     replans: int = 0
@@ -141,6 +143,12 @@ class OraclePlanner:
     fallback tried) is given up. After ``max_replans`` re-plans the UAV flies home (the episode then
     runs to ``T_max`` unless every user was served).
 
+    It cannot livelock: every hover ends after ``max_hover_slots``, a tour has finitely many
+    waypoints and there are at most ``max_replans`` re-plans, after which it flies home. With the
+    link feedback in the observation (``link_feedback=True``) a hover also ends, as a time-out,
+    after ``feedback_patience`` slots in a row in which none of the waypoint's waiting users
+    received bits (instead of waiting out ``max_hover_slots``); without it the planner is unchanged.
+
     ``predict(obs [n, D] or [D], deterministic=True)`` returns actions ``[n, 4]`` (or ``[4]``), row
     ``j`` for mission ``j`` of the last :meth:`begin`; it reads position, speed and remaining payload
     from the observation (the env's layout).
@@ -163,6 +171,9 @@ class OraclePlanner:
         Plan from the knowledge predictor at the reported positions instead of the true channel. [-]
     belief_seed : int
         Seed of the generator handed to the predictor in belief mode (``pec`` samples). [-]
+    feedback_patience : int
+        With link feedback: give up on a waypoint after this many hover slots in a row without
+        bits for any of its users. [slots]
     """
 
     def __init__(
@@ -175,6 +186,7 @@ class OraclePlanner:
         relocate_rounds: int = 3,
         use_belief: bool = False,
         belief_seed: int = 0,
+        feedback_patience: int = 3,
     ):
         self.spacing_m = float(spacing_m)
         self.n_altitudes = int(n_altitudes)
@@ -184,6 +196,7 @@ class OraclePlanner:
         self.relocate_rounds = int(relocate_rounds)
         self.use_belief = bool(use_belief)
         self.belief_seed = int(belief_seed)
+        self.feedback_patience = int(feedback_patience)
         self.config = None
         self.points = np.zeros((0, 3))
         self.missions: list[_Mission] = []
@@ -356,9 +369,10 @@ class OraclePlanner:
 
     def _act(self, m: _Mission, obs: np.ndarray) -> np.ndarray:
         c = self.config
-        layout = ObsLayout(c.n_users)
+        layout = c.obs_layout
         pos, speed = layout.uav_state(obs, c)
-        payload = layout.users(obs)[:, layout.PAYLOAD]  # remaining payload fraction per user
+        users = layout.users(obs)
+        payload = users[:, layout.PAYLOAD]  # remaining payload fraction per user
         left = payload > 0
         while not m.home:
             if m.k >= len(m.waypoints):
@@ -377,7 +391,12 @@ class OraclePlanner:
             if np.linalg.norm(target - pos) <= _ARRIVE_M and speed <= _ARRIVE_MPS:
                 if m.hover == 0:
                     m.payload_at_arrival = payload.copy()
-                if m.hover >= self.max_hover_slots:
+                    m.idle = 0
+                elif layout.feedback:  # did any waiting user of the waypoint receive bits last slot?
+                    grp = m.groups[m.k]
+                    flowing = (users[grp, layout.LINK] > 0.75) & left[grp]
+                    m.idle = 0 if flowing.any() else m.idle + 1
+                if m.hover >= self.max_hover_slots or (layout.feedback and m.idle >= self.feedback_patience):
                     if self.use_belief:
                         self._drop_failed(m, payload)
                     m.k, m.hover = m.k + 1, 0
@@ -422,7 +441,25 @@ class GreedyPolicy:
     The ``eta_i < 1`` test makes it robust to wrong beliefs without memory: the env associates and
     delivers in the same slot, so an associated user whose payload is still full was not reached
     (belief above, truth below P_min), and the UAV keeps flying towards it instead of hovering until
-    ``T_max``. With the oracle, association implies delivery and the test changes nothing.
+    ``T_max``. With the oracle, association implies delivery and the test changes nothing. It is
+    not enough, though: a user that received bits somewhere on the way and is believed reachable
+    but truly is not at the hover point keeps ``alpha_i = 1`` and ``0 < eta_i < 1`` for ever (a
+    livelock; project issue 10).
+
+    **With link feedback** (``link_feedback=True``, :class:`~ckmtool.env.spaces.ObsLayout`), users in
+    the feedback :func:`~ckmtool.env.observation.priority_order`:
+
+    * every payload delivered: fly home at full speed;
+    * some waiting user received bits in the last slot (link state "delivered"): hover -- only
+      while bits actually flow;
+    * otherwise: fly at the first user of the order -- the nearest waiting user whose link did not
+      deliver, whether the belief associated it (failed) or not; users right below the UAV whose
+      link still does not deliver come after every other waiting user, so the UAV moves on instead
+      of hovering over them. The slot of memory this needs is the feedback in the observation, so
+      the policy stays a function of the observation (and the warm start's MLP can copy it).
+
+    A user the belief never associates, even from straight above, cannot be served by any policy
+    (association is the belief's); the UAV then ends up circling near it.
 
     It knows only what the observation shows (reported positions, the knowledge's association,
     payloads), so ``greedy-<knowledge>-cep<k>`` in ``ckmtool evaluate`` compares knowledge variants

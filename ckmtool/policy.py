@@ -82,6 +82,9 @@ class TrainPolicyParams:
     user_order: str = "index"
     """Order of the user blocks the policy sees: 'index' (fixed, the paper's) or 'priority'
     (re-sorted every slot, most urgent user first; see ckmtool.env.observation)."""
+    link_feedback: bool = False
+    """Observation with link feedback (False: the paper's): each user block also carries the bits it
+    received in the last slot and the link state (see ckmtool.env.spaces.ObsLayout)."""
     imitation_missions: int = 0
     """Warm start (0 = off, the paper): missions of the expert whose (observation, action) pairs
     pre-train the actor by behaviour cloning before PPO (see ckmtool.imitation)."""
@@ -117,6 +120,8 @@ class TrainPolicyParams:
             raise ConfigError(
                 f"reward_shaping must be one of {', '.join(SHAPING)}, got {self.reward_shaping!r}"
             )
+        if not isinstance(self.link_feedback, bool):
+            raise ConfigError(f"train_policy.link_feedback must be true or false, got {self.link_feedback!r}")
         if self.user_order not in USER_ORDERS:
             raise ConfigError(f"user_order must be one of {', '.join(USER_ORDERS)}, got {self.user_order!r}")
         if self.imitation_expert not in EXPERTS:
@@ -226,11 +231,18 @@ class PotentialShaping(VecEnvWrapper):
 
 
 class VecSortUsers(VecEnvWrapper):
-    """Applies :func:`ckmtool.env.observation.sort_users` to every observation (``user_order = "priority"``)."""
+    """Applies :func:`ckmtool.env.observation.sort_users` to every observation (``user_order = "priority"``).
 
-    def __init__(self, venv):
+    ``feedback`` says whether the observations carry the link feedback (default: the wrapped
+    ``UavCommVecEnv``'s ``config.link_feedback``, else False).
+    """
+
+    def __init__(self, venv, *, feedback: bool | None = None):
         super().__init__(venv)
-        self._transform = observation_transform("priority")
+        if feedback is None:
+            config = getattr(venv.unwrapped, "config", None)
+            feedback = bool(getattr(config, "link_feedback", False))
+        self._transform = observation_transform("priority", feedback=feedback)
 
     def reset(self):
         return self._transform(self.venv.reset())
@@ -433,7 +445,7 @@ def train_ppo(
             lr=params.imitation_lr,
             seed=seed,
             expert=params.imitation_expert,
-            transform=observation_transform(params.user_order),
+            transform=observation_transform(params.user_order, feedback=venv.unwrapped.config.link_feedback),
             on_round=on_imitation_round,
         )
     logger = EpisodeLogger(

@@ -42,6 +42,23 @@ def test_observation_table_of_the_env_docstring_is_the_layout():
         assert lay.uav(obs)[getattr(ObsLayout, name)] == int(rows[getattr(ObsLayout, name)][0])
 
 
+def test_link_feedback_table_of_the_env_docstring_is_the_feedback_layout():
+    rows = _doc_table("Link feedback")
+    lay = ObsLayout(15, feedback=True)
+    assert rows == lay.table()[-len(ObsLayout.FEEDBACK_FIELDS) :]
+    # the paper's fields keep their rows, at the feedback layout's stride
+    assert [r[1:] for r in lay.table()[:-2]] == [r[1:] for r in ObsLayout(15).table()]
+    assert all(r[0].endswith(" + 8i") for r in lay.table()[6:])
+    small = ObsLayout(3, feedback=True)
+    obs = np.arange(small.size, dtype=float)
+    for i in range(3):
+        for name in ("GU_X", "GU_Y", "GU_Z", "ALPHA", "PAYLOAD", "DISTANCE", "LAST_BITS", "LINK"):
+            offset = getattr(ObsLayout, name)
+            assert small.users(obs)[i, offset] == 6 + offset + 8 * i
+    for name, row in zip(("LAST_BITS", "LINK"), rows, strict=True):
+        assert int(row[0].split(" + ")[0]) == 6 + getattr(ObsLayout, name)
+
+
 def test_action_table_of_the_env_docstring_is_the_codec():
     rows = _doc_table("Action Space")
     assert rows == [(str(f.offset), f.description, f.scaling, f.unit) for f in ActionCodec.FIELDS]

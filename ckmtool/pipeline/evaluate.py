@@ -62,7 +62,8 @@ class EvalJob:
 # ------------------------------------------------------------------------------------------ the plan
 def _run_params(run: RunName, policy_params, layout: ArtifactLayout):
     """``TrainPolicyParams`` a run flies with: knowledge and CEP of the run; a trained run also takes
-    its convention and home radius from its ``policy.json``."""
+    its convention, home radius and link feedback from its ``policy.json`` (a policy recorded before
+    the feedback existed flies without)."""
     if run.is_reference:
         knowledge, cep_m = run.spec
         return dataclasses.replace(policy_params, knowledge=knowledge, cep_m=cep_m)
@@ -74,6 +75,7 @@ def _run_params(run: RunName, policy_params, layout: ArtifactLayout):
         cep_m=float(info["cep_m"]),
         convention=info.get("convention", policy_params.convention),
         home_radius_m=float(recorded.get("home_radius_m", policy_params.home_radius_m)),
+        link_feedback=bool(info.get("link_feedback", recorded.get("link_feedback", False))),
     )
 
 

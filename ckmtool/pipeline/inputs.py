@@ -72,6 +72,8 @@ def env_kwargs_for(
         channel_options=base.channel,
         channel_params=base.channel_model,
     )
+    if getattr(params, "link_feedback", False):  # only when on: the paper's kwargs stay as they were
+        kwargs["link_feedback"] = True
     want = required_ckm_kind(params.knowledge)
     if want is not None:
         rel = params.plain_ckm if want == "plain" else params.robust_ckm

@@ -52,7 +52,8 @@ def load_policy(folder: Path, expected_obs: int):
         )
     model = PPO.load(folder / POLICY_MODEL, device="cpu")
     try:  # the training wrapper stack: users re-ordered first, then VecNormalize
-        transforms = [observation_transform(info.get("user_order", "index"))]
+        feedback = bool(info.get("link_feedback", False))
+        transforms = [observation_transform(info.get("user_order", "index"), feedback=feedback)]
     except ValueError as exc:
         raise ArtifactError(f"policy {folder}: {exc}") from None
     if info.get("vecnormalize") and (folder / POLICY_VECNORMALIZE).exists():

@@ -71,6 +71,7 @@ def run(
         "timesteps": int(model.num_timesteps),
         "vecnormalize": hasattr(venv, "obs_rms"),
         "user_order": params.user_order,
+        "link_feedback": params.link_feedback,
         "imitation": imitation,
         "params": all_params,
     }
