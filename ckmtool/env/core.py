@@ -25,7 +25,7 @@ from gymnasium import spaces
 
 from ckmtool.channel import ChannelModel, ChannelParams, World
 from ckmtool.config import ChannelOptions, Kinematics, Radio, Scenario
-from ckmtool.env.spaces import ACTION_DIM, N_UAV_FEATURES, N_USER_FEATURES, ActionCodec, ObsLayout  # noqa: F401
+from ckmtool.env.spaces import ACTION_DIM, ActionCodec, ObsLayout
 from ckmtool.errors import UserError
 from ckmtool.knowledge import CKM_KNOWLEDGE, KNOWLEDGE, QueryContext, make_predictor, resolve_ckm
 from ckmtool.positioning import CONVENTIONS, report_positions
@@ -196,7 +196,7 @@ def make_config(
     ``link_feedback`` adds the link feedback to each user block of the observation
     (:class:`~ckmtool.env.spaces.ObsLayout`). ``predictor`` replaces the knowledge's belief by any
     :class:`ckmtool.knowledge.GainPredictor` (``knowledge`` then only names the run and picks the
-    default ``power``; a test double or a what-if map).
+    default ``power``, and a map it needs is still required; a test double or a what-if map).
     """
     if knowledge not in KNOWLEDGE_VARIANTS:
         raise UserError(f"unknown knowledge {knowledge!r}; choose one of {', '.join(KNOWLEDGE_VARIANTS)}")
@@ -251,20 +251,21 @@ def make_config(
         raise UserError(f"world must be a ckmtool.channel.ChannelModel, got {type(world).__name__}")
     # the knowledge: ckm / pec / os load and check their map (kind, scene) once, here
     ckm = resolve_ckm(knowledge, ckm=ckm, ckm_folder=ckm_path, scene=belief_scene)
-    if predictor is not None:
-        if not callable(getattr(predictor, "predict_gain_db", None)):
+    own_predictor = predictor
+    predictor = make_predictor(
+        knowledge,
+        radio=radio,
+        scene=scene,
+        belief_scene=belief_scene,
+        ckm=ckm,
+        cep_m=cep_m,
+        convention=convention,
+        uncertainty_k=int(uncertainty_k),
+    )
+    if own_predictor is not None:  # the caller's belief replaces the knowledge's
+        if not callable(getattr(own_predictor, "predict_gain_db", None)):
             raise UserError("predictor must have a method predict_gain_db(uav_m, gu_m, *, ctx)")
-    else:
-        predictor = make_predictor(
-            knowledge,
-            radio=radio,
-            scene=scene,
-            belief_scene=belief_scene,
-            ckm=ckm,
-            cep_m=cep_m,
-            convention=convention,
-            uncertainty_k=int(uncertainty_k),
-        )
+        predictor = own_predictor
     if not isinstance(link_feedback, bool | np.bool_):
         raise UserError(f"link_feedback must be true or false, got {link_feedback!r}")
     return MissionConfig(
