@@ -26,7 +26,7 @@ from gymnasium import spaces
 from ckmtool.channel import ChannelModel, ChannelParams, World
 from ckmtool.compensation import COMPENSATIONS, make_compensation
 from ckmtool.config import TRUTHS, ChannelOptions, Kinematics, Radio, Scenario
-from ckmtool.env.spaces import ACTION_DIM, N_UAV_FEATURES, N_USER_FEATURES, ActionCodec, ObsLayout
+from ckmtool.env.spaces import ACTION_DIM, ActionCodec, ObsLayout
 from ckmtool.errors import UserError
 from ckmtool.knowledge import (
     CKM_KNOWLEDGE,
@@ -94,6 +94,8 @@ class MissionConfig:
     compensation: str = "none"
     """Online belief correction from the link outcomes (:mod:`ckmtool.compensation`)."""
     ckm: Any = field(default=None, repr=False)
+    link_feedback: bool = False
+    """Whether each user block of the observation carries the link feedback (:class:`ObsLayout`)."""
 
     @property
     def home_m(self) -> np.ndarray:
@@ -112,8 +114,13 @@ class MissionConfig:
         return np.array([lx, ly, self.scenario.altitude_m[1]])
 
     @property
+    def obs_layout(self) -> ObsLayout:
+        """The observation layout of these missions (``n_users``, ``link_feedback``)."""
+        return ObsLayout(self.n_users, self.link_feedback)
+
+    @property
     def obs_dim(self) -> int:
-        return N_UAV_FEATURES + N_USER_FEATURES * self.n_users
+        return self.obs_layout.size
 
     def observation_space(self) -> spaces.Box:
         return spaces.Box(0.0, 1.0, shape=(self.obs_dim,), dtype=np.float32)
@@ -192,6 +199,8 @@ def make_config(
     truth_ckm=None,
     compensation: str = "none",
     belief_scene: Scene | None = None,
+    link_feedback: bool = False,
+    predictor=None,
 ) -> MissionConfig:
     """Validate the environment keywords (see :class:`~ckmtool.env.UavCommEnv`) and build the knowledge.
 
@@ -204,6 +213,10 @@ def make_config(
     trained on ``scene``) at the true positions with flag 0 (:class:`ckmtool.knowledge.CkmChannel`).
     ``compensation="offset"`` corrects the belief online with what the links told the UAV
     (:mod:`ckmtool.compensation`); ``"none"`` is the paper's.
+    ``link_feedback`` adds the link feedback to each user block of the observation
+    (:class:`~ckmtool.env.spaces.ObsLayout`). ``predictor`` replaces the knowledge's belief by any
+    :class:`ckmtool.knowledge.GainPredictor` (``knowledge`` then only names the run and picks the
+    default ``power``, and a map it needs is still required; a test double or a what-if map).
     """
     if knowledge not in KNOWLEDGE_VARIANTS:
         raise UserError(f"unknown knowledge {knowledge!r}; choose one of {', '.join(KNOWLEDGE_VARIANTS)}")
@@ -272,6 +285,7 @@ def make_config(
         raise UserError(f"world must be a ckmtool.channel.ChannelModel, got {type(world).__name__}")
     # the knowledge: ckm / pec / os load and check their map (kind, scene) once, here
     ckm = resolve_ckm(knowledge, ckm=ckm, ckm_folder=ckm_path, scene=belief_scene)
+    own_predictor = predictor
     predictor = make_predictor(
         knowledge,
         radio=radio,
@@ -282,6 +296,12 @@ def make_config(
         convention=convention,
         uncertainty_k=int(uncertainty_k),
     )
+    if own_predictor is not None:  # the caller's belief replaces the knowledge's
+        if not callable(getattr(own_predictor, "predict_gain_db", None)):
+            raise UserError("predictor must have a method predict_gain_db(uav_m, gu_m, *, ctx)")
+        predictor = own_predictor
+    if not isinstance(link_feedback, bool | np.bool_):
+        raise UserError(f"link_feedback must be true or false, got {link_feedback!r}")
     return MissionConfig(
         knowledge=knowledge,
         power=power,
@@ -304,6 +324,7 @@ def make_config(
         compensation=compensation,
         predictor=predictor,
         ckm=ckm,
+        link_feedback=bool(link_feedback),
     )
 
 
@@ -554,8 +575,8 @@ class MissionBatch:
 
     # -------------------------------------------------------------- views
     def observation(self, rows=None) -> np.ndarray:
-        """Observations ``[N, 6 + 6 n_users]`` (float32, clipped to [0, 1]): :meth:`ObsLayout.encode`."""
-        return ObsLayout(self.config.n_users).encode(self, rows)
+        """Observations ``[N, D]`` (float32, clipped to [0, 1]): :meth:`ObsLayout.encode` of ``config.obs_layout``."""
+        return self.config.obs_layout.encode(self, rows)
 
     def info(self, i: int) -> dict:
         """Diagnostics of mission ``i`` (copies; see the env docstring)."""

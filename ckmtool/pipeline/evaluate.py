@@ -62,9 +62,9 @@ class EvalJob:
 # ------------------------------------------------------------------------------------------ the plan
 def _run_params(run: RunName, policy_params, layout: ArtifactLayout, truth):
     """``TrainPolicyParams`` a run flies with: knowledge and CEP of the run; a trained run also takes
-    its convention and home radius from its ``policy.json``; ``truth`` (``evaluate.truth``,
-    ``evaluate.truth_ckm``, ``evaluate.compensation``) decides delivery and the belief correction
-    of every run."""
+    its convention, home radius and link feedback from its ``policy.json`` (a policy recorded before
+    the feedback existed flies without); ``truth`` (``evaluate.truth``, ``evaluate.truth_ckm``,
+    ``evaluate.compensation``) decides delivery and the belief correction of every run."""
     policy_params = dataclasses.replace(
         policy_params, truth=truth[0], truth_ckm=truth[1], compensation=truth[2]
     )
@@ -79,6 +79,7 @@ def _run_params(run: RunName, policy_params, layout: ArtifactLayout, truth):
         cep_m=float(info["cep_m"]),
         convention=info.get("convention", policy_params.convention),
         home_radius_m=float(recorded.get("home_radius_m", policy_params.home_radius_m)),
+        link_feedback=bool(info.get("link_feedback", recorded.get("link_feedback", False))),
     )
 
 
