@@ -19,10 +19,13 @@ every slot a base station knows, for every user it transmitted to:
 * after a delivery, :math:`b_i` is the mean of the observed errors :math:`r` of that user so far (the
   maximum-likelihood offset under Gaussian errors of the same user; the censored observations are
   then superseded by exact ones);
-* after a failure with no delivery yet, :math:`b_i \leftarrow \min(b_i, P_\min - P_T - \hat g_i - m)`
-  with a margin :math:`m` = ``CENSOR_MARGIN_DB``: the corrected belief at that position drops just
-  below the threshold, so the UAV stops holding a link that does not deliver and looks elsewhere
-  (the livelock of a partly served user believed reachable but truly not).
+* before any delivery, a failure at map belief :math:`\hat g_f` says that the truth is below the
+  threshold wherever the map believes no more than that: assuming the map *ranks* positions right
+  (the truth grows with the map's belief), the UAV believes
+  :math:`\min(\hat g, P_\min - P_T - m)` wherever :math:`\hat g \le \hat g_f + m` (the highest
+  failed belief so far, margin :math:`m` = ``CENSOR_MARGIN_DB``), and the map elsewhere. So it stops
+  holding a link that does not deliver (the livelock of a partly served user believed reachable but
+  truly not) and tries again only where the map promises more, e.g. closer to the user.
 
 It is a per-user bias model, the simplest sequential estimator of a constant error; its limit is that
 the map's error also varies with the UAV position, which a constant offset does not follow. References:
@@ -57,18 +60,28 @@ class OffsetCompensation:
     def __init__(self, n: int, u: int, margin_db: float = CENSOR_MARGIN_DB):
         self.margin_db = float(margin_db)
         self.offset_db = np.zeros((n, u))
+        self.failed_belief_db = np.full((n, u), -np.inf)
+        """Highest map belief at which a link failed, before any delivery. [dB]"""
+        self.failed_threshold_db = np.zeros((n, u))
+        """``P_min - P_T`` of that failure. [dB]"""
         self._sum_db = np.zeros((n, u))
         self._count = np.zeros((n, u), dtype=np.int64)
 
     def reset(self, i: int) -> None:
         """A new mission in row ``i``: no correction."""
         self.offset_db[i] = 0.0
+        self.failed_belief_db[i] = -np.inf
+        self.failed_threshold_db[i] = 0.0
         self._sum_db[i] = 0.0
         self._count[i] = 0
 
     def correct(self, belief_db: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """The corrected belief of the flat pair indices ``rows`` (``row = mission * u + user``). [dB]"""
-        return belief_db + self.offset_db.ravel()[rows]
+        corrected = belief_db + self.offset_db.ravel()[rows]
+        failed = self.failed_belief_db.ravel()[rows]
+        below = (self._count.ravel()[rows] == 0) & (belief_db <= failed + self.margin_db)
+        cap = self.failed_threshold_db.ravel()[rows] - self.margin_db
+        return np.where(below, np.minimum(belief_db, cap), corrected)
 
     def update(self, raw_belief_db, observed_db, delivered, failed, threshold_db) -> None:
         """Learn from one slot (arrays ``[n, u]``; entries outside ``delivered | failed`` are ignored).
@@ -92,8 +105,9 @@ class OffsetCompensation:
             self.offset_db[seen] = self._sum_db[seen] / self._count[seen]
         censored = failed & (self._count == 0)
         if censored.any():
-            cap = threshold_db - raw_belief_db - self.margin_db
-            self.offset_db[censored] = np.minimum(self.offset_db[censored], cap[censored])
+            higher = censored & (raw_belief_db > self.failed_belief_db)
+            self.failed_belief_db[higher] = raw_belief_db[higher]
+            self.failed_threshold_db[higher] = threshold_db[higher]
 
 
 def make_compensation(name: str, n: int, u: int) -> OffsetCompensation | None:

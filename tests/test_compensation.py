@@ -26,8 +26,9 @@ def test_a_delivery_makes_the_belief_the_truth_for_that_user():
 
 def test_a_failed_link_is_dropped_after_one_slot():
     """FAR is believed reachable (26 dBm - 50 dB = -24 dBm) but truly at -75.6 dBm < -70 dBm. Without
-    compensation the UAV tries it every slot; with it the censored update puts the belief
-    CENSOR_MARGIN_DB below the threshold after the first failure, and it stops trying."""
+    compensation the UAV tries it every slot; with it, after the first failure the belief wherever the
+    map says at most -50 dB (+ margin) is CENSOR_MARGIN_DB below the threshold, and it stops trying
+    from there; where the map promises more, the map is trusted again."""
     counts = {}
     for comp in ("none", "offset"):
         env, *_ = start([FAR], knowledge="ckm", ckm=FakeCkm("plain", gain_db=-50.0), compensation=comp)
@@ -35,8 +36,13 @@ def test_a_failed_link_is_dropped_after_one_slot():
             *_, info = env.step(HOLD)
         counts[comp] = info["failed_attempts"]
     assert counts == {"none": 3, "offset": 1}
-    cap = (RADIO.p_min_dbm - RADIO.p_max_dbm) - (-50.0) - CENSOR_MARGIN_DB
-    assert env._batch.compensation.offset_db[0, 0] == pytest.approx(cap)
+    comp = env._batch.compensation
+    assert comp.failed_belief_db[0, 0] == -50.0
+    below = (RADIO.p_min_dbm - RADIO.p_max_dbm) - CENSOR_MARGIN_DB  # -97 dB
+    rows = np.array([0])
+    assert comp.correct(np.array([-50.0]), rows)[0] == pytest.approx(below)
+    assert comp.correct(np.array([-49.5]), rows)[0] == pytest.approx(below)  # within the margin
+    assert comp.correct(np.array([-45.0]), rows)[0] == -45.0  # the map promises more: trust it
 
 
 def test_deliveries_supersede_the_censored_bound_and_average():
@@ -44,11 +50,15 @@ def test_deliveries_supersede_the_censored_bound_and_average():
     raw = np.array([[-60.0, -60.0]])
     thr = np.array([[-96.0, -96.0]])
     none = np.zeros((1, 2), dtype=bool)
+    rows = np.array([0, 1])
     comp.update(raw, np.full((1, 2), np.nan), none, np.array([[True, True]]), thr)
-    np.testing.assert_allclose(comp.offset_db, [[-37.0, -37.0]])  # -96 - (-60) - 1
+    np.testing.assert_allclose(comp.correct(np.array([-60.0, -60.0]), rows), [-97.0, -97.0])  # -96 - 1
+    np.testing.assert_allclose(comp.correct(np.array([-58.5, -58.5]), rows), [-58.5, -58.5])
     comp.update(raw, np.array([[-70.0, np.nan]]), np.array([[True, False]]), none, thr)
     comp.update(raw, np.array([[-64.0, np.nan]]), np.array([[True, False]]), none, thr)
-    np.testing.assert_allclose(comp.offset_db, [[-7.0, -37.0]])  # mean of -10 and -4; user 1 unchanged
+    np.testing.assert_allclose(comp.offset_db, [[-7.0, 0.0]])  # mean of -10 and -4
+    # user 0: the exact errors supersede the censored bound; user 1: still censored
+    np.testing.assert_allclose(comp.correct(np.array([-60.0, -60.0]), rows), [-67.0, -97.0])
     comp.reset(0)
     np.testing.assert_array_equal(comp.offset_db, 0.0)
 
