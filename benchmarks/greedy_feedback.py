@@ -4,8 +4,9 @@ On ``--n`` layouts of the default city, the UAV's belief is the exact world gain
 position plus a fixed per-user offset of ``sigma`` dB (drawn once per layout and user from
 ``N(0, sigma^2)``: ``sigma * z`` with ``z`` from ``default_rng([seed, layout])``, so every sigma
 sees the same error directions); CEP 0, so belief and truth differ only by that offset. The world
-decides delivery. Prints one JSON line per (sigma, feedback): success rate and mean flight time of
-the successes. ``--planner`` also flies the OraclePlanner in belief mode (planning from the same
+decides delivery. Prints one JSON line per (sigma, feedback[, compensation]): success rate and mean
+flight time of the successes. ``--compensation`` adds the online positioning-error compensation
+(``ckmtool.compensation``): a constant per-user error is its most favourable case. ``--planner`` also flies the OraclePlanner in belief mode (planning from the same
 belief), which cannot livelock but with feedback leaves a silent hover sooner.
 """
 
@@ -19,7 +20,7 @@ import numpy as np
 
 from ckmtool.env.core import make_config
 from ckmtool.evaluation import make_layouts, rollout
-from ckmtool.knowledge import QueryContext
+from ckmtool.knowledge import DEFAULT_CONTEXT, QueryContext
 from ckmtool.planners import GreedyPolicy, OraclePlanner
 
 SIGMAS_DB = (0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0)
@@ -36,7 +37,7 @@ class OffsetTruth:
             for p, o in zip(positions_m.reshape(-1, 3), offsets_db.reshape(-1), strict=True)
         }
 
-    def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext) -> np.ndarray:
+    def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
         gu = np.asarray(gu_m, dtype=float).reshape(-1, 3)
         return np.asarray(ctx.truth_db, dtype=float) + np.array([self._offset[tuple(g)] for g in gu])
 
@@ -47,6 +48,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2024, help="seed of the layouts and offsets")
     ap.add_argument("--sigmas", type=float, nargs="*", default=SIGMAS_DB, help="map errors [dB]")
     ap.add_argument("--planner", action="store_true", help="also fly OraclePlanner(use_belief=True)")
+    ap.add_argument(
+        "--compensation",
+        action="store_true",
+        help="also fly each case with the online compensation (ckmtool.compensation, 'offset')",
+    )
     args = ap.parse_args()
 
     base = make_config("oracle")
@@ -58,8 +64,10 @@ def main() -> None:
     for sigma in args.sigmas:
         predictor = OffsetTruth(true, sigma * z)
         policies = ("greedy", "planner") if args.planner else ("greedy",)
-        for name, feedback in ((p, f) for p in policies for f in (False, True)):
-            config = make_config("oracle", predictor=predictor, link_feedback=feedback)
+        comps = ("none", "offset") if args.compensation else ("none",)
+        cases = ((p, f, c) for p in policies for c in comps for f in (False, True))
+        for name, feedback, comp in cases:
+            config = make_config("oracle", predictor=predictor, link_feedback=feedback, compensation=comp)
             policy = GreedyPolicy(config) if name == "greedy" else OraclePlanner(use_belief=True)
             t0 = time.perf_counter()
             eps, _ = rollout(policy, config, layouts, batch=50)
@@ -71,6 +79,7 @@ def main() -> None:
                         "policy": name,
                         "sigma_db": sigma,
                         "link_feedback": feedback,
+                        "compensation": comp,
                         "n": len(eps),
                         "success_rate": round(float(eps.success.mean()), 3),
                         "flight_time_success_s": round(float(ok.flight_time_s.mean()), 2)

@@ -85,6 +85,31 @@ def bench_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def greedy_feedback_table(rows: list[dict]) -> str:
+    """Success and flight time of the successes per case x map error (``benchmarks/greedy_feedback.py``)."""
+    rows = [r for r in rows if r.get("benchmark") == "greedy_feedback"]
+    sigmas = sorted({r["sigma_db"] for r in rows})
+    cases: dict[tuple, dict] = {}
+    for r in rows:
+        key = (r["policy"], r["link_feedback"], r.get("compensation", "none"))
+        cases.setdefault(key, {})[r["sigma_db"]] = r
+    head = "| policy | link feedback | compensation | " + " | ".join(f"σ = {s:g} dB" for s in sigmas) + " |"
+    out = [head, "|---|---|---|" + "---:|" * len(sigmas)]
+    for (policy, feedback, comp), by_sigma in cases.items():
+        cells = []
+        for s in sigmas:
+            r = by_sigma.get(s)
+            if r is None:
+                cells.append("–")
+                continue
+            t = r["flight_time_success_s"]
+            cells.append(
+                f"{r['success_rate']:.0%} / {t:.1f} s" if t is not None else f"{r['success_rate']:.0%}"
+            )
+        out.append(f"| {policy} | {'on' if feedback else 'off'} | {comp} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 def replace_block(text: str, name: str, body: str) -> str:
     pattern = re.compile(rf"(<!-- BEGIN {re.escape(name)} -->\n).*?(<!-- END {re.escape(name)} -->)", re.S)
     if not pattern.search(text):
@@ -118,6 +143,9 @@ def main() -> None:
             "RMSE [dB] of the robust CKM before and after the incremental update on the damaged city:\n\n"
             + "\n".join(rows)
         )
+    elif args.block == "greedy-feedback":
+        rows = [json.loads(line) for line in sys.stdin if line.strip().startswith("{")]
+        body = greedy_feedback_table(rows)
     elif args.block == "bench":
         rows = [json.loads(line) for line in sys.stdin if line.strip().startswith("{")]
         body = bench_table(rows)
