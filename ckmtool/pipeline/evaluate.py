@@ -60,13 +60,13 @@ class EvalJob:
 
 
 # ------------------------------------------------------------------------------------------ the plan
-def _run_params(run: RunName, policy_params, layout: ArtifactLayout, truth):
+def _run_params(run: RunName, policy_params, layout: ArtifactLayout, params: EvaluateParams):
     """``TrainPolicyParams`` a run flies with: knowledge and CEP of the run; a trained run also takes
     its convention, home radius and link feedback from its ``policy.json`` (a policy recorded before
-    the feedback existed flies without); ``truth`` (``evaluate.truth``, ``evaluate.truth_ckm``,
-    ``evaluate.compensation``) decides delivery and the belief correction of every run."""
+    the feedback existed flies without); ``evaluate.truth``, ``evaluate.truth_ckm`` and
+    ``evaluate.compensation`` (``params``) decide delivery and the belief correction of every run."""
     policy_params = dataclasses.replace(
-        policy_params, truth=truth[0], truth_ckm=truth[1], compensation=truth[2]
+        policy_params, truth=params.truth, truth_ckm=params.truth_ckm, compensation=params.compensation
     )
     if run.is_reference:
         knowledge, cep_m = run.spec
@@ -89,11 +89,9 @@ def plan(
     """The jobs: every run of ``params.policies`` in the original city, then (``params.dynamic``,
     when the damaged scene and the updated CKM exist) ``pec-damaged`` and ``os-damaged``."""
 
-    truth = (params.truth, params.truth_ckm, params.compensation)
-
     def job(name, run_text, world, *, belief, ckm_folder=None, fly_in=None) -> EvalJob:
         run = RunName.parse(run_text)
-        rp = _run_params(run, policy_params, layout, truth)
+        rp = _run_params(run, policy_params, layout, params)
         kwargs = env_kwargs_for(
             base,
             rp,
@@ -143,7 +141,7 @@ def _lower_bounds(jobs, layouts, scenes, progress) -> dict[str, dict[int, float]
     from ckmtool.planners import lower_bound_s
 
     bounds = {}
-    if jobs[0].env_kwargs.get("truth", "world") != "world":  # a bound of the world model only
+    if jobs[0].env_kwargs["truth"] != "world":  # a bound of the world model only
         return {world: {lay.seed: float("nan") for lay in lays} for world, lays in layouts.items()}
     for world, lays in layouts.items():
         settings = {k: v for k, v in jobs[0].env_kwargs.items() if k in BOUND_KEYS}
@@ -191,7 +189,7 @@ def _fly(job: EvalJob, layout, lays, bounds, params, t_max_s, progress):
             on_progress=update,
         )
     eps["lower_bound_s"] = eps.layout_seed.map(bounds).astype(float)
-    eps.insert(0, "truth", job.env_kwargs.get("truth", "world"))
+    eps.insert(0, "truth", job.env_kwargs["truth"])
     eps.insert(0, "world", job.world)
     eps.insert(0, "cep_m", job.cep_m)
     eps.insert(0, "knowledge", job.knowledge)

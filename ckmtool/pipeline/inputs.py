@@ -89,7 +89,7 @@ def env_kwargs_for(
             scene=truth_scene if truth_scene is not None else scene,
             purpose="truth 'ckm'",
         )
-    if getattr(params, "link_feedback", False):  # only when on: the paper's kwargs stay as they were
+    if params.link_feedback:  # only when on: the paper's kwargs stay as they were
         kwargs["link_feedback"] = True
     want = required_ckm_kind(params.knowledge)
     if want is not None:
