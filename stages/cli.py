@@ -12,14 +12,14 @@ from typing import Annotated
 import typer
 
 from ckmtool import __version__
-from stages import eval_ckm, evaluate, figures, gen_data, train_ckm, train_policy
+from stages import eval_ckm, evaluate, export_sb3, figures, gen_data, train_ckm, train_policy
 
 app = typer.Typer(
     name="ckmtool",
     help=(
         "Channel Knowledge Map experiments for UAV communication missions under GPS positioning error. "
         "Stages: gen-data -> train-ckm -> eval-ckm -> train-policy -> evaluate -> figures. "
-        "Units: metres, seconds, dB/dBm."
+        "Tools: export-sb3 (a trained policy as SB3 files). Units: metres, seconds, dB/dBm."
     ),
     no_args_is_help=True,
     add_completion=False,
@@ -49,6 +49,7 @@ app.command("eval-ckm")(eval_ckm.command)
 app.command("train-policy")(train_policy.command)
 app.command("evaluate")(evaluate.command)
 app.command("figures")(figures.command)
+app.command("export-sb3")(export_sb3.command)
 
 if __name__ == "__main__":
     app()

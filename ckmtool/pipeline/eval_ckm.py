@@ -70,7 +70,10 @@ def run(
     data_path = data_path or layout.pathloss()
     ensure_writable(layout.ckm_eval_dir)
     df, scene, _ = load_dataset(data_path)
-    folders = {"robust": layout.resolve(params.robust_ckm), "plain": layout.resolve(params.plain_ckm)}
+    folders = {
+        "robust": layout.resolve(params.robust_ckm, key="eval_ckm.robust_ckm"),
+        "plain": layout.resolve(params.plain_ckm, key="eval_ckm.plain_ckm"),
+    }
     ckms = {
         k: load_ckm(folders[k], kind=k, scene=scene, data_path=data_path, purpose=f"method {k!r}")
         for k in CKM_METHODS

@@ -108,7 +108,7 @@ def plan(
         return EvalJob(str(name), run, world, rp.knowledge, float(rp.cep_m), kwargs)
 
     damaged_path = layout.scene(damaged=True)
-    updated = layout.resolve(params.updated_ckm)
+    updated = layout.resolve(params.updated_ckm, key="evaluate.updated_ckm")
     jobs = [job(name, name, ORIGINAL, belief=scene) for name in params.policies]
     if params.dynamic and damaged_path.exists() and (updated / CKM_INFO).exists():
         damaged = read_scene(damaged_path)

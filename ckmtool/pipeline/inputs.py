@@ -85,7 +85,7 @@ def env_kwargs_for(
     )
     if params.truth == "ckm":
         kwargs["truth_ckm"] = load_ckm(
-            truth_ckm_folder or layout.resolve(params.truth_ckm),
+            truth_ckm_folder or layout.resolve(params.truth_ckm, key="truth_ckm"),
             scene=truth_scene if truth_scene is not None else scene,
             purpose="truth 'ckm'",
         )
@@ -94,7 +94,7 @@ def env_kwargs_for(
     want = required_ckm_kind(params.knowledge)
     if want is not None:
         rel = params.plain_ckm if want == "plain" else params.robust_ckm
-        folder = ckm_folder or layout.resolve(rel)
+        folder = ckm_folder or layout.resolve(rel, key="plain_ckm" if want == "plain" else "robust_ckm")
         purpose = f"knowledge {params.knowledge!r}"
         kwargs["ckm"] = load_ckm(folder, kind=want, scene=scene, purpose=purpose)
     return kwargs

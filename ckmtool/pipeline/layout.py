@@ -5,7 +5,7 @@
     data/scene.parquet, pathloss.parquet, scene_damaged.parquet, pathloss_damaged.parquet   gen-data
     ckm/<name>/{model.pt, ckm.json, log.parquet, metrics.json}                             train-ckm
     ckm_eval/{cep_sweep.parquet, predictions.parquet, metrics.json}                        eval-ckm
-    policy/<run>/{model.zip, vecnormalize.pkl, episodes.parquet, policy.json}              train-policy
+    policy/<run>/{policy.pt, vecnormalize.npz, episodes.parquet, policy.json}             train-policy
     eval/{episodes, trajectories, summary, users, paired}.parquet, summary.md, metrics.json evaluate
     figures/*.png|svg                                                                      figures
     .checkpoints/<kind>-<name>/                                  resumable checkpoints of a running stage
@@ -13,16 +13,20 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePath
+
+from ckmtool.errors import UserError
 
 DAMAGED_SUFFIX = "_damaged"
 """File-name suffix of the damaged-city scene and data set."""
 
 # files inside a CKM folder (the model files themselves are written by ckmtool.ckm.model.Ckm.save)
 CKM_MODEL, CKM_INFO, CKM_LOG, CKM_METRICS = "model.pt", "ckm.json", "log.parquet", "metrics.json"
-# files inside a policy folder
-POLICY_MODEL, POLICY_VECNORMALIZE = "model.zip", "vecnormalize.pkl"
+# files inside a policy folder (ckmtool.pipeline.policy_io); the legacy names are SB3 pickles, never loaded
+POLICY_WEIGHTS, POLICY_VECNORMALIZE = "policy.pt", "vecnormalize.npz"
+POLICY_LEGACY_MODEL, POLICY_LEGACY_VECNORMALIZE = "model.zip", "vecnormalize.pkl"
 POLICY_EPISODES, POLICY_INFO = "episodes.parquet", "policy.json"
 
 
@@ -49,8 +53,17 @@ class ArtifactLayout:
         """A layout, or the layout rooted at a path."""
         return where if isinstance(where, ArtifactLayout) else cls(Path(where))
 
-    def resolve(self, relative: str | Path) -> Path:
-        """A path given relative to the root in ``params.yaml`` (e.g. ``ckm/robust-cep5``)."""
+    def resolve(self, relative: str | Path, *, key: str | None = None) -> Path:
+        """A path given relative to the root in ``params.yaml`` (e.g. ``ckm/robust-cep5``).
+
+        Refuses (:class:`~ckmtool.errors.UserError`, naming ``key`` when given) an absolute path or
+        one that leaves the root (``..``); the check is on the text, symbolic links are not followed.
+        """
+        text = str(relative)
+        parts = PurePath(os.path.normpath(text)).parts if text else ()
+        if not text or PurePath(text).is_absolute() or os.path.isabs(text) or (parts and parts[0] == ".."):
+            where = f"{key} " if key else ""
+            raise UserError(f"{where}{text!r} must be a folder inside the artifacts root (relative, no '..')")
         return self.root / relative
 
     # ---------------------------------------------------------------------------------- gen-data
@@ -98,8 +111,18 @@ class ArtifactLayout:
         return self.root / "policy"
 
     def policy(self, run) -> Path:
-        """The folder of a trained run (a :class:`~ckmtool.pipeline.runs.RunName` or its text)."""
-        return self.policy_dir / str(run)
+        """The folder of a trained run (a :class:`~ckmtool.pipeline.runs.RunName` or its text).
+
+        The name must be a run name (:meth:`RunName.parse <ckmtool.pipeline.runs.RunName.parse>`), so
+        the folder is always directly inside ``policy/``: no path separator, ``..`` or absolute path.
+        """
+        from ckmtool.pipeline.runs import RunName
+
+        name = str(RunName.parse(str(run)))
+        folder = self.policy_dir / name
+        if folder.parent != self.policy_dir or name in ("", ".", "..") or os.sep in name or "/" in name:
+            raise UserError(f"policy name {name!r} must name a folder inside {self.policy_dir}")
+        return folder
 
     def policy_logs(self) -> list[Path]:
         """Every ``policy/*/episodes.parquet``, sorted."""

@@ -1,68 +1,384 @@
-"""Saving and loading a trained policy folder (``policy/<run>/``): SB3's own file formats.
+"""Saving and loading a trained policy folder (``policy/<run>/``) without unpickling anything.
 
-``model.zip`` (``PPO.save``), ``vecnormalize.pkl`` (``VecNormalize.save``, when used),
-``episodes.parquet`` (the training log) and ``policy.json`` (what the policy needs to be evaluated).
+A policy folder (format ``ckmtool-policy``, version :data:`FORMAT_VERSION`) holds
+
+``policy.pt``
+    the state dict of the SB3 ``ActorCriticPolicy`` (actor, critic, log std): tensors only, read
+    with ``torch.load(..., weights_only=True)``;
+``vecnormalize.npz`` (when VecNormalize was used)
+    its statistics as plain arrays (:data:`VECNORMALIZE_KEYS`), read with
+    ``np.load(..., allow_pickle=False)``;
+``episodes.parquet``
+    the training log;
+``policy.json``
+    what the policy needs to be rebuilt and evaluated: ``format``, ``format_version``,
+    ``architecture`` (the policy's constructor settings: ``net_arch``, ``activation_fn``,
+    ``log_std_init``, ...), ``observation_space`` and ``action_space`` (shape, bounds, dtype) and
+    ``files`` (the SHA-256 of each file above) and ``info_sha256`` (the SHA-256 of the rest of
+    ``policy.json``, :func:`info_digest`), all checked before any file is read.
+
+SB3's own pickled formats (``model.zip``, ``vecnormalize.pkl``) are never read: unpickling a file
+can run any code planted in it. :func:`export_sb3` writes them from a folder for users who want
+SB3's tools (``ckmtool export-sb3``, see README.md).
 """
 
 from __future__ import annotations
 
+import io
 import json
+import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
-from ckmtool.artifacts import ArtifactError, atomic_folder, write_json, write_table
-from ckmtool.pipeline.layout import POLICY_EPISODES, POLICY_INFO, POLICY_MODEL, POLICY_VECNORMALIZE
+import numpy as np
+
+from ckmtool.artifacts import (
+    ArtifactError,
+    atomic_folder,
+    atomic_write_bytes,
+    file_sha256,
+    write_json,
+    write_table,
+)
+from ckmtool.pipeline.layout import (
+    POLICY_EPISODES,
+    POLICY_INFO,
+    POLICY_LEGACY_MODEL,
+    POLICY_LEGACY_VECNORMALIZE,
+    POLICY_VECNORMALIZE,
+    POLICY_WEIGHTS,
+)
+
+FORMAT = "ckmtool-policy"
+"""``policy.json["format"]`` of a policy folder."""
+FORMAT_VERSION = 2
+"""``policy.json["format_version"]`` (1: the SB3 pickles ``model.zip`` / ``vecnormalize.pkl``, refused)."""
+ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "GELU", "SiLU")
+"""Activation functions (``torch.nn`` class names) a policy may be rebuilt with."""
+ARCHITECTURE_KEYS = ("net_arch", "activation_fn", "log_std_init", "ortho_init", "share_features_extractor")
+"""``policy.json["architecture"]``: the ``ActorCriticPolicy`` keyword arguments recorded."""
+VECNORMALIZE_KEYS = (
+    "obs_mean",
+    "obs_var",
+    "obs_count",
+    "ret_mean",
+    "ret_var",
+    "ret_count",
+    "clip_obs",
+    "clip_reward",
+    "epsilon",
+    "gamma",
+    "norm_obs",
+    "norm_reward",
+)
+"""Arrays of ``vecnormalize.npz`` (VecNormalize's ``obs_rms``, ``ret_rms`` and settings)."""
 
 
+# ------------------------------------------------------------------------------------------ helpers
+def _space_json(space) -> dict:
+    """A ``gymnasium.spaces.Box`` as JSON (exact bounds: float32 values are exact in float64)."""
+    from gymnasium import spaces
+
+    if not isinstance(space, spaces.Box):
+        raise ArtifactError(f"a policy folder stores Box spaces only, got {type(space).__name__}")
+    return {
+        "shape": [int(n) for n in space.shape],
+        "low": np.asarray(space.low, dtype=np.float64).ravel().tolist(),
+        "high": np.asarray(space.high, dtype=np.float64).ravel().tolist(),
+        "dtype": np.dtype(space.dtype).name,
+    }
+
+
+def _space_from_json(spec, what: str, folder: Path):
+    from gymnasium import spaces
+
+    try:
+        shape = tuple(int(n) for n in spec["shape"])
+        dtype = np.dtype(spec["dtype"])
+        if dtype.kind != "f":
+            raise ValueError(f"dtype {dtype} is not a float type")
+        low = np.asarray(spec["low"], dtype=np.float64).reshape(shape).astype(dtype)
+        high = np.asarray(spec["high"], dtype=np.float64).reshape(shape).astype(dtype)
+        return spaces.Box(low, high, shape=shape, dtype=dtype)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ArtifactError(f"policy {folder}: {POLICY_INFO} has a bad {what}: {exc}") from None
+
+
+def _architecture(policy) -> dict:
+    """The JSON settings that rebuild ``policy`` (refuses one :func:`build_policy` could not rebuild)."""
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    if type(policy) is not ActorCriticPolicy:
+        raise ArtifactError(f"a policy folder stores an SB3 ActorCriticPolicy, got {type(policy).__name__}")
+    kw = policy._get_constructor_parameters()
+    if (
+        kw.get("use_sde")
+        or kw.get("squash_output")
+        or kw.get("features_extractor_class") is not FlattenExtractor
+    ):
+        raise ArtifactError(
+            "a policy folder stores an MLP policy without gSDE, squashing or a custom extractor"
+        )
+    activation = kw["activation_fn"].__name__
+    if activation not in ACTIVATIONS:
+        raise ArtifactError(f"activation {activation} cannot be stored (one of {', '.join(ACTIVATIONS)})")
+    net_arch = kw["net_arch"]
+    net_arch = (
+        {k: [int(n) for n in v] for k, v in net_arch.items()}
+        if isinstance(net_arch, dict)
+        else [int(n) for n in net_arch]
+    )
+    return {
+        "net_arch": net_arch,
+        "activation_fn": activation,
+        "log_std_init": float(kw["log_std_init"]),
+        "ortho_init": bool(policy.ortho_init),
+        "share_features_extractor": bool(policy.share_features_extractor),
+    }
+
+
+def build_policy(architecture: dict, observation_space, action_space):
+    """A fresh ``ActorCriticPolicy`` with the recorded architecture (CPU, evaluation mode).
+
+    Its initial weights are meant to be overwritten with ``load_state_dict``; they are drawn inside
+    ``torch.random.fork_rng`` so building a policy leaves torch's global generator untouched.
+    """
+    import torch
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    if set(architecture) != set(ARCHITECTURE_KEYS):
+        raise ValueError(
+            f"architecture keys must be {', '.join(ARCHITECTURE_KEYS)}, got {sorted(architecture)}"
+        )
+    if architecture["activation_fn"] not in ACTIVATIONS:
+        raise ValueError(f"activation_fn must be one of {', '.join(ACTIVATIONS)}")
+    net_arch = architecture["net_arch"]
+    if isinstance(net_arch, dict):
+        if set(net_arch) - {"pi", "vf"}:
+            raise ValueError("net_arch keys must be pi and vf")
+        net_arch = {k: [int(n) for n in v] for k, v in net_arch.items()}
+    else:
+        net_arch = [int(n) for n in net_arch]
+    with torch.random.fork_rng(devices=[]):
+        policy = ActorCriticPolicy(
+            observation_space,
+            action_space,
+            lambda _: 0.0,
+            net_arch=net_arch,
+            activation_fn=getattr(torch.nn, architecture["activation_fn"]),
+            log_std_init=float(architecture["log_std_init"]),
+            ortho_init=bool(architecture["ortho_init"]),
+            share_features_extractor=bool(architecture["share_features_extractor"]),
+        )
+    policy.set_training_mode(False)
+    return policy
+
+
+@dataclass(frozen=True)
+class ObsNormalizer:
+    """VecNormalize's observation normalisation from its saved statistics (what ``normalize_obs`` does)."""
+
+    mean: np.ndarray
+    """Running mean of the observations (``obs_rms.mean``)."""
+    var: np.ndarray
+    """Running variance of the observations (``obs_rms.var``)."""
+    epsilon: float
+    """Added to the variance before the square root."""
+    clip_obs: float
+    """Normalised observations are clipped to ``[-clip_obs, clip_obs]``."""
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.clip(
+            (obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip_obs, self.clip_obs
+        ).astype(np.float32)
+
+
+def _vecnormalize_arrays(venv) -> dict[str, np.ndarray]:
+    return {
+        "obs_mean": np.asarray(venv.obs_rms.mean),
+        "obs_var": np.asarray(venv.obs_rms.var),
+        "obs_count": np.asarray(venv.obs_rms.count, dtype=np.float64),
+        "ret_mean": np.asarray(venv.ret_rms.mean),
+        "ret_var": np.asarray(venv.ret_rms.var),
+        "ret_count": np.asarray(venv.ret_rms.count, dtype=np.float64),
+        "clip_obs": np.asarray(venv.clip_obs, dtype=np.float64),
+        "clip_reward": np.asarray(venv.clip_reward, dtype=np.float64),
+        "epsilon": np.asarray(venv.epsilon, dtype=np.float64),
+        "gamma": np.asarray(venv.gamma, dtype=np.float64),
+        "norm_obs": np.asarray(bool(venv.norm_obs)),
+        "norm_reward": np.asarray(bool(venv.norm_reward)),
+    }
+
+
+def info_digest(info: dict) -> str:
+    """SHA-256 of a ``policy.json`` without its ``info_sha256`` (canonical JSON, sorted keys)."""
+    import hashlib
+
+    rest = {k: v for k, v in info.items() if k != "info_sha256"}
+    return hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()
+
+
+# ------------------------------------------------------------------------------------------ save
+def save_policy(target: Path, model, venv, episodes, info: dict, *, meta: dict) -> Path:
+    """Write a policy folder in one rename (``info["vecnormalize"]`` says whether to save ``venv``'s statistics).
+
+    ``info`` is completed with the format, the architecture, the spaces and the files' SHA-256.
+    """
+    import torch
+
+    policy = model.policy
+    info = {
+        **info,
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "architecture": _architecture(policy),
+        "observation_space": _space_json(policy.observation_space),
+        "action_space": _space_json(policy.action_space),
+    }
+    with atomic_folder(target) as tmp:
+        state = {k: v.detach().cpu().clone() for k, v in policy.state_dict().items()}
+        buffer = io.BytesIO()  # in memory: torch.save names the archive after a file, not after a temp name
+        torch.save(state, buffer)
+        atomic_write_bytes(tmp / POLICY_WEIGHTS, lambda p: p.write_bytes(buffer.getvalue()))
+        files = {POLICY_WEIGHTS: file_sha256(tmp / POLICY_WEIGHTS)}
+        if info["vecnormalize"]:
+            arrays = _vecnormalize_arrays(venv)
+            with open(tmp / POLICY_VECNORMALIZE, "wb") as fh:
+                np.savez(fh, **arrays)
+            files[POLICY_VECNORMALIZE] = file_sha256(tmp / POLICY_VECNORMALIZE)
+        write_table(episodes, tmp / POLICY_EPISODES, schema="policy_episodes", meta=meta)
+        info = json.loads(json.dumps({**info, "files": files}))  # the JSON form is what is hashed
+        write_json({**info, "info_sha256": info_digest(info)}, tmp / POLICY_INFO)
+    return target
+
+
+# ------------------------------------------------------------------------------------------ load
 def read_policy_info(folder: Path) -> dict:
     """The ``policy.json`` of a trained run; refuses a folder without one."""
     info_path = Path(folder) / POLICY_INFO
     if not info_path.exists():
         raise ArtifactError(f"no trained policy in {info_path.parent} (run `ckmtool train-policy` first)")
-    return json.loads(info_path.read_text())
+    try:
+        info = json.loads(info_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ArtifactError(f"{info_path}: not a JSON file ({exc})") from None
+    if not isinstance(info, dict):
+        raise ArtifactError(f"{info_path}: not a JSON object")
+    return info
 
 
-def save_policy(target: Path, model, venv, episodes, info: dict, *, meta: dict) -> Path:
-    """Write a policy folder in one rename (``info["vecnormalize"]`` says whether to save ``venv``)."""
-    with atomic_folder(target) as tmp:
-        model.save(tmp / POLICY_MODEL)
-        if info["vecnormalize"]:
-            venv.save(str(tmp / POLICY_VECNORMALIZE))
-        write_table(episodes, tmp / POLICY_EPISODES, schema="policy_episodes", meta=meta)
-        write_json(info, tmp / POLICY_INFO)
-    return target
+def _check_format(folder: Path, info: dict) -> None:
+    if info.get("format") != FORMAT or info.get("format_version") != FORMAT_VERSION:
+        if "format" not in info and (
+            (folder / POLICY_LEGACY_MODEL).exists() or (folder / POLICY_LEGACY_VECNORMALIZE).exists()
+        ):
+            raise ArtifactError(
+                f"policy folder {folder} written by an older ckmtool: retrain it with `ckmtool train-policy` "
+                f"({POLICY_LEGACY_MODEL} / {POLICY_LEGACY_VECNORMALIZE} are pickles and are never loaded)"
+            )
+        raise ArtifactError(
+            f"policy {folder}: {POLICY_INFO} format {info.get('format')!r} version "
+            f"{info.get('format_version')!r}, expected {FORMAT!r} version {FORMAT_VERSION}"
+        )
+    if info.get("info_sha256") != info_digest(info):
+        raise ArtifactError(f"policy {folder}: {POLICY_INFO} does not match its info_sha256 (modified?)")
+
+
+def _verified(folder: Path, info: dict, name: str) -> Path:
+    """``folder / name`` after its SHA-256 matched ``policy.json["files"]``."""
+    files = info.get("files")
+    if not isinstance(files, dict) or not isinstance(files.get(name), str):
+        raise ArtifactError(f"policy {folder}: {POLICY_INFO} records no SHA-256 of {name}")
+    path = folder / name
+    if not path.is_file():
+        raise ArtifactError(f"policy {folder}: {name} is missing")
+    if file_sha256(path) != files[name]:
+        raise ArtifactError(
+            f"policy {folder}: {name} does not match the SHA-256 in {POLICY_INFO} (modified?)"
+        )
+    return path
+
+
+def _load_weights(folder: Path, info: dict) -> dict:
+    import pickle
+
+    import torch
+
+    path = _verified(folder, info, POLICY_WEIGHTS)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ArtifactError(
+            f"policy {folder}: {POLICY_WEIGHTS} is not a plain state dict ({first})"
+        ) from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ArtifactError(f"policy {folder}: {POLICY_WEIGHTS} is not a state dict of tensors")
+    return state
+
+
+def load_vecnormalize(folder: Path, info: dict) -> dict[str, np.ndarray]:
+    """The arrays of a verified ``vecnormalize.npz`` (:data:`VECNORMALIZE_KEYS`)."""
+    path = _verified(Path(folder), info, POLICY_VECNORMALIZE)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in VECNORMALIZE_KEYS}
+    except (KeyError, ValueError, OSError) as exc:
+        raise ArtifactError(f"policy {folder}: {POLICY_VECNORMALIZE} is not plain arrays ({exc})") from None
+    return arrays
+
+
+def load_actor(folder: Path):
+    """The verified ``(policy, info)`` of a folder: an SB3 ``ActorCriticPolicy`` with its weights."""
+    folder = Path(folder)
+    info = read_policy_info(folder)
+    _check_format(folder, info)
+    obs_space = _space_from_json(info.get("observation_space"), "observation_space", folder)
+    act_space = _space_from_json(info.get("action_space"), "action_space", folder)
+    state = _load_weights(folder, info)
+    try:
+        policy = build_policy(info.get("architecture") or {}, obs_space, act_space)
+        policy.load_state_dict(state, strict=True)
+    except (ValueError, TypeError, RuntimeError) as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise ArtifactError(
+            f"policy {folder}: the weights do not fit the recorded architecture ({first})"
+        ) from None
+    return policy, info
 
 
 def load_policy(folder: Path, expected_obs: int):
-    """An SB3 PPO model, its observation transform (or None) and its ``policy.json``.
+    """The policy (an SB3 ``ActorCriticPolicy``: ``predict(obs, deterministic=True)``), its
+    observation transform (or None) and its ``policy.json``.
 
-    Refuses a foreign policy or one trained for another observation size.
+    Refuses a foreign or modified policy, an old pickled folder, or one trained for another
+    observation size. Nothing is unpickled.
     """
-    from stable_baselines3 import PPO
-
     from ckmtool.env.observation import observation_transform
 
     folder = Path(folder)
-    if not (folder / POLICY_INFO).exists() or not (folder / POLICY_MODEL).exists():
+    if not (folder / POLICY_INFO).exists():
         raise ArtifactError(f"no trained policy in {folder} (run `ckmtool train-policy` first)")
-    info = json.loads((folder / POLICY_INFO).read_text())
+    info = read_policy_info(folder)
+    _check_format(folder, info)
     if info.get("observation_size") != expected_obs:
         raise ArtifactError(
             f"policy {folder} was trained for {info.get('observation_size')} observations, "
             f"the environment has {expected_obs}"
         )
-    model = PPO.load(folder / POLICY_MODEL, device="cpu")
+    model, info = load_actor(folder)
     try:  # the training wrapper stack: users re-ordered first, then VecNormalize
         feedback = bool(info.get("link_feedback", False))
         transforms = [observation_transform(info.get("user_order", "index"), feedback=feedback)]
     except ValueError as exc:
         raise ArtifactError(f"policy {folder}: {exc}") from None
-    if info.get("vecnormalize") and (folder / POLICY_VECNORMALIZE).exists():
-        import pickle
-
-        with open(folder / POLICY_VECNORMALIZE, "rb") as fh:
-            vn = pickle.load(fh)  # SB3's own VecNormalize format
-        if vn.norm_obs:
-            transforms.append(vn.normalize_obs)
+    if info.get("vecnormalize"):
+        vn = load_vecnormalize(folder, info)
+        if bool(vn["norm_obs"]):
+            transforms.append(
+                ObsNormalizer(vn["obs_mean"], vn["obs_var"], float(vn["epsilon"]), float(vn["clip_obs"]))
+            )
     transforms = [t for t in transforms if t is not None]
     if not transforms:
         return model, None, info
@@ -73,3 +389,88 @@ def load_policy(folder: Path, expected_obs: int):
         return obs
 
     return model, transform, info
+
+
+# ------------------------------------------------------------------------------------------ export
+class _SpacesEnv:
+    """The smallest gymnasium environment with given spaces (SB3's ``PPO`` needs one to be built)."""
+
+    metadata: dict = {}
+    render_mode = None
+    spec = None
+
+    def __init__(self, observation_space, action_space):
+        self.observation_space, self.action_space = observation_space, action_space
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(self.observation_space.shape, self.observation_space.dtype), {}
+
+    def step(self, action):
+        return self.reset()[0], 0.0, True, False, {}
+
+    def close(self):
+        pass
+
+
+def export_sb3(folder: Path, out: Path) -> dict[str, Path]:
+    """Write a verified policy folder in SB3's own formats: ``out`` (``PPO.save``) and, when the
+    policy used VecNormalize, ``<out stem>_vecnormalize.pkl`` (``VecNormalize.save``).
+
+    For SB3's tools (``PPO.load``, ``VecNormalize.load``): those files are pickles, load them only
+    where you trust them. Returns ``{"model": ..., "vecnormalize": ...}`` of the files written.
+    """
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from ckmtool.policy import TrainPolicyParams
+
+    folder, out = Path(folder), Path(out)
+    if out.suffix != ".zip":
+        raise ArtifactError(f"--out {out}: the SB3 model file must end in .zip")
+    policy, info = load_actor(folder)
+    recorded = (info.get("params") or {}).get("train_policy") or {}
+    known = {k: v for k, v in recorded.items() if k in TrainPolicyParams.__dataclass_fields__}
+    try:
+        tp = TrainPolicyParams(**known)
+    except (TypeError, ValueError) as exc:
+        raise ArtifactError(
+            f"policy {folder}: recorded train_policy parameters are not valid ({exc})"
+        ) from None
+    kwargs = tp.ppo_kwargs()
+    import torch
+
+    kwargs["policy_kwargs"] = {
+        **info["architecture"],
+        "activation_fn": getattr(torch.nn, info["architecture"]["activation_fn"]),
+    }
+    env_cls = type("SpacesEnv", (_SpacesEnv, gym.Env), {})
+    venv = DummyVecEnv([lambda: env_cls(policy.observation_space, policy.action_space)])
+    with warnings.catch_warnings():  # a one-environment dummy: SB3 warns about the minibatch split
+        warnings.simplefilter("ignore")
+        model = PPO("MlpPolicy", venv, device="cpu", verbose=0, **kwargs)
+    model.policy.load_state_dict(policy.state_dict(), strict=True)
+    model.num_timesteps = int(info.get("timesteps", 0))
+    written = {"model": out}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out, lambda p: model.save(p))
+    if info.get("vecnormalize"):
+        vn = load_vecnormalize(folder, info)
+        wrapper = VecNormalize(
+            venv,
+            training=False,
+            norm_obs=bool(vn["norm_obs"]),
+            norm_reward=bool(vn["norm_reward"]),
+            clip_obs=float(vn["clip_obs"]),
+            clip_reward=float(vn["clip_reward"]),
+            gamma=float(vn["gamma"]),
+            epsilon=float(vn["epsilon"]),
+        )
+        wrapper.obs_rms.mean, wrapper.obs_rms.var = vn["obs_mean"].copy(), vn["obs_var"].copy()
+        wrapper.obs_rms.count = float(vn["obs_count"])
+        wrapper.ret_rms.mean, wrapper.ret_rms.var = vn["ret_mean"].copy(), vn["ret_var"].copy()
+        wrapper.ret_rms.count = float(vn["ret_count"])
+        vn_path = out.with_name(out.stem + "_vecnormalize.pkl")
+        atomic_write_bytes(vn_path, lambda p: wrapper.save(str(p)))
+        written["vecnormalize"] = vn_path
+    return written
