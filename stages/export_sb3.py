@@ -5,7 +5,7 @@ against the SHA-256 in its ``policy.json``. Output: ``--out FILE`` (``PPO.save``
 when the policy used VecNormalize, ``<FILE stem>_vecnormalize.pkl`` (``VecNormalize.save``).
 Those files are pickles: SB3's ``PPO.load`` / ``VecNormalize.load`` run whatever code they hold,
 so load them only where you trust them; ckmtool itself never reads them.
-Logic: :func:`ckmtool.pipeline.policy_io.export_sb3`.
+Logic: :func:`ckmtool.pipeline.export_sb3.export_sb3`.
 """
 
 from __future__ import annotations
@@ -35,6 +35,6 @@ def command(
 ) -> None:
     """Export a trained policy as SB3 files (model.zip, + VecNormalize pickle): pickles, load only if trusted."""
     from ckmtool.pipeline import ArtifactLayout
-    from ckmtool.pipeline.policy_io import export_sb3
+    from ckmtool.pipeline.export_sb3 import export_sb3
 
     echo_written(export_sb3(ArtifactLayout(artifacts).policy(run), out))

@@ -3,10 +3,12 @@
 Inputs: ``params.yaml`` (``base``, ``train_policy``), ``<out>/data/scene.parquet`` (the city the
 CKMs were trained on; a random city from ``base.seed`` when absent and no CKM is needed), and the
 CKM folder the knowledge needs (``ckm``: plain, ``pec``/``os``: robust).
-Outputs (``<out>/policy/<knowledge>-cep<k>/``): ``model.zip`` (SB3), ``vecnormalize.pkl`` (SB3's
-VecNormalize statistics, when used), ``episodes.parquet`` (one row per training episode: Fig. 9) and
-``policy.json`` (what the policy needs to be evaluated: knowledge, CEP, observation size, scene id,
-profile and parameters). Checkpoints under ``<out>/.checkpoints/`` let a killed run resume.
+Outputs (``<out>/policy/<knowledge>-cep<k>/``): ``policy.pt`` (the policy's state dict),
+``vecnormalize.npz`` (VecNormalize statistics as plain arrays, when used), ``episodes.parquet`` (one
+row per training episode: Fig. 9) and ``policy.json`` (what the policy needs to be evaluated:
+knowledge, CEP, observation size, scene id, profile and parameters; architecture, spaces and the
+SHA-256 of each file; see :mod:`ckmtool.pipeline.policy_io`). Nothing in the folder is a pickle.
+Checkpoints under ``<out>/.checkpoints/`` let a killed run resume.
 Logic: :mod:`ckmtool.pipeline.train_policy`.
 """
 

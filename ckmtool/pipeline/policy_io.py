@@ -18,7 +18,7 @@ A policy folder (format ``ckmtool-policy``, version :data:`FORMAT_VERSION`) hold
     ``policy.json``, :func:`info_digest`), all checked before any file is read.
 
 SB3's own pickled formats (``model.zip``, ``vecnormalize.pkl``) are never read: unpickling a file
-can run any code planted in it. :func:`export_sb3` writes them from a folder for users who want
+can run any code planted in it. :func:`ckmtool.pipeline.export_sb3.export_sb3` writes them from a folder for users who want
 SB3's tools (``ckmtool export-sb3``, see README.md).
 """
 
@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import io
 import json
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -389,88 +388,3 @@ def load_policy(folder: Path, expected_obs: int):
         return obs
 
     return model, transform, info
-
-
-# ------------------------------------------------------------------------------------------ export
-class _SpacesEnv:
-    """The smallest gymnasium environment with given spaces (SB3's ``PPO`` needs one to be built)."""
-
-    metadata: dict = {}
-    render_mode = None
-    spec = None
-
-    def __init__(self, observation_space, action_space):
-        self.observation_space, self.action_space = observation_space, action_space
-
-    def reset(self, *, seed=None, options=None):
-        return np.zeros(self.observation_space.shape, self.observation_space.dtype), {}
-
-    def step(self, action):
-        return self.reset()[0], 0.0, True, False, {}
-
-    def close(self):
-        pass
-
-
-def export_sb3(folder: Path, out: Path) -> dict[str, Path]:
-    """Write a verified policy folder in SB3's own formats: ``out`` (``PPO.save``) and, when the
-    policy used VecNormalize, ``<out stem>_vecnormalize.pkl`` (``VecNormalize.save``).
-
-    For SB3's tools (``PPO.load``, ``VecNormalize.load``): those files are pickles, load them only
-    where you trust them. Returns ``{"model": ..., "vecnormalize": ...}`` of the files written.
-    """
-    import gymnasium as gym
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
-    from ckmtool.policy import TrainPolicyParams
-
-    folder, out = Path(folder), Path(out)
-    if out.suffix != ".zip":
-        raise ArtifactError(f"--out {out}: the SB3 model file must end in .zip")
-    policy, info = load_actor(folder)
-    recorded = (info.get("params") or {}).get("train_policy") or {}
-    known = {k: v for k, v in recorded.items() if k in TrainPolicyParams.__dataclass_fields__}
-    try:
-        tp = TrainPolicyParams(**known)
-    except (TypeError, ValueError) as exc:
-        raise ArtifactError(
-            f"policy {folder}: recorded train_policy parameters are not valid ({exc})"
-        ) from None
-    kwargs = tp.ppo_kwargs()
-    import torch
-
-    kwargs["policy_kwargs"] = {
-        **info["architecture"],
-        "activation_fn": getattr(torch.nn, info["architecture"]["activation_fn"]),
-    }
-    env_cls = type("SpacesEnv", (_SpacesEnv, gym.Env), {})
-    venv = DummyVecEnv([lambda: env_cls(policy.observation_space, policy.action_space)])
-    with warnings.catch_warnings():  # a one-environment dummy: SB3 warns about the minibatch split
-        warnings.simplefilter("ignore")
-        model = PPO("MlpPolicy", venv, device="cpu", verbose=0, **kwargs)
-    model.policy.load_state_dict(policy.state_dict(), strict=True)
-    model.num_timesteps = int(info.get("timesteps", 0))
-    written = {"model": out}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out, lambda p: model.save(p))
-    if info.get("vecnormalize"):
-        vn = load_vecnormalize(folder, info)
-        wrapper = VecNormalize(
-            venv,
-            training=False,
-            norm_obs=bool(vn["norm_obs"]),
-            norm_reward=bool(vn["norm_reward"]),
-            clip_obs=float(vn["clip_obs"]),
-            clip_reward=float(vn["clip_reward"]),
-            gamma=float(vn["gamma"]),
-            epsilon=float(vn["epsilon"]),
-        )
-        wrapper.obs_rms.mean, wrapper.obs_rms.var = vn["obs_mean"].copy(), vn["obs_var"].copy()
-        wrapper.obs_rms.count = float(vn["obs_count"])
-        wrapper.ret_rms.mean, wrapper.ret_rms.var = vn["ret_mean"].copy(), vn["ret_var"].copy()
-        wrapper.ret_rms.count = float(vn["ret_count"])
-        vn_path = out.with_name(out.stem + "_vecnormalize.pkl")
-        atomic_write_bytes(vn_path, lambda p: wrapper.save(str(p)))
-        written["vecnormalize"] = vn_path
-    return written
