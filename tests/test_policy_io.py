@@ -177,6 +177,42 @@ def test_a_missing_hash_is_refused(folder):
         load_policy(folder, OBS)
 
 
+@pytest.mark.parametrize(
+    "name, match",
+    [("policy.pt", "policy.pt is not a plain state dict"), ("vecnormalize.npz", "is not plain arrays")],
+)
+def test_a_corrupt_file_with_a_matching_hash_is_refused(folder, name, match):
+    (folder / name).write_bytes(b"not a file of this kind")
+    _rehash(folder, name)
+    with pytest.raises(ArtifactError, match=match):
+        load_policy(folder, OBS)
+
+
+def test_weights_that_do_not_fit_the_recorded_architecture_are_refused(folder):
+    info = json.loads((folder / "policy.json").read_text())
+    info["architecture"]["net_arch"] = {"pi": [8], "vf": [8]}
+    info["info_sha256"] = info_digest(info)
+    (folder / "policy.json").write_text(json.dumps(info))
+    with pytest.raises(ArtifactError, match="do not fit the recorded architecture"):
+        load_policy(folder, OBS)
+
+
+def test_layout_keeps_policy_names_and_folder_keys_inside_the_root(tmp_path):
+    from ckmtool.errors import UserError
+    from ckmtool.pipeline import ArtifactLayout
+
+    layout = ArtifactLayout(tmp_path)
+    assert layout.policy("pec-cep5") == tmp_path / "policy" / "pec-cep5"
+    assert layout.resolve("ckm/robust-cep5") == tmp_path / "ckm" / "robust-cep5"
+    assert layout.resolve("ckm/../ckm/plain") == tmp_path / "ckm/../ckm/plain"  # stays inside: as given
+    for name in ("../x", "/etc", "pec-cep5/..", ".", "", "a\\..\\b"):
+        with pytest.raises(UserError, match="run name"):
+            layout.policy(name)
+    for rel in ("../x", "/etc/passwd", "ckm/../../x", "", ".."):
+        with pytest.raises(UserError, match="evaluate.truth_ckm .* inside the artifacts root"):
+            layout.resolve(rel, key="evaluate.truth_ckm")
+
+
 # ------------------------------------------------------------------------------------------ payloads
 def test_payload_in_the_weights_never_runs(folder, tmp_path):
     import torch

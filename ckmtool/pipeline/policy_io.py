@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -307,7 +308,7 @@ def _load_weights(folder: Path, info: dict) -> dict:
     path = _verified(folder, info, POLICY_WEIGHTS)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as exc:
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError, zipfile.BadZipFile) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ArtifactError(
             f"policy {folder}: {POLICY_WEIGHTS} is not a plain state dict ({first})"
@@ -323,7 +324,7 @@ def load_vecnormalize(folder: Path, info: dict) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in VECNORMALIZE_KEYS}
-    except (KeyError, ValueError, OSError) as exc:
+    except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
         raise ArtifactError(f"policy {folder}: {POLICY_VECNORMALIZE} is not plain arrays ({exc})") from None
     return arrays
 
