@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-os.environ.setdefault("CKMTOOL_NO_PROGRESS", "1")
+# progress bars off in every test, whatever the caller's environment (`make test` exports 0)
+os.environ["CKMTOOL_NO_PROGRESS"] = "1"
 
 
 @pytest.fixture
