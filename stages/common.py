@@ -141,23 +141,56 @@ EXPECTED_ERRORS: tuple[type[BaseException], ...] = (
 """What becomes one ``error:`` line and exit code 2; anything else is a bug and keeps its traceback."""
 
 
+INTERRUPTED = "interrupted; rerun the same command to resume"
+"""The one line printed on Ctrl-C (exit code 130, as a shell reports SIGINT)."""
+
+
+def _folders(root: Path | None) -> set[Path]:
+    if root is None or not root.is_dir():
+        return set()
+    return {root, *(p for p in root.rglob("*") if p.is_dir())}
+
+
+def _remove_new_empty_folders(root: Path | None, before: set[Path]) -> None:
+    """Remove the folders a failed stage created and left empty (deepest first)."""
+    for folder in sorted(_folders(root) - before, key=lambda p: len(p.parts), reverse=True):
+        try:
+            folder.rmdir()  # only succeeds when empty
+        except OSError:
+            pass
+    if root is not None and root not in before and root.is_dir() and not any(root.iterdir()):
+        root.rmdir()
+
+
 def report_errors(func):
-    """Turn expected failures (:data:`EXPECTED_ERRORS`) into one ``error: ...`` line on stderr, exit 2."""
+    """Turn expected failures (:data:`EXPECTED_ERRORS`) into one ``error: ...`` line on stderr, exit 2,
+    and Ctrl-C into :data:`INTERRUPTED`, exit 130; either way the empty folders the stage created
+    under its ``out`` folder are removed (no half-made output)."""
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
+        out = kwargs.get("out")
+        root = Path(out) if out is not None else None
+        before = _folders(root) | ({root} if root is not None and root.exists() else set())
         try:
             return func(*args, **kwargs)
         except EXPECTED_ERRORS as exc:
+            _remove_new_empty_folders(root, before)
             message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             typer.echo(f"error: {message}", err=True)
             raise typer.Exit(code=2) from None
+        except KeyboardInterrupt:
+            _remove_new_empty_folders(root, before)
+            typer.echo(INTERRUPTED, err=True)
+            raise typer.Exit(code=130) from None
 
     return wrapper
 
 
 def set_threads(threads: int) -> None:
-    """torch CPU threads of a stage."""
+    """torch CPU threads of a stage (``--threads``, at least 1)."""
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise UserError(f"--threads must be an integer >= 1, got {threads!r}")
     import torch
 
     torch.set_num_threads(threads)

@@ -176,3 +176,48 @@ def test_world_constants_from_params_reach_the_simulation(tmp_path, params_file)
     assert los.any()
     np.testing.assert_allclose(b.shadow_db[los], 2.0 * a.shadow_db[los], rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(b.shadow_db[~los], a.shadow_db[~los])  # sigma_NLoS unchanged (if any)
+
+
+def test_a_campaign_too_large_for_memory_is_refused_before_any_work(tmp_path, params_file):
+    out = tmp_path / "new"
+    r = runner.invoke(
+        app,
+        ["gen-data", "--params", str(params_file), "--out", str(out), "--n-uav-positions", "1000000000000"],
+    )
+    assert r.exit_code == 2
+    lines = [ln for ln in r.output.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: gen_data:") and "n_uav_positions" in lines[0]
+    assert not out.exists()  # the folder the stage created is removed again: no half-made output
+
+
+def test_memory_check_by_hand():
+    from ckmtool.pipeline.gen_data import BYTES_PER_ROW, check_memory
+
+    check_memory(1000, available_bytes=1000 * BYTES_PER_ROW * 2)  # fits (0.5 of the memory)
+    with pytest.raises(ValueError, match="GiB"):
+        check_memory(1000, available_bytes=1000 * BYTES_PER_ROW)  # over 0.8 of the memory
+
+
+def test_ctrl_c_prints_one_line_and_exits_130(tmp_path, params_file, monkeypatch):
+    from ckmtool.pipeline import gen_data
+
+    def interrupted(*args, **kwargs):
+        (tmp_path / "new" / "data").mkdir(parents=True)  # the stage had started its output folder
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(gen_data, "run", interrupted)
+    out = tmp_path / "new"
+    r = runner.invoke(app, ["gen-data", "--params", str(params_file), "--out", str(out), *TINY])
+    assert r.exit_code == 130
+    assert r.output.strip() == "interrupted; rerun the same command to resume"
+    assert not out.exists()
+
+
+def test_threads_below_one_are_one_error_line(tmp_path, params_file):
+    for threads in ("0", "-1"):
+        r = runner.invoke(
+            app, ["evaluate", "--params", str(params_file), "--out", str(tmp_path), "--threads", threads]
+        )
+        assert r.exit_code == 2
+        lines = [ln for ln in r.output.strip().splitlines() if ln.strip()]
+        assert lines == [f"error: --threads must be an integer >= 1, got {threads}"], r.output
