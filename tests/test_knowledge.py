@@ -13,7 +13,7 @@ import torch
 
 from ckmtool.artifacts import ArtifactError, file_sha256
 from ckmtool.baselines import make_baseline
-from ckmtool.ckm.evaluation import GU_COLUMNS, UAV_COLUMNS, CkmMethod, cep_sweep
+from ckmtool.ckm.evaluation import cep_sweep
 from ckmtool.ckm.model import Ckm, CkmArchitecture
 from ckmtool.ckm.uncertainty import gain_interval
 from ckmtool.config import Radio
@@ -33,6 +33,7 @@ from ckmtool.knowledge import (
     required_ckm_kind,
 )
 from ckmtool.scene import Scene
+from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
 
 SCENE = Scene(size_m=(1000.0, 1000.0, 750.0))
 RADIO = Radio()
@@ -218,7 +219,7 @@ def test_cep_sweep_takes_any_predictor_and_a_bare_ckm():
     ckm = _tiny_ckm()
     test = _frame(60, seed=5)
     kw = dict(ceps_m=[0.0, 5.0], convention="paper", size_m=SCENE.size_m)
-    a, _ = cep_sweep({"robust": CkmMethod(ckm, SCENE)}, test, rng=np.random.default_rng(0), **kw)
+    a, _ = cep_sweep({"robust": CkmPoint(ckm, SCENE)}, test, rng=np.random.default_rng(0), **kw)
     b, _ = cep_sweep({"robust": ckm}, test, rng=np.random.default_rng(0), scene=SCENE, **kw)
     pd.testing.assert_frame_equal(a, b)
     c, _ = cep_sweep(

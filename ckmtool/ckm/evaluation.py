@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from ckmtool.errors import UserError
-from ckmtool.knowledge import CkmPoint, GainPredictor, QueryContext
+from ckmtool.knowledge import GainPredictor, QueryContext
 from ckmtool.positioning import report_positions
 from ckmtool.scene import DEFAULT_SIZE_M
 from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
@@ -39,10 +39,6 @@ def gain_metrics(pred_db, true_db, *, p_max_dbm: float = 26.0, p_min_dbm: float 
         "bias_db": float(np.mean(err)),
         "decision_accuracy": float(np.mean(decide(pred_db) == decide(true_db))),
     }
-
-
-CkmMethod = CkmPoint
-"""Former name of :class:`ckmtool.knowledge.CkmPoint` (``CkmMethod(ckm, scene)``), kept for old callers."""
 
 
 def cep_sweep(

@@ -29,7 +29,6 @@ from ckmtool.config import TRUTHS, ChannelOptions, Kinematics, Radio, Scenario
 from ckmtool.env.spaces import ACTION_DIM, ActionCodec, ObsLayout
 from ckmtool.errors import UserError
 from ckmtool.knowledge import (
-    CKM_KNOWLEDGE,
     KNOWLEDGE,
     CkmChannel,
     QueryContext,
@@ -45,7 +44,6 @@ KNOWLEDGE_VARIANTS = KNOWLEDGE
 """Channel knowledge the UAV decides with (see :class:`~ckmtool.env.UavCommEnv`), from ckmtool.knowledge."""
 POWER_MODES = ("action", "schedule")
 """``action``: the 4th action sets the transmit power; ``schedule``: online power scheduling."""
-CKM_VARIANTS = CKM_KNOWLEDGE
 
 _CLIP_TOLERANCE_M = 1e-6  # cos(3 pi / 2) = -1.8e-16 must not count as leaving x = 0
 # N_UAV_FEATURES, N_USER_FEATURES, ACTION_DIM: the observation and action layout, ckmtool.env.spaces
