@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from cli_args import TINY_ORACLE_POLICY, small
 from typer.testing import CliRunner
 
 from ckmtool.config import ConfigError, Radio, Scenario
@@ -170,21 +171,14 @@ def test_warm_start_cli_records_rounds_and_evaluate_reorders(tmp_path, params_fi
     """train-policy with a warm start and priority order writes the rounds to policy.json;
     evaluate applies the same user order (an unknown order in policy.json is refused)."""
     out = tmp_path / "art"
-    common = ["--params", str(params_file), "--profile", "small", "--out", str(out)]
+    common = small(params_file, out)
     runner = CliRunner()
     r = runner.invoke(
         app,
         [
             "train-policy",
             *common,
-            "--knowledge",
-            "oracle",
-            "--cep",
-            "0",
-            "--episodes",
-            "2",
-            "--n-envs",
-            "2",
+            *TINY_ORACLE_POLICY,
             "--user-order",
             "priority",
             "--imitation-missions",

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from cli_args import TINY_ORACLE_POLICY, small
 from typer.testing import CliRunner
 
 from ckmtool.evaluation import make_layouts, rollout
@@ -96,25 +97,8 @@ def test_bad_input(tmp_path, params_file, args, match):
 
 def test_policy_for_another_observation_size_is_refused(tmp_path, params_file):
     out = tmp_path / "art"
-    common = ["--params", str(params_file), "--profile", "small", "--out", str(out)]
-    assert (
-        runner.invoke(
-            app,
-            [
-                "train-policy",
-                *common,
-                "--knowledge",
-                "oracle",
-                "--cep",
-                "0",
-                "--episodes",
-                "2",
-                "--n-envs",
-                "2",
-            ],
-        ).exit_code
-        == 0
-    )
+    common = small(params_file, out)
+    assert runner.invoke(app, ["train-policy", *common, *TINY_ORACLE_POLICY]).exit_code == 0
     params_file.write_text(params_file.read_text().replace("    n_users: 15", "    n_users: 10"))
     r = runner.invoke(app, ["evaluate", *common, "--policies", "oracle-cep0", "--n-episodes", "2"])
     assert r.exit_code == 2 and "trained for 96 observations" in r.output, r.output

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_args import TINY_ORACLE_POLICY, small
 from typer.testing import CliRunner
 
 from ckmtool.artifacts import ArtifactError, file_sha256
@@ -277,20 +278,8 @@ def cli_artifacts(tmp_path_factory):
     """The small profile: an ``oracle-cep0`` policy trained by the CLI."""
     base = tmp_path_factory.mktemp("cli")
     shutil.copy(ROOT / "params.yaml", base / "params.yaml")
-    common = ["--params", str(base / "params.yaml"), "--profile", "small", "--out", str(base / "art")]
-    args = [
-        "train-policy",
-        *common,
-        "--knowledge",
-        "oracle",
-        "--cep",
-        "0",
-        "--episodes",
-        "2",
-        "--n-envs",
-        "2",
-    ]
-    r = runner.invoke(app, args)
+    common = small(base / "params.yaml", base / "art")
+    r = runner.invoke(app, ["train-policy", *common, *TINY_ORACLE_POLICY])
     assert r.exit_code == 0, r.output
     return base, common
 
