@@ -283,21 +283,19 @@ def make_config(
         raise UserError(f"world must be a ckmtool.channel.ChannelModel, got {type(world).__name__}")
     # the knowledge: ckm / pec / os load and check their map (kind, scene) once, here
     ckm = resolve_ckm(knowledge, ckm=ckm, ckm_folder=ckm_path, scene=belief_scene)
-    own_predictor = predictor
-    predictor = make_predictor(
-        knowledge,
-        radio=radio,
-        scene=scene,
-        belief_scene=belief_scene,
-        ckm=ckm,
-        cep_m=cep_m,
-        convention=convention,
-        uncertainty_k=int(uncertainty_k),
-    )
-    if own_predictor is not None:  # the caller's belief replaces the knowledge's
-        if not callable(getattr(own_predictor, "predict_gain_db", None)):
-            raise UserError("predictor must have a method predict_gain_db(uav_m, gu_m, *, ctx)")
-        predictor = own_predictor
+    if predictor is None:
+        predictor = make_predictor(
+            knowledge,
+            radio=radio,
+            scene=scene,
+            belief_scene=belief_scene,
+            ckm=ckm,
+            cep_m=cep_m,
+            convention=convention,
+            uncertainty_k=int(uncertainty_k),
+        )
+    elif not callable(getattr(predictor, "predict_gain_db", None)):  # the caller's belief replaces it
+        raise UserError("predictor must have a method predict_gain_db(uav_m, gu_m, *, ctx)")
     if not isinstance(link_feedback, bool | np.bool_):
         raise UserError(f"link_feedback must be true or false, got {link_feedback!r}")
     return MissionConfig(
