@@ -120,6 +120,7 @@ train_policy:                            # paper profile (Table I); `fast` and `
   dagger_rounds: 0
   dagger_missions: 200
   imitation_epochs: 30
+  dagger_epochs: 30                      # passes of each DAgger refit (from the previous round's actor)
   imitation_lr: 1.0e-3
   critic_warmup_episodes: 0
   home_radius_m: 25.0
@@ -187,6 +188,7 @@ profiles:
       dagger_rounds: 1
       dagger_missions: 40
       imitation_epochs: 20
+      dagger_epochs: 20
       critic_warmup_episodes: 40
     evaluate:
       n_episodes: 20
@@ -203,5 +205,7 @@ profiles:
       dagger_rounds: 10                  # ... then 10 DAgger rounds of 300 missions
       dagger_missions: 300
       imitation_epochs: 20
+      dagger_epochs: 5                   # refits continue from the last round's actor (issue 10)
+      link_feedback: true                # + last slot's bits and link state per user (issue 10)
       critic_warmup_episodes: 400        # PPO trains only the critic first
 

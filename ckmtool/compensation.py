@@ -25,7 +25,14 @@ every slot a base station knows, for every user it transmitted to:
   :math:`\min(\hat g, P_\min - P_T - m)` wherever :math:`\hat g \le \hat g_f + m` (the highest
   failed belief so far, margin :math:`m` = ``CENSOR_MARGIN_DB``), and the map elsewhere. So it stops
   holding a link that does not deliver (the livelock of a partly served user believed reachable but
-  truly not) and tries again only where the map promises more, e.g. closer to the user.
+  truly not) and tries again only where the map promises more, e.g. closer to the user;
+* the same ranking assumption after a delivery gives a *floor*: wherever the map believes at least
+  :math:`\hat g_d`, the lowest map belief at which a link delivered so far, the truth is at least the
+  gain :math:`g_d` observed there, so the UAV believes :math:`\max(\hat g + b_i, g_d)`. Without it a
+  negative offset learnt at one position (e.g. a marginal link seen from afar) would lower the belief
+  everywhere, below the threshold even straight above the user, and block the user for good:
+  association is the belief's (measured, project issue 10: with link feedback, CKM CEP 5, small
+  profile, the greedy expert's success fell from 96 % to 34 % without the floor).
 
 It is a per-user bias model, the simplest sequential estimator of a constant error; its limit is that
 the map's error also varies with the UAV position, which a constant offset does not follow. References:
@@ -64,6 +71,10 @@ class OffsetCompensation:
         """Highest map belief at which a link failed, before any delivery. [dB]"""
         self.failed_threshold_db = np.zeros((n, u))
         """``P_min - P_T`` of that failure. [dB]"""
+        self.delivered_belief_db = np.full((n, u), np.inf)
+        """Lowest map belief at which a link delivered. [dB]"""
+        self.delivered_gain_db = np.full((n, u), -np.inf)
+        """The true gain observed at that delivery (the floor above it). [dB]"""
         self._sum_db = np.zeros((n, u))
         self._count = np.zeros((n, u), dtype=np.int64)
 
@@ -72,12 +83,16 @@ class OffsetCompensation:
         self.offset_db[i] = 0.0
         self.failed_belief_db[i] = -np.inf
         self.failed_threshold_db[i] = 0.0
+        self.delivered_belief_db[i] = np.inf
+        self.delivered_gain_db[i] = -np.inf
         self._sum_db[i] = 0.0
         self._count[i] = 0
 
     def correct(self, belief_db: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """The corrected belief of the flat pair indices ``rows`` (``row = mission * u + user``). [dB]"""
         corrected = belief_db + self.offset_db.ravel()[rows]
+        floor = belief_db >= self.delivered_belief_db.ravel()[rows]
+        corrected = np.where(floor, np.maximum(corrected, self.delivered_gain_db.ravel()[rows]), corrected)
         failed = self.failed_belief_db.ravel()[rows]
         below = (self._count.ravel()[rows] == 0) & (belief_db <= failed + self.margin_db)
         cap = self.failed_threshold_db.ravel()[rows] - self.margin_db
@@ -103,6 +118,9 @@ class OffsetCompensation:
             self._count += delivered
             seen = self._count > 0
             self.offset_db[seen] = self._sum_db[seen] / self._count[seen]
+            lower = delivered & (raw_belief_db < self.delivered_belief_db)
+            self.delivered_belief_db[lower] = raw_belief_db[lower]
+            self.delivered_gain_db[lower] = observed_db[lower]
         censored = failed & (self._count == 0)
         if censored.any():
             higher = censored & (raw_belief_db > self.failed_belief_db)

@@ -179,6 +179,7 @@ def warm_start(
     epochs: int,
     lr: float,
     seed: int,
+    dagger_epochs: int | None = None,
     expert: str = "greedy",
     transform: Callable[[np.ndarray], np.ndarray] | None = None,
     batch: int = 50,
@@ -187,7 +188,8 @@ def warm_start(
     """Behaviour cloning on ``missions`` expert flights, then ``dagger_rounds`` DAgger rounds (module docstring).
 
     ``model`` is an SB3 PPO model whose actor is fitted in place; ``config`` the training env's
-    :class:`~ckmtool.env.core.MissionConfig`. Layout seeds ``[seed, round]`` keep every round's
+    :class:`~ckmtool.env.core.MissionConfig`. The cloning fit makes ``epochs`` passes, every DAgger
+    refit ``dagger_epochs`` (default ``epochs``) from the previous round's weights. Layout seeds ``[seed, round]`` keep every round's
     layouts distinct. Returns one dict per round (written to ``policy.json``): who flew, how many
     missions, their success rate, the labelled pairs so far and the last fit's loss.
     """
@@ -211,7 +213,8 @@ def warm_start(
             config, layouts(r, n), actor=actor, transform=transform, expert=expert, batch=batch
         )
         demos = new if demos is None else demos.extend(new)
-        loss = fit_actor(model.policy, demos, epochs=epochs, lr=lr, seed=seed + r)
+        passes = epochs if r == 0 or dagger_epochs is None else dagger_epochs
+        loss = fit_actor(model.policy, demos, epochs=passes, lr=lr, seed=seed + r)
         report.append(
             {
                 "round": r,
@@ -219,6 +222,7 @@ def warm_start(
                 "missions": n,
                 "success": success,
                 "pairs": len(demos),
+                "epochs": passes,
                 "loss": loss,
             }
         )

@@ -96,7 +96,10 @@ class TrainPolicyParams:
     dagger_missions: int = 200
     """Missions flown per DAgger round."""
     imitation_epochs: int = 30
-    """Passes over the demonstrations per cloning fit."""
+    """Passes over the demonstrations of the first cloning fit (the expert's missions)."""
+    dagger_epochs: int = 30
+    """Passes over all demonstrations so far in each DAgger round's refit. The actor starts from the
+    previous round's weights, so fewer passes than ``imitation_epochs`` suffice (choice, fast profile)."""
     imitation_lr: float = 1e-3
     """Adam learning rate of the cloning fits."""
     critic_warmup_episodes: int = 0
@@ -161,6 +164,7 @@ class TrainPolicyParams:
             "checkpoint_every_episodes",
             "dagger_missions",
             "imitation_epochs",
+            "dagger_epochs",
         ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"train_policy.{name} must be > 0, got {getattr(self, name)}")
@@ -457,6 +461,7 @@ def train_ppo(
             dagger_rounds=params.dagger_rounds,
             dagger_missions=params.dagger_missions,
             epochs=params.imitation_epochs,
+            dagger_epochs=params.dagger_epochs,
             lr=params.imitation_lr,
             seed=seed,
             expert=params.imitation_expert,

@@ -57,10 +57,35 @@ def test_deliveries_supersede_the_censored_bound_and_average():
     comp.update(raw, np.array([[-70.0, np.nan]]), np.array([[True, False]]), none, thr)
     comp.update(raw, np.array([[-64.0, np.nan]]), np.array([[True, False]]), none, thr)
     np.testing.assert_allclose(comp.offset_db, [[-7.0, 0.0]])  # mean of -10 and -4
-    # user 0: the exact errors supersede the censored bound; user 1: still censored
+    # user 0: the exact errors supersede the censored bound; user 1: still censored. User 0 delivered
+    # at map belief -60 with truth -70 (the first delivery; the second, at the same belief, does not
+    # lower it): where the map says >= -60 the belief is at least -70, so -60 - 7 = -67 stays
     np.testing.assert_allclose(comp.correct(np.array([-60.0, -60.0]), rows), [-67.0, -97.0])
+    assert comp.delivered_belief_db[0, 0] == -60.0 and comp.delivered_gain_db[0, 0] == -70.0
     comp.reset(0)
     np.testing.assert_array_equal(comp.offset_db, 0.0)
+
+
+def test_a_negative_offset_cannot_push_the_belief_below_a_delivered_link():
+    """The floor (ranking assumption): a link delivered at map belief -80 dB with true gain -95 dB
+    (offset -15 dB). Straight above, the map says -70 dB: offset alone would believe -85 dB, but the
+    map promises more than where -95 dB was seen, so the belief is max(-85, -95) = -85 there; at a map
+    belief of -75 dB, offset alone gives -90, the floor -95: -90 stays. A second, worse delivery makes
+    the offset -30 dB: then the floor binds."""
+    comp = OffsetCompensation(1, 1)
+    yes, no = np.array([[True]]), np.array([[False]])
+    comp.update(np.array([[-80.0]]), np.array([[-95.0]]), yes, no, np.array([[-96.0]]))
+    rows = np.array([0])
+    assert comp.correct(np.array([-70.0]), rows)[0] == pytest.approx(-85.0)
+    assert comp.correct(np.array([-75.0]), rows)[0] == pytest.approx(-90.0)
+    # a second delivery at a higher map belief (-60 dB, truth -105 dB): offset (-15 - 45) / 2 = -30
+    comp.update(np.array([[-60.0]]), np.array([[-105.0]]), yes, no, np.array([[-96.0]]))
+    assert comp.offset_db[0, 0] == pytest.approx(-30.0)
+    assert comp.delivered_belief_db[0, 0] == -80.0  # the lowest delivering belief is kept
+    assert comp.correct(np.array([-70.0]), rows)[0] == pytest.approx(-95.0)  # floor: not -100
+    assert comp.correct(np.array([-85.0]), rows)[0] == pytest.approx(-115.0)  # below -80: no floor
+    comp.reset(0)
+    assert comp.delivered_belief_db[0, 0] == np.inf
 
 
 def test_compensation_off_is_the_paper_and_bad_names_are_refused():

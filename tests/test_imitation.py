@@ -158,6 +158,32 @@ def test_params_validation():
         TrainPolicyParams(imitation_missions=10, normalize_obs=True)
     with pytest.raises(ConfigError, match="dagger_rounds"):
         TrainPolicyParams(dagger_rounds=-1)
+    with pytest.raises(ConfigError, match="dagger_epochs"):
+        TrainPolicyParams(dagger_epochs=0)
+
+
+def test_warm_start_refits_with_dagger_epochs():
+    """The cloning fit makes ``epochs`` passes, each DAgger refit ``dagger_epochs``: the report says so."""
+    from ckmtool.env.core import make_config
+    from ckmtool.imitation import warm_start
+
+    kw = _one_user_kw()
+    model = _model(kw)
+    report = warm_start(
+        model,
+        make_config(**kw),
+        missions=3,
+        dagger_rounds=2,
+        dagger_missions=2,
+        epochs=3,
+        lr=1e-3,
+        seed=0,
+        dagger_epochs=1,
+        expert="planner",
+    )
+    assert [r["epochs"] for r in report] == [3, 1, 1]
+    assert [r["missions"] for r in report] == [3, 2, 2]
+    assert report[2]["pairs"] > report[1]["pairs"] > report[0]["pairs"] > 0
 
 
 def test_demonstrations_extend():
