@@ -62,9 +62,15 @@ class EvaluateParams:
     """CKM that decides delivery in the original city when ``truth`` is 'ckm' (artifacts-relative)."""
     compensation: str = "none"
     """Online belief correction of every job ('none' or 'offset', ckmtool.compensation)."""
+    folder: str = "eval"
+    """Output folder under the artifacts root; another name keeps a second evaluation (e.g.
+    ``eval-truth-ckm``) beside the first, and ``ckmtool figures --eval <folder>`` draws it."""
 
     def __post_init__(self):
         from ckmtool.compensation import COMPENSATIONS
+        from ckmtool.pipeline.layout import check_folder_name
+
+        check_folder_name(self.folder, key="evaluate.folder")
 
         if self.compensation not in COMPENSATIONS:
             raise ConfigError(f"evaluate.compensation must be one of {', '.join(COMPENSATIONS)}")

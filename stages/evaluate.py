@@ -1,7 +1,7 @@
 """Stage ``evaluate``: every trained policy on the same seeded layouts (paired comparison).
 
 Inputs: ``<out>/policy/<run>/`` for each run in ``evaluate.policies`` and the CKMs they fly with.
-Outputs (``<out>/eval/``): ``episodes.parquet`` (one row per episode), ``trajectories.parquet`` (per
+Outputs (``<out>/eval/``, or ``evaluate.folder``): ``episodes.parquet`` (one row per episode), ``trajectories.parquet`` (per
 slot), ``summary.parquet`` (mean and 95 % CI per policy) and ``metrics.json``.
 Logic: :mod:`ckmtool.pipeline.evaluate`.
 """
@@ -56,6 +56,9 @@ def command(
         str | None, typer.Option(help="Run flown as os-damaged (a policy run or planner-os-cep<k>).")
     ] = None,
     truth: TruthOpt = None,
+    folder: Annotated[
+        str | None, typer.Option(help="Output folder under --out (default eval), e.g. eval-truth-ckm.")
+    ] = None,
     threads: Annotated[int, typer.Option(help="torch CPU threads. [count]")] = 1,
     sets: EvaluateSetOpt = None,
 ) -> None:
@@ -68,6 +71,7 @@ def command(
     overrides = {
         "base.seed": seed,
         "evaluate.truth": truth,
+        "evaluate.folder": folder,
         "evaluate.policies": [p.strip() for p in policies.split(",") if p.strip()] if policies else None,
         "evaluate.n_episodes": n_episodes,
         "evaluate.dynamic": dynamic,

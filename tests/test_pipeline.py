@@ -85,9 +85,29 @@ def test_small_pipeline_end_to_end(tmp_path):
 
     # the paper's truth: the CKM at the true positions decides delivery (the updated map in the
     # damaged city); the world model's lower bound does not apply
-    ckm_out = out / "eval"
-    _ok(["evaluate", *c, "--policies", "planner,pec-cep5,os-cep5", "--n-episodes", "3", "--truth", "ckm"])
+    # damaged city); the world model's lower bound does not apply. --folder keeps it beside eval/
+    ckm_out = out / "eval-truth-ckm"
+    world_report = (out / "eval" / "summary.md").read_bytes()
+    _ok(
+        [
+            "evaluate",
+            *c,
+            "--policies",
+            "planner,pec-cep5,os-cep5",
+            "--n-episodes",
+            "3",
+            "--truth",
+            "ckm",
+            "--folder",
+            ckm_out.name,
+        ]
+    )
     eps = pd.read_parquet(ckm_out / "episodes.parquet")
     assert set(eps.truth) == {"ckm"} and eps.lower_bound_s.isna().all()
     assert set(eps.policy) == {"planner", "pec-cep5", "os-cep5", "pec-damaged", "os-damaged"}
     assert "truth: CKM at the true positions" in (ckm_out / "summary.md").read_text()
+    assert (out / "eval" / "summary.md").read_bytes() == world_report  # the first evaluation is kept
+    _ok(["figures", "--out", str(out), "--eval", ckm_out.name])
+    assert (out / f"figures-{ckm_out.name}" / "fig77_pec_ckm_los.png").exists()
+    bad = runner.invoke(app, ["evaluate", *c, "--folder", "../x", "--n-episodes", "1"])
+    assert bad.exit_code == 2 and "evaluate.folder must be one folder name" in bad.output

@@ -275,7 +275,7 @@ def run(
     ``policy_params`` (:class:`ckmtool.policy.TrainPolicyParams`) gives the CKM folders and the
     references' convention and home radius.
     """
-    layout = ArtifactLayout.of(layout)
+    layout = dataclasses.replace(ArtifactLayout.of(layout), evaluation=params.folder)
     ensure_writable(layout.eval_dir)
     scene = mission_scene(base, layout)
     t_max_s = base.kinematics.t_max_slots * base.kinematics.slot_s

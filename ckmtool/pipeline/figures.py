@@ -9,6 +9,7 @@ parameters recorded in the evaluation tables.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -43,14 +44,19 @@ def mission_settings(meta: dict) -> dict:
     }
 
 
-def run(layout: ArtifactLayout | Path) -> list[Path]:
+def run(layout: ArtifactLayout | Path, *, evaluation: str | None = None) -> list[Path]:
     """Draw every figure whose inputs exist; returns the written files.
+
+    ``evaluation`` names the evaluation folder drawn (``evaluate.folder``; default ``eval``); the
+    figures of another one go to ``figures-<evaluation>/``.
 
     Uses the current matplotlib backend (the ``figures`` stage selects Agg, files only).
     """
     from ckmtool import plotting
 
     layout = ArtifactLayout.of(layout)
+    if evaluation is not None:
+        layout = dataclasses.replace(layout, evaluation=evaluation)
     folder = ensure_writable(layout.figures_dir)
     written: list[Path] = []
     if layout.cep_sweep.exists():

@@ -8,12 +8,14 @@
     policy/<run>/{policy.pt, vecnormalize.npz, episodes.parquet, policy.json}             train-policy
     eval/{episodes, trajectories, summary, users, paired}.parquet, summary.md, metrics.json evaluate
     figures/*.png|svg                                                                      figures
+    <folder>/..., figures-<folder>/...      another evaluation (evaluate.folder, figures --eval)
     .checkpoints/<kind>-<name>/                                  resumable checkpoints of a running stage
 """
 
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path, PurePath
 
@@ -30,6 +32,19 @@ POLICY_LEGACY_MODEL, POLICY_LEGACY_VECNORMALIZE = "model.zip", "vecnormalize.pkl
 POLICY_EPISODES, POLICY_INFO = "episodes.parquet", "policy.json"
 
 
+EVAL = "eval"
+"""Default folder of ``evaluate``'s outputs (``evaluate.folder``)."""
+_FOLDER_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+def check_folder_name(name: str, *, key: str) -> str:
+    """``name`` when it is one plain folder name (letters, digits, ``_ . -``; no path), else a
+    :class:`~ckmtool.errors.UserError` naming ``key``."""
+    if not isinstance(name, str) or not _FOLDER_NAME.fullmatch(name) or name in (".", ".."):
+        raise UserError(f"{key} must be one folder name (letters, digits, '_', '.', '-'), got {name!r}")
+    return name
+
+
 def scene_path_for(data_path: Path) -> Path:
     """``pathloss<suffix>.parquet`` -> ``scene<suffix>.parquet`` in the same folder."""
     data_path = Path(data_path)
@@ -44,9 +59,13 @@ class ArtifactLayout:
 
     root: Path
     """The artifacts root (the stages' ``--out``)."""
+    evaluation: str = EVAL
+    """Folder of ``evaluate``'s outputs (``evaluate.folder``); the figures of another evaluation go to
+    ``figures-<evaluation>/``."""
 
     def __post_init__(self):
         object.__setattr__(self, "root", Path(self.root))
+        check_folder_name(self.evaluation, key="evaluate.folder")
 
     @classmethod
     def of(cls, where: ArtifactLayout | str | Path) -> ArtifactLayout:
@@ -131,10 +150,10 @@ class ArtifactLayout:
     # ---------------------------------------------------------------------------------- evaluate
     @property
     def eval_dir(self) -> Path:
-        return self.root / "eval"
+        return self.root / self.evaluation
 
     def eval_table(self, name: str) -> Path:
-        """``eval/<name>.parquet`` (episodes, trajectories, summary, users, paired)."""
+        """``<evaluation>/<name>.parquet`` (episodes, trajectories, summary, users, paired)."""
         return self.eval_dir / f"{name}.parquet"
 
     @property
@@ -148,7 +167,7 @@ class ArtifactLayout:
     # ---------------------------------------------------------------------------------- figures
     @property
     def figures_dir(self) -> Path:
-        return self.root / "figures"
+        return self.root / ("figures" if self.evaluation == EVAL else f"figures-{self.evaluation}")
 
     # ---------------------------------------------------------------------------------- checkpoints
     @property
