@@ -157,6 +157,7 @@ evaluate:
   truth: world                           # who decides delivery: world model, or ckm (paper Sec. III-D)
   truth_ckm: ckm/robust-cep5             # truth: ckm in the original city (updated_ckm in the damaged one)
   compensation: none                     # online belief correction of every job: none | offset
+  compensated: []                        # runs flown again with compensation: offset, as <run>+offset
   folder: eval                           # output folder; another name keeps a second evaluation beside it
 
 profiles:

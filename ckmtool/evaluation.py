@@ -62,6 +62,9 @@ class EvaluateParams:
     """CKM that decides delivery in the original city when ``truth`` is 'ckm' (artifacts-relative)."""
     compensation: str = "none"
     """Online belief correction of every job ('none' or 'offset', ckmtool.compensation)."""
+    compensated: tuple[str, ...] = ()
+    """Runs flown a second time with the online compensation 'offset' (ckmtool.compensation), as
+    ``<run>+offset``, when they are in ``policies``: the same policy with and without it, paired."""
     folder: str = "eval"
     """Output folder under the artifacts root; another name keeps a second evaluation (e.g.
     ``eval-truth-ckm``) beside the first, and ``ckmtool figures --eval <folder>`` draws it."""
@@ -78,6 +81,10 @@ class EvaluateParams:
             raise ConfigError(f"evaluate.truth must be one of {', '.join(TRUTHS)}, got {self.truth!r}")
         if not self.policies:
             raise ConfigError("evaluate.policies must not be empty")
+        from ckmtool.pipeline.runs import RunName
+
+        for run in self.compensated:
+            RunName.parse(run)
         if self.n_episodes <= 0 or self.batch <= 0:
             raise ConfigError("evaluate.n_episodes and evaluate.batch must be > 0")
 

@@ -36,6 +36,8 @@ PEC_5, LOS_5, OS_5 = (str(RunName.policy(k, 5)) for k in ("pec", "los", "os"))
 """PEC-, LoS- and OS-PPO runs at CEP 5 m."""
 PEC_DAMAGED, OS_DAMAGED = str(RunName.damaged("pec")), str(RunName.damaged("os"))
 """The damaged-city jobs."""
+PEC_5_OFFSET = f"{PEC_5}+offset"
+"""``pec-cep5`` flown with the online compensation (``evaluate.compensated``)."""
 
 
 def _fmt(m, lo, hi, digits=1) -> str:
@@ -173,6 +175,15 @@ def claims(
             *_less(paired, PEC_5, OS_5, "energy_j", "J"),
         )
     )
+    # beyond the paper, only when evaluated (evaluate.compensated): the online compensation
+    if _paired(paired, PEC_5_OFFSET, PEC_5, "flight_time_capped_s") is not None:
+        for other in (CKM[5], PEC_5):
+            out.append(
+                (
+                    f"(ours) Online compensation: {PEC_5_OFFSET} faster than {other}",
+                    *_less(paired, PEC_5_OFFSET, other, "flight_time_capped_s", "s"),
+                )
+            )
     return out
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from ckmtool.evaluation import MISSION_STREAM, mean_ci, paired_differences, summarize, wilson_ci
+from ckmtool.evaluation import MISSION_STREAM, EvaluateParams, mean_ci, paired_differences, summarize, wilson_ci
 
 
 def test_mean_ci_hand_value():
@@ -86,6 +86,31 @@ def test_trained_runs_fly_with_the_convention_and_home_radius_of_their_policy_js
     assert (trained.env_kwargs["convention"], trained.env_kwargs["home_radius_m"]) == ("circular", 40.0)
     assert (reference.env_kwargs["convention"], reference.env_kwargs["home_radius_m"]) == ("paper", 25.0)
     assert (reference.knowledge, reference.cep_m, str(reference.run)) == ("los", 5.0, "planner-los-cep5")
+
+
+def test_compensated_runs_fly_again_with_the_offset_compensation(tmp_path):
+    """``evaluate.compensated``: a run of ``policies`` is flown a second time as ``<run>+offset`` with
+    the online compensation; a run not in ``policies`` is not; a bad name is refused."""
+    from ckmtool.config import BaseParams
+    from ckmtool.errors import UserError
+    from ckmtool.pipeline.evaluate import plan
+    from ckmtool.pipeline.layout import ArtifactLayout
+    from ckmtool.policy import TrainPolicyParams
+    from ckmtool.scene import Scene
+
+    params = EvaluateParams(
+        policies=("greedy", "planner-los-cep5"),
+        compensated=("greedy-los-cep5", "planner-los-cep5"),
+        dynamic=False,
+    )
+    jobs = plan(
+        BaseParams(), params, ArtifactLayout(tmp_path), policy_params=TrainPolicyParams(), scene=Scene()
+    )
+    assert [j.name for j in jobs] == ["greedy", "planner-los-cep5", "planner-los-cep5+offset"]
+    assert [j.env_kwargs["compensation"] for j in jobs] == ["none", "none", "offset"]
+    assert str(jobs[2].run) == "planner-los-cep5" and jobs[2].knowledge == "los"
+    with pytest.raises(UserError, match="run name"):
+        EvaluateParams(compensated=("pec+cep5",))
 
 
 def test_figures_read_t_max_and_home_from_the_recorded_parameters():

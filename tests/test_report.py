@@ -94,6 +94,27 @@ def test_damaged_city_and_energy_claims():
     assert _verdict("Online power scheduling", paired=paired, sweep=None) == "does not hold"
 
 
+def test_online_compensation_claims_only_when_evaluated():
+    plain = _paired(("pec-cep5", "ckm-cep5", FT, -3.0, -5.0, -1.0))
+    assert not [c for c, *_ in claims(paired=plain, sweep=None) if c.startswith("(ours)")]
+    paired = _paired(
+        ("pec-cep5+offset", "pec-cep5", FT, -2.0, -3.0, -1.0),
+        ("ckm-cep5", "pec-cep5+offset", FT, 1.0, -0.5, 2.5),  # stored the other way round, CI has 0
+    )
+    assert (
+        _verdict(
+            "(ours) Online compensation: pec-cep5+offset faster than pec-cep5", paired=paired, sweep=None
+        )
+        == "holds"
+    )
+    assert (
+        _verdict(
+            "(ours) Online compensation: pec-cep5+offset faster than ckm-cep5", paired=paired, sweep=None
+        )
+        == "does not hold"
+    )
+
+
 def _log(n, flight_time_s, success=True):
     return pd.DataFrame({"flight_time_s": flight_time_s, "success": [success] * n})
 

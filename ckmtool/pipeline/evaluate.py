@@ -37,6 +37,8 @@ BOUND_KEYS = (
     "channel_params",
 )
 """Mission settings of the lower bound (taken from the first job)."""
+COMPENSATED = "offset"
+"""Compensation of the second flight of ``evaluate.compensated`` runs (job name ``<run>+offset``)."""
 CONVERGENCE_RUNS = (RunName.policy("pec", 5.0), RunName.policy("oracle", 0.0))
 """Training logs checked by the report's convergence claim, the first that exists."""
 
@@ -60,13 +62,23 @@ class EvalJob:
 
 
 # ------------------------------------------------------------------------------------------ the plan
-def _run_params(run: RunName, policy_params, layout: ArtifactLayout, params: EvaluateParams):
+def _run_params(
+    run: RunName,
+    policy_params,
+    layout: ArtifactLayout,
+    params: EvaluateParams,
+    compensation: str | None = None,
+):
     """``TrainPolicyParams`` a run flies with: knowledge and CEP of the run; a trained run also takes
     its convention, home radius and link feedback from its ``policy.json`` (a policy recorded before
     the feedback existed flies without); ``evaluate.truth``, ``evaluate.truth_ckm`` and
-    ``evaluate.compensation`` (``params``) decide delivery and the belief correction of every run."""
+    ``evaluate.compensation`` (``params``; ``compensation`` when given) decide delivery and the belief
+    correction of every run."""
     policy_params = dataclasses.replace(
-        policy_params, truth=params.truth, truth_ckm=params.truth_ckm, compensation=params.compensation
+        policy_params,
+        truth=params.truth,
+        truth_ckm=params.truth_ckm,
+        compensation=params.compensation if compensation is None else compensation,
     )
     if run.is_reference:
         knowledge, cep_m = run.spec
@@ -86,12 +98,13 @@ def _run_params(run: RunName, policy_params, layout: ArtifactLayout, params: Eva
 def plan(
     base: BaseParams, params: EvaluateParams, layout: ArtifactLayout, *, policy_params, scene
 ) -> list[EvalJob]:
-    """The jobs: every run of ``params.policies`` in the original city, then (``params.dynamic``,
-    when the damaged scene and the updated CKM exist) ``pec-damaged`` and ``os-damaged``."""
+    """The jobs: every run of ``params.policies`` in the original city, each of ``params.compensated``
+    again with the online compensation (``<run>+offset``), then (``params.dynamic``, when the damaged
+    scene and the updated CKM exist) ``pec-damaged`` and ``os-damaged``."""
 
-    def job(name, run_text, world, *, belief, ckm_folder=None, fly_in=None) -> EvalJob:
+    def job(name, run_text, world, *, belief, ckm_folder=None, fly_in=None, compensation=None) -> EvalJob:
         run = RunName.parse(run_text)
-        rp = _run_params(run, policy_params, layout, params)
+        rp = _run_params(run, policy_params, layout, params, compensation)
         kwargs = env_kwargs_for(
             base,
             rp,
@@ -108,6 +121,11 @@ def plan(
     damaged_path = layout.scene(damaged=True)
     updated = layout.resolve(params.updated_ckm, key="evaluate.updated_ckm")
     jobs = [job(name, name, ORIGINAL, belief=scene) for name in params.policies]
+    jobs += [
+        job(f"{name}+{COMPENSATED}", name, ORIGINAL, belief=scene, compensation=COMPENSATED)
+        for name in params.compensated
+        if name in params.policies
+    ]
     if params.dynamic and damaged_path.exists() and (updated / CKM_INFO).exists():
         damaged = read_scene(damaged_path)
         pec, os_ = RunName.damaged("pec"), RunName.damaged("os")
