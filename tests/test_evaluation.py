@@ -5,7 +5,14 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from ckmtool.evaluation import MISSION_STREAM, EvaluateParams, mean_ci, paired_differences, summarize, wilson_ci
+from ckmtool.evaluation import (
+    MISSION_STREAM,
+    EvaluateParams,
+    mean_ci,
+    paired_differences,
+    summarize,
+    wilson_ci,
+)
 
 
 def test_mean_ci_hand_value():
