@@ -44,10 +44,13 @@ endef
 demo: $(STAMP)
 	$(call pipeline,$(SMALL),$(SMALL),$(OUT))
 
-# Paper-size data and CKMs, policies on the `fast` profile (README, "Policy results"): 2-3 h on 2 cores.
+# Paper-size data and CKMs, policies on the `fast` profile (README, "Policy results"), evaluated with
+# both truths (eval/: world model; eval-truth-ckm/: the paper's CKM truth).
 FAST_OUT ?= artifacts
 fast: $(STAMP)
 	$(call pipeline,--out $(FAST_OUT),--profile fast --out $(FAST_OUT),$(FAST_OUT))
+	ckmtool evaluate --profile fast --out $(FAST_OUT) --truth ckm --folder eval-truth-ckm
+	ckmtool figures --out $(FAST_OUT) --eval eval-truth-ckm
 
 test: $(STAMP)
 	$(BIN)/python tools/check_torch.py

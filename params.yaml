@@ -210,4 +210,6 @@ profiles:
       dagger_epochs: 5                   # refits continue from the last round's actor (issue 10)
       link_feedback: true                # + last slot's bits and link state per user (issue 10)
       critic_warmup_episodes: 400        # PPO trains only the critic first
+    evaluate:
+      compensated: [pec-cep5]            # pec also flown with the online compensation (issue 10)
 
