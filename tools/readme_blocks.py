@@ -6,7 +6,7 @@ that produced its artifacts. Usage::
     python tools/readme_blocks.py BLOCK ARTIFACTS_DIR [--command "make demo"]
 
 Blocks: ``ckm-sweep`` (eval-ckm's RMSE / decision-accuracy table), ``eval-summary`` (evaluate's
-summary.md), ``ckm-update`` (incremental update metrics), ``bench`` (JSON lines on stdin).
+summary.md; ``--eval FOLDER`` for another evaluation folder), ``ckm-update`` (incremental update metrics), ``bench`` (JSON lines on stdin).
 """
 
 from __future__ import annotations
@@ -123,6 +123,7 @@ def main() -> None:
     ap.add_argument("artifacts", nargs="?", type=Path)
     ap.add_argument("--name", help="README block name (default: the block kind)")
     ap.add_argument("--command", required=True, help="the command that produced the artifacts")
+    ap.add_argument("--eval", default="eval", help="eval-summary: the evaluation folder (evaluate.folder)")
     args = ap.parse_args()
     from ckmtool.pipeline import ArtifactLayout
     from ckmtool.pipeline.layout import CKM_METRICS
@@ -130,7 +131,7 @@ def main() -> None:
     if args.block == "ckm-sweep":
         body = ckm_sweep_block(args.artifacts)
     elif args.block == "eval-summary":
-        text = ArtifactLayout(args.artifacts).eval_report.read_text()
+        text = ArtifactLayout(args.artifacts, evaluation=args.eval).eval_report.read_text()
         body = "\n".join(line.replace("## ", "#### ") for line in text.splitlines()[1:]).strip()
     elif args.block == "ckm-update":
         m = json.loads((ArtifactLayout(args.artifacts).ckm("robust-cep5-updated") / CKM_METRICS).read_text())
