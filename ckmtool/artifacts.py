@@ -164,6 +164,17 @@ def read_meta(path: str | Path) -> dict:
         raise ArtifactError(f"{path}: ckmtool metadata is corrupt") from None
 
 
+def read_row_count(path: str | Path) -> int:
+    """Rows of a Parquet file, from its footer (nothing else is read)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ArtifactError(f"artifact not found: {path}")
+    try:
+        return int(pq.ParquetFile(path).metadata.num_rows)
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise ArtifactError(f"{path} is not a readable Parquet file ({exc})") from None
+
+
 def read_table(path: str | Path, *, schema: str, allow_nan: Iterable[str] = ()) -> tuple[pd.DataFrame, dict]:
     """Read a ckmtool table, checking provenance, schema and finiteness. Returns ``(df, meta)``."""
     path = Path(path)
@@ -189,7 +200,10 @@ def read_table(path: str | Path, *, schema: str, allow_nan: Iterable[str] = ()) 
             continue
         bad = ~np.isfinite(df[name].to_numpy())
         if bad.any():
-            raise ArtifactError(f"{path}: column {name!r} has {int(bad.sum())} NaN/infinite value(s)")
+            raise ArtifactError(
+                f"{path}: column {name!r} has {int(bad.sum())} NaN/infinite value(s), "
+                f"the first in row {int(np.flatnonzero(bad)[0])}"
+            )
     return df, meta
 
 

@@ -192,6 +192,12 @@ class BaseParams:
                 f"base.scene.size_m {list(self.scene.size_m)} must equal base.scenario.size_m "
                 f"{list(self.scenario.size_m)} (the random city fills the mission cuboid)"
             )
+        h_min, tallest = self.scenario.altitude_m[0], self.scene.building_height_m[1]
+        if self.scenario.scene_file is None and tallest >= h_min:
+            raise ConfigError(
+                f"base.scene.building_height_m reaches {tallest:g} m, not below the UAV's minimum altitude "
+                f"base.scenario.altitude_m[0] = {h_min:g} m (UAV positions would lie inside buildings)"
+            )
 
 
 @dataclass(frozen=True)
@@ -322,9 +328,13 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
                 raise ConfigError(f"{where}: expected a number, got {value!r}") from None
         if isinstance(value, bool) or not isinstance(value, int | float | np.number):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond the float range
+            value = float("inf")
         if not np.isfinite(value):
             raise ConfigError(f"{where}: expected a finite number, got {value!r}")
-        return float(value)
+        return value
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where}: expected a string, got {value!r}")
@@ -334,10 +344,12 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
 
 def build(cls: type, data: dict | None, where: str = ""):
     """Instantiate dataclass ``cls`` from a mapping, rejecting unknown keys and wrong types."""
-    data = data or {}
+    data = {} if data is None else data
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or cls.__name__}: expected a mapping of keys, got {data!r}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
+    unknown = sorted(map(str, set(data) - names))
     if unknown:
         raise ConfigError(f"{where or cls.__name__}: unknown key(s) {unknown}; known: {sorted(names)}")
     kwargs = {k: _coerce(v, hints[k], f"{where}.{k}" if where else k) for k, v in data.items()}
@@ -398,28 +410,97 @@ def read_params_file(path: str | Path) -> dict:
     return data
 
 
+def _profiles(raw: dict) -> dict[str, dict]:
+    """The ``profiles`` section: named overlays, each a mapping of known sections."""
+    profiles = raw.get("profiles")
+    if profiles is None:
+        return {}
+    if not isinstance(profiles, dict):
+        raise ConfigError(f"profiles must map profile names to section overlays, got {profiles!r}")
+    for name, overlay in profiles.items():
+        if overlay is None:
+            continue
+        if not isinstance(overlay, dict):
+            raise ConfigError(f"profiles.{name} must map sections to keys, got {overlay!r}")
+        unknown = sorted(map(str, set(overlay) - set(SECTIONS)))
+        if unknown:
+            raise ConfigError(f"profiles.{name}: unknown section(s) {unknown}; known: {sorted(SECTIONS)}")
+    return {str(k): v or {} for k, v in profiles.items()}
+
+
+def check_cep(cep_m: float, base: BaseParams, key: str) -> None:
+    """Refuse a CEP larger than the scene (its longest horizontal side): reported positions would be
+    noise, clipped to the walls, not a positioning error of the mission (``--cep 1e9``)."""
+    limit = max(base.scenario.size_m[:2])
+    if cep_m > limit:
+        raise ConfigError(
+            f"{key} = {cep_m:g} m is larger than the scene ({limit:g} m, base.scenario.size_m): "
+            "a positioning error must be smaller than the mission area"
+        )
+
+
+def _cross_checks(base: BaseParams, section: str, stage) -> None:
+    """Checks of a stage section against ``base`` (the scene's extent)."""
+    if section == "train_policy":
+        check_cep(stage.cep_m, base, "train_policy.cep_m")
+    elif section == "train_ckm":
+        check_cep(stage.model.cep_m, base, "train_ckm.model.cep_m")
+    elif section == "eval_ckm":
+        check_cep(max(stage.ceps_m), base, "eval_ckm.ceps_m")
+    elif section == "evaluate":
+        from ckmtool.pipeline.runs import RunName
+
+        for name in (*stage.policies, *stage.compensated, stage.dynamic_pec, stage.dynamic_os):
+            cep_m = RunName.parse(name).cep_m
+            if cep_m is not None:
+                check_cep(cep_m, base, f"evaluate run {name}")
+
+
+def _build_layer(merged: dict, section: str, where: str = ""):
+    """``(base, stage)`` of one merged mapping, cross-checked; errors are prefixed with ``where``."""
+    try:
+        base = build(BaseParams, merged.get("base"), "base")
+        stage = base if section == "base" else build(section_class(section), merged.get(section), section)
+        _cross_checks(base, section, stage)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}{exc}") from None
+    except UserError as exc:  # a nested check of a library class (e.g. a scene parameter)
+        raise ConfigError(f"{where}{section}: {exc}") from None
+    return base, stage
+
+
 def resolve(raw: dict, section: str, *, profile: str | None = None, overrides: dict | None = None):
     """Typed ``(base, section)`` parameters from a raw params mapping.
 
     ``profile`` overlays ``raw['profiles'][profile]`` on the sections; ``overrides`` maps dotted keys
     (``"gen_data.n_uav_positions"``, ``"base.seed"``) to values set on top (CLI flags).
+
+    Every layer is validated on its own before it is merged (``base`` and ``section`` only): the top
+    level, then the top level under each profile, so that a bad value cannot hide behind a profile
+    that overrides it, nor a bad profile behind the one selected; then the overrides on top.
     """
-    merged = copy.deepcopy({k: v for k, v in raw.items() if k not in ("profiles", RUNS_KEY)})
-    if profile:
-        profiles = raw.get("profiles") or {}
-        if profile not in profiles:
-            raise ConfigError(f"unknown profile {profile!r}; defined: {sorted(profiles) or 'none'}")
-        merged = _deep_merge(merged, profiles[profile] or {})
-    for dotted, value in (overrides or {}).items():
-        if value is None:
-            continue
+    top = copy.deepcopy({k: v for k, v in raw.items() if k not in ("profiles", RUNS_KEY)})
+    profiles = _profiles(raw)
+    if profile and profile not in profiles:
+        raise ConfigError(f"unknown profile {profile!r}; defined: {sorted(profiles) or 'none'}")
+    chosen, merged = _build_layer(top, section), top
+    for name, overlay in profiles.items():
+        with_profile = _deep_merge(top, overlay)
+        built = _build_layer(with_profile, section, f"profiles.{name}: ")
+        if name == profile:
+            chosen, merged = built, with_profile
+    overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
+    if not overrides:
+        return chosen
+    merged = copy.deepcopy(merged)
+    for dotted, value in overrides.items():
         keys = dotted.split(".")
         node = merged
-        for k in keys[:-1]:
-            node = node.setdefault(k, {}) if isinstance(node.get(k), dict) or k not in node else node[k]
+        for depth, k in enumerate(keys[:-1]):
+            if k not in node or node[k] is None:
+                node[k] = {}
+            node = node[k]
+            if not isinstance(node, dict):
+                raise ConfigError(f"{dotted}: {'.'.join(keys[: depth + 1])} is a value, not a section")
         node[keys[-1]] = value
-    base = build(BaseParams, merged.get("base"), "base")
-    if section == "base":
-        return base, base
-    stage = build(section_class(section), merged.get(section), section)
-    return base, stage
+    return _build_layer(merged, section)

@@ -26,6 +26,8 @@ from ckmtool.errors import UserError
 BOX_COLUMNS = ("x_min_m", "y_min_m", "x_max_m", "y_max_m", "height_m")
 DEFAULT_SIZE_M = (1000.0, 1000.0, 750.0)
 """Default scene extent (x, y, z), the paper's 1 km x 1 km x 750 m cuboid (Sec. IV-A). [m]"""
+SCENE_KEYS = ("size_m", "seed")
+"""Keys a scene file must give (``buildings`` and ``plants`` may be left out: none)."""
 
 
 @dataclass(frozen=True)
@@ -65,8 +67,29 @@ class SceneParams:
             raise UserError("building_height_scale_m must be > 0")
 
 
+def _numeric_boxes(name: str, boxes) -> np.ndarray:
+    """``boxes`` as a float array; a row that is not numbers is named (one clear error)."""
+    if isinstance(boxes, np.ndarray) and boxes.dtype.kind in "fiub":
+        return boxes.astype(float)
+    try:
+        return np.asarray(boxes, dtype=float)
+    except (TypeError, ValueError):
+        pass
+    rows = boxes if isinstance(boxes, list | tuple) else [boxes]
+    for i, row in enumerate(rows):
+        try:
+            values = np.asarray(row, dtype=float)
+        except (TypeError, ValueError):
+            raise UserError(f"{name} row {i} is not five numbers: {row!r}") from None
+        if values.shape != (5,):
+            break
+    raise UserError(
+        f"{name} must be a list of [x_min, y_min, x_max, y_max, height_m] rows, got {str(boxes)[:80]}"
+    )
+
+
 def _as_boxes(name: str, boxes, size_m) -> np.ndarray:
-    arr = np.asarray(boxes, dtype=float)
+    arr = _numeric_boxes(name, boxes)
     if arr.size == 0:
         return np.zeros((0, 5))
     if arr.ndim != 2 or arr.shape[1] != 5:
@@ -74,7 +97,8 @@ def _as_boxes(name: str, boxes, size_m) -> np.ndarray:
             f"{name} must have shape [n, 5] (x_min, y_min, x_max, y_max, height_m), got {arr.shape}"
         )
     if not np.all(np.isfinite(arr)):
-        raise UserError(f"{name} contains NaN or infinite values")
+        row = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+        raise UserError(f"{name} row {row} contains NaN or infinite values")
     bad = np.flatnonzero((arr[:, 0] >= arr[:, 2]) | (arr[:, 1] >= arr[:, 3]) | (arr[:, 4] <= 0))
     if bad.size:
         raise UserError(f"{name} row {bad[0]} is malformed: need x_min < x_max, y_min < y_max, height_m > 0")
@@ -85,6 +109,49 @@ def _as_boxes(name: str, boxes, size_m) -> np.ndarray:
     if out.size:
         raise UserError(f"{name} row {out[0]} lies outside the scene [0, {lx}] x [0, {ly}] x [0, {lz}] m")
     return arr
+
+
+def first_overlap(a: np.ndarray, b: np.ndarray | None = None) -> tuple[int, int] | None:
+    """The first pair of rows ``(i, j)`` whose footprints overlap (share a positive area), or None.
+
+    ``a`` and ``b`` are box arrays ``[n, 5]``; without ``b``, pairs ``i < j`` within ``a``. Boxes that
+    only touch (a shared wall) do not overlap.
+    """
+    other = a if b is None else b
+    if len(a) == 0 or len(other) == 0:
+        return None
+    for start in range(0, len(a), 1024):  # bounded memory for large user scenes
+        blk = a[start : start + 1024, None, :]
+        hit = (
+            (blk[..., 0] < other[None, :, 2])
+            & (other[None, :, 0] < blk[..., 2])
+            & (blk[..., 1] < other[None, :, 3])
+            & (other[None, :, 1] < blk[..., 3])
+        )
+        if b is None:  # only i < j: a box overlaps itself
+            hit &= np.arange(start, start + len(blk))[:, None] < np.arange(len(other))[None, :]
+        if hit.any():
+            i, j = np.argwhere(hit)[0]
+            return int(start + i), int(j)
+    return None
+
+
+def _check_no_overlap(buildings: np.ndarray, plants: np.ndarray) -> None:
+    """Refuse overlapping boxes (**choice**, README "Your own scene"): the world model sums the loss
+    of every box along a ray (Epstein-Peterson diffraction per building, foliage depth per plant), so
+    a volume shared by two boxes would be counted twice. Give an L-shaped building as boxes that touch."""
+    for name_a, a, name_b, b in (
+        ("buildings", buildings, "buildings", None),
+        ("plants", plants, "plants", None),
+        ("plants", plants, "buildings", buildings),
+    ):
+        pair = first_overlap(a, b)
+        if pair is not None:
+            i, j = pair
+            raise UserError(
+                f"{name_a} row {i} overlaps {name_b} row {j}: the world model would count the shared "
+                "volume twice; split them into boxes that only touch"
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,13 +176,20 @@ class Scene:
     seed: int = 0
 
     def __post_init__(self):
-        size = tuple(float(s) for s in self.size_m)
-        if len(size) != 3 or min(size) <= 0:
+        try:
+            size = tuple(float(s) for s in self.size_m)
+        except (TypeError, ValueError):
+            size = ()
+        if len(size) != 3 or not all(np.isfinite(size)) or min(size) <= 0:
             raise UserError(f"size_m must be three positive lengths, got {self.size_m}")
         object.__setattr__(self, "size_m", size)
         object.__setattr__(self, "buildings", _as_boxes("buildings", self.buildings, size))
         object.__setattr__(self, "plants", _as_boxes("plants", self.plants, size))
-        object.__setattr__(self, "seed", int(self.seed))
+        _check_no_overlap(self.buildings, self.plants)
+        seed = self.seed
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < 2**63:
+            raise UserError(f"seed must be an integer in [0, 2^63), got {seed!r}")
+        object.__setattr__(self, "seed", int(seed))
         self.buildings.setflags(write=False)
         self.plants.setflags(write=False)
 
@@ -278,14 +352,28 @@ class Scene:
         """Build from the YAML scene-file format (see README, "Your own scene")."""
         if not isinstance(data, dict):
             raise UserError("scene file must be a mapping with keys size_m, seed, buildings, plants")
-        unknown = set(data) - {"size_m", "seed", "buildings", "plants"}
+        unknown = set(data) - {*SCENE_KEYS, "buildings", "plants"}
         if unknown:
-            raise UserError(f"scene file has unknown key(s) {sorted(unknown)}")
+            raise UserError(f"scene file has unknown key(s) {sorted(map(str, unknown))}")
+        # size and seed change the radio environment: never defaulted silently (project issue 12)
+        missing = [k for k in SCENE_KEYS if k not in data]
+        if missing:
+            raise UserError(
+                f"scene file needs the key(s) {', '.join(missing)} (size_m: [x, y, z] extent in metres, "
+                "e.g. [1000, 1000, 750]; seed: integer seed of the shadowing field, e.g. 0)"
+            )
+        size = data["size_m"]
+        if (
+            not isinstance(size, list | tuple)
+            or len(size) != 3
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in size)
+        ):
+            raise UserError(f"scene file: size_m must be three lengths [x, y, z] in metres, got {size!r}")
         return cls(
-            buildings=data.get("buildings") or np.zeros((0, 5)),
-            plants=data.get("plants") or np.zeros((0, 5)),
-            size_m=tuple(data.get("size_m", DEFAULT_SIZE_M)),
-            seed=int(data.get("seed", 0)),
+            buildings=np.zeros((0, 5)) if data.get("buildings") is None else data["buildings"],
+            plants=np.zeros((0, 5)) if data.get("plants") is None else data["plants"],
+            size_m=tuple(float(v) for v in size),
+            seed=data["seed"],
         )
 
     @classmethod
@@ -300,8 +388,15 @@ class Scene:
             try:
                 data = yaml.safe_load(path.read_text())
             except yaml.YAMLError as exc:
-                raise UserError(f"scene file {path} is not valid YAML: {exc}") from None
-            return cls.from_dict(data)
+                first = str(exc).strip().splitlines()[0]
+                raise UserError(f"scene file {path} is not valid YAML: {first}") from None
+            except UnicodeDecodeError:
+                raise UserError(f"scene file {path} is not a text file") from None
+            try:
+                return cls.from_dict(data)
+            except UserError as exc:
+                text = str(exc).removeprefix("scene file").lstrip(": ")
+                raise UserError(f"scene file {path}: {text}") from None
         if path.suffix == ".parquet":
             from ckmtool.artifacts import read_scene
 

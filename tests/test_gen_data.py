@@ -117,13 +117,17 @@ def test_bad_input_one_line_nonzero_no_output(tmp_path, params_file, extra, text
     assert not (out / "data" / "pathloss.parquet").exists()
 
 
+HEAD = "size_m: [1000, 1000, 750]\nseed: 0\n"
+"""The keys every scene file must give."""
+
+
 @pytest.mark.parametrize(
     "scene_text, match",
     [
-        ("buildings:\n  - [10, 10, 5, 20, 30]\n", "malformed"),
-        ("buildings:\n  - [900, 10, 1200, 20, 30]\n", "outside the scene"),
-        ("buildings:\n  - [1, 2, 3]\n", "shape"),
-        ("size_m: [500, 500, 750]\n", "size_m"),
+        (HEAD + "buildings:\n  - [10, 10, 5, 20, 30]\n", "malformed"),
+        (HEAD + "buildings:\n  - [900, 10, 1200, 20, 30]\n", "outside the scene"),
+        (HEAD + "buildings:\n  - [1, 2, 3]\n", "shape"),
+        ("seed: 0\nsize_m: [500, 500, 750]\n", "has size_m [500.0, 500.0, 750.0]"),
     ],
 )
 def test_bad_scene_file(tmp_path, params_file, scene_text, match):

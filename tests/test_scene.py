@@ -10,7 +10,15 @@ def test_one_default_size():
 
     assert DEFAULT_SIZE_M == (1000.0, 1000.0, 750.0)
     assert Scene().size_m == SceneParams().size_m == Scenario().size_m == DEFAULT_SIZE_M
-    assert Scene.from_dict({}).size_m == DEFAULT_SIZE_M
+    assert Scene.from_dict({"size_m": list(DEFAULT_SIZE_M), "seed": 0}).size_m == DEFAULT_SIZE_M
+
+
+def test_scene_file_must_give_size_and_seed():
+    """A file with only ``buildings:`` is refused instead of silently taking size and seed."""
+    with pytest.raises(ValueError, match="needs the key.s. size_m, seed"):
+        Scene.from_dict({"buildings": [[10, 10, 20, 20, 30]]})
+    with pytest.raises(ValueError, match="needs the key.s. seed"):
+        Scene.from_dict({"size_m": [1000, 1000, 750]})
 
 
 def test_empty_scene_is_valid_free_space():
@@ -99,7 +107,7 @@ def test_yaml_round_trip(tmp_path, rng):
 
 def test_scene_file_errors(tmp_path):
     p = tmp_path / "bad.yaml"
-    p.write_text("buildings: [[1, 2, 3]]\n")
+    p.write_text("size_m: [1000, 1000, 750]\nseed: 0\nbuildings: [[1, 2, 3]]\n")
     with pytest.raises(ValueError, match="shape"):
         Scene.from_file(p)
     p.write_text("towers: []\n")

@@ -69,7 +69,7 @@ def run(
     layout = ArtifactLayout.of(layout)
     data_path = data_path or layout.pathloss()
     ensure_writable(layout.ckm_eval_dir)
-    df, scene, _ = load_dataset(data_path)
+    df, scene, _ = load_dataset(data_path, base=base)
     folders = {
         "robust": layout.resolve(params.robust_ckm, key="eval_ckm.robust_ckm"),
         "plain": layout.resolve(params.plain_ckm, key="eval_ckm.plain_ckm"),

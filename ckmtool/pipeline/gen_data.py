@@ -6,13 +6,12 @@ Writes ``data/scene.parquet`` and ``data/pathloss.parquet`` and, with ``gen_data
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 from ckmtool.artifacts import provenance, write_scene, write_table
 from ckmtool.config import BaseParams, GenDataParams, to_dict
 from ckmtool.datagen import collect_pathloss
-from ckmtool.errors import UserError
+from ckmtool.pipeline import support
 from ckmtool.pipeline.inputs import build_scene
 from ckmtool.pipeline.layout import DAMAGED_SUFFIX, ArtifactLayout
 from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
@@ -29,17 +28,8 @@ and the concatenation copies), a conservative estimate. [byte]"""
 
 def check_memory(rows: int, available_bytes: int | None = None) -> None:
     """Refuse a campaign whose tables would not fit in memory, before any work (one clear line)."""
-    if available_bytes is None:
-        try:
-            available_bytes = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-        except (ValueError, OSError, AttributeError):  # no sysconf: no check
-            return
-    need = rows * BYTES_PER_ROW
-    if need > 0.8 * available_bytes:
-        raise UserError(
-            f"gen_data: {rows:,} pathloss rows (gen_data.n_uav_positions x users_per_batch) need about "
-            f"{need / 2**30:,.1f} GiB, more than this machine's {available_bytes / 2**30:,.1f} GiB allows"
-        )
+    what = f"gen_data: {rows:,} pathloss rows (gen_data.n_uav_positions x users_per_batch)"
+    support.check_memory(rows * BYTES_PER_ROW, what, available_bytes)
 
 
 def run(

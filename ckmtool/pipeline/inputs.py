@@ -4,22 +4,63 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ckmtool.artifacts import ArtifactError, read_scene, read_table
+import numpy as np
+
+from ckmtool.artifacts import ArtifactError, read_row_count, read_scene, read_table
 from ckmtool.config import BaseParams, ConfigError
 from ckmtool.knowledge import load_ckm, required_ckm_kind
 from ckmtool.pipeline.layout import ArtifactLayout, scene_path_for
-from ckmtool.pipeline.support import Stream, stream_rng
+from ckmtool.pipeline.support import Stream, check_memory, stream_rng
 from ckmtool.scene import Scene
+from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
+
+LOAD_BYTES_PER_ROW = 1024
+"""Peak memory per pathloss row while a step reads and prepares a data set (the Arrow table, its
+pandas copy, the split copies and the model features of the row), a conservative estimate. [byte]"""
 
 
-def load_dataset(data_path: Path, scene_path: Path | None = None):
-    """A ``pathloss`` table and the scene it was simulated in; refuses a mismatched pair.
+def check_pathloss_physics(df, scene: Scene, source) -> None:
+    """Refuse a pathloss table with physically impossible rows, naming the column and the first row.
+
+    A passive channel has a gain below 0 dB (free-space loss alone is 38 dB at 1 m and 2 GHz), and
+    every UAV and user position lies inside the scene's cuboid ``[0, Lx] x [0, Ly] x [0, Lz]``.
+    NaN and infinite values are refused by :func:`ckmtool.artifacts.read_table` already.
+    """
+    gain = df["gain_db"].to_numpy()
+    bad = np.flatnonzero(gain > 0.0)
+    if bad.size:
+        row = int(bad[0])
+        raise ArtifactError(
+            f"{source}: column gain_db row {row} is {gain[row]:+g} dB ({bad.size} row(s) above 0 dB): "
+            "a passive channel cannot gain power"
+        )
+    tol = 1e-6  # [m] float round-off of positions written as float64
+    for columns in (UAV_COLUMNS, GU_COLUMNS):
+        for column, extent in zip(columns, scene.size_m, strict=True):
+            x = df[column].to_numpy()
+            bad = np.flatnonzero((x < -tol) | (x > extent + tol))
+            if bad.size:
+                row = int(bad[0])
+                raise ArtifactError(
+                    f"{source}: column {column} row {row} is {x[row]:g} m, outside the scene "
+                    f"[0, {extent:g}] m ({bad.size} row(s))"
+                )
+
+
+def load_dataset(data_path: Path, scene_path: Path | None = None, *, base: BaseParams | None = None):
+    """A ``pathloss`` table and the scene it was simulated in; refuses a mismatched pair, a table
+    too large for the memory, physically impossible rows (:func:`check_pathloss_physics`) and, given
+    ``base``, a scene the mission cannot fly in (:func:`check_scene_fits`).
 
     Returns ``(df, scene, meta)``.
     """
+    rows = read_row_count(data_path)
+    check_memory(rows * LOAD_BYTES_PER_ROW, f"{data_path}: {rows:,} rows")
     df, meta = read_table(data_path, schema="pathloss")
     scene_path = scene_path or scene_path_for(data_path)
     scene = read_scene(scene_path)
+    if base is not None:
+        check_scene_fits(scene, base, scene_path)
     ids = set(df["scene_id"].unique())
     if ids != {scene.scene_id}:
         raise ArtifactError(
@@ -27,26 +68,45 @@ def load_dataset(data_path: Path, scene_path: Path | None = None):
         )
     if len(df) == 0:
         raise ArtifactError(f"{data_path} has no rows")
+    check_pathloss_physics(df, scene, data_path)
     return df, scene, meta
+
+
+def check_scene_fits(scene: Scene, base: BaseParams, source) -> Scene:
+    """``scene`` when the mission can fly in it, else a :class:`ConfigError` naming ``source``.
+
+    The scene must have the mission's extent (``base.scenario.size_m``), and every building must be
+    lower than the UAV's minimum altitude ``base.scenario.altitude_m[0]``: the UAV flies and its home
+    lies at that altitude or above, so a taller building would hold UAV positions (and perhaps home).
+    """
+    if tuple(scene.size_m) != tuple(base.scenario.size_m):
+        raise ConfigError(
+            f"scene file {source} has size_m {list(scene.size_m)}, "
+            f"but base.scenario.size_m is {list(base.scenario.size_m)}"
+        )
+    h_min = base.scenario.altitude_m[0]
+    tall = np.flatnonzero(scene.buildings[:, 4] >= h_min)
+    if tall.size:
+        row = int(tall[0])
+        raise ConfigError(
+            f"{source}: buildings row {row} is {scene.buildings[row, 4]:g} m tall, not below the UAV's "
+            f"minimum altitude base.scenario.altitude_m[0] = {h_min:g} m (UAV positions would lie inside it)"
+        )
+    return scene
 
 
 def build_scene(base: BaseParams) -> Scene:
     """The scene a run uses: the user's scene file, or a random city drawn from ``base.seed``."""
     if base.scenario.scene_file:
         scene = Scene.from_file(base.scenario.scene_file)
-        if tuple(scene.size_m) != tuple(base.scenario.size_m):
-            raise ConfigError(
-                f"scene file {base.scenario.scene_file} has size_m {list(scene.size_m)}, "
-                f"but base.scenario.size_m is {list(base.scenario.size_m)}"
-            )
-        return scene
+        return check_scene_fits(scene, base, base.scenario.scene_file)
     return Scene.random(base.scene, stream_rng(base.seed, Stream.SCENE))
 
 
 def mission_scene(base: BaseParams, layout: ArtifactLayout | Path):
     """The city of the mission: the one gen-data simulated (and the CKMs learnt), else the random one."""
     path = ArtifactLayout.of(layout).scene()
-    return read_scene(path) if path.exists() else build_scene(base)
+    return check_scene_fits(read_scene(path), base, path) if path.exists() else build_scene(base)
 
 
 def env_kwargs_for(

@@ -57,6 +57,35 @@ def stream_rng(seed: int, stream: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stream,)))
 
 
+MEMORY_SHARE = 0.8
+"""Largest share of the machine's physical memory a step may plan to use (:func:`check_memory`)."""
+
+
+def physical_memory_bytes() -> int | None:
+    """The machine's physical memory (None where ``os.sysconf`` cannot tell). [byte]"""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(need_bytes: float, what: str, available_bytes: int | None = None) -> None:
+    """Refuse, before any work, a step whose estimated peak memory ``need_bytes`` exceeds
+    :data:`MEMORY_SHARE` of the memory (one :class:`~ckmtool.errors.UserError` line that says
+    ``what`` needs it, e.g. the key to lower). No check where the memory is unknown."""
+    from ckmtool.errors import UserError
+
+    if available_bytes is None:
+        available_bytes = physical_memory_bytes()
+        if available_bytes is None:
+            return
+    if need_bytes > MEMORY_SHARE * available_bytes:
+        raise UserError(
+            f"{what} need about {need_bytes / 2**30:,.1f} GiB, more than this machine's "
+            f"{available_bytes / 2**30:,.1f} GiB allows"
+        )
+
+
 def ensure_writable(folder: Path) -> Path:
     """Create ``folder`` and check that files can be written there, before any long work."""
     folder = Path(folder)

@@ -15,6 +15,7 @@ from ckmtool.ckm.model import Ckm
 from ckmtool.ckm.params import TrainCkmParams
 from ckmtool.ckm.training import split_by_user, train_ckm
 from ckmtool.config import BaseParams, to_dict
+from ckmtool.errors import UserError
 from ckmtool.knowledge import CkmPoint
 from ckmtool.pipeline.inputs import load_dataset
 from ckmtool.pipeline.layout import CKM_LOG, CKM_METRICS, CKM_MODEL, ArtifactLayout
@@ -28,9 +29,27 @@ def default_name(kind: str, cep_m: float) -> str:
     return f"robust-cep{cep_m:g}" if kind == "robust" else "plain"
 
 
+MIN_SPLIT_USERS = 5
+"""Fewest distinct users in each of the train, validation and test parts (**choice**): the early
+stopping and the test RMSE are averages over users, and a score over fewer than five users (e.g. one
+test row of a 15-row data set) is no measurement."""
+
+
 def split(df, fractions, seed: int):
-    """Train / validation / test parts by user, reproducible from the master seed (eval-ckm reuses it)."""
-    return split_by_user(df, tuple(fractions), rng=stream_rng(seed, Stream.SPLIT))
+    """Train / validation / test parts by user, reproducible from the master seed (eval-ckm reuses it).
+
+    Refuses a data set too small for :data:`MIN_SPLIT_USERS` users in every part.
+    """
+    parts = split_by_user(df, tuple(fractions), rng=stream_rng(seed, Stream.SPLIT))
+    counts = [int(part["gu_id"].nunique()) for part in parts]
+    if min(counts) < MIN_SPLIT_USERS:
+        raise UserError(
+            f"the data set is too small to split: {len(df)} rows of {df['gu_id'].nunique()} users give "
+            f"{counts[0]} / {counts[1]} / {counts[2]} train / validation / test users "
+            f"(train_ckm.split_fractions {list(fractions)}); each part needs at least {MIN_SPLIT_USERS} "
+            "users: collect more (gen_data.n_uav_positions)"
+        )
+    return parts
 
 
 def test_scores(ckm: Ckm, test_df, scene, cep_m: float, convention: str, seed: int) -> dict[str, float]:
@@ -67,7 +86,7 @@ def run(
     name = name or default_name(cfg.kind, cfg.cep_m)
     target = layout.ckm(name)
     ensure_writable(target.parent)
-    df, scene, _ = load_dataset(data_path, scene_path)
+    df, scene, _ = load_dataset(data_path, scene_path, base=base)
     init = Ckm.load(init_from) if init_from else None
     train_df, val_df, test_df = split(df, params.split_fractions, base.seed)
     if params.max_train_rows and len(train_df) > params.max_train_rows:
@@ -96,7 +115,7 @@ def run(
     if init is not None:
         metrics["new_scene_after"] = metrics.pop("test")
         ref_path = reference_data or layout.pathloss()
-        ref_df, ref_scene, _ = load_dataset(ref_path)
+        ref_df, ref_scene, _ = load_dataset(ref_path, base=base)
         _, _, ref_test = split(ref_df, params.split_fractions, base.seed)
         metrics["old_scene_after"] = test_scores(ckm, ref_test, ref_scene, *args)
         metrics["old_scene_before"] = test_scores(init, ref_test, ref_scene, *args)
