@@ -216,8 +216,14 @@ def rollout(
 
 
 # ---------------------------------------------------------------------------------------------- statistics
-def mean_ci(x, level: float = 0.95) -> tuple[float, float, float]:
-    """Mean and Student-t confidence interval ``(mean, low, high)``; a single value has a zero-width CI."""
+def mean_ci(x, level: float = 0.95, bounds: tuple[float, float] | None = None) -> tuple[float, float, float]:
+    """Mean and Student-t confidence interval ``(mean, low, high)``; a single value has a zero-width CI.
+
+    ``bounds`` ``(lo, hi)`` is the physical range of the quantity (e.g. flight time in [0, T_max]):
+    the interval is clipped to it. A mean of values in ``[lo, hi]`` lies in ``[lo, hi]``, so clipping
+    removes only impossible values and keeps the interval's coverage; the t interval itself is
+    symmetric and can cross a bound when the values pile up at it (e.g. most missions at T_max).
+    """
     x = np.asarray(x, dtype=float)
     if x.size == 0:
         return (np.nan, np.nan, np.nan)
@@ -225,7 +231,10 @@ def mean_ci(x, level: float = 0.95) -> tuple[float, float, float]:
     if x.size < 2:
         return (m, m, m)
     half = float(stats.t.ppf(0.5 + level / 2, x.size - 1) * np.std(x, ddof=1) / np.sqrt(x.size))
-    return (m, m - half, m + half)
+    lo, hi = m - half, m + half
+    if bounds is not None:
+        lo, hi = float(np.clip(lo, *bounds)), float(np.clip(hi, *bounds))
+    return (m, lo, hi)
 
 
 def wilson_ci(successes: int, n: int, level: float = 0.95) -> tuple[float, float, float]:
@@ -240,22 +249,36 @@ def wilson_ci(successes: int, n: int, level: float = 0.95) -> tuple[float, float
     return (p, max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half)))
 
 
-def summarize(episodes: pd.DataFrame, t_max_s: float, level: float = 0.95) -> dict:
-    """Mean and CI of flight time (successes only, and failures counted as T_max), success, energy, failures."""
+def summarize(
+    episodes: pd.DataFrame, t_max_s: float, level: float = 0.95, n_users: int | None = None
+) -> dict:
+    """Mean and CI of flight time (successes only, and failures counted as T_max), success, energy, failures.
+
+    Every interval respects the physical range of its quantity (:func:`mean_ci` ``bounds``): flight
+    times in [0, T_max], energy and failed attempts >= 0, served users in [0, ``n_users``] (>= 0 when
+    ``n_users`` is not given); the success rate's Wilson interval lies in [0, 1] by construction.
+    """
     ok = episodes[episodes.success]
     capped = np.where(episodes.success, episodes.flight_time_s, t_max_s)
     p, plo, phi = wilson_ci(int(episodes.success.sum()), len(episodes), level)
     out = {"n": len(episodes), "success_rate": p, "success_rate_low": plo, "success_rate_high": phi}
-    for name, values in (
-        ("flight_time_success_s", ok.flight_time_s),
-        ("flight_time_capped_s", capped),
-        ("energy_j", episodes.energy_j),
-        ("failed_attempts", episodes.failed_attempts),
-        ("served", episodes.served),
+    time_range, count_range = (0.0, float(t_max_s)), (0.0, np.inf)
+    served_range = (0.0, np.inf if n_users is None else float(n_users))
+    for name, values, bounds in (
+        ("flight_time_success_s", ok.flight_time_s, time_range),
+        ("flight_time_capped_s", capped, time_range),
+        ("energy_j", episodes.energy_j, count_range),
+        ("failed_attempts", episodes.failed_attempts, count_range),
+        ("served", episodes.served, served_range),
     ):
-        m, lo, hi = mean_ci(values, level)
+        m, lo, hi = mean_ci(values, level, bounds)
         out.update({name: m, f"{name}_low": lo, f"{name}_high": hi})
     return out
+
+
+DIFFERENCE_BOUNDS = {"flight_time_capped_s": "t_max", "success": 1.0}
+"""Paired differences with a physical range ``[-b, b]`` (b: T_max for flight times, 1 for success);
+energy and failed attempts are unbounded differences."""
 
 
 def paired_differences(episodes: pd.DataFrame, t_max_s: float, level: float = 0.95) -> pd.DataFrame:
@@ -264,7 +287,7 @@ def paired_differences(episodes: pd.DataFrame, t_max_s: float, level: float = 0.
     For each pair (a, b) and metric — flight time with failures counted as T_max, success, energy,
     failed attempts — the mean of ``metric_a - metric_b`` over the layouts both flew, with a Student-t
     interval of the paired differences (valid because the layouts, and so the random numbers, are
-    shared).
+    shared), clipped to the difference's physical range (:data:`DIFFERENCE_BOUNDS`).
     """
     ep = episodes.assign(flight_time_capped_s=np.where(episodes.success, episodes.flight_time_s, t_max_s))
     ep = ep.assign(success=ep.success.astype(float))
@@ -276,7 +299,9 @@ def paired_differences(episodes: pd.DataFrame, t_max_s: float, level: float = 0.
         for b in names[i + 1 :]:
             for metric in metrics:
                 d = (wide[(metric, a)] - wide[(metric, b)]).dropna().to_numpy()
-                m, lo, hi = mean_ci(d, level)
+                bound = DIFFERENCE_BOUNDS.get(metric)
+                bound = float(t_max_s) if bound == "t_max" else bound
+                m, lo, hi = mean_ci(d, level, None if bound is None else (-bound, bound))
                 rows.append(
                     {
                         "policy_a": a,

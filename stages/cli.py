@@ -13,6 +13,7 @@ import typer
 
 from ckmtool import __version__
 from stages import eval_ckm, evaluate, export_sb3, figures, gen_data, train_ckm, train_policy
+from stages.common import StageCommand
 
 app = typer.Typer(
     name="ckmtool",
@@ -43,13 +44,16 @@ def main(
     """ckmtool command line."""
 
 
-app.command("gen-data")(gen_data.command)
-app.command("train-ckm")(train_ckm.command)
-app.command("eval-ckm")(eval_ckm.command)
-app.command("train-policy")(train_policy.command)
-app.command("evaluate")(evaluate.command)
-app.command("figures")(figures.command)
-app.command("export-sb3")(export_sb3.command)
+for _name, _module in (
+    ("gen-data", gen_data),
+    ("train-ckm", train_ckm),
+    ("eval-ckm", eval_ckm),
+    ("train-policy", train_policy),
+    ("evaluate", evaluate),
+    ("figures", figures),
+    ("export-sb3", export_sb3),
+):
+    app.command(_name, cls=StageCommand)(_module.command)  # --help: effective defaults, choices
 
 if __name__ == "__main__":
     app()

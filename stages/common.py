@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import functools
 import os
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
 import typer
+import typer.core
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ckmtool.config import ConfigError, read_params_file, resolve
@@ -31,16 +33,21 @@ ProfileOpt = Annotated[
 OutOpt = Annotated[Path, typer.Option("--out", help="Artifacts root folder; the stage writes a sub-folder.")]
 TruthOpt = Annotated[
     str | None,
-    typer.Option(
-        help="Who decides delivery: world (the world model) or ckm (the CKM at the true positions)."
-    ),
+    typer.Option(help="Who decides delivery: the world model, or the CKM at the true positions."),
 ]
 SeedOpt = Annotated[int | None, typer.Option("--seed", help="Master seed (base.seed).")]
 
 
 def set_help(*sections: str) -> str:
     """Help of ``--set``: the accepted keys of ``sections`` with the first line of their docstring."""
-    keys = [f"{key} ({doc})" if doc else key for s in sections for key, doc in section_keys(s)]
+    from ckmtool.pipeline.params_doc import choices
+
+    def entry(key: str, doc: str) -> str:
+        accepted = choices(key)
+        doc = " ".join([doc, f"Choices: {', '.join(accepted)}." if accepted else ""]).strip()
+        return f"{key} ({doc})" if doc else key
+
+    keys = [entry(key, doc) for s in sections for key, doc in section_keys(s)]
     return (
         "Set any parameter, SECTION.KEY=VALUE (repeatable; VALUE is YAML, e.g. 0.5, true, [0, 5]); "
         "flags win over --set. Keys: " + "; ".join(keys)
@@ -92,6 +99,28 @@ def load_params(
     return resolve(raw, section, profile=profile, overrides=merged)
 
 
+def flag_overrides(flags: dict[str, str], values: dict) -> dict:
+    """``{"section.key": value}`` of the flags given (not None); ``flags`` maps a command's parameter
+    names to their ``params.yaml`` keys (:func:`stage`), ``values`` is the command's ``locals()``.
+    Paths become strings (the parameter types are YAML types)."""
+    out = {}
+    for name, key in flags.items():
+        value = values.get(name)
+        if value is not None:
+            out[key] = str(value) if isinstance(value, Path) else value
+    return out
+
+
+def split_list(text: str | None, conv=str) -> list | None:
+    """A comma-separated flag value as a list (None when the flag is not given)."""
+    if text is None:
+        return None
+    try:
+        return [conv(v.strip()) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UserError(f"cannot parse list {text!r}") from None
+
+
 def echo_written(written: dict | list, label: str | None = None) -> None:
     """The ``wrote <name>: <path>`` lines of a stage."""
     items = written.items() if isinstance(written, dict) else ((label, p) for p in written)
@@ -126,7 +155,8 @@ def progress_bars(*tasks: tuple[str, int]) -> Iterator[list[Callable[[int, int],
             task = progress.add_task(description, total=total)
 
             def update(done: int, new_total: int | None = None, task=task, total=total) -> None:
-                progress.update(task, completed=done, total=new_total or total)
+                # a count past the planned total raises the total: a bar never shows 42/40
+                progress.update(task, completed=done, total=max(new_total or total, done))
 
             updates.append(update)
         yield updates
@@ -162,29 +192,169 @@ def _remove_new_empty_folders(root: Path | None, before: set[Path]) -> None:
         root.rmdir()
 
 
+def warning_lines(caught: list[warnings.WarningMessage]) -> list[str]:
+    """One ``warning: ...`` line per kind of library warning (category and first line of the
+    message), with its origin package and how often it was reported, in first-seen order."""
+    counts: dict[tuple[str, str, str], int] = {}
+    for w in caught:
+        origin = (w.category.__module__ or "").split(".")[0]
+        if origin in ("builtins", "warnings", ""):
+            origin = Path(w.filename).parent.name or "python"
+        text = str(w.message).strip().splitlines()[0] if str(w.message).strip() else ""
+        key = (origin, w.category.__name__, text)
+        counts[key] = counts.get(key, 0) + 1
+    return [
+        f"warning: {origin} {category}{f' ({n} times)' if n > 1 else ''}: {text}"
+        for (origin, category, text), n in counts.items()
+    ]
+
+
 def report_errors(func):
     """Turn expected failures (:data:`EXPECTED_ERRORS`) into one ``error: ...`` line on stderr, exit 2,
     and Ctrl-C into :data:`INTERRUPTED`, exit 130; either way the empty folders the stage created
-    under its ``out`` folder are removed (no half-made output)."""
+    under its ``out`` folder are removed (no half-made output).
+
+    Library warnings (e.g. scikit-learn's ``ConvergenceWarning`` in eval-ckm's ANN baseline) are
+    collected instead of printed through the progress bars, and a stage that succeeds ends with one
+    :func:`warning_lines` line per kind on stderr; a failing stage prints only its error line. The
+    warning filters stay as they are (``python -W error`` still turns a warning into an error).
+    """
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
-        out = kwargs.get("out")
-        root = Path(out) if out is not None else None
-        before = _folders(root) | ({root} if root is not None and root.exists() else set())
-        try:
-            return func(*args, **kwargs)
-        except EXPECTED_ERRORS as exc:
-            _remove_new_empty_folders(root, before)
-            message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            typer.echo(f"error: {message}", err=True)
-            raise typer.Exit(code=2) from None
-        except KeyboardInterrupt:
-            _remove_new_empty_folders(root, before)
-            typer.echo(INTERRUPTED, err=True)
-            raise typer.Exit(code=130) from None
+        with warnings.catch_warnings(record=True) as caught:
+            result = _run_reporting(func, args, kwargs)
+        for line in warning_lines(caught):
+            typer.echo(line, err=True)
+        return result
 
     return wrapper
+
+
+def _run_reporting(func, args, kwargs):
+    """``func(*args, **kwargs)`` with the error handling of :func:`report_errors`."""
+    out = kwargs.get("out")
+    root = Path(out) if out is not None else None
+    before = _folders(root) | ({root} if root is not None and root.exists() else set())
+    try:
+        return func(*args, **kwargs)
+    except EXPECTED_ERRORS as exc:
+        _remove_new_empty_folders(root, before)
+        message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        typer.echo(f"error: {message}", err=True)
+        raise typer.Exit(code=2) from None
+    except KeyboardInterrupt:
+        _remove_new_empty_folders(root, before)
+        typer.echo(INTERRUPTED, err=True)
+        raise typer.Exit(code=130) from None
+
+
+def stage(flags: dict[str, str] | None = None):
+    """Decorator of a stage command: :func:`report_errors`, and ``flags`` (parameter name ->
+    ``params.yaml`` key) recorded for :func:`flag_overrides` and :class:`StageCommand`'s ``--help``."""
+
+    def decorate(func):
+        wrapped = report_errors(func)
+        wrapped.flags = dict(flags or {})
+        return wrapped
+
+    return decorate
+
+
+# ------------------------------------------------------------------------------------------ --help
+def _option_value(args: list[str], name: str) -> str | None:
+    """The value of ``--name VALUE`` / ``--name=VALUE`` in raw command-line ``args`` (last wins)."""
+    value = None
+    for i, arg in enumerate(args):
+        if arg == name and i + 1 < len(args):
+            value = args[i + 1]
+        elif arg.startswith(name + "="):
+            value = arg[len(name) + 1 :]
+    return value
+
+
+def _lookup(mapping, key: str):
+    """``mapping["a"]["b"]`` for ``key`` ``"a.b"``; ``KeyError`` when a level is missing."""
+    node = mapping
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise KeyError(key)
+        node = node[part]
+    return node
+
+
+def _show(value) -> str:
+    if isinstance(value, list | tuple):
+        return ",".join(_show(v) for v in value)
+    if value is None:
+        return "none"
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+def effective_default(raw: dict, key: str, profile: str | None) -> str:
+    """What a key is when its flag is not given: the profile's value, the top-level value of the
+    parameter file, else the dataclass default (read without importing the section's module)."""
+    from ckmtool.pipeline.params_doc import field_default
+
+    layers = [raw]
+    if profile:
+        layers.append(((raw.get("profiles") or {}).get(profile)) or {})
+    value, found = None, False
+    for layer in layers:
+        try:
+            value, found = _lookup(layer, key), True
+        except KeyError:
+            pass
+    return _show(value if found else field_default(key))
+
+
+def describe_defaults(command, args: list[str]) -> None:
+    """Fill each flag's ``[default: ...]`` with its effective value (:func:`effective_default`)
+    from the ``--params`` file (``params.yaml``) and ``--profile`` named in ``args``, with the other
+    profiles' values where they differ, and append the accepted values of enumerated keys."""
+    from ckmtool.config import RUNS_KEY, policy_runs
+    from ckmtool.pipeline.params_doc import choices
+
+    flags = getattr(command.callback, "flags", {})
+    path = Path(_option_value(args, "--params") or "params.yaml")
+    profile = _option_value(args, "--profile")
+    try:
+        raw = read_params_file(path)
+    except (ConfigError, OSError):
+        raw, path = {}, Path("built-in defaults")
+    names = [profile] if profile else sorted(raw.get("profiles") or {})
+    for param in command.params:
+        key = flags.get(param.name)
+        if key is None or getattr(param, "_ckmtool_help", None) is not None:
+            continue
+        value = effective_default(raw, key, profile)
+        where = f"{path.name}" + (f" --profile {profile}" if profile else "")
+        others = [(n, effective_default(raw, key, n)) for n in names if not profile]
+        others = [f"{n}: {v}" for n, v in others if v != value]
+        param.show_default = f"{value} from {where}" + (f"; --profile {', '.join(others)}" if others else "")
+        param._ckmtool_help = param.help or ""
+        accepted = choices(key)
+        if accepted:
+            param.help = f"{param.help} Choices: {', '.join(accepted)}."
+        if key == "evaluate.policies":
+            runs = ", ".join(policy_runs(raw)) if RUNS_KEY in raw else "none"
+            param.help = (
+                f"{param.help} Accepted: planner, greedy, planner-<knowledge>-cep<k>, "
+                f"greedy-<knowledge>-cep<k> (knowledge: {', '.join(choices('train_policy.knowledge'))}) "
+                f"and trained runs <knowledge>-cep<k> (folders under <out>/policy/; {RUNS_KEY}: {runs})."
+            )
+
+
+class StageCommand(typer.core.TyperCommand):
+    """A stage's click command whose ``--help`` shows the effective defaults (:func:`describe_defaults`)."""
+
+    def parse_args(self, ctx, args):
+        ctx.meta["ckmtool.args"] = list(args)  # --help is eager: read --params/--profile from the text
+        return super().parse_args(ctx, args)
+
+    def format_help(self, ctx, formatter):
+        describe_defaults(self, ctx.meta.get("ckmtool.args", []))
+        return super().format_help(ctx, formatter)
 
 
 def set_threads(threads: int) -> None:

@@ -14,7 +14,6 @@ from typing import Annotated
 
 import typer
 
-from ckmtool.errors import UserError
 from stages.common import (
     OutOpt,
     ParamsOpt,
@@ -22,27 +21,26 @@ from stages.common import (
     SeedOpt,
     SetOpt,
     echo_written,
+    flag_overrides,
     load_params,
     progress_bars,
-    report_errors,
     set_threads,
+    split_list,
+    stage,
 )
 
 SECTIONS = ("base", "eval_ckm")
 EvalCkmSetOpt = SetOpt(*SECTIONS)
+FLAGS = {
+    "seed": "base.seed",
+    "ceps": "eval_ckm.ceps_m",
+    "convention": "eval_ckm.convention",
+    "methods": "eval_ckm.methods",
+}
+"""Each flag's params.yaml key (shown with its effective default in --help)."""
 
 
-def _list(text: str | None, conv):
-    """A comma-separated flag value as a list (None when the flag is not given)."""
-    if text is None:
-        return None
-    try:
-        return [conv(v.strip()) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise UserError(f"cannot parse list {text!r}") from None
-
-
-@report_errors
+@stage(FLAGS)
 def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
@@ -52,11 +50,11 @@ def command(
         str | None, typer.Option("--ceps", help="Comma-separated CEP values of the sweep, e.g. '0,5,10'. [m]")
     ] = None,
     convention: Annotated[
-        str | None, typer.Option(help="CEP convention: paper, circular or spherical.")
+        str | None, typer.Option(help="CEP convention (README, Positioning error).")
     ] = None,
     methods: Annotated[
         str | None,
-        typer.Option(help="Comma-separated methods: robust, plain, knn, ann, los-fit, los-preset."),
+        typer.Option(help="Comma-separated methods, e.g. 'robust,plain,knn'."),
     ] = None,
     data: Annotated[
         Path | None,
@@ -70,14 +68,10 @@ def command(
     from ckmtool.artifacts import read_table
     from ckmtool.pipeline import eval_ckm
 
-    overrides = {
-        "base.seed": seed,
-        "eval_ckm.ceps_m": _list(ceps, float),
-        "eval_ckm.convention": convention,
-        "eval_ckm.methods": _list(methods, str),
-    }
-    base, stage = load_params(params, "eval_ckm", profile=profile, overrides=overrides, sets=sets)
-    written = eval_ckm.run(base, stage, out, data_path=data, progress=progress_bars)
+    ceps, methods = split_list(ceps, float), split_list(methods)
+    overrides = flag_overrides(FLAGS, locals())
+    base, section = load_params(params, "eval_ckm", profile=profile, overrides=overrides, sets=sets)
+    written = eval_ckm.run(base, section, out, data_path=data, progress=progress_bars)
     echo_written(written)
     sweep, _ = read_table(written["cep_sweep"], schema="cep_sweep")
     typer.echo("RMSE [dB] of the predicted gain vs CEP:")

@@ -21,19 +21,24 @@ from stages.common import (
     SetOpt,
     TruthOpt,
     echo_written,
+    flag_overrides,
     load_params,
     progress_bars,
-    report_errors,
     set_threads,
+    split_list,
+    stage,
 )
 
 SECTIONS = ("base", "evaluate", "train_policy")
 EvaluateSetOpt = SetOpt(*SECTIONS)
+_SAME_NAME = ("truth", "folder", "policies", "n_episodes", "dynamic", "dynamic_pec", "dynamic_os")
+FLAGS = {"seed": "base.seed", **{k: f"evaluate.{k}" for k in _SAME_NAME}}
+"""Each flag's params.yaml key (shown with its effective default in --help)."""
 SUMMARY_COLUMNS = ["policy", "n", "success_rate", "flight_time_success_s", "flight_time_capped_s", "energy_j"]
 """Columns of the summary printed after the run."""
 
 
-@report_errors
+@stage(FLAGS)
 def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
@@ -68,16 +73,8 @@ def command(
 
     from ckmtool.pipeline import evaluate
 
-    overrides = {
-        "base.seed": seed,
-        "evaluate.truth": truth,
-        "evaluate.folder": folder,
-        "evaluate.policies": [p.strip() for p in policies.split(",") if p.strip()] if policies else None,
-        "evaluate.n_episodes": n_episodes,
-        "evaluate.dynamic": dynamic,
-        "evaluate.dynamic_pec": dynamic_pec,
-        "evaluate.dynamic_os": dynamic_os,
-    }
+    policies = split_list(policies) or None
+    overrides = flag_overrides(FLAGS, locals())
     common = dict(profile=profile, sets=sets, set_sections=SECTIONS)
     base, stage = load_params(params, "evaluate", overrides=overrides, **common)
     _, policy_params = load_params(params, "train_policy", overrides={}, **common)

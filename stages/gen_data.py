@@ -20,16 +20,27 @@ from stages.common import (
     SeedOpt,
     SetOpt,
     echo_written,
+    flag_overrides,
     load_params,
     progress_bars,
-    report_errors,
+    stage,
 )
 
 SECTIONS = ("base", "gen_data")
 GenDataSetOpt = SetOpt(*SECTIONS)
+FLAGS = {
+    "seed": "base.seed",
+    "scene": "base.scenario.scene_file",
+    "n_uav_positions": "gen_data.n_uav_positions",
+    "trajectory_steps": "gen_data.trajectory_steps",
+    "users_per_batch": "gen_data.users_per_batch",
+    "damaged": "gen_data.damaged",
+    "damaged_fraction": "gen_data.damaged_fraction",
+}
+"""Each flag's params.yaml key (shown with its effective default in --help)."""
 
 
-@report_errors
+@stage(FLAGS)
 def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
@@ -58,14 +69,6 @@ def command(
     sets: GenDataSetOpt = None,
 ) -> None:
     """Simulate the UAV-to-user channel along random flights (world model) and write Parquet tables."""
-    overrides = {
-        "base.seed": seed,
-        "base.scenario.scene_file": str(scene) if scene else None,
-        "gen_data.n_uav_positions": n_uav_positions,
-        "gen_data.trajectory_steps": trajectory_steps,
-        "gen_data.users_per_batch": users_per_batch,
-        "gen_data.damaged": damaged,
-        "gen_data.damaged_fraction": damaged_fraction,
-    }
-    base, stage = load_params(params, "gen_data", profile=profile, overrides=overrides, sets=sets)
-    echo_written(gen_data.run(base, stage, out, progress=progress_bars))
+    overrides = flag_overrides(FLAGS, locals())
+    base, section = load_params(params, "gen_data", profile=profile, overrides=overrides, sets=sets)
+    echo_written(gen_data.run(base, section, out, progress=progress_bars))

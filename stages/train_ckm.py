@@ -23,29 +23,36 @@ from stages.common import (
     ProfileOpt,
     SeedOpt,
     SetOpt,
+    flag_overrides,
     load_params,
     progress_bars,
-    report_errors,
     set_threads,
+    stage,
 )
 
 SECTIONS = ("base", "train_ckm")
 TrainCkmSetOpt = SetOpt(*SECTIONS)
 FileOpt = dict(dir_okay=False)
+FLAGS = {
+    "seed": "base.seed",
+    **{k: f"train_ckm.model.{k}" for k in ("kind", "convention", "epochs", "batch_size", "lr")},
+    "cep": "train_ckm.model.cep_m",
+}
+"""Each flag's params.yaml key (shown with its effective default in --help)."""
 
 
-@report_errors
+@stage(FLAGS)
 def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
     out: OutOpt = Path("artifacts"),
     seed: SeedOpt = None,
     kind: Annotated[
-        str | None, typer.Option(help="'robust' (CEP noise on half of each batch, flag 1) or 'plain'.")
+        str | None, typer.Option(help="CKM kind: robust (CEP noise on half of each batch, flag 1) or plain.")
     ] = None,
     cep: Annotated[float | None, typer.Option("--cep", help="CEP of the training noise. [m]")] = None,
     convention: Annotated[
-        str | None, typer.Option(help="CEP convention: paper, circular or spherical.")
+        str | None, typer.Option(help="CEP convention (README, Positioning error).")
     ] = None,
     epochs: Annotated[int | None, typer.Option(help="Maximum epochs. [count]")] = None,
     batch_size: Annotated[int | None, typer.Option(help="Rows per optimiser step. [count]")] = None,
@@ -73,19 +80,11 @@ def command(
     set_threads(threads)
     from ckmtool.pipeline import train_ckm
 
-    overrides = {
-        "base.seed": seed,
-        "train_ckm.model.kind": kind,
-        "train_ckm.model.cep_m": cep,
-        "train_ckm.model.convention": convention,
-        "train_ckm.model.epochs": epochs,
-        "train_ckm.model.batch_size": batch_size,
-        "train_ckm.model.lr": lr,
-    }
-    base, stage = load_params(params, "train_ckm", profile=profile, overrides=overrides, sets=sets)
+    overrides = flag_overrides(FLAGS, locals())
+    base, section = load_params(params, "train_ckm", profile=profile, overrides=overrides, sets=sets)
     folder = train_ckm.run(
         base,
-        stage,
+        section,
         out,
         data_path=data,
         scene_path=scene,

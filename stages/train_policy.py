@@ -26,24 +26,32 @@ from stages.common import (
     SeedOpt,
     SetOpt,
     TruthOpt,
+    flag_overrides,
     load_params,
     progress_bars,
-    report_errors,
     set_threads,
+    stage,
 )
 
 SECTIONS = ("base", "train_policy")
 TrainPolicySetOpt = SetOpt(*SECTIONS)
+_SAME_NAME = ("knowledge", "truth", "episodes", "n_envs", "learning_rate", "reward_shaping", "user_order")
+FLAGS = {
+    "seed": "base.seed",
+    "cep": "train_policy.cep_m",
+    **{k: f"train_policy.{k}" for k in (*_SAME_NAME, "imitation_missions", "dagger_rounds")},
+}
+"""Each flag's params.yaml key (shown with its effective default in --help)."""
 
 
-@report_errors
+@stage(FLAGS)
 def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
     out: OutOpt = Path("artifacts"),
     seed: SeedOpt = None,
     knowledge: Annotated[
-        str | None, typer.Option(help="Channel knowledge: oracle, los, ckm, pec or os.")
+        str | None, typer.Option(help="Channel knowledge of the UAV (README, Knowledge variants).")
     ] = None,
     cep: Annotated[
         float | None, typer.Option("--cep", help="CEP of the reported user positions. [m]")
@@ -52,12 +60,12 @@ def command(
     n_envs: Annotated[int | None, typer.Option(help="Missions stepped in parallel. [count]")] = None,
     learning_rate: Annotated[float | None, typer.Option(help="Adam learning rate. [1]")] = None,
     reward_shaping: Annotated[
-        str | None, typer.Option(help="'none' (paper reward) or 'potential' (potential-based shaping).")
+        str | None, typer.Option(help="Reward shaping: none (the paper's reward) or potential-based.")
     ] = None,
     user_order: Annotated[
         str | None,
         typer.Option(
-            help="'index' (users in fixed order, the paper's) or 'priority' (most urgent user first)."
+            help="Order of the users in the observation: index (fixed, the paper's) or priority (most urgent first)."
         ),
     ] = None,
     imitation_missions: Annotated[
@@ -81,21 +89,9 @@ def command(
     from ckmtool.pipeline import train_policy
     from ckmtool.pipeline.layout import POLICY_EPISODES
 
-    overrides = {
-        "base.seed": seed,
-        "train_policy.truth": truth,
-        "train_policy.knowledge": knowledge,
-        "train_policy.cep_m": cep,
-        "train_policy.episodes": episodes,
-        "train_policy.n_envs": n_envs,
-        "train_policy.learning_rate": learning_rate,
-        "train_policy.reward_shaping": reward_shaping,
-        "train_policy.user_order": user_order,
-        "train_policy.imitation_missions": imitation_missions,
-        "train_policy.dagger_rounds": dagger_rounds,
-    }
-    base, stage = load_params(params, "train_policy", profile=profile, overrides=overrides, sets=sets)
+    overrides = flag_overrides(FLAGS, locals())
+    base, section = load_params(params, "train_policy", profile=profile, overrides=overrides, sets=sets)
     tb = str(tensorboard) if tensorboard else None
-    folder = train_policy.run(base, stage, out, profile=profile, tensorboard_log=tb, progress=progress_bars)
+    folder = train_policy.run(base, section, out, profile=profile, tensorboard_log=tb, progress=progress_bars)
     typer.echo(f"wrote policy: {folder}")
     typer.echo(f"training log: {folder / POLICY_EPISODES}")

@@ -17,14 +17,22 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ckmtool.artifacts import atomic_write_bytes, provenance, read_scene, read_table, write_json, write_table
+from ckmtool.artifacts import (
+    ArtifactError,
+    atomic_write_bytes,
+    provenance,
+    read_scene,
+    read_table,
+    write_json,
+    write_table,
+)
 from ckmtool.config import BaseParams, to_dict
 from ckmtool.evaluation import EvaluateParams, Layout, make_layouts, paired_differences, rollout, summarize
 from ckmtool.pipeline.inputs import env_kwargs_for, mission_scene
-from ckmtool.pipeline.layout import CKM_INFO, POLICY_EPISODES, ArtifactLayout
+from ckmtool.pipeline.layout import CKM_INFO, POLICY_EPISODES, POLICY_INFO, ArtifactLayout
 from ckmtool.pipeline.policy_io import load_policy, read_policy_info
 from ckmtool.pipeline.runs import DAMAGED, GREEDY, ORIGINAL, RunName
-from ckmtool.pipeline.support import Progress, ensure_writable, one_bar
+from ckmtool.pipeline.support import Progress, check_memory, ensure_writable, one_bar
 
 STAGE = "evaluate"
 BOUND_KEYS = (
@@ -95,6 +103,50 @@ def _run_params(
     )
 
 
+def check_trained(params: EvaluateParams, layout: ArtifactLayout, *, dynamic: bool) -> None:
+    """Refuse, in one line, runs of ``params`` that have no trained folder, naming all of them and
+    how to leave them out (``--policies`` without them, ``--no-dynamic`` for the damaged-city pair)."""
+    used = {name: [] for name in params.policies}
+    for name in (params.dynamic_pec, params.dynamic_os) if dynamic else ():
+        used.setdefault(name, []).append("dynamic")
+    missing = [
+        name
+        for name in used
+        if not RunName.parse(name).is_reference and not (layout.policy(name) / POLICY_INFO).exists()
+    ]
+    if not missing:
+        return
+    keep = [name for name in params.policies if name not in missing]
+    how = f"--policies {','.join(keep)}" if keep else "--policies planner,greedy"
+    if any("dynamic" in used[name] for name in missing):
+        how += " --no-dynamic"
+    train = "; ".join(
+        f"ckmtool train-policy --knowledge {RunName.parse(n).knowledge} --cep {RunName.parse(n).cep_m:g}"
+        for n in missing
+    )
+    raise ArtifactError(
+        f"no trained policy for {', '.join(missing)} under {layout.root / 'policy'}: train "
+        f"{'it' if len(missing) == 1 else 'them'} ({train}) or leave {'it' if len(missing) == 1 else 'them'} "
+        f"out: {how}"
+    )
+
+
+def check_policy_city(run: RunName, layout: ArtifactLayout, scene) -> None:
+    """Refuse a trained run whose ``policy.json`` records another city than the evaluation's
+    original city ``scene`` (the damaged-city jobs fly a policy of the original city by design)."""
+    recorded = read_policy_info(layout.policy(run)).get("scene_id")
+    if recorded is not None and recorded != scene.scene_id:
+        raise ArtifactError(
+            f"policy {run} was trained in scene {recorded}, but this evaluation's city is scene "
+            f"{scene.scene_id} ({layout.scene()}): retrain it here, or evaluate the artifacts it came from"
+        )
+
+
+TRAJECTORY_BYTES_PER_SLOT = 1024
+"""Peak memory of one recorded slot of one mission (a Python dict of eight values, then its table
+row), a conservative estimate for :func:`ckmtool.pipeline.support.check_memory`. [byte]"""
+
+
 def plan(
     base: BaseParams, params: EvaluateParams, layout: ArtifactLayout, *, policy_params, scene
 ) -> list[EvalJob]:
@@ -105,6 +157,8 @@ def plan(
     def job(name, run_text, world, *, belief, ckm_folder=None, fly_in=None, compensation=None) -> EvalJob:
         run = RunName.parse(run_text)
         rp = _run_params(run, policy_params, layout, params, compensation)
+        if not run.is_reference:
+            check_policy_city(run, layout, scene)
         kwargs = env_kwargs_for(
             base,
             rp,
@@ -120,13 +174,15 @@ def plan(
 
     damaged_path = layout.scene(damaged=True)
     updated = layout.resolve(params.updated_ckm, key="evaluate.updated_ckm")
+    dynamic = params.dynamic and damaged_path.exists() and (updated / CKM_INFO).exists()
+    check_trained(params, layout, dynamic=dynamic)
     jobs = [job(name, name, ORIGINAL, belief=scene) for name in params.policies]
     jobs += [
         job(f"{name}+{COMPENSATED}", name, ORIGINAL, belief=scene, compensation=COMPENSATED)
         for name in params.compensated
         if name in params.policies
     ]
-    if params.dynamic and damaged_path.exists() and (updated / CKM_INFO).exists():
+    if dynamic:
         damaged = read_scene(damaged_path)
         pec, os_ = RunName.damaged("pec"), RunName.damaged("os")
         jobs.append(job(pec, params.dynamic_pec, DAMAGED, belief=damaged, ckm_folder=updated, fly_in=damaged))
@@ -216,7 +272,7 @@ def _fly(job: EvalJob, layout, lays, bounds, params, t_max_s, progress):
         "policy": job.name,
         "knowledge": job.knowledge,
         "cep_m": job.cep_m,
-        **summarize(eps, t_max_s),
+        **summarize(eps, t_max_s, n_users=job.env_kwargs["n_users"]),
         "flight_time_over_bound": _ratio_to_bound(eps),
     }
     return eps, traj.assign(policy=job.name), row
@@ -298,6 +354,9 @@ def run(
     scene = mission_scene(base, layout)
     t_max_s = base.kinematics.t_max_slots * base.kinematics.slot_s
     jobs = plan(base, params, layout, policy_params=policy_params, scene=scene)
+    slots = len(jobs) * params.n_episodes * base.kinematics.t_max_slots
+    what = f"evaluate: {len(jobs)} runs x {params.n_episodes:,} episodes (evaluate.n_episodes) x T_max slots"
+    check_memory(slots * TRAJECTORY_BYTES_PER_SLOT, what)
     layouts, scenes = _world_layouts(base, params, scene, jobs)
     bounds = _lower_bounds(jobs, layouts, scenes, progress)
     frames, trajectories, summary = [], [], []

@@ -99,3 +99,80 @@ def section_keys(section: str) -> list[tuple[str, str]]:
     """``("<section>.<key>", doc)`` for every settable key of a ``params.yaml`` section."""
     module, name = _section_source(section)
     return class_keys(module, name, prefix=f"{section}.")
+
+
+# ------------------------------------------------------------------------------------------ choices
+CHOICES: dict[str, tuple[str, str]] = {
+    "train_policy.knowledge": ("ckmtool.knowledge", "KNOWLEDGE"),
+    "train_policy.convention": ("ckmtool.positioning", "CONVENTIONS"),
+    "train_policy.reward_shaping": ("ckmtool.policy", "SHAPING"),
+    "train_policy.user_order": ("ckmtool.env.observation", "USER_ORDERS"),
+    "train_policy.imitation_expert": ("ckmtool.imitation", "EXPERTS"),
+    "train_policy.truth": ("ckmtool.config", "TRUTHS"),
+    "train_policy.compensation": ("ckmtool.compensation", "COMPENSATIONS"),
+    "train_ckm.model.kind": ("ckmtool.ckm.model", "KINDS"),
+    "train_ckm.model.convention": ("ckmtool.positioning", "CONVENTIONS"),
+    "eval_ckm.convention": ("ckmtool.positioning", "CONVENTIONS"),
+    "eval_ckm.methods": ("ckmtool.ckm.params", "METHODS"),
+    "eval_ckm.los_preset": ("ckmtool.baselines", "LOS_PRESETS"),
+    "evaluate.truth": ("ckmtool.config", "TRUTHS"),
+    "evaluate.compensation": ("ckmtool.compensation", "COMPENSATIONS"),
+}
+"""The enumerated keys: ``dotted key -> (module, constant)``, the constant the section's check
+validates against (a tuple of names, or a dict whose keys are the names). Read with :mod:`ast`
+(:func:`choices`), so ``--help`` imports neither torch nor stable-baselines3."""
+
+
+def _module_constant(module: str, name: str):
+    """The literal value of a module-level ``name = ...`` (or ``name: T = ...``), read with ast."""
+    tree, _ = _module_tree(module)
+    for node in tree.body:
+        targets = (
+            [node.target]
+            if isinstance(node, ast.AnnAssign)
+            else (node.targets if isinstance(node, ast.Assign) else [])
+        )
+        if any(isinstance(t, ast.Name) and t.id == name for t in targets) and node.value is not None:
+            return ast.literal_eval(node.value)
+    raise LookupError(f"{module}.{name} is not a module-level literal")
+
+
+def choices(key: str) -> tuple[str, ...]:
+    """The accepted values of an enumerated key (:data:`CHOICES`), or ``()`` for a free one."""
+    if key not in CHOICES:
+        return ()
+    value = _module_constant(*CHOICES[key])
+    return tuple(value.keys() if isinstance(value, dict) else value)
+
+
+def field_default(key: str):
+    """The dataclass default of a dotted key (``train_policy.cep_m`` -> 5.0), read with ast; None when
+    the default is not a literal (e.g. a named constant)."""
+    section, *path = key.split(".")
+    module, name = _section_source(section)
+    for i, attr in enumerate(path):
+        found = _find_class(module, name)
+        if found is None:
+            return None
+        cls, module = found
+        node = next(
+            (
+                n
+                for n in cls.body
+                if isinstance(n, ast.AnnAssign) and isinstance(n.target, ast.Name) and n.target.id == attr
+            ),
+            None,
+        )
+        if node is None:
+            return None
+        if i < len(path) - 1:  # a nested section: follow its annotation
+            names = [c for c in _annotation_names(node.annotation) if c[:1].isupper()]
+            if not names:
+                return None
+            name = names[0]
+            continue
+        try:
+            return ast.literal_eval(node.value) if node.value is not None else None
+        except (ValueError, TypeError, SyntaxError):  # not a literal: field(...), a named constant
+            return None
+    return None

@@ -105,9 +105,10 @@ def run(
             cfg,
             init_from=init,
             checkpoint_dir=ckpt,
-            on_epoch=lambda row: update(int(row["epoch"])),
+            on_epoch=lambda row: update(int(row["epoch"]) + 1),  # "epoch" is 0-based
             seed=int(stream_rng(base.seed, Stream.TRAIN).integers(2**31)),
         )
+        update(len(log), len(log))  # early stopping: the bar ends at N/N, N the epochs run
     metrics["test"] = test_scores(ckm, test_df, scene, *args)
     metrics["test_rows"] = len(test_df)
     metrics["epochs_run"] = len(log)

@@ -53,10 +53,14 @@ def run(
             seed=seed,
             checkpoint_dir=ckpt,
             fingerprint=fingerprint,
-            on_episode=update,
+            # several missions can end in the last step: the log keeps the first `episodes`
+            on_episode=lambda done: update(min(done, params.episodes)),
             tensorboard_log=tensorboard_log,
             on_imitation_round=on_round,
         )
+        update(len(episodes))
+        if on_round is not None:  # a resumed run did its warm start before the checkpoint
+            on_round(params.dagger_rounds + 1)
     scene = env_kwargs["scene"]
     info = {
         "knowledge": params.knowledge,
