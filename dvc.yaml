@@ -66,6 +66,7 @@ stages:
         - stages/train_ckm.py
       params:
         - base.seed
+        - base.scenario  # the data set is checked against the mission's scene and altitude
         - train_ckm
       outs:
         - artifacts/ckm/${item.name}
@@ -98,6 +99,7 @@ stages:
       - stages/train_ckm.py
     params:
       - base.seed
+      - base.scenario
       - train_ckm
     outs:
       - artifacts/ckm/robust-cep5-updated
@@ -127,6 +129,7 @@ stages:
       - stages/eval_ckm.py
     params:
       - base.seed
+      - base.scenario
       - base.radio
       - eval_ckm
     outs:

@@ -185,6 +185,8 @@ class BaseParams:
     """Constants of the world channel model (ckmtool.channel.ChannelParams; docs/channel.md)."""
 
     def __post_init__(self):
+        if not 0 <= self.seed < 2**63:  # numpy's SeedSequence takes non-negative integers only
+            raise ConfigError(f"base.seed must be an integer in [0, 2^63), got {self.seed}")
         # A random city drawn in another box than the UAV's flight area would be silently wrong (the
         # scene-file case is checked against scenario.size_m when the file is read).
         if self.scenario.scene_file is None and tuple(self.scene.size_m) != tuple(self.scenario.size_m):
@@ -355,10 +357,11 @@ def build(cls: type, data: dict | None, where: str = ""):
     kwargs = {k: _coerce(v, hints[k], f"{where}.{k}" if where else k) for k, v in data.items()}
     try:
         return cls(**kwargs)
-    except ConfigError:
-        raise
-    except ValueError as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+    except ValueError as exc:  # ConfigError included: prefix the section unless the message names it
+        text = str(exc)
+        if isinstance(exc, ConfigError) and (not where or text.startswith(where)):
+            raise
+        raise ConfigError(text if not where or text.startswith(where) else f"{where}: {text}") from None
 
 
 def to_dict(obj) -> dict:

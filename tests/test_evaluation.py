@@ -85,7 +85,11 @@ def test_trained_runs_fly_with_the_convention_and_home_radius_of_their_policy_js
     folder = layout.policy("oracle-cep0")
     folder.mkdir(parents=True)
     recorded = {"train_policy": {"home_radius_m": 40.0, "convention": "circular"}}
+    from ckmtool.pipeline.policy_io import FORMAT, FORMAT_VERSION, info_digest
+
     info = {"knowledge": "oracle", "cep_m": 0.0, "convention": "circular", "params": recorded}
+    info.update(format=FORMAT, format_version=FORMAT_VERSION)  # a sealed policy.json (plan checks it)
+    info["info_sha256"] = info_digest(info)
     (folder / "policy.json").write_text(json.dumps(info))
     params = EvaluateParams(policies=("oracle-cep0", "planner-los-cep5"), dynamic=False)
     current = TrainPolicyParams(convention="paper", home_radius_m=25.0)

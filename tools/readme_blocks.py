@@ -6,7 +6,8 @@ that produced its artifacts. Usage::
     python tools/readme_blocks.py BLOCK ARTIFACTS_DIR [--command "make demo"]
 
 Blocks: ``ckm-sweep`` (eval-ckm's RMSE / decision-accuracy table), ``eval-summary`` (evaluate's
-summary.md), ``ckm-update`` (incremental update metrics), ``bench`` (JSON lines on stdin).
+summary.md), ``ckm-update`` (incremental update metrics), ``bench`` (JSON lines on stdin),
+``reliability`` (the bad-input and fault cases of ``tests/test_reliability.py``; no artifacts).
 """
 
 from __future__ import annotations
@@ -110,6 +111,38 @@ def greedy_feedback_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def reliability_cases(path: Path) -> list[tuple[str, str, str]]:
+    """The ``CASES`` rows ``(id, bad input or fault, behaviour)`` of ``tests/test_reliability.py``,
+    read with :mod:`ast` (the test module is not imported)."""
+    import ast
+
+    tree = ast.parse(Path(path).read_text())
+    for node in tree.body:
+        targets = [node.target] if isinstance(node, ast.AnnAssign) else getattr(node, "targets", [])
+        if any(isinstance(t, ast.Name) and t.id == "CASES" for t in targets):
+            return [tuple(row) for row in ast.literal_eval(node.value)]
+    raise SystemExit(f"{path} has no CASES list")
+
+
+def reliability_table(path: Path) -> str:
+    """The README's Reliability table: one row per case of ``tests/test_reliability.py``."""
+    out = [
+        "| # | bad input or fault | behaviour | test case |",
+        "|---:|---|---|---|",
+    ]
+    for i, (case_id, what, behaviour) in enumerate(reliability_cases(path), start=1):
+        out.append(f"| {i} | {what} | {behaviour} | `{case_id}` |")
+    return "\n".join(out)
+
+
+def block_text(text: str, name: str) -> str:
+    """The body of README block ``name`` (between its BEGIN and END lines)."""
+    m = re.search(rf"<!-- BEGIN {re.escape(name)} -->\n(.*?)<!-- END {re.escape(name)} -->", text, re.S)
+    if m is None:
+        raise SystemExit(f"README has no block {name!r}")
+    return m.group(1).rstrip()
+
+
 def replace_block(text: str, name: str, body: str) -> str:
     pattern = re.compile(rf"(<!-- BEGIN {re.escape(name)} -->\n).*?(<!-- END {re.escape(name)} -->)", re.S)
     if not pattern.search(text):
@@ -146,6 +179,8 @@ def main() -> None:
     elif args.block == "greedy-feedback":
         rows = [json.loads(line) for line in sys.stdin if line.strip().startswith("{")]
         body = greedy_feedback_table(rows)
+    elif args.block == "reliability":
+        body = reliability_table(ROOT / "tests" / "test_reliability.py")
     elif args.block == "bench":
         rows = [json.loads(line) for line in sys.stdin if line.strip().startswith("{")]
         body = bench_table(rows)

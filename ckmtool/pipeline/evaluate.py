@@ -30,7 +30,7 @@ from ckmtool.config import BaseParams, to_dict
 from ckmtool.evaluation import EvaluateParams, Layout, make_layouts, paired_differences, rollout, summarize
 from ckmtool.pipeline.inputs import env_kwargs_for, mission_scene
 from ckmtool.pipeline.layout import CKM_INFO, POLICY_EPISODES, POLICY_INFO, ArtifactLayout
-from ckmtool.pipeline.policy_io import load_policy, read_policy_info
+from ckmtool.pipeline.policy_io import load_policy, read_verified_info
 from ckmtool.pipeline.runs import DAMAGED, GREEDY, ORIGINAL, RunName
 from ckmtool.pipeline.support import Progress, check_memory, ensure_writable, one_bar
 
@@ -91,7 +91,7 @@ def _run_params(
     if run.is_reference:
         knowledge, cep_m = run.spec
         return dataclasses.replace(policy_params, knowledge=knowledge, cep_m=cep_m)
-    info = read_policy_info(layout.policy(run))
+    info = read_verified_info(layout.policy(run))
     recorded = (info.get("params") or {}).get("train_policy") or {}
     return dataclasses.replace(
         policy_params,
@@ -120,21 +120,19 @@ def check_trained(params: EvaluateParams, layout: ArtifactLayout, *, dynamic: bo
     how = f"--policies {','.join(keep)}" if keep else "--policies planner,greedy"
     if any("dynamic" in used[name] for name in missing):
         how += " --no-dynamic"
-    train = "; ".join(
-        f"ckmtool train-policy --knowledge {RunName.parse(n).knowledge} --cep {RunName.parse(n).cep_m:g}"
-        for n in missing
-    )
+    first = RunName.parse(missing[0])
+    them = "it" if len(missing) == 1 else "them"
     raise ArtifactError(
-        f"no trained policy for {', '.join(missing)} under {layout.root / 'policy'}: train "
-        f"{'it' if len(missing) == 1 else 'them'} ({train}) or leave {'it' if len(missing) == 1 else 'them'} "
-        f"out: {how}"
+        f"no trained policy for {', '.join(missing)} under {layout.root / 'policy'}: train {them} "
+        f"(`ckmtool train-policy --knowledge {first.knowledge} --cep {first.cep_m:g}` for {first}) "
+        f"or leave {them} out: {how}"
     )
 
 
 def check_policy_city(run: RunName, layout: ArtifactLayout, scene) -> None:
     """Refuse a trained run whose ``policy.json`` records another city than the evaluation's
     original city ``scene`` (the damaged-city jobs fly a policy of the original city by design)."""
-    recorded = read_policy_info(layout.policy(run)).get("scene_id")
+    recorded = read_verified_info(layout.policy(run)).get("scene_id")
     if recorded is not None and recorded != scene.scene_id:
         raise ArtifactError(
             f"policy {run} was trained in scene {recorded}, but this evaluation's city is scene "
@@ -355,7 +353,9 @@ def run(
     t_max_s = base.kinematics.t_max_slots * base.kinematics.slot_s
     jobs = plan(base, params, layout, policy_params=policy_params, scene=scene)
     slots = len(jobs) * params.n_episodes * base.kinematics.t_max_slots
-    what = f"evaluate: {len(jobs)} runs x {params.n_episodes:,} episodes (evaluate.n_episodes) x T_max slots"
+    what = (
+        f"evaluate: {len(jobs)} run(s) x {params.n_episodes:,} episodes (evaluate.n_episodes) x T_max slots"
+    )
     check_memory(slots * TRAJECTORY_BYTES_PER_SLOT, what)
     layouts, scenes = _world_layouts(base, params, scene, jobs)
     bounds = _lower_bounds(jobs, layouts, scenes, progress)

@@ -268,6 +268,15 @@ def read_policy_info(folder: Path) -> dict:
     return info
 
 
+def read_verified_info(folder: Path) -> dict:
+    """The ``policy.json`` of a trained run after its format and ``info_sha256`` were checked: what
+    it records (knowledge, CEP, scene, ...) can be trusted before any weights are read."""
+    folder = Path(folder)
+    info = read_policy_info(folder)
+    _check_format(folder, info)
+    return info
+
+
 def _check_format(folder: Path, info: dict) -> None:
     if info.get("format") != FORMAT or info.get("format_version") != FORMAT_VERSION:
         if "format" not in info and (
