@@ -212,18 +212,38 @@ def warning_lines(caught: list[warnings.WarningMessage]) -> list[str]:
 def report_errors(func):
     """Turn expected failures (:data:`EXPECTED_ERRORS`) into one ``error: ...`` line on stderr, exit 2,
     and Ctrl-C into :data:`INTERRUPTED`, exit 130; either way the empty folders the stage created
-    under its ``out`` folder are removed (no half-made output).
+    under its ``out`` folder are removed (no half-made output)."""
 
-    Library warnings (e.g. scikit-learn's ``ConvergenceWarning`` in eval-ckm's ANN baseline) are
-    collected instead of printed through the progress bars, and a stage that succeeds ends with one
-    :func:`warning_lines` line per kind on stderr; a failing stage prints only its error line. The
-    warning filters stay as they are (``python -W error`` still turns a warning into an error).
-    """
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        out = kwargs.get("out")
+        root = Path(out) if out is not None else None
+        before = _folders(root) | ({root} if root is not None and root.exists() else set())
+        try:
+            return func(*args, **kwargs)
+        except EXPECTED_ERRORS as exc:
+            _remove_new_empty_folders(root, before)
+            message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            typer.echo(f"error: {message}", err=True)
+            raise typer.Exit(code=2) from None
+        except KeyboardInterrupt:
+            _remove_new_empty_folders(root, before)
+            typer.echo(INTERRUPTED, err=True)
+            raise typer.Exit(code=130) from None
+
+    return wrapper
+
+
+def collect_warnings(func):
+    """Collect the library warnings a stage raises (e.g. scikit-learn's ``ConvergenceWarning`` in
+    eval-ckm's ANN baseline) instead of printing them through the progress bars; a stage that
+    succeeds ends with one :func:`warning_lines` line per kind on stderr, a failing one prints only
+    its error line. The warning filters stay as they are (``python -W error`` still raises)."""
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
         with warnings.catch_warnings(record=True) as caught:
-            result = _run_reporting(func, args, kwargs)
+            result = func(*args, **kwargs)
         for line in warning_lines(caught):
             typer.echo(line, err=True)
         return result
@@ -231,30 +251,13 @@ def report_errors(func):
     return wrapper
 
 
-def _run_reporting(func, args, kwargs):
-    """``func(*args, **kwargs)`` with the error handling of :func:`report_errors`."""
-    out = kwargs.get("out")
-    root = Path(out) if out is not None else None
-    before = _folders(root) | ({root} if root is not None and root.exists() else set())
-    try:
-        return func(*args, **kwargs)
-    except EXPECTED_ERRORS as exc:
-        _remove_new_empty_folders(root, before)
-        message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        typer.echo(f"error: {message}", err=True)
-        raise typer.Exit(code=2) from None
-    except KeyboardInterrupt:
-        _remove_new_empty_folders(root, before)
-        typer.echo(INTERRUPTED, err=True)
-        raise typer.Exit(code=130) from None
-
-
 def stage(flags: dict[str, str] | None = None):
-    """Decorator of a stage command: :func:`report_errors`, and ``flags`` (parameter name ->
-    ``params.yaml`` key) recorded for :func:`flag_overrides` and :class:`StageCommand`'s ``--help``."""
+    """Decorator of a stage command: :func:`report_errors` inside :func:`collect_warnings`, and
+    ``flags`` (parameter name -> ``params.yaml`` key) recorded for :func:`flag_overrides` and
+    :class:`StageCommand`'s ``--help``."""
 
     def decorate(func):
-        wrapped = report_errors(func)
+        wrapped = collect_warnings(report_errors(func))
         wrapped.flags = dict(flags or {})
         return wrapped
 

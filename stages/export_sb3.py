@@ -15,10 +15,10 @@ from typing import Annotated
 
 import typer
 
-from stages.common import echo_written, report_errors
+from stages.common import echo_written, stage
 
 
-@report_errors
+@stage()
 def command(
     run: Annotated[
         str, typer.Argument(help="Trained policy run, e.g. 'pec-cep5' (a folder of <artifacts>/policy/).")

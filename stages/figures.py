@@ -14,10 +14,10 @@ from typing import Annotated
 
 import typer
 
-from stages.common import OutOpt, echo_written, report_errors
+from stages.common import OutOpt, echo_written, stage
 
 
-@report_errors
+@stage()
 def command(
     out: OutOpt = Path("artifacts"),
     evaluation: Annotated[
