@@ -17,14 +17,22 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ckmtool.artifacts import atomic_write_bytes, provenance, read_scene, read_table, write_json, write_table
+from ckmtool.artifacts import (
+    ArtifactError,
+    atomic_write_bytes,
+    provenance,
+    read_scene,
+    read_table,
+    write_json,
+    write_table,
+)
 from ckmtool.config import BaseParams, to_dict
 from ckmtool.evaluation import EvaluateParams, Layout, make_layouts, paired_differences, rollout, summarize
 from ckmtool.pipeline.inputs import env_kwargs_for, mission_scene
-from ckmtool.pipeline.layout import CKM_INFO, POLICY_EPISODES, ArtifactLayout
-from ckmtool.pipeline.policy_io import load_policy, read_policy_info
+from ckmtool.pipeline.layout import CKM_INFO, POLICY_EPISODES, POLICY_INFO, ArtifactLayout
+from ckmtool.pipeline.policy_io import load_policy, read_verified_info
 from ckmtool.pipeline.runs import DAMAGED, GREEDY, ORIGINAL, RunName
-from ckmtool.pipeline.support import Progress, ensure_writable, one_bar
+from ckmtool.pipeline.support import Progress, check_memory, ensure_writable, one_bar
 
 STAGE = "evaluate"
 BOUND_KEYS = (
@@ -83,7 +91,7 @@ def _run_params(
     if run.is_reference:
         knowledge, cep_m = run.spec
         return dataclasses.replace(policy_params, knowledge=knowledge, cep_m=cep_m)
-    info = read_policy_info(layout.policy(run))
+    info = read_verified_info(layout.policy(run))
     recorded = (info.get("params") or {}).get("train_policy") or {}
     return dataclasses.replace(
         policy_params,
@@ -93,6 +101,48 @@ def _run_params(
         home_radius_m=float(recorded.get("home_radius_m", policy_params.home_radius_m)),
         link_feedback=bool(info.get("link_feedback", recorded.get("link_feedback", False))),
     )
+
+
+def check_trained(params: EvaluateParams, layout: ArtifactLayout, *, dynamic: bool) -> None:
+    """Refuse, in one line, runs of ``params`` that have no trained folder, naming all of them and
+    how to leave them out (``--policies`` without them, ``--no-dynamic`` for the damaged-city pair)."""
+    used = {name: [] for name in params.policies}
+    for name in (params.dynamic_pec, params.dynamic_os) if dynamic else ():
+        used.setdefault(name, []).append("dynamic")
+    missing = [
+        name
+        for name in used
+        if not RunName.parse(name).is_reference and not (layout.policy(name) / POLICY_INFO).exists()
+    ]
+    if not missing:
+        return
+    keep = [name for name in params.policies if name not in missing]
+    how = f"--policies {','.join(keep)}" if keep else "--policies planner,greedy"
+    if any("dynamic" in used[name] for name in missing):
+        how += " --no-dynamic"
+    first = RunName.parse(missing[0])
+    them = "it" if len(missing) == 1 else "them"
+    raise ArtifactError(
+        f"no trained policy for {', '.join(missing)} under {layout.root / 'policy'}: train {them} "
+        f"(`ckmtool train-policy --knowledge {first.knowledge} --cep {first.cep_m:g}` for {first}) "
+        f"or leave {them} out: {how}"
+    )
+
+
+def check_policy_city(run: RunName, layout: ArtifactLayout, scene) -> None:
+    """Refuse a trained run whose ``policy.json`` records another city than the evaluation's
+    original city ``scene`` (the damaged-city jobs fly a policy of the original city by design)."""
+    recorded = read_verified_info(layout.policy(run)).get("scene_id")
+    if recorded is not None and recorded != scene.scene_id:
+        raise ArtifactError(
+            f"policy {run} was trained in scene {recorded}, but this evaluation's city is scene "
+            f"{scene.scene_id} ({layout.scene()}): retrain it here, or evaluate the artifacts it came from"
+        )
+
+
+TRAJECTORY_BYTES_PER_SLOT = 1024
+"""Peak memory of one recorded slot of one mission (a Python dict of eight values, then its table
+row), a conservative estimate for :func:`ckmtool.pipeline.support.check_memory`. [byte]"""
 
 
 def plan(
@@ -105,6 +155,8 @@ def plan(
     def job(name, run_text, world, *, belief, ckm_folder=None, fly_in=None, compensation=None) -> EvalJob:
         run = RunName.parse(run_text)
         rp = _run_params(run, policy_params, layout, params, compensation)
+        if not run.is_reference:
+            check_policy_city(run, layout, scene)
         kwargs = env_kwargs_for(
             base,
             rp,
@@ -120,13 +172,15 @@ def plan(
 
     damaged_path = layout.scene(damaged=True)
     updated = layout.resolve(params.updated_ckm, key="evaluate.updated_ckm")
+    dynamic = params.dynamic and damaged_path.exists() and (updated / CKM_INFO).exists()
+    check_trained(params, layout, dynamic=dynamic)
     jobs = [job(name, name, ORIGINAL, belief=scene) for name in params.policies]
     jobs += [
         job(f"{name}+{COMPENSATED}", name, ORIGINAL, belief=scene, compensation=COMPENSATED)
         for name in params.compensated
         if name in params.policies
     ]
-    if params.dynamic and damaged_path.exists() and (updated / CKM_INFO).exists():
+    if dynamic:
         damaged = read_scene(damaged_path)
         pec, os_ = RunName.damaged("pec"), RunName.damaged("os")
         jobs.append(job(pec, params.dynamic_pec, DAMAGED, belief=damaged, ckm_folder=updated, fly_in=damaged))
@@ -216,7 +270,7 @@ def _fly(job: EvalJob, layout, lays, bounds, params, t_max_s, progress):
         "policy": job.name,
         "knowledge": job.knowledge,
         "cep_m": job.cep_m,
-        **summarize(eps, t_max_s),
+        **summarize(eps, t_max_s, n_users=job.env_kwargs["n_users"]),
         "flight_time_over_bound": _ratio_to_bound(eps),
     }
     return eps, traj.assign(policy=job.name), row
@@ -298,6 +352,11 @@ def run(
     scene = mission_scene(base, layout)
     t_max_s = base.kinematics.t_max_slots * base.kinematics.slot_s
     jobs = plan(base, params, layout, policy_params=policy_params, scene=scene)
+    slots = len(jobs) * params.n_episodes * base.kinematics.t_max_slots
+    what = (
+        f"evaluate: {len(jobs)} run(s) x {params.n_episodes:,} episodes (evaluate.n_episodes) x T_max slots"
+    )
+    check_memory(slots * TRAJECTORY_BYTES_PER_SLOT, what)
     layouts, scenes = _world_layouts(base, params, scene, jobs)
     bounds = _lower_bounds(jobs, layouts, scenes, progress)
     frames, trajectories, summary = [], [], []
