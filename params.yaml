@@ -71,7 +71,13 @@ train_ckm:
     patience: 8
     lr_decay_factor: 0.5
     lr_decay_patience: 3
-    architecture:                        # ckmtool.ckm.model.CkmArchitecture
+    arch: paper                          # paper (residual MLP, the reproduction) or field (ckmtool.ckm.field)
+    field:                               # ckmtool.ckm.field.FieldArchitecture (arch: field)
+      grid_cells_m: [100.0, 50.0, 25.0, 12.5]  # learned grids of the user's (x, y) [m]
+      grid_features: 4
+      hidden: [128, 128]                 # MLP on the link and city features
+      jitter_m: 3.0                      # training only: jitter of the grid position [m]
+    architecture:                        # ckmtool.ckm.model.CkmArchitecture (arch: paper)
       width: 256
       n_blocks: 3
       scene_dim: 32

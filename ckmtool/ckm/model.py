@@ -24,6 +24,7 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -38,13 +39,19 @@ from ckmtool.ckm.features import (
     position_features,
     scene_encoding,
 )
+from ckmtool.ckm.field import FieldArchitecture
 from ckmtool.errors import UserError
 from ckmtool.knowledge import DEFAULT_CONTEXT, QueryContext, noise_flag
 from ckmtool.positioning import CONVENTIONS
 
 FORMAT = "ckmtool.ckm"
 FORMAT_VERSION = 1
+"""``ckm.json`` format of a ``paper`` CKM (the original layout, plus the ``arch`` key)."""
+FIELD_FORMAT_VERSION = 2
+"""``ckm.json`` format of a ``field`` CKM (adds ``arch`` and ``frequency_hz``; older ckmtools refuse it)."""
 KINDS = ("robust", "plain")
+ARCHS = ("paper", "field")
+"""CKM architectures: ``paper`` (the residual MLP, this module) and ``field`` (ckmtool.ckm.field)."""
 PREDICT_BATCH_ROWS = 8192
 """Rows per forward pass in :meth:`Ckm.predict_gain_db`: bounds memory, and activations of this many
 rows stay in cache (on one CPU thread 8192 rows ran 1.7x faster than 65536, benchmarks/ckm_inference.py)."""
@@ -57,7 +64,9 @@ def _check_int(name: str, value, low: int) -> None:
 
 @dataclass(frozen=True)
 class CkmArchitecture:
-    """Shape of the CKM network and of its scene encoding."""
+    """Shape of the ``paper`` CKM network (residual MLP) and of its scene encoding."""
+
+    arch: ClassVar[str] = "paper"
 
     width: int = 256
     """Hidden width of the residual MLP."""
@@ -88,8 +97,12 @@ class CkmArchitecture:
         """Length E of the scene encoding."""
         return encoding_length(self.max_buildings, self.max_plants)
 
-    def build(self) -> ResidualMlp:
-        """A freshly initialised network (uses torch's global RNG: seed it, or fork it, first)."""
+    def build(self, size_m=None) -> ResidualMlp:
+        """A freshly initialised network (uses torch's global RNG: seed it, or fork it, first).
+
+        ``size_m`` is not needed (positions are normalised in the features); it is accepted so that
+        every architecture builds alike (:meth:`FieldArchitecture.build` needs it).
+        """
         return ResidualMlp(
             self.encoding_dim,
             width=self.width,
@@ -97,6 +110,25 @@ class CkmArchitecture:
             scene_dim=self.scene_dim,
             n_position=self.n_position_features,
         )
+
+    # -------------------------------------------------------------- the architecture protocol
+    def scene_inputs(self, scene) -> np.ndarray:
+        """What the rows of ``scene`` need: its fixed-length encoding ``[E]``."""
+        return scene_encoding(scene, self.max_buildings, self.max_plants)
+
+    @staticmethod
+    def stack(scene_inputs) -> torch.Tensor:
+        """The scene encodings ``[s, E]`` the network projects (:meth:`ResidualMlp.prepare`)."""
+        return torch.from_numpy(np.stack(list(scene_inputs)))
+
+    def row_inputs(self, uav_m, gu_m, flag, scene, prepared, frequency_hz=None):
+        """Position features ``[n, 7 or 10]`` (float32) and the fixed gain term ``[n]`` (0 dB here)."""
+        pos = position_features(uav_m, gu_m, flag, scene.size_m, geometry=self.geometry_features)
+        return pos, np.zeros(len(pos))
+
+    def augment(self, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """No training-time augmentation (and no draw from ``rng``)."""
+        return x
 
 
 class ResidualBlock(nn.Module):
@@ -155,6 +187,14 @@ class ResidualMlp(nn.Module):
         h = self.input(torch.cat([pos, scene], dim=1))
         return self.head(self.blocks(h)).squeeze(1)
 
+    def prepare(self, encodings: torch.Tensor) -> torch.Tensor:
+        """The architecture-neutral name of :meth:`project_scene` (see ``ckmtool.ckm.training``)."""
+        return self.project_scene(encodings)
+
+    def forward_rows(self, x: torch.Tensor, prepared: torch.Tensor, index: torch.Tensor | None = None):
+        """The architecture-neutral name of :meth:`forward_projected`."""
+        return self.forward_projected(x, prepared, index)
+
     def forward_parts(
         self, pos: torch.Tensor, encoding: torch.Tensor, index: torch.Tensor | None = None
     ) -> torch.Tensor:
@@ -191,12 +231,14 @@ class Ckm:
 
     Parameters
     ----------
-    architecture : CkmArchitecture
-        Network and encoding shape.
-    model : ResidualMlp, optional
+    architecture : CkmArchitecture or FieldArchitecture
+        Network (and scene-input) shape: ``paper`` (residual MLP) or ``field``
+        (:mod:`ckmtool.ckm.field`).
+    model : torch.nn.Module, optional
         The network; a fresh (untrained) one is built when omitted.
     label_mean_db, label_std_db : float
-        Label standardisation: ``gain_db = mean + std * network output``. [dB]
+        Label standardisation: ``gain_db = base + mean + std * network output``, with ``base = 0``
+        (``paper``) or ``-FSPL(d)`` (``field``). [dB]
     kind : {'robust', 'plain'}
         ``robust``: trained with CEP noise on half of the inputs (flag = 1); ``plain``: clean inputs
         only (the paper's "ordinary CKM"), whose predictions ignore the flag (always 0).
@@ -205,17 +247,21 @@ class Ckm:
     scene_ids : sequence of str
         ``Scene.scene_id`` of every scene in the training and validation data.
     scene_sizes_m : sequence of [3] floats
-        Scene extents seen in training (positions are normalised by them). [m]
+        Scene extents seen in training (positions are normalised by them; a ``field`` CKM's grids
+        cover exactly one extent). [m]
     data_hash : str
         Hash of the training and validation tables.
     training : dict
         Training parameters and results (config, seed, epochs run, best scores, ...).
+    frequency_hz : float, optional
+        Carrier frequency of the training data; required by a ``field`` CKM (free-space term and
+        Fresnel scale of its city features). [Hz]
     """
 
     def __init__(
         self,
-        architecture: CkmArchitecture | None = None,
-        model: ResidualMlp | None = None,
+        architecture: CkmArchitecture | FieldArchitecture | None = None,
+        model: torch.nn.Module | None = None,
         *,
         label_mean_db: float = 0.0,
         label_std_db: float = 1.0,
@@ -226,8 +272,11 @@ class Ckm:
         scene_sizes_m=(),
         data_hash: str = "",
         training: dict | None = None,
+        frequency_hz: float | None = None,
     ):
         self.architecture = architecture or CkmArchitecture()
+        if not isinstance(self.architecture, (CkmArchitecture, FieldArchitecture)):
+            raise UserError(f"unknown CKM architecture {type(self.architecture).__name__}")
         if kind not in KINDS:
             raise UserError(f"unknown CKM kind {kind!r}; choose one of {', '.join(KINDS)}")
         if convention not in CONVENTIONS:
@@ -236,7 +285,16 @@ class Ckm:
             raise UserError(
                 f"label normalisation must be finite with std > 0, got {label_mean_db}, {label_std_db}"
             )
-        self.model = model if model is not None else self.architecture.build()
+        self.scene_sizes_m = tuple(sorted({tuple(float(v) for v in s) for s in scene_sizes_m}))
+        if self.arch == "field":
+            if frequency_hz is None or not np.isfinite(frequency_hz) or frequency_hz <= 0:
+                raise UserError(f"a field CKM needs its carrier frequency_hz > 0, got {frequency_hz!r}")
+            if len(self.scene_sizes_m) > 1:
+                raise UserError(
+                    f"a field CKM's grids cover one scene extent, got {[list(s) for s in self.scene_sizes_m]}"
+                )
+        self.frequency_hz = None if frequency_hz is None else float(frequency_hz)
+        self.model = model if model is not None else self.architecture.build(self.grid_size_m)
         self.model.eval()
         self.label_mean_db = float(label_mean_db)
         self.label_std_db = float(label_std_db)
@@ -244,10 +302,19 @@ class Ckm:
         self.cep_m = float(cep_m)
         self.convention = convention
         self.scene_ids = tuple(sorted(set(scene_ids)))
-        self.scene_sizes_m = tuple(sorted({tuple(float(v) for v in s) for s in scene_sizes_m}))
         self.data_hash = data_hash
         self.training = dict(training or {})
-        self._encodings: dict[str, torch.Tensor] = {}
+        self._scenes: dict[str, tuple] = {}
+
+    @property
+    def arch(self) -> str:
+        """Architecture name: ``"paper"`` or ``"field"``."""
+        return self.architecture.arch
+
+    @property
+    def grid_size_m(self) -> tuple[float, float, float] | None:
+        """The scene extent the network was built for (the only one a field CKM accepts). [m]"""
+        return self.scene_sizes_m[0] if self.scene_sizes_m else None
 
     # ------------------------------------------------------------------ scenes
     def trained_on(self, scene) -> bool:
@@ -258,11 +325,12 @@ class Ckm:
         """Raise ``ValueError`` when this CKM cannot be trusted on ``scene``.
 
         A scene seen in training is always fine. Otherwise the scene is refused when its extent
-        differs from every training scene's (positions would be normalised differently), or when it
-        holds more buildings or plants than the encoding has slots (the map would see a truncated
-        city). An unseen scene that fits is accepted (the map then generalises), unless
-        ``require_trained`` is set: callers that must refuse "a CKM from another scene or data
-        set" pass ``require_trained=True``.
+        differs from every training scene's (positions would be normalised differently, and a field
+        CKM's grids would not cover it), or, for a ``paper`` CKM, when it holds more buildings or
+        plants than the encoding has slots (the map would see a truncated city; a ``field`` CKM
+        computes its city features from any number of boxes). An unseen scene that fits is accepted
+        (the map then generalises), unless ``require_trained`` is set: callers that must refuse "a
+        CKM from another scene or data set" pass ``require_trained=True``.
         """
         if self.trained_on(scene):
             return
@@ -276,6 +344,8 @@ class Ckm:
                 f"{list(self.scene_sizes_m)} m"
             )
         arch = self.architecture
+        if self.arch != "paper":
+            return
         over_b, over_p = encoding_overflow(scene, arch.max_buildings, arch.max_plants)
         if arch.encoding_dim and (over_b or over_p):
             raise UserError(
@@ -284,17 +354,18 @@ class Ckm:
                 f"trained on this scene (trained on: {trained})"
             )
 
-    def _scene_tensor(self, scene) -> torch.Tensor:
+    def _scene_inputs(self, scene) -> tuple:
+        """``(per-scene inputs, their stack for the network)`` of ``scene``, checked and cached by id."""
         key = scene.scene_id
-        enc = self._encodings.get(key)
-        if enc is None:
+        hit = self._scenes.get(key)
+        if hit is None:
             self.check_compatible(scene)
-            arch = self.architecture
-            enc = torch.from_numpy(scene_encoding(scene, arch.max_buildings, arch.max_plants)).reshape(1, -1)
-            if len(self._encodings) >= 64:  # a handful of scenes in practice; bound it anyway
-                self._encodings.clear()
-            self._encodings[key] = enc
-        return enc
+            prepared = self.architecture.scene_inputs(scene)
+            hit = (prepared, self.architecture.stack([prepared]))
+            if len(self._scenes) >= 64:  # a handful of scenes in practice; bound it anyway
+                self._scenes.clear()
+            self._scenes[key] = hit
+        return hit
 
     # ------------------------------------------------------------------ inference
     @property
@@ -314,45 +385,56 @@ class Ckm:
         gu_m : array_like [n, 3] or [3]
             Ground-user positions as known to the UAV (true or reported). [m]
         ctx : QueryContext
-            ``ctx.scene`` is the city (required); its encoding is computed once and cached by
-            ``scene_id``, and a scene the CKM cannot be trusted on raises ``ValueError`` (see
-            :meth:`check_compatible`). ``ctx.cep_m`` sets the noise flag
-            (:func:`ckmtool.knowledge.noise_flag`: 1 when ``gu_m`` is a noisy fix and the map is
-            robust; a ``plain`` CKM never saw flag 1 in training and always gets 0).
+            ``ctx.scene`` is the city (required); what the map needs of it (the paper encoding, or
+            the field CKM's prepared boxes) is computed once and cached by ``scene_id``, and a scene
+            the CKM cannot be trusted on raises ``ValueError`` (see :meth:`check_compatible`).
+            ``ctx.cep_m`` sets the noise flag (:func:`ckmtool.knowledge.noise_flag`: 1 when
+            ``gu_m`` is a noisy fix and the map is robust; a ``plain`` CKM never saw flag 1 in
+            training and always gets 0).
         """
         scene = ctx.scene
         if scene is None:
             raise UserError("Ckm.predict_gain_db needs the city: pass ctx=QueryContext(scene=...)")
         flag = noise_flag(self.kind, ctx.noisy)
-        pos = torch.from_numpy(
-            position_features(uav_m, gu_m, flag, scene.size_m, geometry=self.architecture.geometry_features)
-        )
-        enc = self._scene_tensor(scene)
-        out = np.empty(len(pos), dtype=np.float64)
+        prepared, stack = self._scene_inputs(scene)
+        x, base_db = self.architecture.row_inputs(uav_m, gu_m, flag, scene, prepared, self.frequency_hz)
+        x = torch.from_numpy(x)
+        out = np.empty(len(x), dtype=np.float64)
         if self.model.training:
             self.model.eval()
         with torch.inference_mode():
-            proj = self.model.project_scene(enc)
-            for start in range(0, len(pos), PREDICT_BATCH_ROWS):
-                chunk = pos[start : start + PREDICT_BATCH_ROWS]
-                out[start : start + len(chunk)] = self.model.forward_projected(chunk, proj).numpy()
-        return out * self.label_std_db + self.label_mean_db
+            proj = self.model.prepare(stack)
+            for start in range(0, len(x), PREDICT_BATCH_ROWS):
+                chunk = x[start : start + PREDICT_BATCH_ROWS]
+                out[start : start + len(chunk)] = self.model.forward_rows(chunk, proj).numpy()
+        return out * self.label_std_db + self.label_mean_db + base_db
 
     # ------------------------------------------------------------------ persistence
     def metadata(self) -> dict:
         """Everything in ``ckm.json`` except the weights' file hash."""
-        return {
+        if self.arch == "paper":
+            features = {
+                "positions": "uav_xyz / size_m, gu_xyz / size_m, noise flag",
+                "scene_encoding": "boxes / (Lx, Ly, Lx, Ly, Lz), sorted by (x_min, y_min), zero-padded",
+                "encoding_dim": self.architecture.encoding_dim,
+            }
+        else:
+            from ckmtool.ckm.field import LINK_FEATURES
+
+            features = {
+                "grid": "user (x, y) [m], bilinear in learned grids of cells grid_cells_m",
+                "link": list(LINK_FEATURES),
+                "base": "-FSPL(max(d, 1 m)) at frequency_hz (Friis)",
+            }
+        meta = {
             "format": FORMAT,
-            "format_version": FORMAT_VERSION,
+            "format_version": FORMAT_VERSION if self.arch == "paper" else FIELD_FORMAT_VERSION,
+            "arch": self.arch,
             "kind": self.kind,
             "cep_m": self.cep_m,
             "convention": self.convention,
             "architecture": asdict(self.architecture),
-            "features": {
-                "positions": "uav_xyz / size_m, gu_xyz / size_m, noise flag",
-                "scene_encoding": "boxes / (Lx, Ly, Lx, Ly, Lz), sorted by (x_min, y_min), zero-padded",
-                "encoding_dim": self.architecture.encoding_dim,
-            },
+            "features": features,
             "label_mean_db": self.label_mean_db,
             "label_std_db": self.label_std_db,
             "scene_ids": list(self.scene_ids),
@@ -362,6 +444,9 @@ class Ckm:
             "weights_hash": state_dict_hash(self.model.state_dict()),
             "torch_version": torch.__version__,
         }
+        if self.frequency_hz is not None:
+            meta["frequency_hz"] = self.frequency_hz
+        return meta
 
     def save(self, directory: str | Path) -> Path:
         """Write ``model.pt`` (state_dict) and ``ckm.json`` (metadata) into ``directory``; atomic per file.
@@ -379,7 +464,11 @@ class Ckm:
 
     @classmethod
     def load(cls, directory: str | Path) -> Ckm:
-        """Load a CKM written by :meth:`save`; anything else raises ``ValueError`` with one clear line."""
+        """Load a CKM written by :meth:`save` (either architecture, from ``ckm.json``).
+
+        Anything else raises ``ValueError`` with one clear line. The weights are read with
+        ``weights_only=True`` (no code runs) after their SHA-256 matched the one in ``ckm.json``.
+        """
         directory = Path(directory)
         meta_path, model_path = directory / "ckm.json", directory / "model.pt"
         if not directory.is_dir():
@@ -394,11 +483,17 @@ class Ckm:
             ) from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise UserError(f"not a ckmtool CKM: {meta_path} has no format '{FORMAT}'")
-        if meta.get("format_version") != FORMAT_VERSION:
+        version, arch_name = meta.get("format_version"), meta.get("arch", "paper")
+        if version not in (FORMAT_VERSION, FIELD_FORMAT_VERSION):
             raise UserError(
-                f"{meta_path}: CKM format version {meta.get('format_version')!r} is not supported "
-                f"(this ckmtool reads version {FORMAT_VERSION})"
+                f"{meta_path}: CKM format version {version!r} is not supported "
+                f"(this ckmtool reads versions {FORMAT_VERSION} and {FIELD_FORMAT_VERSION})"
             )
+        expected = {"paper": FORMAT_VERSION, "field": FIELD_FORMAT_VERSION}.get(arch_name)
+        if expected is None:
+            raise UserError(f"{meta_path}: unknown CKM architecture {arch_name!r}; known: {', '.join(ARCHS)}")
+        if version != expected:
+            raise UserError(f"{meta_path}: a {arch_name} CKM must have format version {expected}, got {version}")
         if not model_path.is_file():
             raise UserError(f"not a complete ckmtool CKM: {model_path} missing")
         if meta.get("model_sha256") != file_sha256(model_path):
@@ -410,8 +505,13 @@ class Ckm:
         except Exception as exc:  # torch raises many types for a bad file
             raise UserError(f"cannot read CKM weights {model_path}: {_first_line(exc)}") from None
         try:
-            arch = CkmArchitecture(**{"geometry_features": False, **meta["architecture"]})
-            model = arch.build()
+            if arch_name == "paper":
+                arch = CkmArchitecture(**{"geometry_features": False, **meta["architecture"]})
+            else:  # JSON lists back to the dataclass's tuples
+                spec = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["architecture"].items()}
+                arch = FieldArchitecture(**spec)
+            sizes = meta["scene_sizes_m"]
+            model = arch.build(tuple(sizes[0]) if sizes else None)
             model.load_state_dict(state)
             ckm = cls(
                 arch,
@@ -422,9 +522,10 @@ class Ckm:
                 cep_m=meta["cep_m"],
                 convention=meta["convention"],
                 scene_ids=meta["scene_ids"],
-                scene_sizes_m=meta["scene_sizes_m"],
+                scene_sizes_m=sizes,
                 data_hash=meta["data_hash"],
                 training=meta["training"],
+                frequency_hz=meta.get("frequency_hz"),
             )
         except KeyError as exc:
             raise UserError(f"{meta_path} lacks the key {exc}") from None
@@ -434,7 +535,8 @@ class Ckm:
 
     def __repr__(self) -> str:
         a = self.architecture
+        shape = f"width={a.width}, n_blocks={a.n_blocks}" if self.arch == "paper" else f"hidden={list(a.hidden)}"
         return (
-            f"Ckm(kind={self.kind}, cep_m={self.cep_m}, convention={self.convention}, width={a.width}, "
-            f"n_blocks={a.n_blocks}, scenes={list(self.scene_ids)})"
+            f"Ckm(arch={self.arch}, kind={self.kind}, cep_m={self.cep_m}, convention={self.convention}, "
+            f"{shape}, scenes={list(self.scene_ids)})"
         )

@@ -23,15 +23,16 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
+from dataclasses import field as dataclass_field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import torch
 
-from ckmtool.ckm.features import position_features, scene_encoding
-from ckmtool.ckm.model import KINDS, Ckm, CkmArchitecture, ResidualMlp, _check_int, state_dict_hash
+from ckmtool.ckm.field import FieldArchitecture
+from ckmtool.ckm.model import ARCHS, KINDS, Ckm, CkmArchitecture, _check_int, state_dict_hash
 from ckmtool.errors import UserError
 from ckmtool.knowledge import noise_flag
 from ckmtool.positioning import CONVENTIONS, report_positions
@@ -68,8 +69,14 @@ class CkmTrainConfig:
     """Multiply the learning rate by this when the validation score stalls (1 = constant)."""
     lr_decay_patience: int = 3
     """Epochs without improvement before the learning rate is decayed."""
-    architecture: CkmArchitecture = field(default_factory=CkmArchitecture)
-    """Shape of the network and of its scene encoding (``train_ckm.model.architecture``)."""
+    arch: str = "paper"
+    """CKM architecture: 'paper' (residual MLP on positions + scene encoding, shaped by
+    ``architecture``) or 'field' (free space + city features + learned position grids, shaped by
+    ``field``; ckmtool.ckm.field)."""
+    field: FieldArchitecture = dataclass_field(default_factory=FieldArchitecture)
+    """Shape of the 'field' CKM (``train_ckm.model.field``; used with ``arch: field``)."""
+    architecture: CkmArchitecture = dataclass_field(default_factory=CkmArchitecture)
+    """Shape of the 'paper' network and of its scene encoding (``train_ckm.model.architecture``)."""
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -96,17 +103,30 @@ class CkmTrainConfig:
         _check_int("lr_decay_patience", self.lr_decay_patience, 1)
         if not isinstance(self.architecture, CkmArchitecture):
             raise UserError(f"architecture must be a CkmArchitecture, got {type(self.architecture).__name__}")
+        if self.arch not in ARCHS:
+            raise UserError(f"arch must be one of {', '.join(ARCHS)}, got {self.arch!r}")
+        if not isinstance(self.field, FieldArchitecture):
+            raise UserError(f"field must be a FieldArchitecture, got {type(self.field).__name__}")
+
+    @property
+    def network(self) -> CkmArchitecture | FieldArchitecture:
+        """The architecture ``arch`` selects: ``architecture`` (paper) or ``field``."""
+        return self.architecture if self.arch == "paper" else self.field
 
     def record(self) -> dict:
-        """The parameters as one flat dict: the architecture's fields in place of ``architecture``.
+        """The parameters as one flat dict, as ``training.config`` of ``ckm.json`` and the checkpoint fingerprint.
 
-        This is the layout of ``training.config`` in ``ckm.json`` (format version 1) and of the
-        checkpoint fingerprint, both written before the architecture was nested; the key order is
-        the old field order (``architecture`` is the last field).
+        ``paper``: the architecture's fields in place of ``architecture`` and no ``arch`` / ``field``
+        keys -- exactly the layout (and key order) written before the architecture was nested and
+        before ``arch`` existed, so paper checkpoints still resume. ``field``: ``arch`` and the
+        nested ``field`` section instead of the paper network's fields.
         """
         flat = asdict(self)
         architecture = flat.pop("architecture")
-        return {**flat, **architecture}
+        arch, field_shape = flat.pop("arch"), flat.pop("field")
+        if arch == "paper":
+            return {**flat, **architecture}
+        return {**flat, "arch": arch, "field": field_shape}
 
 
 # ---------------------------------------------------------------------- data
@@ -144,29 +164,44 @@ def data_hash(*frames: pd.DataFrame) -> str:
 class _Table:
     """A CKM table turned into arrays: positions, per-row scene index and extent, labels."""
 
-    def __init__(self, df: pd.DataFrame, scenes: dict, arch: CkmArchitecture):
+    def __init__(self, df: pd.DataFrame, scenes: dict, arch, frequency_hz: float | None):
         sid = df["scene_id"].astype(str).to_numpy()
         self.scene_ids, index = np.unique(sid, return_inverse=True)
         self.index = torch.from_numpy(index.astype(np.int64))
         self.sizes = np.array([scenes[s].size_m for s in self.scene_ids], dtype=np.float64)
-        self.row_size = self.sizes[index]
         self.scene_of_row = index
         self.uav_m = df[UAV_COLUMNS].to_numpy(np.float64)
         self.gu_m = df[GU_COLUMNS].to_numpy(np.float64)
         self.gain_db = df["gain_db"].to_numpy(np.float64)
-        self.encodings = torch.from_numpy(
-            np.stack([scene_encoding(scenes[s], arch.max_buildings, arch.max_plants) for s in self.scene_ids])
-        )
-        self.arch = arch
+        self.scenes = [scenes[s] for s in self.scene_ids]
+        self.prepared = [arch.scene_inputs(scene) for scene in self.scenes]
+        self.stack = arch.stack(self.prepared)  # what the network's prepare() takes, per scene
+        self.arch, self.frequency_hz = arch, frequency_hz
 
     def __len__(self) -> int:
         return len(self.gain_db)
 
-    def features(self, gu_m: np.ndarray, flag, rows=slice(None)) -> np.ndarray:
-        """Position features [n, 7] of ``rows``, with their GU positions ``gu_m`` (already row-selected)."""
-        return position_features(
-            self.uav_m[rows], gu_m, flag, self.row_size[rows], geometry=self.arch.geometry_features
-        )
+    def inputs(self, gu_m: np.ndarray, flag, rows=slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """Network inputs ``[n, k]`` and fixed gain term ``[n]`` (dB) of ``rows``, with GU positions ``gu_m``.
+
+        ``gu_m`` (and an array ``flag``) are already row-selected; rows of every scene get that
+        scene's inputs (``row_inputs`` of the architecture).
+        """
+        uav = self.uav_m[rows]
+        flag = np.broadcast_to(np.asarray(flag, dtype=np.float64).reshape(-1), (len(uav),))
+        scene_of = self.scene_of_row[rows]
+        if len(self.scenes) == 1:
+            return self.arch.row_inputs(uav, gu_m, flag, self.scenes[0], self.prepared[0], self.frequency_hz)
+        x, base = None, np.zeros(len(uav))
+        for s, scene in enumerate(self.scenes):
+            sel = np.flatnonzero(scene_of == s)
+            if not len(sel):
+                continue
+            xs, bs = self.arch.row_inputs(uav[sel], gu_m[sel], flag[sel], scene, self.prepared[s], self.frequency_hz)
+            if x is None:
+                x = np.empty((len(uav), xs.shape[1]), dtype=xs.dtype)
+            x[sel], base[sel] = xs, bs
+        return x, base
 
     def reported(self, rows: np.ndarray, cep_m: float, convention: str, rng) -> np.ndarray:
         """Noisy GU positions of ``rows``: CEP error, clipped to each row's scene."""
@@ -189,16 +224,18 @@ def _noisy_rows(n: int, batch_size: int, fraction: float) -> np.ndarray:
     return (i % batch_size) < np.round(fraction * batch_len)
 
 
-def _rmse_db(model: ResidualMlp, table: _Table, pos: np.ndarray, mean: float, std: float) -> float:
+def _rmse_db(model: torch.nn.Module, table: _Table, inputs: tuple, mean: float, std: float) -> float:
+    """Validation RMSE [dB] of ``model`` on the table's rows, given their ``(x, base_db)`` inputs."""
+    x, base = inputs
     model.eval()
     se = 0.0
     with torch.inference_mode():
-        proj = model.project_scene(table.encodings)
-        for start in range(0, len(pos), EVAL_BATCH_ROWS):
+        proj = model.prepare(table.stack)
+        for start in range(0, len(x), EVAL_BATCH_ROWS):
             sl = slice(start, start + EVAL_BATCH_ROWS)
-            pred = model.forward_projected(torch.from_numpy(pos[sl]), proj, table.index[sl]).numpy()
-            se += float(np.sum((pred.astype(np.float64) * std + mean - table.gain_db[sl]) ** 2))
-    return math.sqrt(se / len(pos))
+            pred = model.forward_rows(torch.from_numpy(x[sl]), proj, table.index[sl]).numpy()
+            se += float(np.sum((pred.astype(np.float64) * std + mean + base[sl] - table.gain_db[sl]) ** 2))
+    return math.sqrt(se / len(x))
 
 
 def _clone_state(model: torch.nn.Module) -> dict:
@@ -241,6 +278,7 @@ def train_ckm(
     checkpoint_dir: Path | None = None,
     on_epoch: Callable[[dict], None] | None = None,
     seed: int,
+    frequency_hz: float | None = None,
 ) -> tuple[Ckm, pd.DataFrame]:
     """Train a CKM (or update one) and return it with the per-epoch log.
 
@@ -254,7 +292,8 @@ def train_ckm(
         Training parameters.
     init_from : Ckm, optional
         Incremental update: start from these weights and keep their label normalisation (its
-        architecture must equal ``config.architecture``); the new CKM's scene list is the union.
+        architecture must equal ``config.network``, and a field CKM's frequency ``frequency_hz``);
+        the new CKM's scene list is the union.
     checkpoint_dir : Path, optional
         Where ``checkpoint.pt`` is written after every epoch. An existing checkpoint of the same
         run (same config, seed, data and initial weights) is resumed, and the result is identical
@@ -264,6 +303,9 @@ def train_ckm(
     seed : int
         Seeds weight initialisation (torch, on a forked RNG: the caller's global state is untouched),
         batch order and training noise (numpy), and the fixed validation noise.
+    frequency_hz : float, optional
+        Carrier frequency of the data (``base.radio.frequency_hz``); required with ``arch: field``
+        (its free-space term and knife-edge features), recorded in the CKM. [Hz]
 
     Returns
     -------
@@ -275,38 +317,51 @@ def train_ckm(
     _check_int("seed", seed, 0)
     check_frame(train_df, scenes, "train_df")
     check_frame(val_df, scenes, "val_df")
-    arch = config.architecture
+    arch = config.network
     if init_from is not None and init_from.architecture != arch:
         raise UserError(
-            f"init_from has architecture {asdict(init_from.architecture)} but the config asks for "
-            f"{asdict(arch)}; set the config's architecture to match"
+            f"init_from is a {init_from.arch} CKM with architecture {asdict(init_from.architecture)} but the "
+            f"config asks for {config.arch} with {asdict(arch)}; set the config's architecture to match"
         )
-    train, val = _Table(train_df, scenes, arch), _Table(val_df, scenes, arch)
+    if arch.arch == "field":
+        if frequency_hz is None or not frequency_hz > 0:
+            raise UserError(f"a field CKM needs the carrier frequency_hz (> 0) of its data, got {frequency_hz!r}")
+        if init_from is not None and init_from.frequency_hz != float(frequency_hz):
+            raise UserError(
+                f"init_from was trained at {init_from.frequency_hz} Hz, the data are at {frequency_hz} Hz"
+            )
+    train, val = _Table(train_df, scenes, arch, frequency_hz), _Table(val_df, scenes, arch, frequency_hz)
+    sizes = {tuple(s) for s in (*train.sizes, *val.sizes)} | set(init_from.scene_sizes_m if init_from else ())
+    if arch.arch == "field" and len(sizes) > 1:
+        raise UserError(f"a field CKM's grids cover one scene extent; the data have {sorted(sizes)} m")
     robust = config.kind == "robust"
 
+    # the label is gain = base(x) + mean + std * output: base = 0 (paper) or -FSPL(d) (field)
+    train_clean = train.inputs(train.gu_m, 0.0)
     if init_from is not None:
         mean, std = init_from.label_mean_db, init_from.label_std_db
     else:
-        mean, std = float(train.gain_db.mean()), float(train.gain_db.std())
+        residual = train.gain_db - train_clean[1]
+        mean, std = float(residual.mean()), float(residual.std())
         std = std if std > 1e-9 else 1.0
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        model = arch.build()
+        model = arch.build(tuple(train.sizes[0]))
     if init_from is not None:
         model.load_state_dict(init_from.model.state_dict())
     init_hash = state_dict_hash(model.state_dict()) if init_from is not None else None
 
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
     val_rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
-    val_pos_clean = val.features(val.gu_m, 0.0)
+    val_clean = val.inputs(val.gu_m, 0.0)
     val_gu_noisy = val.reported(np.arange(len(val)), config.cep_m, config.convention, val_rng)
-    val_pos_noisy = val.features(val_gu_noisy, noise_flag(config.kind, noisy=True))
+    val_noisy = val.inputs(val_gu_noisy, noise_flag(config.kind, noisy=True))
+    del train_clean
 
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimiser, mode="min", factor=config.lr_decay_factor, patience=config.lr_decay_patience
     )
-    label_t = torch.from_numpy(((train.gain_db - mean) / std).astype(np.float32))
 
     tables_hash = data_hash(train_df, val_df)
     fingerprint = hashlib.sha256(
@@ -341,8 +396,10 @@ def train_ckm(
         gu = train.gu_m[perm]
         if noisy_mask.any():
             gu[noisy_mask] = train.reported(perm[noisy_mask], config.cep_m, config.convention, rng)
-        pos = torch.from_numpy(train.features(gu, noisy_mask.astype(np.float64), perm))
-        index, labels = train.index[perm], label_t[perm]
+        x, base = train.inputs(gu, noisy_mask.astype(np.float64), perm)
+        x = torch.from_numpy(arch.augment(x, rng))
+        labels = torch.from_numpy(((train.gain_db[perm] - base - mean) / std).astype(np.float32))
+        index, proj_input = train.index[perm], train.stack
 
         model.train()
         total, count = 0.0, 0
@@ -350,7 +407,7 @@ def train_ckm(
             sl = slice(start, start + bs)
             if len(labels[sl]) < 2:  # BatchNorm cannot train on one row; it is a random row anyway
                 continue
-            pred = model.forward_parts(pos[sl], train.encodings, index[sl])
+            pred = model.forward_rows(x[sl], model.prepare(proj_input), index[sl])
             loss = torch.nn.functional.mse_loss(pred, labels[sl])
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
@@ -361,8 +418,8 @@ def train_ckm(
         if not math.isfinite(train_loss):
             raise UserError(f"CKM training diverged (loss {train_loss} in epoch {epoch}); lower lr")
 
-        rmse_clean = _rmse_db(model, val, val_pos_clean, mean, std)
-        rmse_noisy = _rmse_db(model, val, val_pos_noisy, mean, std)
+        rmse_clean = _rmse_db(model, val, val_clean, mean, std)
+        rmse_noisy = _rmse_db(model, val, val_noisy, mean, std)
         score = 0.5 * (rmse_clean + rmse_noisy) if robust else rmse_clean
         scheduler.step(score)
         if score < best_score:
@@ -434,6 +491,7 @@ def train_ckm(
         scene_sizes_m=[*prior_sizes, *train.sizes, *val.sizes],
         data_hash=tables_hash,
         training=training,
+        frequency_hz=frequency_hz,
     )
     log = pd.DataFrame(log_rows, columns=list(LOG_COLUMNS))
     return ckm, log

@@ -88,6 +88,7 @@ def run(
             checkpoint_dir=ckpt,
             on_epoch=lambda row: update(int(row["epoch"])),
             seed=int(stream_rng(base.seed, Stream.TRAIN).integers(2**31)),
+            frequency_hz=base.radio.frequency_hz,
         )
     metrics["test"] = test_scores(ckm, test_df, scene, *args)
     metrics["test_rows"] = len(test_df)

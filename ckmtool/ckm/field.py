@@ -1,0 +1,216 @@
+"""The ``field`` CKM: free-space loss + an MLP on city features + a gated, learned field of the user position.
+
+Gain of a link with UAV ``q``, ground user ``w`` (as reported) and noise flag ``f``::
+
+    G(q, w, f) = -FSPL(d) + mu + sigma * ( MLP_res(x) + gate(x) * field(w_xy, f) )      [dB]
+
+- ``FSPL(d) = 20 log10(4 pi d f_c / c)``, ``d = max(|q - w|, 1 m)`` (Friis; ITU-R P.525-4), the
+  textbook free-space loss at the carrier frequency the map was trained for;
+- ``mu, sigma``: mean and standard deviation of ``gain + FSPL`` over the training rows (the
+  residual the network learns is standardised);
+- ``x``: the link features (:data:`LINK_FEATURES`): the noise flag, the three derived geometry
+  features of :func:`ckmtool.ckm.features.position_features` (log-distance, horizontal distance,
+  sine of the elevation), the azimuth (sine and cosine) of the UAV seen from the user, the user's
+  and the UAV's height, and the city features of :mod:`ckmtool.ckm.city` (LoS flag, buildings
+  crossed, length inside buildings, roof clearance, foliage depth, ITU-R P.526 ``v`` and ``J(v)``
+  of the dominant obstacle's roof and side edges), scaled to order one;
+- ``MLP``: ``len(hidden)`` ReLU layers (default 2 x 128) with two outputs, the residual
+  ``MLP_res`` and the gate logit; ``gate = 2 sigmoid(logit)`` in (0, 2) lets the link decide how
+  much of the position field applies (e.g. more behind a building than in the open);
+- ``field``: multi-resolution learned grids of the user's horizontal position, one per cell size in
+  ``grid_cells_m`` (default 100 / 50 / 25 / 12.5 m), ``grid_features`` values per node (default 4),
+  bilinear interpolation between the four nodes around ``w_xy``; the ``L x F`` interpolated values
+  ``g`` and ``f g`` go through one linear layer to a scalar, so a noisy fix (flag 1) can weight the
+  coarse levels differently from an exact one. This is what geometry cannot give: shadowing and
+  other effects tied to the place (project issue 11).
+
+Training (``ckmtool.ckm.training``): as the paper's robust CKM, half of each batch gets CEP noise on
+the user position and flag 1, with the label at the true position; the flag-1 output therefore
+learns the posterior average of the gain given a reported position in one forward pass. In training
+only, the position given to the grids is jittered by ``jitter_m`` (Gaussian per horizontal axis) so
+that grid nodes with few training users are smoothed **(choice, from the issue's prototype)**.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from ckmtool.ckm.city import CLEARANCE_CLIP_M, FEATURES, CityGeometry, city_features
+from ckmtool.ckm.features import position_features
+from ckmtool.errors import UserError
+from ckmtool.scene import DEFAULT_SIZE_M
+from ckmtool.units import free_space_path_loss_db, wavelength_m
+
+GRID_COLUMNS = (0, 1)
+"""Columns of the row inputs that hold the user's horizontal position in metres (the grid input)."""
+LINK_FEATURES = (
+    "flag",
+    "log_distance",
+    "horizontal_distance",
+    "sin_elevation",
+    "sin_azimuth",
+    "cos_azimuth",
+    "gu_height",
+    "uav_height",
+    *FEATURES,
+)
+"""The MLP's inputs, after the grid position (columns 2 ..)."""
+_CITY_SCALE = np.array(
+    [1.0, 0.25, 0.01, 1.0 / CLEARANCE_CLIP_M, 0.05, 0.1, 0.05, 0.1, 0.05, 0.1, 0.05], dtype=np.float32
+)
+"""Scale of the city features (FEATURES order) to order one: counts / 4, metres / 100, v / 10, J / 20 dB."""
+_MIN_DISTANCE_M = 1.0
+
+
+def _check_positive(name: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise UserError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+def _check_int(name: str, value, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise UserError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class FieldArchitecture:
+    """Shape of the ``field`` CKM (``train_ckm.model.field``; module docstring)."""
+
+    arch: ClassVar[str] = "field"
+
+    grid_cells_m: tuple[float, ...] = (100.0, 50.0, 25.0, 12.5)
+    """Cell sizes of the learned position grids, one grid per value. [m]"""
+    grid_features: int = 4
+    """Values per grid node."""
+    hidden: tuple[int, ...] = (128, 128)
+    """Widths of the MLP's hidden ReLU layers."""
+    jitter_m: float = 3.0
+    """Training only: Gaussian jitter (per horizontal axis) of the position the grids see; 0 = off. [m]"""
+
+    def __post_init__(self):
+        if not self.grid_cells_m:
+            raise UserError("field.grid_cells_m needs at least one cell size")
+        for i, cell in enumerate(self.grid_cells_m):
+            _check_positive(f"field.grid_cells_m[{i}]", cell)
+        _check_int("field.grid_features", self.grid_features, 1)
+        if not self.hidden:
+            raise UserError("field.hidden needs at least one layer width")
+        for i, width in enumerate(self.hidden):
+            _check_int(f"field.hidden[{i}]", width, 1)
+        if isinstance(self.jitter_m, bool) or not isinstance(self.jitter_m, (int, float)) or not self.jitter_m >= 0:
+            raise UserError(f"field.jitter_m must be >= 0, got {self.jitter_m!r}")
+
+    # -------------------------------------------------------------- the architecture protocol
+    def build(self, size_m=None) -> FieldNet:
+        """A freshly initialised network whose grids cover a scene of extent ``size_m`` [m].
+
+        ``None`` takes the default scene extent (an untrained map). Uses torch's global RNG: seed
+        it, or fork it, first.
+        """
+        return FieldNet(self, DEFAULT_SIZE_M if size_m is None else size_m)
+
+    def scene_inputs(self, scene) -> CityGeometry:
+        """What the rows of ``scene`` need: its boxes, prepared once."""
+        return CityGeometry.from_scene(scene)
+
+    @staticmethod
+    def stack(scene_inputs) -> None:
+        """The per-scene tensor the network sees: none (the city enters through the row features)."""
+        return None
+
+    def row_inputs(self, uav_m, gu_m, flag, scene, prepared: CityGeometry, frequency_hz: float):
+        """Network inputs ``[n, 2 + len(LINK_FEATURES)]`` (float32) and the free-space term ``[n]`` (dB).
+
+        Columns 0-1 are the user's (x, y) in metres (the grid input), then :data:`LINK_FEATURES`.
+        The free-space term is ``-FSPL(max(d, 1 m))`` at ``frequency_hz``.
+        """
+        if frequency_hz is None or not frequency_hz > 0:
+            raise UserError(f"a field CKM needs the carrier frequency (> 0 Hz), got {frequency_hz!r}")
+        pos = position_features(uav_m, gu_m, flag, scene.size_m, geometry=True)
+        n = len(pos)
+        uav = np.broadcast_to(np.asarray(uav_m, dtype=np.float64).reshape(-1, 3), (n, 3))
+        gu = np.broadcast_to(np.asarray(gu_m, dtype=np.float64).reshape(-1, 3), (n, 3))
+        delta = uav - gu
+        dh = np.hypot(delta[:, 0], delta[:, 1])
+        safe = dh > 1e-6
+        out = np.empty((n, 2 + len(LINK_FEATURES)), dtype=np.float32)
+        out[:, 0:2] = gu[:, 0:2]
+        out[:, 2] = pos[:, 6]  # flag
+        out[:, 3:6] = pos[:, 7:10]  # log-distance, horizontal distance, sine of elevation
+        out[:, 6] = np.where(safe, delta[:, 1] / np.where(safe, dh, 1.0), 0.0)
+        out[:, 7] = np.where(safe, delta[:, 0] / np.where(safe, dh, 1.0), 1.0)
+        out[:, 8] = pos[:, 5]  # GU height / Lz
+        out[:, 9] = pos[:, 2]  # UAV height / Lz
+        city = city_features(prepared, uav, gu, wavelength_m=wavelength_m(frequency_hz))
+        out[:, 10:] = city * _CITY_SCALE
+        d = np.maximum(np.sqrt(np.einsum("ij,ij->i", delta, delta)), _MIN_DISTANCE_M)
+        return out, -free_space_path_loss_db(d, frequency_hz)
+
+    def augment(self, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Training-time jitter of the grid position (columns :data:`GRID_COLUMNS`), in place."""
+        if self.jitter_m > 0:
+            x[:, 0:2] += rng.normal(0.0, self.jitter_m, size=(len(x), 2)).astype(np.float32)
+        return x
+
+
+class FieldNet(nn.Module):
+    """The field CKM's network: standardised residual ``MLP_res + gate * field`` (module docstring)."""
+
+    def __init__(self, arch: FieldArchitecture, size_m=DEFAULT_SIZE_M):
+        super().__init__()
+        lx, ly = float(size_m[0]), float(size_m[1])
+        self.n_levels, self.n_features = len(arch.grid_cells_m), int(arch.grid_features)
+        shapes, offsets, total = [], [], 0
+        for cell in arch.grid_cells_m:
+            nx, ny = math.ceil(lx / cell) + 1, math.ceil(ly / cell) + 1
+            shapes.append((nx, ny, float(cell)))
+            offsets.append(total)
+            total += nx * ny
+        self._shapes, self._offsets = shapes, offsets
+        # all levels in one table: one gather per batch; small random start, as in learned grids
+        self.grid = nn.Parameter(torch.randn(total, self.n_features) * 0.01)
+        self.field_head = nn.Linear(2 * self.n_levels * self.n_features, 1)
+        layers, width = [], len(LINK_FEATURES)
+        for h in arch.hidden:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        layers.append(nn.Linear(width, 2))
+        self.mlp = nn.Sequential(*layers)
+
+    def _grid_values(self, xy: torch.Tensor) -> torch.Tensor:
+        """Bilinear values ``[n, L * F]`` of every level at positions ``xy [n, 2]`` (metres)."""
+        index, weight = [], []
+        for (nx, ny, cell), offset in zip(self._shapes, self._offsets, strict=True):
+            gx = (xy[:, 0] / cell).clamp(0, nx - 1 - 1e-4)
+            gy = (xy[:, 1] / cell).clamp(0, ny - 1 - 1e-4)
+            ix, iy = gx.floor(), gy.floor()
+            fx, fy = gx - ix, gy - iy
+            i00 = offset + iy.long() * nx + ix.long()
+            index.append(torch.stack([i00, i00 + 1, i00 + nx, i00 + nx + 1], dim=1))
+            weight.append(torch.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], dim=1))
+        index = torch.stack(index, dim=1)  # [n, L, 4]
+        weight = torch.stack(weight, dim=1)  # [n, L, 4]
+        values = self.grid[index]  # [n, L, 4, F]
+        return (values * weight.unsqueeze(-1)).sum(dim=2).reshape(len(xy), -1)
+
+    def prepare(self, scenes) -> None:
+        """Nothing per scene (the interface of the paper network's scene projection)."""
+        return None
+
+    def forward_rows(self, x: torch.Tensor, prepared=None, index=None) -> torch.Tensor:
+        """Standardised residual ``[n]`` from the row inputs ``[n, 2 + len(LINK_FEATURES)]``."""
+        link = x[:, 2:]
+        res, gate = self.mlp(link).unbind(dim=1)
+        g = self._grid_values(x[:, :2])
+        flag = link[:, :1]
+        field = self.field_head(torch.cat([g, flag * g], dim=1)).squeeze(1)
+        return res + 2.0 * torch.sigmoid(gate) * field
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward_rows(x)
