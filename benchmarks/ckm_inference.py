@@ -1,9 +1,14 @@
 """Throughput of the CKM: ``predict_gain_db`` rows/s per batch size, ``gain_interval`` and training.
 
-Prints one JSON object per line. Uses a random city (``Scene.random``), an untrained CKM of the
+Both architectures (``paper``: residual MLP; ``field``: city features + learned grids) in the same
+run; the field CKM's rows/s include its city-feature computation. Prints one JSON object per line
+(``arch`` names the architecture). Uses a random city (``Scene.random``), untrained CKMs of the
 default size and synthetic labels (FSPL), so it needs no artifacts::
 
     python benchmarks/ckm_inference.py [--threads 1] [--repeats 5]
+
+``cpu_ms_per_call`` is the process CPU time per call (``time.process_time``): on a shared machine it
+is a better estimate of one core's speed than the wall clock (``ms_per_call``).
 """
 
 from __future__ import annotations
@@ -19,9 +24,13 @@ import pandas as pd
 import torch
 
 from ckmtool.ckm import Ckm, CkmTrainConfig, gain_interval, train_ckm
+from ckmtool.ckm.field import FieldArchitecture
+from ckmtool.ckm.model import CkmArchitecture
 from ckmtool.knowledge import QueryContext
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db
+
+FREQUENCY_HZ = 2e9
 
 
 def _positions(scene: Scene, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -31,11 +40,11 @@ def _positions(scene: Scene, n: int, rng: np.random.Generator) -> tuple[np.ndarr
     return uav, gu
 
 
-def _best_seconds(fn, repeats: int, min_seconds: float = 0.2) -> float:
-    """Best of ``repeats`` timings of ``fn``, each looping until ``min_seconds`` have passed."""
-    best = np.inf
+def _best_seconds(fn, repeats: int, min_seconds: float = 0.2) -> tuple[float, float]:
+    """Best of ``repeats`` timings of ``fn`` (wall, CPU) [s/call], each looping for ``min_seconds``."""
+    best, best_cpu = np.inf, np.inf
     for _ in range(repeats):
-        calls, t0 = 0, time.perf_counter()
+        calls, t0, c0 = 0, time.perf_counter(), time.process_time()
         while True:
             fn()
             calls += 1
@@ -43,12 +52,13 @@ def _best_seconds(fn, repeats: int, min_seconds: float = 0.2) -> float:
             if elapsed >= min_seconds:
                 break
         best = min(best, elapsed / calls)
-    return best
+        best_cpu = min(best_cpu, (time.process_time() - c0) / calls)
+    return best, best_cpu
 
 
 def _frame(scene: Scene, n: int, rng: np.random.Generator) -> pd.DataFrame:
     uav, gu = _positions(scene, n, rng)
-    gain = -free_space_path_loss_db(np.linalg.norm(uav - gu, axis=1), 2e9)
+    gain = -free_space_path_loss_db(np.linalg.norm(uav - gu, axis=1), FREQUENCY_HZ)
     cols = ["uav_x_m", "uav_y_m", "uav_z_m", "gu_x_m", "gu_y_m", "gu_z_m"]
     df = pd.DataFrame(np.column_stack([uav, gu]), columns=cols)
     return df.assign(gain_db=gain, gu_id=np.arange(n, dtype=np.int64), scene_id=scene.scene_id)
@@ -63,59 +73,48 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
     scene = Scene.random(rng=np.random.default_rng(0))
-    ckm = Ckm()  # default architecture, untrained
     common = {
         "torch_threads": torch.get_num_threads(),
         "torch": torch.__version__,
         "machine": platform.machine(),
         "cpu_count": os.cpu_count(),
     }
-    params = sum(p.numel() for p in ckm.model.parameters())
     ctx = QueryContext(scene=scene, cep_m=5.0)  # reported positions (noise flag of a robust map)
+    archs = {"paper": CkmArchitecture(), "field": FieldArchitecture()}
+    for arch_name, arch in archs.items():  # default architectures, untrained
+        ckm = Ckm(arch, kind="robust", scene_sizes_m=[scene.size_m], frequency_hz=FREQUENCY_HZ)
+        params = sum(p.numel() for p in ckm.model.parameters())
+        for n in (15, 120, 1920, 100_000):
+            uav, gu = _positions(scene, n, rng)
+            ckm.predict_gain_db(uav, gu, ctx=ctx)  # warm-up (and scene cache)
+            sec, cpu = _best_seconds(lambda u=uav, g=gu, c=ckm: c.predict_gain_db(u, g, ctx=ctx), args.repeats)
+            row = {"bench": "predict_gain_db", "arch": arch_name, "rows": n, "rows_per_s": n / sec}
+            row |= {"cpu_rows_per_s": n / cpu, "ms_per_call": 1e3 * sec, "cpu_ms_per_call": 1e3 * cpu}
+            print(json.dumps(row | {"parameters": params, **common}))
 
-    for n in (15, 120, 1920, 100_000):
-        uav, gu = _positions(scene, n, rng)
-        ckm.predict_gain_db(uav, gu, ctx=ctx)  # warm-up (and scene-encoding cache)
-        sec = _best_seconds(lambda u=uav, g=gu: ckm.predict_gain_db(u, g, ctx=ctx), args.repeats)
-        print(
-            json.dumps(
-                {
-                    "bench": "predict_gain_db",
-                    "rows": n,
-                    "rows_per_s": n / sec,
-                    "ms_per_call": 1e3 * sec,
-                    "parameters": params,
-                    **common,
-                }
-            )
+        uav, gu = _positions(scene, 15, rng)
+        irng = np.random.default_rng(1)
+        sec, cpu = _best_seconds(
+            lambda c=ckm: gain_interval(c, uav[0], gu, scene, cep_m=5.0, convention="paper", k=32, rng=irng),
+            args.repeats,
         )
-
-    uav, gu = _positions(scene, 15, rng)
-    irng = np.random.default_rng(1)
-    sec = _best_seconds(
-        lambda: gain_interval(ckm, uav[0], gu, scene, cep_m=5.0, convention="paper", k=32, rng=irng),
-        args.repeats,
-    )
-    print(json.dumps({"bench": "gain_interval", "users": 15, "k": 32, "ms_per_call": 1e3 * sec, **common}))
+        row = {"bench": "gain_interval", "arch": arch_name, "users": 15, "k": 32}
+        print(json.dumps(row | {"ms_per_call": 1e3 * sec, "cpu_ms_per_call": 1e3 * cpu, **common}))
 
     train_df, val_df = _frame(scene, args.train_rows, rng), _frame(scene, 2048, rng)
-    for kind in ("robust", "plain"):
-        cfg = CkmTrainConfig(kind=kind, epochs=2, patience=5)
-        _, log = train_ckm(train_df, val_df, {scene.scene_id: scene}, cfg, seed=0)
-        sec = float(log["seconds"].min())  # one epoch, including its two validation passes
-        print(
-            json.dumps(
-                {
-                    "bench": "train_ckm",
-                    "kind": kind,
-                    "rows_per_epoch": len(train_df),
-                    "val_rows": len(val_df),
-                    "samples_per_s": len(train_df) / sec,
-                    "batch_size": cfg.batch_size,
-                    **common,
-                }
+    for arch_name in archs:
+        for kind in ("robust", "plain"):
+            cfg = CkmTrainConfig(kind=kind, epochs=2, patience=5, arch=arch_name)
+            c0 = time.process_time()
+            _, log = train_ckm(
+                train_df, val_df, {scene.scene_id: scene}, cfg, seed=0, frequency_hz=FREQUENCY_HZ
             )
-        )
+            cpu = (time.process_time() - c0) / len(log)
+            sec = float(log["seconds"].min())  # one epoch, including its two validation passes
+            row = {"bench": "train_ckm", "arch": arch_name, "kind": kind, "rows_per_epoch": len(train_df)}
+            row |= {"val_rows": len(val_df), "samples_per_s": len(train_df) / sec}
+            row |= {"cpu_samples_per_s": len(train_df) / cpu, "batch_size": cfg.batch_size}
+            print(json.dumps(row | common))
 
 
 if __name__ == "__main__":

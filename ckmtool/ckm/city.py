@@ -36,10 +36,11 @@ Knife edges (ITU-R P.526-15 section 4.1): an edge at parameter ``t`` with cleara
   exit (the one with the larger ``v``), ``h = top - z(t)`` measured vertically; otherwise at the
   footprint corner nearest to the segment on its clear side;
 - **side edges** -- the footprint corners between the two terminals (``0 <= s <= d_h`` along the
-  horizontal path) in path coordinates ``(s, u)``; going round the ``+u`` side must clear every
-  corner, so ``v_+ = max_c u_c c(t_c)`` and ``v_- = max_c (-u_c) c(t_c)`` with ``t_c = s_c / d_h``
-  (horizontal offset ``u`` as the clearance). A crossed footprint with no corner between the
-  terminals cannot be passed sideways (``v = V_MAX``).
+  horizontal path) whose vertical edge rises above the segment there (``top > z(t_c)``), in path
+  coordinates ``(s, u)``; going round the ``+u`` side must clear every such corner, so
+  ``v_+ = max_c u_c c(t_c)`` and ``v_- = max_c (-u_c) c(t_c)`` with ``t_c = s_c / d_h`` (the
+  horizontal offset ``u`` as the clearance). A crossed footprint with no such corner cannot be
+  passed sideways (``v = V_MAX``: only its roof edge matters).
 
 A building obstructs the link by ``o = min(v_roof, v_+, v_-)`` (the easiest way round it); the
 **dominant obstacle** is the building with the largest ``o``. When even that is below ``V_MIN``
@@ -205,26 +206,46 @@ def _c(p: _Links, t):
     return np.sqrt(p.q / np.maximum(t * (np.float32(1) - t), _MIN_T1T))
 
 
-def _buildings(links: _Links, boxes: np.ndarray) -> np.ndarray:
-    """Features ``[n, 11]`` (float32, :data:`FEATURES`; foliage stays 0) of one block of rows."""
+def _candidates(links: _Links, lo: np.ndarray, hi: np.ndarray, boxes: np.ndarray, counts: np.ndarray):
+    """``(row, box)`` index pairs whose footprint, grown by the row's margin, the horizontal segment meets.
+
+    Any other pair is neither crossed nor within ``v > V_MIN`` (module docstring). Row ``i`` is
+    tested against the ``counts[i]`` first (tallest) boxes: first their bounding boxes, in blocks
+    of rows sorted by ``counts``, then the exact slab test on the few pairs left.
+    """
+    g = links.margin
+    x_lo, x_hi = np.minimum(lo[:, 0], hi[:, 0]) - g, np.maximum(lo[:, 0], hi[:, 0]) + g
+    y_lo, y_hi = np.minimum(lo[:, 1], hi[:, 1]) - g, np.maximum(lo[:, 1], hi[:, 1]) + g
+    order = np.argsort(-counts, kind="stable")
+    rows, cols = [], []
+    for sl, k in _blocks(counts[order]):
+        if k == 0:
+            break
+        r = order[sl]
+        near = (boxes[None, :k, 0] < x_hi[r, None]) & (boxes[None, :k, 2] > x_lo[r, None])
+        near &= (boxes[None, :k, 1] < y_hi[r, None]) & (boxes[None, :k, 3] > y_lo[r, None])
+        i, j = np.divmod(np.flatnonzero(near), k)
+        rows.append(r[i])
+        cols.append(j)
+    if not rows:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    pi, bi = np.concatenate(rows), np.concatenate(cols)
+    p = object.__new__(_Links)  # only what the slab test needs
+    p.ax, p.ay, p.ix, p.iy = links.ax[pi], links.ay[pi], links.ix[pi], links.iy[pi]
+    t_in, t_out = _crossing(p, *(boxes[bi, i] for i in range(4)), grow=links.margin[pi])
+    keep = t_in <= t_out
+    return pi[keep], bi[keep]
+
+
+def _buildings(links: _Links, pi: np.ndarray, bi: np.ndarray, boxes: np.ndarray, out: np.ndarray) -> None:
+    """Building columns of :data:`FEATURES` for the candidate pairs ``(pi, bi)`` into ``out [n, 11]``."""
     f32 = np.float32
-    n, k = len(links.ax), len(boxes)
-    out = np.zeros((n, len(FEATURES)), dtype=f32)
+    n = len(out)
     out[:, 0] = 1.0
     out[:, 3] = -CLEARANCE_CLIP_M
     out[:, [5, 7, 9]] = V_MIN
-    if k == 0:
-        return out
-    # Candidates: (row, building) pairs whose footprint, grown by the row's margin, the horizontal
-    # segment meets. Any other building is neither crossed nor within v > V_MIN (module docstring).
-    col = lambda v: v[:, None]  # noqa: E731
-    grown = _Links.take(links, slice(None))
-    for name in ("ax", "ay", "ix", "iy"):
-        setattr(grown, name, col(getattr(links, name)))
-    lo, hi = _crossing(grown, *(boxes[None, :, i] for i in range(4)), grow=col(links.margin))
-    pi, bi = np.divmod(np.flatnonzero(lo <= hi), k)
     if len(pi) == 0:
-        return out
+        return
     p = links.take(pi)
     x0, y0, x1, y1, top = (boxes[bi, i] for i in range(5))
 
@@ -256,7 +277,9 @@ def _buildings(links: _Links, boxes: np.ndarray) -> np.ndarray:
         sx, ux = rx * p.ex, -rx * p.ey
         for ry in (y0 - p.ay, y1 - p.ay):
             t = (sx + ry * p.ey) * p.inv_dh
-            ok = (t >= 0) & (t <= 1)
+            # a corner counts when it lies between the terminals and its vertical edge rises above
+            # the segment there (else the segment passes over it)
+            ok = (t >= 0) & (t <= 1) & (top - (p.az + t * p.dz) > 0)
             uc = (ux + ry * p.ex) * _c(p, t)
             better = ok & (uc > v_plus)
             v_plus = np.where(better, uc, v_plus)
@@ -288,7 +311,6 @@ def _buildings(links: _Links, boxes: np.ndarray) -> np.ndarray:
         v = np.clip(v[last], f32(V_MIN), f32(V_MAX))
         out[rows, column] = v
         out[rows, column + 1] = knife_edge_j_db(v)
-    return out
 
 
 def _foliage_m(p: _Links, boxes: np.ndarray) -> np.ndarray:
@@ -346,14 +368,9 @@ def city_features(geometry: CityGeometry, uav_m, gu_m, *, wavelength_m: float) -
 
     b = geometry.buildings
     # only buildings taller than z_low - margin can be crossed or reach v > V_MIN (module docstring)
-    heights_asc = b[::-1, 4]
-    counts = len(b) - np.searchsorted(heights_asc, links.az - links.margin, side="right")
-    order = np.argsort(-counts, kind="stable")
-    sorted_links = links.take(order)
-    feats = np.empty_like(out)
-    for sl, k in _blocks(counts[order]):
-        feats[sl] = _buildings(sorted_links.take(sl), b[:k])
-    out[order] = feats
+    counts = len(b) - np.searchsorted(b[::-1, 4], links.az - links.margin, side="right")
+    pi, bi = _candidates(links, lo, hi, b, counts)
+    _buildings(links, pi, bi, b, out)
 
     plants = geometry.plants
     if len(plants):

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
 
 import numpy as np
 import torch
@@ -82,7 +81,7 @@ def _check_int(name: str, value, low: int) -> None:
 class FieldArchitecture:
     """Shape of the ``field`` CKM (``train_ckm.model.field``; module docstring)."""
 
-    arch: ClassVar[str] = "field"
+    arch = "field"  # not a field (no annotation): the architecture's name
 
     grid_cells_m: tuple[float, ...] = (100.0, 50.0, 25.0, 12.5)
     """Cell sizes of the learned position grids, one grid per value. [m]"""
@@ -166,15 +165,14 @@ class FieldNet(nn.Module):
         super().__init__()
         lx, ly = float(size_m[0]), float(size_m[1])
         self.n_levels, self.n_features = len(arch.grid_cells_m), int(arch.grid_features)
-        shapes, offsets, total = [], [], 0
+        grids, extents = [], []
         for cell in arch.grid_cells_m:
             nx, ny = math.ceil(lx / cell) + 1, math.ceil(ly / cell) + 1
-            shapes.append((nx, ny, float(cell)))
-            offsets.append(total)
-            total += nx * ny
-        self._shapes, self._offsets = shapes, offsets
-        # all levels in one table: one gather per batch; small random start, as in learned grids
-        self.grid = nn.Parameter(torch.randn(total, self.n_features) * 0.01)
+            # small random start, as usual for learned grids; layout [1, F, ny, nx] of grid_sample
+            grids.append(nn.Parameter(torch.randn(1, self.n_features, ny, nx) * 0.01))
+            extents.append(((nx - 1) * cell, (ny - 1) * cell))
+        self.grids = nn.ParameterList(grids)
+        self.register_buffer("_scale", torch.tensor([[2.0 / ex, 2.0 / ey] for ex, ey in extents]), persistent=False)
         self.field_head = nn.Linear(2 * self.n_levels * self.n_features, 1)
         layers, width = [], len(LINK_FEATURES)
         for h in arch.hidden:
@@ -184,20 +182,20 @@ class FieldNet(nn.Module):
         self.mlp = nn.Sequential(*layers)
 
     def _grid_values(self, xy: torch.Tensor) -> torch.Tensor:
-        """Bilinear values ``[n, L * F]`` of every level at positions ``xy [n, 2]`` (metres)."""
-        index, weight = [], []
-        for (nx, ny, cell), offset in zip(self._shapes, self._offsets, strict=True):
-            gx = (xy[:, 0] / cell).clamp(0, nx - 1 - 1e-4)
-            gy = (xy[:, 1] / cell).clamp(0, ny - 1 - 1e-4)
-            ix, iy = gx.floor(), gy.floor()
-            fx, fy = gx - ix, gy - iy
-            i00 = offset + iy.long() * nx + ix.long()
-            index.append(torch.stack([i00, i00 + 1, i00 + nx, i00 + nx + 1], dim=1))
-            weight.append(torch.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], dim=1))
-        index = torch.stack(index, dim=1)  # [n, L, 4]
-        weight = torch.stack(weight, dim=1)  # [n, L, 4]
-        values = self.grid[index]  # [n, L, 4, F]
-        return (values * weight.unsqueeze(-1)).sum(dim=2).reshape(len(xy), -1)
+        """Bilinear values ``[n, L * F]`` of every level at positions ``xy [n, 2]`` (metres).
+
+        Node ``(i, j)`` of a level with cell ``c`` sits at ``(i c, j c)``; positions outside the grid
+        take the border value (``grid_sample`` with ``align_corners=True``, ``padding_mode='border'``).
+        """
+        n = len(xy)
+        out = []
+        for level, grid in enumerate(self.grids):
+            where = (xy * self._scale[level] - 1.0).view(1, n, 1, 2)
+            sampled = torch.nn.functional.grid_sample(
+                grid, where, mode="bilinear", padding_mode="border", align_corners=True
+            )  # [1, F, n, 1]
+            out.append(sampled[0, :, :, 0].T)
+        return torch.cat(out, dim=1)
 
     def prepare(self, scenes) -> None:
         """Nothing per scene (the interface of the paper network's scene projection)."""

@@ -24,7 +24,6 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import ClassVar
 
 import numpy as np
 import torch
@@ -66,7 +65,7 @@ def _check_int(name: str, value, low: int) -> None:
 class CkmArchitecture:
     """Shape of the ``paper`` CKM network (residual MLP) and of its scene encoding."""
 
-    arch: ClassVar[str] = "paper"
+    arch = "paper"  # not a field (no annotation): the architecture's name
 
     width: int = 256
     """Hidden width of the residual MLP."""

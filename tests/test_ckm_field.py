@@ -1,0 +1,261 @@
+"""Tests of the ``field`` CKM: city features by hand, the world-model boundary, save/load, training.
+
+Hand values: one building ``x 400-600 m, y 470-560 m, 120 m`` tall (and one plant box), a UAV at
+``(800, y, 250)`` and a user at ``(300, y, 0)``: horizontal distance 500 m, ``d = sqrt(500^2 +
+250^2) = 559.017 m``, ``z(t) = 250 t``, footprint crossed for ``t in [0.2, 0.6]`` (x = 400 and
+600 m); wavelength ``lambda = c / 2 GHz = 0.149896 m``, ``q = 2 / (lambda d) = 0.0238679 1/m``,
+``c(t) = sqrt(q / (t (1 - t)))``: ``c(0.2) = 0.386231``, ``c(0.6) = 0.315356`` per metre.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from ckmtool.artifacts import ArtifactError
+from ckmtool.ckm import Ckm, CkmTrainConfig, train_ckm
+from ckmtool.ckm.city import FEATURES, V_MAX, V_MIN, CityGeometry, city_features, knife_edge_j_db
+from ckmtool.ckm.field import FieldArchitecture
+from ckmtool.knowledge import QueryContext, load_ckm
+from ckmtool.scene import Scene
+from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
+from ckmtool.units import free_space_path_loss_db, wavelength_m
+
+torch.set_num_threads(1)
+
+F = {name: i for i, name in enumerate(FEATURES)}
+FREQ = 2e9
+LAM = wavelength_m(FREQ)
+BUILDING = [400.0, 470.0, 600.0, 560.0, 120.0]
+PLANT = [320.0, 480.0, 360.0, 520.0, 20.0]
+TINY_FIELD = FieldArchitecture(grid_cells_m=(250.0, 125.0), grid_features=2, hidden=(16,), jitter_m=3.0)
+
+
+def one_box_scene(plants=()) -> Scene:
+    return Scene(buildings=[BUILDING], plants=list(plants), size_m=(1000.0, 1000.0, 750.0), seed=0)
+
+
+def features_of(scene, uav, gu) -> np.ndarray:
+    return city_features(CityGeometry.from_scene(scene), np.atleast_2d(uav), np.atleast_2d(gu), wavelength_m=LAM)
+
+
+# ---------------------------------------------------------------------- knife edge
+def test_knife_edge_j_reference_points():
+    # ITU-R P.526-15 eq. (31): J(0) = 6.03, J(1) = 13.93, J(2.4) = 20.54 dB; 0 at and below -0.78
+    np.testing.assert_allclose(knife_edge_j_db([0.0, 1.0, 2.4]), [6.0329, 13.9257, 20.5393], atol=1e-3)
+    assert knife_edge_j_db(-0.78) == 0.0 and knife_edge_j_db(-5.0) == 0.0
+    assert knife_edge_j_db(np.float32(1.0)).dtype == np.float32
+
+
+def test_knife_edge_copy_agrees_with_the_world_formula():
+    """Two independent implementations of the same textbook formula (the map's and the world's)."""
+    from ckmtool.channel.formulas import knife_edge_loss_db
+
+    v = np.linspace(-3, 30, 331)
+    np.testing.assert_allclose(knife_edge_j_db(v), knife_edge_loss_db(v), atol=1e-9)
+
+
+# ---------------------------------------------------------------------- city features by hand
+def test_city_features_of_a_link_through_the_building():
+    f = features_of(one_box_scene(), [800.0, 500.0, 250.0], [300.0, 500.0, 0.0])[0]
+    assert f[F["los"]] == 0 and f[F["n_crossed"]] == 1
+    # below the 120 m roof for t <= 120 / 250 = 0.48: inside for t in [0.2, 0.48] -> 0.28 d
+    assert f[F["inside_m"]] == pytest.approx(156.525, rel=1e-4)
+    # roof: entry at t = 0.2, z = 50 m -> h = 70 m, v = 70 c(0.2) = 27.036 (exit at z = 150 m is clear)
+    assert f[F["roof_clearance_m"]] == pytest.approx(70.0, abs=1e-3)
+    assert f[F["v_roof"]] == pytest.approx(27.0362, rel=1e-4)
+    assert f[F["j_roof_db"]] == pytest.approx(41.5303, abs=1e-3)
+    # sides: only the corners at t = 0.2 rise above the segment; u = -30 m (y = 470) and +60 m (y = 560)
+    assert f[F["v_side_near"]] == pytest.approx(11.5869, rel=1e-4)  # 30 c(0.2)
+    assert f[F["j_side_near_db"]] == pytest.approx(34.1411, abs=1e-3)
+    assert f[F["v_side_far"]] == pytest.approx(23.1739, rel=1e-4)  # 60 c(0.2)
+    assert f[F["j_side_far_db"]] == pytest.approx(40.1871, abs=1e-3)
+    assert f[F["foliage_m"]] == 0
+
+
+def test_city_features_of_a_link_grazing_the_side():
+    # 5 m beside the y = 470 wall: not crossed; the near edge is the corner (400, 470) at t = 0.2,
+    # v = -5 c(0.2) = -1.931 (J = 0); going round the far side (u = 95 m) is clipped to V_MAX
+    f = features_of(one_box_scene(), [800.0, 465.0, 250.0], [300.0, 465.0, 0.0])[0]
+    assert f[F["los"]] == 1 and f[F["n_crossed"]] == 0 and f[F["inside_m"]] == 0
+    assert f[F["v_side_near"]] == pytest.approx(-1.93116, rel=1e-4)
+    assert f[F["j_side_near_db"]] == 0
+    assert f[F["v_side_far"]] == V_MAX
+    assert f[F["j_side_far_db"]] == pytest.approx(42.4365, abs=1e-3)
+    # roof edge taken at that corner: 120 - 50 = 70 m above the segment
+    assert f[F["roof_clearance_m"]] == pytest.approx(70.0, abs=1e-3)
+    assert f[F["v_roof"]] == pytest.approx(27.0362, rel=1e-4)
+
+
+def test_city_features_clear_link_and_foliage():
+    scene = one_box_scene(plants=[PLANT])
+    # far from the building (y = 800): every obstacle feature takes its clear value
+    clear = features_of(scene, [800.0, 800.0, 250.0], [300.0, 800.0, 0.0])[0]
+    assert clear[F["los"]] == 1 and clear[F["v_roof"]] == V_MIN and clear[F["j_roof_db"]] == 0
+    assert clear[F["v_side_near"]] == V_MIN and clear[F["roof_clearance_m"]] == -100.0
+    # through the 20 m plant at x 320-360 m: t in [0.04, 0.12], below its top for t <= 0.08 -> 0.04 d
+    through = features_of(scene, [800.0, 500.0, 250.0], [300.0, 500.0, 0.0])[0]
+    assert through[F["foliage_m"]] == pytest.approx(22.3607, rel=1e-4)
+    # the ray over the building's roof (user at 130 m, the segment is above 120 m everywhere)
+    over = features_of(scene, [800.0, 500.0, 250.0], [300.0, 500.0, 130.0])[0]
+    assert over[F["los"]] == 1 and over[F["n_crossed"]] == 0 and over[F["roof_clearance_m"]] < 0
+
+
+def test_city_features_do_not_depend_on_the_other_rows_and_swap_ends():
+    rng = np.random.default_rng(0)
+    scene = Scene.random(rng=np.random.default_rng(3))
+    n = 500
+    uav = np.column_stack([rng.uniform(0, 1000, (n, 2)), rng.uniform(250, 750, n)])
+    gu = np.column_stack([rng.uniform(0, 1000, (n, 2)), rng.uniform(0, 250, n)])
+    geo = CityGeometry.from_scene(scene)
+    batch = city_features(geo, uav, gu, wavelength_m=LAM)
+    single = np.concatenate([city_features(geo, uav[i : i + 1], gu[i : i + 1], wavelength_m=LAM) for i in range(50)])
+    np.testing.assert_array_equal(batch[:50], single)
+    swapped = city_features(geo, gu, uav, wavelength_m=LAM)  # the link is the same segment
+    np.testing.assert_allclose(swapped, batch, rtol=1e-4, atol=1e-4)
+    assert 0 < np.mean(batch[:, F["los"]] == 0) < 0.5  # the random city blocks some links
+
+
+# ---------------------------------------------------------------------- the world-model boundary
+def test_field_ckm_import_closure_excludes_the_world_model():
+    code = (
+        "import sys, ckmtool.ckm, ckmtool.ckm.field, ckmtool.ckm.city, ckmtool.ckm.model;"
+        "print(sorted(m for m in sys.modules if m.startswith('ckmtool.channel')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_field_ckm_never_calls_the_world_model(monkeypatch, tiny_field):
+    """Predictions call no world-model function: every callable of ckmtool.channel raises here."""
+    import ckmtool.channel as channel
+    import ckmtool.channel.formulas as formulas
+    import ckmtool.channel.shadowing as shadowing
+
+    ckm, scene, va, _ = tiny_field
+    uav, gu = va[UAV_COLUMNS].to_numpy(), va[GU_COLUMNS].to_numpy()
+    before = ckm.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene, cep_m=5.0))
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the field CKM called the world model")
+
+    for module in (channel, formulas, shadowing):
+        for name in dir(module):
+            if callable(getattr(module, name)) and not name.startswith("__"):
+                monkeypatch.setattr(module, name, forbidden, raising=False)
+    fresh = Ckm(
+        ckm.architecture,
+        ckm.model,
+        label_mean_db=ckm.label_mean_db,
+        label_std_db=ckm.label_std_db,
+        kind=ckm.kind,
+        scene_ids=ckm.scene_ids,
+        scene_sizes_m=ckm.scene_sizes_m,
+        frequency_hz=ckm.frequency_hz,
+    )  # no cached scene inputs
+    after = fresh.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene, cep_m=5.0))
+    np.testing.assert_array_equal(before, after)
+
+
+# ---------------------------------------------------------------------- training, save, load
+def synthetic_frame(scene, n_users, per_user, rng, first_id=0) -> pd.DataFrame:
+    """Labels from elsewhere: free space, -20 dB behind the building, and a smooth position term."""
+    gu = np.column_stack([rng.uniform(0, 1000, (n_users, 2)), rng.uniform(0, 30, n_users)])
+    gu = np.repeat(gu, per_user, axis=0)
+    uav = np.column_stack([rng.uniform(0, 1000, (len(gu), 2)), rng.uniform(250, 750, len(gu))])
+    los = features_of(scene, uav, gu)[:, F["los"]]
+    d = np.linalg.norm(uav - gu, axis=1)
+    gain = -free_space_path_loss_db(d, FREQ) - 20.0 * (1 - los) + 4.0 * np.sin(gu[:, 0] / 150.0)
+    return pd.DataFrame(
+        {
+            **dict(zip(UAV_COLUMNS, uav.T, strict=True)),
+            **dict(zip(GU_COLUMNS, gu.T, strict=True)),
+            "gain_db": gain,
+            "gu_id": np.repeat(np.arange(first_id, first_id + n_users), per_user).astype(np.int64),
+            "scene_id": scene.scene_id,
+        }
+    )
+
+
+@pytest.fixture(scope="module")
+def tiny_field():
+    scene = Scene(buildings=[[300, 300, 700, 700, 200.0]], size_m=(1000.0, 1000.0, 750.0), seed=0)
+    rng = np.random.default_rng(0)
+    tr, va = synthetic_frame(scene, 300, 10, rng), synthetic_frame(scene, 60, 10, rng, first_id=1000)
+    cfg = CkmTrainConfig(arch="field", field=TINY_FIELD, epochs=8, batch_size=128, lr=3e-3, cep_m=5.0)
+    ckm, log = train_ckm(tr, va, {scene.scene_id: scene}, cfg, seed=0, frequency_hz=FREQ)
+    return ckm, scene, va, log
+
+
+def test_tiny_field_training_learns(tiny_field):
+    ckm, scene, va, log = tiny_field
+    assert ckm.arch == "field" and ckm.frequency_hz == FREQ
+    # free space alone is off by the 20 dB shadow and the position term: RMSE ~ 7-8 dB here
+    uav, gu = va[UAV_COLUMNS].to_numpy(), va[GU_COLUMNS].to_numpy()
+    fs_rmse = math.sqrt(np.mean((-free_space_path_loss_db(np.linalg.norm(uav - gu, axis=1), FREQ) - va.gain_db) ** 2))
+    first, last = log["val_rmse_clean_db"].iloc[0], log["val_rmse_clean_db"].min()
+    assert last < 0.7 * first and last < 0.5 * fs_rmse
+    assert log["train_loss"].iloc[-1] < 0.5 * log["train_loss"].iloc[0]
+    pred = ckm.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene))
+    assert math.sqrt(np.mean((pred - va.gain_db) ** 2)) == pytest.approx(log["val_rmse_clean_db"].min(), rel=1e-4)
+
+
+def test_field_ckm_save_load_round_trip(tiny_field, tmp_path):
+    ckm, scene, va, _ = tiny_field
+    ckm.save(tmp_path / "f")
+    meta = json.loads((tmp_path / "f" / "ckm.json").read_text())
+    assert (meta["arch"], meta["format_version"], meta["frequency_hz"]) == ("field", 2, FREQ)
+    loaded = Ckm.load(tmp_path / "f")
+    assert loaded.arch == "field" and loaded.architecture == ckm.architecture
+    uav, gu = va[UAV_COLUMNS].to_numpy(), va[GU_COLUMNS].to_numpy()
+    for cep in (0.0, 5.0):
+        ctx = QueryContext(scene=scene, cep_m=cep)
+        np.testing.assert_array_equal(loaded.predict_gain_db(uav, gu, ctx=ctx), ckm.predict_gain_db(uav, gu, ctx=ctx))
+    # a ckm.json that claims the other architecture is refused (format version and weights shape)
+    meta["arch"] = "paper"
+    (tmp_path / "f" / "ckm.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="a paper CKM must have format version 1"):
+        Ckm.load(tmp_path / "f")
+    meta["arch"], meta["model_sha256"] = "field", "0" * 64
+    (tmp_path / "f" / "ckm.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="SHA-256 mismatch"):
+        Ckm.load(tmp_path / "f")
+
+
+def test_field_ckm_refuses_a_foreign_scene_and_tells_versions_apart(tiny_field, tmp_path):
+    ckm, scene, va, _ = tiny_field
+    ckm.save(tmp_path / "f")
+    other = Scene(buildings=[[300, 300, 700, 700, 200.0]], size_m=(1000.0, 1000.0, 750.0), seed=7)
+    with pytest.raises(ArtifactError, match=f"not on {other.scene_id}; retrain"):
+        load_ckm(tmp_path / "f", scene=other)
+    bigger = Scene(size_m=(2000.0, 2000.0, 750.0), seed=0)
+    with pytest.raises(ValueError, match="has size"):
+        ckm.predict_gain_db([500, 500, 300], [100, 100, 0], ctx=QueryContext(scene=bigger))
+    # the same city without its building (a damaged version): links behind it are predicted stronger
+    damaged = Scene(buildings=[[300, 300, 700, 700, 5.0]], size_m=(1000.0, 1000.0, 750.0), seed=0)
+    uav, gu = np.array([[900.0, 500.0, 260.0]]), np.array([[100.0, 500.0, 1.0]])
+    assert features_of(scene, uav, gu)[0, F["los"]] == 0 and features_of(damaged, uav, gu)[0, F["los"]] == 1
+    shadowed = ckm.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene))
+    opened = ckm.predict_gain_db(uav, gu, ctx=QueryContext(scene=damaged))
+    assert opened[0] > shadowed[0] + 5.0
+
+
+def test_arch_is_checked_and_recorded():
+    with pytest.raises(ValueError, match="arch must be one of paper, field"):
+        CkmTrainConfig(arch="transformer")
+    with pytest.raises(ValueError, match="jitter_m"):
+        FieldArchitecture(jitter_m=-1.0)
+    field_record = CkmTrainConfig(arch="field").record()
+    assert field_record["arch"] == "field" and field_record["field"]["grid_cells_m"] == (100.0, 50.0, 25.0, 12.5)
+    assert "arch" not in CkmTrainConfig().record() and "width" in CkmTrainConfig().record()
+    scene = one_box_scene()
+    df = synthetic_frame(scene, 4, 4, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="needs the carrier frequency"):
+        train_ckm(df, df, {scene.scene_id: scene}, CkmTrainConfig(arch="field", epochs=1), seed=0)
