@@ -87,7 +87,9 @@ def main() -> None:
         for n in (15, 120, 1920, 100_000):
             uav, gu = _positions(scene, n, rng)
             ckm.predict_gain_db(uav, gu, ctx=ctx)  # warm-up (and scene cache)
-            sec, cpu = _best_seconds(lambda u=uav, g=gu, c=ckm: c.predict_gain_db(u, g, ctx=ctx), args.repeats)
+            sec, cpu = _best_seconds(
+                lambda u=uav, g=gu, c=ckm: c.predict_gain_db(u, g, ctx=ctx), args.repeats
+            )
             row = {"bench": "predict_gain_db", "arch": arch_name, "rows": n, "rows_per_s": n / sec}
             row |= {"cpu_rows_per_s": n / cpu, "ms_per_call": 1e3 * sec, "cpu_ms_per_call": 1e3 * cpu}
             print(json.dumps(row | {"parameters": params, **common}))
@@ -95,7 +97,9 @@ def main() -> None:
         uav, gu = _positions(scene, 15, rng)
         irng = np.random.default_rng(1)
         sec, cpu = _best_seconds(
-            lambda c=ckm: gain_interval(c, uav[0], gu, scene, cep_m=5.0, convention="paper", k=32, rng=irng),
+            lambda c=ckm, u=uav[0], g=gu, r=irng: gain_interval(
+                c, u, g, scene, cep_m=5.0, convention="paper", k=32, rng=r
+            ),
             args.repeats,
         )
         row = {"bench": "gain_interval", "arch": arch_name, "users": 15, "k": 32}

@@ -43,7 +43,9 @@ def one_box_scene(plants=()) -> Scene:
 
 
 def features_of(scene, uav, gu) -> np.ndarray:
-    return city_features(CityGeometry.from_scene(scene), np.atleast_2d(uav), np.atleast_2d(gu), wavelength_m=LAM)
+    return city_features(
+        CityGeometry.from_scene(scene), np.atleast_2d(uav), np.atleast_2d(gu), wavelength_m=LAM
+    )
 
 
 # ---------------------------------------------------------------------- knife edge
@@ -116,7 +118,9 @@ def test_city_features_do_not_depend_on_the_other_rows_and_swap_ends():
     gu = np.column_stack([rng.uniform(0, 1000, (n, 2)), rng.uniform(0, 250, n)])
     geo = CityGeometry.from_scene(scene)
     batch = city_features(geo, uav, gu, wavelength_m=LAM)
-    single = np.concatenate([city_features(geo, uav[i : i + 1], gu[i : i + 1], wavelength_m=LAM) for i in range(50)])
+    single = np.concatenate(
+        [city_features(geo, uav[i : i + 1], gu[i : i + 1], wavelength_m=LAM) for i in range(50)]
+    )
     np.testing.assert_array_equal(batch[:50], single)
     swapped = city_features(geo, gu, uav, wavelength_m=LAM)  # the link is the same segment
     np.testing.assert_allclose(swapped, batch, rtol=1e-4, atol=1e-4)
@@ -199,12 +203,16 @@ def test_tiny_field_training_learns(tiny_field):
     assert ckm.arch == "field" and ckm.frequency_hz == FREQ
     # free space alone is off by the 20 dB shadow and the position term: RMSE ~ 7-8 dB here
     uav, gu = va[UAV_COLUMNS].to_numpy(), va[GU_COLUMNS].to_numpy()
-    fs_rmse = math.sqrt(np.mean((-free_space_path_loss_db(np.linalg.norm(uav - gu, axis=1), FREQ) - va.gain_db) ** 2))
+    fs_rmse = math.sqrt(
+        np.mean((-free_space_path_loss_db(np.linalg.norm(uav - gu, axis=1), FREQ) - va.gain_db) ** 2)
+    )
     first, last = log["val_rmse_clean_db"].iloc[0], log["val_rmse_clean_db"].min()
     assert last < 0.7 * first and last < 0.5 * fs_rmse
     assert log["train_loss"].iloc[-1] < 0.5 * log["train_loss"].iloc[0]
     pred = ckm.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene))
-    assert math.sqrt(np.mean((pred - va.gain_db) ** 2)) == pytest.approx(log["val_rmse_clean_db"].min(), rel=1e-4)
+    assert math.sqrt(np.mean((pred - va.gain_db) ** 2)) == pytest.approx(
+        log["val_rmse_clean_db"].min(), rel=1e-4
+    )
 
 
 def test_field_ckm_save_load_round_trip(tiny_field, tmp_path):
@@ -217,7 +225,9 @@ def test_field_ckm_save_load_round_trip(tiny_field, tmp_path):
     uav, gu = va[UAV_COLUMNS].to_numpy(), va[GU_COLUMNS].to_numpy()
     for cep in (0.0, 5.0):
         ctx = QueryContext(scene=scene, cep_m=cep)
-        np.testing.assert_array_equal(loaded.predict_gain_db(uav, gu, ctx=ctx), ckm.predict_gain_db(uav, gu, ctx=ctx))
+        np.testing.assert_array_equal(
+            loaded.predict_gain_db(uav, gu, ctx=ctx), ckm.predict_gain_db(uav, gu, ctx=ctx)
+        )
     # a ckm.json that claims the other architecture is refused (format version and weights shape)
     meta["arch"] = "paper"
     (tmp_path / "f" / "ckm.json").write_text(json.dumps(meta))
@@ -253,7 +263,12 @@ def test_arch_is_checked_and_recorded():
     with pytest.raises(ValueError, match="jitter_m"):
         FieldArchitecture(jitter_m=-1.0)
     field_record = CkmTrainConfig(arch="field").record()
-    assert field_record["arch"] == "field" and field_record["field"]["grid_cells_m"] == (100.0, 50.0, 25.0, 12.5)
+    assert field_record["arch"] == "field" and field_record["field"]["grid_cells_m"] == (
+        100.0,
+        50.0,
+        25.0,
+        12.5,
+    )
     assert "arch" not in CkmTrainConfig().record() and "width" in CkmTrainConfig().record()
     scene = one_box_scene()
     df = synthetic_frame(scene, 4, 4, np.random.default_rng(0))

@@ -124,7 +124,9 @@ def test_ckm_architecture_is_nested_and_flattened_for_the_record(params_file):
     record = small.model.record()
     assert "architecture" not in record and record["width"] == 64 and record["n_blocks"] == 2
     assert list(record)[-6:] == [f.name for f in dataclasses.fields(CkmArchitecture)]
-    assert list(record)[:-6] == [f.name for f in dataclasses.fields(small.model)][:-1]
+    # a paper record has no arch / field keys (the layout before the field architecture existed)
+    old_fields = [f.name for f in dataclasses.fields(small.model) if f.name not in ("arch", "field")]
+    assert list(record)[:-6] == old_fields[:-1]
 
 
 def test_channel_model_is_validated_and_recorded(params_file):

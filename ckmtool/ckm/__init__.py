@@ -1,4 +1,8 @@
-"""Channel knowledge map (CKM): features, residual network, training, incremental update, uncertainty.
+"""Channel knowledge map (CKM): features, networks, training, incremental update, uncertainty.
+
+Two architectures (``train_ckm.model.arch``): ``paper`` (residual MLP, :mod:`ckmtool.ckm.model`) and
+``field`` (free space + city features + learned position grids, :mod:`ckmtool.ckm.field`,
+:mod:`ckmtool.ckm.city`; ``docs/ckm.md``).
 
 Quick use::
 
@@ -15,21 +19,28 @@ The call is the one protocol of every gain predictor, :class:`ckmtool.knowledge.
 :func:`ckmtool.knowledge.load_ckm` loads a folder and checks its kind and scene.
 """
 
+from ckmtool.ckm.city import CityGeometry, city_features, knife_edge_j_db
 from ckmtool.ckm.features import build_features, encoding_overflow, position_features, scene_encoding
+from ckmtool.ckm.field import FieldArchitecture, FieldNet
 from ckmtool.ckm.model import Ckm, CkmArchitecture, ResidualMlp
 from ckmtool.ckm.training import CkmTrainConfig, check_frame, data_hash, split_by_user, train_ckm
 from ckmtool.ckm.uncertainty import gain_interval
 
 __all__ = [
+    "CityGeometry",
     "Ckm",
     "CkmArchitecture",
     "CkmTrainConfig",
+    "FieldArchitecture",
+    "FieldNet",
     "ResidualMlp",
     "build_features",
     "check_frame",
+    "city_features",
     "data_hash",
     "encoding_overflow",
     "gain_interval",
+    "knife_edge_j_db",
     "position_features",
     "scene_encoding",
     "split_by_user",

@@ -68,7 +68,12 @@ _MIN_DISTANCE_M = 1.0
 
 
 def _check_positive(name: str, value) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or value <= 0
+    ):
         raise UserError(f"{name} must be a finite number > 0, got {value!r}")
 
 
@@ -102,7 +107,11 @@ class FieldArchitecture:
             raise UserError("field.hidden needs at least one layer width")
         for i, width in enumerate(self.hidden):
             _check_int(f"field.hidden[{i}]", width, 1)
-        if isinstance(self.jitter_m, bool) or not isinstance(self.jitter_m, (int, float)) or not self.jitter_m >= 0:
+        if (
+            isinstance(self.jitter_m, bool)
+            or not isinstance(self.jitter_m, (int, float))
+            or not self.jitter_m >= 0
+        ):
             raise UserError(f"field.jitter_m must be >= 0, got {self.jitter_m!r}")
 
     # -------------------------------------------------------------- the architecture protocol
@@ -172,7 +181,9 @@ class FieldNet(nn.Module):
             grids.append(nn.Parameter(torch.randn(1, self.n_features, ny, nx) * 0.01))
             extents.append(((nx - 1) * cell, (ny - 1) * cell))
         self.grids = nn.ParameterList(grids)
-        self.register_buffer("_scale", torch.tensor([[2.0 / ex, 2.0 / ey] for ex, ey in extents]), persistent=False)
+        self.register_buffer(
+            "_scale", torch.tensor([[2.0 / ex, 2.0 / ey] for ex, ey in extents]), persistent=False
+        )
         self.field_head = nn.Linear(2 * self.n_levels * self.n_features, 1)
         layers, width = [], len(LINK_FEATURES)
         for h in arch.hidden:

@@ -492,7 +492,9 @@ class Ckm:
         if expected is None:
             raise UserError(f"{meta_path}: unknown CKM architecture {arch_name!r}; known: {', '.join(ARCHS)}")
         if version != expected:
-            raise UserError(f"{meta_path}: a {arch_name} CKM must have format version {expected}, got {version}")
+            raise UserError(
+                f"{meta_path}: a {arch_name} CKM must have format version {expected}, got {version}"
+            )
         if not model_path.is_file():
             raise UserError(f"not a complete ckmtool CKM: {model_path} missing")
         if meta.get("model_sha256") != file_sha256(model_path):
@@ -534,7 +536,9 @@ class Ckm:
 
     def __repr__(self) -> str:
         a = self.architecture
-        shape = f"width={a.width}, n_blocks={a.n_blocks}" if self.arch == "paper" else f"hidden={list(a.hidden)}"
+        shape = (
+            f"width={a.width}, n_blocks={a.n_blocks}" if self.arch == "paper" else f"hidden={list(a.hidden)}"
+        )
         return (
             f"Ckm(arch={self.arch}, kind={self.kind}, cep_m={self.cep_m}, convention={self.convention}, "
             f"{shape}, scenes={list(self.scene_ids)})"

@@ -197,7 +197,9 @@ class _Table:
             sel = np.flatnonzero(scene_of == s)
             if not len(sel):
                 continue
-            xs, bs = self.arch.row_inputs(uav[sel], gu_m[sel], flag[sel], scene, self.prepared[s], self.frequency_hz)
+            xs, bs = self.arch.row_inputs(
+                uav[sel], gu_m[sel], flag[sel], scene, self.prepared[s], self.frequency_hz
+            )
             if x is None:
                 x = np.empty((len(uav), xs.shape[1]), dtype=xs.dtype)
             x[sel], base[sel] = xs, bs
@@ -325,7 +327,9 @@ def train_ckm(
         )
     if arch.arch == "field":
         if frequency_hz is None or not frequency_hz > 0:
-            raise UserError(f"a field CKM needs the carrier frequency_hz (> 0) of its data, got {frequency_hz!r}")
+            raise UserError(
+                f"a field CKM needs the carrier frequency_hz (> 0) of its data, got {frequency_hz!r}"
+            )
         if init_from is not None and init_from.frequency_hz != float(frequency_hz):
             raise UserError(
                 f"init_from was trained at {init_from.frequency_hz} Hz, the data are at {frequency_hz} Hz"
