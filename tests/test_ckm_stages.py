@@ -193,3 +193,50 @@ def test_los_baselines_use_the_simulated_frequency(pipeline, tmp_path):
         low.loc["los-preset", "bias_db"] - 6.0206, abs=1e-3
     )
     assert high.loc["los-fit", "rmse_db"] != low.loc["los-fit", "rmse_db"]
+
+
+def test_field_arch_trains_evaluates_and_updates_through_the_cli(pipeline, tmp_path):
+    """--set train_ckm.model.arch=field: recorded in ckm.json, loaded by eval-ckm, updated on the damaged city."""
+    out, common = pipeline
+    art = tmp_path / "art"
+    shutil.copytree(out / "data", art / "data")
+    here = [*common[:-1], str(art)]
+    field = ["--set", "train_ckm.model.arch=field", *TINY_CKM]
+    _ok(["train-ckm", *here, "--kind", "robust", "--name", "field-r", *field])
+    _ok(["train-ckm", *here, "--kind", "plain", "--name", "field-p", *field])
+    ckm = Ckm.load(art / "ckm" / "field-r")
+    meta = json.loads((art / "ckm" / "field-r" / "ckm.json").read_text())
+    assert (ckm.arch, meta["arch"], meta["training"]["config"]["arch"]) == ("field", "field", "field")
+    assert ckm.frequency_hz == 2e9
+    sets = ["--set", "eval_ckm.robust_ckm=ckm/field-r", "--set", "eval_ckm.plain_ckm=ckm/field-p"]
+    _ok(["eval-ckm", *here, "--ceps", "0,5", "--methods", "robust,plain", *sets])
+    sweep, _ = read_table(art / "ckm_eval" / "cep_sweep.parquet", schema="cep_sweep")
+    assert set(sweep.method) == {"robust", "plain"} and (sweep.rmse_db > 0).all()
+    damaged = ["--data", str(art / "data" / "pathloss_damaged.parquet"), "--name", "field-u"]
+    _ok(
+        [
+            "train-ckm",
+            *here,
+            "--kind",
+            "robust",
+            *field,
+            "--init-from",
+            str(art / "ckm" / "field-r"),
+            *damaged,
+        ]
+    )
+    assert Ckm.load(art / "ckm" / "field-u").arch == "field"
+    # a paper-architecture update from a field CKM is refused with one line
+    _err(
+        [
+            "train-ckm",
+            *here,
+            "--kind",
+            "robust",
+            *TINY_CKM,
+            "--init-from",
+            str(art / "ckm" / "field-r"),
+            *damaged,
+        ],
+        "init_from is a field CKM",
+    )
