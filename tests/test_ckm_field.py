@@ -74,26 +74,33 @@ def test_city_features_of_a_link_through_the_building():
     assert f[F["roof_clearance_m"]] == pytest.approx(70.0, abs=1e-3)
     assert f[F["v_roof"]] == pytest.approx(27.0362, rel=1e-4)
     assert f[F["j_roof_db"]] == pytest.approx(41.5303, abs=1e-3)
-    # sides: only the corners at t = 0.2 rise above the segment; u = -30 m (y = 470) and +60 m (y = 560)
-    assert f[F["v_side_near"]] == pytest.approx(11.5869, rel=1e-4)  # 30 c(0.2)
+    # sides: corners at t = 0.2 and 0.6 with u = -30 m (y = 470) and +60 m (y = 560); the larger
+    # c(0.2) decides: v_- = 30 c(0.2), v_+ = 60 c(0.2)
+    assert f[F["v_side_near"]] == pytest.approx(11.5869, rel=1e-4)
     assert f[F["j_side_near_db"]] == pytest.approx(34.1411, abs=1e-3)
-    assert f[F["v_side_far"]] == pytest.approx(23.1739, rel=1e-4)  # 60 c(0.2)
+    assert f[F["v_side_far"]] == pytest.approx(23.1739, rel=1e-4)
     assert f[F["j_side_far_db"]] == pytest.approx(40.1871, abs=1e-3)
     assert f[F["foliage_m"]] == 0
 
 
 def test_city_features_of_a_link_grazing_the_side():
-    # 5 m beside the y = 470 wall: not crossed; the near edge is the corner (400, 470) at t = 0.2,
-    # v = -5 c(0.2) = -1.931 (J = 0); going round the far side (u = 95 m) is clipped to V_MAX
-    f = features_of(one_box_scene(), [800.0, 465.0, 250.0], [300.0, 465.0, 0.0])[0]
+    tall = Scene(buildings=[[*BUILDING[:4], 200.0]], size_m=(1000.0, 1000.0, 750.0), seed=0)
+    # 5 m beside the y = 470 wall: not crossed; the near edge is the corner whose -u c(t) is largest,
+    # (600, 470) at t = 0.6: v = -5 c(0.6) = -1.5768 (J = 0); the far side (u = 95 m) is clipped to V_MAX
+    f = features_of(tall, [800.0, 465.0, 250.0], [300.0, 465.0, 0.0])[0]
     assert f[F["los"]] == 1 and f[F["n_crossed"]] == 0 and f[F["inside_m"]] == 0
-    assert f[F["v_side_near"]] == pytest.approx(-1.93116, rel=1e-4)
+    assert f[F["v_side_near"]] == pytest.approx(-1.57678, rel=1e-4)
     assert f[F["j_side_near_db"]] == 0
     assert f[F["v_side_far"]] == V_MAX
     assert f[F["j_side_far_db"]] == pytest.approx(42.4365, abs=1e-3)
-    # roof edge taken at that corner: 120 - 50 = 70 m above the segment
-    assert f[F["roof_clearance_m"]] == pytest.approx(70.0, abs=1e-3)
-    assert f[F["v_roof"]] == pytest.approx(27.0362, rel=1e-4)
+    # roof edge taken at that corner: 200 - 150 = 50 m above the segment, v = 50 c(0.6) = 15.768
+    assert f[F["roof_clearance_m"]] == pytest.approx(50.0, abs=1e-3)
+    assert f[F["v_roof"]] == pytest.approx(15.7678, rel=1e-4)
+    # the 120 m building: the segment passes 30 m above that corner, v_roof = -30 c(0.6) < V_MIN: clear
+    low = features_of(one_box_scene(), [800.0, 465.0, 250.0], [300.0, 465.0, 0.0])[0]
+    assert (
+        low[F["v_side_near"]] == V_MIN and low[F["v_roof"]] == V_MIN and low[F["roof_clearance_m"]] == -100.0
+    )
 
 
 def test_city_features_clear_link_and_foliage():

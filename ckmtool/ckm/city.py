@@ -36,11 +36,11 @@ Knife edges (ITU-R P.526-15 section 4.1): an edge at parameter ``t`` with cleara
   exit (the one with the larger ``v``), ``h = top - z(t)`` measured vertically; otherwise at the
   footprint corner nearest to the segment on its clear side;
 - **side edges** -- the footprint corners between the two terminals (``0 <= s <= d_h`` along the
-  horizontal path) whose vertical edge rises above the segment there (``top > z(t_c)``), in path
-  coordinates ``(s, u)``; going round the ``+u`` side must clear every such corner, so
-  ``v_+ = max_c u_c c(t_c)`` and ``v_- = max_c (-u_c) c(t_c)`` with ``t_c = s_c / d_h`` (the
-  horizontal offset ``u`` as the clearance). A crossed footprint with no such corner cannot be
-  passed sideways (``v = V_MAX``: only its roof edge matters).
+  horizontal path) in path coordinates ``(s, u)``; a path round the ``+u`` side must clear the
+  whole footprint, i.e. every such corner, so ``v_+ = max_c u_c c(t_c)`` and
+  ``v_- = max_c (-u_c) c(t_c)`` with ``t_c = s_c / d_h`` (the horizontal offset ``u`` as the
+  clearance; going over the roof is the roof edge's path). A crossed footprint with no corner
+  between the terminals cannot be passed sideways (``v = V_MAX``).
 
 A building obstructs the link by ``o = min(v_roof, v_+, v_-)`` (the easiest way round it); the
 **dominant obstacle** is the building with the largest ``o``. When even that is below ``V_MIN``
@@ -277,9 +277,7 @@ def _buildings(links: _Links, pi: np.ndarray, bi: np.ndarray, boxes: np.ndarray,
         sx, ux = rx * p.ex, -rx * p.ey
         for ry in (y0 - p.ay, y1 - p.ay):
             t = (sx + ry * p.ey) * p.inv_dh
-            # a corner counts when it lies between the terminals and its vertical edge rises above
-            # the segment there (else the segment passes over it)
-            ok = (t >= 0) & (t <= 1) & (top - (p.az + t * p.dz) > 0)
+            ok = (t >= 0) & (t <= 1)  # between the terminals
             uc = (ux + ry * p.ex) * _c(p, t)
             better = ok & (uc > v_plus)
             v_plus = np.where(better, uc, v_plus)
