@@ -107,6 +107,7 @@ def run(
             checkpoint_dir=ckpt,
             on_epoch=lambda row: update(int(row["epoch"]) + 1),  # "epoch" is 0-based
             seed=int(stream_rng(base.seed, Stream.TRAIN).integers(2**31)),
+            frequency_hz=base.radio.frequency_hz,
         )
         update(len(log), len(log))  # early stopping: the bar ends at N/N, N the epochs run
     metrics["test"] = test_scores(ckm, test_df, scene, *args)
