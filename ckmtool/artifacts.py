@@ -2,20 +2,30 @@
 
 Every table written by a stage carries key-value metadata under the key ``ckmtool``: a JSON object
 with the ckmtool version, the git commit (if known), the stage, the schema name, the full
-parameters, the seed and SHA-256 hashes of the stage's input files. Tables are written to a
-temporary file in the destination folder and renamed into place, so a failed or interrupted stage
-never leaves a half-written artifact.
+parameters, the seed, SHA-256 hashes of the stage's input files and the ``run_id`` of the stage run
+(:func:`run_id`: the same for every table of one run, so readers can refuse a mixed set with
+:func:`check_one_run`).
+
+Atomicity, two levels: a file is written to a temporary file beside it and renamed into place
+(:func:`atomic_write_bytes`); a stage's whole output folder is filled as a temporary sibling
+``.<name>.tmp-XXXXXXXX`` and swapped in by one rename (:func:`atomic_folder`), so a killed stage
+leaves either the previous output set or the new one, never a mix. Temporaries a killed run left
+are removed by the next run that writes the same target (:func:`remove_stale_temps`).
 """
 
 from __future__ import annotations
 
+import ctypes
+import errno
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Iterable
+import time
+from collections.abc import Callable, Iterable, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -81,7 +91,52 @@ def provenance(
     }
 
 
+def run_id(meta: dict, frames: Iterable[pd.DataFrame] = ()) -> str:
+    """The identity of one stage run's output set, stored as ``run_id`` in each of its tables.
+
+    SHA-256 (first 16 hex digits) of the provenance ``meta`` (its ``schema`` left out: one id for
+    every table of the run) and of the content of ``frames``, the run's tables (column names, dtypes
+    and :func:`pandas.util.hash_pandas_object` of the rows). Deterministic: the same run gives the
+    same id (byte-reproducible artifacts); two runs whose tables differ get different ids, whatever
+    their parameters say.
+    """
+    h = hashlib.sha256()
+    common = {k: v for k, v in meta.items() if k not in ("schema", "run_id")}
+    h.update(json.dumps(common, sort_keys=True, default=str).encode())
+    for df in frames:
+        h.update(json.dumps([[str(c), str(t)] for c, t in df.dtypes.items()]).encode())
+        h.update(pd.util.hash_pandas_object(df, index=False).to_numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+def check_one_run(metas: Mapping[str | Path, dict], *, stage: str) -> str | None:
+    """Refuse tables (``{path: metadata}``) that do not come from one run of ``stage``.
+
+    Returns their common ``run_id`` (None when none of them has one: tables of an older ckmtool,
+    which cannot be told apart). Raises :class:`ArtifactError` naming two files of different runs.
+    """
+    ids = {Path(p): m.get("run_id") for p, m in metas.items()}
+    if len(set(ids.values())) <= 1:
+        return next(iter(ids.values()), None)
+    (a, ida), *rest = ids.items()
+    b, idb = next((p, i) for p, i in rest if i != ida)
+    raise ArtifactError(
+        f"{a.parent}: {a.name} (run {ida or 'without id'}) and {b.name} (run {idb or 'without id'}) "
+        f"come from different runs of `ckmtool {stage}`; rerun it"
+    )
+
+
 # ------------------------------------------------------------------------------------------ writing
+TEST_PAUSE_ENV = "CKMTOOL_TEST_PAUSE_S"
+"""Test hook only (the kill tests): seconds to sleep after each file written into a staging folder,
+so that a test can SIGKILL a stage between two of its files. Unset in normal use."""
+
+_FILE_TEMP = re.compile(r"\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp")
+"""``.<name>.XXXXXXXX.tmp``: a temporary file of :func:`atomic_write_bytes` (``tempfile.mkstemp``)."""
+_FOLDER_TEMP = re.compile(r"\.(?P<name>.+)\.(tmp|old)-[a-z0-9_]{8}")
+"""``.<name>.tmp-XXXXXXXX`` / ``.old-XXXXXXXX``: a staging folder of :func:`atomic_folder`."""
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -95,30 +150,140 @@ def make_temp_dir(parent: Path, prefix: str) -> Path:
     return tmp
 
 
+def is_temp_name(name: str) -> bool:
+    """Whether ``name`` is a temporary file or staging folder name of this module."""
+    return bool(_FILE_TEMP.fullmatch(name) or _FOLDER_TEMP.fullmatch(name))
+
+
+def remove_stale_temps(target: str | Path) -> list[Path]:
+    """Remove what a killed run left while writing ``target``: its staging folders and temporary files.
+
+    Only exact temporary names of ``target`` are removed (``.<name>.tmp-XXXXXXXX``,
+    ``.<name>.old-XXXXXXXX``, ``.<name>.XXXXXXXX.tmp``), never another artifact. Returns the removed
+    paths. Two runs writing the same target at the same time are not supported (the second removes
+    the first's temporaries).
+    """
+    target = Path(target)
+    removed = []
+    if not target.parent.is_dir():
+        return removed
+    for entry in target.parent.iterdir():
+        m = _FOLDER_TEMP.fullmatch(entry.name) or _FILE_TEMP.fullmatch(entry.name)
+        if m is None or m.group("name") != target.name:
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            entry.unlink(missing_ok=True)
+        removed.append(entry)
+    return removed
+
+
+_RENAME_EXCHANGE = 2  # linux/fs.h
+_AT_FDCWD = -100
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two existing paths in one step (Linux ``renameat2(RENAME_EXCHANGE)``).
+
+    False where the system or file system does not offer it (the caller falls back to two renames).
+    """
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    if fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EPERM):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _carry_over(old: Path, new: Path, owned: Callable[[str], bool]) -> None:
+    """Hard-link (or copy) the entries of ``old`` the stage does not own into ``new``."""
+    for entry in old.iterdir():
+        if owned(entry.name) or is_temp_name(entry.name) or (new / entry.name).exists():
+            continue
+
+        def link(src, dst):
+            try:
+                os.link(src, dst)
+            except OSError:
+                shutil.copy2(src, dst)
+
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.copytree(entry, new / entry.name, symlinks=True, copy_function=link)
+        elif entry.is_symlink():
+            os.symlink(os.readlink(entry), new / entry.name)
+        else:
+            link(entry, new / entry.name)
+
+
+def swap_in(tmp: Path, target: Path) -> None:
+    """Put the filled folder ``tmp`` at ``target``, replacing what was there, in one rename."""
+    if not target.exists():
+        tmp.rename(target)
+        return
+    if _exchange(tmp, target):  # target now holds the new set, tmp the old one
+        shutil.rmtree(tmp)
+        return
+    # two renames: for an instant neither set is at target (never a mix); a kill in between
+    # leaves the old set in .<name>.old-XXXXXXXX, removed by the next run
+    old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+    old.rmdir()
+    target.rename(old)
+    tmp.rename(target)
+    shutil.rmtree(old, ignore_errors=True)
+
+
 @contextmanager
-def atomic_folder(target: str | Path):
+def atomic_folder(target: str | Path, *, owned: Callable[[str], bool] | None = None):
     """Yield a temporary sibling folder to fill; on success it replaces ``target`` in one rename.
 
     A failure inside the block removes the temporary folder and leaves ``target`` as it was, so a
-    folder artifact (a CKM, a policy) is never half-written.
+    stage's output folder (a data set, a CKM, a policy, an evaluation, the figures) is never
+    half-written and never mixes two runs. Temporaries of a killed earlier run are removed first.
+
+    ``owned`` (a predicate on entry names) marks the folder as shared: the entries of the previous
+    ``target`` that the stage does not own (a user's own file, another stage's output) are kept,
+    hard-linked into the new folder before the swap. None: the folder is the stage's alone.
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = make_temp_dir(target.parent, f".{target.name}.")
+    remove_stale_temps(target)
+    tmp = make_temp_dir(target.parent, f".{target.name}.tmp-")
     try:
         yield tmp
-        if target.exists():
-            shutil.rmtree(target)
-        tmp.rename(target)
+        if owned is not None and target.is_dir():
+            _carry_over(target, tmp, owned)
+        swap_in(tmp, target)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 
+def staged(path: Path, tmp: Path, target: Path) -> Path:
+    """Where ``path``, a file of the final folder ``target``, is written while ``tmp`` is filled."""
+    return tmp / Path(path).relative_to(target)
+
+
+def _test_pause(path: Path) -> None:
+    """The kill tests' hook (:data:`TEST_PAUSE_ENV`): sleep after a file written into a staging folder."""
+    pause = os.environ.get(TEST_PAUSE_ENV)
+    if pause and any(_FOLDER_TEMP.fullmatch(part) for part in path.parent.parts):
+        time.sleep(float(pause))
+
+
 def atomic_write_bytes(path: str | Path, write) -> Path:
-    """Call ``write(tmp_path)`` then rename the temporary file onto ``path``."""
+    """Call ``write(tmp_path)`` then rename the temporary file onto ``path``.
+
+    Temporary files of ``path`` left by a killed earlier write are removed first.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temps(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
@@ -128,6 +293,7 @@ def atomic_write_bytes(path: str | Path, write) -> Path:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    _test_pause(path)
     return path
 
 

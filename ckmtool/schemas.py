@@ -57,12 +57,15 @@ LOG_COLUMNS = (
     "val_rmse_clean_db",
     "val_rmse_noisy_db",
     "lr",
-    "seconds",
 )
-"""Per-epoch log: epoch (0-based); train_loss (mean MSE of the standardised label over the epoch's
-training batches, noisy rows included, BatchNorm in training mode); train_rmse_db (the same as an RMSE
-in dB); val_rmse_clean_db / val_rmse_noisy_db (validation RMSE on exact / CEP-noisy positions, eval
-mode); lr (learning rate used in the epoch); seconds (wall time of the epoch, validation included)."""
+"""Per-epoch log (``log.parquet``): epoch (0-based); train_loss (mean MSE of the standardised label over
+the epoch's training batches, noisy rows included, BatchNorm in training mode); train_rmse_db (the
+same as an RMSE in dB); val_rmse_clean_db / val_rmse_noisy_db (validation RMSE on exact / CEP-noisy
+positions, eval mode); lr (learning rate used in the epoch)."""
+LOG_TIMING = "seconds"
+"""Column of the training log returned by :func:`ckmtool.ckm.training.train_ckm` (not of the table):
+wall time of the epoch, validation included. [s] Wall-clock values stay out of tracked artifacts
+(byte-reproducible CKM folders): train-ckm writes them to ``timings/train-ckm-<name>.json``."""
 
 
 def _ckm_log() -> TableSchema:

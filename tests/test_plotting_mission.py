@@ -263,8 +263,9 @@ def _write_artifacts(out, traj, episodes, summary, scene, users=None):
         summary = summary.assign(flight_time_over_bound=1.4)
         write_table(summary, out / "eval" / "summary.parquet", schema="eval_summary", meta=meta)
     write_scene(scene, out / "data" / "scene.parquet", meta=meta)
-    if users is not None:
-        users.to_parquet(out / "eval" / "users.parquet")
+    if users is not None:  # one copy of the layouts' users per policy, as evaluate writes them
+        per_policy = pd.concat([users.assign(policy=p) for p in episodes.policy.unique()], ignore_index=True)
+        write_table(per_policy, out / "eval" / "users.parquet", schema="eval_users", meta=meta)
 
 
 def test_figures_stage_draws_mission_figures(tmp_path, traj, episodes, summary, scene, users):

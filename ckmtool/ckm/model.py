@@ -21,6 +21,7 @@ the raw encoding instead; ``max_buildings = max_plants = 0`` gives the paper's b
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -372,7 +373,11 @@ class Ckm:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         model_path = directory / "model.pt"
-        atomic_write_bytes(model_path, lambda p: torch.save(self.model.state_dict(), p))
+        # Serialised in memory: torch.save to a path names the zip's records after that (temporary,
+        # random) file name, so the bytes and model_sha256 would differ from run to run.
+        buffer = io.BytesIO()
+        torch.save(self.model.state_dict(), buffer)
+        atomic_write_bytes(model_path, lambda p: p.write_bytes(buffer.getvalue()))
         meta = self.metadata() | {"model_sha256": file_sha256(model_path)}
         atomic_write_bytes(directory / "ckm.json", lambda p: p.write_text(json.dumps(meta, indent=2) + "\n"))
         return directory

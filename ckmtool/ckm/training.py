@@ -35,7 +35,7 @@ from ckmtool.ckm.model import KINDS, Ckm, CkmArchitecture, ResidualMlp, _check_i
 from ckmtool.errors import UserError
 from ckmtool.knowledge import noise_flag
 from ckmtool.positioning import CONVENTIONS, report_positions
-from ckmtool.schemas import GU_COLUMNS, LOG_COLUMNS, UAV_COLUMNS
+from ckmtool.schemas import GU_COLUMNS, LOG_COLUMNS, LOG_TIMING, UAV_COLUMNS
 
 REQUIRED_COLUMNS = (*UAV_COLUMNS, *GU_COLUMNS, "gain_db", "gu_id", "scene_id")
 EVAL_BATCH_ROWS = 8192
@@ -268,7 +268,7 @@ def train_ckm(
     Returns
     -------
     (Ckm, DataFrame)
-        The CKM with the best validation weights, and one log row per epoch (``LOG_COLUMNS``).
+        The CKM with the best validation weights, and one log row per epoch (``LOG_COLUMNS`` and ``LOG_TIMING``).
     """
     if not isinstance(config, CkmTrainConfig):
         raise UserError(f"config must be a CkmTrainConfig, got {type(config).__name__}")
@@ -435,7 +435,7 @@ def train_ckm(
         data_hash=tables_hash,
         training=training,
     )
-    log = pd.DataFrame(log_rows, columns=list(LOG_COLUMNS))
+    log = pd.DataFrame(log_rows, columns=[*LOG_COLUMNS, LOG_TIMING])
     return ckm, log
 
 

@@ -1,6 +1,7 @@
 """Step ``eval-ckm``: CEP sweep of the CKMs and the KNN / ANN / LoS-probability baselines.
 
-Writes ``ckm_eval/cep_sweep.parquet``, ``predictions.parquet`` and ``metrics.json``. Every method is
+Writes ``ckm_eval/cep_sweep.parquet``, ``predictions.parquet`` and ``metrics.json`` as one set (the
+folder is filled aside and swapped in; the tables share one ``run_id``). Every method is
 given the same reported positions of the same test users; the test users are the ones the CKMs
 never saw (the split recorded in the CKM is recomputed and checked).
 """
@@ -11,7 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ckmtool.artifacts import ArtifactError, provenance, write_json, write_table
+from ckmtool.artifacts import (
+    ArtifactError,
+    atomic_folder,
+    provenance,
+    run_id,
+    staged,
+    write_json,
+    write_table,
+)
 from ckmtool.ckm.evaluation import cep_sweep
 from ckmtool.ckm.params import EvalCkmParams
 from ckmtool.config import BaseParams, to_dict
@@ -68,7 +77,7 @@ def run(
     """Score every method; returns the written paths (``cep_sweep``, ``predictions``, ``metrics``)."""
     layout = ArtifactLayout.of(layout)
     data_path = data_path or layout.pathloss()
-    ensure_writable(layout.ckm_eval_dir)
+    ensure_writable(layout.root)
     df, scene, _ = load_dataset(data_path)
     folders = {
         "robust": layout.resolve(params.robust_ckm, key="eval_ckm.robust_ckm"),
@@ -109,15 +118,7 @@ def run(
     all_params = {"base": to_dict(base), "eval_ckm": to_dict(params)}
     inputs = [data_path, *(folders[k] / CKM_MODEL for k in CKM_METHODS if k in ckms)]
     meta = provenance(stage=STAGE, schema="cep_sweep", params=all_params, seed=base.seed, inputs=inputs)
-    written = {
-        "cep_sweep": write_table(sweep, layout.cep_sweep, schema="cep_sweep", meta=meta),
-        "predictions": write_table(
-            samples,
-            layout.ckm_predictions,
-            schema="ckm_predictions",
-            meta={**meta, "schema": "ckm_predictions"},
-        ),
-    }
+    meta["run_id"] = run_id(meta, [sweep, samples])
     metrics = {
         m: {
             f"cep{c:g}": {"rmse_db": round(r, 4), "decision_accuracy": round(a, 4)}
@@ -125,7 +126,16 @@ def run(
         }
         for m, g in sweep.groupby("method", sort=False)
     }
-    written["metrics"] = write_json(metrics, layout.ckm_eval_metrics)
+    written = {
+        "cep_sweep": layout.cep_sweep,
+        "predictions": layout.ckm_predictions,
+        "metrics": layout.ckm_eval_metrics,
+    }
+    target = layout.ckm_eval_dir
+    with atomic_folder(target, owned=lambda name: name in {p.name for p in written.values()}) as tmp:
+        write_table(sweep, staged(layout.cep_sweep, tmp, target), schema="cep_sweep", meta=meta)
+        write_table(samples, staged(layout.ckm_predictions, tmp, target), schema="ckm_predictions", meta=meta)
+        write_json(metrics, staged(layout.ckm_eval_metrics, tmp, target))
     return written
 
 

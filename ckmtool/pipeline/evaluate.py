@@ -2,7 +2,8 @@
 
 Writes ``eval/episodes.parquet`` (one row per episode), ``trajectories.parquet`` (per slot),
 ``summary.parquet`` (mean and 95 % CI per policy), ``users.parquet``, ``paired.parquet``,
-``summary.md`` and ``metrics.json``.
+``summary.md`` and ``metrics.json``, as one set: the folder is filled aside and swapped in, and the
+five tables share one ``run_id`` (``figures`` refuses tables of different runs).
 
 A trained run flies with the CEP convention and home radius recorded in its ``policy.json``; the
 references (``planner``, ``greedy``, ...) with those of the ``train_policy`` parameters given.
@@ -17,7 +18,17 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ckmtool.artifacts import atomic_write_bytes, provenance, read_scene, read_table, write_json, write_table
+from ckmtool.artifacts import (
+    atomic_folder,
+    atomic_write_bytes,
+    provenance,
+    read_scene,
+    read_table,
+    run_id,
+    staged,
+    write_json,
+    write_table,
+)
 from ckmtool.config import BaseParams, to_dict
 from ckmtool.evaluation import EvaluateParams, Layout, make_layouts, paired_differences, rollout, summarize
 from ckmtool.pipeline.inputs import env_kwargs_for, mission_scene
@@ -242,10 +253,11 @@ def _users_table(jobs, layouts, n_users: int) -> pd.DataFrame:
     )
 
 
-def write_report(
+def report_markdown(
     layout: ArtifactLayout, summary: pd.DataFrame, paired: pd.DataFrame, *, params_profile, truth="world"
-) -> Path:
-    """``summary.md``: the policy table and the paper's claims, from the tables only."""
+) -> str:
+    """The text of ``summary.md``: the policy table and the paper's claims, from the tables only
+    (no path or date in it: the same run gives the same bytes wherever the artifacts are)."""
     from ckmtool.report import summary_markdown
 
     sweep = read_table(layout.cep_sweep, schema="cep_sweep")[0] if layout.cep_sweep.exists() else None
@@ -261,10 +273,10 @@ def write_report(
         sweep,
         convergence,
         profile=params_profile or "paper",
-        provenance=f"artifacts under {layout.root}",
+        provenance=f"from the tables in {layout.evaluation}/",
         truth=truth,
     )
-    return atomic_write_bytes(layout.eval_report, lambda tmp: tmp.write_text(text))
+    return text
 
 
 def _metrics(summary_rows) -> dict:
@@ -294,7 +306,7 @@ def run(
     references' convention and home radius.
     """
     layout = dataclasses.replace(ArtifactLayout.of(layout), evaluation=params.folder)
-    ensure_writable(layout.eval_dir)
+    ensure_writable(layout.root)
     scene = mission_scene(base, layout)
     t_max_s = base.kinematics.t_max_slots * base.kinematics.slot_s
     jobs = plan(base, params, layout, policy_params=policy_params, scene=scene)
@@ -307,29 +319,27 @@ def run(
         trajectories.append(traj)
         summary.append(row)
     episodes = pd.concat(frames, ignore_index=True)
-    all_params = {"base": to_dict(base), "evaluate": to_dict(params)}
-    meta = provenance(stage=STAGE, schema="eval_episodes", params=all_params, seed=params.layout_seed)
-    written = {
-        "episodes": write_table(episodes, layout.eval_table("episodes"), schema="eval_episodes", meta=meta)
-    }
-    written["trajectories"] = write_table(
-        pd.concat(trajectories, ignore_index=True),
-        layout.eval_table("trajectories"),
-        schema="eval_trajectories",
-        meta=meta,
-    )
-    summary_df = pd.DataFrame(summary)
-    meta = {**meta, "schema": "eval_summary"}
-    written["summary"] = write_table(
-        summary_df, layout.eval_table("summary"), schema="eval_summary", meta=meta
-    )
     # pairs only within one world: the layouts of the damaged city are other users
     paired = pd.concat(
         [paired_differences(g, t_max_s) for _, g in episodes.groupby("world", sort=False)], ignore_index=True
     )
-    users = _users_table(jobs, layouts, base.scenario.n_users)
-    written["users"] = write_table(users, layout.eval_table("users"), schema="eval_users", meta=meta)
-    written["paired"] = write_table(paired, layout.eval_table("paired"), schema="eval_paired", meta=meta)
-    written["report"] = write_report(layout, summary_df, paired, params_profile=profile, truth=params.truth)
-    written["metrics"] = write_json(_metrics(summary), layout.eval_metrics)
+    tables = {
+        "episodes": episodes,
+        "trajectories": pd.concat(trajectories, ignore_index=True),
+        "summary": pd.DataFrame(summary),
+        "users": _users_table(jobs, layouts, base.scenario.n_users),
+        "paired": paired,
+    }
+    all_params = {"base": to_dict(base), "evaluate": to_dict(params)}
+    meta = provenance(stage=STAGE, schema="eval_episodes", params=all_params, seed=params.layout_seed)
+    meta["run_id"] = run_id(meta, tables.values())
+    text = report_markdown(layout, tables["summary"], paired, params_profile=profile, truth=params.truth)
+    written = {name: layout.eval_table(name) for name in tables}
+    written |= {"report": layout.eval_report, "metrics": layout.eval_metrics}
+    target = layout.eval_dir
+    with atomic_folder(target, owned=lambda name: name in {p.name for p in written.values()}) as tmp:
+        for name, df in tables.items():
+            write_table(df, staged(written[name], tmp, target), schema=f"eval_{name}", meta=meta)
+        atomic_write_bytes(staged(layout.eval_report, tmp, target), lambda path: path.write_text(text))
+        write_json(_metrics(summary), staged(layout.eval_metrics, tmp, target))
     return written

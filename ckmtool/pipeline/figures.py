@@ -2,9 +2,11 @@
 
 Inputs: ``ckm_eval/cep_sweep.parquet`` and ``predictions.parquet``, ``policy/*/episodes.parquet``,
 ``eval/{episodes,trajectories,summary,users}.parquet`` and the scenes ``data/scene.parquet`` /
-``scene_damaged.parquet`` (each figure when its inputs exist). Writes ``figures/*.png|svg``.
-Nothing is recomputed: a figure is a view of a table. T_max and the home point are read from the
-parameters recorded in the evaluation tables.
+``scene_damaged.parquet`` (each figure when its inputs exist). Writes ``figures/*.png|svg`` as one
+set (the folder is filled aside and swapped in; other files there are kept). Nothing is recomputed:
+a figure is a view of a table. T_max and the home point are read from the parameters recorded in
+the evaluation tables. Tables of one stage that come from different runs (``run_id``) are refused
+before anything is drawn.
 """
 
 from __future__ import annotations
@@ -13,8 +15,8 @@ import dataclasses
 import json
 from pathlib import Path
 
-from ckmtool.artifacts import read_scene, read_table
-from ckmtool.pipeline.layout import POLICY_INFO, ArtifactLayout
+from ckmtool.artifacts import atomic_folder, check_one_run, read_meta, read_scene, read_table
+from ckmtool.pipeline.layout import EVAL_TABLES, POLICY_INFO, ArtifactLayout
 from ckmtool.pipeline.runs import RunName
 from ckmtool.pipeline.support import ensure_writable
 
@@ -52,12 +54,32 @@ def run(layout: ArtifactLayout | Path, *, evaluation: str | None = None) -> list
 
     Uses the current matplotlib backend (the ``figures`` stage selects Agg, files only).
     """
-    from ckmtool import plotting
-
     layout = ArtifactLayout.of(layout)
     if evaluation is not None:
         layout = dataclasses.replace(layout, evaluation=evaluation)
-    folder = ensure_writable(layout.figures_dir)
+    check_input_sets(layout)
+    ensure_writable(layout.root)
+    target = layout.figures_dir
+    with atomic_folder(target, owned=lambda name: name.endswith((".png", ".svg"))) as tmp:
+        written = _draw(layout, tmp)
+    return [target / p.relative_to(tmp) for p in written]
+
+
+def check_input_sets(layout: ArtifactLayout) -> None:
+    """Refuse input tables of one stage that come from different runs (their ``run_id``)."""
+    sets = {
+        "gen-data": [layout.scene(False), layout.scene(True)],
+        "eval-ckm": [layout.cep_sweep, layout.ckm_predictions],
+        "evaluate": [layout.eval_table(name) for name in EVAL_TABLES],
+    }
+    for stage, paths in sets.items():
+        check_one_run({p: read_meta(p) for p in paths if p.exists()}, stage=stage)
+
+
+def _draw(layout: ArtifactLayout, folder: Path) -> list[Path]:
+    """Every figure whose inputs exist, into ``folder``."""
+    from ckmtool import plotting
+
     written: list[Path] = []
     if layout.cep_sweep.exists():
         sweep, _ = read_table(layout.cep_sweep, schema="cep_sweep")
@@ -87,10 +109,9 @@ def _mission_figures(layout: ArtifactLayout, folder: Path) -> list[Path]:
     """Figs. 6, "77", 8, 10 and flight time vs CEP from ``eval/`` (each when its inputs exist).
 
     A trajectory figure is drawn with those of its policies that were evaluated (the title names the
-    missing ones) and skipped when none were. ``eval/users.parquet`` (layout_seed, gu_x_m,
-    gu_y_m[, gu_z_m, policy]), when present, adds the true GU positions.
+    missing ones) and skipped when none were. ``eval/users.parquet`` (the ``eval_users``
+    table), when present, adds the true GU positions.
     """
-    import pandas as pd
     import pyarrow as pa
 
     from ckmtool import plotting
@@ -114,7 +135,7 @@ def _mission_figures(layout: ArtifactLayout, folder: Path) -> list[Path]:
     home_m = settings["home_m"]
     present = set(traj.policy) & set(episodes.policy)
     users_path = layout.eval_table("users")
-    users = pd.read_parquet(users_path) if users_path.exists() else None
+    users = read_table(users_path, schema="eval_users")[0] if users_path.exists() else None
 
     def scene_at(damaged: bool):
         path = layout.scene(damaged)

@@ -1,7 +1,9 @@
 """Step ``gen-data``: simulate the measurement campaign in the world channel model.
 
 Writes ``data/scene.parquet`` and ``data/pathloss.parquet`` and, with ``gen_data.damaged``, the
-``_damaged`` pair (see :class:`~ckmtool.pipeline.layout.ArtifactLayout`).
+``_damaged`` pair (see :class:`~ckmtool.pipeline.layout.ArtifactLayout`), as one set: the folder is
+filled aside and swapped in (the tables share one ``run_id``; a run without ``--damaged`` removes an
+older damaged pair). Other files in ``data/`` are kept.
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from ckmtool.artifacts import provenance, write_scene, write_table
+from ckmtool.artifacts import atomic_folder, provenance, run_id, staged, write_scene, write_table
 from ckmtool.config import BaseParams, GenDataParams, to_dict
 from ckmtool.datagen import collect_pathloss
 from ckmtool.errors import UserError
@@ -54,7 +56,7 @@ def run(
     Names: ``scene``, ``pathloss`` and, with ``params.damaged``, ``scene_damaged``, ``pathloss_damaged``.
     """
     layout = ArtifactLayout.of(layout)
-    ensure_writable(layout.data_dir)
+    ensure_writable(layout.root)
     scene = build_scene(base)
     all_params = {"base": to_dict(base), "gen_data": to_dict(params)}
     inputs = [base.scenario.scene_file] if base.scenario.scene_file else []
@@ -85,15 +87,18 @@ def run(
                 on_progress=update,
             )
         results.append((is_damaged, sc, df))
+    meta = provenance(stage=STAGE, schema="pathloss", params=all_params, seed=base.seed, inputs=inputs)
+    meta["run_id"] = run_id(meta, [f for _, sc, df in results for f in (sc.to_frame(), df)])
     written: dict[str, Path] = {}
     # Everything is computed before the first write, so a failure above leaves no artifact.
-    for is_damaged, sc, df in results:
-        suffix = DAMAGED_SUFFIX if is_damaged else ""
-        meta = provenance(stage=STAGE, schema="scene", params=all_params, seed=base.seed, inputs=inputs)
-        written[f"scene{suffix}"] = write_scene(sc, layout.scene(is_damaged), meta=meta)
-        meta = provenance(stage=STAGE, schema="pathloss", params=all_params, seed=base.seed, inputs=inputs)
-        meta["scene"] = sc.metadata()
-        written[f"pathloss{suffix}"] = write_table(
-            df, layout.pathloss(is_damaged), schema="pathloss", meta=meta
-        )
+    target = layout.data_dir
+    with atomic_folder(target, owned=lambda name: name in layout.data_file_names) as tmp:
+        for is_damaged, sc, df in results:
+            suffix = DAMAGED_SUFFIX if is_damaged else ""
+            scene_path, data_path = layout.scene(is_damaged), layout.pathloss(is_damaged)
+            write_scene(sc, staged(scene_path, tmp, target), meta=meta)
+            write_table(
+                df, staged(data_path, tmp, target), schema="pathloss", meta={**meta, "scene": sc.metadata()}
+            )
+            written[f"scene{suffix}"], written[f"pathloss{suffix}"] = scene_path, data_path
     return written

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ckmtool.artifacts import ArtifactError, read_scene, read_table
+from ckmtool.artifacts import ArtifactError, check_one_run, read_meta, read_scene, read_table
 from ckmtool.config import BaseParams, ConfigError
 from ckmtool.knowledge import load_ckm, required_ckm_kind
 from ckmtool.pipeline.layout import ArtifactLayout, scene_path_for
@@ -13,11 +13,13 @@ from ckmtool.scene import Scene
 
 
 def load_dataset(data_path: Path, scene_path: Path | None = None):
-    """A ``pathloss`` table and the scene it was simulated in; refuses a mismatched pair.
+    """A ``pathloss`` table and the scene it was simulated in; refuses a mismatched pair (another
+    scene, or, for the scene beside the data, another gen-data run).
 
     Returns ``(df, scene, meta)``.
     """
     df, meta = read_table(data_path, schema="pathloss")
+    beside = scene_path is None  # the pair gen-data wrote; a scene given explicitly may come from elsewhere
     scene_path = scene_path or scene_path_for(data_path)
     scene = read_scene(scene_path)
     ids = set(df["scene_id"].unique())
@@ -25,6 +27,8 @@ def load_dataset(data_path: Path, scene_path: Path | None = None):
         raise ArtifactError(
             f"{data_path} was simulated in scene(s) {sorted(ids)}, but {scene_path} is scene {scene.scene_id}"
         )
+    if beside:
+        check_one_run({data_path: meta, scene_path: read_meta(scene_path)}, stage="gen-data")
     if len(df) == 0:
         raise ArtifactError(f"{data_path} has no rows")
     return df, scene, meta

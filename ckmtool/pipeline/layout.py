@@ -10,6 +10,11 @@
     figures/*.png|svg                                                                      figures
     <folder>/..., figures-<folder>/...      another evaluation (evaluate.folder, figures --eval)
     .checkpoints/<kind>-<name>/                                  resumable checkpoints of a running stage
+    timings/<stage>-<name>.json                     wall-clock timings (not a DVC output: they change every run)
+
+Each stage's output folder is written as a temporary sibling ``.<folder>.tmp-XXXXXXXX`` and swapped
+in at the end (:func:`ckmtool.artifacts.atomic_folder`): ``data/``, ``ckm/<name>/``, ``ckm_eval/``,
+``policy/<run>/``, ``<evaluation>/`` and ``figures*/`` each appear whole or not at all.
 """
 
 from __future__ import annotations
@@ -34,6 +39,8 @@ POLICY_EPISODES, POLICY_INFO = "episodes.parquet", "policy.json"
 
 EVAL = "eval"
 """Default folder of ``evaluate``'s outputs (``evaluate.folder``)."""
+EVAL_TABLES = ("episodes", "trajectories", "summary", "users", "paired")
+"""The tables of an evaluation, ``<evaluation>/<name>.parquet`` (schema ``eval_<name>``), one run's set."""
 _FOLDER_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
@@ -97,6 +104,11 @@ class ArtifactLayout:
     def pathloss(self, damaged: bool = False) -> Path:
         """``data/pathloss.parquet`` (or ``pathloss_damaged.parquet``)."""
         return self.data_dir / f"pathloss{DAMAGED_SUFFIX if damaged else ''}.parquet"
+
+    @property
+    def data_file_names(self) -> frozenset[str]:
+        """The names gen-data owns in ``data/`` (one run's set; other files there are kept)."""
+        return frozenset(p(d).name for p in (self.scene, self.pathloss) for d in (False, True))
 
     # ---------------------------------------------------------------------------------- train-ckm
     @property
@@ -168,6 +180,12 @@ class ArtifactLayout:
     @property
     def figures_dir(self) -> Path:
         return self.root / ("figures" if self.evaluation == EVAL else f"figures-{self.evaluation}")
+
+    # ---------------------------------------------------------------------------------- timings
+    def timings(self, stage: str, name: str) -> Path:
+        """Wall-clock timings of a run, ``timings/<stage>-<name>.json``: outside every output folder, so
+        the tracked artifacts stay byte-reproducible."""
+        return self.root / "timings" / f"{stage}-{name}.json"
 
     # ---------------------------------------------------------------------------------- checkpoints
     @property

@@ -2,14 +2,17 @@
 
 Writes ``ckm/<name>/`` (the CKM, ``log.parquet``, ``metrics.json``) in one rename; checkpoints live
 in ``.checkpoints/ckm-<name>/`` until the run finishes, so a killed run resumes where it stopped.
+The folder holds no wall-clock value and no temporary path (byte-reproducible): the epochs' wall
+times go to ``timings/train-ckm-<name>.json``, outside the folder.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
-from ckmtool.artifacts import atomic_folder, file_sha256, provenance, write_json, write_table
+from ckmtool.artifacts import atomic_folder, file_sha256, provenance, run_id, write_json, write_table
 from ckmtool.ckm.evaluation import cep_sweep
 from ckmtool.ckm.model import Ckm
 from ckmtool.ckm.params import TrainCkmParams
@@ -19,6 +22,7 @@ from ckmtool.knowledge import CkmPoint
 from ckmtool.pipeline.inputs import load_dataset
 from ckmtool.pipeline.layout import CKM_LOG, CKM_METRICS, CKM_MODEL, ArtifactLayout
 from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
+from ckmtool.schemas import LOG_TIMING
 
 STAGE = "train-ckm"
 
@@ -107,12 +111,25 @@ def run(
         "data_sha256": file_sha256(data_path),
         "split_seed": base.seed,
         "split_fractions": list(params.split_fractions),
-        "init_from": str(init_from) if init_from else None,
+        "init_from": _as_recorded(init_from, layout) if init_from else None,
     }
+    meta = provenance(stage=STAGE, schema="ckm_log", params=all_params, seed=base.seed, inputs=inputs)
+    meta["run_id"] = run_id(meta, [log.drop(columns=LOG_TIMING)])
     with atomic_folder(target) as tmp:
         ckm.save(tmp)
-        meta = provenance(stage=STAGE, schema="ckm_log", params=all_params, seed=base.seed, inputs=inputs)
-        write_table(log, tmp / CKM_LOG, schema="ckm_log", meta=meta)
+        write_table(log, tmp / CKM_LOG, schema="ckm_log", meta=meta)  # the schema leaves LOG_TIMING out
         write_json(metrics, tmp / CKM_METRICS)
     shutil.rmtree(ckpt, ignore_errors=True)
+    epochs = [{"epoch": int(e), "seconds": float(t)} for e, t in zip(log.epoch, log[LOG_TIMING], strict=True)]
+    total = sum(e["seconds"] for e in epochs)
+    write_json(
+        {"stage": STAGE, "name": name, "epochs": epochs, "seconds": total}, layout.timings(STAGE, name)
+    )
     return target
+
+
+def _as_recorded(folder: Path, layout: ArtifactLayout) -> str:
+    """A folder as ``ckm.json`` records it: relative to the artifacts root when inside it (the same
+    bytes wherever the root is), else as given."""
+    full, root = Path(os.path.abspath(folder)), Path(os.path.abspath(layout.root))
+    return full.relative_to(root).as_posix() if full.is_relative_to(root) else str(folder)

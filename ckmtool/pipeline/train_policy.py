@@ -11,7 +11,7 @@ import json
 import shutil
 from pathlib import Path
 
-from ckmtool.artifacts import provenance
+from ckmtool.artifacts import provenance, run_id
 from ckmtool.config import BaseParams, to_dict
 from ckmtool.pipeline.inputs import env_kwargs_for
 from ckmtool.pipeline.layout import ArtifactLayout
@@ -76,6 +76,7 @@ def run(
         "params": all_params,
     }
     meta = provenance(stage=STAGE, schema="policy_episodes", params=all_params, seed=base.seed)
+    meta["run_id"] = run_id(meta, [episodes])
     save_policy(target, model, venv, episodes, info, meta=meta)
     shutil.rmtree(ckpt, ignore_errors=True)
     return target
