@@ -159,7 +159,7 @@ def _stage_module(stage: dict) -> str:
 # ---------------------------------------------------------------------- tests
 def test_closure_scan_sees_function_level_imports():
     files = module_closure("stages.evaluate")
-    assert "ckmtool/report.py" in files  # imported inside write_report only
+    assert "ckmtool/report.py" in files  # imported inside report_markdown only
     assert {"ckmtool/__init__.py", "stages/common.py"} <= files
 
 
