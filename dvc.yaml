@@ -1,7 +1,9 @@
 # `dvc repro` regenerates every artifact from params.yaml (the paper profile); `make demo` runs the
 # same stage code on the small profile. DVC calls the `ckmtool` on PATH: use `make reproduce`.
 # Each stage lists the params keys it reads and every module its stage module imports, directly or
-# not (a sub-package as one folder); tests/test_dvc.py checks both against the code.
+# not (a sub-package as one folder); tests/test_dvc.py checks both against the code, and
+# tests/test_stage_io.py runs every stage (small profile, strace) and checks that each file it reads
+# is a dep and each file it writes an out. timings/ (wall-clock values) is deliberately no output.
 stages:
   gen-data:
     cmd: ckmtool gen-data --params params.yaml --out artifacts
@@ -78,7 +80,8 @@ stages:
     deps:
       - artifacts/data/pathloss_damaged.parquet
       - artifacts/data/scene_damaged.parquet
-      - artifacts/data/pathloss.parquet
+      - artifacts/data/pathloss.parquet  # the old city's test users: scores before and after the update
+      - artifacts/data/scene.parquet
       - artifacts/ckm/robust-cep5
       - ckmtool/__init__.py
       - ckmtool/artifacts.py

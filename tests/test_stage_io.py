@@ -128,6 +128,13 @@ def read_files(log: Path, root: Path) -> set[str]:
     return reads
 
 
+def _is_artifact(root: Path, rel: str) -> bool:
+    """Whether a path opened under ``root`` is an artifact file: not a folder (``shutil.rmtree`` opens
+    folders without ``O_DIRECTORY``), not inside a staging folder, not a checkpoint."""
+    parts = rel.split("/")
+    return not ((root / rel).is_dir() or rel.startswith(INTERNAL) or any(is_temp_name(p) for p in parts))
+
+
 # ---------------------------------------------------------------------- the two runs
 @pytest.fixture(scope="module")
 def traced(tmp_path_factory):
@@ -151,7 +158,7 @@ def traced(tmp_path_factory):
         assert r.returncode == 0, f"{name}: {' '.join(args)}\n{r.stderr[-3000:]}"
         after = _state(root)
         writes = {p for p, s in after.items() if before.get(p) != s}
-        reads = set() if why_not else read_files(log, root)
+        reads = set() if why_not else {r for r in read_files(log, root) if _is_artifact(root, r)}
         stages[name] = {"group": group, "reads": reads, "writes": writes}
     return stages, root, why_not
 
@@ -191,8 +198,8 @@ def test_every_file_a_stage_reads_is_a_declared_dependency(io):
         deps = _declared(name, "deps")
         own = s["writes"]
         for rel in sorted(s["reads"]):
-            if rel in own or rel.startswith(INTERNAL) or any(is_temp_name(part) for part in rel.split("/")):
-                continue  # what it wrote itself, its checkpoints, its staging folder
+            if rel in own:
+                continue  # what it wrote itself (the stage module prints a table it wrote)
             if not any(_covers(d, _dvc_path(rel)) for d in deps):
                 missing.setdefault(name, []).append(_dvc_path(rel))
     assert missing == {}, f"reads that dvc.yaml does not declare as deps: {missing}"
