@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ckmtool.artifacts import ArtifactError, read_row_count, read_scene, read_table
+from ckmtool.artifacts import ArtifactError, check_one_run, read_meta, read_row_count, read_scene, read_table
 from ckmtool.config import BaseParams, ConfigError
 from ckmtool.knowledge import load_ckm, required_ckm_kind
 from ckmtool.pipeline.layout import ArtifactLayout, scene_path_for
@@ -48,7 +48,8 @@ def check_pathloss_physics(df, scene: Scene, source) -> None:
 
 
 def load_dataset(data_path: Path, scene_path: Path | None = None, *, base: BaseParams | None = None):
-    """A ``pathloss`` table and the scene it was simulated in; refuses a mismatched pair, a table
+    """A ``pathloss`` table and the scene it was simulated in; refuses a mismatched pair (another
+    scene, or, for the scene beside the data, another gen-data run), a table
     too large for the memory, physically impossible rows (:func:`check_pathloss_physics`) and, given
     ``base``, a scene the mission cannot fly in (:func:`check_scene_fits`).
 
@@ -57,6 +58,7 @@ def load_dataset(data_path: Path, scene_path: Path | None = None, *, base: BaseP
     rows = read_row_count(data_path)
     check_memory(rows * LOAD_BYTES_PER_ROW, f"{data_path}: {rows:,} rows")
     df, meta = read_table(data_path, schema="pathloss")
+    beside = scene_path is None  # the pair gen-data wrote; a scene given explicitly may come from elsewhere
     scene_path = scene_path or scene_path_for(data_path)
     scene = read_scene(scene_path)
     if base is not None:
@@ -66,6 +68,8 @@ def load_dataset(data_path: Path, scene_path: Path | None = None, *, base: BaseP
         raise ArtifactError(
             f"{data_path} was simulated in scene(s) {sorted(ids)}, but {scene_path} is scene {scene.scene_id}"
         )
+    if beside:
+        check_one_run({data_path: meta, scene_path: read_meta(scene_path)}, stage="gen-data")
     if len(df) == 0:
         raise ArtifactError(f"{data_path} has no rows")
     check_pathloss_physics(df, scene, data_path)
