@@ -55,6 +55,23 @@ def test_world_equals_world_gain_db_bit_for_bit(city, shadowing, vegetation, gro
     assert (np.any(terms.reflection_db != 0)) == ground_reflection
 
 
+@pytest.mark.parametrize("ground_reflection", [False, True])
+def test_without_shadowing_drops_only_the_shadowing_term(city, ground_reflection):
+    scene, uav, gu = city
+    world = World(scene, frequency_hz=2e9, ground_reflection=ground_reflection)
+    free = world.without_shadowing()
+    assert (free.shadowing, free.scene, free.params) == (False, world.scene, world.params)
+    assert free.ground_reflection == ground_reflection and world.shadowing  # the original is unchanged
+    terms = world.terms(uav, gu)
+    assert terms.los.any() and not terms.los.all()  # both sigmas are exercised
+    # the shadow-free gain is the full gain less its shadowing term, link by link
+    np.testing.assert_allclose(free.gain_db(uav, gu), terms.gain_db - terms.shadow_db, rtol=0, atol=1e-9)
+    # and that term is sigma(LoS flag) times the unit field of the user's position
+    sigma = np.where(terms.los, 4.0, 6.0)
+    assert np.array_equal(world.params.shadow_sigma_db(terms.los), sigma)
+    np.testing.assert_allclose(terms.shadow_db, sigma * shadowing_field(scene, gu[:, :2]), atol=1e-6)
+
+
 def test_from_config_reads_radio_and_channel_options(city):
     scene, uav, gu = city
     radio = Radio(frequency_hz=5.8e9, p_max_dbm=20.0)

@@ -353,7 +353,7 @@ def _evaluate(model: _Model, uav, gu, out: dict, *, vegetation: bool, shadowing:
             if "depth_m" in out:
                 out["depth_m"][sl] = depth
         if shadowing:
-            shadow = np.where(los, params.sigma_los_db, params.sigma_nlos_db) * _interp(
+            shadow = params.shadow_sigma_db(los) * _interp(
                 *model.table, g64[:, 0], g64[:, 1]
             )
             gain += shadow

@@ -68,6 +68,13 @@ class ChannelParams:
                 f"ground_material needs a > 0 (eps_r) and c >= 0 (sigma), got {self.ground_material}"
             )
 
+    def shadow_sigma_db(self, los) -> np.ndarray:
+        """Shadowing standard deviation of links with LoS flags ``los`` ``[n]``: sigma_LoS or sigma_NLoS. [dB]
+
+        The shadowing term is ``shadow_sigma_db(los) * shadowing_field(scene, gu_xy)``.
+        """
+        return np.where(np.asarray(los, dtype=bool), self.sigma_los_db, self.sigma_nlos_db)
+
 
 @dataclass(frozen=True)
 class ChannelTerms:

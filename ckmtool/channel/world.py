@@ -4,7 +4,7 @@ functional shortcuts :func:`world_channel`, :func:`world_gain_db` and :func:`fol
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
@@ -116,6 +116,15 @@ class World:
             ground_reflection=channel_options.ground_reflection,
             params=params if params is not None else ChannelParams(),
         )
+
+    def without_shadowing(self) -> World:
+        """The same world without the shadowing term: the shadow-free (geometric) gain.
+
+        ``without_shadowing().gain_db(q, w) == gain_db(q, w) - terms(q, w).shadow_db``: free space,
+        buildings, foliage and the ground ray (when on) are unchanged. The reference floors of
+        ``eval-ckm`` (:mod:`ckmtool.ckm.references`) query it.
+        """
+        return replace(self, shadowing=False)
 
     def terms(self, uav_m, gu_m) -> ChannelTerms:
         """Every loss term of the pairs ``(uav_m, gu_m)``.
