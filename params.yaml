@@ -91,6 +91,9 @@ eval_ckm:
   baseline_train_rows: 100000
   max_test_rows: 60000
   prediction_samples: 400
+  references: [ref-geometry, ref-kriging, ref-kriging-posterior]  # world-model floors, not maps
+  reference_neighbors: 32                # kriging: nearest training users
+  reference_draws: 32                    # ref-kriging-posterior: draws of the true position per link
 
 train_policy:                            # paper profile (Table I); `fast` and `small` overlay it
   knowledge: pec                         # oracle, los, ckm, pec, os
@@ -178,6 +181,8 @@ profiles:
       max_test_rows: 5000
       ann_hidden: [64, 64]
       prediction_samples: 200
+      reference_neighbors: 16
+      reference_draws: 8
     train_policy:
       episodes: 40
       n_steps: 64

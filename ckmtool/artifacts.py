@@ -175,10 +175,17 @@ def read_table(path: str | Path, *, schema: str, allow_nan: Iterable[str] = ()) 
     except (pa.ArrowInvalid, OSError) as exc:
         raise ArtifactError(f"{path} is corrupt ({exc})") from None
     want, nonfinite_ok = table_schema(schema)
-    missing = [f.name for f in want if f.name not in table.schema.names]
+    defaults = dict(stage_schema(schema).defaults)
+    names = table.schema.names
+    missing = [f.name for f in want if f.name not in names and f.name not in defaults]
     if missing:
-        raise ArtifactError(f"{path}: needs columns {missing}, found {table.schema.names}")
+        raise ArtifactError(f"{path}: needs columns {missing}, found {names}")
     for f in want:
+        if f.name not in names:
+            # a column added after this file was written: its documented default, typed
+            fill = pa.array([defaults[f.name]] * table.num_rows, type=f.type)
+            table = table.add_column(min(want.get_field_index(f.name), table.num_columns), f.name, fill)
+            continue
         got = table.schema.field(f.name).type
         if got != f.type and {got, f.type} != {pa.string(), pa.large_string()}:
             raise ArtifactError(f"{path}: column {f.name!r} has type {got}, expected {f.type}")

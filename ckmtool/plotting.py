@@ -22,14 +22,38 @@ METHOD_STYLE = {
     "los-fit": dict(color="tab:red", marker="D", label="LoS probability (fitted)"),
     "los-preset": dict(color="tab:brown", marker="x", label="LoS probability (preset)"),
 }
+REFERENCE_STYLE = {
+    "ref-geometry": dict(color="0.35", label="reference: exact shadow-free geometry (world model)"),
+    "ref-kriging": dict(color="tab:cyan", label="reference: geometry + kriged shadowing (world model)"),
+    "ref-kriging-posterior": dict(
+        color="tab:olive", label="reference: same, averaged over the position posterior"
+    ),
+}
+"""Reference floors (ckmtool.ckm.references): drawn dashed, without markers."""
 
 
 def _style(method: str) -> dict:
     return METHOD_STYLE.get(method, dict(label=method, marker="."))
 
 
+def _reference_style(method: str) -> dict:
+    style = REFERENCE_STYLE.get(method, dict(label=f"reference: {method}"))
+    return dict(style, linestyle="--", lw=1.3)
+
+
+def _is_reference(sweep: pd.DataFrame) -> pd.Series:
+    """Which rows are world-model references (the ``reference`` column; older tables: none)."""
+    if "reference" in sweep:
+        return sweep["reference"].astype(bool)
+    return pd.Series(False, index=sweep.index)
+
+
 def cep_sweep_figure(sweep: pd.DataFrame, metric: str = "rmse_db", *, profile: str | None = None):
-    """Prediction error vs CEP, one line per method (``cep_sweep.parquet``)."""
+    """Prediction error vs CEP, one line per method (``cep_sweep.parquet``).
+
+    Reference rows (``reference`` True: floors that query the world model, not maps) are dashed
+    lines labelled as references.
+    """
     labels = {
         "rmse_db": "RMSE of predicted gain [dB]",
         "mae_db": "MAE of predicted gain [dB]",
@@ -37,9 +61,11 @@ def cep_sweep_figure(sweep: pd.DataFrame, metric: str = "rmse_db", *, profile: s
         "decision_accuracy": "threshold decisions correct [share]",
     }
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    is_ref = _is_reference(sweep)
     for method, g in sweep.groupby("method", sort=False):
         g = g.sort_values("cep_m")
-        ax.plot(g.cep_m, g[metric], **_style(method))
+        style = _reference_style(method) if is_ref[g.index].any() else _style(method)
+        ax.plot(g.cep_m, g[metric], **style)
     conv = ", ".join(sorted(sweep.convention.unique()))
     ax.set_xlabel(f"CEP of the reported user positions [m] ({conv} convention)")
     ax.set_ylabel(labels.get(metric, metric))

@@ -16,10 +16,13 @@ import pyarrow as pa
 
 @dataclass(frozen=True)
 class TableSchema:
-    """A table's Arrow schema and the float columns where NaN / inf is a legitimate value."""
+    """A table's Arrow schema, the float columns where NaN / inf is a legitimate value, and the
+    values of columns added later (a table written before them reads with the default)."""
 
     schema: pa.Schema
     nonfinite_ok: frozenset[str] = frozenset()
+    defaults: tuple[tuple[str, object], ...] = ()
+    """``(column, value)`` pairs: a column missing from an older file is filled with ``value``."""
 
 
 def _typed(columns, types: dict[str, pa.DataType]) -> pa.Schema:
@@ -99,8 +102,11 @@ CEP_SWEEP_COLUMNS = (
     "bias_db",
     "decision_accuracy",
     "n",
+    "reference",
 )
-"""``ckm_eval/cep_sweep.parquet`` (ckmtool.ckm.evaluation.cep_sweep)."""
+"""``ckm_eval/cep_sweep.parquet`` (ckmtool.ckm.evaluation.cep_sweep); ``reference`` is True on the
+rows of a reference that queries the world model (ckmtool.ckm.references), not a map (tables written
+before it read as False)."""
 CKM_PREDICTION_COLUMNS = (
     "method",
     "cep_m",
@@ -114,9 +120,8 @@ CKM_PREDICTION_COLUMNS = (
 
 
 def _cep_sweep() -> TableSchema:
-    return TableSchema(
-        _typed(CEP_SWEEP_COLUMNS, {"method": pa.string(), "convention": pa.string(), "n": pa.int64()})
-    )
+    types = {"method": pa.string(), "convention": pa.string(), "n": pa.int64(), "reference": pa.bool_()}
+    return TableSchema(_typed(CEP_SWEEP_COLUMNS, types), defaults=(("reference", False),))
 
 
 def _ckm_predictions() -> TableSchema:

@@ -2,7 +2,8 @@
 
 Inputs: ``<out>/data/pathloss.parquet`` + ``scene.parquet``, the CKM folders named in
 ``eval_ckm.robust_ckm`` / ``plain_ckm``.
-Outputs (``<out>/ckm_eval/``): ``cep_sweep.parquet`` (tidy: method, cep_m, convention, metrics, n),
+Outputs (``<out>/ckm_eval/``): ``cep_sweep.parquet`` (tidy: method, cep_m, convention, metrics, n,
+reference: the ``ref-*`` floors that query the world model),
 ``predictions.parquet`` (per-sample predictions for Fig. 7) and ``metrics.json`` (for ``dvc metrics``).
 Logic: :mod:`ckmtool.pipeline.eval_ckm`.
 """
@@ -58,6 +59,13 @@ def command(
         str | None,
         typer.Option(help="Comma-separated methods: robust, plain, knn, ann, los-fit, los-preset."),
     ] = None,
+    references: Annotated[
+        str | None,
+        typer.Option(
+            help="Comma-separated world-model reference rows: ref-geometry, ref-kriging, "
+            "ref-kriging-posterior ('' for none)."
+        ),
+    ] = None,
     data: Annotated[
         Path | None,
         typer.Option(help="pathloss table (default <out>/data/pathloss.parquet).", dir_okay=False),
@@ -75,6 +83,7 @@ def command(
         "eval_ckm.ceps_m": _list(ceps, float),
         "eval_ckm.convention": convention,
         "eval_ckm.methods": _list(methods, str),
+        "eval_ckm.references": _list(references, str),
     }
     base, stage = load_params(params, "eval_ckm", profile=profile, overrides=overrides, sets=sets)
     written = eval_ckm.run(base, stage, out, data_path=data, progress=progress_bars)

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def ckm_sweep_block(art: Path) -> str:
     from ckmtool.artifacts import read_meta, read_table
     from ckmtool.pipeline import ArtifactLayout
-    from ckmtool.pipeline.eval_ckm import format_table
+    from ckmtool.pipeline.eval_ckm import REFERENCE_NOTE, format_table
 
     path = ArtifactLayout(art).cep_sweep
     sweep, _ = read_table(path, schema="cep_sweep")
@@ -40,6 +40,8 @@ def ckm_sweep_block(art: Path) -> str:
         "",
         format_table(sweep, "decision_accuracy"),
     ]
+    if sweep.reference.any():
+        lines += ["", REFERENCE_NOTE]
     return "\n".join(lines)
 
 

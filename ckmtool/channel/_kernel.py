@@ -353,9 +353,7 @@ def _evaluate(model: _Model, uav, gu, out: dict, *, vegetation: bool, shadowing:
             if "depth_m" in out:
                 out["depth_m"][sl] = depth
         if shadowing:
-            shadow = params.shadow_sigma_db(los) * _interp(
-                *model.table, g64[:, 0], g64[:, 1]
-            )
+            shadow = params.shadow_sigma_db(los) * _interp(*model.table, g64[:, 0], g64[:, 1])
             gain += shadow
             out["shadow_db"][sl] = shadow
         out["gain_db"][sl] = gain

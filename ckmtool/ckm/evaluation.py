@@ -10,7 +10,7 @@ and is scored against the world-model gain at the *true* position:
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 import pandas as pd
@@ -53,6 +53,7 @@ def cep_sweep(
     p_max_dbm: float = 26.0,
     p_min_dbm: float = -70.0,
     keep_samples: int = 0,
+    on_step: Callable[[int], None] | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Score every method at every CEP on the same reported positions.
 
@@ -61,21 +62,28 @@ def cep_sweep(
     ``ctx=QueryContext(scene=scene, cep_m=cep)``, so a CKM gets the noise flag of
     :func:`ckmtool.knowledge.noise_flag` (``scene`` is needed only by a bare
     :class:`~ckmtool.ckm.model.Ckm`). Returns ``(sweep, samples)``: one tidy row per (method, CEP)
-    with the metrics and ``n``, and ``keep_samples`` per-sample predictions per (method, CEP) for
-    figures.
+    with the metrics, ``n`` and ``reference`` (the predictor's ``reference`` attribute: True for the
+    world-model references of :mod:`ckmtool.ckm.references`), and ``keep_samples`` per-sample
+    predictions per (method, CEP) for figures. ``on_step(done)`` is called after each of the
+    ``len(ceps_m) * len(methods)`` (CEP, method) evaluations (a progress bar).
     """
     uav = test_df[UAV_COLUMNS].to_numpy(float)
     gu = test_df[GU_COLUMNS].to_numpy(float)
     truth = test_df["gain_db"].to_numpy(float)
     keep = np.sort(rng.choice(len(test_df), size=min(keep_samples, len(test_df)), replace=False))
     rows, samples = [], []
+    done = 0
     for cep in ceps_m:
         reported = report_positions(gu, float(cep), convention, rng, size_m)
         ctx = QueryContext(scene=scene, cep_m=float(cep))
         for name, method in methods.items():
             pred = np.asarray(method.predict_gain_db(uav, reported, ctx=ctx), dtype=float)
             m = gain_metrics(pred, truth, p_max_dbm=p_max_dbm, p_min_dbm=p_min_dbm)
-            rows.append({"method": name, "cep_m": float(cep), "convention": convention, **m, "n": len(truth)})
+            reference = bool(getattr(method, "reference", False))
+            rows.append(
+                {"method": name, "cep_m": float(cep), "convention": convention, **m, "n": len(truth)}
+                | {"reference": reference}
+            )
             if len(keep):
                 samples.append(
                     pd.DataFrame(
@@ -90,6 +98,9 @@ def cep_sweep(
                         }
                     )
                 )
+            done += 1
+            if on_step is not None:
+                on_step(done)
     sweep = pd.DataFrame(rows)
     samples_df = pd.concat(samples, ignore_index=True) if samples else pd.DataFrame()
     return sweep, samples_df

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ckmtool.ckm.references import REFERENCES
 from ckmtool.ckm.training import CkmTrainConfig
 from ckmtool.config import ConfigError
 from ckmtool.positioning import CONVENTIONS
@@ -61,6 +62,15 @@ class EvalCkmParams:
     """Test rows evaluated per CEP (subsampled, seeded; 0 = all)."""
     prediction_samples: int = 400
     """Per-sample predictions kept per (method, CEP) for figures (Fig. 7)."""
+    references: tuple[str, ...] = REFERENCES
+    """Reference rows that query the world model, not a map (ckmtool.ckm.references):
+    ref-geometry (shadow-free gain at the reported position), ref-kriging (plus the shadowing kriged
+    from the training users), ref-kriging-posterior (that, averaged over the position posterior);
+    [] for none."""
+    reference_neighbors: int = 32
+    """Nearest training positions of the kriging references. [count]"""
+    reference_draws: int = 32
+    """Draws of the true position per link of ref-kriging-posterior. [count]"""
 
     def __post_init__(self):
         if not self.ceps_m or min(self.ceps_m) < 0:
@@ -74,7 +84,13 @@ class EvalCkmParams:
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown or not self.methods:
             raise ConfigError(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
-        for name in ("knn_neighbors", "prediction_samples"):
+        unknown = [r for r in self.references if r not in REFERENCES]
+        if unknown or len(set(self.references)) < len(self.references):
+            raise ConfigError(
+                f"eval_ckm.references: unknown or repeated {list(self.references)}; "
+                f"choose from {', '.join(REFERENCES)}"
+            )
+        for name in ("knn_neighbors", "prediction_samples", "reference_neighbors", "reference_draws"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"eval_ckm.{name} must be > 0")
         for name in ("baseline_train_rows", "max_test_rows"):

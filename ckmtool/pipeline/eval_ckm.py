@@ -2,7 +2,10 @@
 
 Writes ``ckm_eval/cep_sweep.parquet``, ``predictions.parquet`` and ``metrics.json``. Every method is
 given the same reported positions of the same test users; the test users are the ones the CKMs
-never saw (the split recorded in the CKM is recomputed and checked).
+never saw (the split recorded in the CKM is recomputed and checked). The reference rows
+(``eval_ckm.references``, :mod:`ckmtool.ckm.references`) query the world model the data set was
+simulated in (its recorded parameters) and are marked ``reference`` in the table: they are floors,
+not maps.
 """
 
 from __future__ import annotations
@@ -14,9 +17,10 @@ import numpy as np
 from ckmtool.artifacts import ArtifactError, provenance, write_json, write_table
 from ckmtool.ckm.evaluation import cep_sweep
 from ckmtool.ckm.params import EvalCkmParams
+from ckmtool.ckm.references import make_references
 from ckmtool.config import BaseParams, to_dict
 from ckmtool.knowledge import load_ckm, make_predictor
-from ckmtool.pipeline.inputs import load_dataset
+from ckmtool.pipeline.inputs import dataset_world, load_dataset
 from ckmtool.pipeline.layout import CKM_MODEL, ArtifactLayout
 from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
 from ckmtool.pipeline.train_ckm import split
@@ -57,6 +61,23 @@ def _fit_baselines(names, base, params, scene, train_df, progress) -> dict:
     return methods
 
 
+def _references(params: EvalCkmParams, scene, data_meta, data_path, train_df, seed: int) -> dict:
+    """The reference predictors of ``eval_ckm.references``, kriging from all training rows."""
+    if not params.references:
+        return {}
+    world, data_base = dataset_world(data_meta, scene, data_path)
+    return make_references(
+        params.references,
+        world=world,
+        train_df=train_df,
+        user_height_m=data_base.scenario.user_height_m,
+        convention=params.convention,
+        neighbors=params.reference_neighbors,
+        draws=params.reference_draws,
+        rng=stream_rng(seed, Stream.REFERENCE),
+    )
+
+
 def run(
     base: BaseParams,
     params: EvalCkmParams,
@@ -69,7 +90,7 @@ def run(
     layout = ArtifactLayout.of(layout)
     data_path = data_path or layout.pathloss()
     ensure_writable(layout.ckm_eval_dir)
-    df, scene, _ = load_dataset(data_path)
+    df, scene, data_meta = load_dataset(data_path)
     folders = {
         "robust": layout.resolve(params.robust_ckm, key="eval_ckm.robust_ckm"),
         "plain": layout.resolve(params.plain_ckm, key="eval_ckm.plain_ckm"),
@@ -81,6 +102,7 @@ def run(
     }
     fractions, split_seed = _ckm_split(ckms, base.seed)
     train_df, _, test_df = split(df, fractions, split_seed)  # the very split train-ckm used
+    references = _references(params, scene, data_meta, data_path, train_df, base.seed)
     sub = stream_rng(base.seed, Stream.SUBSAMPLE)
     if params.baseline_train_rows and len(train_df) > params.baseline_train_rows:
         train_df = train_df.iloc[
@@ -94,18 +116,20 @@ def run(
     methods.update(
         {kind: make_predictor(kind, radio=base.radio, scene=scene, ckm=ckm) for kind, ckm in ckms.items()}
     )
-    methods = {m: methods[m] for m in params.methods}
-    sweep, samples = cep_sweep(
-        methods,
-        test_df,
-        ceps_m=params.ceps_m,
-        convention=params.convention,
-        rng=stream_rng(base.seed, Stream.SWEEP),
-        size_m=scene.size_m,
-        p_max_dbm=base.radio.p_max_dbm,
-        p_min_dbm=base.radio.p_min_dbm,
-        keep_samples=params.prediction_samples,
-    )
+    methods = {m: methods[m] for m in params.methods} | references
+    with one_bar(progress, "CEP sweep", len(params.ceps_m) * len(methods)) as update:
+        sweep, samples = cep_sweep(
+            methods,
+            test_df,
+            ceps_m=params.ceps_m,
+            convention=params.convention,
+            rng=stream_rng(base.seed, Stream.SWEEP),
+            size_m=scene.size_m,
+            p_max_dbm=base.radio.p_max_dbm,
+            p_min_dbm=base.radio.p_min_dbm,
+            keep_samples=params.prediction_samples,
+            on_step=update,
+        )
     all_params = {"base": to_dict(base), "eval_ckm": to_dict(params)}
     inputs = [data_path, *(folders[k] / CKM_MODEL for k in CKM_METHODS if k in ckms)]
     meta = provenance(stage=STAGE, schema="cep_sweep", params=all_params, seed=base.seed, inputs=inputs)
@@ -129,11 +153,27 @@ def run(
     return written
 
 
+REFERENCE_NOTE = (
+    "Rows marked *(reference)* query the world model the data were simulated in, so no map can "
+    "use them: ref-geometry is the exact shadow-free gain at the reported position, ref-kriging adds "
+    "the shadowing kriged from the training users' labels, ref-kriging-posterior averages that over "
+    "the position posterior (ckmtool.ckm.references)."
+)
+"""Legend of the reference rows, printed under a table that has them."""
+
+
 def format_table(sweep, metric: str = "rmse_db") -> str:
-    """Markdown table method x CEP of one metric (used by the README generator)."""
+    """Markdown table method x CEP of one metric (used by the README generator).
+
+    Reference rows (``reference`` True) come last and are marked *(reference)*; see
+    :data:`REFERENCE_NOTE`.
+    """
     pivot = sweep.pivot(index="method", columns="cep_m", values=metric)
-    pivot = pivot.reindex([m for m in sweep.method.unique()])
+    refs = set(sweep.method[sweep.reference]) if "reference" in sweep else set()
+    order = list(sweep.method.unique())
+    pivot = pivot.reindex([m for m in order if m not in refs] + [m for m in order if m in refs])
     head = "| method | " + " | ".join(f"CEP {c:g} m" for c in pivot.columns) + " |"
     sep = "|---|" + "---:|" * len(pivot.columns)
-    rows = [f"| {m} | " + " | ".join(f"{v:.2f}" for v in pivot.loc[m]) + " |" for m in pivot.index]
+    label = lambda m: f"{m} *(reference)*" if m in refs else m  # noqa: E731
+    rows = [f"| {label(m)} | " + " | ".join(f"{v:.2f}" for v in pivot.loc[m]) + " |" for m in pivot.index]
     return "\n".join([head, sep, *rows])

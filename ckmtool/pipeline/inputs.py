@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from ckmtool.artifacts import ArtifactError, read_scene, read_table
-from ckmtool.config import BaseParams, ConfigError
+from ckmtool.channel import World
+from ckmtool.config import BaseParams, ConfigError, build
 from ckmtool.knowledge import load_ckm, required_ckm_kind
 from ckmtool.pipeline.layout import ArtifactLayout, scene_path_for
 from ckmtool.pipeline.support import Stream, stream_rng
@@ -28,6 +29,24 @@ def load_dataset(data_path: Path, scene_path: Path | None = None):
     if len(df) == 0:
         raise ArtifactError(f"{data_path} has no rows")
     return df, scene, meta
+
+
+def dataset_base(meta: dict, data_path: Path) -> BaseParams:
+    """The ``base`` parameters a data set was simulated with (its provenance, written by gen-data)."""
+    recorded = (meta.get("params") or {}).get("base")
+    if not isinstance(recorded, dict):
+        raise ArtifactError(f"{data_path}: its provenance records no base parameters (not from gen-data?)")
+    return build(BaseParams, recorded, "base")
+
+
+def dataset_world(meta: dict, scene: Scene, data_path: Path) -> tuple[World, BaseParams]:
+    """The world model a data set was simulated in: its scene, radio, channel switches and constants.
+
+    Returns ``(world, base)``, ``base`` the recorded :class:`~ckmtool.config.BaseParams` (e.g. the
+    users' height range ``base.scenario.user_height_m``).
+    """
+    base = dataset_base(meta, data_path)
+    return World.from_config(scene, base.radio, base.channel, base.channel_model), base
 
 
 def build_scene(base: BaseParams) -> Scene:

@@ -49,6 +49,7 @@ class Stream(enum.IntEnum):
     TEST_NOISE = 13  # train-ckm: CEP noise of the test scores
     SUBSAMPLE = 21  # eval-ckm: row subsampling
     SWEEP = 22  # eval-ckm: CEP sweep
+    REFERENCE = 23  # eval-ckm: position-posterior draws of the references
     PPO = 31  # train-policy
 
 
