@@ -64,8 +64,13 @@ def test_ckm_folders_and_logs(pipeline):
 def test_cep_sweep_table(pipeline):
     out, _ = pipeline
     sweep, meta = read_table(out / "ckm_eval" / "cep_sweep.parquet", schema="cep_sweep")
-    assert set(sweep.method) == {"robust", "plain", "knn", "ann", "los-fit", "los-preset"}
+    refs = {"ref-geometry", "ref-kriging", "ref-kriging-posterior"}  # the world-model floors
+    assert set(sweep.method) == {"robust", "plain", "knn", "ann", "los-fit", "los-preset"} | refs
+    assert set(sweep.method[sweep.reference]) == refs
     assert sorted(sweep.cep_m.unique()) == [0.0, 5.0, 10.0]
+    at0 = sweep[sweep.cep_m == 0].set_index("method").rmse_db
+    assert at0["ref-kriging-posterior"] == at0["ref-kriging"]  # no error: the posterior is the point
+    assert meta["params"]["eval_ckm"]["reference_draws"] == 8  # small profile
     assert (sweep.rmse_db >= sweep.mae_db).all()  # RMSE >= MAE always
     assert sweep.decision_accuracy.between(0, 1).all()
     assert meta["params"]["eval_ckm"]["ceps_m"] == [0.0, 5.0, 10.0]
@@ -111,6 +116,7 @@ def test_bad_input(pipeline, tmp_path):
     _err(["train-ckm", *common, "--cep", "-1"], "cep_m must be >= 0")
     _err(["train-ckm", *common, "--kind", "fancy"], "kind must be one of")
     _err(["eval-ckm", *common, "--methods", "robust,magic"], "unknown method")
+    _err(["eval-ckm", *common, "--references", "ref-geometry,ref-magic"], "eval_ckm.references")
     _err(["eval-ckm", *common, "--ceps", "0,-5"], "ceps_m")
     _err(["train-ckm", *common, "--data", str(tmp_path / "missing.parquet")], "not found")
 

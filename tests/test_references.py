@@ -213,3 +213,51 @@ def test_cep_sweep_table_round_trip_and_old_tables(tmp_path):
     pq.write_table(old, tmp_path / "old.parquet")
     back, _ = read_table(tmp_path / "old.parquet", schema="cep_sweep")
     assert list(back.columns) == list(df.columns) and not back.reference.any()
+
+
+def test_format_table_puts_references_last_and_marks_them():
+    from ckmtool.pipeline.eval_ckm import format_table
+
+    rows = [("ref-geometry", True, 4.0), ("robust", False, 6.0), ("knn", False, 7.0)]
+    sweep = pd.DataFrame(
+        [dict(method=m, cep_m=c, rmse_db=v + c, reference=r) for m, r, v in rows for c in (0.0, 5.0)]
+    )
+    lines = format_table(sweep).splitlines()
+    assert lines[2].startswith("| robust | 6.00 | 11.00 |") and lines[3].startswith("| knn |")
+    assert lines[4] == "| ref-geometry *(reference)* | 4.00 | 9.00 |"
+
+
+def test_references_parameter():
+    from ckmtool.ckm.params import EvalCkmParams
+    from ckmtool.config import ConfigError
+
+    assert EvalCkmParams().references == ("ref-geometry", "ref-kriging", "ref-kriging-posterior")
+    assert EvalCkmParams(references=()).references == ()  # no reference rows
+    for bad in (("ref-magic",), ("ref-kriging", "ref-kriging")):
+        with pytest.raises(ConfigError, match="eval_ckm.references"):
+            EvalCkmParams(references=bad)
+    with pytest.raises(ConfigError, match="reference_draws"):
+        EvalCkmParams(reference_draws=0)
+
+
+def test_rmse_figure_draws_references_dashed_and_labelled():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from ckmtool.plotting import cep_sweep_figure
+
+    rows = [("robust", False), ("ref-kriging", True)]
+    sweep = pd.DataFrame(
+        [
+            dict(method=m, cep_m=c, rmse_db=1.0 + c, convention="paper", reference=r)
+            for m, r in rows
+            for c in (0, 5)
+        ]
+    )
+    lines = {ln.get_label(): ln for ln in cep_sweep_figure(sweep).axes[0].get_lines()}
+    ref = [ln for label, ln in lines.items() if label.startswith("reference:")]
+    assert len(ref) == 1 and ref[0].get_linestyle() == "--"
+    assert lines["robust CKM (PEC)"].get_linestyle() == "-"
+    # an old table without the column: no reference lines
+    old = cep_sweep_figure(sweep.drop(columns="reference")).axes[0].get_lines()
+    assert all(ln.get_linestyle() == "-" for ln in old)
