@@ -132,6 +132,27 @@ def test_ckm_from_another_data_set_is_refused(pipeline, tmp_path):
     _err(["eval-ckm", "--params", params, "--profile", "small", "--out", str(other)], "not on")
 
 
+def test_references_need_the_recorded_world(pipeline, tmp_path):
+    import pyarrow.parquet as pq
+
+    out, common = pipeline
+    data = tmp_path / "data"
+    data.mkdir()
+    shutil.copy(out / "data" / "scene.parquet", data / "scene.parquet")
+    table = pq.read_table(out / "data" / "pathloss.parquet")
+    meta = json.loads(table.schema.metadata[b"ckmtool"])
+    del meta["params"]  # a data set whose provenance does not say which world made it
+    pq.write_table(
+        table.replace_schema_metadata({b"ckmtool": json.dumps(meta).encode()}), data / "pathloss.parquet"
+    )
+    args = ["eval-ckm", "--params", common[1], "--profile", "small", "--out", str(tmp_path / "art")]
+    args += ["--data", str(data / "pathloss.parquet"), "--methods", "los-fit", "--ceps", "0"]
+    _err(args, "--references '' leaves them out")
+    _ok([*args, "--references", ""])
+    sweep, _ = read_table(tmp_path / "art" / "ckm_eval" / "cep_sweep.parquet", schema="cep_sweep")
+    assert list(sweep.method) == ["los-fit"] and not sweep.reference.any()
+
+
 def test_corrupt_ckm_is_refused(pipeline, tmp_path):
     out, common = pipeline
     bad = tmp_path / "bad"

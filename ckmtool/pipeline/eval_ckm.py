@@ -18,7 +18,7 @@ from ckmtool.artifacts import ArtifactError, provenance, write_json, write_table
 from ckmtool.ckm.evaluation import cep_sweep
 from ckmtool.ckm.params import EvalCkmParams
 from ckmtool.ckm.references import make_references
-from ckmtool.config import BaseParams, to_dict
+from ckmtool.config import BaseParams, ConfigError, to_dict
 from ckmtool.knowledge import load_ckm, make_predictor
 from ckmtool.pipeline.inputs import dataset_world, load_dataset
 from ckmtool.pipeline.layout import CKM_MODEL, ArtifactLayout
@@ -65,7 +65,10 @@ def _references(params: EvalCkmParams, scene, data_meta, data_path, train_df, se
     """The reference predictors of ``eval_ckm.references``, kriging from all training rows."""
     if not params.references:
         return {}
-    world, data_base = dataset_world(data_meta, scene, data_path)
+    try:
+        world, data_base = dataset_world(data_meta, scene, data_path)
+    except (ArtifactError, ConfigError) as exc:  # no or unreadable provenance of the world
+        raise ArtifactError(f"{exc}; the reference rows need it (--references '' leaves them out)") from None
     return make_references(
         params.references,
         world=world,
