@@ -61,11 +61,12 @@ def simple_kriging_weights(neighbours_m, query_m, corr_m: float) -> np.ndarray:
         Correlation distance. [m]
     """
     p = np.asarray(neighbours_m, dtype=float) - np.asarray(query_m, dtype=float)[:, None, :]
-    # pairwise distances by the Gram identity, in coordinates centred on the query (no cancellation)
-    sq = np.einsum("nki,nki->nk", p, p)
-    d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * (p @ p.transpose(0, 2, 1))
-    cov = np.exp(-np.sqrt(np.maximum(d2, 0.0)) / corr_m)
-    rhs = np.exp(-np.sqrt(sq) / corr_m)
+    x, y = p[..., 0], p[..., 1]
+    dx, dy = x[:, :, None] - x[:, None, :], y[:, :, None] - y[:, None, :]
+    d = np.sqrt(dx * dx + dy * dy)
+    d *= -1.0 / corr_m
+    cov = np.exp(d, out=d)  # [n, k, k], in place: the largest array of the solve
+    rhs = np.exp(np.hypot(x, y) * (-1.0 / corr_m))
     return np.linalg.solve(cov, rhs[..., None])[..., 0]
 
 
