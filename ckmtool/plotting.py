@@ -26,7 +26,7 @@ REFERENCE_STYLE = {
     "ref-geometry": dict(color="0.35", label="reference: exact shadow-free geometry (world model)"),
     "ref-kriging": dict(color="tab:cyan", label="reference: geometry + kriged shadowing (world model)"),
     "ref-kriging-posterior": dict(
-        color="tab:olive", label="reference: same, averaged over the position posterior"
+        color="tab:olive", label="reference: geometry + kriging, mean over the position posterior"
     ),
 }
 """Reference floors (ckmtool.ckm.references): drawn dashed, without markers."""
