@@ -2,7 +2,8 @@
 
 Inputs: ``<out>/data/pathloss.parquet`` + ``scene.parquet``, the CKM folders named in
 ``eval_ckm.robust_ckm`` / ``plain_ckm``.
-Outputs (``<out>/ckm_eval/``): ``cep_sweep.parquet`` (tidy: method, cep_m, convention, metrics, n),
+Outputs (``<out>/ckm_eval/``): ``cep_sweep.parquet`` (tidy: method, cep_m, convention, metrics, n,
+reference: the ``ref-*`` floors that query the world model),
 ``predictions.parquet`` (per-sample predictions for Fig. 7) and ``metrics.json`` (for ``dvc metrics``).
 Logic: :mod:`ckmtool.pipeline.eval_ckm`.
 """
@@ -36,6 +37,7 @@ FLAGS = {
     "ceps": "eval_ckm.ceps_m",
     "convention": "eval_ckm.convention",
     "methods": "eval_ckm.methods",
+    "references": "eval_ckm.references",
 }
 """Each flag's params.yaml key (shown with its effective default in --help)."""
 
@@ -56,6 +58,13 @@ def command(
         str | None,
         typer.Option(help="Comma-separated methods, e.g. 'robust,plain,knn'."),
     ] = None,
+    references: Annotated[
+        str | None,
+        typer.Option(
+            help="Comma-separated world-model reference rows: ref-geometry, ref-kriging, "
+            "ref-kriging-posterior ('' for none)."
+        ),
+    ] = None,
     data: Annotated[
         Path | None,
         typer.Option(help="pathloss table (default <out>/data/pathloss.parquet).", dir_okay=False),
@@ -68,7 +77,7 @@ def command(
     from ckmtool.artifacts import read_table
     from ckmtool.pipeline import eval_ckm
 
-    ceps, methods = split_list(ceps, float), split_list(methods)
+    ceps, methods, references = split_list(ceps, float), split_list(methods), split_list(references)
     overrides = flag_overrides(FLAGS, locals())
     base, section = load_params(params, "eval_ckm", profile=profile, overrides=overrides, sets=sets)
     written = eval_ckm.run(base, section, out, data_path=data, progress=progress_bars)

@@ -64,8 +64,13 @@ def test_ckm_folders_and_logs(pipeline):
 def test_cep_sweep_table(pipeline):
     out, _ = pipeline
     sweep, meta = read_table(out / "ckm_eval" / "cep_sweep.parquet", schema="cep_sweep")
-    assert set(sweep.method) == {"robust", "plain", "knn", "ann", "los-fit", "los-preset"}
+    refs = {"ref-geometry", "ref-kriging", "ref-kriging-posterior"}  # the world-model floors
+    assert set(sweep.method) == {"robust", "plain", "knn", "ann", "los-fit", "los-preset"} | refs
+    assert set(sweep.method[sweep.reference]) == refs
     assert sorted(sweep.cep_m.unique()) == [0.0, 5.0, 10.0]
+    at0 = sweep[sweep.cep_m == 0].set_index("method").rmse_db
+    assert at0["ref-kriging-posterior"] == at0["ref-kriging"]  # no error: the posterior is the point
+    assert meta["params"]["eval_ckm"]["reference_draws"] == 8  # small profile
     assert (sweep.rmse_db >= sweep.mae_db).all()  # RMSE >= MAE always
     assert sweep.decision_accuracy.between(0, 1).all()
     assert meta["params"]["eval_ckm"]["ceps_m"] == [0.0, 5.0, 10.0]
@@ -111,6 +116,7 @@ def test_bad_input(pipeline, tmp_path):
     _err(["train-ckm", *common, "--cep", "-1"], "cep_m must be >= 0")
     _err(["train-ckm", *common, "--kind", "fancy"], "kind must be one of")
     _err(["eval-ckm", *common, "--methods", "robust,magic"], "unknown method")
+    _err(["eval-ckm", *common, "--references", "ref-geometry,ref-magic"], "eval_ckm.references")
     _err(["eval-ckm", *common, "--ceps", "0,-5"], "ceps_m")
     _err(["train-ckm", *common, "--data", str(tmp_path / "missing.parquet")], "not found")
 
@@ -124,6 +130,27 @@ def test_ckm_from_another_data_set_is_refused(pipeline, tmp_path):
         ["gen-data", "--params", params, "--profile", "small", "--out", str(other), "--seed", "9", *TINY_DATA]
     )
     _err(["eval-ckm", "--params", params, "--profile", "small", "--out", str(other)], "not on")
+
+
+def test_references_need_the_recorded_world(pipeline, tmp_path):
+    import pyarrow.parquet as pq
+
+    out, common = pipeline
+    data = tmp_path / "data"
+    data.mkdir()
+    shutil.copy(out / "data" / "scene.parquet", data / "scene.parquet")
+    table = pq.read_table(out / "data" / "pathloss.parquet")
+    meta = json.loads(table.schema.metadata[b"ckmtool"])
+    del meta["params"]  # a data set whose provenance does not say which world made it
+    pq.write_table(
+        table.replace_schema_metadata({b"ckmtool": json.dumps(meta).encode()}), data / "pathloss.parquet"
+    )
+    args = ["eval-ckm", "--params", common[1], "--profile", "small", "--out", str(tmp_path / "art")]
+    args += ["--data", str(data / "pathloss.parquet"), "--methods", "los-fit", "--ceps", "0"]
+    _err(args, "--references '' leaves them out")
+    _ok([*args, "--references", ""])
+    sweep, _ = read_table(tmp_path / "art" / "ckm_eval" / "cep_sweep.parquet", schema="cep_sweep")
+    assert list(sweep.method) == ["los-fit"] and not sweep.reference.any()
 
 
 def test_corrupt_ckm_is_refused(pipeline, tmp_path):
