@@ -238,7 +238,8 @@ def test_field_arch_trains_evaluates_and_updates_through_the_cli(pipeline, tmp_p
     sets = ["--set", "eval_ckm.robust_ckm=ckm/field-r", "--set", "eval_ckm.plain_ckm=ckm/field-p"]
     _ok(["eval-ckm", *here, "--ceps", "0,5", "--methods", "robust,plain", *sets])
     sweep, _ = read_table(art / "ckm_eval" / "cep_sweep.parquet", schema="cep_sweep")
-    assert set(sweep.method) == {"robust", "plain"} and (sweep.rmse_db > 0).all()
+    maps = sweep[~sweep.reference]  # the world-model reference floors come with every sweep
+    assert set(maps.method) == {"robust", "plain"} and (maps.rmse_db > 0).all()
     damaged = ["--data", str(art / "data" / "pathloss_damaged.parquet"), "--name", "field-u"]
     _ok(
         [
