@@ -73,7 +73,7 @@ def main() -> None:
             print(json.dumps({"benchmark": "paper_profile", "knowledge": knowledge, "skipped": str(exc)}))
             continue
         t0 = time.perf_counter()
-        model, _, episodes, _ = train_ppo(kwargs, params, seed=0)
+        model, _, episodes, *_ = train_ppo(kwargs, params, seed=0)
         train_s = (time.perf_counter() - t0) / len(episodes)
         projected_train_h = train_s * paper.episodes * runs[knowledge] / 3600
 

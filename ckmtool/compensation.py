@@ -64,6 +64,17 @@ class OffsetCompensation:
         :data:`CENSOR_MARGIN_DB`. [dB]
     """
 
+    STATE = (
+        "offset_db",
+        "failed_belief_db",
+        "failed_threshold_db",
+        "delivered_belief_db",
+        "delivered_gain_db",
+        "_sum_db",
+        "_count",
+    )
+    """The arrays that change from slot to slot (saved and restored by :mod:`ckmtool.resume`)."""
+
     def __init__(self, n: int, u: int, margin_db: float = CENSOR_MARGIN_DB):
         self.margin_db = float(margin_db)
         self.offset_db = np.zeros((n, u))

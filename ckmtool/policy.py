@@ -8,16 +8,20 @@ The wrapper stack, in one place (:func:`make_training_env`)::
       -> VecSortUsers              # optional, user_order = "priority" (ckmtool.env.observation)
       -> VecNormalize              # optional observation / reward normalisation (saved with the model)
 
+Checkpoints and the exact resume of a killed run: :mod:`ckmtool.resume`.
+
 SB3 is used as a library: ``PPO`` is configured through keyword arguments, ``policy_kwargs`` and
 callbacks, never subclassed.
 """
 
 from __future__ import annotations
 
-import json
+import os
+import signal
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -303,11 +307,24 @@ def make_training_env(env_kwargs: dict, params: TrainPolicyParams, seed: int, *,
     return venv
 
 
+KILL_ENV = "CKMTOOL_TEST_KILL_AFTER"
+"""Test-only: ``checkpoint:N`` kills the process (SIGKILL, no clean-up) right after it wrote its N-th
+checkpoint, ``warm-start:N`` after the N-th round of the warm start (tests/test_resume.py)."""
+
+
+def _kill_point(event: str, count: int) -> None:
+    """SIGKILL this process when :data:`KILL_ENV` names this event (tests of the resume only)."""
+    if os.environ.get(KILL_ENV) == f"{event}:{count}":
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 class EpisodeLogger(BaseCallback):
     """Logs one row per finished episode and stops training after ``n_episodes`` (SB3 callback).
 
-    Also saves a checkpoint (model, VecNormalize statistics, rows so far) every
-    ``checkpoint_every`` episodes into ``checkpoint_dir``.
+    With a ``checkpoint_dir`` it also writes a checkpoint (:func:`ckmtool.resume.save_checkpoint`)
+    at the first roll-out start after every ``checkpoint_every`` episodes, and at the first roll-out
+    start of a run when ``checkpoint_first`` (after a warm start). Roll-out starts are the only
+    points from which a resumed run can continue exactly (:mod:`ckmtool.resume`).
     """
 
     def __init__(
@@ -317,9 +334,12 @@ class EpisodeLogger(BaseCallback):
         rows: list | None = None,
         checkpoint_dir: Path | None = None,
         checkpoint_every: int = 500,
+        checkpoint_first: bool = False,
         fingerprint: str = "",
         on_episode: Callable[[int], None] | None = None,
         imitation: list | None = None,
+        warmup: CriticWarmup | None = None,
+        resumed_from_episode: list | None = None,
     ):
         super().__init__()
         self.n_episodes = n_episodes
@@ -329,6 +349,31 @@ class EpisodeLogger(BaseCallback):
         self.fingerprint = fingerprint
         self.on_episode = on_episode
         self.imitation = imitation or []  # the warm start's report, saved with every checkpoint
+        self.warmup = warmup
+        self.resumed_from_episode = list(resumed_from_episode or [])
+        self._saved_block = len(self.rows) // checkpoint_every  # a resumed run: this one is on disk
+        self._save_first = checkpoint_first
+        self.checkpoints_written = 0
+
+    def _on_rollout_start(self) -> None:
+        if self.checkpoint_dir is None:
+            return
+        block = len(self.rows) // self.checkpoint_every
+        if block > self._saved_block or self._save_first:
+            from ckmtool.resume import save_checkpoint
+
+            save_checkpoint(
+                self.checkpoint_dir,
+                self.model,
+                fingerprint=self.fingerprint,
+                rows=self.rows,
+                imitation=self.imitation,
+                warmup_count=self.warmup.count if self.warmup is not None else len(self.rows),
+                resumed_from_episode=self.resumed_from_episode,
+            )
+            self._saved_block, self._save_first = block, False
+            self.checkpoints_written += 1
+            _kill_point("checkpoint", self.checkpoints_written)
 
     def _on_step(self) -> bool:
         for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
@@ -349,8 +394,6 @@ class EpisodeLogger(BaseCallback):
             )
             if self.on_episode is not None:
                 self.on_episode(len(self.rows))
-            if self.checkpoint_dir is not None and len(self.rows) % self.checkpoint_every == 0:
-                save_checkpoint(self.checkpoint_dir, self.model, self.rows, self.fingerprint, self.imitation)
         return len(self.rows) < self.n_episodes
 
     def frame(self) -> pd.DataFrame:
@@ -388,30 +431,32 @@ class CriticWarmup(BaseCallback):
         return True
 
 
-def save_checkpoint(
-    folder: Path, model: PPO, rows: list, fingerprint: str, imitation: list | None = None
-) -> None:
-    folder.mkdir(parents=True, exist_ok=True)
-    model.save(folder / "model.zip")
-    env = model.get_env()
-    if isinstance(env, VecNormalize):
-        env.save(str(folder / "vecnormalize.pkl"))
-    state = {"fingerprint": fingerprint, "rows": rows, "imitation": imitation or []}
-    (folder / "state.json").write_text(json.dumps(state))
+class TrainedPolicy(NamedTuple):
+    """What :func:`train_ppo` returns."""
+
+    model: PPO
+    venv: object
+    """The training wrapper stack (its VecNormalize statistics are saved with the policy)."""
+    episodes: pd.DataFrame
+    """One row per training episode (:data:`ckmtool.schemas.EPISODE_COLUMNS`)."""
+    imitation: list
+    """The warm start's per-round report (empty without a warm start)."""
+    resumed_from_episode: list
+    """Episodes of the checkpoints this run was resumed from (empty when it ran in one go)."""
 
 
-def load_checkpoint(folder: Path | None, fingerprint: str):
-    """``(model_path, vecnormalize_path, rows, imitation)`` of a matching checkpoint, else None."""
-    if folder is None or not (folder / "state.json").exists():
-        return None
-    try:
-        state = json.loads((folder / "state.json").read_text())
-    except json.JSONDecodeError:
-        return None
-    if state.get("fingerprint") != fingerprint or not (folder / "model.zip").exists():
-        return None
-    vn = folder / "vecnormalize.pkl"
-    return folder / "model.zip", (vn if vn.exists() else None), state["rows"], state.get("imitation", [])
+def _new_run(env_kwargs: dict, params: TrainPolicyParams, seed: int, tensorboard_log: str | None):
+    venv = make_training_env(env_kwargs, params, seed)
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+        tensorboard_log=tensorboard_log,
+        **params.ppo_kwargs(),
+    )
+    return venv, model
 
 
 def train_ppo(
@@ -424,35 +469,41 @@ def train_ppo(
     on_episode: Callable[[int], None] | None = None,
     tensorboard_log: str | None = None,
     on_imitation_round: Callable[[int], None] | None = None,
-):
-    """Train PPO for ``params.episodes`` episodes. Returns ``(model, venv, episodes DataFrame, imitation)``.
+    on_notice: Callable[[str], None] | None = None,
+) -> TrainedPolicy:
+    """Train PPO for ``params.episodes`` episodes (see :class:`TrainedPolicy`).
 
     With ``params.imitation_missions > 0`` a new model's actor is first warm-started from a
-    non-learned expert (:func:`ckmtool.imitation.warm_start`); ``imitation`` is its per-round report (a list of
-    dicts, empty without a warm start or when resuming). A matching checkpoint in ``checkpoint_dir``
-    is resumed (model weights, optimiser state, VecNormalize statistics and the episode log so far).
+    non-learned expert (:func:`ckmtool.imitation.warm_start`). With ``checkpoint_dir`` the run writes
+    checkpoints there, and a checkpoint of the same run (``fingerprint``) found at the start is
+    resumed exactly (:mod:`ckmtool.resume`): the result equals an uninterrupted run's. A kill during
+    the warm start leaves no checkpoint (the first one is written when PPO starts), so the next run
+    starts the warm start again from the beginning. A checkpoint that fails a safety check is not
+    used: ``on_notice`` gets one line saying so, and the run starts over.
     """
-    venv = make_training_env(env_kwargs, params, seed)
-    resume = load_checkpoint(checkpoint_dir, fingerprint)
-    rows: list = []
-    if resume is not None:
-        model_path, vn_path, rows, _ = resume
-        if vn_path is not None and isinstance(venv, VecNormalize):
-            venv = VecNormalize.load(str(vn_path), venv.venv)
-        model = PPO.load(model_path, env=venv, device="cpu")
-    else:
-        model = PPO(
-            "MlpPolicy",
-            venv,
-            seed=seed,
-            device="cpu",
-            verbose=0,
-            tensorboard_log=tensorboard_log,
-            **params.ppo_kwargs(),
-        )
-    imitation = resume[3] if resume is not None else []
+    from ckmtool.resume import CheckpointError, check_checkpointable, load_checkpoint, restore
+
+    venv, model = _new_run(env_kwargs, params, seed, tensorboard_log)
+    resume = None
+    if checkpoint_dir is not None:
+        check_checkpointable(venv)
+        try:
+            resume = load_checkpoint(checkpoint_dir, fingerprint)
+            if resume is not None:
+                restore(model, resume)
+        except CheckpointError as exc:
+            if on_notice is not None:
+                on_notice(f"{exc}; not resumed, training starts from episode 0")
+            resume = None
+            venv, model = _new_run(env_kwargs, params, seed, tensorboard_log)  # restore may have begun
+    imitation = resume.imitation if resume is not None else []
     if resume is None and params.imitation_missions > 0:
         from ckmtool.imitation import warm_start
+
+        def on_round(done: int) -> None:
+            if on_imitation_round is not None:
+                on_imitation_round(done)
+            _kill_point("warm-start", done)
 
         imitation = warm_start(
             model,
@@ -466,24 +517,37 @@ def train_ppo(
             seed=seed,
             expert=params.imitation_expert,
             transform=observation_transform(params.user_order, feedback=venv.unwrapped.config.link_feedback),
-            on_round=on_imitation_round,
+            on_round=on_round,
+        )
+    rows = resume.rows if resume is not None else []
+    resumed = resume.resumed_from_episode + [len(rows)] if resume is not None else []
+    warmup = None
+    if params.critic_warmup_episodes > 0:
+        warmup = CriticWarmup(
+            params.critic_warmup_episodes, done_so_far=resume.warmup_count if resume is not None else 0
         )
     logger = EpisodeLogger(
         params.episodes,
         rows=rows,
         checkpoint_dir=checkpoint_dir,
         checkpoint_every=params.checkpoint_every_episodes,
+        checkpoint_first=resume is None and params.imitation_missions > 0,
         fingerprint=fingerprint,
         on_episode=on_episode,
         imitation=imitation,
+        warmup=warmup,
+        resumed_from_episode=resumed,
     )
+    if on_episode is not None and rows:
+        on_episode(len(rows))
     if len(rows) < params.episodes:
+        # the same total for a resumed run (SB3 adds num_timesteps back): identical progress schedule
         t_max = env_kwargs.get("kinematics").t_max_slots if env_kwargs.get("kinematics") else 160
-        budget = (params.episodes - len(rows) + params.n_envs) * t_max + params.n_steps * params.n_envs
-        callbacks = [logger]
-        if params.critic_warmup_episodes > 0:
-            callbacks.append(CriticWarmup(params.critic_warmup_episodes, done_so_far=len(rows)))
+        budget = (params.episodes + params.n_envs) * t_max + params.n_steps * params.n_envs
+        callbacks = [logger] + ([warmup] if warmup is not None else [])
         model.learn(
-            total_timesteps=budget, callback=CallbackList(callbacks), reset_num_timesteps=resume is None
+            total_timesteps=budget - model.num_timesteps,
+            callback=CallbackList(callbacks),
+            reset_num_timesteps=resume is None,
         )
-    return model, venv, logger.frame(), imitation
+    return TrainedPolicy(model, venv, logger.frame(), imitation, resumed)

@@ -142,7 +142,7 @@ def test_tiny_ppo_beats_a_random_policy_on_one_user():
         reward_shaping="potential",
         log_std_init=-1.0,
     )
-    model, _, log, _ = train_ppo(kw, p, seed=0)
+    model, _, log, *_ = train_ppo(kw, p, seed=0)
     assert len(log) == 300
     layouts = make_layouts(scene, 50, 5, n_users=1, height_m=(200.0, 250.0))
     cfg = make_config(**kw)

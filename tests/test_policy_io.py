@@ -52,7 +52,7 @@ def trained(tmp_path_factory):
         net_arch_pi=(32, 16),
         net_arch_vf=(24,),
     )
-    model, venv, episodes, _ = train_ppo(dict(knowledge="oracle", scene=Scene()), p, seed=3)
+    model, venv, episodes, *_ = train_ppo(dict(knowledge="oracle", scene=Scene()), p, seed=3)
     info = {
         "observation_size": OBS,
         "vecnormalize": True,

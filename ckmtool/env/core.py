@@ -387,6 +387,27 @@ class MissionBatch:
         Number of missions.
     """
 
+    STATE = (
+        "position_m",
+        "speed_mps",
+        "theta_rad",
+        "phi_rad",
+        "t",
+        "gu_true_m",
+        "gu_reported_m",
+        "payload_bits",
+        "association",
+        "transmit_power_w",
+        "bits_delivered",
+        "energy_j",
+        "failed_attempts",
+        "boundary_hits",
+        "success",
+        "reward_terms",
+    )
+    """The arrays that change from slot to slot; with ``compensation``'s ``STATE`` they are the whole
+    state of the missions between two slots (saved and restored by :mod:`ckmtool.resume`)."""
+
     def __init__(self, config: MissionConfig, n: int):
         if n < 1:
             raise UserError(f"number of environments must be >= 1, got {n}")

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ckmtool.artifacts import ArtifactError, atomic_write_bytes
-from ckmtool.pipeline.policy_io import load_actor, load_vecnormalize
+from ckmtool.pipeline.policy_io import apply_vecnormalize, load_actor, load_vecnormalize
 
 
 class _SpacesEnv:
@@ -90,10 +90,7 @@ def export_sb3(folder: Path, out: Path) -> dict[str, Path]:
             gamma=float(vn["gamma"]),
             epsilon=float(vn["epsilon"]),
         )
-        wrapper.obs_rms.mean, wrapper.obs_rms.var = vn["obs_mean"].copy(), vn["obs_var"].copy()
-        wrapper.obs_rms.count = float(vn["obs_count"])
-        wrapper.ret_rms.mean, wrapper.ret_rms.var = vn["ret_mean"].copy(), vn["ret_var"].copy()
-        wrapper.ret_rms.count = float(vn["ret_count"])
+        apply_vecnormalize(wrapper, vn)
         vn_path = out.with_name(out.stem + "_vecnormalize.pkl")
         atomic_write_bytes(vn_path, lambda p: wrapper.save(str(p)))
         written["vecnormalize"] = vn_path

@@ -15,7 +15,13 @@ A policy folder (format ``ckmtool-policy``, version :data:`FORMAT_VERSION`) hold
     ``architecture`` (the policy's constructor settings: ``net_arch``, ``activation_fn``,
     ``log_std_init``, ...), ``observation_space`` and ``action_space`` (shape, bounds, dtype) and
     ``files`` (the SHA-256 of each file above) and ``info_sha256`` (the SHA-256 of the rest of
-    ``policy.json``, :func:`info_digest`), all checked before any file is read.
+    ``policy.json``, :func:`info_digest`), all checked by :func:`read_policy_info` before anything
+    of the folder is used; ``resumed_from_episode`` lists the checkpoints a killed run resumed from
+    (:mod:`ckmtool.resume`).
+
+The same sealed-file functions (:func:`write_tensors`, :func:`write_arrays`, :func:`seal`,
+:func:`verified_file`, :func:`load_tensors`, :func:`load_arrays`) write and read the training
+checkpoints of ``train-policy`` (:mod:`ckmtool.resume`).
 
 SB3's own pickled formats (``model.zip``, ``vecnormalize.pkl``) are never read: unpickling a file
 can run any code planted in it. :func:`ckmtool.pipeline.export_sb3.export_sb3` writes them from a folder for users who want
@@ -194,7 +200,8 @@ class ObsNormalizer:
         ).astype(np.float32)
 
 
-def _vecnormalize_arrays(venv) -> dict[str, np.ndarray]:
+def vecnormalize_arrays(venv) -> dict[str, np.ndarray]:
+    """A ``VecNormalize``'s running statistics and settings as :data:`VECNORMALIZE_KEYS` arrays."""
     return {
         "obs_mean": np.asarray(venv.obs_rms.mean),
         "obs_var": np.asarray(venv.obs_rms.var),
@@ -211,6 +218,14 @@ def _vecnormalize_arrays(venv) -> dict[str, np.ndarray]:
     }
 
 
+def apply_vecnormalize(venv, arrays: dict[str, np.ndarray]) -> None:
+    """Set a ``VecNormalize``'s running statistics from :data:`VECNORMALIZE_KEYS` arrays (copies)."""
+    venv.obs_rms.mean, venv.obs_rms.var = arrays["obs_mean"].copy(), arrays["obs_var"].copy()
+    venv.obs_rms.count = float(arrays["obs_count"])
+    venv.ret_rms.mean, venv.ret_rms.var = arrays["ret_mean"].copy(), arrays["ret_var"].copy()
+    venv.ret_rms.count = float(arrays["ret_count"])
+
+
 def info_digest(info: dict) -> str:
     """SHA-256 of a ``policy.json`` without its ``info_sha256`` (canonical JSON, sorted keys)."""
     import hashlib
@@ -219,14 +234,143 @@ def info_digest(info: dict) -> str:
     return hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()
 
 
+# ------------------------------------------------------------------------------------------ sealed files
+# A policy folder and a training checkpoint (ckmtool.resume) are both "sealed": tensors and arrays
+# in files that cannot carry code, and a JSON file recording each file's SHA-256 and its own.
+def write_tensors(path: Path, state) -> str:
+    """``torch.save`` a state (tensors in dicts / lists, numbers, strings) to ``path``; returns its SHA-256.
+
+    Serialised in memory first: ``torch.save`` to a file names the archive after the file, which
+    would put a temporary name into the bytes.
+    """
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    atomic_write_bytes(path, lambda p: p.write_bytes(buffer.getvalue()))
+    return file_sha256(path)
+
+
+def write_arrays(path: Path, arrays: dict[str, np.ndarray]) -> str:
+    """Plain numeric arrays to ``path`` (``.npz``, refused when one would need pickle); returns its SHA-256."""
+    for key, value in arrays.items():
+        if np.asarray(value).dtype.hasobject:
+            raise ArtifactError(f"{path.name}: array {key!r} is not numeric")
+    atomic_write_bytes(path, lambda p: p.write_bytes(_npz_bytes(arrays)))
+    return file_sha256(path)
+
+
+def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """What ``np.savez`` writes, with a fixed member date: ``np.savez`` stamps each member with the
+    current time, so the same arrays saved twice would differ in their bytes (and SHA-256)."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for key, value in arrays.items():
+            member = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            with zf.open(member, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=False)
+    return buffer.getvalue()
+
+
+def seal(info: dict) -> dict:
+    """``info`` in its JSON form plus ``info_sha256`` (:func:`info_digest`), ready for :func:`write_json`."""
+    info = json.loads(json.dumps(info))  # the JSON form is what is hashed
+    return {**info, "info_sha256": info_digest(info)}
+
+
+def read_json_object(path: Path, *, where: str) -> dict:
+    """A JSON object file (nothing else is executed or unpickled), or an :class:`ArtifactError`."""
+    try:
+        info = json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ArtifactError(f"{where}: {Path(path).name} is not a JSON file ({exc})") from None
+    if not isinstance(info, dict):
+        raise ArtifactError(f"{where}: {Path(path).name} is not a JSON object")
+    return info
+
+
+def check_seal(info: dict, *, where: str, info_name: str) -> None:
+    """Refuse a JSON file whose content does not match its ``info_sha256``."""
+    if info.get("info_sha256") != info_digest(info):
+        raise ArtifactError(f"{where}: {info_name} does not match its info_sha256 (modified?)")
+
+
+def verified_file(folder: Path, info: dict, name: str, *, where: str, info_name: str) -> Path:
+    """``folder / name`` after its SHA-256 matched ``info["files"][name]``."""
+    files = info.get("files")
+    if not isinstance(files, dict) or not isinstance(files.get(name), str):
+        raise ArtifactError(f"{where}: {info_name} records no SHA-256 of {name}")
+    path = Path(folder) / name
+    if not path.is_file():
+        raise ArtifactError(f"{where}: {name} is missing")
+    if file_sha256(path) != files[name]:
+        raise ArtifactError(f"{where}: {name} does not match the SHA-256 in {info_name} (modified?)")
+    return path
+
+
+def verify_files(folder: Path, info: dict, allowed: tuple[str, ...], *, where: str, info_name: str) -> None:
+    """Check the SHA-256 of every file ``info["files"]`` records; only the names in ``allowed`` may appear."""
+    files = info.get("files")
+    if not isinstance(files, dict):
+        raise ArtifactError(f"{where}: {info_name} records no file hashes")
+    unknown = sorted(set(files) - set(allowed))
+    if unknown:
+        raise ArtifactError(f"{where}: {info_name} records unknown files {unknown}")
+    for name in files:
+        verified_file(folder, info, name, where=where, info_name=info_name)
+
+
+def _first_line(exc: BaseException) -> str:
+    return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+
+
+def load_tensors(path: Path, *, where: str):
+    """What ``torch.load(weights_only=True)`` gives for ``path`` (tensors, containers, numbers, strings).
+
+    Anything else -- a pickled object of any class -- is refused before it is built, so no code
+    planted in the file runs.
+    """
+    import pickle
+
+    import torch
+
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError, zipfile.BadZipFile) as exc:
+        raise ArtifactError(
+            f"{where}: {Path(path).name} is not a plain state dict ({_first_line(exc)})"
+        ) from None
+
+
+def load_arrays(path: Path, keys, *, where: str) -> dict[str, np.ndarray]:
+    """The arrays ``keys`` of an ``.npz`` file (``np.load(allow_pickle=False)``: object arrays are refused)."""
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            return {k: npz[k] for k in keys}
+    except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
+        raise ArtifactError(f"{where}: {Path(path).name} is not plain arrays ({exc})") from None
+
+
+def policy_state(policy) -> dict:
+    """The ``ActorCriticPolicy``'s state dict as detached CPU tensors (what ``policy.pt`` holds)."""
+    return {k: v.detach().cpu().clone() for k, v in policy.state_dict().items()}
+
+
+def check_state_dict(state, *, where: str, name: str) -> dict:
+    """``state`` if it is a dict of tensors (a policy's state dict), else an :class:`ArtifactError`."""
+    import torch
+
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ArtifactError(f"{where}: {name} is not a state dict of tensors")
+    return state
+
+
 # ------------------------------------------------------------------------------------------ save
 def save_policy(target: Path, model, venv, episodes, info: dict, *, meta: dict) -> Path:
     """Write a policy folder in one rename (``info["vecnormalize"]`` says whether to save ``venv``'s statistics).
 
     ``info`` is completed with the format, the architecture, the spaces and the files' SHA-256.
     """
-    import torch
-
     policy = model.policy
     info = {
         **info,
@@ -237,34 +381,36 @@ def save_policy(target: Path, model, venv, episodes, info: dict, *, meta: dict) 
         "action_space": _space_json(policy.action_space),
     }
     with atomic_folder(target) as tmp:
-        state = {k: v.detach().cpu().clone() for k, v in policy.state_dict().items()}
-        buffer = io.BytesIO()  # in memory: torch.save names the archive after a file, not after a temp name
-        torch.save(state, buffer)
-        atomic_write_bytes(tmp / POLICY_WEIGHTS, lambda p: p.write_bytes(buffer.getvalue()))
-        files = {POLICY_WEIGHTS: file_sha256(tmp / POLICY_WEIGHTS)}
+        files = {POLICY_WEIGHTS: write_tensors(tmp / POLICY_WEIGHTS, policy_state(policy))}
         if info["vecnormalize"]:
-            arrays = _vecnormalize_arrays(venv)
-            with open(tmp / POLICY_VECNORMALIZE, "wb") as fh:
-                np.savez(fh, **arrays)
-            files[POLICY_VECNORMALIZE] = file_sha256(tmp / POLICY_VECNORMALIZE)
+            files[POLICY_VECNORMALIZE] = write_arrays(tmp / POLICY_VECNORMALIZE, vecnormalize_arrays(venv))
         write_table(episodes, tmp / POLICY_EPISODES, schema="policy_episodes", meta=meta)
-        info = json.loads(json.dumps({**info, "files": files}))  # the JSON form is what is hashed
-        write_json({**info, "info_sha256": info_digest(info)}, tmp / POLICY_INFO)
+        files[POLICY_EPISODES] = file_sha256(tmp / POLICY_EPISODES)
+        write_json(seal({**info, "files": files}), tmp / POLICY_INFO)
     return target
 
 
 # ------------------------------------------------------------------------------------------ load
+POLICY_FILES = (POLICY_WEIGHTS, POLICY_VECNORMALIZE, POLICY_EPISODES)
+"""The files a ``policy.json`` may record (``files``)."""
+
+
 def read_policy_info(folder: Path) -> dict:
-    """The ``policy.json`` of a trained run; refuses a folder without one."""
-    info_path = Path(folder) / POLICY_INFO
+    """The verified ``policy.json`` of a trained run.
+
+    Refuses a folder without one, an older pickled folder, a foreign format, a ``policy.json`` that
+    does not match its ``info_sha256``, and any recorded file whose SHA-256 differs (nothing of the
+    folder is used before these checks pass).
+    """
+    folder = Path(folder)
+    info_path = folder / POLICY_INFO
     if not info_path.exists():
-        raise ArtifactError(f"no trained policy in {info_path.parent} (run `ckmtool train-policy` first)")
-    try:
-        info = json.loads(info_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ArtifactError(f"{info_path}: not a JSON file ({exc})") from None
-    if not isinstance(info, dict):
-        raise ArtifactError(f"{info_path}: not a JSON object")
+        raise ArtifactError(f"no trained policy in {folder} (run `ckmtool train-policy` first)")
+    info = read_json_object(info_path, where=f"policy {folder}")
+    _check_format(folder, info)
+    if not isinstance(info.get("files"), dict) or POLICY_WEIGHTS not in info["files"]:
+        raise ArtifactError(f"policy {folder}: {POLICY_INFO} records no SHA-256 of {POLICY_WEIGHTS}")
+    verify_files(folder, info, POLICY_FILES, where=f"policy {folder}", info_name=POLICY_INFO)
     return info
 
 
@@ -281,59 +427,30 @@ def _check_format(folder: Path, info: dict) -> None:
             f"policy {folder}: {POLICY_INFO} format {info.get('format')!r} version "
             f"{info.get('format_version')!r}, expected {FORMAT!r} version {FORMAT_VERSION}"
         )
-    if info.get("info_sha256") != info_digest(info):
-        raise ArtifactError(f"policy {folder}: {POLICY_INFO} does not match its info_sha256 (modified?)")
+    check_seal(info, where=f"policy {folder}", info_name=POLICY_INFO)
 
 
 def _verified(folder: Path, info: dict, name: str) -> Path:
     """``folder / name`` after its SHA-256 matched ``policy.json["files"]``."""
-    files = info.get("files")
-    if not isinstance(files, dict) or not isinstance(files.get(name), str):
-        raise ArtifactError(f"policy {folder}: {POLICY_INFO} records no SHA-256 of {name}")
-    path = folder / name
-    if not path.is_file():
-        raise ArtifactError(f"policy {folder}: {name} is missing")
-    if file_sha256(path) != files[name]:
-        raise ArtifactError(
-            f"policy {folder}: {name} does not match the SHA-256 in {POLICY_INFO} (modified?)"
-        )
-    return path
+    return verified_file(folder, info, name, where=f"policy {folder}", info_name=POLICY_INFO)
 
 
 def _load_weights(folder: Path, info: dict) -> dict:
-    import pickle
-
-    import torch
-
-    path = _verified(folder, info, POLICY_WEIGHTS)
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError, zipfile.BadZipFile) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ArtifactError(
-            f"policy {folder}: {POLICY_WEIGHTS} is not a plain state dict ({first})"
-        ) from None
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise ArtifactError(f"policy {folder}: {POLICY_WEIGHTS} is not a state dict of tensors")
-    return state
+    where = f"policy {folder}"
+    state = load_tensors(_verified(folder, info, POLICY_WEIGHTS), where=where)
+    return check_state_dict(state, where=where, name=POLICY_WEIGHTS)
 
 
 def load_vecnormalize(folder: Path, info: dict) -> dict[str, np.ndarray]:
     """The arrays of a verified ``vecnormalize.npz`` (:data:`VECNORMALIZE_KEYS`)."""
     path = _verified(Path(folder), info, POLICY_VECNORMALIZE)
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in VECNORMALIZE_KEYS}
-    except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
-        raise ArtifactError(f"policy {folder}: {POLICY_VECNORMALIZE} is not plain arrays ({exc})") from None
-    return arrays
+    return load_arrays(path, VECNORMALIZE_KEYS, where=f"policy {folder}")
 
 
 def load_actor(folder: Path):
     """The verified ``(policy, info)`` of a folder: an SB3 ``ActorCriticPolicy`` with its weights."""
     folder = Path(folder)
     info = read_policy_info(folder)
-    _check_format(folder, info)
     obs_space = _space_from_json(info.get("observation_space"), "observation_space", folder)
     act_space = _space_from_json(info.get("action_space"), "action_space", folder)
     state = _load_weights(folder, info)
@@ -341,9 +458,8 @@ def load_actor(folder: Path):
         policy = build_policy(info.get("architecture") or {}, obs_space, act_space)
         policy.load_state_dict(state, strict=True)
     except (ValueError, TypeError, RuntimeError) as exc:
-        first = str(exc).strip().splitlines()[0]
         raise ArtifactError(
-            f"policy {folder}: the weights do not fit the recorded architecture ({first})"
+            f"policy {folder}: the weights do not fit the recorded architecture ({_first_line(exc)})"
         ) from None
     return policy, info
 
@@ -358,10 +474,7 @@ def load_policy(folder: Path, expected_obs: int):
     from ckmtool.env.observation import observation_transform
 
     folder = Path(folder)
-    if not (folder / POLICY_INFO).exists():
-        raise ArtifactError(f"no trained policy in {folder} (run `ckmtool train-policy` first)")
     info = read_policy_info(folder)
-    _check_format(folder, info)
     if info.get("observation_size") != expected_obs:
         raise ArtifactError(
             f"policy {folder} was trained for {info.get('observation_size')} observations, "

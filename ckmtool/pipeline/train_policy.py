@@ -1,7 +1,7 @@
 """Step ``train-policy``: PPO flies the mission with one kind of channel knowledge.
 
 Writes ``policy/<knowledge>-cep<k>/`` (see :mod:`ckmtool.pipeline.policy_io`); checkpoints under
-``.checkpoints/policy-<run>/`` let a killed run resume.
+``.checkpoints/policy-<run>/`` let a killed run resume exactly (:mod:`ckmtool.resume`).
 """
 
 from __future__ import annotations
@@ -9,6 +9,8 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from ckmtool.artifacts import provenance
@@ -21,6 +23,21 @@ from ckmtool.pipeline.support import Progress, Stream, ensure_writable, no_progr
 STAGE = "train-policy"
 
 
+def _warn(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def _fingerprint(all_params: dict, env_kwargs: dict) -> str:
+    """What a checkpoint must share with the run to be resumed: the parameters, the city and the
+    weights of the CKMs flown with (a retrained map between a kill and the rerun starts over)."""
+    inputs = {"scene_id": env_kwargs["scene"].scene_id}
+    for key in ("ckm", "truth_ckm"):
+        if hasattr(env_kwargs.get(key), "metadata"):
+            inputs[key] = env_kwargs[key].metadata()["weights_hash"]
+    text = json.dumps({"params": all_params, "inputs": inputs}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def run(
     base: BaseParams,
     params,
@@ -29,8 +46,14 @@ def run(
     profile: str | None = None,
     tensorboard_log: str | None = None,
     progress: Progress | None = None,
+    notice: Callable[[str], None] | None = None,
 ) -> Path:
-    """Train a PPO policy (``params``: :class:`ckmtool.policy.TrainPolicyParams`); returns its folder."""
+    """Train a PPO policy (``params``: :class:`ckmtool.policy.TrainPolicyParams`); returns its folder.
+
+    A checkpoint of the same run (same parameters, scene and CKM weights) is resumed exactly
+    (:mod:`ckmtool.resume`); one that cannot be used safely is ignored and ``notice`` (default: a
+    ``warning:`` line on stderr) says why.
+    """
     from ckmtool.policy import train_ppo
 
     layout = ArtifactLayout.of(layout)
@@ -39,7 +62,7 @@ def run(
     ensure_writable(target.parent)
     env_kwargs = env_kwargs_for(base, params, layout)
     all_params = {"base": to_dict(base), "train_policy": to_dict(params)}
-    fingerprint = hashlib.sha256(json.dumps(all_params, sort_keys=True).encode()).hexdigest()
+    fingerprint = _fingerprint(all_params, env_kwargs)
     ckpt = layout.checkpoint("policy", run_name)
     seed = int(stream_rng(base.seed, Stream.PPO).integers(2**31))
     bars = [(f"PPO {run_name} (episodes)", params.episodes)]
@@ -47,7 +70,7 @@ def run(
         bars.insert(0, (f"warm start {run_name} (rounds)", params.dagger_rounds + 1))
     with (progress or no_progress)(*bars) as updates:
         update, on_round = updates[-1], (updates[0] if len(updates) > 1 else None)
-        model, venv, episodes, imitation = train_ppo(
+        model, venv, episodes, imitation, resumed = train_ppo(
             env_kwargs,
             params,
             seed=seed,
@@ -56,6 +79,7 @@ def run(
             on_episode=update,
             tensorboard_log=tensorboard_log,
             on_imitation_round=on_round,
+            on_notice=notice or _warn,
         )
     scene = env_kwargs["scene"]
     info = {
@@ -73,6 +97,7 @@ def run(
         "user_order": params.user_order,
         "link_feedback": params.link_feedback,
         "imitation": imitation,
+        "resumed_from_episode": resumed,
         "params": all_params,
     }
     meta = provenance(stage=STAGE, schema="policy_episodes", params=all_params, seed=base.seed)
