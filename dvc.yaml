@@ -162,6 +162,7 @@ stages:
         - ckmtool/planners.py
         - ckmtool/policy.py
         - ckmtool/positioning.py
+        - ckmtool/resume.py
         - ckmtool/scene.py
         - ckmtool/schemas.py
         - ckmtool/units.py

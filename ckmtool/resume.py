@@ -376,6 +376,17 @@ def load_checkpoint(folder: Path | None, fingerprint: str) -> Checkpoint | None:
         return None
     folder = Path(folder)
     remove_stale_temp(folder)
+    try:
+        return _load(folder, fingerprint)
+    except CheckpointError:
+        raise
+    except ArtifactError as exc:  # from the sealed-file functions: the same message, this class
+        raise CheckpointError(str(exc)) from None
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:  # well sealed, badly formed
+        raise CheckpointError(f"checkpoint {folder}: {CHECKPOINT_INFO} is malformed ({exc!r})") from None
+
+
+def _load(folder: Path, fingerprint: str) -> Checkpoint | None:
     where = f"checkpoint {folder}"
     info_path = folder / CHECKPOINT_INFO
     if not info_path.exists():
@@ -394,6 +405,10 @@ def load_checkpoint(folder: Path | None, fingerprint: str) -> Checkpoint | None:
     check_seal(info, where=where, info_name=CHECKPOINT_INFO)
     if info.get("fingerprint") != fingerprint:
         return None
+    return _load_verified(folder, info, where)
+
+
+def _load_verified(folder: Path, info: dict, where: str) -> Checkpoint:
     names = dict(where=where, info_name=CHECKPOINT_INFO)
     verify_files(folder, info, FILES, **names)
     paths = {name: verified_file(folder, info, name, **names) for name in REQUIRED}

@@ -8,7 +8,7 @@ Outputs (``<out>/policy/<knowledge>-cep<k>/``): ``policy.pt`` (the policy's stat
 row per training episode: Fig. 9) and ``policy.json`` (what the policy needs to be evaluated:
 knowledge, CEP, observation size, scene id, profile and parameters; architecture, spaces and the
 SHA-256 of each file; see :mod:`ckmtool.pipeline.policy_io`). Nothing in the folder is a pickle.
-Checkpoints under ``<out>/.checkpoints/`` let a killed run resume.
+Checkpoints under ``<out>/.checkpoints/`` let a killed run resume exactly.
 Logic: :mod:`ckmtool.pipeline.train_policy`.
 """
 

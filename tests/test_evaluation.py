@@ -86,7 +86,15 @@ def test_trained_runs_fly_with_the_convention_and_home_radius_of_their_policy_js
     folder.mkdir(parents=True)
     recorded = {"train_policy": {"home_radius_m": 40.0, "convention": "circular"}}
     info = {"knowledge": "oracle", "cep_m": 0.0, "convention": "circular", "params": recorded}
-    (folder / "policy.json").write_text(json.dumps(info))
+    # a sealed folder: evaluate's read of policy.json checks the format and every recorded file
+    from ckmtool.artifacts import file_sha256
+    from ckmtool.pipeline.policy_io import FORMAT, FORMAT_VERSION, seal
+
+    (folder / "policy.pt").write_bytes(b"weights")
+    info.update(
+        format=FORMAT, format_version=FORMAT_VERSION, files={"policy.pt": file_sha256(folder / "policy.pt")}
+    )
+    (folder / "policy.json").write_text(json.dumps(seal(info)))
     params = EvaluateParams(policies=("oracle-cep0", "planner-los-cep5"), dynamic=False)
     current = TrainPolicyParams(convention="paper", home_radius_m=25.0)
     trained, reference = plan(BaseParams(), params, layout, policy_params=current, scene=Scene())

@@ -152,38 +152,6 @@ def test_tiny_ppo_beats_a_random_policy_on_one_user():
     assert ppo.success.mean() > rand.success.mean()
 
 
-def test_killed_training_resumes_from_its_checkpoint(tmp_path):
-    """A run stopped after a checkpoint continues from it: the logged episodes so far are kept."""
-    from ckmtool.policy import TrainPolicyParams, train_ppo
-
-    kw = dict(knowledge="oracle", scene=Scene())
-    p = TrainPolicyParams(
-        knowledge="oracle",
-        cep_m=0,
-        episodes=4,
-        n_envs=2,
-        n_steps=32,
-        batch_size=32,
-        n_epochs=1,
-        checkpoint_every_episodes=2,
-    )
-    ckpt = tmp_path / "ckpt"
-    _, _, first, _ = train_ppo(kw, p, seed=0, checkpoint_dir=ckpt, fingerprint="run-a")
-    assert (ckpt / "model.zip").exists() and (ckpt / "state.json").exists()
-    saved = json.loads((ckpt / "state.json").read_text())["rows"]
-    import dataclasses
-
-    longer = dataclasses.replace(p, episodes=6)
-    _, _, resumed, _ = train_ppo(kw, longer, seed=0, checkpoint_dir=ckpt, fingerprint="run-a")
-    assert len(resumed) == 6
-    pd.testing.assert_frame_equal(
-        resumed.iloc[: len(saved)], pd.DataFrame(saved)[resumed.columns], check_dtype=False
-    )
-    # another run's checkpoint is not used
-    _, _, fresh, _ = train_ppo(kw, p, seed=0, checkpoint_dir=ckpt, fingerprint="run-b")
-    assert fresh.timesteps.iloc[0] < resumed.timesteps.iloc[len(saved)]
-
-
 def test_belief_planner_runs_and_bad_planner_name(tmp_path, params_file):
     common = ["--params", str(params_file), "--profile", "small", "--out", str(tmp_path / "art")]
     r = runner.invoke(

@@ -15,7 +15,7 @@ from cli_args import TINY_ORACLE_POLICY, small
 from typer.testing import CliRunner
 
 from ckmtool.artifacts import ArtifactError, file_sha256
-from ckmtool.pipeline.policy_io import info_digest, load_policy, save_policy
+from ckmtool.pipeline.policy_io import info_digest, load_policy, read_policy_info, save_policy
 from stages.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -147,6 +147,28 @@ def test_a_modified_file_is_refused(folder, name):
     _flip_last_byte(folder / name)
     with pytest.raises(ArtifactError, match=f"{name} does not match the SHA-256"):
         load_policy(folder, OBS)
+
+
+@pytest.mark.parametrize("name", ["policy.pt", "vecnormalize.npz", "episodes.parquet"])
+def test_read_policy_info_checks_every_recorded_file(folder, name):
+    """``evaluate`` reads ``policy.json`` first (knowledge, CEP, ...): that read checks every file."""
+    assert set(read_policy_info(folder)["files"]) == {"policy.pt", "vecnormalize.npz", "episodes.parquet"}
+    _flip_last_byte(folder / name)
+    with pytest.raises(ArtifactError, match=f"{name} does not match the SHA-256 in policy.json"):
+        read_policy_info(folder)
+
+
+def test_read_policy_info_refuses_a_modified_seal_and_unknown_file_names(folder, tmp_path):
+    info = json.loads((folder / "policy.json").read_text())
+    (folder / "policy.json").write_text(json.dumps({**info, "knowledge": "pec"}))
+    with pytest.raises(ArtifactError, match="does not match its info_sha256"):
+        read_policy_info(folder)
+    (tmp_path / "x").write_text("outside")
+    info["files"]["../../x"] = file_sha256(tmp_path / "x")
+    info["info_sha256"] = info_digest(info)
+    (folder / "policy.json").write_text(json.dumps(info))
+    with pytest.raises(ArtifactError, match="records unknown files"):
+        read_policy_info(folder)
 
 
 @pytest.mark.parametrize(
