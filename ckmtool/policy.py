@@ -497,6 +497,8 @@ def train_ppo(
             resume = None
             venv, model = _new_run(env_kwargs, params, seed, tensorboard_log)  # restore may have begun
     imitation = resume.imitation if resume is not None else []
+    if resume is not None and imitation and on_imitation_round is not None:
+        on_imitation_round(len(imitation))  # done before the checkpoint: its bar ends at N/N
     if resume is None and params.imitation_missions > 0:
         from ckmtool.imitation import warm_start
 

@@ -19,8 +19,8 @@ A run killed after a checkpoint and started again continues as if it had never s
 * **the environment mid-episode**: :class:`~ckmtool.env.UavCommVecEnv`'s pending seeds, the
   missions' arrays (``MissionBatch.STATE``) and the online compensation's (``STATE``);
   ``VecMonitor``'s running returns and lengths; :class:`~ckmtool.policy.PotentialShaping`'s last
-  potential; ``VecNormalize``'s statistics (``vecnormalize.npz``, the same file as in a policy
-  folder) and its running discounted returns (which SB3's own ``VecNormalize.save`` drops);
+  potential; ``VecNormalize``'s running statistics (observations, when normalised, and returns) and
+  its running discounted returns (which SB3's own ``VecNormalize.save`` drops);
 * **the callbacks**: the episode log so far, :class:`~ckmtool.policy.CriticWarmup`'s episode count,
   the warm start's report and the list of earlier resumes (``resumed_from_episode``, written to
   ``policy.json``).
@@ -34,8 +34,8 @@ the resume.
 
 A checkpoint folder (``.checkpoints/policy-<run>/``) is sealed like a policy folder
 (:mod:`ckmtool.pipeline.policy_io`, whose functions write and read it): ``policy.pt`` and
-``training.pt`` are read with ``torch.load(weights_only=True)``, ``vecnormalize.npz`` and
-``state.npz`` with ``np.load(allow_pickle=False)``, and ``checkpoint.json`` records the format, the
+``training.pt`` are read with ``torch.load(weights_only=True)``, ``state.npz`` (the arrays of the
+state) with ``np.load(allow_pickle=False)``, and ``checkpoint.json`` records the format, the
 run's fingerprint, the JSON part of the state, each file's SHA-256 and its own (``info_sha256``), all
 checked before anything is used. A checkpoint that fails a check is refused (:class:`CheckpointError`)
 and the run starts over; nothing in it is ever unpickled.
@@ -57,12 +57,9 @@ from ckmtool.pipeline.layout import (
     CHECKPOINT_TRAINING,
     POLICY_LEGACY_MODEL,
     POLICY_LEGACY_VECNORMALIZE,
-    POLICY_VECNORMALIZE,
     POLICY_WEIGHTS,
 )
 from ckmtool.pipeline.policy_io import (
-    VECNORMALIZE_KEYS,
-    apply_vecnormalize,
     check_seal,
     check_state_dict,
     load_arrays,
@@ -70,7 +67,6 @@ from ckmtool.pipeline.policy_io import (
     policy_state,
     read_json_object,
     seal,
-    vecnormalize_arrays,
     verified_file,
     verify_files,
     write_arrays,
@@ -81,9 +77,8 @@ FORMAT = "ckmtool-policy-checkpoint"
 """``checkpoint.json["format"]``."""
 FORMAT_VERSION = 1
 """``checkpoint.json["format_version"]``."""
-FILES = (POLICY_WEIGHTS, CHECKPOINT_TRAINING, CHECKPOINT_STATE, POLICY_VECNORMALIZE)
-"""The files a checkpoint may record (the last only when the run uses VecNormalize)."""
-REQUIRED = (POLICY_WEIGHTS, CHECKPOINT_TRAINING, CHECKPOINT_STATE)
+FILES = (POLICY_WEIGHTS, CHECKPOINT_TRAINING, CHECKPOINT_STATE)
+"""The files of a checkpoint besides ``checkpoint.json``."""
 LEGACY = (POLICY_LEGACY_MODEL, POLICY_LEGACY_VECNORMALIZE, "state.json")
 """The files of an older ckmtool's checkpoint (SB3 pickles; refused, never read)."""
 _BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
@@ -110,8 +105,6 @@ class Checkpoint:
     """The policy's state dict."""
     training: dict
     """``{"optimizer": Adam state dict, "torch_rng": torch's generator state}``."""
-    vecnormalize: dict | None
-    """VecNormalize statistics (:data:`~ckmtool.pipeline.policy_io.VECNORMALIZE_KEYS`), or None."""
     state: dict
     """PPO's counters and last observation, the generators and the wrapper stack's state."""
 
@@ -222,10 +215,13 @@ def check_checkpointable(venv) -> None:
 
 def _layer_state(layer) -> dict:
     kind = _kind(layer)
-    if kind == "VecNormalize":  # the statistics are vecnormalize.npz; here what changes per step
-        old_obs = getattr(layer, "old_obs", None)
+    if kind == "VecNormalize":
+        old_obs = vars(layer).get("old_obs")
         return {
             "kind": kind,
+            # obs_rms exists only with norm_obs (vars: VecEnvWrapper.__getattr__ would look below)
+            "obs_rms": _rms_state(vars(layer)["obs_rms"]) if "obs_rms" in vars(layer) else None,
+            "ret_rms": _rms_state(layer.ret_rms),
             "returns": np.array(layer.returns, copy=True),
             "old_obs": None if old_obs is None else np.array(old_obs, copy=True),
             "old_reward": np.array(layer.old_reward, copy=True),
@@ -260,6 +256,11 @@ def _restore_layer(layer, state: dict) -> None:
         raise CheckpointError(f"checkpoint of another wrapper stack ({state.get('kind')!r} where {kind} is)")
     n = layer.num_envs
     if kind == "VecNormalize":
+        if (state["obs_rms"] is None) != ("obs_rms" not in vars(layer)):
+            raise CheckpointError("checkpoint of a run with another VecNormalize setting")
+        if state["obs_rms"] is not None:
+            _set_rms(layer.obs_rms, state["obs_rms"], "VecNormalize.obs_rms")
+        _set_rms(layer.ret_rms, state["ret_rms"], "VecNormalize.ret_rms")
         layer.returns = _array(state["returns"], (n,), "VecNormalize.returns")
         if state["old_obs"] is not None:
             layer.old_obs = np.array(state["old_obs"], copy=True)
@@ -281,6 +282,22 @@ def _restore_layer(layer, state: dict) -> None:
             raise CheckpointError("checkpoint of a run with another compensation setting")
         if batch.compensation is not None:
             _set_arrays(batch.compensation, state["compensation"], "compensation")
+
+
+def _rms_state(rms) -> dict:
+    """A ``RunningMeanStd``: mean and variance arrays, count (a float, exact in JSON)."""
+    return {
+        "mean": np.array(rms.mean, copy=True),
+        "var": np.array(rms.var, copy=True),
+        "count": float(rms.count),
+    }
+
+
+def _set_rms(rms, state: dict, what: str) -> None:
+    shape = np.shape(rms.mean)
+    rms.mean = _array(state["mean"], shape, f"{what}.mean")
+    rms.var = _array(state["var"], shape, f"{what}.var")
+    rms.count = float(state["count"])
 
 
 def _array(value, shape: tuple, what: str) -> np.ndarray:
@@ -328,8 +345,6 @@ def save_checkpoint(
 
     arrays: dict = {}
     state = _split(_model_state(model), arrays, "state")
-    venv = model.get_env()
-    vn = venv if hasattr(venv, "obs_rms") else None
     info = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -350,8 +365,6 @@ def save_checkpoint(
             CHECKPOINT_TRAINING: write_tensors(tmp / CHECKPOINT_TRAINING, training),
             CHECKPOINT_STATE: write_arrays(tmp / CHECKPOINT_STATE, arrays),
         }
-        if vn is not None:
-            files[POLICY_VECNORMALIZE] = write_arrays(tmp / POLICY_VECNORMALIZE, vecnormalize_arrays(vn))
         write_json(seal({**info, "files": files}), tmp / CHECKPOINT_INFO)
     return folder
 
@@ -411,7 +424,7 @@ def _load(folder: Path, fingerprint: str) -> Checkpoint | None:
 def _load_verified(folder: Path, info: dict, where: str) -> Checkpoint:
     names = dict(where=where, info_name=CHECKPOINT_INFO)
     verify_files(folder, info, FILES, **names)
-    paths = {name: verified_file(folder, info, name, **names) for name in REQUIRED}
+    paths = {name: verified_file(folder, info, name, **names) for name in FILES}
     policy = check_state_dict(
         load_tensors(paths[POLICY_WEIGHTS], where=where), where=where, name=POLICY_WEIGHTS
     )
@@ -419,11 +432,6 @@ def _load_verified(folder: Path, info: dict, where: str) -> Checkpoint:
     if not isinstance(training, dict) or set(training) != {"optimizer", "torch_rng"}:
         raise CheckpointError(
             f"{where}: {CHECKPOINT_TRAINING} does not hold the optimizer and torch's generator"
-        )
-    vn = None
-    if POLICY_VECNORMALIZE in info["files"]:
-        vn = load_arrays(
-            verified_file(folder, info, POLICY_VECNORMALIZE, **names), VECNORMALIZE_KEYS, where=where
         )
     tree = info.get("state")
     arrays = load_arrays(paths[CHECKPOINT_STATE], _array_keys(tree), where=where)
@@ -437,7 +445,6 @@ def _load_verified(folder: Path, info: dict, where: str) -> Checkpoint:
         resumed_from_episode=[int(e) for e in resumed],
         policy=policy,
         training=training,
-        vecnormalize=vn,
         state=_join(tree, arrays),
     )
 
@@ -460,10 +467,6 @@ def restore(model, ckpt: Checkpoint) -> None:
             raise CheckpointError("checkpoint of another wrapper stack")
         for layer, saved in zip(layers, state["env"], strict=True):
             _restore_layer(layer, saved)
-        if (ckpt.vecnormalize is None) != (not hasattr(venv, "obs_rms")):
-            raise CheckpointError("checkpoint of a run with another VecNormalize setting")
-        if ckpt.vecnormalize is not None:
-            apply_vecnormalize(venv, ckpt.vecnormalize)
         n, obs_shape = venv.num_envs, venv.observation_space.shape
         model._last_obs = _array(state["last_obs"], (n, *obs_shape), "last_obs")
         model._last_episode_starts = _array(state["last_episode_starts"], (n,), "last_episode_starts")

@@ -89,16 +89,12 @@ def _tensor_bytes(tree) -> bytes:
 
 def _state_bytes(result) -> dict:
     """Every number the rest of the run would use: weights, Adam state, VecNormalize statistics."""
-    venv = result.venv
+    venv = vars(result.venv)
+    rms = {k: venv[k] for k in ("obs_rms", "ret_rms") if k in venv}
     return {
         "policy": _tensor_bytes(result.model.policy.state_dict()),
         "optimizer": _tensor_bytes(result.model.policy.optimizer.state_dict()),
-        "obs_rms": venv.obs_rms.mean.tobytes()
-        + venv.obs_rms.var.tobytes()
-        + repr(venv.obs_rms.count).encode(),
-        "ret_rms": venv.ret_rms.mean.tobytes()
-        + venv.ret_rms.var.tobytes()
-        + repr(venv.ret_rms.count).encode(),
+        **{k: r.mean.tobytes() + r.var.tobytes() + repr(r.count).encode() for k, r in rms.items()},
         "timesteps": result.model.num_timesteps,
     }
 
@@ -208,13 +204,11 @@ NOT_STATE = {"venv", "config", "class_attributes", "t_start", "results_writer", 
 def test_restore_reproduces_every_attribute_of_the_wrapper_stack():
     """Every attribute of every layer (and of the missions and the compensation) after a restore
     equals the original's, so no state can be forgotten when a field is added."""
-    from ckmtool.pipeline.policy_io import apply_vecnormalize, vecnormalize_arrays
     from ckmtool.resume import _layer_state, _layers, _restore_layer
 
     original, fresh = _stack(0), _stack(1)
     for a, b in zip(_layers(original), _layers(fresh), strict=True):
         _restore_layer(b, _layer_state(a))
-    apply_vecnormalize(fresh, vecnormalize_arrays(original))
     for a, b in zip(_layers(original), _layers(fresh), strict=True):
         attrs = set(vars(a)) - NOT_STATE
         assert attrs == set(vars(b)) - NOT_STATE
@@ -278,7 +272,6 @@ def _plant(folder: Path, name: str, marker: Path) -> None:
     [
         ("policy.pt", "policy.pt is not a plain state dict"),
         ("training.pt", "training.pt is not a plain state dict"),
-        ("vecnormalize.npz", "vecnormalize.npz is not plain arrays"),
         ("state.npz", "state.npz is not plain arrays"),
         ("checkpoint.json", "checkpoint.json is not a JSON file"),
     ],
@@ -291,7 +284,7 @@ def test_a_payload_in_any_checkpoint_file_never_runs(checkpoint, tmp_path, name,
     assert not marker.exists()
 
 
-@pytest.mark.parametrize("name", ["policy.pt", "training.pt", "vecnormalize.npz", "state.npz"])
+@pytest.mark.parametrize("name", ["policy.pt", "training.pt", "state.npz"])
 def test_a_modified_checkpoint_file_is_refused_by_its_hash(checkpoint, name):
     data = bytearray((checkpoint / name).read_bytes())
     data[-1] ^= 1

@@ -10,7 +10,7 @@
     figures/*.png|svg                                                                      figures
     <folder>/..., figures-<folder>/...      another evaluation (evaluate.folder, figures --eval)
     .checkpoints/<kind>-<name>/                                  resumable checkpoints of a running stage
-    .checkpoints/policy-<run>/{policy.pt, training.pt, vecnormalize.npz, state.npz, checkpoint.json}
+    .checkpoints/policy-<run>/{policy.pt, training.pt, state.npz, checkpoint.json}  train-policy (ckmtool.resume)
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ CKM_MODEL, CKM_INFO, CKM_LOG, CKM_METRICS = "model.pt", "ckm.json", "log.parquet
 POLICY_WEIGHTS, POLICY_VECNORMALIZE = "policy.pt", "vecnormalize.npz"
 POLICY_LEGACY_MODEL, POLICY_LEGACY_VECNORMALIZE = "model.zip", "vecnormalize.pkl"
 POLICY_EPISODES, POLICY_INFO = "episodes.parquet", "policy.json"
-# files of a train-policy checkpoint (ckmtool.resume) besides POLICY_WEIGHTS and POLICY_VECNORMALIZE
+# files of a train-policy checkpoint (ckmtool.resume) besides POLICY_WEIGHTS
 CHECKPOINT_TRAINING, CHECKPOINT_STATE, CHECKPOINT_INFO = "training.pt", "state.npz", "checkpoint.json"
 
 

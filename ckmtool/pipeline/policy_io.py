@@ -336,7 +336,11 @@ def load_tensors(path: Path, *, where: str):
 
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError, zipfile.BadZipFile) as exc:
+    except pickle.UnpicklingError:  # torch's own text would suggest loading it without the guard
+        raise ArtifactError(
+            f"{where}: {Path(path).name} is not a plain state dict (it holds other objects; not loaded)"
+        ) from None
+    except (RuntimeError, EOFError, ValueError, OSError, zipfile.BadZipFile) as exc:
         raise ArtifactError(
             f"{where}: {Path(path).name} is not a plain state dict ({_first_line(exc)})"
         ) from None
