@@ -252,8 +252,9 @@ def _layer_state(layer) -> dict:
 
 def _restore_layer(layer, state: dict) -> None:
     kind = _kind(layer)
-    if not isinstance(state, dict) or state.get("kind") != kind:
-        raise CheckpointError(f"checkpoint of another wrapper stack ({state.get('kind')!r} where {kind} is)")
+    saved = state.get("kind") if isinstance(state, dict) else None
+    if saved != kind:
+        raise CheckpointError(f"checkpoint of another wrapper stack ({saved!r} where {kind} is)")
     n = layer.num_envs
     if kind == "VecNormalize":
         if (state["obs_rms"] is None) != ("obs_rms" not in vars(layer)):
@@ -485,6 +486,6 @@ def restore(model, ckpt: Checkpoint) -> None:
             model.action_space._np_random = _generator(rng["action_space"])
     except CheckpointError:
         raise
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
         text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise CheckpointError(f"checkpoint does not fit this run ({text})") from None
