@@ -37,7 +37,14 @@ from stages.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
 runner = CliRunner()
-TINY_DATA = ["--n-uav-positions", "60", "--trajectory-steps", "10", "--users-per-batch", "4"]
+TINY_DATA = [
+    "--n-uav-positions",
+    "60",
+    "--trajectory-steps",
+    "5",
+    "--users-per-batch",
+    "5",
+]  # 60 users: >= 5 per split
 TINY_CKM = ["--epochs", "1", "--batch-size", "256"]
 TINY_EVAL = ["--policies", "planner,greedy", "--no-dynamic"]
 KILL_WAIT_S = 240
