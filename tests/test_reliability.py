@@ -109,7 +109,7 @@ CASES = [
     ("dynamic-policies-missing", "the damaged-city pair's runs are missing", "`error: no trained policy for pec-cep5, os-cep5 under <out>/policy: train them (...) or leave them out: --policies planner --no-dynamic`, exit 2"),
     ("policy-name-escapes", "`--policies ../../x`", "`error: evaluate: run name '../../x' must look like <knowledge>-cep<k>, ...`, exit 2"),
     ("policy-other-city", "a policy trained in city A evaluated in city B", "`error: policy oracle-cep0 was trained in scene <A>, but this evaluation's city is scene <B> (<scene.parquet>): retrain it here, ...`, exit 2"),
-    ("policy-json-corrupt", "`policy.json` is not JSON", "`error: <policy.json>: not a JSON file (...)`, exit 2"),
+    ("policy-json-corrupt", "`policy.json` is not JSON", "`error: policy <folder>: policy.json is not a JSON file (...)`, exit 2"),
     ("policy-json-edited", "`policy.json` edited by hand", "`error: policy <folder>: policy.json does not match its info_sha256 (modified?)`, exit 2"),
     ("policy-weights-tampered", "`policy.pt` replaced or modified", "`error: policy <folder>: policy.pt does not match the SHA-256 in policy.json (modified?)`, exit 2; nothing unpickled"),
     ("policy-legacy-pickles", "an old folder with `model.zip` / `vecnormalize.pkl`", "`error: policy folder <folder> written by an older ckmtool: retrain it ... (... are pickles and are never loaded)`, exit 2"),
@@ -118,7 +118,7 @@ CASES = [
     ("figures-nothing", "`figures` before any stage ran", "`error: no artifacts to draw under <out> (run the pipeline stages first)`, exit 2"),
     # ---------------------------------------------------------------- faults and the terminal
     ("ctrl-c", "Ctrl-C during a stage", "`interrupted; rerun the same command to resume`, exit 130; the folders it created are removed"),
-    ("out-is-a-file", "`--out` is an existing file", "`error: output folder <out>/data is not writable (...)`, exit 2"),
+    ("out-is-a-file", "`--out` is an existing file", "`error: output folder <out> is not writable (...)`, exit 2"),
     ("library-warning", "a library warning during a stage (scikit-learn ConvergenceWarning)", "collected, not printed as it happens: one `warning: sklearn ConvergenceWarning: ...` line on stderr after the stage, exit 0"),
     ("progress-ends-at-total", "progress bars of gen-data and train-policy", "end at N/N (`1200/1200` rows, `2/2` episodes)"),
     ("help-defaults", "`<stage> --help`", "each flag shows its effective default (`[default: (40 from params.yaml --profile small)]`) and the choices of enumerated keys; `evaluate --help` lists the accepted policy names"),
@@ -766,7 +766,7 @@ def _(world):
     out, folder = world.policy_copy()
     (folder / "policy.json").write_text("{")
     expect_error(
-        _evaluate(out, world, "--policies", "oracle-cep0"), f"{folder / 'policy.json'}: not a JSON file"
+        _evaluate(out, world, "--policies", "oracle-cep0"), f"policy {folder}: policy.json is not a JSON file"
     )
 
 
@@ -857,7 +857,7 @@ def _(world):
 def _(world):
     out = world.tmp / "a-file"
     out.write_text("I am a file")
-    expect_error(["gen-data", *world.args(out), *TINY_DATA], f"output folder {out / 'data'} is not writable")
+    expect_error(["gen-data", *world.args(out), *TINY_DATA], f"output folder {out} is not writable")
 
 
 @check("library-warning")

@@ -39,7 +39,7 @@ POLICY_RUNS = ("ckm-cep5", "pec-cep5")
 """The train-policy runs exercised: ckm reads the plain CKM, pec the robust one."""
 TINY = {
     "gen-data": ["--n-uav-positions", "100", "--trajectory-steps", "10", "--users-per-batch", "8"]
-    + ["--set", "gen_data.damaged_n_uav_positions=50"],
+    + ["--set", "gen_data.damaged_n_uav_positions=100"],  # 80 damaged-city users: >= 5 per split
     "train-ckm": ["--epochs", "1", "--batch-size", "256"],
     "update-ckm": ["--epochs", "1", "--batch-size", "256"],
     "eval-ckm": ["--ceps", "0,5", "--set", "eval_ckm.max_test_rows=100"]
