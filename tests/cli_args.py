@@ -12,3 +12,14 @@ def small(params: Path, out: Path) -> list[str]:
 
 TINY_ORACLE_POLICY = ["--knowledge", "oracle", "--cep", "0", "--episodes", "2", "--n-envs", "2"]
 """``train-policy`` options of the quickest policy: oracle knowledge, 2 episodes on 2 envs."""
+
+
+def ok(args: list[str]):
+    """Run ``ckmtool <args>`` in-process and assert exit 0 (the output is the failure message)."""
+    from typer.testing import CliRunner
+
+    from stages.cli import app
+
+    r = CliRunner().invoke(app, args, catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    return r

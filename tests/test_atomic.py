@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from cli_args import ok as _ok
 from cli_args import small
 from typer.testing import CliRunner
 
@@ -49,12 +50,6 @@ TINY_CKM = ["--epochs", "1", "--batch-size", "256"]
 TINY_EVAL = ["--policies", "planner,greedy", "--no-dynamic"]
 KILL_WAIT_S = 240
 """How long a kill test waits for the stage's first staged file (a loaded 2-core machine is slow). [s]"""
-
-
-def _ok(args):
-    r = runner.invoke(app, args, catch_exceptions=False)
-    assert r.exit_code == 0, r.output
-    return r
 
 
 # ------------------------------------------------------------------------------------------ units

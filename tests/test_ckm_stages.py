@@ -6,6 +6,7 @@ import json
 import shutil
 
 import pytest
+from cli_args import ok as _ok
 from typer.testing import CliRunner
 
 from ckmtool.artifacts import read_meta, read_table
@@ -15,12 +16,6 @@ from stages.cli import app
 runner = CliRunner()
 TINY_DATA = ["--n-uav-positions", "120", "--trajectory-steps", "20", "--users-per-batch", "10"]
 TINY_CKM = ["--epochs", "2", "--batch-size", "256"]
-
-
-def _ok(args):
-    r = runner.invoke(app, args, catch_exceptions=False)
-    assert r.exit_code == 0, r.output
-    return r
 
 
 def _err(args, match):

@@ -7,18 +7,13 @@ import shutil
 from pathlib import Path
 
 import pandas as pd
+from cli_args import ok as _ok
 from typer.testing import CliRunner
 
 from stages.cli import app
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _ok(args):
-    r = runner.invoke(app, args, catch_exceptions=False)
-    assert r.exit_code == 0, r.output
-    return r
 
 
 def test_small_pipeline_end_to_end(tmp_path):
