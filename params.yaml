@@ -59,6 +59,7 @@ gen_data:
 train_ckm:
   split_fractions: [0.8, 0.1, 0.1]       # train / validation / test users (no user in two splits)
   max_train_rows: 0                      # 0 = all
+  seed: 0                                # training seed of the map; the user split stays on base.seed
   model:
     kind: robust                         # robust (PEC) or plain (the paper's ordinary CKM)
     cep_m: 5.0                           # the paper trains with CEP = 5 m [m]
@@ -71,7 +72,7 @@ train_ckm:
     patience: 8
     lr_decay_factor: 0.5
     lr_decay_patience: 3
-    arch: paper                          # paper (residual MLP, the reproduction) or field (ckmtool.ckm.field)
+    arch: field                          # field (ckmtool.ckm.field, the default) or paper (residual MLP, the reproduction)
     field:                               # ckmtool.ckm.field.FieldArchitecture (arch: field)
       grid_cells_m: [100.0, 50.0, 25.0, 12.5]  # learned grids of the user's (x, y) [m]
       grid_features: 4
@@ -178,7 +179,9 @@ profiles:
       model:
         epochs: 8
         batch_size: 512
-        architecture:
+        field:
+          hidden: [64, 64]
+        architecture:                    # with --set train_ckm.model.arch=paper
           width: 64
           n_blocks: 2
     eval_ckm:

@@ -21,7 +21,6 @@ from stages.common import (
     OutOpt,
     ParamsOpt,
     ProfileOpt,
-    SeedOpt,
     SetOpt,
     flag_overrides,
     load_params,
@@ -34,7 +33,7 @@ SECTIONS = ("base", "train_ckm")
 TrainCkmSetOpt = SetOpt(*SECTIONS)
 FileOpt = dict(dir_okay=False)
 FLAGS = {
-    "seed": "base.seed",
+    "seed": "train_ckm.seed",
     **{k: f"train_ckm.model.{k}" for k in ("kind", "convention", "epochs", "batch_size", "lr")},
     "cep": "train_ckm.model.cep_m",
 }
@@ -46,7 +45,14 @@ def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
     out: OutOpt = Path("artifacts"),
-    seed: SeedOpt = None,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            "--seed",
+            help="Training seed of the map (weights, batches, noise); the user split stays on base.seed. "
+            "Seed s > 0 writes ckm/<name>-seed<s>.",
+        ),
+    ] = None,
     kind: Annotated[
         str | None, typer.Option(help="CKM kind: robust (CEP noise on half of each batch, flag 1) or plain.")
     ] = None,

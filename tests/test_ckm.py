@@ -94,7 +94,7 @@ def tiny(scene):
     rng = np.random.default_rng(1)
     tr = synthetic_frame(scene, 40, 10, rng)
     va = synthetic_frame(scene, 10, 10, rng, first_id=100)
-    cfg = CkmTrainConfig(epochs=2, **SMALL)
+    cfg = CkmTrainConfig(arch="paper", epochs=2, **SMALL)
     ckm, log = train_ckm(tr, va, {scene.scene_id: scene}, cfg, seed=3)
     return ckm, log, tr, va
 
@@ -109,7 +109,14 @@ def step_models(scene):
     models = {}
     for kind in ("plain", "robust"):
         cfg = CkmTrainConfig(
-            kind=kind, cep_m=10.0, epochs=30, batch_size=256, architecture=ARCH64, lr=3e-3, patience=10
+            arch="paper",
+            kind=kind,
+            cep_m=10.0,
+            epochs=30,
+            batch_size=256,
+            architecture=ARCH64,
+            lr=3e-3,
+            patience=10,
         )
         models[kind], _ = train_ckm(tr, va, {scene.scene_id: scene}, cfg, seed=0)
     return models, tr, te
@@ -296,7 +303,7 @@ def test_bad_config_values_raise(field, value):
         if field in arch_fields:
             CkmTrainConfig(architecture=CkmArchitecture(**{field: value}))
         else:
-            CkmTrainConfig(**{field: value})
+            CkmTrainConfig(arch="paper", **{field: value})
 
 
 def test_check_frame_errors(tiny, scene):
@@ -309,7 +316,7 @@ def test_check_frame_errors(tiny, scene):
     with pytest.raises(ValueError, match="not among the scenes"):
         check_frame(tr.assign(scene_id="elsewhere"), scenes)
     with pytest.raises(ValueError, match="no rows"):
-        train_ckm(tr, tr.iloc[:0], scenes, CkmTrainConfig(epochs=1, **SMALL), seed=0)
+        train_ckm(tr, tr.iloc[:0], scenes, CkmTrainConfig(arch="paper", epochs=1, **SMALL), seed=0)
 
 
 def test_split_by_user_has_no_overlap(scene):
@@ -329,7 +336,9 @@ def test_split_by_user_has_no_overlap(scene):
 def test_overfits_a_small_batch(scene):
     """64 rows, one full batch per epoch: the training loss falls by at least 1000x in 150 steps (observed ~1e7)."""
     df = synthetic_frame(scene, 8, 8, np.random.default_rng(4))
-    cfg = CkmTrainConfig(kind="plain", epochs=150, batch_size=64, architecture=ARCH64, lr=3e-3, patience=150)
+    cfg = CkmTrainConfig(
+        arch="paper", kind="plain", epochs=150, batch_size=64, architecture=ARCH64, lr=3e-3, patience=150
+    )
     ckm, log = train_ckm(df, df, {scene.scene_id: scene}, cfg, seed=0)
     assert list(log.columns)[:3] == ["epoch", "train_loss", "train_rmse_db"] and len(log) == 150
     assert log["train_loss"].iloc[-1] < log["train_loss"].iloc[0] / 1000
@@ -376,10 +385,14 @@ def test_robust_beats_plain_on_noisy_inputs(step_models, scene):
 
 def test_same_seed_same_weights(tiny, scene):
     ckm, log, tr, va = tiny
-    again, log2 = train_ckm(tr, va, {scene.scene_id: scene}, CkmTrainConfig(epochs=2, **SMALL), seed=3)
+    again, log2 = train_ckm(
+        tr, va, {scene.scene_id: scene}, CkmTrainConfig(arch="paper", epochs=2, **SMALL), seed=3
+    )
     assert weights_equal(ckm.model, again.model)
     pd.testing.assert_frame_equal(log.drop(columns="seconds"), log2.drop(columns="seconds"))
-    other, _ = train_ckm(tr, va, {scene.scene_id: scene}, CkmTrainConfig(epochs=2, **SMALL), seed=4)
+    other, _ = train_ckm(
+        tr, va, {scene.scene_id: scene}, CkmTrainConfig(arch="paper", epochs=2, **SMALL), seed=4
+    )
     assert not weights_equal(ckm.model, other.model)
 
 
@@ -391,7 +404,7 @@ def test_resume_after_interruption_equals_uninterrupted_run(tiny, scene, tmp_pat
     """Killed after epoch 2 of 4, rerun with the same checkpoint_dir: identical weights and log."""
     _, _, tr, va = tiny
     scenes = {scene.scene_id: scene}
-    cfg = CkmTrainConfig(epochs=4, **SMALL)
+    cfg = CkmTrainConfig(arch="paper", epochs=4, **SMALL)
     full, full_log = train_ckm(tr, va, scenes, cfg, seed=7)
 
     def stop_after_second(row):
@@ -411,7 +424,7 @@ def test_resume_after_interruption_equals_uninterrupted_run(tiny, scene, tmp_pat
     seen.clear()
     done, _ = train_ckm(tr, va, scenes, cfg, seed=7, checkpoint_dir=tmp_path, on_epoch=seen.append)
     assert seen == [] and weights_equal(done.model, full.model)
-    cfg2 = CkmTrainConfig(epochs=1, **SMALL)
+    cfg2 = CkmTrainConfig(arch="paper", epochs=1, **SMALL)
     train_ckm(tr, va, scenes, cfg2, seed=7, checkpoint_dir=tmp_path, on_epoch=seen.append)
     assert [r["epoch"] for r in seen] == [0]
 
@@ -424,7 +437,7 @@ def test_incremental_update_starts_from_the_old_map(step_models):
     rng = np.random.default_rng(11)
     new_tr = synthetic_frame(new_scene, 60, 8, rng, x_range=STEP_RANGE_M, first_id=50_000)
     new_va = synthetic_frame(new_scene, 20, 8, rng, x_range=STEP_RANGE_M, first_id=60_000)
-    cfg = CkmTrainConfig(cep_m=10.0, epochs=1, batch_size=256, architecture=ARCH64, lr=1e-3)
+    cfg = CkmTrainConfig(arch="paper", cep_m=10.0, epochs=1, batch_size=256, architecture=ARCH64, lr=1e-3)
     scenes = {new_scene.scene_id: new_scene}
     updated, log_upd = train_ckm(new_tr, new_va, scenes, cfg, init_from=old, seed=0)
     assert (updated.label_mean_db, updated.label_std_db) == (old.label_mean_db, old.label_std_db)
@@ -439,7 +452,7 @@ def test_incremental_update_starts_from_the_old_map(step_models):
         _, log_fresh = train_ckm(new_tr, new_va, scenes, cfg, seed=seed)
         ratios.append(log_upd["val_rmse_clean_db"].iloc[0] / log_fresh["val_rmse_clean_db"].iloc[0])
     assert np.median(ratios) < 0.5, ratios
-    other_shape = CkmTrainConfig(epochs=1, architecture=CkmArchitecture(width=32))
+    other_shape = CkmTrainConfig(arch="paper", epochs=1, architecture=CkmArchitecture(width=32))
     with pytest.raises(ValueError, match="architecture"):
         train_ckm(new_tr, new_va, scenes, other_shape, init_from=old, seed=0)
 

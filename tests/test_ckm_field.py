@@ -276,7 +276,10 @@ def test_arch_is_checked_and_recorded():
         25.0,
         12.5,
     )
-    assert "arch" not in CkmTrainConfig().record() and "width" in CkmTrainConfig().record()
+    assert (
+        "arch" not in CkmTrainConfig(arch="paper").record()
+        and "width" in CkmTrainConfig(arch="paper").record()
+    )
     scene = one_box_scene()
     df = synthetic_frame(scene, 4, 4, np.random.default_rng(0))
     with pytest.raises(ValueError, match="needs the carrier frequency"):

@@ -257,6 +257,8 @@ def test_field_arch_trains_evaluates_and_updates_through_the_cli(pipeline, tmp_p
             "--kind",
             "robust",
             *TINY_CKM,
+            "--set",
+            "train_ckm.model.arch=paper",
             "--init-from",
             str(art / "ckm" / "field-r"),
             *damaged,

@@ -120,12 +120,15 @@ def test_ckm_architecture_is_nested_and_flattened_for_the_record(params_file):
     _, small = resolve(raw, "train_ckm", profile="small")
     assert paper.model.architecture == CkmArchitecture()
     assert small.model.architecture == CkmArchitecture(width=64, n_blocks=2)
-    # ckm.json (format 1) and the checkpoint fingerprint keep the flat layout, in the old key order
-    record = small.model.record()
+    assert (paper.model.arch, small.model.arch) == ("field", "field")
+    # a paper-architecture ckm.json (format 1) and its checkpoint fingerprint keep the flat layout,
+    # in the old key order
+    _, small_paper = resolve(raw, "train_ckm", profile="small", overrides={"train_ckm.model.arch": "paper"})
+    record = small_paper.model.record()
     assert "architecture" not in record and record["width"] == 64 and record["n_blocks"] == 2
     assert list(record)[-6:] == [f.name for f in dataclasses.fields(CkmArchitecture)]
     # a paper record has no arch / field keys (the layout before the field architecture existed)
-    old_fields = [f.name for f in dataclasses.fields(small.model) if f.name not in ("arch", "field")]
+    old_fields = [f.name for f in dataclasses.fields(small_paper.model) if f.name not in ("arch", "field")]
     assert list(record)[:-6] == old_fields[:-1]
 
 

@@ -21,6 +21,11 @@ class TrainCkmParams:
     """Train / validation / test shares of the ground users (no user is in two splits)."""
     max_train_rows: int = 0
     """Use at most this many training rows (0 = all); for quick experiments."""
+    seed: int = 0
+    """Training seed of the map (initial weights, batch order, training noise), apart from
+    ``base.seed``, which draws the user split: maps of different training seeds share their test
+    users, so they can be compared link by link (eval_ckm.replicate_seeds). The folder of a map
+    with seed s > 0 is ``<name>-seed<s>``."""
     model: CkmTrainConfig = field(default_factory=CkmTrainConfig)
     """Optimiser, noise model and network (ckmtool.ckm.training.CkmTrainConfig; the network shape is
     ``train_ckm.model.architecture``, ckmtool.ckm.model.CkmArchitecture)."""
@@ -34,6 +39,8 @@ class TrainCkmParams:
             )
         if self.max_train_rows < 0:
             raise ConfigError(f"train_ckm.max_train_rows must be >= 0, got {self.max_train_rows}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"train_ckm.seed must be an integer >= 0, got {self.seed!r}")
 
 
 @dataclass(frozen=True)

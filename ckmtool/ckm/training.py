@@ -69,10 +69,10 @@ class CkmTrainConfig:
     """Multiply the learning rate by this when the validation score stalls (1 = constant)."""
     lr_decay_patience: int = 3
     """Epochs without improvement before the learning rate is decayed."""
-    arch: str = "paper"
-    """CKM architecture: 'paper' (residual MLP on positions + scene encoding, shaped by
-    ``architecture``) or 'field' (free space + city features + learned position grids, shaped by
-    ``field``; ckmtool.ckm.field)."""
+    arch: str = "field"
+    """CKM architecture: 'field' (the default: free space + city features + learned position grids,
+    shaped by ``field``; ckmtool.ckm.field) or 'paper' (the paper's residual MLP on positions + scene
+    encoding, shaped by ``architecture``; the reproduction reference)."""
     field: FieldArchitecture = dataclass_field(default_factory=FieldArchitecture)
     """Shape of the 'field' CKM (``train_ckm.model.field``; used with ``arch: field``)."""
     architecture: CkmArchitecture = dataclass_field(default_factory=CkmArchitecture)

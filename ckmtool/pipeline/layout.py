@@ -122,6 +122,12 @@ class ArtifactLayout:
         """The folder of the CKM ``name`` (``ckm/<name>/``)."""
         return self.ckm_dir / name
 
+    @staticmethod
+    def seed_name(name: str, seed: int) -> str:
+        """Name of the CKM ``name`` trained with ``train_ckm.seed`` = ``seed``: ``name`` itself for
+        seed 0 (the map the missions use), ``<name>-seed<seed>`` for the other training seeds."""
+        return f"{name}-seed{seed}" if seed else name
+
     # ---------------------------------------------------------------------------------- eval-ckm
     @property
     def ckm_eval_dir(self) -> Path:

@@ -53,9 +53,10 @@ class Stream(enum.IntEnum):
     PPO = 31  # train-policy
 
 
-def stream_rng(seed: int, stream: int) -> np.random.Generator:
-    """Independent generator number ``stream`` of a master seed (no hidden global state)."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stream,)))
+def stream_rng(seed: int, stream: int, *sub: int) -> np.random.Generator:
+    """Independent generator number ``stream`` of a master seed (no hidden global state); ``sub``
+    keys split a stream further (e.g. a CKM's training seed, ``train_ckm.seed``)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stream, *sub)))
 
 
 MEMORY_SHARE = 0.8

@@ -28,9 +28,9 @@ from ckmtool.schemas import LOG_TIMING
 STAGE = "train-ckm"
 
 
-def default_name(kind: str, cep_m: float) -> str:
-    """Folder name of a CKM: ``robust-cep5`` or ``plain``."""
-    return f"robust-cep{cep_m:g}" if kind == "robust" else "plain"
+def default_name(kind: str, cep_m: float, seed: int = 0) -> str:
+    """Folder name of a CKM: ``robust-cep5`` or ``plain`` (``-seed<s>`` added for a training seed s > 0)."""
+    return ArtifactLayout.seed_name(f"robust-cep{cep_m:g}" if kind == "robust" else "plain", seed)
 
 
 MIN_SPLIT_USERS = 5
@@ -54,6 +54,13 @@ def split(df, fractions, seed: int):
             "users: collect more (gen_data.n_uav_positions)"
         )
     return parts
+
+
+def training_seed(base_seed: int, train_seed: int) -> int:
+    """The torch / numpy seed of a CKM's training: from the master seed and ``train_ckm.seed``
+    (seed 0 keeps the stream of the maps trained before training seeds existed)."""
+    sub = (train_seed,) if train_seed else ()
+    return int(stream_rng(base_seed, Stream.TRAIN, *sub).integers(2**31))
 
 
 def test_scores(ckm: Ckm, test_df, scene, cep_m: float, convention: str, seed: int) -> dict[str, float]:
@@ -87,7 +94,7 @@ def run(
     layout = ArtifactLayout.of(layout)
     cfg = params.model
     data_path = data_path or layout.pathloss()
-    name = name or default_name(cfg.kind, cfg.cep_m)
+    name = name or default_name(cfg.kind, cfg.cep_m, params.seed)
     target = layout.ckm(name)
     ensure_writable(target.parent)
     df, scene, _ = load_dataset(data_path, scene_path, base=base)
@@ -110,7 +117,7 @@ def run(
             init_from=init,
             checkpoint_dir=ckpt,
             on_epoch=lambda row: update(int(row["epoch"]) + 1),  # "epoch" is 0-based
-            seed=int(stream_rng(base.seed, Stream.TRAIN).integers(2**31)),
+            seed=training_seed(base.seed, params.seed),
             frequency_hz=base.radio.frequency_hz,
         )
         update(len(log), len(log))  # early stopping: the bar ends at N/N, N the epochs run
@@ -131,6 +138,7 @@ def run(
         "data_file": data_path.name,
         "data_sha256": file_sha256(data_path),
         "split_seed": base.seed,
+        "train_seed": params.seed,
         "split_fractions": list(params.split_fractions),
         "init_from": _as_recorded(init_from, layout) if init_from else None,
     }
