@@ -24,15 +24,24 @@ $(STAMP): pyproject.toml
 	$(BIN)/python tools/check_torch.py
 	@touch $(STAMP)
 
+# The training seeds of the replicate CKMs that eval-ckm scores (eval_ckm.replicate_seeds) of the
+# profile $(1) ('' = the paper profile).
+CKM_SEEDS = $(shell $(BIN)/python -c 'import sys; from ckmtool.config import read_params_file, resolve; \
+  print(*resolve(read_params_file("params.yaml"), "eval_ckm", profile=sys.argv[1] or None)[1].replicate_seeds)' '$(1)')
+
 # The whole chain, one recipe for every profile: $(1) options of the data and CKM stages,
-# $(2) options of train-policy and evaluate, $(3) the artifacts folder.
+# $(2) options of train-policy and evaluate, $(3) the artifacts folder, $(4) the data/CKM profile.
 define pipeline
 	ckmtool gen-data $(1)
 	ckmtool train-ckm $(1) --kind robust
 	ckmtool train-ckm $(1) --kind plain
+	@for s in $(call CKM_SEEDS,$(4)); do for k in robust plain; do \
+	  echo "ckmtool train-ckm $(1) --kind $$k --seed $$s"; ckmtool train-ckm $(1) --kind $$k --seed $$s || exit 1; \
+	done; done
 	ckmtool eval-ckm $(1)
 	ckmtool train-ckm $(1) --kind robust --init-from $(3)/ckm/robust-cep5 \
 	  --data $(3)/data/pathloss_damaged.parquet --name robust-cep5-updated
+	ckmtool train-ckm $(1) --kind robust --data $(3)/data/pathloss_damaged.parquet --name robust-cep5-damaged
 	@runs="$(POLICIES)"; test -n "$$runs" || { echo "error: no train_policy_runs in params.yaml" >&2; exit 1; }; \
 	for p in $$runs; do ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} || exit 1; done
 	ckmtool evaluate $(2)
@@ -42,13 +51,13 @@ endef
 
 # The small profile (same stage code as `dvc repro`, smaller numbers): minutes.
 demo: $(STAMP)
-	$(call pipeline,$(SMALL),$(SMALL),$(OUT))
+	$(call pipeline,$(SMALL),$(SMALL),$(OUT),small)
 
 # Paper-size data and CKMs, policies on the `fast` profile (README, "Policy results"), evaluated with
 # both truths (eval/: world model; eval-truth-ckm/: the paper's CKM truth).
 FAST_OUT ?= artifacts
 fast: $(STAMP)
-	$(call pipeline,--out $(FAST_OUT),--profile fast --out $(FAST_OUT),$(FAST_OUT))
+	$(call pipeline,--out $(FAST_OUT),--profile fast --out $(FAST_OUT),$(FAST_OUT),)
 	ckmtool evaluate --profile fast --out $(FAST_OUT) --truth ckm --folder eval-truth-ckm
 	ckmtool figures --out $(FAST_OUT) --eval eval-truth-ckm
 

@@ -62,6 +62,7 @@ stages:
         - ckmtool/positioning.py
         - ckmtool/scene.py
         - ckmtool/schemas.py
+        - ckmtool/stats.py
         - ckmtool/units.py
         - stages/__init__.py
         - stages/common.py
@@ -73,6 +74,73 @@ stages:
       outs:
         - artifacts/ckm/${item.name}
 
+  train-ckm-seed:  # the same maps with other training seeds (eval_ckm.replicate_seeds), scored by eval-ckm
+    matrix:
+      map:
+        - {kind: robust, name: robust-cep5}
+        - {kind: plain, name: plain}
+      seed: ${eval_ckm.replicate_seeds}
+    cmd: >-
+      ckmtool train-ckm --params params.yaml --out artifacts --kind ${item.map.kind} --seed ${item.seed}
+      --name ${item.map.name}-seed${item.seed}
+    deps:
+      - artifacts/data/pathloss.parquet
+      - artifacts/data/scene.parquet
+      - ckmtool/__init__.py
+      - ckmtool/artifacts.py
+      - ckmtool/baselines.py
+      - ckmtool/channel
+      - ckmtool/ckm
+      - ckmtool/config.py
+      - ckmtool/errors.py
+      - ckmtool/knowledge.py
+      - ckmtool/pipeline
+      - ckmtool/positioning.py
+      - ckmtool/scene.py
+      - ckmtool/schemas.py
+      - ckmtool/stats.py
+      - ckmtool/units.py
+      - stages/__init__.py
+      - stages/common.py
+      - stages/train_ckm.py
+    params:
+      - base.seed
+      - base.scenario
+      - train_ckm
+    outs:
+      - artifacts/ckm/${item.map.name}-seed${item.seed}
+
+  train-ckm-damaged:  # a map trained from scratch on the damaged city: what the update is compared with
+    cmd: >-
+      ckmtool train-ckm --params params.yaml --out artifacts --kind robust
+      --data artifacts/data/pathloss_damaged.parquet --name robust-cep5-damaged
+    deps:
+      - artifacts/data/pathloss_damaged.parquet
+      - artifacts/data/scene_damaged.parquet
+      - ckmtool/__init__.py
+      - ckmtool/artifacts.py
+      - ckmtool/baselines.py
+      - ckmtool/channel
+      - ckmtool/ckm
+      - ckmtool/config.py
+      - ckmtool/errors.py
+      - ckmtool/knowledge.py
+      - ckmtool/pipeline
+      - ckmtool/positioning.py
+      - ckmtool/scene.py
+      - ckmtool/schemas.py
+      - ckmtool/stats.py
+      - ckmtool/units.py
+      - stages/__init__.py
+      - stages/common.py
+      - stages/train_ckm.py
+    params:
+      - base.seed
+      - base.scenario
+      - train_ckm
+    outs:
+      - artifacts/ckm/robust-cep5-damaged
+
   update-ckm:  # dynamic city (paper Fig. 8): incremental update of the robust CKM on the damaged scene
     cmd: >-
       ckmtool train-ckm --params params.yaml --out artifacts --kind robust
@@ -81,7 +149,7 @@ stages:
     deps:
       - artifacts/data/pathloss_damaged.parquet
       - artifacts/data/scene_damaged.parquet
-      - artifacts/data/pathloss.parquet  # the old city's test users: scores before and after the update
+      - artifacts/data/pathloss.parquet  # the old city: replayed rows, and test users scored before / after
       - artifacts/data/scene.parquet
       - artifacts/ckm/robust-cep5
       - ckmtool/__init__.py
@@ -96,6 +164,7 @@ stages:
       - ckmtool/positioning.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
+      - ckmtool/stats.py
       - ckmtool/units.py
       - stages/__init__.py
       - stages/common.py
@@ -112,8 +181,7 @@ stages:
     deps:
       - artifacts/data/pathloss.parquet
       - artifacts/data/scene.parquet
-      - artifacts/ckm/robust-cep5
-      - artifacts/ckm/plain
+      - artifacts/ckm  # robust-cep5, plain and their other training seeds (<map>-seed<s>)
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
       - ckmtool/baselines.py
@@ -126,6 +194,7 @@ stages:
       - ckmtool/positioning.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
+      - ckmtool/stats.py
       - ckmtool/units.py
       - stages/__init__.py
       - stages/common.py
@@ -138,6 +207,7 @@ stages:
     outs:
       - artifacts/ckm_eval/cep_sweep.parquet
       - artifacts/ckm_eval/predictions.parquet
+      - artifacts/ckm_eval/seeds.parquet
     metrics:
       - artifacts/ckm_eval/metrics.json:
           cache: false
@@ -171,6 +241,7 @@ stages:
         - ckmtool/resume.py
         - ckmtool/scene.py
         - ckmtool/schemas.py
+        - ckmtool/stats.py
         - ckmtool/units.py
         - stages/__init__.py
         - stages/common.py
@@ -191,6 +262,7 @@ stages:
       - artifacts/ckm/robust-cep5-updated
       - artifacts/ckm/plain
       - artifacts/ckm_eval/cep_sweep.parquet  # the CKM claims of summary.md
+      - artifacts/ckm_eval/seeds.parquet  # claim C1, over training seeds
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
       - ckmtool/baselines.py
@@ -210,6 +282,7 @@ stages:
       - ckmtool/report.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
+      - ckmtool/stats.py
       - ckmtool/units.py
       - stages/__init__.py
       - stages/common.py

@@ -60,6 +60,7 @@ train_ckm:
   split_fractions: [0.8, 0.1, 0.1]       # train / validation / test users (no user in two splits)
   max_train_rows: 0                      # 0 = all
   seed: 0                                # training seed of the map; the user split stays on base.seed
+  replay_fraction: 1.0                   # update (--init-from): old-city rows replayed, share of the new rows
   model:
     kind: robust                         # robust (PEC) or plain (the paper's ordinary CKM)
     cep_m: 5.0                           # the paper trains with CEP = 5 m [m]
@@ -92,6 +93,7 @@ eval_ckm:
   methods: [robust, plain, knn, ann, los-fit, los-preset]
   robust_ckm: ckm/robust-cep5
   plain_ckm: ckm/plain
+  replicate_seeds: [1, 2]                # + ckm/<map>-seed<s> (train-ckm --seed s): RMSE over 3 training seeds
   los_preset: urban
   knn_neighbors: 10
   ann_hidden: [128, 128]
@@ -186,6 +188,7 @@ profiles:
           n_blocks: 2
     eval_ckm:
       ceps_m: [0, 5, 10, 25]
+      replicate_seeds: [1]               # 2 training seeds (the paper profile: 3)
       baseline_train_rows: 20000
       max_test_rows: 5000
       ann_hidden: [64, 64]

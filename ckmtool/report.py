@@ -96,11 +96,34 @@ def claims(
     paired: pd.DataFrame | None,
     sweep: pd.DataFrame | None,
     convergence: pd.DataFrame | None = None,
+    seeds: pd.DataFrame | None = None,
 ) -> list[tuple[str, str, str]]:
-    """``(claim, verdict, evidence)`` for each claim of the paper."""
+    """``(claim, verdict, evidence)`` for each claim of the paper.
+
+    Claim 1 is judged from ``seeds`` (``ckm_eval/seeds.parquet``) where it has the paired
+    robust - plain rows: at a CEP > 0 it holds when both intervals, over training seeds and over
+    test users, lie below 0; else from the point estimates of ``sweep``.
+    """
     out = []
     # 1. robust CKM beats plain under positioning error (CKM accuracy)
-    if sweep is not None and {"robust", "plain"} <= set(sweep.method):
+    pair = None if seeds is None else seeds[(seeds.method == "robust-plain") & (seeds.cep_m > 0)]
+    if pair is not None and len(pair):
+        below = (pair.seed_high < 0) & (pair.users_high < 0)
+        ev = "; ".join(
+            f"CEP {r.cep_m:g}: {r.rmse_db:+.2f} dB, seeds [{r.seed_low:+.2f}, {r.seed_high:+.2f}], "
+            f"users [{r.users_low:+.2f}, {r.users_high:+.2f}]"
+            for r in pair.itertuples()
+        )
+        n = int(pair.n_seeds.min())
+        verdict = "holds" if below.all() else ("partly" if below.any() else "does not hold")
+        out.append(
+            (
+                "Robust CKM predicts the gain better than the plain CKM under error (RMSE)",
+                verdict,
+                f"robust - plain RMSE over {n} training seed{'s' if n > 1 else ''} (95 % intervals): " + ev,
+            )
+        )
+    elif sweep is not None and {"robust", "plain"} <= set(sweep.method):
         noisy = sweep[sweep.cep_m > 0].pivot(index="cep_m", columns="method", values="rmse_db")
         better = noisy["robust"] < noisy["plain"]
         ev = ", ".join(
@@ -145,7 +168,7 @@ def claims(
         ok = tail[tail.success]
         rate = tail.success.mean()
         if len(ok) >= 2:
-            from ckmtool.evaluation import mean_ci
+            from ckmtool.stats import mean_ci
 
             m, lo, hi = mean_ci(ok.flight_time_s, bounds=(0.0, np.inf))  # a flight time is >= 0
             near = (
@@ -188,7 +211,15 @@ def claims(
 
 
 def summary_markdown(
-    summary, paired, sweep, convergence, *, profile: str, provenance: str, truth: str = "world"
+    summary,
+    paired,
+    sweep,
+    convergence,
+    *,
+    profile: str,
+    provenance: str,
+    truth: str = "world",
+    seeds=None,
 ) -> str:
     """The whole ``summary.md``; ``truth`` names who decided delivery (:data:`ckmtool.config.TRUTHS`)."""
     from ckmtool.config import TRUTH_LABELS
@@ -211,6 +242,6 @@ def summary_markdown(
         "| claim | ours | evidence |",
         "|---|---|---|",
     ]
-    for claim, verdict, evidence in claims(paired=paired, sweep=sweep, convergence=convergence):
+    for claim, verdict, evidence in claims(paired=paired, sweep=sweep, convergence=convergence, seeds=seeds):
         lines.append(f"| {claim} | **{verdict}** | {evidence} |")
     return "\n".join(lines) + "\n"

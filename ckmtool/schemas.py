@@ -122,6 +122,28 @@ CKM_PREDICTION_COLUMNS = (
 """``ckm_eval/predictions.parquet`` (the samples of ckmtool.ckm.evaluation.cep_sweep)."""
 
 
+CKM_SEED_COLUMNS = (
+    "method",
+    "cep_m",
+    "rmse_db",
+    "seed_low",
+    "seed_high",
+    "users_low",
+    "users_high",
+    "n_seeds",
+    "n",
+    "seeds",
+)
+"""``ckm_eval/seeds.parquet`` (ckmtool.ckm.evaluation.seed_statistics): RMSE over training seeds of
+each kind of CKM, and the paired robust - plain difference, with intervals over seeds and over test
+users."""
+
+
+def _ckm_seeds() -> TableSchema:
+    types = {"method": pa.string(), "seeds": pa.string(), "n_seeds": pa.int64(), "n": pa.int64()}
+    return TableSchema(_typed(CKM_SEED_COLUMNS, types))
+
+
 def _cep_sweep() -> TableSchema:
     types = {"method": pa.string(), "convention": pa.string(), "n": pa.int64(), "reference": pa.bool_()}
     return TableSchema(_typed(CEP_SWEEP_COLUMNS, types), defaults=(("reference", False),))
@@ -206,6 +228,7 @@ _BUILDERS = {
     "ckm_log": _ckm_log,
     "policy_episodes": _policy_episodes,
     "cep_sweep": _cep_sweep,
+    "ckm_seeds": _ckm_seeds,
     "ckm_predictions": _ckm_predictions,
     "eval_summary": _eval_summary,
     "eval_episodes": _eval_episodes,

@@ -39,6 +39,8 @@ def pipeline(tmp_path_factory):
     _ok(["gen-data", *common, *TINY_DATA])
     _ok(["train-ckm", *common, "--kind", "robust", "--cep", "5", *TINY_CKM])
     _ok(["train-ckm", *common, "--kind", "plain", *TINY_CKM])
+    for kind in ("robust", "plain"):  # eval_ckm.replicate_seeds of the small profile: [1]
+        _ok(["train-ckm", *common, "--kind", kind, "--seed", "1", *TINY_CKM])
     _ok(["eval-ckm", *common, "--ceps", "0,5,10"])
     _ok(["figures", "--out", str(out)])
     return out, common
@@ -101,6 +103,9 @@ def test_incremental_update_reports_before_and_after(pipeline, tmp_path):
     )
     m = json.loads((out / "ckm" / "updated" / "metrics.json").read_text())
     assert {"new_scene_before", "new_scene_after", "old_scene_after", "old_scene_before"} <= set(m)
+    # train_ckm.replay_fraction 1: as many old-city training rows as new ones (the old city has more)
+    new_train = json.loads((out / "ckm" / "updated" / "ckm.json").read_text())["training"]
+    assert m["replayed_rows"] > 0 and new_train["source"]["train_seed"] == 0
     assert len(Ckm.load(out / "ckm" / "updated").scene_ids) == 2
     meta = read_meta(out / "ckm" / "updated" / "log.parquet")
     assert {"pathloss_damaged.parquet", "model.pt", "pathloss.parquet"} <= set(meta["inputs"])
@@ -231,6 +236,7 @@ def test_field_arch_trains_evaluates_and_updates_through_the_cli(pipeline, tmp_p
     assert (ckm.arch, meta["arch"], meta["training"]["config"]["arch"]) == ("field", "field", "field")
     assert ckm.frequency_hz == 2e9
     sets = ["--set", "eval_ckm.robust_ckm=ckm/field-r", "--set", "eval_ckm.plain_ckm=ckm/field-p"]
+    sets += ["--set", "eval_ckm.replicate_seeds=[]"]
     _ok(["eval-ckm", *here, "--ceps", "0,5", "--methods", "robust,plain", *sets])
     sweep, _ = read_table(art / "ckm_eval" / "cep_sweep.parquet", schema="cep_sweep")
     maps = sweep[~sweep.reference]  # the world-model reference floors come with every sweep
@@ -265,3 +271,66 @@ def test_field_arch_trains_evaluates_and_updates_through_the_cli(pipeline, tmp_p
         ],
         "init_from is a field CKM",
     )
+
+
+def test_replay_needs_the_old_city_and_can_be_off(pipeline, tmp_path):
+    out, common = pipeline
+    update = [
+        "train-ckm",
+        *common,
+        "--kind",
+        "robust",
+        *TINY_CKM,
+        "--init-from",
+        str(out / "ckm" / "robust-cep5"),
+    ]
+    # the old city's own table as the new data: nothing to replay from
+    _err([*update, "--name", "same"], "replay needs the old city's table")
+    damaged = ["--data", str(out / "data" / "pathloss_damaged.parquet")]
+    _ok([*update, *damaged, "--name", "no-replay", "--set", "train_ckm.replay_fraction=0"])
+    assert "replayed_rows" not in json.loads((out / "ckm" / "no-replay" / "metrics.json").read_text())
+    _err([*update, *damaged, "--set", "train_ckm.replay_fraction=-1"], "replay_fraction")
+
+
+def test_seed_table_pairs_the_training_seeds(pipeline):
+    out, _ = pipeline
+    seeds, meta = read_table(out / "ckm_eval" / "seeds.parquet", schema="ckm_seeds")
+    sweep, sweep_meta = read_table(out / "ckm_eval" / "cep_sweep.parquet", schema="cep_sweep")
+    assert meta["run_id"] == sweep_meta["run_id"]
+    assert set(seeds.method) == {"robust", "plain", "robust-plain"} and set(seeds.cep_m) == {0.0, 5.0, 10.0}
+    assert (seeds.n_seeds == 2).all() and (seeds.seeds == "0,1").all()
+    assert not sweep.method.str.contains("seed").any()  # the replicate maps stay out of the sweep
+    t = seeds.set_index(["method", "cep_m"])
+    for cep in (0.0, 5.0, 10.0):
+        # a mean of per-seed differences is the difference of the means
+        diff = t.loc[("robust", cep), "rmse_db"] - t.loc[("plain", cep), "rmse_db"]
+        assert t.loc[("robust-plain", cep), "rmse_db"] == pytest.approx(diff, abs=1e-9)
+    assert (seeds.seed_low <= seeds.rmse_db).all() and (seeds.rmse_db <= seeds.seed_high).all()
+    assert (seeds.users_low <= seeds.users_high).all()
+    m = json.loads((out / "ckm_eval" / "metrics.json").read_text())
+    assert m["seeds"]["robust-plain@cep5"]["n_seeds"] == 2
+
+
+def test_replicate_maps_are_checked(pipeline, tmp_path):
+    out, common = pipeline
+    art = tmp_path / "art"
+    shutil.copytree(out / "data", art / "data")
+    shutil.copytree(out / "ckm", art / "ckm")
+    args = [
+        "eval-ckm",
+        *common[:-1],
+        str(art),
+        "--ceps",
+        "0,5",
+        "--methods",
+        "robust,plain",
+        "--references",
+        "",
+    ]
+    shutil.rmtree(art / "ckm" / "plain-seed1")
+    _err(args, "needs ckm/plain-seed1: run `ckmtool train-ckm --kind plain --seed 1 --name plain-seed1`")
+    shutil.copytree(art / "ckm" / "plain", art / "ckm" / "plain-seed1")  # seed 0 under a seed-1 name
+    _err(args, "is not ckm/plain retrained with train_ckm.seed 1")
+    _ok([*args, "--set", "eval_ckm.replicate_seeds=[]"])  # one seed: intervals over test users only
+    seeds, _ = read_table(art / "ckm_eval" / "seeds.parquet", schema="ckm_seeds")
+    assert (seeds.n_seeds == 1).all() and (seeds.seed_low == seeds.seed_high).all()

@@ -36,6 +36,8 @@ READS = {
         "gen_data",
     },
     "train-ckm": {"base.seed", "base.scenario", "train_ckm"},
+    "train-ckm-seed": {"base.seed", "base.scenario", "train_ckm"},
+    "train-ckm-damaged": {"base.seed", "base.scenario", "train_ckm"},
     "update-ckm": {"base.seed", "base.scenario", "train_ckm"},
     "eval-ckm": {"base.seed", "base.scenario", "base.radio", "eval_ckm"},
     "train-policy": {"base", "train_policy"},
@@ -73,10 +75,37 @@ def _substitute(value, key, item):
     return value
 
 
+def _params_value(value):
+    """A ``"${params key}"`` string as its value in params.yaml; anything else as it is."""
+    if isinstance(value, str) and (m := re.fullmatch(r"\$\{(.+)\}", value)):
+        return _lookup(PARAMS, m.group(1))
+    return value
+
+
+def _matrix(stage: dict):
+    """``(name suffix, item)`` of a ``matrix`` stage, as DVC names them: a scalar value as itself, a
+    list or mapping value as ``<variable><index>``, joined by ``-``."""
+    import itertools
+
+    axes = {var: list(enumerate(_params_value(values))) for var, values in stage["matrix"].items()}
+    for combo in itertools.product(*axes.values()):
+        names = [
+            f"{var}{i}" if isinstance(v, (dict, list)) else str(v)
+            for var, (i, v) in zip(axes, combo, strict=True)
+        ]
+        yield "-".join(names), {var: v for var, (_, v) in zip(axes, combo, strict=True)}
+
+
 def _expanded_stages() -> dict[str, tuple[str, dict]]:
-    """``{dvc stage name: (stage group, definition)}`` with ``foreach`` unrolled as DVC does it."""
+    """``{dvc stage name: (stage group, definition)}`` with ``foreach`` and ``matrix`` unrolled as DVC
+    does it."""
     out = {}
     for group, stage in DVC["stages"].items():
+        if "matrix" in stage:
+            template = {k: v for k, v in stage.items() if k != "matrix"}
+            for key, item in _matrix(stage):
+                out[f"{group}@{key}"] = (group, _substitute(template, key, item))
+            continue
         if "foreach" not in stage:
             out[group] = (group, stage)
             continue
@@ -240,6 +269,23 @@ def test_evaluate_flies_every_declared_run():
     """evaluate.policies = the non-learned references, then every run of train_policy_runs in order."""
     learned = [p for p in PARAMS["evaluate"]["policies"] if p.split("-")[0] not in ("planner", "greedy")]
     assert learned == list(policy_runs(PARAMS))
+
+
+def test_expanded_names_are_dvcs_own():
+    """The matrix and foreach expansion above names the stages as ``dvc stage list`` does."""
+    dvc = Path(sys.executable).with_name("dvc")
+    if not dvc.exists():
+        pytest.skip("dvc is not installed beside this python")
+    listed = subprocess.run(
+        [str(dvc), "stage", "list", "--name-only"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    assert sorted(listed) == sorted(STAGES)
+
+
+def test_replicate_maps_are_trained_for_every_replicate_seed():
+    seeds = PARAMS["eval_ckm"]["replicate_seeds"]
+    outs = {o for n, (g, s) in STAGES.items() if g == "train-ckm-seed" for o in _paths(s["outs"])}
+    assert outs == {f"artifacts/ckm/{m}-seed{s}" for m in ("robust-cep5", "plain") for s in seeds}
 
 
 def test_makefile_reads_the_declared_runs():

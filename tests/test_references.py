@@ -261,3 +261,42 @@ def test_rmse_figure_draws_references_dashed_and_labelled():
     # an old table without the column: no reference lines
     old = cep_sweep_figure(sweep.drop(columns="reference")).axes[0].get_lines()
     assert all(ln.get_linestyle() == "-" for ln in old)
+
+
+# ---------------------------------------------------------------------- seed statistics (eval-ckm)
+def test_seed_statistics_hand_values():
+    """Three seeds, every link with the same |error| per map: RMSE = |error| exactly, the seed interval
+    is the Student t interval of the per-seed differences, and resampling users changes nothing."""
+    from scipy import stats
+
+    from ckmtool.ckm.evaluation import seed_statistics
+
+    users = np.repeat(np.arange(10), 3)  # 10 users x 3 links
+    sign = np.where(np.arange(30) % 2, 1.0, -1.0)
+    errors = {}
+    for s, r in zip((0, 1, 2), (1.0, 1.1, 1.2), strict=True):
+        errors[("robust", s, 5.0)] = r * sign
+        errors[("plain", s, 5.0)] = 2.0 * sign
+    t = seed_statistics(errors, users, rng=np.random.default_rng(0)).set_index("method")
+    assert list(t.index) == ["robust", "plain", "robust-plain"]
+    d = t.loc["robust-plain"]
+    assert d.rmse_db == pytest.approx(-0.9, abs=1e-12)  # mean of -1.0, -0.9, -0.8
+    half = stats.t.ppf(0.975, 2) * 0.1 / np.sqrt(3)  # 4.3027 x sd 0.1 / sqrt(3) = 0.2484
+    assert half == pytest.approx(0.2484, abs=1e-4)
+    assert (d.seed_low, d.seed_high) == (pytest.approx(-0.9 - half), pytest.approx(-0.9 + half))
+    assert (d.users_low, d.users_high) == (pytest.approx(-0.9), pytest.approx(-0.9))
+    assert t.loc["robust"].rmse_db == pytest.approx(1.1) and t.loc["plain"].seed_low == pytest.approx(2.0)
+    assert (t.n_seeds == 3).all() and (t.n == 30).all() and (t.seeds == "0,1,2").all()
+
+
+def test_seed_statistics_bootstrap_over_users():
+    """One seed, two users with errors 0 and 2 dB: a resample holds both (RMSE sqrt 2), or one user
+    twice (0 or 2, probability 1/4 each), so the 95 % percentile interval is [0, 2]; one seed has a
+    zero-width seed interval."""
+    from ckmtool.ckm.evaluation import seed_statistics
+
+    errors = {("robust", 0, 5.0): np.array([0.0, 2.0])}
+    t = seed_statistics(errors, np.array([7, 9]), rng=np.random.default_rng(1), n_boot=4000).iloc[0]
+    assert t.rmse_db == pytest.approx(np.sqrt(2.0))
+    assert (t.users_low, t.users_high) == (0.0, 2.0)
+    assert t.seed_low == t.seed_high == t.rmse_db and t.n_seeds == 1

@@ -56,6 +56,32 @@ def test_robust_beats_plain(robust, plain, verdict):
     assert _verdict("Robust CKM predicts", paired=None, sweep=_sweep(robust, plain)) == verdict
 
 
+def _seeds(rows):
+    """``(cep, mean, seed_low, seed_high, users_low, users_high)`` robust - plain rows."""
+    cols = ["cep_m", "rmse_db", "seed_low", "seed_high", "users_low", "users_high"]
+    return pd.DataFrame([dict(zip(cols, r, strict=True), method="robust-plain", n_seeds=3) for r in rows])
+
+
+@pytest.mark.parametrize(
+    "rows, verdict",
+    [
+        ([(5.0, -0.4, -0.5, -0.3, -0.45, -0.35), (10.0, -0.7, -0.8, -0.6, -0.9, -0.5)], "holds"),
+        # CEP 10: the seed interval excludes 0 but the test users' does not
+        ([(5.0, -0.4, -0.5, -0.3, -0.45, -0.35), (10.0, -0.2, -0.3, -0.1, -0.4, 0.1)], "partly"),
+        ([(5.0, -0.1, -0.5, 0.3, -0.45, -0.05), (10.0, 0.2, 0.1, 0.3, 0.1, 0.3)], "does not hold"),
+    ],
+)
+def test_robust_beats_plain_is_judged_from_the_seed_intervals(rows, verdict):
+    # the point estimates of the sweep would say "holds": the seed table wins, CEP 0 is not judged
+    seeds = _seeds([(0.0, 0.5, 0.4, 0.6, 0.4, 0.6), *rows])
+    got = [
+        (v, e)
+        for c, v, e in claims(paired=None, sweep=_sweep((3, 4, 5), (3, 6, 8)), seeds=seeds)
+        if c.startswith("Robust CKM predicts")
+    ]
+    assert got[0][0] == verdict and "over 3 training seeds" in got[0][1] and "CEP 0" not in got[0][1]
+
+
 @pytest.mark.parametrize(
     "row, verdict",
     [

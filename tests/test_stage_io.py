@@ -41,6 +41,8 @@ TINY = {
     "gen-data": ["--n-uav-positions", "100", "--trajectory-steps", "10", "--users-per-batch", "8"]
     + ["--set", "gen_data.damaged_n_uav_positions=100"],  # 80 damaged-city users: >= 5 per split
     "train-ckm": ["--epochs", "1", "--batch-size", "256"],
+    "train-ckm-seed": ["--epochs", "1", "--batch-size", "256"],
+    "train-ckm-damaged": ["--epochs", "1", "--batch-size", "256"],
     "update-ckm": ["--epochs", "1", "--batch-size", "256"],
     "eval-ckm": ["--ceps", "0,5", "--set", "eval_ckm.max_test_rows=100"]
     + ["--set", "eval_ckm.baseline_train_rows=200"],

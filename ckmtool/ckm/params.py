@@ -26,6 +26,11 @@ class TrainCkmParams:
     ``base.seed``, which draws the user split: maps of different training seeds share their test
     users, so they can be compared link by link (eval_ckm.replicate_seeds). The folder of a map
     with seed s > 0 is ``<name>-seed<s>``."""
+    replay_fraction: float = 1.0
+    """Incremental update (``--init-from``) only: old-city training and validation rows replayed
+    beside the new city's, as a share of the new city's rows (1 = as many; 0 = fine-tune on the new
+    city alone, the paper's update). Replay keeps the map from forgetting the city it was built
+    for (experience replay; Rolnick et al. 2019, "Experience Replay for Continual Learning")."""
     model: CkmTrainConfig = field(default_factory=CkmTrainConfig)
     """Optimiser, noise model and network (ckmtool.ckm.training.CkmTrainConfig; the network shape is
     ``train_ckm.model.architecture``, ckmtool.ckm.model.CkmArchitecture)."""
@@ -39,6 +44,9 @@ class TrainCkmParams:
             )
         if self.max_train_rows < 0:
             raise ConfigError(f"train_ckm.max_train_rows must be >= 0, got {self.max_train_rows}")
+        r = self.replay_fraction
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 <= r < float("inf"):
+            raise ConfigError(f"train_ckm.replay_fraction must be a finite number >= 0, got {r!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"train_ckm.seed must be an integer >= 0, got {self.seed!r}")
 
@@ -57,6 +65,11 @@ class EvalCkmParams:
     """Robust CKM folder, relative to the artifacts root."""
     plain_ckm: str = "ckm/plain"
     """Plain CKM folder, relative to the artifacts root."""
+    replicate_seeds: tuple[int, ...] = (1, 2)
+    """Training seeds (train_ckm.seed) of further robust and plain maps, ``<robust_ckm>-seed<s>`` and
+    ``<plain_ckm>-seed<s>`` (``ckmtool train-ckm --seed s``), scored beside robust_ckm and plain_ckm
+    on the same links: ``ckm_eval/seeds.parquet`` gives the RMSE over seeds and the paired
+    robust - plain difference with intervals (claim C1). [] = one seed."""
     los_preset: str = "urban"
     """Al-Hourani environment of the los-preset method (suburban, urban, dense-urban, high-rise)."""
     knn_neighbors: int = 10
@@ -96,6 +109,14 @@ class EvalCkmParams:
             raise ConfigError(
                 f"eval_ckm.references: unknown or repeated {list(self.references)}; "
                 f"choose from {', '.join(REFERENCES)}"
+            )
+        seeds = self.replicate_seeds
+        if any(isinstance(s, bool) or not isinstance(s, int) or s < 1 for s in seeds) or len(
+            set(seeds)
+        ) < len(seeds):
+            raise ConfigError(
+                f"eval_ckm.replicate_seeds must be distinct integers >= 1 (seed 0 is robust_ckm / plain_ckm "
+                f"themselves), got {list(seeds)}"
             )
         for name in ("knn_neighbors", "prediction_samples", "reference_neighbors", "reference_draws"):
             if getattr(self, name) <= 0:

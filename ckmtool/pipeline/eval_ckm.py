@@ -24,7 +24,7 @@ from ckmtool.artifacts import (
     write_json,
     write_table,
 )
-from ckmtool.ckm.evaluation import cep_sweep
+from ckmtool.ckm.evaluation import cep_sweep, seed_statistics
 from ckmtool.ckm.params import EvalCkmParams
 from ckmtool.ckm.references import make_references
 from ckmtool.config import BaseParams, ConfigError, to_dict
@@ -37,6 +37,8 @@ from ckmtool.pipeline.train_ckm import split
 STAGE = "eval-ckm"
 CKM_METHODS = ("robust", "plain")
 """Method names of the two CKMs (the other methods are baselines, ckmtool.baselines)."""
+SEED_METRIC_KEYS = ("rmse_db", "seed_low", "seed_high", "users_low", "users_high", "n_seeds")
+"""Columns of ``seeds.parquet`` repeated in ``metrics.json["seeds"]``."""
 DEFAULT_SPLIT = (0.8, 0.1, 0.1)
 """Train / validation / test fractions when no CKM is evaluated (else the CKMs' own split)."""
 
@@ -50,6 +52,33 @@ def _ckm_split(ckms: dict, seed: int):
     if len(seeds) > 1:
         raise ArtifactError(f"the CKMs were trained with different split seeds {sorted(seeds)}")
     return fractions, split_seed
+
+
+def _replicates(params: EvalCkmParams, layout: ArtifactLayout, ckms: dict, scene, data_path) -> dict:
+    """``{(kind, seed): Ckm}`` of ``eval_ckm.replicate_seeds``: the maps ``<robust_ckm>-seed<s>`` and
+    ``<plain_ckm>-seed<s>``, each checked to be its base map retrained with training seed ``s``."""
+    out = {}
+    for kind, ckm in ckms.items():
+        key = f"eval_ckm.{kind}_ckm"
+        base_name = getattr(params, f"{kind}_ckm")
+        for s in params.replicate_seeds:
+            name = ArtifactLayout.seed_name(base_name, s)
+            folder = layout.resolve(name, key=key)
+            if not (folder / CKM_MODEL).exists():
+                raise ArtifactError(
+                    f"eval_ckm.replicate_seeds {list(params.replicate_seeds)} needs {name}: run `ckmtool "
+                    f"train-ckm --kind {kind} --seed {s} --name {Path(name).name}` (or set "
+                    "eval_ckm.replicate_seeds to [])"
+                )
+            rep = load_ckm(folder, kind=kind, scene=scene, data_path=data_path, purpose=f"{kind} seed {s}")
+            recorded = rep.training["source"].get("train_seed")
+            if recorded != s or rep.training.get("config") != ckm.training.get("config"):
+                raise ArtifactError(
+                    f"{name} is not {base_name} retrained with train_ckm.seed {s} (recorded seed "
+                    f"{recorded}; same settings: {rep.training.get('config') == ckm.training.get('config')})"
+                )
+            out[(kind, s)] = rep
+    return out
 
 
 def _fit_baselines(names, base, params, scene, train_df, progress) -> dict:
@@ -112,7 +141,10 @@ def run(
         for k in CKM_METHODS
         if k in params.methods
     }
-    fractions, split_seed = _ckm_split(ckms, base.seed)
+    replicates = _replicates(params, layout, ckms, scene, data_path)
+    fractions, split_seed = _ckm_split(
+        ckms | {f"{k}-seed{s}": c for (k, s), c in replicates.items()}, base.seed
+    )
     train_df, _, test_df = split(df, fractions, split_seed)  # the very split train-ckm used
     references = _references(params, scene, data_meta, data_path, train_df, base.seed)
     sub = stream_rng(base.seed, Stream.SUBSAMPLE)
@@ -129,6 +161,14 @@ def run(
         {kind: make_predictor(kind, radio=base.radio, scene=scene, ckm=ckm) for kind, ckm in ckms.items()}
     )
     methods = {m: methods[m] for m in params.methods} | references
+    seed_methods = {(k, 0): k for k in ckms} | {
+        (k, s): ArtifactLayout.seed_name(k, s) for (k, s) in replicates
+    }  # (kind, seed) -> method name in the sweep
+    methods |= {
+        seed_methods[key]: make_predictor(key[0], radio=base.radio, scene=scene, ckm=c)
+        for key, c in replicates.items()
+    }
+    errors: dict = {}
     with one_bar(progress, "CEP sweep", len(params.ceps_m) * len(methods)) as update:
         sweep, samples = cep_sweep(
             methods,
@@ -141,11 +181,29 @@ def run(
             p_min_dbm=base.radio.p_min_dbm,
             keep_samples=params.prediction_samples,
             on_step=update,
+            errors_out=errors,
         )
+    extra = [seed_methods[key] for key in replicates]
+    sweep = sweep[~sweep.method.isin(extra)].reset_index(drop=True)
+    if len(samples):
+        samples = samples[~samples.method.isin(extra)].reset_index(drop=True)
+    seeds = seed_statistics(
+        {
+            (k, s, c): errors[(name, c)]
+            for (k, s), name in seed_methods.items()
+            for c in map(float, params.ceps_m)
+        },
+        test_df["gu_id"].to_numpy(),
+        rng=stream_rng(base.seed, Stream.SEEDS),
+    )
     all_params = {"base": to_dict(base), "eval_ckm": to_dict(params)}
     inputs = [data_path, *(folders[k] / CKM_MODEL for k in CKM_METHODS if k in ckms)]
+    inputs += [
+        layout.resolve(ArtifactLayout.seed_name(getattr(params, f"{k}_ckm"), s)) / CKM_MODEL
+        for k, s in replicates
+    ]
     meta = provenance(stage=STAGE, schema="cep_sweep", params=all_params, seed=base.seed, inputs=inputs)
-    meta["run_id"] = run_id(meta, [sweep, samples])
+    meta["run_id"] = run_id(meta, [sweep, samples, seeds])
     metrics = {
         m: {
             f"cep{c:g}": {"rmse_db": round(r, 4), "decision_accuracy": round(a, 4)}
@@ -153,15 +211,22 @@ def run(
         }
         for m, g in sweep.groupby("method", sort=False)
     }
+    if len(seeds):
+        metrics["seeds"] = {
+            f"{m}@cep{c:g}": {k: round(float(v), 4) for k, v in row.items() if k in SEED_METRIC_KEYS}
+            for m, c, row in zip(seeds.method, seeds.cep_m, seeds.to_dict("records"), strict=True)
+        }
     written = {
         "cep_sweep": layout.cep_sweep,
         "predictions": layout.ckm_predictions,
+        "seeds": layout.ckm_seeds,
         "metrics": layout.ckm_eval_metrics,
     }
     target = layout.ckm_eval_dir
     with atomic_folder(target, owned=lambda name: name in {p.name for p in written.values()}) as tmp:
         write_table(sweep, staged(layout.cep_sweep, tmp, target), schema="cep_sweep", meta=meta)
         write_table(samples, staged(layout.ckm_predictions, tmp, target), schema="ckm_predictions", meta=meta)
+        write_table(seeds, staged(layout.ckm_seeds, tmp, target), schema="ckm_seeds", meta=meta)
         write_json(metrics, staged(layout.ckm_eval_metrics, tmp, target))
     return written
 

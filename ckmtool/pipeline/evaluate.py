@@ -308,6 +308,7 @@ def report_markdown(
     from ckmtool.report import summary_markdown
 
     sweep = read_table(layout.cep_sweep, schema="cep_sweep")[0] if layout.cep_sweep.exists() else None
+    seeds = read_table(layout.ckm_seeds, schema="ckm_seeds")[0] if layout.ckm_seeds.exists() else None
     convergence = None
     for run in CONVERGENCE_RUNS:
         log = layout.policy(run) / POLICY_EPISODES
@@ -322,6 +323,7 @@ def report_markdown(
         profile=params_profile or "paper",
         provenance=f"from the tables in {layout.evaluation}/",
         truth=truth,
+        seeds=seeds,
     )
     return text
 

@@ -4,7 +4,7 @@
 
     data/scene.parquet, pathloss.parquet, scene_damaged.parquet, pathloss_damaged.parquet   gen-data
     ckm/<name>/{model.pt, ckm.json, log.parquet, metrics.json}                             train-ckm
-    ckm_eval/{cep_sweep.parquet, predictions.parquet, metrics.json}                        eval-ckm
+    ckm_eval/{cep_sweep,predictions,seeds}.parquet, metrics.json                           eval-ckm
     policy/<run>/{policy.pt, vecnormalize.npz, episodes.parquet, policy.json}             train-policy
     eval/{episodes, trajectories, summary, users, paired}.parquet, summary.md, metrics.json evaluate
     figures/*.png|svg                                                                      figures
@@ -140,6 +140,10 @@ class ArtifactLayout:
     @property
     def ckm_predictions(self) -> Path:
         return self.ckm_eval_dir / "predictions.parquet"
+
+    @property
+    def ckm_seeds(self) -> Path:
+        return self.ckm_eval_dir / "seeds.parquet"
 
     @property
     def ckm_eval_metrics(self) -> Path:

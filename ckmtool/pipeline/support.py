@@ -47,9 +47,11 @@ class Stream(enum.IntEnum):
     SPLIT = 11  # train-ckm: user split
     TRAIN = 12  # train-ckm: training
     TEST_NOISE = 13  # train-ckm: CEP noise of the test scores
+    REPLAY = 14  # train-ckm: old-city rows replayed in an incremental update
     SUBSAMPLE = 21  # eval-ckm: row subsampling
     SWEEP = 22  # eval-ckm: CEP sweep
     REFERENCE = 23  # eval-ckm: position-posterior draws of the references
+    SEEDS = 24  # eval-ckm: bootstrap of the test users (seed statistics)
     PPO = 31  # train-policy
 
 

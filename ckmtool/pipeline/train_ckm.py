@@ -12,6 +12,9 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
+
 from ckmtool.artifacts import atomic_folder, file_sha256, provenance, run_id, write_json, write_table
 from ckmtool.ckm.evaluation import cep_sweep
 from ckmtool.ckm.model import Ckm
@@ -54,6 +57,14 @@ def split(df, fractions, seed: int):
             "users: collect more (gen_data.n_uav_positions)"
         )
     return parts
+
+
+def _with_replay(new, old, fraction: float, rng):
+    """``new`` plus ``round(fraction * len(new))`` rows of ``old`` drawn without replacement (all of
+    them when it has fewer), in their order; the training shuffles every epoch anyway."""
+    n = min(len(old), round(fraction * len(new)))
+    pick = np.sort(rng.choice(len(old), size=n, replace=False))
+    return pd.concat([new, old.iloc[pick]], ignore_index=True)
 
 
 def training_seed(base_seed: int, train_seed: int) -> int:
@@ -104,15 +115,30 @@ def run(
         train_df = train_df.sample(params.max_train_rows, random_state=base.seed).sort_index()
     metrics: dict = {"kind": cfg.kind, "cep_m": cfg.cep_m, "convention": cfg.convention}
     args = (cfg.cep_m, cfg.convention, base.seed)
+    scenes = {scene.scene_id: scene}
     if init is not None:
         init.check_compatible(scene)
         metrics["new_scene_before"] = test_scores(init, test_df, scene, *args)
+        ref_path = reference_data or layout.pathloss()
+        ref_df, ref_scene, _ = load_dataset(ref_path, base=base)
+        ref_train, ref_val, ref_test = split(ref_df, params.split_fractions, base.seed)
+        if params.replay_fraction > 0:
+            if ref_scene.scene_id == scene.scene_id:
+                raise UserError(
+                    f"replay needs the old city's table, but {ref_path} is the same scene as {data_path} "
+                    "(--reference-data, or train_ckm.replay_fraction 0)"
+                )
+            rng = stream_rng(base.seed, Stream.REPLAY)
+            train_df = _with_replay(train_df, ref_train, params.replay_fraction, rng)
+            val_df = _with_replay(val_df, ref_val, params.replay_fraction, rng)
+            scenes[ref_scene.scene_id] = ref_scene
+            metrics["replayed_rows"] = int((train_df.scene_id == ref_scene.scene_id).sum())
     ckpt = layout.checkpoint("ckm", name)
     with one_bar(progress, f"training {name} CKM (epochs)", cfg.epochs) as update:
         ckm, log = train_ckm(
             train_df,
             val_df,
-            {scene.scene_id: scene},
+            scenes,
             cfg,
             init_from=init,
             checkpoint_dir=ckpt,
@@ -127,9 +153,6 @@ def run(
     inputs = [data_path]
     if init is not None:
         metrics["new_scene_after"] = metrics.pop("test")
-        ref_path = reference_data or layout.pathloss()
-        ref_df, ref_scene, _ = load_dataset(ref_path, base=base)
-        _, _, ref_test = split(ref_df, params.split_fractions, base.seed)
         metrics["old_scene_after"] = test_scores(ckm, ref_test, ref_scene, *args)
         metrics["old_scene_before"] = test_scores(init, ref_test, ref_scene, *args)
         inputs += [init_from / CKM_MODEL, ref_path]
