@@ -6,12 +6,13 @@ For each variant (oracle, los, ckm, pec, os) it times random-action roll-outs of
 * ``UavCommVecEnv`` (8 missions batched: one world call and one CKM call per step),
 * SB3 ``DummyVecEnv`` of 8 ``UavCommEnv`` (the unbatched reference),
 
-and prints one JSON line each. CKM variants use an untrained default-architecture ``Ckm()`` (the
-cost of a forward pass does not depend on the weights) that predicts no link anywhere, so every user
-stays active and every step evaluates all pairs: the environment only queries users with payload
-left, and a policy that serves users makes later steps cheaper.
+and prints one JSON line each. CKM variants use an untrained CKM of each architecture of ``--archs``
+(``paper``: the residual MLP; ``field``: city features + learned grids, the default; the cost of a
+forward pass does not depend on the weights) that predicts no link anywhere, so every user stays
+active and every step evaluates all pairs: the environment only queries users with payload left, and
+a policy that serves users makes later steps cheaper.
 
-    .venv/bin/python benchmarks/env_step.py [--steps 200] [--cep 5] [--torch-threads 1]
+    .venv/bin/python benchmarks/env_step.py [--steps 200] [--cep 5] [--torch-threads 1] [--archs paper,field]
 """
 
 from __future__ import annotations
@@ -25,12 +26,16 @@ import time
 import numpy as np
 
 
-def _ckm_for(kind: str):
-    from ckmtool.ckm.model import Ckm
+def _ckm_for(kind: str, arch: str, scene, frequency_hz: float):
+    from ckmtool.ckm.field import FieldArchitecture
+    from ckmtool.ckm.model import Ckm, CkmArchitecture
 
     # label mean -300 dB: the map predicts no link anywhere, so no user is ever served and every step
     # evaluates all users (x k samples for pec): the worst case, independent of the random actions.
-    return Ckm(kind=kind, label_mean_db=-300.0)
+    shape = {"paper": CkmArchitecture(), "field": FieldArchitecture()}[arch]
+    return Ckm(
+        shape, kind=kind, label_mean_db=-300.0, scene_sizes_m=[scene.size_m], frequency_hz=frequency_hz
+    )
 
 
 def _time(step, reset, n_envs: int, steps: int, rng: np.random.Generator) -> float:
@@ -52,20 +57,27 @@ def main() -> None:
     parser.add_argument("--n-envs", type=int, default=8, help="missions of the vectorised cases")
     parser.add_argument("--torch-threads", type=int, default=1)
     parser.add_argument("--variants", default="oracle,los,ckm,pec,os")
+    parser.add_argument("--archs", default="paper,field", help="CKM architectures of the map variants")
     args = parser.parse_args()
 
     import torch
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from ckmtool.env import UavCommEnv, UavCommVecEnv
+    from ckmtool.env.core import make_config
     from ckmtool.knowledge import required_ckm_kind
 
     torch.set_num_threads(args.torch_threads)
+    default = make_config("oracle")  # the default city and radio every case flies in
+    runs = []
     for knowledge in args.variants.split(","):
-        kw = {"knowledge": knowledge, "cep_m": args.cep}
         kind = required_ckm_kind(knowledge)
+        for arch in args.archs.split(",") if kind is not None else [None]:
+            runs.append((knowledge, kind, arch))
+    for knowledge, kind, arch in runs:
+        kw = {"knowledge": knowledge, "cep_m": args.cep}
         if kind is not None:
-            kw["ckm"] = _ckm_for(kind)
+            kw["ckm"] = _ckm_for(kind, arch, default.scene, default.radio.frequency_hz)
         cases = []
         env = UavCommEnv(**kw)
 
@@ -85,6 +97,7 @@ def main() -> None:
             row = {
                 "benchmark": "env_step",
                 "knowledge": knowledge,
+                "arch": arch,
                 "impl": impl,
                 "n_envs": n_envs,
                 "cep_m": args.cep,

@@ -19,13 +19,19 @@ every slot a base station knows, for every user it transmitted to:
 * after a delivery, :math:`b_i` is the mean of the observed errors :math:`r` of that user so far (the
   maximum-likelihood offset under Gaussian errors of the same user; the censored observations are
   then superseded by exact ones);
-* before any delivery, a failure at map belief :math:`\hat g_f` says that the truth is below the
-  threshold wherever the map believes no more than that: assuming the map *ranks* positions right
-  (the truth grows with the map's belief), the UAV believes
-  :math:`\min(\hat g, P_\min - P_T - m)` wherever :math:`\hat g \le \hat g_f + m` (the highest
-  failed belief so far, margin :math:`m` = ``CENSOR_MARGIN_DB``), and the map elsewhere. So it stops
-  holding a link that does not deliver (the livelock of a partly served user believed reachable but
-  truly not) and tries again only where the map promises more, e.g. closer to the user;
+* before any delivery, a failure at map belief :math:`\hat g_f`, UAV position :math:`q_f`, says
+  that the truth is below the threshold wherever the map believes no more than that -- near
+  :math:`q_f`: assuming the map *ranks* positions right (the truth grows with the map's belief)
+  within the distance over which its error stays correlated, the UAV believes
+  :math:`\min(\hat g, P_\min - P_T - m)` wherever :math:`\hat g \le \hat g_f + m` and
+  :math:`|q - q_f| \le R` (the highest failed belief of that neighbourhood, margin :math:`m` =
+  ``CENSOR_MARGIN_DB``, radius :math:`R` = ``CENSOR_RADIUS_M``), and the map elsewhere. So it
+  stops holding a link that does not deliver (the livelock of a partly served user believed
+  reachable but truly not) and tries again where the map promises more, e.g. closer to the user, or
+  from elsewhere. A failure farther than :math:`R` from :math:`q_f` starts a new neighbourhood.
+  (Without the radius, measured on the fast profile: a failure far from the user capped the belief
+  at every position the map rated no higher, also where the truth would deliver, and success fell
+  from 87 % to 77 %; project issue 10.)
 * the same ranking assumption after a delivery gives a *floor*: wherever the map believes at least
   :math:`\hat g_d`, the lowest map belief at which a link delivered so far, the truth is at least the
   gain :math:`g_d` observed there, so the UAV believes :math:`\max(\hat g + b_i, g_d)`. Without it a
@@ -51,6 +57,9 @@ COMPENSATIONS = ("none", "offset")
 """``none``: the belief is the map's (paper); ``offset``: :class:`OffsetCompensation`."""
 CENSOR_MARGIN_DB = 1.0
 """After a failed link, the corrected belief at that position is this far below the threshold. [dB]"""
+CENSOR_RADIUS_M = 50.0
+"""Reach of a failure's cap around the UAV position it was seen from (**choice**: the correlation
+distance of the shadowing, 3GPP TR 38.901 Table 7.5-6, over which a map's error stays alike). [m]"""
 
 
 class OffsetCompensation:
@@ -62,12 +71,15 @@ class OffsetCompensation:
         Missions and users per mission.
     margin_db : float
         :data:`CENSOR_MARGIN_DB`. [dB]
+    radius_m : float
+        :data:`CENSOR_RADIUS_M` (``inf``: a failure caps the belief at every UAV position). [m]
     """
 
     STATE = (
         "offset_db",
         "failed_belief_db",
         "failed_threshold_db",
+        "failed_uav_m",
         "delivered_belief_db",
         "delivered_gain_db",
         "_sum_db",
@@ -75,13 +87,18 @@ class OffsetCompensation:
     )
     """The arrays that change from slot to slot (saved and restored by :mod:`ckmtool.resume`)."""
 
-    def __init__(self, n: int, u: int, margin_db: float = CENSOR_MARGIN_DB):
+    def __init__(
+        self, n: int, u: int, margin_db: float = CENSOR_MARGIN_DB, radius_m: float = CENSOR_RADIUS_M
+    ):
         self.margin_db = float(margin_db)
+        self.radius_m = float(radius_m)
         self.offset_db = np.zeros((n, u))
         self.failed_belief_db = np.full((n, u), -np.inf)
         """Highest map belief at which a link failed, before any delivery. [dB]"""
         self.failed_threshold_db = np.zeros((n, u))
         """``P_min - P_T`` of that failure. [dB]"""
+        self.failed_uav_m = np.full((n, u, 3), np.nan)
+        """The UAV position of the neighbourhood's first failure (the centre of the cap). [m]"""
         self.delivered_belief_db = np.full((n, u), np.inf)
         """Lowest map belief at which a link delivered. [dB]"""
         self.delivered_gain_db = np.full((n, u), -np.inf)
@@ -94,22 +111,31 @@ class OffsetCompensation:
         self.offset_db[i] = 0.0
         self.failed_belief_db[i] = -np.inf
         self.failed_threshold_db[i] = 0.0
+        self.failed_uav_m[i] = np.nan
         self.delivered_belief_db[i] = np.inf
         self.delivered_gain_db[i] = -np.inf
         self._sum_db[i] = 0.0
         self._count[i] = 0
 
-    def correct(self, belief_db: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """The corrected belief of the flat pair indices ``rows`` (``row = mission * u + user``). [dB]"""
+    def _near(self, uav_m, rows) -> np.ndarray:
+        """Whether each UAV position is within ``radius_m`` of the failure of its pair (False: none)."""
+        centre = self.failed_uav_m.reshape(-1, 3)[rows]
+        with np.errstate(invalid="ignore"):
+            return np.linalg.norm(np.asarray(uav_m, dtype=float) - centre, axis=-1) <= self.radius_m
+
+    def correct(self, belief_db: np.ndarray, rows: np.ndarray, uav_m: np.ndarray) -> np.ndarray:
+        """The corrected belief of the flat pair indices ``rows`` (``row = mission * u + user``), the
+        UAV at ``uav_m`` (one position per row). [dB]"""
         corrected = belief_db + self.offset_db.ravel()[rows]
         floor = belief_db >= self.delivered_belief_db.ravel()[rows]
         corrected = np.where(floor, np.maximum(corrected, self.delivered_gain_db.ravel()[rows]), corrected)
         failed = self.failed_belief_db.ravel()[rows]
         below = (self._count.ravel()[rows] == 0) & (belief_db <= failed + self.margin_db)
+        below &= self._near(uav_m, rows)
         cap = self.failed_threshold_db.ravel()[rows] - self.margin_db
         return np.where(below, np.minimum(belief_db, cap), corrected)
 
-    def update(self, raw_belief_db, observed_db, delivered, failed, threshold_db) -> None:
+    def update(self, raw_belief_db, observed_db, delivered, failed, threshold_db, uav_m) -> None:
         """Learn from one slot (arrays ``[n, u]``; entries outside ``delivered | failed`` are ignored).
 
         Parameters
@@ -122,6 +148,8 @@ class OffsetCompensation:
             Bits arrived / associated but nothing arrived.
         threshold_db : ndarray
             ``P_min - P_T``: the gain a delivery needs at the transmit power used. [dB]
+        uav_m : ndarray
+            ``[n, 3]``: the UAV position of each mission in this slot. [m]
         """
         if delivered.any():
             residual = np.where(delivered, observed_db - raw_belief_db, 0.0)
@@ -134,6 +162,12 @@ class OffsetCompensation:
             self.delivered_gain_db[lower] = observed_db[lower]
         censored = failed & (self._count == 0)
         if censored.any():
+            n, u = censored.shape
+            uav = np.broadcast_to(np.asarray(uav_m, dtype=float)[:, None, :], (n, u, 3))
+            near = self._near(uav.reshape(-1, 3), np.arange(n * u)).reshape(n, u)
+            fresh = censored & ~near  # the first failure, or one outside the last neighbourhood
+            self.failed_uav_m[fresh] = uav[fresh]
+            self.failed_belief_db[fresh] = -np.inf
             higher = censored & (raw_belief_db > self.failed_belief_db)
             self.failed_belief_db[higher] = raw_belief_db[higher]
             self.failed_threshold_db[higher] = threshold_db[higher]

@@ -1,10 +1,13 @@
 """Stage ``eval-ckm``: CEP sweep of the CKMs and the KNN / ANN / LoS-probability baselines.
 
 Inputs: ``<out>/data/pathloss.parquet`` + ``scene.parquet``, the CKM folders named in
-``eval_ckm.robust_ckm`` / ``plain_ckm``.
+``eval_ckm.robust_ckm`` / ``plain_ckm`` and their training-seed replicates ``<map>-seed<s>``
+(``eval_ckm.replicate_seeds``).
 Outputs (``<out>/ckm_eval/``): ``cep_sweep.parquet`` (tidy: method, cep_m, convention, metrics, n,
 reference: the ``ref-*`` floors that query the world model),
-``predictions.parquet`` (per-sample predictions for Fig. 7) and ``metrics.json`` (for ``dvc metrics``).
+``predictions.parquet`` (per-sample predictions for Fig. 7), ``seeds.parquet`` (RMSE over the
+training seeds with intervals, and the paired robust - plain difference) and ``metrics.json`` (for
+``dvc metrics``).
 Logic: :mod:`ckmtool.pipeline.eval_ckm`.
 """
 

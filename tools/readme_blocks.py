@@ -7,7 +7,7 @@ that produced its artifacts. Usage::
 
 Blocks: ``ckm-sweep`` (eval-ckm's RMSE / decision-accuracy table), ``eval-summary`` (evaluate's
 summary.md; ``--eval FOLDER`` for another evaluation folder), ``ckm-update`` (incremental update
-metrics), ``bench`` (JSON lines on stdin), ``reliability`` (the bad-input and fault cases of
+metrics, and the map trained from scratch on the new city), ``ckm-seeds`` (RMSE over training seeds), ``bench`` (JSON lines on stdin), ``reliability`` (the bad-input and fault cases of
 ``tests/test_reliability.py``; no artifacts).
 """
 
@@ -138,6 +138,64 @@ def reliability_table(path: Path) -> str:
     return "\n".join(out)
 
 
+def ckm_seeds_block(art: Path) -> str:
+    """RMSE over training seeds and the paired robust - plain difference (``ckm_eval/seeds.parquet``)."""
+    from ckmtool.artifacts import read_table
+    from ckmtool.pipeline import ArtifactLayout
+
+    seeds, _ = read_table(ArtifactLayout(art).ckm_seeds, schema="ckm_seeds")
+    ceps = sorted(seeds.cep_m.unique())
+    lines = [
+        f"RMSE [dB] on the test users, mean over {seeds.n_seeds.max()} training seeds ({seeds.seeds.iloc[0]}) "
+        f"of each map, {seeds.n.iloc[0]} links; 95 % intervals over the seeds (Student t) and over the "
+        "test users (bootstrap), robust - plain paired by seed and link:",
+        "",
+        "| map | " + " | ".join(f"CEP {c:g} m" for c in ceps) + " |",
+        "|---|" + "---:|" * len(ceps),
+    ]
+    t = seeds.set_index(["method", "cep_m"])
+    for method in dict.fromkeys(seeds.method):
+        cells = []
+        for c in ceps:
+            r = t.loc[(method, c)]
+            sign = "+" if method == "robust-plain" else ""
+            cells.append(
+                f"{r.rmse_db:{sign}.2f} [{r.seed_low:{sign}.2f}, {r.seed_high:{sign}.2f}] "
+                f"users [{r.users_low:{sign}.2f}, {r.users_high:{sign}.2f}]"
+            )
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def ckm_update_block(art: Path) -> str:
+    """The incremental update (``robust-cep5-updated``) before / after, and the map trained from
+    scratch on the new city (``robust-cep5-damaged``) when it exists."""
+    from ckmtool.pipeline import ArtifactLayout
+    from ckmtool.pipeline.layout import CKM_METRICS
+
+    layout = ArtifactLayout(art)
+    m = json.loads((layout.ckm("robust-cep5-updated") / CKM_METRICS).read_text())
+    scratch_file = layout.ckm("robust-cep5-damaged") / CKM_METRICS
+    scratch = json.loads(scratch_file.read_text())["test"] if scratch_file.exists() else {}
+    rows = [
+        "| test users of | before update | after update | change | map trained from scratch on the new city |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for scene in ("new_scene", "old_scene"):
+        b, a = m[f"{scene}_before"], m[f"{scene}_after"]
+        for key in b:
+            s = f"{scratch[key]:.2f}" if scene == "new_scene" and key in scratch else "–"
+            rows.append(
+                f"| {scene.replace('_', ' ')} ({key}) | {b[key]:.2f} | {a[key]:.2f} | {a[key] - b[key]:+.2f} | {s} |"
+            )
+    replay = m.get("replayed_rows")
+    how = f"{replay} old-city training rows replayed" if replay else "no replay (fine-tuning on the new city)"
+    return (
+        f"RMSE [dB] of the robust CKM before and after the incremental update on the damaged city ({how}):\n\n"
+        + "\n".join(rows)
+    )
+
+
 def block_text(text: str, name: str) -> str:
     """The body of README block ``name`` (between its BEGIN and END lines)."""
     m = re.search(rf"<!-- BEGIN {re.escape(name)} -->\n(.*?)<!-- END {re.escape(name)} -->", text, re.S)
@@ -162,7 +220,6 @@ def main() -> None:
     ap.add_argument("--eval", default="eval", help="eval-summary: the evaluation folder (evaluate.folder)")
     args = ap.parse_args()
     from ckmtool.pipeline import ArtifactLayout
-    from ckmtool.pipeline.layout import CKM_METRICS
 
     if args.block == "ckm-sweep":
         body = ckm_sweep_block(args.artifacts)
@@ -170,16 +227,9 @@ def main() -> None:
         text = ArtifactLayout(args.artifacts, evaluation=args.eval).eval_report.read_text()
         body = "\n".join(line.replace("## ", "#### ") for line in text.splitlines()[1:]).strip()
     elif args.block == "ckm-update":
-        m = json.loads((ArtifactLayout(args.artifacts).ckm("robust-cep5-updated") / CKM_METRICS).read_text())
-        rows = ["| test users of | before update | after update |", "|---|---:|---:|"]
-        for scene in ("new_scene", "old_scene"):
-            b, a = m[f"{scene}_before"], m[f"{scene}_after"]
-            for key in b:
-                rows.append(f"| {scene.replace('_', ' ')} ({key}) | {b[key]:.2f} | {a[key]:.2f} |")
-        body = (
-            "RMSE [dB] of the robust CKM before and after the incremental update on the damaged city:\n\n"
-            + "\n".join(rows)
-        )
+        body = ckm_update_block(args.artifacts)
+    elif args.block == "ckm-seeds":
+        body = ckm_seeds_block(args.artifacts)
     elif args.block == "greedy-feedback":
         rows = [json.loads(line) for line in sys.stdin if line.strip().startswith("{")]
         body = greedy_feedback_table(rows)

@@ -538,7 +538,7 @@ class MissionBatch:
             raw_belief_db = np.full(n * u, np.nan)
             raw_belief_db[rows] = belief_db
             if self.compensation is not None:
-                belief_db = self.compensation.correct(belief_db, rows)
+                belief_db = self.compensation.correct(belief_db, rows, uav_rows)
             true_gain[rows] = db_to_linear(true_db)
             belief_gain[rows] = db_to_linear(belief_db)
         true_gain = true_gain.reshape(n, u)
@@ -588,7 +588,9 @@ class MissionBatch:
             p_t = np.where(assoc, power_w, np.nan)
             observed_db = 10.0 * np.log10(self.config.radio.rx_power_w(bits, dt) / p_t)
             threshold_db = 10.0 * np.log10(self._p_min_w / p_t)
-        self.compensation.update(raw_belief_db, observed_db, delivered, assoc & ~delivered, threshold_db)
+        self.compensation.update(
+            raw_belief_db, observed_db, delivered, assoc & ~delivered, threshold_db, self.position_m
+        )
 
     # -------------------------------------------------------------- views
     def observation(self, rows=None) -> np.ndarray:
