@@ -299,6 +299,7 @@ stages:
     deps:
       - artifacts/ckm_eval/cep_sweep.parquet
       - artifacts/ckm_eval/predictions.parquet
+      - artifacts/ckm_eval/seeds.parquet  # the seed bands of the RMSE-vs-CEP figure
       - artifacts/policy
       - artifacts/eval
       - artifacts/data/scene.parquet

@@ -48,11 +48,18 @@ def _is_reference(sweep: pd.DataFrame) -> pd.Series:
     return pd.Series(False, index=sweep.index)
 
 
-def cep_sweep_figure(sweep: pd.DataFrame, metric: str = "rmse_db", *, profile: str | None = None):
+def cep_sweep_figure(
+    sweep: pd.DataFrame,
+    metric: str = "rmse_db",
+    *,
+    profile: str | None = None,
+    seeds: pd.DataFrame | None = None,
+):
     """Prediction error vs CEP, one line per method (``cep_sweep.parquet``).
 
     Reference rows (``reference`` True: floors that query the world model, not maps) are dashed
-    lines labelled as references.
+    lines labelled as references. With ``seeds`` (``seeds.parquet``, RMSE only), the robust and
+    plain CKMs get a band: the 95 % interval of the mean over their training seeds.
     """
     labels = {
         "rmse_db": "RMSE of predicted gain [dB]",
@@ -60,19 +67,33 @@ def cep_sweep_figure(sweep: pd.DataFrame, metric: str = "rmse_db", *, profile: s
         "p90_abs_error_db": "P90 |error| [dB]",
         "decision_accuracy": "threshold decisions correct [share]",
     }
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = plt.subplots(figsize=(9.6, 4.6))
     is_ref = _is_reference(sweep)
     for method, g in sweep.groupby("method", sort=False):
         g = g.sort_values("cep_m")
         style = _reference_style(method) if is_ref[g.index].any() else _style(method)
         ax.plot(g.cep_m, g[metric], **style)
+    if seeds is not None and metric == "rmse_db" and len(seeds) and seeds.n_seeds.max() > 1:
+        for method in ("robust", "plain"):
+            s = seeds[seeds.method == method].sort_values("cep_m")
+            if len(s):
+                n = int(s.n_seeds.max())
+                ax.fill_between(
+                    s.cep_m,
+                    s.seed_low,
+                    s.seed_high,
+                    color=_style(method)["color"],
+                    alpha=0.2,
+                    lw=0,
+                    label=f"{_style(method)['label']}: 95 % interval over {n} training seeds",
+                )
     conv = ", ".join(sorted(sweep.convention.unique()))
     ax.set_xlabel(f"CEP of the reported user positions [m] ({conv} convention)")
     ax.set_ylabel(labels.get(metric, metric))
     title = "CKM and baselines under positioning error"
     ax.set_title(title + (f" ({profile} profile)" if profile else ""))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside: the lines stay visible
     fig.tight_layout()
     return fig
 

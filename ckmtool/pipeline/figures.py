@@ -69,7 +69,7 @@ def check_input_sets(layout: ArtifactLayout) -> None:
     """Refuse input tables of one stage that come from different runs (their ``run_id``)."""
     sets = {
         "gen-data": [layout.scene(False), layout.scene(True)],
-        "eval-ckm": [layout.cep_sweep, layout.ckm_predictions],
+        "eval-ckm": [layout.cep_sweep, layout.ckm_predictions, layout.ckm_seeds],
         "evaluate": [layout.eval_table(name) for name in EVAL_TABLES],
     }
     for stage, paths in sets.items():
@@ -83,7 +83,8 @@ def _draw(layout: ArtifactLayout, folder: Path) -> list[Path]:
     written: list[Path] = []
     if layout.cep_sweep.exists():
         sweep, _ = read_table(layout.cep_sweep, schema="cep_sweep")
-        fig = plotting.cep_sweep_figure(sweep, "rmse_db")
+        seeds = read_table(layout.ckm_seeds, schema="ckm_seeds")[0] if layout.ckm_seeds.exists() else None
+        fig = plotting.cep_sweep_figure(sweep, "rmse_db", seeds=seeds)
         written += plotting.save_figure(fig, folder / "ckm_rmse_vs_cep")
         fig = plotting.cep_sweep_figure(sweep, "decision_accuracy")
         written += plotting.save_figure(fig, folder / "ckm_decision_accuracy_vs_cep")
