@@ -145,25 +145,26 @@ def ckm_seeds_block(art: Path) -> str:
 
     seeds, _ = read_table(ArtifactLayout(art).ckm_seeds, schema="ckm_seeds")
     ceps = sorted(seeds.cep_m.unique())
+    methods = list(dict.fromkeys(seeds.method))
     lines = [
         f"RMSE [dB] on the test users, mean over {seeds.n_seeds.max()} training seeds ({seeds.seeds.iloc[0]}) "
         f"of each map, {seeds.n.iloc[0]} links; 95 % intervals over the seeds (Student t) and over the "
-        "test users (bootstrap), robust - plain paired by seed and link:",
+        "test users (bootstrap), as `mean [seeds]; [users]`; robust - plain paired by seed and link:",
         "",
-        "| map | " + " | ".join(f"CEP {c:g} m" for c in ceps) + " |",
-        "|---|" + "---:|" * len(ceps),
+        "| CEP [m] | " + " | ".join(methods) + " |",
+        "|---:|" + "---:|" * len(methods),
     ]
     t = seeds.set_index(["method", "cep_m"])
-    for method in dict.fromkeys(seeds.method):
+    for c in ceps:
         cells = []
-        for c in ceps:
+        for method in methods:
             r = t.loc[(method, c)]
             sign = "+" if method == "robust-plain" else ""
             cells.append(
-                f"{r.rmse_db:{sign}.2f} [{r.seed_low:{sign}.2f}, {r.seed_high:{sign}.2f}] "
-                f"users [{r.users_low:{sign}.2f}, {r.users_high:{sign}.2f}]"
+                f"{r.rmse_db:{sign}.2f} [{r.seed_low:{sign}.2f}, {r.seed_high:{sign}.2f}]; "
+                f"[{r.users_low:{sign}.2f}, {r.users_high:{sign}.2f}]"
             )
-        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+        lines.append(f"| {c:g} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
