@@ -56,10 +56,14 @@ def bench_table(rows: list[dict]) -> str:
             case = f"{r['users']}, {r['n_pairs']:.0e} pairs, {r['workers']} worker(s)"
             out.append(f"| world model | {case} | {r['pairs_per_s'] / 1e6:.2f} M pairs/s |")
         elif b == "predict_gain_db":
-            out.append(f"| CKM predict_gain_db | batch {r['rows']} | {r['rows_per_s'] / 1e3:.1f} k rows/s |")
-        elif b == "gain_interval":
+            arch = f"{r['arch']}, " if r.get("arch") else ""
             out.append(
-                f"| CKM gain_interval | {r['users']} users x K={r['k']} | {r['ms_per_call']:.1f} ms/call |"
+                f"| CKM predict_gain_db | {arch}batch {r['rows']} | {r['rows_per_s'] / 1e3:.1f} k rows/s |"
+            )
+        elif b == "gain_interval":
+            arch = f"{r['arch']}, " if r.get("arch") else ""
+            out.append(
+                f"| CKM gain_interval | {arch}{r['users']} users x K={r['k']} | {r['ms_per_call']:.1f} ms/call |"
             )
         elif b == "paper_profile" and "skipped" not in r:
             out.append(
@@ -76,11 +80,13 @@ def bench_table(rows: list[dict]) -> str:
                 f"{r['train_policy_h']:.1f} h + {r['evaluate_h']:.2f} h |"
             )
         elif b == "train_ckm":
+            arch = f"{r['arch']}, " if r.get("arch") else ""
             out.append(
-                f"| CKM training | {r['kind']}, batch {r['batch_size']} | {r['samples_per_s'] / 1e3:.1f} k samples/s |"
+                f"| CKM training | {arch}{r['kind']}, batch {r['batch_size']} | {r['samples_per_s'] / 1e3:.1f} k samples/s |"
             )
         elif b == "env_step":
-            case = f"{r['knowledge']}, {r['impl']} x {r['n_envs']}"
+            arch = f" ({r['arch']} CKM)" if r.get("arch") else ""
+            case = f"{r['knowledge']}{arch}, {r['impl']} x {r['n_envs']}"
             out.append(f"| env step | {case} | {r['env_steps_per_s']:.0f} env-steps/s |")
         elif b == "evaluate":
             out.append(
