@@ -308,6 +308,18 @@ def write_table(df: pd.DataFrame, path: str | Path, *, schema: str, meta: dict) 
     return atomic_write_bytes(path, lambda tmp: pq.write_table(table, tmp))
 
 
+def write_frame(df: pd.DataFrame, path: str | Path, *, schema: str, meta: dict) -> Path:
+    """Write ``df`` as Parquet with its own columns and the ckmtool metadata (atomically).
+
+    For the tables whose columns depend on the run, so that :mod:`ckmtool.schemas` cannot fix them
+    (a sweep's rows carry one column per parameter key of its grid); ``schema`` is recorded as the
+    table's name and checked by :func:`read_frame`.
+    """
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    table = table.replace_schema_metadata({META_KEY: json.dumps({**meta, "schema": schema}).encode()})
+    return atomic_write_bytes(path, lambda tmp: pq.write_table(table, tmp))
+
+
 def write_json(obj, path: str | Path) -> Path:
     text = json.dumps(obj, indent=2, sort_keys=True) + "\n"
     return atomic_write_bytes(path, lambda tmp: tmp.write_text(text))
@@ -378,6 +390,18 @@ def read_table(path: str | Path, *, schema: str, allow_nan: Iterable[str] = ()) 
                 f"the first in row {int(np.flatnonzero(bad)[0])}"
             )
     return df, meta
+
+
+def read_frame(path: str | Path, *, schema: str) -> tuple[pd.DataFrame, dict]:
+    """Read a table of :func:`write_frame`, checking that it is a ckmtool ``schema`` table."""
+    path = Path(path)
+    meta = read_meta(path)
+    if meta.get("schema") != schema:
+        raise ArtifactError(f"{path} holds a {meta.get('schema')!r} table, expected {schema!r}")
+    try:
+        return pq.read_table(path).to_pandas(), meta
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise ArtifactError(f"{path} is corrupt ({exc})") from None
 
 
 # ------------------------------------------------------------------------------------------ scenes

@@ -242,6 +242,10 @@ RUNS_KEY = "train_policy_runs"
 """Top-level ``params.yaml`` key of the policy runs: ``<run name>: {knowledge: ..., cep: ...}``. It is
 the one list of runs: ``dvc.yaml`` loops over it (``foreach``) and the ``Makefile`` reads it."""
 
+SWEEPS_KEY = "sweeps"
+"""Top-level ``params.yaml`` key of named sweep specs, ``<name>: <spec>`` (:mod:`ckmtool.sweep`, run by
+``ckmtool sweep <name>``); no stage reads it."""
+
 
 def policy_runs(raw: dict) -> dict[str, tuple[str, float]]:
     """The policy runs of a raw params mapping: ``{run name: (knowledge, cep_m)}``, in file order.
@@ -405,7 +409,7 @@ def read_params_file(path: str | Path) -> dict:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: top level must be a mapping of sections")
-    known = [*SECTIONS, "profiles", RUNS_KEY]
+    known = [*SECTIONS, "profiles", RUNS_KEY, SWEEPS_KEY]
     unknown = sorted(set(data) - set(known))
     if unknown:
         raise ConfigError(f"{path}: unknown section(s) {unknown}; known: {sorted(known)}")
@@ -482,7 +486,7 @@ def resolve(raw: dict, section: str, *, profile: str | None = None, overrides: d
     level, then the top level under each profile, so that a bad value cannot hide behind a profile
     that overrides it, nor a bad profile behind the one selected; then the overrides on top.
     """
-    top = copy.deepcopy({k: v for k, v in raw.items() if k not in ("profiles", RUNS_KEY)})
+    top = copy.deepcopy({k: v for k, v in raw.items() if k not in ("profiles", RUNS_KEY, SWEEPS_KEY)})
     profiles = _profiles(raw)
     if profile and profile not in profiles:
         raise ConfigError(f"unknown profile {profile!r}; defined: {sorted(profiles) or 'none'}")

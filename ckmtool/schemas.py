@@ -199,6 +199,34 @@ EVAL_USER_COLUMNS = ("policy", "layout_seed", "gu_x_m", "gu_y_m", "gu_z_m")
 EVAL_PAIRED_COLUMNS = ("policy_a", "policy_b", "metric", "mean_diff", "low", "high", "n")
 """``eval/paired.parquet`` (ckmtool.evaluation.paired_differences)."""
 
+# ------------------------------------------------------------------------------ sweeps (ckmtool sweep)
+SWEEP_TRIAL_LEAD = ("trial_id", "kind", "profile")
+"""First columns of ``<sweep>/results/<trial_id>.parquet`` (ckmtool.sweep, table ``sweep_trial``): the
+trial, then one column per parameter key the trial sets (named by its dotted key, e.g.
+``train_policy.cep_m``; a list value as JSON text), then the stage table's rows (a ``policy`` trial:
+``eval/summary.parquet``'s columns; a ``ckm`` trial: ``ckm_eval/cep_sweep.parquet``'s). The parameter
+columns depend on the grid, so this table has no fixed schema (ckmtool.artifacts.write_frame)."""
+SWEEP_SUMMARY_TAIL = ("metric", "mean", "low", "high", "n", "trials")
+"""Last columns of ``<sweep>/summary.parquet`` (table ``sweep_summary``), after the grid's keys (but
+the aggregated one) and the stage table's identifying columns: the metric, its mean over the
+aggregated key (``over``, e.g. ``base.seed``) with a 95 % Student-t interval, the number of trials
+with a finite value, and their ids (comma-separated)."""
+SWEEP_ID_COLUMNS = {"policy": SUMMARY_LEAD, "ckm": ("method", "cep_m", "convention", "reference")}
+"""Columns that identify a row of a trial's stage table, per sweep kind."""
+SWEEP_METRICS = {
+    "policy": (
+        "success_rate",
+        "flight_time_success_s",
+        "flight_time_capped_s",
+        "energy_j",
+        "failed_attempts",
+        "served",
+        *SUMMARY_TAIL,
+    ),
+    "ckm": ("rmse_db", "mae_db", "p90_abs_error_db", "bias_db", "decision_accuracy"),
+}
+"""The metrics a sweep summary aggregates, per sweep kind (means of the stage table's columns)."""
+
 _STRINGS = dict.fromkeys(
     ("policy", "knowledge", "world", "truth", "policy_a", "policy_b", "metric"), pa.string()
 )

@@ -12,7 +12,7 @@ from typing import Annotated
 import typer
 
 from ckmtool import __version__
-from stages import eval_ckm, evaluate, export_sb3, figures, gen_data, train_ckm, train_policy
+from stages import eval_ckm, evaluate, export_sb3, figures, gen_data, sweep, train_ckm, train_policy
 from stages.common import StageCommand
 
 app = typer.Typer(
@@ -20,7 +20,8 @@ app = typer.Typer(
     help=(
         "Channel Knowledge Map experiments for UAV communication missions under GPS positioning error. "
         "Stages: gen-data -> train-ckm -> eval-ckm -> train-policy -> evaluate -> figures. "
-        "Tools: export-sb3 (a trained policy as SB3 files). Units: metres, seconds, dB/dBm."
+        "Tools: export-sb3 (a trained policy as SB3 files), sweep (a grid of trials over seeds and "
+        "parameters, locally or on Ray). Units: metres, seconds, dB/dBm."
     ),
     no_args_is_help=True,
     add_completion=False,
@@ -52,6 +53,7 @@ for _name, _module in (
     ("evaluate", evaluate),
     ("figures", figures),
     ("export-sb3", export_sb3),
+    ("sweep", sweep),
 ):
     app.command(_name, cls=StageCommand)(_module.command)  # --help: effective defaults, choices
 

@@ -19,7 +19,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from ckmtool.config import ConfigError, read_params_file, resolve
 from ckmtool.errors import UserError
-from ckmtool.pipeline.params_doc import section_keys
+from ckmtool.pipeline.params_doc import known_keys, section_keys
 
 # ------------------------------------------------------------------------------------------ options
 ParamsOpt = Annotated[
@@ -63,7 +63,7 @@ def parse_sets(items: list[str] | None, sections: tuple[str, ...]) -> dict:
     """``{"section.key": value}`` from ``--set`` items; unknown keys are a :class:`UserError`."""
     import yaml
 
-    known = {key for s in sections for key, _ in section_keys(s)}
+    known = known_keys(sections)
     out = {}
     for item in items or []:
         key, sep, text = item.partition("=")

@@ -13,6 +13,13 @@
     .checkpoints/policy-<run>/{policy.pt, training.pt, state.npz, checkpoint.json}  train-policy (ckmtool.resume)
     timings/<stage>-<name>.json                     wall-clock timings (not a DVC output: they change every run)
 
+A sweep (``ckmtool sweep``, :class:`SweepLayout`) has its own root (``--out``, default
+``<artifacts>/sweeps/<spec name>/``)::
+
+    trials/<trial_id>/        one artifacts root per trial (data/ and ckm/<map> linked from the base artifacts)
+    results/<trial_id>.parquet   the trial's result rows, written by the driver as the trial ends
+    summary.parquet, summary.md  the aggregate over the grid
+
 Each stage's output folder is written as a temporary sibling ``.<folder>.tmp-XXXXXXXX`` and swapped
 in at the end (:func:`ckmtool.artifacts.atomic_folder`): ``data/``, ``ckm/<name>/``, ``ckm_eval/``,
 ``policy/<run>/``, ``<evaluation>/`` and ``figures*/`` each appear whole or not at all.
@@ -208,3 +215,43 @@ class ArtifactLayout:
     def checkpoint(self, kind: str, name) -> Path:
         """Checkpoints of a running stage: ``.checkpoints/<kind>-<name>/`` (kind ``ckm`` or ``policy``)."""
         return self.checkpoints_dir / f"{kind}-{name}"
+
+
+@dataclass(frozen=True)
+class SweepLayout:
+    """The files of a sweep (:mod:`ckmtool.sweep`) under ``root``."""
+
+    root: Path
+    """The sweep's folder (``ckmtool sweep --out``)."""
+
+    def __post_init__(self):
+        object.__setattr__(self, "root", Path(self.root))
+
+    @staticmethod
+    def default_root(artifacts: Path, name: str) -> Path:
+        """Where a sweep lands without ``--out``: ``<artifacts>/sweeps/<name>``."""
+        return Path(artifacts) / "sweeps" / check_folder_name(name, key="sweep name")
+
+    @property
+    def trials_dir(self) -> Path:
+        return self.root / "trials"
+
+    def trial(self, trial_id: str) -> Path:
+        """The artifacts root a trial works in, ``trials/<trial_id>/``."""
+        return self.trials_dir / check_folder_name(trial_id, key="trial id")
+
+    @property
+    def results_dir(self) -> Path:
+        return self.root / "results"
+
+    def result(self, trial_id: str) -> Path:
+        """The result rows of a trial, ``results/<trial_id>.parquet``."""
+        return self.results_dir / f"{check_folder_name(trial_id, key='trial id')}.parquet"
+
+    @property
+    def summary(self) -> Path:
+        return self.root / "summary.parquet"
+
+    @property
+    def report(self) -> Path:
+        return self.root / "summary.md"

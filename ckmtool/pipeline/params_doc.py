@@ -101,6 +101,11 @@ def section_keys(section: str) -> list[tuple[str, str]]:
     return class_keys(module, name, prefix=f"{section}.")
 
 
+def known_keys(sections) -> frozenset[str]:
+    """Every settable dotted key of ``sections`` (what ``--set`` and a sweep's grid accept)."""
+    return frozenset(key for s in sections for key, _ in section_keys(s))
+
+
 # ------------------------------------------------------------------------------------------ choices
 CHOICES: dict[str, tuple[str, str]] = {
     "train_policy.knowledge": ("ckmtool.knowledge", "KNOWLEDGE"),

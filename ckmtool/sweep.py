@@ -1,0 +1,681 @@
+"""Sweeps: a grid of parameter overrides expanded into trials, each a pure function, run by an engine.
+
+A **spec** (a YAML file, or ``sweeps: {<name>: <spec>}`` in ``params.yaml``) names the ``kind`` of
+trial, the ``profile``, the base ``artifacts`` the trials read (``data/``, ``ckm/``), a ``grid`` of
+dotted parameter keys and their values and the ``fixed`` overrides of every trial::
+
+    kind: policy                      # policy: train-policy + evaluate; ckm: train-ckm + eval-ckm
+    profile: fast
+    artifacts: artifacts
+    grid:
+      train_policy.knowledge,train_policy.cep_m: [[oracle, 0], [pec, 5]]   # keys varied together
+      base.seed: [0, 1, 2]
+    fixed: {evaluate.n_episodes: 500}
+    over: base.seed                   # the summary's mean and interval are over this key
+
+:func:`expand` turns it into :class:`Trial` objects (the cartesian product of the axes, in spec
+order), each with a stable ``trial_id``; :func:`run_trial` runs one in its own artifacts root and
+returns its rows; an engine (:class:`LocalEngine`, :class:`RayEngine`) maps it over the trials and
+:func:`run_sweep` writes each trial's rows as they arrive, and the summary at the end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import pandas as pd
+
+from ckmtool.artifacts import (
+    ArtifactError,
+    atomic_write_bytes,
+    provenance,
+    read_frame,
+    read_table,
+    run_id,
+    write_frame,
+)
+from ckmtool.config import SWEEPS_KEY, ConfigError, read_params_file, resolve, to_dict
+from ckmtool.errors import UserError
+from ckmtool.pipeline.layout import ArtifactLayout, SweepLayout
+from ckmtool.pipeline.params_doc import known_keys
+from ckmtool.pipeline.support import Progress, ensure_writable, one_bar
+from ckmtool.schemas import SWEEP_ID_COLUMNS, SWEEP_METRICS, SWEEP_SUMMARY_TAIL, SWEEP_TRIAL_LEAD
+from ckmtool.stats import mean_ci
+
+STAGE = "sweep"
+KINDS: dict[str, tuple[str, ...]] = {
+    "policy": ("base", "train_policy", "evaluate"),
+    "ckm": ("base", "train_ckm", "eval_ckm"),
+}
+"""Sweep kinds and the ``params.yaml`` sections their trials read (the keys a spec may set)."""
+SPEC_KEYS = ("kind", "profile", "artifacts", "grid", "fixed", "over")
+"""The keys of a spec."""
+DEFAULT_OVER = {"policy": "base.seed", "ckm": "train_ckm.seed"}
+"""The key the summary aggregates over, per kind: the training seed (a policy's PPO seed derives from
+``base.seed``; a map's from ``train_ckm.seed``, ``base.seed`` being its user split)."""
+SET_BY_SWEEP = {
+    "policy": ("evaluate.policies", "evaluate.dynamic"),
+    "ckm": ("eval_ckm.robust_ckm", "eval_ckm.plain_ckm"),
+}
+"""Keys a trial sets itself: a policy trial evaluates its own run (without the damaged-city pair,
+which needs two runs); a ckm trial scores its own map (the other kind's map comes from the base
+artifacts, at the params file's ``eval_ckm.<kind>_ckm``)."""
+_NON_NEGATIVE = ("flight_time_success_s", "flight_time_capped_s", "energy_j", "failed_attempts", "served")
+BOUNDED = {
+    "success_rate": (0.0, 1.0),
+    "decision_accuracy": (0.0, 1.0),
+    **dict.fromkeys(
+        (*_NON_NEGATIVE, "flight_time_over_bound", "rmse_db", "mae_db", "p90_abs_error_db"), (0.0, np.inf)
+    ),
+}
+"""Physical ranges the summary's intervals are clipped to (:func:`ckmtool.stats.mean_ci`); the other
+metrics (``bias_db``) have none."""
+ID_CHARS = 12
+"""Hex digits of a trial id (48 bits: a collision in a grid of 10^4 trials has odds ~2e-7)."""
+
+
+# ------------------------------------------------------------------------------------------ the spec
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep spec (:func:`parse_spec`)."""
+
+    name: str
+    """The spec's name (file stem or ``sweeps`` entry): the default folder ``<artifacts>/sweeps/<name>``."""
+    kind: str
+    """``policy`` or ``ckm`` (:data:`KINDS`)."""
+    profile: str | None
+    """Profile of ``params.yaml`` (None: the top level, the paper profile)."""
+    artifacts: str
+    """Base artifacts root the trials read their inputs from (relative to the working folder)."""
+    axes: tuple[tuple[tuple[str, ...], tuple[tuple, ...]], ...]
+    """Grid axes, ``(keys, values)``: each value a tuple with one entry per key."""
+    fixed: tuple[tuple[str, Any], ...]
+    """Overrides of every trial, ``(key, value)``."""
+    over: str
+    """The key the summary aggregates over."""
+
+    @property
+    def grid_keys(self) -> tuple[str, ...]:
+        return tuple(k for keys, _ in self.axes for k in keys)
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """Every key the spec sets, fixed ones first (the order of the trials' parameter columns)."""
+        return (*(k for k, _ in self.fixed), *self.grid_keys)
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One point of the grid: what :func:`run_trial` needs, picklable (plain data only)."""
+
+    trial_id: str
+    """Stable id: :func:`trial_id` of kind, profile and overrides."""
+    kind: str
+    profile: str | None
+    overrides: tuple[tuple[str, Any], ...]
+    """The trial's parameter values, ``(dotted key, value)`` in :attr:`SweepSpec.keys` order."""
+    artifacts: str = field(compare=False)
+    """Absolute path of the base artifacts root."""
+    folder: str = field(compare=False)
+    """Absolute path of the trial's own artifacts root (``<sweep>/trials/<trial_id>``)."""
+    raw: dict = field(compare=False, repr=False)
+    """The raw ``params.yaml`` mapping (the worker needs no file)."""
+    record: dict = field(compare=False, repr=False, default_factory=dict)
+    """The resolved parameters of the trial's sections (stored in its result file, checked on resume)."""
+
+
+def _fail(where: str, message: str):
+    raise UserError(f"sweep spec {where}: {message}")
+
+
+def read_spec(source: str | Path, params_path: str | Path) -> tuple[dict, str, str]:
+    """The raw spec of ``source``: a YAML file, else the entry ``sweeps.<source>`` of the parameter
+    file. Returns ``(mapping, name, where)``, ``where`` naming it in messages."""
+    import yaml
+
+    path = Path(source)
+    if path.is_file():
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as exc:
+            _fail(str(path), f"not valid YAML: {str(exc).splitlines()[0]}")
+        return data, path.stem, str(path)
+    specs = read_params_file(params_path).get(SWEEPS_KEY) or {}
+    if not isinstance(specs, dict):
+        raise ConfigError(f"{params_path}: {SWEEPS_KEY} must map sweep names to specs")
+    if str(source) not in specs:
+        known = ", ".join(sorted(map(str, specs))) or "none"
+        raise UserError(
+            f"sweep spec {source}: no such file, and no {SWEEPS_KEY}.{source} in {params_path} (defined: {known})"
+        )
+    return specs[str(source)], str(source), f"{params_path}: {SWEEPS_KEY}.{source}"
+
+
+def parse_spec(data, name: str, where: str) -> SweepSpec:
+    """Check a raw spec (unknown or missing keys, keys that no section of the kind accepts, empty or
+    malformed value lists, a key set twice); any fault is one :class:`UserError` naming ``where``."""
+    if not isinstance(data, dict):
+        _fail(where, f"expected a mapping with the keys {', '.join(SPEC_KEYS)}, got {type(data).__name__}")
+    unknown = sorted(map(str, set(data) - set(SPEC_KEYS)))
+    if unknown:
+        _fail(where, f"unknown key(s) {unknown}; known: {list(SPEC_KEYS)}")
+    kind = data.get("kind")
+    if kind not in KINDS:
+        _fail(where, f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
+    for key in ("profile", "artifacts", "over"):
+        if data.get(key) is not None and not isinstance(data[key], str):
+            _fail(where, f"{key} must be a string, got {data[key]!r}")
+    known = known_keys(KINDS[kind])
+    seen: set[str] = set()
+
+    def check_key(key, context: str) -> str:
+        if not isinstance(key, str) or key not in known:
+            _fail(where, f"{context}: {key!r} is not a parameter key of {', '.join(KINDS[kind])}")
+        if key in SET_BY_SWEEP[kind]:
+            _fail(where, f"{context}: {key} is set by the sweep itself (a {kind} trial scores its own run)")
+        if key in seen:
+            _fail(where, f"{context}: {key} is set twice")
+        seen.add(key)
+        return key
+
+    fixed = data.get("fixed") or {}
+    if not isinstance(fixed, dict):
+        _fail(where, f"fixed must map parameter keys to values, got {fixed!r}")
+    fixed_items = tuple((check_key(k, "fixed"), v) for k, v in fixed.items())
+    grid = data.get("grid") or {}
+    if not isinstance(grid, dict):
+        _fail(where, f"grid must map parameter keys to lists of values, got {grid!r}")
+    axes = []
+    for axis, values in grid.items():
+        keys = tuple(check_key(k.strip(), f"grid {axis}") for k in str(axis).split(","))
+        if not isinstance(values, list) or not values:
+            _fail(where, f"grid {axis}: expected a non-empty list of values, got {values!r}")
+        if len(keys) > 1:
+            bad = [v for v in values if not isinstance(v, list) or len(v) != len(keys)]
+            if bad:
+                _fail(where, f"grid {axis}: each value must be a list of {len(keys)} values, got {bad[0]!r}")
+            points = tuple(tuple(v) for v in values)
+        else:
+            points = tuple((v,) for v in values)
+        texts = [_canonical(p) for p in points]
+        if len(set(texts)) < len(texts):
+            _fail(where, f"grid {axis}: a value is listed twice")
+        axes.append((keys, points))
+    over = data.get("over") or DEFAULT_OVER[kind]
+    if over not in known:
+        _fail(where, f"over: {over!r} is not a parameter key of {', '.join(KINDS[kind])}")
+    return SweepSpec(
+        name=name,
+        kind=kind,
+        profile=data.get("profile"),
+        artifacts=data.get("artifacts") or "artifacts",
+        axes=tuple(axes),
+        fixed=fixed_items,
+        over=over,
+    )
+
+
+def _canonical(value) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+def trial_id(kind: str, profile: str | None, overrides: Iterable[tuple[str, Any]]) -> str:
+    """The stable id of a trial: the first :data:`ID_CHARS` hex digits of the SHA-256 of the canonical
+    JSON of its kind, profile and overrides (key order does not matter)."""
+    text = _canonical({"kind": kind, "profile": profile, "overrides": dict(overrides)})
+    return hashlib.sha256(text.encode()).hexdigest()[:ID_CHARS]
+
+
+# ------------------------------------------------------------------------------------------ the stages
+def _stage_params(kind: str, raw: dict, profile: str | None, overrides: dict) -> dict[str, tuple]:
+    """``{section: (base, params)}`` of a trial's two steps, with the keys the sweep sets itself."""
+    if kind == "policy":
+        base, policy = resolve(raw, "train_policy", profile=profile, overrides=overrides)
+        own = {"evaluate.policies": [policy.run_name], "evaluate.dynamic": False}
+        base_e, evaluate = resolve(raw, "evaluate", profile=profile, overrides={**overrides, **own})
+        return {"train_policy": (base, policy), "evaluate": (base_e, evaluate)}
+    from ckmtool.pipeline.train_ckm import default_name
+
+    base, train = resolve(raw, "train_ckm", profile=profile, overrides=overrides)
+    model = train.model
+    own = {f"eval_ckm.{model.kind}_ckm": f"ckm/{default_name(model.kind, model.cep_m, train.seed)}"}
+    # the trial scores its own map alone unless the spec says more: the sweep is the seed replication
+    defaults = {"eval_ckm.methods": [model.kind], "eval_ckm.replicate_seeds": []}
+    base_e, score = resolve(raw, "eval_ckm", profile=profile, overrides={**defaults, **overrides, **own})
+    return {"train_ckm": (base, train), "eval_ckm": (base_e, score)}
+
+
+def _record(stages: dict[str, tuple]) -> dict:
+    first = next(iter(stages.values()))[0]
+    return {"base": to_dict(first), **{s: to_dict(p) for s, (_, p) in stages.items()}}
+
+
+def _lookup(record: dict, key: str):
+    node = record
+    for part in key.split("."):
+        node = node[part]
+    return node
+
+
+def expand(spec: SweepSpec, raw: dict, out: str | Path) -> list[Trial]:
+    """The trials of ``spec``: the cartesian product of its axes (the last axis varies fastest), each
+    checked by resolving its parameters (a wrong value is one :class:`UserError` naming the trial);
+    a value is recorded as its section reads it (``0`` for a float key becomes ``0.0``), so the id
+    does not depend on how the YAML spells it."""
+    layout = SweepLayout(Path(os.path.abspath(out)))
+    artifacts = os.path.abspath(spec.artifacts)
+    trials = []
+    for combo in itertools.product(*(points for _, points in spec.axes)):
+        overrides = dict(spec.fixed)
+        for (keys, _), point in zip(spec.axes, combo, strict=True):
+            overrides.update(zip(keys, point, strict=True))
+        where = ", ".join(f"{k}={_canonical(v)}" for k, v in overrides.items() if k in spec.grid_keys)
+        try:
+            stages = _stage_params(spec.kind, raw, spec.profile, overrides)
+        except ConfigError as exc:
+            raise ConfigError(f"sweep trial {where or '(the only one)'}: {exc}") from None
+        record = _record(stages)
+        typed = tuple((k, _lookup(record, k)) for k in spec.keys)
+        tid = trial_id(spec.kind, spec.profile, typed)
+        trials.append(
+            Trial(tid, spec.kind, spec.profile, typed, artifacts, str(layout.trial(tid)), raw, record)
+        )
+    ids = [t.trial_id for t in trials]
+    if len(set(ids)) < len(ids):
+        twice = next(t for t in trials if ids.count(t.trial_id) > 1)
+        raise UserError(
+            f"sweep {spec.name}: two grid points give the same parameters {dict(twice.overrides)}"
+        )
+    return trials
+
+
+def _link(link: Path, target: Path) -> None:
+    """``link`` -> ``target`` (replacing a link elsewhere; an existing real entry is kept)."""
+    if link.is_symlink():
+        if os.readlink(link) == str(target):
+            return
+        link.unlink()
+    elif link.exists():
+        return
+    link.symlink_to(target, target_is_directory=target.is_dir())
+
+
+def prepare_root(trial: Trial, own_map: str | None = None) -> ArtifactLayout:
+    """The trial's artifacts root: ``data/`` linked to the base artifacts' data, ``ckm/`` a folder of
+    links to each of the base maps but ``own_map`` (the map the trial trains itself)."""
+    base, root = ArtifactLayout(Path(trial.artifacts)), ArtifactLayout(Path(trial.folder))
+    if not base.scene().exists():
+        raise ArtifactError(
+            f"base artifacts {base.root}: no {base.scene().name}; run `ckmtool gen-data` there first"
+        )
+    root.ckm_dir.mkdir(parents=True, exist_ok=True)
+    _link(root.data_dir, base.data_dir)
+    if base.ckm_dir.is_dir():
+        for entry in sorted(base.ckm_dir.iterdir()):
+            if entry.name != own_map and not entry.name.startswith("."):
+                _link(root.ckm(entry.name), entry)
+    own = root.ckm(own_map) if own_map else None
+    if own is not None and own.is_symlink():  # the trial writes this map: never through a link
+        own.unlink()
+    return root
+
+
+def _param_value(value):
+    """A parameter as a table cell: scalars as they are, lists as JSON text."""
+    return _canonical(value) if isinstance(value, list | tuple | dict) else value
+
+
+def run_trial(trial: Trial) -> pd.DataFrame:
+    """Run one trial in its own artifacts root and return its rows (pure: the same trial gives the
+    same rows wherever it runs; torch on one thread).
+
+    A ``policy`` trial trains its run (train-policy) and evaluates it alone; its rows are the run's
+    ``eval/summary.parquet`` rows. A ``ckm`` trial trains its map (train-ckm) and scores it
+    (eval-ckm); its rows are ``ckm_eval/cep_sweep.parquet``. Both get the trial's lead columns
+    (:data:`ckmtool.schemas.SWEEP_TRIAL_LEAD`) and one column per parameter key it sets.
+    """
+    import torch
+
+    torch.set_num_threads(1)
+    stages = _stage_params(trial.kind, trial.raw, trial.profile, dict(trial.overrides))
+    if trial.kind == "policy":
+        from ckmtool.pipeline import evaluate, train_policy
+
+        root = prepare_root(trial)
+        base, policy = stages["train_policy"]
+        train_policy.run(base, policy, root, profile=trial.profile)
+        base_e, params = stages["evaluate"]
+        written = evaluate.run(base_e, params, root, policy_params=policy, profile=trial.profile)
+        rows, _ = read_table(written["summary"], schema="eval_summary")
+    else:
+        from ckmtool.pipeline import eval_ckm, train_ckm
+
+        base, train = stages["train_ckm"]
+        own = train_ckm.default_name(train.model.kind, train.model.cep_m, train.seed)
+        root = prepare_root(trial, own_map=own)
+        train_ckm.run(base, train, root)
+        base_e, params = stages["eval_ckm"]
+        written = eval_ckm.run(base_e, params, root)
+        rows, _ = read_table(written["cep_sweep"], schema="cep_sweep")
+    lead = dict(zip(SWEEP_TRIAL_LEAD, (trial.trial_id, trial.kind, trial.profile or "default"), strict=True))
+    lead |= {k: _param_value(v) for k, v in trial.overrides}
+    return pd.concat([pd.DataFrame([lead] * len(rows)), rows.reset_index(drop=True)], axis=1)
+
+
+# ------------------------------------------------------------------------------------------ engines
+class TrialFailed(Exception):
+    """A trial raised ``cause`` (the engine's index of the trial: ``index``)."""
+
+    def __init__(self, index: int, cause: BaseException):
+        super().__init__(index, cause)
+        self.index, self.cause = index, cause
+
+
+class Engine(Protocol):
+    """Runs ``fn`` on every item; yields ``(index, result)`` as each finishes (any order) and raises
+    :class:`TrialFailed` for the first item that fails."""
+
+    def map(self, fn: Callable, items: list) -> Iterator[tuple[int, Any]]: ...
+
+
+@dataclass(frozen=True)
+class LocalEngine:
+    """This machine: ``jobs`` worker processes (``concurrent.futures``, fresh ``spawn`` processes,
+    as a Ray worker is), or in this process for ``jobs`` = 1."""
+
+    jobs: int = 1
+
+    def __post_init__(self):
+        if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
+            raise UserError(f"--jobs must be an integer >= 1, got {self.jobs!r}")
+
+    def map(self, fn, items):
+        if self.jobs == 1 or len(items) <= 1:
+            for i, item in enumerate(items):
+                try:
+                    result = fn(item)
+                except Exception as exc:
+                    raise TrialFailed(i, exc) from exc
+                yield i, result
+            return
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        pool = ProcessPoolExecutor(self.jobs, mp_context=multiprocessing.get_context("spawn"))
+        try:
+            futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
+            for future in as_completed(futures):
+                try:
+                    result = future.result()
+                except Exception as exc:
+                    raise TrialFailed(futures[future], exc) from exc
+                yield futures[future], result
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+LOCAL_RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+"""Environment of a local Ray instance, set (unless already set) before ``import ray``, which reads
+them at import: no usage report, and single-node mode, in which Ray's node address is 127.0.0.1 and
+its servers listen on loopback only (../shared/ray-notes.md; Ray's ``ray_constants``)."""
+
+
+RAY_MISSING = "--engine ray needs Ray: pip install 'ckmtool[ray]'"
+
+
+def _import_ray(local: bool):
+    if local:
+        for key, value in LOCAL_RAY_ENV.items():
+            os.environ.setdefault(key, value)
+    try:
+        import ray
+    except ImportError:
+        raise UserError(RAY_MISSING) from None
+    return ray
+
+
+@dataclass(frozen=True)
+class RayEngine:
+    """Ray core tasks, one CPU each (``ray.remote(num_cpus=1)``), results taken as they finish
+    (``ray.wait``).
+
+    ``address`` (else ``RAY_ADDRESS``) connects to a running cluster and passes nothing else; without
+    one a new local instance starts on loopback (:data:`LOCAL_RAY_ENV`, ``address="local"``, so that
+    no stray cluster takes the run) with ``num_cpus`` CPUs (None: all) and its session files in
+    ``temp_dir`` (None: a fresh short folder under the system's temporary folder, removed afterwards;
+    Unix socket paths there must stay under ~107 characters). Ray is shut down at the end, whatever
+    happens.
+    """
+
+    address: str | None = None
+    num_cpus: int | None = None
+    temp_dir: str | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "address", self.address or os.environ.get("RAY_ADDRESS") or None)
+        if self.address and self.num_cpus is not None:
+            raise UserError(
+                "--jobs sets the CPUs of a local Ray instance; a cluster (--address or RAY_ADDRESS) has its own"
+            )
+
+    def map(self, fn, items):
+        address = self.address
+        ray = _import_ray(local=address is None)
+        own_tmp = None
+        if address:
+            ray.init(address=address)
+        else:
+            temp_dir = self.temp_dir or (own_tmp := tempfile.mkdtemp(prefix="ckmray-"))
+            ray.init(address="local", num_cpus=self.num_cpus, include_dashboard=False, _temp_dir=temp_dir)
+        pending = []
+        try:
+            task = ray.remote(num_cpus=1)(fn)
+            refs = {task.remote(item): i for i, item in enumerate(items)}
+            pending = list(refs)
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                for ref in done:
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:
+                        raise TrialFailed(refs[ref], getattr(exc, "cause", None) or exc) from exc
+                    yield refs[ref], result
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            ray.shutdown()
+            if own_tmp is not None:
+                shutil.rmtree(own_tmp, ignore_errors=True)
+
+
+def make_engine(name: str, *, jobs: int | None = None, address: str | None = None) -> Engine:
+    """The engine of ``--engine``: ``local`` (``jobs`` processes, default 1) or ``ray``."""
+    if name == "local":
+        if address:
+            raise UserError("--address needs --engine ray")
+        return LocalEngine(1 if jobs is None else jobs)
+    if name == "ray":
+        import importlib.util
+
+        if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+            raise UserError(f"--jobs must be an integer >= 1, got {jobs!r}")
+        if importlib.util.find_spec("ray") is None:  # before anything is written
+            raise UserError(RAY_MISSING)
+        return RayEngine(address=address, num_cpus=jobs)
+    raise UserError(f"--engine must be local or ray, got {name!r}")
+
+
+# ------------------------------------------------------------------------------------------ the driver
+def result_is_valid(path: Path, trial: Trial) -> bool:
+    """Whether ``path`` holds this trial's finished rows: a readable ``sweep_trial`` table of the same
+    id and the same resolved parameters (a changed ``params.yaml`` reruns the trial)."""
+    try:
+        rows, meta = read_frame(path, schema="sweep_trial")
+    except ArtifactError:
+        return False
+    same = meta.get("trial", {}).get("trial_id") == trial.trial_id and meta.get("params") == trial.record
+    return same and len(rows) > 0
+
+
+def _write_result(layout: SweepLayout, trial: Trial, rows: pd.DataFrame) -> Path:
+    base = ArtifactLayout(Path(trial.artifacts))
+    meta = provenance(
+        stage=STAGE,
+        schema="sweep_trial",
+        params=trial.record,
+        seed=trial.record["base"]["seed"],
+        inputs=[base.scene()],
+    )
+    meta["trial"] = {
+        "trial_id": trial.trial_id,
+        "kind": trial.kind,
+        "profile": trial.profile,
+        "overrides": dict(trial.overrides),
+    }
+    meta["run_id"] = run_id(meta, [rows])
+    return write_frame(rows, layout.result(trial.trial_id), schema="sweep_trial", meta=meta)
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """What :func:`run_sweep` did."""
+
+    ran: tuple[str, ...]
+    """Ids of the trials run, in the order they finished."""
+    skipped: tuple[str, ...]
+    """Ids of the trials whose valid result was kept (``resume``)."""
+    written: dict[str, Path] = dataclasses.field(default_factory=dict)
+    """The summary files by name (``summary``, ``report``)."""
+
+
+def run_sweep(
+    spec: SweepSpec,
+    trials: list[Trial],
+    engine: Engine,
+    out: str | Path,
+    *,
+    resume: bool = False,
+    progress: Progress | None = None,
+) -> SweepResult:
+    """Run ``trials`` on ``engine``: one result file per trial as it finishes, then the summary.
+
+    With ``resume``, trials with a valid result (:func:`result_is_valid`) are not run again. A trial
+    that fails stops the sweep (one :class:`UserError` naming the trial, for a user error); the
+    results written so far stay, so that ``resume`` continues from them.
+    """
+    layout = SweepLayout(out)
+    keep = [t for t in trials if resume and result_is_valid(layout.result(t.trial_id), t)]
+    todo = [t for t in trials if t not in keep]
+    ensure_writable(layout.results_dir)
+    ran = []
+    with one_bar(progress, f"sweep {spec.name} (trials)", len(trials)) as update:
+        update(len(keep))
+        try:
+            for i, rows in engine.map(run_trial, todo):
+                _write_result(layout, todo[i], rows)
+                ran.append(todo[i].trial_id)
+                update(len(keep) + len(ran))
+        except TrialFailed as failed:
+            trial, cause = todo[failed.index], failed.cause
+            if isinstance(cause, UserError):
+                detail = ", ".join(f"{k}={_canonical(v)}" for k, v in trial.overrides)
+                first = str(cause).strip().splitlines()[0] if str(cause).strip() else type(cause).__name__
+                raise UserError(f"sweep trial {trial.trial_id} ({detail}) failed: {first}") from None
+            raise cause from None
+    frames = [read_frame(layout.result(t.trial_id), schema="sweep_trial")[0] for t in trials]
+    summary = summarize(spec, frames)
+    written = write_summary(spec, summary, layout, n_trials=len(trials))
+    return SweepResult(tuple(ran), tuple(t.trial_id for t in keep), written)
+
+
+# ------------------------------------------------------------------------------------------ the summary
+def summarize(spec: SweepSpec, frames: list[pd.DataFrame]) -> pd.DataFrame:
+    """Mean and 95 % Student-t interval (:func:`ckmtool.stats.mean_ci`, clipped to :data:`BOUNDED`)
+    of every metric (:data:`ckmtool.schemas.SWEEP_METRICS`) over ``spec.over``, for each combination
+    of the other keys and each row of the stage table (:data:`ckmtool.schemas.SWEEP_ID_COLUMNS`).
+
+    Only finite values count (a policy that never succeeds has no success flight time); ``n`` is their
+    number. Groups and metrics keep the order of the trials.
+    """
+    rows = pd.concat(frames, ignore_index=True)
+    groups = [k for k in spec.keys if k != spec.over] + list(SWEEP_ID_COLUMNS[spec.kind])
+    out = []
+    for key, part in rows.groupby(groups, sort=False, dropna=False):
+        where = dict(zip(groups, key, strict=True))
+        for metric in SWEEP_METRICS[spec.kind]:
+            values = part[metric].to_numpy(dtype=float)
+            ok = np.isfinite(values)
+            mean, low, high = mean_ci(values[ok], bounds=BOUNDED.get(metric))
+            out.append(
+                {
+                    **where,
+                    "metric": metric,
+                    "mean": mean,
+                    "low": low,
+                    "high": high,
+                    "n": int(ok.sum()),
+                    "trials": ",".join(part.trial_id[ok]),
+                }
+            )
+    columns = [*groups, *SWEEP_SUMMARY_TAIL]
+    return pd.DataFrame(out, columns=columns)
+
+
+def _cell(value) -> str:
+    if isinstance(value, float | np.floating):
+        return "n/a" if not np.isfinite(value) else f"{value:.4g}"
+    return str(value)
+
+
+def summary_markdown(spec: SweepSpec, summary: pd.DataFrame, *, n_trials: int) -> str:
+    """``summary.md``: one row per group, each metric as ``mean [low, high]`` (no path, no date)."""
+    groups = [c for c in summary.columns if c not in SWEEP_SUMMARY_TAIL]
+    shown = [c for c in groups if c not in dict(spec.fixed)]  # the fixed keys are one line above
+    metrics = list(dict.fromkeys(summary.metric))
+    fixed = ", ".join(f"`{k}` = {_canonical(v)}" for k, v in spec.fixed) or "none"
+    lines = [
+        f"# Sweep {spec.name}",
+        "",
+        f"kind {spec.kind}, profile {spec.profile or 'default (paper)'}, {n_trials} trials; fixed: {fixed}.",
+        "",
+        f"Each cell is the mean over `{spec.over}` with its 95 % Student-t interval [low, high]; n is the "
+        "number of trials with a finite value (n/a: none; one trial: no interval).",
+        "",
+        "| " + " | ".join([*shown, "n", *metrics]) + " |",
+        "|" + "---|" * len(shown) + "---:|" * (1 + len(metrics)),
+    ]
+    for key, part in summary.groupby(groups, sort=False, dropna=False):
+        by_metric = part.set_index("metric")
+        cells = [_cell(v) for g, v in zip(groups, key, strict=True) if g in shown]
+        cells.append(str(int(by_metric.n.max())))
+        for m in metrics:
+            r = by_metric.loc[m]
+            cells.append("n/a" if r.n == 0 else f"{_cell(r['mean'])} [{_cell(r['low'])}, {_cell(r['high'])}]")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_summary(spec: SweepSpec, summary: pd.DataFrame, layout: SweepLayout, *, n_trials: int) -> dict:
+    """Write ``summary.parquet`` and ``summary.md`` (each atomically)."""
+    meta = provenance(
+        stage=STAGE,
+        schema="sweep_summary",
+        params={"spec": {"kind": spec.kind, "profile": spec.profile, "over": spec.over}},
+        seed=None,
+    )
+    meta["run_id"] = run_id(meta, [summary])
+    write_frame(summary, layout.summary, schema="sweep_summary", meta=meta)
+    text = summary_markdown(spec, summary, n_trials=n_trials)
+    atomic_write_bytes(layout.report, lambda path: path.write_text(text))
+    return {"summary": layout.summary, "report": layout.report}
