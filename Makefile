@@ -8,6 +8,8 @@ STAMP := $(VENV)/.installed
 export PATH := $(CURDIR)/$(BIN):$(PATH)
 export CKMTOOL_NO_PROGRESS ?= 0
 OUT ?= artifacts/small
+# pytest-xdist workers of `make test` (each runs one test file at a time: module fixtures stay shared)
+TEST_JOBS ?= 2
 SMALL := --profile small --out $(OUT)
 # The policy runs as <knowledge>:<cep>, read from params.yaml's train_policy_runs (the one list; dvc.yaml
 # loops over it too). Recursive (=): expanded when a recipe runs, after the venv exists.
@@ -65,7 +67,7 @@ test: $(STAMP)
 	$(BIN)/python tools/check_torch.py
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
