@@ -10,6 +10,17 @@ def small(params: Path, out: Path) -> list[str]:
     return ["--params", str(params), "--profile", "small", "--out", str(out)]
 
 
+TINY_DATA = [
+    "--n-uav-positions",
+    "120",
+    "--trajectory-steps",
+    "20",
+    "--users-per-batch",
+    "10",
+    "--no-damaged",
+]
+"""gen-data options of a 1 200-row data set (60 users, 6 test users), without the damaged city."""
+
 TINY_ORACLE_POLICY = ["--knowledge", "oracle", "--cep", "0", "--episodes", "2", "--n-envs", "2"]
 """``train-policy`` options of the quickest policy: oracle knowledge, 2 episodes on 2 envs."""
 

@@ -21,23 +21,13 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from cli_args import small
+from cli_args import TINY_DATA, small
 from typer.testing import CliRunner
 
 from stages.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
 runner = CliRunner()
-TINY_DATA = [
-    "--n-uav-positions",
-    "120",
-    "--trajectory-steps",
-    "20",
-    "--users-per-batch",
-    "10",
-    "--no-damaged",
-]
-"""gen-data options of a 1 200-row data set (60 users, 6 test users)."""
 TINY_POLICY = ["--knowledge", "oracle", "--cep", "0", "--episodes", "2", "--n-envs", "2"]
 TINY_POLICY += ["--imitation-missions", "0", "--dagger-rounds", "0"]
 """train-policy options of the quickest policy (no warm start)."""

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from cli_args import TINY_ORACLE_POLICY, small
+from cli_args import TINY_DATA, TINY_ORACLE_POLICY, small
 from cli_args import ok as _ok
 from scipy import stats
 from typer.testing import CliRunner
@@ -27,15 +27,6 @@ from stages.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
 runner = CliRunner()
-TINY_DATA = [
-    "--n-uav-positions",
-    "120",
-    "--trajectory-steps",
-    "20",
-    "--users-per-batch",
-    "10",
-    "--no-damaged",
-]
 CKM_SPEC = {
     "kind": "ckm",
     "profile": "small",
