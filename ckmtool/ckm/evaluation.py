@@ -168,7 +168,7 @@ def seed_statistics(
                 ]
             )
             per_kind[kind] = (seeds, point, boot)
-        methods = {k: per_kind[k] for k in kinds}
+        methods = dict(per_kind)
         if set(pair) <= set(kinds):
             (sa, pa, ba), (sb, pb, bb) = per_kind[pair[0]], per_kind[pair[1]]
             if sa != sb:

@@ -39,7 +39,7 @@ from ckmtool.ckm.features import (
     position_features,
     scene_encoding,
 )
-from ckmtool.ckm.field import FieldArchitecture
+from ckmtool.ckm.field import FieldArchitecture, _check_int
 from ckmtool.errors import UserError
 from ckmtool.knowledge import DEFAULT_CONTEXT, QueryContext, noise_flag
 from ckmtool.positioning import CONVENTIONS
@@ -55,11 +55,6 @@ ARCHS = ("paper", "field")
 PREDICT_BATCH_ROWS = 8192
 """Rows per forward pass in :meth:`Ckm.predict_gain_db`: bounds memory, and activations of this many
 rows stay in cache (on one CPU thread 8192 rows ran 1.7x faster than 65536, benchmarks/ckm_inference.py)."""
-
-
-def _check_int(name: str, value, low: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise UserError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
 @dataclass(frozen=True)

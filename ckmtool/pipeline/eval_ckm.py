@@ -55,8 +55,8 @@ def _ckm_split(ckms: dict, seed: int):
 
 
 def _replicates(params: EvalCkmParams, layout: ArtifactLayout, ckms: dict, scene, data_path) -> dict:
-    """``{(kind, seed): Ckm}`` of ``eval_ckm.replicate_seeds``: the maps ``<robust_ckm>-seed<s>`` and
-    ``<plain_ckm>-seed<s>``, each checked to be its base map retrained with training seed ``s``."""
+    """``{(kind, seed): (folder, Ckm)}`` of ``eval_ckm.replicate_seeds``: the maps ``<robust_ckm>-seed<s>``
+    and ``<plain_ckm>-seed<s>``, each checked to be its base map retrained with training seed ``s``."""
     out = {}
     for kind, ckm in ckms.items():
         key = f"eval_ckm.{kind}_ckm"
@@ -77,7 +77,7 @@ def _replicates(params: EvalCkmParams, layout: ArtifactLayout, ckms: dict, scene
                     f"{name} is not {base_name} retrained with train_ckm.seed {s} (recorded seed "
                     f"{recorded}; same settings: {rep.training.get('config') == ckm.training.get('config')})"
                 )
-            out[(kind, s)] = rep
+            out[(kind, s)] = (folder, rep)
     return out
 
 
@@ -143,7 +143,7 @@ def run(
     }
     replicates = _replicates(params, layout, ckms, scene, data_path)
     fractions, split_seed = _ckm_split(
-        ckms | {f"{k}-seed{s}": c for (k, s), c in replicates.items()}, base.seed
+        ckms | {f"{k}-seed{s}": c for (k, s), (_, c) in replicates.items()}, base.seed
     )
     train_df, _, test_df = split(df, fractions, split_seed)  # the very split train-ckm used
     references = _references(params, scene, data_meta, data_path, train_df, base.seed)
@@ -166,7 +166,7 @@ def run(
     }  # (kind, seed) -> method name in the sweep
     methods |= {
         seed_methods[key]: make_predictor(key[0], radio=base.radio, scene=scene, ckm=c)
-        for key, c in replicates.items()
+        for key, (_, c) in replicates.items()
     }
     errors: dict = {}
     with one_bar(progress, "CEP sweep", len(params.ceps_m) * len(methods)) as update:
@@ -198,10 +198,7 @@ def run(
     )
     all_params = {"base": to_dict(base), "eval_ckm": to_dict(params)}
     inputs = [data_path, *(folders[k] / CKM_MODEL for k in CKM_METHODS if k in ckms)]
-    inputs += [
-        layout.resolve(ArtifactLayout.seed_name(getattr(params, f"{k}_ckm"), s)) / CKM_MODEL
-        for k, s in replicates
-    ]
+    inputs += [folder / CKM_MODEL for folder, _ in replicates.values()]
     meta = provenance(stage=STAGE, schema="cep_sweep", params=all_params, seed=base.seed, inputs=inputs)
     meta["run_id"] = run_id(meta, [sweep, samples, seeds])
     metrics = {
