@@ -134,6 +134,8 @@ train_policy:                            # paper profile (Table I); `fast` and `
   imitation_epochs: 30
   dagger_epochs: 30                      # passes of each DAgger refit (from the previous round's actor)
   imitation_lr: 1.0e-3
+  imitation_batch_size: 512
+  dagger_select: best                    # keep the DAgger actor whose own flights succeeded most (or: last)
   critic_warmup_episodes: 0
   home_radius_m: 25.0
   robust_ckm: ckm/robust-cep5

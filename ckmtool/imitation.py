@@ -145,11 +145,21 @@ def actor_parameters(policy) -> list[torch.nn.Parameter]:
 
 
 def fit_actor(
-    policy, demos: Demonstrations, *, epochs: int, lr: float, batch_size: int = 512, seed: int = 0
+    policy,
+    demos: Demonstrations,
+    *,
+    epochs: int,
+    lr: float,
+    batch_size: int = 512,
+    seed: int = 0,
+    optimizer: torch.optim.Optimizer | None = None,
 ) -> float:
-    """Fit the actor's mean to ``demos`` with Adam; returns the last epoch's mean loss."""
-    params = actor_parameters(policy)
-    opt = torch.optim.Adam(params, lr=lr)
+    """Fit the actor's mean to ``demos`` with Adam; returns the last epoch's mean loss.
+
+    ``optimizer`` (an Adam over :func:`actor_parameters`) carries its moment estimates from one
+    DAgger refit to the next; without it each call starts a fresh Adam with learning rate ``lr``.
+    """
+    opt = optimizer if optimizer is not None else torch.optim.Adam(actor_parameters(policy), lr=lr)
     obs = torch.as_tensor(demos.obs, dtype=torch.float32)
     target = torch.as_tensor(demos.actions, dtype=torch.float32)
     gen = torch.Generator().manual_seed(int(seed))
@@ -169,6 +179,16 @@ def fit_actor(
     return loss_sum / max(len(obs), 1)
 
 
+SELECTIONS = ("best", "last")
+"""Which DAgger iterate the warm start keeps: the one whose own flights succeeded most, or the last."""
+
+
+def warm_start_rounds(dagger_rounds: int, select: str) -> int:
+    """Rounds :func:`warm_start` flies: the cloning, the DAgger rounds, and with ``select="best"``
+    (and DAgger on) one more that scores the last refit."""
+    return dagger_rounds + 1 + (select == "best" and dagger_rounds > 0)
+
+
 def warm_start(
     model,
     config,
@@ -183,16 +203,31 @@ def warm_start(
     expert: str = "greedy",
     transform: Callable[[np.ndarray], np.ndarray] | None = None,
     batch: int = 50,
+    batch_size: int = 512,
+    select: str = "best",
     on_round: Callable[[int], None] | None = None,
 ) -> list[dict]:
     """Behaviour cloning on ``missions`` expert flights, then ``dagger_rounds`` DAgger rounds (module docstring).
 
     ``model`` is an SB3 PPO model whose actor is fitted in place; ``config`` the training env's
     :class:`~ckmtool.env.core.MissionConfig`. The cloning fit makes ``epochs`` passes, every DAgger
-    refit ``dagger_epochs`` (default ``epochs``) from the previous round's weights. Layout seeds ``[seed, round]`` keep every round's
-    layouts distinct. Returns one dict per round (written to ``policy.json``): who flew, how many
-    missions, their success rate, the labelled pairs so far and the last fit's loss.
+    refit ``dagger_epochs`` (default ``epochs``) from the previous round's weights, with minibatches of
+    ``batch_size`` and one Adam whose moments carry over from round to round (a fresh Adam each
+    round restarted its step-size estimates and was measured to collapse some rounds; issue 10).
+    Layout seeds ``[seed, round]`` keep every round's layouts distinct.
+
+    ``select``: ``"last"`` keeps the last refit's actor. ``"best"`` (Ross et al. 2011, Thm. 3.2: the
+    guarantee is for the best policy of the sequence, chosen on held-out roll-outs) keeps the actor
+    whose own flights succeeded most -- round r's flights measure the actor fitted in round r - 1, and
+    one more round of ``dagger_missions`` flights (layouts of their own, no refit) measures the last
+    one; ties go to the later actor. Training layouts only: the evaluation's layouts stay unseen.
+
+    Returns one dict per round (written to ``policy.json``): who flew, how many missions, their
+    success rate, the labelled pairs so far, the fit's passes and loss (0 and None for the scoring
+    round), and ``kept`` (True for the round whose fitted actor the warm start returns).
     """
+    if select not in SELECTIONS:
+        raise UserError(f"unknown DAgger selection {select!r}; choose one of {', '.join(SELECTIONS)}")
     report = []
     scene, n_users, heights = config.scene, config.n_users, config.scenario.user_height_m
 
@@ -205,27 +240,38 @@ def warm_start(
             height_m=heights,
         )
 
+    policy = model.policy
+    opt = torch.optim.Adam(actor_parameters(policy), lr=lr)
+    snapshots: list[dict] = []  # actor weights after each round's fit (select="best")
+    scoring = warm_start_rounds(dagger_rounds, select) > dagger_rounds + 1
     demos = None
-    for r in range(dagger_rounds + 1):  # round 0: the expert flies (cloning); then the actor (DAgger)
+    for r in range(
+        warm_start_rounds(dagger_rounds, select)
+    ):  # round 0: the expert flies (cloning); then the actor
         n = missions if r == 0 else dagger_missions
         actor = None if r == 0 else model
         new, success = collect(
             config, layouts(r, n), actor=actor, transform=transform, expert=expert, batch=batch
         )
         demos = new if demos is None else demos.extend(new)
-        passes = epochs if r == 0 or dagger_epochs is None else dagger_epochs
-        loss = fit_actor(model.policy, demos, epochs=passes, lr=lr, seed=seed + r)
-        report.append(
-            {
-                "round": r,
-                "flown_by": expert if r == 0 else "actor",
-                "missions": n,
-                "success": success,
-                "pairs": len(demos),
-                "epochs": passes,
-                "loss": loss,
-            }
-        )
+        row = {"round": r, "flown_by": expert if r == 0 else "actor", "missions": n, "success": success}
+        if r <= dagger_rounds:
+            passes = epochs if r == 0 or dagger_epochs is None else dagger_epochs
+            loss = fit_actor(
+                policy, demos, epochs=passes, lr=lr, batch_size=batch_size, seed=seed + r, optimizer=opt
+            )
+            if scoring:
+                snapshots.append({k: v.detach().clone() for k, v in policy.state_dict().items()})
+        else:
+            passes, loss = 0, None
+        report.append({**row, "pairs": len(demos), "epochs": passes, "loss": loss, "kept": False})
         if on_round is not None:
             on_round(r + 1)
+    kept = len(report) - 1 - scoring
+    if scoring:
+        # the actor fitted in round k flew round k + 1; the last index wins ties
+        scores = [report[k + 1]["success"] for k in range(dagger_rounds + 1)]
+        kept = max(range(len(scores)), key=lambda k: (scores[k], k))
+        policy.load_state_dict(snapshots[kept])
+    report[kept]["kept"] = True
     return report

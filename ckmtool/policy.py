@@ -32,7 +32,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNorma
 from ckmtool.compensation import COMPENSATIONS
 from ckmtool.config import TRUTHS, ConfigError
 from ckmtool.env.observation import USER_ORDERS, observation_transform
-from ckmtool.imitation import EXPERTS
+from ckmtool.imitation import EXPERTS, SELECTIONS
 from ckmtool.knowledge import KNOWLEDGE
 from ckmtool.positioning import CONVENTIONS
 from ckmtool.schemas import EPISODE_COLUMNS
@@ -105,7 +105,12 @@ class TrainPolicyParams:
     """Passes over all demonstrations so far in each DAgger round's refit. The actor starts from the
     previous round's weights, so fewer passes than ``imitation_epochs`` suffice (choice, fast profile)."""
     imitation_lr: float = 1e-3
-    """Adam learning rate of the cloning fits."""
+    """Adam learning rate of the cloning fits (one Adam for the cloning and every DAgger refit)."""
+    imitation_batch_size: int = 512
+    """Minibatch of the cloning fits."""
+    dagger_select: str = "best"
+    """DAgger iterate the warm start keeps: 'best' (the actor whose own training flights succeeded
+    most, scored by one extra round of flights) or 'last' (see ckmtool.imitation.warm_start)."""
     critic_warmup_episodes: int = 0
     """PPO episodes at the start during which only the critic learns (the cloned actor is frozen)."""
     home_radius_m: float = 25.0
@@ -146,6 +151,10 @@ class TrainPolicyParams:
             raise ConfigError(f"train_policy.link_feedback must be true or false, got {self.link_feedback!r}")
         if self.user_order not in USER_ORDERS:
             raise ConfigError(f"user_order must be one of {', '.join(USER_ORDERS)}, got {self.user_order!r}")
+        if self.dagger_select not in SELECTIONS:
+            raise ConfigError(
+                f"dagger_select must be one of {', '.join(SELECTIONS)}, got {self.dagger_select!r}"
+            )
         if self.imitation_expert not in EXPERTS:
             raise ConfigError(
                 f"imitation_expert must be one of {', '.join(EXPERTS)}, got {self.imitation_expert!r}"
@@ -169,6 +178,7 @@ class TrainPolicyParams:
             "dagger_missions",
             "imitation_epochs",
             "dagger_epochs",
+            "imitation_batch_size",
         ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"train_policy.{name} must be > 0, got {getattr(self, name)}")
@@ -519,6 +529,8 @@ def train_ppo(
             seed=seed,
             expert=params.imitation_expert,
             transform=observation_transform(params.user_order, feedback=venv.unwrapped.config.link_feedback),
+            batch_size=params.imitation_batch_size,
+            select=params.dagger_select,
             on_round=on_round,
         )
     rows = resume.rows if resume is not None else []

@@ -160,6 +160,10 @@ def test_params_validation():
         TrainPolicyParams(dagger_rounds=-1)
     with pytest.raises(ConfigError, match="dagger_epochs"):
         TrainPolicyParams(dagger_epochs=0)
+    with pytest.raises(ConfigError, match="dagger_select"):
+        TrainPolicyParams(dagger_select="median")
+    with pytest.raises(ConfigError, match="imitation_batch_size"):
+        TrainPolicyParams(imitation_batch_size=0)
 
 
 def test_warm_start_refits_with_dagger_epochs():
@@ -180,10 +184,47 @@ def test_warm_start_refits_with_dagger_epochs():
         seed=0,
         dagger_epochs=1,
         expert="planner",
+        select="last",
     )
     assert [r["epochs"] for r in report] == [3, 1, 1]
     assert [r["missions"] for r in report] == [3, 2, 2]
     assert report[2]["pairs"] > report[1]["pairs"] > report[0]["pairs"] > 0
+    assert [r["kept"] for r in report] == [False, False, True]
+
+
+def test_warm_start_keeps_the_best_dagger_actor(monkeypatch):
+    """select="best": round r's flights score the actor fitted in round r - 1 and one extra round
+    scores the last; the kept weights are exactly those after the fit of the best-scored round."""
+    import ckmtool.imitation as im
+    from ckmtool.env.core import make_config
+
+    kw = _one_user_kw()
+    model = _model(kw)
+    # flights of rounds 0..3: the expert, then the actors fitted in rounds 0, 1, 2
+    scores = iter([1.0, 0.5, 0.9, 0.3])
+    real_collect, fitted = im.collect, []
+
+    def fake_collect(*args, **kwargs):
+        demos, _ = real_collect(*args, **kwargs)
+        return demos, next(scores)
+
+    def recording_fit(policy, demos, **kwargs):
+        loss = real_fit(policy, demos, **kwargs)
+        fitted.append({k: v.detach().clone() for k, v in policy.state_dict().items()})
+        return loss
+
+    real_fit = im.fit_actor
+    monkeypatch.setattr(im, "collect", fake_collect)
+    monkeypatch.setattr(im, "fit_actor", recording_fit)
+    report = im.warm_start(
+        model, make_config(**kw), missions=2, dagger_rounds=2, dagger_missions=2, epochs=2, lr=1e-2, seed=0
+    )
+    assert [r["round"] for r in report] == [0, 1, 2, 3]
+    assert [r["epochs"] for r in report] == [2, 2, 2, 0] and report[3]["loss"] is None
+    assert [r["kept"] for r in report] == [False, True, False, False]  # round 1's actor flew 0.9
+    kept = model.policy.state_dict()
+    assert all(torch.equal(kept[k], fitted[1][k]) for k in kept)
+    assert not all(torch.equal(kept[k], fitted[2][k]) for k in kept)
 
 
 def test_demonstrations_extend():
@@ -216,7 +257,9 @@ def test_warm_start_cli_records_rounds_and_evaluate_reorders(tmp_path, params_fi
     assert r.exit_code == 0, r.output
     info = json.loads((out / "policy" / "oracle-cep0" / "policy.json").read_text())
     assert info["user_order"] == "priority"
-    assert [row["flown_by"] for row in info["imitation"]] == ["greedy", "actor"]
+    # the cloning, one DAgger round, and the round that scores its refit (dagger_select: best)
+    assert [row["flown_by"] for row in info["imitation"]] == ["greedy", "actor", "actor"]
+    assert sum(row["kept"] for row in info["imitation"]) == 1
     r = runner.invoke(
         app, ["evaluate", *common, "--policies", "oracle-cep0", "--n-episodes", "2", "--no-dynamic"]
     )

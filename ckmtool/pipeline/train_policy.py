@@ -15,6 +15,7 @@ from pathlib import Path
 
 from ckmtool.artifacts import provenance, run_id
 from ckmtool.config import BaseParams, to_dict
+from ckmtool.imitation import warm_start_rounds
 from ckmtool.pipeline.inputs import env_kwargs_for
 from ckmtool.pipeline.layout import ArtifactLayout
 from ckmtool.pipeline.policy_io import save_policy
@@ -66,8 +67,9 @@ def run(
     ckpt = layout.checkpoint("policy", run_name)
     seed = int(stream_rng(base.seed, Stream.PPO).integers(2**31))
     bars = [(f"PPO {run_name} (episodes)", params.episodes)]
+    rounds = warm_start_rounds(params.dagger_rounds, params.dagger_select)
     if params.imitation_missions > 0:
-        bars.insert(0, (f"warm start {run_name} (rounds)", params.dagger_rounds + 1))
+        bars.insert(0, (f"warm start {run_name} (rounds)", rounds))
     with (progress or no_progress)(*bars) as updates:
         update, on_round = updates[-1], (updates[0] if len(updates) > 1 else None)
         model, venv, episodes, imitation, resumed = train_ppo(
@@ -84,7 +86,7 @@ def run(
         )
         update(len(episodes))
         if on_round is not None:  # a resumed run did its warm start before the checkpoint
-            on_round(params.dagger_rounds + 1)
+            on_round(rounds)
     scene = env_kwargs["scene"]
     info = {
         "knowledge": params.knowledge,
