@@ -28,8 +28,8 @@ errors). The log standard deviation is not fitted; PPO keeps ``log_std_init``.
 The expert acts on the env's raw observation; the actor sees it after the policy's observation
 transform (``user_order``). Training layouts come from ``ckmtool.evaluation.make_layouts`` with the
 training seed, never the evaluation's ``layout_seed``. With ``link_feedback`` the observations
-carry the link feedback (:class:`~ckmtool.env.spaces.ObsLayout`); the greedy expert then hovers only
-while bits flow, and ``transform`` must be built for that layout
+carry the link feedback (:class:`~ckmtool.env.spaces.ObsLayout`); the greedy expert then delivers on
+the move, and ``transform`` must be built for that layout
 (``observation_transform(user_order, feedback=True)``, as :func:`ckmtool.policy.train_ppo` does).
 """
 

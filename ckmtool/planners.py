@@ -10,7 +10,7 @@ CURRENT speed and can turn instantly); both read the observation through
   A policy for :func:`ckmtool.evaluation.rollout` (it learns the layouts through ``begin``).
 * :class:`GreedyPolicy` -- from the observation alone: hover while an associated user is receiving,
   else fly at the nearest waiting one; home when done. With link feedback in the observation it
-  hovers only while bits flow (no livelock on a wrong belief).
+  delivers on the move, flying on to the next user while bits flow (no livelock on a wrong belief).
 
 Re-exported for existing imports: :func:`~ckmtool.bounds.lower_bound_s`,
 :func:`~ckmtool.bounds.lower_bound`, :class:`~ckmtool.bounds.LowerBound`,
@@ -447,16 +447,23 @@ class GreedyPolicy:
     livelock; project issue 10).
 
     **With link feedback** (``link_feedback=True``, :class:`~ckmtool.env.spaces.ObsLayout`), users in
-    the feedback :func:`~ckmtool.env.observation.priority_order`:
+    the feedback :func:`~ckmtool.env.observation.priority_order`, it **delivers on the move**:
 
     * every payload delivered: fly home at full speed;
-    * some waiting user received bits in the last slot (link state "delivered"): hover -- only
-      while bits actually flow;
     * otherwise: fly at the first user of the order -- the nearest waiting user whose link did not
-      deliver, whether the belief associated it (failed) or not; users right below the UAV whose
-      link still does not deliver come after every other waiting user, so the UAV moves on instead
-      of hovering over them. The slot of memory this needs is the feedback in the observation, so
-      the policy stays a function of the observation (and the warm start's MLP can copy it).
+      deliver in the last slot, whether the belief associated it (failed) or not -- with the braking
+      profile; users right below the UAV whose link still does not deliver come after every other
+      waiting user, so the UAV moves on instead of stopping over them. When every waiting user's
+      link delivered in the last slot, it flies at the nearest of them (and comes to rest over it if
+      the payloads last that long).
+
+    It never hovers just because bits flow: delivery needs only the link, not rest, so the users in
+    range are served while the UAV flies on to the next. Measured on 200 layouts of the default
+    city (world truth, issue 13): with the true channel 98.5 % success in 41.0 s, against 98.5 % in
+    60.0 s for the earlier variant that hovered while bits flowed; with ``pec`` at CEP 5, 96 % in
+    44.4 s against 96 % in 64.5 s (README, "Policy results", has the 500-layout table). The slot of memory this
+    needs is the feedback in the observation, so the policy stays a function of the observation
+    (and the warm start's MLP can copy it).
 
     A user the belief never associates, even from straight above, cannot be served by any policy
     (association is the belief's); the UAV then ends up circling near it.
@@ -520,9 +527,6 @@ class GreedyPolicy:
         waiting = users[:, layout.PAYLOAD] > 0
         if not waiting.any():
             return steer_action(pos, speed, c.home_m, c.kinematics, stop=False)
-        link = users[:, layout.LINK]
-        if (waiting & (link > 0.75)).any():
-            return HOVER_ACTION.copy()  # bits flowed in the last slot: stay while they do
         lx, ly, _ = c.scenario.size_m
         first = users[0]  # first of the priority order
         target = np.array([first[layout.GU_X] * lx, first[layout.GU_Y] * ly, pos[2]])

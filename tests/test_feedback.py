@@ -16,7 +16,14 @@ from ckmtool.config import ConfigError
 from ckmtool.env import UavCommEnv
 from ckmtool.env.core import MissionBatch, make_config
 from ckmtool.env.observation import observation_transform, priority_order, sort_users
-from ckmtool.env.spaces import LINK_DELIVERED, LINK_FAILED, LINK_NOT_TRIED, ObsLayout
+from ckmtool.env.spaces import (
+    HOVER_ACTION,
+    LINK_DELIVERED,
+    LINK_FAILED,
+    LINK_NOT_TRIED,
+    ActionCodec,
+    ObsLayout,
+)
 from ckmtool.evaluation import make_layouts, rollout
 from ckmtool.planners import GreedyPolicy, OraclePlanner
 from ckmtool.policy import TrainPolicyParams
@@ -201,6 +208,43 @@ def test_greedy_livelocks_without_feedback_and_finishes_with_it():
 
     done, info = _fly_greedy(_patchy_env(True))
     assert done and info["is_success"] and info["t"] < 100
+
+
+class NearGoodWorld:
+    """True links are good within 300 m (horizontally) of the user, bad beyond."""
+
+    def gain_db(self, uav_m, gu_m):
+        uav, gu = np.atleast_2d(uav_m), np.atleast_2d(gu_m)
+        return np.where(np.linalg.norm(uav[:, :2] - gu[:, :2], axis=1) < 300.0, GOOD_DB, BAD_DB)
+
+    def terms(self, uav_m, gu_m) -> ChannelTerms:  # pragma: no cover - not used by the env
+        raise NotImplementedError
+
+
+def test_greedy_delivers_on_the_move_with_feedback():
+    """Slot 1 (hovering at home): A, 100 m away, receives bits; B, 700 m away, fails. The feedback
+    greedy does not stay for A: it flies at B at full thrust (heading +x: action -1; thrust from
+    rest +1), while A's link keeps delivering on the way."""
+    env = UavCommEnv(
+        "oracle",
+        scene=Scene(),
+        n_users=2,
+        world=NearGoodWorld(),
+        predictor=ConstantBelief(),
+        link_feedback=True,
+    )
+    home = env.config.home_m
+    a, b = home + [100.0, 0.0, 0.0], home + [700.0, 0.0, 0.0]
+    a[2] = b[2] = 0.0
+    obs, _ = env.reset(seed=0, options={"gu_true_position_m": [a, b]})
+    obs, *_ = env.step(HOVER_ACTION)
+    users = env.config.obs_layout.users(obs)
+    assert users[0, env.config.obs_layout.LINK] == 1.0 and users[1, env.config.obs_layout.LINK] == 0.5
+    action, _ = GreedyPolicy(env.config).predict(obs)
+    assert action[ActionCodec.ACCEL] == pytest.approx(1.0)
+    assert action[ActionCodec.HEADING] == pytest.approx(-1.0, abs=1e-6)  # theta = 0: towards +x
+    obs, *_ = env.step(action)
+    assert env.config.obs_layout.users(obs)[0, env.config.obs_layout.LAST_BITS] > 0  # A served on the move
 
 
 def test_greedy_without_feedback_is_unchanged_by_the_option_plumbing():
