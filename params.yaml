@@ -26,6 +26,8 @@ base:
     shadowing: true
     vegetation: true
     ground_reflection: false
+    wall_reflections: false              # first-order wall reflections (docs/channel.md, project issue 14)
+    diffraction: epstein                 # epstein (sum over buildings) or deygout
   scene:                                 # random city (ITU-R P.1410 style), see README
     size_m: [1000.0, 1000.0, 750.0]      # must equal scenario.size_m (unless scenario.scene_file)
     n_buildings: 60
@@ -45,6 +47,7 @@ base:
     max_diffraction_db: 40.0             # [dB]
     max_vegetation_db: 30.0              # [dB]
     ground_material: [15.0, -0.1, 0.035, 1.63]  # ITU-R P.2040-3 Table 3, medium dry ground
+    wall_material: [5.24, 0.0, 0.0462, 0.7822]  # ITU-R P.2040-3 Table 3, concrete (wall reflections)
     chunk_pairs: 4096                    # performance only
     workers: 1                           # performance only (null: min(cpu_count, 8) threads)
 

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ckmtool.channel import ChannelParams
+from ckmtool.channel.params import DIFFRACTION_METHODS
 from ckmtool.errors import UserError
 from ckmtool.scene import DEFAULT_SIZE_M, SceneParams
 from ckmtool.units import dbm_to_watt
@@ -163,6 +164,16 @@ class ChannelOptions:
     """Foliage loss through plant boxes."""
     ground_reflection: bool = False
     """Add a ground-reflected ray (two-ray power sum)."""
+    wall_reflections: bool = False
+    """Add the first-order specular reflections off building walls (image method, power sum)."""
+    diffraction: str = "epstein"
+    """Several buildings on a ray: epstein (sum of their losses) or deygout (main edge + sub-paths)."""
+
+    def __post_init__(self):
+        if self.diffraction not in DIFFRACTION_METHODS:
+            raise ConfigError(
+                f"channel.diffraction must be one of {DIFFRACTION_METHODS}, got {self.diffraction!r}"
+            )
 
 
 @dataclass(frozen=True)

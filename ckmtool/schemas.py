@@ -52,6 +52,44 @@ def _pathloss() -> TableSchema:
     return TableSchema(_typed(PATHLOSS_COLUMNS, {**ints, "los": pa.bool_(), "scene_id": pa.string()}))
 
 
+# ------------------------------------------------------------------------------ Sionna RT (validate-world)
+SIONNA_TRACE_COLUMNS = ("gain_db", "mechanism", "n_paths")
+"""Cache of :func:`ckmtool.channel.sionna_backend.trace`: path gain [dB] (-inf: no path), the
+mechanism of the strongest path, the number of paths found."""
+WORLD_VALIDATION_COLUMNS = (
+    "city",
+    "pair",
+    "world",
+    "uav_x_m",
+    "uav_y_m",
+    "uav_z_m",
+    "gu_x_m",
+    "gu_y_m",
+    "gu_z_m",
+    "los",
+    "mechanism",
+    "fspl_db",
+    "sionna_gain_db",
+    "world_gain_db",
+    "diff_db",
+)
+"""``validate_world/pairs.parquet``: one row per (world variant, city, pair); ``world`` names the
+embedded world's options (``default`` or ``options``), ``los`` is the embedded world's geometric LoS
+flag, ``mechanism`` Sionna's strongest path (:data:`ckmtool.channel.sionna_backend.MECHANISMS`),
+``diff_db = world_gain_db - sionna_gain_db``. [dB]"""
+
+
+def _sionna_trace() -> TableSchema:
+    types = {"mechanism": pa.string(), "n_paths": pa.int64()}
+    return TableSchema(_typed(SIONNA_TRACE_COLUMNS, types), nonfinite_ok=frozenset({"gain_db"}))
+
+
+def _world_validation() -> TableSchema:
+    types = {"city": pa.int64(), "pair": pa.int64(), "world": pa.string(), "mechanism": pa.string()}
+    types["los"] = pa.bool_()
+    return TableSchema(_typed(WORLD_VALIDATION_COLUMNS, types))
+
+
 # ------------------------------------------------------------------------------ CKM (train-ckm, eval-ckm)
 LOG_COLUMNS = (
     "epoch",
@@ -253,6 +291,8 @@ def _simple(columns) -> TableSchema:
 _BUILDERS = {
     "scene": _scene,
     "pathloss": _pathloss,
+    "sionna_trace": _sionna_trace,
+    "world_validation": _world_validation,
     "ckm_log": _ckm_log,
     "policy_episodes": _policy_episodes,
     "cep_sweep": _cep_sweep,

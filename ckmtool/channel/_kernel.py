@@ -178,11 +178,12 @@ def _t1t(t):
     return np.maximum(t * (1 - t), np.float32(_MIN_T1T))
 
 
-def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray):
+def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray, points: bool = False):
     """Loss of building rows ``b [k, 5]`` for pairs ``idx [k]``: ``(loss_db [k], blocks [k])``.
 
     Three knife edges per building -- the roof and the two vertical sides (left and right of the
-    path in the horizontal plane) -- added in power; see ``docs/channel.md``.
+    path in the horizontal plane) -- added in power; see ``docs/channel.md``. ``points``: also the
+    point ``[k, 3]`` of the edge with the largest ``v`` (the Deygout main edge, ``_deygout``).
     """
     f32 = np.float32
     ax, ay, az = p.ax[idx], p.ay[idx], p.az[idx]
@@ -239,7 +240,20 @@ def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray):
     # (P+ + P-) is symmetric, so the result is exactly invariant under the mirror reflections
     power = _edge_power(v_roof) + (_edge_power(v_plus) + _edge_power(v_minus))
     loss = -10.0 * np.log10(np.minimum(power, f32(1)))
-    return np.where(relevant, loss, f32(0)), blocks & relevant
+    out = np.where(relevant, loss, f32(0)), blocks & relevant
+    if not points:
+        return out
+    # roof: the crossing end with the larger v (or the nearest point beside the footprint)
+    t_cross = np.where(h_in * np.sqrt(q / _t1t(t_in)) >= h_out * np.sqrt(q / _t1t(t_out)), t_in, t_out)
+    t_r = np.where(crossing, t_cross, t_near)
+    roof = np.stack([ax + t_r * (bx - ax), ay + t_r * (by - ay), top], axis=1)
+    # side: the clipped footprint point that sets v+ (v-), on the vertical edge at the ray's height
+    k_side = np.where(v_plus >= v_minus, v_plus_all.argmax(axis=1), v_minus_all.argmax(axis=1))
+    t_s, u_s = t[rows, k_side], u[rows, k_side]
+    s_s = t_s * dh
+    side = np.stack([ax + s_s * ex - u_s * ey, ay + s_s * ey + u_s * ex, az + t_s * dz], axis=1)
+    use_roof = v_roof >= np.maximum(v_plus, v_minus)
+    return (*out, np.where(use_roof[:, None], roof, side).astype(f32))
 
 
 def _edge_power(v: np.ndarray) -> np.ndarray:
@@ -298,7 +312,17 @@ def _mirror(boxes: np.ndarray, sx: float, sy: float) -> np.ndarray:
     )
 
 
-def _evaluate(model: _Model, uav, gu, out: dict, *, vegetation: bool, shadowing: bool, frequency_hz: float):
+def _evaluate(
+    model: _Model,
+    uav,
+    gu,
+    out: dict,
+    *,
+    vegetation: bool,
+    shadowing: bool,
+    frequency_hz: float,
+    deygout=False,
+):
     """Fill the output arrays ``out`` (``[n]`` each, see :class:`ChannelTerms`; plus ``depth_m``).
 
     Pairs are processed in windows of ``8 chunk_pairs`` (threaded); inside a window they are grouped
@@ -331,7 +355,7 @@ def _evaluate(model: _Model, uav, gu, out: dict, *, vegetation: bool, shadowing:
         depth = np.zeros(m, np.float32)
         if m <= _SMALL_BLOCK:  # one block, directions mixed
             rows = np.argsort(n_rel, kind="stable")
-            _block(model, -1, n_rel[rows], hi[rows], lo[rows], rows, los, diff, depth, vegetation)
+            _block(model, -1, n_rel[rows], hi[rows], lo[rows], rows, los, diff, depth, vegetation, deygout)
         else:
             octant = (hi[:, 0] > lo[:, 0]).astype(np.int32) * 2 + (hi[:, 1] > lo[:, 1])
             key = octant * (nb + 1) + n_rel
@@ -340,7 +364,9 @@ def _evaluate(model: _Model, uav, gu, out: dict, *, vegetation: bool, shadowing:
             for o in range(4):
                 for b0 in range(bounds[o], bounds[o + 1], step):
                     rows = order[b0 : min(b0 + step, bounds[o + 1])]
-                    _block(model, o, n_rel[rows], hi[rows], lo[rows], rows, los, diff, depth, vegetation)
+                    _block(
+                        model, o, n_rel[rows], hi[rows], lo[rows], rows, los, diff, depth, vegetation, deygout
+                    )
         # FSPL(max(d, 1 m)) = FSPL(1 m) + 20 log10(max(d, 1 m)) (ITU-R P.525)
         fspl = fspl_at_1m + 20.0 * np.log10(np.maximum(dist, _MIN_DISTANCE_M))
         diff_db = np.minimum(diff.astype(float), params.max_diffraction_db)
@@ -384,7 +410,19 @@ def _outputs(n: int, *, vegetation: bool, shadowing: bool, depth: bool = False) 
     return out
 
 
-def _block(model: _Model, octant: int, n_rel: np.ndarray, hi, lo, rows, los, diff, depth, vegetation: bool):
+def _block(
+    model: _Model,
+    octant: int,
+    n_rel: np.ndarray,
+    hi,
+    lo,
+    rows,
+    los,
+    diff,
+    depth,
+    vegetation: bool,
+    deygout=False,
+):
     """One block of pairs, sorted by ``n_rel`` (relevant buildings, ascending).
 
     ``octant >= 0``: every pair of the block runs in that mirror octant (``dx, dy >= 0`` after the
@@ -412,8 +450,12 @@ def _block(model: _Model, octant: int, n_rel: np.ndarray, hi, lo, rows, los, dif
     if pis:
         pi, bi = np.concatenate(pis), np.concatenate(bis)
         if len(pi):
-            loss, blocks = _building_losses(p, pi, model.buildings[octant][bi])
-            diff[rows] = np.bincount(pi, weights=loss, minlength=m)
+            if deygout:
+                loss, blocks, point = _building_losses(p, pi, model.buildings[octant][bi], points=True)
+                diff[rows] = _deygout(p, pi, model.buildings[octant][bi], loss, point, m, model.lam)
+            else:
+                loss, blocks = _building_losses(p, pi, model.buildings[octant][bi])
+                diff[rows] = np.bincount(pi, weights=loss, minlength=m)
             los[rows[pi[blocks]]] = False
     plants = model.plants[octant]
     if vegetation and len(plants):
@@ -436,6 +478,47 @@ def _block(model: _Model, octant: int, n_rel: np.ndarray, hi, lo, rows, los, dif
                 depth[rows[low[r0:r1]]] = scratch.sum(axis=1) * sub.dist[r0:r1]
 
 
+def _deygout(p: _Pairs, pi, b, loss, point, m: int, lam: float) -> np.ndarray:
+    """Deygout's multiple-edge loss of each pair of a block from its (pair, building) candidates. [dB, m]
+
+    Deygout (1966): the building with the largest loss is the main obstacle; its dominant edge
+    ``point`` splits the path into ``a -> P`` and ``P -> b``, and on each sub-path only the
+    building with the largest loss (three knife edges referred to that sub-path) is added
+    (one level of recursion): ``L = L_main + max_left L + max_right L``. A pair with one candidate
+    keeps its single-building loss (the Epstein-Peterson sum of one term).
+    """
+    f32 = np.float32
+    order = np.lexsort((-loss, pi))  # per pair, the largest loss first
+    pi_s = pi[order]
+    first = np.ones(len(pi_s), bool)
+    first[1:] = pi_s[1:] != pi_s[:-1]
+    total = np.zeros(m, np.float32)
+    main = order[first]
+    total[pi[main]] = loss[main]
+    others = order[~first]
+    others = others[loss[others] > 0]
+    if not len(others):
+        return total
+    main_of = np.full(m, -1)
+    main_of[pi[main]] = main
+    mp = point[main_of[pi[others]]]
+    k = pi[others]
+    bz = p.az + p.dz  # the lower end's height
+    for a_xyz, b_xyz in (
+        ((p.ax[k], p.ay[k], p.az[k]), (mp[:, 0], mp[:, 1], mp[:, 2])),
+        ((mp[:, 0], mp[:, 1], mp[:, 2]), (p.bx[k], p.by[k], bz[k])),
+    ):
+        hi_first = a_xyz[2] >= b_xyz[2]
+        ends = [np.where(hi_first, x, y) for x, y in zip(a_xyz, b_xyz, strict=True)]
+        ends += [np.where(hi_first, y, x) for x, y in zip(a_xyz, b_xyz, strict=True)]
+        sub = _Pairs(*ends[:3], *ends[3:], lam)
+        sub_loss, _ = _building_losses(sub, np.arange(len(k)), b[others])
+        side = np.zeros(m, np.float32)
+        np.maximum.at(side, k, sub_loss.astype(f32))
+        total += side
+    return total
+
+
 def _rows_per_slab(n_boxes: int) -> int:
     """Pairs per slab test: ``_SUB_BLOCK``, fewer for many boxes (keeps the scratch arrays ~1 MB)."""
     return max(16, min(_SUB_BLOCK, _SLAB_ELEMENTS // max(n_boxes, 1)))
@@ -451,6 +534,8 @@ def evaluate(
     shadowing: bool,
     vegetation: bool,
     ground_reflection: bool,
+    wall_reflections: bool = False,
+    diffraction: str = "epstein",
     depth: bool = False,
     cached: bool = True,
 ) -> dict:
@@ -458,7 +543,9 @@ def evaluate(
 
     Returns the fields of :class:`~ckmtool.channel.params.ChannelTerms` as a dict, plus ``depth_m``
     (foliage depth) when ``depth``. ``cached=False`` builds a one-off model instead of using the
-    per-scene cache (for throw-away scenes).
+    per-scene cache (for throw-away scenes). ``diffraction`` is ``"epstein"`` (the sum over
+    buildings) or ``"deygout"`` (:func:`_deygout`); ``wall_reflections`` adds the first-order
+    specular reflections off building walls (:func:`_wall_power`) to ``reflection_db``.
     """
     n = len(uav)
     if cached:
@@ -467,11 +554,96 @@ def evaluate(
         model = _Model(scene, frequency_hz, params, shadowing=shadowing)
     out = _outputs(n, vegetation=vegetation, shadowing=shadowing, depth=depth)
     if n:
-        _evaluate(model, uav, gu, out, vegetation=vegetation, shadowing=shadowing, frequency_hz=frequency_hz)
+        deygout = diffraction == "deygout"
+        _evaluate(
+            model,
+            uav,
+            gu,
+            out,
+            vegetation=vegetation,
+            shadowing=shadowing,
+            frequency_hz=frequency_hz,
+            deygout=deygout,
+        )
     if ground_reflection and n:
         refl = _reflection_db(model, uav, gu, out["los"], frequency_hz)
         out["reflection_db"] = refl
         out["gain_db"] += refl
+    if wall_reflections and n and len(model.buildings[0]):
+        # R = 10 log10((P_geo (1 + ground) + P_walls) / P_geo): every reflected ray added in power
+        geo_db = out["fspl_db"] + out["diffraction_db"] + out["vegetation_db"]
+        ratio = _wall_power(model, uav, gu, frequency_hz) * 10.0 ** (geo_db / 10.0)
+        refl = 10.0 * np.log10(10.0 ** (out["reflection_db"] / 10.0) + ratio)
+        out["gain_db"] += refl - out["reflection_db"]
+        out["reflection_db"] = refl
+    return out
+
+
+_WALL_OFFSET_M = 0.01  # the specular point is moved this far off its wall for the legs' blocking test
+_FACES = ((0, 0, -1.0), (0, 2, 1.0), (1, 1, -1.0), (1, 3, 1.0))  # (axis, box column, outward sign)
+
+
+def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
+    """Summed power gain of the first-order specular reflections off building walls. [-, n]
+
+    Image method (e.g. Rappaport, *Wireless Communications*, 2nd ed., section 4.6): a wall in the
+    plane ``x_a = c`` with outward sign ``s`` reflects a pair iff both ends lie outside it
+    (``du = s (u_a - c) > 0``, ``dg = s (g_a - c) > 0``) and the line from the UAV to the user's
+    image (``g_a -> 2c - g_a``) crosses the plane inside the wall: at ``t = du / (du + dg)`` the other
+    horizontal coordinate lies within the wall and the height within ``[0, h]``. The reflected
+    length is ``d_r = |u - g'|`` and the grazing angle ``psi = asin((du + dg) / d_r)``; the ray
+    counts when both legs miss every building (geometric test, like the ground ray), with power
+    ``|Gamma(psi)|^2 (lambda / (4 pi d_r))^2`` (polarisation-averaged Fresnel coefficient of
+    ``ChannelParams.wall_material``, ITU-R P.2040-3). Foliage on the legs is not counted.
+    """
+    b = model.buildings[0].astype(float)  # unmirrored, tallest first
+    lam = model.lam
+    n = len(uav)
+    step = _rows_per_slab(len(b))
+    hits = []  # (pair, spec x, y, z, d_r, sin psi)
+    for start in range(0, n, step):
+        u, g = uav[start : start + step], gu[start : start + step]
+        for axis, col, sign in _FACES:
+            o = 1 - axis
+            c = b[None, :, col]
+            du = sign * (u[:, axis, None] - c)
+            dg = sign * (g[:, axis, None] - c)
+            pi, bi = np.nonzero((du > 0) & (dg > 0))
+            if not len(pi):
+                continue
+            du, dg, cc = du[pi, bi], dg[pi, bi], c[0, bi]
+            uu, gg = u[pi], g[pi]
+            t = du / (du + dg)
+            w = uu[:, o] + t * (gg[:, o] - uu[:, o])
+            z = uu[:, 2] + t * (gg[:, 2] - uu[:, 2])
+            ok = (w >= b[bi, o]) & (w <= b[bi, o + 2]) & (z >= 0) & (z <= b[bi, 4])
+            if not ok.any():
+                continue
+            k = np.flatnonzero(ok)
+            spec = np.empty((len(k), 3))
+            spec[:, axis] = cc[k] + sign * _WALL_OFFSET_M
+            spec[:, o] = w[k]
+            spec[:, 2] = z[k]
+            across = du[k] + dg[k]
+            d_r = np.sqrt(across**2 + (gg[k, o] - uu[k, o]) ** 2 + (gg[k, 2] - uu[k, 2]) ** 2)
+            hits.append((pi[k] + start, spec, d_r, across / d_r))
+    out = np.zeros(n)
+    if not hits:
+        return out
+    pair = np.concatenate([h[0] for h in hits])
+    spec = np.concatenate([h[1] for h in hits])
+    d_r = np.concatenate([h[2] for h in hits])
+    sin_psi = np.concatenate([h[3] for h in hits])
+    clear = np.ones(len(pair), bool)
+    for end in (uav[pair], gu[pair]):  # both legs must miss every building
+        leg = _outputs(len(pair), vegetation=False, shadowing=False)
+        _evaluate(model, end, spec, leg, vegetation=False, shadowing=False, frequency_hz=frequency_hz)
+        clear &= leg["los"]
+    gamma2 = ground_reflection_coefficient(
+        np.arcsin(np.clip(sin_psi, 0.0, 1.0)), frequency_hz, model.params.wall_material
+    )
+    power = np.where(clear, gamma2 * (lam / (4.0 * np.pi * np.maximum(d_r, _MIN_DISTANCE_M))) ** 2, 0.0)
+    np.add.at(out, pair, power)
     return out
 
 

@@ -9,7 +9,10 @@ import numpy as np
 from ckmtool.channel.materials import ITU_P2040
 from ckmtool.errors import UserError
 
-__all__ = ["ChannelParams", "ChannelTerms"]
+__all__ = ["DIFFRACTION_METHODS", "ChannelParams", "ChannelTerms"]
+
+DIFFRACTION_METHODS = ("epstein", "deygout")
+"""How the losses of several buildings on one ray combine (``World.diffraction``, docs/channel.md)."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,9 @@ class ChannelParams:
     """Ground for the reflected ray: ITU-R P.2040-3 Table 3 ``(a, b, c, d)`` with
     ``eps_r = a f^b``, ``sigma = c f^d`` (f in GHz); default "medium dry ground" (1-10 GHz), i.e.
     ``ckmtool.channel.materials.ITU_P2040["medium_dry_ground"][(1.0, 10.0)]``."""
+    wall_material: tuple[float, float, float, float] = ITU_P2040["concrete"][(1.0, 100.0)]
+    """Building walls for the wall reflections (``World.wall_reflections``): ITU-R P.2040-3 Table 3
+    ``(a, b, c, d)``; default "concrete" (1-100 GHz)."""
     chunk_pairs: int = 4096
     """Pairs per vectorised block (sized for the CPU cache; results do not depend on it). [count]"""
     workers: int | None = 1
@@ -59,14 +65,12 @@ class ChannelParams:
             raise UserError("shadow_features and chunk_pairs must be >= 1")
         if self.workers is not None and self.workers < 1:
             raise UserError(f"workers must be >= 1 or None, got {self.workers}")
-        if len(self.ground_material) != 4 or not all(np.isfinite(v) for v in self.ground_material):
-            raise UserError(
-                f"ground_material must be 4 finite numbers (a, b, c, d), got {self.ground_material}"
-            )
-        if not self.ground_material[0] > 0 or self.ground_material[2] < 0:
-            raise UserError(
-                f"ground_material needs a > 0 (eps_r) and c >= 0 (sigma), got {self.ground_material}"
-            )
+        for name in ("ground_material", "wall_material"):
+            material = getattr(self, name)
+            if len(material) != 4 or not all(np.isfinite(v) for v in material):
+                raise UserError(f"{name} must be 4 finite numbers (a, b, c, d), got {material}")
+            if not material[0] > 0 or material[2] < 0:
+                raise UserError(f"{name} needs a > 0 (eps_r) and c >= 0 (sigma), got {material}")
 
     def shadow_sigma_db(self, los) -> np.ndarray:
         """Shadowing standard deviation of links with LoS flags ``los`` ``[n]``: sigma_LoS or sigma_NLoS. [dB]
@@ -96,4 +100,6 @@ class ChannelTerms:
     shadow_db: np.ndarray
     """Log-normal shadowing (zero mean). [dB]"""
     reflection_db: np.ndarray
-    """Power gain of the ground-reflected ray, ``10 log10(1 + |Gamma|^2 (d / d_r)^2)`` (0 when off). [dB]"""
+    """Power gain of the reflected rays: the ground ray, ``10 log10(1 + |Gamma|^2 (d / d_r)^2)``, and
+    with ``wall_reflections`` the wall rays added in power, ``10 log10(1 + ground + P_walls / P_geo)``
+    (``P_geo``: the direct ray's power after diffraction and foliage); 0 when both are off. [dB]"""

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 from ckmtool.channel import _kernel
-from ckmtool.channel.params import ChannelParams, ChannelTerms
+from ckmtool.channel.params import DIFFRACTION_METHODS, ChannelParams, ChannelTerms
 from ckmtool.channel.shadowing import shadowing_field
 from ckmtool.errors import UserError
 from ckmtool.scene import Scene
@@ -76,6 +76,10 @@ class World:
     """Add the foliage loss of plant boxes."""
     ground_reflection: bool = False
     """Add a ground-reflected ray to LoS links (incoherent two-ray power sum)."""
+    wall_reflections: bool = False
+    """Add the first-order specular reflections off building walls (image method, power sum)."""
+    diffraction: str = "epstein"
+    """Several buildings on a ray: ``"epstein"`` (their losses summed) or ``"deygout"``."""
     params: ChannelParams = field(default_factory=ChannelParams)
     """Model constants (sigma, correlation distance, caps, ground material, blocking, threads);
     ``None`` means the defaults."""
@@ -86,6 +90,8 @@ class World:
             raise UserError(f"frequency_hz must be a finite number > 0, got {f}")
         if self.params is None:
             object.__setattr__(self, "params", ChannelParams())
+        if self.diffraction not in DIFFRACTION_METHODS:
+            raise UserError(f"diffraction must be one of {DIFFRACTION_METHODS}, got {self.diffraction!r}")
 
     @classmethod
     def from_config(
@@ -104,7 +110,7 @@ class World:
         radio : ckmtool.config.Radio
             Its ``frequency_hz`` is used.
         channel_options : ckmtool.config.ChannelOptions
-            ``shadowing``, ``vegetation`` and ``ground_reflection``.
+            ``shadowing``, ``vegetation``, ``ground_reflection``, ``wall_reflections``, ``diffraction``.
         params : ChannelParams, optional
             Model constants; default ``ChannelParams()``.
         """
@@ -114,6 +120,8 @@ class World:
             shadowing=channel_options.shadowing,
             vegetation=channel_options.vegetation,
             ground_reflection=channel_options.ground_reflection,
+            wall_reflections=channel_options.wall_reflections,
+            diffraction=channel_options.diffraction,
             params=params if params is not None else ChannelParams(),
         )
 
@@ -156,6 +164,8 @@ class World:
             shadowing=self.shadowing,
             vegetation=self.vegetation,
             ground_reflection=self.ground_reflection,
+            wall_reflections=self.wall_reflections,
+            diffraction=self.diffraction,
         )
         return ChannelTerms(**out)
 
@@ -203,6 +213,12 @@ class World:
             bound = bound + np.maximum(p.sigma_los_db * z, p.sigma_nlos_db * z)
         if self.ground_reflection:
             bound = bound + MAX_REFLECTION_DB
+        if self.wall_reflections:
+            # each wall ray is longer than the direct one and |Gamma| <= 1; an end outside a box sees
+            # at most 2 of its walls from outside, so P_walls <= 2 n_buildings P_FS(d_min)
+            base = 10.0 ** ((MAX_REFLECTION_DB if self.ground_reflection else 0.0) / 10.0)
+            extra = 2.0 * len(self.scene.buildings)
+            bound = bound + 10.0 * np.log10(1.0 + extra / base) if extra else bound
         return bound
 
 

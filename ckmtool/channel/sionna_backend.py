@@ -1,0 +1,338 @@
+"""Optional Sionna RT backend: trace the path gain of (UAV, user) pairs in a scene's boxes.
+
+Sionna RT 2.2.0 (``pip install ckmtool[sionna]``, ``make sionna``) runs on the CPU through Dr.Jit's
+LLVM backend, which needs libLLVM >= 17 (Debian's ``libllvm19``); :func:`find_libllvm` finds it.
+This module imports without Sionna: Sionna, Mitsuba and Dr.Jit are imported on the first trace.
+
+The Sionna scene (:func:`build_scene`) is made of the scene's buildings as scaled Mitsuba ``cube``
+meshes (duplicate vertices merged so that their edges are wedges Sionna diffracts on) of ITU-R
+P.2040 "concrete", and a flat ground rectangle (a two-triangle mesh with only free edges, so it
+diffracts nothing) of the material ``ChannelParams.ground_material`` names ("medium dry ground" by
+default). **Plants are left out**: Sionna RT has no volume (foliage) loss. Comparisons with the
+embedded world therefore switch its vegetation off (``validate-world``), and ``gen-data --backend
+sionna`` would label foliage-free links.
+
+**(choice)** Both materials are 1 m thick layers: at 2 GHz a metre of concrete or ground attenuates
+by ~50 dB one way, so Sionna's layer reflection equals the half-space Fresnel coefficient that the
+embedded world uses. Refraction (transmission into the boxes) is off: buildings are opaque in the
+world model. Antennas are isotropic with two orthogonal polarisations (V and H) at both ends; the
+gain is ``sum |a|^2 / 2`` over the four polarisation combinations and all paths, i.e. the
+polarisation-averaged incoherent path gain, the quantity the embedded world computes
+(``ground_reflection_coefficient`` averages TE and TM).
+
+Sionna's path solver with diffraction is not bit-reproducible, so traced results are cached in a
+Parquet file keyed by a SHA-256 of the scene, the pairs, the frequency and the settings
+(:func:`trace`).
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import importlib.util
+import json
+import os
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ckmtool.errors import UserError
+from ckmtool.scene import Scene
+
+__all__ = [
+    "MECHANISMS",
+    "SionnaSettings",
+    "available",
+    "build_scene",
+    "find_libllvm",
+    "trace",
+]
+
+SIONNA_VERSION = "2.2.0"
+"""The Sionna RT release this backend is written for (``pyproject.toml`` extra ``sionna``)."""
+VARIANT = "llvm_ad_mono_polarized"
+"""Mitsuba variant: CPU (LLVM), polarised (Sionna needs a polarised variant)."""
+MECHANISMS = ("los", "ground_reflection", "wall_reflection", "roof_diffraction", "side_diffraction", "none")
+"""Mechanism of a pair's strongest path: the direct ray; specular reflections only (on the ground
+only, or on some wall); a path with a diffraction, by whether its first diffracting edge is a roof
+edge (at the building's top) or a vertical edge; ``none``: no path found."""
+
+_LLVM_PATTERNS = (
+    # Debian/Ubuntu packages libllvm19, 18, 17 (multiarch) and the llvm-N tool-chain layout
+    "/usr/lib/*-linux-gnu/libLLVM-{v}.so",
+    "/usr/lib/*-linux-gnu/libLLVM.so.{v}*",
+    "/usr/lib/llvm-{v}/lib/libLLVM.so*",
+    "/usr/lib/llvm-{v}/lib/libLLVM-{v}.so",
+)
+_NO_OBJECT = 0xFFFFFFFF  # Sionna's "no interaction" object id
+_ROOF_TOL_M = 0.05  # a diffraction vertex this close to the building's top is on a roof edge
+
+
+@dataclass(frozen=True)
+class SionnaSettings:
+    """Settings of the Sionna RT path solver (recorded in provenance and in the cache key)."""
+
+    max_depth: int = 3
+    """Largest number of interactions of a path. [count]"""
+    samples_per_src: int = 1_000_000
+    """Rays shot per source (UAV position). [count]"""
+    diffraction: bool = True
+    """Wedge diffraction (Sionna's UTD, lit region included)."""
+    specular_reflection: bool = True
+    """Specular reflections (walls and ground)."""
+    wall_material: str = "concrete"
+    """ITU-R P.2040 material of the buildings (Sionna's ``itu_type``)."""
+    thickness_m: float = 1.0
+    """Layer thickness of walls and ground (1 m: a half-space at GHz frequencies, see module doc). [m]"""
+    sources_per_call: int = 8
+    """UAV positions traced per solver call (memory and progress granularity). [count]"""
+    seed: int = 42
+    """Sampling seed of the solver (results are still not bit-reproducible with diffraction)."""
+
+    def __post_init__(self):
+        if self.max_depth < 0 or self.samples_per_src < 1 or self.sources_per_call < 1:
+            raise UserError("max_depth must be >= 0, samples_per_src and sources_per_call >= 1")
+        if not self.thickness_m > 0:
+            raise UserError(f"thickness_m must be > 0, got {self.thickness_m}")
+
+
+def available() -> bool:
+    """True when Sionna RT can be imported (the optional extra ``ckmtool[sionna]`` is installed)."""
+    return importlib.util.find_spec("sionna") is not None and importlib.util.find_spec("mitsuba") is not None
+
+
+def find_libllvm() -> str | None:
+    """Path of a libLLVM >= 17 for Dr.Jit's LLVM backend, or None.
+
+    An existing ``DRJIT_LIBLLVM_PATH`` wins; else the standard locations of Debian's ``libllvm19``
+    (``/usr/lib/<arch>-linux-gnu/libLLVM-19.so``), then versions 18 and 17, are searched. LLVM 15 and
+    16 are not accepted: Sionna RT 2.2.0 aborts on them ("Cannot select ... fmaximum").
+    """
+    given = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if given:
+        return given
+    for version in (19, 18, 17):
+        for pattern in _LLVM_PATTERNS:
+            hits = sorted(glob.glob(pattern.format(v=version)))
+            if hits:
+                return hits[0]
+    return None
+
+
+def _modules():
+    """Import Mitsuba (variant :data:`VARIANT`), Dr.Jit and Sionna RT; UserError when missing."""
+    if not available():
+        raise UserError("the Sionna backend needs Sionna RT: run `make sionna` (pip install ckmtool[sionna])")
+    llvm = find_libllvm()
+    if llvm is None:
+        raise UserError(
+            "Sionna RT needs libLLVM >= 17 (Debian: apt-get install libllvm19, or `make sionna`); "
+            "or set DRJIT_LIBLLVM_PATH to a libLLVM.so"
+        )
+    os.environ["DRJIT_LIBLLVM_PATH"] = llvm
+    import drjit as dr
+    import mitsuba as mi
+
+    if mi.variant() != VARIANT:
+        mi.set_variant(VARIANT)
+    import sionna.rt as rt
+
+    return mi, dr, rt
+
+
+def _ground_mesh(mi, dr, scene: Scene):
+    """A flat two-triangle rectangle at z = 0, 3 scene sizes wide (free edges: no diffraction)."""
+    lx, ly, _ = scene.size_m
+    half = 1.5 * max(lx, ly)
+    x0, x1, y0, y1 = lx / 2 - half, lx / 2 + half, ly / 2 - half, ly / 2 + half
+    mesh = mi.Mesh(
+        "ground", vertex_count=4, face_count=2, has_vertex_normals=False, has_vertex_texcoords=False
+    )
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = dr.ravel(mi.Point3f([x0, x1, x1, x0], [y0, y0, y1, y1], [0.0] * 4))
+    params["faces"] = dr.ravel(mi.Vector3u([0, 0], [1, 2], [2, 3]))
+    params.update()
+    return mesh
+
+
+def build_scene(scene: Scene, frequency_hz: float, ground_itu_type: str, settings: SionnaSettings):
+    """The Sionna RT scene of ``scene``'s buildings and the ground (plants left out). [sionna.rt.Scene]
+
+    Parameters
+    ----------
+    scene : Scene
+        Buildings ``(x_min, y_min, x_max, y_max, height)`` become boxes. [m]
+    frequency_hz : float
+        Carrier frequency. [Hz]
+    ground_itu_type : str
+        Sionna ITU material of the ground, e.g. ``"medium_dry_ground"``.
+    settings : SionnaSettings
+        Wall material and layer thickness.
+    """
+    mi, dr, rt = _modules()
+    sc = rt.load_scene()
+    sc.frequency = float(frequency_hz)
+    wall = rt.ITURadioMaterial("mat_wall", settings.wall_material, thickness=settings.thickness_m)
+    ground = rt.ITURadioMaterial("mat_ground", ground_itu_type, thickness=settings.thickness_m)
+    objects = [rt.SceneObject(mi_mesh=_ground_mesh(mi, dr, scene), name="ground", radio_material=ground)]
+    for i in range(len(scene.buildings)):
+        cube = mi.load_dict({"type": "cube"})  # [-1, 1]^3; scaled and moved below
+        objects.append(
+            rt.SceneObject(mi_mesh=cube, name=f"b{i}", radio_material=wall, remove_duplicate_vertices=True)
+        )
+    sc.edit(add=objects)
+    for i, (x0, y0, x1, y1, h) in enumerate(scene.buildings.tolist()):
+        obj = sc.objects[f"b{i}"]
+        obj.scaling = mi.Vector3f((x1 - x0) / 2, (y1 - y0) / 2, h / 2)
+        obj.position = mi.Point3f((x0 + x1) / 2, (y0 + y1) / 2, h / 2)
+    array = rt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="VH")
+    sc.tx_array, sc.rx_array = array, array
+    return sc
+
+
+def _cache_key(scene: Scene, uav, gu, frequency_hz, ground_itu_type, settings) -> str:
+    h = hashlib.sha256()
+    h.update(scene.scene_id.encode())
+    h.update(np.ascontiguousarray(uav, np.float64).tobytes())
+    h.update(np.ascontiguousarray(gu, np.float64).tobytes())
+    fields = {**asdict(settings), "frequency_hz": float(frequency_hz), "ground": ground_itu_type}
+    fields.pop("sources_per_call")  # batching does not change what is traced
+    h.update(json.dumps({**fields, "sionna": SIONNA_VERSION}, sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def trace(
+    scene: Scene,
+    uav_m,
+    gu_m,
+    *,
+    frequency_hz: float,
+    ground_itu_type: str = "medium_dry_ground",
+    settings: SionnaSettings | None = None,
+    cache_dir: str | Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> pd.DataFrame:
+    """Sionna RT path gain and dominant mechanism of the pairs ``(uav_m[i], gu_m[i])``.
+
+    Parameters
+    ----------
+    scene : Scene
+        Buildings (plants are left out, see the module docstring).
+    uav_m, gu_m : array_like [n, 3]
+        Pair ends. UAV positions are Sionna's sources; pairs that share a UAV position share a trace. [m]
+    frequency_hz : float
+        Carrier frequency. [Hz]
+    ground_itu_type : str
+        Sionna ITU material of the ground.
+    settings : SionnaSettings, optional
+        Solver settings; default ``SionnaSettings()``.
+    cache_dir : path, optional
+        Folder of the result cache (``sionna-<key>.parquet``); None: no cache.
+    progress : callable, optional
+        ``progress(done, total)`` in UAV positions.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``n`` rows: ``gain_db`` (-inf when no path) [dB], ``mechanism`` (one of :data:`MECHANISMS`),
+        ``n_paths`` [count].
+    """
+    settings = settings or SionnaSettings()
+    uav = np.asarray(uav_m, dtype=float).reshape(-1, 3)
+    gu = np.asarray(gu_m, dtype=float).reshape(-1, 3)
+    if uav.shape != gu.shape:
+        raise UserError(f"uav_m and gu_m must both be [n, 3], got {uav.shape} and {gu.shape}")
+    path = None
+    if cache_dir is not None:
+        key = _cache_key(scene, uav, gu, frequency_hz, ground_itu_type, settings)
+        path = Path(cache_dir) / f"sionna-{key[:24]}.parquet"
+        if path.exists():
+            from ckmtool.artifacts import read_table
+
+            df, _ = read_table(path, schema="sionna_trace", allow_nan=("gain_db",))
+            if len(df) == len(uav):
+                return df
+    df = _trace(scene, uav, gu, frequency_hz, ground_itu_type, settings, progress)
+    if path is not None:
+        from ckmtool.artifacts import write_table
+
+        meta = {"backend": "sionna-rt", "sionna_version": SIONNA_VERSION, "settings": asdict(settings)}
+        write_table(df, path, schema="sionna_trace", meta=meta)
+    return df
+
+
+def _trace(scene, uav, gu, frequency_hz, ground_itu_type, settings, progress) -> pd.DataFrame:
+    mi, _, rt = _modules()
+    sc = build_scene(scene, frequency_hz, ground_itu_type, settings)
+    tops = {sc.objects[f"b{i}"].object_id: float(h) for i, h in enumerate(scene.buildings[:, 4])}
+    ground_id = sc.objects["ground"].object_id
+    sources, source_of = np.unique(uav, axis=0, return_inverse=True)
+    source_of = source_of.reshape(-1)
+    gain = np.full(len(uav), -np.inf)
+    mechanism = np.full(len(uav), "none", dtype=object)
+    n_paths = np.zeros(len(uav), np.int64)
+    solver = rt.PathSolver()
+    step = settings.sources_per_call
+    for s0 in range(0, len(sources), step):
+        batch = np.arange(s0, min(s0 + step, len(sources)))
+        rows = np.flatnonzero(np.isin(source_of, batch))
+        for name in list(sc.transmitters) + list(sc.receivers):
+            sc.remove(name)
+        for k, s in enumerate(batch):
+            sc.add(rt.Transmitter(f"tx{k}", position=mi.Point3f(*map(float, sources[s]))))
+        for j, r in enumerate(rows):
+            sc.add(rt.Receiver(f"rx{j}", position=mi.Point3f(*map(float, gu[r]))))
+        paths = solver(
+            sc,
+            max_depth=settings.max_depth,
+            samples_per_src=settings.samples_per_src,
+            los=True,
+            specular_reflection=settings.specular_reflection,
+            diffuse_reflection=False,
+            refraction=False,
+            diffraction=settings.diffraction,
+            seed=settings.seed,
+        )
+        a_re, a_im = paths.a  # [rx, rx_ant, tx, tx_ant, path]
+        power = (np.asarray(a_re) ** 2 + np.asarray(a_im) ** 2).sum(axis=(1, 3)) / 2.0  # [rx, tx, path]
+        inter = np.asarray(paths.interactions)  # [depth, rx, tx, path]
+        objs = np.asarray(paths.objects)
+        verts = np.asarray(paths.vertices)  # [depth, rx, tx, path, 3]
+        valid = np.asarray(paths.valid)  # [rx, tx, path]
+        for j, r in enumerate(rows):
+            k = int(np.flatnonzero(batch == source_of[r])[0])
+            p = np.where(valid[j, k], power[j, k], 0.0)
+            total = float(p.sum())
+            n_paths[r] = int(valid[j, k].sum())
+            if total > 0:
+                gain[r] = 10.0 * np.log10(total)
+                best = int(np.argmax(p))
+                mechanism[r] = _mechanism(
+                    inter[:, j, k, best], objs[:, j, k, best], verts[:, j, k, best], tops, ground_id
+                )
+        if progress is not None:
+            progress(int(batch[-1]) + 1, len(sources))
+    return pd.DataFrame({"gain_db": gain, "mechanism": mechanism.astype(str), "n_paths": n_paths})
+
+
+def _mechanism(inter, objs, verts, tops: dict, ground_id: int) -> str:
+    """Mechanism of one path from its interaction types, objects and vertices (see :data:`MECHANISMS`)."""
+    from sionna.rt.constants import InteractionType
+
+    used = inter != InteractionType.NONE
+    if not used.any():
+        return "los"
+    diff = np.flatnonzero(inter == InteractionType.DIFFRACTION)
+    if len(diff):
+        i = int(diff[0])
+        top = tops.get(int(objs[i]))
+        return (
+            "roof_diffraction"
+            if top is not None and abs(verts[i, 2] - top) < _ROOF_TOL_M
+            else "side_diffraction"
+        )
+    hit = objs[used & (objs != _NO_OBJECT)]
+    return "ground_reflection" if np.all(hit == ground_id) else "wall_reflection"
