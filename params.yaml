@@ -175,6 +175,18 @@ evaluate:
   compensated: []                        # runs flown again with compensation: offset, as <run>+offset
   folder: eval                           # output folder; another name keeps a second evaluation beside it
 
+validate_world:                          # embedded world vs Sionna RT (needs `make sionna`), project issue 14
+  n_cities: 2
+  n_pairs: 200
+  nlos_fraction: 0.5
+  n_uavs: 10                             # UAV positions per city (one Sionna source each)
+  user_height_m: 1.5                     # [m]
+  options_ground_reflection: true        # the `options` world compared beside base.channel
+  options_wall_reflections: true
+  options_diffraction: deygout
+  max_depth: 3                           # Sionna path solver
+  samples_per_src: 1000000
+
 profiles:
   small:                                 # demo and CI: the same stages with smaller numbers
     gen_data:

@@ -246,6 +246,7 @@ SECTIONS: dict[str, type | str] = {
     "eval_ckm": "ckmtool.ckm.params:EvalCkmParams",
     "train_policy": "ckmtool.policy:TrainPolicyParams",
     "evaluate": "ckmtool.evaluation:EvaluateParams",
+    "validate_world": "ckmtool.world_validation:ValidateWorldParams",
 }
 """Known ``params.yaml`` sections and the dataclass each maps to."""
 

@@ -12,7 +12,17 @@ from typing import Annotated
 import typer
 
 from ckmtool import __version__
-from stages import eval_ckm, evaluate, export_sb3, figures, gen_data, sweep, train_ckm, train_policy
+from stages import (
+    eval_ckm,
+    evaluate,
+    export_sb3,
+    figures,
+    gen_data,
+    sweep,
+    train_ckm,
+    train_policy,
+    validate_world,
+)
 from stages.common import StageCommand
 
 app = typer.Typer(
@@ -54,6 +64,7 @@ for _name, _module in (
     ("figures", figures),
     ("export-sb3", export_sb3),
     ("sweep", sweep),
+    ("validate-world", validate_world),
 ):
     app.command(_name, cls=StageCommand)(_module.command)  # --help: effective defaults, choices
 

@@ -107,6 +107,11 @@ class ArtifactLayout:
     def data_dir(self) -> Path:
         return self.root / "data"
 
+    @property
+    def validate_world_dir(self) -> Path:
+        """``validate_world/``: pairs.parquet, summary.md, comparison.png and the Sionna cache."""
+        return self.root / "validate_world"
+
     def scene(self, damaged: bool = False) -> Path:
         """``data/scene.parquet`` (or ``scene_damaged.parquet``)."""
         return self.data_dir / f"scene{DAMAGED_SUFFIX if damaged else ''}.parquet"

@@ -53,6 +53,7 @@ class Stream(enum.IntEnum):
     REFERENCE = 23  # eval-ckm: position-posterior draws of the references
     SEEDS = 24  # eval-ckm: bootstrap of the test users (seed statistics)
     PPO = 31  # train-policy
+    VALIDATE_WORLD = 41  # validate-world: cities and pairs
 
 
 def stream_rng(seed: int, stream: int, *sub: int) -> np.random.Generator:

@@ -1,0 +1,102 @@
+"""Step ``validate-world``: the embedded world model against Sionna RT (:mod:`ckmtool.world_validation`).
+
+Writes ``validate_world/pairs.parquet`` (schema ``world_validation``), ``summary.md`` (the README
+table) and ``comparison.png``; Sionna traces are cached in ``validate_world/cache/`` (keyed by scene,
+pairs and settings), so a rerun recomputes only the embedded worlds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pandas as pd
+
+from ckmtool.artifacts import atomic_write_bytes, provenance, write_table
+from ckmtool.channel import ITU_P2040, World
+from ckmtool.config import BaseParams, to_dict
+from ckmtool.errors import UserError
+from ckmtool.pipeline.layout import ArtifactLayout
+from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
+from ckmtool.scene import Scene
+from ckmtool.world_validation import ValidateWorldParams, compare, draw_pairs, figure, markdown_table, summary
+
+STAGE = "validate-world"
+
+
+def ground_itu_type(material) -> str:
+    """The ITU-R P.2040 name of ``ChannelParams.ground_material`` (Sionna takes materials by name)."""
+    for name, ranges in ITU_P2040.items():
+        if any(tuple(material) == tuple(c) for c in ranges.values()):
+            return name
+    raise UserError(f"channel_model.ground_material {list(material)} is no ITU-R P.2040 table entry")
+
+
+def run(
+    base: BaseParams,
+    params: ValidateWorldParams,
+    layout: ArtifactLayout | Path,
+    *,
+    progress: Progress | None = None,
+):
+    """Trace, compare and write; returns the written paths by name."""
+    from ckmtool.channel import sionna_backend
+    from ckmtool.world_validation import settings_of
+
+    layout = ArtifactLayout.of(layout)
+    ensure_writable(layout.root)
+    out = layout.validate_world_dir
+    ground = ground_itu_type(base.channel_model.ground_material)
+    rng = stream_rng(base.seed, Stream.VALIDATE_WORLD)
+    scene_params = dataclasses.replace(base.scene, n_plants=0)  # Sionna has no foliage
+    ch = base.channel
+    default = {
+        "ground_reflection": ch.ground_reflection,
+        "wall_reflections": ch.wall_reflections,
+        "diffraction": ch.diffraction,
+    }
+    frames = []
+    with one_bar(progress, "Sionna RT: UAV positions", params.n_cities * params.n_uavs) as update:
+        for city in range(params.n_cities):
+            scene = Scene.random(scene_params, rng)
+            common = {
+                "frequency_hz": base.radio.frequency_hz,
+                "shadowing": False,
+                "vegetation": False,
+                "params": base.channel_model,
+            }
+            worlds = {
+                "default": World(scene, **common, **default),
+                "options": World(scene, **common, **params.option_switches()),
+            }
+            uav, gu = draw_pairs(scene, params, base.scenario.altitude_m, rng, worlds["default"])
+            done = city * params.n_uavs
+            traced = sionna_backend.trace(
+                scene,
+                uav,
+                gu,
+                frequency_hz=base.radio.frequency_hz,
+                ground_itu_type=ground,
+                settings=settings_of(params),
+                cache_dir=out / "cache",
+                progress=lambda k, _n, done=done: update(done + k),
+            )
+            frames.append(compare(scene, uav, gu, traced, worlds, city))
+    table = pd.concat(frames, ignore_index=True)
+    stats = summary(table)
+    meta = provenance(
+        stage=STAGE,
+        schema="world_validation",
+        seed=base.seed,
+        params={"base": to_dict(base), "validate_world": to_dict(params)},
+    )
+    meta["sionna"] = {
+        "version": sionna_backend.SIONNA_VERSION,
+        **dataclasses.asdict(settings_of(params)),
+        "ground": ground,
+    }
+    written = {"pairs": write_table(table, out / "pairs.parquet", schema="world_validation", meta=meta)}
+    text = markdown_table(stats, params.option_switches(), default) + "\n"
+    written["summary"] = atomic_write_bytes(out / "summary.md", lambda tmp: tmp.write_text(text))
+    written["figure"] = atomic_write_bytes(out / "comparison.png", lambda tmp: figure(table, tmp))
+    return written
