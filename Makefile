@@ -16,7 +16,7 @@ SMALL := --profile small --out $(OUT)
 POLICIES = $(shell $(BIN)/python -c 'from ckmtool.config import policy_runs, read_params_file; \
   print(*(f"{k}:{c:g}" for k, c in policy_runs(read_params_file("params.yaml")).values()))')
 
-.PHONY: install demo fast test lint format reproduce bench clean readme-figures
+.PHONY: install demo fast test lint format reproduce bench clean readme-figures sionna
 
 install: $(STAMP)
 
@@ -68,6 +68,14 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadfile
+
+# Sionna RT for validate-world (project issue 14): Debian's libLLVM 19 for Dr.Jit's CPU (LLVM)
+# backend (LLVM 15/16 abort in Sionna RT 2.2.0) and the `sionna` extra (sionna-rt, mitsuba, drjit).
+# Needs root for apt-get; ckmtool finds the library itself (DRJIT_LIBLLVM_PATH overrides it).
+sionna: $(STAMP)
+	@if ! dpkg -s libllvm19 >/dev/null 2>&1; then apt-get update && apt-get install -y libllvm19; fi
+	$(BIN)/python -m pip install -q -e '.[sionna]'
+	$(BIN)/python -c 'from ckmtool.channel.sionna_backend import find_libllvm; print("libLLVM:", find_libllvm())'
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -183,7 +183,8 @@ def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray, points: bool = F
 
     Three knife edges per building -- the roof and the two vertical sides (left and right of the
     path in the horizontal plane) -- added in power; see ``docs/channel.md``. ``points``: also the
-    point ``[k, 3]`` of the edge with the largest ``v`` (the Deygout main edge, ``_deygout``).
+    point ``[k, 3]`` of the building's least obstructed edge (smallest ``v``: the one most power
+    goes round), the split point of Deygout's method (``_deygout``).
     """
     f32 = np.float32
     ax, ay, az = p.ax[idx], p.ay[idx], p.az[idx]
@@ -248,11 +249,11 @@ def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray, points: bool = F
     t_r = np.where(crossing, t_cross, t_near)
     roof = np.stack([ax + t_r * (bx - ax), ay + t_r * (by - ay), top], axis=1)
     # side: the clipped footprint point that sets v+ (v-), on the vertical edge at the ray's height
-    k_side = np.where(v_plus >= v_minus, v_plus_all.argmax(axis=1), v_minus_all.argmax(axis=1))
+    k_side = np.where(v_plus <= v_minus, v_plus_all.argmax(axis=1), v_minus_all.argmax(axis=1))
     t_s, u_s = t[rows, k_side], u[rows, k_side]
     s_s = t_s * dh
     side = np.stack([ax + s_s * ex - u_s * ey, ay + s_s * ey + u_s * ex, az + t_s * dz], axis=1)
-    use_roof = v_roof >= np.maximum(v_plus, v_minus)
+    use_roof = v_roof <= np.minimum(v_plus, v_minus)
     return (*out, np.where(use_roof[:, None], roof, side).astype(f32))
 
 
