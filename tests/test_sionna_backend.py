@@ -1,0 +1,49 @@
+"""The optional Sionna RT backend (project issue 14). Skipped without Sionna (``make sionna``),
+except the parts that must work without it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ckmtool.channel import World, sionna_backend
+from ckmtool.scene import Scene
+
+
+def test_module_imports_without_sionna_and_finds_llvm_override(monkeypatch):
+    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", "/some/libLLVM.so")
+    assert sionna_backend.find_libllvm() == "/some/libLLVM.so"
+    with pytest.raises(Exception, match="thickness_m"):
+        sionna_backend.SionnaSettings(thickness_m=0)
+
+
+def test_small_trace_against_the_world(tmp_path):
+    pytest.importorskip("sionna.rt")
+    if sionna_backend.find_libllvm() is None:
+        pytest.skip("no libLLVM >= 17 (make sionna)")
+    # three buildings, one UAV, 20 users: far-off LoS users, users behind a building, users by a wall
+    scene = Scene(
+        buildings=[
+            [400.0, 400.0, 460.0, 460.0, 60.0],
+            [600.0, 300.0, 640.0, 380.0, 30.0],
+            [200.0, 600.0, 240.0, 700.0, 45.0],
+        ],
+        size_m=(1000.0, 1000.0, 750.0),
+        seed=0,
+    )
+    rng = np.random.default_rng(0)
+    gu = scene.sample_ground_users(20, rng, height_m=(1.5, 1.5))
+    uav = np.repeat([[100.0, 100.0, 300.0]], len(gu), axis=0)
+    settings = sionna_backend.SionnaSettings(samples_per_src=200_000)
+    df = sionna_backend.trace(scene, uav, gu, frequency_hz=2e9, settings=settings, cache_dir=tmp_path)
+    assert len(df) == 20 and set(df.mechanism) <= set(sionna_backend.MECHANISMS)
+    world = World(scene, 2e9, shadowing=False, vegetation=False, ground_reflection=True).terms(uav, gu)
+    los = world.los & (world.diffraction_db == 0) & (df.mechanism == "los").to_numpy()
+    assert los.sum() >= 5
+    # LoS + ground ray: the two-ray power sum with the half-space Fresnel coefficient; Sionna adds
+    # wall rays and lit-region diffraction (both >= 0 in power), so it may only be a little higher
+    d = world.gain_db[los] - df.gain_db.to_numpy()[los]
+    assert np.all(d <= 0.1) and np.median(d) > -1.0
+    again = sionna_backend.trace(scene, uav, gu, frequency_hz=2e9, settings=settings, cache_dir=tmp_path)
+    np.testing.assert_array_equal(again.gain_db, df.gain_db)  # from the cache
+    assert len(list(tmp_path.glob("sionna-*.parquet"))) == 1
