@@ -76,13 +76,15 @@ class World:
     """Add the foliage loss of plant boxes."""
     ground_reflection: bool = False
     """Add a ground-reflected ray to LoS links (incoherent two-ray power sum)."""
+    params: ChannelParams = field(default_factory=ChannelParams)
+    """Model constants (sigma, correlation distance, caps, ground material, blocking, threads);
+    ``None`` means the defaults."""
     wall_reflections: bool = False
     """Add the first-order specular reflections off building walls (image method, power sum)."""
     diffraction: str = "epstein"
     """Several buildings on a ray: ``"epstein"`` (their losses summed) or ``"deygout"``."""
-    params: ChannelParams = field(default_factory=ChannelParams)
-    """Model constants (sigma, correlation distance, caps, ground material, blocking, threads);
-    ``None`` means the defaults."""
+    # (the two above come after ``params``: ``World(scene, f, shadowing, vegetation, ground, params)``
+    # stays valid positionally)
 
     def __post_init__(self):
         f = self.frequency_hz
