@@ -7,7 +7,7 @@ that produced its artifacts. Usage::
 
 Blocks: ``ckm-sweep`` (eval-ckm's RMSE / decision-accuracy table), ``eval-summary`` (evaluate's
 summary.md; ``--eval FOLDER`` for another evaluation folder), ``ckm-update`` (incremental update
-metrics, and the map trained from scratch on the new city), ``ckm-seeds`` (RMSE over training seeds), ``bench`` (JSON lines on stdin), ``reliability`` (the bad-input and fault cases of
+metrics, and the map trained from scratch on the new city), ``ckm-seeds`` (RMSE over training seeds), ``validate-world`` (validate-world's summary.md), ``bench`` (JSON lines on stdin), ``reliability`` (the bad-input and fault cases of
 ``tests/test_reliability.py``; no artifacts).
 """
 
@@ -235,6 +235,8 @@ def main() -> None:
         body = "\n".join(line.replace("## ", "#### ") for line in text.splitlines()[1:]).strip()
     elif args.block == "ckm-update":
         body = ckm_update_block(args.artifacts)
+    elif args.block == "validate-world":
+        body = (ArtifactLayout(args.artifacts).validate_world_dir / "summary.md").read_text()
     elif args.block == "ckm-seeds":
         body = ckm_seeds_block(args.artifacts)
     elif args.block == "greedy-feedback":
