@@ -16,6 +16,7 @@ import pandas as pd
 
 from ckmtool.config import TRUTHS, ConfigError
 from ckmtool.positioning import _AXES, error_sigma_m
+from ckmtool.schemas import EVAL_PAIRED_COLUMNS, SUMMARY_SEED_METRICS
 from ckmtool.stats import mean_ci, wilson_ci  # noqa: F401 (part of this module's API)
 
 
@@ -40,6 +41,11 @@ class EvaluateParams:
     ``planner-<knowledge>-cep<k>`` the same planner planning from that knowledge (e.g. los, ckm, pec)
     at the reported positions — a comparison of channel knowledge without PPO; ``greedy`` and
     ``greedy-<knowledge>-cep<k>`` the observation-only ckmtool.planners.GreedyPolicy."""
+    policy_seeds: tuple[int, ...] = ()
+    """Training seeds ``s`` > 0 flown beside every trained run of ``policies`` (and the damaged-city
+    and compensated jobs): the replicates ``policy/<run>-seed<s>`` (``train-policy --seed s``), on the
+    same layouts. The tables get one row group per (policy, training seed); the summary and the
+    claims are over seeds (:func:`seed_summary`, :func:`paired_differences`)."""
     n_episodes: int = 500
     """Layouts per policy (paper: results averaged over 500 runs)."""
     layout_seed: int = 1000
@@ -85,6 +91,11 @@ class EvaluateParams:
 
         for run in self.compensated:
             RunName.parse(run)
+        seeds = list(self.policy_seeds)
+        if any(isinstance(s, bool) or not isinstance(s, int) or s <= 0 for s in seeds) or len(
+            set(seeds)
+        ) < len(seeds):
+            raise ConfigError(f"evaluate.policy_seeds must be distinct integers > 0, got {seeds}")
         if self.n_episodes <= 0 or self.batch <= 0:
             raise ConfigError("evaluate.n_episodes and evaluate.batch must be > 0")
 
@@ -216,6 +227,21 @@ def rollout(
 
 
 # ---------------------------------------------------------------------------------------------- statistics
+def metric_bounds(t_max_s: float, n_users: int | None = None) -> dict[str, tuple[float, float]]:
+    """The physical range of each summary metric (a mean of values in it lies in it): rates in
+    [0, 1], flight times in [0, T_max], energy and failed attempts >= 0, served users in
+    [0, ``n_users``] (>= 0 when ``n_users`` is not given)."""
+    time_range, count_range = (0.0, float(t_max_s)), (0.0, np.inf)
+    return {
+        "success_rate": (0.0, 1.0),
+        "flight_time_success_s": time_range,
+        "flight_time_capped_s": time_range,
+        "energy_j": count_range,
+        "failed_attempts": count_range,
+        "served": (0.0, np.inf if n_users is None else float(n_users)),
+    }
+
+
 def summarize(
     episodes: pd.DataFrame, t_max_s: float, level: float = 0.95, n_users: int | None = None
 ) -> dict:
@@ -229,16 +255,15 @@ def summarize(
     capped = np.where(episodes.success, episodes.flight_time_s, t_max_s)
     p, plo, phi = wilson_ci(int(episodes.success.sum()), len(episodes), level)
     out = {"n": len(episodes), "success_rate": p, "success_rate_low": plo, "success_rate_high": phi}
-    time_range, count_range = (0.0, float(t_max_s)), (0.0, np.inf)
-    served_range = (0.0, np.inf if n_users is None else float(n_users))
-    for name, values, bounds in (
-        ("flight_time_success_s", ok.flight_time_s, time_range),
-        ("flight_time_capped_s", capped, time_range),
-        ("energy_j", episodes.energy_j, count_range),
-        ("failed_attempts", episodes.failed_attempts, count_range),
-        ("served", episodes.served, served_range),
+    bounds = metric_bounds(t_max_s, n_users)
+    for name, values in (
+        ("flight_time_success_s", ok.flight_time_s),
+        ("flight_time_capped_s", capped),
+        ("energy_j", episodes.energy_j),
+        ("failed_attempts", episodes.failed_attempts),
+        ("served", episodes.served),
     ):
-        m, lo, hi = mean_ci(values, level, bounds)
+        m, lo, hi = mean_ci(values, level, bounds[name])
         out.update({name: m, f"{name}_low": lo, f"{name}_high": hi})
     return out
 
@@ -248,27 +273,118 @@ DIFFERENCE_BOUNDS = {"flight_time_capped_s": "t_max", "success": 1.0}
 energy and failed attempts are unbounded differences."""
 
 
-def paired_differences(episodes: pd.DataFrame, t_max_s: float, level: float = 0.95) -> pd.DataFrame:
-    """Paired differences between every two policies on their common layouts.
+# ---------------------------------------------------------------------------------------------- training seeds
 
-    For each pair (a, b) and metric — flight time with failures counted as T_max, success, energy,
-    failed attempts — the mean of ``metric_a - metric_b`` over the layouts both flew, with a Student-t
-    interval of the paired differences (valid because the layouts, and so the random numbers, are
-    shared), clipped to the difference's physical range (:data:`DIFFERENCE_BOUNDS`).
+
+def _seed_frames(episodes: pd.DataFrame) -> tuple[list[int], dict[int, pd.DataFrame]]:
+    """The training seeds of one policy's episodes and each seed's episodes (every seed must have
+    flown the same layouts, once each)."""
+    if "training_seed" not in episodes:
+        episodes = episodes.assign(training_seed=0)
+    seeds = sorted(int(s) for s in episodes.training_seed.unique())
+    frames = {s: g.sort_values("layout_seed") for s, g in episodes.groupby("training_seed")}
+    layouts = [tuple(frames[s].layout_seed) for s in seeds]
+    if any(lay != layouts[0] for lay in layouts) or len(set(layouts[0])) != len(layouts[0]):
+        raise ValueError("every training seed of a policy must fly the same layouts, once each")
+    return seeds, {int(s): g for s, g in frames.items()}
+
+
+def seed_summary(
+    episodes: pd.DataFrame, t_max_s: float, level: float = 0.95, n_users: int | None = None
+) -> dict:
+    """:func:`summarize` of one policy flown with several training seeds (column ``training_seed``)
+    on the same layouts.
+
+    Each metric is the mean over seeds of the per-seed means (:func:`summarize` of each seed) and
+    gets two intervals:
+
+    - ``<metric>_low`` / ``_high``, over layouts: the Student-t interval of the seed-averaged
+      per-layout values (``n - 1`` degrees of freedom, ``n`` the layouts). **Choice** (rather than a
+      layout-cluster bootstrap of the seed mean): the layouts are the independent units that every
+      seed shares, so averaging over seeds first leaves one independent value per layout; the
+      interval is exact, needs no random numbers, and for one seed it is :func:`summarize`'s own
+      (the same numbers as before training seeds existed). Its mean is the point estimate, since
+      every seed flies every layout. With several seeds the success rate's interval is this t
+      interval of the per-layout share of seeds that succeeded, clipped to [0, 1] (with one seed
+      the Wilson interval); the flight time of the successes averages, per layout, the seeds that
+      succeeded on it (layouts no seed succeeded on drop out; its centre may then differ slightly
+      from the point estimate).
+    - ``<metric>_seed_low`` / ``_seed_high``, over training seeds: the Student-t interval of the
+      per-seed means (``n_seeds - 1`` degrees of freedom; zero width for one seed): the spread that a
+      retraining brings, on these layouts. Neither interval contains the other's uncertainty (as in
+      :func:`ckmtool.ckm.evaluation.seed_statistics`).
+
+    Also ``n_seeds`` and ``training_seeds`` (comma-separated); ``n`` counts layouts, not episodes.
     """
-    ep = episodes.assign(flight_time_capped_s=np.where(episodes.success, episodes.flight_time_s, t_max_s))
+    seeds, frames = _seed_frames(episodes)
+    per_seed = [summarize(frames[s], t_max_s, level, n_users) for s in seeds]
+    bounds = metric_bounds(t_max_s, n_users)
+    out = dict(per_seed[0]) if len(seeds) == 1 else {"n": len(frames[seeds[0]])}
+    if len(seeds) > 1:
+        stack = {s: frames[s].reset_index(drop=True) for s in seeds}
+        success = np.stack([stack[s].success.to_numpy(bool) for s in seeds])  # [seed, layout]
+        times = np.stack([stack[s].flight_time_s.to_numpy(float) for s in seeds])
+        per_layout = {
+            "success_rate": success.mean(axis=0),
+            "flight_time_capped_s": np.where(success, times, t_max_s).mean(axis=0),
+            **{
+                m: np.stack([stack[s][m].to_numpy(float) for s in seeds]).mean(axis=0)
+                for m in SUMMARY_SEED_METRICS[3:]
+            },
+        }
+        with np.errstate(invalid="ignore"):
+            ok_mean = np.where(success, times, 0.0).sum(axis=0) / success.sum(axis=0)
+        per_layout["flight_time_success_s"] = ok_mean[np.isfinite(ok_mean)]
+        for m in SUMMARY_SEED_METRICS:
+            _, lo, hi = mean_ci(per_layout[m], level, bounds[m])
+            out.update({f"{m}_low": lo, f"{m}_high": hi})
+    for m in SUMMARY_SEED_METRICS:
+        values = np.array([r[m] for r in per_seed], float)
+        values = values[np.isfinite(values)]  # a seed without a success has no success time
+        mean, lo, hi = mean_ci(values, level, bounds[m])
+        out.update({m: mean, f"{m}_seed_low": lo, f"{m}_seed_high": hi})
+    out.update({"n_seeds": len(seeds), "training_seeds": ",".join(map(str, seeds))})
+    return out
+
+
+def paired_differences(episodes: pd.DataFrame, t_max_s: float, level: float = 0.95) -> pd.DataFrame:
+    """Paired differences between every two policies on their common layouts, over training seeds.
+
+    Common random numbers: every policy flies the same layouts (module docstring). For each pair (a, b) and metric the differences are paired by layout within each training seed
+    ``s`` common to both (a policy flown with one seed only, e.g. a non-learned reference, is paired
+    with every seed of the other): ``d[s, l] = metric_a(s, l) - metric_b(s, l)``. ``mean_diff`` is
+    their mean; ``low`` / ``high`` the Student-t interval over layouts of the seed-averaged
+    ``mean_s d[s, l]`` (for one seed: the paired t interval over layouts), ``seed_low`` /
+    ``seed_high`` the Student-t interval over seeds of the per-seed means ``mean_l d[s, l]`` (zero
+    width for one seed); both clipped to :data:`DIFFERENCE_BOUNDS`. A claim on the pair should hold
+    under both (:mod:`ckmtool.report`). Also ``n`` (layouts), ``n_seeds`` and ``training_seeds``.
+    """
+    ep = episodes if "training_seed" in episodes else episodes.assign(training_seed=0)
+    ep = ep.assign(flight_time_capped_s=np.where(ep.success, ep.flight_time_s, t_max_s))
     ep = ep.assign(success=ep.success.astype(float))
     metrics = ["flight_time_capped_s", "success", "energy_j", "failed_attempts"]
-    wide = ep.pivot_table(index="layout_seed", columns="policy", values=metrics)
-    names = list(dict.fromkeys(episodes.policy))
+    wide = ep.pivot_table(index="layout_seed", columns=["policy", "training_seed"], values=metrics)
+    names = list(dict.fromkeys(ep.policy))
+    seeds_of = {p: sorted(int(s) for s in ep.loc[ep.policy == p, "training_seed"].unique()) for p in names}
     rows = []
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
+            sa, sb = seeds_of[a], seeds_of[b]
+            seeds = sb if len(sa) == 1 else (sa if len(sb) == 1 else [s for s in sa if s in sb])
             for metric in metrics:
-                d = (wide[(metric, a)] - wide[(metric, b)]).dropna().to_numpy()
+                d = np.stack(
+                    [
+                        wide[(metric, a, s if len(sa) > 1 else sa[0])]
+                        - wide[(metric, b, s if len(sb) > 1 else sb[0])]
+                        for s in seeds
+                    ]
+                )
+                d = d[:, np.isfinite(d).all(axis=0)]  # the layouts both flew
                 bound = DIFFERENCE_BOUNDS.get(metric)
                 bound = float(t_max_s) if bound == "t_max" else bound
-                m, lo, hi = mean_ci(d, level, None if bound is None else (-bound, bound))
+                clip = None if bound is None else (-bound, bound)
+                m, lo, hi = mean_ci(d.mean(axis=0), level, clip)
+                _, slo, shi = mean_ci(d.mean(axis=1), level, clip)
                 rows.append(
                     {
                         "policy_a": a,
@@ -277,7 +393,11 @@ def paired_differences(episodes: pd.DataFrame, t_max_s: float, level: float = 0.
                         "mean_diff": m,
                         "low": lo,
                         "high": hi,
-                        "n": len(d),
+                        "n": d.shape[1],
+                        "seed_low": slo,
+                        "seed_high": shi,
+                        "n_seeds": len(seeds),
+                        "training_seeds": ",".join(map(str, seeds)),
                     }
                 )
-    return pd.DataFrame(rows, columns=["policy_a", "policy_b", "metric", "mean_diff", "low", "high", "n"])
+    return pd.DataFrame(rows, columns=list(EVAL_PAIRED_COLUMNS))

@@ -124,6 +124,10 @@ class TrainPolicyParams:
     (ckmtool.compensation: per-user offset from delivered rates and failed links)."""
     checkpoint_every_episodes: int = 500
     """Checkpoint period; a killed run resumes from the last one."""
+    seed: int = 0
+    """Training seed of the run (PPO, the warm start's layouts and DAgger); the city and the CKMs stay
+    on ``base.seed``. Seed 0 is the run the figures show (``policy/<run>``), a seed s > 0 a replicate
+    ``policy/<run>-seed<s>`` that ``evaluate.policy_seeds`` flies beside it."""
 
     def __post_init__(self):
         if self.knowledge not in KNOWLEDGE:
@@ -177,6 +181,8 @@ class TrainPolicyParams:
                 raise ConfigError(f"train_policy.{name} must be > 0, got {getattr(self, name)}")
         if not 0 < self.gamma <= 1 or not 0 < self.gae_lambda <= 1:
             raise ConfigError("train_policy.gamma and gae_lambda must be in (0, 1]")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"train_policy.seed must be an integer >= 0, got {self.seed!r}")
 
     @property
     def run_name(self) -> str:

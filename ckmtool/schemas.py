@@ -165,8 +165,27 @@ SUMMARY_LEAD = ("policy", "knowledge", "cep_m")
 """Identifying columns of ``eval/summary.parquet``, before ckmtool.evaluation.SUMMARY_KEYS."""
 SUMMARY_TAIL = ("flight_time_over_bound",)
 """Columns of ``eval/summary.parquet`` after ckmtool.evaluation.SUMMARY_KEYS."""
+SUMMARY_SEED_METRICS = (
+    "success_rate",
+    "flight_time_success_s",
+    "flight_time_capped_s",
+    "energy_j",
+    "failed_attempts",
+    "served",
+)
+"""Summary metrics that also get an interval over training seeds (ckmtool.evaluation.seed_summary)."""
+SUMMARY_SEEDS = (
+    "n_seeds",
+    "training_seeds",
+    *(f"{m}_seed{side}" for m in SUMMARY_SEED_METRICS for side in ("_low", "_high")),
+)
+"""Last columns of ``eval/summary.parquet``: the training seeds flown (``evaluate.policy_seeds``; a
+reference flies one) and the 95 % Student-t interval of each metric over them (zero width for one
+seed). With several seeds the metrics are means over seeds of the per-seed means, their
+``_low``/``_high`` an interval over layouts, ``n`` the layouts (ckmtool.evaluation.seed_summary)."""
 EVAL_EPISODE_COLUMNS = (
     "policy",
+    "training_seed",
     "knowledge",
     "cep_m",
     "world",
@@ -181,7 +200,9 @@ EVAL_EPISODE_COLUMNS = (
     "reward",
     "lower_bound_s",
 )
-"""``eval/episodes.parquet``: job, knowledge, CEP, world (city) and truth (who decided delivery), then ckmtool.evaluation.rollout's episode row."""
+"""``eval/episodes.parquet``: job, training seed of the policy flown (``train_policy.seed``; 0 for the
+references), knowledge, CEP, world (city) and truth (who decided delivery), then
+ckmtool.evaluation.rollout's episode row."""
 EVAL_TRAJECTORY_COLUMNS = (
     "policy",
     "layout_seed",
@@ -196,8 +217,21 @@ EVAL_TRAJECTORY_COLUMNS = (
 """``eval/trajectories.parquet`` (one row per recorded slot)."""
 EVAL_USER_COLUMNS = ("policy", "layout_seed", "gu_x_m", "gu_y_m", "gu_z_m")
 """``eval/users.parquet`` (true user positions of each job's layouts)."""
-EVAL_PAIRED_COLUMNS = ("policy_a", "policy_b", "metric", "mean_diff", "low", "high", "n")
-"""``eval/paired.parquet`` (ckmtool.evaluation.paired_differences)."""
+EVAL_PAIRED_COLUMNS = (
+    "policy_a",
+    "policy_b",
+    "metric",
+    "mean_diff",
+    "low",
+    "high",
+    "n",
+    "seed_low",
+    "seed_high",
+    "n_seeds",
+    "training_seeds",
+)
+"""``eval/paired.parquet`` (ckmtool.evaluation.paired_differences): ``low``/``high`` over layouts,
+``seed_low``/``seed_high`` over training seeds, ``n`` layouts."""
 
 # ------------------------------------------------------------------------------ sweeps (ckmtool sweep)
 SWEEP_TRIAL_LEAD = ("trial_id", "kind", "profile")
@@ -228,22 +262,36 @@ SWEEP_METRICS = {
 """The metrics a sweep summary aggregates, per sweep kind (means of the stage table's columns)."""
 
 _STRINGS = dict.fromkeys(
-    ("policy", "knowledge", "world", "truth", "policy_a", "policy_b", "metric"), pa.string()
+    ("policy", "knowledge", "world", "truth", "policy_a", "policy_b", "metric", "training_seeds"), pa.string()
 )
-_INTS = dict.fromkeys(("n", "layout_seed", "served", "failed_attempts", "boundary_hits"), pa.int64())
+_INTS = dict.fromkeys(
+    ("n", "layout_seed", "served", "failed_attempts", "boundary_hits", "training_seed", "n_seeds"), pa.int64()
+)
+_SEED_DEFAULTS = (("training_seed", 0), ("n_seeds", 1), ("training_seeds", "0"))
+"""Values of the training-seed columns in a table written before them (one seed, seed 0)."""
 
 
 def _eval_summary() -> TableSchema:
-    columns = (*SUMMARY_LEAD, "n", *(k for k in SUMMARY_KEYS if k != "n"), *SUMMARY_TAIL)
-    floats = frozenset(k for k in SUMMARY_KEYS if k != "n") | frozenset(SUMMARY_TAIL)
-    types = {"policy": pa.string(), "knowledge": pa.string(), "n": pa.int64()}  # the rest are means
-    return TableSchema(_typed(columns, types), nonfinite_ok=floats)  # NaN: no success
+    columns = (*SUMMARY_LEAD, "n", *(k for k in SUMMARY_KEYS if k != "n"), *SUMMARY_TAIL, *SUMMARY_SEEDS)
+    seed_floats = SUMMARY_SEEDS[2:]
+    floats = frozenset(k for k in SUMMARY_KEYS if k != "n") | frozenset(SUMMARY_TAIL) | frozenset(seed_floats)
+    types = {**dict.fromkeys(("policy", "knowledge", "training_seeds"), pa.string())}
+    types |= dict.fromkeys(("n", "n_seeds"), pa.int64())  # the rest are means
+    # a table of before the training seeds: one seed, its seed interval unknown (NaN)
+    defaults = tuple(p for p in _SEED_DEFAULTS if p[0] != "training_seed") + tuple(
+        (c, float("nan")) for c in seed_floats
+    )
+    return TableSchema(_typed(columns, types), nonfinite_ok=floats, defaults=defaults)  # NaN: no success
 
 
 def _eval_episodes() -> TableSchema:
     types = {**_STRINGS, **_INTS, "success": pa.bool_()}
     # lower_bound_s is inf when some user of the layout can never be served
-    return TableSchema(_typed(EVAL_EPISODE_COLUMNS, types), nonfinite_ok=frozenset({"lower_bound_s"}))
+    return TableSchema(
+        _typed(EVAL_EPISODE_COLUMNS, types),
+        nonfinite_ok=frozenset({"lower_bound_s"}),
+        defaults=_SEED_DEFAULTS[:1],
+    )
 
 
 def _simple(columns) -> TableSchema:
@@ -262,7 +310,11 @@ _BUILDERS = {
     "eval_episodes": _eval_episodes,
     "eval_trajectories": lambda: _simple(EVAL_TRAJECTORY_COLUMNS),
     "eval_users": lambda: _simple(EVAL_USER_COLUMNS),
-    "eval_paired": lambda: _simple(EVAL_PAIRED_COLUMNS),
+    "eval_paired": lambda: TableSchema(
+        _simple(EVAL_PAIRED_COLUMNS).schema,
+        nonfinite_ok=frozenset({"seed_low", "seed_high"}),
+        defaults=(*_SEED_DEFAULTS[1:], ("seed_low", float("nan")), ("seed_high", float("nan"))),
+    ),
 }
 NAMES = tuple(_BUILDERS)
 """Every table schema ckmtool reads and writes."""

@@ -1,15 +1,11 @@
 """Stage ``train-policy``: PPO flies the mission with one kind of channel knowledge.
 
-Inputs: ``params.yaml`` (``base``, ``train_policy``), ``<out>/data/scene.parquet`` (the city the
-CKMs were trained on; a random city from ``base.seed`` when absent and no CKM is needed), and the
-CKM folder the knowledge needs (``ckm``: plain, ``pec``/``os``: robust).
-Outputs (``<out>/policy/<knowledge>-cep<k>/``): ``policy.pt`` (the policy's state dict),
-``vecnormalize.npz`` (VecNormalize statistics as plain arrays, when used), ``episodes.parquet`` (one
-row per training episode: Fig. 9) and ``policy.json`` (what the policy needs to be evaluated:
-knowledge, CEP, observation size, scene id, profile and parameters; architecture, spaces and the
-SHA-256 of each file; see :mod:`ckmtool.pipeline.policy_io`). Nothing in the folder is a pickle.
-Checkpoints under ``<out>/.checkpoints/`` let a killed run resume exactly.
-Logic: :mod:`ckmtool.pipeline.train_policy`.
+Inputs: ``params.yaml`` (``base``, ``train_policy``), ``<out>/data/scene.parquet`` (a random city
+from ``base.seed`` when absent and no CKM is needed), the CKM the knowledge needs (``ckm``: plain,
+``pec``/``os``: robust). Outputs (``<out>/policy/<knowledge>-cep<k>/``, ``-seed<s>`` added for
+``--seed s`` > 0): ``policy.pt``, ``vecnormalize.npz``, ``episodes.parquet`` (Fig. 9) and
+``policy.json`` (see :mod:`ckmtool.pipeline.policy_io`; no pickle). Checkpoints under
+``<out>/.checkpoints/`` let a killed run resume exactly. Logic: :mod:`ckmtool.pipeline.train_policy`.
 """
 
 from __future__ import annotations
@@ -23,7 +19,6 @@ from stages.common import (
     OutOpt,
     ParamsOpt,
     ProfileOpt,
-    SeedOpt,
     SetOpt,
     TruthOpt,
     flag_overrides,
@@ -37,11 +32,15 @@ SECTIONS = ("base", "train_policy")
 TrainPolicySetOpt = SetOpt(*SECTIONS)
 _SAME_NAME = ("knowledge", "truth", "episodes", "n_envs", "learning_rate", "reward_shaping", "user_order")
 FLAGS = {
-    "seed": "base.seed",
+    "seed": "train_policy.seed",
     "cep": "train_policy.cep_m",
     **{k: f"train_policy.{k}" for k in (*_SAME_NAME, "imitation_missions", "dagger_rounds")},
 }
 """Each flag's params.yaml key (shown with its effective default in --help)."""
+SEED_HELP = (
+    "Training seed of the run (PPO, warm start, DAgger); the city and the CKMs stay on base.seed "
+    "(--set base.seed=N). Seed s > 0 writes policy/<run>-seed<s>."
+)
 
 
 @stage(FLAGS)
@@ -49,7 +48,10 @@ def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
     out: OutOpt = Path("artifacts"),
-    seed: SeedOpt = None,
+    seed: Annotated[int | None, typer.Option("--seed", help=SEED_HELP)] = None,
+    run: Annotated[
+        str | None, typer.Option(help="The run <knowledge>-cep<k> (or --knowledge, --cep).")
+    ] = None,
     knowledge: Annotated[
         str | None, typer.Option(help="Channel knowledge of the UAV (README, Knowledge variants).")
     ] = None,
@@ -89,6 +91,7 @@ def command(
     from ckmtool.pipeline import train_policy
     from ckmtool.pipeline.layout import POLICY_EPISODES
 
+    knowledge, cep = train_policy.run_flags(run, knowledge, cep)
     overrides = flag_overrides(FLAGS, locals())
     base, section = load_params(params, "train_policy", profile=profile, overrides=overrides, sets=sets)
     tb = str(tensorboard) if tensorboard else None

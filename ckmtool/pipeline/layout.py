@@ -6,6 +6,7 @@
     ckm/<name>/{model.pt, ckm.json, log.parquet, metrics.json}                             train-ckm
     ckm_eval/{cep_sweep,predictions,seeds}.parquet, metrics.json                           eval-ckm
     policy/<run>/{policy.pt, vecnormalize.npz, episodes.parquet, policy.json}             train-policy
+    policy/<run>-seed<s>/...                          the same run with train_policy.seed s > 0
     eval/{episodes, trajectories, summary, users, paired}.parquet, summary.md, metrics.json evaluate
     figures/*.png|svg                                                                      figures
     <folder>/..., figures-<folder>/...      another evaluation (evaluate.folder, figures --eval)
@@ -131,8 +132,9 @@ class ArtifactLayout:
 
     @staticmethod
     def seed_name(name: str, seed: int) -> str:
-        """Name of the CKM ``name`` trained with ``train_ckm.seed`` = ``seed``: ``name`` itself for
-        seed 0 (the map the missions use), ``<name>-seed<seed>`` for the other training seeds."""
+        """Name of the CKM (or policy run) ``name`` trained with ``train_ckm.seed`` (``train_policy.seed``)
+        = ``seed``: ``name`` itself for seed 0 (the map the missions use, the run the figures show),
+        ``<name>-seed<seed>`` for the other training seeds."""
         return f"{name}-seed{seed}" if seed else name
 
     # ---------------------------------------------------------------------------------- eval-ckm
@@ -161,15 +163,17 @@ class ArtifactLayout:
     def policy_dir(self) -> Path:
         return self.root / "policy"
 
-    def policy(self, run) -> Path:
-        """The folder of a trained run (a :class:`~ckmtool.pipeline.runs.RunName` or its text).
+    def policy(self, run, seed: int = 0) -> Path:
+        """The folder of a trained run (a :class:`~ckmtool.pipeline.runs.RunName` or its text) trained
+        with ``train_policy.seed`` = ``seed``: ``policy/<run>/``, ``policy/<run>-seed<s>/`` for s > 0
+        (:meth:`seed_name`, as the CKMs).
 
         The name must be a run name (:meth:`RunName.parse <ckmtool.pipeline.runs.RunName.parse>`), so
         the folder is always directly inside ``policy/``: no path separator, ``..`` or absolute path.
         """
         from ckmtool.pipeline.runs import RunName
 
-        name = str(RunName.parse(str(run)))
+        name = self.seed_name(str(RunName.parse(str(run))), int(seed))
         folder = self.policy_dir / name
         if folder.parent != self.policy_dir or name in ("", ".", "..") or os.sep in name or "/" in name:
             raise UserError(f"policy name {name!r} must name a folder inside {self.policy_dir}")

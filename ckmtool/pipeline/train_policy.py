@@ -1,7 +1,8 @@
 """Step ``train-policy``: PPO flies the mission with one kind of channel knowledge.
 
-Writes ``policy/<knowledge>-cep<k>/`` (see :mod:`ckmtool.pipeline.policy_io`); checkpoints under
-``.checkpoints/policy-<run>/`` let a killed run resume exactly (:mod:`ckmtool.resume`).
+Writes ``policy/<knowledge>-cep<k>/`` (``policy/<knowledge>-cep<k>-seed<s>/`` for a training seed
+``train_policy.seed`` = s > 0; see :mod:`ckmtool.pipeline.policy_io`); checkpoints under
+``.checkpoints/policy-<folder>/`` let a killed run resume exactly (:mod:`ckmtool.resume`).
 """
 
 from __future__ import annotations
@@ -38,6 +39,30 @@ def _fingerprint(all_params: dict, env_kwargs: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def training_seed(base_seed: int, train_seed: int) -> int:
+    """The seed of a policy's training (PPO, the warm start's expert layouts, DAgger): from the master
+    seed and ``train_policy.seed``, as :func:`ckmtool.pipeline.train_ckm.training_seed` does for the
+    maps (seed 0 keeps the stream of the runs trained before training seeds existed)."""
+    sub = (train_seed,) if train_seed else ()
+    return int(stream_rng(base_seed, Stream.PPO, *sub).integers(2**31))
+
+
+def run_flags(run: str | None, knowledge: str | None, cep_m: float | None) -> tuple:
+    """``(knowledge, cep_m)`` of ``train-policy``'s flags: ``--run <knowledge>-cep<k>`` (DVC's seed
+    matrix names the run) or ``--knowledge`` / ``--cep``, not both."""
+    if run is None:
+        return knowledge, cep_m
+    from ckmtool.errors import UserError
+    from ckmtool.pipeline.runs import RunName
+
+    parsed = RunName.parse(run)
+    if parsed.is_reference or parsed.cep_m is None:
+        raise UserError(f"--run must name a trained run <knowledge>-cep<k>, got {run!r}")
+    if knowledge is not None or cep_m is not None:
+        raise UserError("give --run or --knowledge / --cep, not both")
+    return parsed.knowledge, parsed.cep_m
+
+
 def run(
     base: BaseParams,
     params,
@@ -57,14 +82,14 @@ def run(
     from ckmtool.policy import train_ppo
 
     layout = ArtifactLayout.of(layout)
-    run_name = params.run_name
-    target = layout.policy(run_name)
+    run_name = ArtifactLayout.seed_name(params.run_name, params.seed)
+    target = layout.policy(params.run_name, params.seed)
     ensure_writable(target.parent)
     env_kwargs = env_kwargs_for(base, params, layout)
     all_params = {"base": to_dict(base), "train_policy": to_dict(params)}
     fingerprint = _fingerprint(all_params, env_kwargs)
     ckpt = layout.checkpoint("policy", run_name)
-    seed = int(stream_rng(base.seed, Stream.PPO).integers(2**31))
+    seed = training_seed(base.seed, params.seed)
     bars = [(f"PPO {run_name} (episodes)", params.episodes)]
     if params.imitation_missions > 0:
         bars.insert(0, (f"warm start {run_name} (rounds)", params.dagger_rounds + 1))
@@ -89,6 +114,7 @@ def run(
     info = {
         "knowledge": params.knowledge,
         "cep_m": params.cep_m,
+        "training_seed": params.seed,
         "convention": params.convention,
         "observation_size": int(venv.observation_space.shape[0]),
         "action_size": int(venv.action_space.shape[0]),
