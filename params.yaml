@@ -142,6 +142,7 @@ train_policy:                            # paper profile (Table I); `fast` and `
   truth_ckm: ckm/robust-cep5           # the CKM that decides it with truth: ckm (flag 0, true positions)
   compensation: none                   # online belief correction from link outcomes: none (paper) | offset
   checkpoint_every_episodes: 500
+  seed: 0                                # training seed (PPO, warm start, DAgger); s > 0 writes policy/<run>-seed<s>
 
 # The policy runs that train-policy trains, declared once: dvc.yaml loops over them (`foreach`), the
 # Makefile reads them, and evaluate.policies flies them (tests/test_dvc.py checks that it lists them
@@ -159,6 +160,7 @@ train_policy_runs:
 evaluate:
   # the two references (planner, greedy), then every run of train_policy_runs
   policies: [planner, greedy, oracle-cep0, los-cep5, ckm-cep0, ckm-cep1, ckm-cep5, ckm-cep10, pec-cep5, os-cep5]
+  policy_seeds: []                       # + policy/<run>-seed<s> (train-policy --seed s) on the same layouts; [] here: one paper-profile seed is ~14 h
   n_episodes: 500                        # paper: averages over 500 runs
   layout_seed: 1000                      # evaluation layouts, distinct from training
   batch: 50
@@ -210,6 +212,7 @@ profiles:
       dagger_epochs: 20
       critic_warmup_episodes: 40
     evaluate:
+      policy_seeds: [1]                  # 2 training seeds per policy (CI and the demo fly the replicates)
       n_episodes: 20
       batch: 20
   fast:                                  # tuned for a 2-core laptop (see README, "Policy training")
@@ -228,5 +231,6 @@ profiles:
       link_feedback: true                # + last slot's bits and link state per user (issue 10)
       critic_warmup_episodes: 400        # PPO trains only the critic first
     evaluate:
+      policy_seeds: [1, 2]               # 3 training seeds per policy (issue 13): claims judged over seeds
       compensated: [pec-cep5]            # pec also flown with the online compensation (issue 10)
 

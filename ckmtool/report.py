@@ -2,7 +2,11 @@
 
 A claim is marked **holds** only when the 95 % confidence interval of the relevant (paired)
 difference excludes zero in the paper's direction, **does not hold** otherwise, and
-**not evaluated** when the runs it needs are missing. Nothing here is hand-written.
+**not evaluated** when the runs it needs are missing. With several training seeds per policy
+(``evaluate.policy_seeds``) the difference is paired by layout within each seed and both of its
+intervals must exclude zero: the one over layouts (of the seed-averaged differences) and the one
+over training seeds (of the per-seed mean differences); a claim line says how many seeds it rests
+on ("one training seed" when there is one). Nothing here is hand-written.
 
 Two claims use other rules:
 
@@ -46,19 +50,29 @@ def _fmt(m, lo, hi, digits=1) -> str:
     return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
+def _seed_fmt(r, metric: str, digits=1) -> str:
+    """``; seeds [lo, hi]``: the interval over training seeds of a row of several seeds, else ''."""
+    if int(getattr(r, "n_seeds", 1)) < 2:
+        return ""
+    lo, hi = getattr(r, f"{metric}_seed_low"), getattr(r, f"{metric}_seed_high")
+    return f"; seeds [{lo:.{digits}f}, {hi:.{digits}f}]" if np.isfinite(lo) else ""
+
+
 def policy_table(summary: pd.DataFrame) -> str:
-    """Markdown table: one row per policy with mean and 95 % CI of the headline metrics."""
+    """Markdown table: one row per policy with mean and 95 % CI of the headline metrics (over
+    layouts; for several training seeds also over seeds, see :func:`ckmtool.evaluation.seed_summary`)."""
     head = (
-        "| policy | knowledge | CEP [m] | n | success rate | flight time, successes [s] "
+        "| policy | knowledge | CEP [m] | n | training seeds | success rate | flight time, successes [s] "
         "| flight time, failures = T_max [s] | energy [J] | failed attempts | time / lower bound |"
     )
-    rows = [head, "|---|---|---:|---:|---|---|---|---|---|---:|"]
+    rows = [head, "|---|---|---:|---:|---:|---|---|---|---|---|---:|"]
     for r in summary.itertuples():
         rows.append(
-            f"| {r.policy} | {r.knowledge} | {r.cep_m:g} | {r.n} "
-            f"| {_fmt(r.success_rate, r.success_rate_low, r.success_rate_high, 2)} "
+            f"| {r.policy} | {r.knowledge} | {r.cep_m:g} | {r.n} | {int(getattr(r, 'n_seeds', 1))} "
+            f"| {_fmt(r.success_rate, r.success_rate_low, r.success_rate_high, 2)}{_seed_fmt(r, 'success_rate', 2)} "
             f"| {_fmt(r.flight_time_success_s, r.flight_time_success_s_low, r.flight_time_success_s_high)} "
-            f"| {_fmt(r.flight_time_capped_s, r.flight_time_capped_s_low, r.flight_time_capped_s_high)} "
+            f"| {_fmt(r.flight_time_capped_s, r.flight_time_capped_s_low, r.flight_time_capped_s_high)}"
+            f"{_seed_fmt(r, 'flight_time_capped_s')} "
             f"| {_fmt(r.energy_j, r.energy_j_low, r.energy_j_high)} "
             f"| {_fmt(r.failed_attempts, r.failed_attempts_low, r.failed_attempts_high)} "
             f"| {getattr(r, 'flight_time_over_bound', float('nan')):.2f} |"
@@ -67,28 +81,40 @@ def policy_table(summary: pd.DataFrame) -> str:
 
 
 def _paired(paired: pd.DataFrame, a: str, b: str, metric: str):
-    """(mean, low, high) of metric_a - metric_b, or None when the pair was not evaluated."""
+    """``(mean, low, high, seed_low, seed_high, n_seeds)`` of metric_a - metric_b (``low``/``high``
+    over layouts, ``seed_*`` over training seeds), or None when the pair was not evaluated."""
     if paired is None or len(paired) == 0:
         return None
-    hit = paired[(paired.policy_a == a) & (paired.policy_b == b) & (paired.metric == metric)]
-    if len(hit):
-        r = hit.iloc[0]
-        return (r.mean_diff, r.low, r.high)
-    hit = paired[(paired.policy_a == b) & (paired.policy_b == a) & (paired.metric == metric)]
-    if len(hit):
-        r = hit.iloc[0]
-        return (-r.mean_diff, -r.high, -r.low)
+    for x, y, sign in ((a, b, 1.0), (b, a, -1.0)):
+        hit = paired[(paired.policy_a == x) & (paired.policy_b == y) & (paired.metric == metric)]
+        if len(hit):
+            r = hit.iloc[0]
+            n = int(getattr(r, "n_seeds", 1))
+            lo, hi = r.low, r.high
+            slo, shi = (r.seed_low, r.seed_high) if n > 1 else (r.mean_diff, r.mean_diff)
+            if sign < 0:  # the interval of -x from that of x
+                lo, hi, slo, shi = -hi, -lo, -shi, -slo
+            return (sign * r.mean_diff, lo, hi, slo, shi, n)
     return None
 
 
 def _less(paired, a, b, metric, unit):
-    """Claim "a < b" on a paired metric."""
+    """Claim "a < b" on a paired metric: holds when the intervals over layouts and over training
+    seeds both lie below 0 (for one seed the layout interval alone)."""
     d = _paired(paired, a, b, metric)
     if d is None:
         return "not evaluated", f"needs policies {a} and {b}"
-    m, lo, hi = d
-    verdict = "holds" if hi < 0 else "does not hold"
-    return verdict, f"{a} − {b} = {m:+.2f} {unit} (95 % CI [{lo:+.2f}, {hi:+.2f}])"
+    m, lo, hi, slo, shi, n = d
+    verdict = "holds" if hi < 0 and shi < 0 else "does not hold"
+    if n < 2:
+        return (
+            verdict,
+            f"one training seed: {a} − {b} = {m:+.2f} {unit} (95 % CI over layouts [{lo:+.2f}, {hi:+.2f}])",
+        )
+    return verdict, (
+        f"{n} training seeds: {a} − {b} = {m:+.2f} {unit} (95 % intervals over layouts "
+        f"[{lo:+.2f}, {hi:+.2f}], over seeds [{slo:+.2f}, {shi:+.2f}])"
+    )
 
 
 def claims(
@@ -210,6 +236,28 @@ def claims(
     return out
 
 
+def seeds_sentence(summary: pd.DataFrame) -> str:
+    """How many training seeds the learned policies were flown with, and what that does to the
+    numbers (the sentence under the title of ``summary.md``)."""
+    n = summary["n_seeds"] if "n_seeds" in summary else pd.Series([1] * len(summary))
+    learned = summary[[not RunName.parse(p.split("+")[0]).is_reference for p in summary.policy]]
+    counts = sorted({int(k) for k in n[learned.index]}) if len(learned) else [1]
+    seeds = learned["training_seeds"].iloc[0] if "training_seeds" in learned and len(learned) else "0"
+    if counts == [1]:
+        return (
+            "Learned policies: one training seed each (seed 0; `evaluate.policy_seeds` adds replicates). "
+            "Intervals are over the evaluation layouts only; they do not include the spread between trainings."
+        )
+    many = "/".join(map(str, counts))
+    return (
+        f"Learned policies: {many} training seeds each (train_policy.seed {seeds.replace(',', ', ')}; the "
+        "non-learned references: one). A policy's value is the mean over seeds of the per-seed means; "
+        "'[lo, hi]' is the interval over layouts (Student t of the seed-averaged per-layout values), "
+        "'seeds [lo, hi]' the interval over training seeds (Student t of the per-seed means). A claim "
+        "pairs the policies by layout within each seed and holds only when both intervals exclude 0."
+    )
+
+
 def summary_markdown(
     summary,
     paired,
@@ -232,6 +280,8 @@ def summary_markdown(
         "(Student t for means, Wilson for rates, paired t for differences on common layouts), "
         "clipped to the physical range: flight times in [0, T_max], energy, failed attempts and "
         "served users >= 0 (served <= users).",
+        "",
+        seeds_sentence(summary),
         "",
         "## Policies",
         "",

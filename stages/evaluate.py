@@ -1,8 +1,9 @@
 """Stage ``evaluate``: every trained policy on the same seeded layouts (paired comparison).
 
 Inputs: ``<out>/policy/<run>/`` for each run in ``evaluate.policies`` and the CKMs they fly with.
+With ``evaluate.policy_seeds`` also the replicates ``<run>-seed<s>`` (training seeds), same layouts.
 Outputs (``<out>/eval/``, or ``evaluate.folder``): ``episodes.parquet`` (one row per episode), ``trajectories.parquet`` (per
-slot), ``summary.parquet`` (mean and 95 % CI per policy) and ``metrics.json``.
+slot), ``summary.parquet`` (mean and 95 % CIs per policy, over layouts and seeds) and ``metrics.json``.
 Logic: :mod:`ckmtool.pipeline.evaluate`.
 """
 
@@ -32,7 +33,7 @@ from stages.common import (
 SECTIONS = ("base", "evaluate", "train_policy")
 EvaluateSetOpt = SetOpt(*SECTIONS)
 _SAME_NAME = ("truth", "folder", "policies", "n_episodes", "dynamic", "dynamic_pec", "dynamic_os")
-FLAGS = {"seed": "base.seed", **{k: f"evaluate.{k}" for k in _SAME_NAME}}
+FLAGS = {"seed": "base.seed", **{k: f"evaluate.{k}" for k in (*_SAME_NAME, "policy_seeds")}}
 """Each flag's params.yaml key (shown with its effective default in --help)."""
 SUMMARY_COLUMNS = ["policy", "n", "success_rate", "flight_time_success_s", "flight_time_capped_s", "energy_j"]
 """Columns of the summary printed after the run."""
@@ -46,6 +47,12 @@ def command(
     seed: SeedOpt = None,
     policies: Annotated[
         str | None, typer.Option(help="Comma-separated policy runs, e.g. 'pec-cep5,os-cep5'.")
+    ] = None,
+    policy_seeds: Annotated[
+        str | None,
+        typer.Option(
+            help="Comma-separated training seeds s > 0 flown beside each run (policy/<run>-seed<s>); '' none."
+        ),
     ] = None,
     n_episodes: Annotated[int | None, typer.Option(help="Layouts per policy. [count]")] = None,
     dynamic: Annotated[
@@ -74,6 +81,7 @@ def command(
     from ckmtool.pipeline import evaluate
 
     policies = split_list(policies) or None
+    policy_seeds = split_list(policy_seeds, int)
     overrides = flag_overrides(FLAGS, locals())
     common = dict(profile=profile, sets=sets, set_sections=SECTIONS)
     base, stage = load_params(params, "evaluate", overrides=overrides, **common)

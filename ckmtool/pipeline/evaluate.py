@@ -1,12 +1,17 @@
 """Step ``evaluate``: every policy of ``evaluate.policies`` on the same seeded layouts (paired comparison).
 
 Writes ``eval/episodes.parquet`` (one row per episode), ``trajectories.parquet`` (per slot),
-``summary.parquet`` (mean and 95 % CI per policy), ``users.parquet``, ``paired.parquet``,
+``summary.parquet`` (mean and 95 % CIs per policy, over layouts and over training seeds), ``users.parquet``, ``paired.parquet``,
 ``summary.md`` and ``metrics.json``, as one set: the folder is filled aside and swapped in, and the
 five tables share one ``run_id`` (``figures`` refuses tables of different runs).
 
 A trained run flies with the CEP convention and home radius recorded in its ``policy.json``; the
 references (``planner``, ``greedy``, ...) with those of the ``train_policy`` parameters given.
+
+Training seeds (``evaluate.policy_seeds``): every trained run is flown as itself (seed 0) and as each
+replicate ``policy/<run>-seed<s>`` on the same layouts, under the same job name with its seed in the
+``training_seed`` column; the references are flown once (seed 0). Trajectories and user positions
+are recorded for seed 0 only (the figures' example flights).
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from ckmtool.artifacts import (
     write_table,
 )
 from ckmtool.config import BaseParams, to_dict
-from ckmtool.evaluation import EvaluateParams, Layout, make_layouts, paired_differences, rollout, summarize
+from ckmtool.evaluation import EvaluateParams, Layout, make_layouts, paired_differences, rollout, seed_summary
 from ckmtool.pipeline.inputs import env_kwargs_for, mission_scene
 from ckmtool.pipeline.layout import CKM_INFO, POLICY_EPISODES, POLICY_INFO, ArtifactLayout
 from ckmtool.pipeline.policy_io import load_policy, read_verified_info
@@ -71,6 +76,8 @@ class EvalJob:
     """CEP of the run's reported positions. [m]"""
     env_kwargs: dict
     """Keyword arguments of ``ckmtool.env.core.make_config`` (the mission)."""
+    training_seed: int = 0
+    """``train_policy.seed`` of the folder flown (``policy/<run>-seed<s>``; 0 for the references)."""
 
 
 # ------------------------------------------------------------------------------------------ the plan
@@ -80,6 +87,7 @@ def _run_params(
     layout: ArtifactLayout,
     params: EvaluateParams,
     compensation: str | None = None,
+    seed: int = 0,
 ):
     """``TrainPolicyParams`` a run flies with: knowledge and CEP of the run; a trained run also takes
     its convention, home radius and link feedback from its ``policy.json`` (a policy recorded before
@@ -95,7 +103,7 @@ def _run_params(
     if run.is_reference:
         knowledge, cep_m = run.spec
         return dataclasses.replace(policy_params, knowledge=knowledge, cep_m=cep_m)
-    info = read_verified_info(layout.policy(run))
+    info = read_verified_info(layout.policy(run, seed))
     recorded = (info.get("params") or {}).get("train_policy") or {}
     return dataclasses.replace(
         policy_params,
@@ -133,6 +141,44 @@ def check_trained(params: EvaluateParams, layout: ArtifactLayout, *, dynamic: bo
     )
 
 
+def _trained_runs(params: EvaluateParams, *, dynamic: bool) -> list[str]:
+    """The trained runs the jobs fly (``policies`` and, with ``dynamic``, the damaged-city pair)."""
+    names = list(params.policies) + ([params.dynamic_pec, params.dynamic_os] if dynamic else [])
+    return [n for n in dict.fromkeys(names) if not RunName.parse(n).is_reference]
+
+
+def check_replicates(params: EvaluateParams, layout: ArtifactLayout, *, dynamic: bool) -> None:
+    """Refuse, in one line, a missing replicate ``policy/<run>-seed<s>`` of ``evaluate.policy_seeds``
+    (naming the command that trains it) or one that is not its run retrained with
+    ``train_policy.seed`` = s (other settings than ``policy/<run>``'s)."""
+
+    def settings(info: dict) -> dict:
+        recorded = dict(info.get("params") or {})
+        recorded["train_policy"] = {
+            k: v for k, v in (recorded.get("train_policy") or {}).items() if k != "seed"
+        }
+        return recorded
+
+    for name in _trained_runs(params, dynamic=dynamic):
+        run = RunName.parse(name)
+        for s in params.policy_seeds:
+            folder = layout.policy(run, s)
+            if not (folder / POLICY_INFO).exists():
+                raise ArtifactError(
+                    f"evaluate.policy_seeds {list(params.policy_seeds)} needs {folder.name}: run `ckmtool "
+                    f"train-policy --knowledge {run.knowledge} --cep {run.cep_m:g} --seed {s}` (with the "
+                    f"profile of {run}), or set evaluate.policy_seeds to []"
+                )
+            info = read_verified_info(folder)
+            recorded = ((info.get("params") or {}).get("train_policy") or {}).get("seed")
+            same = settings(info) == settings(read_verified_info(layout.policy(run)))
+            if recorded != s or not same:
+                raise ArtifactError(
+                    f"{folder.name} is not {run} retrained with train_policy.seed {s} (recorded seed "
+                    f"{recorded}; same settings: {same}): retrain it with the settings of {run}"
+                )
+
+
 def check_policy_city(run: RunName, layout: ArtifactLayout, scene) -> None:
     """Refuse a trained run whose ``policy.json`` records another city than the evaluation's
     original city ``scene`` (the damaged-city jobs fly a policy of the original city by design)."""
@@ -156,9 +202,16 @@ def plan(
     again with the online compensation (``<run>+offset``), then (``params.dynamic``, when the damaged
     scene and the updated CKM exist) ``pec-damaged`` and ``os-damaged``."""
 
-    def job(name, run_text, world, *, belief, ckm_folder=None, fly_in=None, compensation=None) -> EvalJob:
+    def jobs_of(name, run_text, world, **kwargs) -> list[EvalJob]:
+        """The job of a run, once per training seed (``evaluate.policy_seeds``) when it is trained."""
+        seeds = (0,) if RunName.parse(run_text).is_reference else (0, *params.policy_seeds)
+        return [job(name, run_text, world, seed=s, **kwargs) for s in seeds]
+
+    def job(
+        name, run_text, world, *, belief, ckm_folder=None, fly_in=None, compensation=None, seed=0
+    ) -> EvalJob:
         run = RunName.parse(run_text)
-        rp = _run_params(run, policy_params, layout, params, compensation)
+        rp = _run_params(run, policy_params, layout, params, compensation, seed)
         if not run.is_reference:
             check_policy_city(run, layout, scene)
         kwargs = env_kwargs_for(
@@ -172,23 +225,25 @@ def plan(
         )
         if fly_in is not None:  # the mission flies in ``fly_in``; the knowledge believes in ``belief``
             kwargs.update(scene=fly_in, belief_scene=belief)
-        return EvalJob(str(name), run, world, rp.knowledge, float(rp.cep_m), kwargs)
+        return EvalJob(str(name), run, world, rp.knowledge, float(rp.cep_m), kwargs, seed)
 
     damaged_path = layout.scene(damaged=True)
     updated = layout.resolve(params.updated_ckm, key="evaluate.updated_ckm")
     dynamic = params.dynamic and damaged_path.exists() and (updated / CKM_INFO).exists()
     check_trained(params, layout, dynamic=dynamic)
-    jobs = [job(name, name, ORIGINAL, belief=scene) for name in params.policies]
+    check_replicates(params, layout, dynamic=dynamic)
+    jobs = [j for name in params.policies for j in jobs_of(name, name, ORIGINAL, belief=scene)]
     jobs += [
-        job(f"{name}+{COMPENSATED}", name, ORIGINAL, belief=scene, compensation=COMPENSATED)
+        j
         for name in params.compensated
         if name in params.policies
+        for j in jobs_of(f"{name}+{COMPENSATED}", name, ORIGINAL, belief=scene, compensation=COMPENSATED)
     ]
     if dynamic:
         damaged = read_scene(damaged_path)
         pec, os_ = RunName.damaged("pec"), RunName.damaged("os")
-        jobs.append(job(pec, params.dynamic_pec, DAMAGED, belief=damaged, ckm_folder=updated, fly_in=damaged))
-        jobs.append(job(os_, params.dynamic_os, DAMAGED, belief=scene, fly_in=damaged))  # the stale map
+        jobs += jobs_of(pec, params.dynamic_pec, DAMAGED, belief=damaged, ckm_folder=updated, fly_in=damaged)
+        jobs += jobs_of(os_, params.dynamic_os, DAMAGED, belief=scene, fly_in=damaged)  # the stale map
     return jobs
 
 
@@ -245,23 +300,25 @@ def _ratio_to_bound(eps: pd.DataFrame) -> float:
     return float((ok.flight_time_s / ok.lower_bound_s).mean()) if len(ok) else float("nan")
 
 
-def _fly(job: EvalJob, layout, lays, bounds, params, t_max_s, progress):
-    """Roll a job out; returns its episodes, trajectories and summary row."""
+def _fly(job: EvalJob, layout, lays, bounds, params, progress):
+    """Roll a job out; returns its episodes and trajectories (recorded for training seed 0 only)."""
     from ckmtool.env.core import make_config
 
     config = make_config(**job.env_kwargs)
     if job.run.is_reference:
         model, transform = reference_policy(job.run), None
     else:
-        model, transform, _ = load_policy(layout.policy(job.run), config.observation_space().shape[0])
-    with one_bar(progress, f"evaluating {job.name}", len(lays)) as update:
+        folder = layout.policy(job.run, job.training_seed)
+        model, transform, _ = load_policy(folder, config.observation_space().shape[0])
+    label = job.name + (f" (training seed {job.training_seed})" if job.training_seed else "")
+    with one_bar(progress, f"evaluating {label}", len(lays)) as update:
         eps, traj = rollout(
             model,
             config,
             lays,
             batch=params.batch,
             obs_transform=transform,
-            record={lay.seed for lay in lays},
+            record={lay.seed for lay in lays} if job.training_seed == 0 else set(),
             on_progress=update,
         )
     eps["lower_bound_s"] = eps.layout_seed.map(bounds).astype(float)
@@ -269,15 +326,22 @@ def _fly(job: EvalJob, layout, lays, bounds, params, t_max_s, progress):
     eps.insert(0, "world", job.world)
     eps.insert(0, "cep_m", job.cep_m)
     eps.insert(0, "knowledge", job.knowledge)
+    eps.insert(0, "training_seed", job.training_seed)
     eps.insert(0, "policy", job.name)
-    row = {
+    return eps, traj.assign(policy=job.name)
+
+
+def _summary_row(job: EvalJob, eps: pd.DataFrame, t_max_s: float) -> dict:
+    """A job's summary row over its training seeds (:func:`ckmtool.evaluation.seed_summary`); the
+    flight time over the lower bound is the mean over seeds of each seed's ratio."""
+    ratios = [_ratio_to_bound(g) for _, g in eps.groupby("training_seed")]
+    return {
         "policy": job.name,
         "knowledge": job.knowledge,
         "cep_m": job.cep_m,
-        **summarize(eps, t_max_s, n_users=job.env_kwargs["n_users"]),
-        "flight_time_over_bound": _ratio_to_bound(eps),
+        **seed_summary(eps, t_max_s, n_users=job.env_kwargs["n_users"]),
+        "flight_time_over_bound": float(np.mean(ratios)),
     }
-    return eps, traj.assign(policy=job.name), row
 
 
 def _users_table(jobs, layouts, n_users: int) -> pd.DataFrame:
@@ -295,6 +359,7 @@ def _users_table(jobs, layouts, n_users: int) -> pd.DataFrame:
                 }
             )
             for job in jobs
+            if job.training_seed == 0  # the replicates fly the same layouts
         ],
         ignore_index=True,
     )
@@ -366,13 +431,17 @@ def run(
     check_memory(slots * TRAJECTORY_BYTES_PER_SLOT, what)
     layouts, scenes = _world_layouts(base, params, scene, jobs)
     bounds = _lower_bounds(jobs, layouts, scenes, progress)
-    frames, trajectories, summary = [], [], []
+    frames, trajectories = [], []
     for job in jobs:
-        eps, traj, row = _fly(job, layout, layouts[job.world], bounds[job.world], params, t_max_s, progress)
+        eps, traj = _fly(job, layout, layouts[job.world], bounds[job.world], params, progress)
         frames.append(eps)
         trajectories.append(traj)
-        summary.append(row)
     episodes = pd.concat(frames, ignore_index=True)
+    summary = [
+        _summary_row(job, episodes[episodes.policy == job.name], t_max_s)
+        for job in jobs
+        if job.training_seed == 0
+    ]
     # pairs only within one world: the layouts of the damaged city are other users
     paired = pd.concat(
         [paired_differences(g, t_max_s) for _, g in episodes.groupby("world", sort=False)], ignore_index=True
