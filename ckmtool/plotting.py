@@ -148,25 +148,51 @@ def fig9_convergence(episodes: pd.DataFrame, *, title: str = "", window: int | N
     """Paper Fig. 9: completion time (green) and reward (red) per training episode, smoothed.
 
     ``episodes`` is a ``policy_episodes`` table; the moving average spans ``window`` episodes
-    (default: 2 % of the run, at least 1).
+    (default: 2 % of the run, at least 1). With a ``training_seed`` column of several seeds (the
+    logs of ``policy/<run>`` and its replicates ``<run>-seed<s>``) each curve is the mean over the
+    seeds of their moving averages (over the episodes all of them ran) and the band around it is
+    ± 1 standard deviation over the seeds (the spread between trainings, not an interval of the mean).
     """
     if len(episodes) == 0:
         raise UserError("episode log is empty")
-    window = window or max(1, len(episodes) // 50)
-    ep = episodes.episode.to_numpy()
+    if "training_seed" not in episodes:
+        episodes = episodes.assign(training_seed=0)
+    runs = [g.reset_index(drop=True) for _, g in episodes.groupby("training_seed", sort=True)]
+    length = min(len(g) for g in runs)
+    window = window or max(1, length // 50)
+    ep = runs[0].episode.to_numpy()[:length]
+
+    def smooth(column: str) -> np.ndarray:  # [seed, episode]
+        return np.stack([g[column].rolling(window, min_periods=1).mean().to_numpy()[:length] for g in runs])
+
     fig, ax1 = plt.subplots(figsize=(6.4, 4.0))
-    ft = episodes.flight_time_s.rolling(window, min_periods=1).mean()
-    ax1.plot(ep, episodes.flight_time_s, color="tab:green", alpha=0.15, lw=0.5)
-    ax1.plot(ep, ft, color="tab:green", label=f"completion time ({window}-episode mean)")
+    ft, rw, succ = smooth("flight_time_s"), smooth("reward"), smooth("success")
+    many = len(runs) > 1
+    if many:
+        spread = ft.std(axis=0, ddof=1)
+        ax1.fill_between(ep, ft.mean(0) - spread, ft.mean(0) + spread, color="tab:green", alpha=0.25, lw=0)
+    else:
+        ax1.plot(ep, runs[0].flight_time_s, color="tab:green", alpha=0.15, lw=0.5)
+    label = f"completion time ({window}-episode mean" + (
+        f", mean ± 1 sd over {len(runs)} seeds)" if many else ")"
+    )
+    ax1.plot(ep, ft.mean(0), color="tab:green", label=label)
     ax1.set_xlabel("training episode")
     ax1.set_ylabel("completion time [s]", color="tab:green")
     ax2 = ax1.twinx()
-    rw = episodes.reward.rolling(window, min_periods=1).mean()
-    ax2.plot(ep, rw, color="tab:red", label="reward (paper terms)")
+    if many:
+        spread = rw.std(axis=0, ddof=1)
+        ax2.fill_between(ep, rw.mean(0) - spread, rw.mean(0) + spread, color="tab:red", alpha=0.15, lw=0)
+    ax2.plot(ep, rw.mean(0), color="tab:red", label="reward (paper terms)")
     ax2.set_ylabel("episode reward (R1 + R2 + R3)", color="tab:red")
-    succ = episodes.success.rolling(window, min_periods=1).mean()
     ax1.set_title(title or "PPO convergence (paper Fig. 9)")
-    ax1.text(0.01, 0.02, f"final success rate {succ.iloc[-1]:.0%}", transform=ax1.transAxes, fontsize=8)
+    final = succ[:, -1]
+    text = f"final success rate {final.mean():.0%}" + (
+        f" (seeds {', '.join(f'{v:.0%}' for v in final)})" if many else ""
+    )
+    ax1.text(0.01, 0.02, text, transform=ax1.transAxes, fontsize=8)
+    if many:
+        ax1.legend(loc="upper right", fontsize=7, frameon=False)
     ax1.grid(alpha=0.3)
     fig.tight_layout()
     return fig

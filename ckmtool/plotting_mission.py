@@ -399,6 +399,10 @@ def flight_time_vs_cep_figure(
 ):
     """Mean flight time and success rate vs CEP with 95 % CIs (``summary.parquet``), three panels.
 
+    A policy flown with several training seeds (``n_seeds`` > 1) shows its mean over seeds with two
+    bars: the thin one over layouts (``<metric>_low/_high``), a wide pale one over training seeds
+    (``<metric>_seed_low/_high``, Student t of the per-seed means).
+
     (a) flight time of the successful missions, (b) flight time with failures counted as
     ``t_max_s`` (the label only: the values are the table's), (c) success rate (Wilson CI).
     A knowledge evaluated at several CEPs (CKM-PPO at 0/1/5/10 m) is a line, the others points;
@@ -438,7 +442,15 @@ def flight_time_vs_cep_figure(
             hi = g[f"{col}_high"].to_numpy(float) * scale
             yerr = np.clip(np.vstack([y - lo, hi - y]), 0.0, None)  # rounding at rates of 0 or 1
             x = g.cep_m.to_numpy(float) + (j - (n_groups - 1) / 2) * dx
-            ax.errorbar(x, y, yerr=yerr, capsize=3, lw=1.4, ms=6, **style)
+            bars = ax.errorbar(x, y, yerr=yerr, capsize=3, lw=1.4, ms=6, **style)
+            seeds = g["n_seeds"].to_numpy(int) if "n_seeds" in g else np.ones(len(g), int)
+            if (seeds > 1).any() and f"{col}_seed_low" in g:  # the spread between trainings
+                slo = g[f"{col}_seed_low"].to_numpy(float) * scale
+                shi = g[f"{col}_seed_high"].to_numpy(float) * scale
+                many = (seeds > 1) & np.isfinite(slo) & np.isfinite(y)
+                serr = np.clip(np.vstack([y - slo, shi - y]), 0.0, None)[:, many]
+                color = bars.lines[0].get_color()
+                ax.errorbar(x[many], y[many], yerr=serr, fmt="none", ecolor=color, elinewidth=4, alpha=0.35)
         blank = summary.loc[summary[col].isna(), "policy"].tolist()
         if blank:
             ax.text(
@@ -462,6 +474,9 @@ def flight_time_vs_cep_figure(
         if len(n) == 1
         else f"{int(n.min())}-{int(n.max())} missions per policy"
     )
+    n_seeds = int(summary.n_seeds.max()) if "n_seeds" in summary else 1
+    if n_seeds > 1:  # thin bars over layouts, wide pale bars over training seeds
+        runs += f" x up to {n_seeds} training seeds; wide pale bars: 95 % CI over seeds"
     extra = f"; {subtitle}" if subtitle else ""
     fig.suptitle(
         title or f"Mission flight time and success vs positioning error (mean, 95 % CI; {runs}{extra})"

@@ -1,6 +1,7 @@
 """Step ``figures``: every figure from the Parquet artifacts that exist (PNG + SVG).
 
-Inputs: ``ckm_eval/cep_sweep.parquet`` and ``predictions.parquet``, ``policy/*/episodes.parquet``,
+Inputs: ``ckm_eval/cep_sweep.parquet`` and ``predictions.parquet``, ``policy/*/episodes.parquet`` (a
+run and its training-seed replicates ``<run>-seed<s>`` in one Fig. 9),
 ``eval/{episodes,trajectories,summary,users}.parquet`` and the scenes ``data/scene.parquet`` /
 ``scene_damaged.parquet`` (each figure when its inputs exist). Writes ``figures/*.png|svg`` as one
 set (the folder is filled aside and swapped in; other files there are kept). Nothing is recomputed:
@@ -78,6 +79,8 @@ def check_input_sets(layout: ArtifactLayout) -> None:
 
 def _draw(layout: ArtifactLayout, folder: Path) -> list[Path]:
     """Every figure whose inputs exist, into ``folder``."""
+    import pandas as pd
+
     from ckmtool import plotting
 
     written: list[Path] = []
@@ -92,18 +95,31 @@ def _draw(layout: ArtifactLayout, folder: Path) -> list[Path]:
         samples, _ = read_table(layout.ckm_predictions, schema="ckm_predictions")
         fig = plotting.fig7_predictions(samples, FIG7_CEPS_M)
         written += plotting.save_figure(fig, folder / "fig7_ckm_predictions")
-    for log in layout.policy_logs():
-        episodes, _ = read_table(log, schema="policy_episodes")
-        run_name = log.parent.name
-        profile = json.loads((log.parent / POLICY_INFO).read_text()).get("profile", "?")
+    for run_name, logs in _training_logs(layout).items():
+        episodes = pd.concat(
+            [read_table(log, schema="policy_episodes")[0].assign(training_seed=s) for s, log in logs.items()],
+            ignore_index=True,
+        )
+        profile = json.loads((logs[min(logs)].parent / POLICY_INFO).read_text()).get("profile", "?")
+        seeds = f"; {len(logs)} training seeds" if len(logs) > 1 else ""
         fig = plotting.fig9_convergence(
-            episodes, title=f"PPO convergence, {run_name} ({profile} profile; paper Fig. 9)"
+            episodes, title=f"PPO convergence, {run_name} ({profile} profile{seeds}; paper Fig. 9)"
         )
         written += plotting.save_figure(fig, folder / f"fig9_convergence_{run_name}")
     written += _mission_figures(layout, folder)
     if not written:
         raise FileNotFoundError(f"no artifacts to draw under {layout.root} (run the pipeline stages first)")
     return written
+
+
+def _training_logs(layout: ArtifactLayout) -> dict[str, dict[int, Path]]:
+    """``{run: {training seed: episodes.parquet}}`` of every trained run with a seed-0 folder: the run
+    and its replicates ``<run>-seed<s>`` (one Fig. 9 each, with a band over the seeds)."""
+    out: dict[str, dict[int, Path]] = {}
+    for log in layout.policy_logs():
+        run, seed = ArtifactLayout.split_seed_name(log.parent.name)
+        out.setdefault(run, {})[seed] = log
+    return {run: dict(sorted(logs.items())) for run, logs in out.items() if 0 in logs}
 
 
 def _mission_figures(layout: ArtifactLayout, folder: Path) -> list[Path]:

@@ -137,6 +137,13 @@ class ArtifactLayout:
         ``<name>-seed<seed>`` for the other training seeds."""
         return f"{name}-seed{seed}" if seed else name
 
+    @staticmethod
+    def split_seed_name(name: str) -> tuple[str, int]:
+        """The inverse of :meth:`seed_name`: ``("pec-cep5", 2)`` of ``pec-cep5-seed2``, ``(name, 0)``
+        of a name without the suffix."""
+        m = re.fullmatch(r"(?P<name>.+)-seed(?P<seed>[1-9][0-9]*)", name)
+        return (m["name"], int(m["seed"])) if m else (name, 0)
+
     # ---------------------------------------------------------------------------------- eval-ckm
     @property
     def ckm_eval_dir(self) -> Path:
