@@ -31,8 +31,14 @@ $(STAMP): pyproject.toml
 CKM_SEEDS = $(shell $(BIN)/python -c 'import sys; from ckmtool.config import read_params_file, resolve; \
   print(*resolve(read_params_file("params.yaml"), "eval_ckm", profile=sys.argv[1] or None)[1].replicate_seeds)' '$(1)')
 
+# The training seeds s > 0 of the replicate policies <run>-seed<s> that evaluate flies
+# (evaluate.policy_seeds) of the profile $(1) ('' = the paper profile).
+POLICY_SEEDS = $(shell $(BIN)/python -c 'import sys; from ckmtool.config import read_params_file, resolve; \
+  print(*resolve(read_params_file("params.yaml"), "evaluate", profile=sys.argv[1] or None)[1].policy_seeds)' '$(1)')
+
 # The whole chain, one recipe for every profile: $(1) options of the data and CKM stages,
-# $(2) options of train-policy and evaluate, $(3) the artifacts folder, $(4) the data/CKM profile.
+# $(2) options of train-policy and evaluate, $(3) the artifacts folder, $(4) the data/CKM profile,
+# $(5) the policy profile.
 define pipeline
 	ckmtool gen-data $(1)
 	ckmtool train-ckm $(1) --kind robust
@@ -45,7 +51,11 @@ define pipeline
 	  --data $(3)/data/pathloss_damaged.parquet --name robust-cep5-updated
 	ckmtool train-ckm $(1) --kind robust --data $(3)/data/pathloss_damaged.parquet --name robust-cep5-damaged
 	@runs="$(POLICIES)"; test -n "$$runs" || { echo "error: no train_policy_runs in params.yaml" >&2; exit 1; }; \
-	for p in $$runs; do ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} || exit 1; done
+	for p in $$runs; do ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} || exit 1; \
+	  for s in $(call POLICY_SEEDS,$(5)); do \
+	    echo "ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} --seed $$s"; \
+	    ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} --seed $$s || exit 1; \
+	  done; done
 	ckmtool evaluate $(2)
 	ckmtool figures --out $(3)
 	@echo "artifacts: $(3)/  (figures: $(3)/figures/, summary: $(3)/eval/summary.md, CKM sweep: $(3)/ckm_eval/cep_sweep.parquet)"
@@ -53,13 +63,13 @@ endef
 
 # The small profile (same stage code as `dvc repro`, smaller numbers): minutes.
 demo: $(STAMP)
-	$(call pipeline,$(SMALL),$(SMALL),$(OUT),small)
+	$(call pipeline,$(SMALL),$(SMALL),$(OUT),small,small)
 
 # Paper-size data and CKMs, policies on the `fast` profile (README, "Policy results"), evaluated with
 # both truths (eval/: world model; eval-truth-ckm/: the paper's CKM truth).
 FAST_OUT ?= artifacts
 fast: $(STAMP)
-	$(call pipeline,--out $(FAST_OUT),--profile fast --out $(FAST_OUT),$(FAST_OUT),)
+	$(call pipeline,--out $(FAST_OUT),--profile fast --out $(FAST_OUT),$(FAST_OUT),,fast)
 	ckmtool evaluate --profile fast --out $(FAST_OUT) --truth ckm --folder eval-truth-ckm
 	ckmtool figures --out $(FAST_OUT) --eval eval-truth-ckm
 

@@ -252,10 +252,52 @@ stages:
       outs:
         - artifacts/policy/${key}
 
+  train-policy-seed:  # the same runs with other training seeds (evaluate.policy_seeds), flown by evaluate
+    matrix:
+      run: ${train_policy_runs}  # the run names (the keys)
+      seed: ${evaluate.policy_seeds}
+    cmd: >-
+      ckmtool train-policy --params params.yaml --out artifacts --run ${item.run} --seed ${item.seed}
+    deps:
+      - artifacts/data/scene.parquet
+      - artifacts/ckm/robust-cep5
+      - artifacts/ckm/plain
+      - ckmtool/__init__.py
+      - ckmtool/artifacts.py
+      - ckmtool/baselines.py
+      - ckmtool/bounds.py
+      - ckmtool/channel
+      - ckmtool/ckm
+      - ckmtool/compensation.py
+      - ckmtool/config.py
+      - ckmtool/env
+      - ckmtool/errors.py
+      - ckmtool/evaluation.py
+      - ckmtool/imitation.py
+      - ckmtool/kinematics.py
+      - ckmtool/knowledge.py
+      - ckmtool/pipeline
+      - ckmtool/planners.py
+      - ckmtool/policy.py
+      - ckmtool/positioning.py
+      - ckmtool/resume.py
+      - ckmtool/scene.py
+      - ckmtool/schemas.py
+      - ckmtool/stats.py
+      - ckmtool/units.py
+      - stages/__init__.py
+      - stages/common.py
+      - stages/train_policy.py
+    params:
+      - base
+      - train_policy
+    outs:
+      - artifacts/policy/${item.run}-seed${item.seed}
+
   evaluate:
     cmd: ckmtool evaluate --params params.yaml --out artifacts
     deps:
-      - artifacts/policy
+      - artifacts/policy  # every run and its training-seed replicates <run>-seed<s>
       - artifacts/data/scene.parquet
       - artifacts/data/scene_damaged.parquet
       - artifacts/ckm/robust-cep5

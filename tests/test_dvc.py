@@ -8,6 +8,7 @@ statements (function-level imports included) follows every ``ckmtool``/``stages`
 from __future__ import annotations
 
 import ast
+import copy
 import re
 import shlex
 import subprocess
@@ -17,7 +18,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ckmtool.config import SECTIONS, policy_runs, read_params_file
+from ckmtool.config import SECTIONS, policy_runs, read_params_file, resolve
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("ckmtool", "stages")
@@ -41,6 +42,7 @@ READS = {
     "update-ckm": {"base.seed", "base.scenario", "train_ckm"},
     "eval-ckm": {"base.seed", "base.scenario", "base.radio", "eval_ckm"},
     "train-policy": {"base", "train_policy"},
+    "train-policy-seed": {"base", "train_policy"},
     "evaluate": {"base", "evaluate", "train_policy"},
     "figures": set(),
 }
@@ -54,7 +56,7 @@ def _lookup(data, dotted: str):
     return data
 
 
-def _substitute(value, key, item):
+def _substitute(value, key, item, params=PARAMS):
     if isinstance(value, str):
 
         def one(m):
@@ -65,29 +67,31 @@ def _substitute(value, key, item):
                 return str(item)
             if name.startswith("item."):
                 return str(_lookup(item, name[len("item.") :]))
-            return str(_lookup(PARAMS, name))
+            return str(_lookup(params, name))
 
         return re.sub(r"\$\{([^}]+)\}", one, value)
     if isinstance(value, list):
-        return [_substitute(v, key, item) for v in value]
+        return [_substitute(v, key, item, params) for v in value]
     if isinstance(value, dict):
-        return {_substitute(k, key, item): _substitute(v, key, item) for k, v in value.items()}
+        return {
+            _substitute(k, key, item, params): _substitute(v, key, item, params) for k, v in value.items()
+        }
     return value
 
 
-def _params_value(value):
+def _params_value(value, params=PARAMS):
     """A ``"${params key}"`` string as its value in params.yaml; anything else as it is."""
     if isinstance(value, str) and (m := re.fullmatch(r"\$\{(.+)\}", value)):
-        return _lookup(PARAMS, m.group(1))
+        return _lookup(params, m.group(1))
     return value
 
 
-def _matrix(stage: dict):
+def _matrix(stage: dict, params=PARAMS):
     """``(name suffix, item)`` of a ``matrix`` stage, as DVC names them: a scalar value as itself, a
     list or mapping value as ``<variable><index>``, joined by ``-``."""
     import itertools
 
-    axes = {var: list(enumerate(_params_value(values))) for var, values in stage["matrix"].items()}
+    axes = {var: list(enumerate(_params_value(values, params))) for var, values in stage["matrix"].items()}
     for combo in itertools.product(*axes.values()):
         names = [
             f"{var}{i}" if isinstance(v, (dict, list)) else str(v)
@@ -96,15 +100,15 @@ def _matrix(stage: dict):
         yield "-".join(names), {var: v for var, (_, v) in zip(axes, combo, strict=True)}
 
 
-def _expanded_stages() -> dict[str, tuple[str, dict]]:
+def _expanded_stages(params=PARAMS) -> dict[str, tuple[str, dict]]:
     """``{dvc stage name: (stage group, definition)}`` with ``foreach`` and ``matrix`` unrolled as DVC
-    does it."""
+    does it (with ``params`` as params.yaml)."""
     out = {}
     for group, stage in DVC["stages"].items():
         if "matrix" in stage:
             template = {k: v for k, v in stage.items() if k != "matrix"}
-            for key, item in _matrix(stage):
-                out[f"{group}@{key}"] = (group, _substitute(template, key, item))
+            for key, item in _matrix(stage, params):
+                out[f"{group}@{key}"] = (group, _substitute(template, key, item, params))
             continue
         if "foreach" not in stage:
             out[group] = (group, stage)
@@ -114,11 +118,23 @@ def _expanded_stages() -> dict[str, tuple[str, dict]]:
             items = _lookup(PARAMS, re.fullmatch(r"\$\{(.+)\}", items).group(1))
         pairs = items.items() if isinstance(items, dict) else enumerate(items)
         for key, item in pairs:
-            out[f"{group}@{key}"] = (group, _substitute(stage["do"], key, item))
+            out[f"{group}@{key}"] = (group, _substitute(stage["do"], key, item, params))
     return out
 
 
+def _with_policy_seeds(seeds) -> dict:
+    """params.yaml with ``evaluate.policy_seeds`` = ``seeds`` (the paper profile trains none)."""
+    params = copy.deepcopy(PARAMS)
+    params["evaluate"]["policy_seeds"] = list(seeds)
+    return params
+
+
 STAGES = _expanded_stages()
+"""The stages ``dvc stage list`` shows (params.yaml's top level)."""
+FAST_POLICY_SEEDS = list(resolve(PARAMS, "evaluate", profile="fast")[1].policy_seeds)
+"""``evaluate.policy_seeds`` of the fast profile: the seed matrix checked even where the top level has none."""
+CHECKED = STAGES | _expanded_stages(_with_policy_seeds(FAST_POLICY_SEEDS))
+"""Every stage checked below: those of params.yaml, and the training-seed stages with the fast profile's seeds."""
 
 
 def _paths(entries) -> list[str]:
@@ -192,26 +208,26 @@ def test_closure_scan_sees_function_level_imports():
     assert {"ckmtool/__init__.py", "stages/common.py"} <= files
 
 
-@pytest.mark.parametrize("name", sorted(STAGES))
+@pytest.mark.parametrize("name", sorted(CHECKED))
 def test_code_dependencies_are_complete(name):
-    _, stage = STAGES[name]
+    _, stage = CHECKED[name]
     deps = _paths(stage.get("deps"))
     missing = sorted(f for f in module_closure(_stage_module(stage)) if not any(_covers(d, f) for d in deps))
     assert missing == [], f"dvc.yaml stage {name} lacks these deps (a file, or its folder): {missing}"
 
 
-@pytest.mark.parametrize("name", sorted(STAGES))
+@pytest.mark.parametrize("name", sorted(CHECKED))
 def test_code_dependencies_exist(name):
-    _, stage = STAGES[name]
+    _, stage = CHECKED[name]
     source = [d for d in _paths(stage.get("deps")) if d.split("/")[0] in PACKAGES]
     assert [d for d in source if not (ROOT / d).exists()] == []
 
 
-@pytest.mark.parametrize("name", sorted(STAGES))
+@pytest.mark.parametrize("name", sorted(CHECKED))
 def test_artifact_dependencies_are_produced_upstream(name):
     """Every artifact a stage reads is (inside, or a folder of) an output of another stage."""
-    _, stage = STAGES[name]
-    outs = {n: _paths(s.get("outs")) + _paths(s.get("metrics")) for n, (_, s) in STAGES.items() if n != name}
+    _, stage = CHECKED[name]
+    outs = {n: _paths(s.get("outs")) + _paths(s.get("metrics")) for n, (_, s) in CHECKED.items() if n != name}
     for dep in _paths(stage.get("deps")):
         if dep.startswith("artifacts/"):
             producers = [
@@ -220,9 +236,9 @@ def test_artifact_dependencies_are_produced_upstream(name):
             assert producers, f"{name}: no stage writes {dep}"
 
 
-@pytest.mark.parametrize("name", sorted(STAGES))
+@pytest.mark.parametrize("name", sorted(CHECKED))
 def test_params_are_real_keys_and_cover_what_the_stage_reads(name):
-    group, stage = STAGES[name]
+    group, stage = CHECKED[name]
     declared = stage.get("params") or []
     for key in declared:
         assert isinstance(key, str), f"{name}: params of other files are not expected ({key!r})"
@@ -235,13 +251,13 @@ def test_params_are_real_keys_and_cover_what_the_stage_reads(name):
 
 
 def test_every_stage_is_known():
-    assert {group for group, _ in STAGES.values()} == set(READS)
+    assert {group for group, _ in CHECKED.values()} == set(READS)
 
 
 @pytest.mark.parametrize("group", sorted(READS))
 def test_reads_include_the_sections_the_stage_resolves(group):
     """Sections named in the stage module's ``load_params``/``resolve`` calls are among its READS."""
-    stage = next(s for g, s in STAGES.values() if g == group)
+    stage = next(s for g, s in CHECKED.values() if g == group)
     path = _module_file(_stage_module(stage))
     resolved = {
         arg.value
@@ -295,3 +311,30 @@ def test_makefile_reads_the_declared_runs():
     command = line.group(1).replace("$(BIN)/python", shlex.quote(sys.executable))
     out = subprocess.run(command, shell=True, cwd=ROOT, capture_output=True, text=True, check=True).stdout
     assert out.split() == [f"{k}:{c:g}" for k, c in policy_runs(PARAMS).values()]
+
+
+@pytest.mark.parametrize("seeds", [PARAMS["evaluate"]["policy_seeds"], FAST_POLICY_SEEDS])
+def test_policy_replicates_are_trained_for_every_policy_seed(seeds):
+    """train-policy-seed: every run of train_policy_runs x every seed of evaluate.policy_seeds, each
+    writing policy/<run>-seed<s> with --run <run> --seed <s> (for the top level's seeds and the fast
+    profile's)."""
+    stages = _expanded_stages(_with_policy_seeds(seeds))
+    replicas = {n: s for n, (g, s) in stages.items() if g == "train-policy-seed"}
+    assert len(replicas) == len(policy_runs(PARAMS)) * len(seeds)
+    outs = {o for s in replicas.values() for o in _paths(s["outs"])}
+    assert outs == {f"artifacts/policy/{run}-seed{s}" for run in policy_runs(PARAMS) for s in seeds}
+    for stage in replicas.values():
+        words = shlex.split(stage["cmd"])
+        run, seed = words[words.index("--run") + 1], words[words.index("--seed") + 1]
+        assert _paths(stage["outs"]) == [f"artifacts/policy/{run}-seed{seed}"]
+
+
+@pytest.mark.parametrize("profile", ["", "small", "fast"])
+def test_makefile_reads_the_policy_seeds(profile):
+    text = (ROOT / "Makefile").read_text().replace("\\\n", " ")
+    line = re.search(r"^POLICY_SEEDS\s*=\s*\$\(shell (.*)\)\s*$", text, re.M)
+    assert line, "the Makefile's POLICY_SEEDS must be read from params.yaml"
+    command = line.group(1).replace("$(BIN)/python", shlex.quote(sys.executable)).replace("$(1)", profile)
+    out = subprocess.run(command, shell=True, cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    want = resolve(PARAMS, "evaluate", profile=profile or None)[1].policy_seeds
+    assert [int(s) for s in out.split()] == list(want)
