@@ -34,3 +34,8 @@ def ok(args: list[str]):
     r = CliRunner().invoke(app, args, catch_exceptions=False)
     assert r.exit_code == 0, r.output
     return r
+
+
+ONE_SEED = ["--policy-seeds", ""]
+"""``evaluate`` options: training seed 0 alone (the small profile also flies the replicates
+``<run>-seed1``, ``evaluate.policy_seeds``, which the tests that train one run do not train)."""

@@ -9,6 +9,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from cli_args import ONE_SEED
 from typer.testing import CliRunner
 
 from ckmtool.channel.world import ChannelTerms
@@ -255,6 +256,7 @@ def test_train_policy_records_feedback_and_evaluate_flies_with_it(tmp_path, para
     assert info["link_feedback"] is True and info["observation_size"] == 6 + 8 * info["n_users"]
     assert info["params"]["train_policy"]["link_feedback"] is True
     r = runner.invoke(
-        app, ["evaluate", *common, "--policies", "oracle-cep0", "--n-episodes", "2", "--no-dynamic"]
+        app,
+        ["evaluate", *common, *ONE_SEED, "--policies", "oracle-cep0", "--n-episodes", "2", "--no-dynamic"],
     )
     assert r.exit_code == 0, r.output

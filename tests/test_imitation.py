@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from cli_args import TINY_ORACLE_POLICY, small
+from cli_args import ONE_SEED, TINY_ORACLE_POLICY, small
 from typer.testing import CliRunner
 
 from ckmtool.config import ConfigError, Radio, Scenario
@@ -218,7 +218,8 @@ def test_warm_start_cli_records_rounds_and_evaluate_reorders(tmp_path, params_fi
     assert info["user_order"] == "priority"
     assert [row["flown_by"] for row in info["imitation"]] == ["greedy", "actor"]
     r = runner.invoke(
-        app, ["evaluate", *common, "--policies", "oracle-cep0", "--n-episodes", "2", "--no-dynamic"]
+        app,
+        ["evaluate", *common, *ONE_SEED, "--policies", "oracle-cep0", "--n-episodes", "2", "--no-dynamic"],
     )
     assert r.exit_code == 0, r.output
     info["user_order"] = "shuffled"
@@ -227,7 +228,8 @@ def test_warm_start_cli_records_rounds_and_evaluate_reorders(tmp_path, params_fi
     info["info_sha256"] = info_digest(info)  # re-sealed: the check under test is the user order's
     (out / "policy" / "oracle-cep0" / "policy.json").write_text(json.dumps(info))
     r = runner.invoke(
-        app, ["evaluate", *common, "--policies", "oracle-cep0", "--n-episodes", "2", "--no-dynamic"]
+        app,
+        ["evaluate", *common, *ONE_SEED, "--policies", "oracle-cep0", "--n-episodes", "2", "--no-dynamic"],
     )
     assert r.exit_code != 0 and "user_order" in r.output
 

@@ -7,6 +7,7 @@ import shutil
 from pathlib import Path
 
 import pandas as pd
+from cli_args import ONE_SEED
 from cli_args import ok as _ok
 from typer.testing import CliRunner
 
@@ -45,7 +46,17 @@ def test_small_pipeline_end_to_end(tmp_path):
     )
     for knowledge, cep in (("ckm", "5"), ("pec", "5"), ("os", "5"), ("los", "5")):
         _ok(["train-policy", *c, "--knowledge", knowledge, "--cep", cep, "--episodes", "2", "--n-envs", "2"])
-    _ok(["evaluate", *c, "--policies", "planner,ckm-cep5,pec-cep5,os-cep5,los-cep5", "--n-episodes", "3"])
+    _ok(
+        [
+            "evaluate",
+            *c,
+            *ONE_SEED,
+            "--policies",
+            "planner,ckm-cep5,pec-cep5,os-cep5,los-cep5",
+            "--n-episodes",
+            "3",
+        ]
+    )
     _ok(["figures", "--out", str(out)])
 
     eps = pd.read_parquet(out / "eval" / "episodes.parquet")
@@ -89,6 +100,7 @@ def test_small_pipeline_end_to_end(tmp_path):
         [
             "evaluate",
             *c,
+            *ONE_SEED,
             "--policies",
             "planner,pec-cep5,os-cep5",
             "--n-episodes",

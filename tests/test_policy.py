@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-from cli_args import TINY_ORACLE_POLICY, small
+from cli_args import ONE_SEED, TINY_ORACLE_POLICY, small
 from typer.testing import CliRunner
 
 from ckmtool.evaluation import make_layouts, rollout
@@ -71,7 +71,7 @@ def test_train_policy_and_evaluate_cli(tmp_path, params_file):
     assert info["observation_size"] == 96 and info["episodes"] == 4
     log = pd.read_parquet(folder / "episodes.parquet")
     assert len(log) == 4 and set(log.columns) >= {"flight_time_s", "reward", "success", "served", "energy_j"}
-    r = runner.invoke(app, ["evaluate", *common, "--policies", "oracle-cep0", "--n-episodes", "3"])
+    r = runner.invoke(app, ["evaluate", *common, *ONE_SEED, "--policies", "oracle-cep0", "--n-episodes", "3"])
     assert r.exit_code == 0, r.output
     eps = pd.read_parquet(out / "eval" / "episodes.parquet")
     assert len(eps) == 3 and list(eps.layout_seed) == [0, 1, 2]
@@ -100,7 +100,7 @@ def test_policy_for_another_observation_size_is_refused(tmp_path, params_file):
     common = small(params_file, out)
     assert runner.invoke(app, ["train-policy", *common, *TINY_ORACLE_POLICY]).exit_code == 0
     params_file.write_text(params_file.read_text().replace("    n_users: 15", "    n_users: 10"))
-    r = runner.invoke(app, ["evaluate", *common, "--policies", "oracle-cep0", "--n-episodes", "2"])
+    r = runner.invoke(app, ["evaluate", *common, *ONE_SEED, "--policies", "oracle-cep0", "--n-episodes", "2"])
     assert r.exit_code == 2 and "trained for 96 observations" in r.output, r.output
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_args import TINY_ORACLE_POLICY, small
+from cli_args import ONE_SEED, TINY_ORACLE_POLICY, small
 from typer.testing import CliRunner
 
 from ckmtool.artifacts import ArtifactError, file_sha256
@@ -328,7 +328,7 @@ def test_evaluate_refuses_a_planted_payload(cli_artifacts, tmp_path, kind):
     else:
         _old_style_folder(folder, marker)
     common = [*common[:-1], str(art)]
-    r = runner.invoke(app, ["evaluate", *common, "--policies", "oracle-cep0", "--n-episodes", "2"])
+    r = runner.invoke(app, ["evaluate", *common, *ONE_SEED, "--policies", "oracle-cep0", "--n-episodes", "2"])
     line = _one_error_line(r)
     assert ("not a plain state dict" if kind == "weights" else "older ckmtool") in line
     assert not marker.exists()

@@ -21,7 +21,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from cli_args import TINY_DATA, small
+from cli_args import ONE_SEED, TINY_DATA, small
 from typer.testing import CliRunner
 
 from stages.cli import app
@@ -700,7 +700,7 @@ def _base(world: World):
 
 # ------------------------------------------------------------------------------------------ policies
 def _evaluate(out: Path, world: World, *extra) -> list[str]:
-    return ["evaluate", *world.args(out), "--n-episodes", "1", *extra]
+    return ["evaluate", *world.args(out), *ONE_SEED, "--n-episodes", "1", *extra]
 
 
 @check("policies-missing")

@@ -48,7 +48,7 @@ TINY = {
     + ["--set", "eval_ckm.baseline_train_rows=200"],
     "train-policy": ["--episodes", "2", "--n-envs", "2", "--imitation-missions", "0"],
     "evaluate": ["--policies", f"planner,greedy,{','.join(POLICY_RUNS)}", "--dynamic-os", "planner-os-cep5"]
-    + ["--n-episodes", "2"],
+    + ["--n-episodes", "2", "--policy-seeds", ""],  # the top level trains no replicate (policy_seeds [])
     "figures": [],
 }
 """Options added to each stage group's dvc.yaml command (after it: they win)."""
