@@ -243,7 +243,11 @@ def _stage_params(kind: str, raw: dict, profile: str | None, overrides: dict) ->
     if kind == "policy":
         base, policy = resolve(raw, "train_policy", profile=profile, overrides=overrides)
         own = {"evaluate.policies": [policy.run_name], "evaluate.dynamic": False}
-        base_e, evaluate = resolve(raw, "evaluate", profile=profile, overrides={**overrides, **own})
+        # the trial flies its own run alone: the sweep is the seed replication (as eval_ckm below)
+        defaults = {"evaluate.policy_seeds": []}
+        base_e, evaluate = resolve(
+            raw, "evaluate", profile=profile, overrides={**defaults, **overrides, **own}
+        )
         return {"train_policy": (base, policy), "evaluate": (base_e, evaluate)}
     from ckmtool.pipeline.train_ckm import default_name
 

@@ -173,3 +173,29 @@ def test_two_training_seeds_through_the_cli(tmp_path):
     # one seed: the claim line says so
     _ok([*evaluate, "--policy-seeds", "", "--folder", "eval-one"])
     assert "one training seed: pec-cep5 − os-cep5" in (out / "eval-one" / "summary.md").read_text()
+
+
+def test_fig9_band_is_the_spread_over_seeds():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.collections import PolyCollection
+
+    from ckmtool.plotting import fig9_convergence
+
+    log = lambda seed, times: pd.DataFrame(  # noqa: E731
+        {
+            "episode": np.arange(4),
+            "flight_time_s": times,
+            "reward": 0.0,
+            "success": True,
+            "training_seed": seed,
+        }
+    )
+    # window 1: the curves are the logs themselves; seeds 50, 60, 70, 80 and 54, 62, 70, 78
+    fig = fig9_convergence(pd.concat([log(0, [50, 60, 70, 80]), log(1, [54, 62, 70, 78])]), window=1)
+    ax = fig.axes[0]
+    assert np.allclose(ax.get_lines()[0].get_ydata(), [52, 61, 70, 79])
+    band = next(c for c in ax.collections if isinstance(c, PolyCollection)).get_paths()[0].vertices[:, 1]
+    sd = np.std([[50, 60, 70, 80], [54, 62, 70, 78]], axis=0, ddof=1)  # 2.83, 1.41, 0, 1.41
+    assert np.isclose(band.max(), 79 + sd[3]) and np.isclose(band.min(), 52 - sd[0])
