@@ -167,7 +167,7 @@ def check_replicates(params: EvaluateParams, layout: ArtifactLayout, *, dynamic:
                 raise ArtifactError(
                     f"evaluate.policy_seeds {list(params.policy_seeds)} needs {folder.name}: run `ckmtool "
                     f"train-policy --knowledge {run.knowledge} --cep {run.cep_m:g} --seed {s}` (with the "
-                    f"profile of {run}), or set evaluate.policy_seeds to []"
+                    f"options that trained {run}), or set evaluate.policy_seeds to [] (--policy-seeds '')"
                 )
             info = read_verified_info(folder)
             recorded = ((info.get("params") or {}).get("train_policy") or {}).get("seed")
