@@ -1,8 +1,8 @@
 """Step ``evaluate``: every policy of ``evaluate.policies`` on the same seeded layouts (paired comparison).
 
 Writes ``eval/episodes.parquet`` (one row per episode), ``trajectories.parquet`` (per slot),
-``summary.parquet`` (mean and 95 % CIs per policy, over layouts and over training seeds), ``users.parquet``, ``paired.parquet``,
-``summary.md`` and ``metrics.json``, as one set: the folder is filled aside and swapped in, and the
+``summary.parquet`` (mean and 95 % CIs per policy, over layouts and over training seeds),
+``users.parquet``, ``paired.parquet``, ``summary.md`` and ``metrics.json``, as one set: the folder is filled aside and swapped in, and the
 five tables share one ``run_id`` (``figures`` refuses tables of different runs).
 
 A trained run flies with the CEP convention and home radius recorded in its ``policy.json``; the
