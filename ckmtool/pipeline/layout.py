@@ -180,7 +180,9 @@ class ArtifactLayout:
         """
         from ckmtool.pipeline.runs import RunName
 
-        name = self.seed_name(str(RunName.parse(str(run))), int(seed))
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise UserError(f"a training seed must be an integer >= 0, got {seed!r}")
+        name = self.seed_name(str(RunName.parse(str(run))), seed)
         folder = self.policy_dir / name
         if folder.parent != self.policy_dir or name in ("", ".", "..") or os.sep in name or "/" in name:
             raise UserError(f"policy name {name!r} must name a folder inside {self.policy_dir}")
