@@ -3,6 +3,7 @@ over seeds by hand, and a tiny chain that flies two seeds per policy through the
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ from scipy import stats
 from typer.testing import CliRunner
 
 from ckmtool.evaluation import paired_differences, seed_summary
+from ckmtool.pipeline.policy_io import info_digest
 from stages.cli import app
 
 T_MAX = 160.0
@@ -169,10 +171,19 @@ def test_two_training_seeds_through_the_cli(tmp_path):
     assert "| **" in report and "2 training seeds: pec-cep5 − os-cep5 =" in report
     _ok(["figures", "--out", str(out)])
     assert (out / "figures" / "flight_time_vs_cep.png").exists()
-    assert (out / "figures" / "fig9_convergence_pec-cep5.png").exists()
+    assert (out / "figures" / "fig9_convergence_pec-cep5.png").exists()  # seeds 0 and 1 in one figure
+    assert not (out / "figures" / "fig9_convergence_pec-cep5-seed1.png").exists()
     # one seed: the claim line says so
     _ok([*evaluate, "--policy-seeds", "", "--folder", "eval-one"])
     assert "one training seed: pec-cep5 − os-cep5" in (out / "eval-one" / "summary.md").read_text()
+    # a replicate of other settings is no replicate: refused in one line
+    path = out / "policy" / "os-cep5-seed1" / "policy.json"
+    info = json.loads(path.read_text())
+    info["params"]["train_policy"]["episodes"] += 1
+    info["info_sha256"] = info_digest(info)  # re-sealed: the check under test is the settings'
+    path.write_text(json.dumps(info))
+    r = CliRunner().invoke(app, [*evaluate, "--folder", "eval-bad"])
+    assert r.exit_code == 2 and "os-cep5-seed1 is not os-cep5 retrained with train_policy.seed 1" in r.output
 
 
 def test_fig9_band_is_the_spread_over_seeds():
