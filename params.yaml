@@ -129,6 +129,7 @@ train_policy:                            # paper profile (Table I); `fast` and `
   reward_shaping: none                   # the paper's reward; `potential` adds potential-based shaping
   shaping_weight: 1.0
   user_order: index                      # the paper's fixed user order; `priority`: most urgent first
+  heading_frame: absolute                # the paper's action; target: heading relative to the target (ckmtool.env.frames)
   link_feedback: false                   # the paper's observation; true: + last slot's bits and link state per user
   imitation_missions: 0                  # warm start off (the paper); see profiles.fast
   imitation_expert: greedy

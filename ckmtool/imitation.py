@@ -77,21 +77,27 @@ def make_expert(name: str):
 
 
 class _Labeller:
-    """A roll-out policy: the expert labels every state, the actor (if any) chooses the action."""
+    """A roll-out policy: the expert labels every state, the actor (if any) chooses the action.
 
-    def __init__(self, expert, actor, transform):
-        self.expert, self.actor, self.transform = expert, actor, transform
+    ``labels`` are the expert's actions in the actor's frame (``frame.from_env`` of the seen
+    observation; the environment's without a frame); the actor's actions are turned into the
+    environment's with ``frame.to_env`` before the step."""
+
+    def __init__(self, expert, actor, transform, frame=None):
+        self.expert, self.actor, self.transform, self.frame = expert, actor, transform, frame
         self.labels = None
 
     def begin(self, config, true_m, reported_m) -> None:
         self.expert.begin(config, true_m, reported_m)
 
     def predict(self, obs, deterministic: bool = True):
-        self.labels, _ = self.expert.predict(obs)
-        if self.actor is None:
-            return self.labels, None
+        env_labels, _ = self.expert.predict(obs)
         seen = obs if self.transform is None else self.transform(obs)
-        return self.actor.predict(seen, deterministic=True)[0], None
+        self.labels = env_labels if self.frame is None else self.frame.from_env(seen, env_labels)
+        if self.actor is None:
+            return env_labels, None
+        out = self.actor.predict(seen, deterministic=True)[0]
+        return (out if self.frame is None else self.frame.to_env(seen, out)), None
 
 
 def collect(
@@ -102,15 +108,17 @@ def collect(
     transform: Callable[[np.ndarray], np.ndarray] | None = None,
     expert: str = "greedy",
     batch: int = 50,
+    frame=None,
 ) -> tuple[Demonstrations, float]:
     """Fly ``layouts`` (the expert, or ``actor`` if given) and return the expert-labelled states and
     the success rate of the flights.
 
     ``actor`` is anything with ``predict(obs, deterministic)`` (an SB3 model); it sees
-    ``transform(obs)``; the stored observations are transformed the same way.
+    ``transform(obs)``; the stored observations are transformed the same way. With a ``frame``
+    (:class:`ckmtool.env.frames.TargetHeading`) the actor acts, and the labels are stored, in it.
     """
     obs_parts, act_parts = [], []
-    labeller = _Labeller(make_expert(expert), actor, transform)
+    labeller = _Labeller(make_expert(expert), actor, transform, frame)
 
     def record(raw_obs, active):
         seen = raw_obs if transform is None else transform(raw_obs)
@@ -205,6 +213,7 @@ def warm_start(
     batch: int = 50,
     batch_size: int = 512,
     select: str = "best",
+    frame=None,
     on_round: Callable[[int], None] | None = None,
 ) -> list[dict]:
     """Behaviour cloning on ``missions`` expert flights, then ``dagger_rounds`` DAgger rounds (module docstring).
@@ -214,7 +223,8 @@ def warm_start(
     refit ``dagger_epochs`` (default ``epochs``) from the previous round's weights, with minibatches of
     ``batch_size`` and one Adam whose moments carry over from round to round (a fresh Adam each
     round restarted its step-size estimates and was measured to collapse some rounds; issue 10).
-    Layout seeds ``[seed, round]`` keep every round's layouts distinct.
+    Layout seeds ``[seed, round]`` keep every round's layouts distinct. ``frame`` is the actor's
+    action frame (:mod:`ckmtool.env.frames`; None: the environment's).
 
     ``select``: ``"last"`` keeps the last refit's actor. ``"best"`` (Ross et al. 2011, Thm. 3.2: the
     guarantee is for the best policy of the sequence, chosen on held-out roll-outs) keeps the actor
@@ -251,7 +261,7 @@ def warm_start(
         n = missions if r == 0 else dagger_missions
         actor = None if r == 0 else model
         new, success = collect(
-            config, layouts(r, n), actor=actor, transform=transform, expert=expert, batch=batch
+            config, layouts(r, n), actor=actor, transform=transform, expert=expert, batch=batch, frame=frame
         )
         demos = new if demos is None else demos.extend(new)
         row = {"round": r, "flown_by": expert if r == 0 else "actor", "missions": n, "success": success}

@@ -31,6 +31,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNorma
 
 from ckmtool.compensation import COMPENSATIONS
 from ckmtool.config import TRUTHS, ConfigError
+from ckmtool.env.frames import HEADING_FRAMES, TargetHeading
 from ckmtool.env.observation import USER_ORDERS, observation_transform
 from ckmtool.imitation import EXPERTS, SELECTIONS
 from ckmtool.knowledge import KNOWLEDGE
@@ -87,6 +88,10 @@ class TrainPolicyParams:
     user_order: str = "index"
     """Order of the user blocks the policy sees: 'index' (fixed, the paper's) or 'priority'
     (re-sorted every slot, most urgent user first; see ckmtool.env.observation)."""
+    heading_frame: str = "absolute"
+    """Frame of the policy's heading action: 'absolute' (the environment's, the paper's) or 'target'
+    (relative to the bearing of the first user of the priority order, home when all are served;
+    needs user_order 'priority'; see ckmtool.env.frames)."""
     link_feedback: bool = False
     """Observation with link feedback (False: the paper's): each user block also carries the bits it
     received in the last slot and the link state (see ckmtool.env.spaces.ObsLayout)."""
@@ -153,6 +158,15 @@ class TrainPolicyParams:
             )
         if not isinstance(self.link_feedback, bool):
             raise ConfigError(f"train_policy.link_feedback must be true or false, got {self.link_feedback!r}")
+        if self.heading_frame not in HEADING_FRAMES:
+            raise ConfigError(
+                f"train_policy.heading_frame must be one of {', '.join(HEADING_FRAMES)}, got {self.heading_frame!r}"
+            )
+        if self.heading_frame == "target" and (self.user_order != "priority" or self.normalize_obs):
+            raise ConfigError(
+                "train_policy.heading_frame: target needs user_order: priority and normalize_obs: false "
+                "(the target is the first user block of the observation the policy sees)"
+            )
         if self.user_order not in USER_ORDERS:
             raise ConfigError(f"user_order must be one of {', '.join(USER_ORDERS)}, got {self.user_order!r}")
         if self.dagger_select not in SELECTIONS:
@@ -294,6 +308,29 @@ class VecSortUsers(VecEnvWrapper):
         return self._transform(obs), rewards, dones, infos
 
 
+class VecTargetHeading(VecEnvWrapper):
+    """The policy's heading in the ``target`` frame (:mod:`ckmtool.env.frames`): each action is turned
+    into the environment's with the observation it was chosen on (the last one this wrapper returned,
+    users already in priority order)."""
+
+    def __init__(self, venv):
+        super().__init__(venv)
+        self.frame = TargetHeading.of(venv.unwrapped.config)
+        self.last_obs = None
+
+    def reset(self):
+        self.last_obs = self.venv.reset()
+        return self.last_obs
+
+    def step_async(self, actions):
+        self.venv.step_async(self.frame.to_env(self.last_obs, actions))
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self.last_obs = obs  # after an auto-reset: the new episode's first observation
+        return obs, rewards, dones, infos
+
+
 def make_training_env(env_kwargs: dict, params: TrainPolicyParams, seed: int, *, training: bool = True):
     """The whole wrapper stack (see module docstring)."""
     from ckmtool.env import UavCommVecEnv
@@ -312,6 +349,8 @@ def make_training_env(env_kwargs: dict, params: TrainPolicyParams, seed: int, *,
         )
     if params.user_order == "priority":
         venv = VecSortUsers(venv)
+    if params.heading_frame == "target":
+        venv = VecTargetHeading(venv)
     if params.normalize_obs or params.normalize_reward:
         venv = VecNormalize(
             venv,
@@ -537,6 +576,7 @@ def train_ppo(
             transform=observation_transform(params.user_order, feedback=venv.unwrapped.config.link_feedback),
             batch_size=params.imitation_batch_size,
             select=params.dagger_select,
+            frame=TargetHeading.of(venv.unwrapped.config) if params.heading_frame == "target" else None,
             on_round=on_round,
         )
     rows = resume.rows if resume is not None else []

@@ -19,7 +19,7 @@ A run killed after a checkpoint and started again continues as if it had never s
 * **the environment mid-episode**: :class:`~ckmtool.env.UavCommVecEnv`'s pending seeds, the
   missions' arrays (``MissionBatch.STATE``) and the online compensation's (``STATE``);
   ``VecMonitor``'s running returns and lengths; :class:`~ckmtool.policy.PotentialShaping`'s last
-  potential; ``VecNormalize``'s running statistics (observations, when normalised, and returns) and
+  potential; :class:`~ckmtool.policy.VecTargetHeading`'s last observation; ``VecNormalize``'s running statistics (observations, when normalised, and returns) and
   its running discounted returns (which SB3's own ``VecNormalize.save`` drops);
 * **the callbacks**: the episode log so far, :class:`~ckmtool.policy.CriticWarmup`'s episode count,
   the warm start's report and the list of earlier resumes (``resumed_from_episode``, written to
@@ -191,11 +191,12 @@ def _kind(layer) -> str:
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from ckmtool.env import UavCommVecEnv
-    from ckmtool.policy import PotentialShaping, VecSortUsers
+    from ckmtool.policy import PotentialShaping, VecSortUsers, VecTargetHeading
 
     kinds = {
         VecNormalize: "VecNormalize",
         VecSortUsers: "VecSortUsers",
+        VecTargetHeading: "VecTargetHeading",
         PotentialShaping: "PotentialShaping",
         VecMonitor: "VecMonitor",
         UavCommVecEnv: "UavCommVecEnv",
@@ -235,6 +236,11 @@ def _layer_state(layer) -> dict:
         }
     if kind == "PotentialShaping":
         return {"kind": kind, "phi": layer._phi.copy()}
+    if kind == "VecTargetHeading":  # the observation the next actions are taken on
+        return {
+            "kind": kind,
+            "last_obs": None if layer.last_obs is None else np.array(layer.last_obs, copy=True),
+        }
     if kind == "UavCommVecEnv":
         if any(layer._options):
             raise RuntimeError("cannot checkpoint UavCommVecEnv with pending reset options")
@@ -272,6 +278,13 @@ def _restore_layer(layer, state: dict) -> None:
         layer.episode_count = int(state["episode_count"])
     elif kind == "PotentialShaping":
         layer._phi = _array(state["phi"], (n,), "PotentialShaping.phi")
+    elif kind == "VecTargetHeading":
+        last = state.get("last_obs")
+        layer.last_obs = (
+            None
+            if last is None
+            else _array(last, (n, layer.observation_space.shape[0]), "VecTargetHeading.last_obs")
+        )
     elif kind == "UavCommVecEnv":
         if len(state["generators"]) != n or len(state["seeds"]) != n:
             raise CheckpointError(f"checkpoint of {len(state['generators'])} missions, the run has {n}")

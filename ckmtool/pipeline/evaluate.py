@@ -309,7 +309,10 @@ def _fly(job: EvalJob, layout, lays, bounds, params, progress):
         model, transform = reference_policy(job.run), None
     else:
         folder = layout.policy(job.run, job.training_seed)
-        model, transform, _ = load_policy(folder, config.observation_space().shape[0])
+        from ckmtool.env.frames import framed
+
+        model, transform, info = load_policy(folder, config.observation_space().shape[0])
+        model = framed(model, info, config)
     label = job.name + (f" (training seed {job.training_seed})" if job.training_seed else "")
     with one_bar(progress, f"evaluating {label}", len(lays)) as update:
         eps, traj = rollout(

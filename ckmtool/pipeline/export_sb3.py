@@ -53,6 +53,11 @@ def export_sb3(folder: Path, out: Path) -> dict[str, Path]:
     if out.suffix != ".zip":
         raise ArtifactError(f"--out {out}: the SB3 model file must end in .zip")
     policy, info = load_actor(folder)
+    if info.get("heading_frame", "absolute") != "absolute":
+        raise ArtifactError(
+            f"policy {folder}: its heading is in the {info['heading_frame']!r} frame, which an SB3 model "
+            "file cannot carry (ckmtool.env.frames.FramedPolicy flies it); not exported"
+        )
     recorded = (info.get("params") or {}).get("train_policy") or {}
     known = {k: v for k, v in recorded.items() if k in TrainPolicyParams.__dataclass_fields__}
     try:

@@ -113,6 +113,8 @@ CHOICES: dict[str, tuple[str, str]] = {
     "train_policy.reward_shaping": ("ckmtool.policy", "SHAPING"),
     "train_policy.user_order": ("ckmtool.env.observation", "USER_ORDERS"),
     "train_policy.imitation_expert": ("ckmtool.imitation", "EXPERTS"),
+    "train_policy.dagger_select": ("ckmtool.imitation", "SELECTIONS"),
+    "train_policy.heading_frame": ("ckmtool.env.frames", "HEADING_FRAMES"),
     "train_policy.truth": ("ckmtool.config", "TRUTHS"),
     "train_policy.compensation": ("ckmtool.compensation", "COMPENSATIONS"),
     "train_ckm.model.kind": ("ckmtool.ckm.model", "KINDS"),

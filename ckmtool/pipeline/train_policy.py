@@ -127,6 +127,7 @@ def run(
         "timesteps": int(model.num_timesteps),
         "vecnormalize": hasattr(venv, "obs_rms"),
         "user_order": params.user_order,
+        "heading_frame": params.heading_frame,
         "link_feedback": params.link_feedback,
         "imitation": imitation,
         "resumed_from_episode": resumed,
