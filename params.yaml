@@ -242,11 +242,12 @@ profiles:
       user_order: priority               # most urgent user first (ckmtool.env.observation)
       imitation_missions: 1000           # warm start: clone the greedy policy ...
       imitation_expert: greedy
-      dagger_rounds: 10                  # ... then 10 DAgger rounds of 300 missions
+      dagger_rounds: 5                   # ... then 5 DAgger rounds of 300 missions
       dagger_missions: 300
       imitation_epochs: 20
       dagger_epochs: 5                   # refits continue from the last round's actor (issue 10)
       link_feedback: true                # + last slot's bits and link state per user (issue 10)
+      heading_frame: target              # heading relative to the target: the clone no longer meets the seam (issue 13)
       critic_warmup_episodes: 400        # PPO trains only the critic first
     evaluate:
       policy_seeds: [1, 2]               # 3 training seeds per policy (issue 13): claims judged over seeds
