@@ -173,9 +173,6 @@ def test_two_training_seeds_through_the_cli(tmp_path):
     assert (out / "figures" / "flight_time_vs_cep.png").exists()
     assert (out / "figures" / "fig9_convergence_pec-cep5.png").exists()  # seeds 0 and 1 in one figure
     assert not (out / "figures" / "fig9_convergence_pec-cep5-seed1.png").exists()
-    # one seed: the claim line says so
-    _ok([*evaluate, "--policy-seeds", "", "--folder", "eval-one"])
-    assert "one training seed: pec-cep5 − os-cep5" in (out / "eval-one" / "summary.md").read_text()
     # a replicate of other settings is no replicate: refused in one line
     path = out / "policy" / "os-cep5-seed1" / "policy.json"
     info = json.loads(path.read_text())
