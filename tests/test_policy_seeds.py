@@ -207,3 +207,21 @@ def test_fig9_band_is_the_spread_over_seeds():
     band = next(c for c in ax.collections if isinstance(c, PolyCollection)).get_paths()[0].vertices[:, 1]
     sd = np.std([[50, 60, 70, 80], [54, 62, 70, 78]], axis=0, ddof=1)  # 2.83, 1.41, 0, 1.41
     assert np.isclose(band.max(), 79 + sd[3]) and np.isclose(band.min(), 52 - sd[0])
+
+
+def test_summary_md_says_how_many_training_seeds():
+    from ckmtool.report import seeds_sentence
+
+    rows = pd.DataFrame(
+        {
+            "policy": ["planner", "pec-cep5", "os-damaged"],
+            "n_seeds": [1, 3, 3],
+            "training_seeds": ["0", "0,1,2", "0,1,2"],
+        }
+    )
+    assert seeds_sentence(rows).startswith(
+        "Learned policies: 3 training seeds each (train_policy.seed 0, 1, 2;"
+    )
+    one = rows.assign(n_seeds=1, training_seeds="0")
+    assert seeds_sentence(one).startswith("Learned policies: one training seed each")
+    assert seeds_sentence(one.drop(columns=["n_seeds", "training_seeds"])).startswith("Learned policies: one")
