@@ -173,9 +173,6 @@ def test_two_training_seeds_through_the_cli(tmp_path):
     assert (out / "figures" / "flight_time_vs_cep.png").exists()
     assert (out / "figures" / "fig9_convergence_pec-cep5.png").exists()  # seeds 0 and 1 in one figure
     assert not (out / "figures" / "fig9_convergence_pec-cep5-seed1.png").exists()
-    # one seed: the claim line says so
-    _ok([*evaluate, "--policy-seeds", "", "--folder", "eval-one"])
-    assert "one training seed: pec-cep5 − os-cep5" in (out / "eval-one" / "summary.md").read_text()
     # a replicate of other settings is no replicate: refused in one line
     path = out / "policy" / "os-cep5-seed1" / "policy.json"
     info = json.loads(path.read_text())
@@ -210,3 +207,21 @@ def test_fig9_band_is_the_spread_over_seeds():
     band = next(c for c in ax.collections if isinstance(c, PolyCollection)).get_paths()[0].vertices[:, 1]
     sd = np.std([[50, 60, 70, 80], [54, 62, 70, 78]], axis=0, ddof=1)  # 2.83, 1.41, 0, 1.41
     assert np.isclose(band.max(), 79 + sd[3]) and np.isclose(band.min(), 52 - sd[0])
+
+
+def test_summary_md_says_how_many_training_seeds():
+    from ckmtool.report import seeds_sentence
+
+    rows = pd.DataFrame(
+        {
+            "policy": ["planner", "pec-cep5", "os-damaged"],
+            "n_seeds": [1, 3, 3],
+            "training_seeds": ["0", "0,1,2", "0,1,2"],
+        }
+    )
+    assert seeds_sentence(rows).startswith(
+        "Learned policies: 3 training seeds each (train_policy.seed 0, 1, 2;"
+    )
+    one = rows.assign(n_seeds=1, training_seeds="0")
+    assert seeds_sentence(one).startswith("Learned policies: one training seed each")
+    assert seeds_sentence(one.drop(columns=["n_seeds", "training_seeds"])).startswith("Learned policies: one")
