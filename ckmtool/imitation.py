@@ -5,9 +5,9 @@ training"). With ``train_policy.imitation_missions > 0`` the actor of the SB3 mo
 the actions of an expert (``imitation_expert``), then PPO trains it as usual. Experts:
 
 * ``greedy`` -- :class:`ckmtool.planners.GreedyPolicy`, a function of the observation alone (hover
-  while an associated user is receiving, else fly at the nearest waiting one), so the actor can
-  copy it;
-* ``planner`` -- :class:`ckmtool.planners.OraclePlanner`, faster, but its hover points come from the
+  while an associated user is receiving, else fly at the nearest waiting one; with link feedback it
+  delivers on the move), so the actor can copy it;
+* ``planner`` -- :class:`ckmtool.planners.OraclePlanner`, its hover points come from the
   true channel, which the actor never observes: measured, the cloned actor then falls into
   oscillations it cannot get out of (README, "Policy training").
 
