@@ -79,20 +79,21 @@ def make_expert(name: str):
 class _Labeller:
     """A roll-out policy: the expert labels every state, the actor (if any) chooses the action.
 
-    ``labels`` are the expert's actions in the actor's frame (``frame.from_env`` of the seen
+    ``seen`` is the last observation as the actor sees it (``transform(obs)``), ``labels`` the
+    expert's actions in the actor's frame (``frame.from_env`` of the seen
     observation; the environment's without a frame); the actor's actions are turned into the
     environment's with ``frame.to_env`` before the step."""
 
     def __init__(self, expert, actor, transform, frame=None):
         self.expert, self.actor, self.transform, self.frame = expert, actor, transform, frame
-        self.labels = None
+        self.labels = self.seen = None
 
     def begin(self, config, true_m, reported_m) -> None:
         self.expert.begin(config, true_m, reported_m)
 
     def predict(self, obs, deterministic: bool = True):
         env_labels, _ = self.expert.predict(obs)
-        seen = obs if self.transform is None else self.transform(obs)
+        self.seen = seen = obs if self.transform is None else self.transform(obs)
         self.labels = env_labels if self.frame is None else self.frame.from_env(seen, env_labels)
         if self.actor is None:
             return env_labels, None
@@ -120,9 +121,8 @@ def collect(
     obs_parts, act_parts = [], []
     labeller = _Labeller(make_expert(expert), actor, transform, frame)
 
-    def record(raw_obs, active):
-        seen = raw_obs if transform is None else transform(raw_obs)
-        obs_parts.append(np.asarray(seen, dtype=np.float32)[active])
+    def record(raw_obs, active):  # after the labeller's predict on the same observations
+        obs_parts.append(np.asarray(labeller.seen, dtype=np.float32)[active])
         act_parts.append(np.asarray(labeller.labels, dtype=np.float32)[active])
 
     episodes, _ = rollout(labeller, config, layouts, batch=batch, on_step=record)

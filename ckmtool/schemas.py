@@ -286,15 +286,7 @@ with a finite value, and their ids (comma-separated)."""
 SWEEP_ID_COLUMNS = {"policy": SUMMARY_LEAD, "ckm": ("method", "cep_m", "convention", "reference")}
 """Columns that identify a row of a trial's stage table, per sweep kind."""
 SWEEP_METRICS = {
-    "policy": (
-        "success_rate",
-        "flight_time_success_s",
-        "flight_time_capped_s",
-        "energy_j",
-        "failed_attempts",
-        "served",
-        *SUMMARY_TAIL,
-    ),
+    "policy": (*SUMMARY_SEED_METRICS, *SUMMARY_TAIL),
     "ckm": ("rmse_db", "mae_db", "p90_abs_error_db", "bias_db", "decision_accuracy"),
 }
 """The metrics a sweep summary aggregates, per sweep kind (means of the stage table's columns)."""

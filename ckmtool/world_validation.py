@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from ckmtool.channel.sionna_backend import SionnaSettings
 from ckmtool.errors import UserError
 
 __all__ = ["ValidateWorldParams", "draw_pairs", "compare", "summary", "markdown_table", "figure"]
@@ -40,10 +41,10 @@ class ValidateWorldParams:
     """The ``options`` world: wall reflections."""
     options_diffraction: str = "deygout"
     """The ``options`` world: multiple-building diffraction (epstein or deygout)."""
-    max_depth: int = 3
-    """Sionna: largest number of interactions of a path. [count]"""
-    samples_per_src: int = 1_000_000
-    """Sionna: rays per UAV position. [count]"""
+    max_depth: int = SionnaSettings.max_depth
+    """Sionna: largest number of interactions of a path (default: :class:`SionnaSettings`'s). [count]"""
+    samples_per_src: int = SionnaSettings.samples_per_src
+    """Sionna: rays per UAV position (default: :class:`SionnaSettings`'s). [count]"""
 
     def __post_init__(self):
         from ckmtool.config import ConfigError
@@ -231,6 +232,4 @@ def figure(table: pd.DataFrame, path_png):
 
 def settings_of(params: ValidateWorldParams):
     """The Sionna solver settings of ``params``."""
-    from ckmtool.channel.sionna_backend import SionnaSettings
-
     return SionnaSettings(max_depth=params.max_depth, samples_per_src=params.samples_per_src)
