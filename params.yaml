@@ -58,6 +58,9 @@ gen_data:
   damaged: true
   damaged_fraction: 0.3
   damaged_n_uav_positions: 4000
+  backend: embedded                      # embedded (world model) | sionna (Sionna RT labels, `make sionna`)
+  sionna_max_depth: 3                    # backend sionna: interactions per path
+  sionna_samples_per_src: 1000000        # backend sionna: rays per UAV position
 
 train_ckm:
   split_fractions: [0.8, 0.1, 0.1]       # train / validation / test users (no user in two splits)

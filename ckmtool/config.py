@@ -22,6 +22,7 @@ import numpy as np
 
 from ckmtool.channel import ChannelParams
 from ckmtool.channel.params import DIFFRACTION_METHODS
+from ckmtool.channel.sionna_backend import SionnaSettings
 from ckmtool.errors import UserError
 from ckmtool.scene import DEFAULT_SIZE_M, SceneParams
 from ckmtool.units import dbm_to_watt
@@ -213,6 +214,10 @@ class BaseParams:
             )
 
 
+GEN_DATA_BACKENDS = ("embedded", "sionna")
+"""Labelling backends of ``gen-data`` (``gen_data.backend``)."""
+
+
 @dataclass(frozen=True)
 class GenDataParams:
     """Data collection (``gen_data`` section): random UAV flights over random users."""
@@ -229,11 +234,32 @@ class GenDataParams:
     """Share of the tallest buildings that are damaged."""
     damaged_n_uav_positions: int = 4000
     """UAV positions of the (smaller) data set collected in the damaged city."""
+    backend: str = "embedded"
+    """Who labels the links: ``embedded`` (the world model) or ``sionna`` (Sionna RT traces the
+    buildings; needs ``make sionna``; see ``ckmtool.datagen.with_traced_gain``)."""
+    sionna_max_depth: int = SionnaSettings.max_depth
+    """backend sionna: largest number of interactions of a path. [count]"""
+    sionna_samples_per_src: int = SionnaSettings.samples_per_src
+    """backend sionna: rays shot per UAV position. [count]"""
 
     def __post_init__(self):
-        for name in ("n_uav_positions", "trajectory_steps", "users_per_batch", "damaged_n_uav_positions"):
+        for name in (
+            "n_uav_positions",
+            "trajectory_steps",
+            "users_per_batch",
+            "damaged_n_uav_positions",
+            "sionna_samples_per_src",
+        ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"gen_data.{name} must be > 0, got {getattr(self, name)}")
+        if self.backend not in GEN_DATA_BACKENDS:
+            raise ConfigError(f"gen_data.backend must be one of {GEN_DATA_BACKENDS}, got {self.backend!r}")
+        if self.sionna_max_depth < 0:
+            raise ConfigError(f"gen_data.sionna_max_depth must be >= 0, got {self.sionna_max_depth}")
+
+    def sionna_settings(self) -> SionnaSettings:
+        """The Sionna RT solver settings of ``backend: sionna``."""
+        return SionnaSettings(max_depth=self.sionna_max_depth, samples_per_src=self.sionna_samples_per_src)
         if not 0 <= self.damaged_fraction <= 1:
             raise ConfigError(f"gen_data.damaged_fraction must be in [0, 1], got {self.damaged_fraction}")
 

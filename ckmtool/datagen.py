@@ -3,7 +3,8 @@
 This mimics the paper's data collection (Sec. III-A, "placing a transmitter trajectory to collect
 data"): for each trajectory a new batch of ground users is drawn, the UAV flies a random,
 kinematically plausible path (paper eqs. (1)-(2): speed <= v_max, |a| <= a_max, 1 s slots) and every
-(UAV position, user position) pair becomes one row labelled by the world channel model.
+(UAV position, user position) pair becomes one row labelled by the world channel model; with
+``gen_data.backend: sionna`` a ray tracer relabels the rows (:func:`with_traced_gain`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import pandas as pd
 
 from ckmtool.channel import ChannelParams, World
 from ckmtool.config import ChannelOptions, Kinematics, Radio, Scenario
+from ckmtool.errors import UserError
 from ckmtool.scene import Scene
 from ckmtool.schemas import GU_COLUMNS, TERM_COLUMNS, UAV_COLUMNS
 
@@ -123,4 +125,33 @@ def collect_pathloss(
             **{name: np.concatenate(v) for name, v in cols.items()},
             "scene_id": scene.scene_id,
         }
+    )
+
+
+def with_traced_gain(df: pd.DataFrame, traced_gain_db: np.ndarray, *, cap_db: float) -> pd.DataFrame:
+    """A ``pathloss`` table with the world's geometric part replaced by a ray tracer's path gain.
+
+    The tracer sees the buildings only (Sionna RT has no foliage and no sub-scene randomness), so
+    the label keeps the world's foliage loss and shadowing on top of the traced field:
+
+    ``excess_db = min(-traced_gain_db - fspl_db, cap_db)`` (the traced loss beyond free space, every
+    mechanism together; a link with no traced path, gain ``-inf``, gets the cap, like the world's
+    ``max_diffraction_db``),
+    ``gain_db = -(fspl_db + excess_db + vegetation_db) + shadow_db``.
+
+    ``diffraction_db`` then holds ``excess_db`` and ``reflection_db`` is 0, so the pathloss
+    identity ``gain = -(fspl + diffraction + vegetation) + shadow + reflection`` still holds;
+    ``los`` stays the world's geometric flag (exact for box buildings). A NaN gain is refused.
+    """
+    traced = np.asarray(traced_gain_db, dtype=float)
+    if traced.shape != (len(df),):
+        raise ValueError(f"traced gains have shape {traced.shape}, expected ({len(df)},)")
+    if np.isnan(traced).any() or (traced == np.inf).any():
+        raise UserError("the ray tracer returned NaN or +inf path gains")
+    fspl = df["fspl_db"].to_numpy()
+    excess = np.minimum(-traced - fspl, cap_db)
+    return df.assign(
+        diffraction_db=excess,
+        reflection_db=np.zeros(len(df)),
+        gain_db=-(fspl + excess + df["vegetation_db"].to_numpy()) + df["shadow_db"].to_numpy(),
     )

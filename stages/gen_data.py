@@ -36,6 +36,7 @@ FLAGS = {
     "users_per_batch": "gen_data.users_per_batch",
     "damaged": "gen_data.damaged",
     "damaged_fraction": "gen_data.damaged_fraction",
+    "backend": "gen_data.backend",
 }
 """Each flag's params.yaml key (shown with its effective default in --help)."""
 
@@ -65,6 +66,12 @@ def command(
     ] = None,
     damaged_fraction: Annotated[
         float | None, typer.Option(help="Share of the tallest buildings damaged. [0-1]")
+    ] = None,
+    backend: Annotated[
+        str | None,
+        typer.Option(
+            help="Who labels the links: embedded (world model) or sionna (Sionna RT, `make sionna`)."
+        ),
     ] = None,
     sets: GenDataSetOpt = None,
 ) -> None:

@@ -103,6 +103,7 @@ def test_user_scene_file(tmp_path, params_file):
         ([], "gen_data: {n_uav_positons: 10}\n", "unknown key"),
         ([], "gen_data: {n_uav_positions: ten}\n", "expected an integer"),
         (["--profile", "nope"], None, "unknown profile"),
+        (["--backend", "wireless-insite"], None, "gen_data.backend must be one of"),
     ],
 )
 def test_bad_input_one_line_nonzero_no_output(tmp_path, params_file, extra, text, match):

@@ -48,6 +48,8 @@ __all__ = [
     "available",
     "build_scene",
     "find_libllvm",
+    "itu_type",
+    "require",
     "trace",
 ]
 
@@ -99,6 +101,20 @@ class SionnaSettings:
             raise UserError(f"thickness_m must be > 0, got {self.thickness_m}")
 
 
+def itu_type(material, *, key: str) -> str:
+    """The ITU-R P.2040 name of a material row (Sionna takes materials by name); UserError if none.
+
+    ``material`` is a ``(a, b, c, d)`` row of :data:`ckmtool.channel.materials.ITU_P2040` (e.g.
+    ``ChannelParams.ground_material``); ``key`` names the setting in the error message.
+    """
+    from ckmtool.channel.materials import ITU_P2040
+
+    for name, ranges in ITU_P2040.items():
+        if any(tuple(material) == tuple(c) for c in ranges.values()):
+            return name
+    raise UserError(f"{key} {list(material)} is no ITU-R P.2040 table entry")
+
+
 def available() -> bool:
     """True when Sionna RT can be imported (the optional extra ``ckmtool[sionna]`` is installed)."""
     return importlib.util.find_spec("sionna") is not None and importlib.util.find_spec("mitsuba") is not None
@@ -120,6 +136,11 @@ def find_libllvm() -> str | None:
             if hits:
                 return hits[0]
     return None
+
+
+def require() -> None:
+    """Check that Sionna RT and a libLLVM it runs on are there (UserError with the fix otherwise)."""
+    _modules()
 
 
 def _modules():
@@ -279,12 +300,15 @@ def _trace(scene, uav, gu, frequency_hz, ground_itu_type, settings, progress) ->
     for s0 in range(0, len(sources), step):
         batch = np.arange(s0, min(s0 + step, len(sources)))
         rows = np.flatnonzero(np.isin(source_of, batch))
+        # one receiver per distinct user position of the batch (pairs of a trajectory share users)
+        receivers, receiver_of = np.unique(gu[rows], axis=0, return_inverse=True)
+        receiver_of = receiver_of.reshape(-1)
         for name in list(sc.transmitters) + list(sc.receivers):
             sc.remove(name)
         for k, s in enumerate(batch):
             sc.add(rt.Transmitter(f"tx{k}", position=mi.Point3f(*map(float, sources[s]))))
-        for j, r in enumerate(rows):
-            sc.add(rt.Receiver(f"rx{j}", position=mi.Point3f(*map(float, gu[r]))))
+        for j, q in enumerate(receivers):
+            sc.add(rt.Receiver(f"rx{j}", position=mi.Point3f(*map(float, q))))
         paths = solver(
             sc,
             max_depth=settings.max_depth,
@@ -302,8 +326,8 @@ def _trace(scene, uav, gu, frequency_hz, ground_itu_type, settings, progress) ->
         objs = np.asarray(paths.objects)
         verts = np.asarray(paths.vertices)  # [depth, rx, tx, path, 3]
         valid = np.asarray(paths.valid)  # [rx, tx, path]
-        for j, r in enumerate(rows):
-            k = int(np.flatnonzero(batch == source_of[r])[0])
+        for i, r in enumerate(rows):
+            j, k = int(receiver_of[i]), int(source_of[r] - batch[0])
             p = np.where(valid[j, k], power[j, k], 0.0)
             total = float(p.sum())
             n_paths[r] = int(valid[j, k].sum())

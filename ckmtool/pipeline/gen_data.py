@@ -4,6 +4,10 @@ Writes ``data/scene.parquet`` and ``data/pathloss.parquet`` and, with ``gen_data
 ``_damaged`` pair (see :class:`~ckmtool.pipeline.layout.ArtifactLayout`), as one set: the folder is
 filled aside and swapped in (the tables share one ``run_id``; a run without ``--damaged`` removes an
 older damaged pair). Other files in ``data/`` are kept.
+
+``gen_data.backend: sionna`` relabels the rows with Sionna RT's traced path gain
+(:func:`ckmtool.datagen.with_traced_gain`); the traces are cached in ``<out>/cache/sionna/`` (keyed
+by scene, pairs and solver settings), so a rerun traces nothing again.
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ from pathlib import Path
 
 from ckmtool.artifacts import atomic_folder, provenance, run_id, staged, write_scene, write_table
 from ckmtool.config import BaseParams, GenDataParams, to_dict
-from ckmtool.datagen import collect_pathloss
+from ckmtool.datagen import collect_pathloss, with_traced_gain
 from ckmtool.pipeline import support
 from ckmtool.pipeline.inputs import build_scene
 from ckmtool.pipeline.layout import DAMAGED_SUFFIX, ArtifactLayout
@@ -47,6 +51,10 @@ def run(
     """
     layout = ArtifactLayout.of(layout)
     ensure_writable(layout.root)
+    if params.backend == "sionna":
+        from ckmtool.channel import sionna_backend
+
+        sionna_backend.require()  # before any work: one clear line when Sionna RT is missing
     scene = build_scene(base)
     all_params = {"base": to_dict(base), "gen_data": to_dict(params)}
     inputs = [base.scenario.scene_file] if base.scenario.scene_file else []
@@ -76,8 +84,11 @@ def run(
                 gu_id_offset=offset,
                 on_progress=update,
             )
+        if params.backend == "sionna":
+            df = _relabel_sionna(df, sc, base, params, layout, progress, damaged=is_damaged)
         results.append((is_damaged, sc, df))
     meta = provenance(stage=STAGE, schema="pathloss", params=all_params, seed=base.seed, inputs=inputs)
+    meta["backend"] = _backend_meta(base, params)
     meta["run_id"] = run_id(meta, [f for _, sc, df in results for f in (sc.to_frame(), df)])
     written: dict[str, Path] = {}
     # Everything is computed before the first write, so a failure above leaves no artifact.
@@ -92,3 +103,61 @@ def run(
             )
             written[f"scene{suffix}"], written[f"pathloss{suffix}"] = scene_path, data_path
     return written
+
+
+def _ground_and_walls(base: BaseParams) -> tuple[str, str]:
+    from ckmtool.channel.sionna_backend import itu_type
+
+    model = base.channel_model
+    return (
+        itu_type(model.ground_material, key="channel_model.ground_material"),
+        itu_type(model.wall_material, key="channel_model.wall_material"),
+    )
+
+
+def _backend_meta(base: BaseParams, params: GenDataParams) -> dict:
+    """Who labelled the rows (provenance ``backend``): the embedded world, or Sionna RT and its settings."""
+    if params.backend != "sionna":
+        return {"name": "embedded"}
+    import dataclasses
+
+    from ckmtool.channel import sionna_backend
+
+    ground, walls = _ground_and_walls(base)
+    settings = dataclasses.replace(params.sionna_settings(), wall_material=walls)
+    return {
+        "name": "sionna-rt",
+        "sionna_version": sionna_backend.SIONNA_VERSION,
+        **dataclasses.asdict(settings),
+        "ground": ground,
+        "plants": "not traced (Sionna RT has no foliage): the world's vegetation_db is added",
+    }
+
+
+def _relabel_sionna(
+    df, scene, base: BaseParams, params: GenDataParams, layout: ArtifactLayout, progress, *, damaged
+):
+    """``df`` relabelled by Sionna RT (one source per UAV position, cached traces)."""
+    import dataclasses
+
+    import numpy as np
+
+    from ckmtool.channel import sionna_backend
+    from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
+
+    ground, walls = _ground_and_walls(base)
+    uav, gu = df[list(UAV_COLUMNS)].to_numpy(), df[list(GU_COLUMNS)].to_numpy()
+    n_sources = len(np.unique(uav, axis=0))
+    label = "Sionna RT: UAV positions" + (" (damaged city)" if damaged else "")
+    with one_bar(progress, label, n_sources) as update:
+        traced = sionna_backend.trace(
+            scene,
+            uav,
+            gu,
+            frequency_hz=base.radio.frequency_hz,
+            ground_itu_type=ground,
+            settings=dataclasses.replace(params.sionna_settings(), wall_material=walls),
+            cache_dir=layout.sionna_cache_dir,
+            progress=lambda done, _total: update(done),
+        )
+    return with_traced_gain(df, traced["gain_db"].to_numpy(), cap_db=base.channel_model.max_diffraction_db)

@@ -13,6 +13,8 @@
     .checkpoints/<kind>-<name>/                                  resumable checkpoints of a running stage
     .checkpoints/policy-<run>/{policy.pt, training.pt, state.npz, checkpoint.json}  train-policy (ckmtool.resume)
     timings/<stage>-<name>.json                     wall-clock timings (not a DVC output: they change every run)
+    cache/sionna/sionna-<key>.parquet          Sionna RT traces of gen-data --backend sionna (keyed by input)
+    validate_world/{pairs.parquet, summary.md, comparison.png, cache/}                validate-world
 
 A sweep (``ckmtool sweep``, :class:`SweepLayout`) has its own root (``--out``, default
 ``<artifacts>/sweeps/<spec name>/``)::
@@ -107,6 +109,11 @@ class ArtifactLayout:
     @property
     def data_dir(self) -> Path:
         return self.root / "data"
+
+    @property
+    def sionna_cache_dir(self) -> Path:
+        """``cache/sionna/``: the traces of ``gen-data --backend sionna``."""
+        return self.root / "cache" / "sionna"
 
     @property
     def validate_world_dir(self) -> Path:

@@ -108,6 +108,7 @@ def known_keys(sections) -> frozenset[str]:
 
 # ------------------------------------------------------------------------------------------ choices
 CHOICES: dict[str, tuple[str, str]] = {
+    "gen_data.backend": ("ckmtool.config", "GEN_DATA_BACKENDS"),
     "train_policy.knowledge": ("ckmtool.knowledge", "KNOWLEDGE"),
     "train_policy.convention": ("ckmtool.positioning", "CONVENTIONS"),
     "train_policy.reward_shaping": ("ckmtool.policy", "SHAPING"),

@@ -13,23 +13,14 @@ from pathlib import Path
 import pandas as pd
 
 from ckmtool.artifacts import atomic_write_bytes, provenance, write_table
-from ckmtool.channel import ITU_P2040, World
+from ckmtool.channel import World
 from ckmtool.config import BaseParams, to_dict
-from ckmtool.errors import UserError
 from ckmtool.pipeline.layout import ArtifactLayout
 from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
 from ckmtool.scene import Scene
 from ckmtool.world_validation import ValidateWorldParams, compare, draw_pairs, figure, markdown_table, summary
 
 STAGE = "validate-world"
-
-
-def ground_itu_type(material) -> str:
-    """The ITU-R P.2040 name of ``ChannelParams.ground_material`` (Sionna takes materials by name)."""
-    for name, ranges in ITU_P2040.items():
-        if any(tuple(material) == tuple(c) for c in ranges.values()):
-            return name
-    raise UserError(f"channel_model.ground_material {list(material)} is no ITU-R P.2040 table entry")
 
 
 def run(
@@ -46,7 +37,7 @@ def run(
     layout = ArtifactLayout.of(layout)
     ensure_writable(layout.root)
     out = layout.validate_world_dir
-    ground = ground_itu_type(base.channel_model.ground_material)
+    ground = sionna_backend.itu_type(base.channel_model.ground_material, key="channel_model.ground_material")
     rng = stream_rng(base.seed, Stream.VALIDATE_WORLD)
     scene_params = dataclasses.replace(base.scene, n_plants=0)  # Sionna has no foliage
     ch = base.channel

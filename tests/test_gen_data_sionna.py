@@ -1,0 +1,125 @@
+"""``gen-data --backend sionna`` (project issue 14): the relabelling by hand, the stage's plumbing with
+a stand-in tracer (runs without Sionna), and one real trace (skipped without ``make sionna``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from ckmtool.artifacts import read_meta, read_table
+from ckmtool.channel import sionna_backend
+from ckmtool.datagen import with_traced_gain
+from ckmtool.errors import UserError
+from ckmtool.units import free_space_path_loss_db
+from stages.cli import app
+
+runner = CliRunner()
+TINY = ["--profile", "small", "--no-damaged", "--n-uav-positions", "6", "--trajectory-steps", "3"]
+CITY = "size_m: [1000, 1000, 750]\nseed: 3\nbuildings:\n  - [400, 400, 520, 470, 90]\n  - [650, 200, 700, 300, 40]\n"
+
+
+def test_with_traced_gain_by_hand():
+    df = pd.DataFrame(
+        {
+            "fspl_db": [100.0, 100.0, 100.0],
+            "diffraction_db": [3.0, 3.0, 3.0],
+            "vegetation_db": [2.0, 2.0, 2.0],
+            "shadow_db": [1.5, 1.5, 1.5],
+            "reflection_db": [0.5, 0.5, 0.5],
+            "gain_db": [0.0, 0.0, 0.0],
+        }
+    )
+    # traced -110 dB: excess 10 dB; no path (-inf): the cap 40 dB; -98 dB: 2 dB above free space
+    out = with_traced_gain(df, np.array([-110.0, -np.inf, -98.0]), cap_db=40.0)
+    np.testing.assert_allclose(out.diffraction_db, [10.0, 40.0, -2.0])
+    np.testing.assert_allclose(out.gain_db, [-110.5, -140.5, -98.5])  # -(100 + excess + 2) + 1.5
+    assert (out.reflection_db == 0).all() and (out.fspl_db == df.fspl_db).all()
+    with pytest.raises(UserError, match="NaN"):
+        with_traced_gain(df, np.array([-110.0, np.nan, -98.0]), cap_db=40.0)
+    with pytest.raises(ValueError, match="shape"):
+        with_traced_gain(df, np.array([-110.0]), cap_db=40.0)
+
+
+def _fake_trace(calls):
+    """A stand-in for Sionna RT: free space minus 7 dB (the 'traced excess'), no path for users above 200 m."""
+
+    def trace(scene, uav, gu, *, frequency_hz, ground_itu_type, settings, cache_dir, progress):
+        calls.append({"ground": ground_itu_type, "settings": settings, "cache_dir": cache_dir, "n": len(uav)})
+        d = np.linalg.norm(uav - gu, axis=1)
+        gain = -(free_space_path_loss_db(d, frequency_hz) + 7.0)
+        gain[gu[:, 2] > 200.0] = -np.inf
+        progress(len(np.unique(uav, axis=0)), len(np.unique(uav, axis=0)))
+        return pd.DataFrame({"gain_db": gain, "mechanism": "none", "n_paths": 1})
+
+    return trace
+
+
+def test_backend_sionna_relabels_through_the_stage(tmp_path, params_file, monkeypatch):
+    calls = []
+    monkeypatch.setattr(sionna_backend, "require", lambda: None)
+    monkeypatch.setattr(sionna_backend, "trace", _fake_trace(calls))
+    out = tmp_path / "art"
+    args = ["gen-data", "--params", str(params_file), "--out", str(out), *TINY, "--backend", "sionna"]
+    r = runner.invoke(app, [*args, "--set", "gen_data.sionna_samples_per_src=1234"], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    df, meta = read_table(out / "data" / "pathloss.parquet", schema="pathloss")
+    cap = 40.0  # ChannelParams.max_diffraction_db
+    expected_excess = np.where(df.gu_z_m > 200.0, cap, 7.0)
+    np.testing.assert_allclose(df.diffraction_db, expected_excess, atol=1e-9)
+    np.testing.assert_allclose(
+        df.gain_db, -(df.fspl_db + expected_excess + df.vegetation_db) + df.shadow_db, atol=1e-9
+    )
+    assert (df.reflection_db == 0).all()
+    (call,) = calls
+    assert call["n"] == len(df) and call["ground"] == "medium_dry_ground"
+    assert call["settings"].samples_per_src == 1234 and call["settings"].wall_material == "concrete"
+    assert call["cache_dir"] == out / "cache" / "sionna"
+    backend = meta["backend"]
+    assert backend["name"] == "sionna-rt" and backend["samples_per_src"] == 1234
+    assert meta["params"]["gen_data"]["backend"] == "sionna"
+    # the embedded backend records itself, and labels differently
+    r = runner.invoke(app, ["gen-data", "--params", str(params_file), "--out", str(tmp_path / "e"), *TINY])
+    assert r.exit_code == 0, r.output
+    assert read_meta(tmp_path / "e" / "data" / "pathloss.parquet")["backend"] == {"name": "embedded"}
+
+
+def test_backend_sionna_without_sionna_is_one_line_and_no_output(tmp_path, params_file, monkeypatch):
+    monkeypatch.setattr(sionna_backend, "available", lambda: False)
+    out = tmp_path / "art"
+    r = runner.invoke(
+        app, ["gen-data", "--params", str(params_file), "--out", str(out), *TINY, "--backend", "sionna"]
+    )
+    assert r.exit_code == 2
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "make sionna" in lines[0], r.output
+    assert not (out / "data").exists()
+
+
+def test_backend_sionna_real_trace_and_cache(tmp_path, params_file):
+    pytest.importorskip("sionna.rt")
+    if sionna_backend.find_libllvm() is None:
+        pytest.skip("no libLLVM >= 17 (make sionna)")
+    city = tmp_path / "city.yaml"
+    city.write_text(CITY + "plants: []\n")
+    args = [*TINY, "--users-per-batch", "3", "--scene", str(city), "--backend", "sionna"]
+    args += ["--set", "gen_data.sionna_samples_per_src=20000"]
+    a = tmp_path / "a"
+    r = runner.invoke(
+        app, ["gen-data", "--params", str(params_file), "--out", str(a), *args], catch_exceptions=False
+    )
+    assert r.exit_code == 0, r.output
+    df, meta = read_table(a / "data" / "pathloss.parquet", schema="pathloss")
+    assert len(df) == 6 * 3 and np.isfinite(df.gain_db).all() and meta["backend"]["name"] == "sionna-rt"
+    # LoS links of Sionna (direct ray + ground ray + walls) are within a few dB of free space
+    los = df[df.los]
+    assert len(los) and (los.diffraction_db.abs() < 6.0).all()
+    assert len(list((a / "cache" / "sionna").glob("sionna-*.parquet"))) == 1
+    # a rerun reads the cache: identical labels although Sionna with diffraction is not reproducible
+    r = runner.invoke(
+        app, ["gen-data", "--params", str(params_file), "--out", str(a), *args], catch_exceptions=False
+    )
+    assert r.exit_code == 0, r.output
+    again, _ = read_table(a / "data" / "pathloss.parquet", schema="pathloss")
+    np.testing.assert_array_equal(again.gain_db, df.gain_db)
