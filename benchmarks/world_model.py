@@ -4,7 +4,8 @@ Prints one JSON object per line: pairs per second for 1e5 and 1e6 (UAV, user) pa
 60-building, 40-plant city (``Scene.random(SceneParams(n_buildings=60, n_plants=40), rng(0))``), UAVs
 uniform in [0, 1000]^2 x [250, 750] m, users from ``scene.sample_ground_users`` at the paper's
 heights (0-250 m) and at street level (1.5 m), for 1 worker thread (the default) and for one thread
-per CPU (``ChannelParams(workers=None)``).
+per CPU (``ChannelParams(workers=None)``), for the default world (``"world": "default"``) and for the
+world with the options of ``validate-world`` (``"options"``: ground ray, wall reflections, Deygout).
 
     python benchmarks/world_model.py [--repeats 3] [--sizes 100000 1000000]
 
@@ -15,6 +16,7 @@ first call of a scene (shadowing table) is reported separately as ``cold_start_s
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import platform
@@ -24,6 +26,12 @@ import numpy as np
 
 from ckmtool.channel import ChannelParams, World
 from ckmtool.scene import Scene, SceneParams
+
+VARIANTS = {
+    "default": {},
+    "options": {"ground_reflection": True, "wall_reflections": True, "diffraction": "deygout"},
+}
+"""World variants measured: the default (base.channel) and validate-world's ``options`` world."""
 
 
 def _pairs(scene: Scene, n: int, rng: np.random.Generator, user_height_m: tuple[float, float]):
@@ -53,8 +61,9 @@ def main(argv=None) -> None:
     for users, height in (("paper_0-250m", (0.0, 250.0)), ("street_1.5m", (1.5, 1.5))):
         for n in args.sizes:
             uav, gu = _pairs(scene, n, np.random.default_rng(1), height)
-            for workers in (1, None):  # None: one thread per CPU
-                world = World(scene, params=ChannelParams(workers=workers))
+            for (variant, options), workers in itertools.product(VARIANTS.items(), (1, None)):
+                world = World(scene, params=ChannelParams(workers=workers), **options)
+                world.terms(uav[:100], gu[:100])  # compiles the wall loops on a first run (numba cache)
                 best = np.inf
                 for _ in range(args.repeats):
                     t = time.perf_counter()
@@ -64,6 +73,7 @@ def main(argv=None) -> None:
                     json.dumps(
                         {
                             "benchmark": "world_model",
+                            "world": variant,
                             "users": users,
                             "n_pairs": n,
                             "workers": workers if workers is not None else os.cpu_count(),

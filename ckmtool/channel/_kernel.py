@@ -580,10 +580,6 @@ def evaluate(
     return out
 
 
-_WALL_OFFSET_M = 0.01  # the specular point is moved this far off its wall for the legs' blocking test
-_FACES = ((0, 0, -1.0), (0, 2, 1.0), (1, 1, -1.0), (1, 3, 1.0))  # (axis, box column, outward sign)
-
-
 def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
     """Summed power gain of the first-order specular reflections off building walls. [-, n]
 
@@ -595,55 +591,23 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
     length is ``d_r = |u - g'|`` and the grazing angle ``psi = asin((du + dg) / d_r)``; the ray
     counts when both legs miss every building (geometric test, like the ground ray), with power
     ``|Gamma(psi)|^2 (lambda / (4 pi d_r))^2`` (polarisation-averaged Fresnel coefficient of
-    ``ChannelParams.wall_material``, ITU-R P.2040-3). Foliage on the legs is not counted.
+    ``ChannelParams.wall_material``, ITU-R P.2040-3). Foliage on the legs is not counted. The loops
+    are compiled (:mod:`ckmtool.channel._reflections`).
     """
-    b = model.buildings[0].astype(float)  # unmirrored, tallest first
-    lam = model.lam
-    n = len(uav)
-    step = _rows_per_slab(len(b))
-    hits = []  # (pair, spec x, y, z, d_r, sin psi)
-    for start in range(0, n, step):
-        u, g = uav[start : start + step], gu[start : start + step]
-        for axis, col, sign in _FACES:
-            o = 1 - axis
-            c = b[None, :, col]
-            du = sign * (u[:, axis, None] - c)
-            dg = sign * (g[:, axis, None] - c)
-            pi, bi = np.nonzero((du > 0) & (dg > 0))
-            if not len(pi):
-                continue
-            du, dg, cc = du[pi, bi], dg[pi, bi], c[0, bi]
-            uu, gg = u[pi], g[pi]
-            t = du / (du + dg)
-            w = uu[:, o] + t * (gg[:, o] - uu[:, o])
-            z = uu[:, 2] + t * (gg[:, 2] - uu[:, 2])
-            ok = (w >= b[bi, o]) & (w <= b[bi, o + 2]) & (z >= 0) & (z <= b[bi, 4])
-            if not ok.any():
-                continue
-            k = np.flatnonzero(ok)
-            spec = np.empty((len(k), 3))
-            spec[:, axis] = cc[k] + sign * _WALL_OFFSET_M
-            spec[:, o] = w[k]
-            spec[:, 2] = z[k]
-            across = du[k] + dg[k]
-            d_r = np.sqrt(across**2 + (gg[k, o] - uu[k, o]) ** 2 + (gg[k, 2] - uu[k, 2]) ** 2)
-            hits.append((pi[k] + start, spec, d_r, across / d_r))
-    out = np.zeros(n)
-    if not hits:
+    from ckmtool.channel import _reflections
+
+    b = np.ascontiguousarray(model.buildings[0], dtype=float)  # unmirrored, tallest first
+    uav = np.ascontiguousarray(uav, dtype=float)
+    gu = np.ascontiguousarray(gu, dtype=float)
+    out = np.zeros(len(uav))
+    pair, _, _, spec, d_r, sin_psi = _reflections.candidates(uav, gu, b)
+    if not len(pair):
         return out
-    pair = np.concatenate([h[0] for h in hits])
-    spec = np.concatenate([h[1] for h in hits])
-    d_r = np.concatenate([h[2] for h in hits])
-    sin_psi = np.concatenate([h[3] for h in hits])
-    clear = np.ones(len(pair), bool)
-    for end in (uav[pair], gu[pair]):  # both legs must miss every building
-        leg = _outputs(len(pair), vegetation=False, shadowing=False)
-        _evaluate(model, end, spec, leg, vegetation=False, shadowing=False, frequency_hz=frequency_hz)
-        clear &= leg["los"]
+    clear = _reflections.legs_clear(uav, gu, pair, spec, b)
     gamma2 = ground_reflection_coefficient(
         np.arcsin(np.clip(sin_psi, 0.0, 1.0)), frequency_hz, model.params.wall_material
     )
-    power = np.where(clear, gamma2 * (lam / (4.0 * np.pi * np.maximum(d_r, _MIN_DISTANCE_M))) ** 2, 0.0)
+    power = np.where(clear, gamma2 * (model.lam / (4.0 * np.pi * np.maximum(d_r, _MIN_DISTANCE_M))) ** 2, 0.0)
     np.add.at(out, pair, power)
     return out
 
@@ -654,8 +618,11 @@ def _reflection_db(model: _Model, uav, gu, los, frequency_hz):
     Image method over flat ground z = 0: the specular point lies at the horizontal fraction
     ``z_u / (z_u + z_g)`` from the UAV; reflected length ``d_r = sqrt(d_h^2 + (z_u + z_g)^2)``;
     grazing angle ``psi = atan((z_u + z_g) / d_h)``. Incoherent power sum with the direct ray:
-    ``R = 10 log10(1 + |Gamma(psi)|^2 (d / d_r)^2)``.
+    ``R = 10 log10(1 + |Gamma(psi)|^2 (d / d_r)^2)``. The legs' blocking test is compiled
+    (:func:`ckmtool.channel._reflections.legs_clear`).
     """
+    from ckmtool.channel import _reflections
+
     out = np.zeros(len(uav))
     zsum = uav[:, 2] + gu[:, 2]
     cand = np.flatnonzero(los & (zsum > 0))
@@ -664,11 +631,9 @@ def _reflection_db(model: _Model, uav, gu, los, frequency_hz):
     u, g, zs = uav[cand], gu[cand], zsum[cand]
     spec = u + (u[:, 2] / zs)[:, None] * (g - u)
     spec[:, 2] = 0.0
-    clear = np.ones(len(cand), bool)
-    for end in (u, g):  # both legs must miss every building
-        leg = _outputs(len(cand), vegetation=False, shadowing=False)
-        _evaluate(model, end, spec, leg, vegetation=False, shadowing=False, frequency_hz=frequency_hz)
-        clear &= leg["los"]
+    b = np.ascontiguousarray(model.buildings[0], dtype=float)
+    u, g, spec = (np.ascontiguousarray(x, dtype=float) for x in (u, g, spec))
+    clear = _reflections.legs_clear(u, g, np.arange(len(cand)), spec, b)
     dh = np.hypot(u[:, 0] - g[:, 0], u[:, 1] - g[:, 1])
     dist = np.sqrt(dh**2 + (u[:, 2] - g[:, 2]) ** 2)
     d_r = np.hypot(dh, zs)

@@ -1,0 +1,155 @@
+"""Compiled loops of the reflected rays: the wall reflections' image-method search
+(``World.wall_reflections``, :func:`ckmtool.channel._kernel._wall_power`) and the blocking test of
+the legs of every reflected ray, walls and ground (:func:`ckmtool.channel._kernel._reflection_db`).
+
+Both are loops with early exits: a wall is rejected after a few multiplications for most pairs,
+and a pair or leg only meets the buildings taller than its lower end (a specular point lies between
+the two ends' heights and below the roof). In NumPy each would be a dense ``[pairs, buildings]``
+array pass; Numba compiles them to the same loops in machine code (``cache=True``: once per machine).
+
+Buildings are rows ``(x_min, y_min, x_max, y_max, height)`` sorted tallest first, in float64.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+WALL_OFFSET_M = 0.01
+"""The specular point is moved this far off its wall (outwards) for the legs' blocking test. [m]"""
+
+
+@njit(cache=True, nogil=True)
+def _n_taller(b, z):
+    """Number of buildings (tallest first) at least ``z`` high."""
+    k = 0
+    while k < b.shape[0] and b[k, 4] >= z:
+        k += 1
+    return k
+
+
+@njit(cache=True, nogil=True)
+def candidates(uav, gu, b):
+    """Every (pair, wall) whose specular point lies inside the wall. [arrays of the hits]
+
+    Returns ``(pair [m], face [m], building [m], spec [m, 3], d_r [m], sin_psi [m])``: the pair's
+    index, the face (0: x_min, 1: x_max, 2: y_min, 3: y_max) and the building, the specular point
+    (moved :data:`WALL_OFFSET_M` off the wall), the reflected length ``|u - g'|`` and the sine of
+    the grazing angle ``(du + dg) / d_r``. Both ends must lie outside the wall's plane, so of the two
+    walls of a building across one axis at most one can reflect a pair.
+    """
+    n = uav.shape[0]
+    cap = max(16, n // 4)
+    pair = np.empty(cap, np.int64)
+    fk = np.empty(cap, np.int64)
+    bk = np.empty(cap, np.int64)
+    spec = np.empty((cap, 3))
+    d_r = np.empty(cap)
+    sin_psi = np.empty(cap)
+    e = np.empty(3)
+    f = np.empty(3)
+    m = 0
+    for i in range(n):
+        for a in range(3):
+            e[a] = uav[i, a]
+            f[a] = gu[i, a]
+        kk = _n_taller(b, min(e[2], f[2]))
+        for k in range(kk):
+            h = b[k, 4]
+            for axis in range(2):
+                lo, hi = b[k, axis], b[k, axis + 2]
+                if e[axis] < lo and f[axis] < lo:
+                    c, sign, face = lo, -1.0, 2 * axis
+                elif e[axis] > hi and f[axis] > hi:
+                    c, sign, face = hi, 1.0, 2 * axis + 1
+                else:
+                    continue
+                du = sign * (e[axis] - c)
+                dg = sign * (f[axis] - c)
+                s_ = du + dg
+                # the specular point p = (dg e + du f) / (du + dg): tested without the division
+                if e[2] * dg + f[2] * du > h * s_:  # above the roof (heights >= 0: never below ground)
+                    continue
+                other = 1 - axis
+                ws = e[other] * dg + f[other] * du
+                if ws < b[k, other] * s_ or ws > b[k, other + 2] * s_:
+                    continue
+                t = du / s_
+                w = e[other] + t * (f[other] - e[other])
+                z = e[2] + t * (f[2] - e[2])
+                if m == cap:  # grow the outputs
+                    cap *= 2
+                    pair = _grow(pair, cap)
+                    fk = _grow(fk, cap)
+                    bk = _grow(bk, cap)
+                    spec = _grow2(spec, cap)
+                    d_r = _grow(d_r, cap)
+                    sin_psi = _grow(sin_psi, cap)
+                across = s_
+                dist = np.sqrt(across * across + (f[other] - e[other]) ** 2 + (f[2] - e[2]) ** 2)
+                spec[m, axis] = c + sign * WALL_OFFSET_M
+                spec[m, other] = w
+                spec[m, 2] = z
+                pair[m], fk[m], bk[m] = i, face, k
+                d_r[m] = dist
+                sin_psi[m] = across / dist
+                m += 1
+    return pair[:m], fk[:m], bk[:m], spec[:m], d_r[:m], sin_psi[:m]
+
+
+@njit(cache=True, nogil=True)
+def _grow(x, cap):
+    out = np.empty(cap, x.dtype)
+    out[: len(x)] = x
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _grow2(x, cap):
+    out = np.empty((cap, x.shape[1]), x.dtype)
+    out[: len(x)] = x
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _blocked(p, q, b):
+    """Whether the segment ``p -> q`` passes through a building (slab test on the boxes ``[x0, x1] x
+    [y0, y1] x [0, h]``; only the buildings taller than the segment's lower end can)."""
+    kk = _n_taller(b, min(p[2], q[2]))
+    x_lo, x_hi = min(p[0], q[0]), max(p[0], q[0])
+    y_lo, y_hi = min(p[1], q[1]), max(p[1], q[1])
+    for k in range(kk):
+        if x_hi <= b[k, 0] or x_lo >= b[k, 2] or y_hi <= b[k, 1] or y_lo >= b[k, 3]:
+            continue  # the segment's bounding box misses the footprint
+        t0, t1 = 0.0, 1.0
+        for axis in range(3):
+            lo = b[k, axis] if axis < 2 else 0.0
+            hi = b[k, axis + 2] if axis < 2 else b[k, 4]
+            d = q[axis] - p[axis]
+            if d == 0.0:
+                if p[axis] <= lo or p[axis] >= hi:
+                    t0, t1 = 1.0, 0.0
+                    break
+            else:
+                a0 = (lo - p[axis]) / d
+                a1 = (hi - p[axis]) / d
+                if a0 > a1:
+                    a0, a1 = a1, a0
+                t0 = max(t0, a0)
+                t1 = min(t1, a1)
+                if t0 >= t1:
+                    break
+        if t0 < t1:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def legs_clear(start, end, pair, spec, b):
+    """Whether both legs ``start[pair] -> spec`` and ``spec -> end[pair]`` of each reflected ray miss
+    every building. [bool, m]"""
+    out = np.empty(pair.shape[0], np.bool_)
+    for m in range(pair.shape[0]):
+        i = pair[m]
+        out[m] = not _blocked(start[i], spec[m], b) and not _blocked(spec[m], end[i], b)
+    return out
