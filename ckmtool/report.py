@@ -15,7 +15,9 @@ Two claims use other rules:
 - *PPO converges near 50 s* reads the last :data:`CONVERGENCE_TAIL_DIVISOR`-th (5 %) of the training
   episodes of the log given: **holds** when their success rate is at least
   :data:`CONVERGENCE_MIN_SUCCESS` and the 95 % CI of their flight time overlaps
-  :data:`CONVERGENCE_TARGET_S` ± :data:`CONVERGENCE_TOLERANCE_S`.
+  :data:`CONVERGENCE_TARGET_S` ± :data:`CONVERGENCE_TOLERANCE_S`. With the logs of several training
+  seeds (a ``training_seed`` column), every seed's tail must reach that success rate and the CI is
+  the t interval over the seeds' mean tail flight times.
 """
 
 from __future__ import annotations
@@ -190,21 +192,7 @@ def claims(
     out.append(("At CEP 5 m flight time PEC < CKM < LoS", both, f"{e1}; {e2}"))
     # 4. convergence near 50 s
     if convergence is not None and len(convergence):
-        tail = convergence.iloc[-max(1, len(convergence) // CONVERGENCE_TAIL_DIVISOR) :]
-        ok = tail[tail.success]
-        rate = tail.success.mean()
-        if len(ok) >= 2:
-            from ckmtool.stats import mean_ci
-
-            m, lo, hi = mean_ci(ok.flight_time_s, bounds=(0.0, np.inf))  # a flight time is >= 0
-            near = (
-                lo <= CONVERGENCE_TARGET_S + CONVERGENCE_TOLERANCE_S
-                and hi >= CONVERGENCE_TARGET_S - CONVERGENCE_TOLERANCE_S
-            )
-            verdict = "holds" if (rate >= CONVERGENCE_MIN_SUCCESS and near) else "does not hold"
-            ev = f"last {len(tail)} training episodes: success {rate:.0%}, flight time {m:.1f} s [{lo:.1f}, {hi:.1f}]"
-        else:
-            verdict, ev = "does not hold", f"last {len(tail)} training episodes: success {rate:.0%}"
+        verdict, ev = _convergence(convergence)
         out.append(("PPO converges to a completion time near 50 s (Fig. 9)", verdict, ev))
     else:
         out.append(
@@ -256,6 +244,37 @@ def seeds_sentence(summary: pd.DataFrame) -> str:
         "'seeds [lo, hi]' the interval over training seeds (Student t of the per-seed means). A claim "
         "pairs the policies by layout within each seed and holds only when both intervals exclude 0."
     )
+
+
+def _convergence(logs: pd.DataFrame) -> tuple[str, str]:
+    """Verdict and evidence of the convergence claim from one log or several seeds' (``training_seed``)."""
+    from ckmtool.stats import mean_ci
+
+    seeds = logs.groupby("training_seed", sort=True) if "training_seed" in logs else [(0, logs)]
+    tails = [(s, g.iloc[-max(1, len(g) // CONVERGENCE_TAIL_DIVISOR) :]) for s, g in seeds]
+    rates = [float(t.success.mean()) for _, t in tails]
+    if len(tails) == 1:
+        tail = tails[0][1]
+        ok = tail[tail.success]
+        if len(ok) < 2:
+            return "does not hold", f"last {len(tail)} training episodes: success {rates[0]:.0%}"
+        m, lo, hi = mean_ci(ok.flight_time_s, bounds=(0.0, np.inf))  # a flight time is >= 0
+        what = f"last {len(tail)} training episodes: success {rates[0]:.0%}"
+    else:
+        means = [t.flight_time_s[t.success].mean() for _, t in tails]
+        if any(not np.isfinite(x) for x in means):
+            return "does not hold", f"{len(tails)} training seeds: a seed's tail has no success"
+        m, lo, hi = mean_ci(means, bounds=(0.0, np.inf))
+        what = (
+            f"{len(tails)} training seeds, last {min(len(t) for _, t in tails)}+ episodes each: success "
+            f"{min(rates):.0%}–{max(rates):.0%}; interval over the seeds' means"
+        )
+    near = (
+        lo <= CONVERGENCE_TARGET_S + CONVERGENCE_TOLERANCE_S
+        and hi >= CONVERGENCE_TARGET_S - CONVERGENCE_TOLERANCE_S
+    )
+    verdict = "holds" if (min(rates) >= CONVERGENCE_MIN_SUCCESS and near) else "does not hold"
+    return verdict, f"{what}, flight time {m:.1f} s [{lo:.1f}, {hi:.1f}]"
 
 
 def summary_markdown(

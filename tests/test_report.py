@@ -157,6 +157,33 @@ def test_convergence_claim_reads_the_last_five_percent():
     assert _verdict("PPO converges", paired=None, sweep=None, convergence=None) == NOT
 
 
+def test_convergence_claim_over_training_seeds_by_hand():
+    # three seeds whose tails (the last 5 of 100 episodes) average 40, 41 and 42 s: mean 41 s, sd 1,
+    # t(0.975, 2) = 4.303, half-width 4.303 / sqrt(3) = 2.484 -> [38.52, 43.48], which overlaps the
+    # band [40, 60]: the claim holds
+    n, claim = 100, "PPO converges"
+
+    def seeds(means, success=True):
+        return pd.concat(
+            [
+                _log(n, [90.0] * (n - 5) + [m - 2, m - 1, m, m + 1, m + 2], success).assign(training_seed=s)
+                for s, m in enumerate(means)
+            ],
+            ignore_index=True,
+        )
+
+    logs = seeds([40.0, 41.0, 42.0])
+    (evidence,) = [e for c, _, e in claims(paired=None, sweep=None, convergence=logs) if c.startswith(claim)]
+    assert _verdict(claim, paired=None, sweep=None, convergence=logs) == "holds"
+    assert "3 training seeds" in evidence and "41.0 s [38.5, 43.5]" in evidence
+    # seeds at 30, 31 and 32 s: [28.52, 33.48] misses the band
+    assert _verdict(claim, paired=None, sweep=None, convergence=seeds([30.0, 31.0, 32.0])) == "does not hold"
+    # one seed whose tail never succeeds
+    bad = logs.copy()
+    bad.loc[(bad.training_seed == 2) & (bad.flight_time_s < 90.0), "success"] = False
+    assert _verdict(claim, paired=None, sweep=None, convergence=bad) == "does not hold"
+
+
 def test_summary_markdown_has_every_policy_and_claim():
     summary = pd.DataFrame(
         [

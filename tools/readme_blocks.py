@@ -53,7 +53,7 @@ def bench_table(rows: list[dict]) -> str:
     for r in rows:
         b = r.get("benchmark") or r.get("bench")
         if b == "world_model":
-            case = f"{r['users']}, {r['n_pairs']:.0e} pairs, {r['workers']} worker(s)"
+            case = f"{r.get('world', 'default')} world, {r['users']}, {r['n_pairs']:.0e} pairs, {r['workers']} worker(s)"
             out.append(f"| world model | {case} | {r['pairs_per_s'] / 1e6:.2f} M pairs/s |")
         elif b == "predict_gain_db":
             arch = f"{r['arch']}, " if r.get("arch") else ""

@@ -57,7 +57,8 @@ BOUND_KEYS = (
 COMPENSATED = "offset"
 """Compensation of the second flight of ``evaluate.compensated`` runs (job name ``<run>+offset``)."""
 CONVERGENCE_RUNS = (RunName.policy("pec", 5.0), RunName.policy("oracle", 0.0))
-"""Training logs checked by the report's convergence claim, the first that exists."""
+"""Training logs checked by the report's convergence claim: of the first run that is trained, the logs of
+every training seed (``evaluate.policy_seeds``) that exists."""
 
 
 @dataclass(frozen=True)
@@ -369,7 +370,13 @@ def _users_table(jobs, layouts, n_users: int) -> pd.DataFrame:
 
 
 def report_markdown(
-    layout: ArtifactLayout, summary: pd.DataFrame, paired: pd.DataFrame, *, params_profile, truth="world"
+    layout: ArtifactLayout,
+    summary: pd.DataFrame,
+    paired: pd.DataFrame,
+    *,
+    params_profile,
+    truth="world",
+    policy_seeds=(),
 ) -> str:
     """The text of ``summary.md``: the policy table and the paper's claims, from the tables only
     (no path or date in it: the same run gives the same bytes wherever the artifacts are)."""
@@ -379,9 +386,16 @@ def report_markdown(
     seeds = read_table(layout.ckm_seeds, schema="ckm_seeds")[0] if layout.ckm_seeds.exists() else None
     convergence = None
     for run in CONVERGENCE_RUNS:
-        log = layout.policy(run) / POLICY_EPISODES
-        if log.exists():
-            convergence = read_table(log, schema="policy_episodes")[0]
+        if (layout.policy(run) / POLICY_EPISODES).exists():  # every training seed's log of the run
+            logs = [(s, layout.policy(run, s) / POLICY_EPISODES) for s in (0, *policy_seeds)]
+            convergence = pd.concat(
+                [
+                    read_table(p, schema="policy_episodes")[0].assign(training_seed=s)
+                    for s, p in logs
+                    if p.exists()
+                ],
+                ignore_index=True,
+            )
             break
     text = summary_markdown(
         summary,
@@ -459,7 +473,14 @@ def run(
     all_params = {"base": to_dict(base), "evaluate": to_dict(params)}
     meta = provenance(stage=STAGE, schema="eval_episodes", params=all_params, seed=params.layout_seed)
     meta["run_id"] = run_id(meta, tables.values())
-    text = report_markdown(layout, tables["summary"], paired, params_profile=profile, truth=params.truth)
+    text = report_markdown(
+        layout,
+        tables["summary"],
+        paired,
+        params_profile=profile,
+        truth=params.truth,
+        policy_seeds=params.policy_seeds,
+    )
     written = {name: layout.eval_table(name) for name in tables}
     written |= {"report": layout.eval_report, "metrics": layout.eval_metrics}
     target = layout.eval_dir
