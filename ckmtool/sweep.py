@@ -359,6 +359,8 @@ def run_trial(trial: Trial) -> pd.DataFrame:
         root = prepare_root(trial)
         base, policy = stages["train_policy"]
         train_policy.run(base, policy, root, profile=trial.profile)
+        if policy.seed:  # trained into policy/<run>-seed<s>: the trial's evaluation flies it as <run>
+            _link(root.policy(policy.run_name), root.policy(policy.run_name, policy.seed))
         base_e, params = stages["evaluate"]
         written = evaluate.run(base_e, params, root, policy_params=policy, profile=trial.profile)
         rows, _ = read_table(written["summary"], schema="eval_summary")

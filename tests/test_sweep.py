@@ -238,7 +238,8 @@ def test_policy_trials_and_a_failing_one(base, tmp_path):
         "kind": "policy",
         "profile": "small",
         "artifacts": str(art),
-        "grid": {"base.seed": [0, 1]},
+        "grid": {"train_policy.seed": [0, 1]},
+        "over": "train_policy.seed",
         "fixed": {
             "train_policy.knowledge": episodes["--knowledge"],
             "train_policy.cep_m": 0,
@@ -266,6 +267,16 @@ def test_policy_trials_and_a_failing_one(base, tmp_path):
     assert set(summary.policy) == {"oracle-cep0"} and (summary.n[summary.metric == "success_rate"] == 2).all()
     results = sorted(SweepLayout(out).results_dir.glob("*.parquet"))
     assert len(results) == 2 and all(len(pd.read_parquet(p)) == 1 for p in results)  # one summary row each
+    # each trial flew its own training seed (seed 1: policy/oracle-cep0-seed1, linked as its run)
+    flown = {}
+    for p in results:
+        row = pd.read_parquet(p).iloc[0]
+        info = json.loads(
+            (SweepLayout(out).trial(row.trial_id) / "policy" / "oracle-cep0" / "policy.json").read_text()
+        )
+        flown[int(row["train_policy.seed"])] = info["training_seed"]
+    assert flown == {0: 0, 1: 1}
+    assert summary.n[summary.metric == "success_rate"].tolist() == [2]
     bad = {
         **spec,
         "fixed": {**spec["fixed"], "train_policy.knowledge": "ckm"},
