@@ -123,3 +123,15 @@ def test_backend_sionna_real_trace_and_cache(tmp_path, params_file):
     assert r.exit_code == 0, r.output
     again, _ = read_table(a / "data" / "pathloss.parquet", schema="pathloss")
     np.testing.assert_array_equal(again.gain_db, df.gain_db)
+
+
+def test_eval_ckm_leaves_out_the_references_of_traced_labels(capsys):
+    # the reference rows are floors of the world that labelled the data; Sionna labels have none
+    from ckmtool.ckm.params import EvalCkmParams
+    from ckmtool.pipeline.eval_ckm import _references
+
+    params = EvalCkmParams()
+    assert params.references  # the default asks for them
+    meta = {"backend": {"name": "sionna-rt"}}
+    assert _references(params, None, meta, None, None, seed=0) == {}
+    assert "labelled by sionna-rt" in capsys.readouterr().err

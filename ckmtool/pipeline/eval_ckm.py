@@ -31,7 +31,7 @@ from ckmtool.config import BaseParams, ConfigError, to_dict
 from ckmtool.knowledge import load_ckm, make_predictor
 from ckmtool.pipeline.inputs import dataset_world, load_dataset
 from ckmtool.pipeline.layout import CKM_MODEL, ArtifactLayout
-from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
+from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng, warn
 from ckmtool.pipeline.train_ckm import split
 
 STAGE = "eval-ckm"
@@ -102,6 +102,10 @@ def _fit_baselines(names, base, params, scene, train_df, progress) -> dict:
 def _references(params: EvalCkmParams, scene, data_meta, data_path, train_df, seed: int) -> dict:
     """The reference predictors of ``eval_ckm.references``, kriging from all training rows."""
     if not params.references:
+        return {}
+    labeller = (data_meta.get("backend") or {}).get("name", "embedded")
+    if labeller != "embedded":  # the references are floors of the world that labelled the data
+        warn(f"the data were labelled by {labeller}, not the embedded world: no reference rows")
         return {}
     try:
         world, data_base = dataset_world(data_meta, scene, data_path)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 import os
+import sys
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
@@ -26,6 +27,11 @@ Progress = Callable[..., AbstractContextManager[list[Update]]]
 def no_progress(*tasks: tuple[str, int]) -> Iterator[list[Update]]:
     """The silent progress: one no-op update per task."""
     yield [lambda done, total=None: None for _ in tasks]
+
+
+def warn(message: str) -> None:
+    """One ``warning: ...`` line on stderr (a stage goes on)."""
+    print(f"warning: {message}", file=sys.stderr)
 
 
 @contextmanager

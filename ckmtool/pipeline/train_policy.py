@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -20,13 +19,9 @@ from ckmtool.imitation import warm_start_rounds
 from ckmtool.pipeline.inputs import env_kwargs_for
 from ckmtool.pipeline.layout import ArtifactLayout
 from ckmtool.pipeline.policy_io import save_policy
-from ckmtool.pipeline.support import Progress, Stream, ensure_writable, no_progress, stream_rng
+from ckmtool.pipeline.support import Progress, Stream, ensure_writable, no_progress, stream_rng, warn
 
 STAGE = "train-policy"
-
-
-def _warn(message: str) -> None:
-    print(f"warning: {message}", file=sys.stderr)
 
 
 def _fingerprint(all_params: dict, env_kwargs: dict) -> str:
@@ -107,7 +102,7 @@ def run(
             on_episode=lambda done: update(min(done, params.episodes)),
             tensorboard_log=tensorboard_log,
             on_imitation_round=on_round,
-            on_notice=notice or _warn,
+            on_notice=notice or warn,
         )
         update(len(episodes))
         if on_round is not None:  # a resumed run did its warm start before the checkpoint
