@@ -600,10 +600,25 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
     uav = np.ascontiguousarray(uav, dtype=float)
     gu = np.ascontiguousarray(gu, dtype=float)
     out = np.zeros(len(uav))
-    pair, _, _, spec, d_r, sin_psi = _reflections.candidates(uav, gu, b)
+    n = len(uav)
+    workers = model.params.workers if model.params.workers is not None else _DEFAULT_WORKERS
+    parts = min(workers, max(1, n // 8192))  # the loops release the GIL: one slice per thread
+
+    def search(sl):
+        pair, _, _, spec, d_r, sin_psi = _reflections.candidates(uav[sl], gu[sl], b)
+        clear = _reflections.legs_clear(uav[sl], gu[sl], pair, spec, b)
+        return pair + sl.start, d_r, sin_psi, clear
+
+    cuts = np.linspace(0, n, parts + 1).astype(int)
+    slices = [slice(int(a), int(z)) for a, z in zip(cuts[:-1], cuts[1:], strict=True)]
+    if parts > 1:
+        with ThreadPoolExecutor(max_workers=parts) as pool:
+            found = list(pool.map(search, slices))
+    else:
+        found = [search(sl) for sl in slices]
+    pair, d_r, sin_psi, clear = (np.concatenate(x) for x in zip(*found, strict=True))
     if not len(pair):
         return out
-    clear = _reflections.legs_clear(uav, gu, pair, spec, b)
     gamma2 = ground_reflection_coefficient(
         np.arcsin(np.clip(sin_psi, 0.0, 1.0)), frequency_hz, model.params.wall_material
     )
