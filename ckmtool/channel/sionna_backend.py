@@ -48,6 +48,7 @@ __all__ = [
     "available",
     "build_scene",
     "find_libllvm",
+    "itu_materials",
     "itu_type",
     "require",
     "trace",
@@ -113,6 +114,15 @@ def itu_type(material, *, key: str) -> str:
         if any(tuple(material) == tuple(c) for c in ranges.values()):
             return name
     raise UserError(f"{key} {list(material)} is no ITU-R P.2040 table entry")
+
+
+def itu_materials(channel_params) -> tuple[str, str]:
+    """``(ground, walls)``: the ITU-R P.2040 names of ``ChannelParams.ground_material`` and
+    ``wall_material``, the materials Sionna gives the ground and the buildings."""
+    return (
+        itu_type(channel_params.ground_material, key="channel_model.ground_material"),
+        itu_type(channel_params.wall_material, key="channel_model.wall_material"),
+    )
 
 
 def available() -> bool:

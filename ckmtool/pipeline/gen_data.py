@@ -105,16 +105,6 @@ def run(
     return written
 
 
-def _ground_and_walls(base: BaseParams) -> tuple[str, str]:
-    from ckmtool.channel.sionna_backend import itu_type
-
-    model = base.channel_model
-    return (
-        itu_type(model.ground_material, key="channel_model.ground_material"),
-        itu_type(model.wall_material, key="channel_model.wall_material"),
-    )
-
-
 def _backend_meta(base: BaseParams, params: GenDataParams) -> dict:
     """Who labelled the rows (provenance ``backend``): the embedded world, or Sionna RT and its settings."""
     if params.backend != "sionna":
@@ -123,7 +113,7 @@ def _backend_meta(base: BaseParams, params: GenDataParams) -> dict:
 
     from ckmtool.channel import sionna_backend
 
-    ground, walls = _ground_and_walls(base)
+    ground, walls = sionna_backend.itu_materials(base.channel_model)
     settings = dataclasses.replace(params.sionna_settings(), wall_material=walls)
     return {
         "name": "sionna-rt",
@@ -145,7 +135,7 @@ def _relabel_sionna(
     from ckmtool.channel import sionna_backend
     from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
 
-    ground, walls = _ground_and_walls(base)
+    ground, walls = sionna_backend.itu_materials(base.channel_model)
     uav, gu = df[list(UAV_COLUMNS)].to_numpy(), df[list(GU_COLUMNS)].to_numpy()
     n_sources = len(np.unique(uav, axis=0))
     label = "Sionna RT: UAV positions" + (" (damaged city)" if damaged else "")

@@ -37,7 +37,8 @@ def run(
     layout = ArtifactLayout.of(layout)
     ensure_writable(layout.root)
     out = layout.validate_world_dir
-    ground = sionna_backend.itu_type(base.channel_model.ground_material, key="channel_model.ground_material")
+    ground, walls = sionna_backend.itu_materials(base.channel_model)
+    settings = dataclasses.replace(settings_of(params), wall_material=walls)
     rng = stream_rng(base.seed, Stream.VALIDATE_WORLD)
     scene_params = dataclasses.replace(base.scene, n_plants=0)  # Sionna has no foliage
     ch = base.channel
@@ -68,7 +69,7 @@ def run(
                 gu,
                 frequency_hz=base.radio.frequency_hz,
                 ground_itu_type=ground,
-                settings=settings_of(params),
+                settings=settings,
                 cache_dir=out / "cache",
                 progress=lambda k, _n, done=done: update(done + k),
             )
@@ -83,7 +84,7 @@ def run(
     )
     meta["sionna"] = {
         "version": sionna_backend.SIONNA_VERSION,
-        **dataclasses.asdict(settings_of(params)),
+        **dataclasses.asdict(settings),
         "ground": ground,
     }
     written = {"pairs": write_table(table, out / "pairs.parquet", schema="world_validation", meta=meta)}
