@@ -135,3 +135,24 @@ def test_eval_ckm_leaves_out_the_references_of_traced_labels(capsys):
     meta = {"backend": {"name": "sionna-rt"}}
     assert _references(params, None, meta, None, None, seed=0) == {}
     assert "labelled by sionna-rt" in capsys.readouterr().err
+
+
+def test_validate_world_through_the_cli_with_a_stand_in_tracer(tmp_path, params_file, monkeypatch):
+    # the stage's plumbing without Sionna: pairs drawn, traced, compared, written with the materials
+    calls = []
+    monkeypatch.setattr(sionna_backend, "trace", _fake_trace(calls))
+    monkeypatch.setattr(sionna_backend, "require", lambda: None)
+    out = tmp_path / "art"
+    sets = ["validate_world.n_cities=1", "validate_world.n_pairs=20", "validate_world.n_uavs=2"]
+    args = ["validate-world", "--params", str(params_file), "--out", str(out)]
+    r = runner.invoke(app, [*args, *(x for s in sets for x in ("--set", s))], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    table, meta = read_table(out / "validate_world" / "pairs.parquet", schema="world_validation")
+    assert len(table) == 2 * 20 and set(table.world) == {"default", "options"}  # two worlds x 20 pairs
+    assert (table.los.sum() // 2, (~table.los).sum() // 2) == (10, 10)  # nlos_fraction 0.5
+    # users at 1.5 m (never above 200 m): the stand-in's gain is free space - 7 dB everywhere
+    np.testing.assert_allclose(table.sionna_gain_db, -(table.fspl_db + 7.0), atol=1e-9)
+    (call,) = calls
+    assert call["settings"].wall_material == "concrete" and call["ground"] == "medium_dry_ground"
+    assert meta["sionna"]["wall_material"] == "concrete"
+    assert "NLoS: median" in (out / "validate_world" / "summary.md").read_text()
