@@ -633,26 +633,15 @@ def _reflection_db(model: _Model, uav, gu, los, frequency_hz):
     Image method over flat ground z = 0: the specular point lies at the horizontal fraction
     ``z_u / (z_u + z_g)`` from the UAV; reflected length ``d_r = sqrt(d_h^2 + (z_u + z_g)^2)``;
     grazing angle ``psi = atan((z_u + z_g) / d_h)``. Incoherent power sum with the direct ray:
-    ``R = 10 log10(1 + |Gamma(psi)|^2 (d / d_r)^2)``. The legs' blocking test is compiled
-    (:func:`ckmtool.channel._reflections.legs_clear`).
+    ``R = 10 log10(1 + |Gamma(psi)|^2 (d / d_r)^2)``. The search and the legs' blocking test are
+    compiled (:func:`ckmtool.channel._reflections.ground_rays`).
     """
     from ckmtool.channel import _reflections
 
     out = np.zeros(len(uav))
-    zsum = uav[:, 2] + gu[:, 2]
-    cand = np.flatnonzero(los & (zsum > 0))
-    if not len(cand):
-        return out
-    u, g, zs = uav[cand], gu[cand], zsum[cand]
-    spec = u + (u[:, 2] / zs)[:, None] * (g - u)
-    spec[:, 2] = 0.0
     b = np.ascontiguousarray(model.buildings[0], dtype=float)
-    u, g, spec = (np.ascontiguousarray(x, dtype=float) for x in (u, g, spec))
-    clear = _reflections.legs_clear(u, g, np.arange(len(cand)), spec, b)
-    dh = np.hypot(u[:, 0] - g[:, 0], u[:, 1] - g[:, 1])
-    dist = np.sqrt(dh**2 + (u[:, 2] - g[:, 2]) ** 2)
-    d_r = np.hypot(dh, zs)
-    gamma2 = ground_reflection_coefficient(np.arctan2(zs, dh), frequency_hz, model.params.ground_material)
-    ratio = np.maximum(dist, _MIN_DISTANCE_M) / np.maximum(d_r, _MIN_DISTANCE_M)
-    out[cand] = np.where(clear, 10.0 * np.log10(1.0 + gamma2 * ratio**2), 0.0)
+    uav, gu = np.ascontiguousarray(uav, dtype=float), np.ascontiguousarray(gu, dtype=float)
+    pair, psi, ratio = _reflections.ground_rays(uav, gu, np.ascontiguousarray(los), b, _MIN_DISTANCE_M)
+    gamma2 = ground_reflection_coefficient(psi, frequency_hz, model.params.ground_material)
+    out[pair] = 10.0 * np.log10(1.0 + gamma2 * ratio**2)
     return out

@@ -114,13 +114,25 @@ def _grow2(x, cap):
 @njit(cache=True, nogil=True)
 def _blocked(p, q, b):
     """Whether the segment ``p -> q`` passes through a building (slab test on the boxes ``[x0, x1] x
-    [y0, y1] x [0, h]``; only the buildings taller than the segment's lower end can)."""
+    [y0, y1] x [0, h]``; only the buildings taller than the segment's lower end can, and only with
+    the part of the segment below their roof: its horizontal bounding box is tested first)."""
     kk = _n_taller(b, min(p[2], q[2]))
-    x_lo, x_hi = min(p[0], q[0]), max(p[0], q[0])
-    y_lo, y_hi = min(p[1], q[1]), max(p[1], q[1])
+    dx, dy, dz = q[0] - p[0], q[1] - p[1], q[2] - p[2]
     for k in range(kk):
-        if x_hi <= b[k, 0] or x_lo >= b[k, 2] or y_hi <= b[k, 1] or y_lo >= b[k, 3]:
-            continue  # the segment's bounding box misses the footprint
+        ta, tb = 0.0, 1.0  # the part of the segment at or below the roof h
+        if dz > 0.0:
+            tb = min(1.0, (b[k, 4] - p[2]) / dz)
+        elif dz < 0.0:
+            ta = max(0.0, (b[k, 4] - p[2]) / dz)
+        xa, xb = p[0] + ta * dx, p[0] + tb * dx
+        ya, yb = p[1] + ta * dy, p[1] + tb * dy
+        if (
+            max(xa, xb) <= b[k, 0]
+            or min(xa, xb) >= b[k, 2]
+            or max(ya, yb) <= b[k, 1]
+            or min(ya, yb) >= b[k, 3]
+        ):
+            continue  # that part's bounding box misses the footprint
         t0, t1 = 0.0, 1.0
         for axis in range(3):
             lo = b[k, axis] if axis < 2 else 0.0
@@ -153,3 +165,39 @@ def legs_clear(start, end, pair, spec, b):
         i = pair[m]
         out[m] = not _blocked(start[i], spec[m], b) and not _blocked(spec[m], end[i], b)
     return out
+
+
+@njit(cache=True, nogil=True)
+def ground_rays(uav, gu, los, b, min_distance_m):
+    """The ground-reflected rays of the LoS pairs whose two legs miss every building.
+
+    Image method over flat ground: the specular point lies at the fraction ``z_u / (z_u + z_g)`` of
+    the way from the UAV to the user, at z = 0. Returns ``(pair [m], psi [m], ratio [m])``: the
+    pair's index, the grazing angle ``atan((z_u + z_g) / d_h)`` and ``max(d, d_min) / max(d_r,
+    d_min)`` (direct over reflected length, both floored at ``min_distance_m``).
+    """
+    n = uav.shape[0]
+    pair = np.empty(n, np.int64)
+    psi = np.empty(n)
+    ratio = np.empty(n)
+    spec = np.zeros(3)
+    m = 0
+    for i in range(n):
+        if not los[i]:
+            continue
+        u, g = uav[i], gu[i]
+        zs = u[2] + g[2]
+        if zs <= 0.0:
+            continue
+        f = u[2] / zs
+        spec[0] = u[0] + f * (g[0] - u[0])
+        spec[1] = u[1] + f * (g[1] - u[1])
+        if _blocked(u, spec, b) or _blocked(spec, g, b):
+            continue
+        dh = np.hypot(u[0] - g[0], u[1] - g[1])
+        dist = np.sqrt(dh * dh + (u[2] - g[2]) ** 2)
+        pair[m] = i
+        psi[m] = np.arctan2(zs, dh)
+        ratio[m] = max(dist, min_distance_m) / max(np.hypot(dh, zs), min_distance_m)
+        m += 1
+    return pair[:m], psi[:m], ratio[:m]
