@@ -107,3 +107,27 @@ def test_unknown_diffraction_refused():
 
     with pytest.raises(UserError, match="diffraction must be one of"):
         _world(TWO, diffraction="bullington")
+
+
+def test_grid_walk_finds_the_same_blockers_as_the_plain_loop():
+    # the legs' test walks a footprint grid (2-D DDA); it must agree with testing every building
+    from ckmtool.channel import _reflections
+    from ckmtool.scene import SceneParams
+
+    scene = Scene.random(SceneParams(), np.random.default_rng(7))
+    b = scene.buildings[np.argsort(-scene.buildings[:, 4], kind="stable")].astype(float)
+    x0, y0, cell, nx, ny, start, items = _reflections.footprint_grid(b)
+    grid = np.array([x0, y0, cell, nx, ny], float)
+    rng = np.random.default_rng(8)
+    n = 20_000
+    p = np.column_stack([rng.uniform(-50, 1050, (n, 2)), rng.uniform(0, 300, n)])
+    q = np.column_stack([rng.uniform(-50, 1050, (n, 2)), rng.uniform(0, 300, n)])
+    q[: n // 4, :2] = p[: n // 4, :2] + rng.uniform(-60, 60, (n // 4, 2))  # short legs too
+    q[n // 4 : n // 2, 0] = p[n // 4 : n // 2, 0]  # axis-parallel legs
+    stamp = np.full(len(b), -1, np.int64)
+    walk = np.array(
+        [_reflections._blocked_grid(p[i], q[i], b, grid, start, items, stamp, i) for i in range(n)]
+    )
+    plain = np.array([_reflections._blocked(p[i], q[i], b) for i in range(n)])
+    assert 0.05 < plain.mean() < 0.95  # both outcomes are exercised
+    np.testing.assert_array_equal(walk, plain)

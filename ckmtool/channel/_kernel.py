@@ -281,6 +281,17 @@ class _Model:
             self.buildings.append(_mirror(b, sx, sy))
             self.plants.append(_mirror(pl, sx, sy))
         self.table = _table_for(scene, params) if shadowing else None
+        self._grid = None
+
+    def footprint_grid(self):
+        """``(numbers [5], start, items)``: the uniform grid of the unmirrored footprints that the
+        compiled leg tests walk (:func:`ckmtool.channel._reflections.footprint_grid`), built once."""
+        if self._grid is None:
+            from ckmtool.channel import _reflections
+
+            x0, y0, cell, nx, ny, start, items = _reflections.footprint_grid(self.buildings[0].astype(float))
+            self._grid = (np.array([x0, y0, cell, nx, ny], float), start, items)
+        return self._grid
 
 
 _MODELS: dict = {}  # (id(scene), frequency, params, shadowing) -> (weakref to scene, _Model)
@@ -641,7 +652,9 @@ def _reflection_db(model: _Model, uav, gu, los, frequency_hz):
     out = np.zeros(len(uav))
     b = np.ascontiguousarray(model.buildings[0], dtype=float)
     uav, gu = np.ascontiguousarray(uav, dtype=float), np.ascontiguousarray(gu, dtype=float)
-    pair, psi, ratio = _reflections.ground_rays(uav, gu, np.ascontiguousarray(los), b, _MIN_DISTANCE_M)
+    pair, psi, ratio = _reflections.ground_rays(
+        uav, gu, np.ascontiguousarray(los), b, _MIN_DISTANCE_M, *model.footprint_grid()
+    )
     gamma2 = ground_reflection_coefficient(psi, frequency_hz, model.params.ground_material)
     out[pair] = 10.0 * np.log10(1.0 + gamma2 * ratio**2)
     return out

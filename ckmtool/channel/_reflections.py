@@ -112,47 +112,106 @@ def _grow2(x, cap):
 
 
 @njit(cache=True, nogil=True)
-def _blocked(p, q, b):
-    """Whether the segment ``p -> q`` passes through a building (slab test on the boxes ``[x0, x1] x
-    [y0, y1] x [0, h]``; only the buildings taller than the segment's lower end can, and only with
-    the part of the segment below their roof: its horizontal bounding box is tested first)."""
-    kk = _n_taller(b, min(p[2], q[2]))
+def _hits_building(p, q, b, k):
+    """Whether the segment ``p -> q`` passes through building ``k`` (slab test on the box ``[x0, x1] x
+    [y0, y1] x [0, h]``; the horizontal bounding box of the part below the roof is tested first)."""
     dx, dy, dz = q[0] - p[0], q[1] - p[1], q[2] - p[2]
-    for k in range(kk):
-        ta, tb = 0.0, 1.0  # the part of the segment at or below the roof h
-        if dz > 0.0:
-            tb = min(1.0, (b[k, 4] - p[2]) / dz)
-        elif dz < 0.0:
-            ta = max(0.0, (b[k, 4] - p[2]) / dz)
-        xa, xb = p[0] + ta * dx, p[0] + tb * dx
-        ya, yb = p[1] + ta * dy, p[1] + tb * dy
-        if (
-            max(xa, xb) <= b[k, 0]
-            or min(xa, xb) >= b[k, 2]
-            or max(ya, yb) <= b[k, 1]
-            or min(ya, yb) >= b[k, 3]
-        ):
-            continue  # that part's bounding box misses the footprint
-        t0, t1 = 0.0, 1.0
-        for axis in range(3):
-            lo = b[k, axis] if axis < 2 else 0.0
-            hi = b[k, axis + 2] if axis < 2 else b[k, 4]
-            d = q[axis] - p[axis]
-            if d == 0.0:
-                if p[axis] <= lo or p[axis] >= hi:
-                    t0, t1 = 1.0, 0.0
-                    break
-            else:
-                a0 = (lo - p[axis]) / d
-                a1 = (hi - p[axis]) / d
-                if a0 > a1:
-                    a0, a1 = a1, a0
-                t0 = max(t0, a0)
-                t1 = min(t1, a1)
-                if t0 >= t1:
-                    break
-        if t0 < t1:
+    ta, tb = 0.0, 1.0  # the part of the segment at or below the roof h
+    if dz > 0.0:
+        tb = min(1.0, (b[k, 4] - p[2]) / dz)
+    elif dz < 0.0:
+        ta = max(0.0, (b[k, 4] - p[2]) / dz)
+    xa, xb = p[0] + ta * dx, p[0] + tb * dx
+    ya, yb = p[1] + ta * dy, p[1] + tb * dy
+    if max(xa, xb) <= b[k, 0] or min(xa, xb) >= b[k, 2] or max(ya, yb) <= b[k, 1] or min(ya, yb) >= b[k, 3]:
+        return False  # that part's bounding box misses the footprint
+    t0, t1 = 0.0, 1.0
+    for axis in range(3):
+        lo = b[k, axis] if axis < 2 else 0.0
+        hi = b[k, axis + 2] if axis < 2 else b[k, 4]
+        d = q[axis] - p[axis]
+        if d == 0.0:
+            if p[axis] <= lo or p[axis] >= hi:
+                return False
+        else:
+            a0 = (lo - p[axis]) / d
+            a1 = (hi - p[axis]) / d
+            if a0 > a1:
+                a0, a1 = a1, a0
+            t0 = max(t0, a0)
+            t1 = min(t1, a1)
+            if t0 >= t1:
+                return False
+    return t0 < t1
+
+
+@njit(cache=True, nogil=True)
+def _blocked(p, q, b):
+    """Whether the segment ``p -> q`` passes through a building; only the buildings taller than its
+    lower end can (``b`` tallest first)."""
+    for k in range(_n_taller(b, min(p[2], q[2]))):
+        if _hits_building(p, q, b, k):
             return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _blocked_grid(p, q, b, grid, start, items, stamp, sid):
+    """:func:`_blocked` through the cells of :func:`footprint_grid` that the segment's horizontal
+    projection crosses (a 2-D DDA, Amanatides & Woo 1987), each building tested once (``stamp``)."""
+    kk = _n_taller(b, min(p[2], q[2]))
+    if kk == 0:
+        return False
+    x0, y0, cell, nx, ny = grid[0], grid[1], grid[2], int(grid[3]), int(grid[4])
+    # the part below the tallest roof, clipped to the grid's rectangle (no building outside it)
+    dx, dy, dz = q[0] - p[0], q[1] - p[1], q[2] - p[2]
+    ta, tb = 0.0, 1.0
+    if dz > 0.0:
+        tb = min(tb, (b[0, 4] - p[2]) / dz)
+    elif dz < 0.0:
+        ta = max(ta, (b[0, 4] - p[2]) / dz)
+    for o, d, lo, hi in ((p[0], dx, x0, x0 + nx * cell), (p[1], dy, y0, y0 + ny * cell)):
+        if d == 0.0:
+            if o < lo or o > hi:
+                return False
+        else:
+            a0, a1 = (lo - o) / d, (hi - o) / d
+            if a0 > a1:
+                a0, a1 = a1, a0
+            ta, tb = max(ta, a0), min(tb, a1)
+    if ta > tb:
+        return False
+    gx, gy = (p[0] + ta * dx - x0) / cell, (p[1] + ta * dy - y0) / cell
+    ddx, ddy = (tb - ta) * dx / cell, (tb - ta) * dy / cell  # the clipped part, in cells
+    ix, iy = min(nx - 1, max(0, int(np.floor(gx)))), min(ny - 1, max(0, int(np.floor(gy))))
+    inf = np.inf
+    sx = 1 if ddx > 0 else -1
+    sy = 1 if ddy > 0 else -1
+    tmx = ((ix + 1 - gx) / ddx if ddx > 0 else (ix - gx) / ddx) if ddx != 0.0 else inf
+    tmy = ((iy + 1 - gy) / ddy if ddy > 0 else (iy - gy) / ddy) if ddy != 0.0 else inf
+    tdx = 1.0 / abs(ddx) if ddx != 0.0 else inf
+    tdy = 1.0 / abs(ddy) if ddy != 0.0 else inf
+    for _ in range(nx + ny + 2):
+        c = ix * ny + iy
+        for m in range(start[c], start[c + 1]):
+            k = items[m]
+            if k >= kk:
+                break  # ascending: the rest are lower than the segment's lower end
+            if stamp[k] == sid:
+                continue
+            stamp[k] = sid
+            if _hits_building(p, q, b, k):
+                return True
+        if min(tmx, tmy) > 1.0:
+            break
+        if tmx < tmy:
+            ix += sx
+            tmx += tdx
+        else:
+            iy += sy
+            tmy += tdy
+        if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
+            break
     return False
 
 
@@ -168,19 +227,21 @@ def legs_clear(start, end, pair, spec, b):
 
 
 @njit(cache=True, nogil=True)
-def ground_rays(uav, gu, los, b, min_distance_m):
+def ground_rays(uav, gu, los, b, min_distance_m, grid, start, items):
     """The ground-reflected rays of the LoS pairs whose two legs miss every building.
 
     Image method over flat ground: the specular point lies at the fraction ``z_u / (z_u + z_g)`` of
     the way from the UAV to the user, at z = 0. Returns ``(pair [m], psi [m], ratio [m])``: the
     pair's index, the grazing angle ``atan((z_u + z_g) / d_h)`` and ``max(d, d_min) / max(d_r,
-    d_min)`` (direct over reflected length, both floored at ``min_distance_m``).
+    d_min)`` (direct over reflected length, both floored at ``min_distance_m``). ``grid, start,
+    items``: :func:`footprint_grid` of ``b`` (``grid`` = its first five numbers as floats).
     """
     n = uav.shape[0]
     pair = np.empty(n, np.int64)
     psi = np.empty(n)
     ratio = np.empty(n)
     spec = np.zeros(3)
+    stamp = np.full(b.shape[0], -1, np.int64)
     m = 0
     for i in range(n):
         if not los[i]:
@@ -192,7 +253,9 @@ def ground_rays(uav, gu, los, b, min_distance_m):
         f = u[2] / zs
         spec[0] = u[0] + f * (g[0] - u[0])
         spec[1] = u[1] + f * (g[1] - u[1])
-        if _blocked(u, spec, b) or _blocked(spec, g, b):
+        if _blocked_grid(u, spec, b, grid, start, items, stamp, 2 * i) or _blocked_grid(
+            spec, g, b, grid, start, items, stamp, 2 * i + 1
+        ):
             continue
         dh = np.hypot(u[0] - g[0], u[1] - g[1])
         dist = np.sqrt(dh * dh + (u[2] - g[2]) ** 2)
@@ -201,3 +264,27 @@ def ground_rays(uav, gu, los, b, min_distance_m):
         ratio[m] = max(dist, min_distance_m) / max(np.hypot(dh, zs), min_distance_m)
         m += 1
     return pair[:m], psi[:m], ratio[:m]
+
+
+GRID_CELL_M = 50.0
+"""Side of the cells of :func:`footprint_grid` (about one building side). [m]"""
+
+
+def footprint_grid(b: np.ndarray, cell_m: float = GRID_CELL_M):
+    """Uniform grid of the footprints: ``(x0, y0, cell, nx, ny, start, items)``, the buildings of cell
+    ``(i, j)`` being ``items[start[c]:start[c + 1]]`` with ``c = i * ny + j``, ascending (tallest first)."""
+    x0 = float(min(b[:, 0].min(), 0.0)) if len(b) else 0.0
+    y0 = float(min(b[:, 1].min(), 0.0)) if len(b) else 0.0
+    nx = max(1, int(np.ceil((float(b[:, 2].max()) - x0) / cell_m))) if len(b) else 1
+    ny = max(1, int(np.ceil((float(b[:, 3].max()) - y0) / cell_m))) if len(b) else 1
+    cells = [[] for _ in range(nx * ny)]
+    for k, (bx0, by0, bx1, by1, _) in enumerate(b):
+        i0, i1 = (min(nx - 1, max(0, int((v - x0) // cell_m))) for v in (bx0, bx1))
+        j0, j1 = (min(ny - 1, max(0, int((v - y0) // cell_m))) for v in (by0, by1))
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                cells[i * ny + j].append(k)
+    start = np.zeros(nx * ny + 1, np.int64)
+    start[1:] = np.cumsum([len(c) for c in cells])
+    items = np.array([k for c in cells for k in c], np.int64)
+    return x0, y0, float(cell_m), nx, ny, start, items
