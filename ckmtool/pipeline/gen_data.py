@@ -105,6 +105,16 @@ def run(
     return written
 
 
+def _sionna_setup(base: BaseParams, params: GenDataParams):
+    """``(ground ITU name, SionnaSettings)``: the solver settings with the walls of ``base.channel_model``."""
+    import dataclasses
+
+    from ckmtool.channel import sionna_backend
+
+    ground, walls = sionna_backend.itu_materials(base.channel_model)
+    return ground, dataclasses.replace(params.sionna_settings(), wall_material=walls)
+
+
 def _backend_meta(base: BaseParams, params: GenDataParams) -> dict:
     """Who labelled the rows (provenance ``backend``): the embedded world, or Sionna RT and its settings."""
     if params.backend != "sionna":
@@ -113,8 +123,7 @@ def _backend_meta(base: BaseParams, params: GenDataParams) -> dict:
 
     from ckmtool.channel import sionna_backend
 
-    ground, walls = sionna_backend.itu_materials(base.channel_model)
-    settings = dataclasses.replace(params.sionna_settings(), wall_material=walls)
+    ground, settings = _sionna_setup(base, params)
     return {
         "name": "sionna-rt",
         "sionna_version": sionna_backend.SIONNA_VERSION,
@@ -128,14 +137,12 @@ def _relabel_sionna(
     df, scene, base: BaseParams, params: GenDataParams, layout: ArtifactLayout, progress, *, damaged
 ):
     """``df`` relabelled by Sionna RT (one source per UAV position, cached traces)."""
-    import dataclasses
-
     import numpy as np
 
     from ckmtool.channel import sionna_backend
     from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
 
-    ground, walls = sionna_backend.itu_materials(base.channel_model)
+    ground, settings = _sionna_setup(base, params)
     uav, gu = df[list(UAV_COLUMNS)].to_numpy(), df[list(GU_COLUMNS)].to_numpy()
     n_sources = len(np.unique(uav, axis=0))
     label = "Sionna RT: UAV positions" + (" (damaged city)" if damaged else "")
@@ -146,7 +153,7 @@ def _relabel_sionna(
             gu,
             frequency_hz=base.radio.frequency_hz,
             ground_itu_type=ground,
-            settings=dataclasses.replace(params.sionna_settings(), wall_material=walls),
+            settings=settings,
             cache_dir=layout.sionna_cache_dir,
             progress=lambda done, _total: update(done),
         )
