@@ -9,9 +9,9 @@ dotted parameter keys and their values and the ``fixed`` overrides of every tria
     artifacts: artifacts
     grid:
       train_policy.knowledge,train_policy.cep_m: [[oracle, 0], [pec, 5]]   # keys varied together
-      base.seed: [0, 1, 2]
+      train_policy.seed: [0, 1, 2]    # each trial trains and flies policy/<run>-seed<s>
     fixed: {evaluate.n_episodes: 500}
-    over: base.seed                   # the summary's mean and interval are over this key
+    over: train_policy.seed           # the summary's mean and interval are over this key
 
 :func:`expand` turns it into :class:`Trial` objects (the cartesian product of the axes, in spec
 order), each with a stable ``trial_id``; :func:`run_trial` runs one in its own artifacts root and

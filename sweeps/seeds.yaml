@@ -18,5 +18,5 @@ grid:
     - [ckm, 10]
     - [pec, 5]
     - [os, 5]
-  base.seed: [0, 1, 2]   # the training's random streams derive from it; the city and the layouts do not
-over: base.seed
+  train_policy.seed: [0, 1, 2]   # the training seed (policy/<run>-seed<s>, as evaluate.policy_seeds)
+over: train_policy.seed
