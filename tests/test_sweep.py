@@ -343,5 +343,7 @@ def test_the_example_spec_expands():
     runs = {
         (dict(t.overrides)["train_policy.knowledge"], dict(t.overrides)["train_policy.cep_m"]) for t in trials
     }
-    assert len(trials) == 21 and len(runs) == 7 and spec.profile == "fast" and spec.over == "train_policy.seed"
+    assert (
+        len(trials) == 21 and len(runs) == 7 and spec.profile == "fast" and spec.over == "train_policy.seed"
+    )
     assert {t.record["train_policy"]["episodes"] for t in trials} == {2000}  # the fast profile's
