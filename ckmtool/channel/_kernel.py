@@ -615,9 +615,11 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
     workers = model.params.workers if model.params.workers is not None else _DEFAULT_WORKERS
     parts = min(workers, max(1, n // 8192))  # the loops release the GIL: one slice per thread
 
+    grid = model.footprint_grid()
+
     def search(sl):
-        pair, _, _, spec, d_r, sin_psi = _reflections.candidates(uav[sl], gu[sl], b)
-        clear = _reflections.legs_clear(uav[sl], gu[sl], pair, spec, b)
+        pair, spec, d_r, sin_psi = _reflections.candidates(uav[sl], gu[sl], b)
+        clear = _reflections.legs_clear(uav[sl], gu[sl], pair, spec, b, *grid)
         return pair + sl.start, d_r, sin_psi, clear
 
     cuts = np.linspace(0, n, parts + 1).astype(int)

@@ -32,8 +32,7 @@ def _n_taller(b, z):
 def candidates(uav, gu, b):
     """Every (pair, wall) whose specular point lies inside the wall. [arrays of the hits]
 
-    Returns ``(pair [m], face [m], building [m], spec [m, 3], d_r [m], sin_psi [m])``: the pair's
-    index, the face (0: x_min, 1: x_max, 2: y_min, 3: y_max) and the building, the specular point
+    Returns ``(pair [m], spec [m, 3], d_r [m], sin_psi [m])``: the pair's index, the specular point
     (moved :data:`WALL_OFFSET_M` off the wall), the reflected length ``|u - g'|`` and the sine of
     the grazing angle ``(du + dg) / d_r``. Both ends must lie outside the wall's plane, so of the two
     walls of a building across one axis at most one can reflect a pair.
@@ -41,8 +40,6 @@ def candidates(uav, gu, b):
     n = uav.shape[0]
     cap = max(16, n // 4)
     pair = np.empty(cap, np.int64)
-    fk = np.empty(cap, np.int64)
-    bk = np.empty(cap, np.int64)
     spec = np.empty((cap, 3))
     d_r = np.empty(cap)
     sin_psi = np.empty(cap)
@@ -59,9 +56,9 @@ def candidates(uav, gu, b):
             for axis in range(2):
                 lo, hi = b[k, axis], b[k, axis + 2]
                 if e[axis] < lo and f[axis] < lo:
-                    c, sign, face = lo, -1.0, 2 * axis
+                    c, sign = lo, -1.0
                 elif e[axis] > hi and f[axis] > hi:
-                    c, sign, face = hi, 1.0, 2 * axis + 1
+                    c, sign = hi, 1.0
                 else:
                     continue
                 du = sign * (e[axis] - c)
@@ -80,9 +77,7 @@ def candidates(uav, gu, b):
                 if m == cap:  # grow the outputs
                     cap *= 2
                     pair = _grow(pair, cap)
-                    fk = _grow(fk, cap)
-                    bk = _grow(bk, cap)
-                    spec = _grow2(spec, cap)
+                    spec = _grow(spec, cap)
                     d_r = _grow(d_r, cap)
                     sin_psi = _grow(sin_psi, cap)
                 across = s_
@@ -90,23 +85,17 @@ def candidates(uav, gu, b):
                 spec[m, axis] = c + sign * WALL_OFFSET_M
                 spec[m, other] = w
                 spec[m, 2] = z
-                pair[m], fk[m], bk[m] = i, face, k
+                pair[m] = i
                 d_r[m] = dist
                 sin_psi[m] = across / dist
                 m += 1
-    return pair[:m], fk[:m], bk[:m], spec[:m], d_r[:m], sin_psi[:m]
+    return pair[:m], spec[:m], d_r[:m], sin_psi[:m]
 
 
 @njit(cache=True, nogil=True)
 def _grow(x, cap):
-    out = np.empty(cap, x.dtype)
-    out[: len(x)] = x
-    return out
-
-
-@njit(cache=True, nogil=True)
-def _grow2(x, cap):
-    out = np.empty((cap, x.shape[1]), x.dtype)
+    """``x`` copied into a longer array of ``cap`` rows."""
+    out = np.empty((cap,) + x.shape[1:], x.dtype)
     out[: len(x)] = x
     return out
 
@@ -147,8 +136,8 @@ def _hits_building(p, q, b, k):
 
 @njit(cache=True, nogil=True)
 def _blocked(p, q, b):
-    """Whether the segment ``p -> q`` passes through a building; only the buildings taller than its
-    lower end can (``b`` tallest first)."""
+    """Whether the segment ``p -> q`` passes through a building, testing every building taller than
+    its lower end (``b`` tallest first): the plain reference of :func:`_blocked_grid`."""
     for k in range(_n_taller(b, min(p[2], q[2]))):
         if _hits_building(p, q, b, k):
             return True
@@ -216,13 +205,16 @@ def _blocked_grid(p, q, b, grid, start, items, stamp, sid):
 
 
 @njit(cache=True, nogil=True)
-def legs_clear(start, end, pair, spec, b):
+def legs_clear(start, end, pair, spec, b, grid, start_, items):
     """Whether both legs ``start[pair] -> spec`` and ``spec -> end[pair]`` of each reflected ray miss
-    every building. [bool, m]"""
+    every building (:func:`_blocked_grid`; ``grid, start_, items`` as for :func:`ground_rays`). [bool, m]"""
     out = np.empty(pair.shape[0], np.bool_)
+    stamp = np.full(b.shape[0], -1, np.int64)
     for m in range(pair.shape[0]):
         i = pair[m]
-        out[m] = not _blocked(start[i], spec[m], b) and not _blocked(spec[m], end[i], b)
+        out[m] = not _blocked_grid(
+            start[i], spec[m], b, grid, start_, items, stamp, 2 * m
+        ) and not _blocked_grid(spec[m], end[i], b, grid, start_, items, stamp, 2 * m + 1)
     return out
 
 
