@@ -256,10 +256,10 @@ def _convergence(logs: pd.DataFrame) -> tuple[str, str]:
     if len(tails) == 1:
         tail = tails[0][1]
         ok = tail[tail.success]
-        if len(ok) < 2:
-            return "does not hold", f"last {len(tail)} training episodes: success {rates[0]:.0%}"
-        m, lo, hi = mean_ci(ok.flight_time_s, bounds=(0.0, np.inf))  # a flight time is >= 0
         what = f"last {len(tail)} training episodes: success {rates[0]:.0%}"
+        if len(ok) < 2:
+            return "does not hold", what
+        m, lo, hi = mean_ci(ok.flight_time_s, bounds=(0.0, np.inf))  # a flight time is >= 0
     else:
         means = [t.flight_time_s[t.success].mean() for _, t in tails]
         if any(not np.isfinite(x) for x in means):
