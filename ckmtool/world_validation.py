@@ -41,6 +41,8 @@ class ValidateWorldParams:
     """The ``options`` world: wall reflections."""
     options_diffraction: str = "deygout"
     """The ``options`` world: multiple-building diffraction (epstein or deygout)."""
+    options_vertical_edges: str = "knife"
+    """The ``options`` world: buildings' vertical edges (knife or wedge)."""
     max_depth: int = SionnaSettings.max_depth
     """Sionna: largest number of interactions of a path (default: :class:`SionnaSettings`'s). [count]"""
     samples_per_src: int = SionnaSettings.samples_per_src
@@ -65,6 +67,7 @@ class ValidateWorldParams:
             "ground_reflection": self.options_ground_reflection,
             "wall_reflections": self.options_wall_reflections,
             "diffraction": self.options_diffraction,
+            "vertical_edges": self.options_vertical_edges,
         }
 
 

@@ -116,7 +116,7 @@ def test_grid_walk_finds_the_same_blockers_as_the_plain_loop():
 
     scene = Scene.random(SceneParams(), np.random.default_rng(7))
     b = scene.buildings[np.argsort(-scene.buildings[:, 4], kind="stable")].astype(float)
-    x0, y0, cell, nx, ny, start, items = _reflections.footprint_grid(b)
+    x0, y0, cell, nx, ny, start, items, top = _reflections.footprint_grid(b)
     grid = np.array([x0, y0, cell, nx, ny], float)
     rng = np.random.default_rng(8)
     n = 20_000
@@ -126,8 +126,75 @@ def test_grid_walk_finds_the_same_blockers_as_the_plain_loop():
     q[n // 4 : n // 2, 0] = p[n // 4 : n // 2, 0]  # axis-parallel legs
     stamp = np.full(len(b), -1, np.int64)
     walk = np.array(
-        [_reflections._blocked_grid(p[i], q[i], b, grid, start, items, stamp, i) for i in range(n)]
+        [_reflections._blocked_grid(p[i], q[i], b, grid, start, items, top, stamp, i) for i in range(n)]
     )
     plain = np.array([_reflections._blocked(p[i], q[i], b) for i in range(n)])
     assert 0.05 < plain.mean() < 0.95  # both outcomes are exercised
     np.testing.assert_array_equal(walk, plain)
+
+
+# ------------------------------------------------------------------ UTD wedges of building corners
+def test_utd_transition_reference_values():
+    from ckmtool.channel.formulas import utd_transition
+
+    # Kouyoumjian & Pathak (1974): F(0.3), F(1), F(5.5); F -> 1 + j / (2X) for large X
+    got = utd_transition(np.array([0.3, 1.0, 5.5, 1e4 * (1 - 1e-9), 1e4 * (1 + 1e-9)]))
+    np.testing.assert_allclose(got[:3], [0.5717 + 0.2730j, 0.8095 + 0.2322j, 0.9797 + 0.0828j], atol=1e-4)
+    np.testing.assert_allclose(got[3:], 1.0 + 0.5j / 1e4, atol=1e-8)  # the two branches meet
+    assert utd_transition(0.0) == 0
+
+
+def test_half_plane_wedge_is_the_knife_edge():
+    from ckmtool.channel.formulas import wedge_diffraction_power
+
+    # a perfectly conducting half-plane (n = 2) hanging from an edge h above the line of two ends
+    # d1 = 400 m and d2 = 50 m away: UTD (both polarisations) against ITU-R P.526's J(v)
+    d1, d2 = 400.0, 50.0
+    for h in (0.01, 0.5, 1.0, 3.0, 10.0):
+        a1, a2 = np.arctan2(h, d1), np.arctan2(h, d2)
+        s1, s2 = np.hypot(d1, h), np.hypot(d2, h)
+        # angles from the lit face (the screen below the edge, source side) through the open space
+        p = wedge_diffraction_power(np.pi / 2 - a1, 1.5 * np.pi + a2, s1, s2, 1.0, LAM, -1e9 + 0j, n=2.0)
+        loss = -10 * np.log10(p * ((d1 + d2) / (s1 + s2)) ** 2)
+        v = h * np.sqrt(2 * (d1 + d2) / (LAM * d1 * d2))
+        assert loss == pytest.approx(float(knife_edge_loss_db(v)), abs=0.2), h
+
+
+def test_corner_wedge_in_the_kernel():
+    from ckmtool.channel.formulas import wedge_diffraction_power
+    from ckmtool.channel.materials import ITU_P2040, complex_permittivity
+
+    # a tall (300 m), long building x in [100, 140], y in [0, 900]; the UAV north-west of its
+    # north-east corner (140, 900), the user south-east of it: the ray round the north goes round
+    # that one corner; the south end lets nothing through, the roof a little (below)
+    tall = [[100.0, 0.0, 140.0, 900.0, 300.0]]
+    uav, gu = np.array([[0.0, 960.0, 60.0]]), np.array([[200.0, 800.0, 1.5]])
+    # by hand: angles from face 0 (the east face, pointing south from the corner) through the air
+    phi_i = np.radians(180.0 - np.degrees(np.arctan2(60.0, 140.0)) + 90.0)  # the UAV: 246.8 deg
+    phi_d = np.radians(90.0 - np.degrees(np.arctan2(100.0, 60.0)))  # the user: 30.96 deg
+    rho1, rho2 = np.hypot(140.0, 60.0), np.hypot(60.0, 100.0)
+    zq = 60.0 + (1.5 - 60.0) * rho1 / (rho1 + rho2)  # Keller: 26.9 m, below the roof
+    s1, s2 = np.hypot(rho1, 60.0 - zq), np.hypot(rho2, zq - 1.5)
+    eta = complex_permittivity(ITU_P2040["concrete"][(1.0, 100.0)], F_HZ)
+    p = wedge_diffraction_power(phi_i, phi_d, s1, s2, (rho1 + rho2) / (s1 + s2), LAM, eta)
+    d = np.linalg.norm(uav[0] - gu[0])
+    # the roof's knife edge at the crossing's far end x = 140 (t = 0.7, ray at 60 - 58.5 t = 19.05 m)
+    roof = 10 ** (-knife_edge_loss_db((300.0 - 19.05) * np.sqrt(2.0 / (LAM * d * 0.7 * 0.3))) / 10)
+    assert roof < 0.02 * p
+    expected = -10 * np.log10(p * (d / (s1 + s2)) ** 2 + roof)
+    t = _world(tall, vertical_edges="wedge").terms(uav, gu)
+    assert not t.los[0]
+    assert t.diffraction_db[0] == pytest.approx(expected, abs=0.05)
+    assert 20 < expected < 40
+    knife = _world(tall).terms(uav, gu).diffraction_db[0]
+    assert abs(knife - expected) > 0.5  # the switch changes the model
+
+
+def test_unknown_vertical_edges_refused():
+    from ckmtool.config import ChannelOptions, ConfigError
+    from ckmtool.errors import UserError
+
+    with pytest.raises(UserError, match="vertical_edges must be one of"):
+        _world(TWO, vertical_edges="cylinder")
+    with pytest.raises(ConfigError, match="channel.vertical_edges"):
+        ChannelOptions(vertical_edges="cylinder")

@@ -16,7 +16,13 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from ckmtool.channel.formulas import KNIFE_EDGE_V_MIN, ground_reflection_coefficient, weissberger_loss_db
+from ckmtool.channel.formulas import (
+    KNIFE_EDGE_V_MIN,
+    ground_reflection_coefficient,
+    wedge_diffraction_power,
+    weissberger_loss_db,
+)
+from ckmtool.channel.materials import complex_permittivity
 from ckmtool.channel.params import ChannelParams
 from ckmtool.channel.shadowing import _interp, _table_for
 from ckmtool.scene import Scene
@@ -60,11 +66,13 @@ class _Pairs:
         "ix",
         "iy",
         "iz",
+        "lam",
     )
 
     def __init__(self, ax, ay, az, bx, by, bz, lam: float):
         f32 = np.float32
         self.ax, self.ay, self.az, self.bx, self.by = ax, ay, az, bx, by
+        self.lam = lam
         self.dx, self.dy, self.dz = bx - ax, by - ay, bz - az
         self.dh = np.sqrt(self.dx * self.dx + self.dy * self.dy)
         self.dist = np.maximum(np.sqrt(self.dh * self.dh + self.dz * self.dz), f32(1e-3))
@@ -178,13 +186,15 @@ def _t1t(t):
     return np.maximum(t * (1 - t), np.float32(_MIN_T1T))
 
 
-def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray, points: bool = False):
+def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray, points: bool = False, wedge=None):
     """Loss of building rows ``b [k, 5]`` for pairs ``idx [k]``: ``(loss_db [k], blocks [k])``.
 
     Three knife edges per building -- the roof and the two vertical sides (left and right of the
     path in the horizontal plane) -- added in power; see ``docs/channel.md``. ``points``: also the
     point ``[k, 3]`` of the building's least obstructed edge (smallest ``v``: the one most power
-    goes round), the split point of Deygout's method (``_deygout``).
+    goes round), the split point of Deygout's method (``_deygout``). ``wedge`` (the walls' complex
+    permittivity): a shadowed side whose edge is a corner that both ends see is the UTD
+    wedge of that corner (:func:`_corner_power`) instead of a knife edge.
     """
     f32 = np.float32
     ax, ay, az = p.ax[idx], p.ay[idx], p.az[idx]
@@ -238,8 +248,13 @@ def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray, points: bool = F
     v_roof_side = (top - (az + t_near * dz)) * np.sqrt(q / _t1t(t_near))
     v_roof = np.where(crossing, v_roof_cross, v_roof_side)
 
+    k_plus, k_minus = v_plus_all.argmax(axis=1), v_minus_all.argmax(axis=1)
+    p_plus, p_minus = _edge_power(v_plus), _edge_power(v_minus)
+    if wedge is not None:
+        p_plus = _corner_power(p, idx, b, k_plus, v_plus, p_plus, wedge)
+        p_minus = _corner_power(p, idx, b, k_minus, v_minus, p_minus, wedge)
     # (P+ + P-) is symmetric, so the result is exactly invariant under the mirror reflections
-    power = _edge_power(v_roof) + (_edge_power(v_plus) + _edge_power(v_minus))
+    power = _edge_power(v_roof) + (p_plus + p_minus)
     loss = -10.0 * np.log10(np.minimum(power, f32(1)))
     out = np.where(relevant, loss, f32(0)), blocks & relevant
     if not points:
@@ -249,12 +264,54 @@ def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray, points: bool = F
     t_r = np.where(crossing, t_cross, t_near)
     roof = np.stack([ax + t_r * (bx - ax), ay + t_r * (by - ay), top], axis=1)
     # side: the clipped footprint point that sets v+ (v-), on the vertical edge at the ray's height
-    k_side = np.where(v_plus <= v_minus, v_plus_all.argmax(axis=1), v_minus_all.argmax(axis=1))
+    k_side = np.where(v_plus <= v_minus, k_plus, k_minus)
     t_s, u_s = t[rows, k_side], u[rows, k_side]
     s_s = t_s * dh
     side = np.stack([ax + s_s * ex - u_s * ey, ay + s_s * ey + u_s * ex, az + t_s * dz], axis=1)
     use_roof = v_roof <= np.minimum(v_plus, v_minus)
     return (*out, np.where(use_roof[:, None], roof, side).astype(f32))
+
+
+_CORNER_ALPHA = np.array([0.0, 0.5, 1.0, 1.5]) * np.pi
+"""Direction at which the building's inside begins, seen from corners (x0, y0), (x1, y0), (x1, y1),
+(x0, y1): the inside spans ``[alpha, alpha + pi / 2]``, face 0 lies at ``alpha + pi / 2``. [rad]"""
+
+
+def _corner_power(p: _Pairs, idx, b, k, v, power, wall_eta):
+    """``power [k]`` with the sides whose edge ``k`` is a footprint corner (``k < 4``), shadowed
+    (``v > 0``), seen from both ends and reached below the roof replaced by the corner's UTD wedge.
+
+    Geometry (Keller's law on a vertical edge): horizontal distances ``rho_1, rho_2`` from the ends
+    to the corner, diffraction point at height ``z_a + (z_b - z_a) rho_1 / (rho_1 + rho_2)``,
+    ``s_i = sqrt(rho_i^2 + dz_i^2)``, ``sin beta_0 = (rho_1 + rho_2) / (s_1 + s_2)``; angles round
+    the edge from face 0 (:data:`_CORNER_ALPHA`), exterior angle 3 pi / 2 (``n = 1.5``), faces of
+    permittivity ``wall_eta``. :func:`~ckmtool.channel.formulas.wedge_diffraction_power` is referred
+    to the direct length ``d`` (times ``(d / (s_1 + s_2))^2``), as the knife edges' losses are.
+    """
+    sel = np.flatnonzero((k < 4) & (v > 0))
+    if not len(sel):
+        return power
+    rows, kc = idx[sel], k[sel]
+    bb = b[sel].astype(float)
+    cx = np.where((kc == 1) | (kc == 2), bb[:, 2], bb[:, 0])
+    cy = np.where(kc >= 2, bb[:, 3], bb[:, 1])
+    ax, ay, az = (getattr(p, a)[rows].astype(float) for a in ("ax", "ay", "az"))
+    bx, by = p.bx[rows].astype(float), p.by[rows].astype(float)
+    bz = az + p.dz[rows].astype(float)
+    face0 = _CORNER_ALPHA[kc] + 0.5 * np.pi
+    phi_i = np.mod(np.arctan2(ay - cy, ax - cx) - face0, 2.0 * np.pi)
+    phi_d = np.mod(np.arctan2(by - cy, bx - cx) - face0, 2.0 * np.pi)
+    rho1, rho2 = np.hypot(ax - cx, ay - cy), np.hypot(bx - cx, by - cy)
+    zq = az + (bz - az) * rho1 / np.maximum(rho1 + rho2, 1e-9)
+    ok = (phi_i <= 1.5 * np.pi) & (phi_d <= 1.5 * np.pi) & (zq <= bb[:, 4]) & (rho1 > 1e-6) & (rho2 > 1e-6)
+    if not ok.any():
+        return power
+    s1, s2 = np.hypot(rho1, az - zq)[ok], np.hypot(rho2, zq - bz)[ok]
+    rho = (rho1 + rho2)[ok]
+    wedge = wedge_diffraction_power(phi_i[ok], phi_d[ok], s1, s2, rho / (s1 + s2), p.lam, wall_eta)
+    out = power.copy()
+    out[sel[ok]] = np.minimum(wedge * (p.dist[rows[ok]] / (s1 + s2)) ** 2, 1.0).astype(out.dtype)
+    return out
 
 
 def _edge_power(v: np.ndarray) -> np.ndarray:
@@ -271,6 +328,7 @@ class _Model:
     def __init__(self, scene: Scene, frequency_hz: float, params: ChannelParams, shadowing: bool):
         self.lam = wavelength_m(frequency_hz)
         self.params = params
+        self.wall_eta = complex_permittivity(params.wall_material, frequency_hz)  # vertical_edges="wedge"
         b = scene.buildings[np.argsort(-scene.buildings[:, 4], kind="stable")]
         pl = scene.plants[np.argsort(-scene.plants[:, 4], kind="stable")]
         self.heights_asc = b[::-1, 4].copy()
@@ -284,13 +342,15 @@ class _Model:
         self._grid = None
 
     def footprint_grid(self):
-        """``(numbers [5], start, items)``: the uniform grid of the unmirrored footprints that the
+        """``(numbers [5], start, items, top)``: the uniform grid of the unmirrored footprints that the
         compiled leg tests walk (:func:`ckmtool.channel._reflections.footprint_grid`), built once."""
         if self._grid is None:
             from ckmtool.channel import _reflections
 
-            x0, y0, cell, nx, ny, start, items = _reflections.footprint_grid(self.buildings[0].astype(float))
-            self._grid = (np.array([x0, y0, cell, nx, ny], float), start, items)
+            x0, y0, cell, nx, ny, start, items, top = _reflections.footprint_grid(
+                self.buildings[0].astype(float)
+            )
+            self._grid = (np.array([x0, y0, cell, nx, ny], float), start, items, top)
         return self._grid
 
 
@@ -334,6 +394,7 @@ def _evaluate(
     shadowing: bool,
     frequency_hz: float,
     deygout=False,
+    wedge=None,
 ):
     """Fill the output arrays ``out`` (``[n]`` each, see :class:`ChannelTerms`; plus ``depth_m``).
 
@@ -367,7 +428,9 @@ def _evaluate(
         depth = np.zeros(m, np.float32)
         if m <= _SMALL_BLOCK:  # one block, directions mixed
             rows = np.argsort(n_rel, kind="stable")
-            _block(model, -1, n_rel[rows], hi[rows], lo[rows], rows, los, diff, depth, vegetation, deygout)
+            _block(
+                model, -1, n_rel[rows], hi[rows], lo[rows], rows, los, diff, depth, vegetation, deygout, wedge
+            )
         else:
             octant = (hi[:, 0] > lo[:, 0]).astype(np.int32) * 2 + (hi[:, 1] > lo[:, 1])
             key = octant * (nb + 1) + n_rel
@@ -377,7 +440,18 @@ def _evaluate(
                 for b0 in range(bounds[o], bounds[o + 1], step):
                     rows = order[b0 : min(b0 + step, bounds[o + 1])]
                     _block(
-                        model, o, n_rel[rows], hi[rows], lo[rows], rows, los, diff, depth, vegetation, deygout
+                        model,
+                        o,
+                        n_rel[rows],
+                        hi[rows],
+                        lo[rows],
+                        rows,
+                        los,
+                        diff,
+                        depth,
+                        vegetation,
+                        deygout,
+                        wedge,
                     )
         # FSPL(max(d, 1 m)) = FSPL(1 m) + 20 log10(max(d, 1 m)) (ITU-R P.525)
         fspl = fspl_at_1m + 20.0 * np.log10(np.maximum(dist, _MIN_DISTANCE_M))
@@ -434,6 +508,7 @@ def _block(
     depth,
     vegetation: bool,
     deygout=False,
+    wedge=None,
 ):
     """One block of pairs, sorted by ``n_rel`` (relevant buildings, ascending).
 
@@ -463,10 +538,11 @@ def _block(
         pi, bi = np.concatenate(pis), np.concatenate(bis)
         if len(pi):
             if deygout:
-                loss, blocks, point = _building_losses(p, pi, model.buildings[octant][bi], points=True)
-                diff[rows] = _deygout(p, pi, model.buildings[octant][bi], loss, point, m, model.lam)
+                bb = model.buildings[octant][bi]
+                loss, blocks, point = _building_losses(p, pi, bb, points=True, wedge=wedge)
+                diff[rows] = _deygout(p, pi, bb, loss, point, m, model.lam, wedge)
             else:
-                loss, blocks = _building_losses(p, pi, model.buildings[octant][bi])
+                loss, blocks = _building_losses(p, pi, model.buildings[octant][bi], wedge=wedge)
                 diff[rows] = np.bincount(pi, weights=loss, minlength=m)
             los[rows[pi[blocks]]] = False
     plants = model.plants[octant]
@@ -490,7 +566,7 @@ def _block(
                 depth[rows[low[r0:r1]]] = scratch.sum(axis=1) * sub.dist[r0:r1]
 
 
-def _deygout(p: _Pairs, pi, b, loss, point, m: int, lam: float) -> np.ndarray:
+def _deygout(p: _Pairs, pi, b, loss, point, m: int, lam: float, wedge=None) -> np.ndarray:
     """Deygout's multiple-edge loss of each pair of a block from its (pair, building) candidates. [dB, m]
 
     Deygout (1966): the building with the largest loss is the main obstacle; its dominant edge
@@ -524,7 +600,7 @@ def _deygout(p: _Pairs, pi, b, loss, point, m: int, lam: float) -> np.ndarray:
         ends = [np.where(hi_first, x, y) for x, y in zip(a_xyz, b_xyz, strict=True)]
         ends += [np.where(hi_first, y, x) for x, y in zip(a_xyz, b_xyz, strict=True)]
         sub = _Pairs(*ends[:3], *ends[3:], lam)
-        sub_loss, _ = _building_losses(sub, np.arange(len(k)), b[others])
+        sub_loss, _ = _building_losses(sub, np.arange(len(k)), b[others], wedge=wedge)
         side = np.zeros(m, np.float32)
         np.maximum.at(side, k, sub_loss.astype(f32))
         total += side
@@ -548,6 +624,7 @@ def evaluate(
     ground_reflection: bool,
     wall_reflections: bool = False,
     diffraction: str = "epstein",
+    vertical_edges: str = "knife",
     depth: bool = False,
     cached: bool = True,
 ) -> dict:
@@ -558,6 +635,8 @@ def evaluate(
     per-scene cache (for throw-away scenes). ``diffraction`` is ``"epstein"`` (the sum over
     buildings) or ``"deygout"`` (:func:`_deygout`); ``wall_reflections`` adds the first-order
     specular reflections off building walls (:func:`_wall_power`) to ``reflection_db``.
+    ``vertical_edges`` is ``"knife"`` or ``"wedge"`` (a building corner as a UTD wedge of
+    ``ChannelParams.wall_material``, :func:`_corner_power`).
     """
     n = len(uav)
     if cached:
@@ -576,6 +655,7 @@ def evaluate(
             shadowing=shadowing,
             frequency_hz=frequency_hz,
             deygout=deygout,
+            wedge=model.wall_eta if vertical_edges == "wedge" else None,
         )
     if ground_reflection and n:
         refl = _reflection_db(model, uav, gu, out["los"], frequency_hz)

@@ -21,11 +21,15 @@ WALL_OFFSET_M = 0.01
 
 @njit(cache=True, nogil=True)
 def _n_taller(b, z):
-    """Number of buildings (tallest first) at least ``z`` high."""
-    k = 0
-    while k < b.shape[0] and b[k, 4] >= z:
-        k += 1
-    return k
+    """Number of buildings (tallest first) at least ``z`` high (binary search)."""
+    lo, hi = 0, b.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if b[mid, 4] >= z:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
 
 
 @njit(cache=True, nogil=True)
@@ -51,9 +55,18 @@ def candidates(uav, gu, b):
             e[a] = uav[i, a]
             f[a] = gu[i, a]
         kk = _n_taller(b, min(e[2], f[2]))
+        # the specular point's other coordinate lies between the ends': a wall outside that range
+        # cannot reflect the pair (the exact test below would reject it too)
+        xl, xh = min(e[0], f[0]), max(e[0], f[0])
+        yl, yh = min(e[1], f[1]), max(e[1], f[1])
         for k in range(kk):
             h = b[k, 4]
             for axis in range(2):
+                if axis == 0:
+                    if b[k, 3] < yl or b[k, 1] > yh:
+                        continue
+                elif b[k, 2] < xl or b[k, 0] > xh:
+                    continue
                 lo, hi = b[k, axis], b[k, axis + 2]
                 if e[axis] < lo and f[axis] < lo:
                     c, sign = lo, -1.0
@@ -145,9 +158,14 @@ def _blocked(p, q, b):
 
 
 @njit(cache=True, nogil=True)
-def _blocked_grid(p, q, b, grid, start, items, stamp, sid):
+def _blocked_grid(p, q, b, grid, start, items, top, stamp, sid):
     """:func:`_blocked` through the cells of :func:`footprint_grid` that the segment's horizontal
-    projection crosses (a 2-D DDA, Amanatides & Woo 1987), each building tested once (``stamp``)."""
+    projection crosses (a 2-D DDA, Amanatides & Woo 1987), each building tested once (``stamp``).
+
+    In a cell, only the buildings taller than the segment's lowest point inside that cell can be
+    hit there (``top``: the cell's tallest building; the items run tallest first), so a descending
+    leg skips the cells it crosses high up. A building is hit in some cell that it covers, where the
+    segment lies below its roof, so the pruning changes no result."""
     kk = _n_taller(b, min(p[2], q[2]))
     if kk == 0:
         return False
@@ -180,19 +198,24 @@ def _blocked_grid(p, q, b, grid, start, items, stamp, sid):
     tmy = ((iy + 1 - gy) / ddy if ddy > 0 else (iy - gy) / ddy) if ddy != 0.0 else inf
     tdx = 1.0 / abs(ddx) if ddx != 0.0 else inf
     tdy = 1.0 / abs(ddy) if ddy != 0.0 else inf
+    t_in = 0.0
     for _ in range(nx + ny + 2):
         c = ix * ny + iy
-        for m in range(start[c], start[c + 1]):
-            k = items[m]
-            if k >= kk:
-                break  # ascending: the rest are lower than the segment's lower end
-            if stamp[k] == sid:
-                continue
-            stamp[k] = sid
-            if _hits_building(p, q, b, k):
-                return True
+        t_out = min(tmx, tmy, 1.0)
+        z_low = p[2] + (ta + (tb - ta) * (t_out if dz < 0.0 else t_in)) * dz  # lowest point in the cell
+        if z_low < top[c]:
+            for m in range(start[c], start[c + 1]):
+                k = items[m]
+                if k >= kk or b[k, 4] <= z_low:
+                    break  # tallest first: the rest are lower than the segment in this cell
+                if stamp[k] == sid:
+                    continue
+                stamp[k] = sid
+                if _hits_building(p, q, b, k):
+                    return True
         if min(tmx, tmy) > 1.0:
             break
+        t_in = t_out
         if tmx < tmy:
             ix += sx
             tmx += tdx
@@ -205,7 +228,7 @@ def _blocked_grid(p, q, b, grid, start, items, stamp, sid):
 
 
 @njit(cache=True, nogil=True)
-def legs_clear(start, end, pair, spec, b, grid, start_, items):
+def legs_clear(start, end, pair, spec, b, grid, start_, items, top):
     """Whether both legs ``start[pair] -> spec`` and ``spec -> end[pair]`` of each reflected ray miss
     every building (:func:`_blocked_grid`; ``grid, start_, items`` as for :func:`ground_rays`). [bool, m]"""
     out = np.empty(pair.shape[0], np.bool_)
@@ -213,20 +236,20 @@ def legs_clear(start, end, pair, spec, b, grid, start_, items):
     for m in range(pair.shape[0]):
         i = pair[m]
         out[m] = not _blocked_grid(
-            start[i], spec[m], b, grid, start_, items, stamp, 2 * m
-        ) and not _blocked_grid(spec[m], end[i], b, grid, start_, items, stamp, 2 * m + 1)
+            start[i], spec[m], b, grid, start_, items, top, stamp, 2 * m
+        ) and not _blocked_grid(spec[m], end[i], b, grid, start_, items, top, stamp, 2 * m + 1)
     return out
 
 
 @njit(cache=True, nogil=True)
-def ground_rays(uav, gu, los, b, min_distance_m, grid, start, items):
+def ground_rays(uav, gu, los, b, min_distance_m, grid, start, items, top):
     """The ground-reflected rays of the LoS pairs whose two legs miss every building.
 
     Image method over flat ground: the specular point lies at the fraction ``z_u / (z_u + z_g)`` of
     the way from the UAV to the user, at z = 0. Returns ``(pair [m], psi [m], ratio [m])``: the
     pair's index, the grazing angle ``atan((z_u + z_g) / d_h)`` and ``max(d, d_min) / max(d_r,
     d_min)`` (direct over reflected length, both floored at ``min_distance_m``). ``grid, start,
-    items``: :func:`footprint_grid` of ``b`` (``grid`` = its first five numbers as floats).
+    items, top``: :func:`footprint_grid` of ``b`` (``grid`` = its first five numbers as floats).
     """
     n = uav.shape[0]
     pair = np.empty(n, np.int64)
@@ -245,8 +268,8 @@ def ground_rays(uav, gu, los, b, min_distance_m, grid, start, items):
         f = u[2] / zs
         spec[0] = u[0] + f * (g[0] - u[0])
         spec[1] = u[1] + f * (g[1] - u[1])
-        if _blocked_grid(u, spec, b, grid, start, items, stamp, 2 * i) or _blocked_grid(
-            spec, g, b, grid, start, items, stamp, 2 * i + 1
+        if _blocked_grid(u, spec, b, grid, start, items, top, stamp, 2 * i) or _blocked_grid(
+            spec, g, b, grid, start, items, top, stamp, 2 * i + 1
         ):
             continue
         dh = np.hypot(u[0] - g[0], u[1] - g[1])
@@ -263,8 +286,9 @@ GRID_CELL_M = 50.0
 
 
 def footprint_grid(b: np.ndarray, cell_m: float = GRID_CELL_M):
-    """Uniform grid of the footprints: ``(x0, y0, cell, nx, ny, start, items)``, the buildings of cell
-    ``(i, j)`` being ``items[start[c]:start[c + 1]]`` with ``c = i * ny + j``, ascending (tallest first)."""
+    """Uniform grid of the footprints: ``(x0, y0, cell, nx, ny, start, items, top)``, the buildings of
+    cell ``(i, j)`` being ``items[start[c]:start[c + 1]]`` with ``c = i * ny + j``, ascending (tallest
+    first), and ``top[c]`` the height of its tallest building (0 for an empty cell)."""
     x0 = float(min(b[:, 0].min(), 0.0)) if len(b) else 0.0
     y0 = float(min(b[:, 1].min(), 0.0)) if len(b) else 0.0
     nx = max(1, int(np.ceil((float(b[:, 2].max()) - x0) / cell_m))) if len(b) else 1
@@ -279,4 +303,5 @@ def footprint_grid(b: np.ndarray, cell_m: float = GRID_CELL_M):
     start = np.zeros(nx * ny + 1, np.int64)
     start[1:] = np.cumsum([len(c) for c in cells])
     items = np.array([k for c in cells for k in c], np.int64)
-    return x0, y0, float(cell_m), nx, ny, start, items
+    top = np.array([float(b[c[0], 4]) if c else 0.0 for c in cells])
+    return x0, y0, float(cell_m), nx, ny, start, items, top

@@ -18,6 +18,8 @@ __all__ = [
     "knife_edge_loss_db",
     "weissberger_loss_db",
     "ground_reflection_coefficient",
+    "utd_transition",
+    "wedge_diffraction_power",
 ]
 
 KNIFE_EDGE_V_MIN = -0.78
@@ -153,3 +155,121 @@ def ground_reflection_coefficient(grazing_rad, frequency_hz: float, material=MED
     te = (sin - root) / (sin + root)
     tm = (eta * sin - root) / (eta * sin + root)
     return 0.5 * (np.abs(te) ** 2 + np.abs(tm) ** 2)
+
+
+def _fresnel_reflection(sin_psi, eta):
+    """Complex Fresnel coefficients ``(Gamma_TE, Gamma_TM)`` of a half-space at grazing sine ``sin_psi``."""
+    cos2 = 1.0 - sin_psi * sin_psi
+    root = np.sqrt(eta - cos2)
+    return (sin_psi - root) / (sin_psi + root), (eta * sin_psi - root) / (eta * sin_psi + root)
+
+
+def utd_transition(x):
+    """Kouyoumjian-Pathak transition function ``F(X)`` of the UTD. [complex]
+
+    .. math::
+
+        F(X) = 2 j \\sqrt{X} e^{jX} \\int_{\\sqrt{X}}^{\\infty} e^{-j t^2} dt
+             = \\sqrt{2 \\pi X} \\left(f(z) + j g(z)\\right), \\quad z = \\sqrt{2 X / \\pi}
+
+    with ``f, g`` the auxiliary Fresnel functions (Abramowitz & Stegun 7.3.5-7.3.6), computed from
+    ``scipy.special.fresnel``. ``F(0) = 0`` and ``F -> 1`` for large ``X``; reference values:
+    ``F(0.3) = 0.5717 + 0.2730j``, ``F(1) = 0.8095 + 0.2322j``, ``F(5.5) = 0.9797 + 0.0828j``
+    (Kouyoumjian & Pathak 1974, Fig. 4).
+
+    References
+    ----------
+    .. [1] R. G. Kouyoumjian, P. H. Pathak (1974), "A uniform geometrical theory of diffraction
+       for an edge in a perfectly conducting surface", *Proc. IEEE* 62 (11), 1448-1461.
+    .. [2] ITU-R P.526-15 (2019), *Propagation by diffraction*, section 6, eq. (94).
+    """
+    from scipy.special import fresnel
+
+    x = np.maximum(np.asarray(x, dtype=float), 0.0)
+    z = np.sqrt(2.0 * x / np.pi)
+    s, c = fresnel(z)
+    cos, sin = np.cos(x), np.sin(x)  # pi z^2 / 2 = X
+    f = (0.5 - s) * cos - (0.5 - c) * sin
+    g = (0.5 - c) * cos + (0.5 - s) * sin
+    big = x > 1e4  # asymptotic series: 0.5 - S, 0.5 - C lose their digits there
+    xb = np.where(big, x, 1.0)
+    asym = 1.0 + 0.5j / xb - 0.75 / xb**2
+    return np.where(big, asym, np.sqrt(2.0 * np.pi * x) * (f + 1j * g))
+
+
+def wedge_diffraction_power(phi_i, phi_d, s1, s2, sin_beta, wavelength_m, eta, n=1.5):
+    """Polarisation-averaged power of the ray diffracted by a finitely conducting wedge (UTD). [-]
+
+    Parameters
+    ----------
+    phi_i, phi_d : array_like
+        Angles of the source and of the receiver round the edge, measured from face 0 through the
+        open space, in ``[0, n pi]``. [rad]
+    s1, s2 : array_like
+        Distances source -> diffraction point and diffraction point -> receiver. [m]
+    sin_beta : array_like
+        Sine of the angle ``beta_0`` between the incident ray and the edge. [-]
+    wavelength_m : float
+        Wavelength. [m]
+    eta : complex
+        Complex relative permittivity of both faces
+        (:func:`~ckmtool.channel.materials.complex_permittivity`).
+    n : float
+        Exterior angle over pi: 1.5 for a right-angled building corner, 2 for a half-plane.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(|D_perp|^2 + |D_par|^2) / 2 * (s1 + s2) / (s1 s2)``: the diffracted power over the
+        free-space power at the unfolded length ``s1 + s2``. [-]
+
+    Notes
+    -----
+    ITU-R P.526-15 section 6 (Luebbers' coefficient for a lossy wedge):
+
+    .. math::
+
+        D = \\frac{-e^{-j\\pi/4}}{2n\\sqrt{2\\pi k}\\sin\\beta_0}\\Big[
+            \\cot\\tfrac{\\pi + (\\phi - \\phi')}{2n} F(kLa^+(\\phi - \\phi'))
+          + \\cot\\tfrac{\\pi - (\\phi - \\phi')}{2n} F(kLa^-(\\phi - \\phi'))
+          + R_0 \\cot\\tfrac{\\pi - (\\phi + \\phi')}{2n} F(kLa^-(\\phi + \\phi'))
+          + R_n \\cot\\tfrac{\\pi + (\\phi + \\phi')}{2n} F(kLa^+(\\phi + \\phi'))\\Big]
+
+    with ``L = s1 s2 sin^2(beta_0) / (s1 + s2)``, ``a^pm(b) = 2 cos^2((2 n pi N^pm - b) / 2)``,
+    ``N^pm`` the integers nearest to ``(b pm pi) / (2 n pi)``, ``F`` = :func:`utd_transition`, and
+    ``R_0, R_n`` the Fresnel coefficients (perpendicular, parallel) of face 0 at the source's angle
+    ``phi'`` and of face n at the receiver's angle ``n pi - phi``. The grazing sine on a face is
+    taken as ``|sin(angle)| sin(beta_0)`` (the ray's angle to the face's plane, so ``|R| <= 1``
+    also where P.526's angle exceeds ``pi / 2``). A cotangent at a shadow or reflection boundary
+    exactly is evaluated a hair off it (``cot F`` has a finite limit there). For a perfectly
+    conducting half-plane (``n = 2``) in the paraxial shadow this is the knife edge's ``J(v)``
+    within 0.2 dB for ``v <= 2`` (tests).
+
+    References
+    ----------
+    .. [1] R. G. Kouyoumjian, P. H. Pathak (1974), *Proc. IEEE* 62 (11), 1448-1461.
+    .. [2] R. J. Luebbers (1984), "Finite conductivity uniform GTD versus knife edge diffraction in
+       prediction of propagation path loss", *IEEE Trans. Antennas Propag.* 32 (1), 70-76.
+    .. [3] ITU-R P.526-15 (2019), *Propagation by diffraction*, section 6.
+    """
+    k = 2.0 * np.pi / wavelength_m
+    pi = np.pi
+    phi_i, phi_d = np.asarray(phi_i, float), np.asarray(phi_d, float)
+    s1, s2, sin_beta = (np.asarray(a, float) for a in (s1, s2, sin_beta))
+    kl = k * s1 * s2 * sin_beta**2 / (s1 + s2)
+
+    def term(sign, beta):
+        nn = np.round((beta + sign * pi) / (2 * n * pi))
+        a = 2.0 * np.cos((2 * n * pi * nn - beta) / 2) ** 2
+        tan = np.tan((pi + sign * beta) / (2 * n))
+        tan = np.where(np.abs(tan) < 1e-12, 1e-12, tan)
+        return utd_transition(kl * a) / tan
+
+    minus, plus = phi_d - phi_i, phi_d + phi_i
+    incident = term(1, minus) + term(-1, minus)
+    face_0, face_n = term(-1, plus), term(1, plus)
+    r0 = _fresnel_reflection(np.abs(np.sin(phi_i)) * sin_beta, eta)
+    rn = _fresnel_reflection(np.abs(np.sin(n * pi - phi_d)) * sin_beta, eta)
+    scale = 1.0 / (2 * n * np.sqrt(2 * pi * k) * sin_beta) ** 2
+    power = sum(np.abs(incident + a * face_0 + b * face_n) ** 2 for a, b in zip(r0, rn, strict=True)) / 2
+    return scale * power * (s1 + s2) / (s1 * s2)

@@ -9,10 +9,14 @@ import numpy as np
 from ckmtool.channel.materials import ITU_P2040
 from ckmtool.errors import UserError
 
-__all__ = ["DIFFRACTION_METHODS", "ChannelParams", "ChannelTerms"]
+__all__ = ["DIFFRACTION_METHODS", "VERTICAL_EDGE_MODELS", "ChannelParams", "ChannelTerms"]
 
 DIFFRACTION_METHODS = ("epstein", "deygout")
 """How the losses of several buildings on one ray combine (``World.diffraction``, docs/channel.md)."""
+
+VERTICAL_EDGE_MODELS = ("knife", "wedge")
+"""How a building's vertical edges diffract (``World.vertical_edges``, docs/channel.md): as knife
+edges, or as the UTD wedges of the corners (ITU-R P.526-15 section 6)."""
 
 
 @dataclass(frozen=True)

@@ -46,6 +46,7 @@ def run(
         "ground_reflection": ch.ground_reflection,
         "wall_reflections": ch.wall_reflections,
         "diffraction": ch.diffraction,
+        "vertical_edges": ch.vertical_edges,
     }
     frames = []
     with one_bar(progress, "Sionna RT: UAV positions", params.n_cities * params.n_uavs) as update:
