@@ -662,12 +662,15 @@ def evaluate(
         out["reflection_db"] = refl
         out["gain_db"] += refl
     if wall_reflections and n and len(model.buildings[0]):
-        # R = 10 log10((P_geo (1 + ground) + P_walls) / P_geo): every reflected ray added in power
-        geo_db = out["fspl_db"] + out["diffraction_db"] + out["vegetation_db"]
-        ratio = _wall_power(model, uav, gu, frequency_hz) * 10.0 ** (geo_db / 10.0)
-        refl = 10.0 * np.log10(10.0 ** (out["reflection_db"] / 10.0) + ratio)
-        out["gain_db"] += refl - out["reflection_db"]
-        out["reflection_db"] = refl
+        # R = 10 log10((P_geo (1 + ground) + P_walls) / P_geo): every reflected ray added in power;
+        # only the pairs that have a wall ray change
+        wall = _wall_power(model, uav, gu, frequency_hz)
+        hit = np.flatnonzero(wall)
+        wall = wall[hit]
+        geo_db = out["fspl_db"][hit] + out["diffraction_db"][hit] + out["vegetation_db"][hit]
+        refl = 10.0 * np.log10(10.0 ** (out["reflection_db"][hit] / 10.0) + wall * 10.0 ** (geo_db / 10.0))
+        out["gain_db"][hit] += refl - out["reflection_db"][hit]
+        out["reflection_db"][hit] = refl
     return out
 
 
