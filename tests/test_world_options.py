@@ -131,6 +131,20 @@ def test_grid_walk_finds_the_same_blockers_as_the_plain_loop():
     plain = np.array([_reflections._blocked(p[i], q[i], b) for i in range(n)])
     assert 0.05 < plain.mean() < 0.95  # both outcomes are exercised
     np.testing.assert_array_equal(walk, plain)
+    # a ground-reflected ray: both legs p -> m -> q in one walk, m at z = 0 over the fraction f
+    f = p[:, 2] / (p[:, 2] + q[:, 2])
+    m = np.column_stack([p[:, :2] + f[:, None] * (q[:, :2] - p[:, :2]), np.zeros(n)])
+    walk = np.array(
+        [
+            _reflections._blocked_path(p[i], m[i], q[i], f[i], b, grid, start, items, top, stamp, n + i)
+            for i in range(n)
+        ]
+    )
+    plain = np.array(
+        [_reflections._blocked(p[i], m[i], b) or _reflections._blocked(m[i], q[i], b) for i in range(n)]
+    )
+    assert 0.05 < plain.mean() < 0.95
+    np.testing.assert_array_equal(walk, plain)
 
 
 # ------------------------------------------------------------------ UTD wedges of building corners

@@ -159,24 +159,55 @@ def _blocked(p, q, b):
 
 @njit(cache=True, nogil=True)
 def _blocked_grid(p, q, b, grid, start, items, top, stamp, sid):
-    """:func:`_blocked` through the cells of :func:`footprint_grid` that the segment's horizontal
-    projection crosses (a 2-D DDA, Amanatides & Woo 1987), each building tested once (``stamp``).
+    """:func:`_blocked` through the footprint grid: :func:`_blocked_path` of the one leg ``p -> q``."""
+    return _blocked_path(p, q, q, 1.0, b, grid, start, items, top, stamp, sid)
 
-    In a cell, only the buildings taller than the segment's lowest point inside that cell can be
-    hit there (``top``: the cell's tallest building; the items run tallest first), so a descending
-    leg skips the cells it crosses high up. A building is hit in some cell that it covers, where the
-    segment lies below its roof, so the pruning changes no result."""
-    kk = _n_taller(b, min(p[2], q[2]))
+
+@njit(cache=True, nogil=True)
+def _z_at(p, m, q, f, s):
+    """Height of the path ``p -> m -> q`` at the fraction ``s`` of its horizontal projection."""
+    if s <= f:
+        return p[2] + (m[2] - p[2]) * (s / f)
+    return m[2] + (q[2] - m[2]) * ((s - f) / (1.0 - f))
+
+
+@njit(cache=True, nogil=True)
+def _blocked_path(p, m, q, f, b, grid, start, items, top, stamp, sid):
+    """Whether the path ``p -> m -> q`` passes through a building; ``m`` lies over the fraction ``f``
+    (``0 < f <= 1``) of the horizontal segment ``p -> q`` and not above the chord (a straight leg:
+    ``m = q, f = 1``; a ground-reflected ray: ``m`` its specular point at z = 0).
+
+    The cells of :func:`footprint_grid` that the horizontal projection crosses are walked once (a
+    2-D DDA, Amanatides & Woo 1987), only along the part below the tallest roof, each building
+    tested once (``stamp``). In a cell, only the buildings taller than the path's lowest point in
+    that cell can be hit there (``top``: the cell's tallest building; the items run tallest first),
+    so a path skips the cells it crosses high up. A building is hit in some cell that it covers,
+    where the path lies below its roof, so the pruning changes no result."""
+    kk = _n_taller(b, min(p[2], m[2], q[2]))
     if kk == 0:
         return False
     x0, y0, cell, nx, ny = grid[0], grid[1], grid[2], int(grid[3]), int(grid[4])
-    # the part below the tallest roof, clipped to the grid's rectangle (no building outside it)
-    dx, dy, dz = q[0] - p[0], q[1] - p[1], q[2] - p[2]
-    ta, tb = 0.0, 1.0
-    if dz > 0.0:
-        tb = min(tb, (b[0, 4] - p[2]) / dz)
-    elif dz < 0.0:
-        ta = max(ta, (b[0, 4] - p[2]) / dz)
+    two = f < 1.0
+    # the part below the tallest roof h (one interval: the path is convex)
+    h = b[0, 4]
+    if p[2] < h:
+        ta = 0.0
+    elif m[2] < h:
+        ta = f * (p[2] - h) / (p[2] - m[2])
+    elif two and q[2] < h:
+        ta = f + (1.0 - f) * (m[2] - h) / (m[2] - q[2])
+    else:
+        return False
+    if two and q[2] < h:
+        tb = 1.0
+    elif two and m[2] < h:
+        tb = f + (1.0 - f) * (h - m[2]) / (q[2] - m[2])
+    elif not two and m[2] < h:
+        tb = 1.0
+    else:
+        tb = f * (h - p[2]) / (m[2] - p[2])
+    # ... clipped to the grid's rectangle (no building outside it)
+    dx, dy = q[0] - p[0], q[1] - p[1]
     for o, d, lo, hi in ((p[0], dx, x0, x0 + nx * cell), (p[1], dy, y0, y0 + ny * cell)):
         if d == 0.0:
             if o < lo or o > hi:
@@ -202,16 +233,19 @@ def _blocked_grid(p, q, b, grid, start, items, top, stamp, sid):
     for _ in range(nx + ny + 2):
         c = ix * ny + iy
         t_out = min(tmx, tmy, 1.0)
-        z_low = p[2] + (ta + (tb - ta) * (t_out if dz < 0.0 else t_in)) * dz  # lowest point in the cell
+        s_in, s_out = ta + (tb - ta) * t_in, ta + (tb - ta) * t_out
+        z_low = min(_z_at(p, m, q, f, s_in), _z_at(p, m, q, f, s_out))  # lowest point in the cell
+        if s_in <= f <= s_out:
+            z_low = min(z_low, m[2])
         if z_low < top[c]:
-            for m in range(start[c], start[c + 1]):
-                k = items[m]
+            for j in range(start[c], start[c + 1]):
+                k = items[j]
                 if k >= kk or b[k, 4] <= z_low:
-                    break  # tallest first: the rest are lower than the segment in this cell
+                    break  # tallest first: the rest are lower than the path in this cell
                 if stamp[k] == sid:
                     continue
                 stamp[k] = sid
-                if _hits_building(p, q, b, k):
+                if _hits_building(p, m, b, k) or (two and _hits_building(m, q, b, k)):
                     return True
         if min(tmx, tmy) > 1.0:
             break
@@ -268,9 +302,10 @@ def ground_rays(uav, gu, los, b, min_distance_m, grid, start, items, top):
         f = u[2] / zs
         spec[0] = u[0] + f * (g[0] - u[0])
         spec[1] = u[1] + f * (g[1] - u[1])
-        if _blocked_grid(u, spec, b, grid, start, items, top, stamp, 2 * i) or _blocked_grid(
-            spec, g, b, grid, start, items, top, stamp, 2 * i + 1
-        ):
+        if f <= 0.0 or f >= 1.0:  # an end at z = 0 is its own specular point: one leg
+            if _blocked_grid(u, g, b, grid, start, items, top, stamp, i):
+                continue
+        elif _blocked_path(u, spec, g, f, b, grid, start, items, top, stamp, i):  # both legs, one walk
             continue
         dh = np.hypot(u[0] - g[0], u[1] - g[1])
         dist = np.sqrt(dh * dh + (u[2] - g[2]) ** 2)
