@@ -163,11 +163,11 @@ class ChannelOptions:
     """Spatially consistent log-normal shadowing."""
     vegetation: bool = True
     """Foliage loss through plant boxes."""
-    ground_reflection: bool = False
+    ground_reflection: bool = True
     """Add a ground-reflected ray (two-ray power sum)."""
-    wall_reflections: bool = False
+    wall_reflections: bool = True
     """Add the first-order specular reflections off building walls (image method, power sum)."""
-    diffraction: str = "epstein"
+    diffraction: str = "deygout"
     """Several buildings on a ray: epstein (sum of their losses) or deygout (main edge + sub-paths)."""
     vertical_edges: str = "knife"
     """A building's vertical edges: knife (knife edges) or wedge (UTD wedges of the corners)."""

@@ -41,7 +41,7 @@ class ValidateWorldParams:
     """The ``options`` world: wall reflections."""
     options_diffraction: str = "deygout"
     """The ``options`` world: multiple-building diffraction (epstein or deygout)."""
-    options_vertical_edges: str = "knife"
+    options_vertical_edges: str = "wedge"
     """The ``options`` world: buildings' vertical edges (knife or wedge)."""
     max_depth: int = SionnaSettings.max_depth
     """Sionna: largest number of interactions of a path (default: :class:`SionnaSettings`'s). [count]"""

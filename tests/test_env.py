@@ -21,8 +21,12 @@ from ckmtool.units import SPEED_OF_LIGHT_MPS, dbm_to_watt
 R1, R2, R3 = 1e-6, 0.0012, 0.005
 T_MAX = 160
 RADIO = Radio()
-FREE = {"scene": Scene(), "channel_options": ChannelOptions(shadowing=False, vegetation=False)}
-"""An empty city without shadowing: the world gain is -FSPL(d), computable by hand."""
+FREE = {
+    "scene": Scene(),
+    "channel_options": ChannelOptions(shadowing=False, vegetation=False, ground_reflection=False),
+}
+"""An empty city without shadowing and without the ground ray: the world gain is -FSPL(d), computable
+by hand."""
 FAR = [1000.0, 1000.0, 0.0]  # 1436 m from home: 26 dBm - 101.6 dB = -75.6 dBm < -70 dBm
 NEAR = [0.0, 0.0, 0.0]  # 250 m below home: 26 dBm - 86.4 dB = -60.4 dBm
 

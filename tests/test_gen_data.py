@@ -43,10 +43,12 @@ def test_round_trip_small_profile(tmp_path, params_file):
     one = df[(df.trajectory_id == 0) & (df.gu_id == df.gu_id.min())].sort_values("t_s")
     step = np.linalg.norm(np.diff(one[["uav_x_m", "uav_y_m", "uav_z_m"]].to_numpy(), axis=0), axis=1)
     assert step.max() <= 50.0 + 1e-9
-    # gain = -(fspl + diffraction + vegetation) + shadow + reflection (0: two-ray off by default)
-    assert (df.reflection_db == 0).all()
+    # gain = -(fspl + diffraction + vegetation) + shadow + reflection (ground and wall rays, on by default)
+    assert (df.reflection_db >= 0).all() and (df.reflection_db > 0).any()
     np.testing.assert_allclose(
-        df.gain_db, -(df.fspl_db + df.diffraction_db + df.vegetation_db) + df.shadow_db, atol=1e-6
+        df.gain_db,
+        -(df.fspl_db + df.diffraction_db + df.vegetation_db) + df.shadow_db + df.reflection_db,
+        atol=1e-6,
     )
     assert not scene.inside_building(df[["gu_x_m", "gu_y_m", "gu_z_m"]].to_numpy()).any()
 

@@ -117,7 +117,7 @@ def test_tiny_ppo_beats_a_random_policy_on_one_user():
     the UAV must fly out along +x, serve, and come back. 300 PPO episodes (potential shaping)
     against uniform random actions on the same 50 layouts. Measured when written: PPO mean return
     0.42 / success 52 %, random 0.28 / 32 %."""
-    from ckmtool.config import Radio, Scenario
+    from ckmtool.config import ChannelOptions, Radio, Scenario
     from ckmtool.env.core import make_config
     from ckmtool.policy import TrainPolicyParams, train_ppo
 
@@ -129,6 +129,7 @@ def test_tiny_ppo_beats_a_random_policy_on_one_user():
         scenario=Scenario(size_m=size, n_users=1, user_height_m=(200.0, 250.0)),
         radio=Radio(p_min_dbm=-60.0),
         n_users=1,
+        channel_options=ChannelOptions(ground_reflection=False),  # free space, as written (no ground ray)
     )
     p = TrainPolicyParams(
         knowledge="oracle",

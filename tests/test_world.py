@@ -75,7 +75,13 @@ def test_without_shadowing_drops_only_the_shadowing_term(city, ground_reflection
 def test_from_config_reads_radio_and_channel_options(city):
     scene, uav, gu = city
     radio = Radio(frequency_hz=5.8e9, p_max_dbm=20.0)
-    opts = ChannelOptions(shadowing=False, vegetation=True, ground_reflection=True)
+    opts = ChannelOptions(
+        shadowing=False,
+        vegetation=True,
+        ground_reflection=True,
+        wall_reflections=False,
+        diffraction="epstein",
+    )
     world = World.from_config(scene, radio, opts)
     assert (world.frequency_hz, world.shadowing, world.vegetation, world.ground_reflection) == (
         5.8e9,
@@ -83,6 +89,9 @@ def test_from_config_reads_radio_and_channel_options(city):
         True,
         True,
     )
+    assert (world.wall_reflections, world.diffraction, world.vertical_edges) == (False, "epstein", "knife")
+    other = World.from_config(scene, radio, ChannelOptions(vertical_edges="wedge"))
+    assert (other.wall_reflections, other.diffraction, other.vertical_edges) == (True, "deygout", "wedge")
     assert world.params == ChannelParams()
     ref = world_gain_db(scene, uav, gu, frequency_hz=5.8e9, shadowing=False, ground_reflection=True)
     assert world.gain_db(uav, gu).tobytes() == ref.tobytes()
@@ -108,11 +117,13 @@ def test_world_rejects_a_bad_frequency(bad):
         world_channel(Scene(), [0, 0, 100.0], [0, 0, 0.0], frequency_hz=bad)
 
 
-@pytest.mark.parametrize("shadowing, ground_reflection", list(itertools.product([False, True], repeat=2)))
-def test_rx_upper_bound_by_hand_and_holds(city, shadowing, ground_reflection):
+@pytest.mark.parametrize(
+    "shadowing, ground_reflection, walls", list(itertools.product([False, True], repeat=3))
+)
+def test_rx_upper_bound_by_hand_and_holds(city, shadowing, ground_reflection, walls):
     scene, uav, gu = city
     radio = Radio()
-    opts = ChannelOptions(shadowing=shadowing, ground_reflection=ground_reflection)
+    opts = ChannelOptions(shadowing=shadowing, ground_reflection=ground_reflection, wall_reflections=walls)
     low, high = np.array([0.0, 0.0, 250.0]), np.array([1000.0, 1000.0, 750.0])
     users = gu[:15]
     world = World.from_config(scene, radio, opts)
@@ -125,6 +136,9 @@ def test_rx_upper_bound_by_hand_and_holds(city, shadowing, ground_reflection):
         expected = expected + np.maximum(4.0 * z, 6.0 * z)
     if ground_reflection:
         expected = expected + 10.0 * np.log10(2.0)
+    if walls:  # at most 2 walls per building reflect a pair, each ray no stronger than free space
+        base = 2.0 if ground_reflection else 1.0
+        expected = expected + 10.0 * np.log10(1.0 + 2.0 * len(scene.buildings) / base)
     np.testing.assert_allclose(bound, expected, rtol=0, atol=1e-12)
     # no UAV position in the volume receives more than the bound
     rx = radio.p_max_dbm + world.gain_db(np.repeat(uav[:200], 15, axis=0), np.tile(users, (200, 1)))
