@@ -4,8 +4,8 @@ Prints one JSON object per line: pairs per second for 1e5 and 1e6 (UAV, user) pa
 60-building, 40-plant city (``Scene.random(SceneParams(n_buildings=60, n_plants=40), rng(0))``), UAVs
 uniform in [0, 1000]^2 x [250, 750] m, users from ``scene.sample_ground_users`` at the paper's
 heights (0-250 m) and at street level (1.5 m), for 1 worker thread (the default) and for one thread
-per CPU (``ChannelParams(workers=None)``), for the default world (``"world": "default"``) and for the
-world with the options of ``validate-world`` (``"options"``: ground ray, wall reflections, Deygout).
+per CPU (``ChannelParams(workers=None)``), for ``World``'s own defaults (``"world": "bare"``) and for
+the project's world of ``base.channel`` (``"project"``: ground ray, wall reflections, Deygout).
 
     python benchmarks/world_model.py [--repeats 3] [--sizes 100000 1000000]
 
@@ -28,10 +28,11 @@ from ckmtool.channel import ChannelParams, World
 from ckmtool.scene import Scene, SceneParams
 
 VARIANTS = {
-    "default": {},
-    "options": {"ground_reflection": True, "wall_reflections": True, "diffraction": "deygout"},
+    "bare": {},
+    "project": {"ground_reflection": True, "wall_reflections": True, "diffraction": "deygout"},
 }
-"""World variants measured: the default (base.channel) and validate-world's ``options`` world."""
+"""World variants measured: ``World``'s own defaults (no reflections, Epstein) and the project's world
+(``base.channel``: ground ray, wall reflections, Deygout)."""
 
 
 def _pairs(scene: Scene, n: int, rng: np.random.Generator, user_height_m: tuple[float, float]):
