@@ -237,18 +237,17 @@ def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray, points: bool = F
     neg = f32(-np.inf)
     v_plus_all = np.where(ok, u * c, neg)  # going round the +u side must clear every point
     v_minus_all = np.where(ok, -u * c, neg)
-    v_plus = v_plus_all.max(axis=1)
-    v_minus = v_minus_all.max(axis=1)
+    rows = np.arange(len(idx))
+    k_plus, k_minus = v_plus_all.argmax(axis=1), v_minus_all.argmax(axis=1)  # the points that set v+, v-
+    v_plus, v_minus = v_plus_all[rows, k_plus], v_minus_all[rows, k_minus]
 
     # A ray beside the footprint: its roof edge is taken at the nearest point on the clear side
     # (continuous with the crossing case as the ray slides off a corner).
-    rows = np.arange(len(idx))
-    near = np.where(v_minus <= v_plus, v_minus_all.argmax(axis=1), v_plus_all.argmax(axis=1))
+    near = np.where(v_minus <= v_plus, k_minus, k_plus)
     t_near = t[rows, near]
     v_roof_side = (top - (az + t_near * dz)) * np.sqrt(q / _t1t(t_near))
     v_roof = np.where(crossing, v_roof_cross, v_roof_side)
 
-    k_plus, k_minus = v_plus_all.argmax(axis=1), v_minus_all.argmax(axis=1)
     p_plus, p_minus = _edge_power(v_plus), _edge_power(v_minus)
     if wedge is not None:
         p_plus = _corner_power(p, idx, b, k_plus, v_plus, p_plus, wedge)

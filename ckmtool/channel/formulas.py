@@ -148,18 +148,15 @@ def ground_reflection_coefficient(grazing_rad, frequency_hz: float, material=MED
     .. [1] ITU-R P.2040-3 (2023), *Effects of building materials and structures on radiowave
        propagation above about 100 MHz*, section 2.2.1 and Table 3.
     """
-    eta = complex_permittivity(material, frequency_hz)
     psi = np.asarray(grazing_rad, dtype=float)
-    sin, cos2 = np.sin(psi), np.cos(psi) ** 2
-    root = np.sqrt(eta - cos2)
-    te = (sin - root) / (sin + root)
-    tm = (eta * sin - root) / (eta * sin + root)
+    te, tm = _fresnel_reflection(np.sin(psi), complex_permittivity(material, frequency_hz), np.cos(psi) ** 2)
     return 0.5 * (np.abs(te) ** 2 + np.abs(tm) ** 2)
 
 
-def _fresnel_reflection(sin_psi, eta):
-    """Complex Fresnel coefficients ``(Gamma_TE, Gamma_TM)`` of a half-space at grazing sine ``sin_psi``."""
-    cos2 = 1.0 - sin_psi * sin_psi
+def _fresnel_reflection(sin_psi, eta, cos2=None):
+    """Complex Fresnel coefficients ``(Gamma_TE, Gamma_TM)`` of a half-space at grazing sine ``sin_psi``
+    (``cos2``: ``cos^2 psi`` when the caller has it; default ``1 - sin^2 psi``)."""
+    cos2 = 1.0 - sin_psi * sin_psi if cos2 is None else cos2
     root = np.sqrt(eta - cos2)
     return (sin_psi - root) / (sin_psi + root), (eta * sin_psi - root) / (eta * sin_psi + root)
 

@@ -41,12 +41,9 @@ def run(
     settings = dataclasses.replace(settings_of(params), wall_material=walls)
     rng = stream_rng(base.seed, Stream.VALIDATE_WORLD)
     scene_params = dataclasses.replace(base.scene, n_plants=0)  # Sionna has no foliage
-    ch = base.channel
+    # base.channel's switches, without the two that Sionna cannot trace (set off below)
     default = {
-        "ground_reflection": ch.ground_reflection,
-        "wall_reflections": ch.wall_reflections,
-        "diffraction": ch.diffraction,
-        "vertical_edges": ch.vertical_edges,
+        k: v for k, v in dataclasses.asdict(base.channel).items() if k not in ("shadowing", "vegetation")
     }
     frames = []
     with one_bar(progress, "Sionna RT: UAV positions", params.n_cities * params.n_uavs) as update:
