@@ -27,8 +27,7 @@ base:
     vegetation: true
     ground_reflection: true              # the ground ray: removes the 1.3 dB LoS bias against Sionna RT
     wall_reflections: true               # first-order wall reflections (docs/channel.md, project issue 14)
-    diffraction: deygout                 # epstein (sum over buildings) or deygout
-    vertical_edges: knife                # knife or wedge (UTD corners, docs/channel.md)
+    diffraction: utd                     # utd (single-edge UTD rays; Sionna RT agrees), deygout or epstein
   scene:                                 # random city (ITU-R P.1410 style), see README
     size_m: [1000.0, 1000.0, 750.0]      # must equal scenario.size_m (unless scenario.scene_file)
     n_buildings: 60
@@ -192,8 +191,7 @@ validate_world:                          # embedded world vs Sionna RT (needs `m
   user_height_m: 1.5                     # [m]
   options_ground_reflection: true        # the `options` world compared beside base.channel
   options_wall_reflections: true
-  options_diffraction: deygout
-  options_vertical_edges: wedge          # knife or wedge (UTD corners; base.channel keeps knife, README)
+  options_diffraction: deygout          # the knife-edge world before 2026-12-18 (README)
   max_depth: 3                           # Sionna path solver
   samples_per_src: 1000000
 

@@ -30,6 +30,7 @@ from ckmtool.scene import Scene, SceneParams
 VARIANTS = {
     "bare": {},
     "project": {"ground_reflection": True, "wall_reflections": True, "diffraction": "deygout"},
+    "utd": {"ground_reflection": True, "wall_reflections": True, "diffraction": "utd"},
 }
 """World variants measured: ``World``'s own defaults (no reflections, Epstein) and the project's world
 (``base.channel``: ground ray, wall reflections, Deygout)."""

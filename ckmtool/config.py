@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from ckmtool.channel import ChannelParams
-from ckmtool.channel.params import DIFFRACTION_METHODS, VERTICAL_EDGE_MODELS
+from ckmtool.channel.params import DIFFRACTION_METHODS
 from ckmtool.channel.sionna_backend import SionnaSettings
 from ckmtool.errors import UserError
 from ckmtool.scene import DEFAULT_SIZE_M, SceneParams
@@ -167,19 +167,14 @@ class ChannelOptions:
     """Add a ground-reflected ray (two-ray power sum)."""
     wall_reflections: bool = True
     """Add the first-order specular reflections off building walls (image method, power sum)."""
-    diffraction: str = "deygout"
-    """Several buildings on a ray: epstein (sum of their losses) or deygout (main edge + sub-paths)."""
-    vertical_edges: str = "knife"
-    """A building's vertical edges: knife (knife edges) or wedge (UTD wedges of the corners)."""
+    diffraction: str = "utd"
+    """Buildings on a ray: epstein (sum of knife-edge losses), deygout (main edge + sub-paths) or utd
+    (clear single-edge UTD rays round corners and roof edges, deygout where a link has none)."""
 
     def __post_init__(self):
         if self.diffraction not in DIFFRACTION_METHODS:
             raise ConfigError(
                 f"channel.diffraction must be one of {DIFFRACTION_METHODS}, got {self.diffraction!r}"
-            )
-        if self.vertical_edges not in VERTICAL_EDGE_MODELS:
-            raise ConfigError(
-                f"channel.vertical_edges must be one of {VERTICAL_EDGE_MODELS}, got {self.vertical_edges!r}"
             )
 
 

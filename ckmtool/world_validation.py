@@ -40,9 +40,7 @@ class ValidateWorldParams:
     options_wall_reflections: bool = True
     """The ``options`` world: wall reflections."""
     options_diffraction: str = "deygout"
-    """The ``options`` world: multiple-building diffraction (epstein or deygout)."""
-    options_vertical_edges: str = "wedge"
-    """The ``options`` world: buildings' vertical edges (knife or wedge)."""
+    """The ``options`` world: diffraction by the buildings (epstein, deygout or utd)."""
     max_depth: int = SionnaSettings.max_depth
     """Sionna: largest number of interactions of a path (default: :class:`SionnaSettings`'s). [count]"""
     samples_per_src: int = SionnaSettings.samples_per_src
@@ -67,7 +65,6 @@ class ValidateWorldParams:
             "ground_reflection": self.options_ground_reflection,
             "wall_reflections": self.options_wall_reflections,
             "diffraction": self.options_diffraction,
-            "vertical_edges": self.options_vertical_edges,
         }
 
 

@@ -89,9 +89,9 @@ def test_from_config_reads_radio_and_channel_options(city):
         True,
         True,
     )
-    assert (world.wall_reflections, world.diffraction, world.vertical_edges) == (False, "epstein", "knife")
-    other = World.from_config(scene, radio, ChannelOptions(vertical_edges="wedge"))
-    assert (other.wall_reflections, other.diffraction, other.vertical_edges) == (True, "deygout", "wedge")
+    assert (world.wall_reflections, world.diffraction) == (False, "epstein")
+    other = World.from_config(scene, radio, ChannelOptions())
+    assert (other.wall_reflections, other.diffraction) == (True, "utd")
     assert world.params == ChannelParams()
     ref = world_gain_db(scene, uav, gu, frequency_hz=5.8e9, shadowing=False, ground_reflection=True)
     assert world.gain_db(uav, gu).tobytes() == ref.tobytes()

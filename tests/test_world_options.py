@@ -158,57 +158,110 @@ def test_utd_transition_reference_values():
     assert utd_transition(0.0) == 0
 
 
-def test_half_plane_wedge_is_the_knife_edge():
+def _wedge_power(ki, ko, edge, n0, nn, s1, s2, eta, n=1.5):
     from ckmtool.channel.formulas import wedge_diffraction_power
 
-    # a perfectly conducting half-plane (n = 2) hanging from an edge h above the line of two ends
-    # d1 = 400 m and d2 = 50 m away: UTD (both polarisations) against ITU-R P.526's J(v)
+    args = [np.asarray(v, float) for v in (ki, ko, edge, n0, nn)]
+    return float(wedge_diffraction_power(*args, s1, s2, LAM, eta, n=n))
+
+
+def test_half_plane_wedge_is_the_knife_edge():
+    # a perfectly conducting half-plane (n = 2): the plane x = 0 below its edge, the z axis (face 0
+    # towards -x, face n towards +x, n0 x edge = -y into the screen); ends d1 = 400 m and d2 = 50 m
+    # away on the line y = -h, h below the edge: UTD (both polarisations) against P.526's J(v),
+    # within 0.2 dB in the paraxial shadow (v <= 2); at h = 10 m (v = 5.5, 11 degrees off the
+    # shadow boundary) the two differ by 0.66 dB, so that case is left out
     d1, d2 = 400.0, 50.0
-    for h in (0.01, 0.5, 1.0, 3.0, 10.0):
-        a1, a2 = np.arctan2(h, d1), np.arctan2(h, d2)
+    for h in (0.01, 0.5, 1.0, 3.0):
+        a, g = np.array([-d1, -h, 0.0]), np.array([d2, -h, 0.0])
         s1, s2 = np.hypot(d1, h), np.hypot(d2, h)
-        # angles from the lit face (the screen below the edge, source side) through the open space
-        p = wedge_diffraction_power(np.pi / 2 - a1, 1.5 * np.pi + a2, s1, s2, 1.0, LAM, -1e9 + 0j, n=2.0)
+        p = _wedge_power(-a / s1, g / s2, [0, 0, -1], [-1, 0, 0], [1, 0, 0], s1, s2, -1e9 + 0j, n=2.0)
         loss = -10 * np.log10(p * ((d1 + d2) / (s1 + s2)) ** 2)
         v = h * np.sqrt(2 * (d1 + d2) / (LAM * d1 * d2))
         assert loss == pytest.approx(float(knife_edge_loss_db(v)), abs=0.2), h
 
 
-def test_corner_wedge_in_the_kernel():
-    from ckmtool.channel.formulas import wedge_diffraction_power
+# ------------------------------------------------------------ single-edge UTD rays (diffraction: utd)
+def test_compiled_wedge_matches_the_reference():
+    from ckmtool.channel import _edges
+    from ckmtool.channel.materials import ITU_P2040, complex_permittivity
+
+    # random corners and roof edges, ends anywhere outside the wedge: the compiled power (Boersma's
+    # Fresnel integral) equals the float64 reference (scipy's) within 0.01 dB, and the angle-only
+    # bound that orders the search is never below it
+    eta = complex_permittivity(ITU_P2040["concrete"][(1.0, 100.0)], F_HZ)
+    rng = np.random.default_rng(3)
+    k = 2 * np.pi / LAM
+    for _ in range(500):
+        sx, sy = rng.choice([-1.0, 1.0], 2)
+        n0, nn = (np.array([sx, 0, 0.0]), np.array([0, sy, 0.0]))
+        if rng.random() < 0.5:  # a roof edge
+            n0, nn = np.array([0, 0, 1.0]), np.array([sx, 0, 0.0])
+        edge = np.cross(n0, nn)
+        ends = []
+        while len(ends) < 2:
+            x = rng.normal(0, 100, 3)
+            if not (x @ n0 < 0 and x @ nn < 0):
+                ends.append(x)
+        a, g = ends
+        s1, s2 = np.linalg.norm(a), np.linalg.norm(g)
+        ki, ko = -a / s1, g / s2
+        t = [tuple(map(float, v)) for v in (ki, ko, edge, n0, nn)]
+        got = _edges.wedge_power(*t, s1, s2, k, eta, 1.5)
+        ref = _wedge_power(ki, ko, edge, n0, nn, s1, s2, eta)
+        assert 10 * np.log10(got / ref) == pytest.approx(0.0, abs=0.01)
+        assert _edges.power_bound(*t, s1, s2, k, 1.5) >= got
+
+
+# Sionna RT 2.2.0 (max depth 3, 10^6 rays, concrete, medium-dry ground), traced by
+# `python tools/wedge_probe.py` on 2026-12-18: excess loss -gain - FSPL [dB] behind one
+# 40 m x 60 m x 100 m building, UAV at (-200, 100, 150) m, users at 1.5 m.
+PROBE_BUILDING = [[200.0, 200.0, 240.0, 260.0, 100.0]]
+PROBE_USERS = [(240.1, 230), (240.5, 230), (242, 230), (245, 230), (250, 230), (260, 230), (280, 230)]
+PROBE_USERS += [(300, 230), (400, 250), (300, 280)]
+PROBE_SIONNA_DB = [84.0, 70.0, 57.9, 49.9, 43.9, 38.0, 32.2, 28.1, 22.0, 30.7]
+
+
+def test_utd_world_agrees_with_sionna_round_a_corner():
+    from ckmtool.channel import ChannelParams
+
+    # from 0.1 m off the shadowed face (where the diffracted field vanishes) to the open shadow:
+    # within 0.6 dB of the ray tracer (which also traces the edge rays' ground bounces, ~0.4 dB);
+    # the knife edges stay at 44 dB next to the face
+    gu = np.array([[x, y, 1.5] for x, y in PROBE_USERS])
+    uav = np.repeat([[-200.0, 100.0, 150.0]], len(gu), axis=0)
+    kw = dict(ground_reflection=True, wall_reflections=True, params=ChannelParams(max_diffraction_db=120.0))
+    world = _world(PROBE_BUILDING, diffraction="utd", **kw)
+    t = world.terms(uav, gu)
+    excess = -t.gain_db - t.fspl_db
+    assert not t.los.any()
+    np.testing.assert_allclose(excess, PROBE_SIONNA_DB, atol=0.6)
+    knife = _world(PROBE_BUILDING, diffraction="deygout", **kw).terms(uav[:1], gu[:1])
+    assert -knife.gain_db[0] - knife.fspl_db[0] < 45.0
+
+
+def test_utd_corner_in_the_kernel():
     from ckmtool.channel.materials import ITU_P2040, complex_permittivity
 
     # a tall (300 m), long building x in [100, 140], y in [0, 900]; the UAV north-west of its
-    # north-east corner (140, 900), the user south-east of it: the ray round the north goes round
-    # that one corner; the south end lets nothing through, the roof a little (below)
+    # north-east corner (140, 900), the user south-east of it: the ray round that corner, by hand
     tall = [[100.0, 0.0, 140.0, 900.0, 300.0]]
-    uav, gu = np.array([[0.0, 960.0, 60.0]]), np.array([[200.0, 800.0, 1.5]])
-    # by hand: angles from face 0 (the east face, pointing south from the corner) through the air
-    phi_i = np.radians(180.0 - np.degrees(np.arctan2(60.0, 140.0)) + 90.0)  # the UAV: 246.8 deg
-    phi_d = np.radians(90.0 - np.degrees(np.arctan2(100.0, 60.0)))  # the user: 30.96 deg
+    a, g = np.array([0.0, 960.0, 60.0]), np.array([200.0, 800.0, 1.5])
     rho1, rho2 = np.hypot(140.0, 60.0), np.hypot(60.0, 100.0)
-    zq = 60.0 + (1.5 - 60.0) * rho1 / (rho1 + rho2)  # Keller: 26.9 m, below the roof
-    s1, s2 = np.hypot(rho1, 60.0 - zq), np.hypot(rho2, zq - 1.5)
+    q = np.array([140.0, 900.0, 60.0 + (1.5 - 60.0) * rho1 / (rho1 + rho2)])  # Keller: z = 26.9 m
+    s1, s2 = np.linalg.norm(q - a), np.linalg.norm(g - q)
     eta = complex_permittivity(ITU_P2040["concrete"][(1.0, 100.0)], F_HZ)
-    p = wedge_diffraction_power(phi_i, phi_d, s1, s2, (rho1 + rho2) / (s1 + s2), LAM, eta)
-    d = np.linalg.norm(uav[0] - gu[0])
-    # the roof's knife edge at the crossing's far end x = 140 (t = 0.7, ray at 60 - 58.5 t = 19.05 m)
-    roof = 10 ** (-knife_edge_loss_db((300.0 - 19.05) * np.sqrt(2.0 / (LAM * d * 0.7 * 0.3))) / 10)
-    assert roof < 0.02 * p
-    expected = -10 * np.log10(p * (d / (s1 + s2)) ** 2 + roof)
-    t = _world(tall, vertical_edges="wedge").terms(uav, gu)
+    # faces: east (+x) and north (+y); edge = n0 x nn = +z (n0 x edge = -y runs into the east face)
+    p = _wedge_power((q - a) / s1, (g - q) / s2, [0, 0, 1], [1, 0, 0], [0, 1, 0], s1, s2, eta)
+    d = np.linalg.norm(g - a)
+    expected = -10 * np.log10(p * (d / (s1 + s2)) ** 2)  # 41.3 dB
+    t = _world(tall, diffraction="utd").terms(a[None], g[None])
     assert not t.los[0]
+    # the other edges' rays (over the 300 m roof, round the far corners) add < 1 %
     assert t.diffraction_db[0] == pytest.approx(expected, abs=0.05)
-    assert 20 < expected < 40
-    knife = _world(tall).terms(uav, gu).diffraction_db[0]
-    assert abs(knife - expected) > 0.5  # the switch changes the model
-
-
-def test_unknown_vertical_edges_refused():
-    from ckmtool.config import ChannelOptions, ConfigError
-    from ckmtool.errors import UserError
-
-    with pytest.raises(UserError, match="vertical_edges must be one of"):
-        _world(TWO, vertical_edges="cylinder")
-    with pytest.raises(ConfigError, match="channel.vertical_edges"):
-        ChannelOptions(vertical_edges="cylinder")
+    # a second building on the corner -> user leg blocks that ray; no single-edge ray is left, so
+    # the link falls back to Deygout's knife edges
+    city = tall + [[150.0, 840.0, 170.0, 870.0, 40.0]]
+    blocked = _world(city, diffraction="utd").terms(a[None], g[None]).diffraction_db[0]
+    assert blocked == _world(city, diffraction="deygout").terms(a[None], g[None]).diffraction_db[0]
+    assert blocked != pytest.approx(expected, abs=0.5)

@@ -3,8 +3,8 @@
 One 40 m x 60 m x 100 m concrete building, one UAV west-south-west of it at 150 m, users at 1.5 m
 behind it: on a line moving off its east face (0.1-40 m) and in the open shadow. Prints a Markdown
 table of the excess loss ``-gain - FSPL`` [dB]: Sionna RT (max depth 3, the validate-world
-settings), the knife-edge world and the world with UTD wedges (``vertical_edges="wedge"``), both
-with the ground ray, wall rays and Deygout on and the diffraction cap lifted to 120 dB.
+settings), the knife-edge world (``diffraction="deygout"``) and the UTD world (``"utd"``), both
+with the ground ray and wall rays on and the diffraction cap lifted to 120 dB.
 
     python tools/wedge_probe.py [--cache DIR]
 """
@@ -37,12 +37,11 @@ def main(argv=None) -> None:
         vegetation=False,
         ground_reflection=True,
         wall_reflections=True,
-        diffraction="deygout",
     )
     fspl = World(scene, 2e9, **kw).terms(ua, gu).fspl_db
     cols = {"Sionna RT": traced.gain_db.to_numpy()}
-    for edges in ("knife", "wedge"):
-        cols[edges] = World(scene, 2e9, vertical_edges=edges, **kw).gain_db(ua, gu)
+    for method in ("deygout", "utd"):
+        cols[method] = World(scene, 2e9, diffraction=method, **kw).gain_db(ua, gu)
     print("| user (x, y) [m] | distance to the east face [m] | " + " | ".join(cols) + " |")
     print("|---|---:|" + "---:|" * len(cols))
     for i, (x, y, _) in enumerate(gu):

@@ -19,7 +19,6 @@ import numpy as np
 from ckmtool.channel.formulas import (
     KNIFE_EDGE_V_MIN,
     ground_reflection_coefficient,
-    wedge_diffraction_power,
     weissberger_loss_db,
 )
 from ckmtool.channel.materials import complex_permittivity
@@ -186,15 +185,13 @@ def _t1t(t):
     return np.maximum(t * (1 - t), np.float32(_MIN_T1T))
 
 
-def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray, points: bool = False, wedge=None):
+def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray, points: bool = False):
     """Loss of building rows ``b [k, 5]`` for pairs ``idx [k]``: ``(loss_db [k], blocks [k])``.
 
     Three knife edges per building -- the roof and the two vertical sides (left and right of the
     path in the horizontal plane) -- added in power; see ``docs/channel.md``. ``points``: also the
     point ``[k, 3]`` of the building's least obstructed edge (smallest ``v``: the one most power
-    goes round), the split point of Deygout's method (``_deygout``). ``wedge`` (the walls' complex
-    permittivity): a shadowed side whose edge is a corner that both ends see is the UTD
-    wedge of that corner (:func:`_corner_power`) instead of a knife edge.
+    goes round), the split point of Deygout's method (``_deygout``).
     """
     f32 = np.float32
     ax, ay, az = p.ax[idx], p.ay[idx], p.az[idx]
@@ -249,9 +246,6 @@ def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray, points: bool = F
     v_roof = np.where(crossing, v_roof_cross, v_roof_side)
 
     p_plus, p_minus = _edge_power(v_plus), _edge_power(v_minus)
-    if wedge is not None:
-        p_plus = _corner_power(p, idx, b, k_plus, v_plus, p_plus, wedge)
-        p_minus = _corner_power(p, idx, b, k_minus, v_minus, p_minus, wedge)
     # (P+ + P-) is symmetric, so the result is exactly invariant under the mirror reflections
     power = _edge_power(v_roof) + (p_plus + p_minus)
     loss = -10.0 * np.log10(np.minimum(power, f32(1)))
@@ -271,48 +265,6 @@ def _building_losses(p: _Pairs, idx: np.ndarray, b: np.ndarray, points: bool = F
     return (*out, np.where(use_roof[:, None], roof, side).astype(f32))
 
 
-_CORNER_ALPHA = np.array([0.0, 0.5, 1.0, 1.5]) * np.pi
-"""Direction at which the building's inside begins, seen from corners (x0, y0), (x1, y0), (x1, y1),
-(x0, y1): the inside spans ``[alpha, alpha + pi / 2]``, face 0 lies at ``alpha + pi / 2``. [rad]"""
-
-
-def _corner_power(p: _Pairs, idx, b, k, v, power, wall_eta):
-    """``power [k]`` with the sides whose edge ``k`` is a footprint corner (``k < 4``), shadowed
-    (``v > 0``), seen from both ends and reached below the roof replaced by the corner's UTD wedge.
-
-    Geometry (Keller's law on a vertical edge): horizontal distances ``rho_1, rho_2`` from the ends
-    to the corner, diffraction point at height ``z_a + (z_b - z_a) rho_1 / (rho_1 + rho_2)``,
-    ``s_i = sqrt(rho_i^2 + dz_i^2)``, ``sin beta_0 = (rho_1 + rho_2) / (s_1 + s_2)``; angles round
-    the edge from face 0 (:data:`_CORNER_ALPHA`), exterior angle 3 pi / 2 (``n = 1.5``), faces of
-    permittivity ``wall_eta``. :func:`~ckmtool.channel.formulas.wedge_diffraction_power` is referred
-    to the direct length ``d`` (times ``(d / (s_1 + s_2))^2``), as the knife edges' losses are.
-    """
-    sel = np.flatnonzero((k < 4) & (v > 0))
-    if not len(sel):
-        return power
-    rows, kc = idx[sel], k[sel]
-    bb = b[sel].astype(float)
-    cx = np.where((kc == 1) | (kc == 2), bb[:, 2], bb[:, 0])
-    cy = np.where(kc >= 2, bb[:, 3], bb[:, 1])
-    ax, ay, az = (getattr(p, a)[rows].astype(float) for a in ("ax", "ay", "az"))
-    bx, by = p.bx[rows].astype(float), p.by[rows].astype(float)
-    bz = az + p.dz[rows].astype(float)
-    face0 = _CORNER_ALPHA[kc] + 0.5 * np.pi
-    phi_i = np.mod(np.arctan2(ay - cy, ax - cx) - face0, 2.0 * np.pi)
-    phi_d = np.mod(np.arctan2(by - cy, bx - cx) - face0, 2.0 * np.pi)
-    rho1, rho2 = np.hypot(ax - cx, ay - cy), np.hypot(bx - cx, by - cy)
-    zq = az + (bz - az) * rho1 / np.maximum(rho1 + rho2, 1e-9)
-    ok = (phi_i <= 1.5 * np.pi) & (phi_d <= 1.5 * np.pi) & (zq <= bb[:, 4]) & (rho1 > 1e-6) & (rho2 > 1e-6)
-    if not ok.any():
-        return power
-    s1, s2 = np.hypot(rho1, az - zq)[ok], np.hypot(rho2, zq - bz)[ok]
-    rho = (rho1 + rho2)[ok]
-    wedge = wedge_diffraction_power(phi_i[ok], phi_d[ok], s1, s2, rho / (s1 + s2), p.lam, wall_eta)
-    out = power.copy()
-    out[sel[ok]] = np.minimum(wedge * (p.dist[rows[ok]] / (s1 + s2)) ** 2, 1.0).astype(out.dtype)
-    return out
-
-
 def _edge_power(v: np.ndarray) -> np.ndarray:
     """``10^(-J(v) / 10)``: the power fraction that one knife edge lets through. [-]"""
     a = np.maximum(v, np.float32(KNIFE_EDGE_V_MIN)) - np.float32(0.1)
@@ -327,7 +279,7 @@ class _Model:
     def __init__(self, scene: Scene, frequency_hz: float, params: ChannelParams, shadowing: bool):
         self.lam = wavelength_m(frequency_hz)
         self.params = params
-        self.wall_eta = complex_permittivity(params.wall_material, frequency_hz)  # vertical_edges="wedge"
+        self.wall_eta = complex_permittivity(params.wall_material, frequency_hz)  # diffraction="utd"
         b = scene.buildings[np.argsort(-scene.buildings[:, 4], kind="stable")]
         pl = scene.plants[np.argsort(-scene.plants[:, 4], kind="stable")]
         self.heights_asc = b[::-1, 4].copy()
@@ -393,7 +345,6 @@ def _evaluate(
     shadowing: bool,
     frequency_hz: float,
     deygout=False,
-    wedge=None,
 ):
     """Fill the output arrays ``out`` (``[n]`` each, see :class:`ChannelTerms`; plus ``depth_m``).
 
@@ -427,9 +378,7 @@ def _evaluate(
         depth = np.zeros(m, np.float32)
         if m <= _SMALL_BLOCK:  # one block, directions mixed
             rows = np.argsort(n_rel, kind="stable")
-            _block(
-                model, -1, n_rel[rows], hi[rows], lo[rows], rows, los, diff, depth, vegetation, deygout, wedge
-            )
+            _block(model, -1, n_rel[rows], hi[rows], lo[rows], rows, los, diff, depth, vegetation, deygout)
         else:
             octant = (hi[:, 0] > lo[:, 0]).astype(np.int32) * 2 + (hi[:, 1] > lo[:, 1])
             key = octant * (nb + 1) + n_rel
@@ -450,7 +399,6 @@ def _evaluate(
                         depth,
                         vegetation,
                         deygout,
-                        wedge,
                     )
         # FSPL(max(d, 1 m)) = FSPL(1 m) + 20 log10(max(d, 1 m)) (ITU-R P.525)
         fspl = fspl_at_1m + 20.0 * np.log10(np.maximum(dist, _MIN_DISTANCE_M))
@@ -507,7 +455,6 @@ def _block(
     depth,
     vegetation: bool,
     deygout=False,
-    wedge=None,
 ):
     """One block of pairs, sorted by ``n_rel`` (relevant buildings, ascending).
 
@@ -538,10 +485,10 @@ def _block(
         if len(pi):
             if deygout:
                 bb = model.buildings[octant][bi]
-                loss, blocks, point = _building_losses(p, pi, bb, points=True, wedge=wedge)
-                diff[rows] = _deygout(p, pi, bb, loss, point, m, model.lam, wedge)
+                loss, blocks, point = _building_losses(p, pi, bb, points=True)
+                diff[rows] = _deygout(p, pi, bb, loss, point, m, model.lam)
             else:
-                loss, blocks = _building_losses(p, pi, model.buildings[octant][bi], wedge=wedge)
+                loss, blocks = _building_losses(p, pi, model.buildings[octant][bi])
                 diff[rows] = np.bincount(pi, weights=loss, minlength=m)
             los[rows[pi[blocks]]] = False
     plants = model.plants[octant]
@@ -565,7 +512,7 @@ def _block(
                 depth[rows[low[r0:r1]]] = scratch.sum(axis=1) * sub.dist[r0:r1]
 
 
-def _deygout(p: _Pairs, pi, b, loss, point, m: int, lam: float, wedge=None) -> np.ndarray:
+def _deygout(p: _Pairs, pi, b, loss, point, m: int, lam: float) -> np.ndarray:
     """Deygout's multiple-edge loss of each pair of a block from its (pair, building) candidates. [dB, m]
 
     Deygout (1966): the building with the largest loss is the main obstacle; its dominant edge
@@ -599,7 +546,7 @@ def _deygout(p: _Pairs, pi, b, loss, point, m: int, lam: float, wedge=None) -> n
         ends = [np.where(hi_first, x, y) for x, y in zip(a_xyz, b_xyz, strict=True)]
         ends += [np.where(hi_first, y, x) for x, y in zip(a_xyz, b_xyz, strict=True)]
         sub = _Pairs(*ends[:3], *ends[3:], lam)
-        sub_loss, _ = _building_losses(sub, np.arange(len(k)), b[others], wedge=wedge)
+        sub_loss, _ = _building_losses(sub, np.arange(len(k)), b[others])
         side = np.zeros(m, np.float32)
         np.maximum.at(side, k, sub_loss.astype(f32))
         total += side
@@ -623,7 +570,6 @@ def evaluate(
     ground_reflection: bool,
     wall_reflections: bool = False,
     diffraction: str = "epstein",
-    vertical_edges: str = "knife",
     depth: bool = False,
     cached: bool = True,
 ) -> dict:
@@ -632,10 +578,10 @@ def evaluate(
     Returns the fields of :class:`~ckmtool.channel.params.ChannelTerms` as a dict, plus ``depth_m``
     (foliage depth) when ``depth``. ``cached=False`` builds a one-off model instead of using the
     per-scene cache (for throw-away scenes). ``diffraction`` is ``"epstein"`` (the sum over
-    buildings) or ``"deygout"`` (:func:`_deygout`); ``wall_reflections`` adds the first-order
-    specular reflections off building walls (:func:`_wall_power`) to ``reflection_db``.
-    ``vertical_edges`` is ``"knife"`` or ``"wedge"`` (a building corner as a UTD wedge of
-    ``ChannelParams.wall_material``, :func:`_corner_power`).
+    buildings), ``"deygout"`` (:func:`_deygout`) or ``"utd"`` (an NLoS pair's clear single-edge
+    UTD rays, :func:`_utd_edge_power`, where it has any; Deygout's knife edges where not);
+    ``wall_reflections`` adds the first-order specular reflections off building walls
+    (:func:`_wall_power`) to ``reflection_db``.
     """
     n = len(uav)
     if cached:
@@ -644,7 +590,7 @@ def evaluate(
         model = _Model(scene, frequency_hz, params, shadowing=shadowing)
     out = _outputs(n, vegetation=vegetation, shadowing=shadowing, depth=depth)
     if n:
-        deygout = diffraction == "deygout"
+        deygout = diffraction in ("deygout", "utd")
         _evaluate(
             model,
             uav,
@@ -654,8 +600,15 @@ def evaluate(
             shadowing=shadowing,
             frequency_hz=frequency_hz,
             deygout=deygout,
-            wedge=model.wall_eta if vertical_edges == "wedge" else None,
         )
+    if diffraction == "utd" and n and len(model.buildings[0]):
+        # the clear single-edge UTD rays replace the knife edges where a pair has one
+        rows = np.flatnonzero(~out["los"])
+        power = np.minimum(_utd_edge_power(model, uav, gu, rows), 1.0)  # NLoS: at most free space
+        has = power > 0
+        rows, new_db = rows[has], -10.0 * np.log10(power[has])
+        out["gain_db"][rows] -= new_db - out["diffraction_db"][rows]
+        out["diffraction_db"][rows] = new_db
     if ground_reflection and n:
         refl = _reflection_db(model, uav, gu, out["los"], frequency_hz)
         out["reflection_db"] = refl
@@ -720,6 +673,40 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
     power = np.where(clear, gamma2 * (model.lam / (4.0 * np.pi * np.maximum(d_r, _MIN_DISTANCE_M))) ** 2, 0.0)
     np.add.at(out, pair, power)
     return out
+
+
+EDGE_MIN_POWER = 1e-8
+"""Single-edge rays weaker than this (80 dB below free space) are not traced (``diffraction: utd``). [-]"""
+
+
+def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
+    """Summed power of the clear single-edge UTD rays of the pairs ``rows``, over free space at the
+    direct length. [-, len(rows)]
+
+    Every vertical corner and roof edge of every building (:mod:`ckmtool.channel._edges`): the
+    diffraction point by Keller's law, the power of
+    :func:`~ckmtool.channel.formulas.wedge_diffraction_power` (walls of ``ChannelParams.wall_material``),
+    both legs free of buildings. The rays are added in power, as :func:`_wall_power`'s are.
+    """
+    from ckmtool.channel import _edges
+
+    b = np.ascontiguousarray(model.buildings[0], dtype=float)  # unmirrored, tallest first
+    uav = np.ascontiguousarray(uav, dtype=float)
+    gu = np.ascontiguousarray(gu, dtype=float)
+    grid = model.footprint_grid()
+    k = 2.0 * np.pi / model.lam
+    workers = model.params.workers if model.params.workers is not None else _DEFAULT_WORKERS
+    parts = min(workers, max(1, len(rows) // 256))
+    cuts = np.linspace(0, len(rows), parts + 1).astype(int)
+
+    def search(r):
+        return _edges.edge_power(uav, gu, r, b, *grid, k, complex(model.wall_eta), EDGE_MIN_POWER)
+
+    chunks = [rows[int(a) : int(z)] for a, z in zip(cuts[:-1], cuts[1:], strict=True)]
+    if parts > 1:
+        with ThreadPoolExecutor(max_workers=parts) as pool:
+            return np.concatenate(list(pool.map(search, chunks)))
+    return np.concatenate([search(r) for r in chunks]) if chunks else np.zeros(0)
 
 
 def _reflection_db(model: _Model, uav, gu, los, frequency_hz):

@@ -194,79 +194,134 @@ def utd_transition(x):
     return np.where(big, asym, np.sqrt(2.0 * np.pi * x) * (f + 1j * g))
 
 
-def wedge_diffraction_power(phi_i, phi_d, s1, s2, sin_beta, wavelength_m, eta, n=1.5):
-    """Polarisation-averaged power of the ray diffracted by a finitely conducting wedge (UTD). [-]
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _dot(a, b):
+    return np.einsum("...i,...i->...", a, b)
+
+
+def _jones_rotator(k, s_from, s_to):
+    """``[..., 2, 2]`` change of a Jones vector's basis from ``(s_from, k x s_from)`` to ``(s_to, k x s_to)``."""
+    c, s = _dot(s_from, s_to), _dot(k, np.cross(s_from, s_to))
+    return np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)
+
+
+def _cot_times_f(psi, x, n, kl):
+    """``cot(psi) F(x)`` with its finite limit ``sign(sin psi) n sqrt(2 pi kL) e^{j pi / 4}`` at a
+    shadow or reflection boundary (``x = kL a(psi) -> 0`` as ``sin psi -> 0``)."""
+    sin, cos = np.sin(psi), np.cos(psi)
+    x = np.maximum(x, 0.0)
+    root = np.sqrt(x)
+    g = np.where(x > 1e-10, utd_transition(x) / np.where(root > 0, root, 1.0), np.sqrt(np.pi / 2) * (1 + 1j))
+    pole = (np.abs(sin) <= 3.5e-4) & (x <= 3.5e-4)
+    r = np.where(
+        pole, n * np.sqrt(2.0 * kl) * np.where(sin >= 0, 1.0, -1.0), root / np.where(sin != 0, sin, 1e-300)
+    )
+    return cos * r * g
+
+
+def wedge_diffraction_power(ki, ko, edge, n0, nn, s1, s2, wavelength_m, eta, n=1.5):
+    r"""Polarisation-averaged power of the ray diffracted by a finitely conducting wedge (UTD). [-]
 
     Parameters
     ----------
-    phi_i, phi_d : array_like
-        Angles of the source and of the receiver round the edge, measured from face 0 through the
-        open space, in ``[0, n pi]``. [rad]
+    ki, ko : array_like [..., 3]
+        Unit directions of the incident ray (source -> diffraction point) and of the diffracted
+        ray (diffraction point -> receiver).
+    edge, n0, nn : array_like [..., 3]
+        The wedge: unit edge direction ``edge = n0 x nn`` and the outward unit normals of its two
+        faces (``n0 x edge`` points from the edge into face 0).
     s1, s2 : array_like
         Distances source -> diffraction point and diffraction point -> receiver. [m]
-    sin_beta : array_like
-        Sine of the angle ``beta_0`` between the incident ray and the edge. [-]
     wavelength_m : float
         Wavelength. [m]
     eta : complex
         Complex relative permittivity of both faces
         (:func:`~ckmtool.channel.materials.complex_permittivity`).
     n : float
-        Exterior angle over pi: 1.5 for a right-angled building corner, 2 for a half-plane.
+        Exterior angle over pi: 1.5 for a right-angled building corner.
 
     Returns
     -------
     numpy.ndarray
-        ``(|D_perp|^2 + |D_par|^2) / 2 * (s1 + s2) / (s1 s2)``: the diffracted power over the
-        free-space power at the unfolded length ``s1 + s2``. [-]
+        ``||D||_F^2 / 2 * (s1 + s2) / (s1 s2)``: the diffracted power, averaged over the source's
+        two polarisations and summed over the receiver's, over the free-space power at the
+        unfolded length ``s1 + s2``. [-]
 
     Notes
     -----
-    ITU-R P.526-15 section 6 (Luebbers' coefficient for a lossy wedge):
+    The form Sionna RT 2.2 uses (``RadioMaterial._diffraction_matrix``, after Kouyoumjian &
+    Pathak's UTD with Luebbers' reflection coefficients), so that ``validate-world`` compares like
+    with like. With ``phi'`` and ``phi`` the angles of the source and the receiver round the
+    edge from face 0, ``L = s1 s2 sin^2(beta_0) / (s1 + s2)``, ``a^pm(b) = 2 cos^2(n pi N^pm - b / 2)``
+    (``N^pm`` the integers nearest to ``(b pm pi) / (2 n pi)``) and ``F`` = :func:`utd_transition`:
 
     .. math::
 
-        D = \\frac{-e^{-j\\pi/4}}{2n\\sqrt{2\\pi k}\\sin\\beta_0}\\Big[
-            \\cot\\tfrac{\\pi + (\\phi - \\phi')}{2n} F(kLa^+(\\phi - \\phi'))
-          + \\cot\\tfrac{\\pi - (\\phi - \\phi')}{2n} F(kLa^-(\\phi - \\phi'))
-          + R_0 \\cot\\tfrac{\\pi - (\\phi + \\phi')}{2n} F(kLa^-(\\phi + \\phi'))
-          + R_n \\cot\\tfrac{\\pi + (\\phi + \\phi')}{2n} F(kLa^+(\\phi + \\phi'))\\Big]
+        d_{1,2} = c \cot\tfrac{\pi \pm (\phi - \phi')}{2n} F(kLa^\pm(\phi - \phi')), \quad
+        d_{3,4} = c \cot\tfrac{\pi \pm (\phi + \phi')}{2n} F(kLa^\pm(\phi + \phi')), \quad
+        c = \frac{-e^{-j\pi/4}}{2n\sqrt{2\pi k}\sin\beta_0}
 
-    with ``L = s1 s2 sin^2(beta_0) / (s1 + s2)``, ``a^pm(b) = 2 cos^2((2 n pi N^pm - b) / 2)``,
-    ``N^pm`` the integers nearest to ``(b pm pi) / (2 n pi)``, ``F`` = :func:`utd_transition`, and
-    ``R_0, R_n`` the Fresnel coefficients (perpendicular, parallel) of face 0 at the source's angle
-    ``phi'`` and of face n at the receiver's angle ``n pi - phi``. The grazing sine on a face is
-    taken as ``|sin(angle)| sin(beta_0)`` (the ray's angle to the face's plane, so ``|R| <= 1``
-    also where P.526's angle exceeds ``pi / 2``). A cotangent at a shadow or reflection boundary
-    exactly is evaluated a hair off it (``cot F`` has a finite limit there). For a perfectly
-    conducting half-plane (``n = 2``) in the paraxial shadow this is the knife edge's ``J(v)``
-    within 0.2 dB for ``v <= 2`` (tests).
+        \mathbf D = \mathbf R_0 (d_1 - d_4) + \mathbf R_n (d_2 - d_3)
+
+    ``R_0, R_n``: each face's Fresnel matrix ``diag(Gamma_TE, Gamma_TM)`` at the incident ray's
+    angle to it, rotated from the edge-fixed basis of the incident ray (``phi' = ki x edge``) to
+    that face's TE/TM basis (``ki x n``) and from there to the edge-fixed basis of the ray
+    reflected by the face (Hashimoto et al.'s shadow-boundary basis); ``R_n = -I`` where the source
+    does not see face n (``n pi > pi + phi'``). Because ``d_1 = d_4`` and ``d_2 = d_3`` on a face,
+    the diffracted field vanishes on both faces for both polarisations -- unlike ITU-R P.526's
+    form ``d_1 + d_2 + R_0 d_4 + R_n d_3``. Face 0 is taken as the face the source sees more
+    squarely (``phi' <= n pi / 2``; the expression is symmetric in the faces otherwise). Fresnel
+    coefficients of a half-space (Sionna uses a slab of the wall's thickness; for the 1 m concrete
+    of ``validate-world`` the two differ by ``e^{-13}``).
 
     References
     ----------
     .. [1] R. G. Kouyoumjian, P. H. Pathak (1974), *Proc. IEEE* 62 (11), 1448-1461.
-    .. [2] R. J. Luebbers (1984), "Finite conductivity uniform GTD versus knife edge diffraction in
-       prediction of propagation path loss", *IEEE Trans. Antennas Propag.* 32 (1), 70-76.
-    .. [3] ITU-R P.526-15 (2019), *Propagation by diffraction*, section 6.
+    .. [2] R. J. Luebbers (1984), *IEEE Trans. Antennas Propag.* 32 (1), 70-76.
+    .. [3] NVIDIA Sionna RT 2.2.0 (Apache-2.0), ``sionna/rt/radio_materials/radio_material.py``.
     """
     k = 2.0 * np.pi / wavelength_m
-    pi = np.pi
-    phi_i, phi_d = np.asarray(phi_i, float), np.asarray(phi_d, float)
-    s1, s2, sin_beta = (np.asarray(a, float) for a in (s1, s2, sin_beta))
-    kl = k * s1 * s2 * sin_beta**2 / (s1 + s2)
+    ext = n * np.pi
+    ki, ko, edge, n0, nn = (np.asarray(a, float) for a in (ki, ko, edge, n0, nn))
+    s1, s2 = np.asarray(s1, float), np.asarray(s2, float)
+
+    def angle(d, sign):  # round the edge from face 0, in [0, 2 pi)
+        t0 = _unit(np.cross(n0, edge))
+        dp = _unit(d - _dot(d, edge)[..., None] * edge)
+        a = np.arccos(np.clip(sign * _dot(dp, t0), -1.0, 1.0))
+        return np.where(sign * _dot(dp, n0) >= 0, a, 2.0 * np.pi - a)
+
+    swap = angle(ki, -1.0) > ext / 2  # face 0: the face the source sees more squarely
+    n0, nn = np.where(swap[..., None], nn, n0), np.where(swap[..., None], n0, nn)
+    edge = np.where(swap[..., None], -edge, edge)
+    phi_i, phi_d = angle(ki, -1.0), angle(ko, 1.0)
+    sin_b = np.sqrt(np.maximum(1.0 - _dot(ki, edge) ** 2, 1e-30))
+    kl = k * s1 * s2 / (s1 + s2) * sin_b**2
+    c = -np.exp(-0.25j * np.pi) / (2 * n * np.sqrt(2 * np.pi * k) * sin_b)
 
     def term(sign, beta):
-        nn = np.round((beta + sign * pi) / (2 * n * pi))
-        a = 2.0 * np.cos((2 * n * pi * nn - beta) / 2) ** 2
-        tan = np.tan((pi + sign * beta) / (2 * n))
-        tan = np.where(np.abs(tan) < 1e-12, 1e-12, tan)
-        return utd_transition(kl * a) / tan
+        nearest = np.round((beta + sign * np.pi) / (2 * ext))
+        a = 2.0 * np.cos(ext * nearest - beta / 2) ** 2
+        return c * _cot_times_f((np.pi + sign * beta) / (2 * n), kl * a, n, kl)
 
     minus, plus = phi_d - phi_i, phi_d + phi_i
-    incident = term(1, minus) + term(-1, minus)
-    face_0, face_n = term(-1, plus), term(1, plus)
-    r0 = _fresnel_reflection(np.abs(np.sin(phi_i)) * sin_beta, eta)
-    rn = _fresnel_reflection(np.abs(np.sin(n * pi - phi_d)) * sin_beta, eta)
-    scale = 1.0 / (2 * n * np.sqrt(2 * pi * k) * sin_beta) ** 2
-    power = sum(np.abs(incident + a * face_0 + b * face_n) ** 2 for a, b in zip(r0, rn, strict=True)) / 2
-    return scale * power * (s1 + s2) / (s1 * s2)
+    d14 = term(1, minus) - term(-1, plus)
+    d23 = term(-1, minus) - term(1, plus)
+    phi_in = _unit(np.cross(ki, edge))
+
+    def face_matrix(normal):
+        te, tm = _fresnel_reflection(np.abs(_dot(ki, normal)), eta)
+        fresnel = np.zeros(te.shape + (2, 2), complex)
+        fresnel[..., 0, 0], fresnel[..., 1, 1] = te, tm
+        basis = _unit(np.cross(ki, normal))
+        k_sb = ki - 2.0 * _dot(ki, normal)[..., None] * normal
+        phi_sb = -_unit(np.cross(k_sb, edge))
+        return _jones_rotator(k_sb, basis, phi_sb) @ fresnel @ _jones_rotator(ki, phi_in, basis)
+
+    r_0, r_n = face_matrix(n0), face_matrix(nn)
+    r_n = np.where((ext > np.pi + phi_i)[..., None, None], -np.eye(2), r_n)
+    d = r_0 * d14[..., None, None] + r_n * d23[..., None, None]
+    return 0.5 * np.sum(np.abs(d) ** 2, axis=(-2, -1)) * (s1 + s2) / (s1 * s2)

@@ -9,14 +9,11 @@ import numpy as np
 from ckmtool.channel.materials import ITU_P2040
 from ckmtool.errors import UserError
 
-__all__ = ["DIFFRACTION_METHODS", "VERTICAL_EDGE_MODELS", "ChannelParams", "ChannelTerms"]
+__all__ = ["DIFFRACTION_METHODS", "ChannelParams", "ChannelTerms"]
 
-DIFFRACTION_METHODS = ("epstein", "deygout")
-"""How the losses of several buildings on one ray combine (``World.diffraction``, docs/channel.md)."""
-
-VERTICAL_EDGE_MODELS = ("knife", "wedge")
-"""How a building's vertical edges diffract (``World.vertical_edges``, docs/channel.md): as knife
-edges, or as the UTD wedges of the corners (ITU-R P.526-15 section 6)."""
+DIFFRACTION_METHODS = ("epstein", "deygout", "utd")
+"""How the buildings diffract (``World.diffraction``, docs/channel.md): knife edges summed
+(Epstein-Peterson) or by Deygout's construction, or the clear single-edge UTD rays (``utd``)."""
 
 
 @dataclass(frozen=True)

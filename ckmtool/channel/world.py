@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 from ckmtool.channel import _kernel
-from ckmtool.channel.params import DIFFRACTION_METHODS, VERTICAL_EDGE_MODELS, ChannelParams, ChannelTerms
+from ckmtool.channel.params import DIFFRACTION_METHODS, ChannelParams, ChannelTerms
 from ckmtool.channel.shadowing import shadowing_field
 from ckmtool.errors import UserError
 from ckmtool.scene import Scene
@@ -82,10 +82,9 @@ class World:
     wall_reflections: bool = False
     """Add the first-order specular reflections off building walls (image method, power sum)."""
     diffraction: str = "epstein"
-    """Several buildings on a ray: ``"epstein"`` (their losses summed) or ``"deygout"``."""
-    vertical_edges: str = "knife"
-    """A building's vertical edges: ``"knife"`` edges, or ``"wedge"`` (a shadowed side round a corner
-    both ends see is that corner's UTD wedge, ITU-R P.526-15 section 6)."""
+    """Buildings on a ray: ``"epstein"`` (their knife-edge losses summed), ``"deygout"`` (main edge +
+    sub-paths) or ``"utd"`` (an NLoS link's clear single-edge UTD rays round building corners and
+    roof edges, Deygout where it has none; docs/channel.md section 5b)."""
     # (the two above come after ``params``: ``World(scene, f, shadowing, vegetation, ground, params)``
     # stays valid positionally)
 
@@ -97,10 +96,6 @@ class World:
             object.__setattr__(self, "params", ChannelParams())
         if self.diffraction not in DIFFRACTION_METHODS:
             raise UserError(f"diffraction must be one of {DIFFRACTION_METHODS}, got {self.diffraction!r}")
-        if self.vertical_edges not in VERTICAL_EDGE_MODELS:
-            raise UserError(
-                f"vertical_edges must be one of {VERTICAL_EDGE_MODELS}, got {self.vertical_edges!r}"
-            )
 
     @classmethod
     def from_config(
@@ -119,8 +114,7 @@ class World:
         radio : ckmtool.config.Radio
             Its ``frequency_hz`` is used.
         channel_options : ckmtool.config.ChannelOptions
-            ``shadowing``, ``vegetation``, ``ground_reflection``, ``wall_reflections``, ``diffraction``,
-            ``vertical_edges``.
+            ``shadowing``, ``vegetation``, ``ground_reflection``, ``wall_reflections``, ``diffraction``.
         params : ChannelParams, optional
             Model constants; default ``ChannelParams()``.
         """
@@ -132,7 +126,6 @@ class World:
             ground_reflection=channel_options.ground_reflection,
             wall_reflections=channel_options.wall_reflections,
             diffraction=channel_options.diffraction,
-            vertical_edges=channel_options.vertical_edges,
             params=params if params is not None else ChannelParams(),
         )
 
@@ -177,7 +170,6 @@ class World:
             ground_reflection=self.ground_reflection,
             wall_reflections=self.wall_reflections,
             diffraction=self.diffraction,
-            vertical_edges=self.vertical_edges,
         )
         return ChannelTerms(**out)
 
