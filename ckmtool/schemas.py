@@ -87,7 +87,10 @@ def _sionna_trace() -> TableSchema:
 def _world_validation() -> TableSchema:
     types = {"city": pa.int64(), "pair": pa.int64(), "world": pa.string(), "mechanism": pa.string()}
     types["los"] = pa.bool_()
-    return TableSchema(_typed(WORLD_VALIDATION_COLUMNS, types))
+    # -inf where Sionna found no path (its gain, and the difference to it)
+    return TableSchema(
+        _typed(WORLD_VALIDATION_COLUMNS, types), nonfinite_ok=frozenset({"sionna_gain_db", "diff_db"})
+    )
 
 
 # ------------------------------------------------------------------------------ CKM (train-ckm, eval-ckm)

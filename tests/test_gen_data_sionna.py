@@ -156,3 +156,12 @@ def test_validate_world_through_the_cli_with_a_stand_in_tracer(tmp_path, params_
     assert call["settings"].wall_material == "concrete" and call["ground"] == "medium_dry_ground"
     assert meta["sionna"]["wall_material"] == "concrete"
     assert "NLoS: median" in (out / "validate_world" / "summary.md").read_text()
+    # users the stand-in finds no path to: -inf gains, and the table still reads back
+    high = ["--set", "validate_world.user_height_m=210", "--set", "validate_world.nlos_fraction=0"]
+    high += ["--out", str(tmp_path / "high")]
+    r = runner.invoke(
+        app, [*args[:3], *high, *(x for s in sets for x in ("--set", s))], catch_exceptions=False
+    )
+    assert r.exit_code == 0, r.output
+    table, _ = read_table(tmp_path / "high" / "validate_world" / "pairs.parquet", schema="world_validation")
+    assert np.isneginf(table.sionna_gain_db).all()
