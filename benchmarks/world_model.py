@@ -4,8 +4,9 @@ Prints one JSON object per line: pairs per second for 1e5 and 1e6 (UAV, user) pa
 60-building, 40-plant city (``Scene.random(SceneParams(n_buildings=60, n_plants=40), rng(0))``), UAVs
 uniform in [0, 1000]^2 x [250, 750] m, users from ``scene.sample_ground_users`` at the paper's
 heights (0-250 m) and at street level (1.5 m), for 1 worker thread (the default) and for one thread
-per CPU (``ChannelParams(workers=None)``), for ``World``'s own defaults (``"world": "bare"``) and for
-the project's world of ``base.channel`` (``"project"``: ground ray, wall reflections, Deygout).
+per CPU (``ChannelParams(workers=None)``), for ``World``'s own defaults (``"world": "bare"``), the
+knife-edge world (``"knife"``: ground ray, wall reflections, Deygout) and the project's world of
+``base.channel`` (``"project"``: the same with the single-edge UTD rays, ``diffraction: utd``).
 
     python benchmarks/world_model.py [--repeats 3] [--sizes 100000 1000000]
 
@@ -29,11 +30,12 @@ from ckmtool.scene import Scene, SceneParams
 
 VARIANTS = {
     "bare": {},
-    "project": {"ground_reflection": True, "wall_reflections": True, "diffraction": "deygout"},
-    "utd": {"ground_reflection": True, "wall_reflections": True, "diffraction": "utd"},
+    "knife": {"ground_reflection": True, "wall_reflections": True, "diffraction": "deygout"},
+    "project": {"ground_reflection": True, "wall_reflections": True, "diffraction": "utd"},
 }
-"""World variants measured: ``World``'s own defaults (no reflections, Epstein) and the project's world
-(``base.channel``: ground ray, wall reflections, Deygout)."""
+"""World variants measured: ``World``'s own defaults (no reflections, Epstein), the knife-edge world
+(ground ray, wall reflections, Deygout; the project's world until 2026-12-18) and the project's world
+(``base.channel``: the same with the single-edge UTD rays)."""
 
 
 def _pairs(scene: Scene, n: int, rng: np.random.Generator, user_height_m: tuple[float, float]):
