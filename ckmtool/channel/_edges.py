@@ -1,5 +1,5 @@
 """Compiled search of the single-edge diffracted rays (``diffraction: utd``,
-:func:`ckmtool.channel._kernel._edge_power`).
+:func:`ckmtool.channel._kernel._utd_edge_power`).
 
 Every building contributes eight straight edges: its four vertical corners (``z`` in ``[0, h]``) and
 its four roof edges (at ``z = h``). For each pair and edge the diffraction point is found by
@@ -7,8 +7,10 @@ Keller's law (the point of the edge's line where the unfolded path is straight: 
 ``r_a / (r_a + r_b)`` of the way along the edge, ``r`` the ends' distances to the line); it must lie
 on the edge, with both ends outside the wedge (not behind both faces). Its UTD power is
 :func:`wedge_power` (the form of :func:`ckmtool.channel.formulas.wedge_diffraction_power`, which is
-the float64 reference the tests compare this with); a ray weaker than ``min_power`` is dropped
-before its two legs are tested against the buildings (:func:`ckmtool.channel._reflections._blocked_grid`).
+the float64 reference the tests compare this with). An angle-only :func:`power_bound` orders a
+pair's rays; they are traced (both legs tested against the buildings,
+:func:`ckmtool.channel._reflections._blocked_grid`, then the exact power) until what the bounds
+leave is negligible (:func:`edge_power`).
 
 Buildings are rows ``(x_min, y_min, x_max, y_max, height)`` sorted tallest first, in float64.
 """

@@ -626,6 +626,20 @@ def evaluate(
     return out
 
 
+def _map_slices(fn, n: int, params: ChannelParams, min_rows: int) -> list:
+    """``[fn(slice), ...]`` over contiguous slices of ``range(n)`` in order: one slice per thread
+    (``params.workers``; ``None``: one per CPU, up to 8), each of at least ``min_rows`` rows. The
+    compiled loops ``fn`` runs release the GIL."""
+    workers = params.workers if params.workers is not None else _DEFAULT_WORKERS
+    parts = min(workers, max(1, n // min_rows))
+    cuts = np.linspace(0, n, parts + 1).astype(int)
+    slices = [slice(int(a), int(z)) for a, z in zip(cuts[:-1], cuts[1:], strict=True)]
+    if parts > 1:
+        with ThreadPoolExecutor(max_workers=parts) as pool:
+            return list(pool.map(fn, slices))
+    return [fn(sl) for sl in slices]
+
+
 def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
     """Summed power gain of the first-order specular reflections off building walls. [-, n]
 
@@ -646,10 +660,6 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
     uav = np.ascontiguousarray(uav, dtype=float)
     gu = np.ascontiguousarray(gu, dtype=float)
     out = np.zeros(len(uav))
-    n = len(uav)
-    workers = model.params.workers if model.params.workers is not None else _DEFAULT_WORKERS
-    parts = min(workers, max(1, n // 8192))  # the loops release the GIL: one slice per thread
-
     grid = model.footprint_grid()
 
     def search(sl):
@@ -657,13 +667,7 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
         clear = _reflections.legs_clear(uav[sl], gu[sl], pair, spec, b, *grid)
         return pair + sl.start, d_r, sin_psi, clear
 
-    cuts = np.linspace(0, n, parts + 1).astype(int)
-    slices = [slice(int(a), int(z)) for a, z in zip(cuts[:-1], cuts[1:], strict=True)]
-    if parts > 1:
-        with ThreadPoolExecutor(max_workers=parts) as pool:
-            found = list(pool.map(search, slices))
-    else:
-        found = [search(sl) for sl in slices]
+    found = _map_slices(search, len(uav), model.params, 8192)
     pair, d_r, sin_psi, clear = (np.concatenate(x) for x in zip(*found, strict=True))
     if not len(pair):
         return out
@@ -694,19 +698,12 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
     uav = np.ascontiguousarray(uav, dtype=float)
     gu = np.ascontiguousarray(gu, dtype=float)
     grid = model.footprint_grid()
-    k = 2.0 * np.pi / model.lam
-    workers = model.params.workers if model.params.workers is not None else _DEFAULT_WORKERS
-    parts = min(workers, max(1, len(rows) // 256))
-    cuts = np.linspace(0, len(rows), parts + 1).astype(int)
+    k, eta = 2.0 * np.pi / model.lam, complex(model.wall_eta)
 
-    def search(r):
-        return _edges.edge_power(uav, gu, r, b, *grid, k, complex(model.wall_eta), EDGE_MIN_POWER)
+    def search(sl):
+        return _edges.edge_power(uav, gu, rows[sl], b, *grid, k, eta, EDGE_MIN_POWER)
 
-    chunks = [rows[int(a) : int(z)] for a, z in zip(cuts[:-1], cuts[1:], strict=True)]
-    if parts > 1:
-        with ThreadPoolExecutor(max_workers=parts) as pool:
-            return np.concatenate(list(pool.map(search, chunks)))
-    return np.concatenate([search(r) for r in chunks]) if chunks else np.zeros(0)
+    return np.concatenate(_map_slices(search, len(rows), model.params, 256))
 
 
 def _reflection_db(model: _Model, uav, gu, los, frequency_hz):
