@@ -103,10 +103,13 @@ def test_deygout_single_building_equals_epstein():
 
 
 def test_unknown_diffraction_refused():
+    from ckmtool.config import ChannelOptions, ConfigError
     from ckmtool.errors import UserError
 
     with pytest.raises(UserError, match="diffraction must be one of"):
         _world(TWO, diffraction="bullington")
+    with pytest.raises(ConfigError, match="channel.diffraction must be one of"):
+        ChannelOptions(diffraction="bullington")
 
 
 def test_grid_walk_finds_the_same_blockers_as_the_plain_loop():
