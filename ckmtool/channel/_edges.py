@@ -161,6 +161,15 @@ def _frame(ki, ko, edge, n0, nn, n):
     return edge, n0, nn, t0, _angle(ki, -1.0, edge, n0, t0), _angle(ko, 1.0, edge, n0, t0)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _d_term(beta, sign, ext, n, kl, c):
+    """One of the four terms ``d1 .. d4`` of the wedge coefficient (``sign`` +1 for d1, d3; ``beta``
+    ``phi_d - phi_i`` for d1, d2, ``phi_d + phi_i`` for d3, d4)."""
+    nearest = round((beta + sign * math.pi) / (2.0 * ext))
+    a = 2.0 * math.cos(ext * nearest - beta / 2.0) ** 2
+    return c * _cot_f((math.pi + sign * beta) / (2.0 * n), kl * a, n, kl)
+
+
 @njit(cache=True, nogil=True)
 def wedge_power(ki, ko, edge, n0, nn, s1, s2, k, eta, n):
     """:func:`ckmtool.channel.formulas.wedge_diffraction_power` of one ray (same arguments as
@@ -171,14 +180,9 @@ def wedge_power(ki, ko, edge, n0, nn, s1, s2, k, eta, n):
     kl = k * s1 * s2 / (s1 + s2) * sin_b * sin_b
     c = -cmath.exp(-0.25j * math.pi) / (2.0 * n * math.sqrt(2.0 * math.pi * k) * sin_b)
     minus, plus = phi_d - phi_i, phi_d + phi_i
-    t = np.empty(4, np.complex128)  # d1, d2, d3, d4
-    for j in range(4):
-        sign = 1.0 if j % 2 == 0 else -1.0
-        beta = minus if j < 2 else plus
-        nearest = round((beta + sign * math.pi) / (2.0 * ext))
-        a = 2.0 * math.cos(ext * nearest - beta / 2.0) ** 2
-        t[j] = c * _cot_f((math.pi + sign * beta) / (2.0 * n), kl * a, n, kl)
-    d14, d23 = t[0] - t[3], t[1] - t[2]
+    d14, d23 = _d_term(minus, 1.0, ext, n, kl, c), _d_term(minus, -1.0, ext, n, kl, c)
+    d14 -= _d_term(plus, -1.0, ext, n, kl, c)
+    d23 -= _d_term(plus, 1.0, ext, n, kl, c)
     phi_in = _unit(_cross(ki, edge))
     r0 = _face(ki, n0, edge, phi_in, eta)
     if ext > math.pi + phi_i:  # the source does not see face n
@@ -264,10 +268,9 @@ def _ray(a, g, j, e, d, k, eta, b, grid, start, items, top, stamp, sid, exact):
     scale = (d / (s1 + s2)) ** 2
     if not exact:
         return power_bound(ki, ko, edge, n0, nn, s1, s2, k, 1.5) * scale
-    off = np.array(_axpy(WALL_OFFSET_M, _unit((n0[0] + nn[0], n0[1] + nn[1], n0[2] + nn[2])), q))
-    aa, gg = np.array(a), np.array(g)
-    if _blocked_grid(aa, off, b, grid, start, items, top, stamp, sid) or _blocked_grid(
-        off, gg, b, grid, start, items, top, stamp, sid + 1
+    off = _axpy(WALL_OFFSET_M, _unit((n0[0] + nn[0], n0[1] + nn[1], n0[2] + nn[2])), q)
+    if _blocked_grid(a, off, b, grid, start, items, top, stamp, sid) or _blocked_grid(
+        off, g, b, grid, start, items, top, stamp, sid + 1
     ):
         return 0.0
     return min(wedge_power(ki, ko, edge, n0, nn, s1, s2, k, eta, 1.5) * scale, 1.0)
