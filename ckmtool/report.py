@@ -224,6 +224,51 @@ def claims(
     return out
 
 
+def _evaluated_teacher(summary: pd.DataFrame, teacher: str) -> str | None:
+    """The policy of ``summary`` that is the reference ``teacher`` (same kind, knowledge and CEP:
+    ``greedy`` is ``greedy-oracle-cep0``), or None when it was not flown."""
+    want = RunName.parse(teacher)
+    for name in summary.policy:
+        run = RunName.parse(name) if RunName.is_valid(name) else None
+        if run is not None and run.is_reference and run.kind == want.kind and run.spec == want.spec:
+            return str(name)
+    return None
+
+
+def teacher_table(summary: pd.DataFrame, paired: pd.DataFrame | None) -> str | None:
+    """Markdown table of every warm-started policy against its teacher (the ``teacher`` column of
+    ``summary``) where both were flown: the paired differences of the flight time (failures =
+    T_max) and of the success rate, with the verdict of :func:`_less` on the flight time ("faster"
+    when both intervals lie below 0, "slower" when both lie above, else "no difference shown").
+    None when no policy has its teacher in the evaluation."""
+    if "teacher" not in summary:
+        return None
+    rows = []
+    for r in summary.itertuples():
+        ref = _evaluated_teacher(summary, r.teacher) if r.teacher else None
+        d = None if ref is None else _paired(paired, r.policy, ref, "flight_time_capped_s")
+        if d is None:
+            continue
+        s = _paired(paired, r.policy, ref, "success")
+        m, lo, hi, slo, shi, n = d
+        faster, slower = hi < 0 and shi < 0, lo > 0 and slo > 0
+        verdict = "faster" if faster else ("slower" if slower else "no difference shown")
+        seeds = f"; seeds [{slo:+.1f}, {shi:+.1f}]" if n > 1 else ""
+        s_seeds = f"; seeds [{s[3]:+.2f}, {s[4]:+.2f}]" if n > 1 else ""
+        rows.append(
+            f"| {r.policy} | {ref} | {n} | {m:+.1f} [{lo:+.1f}, {hi:+.1f}]{seeds} "
+            f"| {s[0]:+.2f} [{s[1]:+.2f}, {s[2]:+.2f}]{s_seeds} | **{verdict}** |"
+        )
+    if not rows:
+        return None
+    head = [
+        "| policy | teacher | training seeds | flight time, failures = T_max: policy − teacher [s] "
+        "| success rate: policy − teacher | policy vs teacher |",
+        "|---|---|---:|---|---|---|",
+    ]
+    return "\n".join(head + rows)
+
+
 def seeds_sentence(summary: pd.DataFrame) -> str:
     """How many training seeds the learned policies were flown with, and what that does to the
     numbers (the sentence under the title of ``summary.md``)."""
@@ -313,4 +358,17 @@ def summary_markdown(
     ]
     for claim, verdict, evidence in claims(paired=paired, sweep=sweep, convergence=convergence, seeds=seeds):
         lines.append(f"| {claim} | **{verdict}** | {evidence} |")
+    teachers = teacher_table(summary, paired)
+    if teachers is not None:
+        lines += [
+            "",
+            "## Learned policies against their teachers",
+            "",
+            "Each warm-started policy against the non-learned expert it was cloned from (the "
+            "`train_policy.imitation_expert` flown with the same knowledge and CEP), paired by layout "
+            "(and by training seed; the expert flies once): mean and 95 % intervals over layouts and "
+            "over training seeds. **faster** / **slower**: both intervals of the flight time exclude 0.",
+            "",
+            teachers,
+        ]
     return "\n".join(lines) + "\n"

@@ -220,10 +220,15 @@ SUMMARY_SEEDS = (
     "training_seeds",
     *(f"{m}_seed{side}" for m in SUMMARY_SEED_METRICS for side in ("_low", "_high")),
 )
-"""Last columns of ``eval/summary.parquet``: the training seeds flown (``evaluate.policy_seeds``; a
+"""Columns of ``eval/summary.parquet`` after SUMMARY_TAIL: the training seeds flown (``evaluate.policy_seeds``; a
 reference flies one) and the 95 % Student-t interval of each metric over them (zero width for one
 seed). With several seeds the metrics are means over seeds of the per-seed means, their
 ``_low``/``_high`` an interval over layouts, ``n`` the layouts (ckmtool.evaluation.seed_summary)."""
+SUMMARY_TEACHER = ("teacher",)
+"""Last column of ``eval/summary.parquet``: the non-learned reference a trained run was warm-started
+from (``train_policy.imitation_expert`` flown with the run's knowledge and CEP, e.g.
+``greedy-los-cep5``), '' for a run trained without a warm start, a reference, a compensated or a
+damaged-city job (ckmtool.report.teacher_table compares the two when both were flown)."""
 EVAL_EPISODE_COLUMNS = (
     "policy",
     "training_seed",
@@ -305,15 +310,24 @@ _SEED_DEFAULTS = (("training_seed", 0), ("n_seeds", 1), ("training_seeds", "0"))
 
 
 def _eval_summary() -> TableSchema:
-    columns = (*SUMMARY_LEAD, "n", *(k for k in SUMMARY_KEYS if k != "n"), *SUMMARY_TAIL, *SUMMARY_SEEDS)
+    columns = (
+        *SUMMARY_LEAD,
+        "n",
+        *(k for k in SUMMARY_KEYS if k != "n"),
+        *SUMMARY_TAIL,
+        *SUMMARY_SEEDS,
+        *SUMMARY_TEACHER,
+    )
     seed_floats = SUMMARY_SEEDS[2:]
     floats = frozenset(k for k in SUMMARY_KEYS if k != "n") | frozenset(SUMMARY_TAIL) | frozenset(seed_floats)
-    types = {**dict.fromkeys(("policy", "knowledge", "training_seeds"), pa.string())}
+    types = {**dict.fromkeys(("policy", "knowledge", "training_seeds", *SUMMARY_TEACHER), pa.string())}
     types |= dict.fromkeys(("n", "n_seeds"), pa.int64())  # the rest are means
     # a table of before the training seeds: one seed, its seed interval unknown (NaN)
-    defaults = tuple(p for p in _SEED_DEFAULTS if p[0] != "training_seed") + tuple(
-        (c, float("nan")) for c in seed_floats
-    )
+    defaults = (
+        tuple(p for p in _SEED_DEFAULTS if p[0] != "training_seed")
+        + tuple((c, float("nan")) for c in seed_floats)
+        + tuple((c, "") for c in SUMMARY_TEACHER)
+    )  # a table of before the teachers: none recorded
     return TableSchema(_typed(columns, types), nonfinite_ok=floats, defaults=defaults)  # NaN: no success
 
 

@@ -265,7 +265,9 @@ def _write_artifacts(out, traj, episodes, summary, scene, users=None):
         from ckmtool.schemas import SUMMARY_SEED_METRICS
 
         one_seed = {f"{m}_seed{side}": summary[m] for m in SUMMARY_SEED_METRICS for side in ("_low", "_high")}
-        summary = summary.assign(flight_time_over_bound=1.4, n_seeds=1, training_seeds="0", **one_seed)
+        summary = summary.assign(
+            flight_time_over_bound=1.4, n_seeds=1, training_seeds="0", teacher="", **one_seed
+        )
         write_table(summary, out / "eval" / "summary.parquet", schema="eval_summary", meta=meta)
     write_scene(scene, out / "data" / "scene.parquet", meta=meta)
     if users is not None:  # one copy of the layouts' users per policy, as evaluate writes them

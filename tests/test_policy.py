@@ -71,11 +71,17 @@ def test_train_policy_and_evaluate_cli(tmp_path, params_file):
     assert info["observation_size"] == 96 and info["episodes"] == 4
     log = pd.read_parquet(folder / "episodes.parquet")
     assert len(log) == 4 and set(log.columns) >= {"flight_time_s", "reward", "success", "served", "energy_j"}
-    r = runner.invoke(app, ["evaluate", *common, *ONE_SEED, "--policies", "oracle-cep0", "--n-episodes", "3"])
+    flown = ["--policies", "oracle-cep0,greedy", "--n-episodes", "3"]
+    r = runner.invoke(app, ["evaluate", *common, *ONE_SEED, *flown])
     assert r.exit_code == 0, r.output
     eps = pd.read_parquet(out / "eval" / "episodes.parquet")
-    assert len(eps) == 3 and list(eps.layout_seed) == [0, 1, 2]
+    assert len(eps) == 6 and list(eps.layout_seed[eps.policy == "oracle-cep0"]) == [0, 1, 2]
     assert (out / "eval" / "summary.parquet").exists() and (out / "eval" / "trajectories.parquet").exists()
+    # the small profile warm-starts from the greedy expert: the summary names it, the report compares
+    summary = pd.read_parquet(out / "eval" / "summary.parquet").set_index("policy")
+    assert summary.teacher.to_dict() == {"oracle-cep0": "greedy-oracle-cep0", "greedy": ""}
+    report = (out / "eval" / "summary.md").read_text()
+    assert "## Learned policies against their teachers" in report and "| oracle-cep0 | greedy | 1 |" in report
 
 
 @pytest.mark.parametrize(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from ckmtool.report import CONVERGENCE_TAIL_DIVISOR, claims, policy_table, summary_markdown
+from ckmtool.report import CONVERGENCE_TAIL_DIVISOR, claims, policy_table, summary_markdown, teacher_table
 
 NOT = "not evaluated"
 
@@ -210,3 +210,44 @@ def test_summary_markdown_has_every_policy_and_claim():
     assert "| pec-cep5 | pec | 5 | 3 |" in policy_table(summary)
     text = summary_markdown(summary, _paired(), None, None, profile="small", provenance="test")
     assert "## The paper's claims" in text and text.count("**not evaluated**") == 6
+
+
+def _seed_paired(*rows):
+    """``(a, b, metric, mean, low, high, seed_low, seed_high)`` rows over 3 training seeds."""
+    cols = ["policy_a", "policy_b", "metric", "mean_diff", "low", "high", "seed_low", "seed_high"]
+    return pd.DataFrame([dict(zip(cols, r, strict=True), n=500, n_seeds=3) for r in rows])
+
+
+def test_teacher_table_pairs_each_policy_with_its_expert():
+    summary = pd.DataFrame(
+        {
+            "policy": ["greedy", "greedy-los-cep5", "oracle-cep0", "los-cep5", "ckm-cep5", "pec-cep5+offset"],
+            "teacher": ["", "", "greedy-oracle-cep0", "greedy-los-cep5", "greedy-ckm-cep5", ""],
+        }
+    )
+    paired = _seed_paired(
+        # the bare "greedy" is the oracle-cep0 teacher: the row is found in either order
+        ("greedy", "oracle-cep0", FT, -0.9, -1.3, -0.5, -1.2, -0.6),
+        ("greedy", "oracle-cep0", "success", 0.0, -0.01, 0.01, -0.01, 0.01),
+        # faster over layouts but not over seeds
+        ("los-cep5", "greedy-los-cep5", FT, -5.3, -6.0, -4.6, -9.0, 0.4),
+        ("los-cep5", "greedy-los-cep5", "success", -0.02, -0.03, -0.01, -0.05, 0.01),
+    )
+    text = teacher_table(summary, paired)
+    lines = text.splitlines()
+    assert len(lines) == 4  # header, rule, two policies: ckm-cep5's teacher was not flown
+    assert lines[2] == (
+        "| oracle-cep0 | greedy | 3 | +0.9 [+0.5, +1.3]; seeds [+0.6, +1.2] "
+        "| -0.00 [-0.01, +0.01]; seeds [-0.01, +0.01] | **slower** |"
+    )
+    assert lines[3].startswith("| los-cep5 | greedy-los-cep5 | 3 | -5.3 [-6.0, -4.6]; seeds [-9.0, +0.4] ")
+    assert lines[3].endswith("| **no difference shown** |")
+    faster = paired.assign(seed_high=paired.seed_high.where(paired.policy_a != "los-cep5", -0.4))
+    assert teacher_table(summary, faster).splitlines()[3].endswith("| **faster** |")
+    # no teacher flown, or a summary written before the column: no section
+    assert teacher_table(summary[summary.policy != "greedy-los-cep5"].iloc[1:], paired) is None
+    assert teacher_table(summary.drop(columns="teacher"), paired) is None
+    section = "## Learned policies against their teachers"
+    assert section not in summary_markdown(
+        pd.DataFrame(columns=["policy"]), paired, None, None, profile="fast", provenance="test"
+    )

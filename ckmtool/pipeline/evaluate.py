@@ -79,6 +79,8 @@ class EvalJob:
     """Keyword arguments of ``ckmtool.env.core.make_config`` (the mission)."""
     training_seed: int = 0
     """``train_policy.seed`` of the folder flown (``policy/<run>-seed<s>``; 0 for the references)."""
+    teacher: str = ""
+    """The reference the run was warm-started from (:func:`_teacher`), '' for none."""
 
 
 # ------------------------------------------------------------------------------------------ the plan
@@ -114,6 +116,20 @@ def _run_params(
         home_radius_m=float(recorded.get("home_radius_m", policy_params.home_radius_m)),
         link_feedback=bool(info.get("link_feedback", recorded.get("link_feedback", False))),
     )
+
+
+def _teacher(run: RunName, layout: ArtifactLayout) -> str:
+    """The non-learned reference a trained run was warm-started from: its recorded
+    ``train_policy.imitation_expert`` flown with the run's knowledge and CEP (``greedy-los-cep5``), ''
+    for a reference or a run trained without a warm start (``imitation_missions`` 0, the paper)."""
+    if run.is_reference:
+        return ""
+    info = read_verified_info(layout.policy(run))
+    recorded = (info.get("params") or {}).get("train_policy") or {}
+    if int(recorded.get("imitation_missions") or 0) <= 0:
+        return ""
+    expert = str(recorded.get("imitation_expert") or GREEDY)
+    return str(RunName.reference(expert, info["knowledge"], float(info["cep_m"])))
 
 
 def check_trained(params: EvaluateParams, layout: ArtifactLayout, *, dynamic: bool) -> None:
@@ -226,7 +242,10 @@ def plan(
         )
         if fly_in is not None:  # the mission flies in ``fly_in``; the knowledge believes in ``belief``
             kwargs.update(scene=fly_in, belief_scene=belief)
-        return EvalJob(str(name), run, world, rp.knowledge, float(rp.cep_m), kwargs, seed)
+        # a teacher only where it can fly the same missions: the original city, no compensation
+        plain = world == ORIGINAL and compensation is None
+        teacher = _teacher(run, layout) if plain else ""
+        return EvalJob(str(name), run, world, rp.knowledge, float(rp.cep_m), kwargs, seed, teacher)
 
     damaged_path = layout.scene(damaged=True)
     updated = layout.resolve(params.updated_ckm, key="evaluate.updated_ckm")
@@ -345,6 +364,7 @@ def _summary_row(job: EvalJob, eps: pd.DataFrame, t_max_s: float) -> dict:
         "cep_m": job.cep_m,
         **seed_summary(eps, t_max_s, n_users=job.env_kwargs["n_users"]),
         "flight_time_over_bound": float(np.mean(ratios)),
+        "teacher": job.teacher,
     }
 
 
