@@ -8,7 +8,12 @@ per CPU (``ChannelParams(workers=None)``), for ``World``'s own defaults (``"worl
 knife-edge world (``"knife"``: ground ray, wall reflections, Deygout) and the project's world of
 ``base.channel`` (``"project"``: the same with the single-edge UTD rays, ``diffraction: utd``).
 
-    python benchmarks/world_model.py [--repeats 3] [--sizes 100000 1000000]
+    python benchmarks/world_model.py [--repeats 3] [--sizes 100000 1000000] [--no-components]
+
+It also prints where the project world's time goes (``"benchmark": "world_model_components"``, one
+thread, the smallest size): the direct path (LoS test, knife edges, foliage, shadowing and FSPL:
+``ckmtool.channel._kernel._evaluate``), the single-edge UTD search of the NLoS links, the ground ray
+and the wall reflections, each timed alone (best of ``--repeats``), in seconds per 10^5 pairs.
 
 Speed is measured here, never asserted in tests. The best of ``--repeats`` runs is reported; the
 first call of a scene (shadowing table) is reported separately as ``cold_start_s``.
@@ -48,6 +53,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-components", action="store_true", help="skip the project world's time split")
     args = ap.parse_args(argv)
 
     scene = Scene.random(SceneParams(n_buildings=60, n_plants=40), np.random.default_rng(0))
@@ -91,6 +97,53 @@ def main(argv=None) -> None:
                     ),
                     flush=True,
                 )
+        if not args.no_components:
+            n = min(args.sizes)
+            uav, gu = _pairs(scene, n, np.random.default_rng(1), height)
+            print(
+                json.dumps(
+                    {
+                        "benchmark": "world_model_components",
+                        "users": users,
+                        **_components(scene, uav, gu, args.repeats),
+                        **info,
+                    }
+                ),
+                flush=True,
+            )
+
+
+def _components(scene: Scene, uav: np.ndarray, gu: np.ndarray, repeats: int) -> dict:
+    """Seconds per 10^5 pairs of each part of the project world (one thread), timed alone."""
+    from ckmtool.channel import _kernel
+
+    params = ChannelParams(workers=1)
+    world = World(scene, params=params, **VARIANTS["project"])
+    terms = world.terms(uav, gu)  # warm (compiled loops, shadowing table)
+    model = _kernel._model_for(scene, float(world.frequency_hz), params, True)
+    out = _kernel._outputs(len(uav), vegetation=True, shadowing=True)
+    nlos = np.flatnonzero(~terms.los)
+    f = float(world.frequency_hz)
+    parts = {
+        "total": lambda: world.terms(uav, gu),
+        "direct": lambda: _kernel._evaluate(
+            model, uav, gu, out, vegetation=True, shadowing=True, frequency_hz=f, deygout=True
+        ),
+        "utd_edges": lambda: _kernel._utd_edge_power(model, uav, gu, nlos),
+        "ground_ray": lambda: _kernel._reflection_db(model, uav, gu, terms.los, f),
+        "wall_rays": lambda: _kernel._wall_power(model, uav, gu, f),
+    }
+    scale = 1e5 / len(uav)
+    row = {"n_pairs": len(uav), "nlos_fraction": round(len(nlos) / len(uav), 4)}
+    for name, fn in parts.items():
+        best = np.inf
+        for _ in range(repeats):
+            t = time.perf_counter()
+            fn()
+            best = min(best, time.perf_counter() - t)
+        row[f"{name}_s_per_1e5"] = round(best * scale, 4)
+    row["utd_us_per_nlos_link"] = round(row["utd_edges_s_per_1e5"] / scale / max(len(nlos), 1) * 1e6, 2)
+    return row
 
 
 if __name__ == "__main__":

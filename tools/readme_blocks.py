@@ -55,6 +55,21 @@ def bench_table(rows: list[dict]) -> str:
         if b == "world_model":
             case = f"{r.get('world', 'default')} world, {r['users']}, {r['n_pairs']:.0e} pairs, {r['workers']} worker(s)"
             out.append(f"| world model | {case} | {r['pairs_per_s'] / 1e6:.2f} M pairs/s |")
+        elif b == "world_model_components":
+            parts = ", ".join(
+                f"{k.removesuffix('_s_per_1e5').replace('_', ' ')} {r[k]:.3f}"
+                for k in (
+                    "direct_s_per_1e5",
+                    "utd_edges_s_per_1e5",
+                    "ground_ray_s_per_1e5",
+                    "wall_rays_s_per_1e5",
+                )
+            )
+            out.append(
+                f"| world model, time split | project world, {r['users']}, 1 worker, "
+                f"{r['nlos_fraction']:.0%} NLoS: {parts} (UTD {r['utd_us_per_nlos_link']:.1f} µs per NLoS link) "
+                f"| {r['total_s_per_1e5']:.3f} s per 1e5 pairs |"
+            )
         elif b == "predict_gain_db":
             arch = f"{r['arch']}, " if r.get("arch") else ""
             out.append(
