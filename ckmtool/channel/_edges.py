@@ -269,8 +269,9 @@ def _ray(a, g, j, e, d, k, eta, b, grid, start, items, top, stamp, sid, exact):
     if not exact:
         return power_bound(ki, ko, edge, n0, nn, s1, s2, k, 1.5) * scale
     off = _axpy(WALL_OFFSET_M, _unit((n0[0] + nn[0], n0[1] + nn[1], n0[2] + nn[2])), q)
-    if _blocked_grid(a, off, b, grid, start, items, top, stamp, sid) or _blocked_grid(
-        off, g, b, grid, start, items, top, stamp, sid + 1
+    # the user's leg first: shorter, and blocked more often than the UAV's
+    if _blocked_grid(off, g, b, grid, start, items, top, stamp, sid + 1) or _blocked_grid(
+        a, off, b, grid, start, items, top, stamp, sid
     ):
         return 0.0
     return min(wedge_power(ki, ko, edge, n0, nn, s1, s2, k, eta, 1.5) * scale, 1.0)
