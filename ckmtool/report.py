@@ -238,8 +238,9 @@ def _evaluated_teacher(summary: pd.DataFrame, teacher: str) -> str | None:
 def teacher_table(summary: pd.DataFrame, paired: pd.DataFrame | None) -> str | None:
     """Markdown table of every warm-started policy against its teacher (the ``teacher`` column of
     ``summary``) where both were flown: the paired differences of the flight time (failures =
-    T_max) and of the success rate, with the verdict of :func:`_less` on the flight time ("faster"
-    when both intervals lie below 0, "slower" when both lie above, else "no difference shown").
+    T_max) and of the success rate, judged on the flight time by the rule of :func:`_less` ("faster"
+    when the intervals over layouts and over seeds both lie below 0, "slower" when both lie above,
+    else "no difference shown").
     None when no policy has its teacher in the evaluation."""
     if "teacher" not in summary:
         return None
@@ -249,7 +250,7 @@ def teacher_table(summary: pd.DataFrame, paired: pd.DataFrame | None) -> str | N
         d = None if ref is None else _paired(paired, r.policy, ref, "flight_time_capped_s")
         if d is None:
             continue
-        s = _paired(paired, r.policy, ref, "success")
+        s = _paired(paired, r.policy, ref, "success") or (np.nan,) * 6
         m, lo, hi, slo, shi, n = d
         faster, slower = hi < 0 and shi < 0, lo > 0 and slo > 0
         verdict = "faster" if faster else ("slower" if slower else "no difference shown")
