@@ -100,6 +100,13 @@ def _paired(paired: pd.DataFrame, a: str, b: str, metric: str):
     return None
 
 
+def _side(d) -> int:
+    """-1 when both intervals of a :func:`_paired` difference lie below 0 (over layouts and over
+    training seeds; for one seed the layout interval alone), +1 when both lie above, else 0."""
+    _, lo, hi, slo, shi, _ = d
+    return -1 if hi < 0 and shi < 0 else (1 if lo > 0 and slo > 0 else 0)
+
+
 def _less(paired, a, b, metric, unit):
     """Claim "a < b" on a paired metric: holds when the intervals over layouts and over training
     seeds both lie below 0 (for one seed the layout interval alone)."""
@@ -107,7 +114,7 @@ def _less(paired, a, b, metric, unit):
     if d is None:
         return "not evaluated", f"needs policies {a} and {b}"
     m, lo, hi, slo, shi, n = d
-    verdict = "holds" if hi < 0 and shi < 0 else "does not hold"
+    verdict = "holds" if _side(d) < 0 else "does not hold"
     if n < 2:
         return (
             verdict,
@@ -238,9 +245,9 @@ def _evaluated_teacher(summary: pd.DataFrame, teacher: str) -> str | None:
 def teacher_table(summary: pd.DataFrame, paired: pd.DataFrame | None) -> str | None:
     """Markdown table of every warm-started policy against its teacher (the ``teacher`` column of
     ``summary``) where both were flown: the paired differences of the flight time (failures =
-    T_max) and of the success rate, judged on the flight time by the rule of :func:`_less` ("faster"
-    when the intervals over layouts and over seeds both lie below 0, "slower" when both lie above,
-    else "no difference shown").
+    T_max) and of the success rate, judged on the flight time by :func:`_side`, the rule of
+    :func:`_less` ("faster" when the intervals over layouts and over seeds both lie below 0, "slower"
+    when both lie above, else "no difference shown").
     None when no policy has its teacher in the evaluation."""
     if "teacher" not in summary:
         return None
@@ -252,8 +259,7 @@ def teacher_table(summary: pd.DataFrame, paired: pd.DataFrame | None) -> str | N
             continue
         s = _paired(paired, r.policy, ref, "success") or (np.nan,) * 6
         m, lo, hi, slo, shi, n = d
-        faster, slower = hi < 0 and shi < 0, lo > 0 and slo > 0
-        verdict = "faster" if faster else ("slower" if slower else "no difference shown")
+        verdict = {-1: "faster", 0: "no difference shown", 1: "slower"}[_side(d)]
         seeds = f"; seeds [{slo:+.1f}, {shi:+.1f}]" if n > 1 else ""
         s_seeds = f"; seeds [{s[3]:+.2f}, {s[4]:+.2f}]" if n > 1 else ""
         rows.append(
