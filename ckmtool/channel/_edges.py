@@ -25,6 +25,10 @@ from numba import njit
 
 from ckmtool.channel._reflections import WALL_OFFSET_M, _blocked_grid
 
+_SURE = 1e-9
+"""Relative margin of the cheap pre-tests (:func:`_corners_possible`, :func:`_wedge`): outside it they
+decide what the exact ``hypot`` forms decide, inside it those forms are evaluated. [-]"""
+
 # Boersma (1960) coefficients of the Fresnel integral (ITU-R P.526-15 section 2.7)
 _A = np.array(
     [
@@ -53,9 +57,9 @@ _D = np.array(
 
 
 @njit(cache=True, nogil=True)
-def _fresnel(x):
+def _fresnel(x, phase):
     """``C + jS`` of the Fresnel integral ``int_0^sqrt(2x/pi) exp(j pi s^2 / 2) ds``, ``x >= 0``
-    (Boersma's approximation, |error| < 1e-9)."""
+    (Boersma's approximation, |error| < 1e-9); ``phase = exp(jx)``."""
     small = x < 4.0
     arg = x / 4.0 if small else 4.0 / x
     re, im, pw = 0.0, 0.0, 1.0
@@ -64,7 +68,7 @@ def _fresnel(x):
         im -= (_B[i] if small else _D[i]) * pw
         pw *= arg
     root = math.sqrt(arg)
-    v = complex(math.cos(x), math.sin(x)) * complex(re * root, im * root)
+    v = phase * complex(re * root, im * root)
     return v if small else v + complex(0.5, 0.5)
 
 
@@ -73,7 +77,8 @@ def _transition(x):
     """UTD transition function ``F(x) = sqrt(pi x / 2) e^{jx} (1 + j - 2j conj(Fc(x)))``, ``x >= 0``."""
     if x <= 0.0:
         return 0j
-    return math.sqrt(math.pi * x / 2.0) * cmath.exp(1j * x) * (1.0 + 1.0j - 2.0j * _fresnel(x).conjugate())
+    phase = complex(math.cos(x), math.sin(x))  # = cmath.exp(1j * x), bit for bit
+    return math.sqrt(math.pi * x / 2.0) * phase * (1.0 + 1.0j - 2.0j * _fresnel(x, phase).conjugate())
 
 
 @njit(cache=True, nogil=True)
@@ -216,6 +221,17 @@ def power_bound(ki, ko, edge, n0, nn, s1, s2, k, n):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _maybe_between(ua, va, ug, vg, la, lg, e0, e1):
+    """False only when the Keller point ``l = la + (lg - la) r_a / (r_a + r_g)``, ``r = |(u, v)|``, lies
+    off ``[e0, e1]`` by more than the relative margin ``_SURE``: the ``sqrt`` form of the
+    ``hypot`` test of :func:`_wedge`, which it lets through whenever that test could pass."""
+    ra, rg = math.sqrt(ua * ua + va * va), math.sqrt(ug * ug + vg * vg)
+    lq = la + (lg - la) * ra / max(ra + rg, 1e-9)
+    tol = _SURE * (abs(la) + abs(lg) + abs(e0) + abs(e1) + 1.0)
+    return e0 - tol <= lq <= e1 + tol
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _wedge(b, j, e, a, g):
     """Edge ``e`` (0-3 vertical corners, 4-7 roof edges) of building ``j`` as seen by the ends
     ``a, g``: ``(ok, q, edge, n0, nn)``, ``q`` the Keller point, ``ok`` False when it is off the edge
@@ -229,6 +245,8 @@ def _wedge(b, j, e, a, g):
         n0, nn = (sx, 0.0, 0.0), (0.0, sy, 0.0)
         edge = (0.0, 0.0, sx * sy)
         if ((a[0] - cx) * sx < 0 and (a[1] - cy) * sy < 0) or ((g[0] - cx) * sx < 0 and (g[1] - cy) * sy < 0):
+            return False, up, edge, n0, nn
+        if not _maybe_between(a[0] - cx, a[1] - cy, g[0] - cx, g[1] - cy, a[2], g[2], 0.0, h):
             return False, up, edge, n0, nn
         ra, rg = math.hypot(a[0] - cx, a[1] - cy), math.hypot(g[0] - cx, g[1] - cy)
         zq = a[2] + (g[2] - a[2]) * ra / max(ra + rg, 1e-9)
@@ -245,6 +263,8 @@ def _wedge(b, j, e, a, g):
         nn = (s, 0.0, 0.0)
     edge = _cross(up, nn)
     if (pa * s < 0 and a[2] < h) or (pg * s < 0 and g[2] < h):
+        return False, up, edge, up, nn
+    if not _maybe_between(pa, a[2] - h, pg, g[2] - h, la, lg, e0, e1):
         return False, up, edge, up, nn
     ra, rg = math.hypot(pa, a[2] - h), math.hypot(pg, g[2] - h)
     lq = la + (lg - la) * ra / max(ra + rg, 1e-9)
@@ -281,13 +301,26 @@ def _ray(a, g, j, e, d, k, eta, b, grid, start, items, top, stamp, sid, exact):
 def _corners_possible(b, j, a, g):
     """Whether a corner of building ``j`` can hold a Keller point below its roof: the point's height
     ``z_g + (z_a - z_g) r_g / (r_a + r_g)`` is at least its value at the footprint's nearest point to
-    ``g`` and its farthest corner from ``a``."""
+    ``g`` and its farthest corner from ``a``.
+
+    That value is ``z_lo + (z_hi - z_lo) d_lo / (d_lo + d_hi) <= h``, i.e. ``d_lo (z_hi - h) <=
+    d_hi (h - z_lo)``: decided from ``sqrt`` distances when the two sides differ by more than the
+    relative margin ``_SURE`` (far more than either form's rounding), by the ``hypot`` form otherwise,
+    so the answer is the ``hypot`` form's."""
     x0, y0, x1, y1, h = b[j, 0], b[j, 1], b[j, 2], b[j, 3], b[j, 4]
     lo, hi = (g, a) if g[2] <= a[2] else (a, g)
     if lo[2] > h:
         return False
-    d_lo = math.hypot(max(x0 - lo[0], 0.0, lo[0] - x1), max(y0 - lo[1], 0.0, lo[1] - y1))
-    d_hi = math.hypot(max(abs(hi[0] - x0), abs(hi[0] - x1)), max(abs(hi[1] - y0), abs(hi[1] - y1)))
+    px, py = max(x0 - lo[0], 0.0, lo[0] - x1), max(y0 - lo[1], 0.0, lo[1] - y1)
+    qx, qy = max(abs(hi[0] - x0), abs(hi[0] - x1)), max(abs(hi[1] - y0), abs(hi[1] - y1))
+    d_lo, d_hi = math.sqrt(px * px + py * py), math.sqrt(qx * qx + qy * qy)
+    margin = d_lo * (hi[2] - h) - d_hi * (h - lo[2])  # (d_lo + d_hi) (z - h)
+    tol = _SURE * (d_lo + d_hi + 1.0) * (abs(hi[2]) + abs(h) + 1.0)
+    if margin < -tol:
+        return True
+    if margin > tol:
+        return False
+    d_lo, d_hi = math.hypot(px, py), math.hypot(qx, qy)
     return lo[2] + (hi[2] - lo[2]) * d_lo / max(d_lo + d_hi, 1e-9) <= h
 
 
