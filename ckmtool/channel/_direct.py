@@ -21,7 +21,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ckmtool.channel.formulas import KNIFE_EDGE_V_MIN
+from ckmtool.channel.formulas import KNIFE_EDGE_V_MIN, weissberger_db
+from ckmtool.channel.shadowing import interp_at
 
 _F0 = np.float32(0.0)
 _F1 = np.float32(1.0)
@@ -193,15 +194,22 @@ def _sub_path_loss(box, a, b, q_scale, no_point, ts, us, oks):
 
 
 @njit(cache=True, nogil=True)
-def direct_path(hi, lo, octant, buildings, plants, q_scale, margin_c, deygout, vegetation, los, diff, depth):
-    """Fill ``los [n]`` (bool), ``diff [n]`` (knife-edge loss, dB) and ``depth [n]`` (foliage depth, m),
-    float32, for the pairs ``hi, lo [n, 3]`` (float32, the higher end first) in the mirror octants
-    ``octant [n]``.
+def direct_path(
+    uav, gu, mirror, buildings, plants, q_scale, margin_c, deygout, vegetation, tail, table, out, depth
+):
+    """Every direct-path term of the pairs ``uav, gu [n, 3]`` (float64; computed in float32 from the
+    higher end ``a`` to the lower end ``b``, each pair mirrored into its octant when ``mirror``).
 
-    ``q_scale = 2 / lambda`` and ``margin_c`` (:func:`margin_coefficient`) as float32. ``deygout``:
+    ``q_scale = 2 / lambda`` and ``margin_c`` (:func:`margin_coefficient`) as float32; ``deygout``:
     Deygout's method (the main building plus the largest loss on each side of its split point, one
-    level); else the knife-edge losses of all buildings are summed (in float64).
+    level), else the knife-edge losses of all buildings summed (in float64). ``tail = (fspl_1m,
+    max_diffraction_db, wb_lin, wb_power, wb_cap, shadowing, inv_step, sigma_los, sigma_nlos)``, with
+    ``table`` the shadowing lattice (:func:`ckmtool.channel.shadowing.interp_at`). Writes ``out =
+    (los, fspl_db, diffraction_db, vegetation_db, shadow_db, gain_db)`` ``[n]`` and the foliage depth
+    ``depth [n]`` (float32, m).
     """
+    fspl_1m, max_diff_db, wb_lin, wb_power, wb_cap, shadowing, inv_step, sigma_los, sigma_nlos = tail
+    o_los, o_fspl, o_diff, o_veg, o_shadow, o_gain = out
     nb = buildings.shape[1]
     n_cand_max = max(nb, 1)
     losses = np.empty(n_cand_max, np.float32)
@@ -210,16 +218,20 @@ def direct_path(hi, lo, octant, buildings, plants, q_scale, margin_c, deygout, v
     main_pt = np.empty(3, np.float32)
     no_point = np.empty(0, np.float32)
     ts, us, oks = np.empty(8, np.float32), np.empty(8, np.float32), np.empty(8, np.bool_)
-    for i in range(hi.shape[0]):
-        o = octant[i]
+    for i in range(uav.shape[0]):
+        pu, pg = uav[i], gu[i]
+        hi, lo = (pu, pg) if pu[2] >= pg[2] else (pg, pu)
+        hx, hy, hz = np.float32(hi[0]), np.float32(hi[1]), np.float32(hi[2])
+        lx, ly, lz = np.float32(lo[0]), np.float32(lo[1]), np.float32(lo[2])
+        o = ((2 if hx > lx else 0) + (1 if hy > ly else 0)) if mirror else 0
         sx = np.float32(-1.0) if o & 2 else _F1
         sy = np.float32(-1.0) if o & 1 else _F1
-        ax, ay, az = sx * hi[i, 0], sy * hi[i, 1], hi[i, 2]
-        bx, by, bz = sx * lo[i, 0], sy * lo[i, 1], lo[i, 2]
+        ax, ay, az = sx * hx, sy * hy, hz
+        bx, by, bz = sx * lx, sy * ly, lz
         geo = _geometry(ax, ay, az, bx, by, bz, q_scale)
         dz, dist, ix, iy, iz = geo[2], geo[4], geo[8], geo[9], geo[10]
-        g = margin_c * np.sqrt(dist) + _MARGIN_CM
-        floor = bz - g - _HEIGHT_SLACK
+        grow = margin_c * np.sqrt(dist) + _MARGIN_CM
+        floor = bz - grow - _HEIGHT_SLACK
         bo = buildings[o]
         n_c = 0
         blocked = False
@@ -227,19 +239,17 @@ def direct_path(hi, lo, octant, buildings, plants, q_scale, margin_c, deygout, v
         for j in range(nb):
             if not bo[j, 4] > floor:
                 break
-            t_in, t_out = _slab(bo[j], ax, ay, az, ix, iy, iz, g)
+            t_in, t_out = _slab(bo[j], ax, ay, az, ix, iy, iz, grow)
             if t_in < t_out:
                 loss, blocks = _building(bo[j], ax, ay, az, bx, by, geo, points[n_c], ts, us, oks)
                 blocked = blocked or blocks
                 losses[n_c], cands[n_c] = loss, j
                 n_c += 1
                 total64 += np.float64(loss)
-        los[i] = not blocked
+        diff_i = _F0
         if not deygout:
-            diff[i] = np.float32(total64)
-        elif n_c == 0:
-            diff[i] = _F0
-        else:
+            diff_i = np.float32(total64)
+        elif n_c:
             main = 0
             for c in range(1, n_c):
                 if losses[c] > losses[main]:
@@ -261,8 +271,8 @@ def direct_path(hi, lo, octant, buildings, plants, q_scale, margin_c, deygout, v
                     if not worst >= sub:
                         worst = sub
                 total = total + worst
-            diff[i] = total
-        depth[i] = _F0
+            diff_i = total
+        depth_i = _F0
         po = plants[o]
         if vegetation and po.shape[0] and bz < po[0, 4]:
             acc = _F0
@@ -271,4 +281,24 @@ def direct_path(hi, lo, octant, buildings, plants, q_scale, margin_c, deygout, v
                     break
                 t_in, t_out = _slab(po[j], ax, ay, az, ix, iy, iz, _F0)
                 acc = acc + max(t_out - t_in, _F0)
-            depth[i] = acc * dist
+            depth_i = acc * dist
+        depth[i] = depth_i
+
+        # float64 terms. |u - g|^2 summed as (x^2 + z^2) + y^2, NumPy's einsum order (bit for bit)
+        ux, uy, uz = pu[0] - pg[0], pu[1] - pg[1], pu[2] - pg[2]
+        d64 = np.sqrt((ux * ux + uz * uz) + uy * uy)
+        # FSPL(max(d, 1 m)) = FSPL(1 m) + 20 log10(max(d, 1 m)) (ITU-R P.525)
+        fspl = fspl_1m + 20.0 * np.log10(max(d64, 1.0))
+        diff_db = min(np.float64(diff_i), max_diff_db)
+        gain = -(fspl + diff_db)
+        o_los[i], o_fspl[i], o_diff[i] = not blocked, fspl, diff_db
+        if vegetation:
+            veg = weissberger_db(np.float64(depth_i), wb_lin, wb_power, wb_cap)
+            gain -= veg
+            o_veg[i] = veg
+        o_gain[i] = gain
+    if shadowing:  # a loop of its own: its table reads (cache misses) overlap
+        for i in range(uav.shape[0]):
+            shadow = (sigma_los if o_los[i] else sigma_nlos) * interp_at(table, inv_step, gu[i, 0], gu[i, 1])
+            o_gain[i] += shadow
+            o_shadow[i] = shadow

@@ -19,11 +19,11 @@ import numpy as np
 
 from ckmtool.channel.formulas import (
     ground_reflection_coefficient,
-    weissberger_loss_db,
+    weissberger_factors,
 )
 from ckmtool.channel.materials import complex_permittivity
 from ckmtool.channel.params import ChannelParams
-from ckmtool.channel.shadowing import _interp, _table_for
+from ckmtool.channel.shadowing import _table_for
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db, wavelength_m
 
@@ -121,53 +121,42 @@ def _evaluate(
     q_scale = np.float32(2.0 / model.lam)
     margin_c = _direct.margin_coefficient(model.lam)
 
+    lin, power = weissberger_factors(frequency_hz)
+    table, step = model.table if shadowing else (np.zeros((2, 2), np.float32), 1.0)
+    tail = (
+        fspl_at_1m,
+        float(params.max_diffraction_db),
+        lin,
+        power,
+        float(params.max_vegetation_db),
+        bool(shadowing),
+        np.float32(1.0 / step),
+        float(params.sigma_los_db),
+        float(params.sigma_nlos_db),
+    )
+    keys = ("los", "fspl_db", "diffraction_db", "vegetation_db", "shadow_db", "gain_db")
+    depth = out["depth_m"] if "depth_m" in out else np.empty(n)
+
     def work(start):
         sl = slice(start, min(start + window, n))
-        u64, g64 = uav[sl], gu[sl]
-        u, g = u64.astype(np.float32), g64.astype(np.float32)
-        m = len(u)
-        up = (u64[:, 2] >= g64[:, 2])[:, None]
-        hi = np.ascontiguousarray(np.where(up, u, g))
-        lo = np.ascontiguousarray(np.where(up, g, u))
-        delta = u64 - g64
-        dist = np.sqrt(np.einsum("ij,ij->i", delta, delta))
-        if m <= _SMALL_BLOCK:  # mixed directions, unmirrored
-            octant = np.zeros(m, np.int8)
-        else:
-            octant = ((hi[:, 0] > lo[:, 0]).astype(np.int8) * 2 + (hi[:, 1] > lo[:, 1])).astype(np.int8)
-        los = np.empty(m, bool)
-        diff = np.empty(m, np.float32)
-        depth = np.empty(m, np.float32)
+        m = sl.stop - sl.start
+        depth32 = np.empty(m, np.float32)
         _direct.direct_path(
-            hi,
-            lo,
-            octant,
+            uav[sl],
+            gu[sl],
+            m > _SMALL_BLOCK,  # a small window is evaluated unmirrored
             model.buildings,
             model.plants,
             q_scale,
             margin_c,
             deygout,
             vegetation,
-            los,
-            diff,
-            depth,
+            tail,
+            table,
+            tuple(out[k][sl] for k in keys),
+            depth32,
         )
-        # FSPL(max(d, 1 m)) = FSPL(1 m) + 20 log10(max(d, 1 m)) (ITU-R P.525)
-        fspl = fspl_at_1m + 20.0 * np.log10(np.maximum(dist, _MIN_DISTANCE_M))
-        diff_db = np.minimum(diff.astype(float), params.max_diffraction_db)
-        gain = -(fspl + diff_db)
-        out["los"][sl], out["fspl_db"][sl], out["diffraction_db"][sl] = los, fspl, diff_db
-        if vegetation:
-            veg = weissberger_loss_db(depth, frequency_hz, cap_db=params.max_vegetation_db)
-            gain -= veg
-            out["vegetation_db"][sl] = veg
-            if "depth_m" in out:
-                out["depth_m"][sl] = depth
-        if shadowing:
-            shadow = params.shadow_sigma_db(los) * _interp(*model.table, g64[:, 0], g64[:, 1])
-            gain += shadow
-            out["shadow_db"][sl] = shadow
-        out["gain_db"][sl] = gain
+        depth[sl] = depth32
 
     starts = range(0, n, window)
     workers = params.workers if params.workers is not None else _DEFAULT_WORKERS
@@ -269,8 +258,9 @@ def _map_slices(fn, n: int, params: ChannelParams, min_rows: int) -> list:
     compiled loops ``fn`` runs release the GIL."""
     workers = params.workers if params.workers is not None else _DEFAULT_WORKERS
     parts = min(workers, max(1, n // min_rows))
-    cuts = np.linspace(0, n, parts + 1).astype(int)
-    slices = [slice(int(a), int(z)) for a, z in zip(cuts[:-1], cuts[1:], strict=True)]
+    if parts == 1:
+        return [fn(slice(0, n))]
+    slices = [slice(n * i // parts, n * (i + 1) // parts) for i in range(parts)]
     if parts > 1:
         with ThreadPoolExecutor(max_workers=parts) as pool:
             return list(pool.map(fn, slices))
@@ -350,16 +340,22 @@ def _reflection_db(model: _Model, uav, gu, los, frequency_hz):
     ``z_u / (z_u + z_g)`` from the UAV; reflected length ``d_r = sqrt(d_h^2 + (z_u + z_g)^2)``;
     grazing angle ``psi = atan((z_u + z_g) / d_h)``. Incoherent power sum with the direct ray:
     ``R = 10 log10(1 + |Gamma(psi)|^2 (d / d_r)^2)``. The search and the legs' blocking test are
-    compiled (:func:`ckmtool.channel._reflections.ground_rays`).
+    compiled (:func:`ckmtool.channel._reflections.ground_rays`, threaded over slices of the pairs).
     """
     from ckmtool.channel import _reflections
 
     out = np.zeros(len(uav))
     b = np.ascontiguousarray(model.buildings[0], dtype=float)
     uav, gu = np.ascontiguousarray(uav, dtype=float), np.ascontiguousarray(gu, dtype=float)
-    pair, psi, ratio = _reflections.ground_rays(
-        uav, gu, np.ascontiguousarray(los), b, _MIN_DISTANCE_M, *model.footprint_grid()
-    )
+    los = np.ascontiguousarray(los)
+    grid = model.footprint_grid()
+
+    def search(sl):
+        pair, psi, ratio = _reflections.ground_rays(uav[sl], gu[sl], los[sl], b, _MIN_DISTANCE_M, *grid)
+        return pair + sl.start, psi, ratio
+
+    found = _map_slices(search, len(uav), model.params, 8192)
+    pair, psi, ratio = (np.concatenate(x) for x in zip(*found, strict=True))
     gamma2 = ground_reflection_coefficient(psi, frequency_hz, model.params.ground_material)
     out[pair] = 10.0 * np.log10(1.0 + gamma2 * ratio**2)
     return out

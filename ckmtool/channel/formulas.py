@@ -8,6 +8,7 @@ same formulas inline for speed; the tests check the two against each other.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ckmtool.channel.materials import ITU_P2040, complex_permittivity
 from ckmtool.units import free_space_path_loss_db
@@ -104,13 +105,34 @@ def weissberger_loss_db(depth_m, frequency_hz: float = 2e9, *, cap_db: float | N
        attenuation of radio waves by trees", ESD-TR-81-101, Electromagnetic Compatibility Analysis
        Center, Annapolis.
     """
-    d = np.maximum(np.asarray(depth_m, dtype=float), 0.0)
+    d = np.asarray(depth_m, dtype=float)
+    lin, power = weissberger_factors(frequency_hz)
+    cap = np.inf if cap_db is None else float(cap_db)
+    return _weissberger_loop(np.ascontiguousarray(d).ravel(), lin, power, cap).reshape(d.shape)
+
+
+def weissberger_factors(frequency_hz: float) -> tuple[float, float]:
+    """``(0.45 f^0.284, 1.33 f^0.284)``, ``f`` in GHz: the two branches' factors of
+    :func:`weissberger_loss_db` (:func:`weissberger_db` takes them). [dB/m, dB/m^0.588]"""
     ff = (frequency_hz / 1e9) ** _WB_FEXP
-    loss = np.atleast_1d(_WB_LINEAR * ff * d)
-    deep = np.atleast_1d(d > _WB_BREAK_M)
-    loss[deep] = _WB_POWER * ff * np.power(np.atleast_1d(d)[deep], _WB_DEXP)
-    loss = loss.reshape(d.shape)
-    return loss if cap_db is None else np.minimum(loss, cap_db)
+    return _WB_LINEAR * ff, _WB_POWER * ff
+
+
+@njit(cache=True, nogil=True)
+def weissberger_db(d, lin, power, cap):
+    """:func:`weissberger_loss_db` of one depth ``d`` (compiled; ``lin, power`` from
+    :func:`weissberger_factors`, ``cap`` the upper limit, ``inf`` for none). [dB]"""
+    d = max(d, 0.0)
+    loss = power * d**_WB_DEXP if d > _WB_BREAK_M else lin * d
+    return min(loss, cap)
+
+
+@njit(cache=True, nogil=True)
+def _weissberger_loop(d, lin, power, cap):
+    out = np.empty(d.shape[0])
+    for i in range(d.shape[0]):
+        out[i] = weissberger_db(d[i], lin, power, cap)
+    return out
 
 
 def ground_reflection_coefficient(grazing_rad, frequency_hz: float, material=MEDIUM_DRY_GROUND):

@@ -9,6 +9,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 from ckmtool.channel.params import ChannelParams
 from ckmtool.errors import UserError
@@ -109,15 +110,30 @@ def _table_for(scene: Scene, params: ChannelParams):
 
 
 def _interp(table: np.ndarray, step: float, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Bilinear interpolation of ``table [ny, nx]`` (lattice step ``step``) at ``(x, y)``. [float32]"""
-    f32 = np.float32
+    """Bilinear interpolation of ``table [ny, nx]`` (lattice step ``step``) at ``(x, y)``. [float64]"""
+    x, y = np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(y, dtype=float)
+    return _interp_loop(table, np.float32(1.0 / step), x, y)
+
+
+@njit(cache=True, nogil=True)
+def interp_at(table, inv_step, x, y):
+    """The field at one point ``(x, y)``: ``table [ny, nx]`` (float32) interpolated bilinearly on a
+    lattice of step ``1 / inv_step`` (float32); outside the lattice the nearest edge's value. The
+    position is rounded to float32, the weights are float64. [-]"""
     ny, nx = table.shape
-    gx = np.clip(x.astype(f32) * f32(1.0 / step), f32(0), f32(nx - 1.001))
-    gy = np.clip(y.astype(f32) * f32(1.0 / step), f32(0), f32(ny - 1.001))
-    ix, iy = gx.astype(np.int32), gy.astype(np.int32)
-    fx, fy = gx - ix, gy - iy
-    flat = table.ravel()
-    i00 = iy * nx + ix
-    top = flat[i00] + (flat[i00 + 1] - flat[i00]) * fx
-    bot = flat[i00 + nx] + (flat[i00 + nx + 1] - flat[i00 + nx]) * fx
+    gx = min(max(np.float32(x) * inv_step, np.float32(0.0)), np.float32(nx - 1.001))
+    gy = min(max(np.float32(y) * inv_step, np.float32(0.0)), np.float32(ny - 1.001))
+    ix, iy = int(gx), int(gy)
+    fx, fy = np.float64(gx) - ix, np.float64(gy) - iy
+    t00, t01, t10, t11 = table[iy, ix], table[iy, ix + 1], table[iy + 1, ix], table[iy + 1, ix + 1]
+    top = np.float64(t00) + np.float64(t01 - t00) * fx
+    bot = np.float64(t10) + np.float64(t11 - t10) * fx
     return top + (bot - top) * fy
+
+
+@njit(cache=True, nogil=True)
+def _interp_loop(table, inv_step, x, y):
+    out = np.empty(x.shape[0])
+    for i in range(x.shape[0]):
+        out[i] = interp_at(table, inv_step, x[i], y[i])
+    return out
