@@ -179,8 +179,14 @@ def _d_term(beta, sign, ext, n, kl, c):
 def wedge_power(ki, ko, edge, n0, nn, s1, s2, k, eta, n):
     """:func:`ckmtool.channel.formulas.wedge_diffraction_power` of one ray (same arguments as
     3-tuples and scalars, the wavenumber ``k`` for the wavelength). [-]"""
+    return _wedge_power_framed(ki, _frame(ki, ko, edge, n0, nn, n), s1, s2, k, eta, n)
+
+
+@njit(cache=True, nogil=True)
+def _wedge_power_framed(ki, frame, s1, s2, k, eta, n):
+    """:func:`wedge_power` from the ray's :func:`_frame` (``ko`` enters only through it)."""
     ext = n * math.pi
-    edge, n0, nn, t0, phi_i, phi_d = _frame(ki, ko, edge, n0, nn, n)
+    edge, n0, nn, t0, phi_i, phi_d = frame
     sin_b = math.sqrt(max(1.0 - _dot(ki, edge) ** 2, 1e-30))
     kl = k * s1 * s2 / (s1 + s2) * sin_b * sin_b
     c = -cmath.exp(-0.25j * math.pi) / (2.0 * n * math.sqrt(2.0 * math.pi * k) * sin_b)
@@ -205,7 +211,13 @@ def power_bound(ki, ko, edge, n0, nn, s1, s2, k, n):
     """An upper bound of :func:`wedge_power` from the angles alone (no transition function):
     ``|c|^2 (sum_i min(1.05 |cot psi_i|, 1.1 n sqrt(2 pi kL)))^2 (s1 + s2) / (s1 s2)``, using
     ``|F| <= 1.05``, the boundary limit of ``cot psi F`` and ``||R||_F <= sqrt 2``. [-]"""
-    edge, n0, nn, t0, phi_i, phi_d = _frame(ki, ko, edge, n0, nn, n)
+    return _power_bound_framed(ki, _frame(ki, ko, edge, n0, nn, n), s1, s2, k, n)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _power_bound_framed(ki, frame, s1, s2, k, n):
+    """:func:`power_bound` from the ray's :func:`_frame`."""
+    edge, n0, nn, t0, phi_i, phi_d = frame
     sin2 = max(1.0 - _dot(ki, edge) ** 2, 1e-30)
     kl = k * s1 * s2 / (s1 + s2) * sin2
     pole = 1.1 * n * math.sqrt(2.0 * math.pi * kl)
@@ -273,28 +285,20 @@ def _wedge(b, j, e, a, g):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _ray(a, g, j, e, d, k, eta, b, grid, start, items, top, stamp, sid, exact):
-    """Power over free space at the direct length ``d`` of the ray ``a -> q -> g`` round edge ``e`` of
-    building ``j``: exact (and 0 when a leg is blocked), or its :func:`power_bound` (``exact`` False);
-    -1 when there is no such ray."""
+def _ray(a, g, b, j, e, k):
+    """The ray ``a -> q -> g`` round edge ``e`` of building ``j``: ``(ok, q, n0, nn, ki, s1, s2, frame,
+    bound)`` with ``bound`` its :func:`power_bound` over free space at the length ``s1 + s2`` (multiply
+    by ``(d / (s1 + s2))^2`` for the direct length ``d``); ``ok`` False when there is no such ray."""
     ok, q, edge, n0, nn = _wedge(b, j, e, a, g)
-    if not ok:
-        return -1.0
-    v1, v2 = _sub(q, a), _sub(g, q)
-    s1, s2 = math.sqrt(_dot(v1, v1)), math.sqrt(_dot(v2, v2))
-    if s1 < 1e-6 or s2 < 1e-6:
-        return -1.0
-    ki, ko = (v1[0] / s1, v1[1] / s1, v1[2] / s1), (v2[0] / s2, v2[1] / s2, v2[2] / s2)
-    scale = (d / (s1 + s2)) ** 2
-    if not exact:
-        return power_bound(ki, ko, edge, n0, nn, s1, s2, k, 1.5) * scale
-    off = _axpy(WALL_OFFSET_M, _unit((n0[0] + nn[0], n0[1] + nn[1], n0[2] + nn[2])), q)
-    # the user's leg first: shorter, and blocked more often than the UAV's
-    if _blocked_grid(off, g, b, grid, start, items, top, stamp, sid + 1) or _blocked_grid(
-        a, off, b, grid, start, items, top, stamp, sid
-    ):
-        return 0.0
-    return min(wedge_power(ki, ko, edge, n0, nn, s1, s2, k, eta, 1.5) * scale, 1.0)
+    zero = (0.0, 0.0, 0.0)
+    if ok:
+        v1, v2 = _sub(q, a), _sub(g, q)
+        s1, s2 = math.sqrt(_dot(v1, v1)), math.sqrt(_dot(v2, v2))
+        if s1 >= 1e-6 and s2 >= 1e-6:
+            ki, ko = (v1[0] / s1, v1[1] / s1, v1[2] / s1), (v2[0] / s2, v2[1] / s2, v2[2] / s2)
+            frame = _frame(ki, ko, edge, n0, nn, 1.5)
+            return True, q, n0, nn, ki, s1, s2, frame, _power_bound_framed(ki, frame, s1, s2, k, 1.5)
+    return False, q, n0, nn, zero, 1.0, 1.0, (zero, zero, zero, zero, 0.0, 0.0), 0.0
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -335,7 +339,7 @@ def edge_power(uav, gu, rows, b, grid, start, items, top, k, eta, min_power, rto
     out = np.zeros(rows.shape[0])
     stamp = np.full(b.shape[0], -1, np.int64)
     bound = np.empty(8 * b.shape[0])
-    code = np.empty(8 * b.shape[0], np.int64)
+    rays = np.empty((8 * b.shape[0], 28))  # each bounded ray's geometry, for its trace
     sid = 0
     for m in range(rows.shape[0]):
         i = rows[m]
@@ -350,9 +354,13 @@ def edge_power(uav, gu, rows, b, grid, start, items, top, k, eta, min_power, rto
             for e in range(8):
                 if (e < 4 and not corners) or (4 <= e < 6 and not over_x) or (e >= 6 and not over_y):
                     continue
-                p = _ray(a, g, j, e, d, k, eta, b, grid, start, items, top, stamp, sid, False)
+                ok, q, n0, nn, ki, s1, s2, frame, p = _ray(a, g, b, j, e, k)
+                if not ok:
+                    continue
+                p *= (d / (s1 + s2)) ** 2
                 if p >= min_power:
-                    bound[n_c], code[n_c] = p, 8 * j + e
+                    bound[n_c] = p
+                    _store(rays[n_c], q, n0, nn, ki, s1, s2, frame)
                     n_c += 1
                     left += p
         total = 0.0
@@ -360,9 +368,37 @@ def edge_power(uav, gu, rows, b, grid, start, items, top, k, eta, min_power, rto
             if left < rtol * total:
                 break
             left -= bound[c]
-            total += _ray(
-                a, g, code[c] // 8, code[c] % 8, d, k, eta, b, grid, start, items, top, stamp, sid, True
-            )
+            q, n0, nn, ki, s1, s2, frame = _load(rays[c])
+            off = _axpy(WALL_OFFSET_M, _unit((n0[0] + nn[0], n0[1] + nn[1], n0[2] + nn[2])), q)
+            # the user's leg first: shorter, and blocked more often than the UAV's
+            if not (
+                _blocked_grid(off, g, b, grid, start, items, top, stamp, sid + 1)
+                or _blocked_grid(a, off, b, grid, start, items, top, stamp, sid)
+            ):
+                scale = (d / (s1 + s2)) ** 2
+                total += min(_wedge_power_framed(ki, frame, s1, s2, k, eta, 1.5) * scale, 1.0)
             sid += 2
         out[m] = total
     return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _store(row, q, n0, nn, ki, s1, s2, frame):
+    """One ray's geometry into ``row [28]`` (:func:`_load` reads it back)."""
+    edge, f0, fn, t0, phi_i, phi_d = frame
+    for o, v in enumerate((q, n0, nn, ki, edge, f0, fn, t0)):
+        row[3 * o], row[3 * o + 1], row[3 * o + 2] = v
+    row[24], row[25], row[26], row[27] = s1, s2, phi_i, phi_d
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _load(row):
+    """``(q, n0, nn, ki, s1, s2, frame)`` stored by :func:`_store`."""
+    q, n0, nn, ki = _vec(row, 0), _vec(row, 3), _vec(row, 6), _vec(row, 9)
+    frame = (_vec(row, 12), _vec(row, 15), _vec(row, 18), _vec(row, 21), row[26], row[27])
+    return q, n0, nn, ki, row[24], row[25], frame
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _vec(row, o):
+    return (row[o], row[o + 1], row[o + 2])
