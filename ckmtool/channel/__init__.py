@@ -32,7 +32,9 @@ Layout of the package:
 * ``formulas.py`` -- the closed-form formulas (FSPL, ``J(v)``, Weissberger, Fresnel reflection);
 * ``materials.py`` -- the ITU-R P.2040 material table :data:`ITU_P2040`;
 * ``shadowing.py`` -- the shadowing field;
-* ``_kernel.py`` -- the private float32 implementation (slab tests, blocking, threads, cache).
+* ``_kernel.py`` -- the private implementation around the compiled loops (threads, per-scene cache);
+* ``_direct.py``, ``_reflections.py``, ``_edges.py`` -- the compiled (Numba) loops: the direct path
+  (LoS test, knife edges, foliage, FSPL, shadowing), the reflected rays, the single-edge UTD rays.
 
 ``docs/channel.md`` gives the formulas, constants and references in full.
 """

@@ -47,6 +47,8 @@ class _Model:
         # mirrored copies per octant (sx, sy), [4, k, 5] float32: x -> sx x maps [x0, x1] to [sx x0, sx x1] sorted
         self.buildings = np.stack([_mirror(b, *_signs(octant)) for octant in range(4)])
         self.plants = np.stack([_mirror(pl, *_signs(octant)) for octant in range(4)])
+        # the unmirrored float32 boxes in float64, for the compiled ray loops
+        self.boxes = np.ascontiguousarray(self.buildings[0], dtype=float)
         self.table = _table_for(scene, params) if shadowing else None
         self._grid = None
 
@@ -56,9 +58,7 @@ class _Model:
         if self._grid is None:
             from ckmtool.channel import _reflections
 
-            x0, y0, cell, nx, ny, start, items, top = _reflections.footprint_grid(
-                self.buildings[0].astype(float)
-            )
+            x0, y0, cell, nx, ny, start, items, top = _reflections.footprint_grid(self.boxes)
             self._grid = (np.array([x0, y0, cell, nx, ny], float), start, items, top)
         return self._grid
 
@@ -283,7 +283,7 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
     """
     from ckmtool.channel import _reflections
 
-    b = np.ascontiguousarray(model.buildings[0], dtype=float)  # unmirrored, tallest first
+    b = model.boxes  # unmirrored, tallest first
     uav = np.ascontiguousarray(uav, dtype=float)
     gu = np.ascontiguousarray(gu, dtype=float)
     out = np.zeros(len(uav))
@@ -321,7 +321,7 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
     """
     from ckmtool.channel import _edges
 
-    b = np.ascontiguousarray(model.buildings[0], dtype=float)  # unmirrored, tallest first
+    b = model.boxes  # unmirrored, tallest first
     uav = np.ascontiguousarray(uav, dtype=float)
     gu = np.ascontiguousarray(gu, dtype=float)
     grid = model.footprint_grid()
@@ -345,7 +345,7 @@ def _reflection_db(model: _Model, uav, gu, los, frequency_hz):
     from ckmtool.channel import _reflections
 
     out = np.zeros(len(uav))
-    b = np.ascontiguousarray(model.buildings[0], dtype=float)
+    b = model.boxes
     uav, gu = np.ascontiguousarray(uav, dtype=float), np.ascontiguousarray(gu, dtype=float)
     los = np.ascontiguousarray(los)
     grid = model.footprint_grid()

@@ -302,4 +302,6 @@ def _check_points(uav_m, gu_m):
         raise UserError(
             f"uav_m and gu_m must have the same number of rows (or one row), got {len(uav)} and {len(gu)}"
         )
-    return np.broadcast_arrays(uav, gu)  # a single row stays a stride-0 view
+    if len(uav) != len(gu):  # one row against many: repeated (the compiled loops want plain arrays)
+        uav, gu = (np.repeat(x, max(len(uav), len(gu)), axis=0) if len(x) == 1 else x for x in (uav, gu))
+    return np.ascontiguousarray(uav), np.ascontiguousarray(gu)
