@@ -160,10 +160,12 @@ def _face(ki, normal, edge, phi_in, eta):
 def _frame(ki, ko, edge, n0, nn, n):
     """``(edge, n0, nn, t0, phi_i, phi_d)`` with face 0 the face the source sees more squarely."""
     t0 = _unit(_cross(n0, edge))
-    if _angle(ki, -1.0, edge, n0, t0) > n * math.pi / 2.0:
+    phi_i = _angle(ki, -1.0, edge, n0, t0)
+    if phi_i > n * math.pi / 2.0:
         n0, nn, edge = nn, n0, (-edge[0], -edge[1], -edge[2])
         t0 = _unit(_cross(n0, edge))
-    return edge, n0, nn, t0, _angle(ki, -1.0, edge, n0, t0), _angle(ko, 1.0, edge, n0, t0)
+        phi_i = _angle(ki, -1.0, edge, n0, t0)
+    return edge, n0, nn, t0, phi_i, _angle(ko, 1.0, edge, n0, t0)
 
 
 @njit(cache=True, nogil=True, inline="always")
