@@ -10,7 +10,8 @@ knife-edge world (``"knife"``: ground ray, wall reflections, Deygout) and the pr
 
     python benchmarks/world_model.py [--repeats 3] [--sizes 100000 1000000] [--no-components]
 
-It also prints where the project world's time goes (``"benchmark": "world_model_components"``, one
+It also prints the cost of one mission-step call (``"benchmark": "world_model_call"``: one UAV
+position, 15 users, project world, one thread) and where the project world's time goes (``"benchmark": "world_model_components"``, one
 thread, the smallest size): the direct path (LoS test, knife edges, foliage, shadowing and FSPL:
 ``ckmtool.channel._kernel._evaluate``), the single-edge UTD search of the NLoS links, the ground ray
 and the wall reflections, each timed alone (best of ``--repeats``), in seconds per 10^5 pairs.
@@ -97,6 +98,9 @@ def main(argv=None) -> None:
                     ),
                     flush=True,
                 )
+        print(
+            json.dumps({"benchmark": "world_model_call", "users": users, **_one_step(scene, height), **info})
+        )
         if not args.no_components:
             n = min(args.sizes)
             uav, gu = _pairs(scene, n, np.random.default_rng(1), height)
@@ -111,6 +115,22 @@ def main(argv=None) -> None:
                 ),
                 flush=True,
             )
+
+
+def _one_step(scene: Scene, user_height_m: tuple[float, float], calls: int = 2000) -> dict:
+    """Microseconds per call of one UAV position against 15 users (what a mission step asks), project
+    world, one thread: the fixed cost of a call, which the pairs/s rows do not show."""
+    rng = np.random.default_rng(2)
+    uav, gu = _pairs(scene, calls * 15, rng, user_height_m)
+    world = World(scene, params=ChannelParams(workers=1), **VARIANTS["project"])
+    world.terms(uav[0], gu[:15])
+    best = np.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        for c in range(calls):
+            world.terms(uav[c], gu[15 * c : 15 * c + 15])
+        best = min(best, time.perf_counter() - t)
+    return {"users_per_call": 15, "calls": calls, "us_per_call": round(best / calls * 1e6, 1)}
 
 
 def _components(scene: Scene, uav: np.ndarray, gu: np.ndarray, repeats: int) -> dict:

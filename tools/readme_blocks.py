@@ -70,6 +70,11 @@ def bench_table(rows: list[dict]) -> str:
                 f"{r['nlos_fraction']:.0%} NLoS: {parts} (UTD {r['utd_us_per_nlos_link']:.1f} µs per NLoS link) "
                 f"| {r['total_s_per_1e5']:.3f} s per 1e5 pairs |"
             )
+        elif b == "world_model_call":
+            out.append(
+                f"| world model, one call | project world, {r['users']}, 1 UAV x {r['users_per_call']} users, "
+                f"1 worker | {r['us_per_call']:.0f} µs/call |"
+            )
         elif b == "predict_gain_db":
             arch = f"{r['arch']}, " if r.get("arch") else ""
             out.append(
