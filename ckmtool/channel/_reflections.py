@@ -47,46 +47,47 @@ def candidates(uav, gu, b):
     spec = np.empty((cap, 3))
     d_r = np.empty(cap)
     sin_psi = np.empty(cap)
-    e = np.empty(3)
-    f = np.empty(3)
     m = 0
     for i in range(n):
-        for a in range(3):
-            e[a] = uav[i, a]
-            f[a] = gu[i, a]
-        kk = _n_taller(b, min(e[2], f[2]))
+        # the ends as scalars (arrays here would be reloaded after every store to the outputs)
+        ex, ey, ez = uav[i, 0], uav[i, 1], uav[i, 2]
+        fx, fy, fz = gu[i, 0], gu[i, 1], gu[i, 2]
+        kk = _n_taller(b, min(ez, fz))
         # the specular point's other coordinate lies between the ends': a wall outside that range
         # cannot reflect the pair (the exact test below would reject it too)
-        xl, xh = min(e[0], f[0]), max(e[0], f[0])
-        yl, yh = min(e[1], f[1]), max(e[1], f[1])
+        xl, xh = min(ex, fx), max(ex, fx)
+        yl, yh = min(ey, fy), max(ey, fy)
         for k in range(kk):
             h = b[k, 4]
             for axis in range(2):
                 if axis == 0:
                     if b[k, 3] < yl or b[k, 1] > yh:
                         continue
-                elif b[k, 2] < xl or b[k, 0] > xh:
-                    continue
+                    ea, fa, eo, fo = ex, fx, ey, fy
+                else:
+                    if b[k, 2] < xl or b[k, 0] > xh:
+                        continue
+                    ea, fa, eo, fo = ey, fy, ex, fx
                 lo, hi = b[k, axis], b[k, axis + 2]
-                if e[axis] < lo and f[axis] < lo:
+                if ea < lo and fa < lo:
                     c, sign = lo, -1.0
-                elif e[axis] > hi and f[axis] > hi:
+                elif ea > hi and fa > hi:
                     c, sign = hi, 1.0
                 else:
                     continue
-                du = sign * (e[axis] - c)
-                dg = sign * (f[axis] - c)
+                du = sign * (ea - c)
+                dg = sign * (fa - c)
                 s_ = du + dg
                 # the specular point p = (dg e + du f) / (du + dg): tested without the division
-                if e[2] * dg + f[2] * du > h * s_:  # above the roof (heights >= 0: never below ground)
+                if ez * dg + fz * du > h * s_:  # above the roof (heights >= 0: never below ground)
                     continue
                 other = 1 - axis
-                ws = e[other] * dg + f[other] * du
+                ws = eo * dg + fo * du
                 if ws < b[k, other] * s_ or ws > b[k, other + 2] * s_:
                     continue
                 t = du / s_
-                w = e[other] + t * (f[other] - e[other])
-                z = e[2] + t * (f[2] - e[2])
+                w = eo + t * (fo - eo)
+                z = ez + t * (fz - ez)
                 if m == cap:  # grow the outputs
                     cap *= 2
                     pair = _grow(pair, cap)
@@ -94,7 +95,7 @@ def candidates(uav, gu, b):
                     d_r = _grow(d_r, cap)
                     sin_psi = _grow(sin_psi, cap)
                 across = s_
-                dist = np.sqrt(across * across + (f[other] - e[other]) ** 2 + (f[2] - e[2]) ** 2)
+                dist = np.sqrt(across * across + (fo - eo) ** 2 + (fz - ez) ** 2)
                 spec[m, axis] = c + sign * WALL_OFFSET_M
                 spec[m, other] = w
                 spec[m, 2] = z
@@ -269,9 +270,11 @@ def legs_clear(start, end, pair, spec, b, grid, start_, items, top):
     stamp = np.full(b.shape[0], -1, np.int64)
     for m in range(pair.shape[0]):
         i = pair[m]
-        out[m] = not _blocked_grid(
-            start[i], spec[m], b, grid, start_, items, top, stamp, 2 * m
-        ) and not _blocked_grid(spec[m], end[i], b, grid, start_, items, top, stamp, 2 * m + 1)
+        p, q = (start[i, 0], start[i, 1], start[i, 2]), (spec[m, 0], spec[m, 1], spec[m, 2])
+        r = (end[i, 0], end[i, 1], end[i, 2])
+        out[m] = not _blocked_grid(p, q, b, grid, start_, items, top, stamp, 2 * m) and not _blocked_grid(
+            q, r, b, grid, start_, items, top, stamp, 2 * m + 1
+        )
     return out
 
 
@@ -289,19 +292,18 @@ def ground_rays(uav, gu, los, b, min_distance_m, grid, start, items, top):
     pair = np.empty(n, np.int64)
     psi = np.empty(n)
     ratio = np.empty(n)
-    spec = np.zeros(3)
     stamp = np.full(b.shape[0], -1, np.int64)
     m = 0
     for i in range(n):
         if not los[i]:
             continue
-        u, g = uav[i], gu[i]
+        # points as tuples: kept in registers through the walk
+        u, g = (uav[i, 0], uav[i, 1], uav[i, 2]), (gu[i, 0], gu[i, 1], gu[i, 2])
         zs = u[2] + g[2]
         if zs <= 0.0:
             continue
         f = u[2] / zs
-        spec[0] = u[0] + f * (g[0] - u[0])
-        spec[1] = u[1] + f * (g[1] - u[1])
+        spec = (u[0] + f * (g[0] - u[0]), u[1] + f * (g[1] - u[1]), 0.0)
         if f <= 0.0 or f >= 1.0:  # an end at z = 0 is its own specular point: one leg
             if _blocked_grid(u, g, b, grid, start, items, top, stamp, i):
                 continue
