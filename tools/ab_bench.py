@@ -54,7 +54,6 @@ def main(argv=None) -> None:
             current = []
         else:
             current.append(word)
-    values: dict[tuple, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     with tempfile.TemporaryDirectory(prefix="ab-bench-") as tmp:
         trees = {}
         for rev in (args.old, args.new):
@@ -62,6 +61,7 @@ def main(argv=None) -> None:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(path), rev], check=True,
                            capture_output=True)  # fmt: skip
             trees[rev] = path
+        rows = []
         try:
             for _ in range(args.rounds):
                 for rev, path in trees.items():
@@ -76,24 +76,39 @@ def main(argv=None) -> None:
                             text=True,
                         ).stdout
                         for line in out.splitlines():
-                            if not line.startswith("{"):
-                                continue
-                            row = {"rev": rev, **json.loads(line)}
-                            print(json.dumps(row), flush=True)
-                            for k, v in row.items():
-                                if k.endswith("per_s") and isinstance(v, int | float):
-                                    values[(_case(row), k)][rev].append(float(v))
+                            if line.startswith("{"):
+                                rows.append({"rev": rev, **json.loads(line)})
+                                print(json.dumps(rows[-1]), flush=True)
         finally:
             for path in trees.values():
                 subprocess.run(
                     ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(path)], check=False
                 )
+    for row in ratios(rows):
+        print(json.dumps(row))
+
+
+def ratios(rows: list[dict]) -> list[dict]:
+    """``"benchmark": "ab_ratio"`` rows from the JSON lines of a run (each with its ``"rev"``; the first
+    revision seen is the old one): per case and ``*per_s`` field, the mean of the new revision's
+    values over the old one's, with both means."""
+    revs = list(dict.fromkeys(r["rev"] for r in rows if "rev" in r))
+    if len(revs) != 2:
+        return []
+    values: dict[tuple, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for row in rows:
+        for k, v in row.items():
+            if k.endswith("per_s") and isinstance(v, int | float) and row.get("rev") in revs:
+                values[(_case(row), k)][row["rev"]].append(float(v))
+    out = []
     for (case, field), by_rev in values.items():
-        old, new = by_rev.get(args.old), by_rev.get(args.new)
+        old, new = (by_rev.get(r) for r in revs)
         if old and new:
-            ratio = (sum(new) / len(new)) / (sum(old) / len(old))
-            print(json.dumps({"benchmark": "ab_ratio", **dict(case), "field": field, "old": args.old,
-                              "new": args.new, "ratio": round(ratio, 3)}))  # fmt: skip
+            m_old, m_new = sum(old) / len(old), sum(new) / len(new)
+            out.append({"benchmark": "ab_ratio", "case": dict(case), "field": field, "old": revs[0],
+                        "new": revs[1], "old_mean": m_old, "new_mean": m_new, "ratio": round(m_new / m_old, 3),
+                        "runs": [len(old), len(new)]})  # fmt: skip
+    return out
 
 
 if __name__ == "__main__":
