@@ -52,11 +52,12 @@ def ab_table(rows: list[dict]) -> str:
     out = ["| benchmark | case | old | new | new / old |", "|---|---|---:|---:|---:|"]
     for r in rows:
         name, case = _label(r["case"])
-        scale, unit = (1e6, " M") if r["old_mean"] > 1e5 else (1.0, "")
-        out.append(
-            f"| {name} | {case} | {r['old_mean'] / scale:.2f}{unit} | {r['new_mean'] / scale:.2f}{unit} "
-            f"| {r['ratio']:.2f}× |"
-        )
+        big = r["old_mean"] > 1e5
+
+        def fmt(v, big=big):
+            return f"{v / 1e6:.2f} M" if big else f"{v:.0f}"
+
+        out.append(f"| {name} | {case} | {fmt(r['old_mean'])} | {fmt(r['new_mean'])} | {r['ratio']:.2f}× |")
     return "\n".join(out)
 
 
