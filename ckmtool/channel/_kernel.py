@@ -204,8 +204,9 @@ def evaluate(
     Returns the fields of :class:`~ckmtool.channel.params.ChannelTerms` as a dict, plus ``depth_m``
     (foliage depth) when ``depth``. ``cached=False`` builds a one-off model instead of using the
     per-scene cache (for throw-away scenes). ``diffraction`` is ``"epstein"`` (the sum over
-    buildings), ``"deygout"`` (:func:`_deygout`) or ``"utd"`` (an NLoS pair's clear single-edge
-    UTD rays, :func:`_utd_edge_power`, where it has any; Deygout's knife edges where not);
+    buildings), ``"deygout"`` (Deygout's method; both in :func:`ckmtool.channel._direct.direct_path`)
+    or ``"utd"`` (an NLoS pair's clear single-edge UTD rays, :func:`_utd_edge_power`, where it has
+    any; Deygout's knife edges where not);
     ``wall_reflections`` adds the first-order specular reflections off building walls
     (:func:`_wall_power`) to ``reflection_db``.
     """
