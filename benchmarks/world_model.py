@@ -11,9 +11,9 @@ knife-edge world (``"knife"``: ground ray, wall reflections, Deygout) and the pr
     python benchmarks/world_model.py [--repeats 3] [--sizes 100000 1000000] [--no-components]
 
 It also prints the cost of one mission-step call (``"benchmark": "world_model_call"``: one UAV
-position, 15 users, project world, one thread) and where the project world's time goes (``"benchmark": "world_model_components"``, one
-thread, the smallest size): the direct path (LoS test, knife edges, foliage, shadowing and FSPL:
-``ckmtool.channel._kernel._evaluate``), the single-edge UTD search of the NLoS links, the ground ray
+position, 15 users, project world, one thread) and where the project world's time goes
+(``"benchmark": "world_model_components"``, one thread, the smallest size): the direct path (LoS
+test, knife edges, foliage, shadowing and FSPL: ``ckmtool.channel._kernel._evaluate``), the single-edge UTD search of the NLoS links, the ground ray
 and the wall reflections, each timed alone (best of ``--repeats``), in seconds per 10^5 pairs.
 
 Speed is measured here, never asserted in tests. The best of ``--repeats`` runs is reported; the

@@ -155,6 +155,8 @@ def _building(box, ax, ay, az, bx, by, geo, point, ts, us, oks):
                 k_plus, v_plus = c, vc
             if c == 0 or -vc > v_minus:
                 k_minus, v_minus = c, -vc
+    if not relevant:
+        return _F0, False
 
     # A ray beside the footprint: its roof edge is taken at the nearest point on the clear side
     # (continuous with the crossing case as the ray slides off a corner).
@@ -166,8 +168,6 @@ def _building(box, ax, ay, az, bx, by, geo, point, ts, us, oks):
     # (P+ + P-) is symmetric, so the result is exactly invariant under the mirror reflections
     power = _edge_power(v_roof) + (_edge_power(v_plus) + _edge_power(v_minus))
     loss = _MINUS_10 * np.log10(min(power, _F1))
-    if not relevant:
-        return _F0, False
     if point.shape[0]:
         # roof: the crossing end with the larger v (or the nearest point beside the footprint)
         t_r = (t_in if v_in >= v_out else t_out) if crossing else t_near
@@ -215,7 +215,6 @@ def direct_path(
     losses = np.empty(n_cand_max, np.float32)
     cands = np.empty(n_cand_max, np.int64)
     points = np.empty((n_cand_max, 3), np.float32)
-    main_pt = np.empty(3, np.float32)
     no_point = np.empty(0, np.float32)
     ts, us, oks = np.empty(8, np.float32), np.empty(8, np.float32), np.empty(8, np.bool_)
     for i in range(uav.shape[0]):
@@ -255,19 +254,16 @@ def direct_path(
                 if losses[c] > losses[main]:
                     main = c
             total = losses[main]
-            main_pt[:] = points[main]
             a = (ax, ay, az)
             b = (bx, by, az + dz)
-            m = (main_pt[0], main_pt[1], main_pt[2])
+            m = (points[main, 0], points[main, 1], points[main, 2])
             for side in range(2):
+                p0, p1 = (a, m) if side == 0 else (m, b)
                 worst = _F0
                 for c in range(n_c):
                     if c == main or not losses[c] > _F0:
                         continue
-                    if side == 0:
-                        sub = _sub_path_loss(bo[cands[c]], a, m, q_scale, no_point, ts, us, oks)
-                    else:
-                        sub = _sub_path_loss(bo[cands[c]], m, b, q_scale, no_point, ts, us, oks)
+                    sub = _sub_path_loss(bo[cands[c]], p0, p1, q_scale, no_point, ts, us, oks)
                     if not worst >= sub:
                         worst = sub
                 total = total + worst

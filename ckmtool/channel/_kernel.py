@@ -135,7 +135,6 @@ def _evaluate(
         float(params.sigma_nlos_db),
     )
     keys = ("los", "fspl_db", "diffraction_db", "vegetation_db", "shadow_db", "gain_db")
-    depth = out["depth_m"] if "depth_m" in out else np.empty(n)
 
     def work(start):
         sl = slice(start, min(start + window, n))
@@ -156,7 +155,8 @@ def _evaluate(
             tuple(out[k][sl] for k in keys),
             depth32,
         )
-        depth[sl] = depth32
+        if "depth_m" in out:
+            out["depth_m"][sl] = depth32
 
     starts = range(0, n, window)
     workers = params.workers if params.workers is not None else _DEFAULT_WORKERS
@@ -262,10 +262,8 @@ def _map_slices(fn, n: int, params: ChannelParams, min_rows: int) -> list:
     if parts == 1:
         return [fn(slice(0, n))]
     slices = [slice(n * i // parts, n * (i + 1) // parts) for i in range(parts)]
-    if parts > 1:
-        with ThreadPoolExecutor(max_workers=parts) as pool:
-            return list(pool.map(fn, slices))
-    return [fn(sl) for sl in slices]
+    with ThreadPoolExecutor(max_workers=parts) as pool:
+        return list(pool.map(fn, slices))
 
 
 def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
