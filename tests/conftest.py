@@ -14,6 +14,14 @@ ROOT = Path(__file__).resolve().parents[1]
 os.environ["CKMTOOL_NO_PROGRESS"] = "1"
 
 
+@pytest.fixture(scope="module")
+def reliability_world(tmp_path_factory):
+    """The tiny artifacts of a reliability module's cases (:class:`reliability_support.World`)."""
+    from reliability_support import World
+
+    return World(tmp_path_factory.mktemp("reliability"))
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)

@@ -176,13 +176,15 @@ def reliability_cases(path: Path) -> list[tuple[str, str, str]]:
     raise SystemExit(f"{path} has no CASES list")
 
 
-def reliability_table(path: Path) -> str:
-    """The README's Reliability table: one row per case of ``tests/test_reliability.py``."""
+def reliability_table(paths: list[Path]) -> str:
+    """The Reliability table: one row per case of the ``tests/test_reliability*.py`` modules ``paths``,
+    in their order."""
     out = [
         "| # | bad input or fault | behaviour | test case |",
         "|---:|---|---|---|",
     ]
-    for i, (case_id, what, behaviour) in enumerate(reliability_cases(path), start=1):
+    rows = [row for path in paths for row in reliability_cases(path)]
+    for i, (case_id, what, behaviour) in enumerate(rows, start=1):
         out.append(f"| {i} | {what} | {behaviour} | `{case_id}` |")
     return "\n".join(out)
 
@@ -286,7 +288,7 @@ def main() -> None:
         rows = [json.loads(line) for line in sys.stdin if line.strip().startswith("{")]
         body = greedy_feedback_table(rows)
     elif args.block == "reliability":
-        body = reliability_table(ROOT / "tests" / "test_reliability.py")
+        body = reliability_table(sorted((ROOT / "tests").glob("test_reliability*.py")))
     elif args.block == "bench":
         rows = [json.loads(line) for line in sys.stdin if line.strip().startswith("{")]
         body = bench_table(rows)
