@@ -65,7 +65,7 @@ endef
 demo: $(STAMP)
 	$(call pipeline,$(SMALL),$(SMALL),$(OUT),small,small)
 
-# Paper-size data and CKMs, policies on the `fast` profile (README, "Policy results"), evaluated with
+# Paper-size data and CKMs, policies on the `fast` profile (docs/results.md, "Policy results"), evaluated with
 # both truths (eval/: world model; eval-truth-ckm/: the paper's CKM truth).
 FAST_OUT ?= artifacts
 fast: $(STAMP)
@@ -79,7 +79,7 @@ test: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadfile
 
-# Sionna RT for validate-world (project issue 14): Debian's libLLVM 19 for Dr.Jit's CPU (LLVM)
+# Sionna RT for validate-world (docs/validation.md): Debian's libLLVM 19 for Dr.Jit's CPU (LLVM)
 # backend (LLVM 15/16 abort in Sionna RT 2.2.0) and the `sionna` extra (sionna-rt, mitsuba, drjit).
 # Needs root for apt-get; ckmtool finds the library itself (DRJIT_LIBLLVM_PATH overrides it).
 sionna: $(STAMP)
@@ -99,7 +99,7 @@ format: $(STAMP)
 reproduce: $(STAMP)
 	$(BIN)/dvc repro
 
-# Copy the figures shown in README.md from the artifacts that made them (see README for the commands).
+# Copy the figures shown in docs/results.md from the artifacts that made them (see docs/results.md for the commands).
 README_FIGURES := $(addprefix artifacts/figures/,ckm_rmse_vs_cep.png fig7_ckm_predictions.png \
   fig9_convergence_oracle-cep0.png fig9_convergence_pec-cep5.png fig6_ckm_trajectories_shortest.png \
   fig6_ckm_trajectories_median.png fig77_pec_ckm_los.png fig8_damaged_pec_os.png fig10_power_payload.png \

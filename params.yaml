@@ -26,9 +26,9 @@ base:
     shadowing: true
     vegetation: true
     ground_reflection: true              # the ground ray: removes the 1.3 dB LoS bias against Sionna RT
-    wall_reflections: true               # first-order wall reflections (docs/channel.md, project issue 14)
+    wall_reflections: true               # first-order wall reflections (docs/channel.md section 5a)
     diffraction: utd                     # utd (single-edge UTD rays; Sionna RT agrees), deygout or epstein
-  scene:                                 # random city (ITU-R P.1410 style), see README
+  scene:                                 # random city (ITU-R P.1410 style), see docs/mission.md
     size_m: [1000.0, 1000.0, 750.0]      # must equal scenario.size_m (unless scenario.scene_file)
     n_buildings: 60
     building_side_m: [20.0, 60.0]
@@ -53,7 +53,7 @@ base:
 
 gen_data:
   n_uav_positions: 20000
-  trajectory_steps: 20                   # 20 positions per flight -> 15 000 distinct users (see README)
+  trajectory_steps: 20                   # 20 positions per flight -> 15 000 distinct users (see docs/data.md)
   users_per_batch: 15
   damaged: true
   damaged_fraction: 0.3
@@ -183,7 +183,7 @@ evaluate:
   compensated: []                        # runs flown again with compensation: offset, as <run>+offset
   folder: eval                           # output folder; another name keeps a second evaluation beside it
 
-validate_world:                          # embedded world vs Sionna RT (needs `make sionna`), project issue 14
+validate_world:                          # embedded world vs Sionna RT (needs `make sionna`), docs/validation.md
   n_cities: 2
   n_pairs: 200
   nlos_fraction: 0.5
@@ -191,7 +191,7 @@ validate_world:                          # embedded world vs Sionna RT (needs `m
   user_height_m: 1.5                     # [m]
   options_ground_reflection: true        # the `options` world compared beside base.channel
   options_wall_reflections: true
-  options_diffraction: deygout          # the knife-edge world before 2026-12-18 (README)
+  options_diffraction: deygout          # the knife-edge world (docs/validation.md)
   max_depth: 3                           # Sionna path solver
   samples_per_src: 1000000
 
@@ -236,7 +236,7 @@ profiles:
       policy_seeds: [1]                  # 2 training seeds per policy (CI and the demo fly the replicates)
       n_episodes: 20
       batch: 20
-  fast:                                  # tuned for a 2-core laptop (see README, "Policy training")
+  fast:                                  # tuned for a 2-core laptop (see docs/mission.md, "Policy training")
     train_policy:
       episodes: 2000                     # PPO episodes after the warm start
       learning_rate: 3.0e-5
@@ -248,11 +248,11 @@ profiles:
       dagger_rounds: 5                   # ... then 5 DAgger rounds of 300 missions
       dagger_missions: 300
       imitation_epochs: 20
-      dagger_epochs: 5                   # refits continue from the last round's actor (issue 10)
-      link_feedback: true                # + last slot's bits and link state per user (issue 10)
-      heading_frame: target              # heading relative to the target: the clone no longer meets the seam (issue 13)
+      dagger_epochs: 5                   # refits continue from the last round's actor
+      link_feedback: true                # + last slot's bits and link state per user
+      heading_frame: target              # heading relative to the target: the clone does not meet the seam
       critic_warmup_episodes: 400        # PPO trains only the critic first
     evaluate:
-      policy_seeds: [1, 2]               # 3 training seeds per policy (issue 13): claims judged over seeds
-      compensated: [pec-cep5]            # pec also flown with the online compensation (issue 10)
+      policy_seeds: [1, 2]               # 3 training seeds per policy: claims judged over seeds
+      compensated: [pec-cep5]            # pec also flown with the online compensation
 

@@ -1,4 +1,4 @@
-"""GreedyPolicy with and without link feedback under a fixed per-user map error (project issue 10).
+"""GreedyPolicy with and without link feedback under a fixed per-user map error.
 
 On ``--n`` layouts of the default city, the UAV's belief is the exact world gain at the true
 position plus a fixed per-user offset of ``sigma`` dB (drawn once per layout and user from

@@ -31,13 +31,13 @@ every slot a base station knows, for every user it transmitted to:
   from elsewhere. A failure farther than :math:`R` from :math:`q_f` starts a new neighbourhood.
   (Without the radius, measured on the fast profile: a failure far from the user capped the belief
   at every position the map rated no higher, also where the truth would deliver, and success fell
-  from 87 % to 77 %; project issue 10.)
+  from 87 % to 77 %.)
 * the same ranking assumption after a delivery gives a *floor*: wherever the map believes at least
   :math:`\hat g_d`, the lowest map belief at which a link delivered so far, the truth is at least the
   gain :math:`g_d` observed there, so the UAV believes :math:`\max(\hat g + b_i, g_d)`. Without it a
   negative offset learnt at one position (e.g. a marginal link seen from afar) would lower the belief
   everywhere, below the threshold even straight above the user, and block the user for good:
-  association is the belief's (measured, project issue 10: with link feedback, CKM CEP 5, small
+  association is the belief's (measured with link feedback, CKM CEP 5, small
   profile, the greedy expert's success fell from 96 % to 34 % without the floor).
 
 It is a per-user bias model, the simplest sequential estimator of a constant error; its limit is that

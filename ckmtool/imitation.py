@@ -222,7 +222,7 @@ def warm_start(
     :class:`~ckmtool.env.core.MissionConfig`. The cloning fit makes ``epochs`` passes, every DAgger
     refit ``dagger_epochs`` (default ``epochs``) from the previous round's weights, with minibatches of
     ``batch_size`` and one Adam whose moments carry over from round to round (a fresh Adam each
-    round restarted its step-size estimates and was measured to collapse some rounds; issue 10).
+    round restarted its step-size estimates and was measured to collapse some rounds).
     Layout seeds ``[seed, round]`` keep every round's layouts distinct. ``frame`` is the actor's
     action frame (:mod:`ckmtool.env.frames`; None: the environment's).
 

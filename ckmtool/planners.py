@@ -444,7 +444,7 @@ class GreedyPolicy:
     ``T_max``. With the oracle, association implies delivery and the test changes nothing. It is
     not enough, though: a user that received bits somewhere on the way and is believed reachable
     but truly is not at the hover point keeps ``alpha_i = 1`` and ``0 < eta_i < 1`` for ever (a
-    livelock; project issue 10).
+    livelock).
 
     **With link feedback** (``link_feedback=True``, :class:`~ckmtool.env.spaces.ObsLayout`), users in
     the feedback :func:`~ckmtool.env.observation.priority_order`, it **delivers on the move**:
@@ -459,7 +459,7 @@ class GreedyPolicy:
 
     It never hovers just because bits flow: delivery needs only the link, not rest, so the users in
     range are served while the UAV flies on to the next. Measured on 200 layouts of the default
-    city (world truth, issue 13): with the true channel 98.5 % success in 41.0 s, against 98.5 % in
+    city (world truth): with the true channel 98.5 % success in 41.0 s, against 98.5 % in
     60.0 s for the earlier variant that hovered while bits flowed; with ``pec`` at CEP 5, 96 % in
     44.4 s against 96 % in 64.5 s (README, "Policy results", has the 500-layout table). The slot of memory this
     needs is the feedback in the observation, so the policy stays a function of the observation

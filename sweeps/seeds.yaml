@@ -1,4 +1,4 @@
-# The fast-profile policies of the paper's claims, each trained with 3 seeds (README "Sweeps"):
+# The fast-profile policies of the paper's claims, each trained with 3 seeds (docs/sweeps.md):
 #   ckmtool sweep sweeps/seeds.yaml --jobs 2            # -> artifacts/sweeps/seeds/
 #   ckmtool sweep sweeps/seeds.yaml --engine ray        # the same trials as Ray tasks
 # 21 trials; each trains one policy (the fast profile's warm start + PPO) and evaluates it on the

@@ -711,7 +711,9 @@ def _(world):
     original = evaluate.run
 
     def interrupted(*args, **kwargs):
-        (out / "eval").mkdir(parents=True)  # the stage had started its output folder
+        from ckmtool.pipeline.support import ensure_writable
+
+        ensure_writable(out / "eval")  # the stage had started its output folder
         raise KeyboardInterrupt
 
     evaluate.run = interrupted
@@ -829,7 +831,7 @@ def test_readme_table_is_generated_from_the_cases():
         from readme_blocks import block_text, reliability_table
     finally:
         sys.path.pop(0)
-    readme = (ROOT / "README.md").read_text()
-    assert block_text(readme, "reliability").endswith(
+    page = (ROOT / "docs" / "reliability.md").read_text()
+    assert block_text(page, "reliability").endswith(
         reliability_table(sorted((ROOT / "tests").glob("test_reliability*.py")))
     )

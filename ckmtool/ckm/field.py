@@ -22,7 +22,7 @@ Gain of a link with UAV ``q``, ground user ``w`` (as reported) and noise flag ``
   bilinear interpolation between the four nodes around ``w_xy``; the ``L x F`` interpolated values
   ``g`` and ``f g`` go through one linear layer to a scalar, so a noisy fix (flag 1) can weight the
   coarse levels differently from an exact one. This is what geometry cannot give: shadowing and
-  other effects tied to the place (project issue 11).
+  other effects tied to the place.
 
 Training (``ckmtool.ckm.training``): as the paper's robust CKM, half of each batch gets CEP noise on
 the user position and flag 1, with the label at the true position; the flag-1 output therefore

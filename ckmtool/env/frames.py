@@ -4,7 +4,7 @@ The environment's heading action is absolute, ``theta = (u + 1) pi`` with ``u`` 
 ``[-1, 1]`` (:class:`~ckmtool.env.spaces.ActionCodec`), so ``u = -1`` and ``u = +1`` are both +x.
 An MLP actor is a continuous function of the observation, and the heading that points at a target
 winds once around it: somewhere around every target the actor's output has to cross the seam, and
-wherever it does so it points the wrong way. Measured (project issue 13, oracle knowledge, 200
+wherever it does so it points the wrong way. Measured (oracle knowledge, 200
 evaluation layouts of the default city): the cloned greedy expert, 98.5 % success in the
 environment's frame, succeeded on 88.5–90 %; in the 8 failures inspected, the actor's heading sat
 clipped at ``u = -1`` (+x) while the expert's was 0.47 (south), and the UAV pushed into the east
