@@ -35,13 +35,13 @@ from ckmtool.channel import ChannelParams, World
 from ckmtool.scene import Scene, SceneParams
 
 VARIANTS = {
-    "bare": {},
+    "bare": {"ground_reflection": False, "wall_reflections": False, "diffraction": "epstein"},
     "knife": {"ground_reflection": True, "wall_reflections": True, "diffraction": "deygout"},
     "project": {"ground_reflection": True, "wall_reflections": True, "diffraction": "utd"},
 }
-"""World variants measured: ``World``'s own defaults (no reflections, Epstein), the knife-edge world
-(ground ray, wall reflections, Deygout; the project's world until 2026-12-18) and the project's world
-(``base.channel``: the same with the single-edge UTD rays)."""
+"""World variants measured (fields of ``ChannelOptions``): the bare knife-edge world (no reflections,
+Epstein, ``KNIFE_EDGE``), the knife edges with the ground ray, wall reflections and Deygout, and the
+project's world (``base.channel``, ``ChannelOptions()``: the same with the single-edge UTD rays)."""
 
 
 def _pairs(scene: Scene, n: int, rng: np.random.Generator, user_height_m: tuple[float, float]):
@@ -73,7 +73,7 @@ def main(argv=None) -> None:
         for n in args.sizes:
             uav, gu = _pairs(scene, n, np.random.default_rng(1), height)
             for (variant, options), workers in itertools.product(VARIANTS.items(), (1, None)):
-                world = World(scene, params=ChannelParams(workers=workers), **options)
+                world = World(scene, params=ChannelParams(workers=workers)).with_options(**options)
                 world.terms(uav[:100], gu[:100])  # compiles the wall loops on a first run (numba cache)
                 best = np.inf
                 for _ in range(args.repeats):
@@ -122,7 +122,7 @@ def _one_step(scene: Scene, user_height_m: tuple[float, float], calls: int = 200
     world, one thread: the fixed cost of a call, which the pairs/s rows do not show."""
     rng = np.random.default_rng(2)
     uav, gu = _pairs(scene, calls * 15, rng, user_height_m)
-    world = World(scene, params=ChannelParams(workers=1), **VARIANTS["project"])
+    world = World(scene, params=ChannelParams(workers=1)).with_options(**VARIANTS["project"])
     world.terms(uav[0], gu[:15])
     best = np.inf
     for _ in range(3):
@@ -138,7 +138,7 @@ def _components(scene: Scene, uav: np.ndarray, gu: np.ndarray, repeats: int) -> 
     from ckmtool.channel import _kernel
 
     params = ChannelParams(workers=1)
-    world = World(scene, params=params, **VARIANTS["project"])
+    world = World(scene, params=params).with_options(**VARIANTS["project"])
     terms = world.terms(uav, gu)  # warm (compiled loops, shadowing table)
     model = _kernel._model_for(scene, float(world.frequency_hz), params, True)
     out = _kernel._outputs(len(uav), vegetation=True, shadowing=True)

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -20,16 +22,117 @@ from typing import Any
 
 import numpy as np
 
+from ckmtool import yamlio
 from ckmtool.channel import ChannelParams
-from ckmtool.channel.params import DIFFRACTION_METHODS
+from ckmtool.channel.params import ChannelOptions
 from ckmtool.channel.sionna_backend import SionnaSettings
 from ckmtool.errors import UserError
 from ckmtool.scene import DEFAULT_SIZE_M, SceneParams
 from ckmtool.units import dbm_to_watt
+from ckmtool.yamlio import short_repr
 
 
 class ConfigError(UserError):
     """A parameter file or override is invalid."""
+
+
+def check_range(key: str, value, *, gt=None, ge=None, le=None) -> None:
+    """Refuse ``value`` unless ``value > gt``, ``value >= ge`` and ``value <= le`` (None: that bound
+    is not checked); one :class:`ConfigError` ``<key> must be <op> <bound>, got <value>``. The one
+    range check of the parameter sections (and of :data:`BOUNDS`)."""
+    for op, bound, ok in (
+        (">", gt, lambda v, b: v > b),
+        (">=", ge, lambda v, b: v >= b),
+        ("<=", le, lambda v, b: v <= b),
+    ):
+        if bound is not None and not ok(value, bound):
+            raise ConfigError(f"{key} must be {op} {bound}, got {short_repr(value)}")
+
+
+@dataclass(frozen=True)
+class Bound:
+    """The resource bound of one parameter key (:data:`BOUNDS`)."""
+
+    most: int | None = None
+    """Largest value (of each entry, for a list)."""
+    items: int | None = None
+    """Most entries of a list."""
+
+
+BOUNDS: dict[str, Bound] = {
+    # base: the mission and the world model
+    "base.scenario.n_users": Bound(1000),
+    "base.kinematics.t_max_slots": Bound(100_000),
+    "base.scene.n_buildings": Bound(1000),
+    "base.scene.n_plants": Bound(1000),
+    "base.channel_model.shadow_features": Bound(16_384),
+    "base.channel_model.chunk_pairs": Bound(262_144),
+    "base.channel_model.workers": Bound(1024),
+    # gen_data (the rows, n_uav_positions x users_per_batch, are bounded by gen-data's memory check)
+    "gen_data.trajectory_steps": Bound(1_000_000),
+    "gen_data.users_per_batch": Bound(10_000),
+    "gen_data.sionna_max_depth": Bound(64),
+    "gen_data.sionna_samples_per_src": Bound(100_000_000),
+    # train_ckm (the field CKM's grids are bounded together: MAX_GRID_VALUES)
+    "train_ckm.model.epochs": Bound(100_000),
+    "train_ckm.model.batch_size": Bound(1_048_576),
+    "train_ckm.model.field.grid_cells_m": Bound(items=16),
+    "train_ckm.model.field.grid_features": Bound(1024),
+    "train_ckm.model.field.hidden": Bound(8192, items=64),
+    "train_ckm.model.architecture.width": Bound(8192),
+    "train_ckm.model.architecture.n_blocks": Bound(256),
+    "train_ckm.model.architecture.scene_dim": Bound(8192),
+    "train_ckm.model.architecture.max_buildings": Bound(10_000),
+    "train_ckm.model.architecture.max_plants": Bound(10_000),
+    # eval_ckm
+    "eval_ckm.ceps_m": Bound(items=1000),
+    "eval_ckm.replicate_seeds": Bound(items=1000),
+    "eval_ckm.knn_neighbors": Bound(10_000),
+    "eval_ckm.ann_hidden": Bound(8192, items=64),
+    "eval_ckm.prediction_samples": Bound(1_000_000),
+    "eval_ckm.reference_neighbors": Bound(10_000),
+    "eval_ckm.reference_draws": Bound(10_000),
+    # train_policy (the roll-out, n_envs x n_steps, is bounded together: MAX_ROLLOUT)
+    "train_policy.episodes": Bound(100_000_000),
+    "train_policy.n_envs": Bound(4096),
+    "train_policy.n_steps": Bound(100_000),
+    "train_policy.batch_size": Bound(1_048_576),
+    "train_policy.n_epochs": Bound(10_000),
+    "train_policy.net_arch_pi": Bound(8192, items=64),
+    "train_policy.net_arch_vf": Bound(8192, items=64),
+    "train_policy.imitation_missions": Bound(10_000_000),
+    "train_policy.dagger_rounds": Bound(10_000),
+    "train_policy.dagger_missions": Bound(10_000_000),
+    "train_policy.imitation_epochs": Bound(100_000),
+    "train_policy.dagger_epochs": Bound(100_000),
+    "train_policy.imitation_batch_size": Bound(1_048_576),
+    "train_policy.critic_warmup_episodes": Bound(100_000_000),
+    "train_policy.checkpoint_every_episodes": Bound(100_000_000),
+    # evaluate (the episodes are bounded by evaluate's memory check)
+    "evaluate.batch": Bound(4096),
+    "evaluate.policies": Bound(items=1000),
+    "evaluate.policy_seeds": Bound(items=1000),
+    "evaluate.compensated": Bound(items=1000),
+    # validate_world
+    "validate_world.n_cities": Bound(1000),
+    "validate_world.n_pairs": Bound(10_000_000),
+    "validate_world.n_uavs": Bound(100_000),
+    "validate_world.max_depth": Bound(64),
+    "validate_world.samples_per_src": Bound(100_000_000),
+}
+"""Upper bounds of the parameters that size allocations, threads or loops (``<key>: Bound(most,
+items)``), checked when a section is built (:func:`build`), before any work. They lie far above
+any real use (10x to 1000x the paper's values) and only stop a typo or a hostile value before it
+reaches the allocator; a value above one is refused with one line, ``<key> must be <= <most>, got
+<value>``. Counts that a memory estimate bounds (gen_data.n_uav_positions, evaluate.n_episodes)
+are refused by that estimate instead (:func:`ckmtool.pipeline.support.check_memory`)."""
+
+MAX_GRID_VALUES = 2**27
+"""Most learned values of a field CKM's grids, ``sum over train_ckm.model.field.grid_cells_m of
+(ceil(x / cell) + 1) (ceil(y / cell) + 1) x grid_features`` over the scene's extent (512 MiB of
+float32, four times that with Adam's state; the default grids hold ~36 000)."""
+MAX_ROLLOUT = 2**24
+"""Most transitions of one PPO roll-out, ``train_policy.n_envs x n_steps`` (the default: 1280)."""
 
 
 @dataclass(frozen=True)
@@ -41,7 +144,7 @@ class Scenario:
     altitude_m: tuple[float, float] = (250.0, 750.0)
     """Allowed UAV altitude [H_min, H_max]. [m]"""
     n_users: int = 15
-    """Number of ground users (GUs) per mission."""
+    """Number of ground users (GUs) per mission (at most 1000)."""
     user_height_m: tuple[float, float] = (0.0, 250.0)
     """Range of GU heights; the paper's users are between 0 and 250 m. Use [1.5, 1.5] for street level. [m]"""
     scene_file: str | None = None
@@ -53,8 +156,7 @@ class Scenario:
             raise ConfigError(f"altitude_m: H_min must be < H_max, got [{lo}, {hi}]")
         if lo < 0 or hi > self.size_m[2]:
             raise ConfigError(f"altitude_m must lie within [0, {self.size_m[2]}] m, got [{lo}, {hi}]")
-        if self.n_users <= 0:
-            raise ConfigError(f"n_users must be > 0, got {self.n_users}")
+        check_range("n_users", self.n_users, gt=0)
         ulo, uhi = self.user_height_m
         if not 0 <= ulo <= uhi <= self.size_m[2]:
             raise ConfigError(f"user_height_m must satisfy 0 <= low <= high, got [{ulo}, {uhi}]")
@@ -79,8 +181,7 @@ class Radio:
 
     def __post_init__(self):
         for name in ("frequency_hz", "bandwidth_hz", "payload_bits"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+            check_range(name, getattr(self, name), gt=0)
         if not self.p_min_dbm < self.p_max_dbm:
             raise ConfigError(
                 f"p_min_dbm ({self.p_min_dbm}) must be < p_max_dbm ({self.p_max_dbm}): "
@@ -133,14 +234,11 @@ class Kinematics:
     slot_s: float = 1.0
     """Time slot Delta t (choice: the paper's eq. (1) has no Delta t, i.e. 1 s). [s]"""
     t_max_slots: int = 160
-    """Episode length T_max. [slots]"""
+    """Episode length T_max (at most 100000). [slots]"""
 
     def __post_init__(self):
-        for name in ("v_max_mps", "a_max_mps2", "slot_s"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.t_max_slots <= 0:
-            raise ConfigError(f"t_max_slots must be > 0, got {self.t_max_slots}")
+        for name in ("v_max_mps", "a_max_mps2", "slot_s", "t_max_slots"):
+            check_range(name, getattr(self, name), gt=0)
 
 
 TRUTHS: tuple[str, ...] = ("world", "ckm")
@@ -153,29 +251,6 @@ TRUTH_LABELS = {
     "ckm": "truth: CKM at the true positions (paper Sec. III-D)",
 }
 """How summaries and figure titles name each truth mode."""
-
-
-@dataclass(frozen=True)
-class ChannelOptions:
-    """Switches of the world channel model (ckmtool.channel)."""
-
-    shadowing: bool = True
-    """Spatially consistent log-normal shadowing."""
-    vegetation: bool = True
-    """Foliage loss through plant boxes."""
-    ground_reflection: bool = True
-    """Add a ground-reflected ray (two-ray power sum)."""
-    wall_reflections: bool = True
-    """Add the first-order specular reflections off building walls (image method, power sum)."""
-    diffraction: str = "utd"
-    """Buildings on a ray: epstein (sum of knife-edge losses), deygout (main edge + sub-paths) or utd
-    (clear single-edge UTD rays round corners and roof edges, deygout where a link has none)."""
-
-    def __post_init__(self):
-        if self.diffraction not in DIFFRACTION_METHODS:
-            raise ConfigError(
-                f"channel.diffraction must be one of {DIFFRACTION_METHODS}, got {self.diffraction!r}"
-            )
 
 
 @dataclass(frozen=True)
@@ -224,11 +299,12 @@ class GenDataParams:
     """Data collection (``gen_data`` section): random UAV flights over random users."""
 
     n_uav_positions: int = 20000
-    """UAV positions in total (all trajectories). Rows = n_uav_positions x users_per_batch."""
+    """UAV positions in total (all trajectories). Rows = n_uav_positions x users_per_batch, bounded by
+    gen-data's memory estimate (ckmtool.pipeline.gen_data.check_memory)."""
     trajectory_steps: int = 20
-    """UAV positions per trajectory; each trajectory flies over a new batch of users."""
+    """UAV positions per trajectory (at most 1000000); each trajectory flies over a new batch of users."""
     users_per_batch: int = 15
-    """Ground users drawn anew for every trajectory."""
+    """Ground users drawn anew for every trajectory (at most 10000)."""
     damaged: bool = True
     """Also simulate a damaged city (paper Fig. 8) and write pathloss_damaged.parquet."""
     damaged_fraction: float = 0.3
@@ -239,9 +315,9 @@ class GenDataParams:
     """Who labels the links: ``embedded`` (the world model) or ``sionna`` (Sionna RT traces the
     buildings; needs ``make sionna``; see ``ckmtool.datagen.with_traced_gain``)."""
     sionna_max_depth: int = SionnaSettings.max_depth
-    """backend sionna: largest number of interactions of a path. [count]"""
+    """backend sionna: largest number of interactions of a path (at most 64). [count]"""
     sionna_samples_per_src: int = SionnaSettings.samples_per_src
-    """backend sionna: rays shot per UAV position. [count]"""
+    """backend sionna: rays shot per UAV position (at most 100000000). [count]"""
 
     def __post_init__(self):
         for name in (
@@ -251,18 +327,18 @@ class GenDataParams:
             "damaged_n_uav_positions",
             "sionna_samples_per_src",
         ):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"gen_data.{name} must be > 0, got {getattr(self, name)}")
+            check_range(f"gen_data.{name}", getattr(self, name), gt=0)
         if self.backend not in GEN_DATA_BACKENDS:
-            raise ConfigError(f"gen_data.backend must be one of {GEN_DATA_BACKENDS}, got {self.backend!r}")
-        if self.sionna_max_depth < 0:
-            raise ConfigError(f"gen_data.sionna_max_depth must be >= 0, got {self.sionna_max_depth}")
+            raise ConfigError(
+                f"gen_data.backend must be one of {GEN_DATA_BACKENDS}, got {short_repr(self.backend)}"
+            )
+        check_range("gen_data.sionna_max_depth", self.sionna_max_depth, ge=0)
+        if not 0 <= self.damaged_fraction <= 1:
+            raise ConfigError(f"gen_data.damaged_fraction must be in [0, 1], got {self.damaged_fraction}")
 
     def sionna_settings(self) -> SionnaSettings:
         """The Sionna RT solver settings of ``backend: sionna``."""
         return SionnaSettings(max_depth=self.sionna_max_depth, samples_per_src=self.sionna_samples_per_src)
-        if not 0 <= self.damaged_fraction <= 1:
-            raise ConfigError(f"gen_data.damaged_fraction must be in [0, 1], got {self.damaged_fraction}")
 
 
 SECTIONS: dict[str, type | str] = {
@@ -304,7 +380,7 @@ def policy_runs(raw: dict) -> dict[str, tuple[str, float]]:
         where = f"{RUNS_KEY}.{name}"
         if not isinstance(spec, dict) or set(spec) != {"knowledge", "cep"}:
             raise ConfigError(
-                f"{where}: expected a mapping with exactly the keys cep and knowledge, got {spec!r}"
+                f"{where}: expected a mapping with exactly the keys cep and knowledge, got {short_repr(spec)}"
             )
         knowledge = _coerce(spec["knowledge"], str, f"{where}.knowledge")
         cep_m = _coerce(spec["cep"], float, f"{where}.cep")
@@ -348,7 +424,7 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}: expected a list of {len(args)} numbers, got {value!r}")
+            raise ConfigError(f"{where}: expected a list of {len(args)} numbers, got {short_repr(value)}")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
@@ -356,13 +432,13 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+            raise ConfigError(f"{where}: expected true/false, got {short_repr(value)}")
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int | np.integer):
             if isinstance(value, float) and value.is_integer():
                 return int(value)
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+            raise ConfigError(f"{where}: expected an integer, got {short_repr(value)}")
         return int(value)
     if tp is float:
         if isinstance(value, str):
@@ -370,9 +446,9 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
             try:
                 value = float(value)
             except ValueError:
-                raise ConfigError(f"{where}: expected a number, got {value!r}") from None
+                raise ConfigError(f"{where}: expected a number, got {short_repr(value)}") from None
         if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
+            raise ConfigError(f"{where}: expected a number, got {short_repr(value)}")
         try:
             value = float(value)
         except OverflowError:  # an integer beyond the float range
@@ -382,29 +458,58 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
+            raise ConfigError(f"{where}: expected a string, got {short_repr(value)}")
         return value
     raise TypeError(f"unsupported parameter type {tp} at {where}")  # programming error
+
+
+@functools.cache
+def _fields(cls: type) -> tuple[dict, frozenset[str]]:
+    """``(type hints, field names)`` of a dataclass (resolving the hints is slow: once per class)."""
+    return typing.get_type_hints(cls), frozenset(f.name for f in dataclasses.fields(cls))
 
 
 def build(cls: type, data: dict | None, where: str = ""):
     """Instantiate dataclass ``cls`` from a mapping, rejecting unknown keys and wrong types."""
     data = {} if data is None else data
     if not isinstance(data, dict):
-        raise ConfigError(f"{where or cls.__name__}: expected a mapping of keys, got {data!r}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
+        raise ConfigError(f"{where or cls.__name__}: expected a mapping of keys, got {short_repr(data)}")
+    hints, names = _fields(cls)
     unknown = sorted(map(str, set(data) - names))
     if unknown:
-        raise ConfigError(f"{where or cls.__name__}: unknown key(s) {unknown}; known: {sorted(names)}")
+        raise ConfigError(
+            f"{where or cls.__name__}: unknown key(s) {short_repr(unknown, 200)}; known: {sorted(names)}"
+        )
+    for name, value in data.items():  # a list's length before its entries are read
+        bound = BOUNDS.get(f"{where}.{name}")
+        if bound is not None and bound.items is not None and isinstance(value, list | tuple):
+            if len(value) > bound.items:
+                raise ConfigError(f"{where}.{name} must have at most {bound.items} entries, got {len(value)}")
     kwargs = {k: _coerce(v, hints[k], f"{where}.{k}" if where else k) for k, v in data.items()}
     try:
-        return cls(**kwargs)
+        obj = cls(**kwargs)
     except ValueError as exc:  # ConfigError included: prefix the section unless the message names it
         text = str(exc)
         if isinstance(exc, ConfigError) and (not where or text.startswith(where)):
             raise
         raise ConfigError(text if not where or text.startswith(where) else f"{where}: {text}") from None
+    for name, value in kwargs.items():
+        bound = BOUNDS.get(f"{where}.{name}")
+        if bound is not None:
+            check_bound(f"{where}.{name}", value, bound)
+    return obj
+
+
+def check_bound(key: str, value, bound: Bound) -> None:
+    """Refuse a value above its :data:`BOUNDS` entry (each entry of a list, and the list's length)."""
+    if isinstance(value, list | tuple):
+        if bound.items is not None and len(value) > bound.items:
+            raise ConfigError(f"{key} must have at most {bound.items} entries, got {len(value)}")
+        for i, entry in enumerate(value):
+            if bound.most is not None and entry is not None:
+                check_range(f"{key}[{i}]", entry, le=bound.most)
+    elif bound.most is not None and value is not None:
+        check_range(key, value, le=bound.most)
 
 
 def to_dict(obj) -> dict:
@@ -433,17 +538,15 @@ def _deep_merge(base: dict, overlay: dict) -> dict:
 
 
 def read_params_file(path: str | Path) -> dict:
-    """Read ``params.yaml`` as a raw mapping (one clear error if missing or malformed)."""
-    import yaml
-
+    """Read ``params.yaml`` as a raw mapping (one clear error if missing or malformed; read by
+    :func:`ckmtool.yamlio.load_file`: no aliases, no duplicate keys, UTF-8, at most 1 MiB)."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"parameter file not found: {path}")
     try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0]
-        raise ConfigError(f"{path} is not valid YAML: {first}") from None
+        data = yamlio.load_file(path)
+    except yamlio.YamlInputError as exc:
+        raise ConfigError(str(exc)) from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -451,7 +554,7 @@ def read_params_file(path: str | Path) -> dict:
     known = [*SECTIONS, "profiles", RUNS_KEY, SWEEPS_KEY]
     unknown = sorted(set(data) - set(known))
     if unknown:
-        raise ConfigError(f"{path}: unknown section(s) {unknown}; known: {sorted(known)}")
+        raise ConfigError(f"{path}: unknown section(s) {short_repr(unknown, 200)}; known: {sorted(known)}")
     policy_runs(data)  # validated here, so that every stage rejects a malformed list
     return data
 
@@ -462,15 +565,17 @@ def _profiles(raw: dict) -> dict[str, dict]:
     if profiles is None:
         return {}
     if not isinstance(profiles, dict):
-        raise ConfigError(f"profiles must map profile names to section overlays, got {profiles!r}")
+        raise ConfigError(f"profiles must map profile names to section overlays, got {short_repr(profiles)}")
     for name, overlay in profiles.items():
         if overlay is None:
             continue
         if not isinstance(overlay, dict):
-            raise ConfigError(f"profiles.{name} must map sections to keys, got {overlay!r}")
+            raise ConfigError(f"profiles.{name} must map sections to keys, got {short_repr(overlay)}")
         unknown = sorted(map(str, set(overlay) - set(SECTIONS)))
         if unknown:
-            raise ConfigError(f"profiles.{name}: unknown section(s) {unknown}; known: {sorted(SECTIONS)}")
+            raise ConfigError(
+                f"profiles.{name}: unknown section(s) {short_repr(unknown, 200)}; known: {sorted(SECTIONS)}"
+            )
     return {str(k): v or {} for k, v in profiles.items()}
 
 
@@ -485,12 +590,34 @@ def check_cep(cep_m: float, base: BaseParams, key: str) -> None:
         )
 
 
+def check_grid(field_arch, size_m) -> None:
+    """Refuse field-CKM grids (``train_ckm.model.field``) of more than :data:`MAX_GRID_VALUES`
+    learned values over a scene of extent ``size_m`` (cells too fine for the scene), before any
+    tensor is allocated."""
+    lx, ly = float(size_m[0]), float(size_m[1])
+    nodes = sum((math.ceil(lx / c) + 1) * (math.ceil(ly / c) + 1) for c in field_arch.grid_cells_m)
+    values = nodes * field_arch.grid_features
+    if values > MAX_GRID_VALUES:
+        raise ConfigError(
+            f"train_ckm.model.field: grids of cells {list(field_arch.grid_cells_m)} m x "
+            f"{field_arch.grid_features} features over a {lx:g} m x {ly:g} m scene hold {values:,} values, "
+            f"more than {MAX_GRID_VALUES:,} (MAX_GRID_VALUES): use coarser grid_cells_m"
+        )
+
+
 def _cross_checks(base: BaseParams, section: str, stage) -> None:
     """Checks of a stage section against ``base`` (the scene's extent)."""
     if section == "train_policy":
         check_cep(stage.cep_m, base, "train_policy.cep_m")
+        if stage.n_envs * stage.n_steps > MAX_ROLLOUT:
+            raise ConfigError(
+                f"train_policy: a roll-out of n_envs x n_steps = {stage.n_envs} x {stage.n_steps} "
+                f"transitions is more than {MAX_ROLLOUT:,} (MAX_ROLLOUT)"
+            )
     elif section == "train_ckm":
         check_cep(stage.model.cep_m, base, "train_ckm.model.cep_m")
+        if stage.model.arch == "field":
+            check_grid(stage.model.field, base.scenario.size_m)
     elif section == "eval_ckm":
         check_cep(max(stage.ceps_m), base, "eval_ckm.ceps_m")
     elif section == "evaluate":
@@ -502,10 +629,11 @@ def _cross_checks(base: BaseParams, section: str, stage) -> None:
                 check_cep(cep_m, base, f"evaluate run {name}")
 
 
-def _build_layer(merged: dict, section: str, where: str = ""):
-    """``(base, stage)`` of one merged mapping, cross-checked; errors are prefixed with ``where``."""
+def _build_layer(merged: dict, section: str, where: str = "", base: BaseParams | None = None):
+    """``(base, stage)`` of one merged mapping, cross-checked; errors are prefixed with ``where``
+    (``base``: the ``base`` section already built from the same mapping)."""
     try:
-        base = build(BaseParams, merged.get("base"), "base")
+        base = base or build(BaseParams, merged.get("base"), "base")
         stage = base if section == "base" else build(section_class(section), merged.get(section), section)
         _cross_checks(base, section, stage)
     except ConfigError as exc:
@@ -525,28 +653,41 @@ def resolve(raw: dict, section: str, *, profile: str | None = None, overrides: d
     level, then the top level under each profile, so that a bad value cannot hide behind a profile
     that overrides it, nor a bad profile behind the one selected; then the overrides on top.
     """
+    return resolver(raw, section, profile=profile)(overrides)
+
+
+def resolver(raw: dict, section: str, *, profile: str | None = None):
+    """:func:`resolve` in two steps: the layers of ``raw`` are validated here, once; the function
+    returned resolves one set of ``overrides`` on top of them (a sweep resolves thousands)."""
     top = copy.deepcopy({k: v for k, v in raw.items() if k not in ("profiles", RUNS_KEY, SWEEPS_KEY)})
     profiles = _profiles(raw)
     if profile and profile not in profiles:
-        raise ConfigError(f"unknown profile {profile!r}; defined: {sorted(profiles) or 'none'}")
+        raise ConfigError(f"unknown profile {short_repr(profile)}; defined: {sorted(profiles) or 'none'}")
     chosen, merged = _build_layer(top, section), top
     for name, overlay in profiles.items():
         with_profile = _deep_merge(top, overlay)
         built = _build_layer(with_profile, section, f"profiles.{name}: ")
         if name == profile:
             chosen, merged = built, with_profile
-    overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
-    if not overrides:
-        return chosen
-    merged = copy.deepcopy(merged)
-    for dotted, value in overrides.items():
-        keys = dotted.split(".")
-        node = merged
-        for depth, k in enumerate(keys[:-1]):
-            if k not in node or node[k] is None:
-                node[k] = {}
-            node = node[k]
-            if not isinstance(node, dict):
-                raise ConfigError(f"{dotted}: {'.'.join(keys[: depth + 1])} is a value, not a section")
-        node[keys[-1]] = value
-    return _build_layer(merged, section)
+    merged = {k: merged[k] for k in ("base", section) if k in merged}  # all _build_layer reads
+
+    def apply(overrides: dict | None = None):
+        overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
+        if not overrides:
+            return chosen
+        layer = dict(merged)  # copied on write: only the mappings on an override's path
+        for dotted, value in overrides.items():
+            keys = dotted.split(".")
+            node = layer
+            for depth, k in enumerate(keys[:-1]):
+                child = node.get(k)
+                if child is None:
+                    child = {}
+                elif not isinstance(child, dict):
+                    raise ConfigError(f"{dotted}: {'.'.join(keys[: depth + 1])} is a value, not a section")
+                node[k] = node = dict(child)
+            node[keys[-1]] = copy.deepcopy(value)
+        same_base = chosen[0] if not any(k.split(".")[0] == "base" for k in overrides) else None
+        return _build_layer(layer, section, base=same_base)
+
+    return apply

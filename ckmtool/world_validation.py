@@ -60,7 +60,7 @@ class ValidateWorldParams:
             raise ConfigError(f"validate_world.user_height_m must be >= 0, got {self.user_height_m}")
 
     def option_switches(self) -> dict:
-        """The ``options`` world's switches (keyword arguments of :class:`~ckmtool.channel.World`)."""
+        """The ``options`` world's switches (fields of :class:`~ckmtool.channel.ChannelOptions`)."""
         return {
             "ground_reflection": self.options_ground_reflection,
             "wall_reflections": self.options_wall_reflections,

@@ -8,20 +8,33 @@ import math
 import numpy as np
 import pytest
 
+from ckmtool import channel
 from ckmtool.channel import (
+    KNIFE_EDGE,
     ChannelParams,
     foliage_depth_m,
     ground_reflection_coefficient,
     knife_edge_loss_db,
     shadowing_field,
     weissberger_loss_db,
-    world_channel,
-    world_gain_db,
 )
 from ckmtool.scene import Scene, SceneParams
 from ckmtool.units import free_space_path_loss_db, wavelength_m
 
 NO_RANDOM = dict(shadowing=False, vegetation=False)
+
+
+def world_channel(scene, uav_m, gu_m, **kw):
+    """The knife-edge world (``KNIFE_EDGE``, switches in ``kw`` on top): this module's hand values are
+    knife-edge values; the project's default world adds the UTD, wall and ground rays."""
+    return channel.world_channel(scene, uav_m, gu_m, **{"options": KNIFE_EDGE, **kw})
+
+
+def world_gain_db(scene, uav_m, gu_m, **kw):
+    """:func:`world_channel`'s gain."""
+    return world_channel(scene, uav_m, gu_m, **kw).gain_db
+
+
 F = 2e9
 LAM = wavelength_m(F)
 

@@ -3,10 +3,12 @@ except the parts that must work without it."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from ckmtool.channel import World, sionna_backend
+from ckmtool.channel import KNIFE_EDGE, World, sionna_backend
 from ckmtool.scene import Scene
 
 
@@ -37,7 +39,8 @@ def test_small_trace_against_the_world(tmp_path):
     settings = sionna_backend.SionnaSettings(samples_per_src=200_000)
     df = sionna_backend.trace(scene, uav, gu, frequency_hz=2e9, settings=settings, cache_dir=tmp_path)
     assert len(df) == 20 and set(df.mechanism) <= set(sionna_backend.MECHANISMS)
-    world = World(scene, 2e9, shadowing=False, vegetation=False, ground_reflection=True).terms(uav, gu)
+    world = World(scene, 2e9, replace(KNIFE_EDGE, shadowing=False, vegetation=False, ground_reflection=True))
+    world = world.terms(uav, gu)
     los = world.los & (world.diffraction_db == 0) & (df.mechanism == "los").to_numpy()
     assert los.sum() >= 5
     # LoS + ground ray: the two-ray power sum with the half-space Fresnel coefficient; Sionna adds

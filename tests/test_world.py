@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from ckmtool.channel import (
+    KNIFE_EDGE,
     ChannelModel,
     ChannelParams,
     World,
@@ -21,6 +22,7 @@ from ckmtool.config import ChannelOptions, ConfigError, Radio, build, to_dict
 from ckmtool.scene import Scene, SceneParams
 from ckmtool.units import free_space_path_loss_db
 
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 TERMS = ("gain_db", "los", "fspl_db", "diffraction_db", "vegetation_db", "shadow_db", "reflection_db")
 
 
@@ -41,7 +43,8 @@ def city():
 def test_world_equals_world_gain_db_bit_for_bit(city, shadowing, vegetation, ground_reflection):
     scene, uav, gu = city
     opts = dict(shadowing=shadowing, vegetation=vegetation, ground_reflection=ground_reflection)
-    world = World(scene, frequency_hz=3.5e9, **opts)
+    world = World(scene, 3.5e9, dataclasses.replace(KNIFE_EDGE, **opts))
+    opts["options"] = KNIFE_EDGE  # the shortcuts: single switches override the options given
     old = world_gain_db(scene, uav, gu, frequency_hz=3.5e9, **opts)
     new = world.gain_db(uav, gu)
     assert new.dtype == old.dtype == np.float64
@@ -58,10 +61,11 @@ def test_world_equals_world_gain_db_bit_for_bit(city, shadowing, vegetation, gro
 @pytest.mark.parametrize("ground_reflection", [False, True])
 def test_without_shadowing_drops_only_the_shadowing_term(city, ground_reflection):
     scene, uav, gu = city
-    world = World(scene, frequency_hz=2e9, ground_reflection=ground_reflection)
+    world = World(scene, frequency_hz=2e9).with_options(ground_reflection=ground_reflection)
     free = world.without_shadowing()
-    assert (free.shadowing, free.scene, free.params) == (False, world.scene, world.params)
-    assert free.ground_reflection == ground_reflection and world.shadowing  # the original is unchanged
+    assert (free.options.shadowing, free.scene, free.params) == (False, world.scene, world.params)
+    assert free.options == dataclasses.replace(world.options, shadowing=False)
+    assert world.options.shadowing  # the original is unchanged
     terms = world.terms(uav, gu)
     assert terms.los.any() and not terms.los.all()  # both sigmas are exercised
     # the shadow-free gain is the full gain less its shadowing term, link by link
@@ -83,17 +87,13 @@ def test_from_config_reads_radio_and_channel_options(city):
         diffraction="epstein",
     )
     world = World.from_config(scene, radio, opts)
-    assert (world.frequency_hz, world.shadowing, world.vegetation, world.ground_reflection) == (
-        5.8e9,
-        False,
-        True,
-        True,
-    )
-    assert (world.wall_reflections, world.diffraction) == (False, "epstein")
+    assert (world.frequency_hz, world.options) == (5.8e9, opts)
     other = World.from_config(scene, radio, ChannelOptions())
-    assert (other.wall_reflections, other.diffraction) == (True, "utd")
+    assert (other.options.wall_reflections, other.options.diffraction) == (True, "utd")
     assert world.params == ChannelParams()
-    ref = world_gain_db(scene, uav, gu, frequency_hz=5.8e9, shadowing=False, ground_reflection=True)
+    ref = world_gain_db(
+        scene, uav, gu, frequency_hz=5.8e9, options=KNIFE_EDGE, shadowing=False, ground_reflection=True
+    )
     assert world.gain_db(uav, gu).tobytes() == ref.tobytes()
     custom = ChannelParams(sigma_los_db=2.0)
     assert World.from_config(scene, radio, opts, custom).params is custom
@@ -209,3 +209,27 @@ def test_public_names_are_importable_from_the_package():
     assert missing == []
     assert channel.free_space_path_loss_db is units.free_space_path_loss_db
     assert channel.free_space_path_loss_db(100.0, 2e9) == pytest.approx(78.46, abs=0.01)
+
+
+def test_the_default_world_is_the_pipelines_world(city):
+    """``World(scene)``, ``world_gain_db`` and ``world_channel`` default to params.yaml's ``base.channel``
+    (the world gen-data simulates), bit for bit; the knife-edge world is the named option."""
+    import yaml
+
+    from ckmtool.config import read_params_file, resolve
+
+    scene, uav, gu = city
+    raw = read_params_file(ROOT / "params.yaml")
+    base, _ = resolve(raw, "gen_data")
+    from_file = yaml.safe_load((ROOT / "params.yaml").read_text())["base"]["channel"]
+    assert ChannelOptions() == base.channel == build(ChannelOptions, from_file)
+    assert World(scene).options == base.channel and World(scene).params == base.channel_model
+    pipeline = World.from_config(scene, base.radio, base.channel, base.channel_model)
+    expected = pipeline.gain_db(uav[:400], gu[:400])
+    assert World(scene).gain_db(uav[:400], gu[:400]).tobytes() == expected.tobytes()
+    assert world_gain_db(scene, uav[:400], gu[:400]).tobytes() == expected.tobytes()
+    assert world_channel(scene, uav[:400], gu[:400]).gain_db.tobytes() == expected.tobytes()
+    knife = World(scene, options=KNIFE_EDGE).gain_db(uav[:400], gu[:400])
+    assert np.any(knife != expected)  # the two worlds differ on this city
+    with pytest.raises(ValueError, match="unknown channel switch"):
+        world_gain_db(scene, uav[:1], gu[:1], walls=True)

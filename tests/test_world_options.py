@@ -4,10 +4,12 @@ method, Fresnel coefficient of concrete) and Deygout's multiple-edge diffraction
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from ckmtool.channel import World, knife_edge_loss_db
+from ckmtool.channel import KNIFE_EDGE, World, knife_edge_loss_db
 from ckmtool.scene import Scene
 from ckmtool.units import wavelength_m
 
@@ -16,10 +18,10 @@ LAM = wavelength_m(F_HZ)
 SIZE = (1000.0, 1000.0, 750.0)
 
 
-def _world(buildings, **kw):
-    return World(
-        Scene(buildings=buildings, size_m=SIZE, seed=0), F_HZ, shadowing=False, vegetation=False, **kw
-    )
+def _world(buildings, params=None, **switches):
+    """The knife-edge world without its random terms, ``switches`` on top (the hand values' world)."""
+    options = replace(KNIFE_EDGE, shadowing=False, vegetation=False, **switches)
+    return World(Scene(buildings=buildings, size_m=SIZE, seed=0), F_HZ, options, params)
 
 
 def _concrete_gamma2(sin_psi: float) -> float:
@@ -103,13 +105,15 @@ def test_deygout_single_building_equals_epstein():
 
 
 def test_unknown_diffraction_refused():
-    from ckmtool.config import ChannelOptions, ConfigError
+    from ckmtool.config import ChannelOptions, ConfigError, build
     from ckmtool.errors import UserError
 
     with pytest.raises(UserError, match="diffraction must be one of"):
         _world(TWO, diffraction="bullington")
-    with pytest.raises(ConfigError, match="channel.diffraction must be one of"):
+    with pytest.raises(UserError, match="channel.diffraction must be one of"):
         ChannelOptions(diffraction="bullington")
+    with pytest.raises(ConfigError, match="diffraction must be one of"):
+        build(ChannelOptions, {"diffraction": "bullington"})
 
 
 def test_grid_walk_finds_the_same_blockers_as_the_plain_loop():

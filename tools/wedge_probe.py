@@ -38,10 +38,10 @@ def main(argv=None) -> None:
         ground_reflection=True,
         wall_reflections=True,
     )
-    fspl = World(scene, 2e9, **kw).terms(ua, gu).fspl_db
+    fspl = World(scene, 2e9).with_options(**kw).terms(ua, gu).fspl_db
     cols = {"Sionna RT": traced.gain_db.to_numpy()}
     for method in ("deygout", "utd"):
-        cols[method] = World(scene, 2e9, diffraction=method, **kw).gain_db(ua, gu)
+        cols[method] = World(scene, 2e9).with_options(diffraction=method, **kw).gain_db(ua, gu)
     print("| user (x, y) [m] | distance to the east face [m] | " + " | ".join(cols) + " |")
     print("|---|---:|" + "---:|" * len(cols))
     for i, (x, y, _) in enumerate(gu):

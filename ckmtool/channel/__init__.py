@@ -25,10 +25,12 @@ the embedded default ("the world"). For a UAV at ``q`` and a ground user (GU) at
 
 Layout of the package:
 
-* ``world.py`` -- :class:`World` (one scene, frequency, switches and constants; ``.terms``,
+* ``world.py`` -- :class:`World` (one scene, frequency, :class:`ChannelOptions` and constants; ``.terms``,
   ``.gain_db``, ``.rx_upper_bound_dbm``, ``World.from_config``), the :class:`ChannelModel`
   protocol, and the shortcuts :func:`world_channel`, :func:`world_gain_db`, :func:`foliage_depth_m`;
-* ``params.py`` -- :class:`ChannelParams` (constants) and :class:`ChannelTerms` (outputs);
+* ``params.py`` -- :class:`ChannelOptions` (the switches; defaults = the project's world,
+  :data:`KNIFE_EDGE` the knife-edge world), :class:`ChannelParams` (constants) and
+  :class:`ChannelTerms` (outputs);
 * ``formulas.py`` -- the closed-form formulas (FSPL, ``J(v)``, Weissberger, Fresnel reflection);
 * ``materials.py`` -- the ITU-R P.2040 material table :data:`ITU_P2040`;
 * ``shadowing.py`` -- the shadowing field;
@@ -52,7 +54,7 @@ from ckmtool.channel.materials import (
     material_coefficients,
     material_properties,
 )
-from ckmtool.channel.params import ChannelParams, ChannelTerms
+from ckmtool.channel.params import KNIFE_EDGE, ChannelOptions, ChannelParams, ChannelTerms
 from ckmtool.channel.shadowing import shadowing_field
 from ckmtool.channel.world import (
     MAX_REFLECTION_DB,
@@ -64,6 +66,8 @@ from ckmtool.channel.world import (
 )
 
 __all__ = [
+    "KNIFE_EDGE",
+    "ChannelOptions",
     "ChannelParams",
     "ChannelTerms",
     "ChannelModel",

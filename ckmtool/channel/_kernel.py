@@ -22,7 +22,7 @@ from ckmtool.channel.formulas import (
     weissberger_factors,
 )
 from ckmtool.channel.materials import complex_permittivity
-from ckmtool.channel.params import ChannelParams
+from ckmtool.channel.params import ChannelOptions, ChannelParams
 from ckmtool.channel.shadowing import _table_for
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db, wavelength_m
@@ -191,11 +191,7 @@ def evaluate(
     *,
     frequency_hz: float,
     params: ChannelParams,
-    shadowing: bool,
-    vegetation: bool,
-    ground_reflection: bool,
-    wall_reflections: bool = False,
-    diffraction: str = "epstein",
+    options: ChannelOptions,
     depth: bool = False,
     cached: bool = True,
 ) -> dict:
@@ -203,13 +199,15 @@ def evaluate(
 
     Returns the fields of :class:`~ckmtool.channel.params.ChannelTerms` as a dict, plus ``depth_m``
     (foliage depth) when ``depth``. ``cached=False`` builds a one-off model instead of using the
-    per-scene cache (for throw-away scenes). ``diffraction`` is ``"epstein"`` (the sum over
-    buildings), ``"deygout"`` (Deygout's method; both in :func:`ckmtool.channel._direct.direct_path`)
-    or ``"utd"`` (an NLoS pair's clear single-edge UTD rays, :func:`_utd_edge_power`, where it has
+    per-scene cache (for throw-away scenes). ``options`` holds the switches;
+    ``options.diffraction`` is ``"epstein"`` (the sum over buildings), ``"deygout"`` (Deygout's
+    method; both in :func:`ckmtool.channel._direct.direct_path`) or ``"utd"`` (an NLoS pair's clear single-edge UTD rays, :func:`_utd_edge_power`, where it has
     any; Deygout's knife edges where not);
-    ``wall_reflections`` adds the first-order specular reflections off building walls
+    ``options.wall_reflections`` adds the first-order specular reflections off building walls
     (:func:`_wall_power`) to ``reflection_db``.
     """
+    shadowing, vegetation = options.shadowing, options.vegetation
+    diffraction = options.diffraction
     n = len(uav)
     if cached:
         model = _model_for(scene, float(frequency_hz), params, bool(shadowing))
@@ -236,11 +234,11 @@ def evaluate(
         rows, new_db = rows[has], -10.0 * np.log10(power[has])
         out["gain_db"][rows] -= new_db - out["diffraction_db"][rows]
         out["diffraction_db"][rows] = new_db
-    if ground_reflection and n:
+    if options.ground_reflection and n:
         refl = _reflection_db(model, uav, gu, out["los"], frequency_hz)
         out["reflection_db"] = refl
         out["gain_db"] += refl
-    if wall_reflections and n and len(model.buildings[0]):
+    if options.wall_reflections and n and len(model.buildings[0]):
         # R = 10 log10((P_geo (1 + ground) + P_walls) / P_geo): every reflected ray added in power;
         # only the pairs that have a wall ray change
         wall = _wall_power(model, uav, gu, frequency_hz)

@@ -9,11 +9,43 @@ import numpy as np
 from ckmtool.channel.materials import ITU_P2040
 from ckmtool.errors import UserError
 
-__all__ = ["DIFFRACTION_METHODS", "ChannelParams", "ChannelTerms"]
+__all__ = ["DIFFRACTION_METHODS", "KNIFE_EDGE", "ChannelOptions", "ChannelParams", "ChannelTerms"]
 
 DIFFRACTION_METHODS = ("epstein", "deygout", "utd")
-"""How the buildings diffract (``World.diffraction``, docs/channel.md): knife edges summed
+"""How the buildings diffract (``ChannelOptions.diffraction``, docs/channel.md): knife edges summed
 (Epstein-Peterson) or by Deygout's construction, or the clear single-edge UTD rays (``utd``)."""
+
+
+@dataclass(frozen=True)
+class ChannelOptions:
+    """Switches of the world channel model: which physics a :class:`~ckmtool.channel.World` adds.
+
+    The defaults are the project's world (``params.yaml`` ``base.channel``; a test keeps the two
+    equal); :data:`KNIFE_EDGE` is the simpler knife-edge world.
+    """
+
+    shadowing: bool = True
+    """Spatially consistent log-normal shadowing."""
+    vegetation: bool = True
+    """Foliage loss through plant boxes."""
+    ground_reflection: bool = True
+    """Add a ground-reflected ray (two-ray power sum)."""
+    wall_reflections: bool = True
+    """Add the first-order specular reflections off building walls (image method, power sum)."""
+    diffraction: str = "utd"
+    """Buildings on a ray: epstein (sum of knife-edge losses), deygout (main edge + sub-paths) or utd
+    (clear single-edge UTD rays round corners and roof edges, deygout where a link has none)."""
+
+    def __post_init__(self):
+        if self.diffraction not in DIFFRACTION_METHODS:
+            raise UserError(
+                f"channel.diffraction must be one of {DIFFRACTION_METHODS}, got {str(self.diffraction)[:40]!r}"
+            )
+
+
+KNIFE_EDGE = ChannelOptions(ground_reflection=False, wall_reflections=False, diffraction="epstein")
+"""The knife-edge world: shadowing and foliage, buildings as summed knife edges (Epstein-Peterson),
+no ground or wall rays."""
 
 
 @dataclass(frozen=True)
@@ -33,7 +65,7 @@ class ChannelParams:
     """Decorrelation distance of the shadowing field, ``rho(r) = exp(-r / d_corr)``; 3GPP TR 38.901
     Table 7.5-6 (UMa NLoS shadow-fading correlation distance). [m]"""
     shadow_features: int = 1024
-    """Random Fourier features of the shadowing field. [count]"""
+    """Random Fourier features of the shadowing field (at most 16384). [count]"""
     shadow_grid_m: float = 1.0
     """Lattice step on which the field is tabulated and bilinearly interpolated (coarsened so that
     the table stays below ~4 M nodes on very large scenes). [m]"""
@@ -46,12 +78,13 @@ class ChannelParams:
     ``eps_r = a f^b``, ``sigma = c f^d`` (f in GHz); default "medium dry ground" (1-10 GHz), i.e.
     ``ckmtool.channel.materials.ITU_P2040["medium_dry_ground"][(1.0, 10.0)]``."""
     wall_material: tuple[float, float, float, float] = ITU_P2040["concrete"][(1.0, 100.0)]
-    """Building walls for the wall reflections (``World.wall_reflections``): ITU-R P.2040-3 Table 3
+    """Building walls for the wall reflections (``ChannelOptions.wall_reflections``): ITU-R P.2040-3 Table 3
     ``(a, b, c, d)``; default "concrete" (1-100 GHz)."""
     chunk_pairs: int = 4096
-    """Pairs per vectorised block (sized for the CPU cache; results do not depend on it). [count]"""
+    """Pairs per vectorised block (sized for the CPU cache; results do not depend on it; at most
+    262144). [count]"""
     workers: int | None = 1
-    """Threads for large inputs (``None``: ``min(os.cpu_count(), 8)``). Default 1: on the 2-core
+    """Threads for large inputs (``None``: ``min(os.cpu_count(), 8)``; at most 1024). Default 1: on the 2-core
     development machine, with its other core busy, threads were ~10 % slower (benchmarks/world_model.py).
     Results do not depend on it."""
 

@@ -4,20 +4,20 @@ functional shortcuts :func:`world_channel`, :func:`world_gain_db` and :func:`fol
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
 from ckmtool.channel import _kernel
-from ckmtool.channel.params import DIFFRACTION_METHODS, ChannelParams, ChannelTerms
+from ckmtool.channel.params import KNIFE_EDGE, ChannelOptions, ChannelParams, ChannelTerms
 from ckmtool.channel.shadowing import shadowing_field
 from ckmtool.errors import UserError
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db
 
 if TYPE_CHECKING:  # config imports nothing from here; keep the channel package free of config at run time
-    from ckmtool.config import ChannelOptions, Radio
+    from ckmtool.config import Radio
 
 __all__ = [
     "MAX_REFLECTION_DB",
@@ -32,6 +32,7 @@ MAX_REFLECTION_DB = 10.0 * math.log10(2.0)
 """Largest gain of the ground ray, ``10 log10(1 + |Gamma|^2 (d / d_r)^2) <= 10 log10 2 = 3.01``. [dB]"""
 
 _DEPTH_FREQUENCY_HZ = 2e9  # foliage_depth_m: any value; with no buildings the wavelength has no effect
+_DEPTH_OPTIONS = replace(KNIFE_EDGE, shadowing=False)  # foliage_depth_m: the straight ray's geometry only
 
 
 @runtime_checkable
@@ -54,14 +55,16 @@ class World:
     """The world channel model of one scene at one frequency, with its switches and constants.
 
     ``gain_db = -(fspl_db + diffraction_db + vegetation_db) + shadow_db + reflection_db``; the
-    formulas and references are in the package docstring and ``docs/channel.md``. A pair's result
-    does not depend on the other pairs of the call or on threading. Compared by identity (the scene
-    is large); build one per scene and reuse it.
+    formulas and references are in the package docstring and ``docs/channel.md``. ``options``
+    (:class:`~ckmtool.channel.params.ChannelOptions`) says which physics is on; its defaults are the
+    project's world (``params.yaml`` ``base.channel``), ``KNIFE_EDGE`` the knife-edge world. A
+    pair's result does not depend on the other pairs of the call or on threading. Compared by
+    identity (the scene is large); build one per scene and reuse it.
 
     Examples
     --------
     >>> from ckmtool.scene import Scene
-    >>> world = World(Scene(), frequency_hz=2e9, shadowing=False)
+    >>> world = World(Scene(), frequency_hz=2e9).with_options(shadowing=False)
     >>> round(float(world.gain_db([0, 0, 100.0], [0, 0, 0.0])[0]), 2)
     -78.46
     """
@@ -70,32 +73,23 @@ class World:
     """Buildings, plants and the shadowing seed."""
     frequency_hz: float = 2e9
     """Carrier frequency. [Hz]"""
-    shadowing: bool = True
-    """Add the spatially consistent log-normal shadowing."""
-    vegetation: bool = True
-    """Add the foliage loss of plant boxes."""
-    ground_reflection: bool = False
-    """Add a ground-reflected ray to LoS links (incoherent two-ray power sum)."""
+    options: ChannelOptions = field(default_factory=ChannelOptions)
+    """Which physics is on (shadowing, foliage, ground and wall rays, the diffraction method);
+    ``None`` means the defaults."""
     params: ChannelParams = field(default_factory=ChannelParams)
     """Model constants (sigma, correlation distance, caps, ground material, blocking, threads);
     ``None`` means the defaults."""
-    wall_reflections: bool = False
-    """Add the first-order specular reflections off building walls (image method, power sum)."""
-    diffraction: str = "epstein"
-    """Buildings on a ray: ``"epstein"`` (their knife-edge losses summed), ``"deygout"`` (main edge +
-    sub-paths) or ``"utd"`` (an NLoS link's clear single-edge UTD rays round building corners and
-    roof edges, Deygout where it has none; docs/channel.md section 5b)."""
-    # (the two above come after ``params``: ``World(scene, f, shadowing, vegetation, ground, params)``
-    # stays valid positionally)
 
     def __post_init__(self):
         f = self.frequency_hz
         if not (np.isfinite(f) and f > 0):
             raise UserError(f"frequency_hz must be a finite number > 0, got {f}")
+        if self.options is None:
+            object.__setattr__(self, "options", ChannelOptions())
+        if not isinstance(self.options, ChannelOptions):
+            raise UserError(f"options must be a ChannelOptions, got {type(self.options).__name__}")
         if self.params is None:
             object.__setattr__(self, "params", ChannelParams())
-        if self.diffraction not in DIFFRACTION_METHODS:
-            raise UserError(f"diffraction must be one of {DIFFRACTION_METHODS}, got {self.diffraction!r}")
 
     @classmethod
     def from_config(
@@ -113,21 +107,16 @@ class World:
             The city.
         radio : ckmtool.config.Radio
             Its ``frequency_hz`` is used.
-        channel_options : ckmtool.config.ChannelOptions
-            ``shadowing``, ``vegetation``, ``ground_reflection``, ``wall_reflections``, ``diffraction``.
+        channel_options : ChannelOptions
+            The switches (``base.channel``).
         params : ChannelParams, optional
             Model constants; default ``ChannelParams()``.
         """
-        return cls(
-            scene,
-            frequency_hz=radio.frequency_hz,
-            shadowing=channel_options.shadowing,
-            vegetation=channel_options.vegetation,
-            ground_reflection=channel_options.ground_reflection,
-            wall_reflections=channel_options.wall_reflections,
-            diffraction=channel_options.diffraction,
-            params=params if params is not None else ChannelParams(),
-        )
+        return cls(scene, radio.frequency_hz, channel_options, params)
+
+    def with_options(self, **switches) -> World:
+        """The same world with some switches changed (fields of :class:`ChannelOptions`)."""
+        return replace(self, options=replace(self.options, **switches))
 
     def without_shadowing(self) -> World:
         """The same world without the shadowing term: the shadow-free (geometric) gain.
@@ -136,7 +125,7 @@ class World:
         buildings, foliage and the ground ray (when on) are unchanged. The reference floors of
         ``eval-ckm`` (:mod:`ckmtool.ckm.references`) query it.
         """
-        return replace(self, shadowing=False)
+        return self.with_options(shadowing=False)
 
     def terms(self, uav_m, gu_m) -> ChannelTerms:
         """Every loss term of the pairs ``(uav_m, gu_m)``.
@@ -165,11 +154,7 @@ class World:
             gu,
             frequency_hz=self.frequency_hz,
             params=self.params,
-            shadowing=self.shadowing,
-            vegetation=self.vegetation,
-            ground_reflection=self.ground_reflection,
-            wall_reflections=self.wall_reflections,
-            diffraction=self.diffraction,
+            options=self.options,
         )
         return ChannelTerms(**out)
 
@@ -211,16 +196,17 @@ class World:
         d_min = np.maximum(np.linalg.norm(true - nearest, axis=-1), 1.0)
         fspl = free_space_path_loss_db(d_min, self.frequency_hz)
         bound = p_tx_dbm - np.asarray(fspl, dtype=float)
-        if self.shadowing:
+        options = self.options
+        if options.shadowing:
             p = self.params
             z = shadowing_field(self.scene, true[:, :2], p)
             bound = bound + np.maximum(p.sigma_los_db * z, p.sigma_nlos_db * z)
-        if self.ground_reflection:
+        if options.ground_reflection:
             bound = bound + MAX_REFLECTION_DB
-        if self.wall_reflections:
+        if options.wall_reflections:
             # each wall ray is longer than the direct one and |Gamma| <= 1; an end outside a box sees
             # at most 2 of its walls from outside, so P_walls <= 2 n_buildings P_FS(d_min)
-            base = 10.0 ** ((MAX_REFLECTION_DB if self.ground_reflection else 0.0) / 10.0)
+            base = 10.0 ** ((MAX_REFLECTION_DB if options.ground_reflection else 0.0) / 10.0)
             extra = 2.0 * len(self.scene.buildings)
             bound = bound + 10.0 * np.log10(1.0 + extra / base) if extra else bound
         return bound
@@ -232,31 +218,40 @@ def world_channel(
     gu_m,
     *,
     frequency_hz: float = 2e9,
-    shadowing: bool = True,
-    vegetation: bool = True,
-    ground_reflection: bool = False,
+    options: ChannelOptions | None = None,
     params: ChannelParams | None = None,
+    **switches,
 ) -> ChannelTerms:
     """World-model channel between UAV and ground-user positions, with every loss term.
 
-    Shortcut for ``World(scene, frequency_hz, shadowing, vegetation, ground_reflection,
-    params).terms(uav_m, gu_m)``; see :class:`World` and :meth:`World.terms`.
+    Shortcut for ``World(scene, frequency_hz, options, params).with_options(**switches).terms(uav_m,
+    gu_m)``: ``options`` defaults to the project's world (``ChannelOptions()``), ``switches`` are
+    fields of :class:`ChannelOptions` that override it (e.g. ``shadowing=False``); see :class:`World`
+    and :meth:`World.terms`.
 
     Raises
     ------
     ValueError
-        On NaN/infinite positions, wrong shapes or a non-positive frequency.
+        On NaN/infinite positions, wrong shapes, a non-positive frequency or an unknown switch.
     """
-    world = World(scene, frequency_hz, shadowing, vegetation, ground_reflection, params)
+    world = World(scene, frequency_hz, options, params)
+    if switches:
+        unknown = sorted(set(switches) - {f.name for f in fields(ChannelOptions)})
+        if unknown:
+            raise UserError(
+                f"unknown channel switch(es) {unknown}; the fields of ChannelOptions are accepted"
+            )
+        world = world.with_options(**switches)
     return world.terms(uav_m, gu_m)
 
 
-def world_gain_db(scene: Scene, uav_m, gu_m, **options) -> np.ndarray:
-    """World-model channel gain ``[n]``, i.e. ``world_channel(scene, uav_m, gu_m, **options).gain_db``. [dB]
+def world_gain_db(scene: Scene, uav_m, gu_m, **kwargs) -> np.ndarray:
+    """World-model channel gain ``[n]``, i.e. ``world_channel(scene, uav_m, gu_m, **kwargs).gain_db``. [dB]
 
-    ``options`` are the keyword arguments of :func:`world_channel`.
+    ``kwargs`` are the keyword arguments of :func:`world_channel` (``frequency_hz``, ``options``,
+    ``params`` and single switches).
     """
-    return world_channel(scene, uav_m, gu_m, **options).gain_db
+    return world_channel(scene, uav_m, gu_m, **kwargs).gain_db
 
 
 def foliage_depth_m(scene: Scene, uav_m, gu_m, *, params: ChannelParams | None = None) -> np.ndarray:
@@ -280,9 +275,7 @@ def foliage_depth_m(scene: Scene, uav_m, gu_m, *, params: ChannelParams | None =
         gu,
         frequency_hz=_DEPTH_FREQUENCY_HZ,
         params=params if params is not None else ChannelParams(),
-        shadowing=False,
-        vegetation=True,
-        ground_reflection=False,
+        options=_DEPTH_OPTIONS,
         depth=True,
         cached=False,
     )

@@ -35,29 +35,24 @@ def run(
     from ckmtool.world_validation import settings_of
 
     layout = ArtifactLayout.of(layout)
+    out = layout.output(layout.validate_world_dir, key="validate-world output folder")
     ensure_writable(layout.root)
-    out = layout.validate_world_dir
     ground, walls = sionna_backend.itu_materials(base.channel_model)
     settings = dataclasses.replace(settings_of(params), wall_material=walls)
     rng = stream_rng(base.seed, Stream.VALIDATE_WORLD)
     scene_params = dataclasses.replace(base.scene, n_plants=0)  # Sionna has no foliage
-    # base.channel's switches, without the two that Sionna cannot trace (set off below)
-    default = {
-        k: v for k, v in dataclasses.asdict(base.channel).items() if k not in ("shadowing", "vegetation")
-    }
+    # base.channel's switches, without the two that Sionna cannot trace (off in both worlds)
+    traceable = dataclasses.replace(base.channel, shadowing=False, vegetation=False)
+    default = {k: v for k, v in dataclasses.asdict(traceable).items() if k not in ("shadowing", "vegetation")}
+    options = dataclasses.replace(traceable, **params.option_switches())
     frames = []
     with one_bar(progress, "Sionna RT: UAV positions", params.n_cities * params.n_uavs) as update:
         for city in range(params.n_cities):
             scene = Scene.random(scene_params, rng)
-            common = {
-                "frequency_hz": base.radio.frequency_hz,
-                "shadowing": False,
-                "vegetation": False,
-                "params": base.channel_model,
-            }
+            f, constants = base.radio.frequency_hz, base.channel_model
             worlds = {
-                "default": World(scene, **common, **default),
-                "options": World(scene, **common, **params.option_switches()),
+                "default": World(scene, f, traceable, constants),
+                "options": World(scene, f, options, constants),
             }
             uav, gu = draw_pairs(scene, params, base.scenario.altitude_m, rng, worlds["default"])
             done = city * params.n_uavs
