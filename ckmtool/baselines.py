@@ -54,6 +54,9 @@ the training split.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 
 import numpy as np
 from sklearn.compose import TransformedTargetRegressor
@@ -453,6 +456,43 @@ class KnnGainModel(_SklearnGainModel):
         return KNeighborsRegressor(n_neighbors=self.n_neighbors, weights=self.weights)
 
 
+ANN_MAX_ITER = 200
+"""Epochs of the ANN's training at most (early stopping may end it sooner; on the small profile it
+runs all of them)."""
+ANN_FIT_THREADS = 1
+"""BLAS threads of the ANN's training. Its matrix products are one batch by one layer (200 x 128),
+so small that more threads only add synchronisation: on two busy cores the default two threads made
+``eval-ckm``'s ANN ten times slower. Each product is the same on one thread, and so are the fitted
+weights (``eval-ckm``'s ``metrics.json`` is byte-identical)."""
+
+_ON_EPOCH: ContextVar[Callable[[int, int], None] | None] = ContextVar("ckmtool_ann_epochs", default=None)
+
+
+@contextmanager
+def reporting_epochs(update: Callable[[int, int], None]) -> Iterator[None]:
+    """Report every epoch of the :class:`AnnGainModel` fits in the block as ``update(done, total)``
+    (a progress bar's update; ``total`` is ``max_iter``, lowered to ``done`` when early stopping
+    ends the training sooner). The training itself is unchanged."""
+    token = _ON_EPOCH.set(update)
+    try:
+        yield
+    finally:
+        _ON_EPOCH.reset(token)
+
+
+class _EpochMLPRegressor(MLPRegressor):
+    """:class:`~sklearn.neural_network.MLPRegressor` that reports ``(n_iter_, max_iter)`` to the
+    :func:`reporting_epochs` block after each epoch (read when it is called: the pipeline fits a
+    clone). The hook is the method scikit-learn calls once per epoch (early-stopping bookkeeping);
+    the training is the parent's own, and should the hook's name change, only the reports stop."""
+
+    def _update_no_improvement_count(self, *args, **kwargs):
+        super()._update_no_improvement_count(*args, **kwargs)
+        update = _ON_EPOCH.get()
+        if update is not None:
+            update(self.n_iter_, self.max_iter)
+
+
 class AnnGainModel(_SklearnGainModel):
     """Multilayer-perceptron radio map (scikit-learn), the ANN baseline of the paper's reference [21].
 
@@ -484,7 +524,7 @@ class AnnGainModel(_SklearnGainModel):
     def __init__(
         self,
         hidden_layer_sizes=(128, 128),
-        max_iter: int = 200,
+        max_iter: int = ANN_MAX_ITER,
         random_state: int = 0,
         early_stopping: bool = True,
         size_m=DEFAULT_SIZE_M,
@@ -500,10 +540,23 @@ class AnnGainModel(_SklearnGainModel):
     def _features(self, uav_m, gu_m):
         return ann_features(uav_m, gu_m, self.size_m)
 
+    def fit(self, uav_m, gu_m, gain_db):
+        """Fit on :data:`ANN_FIT_THREADS` BLAS threads, each epoch reported to the block's
+        :func:`reporting_epochs` (if any); returns ``self``."""
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(ANN_FIT_THREADS, user_api="blas"):
+            super().fit(uav_m, gu_m, gain_db)
+        update = _ON_EPOCH.get()
+        if update is not None:
+            done = self.estimator_.regressor_["mlp"].n_iter_
+            update(done, done)  # the bar ends at its total, also after an early stop
+        return self
+
     def _make_estimator(self, n_samples):
         # sklearn's early stopping needs a validation split of at least 2 samples.
         early = self.early_stopping and n_samples >= 20
-        mlp = MLPRegressor(
+        mlp = _EpochMLPRegressor(
             hidden_layer_sizes=self.hidden_layer_sizes,
             max_iter=self.max_iter,
             random_state=self.random_state,

@@ -77,9 +77,11 @@ class EvaluateParams:
 
     def __post_init__(self):
         from ckmtool.compensation import COMPENSATIONS
-        from ckmtool.pipeline.layout import check_folder_name
+        from ckmtool.pipeline.layout import check_folder_name, confine
 
         check_folder_name(self.folder, key="evaluate.folder")
+        for key in ("truth_ckm", "updated_ckm"):  # folders inside the artifacts root
+            confine(getattr(self, key), key=f"evaluate.{key}")
 
         if self.compensation not in COMPENSATIONS:
             raise ConfigError(f"evaluate.compensation must be one of {', '.join(COMPENSATIONS)}")
@@ -89,8 +91,8 @@ class EvaluateParams:
             raise ConfigError("evaluate.policies must not be empty")
         from ckmtool.pipeline.runs import RunName
 
-        for run in self.compensated:
-            RunName.parse(run)
+        for run in (*self.policies, self.dynamic_pec, self.dynamic_os, *self.compensated):
+            RunName.parse(run)  # a run name: its folder, policy/<run>/, stays inside the root
         seeds = list(self.policy_seeds)
         if any(isinstance(s, bool) or not isinstance(s, int) or s <= 0 for s in seeds) or len(
             set(seeds)

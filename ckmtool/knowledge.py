@@ -40,6 +40,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from ckmtool.errors import UserError
+from ckmtool.invocation import hint
 
 KNOWLEDGE: tuple[str, ...] = ("oracle", "los", "ckm", "pec", "os")
 """Channel knowledge the UAV decides with (see :class:`~ckmtool.env.UavCommEnv`)."""
@@ -342,7 +343,10 @@ def load_ckm(
     try:
         ckm = Ckm.load(folder)
     except ValueError as exc:
-        raise ArtifactError(f"{purpose} needs a CKM: {exc} (run `ckmtool train-ckm` first)") from None
+        args = ("--kind", kind, "--name", folder.name) if kind else ()
+        at = folder.parent.parent if folder.parent.name == "ckm" else None  # <out>/ckm/<name>
+        how = hint("train-ckm", *args, out=at)
+        raise ArtifactError(f"{purpose} needs a CKM: {exc} (run {how} first)") from None
     check_ckm(ckm, kind=kind, scene=scene, require_trained=require_trained, purpose=purpose, source=folder)
     if data_path is not None:
         source = ckm.training.get("source") or {}

@@ -4,6 +4,8 @@
 
 from __future__ import annotations
 
+import textwrap
+
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
@@ -144,14 +146,37 @@ def fig7_predictions(samples: pd.DataFrame, ceps_m=(5.0, 10.0), *, n_show: int =
     return fig
 
 
-def fig9_convergence(episodes: pd.DataFrame, *, title: str = "", window: int | None = None):
+FIG9_NOTE_WIDTH = 122
+"""Characters per line of the notes under Fig. 9 (wrapped)."""
+
+
+def fig9_convergence(
+    episodes: pd.DataFrame,
+    *,
+    title: str = "",
+    window: int | None = None,
+    evaluated: dict | None = None,
+    warm_start: str | None = None,
+    action_std: float | None = None,
+):
     """Paper Fig. 9: completion time (green) and reward (red) per training episode, smoothed.
 
-    ``episodes`` is a ``policy_episodes`` table; the moving average spans ``window`` episodes
-    (default: 2 % of the run, at least 1). With a ``training_seed`` column of several seeds (the
-    logs of ``policy/<run>`` and its replicates ``<run>-seed<s>``) each curve is the mean over the
-    seeds of their moving averages (over the episodes all of them ran) and the band around it is
-    ± 1 standard deviation over the seeds (the spread between trainings, not an interval of the mean).
+    ``episodes`` is a ``policy_episodes`` table: PPO's training roll-outs, whose actions are *sampled*
+    from the policy's Gaussian (``action_std``: its initial standard deviation, when known), while
+    ``evaluate`` flies the mean action. The figure says so, and the text under it gives the success
+    rate of the last :func:`fig9_tail` roll-outs (not of one episode) with its count.
+
+    The moving average spans ``window`` episodes (default: 2 % of the run, at least 1). With a
+    ``training_seed`` column of several seeds (the logs of ``policy/<run>`` and its replicates
+    ``<run>-seed<s>``) each curve is the mean over the seeds of their moving averages (over the
+    episodes all of them ran) and the band around it is ± 1 standard deviation over the seeds (the
+    spread between trainings, not an interval of the mean).
+
+    ``evaluated`` (the run's row of ``eval/summary.parquet`` as a mapping, with ``truth``: the
+    evaluation's truth label) adds the deterministic policy's result: a dashed line at its mean
+    completion time with failures counted as T_max (``flight_time_capped_s``, the quantity a failed
+    training episode logs) and its success rate in the text. ``warm_start`` is a sentence on what
+    happened before episode 0 (a log of the PPO phase after an imitation warm start).
     """
     if len(episodes) == 0:
         raise UserError("episode log is empty")
@@ -165,37 +190,93 @@ def fig9_convergence(episodes: pd.DataFrame, *, title: str = "", window: int | N
     def smooth(column: str) -> np.ndarray:  # [seed, episode]
         return np.stack([g[column].rolling(window, min_periods=1).mean().to_numpy()[:length] for g in runs])
 
-    fig, ax1 = plt.subplots(figsize=(6.4, 4.0))
-    ft, rw, succ = smooth("flight_time_s"), smooth("reward"), smooth("success")
+    notes = [
+        part
+        for line in fig9_notes(runs, length, evaluated, warm_start)
+        for part in textwrap.wrap(line, FIG9_NOTE_WIDTH, subsequent_indent="    ")
+    ]
+    n_legend = 2 + (evaluated is not None)
+    below = (n_legend + len(notes)) * 0.15 + 0.15  # legend and notes under the axes [in]
+    fig, ax1 = plt.subplots(figsize=(7.2, 4.0 + below))
+    ft, rw = smooth("flight_time_s"), smooth("reward")
     many = len(runs) > 1
+    sampled = "sampled actions" + (f", initial std {action_std:.2g}" if action_std is not None else "")
     if many:
         spread = ft.std(axis=0, ddof=1)
         ax1.fill_between(ep, ft.mean(0) - spread, ft.mean(0) + spread, color="tab:green", alpha=0.25, lw=0)
     else:
         ax1.plot(ep, runs[0].flight_time_s, color="tab:green", alpha=0.15, lw=0.5)
-    label = f"completion time ({window}-episode mean" + (
-        f", mean ± 1 sd over {len(runs)} seeds)" if many else ")"
+    label = f"training roll-outs ({sampled}): completion time, {window}-episode mean" + (
+        f", mean ± 1 sd over {len(runs)} seeds" if many else ""
     )
     ax1.plot(ep, ft.mean(0), color="tab:green", label=label)
-    ax1.set_xlabel("training episode")
+    handles = ax1.get_lines()[-1:]
+    if evaluated is not None:
+        t = float(evaluated["flight_time_capped_s"])
+        text = (
+            f"evaluate (deterministic actions): mean completion time {t:.0f} s, {int(evaluated['n'])} layouts"
+        )
+        handles.append(ax1.axhline(t, color="darkgreen", ls="--", lw=1.2, label=text))
+    ax1.set_xlabel("training episode (PPO)")
     ax1.set_ylabel("completion time [s]", color="tab:green")
     ax2 = ax1.twinx()
     if many:
         spread = rw.std(axis=0, ddof=1)
         ax2.fill_between(ep, rw.mean(0) - spread, rw.mean(0) + spread, color="tab:red", alpha=0.15, lw=0)
-    ax2.plot(ep, rw.mean(0), color="tab:red", label="reward (paper terms)")
+    (reward,) = ax2.plot(ep, rw.mean(0), color="tab:red", label="training roll-outs: reward (paper terms)")
     ax2.set_ylabel("episode reward (R1 + R2 + R3)", color="tab:red")
     ax1.set_title(title or "PPO convergence (paper Fig. 9)")
-    final = succ[:, -1]
-    text = f"final success rate {final.mean():.0%}" + (
-        f" (seeds {', '.join(f'{v:.0%}' for v in final)})" if many else ""
-    )
-    ax1.text(0.01, 0.02, text, transform=ax1.transAxes, fontsize=8)
-    if many:
-        ax1.legend(loc="upper right", fontsize=7, frameon=False)
     ax1.grid(alpha=0.3)
-    fig.tight_layout()
+    height = fig.get_figheight()
+    y_notes = 0.1 / height
+    fig.text(0.01, y_notes, "\n".join(notes), fontsize=7, va="bottom", linespacing=1.5)
+    fig.legend(
+        handles=[*handles, reward],
+        loc="lower left",
+        bbox_to_anchor=(0.0, y_notes + len(notes) * 0.15 / height),
+        fontsize=7,
+        frameon=False,
+    )
+    fig.tight_layout(rect=(0, below / height, 1, 1))
     return fig
+
+
+def fig9_tail(length: int) -> int:
+    """How many last training episodes Fig. 9's success rate reads: 5 % of the run, at least 20 (or all)."""
+    return min(length, max(20, length // 20))
+
+
+def fig9_notes(runs: list[pd.DataFrame], length: int, evaluated=None, warm_start=None) -> list[str]:
+    """The lines under Fig. 9: the training roll-outs' success over their tail, the warm start, the
+    deterministic evaluation (each when known)."""
+    tail = fig9_tail(length)
+    wins = [int(g.success.iloc[length - tail : length].astype(bool).sum()) for g in runs]
+    if len(runs) == 1:
+        rate = f"{wins[0] / tail:.0%} ({wins[0]}/{tail})"
+    else:
+        rate = f"{np.mean(wins) / tail:.0%}, mean over {len(runs)} seeds ({', '.join(f'{w}/{tail}' for w in wins)})"
+    lines = [f"training roll-outs (sampled actions), last {tail} of {length} episodes: success {rate}"]
+    if warm_start:
+        lines.append(warm_start)
+    if evaluated is not None:
+        n, rate = int(evaluated["n"]), float(evaluated["success_rate"])
+        ci = ""
+        if {"success_rate_low", "success_rate_high"} <= set(evaluated):
+            ci = f", 95 % CI {evaluated['success_rate_low']:.0%}-{evaluated['success_rate_high']:.0%}"
+        logged = [int(g.training_seed.iloc[0]) for g in runs]
+        flown = [int(v) for v in str(evaluated.get("training_seeds", "")).split(",") if v.strip()]
+        if flown and flown != logged:  # not the trainings drawn: say which ones
+            over = f", training seed{'s' if len(flown) > 1 else ''} {', '.join(map(str, flown))}"
+        else:
+            seeds = int(evaluated.get("n_seeds", 1) or 1)
+            over = f" x {seeds} training seeds" if seeds > 1 else ""
+        truth = f"; {evaluated['truth']}" if evaluated.get("truth") else ""
+        t_max = f"{float(evaluated['t_max_s']):g} s" if "t_max_s" in evaluated else "T_max"
+        lines.append(
+            f"evaluate (deterministic actions, {n} layouts{over}{truth}): success {rate:.0%}{ci}; "
+            f"mean completion time {float(evaluated['flight_time_capped_s']):.0f} s (failures as {t_max})"
+        )
+    return lines
 
 
 def save_figure(fig, stem) -> list:

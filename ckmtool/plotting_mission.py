@@ -407,7 +407,9 @@ def flight_time_vs_cep_figure(
     ``t_max_s`` (the label only: the values are the table's), (c) success rate (Wilson CI).
     A knowledge evaluated at several CEPs (CKM-PPO at 0/1/5/10 m) is a line, the others points;
     policies whose name is not ``<knowledge>-cep<k>`` (e.g. ``pec-damaged``) are hollow points
-    labelled by name. Points at the same CEP are spread slightly sideways to keep bars apart.
+    labelled by name. Points at the same CEP are spread slightly sideways to keep bars apart. When
+    every policy was evaluated at one CEP there is no CEP axis to draw: the x axis is then one
+    category per policy (ticks: the policy names), and its label names the one CEP.
     """
     if len(summary) == 0:
         raise UserError("summary table is empty")
@@ -417,7 +419,10 @@ def flight_time_vs_cep_figure(
         ("success_rate", "success rate [%]", "(c) success rate", 100.0),
     )
     series, others = _cep_series(summary)
-    n_groups = len(series) + len(others)
+    groups = series + others
+    n_groups = len(groups)
+    ceps = np.unique(summary.cep_m.to_numpy(float))
+    one_cep = len(ceps) == 1  # no CEP axis to draw: one category per policy instead
     span = max(float(summary.cep_m.max()), 1.0)
     dx = 0.01 * span
     fig, axes = plt.subplots(1, 3, figsize=(15.0, 4.4), sharex=True)
@@ -441,7 +446,11 @@ def flight_time_vs_cep_figure(
             lo = g[f"{col}_low"].to_numpy(float) * scale
             hi = g[f"{col}_high"].to_numpy(float) * scale
             yerr = np.clip(np.vstack([y - lo, hi - y]), 0.0, None)  # rounding at rates of 0 or 1
-            x = g.cep_m.to_numpy(float) + (j - (n_groups - 1) / 2) * dx
+            x = (
+                np.full(len(g), float(j))
+                if one_cep
+                else g.cep_m.to_numpy(float) + (j - (n_groups - 1) / 2) * dx
+            )
             bars = ax.errorbar(x, y, yerr=yerr, capsize=3, lw=1.4, ms=6, **style)
             seeds = g["n_seeds"].to_numpy(int) if "n_seeds" in g else np.ones(len(g), int)
             if (seeds > 1).any() and f"{col}_seed_low" in g:  # the spread between trainings
@@ -461,7 +470,12 @@ def flight_time_vs_cep_figure(
                 fontsize=7,
                 va="top",
             )
-        ax.set_xlabel("CEP of the reported GU positions [m]")
+        if one_cep:
+            ax.set_xticks(range(n_groups), [_group_tick(name, g) for name, g in groups], fontsize=8)
+            ax.set_xlim(-0.6, n_groups - 0.4)
+            ax.set_xlabel(f"policy (only one CEP evaluated: {ceps[0]:g} m)")
+        else:
+            ax.set_xlabel("CEP of the reported GU positions [m]")
         ax.set_ylabel(ylabel)
         ax.set_title(sub)
         ax.grid(alpha=0.3)
@@ -483,6 +497,11 @@ def flight_time_vs_cep_figure(
     )
     fig.tight_layout(rect=(0, 0.05 * int(np.ceil(len(labels) / 4)) + 0.01, 1, 1))
     return fig
+
+
+def _group_tick(name: str, g: pd.DataFrame) -> str:
+    """The x tick of a policy group when every policy has the same CEP: its policy name(s)."""
+    return "\n".join(dict.fromkeys(str(p) for p in g.policy)) or name
 
 
 def damaged_policies(policies) -> list[str]:

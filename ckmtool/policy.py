@@ -140,6 +140,10 @@ class TrainPolicyParams:
     ``policy/<run>-seed<s>`` that ``evaluate.policy_seeds`` flies beside it."""
 
     def __post_init__(self):
+        from ckmtool.pipeline.layout import confine
+
+        for key in ("robust_ckm", "plain_ckm", "truth_ckm"):  # folders inside the artifacts root
+            confine(getattr(self, key), key=f"train_policy.{key}")
         if self.knowledge not in KNOWLEDGE:
             raise ConfigError(f"unknown knowledge {self.knowledge!r}; choose one of {', '.join(KNOWLEDGE)}")
         if self.convention not in CONVENTIONS:

@@ -355,7 +355,7 @@ class Scene:
         unknown = set(data) - {*SCENE_KEYS, "buildings", "plants"}
         if unknown:
             raise UserError(f"scene file has unknown key(s) {sorted(map(str, unknown))}")
-        # size and seed change the radio environment: never defaulted silently (project issue 12)
+        # size and seed change the radio environment: never defaulted silently
         missing = [k for k in SCENE_KEYS if k not in data]
         if missing:
             raise UserError(
@@ -383,15 +383,9 @@ class Scene:
         if not path.is_file():
             raise FileNotFoundError(f"scene file not found: {path}")
         if path.suffix in (".yaml", ".yml"):
-            import yaml
+            from ckmtool import yamlio
 
-            try:
-                data = yaml.safe_load(path.read_text())
-            except yaml.YAMLError as exc:
-                first = str(exc).strip().splitlines()[0]
-                raise UserError(f"scene file {path} is not valid YAML: {first}") from None
-            except UnicodeDecodeError:
-                raise UserError(f"scene file {path} is not a text file") from None
+            data = yamlio.load_file(path, f"scene file {path}")  # no aliases, duplicate keys, ...
             try:
                 return cls.from_dict(data)
             except UserError as exc:

@@ -22,11 +22,16 @@ returns its rows; an engine (:class:`LocalEngine`, :class:`RayEngine`) maps it o
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
+import logging
+import math
 import os
+import secrets
 import shutil
+import socket
 import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -36,17 +41,20 @@ from typing import Any, Protocol
 import numpy as np
 import pandas as pd
 
+from ckmtool import yamlio
 from ckmtool.artifacts import (
     ArtifactError,
     atomic_write_bytes,
+    make_dirs,
     provenance,
     read_frame,
     read_table,
     run_id,
     write_frame,
 )
-from ckmtool.config import SWEEPS_KEY, ConfigError, read_params_file, resolve, to_dict
+from ckmtool.config import SWEEPS_KEY, ConfigError, read_params_file, resolver, to_dict
 from ckmtool.errors import UserError
+from ckmtool.invocation import hint
 from ckmtool.pipeline.layout import ArtifactLayout, SweepLayout
 from ckmtool.pipeline.params_doc import known_keys
 from ckmtool.pipeline.support import Progress, ensure_writable, one_bar
@@ -81,6 +89,9 @@ BOUNDED = {
 }
 """Physical ranges the summary's intervals are clipped to (:func:`ckmtool.stats.mean_ci`); the other
 metrics (``bias_db``) have none."""
+MAX_TRIALS = 10_000
+"""Most trials a sweep runs unless ``--max-trials`` says more (:func:`check_trials`): a grid of six
+axes of 100 values is 10^12 trials, refused at once instead of filling the memory with them."""
 ID_CHARS = 12
 """Hex digits of a trial id (48 bits: a collision in a grid of 10^4 trials has odds ~2e-7)."""
 
@@ -135,6 +146,9 @@ class Trial:
     """The resolved parameters of the trial's sections (stored in its result file, checked on resume)."""
 
 
+_short = yamlio.short_repr
+
+
 def _fail(where: str, message: str):
     raise UserError(f"sweep spec {where}: {message}")
 
@@ -142,15 +156,9 @@ def _fail(where: str, message: str):
 def read_spec(source: str | Path, params_path: str | Path) -> tuple[dict, str, str]:
     """The raw spec of ``source``: a YAML file, else the entry ``sweeps.<source>`` of the parameter
     file. Returns ``(mapping, name, where)``, ``where`` naming it in messages."""
-    import yaml
-
     path = Path(source)
     if path.is_file():
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as exc:
-            _fail(str(path), f"not valid YAML: {str(exc).splitlines()[0]}")
-        return data, path.stem, str(path)
+        return yamlio.load_file(path, f"sweep spec {path}"), path.stem, str(path)
     specs = read_params_file(params_path).get(SWEEPS_KEY) or {}
     if not isinstance(specs, dict):
         raise ConfigError(f"{params_path}: {SWEEPS_KEY} must map sweep names to specs")
@@ -172,16 +180,16 @@ def parse_spec(data, name: str, where: str) -> SweepSpec:
         _fail(where, f"unknown key(s) {unknown}; known: {list(SPEC_KEYS)}")
     kind = data.get("kind")
     if kind not in KINDS:
-        _fail(where, f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
+        _fail(where, f"kind must be one of {', '.join(KINDS)}, got {_short(kind)}")
     for key in ("profile", "artifacts", "over"):
         if data.get(key) is not None and not isinstance(data[key], str):
-            _fail(where, f"{key} must be a string, got {data[key]!r}")
+            _fail(where, f"{key} must be a string, got {_short(data[key])}")
     known = known_keys(KINDS[kind])
     seen: set[str] = set()
 
     def check_key(key, context: str) -> str:
         if not isinstance(key, str) or key not in known:
-            _fail(where, f"{context}: {key!r} is not a parameter key of {', '.join(KINDS[kind])}")
+            _fail(where, f"{context}: {_short(key)} is not a parameter key of {', '.join(KINDS[kind])}")
         if key in SET_BY_SWEEP[kind]:
             _fail(where, f"{context}: {key} is set by the sweep itself (a {kind} trial scores its own run)")
         if key in seen:
@@ -191,20 +199,23 @@ def parse_spec(data, name: str, where: str) -> SweepSpec:
 
     fixed = data.get("fixed") or {}
     if not isinstance(fixed, dict):
-        _fail(where, f"fixed must map parameter keys to values, got {fixed!r}")
+        _fail(where, f"fixed must map parameter keys to values, got {_short(fixed)}")
     fixed_items = tuple((check_key(k, "fixed"), v) for k, v in fixed.items())
     grid = data.get("grid") or {}
     if not isinstance(grid, dict):
-        _fail(where, f"grid must map parameter keys to lists of values, got {grid!r}")
+        _fail(where, f"grid must map parameter keys to lists of values, got {_short(grid)}")
     axes = []
     for axis, values in grid.items():
         keys = tuple(check_key(k.strip(), f"grid {axis}") for k in str(axis).split(","))
         if not isinstance(values, list) or not values:
-            _fail(where, f"grid {axis}: expected a non-empty list of values, got {values!r}")
+            _fail(where, f"grid {axis}: expected a non-empty list of values, got {_short(values)}")
         if len(keys) > 1:
             bad = [v for v in values if not isinstance(v, list) or len(v) != len(keys)]
             if bad:
-                _fail(where, f"grid {axis}: each value must be a list of {len(keys)} values, got {bad[0]!r}")
+                _fail(
+                    where,
+                    f"grid {axis}: each value must be a list of {len(keys)} values, got {_short(bad[0])}",
+                )
             points = tuple(tuple(v) for v in values)
         else:
             points = tuple((v,) for v in values)
@@ -214,7 +225,7 @@ def parse_spec(data, name: str, where: str) -> SweepSpec:
         axes.append((keys, points))
     over = data.get("over") or DEFAULT_OVER[kind]
     if over not in known:
-        _fail(where, f"over: {over!r} is not a parameter key of {', '.join(KINDS[kind])}")
+        _fail(where, f"over: {_short(over)} is not a parameter key of {', '.join(KINDS[kind])}")
     return SweepSpec(
         name=name,
         kind=kind,
@@ -238,31 +249,43 @@ def trial_id(kind: str, profile: str | None, overrides: Iterable[tuple[str, Any]
 
 
 # ------------------------------------------------------------------------------------------ the stages
-def _stage_params(kind: str, raw: dict, profile: str | None, overrides: dict) -> dict[str, tuple]:
-    """``{section: (base, params)}`` of a trial's two steps, with the keys the sweep sets itself."""
+def _resolvers(kind: str, raw: dict, profile: str | None) -> dict[str, Callable]:
+    """:func:`ckmtool.config.resolver` of each of a kind's two steps (the layers validated once)."""
+    return {section: resolver(raw, section, profile=profile) for section in KINDS[kind][1:]}
+
+
+def _stage_params(
+    kind: str, raw: dict, profile: str | None, overrides: dict, resolvers: dict | None = None
+) -> dict[str, tuple]:
+    """``{section: (base, params)}`` of a trial's two steps, with the keys the sweep sets itself
+    (``resolvers``: :func:`_resolvers` of the same kind, raw and profile, made once per sweep)."""
+    steps = resolvers or _resolvers(kind, raw, profile)
     if kind == "policy":
-        base, policy = resolve(raw, "train_policy", profile=profile, overrides=overrides)
+        base, policy = steps["train_policy"](overrides)
         own = {"evaluate.policies": [policy.run_name], "evaluate.dynamic": False}
         # the trial flies its own run alone: the sweep is the seed replication (as eval_ckm below)
         defaults = {"evaluate.policy_seeds": []}
-        base_e, evaluate = resolve(
-            raw, "evaluate", profile=profile, overrides={**defaults, **overrides, **own}
-        )
+        base_e, evaluate = steps["evaluate"]({**defaults, **overrides, **own})
         return {"train_policy": (base, policy), "evaluate": (base_e, evaluate)}
     from ckmtool.pipeline.train_ckm import default_name
 
-    base, train = resolve(raw, "train_ckm", profile=profile, overrides=overrides)
+    base, train = steps["train_ckm"](overrides)
     model = train.model
     own = {f"eval_ckm.{model.kind}_ckm": f"ckm/{default_name(model.kind, model.cep_m, train.seed)}"}
     # the trial scores its own map alone unless the spec says more: the sweep is the seed replication
     defaults = {"eval_ckm.methods": [model.kind], "eval_ckm.replicate_seeds": []}
-    base_e, score = resolve(raw, "eval_ckm", profile=profile, overrides={**defaults, **overrides, **own})
+    base_e, score = steps["eval_ckm"]({**defaults, **overrides, **own})
     return {"train_ckm": (base, train), "eval_ckm": (base_e, score)}
 
 
-def _record(stages: dict[str, tuple]) -> dict:
+def _record(stages: dict[str, tuple], bases: dict | None = None) -> dict:
+    """The resolved parameters of a trial (``bases``: a memo of ``base`` sections already written
+    out, by ``id``, shared by the trials that do not set a ``base`` key)."""
     first = next(iter(stages.values()))[0]
-    return {"base": to_dict(first), **{s: to_dict(p) for s, (_, p) in stages.items()}}
+    memo = {} if bases is None else bases
+    if id(first) not in memo:
+        memo[id(first)] = (first, to_dict(first))  # the object is kept: its id stays its own
+    return {"base": memo[id(first)][1], **{s: to_dict(p) for s, (_, p) in stages.items()}}
 
 
 def _lookup(record: dict, key: str):
@@ -272,35 +295,66 @@ def _lookup(record: dict, key: str):
     return node
 
 
-def expand(spec: SweepSpec, raw: dict, out: str | Path) -> list[Trial]:
+def count_trials(spec: SweepSpec) -> int:
+    """The number of trials of ``spec``, the product of its axis lengths (no trial is made)."""
+    return math.prod(len(points) for _, points in spec.axes)
+
+
+def check_trials(spec: SweepSpec, max_trials: int = MAX_TRIALS) -> int:
+    """:func:`count_trials`, refused (one :class:`UserError`) above ``max_trials``."""
+    if isinstance(max_trials, bool) or not isinstance(max_trials, int) or max_trials < 1:
+        raise UserError(f"--max-trials must be an integer >= 1, got {max_trials!r}")
+    n = count_trials(spec)
+    if n > max_trials:
+        sizes = " x ".join(str(len(points)) for _, points in spec.axes)
+        raise UserError(
+            f"sweep {spec.name}: {sizes} grid values give {n:,} trials, more than {max_trials:,} "
+            f"(--max-trials {max_trials}): shorten the grid, or raise --max-trials"
+        )
+    return n
+
+
+def expand(
+    spec: SweepSpec,
+    raw: dict,
+    out: str | Path,
+    *,
+    max_trials: int = MAX_TRIALS,
+    progress: Progress | None = None,
+) -> list[Trial]:
     """The trials of ``spec``: the cartesian product of its axes (the last axis varies fastest), each
     checked by resolving its parameters (a wrong value is one :class:`UserError` naming the trial);
     a value is recorded as its section reads it (``0`` for a float key becomes ``0.0``), so the id
-    does not depend on how the YAML spells it."""
+    does not depend on how the YAML spells it.
+
+    More than ``max_trials`` trials are refused first (:func:`check_trials`), before any is made;
+    ``progress`` shows the checking (about a millisecond a trial)."""
+    n = check_trials(spec, max_trials)
     layout = SweepLayout(Path(os.path.abspath(out)))
     artifacts = os.path.abspath(spec.artifacts)
-    trials = []
-    for combo in itertools.product(*(points for _, points in spec.axes)):
-        overrides = dict(spec.fixed)
-        for (keys, _), point in zip(spec.axes, combo, strict=True):
-            overrides.update(zip(keys, point, strict=True))
-        where = ", ".join(f"{k}={_canonical(v)}" for k, v in overrides.items() if k in spec.grid_keys)
-        try:
-            stages = _stage_params(spec.kind, raw, spec.profile, overrides)
-        except ConfigError as exc:
-            raise ConfigError(f"sweep trial {where or '(the only one)'}: {exc}") from None
-        record = _record(stages)
-        typed = tuple((k, _lookup(record, k)) for k in spec.keys)
-        tid = trial_id(spec.kind, spec.profile, typed)
-        trials.append(
-            Trial(tid, spec.kind, spec.profile, typed, artifacts, str(layout.trial(tid)), raw, record)
-        )
-    ids = [t.trial_id for t in trials]
-    if len(set(ids)) < len(ids):
-        twice = next(t for t in trials if ids.count(t.trial_id) > 1)
-        raise UserError(
-            f"sweep {spec.name}: two grid points give the same parameters {dict(twice.overrides)}"
-        )
+    trials, seen, bases = [], {}, {}
+    with one_bar(progress, f"sweep {spec.name}: checking {n:,} trials", n) as update:
+        steps = _resolvers(spec.kind, raw, spec.profile)  # the params file's layers, checked once
+        for combo in itertools.product(*(points for _, points in spec.axes)):
+            overrides = dict(spec.fixed)
+            for (keys, _), point in zip(spec.axes, combo, strict=True):
+                overrides.update(zip(keys, point, strict=True))
+            try:
+                stages = _stage_params(spec.kind, raw, spec.profile, overrides, steps)
+            except ConfigError as exc:
+                where = ", ".join(f"{k}={_canonical(v)}" for k, v in overrides.items() if k in spec.grid_keys)
+                raise ConfigError(f"sweep trial {where or '(the only one)'}: {exc}") from None
+            record = _record(stages, bases)
+            typed = tuple((k, _lookup(record, k)) for k in spec.keys)
+            tid = trial_id(spec.kind, spec.profile, typed)
+            if tid in seen:
+                raise UserError(f"sweep {spec.name}: two grid points give the same parameters {dict(typed)}")
+            seen[tid] = True
+            trials.append(
+                Trial(tid, spec.kind, spec.profile, typed, artifacts, str(layout.trial(tid)), raw, record)
+            )
+            if len(trials) % 50 in (0, 1) or len(trials) == n:  # the first, then every 50th
+                update(len(trials))
     return trials
 
 
@@ -321,9 +375,9 @@ def prepare_root(trial: Trial, own_map: str | None = None) -> ArtifactLayout:
     base, root = ArtifactLayout(Path(trial.artifacts)), ArtifactLayout(Path(trial.folder))
     if not base.scene().exists():
         raise ArtifactError(
-            f"base artifacts {base.root}: no {base.scene().name}; run `ckmtool gen-data` there first"
+            f"base artifacts {base.root}: no {base.scene().name}; run {hint('gen-data', *(('--profile', trial.profile) if trial.profile else ()), out=base.root)} first"
         )
-    root.ckm_dir.mkdir(parents=True, exist_ok=True)
+    make_dirs(root.ckm_dir)
     _link(root.data_dir, base.data_dir)
     if base.ckm_dir.is_dir():
         for entry in sorted(base.ckm_dir.iterdir()):
@@ -395,6 +449,16 @@ class Engine(Protocol):
     def map(self, fn: Callable, items: list) -> Iterator[tuple[int, Any]]: ...
 
 
+MAX_JOBS = 1024
+"""Most trials at a time (``--jobs``: processes, or the CPUs of a local Ray instance)."""
+
+
+def check_jobs(jobs) -> None:
+    """Refuse a ``--jobs`` that is not an integer in [1, :data:`MAX_JOBS`]."""
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or not 1 <= jobs <= MAX_JOBS:
+        raise UserError(f"--jobs must be an integer in [1, {MAX_JOBS}], got {_short(jobs)}")
+
+
 @dataclass(frozen=True)
 class LocalEngine:
     """This machine: ``jobs`` worker processes (``concurrent.futures``, fresh ``spawn`` processes,
@@ -403,8 +467,7 @@ class LocalEngine:
     jobs: int = 1
 
     def __post_init__(self):
-        if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
-            raise UserError(f"--jobs must be an integer >= 1, got {self.jobs!r}")
+        check_jobs(self.jobs)
 
     def map(self, fn, items):
         if self.jobs == 1 or len(items) <= 1:
@@ -436,6 +499,13 @@ LOCAL_RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUS
 them at import: no usage report, and single-node mode, in which Ray's node address is 127.0.0.1 and
 its servers listen on loopback only (../shared/ray-notes.md; Ray's ``ray_constants``)."""
 
+RAY_QUIET = {"log_to_driver": False, "logging_level": logging.WARNING}
+"""``ray.init`` options of every Ray run: no INFO lines, and the workers' output stays in Ray's logs
+(a trial returns its rows; its errors come back as :class:`TrialFailed`)."""
+
+RAY_CONNECT_TIMEOUT_S = 5.0
+"""How long a cluster address (``--address``, ``RAY_ADDRESS``) may take to accept a connection before
+the sweep stops with one line: Ray itself would retry an address that does not answer for minutes. [s]"""
 
 RAY_MISSING = "--engine ray needs Ray: pip install 'ckmtool[ray]'"
 
@@ -451,17 +521,91 @@ def _import_ray(local: bool):
     return ray
 
 
+def cluster_endpoint(address: str) -> tuple[str, int] | None:
+    """``(host, port)`` of a cluster address, ``host:port`` (the head's GCS port) or
+    ``ray://host:port`` (Ray Client); None for Ray's own ``auto``. Anything else is a :class:`UserError`."""
+    if address == "auto":
+        return None
+    text = address.removeprefix("ray://")
+    host, sep, port = text.rpartition(":")
+    host = host.removeprefix("[").removesuffix("]")  # [::1]:6379
+    if "://" in text or "/" in text or not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise UserError(
+            f"--address {_short(address)}: expected host:port (the head's GCS port, e.g. 10.0.0.5:6379), "
+            "ray://host:port (Ray Client) or auto"
+        )
+    return host, int(port)
+
+
+def check_reachable(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """Refuse, in at most ``timeout_s``, a cluster address that accepts no TCP connection: one
+    :class:`UserError` ``cannot reach the Ray cluster at <address> (<why>) ...``. Ray's own answer
+    would come minutes later, or as a token-authentication error that does not say the cluster is
+    not there."""
+    endpoint = cluster_endpoint(address)
+    if endpoint is None:
+        return
+    try:
+        with socket.create_connection(endpoint, timeout=timeout_s):
+            pass
+    except OSError as exc:
+        why = (
+            f"no answer within {timeout_s:g} s" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
+        )
+        raise UserError(
+            f"cannot reach the Ray cluster at {address} ({why}): start it (ray start --head) or fix "
+            "--address / RAY_ADDRESS"
+        ) from None
+
+
+@functools.cache
+def _session_token() -> str:
+    """The token of this process's local Ray instances (one per process: Ray's client keeps the
+    first token it reads)."""
+    return secrets.token_hex(32)
+
+
+def _local_session(temp_dir: str) -> dict[str, str | None]:
+    """Keep a local instance's files in ``temp_dir``, not in the user's HOME: its token-authentication
+    token (``RAY_AUTH_TOKEN_PATH``, a 0600 file, instead of ``~/.ray/auth_token``) and a HOME of its
+    own for Ray's processes (holding an empty ``ray_bootstrap_config.yaml``, without which Ray's
+    usage module probes the cloud-metadata address). Sets them in ``os.environ`` for ``ray.init``,
+    whose processes (and the workers they start) inherit them, and returns the previous values, put
+    back as soon as Ray has started (:func:`_restore`)."""
+    home = Path(temp_dir) / "home"
+    home.mkdir(exist_ok=True)
+    (home / "ray_bootstrap_config.yaml").touch()
+    token = Path(temp_dir) / "auth_token"
+    fd = os.open(token, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as handle:
+        handle.write(_session_token())
+    env = {"RAY_AUTH_TOKEN_PATH": str(token), "HOME": str(home)}
+    previous = {key: os.environ.get(key) for key in env}
+    os.environ.update(env)
+    return previous
+
+
+def _restore(previous: dict[str, str | None]) -> None:
+    for key, value in previous.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
+
+
 @dataclass(frozen=True)
 class RayEngine:
     """Ray core tasks, one CPU each (``ray.remote(num_cpus=1)``), results taken as they finish
-    (``ray.wait``).
+    (``ray.wait``); no INFO lines (:data:`RAY_QUIET`).
 
-    ``address`` (else ``RAY_ADDRESS``) connects to a running cluster and passes nothing else; without
-    one a new local instance starts on loopback (:data:`LOCAL_RAY_ENV`, ``address="local"``, so that
-    no stray cluster takes the run) with ``num_cpus`` CPUs (None: all) and its session files in
-    ``temp_dir`` (None: a fresh short folder under the system's temporary folder, removed afterwards;
-    Unix socket paths there must stay under ~107 characters). Ray is shut down at the end, whatever
-    happens.
+    ``address`` (else ``RAY_ADDRESS``) connects to a running cluster and passes nothing else; an
+    address that does not answer is one error line within :data:`RAY_CONNECT_TIMEOUT_S`
+    (:func:`check_reachable`). Without one a new local instance starts on loopback
+    (:data:`LOCAL_RAY_ENV`, ``address="local"``, so that no stray cluster takes the run) with
+    ``num_cpus`` CPUs (None: all) and its session files, token and HOME in ``temp_dir``
+    (:func:`_local_session`; None: a fresh short folder under the system's temporary folder, removed
+    afterwards; Unix socket paths there must stay under ~107 characters). Ray is shut down at the
+    end, whatever happens, and the environment put back.
     """
 
     address: str | None = None
@@ -475,17 +619,35 @@ class RayEngine:
                 "--jobs sets the CPUs of a local Ray instance; a cluster (--address or RAY_ADDRESS) has its own"
             )
 
+    def check(self) -> None:
+        """What can be checked before anything is written: the cluster address answers."""
+        if self.address:
+            check_reachable(self.address)
+
     def map(self, fn, items):
         address = self.address
         ray = _import_ray(local=address is None)
-        own_tmp = None
-        if address:
-            ray.init(address=address)
-        else:
-            temp_dir = self.temp_dir or (own_tmp := tempfile.mkdtemp(prefix="ckmray-"))
-            ray.init(address="local", num_cpus=self.num_cpus, include_dashboard=False, _temp_dir=temp_dir)
-        pending = []
+        own_tmp, previous, pending, session = None, {}, [], False
         try:
+            if address:
+                self.check()
+                try:
+                    ray.init(address=address, **RAY_QUIET)
+                except Exception as exc:  # Ray's errors here vary (connection, token, version)
+                    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                    raise UserError(f"cannot connect to the Ray cluster at {address}: {text}") from None
+            else:
+                temp_dir = self.temp_dir or (own_tmp := tempfile.mkdtemp(prefix="ckmray-"))
+                previous, session = _local_session(temp_dir), True
+                ray.init(
+                    address="local",
+                    num_cpus=self.num_cpus,
+                    include_dashboard=False,
+                    _temp_dir=temp_dir,
+                    **RAY_QUIET,
+                )
+                _restore(previous)  # Ray's processes keep them; this process needs them no more
+                previous = {}
             task = ray.remote(num_cpus=1)(fn)
             refs = {task.remote(item): i for i, item in enumerate(items)}
             pending = list(refs)
@@ -500,9 +662,14 @@ class RayEngine:
         finally:
             for ref in pending:
                 ray.cancel(ref, force=True)
-            ray.shutdown()
+            if ray.is_initialized():
+                ray.shutdown()
+            _restore(previous)
             if own_tmp is not None:
                 shutil.rmtree(own_tmp, ignore_errors=True)
+            elif session:  # the caller's temp_dir: remove what this run put there
+                shutil.rmtree(Path(self.temp_dir) / "home", ignore_errors=True)
+                Path(self.temp_dir, "auth_token").unlink(missing_ok=True)
 
 
 def make_engine(name: str, *, jobs: int | None = None, address: str | None = None) -> Engine:
@@ -514,12 +681,14 @@ def make_engine(name: str, *, jobs: int | None = None, address: str | None = Non
     if name == "ray":
         import importlib.util
 
-        if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
-            raise UserError(f"--jobs must be an integer >= 1, got {jobs!r}")
+        if jobs is not None:
+            check_jobs(jobs)
         if importlib.util.find_spec("ray") is None:  # before anything is written
             raise UserError(RAY_MISSING)
-        return RayEngine(address=address, num_cpus=jobs)
-    raise UserError(f"--engine must be local or ray, got {name!r}")
+        engine = RayEngine(address=address, num_cpus=jobs)
+        engine.check()  # an address that does not answer: one line, before anything is written
+        return engine
+    raise UserError(f"--engine must be local or ray, got {_short(name)}")
 
 
 # ------------------------------------------------------------------------------------------ the driver

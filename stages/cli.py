@@ -55,6 +55,9 @@ def main(
     """ckmtool command line."""
 
 
+# Every stage module is imported here (typer needs the signatures), so each imports only light modules
+# at the top and the heavy ones (torch, pandas, scikit-learn, ...) inside its command: `ckmtool --help`,
+# `--version` and every `<stage> --help` stay well under a second (benchmarks/cli_startup.py).
 for _name, _module in (
     ("gen-data", gen_data),
     ("train-ckm", train_ckm),

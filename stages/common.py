@@ -15,11 +15,12 @@ from typing import Annotated
 
 import typer
 import typer.core
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from ckmtool.config import ConfigError, read_params_file, resolve
 from ckmtool.errors import UserError
-from ckmtool.pipeline.params_doc import known_keys, section_keys
+from ckmtool.pipeline.params_doc import key_lines, known_keys
+
+# Only light modules at the top: every stage's --help imports this one (numpy, pandas, torch, the
+# library's config and rich's progress bars are imported where they are used).
 
 # ------------------------------------------------------------------------------------------ options
 ParamsOpt = Annotated[
@@ -28,7 +29,7 @@ ParamsOpt = Annotated[
 ]
 ProfileOpt = Annotated[
     str | None,
-    typer.Option("--profile", help="Overlay a profile from params.yaml (e.g. 'small' for demo/CI)."),
+    typer.Option("--profile", help="Overlay a profile of the parameter file (e.g. 'small' for demo/CI)."),
 ]
 OutOpt = Annotated[Path, typer.Option("--out", help="Artifacts root folder; the stage writes a sub-folder.")]
 TruthOpt = Annotated[
@@ -39,18 +40,10 @@ SeedOpt = Annotated[int | None, typer.Option("--seed", help="Master seed (base.s
 
 
 def set_help(*sections: str) -> str:
-    """Help of ``--set``: the accepted keys of ``sections`` with the first line of their docstring."""
-    from ckmtool.pipeline.params_doc import choices
-
-    def entry(key: str, doc: str) -> str:
-        accepted = choices(key)
-        doc = " ".join([doc, f"Choices: {', '.join(accepted)}." if accepted else ""]).strip()
-        return f"{key} ({doc})" if doc else key
-
-    keys = [entry(key, doc) for s in sections for key, doc in section_keys(s)]
+    """Help of ``--set``: short; the keys of ``sections`` are listed by ``--help-keys``."""
     return (
-        "Set any parameter, SECTION.KEY=VALUE (repeatable; VALUE is YAML, e.g. 0.5, true, [0, 5]); "
-        "flags win over --set. Keys: " + "; ".join(keys)
+        f"Set any parameter of the sections {', '.join(sections)}: SECTION.KEY=VALUE (repeatable; VALUE "
+        "is YAML, e.g. 0.5, true, [0, 5]); flags win over --set. The keys: --help-keys."
     )
 
 
@@ -59,9 +52,34 @@ def SetOpt(*sections: str):  # noqa: N802  (a type factory, used like the Opt al
     return Annotated[list[str] | None, typer.Option("--set", help=set_help(*sections), metavar="KEY=VALUE")]
 
 
+def print_keys(ctx: typer.Context, value: bool) -> None:
+    """``--help-keys``: the keys ``--set`` accepts (the command's :func:`stage` ``sections``), one a
+    line with the first sentence of its docstring and its choices (:func:`key_lines`), then exit."""
+    if not value or ctx.resilient_parsing:
+        return
+    for line in key_lines(getattr(ctx.command.callback, "sections", ())):
+        typer.echo(line)
+    raise typer.Exit()
+
+
+HelpKeysOpt = Annotated[
+    bool,
+    typer.Option(
+        "--help-keys",
+        is_eager=True,
+        callback=print_keys,
+        help="List the keys --set accepts, one a line (what each is, its choices), and exit.",
+    ),
+]
+"""The ``--help-keys`` flag of a stage with ``--set`` (the command never sees its value)."""
+
+
 def parse_sets(items: list[str] | None, sections: tuple[str, ...]) -> dict:
-    """``{"section.key": value}`` from ``--set`` items; unknown keys are a :class:`UserError`."""
-    import yaml
+    """``{"section.key": value}`` from ``--set`` items; unknown keys are a :class:`UserError`.
+
+    Values are read by :func:`ckmtool.yamlio.load_text` (no aliases, no duplicate keys, bounded
+    size and depth); messages quote at most a short prefix of what was given."""
+    from ckmtool import yamlio
 
     known = known_keys(sections)
     out = {}
@@ -69,13 +87,16 @@ def parse_sets(items: list[str] | None, sections: tuple[str, ...]) -> dict:
         key, sep, text = item.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise UserError(f"--set {item!r}: write SECTION.KEY=VALUE")
+            raise UserError(f"--set {yamlio.short_repr(item)}: write SECTION.KEY=VALUE")
         if key not in known:
-            raise UserError(f"--set {key}: unknown key for this stage (see --help for the accepted keys)")
+            shown = key if len(key) <= 80 else key[:77] + "..."
+            raise UserError(
+                f"--set {shown}: unknown key for this stage (--help-keys lists the accepted keys)"
+            )
         try:
-            out[key] = yaml.safe_load(text) if text.strip() else ""
-        except yaml.YAMLError:
-            raise UserError(f"--set {key}: cannot read value {text!r}") from None
+            out[key] = yamlio.load_text(text, f"--set {key}", lines=False) if text.strip() else ""
+        except yamlio.YamlSyntaxError:
+            raise UserError(f"--set {key}: cannot read value {yamlio.short_repr(text)}") from None
     return out
 
 
@@ -93,6 +114,8 @@ def load_params(
     ``sets`` (``--set`` items, keys of ``set_sections``, default ``base`` and ``section``) are applied
     first, then ``overrides`` (the stage's flags: ``{"section.key": value or None}``).
     """
+    from ckmtool.config import read_params_file, resolve
+
     raw = read_params_file(params_path)
     merged = parse_sets(sets, set_sections or ("base", section))
     merged.update({k: v for k, v in (overrides or {}).items() if v is not None})
@@ -142,6 +165,8 @@ def progress_bars(*tasks: tuple[str, int]) -> Iterator[list[Callable[[int, int],
 
     This is the ``progress`` callable of :mod:`ckmtool.pipeline.support`.
     """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
     disable = os.environ.get("CKMTOOL_NO_PROGRESS") == "1"
     columns = (
         TextColumn("[bold]{task.description}"),
@@ -165,7 +190,7 @@ def progress_bars(*tasks: tuple[str, int]) -> Iterator[list[Callable[[int, int],
 # ------------------------------------------------------------------------------------------ errors
 EXPECTED_ERRORS: tuple[type[BaseException], ...] = (
     UserError,
-    ConfigError,
+    # ckmtool.config.ConfigError is a UserError (not imported here: the module is heavy)
     OSError,  # file system (FileNotFoundError included)
 )
 """What becomes one ``error:`` line and exit code 2; anything else is a bug and keeps its traceback."""
@@ -175,21 +200,16 @@ INTERRUPTED = "interrupted; rerun the same command to resume"
 """The one line printed on Ctrl-C (exit code 130, as a shell reports SIGINT)."""
 
 
-def _folders(root: Path | None) -> set[Path]:
-    if root is None or not root.is_dir():
-        return set()
-    return {root, *(p for p in root.rglob("*") if p.is_dir())}
-
-
-def _remove_new_empty_folders(root: Path | None, before: set[Path]) -> None:
-    """Remove the folders a failed stage created and left empty (deepest first)."""
-    for folder in sorted(_folders(root) - before, key=lambda p: len(p.parts), reverse=True):
+def _remove_new_empty_folders(created: list[Path]) -> None:
+    """Remove the folders a failed stage created itself (:func:`ckmtool.artifacts.record_created`)
+    and left empty, deepest first: never a folder that was there before the stage started or that
+    another process made meanwhile, never one with anything in it."""
+    for folder in sorted(set(created), key=lambda p: len(p.parts), reverse=True):
         try:
-            folder.rmdir()  # only succeeds when empty
+            if not folder.is_symlink():
+                folder.rmdir()  # only succeeds when empty
         except OSError:
             pass
-    if root is not None and root not in before and root.is_dir() and not any(root.iterdir()):
-        root.rmdir()
 
 
 def warning_lines(caught: list[warnings.WarningMessage]) -> list[str]:
@@ -211,25 +231,25 @@ def warning_lines(caught: list[warnings.WarningMessage]) -> list[str]:
 
 def report_errors(func):
     """Turn expected failures (:data:`EXPECTED_ERRORS`) into one ``error: ...`` line on stderr, exit 2,
-    and Ctrl-C into :data:`INTERRUPTED`, exit 130; either way the empty folders the stage created
-    under its ``out`` folder are removed (no half-made output)."""
+    and Ctrl-C into :data:`INTERRUPTED`, exit 130; either way the folders the stage itself created
+    and left empty are removed (no half-made output; :func:`_remove_new_empty_folders`)."""
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
-        out = kwargs.get("out")
-        root = Path(out) if out is not None else None
-        before = _folders(root) | ({root} if root is not None and root.exists() else set())
-        try:
-            return func(*args, **kwargs)
-        except EXPECTED_ERRORS as exc:
-            _remove_new_empty_folders(root, before)
-            message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            typer.echo(f"error: {message}", err=True)
-            raise typer.Exit(code=2) from None
-        except KeyboardInterrupt:
-            _remove_new_empty_folders(root, before)
-            typer.echo(INTERRUPTED, err=True)
-            raise typer.Exit(code=130) from None
+        from ckmtool.artifacts import record_created
+
+        with record_created() as created:
+            try:
+                return func(*args, **kwargs)
+            except EXPECTED_ERRORS as exc:
+                _remove_new_empty_folders(created)
+                message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                typer.echo(f"error: {message}", err=True)
+                raise typer.Exit(code=2) from None
+            except KeyboardInterrupt:
+                _remove_new_empty_folders(created)
+                typer.echo(INTERRUPTED, err=True)
+                raise typer.Exit(code=130) from None
 
     return wrapper
 
@@ -251,14 +271,41 @@ def collect_warnings(func):
     return wrapper
 
 
-def stage(flags: dict[str, str] | None = None):
-    """Decorator of a stage command: :func:`report_errors` inside :func:`collect_warnings`, and
-    ``flags`` (parameter name -> ``params.yaml`` key) recorded for :func:`flag_overrides` and
-    :class:`StageCommand`'s ``--help``."""
+def with_invocation(func, artifacts: str | None = "out"):
+    """Run a command under its :class:`ckmtool.invocation.Invocation` (its ``params``, ``profile``
+    and the artifacts root, the parameter named ``artifacts``; None: the command has none), so that
+    the library's "run X" hints repeat them (:func:`ckmtool.invocation.hint`)."""
+    from ckmtool.invocation import Invocation, invoked
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        root = kwargs.get(artifacts) if artifacts else None
+        invocation = Invocation(
+            params=kwargs.get("params"),
+            profile=kwargs.get("profile"),
+            out=Path(root) if root is not None else None,
+        )
+        with invoked(invocation):
+            return func(*args, **kwargs)
+
+    return wrapper
+
+
+def stage(
+    flags: dict[str, str] | None = None,
+    *,
+    sections: tuple[str, ...] = (),
+    artifacts: str | None = "out",
+):
+    """Decorator of a stage command: :func:`report_errors` inside :func:`collect_warnings`, run
+    :func:`with_invocation` (``artifacts``: the parameter that is the artifacts root, None for none),
+    and ``flags`` (parameter name -> ``params.yaml`` key) and ``sections`` (what its ``--set``
+    reads, listed by ``--help-keys``) recorded for :func:`flag_overrides` and :class:`StageCommand`."""
 
     def decorate(func):
-        wrapped = collect_warnings(report_errors(func))
+        wrapped = collect_warnings(report_errors(with_invocation(func, artifacts)))
         wrapped.flags = dict(flags or {})
+        wrapped.sections = tuple(sections)
         return wrapped
 
     return decorate
@@ -288,7 +335,7 @@ def _lookup(mapping, key: str):
 
 def _show(value) -> str:
     if isinstance(value, list | tuple):
-        return ",".join(_show(v) for v in value)
+        return ",".join(_show(v) for v in value) if value else "''"  # an empty list: the flag's ''
     if value is None:
         return "none"
     return str(value).lower() if isinstance(value, bool) else str(value)
@@ -315,18 +362,23 @@ def describe_defaults(command, args: list[str]) -> None:
     """Fill each flag's ``[default: ...]`` with its effective value (:func:`effective_default`)
     from the ``--params`` file (``params.yaml``) and ``--profile`` named in ``args``, with the other
     profiles' values where they differ, and append the accepted values of enumerated keys."""
-    from ckmtool.config import RUNS_KEY, policy_runs
-    from ckmtool.pipeline.params_doc import choices
+    from ckmtool.pipeline.params_doc import choices, policy_run_names, raw_params
 
     flags = getattr(command.callback, "flags", {})
     path = Path(_option_value(args, "--params") or "params.yaml")
     profile = _option_value(args, "--profile")
-    try:
-        raw = read_params_file(path)
-    except (ConfigError, OSError):
-        raw, path = {}, Path("built-in defaults")
-    names = [profile] if profile else sorted(raw.get("profiles") or {})
+    raw = raw_params(path)
+    if not raw:
+        path = Path("built-in defaults")
+    profiles = raw.get("profiles")
+    profiles = sorted(map(str, profiles)) if isinstance(profiles, dict) else []
+    names = [profile] if profile else profiles
     for param in command.params:
+        if param.name == "profile" and getattr(param, "_ckmtool_help", None) is None:
+            param._ckmtool_help = param.help or ""
+            param.help = (
+                f"{param.help} Choices: {', '.join(profiles) or 'none'} (the profiles of {path.name})."
+            )
         key = flags.get(param.name)
         if key is None or getattr(param, "_ckmtool_help", None) is not None:
             continue
@@ -340,11 +392,11 @@ def describe_defaults(command, args: list[str]) -> None:
         if accepted:
             param.help = f"{param.help} Choices: {', '.join(accepted)}."
         if key == "evaluate.policies":
-            runs = ", ".join(policy_runs(raw)) if RUNS_KEY in raw else "none"
+            runs = ", ".join(policy_run_names(raw) or ["none"])
             param.help = (
                 f"{param.help} Accepted: planner, greedy, planner-<knowledge>-cep<k>, "
                 f"greedy-<knowledge>-cep<k> (knowledge: {', '.join(choices('train_policy.knowledge'))}) "
-                f"and trained runs <knowledge>-cep<k> (folders under <out>/policy/; {RUNS_KEY}: {runs})."
+                f"and trained runs <knowledge>-cep<k> (folders under <out>/policy/; train_policy_runs: {runs})."
             )
 
 
@@ -360,10 +412,17 @@ class StageCommand(typer.core.TyperCommand):
         return super().format_help(ctx, formatter)
 
 
+MAX_THREADS = 1024
+"""Most torch CPU threads of a stage (``--threads``); far above any machine's cores."""
+
+
 def set_threads(threads: int) -> None:
-    """torch CPU threads of a stage (``--threads``, at least 1)."""
+    """torch CPU threads of a stage (``--threads``, 1 to :data:`MAX_THREADS`), checked before torch
+    is asked for them."""
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise UserError(f"--threads must be an integer >= 1, got {threads!r}")
+    if threads > MAX_THREADS:
+        raise UserError(f"--threads must be <= {MAX_THREADS}, got {threads}")
     import torch
 
     torch.set_num_threads(threads)

@@ -19,6 +19,7 @@ from typing import Annotated
 import typer
 
 from stages.common import (
+    HelpKeysOpt,
     OutOpt,
     ParamsOpt,
     ProfileOpt,
@@ -45,7 +46,7 @@ FLAGS = {
 """Each flag's params.yaml key (shown with its effective default in --help)."""
 
 
-@stage(FLAGS)
+@stage(FLAGS, sections=SECTIONS)
 def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
@@ -74,6 +75,7 @@ def command(
     ] = None,
     threads: Annotated[int, typer.Option(help="torch CPU threads. [count]")] = 1,
     sets: EvalCkmSetOpt = None,
+    help_keys: HelpKeysOpt = False,
 ) -> None:
     """Score every gain predictor against the truth for a sweep of positioning errors (CEP)."""
     set_threads(threads)

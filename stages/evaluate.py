@@ -15,6 +15,7 @@ from typing import Annotated
 import typer
 
 from stages.common import (
+    HelpKeysOpt,
     OutOpt,
     ParamsOpt,
     ProfileOpt,
@@ -39,7 +40,7 @@ SUMMARY_COLUMNS = ["policy", "n", "success_rate", "flight_time_success_s", "flig
 """Columns of the summary printed after the run."""
 
 
-@stage(FLAGS)
+@stage(FLAGS, sections=SECTIONS)
 def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
@@ -73,6 +74,7 @@ def command(
     ] = None,
     threads: Annotated[int, typer.Option(help="torch CPU threads. [count]")] = 1,
     sets: EvaluateSetOpt = None,
+    help_keys: HelpKeysOpt = False,
 ) -> None:
     """Evaluate trained policies on the same seeded layouts (mean and 95 % CI)."""
     set_threads(threads)

@@ -18,7 +18,7 @@ import typer
 from stages.common import echo_written, stage
 
 
-@stage()
+@stage(artifacts="artifacts")  # its --out is the SB3 file; the artifacts root is --artifacts
 def command(
     run: Annotated[
         str, typer.Argument(help="Trained policy run, e.g. 'pec-cep5' (a folder of <artifacts>/policy/).")

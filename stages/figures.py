@@ -1,7 +1,8 @@
 """Stage ``figures``: every figure from the Parquet artifacts that exist (PNG + SVG).
 
 Inputs: ``<out>/ckm_eval/cep_sweep.parquet``, ``<out>/ckm_eval/predictions.parquet``,
-``<out>/policy/*/episodes.parquet``, ``<out>/eval/{episodes,trajectories,summary}.parquet`` and the
+``<out>/policy/*/episodes.parquet`` (Fig. 9: the training roll-outs, with sampled actions, and the
+evaluation's deterministic result), ``<out>/eval/{episodes,trajectories,summary}.parquet`` and the
 scenes ``<out>/data/scene.parquet`` / ``scene_damaged.parquet`` (each figure when its inputs exist).
 Outputs: ``<out>/figures/*.png|svg`` (``--eval <folder>``: that evaluation, into ``figures-<folder>/``).
 Nothing is recomputed here: a figure is a view of a table. Logic: :mod:`ckmtool.pipeline.figures`.

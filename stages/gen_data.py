@@ -12,8 +12,8 @@ from typing import Annotated
 
 import typer
 
-from ckmtool.pipeline import gen_data
 from stages.common import (
+    HelpKeysOpt,
     OutOpt,
     ParamsOpt,
     ProfileOpt,
@@ -41,7 +41,7 @@ FLAGS = {
 """Each flag's params.yaml key (shown with its effective default in --help)."""
 
 
-@stage(FLAGS)
+@stage(FLAGS, sections=SECTIONS)
 def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
@@ -74,8 +74,11 @@ def command(
         ),
     ] = None,
     sets: GenDataSetOpt = None,
+    help_keys: HelpKeysOpt = False,
 ) -> None:
     """Simulate the UAV-to-user channel along random flights (world model) and write Parquet tables."""
+    from ckmtool.pipeline import gen_data
+
     overrides = flag_overrides(FLAGS, locals())
     base, section = load_params(params, "gen_data", profile=profile, overrides=overrides, sets=sets)
     echo_written(gen_data.run(base, section, out, progress=progress_bars))

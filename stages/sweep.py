@@ -54,6 +54,13 @@ def command(
     resume: Annotated[
         bool, typer.Option(help="Keep the trials whose result file is valid; run only the others.")
     ] = False,
+    max_trials: Annotated[
+        int,
+        typer.Option(
+            help="Refuse a grid of more trials than this, before any trial is made (the trial count "
+            "is the product of the axis lengths). [count]"
+        ),
+    ] = 10_000,
 ) -> None:
     """Run a grid of trials (knowledge, CEP, seeds, any parameter key) and summarise it over seeds."""
     from ckmtool import sweep
@@ -64,7 +71,8 @@ def command(
     spec_ = sweep.parse_spec(*sweep.read_spec(spec, params))
     engine_ = sweep.make_engine(engine, jobs=jobs, address=address)
     out = out or SweepLayout.default_root(Path(spec_.artifacts), spec_.name)
-    trials = sweep.expand(spec_, raw, out)
+    # counted before any trial is made (a huge grid stops here); the checking's bar shows the count
+    trials = sweep.expand(spec_, raw, out, max_trials=max_trials, progress=progress_bars)
     typer.echo(f"sweep {spec_.name}: {len(trials)} {spec_.kind} trial(s) on engine {engine} -> {out}")
     result = sweep.run_sweep(spec_, trials, engine_, out, resume=resume, progress=progress_bars)
     typer.echo(f"ran {len(result.ran)} trial(s), kept {len(result.skipped)} finished one(s)")

@@ -16,6 +16,7 @@ from typing import Annotated
 import typer
 
 from stages.common import (
+    HelpKeysOpt,
     OutOpt,
     ParamsOpt,
     ProfileOpt,
@@ -43,7 +44,7 @@ SEED_HELP = (
 )
 
 
-@stage(FLAGS)
+@stage(FLAGS, sections=SECTIONS)
 def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
@@ -60,7 +61,7 @@ def command(
     ] = None,
     episodes: Annotated[int | None, typer.Option(help="Training episodes. [count]")] = None,
     n_envs: Annotated[int | None, typer.Option(help="Missions stepped in parallel. [count]")] = None,
-    learning_rate: Annotated[float | None, typer.Option(help="Adam learning rate. [1]")] = None,
+    learning_rate: Annotated[float | None, typer.Option(help="Adam learning rate.")] = None,
     reward_shaping: Annotated[
         str | None, typer.Option(help="Reward shaping: none (the paper's reward) or potential-based.")
     ] = None,
@@ -85,6 +86,7 @@ def command(
         Path | None, typer.Option(help="Also write a TensorBoard log to this folder (needs `tensorboard`).")
     ] = None,
     sets: TrainPolicySetOpt = None,
+    help_keys: HelpKeysOpt = False,
 ) -> None:
     """Train a PPO policy (stable-baselines3) for the flight-time-minimisation mission."""
     set_threads(threads)

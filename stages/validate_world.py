@@ -14,6 +14,7 @@ from typing import Annotated
 import typer
 
 from stages.common import (
+    HelpKeysOpt,
     OutOpt,
     ParamsOpt,
     ProfileOpt,
@@ -37,7 +38,7 @@ FLAGS = {
 """Each flag's params.yaml key (shown with its effective default in --help)."""
 
 
-@stage(FLAGS)
+@stage(FLAGS, sections=SECTIONS)
 def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
@@ -47,6 +48,7 @@ def command(
     n_pairs: Annotated[int | None, typer.Option(help="(UAV, user) pairs per city. [count]")] = None,
     nlos_fraction: Annotated[float | None, typer.Option(help="Share of NLoS pairs. [0-1]")] = None,
     sets: ValidateSetOpt = None,
+    help_keys: HelpKeysOpt = False,
 ) -> None:
     """Compare the embedded world (base.channel, and with the validate_world.options_*) with Sionna RT."""
     from ckmtool.pipeline import validate_world

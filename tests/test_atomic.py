@@ -105,6 +105,45 @@ def test_only_exact_temporary_names_are_removed(tmp_path):
     assert all(is_temp_name(n) for n in stale) and not is_temp_name("data")
 
 
+@pytest.mark.parametrize("exchange", [True, False], ids=["renameat2", "two-renames"])
+def test_a_linked_target_is_refused_before_anything_is_made(tmp_path, monkeypatch, exchange):
+    if not exchange:
+        monkeypatch.setattr(artifacts, "_exchange", lambda a, b: False)
+    base = tmp_path / "base" / "data"
+    base.mkdir(parents=True)
+    (base / "a.parquet").write_text("the base artifacts' data")
+    root = tmp_path / "trial"
+    root.mkdir()
+    (root / "data").symlink_to(base, target_is_directory=True)
+    with pytest.raises(ArtifactError, match="is a symbolic link .* never writes through a link"):
+        with atomic_folder(root / "data", owned=lambda name: name.endswith(".parquet")):
+            raise AssertionError("the block must not run")
+    with pytest.raises(ArtifactError, match="is a symbolic link"):
+        artifacts.swap_in(tmp_path / "anything", root / "data")
+    assert (root / "data").is_symlink() and (base / "a.parquet").read_text() == "the base artifacts' data"
+    assert sorted(p.name for p in root.iterdir()) == ["data"]  # no .data.tmp- entry
+    assert sorted(p.name for p in base.parent.iterdir()) == ["data"]
+
+
+def test_make_dirs_records_only_the_folders_it_made(tmp_path):
+    (tmp_path / "there").mkdir()
+    with artifacts.record_created() as outer:
+        artifacts.make_dirs(tmp_path / "there")
+        with artifacts.record_created() as inner:
+            artifacts.make_dirs(tmp_path / "there" / "a" / "b")
+        artifacts.make_dirs(tmp_path / "there" / "a" / "b" / "c")
+        with atomic_folder(tmp_path / "there" / "out") as tmp:
+            (tmp / "f").write_text("x")
+    there = tmp_path / "there"
+    assert inner == [there / "a", there / "a" / "b"]
+    assert outer[:3] == [there / "a", there / "a" / "b", there / "a" / "b" / "c"]
+    assert outer[3].name.startswith(".out.tmp-") and not outer[3].exists()  # the swapped-in staging folder
+    artifacts.make_dirs(tmp_path / "unrecorded")  # no block open: nothing to record into
+    with pytest.raises(OSError):
+        (tmp_path / "file").write_text("x")
+        artifacts.make_dirs(tmp_path / "file" / "sub")
+
+
 def test_run_id_is_deterministic_and_follows_the_content():
     meta = {"stage": "s", "schema": "a", "params": {"x": 1}, "seed": 0}
     df = pd.DataFrame({"a": [1.0, 2.0], "b": ["x", "y"]})

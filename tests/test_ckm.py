@@ -226,11 +226,13 @@ def test_load_refuses_corrupt_or_foreign_files(tiny, tmp_path, damage, message):
     tiny[0].save(d)
     meta = json.loads((d / "ckm.json").read_text())
 
-    def rehash():
+    def rehash():  # a ckm.json re-sealed over the new weights: the check under test is the weights'
         import hashlib
 
+        from ckmtool.artifacts import seal
+
         meta["model_sha256"] = hashlib.sha256((d / "model.pt").read_bytes()).hexdigest()
-        (d / "ckm.json").write_text(json.dumps(meta))
+        (d / "ckm.json").write_text(json.dumps(seal(meta)))
 
     if damage == "no_dir":
         d = tmp_path / "absent"

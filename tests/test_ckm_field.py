@@ -19,7 +19,7 @@ import pandas as pd
 import pytest
 import torch
 
-from ckmtool.artifacts import ArtifactError
+from ckmtool.artifacts import ArtifactError, seal
 from ckmtool.ckm import Ckm, CkmTrainConfig, train_ckm
 from ckmtool.ckm.city import FEATURES, V_MAX, V_MIN, CityGeometry, city_features, knife_edge_j_db
 from ckmtool.ckm.field import FieldArchitecture
@@ -235,13 +235,14 @@ def test_field_ckm_save_load_round_trip(tiny_field, tmp_path):
         np.testing.assert_array_equal(
             loaded.predict_gain_db(uav, gu, ctx=ctx), ckm.predict_gain_db(uav, gu, ctx=ctx)
         )
-    # a ckm.json that claims the other architecture is refused (format version and weights shape)
+    # a ckm.json that claims the other architecture is refused (format version and weights shape),
+    # re-sealed: the checks under test come after the seal's
     meta["arch"] = "paper"
-    (tmp_path / "f" / "ckm.json").write_text(json.dumps(meta))
+    (tmp_path / "f" / "ckm.json").write_text(json.dumps(seal(meta)))
     with pytest.raises(ValueError, match="a paper CKM must have format version 1"):
         Ckm.load(tmp_path / "f")
     meta["arch"], meta["model_sha256"] = "field", "0" * 64
-    (tmp_path / "f" / "ckm.json").write_text(json.dumps(meta))
+    (tmp_path / "f" / "ckm.json").write_text(json.dumps(seal(meta)))
     with pytest.raises(ValueError, match="SHA-256 mismatch"):
         Ckm.load(tmp_path / "f")
 

@@ -191,7 +191,7 @@ def test_set_option_bad_keys(pipeline):
 
 
 def test_set_help_lists_the_stage_keys():
-    r = runner.invoke(app, ["eval-ckm", "--help"], env={"COLUMNS": "400"})
+    r = runner.invoke(app, ["eval-ckm", "--help-keys"], env={"COLUMNS": "400"})
     assert r.exit_code == 0
     assert "eval_ckm.ceps_m" in r.output and "base.radio.frequency_hz" in r.output
     assert "train_policy." not in r.output
@@ -328,7 +328,11 @@ def test_replicate_maps_are_checked(pipeline, tmp_path):
         "",
     ]
     shutil.rmtree(art / "ckm" / "plain-seed1")
-    _err(args, "needs ckm/plain-seed1: run `ckmtool train-ckm --kind plain --seed 1 --name plain-seed1`")
+    options = " ".join([*common[:-1], str(art)])  # the hint repeats --params, --profile and --out
+    _err(
+        args,
+        f"needs ckm/plain-seed1: run `ckmtool train-ckm {options} --kind plain --seed 1 --name plain-seed1`",
+    )
     shutil.copytree(art / "ckm" / "plain", art / "ckm" / "plain-seed1")  # seed 0 under a seed-1 name
     _err(args, "is not ckm/plain retrained with train_ckm.seed 1")
     _ok([*args, "--set", "eval_ckm.replicate_seeds=[]"])  # one seed: intervals over test users only

@@ -1,5 +1,6 @@
 import dataclasses
 import typing
+from pathlib import Path
 
 import pytest
 
@@ -227,3 +228,139 @@ def test_a_file_without_runs_has_none(tmp_path):
     p = tmp_path / "params.yaml"
     p.write_text("gen_data: {}\n")
     assert policy_runs(read_params_file(p)) == {}
+
+
+# ------------------------------------------------------------------------------------------ bounded input
+def _bomb(levels: int) -> str:
+    """``levels`` levels of ten aliases each: 10^levels values from a few hundred bytes."""
+    lines = ['a0: &a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, levels)]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        (_bomb(9), r"x\.yaml line 2: YAML aliases \(\*a0\) are not accepted"),
+        ("base:\n  seed: 1\n  seed: 2\n", r"x\.yaml line 3: duplicate key 'seed' \(first at line 2\)"),
+        ("{a: 1, b: 2, a: 3}\n", r"line 1: duplicate key 'a' \(first at line 1\)"),
+        ("[" * 100 + "]" * 100, "nested deeper than 64 levels"),
+        ("a: " + "1" * 5000 + "\n", r"x\.yaml: cannot read a value \(Exceeds the limit"),
+        ("a: [1, 2\n", r"x\.yaml is not valid YAML: while parsing a flow sequence \(line 2\)"),
+        ("!!python/object:os.system 1\n", "could not determine a constructor"),
+    ],
+)
+def test_yaml_inputs_that_cost_more_than_they_say_are_refused(text, match):
+    from ckmtool import yamlio
+
+    with pytest.raises(yamlio.YamlInputError, match=match):
+        yamlio.load_text(text, "x.yaml")
+
+
+def test_yaml_loader_reads_the_project_files_as_safe_load_does(params_file):
+    import yaml
+
+    from ckmtool import yamlio
+
+    root = Path(__file__).resolve().parents[1]
+    files = [params_file, root / "dvc.yaml", *sorted((root / "sweeps").glob("*.yaml"))]
+    assert len(files) > 2
+    for path in files:
+        assert yamlio.load_file(path) == yaml.safe_load(path.read_text()), path
+    assert yamlio.load_text("a: &x 1\nb: 2\n", "x") == {"a": 1, "b": 2}  # an anchor alone is inert
+    assert yamlio.load_text("\ufeffa: 1\n", "x") == {"a": 1}
+
+
+def test_yaml_files_not_utf8_or_too_large_are_one_line(tmp_path):
+    from ckmtool import yamlio
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_bytes(b"base:\n  seed: \xff\xfe\n")
+    with pytest.raises(ConfigError, match=rf"^{bad} is not UTF-8 text \(byte 14\)$"):
+        read_params_file(bad)
+    big = tmp_path / "big.yaml"
+    big.write_text("# " + "x" * yamlio.MAX_BYTES + "\n")
+    with pytest.raises(ConfigError, match="is larger than 1 MiB"):
+        read_params_file(big)
+
+
+def test_short_repr_never_renders_a_huge_value():
+    from ckmtool.config import short_repr
+
+    assert short_repr("ten") == "'ten'" and short_repr([1, 2]) == "[1, 2]" and short_repr((1,)) == "(1,)"
+    for huge in ("x" * 10**7, list(range(10**6)), {"a": [[1] * 1000] * 1000}, 10**4000):
+        text = short_repr(huge)
+        assert len(text) <= 80 and text.endswith("..."), text
+
+
+def test_messages_quote_a_short_prefix_of_a_huge_value(params_file):
+    raw = read_params_file(params_file)
+    with pytest.raises(ConfigError) as exc:
+        resolve(raw, "gen_data", overrides={"gen_data.n_uav_positions": "x" * 10**6})
+    assert len(str(exc.value)) < 200 and "expected an integer, got 'xxx" in str(exc.value)
+    with pytest.raises(ConfigError) as exc:
+        resolve(raw, "gen_data", overrides={"gen_data.n_uav_positions": [[0] * 1000] * 1000})
+    assert len(str(exc.value)) < 200
+
+
+def test_bounds_name_real_keys_and_the_defaults_lie_within_them(params_file):
+    from ckmtool.config import BOUNDS
+    from ckmtool.pipeline.params_doc import known_keys
+
+    known = known_keys(tuple(SECTIONS))
+    assert set(BOUNDS) <= set(known), set(BOUNDS) - set(known)
+    raw = read_params_file(params_file)
+    for section in SECTIONS:  # the project's file and each of its profiles resolve within the bounds
+        for profile in (None, *raw["profiles"]):
+            resolve(raw, section, profile=profile)
+
+
+@pytest.mark.parametrize(
+    "section, key, value, match",
+    [
+        ("gen_data", "base.channel_model.shadow_features", 10**9, "shadow_features must be <= 16384"),
+        ("gen_data", "base.channel_model.workers", 10**6, "workers must be <= 1024"),
+        ("gen_data", "base.scene.n_buildings", 10**6, "n_buildings must be <= 1000"),
+        ("gen_data", "gen_data.users_per_batch", 10**9, "users_per_batch must be <= 10000"),
+        ("train_policy", "train_policy.n_envs", 10**5, "train_policy.n_envs must be <= 4096, got 100000"),
+        ("train_policy", "train_policy.net_arch_pi", [64, 10**9], r"net_arch_pi\[1\] must be <= 8192"),
+        ("train_policy", "train_policy.net_arch_vf", [8] * 100, "net_arch_vf must have at most 64 entries"),
+        ("train_ckm", "train_ckm.model.batch_size", 10**9, "batch_size must be <= 1048576"),
+        ("train_ckm", "train_ckm.model.architecture.width", 10**9, "width must be <= 8192"),
+        ("train_ckm", "train_ckm.model.field.grid_cells_m", [0.01], "hold 40,000,800,004 values"),
+        ("eval_ckm", "eval_ckm.ceps_m", [0.0] * 5000, "ceps_m must have at most 1000 entries"),
+        ("evaluate", "evaluate.batch", 10**6, "evaluate.batch must be <= 4096"),
+        ("validate_world", "validate_world.n_pairs", 10**12, "n_pairs must be <= 10000000"),
+    ],
+)
+def test_resource_parameters_far_out_of_range_are_refused(params_file, section, key, value, match):
+    with pytest.raises(ConfigError, match=match):
+        resolve(read_params_file(params_file), section, overrides={key: value})
+
+
+def test_a_rollout_too_large_for_memory_is_refused(params_file):
+    raw = read_params_file(params_file)
+    with pytest.raises(ConfigError, match="a roll-out of n_envs x n_steps = 4096 x 100000"):
+        resolve(raw, "train_policy", overrides={"train_policy.n_envs": 4096, "train_policy.n_steps": 100_000})
+
+
+def test_bounds_are_in_the_field_docstrings():
+    """The field docstrings of the sections defined here state their bound (--help shows it)."""
+    from ckmtool.config import BOUNDS
+    from ckmtool.pipeline.params_doc import section_keys
+
+    documented = dict(section_keys("gen_data")) | dict(section_keys("eval_ckm")) | dict(section_keys("base"))
+    for key in ("base.scenario.n_users", "base.kinematics.t_max_slots", "base.channel_model.shadow_features"):
+        assert f"at most {BOUNDS[key].most}" in documented[key], key
+    for key in ("gen_data.users_per_batch", "eval_ckm.knn_neighbors", "eval_ckm.reference_draws"):
+        assert f"at most {BOUNDS[key].most}" in documented[key], key
+
+
+def test_resolver_validates_the_layers_once_and_resolves_like_resolve(params_file):
+    from ckmtool.config import resolver
+
+    raw = read_params_file(params_file)
+    apply = resolver(raw, "train_policy", profile="small")
+    for overrides in ({}, {"train_policy.seed": 3}, {"base.seed": 5, "train_policy.cep_m": 1.0}):
+        assert apply(overrides) == resolve(raw, "train_policy", profile="small", overrides=overrides)
+    assert raw == read_params_file(params_file)  # nothing written back into the raw mapping

@@ -209,7 +209,9 @@ def test_ctrl_c_prints_one_line_and_exits_130(tmp_path, params_file, monkeypatch
     from ckmtool.pipeline import gen_data
 
     def interrupted(*args, **kwargs):
-        (tmp_path / "new" / "data").mkdir(parents=True)  # the stage had started its output folder
+        from ckmtool.pipeline.support import ensure_writable
+
+        ensure_writable(tmp_path / "new" / "data")  # the stage had started its output folder
         raise KeyboardInterrupt
 
     monkeypatch.setattr(gen_data, "run", interrupted)

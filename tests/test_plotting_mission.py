@@ -301,3 +301,166 @@ def test_figures_stage_skips_missing_policies(tmp_path, traj, episodes, scene):
     )
     stems = {p.stem for p in figures.run(tmp_path) if p.suffix == ".png"}
     assert stems == {"fig10_power_payload"}
+
+
+def test_flight_time_vs_cep_with_one_cep_is_categorical(summary):
+    one = summary[summary.policy.isin(["oracle-cep0", "ckm-cep0"])]
+    one = pd.concat([one, one[one.policy == "oracle-cep0"].assign(policy="greedy")], ignore_index=True)
+    assert set(one.cep_m) == {0.0}
+    fig = pm.flight_time_vs_cep_figure(one)
+    for ax in fig.axes:
+        lo, hi = ax.get_xlim()
+        assert 2.5 < hi - lo < 4.0  # one unit per policy, not +-0.01 m around CEP 0
+        ticks = [t.get_text() for t in ax.get_xticklabels()]
+        assert sorted(ticks) == ["ckm-cep0", "greedy", "oracle-cep0"]
+        assert np.allclose(ax.get_xticks(), [0, 1, 2])
+        assert "only one CEP evaluated: 0 m" in ax.get_xlabel()
+        xs = sorted(float(x) for ln in ax.get_lines() for x in ln.get_xdata() if ln.get_linestyle() == "None")
+        assert np.allclose(sorted(set(xs)), [0, 1, 2])  # every point on its policy's tick
+    # each policy's point sits above its own name
+    ax = fig.axes[2]
+    at = dict(zip([t.get_text() for t in ax.get_xticklabels()], ax.get_xticks(), strict=True))
+    for policy, rate in zip(one.policy, one.success_rate, strict=True):
+        hits = [ln for ln in ax.get_lines() if list(ln.get_xdata()) == [at[policy]]]
+        assert any(np.isclose(ln.get_ydata()[0], 100 * rate) for ln in hits), policy
+
+
+# ------------------------------------------------------------------------------------------ Fig. 9
+def _training_log(success, flight_time_s=None, seed=None) -> pd.DataFrame:
+    success = np.asarray(success, bool)
+    n = len(success)
+    times = np.where(success, 50.0, 160.0) if flight_time_s is None else np.asarray(flight_time_s, float)
+    log = pd.DataFrame(
+        {
+            "episode": np.arange(n),
+            "timesteps": 160 * (np.arange(n) + 1),
+            "flight_time_s": times,
+            "reward": np.linspace(1.0, 2.0, n),
+            "success": success,
+            "served": 15,
+            "energy_j": 12.0,
+            "failed_attempts": 0,
+            "boundary_hits": 0,
+        }
+    )
+    return log if seed is None else log.assign(training_seed=seed)
+
+
+def _fig_text(fig) -> str:
+    return "\n".join(t.get_text() for t in fig.texts).replace("\n    ", " ")
+
+
+def test_fig9_success_is_the_training_rollouts_tail_not_one_episode():
+    from ckmtool.plotting import fig9_convergence, fig9_tail
+
+    # 100 sampled roll-outs: the last 20 hold 5 successes, the very last one failed
+    success = np.zeros(100, bool)
+    success[[80, 85, 90, 95, 98]] = True
+    fig = fig9_convergence(_training_log(success), action_std=1.0)
+    assert fig9_tail(100) == 20 and fig9_tail(40) == 20 and fig9_tail(10) == 10 and fig9_tail(4000) == 200
+    text = _fig_text(fig)
+    assert "training roll-outs (sampled actions), last 20 of 100 episodes: success 25% (5/20)" in text
+    assert "evaluate" not in text  # nothing claimed about the deterministic policy without its evaluation
+    ax = fig.axes[0]
+    curve = next(ln for ln in ax.get_lines() if ln.get_label().startswith("training roll-outs"))
+    assert "sampled actions, initial std 1" in curve.get_label() and "2-episode mean" in curve.get_label()
+    times = np.where(success, 50.0, 160.0)
+    assert np.allclose(curve.get_ydata(), pd.Series(times).rolling(2, min_periods=1).mean())
+    assert ax.get_xlabel() == "training episode (PPO)"
+    # several seeds: each seed's own tail, and their mean
+    other = success.copy()
+    other[60:] = True  # 20/20
+    fig = fig9_convergence(pd.concat([_training_log(success, seed=0), _training_log(other, seed=1)]))
+    assert "success 62%, mean over 2 seeds (5/20, 20/20)" in _fig_text(fig)
+
+
+def test_fig9_evaluate_line_is_the_deterministic_result():
+    from ckmtool.plotting import fig9_convergence
+
+    evaluated = dict(
+        n=20,
+        success_rate=0.75,
+        success_rate_low=0.53,
+        success_rate_high=0.89,
+        flight_time_capped_s=87.3,
+        n_seeds=1,
+        training_seeds="0",
+        truth="truth: world model",
+        t_max_s=160.0,
+    )
+    fig = fig9_convergence(
+        _training_log(np.zeros(40, bool)),
+        evaluated=evaluated,
+        warm_start="episode 0 starts from a warm start",
+    )
+    text = _fig_text(fig)
+    assert "last 20 of 40 episodes: success 0% (0/20)" in text
+    assert (
+        "evaluate (deterministic actions, 20 layouts; truth: world model): success 75%, 95 % CI 53%-89%"
+        in text
+    )
+    assert "mean completion time 87 s (failures as 160 s)" in text
+    assert "episode 0 starts from a warm start" in text
+    (line,) = [ln for ln in fig.axes[0].get_lines() if ln.get_label().startswith("evaluate")]
+    assert np.allclose(line.get_ydata(), 87.3) and "deterministic actions" in line.get_label()
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert legend[0].startswith("training roll-outs (sampled actions") and legend[1] == line.get_label()
+    # an evaluation of other trainings than the logs drawn says which ones it flew
+    fig = fig9_convergence(
+        pd.concat([_training_log(np.zeros(40, bool), seed=s) for s in (0, 1)]),
+        evaluated={**evaluated, "training_seeds": "0"},
+    )
+    assert "evaluate (deterministic actions, 20 layouts, training seed 0;" in _fig_text(fig)
+
+
+def test_warm_start_note_reads_the_kept_actor():
+    from ckmtool.pipeline.figures import warm_start_note
+
+    report = [  # dagger_select best: round 1's flights score the round-0 actor, the one kept
+        dict(round=0, flown_by="greedy", missions=40, success=1.0, epochs=20, kept=True),
+        dict(round=1, flown_by="actor", missions=40, success=0.85, epochs=20, kept=False),
+        dict(round=2, flown_by="actor", missions=40, success=0.75, epochs=0, kept=False),
+    ]
+    note = warm_start_note(report)
+    assert "behaviour cloning of greedy + 1 DAgger round" in note
+    assert "the kept actor's own deterministic flights: success 85% of 40 training layouts" in note
+    last = [dict(r, kept=False) for r in report[:2]]
+    last[1]["kept"] = True  # select last: no flights of the kept actor
+    assert "flights" not in warm_start_note(last)
+    assert warm_start_note([]) is None
+
+
+def test_figures_stage_fig9_shows_the_evaluation_of_its_run(
+    tmp_path, traj, episodes, summary, scene, monkeypatch
+):
+    import json
+
+    from ckmtool import plotting
+    from ckmtool.artifacts import provenance, write_table
+    from ckmtool.pipeline import figures
+
+    _write_artifacts(tmp_path, traj, episodes, summary, scene)
+    folder = tmp_path / "policy" / "oracle-cep0"
+    meta = provenance(stage="test", schema="policy_episodes", params={}, seed=0)
+    write_table(
+        _training_log(np.zeros(40, bool)), folder / "episodes.parquet", schema="policy_episodes", meta=meta
+    )
+    info = {"profile": "small", "architecture": {"log_std_init": 0.0}, "imitation": []}
+    (folder / "policy.json").write_text(json.dumps(info))
+    drawn = {}
+    save = plotting.save_figure
+    monkeypatch.setattr(
+        plotting, "save_figure", lambda fig, stem: drawn.setdefault(stem.name, fig) and save(fig, stem)
+    )
+    figures.run(tmp_path)
+    fig = drawn["fig9_convergence_oracle-cep0"]
+    row = summary.set_index("policy").loc["oracle-cep0"]
+    (line,) = [ln for ln in fig.axes[0].get_lines() if ln.get_label().startswith("evaluate")]
+    assert np.allclose(line.get_ydata(), row.flight_time_capped_s)
+    text = _fig_text(fig)
+    assert (
+        f"success {row.success_rate:.0%}, 95 % CI {row.success_rate_low:.0%}-{row.success_rate_high:.0%}"
+        in text
+    )
+    assert "initial std 1" in fig.legends[0].get_texts()[0].get_text()
+    assert "warm start" not in text

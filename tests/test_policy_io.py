@@ -158,6 +158,31 @@ def test_read_policy_info_checks_every_recorded_file(folder, name):
         read_policy_info(folder)
 
 
+@pytest.mark.parametrize(
+    "name", ["policy.json", "policy.pt", "vecnormalize.npz", "episodes.parquet", "notes.txt"]
+)
+def test_a_symbolic_link_in_the_folder_is_refused(folder, tmp_path, name):
+    """Even to a copy of the same bytes (the SHA-256 would match): the folder is read as it is."""
+    target = tmp_path / "elsewhere" / name
+    target.parent.mkdir()
+    if (folder / name).exists():
+        shutil.move(folder / name, target)
+    else:
+        target.write_text("a user's note")
+    (folder / name).symlink_to(target)
+    with pytest.raises(ArtifactError) as info:
+        load_policy(folder, OBS)
+    assert str(info.value) == (
+        f"policy {folder}: {name} is a symbolic link (to {target}); the files of this folder are read "
+        "only as they are: replace the link by the file, or retrain"
+    )
+    (folder / name).unlink()
+    if name != "notes.txt":
+        shutil.move(target, folder / name)
+    (folder.parent / "linked").symlink_to(folder, target_is_directory=True)  # the folder itself may be a link
+    assert read_policy_info(folder.parent / "linked")["files"]
+
+
 def test_read_policy_info_refuses_a_modified_seal_and_unknown_file_names(folder, tmp_path):
     info = json.loads((folder / "policy.json").read_text())
     (folder / "policy.json").write_text(json.dumps({**info, "knowledge": "pec"}))
@@ -227,11 +252,10 @@ def test_layout_keeps_policy_names_and_folder_keys_inside_the_root(tmp_path):
     layout = ArtifactLayout(tmp_path)
     assert layout.policy("pec-cep5") == tmp_path / "policy" / "pec-cep5"
     assert layout.resolve("ckm/robust-cep5") == tmp_path / "ckm" / "robust-cep5"
-    assert layout.resolve("ckm/../ckm/plain") == tmp_path / "ckm/../ckm/plain"  # stays inside: as given
     for name in ("../x", "/etc", "pec-cep5/..", ".", "", "a\\..\\b"):
         with pytest.raises(UserError, match="run name"):
             layout.policy(name)
-    for rel in ("../x", "/etc/passwd", "ckm/../../x", "", ".."):
+    for rel in ("../x", "/etc/passwd", "ckm/../../x", "", "..", "ckm/../ckm/plain"):  # no '..' at all
         with pytest.raises(UserError, match="evaluate.truth_ckm .* inside the artifacts root"):
             layout.resolve(rel, key="evaluate.truth_ckm")
 

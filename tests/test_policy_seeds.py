@@ -151,7 +151,10 @@ def test_two_training_seeds_through_the_cli(tmp_path):
     evaluate = ["evaluate", *c, "--policies", "planner,pec-cep5,os-cep5", "--n-episodes", "3", "--no-dynamic"]
     r = CliRunner().invoke(app, evaluate)
     assert r.exit_code == 2 and r.output.count("error:") == 1
-    assert "os-cep5-seed1" in r.output and "ckmtool train-policy --knowledge os --cep 5 --seed 1" in r.output
+    assert (
+        "os-cep5-seed1" in r.output
+        and f"train-policy {' '.join(c)} --knowledge os --cep 5 --seed 1" in r.output
+    )
     assert not (out / "eval").exists()
     _ok(["train-policy", *c, "--knowledge", "os", "--seed", "1", *tiny])
     _ok(evaluate)

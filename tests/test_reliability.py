@@ -535,7 +535,7 @@ def _(world):
     expect_error(
         _train_ckm_policy(world.fresh(), world),
         "knowledge 'ckm' needs a CKM",
-        "run `ckmtool train-ckm` first",
+        "(run `ckmtool train-ckm --params",
     )
 
 
@@ -591,7 +591,7 @@ def _(world):
     expect_error(
         ["evaluate", *world.args(out)],
         f"no trained policy for {runs} under {out / 'policy'}",
-        "`ckmtool train-policy --knowledge oracle --cep 0` for oracle-cep0",
+        f"`ckmtool train-policy {' '.join(map(str, world.args(out)))} --knowledge oracle --cep 0` for oracle-cep0",
         "or leave them out: --policies planner,greedy",
     )
 

@@ -160,8 +160,9 @@ def test_bad_specs_are_one_error_line_and_write_nothing(tmp_path, params_file, s
 def test_engine_choices_and_a_missing_ray(monkeypatch):
     with pytest.raises(UserError, match="--address needs --engine ray"):
         sweep.make_engine("local", address="127.0.0.1:6379")
-    with pytest.raises(UserError, match="--jobs must be an integer >= 1"):
-        sweep.make_engine("local", jobs=0)
+    for jobs in (0, 100_000):
+        with pytest.raises(UserError, match=r"--jobs must be an integer in \[1, 1024\]"):
+            sweep.make_engine("local", jobs=jobs)
     for key, value in sweep.LOCAL_RAY_ENV.items():  # the engine sets them: restored after the test
         monkeypatch.setenv(key, value)
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
@@ -347,3 +348,101 @@ def test_the_example_spec_expands():
         len(trials) == 21 and len(runs) == 7 and spec.profile == "fast" and spec.over == "train_policy.seed"
     )
     assert {t.record["train_policy"]["episodes"] for t in trials} == {2000}  # the fast profile's
+
+
+# ------------------------------------------------------------------------------------------ bounded sweeps
+def _grid_spec(n_axes: int, n_values: int) -> dict:
+    keys = ["train_policy.seed", "evaluate.layout_seed", "base.seed", "train_policy.n_epochs"]
+    keys += ["evaluate.n_episodes", "train_policy.dagger_rounds"]
+    return {
+        "kind": "policy",
+        "profile": "small",
+        "grid": {k: list(range(1, n_values + 1)) for k in keys[:n_axes]},
+    }
+
+
+def test_the_trial_count_is_the_product_of_the_axes_and_a_huge_grid_is_refused_at_once():
+    import time
+
+    spec = sweep.parse_spec(_grid_spec(6, 100), "huge", "test")
+    start = time.monotonic()
+    assert sweep.count_trials(spec) == 100**6
+    with pytest.raises(
+        UserError, match=r"100 x 100 x 100 x 100 x 100 x 100 grid values give 1,000,000,000,000"
+    ):
+        sweep.expand(spec, read_params_file(ROOT / "params.yaml"), "unused")
+    assert time.monotonic() - start < 1.0  # nothing was materialised
+    assert sweep.check_trials(spec, max_trials=10**12) == 10**12  # asked for: allowed
+    for bad in (0, -1, True):
+        with pytest.raises(UserError, match="--max-trials must be an integer >= 1"):
+            sweep.check_trials(spec, max_trials=bad)
+
+
+def test_checking_trials_is_fast_and_shows_progress():
+    """The params file's layers are validated once per sweep, not once per trial (1 000 trials took
+    24 s before; about 3 s now on a busy 2-core machine)."""
+    import time
+    from contextlib import contextmanager
+
+    import ckmtool.evaluation  # noqa: F401  (the sections' imports are not the sweep's cost)
+    import ckmtool.policy  # noqa: F401
+
+    calls = []
+
+    @contextmanager
+    def progress(*tasks):
+        calls.append(tasks)
+        yield [lambda done, total=None: calls.append(done) for _ in tasks]
+
+    spec = sweep.parse_spec(_grid_spec(3, 10), "thousand", "test")
+    start = time.monotonic()
+    trials = sweep.expand(spec, read_params_file(ROOT / "params.yaml"), "unused", progress=progress)
+    assert len(trials) == 1000 and len({t.trial_id for t in trials}) == 1000
+    assert time.monotonic() - start < 15.0
+    assert (
+        calls[0] == (("sweep thousand: checking 1,000 trials", 1000),) and calls[1] == 1 and calls[-1] == 1000
+    )
+
+
+def test_max_trials_flag_defaults_to_the_library_limit():
+    import inspect
+
+    from stages import sweep as stage
+
+    assert inspect.signature(stage.command).parameters["max_trials"].default == sweep.MAX_TRIALS
+
+
+@pytest.mark.parametrize(
+    "address, endpoint",
+    [
+        ("10.0.0.5:6379", ("10.0.0.5", 6379)),
+        ("ray://head:10001", ("head", 10001)),
+        ("[::1]:6379", ("::1", 6379)),
+    ],
+)
+def test_cluster_addresses_are_parsed(address, endpoint):
+    assert sweep.cluster_endpoint(address) == endpoint
+
+
+@pytest.mark.parametrize("address", ["head", "head:port", "http://head:8265", "head:0", "head:99999"])
+def test_malformed_cluster_addresses_are_one_line(address):
+    with pytest.raises(UserError, match="expected host:port"):
+        sweep.cluster_endpoint(address)
+
+
+def test_an_unreachable_cluster_is_one_clear_line_within_seconds(monkeypatch):
+    import time
+
+    pytest.importorskip("ray")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    start = time.monotonic()
+    with pytest.raises(UserError, match=r"^cannot reach the Ray cluster at 127\.0\.0\.1:1 \("):
+        sweep.make_engine("ray", address="127.0.0.1:1")
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")
+    with pytest.raises(UserError, match="cannot reach the Ray cluster at 127.0.0.1:1"):
+        next(sweep.RayEngine().map(len, [[1]]))
+    assert time.monotonic() - start < RAY_BOUND_S
+
+
+RAY_BOUND_S = 2 * sweep.RAY_CONNECT_TIMEOUT_S
+"""A refused connection fails at once; an address that drops packets within the connect timeout."""

@@ -109,6 +109,8 @@ def bench_table(rows: list[dict]) -> str:
                 f"| world model, one call | project world, {r['users']}, 1 UAV x {r['users_per_call']} users, "
                 f"1 worker | {r['us_per_call']:.0f} µs/call |"
             )
+        elif b == "cli_startup":
+            out.append(f"| CLI start-up | `{r['command']}` (median of {r['runs']}) | {r['median_s']:.2f} s |")
         elif b == "predict_gain_db":
             arch = f"{r['arch']}, " if r.get("arch") else ""
             out.append(

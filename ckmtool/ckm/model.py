@@ -30,7 +30,23 @@ import numpy as np
 import torch
 from torch import nn
 
-from ckmtool.artifacts import atomic_write_bytes, file_sha256
+from ckmtool.artifacts import (
+    NUMBER,
+    OBJECT,
+    SEED,
+    SIZE_M,
+    TEXT,
+    ArtifactError,
+    Shape,
+    atomic_write_bytes,
+    check_entries,
+    check_seal,
+    file_sha256,
+    make_dirs,
+    optional,
+    refuse_linked_files,
+    seal,
+)
 from ckmtool.ckm.features import (
     N_GEOMETRY_FEATURES,
     N_POSITION_FEATURES,
@@ -214,6 +230,158 @@ def state_dict_hash(state: dict) -> str:
         h.update(f"{name}:{tuple(t.shape)}:{t.dtype}|".encode())
         h.update(t.numpy().tobytes())
     return h.hexdigest()[:16]
+
+
+# ------------------------------------------------------------------ ckm.json: entries and ranges
+LABEL_MEAN_DB = {"paper": (-300.0, 0.0), "field": (-300.0, 300.0)}
+"""Range of ``label_mean_db`` per architecture. [dB] A ``paper`` CKM's label is the gain itself, that
+of a passive channel (below 0 dB; 300 dB of loss is far beyond any link budget); a ``field`` CKM's is
+the gain above free space (``gain + FSPL``), which reflections may raise above 0 dB."""
+LABEL_STD_DB = 300.0
+"""Largest ``label_std_db``: a spread of gains wider than the whole gain range is no data set's. [dB]"""
+MAX_CEP_M = 1.0e5
+"""Largest ``cep_m`` of a CKM (100 km, more than any scene). [m]"""
+MAX_EXTENT_M = 1.0e6
+"""Largest scene extent in ``scene_sizes_m`` (1000 km). [m]"""
+MAX_FREQUENCY_HZ = 1.0e12
+"""Largest carrier ``frequency_hz`` (1 THz). [Hz]"""
+MAX_WIDTH = 1_000_000
+"""Largest layer width, scene dimension, number of encoded boxes or grid features in ``architecture``."""
+MAX_LAYERS = 1_000
+"""Largest number of residual blocks, hidden layers or grid levels in ``architecture``."""
+MIN_GRID_CELL_M = 0.01
+"""Smallest grid cell of a ``field`` CKM. [m]"""
+
+
+INFO_ENTRIES = {
+    "format": TEXT,
+    "format_version": Shape("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+    "arch": TEXT,
+    "kind": TEXT,
+    "cep_m": NUMBER,
+    "convention": TEXT,
+    "architecture": OBJECT,
+    "features": OBJECT,
+    "label_mean_db": NUMBER,
+    "label_std_db": NUMBER,
+    "scene_ids": Shape(
+        "a list of strings", lambda v: isinstance(v, list) and all(isinstance(s, str) for s in v)
+    ),
+    "scene_sizes_m": Shape(
+        f"a list of {SIZE_M.name}", lambda v: isinstance(v, list) and all(SIZE_M.test(s) for s in v)
+    ),
+    "data_hash": TEXT,
+    "training": {
+        "config": OBJECT,
+        "source": {
+            "data_file": TEXT,
+            "data_sha256": TEXT,
+            "split_seed": SEED,
+            "train_seed": SEED,
+            "split_fractions": Shape(
+                "three shares in (0, 1] [train, validation, test]",
+                lambda v: (
+                    isinstance(v, list) and len(v) == 3 and all(NUMBER.test(x) and 0 < x <= 1 for x in v)
+                ),
+            ),
+            "init_from": optional(TEXT),
+        },
+    },
+    "frequency_hz": optional(NUMBER),
+    "model_sha256": TEXT,
+    "info_sha256": TEXT,
+}
+"""The entries of ``ckm.json`` and their shapes (:func:`check_info`); ``training.source`` is what
+train-ckm records of the data set (read by :func:`ckmtool.knowledge.load_ckm` and eval-ckm)."""
+INFO_REQUIRED = ("architecture", "label_mean_db", "label_std_db", "kind", "cep_m", "convention")
+INFO_REQUIRED += ("scene_ids", "scene_sizes_m", "data_hash", "training")
+"""What a ``ckm.json`` must hold (besides ``format``, ``format_version``, ``model_sha256``)."""
+
+
+def check_info(meta: dict, *, where: str) -> dict:
+    """``meta``, a ``ckm.json`` object, if its entries have their shapes and make physical sense, else
+    one :class:`~ckmtool.artifacts.ArtifactError` naming the entry and its range.
+
+    Every number is finite; ``label_mean_db`` lies in :data:`LABEL_MEAN_DB` of its architecture,
+    ``label_std_db`` in (0, :data:`LABEL_STD_DB`] dB, ``cep_m`` in [0, :data:`MAX_CEP_M`] m, each
+    scene extent in (0, :data:`MAX_EXTENT_M`] m, ``frequency_hz`` in (0, :data:`MAX_FREQUENCY_HZ`] Hz;
+    ``kind`` is one of :data:`KINDS`, ``convention`` a known CEP convention. The sizes of
+    ``architecture`` are checked by :func:`check_architecture` once it is built.
+    """
+    check_entries(meta, INFO_ENTRIES, where=where, what="ckm.json", required=INFO_REQUIRED)
+    arch = meta.get("arch", "paper")
+
+    def refuse(name: str, rule: str) -> None:
+        raise ArtifactError(f"{where}: ckm.json entry {name!r} = {meta[name]!r} {rule}")
+
+    if meta["kind"] not in KINDS:
+        refuse("kind", f"is not a CKM kind (one of {', '.join(KINDS)})")
+    if meta["convention"] not in CONVENTIONS:
+        refuse("convention", f"is not a CEP convention (one of {', '.join(CONVENTIONS)})")
+    low, high = LABEL_MEAN_DB.get(arch, LABEL_MEAN_DB["field"])
+    if not low <= meta["label_mean_db"] <= high:
+        refuse("label_mean_db", f"is outside [{low:g}, {high:g}] dB, the gains of a {arch} CKM's labels")
+    if not 0 < meta["label_std_db"] <= LABEL_STD_DB:
+        refuse("label_std_db", f"is outside (0, {LABEL_STD_DB:g}] dB")
+    if not 0 <= meta["cep_m"] <= MAX_CEP_M:
+        refuse("cep_m", f"is outside [0, {MAX_CEP_M:g}] m")
+    if any(v > MAX_EXTENT_M for size in meta["scene_sizes_m"] for v in size):
+        refuse("scene_sizes_m", f"has an extent above {MAX_EXTENT_M:g} m")
+    freq = meta.get("frequency_hz")
+    if freq is not None and not 0 < freq <= MAX_FREQUENCY_HZ:
+        refuse("frequency_hz", f"is outside (0, {MAX_FREQUENCY_HZ:g}] Hz")
+    return meta
+
+
+def check_architecture(arch, *, where: str) -> None:
+    """Refuse an architecture whose sizes could not belong to a trained map (:data:`MAX_WIDTH`,
+    :data:`MAX_LAYERS`, :data:`MIN_GRID_CELL_M`): the network is shaped from them before its weights
+    are compared with ``model.pt``."""
+    if isinstance(arch, CkmArchitecture):
+        widths = {k: getattr(arch, k) for k in ("width", "scene_dim", "max_buildings", "max_plants")}
+        layers = {"n_blocks": arch.n_blocks}
+        cells = ()
+    else:
+        widths = {
+            "grid_features": arch.grid_features,
+            **{f"hidden[{i}]": h for i, h in enumerate(arch.hidden)},
+        }
+        layers = {"hidden": len(arch.hidden), "grid_cells_m": len(arch.grid_cells_m)}
+        cells = arch.grid_cells_m
+    for name, value in widths.items():
+        if value > MAX_WIDTH:
+            raise ArtifactError(f"{where}: ckm.json architecture {name} = {value} is above {MAX_WIDTH}")
+    for name, value in layers.items():
+        if value > MAX_LAYERS:
+            raise ArtifactError(
+                f"{where}: ckm.json architecture {name} has {value} layers, above {MAX_LAYERS}"
+            )
+    if any(not MIN_GRID_CELL_M <= c <= MAX_EXTENT_M for c in cells):
+        raise ArtifactError(
+            f"{where}: ckm.json architecture grid_cells_m {list(cells)} must lie in "
+            f"[{MIN_GRID_CELL_M:g}, {MAX_EXTENT_M:g}] m"
+        )
+    if not isinstance(arch, CkmArchitecture) and not arch.jitter_m <= MAX_EXTENT_M:
+        raise ArtifactError(
+            f"{where}: ckm.json architecture jitter_m = {arch.jitter_m} is above {MAX_EXTENT_M:g} m"
+        )
+
+
+def _check_fits(arch, sizes, state, *, where: str) -> None:
+    """Refuse weights (a state dict) whose names or shapes differ from those of ``arch``'s network,
+    compared on torch's ``meta`` device (no memory allocated) before the network is built."""
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ArtifactError(f"{where}: model.pt is not a state dict of tensors")
+    with torch.device("meta"):
+        shaped = arch.build(tuple(sizes[0]) if sizes else None)
+    want = {k: tuple(v.shape) for k, v in shaped.state_dict().items()}
+    got = {k: tuple(v.shape) for k, v in state.items()}
+    if want != got:
+        odd = sorted(set(want) ^ set(got)) or sorted(k for k in want if want[k] != got[k])
+        raise ArtifactError(
+            f"{where}: the weights in model.pt do not fit the architecture in ckm.json "
+            f"(first difference: {odd[0]})"
+        )
 
 
 def _first_line(exc: BaseException) -> str:
@@ -447,17 +615,20 @@ class Ckm:
         """Write ``model.pt`` (state_dict) and ``ckm.json`` (metadata) into ``directory``; atomic per file.
 
         ``ckm.json`` is written last and records the SHA-256 of ``model.pt``, so a directory whose
-        two files do not belong together is refused by :meth:`load`.
+        two files do not belong together is refused by :meth:`load`; it is sealed (its own SHA-256,
+        ``info_sha256``), so an edited one is refused too. A map whose metadata makes no physical
+        sense (:func:`check_info`, e.g. ``label_mean_db = 1e308``) is refused before anything is written.
         """
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
+        check_info(self.metadata(), where=f"CKM {directory}")
+        check_architecture(self.architecture, where=f"CKM {directory}")
+        directory = make_dirs(directory)
         model_path = directory / "model.pt"
         # Serialised in memory: torch.save to a path names the zip's records after that (temporary,
         # random) file name, so the bytes and model_sha256 would differ from run to run.
         buffer = io.BytesIO()
         torch.save(self.model.state_dict(), buffer)
         atomic_write_bytes(model_path, lambda p: p.write_bytes(buffer.getvalue()))
-        meta = self.metadata() | {"model_sha256": file_sha256(model_path)}
+        meta = seal(self.metadata() | {"model_sha256": file_sha256(model_path)})
         atomic_write_bytes(directory / "ckm.json", lambda p: p.write_text(json.dumps(meta, indent=2) + "\n"))
         return directory
 
@@ -465,23 +636,34 @@ class Ckm:
     def load(cls, directory: str | Path) -> Ckm:
         """Load a CKM written by :meth:`save` (either architecture, from ``ckm.json``).
 
-        Anything else raises ``ValueError`` with one clear line. The weights are read with
-        ``weights_only=True`` (no code runs) after their SHA-256 matched the one in ``ckm.json``.
+        Anything else raises ``ValueError`` with one clear line: a folder holding a symbolic link, a
+        ``ckm.json`` without its seal (written by an older ckmtool: retrain), edited (it does not
+        match its ``info_sha256``) or out of physical sense (:func:`check_info`), weights of another
+        shape. The weights are read with ``weights_only=True`` (no code runs) after their SHA-256
+        matched the one in ``ckm.json``, and the network is built only once their shapes matched it.
         """
         directory = Path(directory)
         meta_path, model_path = directory / "ckm.json", directory / "model.pt"
+        where = f"CKM {directory}"
         if not directory.is_dir():
             raise UserError(f"not a ckmtool CKM: {directory} is not a directory")
+        refuse_linked_files(directory, where=where)
         if not meta_path.is_file():
             raise UserError(f"not a ckmtool CKM: {meta_path} missing")
         try:
             meta = json.loads(meta_path.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
             raise UserError(
                 f"not a ckmtool CKM: {meta_path} is not valid JSON ({_first_line(exc)})"
             ) from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise UserError(f"not a ckmtool CKM: {meta_path} has no format '{FORMAT}'")
+        if "info_sha256" not in meta:
+            raise UserError(
+                f"{where} was written by an older ckmtool (its ckm.json is not sealed: no info_sha256); "
+                "retrain it"
+            )
+        check_seal(meta, where=where, info_name="ckm.json")
         version, arch_name = meta.get("format_version"), meta.get("arch", "paper")
         if version not in (FORMAT_VERSION, FIELD_FORMAT_VERSION):
             raise UserError(
@@ -495,6 +677,7 @@ class Ckm:
             raise UserError(
                 f"{meta_path}: a {arch_name} CKM must have format version {expected}, got {version}"
             )
+        check_info(meta, where=where)
         if not model_path.is_file():
             raise UserError(f"not a complete ckmtool CKM: {model_path} missing")
         if meta.get("model_sha256") != file_sha256(model_path):
@@ -512,6 +695,8 @@ class Ckm:
                 spec = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["architecture"].items()}
                 arch = FieldArchitecture(**spec)
             sizes = meta["scene_sizes_m"]
+            check_architecture(arch, where=where)
+            _check_fits(arch, sizes, state, where=f"{directory} is not a valid ckmtool CKM")
             model = arch.build(tuple(sizes[0]) if sizes else None)
             model.load_state_dict(state)
             ckm = cls(
@@ -530,7 +715,9 @@ class Ckm:
             )
         except KeyError as exc:
             raise UserError(f"{meta_path} lacks the key {exc}") from None
-        except (TypeError, ValueError, RuntimeError, AttributeError) as exc:
+        except ArtifactError:  # the checks above: already one line naming the folder
+            raise
+        except (TypeError, ValueError, RuntimeError, AttributeError, OverflowError) as exc:
             raise UserError(f"{directory} is not a valid ckmtool CKM: {_first_line(exc)}") from None
         return ckm
 

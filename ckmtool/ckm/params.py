@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 from ckmtool.ckm.references import REFERENCES
 from ckmtool.ckm.training import CkmTrainConfig
-from ckmtool.config import ConfigError
+from ckmtool.config import ConfigError, check_range, short_repr
 from ckmtool.positioning import CONVENTIONS
 
 METHODS = ("robust", "plain", "knn", "ann", "los-fit", "los-preset")
@@ -42,8 +42,7 @@ class TrainCkmParams:
             raise ConfigError(
                 f"train_ckm.split_fractions must be > 0 (train, validation, test) and sum to 1, got {list(f)}"
             )
-        if self.max_train_rows < 0:
-            raise ConfigError(f"train_ckm.max_train_rows must be >= 0, got {self.max_train_rows}")
+        check_range("train_ckm.max_train_rows", self.max_train_rows, ge=0)
         r = self.replay_fraction
         if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 <= r < float("inf"):
             raise ConfigError(f"train_ckm.replay_fraction must be a finite number >= 0, got {r!r}")
@@ -56,7 +55,7 @@ class EvalCkmParams:
     """``eval_ckm`` section: the CEP sweep of every gain predictor on the test users."""
 
     ceps_m: tuple[float, ...] = (0.0, 1.0, 2.0, 5.0, 10.0, 15.0, 20.0, 25.0)
-    """CEP values of the sweep. [m]"""
+    """CEP values of the sweep (at most 1000 values). [m]"""
     convention: str = "paper"
     """CEP convention of the reported positions (paper, circular, spherical)."""
     methods: tuple[str, ...] = METHODS
@@ -69,45 +68,49 @@ class EvalCkmParams:
     """Training seeds (train_ckm.seed) of further robust and plain maps, ``<robust_ckm>-seed<s>`` and
     ``<plain_ckm>-seed<s>`` (``ckmtool train-ckm --seed s``), scored beside robust_ckm and plain_ckm
     on the same links: ``ckm_eval/seeds.parquet`` gives the RMSE over seeds and the paired
-    robust - plain difference with intervals (claim C1). [] = one seed."""
+    robust - plain difference with intervals (claim C1). [] = one seed; at most 1000 seeds."""
     los_preset: str = "urban"
     """Al-Hourani environment of the los-preset method (suburban, urban, dense-urban, high-rise)."""
     knn_neighbors: int = 10
-    """Neighbours of the KNN baseline."""
+    """Neighbours of the KNN baseline (at most 10000)."""
     ann_hidden: tuple[int, ...] = (128, 128)
-    """Hidden layers of the ANN baseline (scikit-learn MLPRegressor)."""
+    """Hidden layers of the ANN baseline (scikit-learn MLPRegressor; at most 64 layers of 8192)."""
     baseline_train_rows: int = 100_000
     """Training rows (subsampled, seeded) for the KNN/ANN/LoS-fit baselines (0 = all)."""
     max_test_rows: int = 60_000
     """Test rows evaluated per CEP (subsampled, seeded; 0 = all)."""
     prediction_samples: int = 400
-    """Per-sample predictions kept per (method, CEP) for figures (Fig. 7)."""
+    """Per-sample predictions kept per (method, CEP) for figures (Fig. 7; at most 1000000)."""
     references: tuple[str, ...] = REFERENCES
     """Reference rows that query the world model, not a map (ckmtool.ckm.references):
     ref-geometry (shadow-free gain at the reported position), ref-kriging (plus the shadowing kriged
     from the training users), ref-kriging-posterior (that, averaged over the position posterior);
     [] for none."""
     reference_neighbors: int = 32
-    """Nearest training positions of the kriging references. [count]"""
+    """Nearest training positions of the kriging references (at most 10000). [count]"""
     reference_draws: int = 32
-    """Draws of the true position per link of ref-kriging-posterior. [count]"""
+    """Draws of the true position per link of ref-kriging-posterior (at most 10000). [count]"""
 
     def __post_init__(self):
+        from ckmtool.pipeline.layout import confine
+
+        for key in ("robust_ckm", "plain_ckm"):  # folders inside the artifacts root
+            confine(getattr(self, key), key=f"eval_ckm.{key}")
         if not self.ceps_m or min(self.ceps_m) < 0:
             raise ConfigError(
-                f"eval_ckm.ceps_m must be a non-empty list of values >= 0, got {list(self.ceps_m)}"
+                f"eval_ckm.ceps_m must be a non-empty list of values >= 0, got {short_repr(list(self.ceps_m))}"
             )
         if self.convention not in CONVENTIONS:
             raise ConfigError(
-                f"eval_ckm.convention must be one of {', '.join(CONVENTIONS)}, got {self.convention!r}"
+                f"eval_ckm.convention must be one of {', '.join(CONVENTIONS)}, got {short_repr(self.convention)}"
             )
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown or not self.methods:
-            raise ConfigError(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
+            raise ConfigError(f"unknown method(s) {short_repr(unknown)}; choose from {', '.join(METHODS)}")
         unknown = [r for r in self.references if r not in REFERENCES]
         if unknown or len(set(self.references)) < len(self.references):
             raise ConfigError(
-                f"eval_ckm.references: unknown or repeated {list(self.references)}; "
+                f"eval_ckm.references: unknown or repeated {short_repr(list(self.references))}; "
                 f"choose from {', '.join(REFERENCES)}"
             )
         seeds = self.replicate_seeds
@@ -116,11 +119,9 @@ class EvalCkmParams:
         ) < len(seeds):
             raise ConfigError(
                 f"eval_ckm.replicate_seeds must be distinct integers >= 1 (seed 0 is robust_ckm / plain_ckm "
-                f"themselves), got {list(seeds)}"
+                f"themselves), got {short_repr(list(seeds))}"
             )
         for name in ("knn_neighbors", "prediction_samples", "reference_neighbors", "reference_draws"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"eval_ckm.{name} must be > 0")
+            check_range(f"eval_ckm.{name}", getattr(self, name), gt=0)
         for name in ("baseline_train_rows", "max_test_rows"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"eval_ckm.{name} must be >= 0")
+            check_range(f"eval_ckm.{name}", getattr(self, name), ge=0)

@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from ckmtool.artifacts import make_dirs
 from ckmtool.ckm.field import FieldArchitecture
 from ckmtool.ckm.model import ARCHS, KINDS, Ckm, CkmArchitecture, _check_int, state_dict_hash
 from ckmtool.errors import UserError
@@ -378,8 +379,7 @@ def train_ckm(
     start_epoch, best_score, best_epoch, bad_epochs, finished = 0, math.inf, -1, 0, False
     best_state, log_rows = _clone_state(model), []
     if checkpoint_dir is not None:
-        checkpoint_dir = Path(checkpoint_dir)
-        checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        checkpoint_dir = make_dirs(checkpoint_dir)
         ckpt_path = checkpoint_dir / CHECKPOINT_NAME
         ckpt = _load_checkpoint(ckpt_path, fingerprint)
         if ckpt is not None:

@@ -11,6 +11,7 @@ not maps.
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import numpy as np
@@ -28,10 +29,19 @@ from ckmtool.ckm.evaluation import cep_sweep, seed_statistics
 from ckmtool.ckm.params import EvalCkmParams
 from ckmtool.ckm.references import make_references
 from ckmtool.config import BaseParams, ConfigError, to_dict
+from ckmtool.invocation import hint
 from ckmtool.knowledge import load_ckm, make_predictor
 from ckmtool.pipeline.inputs import dataset_world, load_dataset
 from ckmtool.pipeline.layout import CKM_MODEL, ArtifactLayout
-from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng, warn
+from ckmtool.pipeline.support import (
+    Progress,
+    Stream,
+    ensure_writable,
+    no_progress,
+    one_bar,
+    stream_rng,
+    warn,
+)
 from ckmtool.pipeline.train_ckm import split
 
 STAGE = "eval-ckm"
@@ -66,8 +76,8 @@ def _replicates(params: EvalCkmParams, layout: ArtifactLayout, ckms: dict, scene
             folder = layout.resolve(name, key=key)
             if not (folder / CKM_MODEL).exists():
                 raise ArtifactError(
-                    f"eval_ckm.replicate_seeds {list(params.replicate_seeds)} needs {name}: run `ckmtool "
-                    f"train-ckm --kind {kind} --seed {s} --name {Path(name).name}` (or set "
+                    f"eval_ckm.replicate_seeds {list(params.replicate_seeds)} needs {name}: run "
+                    f"{hint('train-ckm', '--kind', kind, '--seed', s, '--name', Path(name).name)} (or set "
                     "eval_ckm.replicate_seeds to [])"
                 )
             rep = load_ckm(folder, kind=kind, scene=scene, data_path=data_path, purpose=f"{kind} seed {s}")
@@ -82,19 +92,28 @@ def _replicates(params: EvalCkmParams, layout: ArtifactLayout, ckms: dict, scene
 
 
 def _fit_baselines(names, base, params, scene, train_df, progress) -> dict:
-    """The baselines of ``eval_ckm.methods``, fitted to ``train_df`` (ckmtool.knowledge.make_predictor)."""
+    """The baselines of ``eval_ckm.methods``, fitted to ``train_df`` (ckmtool.knowledge.make_predictor).
+
+    One bar counts the baselines; the ANN, the slow one, has a second bar of its epochs
+    (:func:`ckmtool.baselines.reporting_epochs`)."""
+    from ckmtool.baselines import ANN_MAX_ITER, reporting_epochs
+
+    tasks = [("fitting baselines", len(names))]
+    if "ann" in names:
+        tasks.append(("ANN baseline (epochs)", ANN_MAX_ITER))
     methods = {}
-    with one_bar(progress, "fitting baselines", len(names)) as update:
+    with (progress or no_progress)(*tasks) as (update, *epochs):
         for i, name in enumerate(names):
-            methods[name] = make_predictor(
-                name,
-                radio=base.radio,
-                scene=scene,
-                train_df=train_df,
-                knn_neighbors=params.knn_neighbors,
-                ann_hidden=params.ann_hidden,
-                los_preset=params.los_preset,
-            )
+            with reporting_epochs(epochs[0]) if name == "ann" else contextlib.nullcontext():
+                methods[name] = make_predictor(
+                    name,
+                    radio=base.radio,
+                    scene=scene,
+                    train_df=train_df,
+                    knn_neighbors=params.knn_neighbors,
+                    ann_hidden=params.ann_hidden,
+                    los_preset=params.los_preset,
+                )
             update(i + 1)
     return methods
 
@@ -134,6 +153,7 @@ def run(
     """Score every method; returns the written paths (``cep_sweep``, ``predictions``, ``metrics``)."""
     layout = ArtifactLayout.of(layout)
     data_path = data_path or layout.pathloss()
+    layout.output(layout.ckm_eval_dir, key="eval-ckm output folder")  # before any work
     ensure_writable(layout.root)
     df, scene, data_meta = load_dataset(data_path, base=base)
     folders = {

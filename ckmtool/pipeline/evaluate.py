@@ -37,6 +37,7 @@ from ckmtool.artifacts import (
 )
 from ckmtool.config import BaseParams, to_dict
 from ckmtool.evaluation import EvaluateParams, Layout, make_layouts, paired_differences, rollout, seed_summary
+from ckmtool.invocation import hint
 from ckmtool.pipeline.inputs import env_kwargs_for, mission_scene
 from ckmtool.pipeline.layout import CKM_INFO, POLICY_EPISODES, POLICY_INFO, ArtifactLayout
 from ckmtool.pipeline.policy_io import load_policy, read_verified_info
@@ -153,7 +154,7 @@ def check_trained(params: EvaluateParams, layout: ArtifactLayout, *, dynamic: bo
     them = "it" if len(missing) == 1 else "them"
     raise ArtifactError(
         f"no trained policy for {', '.join(missing)} under {layout.root / 'policy'}: train {them} "
-        f"(`ckmtool train-policy --knowledge {first.knowledge} --cep {first.cep_m:g}` for {first}) "
+        f"({hint('train-policy', '--knowledge', first.knowledge, '--cep', f'{first.cep_m:g}')} for {first}) "
         f"or leave {them} out: {how}"
     )
 
@@ -182,8 +183,8 @@ def check_replicates(params: EvaluateParams, layout: ArtifactLayout, *, dynamic:
             folder = layout.policy(run, s)
             if not (folder / POLICY_INFO).exists():
                 raise ArtifactError(
-                    f"evaluate.policy_seeds {list(params.policy_seeds)} needs {folder.name}: run `ckmtool "
-                    f"train-policy --knowledge {run.knowledge} --cep {run.cep_m:g} --seed {s}` (with the "
+                    f"evaluate.policy_seeds {list(params.policy_seeds)} needs {folder.name}: run "
+                    f"{hint('train-policy', '--knowledge', run.knowledge, '--cep', f'{run.cep_m:g}', '--seed', s)} (with the "
                     f"options that trained {run}), or set evaluate.policy_seeds to [] (--policy-seeds '')"
                 )
             info = read_verified_info(folder)
@@ -457,6 +458,7 @@ def run(
     references' convention and home radius.
     """
     layout = dataclasses.replace(ArtifactLayout.of(layout), evaluation=params.folder)
+    layout.output(layout.eval_dir, key="evaluate.folder")  # before any work
     ensure_writable(layout.root)
     scene = mission_scene(base, layout)
     t_max_s = base.kinematics.t_max_slots * base.kinematics.slot_s

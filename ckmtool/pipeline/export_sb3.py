@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ckmtool.artifacts import ArtifactError, atomic_write_bytes
+from ckmtool.artifacts import ArtifactError, atomic_write_bytes, make_dirs
 from ckmtool.pipeline.policy_io import apply_vecnormalize, load_actor, load_vecnormalize
 
 
@@ -81,7 +81,7 @@ def export_sb3(folder: Path, out: Path) -> dict[str, Path]:
     model.policy.load_state_dict(policy.state_dict(), strict=True)
     model.num_timesteps = int(info.get("timesteps", 0))
     written = {"model": out}
-    out.parent.mkdir(parents=True, exist_ok=True)
+    make_dirs(out.parent)
     atomic_write_bytes(out, lambda p: model.save(p))
     if info.get("vecnormalize"):
         vn = load_vecnormalize(folder, info)

@@ -1,7 +1,8 @@
 """Step ``figures``: every figure from the Parquet artifacts that exist (PNG + SVG).
 
 Inputs: ``ckm_eval/cep_sweep.parquet`` and ``predictions.parquet``, ``policy/*/episodes.parquet`` (a
-run and its training-seed replicates ``<run>-seed<s>`` in one Fig. 9),
+run and its training-seed replicates ``<run>-seed<s>`` in one Fig. 9: PPO's training roll-outs, with
+sampled actions, beside the run's deterministic result from ``eval/summary.parquet`` when evaluated),
 ``eval/{episodes,trajectories,summary,users}.parquet`` and the scenes ``data/scene.parquet`` /
 ``scene_damaged.parquet`` (each figure when its inputs exist). Writes ``figures/*.png|svg`` as one
 set (the folder is filled aside and swapped in; other files there are kept). Nothing is recomputed:
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 from ckmtool.artifacts import atomic_folder, check_one_run, read_meta, read_scene, read_table
@@ -59,6 +61,7 @@ def run(layout: ArtifactLayout | Path, *, evaluation: str | None = None) -> list
     if evaluation is not None:
         layout = dataclasses.replace(layout, evaluation=evaluation)
     check_input_sets(layout)
+    layout.output(layout.figures_dir, key="figures output folder")
     ensure_writable(layout.root)
     target = layout.figures_dir
     with atomic_folder(target, owned=lambda name: name.endswith((".png", ".svg"))) as tmp:
@@ -95,21 +98,76 @@ def _draw(layout: ArtifactLayout, folder: Path) -> list[Path]:
         samples, _ = read_table(layout.ckm_predictions, schema="ckm_predictions")
         fig = plotting.fig7_predictions(samples, FIG7_CEPS_M)
         written += plotting.save_figure(fig, folder / "fig7_ckm_predictions")
+    summary = _eval_summary(layout)
     for run_name, logs in _training_logs(layout).items():
         episodes = pd.concat(
             [read_table(log, schema="policy_episodes")[0].assign(training_seed=s) for s, log in logs.items()],
             ignore_index=True,
         )
-        profile = json.loads((logs[min(logs)].parent / POLICY_INFO).read_text()).get("profile", "?")
+        info = json.loads((logs[min(logs)].parent / POLICY_INFO).read_text())
+        profile = info.get("profile", "?")
         seeds = f"; {len(logs)} training seeds" if len(logs) > 1 else ""
+        log_std = (info.get("architecture") or {}).get("log_std_init")
         fig = plotting.fig9_convergence(
-            episodes, title=f"PPO convergence, {run_name} ({profile} profile{seeds}; paper Fig. 9)"
+            episodes,
+            title=f"PPO convergence, {run_name} ({profile} profile{seeds}; paper Fig. 9)",
+            evaluated=evaluated_row(summary, run_name),
+            warm_start=warm_start_note(info.get("imitation") or []),
+            action_std=math.exp(log_std) if isinstance(log_std, int | float) else None,
         )
         written += plotting.save_figure(fig, folder / f"fig9_convergence_{run_name}")
     written += _mission_figures(layout, folder)
     if not written:
         raise FileNotFoundError(f"no artifacts to draw under {layout.root} (run the pipeline stages first)")
     return written
+
+
+def _eval_summary(layout: ArtifactLayout):
+    """``(summary, meta)`` of the evaluation drawn, or None when it has none."""
+    import pyarrow as pa
+
+    from ckmtool.artifacts import table_schema
+
+    path = layout.eval_table("summary")
+    if not path.exists():
+        return None
+    floats = [f.name for f in table_schema("eval_summary")[0] if pa.types.is_floating(f.type)]
+    return read_table(path, schema="eval_summary", allow_nan=floats)
+
+
+def evaluated_row(summary, run_name: str) -> dict | None:
+    """The evaluation's result of ``run_name`` for Fig. 9 (its ``eval/summary.parquet`` row, with the
+    evaluation's ``truth`` label), or None when the run was not evaluated."""
+    if summary is None:
+        return None
+    table, meta = summary
+    rows = table[table.policy == run_name]
+    if len(rows) != 1:
+        return None
+    settings = mission_settings(meta)
+    return {**rows.iloc[0].to_dict(), "truth": settings["truth"], "t_max_s": settings["t_max_s"]}
+
+
+def warm_start_note(imitation: list[dict]) -> str | None:
+    """One line on the warm start that preceded PPO (``policy.json``'s ``imitation`` report), or None.
+
+    The success of the kept actor is that of its own deterministic flights on training layouts (the
+    next round's flights, when the report has them).
+    """
+    if not imitation:
+        return None
+    fits = [r for r in imitation if r.get("epochs")]
+    dagger = max(0, len(fits) - 1)
+    text = f"episode 0 starts from a warm start: behaviour cloning of {imitation[0].get('flown_by', '?')}"
+    text += f" + {dagger} DAgger round{'s' if dagger != 1 else ''} (policy.json)"
+    kept = next((i for i, r in enumerate(imitation) if r.get("kept")), None)
+    if kept is not None and kept + 1 < len(imitation) and imitation[kept + 1].get("flown_by") == "actor":
+        flights = imitation[kept + 1]
+        text += (
+            f"; the kept actor's own deterministic flights: success {float(flights['success']):.0%}"
+            f" of {int(flights['missions'])} training layouts"
+        )
+    return text
 
 
 def _training_logs(layout: ArtifactLayout) -> dict[str, dict[int, Path]]:
@@ -129,17 +187,13 @@ def _mission_figures(layout: ArtifactLayout, folder: Path) -> list[Path]:
     missing ones) and skipped when none were. ``eval/users.parquet`` (the ``eval_users``
     table), when present, adds the true GU positions.
     """
-    import pyarrow as pa
-
     from ckmtool import plotting
     from ckmtool import plotting_mission as pm
-    from ckmtool.artifacts import table_schema
 
     written: list[Path] = []
-    summary_path = layout.eval_table("summary")
-    if summary_path.exists():
-        floats = [f.name for f in table_schema("eval_summary")[0] if pa.types.is_floating(f.type)]
-        summary, meta = read_table(summary_path, schema="eval_summary", allow_nan=floats)
+    loaded = _eval_summary(layout)
+    if loaded is not None:
+        summary, meta = loaded
         settings = mission_settings(meta)
         fig = pm.flight_time_vs_cep_figure(summary, t_max_s=settings["t_max_s"], subtitle=settings["truth"])
         written += plotting.save_figure(fig, folder / "flight_time_vs_cep")

@@ -50,6 +50,7 @@ def run(
     Names: ``scene``, ``pathloss`` and, with ``params.damaged``, ``scene_damaged``, ``pathloss_damaged``.
     """
     layout = ArtifactLayout.of(layout)
+    layout.output(layout.data_dir, key="gen-data output folder")  # before any work
     ensure_writable(layout.root)
     if params.backend == "sionna":
         from ckmtool.channel import sionna_backend

@@ -57,12 +57,76 @@ EVAL_TABLES = ("episodes", "trajectories", "summary", "users", "paired")
 _FOLDER_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
+def confine(
+    name: str | PurePath,
+    *,
+    key: str,
+    root: str | Path | None = None,
+    one_name: bool = False,
+    write: bool = False,
+) -> Path:
+    """The one check of every folder-valued key (a CKM, policy or evaluation name, a path in
+    ``params.yaml``, a sweep's trial folder): ``root / name``, refused with a
+    :class:`~ckmtool.errors.UserError` naming ``key`` unless it stays inside ``root``.
+
+    The text must be relative, without a ``..`` part (``a/../b`` included) and not the root itself;
+    ``one_name``: one plain folder name (letters, digits, ``_ . -``, first a letter or digit; no path).
+    ``write`` (the path is an output of the stage, checked before any work): no part of it may be a
+    symbolic link leading outside ``root``, and the path itself may not be a link at all (a stage
+    replaces its output folder whole, :func:`ckmtool.artifacts.refuse_link`). Inputs are read
+    through links (a sweep trial's ``data/`` and ``ckm/<map>`` link to the base artifacts).
+    Without ``root`` only the text is checked (the path returned is relative).
+    """
+    text = os.fspath(name) if isinstance(name, str | PurePath) else None
+    shown = repr(text if text is not None else name)
+    if one_name:
+        if text is None or not _FOLDER_NAME.fullmatch(text) or text in (".", ".."):
+            raise UserError(f"{key} must be one folder name (letters, digits, '_', '.', '-'), got {shown}")
+    else:
+        parts = PurePath(text).parts if text else ()
+        if (
+            not text
+            or "\x00" in text
+            or PurePath(text).is_absolute()
+            or os.path.isabs(text)
+            or ".." in parts
+            or all(part == "." for part in parts)
+        ):
+            raise UserError(f"{key} {shown} must be a folder inside the artifacts root (relative, no '..')")
+    if root is None:
+        return Path(text)
+    root = Path(root)
+    path = root / text
+    if write:
+        from ckmtool.artifacts import refuse_link
+
+        refuse_link(path, what=key)
+        real_root = Path(os.path.realpath(root))
+        here = root
+        for part in PurePath(text).parts[:-1]:
+            here = here / part
+            if here.is_symlink() and not Path(os.path.realpath(here)).is_relative_to(real_root):
+                raise UserError(
+                    f"{key} {text!r} leads outside the artifacts root {root} through the symbolic link "
+                    f"{here} -> {os.readlink(here)}"
+                )
+    return path
+
+
 def check_folder_name(name: str, *, key: str) -> str:
     """``name`` when it is one plain folder name (letters, digits, ``_ . -``; no path), else a
-    :class:`~ckmtool.errors.UserError` naming ``key``."""
-    if not isinstance(name, str) or not _FOLDER_NAME.fullmatch(name) or name in (".", ".."):
-        raise UserError(f"{key} must be one folder name (letters, digits, '_', '.', '-'), got {name!r}")
-    return name
+    :class:`~ckmtool.errors.UserError` naming ``key`` (:func:`confine` with ``one_name``)."""
+    return str(confine(name, key=key, one_name=True))
+
+
+def check_root(root: str | Path, *, what: str = "the artifacts root (--out)") -> Path:
+    """``root`` unless it is a file-system root (``/``): the stages would write ``data/``, ``ckm/``,
+    ``eval/`` ... among the system's own folders, and nothing there is theirs to replace."""
+    root = Path(root)
+    real = os.path.realpath(root)
+    if os.path.dirname(real) == real:
+        raise UserError(f"{what} must not be the file-system root {real}: choose a folder of its own")
+    return root
 
 
 def scene_path_for(data_path: Path) -> Path:
@@ -84,7 +148,7 @@ class ArtifactLayout:
     ``figures-<evaluation>/``."""
 
     def __post_init__(self):
-        object.__setattr__(self, "root", Path(self.root))
+        object.__setattr__(self, "root", check_root(self.root))
         check_folder_name(self.evaluation, key="evaluate.folder")
 
     @classmethod
@@ -92,18 +156,22 @@ class ArtifactLayout:
         """A layout, or the layout rooted at a path."""
         return where if isinstance(where, ArtifactLayout) else cls(Path(where))
 
-    def resolve(self, relative: str | Path, *, key: str | None = None) -> Path:
-        """A path given relative to the root in ``params.yaml`` (e.g. ``ckm/robust-cep5``).
+    def resolve(self, relative: str | Path, *, key: str | None = None, write: bool = False) -> Path:
+        """A path given relative to the root in ``params.yaml`` (e.g. ``ckm/robust-cep5``), checked by
+        :func:`confine` (relative, no ``..``; with ``write``, an output: no symbolic link out of the
+        root, the path itself no link)."""
+        return confine(relative, key=key or "path", root=self.root, write=write)
 
-        Refuses (:class:`~ckmtool.errors.UserError`, naming ``key`` when given) an absolute path or
-        one that leaves the root (``..``); the check is on the text, symbolic links are not followed.
-        """
-        text = str(relative)
-        parts = PurePath(os.path.normpath(text)).parts if text else ()
-        if not text or PurePath(text).is_absolute() or os.path.isabs(text) or (parts and parts[0] == ".."):
-            where = f"{key} " if key else ""
-            raise UserError(f"{where}{text!r} must be a folder inside the artifacts root (relative, no '..')")
-        return self.root / relative
+    def output(self, path: Path, *, key: str) -> Path:
+        """``path``, an output folder or file of a stage under the root (e.g. :meth:`ckm`), checked
+        as :meth:`resolve` with ``write`` checks it: before any work, so a refused output costs nothing."""
+        try:
+            relative = Path(path).relative_to(self.root)
+        except ValueError:
+            raise UserError(
+                f"{key} {str(path)!r} must be a folder inside the artifacts root {self.root}"
+            ) from None
+        return self.resolve(relative, key=key, write=True)
 
     # ---------------------------------------------------------------------------------- gen-data
     @property
@@ -195,10 +263,7 @@ class ArtifactLayout:
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise UserError(f"a training seed must be an integer >= 0, got {seed!r}")
         name = self.seed_name(str(RunName.parse(str(run))), seed)
-        folder = self.policy_dir / name
-        if folder.parent != self.policy_dir or name in ("", ".", "..") or os.sep in name or "/" in name:
-            raise UserError(f"policy name {name!r} must name a folder inside {self.policy_dir}")
-        return folder
+        return self.policy_dir / check_folder_name(name, key="policy name")
 
     def policy_logs(self) -> list[Path]:
         """Every ``policy/*/episodes.parquet``, sorted."""
@@ -250,7 +315,7 @@ class SweepLayout:
     """The sweep's folder (``ckmtool sweep --out``)."""
 
     def __post_init__(self):
-        object.__setattr__(self, "root", Path(self.root))
+        object.__setattr__(self, "root", check_root(self.root, what="the sweep folder (--out)"))
 
     @staticmethod
     def default_root(artifacts: Path, name: str) -> Path:
@@ -262,8 +327,11 @@ class SweepLayout:
         return self.root / "trials"
 
     def trial(self, trial_id: str) -> Path:
-        """The artifacts root a trial works in, ``trials/<trial_id>/``."""
-        return self.trials_dir / check_folder_name(trial_id, key="trial id")
+        """The artifacts root a trial works in, ``trials/<trial_id>/`` (:func:`confine`: one folder
+        name, no symbolic link out of the sweep folder)."""
+        name = check_folder_name(trial_id, key="trial id")
+        confine(f"{self.trials_dir.name}/{name}", key="sweep trial folder", root=self.root, write=True)
+        return self.trials_dir / name
 
     @property
     def results_dir(self) -> Path:

@@ -1,7 +1,8 @@
 """The keys of a ``params.yaml`` section and their documentation, read from the dataclasses' source.
 
 The attribute docstrings (a string right after a field) are read with :mod:`ast` from the module
-source, without importing it (the sections of the torch stages must not slow down ``--help``).
+source, without importing it, nor its package (``ckmtool.config`` itself pulls in numpy, numba and
+pandas; the torch stages' sections torch): ``--help`` and ``--help-keys`` import none of them.
 """
 
 from __future__ import annotations
@@ -12,24 +13,78 @@ import importlib.util
 import re
 from pathlib import Path
 
+_PACKAGE = Path(__file__).resolve().parents[1]
+"""The ``ckmtool`` package folder (its modules are found without importing their packages)."""
+CONFIG_MODULE = "ckmtool.config"
+"""The module of ``SECTIONS`` (the section -> dataclass table) and ``RUNS_KEY``."""
 
-def _section_source(section: str) -> tuple[str, str]:
-    """``(module, class name)`` of a section's dataclass (ckmtool.config.SECTIONS), without importing it."""
-    from ckmtool.config import SECTIONS
 
-    cls = SECTIONS[section]
-    if isinstance(cls, str):
-        module, name = cls.split(":")
-        return module, name
-    return cls.__module__, cls.__qualname__
+def _module_file(module: str) -> Path:
+    """The source file of ``module``; a ``ckmtool`` module is found by its path, so that no package
+    ``__init__`` runs (``importlib.util.find_spec`` would import ``ckmtool.env`` for
+    ``ckmtool.env.observation``, and gymnasium and torch with it)."""
+    parts = module.split(".")
+    if parts[0] == "ckmtool":
+        path = _PACKAGE.joinpath(*parts[1:])
+        for candidate in (path.with_suffix(".py"), path / "__init__.py"):
+            if candidate.is_file():
+                return candidate
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        raise LookupError(f"module {module} not found")
+    return Path(spec.origin)
 
 
 @functools.cache
 def _module_tree(module: str) -> tuple[ast.Module, str]:
-    spec = importlib.util.find_spec(module)
-    if spec is None or spec.origin is None:
-        raise LookupError(f"module {module} not found")
-    return ast.parse(Path(spec.origin).read_text()), module
+    return ast.parse(_module_file(module).read_text()), module
+
+
+@functools.cache
+def sections() -> dict[str, tuple[str, str]]:
+    """``{section: (module, class name)}`` of ``ckmtool.config.SECTIONS``, read with :mod:`ast`: a
+    class of the config module itself, or a ``"module:Class"`` entry."""
+    tree, _ = _module_tree(CONFIG_MODULE)
+    for node in tree.body:
+        target = node.target if isinstance(node, ast.AnnAssign) else None
+        if isinstance(node, ast.Assign) and len(node.targets) == 1:
+            target = node.targets[0]
+        if isinstance(target, ast.Name) and target.id == "SECTIONS" and isinstance(node.value, ast.Dict):
+            out = {}
+            for key, value in zip(node.value.keys, node.value.values, strict=True):
+                if isinstance(value, ast.Name):
+                    out[key.value] = (CONFIG_MODULE, value.id)
+                else:
+                    module, name = value.value.split(":")
+                    out[key.value] = (module, name)
+            return out
+    raise LookupError(f"{CONFIG_MODULE}.SECTIONS is not a literal table")
+
+
+def raw_params(path: str | Path) -> dict:
+    """The parameter file as a raw mapping, for ``--help`` (read by :func:`ckmtool.yamlio.load_file`;
+    the sections are checked when a stage runs, by ``ckmtool.config.read_params_file``); ``{}``
+    when it is missing, unreadable or not a mapping."""
+    from ckmtool import yamlio
+    from ckmtool.errors import UserError
+
+    try:
+        data = yamlio.load_file(path)
+    except (UserError, OSError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def policy_run_names(raw: dict) -> list[str] | None:
+    """The run names of a raw parameter mapping's ``train_policy_runs`` (``ckmtool.config.RUNS_KEY``),
+    None when it has none."""
+    runs = raw.get(_module_constant(CONFIG_MODULE, "RUNS_KEY"))
+    return [str(name) for name in runs] if isinstance(runs, dict) else None
+
+
+def _section_source(section: str) -> tuple[str, str]:
+    """``(module, class name)`` of a section's dataclass (ckmtool.config.SECTIONS), without importing it."""
+    return sections()[section]
 
 
 def _find_class(module: str, name: str) -> tuple[ast.ClassDef, str] | None:
@@ -106,6 +161,20 @@ def known_keys(sections) -> frozenset[str]:
     return frozenset(key for s in sections for key, _ in section_keys(s))
 
 
+def key_lines(sections) -> list[str]:
+    """One line per settable key of ``sections``: the key, the first sentence of its docstring and
+    the accepted values of an enumerated key (what ``<stage> --help-keys`` prints)."""
+    entries = []
+    for s in sections:
+        for key, doc in section_keys(s):
+            accepted = choices(key)
+            entries.append(
+                (key, " ".join([doc, f"Choices: {', '.join(accepted)}." if accepted else ""]).strip())
+            )
+    width = max((len(key) for key, _ in entries), default=0)
+    return [f"{key:<{width}}  {doc}".rstrip() for key, doc in entries]
+
+
 # ------------------------------------------------------------------------------------------ choices
 CHOICES: dict[str, tuple[str, str]] = {
     "gen_data.backend": ("ckmtool.config", "GEN_DATA_BACKENDS"),
@@ -119,6 +188,7 @@ CHOICES: dict[str, tuple[str, str]] = {
     "train_policy.truth": ("ckmtool.config", "TRUTHS"),
     "train_policy.compensation": ("ckmtool.compensation", "COMPENSATIONS"),
     "train_ckm.model.kind": ("ckmtool.ckm.model", "KINDS"),
+    "train_ckm.model.arch": ("ckmtool.ckm.model", "ARCHS"),
     "train_ckm.model.convention": ("ckmtool.positioning", "CONVENTIONS"),
     "eval_ckm.convention": ("ckmtool.positioning", "CONVENTIONS"),
     "eval_ckm.methods": ("ckmtool.ckm.params", "METHODS"),

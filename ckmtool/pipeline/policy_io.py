@@ -19,6 +19,9 @@ A policy folder (format ``ckmtool-policy``, version :data:`FORMAT_VERSION`) hold
     of the folder is used; ``resumed_from_episode`` lists the checkpoints a killed run resumed from
     (:mod:`ckmtool.resume`).
 
+A folder holding a symbolic link is refused before anything of it is read (its files are read as
+they are, never through a link elsewhere; the folder itself may be a link).
+
 The same sealed-file functions (:func:`write_tensors`, :func:`write_arrays`, :func:`seal`,
 :func:`verified_file`, :func:`load_tensors`, :func:`load_arrays`) write and read the training
 checkpoints of ``train-policy`` (:mod:`ckmtool.resume`).
@@ -31,7 +34,6 @@ SB3's tools (``ckmtool export-sb3``, see README.md).
 from __future__ import annotations
 
 import io
-import json
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,10 +44,16 @@ from ckmtool.artifacts import (
     ArtifactError,
     atomic_folder,
     atomic_write_bytes,
+    check_seal,
     file_sha256,
+    info_digest,  # noqa: F401 (re-exported: the tests re-seal edited policy folders with it)
+    read_json_object,
+    refuse_linked_files,
+    seal,
     write_json,
     write_table,
 )
+from ckmtool.invocation import hint
 from ckmtool.pipeline.layout import (
     POLICY_EPISODES,
     POLICY_INFO,
@@ -226,17 +234,10 @@ def apply_vecnormalize(venv, arrays: dict[str, np.ndarray]) -> None:
     venv.ret_rms.count = float(arrays["ret_count"])
 
 
-def info_digest(info: dict) -> str:
-    """SHA-256 of a ``policy.json`` without its ``info_sha256`` (canonical JSON, sorted keys)."""
-    import hashlib
-
-    rest = {k: v for k, v in info.items() if k != "info_sha256"}
-    return hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()
-
-
 # ------------------------------------------------------------------------------------------ sealed files
 # A policy folder and a training checkpoint (ckmtool.resume) are both "sealed": tensors and arrays
-# in files that cannot carry code, and a JSON file recording each file's SHA-256 and its own.
+# in files that cannot carry code, and a JSON file recording each file's SHA-256 and its own
+# (ckmtool.artifacts.seal, check_seal and read_json_object, imported here for both).
 def write_tensors(path: Path, state) -> str:
     """``torch.save`` a state (tensors in dicts / lists, numbers, strings) to ``path``; returns its SHA-256.
 
@@ -272,35 +273,14 @@ def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     return buffer.getvalue()
 
 
-def seal(info: dict) -> dict:
-    """``info`` in its JSON form plus ``info_sha256`` (:func:`info_digest`), ready for :func:`write_json`."""
-    info = json.loads(json.dumps(info))  # the JSON form is what is hashed
-    return {**info, "info_sha256": info_digest(info)}
-
-
-def read_json_object(path: Path, *, where: str) -> dict:
-    """A JSON object file (nothing else is executed or unpickled), or an :class:`ArtifactError`."""
-    try:
-        info = json.loads(Path(path).read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ArtifactError(f"{where}: {Path(path).name} is not a JSON file ({exc})") from None
-    if not isinstance(info, dict):
-        raise ArtifactError(f"{where}: {Path(path).name} is not a JSON object")
-    return info
-
-
-def check_seal(info: dict, *, where: str, info_name: str) -> None:
-    """Refuse a JSON file whose content does not match its ``info_sha256``."""
-    if info.get("info_sha256") != info_digest(info):
-        raise ArtifactError(f"{where}: {info_name} does not match its info_sha256 (modified?)")
-
-
 def verified_file(folder: Path, info: dict, name: str, *, where: str, info_name: str) -> Path:
-    """``folder / name`` after its SHA-256 matched ``info["files"][name]``."""
+    """``folder / name`` after its SHA-256 matched ``info["files"][name]`` (a symbolic link is refused)."""
     files = info.get("files")
     if not isinstance(files, dict) or not isinstance(files.get(name), str):
         raise ArtifactError(f"{where}: {info_name} records no SHA-256 of {name}")
     path = Path(folder) / name
+    if path.is_symlink():
+        refuse_linked_files(folder, where=where)
     if not path.is_file():
         raise ArtifactError(f"{where}: {name} is missing")
     if file_sha256(path) != files[name]:
@@ -402,14 +382,15 @@ POLICY_FILES = (POLICY_WEIGHTS, POLICY_VECNORMALIZE, POLICY_EPISODES)
 def read_policy_info(folder: Path) -> dict:
     """The verified ``policy.json`` of a trained run.
 
-    Refuses a folder without one, an older pickled folder, a foreign format, a ``policy.json`` that
-    does not match its ``info_sha256``, and any recorded file whose SHA-256 differs (nothing of the
-    folder is used before these checks pass).
+    Refuses a folder without one, a folder holding a symbolic link, an older pickled folder, a
+    foreign format, a ``policy.json`` that does not match its ``info_sha256``, and any recorded file
+    whose SHA-256 differs (nothing of the folder is used before these checks pass).
     """
     folder = Path(folder)
     info_path = folder / POLICY_INFO
     if not info_path.exists():
-        raise ArtifactError(f"no trained policy in {folder} (run `ckmtool train-policy` first)")
+        raise ArtifactError(f"no trained policy in {folder} (run {hint('train-policy')} first)")
+    refuse_linked_files(folder, where=f"policy {folder}")
     info = read_json_object(info_path, where=f"policy {folder}")
     _check_format(folder, info)
     if not isinstance(info.get("files"), dict) or POLICY_WEIGHTS not in info["files"]:
@@ -433,7 +414,7 @@ def _check_format(folder: Path, info: dict) -> None:
             (folder / POLICY_LEGACY_MODEL).exists() or (folder / POLICY_LEGACY_VECNORMALIZE).exists()
         ):
             raise ArtifactError(
-                f"policy folder {folder} written by an older ckmtool: retrain it with `ckmtool train-policy` "
+                f"policy folder {folder} written by an older ckmtool: retrain it with {hint('train-policy')} "
                 f"({POLICY_LEGACY_MODEL} / {POLICY_LEGACY_VECNORMALIZE} are pickles and are never loaded)"
             )
         raise ArtifactError(

@@ -99,9 +99,11 @@ def check_memory(need_bytes: float, what: str, available_bytes: int | None = Non
 
 def ensure_writable(folder: Path) -> Path:
     """Create ``folder`` and check that files can be written there, before any long work."""
+    from ckmtool.artifacts import make_dirs
+
     folder = Path(folder)
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        make_dirs(folder)  # recorded: a failing stage removes the folders it made (stages.common)
         fd, probe = tempfile.mkstemp(dir=folder, prefix=".probe")
         os.close(fd)
         os.unlink(probe)

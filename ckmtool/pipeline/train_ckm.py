@@ -24,7 +24,7 @@ from ckmtool.config import BaseParams, to_dict
 from ckmtool.errors import UserError
 from ckmtool.knowledge import CkmPoint
 from ckmtool.pipeline.inputs import load_dataset
-from ckmtool.pipeline.layout import CKM_LOG, CKM_METRICS, CKM_MODEL, ArtifactLayout
+from ckmtool.pipeline.layout import CKM_LOG, CKM_METRICS, CKM_MODEL, ArtifactLayout, check_folder_name
 from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
 from ckmtool.schemas import LOG_TIMING
 
@@ -105,8 +105,11 @@ def run(
     layout = ArtifactLayout.of(layout)
     cfg = params.model
     data_path = data_path or layout.pathloss()
-    name = name or default_name(cfg.kind, cfg.cep_m, params.seed)
-    target = layout.ckm(name)
+    name = check_folder_name(name or default_name(cfg.kind, cfg.cep_m, params.seed), key="train-ckm --name")
+    # before any work: the map's folder, its checkpoints and its timings stay inside the root
+    target = layout.output(layout.ckm(name), key="train-ckm --name")
+    layout.output(layout.checkpoint("ckm", name), key="train-ckm checkpoints")
+    layout.output(layout.timings(STAGE, name), key="train-ckm timings")
     ensure_writable(target.parent)
     df, scene, _ = load_dataset(data_path, scene_path, base=base)
     init = Ckm.load(init_from) if init_from else None

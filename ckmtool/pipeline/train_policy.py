@@ -79,7 +79,8 @@ def run(
 
     layout = ArtifactLayout.of(layout)
     run_name = ArtifactLayout.seed_name(params.run_name, params.seed)
-    target = layout.policy(params.run_name, params.seed)
+    target = layout.output(layout.policy(params.run_name, params.seed), key="train-policy run")
+    layout.output(layout.checkpoint("policy", run_name), key="train-policy checkpoints")
     ensure_writable(target.parent)
     env_kwargs = env_kwargs_for(base, params, layout)
     all_params = {"base": to_dict(base), "train_policy": to_dict(params)}
