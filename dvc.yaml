@@ -1,7 +1,7 @@
 # `dvc repro` regenerates every artifact from params.yaml (the paper profile); `make demo` runs the
 # same stage code on the small profile. DVC calls the `ckmtool` on PATH: use `make reproduce`.
-# Each stage lists the params keys it reads and every module its stage module imports, directly or
-# not (a sub-package as one folder); tests/test_dvc.py checks both against the code, and
+# Each stage lists the params keys it reads and exactly the modules its stage module imports, directly
+# or not (written by `python tools/dvc_deps.py --write`); tests/test_dvc.py checks both against the code, and
 # tests/test_stage_io.py runs every stage (small profile, strace) and checks that each file it reads
 # is a dep and each file it writes an out. timings/ (wall-clock values) is deliberately no output.
 stages:
@@ -11,17 +11,41 @@ stages:
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
       - ckmtool/baselines.py
-      - ckmtool/channel
-      - ckmtool/ckm
+      - ckmtool/channel/__init__.py
+      - ckmtool/channel/_direct.py
+      - ckmtool/channel/_edges.py
+      - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_reflections.py
+      - ckmtool/channel/formulas.py
+      - ckmtool/channel/materials.py
+      - ckmtool/channel/params.py
+      - ckmtool/channel/shadowing.py
+      - ckmtool/channel/sionna_backend.py
+      - ckmtool/channel/world.py
+      - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/city.py
+      - ckmtool/ckm/features.py
+      - ckmtool/ckm/field.py
+      - ckmtool/ckm/model.py
+      - ckmtool/ckm/training.py
+      - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
       - ckmtool/datagen.py
       - ckmtool/errors.py
+      - ckmtool/invocation.py
       - ckmtool/knowledge.py
-      - ckmtool/pipeline
+      - ckmtool/pipeline/__init__.py
+      - ckmtool/pipeline/gen_data.py
+      - ckmtool/pipeline/inputs.py
+      - ckmtool/pipeline/layout.py
+      - ckmtool/pipeline/params_doc.py
+      - ckmtool/pipeline/runs.py
+      - ckmtool/pipeline/support.py
       - ckmtool/positioning.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/units.py
+      - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
       - stages/gen_data.py
@@ -53,17 +77,44 @@ stages:
         - ckmtool/__init__.py
         - ckmtool/artifacts.py
         - ckmtool/baselines.py
-        - ckmtool/channel
-        - ckmtool/ckm
+        - ckmtool/channel/__init__.py
+        - ckmtool/channel/_direct.py
+        - ckmtool/channel/_edges.py
+        - ckmtool/channel/_kernel.py
+        - ckmtool/channel/_reflections.py
+        - ckmtool/channel/formulas.py
+        - ckmtool/channel/materials.py
+        - ckmtool/channel/params.py
+        - ckmtool/channel/shadowing.py
+        - ckmtool/channel/sionna_backend.py
+        - ckmtool/channel/world.py
+        - ckmtool/ckm/__init__.py
+        - ckmtool/ckm/city.py
+        - ckmtool/ckm/evaluation.py
+        - ckmtool/ckm/features.py
+        - ckmtool/ckm/field.py
+        - ckmtool/ckm/model.py
+        - ckmtool/ckm/params.py
+        - ckmtool/ckm/references.py
+        - ckmtool/ckm/training.py
+        - ckmtool/ckm/uncertainty.py
         - ckmtool/config.py
         - ckmtool/errors.py
+        - ckmtool/invocation.py
         - ckmtool/knowledge.py
-        - ckmtool/pipeline
+        - ckmtool/pipeline/__init__.py
+        - ckmtool/pipeline/inputs.py
+        - ckmtool/pipeline/layout.py
+        - ckmtool/pipeline/params_doc.py
+        - ckmtool/pipeline/runs.py
+        - ckmtool/pipeline/support.py
+        - ckmtool/pipeline/train_ckm.py
         - ckmtool/positioning.py
         - ckmtool/scene.py
         - ckmtool/schemas.py
         - ckmtool/stats.py
         - ckmtool/units.py
+        - ckmtool/yamlio.py
         - stages/__init__.py
         - stages/common.py
         - stages/train_ckm.py
@@ -89,17 +140,44 @@ stages:
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
       - ckmtool/baselines.py
-      - ckmtool/channel
-      - ckmtool/ckm
+      - ckmtool/channel/__init__.py
+      - ckmtool/channel/_direct.py
+      - ckmtool/channel/_edges.py
+      - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_reflections.py
+      - ckmtool/channel/formulas.py
+      - ckmtool/channel/materials.py
+      - ckmtool/channel/params.py
+      - ckmtool/channel/shadowing.py
+      - ckmtool/channel/sionna_backend.py
+      - ckmtool/channel/world.py
+      - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/city.py
+      - ckmtool/ckm/evaluation.py
+      - ckmtool/ckm/features.py
+      - ckmtool/ckm/field.py
+      - ckmtool/ckm/model.py
+      - ckmtool/ckm/params.py
+      - ckmtool/ckm/references.py
+      - ckmtool/ckm/training.py
+      - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
       - ckmtool/errors.py
+      - ckmtool/invocation.py
       - ckmtool/knowledge.py
-      - ckmtool/pipeline
+      - ckmtool/pipeline/__init__.py
+      - ckmtool/pipeline/inputs.py
+      - ckmtool/pipeline/layout.py
+      - ckmtool/pipeline/params_doc.py
+      - ckmtool/pipeline/runs.py
+      - ckmtool/pipeline/support.py
+      - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/stats.py
       - ckmtool/units.py
+      - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
       - stages/train_ckm.py
@@ -120,17 +198,44 @@ stages:
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
       - ckmtool/baselines.py
-      - ckmtool/channel
-      - ckmtool/ckm
+      - ckmtool/channel/__init__.py
+      - ckmtool/channel/_direct.py
+      - ckmtool/channel/_edges.py
+      - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_reflections.py
+      - ckmtool/channel/formulas.py
+      - ckmtool/channel/materials.py
+      - ckmtool/channel/params.py
+      - ckmtool/channel/shadowing.py
+      - ckmtool/channel/sionna_backend.py
+      - ckmtool/channel/world.py
+      - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/city.py
+      - ckmtool/ckm/evaluation.py
+      - ckmtool/ckm/features.py
+      - ckmtool/ckm/field.py
+      - ckmtool/ckm/model.py
+      - ckmtool/ckm/params.py
+      - ckmtool/ckm/references.py
+      - ckmtool/ckm/training.py
+      - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
       - ckmtool/errors.py
+      - ckmtool/invocation.py
       - ckmtool/knowledge.py
-      - ckmtool/pipeline
+      - ckmtool/pipeline/__init__.py
+      - ckmtool/pipeline/inputs.py
+      - ckmtool/pipeline/layout.py
+      - ckmtool/pipeline/params_doc.py
+      - ckmtool/pipeline/runs.py
+      - ckmtool/pipeline/support.py
+      - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/stats.py
       - ckmtool/units.py
+      - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
       - stages/train_ckm.py
@@ -155,17 +260,44 @@ stages:
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
       - ckmtool/baselines.py
-      - ckmtool/channel
-      - ckmtool/ckm
+      - ckmtool/channel/__init__.py
+      - ckmtool/channel/_direct.py
+      - ckmtool/channel/_edges.py
+      - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_reflections.py
+      - ckmtool/channel/formulas.py
+      - ckmtool/channel/materials.py
+      - ckmtool/channel/params.py
+      - ckmtool/channel/shadowing.py
+      - ckmtool/channel/sionna_backend.py
+      - ckmtool/channel/world.py
+      - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/city.py
+      - ckmtool/ckm/evaluation.py
+      - ckmtool/ckm/features.py
+      - ckmtool/ckm/field.py
+      - ckmtool/ckm/model.py
+      - ckmtool/ckm/params.py
+      - ckmtool/ckm/references.py
+      - ckmtool/ckm/training.py
+      - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
       - ckmtool/errors.py
+      - ckmtool/invocation.py
       - ckmtool/knowledge.py
-      - ckmtool/pipeline
+      - ckmtool/pipeline/__init__.py
+      - ckmtool/pipeline/inputs.py
+      - ckmtool/pipeline/layout.py
+      - ckmtool/pipeline/params_doc.py
+      - ckmtool/pipeline/runs.py
+      - ckmtool/pipeline/support.py
+      - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/stats.py
       - ckmtool/units.py
+      - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
       - stages/train_ckm.py
@@ -185,17 +317,45 @@ stages:
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
       - ckmtool/baselines.py
-      - ckmtool/channel
-      - ckmtool/ckm
+      - ckmtool/channel/__init__.py
+      - ckmtool/channel/_direct.py
+      - ckmtool/channel/_edges.py
+      - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_reflections.py
+      - ckmtool/channel/formulas.py
+      - ckmtool/channel/materials.py
+      - ckmtool/channel/params.py
+      - ckmtool/channel/shadowing.py
+      - ckmtool/channel/sionna_backend.py
+      - ckmtool/channel/world.py
+      - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/city.py
+      - ckmtool/ckm/evaluation.py
+      - ckmtool/ckm/features.py
+      - ckmtool/ckm/field.py
+      - ckmtool/ckm/model.py
+      - ckmtool/ckm/params.py
+      - ckmtool/ckm/references.py
+      - ckmtool/ckm/training.py
+      - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
       - ckmtool/errors.py
+      - ckmtool/invocation.py
       - ckmtool/knowledge.py
-      - ckmtool/pipeline
+      - ckmtool/pipeline/__init__.py
+      - ckmtool/pipeline/eval_ckm.py
+      - ckmtool/pipeline/inputs.py
+      - ckmtool/pipeline/layout.py
+      - ckmtool/pipeline/params_doc.py
+      - ckmtool/pipeline/runs.py
+      - ckmtool/pipeline/support.py
+      - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/stats.py
       - ckmtool/units.py
+      - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
       - stages/eval_ckm.py
@@ -224,17 +384,47 @@ stages:
         - ckmtool/artifacts.py
         - ckmtool/baselines.py
         - ckmtool/bounds.py
-        - ckmtool/channel
-        - ckmtool/ckm
+        - ckmtool/channel/__init__.py
+        - ckmtool/channel/_direct.py
+        - ckmtool/channel/_edges.py
+        - ckmtool/channel/_kernel.py
+        - ckmtool/channel/_reflections.py
+        - ckmtool/channel/formulas.py
+        - ckmtool/channel/materials.py
+        - ckmtool/channel/params.py
+        - ckmtool/channel/shadowing.py
+        - ckmtool/channel/sionna_backend.py
+        - ckmtool/channel/world.py
+        - ckmtool/ckm/__init__.py
+        - ckmtool/ckm/city.py
+        - ckmtool/ckm/features.py
+        - ckmtool/ckm/field.py
+        - ckmtool/ckm/model.py
+        - ckmtool/ckm/training.py
+        - ckmtool/ckm/uncertainty.py
         - ckmtool/compensation.py
         - ckmtool/config.py
-        - ckmtool/env
+        - ckmtool/env/__init__.py
+        - ckmtool/env/core.py
+        - ckmtool/env/frames.py
+        - ckmtool/env/observation.py
+        - ckmtool/env/spaces.py
+        - ckmtool/env/uav_comm.py
+        - ckmtool/env/vec.py
         - ckmtool/errors.py
         - ckmtool/evaluation.py
         - ckmtool/imitation.py
+        - ckmtool/invocation.py
         - ckmtool/kinematics.py
         - ckmtool/knowledge.py
-        - ckmtool/pipeline
+        - ckmtool/pipeline/__init__.py
+        - ckmtool/pipeline/inputs.py
+        - ckmtool/pipeline/layout.py
+        - ckmtool/pipeline/params_doc.py
+        - ckmtool/pipeline/policy_io.py
+        - ckmtool/pipeline/runs.py
+        - ckmtool/pipeline/support.py
+        - ckmtool/pipeline/train_policy.py
         - ckmtool/planners.py
         - ckmtool/policy.py
         - ckmtool/positioning.py
@@ -243,6 +433,7 @@ stages:
         - ckmtool/schemas.py
         - ckmtool/stats.py
         - ckmtool/units.py
+        - ckmtool/yamlio.py
         - stages/__init__.py
         - stages/common.py
         - stages/train_policy.py
@@ -266,17 +457,47 @@ stages:
       - ckmtool/artifacts.py
       - ckmtool/baselines.py
       - ckmtool/bounds.py
-      - ckmtool/channel
-      - ckmtool/ckm
+      - ckmtool/channel/__init__.py
+      - ckmtool/channel/_direct.py
+      - ckmtool/channel/_edges.py
+      - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_reflections.py
+      - ckmtool/channel/formulas.py
+      - ckmtool/channel/materials.py
+      - ckmtool/channel/params.py
+      - ckmtool/channel/shadowing.py
+      - ckmtool/channel/sionna_backend.py
+      - ckmtool/channel/world.py
+      - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/city.py
+      - ckmtool/ckm/features.py
+      - ckmtool/ckm/field.py
+      - ckmtool/ckm/model.py
+      - ckmtool/ckm/training.py
+      - ckmtool/ckm/uncertainty.py
       - ckmtool/compensation.py
       - ckmtool/config.py
-      - ckmtool/env
+      - ckmtool/env/__init__.py
+      - ckmtool/env/core.py
+      - ckmtool/env/frames.py
+      - ckmtool/env/observation.py
+      - ckmtool/env/spaces.py
+      - ckmtool/env/uav_comm.py
+      - ckmtool/env/vec.py
       - ckmtool/errors.py
       - ckmtool/evaluation.py
       - ckmtool/imitation.py
+      - ckmtool/invocation.py
       - ckmtool/kinematics.py
       - ckmtool/knowledge.py
-      - ckmtool/pipeline
+      - ckmtool/pipeline/__init__.py
+      - ckmtool/pipeline/inputs.py
+      - ckmtool/pipeline/layout.py
+      - ckmtool/pipeline/params_doc.py
+      - ckmtool/pipeline/policy_io.py
+      - ckmtool/pipeline/runs.py
+      - ckmtool/pipeline/support.py
+      - ckmtool/pipeline/train_policy.py
       - ckmtool/planners.py
       - ckmtool/policy.py
       - ckmtool/positioning.py
@@ -285,6 +506,7 @@ stages:
       - ckmtool/schemas.py
       - ckmtool/stats.py
       - ckmtool/units.py
+      - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
       - stages/train_policy.py
@@ -309,16 +531,46 @@ stages:
       - ckmtool/artifacts.py
       - ckmtool/baselines.py
       - ckmtool/bounds.py
-      - ckmtool/channel
-      - ckmtool/ckm
+      - ckmtool/channel/__init__.py
+      - ckmtool/channel/_direct.py
+      - ckmtool/channel/_edges.py
+      - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_reflections.py
+      - ckmtool/channel/formulas.py
+      - ckmtool/channel/materials.py
+      - ckmtool/channel/params.py
+      - ckmtool/channel/shadowing.py
+      - ckmtool/channel/sionna_backend.py
+      - ckmtool/channel/world.py
+      - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/city.py
+      - ckmtool/ckm/features.py
+      - ckmtool/ckm/field.py
+      - ckmtool/ckm/model.py
+      - ckmtool/ckm/training.py
+      - ckmtool/ckm/uncertainty.py
       - ckmtool/compensation.py
       - ckmtool/config.py
-      - ckmtool/env
+      - ckmtool/env/__init__.py
+      - ckmtool/env/core.py
+      - ckmtool/env/frames.py
+      - ckmtool/env/observation.py
+      - ckmtool/env/spaces.py
+      - ckmtool/env/uav_comm.py
+      - ckmtool/env/vec.py
       - ckmtool/errors.py
       - ckmtool/evaluation.py
+      - ckmtool/invocation.py
       - ckmtool/kinematics.py
       - ckmtool/knowledge.py
-      - ckmtool/pipeline
+      - ckmtool/pipeline/__init__.py
+      - ckmtool/pipeline/evaluate.py
+      - ckmtool/pipeline/inputs.py
+      - ckmtool/pipeline/layout.py
+      - ckmtool/pipeline/params_doc.py
+      - ckmtool/pipeline/policy_io.py
+      - ckmtool/pipeline/runs.py
+      - ckmtool/pipeline/support.py
       - ckmtool/planners.py
       - ckmtool/positioning.py
       - ckmtool/report.py
@@ -326,6 +578,7 @@ stages:
       - ckmtool/schemas.py
       - ckmtool/stats.py
       - ckmtool/units.py
+      - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
       - stages/evaluate.py
@@ -348,15 +601,32 @@ stages:
       - artifacts/data/scene_damaged.parquet
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
-      - ckmtool/channel
+      - ckmtool/channel/__init__.py
+      - ckmtool/channel/_direct.py
+      - ckmtool/channel/_edges.py
+      - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_reflections.py
+      - ckmtool/channel/formulas.py
+      - ckmtool/channel/materials.py
+      - ckmtool/channel/params.py
+      - ckmtool/channel/shadowing.py
+      - ckmtool/channel/sionna_backend.py
+      - ckmtool/channel/world.py
       - ckmtool/config.py
       - ckmtool/errors.py
-      - ckmtool/pipeline
+      - ckmtool/invocation.py
+      - ckmtool/pipeline/__init__.py
+      - ckmtool/pipeline/figures.py
+      - ckmtool/pipeline/layout.py
+      - ckmtool/pipeline/params_doc.py
+      - ckmtool/pipeline/runs.py
+      - ckmtool/pipeline/support.py
       - ckmtool/plotting.py
       - ckmtool/plotting_mission.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/units.py
+      - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
       - stages/figures.py

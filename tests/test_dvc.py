@@ -147,58 +147,10 @@ def _covers(folder_or_file: str, path: str) -> bool:
 
 
 # ---------------------------------------------------------------------- imports, statically
-def _module_file(name: str) -> Path | None:
-    path = ROOT.joinpath(*name.split("."))
-    if (path / "__init__.py").is_file():
-        return path / "__init__.py"
-    if path.with_suffix(".py").is_file():
-        return path.with_suffix(".py")
-    return None
+sys.path.insert(0, str(ROOT / "tools"))
+from dvc_deps import is_code_dep, module_closure, module_file, stage_code_deps, stage_module  # noqa: E402
 
-
-def _imported_names(name: str):
-    path = _module_file(name)
-    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        if isinstance(node, ast.Import):
-            yield from (a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                parts = package.split(".")
-                base = ".".join(parts[: len(parts) - node.level + 1])
-                base = f"{base}.{node.module}" if node.module else base
-            else:
-                base = node.module
-            yield base
-            yield from (f"{base}.{a.name}" for a in node.names)  # the names may be sub-modules
-
-
-def module_closure(start: str) -> set[str]:
-    """Files (relative to the project) of every project module ``start`` imports, directly or not,
-    with the packages whose ``__init__`` runs on the way."""
-    seen, todo = set(), [start]
-    while todo:
-        name = todo.pop()
-        if name in seen or name.split(".")[0] not in PACKAGES or _module_file(name) is None:
-            continue
-        seen.add(name)
-        parts = name.split(".")
-        todo.extend(".".join(parts[:i]) for i in range(1, len(parts)))
-        todo.extend(_imported_names(name))
-    return {_module_file(n).relative_to(ROOT).as_posix() for n in seen}
-
-
-def _command_modules() -> dict[str, str]:
-    """``{ckmtool sub-command: module that defines it}``, from the CLI itself."""
-    from stages.cli import app
-
-    return {info.name: info.callback.__module__ for info in app.registered_commands}
-
-
-def _stage_module(stage: dict) -> str:
-    words = shlex.split(stage["cmd"])
-    assert words[0] == "ckmtool", f"cmd must call ckmtool: {stage['cmd']}"
-    return _command_modules()[words[1]]
+sys.path.pop(0)
 
 
 # ---------------------------------------------------------------------- tests
@@ -209,11 +161,23 @@ def test_closure_scan_sees_function_level_imports():
 
 
 @pytest.mark.parametrize("name", sorted(CHECKED))
-def test_code_dependencies_are_complete(name):
+def test_code_dependencies_are_exactly_the_import_closure(name):
+    """Each stage depends on exactly the files its command imports (no folder, nothing more): editing
+    a module marks out of date only the stages that can run it (``python tools/dvc_deps.py --write``)."""
     _, stage = CHECKED[name]
-    deps = _paths(stage.get("deps"))
-    missing = sorted(f for f in module_closure(_stage_module(stage)) if not any(_covers(d, f) for d in deps))
-    assert missing == [], f"dvc.yaml stage {name} lacks these deps (a file, or its folder): {missing}"
+    declared = [d for d in _paths(stage.get("deps")) if is_code_dep(d)]
+    assert declared == stage_code_deps(stage["cmd"]), f"dvc.yaml stage {name}: run tools/dvc_deps.py --write"
+
+
+def test_gen_data_does_not_depend_on_the_map_or_policy_code():
+    deps = set(stage_code_deps("ckmtool gen-data"))
+    assert not {d for d in deps if d.startswith("ckmtool/ckm/")}
+    assert not deps & {
+        "ckmtool/policy.py",
+        "ckmtool/baselines.py",
+        "ckmtool/knowledge.py",
+        "ckmtool/env/core.py",
+    }
 
 
 @pytest.mark.parametrize("name", sorted(CHECKED))
@@ -258,7 +222,7 @@ def test_every_stage_is_known():
 def test_reads_include_the_sections_the_stage_resolves(group):
     """Sections named in the stage module's ``load_params``/``resolve`` calls are among its READS."""
     stage = next(s for g, s in CHECKED.values() if g == group)
-    path = _module_file(_stage_module(stage))
+    path = module_file(stage_module(stage["cmd"]))
     resolved = {
         arg.value
         for node in ast.walk(ast.parse(path.read_text()))
