@@ -44,7 +44,7 @@ define pipeline
 	ckmtool train-ckm $(1) --kind robust
 	ckmtool train-ckm $(1) --kind plain
 	@for s in $(call CKM_SEEDS,$(4)); do for k in robust plain; do \
-	  echo "ckmtool train-ckm $(1) --kind $$k --seed $$s"; ckmtool train-ckm $(1) --kind $$k --seed $$s || exit 1; \
+	  echo "ckmtool train-ckm $(1) --kind $$k --train-seed $$s"; ckmtool train-ckm $(1) --kind $$k --train-seed $$s || exit 1; \
 	done; done
 	ckmtool eval-ckm $(1)
 	ckmtool train-ckm $(1) --kind robust --init-from $(3)/ckm/robust-cep5 \
@@ -53,8 +53,8 @@ define pipeline
 	@runs="$(POLICIES)"; test -n "$$runs" || { echo "error: no train_policy_runs in params.yaml" >&2; exit 1; }; \
 	for p in $$runs; do ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} || exit 1; \
 	  for s in $(call POLICY_SEEDS,$(5)); do \
-	    echo "ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} --seed $$s"; \
-	    ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} --seed $$s || exit 1; \
+	    echo "ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} --train-seed $$s"; \
+	    ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} --train-seed $$s || exit 1; \
 	  done; done
 	ckmtool evaluate $(2)
 	ckmtool figures --out $(3)
@@ -77,6 +77,7 @@ test: $(STAMP)
 	$(BIN)/python tools/check_torch.py
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadfile
 
 # Sionna RT for validate-world (docs/validation.md): Debian's libLLVM 19 for Dr.Jit's CPU (LLVM)
@@ -90,6 +91,7 @@ sionna: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
 
 format: $(STAMP)
 	$(BIN)/ruff format .

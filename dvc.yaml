@@ -10,7 +10,6 @@ stages:
     deps:
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
-      - ckmtool/baselines.py
       - ckmtool/channel/__init__.py
       - ckmtool/channel/_direct.py
       - ckmtool/channel/_edges.py
@@ -22,26 +21,17 @@ stages:
       - ckmtool/channel/shadowing.py
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
-      - ckmtool/ckm/__init__.py
-      - ckmtool/ckm/city.py
-      - ckmtool/ckm/features.py
-      - ckmtool/ckm/field.py
-      - ckmtool/ckm/model.py
-      - ckmtool/ckm/training.py
-      - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
       - ckmtool/datagen.py
       - ckmtool/errors.py
       - ckmtool/invocation.py
-      - ckmtool/knowledge.py
+      - ckmtool/layout.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/gen_data.py
       - ckmtool/pipeline/inputs.py
-      - ckmtool/pipeline/layout.py
       - ckmtool/pipeline/params_doc.py
-      - ckmtool/pipeline/runs.py
       - ckmtool/pipeline/support.py
-      - ckmtool/positioning.py
+      - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/units.py
@@ -89,6 +79,7 @@ stages:
         - ckmtool/channel/sionna_backend.py
         - ckmtool/channel/world.py
         - ckmtool/ckm/__init__.py
+        - ckmtool/ckm/architecture.py
         - ckmtool/ckm/city.py
         - ckmtool/ckm/evaluation.py
         - ckmtool/ckm/features.py
@@ -102,14 +93,15 @@ stages:
         - ckmtool/errors.py
         - ckmtool/invocation.py
         - ckmtool/knowledge.py
+        - ckmtool/layout.py
         - ckmtool/pipeline/__init__.py
         - ckmtool/pipeline/inputs.py
-        - ckmtool/pipeline/layout.py
         - ckmtool/pipeline/params_doc.py
-        - ckmtool/pipeline/runs.py
         - ckmtool/pipeline/support.py
         - ckmtool/pipeline/train_ckm.py
         - ckmtool/positioning.py
+        - ckmtool/predictor.py
+        - ckmtool/runs.py
         - ckmtool/scene.py
         - ckmtool/schemas.py
         - ckmtool/stats.py
@@ -132,7 +124,7 @@ stages:
         - {kind: plain, name: plain}
       seed: ${eval_ckm.replicate_seeds}
     cmd: >-
-      ckmtool train-ckm --params params.yaml --out artifacts --kind ${item.map.kind} --seed ${item.seed}
+      ckmtool train-ckm --params params.yaml --out artifacts --kind ${item.map.kind} --train-seed ${item.seed}
       --name ${item.map.name}-seed${item.seed}
     deps:
       - artifacts/data/pathloss.parquet
@@ -152,6 +144,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
       - ckmtool/ckm/features.py
@@ -165,14 +158,15 @@ stages:
       - ckmtool/errors.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
+      - ckmtool/layout.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/inputs.py
-      - ckmtool/pipeline/layout.py
       - ckmtool/pipeline/params_doc.py
-      - ckmtool/pipeline/runs.py
       - ckmtool/pipeline/support.py
       - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
+      - ckmtool/predictor.py
+      - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/stats.py
@@ -210,6 +204,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
       - ckmtool/ckm/features.py
@@ -223,14 +218,15 @@ stages:
       - ckmtool/errors.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
+      - ckmtool/layout.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/inputs.py
-      - ckmtool/pipeline/layout.py
       - ckmtool/pipeline/params_doc.py
-      - ckmtool/pipeline/runs.py
       - ckmtool/pipeline/support.py
       - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
+      - ckmtool/predictor.py
+      - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/stats.py
@@ -272,6 +268,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
       - ckmtool/ckm/features.py
@@ -285,14 +282,15 @@ stages:
       - ckmtool/errors.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
+      - ckmtool/layout.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/inputs.py
-      - ckmtool/pipeline/layout.py
       - ckmtool/pipeline/params_doc.py
-      - ckmtool/pipeline/runs.py
       - ckmtool/pipeline/support.py
       - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
+      - ckmtool/predictor.py
+      - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/stats.py
@@ -329,6 +327,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
       - ckmtool/ckm/features.py
@@ -342,15 +341,16 @@ stages:
       - ckmtool/errors.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
+      - ckmtool/layout.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/eval_ckm.py
       - ckmtool/pipeline/inputs.py
-      - ckmtool/pipeline/layout.py
       - ckmtool/pipeline/params_doc.py
-      - ckmtool/pipeline/runs.py
       - ckmtool/pipeline/support.py
       - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
+      - ckmtool/predictor.py
+      - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/stats.py
@@ -396,6 +396,7 @@ stages:
         - ckmtool/channel/sionna_backend.py
         - ckmtool/channel/world.py
         - ckmtool/ckm/__init__.py
+        - ckmtool/ckm/architecture.py
         - ckmtool/ckm/city.py
         - ckmtool/ckm/features.py
         - ckmtool/ckm/field.py
@@ -411,24 +412,27 @@ stages:
         - ckmtool/env/spaces.py
         - ckmtool/env/uav_comm.py
         - ckmtool/env/vec.py
+        - ckmtool/env/wrappers.py
         - ckmtool/errors.py
         - ckmtool/evaluation.py
         - ckmtool/imitation.py
         - ckmtool/invocation.py
         - ckmtool/kinematics.py
         - ckmtool/knowledge.py
+        - ckmtool/layout.py
         - ckmtool/pipeline/__init__.py
         - ckmtool/pipeline/inputs.py
-        - ckmtool/pipeline/layout.py
+        - ckmtool/pipeline/mission.py
         - ckmtool/pipeline/params_doc.py
-        - ckmtool/pipeline/policy_io.py
-        - ckmtool/pipeline/runs.py
         - ckmtool/pipeline/support.py
         - ckmtool/pipeline/train_policy.py
         - ckmtool/planners.py
         - ckmtool/policy.py
+        - ckmtool/policy_io.py
         - ckmtool/positioning.py
+        - ckmtool/predictor.py
         - ckmtool/resume.py
+        - ckmtool/runs.py
         - ckmtool/scene.py
         - ckmtool/schemas.py
         - ckmtool/stats.py
@@ -448,7 +452,7 @@ stages:
       run: ${train_policy_runs}  # the run names (the keys)
       seed: ${evaluate.policy_seeds}
     cmd: >-
-      ckmtool train-policy --params params.yaml --out artifacts --run ${item.run} --seed ${item.seed}
+      ckmtool train-policy --params params.yaml --out artifacts --run ${item.run} --train-seed ${item.seed}
     deps:
       - artifacts/data/scene.parquet
       - artifacts/ckm/robust-cep5
@@ -469,6 +473,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
@@ -484,24 +489,27 @@ stages:
       - ckmtool/env/spaces.py
       - ckmtool/env/uav_comm.py
       - ckmtool/env/vec.py
+      - ckmtool/env/wrappers.py
       - ckmtool/errors.py
       - ckmtool/evaluation.py
       - ckmtool/imitation.py
       - ckmtool/invocation.py
       - ckmtool/kinematics.py
       - ckmtool/knowledge.py
+      - ckmtool/layout.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/inputs.py
-      - ckmtool/pipeline/layout.py
+      - ckmtool/pipeline/mission.py
       - ckmtool/pipeline/params_doc.py
-      - ckmtool/pipeline/policy_io.py
-      - ckmtool/pipeline/runs.py
       - ckmtool/pipeline/support.py
       - ckmtool/pipeline/train_policy.py
       - ckmtool/planners.py
       - ckmtool/policy.py
+      - ckmtool/policy_io.py
       - ckmtool/positioning.py
+      - ckmtool/predictor.py
       - ckmtool/resume.py
+      - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/stats.py
@@ -543,6 +551,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
@@ -563,17 +572,19 @@ stages:
       - ckmtool/invocation.py
       - ckmtool/kinematics.py
       - ckmtool/knowledge.py
+      - ckmtool/layout.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/evaluate.py
       - ckmtool/pipeline/inputs.py
-      - ckmtool/pipeline/layout.py
+      - ckmtool/pipeline/mission.py
       - ckmtool/pipeline/params_doc.py
-      - ckmtool/pipeline/policy_io.py
-      - ckmtool/pipeline/runs.py
       - ckmtool/pipeline/support.py
       - ckmtool/planners.py
+      - ckmtool/policy_io.py
       - ckmtool/positioning.py
+      - ckmtool/predictor.py
       - ckmtool/report.py
+      - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/stats.py
@@ -601,6 +612,7 @@ stages:
       - artifacts/data/scene_damaged.parquet
       - ckmtool/__init__.py
       - ckmtool/artifacts.py
+      - ckmtool/baselines.py
       - ckmtool/channel/__init__.py
       - ckmtool/channel/_direct.py
       - ckmtool/channel/_edges.py
@@ -612,17 +624,28 @@ stages:
       - ckmtool/channel/shadowing.py
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
+      - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/architecture.py
+      - ckmtool/ckm/city.py
+      - ckmtool/ckm/features.py
+      - ckmtool/ckm/field.py
+      - ckmtool/ckm/model.py
+      - ckmtool/ckm/training.py
+      - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
       - ckmtool/errors.py
       - ckmtool/invocation.py
+      - ckmtool/knowledge.py
+      - ckmtool/layout.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/figures.py
-      - ckmtool/pipeline/layout.py
       - ckmtool/pipeline/params_doc.py
-      - ckmtool/pipeline/runs.py
       - ckmtool/pipeline/support.py
       - ckmtool/plotting.py
       - ckmtool/plotting_mission.py
+      - ckmtool/positioning.py
+      - ckmtool/predictor.py
+      - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/units.py

@@ -47,9 +47,9 @@ def main() -> None:
     from ckmtool.config import read_params_file, resolve
     from ckmtool.env.core import make_config
     from ckmtool.evaluation import make_layouts, rollout
-    from ckmtool.pipeline.inputs import env_kwargs_for
-    from ckmtool.pipeline.runs import RunName
+    from ckmtool.pipeline.mission import env_kwargs_for
     from ckmtool.policy import train_ppo
+    from ckmtool.runs import RunName
 
     torch.set_num_threads(1)
     raw = read_params_file(args.params)

@@ -708,26 +708,3 @@ def refuse_linked_files(folder: str | Path, *, where: str) -> None:
 
 
 # ------------------------------------------------------------------------------------------ scenes
-def write_scene(scene, path: str | Path, *, meta: dict) -> Path:
-    """Write a :class:`~ckmtool.scene.Scene` as a ``scene`` table (size and seed in the metadata)."""
-    return write_table(scene.to_frame(), path, schema="scene", meta={**meta, "scene": scene.metadata()})
-
-
-SCENE_REQUIRED = ("scene", "scene.size_m", "scene.seed")
-"""What a scene table's metadata must hold besides its ``schema`` (:func:`read_scene`)."""
-
-
-def read_scene(path: str | Path):
-    """Read a scene table back into a :class:`~ckmtool.scene.Scene` (checks its content hash)."""
-    from ckmtool.scene import Scene
-
-    df, meta = read_table(path, schema="scene")
-    check_entries(meta, META_ENTRIES, where=str(path), what="ckmtool metadata", required=SCENE_REQUIRED)
-    info = meta["scene"]
-    try:
-        scene = Scene.from_frame(df, size_m=info["size_m"], seed=info["seed"])
-    except UserError as exc:
-        raise ArtifactError(f"{path}: {exc}") from None
-    if info.get("scene_id") and info["scene_id"] != scene.scene_id:
-        raise ArtifactError(f"{path}: scene content does not match its recorded id (file altered?)")
-    return scene

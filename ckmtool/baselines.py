@@ -1,7 +1,7 @@
 """Channel-gain baselines: the LoS-probability model, KNN and ANN radio maps.
 
-Every predictor follows the protocol :class:`ckmtool.knowledge.GainPredictor` (as do the oracle
-and the neural CKM); the baselines are also fitted (:class:`ckmtool.knowledge.TrainableGainPredictor`)
+Every predictor follows the protocol :class:`ckmtool.predictor.GainPredictor` (as do the oracle
+and the neural CKM); the baselines are also fitted (:class:`ckmtool.predictor.TrainableGainPredictor`)
 and need nothing from the query context::
 
     model = make_baseline("knn").fit(uav_m, gu_m, gain_db)   # fit returns the model itself
@@ -67,12 +67,7 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
 from ckmtool.errors import UserError
-from ckmtool.knowledge import (
-    DEFAULT_CONTEXT,
-    GainPredictor,  # noqa: F401  (re-exported: the protocol used to live here)
-    QueryContext,
-    TrainableGainPredictor,
-)
+from ckmtool.predictor import DEFAULT_CONTEXT, QueryContext, TrainableGainPredictor
 from ckmtool.scene import DEFAULT_SIZE_M
 from ckmtool.units import free_space_path_loss_db
 

@@ -258,7 +258,8 @@ class BaseParams:
     """Shared parameters (``base`` section)."""
 
     seed: int = 0
-    """Master seed; every stage derives its generators from it."""
+    """Master seed (the city, the measurement campaign, the user split); every stage derives its
+    generators from it."""
     scenario: Scenario = field(default_factory=Scenario)
     """Mission geometry (Scenario)."""
     radio: Radio = field(default_factory=Radio)
@@ -299,21 +300,22 @@ class GenDataParams:
     """Data collection (``gen_data`` section): random UAV flights over random users."""
 
     n_uav_positions: int = 20000
-    """UAV positions in total (all trajectories). Rows = n_uav_positions x users_per_batch, bounded by
-    gen-data's memory estimate (ckmtool.pipeline.gen_data.check_memory)."""
+    """UAV positions in total, over all trajectories. Rows = n_uav_positions x users_per_batch, bounded
+    by gen-data's memory estimate (ckmtool.pipeline.gen_data.check_memory). [count]"""
     trajectory_steps: int = 20
-    """UAV positions per trajectory (at most 1000000); each trajectory flies over a new batch of users."""
+    """UAV positions per trajectory (at most 1000000); each trajectory flies over a new batch of
+    users. [count]"""
     users_per_batch: int = 15
-    """Ground users drawn anew for every trajectory (at most 10000)."""
+    """Ground users drawn anew for every trajectory (at most 10000). [count]"""
     damaged: bool = True
     """Also simulate a damaged city (paper Fig. 8) and write pathloss_damaged.parquet."""
     damaged_fraction: float = 0.3
-    """Share of the tallest buildings that are damaged."""
+    """Share of the tallest buildings that are damaged. [0-1]"""
     damaged_n_uav_positions: int = 4000
     """UAV positions of the (smaller) data set collected in the damaged city."""
     backend: str = "embedded"
-    """Who labels the links: ``embedded`` (the world model) or ``sionna`` (Sionna RT traces the
-    buildings; needs ``make sionna``; see ``ckmtool.datagen.with_traced_gain``)."""
+    """Who labels the links: ``embedded`` (the world model) or ``sionna`` (Sionna RT, needs ``make
+    sionna``). Sionna RT traces the buildings (``ckmtool.datagen.with_traced_gain``)."""
     sionna_max_depth: int = SionnaSettings.max_depth
     """backend sionna: largest number of interactions of a path (at most 64). [count]"""
     sionna_samples_per_src: int = SionnaSettings.samples_per_src
@@ -353,6 +355,19 @@ SECTIONS: dict[str, type | str] = {
 }
 """Known ``params.yaml`` sections and the dataclass each maps to."""
 
+FLAGS: dict[str, str] = {
+    "base.seed": "--seed",
+    "gen_data.n_uav_positions": "--n-uav-positions",
+    "gen_data.trajectory_steps": "--trajectory-steps",
+    "gen_data.users_per_batch": "--users-per-batch",
+    "gen_data.damaged": "--damaged",
+    "gen_data.damaged_fraction": "--damaged-fraction",
+    "gen_data.backend": "--backend",
+}
+"""The keys of ``base`` and ``gen_data`` with a flag of their own (``base.seed``: every stage's
+``--seed``), in the order of ``--help``; each flag's help, type and choices are its field's
+(:func:`ckmtool.pipeline.params_doc.flags`). Every other key is set with ``--set``."""
+
 RUNS_KEY = "train_policy_runs"
 """Top-level ``params.yaml`` key of the policy runs: ``<run name>: {knowledge: ..., cep: ...}``. It is
 the one list of runs: ``dvc.yaml`` loops over it (``foreach``) and the ``Makefile`` reads it."""
@@ -384,8 +399,7 @@ def policy_runs(raw: dict) -> dict[str, tuple[str, float]]:
             )
         knowledge = _coerce(spec["knowledge"], str, f"{where}.knowledge")
         cep_m = _coerce(spec["cep"], float, f"{where}.cep")
-        if cep_m < 0:
-            raise ConfigError(f"{where}.cep must be >= 0, got {cep_m}")
+        check_range(f"{where}.cep", cep_m, ge=0)
         if name != f"{knowledge}-cep{cep_m:g}":
             raise ConfigError(
                 f"{where}: the run name must be {knowledge}-cep{cep_m:g} (<knowledge>-cep<cep>)"
@@ -621,7 +635,7 @@ def _cross_checks(base: BaseParams, section: str, stage) -> None:
     elif section == "eval_ckm":
         check_cep(max(stage.ceps_m), base, "eval_ckm.ceps_m")
     elif section == "evaluate":
-        from ckmtool.pipeline.runs import RunName
+        from ckmtool.runs import RunName
 
         for name in (*stage.policies, *stage.compensated, stage.dynamic_pec, stage.dynamic_os):
             cep_m = RunName.parse(name).cep_m

@@ -14,10 +14,23 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ckmtool.config import TRUTHS, ConfigError
+from ckmtool.config import TRUTHS, ConfigError, check_range
 from ckmtool.positioning import _AXES, error_sigma_m
 from ckmtool.schemas import EVAL_PAIRED_COLUMNS, SUMMARY_SEED_METRICS
 from ckmtool.stats import mean_ci, wilson_ci  # noqa: F401 (part of this module's API)
+
+FLAGS: dict[str, str] = {
+    "evaluate.policies": "--policies",
+    "evaluate.policy_seeds": "--policy-seeds",
+    "evaluate.n_episodes": "--n-episodes",
+    "evaluate.dynamic": "--dynamic",
+    "evaluate.dynamic_pec": "--dynamic-pec",
+    "evaluate.dynamic_os": "--dynamic-os",
+    "evaluate.truth": "--truth",
+    "evaluate.folder": "--folder",
+}
+"""The keys of ``evaluate`` with a flag of their own, in the order of ``--help``; each flag's help,
+type and choices are its field's (:func:`ckmtool.pipeline.params_doc.flags`)."""
 
 
 @dataclass(frozen=True)
@@ -36,18 +49,18 @@ class EvaluateParams:
         "pec-cep5",
         "os-cep5",
     )
-    """Policy runs (folders under <out>/policy/) to evaluate; ``planner`` is the non-learned
-    reference that knows the true channel (ckmtool.planners.OraclePlanner) and
-    ``planner-<knowledge>-cep<k>`` the same planner planning from that knowledge (e.g. los, ckm, pec)
+    """Policy runs to evaluate: trained runs (folders under <out>/policy/) and references. The
+    reference ``planner`` is the non-learned planner that knows the true channel
+    (ckmtool.planners.OraclePlanner) and ``planner-<knowledge>-cep<k>`` the same planner planning from that knowledge (e.g. los, ckm, pec)
     at the reported positions — a comparison of channel knowledge without PPO; ``greedy`` and
     ``greedy-<knowledge>-cep<k>`` the observation-only ckmtool.planners.GreedyPolicy."""
     policy_seeds: tuple[int, ...] = ()
-    """Training seeds ``s`` > 0 flown beside every trained run of ``policies`` (and the damaged-city
-    and compensated jobs): the replicates ``policy/<run>-seed<s>`` (``train-policy --seed s``), on the
-    same layouts. The tables get one row group per (policy, training seed); the summary and the
-    claims are over seeds (:func:`seed_summary`, :func:`paired_differences`)."""
+    """Training seeds s > 0 flown beside every trained run of ``policies``: the replicates
+    ``policy/<run>-seed<s>`` (``train-policy --train-seed s``), on the same layouts. The damaged-city
+    and compensated jobs fly them too. The tables get one row group per (policy, training seed);
+    the summary and the claims are over seeds (:func:`seed_summary`, :func:`paired_differences`)."""
     n_episodes: int = 500
-    """Layouts per policy (paper: results averaged over 500 runs)."""
+    """Layouts per policy (paper: results averaged over 500 runs). [count]"""
     layout_seed: int = 1000
     """Seed of the evaluation layouts (distinct from training)."""
     batch: int = 50
@@ -77,7 +90,7 @@ class EvaluateParams:
 
     def __post_init__(self):
         from ckmtool.compensation import COMPENSATIONS
-        from ckmtool.pipeline.layout import check_folder_name, confine
+        from ckmtool.layout import check_folder_name, confine
 
         check_folder_name(self.folder, key="evaluate.folder")
         for key in ("truth_ckm", "updated_ckm"):  # folders inside the artifacts root
@@ -89,7 +102,7 @@ class EvaluateParams:
             raise ConfigError(f"evaluate.truth must be one of {', '.join(TRUTHS)}, got {self.truth!r}")
         if not self.policies:
             raise ConfigError("evaluate.policies must not be empty")
-        from ckmtool.pipeline.runs import RunName
+        from ckmtool.runs import RunName
 
         for run in (*self.policies, self.dynamic_pec, self.dynamic_os, *self.compensated):
             RunName.parse(run)  # a run name: its folder, policy/<run>/, stays inside the root
@@ -98,8 +111,8 @@ class EvaluateParams:
             set(seeds)
         ) < len(seeds):
             raise ConfigError(f"evaluate.policy_seeds must be distinct integers > 0, got {seeds}")
-        if self.n_episodes <= 0 or self.batch <= 0:
-            raise ConfigError("evaluate.n_episodes and evaluate.batch must be > 0")
+        for name in ("n_episodes", "batch"):
+            check_range(f"evaluate.{name}", getattr(self, name), gt=0)
 
 
 @dataclass(frozen=True)

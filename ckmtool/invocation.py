@@ -1,6 +1,6 @@
 """The command a stage was run with, so that an error's "run X" hint names a command that works.
 
-A message such as ``run `ckmtool train-ckm --kind robust --seed 1``` must repeat the options that
+A message such as ``run `ckmtool train-ckm --kind robust --train-seed 1``` must repeat the options that
 chose the artifacts and the parameters of the failing command (``--params``, ``--profile``,
 ``--out``): pasted without them, it would train a paper-size map into ``artifacts/``. The command
 line sets the :class:`Invocation` of the stage it runs (:func:`invoked`); the library renders every

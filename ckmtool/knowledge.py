@@ -1,26 +1,21 @@
-"""Channel knowledge: one gain-predictor protocol and one factory for every predictor in ckmtool.
+"""Channel knowledge: the predictors of ckmtool and one factory that builds each by name.
 
 Every predictor -- the oracle, the LoS-probability models, the KNN / ANN radio maps and every kind
-of CKM -- answers the same call::
+of CKM -- answers the protocol of :mod:`ckmtool.predictor`::
 
     gain_db = predictor.predict_gain_db(uav_m, gu_m, ctx=QueryContext(cep_m=5.0, rng=rng))
 
-``uav_m`` and ``gu_m`` are ``[n, 3]`` (or one ``[3]`` position broadcast) in metres; ``gu_m`` are
-the ground-user positions *as the UAV knows them* (reported, with a CEP error). The result is the
-believed gain ``[n]`` in dB (float64). :class:`QueryContext` carries what only some predictors
-need: the city (``scene``, for a bare CKM), the CEP of the reported positions (``cep_m``, which
-sets the CKM's noise flag), a generator (``rng``, for uncertainty samples) and the true gain
-(``truth_db``, for the oracle). Predictors ignore what they do not need.
+(``gu_m`` are the ground-user positions *as the UAV knows them*; the protocol, :class:`QueryContext`
+and :func:`noise_flag` are re-exported here). :func:`make_predictor` builds a predictor by name: the
+mission-environment knowledge and the methods that eval-ckm compares (``robust``, ``plain``, ``knn``,
+``ann``, ``los-fit``, ``los-preset``, ``los-<preset>``). Which CKM kind a name needs is one rule,
+:func:`required_ckm_kind` (``ckm``/``plain`` -> plain map, ``pec``/``os``/``robust`` -> robust map).
 
-:func:`make_predictor` builds a predictor by name: the mission-environment knowledge
-(:data:`KNOWLEDGE`: ``oracle``, ``los``, ``ckm``, ``pec``, ``os``) and the methods that eval-ckm
-compares (``robust``, ``plain``, ``knn``, ``ann``, ``los-fit``, ``los-preset``, ``los-<preset>``).
-The two rules that used to be written at every call site live here once:
-
-- which CKM kind a name needs (:func:`required_ckm_kind`: ``ckm``/``plain`` -> plain map,
-  ``pec``/``os``/``robust`` -> robust map);
-- which noise flag a CKM is given (:func:`noise_flag`: 1 iff the positions are noisy, i.e.
-  CEP > 0, and the map is robust).
+Each knowledge variant is one :class:`KnowledgeVariant` record in :data:`VARIANTS`: its CKM kind, its
+power mode, its part in the damaged city, its figure style and how its predictor is built. The
+built-in ones are :data:`ORACLE`, :data:`LOS`, :data:`CKM`, :data:`PEC` and :data:`OS`;
+:func:`register_knowledge` adds one (docs/extending.md, "A knowledge variant"), and every stage,
+table and figure then accepts it.
 
 :func:`load_ckm` loads a CKM folder and checks its kind, its scene and its data set, raising
 :class:`~ckmtool.artifacts.ArtifactError` with one clear line.
@@ -32,104 +27,48 @@ is built.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+import re
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 
 from ckmtool.errors import UserError
 from ckmtool.invocation import hint
+from ckmtool.predictor import (  # noqa: F401  (the protocol, re-exported for the factory's users)
+    DEFAULT_CONTEXT,
+    GainPredictor,
+    QueryContext,
+    TrainableGainPredictor,
+    noise_flag,
+)
+from ckmtool.registry import Registry
 
 KNOWLEDGE: tuple[str, ...] = ("oracle", "los", "ckm", "pec", "os")
-"""Channel knowledge the UAV decides with (see :class:`~ckmtool.env.UavCommEnv`)."""
-CKM_KNOWLEDGE: tuple[str, ...] = ("ckm", "pec", "os")
-"""Knowledge variants that need a CKM."""
+"""Names of the built-in knowledge variants, in the order of :data:`VARIANTS`. Written out so that
+``--help`` reads it without importing this module (``ckmtool.pipeline.params_doc``);
+``tests/test_knowledge.py`` checks that it names the built-in records. :data:`VARIANTS` also holds
+the registered ones."""
 CKM_METHODS: tuple[str, ...] = ("robust", "plain")
-"""eval-ckm methods that are a CKM (of that kind) at the reported position."""
-_CKM_KIND = {"ckm": "plain", "pec": "robust", "os": "robust", "robust": "robust", "plain": "plain"}
-
-
-# ------------------------------------------------------------------------------------- protocol
-@dataclass(frozen=True, eq=False)
-class QueryContext:
-    """What some predictors need besides the positions of a :meth:`GainPredictor.predict_gain_db` call."""
-
-    scene: Any = None
-    """The city of the query (:class:`~ckmtool.scene.Scene`); needed by a bare
-    :class:`~ckmtool.ckm.model.Ckm`. Predictors built for one city (:class:`CkmPoint`,
-    :class:`CkmMedian`) use their own."""
-    cep_m: float = 0.0
-    """CEP of the error in ``gu_m`` (0: exact positions). Sets the CKM noise flag. [m]"""
-    rng: Any = None
-    """Generator of any randomness (the uncertainty samples of :class:`CkmMedian`)."""
-    truth_db: np.ndarray | None = None
-    """True gain of the same rows at the true positions (only :class:`Oracle` reads it). [dB]"""
-
-    @property
-    def noisy(self) -> bool:
-        """Whether ``gu_m`` are noisy (reported) positions: CEP > 0."""
-        return self.cep_m > 0
-
-
-DEFAULT_CONTEXT = QueryContext()
-"""Exact positions, no scene, no generator, no truth: enough for the LoS, KNN and ANN models."""
-
-
-@runtime_checkable
-class GainPredictor(Protocol):
-    """Protocol of every channel-gain predictor in ckmtool.
-
-    Attributes
-    ----------
-    name : str
-        Short method name used in tables and logs (e.g. ``"knn"``, ``"pec"``).
-    """
-
-    name: str
-
-    def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
-        """Believed channel gain ``[n]`` of UAV positions ``uav_m`` and GU positions ``gu_m``. [dB]
-
-        Parameters
-        ----------
-        uav_m, gu_m : array_like [n, 3] or [3]
-            UAV positions and ground-user positions as known to the UAV (one position is
-            broadcast). [m]
-        ctx : QueryContext
-            Scene, CEP of ``gu_m``, generator and truth, for the predictors that need them.
-        """
-        ...
-
-
-@runtime_checkable
-class TrainableGainPredictor(GainPredictor, Protocol):
-    """A :class:`GainPredictor` fitted to measured gains (the baselines of :mod:`ckmtool.baselines`)."""
-
-    def fit(self, uav_m, gu_m, gain_db) -> TrainableGainPredictor:
-        """Fit to ``gain_db`` [n] (dB) measured between ``uav_m`` and ``gu_m`` (m); return ``self``."""
-        ...
+"""eval-ckm methods that are a CKM (of that kind) at the reported position; also the CKM kinds."""
+POWER_MODES: tuple[str, ...] = ("action", "schedule")
+"""``action``: the 4th action sets the transmit power; ``schedule``: online power scheduling."""
 
 
 # ------------------------------------------------------------------------------------- rules
 def required_ckm_kind(name: str) -> str | None:
     """CKM kind a knowledge variant or method needs: ``"plain"``, ``"robust"`` or None (no CKM).
 
-    ``ckm`` (and eval-ckm's ``plain``) use the plain map; ``pec``, ``os`` (and ``robust``) the
-    robust one; every other name needs no CKM.
+    A knowledge variant needs its :attr:`KnowledgeVariant.ckm_kind` (``ckm`` the plain map, ``pec``
+    and ``os`` the robust one); eval-ckm's ``plain`` and ``robust`` the map of that kind; every
+    other name needs no CKM.
     """
-    return _CKM_KIND.get(name)
-
-
-def noise_flag(kind: str, noisy: bool) -> float:
-    """Noise-flag input of a CKM of ``kind``: 1.0 iff the positions are ``noisy`` and the map is robust.
-
-    A plain map never saw flag 1 in training, so it always gets 0. Positions are noisy when they
-    carry a CEP error (:attr:`QueryContext.noisy`, CEP > 0); training marks its noise-augmented
-    rows as noisy (``ckmtool.ckm.training``).
-    """
-    return 1.0 if (noisy and kind == "robust") else 0.0
+    variant = _VARIANTS.get(name)
+    if variant is not None:
+        return variant.ckm_kind
+    return name if name in CKM_METHODS else None
 
 
 # ------------------------------------------------------------------------------------- predictors
@@ -240,7 +179,237 @@ class CkmMedian:
         return out["median_db"]
 
 
+# ------------------------------------------------------------------------------------- knowledge variants
+@dataclass(frozen=True)
+class PredictorInputs:
+    """What a knowledge variant's predictor is built from (:attr:`KnowledgeVariant.build`)."""
+
+    name: str
+    """The variant's name (the predictor's ``name``)."""
+    radio: Any
+    """The radio parameters (:class:`ckmtool.config.Radio`; ``frequency_hz`` for a free-space term)."""
+    scene: Any
+    """The world's city (:class:`~ckmtool.scene.Scene`)."""
+    belief_scene: Any
+    """The city the UAV's map is queried with (the world's city, or the original one for a stale map)."""
+    ckm: Any
+    """The map of the variant's :attr:`~KnowledgeVariant.ckm_kind`, loaded and checked; None without one."""
+    cep_m: float
+    """CEP of the reported user positions. [m]"""
+    convention: str
+    """CEP convention of the reported positions (:mod:`ckmtool.positioning`)."""
+    uncertainty_k: int
+    """Candidate positions per user of an uncertainty-aware predictor (``pec``)."""
+
+
+_NAME = re.compile(r"[a-z]+")  # a run name's knowledge (ckmtool.runs): <name>-cep<k>
+
+
+@dataclass(frozen=True)
+class KnowledgeVariant:
+    """One channel-knowledge variant the UAV decides with: everything the library knows about it.
+
+    The environment reads :attr:`power` and builds :attr:`build`'s predictor with the map of
+    :attr:`ckm_kind`; evaluate flies the variants of :attr:`online_update` in the damaged city;
+    the figures draw a run of the variant with :attr:`style`.
+    """
+
+    name: str
+    """Run-name prefix and ``--knowledge`` value (lower-case letters: ``<name>-cep<k>``)."""
+    build: Callable[[PredictorInputs], Any]
+    """Builds the variant's gain predictor (:class:`ckmtool.predictor.GainPredictor`) from its inputs."""
+    ckm_kind: str | None = None
+    """CKM kind the variant needs (``"plain"``, ``"robust"``; train_policy.plain_ckm / robust_ckm),
+    None for none. The CKM's noise flag follows from it (:meth:`noise_flag`)."""
+    power: str = "action"
+    """Transmit power: ``"action"`` (the policy's 4th action) or ``"schedule"`` (online power
+    scheduling), the environment's default ``power``."""
+    online_update: bool | None = None
+    """The damaged city (paper Fig. 8): True flies with the map updated on the changed city, False
+    with the stale map of the original city, None not at all. Needs a CKM."""
+    color: str = "0.5"
+    """Matplotlib colour of the variant's runs in the figures."""
+    marker: str = "."
+    """Matplotlib marker of the variant's runs in the figures."""
+    label: str = ""
+    """Legend label of the variant's runs ('' : the name)."""
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not _NAME.fullmatch(self.name):
+            raise UserError(
+                f"a knowledge name is lower-case letters (a run is <name>-cep<k>), got {self.name!r}"
+            )
+        if not callable(self.build):
+            raise UserError(f"knowledge {self.name!r}: build must be a callable PredictorInputs -> predictor")
+        if self.ckm_kind not in (None, *CKM_METHODS):
+            raise UserError(
+                f"knowledge {self.name!r}: ckm_kind must be None, 'plain' or 'robust', got {self.ckm_kind!r}"
+            )
+        if self.power not in POWER_MODES:
+            raise UserError(
+                f"knowledge {self.name!r}: power must be one of {', '.join(POWER_MODES)}, got {self.power!r}"
+            )
+        if self.online_update is not None and self.ckm_kind is None:
+            raise UserError(f"knowledge {self.name!r}: online_update needs a CKM (ckm_kind)")
+
+    @property
+    def style(self) -> dict:
+        """``dict(color, marker, label)`` of the variant's runs (matplotlib keywords)."""
+        return dict(color=self.color, marker=self.marker, label=self.label or self.name)
+
+    def noise_flag(self, noisy: bool) -> float | None:
+        """The noise flag its CKM gets for positions that are ``noisy`` or not (:func:`noise_flag`
+        of :attr:`ckm_kind`: 1 only for the robust map at CEP > 0); None without a CKM."""
+        return None if self.ckm_kind is None else noise_flag(self.ckm_kind, noisy)
+
+
+def _oracle(inputs: PredictorInputs) -> Oracle:
+    return Oracle()
+
+
+def _los(inputs: PredictorInputs):
+    from ckmtool.baselines import LosProbabilityModel
+
+    return LosProbabilityModel.preset("urban", inputs.radio.frequency_hz, name=inputs.name)
+
+
+def _ckm_point(inputs: PredictorInputs) -> CkmPoint:
+    return CkmPoint(inputs.ckm, inputs.belief_scene, inputs.name)
+
+
+def _ckm_median(inputs: PredictorInputs) -> CkmMedian:
+    return CkmMedian(
+        inputs.ckm,
+        inputs.belief_scene,
+        inputs.cep_m,
+        inputs.convention,
+        int(inputs.uncertainty_k),
+        inputs.name,
+    )
+
+
+ORACLE = KnowledgeVariant("oracle", _oracle, color="black", marker="*", label="oracle (true channel)")
+"""The world model at the TRUE positions (the upper bound)."""
+LOS = KnowledgeVariant("los", _los, color="tab:red", marker="D", label="LoS-PPO (LoS probability)")
+"""The Al-Hourani LoS-probability model (urban preset) at the reported positions."""
+CKM = KnowledgeVariant(
+    "ckm", _ckm_point, ckm_kind="plain", color="tab:blue", marker="s", label="CKM-PPO (plain CKM)"
+)
+"""The plain CKM at the reported positions (flag 0), power from the action."""
+PEC = KnowledgeVariant(
+    "pec",
+    _ckm_median,
+    ckm_kind="robust",
+    power="schedule",
+    online_update=True,
+    color="tab:green",
+    marker="o",
+    label="PEC-PPO (robust CKM)",
+)
+"""The robust CKM's median over candidate positions, online power scheduling; the updated map in
+the damaged city."""
+OS = KnowledgeVariant(
+    "os",
+    _ckm_point,
+    ckm_kind="robust",
+    online_update=False,
+    color="tab:orange",
+    marker="^",
+    label="OS-PPO (robust CKM, no online update)",
+)
+"""The robust CKM at the reported positions (flag 1 when CEP > 0), power from the action; the
+stale map in the damaged city."""
+
+
+def _check_variant(variant) -> None:
+    from ckmtool.baselines import BASELINE_NAMES
+    from ckmtool.runs import REFERENCES
+
+    if not isinstance(variant, KnowledgeVariant):
+        raise UserError(f"register_knowledge needs a KnowledgeVariant, got {type(variant).__name__}")
+    if variant.name in (*CKM_METHODS, *BASELINE_NAMES, *REFERENCES):
+        raise UserError(f"knowledge name {variant.name!r} is taken by a method or a reference")
+
+
+_VARIANTS: Registry[KnowledgeVariant] = Registry("knowledge", lambda v: v.name, _check_variant)
+for _variant in (ORACLE, LOS, CKM, PEC, OS):
+    _VARIANTS.add(_variant, builtin=True)
+VARIANTS: Mapping[str, KnowledgeVariant] = _VARIANTS
+"""Every knowledge variant by name, the built-in ones first, then the registered ones in the order
+of :func:`register_knowledge` (a read-only mapping)."""
+
+
+def register_knowledge(variant: KnowledgeVariant) -> KnowledgeVariant:
+    """Add a knowledge variant; returns it. Every stage then accepts its name (``--knowledge``,
+    ``<name>-cep<k>``, ``planner-<name>-cep<k>``) and the figures draw it in its style.
+
+    Raises
+    ------
+    UserError
+        Not a :class:`KnowledgeVariant`, or a name that is taken (a variant, an eval-ckm method,
+        a baseline or a reference's kind).
+    """
+    return _VARIANTS.add(variant)
+
+
+def unregister_knowledge(name: str) -> KnowledgeVariant:
+    """Remove a variant added by :func:`register_knowledge`; returns it (the built-in ones stay)."""
+    return _VARIANTS.remove(name)
+
+
+def registered_knowledge(variant: KnowledgeVariant):
+    """``with registered_knowledge(variant):`` the variant is registered inside the block only."""
+    return _VARIANTS.registered(variant)
+
+
+def knowledge_variant(name: str) -> KnowledgeVariant:
+    """The variant called ``name``; a :class:`~ckmtool.errors.UserError` lists the known ones."""
+    variant = _VARIANTS.get(name)
+    if variant is None:
+        raise UserError(f"unknown knowledge {name!r}; choose one of {', '.join(_VARIANTS)}")
+    return variant
+
+
+def damaged_city_pair() -> tuple[KnowledgeVariant, KnowledgeVariant]:
+    """The variants flown in the damaged city (paper Fig. 8): the first with the online update (the
+    updated map) and the first without (the stale map), :data:`PEC` and :data:`OS`."""
+    with_update = next(v for v in _VARIANTS.values() if v.online_update is True)
+    without = next(v for v in _VARIANTS.values() if v.online_update is False)
+    return with_update, without
+
+
+class _Styles(Mapping):
+    """``{name: style}`` of :data:`VARIANTS`, read at each access."""
+
+    def __getitem__(self, name: str) -> dict:
+        return _VARIANTS[name].style
+
+    def __iter__(self):
+        return iter(_VARIANTS)
+
+    def __len__(self) -> int:
+        return len(_VARIANTS)
+
+
+KNOWLEDGE_STYLES: Mapping[str, dict] = _Styles()
+"""Colour, marker and legend label per knowledge variant (:attr:`KnowledgeVariant.style`), a
+read-only view that includes the registered variants."""
+
+
 # ------------------------------------------------------------------------------------- CKM artifacts
+def _kind_rule() -> str:
+    """``knowledge ckm uses the plain map, pec and os the robust map``, from :data:`VARIANTS`."""
+    kinds: dict[str, list[str]] = {}
+    for variant in _VARIANTS.values():
+        if variant.ckm_kind is not None:
+            kinds.setdefault(variant.ckm_kind, []).append(variant.name)
+    parts = []
+    for i, (kind, names) in enumerate(kinds.items()):
+        them = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
+        parts.append(f"{them} {'uses ' if i == 0 else ''}the {kind} map")
+    return "knowledge " + ", ".join(parts)
+
+
 def check_ckm(
     ckm,
     *,
@@ -284,10 +453,7 @@ def check_ckm(
         )
     got = getattr(ckm, "kind", None)
     if kind is not None and got != kind:
-        raise ArtifactError(
-            f"{purpose} needs a {kind} CKM, got kind={got!r}{where} "
-            "(knowledge ckm uses the plain map, pec and os the robust map)"
-        )
+        raise ArtifactError(f"{purpose} needs a {kind} CKM, got kind={got!r}{where} ({_kind_rule()})")
     if scene is not None:
         if require_trained:
             if not ckm.trained_on(scene):
@@ -364,7 +530,7 @@ def resolve_ckm(name: str, *, ckm=None, ckm_folder=None, scene=None):
     want = required_ckm_kind(name)
     if want is None:
         return None  # oracle, los and the baselines need no artifact; a ckm given for a sweep is ignored
-    purpose = f"knowledge={name!r}" if name in KNOWLEDGE else f"method {name!r}"
+    purpose = f"knowledge={name!r}" if name in _VARIANTS else f"method {name!r}"
     if ckm is not None and ckm_folder is not None:
         raise UserError("give either ckm (a loaded CKM) or ckm_path / ckm_folder (its folder), not both")
     if ckm is None:
@@ -381,7 +547,7 @@ def predictor_names() -> tuple[str, ...]:
     """Every name :func:`make_predictor` accepts."""
     from ckmtool.baselines import BASELINE_NAMES
 
-    return KNOWLEDGE + CKM_METHODS + tuple(BASELINE_NAMES)
+    return tuple(_VARIANTS) + CKM_METHODS + tuple(BASELINE_NAMES)
 
 
 def make_predictor(
@@ -405,8 +571,9 @@ def make_predictor(
     Parameters
     ----------
     name : str
-        Environment knowledge (``oracle``, ``los``, ``ckm``, ``pec``, ``os``), or an eval-ckm method
-        (``robust``, ``plain``, ``knn``, ``ann``, ``los-fit``, ``los-preset``, ``los-<preset>``).
+        A knowledge variant of :data:`VARIANTS` (built by its :attr:`KnowledgeVariant.build`), or an
+        eval-ckm method (``robust``, ``plain``, ``knn``, ``ann``, ``los-fit``, ``los-preset``,
+        ``los-<preset>``).
     radio : ckmtool.config.Radio
         Always given: the LoS models' free-space term uses ``radio.frequency_hz``.
     scene : Scene
@@ -417,7 +584,7 @@ def make_predictor(
     ckm, ckm_folder : Ckm or path, optional
         The map of a CKM name (one of them; its kind must be :func:`required_ckm_kind`).
     cep_m, convention, uncertainty_k : float, str, int
-        ``pec``: error model of the reported positions and candidates per user.
+        Error model of the reported positions and candidates per user (``pec``).
     train_df : pandas.DataFrame, optional
         Training rows (``uav_x_m .. gu_z_m``, ``gain_db``) the baselines are fitted to; required by
         ``knn``, ``ann`` and ``los-fit``.
@@ -434,16 +601,21 @@ def make_predictor(
     if not isinstance(radio, Radio):
         raise UserError(f"radio must be a ckmtool.config.Radio, got {type(radio).__name__}")
     belief_scene = scene if belief_scene is None else belief_scene
-    if name == "oracle":
-        return Oracle()
-    if name == "los":
-        from ckmtool.baselines import LosProbabilityModel
-
-        return LosProbabilityModel.preset("urban", radio.frequency_hz, name="los")
-    if required_ckm_kind(name) is not None:
+    variant = _VARIANTS.get(name)
+    if variant is not None:
+        inputs = PredictorInputs(
+            name=name,
+            radio=radio,
+            scene=scene,
+            belief_scene=belief_scene,
+            ckm=resolve_ckm(name, ckm=ckm, ckm_folder=ckm_folder, scene=belief_scene),
+            cep_m=cep_m,
+            convention=convention,
+            uncertainty_k=int(uncertainty_k),
+        )
+        return variant.build(inputs)
+    if name in CKM_METHODS:
         ckm = resolve_ckm(name, ckm=ckm, ckm_folder=ckm_folder, scene=belief_scene)
-        if name == "pec":
-            return CkmMedian(ckm, belief_scene, cep_m, convention, int(uncertainty_k))
         return CkmPoint(ckm, belief_scene, name)
     return _baseline(name, radio, scene, train_df, knn_neighbors, ann_hidden, los_preset)
 

@@ -244,7 +244,7 @@ class OraclePlanner:
         p, u = world_db.shape
         uav = np.broadcast_to(self.points[:, None, :], (p, u, 3)).reshape(-1, 3)
         gu = np.broadcast_to(reported_m[None, :, :], (p, u, 3)).reshape(-1, 3)
-        from ckmtool.knowledge import QueryContext
+        from ckmtool.predictor import QueryContext
 
         rng = np.random.default_rng(self.belief_seed)
         ctx = QueryContext(cep_m=config.cep_m, rng=rng, truth_db=world_db.reshape(-1))

@@ -20,18 +20,14 @@ from matplotlib.patches import Rectangle
 from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
 from ckmtool.errors import UserError
-from ckmtool.pipeline.runs import DAMAGED, ORIGINAL, POLICY, RunName
+from ckmtool.knowledge import KNOWLEDGE_STYLES, damaged_city_pair
 from ckmtool.plotting import save_figure  # noqa: F401  (re-exported for callers)
+from ckmtool.runs import DAMAGED, ORIGINAL, POLICY, RunName
 from ckmtool.scene import DEFAULT_SIZE_M
 
-KNOWLEDGE_STYLE = {
-    "pec": dict(color="tab:green", marker="o", label="PEC-PPO (robust CKM)"),
-    "ckm": dict(color="tab:blue", marker="s", label="CKM-PPO (plain CKM)"),
-    "os": dict(color="tab:orange", marker="^", label="OS-PPO (robust CKM, no online update)"),
-    "los": dict(color="tab:red", marker="D", label="LoS-PPO (LoS probability)"),
-    "oracle": dict(color="black", marker="*", label="oracle (true channel)"),
-}
-"""Colour, marker and legend label per channel knowledge (the prefix of a policy run name)."""
+KNOWLEDGE_STYLE = KNOWLEDGE_STYLES
+"""Colour, marker and legend label per channel knowledge (the prefix of a policy run name): the
+records' :attr:`ckmtool.knowledge.KnowledgeVariant.style`, registered variants included."""
 
 PICKS = ("shortest", "median")
 USER_MARKERS = ("o", "s", "^", "D", "v", "P")
@@ -505,7 +501,8 @@ def _group_tick(name: str, g: pd.DataFrame) -> str:
 
 
 def damaged_policies(policies) -> list[str]:
-    """Policy names of the damaged-city runs (``<knowledge>-damaged``), PEC first then OS."""
+    """Policy names of the damaged-city runs (``<knowledge>-damaged``), PEC first then OS
+    (:func:`ckmtool.knowledge.damaged_city_pair`: with the online update, then without)."""
     names = [p for p in policies if (r := _run_name(str(p))) is not None and r.world == DAMAGED]
-    order = {"pec": 0, "os": 1}
+    order = {v.name: i for i, v in enumerate(damaged_city_pair())}
     return sorted(names, key=lambda p: (order.get(knowledge_of(p), 2), p))

@@ -27,18 +27,35 @@ import numpy as np
 import pandas as pd
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNormalize
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from ckmtool.compensation import COMPENSATIONS
-from ckmtool.config import TRUTHS, ConfigError
+from ckmtool.config import TRUTHS, ConfigError, check_range
 from ckmtool.env.frames import HEADING_FRAMES, TargetHeading
 from ckmtool.env.observation import USER_ORDERS, observation_transform
+from ckmtool.env.wrappers import PotentialShaping, VecSortUsers, VecTargetHeading
 from ckmtool.imitation import EXPERTS, SELECTIONS
-from ckmtool.knowledge import KNOWLEDGE
+from ckmtool.knowledge import VARIANTS
 from ckmtool.positioning import CONVENTIONS
 from ckmtool.schemas import EPISODE_COLUMNS
 
 SHAPING = ("none", "potential")
+
+FLAGS: dict[str, str] = {
+    "train_policy.seed": "--train-seed",
+    "train_policy.knowledge": "--knowledge",
+    "train_policy.cep_m": "--cep",
+    "train_policy.episodes": "--episodes",
+    "train_policy.n_envs": "--n-envs",
+    "train_policy.learning_rate": "--learning-rate",
+    "train_policy.reward_shaping": "--reward-shaping",
+    "train_policy.user_order": "--user-order",
+    "train_policy.imitation_missions": "--imitation-missions",
+    "train_policy.dagger_rounds": "--dagger-rounds",
+    "train_policy.truth": "--truth",
+}
+"""The keys of ``train_policy`` with a flag of their own, in the order of ``--help``; each flag's
+help, type and choices are its field's (:func:`ckmtool.pipeline.params_doc.flags`)."""
 
 
 @dataclass(frozen=True)
@@ -46,15 +63,15 @@ class TrainPolicyParams:
     """``train_policy`` section: one PPO run. Defaults are the paper's (Table I)."""
 
     knowledge: str = "pec"
-    """Channel knowledge of the UAV: oracle, los, ckm, pec or os."""
+    """Channel knowledge of the UAV: oracle, los, ckm, pec or os (or a registered variant, ckmtool.knowledge)."""
     cep_m: float = 5.0
     """CEP of the reported user positions. [m]"""
     convention: str = "paper"
     """CEP convention (paper, circular, spherical)."""
     episodes: int = 40_000
-    """Training episodes (paper: M = 40 000)."""
+    """Training episodes (paper: M = 40 000). [count]"""
     n_envs: int = 8
-    """Missions stepped in parallel (one batched world-model and CKM call per step)."""
+    """Missions stepped in parallel (one batched world-model and CKM call per step). [count]"""
     learning_rate: float = 1e-5
     """Adam learning rate (paper: 1e-5)."""
     n_steps: int = 160
@@ -82,12 +99,14 @@ class TrainPolicyParams:
     normalize_reward: bool = True
     """VecNormalize on rewards (scales the paper's small reward factors)."""
     reward_shaping: str = "none"
-    """'none' (the paper's reward) or 'potential' (adds w (Phi(s') - Phi(s)), see PotentialShaping)."""
+    """Reward shaping: 'none' (the paper's reward) or 'potential'. The potential shaping adds
+    w (Phi(s') - Phi(s)) (see PotentialShaping)."""
     shaping_weight: float = 1.0
     """Scale of the potential Phi (see PotentialShaping)."""
     user_order: str = "index"
-    """Order of the user blocks the policy sees: 'index' (fixed, the paper's) or 'priority'
-    (re-sorted every slot, most urgent user first; see ckmtool.env.observation)."""
+    """Order of the user blocks the policy sees: 'index' (fixed, the paper's) or 'priority' (most
+    urgent user first). With 'priority' the blocks are re-sorted every slot (see
+    ckmtool.env.observation)."""
     heading_frame: str = "absolute"
     """Frame of the policy's heading action: 'absolute' (the environment's, the paper's) or 'target'
     (relative to the bearing of the first user of the priority order, home when all are served;
@@ -96,12 +115,13 @@ class TrainPolicyParams:
     """Observation with link feedback (False: the paper's): each user block also carries the bits it
     received in the last slot and the link state (see ckmtool.env.spaces.ObsLayout)."""
     imitation_missions: int = 0
-    """Warm start (0 = off, the paper): missions of the expert whose (observation, action) pairs
-    pre-train the actor by behaviour cloning before PPO (see ckmtool.imitation)."""
+    """Warm start: missions of the expert cloned into the actor before PPO (0 = off, the paper).
+    Their (observation, action) pairs pre-train the actor by behaviour cloning (see
+    ckmtool.imitation). [count]"""
     imitation_expert: str = "greedy"
     """Expert of the warm start: 'greedy' (ckmtool.planners.GreedyPolicy) or 'planner' (OraclePlanner)."""
     dagger_rounds: int = 0
-    """DAgger rounds after the cloning: the actor flies, the expert labels the states it visits."""
+    """DAgger rounds after the cloning: the actor flies, the expert labels the states it visits. [count]"""
     dagger_missions: int = 200
     """Missions flown per DAgger round."""
     imitation_epochs: int = 30
@@ -126,7 +146,7 @@ class TrainPolicyParams:
     """Plain CKM folder (ckm), relative to the artifacts root."""
     truth: str = "world"
     """Who decides delivery: 'world' (the world model at the true positions) or 'ckm' (the paper's
-    Sec. III-D: the CKM ``truth_ckm`` at the true positions with flag 0)."""
+    Sec. III-D). With 'ckm' the CKM ``truth_ckm`` decides, at the true positions with flag 0."""
     truth_ckm: str = "ckm/robust-cep5"
     """CKM folder that decides delivery when ``truth`` is 'ckm', relative to the artifacts root."""
     compensation: str = "none"
@@ -135,17 +155,17 @@ class TrainPolicyParams:
     checkpoint_every_episodes: int = 500
     """Checkpoint period; a killed run resumes from the last one."""
     seed: int = 0
-    """Training seed of the run (PPO, the warm start's layouts and DAgger); the city and the CKMs stay
-    on ``base.seed``. Seed 0 is the run the figures show (``policy/<run>``), a seed s > 0 a replicate
-    ``policy/<run>-seed<s>`` that ``evaluate.policy_seeds`` flies beside it."""
+    """Training seed of the run (PPO, warm start, DAgger; the city and the CKMs stay on
+    ``base.seed``); s > 0 writes the replicate ``policy/<run>-seed<s>``. Seed 0 is the run the
+    figures show (``policy/<run>``); ``evaluate.policy_seeds`` flies the replicates beside it."""
 
     def __post_init__(self):
-        from ckmtool.pipeline.layout import confine
+        from ckmtool.layout import confine
 
         for key in ("robust_ckm", "plain_ckm", "truth_ckm"):  # folders inside the artifacts root
             confine(getattr(self, key), key=f"train_policy.{key}")
-        if self.knowledge not in KNOWLEDGE:
-            raise ConfigError(f"unknown knowledge {self.knowledge!r}; choose one of {', '.join(KNOWLEDGE)}")
+        if self.knowledge not in VARIANTS:
+            raise ConfigError(f"unknown knowledge {self.knowledge!r}; choose one of {', '.join(VARIANTS)}")
         if self.convention not in CONVENTIONS:
             raise ConfigError(
                 f"train_policy.convention must be one of {', '.join(CONVENTIONS)}, got {self.convention!r}"
@@ -188,8 +208,7 @@ class TrainPolicyParams:
                 "train_policy.imitation_missions needs normalize_obs: false (the cloned actor sees raw observations)"
             )
         for name in ("imitation_missions", "dagger_rounds", "critic_warmup_episodes"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"train_policy.{name} must be >= 0, got {getattr(self, name)}")
+            check_range(f"train_policy.{name}", getattr(self, name), ge=0)
         for name in (
             "episodes",
             "n_envs",
@@ -201,12 +220,12 @@ class TrainPolicyParams:
             "imitation_epochs",
             "dagger_epochs",
             "imitation_batch_size",
+            "learning_rate",
+            "clip_range",
+            "home_radius_m",
+            "imitation_lr",
         ):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"train_policy.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("learning_rate", "clip_range", "home_radius_m", "imitation_lr"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"train_policy.{name} must be > 0, got {getattr(self, name)}")
+            check_range(f"train_policy.{name}", getattr(self, name), gt=0)
         if not 0 < self.gamma <= 1 or not 0 < self.gae_lambda <= 1:
             raise ConfigError("train_policy.gamma and gae_lambda must be in (0, 1]")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -215,7 +234,7 @@ class TrainPolicyParams:
     @property
     def run_name(self) -> str:
         """Folder name ``<knowledge>-cep<k>`` (e.g. ``pec-cep5``)."""
-        from ckmtool.pipeline.runs import RunName
+        from ckmtool.runs import RunName
 
         return str(RunName.policy(self.knowledge, self.cep_m))
 
@@ -235,104 +254,6 @@ class TrainPolicyParams:
                 log_std_init=self.log_std_init,
             ),
         )
-
-
-class PotentialShaping(VecEnvWrapper):
-    """Potential-based reward shaping, ``r' = r + w (Phi(s') - Phi(s))`` (Ng, Harada, Russell 1999).
-
-    Phi(s) = -(remaining payload share) - 1 - (distance to the nearest waiting user's reported
-    position) / D while payload is left, and -(distance to home) / D once everything is delivered
-    (D = scene diagonal); it is computed from ``info`` (only what the UAV knows) and is 0 at home
-    after success. The potential
-    difference is undiscounted (gamma_shaping = 1): with the discounted form ``gamma Phi(s') - Phi(s)``
-    and Phi < 0, every slot would earn ``(1 - gamma) |Phi|`` for merely staying alive, which in
-    practice taught PPO to prolong the mission. For gamma = 0.99 the undiscounted form is
-    policy-invariant up to that same small discounting term.
-    """
-
-    def __init__(self, venv, *, weight: float, payload_bits: float, n_users: int, diag_m: float):
-        super().__init__(venv)
-        self.weight = weight
-        self.total_bits = payload_bits * n_users
-        self.diag_m = diag_m
-        self._phi = np.zeros(self.num_envs)
-
-    def _potential(self, infos) -> np.ndarray:
-        phi = np.zeros(len(infos))
-        for i, info in enumerate(infos):
-            left_bits = np.asarray(info["payload_left_bits"], dtype=float)
-            uav = np.asarray(info["uav_position_m"], dtype=float)
-            left = float(left_bits.sum()) / self.total_bits
-            if left > 0:  # guide towards the nearest user (reported position) still waiting
-                waiting = np.asarray(info["gu_reported_position_m"], dtype=float)[left_bits > 0]
-                nearest = float(np.min(np.linalg.norm(waiting - uav, axis=1))) / self.diag_m
-                phi[i] = -left - 1.0 - nearest
-            else:
-                phi[i] = -float(np.linalg.norm(uav - np.asarray(info["home_m"], dtype=float))) / self.diag_m
-        return phi
-
-    def reset(self):
-        obs = self.venv.reset()
-        self._phi = self._potential(self.unwrapped.reset_infos)
-        return obs
-
-    def step_wait(self):
-        obs, rewards, dones, infos = self.venv.step_wait()
-        new_phi = self._potential(infos)  # infos of finished missions describe their last state
-        shaped = new_phi - self._phi
-        rewards = rewards + self.weight * shaped
-        # after an auto-reset the next potential is that of the new episode's first state
-        reset_phi = self._potential(self.unwrapped.reset_infos) if np.any(dones) else new_phi
-        self._phi = np.where(dones, reset_phi, new_phi)
-        return obs, rewards.astype(np.float32), dones, infos
-
-
-class VecSortUsers(VecEnvWrapper):
-    """Applies :func:`ckmtool.env.observation.sort_users` to every observation (``user_order = "priority"``).
-
-    ``feedback`` says whether the observations carry the link feedback (default: the wrapped
-    ``UavCommVecEnv``'s ``config.link_feedback``, else False).
-    """
-
-    def __init__(self, venv, *, feedback: bool | None = None):
-        super().__init__(venv)
-        if feedback is None:
-            config = getattr(venv.unwrapped, "config", None)
-            feedback = bool(getattr(config, "link_feedback", False))
-        self._transform = observation_transform("priority", feedback=feedback)
-
-    def reset(self):
-        return self._transform(self.venv.reset())
-
-    def step_wait(self):
-        obs, rewards, dones, infos = self.venv.step_wait()
-        for info in infos:
-            if "terminal_observation" in info:
-                info["terminal_observation"] = self._transform(info["terminal_observation"])
-        return self._transform(obs), rewards, dones, infos
-
-
-class VecTargetHeading(VecEnvWrapper):
-    """The policy's heading in the ``target`` frame (:mod:`ckmtool.env.frames`): each action is turned
-    into the environment's with the observation it was chosen on (the last one this wrapper returned,
-    users already in priority order)."""
-
-    def __init__(self, venv):
-        super().__init__(venv)
-        self.frame = TargetHeading.of(venv.unwrapped.config)
-        self.last_obs = None
-
-    def reset(self):
-        self.last_obs = self.venv.reset()
-        return self.last_obs
-
-    def step_async(self, actions):
-        self.venv.step_async(self.frame.to_env(self.last_obs, actions))
-
-    def step_wait(self):
-        obs, rewards, dones, infos = self.venv.step_wait()
-        self.last_obs = obs  # after an auto-reset: the new episode's first observation
-        return obs, rewards, dones, infos
 
 
 def make_training_env(env_kwargs: dict, params: TrainPolicyParams, seed: int, *, training: bool = True):

@@ -25,7 +25,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ckmtool.pipeline.runs import RunName
+from ckmtool import knowledge
+from ckmtool.runs import RunName
 
 CONVERGENCE_TARGET_S = 50.0
 """The paper's completion time after convergence (Fig. 9). [s]"""
@@ -36,12 +37,12 @@ CONVERGENCE_MIN_SUCCESS = 0.9
 CONVERGENCE_TAIL_DIVISOR = 20
 """The convergence claim reads the last ``len(log) // 20`` episodes (5 %; at least one)."""
 
-CKM = {c: str(RunName.policy("ckm", c)) for c in (0, 5, 10)}
+CKM = {c: str(RunName.policy(knowledge.CKM.name, c)) for c in (0, 5, 10)}
 """CKM-PPO runs by CEP."""
-PEC_5, LOS_5, OS_5 = (str(RunName.policy(k, 5)) for k in ("pec", "los", "os"))
+PEC_5, LOS_5, OS_5 = (str(RunName.policy(k.name, 5)) for k in (knowledge.PEC, knowledge.LOS, knowledge.OS))
 """PEC-, LoS- and OS-PPO runs at CEP 5 m."""
-PEC_DAMAGED, OS_DAMAGED = str(RunName.damaged("pec")), str(RunName.damaged("os"))
-"""The damaged-city jobs."""
+PEC_DAMAGED, OS_DAMAGED = (str(RunName.damaged(k.name)) for k in knowledge.damaged_city_pair())
+"""The damaged-city jobs: the variant with the online update (updated map), the one without (stale map)."""
 PEC_5_OFFSET = f"{PEC_5}+offset"
 """``pec-cep5`` flown with the online compensation (``evaluate.compensated``)."""
 

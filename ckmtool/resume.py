@@ -33,7 +33,7 @@ refused when training starts (:func:`check_checkpointable`), so a new wrapper ca
 the resume.
 
 A checkpoint folder (``.checkpoints/policy-<run>/``) is sealed like a policy folder
-(:mod:`ckmtool.pipeline.policy_io`, whose functions write and read it): ``policy.pt`` and
+(:mod:`ckmtool.policy_io`, whose functions write and read it): ``policy.pt`` and
 ``training.pt`` are read with ``torch.load(weights_only=True)``, ``state.npz`` (the arrays of the
 state) with ``np.load(allow_pickle=False)``, and ``checkpoint.json`` records the format, the
 run's fingerprint, the JSON part of the state, each file's SHA-256 and its own (``info_sha256``), all
@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from ckmtool.artifacts import ArtifactError, atomic_folder, write_json
-from ckmtool.pipeline.layout import (
+from ckmtool.layout import (
     CHECKPOINT_INFO,
     CHECKPOINT_STATE,
     CHECKPOINT_TRAINING,
@@ -59,7 +59,7 @@ from ckmtool.pipeline.layout import (
     POLICY_LEGACY_VECNORMALIZE,
     POLICY_WEIGHTS,
 )
-from ckmtool.pipeline.policy_io import (
+from ckmtool.policy_io import (
     check_seal,
     check_state_dict,
     load_arrays,
@@ -191,7 +191,7 @@ def _kind(layer) -> str:
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from ckmtool.env import UavCommVecEnv
-    from ckmtool.policy import PotentialShaping, VecSortUsers, VecTargetHeading
+    from ckmtool.env.wrappers import PotentialShaping, VecSortUsers, VecTargetHeading
 
     kinds = {
         VecNormalize: "VecNormalize",
@@ -355,7 +355,7 @@ def save_checkpoint(
     """Write the checkpoint of a PPO run at a roll-out start into ``folder`` (replaced in one rename)."""
     import torch
 
-    from ckmtool.pipeline.policy_io import FORMAT_VERSION as POLICY_FORMAT_VERSION
+    from ckmtool.policy_io import FORMAT_VERSION as POLICY_FORMAT_VERSION
 
     arrays: dict = {}
     state = _split(_model_state(model), arrays, "state")

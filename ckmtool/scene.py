@@ -392,17 +392,21 @@ class Scene:
                 text = str(exc).removeprefix("scene file").lstrip(": ")
                 raise UserError(f"scene file {path}: {text}") from None
         if path.suffix == ".parquet":
-            from ckmtool.artifacts import read_scene
-
             return read_scene(path)
         raise UserError(f"scene file must be .yaml, .yml or .parquet, got {path.name}")
 
 
 def _draw_boxes(rng, n, side_range, area, keep_clear_m, avoid) -> np.ndarray:
-    """Non-overlapping axis-aligned footprints ``[k, 4]`` (k <= n when the area is full)."""
+    """Non-overlapping axis-aligned footprints ``[k, 4]`` (k <= n when the area is full).
+
+    Each footprint gets up to 200 draws; a draw is kept when it keeps clear of home and of every box
+    placed so far (and of ``avoid``), tested against all of them at once.
+    """
     lx, ly = area
-    placed: list[np.ndarray] = []
-    others = [a[:, :4] for a in avoid if len(a)]
+    others = [np.asarray(a[:, :4], dtype=float) for a in avoid if len(a)]
+    boxes = np.concatenate([*others, np.empty((n, 4))]) if others else np.empty((n, 4))
+    count = sum(len(a) for a in others)
+    first_placed = count
     for _ in range(n):
         for _try in range(200):
             wx, wy = rng.uniform(*side_range, size=2)
@@ -412,13 +416,48 @@ def _draw_boxes(rng, n, side_range, area, keep_clear_m, avoid) -> np.ndarray:
             # nearest point of the box to home (0, 0)
             if np.hypot(max(box[0], 0.0), max(box[1], 0.0)) < keep_clear_m:
                 continue
-            existing = placed + [b for arr in others for b in arr]
-            if any(_overlap(box, e) for e in existing):
+            if count and _overlaps_any(box, boxes[:count]):
                 continue
-            placed.append(box)
+            boxes[count] = box
+            count += 1
             break
-    return np.array(placed).reshape(-1, 4)
+    return boxes[first_placed:count].copy()
 
 
-def _overlap(a, b, gap=2.0) -> bool:
-    return not (a[2] + gap <= b[0] or b[2] + gap <= a[0] or a[3] + gap <= b[1] or b[3] + gap <= a[1])
+def _overlaps_any(a, boxes, gap=2.0) -> bool:
+    """Whether footprint ``a`` comes within ``gap`` of any row of ``boxes [k, 4]``."""
+    clear = (
+        (a[2] + gap <= boxes[:, 0])
+        | (boxes[:, 2] + gap <= a[0])
+        | (a[3] + gap <= boxes[:, 1])
+        | (boxes[:, 3] + gap <= a[1])
+    )
+    return not bool(clear.all())
+
+
+# ------------------------------------------------------------------------------------------ files
+def write_scene(scene, path: str | Path, *, meta: dict) -> Path:
+    """Write a :class:`Scene` as a ``scene`` table (size and seed in the metadata)."""
+    from ckmtool.artifacts import write_table
+
+    return write_table(scene.to_frame(), path, schema="scene", meta={**meta, "scene": scene.metadata()})
+
+
+SCENE_REQUIRED = ("scene", "scene.size_m", "scene.seed")
+"""What a scene table's metadata must hold besides its ``schema`` (:func:`read_scene`)."""
+
+
+def read_scene(path: str | Path):
+    """Read a scene table back into a :class:`Scene` (checks its metadata and its content hash)."""
+    from ckmtool.artifacts import META_ENTRIES, ArtifactError, check_entries, read_table
+
+    df, meta = read_table(path, schema="scene")
+    check_entries(meta, META_ENTRIES, where=str(path), what="ckmtool metadata", required=SCENE_REQUIRED)
+    info = meta["scene"]
+    try:
+        scene = Scene.from_frame(df, size_m=info["size_m"], seed=info["seed"])
+    except UserError as exc:
+        raise ArtifactError(f"{path}: {exc}") from None
+    if info.get("scene_id") and info["scene_id"] != scene.scene_id:
+        raise ArtifactError(f"{path}: scene content does not match its recorded id (file altered?)")
+    return scene

@@ -55,7 +55,7 @@ from ckmtool.artifacts import (
 from ckmtool.config import SWEEPS_KEY, ConfigError, read_params_file, resolver, to_dict
 from ckmtool.errors import UserError
 from ckmtool.invocation import hint
-from ckmtool.pipeline.layout import ArtifactLayout, SweepLayout
+from ckmtool.layout import ArtifactLayout, SweepLayout
 from ckmtool.pipeline.params_doc import known_keys
 from ckmtool.pipeline.support import Progress, ensure_writable, one_bar
 from ckmtool.schemas import SWEEP_ID_COLUMNS, SWEEP_METRICS, SWEEP_SUMMARY_TAIL, SWEEP_TRIAL_LEAD

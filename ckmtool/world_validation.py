@@ -20,6 +20,14 @@ from ckmtool.errors import UserError
 
 __all__ = ["ValidateWorldParams", "draw_pairs", "compare", "summary", "markdown_table", "figure"]
 
+FLAGS: dict[str, str] = {
+    "validate_world.n_cities": "--n-cities",
+    "validate_world.n_pairs": "--n-pairs",
+    "validate_world.nlos_fraction": "--nlos-fraction",
+}
+"""The keys of ``validate_world`` with a flag of their own, in the order of ``--help``; each flag's
+help, type and choices are its field's (:func:`ckmtool.pipeline.params_doc.flags`)."""
+
 
 @dataclass(frozen=True)
 class ValidateWorldParams:
@@ -47,17 +55,15 @@ class ValidateWorldParams:
     """Sionna: rays per UAV position (default: :class:`SionnaSettings`'s). [count]"""
 
     def __post_init__(self):
-        from ckmtool.config import ConfigError
+        from ckmtool.config import ConfigError, check_range
 
         for name in ("n_cities", "n_pairs", "n_uavs", "samples_per_src"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"validate_world.{name} must be >= 1, got {getattr(self, name)}")
+            check_range(f"validate_world.{name}", getattr(self, name), ge=1)
         if not 0 <= self.nlos_fraction <= 1:
             raise ConfigError(f"validate_world.nlos_fraction must be in [0, 1], got {self.nlos_fraction}")
         if self.n_pairs < self.n_uavs:
             raise ConfigError("validate_world.n_pairs must be >= n_uavs")
-        if not self.user_height_m >= 0:
-            raise ConfigError(f"validate_world.user_height_m must be >= 0, got {self.user_height_m}")
+        check_range("validate_world.user_height_m", self.user_height_m, ge=0)
 
     def option_switches(self) -> dict:
         """The ``options`` world's switches (fields of :class:`~ckmtool.channel.ChannelOptions`)."""

@@ -1,11 +1,15 @@
 """What every stage shares: options, parameter resolution (``--set``), progress bars, error reporting.
 
-A stage is a typer signature and one call into :mod:`ckmtool.pipeline`; this module does the rest.
+A stage is a typer signature and one call into :mod:`ckmtool.pipeline`; this module does the rest,
+the flags of its parameter keys included (:func:`stage`, :func:`key_options`): a key's flag is
+declared once, in the ``FLAGS`` table of its section's module, and takes its help, type and
+choices from the key's field (:func:`ckmtool.pipeline.params_doc.flags`).
 """
 
 from __future__ import annotations
 
 import functools
+import inspect
 import os
 import warnings
 from collections.abc import Callable, Iterator
@@ -17,7 +21,7 @@ import typer
 import typer.core
 
 from ckmtool.errors import UserError
-from ckmtool.pipeline.params_doc import key_lines, known_keys
+from ckmtool.pipeline.params_doc import Flag, flags, key_lines, known_keys
 
 # Only light modules at the top: every stage's --help imports this one (numpy, pandas, torch, the
 # library's config and rich's progress bars are imported where they are used).
@@ -32,11 +36,6 @@ ProfileOpt = Annotated[
     typer.Option("--profile", help="Overlay a profile of the parameter file (e.g. 'small' for demo/CI)."),
 ]
 OutOpt = Annotated[Path, typer.Option("--out", help="Artifacts root folder; the stage writes a sub-folder.")]
-TruthOpt = Annotated[
-    str | None,
-    typer.Option(help="Who decides delivery: the world model, or the CKM at the true positions."),
-]
-SeedOpt = Annotated[int | None, typer.Option("--seed", help="Master seed (base.seed).")]
 
 
 def set_help(*sections: str) -> str:
@@ -120,18 +119,6 @@ def load_params(
     merged = parse_sets(sets, set_sections or ("base", section))
     merged.update({k: v for k, v in (overrides or {}).items() if v is not None})
     return resolve(raw, section, profile=profile, overrides=merged)
-
-
-def flag_overrides(flags: dict[str, str], values: dict) -> dict:
-    """``{"section.key": value}`` of the flags given (not None); ``flags`` maps a command's parameter
-    names to their ``params.yaml`` keys (:func:`stage`), ``values`` is the command's ``locals()``.
-    Paths become strings (the parameter types are YAML types)."""
-    out = {}
-    for name, key in flags.items():
-        value = values.get(name)
-        if value is not None:
-            out[key] = str(value) if isinstance(value, Path) else value
-    return out
 
 
 def split_list(text: str | None, conv=str) -> list | None:
@@ -291,20 +278,89 @@ def with_invocation(func, artifacts: str | None = "out"):
     return wrapper
 
 
+LIST_HELP = "Comma-separated ('' = [])."
+"""What the help of a list key's flag adds (a list flag takes ``a,b,c``; ``''`` is the empty list)."""
+
+
+def _option(flag: Flag) -> inspect.Parameter:
+    """The typer parameter of a key's flag: ``--flag VALUE`` (a bool key: ``--flag/--no-flag``), not
+    given by default (None: the parameter file's value)."""
+    decls, tp, text = flag.flag, flag.type, flag.help
+    if tp is bool:
+        decls = f"{flag.flag}/--no-{flag.flag.removeprefix('--')}"
+    if flag.item is not None:  # before a closing unit: "CEP values ... Comma-separated (...). [m]"
+        head, sep, unit = text.rpartition(" [")
+        text = f"{head} {LIST_HELP} [{unit}" if sep and unit.endswith("]") else f"{text} {LIST_HELP}"
+    annotation = Annotated[tp | None, typer.Option(decls, help=text)]
+    return inspect.Parameter(
+        flag.name, inspect.Parameter.POSITIONAL_OR_KEYWORD, default=None, annotation=annotation
+    )
+
+
+def key_options(section: str | None) -> tuple[Flag, ...]:
+    """The flags of a stage of ``section``: ``base``'s (``--seed``), then its section's, in the order
+    of their ``FLAGS`` tables; none without a section."""
+    return (*flags("base"), *flags(section)) if section and section != "base" else ()
+
+
+def _flag_value(flag: Flag, value):
+    """A flag's value as its key takes it: a list key's ``a,b,c`` split into items."""
+    return split_list(value, flag.item) if flag.item is not None else value
+
+
 def stage(
-    flags: dict[str, str] | None = None,
+    section: str | None = None,
     *,
     sections: tuple[str, ...] = (),
+    keyed: dict[str, str] | None = None,
+    after: str = "out",
     artifacts: str | None = "out",
 ):
     """Decorator of a stage command: :func:`report_errors` inside :func:`collect_warnings`, run
-    :func:`with_invocation` (``artifacts``: the parameter that is the artifacts root, None for none),
-    and ``flags`` (parameter name -> ``params.yaml`` key) and ``sections`` (what its ``--set``
-    reads, listed by ``--help-keys``) recorded for :func:`flag_overrides` and :class:`StageCommand`."""
+    :func:`with_invocation` (``artifacts``: the parameter that is the artifacts root, None for none).
+
+    With a ``section`` (the ``params.yaml`` section the stage runs), the command gets one option per
+    key of :func:`key_options`, inserted after its parameter ``after``, and receives the keys given
+    as ``overrides`` (``{"section.key": value}``, a keyword-only parameter of the command); ``keyed``
+    names the hand-written options that set a key too (parameter name -> key, e.g. gen-data's
+    ``--scene``: a path). Both are recorded as ``flags`` (parameter name -> key, for the effective
+    defaults of :class:`StageCommand`), and ``sections`` (what ``--set`` reads, listed by
+    ``--help-keys``) as ``sections``."""
 
     def decorate(func):
-        wrapped = collect_warnings(report_errors(with_invocation(func, artifacts)))
-        wrapped.flags = dict(flags or {})
+        options = key_options(section)
+        keyed_ = dict(keyed or {})
+        inner = func
+        if section is not None:
+
+            @functools.wraps(func)
+            def inner(*args, **kwargs):
+                overrides = {}
+                for flag in options:
+                    value = kwargs.pop(flag.name, None)
+                    if value is not None:
+                        overrides[flag.key] = _flag_value(flag, value)
+                for name, key in keyed_.items():
+                    value = kwargs.get(name)
+                    if value is not None:  # paths as strings: the parameter types are YAML types
+                        overrides[key] = str(value) if isinstance(value, Path) else value
+                return func(*args, overrides=overrides, **kwargs)
+
+        wrapped = collect_warnings(report_errors(with_invocation(inner, artifacts)))
+        if section is not None:
+            own = [p for p in inspect.signature(func).parameters.values() if p.name != "overrides"]
+            at = [p.name for p in own].index(after) + 1
+            added = [_option(flag) for flag in options]
+            clash = {p.name for p in added} & {p.name for p in own}
+            if clash:
+                raise TypeError(f"{func.__module__}: options {sorted(clash)} are declared twice")
+            wrapped.__signature__ = inspect.Signature([*own[:at], *added, *own[at:]])
+            wrapped.__annotations__ = {
+                **func.__annotations__,
+                **{p.name: p.annotation for p in added},
+            }
+            wrapped.__annotations__.pop("overrides", None)
+        wrapped.flags = {**{flag.name: flag.key for flag in options}, **keyed_}
         wrapped.sections = tuple(sections)
         return wrapped
 

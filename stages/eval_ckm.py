@@ -23,52 +23,23 @@ from stages.common import (
     OutOpt,
     ParamsOpt,
     ProfileOpt,
-    SeedOpt,
     SetOpt,
     echo_written,
-    flag_overrides,
     load_params,
     progress_bars,
     set_threads,
-    split_list,
     stage,
 )
 
 SECTIONS = ("base", "eval_ckm")
 EvalCkmSetOpt = SetOpt(*SECTIONS)
-FLAGS = {
-    "seed": "base.seed",
-    "ceps": "eval_ckm.ceps_m",
-    "convention": "eval_ckm.convention",
-    "methods": "eval_ckm.methods",
-    "references": "eval_ckm.references",
-}
-"""Each flag's params.yaml key (shown with its effective default in --help)."""
 
 
-@stage(FLAGS, sections=SECTIONS)
+@stage("eval_ckm", sections=SECTIONS)
 def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
     out: OutOpt = Path("artifacts"),
-    seed: SeedOpt = None,
-    ceps: Annotated[
-        str | None, typer.Option("--ceps", help="Comma-separated CEP values of the sweep, e.g. '0,5,10'. [m]")
-    ] = None,
-    convention: Annotated[
-        str | None, typer.Option(help="CEP convention (README, Positioning error).")
-    ] = None,
-    methods: Annotated[
-        str | None,
-        typer.Option(help="Comma-separated methods, e.g. 'robust,plain,knn'."),
-    ] = None,
-    references: Annotated[
-        str | None,
-        typer.Option(
-            help="Comma-separated world-model reference rows: ref-geometry, ref-kriging, "
-            "ref-kriging-posterior ('' for none)."
-        ),
-    ] = None,
     data: Annotated[
         Path | None,
         typer.Option(help="pathloss table (default <out>/data/pathloss.parquet).", dir_okay=False),
@@ -76,14 +47,14 @@ def command(
     threads: Annotated[int, typer.Option(help="torch CPU threads. [count]")] = 1,
     sets: EvalCkmSetOpt = None,
     help_keys: HelpKeysOpt = False,
+    *,
+    overrides: dict,
 ) -> None:
     """Score every gain predictor against the truth for a sweep of positioning errors (CEP)."""
     set_threads(threads)
     from ckmtool.artifacts import read_table
     from ckmtool.pipeline import eval_ckm
 
-    ceps, methods, references = split_list(ceps, float), split_list(methods), split_list(references)
-    overrides = flag_overrides(FLAGS, locals())
     base, section = load_params(params, "eval_ckm", profile=profile, overrides=overrides, sets=sets)
     written = eval_ckm.run(base, section, out, data_path=data, progress=progress_bars)
     echo_written(written)

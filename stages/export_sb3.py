@@ -1,6 +1,6 @@
 """Command ``export-sb3``: a trained policy in stable-baselines3's own file formats (not a DVC stage).
 
-Input: ``<artifacts>/policy/<run>/`` (``<run>-seed<s>/`` with ``--seed s``; ``policy.pt``, ``policy.json``, ``vecnormalize.npz``), checked
+Input: ``<artifacts>/policy/<run>/`` (``<run>-seed<s>/`` with ``--train-seed s``; ``policy.pt``, ``policy.json``, ``vecnormalize.npz``), checked
 against the SHA-256 in its ``policy.json``. Output: ``--out FILE`` (``PPO.save``'s ``model.zip``) and,
 when the policy used VecNormalize, ``<FILE stem>_vecnormalize.pkl`` (``VecNormalize.save``).
 Those files are pickles: SB3's ``PPO.load`` / ``VecNormalize.load`` run whatever code they hold,
@@ -32,12 +32,13 @@ def command(
     artifacts: Annotated[
         Path, typer.Option("--artifacts", help="Artifacts root holding policy/<run>/ (the stages' --out).")
     ] = Path("artifacts"),
-    seed: Annotated[
-        int, typer.Option("--seed", help="Training seed of the run: s > 0 exports policy/<run>-seed<s>.")
+    train_seed: Annotated[
+        int,
+        typer.Option("--train-seed", help="Training seed of the run: s > 0 exports policy/<run>-seed<s>."),
     ] = 0,
 ) -> None:
     """Export a trained policy as SB3 files (model.zip, + VecNormalize pickle): pickles, load only if trusted."""
-    from ckmtool.pipeline import ArtifactLayout
+    from ckmtool.layout import ArtifactLayout
     from ckmtool.pipeline.export_sb3 import export_sb3
 
-    echo_written(export_sb3(ArtifactLayout(artifacts).policy(run, seed), out))
+    echo_written(export_sb3(ArtifactLayout(artifacts).policy(run, train_seed), out))

@@ -65,7 +65,7 @@ def command(
     """Run a grid of trials (knowledge, CEP, seeds, any parameter key) and summarise it over seeds."""
     from ckmtool import sweep
     from ckmtool.config import read_params_file
-    from ckmtool.pipeline.layout import SweepLayout
+    from ckmtool.layout import SweepLayout
 
     raw = read_params_file(params)
     spec_ = sweep.parse_spec(*sweep.read_spec(spec, params))

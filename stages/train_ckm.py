@@ -22,7 +22,6 @@ from stages.common import (
     ParamsOpt,
     ProfileOpt,
     SetOpt,
-    flag_overrides,
     load_params,
     progress_bars,
     set_threads,
@@ -32,44 +31,13 @@ from stages.common import (
 SECTIONS = ("base", "train_ckm")
 TrainCkmSetOpt = SetOpt(*SECTIONS)
 FileOpt = dict(dir_okay=False)
-FLAGS = {
-    "seed": "train_ckm.seed",
-    **{k: f"train_ckm.model.{k}" for k in ("kind", "arch", "convention", "epochs", "batch_size", "lr")},
-    "cep": "train_ckm.model.cep_m",
-}
-"""Each flag's params.yaml key (shown with its effective default in --help)."""
 
 
-@stage(FLAGS, sections=SECTIONS)
+@stage("train_ckm", sections=SECTIONS)
 def command(
     params: ParamsOpt = Path("params.yaml"),
     profile: ProfileOpt = None,
     out: OutOpt = Path("artifacts"),
-    seed: Annotated[
-        int | None,
-        typer.Option(
-            "--seed",
-            help="Training seed of the map (weights, batches, noise); the user split stays on base.seed. "
-            "Seed s > 0 writes ckm/<name>-seed<s>.",
-        ),
-    ] = None,
-    kind: Annotated[
-        str | None, typer.Option(help="CKM kind: robust (CEP noise on half of each batch, flag 1) or plain.")
-    ] = None,
-    arch: Annotated[
-        str | None,
-        typer.Option(
-            help="Network of the map: field (learned grids of the user's position + MLP) or paper "
-            "(the paper's residual MLP)."
-        ),
-    ] = None,
-    cep: Annotated[float | None, typer.Option("--cep", help="CEP of the training noise. [m]")] = None,
-    convention: Annotated[
-        str | None, typer.Option(help="CEP convention (README, Positioning error).")
-    ] = None,
-    epochs: Annotated[int | None, typer.Option(help="Maximum epochs. [count]")] = None,
-    batch_size: Annotated[int | None, typer.Option(help="Rows per optimiser step. [count]")] = None,
-    lr: Annotated[float | None, typer.Option(help="Learning rate of AdamW.")] = None,
     data: Annotated[
         Path | None, typer.Option(help="pathloss table (default <out>/data/pathloss.parquet).", **FileOpt)
     ] = None,
@@ -89,13 +57,14 @@ def command(
     threads: Annotated[int, typer.Option(help="torch CPU threads. [count]")] = 1,
     sets: TrainCkmSetOpt = None,
     help_keys: HelpKeysOpt = False,
+    *,
+    overrides: dict,
 ) -> None:
     """Train a channel knowledge map on the simulated data (--arch: field grids + MLP, or the paper's MLP)."""
     set_threads(threads)
+    from ckmtool.layout import CKM_METRICS
     from ckmtool.pipeline import train_ckm
-    from ckmtool.pipeline.layout import CKM_METRICS
 
-    overrides = flag_overrides(FLAGS, locals())
     base, section = load_params(params, "train_ckm", profile=profile, overrides=overrides, sets=sets)
     folder = train_ckm.run(
         base,

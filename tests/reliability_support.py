@@ -28,6 +28,19 @@ TINY_POLICY += ["--imitation-missions", "0", "--dagger-rounds", "0"]
 SCENE_HEAD = "size_m: [1000, 1000, 750]\nseed: 0\n"
 
 
+def leftovers(root: Path) -> set[Path]:
+    """Temporary entries (``.tmp-``, ``.old-``, ``*.tmp``) and empty folders under ``root``: what no run
+    of a case may leave behind (every case is checked before and after it runs)."""
+    found = set()
+    for path in root.rglob("*"):
+        name = path.name
+        if ".tmp-" in name or ".old-" in name or name.endswith(".tmp"):
+            found.add(path)
+        elif path.is_dir() and not path.is_symlink() and not any(path.iterdir()):
+            found.add(path)
+    return found
+
+
 class Cases:
     """One module's cases: ``rows`` ``(id, bad input or fault, behaviour)`` and a check per row."""
 
@@ -51,7 +64,10 @@ class Cases:
 
         @pytest.mark.parametrize("case_id", ids)
         def test_case(reliability_world, case_id):
+            before = leftovers(reliability_world.tmp)
             self.checks[case_id](reliability_world)
+            left = leftovers(reliability_world.tmp) - before
+            assert not left, f"{case_id} left temporary entries or empty folders behind: {sorted(left)}"
 
         def test_every_case_has_a_check():
             assert len(ids) == len(set(ids))

@@ -18,14 +18,12 @@ from ckmtool.artifacts import (
     provenance,
     read_frame,
     read_meta,
-    read_scene,
     read_table,
     refuse_linked_files,
     seal,
-    write_scene,
     write_table,
 )
-from ckmtool.scene import Scene, SceneParams
+from ckmtool.scene import Scene, SceneParams, read_scene, write_scene
 
 
 def _scene_table(tmp_path, rng):

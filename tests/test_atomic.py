@@ -32,8 +32,8 @@ from ckmtool.artifacts import (
     remove_stale_temps,
     run_id,
 )
+from ckmtool.layout import EVAL_TABLES, ArtifactLayout
 from ckmtool.pipeline.inputs import load_dataset
-from ckmtool.pipeline.layout import EVAL_TABLES, ArtifactLayout
 from stages.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -250,10 +250,12 @@ def test_train_ckm_killed_mid_write_keeps_the_old_ckm(data_root, tmp_path):
     root = tmp_path / "art"
     shutil.copytree(src, root)
     layout = ArtifactLayout(root)
-    _ok(["train-ckm", *small(params, root), "--kind", "robust", *TINY_CKM])
+    seed = ["--seed", "1"]  # the master seed of the data (data_root)
+    _ok(["train-ckm", *small(params, root), *seed, "--kind", "robust", *TINY_CKM])
     target = layout.ckm("robust-cep5")
     before = _snapshot(target)
-    args = ["train-ckm", *small(params, root), "--kind", "robust", "--epochs", "2", "--batch-size", "256"]
+    args = ["train-ckm", *small(params, root), *seed, "--kind", "robust", "--epochs", "2"]
+    args += ["--batch-size", "256"]
     staged = _kill_mid_write(args, target)
     _check_killed(root, target, before, staged)
     assert Ckm.load(target).training["epochs_run"] == 1  # the old map, whole

@@ -13,13 +13,13 @@ from ckmtool.baselines import (
     BASELINE_NAMES,
     LOS_PRESETS,
     AnnGainModel,
-    GainPredictor,
     KnnGainModel,
     LosProbabilityModel,
     geometry,
     los_probability_from_elevation,
     make_baseline,
 )
+from ckmtool.predictor import GainPredictor
 from ckmtool.units import free_space_path_loss_db
 
 C = 299_792_458.0

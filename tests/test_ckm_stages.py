@@ -40,7 +40,7 @@ def pipeline(tmp_path_factory):
     _ok(["train-ckm", *common, "--kind", "robust", "--cep", "5", *TINY_CKM])
     _ok(["train-ckm", *common, "--kind", "plain", *TINY_CKM])
     for kind in ("robust", "plain"):  # eval_ckm.replicate_seeds of the small profile: [1]
-        _ok(["train-ckm", *common, "--kind", kind, "--seed", "1", *TINY_CKM])
+        _ok(["train-ckm", *common, "--kind", kind, "--train-seed", "1", *TINY_CKM])
     _ok(["eval-ckm", *common, "--ceps", "0,5,10"])
     _ok(["figures", "--out", str(out)])
     return out, common
@@ -129,7 +129,14 @@ def test_ckm_from_another_data_set_is_refused(pipeline, tmp_path):
     _ok(
         ["gen-data", "--params", params, "--profile", "small", "--out", str(other), "--seed", "9", *TINY_DATA]
     )
-    _err(["eval-ckm", "--params", params, "--profile", "small", "--out", str(other)], "not on")
+    eval_ckm = ["eval-ckm", "--params", params, "--profile", "small", "--out", str(other)]
+    data = other / "data" / "pathloss.parquet"
+    _err(eval_ckm, f"{data} was generated with base.seed 9 (another city), but this run has base.seed 0")
+    _err([*eval_ckm, "--seed", "9"], "not on")  # the data's seed: the maps of seed 0's city are refused
+    _err(  # train-ckm too, naming both seeds and the flags
+        ["train-ckm", "--params", params, "--profile", "small", "--out", str(other), "--train-seed", "9"],
+        "run it with --seed 9 (a training seed is --train-seed), or generate the data again with --seed 0",
+    )
 
 
 def test_references_need_the_recorded_world(pipeline, tmp_path):
@@ -331,7 +338,7 @@ def test_replicate_maps_are_checked(pipeline, tmp_path):
     options = " ".join([*common[:-1], str(art)])  # the hint repeats --params, --profile and --out
     _err(
         args,
-        f"needs ckm/plain-seed1: run `ckmtool train-ckm {options} --kind plain --seed 1 --name plain-seed1`",
+        f"needs ckm/plain-seed1: run `ckmtool train-ckm {options} --kind plain --train-seed 1 --name plain-seed1`",
     )
     shutil.copytree(art / "ckm" / "plain", art / "ckm" / "plain-seed1")  # seed 0 under a seed-1 name
     _err(args, "is not ckm/plain retrained with train_ckm.seed 1")

@@ -198,12 +198,13 @@ def test_config_error_is_a_user_error():
 
 # ---------------------------------------------------------------------- the policy runs
 def test_policy_runs_are_read_in_order(params_file):
-    from ckmtool.policy import KNOWLEDGE, TrainPolicyParams
+    from ckmtool.knowledge import VARIANTS
+    from ckmtool.policy import TrainPolicyParams
 
     runs = policy_runs(read_params_file(params_file))
     assert list(runs)[:2] == ["oracle-cep0", "los-cep5"]
     for name, (knowledge, cep_m) in runs.items():
-        assert knowledge in KNOWLEDGE
+        assert knowledge in VARIANTS
         assert TrainPolicyParams(knowledge=knowledge, cep_m=cep_m).run_name == name
 
 
@@ -364,3 +365,36 @@ def test_resolver_validates_the_layers_once_and_resolves_like_resolve(params_fil
     for overrides in ({}, {"train_policy.seed": 3}, {"base.seed": 5, "train_policy.cep_m": 1.0}):
         assert apply(overrides) == resolve(raw, "train_policy", profile="small", overrides=overrides)
     assert raw == read_params_file(params_file)  # nothing written back into the raw mapping
+
+
+def test_each_flag_is_one_entry_of_its_section_table():
+    """A key's flag is declared once, in the FLAGS table of its section's module: each stage shows it
+    with the first sentence of the key's docstring; --seed is base.seed on every stage, a training
+    seed is --train-seed."""
+    import typer
+
+    from ckmtool.pipeline.params_doc import flags, section_keys
+    from stages.cli import app
+
+    commands = typer.main.get_command(app).commands
+    stages = {
+        "gen-data": "gen_data",
+        "train-ckm": "train_ckm",
+        "eval-ckm": "eval_ckm",
+        "train-policy": "train_policy",
+        "evaluate": "evaluate",
+        "validate-world": "validate_world",
+    }
+    for name, section in stages.items():
+        command = commands[name]
+        options = {p.name: p for p in command.params}
+        documented = dict(section_keys("base")) | dict(section_keys(section))
+        for flag in (*flags("base"), *flags(section)):
+            option = options[flag.name]
+            assert flag.flag in option.opts and command.callback.flags[flag.name] == flag.key, name
+            assert documented[flag.key].split(" [")[0].replace("``", "") in option.help, (name, flag.key)
+        assert options["seed"].opts == ["--seed"] and command.callback.flags["seed"] == "base.seed", name
+    for name in ("train-ckm", "train-policy"):
+        assert commands[name].callback.flags["train_seed"] == f"{stages[name]}.seed"
+    export = {opt for p in commands["export-sb3"].params for opt in p.opts}
+    assert "--train-seed" in export and "--seed" not in export

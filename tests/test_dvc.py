@@ -280,7 +280,7 @@ def test_makefile_reads_the_declared_runs():
 @pytest.mark.parametrize("seeds", [PARAMS["evaluate"]["policy_seeds"], FAST_POLICY_SEEDS])
 def test_policy_replicates_are_trained_for_every_policy_seed(seeds):
     """train-policy-seed: every run of train_policy_runs x every seed of evaluate.policy_seeds, each
-    writing policy/<run>-seed<s> with --run <run> --seed <s> (for the top level's seeds and the fast
+    writing policy/<run>-seed<s> with --run <run> --train-seed <s> (for the top level's seeds and the fast
     profile's)."""
     stages = _expanded_stages(_with_policy_seeds(seeds))
     replicas = {n: s for n, (g, s) in stages.items() if g == "train-policy-seed"}
@@ -289,7 +289,7 @@ def test_policy_replicates_are_trained_for_every_policy_seed(seeds):
     assert outs == {f"artifacts/policy/{run}-seed{s}" for run in policy_runs(PARAMS) for s in seeds}
     for stage in replicas.values():
         words = shlex.split(stage["cmd"])
-        run, seed = words[words.index("--run") + 1], words[words.index("--seed") + 1]
+        run, seed = words[words.index("--run") + 1], words[words.index("--train-seed") + 1]
         assert _paths(stage["outs"]) == [f"artifacts/policy/{run}-seed{seed}"]
 
 

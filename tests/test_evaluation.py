@@ -76,7 +76,7 @@ def test_trained_runs_fly_with_the_convention_and_home_radius_of_their_policy_js
 
     from ckmtool.config import BaseParams
     from ckmtool.evaluation import EvaluateParams
-    from ckmtool.pipeline import ArtifactLayout
+    from ckmtool.layout import ArtifactLayout
     from ckmtool.pipeline.evaluate import plan
     from ckmtool.policy import TrainPolicyParams
     from ckmtool.scene import Scene
@@ -85,12 +85,12 @@ def test_trained_runs_fly_with_the_convention_and_home_radius_of_their_policy_js
     folder = layout.policy("oracle-cep0")
     folder.mkdir(parents=True)
     recorded = {"train_policy": {"home_radius_m": 40.0, "convention": "circular"}}
-    from ckmtool.pipeline.policy_io import FORMAT, FORMAT_VERSION
+    from ckmtool.policy_io import FORMAT, FORMAT_VERSION
 
     info = {"knowledge": "oracle", "cep_m": 0.0, "convention": "circular", "params": recorded}
     # a sealed folder: evaluate's read of policy.json checks the format and every recorded file
     from ckmtool.artifacts import file_sha256
-    from ckmtool.pipeline.policy_io import seal
+    from ckmtool.policy_io import seal
 
     (folder / "policy.pt").write_bytes(b"weights")
     info.update(
@@ -110,8 +110,8 @@ def test_compensated_runs_fly_again_with_the_offset_compensation(tmp_path):
     the online compensation; a run not in ``policies`` is not; a bad name is refused."""
     from ckmtool.config import BaseParams
     from ckmtool.errors import UserError
+    from ckmtool.layout import ArtifactLayout
     from ckmtool.pipeline.evaluate import plan
-    from ckmtool.pipeline.layout import ArtifactLayout
     from ckmtool.policy import TrainPolicyParams
     from ckmtool.scene import Scene
 

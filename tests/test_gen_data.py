@@ -8,7 +8,8 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from ckmtool.artifacts import read_meta, read_scene, read_table
+from ckmtool.artifacts import read_meta, read_table
+from ckmtool.scene import read_scene
 from stages.cli import app
 
 runner = CliRunner()

@@ -266,7 +266,7 @@ def test_warm_start_cli_records_rounds_and_evaluate_reorders(tmp_path, params_fi
     )
     assert r.exit_code == 0, r.output
     info["user_order"] = "shuffled"
-    from ckmtool.pipeline.policy_io import info_digest
+    from ckmtool.policy_io import info_digest
 
     info["info_sha256"] = info_digest(info)  # re-sealed: the check under test is the user order's
     (out / "policy" / "oracle-cep0" / "policy.json").write_text(json.dumps(info))

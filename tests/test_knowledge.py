@@ -79,6 +79,56 @@ def test_rules_kind_and_flag():
     assert QueryContext(cep_m=5.0).noisy and not QueryContext(cep_m=0.0).noisy
 
 
+def test_the_records_are_the_knowledge_variants():
+    """KNOWLEDGE (a literal, read by --help from the source) names the built-in records in order;
+    each record carries the rules the env, evaluate and the figures read."""
+    from ckmtool.knowledge import CKM, LOS, ORACLE, OS, PEC, VARIANTS, damaged_city_pair
+    from ckmtool.runs import ORACLE as BARE_REFERENCE_KNOWLEDGE
+
+    assert KNOWLEDGE == tuple(VARIANTS) == tuple(v.name for v in (ORACLE, LOS, CKM, PEC, OS))
+    assert [v.ckm_kind for v in VARIANTS.values()] == [None, None, "plain", "robust", "robust"]
+    assert [v.power for v in VARIANTS.values()] == ["action", "action", "action", "schedule", "action"]
+    assert damaged_city_pair() == (PEC, OS) and (PEC.online_update, OS.online_update) == (True, False)
+    assert [v.noise_flag(True) for v in VARIANTS.values()] == [None, None, 0.0, 1.0, 1.0]
+    assert OS.noise_flag(False) == 0.0
+    assert BARE_REFERENCE_KNOWLEDGE == ORACLE.name
+    assert {n: v.style for n, v in VARIANTS.items()} == {
+        "pec": dict(color="tab:green", marker="o", label="PEC-PPO (robust CKM)"),
+        "ckm": dict(color="tab:blue", marker="s", label="CKM-PPO (plain CKM)"),
+        "os": dict(color="tab:orange", marker="^", label="OS-PPO (robust CKM, no online update)"),
+        "los": dict(color="tab:red", marker="D", label="LoS-PPO (LoS probability)"),
+        "oracle": dict(color="black", marker="*", label="oracle (true channel)"),
+    }
+    with pytest.raises(TypeError):
+        VARIANTS["toy"] = ORACLE  # type: ignore[index]  (read-only: register_knowledge adds one)
+
+
+def test_each_record_builds_its_predictor():
+    ckms = {"robust": _tiny_ckm("robust"), "plain": _tiny_ckm("plain")}
+    built = {
+        n: make_predictor(
+            n, radio=RADIO, scene=SCENE, ckm=ckms.get(required_ckm_kind(n)), cep_m=5.0, uncertainty_k=4
+        )
+        for n in KNOWLEDGE
+    }
+    assert {n: (type(p).__name__, p.name) for n, p in built.items()} == {
+        "oracle": ("Oracle", "oracle"),
+        "los": ("LosProbabilityModel", "los"),
+        "ckm": ("CkmPoint", "ckm"),
+        "pec": ("CkmMedian", "pec"),
+        "os": ("CkmPoint", "os"),
+    }
+    assert built["ckm"].ckm is ckms["plain"] and built["os"].ckm is ckms["robust"]
+    assert built["pec"].ckm is ckms["robust"] and (built["pec"].k, built["pec"].cep_m) == (4, 5.0)
+    assert built["los"].frequency_hz == RADIO.frequency_hz
+
+
+def test_help_reads_the_built_in_names():
+    from ckmtool.pipeline.params_doc import choices
+
+    assert choices("train_policy.knowledge") == KNOWLEDGE
+
+
 # ------------------------------------------------------------------------------------- one signature
 def _all_predictors():
     ckms = {"robust": _tiny_ckm("robust"), "plain": _tiny_ckm("plain")}

@@ -27,7 +27,7 @@ def test_small_pipeline_end_to_end(tmp_path):
     _ok(["train-ckm", *c, "--kind", "robust", *ckm])
     _ok(["train-ckm", *c, "--kind", "plain", *ckm])
     for kind in ("robust", "plain"):  # the small profile scores 2 training seeds (eval_ckm.replicate_seeds)
-        _ok(["train-ckm", *c, "--kind", kind, "--seed", "1", *ckm])
+        _ok(["train-ckm", *c, "--kind", kind, "--train-seed", "1", *ckm])
     _ok(["eval-ckm", *c, "--ceps", "0,5,10", "--methods", "robust,plain,los-fit"])
     _ok(
         [

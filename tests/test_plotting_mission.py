@@ -248,7 +248,8 @@ def test_save_figure_writes_png_and_svg(tmp_path, traj, episodes, scene):
 
 # ------------------------------------------------------------------------------------------ stage
 def _write_artifacts(out, traj, episodes, summary, scene, users=None):
-    from ckmtool.artifacts import provenance, write_scene, write_table
+    from ckmtool.artifacts import provenance, write_table
+    from ckmtool.scene import write_scene
 
     meta = provenance(stage="test", schema="x", params={}, seed=0)
     world = ["damaged" if name.endswith("-damaged") else "original" for name in episodes.policy]

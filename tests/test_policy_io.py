@@ -15,7 +15,7 @@ from cli_args import ONE_SEED, TINY_ORACLE_POLICY, small
 from typer.testing import CliRunner
 
 from ckmtool.artifacts import ArtifactError, file_sha256
-from ckmtool.pipeline.policy_io import info_digest, load_policy, read_policy_info, save_policy
+from ckmtool.policy_io import info_digest, load_policy, read_policy_info, save_policy
 from stages.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -247,7 +247,7 @@ def test_weights_that_do_not_fit_the_recorded_architecture_are_refused(folder):
 
 def test_layout_keeps_policy_names_and_folder_keys_inside_the_root(tmp_path):
     from ckmtool.errors import UserError
-    from ckmtool.pipeline import ArtifactLayout
+    from ckmtool.layout import ArtifactLayout
 
     layout = ArtifactLayout(tmp_path)
     assert layout.policy("pec-cep5") == tmp_path / "policy" / "pec-cep5"
@@ -384,8 +384,7 @@ def test_folder_keys_outside_the_artifacts_root_are_refused(
     art = tmp_path / "art"
     shutil.copytree(base / "art", art)
     if key == "evaluate.dynamic_pec":  # a damaged city and an updated map exist: the damaged jobs are planned
-        from ckmtool.artifacts import write_scene
-        from ckmtool.scene import Scene
+        from ckmtool.scene import Scene, write_scene
 
         write_scene(Scene(), art / "data" / "scene_damaged.parquet", meta={})
         (art / "ckm" / "robust-cep5-updated").mkdir(parents=True)

@@ -15,7 +15,7 @@ from scipy import stats
 from typer.testing import CliRunner
 
 from ckmtool.evaluation import paired_differences, seed_summary
-from ckmtool.pipeline.policy_io import info_digest
+from ckmtool.policy_io import info_digest
 from stages.cli import app
 
 T_MAX = 160.0
@@ -135,7 +135,7 @@ def test_a_claim_holds_only_when_both_intervals_exclude_zero():
 
 
 def test_two_training_seeds_through_the_cli(tmp_path):
-    """train-policy --seed 1 writes the replicate; evaluate (small profile: policy_seeds [1]) flies it
+    """train-policy --train-seed 1 writes the replicate; evaluate (small profile: policy_seeds [1]) flies it
     beside seed 0, refuses a missing one in one line, and writes the seed columns and claim lines."""
     params = tmp_path / "params.yaml"
     params.write_text((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
@@ -146,17 +146,17 @@ def test_two_training_seeds_through_the_cli(tmp_path):
     tiny = ["--cep", "5", "--episodes", "2", "--n-envs", "2", "--imitation-missions", "0"]
     for knowledge in ("pec", "os"):
         _ok(["train-policy", *c, "--knowledge", knowledge, *tiny])
-    _ok(["train-policy", *c, "--run", "pec-cep5", "--seed", "1", *tiny[2:]])
+    _ok(["train-policy", *c, "--run", "pec-cep5", "--train-seed", "1", *tiny[2:]])
     assert (out / "policy" / "pec-cep5-seed1" / "policy.json").exists()
     evaluate = ["evaluate", *c, "--policies", "planner,pec-cep5,os-cep5", "--n-episodes", "3", "--no-dynamic"]
     r = CliRunner().invoke(app, evaluate)
     assert r.exit_code == 2 and r.output.count("error:") == 1
     assert (
         "os-cep5-seed1" in r.output
-        and f"train-policy {' '.join(c)} --knowledge os --cep 5 --seed 1" in r.output
+        and f"train-policy {' '.join(c)} --knowledge os --cep 5 --train-seed 1" in r.output
     )
     assert not (out / "eval").exists()
-    _ok(["train-policy", *c, "--knowledge", "os", "--seed", "1", *tiny])
+    _ok(["train-policy", *c, "--knowledge", "os", "--train-seed", "1", *tiny])
     _ok(evaluate)
     eps = pd.read_parquet(out / "eval" / "episodes.parquet")
     seeds = eps.groupby("policy").training_seed.apply(lambda s: sorted(set(s))).to_dict()

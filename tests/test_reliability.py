@@ -510,6 +510,7 @@ def _(world):
     expect_error(
         _train_ckm(world, "--data", data, "--scene", other / "data" / "scene.parquet"),
         f"{data} was simulated in scene(s)",
+        "(data: base.seed 0; scene: base.seed 7)",
     )
 
 
@@ -619,7 +620,7 @@ def _(world):
 
 @check("policy-other-city")
 def _(world):
-    from ckmtool.artifacts import read_scene
+    from ckmtool.scene import read_scene
 
     out, folder = world.policy_copy()
     assert invoke(["gen-data", *world.args(out), *TINY_DATA, "--seed", "7"]).exit_code == 0

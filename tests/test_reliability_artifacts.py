@@ -22,7 +22,7 @@ from cli_args import ONE_SEED
 from reliability_support import Cases, World, expect_error
 
 from ckmtool.artifacts import META_KEY, provenance, seal, table_schema
-from ckmtool.pipeline import ArtifactLayout
+from ckmtool.layout import ArtifactLayout
 
 # fmt: off
 CASES = [

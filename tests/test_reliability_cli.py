@@ -72,7 +72,7 @@ def _(world):
     eval_ckm = ["eval-ckm", *world.args(out), "--methods", "robust", "--ceps", "0,5", "--references", ""]
     line = expect_error(eval_ckm, "needs ckm/robust-cep5-seed1: run `ckmtool train-ckm")
     hinted = _hint(line, "train-ckm")
-    assert hinted == ["train-ckm", *_options(world, out), "--kind", "robust", "--seed", "1"] + [
+    assert hinted == ["train-ckm", *_options(world, out), "--kind", "robust", "--train-seed", "1"] + [
         "--name",
         "robust-cep5-seed1",
     ]
@@ -186,9 +186,10 @@ def _(world):
 def _(world):
     from contextlib import contextmanager
 
-    from ckmtool.artifacts import read_scene, read_table
+    from ckmtool.artifacts import read_table
     from ckmtool.config import read_params_file, resolve
     from ckmtool.pipeline import eval_ckm
+    from ckmtool.scene import read_scene
 
     base, params = resolve(read_params_file(world.params), "eval_ckm", profile="small")
     train_df, _ = read_table(world.data_root / "data" / "pathloss.parquet", schema="pathloss")

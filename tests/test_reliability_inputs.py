@@ -288,6 +288,7 @@ def _(world):
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[(0, 2), (1, 4)]" and r.stderr.strip() == "", (r.stdout, r.stderr)
     assert list(home.iterdir()) == []
+    home.rmdir()  # the case's own HOME, empty as it was made
 
 
 # ------------------------------------------------------------------------------------------ the tests

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import inspect
 import os
 import shutil
 import typing
@@ -73,7 +72,9 @@ def snapshot(*folders: Path) -> dict[str, tuple]:
 
 
 def assert_tidy(*folders: Path, empty_ok: tuple[Path, ...] = ()) -> None:
-    """No staging entry (``.tmp-``, ``.old-``) and no empty folder but ``empty_ok`` under ``folders``."""
+    """No staging entry (``.tmp-``, ``.old-``) and no empty folder but ``empty_ok`` under ``folders``;
+    then the ``empty_ok`` folders, which the case made on purpose (the user's, another process's), are
+    removed, so that the every-case check of leftovers sees only what the runs left."""
     for top in folders:
         if not top.is_dir() or top.is_symlink():
             continue
@@ -82,6 +83,14 @@ def assert_tidy(*folders: Path, empty_ok: tuple[Path, ...] = ()) -> None:
                 assert not is_temp_name(name) and ".tmp-" not in name, Path(here) / name
             if not dirs and not files:
                 assert Path(here) in empty_ok, f"empty folder left behind: {here}"
+
+    def inside(folder: Path) -> bool:
+        return any(folder == top or top in folder.parents for top in folders)
+
+    for folder in sorted(empty_ok, key=lambda p: len(p.parts), reverse=True):
+        while inside(folder) and folder.is_dir() and not folder.is_symlink() and not any(folder.iterdir()):
+            folder.rmdir()  # and a parent that held only it (ckm/ around another process's map, the root)
+            folder = folder.parent
 
 
 def root_with_data(world: World) -> Path:
@@ -389,7 +398,7 @@ def _option_keys() -> dict[tuple[str, str], object]:
     is left out: its keys are the ``params.yaml`` keys, :func:`_config_keys`)."""
     found = {}
     for name, command in typer.main.get_command(app).commands.items():
-        hints = typing.get_type_hints(inspect.unwrap(command.callback))
+        hints = typing.get_type_hints(command.callback)  # the options a stage makes from its keys too
         for param in command.params:
             if param.name != "sets" and _is_text(hints[param.name]):
                 found[(name, param.name)] = hints[param.name]

@@ -23,8 +23,8 @@ from test_env import FakeCkm
 from test_policy_io import Payload
 
 from ckmtool.artifacts import file_sha256
-from ckmtool.pipeline.policy_io import info_digest, read_policy_info
 from ckmtool.policy import KILL_ENV, TrainPolicyParams, train_ppo
+from ckmtool.policy_io import info_digest, read_policy_info
 from ckmtool.resume import CheckpointError, check_checkpointable, load_checkpoint
 from ckmtool.scene import Scene
 

@@ -1,4 +1,4 @@
-"""Run names (ckmtool.pipeline.runs) and the artifact layout (ckmtool.pipeline.layout)."""
+"""Run names (ckmtool.runs) and the artifact layout (ckmtool.layout)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from ckmtool.errors import UserError
-from ckmtool.pipeline import ArtifactLayout, RunName
-from ckmtool.pipeline.runs import DAMAGED, GREEDY, ORIGINAL, PLANNER, POLICY
+from ckmtool.layout import ArtifactLayout
 from ckmtool.policy import TrainPolicyParams
+from ckmtool.runs import DAMAGED, GREEDY, ORIGINAL, PLANNER, POLICY, RunName
 
 
 @pytest.mark.parametrize(
@@ -90,7 +90,7 @@ def test_layout_spells_every_path_of_the_stages():
 
 
 def test_scene_path_for_data_sets():
-    from ckmtool.pipeline.layout import scene_path_for
+    from ckmtool.layout import scene_path_for
 
     assert scene_path_for(Path("d/pathloss_damaged.parquet")) == Path("d/scene_damaged.parquet")
     assert scene_path_for(Path("d/pathloss.parquet")) == Path("d/scene.parquet")

@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 from ckmtool import sweep
 from ckmtool.config import read_params_file
 from ckmtool.errors import UserError
-from ckmtool.pipeline.layout import SweepLayout
+from ckmtool.layout import SweepLayout
 from stages.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def ckm_sweep_block(art: Path) -> str:
     from ckmtool.artifacts import read_meta, read_table
-    from ckmtool.pipeline import ArtifactLayout
+    from ckmtool.layout import ArtifactLayout
     from ckmtool.pipeline.eval_ckm import REFERENCE_NOTE, format_table
 
     path = ArtifactLayout(art).cep_sweep
@@ -203,7 +203,7 @@ def reliability_table(paths: list[Path]) -> str:
 def ckm_seeds_block(art: Path) -> str:
     """RMSE over training seeds and the paired robust - plain difference (``ckm_eval/seeds.parquet``)."""
     from ckmtool.artifacts import read_table
-    from ckmtool.pipeline import ArtifactLayout
+    from ckmtool.layout import ArtifactLayout
 
     seeds, _ = read_table(ArtifactLayout(art).ckm_seeds, schema="ckm_seeds")
     ceps = sorted(seeds.cep_m.unique())
@@ -233,8 +233,7 @@ def ckm_seeds_block(art: Path) -> str:
 def ckm_update_block(art: Path) -> str:
     """The incremental update (``robust-cep5-updated``) before / after, and the map trained from
     scratch on the new city (``robust-cep5-damaged``) when it exists."""
-    from ckmtool.pipeline import ArtifactLayout
-    from ckmtool.pipeline.layout import CKM_METRICS
+    from ckmtool.layout import CKM_METRICS, ArtifactLayout
 
     layout = ArtifactLayout(art)
     m = json.loads((layout.ckm("robust-cep5-updated") / CKM_METRICS).read_text())
@@ -301,7 +300,7 @@ def main() -> None:
     ap.add_argument("--command", required=True, help="the command that produced the artifacts")
     ap.add_argument("--eval", default="eval", help="eval-summary: the evaluation folder (evaluate.folder)")
     args = ap.parse_args()
-    from ckmtool.pipeline import ArtifactLayout
+    from ckmtool.layout import ArtifactLayout
 
     if args.block == "ckm-sweep":
         body = ckm_sweep_block(args.artifacts)

@@ -16,8 +16,8 @@ import numpy as np
 import pandas as pd
 
 from ckmtool.errors import UserError
-from ckmtool.knowledge import GainPredictor, QueryContext
 from ckmtool.positioning import report_positions
+from ckmtool.predictor import GainPredictor, QueryContext
 from ckmtool.scene import DEFAULT_SIZE_M
 from ckmtool.schemas import CKM_SEED_COLUMNS, GU_COLUMNS, UAV_COLUMNS
 
@@ -58,10 +58,10 @@ def cep_sweep(
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Score every method at every CEP on the same reported positions.
 
-    ``methods`` maps a name to a :class:`~ckmtool.knowledge.GainPredictor` (e.g. from
+    ``methods`` maps a name to a :class:`~ckmtool.predictor.GainPredictor` (e.g. from
     :func:`ckmtool.knowledge.make_predictor`); each is queried at the reported positions with
     ``ctx=QueryContext(scene=scene, cep_m=cep)``, so a CKM gets the noise flag of
-    :func:`ckmtool.knowledge.noise_flag` (``scene`` is needed only by a bare
+    :func:`ckmtool.predictor.noise_flag` (``scene`` is needed only by a bare
     :class:`~ckmtool.ckm.model.Ckm`). Returns ``(sweep, samples)``: one tidy row per (method, CEP)
     with the metrics, ``n`` and ``reference`` (the predictor's ``reference`` attribute: True for the
     world-model references of :mod:`ckmtool.ckm.references`), and ``keep_samples`` per-sample

@@ -40,6 +40,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from ckmtool.artifacts import ArtifactError
+from ckmtool.ckm.architecture import MAX_EXTENT_M, WIDE_LABEL_MEAN_DB, ArchitectureDefaults, check_limits
 from ckmtool.ckm.city import CLEARANCE_CLIP_M, FEATURES, CityGeometry, city_features
 from ckmtool.ckm.features import position_features
 from ckmtool.errors import UserError
@@ -65,6 +67,8 @@ _CITY_SCALE = np.array(
 )
 """Scale of the city features (FEATURES order) to order one: counts / 4, metres / 100, v / 10, J / 20 dB."""
 _MIN_DISTANCE_M = 1.0
+MIN_GRID_CELL_M = 0.01
+"""Smallest grid cell of a ``field`` CKM. [m]"""
 
 
 def _check_positive(name: str, value) -> None:
@@ -83,10 +87,17 @@ def _check_int(name: str, value, low: int) -> None:
 
 
 @dataclass(frozen=True)
-class FieldArchitecture:
-    """Shape of the ``field`` CKM (``train_ckm.model.field``; module docstring)."""
+class FieldArchitecture(ArchitectureDefaults):
+    """Shape of the ``field`` CKM (``train_ckm.model.field``; module docstring), a
+    :class:`ckmtool.ckm.architecture.MapArchitecture`."""
 
-    arch = "field"  # not a field (no annotation): the architecture's name
+    # class attributes, not fields (no annotation): the architecture protocol
+    arch = "field"
+    format_version = 2  # adds arch and frequency_hz to the paper layout (older ckmtools refuse it)
+    label_mean_db_range = WIDE_LABEL_MEAN_DB  # the label is gain + FSPL: reflections may raise it above 0 dB
+    needs_frequency = True  # free-space term and Fresnel scale of the city features
+    one_extent = True  # the grids cover one scene extent
+    config_section = "field"
 
     grid_cells_m: tuple[float, ...] = (100.0, 50.0, 25.0, 12.5)
     """Cell sizes of the learned position grids, one grid per value. [m]"""
@@ -165,6 +176,36 @@ class FieldArchitecture:
         if self.jitter_m > 0:
             x[:, 0:2] += rng.normal(0.0, self.jitter_m, size=(len(x), 2)).astype(np.float32)
         return x
+
+    def describe_features(self) -> dict:
+        """The ``features`` entry of ``ckm.json``: grid input, link features, free-space term."""
+        return {
+            "grid": "user (x, y) [m], bilinear in learned grids of cells grid_cells_m",
+            "link": list(LINK_FEATURES),
+            "base": "-FSPL(max(d, 1 m)) at frequency_hz (Friis)",
+        }
+
+    def check_sizes(self, *, where: str) -> None:
+        """Widths, layer counts, grid cells in [:data:`MIN_GRID_CELL_M`, ``MAX_EXTENT_M``] and the jitter."""
+        widths = {
+            "grid_features": self.grid_features,
+            **{f"hidden[{i}]": h for i, h in enumerate(self.hidden)},
+        }
+        check_limits(
+            where, widths=widths, layers={"hidden": len(self.hidden), "grid_cells_m": len(self.grid_cells_m)}
+        )
+        if any(not MIN_GRID_CELL_M <= c <= MAX_EXTENT_M for c in self.grid_cells_m):
+            raise ArtifactError(
+                f"{where}: ckm.json architecture grid_cells_m {list(self.grid_cells_m)} must lie in "
+                f"[{MIN_GRID_CELL_M:g}, {MAX_EXTENT_M:g}] m"
+            )
+        if not self.jitter_m <= MAX_EXTENT_M:
+            raise ArtifactError(
+                f"{where}: ckm.json architecture jitter_m = {self.jitter_m} is above {MAX_EXTENT_M:g} m"
+            )
+
+    def shape_summary(self) -> str:
+        return f"hidden={list(self.hidden)}"
 
 
 class FieldNet(nn.Module):

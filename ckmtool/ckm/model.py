@@ -23,7 +23,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +47,16 @@ from ckmtool.artifacts import (
     refuse_linked_files,
     seal,
 )
+from ckmtool.ckm.architecture import (
+    MAX_EXTENT_M,
+    WIDE_LABEL_MEAN_DB,
+    ArchitectureDefaults,
+    MapArchitecture,
+    architecture_names,
+    check_limits,
+    find_architecture,
+    register_architecture,
+)
 from ckmtool.ckm.features import (
     N_GEOMETRY_FEATURES,
     N_POSITION_FEATURES,
@@ -57,27 +67,33 @@ from ckmtool.ckm.features import (
 )
 from ckmtool.ckm.field import FieldArchitecture, _check_int
 from ckmtool.errors import UserError
-from ckmtool.knowledge import DEFAULT_CONTEXT, QueryContext, noise_flag
 from ckmtool.positioning import CONVENTIONS
+from ckmtool.predictor import DEFAULT_CONTEXT, QueryContext, noise_flag
 
 FORMAT = "ckmtool.ckm"
-FORMAT_VERSION = 1
-"""``ckm.json`` format of a ``paper`` CKM (the original layout, plus the ``arch`` key)."""
-FIELD_FORMAT_VERSION = 2
-"""``ckm.json`` format of a ``field`` CKM (adds ``arch`` and ``frequency_hz``; older ckmtools refuse it)."""
 KINDS = ("robust", "plain")
 ARCHS = ("paper", "field")
-"""CKM architectures: ``paper`` (the residual MLP, this module) and ``field`` (ckmtool.ckm.field)."""
+"""The built-in CKM architectures: ``paper`` (the residual MLP, this module) and ``field``
+(ckmtool.ckm.field), registered in this order when this module is imported. A literal, read without
+importing torch (``ckmtool.pipeline.params_doc``); the registry
+(:func:`ckmtool.ckm.architecture.architecture_names`) holds them and any architecture registered since."""
 PREDICT_BATCH_ROWS = 8192
 """Rows per forward pass in :meth:`Ckm.predict_gain_db`: bounds memory, and activations of this many
 rows stay in cache (on one CPU thread 8192 rows ran 1.7x faster than 65536, benchmarks/ckm_inference.py)."""
 
 
 @dataclass(frozen=True)
-class CkmArchitecture:
-    """Shape of the ``paper`` CKM network (residual MLP) and of its scene encoding."""
+class CkmArchitecture(ArchitectureDefaults):
+    """Shape of the ``paper`` CKM network (residual MLP) and of its scene encoding, a
+    :class:`ckmtool.ckm.architecture.MapArchitecture`."""
 
-    arch = "paper"  # not a field (no annotation): the architecture's name
+    # class attributes, not fields (no annotation): the architecture protocol
+    arch = "paper"
+    format_version = 1  # the original ckm.json layout, plus the arch key
+    label_mean_db_range = (-300.0, 0.0)  # the label is the gain of a passive channel (below 0 dB)
+    needs_frequency = False
+    one_extent = False  # positions are normalised by each scene's extent
+    config_section = "architecture"
 
     width: int = 256
     """Hidden width of the residual MLP."""
@@ -140,6 +156,47 @@ class CkmArchitecture:
     def augment(self, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """No training-time augmentation (and no draw from ``rng``)."""
         return x
+
+    def scene_misfit(self, scene) -> str | None:
+        """A scene of more buildings or plants than the encoding has slots (the map would see a
+        truncated city), or None."""
+        over_b, over_p = encoding_overflow(scene, self.max_buildings, self.max_plants)
+        if self.encoding_dim and (over_b or over_p):
+            return (
+                f"has {len(scene.buildings)} buildings and {len(scene.plants)} plants but the CKM encodes "
+                f"at most {self.max_buildings} and {self.max_plants}"
+            )
+        return None
+
+    def describe_features(self) -> dict:
+        """The ``features`` entry of ``ckm.json``: normalised positions and the scene encoding."""
+        return {
+            "positions": "uav_xyz / size_m, gu_xyz / size_m, noise flag",
+            "scene_encoding": "boxes / (Lx, Ly, Lx, Ly, Lz), sorted by (x_min, y_min), zero-padded",
+            "encoding_dim": self.encoding_dim,
+        }
+
+    def check_sizes(self, *, where: str) -> None:
+        """Widths and residual blocks (:data:`~ckmtool.ckm.architecture.MAX_WIDTH`, ``MAX_LAYERS``)."""
+        widths = {k: getattr(self, k) for k in ("width", "scene_dim", "max_buildings", "max_plants")}
+        check_limits(where, widths=widths, layers={"n_blocks": self.n_blocks})
+
+    def config_record(self) -> dict:
+        """The shape's fields at the top of ``training.config``, without ``arch``: the layout written
+        before the architecture was nested and before ``arch`` existed (paper checkpoints still resume)."""
+        return self.to_json()
+
+    def shape_summary(self) -> str:
+        return f"width={self.width}, n_blocks={self.n_blocks}"
+
+    @classmethod
+    def from_json(cls, d: dict) -> CkmArchitecture:
+        """The shape of a ``ckm.json``; one without ``geometry_features`` predates them (the paper's 7 inputs)."""
+        return cls(**{"geometry_features": False, **d})
+
+
+for _builtin in (CkmArchitecture, FieldArchitecture):  # the order of ARCHS
+    register_architecture(_builtin, builtin=True)
 
 
 class ResidualBlock(nn.Module):
@@ -233,24 +290,14 @@ def state_dict_hash(state: dict) -> str:
 
 
 # ------------------------------------------------------------------ ckm.json: entries and ranges
-LABEL_MEAN_DB = {"paper": (-300.0, 0.0), "field": (-300.0, 300.0)}
-"""Range of ``label_mean_db`` per architecture. [dB] A ``paper`` CKM's label is the gain itself, that
-of a passive channel (below 0 dB; 300 dB of loss is far beyond any link budget); a ``field`` CKM's is
-the gain above free space (``gain + FSPL``), which reflections may raise above 0 dB."""
 LABEL_STD_DB = 300.0
 """Largest ``label_std_db``: a spread of gains wider than the whole gain range is no data set's. [dB]"""
 MAX_CEP_M = 1.0e5
 """Largest ``cep_m`` of a CKM (100 km, more than any scene). [m]"""
-MAX_EXTENT_M = 1.0e6
-"""Largest scene extent in ``scene_sizes_m`` (1000 km). [m]"""
 MAX_FREQUENCY_HZ = 1.0e12
 """Largest carrier ``frequency_hz`` (1 THz). [Hz]"""
-MAX_WIDTH = 1_000_000
-"""Largest layer width, scene dimension, number of encoded boxes or grid features in ``architecture``."""
-MAX_LAYERS = 1_000
-"""Largest number of residual blocks, hidden layers or grid levels in ``architecture``."""
-MIN_GRID_CELL_M = 0.01
-"""Smallest grid cell of a ``field`` CKM. [m]"""
+# the largest scene extent (MAX_EXTENT_M) and the bounds of the architecture's sizes (MAX_WIDTH,
+# MAX_LAYERS) are in ckmtool.ckm.architecture, the smallest grid cell (MIN_GRID_CELL_M) in ckmtool.ckm.field
 
 
 INFO_ENTRIES = {
@@ -302,14 +349,15 @@ def check_info(meta: dict, *, where: str) -> dict:
     """``meta``, a ``ckm.json`` object, if its entries have their shapes and make physical sense, else
     one :class:`~ckmtool.artifacts.ArtifactError` naming the entry and its range.
 
-    Every number is finite; ``label_mean_db`` lies in :data:`LABEL_MEAN_DB` of its architecture,
+    Every number is finite; ``label_mean_db`` lies in the ``label_mean_db_range`` of its architecture
+    (the widest, :data:`~ckmtool.ckm.architecture.WIDE_LABEL_MEAN_DB`, for one not registered),
     ``label_std_db`` in (0, :data:`LABEL_STD_DB`] dB, ``cep_m`` in [0, :data:`MAX_CEP_M`] m, each
     scene extent in (0, :data:`MAX_EXTENT_M`] m, ``frequency_hz`` in (0, :data:`MAX_FREQUENCY_HZ`] Hz;
     ``kind`` is one of :data:`KINDS`, ``convention`` a known CEP convention. The sizes of
     ``architecture`` are checked by :func:`check_architecture` once it is built.
     """
     check_entries(meta, INFO_ENTRIES, where=where, what="ckm.json", required=INFO_REQUIRED)
-    arch = meta.get("arch", "paper")
+    arch = meta.get("arch", CkmArchitecture.arch)  # a ckm.json without arch predates the field CKM
 
     def refuse(name: str, rule: str) -> None:
         raise ArtifactError(f"{where}: ckm.json entry {name!r} = {meta[name]!r} {rule}")
@@ -318,7 +366,8 @@ def check_info(meta: dict, *, where: str) -> dict:
         refuse("kind", f"is not a CKM kind (one of {', '.join(KINDS)})")
     if meta["convention"] not in CONVENTIONS:
         refuse("convention", f"is not a CEP convention (one of {', '.join(CONVENTIONS)})")
-    low, high = LABEL_MEAN_DB.get(arch, LABEL_MEAN_DB["field"])
+    cls = find_architecture(arch)
+    low, high = cls.label_mean_db_range if cls is not None else WIDE_LABEL_MEAN_DB
     if not low <= meta["label_mean_db"] <= high:
         refuse("label_mean_db", f"is outside [{low:g}, {high:g}] dB, the gains of a {arch} CKM's labels")
     if not 0 < meta["label_std_db"] <= LABEL_STD_DB:
@@ -333,38 +382,12 @@ def check_info(meta: dict, *, where: str) -> dict:
     return meta
 
 
-def check_architecture(arch, *, where: str) -> None:
-    """Refuse an architecture whose sizes could not belong to a trained map (:data:`MAX_WIDTH`,
-    :data:`MAX_LAYERS`, :data:`MIN_GRID_CELL_M`): the network is shaped from them before its weights
+def check_architecture(arch: MapArchitecture, *, where: str) -> None:
+    """Refuse an architecture whose sizes could not belong to a trained map (its
+    :meth:`~ckmtool.ckm.architecture.MapArchitecture.check_sizes`, e.g. a width above
+    :data:`~ckmtool.ckm.architecture.MAX_WIDTH`): the network is shaped from them before its weights
     are compared with ``model.pt``."""
-    if isinstance(arch, CkmArchitecture):
-        widths = {k: getattr(arch, k) for k in ("width", "scene_dim", "max_buildings", "max_plants")}
-        layers = {"n_blocks": arch.n_blocks}
-        cells = ()
-    else:
-        widths = {
-            "grid_features": arch.grid_features,
-            **{f"hidden[{i}]": h for i, h in enumerate(arch.hidden)},
-        }
-        layers = {"hidden": len(arch.hidden), "grid_cells_m": len(arch.grid_cells_m)}
-        cells = arch.grid_cells_m
-    for name, value in widths.items():
-        if value > MAX_WIDTH:
-            raise ArtifactError(f"{where}: ckm.json architecture {name} = {value} is above {MAX_WIDTH}")
-    for name, value in layers.items():
-        if value > MAX_LAYERS:
-            raise ArtifactError(
-                f"{where}: ckm.json architecture {name} has {value} layers, above {MAX_LAYERS}"
-            )
-    if any(not MIN_GRID_CELL_M <= c <= MAX_EXTENT_M for c in cells):
-        raise ArtifactError(
-            f"{where}: ckm.json architecture grid_cells_m {list(cells)} must lie in "
-            f"[{MIN_GRID_CELL_M:g}, {MAX_EXTENT_M:g}] m"
-        )
-    if not isinstance(arch, CkmArchitecture) and not arch.jitter_m <= MAX_EXTENT_M:
-        raise ArtifactError(
-            f"{where}: ckm.json architecture jitter_m = {arch.jitter_m} is above {MAX_EXTENT_M:g} m"
-        )
+    arch.check_sizes(where=where)
 
 
 def _check_fits(arch, sizes, state, *, where: str) -> None:
@@ -394,14 +417,15 @@ class Ckm:
 
     Parameters
     ----------
-    architecture : CkmArchitecture or FieldArchitecture
-        Network (and scene-input) shape: ``paper`` (residual MLP) or ``field``
-        (:mod:`ckmtool.ckm.field`).
+    architecture : MapArchitecture
+        Network (and scene-input) shape (:mod:`ckmtool.ckm.architecture`): ``paper``
+        (:class:`CkmArchitecture`, the residual MLP), ``field`` (:mod:`ckmtool.ckm.field`) or a
+        registered one.
     model : torch.nn.Module, optional
         The network; a fresh (untrained) one is built when omitted.
     label_mean_db, label_std_db : float
-        Label standardisation: ``gain_db = base + mean + std * network output``, with ``base = 0``
-        (``paper``) or ``-FSPL(d)`` (``field``). [dB]
+        Label standardisation: ``gain_db = base + mean + std * network output``, with ``base`` the
+        architecture's fixed term (0 for ``paper``, ``-FSPL(d)`` for ``field``). [dB]
     kind : {'robust', 'plain'}
         ``robust``: trained with CEP noise on half of the inputs (flag = 1); ``plain``: clean inputs
         only (the paper's "ordinary CKM"), whose predictions ignore the flag (always 0).
@@ -417,13 +441,13 @@ class Ckm:
     training : dict
         Training parameters and results (config, seed, epochs run, best scores, ...).
     frequency_hz : float, optional
-        Carrier frequency of the training data; required by a ``field`` CKM (free-space term and
-        Fresnel scale of its city features). [Hz]
+        Carrier frequency of the training data; required by an architecture that ``needs_frequency``
+        (``field``: free-space term and Fresnel scale of its city features). [Hz]
     """
 
     def __init__(
         self,
-        architecture: CkmArchitecture | FieldArchitecture | None = None,
+        architecture: MapArchitecture | None = None,
         model: torch.nn.Module | None = None,
         *,
         label_mean_db: float = 0.0,
@@ -438,8 +462,10 @@ class Ckm:
         frequency_hz: float | None = None,
     ):
         self.architecture = architecture or CkmArchitecture()
-        if not isinstance(self.architecture, (CkmArchitecture, FieldArchitecture)):
-            raise UserError(f"unknown CKM architecture {type(self.architecture).__name__}")
+        if not isinstance(self.architecture, MapArchitecture):
+            raise UserError(
+                f"unknown CKM architecture {type(self.architecture).__name__} (not a MapArchitecture)"
+            )
         if kind not in KINDS:
             raise UserError(f"unknown CKM kind {kind!r}; choose one of {', '.join(KINDS)}")
         if convention not in CONVENTIONS:
@@ -449,13 +475,15 @@ class Ckm:
                 f"label normalisation must be finite with std > 0, got {label_mean_db}, {label_std_db}"
             )
         self.scene_sizes_m = tuple(sorted({tuple(float(v) for v in s) for s in scene_sizes_m}))
-        if self.arch == "field":
-            if frequency_hz is None or not np.isfinite(frequency_hz) or frequency_hz <= 0:
-                raise UserError(f"a field CKM needs its carrier frequency_hz > 0, got {frequency_hz!r}")
-            if len(self.scene_sizes_m) > 1:
-                raise UserError(
-                    f"a field CKM's grids cover one scene extent, got {[list(s) for s in self.scene_sizes_m]}"
-                )
+        arch = self.architecture
+        if arch.needs_frequency and (
+            frequency_hz is None or not np.isfinite(frequency_hz) or frequency_hz <= 0
+        ):
+            raise UserError(f"a {self.arch} CKM needs its carrier frequency_hz > 0, got {frequency_hz!r}")
+        if arch.one_extent and len(self.scene_sizes_m) > 1:
+            raise UserError(
+                f"a {self.arch} CKM's grids cover one scene extent, got {[list(s) for s in self.scene_sizes_m]}"
+            )
         self.frequency_hz = None if frequency_hz is None else float(frequency_hz)
         self.model = model if model is not None else self.architecture.build(self.grid_size_m)
         self.model.eval()
@@ -471,12 +499,12 @@ class Ckm:
 
     @property
     def arch(self) -> str:
-        """Architecture name: ``"paper"`` or ``"field"``."""
+        """Architecture name (``"paper"``, ``"field"`` or a registered one)."""
         return self.architecture.arch
 
     @property
     def grid_size_m(self) -> tuple[float, float, float] | None:
-        """The scene extent the network was built for (the only one a field CKM accepts). [m]"""
+        """The scene extent the network was built for (the only one of a ``one_extent`` map). [m]"""
         return self.scene_sizes_m[0] if self.scene_sizes_m else None
 
     # ------------------------------------------------------------------ scenes
@@ -489,9 +517,10 @@ class Ckm:
 
         A scene seen in training is always fine. Otherwise the scene is refused when its extent
         differs from every training scene's (positions would be normalised differently, and a field
-        CKM's grids would not cover it), or, for a ``paper`` CKM, when it holds more buildings or
-        plants than the encoding has slots (the map would see a truncated city; a ``field`` CKM
-        computes its city features from any number of boxes). An unseen scene that fits is accepted
+        CKM's grids would not cover it), or when the architecture cannot serve it (``scene_misfit``:
+        for a ``paper`` CKM, more buildings or plants than the encoding has slots, so the map would see
+        a truncated city; a ``field`` CKM computes its city features from any number of boxes). An
+        unseen scene that fits is accepted
         (the map then generalises), unless ``require_trained`` is set: callers that must refuse "a
         CKM from another scene or data set" pass ``require_trained=True``.
         """
@@ -506,15 +535,10 @@ class Ckm:
                 f"scene {scene.scene_id} has size {size} m but the CKM was trained on sizes "
                 f"{list(self.scene_sizes_m)} m"
             )
-        arch = self.architecture
-        if self.arch != "paper":
-            return
-        over_b, over_p = encoding_overflow(scene, arch.max_buildings, arch.max_plants)
-        if arch.encoding_dim and (over_b or over_p):
+        misfit = self.architecture.scene_misfit(scene)
+        if misfit:
             raise UserError(
-                f"scene {scene.scene_id} has {len(scene.buildings)} buildings and {len(scene.plants)} plants "
-                f"but the CKM encodes at most {arch.max_buildings} and {arch.max_plants}, and it was not "
-                f"trained on this scene (trained on: {trained})"
+                f"scene {scene.scene_id} {misfit}, and it was not trained on this scene (trained on: {trained})"
             )
 
     def _scene_inputs(self, scene) -> tuple:
@@ -533,13 +557,13 @@ class Ckm:
     # ------------------------------------------------------------------ inference
     @property
     def name(self) -> str:
-        """Method name of the map (:class:`ckmtool.knowledge.GainPredictor`): its kind."""
+        """Method name of the map (:class:`ckmtool.predictor.GainPredictor`): its kind."""
         return self.kind
 
     def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
         """Predicted channel gain for UAV-GU position pairs in ``ctx.scene``. [dB, n]
 
-        The :class:`ckmtool.knowledge.GainPredictor` call of a bare CKM.
+        The :class:`ckmtool.predictor.GainPredictor` call of a bare CKM.
 
         Parameters
         ----------
@@ -551,7 +575,7 @@ class Ckm:
             ``ctx.scene`` is the city (required); what the map needs of it (the paper encoding, or
             the field CKM's prepared boxes) is computed once and cached by ``scene_id``, and a scene
             the CKM cannot be trusted on raises ``ValueError`` (see :meth:`check_compatible`).
-            ``ctx.cep_m`` sets the noise flag (:func:`ckmtool.knowledge.noise_flag`: 1 when
+            ``ctx.cep_m`` sets the noise flag (:func:`ckmtool.predictor.noise_flag`: 1 when
             ``gu_m`` is a noisy fix and the map is robust; a ``plain`` CKM never saw flag 1 in
             training and always gets 0).
         """
@@ -575,29 +599,16 @@ class Ckm:
     # ------------------------------------------------------------------ persistence
     def metadata(self) -> dict:
         """Everything in ``ckm.json`` except the weights' file hash."""
-        if self.arch == "paper":
-            features = {
-                "positions": "uav_xyz / size_m, gu_xyz / size_m, noise flag",
-                "scene_encoding": "boxes / (Lx, Ly, Lx, Ly, Lz), sorted by (x_min, y_min), zero-padded",
-                "encoding_dim": self.architecture.encoding_dim,
-            }
-        else:
-            from ckmtool.ckm.field import LINK_FEATURES
-
-            features = {
-                "grid": "user (x, y) [m], bilinear in learned grids of cells grid_cells_m",
-                "link": list(LINK_FEATURES),
-                "base": "-FSPL(max(d, 1 m)) at frequency_hz (Friis)",
-            }
+        arch = self.architecture
         meta = {
             "format": FORMAT,
-            "format_version": FORMAT_VERSION if self.arch == "paper" else FIELD_FORMAT_VERSION,
+            "format_version": arch.format_version,
             "arch": self.arch,
             "kind": self.kind,
             "cep_m": self.cep_m,
             "convention": self.convention,
-            "architecture": asdict(self.architecture),
-            "features": features,
+            "architecture": arch.to_json(),
+            "features": arch.describe_features(),
             "label_mean_db": self.label_mean_db,
             "label_std_db": self.label_std_db,
             "scene_ids": list(self.scene_ids),
@@ -634,9 +645,10 @@ class Ckm:
 
     @classmethod
     def load(cls, directory: str | Path) -> Ckm:
-        """Load a CKM written by :meth:`save` (either architecture, from ``ckm.json``).
+        """Load a CKM written by :meth:`save` (of any registered architecture, from ``ckm.json``).
 
-        Anything else raises ``ValueError`` with one clear line: a folder holding a symbolic link, a
+        Anything else raises ``ValueError`` with one clear line: a folder holding a symbolic link, an
+        architecture that is not registered (:func:`~ckmtool.ckm.architecture.register_architecture`), a
         ``ckm.json`` without its seal (written by an older ckmtool: retrain), edited (it does not
         match its ``info_sha256``) or out of physical sense (:func:`check_info`), weights of another
         shape. The weights are read with ``weights_only=True`` (no code runs) after their SHA-256
@@ -664,18 +676,22 @@ class Ckm:
                 "retrain it"
             )
         check_seal(meta, where=where, info_name="ckm.json")
-        version, arch_name = meta.get("format_version"), meta.get("arch", "paper")
-        if version not in (FORMAT_VERSION, FIELD_FORMAT_VERSION):
+        version, arch_name = meta.get("format_version"), meta.get("arch", CkmArchitecture.arch)
+        arch_cls = find_architecture(arch_name) if isinstance(arch_name, str) else None
+        if arch_cls is None:
             raise UserError(
-                f"{meta_path}: CKM format version {version!r} is not supported "
-                f"(this ckmtool reads versions {FORMAT_VERSION} and {FIELD_FORMAT_VERSION})"
+                f"{meta_path}: unknown CKM architecture {arch_name!r} (known: {', '.join(architecture_names())}; "
+                "another must be registered first, ckmtool.ckm.architecture.register_architecture)"
             )
-        expected = {"paper": FORMAT_VERSION, "field": FIELD_FORMAT_VERSION}.get(arch_name)
-        if expected is None:
-            raise UserError(f"{meta_path}: unknown CKM architecture {arch_name!r}; known: {', '.join(ARCHS)}")
-        if version != expected:
+        if version != arch_cls.format_version:
+            versions = sorted({find_architecture(n).format_version for n in architecture_names()})
+            if version not in versions:
+                raise UserError(
+                    f"{meta_path}: CKM format version {version!r} is not supported "
+                    f"(this ckmtool reads versions {', '.join(map(str, versions))})"
+                )
             raise UserError(
-                f"{meta_path}: a {arch_name} CKM must have format version {expected}, got {version}"
+                f"{meta_path}: a {arch_name} CKM must have format version {arch_cls.format_version}, got {version}"
             )
         check_info(meta, where=where)
         if not model_path.is_file():
@@ -689,11 +705,7 @@ class Ckm:
         except Exception as exc:  # torch raises many types for a bad file
             raise UserError(f"cannot read CKM weights {model_path}: {_first_line(exc)}") from None
         try:
-            if arch_name == "paper":
-                arch = CkmArchitecture(**{"geometry_features": False, **meta["architecture"]})
-            else:  # JSON lists back to the dataclass's tuples
-                spec = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["architecture"].items()}
-                arch = FieldArchitecture(**spec)
+            arch = arch_cls.from_json(meta["architecture"])
             sizes = meta["scene_sizes_m"]
             check_architecture(arch, where=where)
             _check_fits(arch, sizes, state, where=f"{directory} is not a valid ckmtool CKM")
@@ -722,11 +734,7 @@ class Ckm:
         return ckm
 
     def __repr__(self) -> str:
-        a = self.architecture
-        shape = (
-            f"width={a.width}, n_blocks={a.n_blocks}" if self.arch == "paper" else f"hidden={list(a.hidden)}"
-        )
         return (
             f"Ckm(arch={self.arch}, kind={self.kind}, cep_m={self.cep_m}, convention={self.convention}, "
-            f"{shape}, scenes={list(self.scene_ids)})"
+            f"{self.architecture.shape_summary()}, scenes={list(self.scene_ids)})"
         )

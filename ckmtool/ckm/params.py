@@ -12,6 +12,23 @@ from ckmtool.positioning import CONVENTIONS
 METHODS = ("robust", "plain", "knn", "ann", "los-fit", "los-preset")
 """Gain predictors compared by eval-ckm."""
 
+FLAGS: dict[str, str] = {
+    "train_ckm.seed": "--train-seed",
+    "train_ckm.model.kind": "--kind",
+    "train_ckm.model.arch": "--arch",
+    "train_ckm.model.cep_m": "--cep",
+    "train_ckm.model.convention": "--convention",
+    "train_ckm.model.epochs": "--epochs",
+    "train_ckm.model.batch_size": "--batch-size",
+    "train_ckm.model.lr": "--lr",
+    "eval_ckm.ceps_m": "--ceps",
+    "eval_ckm.convention": "--convention",
+    "eval_ckm.methods": "--methods",
+    "eval_ckm.references": "--references",
+}
+"""The keys of ``train_ckm`` and ``eval_ckm`` with a flag of their own, in the order of ``--help``;
+each flag's help, type and choices are its field's (:func:`ckmtool.pipeline.params_doc.flags`)."""
+
 
 @dataclass(frozen=True)
 class TrainCkmParams:
@@ -22,10 +39,9 @@ class TrainCkmParams:
     max_train_rows: int = 0
     """Use at most this many training rows (0 = all); for quick experiments."""
     seed: int = 0
-    """Training seed of the map (initial weights, batch order, training noise), apart from
-    ``base.seed``, which draws the user split: maps of different training seeds share their test
-    users, so they can be compared link by link (eval_ckm.replicate_seeds). The folder of a map
-    with seed s > 0 is ``<name>-seed<s>``."""
+    """Training seed of the map (initial weights, batch order, training noise; the user split stays
+    on ``base.seed``); a seed s > 0 writes ``ckm/<name>-seed<s>``. Maps of different training seeds
+    share their test users, so they can be compared link by link (eval_ckm.replicate_seeds)."""
     replay_fraction: float = 1.0
     """Incremental update (``--init-from``) only: old-city training and validation rows replayed
     beside the new city's, as a share of the new city's rows (1 = as many; 0 = fine-tune on the new
@@ -66,7 +82,7 @@ class EvalCkmParams:
     """Plain CKM folder, relative to the artifacts root."""
     replicate_seeds: tuple[int, ...] = (1, 2)
     """Training seeds (train_ckm.seed) of further robust and plain maps, ``<robust_ckm>-seed<s>`` and
-    ``<plain_ckm>-seed<s>`` (``ckmtool train-ckm --seed s``), scored beside robust_ckm and plain_ckm
+    ``<plain_ckm>-seed<s>`` (``ckmtool train-ckm --train-seed s``), scored beside robust_ckm and plain_ckm
     on the same links: ``ckm_eval/seeds.parquet`` gives the RMSE over seeds and the paired
     robust - plain difference with intervals (claim C1). [] = one seed; at most 1000 seeds."""
     los_preset: str = "urban"
@@ -82,17 +98,17 @@ class EvalCkmParams:
     prediction_samples: int = 400
     """Per-sample predictions kept per (method, CEP) for figures (Fig. 7; at most 1000000)."""
     references: tuple[str, ...] = REFERENCES
-    """Reference rows that query the world model, not a map (ckmtool.ckm.references):
-    ref-geometry (shadow-free gain at the reported position), ref-kriging (plus the shadowing kriged
-    from the training users), ref-kriging-posterior (that, averaged over the position posterior);
-    [] for none."""
+    """Reference rows that query the world model, not a map: ref-geometry, ref-kriging,
+    ref-kriging-posterior ([] for none). The row ref-geometry is the shadow-free gain at the reported
+    position, ref-kriging adds the shadowing kriged from the training users, ref-kriging-posterior
+    averages that over the position posterior (ckmtool.ckm.references)."""
     reference_neighbors: int = 32
     """Nearest training positions of the kriging references (at most 10000). [count]"""
     reference_draws: int = 32
     """Draws of the true position per link of ref-kriging-posterior (at most 10000). [count]"""
 
     def __post_init__(self):
-        from ckmtool.pipeline.layout import confine
+        from ckmtool.layout import confine
 
         for key in ("robust_ckm", "plain_ckm"):  # folders inside the artifacts root
             confine(getattr(self, key), key=f"eval_ckm.{key}")

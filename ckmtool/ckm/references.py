@@ -35,8 +35,8 @@ from scipy.spatial import cKDTree
 
 from ckmtool.channel import World
 from ckmtool.errors import UserError
-from ckmtool.knowledge import DEFAULT_CONTEXT, QueryContext
 from ckmtool.positioning import sample_true_positions
+from ckmtool.predictor import DEFAULT_CONTEXT, QueryContext
 from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
 
 REFERENCES = ("ref-geometry", "ref-kriging", "ref-kriging-posterior")

@@ -32,11 +32,12 @@ import pandas as pd
 import torch
 
 from ckmtool.artifacts import make_dirs
+from ckmtool.ckm.architecture import MapArchitecture, architecture_class
 from ckmtool.ckm.field import FieldArchitecture
-from ckmtool.ckm.model import ARCHS, KINDS, Ckm, CkmArchitecture, _check_int, state_dict_hash
+from ckmtool.ckm.model import KINDS, Ckm, CkmArchitecture, _check_int, state_dict_hash
 from ckmtool.errors import UserError
-from ckmtool.knowledge import noise_flag
 from ckmtool.positioning import CONVENTIONS, report_positions
+from ckmtool.predictor import noise_flag
 from ckmtool.schemas import GU_COLUMNS, LOG_COLUMNS, LOG_TIMING, UAV_COLUMNS
 
 REQUIRED_COLUMNS = (*UAV_COLUMNS, *GU_COLUMNS, "gain_db", "gu_id", "scene_id")
@@ -73,7 +74,8 @@ class CkmTrainConfig:
     arch: str = "field"
     """CKM architecture: 'field' (the default: free space + city features + learned position grids,
     shaped by ``field``; ckmtool.ckm.field) or 'paper' (the paper's residual MLP on positions + scene
-    encoding, shaped by ``architecture``; the reproduction reference)."""
+    encoding, shaped by ``architecture``; the reproduction reference), or a registered one
+    (ckmtool.ckm.architecture.register_architecture, built with its defaults)."""
     field: FieldArchitecture = dataclass_field(default_factory=FieldArchitecture)
     """Shape of the 'field' CKM (``train_ckm.model.field``; used with ``arch: field``)."""
     architecture: CkmArchitecture = dataclass_field(default_factory=CkmArchitecture)
@@ -104,30 +106,30 @@ class CkmTrainConfig:
         _check_int("lr_decay_patience", self.lr_decay_patience, 1)
         if not isinstance(self.architecture, CkmArchitecture):
             raise UserError(f"architecture must be a CkmArchitecture, got {type(self.architecture).__name__}")
-        if self.arch not in ARCHS:
-            raise UserError(f"arch must be one of {', '.join(ARCHS)}, got {self.arch!r}")
+        architecture_class(self.arch)  # a registered architecture, or one line naming them
         if not isinstance(self.field, FieldArchitecture):
             raise UserError(f"field must be a FieldArchitecture, got {type(self.field).__name__}")
 
     @property
-    def network(self) -> CkmArchitecture | FieldArchitecture:
-        """The architecture ``arch`` selects: ``architecture`` (paper) or ``field``."""
-        return self.architecture if self.arch == "paper" else self.field
+    def network(self) -> MapArchitecture:
+        """The architecture ``arch`` selects: the section its ``config_section`` names
+        (``architecture`` for paper, ``field`` for field), or the registered class's defaults."""
+        cls = architecture_class(self.arch)
+        return getattr(self, cls.config_section) if cls.config_section else cls()
 
     def record(self) -> dict:
         """The parameters as one flat dict, as ``training.config`` of ``ckm.json`` and the checkpoint fingerprint.
 
-        ``paper``: the architecture's fields in place of ``architecture`` and no ``arch`` / ``field``
-        keys -- exactly the layout (and key order) written before the architecture was nested and
-        before ``arch`` existed, so paper checkpoints still resume. ``field``: ``arch`` and the
-        nested ``field`` section instead of the paper network's fields.
+        The optimiser and noise parameters, then the architecture's ``config_record``: for ``paper``
+        its fields in place of ``architecture`` and no ``arch`` / ``field`` keys -- exactly the layout
+        (and key order) written before the architecture was nested and before ``arch`` existed, so
+        paper checkpoints still resume; for ``field`` (and a registered architecture) ``arch`` and
+        the shape nested under the architecture's name.
         """
         flat = asdict(self)
-        architecture = flat.pop("architecture")
-        arch, field_shape = flat.pop("arch"), flat.pop("field")
-        if arch == "paper":
-            return {**flat, **architecture}
-        return {**flat, "arch": arch, "field": field_shape}
+        for key in ("architecture", "arch", "field"):
+            flat.pop(key)
+        return {**flat, **self.network.config_record()}
 
 
 # ---------------------------------------------------------------------- data
@@ -323,13 +325,13 @@ def train_ckm(
     arch = config.network
     if init_from is not None and init_from.architecture != arch:
         raise UserError(
-            f"init_from is a {init_from.arch} CKM with architecture {asdict(init_from.architecture)} but the "
-            f"config asks for {config.arch} with {asdict(arch)}; set the config's architecture to match"
+            f"init_from is a {init_from.arch} CKM with architecture {init_from.architecture.to_json()} but "
+            f"the config asks for {config.arch} with {arch.to_json()}; set the config's architecture to match"
         )
-    if arch.arch == "field":
+    if arch.needs_frequency:
         if frequency_hz is None or not frequency_hz > 0:
             raise UserError(
-                f"a field CKM needs the carrier frequency_hz (> 0) of its data, got {frequency_hz!r}"
+                f"a {arch.arch} CKM needs the carrier frequency_hz (> 0) of its data, got {frequency_hz!r}"
             )
         if init_from is not None and init_from.frequency_hz != float(frequency_hz):
             raise UserError(
@@ -337,11 +339,12 @@ def train_ckm(
             )
     train, val = _Table(train_df, scenes, arch, frequency_hz), _Table(val_df, scenes, arch, frequency_hz)
     sizes = {tuple(s) for s in (*train.sizes, *val.sizes)} | set(init_from.scene_sizes_m if init_from else ())
-    if arch.arch == "field" and len(sizes) > 1:
-        raise UserError(f"a field CKM's grids cover one scene extent; the data have {sorted(sizes)} m")
+    if arch.one_extent and len(sizes) > 1:
+        raise UserError(f"a {arch.arch} CKM's grids cover one scene extent; the data have {sorted(sizes)} m")
     robust = config.kind == "robust"
 
-    # the label is gain = base(x) + mean + std * output: base = 0 (paper) or -FSPL(d) (field)
+    # the label is gain = base(x) + mean + std * output, base the architecture's fixed term of the
+    # row (0 for paper, -FSPL(d) for field)
     train_clean = train.inputs(train.gu_m, 0.0)
     if init_from is not None:
         mean, std = init_from.label_mean_db, init_from.label_std_db

@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from ckmtool.errors import UserError
-from ckmtool.knowledge import QueryContext
 from ckmtool.positioning import report_positions
+from ckmtool.predictor import QueryContext
 
 
 def gain_interval(
@@ -32,7 +32,7 @@ def gain_interval(
     """Median and central ``level`` interval of the gain over the positioning error. [dB]
 
     The CKMs are queried at the candidates with ``QueryContext(scene=scene, cep_m=cep_m)``, so a
-    robust map gets the noise flag 1 when ``cep_m > 0`` (:func:`ckmtool.knowledge.noise_flag`).
+    robust map gets the noise flag 1 when ``cep_m > 0`` (:func:`ckmtool.predictor.noise_flag`).
 
     Parameters
     ----------

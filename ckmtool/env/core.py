@@ -29,9 +29,11 @@ from ckmtool.config import TRUTHS, ChannelOptions, Kinematics, Radio, Scenario
 from ckmtool.env.spaces import ACTION_DIM, ActionCodec, ObsLayout
 from ckmtool.errors import UserError
 from ckmtool.knowledge import (
-    KNOWLEDGE,
+    POWER_MODES,
+    VARIANTS,
     CkmChannel,
     QueryContext,
+    knowledge_variant,
     load_ckm,
     make_predictor,
     resolve_ckm,
@@ -40,10 +42,11 @@ from ckmtool.positioning import CONVENTIONS, report_positions
 from ckmtool.scene import DEFAULT_SIZE_M, Scene, SceneParams
 from ckmtool.units import db_to_linear, dbm_to_watt
 
-KNOWLEDGE_VARIANTS = KNOWLEDGE
-"""Channel knowledge the UAV decides with (see :class:`~ckmtool.env.UavCommEnv`), from ckmtool.knowledge."""
-POWER_MODES = ("action", "schedule")
-"""``action``: the 4th action sets the transmit power; ``schedule``: online power scheduling."""
+KNOWLEDGE_VARIANTS = VARIANTS
+"""Channel knowledge the UAV decides with (see :class:`~ckmtool.env.UavCommEnv`): the read-only
+mapping ``ckmtool.knowledge.VARIANTS`` of name -> :class:`~ckmtool.knowledge.KnowledgeVariant`.
+``POWER_MODES`` (``action``: the 4th action sets the transmit power; ``schedule``: online power
+scheduling) is ``ckmtool.knowledge.POWER_MODES``."""
 
 _CLIP_TOLERANCE_M = 1e-6  # cos(3 pi / 2) = -1.8e-16 must not count as leaving x = 0
 # N_UAV_FEATURES, N_USER_FEATURES, ACTION_DIM: the observation and action layout, ckmtool.env.spaces
@@ -213,13 +216,12 @@ def make_config(
     (:mod:`ckmtool.compensation`); ``"none"`` is the paper's.
     ``link_feedback`` adds the link feedback to each user block of the observation
     (:class:`~ckmtool.env.spaces.ObsLayout`). ``predictor`` replaces the knowledge's belief by any
-    :class:`ckmtool.knowledge.GainPredictor` (``knowledge`` then only names the run and picks the
+    :class:`ckmtool.predictor.GainPredictor` (``knowledge`` then only names the run and picks the
     default ``power``, and a map it needs is still required; a test double or a what-if map).
     """
-    if knowledge not in KNOWLEDGE_VARIANTS:
-        raise UserError(f"unknown knowledge {knowledge!r}; choose one of {', '.join(KNOWLEDGE_VARIANTS)}")
+    variant = knowledge_variant(knowledge)
     if power is None:
-        power = "schedule" if knowledge == "pec" else "action"
+        power = variant.power
     if power not in POWER_MODES:
         raise UserError(f"unknown power mode {power!r}; choose one of {', '.join(POWER_MODES)}")
     if convention not in CONVENTIONS:

@@ -150,7 +150,7 @@ class UavCommEnv(ConfigViews, gym.Env):
       CEP model around the reported one, :func:`ckmtool.ckm.uncertainty.gain_interval`, with online
       power scheduling). ``oracle`` and ``los`` need no artifact.
     * ``ckm_path`` / ``ckm`` -- a CKM folder (``Ckm.load``) or an already-loaded CKM (anything with
-      ``kind`` and the :class:`ckmtool.knowledge.GainPredictor` method
+      ``kind`` and the :class:`ckmtool.predictor.GainPredictor` method
       ``predict_gain_db(uav_m, gu_m, *, ctx)``); required by ``ckm`` (kind
       ``plain``), ``pec`` and ``os`` (kind ``robust``); ignored by ``oracle`` and ``los``.
     * ``cep_m`` (0), ``convention`` (``"paper"``) -- GPS error of the reported positions.
@@ -164,7 +164,7 @@ class UavCommEnv(ConfigViews, gym.Env):
     * ``uncertainty_k`` -- samples per user for ``pec`` (16; 1 when CEP = 0).
     * ``scenario``, ``radio``, ``kinematics``, ``channel_options`` -- :mod:`ckmtool.config` dataclasses.
     * ``link_feedback`` -- add the link feedback to each user block (see above; default False).
-    * ``predictor`` -- any :class:`ckmtool.knowledge.GainPredictor` as the UAV's belief instead of
+    * ``predictor`` -- any :class:`ckmtool.predictor.GainPredictor` as the UAV's belief instead of
       the one ``knowledge`` builds (``knowledge`` then only names the run and picks ``power``).
     * ``channel_params`` -- the world model's constants (:class:`ckmtool.channel.ChannelParams`,
       ``base.channel_model``); ``world`` -- another :class:`ckmtool.channel.ChannelModel` of ``scene``

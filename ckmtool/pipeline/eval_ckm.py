@@ -31,8 +31,8 @@ from ckmtool.ckm.references import make_references
 from ckmtool.config import BaseParams, ConfigError, to_dict
 from ckmtool.invocation import hint
 from ckmtool.knowledge import load_ckm, make_predictor
+from ckmtool.layout import CKM_MODEL, ArtifactLayout
 from ckmtool.pipeline.inputs import dataset_world, load_dataset
-from ckmtool.pipeline.layout import CKM_MODEL, ArtifactLayout
 from ckmtool.pipeline.support import (
     Progress,
     Stream,
@@ -77,7 +77,7 @@ def _replicates(params: EvalCkmParams, layout: ArtifactLayout, ckms: dict, scene
             if not (folder / CKM_MODEL).exists():
                 raise ArtifactError(
                     f"eval_ckm.replicate_seeds {list(params.replicate_seeds)} needs {name}: run "
-                    f"{hint('train-ckm', '--kind', kind, '--seed', s, '--name', Path(name).name)} (or set "
+                    f"{hint('train-ckm', '--kind', kind, '--train-seed', s, '--name', Path(name).name)} (or set "
                     "eval_ckm.replicate_seeds to [])"
                 )
             rep = load_ckm(folder, kind=kind, scene=scene, data_path=data_path, purpose=f"{kind} seed {s}")

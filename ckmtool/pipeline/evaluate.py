@@ -28,7 +28,6 @@ from ckmtool.artifacts import (
     atomic_folder,
     atomic_write_bytes,
     provenance,
-    read_scene,
     read_table,
     run_id,
     staged,
@@ -38,11 +37,14 @@ from ckmtool.artifacts import (
 from ckmtool.config import BaseParams, to_dict
 from ckmtool.evaluation import EvaluateParams, Layout, make_layouts, paired_differences, rollout, seed_summary
 from ckmtool.invocation import hint
-from ckmtool.pipeline.inputs import env_kwargs_for, mission_scene
-from ckmtool.pipeline.layout import CKM_INFO, POLICY_EPISODES, POLICY_INFO, ArtifactLayout
-from ckmtool.pipeline.policy_io import load_policy, read_verified_info
-from ckmtool.pipeline.runs import DAMAGED, GREEDY, ORIGINAL, RunName
+from ckmtool.knowledge import ORACLE, PEC, damaged_city_pair
+from ckmtool.layout import CKM_INFO, POLICY_EPISODES, POLICY_INFO, ArtifactLayout
+from ckmtool.pipeline.inputs import mission_scene
+from ckmtool.pipeline.mission import env_kwargs_for
 from ckmtool.pipeline.support import Progress, check_memory, ensure_writable, one_bar
+from ckmtool.policy_io import load_policy, read_verified_info
+from ckmtool.runs import DAMAGED, GREEDY, ORIGINAL, RunName
+from ckmtool.scene import read_scene
 
 STAGE = "evaluate"
 BOUND_KEYS = (
@@ -57,7 +59,7 @@ BOUND_KEYS = (
 """Mission settings of the lower bound (taken from the first job)."""
 COMPENSATED = "offset"
 """Compensation of the second flight of ``evaluate.compensated`` runs (job name ``<run>+offset``)."""
-CONVERGENCE_RUNS = (RunName.policy("pec", 5.0), RunName.policy("oracle", 0.0))
+CONVERGENCE_RUNS = (RunName.policy(PEC.name, 5.0), RunName.policy(ORACLE.name, 0.0))
 """Training logs checked by the report's convergence claim: of the first run that is trained, the logs of
 every training seed (``evaluate.policy_seeds``) that exists."""
 
@@ -67,7 +69,8 @@ class EvalJob:
     """One row group of the evaluation: a policy flown on one world's layouts."""
 
     name: str
-    """Name in the tables' ``policy`` column (the run's name, or ``pec-damaged`` / ``os-damaged``)."""
+    """Name in the tables' ``policy`` column (the run's name, or ``<knowledge>-damaged`` of the
+    damaged-city pair, ``pec-damaged`` / ``os-damaged``)."""
     run: RunName
     """The run flown: a trained policy folder or a non-learned reference."""
     world: str
@@ -184,7 +187,7 @@ def check_replicates(params: EvaluateParams, layout: ArtifactLayout, *, dynamic:
             if not (folder / POLICY_INFO).exists():
                 raise ArtifactError(
                     f"evaluate.policy_seeds {list(params.policy_seeds)} needs {folder.name}: run "
-                    f"{hint('train-policy', '--knowledge', run.knowledge, '--cep', f'{run.cep_m:g}', '--seed', s)} (with the "
+                    f"{hint('train-policy', '--knowledge', run.knowledge, '--cep', f'{run.cep_m:g}', '--train-seed', s)} (with the "
                     f"options that trained {run}), or set evaluate.policy_seeds to [] (--policy-seeds '')"
                 )
             info = read_verified_info(folder)
@@ -218,7 +221,9 @@ def plan(
 ) -> list[EvalJob]:
     """The jobs: every run of ``params.policies`` in the original city, each of ``params.compensated``
     again with the online compensation (``<run>+offset``), then (``params.dynamic``, when the damaged
-    scene and the updated CKM exist) ``pec-damaged`` and ``os-damaged``."""
+    scene and the updated CKM exist) the damaged-city pair (:func:`ckmtool.knowledge.damaged_city_pair`):
+    ``pec-damaged`` (``dynamic_pec`` with the updated map) and ``os-damaged`` (``dynamic_os`` with the
+    stale map)."""
 
     def jobs_of(name, run_text, world, **kwargs) -> list[EvalJob]:
         """The job of a run, once per training seed (``evaluate.policy_seeds``) when it is trained."""
@@ -262,9 +267,11 @@ def plan(
     ]
     if dynamic:
         damaged = read_scene(damaged_path)
-        pec, os_ = RunName.damaged("pec"), RunName.damaged("os")
-        jobs += jobs_of(pec, params.dynamic_pec, DAMAGED, belief=damaged, ckm_folder=updated, fly_in=damaged)
-        jobs += jobs_of(os_, params.dynamic_os, DAMAGED, belief=scene, fly_in=damaged)  # the stale map
+        with_update, without = (RunName.damaged(v.name) for v in damaged_city_pair())
+        jobs += jobs_of(
+            with_update, params.dynamic_pec, DAMAGED, belief=damaged, ckm_folder=updated, fly_in=damaged
+        )
+        jobs += jobs_of(without, params.dynamic_os, DAMAGED, belief=scene, fly_in=damaged)  # the stale map
     return jobs
 
 

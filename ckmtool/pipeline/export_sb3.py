@@ -1,7 +1,7 @@
-"""``ckmtool export-sb3``: a safe policy folder (:mod:`ckmtool.pipeline.policy_io`) written in
+"""``ckmtool export-sb3``: a safe policy folder (:mod:`ckmtool.policy_io`) written in
 stable-baselines3's own pickled formats, for SB3's tools (README.md, "Policy files").
 
-Kept apart from :mod:`~ckmtool.pipeline.policy_io` so that ``evaluate`` does not depend on the
+Kept apart from :mod:`~ckmtool.policy_io` so that ``evaluate`` does not depend on the
 training parameters' module.
 """
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ckmtool.artifacts import ArtifactError, atomic_write_bytes, make_dirs
-from ckmtool.pipeline.policy_io import apply_vecnormalize, load_actor, load_vecnormalize
+from ckmtool.policy_io import apply_vecnormalize, load_actor, load_vecnormalize
 
 
 class _SpacesEnv:

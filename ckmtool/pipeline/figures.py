@@ -18,18 +18,20 @@ import json
 import math
 from pathlib import Path
 
-from ckmtool.artifacts import atomic_folder, check_one_run, read_meta, read_scene, read_table
-from ckmtool.pipeline.layout import EVAL_TABLES, POLICY_INFO, ArtifactLayout
-from ckmtool.pipeline.runs import RunName
+from ckmtool.artifacts import atomic_folder, check_one_run, read_meta, read_table
+from ckmtool.knowledge import CKM, LOS, OS, PEC
+from ckmtool.layout import EVAL_TABLES, POLICY_INFO, ArtifactLayout
 from ckmtool.pipeline.support import ensure_writable
+from ckmtool.runs import RunName
+from ckmtool.scene import read_scene
 
-FIG6_POLICIES = tuple(str(RunName.policy("ckm", c)) for c in (0, 1, 5, 10))
+FIG6_POLICIES = tuple(str(RunName.policy(CKM.name, c)) for c in (0, 1, 5, 10))
 """Fig. 6: CKM-PPO under CEP = 0, 1, 5, 10 m."""
-FIG77_POLICIES = tuple(str(RunName.policy(k, 5)) for k in ("pec", "ckm", "los"))
+FIG77_POLICIES = tuple(str(RunName.policy(k.name, 5)) for k in (PEC, CKM, LOS))
 """Fig. "77": PEC-, CKM- and LoS-PPO under CEP = 5 m."""
-FIG10_POLICIES = tuple(str(RunName.policy(k, 5)) for k in ("os", "pec"))
+FIG10_POLICIES = tuple(str(RunName.policy(k.name, 5)) for k in (OS, PEC))
 """Fig. 10: power and payload of OS- and PEC-PPO under CEP = 5 m."""
-FIG10_REFERENCE = str(RunName.policy("pec", 5))
+FIG10_REFERENCE = str(RunName.policy(PEC.name, 5))
 """The policy whose median layout Fig. 10 draws (when evaluated)."""
 FIG7_CEPS_M = (5.0, 10.0)
 """CEPs of the prediction scatter (Fig. 7). [m]"""

@@ -1,7 +1,7 @@
 """Step ``gen-data``: simulate the measurement campaign in the world channel model.
 
 Writes ``data/scene.parquet`` and ``data/pathloss.parquet`` and, with ``gen_data.damaged``, the
-``_damaged`` pair (see :class:`~ckmtool.pipeline.layout.ArtifactLayout`), as one set: the folder is
+``_damaged`` pair (see :class:`~ckmtool.layout.ArtifactLayout`), as one set: the folder is
 filled aside and swapped in (the tables share one ``run_id``; a run without ``--damaged`` removes an
 older damaged pair). Other files in ``data/`` are kept.
 
@@ -14,13 +14,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ckmtool.artifacts import atomic_folder, provenance, run_id, staged, write_scene, write_table
+from ckmtool.artifacts import atomic_folder, provenance, run_id, staged, write_table
 from ckmtool.config import BaseParams, GenDataParams, to_dict
 from ckmtool.datagen import collect_pathloss, with_traced_gain
+from ckmtool.layout import DAMAGED_SUFFIX, ArtifactLayout
 from ckmtool.pipeline import support
 from ckmtool.pipeline.inputs import build_scene
-from ckmtool.pipeline.layout import DAMAGED_SUFFIX, ArtifactLayout
 from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
+from ckmtool.scene import write_scene
 
 STAGE = "gen-data"
 DAMAGED_GU_ID_OFFSET = 10_000_000

@@ -6,13 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ckmtool.artifacts import ArtifactError, check_one_run, read_meta, read_row_count, read_scene, read_table
+from ckmtool.artifacts import ArtifactError, check_one_run, read_meta, read_row_count, read_table
 from ckmtool.channel import World
 from ckmtool.config import BaseParams, ConfigError, build
-from ckmtool.knowledge import load_ckm, required_ckm_kind
-from ckmtool.pipeline.layout import ArtifactLayout, scene_path_for
+from ckmtool.layout import ArtifactLayout, scene_path_for
 from ckmtool.pipeline.support import Stream, check_memory, stream_rng
-from ckmtool.scene import Scene
+from ckmtool.scene import Scene, read_scene
 from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
 
 LOAD_BYTES_PER_ROW = 1024
@@ -52,13 +51,16 @@ def load_dataset(data_path: Path, scene_path: Path | None = None, *, base: BaseP
     """A ``pathloss`` table and the scene it was simulated in; refuses a mismatched pair (another
     scene, or, for the scene beside the data, another gen-data run), a table
     too large for the memory, physically impossible rows (:func:`check_pathloss_physics`) and, given
-    ``base``, a scene the mission cannot fly in (:func:`check_scene_fits`).
+    ``base``, a table of another master seed (:func:`check_data_seed`) and a scene the mission cannot
+    fly in (:func:`check_scene_fits`).
 
     Returns ``(df, scene, meta)``.
     """
     rows = read_row_count(data_path)
     check_memory(rows * LOAD_BYTES_PER_ROW, f"{data_path}: {rows:,} rows")
     df, meta = read_table(data_path, schema="pathloss")
+    if base is not None:
+        check_data_seed(meta, base, data_path)
     beside = scene_path is None  # the pair gen-data wrote; a scene given explicitly may come from elsewhere
     scene_path = scene_path or scene_path_for(data_path)
     scene = read_scene(scene_path)
@@ -66,8 +68,11 @@ def load_dataset(data_path: Path, scene_path: Path | None = None, *, base: BaseP
         check_scene_fits(scene, base, scene_path)
     ids = set(df["scene_id"].unique())
     if ids != {scene.scene_id}:
+        seeds = (meta.get("seed"), read_meta(scene_path).get("seed"))
+        named = f" (data: base.seed {seeds[0]}; scene: base.seed {seeds[1]})" if None not in seeds else ""
         raise ArtifactError(
-            f"{data_path} was simulated in scene(s) {sorted(ids)}, but {scene_path} is scene {scene.scene_id}"
+            f"{data_path} was simulated in scene(s) {sorted(ids)}, but {scene_path} is scene "
+            f"{scene.scene_id}{named}"
         )
     if beside:
         check_one_run({data_path: meta, scene_path: read_meta(scene_path)}, stage="gen-data")
@@ -75,6 +80,21 @@ def load_dataset(data_path: Path, scene_path: Path | None = None, *, base: BaseP
         raise ArtifactError(f"{data_path} has no rows")
     check_pathloss_physics(df, scene, data_path)
     return df, scene, meta
+
+
+def check_data_seed(meta: dict, base: BaseParams, data_path) -> None:
+    """Refuse a data set that gen-data simulated with another master seed than the run's
+    ``base.seed`` (``meta``: the table's provenance), in one line naming both seeds: its city,
+    campaign and user split are not the run's (e.g. ``gen-data --seed 7``, then ``train-ckm``
+    without it)."""
+    recorded = meta.get("seed")
+    if isinstance(recorded, int) and recorded != base.seed:
+        other = "another campaign" if base.scenario.scene_file else "another city"
+        raise ConfigError(
+            f"{data_path} was generated with base.seed {recorded} ({other}), but this run has "
+            f"base.seed {base.seed}: run it with --seed {recorded} (a training seed is --train-seed), "
+            f"or generate the data again with --seed {base.seed}"
+        )
 
 
 def check_scene_fits(scene: Scene, base: BaseParams, source) -> Scene:
@@ -130,54 +150,3 @@ def mission_scene(base: BaseParams, layout: ArtifactLayout | Path):
     """The city of the mission: the one gen-data simulated (and the CKMs learnt), else the random one."""
     path = ArtifactLayout.of(layout).scene()
     return check_scene_fits(read_scene(path), base, path) if path.exists() else build_scene(base)
-
-
-def env_kwargs_for(
-    base: BaseParams,
-    params,
-    layout: ArtifactLayout | Path,
-    *,
-    scene=None,
-    ckm_folder=None,
-    truth_ckm_folder=None,
-    truth_scene=None,
-) -> dict:
-    """Keyword arguments of :class:`ckmtool.env.UavCommEnv` for a run.
-
-    ``params`` is a :class:`ckmtool.policy.TrainPolicyParams`; ``ckm_folder`` overrides the CKM its
-    knowledge flies with (``train_policy.plain_ckm`` / ``robust_ckm`` under the root), and
-    ``truth_ckm_folder`` the CKM that decides delivery with ``truth: ckm`` (``train_policy.truth_ckm``),
-    checked against ``truth_scene``, the city flown in (default ``scene``).
-    """
-    layout = ArtifactLayout.of(layout)
-    scene = scene if scene is not None else mission_scene(base, layout)
-    kwargs = dict(
-        knowledge=params.knowledge,
-        cep_m=params.cep_m,
-        convention=params.convention,
-        scene=scene,
-        n_users=base.scenario.n_users,
-        home_radius_m=params.home_radius_m,
-        scenario=base.scenario,
-        radio=base.radio,
-        kinematics=base.kinematics,
-        channel_options=base.channel,
-        channel_params=base.channel_model,
-        truth=params.truth,
-        compensation=params.compensation,
-    )
-    if params.truth == "ckm":
-        kwargs["truth_ckm"] = load_ckm(
-            truth_ckm_folder or layout.resolve(params.truth_ckm, key="truth_ckm"),
-            scene=truth_scene if truth_scene is not None else scene,
-            purpose="truth 'ckm'",
-        )
-    if params.link_feedback:  # only when on: the paper's kwargs stay as they were
-        kwargs["link_feedback"] = True
-    want = required_ckm_kind(params.knowledge)
-    if want is not None:
-        rel = params.plain_ckm if want == "plain" else params.robust_ckm
-        folder = ckm_folder or layout.resolve(rel, key="plain_ckm" if want == "plain" else "robust_ckm")
-        purpose = f"knowledge {params.knowledge!r}"
-        kwargs["ckm"] = load_ckm(folder, kind=want, scene=scene, purpose=purpose)
-    return kwargs

@@ -3,6 +3,8 @@
 The attribute docstrings (a string right after a field) are read with :mod:`ast` from the module
 source, without importing it, nor its package (``ckmtool.config`` itself pulls in numpy, numba and
 pandas; the torch stages' sections torch): ``--help`` and ``--help-keys`` import none of them.
+The stages' flags of single keys are made from the same source (:func:`flags`: the ``FLAGS`` table
+of a section's module names the keys and their flags; help, type and choices are the fields').
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import ast
 import functools
 import importlib.util
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 _PACKAGE = Path(__file__).resolve().parents[1]
@@ -105,7 +108,7 @@ def _annotation_names(annotation: ast.expr) -> list[str]:
     return [n.id for n in ast.walk(annotation) if isinstance(n, ast.Name)]
 
 
-_SENTENCE_END = re.compile(r"(?<!Fig)(?<!eq)(?<!e\.g)(?<!i\.e)\.\s+(?=[A-Z(])")
+_SENTENCE_END = re.compile(r"(?<!Fig)(?<!Sec)(?<!eq)(?<!e\.g)(?<!i\.e)\.\s+(?=[A-Z(])")
 
 
 def _first_sentence(doc: str) -> str:
@@ -223,34 +226,133 @@ def choices(key: str) -> tuple[str, ...]:
     return tuple(value.keys() if isinstance(value, dict) else value)
 
 
-def field_default(key: str):
-    """The dataclass default of a dotted key (``train_policy.cep_m`` -> 5.0), read with ast; None when
-    the default is not a literal (e.g. a named constant)."""
+def _field(key: str) -> tuple[ast.AnnAssign, str] | None:
+    """``(the field's node, its docstring)`` of a dotted key (nested sections followed through their
+    annotations), read with ast; None when the key names no field."""
     section, *path = key.split(".")
+    if section not in sections() or not path:
+        return None
     module, name = _section_source(section)
     for i, attr in enumerate(path):
         found = _find_class(module, name)
         if found is None:
             return None
         cls, module = found
-        node = next(
+        index = next(
             (
-                n
-                for n in cls.body
+                j
+                for j, n in enumerate(cls.body)
                 if isinstance(n, ast.AnnAssign) and isinstance(n.target, ast.Name) and n.target.id == attr
             ),
             None,
         )
-        if node is None:
+        if index is None:
             return None
+        node = cls.body[index]
         if i < len(path) - 1:  # a nested section: follow its annotation
             names = [c for c in _annotation_names(node.annotation) if c[:1].isupper()]
             if not names:
                 return None
             name = names[0]
             continue
-        try:
-            return ast.literal_eval(node.value) if node.value is not None else None
-        except (ValueError, TypeError, SyntaxError):  # not a literal: field(...), a named constant
-            return None
+        nxt = cls.body[index + 1] if index + 1 < len(cls.body) else None
+        doc = ""
+        if (
+            isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            doc = nxt.value.value
+        return node, doc
     return None
+
+
+def field_default(key: str):
+    """The dataclass default of a dotted key (``train_policy.cep_m`` -> 5.0), read with ast; None when
+    the default is not a literal (e.g. a named constant)."""
+    found = _field(key)
+    if found is None or found[0].value is None:
+        return None
+    try:
+        return ast.literal_eval(found[0].value)
+    except (ValueError, TypeError, SyntaxError):  # not a literal: field(...), a named constant
+        return None
+
+
+# ------------------------------------------------------------------------------------------ flags
+FLAGS_TABLE = "FLAGS"
+"""The module-level table of a section module that gives some of its keys a flag of their own:
+``{dotted key: "--flag"}`` (ckmtool.config's for ``base`` and ``gen_data``, ckmtool.ckm.params's for
+``train_ckm`` and ``eval_ckm``, ...). A key is declared there once; its help, type and choices are
+its field's (:func:`flags`)."""
+
+_UNIT = re.compile(r"\s(\[[^\]]+\])$")
+"""A docstring's closing unit, e.g. ``[m]``, ``[count]``."""
+_FLAG_TYPES = {"int": int, "float": float, "str": str, "bool": bool}
+
+
+@dataclass(frozen=True)
+class Flag:
+    """A flag of a stage that sets one parameter key (:func:`flags`)."""
+
+    key: str
+    """The dotted ``params.yaml`` key, e.g. ``train_ckm.model.epochs``."""
+    flag: str
+    """The flag, e.g. ``--epochs`` (a bool key also gets ``--no-<name>``)."""
+    type: type
+    """``int``, ``float``, ``str`` or ``bool``; a list key (``tuple[T, ...]``) takes a comma-separated
+    ``str`` whose items are ``item``s."""
+    help: str
+    """The first sentence of the field's docstring, with its closing unit (e.g. ``[m]``)."""
+    item: type | None = None
+    """The item type of a list key (None for a single value)."""
+
+    @property
+    def name(self) -> str:
+        """The command's parameter name (``--batch-size`` -> ``batch_size``)."""
+        return self.flag.removeprefix("--").replace("-", "_")
+
+
+def _flag_type(annotation: ast.expr, key: str) -> tuple[type, type | None]:
+    """``(type, item type)`` of a flag from its field's annotation: ``T`` or ``T | None`` (a single
+    value), ``tuple[T, ...]`` (a list); anything else is a programming error."""
+    text = ast.unparse(annotation).removesuffix(" | None")
+    if text in _FLAG_TYPES:
+        return _FLAG_TYPES[text], None
+    m = re.fullmatch(r"tuple\[(\w+), \.\.\.\]", text)
+    if m and m.group(1) in ("int", "float", "str"):
+        return str, _FLAG_TYPES[m.group(1)]
+    raise TypeError(f"{key}: no flag for a key of type {text}")
+
+
+def flag_help(doc: str) -> str:
+    """The help of a flag: the first sentence of its field's docstring, ``literals`` unquoted, and
+    the docstring's closing unit when the first sentence has none."""
+    text = " ".join(doc.split())
+    first = _first_sentence(text)
+    unit = _UNIT.search(text)
+    if unit and not first.endswith(unit.group(1)):
+        first = f"{first} {unit.group(1)}"
+    return first.replace("``", "")
+
+
+@functools.cache
+def flags(section: str) -> tuple[Flag, ...]:
+    """The flags of a section's keys, in the order of its module's :data:`FLAGS_TABLE`; ``()`` when
+    its module has none."""
+    module, _ = _section_source(section)
+    try:
+        table = _module_constant(module, FLAGS_TABLE)
+    except LookupError:
+        return ()
+    out = []
+    for key, flag in table.items():
+        if key.split(".")[0] != section:
+            continue
+        found = _field(key)
+        if found is None:
+            raise LookupError(f"{module}.{FLAGS_TABLE}: {key} is not a key of section {section}")
+        node, doc = found
+        tp, item = _flag_type(node.annotation, key)
+        out.append(Flag(key=key, flag=flag, type=tp, help=flag_help(doc), item=item))
+    return tuple(out)

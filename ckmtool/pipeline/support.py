@@ -97,6 +97,18 @@ def check_memory(need_bytes: float, what: str, available_bytes: int | None = Non
         )
 
 
+def discard_checkpoint(folder: Path) -> None:
+    """Remove a finished run's checkpoint folder, and ``.checkpoints/`` itself once it is empty."""
+    import shutil
+
+    folder = Path(folder)
+    shutil.rmtree(folder, ignore_errors=True)
+    try:
+        folder.parent.rmdir()  # only succeeds when no other run keeps a checkpoint there
+    except OSError:
+        pass
+
+
 def ensure_writable(folder: Path) -> Path:
     """Create ``folder`` and check that files can be written there, before any long work."""
     from ckmtool.artifacts import make_dirs

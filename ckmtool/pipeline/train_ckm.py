@@ -9,7 +9,6 @@ times go to ``timings/train-ckm-<name>.json``, outside the folder.
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -23,9 +22,16 @@ from ckmtool.ckm.training import split_by_user, train_ckm
 from ckmtool.config import BaseParams, to_dict
 from ckmtool.errors import UserError
 from ckmtool.knowledge import CkmPoint
+from ckmtool.layout import CKM_LOG, CKM_METRICS, CKM_MODEL, ArtifactLayout, check_folder_name
 from ckmtool.pipeline.inputs import load_dataset
-from ckmtool.pipeline.layout import CKM_LOG, CKM_METRICS, CKM_MODEL, ArtifactLayout, check_folder_name
-from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
+from ckmtool.pipeline.support import (
+    Progress,
+    Stream,
+    discard_checkpoint,
+    ensure_writable,
+    one_bar,
+    stream_rng,
+)
 from ckmtool.schemas import LOG_TIMING
 
 STAGE = "train-ckm"
@@ -174,7 +180,7 @@ def run(
         ckm.save(tmp)
         write_table(log, tmp / CKM_LOG, schema="ckm_log", meta=meta)  # the schema leaves LOG_TIMING out
         write_json(metrics, tmp / CKM_METRICS)
-    shutil.rmtree(ckpt, ignore_errors=True)
+    discard_checkpoint(ckpt)
     epochs = [{"epoch": int(e), "seconds": float(t)} for e, t in zip(log.epoch, log[LOG_TIMING], strict=True)]
     total = sum(e["seconds"] for e in epochs)
     write_json(

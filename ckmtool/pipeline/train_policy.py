@@ -1,7 +1,7 @@
 """Step ``train-policy``: PPO flies the mission with one kind of channel knowledge.
 
 Writes ``policy/<knowledge>-cep<k>/`` (``policy/<knowledge>-cep<k>-seed<s>/`` for a training seed
-``train_policy.seed`` = s > 0; see :mod:`ckmtool.pipeline.policy_io`); checkpoints under
+``train_policy.seed`` = s > 0; see :mod:`ckmtool.policy_io`); checkpoints under
 ``.checkpoints/policy-<folder>/`` let a killed run resume exactly (:mod:`ckmtool.resume`).
 """
 
@@ -9,17 +9,24 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 
 from ckmtool.artifacts import provenance, run_id
 from ckmtool.config import BaseParams, to_dict
 from ckmtool.imitation import warm_start_rounds
-from ckmtool.pipeline.inputs import env_kwargs_for
-from ckmtool.pipeline.layout import ArtifactLayout
-from ckmtool.pipeline.policy_io import save_policy
-from ckmtool.pipeline.support import Progress, Stream, ensure_writable, no_progress, stream_rng, warn
+from ckmtool.layout import ArtifactLayout
+from ckmtool.pipeline.mission import env_kwargs_for
+from ckmtool.pipeline.support import (
+    Progress,
+    Stream,
+    discard_checkpoint,
+    ensure_writable,
+    no_progress,
+    stream_rng,
+    warn,
+)
+from ckmtool.policy_io import save_policy
 
 STAGE = "train-policy"
 
@@ -49,7 +56,7 @@ def run_flags(run: str | None, knowledge: str | None, cep_m: float | None) -> tu
     if run is None:
         return knowledge, cep_m
     from ckmtool.errors import UserError
-    from ckmtool.pipeline.runs import RunName
+    from ckmtool.runs import RunName
 
     parsed = RunName.parse(run)
     if parsed.is_reference or parsed.cep_m is None:
@@ -132,5 +139,5 @@ def run(
     meta = provenance(stage=STAGE, schema="policy_episodes", params=all_params, seed=base.seed)
     meta["run_id"] = run_id(meta, [episodes])
     save_policy(target, model, venv, episodes, info, meta=meta)
-    shutil.rmtree(ckpt, ignore_errors=True)
+    discard_checkpoint(ckpt)
     return target

@@ -15,7 +15,7 @@ import pandas as pd
 from ckmtool.artifacts import atomic_write_bytes, provenance, write_table
 from ckmtool.channel import World
 from ckmtool.config import BaseParams, to_dict
-from ckmtool.pipeline.layout import ArtifactLayout
+from ckmtool.layout import ArtifactLayout
 from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
 from ckmtool.scene import Scene
 from ckmtool.world_validation import ValidateWorldParams, compare, draw_pairs, figure, markdown_table, summary

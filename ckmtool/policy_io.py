@@ -54,7 +54,7 @@ from ckmtool.artifacts import (
     write_table,
 )
 from ckmtool.invocation import hint
-from ckmtool.pipeline.layout import (
+from ckmtool.layout import (
     POLICY_EPISODES,
     POLICY_INFO,
     POLICY_LEGACY_MODEL,

@@ -42,7 +42,7 @@ DAMAGED_SUFFIX = "_damaged"
 
 # files inside a CKM folder (the model files themselves are written by ckmtool.ckm.model.Ckm.save)
 CKM_MODEL, CKM_INFO, CKM_LOG, CKM_METRICS = "model.pt", "ckm.json", "log.parquet", "metrics.json"
-# files inside a policy folder (ckmtool.pipeline.policy_io); the legacy names are SB3 pickles, never loaded
+# files inside a policy folder (ckmtool.policy_io); the legacy names are SB3 pickles, never loaded
 POLICY_WEIGHTS, POLICY_VECNORMALIZE = "policy.pt", "vecnormalize.npz"
 POLICY_LEGACY_MODEL, POLICY_LEGACY_VECNORMALIZE = "model.zip", "vecnormalize.pkl"
 POLICY_EPISODES, POLICY_INFO = "episodes.parquet", "policy.json"
@@ -251,14 +251,14 @@ class ArtifactLayout:
         return self.root / "policy"
 
     def policy(self, run, seed: int = 0) -> Path:
-        """The folder of a trained run (a :class:`~ckmtool.pipeline.runs.RunName` or its text) trained
+        """The folder of a trained run (a :class:`~ckmtool.runs.RunName` or its text) trained
         with ``train_policy.seed`` = ``seed``: ``policy/<run>/``, ``policy/<run>-seed<s>/`` for s > 0
         (:meth:`seed_name`, as the CKMs).
 
-        The name must be a run name (:meth:`RunName.parse <ckmtool.pipeline.runs.RunName.parse>`), so
+        The name must be a run name (:meth:`RunName.parse <ckmtool.runs.RunName.parse>`), so
         the folder is always directly inside ``policy/``: no path separator, ``..`` or absolute path.
         """
-        from ckmtool.pipeline.runs import RunName
+        from ckmtool.runs import RunName
 
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise UserError(f"a training seed must be an integer >= 0, got {seed!r}")
