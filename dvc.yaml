@@ -101,6 +101,7 @@ stages:
         - ckmtool/pipeline/train_ckm.py
         - ckmtool/positioning.py
         - ckmtool/predictor.py
+        - ckmtool/registry.py
         - ckmtool/runs.py
         - ckmtool/scene.py
         - ckmtool/schemas.py
@@ -166,6 +167,7 @@ stages:
       - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/registry.py
       - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
@@ -226,6 +228,7 @@ stages:
       - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/registry.py
       - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
@@ -290,6 +293,7 @@ stages:
       - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/registry.py
       - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
@@ -350,6 +354,7 @@ stages:
       - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/registry.py
       - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
@@ -431,6 +436,7 @@ stages:
         - ckmtool/policy_io.py
         - ckmtool/positioning.py
         - ckmtool/predictor.py
+        - ckmtool/registry.py
         - ckmtool/resume.py
         - ckmtool/runs.py
         - ckmtool/scene.py
@@ -508,6 +514,7 @@ stages:
       - ckmtool/policy_io.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/registry.py
       - ckmtool/resume.py
       - ckmtool/runs.py
       - ckmtool/scene.py
@@ -583,6 +590,7 @@ stages:
       - ckmtool/policy_io.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/registry.py
       - ckmtool/report.py
       - ckmtool/runs.py
       - ckmtool/scene.py
@@ -645,6 +653,7 @@ stages:
       - ckmtool/plotting_mission.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/registry.py
       - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py

@@ -20,7 +20,7 @@ from ckmtool.datagen import collect_pathloss, with_traced_gain
 from ckmtool.layout import DAMAGED_SUFFIX, ArtifactLayout
 from ckmtool.pipeline import support
 from ckmtool.pipeline.inputs import build_scene
-from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
+from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, sionna_trace, stream_rng
 from ckmtool.scene import write_scene
 
 STAGE = "gen-data"
@@ -141,7 +141,6 @@ def _relabel_sionna(
     """``df`` relabelled by Sionna RT (one source per UAV position, cached traces)."""
     import numpy as np
 
-    from ckmtool.channel import sionna_backend
     from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
 
     ground, settings = _sionna_setup(base, params)
@@ -149,12 +148,12 @@ def _relabel_sionna(
     n_sources = len(np.unique(uav, axis=0))
     label = "Sionna RT: UAV positions" + (" (damaged city)" if damaged else "")
     with one_bar(progress, label, n_sources) as update:
-        traced = sionna_backend.trace(
+        traced = sionna_trace(
+            base,
             scene,
             uav,
             gu,
-            frequency_hz=base.radio.frequency_hz,
-            ground_itu_type=ground,
+            ground=ground,
             settings=settings,
             cache_dir=layout.sionna_cache_dir,
             progress=lambda done, _total: update(done),

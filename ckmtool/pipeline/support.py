@@ -97,6 +97,24 @@ def check_memory(need_bytes: float, what: str, available_bytes: int | None = Non
         )
 
 
+def sionna_trace(base, scene, uav, gu, *, ground: str, settings, cache_dir: Path, progress):
+    """Sionna RT's gains of the pairs ``uav, gu`` in ``scene`` at ``base.radio``'s frequency
+    (:func:`ckmtool.channel.sionna_backend.trace`; cached under ``cache_dir``; ``progress(done, total)``
+    per traced UAV position): the one trace call of gen-data and validate-world."""
+    from ckmtool.channel import sionna_backend
+
+    return sionna_backend.trace(
+        scene,
+        uav,
+        gu,
+        frequency_hz=base.radio.frequency_hz,
+        ground_itu_type=ground,
+        settings=settings,
+        cache_dir=cache_dir,
+        progress=progress,
+    )
+
+
 def discard_checkpoint(folder: Path) -> None:
     """Remove a finished run's checkpoint folder, and ``.checkpoints/`` itself once it is empty."""
     import shutil

@@ -16,7 +16,7 @@ from ckmtool.artifacts import atomic_write_bytes, provenance, write_table
 from ckmtool.channel import World
 from ckmtool.config import BaseParams, to_dict
 from ckmtool.layout import ArtifactLayout
-from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, stream_rng
+from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, sionna_trace, stream_rng
 from ckmtool.scene import Scene
 from ckmtool.world_validation import ValidateWorldParams, compare, draw_pairs, figure, markdown_table, summary
 
@@ -56,12 +56,12 @@ def run(
             }
             uav, gu = draw_pairs(scene, params, base.scenario.altitude_m, rng, worlds["default"])
             done = city * params.n_uavs
-            traced = sionna_backend.trace(
+            traced = sionna_trace(
+                base,
                 scene,
                 uav,
                 gu,
-                frequency_hz=base.radio.frequency_hz,
-                ground_itu_type=ground,
+                ground=ground,
                 settings=settings,
                 cache_dir=out / "cache",
                 progress=lambda k, _n, done=done: update(done + k),
