@@ -63,16 +63,26 @@ def command(
     ] = 10_000,
 ) -> None:
     """Run a grid of trials (knowledge, CEP, seeds, any parameter key) and summarise it over seeds."""
-    from ckmtool import sweep
-    from ckmtool.config import read_params_file
-    from ckmtool.layout import SweepLayout
+    from contextlib import contextmanager
 
-    raw = read_params_file(params)
-    spec_ = sweep.parse_spec(*sweep.read_spec(spec, params))
-    engine_ = sweep.make_engine(engine, jobs=jobs, address=address)
-    out = out or SweepLayout.default_root(Path(spec_.artifacts), spec_.name)
-    # counted before any trial is made (a huge grid stops here); the checking's bar shows the count
-    trials = sweep.expand(spec_, raw, out, max_trials=max_trials, progress=progress_bars)
+    from ckmtool.pipeline import sweep_spec  # light: the count and the bar come before the library
+
+    spec_ = sweep_spec.parse_spec(*sweep_spec.read_spec(spec, params))
+    n = sweep_spec.check_trials(spec_, max_trials)  # a huge grid stops here, before any trial is made
+    with progress_bars((f"sweep {spec_.name}: checking {n:,} trials", n)) as (update,):
+
+        @contextmanager
+        def checking(*_tasks):  # expand's bar is the one already shown
+            yield [update]
+
+        from ckmtool import sweep
+        from ckmtool.config import read_params_file
+        from ckmtool.layout import SweepLayout
+
+        raw = read_params_file(params)
+        engine_ = sweep.make_engine(engine, jobs=jobs, address=address)
+        out = out or SweepLayout.default_root(Path(spec_.artifacts), spec_.name)
+        trials = sweep.expand(spec_, raw, out, max_trials=max_trials, progress=checking)
     typer.echo(f"sweep {spec_.name}: {len(trials)} {spec_.kind} trial(s) on engine {engine} -> {out}")
     result = sweep.run_sweep(spec_, trials, engine_, out, resume=resume, progress=progress_bars)
     typer.echo(f"ran {len(result.ran)} trial(s), kept {len(result.skipped)} finished one(s)")
