@@ -364,10 +364,7 @@ def registered_knowledge(variant: KnowledgeVariant):
 
 def knowledge_variant(name: str) -> KnowledgeVariant:
     """The variant called ``name``; a :class:`~ckmtool.errors.UserError` lists the known ones."""
-    variant = _VARIANTS.get(name)
-    if variant is None:
-        raise UserError(f"unknown knowledge {name!r}; choose one of {', '.join(_VARIANTS)}")
-    return variant
+    return _VARIANTS.require(name, "unknown knowledge {name}; choose one of {known}")
 
 
 def damaged_city_pair() -> tuple[KnowledgeVariant, KnowledgeVariant]:

@@ -72,5 +72,13 @@ class Registry(Mapping[str, T], Generic[T]):
         finally:
             self.remove(self._name_of(entry))
 
+    def require(self, name: str, message: str) -> T:
+        """The entry registered as ``name``, else one :class:`UserError`: ``message`` formatted with
+        ``name`` (its repr) and ``known`` (the registered names, comma-separated)."""
+        entry = self._entries.get(name)
+        if entry is None:
+            raise UserError(message.format(name=repr(name), known=", ".join(self._entries)))
+        return entry
+
     def is_builtin(self, name: str) -> bool:
         return name in self._builtin

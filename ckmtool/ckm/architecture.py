@@ -282,7 +282,4 @@ def find_architecture(name: str) -> type | None:
 
 def architecture_class(name: str) -> type:
     """The class registered as ``name``, or one :class:`~ckmtool.errors.UserError` naming the known ones."""
-    cls = _REGISTRY.get(name)
-    if cls is None:
-        raise UserError(f"arch must be one of {', '.join(_REGISTRY)}, got {name!r}")
-    return cls
+    return _REGISTRY.require(name, "arch must be one of {known}, got {name}")
