@@ -97,9 +97,11 @@ format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
-# The paper profile through DVC (every stage, every figure).
+# The paper profile through DVC (every stage, every figure), JOBS stages at a time over DVC's graph,
+# with one overall progress bar and ETA (tools/reproduce.py; each stage's log in artifacts/logs/reproduce/).
+JOBS ?= 2
 reproduce: $(STAMP)
-	$(BIN)/dvc repro
+	$(BIN)/python tools/reproduce.py --jobs $(JOBS)
 
 # Copy the figures shown in docs/results.md from the artifacts that made them (see docs/results.md for the commands).
 README_FIGURES := $(addprefix artifacts/figures/,ckm_rmse_vs_cep.png fig7_ckm_predictions.png \

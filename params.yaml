@@ -115,11 +115,11 @@ train_policy:                            # paper profile (Table I); `fast` and `
   cep_m: 5.0
   convention: paper
   episodes: 40000                        # paper: M = 40 000
-  n_envs: 8
-  learning_rate: 1.0e-5                  # paper
-  n_steps: 160
+  n_envs: 64                             # n_envs, n_steps, batch_size, n_epochs: not fixed by the paper,
+  learning_rate: 1.0e-5                  # paper;  chosen for speed (docs/mission.md, "PPO settings")
+  n_steps: 160                           # one T_max per roll-out and environment
   batch_size: 256
-  n_epochs: 10
+  n_epochs: 5
   gamma: 0.99                            # paper
   gae_lambda: 0.95
   clip_range: 0.2                        # paper
@@ -220,6 +220,7 @@ profiles:
       reference_draws: 8
     train_policy:
       episodes: 40
+      n_envs: 8
       n_steps: 64
       batch_size: 128
       n_epochs: 2
@@ -239,6 +240,8 @@ profiles:
   fast:                                  # tuned for a 2-core laptop (see docs/mission.md, "Policy training")
     train_policy:
       episodes: 2000                     # PPO episodes after the warm start
+      n_envs: 8                          # the settings of docs/results.md (the paper profile's 64 and 5
+      n_epochs: 10                       # learn as well here: docs/mission.md, "PPO settings")
       learning_rate: 3.0e-5
       log_std_init: -3.0                 # std 0.05: PPO explores close to the cloned actor
       reward_shaping: potential

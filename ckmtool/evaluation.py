@@ -216,6 +216,7 @@ def rollout(
                             "y_m": info["uav_position_m"][1],
                             "z_m": info["uav_position_m"][2],
                             "transmit_power_w": float(np.sum(info["transmit_power_w"])),
+                            "transmitter_power_w": info["transmitter_power_w"],
                             "payload_left_bits": float(np.sum(info["payload_left_bits"])),
                             "served": info["served"],
                         }
@@ -230,6 +231,7 @@ def rollout(
                         "success": bool(terminated[j]),
                         "served": info["served"],
                         "energy_j": info["energy_j"],
+                        "transmitter_energy_j": info["transmitter_energy_j"],
                         "failed_attempts": info["failed_attempts"],
                         "boundary_hits": info["boundary_hits"],
                         "reward": float(returns[j]),
@@ -252,6 +254,7 @@ def metric_bounds(t_max_s: float, n_users: int | None = None) -> dict[str, tuple
         "flight_time_success_s": time_range,
         "flight_time_capped_s": time_range,
         "energy_j": count_range,
+        "transmitter_energy_j": count_range,
         "failed_attempts": count_range,
         "served": (0.0, np.inf if n_users is None else float(n_users)),
     }
@@ -275,6 +278,7 @@ def summarize(
         ("flight_time_success_s", ok.flight_time_s),
         ("flight_time_capped_s", capped),
         ("energy_j", episodes.energy_j),
+        ("transmitter_energy_j", episodes.transmitter_energy_j),
         ("failed_attempts", episodes.failed_attempts),
         ("served", episodes.served),
     ):
@@ -377,7 +381,7 @@ def paired_differences(episodes: pd.DataFrame, t_max_s: float, level: float = 0.
     ep = episodes if "training_seed" in episodes else episodes.assign(training_seed=0)
     ep = ep.assign(flight_time_capped_s=np.where(ep.success, ep.flight_time_s, t_max_s))
     ep = ep.assign(success=ep.success.astype(float))
-    metrics = ["flight_time_capped_s", "success", "energy_j", "failed_attempts"]
+    metrics = ["flight_time_capped_s", "success", "energy_j", "transmitter_energy_j", "failed_attempts"]
     wide = ep.pivot_table(index="layout_seed", columns=["policy", "training_seed"], values=metrics)
     names = list(dict.fromkeys(ep.policy))
     seeds_of = {p: sorted(int(s) for s in ep.loc[ep.policy == p, "training_seed"].unique()) for p in names}

@@ -334,7 +334,11 @@ def power_payload_figure(
     power_unit: str = "W",
     title: str | None = None,
 ):
-    """Paper Fig. 10: total transmit power and remaining GU payload over time, one panel per policy.
+    """Paper Fig. 10: transmit power and remaining GU payload over time, one panel per policy.
+
+    Two power curves: the power of the links that carry payload, summed over users, and the
+    transmitter's power (the paper's reading: the power action in every slot, or P_max while the
+    schedule keeps a link; :class:`ckmtool.env.UavCommEnv`, "Energy"), when the trajectories have it.
 
     ``power_unit`` is ``"W"`` or ``"dBm"`` (slots with zero power are left blank in dBm). Each panel
     has a twin axis (payload, Mbit), so the figure has ``2 * len(policies)`` axes.
@@ -357,10 +361,23 @@ def power_payload_figure(
         else:
             power = power_w
         (l1,) = ax.plot(
-            t.t_s, power, color="tab:red", drawstyle="steps-post", label=f"transmit power [{power_unit}]"
+            t.t_s, power, color="tab:red", drawstyle="steps-post", label=f"link power, summed [{power_unit}]"
         )
+        lines = [l1]
+        if "transmitter_power_w" in t:  # the paper's reading: the transmitter's power in every slot
+            p_tx = t.transmitter_power_w.to_numpy(float)
+            if power_unit == "dBm":
+                p_tx = np.where(p_tx > 0, 10.0 * np.log10(np.maximum(p_tx, 1e-30) * 1e3), np.nan)
+            lines += ax.plot(
+                t.t_s,
+                p_tx,
+                color="tab:orange",
+                linestyle="--",
+                drawstyle="steps-post",
+                label=f"transmitter power [{power_unit}]",
+            )
         ax.set_xlabel("time [s]")
-        ax.set_ylabel(f"total transmit power [{power_unit}]", color="tab:red")
+        ax.set_ylabel(f"transmit power [{power_unit}]", color="tab:red")
         ax.grid(alpha=0.3)
         ax2 = ax.twinx()
         (l2,) = ax2.plot(
@@ -374,7 +391,7 @@ def power_payload_figure(
         ax2.set_ylim(bottom=0)
         served = int(t.served.iloc[-1])
         ax.set_title(f"({chr(ord('a') + i)}) {p}, layout {layout_seed}: {served} GUs served")
-        ax.legend(handles=[l1, l2], fontsize=8, loc="center right")
+        ax.legend(handles=[*lines, l2], fontsize=8, loc="center right")
     fig.suptitle(title or "Transmit power and GU payload over time (paper Fig. 10)")
     fig.tight_layout()
     return fig

@@ -70,16 +70,17 @@ class TrainPolicyParams:
     """CEP convention (paper, circular, spherical)."""
     episodes: int = 40_000
     """Training episodes (paper: M = 40 000). [count]"""
-    n_envs: int = 8
-    """Missions stepped in parallel (one batched world-model and CKM call per step). [count]"""
+    n_envs: int = 64
+    """Missions stepped in parallel (one batched world-model and CKM call per step; not fixed by the
+    paper, chosen for speed: docs/mission.md, "PPO settings"). [count]"""
     learning_rate: float = 1e-5
     """Adam learning rate (paper: 1e-5)."""
     n_steps: int = 160
     """Roll-out length per environment between PPO updates. [slots]"""
     batch_size: int = 256
     """Minibatch size of the PPO update."""
-    n_epochs: int = 10
-    """Passes over each roll-out."""
+    n_epochs: int = 5
+    """Passes over each roll-out (not fixed by the paper; SB3's default is 10)."""
     gamma: float = 0.99
     """Discount factor (paper: 0.99)."""
     gae_lambda: float = 0.95

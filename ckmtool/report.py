@@ -66,9 +66,10 @@ def policy_table(summary: pd.DataFrame) -> str:
     layouts; for several training seeds also over seeds, see :func:`ckmtool.evaluation.seed_summary`)."""
     head = (
         "| policy | knowledge | CEP [m] | n | training seeds | success rate | flight time, successes [s] "
-        "| flight time, failures = T_max [s] | energy [J] | failed attempts | time / lower bound |"
+        "| flight time, failures = T_max [s] | link energy [J] | transmitter energy [J] | failed attempts "
+        "| time / lower bound |"
     )
-    rows = [head, "|---|---|---:|---:|---:|---|---|---|---|---|---:|"]
+    rows = [head, "|---|---|---:|---:|---:|---|---|---|---|---|---|---:|"]
     for r in summary.itertuples():
         rows.append(
             f"| {r.policy} | {r.knowledge} | {r.cep_m:g} | {r.n} | {int(getattr(r, 'n_seeds', 1))} "
@@ -77,6 +78,7 @@ def policy_table(summary: pd.DataFrame) -> str:
             f"| {_fmt(r.flight_time_capped_s, r.flight_time_capped_s_low, r.flight_time_capped_s_high)}"
             f"{_seed_fmt(r, 'flight_time_capped_s')} "
             f"| {_fmt(r.energy_j, r.energy_j_low, r.energy_j_high)} "
+            f"| {_fmt(r.transmitter_energy_j, r.transmitter_energy_j_low, r.transmitter_energy_j_high)} "
             f"| {_fmt(r.failed_attempts, r.failed_attempts_low, r.failed_attempts_high)} "
             f"| {getattr(r, 'flight_time_over_bound', float('nan')):.2f} |"
         )
@@ -213,13 +215,18 @@ def claims(
             *_less(paired, PEC_DAMAGED, OS_DAMAGED, "flight_time_capped_s", "s"),
         )
     )
-    # 6. scheduling saves energy
-    out.append(
-        (
-            "Online power scheduling saves energy (PEC < OS at CEP 5)",
-            *_less(paired, PEC_5, OS_5, "energy_j", "J"),
+    # 6. scheduling saves energy, under both energy accountings (ckmtool.env.UavCommEnv): the
+    # paper's transmitter energy (the power action counts in every slot) and the link energy
+    for accounting, metric in (
+        ("transmitter energy, the paper's", "transmitter_energy_j"),
+        ("link energy", "energy_j"),
+    ):
+        out.append(
+            (
+                f"Online power scheduling saves energy (PEC < OS at CEP 5; {accounting})",
+                *_less(paired, PEC_5, OS_5, metric, "J"),
+            )
         )
-    )
     # beyond the paper, only when evaluated (evaluate.compensated): the online compensation
     if _paired(paired, PEC_5_OFFSET, PEC_5, "flight_time_capped_s") is not None:
         for other in (CKM[5], PEC_5):

@@ -198,7 +198,14 @@ def _ckm_predictions() -> TableSchema:
 # ------------------------------------------------------------------------------ evaluation (evaluate)
 SUMMARY_KEYS = ["n", "success_rate", "success_rate_low", "success_rate_high"] + [
     f"{name}{suffix}"
-    for name in ("flight_time_success_s", "flight_time_capped_s", "energy_j", "failed_attempts", "served")
+    for name in (
+        "flight_time_success_s",
+        "flight_time_capped_s",
+        "energy_j",
+        "transmitter_energy_j",
+        "failed_attempts",
+        "served",
+    )
     for suffix in ("", "_low", "_high")
 ]
 """What ckmtool.evaluation.summarize returns per policy: counts, rates and means with their 95 % CI."""
@@ -211,6 +218,7 @@ SUMMARY_SEED_METRICS = (
     "flight_time_success_s",
     "flight_time_capped_s",
     "energy_j",
+    "transmitter_energy_j",
     "failed_attempts",
     "served",
 )
@@ -241,6 +249,7 @@ EVAL_EPISODE_COLUMNS = (
     "success",
     "served",
     "energy_j",
+    "transmitter_energy_j",
     "failed_attempts",
     "boundary_hits",
     "reward",
@@ -257,6 +266,7 @@ EVAL_TRAJECTORY_COLUMNS = (
     "y_m",
     "z_m",
     "transmit_power_w",
+    "transmitter_power_w",
     "payload_left_bits",
     "served",
 )

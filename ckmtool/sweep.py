@@ -72,7 +72,14 @@ from ckmtool.schemas import SWEEP_ID_COLUMNS, SWEEP_METRICS, SWEEP_SUMMARY_TAIL,
 from ckmtool.stats import mean_ci
 
 STAGE = "sweep"
-_NON_NEGATIVE = ("flight_time_success_s", "flight_time_capped_s", "energy_j", "failed_attempts", "served")
+_NON_NEGATIVE = (
+    "flight_time_success_s",
+    "flight_time_capped_s",
+    "energy_j",
+    "transmitter_energy_j",
+    "failed_attempts",
+    "served",
+)
 BOUNDED = {
     "success_rate": (0.0, 1.0),
     "decision_accuracy": (0.0, 1.0),

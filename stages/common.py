@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import inspect
 import os
+import time
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -161,17 +162,58 @@ def progress_bars(*tasks: tuple[str, int]) -> Iterator[list[Callable[[int, int],
         MofNCompleteColumn(),
         TimeElapsedColumn(),
     )
+    report = ProgressFile.from_env(tasks)
     with Progress(*columns, transient=False, disable=disable) as progress:
         updates = []
-        for description, total in tasks:
+        for index, (description, total) in enumerate(tasks):
             task = progress.add_task(description, total=total)
 
-            def update(done: int, new_total: int | None = None, task=task, total=total) -> None:
+            def update(done: int, new_total: int | None = None, task=task, total=total, index=index) -> None:
                 # a count past the planned total raises the total: a bar never shows 42/40
-                progress.update(task, completed=done, total=max(new_total or total, done))
+                total = max(new_total or total, done)
+                progress.update(task, completed=done, total=total)
+                if report is not None:
+                    report.update(index, done, total)
 
             updates.append(update)
         yield updates
+
+
+PROGRESS_FILE_ENV = "CKMTOOL_PROGRESS_FILE"
+"""When set, every progress display of a stage also writes its bars to this file as JSON
+(``{"tasks": [{"description", "done", "total"}, ...]}``, replaced atomically at most once a second
+and at each bar's end): how ``tools/reproduce.py`` follows the stages it runs side by side."""
+
+
+class ProgressFile:
+    """The bars of one progress display, mirrored to the file named by :data:`PROGRESS_FILE_ENV`."""
+
+    def __init__(self, path: Path, tasks):
+        self.path = path
+        self.tasks = [{"description": d, "done": 0, "total": int(t)} for d, t in tasks]
+        self._written = 0.0
+        self._write()
+
+    @classmethod
+    def from_env(cls, tasks) -> ProgressFile | None:
+        name = os.environ.get(PROGRESS_FILE_ENV)
+        return cls(Path(name), tasks) if name else None
+
+    def update(self, index: int, done: int, total: int) -> None:
+        self.tasks[index].update(done=int(done), total=int(total))
+        if done >= total or time.monotonic() - self._written >= 1.0:
+            self._write()
+
+    def _write(self) -> None:
+        import json
+
+        self._written = time.monotonic()
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        try:
+            tmp.write_text(json.dumps({"tasks": self.tasks}))
+            os.replace(tmp, self.path)
+        except OSError:  # progress is advisory: a full disk or a removed folder must not fail a stage
+            pass
 
 
 # ------------------------------------------------------------------------------------------ errors

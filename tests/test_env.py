@@ -108,6 +108,8 @@ def test_reset_observation_and_info():
         "flight_time_s",
         "served",
         "energy_j",
+        "transmitter_energy_j",
+        "transmitter_power_w",
         "failed_attempts",
         "boundary_hits",
         "gu_true_position_m",
@@ -251,6 +253,35 @@ def test_power_action_is_linear_fraction_of_p_max():
     assert info["association"].tolist() == [False]
     assert info["bits_delivered"][0] == 0.0
     assert info["energy_j"] == pytest.approx(half)
+
+
+def test_transmitter_energy_counts_the_power_action_in_every_slot():
+    """The paper's reading (Fig. 10 a): the transmitter radiates the action's P_T in every slot, whether
+    or not any user is associated or has payload left; the link energy counts only served links."""
+    env, *_ = start([NEAR, FAR])
+    *_, info = env.step(act(power=0.0))  # NEAR associated at P_max / 2, FAR below the threshold
+    half = RADIO.p_max_w / 2
+    assert info["transmitter_power_w"] == pytest.approx(half)
+    assert info["transmitter_energy_j"] == pytest.approx(half * 1.0)  # one 1 s slot, counted once
+    assert info["energy_j"] == pytest.approx(half)  # one link
+    env, *_ = start([FAR])  # nobody can be served: no link energy, the transmitter still radiates
+    for k in range(1, 4):
+        *_, info = env.step(act(power=1.0))
+        assert info["association"].tolist() == [False]
+        assert info["energy_j"] == 0.0
+        assert info["transmitter_energy_j"] == pytest.approx(k * RADIO.p_max_w)
+
+
+def test_transmitter_energy_of_the_schedule_stops_when_every_link_is_given_up():
+    """Scheduled power (pec, Fig. 10 b): P_max in the slots where the schedule keeps a link, 0 once
+    every user is served or given up."""
+    env, *_ = start([[0, 0, 249.0], FAR], knowledge="pec", ckm=FakeCkm("robust"))
+    *_, info = env.step(act(power=-1.0))  # the near user is served in this slot, FAR given up
+    assert info["transmitter_power_w"] == pytest.approx(RADIO.p_max_w)
+    assert info["transmitter_energy_j"] == pytest.approx(RADIO.p_max_w)
+    *_, info = env.step(act(power=1.0))  # nothing left that the schedule would transmit to
+    assert info["transmitter_power_w"] == 0.0
+    assert info["transmitter_energy_j"] == pytest.approx(RADIO.p_max_w)
 
 
 def test_belief_yes_truth_no_is_a_failed_attempt():

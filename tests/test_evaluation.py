@@ -35,6 +35,7 @@ def test_summary_counts_failures_as_t_max():
             "flight_time_s": [40.0, 60.0, 160.0],
             "success": [True, True, False],
             "energy_j": [1.0, 2.0, 3.0],
+            "transmitter_energy_j": [2.0, 4.0, 9.0],
             "failed_attempts": [0, 1, 2],
             "served": [15, 15, 9],
         }
@@ -43,6 +44,7 @@ def test_summary_counts_failures_as_t_max():
     assert s["flight_time_success_s"] == 50.0
     assert s["flight_time_capped_s"] == pytest.approx((40 + 60 + 160) / 3)
     assert s["success_rate"] == pytest.approx(2 / 3)
+    assert s["transmitter_energy_j"] == pytest.approx(5.0) and s["energy_j"] == pytest.approx(2.0)
 
 
 def test_paired_differences_hand_case():
@@ -53,6 +55,7 @@ def test_paired_differences_hand_case():
             "flight_time_s": [50.0, 60.0, 160.0, 40.0, 70.0, 55.0],
             "success": [True, True, False, True, True, True],
             "energy_j": [1.0, 1.0, 1.0, 2.0, 2.0, 2.0],
+            "transmitter_energy_j": [3.0, 1.0, 2.0, 1.0, 1.0, 1.0],
             "failed_attempts": [0, 0, 0, 0, 0, 0],
         }
     )
@@ -62,6 +65,7 @@ def test_paired_differences_hand_case():
     assert d.loc["success", "mean_diff"] == pytest.approx(-1 / 3)
     assert d.loc["energy_j", "mean_diff"] == pytest.approx(-1.0)
     assert d.loc["energy_j", "low"] == pytest.approx(-1.0)  # no spread, zero-width interval
+    assert d.loc["transmitter_energy_j", "mean_diff"] == pytest.approx(1.0)  # (2 + 0 + 1) / 3
 
 
 def test_mission_stream_is_the_historic_seven():

@@ -75,6 +75,7 @@ def episodes() -> pd.DataFrame:
                     success=ok,
                     served=15 if ok else 12,
                     energy_j=1e4 + ft,
+                    transmitter_energy_j=2e4 + ft,
                     failed_attempts=0,
                     boundary_hits=0,
                     reward=1.0,
@@ -105,6 +106,7 @@ def traj() -> pd.DataFrame:
                         y_m=y[j],
                         z_m=z[j],
                         transmit_power_w=power[j],
+                        transmitter_power_w=0.4,
                         payload_left_bits=payload[j],
                         served=int(15 * min(1.0, s[j] / 0.7)),
                     )
@@ -210,10 +212,12 @@ def test_trajectories_figure_without_scene_and_given_layouts(traj, episodes):
 def test_power_payload_figure(traj):
     fig = pm.power_payload_figure(traj, ["os-cep5", "pec-cep5"], 1)
     assert len(fig.axes) == 4  # one panel per policy, each with a payload twin axis
-    main = [ax for ax in fig.axes if ax.get_ylabel().startswith("total transmit power")]
+    main = [ax for ax in fig.axes if ax.get_ylabel().startswith("transmit power")]
     twins = [ax for ax in fig.axes if ax.get_ylabel().startswith("remaining GU payload")]
     assert len(main) == 2 and len(twins) == 2
-    assert all(len(ax.get_lines()) == 1 for ax in fig.axes)
+    # the links' summed power and the transmitter's (the paper's reading), and the payload
+    assert [len(ax.get_lines()) for ax in main] == [2, 2] and all(len(ax.get_lines()) == 1 for ax in twins)
+    np.testing.assert_allclose(main[0].get_lines()[1].get_ydata(), 0.4)
     assert main[0].get_xlabel() == "time [s]" and "os-cep5" in main[0].get_title()
     assert np.isclose(twins[0].get_lines()[0].get_ydata().max(), PAYLOAD_BITS / 1e6)
     with warnings.catch_warnings():

@@ -34,6 +34,7 @@ def _episodes(policy: str, seed: int, times, success=None, energy=None) -> pd.Da
             "success": np.ones(n, bool) if success is None else np.asarray(success, bool),
             "served": 15,
             "energy_j": np.zeros(n) if energy is None else np.asarray(energy, float),
+            "transmitter_energy_j": np.zeros(n),
             "failed_attempts": 0,
         }
     )

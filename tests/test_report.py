@@ -115,9 +115,16 @@ def test_damaged_city_and_energy_claims():
     paired = _paired(
         ("pec-damaged", "os-damaged", FT, -4.0, -6.0, -2.0),
         ("pec-cep5", "os-cep5", "energy_j", 3.0, 1.0, 5.0),
+        ("pec-cep5", "os-cep5", "transmitter_energy_j", -3.0, -5.0, -1.0),
     )
     assert _verdict("After damage, PEC", paired=paired, sweep=None) == "holds"
-    assert _verdict("Online power scheduling", paired=paired, sweep=None) == "does not hold"
+    # judged under both energy accountings, each from its own column
+    assert _verdict(
+        "Online power scheduling saves energy (PEC < OS at CEP 5; link", paired=paired, sweep=None
+    ) == ("does not hold")
+    assert _verdict(
+        "Online power scheduling saves energy (PEC < OS at CEP 5; transmitter", paired=paired, sweep=None
+    ) == ("holds")
 
 
 def test_online_compensation_claims_only_when_evaluated():
@@ -199,6 +206,7 @@ def test_summary_markdown_has_every_policy_and_claim():
                         "flight_time_success_s",
                         "flight_time_capped_s",
                         "energy_j",
+                        "transmitter_energy_j",
                         "failed_attempts",
                     )
                     for s in ("", "_low", "_high")
@@ -209,7 +217,7 @@ def test_summary_markdown_has_every_policy_and_claim():
     )
     assert "| pec-cep5 | pec | 5 | 3 |" in policy_table(summary)
     text = summary_markdown(summary, _paired(), None, None, profile="small", provenance="test")
-    assert "## The paper's claims" in text and text.count("**not evaluated**") == 6
+    assert "## The paper's claims" in text and text.count("**not evaluated**") == 7
 
 
 def _seed_paired(*rows):

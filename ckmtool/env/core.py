@@ -402,6 +402,8 @@ class MissionBatch:
         "transmit_power_w",
         "bits_delivered",
         "energy_j",
+        "transmitter_power_w",
+        "transmitter_energy_j",
         "failed_attempts",
         "boundary_hits",
         "success",
@@ -428,6 +430,8 @@ class MissionBatch:
         self.transmit_power_w = np.zeros((n, u))
         self.bits_delivered = np.zeros((n, u))
         self.energy_j = np.zeros(n)
+        self.transmitter_power_w = np.zeros(n)
+        self.transmitter_energy_j = np.zeros(n)
         self.failed_attempts = np.zeros(n, dtype=np.int64)
         self.boundary_hits = np.zeros(n, dtype=np.int64)
         self.success = np.zeros(n, dtype=bool)
@@ -480,6 +484,8 @@ class MissionBatch:
             self.transmit_power_w[i] = 0.0
             self.bits_delivered[i] = 0.0
             self.energy_j[i] = 0.0
+            self.transmitter_power_w[i] = 0.0
+            self.transmitter_energy_j[i] = 0.0
             self.failed_attempts[i] = 0
             self.boundary_hits[i] = 0
             self.success[i] = False
@@ -550,10 +556,12 @@ class MissionBatch:
             # transmit P_max where the believed received power at P_max clears P_min (pec: the median)
             power_w = np.where(active & (self._p_max_w * belief_gain >= self._p_min_w), self._p_max_w, 0.0)
             assoc = power_w > 0
+            transmitter_w = np.where(assoc.any(axis=1), self._p_max_w, 0.0)  # on while it keeps a link
         else:
             p_t = power_fraction * self._p_max_w
             assoc = active & (p_t[:, None] * belief_gain >= self._p_min_w)
             power_w = np.where(assoc, p_t[:, None], 0.0)
+            transmitter_w = p_t  # the action's power, radiated whether or not anyone is served
         rx_true_w = power_w * true_gain
         delivered = assoc & (rx_true_w >= self._p_min_w)  # bits flow only above the TRUE threshold
         bits = np.where(delivered, r.bits_per_slot(rx_true_w, dt), 0.0)
@@ -567,6 +575,8 @@ class MissionBatch:
         self.transmit_power_w = power_w
         self.bits_delivered = bits
         self.energy_j = self.energy_j + power_w.sum(axis=1) * dt
+        self.transmitter_power_w = transmitter_w
+        self.transmitter_energy_j = self.transmitter_energy_j + transmitter_w * dt
         self.failed_attempts = self.failed_attempts + np.count_nonzero(assoc & ~delivered, axis=1)
         self.boundary_hits = self.boundary_hits + hit
 
@@ -601,27 +611,46 @@ class MissionBatch:
 
     def info(self, i: int) -> dict:
         """Diagnostics of mission ``i`` (copies; see the env docstring)."""
+        return self.infos([i])[0]
+
+    def infos(self, rows=None) -> list[dict]:
+        """:meth:`info` of every mission in ``rows`` (default: all), from one copy of each state
+        array: each row's arrays are views of that copy, so nothing the batch does later changes them."""
         c = self.config
-        return {
-            "uav_position_m": self.position_m[i].copy(),
-            "home_m": c.home_m,
-            "speed_mps": float(self.speed_mps[i]),
-            "flight_time_s": float(self.t[i] * c.kinematics.slot_s),
-            "t": int(self.t[i]),
-            "served": int(np.count_nonzero(self.payload_bits[i] <= 0)),
-            "energy_j": float(self.energy_j[i]),
-            "failed_attempts": int(self.failed_attempts[i]),
-            "boundary_hits": int(self.boundary_hits[i]),
-            "gu_true_position_m": self.gu_true_m[i].copy(),
-            "gu_reported_position_m": self.gu_reported_m[i].copy(),
-            "association": self.association[i].copy(),
-            "transmit_power_w": self.transmit_power_w[i].copy(),
-            "bits_delivered": self.bits_delivered[i].copy(),
-            "payload_left_bits": self.payload_bits[i].copy(),
-            "reward_terms": {
-                "boundary": float(self.reward_terms[i, 0]),
-                "served": float(self.reward_terms[i, 1]),
-                "home": float(self.reward_terms[i, 2]),
-            },
-            "is_success": bool(self.success[i]),
-        }
+        rows = np.arange(self.n) if rows is None else np.asarray(rows, dtype=np.int64)
+        position = self.position_m[rows]  # fancy indexing copies
+        true_m, reported_m = self.gu_true_m[rows], self.gu_reported_m[rows]
+        association, power = self.association[rows], self.transmit_power_w[rows]
+        bits, payload = self.bits_delivered[rows], self.payload_bits[rows]
+        speed, t = self.speed_mps[rows].tolist(), self.t[rows].tolist()
+        served = np.count_nonzero(payload <= 0, axis=1).tolist()
+        energy, failed = self.energy_j[rows].tolist(), self.failed_attempts[rows].tolist()
+        transmitter_w = self.transmitter_power_w[rows].tolist()
+        transmitter_j = self.transmitter_energy_j[rows].tolist()
+        hits, success = self.boundary_hits[rows].tolist(), self.success[rows].tolist()
+        terms = self.reward_terms[rows].tolist()
+        slot_s = c.kinematics.slot_s
+        return [
+            {
+                "uav_position_m": position[j],
+                "home_m": c.home_m,
+                "speed_mps": speed[j],
+                "flight_time_s": float(t[j] * slot_s),
+                "t": t[j],
+                "served": served[j],
+                "energy_j": energy[j],
+                "transmitter_power_w": transmitter_w[j],
+                "transmitter_energy_j": transmitter_j[j],
+                "failed_attempts": failed[j],
+                "boundary_hits": hits[j],
+                "gu_true_position_m": true_m[j],
+                "gu_reported_position_m": reported_m[j],
+                "association": association[j],
+                "transmit_power_w": power[j],
+                "bits_delivered": bits[j],
+                "payload_left_bits": payload[j],
+                "reward_terms": {"boundary": terms[j][0], "served": terms[j][1], "home": terms[j][2]},
+                "is_success": success[j],
+            }
+            for j in range(len(rows))
+        ]

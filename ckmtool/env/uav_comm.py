@@ -51,9 +51,17 @@ class UavCommEnv(ConfigViews, gym.Env):
       ``I_med >= P_max - P_min`` is read as ``P_max + I_med >= P_min``), else 0; 0 once
       ``eta_i = 0``. The power action ``u_3`` is ignored.
 
-    Energy **(choice)**: ``energy_j = sum_t sum_i P_T,i[t] dt`` -- power is spent only on the users
-    the UAV transmits to (associated users in ``action`` mode, scheduled users in ``schedule``
-    mode). Power on unassociated bands (the "waste" of the paper's Fig. 10) is not counted.
+    Energy, counted two ways (both in ``info`` and in every evaluation):
+
+    * ``energy_j = sum_t sum_i P_T,i[t] dt`` **(choice, link energy)**: power spent only on the
+      links that carry payload (associated users in ``action`` mode, scheduled users in ``schedule``
+      mode); power on bands nobody receives is not counted.
+    * ``transmitter_energy_j = sum_t P_T[t] dt`` **(the paper's reading, transmitter energy)**: one
+      transmitter power per slot, as the paper's Fig. 10 plots it (``transmitter_power_w``). In
+      ``action`` mode it is the action's ``P_T`` in every slot, whether or not any user is served
+      or has payload left -- the waste of Fig. 10 (a), since no reward term penalises power; in
+      ``schedule`` mode it is ``P_max`` in the slots where the schedule keeps at least one link and
+      0 where it gives every link up (Fig. 10 (b)).
 
     Order within a step **(choice)**: (1) the action sets ``a, th, ph, P_T``; (2) the UAV moves with
     the current speed ``V[t]`` (eq. 1) and is clipped; (3) ``V`` updates (eq. 2); (4) ``t += 1``;
@@ -174,7 +182,8 @@ class UavCommEnv(ConfigViews, gym.Env):
     ``env.knowledge``, ``env.cep_m``, ``env.scene``, ``env.n_users``, ``env.radio``, ``env.home_m``, ...
 
     ``info`` (reset and every step): ``uav_position_m``, ``home_m``, ``speed_mps``, ``flight_time_s``, ``t``,
-    ``served`` (GUs done), ``energy_j``, ``failed_attempts``, ``boundary_hits`` (cumulative),
+    ``served`` (GUs done), ``energy_j``, ``transmitter_energy_j``, ``failed_attempts``, ``boundary_hits``
+    (cumulative), ``transmitter_power_w`` (this slot),
     ``gu_true_position_m``, ``gu_reported_position_m``, ``association``, ``transmit_power_w`` and
     ``bits_delivered`` (per user, this slot), ``payload_left_bits``, ``reward_terms``, ``is_success``.
 

@@ -52,7 +52,7 @@ class UavCommVecEnv(ConfigViews, VecEnv):
         rows = list(range(self.num_envs))
         gens = [self._generator(i, self._seeds[i]) for i in rows]
         self._batch.reset_rows(rows, gens, self._options)
-        self.reset_infos = [self._batch.info(i) for i in rows]
+        self.reset_infos = self._batch.infos(rows)
         self._reset_seeds()
         self._reset_options()
         return self._batch.observation()
@@ -68,7 +68,7 @@ class UavCommVecEnv(ConfigViews, VecEnv):
         rewards, terminated, truncated = self._batch.step(self._actions, self._generators)
         self._actions = None
         obs = self._batch.observation()
-        infos = [self._batch.info(i) for i in range(self.num_envs)]
+        infos = self._batch.infos()
         dones = terminated | truncated
         for i in range(self.num_envs):
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
@@ -78,8 +78,8 @@ class UavCommVecEnv(ConfigViews, VecEnv):
                 infos[i]["terminal_observation"] = obs[i].copy()
             self._batch.reset_rows(done_rows, [self._generators[i] for i in done_rows])
             obs[done_rows] = self._batch.observation(done_rows)
-            for i in done_rows:
-                self.reset_infos[i] = self._batch.info(i)
+            for i, info in zip(done_rows, self._batch.infos(done_rows), strict=True):
+                self.reset_infos[i] = info
         return obs, rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:
