@@ -15,6 +15,11 @@ Linear scaling is exact for the environment and the PPO update (fixed work per e
 untrained policy flies every mission to ``T_max`` (160 slots), as PPO does early in training, so the
 slice is a slight over-estimate once the policy succeeds earlier.
 
+``--split`` trains each variant once more with timers on its parts and adds milliseconds per
+episode of each: the world model, the belief (the map), the rest of the environment step (physics,
+observations, infos), SB3's side of the roll-outs (policy forward pass, buffer, callbacks), the PPO
+update, and set-up and logging (the rest).
+
 Run from the repository root after ``ckmtool gen-data`` and both ``train-ckm`` runs (the CKM
 variants need the maps)::
 
@@ -55,6 +60,11 @@ def main() -> None:
         help="other PPO settings timed in the same run, for a ratio on this noisy machine (e.g. 8,256,10)",
     )
     ap.add_argument("--lanes", type=int, default=2, help="policies trained at a time (make reproduce: 2)")
+    ap.add_argument(
+        "--split",
+        action="store_true",
+        help="also time one more run per variant with timers on its parts (env, map, forward, update)",
+    )
     args = ap.parse_args()
 
     from ckmtool.config import read_params_file, resolve
@@ -77,6 +87,78 @@ def main() -> None:
             evaluate_params,
             runs,
         )
+
+
+class _Split:
+    """Wall seconds spent inside a few methods during a training run (each wrapped while it runs):
+    the world model, the map/belief, the whole environment step, the PPO update, the roll-outs.
+    The roll-outs minus the environment are SB3's side of them: the policy's forward pass, the
+    buffer and the callbacks."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+        self._undo = []
+
+    def wrap(self, owner, name: str, label: str) -> None:
+        original = getattr(owner, name)
+
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                self.seconds[label] = self.seconds.get(label, 0.0) + time.perf_counter() - t0
+
+        setattr(owner, name, timed)
+        self._undo.append((owner, name, original))
+
+    def undo(self) -> None:
+        for owner, name, original in reversed(self._undo):
+            setattr(owner, name, original)
+        self._undo.clear()
+
+
+def _split_training(kwargs, params) -> dict[str, float]:
+    """One training run with :class:`_Split`'s timers: milliseconds per episode of each part."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+    from ckmtool.env import UavCommVecEnv
+    from ckmtool.policy import train_ppo
+
+    split = _Split()
+    split.wrap(OnPolicyAlgorithm, "collect_rollouts", "rollouts")
+    split.wrap(PPO, "train", "ppo_update")
+    split.wrap(UavCommVecEnv, "step_wait", "env_step")
+    world_cls, belief_cls = _world_and_belief_classes(kwargs)
+    split.wrap(world_cls, "gain_db", "world_model")
+    if belief_cls is not world_cls:
+        split.wrap(belief_cls, "predict_gain_db", "belief")
+    try:
+        t0 = time.perf_counter()
+        _, _, episodes, *_ = train_ppo(kwargs, params, seed=0)
+        total = time.perf_counter() - t0
+    finally:
+        split.undo()
+    sec = split.seconds
+    parts = {
+        "world_model": sec.get("world_model", 0.0),
+        "belief_map": sec.get("belief", 0.0),
+        "env_other": sec.get("env_step", 0.0) - sec.get("world_model", 0.0) - sec.get("belief", 0.0),
+        "policy_forward_buffer_callbacks": sec.get("rollouts", 0.0) - sec.get("env_step", 0.0),
+        "ppo_update": sec.get("ppo_update", 0.0),
+    }
+    parts["setup_and_logging"] = total - sum(parts.values())
+    return {f"{k}_ms_per_episode": round(v / len(episodes) * 1e3, 2) for k, v in parts.items()}
+
+
+def _world_and_belief_classes(kwargs):
+    """The classes of the world model and of the belief the environment builds from ``kwargs``
+    (their methods are timed on the class: the environment builds its own instances)."""
+    from ckmtool.env.core import make_config
+
+    config = make_config(**kwargs)
+    return type(config.world), type(config.predictor)
 
 
 def _lanes_h(run_hours: list[float], lanes: int) -> float:
@@ -121,6 +203,7 @@ def _time(args, base, paper, evaluate_params, runs) -> None:
         train_s = (time.perf_counter() - t0) / len(episodes)
         projected_train_h = train_s * paper.episodes * runs[knowledge] / 3600
 
+        split = _split_training(kwargs, params) if args.split else {}
         config = make_config(**kwargs)
         layouts = make_layouts(
             config.scene, args.eval_episodes, evaluate_params.layout_seed, n_users=config.n_users
@@ -146,6 +229,7 @@ def _time(args, base, paper, evaluate_params, runs) -> None:
                     "eval_s_per_episode": round(eval_s, 4),
                     "eval_h_projected": round(projected_eval_h, 3),
                     "torch_threads": torch.get_num_threads(),
+                    **split,
                 }
             ),
             flush=True,

@@ -196,25 +196,7 @@ def _ckm_predictions() -> TableSchema:
 
 
 # ------------------------------------------------------------------------------ evaluation (evaluate)
-SUMMARY_KEYS = ["n", "success_rate", "success_rate_low", "success_rate_high"] + [
-    f"{name}{suffix}"
-    for name in (
-        "flight_time_success_s",
-        "flight_time_capped_s",
-        "energy_j",
-        "transmitter_energy_j",
-        "failed_attempts",
-        "served",
-    )
-    for suffix in ("", "_low", "_high")
-]
-"""What ckmtool.evaluation.summarize returns per policy: counts, rates and means with their 95 % CI."""
-SUMMARY_LEAD = ("policy", "knowledge", "cep_m")
-"""Identifying columns of ``eval/summary.parquet``, before ckmtool.evaluation.SUMMARY_KEYS."""
-SUMMARY_TAIL = ("flight_time_over_bound",)
-"""Columns of ``eval/summary.parquet`` after ckmtool.evaluation.SUMMARY_KEYS."""
-SUMMARY_SEED_METRICS = (
-    "success_rate",
+SUMMARY_MEANS = (
     "flight_time_success_s",
     "flight_time_capped_s",
     "energy_j",
@@ -222,6 +204,16 @@ SUMMARY_SEED_METRICS = (
     "failed_attempts",
     "served",
 )
+"""The per-policy means of the summary (each with its 95 % CI); all are >= 0."""
+SUMMARY_KEYS = ["n", "success_rate", "success_rate_low", "success_rate_high"] + [
+    f"{name}{suffix}" for name in SUMMARY_MEANS for suffix in ("", "_low", "_high")
+]
+"""What ckmtool.evaluation.summarize returns per policy: counts, rates and means with their 95 % CI."""
+SUMMARY_LEAD = ("policy", "knowledge", "cep_m")
+"""Identifying columns of ``eval/summary.parquet``, before ckmtool.evaluation.SUMMARY_KEYS."""
+SUMMARY_TAIL = ("flight_time_over_bound",)
+"""Columns of ``eval/summary.parquet`` after ckmtool.evaluation.SUMMARY_KEYS."""
+SUMMARY_SEED_METRICS = ("success_rate", *SUMMARY_MEANS)
 """Summary metrics that also get an interval over training seeds (ckmtool.evaluation.seed_summary)."""
 SUMMARY_SEEDS = (
     "n_seeds",

@@ -68,18 +68,17 @@ from ckmtool.pipeline.sweep_spec import (  # noqa: F401  (the spec's API, re-exp
     parse_spec,
     read_spec,
 )
-from ckmtool.schemas import SWEEP_ID_COLUMNS, SWEEP_METRICS, SWEEP_SUMMARY_TAIL, SWEEP_TRIAL_LEAD
+from ckmtool.schemas import (
+    SUMMARY_MEANS,
+    SWEEP_ID_COLUMNS,
+    SWEEP_METRICS,
+    SWEEP_SUMMARY_TAIL,
+    SWEEP_TRIAL_LEAD,
+)
 from ckmtool.stats import mean_ci
 
 STAGE = "sweep"
-_NON_NEGATIVE = (
-    "flight_time_success_s",
-    "flight_time_capped_s",
-    "energy_j",
-    "transmitter_energy_j",
-    "failed_attempts",
-    "served",
-)
+_NON_NEGATIVE = SUMMARY_MEANS
 BOUNDED = {
     "success_rate": (0.0, 1.0),
     "decision_accuracy": (0.0, 1.0),

@@ -82,6 +82,24 @@ def _label(r: dict) -> tuple[str, str]:
     return str(b).replace("_", " "), ", ".join(f"{k} {v}" for k, v in r.items() if k != "benchmark")
 
 
+SPLIT_PARTS = (
+    ("world_model", "world model"),
+    ("belief_map", "map (belief)"),
+    ("env_other", "rest of the env step"),
+    ("policy_forward_buffer_callbacks", "policy forward, buffer, callbacks"),
+    ("ppo_update", "PPO update"),
+    ("setup_and_logging", "set-up, logging"),
+)
+"""The parts of ``benchmarks/paper_profile.py --split`` in the order the table names them."""
+
+
+def _ppo_settings(r: dict) -> str:
+    """``, 64 envs x 160 steps, batch 256, 5 epochs`` of a paper-profile row that names its settings."""
+    if "n_envs" not in r:
+        return ""
+    return f", {r['n_envs']} envs x {r['n_steps']} steps, batch {r['batch_size']}, {r['n_epochs']} epochs"
+
+
 def bench_table(rows: list[dict]) -> str:
     """Markdown table of the JSON lines printed by ``make bench``."""
     out = ["| benchmark | case | result |", "|---|---|---:|"]
@@ -122,18 +140,24 @@ def bench_table(rows: list[dict]) -> str:
                 f"| CKM gain_interval | {arch}{r['users']} users x K={r['k']} | {r['ms_per_call']:.1f} ms/call |"
             )
         elif b == "paper_profile" and "skipped" not in r:
+            ppo = _ppo_settings(r)
             out.append(
-                f"| paper profile, train-policy | {r['knowledge']} x {r['runs']} run(s) | "
-                f"{r['train_s_per_episode']:.3f} s/episode: {r['train_h_projected']:.1f} h for {r['runs']} x 40 000 episodes |"
+                f"| paper profile, train-policy | {r['knowledge']} x {r['runs']} run(s){ppo} | "
+                f"{r['train_s_per_episode']:.3f} s/episode: {r['train_h_projected']:.2f} h for {r['runs']} x 40 000 episodes |"
             )
+            if "ppo_update_ms_per_episode" in r:
+                parts = ", ".join(f"{label} {r[f'{key}_ms_per_episode']:.1f}" for key, label in SPLIT_PARTS)
+                out.append(f"| paper profile, time split | {r['knowledge']}{ppo} | ms/episode: {parts} |")
             out.append(
-                f"| paper profile, evaluate | {r['knowledge']} x {r['runs']} run(s) | "
+                f"| paper profile, evaluate | {r['knowledge']} x {r['runs']} run(s){ppo} | "
                 f"{r['eval_s_per_episode']:.3f} s/episode |"
             )
         elif b == "paper_profile_total":
+            lanes = [k for k in r if k.startswith("train_policy_h_") and k.endswith("_lanes")]
+            wall = "".join(f" ({k.split('_')[3]} lanes: {r[k]:.2f} h)" for k in lanes)
             out.append(
-                f"| paper profile, total | train-policy (8 policies) + evaluate | "
-                f"{r['train_policy_h']:.1f} h + {r['evaluate_h']:.2f} h |"
+                f"| paper profile, total | train-policy (8 policies){_ppo_settings(r)} + evaluate | "
+                f"{r['train_policy_h']:.2f} h{wall} + {r['evaluate_h']:.2f} h |"
             )
         elif b == "train_ckm":
             arch = f"{r['arch']}, " if r.get("arch") else ""
