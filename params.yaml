@@ -169,7 +169,7 @@ train_policy_runs:
 evaluate:
   # the two references (planner, greedy), then every run of train_policy_runs
   policies: [planner, greedy, oracle-cep0, los-cep5, ckm-cep0, ckm-cep1, ckm-cep5, ckm-cep10, pec-cep5, os-cep5]
-  policy_seeds: []                       # + policy/<run>-seed<s> (train-policy --seed s), same layouts; paper: ~18 h a seed
+  policy_seeds: []                       # + policy/<run>-seed<s> (train-policy --train-seed s), same layouts; ~1.7 h a seed (2 lanes)
   n_episodes: 500                        # paper: averages over 500 runs
   layout_seed: 1000                      # evaluation layouts, distinct from training
   batch: 50
