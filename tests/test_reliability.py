@@ -801,6 +801,7 @@ def _(world):
             "flight_time_s": [160.0] * 9 + [100.0],
             "success": [False] * 9 + [True],
             "energy_j": [0.0] * 9 + [10.0],
+            "transmitter_energy_j": [0.0] * 9 + [10.0],
             "failed_attempts": [0] * 10,
             "served": [15] * 10,
         }
@@ -812,6 +813,7 @@ def _(world):
     assert s["flight_time_capped_s_high"] == 160.0  # clipped at T_max
     # energy: mean 1, sd 3.162 -> 1 +- 2.262 = [-1.26, 3.26], clipped at 0
     assert s["energy_j_low"] == 0.0 and s["energy_j_high"] == pytest.approx(3.262, abs=0.01)
+    assert s["transmitter_energy_j_low"] == 0.0  # both energies are clipped at 0
     assert (s["served_low"], s["served_high"]) == (15.0, 15.0)
 
 
