@@ -108,6 +108,7 @@ def _draw(layout: ArtifactLayout, folder: Path) -> list[Path]:
         )
         info = json.loads((logs[min(logs)].parent / POLICY_INFO).read_text())
         profile = info.get("profile", "?")
+        profile = "paper" if profile == "default" else profile  # policy.json's name of the top level
         seeds = f"; {len(logs)} training seeds" if len(logs) > 1 else ""
         log_std = (info.get("architecture") or {}).get("log_std_init")
         fig = plotting.fig9_convergence(
