@@ -1,8 +1,9 @@
 """The generated report ``summary.md``: every policy x CEP and the paper's claims checked against ours.
 
 A claim is marked **holds** only when the 95 % confidence interval of the relevant (paired)
-difference excludes zero in the paper's direction, **does not hold** otherwise, and
-**not evaluated** when the runs it needs are missing. With several training seeds per policy
+difference excludes zero in the paper's direction, **does not hold** otherwise, **not decidable**
+when the difference is zero on every layout and seed (the two policies cannot be told apart, e.g.
+both fail every mission at ``T_max``), and **not evaluated** when the runs it needs are missing. With several training seeds per policy
 (``evaluate.policy_seeds``) the difference is paired by layout within each seed and both of its
 intervals must exclude zero: the one over layouts (of the seed-averaged differences) and the one
 over training seeds (of the per-seed mean differences); a claim line says how many seeds it rests
@@ -117,6 +118,11 @@ def _less(paired, a, b, metric, unit):
     if d is None:
         return "not evaluated", f"needs policies {a} and {b}"
     m, lo, hi, slo, shi, n = d
+    if m == lo == hi == slo == shi == 0:
+        return "not decidable", (
+            f"{a} − {b} = 0 {unit} on every layout ({'one training seed' if n < 2 else f'{n} training seeds'}):"
+            " the metric cannot tell them apart"
+        )
     verdict = "holds" if _side(d) < 0 else "does not hold"
     if n < 2:
         return (
@@ -194,11 +200,7 @@ def claims(
     # 3. at CEP 5: PEC < CKM < LoS
     v1, e1 = _less(paired, PEC_5, CKM[5], "flight_time_capped_s", "s")
     v2, e2 = _less(paired, CKM[5], LOS_5, "flight_time_capped_s", "s")
-    both = (
-        "holds"
-        if v1 == v2 == "holds"
-        else ("not evaluated" if "not evaluated" in (v1, v2) else "does not hold")
-    )
+    both = next((v for v in ("not evaluated", "does not hold", "not decidable") if v in (v1, v2)), "holds")
     out.append(("At CEP 5 m flight time PEC < CKM < LoS", both, f"{e1}; {e2}"))
     # 4. convergence near 50 s
     if convergence is not None and len(convergence):

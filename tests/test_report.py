@@ -102,6 +102,8 @@ def test_flight_time_grows_with_cep(row, verdict):
         ((-3.0, -5.0, -1.0), (1.0, -1.0, 3.0), "does not hold"),
         ((1.0, -1.0, 3.0), (-3.0, -5.0, -1.0), "does not hold"),
         ((-3.0, -5.0, -1.0), None, NOT),
+        ((0.0, 0.0, 0.0), (-3.0, -5.0, -1.0), "not decidable"),
+        ((0.0, 0.0, 0.0), (1.0, -1.0, 3.0), "does not hold"),
     ],
 )
 def test_pec_ckm_los_ordering(pec_ckm, ckm_los, verdict):
@@ -125,6 +127,18 @@ def test_damaged_city_and_energy_claims():
     assert _verdict(
         "Online power scheduling saves energy (PEC < OS at CEP 5; transmitter", paired=paired, sweep=None
     ) == ("holds")
+
+
+@pytest.mark.parametrize(
+    "row, verdict",
+    [
+        ((0.0, 0.0, 0.0), "not decidable"),  # both fail every mission: the same T_max on every layout
+        ((0.0, -0.5, 0.5), "does not hold"),  # a zero mean with spread is an ordinary undecided CI
+    ],
+)
+def test_identical_policies_are_not_decidable(row, verdict):
+    paired = _paired(("pec-damaged", "os-damaged", FT, *row))
+    assert _verdict("After damage, PEC", paired=paired, sweep=None) == verdict
 
 
 def test_online_compensation_claims_only_when_evaluated():
