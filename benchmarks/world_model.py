@@ -65,7 +65,7 @@ def main(argv=None) -> None:
         "machine": platform.machine(),
         "cpu_count": os.cpu_count(),
         "numpy": np.__version__,
-        "buildings": len(scene.buildings),
+        "buildings": scene.n_buildings,
         "plants": len(scene.plants),
     }
     print(json.dumps({"benchmark": "world_model_cold_start", "cold_start_s": round(cold, 4), **info}))

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from matplotlib.collections import PatchCollection
-from matplotlib.patches import Rectangle
+from matplotlib.patches import Polygon, Rectangle
 from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
 from ckmtool.errors import UserError
@@ -105,53 +105,39 @@ def _path(traj: pd.DataFrame, policy: str, seed: int, home_m) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------- scene drawing
-def _box_edges(boxes: np.ndarray) -> np.ndarray:
-    """The 12 edges of each box ``(x0, y0, x1, y1, h)`` as segments ``[12 n, 2, 3]``."""
+def _prism_edges(footprints, tops) -> np.ndarray:
+    """The edges of each prism (footprint ``[k, 2]`` from the ground to its top) as segments
+    ``[3 sum(k), 2, 3]``: the ground ring, the roof ring and the vertical edges."""
     segs = []
-    for x0, y0, x1, y1, h in boxes:
-        c = np.array(
-            [
-                [x0, y0, 0],
-                [x1, y0, 0],
-                [x1, y1, 0],
-                [x0, y1, 0],
-                [x0, y0, h],
-                [x1, y0, h],
-                [x1, y1, h],
-                [x0, y1, h],
-            ]
-        )
-        for a, b in (
-            (0, 1),
-            (1, 2),
-            (2, 3),
-            (3, 0),
-            (4, 5),
-            (5, 6),
-            (6, 7),
-            (7, 4),
-            (0, 4),
-            (1, 5),
-            (2, 6),
-            (3, 7),
-        ):
-            segs.append((c[a], c[b]))
-    return np.asarray(segs, float).reshape(-1, 2, 3)
+    for poly, h in zip(footprints, tops, strict=True):
+        poly = np.asarray(poly, float)
+        nxt = np.roll(poly, -1, axis=0)
+        for z0, z1, a, b in ((0.0, 0.0, poly, nxt), (h, h, poly, nxt), (0.0, h, poly, poly)):
+            segs.append(
+                np.stack(
+                    [np.column_stack([a, np.full(len(a), z0)]), np.column_stack([b, np.full(len(b), z1)])], 1
+                )
+            )
+    return np.concatenate(segs) if segs else np.zeros((0, 2, 3))
+
+
+def _box_footprints(boxes: np.ndarray) -> list[np.ndarray]:
+    return [np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]) for x0, y0, x1, y1 in boxes[:, :4]]
 
 
 def _draw_scene_3d(ax, scene) -> None:
     if scene is None:
         return
-    if len(scene.buildings):
-        ax.add_collection3d(Line3DCollection(_box_edges(scene.buildings), colors="0.55", linewidths=0.4))
+    if scene.n_buildings:
+        edges = _prism_edges(scene.footprints, scene.tops_m)
+        ax.add_collection3d(Line3DCollection(edges, colors="0.55", linewidths=0.4))
     if len(scene.plants):
-        ax.add_collection3d(
-            Line3DCollection(_box_edges(scene.plants), colors="tab:green", linewidths=0.3, alpha=0.4)
-        )
+        edges = _prism_edges(_box_footprints(scene.plants), scene.plants[:, 4])
+        ax.add_collection3d(Line3DCollection(edges, colors="tab:green", linewidths=0.3, alpha=0.4))
 
 
 def _draw_scene_top(fig, ax, scene):
-    """Buildings as rectangles shaded by height (with a colour bar), plants in light green."""
+    """Buildings as their footprints shaded by height (with a colour bar), plants in light green."""
     if scene is None:
         return None
     if len(scene.plants):
@@ -163,17 +149,17 @@ def _draw_scene_top(fig, ax, scene):
                 alpha=0.25,
             )
         )
-    if not len(scene.buildings):
+    if not scene.n_buildings:
         return None
-    b = scene.buildings
+    tops = scene.tops_m
     pc = PatchCollection(
-        [Rectangle((r[0], r[1]), r[2] - r[0], r[3] - r[1]) for r in b],
+        [Polygon(p, closed=True) for p in scene.footprints],
         cmap="Greys",
         edgecolor="0.3",
         linewidth=0.3,
     )
-    pc.set_array(b[:, 4])
-    pc.set_clim(0.0, max(float(b[:, 4].max()), 1.0))
+    pc.set_array(tops)
+    pc.set_clim(0.0, max(float(tops.max()), 1.0))
     ax.add_collection(pc)
     cbar = fig.colorbar(pc, ax=ax, fraction=0.046, pad=0.03)
     cbar.set_label("building height [m]")
@@ -213,7 +199,7 @@ def trajectories_figure(
     traj : DataFrame
         ``eval_trajectories`` table (policy, layout_seed, t_s, x_m, y_m, z_m, ...).
     scene : Scene or None
-        The city; buildings are drawn as wireframe boxes (3-D) and height-shaded rectangles (top).
+        The city; buildings are drawn as wireframe prisms (3-D) and height-shaded footprints (top).
     policies : sequence of str
         Policy run names to draw, in legend order.
     pick : "shortest" or "median"

@@ -1,8 +1,10 @@
 """The city: buildings, plants and ground users.
 
-A :class:`Scene` is a box ``[0, Lx] x [0, Ly] x [0, Lz]`` metres holding axis-aligned buildings and
-foliage boxes. Each row of ``buildings`` and ``plants`` is ``(x_min, y_min, x_max, y_max, height_m)``;
-both stand on the ground (z = 0). ``seed`` fixes the scene's spatially consistent shadowing field
+A :class:`Scene` is a box ``[0, Lx] x [0, Ly] x [0, Lz]`` metres holding buildings and foliage
+boxes. A building is a prism: a simple footprint polygon of any orientation (concave allowed,
+:mod:`ckmtool.footprint`) with a flat roof at ``height_m`` and a material; an axis-aligned box
+``(x_min, y_min, x_max, y_max, height_m)`` is the special case, and a random city is made of boxes.
+Each row of ``plants`` is such a box. Everything stands on the ground (z = 0). ``seed`` fixes the scene's spatially consistent shadowing field
 (:mod:`ckmtool.channel`), so the same scene always has the same radio environment.
 
 Random cities follow ITU-R P.1410-6 §2.1.5 (the "alpha, beta, gamma" statistical model): a built-up
@@ -16,14 +18,20 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ckmtool.errors import UserError
+from ckmtool.footprint import as_polygon, box_polygon, inside_any, is_axis_box
+from ckmtool.footprint import first_overlap as first_polygon_overlap
+from ckmtool.schemas import SCENE_FOOTPRINT_COLUMNS as FOOTPRINT_COLUMNS
 
 BOX_COLUMNS = ("x_min_m", "y_min_m", "x_max_m", "y_max_m", "height_m")
+BUILDING_KEYS = ("footprint_m", "height_m", "material")
+"""Keys of a polygon building in a scene file."""
 DEFAULT_SIZE_M = (1000.0, 1000.0, 750.0)
 """Default scene extent (x, y, z), the paper's 1 km x 1 km x 750 m cuboid (Sec. IV-A). [m]"""
 SCENE_KEYS = ("size_m", "seed")
@@ -154,54 +162,194 @@ def _check_no_overlap(buildings: np.ndarray, plants: np.ndarray) -> None:
             )
 
 
-@dataclass(frozen=True, eq=False)
+def _check_no_polygon_overlap(footprints, plants: np.ndarray) -> None:
+    """:func:`_check_no_overlap` for footprint polygons (refused, not merged: the importers merge)."""
+    plant_polys = [box_polygon(p) for p in plants]
+    for name_a, a, name_b, b in (
+        ("buildings", footprints, "buildings", None),
+        ("plants", plant_polys, "plants", None),
+        ("plants", plant_polys, "buildings", footprints),
+    ):
+        pair = first_polygon_overlap(a, b)
+        if pair is not None:
+            i, j = pair
+            raise UserError(
+                f"{name_a} row {i} overlaps {name_b} row {j}: the world model would count the shared "
+                "volume twice; give footprints that only touch"
+            )
+
+
+def _building_records(buildings, size_m):
+    """``(footprints, tops, materials, boxes)`` from the ``buildings`` argument of :class:`Scene`.
+
+    ``buildings`` is a box array ``[n, 5]``, or a list whose items are box rows or mappings
+    ``{footprint_m: [[x, y], ...], height_m: h, material: name}`` (``material`` optional).
+    ``boxes`` is the ``[n, 5]`` array when every building is an axis-aligned box with the default
+    material (the fast path of every box-only computation), else None.
+    """
+    items = buildings if isinstance(buildings, list | tuple) else None
+    if items is None or not any(isinstance(b, Mapping) for b in items):
+        boxes = _as_boxes("buildings", buildings, size_m)
+        return tuple(box_polygon(b) for b in boxes), boxes[:, 4].copy(), ("",) * len(boxes), boxes
+    polys, tops, materials = [], [], []
+    for i, item in enumerate(items):
+        where = f"buildings row {i}"
+        if not isinstance(item, Mapping):
+            try:
+                box = _as_boxes("buildings", [item], size_m)[0]
+            except UserError as exc:
+                raise UserError(str(exc).replace("buildings row 0", where)) from None
+            polys.append(box_polygon(box))
+            tops.append(float(box[4]))
+            materials.append("")
+            continue
+        unknown = set(item) - set(BUILDING_KEYS)
+        if unknown or "footprint_m" not in item or "height_m" not in item:
+            raise UserError(
+                f"{where} must be [x_min, y_min, x_max, y_max, height_m] or a mapping with keys "
+                f"footprint_m, height_m (material optional), got keys {sorted(map(str, item))}"
+            )
+        top = item["height_m"]
+        if isinstance(top, bool) or not isinstance(top, int | float | np.floating | np.integer):
+            raise UserError(f"{where}: height_m must be a number of metres, got {top!r}")
+        if not (np.isfinite(top) and 0 < top <= size_m[2]):
+            raise UserError(f"{where}: height_m must be in (0, {size_m[2]:g}] m, got {top!r}")
+        material = item.get("material", "") or ""
+        if not isinstance(material, str) or len(material) > 64:
+            raise UserError(f"{where}: material must be a material name, got {material!r}")
+        polys.append(as_polygon(item["footprint_m"], where=where, size_m=size_m))
+        tops.append(float(top))
+        materials.append(material)
+    polys = [box_polygon(_bbox(p)) if is_axis_box(p) else p for p in polys]
+    tops = np.asarray(tops, dtype=float).reshape(-1)
+    boxes = None
+    if all(map(is_axis_box, polys)) and not any(materials):
+        boxes = np.column_stack([np.array([_bbox(p) for p in polys]).reshape(-1, 4), tops])
+    return tuple(polys), tops, tuple(materials), boxes
+
+
+def _bbox(polygon: np.ndarray) -> tuple[float, float, float, float]:
+    return (
+        float(polygon[:, 0].min()),
+        float(polygon[:, 1].min()),
+        float(polygon[:, 0].max()),
+        float(polygon[:, 1].max()),
+    )
+
+
 class Scene:
-    """A city of box buildings and foliage boxes.
+    """A city of buildings (footprint polygons, flat roofs) and foliage boxes.
 
     Parameters
     ----------
-    buildings : ndarray [n, 5]
-        ``(x_min, y_min, x_max, y_max, height_m)`` per building. [m]
+    buildings : ndarray [n, 5] or list
+        ``(x_min, y_min, x_max, y_max, height_m)`` per box building, or a list whose items are such
+        rows or mappings ``{footprint_m: [[x, y], ...], height_m: h, material: name}`` (a simple
+        polygon of any orientation, concave allowed, :mod:`ckmtool.footprint`; ``material`` a name of
+        :data:`ckmtool.channel.materials.ITU_P2040`, empty for the world model's wall material). [m]
     plants : ndarray [m, 5]
-        Same layout; a plant is a foliage box from the ground to its height. [m]
+        Box rows; a plant is a foliage box from the ground to its height. [m]
     size_m : tuple of 3 floats
         Scene extent (x, y, z). [m]
     seed : int
         Seed of the scene's shadowing field.
+
+    A scene is immutable. Its buildings are :attr:`footprints` with :attr:`tops_m` and
+    :attr:`materials`, and :attr:`extents` gives their bounding boxes. A scene whose buildings are
+    all axis-aligned boxes with the default material (:attr:`is_boxes`) also has the box array
+    :attr:`buildings`, which the computations written for boxes take; on any other scene
+    :attr:`buildings` refuses with one clear error (:meth:`boxes`), so that no computation treats a
+    polygon as its bounding box.
     """
 
-    buildings: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
-    plants: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
-    size_m: tuple[float, float, float] = DEFAULT_SIZE_M
-    seed: int = 0
+    __slots__ = ("_boxes", "extents", "footprints", "materials", "plants", "seed", "size_m", "tops_m")
 
-    def __post_init__(self):
+    def __init__(self, buildings=None, plants=None, size_m=DEFAULT_SIZE_M, seed: int = 0):
         try:
-            size = tuple(float(s) for s in self.size_m)
+            size = tuple(float(s) for s in size_m)
         except (TypeError, ValueError):
             size = ()
         if len(size) != 3 or not all(np.isfinite(size)) or min(size) <= 0:
-            raise UserError(f"size_m must be three positive lengths, got {self.size_m}")
-        object.__setattr__(self, "size_m", size)
-        object.__setattr__(self, "buildings", _as_boxes("buildings", self.buildings, size))
-        object.__setattr__(self, "plants", _as_boxes("plants", self.plants, size))
-        _check_no_overlap(self.buildings, self.plants)
-        seed = self.seed
+            raise UserError(f"size_m must be three positive lengths, got {size_m}")
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < 2**63:
             raise UserError(f"seed must be an integer in [0, 2^63), got {seed!r}")
-        object.__setattr__(self, "seed", int(seed))
-        self.buildings.setflags(write=False)
-        self.plants.setflags(write=False)
+        footprints, tops, materials, boxes = _building_records(
+            np.zeros((0, 5)) if buildings is None else buildings, size
+        )
+        plants = _as_boxes("plants", np.zeros((0, 5)) if plants is None else plants, size)
+        extents = (
+            boxes
+            if boxes is not None
+            else np.column_stack([np.array([_bbox(p) for p in footprints]).reshape(-1, 4), tops])
+        )
+        if boxes is not None:
+            _check_no_overlap(boxes, plants)
+        else:
+            _check_no_polygon_overlap(footprints, plants)
+        for a in (extents, plants, tops, *footprints):
+            a.setflags(write=False)
+        set_ = object.__setattr__
+        set_(self, "size_m", size)
+        set_(self, "seed", int(seed))
+        set_(self, "footprints", footprints)
+        set_(self, "tops_m", tops)
+        set_(self, "materials", materials)
+        set_(self, "extents", extents)
+        set_(self, "plants", plants)
+        set_(self, "_boxes", boxes)
+
+    def __setattr__(self, name, value):
+        raise AttributeError("Scene is immutable")
+
+    def __reduce__(self):  # pickling for worker processes: rebuild through the checked constructor
+        return (_rebuild, (self.to_dict(),))
+
+    # ------------------------------------------------------------------ buildings
+    @property
+    def is_boxes(self) -> bool:
+        """Whether every building is an axis-aligned box with the default material."""
+        return self._boxes is not None
+
+    def boxes(self, purpose: str = "this computation") -> np.ndarray:
+        """The box array ``[n, 5]`` of a box scene; for any other scene one clear :class:`UserError`
+        naming ``purpose``."""
+        if self._boxes is None:
+            k = sum(not is_axis_box(p) for p in self.footprints)
+            m = sum(bool(x) for x in self.materials)
+            what = [f"{k} polygon footprint(s)" if k else "", f"{m} building material(s)" if m else ""]
+            raise UserError(
+                f"{purpose} takes axis-aligned box buildings with the default material only; this "
+                f"scene has {' and '.join(w for w in what if w)}"
+            )
+        return self._boxes
+
+    @property
+    def buildings(self) -> np.ndarray:
+        """``(x_min, y_min, x_max, y_max, height_m)`` per building of a box scene (:meth:`boxes`). [m]"""
+        return self.boxes("a computation written for box buildings")
+
+    @property
+    def n_buildings(self) -> int:
+        return len(self.footprints)
 
     # ------------------------------------------------------------------ identity
     @property
     def scene_id(self) -> str:
-        """Short content hash (buildings, plants, size, seed): names this exact radio environment."""
+        """Short content hash (buildings, plants, size, seed): names this exact radio environment.
+
+        A box scene hashes its box array (the ids of box scenes do not depend on the polygon form);
+        any other scene also hashes every footprint's vertices and every material.
+        """
         h = hashlib.sha256()
-        h.update(np.ascontiguousarray(self.buildings, dtype="<f8").tobytes())
+        h.update(np.ascontiguousarray(self.extents, dtype="<f8").tobytes())
         h.update(b"|")
         h.update(np.ascontiguousarray(self.plants, dtype="<f8").tobytes())
         h.update(json.dumps([self.size_m, self.seed]).encode())
+        if self._boxes is None:
+            for poly, material in zip(self.footprints, self.materials, strict=True):
+                h.update(b"|")
+                h.update(np.ascontiguousarray(poly, dtype="<f8").tobytes())
+                h.update(material.encode())
         return h.hexdigest()[:16]
 
     def __eq__(self, other) -> bool:
@@ -211,8 +359,9 @@ class Scene:
         return hash(self.scene_id)
 
     def __repr__(self) -> str:
+        kind = "" if self.is_boxes else " (polygon footprints)"
         return (
-            f"Scene({len(self.buildings)} buildings, {len(self.plants)} plants, "
+            f"Scene({self.n_buildings} buildings{kind}, {len(self.plants)} plants, "
             f"size_m={self.size_m}, seed={self.seed}, id={self.scene_id})"
         )
 
@@ -246,26 +395,45 @@ class Scene:
 
         Each damaged building keeps a uniform fraction in ``keep_height_fraction`` of its height;
         a remaining height under 1 m removes it. The shadowing seed is kept (same streets, same
-        small-scale environment), so only the buildings change.
+        small-scale environment), so only the buildings' heights change (footprints and materials
+        stay).
         """
         if not 0 <= fraction <= 1:
             raise UserError(f"fraction must be in [0, 1], got {fraction}")
-        n = int(round(fraction * len(self.buildings)))
+        n = int(round(fraction * self.n_buildings))
         if n == 0:
             return self
-        order = np.argsort(-self.buildings[:, 4], kind="stable")[:n]
-        b = self.buildings.copy()
-        b[order, 4] *= rng.uniform(*keep_height_fraction, size=n)
-        b = b[b[:, 4] >= 1.0]
-        return Scene(buildings=b, plants=self.plants, size_m=self.size_m, seed=self.seed)
+        order = np.argsort(-self.tops_m, kind="stable")[:n]
+        tops = self.tops_m.copy()
+        tops[order] *= rng.uniform(*keep_height_fraction, size=n)
+        keep = tops >= 1.0
+        if self._boxes is not None:
+            b = self._boxes.copy()
+            b[:, 4] = tops
+            return Scene(buildings=b[keep], plants=self.plants, size_m=self.size_m, seed=self.seed)
+        records = [r for r, k in zip(self._records(tops), keep, strict=True) if k]
+        return Scene(buildings=records, plants=self.plants, size_m=self.size_m, seed=self.seed)
+
+    def _records(self, tops=None) -> list[dict]:
+        """The buildings as scene-file mappings (``tops`` replaces the heights)."""
+        tops = self.tops_m if tops is None else tops
+        out = []
+        for poly, top, material in zip(self.footprints, tops, self.materials, strict=True):
+            rec = {"footprint_m": poly.tolist(), "height_m": float(top)}
+            if material:
+                rec["material"] = material
+            out.append(rec)
+        return out
 
     # ------------------------------------------------------------------ queries
     def inside_building(self, points_m: np.ndarray) -> np.ndarray:
         """Whether each point ``[n, 3]`` lies inside (or on the boundary of) a building. [bool, n]"""
         p = np.asarray(points_m, dtype=float).reshape(-1, 3)
-        if len(self.buildings) == 0:
+        if self.n_buildings == 0:
             return np.zeros(len(p), dtype=bool)
-        b = self.buildings
+        if self._boxes is None:
+            return inside_any(self.footprints, self.tops_m, p)
+        b = self._boxes
         inside = (
             (p[:, None, 0] >= b[None, :, 0])
             & (p[:, None, 0] <= b[None, :, 2])
@@ -313,13 +481,25 @@ class Scene:
 
     # ------------------------------------------------------------------ I/O
     def to_frame(self):
-        """Tidy table: one row per box with ``kind`` in {building, plant} and the five box columns."""
+        """Tidy table: one row per building or plant, ``kind`` in {building, plant}, the bounding box
+        columns, the footprint's vertices (``footprint_x_m``, ``footprint_y_m``; empty for plants)
+        and the material (empty: the world model's wall material)."""
         import pandas as pd
 
-        rows = [pd.DataFrame(self.buildings, columns=BOX_COLUMNS).assign(kind="building")]
-        rows.append(pd.DataFrame(self.plants, columns=BOX_COLUMNS).assign(kind="plant"))
-        df = pd.concat(rows, ignore_index=True)
-        return df[["kind", *BOX_COLUMNS]]
+        buildings = pd.DataFrame(self.extents, columns=BOX_COLUMNS).assign(
+            kind="building",
+            footprint_x_m=[p[:, 0].tolist() for p in self.footprints],
+            footprint_y_m=[p[:, 1].tolist() for p in self.footprints],
+            material=list(self.materials),
+        )
+        plants = pd.DataFrame(self.plants, columns=BOX_COLUMNS).assign(
+            kind="plant",
+            footprint_x_m=[[] for _ in range(len(self.plants))],
+            footprint_y_m=[[] for _ in range(len(self.plants))],
+            material="",
+        )
+        df = pd.concat([buildings, plants], ignore_index=True)
+        return df[["kind", *BOX_COLUMNS, *FOOTPRINT_COLUMNS]]
 
     def metadata(self) -> dict:
         """What a table needs besides its rows to rebuild the scene."""
@@ -327,23 +507,48 @@ class Scene:
 
     @classmethod
     def from_frame(cls, df, *, size_m, seed) -> Scene:
-        """Inverse of :meth:`to_frame`."""
+        """Inverse of :meth:`to_frame` (a table without the footprint columns holds boxes)."""
         missing = [c for c in ("kind", *BOX_COLUMNS) if c not in df.columns]
         if missing:
             raise UserError(f"scene table needs columns {['kind', *BOX_COLUMNS]}, missing {missing}")
         kinds = set(df["kind"].unique()) - {"building", "plant"}
         if kinds:
             raise UserError(f"scene table has unknown kind(s) {sorted(kinds)}; expected building or plant")
-        b = df.loc[df["kind"] == "building", list(BOX_COLUMNS)].to_numpy(float)
-        p = df.loc[df["kind"] == "plant", list(BOX_COLUMNS)].to_numpy(float)
-        return cls(buildings=b, plants=p, size_m=tuple(size_m), seed=int(seed))
+        is_b = (df["kind"] == "building").to_numpy()
+        b = df.loc[is_b, list(BOX_COLUMNS)].to_numpy(float)
+        p = df.loc[~is_b, list(BOX_COLUMNS)].to_numpy(float)
+        buildings = b
+        if all(c in df.columns for c in FOOTPRINT_COLUMNS):
+            rows = df.loc[is_b]
+            xs, ys, mats = rows["footprint_x_m"], rows["footprint_y_m"], rows["material"]
+            if any(len(x) for x in xs) or any(len(y) for y in ys) or any(mats):
+                buildings = []
+                for i, (box, x, y, m) in enumerate(zip(b, xs, ys, mats, strict=True)):
+                    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+                    if len(x) != len(y):
+                        raise UserError(
+                            f"scene table building row {i}: footprint_x_m and footprint_y_m differ in length"
+                        )
+                    fp = np.column_stack([x, y]) if len(x) else box_polygon(box)
+                    buildings.append({"footprint_m": fp, "height_m": float(box[4]), "material": m or ""})
+        scene = cls(buildings=buildings, plants=p, size_m=tuple(size_m), seed=int(seed))
+        if not np.array_equal(scene.extents, b):
+            raise UserError("scene table: the bounding-box columns disagree with the footprints")
+        return scene
 
     def to_dict(self) -> dict:
-        """YAML-friendly form (the user scene-file format)."""
+        """YAML-friendly form (the user scene-file format): box rows for box buildings with the
+        default material, mappings for the others."""
+        records = [
+            poly_box if (is_axis_box(poly) and not material) else rec
+            for poly, material, poly_box, rec in zip(
+                self.footprints, self.materials, self.extents.tolist(), self._records(), strict=True
+            )
+        ]
         return {
             "size_m": list(self.size_m),
             "seed": self.seed,
-            "buildings": self.buildings.tolist(),
+            "buildings": records,
             "plants": self.plants.tolist(),
         }
 
@@ -394,6 +599,10 @@ class Scene:
         if path.suffix == ".parquet":
             return read_scene(path)
         raise UserError(f"scene file must be .yaml, .yml or .parquet, got {path.name}")
+
+
+def _rebuild(data: dict) -> Scene:
+    return Scene.from_dict(data)
 
 
 def _draw_boxes(rng, n, side_range, area, keep_clear_m, avoid) -> np.ndarray:

@@ -43,8 +43,19 @@ PATHLOSS_COLUMNS = ("trajectory_id", "t_s", "gu_id", *UAV_COLUMNS, *GU_COLUMNS, 
 """``data/pathloss.parquet``: one row per (UAV position, user) pair (ckmtool.datagen.collect_pathloss)."""
 
 
+SCENE_FOOTPRINT_COLUMNS = ("footprint_x_m", "footprint_y_m", "material")
+"""After :data:`SCENE_COLUMNS` (the bounding box and height): a building's footprint vertices [m]
+(empty lists for plants) and its material (empty: the world model's wall material). A table
+written before them holds boxes."""
+
+
 def _scene() -> TableSchema:
-    return TableSchema(_typed(SCENE_COLUMNS, {"kind": pa.string()}))
+    xy = pa.list_(pa.float64())
+    types = {"kind": pa.string(), "footprint_x_m": xy, "footprint_y_m": xy, "material": pa.string()}
+    return TableSchema(
+        _typed((*SCENE_COLUMNS, *SCENE_FOOTPRINT_COLUMNS), types),
+        defaults=(("footprint_x_m", []), ("footprint_y_m", []), ("material", "")),
+    )
 
 
 def _pathloss() -> TableSchema:

@@ -104,6 +104,9 @@ def test_failed_write_leaves_nothing(tmp_path):
             "x_max_m": [1.0],
             "y_max_m": [1.0],
             "height_m": [1.0],
+            "footprint_x_m": [[]],
+            "footprint_y_m": [[]],
+            "material": [""],
         }
     )
     with pytest.raises((pa.ArrowInvalid, pa.ArrowTypeError)):

@@ -469,3 +469,24 @@ def test_figures_stage_fig9_shows_the_evaluation_of_its_run(
     )
     assert "initial std 1" in fig.legends[0].get_texts()[0].get_text()
     assert "warm start" not in text
+
+
+def test_trajectories_figure_draws_polygon_footprints(traj, episodes):
+    """A polygon scene is drawn by its footprints: the top view's patches are the polygons
+    themselves and the 3-D wireframe has 3 edges per vertex (ground ring, roof ring, verticals)."""
+    from ckmtool.scene import Scene
+
+    ell = [[100, 100], [140, 100], [140, 120], [120, 120], [120, 140], [100, 140]]
+    tri = [[300, 300], [360, 310], [320, 350]]
+    scene = Scene(
+        buildings=[{"footprint_m": ell, "height_m": 40}, {"footprint_m": tri, "height_m": 25}],
+        size_m=(1000, 1000, 750),
+    )
+    fig = pm.trajectories_figure(traj, scene, ["ckm-cep5"], episodes=episodes)
+    ax3, top, _ = fig.axes
+    patches = next(c for c in top.collections if len(c.get_paths()) == 2)
+    ring = patches.get_paths()[0].vertices
+    np.testing.assert_allclose(ring[: len(ell)], ell)  # the L itself, not its bounding box
+    edges = [c for c in ax3.collections if len(getattr(c, "_segments3d", [])) == 3 * (6 + 3)]
+    assert len(edges) == 1
+    np.testing.assert_allclose(sorted(set(np.asarray(edges[0]._segments3d)[:, :, 2].ravel())), [0, 25, 40])

@@ -42,7 +42,8 @@ class _Model:
         self.lam = wavelength_m(frequency_hz)
         self.params = params
         self.wall_eta = complex_permittivity(params.wall_material, frequency_hz)  # diffraction="utd"
-        b = scene.buildings[np.argsort(-scene.buildings[:, 4], kind="stable")]
+        boxes = scene.boxes("the world model")
+        b = boxes[np.argsort(-boxes[:, 4], kind="stable")]
         pl = scene.plants[np.argsort(-scene.plants[:, 4], kind="stable")]
         # mirrored copies per octant (sx, sy), [4, k, 5] float32: x -> sx x maps [x0, x1] to [sx x0, sx x1] sorted
         self.buildings = np.stack([_mirror(b, *_signs(octant)) for octant in range(4)])

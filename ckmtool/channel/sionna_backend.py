@@ -209,13 +209,14 @@ def build_scene(scene: Scene, frequency_hz: float, ground_itu_type: str, setting
     wall = rt.ITURadioMaterial("mat_wall", settings.wall_material, thickness=settings.thickness_m)
     ground = rt.ITURadioMaterial("mat_ground", ground_itu_type, thickness=settings.thickness_m)
     objects = [rt.SceneObject(mi_mesh=_ground_mesh(mi, dr, scene), name="ground", radio_material=ground)]
-    for i in range(len(scene.buildings)):
+    boxes = scene.boxes("the Sionna RT backend")
+    for i in range(len(boxes)):
         cube = mi.load_dict({"type": "cube"})  # [-1, 1]^3; scaled and moved below
         objects.append(
             rt.SceneObject(mi_mesh=cube, name=f"b{i}", radio_material=wall, remove_duplicate_vertices=True)
         )
     sc.edit(add=objects)
-    for i, (x0, y0, x1, y1, h) in enumerate(scene.buildings.tolist()):
+    for i, (x0, y0, x1, y1, h) in enumerate(boxes.tolist()):
         obj = sc.objects[f"b{i}"]
         obj.scaling = mi.Vector3f((x1 - x0) / 2, (y1 - y0) / 2, h / 2)
         obj.position = mi.Point3f((x0 + x1) / 2, (y0 + y1) / 2, h / 2)
@@ -298,7 +299,7 @@ def trace(
 def _trace(scene, uav, gu, frequency_hz, ground_itu_type, settings, progress) -> pd.DataFrame:
     mi, _, rt = _modules()
     sc = build_scene(scene, frequency_hz, ground_itu_type, settings)
-    tops = {sc.objects[f"b{i}"].object_id: float(h) for i, h in enumerate(scene.buildings[:, 4])}
+    tops = {sc.objects[f"b{i}"].object_id: float(h) for i, h in enumerate(scene.tops_m)}
     ground_id = sc.objects["ground"].object_id
     sources, source_of = np.unique(uav, axis=0, return_inverse=True)
     source_of = source_of.reshape(-1)

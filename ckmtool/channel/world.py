@@ -207,7 +207,7 @@ class World:
             # each wall ray is longer than the direct one and |Gamma| <= 1; an end outside a box sees
             # at most 2 of its walls from outside, so P_walls <= 2 n_buildings P_FS(d_min)
             base = 10.0 ** ((MAX_REFLECTION_DB if options.ground_reflection else 0.0) / 10.0)
-            extra = 2.0 * len(self.scene.buildings)
+            extra = 2.0 * self.scene.n_buildings
             bound = bound + 10.0 * np.log10(1.0 + extra / base) if extra else bound
         return bound
 

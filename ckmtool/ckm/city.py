@@ -147,7 +147,7 @@ class CityGeometry:
             order = np.argsort(-boxes[:, 4], kind="stable")
             return np.ascontiguousarray(boxes[order], dtype=np.float32)
 
-        return cls(prepared(scene.buildings), prepared(scene.plants))
+        return cls(prepared(scene.boxes("the field map's city features")), prepared(scene.plants))
 
 
 def _inv(x):

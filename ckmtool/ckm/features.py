@@ -45,7 +45,7 @@ def encoding_length(max_buildings: int, max_plants: int) -> int:
 
 def encoding_overflow(scene, max_buildings: int, max_plants: int) -> tuple[int, int]:
     """How many buildings and plants of ``scene`` do not fit into the encoding (dropped)."""
-    return max(0, len(scene.buildings) - max_buildings), max(0, len(scene.plants) - max_plants)
+    return max(0, scene.n_buildings - max_buildings), max(0, len(scene.plants) - max_plants)
 
 
 def _encode_boxes(boxes: np.ndarray, max_rows: int, size_m, importance: np.ndarray) -> np.ndarray:
@@ -79,7 +79,9 @@ def scene_encoding(scene, max_buildings: int = 64, max_plants: int = 48) -> np.n
     """
     if max_buildings < 0 or max_plants < 0:
         raise UserError(f"max_buildings and max_plants must be >= 0, got {max_buildings}, {max_plants}")
-    b, p = scene.buildings, scene.plants
+    # five numbers per building are a box: a polygon footprint has no such form without losing its
+    # shape, so the paper's encoding refuses polygon scenes (the field map's features take them)
+    b, p = scene.boxes("the paper CKM's scene encoding (five numbers per box building)"), scene.plants
     b_imp = b[:, 4] if len(b) else np.zeros(0)
     p_imp = (p[:, 2] - p[:, 0]) * (p[:, 3] - p[:, 1]) * p[:, 4] if len(p) else np.zeros(0)
     enc = np.concatenate(

@@ -163,7 +163,7 @@ class CkmArchitecture(ArchitectureDefaults):
         over_b, over_p = encoding_overflow(scene, self.max_buildings, self.max_plants)
         if self.encoding_dim and (over_b or over_p):
             return (
-                f"has {len(scene.buildings)} buildings and {len(scene.plants)} plants but the CKM encodes "
+                f"has {scene.n_buildings} buildings and {len(scene.plants)} plants but the CKM encodes "
                 f"at most {self.max_buildings} and {self.max_plants}"
             )
         return None

@@ -110,11 +110,11 @@ def check_scene_fits(scene: Scene, base: BaseParams, source) -> Scene:
             f"but base.scenario.size_m is {list(base.scenario.size_m)}"
         )
     h_min = base.scenario.altitude_m[0]
-    tall = np.flatnonzero(scene.buildings[:, 4] >= h_min)
+    tall = np.flatnonzero(scene.tops_m >= h_min)
     if tall.size:
         row = int(tall[0])
         raise ConfigError(
-            f"{source}: buildings row {row} is {scene.buildings[row, 4]:g} m tall, not below the UAV's "
+            f"{source}: buildings row {row} is {scene.tops_m[row]:g} m tall, not below the UAV's "
             f"minimum altitude base.scenario.altitude_m[0] = {h_min:g} m (UAV positions would lie inside it)"
         )
     return scene
