@@ -18,6 +18,7 @@ from stages import (
     export_sb3,
     figures,
     gen_data,
+    import_scene,
     sweep,
     train_ckm,
     train_policy,
@@ -30,7 +31,7 @@ app = typer.Typer(
     help=(
         "Channel Knowledge Map experiments for UAV communication missions under GPS positioning error. "
         "Stages: gen-data -> train-ckm -> eval-ckm -> train-policy -> evaluate -> figures. "
-        "Tools: export-sb3 (a trained policy as SB3 files), sweep (a grid of trials over seeds and "
+        "Tools: import-scene (a real city from GeoJSON or Sionna RT as a scene file), export-sb3 (a trained policy as SB3 files), sweep (a grid of trials over seeds and "
         "parameters, locally or on Ray). Units: metres, seconds, dB/dBm."
     ),
     no_args_is_help=True,
@@ -68,6 +69,7 @@ for _name, _module in (
     ("export-sb3", export_sb3),
     ("sweep", sweep),
     ("validate-world", validate_world),
+    ("import-scene", import_scene),
 ):
     app.command(_name, cls=StageCommand)(_module.command)  # --help: effective defaults, choices
 

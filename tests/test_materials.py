@@ -79,3 +79,19 @@ def test_fresnel_limits():
     normal = abs((1 - root) / (1 + root)) ** 2
     assert ground_reflection_coefficient(math.pi / 2, 3e9, wet) == pytest.approx(normal)
     assert 0.0 < normal < 1.0
+
+
+@pytest.mark.parametrize(
+    "name, eps, sigma",
+    [
+        # by hand at 2.4 GHz: sigma = c f^d; 2.4^1.3394 = 3.2305, 2.4^0.9262 = 2.2498, 2.4^1.0718 = 2.5557
+        ("glass", 6.31, 0.0036 * 3.2305),
+        ("marble", 7.074, 0.0055 * 2.2498),
+        ("wood", 1.99, 0.0047 * 2.5557),
+        ("plywood", 2.71, 0.33),
+    ],
+)
+def test_facade_materials_of_the_city_scenes(name, eps, sigma):
+    """The materials Sionna RT's city scenes give their walls (P.2040-3 Table 3, first range)."""
+    got_eps, got_sigma = material_properties(name, 2.4e9)
+    assert got_eps == pytest.approx(eps, rel=1e-12) and got_sigma == pytest.approx(sigma, rel=2e-4)

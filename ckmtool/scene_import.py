@@ -1,0 +1,578 @@
+"""Real cities as scenes: building footprints from GeoJSON and from Sionna RT's city scenes.
+
+Both importers read a source into *outlines* (a Shapely polygon in a metric frame, a roof height
+above the ground, a material and whether the source shape had to be approximated) and
+:func:`assemble` turns them into a checked :class:`~ckmtool.scene.Scene` by these rules, each
+counted in the :class:`ImportReport`:
+
+1. **Crop.** Every outline is cut to the crop window ``(x0, y0, x1, y1)`` (metres in the source's
+   frame; default: the bounding box of all outlines); the pieces outside are *dropped*, cut ones
+   are *clipped*. A cut that leaves several pieces keeps each as a building.
+2. **Simple footprints.** Holes (courtyards) are filled, since a footprint is a simple polygon
+   (counted as *approximated*); vertices closer than :data:`SIMPLIFY_M` to the outline through
+   their neighbours are removed (Shapely's topology-preserving simplification); pieces under
+   :data:`MIN_AREA_M2` are dropped.
+3. **Overlaps resolved.** Outlines that share area (:data:`ckmtool.footprint.OVERLAP_TOLERANCE_M2`)
+   are parts of one building when the shared area is more than :data:`MERGE_SHARE` of the smaller:
+   they are replaced by their union at the highest of their roofs with the material of the
+   largest, each absorbed outline counted as *merged*; a smaller share is a sliver between
+   neighbours (the meshes of adjacent houses meet with a few centimetres of overlap), cut from the
+   lower of the two and counted as *trimmed*. Scene files refuse overlaps; importers resolve them,
+   because real footprint data overlap.
+4. **Re-centred.** The crop's lower-left corner becomes the scene's origin (the UAV's home corner)
+   and the scene is the crop: ``size_m = (x1 - x0, y1 - y0, size_z_m)``.
+
+**GeoJSON** (:func:`geojson_outlines`): a FeatureCollection of Polygon / MultiPolygon features. The
+roof height is the feature's ``height`` property (metres, a number or a string such as ``"12 m"``),
+else ``building:levels`` x ``storey_m`` (:data:`STOREY_M` by default), else ``default_height_m``
+when given; a feature without any is dropped. Coordinates are WGS84 longitude / latitude, as RFC
+7946 prescribes, projected with pyproj to a local azimuthal equidistant frame centred on the data
+(metres east and north of the centre; distances within 1 km of it are exact to better than 1e-5);
+``crs="metres"`` takes them as metres already (hand-made files).
+
+**Sionna RT** (:func:`sionna_outlines`): a scene's Mitsuba XML and its PLY meshes, either by name
+from the installed ``sionna-rt`` package (``sionna:munich``, ``sionna:etoile``, ...; the files are
+read, the package is not imported) or by the XML's path. Meshes are grouped into buildings by their
+file name without its last ``-suffix`` (``X-itu_marble`` + ``X-itu_metal``, ``X-wall`` + ``X-roof``);
+the ground is the group named ground / floor / plane / terrain. A building's outline is the union
+of its non-vertical faces projected to the ground plane (its roofs), its height the highest vertex
+above the ground, its material the ITU type of its wall mesh (mapped to
+:data:`ckmtool.channel.materials.ITU_P2040`; an unknown one takes the world's wall material). A
+building that is not one flat-roofed prism -- roof faces more than :data:`PRISM_TOLERANCE_M` apart
+in height (pitched or stepped roofs), several separate roof parts, holes, or no roof faces at all
+(then the convex hull of its vertices) -- is approximated by its outline at its highest roof and
+counted. The XML must not declare a DOCTYPE or entities (no entity expansion).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ckmtool.errors import UserError
+from ckmtool.scene import DEFAULT_SIZE_M, Scene
+
+STOREY_M = 3.0
+"""Height of one storey for ``building:levels`` (a common OpenStreetMap convention). [m]"""
+MIN_AREA_M2 = 1.0
+"""Footprint pieces smaller than this are dropped. [m^2]"""
+SIMPLIFY_M = 0.05
+"""Tolerance of the topology-preserving simplification of outlines. [m]"""
+MERGE_SHARE = 0.05
+"""Overlapping outlines sharing more than this fraction of the smaller one's area are merged; less
+is a sliver, cut from the lower one."""
+PRISM_TOLERANCE_M = 0.5
+"""A building's roof faces within this height range count as one flat roof. [m]"""
+GROUND_NAMES = ("ground", "floor", "plane", "terrain")
+"""Mesh names (their group key, case-insensitive) that Sionna scenes give the ground."""
+
+
+@dataclass
+class Outline:
+    """One building as read from a source, before :func:`assemble`."""
+
+    shape: object
+    """Shapely Polygon or MultiPolygon, metres in the source's frame."""
+    height_m: float
+    """Roof height above the ground. [m]"""
+    material: str = ""
+    approximated: bool = False
+    name: str = ""
+
+
+@dataclass
+class ImportReport:
+    """What an import read, changed and left out (:func:`assemble`, module docstring)."""
+
+    source: str
+    read: int = 0
+    buildings: int = 0
+    approximated: int = 0
+    merged: int = 0
+    trimmed: int = 0
+    clipped: int = 0
+    dropped: int = 0
+    no_height: int = 0
+    unknown_material: int = 0
+    area_m2: float = 0.0
+    built_m2: float = 0.0
+    height_m: tuple[float, float] = (0.0, 0.0)
+    crop_m: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    notes: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        """One line for the terminal."""
+        lo, hi = self.height_m
+        x0, y0, x1, y1 = self.crop_m
+        extra = [f"{self.no_height} without a height" if self.no_height else ""]
+        extra.append(f"{self.unknown_material} of unknown material" if self.unknown_material else "")
+        tail = "".join(f", {e}" for e in extra if e)
+        return (
+            f"{self.source}: {self.buildings} buildings from {self.read} read "
+            f"({self.approximated} approximated, {self.merged} merged, {self.trimmed} trimmed, "
+            f"{self.clipped} clipped, "
+            f"{self.dropped} dropped{tail}); crop [{x0:g}, {x1:g}] x [{y0:g}, {y1:g}] m = "
+            f"{self.area_m2 / 1e6:.3f} km^2, {100 * self.built_m2 / max(self.area_m2, 1e-9):.1f} % built; "
+            f"heights {lo:.1f}-{hi:.1f} m"
+        )
+
+    def to_dict(self) -> dict:
+        d = dict(vars(self))
+        d["height_m"], d["crop_m"] = list(self.height_m), list(self.crop_m)
+        return d
+
+
+# ------------------------------------------------------------------------------------------ assembly
+def _parse_crop(crop) -> tuple[float, float, float, float] | None:
+    if crop is None:
+        return None
+    try:
+        x0, y0, x1, y1 = (float(v) for v in crop)
+    except (TypeError, ValueError):
+        raise UserError(f"crop must be four numbers x0, y0, x1, y1 in metres, got {crop!r}") from None
+    if not all(np.isfinite([x0, y0, x1, y1])) or not (x1 > x0 and y1 > y0):
+        raise UserError(f"crop must satisfy x0 < x1 and y0 < y1 (finite metres), got {crop!r}")
+    return x0, y0, x1, y1
+
+
+def _parts(geom):
+    """The polygons of a geometry (Polygon, MultiPolygon, collection), holes filled."""
+    import shapely
+
+    out = []
+    for g in shapely.get_parts(geom):
+        if g.geom_type == "Polygon" and not g.is_empty:
+            out.append(g)
+        elif g.geom_type in ("MultiPolygon", "GeometryCollection"):
+            out.extend(_parts(g))
+    return out
+
+
+def assemble(
+    outlines: list[Outline],
+    *,
+    source: str,
+    crop=None,
+    size_z_m: float = DEFAULT_SIZE_M[2],
+    seed: int = 0,
+    progress=None,
+) -> tuple[Scene, ImportReport]:
+    """A checked scene from ``outlines`` by the rules of the module docstring, and its report.
+
+    ``progress(advance)`` (optional) is called once per outline handled.
+    """
+    import shapely
+
+    report = ImportReport(source=source, read=len(outlines))
+    report.approximated = sum(o.approximated for o in outlines)
+    window = _parse_crop(crop)
+    if window is None:
+        if not outlines:
+            raise UserError(f"{source}: no building outlines to import")
+        bounds = np.array([o.shape.bounds for o in outlines])
+        window = (bounds[:, 0].min(), bounds[:, 1].min(), bounds[:, 2].max(), bounds[:, 3].max())
+    x0, y0, x1, y1 = window
+    if not (np.isfinite(size_z_m) and size_z_m > 0):
+        raise UserError(f"size_z_m must be a positive height in metres, got {size_z_m!r}")
+    box = shapely.box(x0, y0, x1, y1)
+    pieces = []  # (polygon, height, material)
+    for o in outlines:
+        if progress is not None:
+            progress(1)
+        if not o.shape.intersects(box):
+            report.dropped += 1
+            continue
+        cut = o.shape.intersection(box) if not box.contains(o.shape) else o.shape
+        if cut is not o.shape:
+            report.clipped += 1
+        parts = _parts(cut)
+        holes = any(len(p.interiors) for p in parts)
+        report.approximated += holes and not o.approximated
+        kept = 0
+        for p in parts:
+            p = shapely.Polygon(p.exterior).simplify(SIMPLIFY_M, preserve_topology=True)
+            for q in _parts(p):
+                if q.area >= MIN_AREA_M2:
+                    pieces.append((q, float(o.height_m), o.material))
+                    kept += 1
+        report.dropped += kept == 0
+    merged, report.merged, report.trimmed = _merge_overlaps(pieces)
+    tall = [h for _, h, _ in merged if h > size_z_m]
+    if tall:
+        raise UserError(
+            f"{source}: a building is {max(tall):g} m tall, above the scene's height {size_z_m:g} m; "
+            "give a larger size_z_m"
+        )
+    buildings = []
+    for poly, h, material in merged:
+        ring = np.asarray(poly.exterior.coords)[:-1] - [x0, y0]
+        ring = np.clip(ring, 0.0, [x1 - x0, y1 - y0])  # rounding of the shift stays inside
+        buildings.append({"footprint_m": ring, "height_m": h, "material": material})
+    scene = Scene(buildings=buildings, size_m=(x1 - x0, y1 - y0, size_z_m), seed=seed)
+    report.buildings = scene.n_buildings
+    report.area_m2 = (x1 - x0) * (y1 - y0)
+    report.built_m2 = float(sum(p.area for p, _, _ in merged))
+    if scene.n_buildings:
+        report.height_m = (float(scene.tops_m.min()), float(scene.tops_m.max()))
+    report.crop_m = (float(x0), float(y0), float(x1), float(y1))
+    return scene, report
+
+
+def _merge_overlaps(pieces):
+    """Pieces without overlaps (module docstring, rule 3): ``(pieces, merged, trimmed)``.
+
+    Over an STR tree, every pair that shares area: when the shared area is more than
+    :data:`MERGE_SHARE` of the smaller piece, the two are parts of one building and are merged (the
+    connected groups of such pairs become their union at the highest roof, with the material of the
+    largest); a smaller share is a sliver between neighbours, cut from the lower piece (the taller
+    keeps its wall). Repeated until no two pieces overlap (a union can meet a third piece).
+    """
+    import shapely
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from ckmtool.footprint import OVERLAP_TOLERANCE_M2
+
+    merged = trimmed = 0
+    while True:
+        shapes = np.array([p for p, _, _ in pieces], dtype=object)
+        if len(shapes) < 2:
+            return pieces, merged, trimmed
+        i, j = shapely.STRtree(shapes).query(shapes, predicate="intersects")
+        keep = i < j
+        i, j = i[keep], j[keep]
+        shared = shapely.area(shapely.intersection(shapes[i], shapes[j]))
+        hit = shared > OVERLAP_TOLERANCE_M2
+        i, j, shared = i[hit], j[hit], shared[hit]
+        if len(i) == 0:
+            return pieces, merged, trimmed
+        area = shapely.area(shapes)
+        big = shared > MERGE_SHARE * np.minimum(area[i], area[j])
+        tops = np.array([h for _, h, _ in pieces])
+        cut = {}  # piece -> the geometry to cut from it
+        for a, b in zip(i[~big], j[~big], strict=True):
+            low, high = (a, b) if (tops[a], area[a]) < (tops[b], area[b]) else (b, a)
+            cut.setdefault(low, []).append(shapes[high])
+        n = len(pieces)
+        _, label = connected_components(
+            coo_matrix((np.ones(big.sum()), (i[big], j[big])), shape=(n, n)), directed=False
+        )
+        out = []
+        for group in (np.flatnonzero(label == k) for k in range(label.max() + 1)):
+            if len(group) > 1:
+                merged += len(group) - 1
+                union = shapely.union_all(shapes[group])
+                top = max(pieces[g][1] for g in group)
+                material = pieces[max(group, key=lambda g: area[g])][2]
+                out.extend((shapely.Polygon(q.exterior), top, material) for q in _parts(union))
+                continue
+            g = group[0]
+            if g not in cut:
+                out.append(pieces[g])
+                continue
+            trimmed += 1
+            rest = shapes[g].difference(shapely.union_all(cut[g]))
+            out.extend(
+                (shapely.Polygon(q.exterior), pieces[g][1], pieces[g][2])
+                for q in _parts(rest)
+                if q.area >= MIN_AREA_M2
+            )
+        pieces = out
+
+
+# ------------------------------------------------------------------------------------------ GeoJSON
+_NUMBER = re.compile(r"^\s*([-+]?\d+(?:\.\d+)?)\s*(m|metres|meters)?\s*$")
+
+
+def _height(props: dict, height_key: str, levels_key: str, storey_m: float, default_height_m) -> float | None:
+    for key, scale in ((height_key, 1.0), (levels_key, storey_m)):
+        value = props.get(key)
+        if isinstance(value, bool) or value is None:
+            continue
+        if isinstance(value, int | float):
+            number = float(value)
+        elif isinstance(value, str) and (m := _NUMBER.match(value)):
+            number = float(m.group(1))
+        else:
+            continue
+        if np.isfinite(number) and number > 0:
+            return number * scale
+    return default_height_m
+
+
+def geojson_outlines(
+    path: str | Path,
+    *,
+    crs: str = "wgs84",
+    height_key: str = "height",
+    levels_key: str = "building:levels",
+    storey_m: float = STOREY_M,
+    default_height_m: float | None = None,
+) -> tuple[list[Outline], int, dict]:
+    """Outlines of a GeoJSON FeatureCollection (module docstring): ``(outlines, no_height, frame)``.
+
+    ``frame`` says how coordinates were taken (``{"crs": "metres"}`` or the projection centre
+    ``{"crs": "wgs84", "lon_0": .., "lat_0": ..}``).
+    """
+    import shapely
+
+    path = Path(path)
+    if crs not in ("wgs84", "metres"):
+        raise UserError(f"crs must be 'wgs84' (RFC 7946 longitude/latitude) or 'metres', got {crs!r}")
+    if not (np.isfinite(storey_m) and storey_m > 0):
+        raise UserError(f"storey_m must be a positive height in metres, got {storey_m!r}")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UserError(f"GeoJSON file not found: {path}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(f"{path} is not a GeoJSON (JSON) file: {exc}") from None
+    if (
+        not isinstance(data, dict)
+        or data.get("type") != "FeatureCollection"
+        or not isinstance(data.get("features"), list)
+    ):
+        raise UserError(f"{path}: expected a GeoJSON FeatureCollection with a list of features")
+    shapes, heights, no_height = [], [], 0
+    for k, feature in enumerate(data["features"]):
+        geometry = feature.get("geometry") if isinstance(feature, dict) else None
+        if not isinstance(geometry, dict) or geometry.get("type") not in ("Polygon", "MultiPolygon"):
+            continue  # points, lines: not buildings
+        props = feature.get("properties") or {}
+        h = _height(
+            props if isinstance(props, dict) else {}, height_key, levels_key, storey_m, default_height_m
+        )
+        if h is None:
+            no_height += 1
+            continue
+        try:
+            shape = shapely.geometry.shape(geometry)
+        except (ValueError, TypeError, AttributeError, IndexError) as exc:
+            raise UserError(f"{path}: feature {k} has a malformed {geometry.get('type')}: {exc}") from None
+        if not shape.is_valid:
+            shape = shapely.make_valid(shape)
+        shapes.append(shape)
+        heights.append(float(h))
+    frame: dict = {"crs": crs}
+    if crs == "wgs84" and shapes:
+        shapes, frame = _project_wgs84(shapes, path)
+    outlines = [Outline(s, h) for s, h in zip(shapes, heights, strict=True)]
+    return outlines, no_height, frame
+
+
+def _project_wgs84(shapes, path):
+    """``shapes`` in longitude/latitude, projected to metres (azimuthal equidistant about their centre)."""
+    import pyproj
+    import shapely
+
+    bounds = np.array([s.bounds for s in shapes])
+    lon0 = float((bounds[:, 0].min() + bounds[:, 2].max()) / 2)
+    lat0 = float((bounds[:, 1].min() + bounds[:, 3].max()) / 2)
+    if not (
+        -180 <= bounds[:, 0].min()
+        and bounds[:, 2].max() <= 180
+        and -90 <= bounds[:, 1].min()
+        and bounds[:, 3].max() <= 90
+    ):
+        raise UserError(
+            f"{path}: coordinates are not longitude/latitude in degrees (RFC 7946); for metres pass crs='metres'"
+        )
+    proj = pyproj.Transformer.from_crs(
+        "EPSG:4326", f"+proj=aeqd +lat_0={lat0} +lon_0={lon0} +datum=WGS84 +units=m", always_xy=True
+    )
+    projected = [
+        shapely.transform(s, lambda xy: np.column_stack(proj.transform(xy[:, 0], xy[:, 1]))) for s in shapes
+    ]
+    return projected, {"crs": "wgs84", "lon_0": lon0, "lat_0": lat0}
+
+
+# ------------------------------------------------------------------------------------------ Sionna RT
+def sionna_scene_path(source: str) -> Path:
+    """The XML of a Sionna RT scene: ``sionna:<name>`` from the installed package, or a path."""
+    if source.startswith("sionna:"):
+        name = source.removeprefix("sionna:")
+        if not re.fullmatch(r"[A-Za-z0-9_]+", name):
+            raise UserError(f"{source}: a Sionna scene name is letters, digits and _")
+        from importlib import metadata
+
+        try:
+            dist = metadata.distribution("sionna-rt")
+        except metadata.PackageNotFoundError:
+            raise UserError(
+                f"{source} needs the sionna-rt package (make sionna, or pip install '.[sionna]'); "
+                "or give the path of a scene's XML"
+            ) from None
+        path = Path(dist.locate_file(f"sionna/rt/scenes/{name}/{name}.xml"))
+        if not path.is_file():
+            scenes = Path(dist.locate_file("sionna/rt/scenes"))
+            known = sorted(p.name for p in scenes.iterdir() if p.is_dir()) if scenes.is_dir() else []
+            raise UserError(f"{source}: no such Sionna RT scene; installed: {', '.join(known)}")
+        return path
+    path = Path(source)
+    if not path.is_file():
+        raise UserError(f"scene XML not found: {path}")
+    return path
+
+
+def _read_xml(path: Path):
+    import xml.etree.ElementTree as ET
+
+    text = path.read_text(encoding="utf-8", errors="strict")
+    if "<!DOCTYPE" in text or "<!ENTITY" in text:
+        raise UserError(f"{path}: XML with a DOCTYPE or entity declarations is refused")
+    try:
+        return ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise UserError(f"{path} is not a valid XML file: {exc}") from None
+
+
+def _meshes(path: Path):
+    """``[(group key, ply path, ITU type or "")]`` of the scene XML's PLY shapes."""
+    root = _read_xml(path)
+    types = {}
+    for bsdf in root.iter("bsdf"):
+        t = next((s.get("value") for s in bsdf.iter("string") if s.get("name") == "type"), None)
+        if bsdf.get("id") and t:
+            types[bsdf.get("id")] = t
+    out = []
+    for shape in root.iter("shape"):
+        if shape.get("type") != "ply":
+            continue
+        filename = next((s.get("value") for s in shape.iter("string") if s.get("name") == "filename"), None)
+        if not filename:
+            continue
+        ply = (path.parent / filename).resolve()
+        if path.parent.resolve() not in ply.parents:
+            raise UserError(f"{path}: mesh file {filename!r} lies outside the scene's folder")
+        ref = next((r.get("id") for r in shape.iter("ref") if r.get("name") in ("bsdf", None)), None)
+        inner = next((b for b in shape.iter("bsdf")), None)
+        itu = types.get(ref, "") if ref else types.get(inner.get("id"), "") if inner is not None else ""
+        stem = Path(filename).stem
+        key = stem.rsplit("-", 1)[0] if "-" in stem else stem
+        out.append((key, ply, itu))
+    return out
+
+
+def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices [n, 3], triangles [m, 3])`` of a PLY mesh (plyfile; polygons fanned)."""
+    from plyfile import PlyData
+
+    try:
+        ply = PlyData.read(str(path))
+        v = ply["vertex"]
+        xyz = np.column_stack([np.asarray(v[c], dtype=float) for c in ("x", "y", "z")])
+        faces = ply["face"]["vertex_indices"]
+    except (OSError, ValueError, KeyError, IndexError) as exc:
+        raise UserError(f"{path} is not a readable PLY mesh: {exc}") from None
+    tris = [(f[0], f[k], f[k + 1]) for f in faces for k in range(1, len(f) - 1)]
+    tris = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    if len(tris) and (tris.min() < 0 or tris.max() >= len(xyz)) or not np.isfinite(xyz).all():
+        raise UserError(f"{path}: a face refers to a missing vertex, or a vertex is not finite")
+    return xyz, tris
+
+
+def _building_outline(meshes, ground_z: float, name: str) -> Outline | None:
+    import shapely
+
+    roofs, wall_area, roof_z, all_xyz = [], {}, [], []
+    for xyz, tris, itu in meshes:
+        if not len(tris):
+            continue
+        all_xyz.append(xyz)
+        a, b, c = xyz[tris[:, 0]], xyz[tris[:, 1]], xyz[tris[:, 2]]
+        n = np.cross(b - a, c - a)
+        norm = np.linalg.norm(n, axis=1)
+        ok = norm > 1e-12
+        horizontal = ok & (np.abs(n[:, 2]) > 0.1 * norm)
+        wall_area[itu] = wall_area.get(itu, 0.0) + float(0.5 * norm[ok & ~horizontal].sum())
+        # a closed mesh's floor faces lie on the ground: not roofs
+        low = np.maximum(np.maximum(a[:, 2], b[:, 2]), c[:, 2]) <= ground_z + PRISM_TOLERANCE_M
+        flat = horizontal & ~low
+        for t in np.flatnonzero(flat):
+            tri = shapely.Polygon([a[t, :2], b[t, :2], c[t, :2]])
+            if tri.area > 1e-9:
+                roofs.append(tri)
+        roof_z.append(np.r_[a[flat, 2], b[flat, 2], c[flat, 2]])
+    if not all_xyz:
+        return None
+    xyz = np.concatenate(all_xyz)
+    top = float(xyz[:, 2].max()) - ground_z
+    if top <= 0:
+        return None
+    zs = np.concatenate(roof_z)
+    approximated = not roofs or (zs.max() - zs.min() > PRISM_TOLERANCE_M)
+    if roofs:
+        shape = shapely.union_all(roofs).buffer(0)
+    else:
+        shape = shapely.MultiPoint(xyz[:, :2]).convex_hull
+    parts = _parts(shape)
+    approximated |= len(parts) != 1 or any(len(p.interiors) for p in parts)
+    material = max(wall_area, key=wall_area.get) if wall_area else ""
+    return Outline(shape, top, material, bool(approximated), name)
+
+
+def sionna_outlines(source: str, *, progress=None) -> tuple[list[Outline], int]:
+    """Outlines of a Sionna RT scene (module docstring): ``(outlines, unknown_material)``."""
+    from ckmtool.channel.materials import ITU_P2040
+
+    path = sionna_scene_path(source)
+    groups: dict[str, list] = {}
+    for key, ply, itu in _meshes(path):
+        groups.setdefault(key, []).append((ply, itu))
+    ground = [k for k in groups if k.lower() in GROUND_NAMES]
+    ground_z = 0.0
+    for k in ground:
+        ground_z = min(float(_read_ply(p)[0][:, 2].min()) for p, _ in groups.pop(k))
+    outlines, unknown = [], 0
+    for key, items in groups.items():
+        meshes = [(*_read_ply(p), itu) for p, itu in items]
+        if progress is not None:
+            progress(1)
+        o = _building_outline(meshes, ground_z, key)
+        if o is None:
+            continue
+        if o.material not in ITU_P2040:
+            unknown += bool(o.material)
+            o.material = ""
+        outlines.append(o)
+    return outlines, unknown
+
+
+def import_scene(
+    source: str,
+    *,
+    crop=None,
+    size_z_m: float = DEFAULT_SIZE_M[2],
+    seed: int = 0,
+    crs: str = "wgs84",
+    storey_m: float = STOREY_M,
+    default_height_m: float | None = None,
+    progress=None,
+) -> tuple[Scene, ImportReport]:
+    """A scene from a GeoJSON file (``.geojson`` / ``.json``) or a Sionna RT scene (``sionna:<name>``
+    or an ``.xml`` path), by the rules of the module docstring."""
+    if source.startswith("sionna:") or source.endswith(".xml"):
+        outlines, unknown = sionna_outlines(source, progress=progress)
+        scene, report = assemble(outlines, source=source, crop=crop, size_z_m=size_z_m, seed=seed)
+        report.unknown_material = unknown
+        return scene, report
+    if source.endswith((".geojson", ".json")):
+        outlines, no_height, frame = geojson_outlines(
+            source, crs=crs, storey_m=storey_m, default_height_m=default_height_m
+        )
+        scene, report = assemble(
+            outlines, source=source, crop=crop, size_z_m=size_z_m, seed=seed, progress=progress
+        )
+        report.read += no_height
+        report.dropped += no_height
+        report.no_height = no_height
+        if frame.get("crs") == "wgs84":
+            report.notes.append(f"projected about lon {frame['lon_0']:.6f}, lat {frame['lat_0']:.6f}")
+        return scene, report
+    raise UserError(
+        f"import source must be a .geojson / .json file, a Sionna scene .xml or sionna:<name>, got {source!r}"
+    )

@@ -1,0 +1,212 @@
+"""Importing real cities: a hand-made GeoJSON file (rotated, concave, adjacent, overlapping,
+courtyard footprints) and Sionna RT's ``simple_street_canyon`` (copied into tests/data)."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+
+from ckmtool.errors import UserError
+from ckmtool.scene import Scene
+from ckmtool.scene_import import geojson_outlines, import_scene
+
+DATA = Path(__file__).parent / "data"
+GEOJSON = DATA / "footprints.geojson"
+CANYON = DATA / "sionna_simple_street_canyon" / "simple_street_canyon.xml"
+
+
+def _by_area(scene):
+    """``{area (m^2, rounded): (height, polygon)}`` of a scene's buildings."""
+    return {
+        round(shapely.Polygon(p).area, 3): (h, p) for p, h in zip(scene.footprints, scene.tops_m, strict=True)
+    }
+
+
+def test_geojson_in_metres_by_the_rules():
+    scene, report = import_scene(str(GEOJSON), crs="metres")
+    # A..H are polygons (the point I is not a building); F has no height
+    assert (report.read, report.no_height, report.dropped) == (8, 1, 1)
+    assert (report.merged, report.trimmed, report.approximated, report.clipped) == (1, 1, 1, 0)
+    # the crop is the outlines' bounding box, x in [10, 190], y in [10, 200]: re-centred to the origin
+    assert scene.size_m == (180.0, 190.0, 750.0) and report.crop_m == (10.0, 10.0, 190.0, 200.0)
+    got = _by_area(scene)
+    # by hand: A 20 x 20; B 40^2 - 20^2; C with its part G: the box [150, 170] x [10, 30] at G's 45 m;
+    # D 20 x 20 (touching C is fine); E 50 x 50 with its courtyard filled; H 10 x 10 after the 2 cm
+    # sliver is cut from it (it is lower than D)
+    assert sorted(got) == [100.0, 400.0, 1200.0, 2500.0]
+    heights = sorted(
+        h
+        for p, h in zip(scene.footprints, scene.tops_m, strict=True)
+        if round(shapely.Polygon(p).area) == 400
+    )
+    assert heights == [25.0, 30.0, 45.0]
+    assert got[1200.0][0] == 12.0  # 4 levels x 3 m
+    assert got[2500.0][0] == 15.0 and got[100.0][0] == 10.0
+    np.testing.assert_allclose(shapely.Polygon(got[100.0][1]).bounds, [165, 20, 175, 30], atol=1e-9)
+    diamond = next(p for p, h in zip(scene.footprints, scene.tops_m, strict=True) if h == 30.0)
+    assert len(diamond) == 4 and not scene.is_boxes  # the rotated square stays rotated
+    np.testing.assert_allclose(diamond.mean(axis=0), [40.0, 40.0], atol=1e-9)
+
+
+def test_geojson_crop_clips_and_drops():
+    scene, report = import_scene(str(GEOJSON), crs="metres", crop=(0, 0, 160, 160))
+    # inside: A, B; cut: C (to [150, 160] x [10, 30], its part G is left with no area), E (to
+    # [10, 60] x [150, 160], no courtyard left); outside: D, H; F has no height
+    assert scene.size_m[:2] == (160.0, 160.0)
+    assert report.clipped == 3 and report.merged == 0
+    got = _by_area(scene)
+    assert sorted(got) == [200.0, 400.0, 500.0, 1200.0]
+    assert got[200.0][0] == 40.0  # C's own height: G did not reach the crop
+
+
+def test_geojson_wgs84_is_projected_to_metres(tmp_path):
+    """A 0.001 deg x 0.001 deg square at 48.137 N: its sides are the WGS84 ellipsoid's meridional
+    and prime-vertical radii of curvature times the angles (the local scale of the projection)."""
+    lat, lon, d = 48.137, 11.575, 0.001
+    square = [[lon, lat], [lon + d, lat], [lon + d, lat + d], [lon, lat + d], [lon, lat]]
+    path = tmp_path / "one.geojson"
+    path.write_text(
+        json.dumps(
+            {
+                "type": "FeatureCollection",
+                "features": [
+                    {
+                        "type": "Feature",
+                        "properties": {"height": 20},
+                        "geometry": {"type": "Polygon", "coordinates": [square]},
+                    }
+                ],
+            }
+        )
+    )
+    a, e2 = 6378137.0, 0.00669437999014
+    phi = math.radians(lat + d / 2)
+    w = math.sqrt(1 - e2 * math.sin(phi) ** 2)
+    north = a * (1 - e2) / w**3 * math.radians(d)  # meridional radius M
+    east = a / w * math.cos(phi) * math.radians(d)  # prime vertical N cos(phi)
+    scene, report = import_scene(str(path))
+    x0, y0, x1, y1 = shapely.Polygon(scene.footprints[0]).bounds
+    assert x1 - x0 == pytest.approx(east, rel=1e-4) and y1 - y0 == pytest.approx(north, rel=1e-4)
+    assert "projected about lon 11.575500, lat 48.137500" in report.notes[0]
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("not json", "not a GeoJSON"),
+        ('{"type": "Feature"}', "FeatureCollection"),
+        (
+            '{"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {"height": 9}, '
+            '"geometry": {"type": "Polygon", "coordinates": [[[500, 500], [501, 500], [501, 501]]]}}]}',
+            "longitude/latitude",
+        ),
+    ],
+)
+def test_bad_geojson_is_one_clear_error(tmp_path, text, message):
+    path = tmp_path / "bad.geojson"
+    path.write_text(text)
+    with pytest.raises(UserError, match=message):
+        import_scene(str(path))
+
+
+def test_bad_crop_and_a_missing_file():
+    with pytest.raises(UserError, match="x0 < x1"):
+        import_scene(str(GEOJSON), crs="metres", crop=(10, 0, 5, 10))
+    with pytest.raises(UserError, match="four numbers"):
+        import_scene(str(GEOJSON), crs="metres", crop=(1, 2, 3))
+    with pytest.raises(UserError, match="not found"):
+        geojson_outlines(DATA / "nope.geojson")
+
+
+def test_sionna_street_canyon_becomes_its_six_buildings():
+    """Each building of the scene is one closed box mesh: the footprint must be the mesh's extent in
+    x and y, the height its top above the floor mesh (at z = -0.03 m), the material the XML's ITU
+    type (read here directly)."""
+    import xml.etree.ElementTree as ET
+
+    from plyfile import PlyData
+
+    scene, report = import_scene(str(CANYON))
+    assert (report.read, report.buildings, report.approximated, report.merged) == (6, 6, 0, 0)
+    root = ET.parse(CANYON).getroot()
+    types = {b.get("id"): b.find("string").get("value") for b in root.iter("bsdf")}
+    floor = PlyData.read(str(CANYON.parent / "meshes" / "floor.ply"))["vertex"]
+    ground = float(np.min(floor["z"]))
+    assert ground < 0
+    expected = []
+    for shape in root.iter("shape"):
+        name = shape.find("string").get("value")
+        if "building" not in name:
+            continue
+        v = PlyData.read(str(CANYON.parent / name))["vertex"]
+        xyz = np.column_stack([v["x"], v["y"], v["z"]]).astype(float)
+        expected.append(
+            (
+                *xyz[:, :2].min(0),
+                *xyz[:, :2].max(0),
+                xyz[:, 2].max() - ground,
+                types[shape.find("ref").get("id")],
+            )
+        )
+    x0, y0 = min(e[0] for e in expected), min(e[1] for e in expected)
+    got = sorted(
+        (*np.round(shapely.Polygon(p).bounds, 6), round(float(h), 6), m)
+        for p, h, m in zip(scene.footprints, scene.tops_m, scene.materials, strict=True)
+    )
+    want = sorted(
+        (round(a - x0, 6), round(b - y0, 6), round(c - x0, 6), round(d - y0, 6), round(h, 6), m)
+        for a, b, c, d, h, m in expected
+    )
+    assert got == want
+    assert sorted(scene.materials) == ["brick", "glass", "glass", "marble", "marble", "wood"]
+
+
+def test_import_scene_command_writes_a_scene_file(tmp_path):
+    out = tmp_path / "city.parquet"
+    cmd = [
+        sys.executable,
+        "-m",
+        "stages.cli",
+        "import-scene",
+        str(GEOJSON),
+        "--crs",
+        "metres",
+        "--out",
+        str(out),
+    ]
+    done = subprocess.run(
+        cmd, capture_output=True, text=True, env={"CKMTOOL_NO_PROGRESS": "1", "PATH": ""}, check=False
+    )
+    assert done.returncode == 0, done.stderr
+    assert "6 buildings from 8 read" in done.stdout
+    scene = Scene.from_file(out)
+    assert scene.n_buildings == 6
+    bad = subprocess.run([*cmd[:-1], str(tmp_path / "city.txt")], capture_output=True, text=True, check=False)
+    assert (
+        bad.returncode == 2
+        and bad.stderr.startswith("error: --out must name")
+        and not (tmp_path / "city.txt").exists()
+    )
+    yml = tmp_path / "city.yaml"
+    assert subprocess.run([*cmd[:-1], str(yml)], capture_output=True, check=False).returncode == 0
+    assert Scene.from_file(yml) == scene
+
+
+def test_sionna_scene_by_name_needs_the_package():
+    from importlib import metadata
+
+    try:
+        metadata.distribution("sionna-rt")
+    except metadata.PackageNotFoundError:
+        with pytest.raises(UserError, match="needs the sionna-rt package"):
+            import_scene("sionna:munich")
+        return
+    scene, report = import_scene("sionna:simple_street_canyon")
+    assert report.buildings == 6 and scene.n_buildings == 6
+    with pytest.raises(UserError, match="no such Sionna RT scene"):
+        import_scene("sionna:atlantis")
