@@ -208,8 +208,7 @@ def direct_path(
     (los, fspl_db, diffraction_db, vegetation_db, shadow_db, gain_db)`` ``[n]`` and the foliage depth
     ``depth [n]`` (float32, m).
     """
-    fspl_1m, max_diff_db, wb_lin, wb_power, wb_cap, shadowing, inv_step, sigma_los, sigma_nlos = tail
-    o_los, o_fspl, o_diff, o_veg, o_shadow, o_gain = out
+    shadowing = tail[5]
     nb = buildings.shape[1]
     n_cand_max = max(nb, 1)
     losses = np.empty(n_cand_max, np.float32)
@@ -279,22 +278,39 @@ def direct_path(
                 acc = acc + max(t_out - t_in, _F0)
             depth_i = acc * dist
         depth[i] = depth_i
+        pair_terms(i, pu, pg, blocked, diff_i, depth_i, vegetation, tail, out)
+    if shadowing:
+        shadow_terms(gu, tail, table, out)
 
-        # float64 terms. |u - g|^2 summed as (x^2 + z^2) + y^2, NumPy's einsum order (bit for bit)
-        ux, uy, uz = pu[0] - pg[0], pu[1] - pg[1], pu[2] - pg[2]
-        d64 = np.sqrt((ux * ux + uz * uz) + uy * uy)
-        # FSPL(max(d, 1 m)) = FSPL(1 m) + 20 log10(max(d, 1 m)) (ITU-R P.525)
-        fspl = fspl_1m + 20.0 * np.log10(max(d64, 1.0))
-        diff_db = min(np.float64(diff_i), max_diff_db)
-        gain = -(fspl + diff_db)
-        o_los[i], o_fspl[i], o_diff[i] = not blocked, fspl, diff_db
-        if vegetation:
-            veg = weissberger_db(np.float64(depth_i), wb_lin, wb_power, wb_cap)
-            gain -= veg
-            o_veg[i] = veg
-        o_gain[i] = gain
-    if shadowing:  # a loop of its own: its table reads (cache misses) overlap
-        for i in range(uav.shape[0]):
-            shadow = (sigma_los if o_los[i] else sigma_nlos) * interp_at(table, inv_step, gu[i, 0], gu[i, 1])
-            o_gain[i] += shadow
-            o_shadow[i] = shadow
+
+@njit(cache=True, nogil=True, inline="always")
+def pair_terms(i, pu, pg, blocked, diff_i, depth_i, vegetation, tail, out):
+    """The float64 terms of pair ``i`` from its geometry (blocked, diffraction and foliage depth in
+    float32) into ``out`` (:func:`direct_path`'s): FSPL, the diffraction cap, Weissberger's loss."""
+    fspl_1m, max_diff_db, wb_lin, wb_power, wb_cap = tail[0], tail[1], tail[2], tail[3], tail[4]
+    o_los, o_fspl, o_diff, o_veg, o_gain = out[0], out[1], out[2], out[3], out[5]
+    # |u - g|^2 summed as (x^2 + z^2) + y^2, NumPy's einsum order (bit for bit)
+    ux, uy, uz = pu[0] - pg[0], pu[1] - pg[1], pu[2] - pg[2]
+    d64 = np.sqrt((ux * ux + uz * uz) + uy * uy)
+    # FSPL(max(d, 1 m)) = FSPL(1 m) + 20 log10(max(d, 1 m)) (ITU-R P.525)
+    fspl = fspl_1m + 20.0 * np.log10(max(d64, 1.0))
+    diff_db = min(np.float64(diff_i), max_diff_db)
+    gain = -(fspl + diff_db)
+    o_los[i], o_fspl[i], o_diff[i] = not blocked, fspl, diff_db
+    if vegetation:
+        veg = weissberger_db(np.float64(depth_i), wb_lin, wb_power, wb_cap)
+        gain -= veg
+        o_veg[i] = veg
+    o_gain[i] = gain
+
+
+@njit(cache=True, nogil=True)
+def shadow_terms(gu, tail, table, out):
+    """The shadowing term of every pair into ``out`` (a loop of its own: its table reads, cache
+    misses, overlap)."""
+    inv_step, sigma_los, sigma_nlos = tail[6], tail[7], tail[8]
+    o_los, o_shadow, o_gain = out[0], out[4], out[5]
+    for i in range(gu.shape[0]):
+        shadow = (sigma_los if o_los[i] else sigma_nlos) * interp_at(table, inv_step, gu[i, 0], gu[i, 1])
+        o_gain[i] += shadow
+        o_shadow[i] = shadow
