@@ -262,7 +262,17 @@ class Scene:
     polygon as its bounding box.
     """
 
-    __slots__ = ("__weakref__", "_boxes", "extents", "footprints", "materials", "plants", "seed", "size_m", "tops_m")
+    __slots__ = (
+        "__weakref__",
+        "_boxes",
+        "extents",
+        "footprints",
+        "materials",
+        "plants",
+        "seed",
+        "size_m",
+        "tops_m",
+    )
 
     def __init__(self, buildings=None, plants=None, size_m=DEFAULT_SIZE_M, seed: int = 0):
         try:

@@ -24,6 +24,7 @@ from ckmtool.channel.formulas import (
 from ckmtool.channel.materials import complex_permittivity
 from ckmtool.channel.params import ChannelOptions, ChannelParams
 from ckmtool.channel.shadowing import _table_for
+from ckmtool.errors import UserError
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db, wavelength_m
 
@@ -42,6 +43,12 @@ class _Model:
         self.lam = wavelength_m(frequency_hz)
         self.params = params
         self.wall_eta = complex_permittivity(params.wall_material, frequency_hz)  # diffraction="utd"
+        self.table = _table_for(scene, params) if shadowing else None
+        self._grid = None
+        self.polygons = None
+        if not scene.is_boxes:
+            self._init_polygons(scene)
+            return
         boxes = scene.boxes("the world model")
         b = boxes[np.argsort(-boxes[:, 4], kind="stable")]
         pl = scene.plants[np.argsort(-scene.plants[:, 4], kind="stable")]
@@ -50,8 +57,21 @@ class _Model:
         self.plants = np.stack([_mirror(pl, *_signs(octant)) for octant in range(4)])
         # the unmirrored float32 boxes in float64, for the compiled ray loops
         self.boxes = np.ascontiguousarray(self.buildings[0], dtype=float)
-        self.table = _table_for(scene, params) if shadowing else None
-        self._grid = None
+
+    def _init_polygons(self, scene: Scene) -> None:
+        """A scene of footprint polygons (:mod:`ckmtool.channel._polygon_direct`): vertices in CSR
+        form, bounding boxes and plants (float32, tallest first) and the footprints' grid."""
+        from ckmtool.channel import _polygon_direct
+
+        order = np.argsort(-scene.tops_m, kind="stable")
+        polys = [np.asarray(scene.footprints[j], dtype=np.float32) for j in order]
+        self.verts = np.ascontiguousarray(np.concatenate(polys) if polys else np.zeros((0, 2)), np.float32)
+        self.offsets = np.concatenate([[0], np.cumsum([len(p) for p in polys])]).astype(np.int64)
+        self.polygons = np.ascontiguousarray(scene.extents[order], np.float32)
+        pl = scene.plants[np.argsort(-scene.plants[:, 4], kind="stable")]
+        self.plants_flat = np.ascontiguousarray(pl, np.float32)
+        self.polygon_index = _polygon_direct.polygon_grid(self.polygons[:, :4].astype(float))
+        self.buildings = None
 
     def footprint_grid(self):
         """``(numbers [5], start, items, top)``: the uniform grid of the unmirrored footprints that the
@@ -141,6 +161,29 @@ def _evaluate(
         sl = slice(start, min(start + window, n))
         m = sl.stop - sl.start
         depth32 = np.empty(m, np.float32)
+        if model.polygons is not None:
+            from ckmtool.channel import _polygon_direct
+
+            _polygon_direct.direct_path(
+                uav[sl],
+                gu[sl],
+                model.verts,
+                model.offsets,
+                model.polygons,
+                *model.polygon_index,
+                model.plants_flat,
+                q_scale,
+                margin_c,
+                deygout,
+                vegetation,
+                tail,
+                table,
+                tuple(out[k][sl] for k in keys),
+                depth32,
+            )
+            if "depth_m" in out:
+                out["depth_m"][sl] = depth32
+            return
         _direct.direct_path(
             uav[sl],
             gu[sl],
@@ -210,6 +253,8 @@ def evaluate(
     shadowing, vegetation = options.shadowing, options.vegetation
     diffraction = options.diffraction
     n = len(uav)
+    if not scene.is_boxes:
+        _check_polygon_options(options)
     if cached:
         model = _model_for(scene, float(frequency_hz), params, bool(shadowing))
     else:
@@ -250,6 +295,27 @@ def evaluate(
         out["gain_db"][hit] += refl - out["reflection_db"][hit]
         out["reflection_db"][hit] = refl
     return out
+
+
+POLYGON_OPTIONS = {
+    "diffraction": ("epstein", "deygout"),
+    "wall_reflections": (False,),
+    "ground_reflection": (False,),
+}
+"""What the world model computes on a scene of footprint polygons: the direct path (LoS, the
+knife edges by Epstein-Peterson or Deygout, foliage, shadowing). The UTD edge rays and the wall
+and ground rays are written for boxes."""
+
+
+def _check_polygon_options(options: ChannelOptions) -> None:
+    for name, allowed in POLYGON_OPTIONS.items():
+        value = getattr(options, name)
+        if value not in allowed:
+            raise UserError(
+                f"the world model on footprint polygons takes {name} = "
+                f"{' or '.join(map(str, allowed))}, got {value!r}; set base.channel.{name} "
+                "(the UTD edge rays and the wall and ground rays are computed on box scenes only)"
+            )
 
 
 def _map_slices(fn, n: int, params: ChannelParams, min_rows: int) -> list:

@@ -1,0 +1,356 @@
+"""Compiled direct path of the world model on footprint polygons (float32): the LoS test, the three
+knife edges per building with Epstein-Peterson's sum or Deygout's method, and the foliage depth --
+:mod:`ckmtool.channel._direct`'s model for buildings that are prisms of any simple footprint.
+
+The model per building is the box kernel's, with the box's four corners replaced by the polygon's
+vertices (``docs/channel.md`` section 2): in path coordinates (``s`` along the horizontal path from
+the higher end ``a``, ``u`` across it),
+
+- the **roof edge** is taken where the path's line enters the footprint first or leaves it last
+  within the segment (a concave footprint may be crossed several times; the line's crossings of the
+  edges are counted by the half-open rule, so a line through a vertex crosses once), the worse of
+  the two ends;
+- the **side edges** clear the footprint clipped to the slab ``0 <= s <= d_h``: its vertices inside
+  the slab and the extreme crossings of its edges with the lines ``s = 0`` and ``s = d_h``; going
+  round the ``+u`` side must clear every such point, ``v_+ = max u c(t)``, and ``v_-`` likewise;
+- a ray beside the footprint takes its roof edge at the nearest of those points on its clear side.
+
+For an axis-aligned rectangle these are exactly the box kernel's corners and chords, so a box scene
+given as polygons gets the box kernel's losses up to float32 rounding (``tests/test_world_polygons.py``).
+
+**Index.** A uniform grid over the footprints' bounding boxes (a building is listed in every cell
+its box touches); a pair visits the cells its horizontal segment, grown by its Fresnel margin,
+passes through (column by column), collects the buildings listed there once each, and tests them
+in the scene's order (tallest first), so the result does not depend on the grid. The cost per pair
+grows with the buildings near the path, not with the city.
+
+Pairs are not mirrored into octants (the box kernel's exact symmetry trick needs boxes).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ckmtool.channel._direct import (
+    _F0,
+    _F1,
+    _HEIGHT_SLACK,
+    _MARGIN_CM,
+    _MINUS_10,
+    _NEG_INF,
+    _SAFE_DH,
+    _edge_power,
+    _geometry,
+    _slab,
+    _t1t,
+    pair_terms,
+    shadow_terms,
+)
+
+GRID_CELLS_PER_BUILDING = 1.0
+"""The grid has about this many cells per building (at least one), square cells over the
+footprints' extent: a city of evenly spread buildings lists about one to four per cell."""
+
+
+def polygon_grid(bbox: np.ndarray):
+    """Uniform grid over bounding boxes ``[B, 4]`` (float64 ``x0, y0, x1, y1``):
+    ``(numbers [5] = (x0, y0, cell, nx, ny), start [nx ny + 1], items)`` (CSR, ascending building
+    index per cell)."""
+    nb = len(bbox)
+    if nb == 0:
+        return np.array([0.0, 0.0, 1.0, 1.0, 1.0]), np.zeros(2, np.int64), np.zeros(0, np.int64)
+    x0, y0 = float(bbox[:, 0].min()), float(bbox[:, 1].min())
+    wx, wy = float(bbox[:, 2].max()) - x0, float(bbox[:, 3].max()) - y0
+    cell = max(np.sqrt(max(wx * wy, 1.0) / max(nb * GRID_CELLS_PER_BUILDING, 1.0)), 1.0)
+    nx, ny = int(wx // cell) + 1, int(wy // cell) + 1
+    cx0 = np.clip(((bbox[:, 0] - x0) // cell).astype(np.int64), 0, nx - 1)
+    cx1 = np.clip(((bbox[:, 2] - x0) // cell).astype(np.int64), 0, nx - 1)
+    cy0 = np.clip(((bbox[:, 1] - y0) // cell).astype(np.int64), 0, ny - 1)
+    cy1 = np.clip(((bbox[:, 3] - y0) // cell).astype(np.int64), 0, ny - 1)
+    cells, owners = [], []
+    for b in range(nb):
+        xs, ys = np.arange(cx0[b], cx1[b] + 1), np.arange(cy0[b], cy1[b] + 1)
+        c = (xs[:, None] * ny + ys[None, :]).ravel()
+        cells.append(c)
+        owners.append(np.full(len(c), b, np.int64))
+    cells, owners = np.concatenate(cells), np.concatenate(owners)
+    order = np.lexsort((owners, cells))
+    cells, owners = cells[order], owners[order]
+    start = np.searchsorted(cells, np.arange(nx * ny + 1)).astype(np.int64)
+    return np.array([x0, y0, cell, nx, ny], float), start, owners
+
+
+@njit(cache=True, nogil=True)
+def _near_buildings(ax, ay, bx, by, grow, floor, tops, grid, start, items, stamp, tag, found):
+    """Indices of the buildings listed in the grid cells within ``grow`` of the horizontal segment
+    ``a b`` and taller than ``floor``, ascending (the scene's order), into ``found``; their number.
+    ``stamp [B]`` marks a building once per pair (``tag``)."""
+    gx0, gy0, cell, nx, ny = grid[0], grid[1], grid[2], np.int64(grid[3]), np.int64(grid[4])
+    xl, xh = min(ax, bx) - grow, max(ax, bx) + grow
+    c0 = max(np.int64(np.floor((xl - gx0) / cell)), 0)
+    c1 = min(np.int64(np.floor((xh - gx0) / cell)), nx - 1)
+    n = 0
+    dx = bx - ax
+    for cx in range(c0, c1 + 1):
+        # the segment's points whose x lies within grow of this column, and their y range
+        lo = max(gx0 + cx * cell - grow, min(ax, bx))
+        hi = min(gx0 + (cx + 1) * cell + grow, max(ax, bx))
+        if abs(dx) > 1e-9:
+            ya = ay + (lo - ax) / dx * (by - ay)
+            yb = ay + (hi - ax) / dx * (by - ay)
+        else:
+            ya, yb = ay, by
+        yl, yh = min(ya, yb) - grow, max(ya, yb) + grow
+        r0 = max(np.int64(np.floor((yl - gy0) / cell)), 0)
+        r1 = min(np.int64(np.floor((yh - gy0) / cell)), ny - 1)
+        for cy in range(r0, r1 + 1):
+            c = cx * ny + cy
+            for k in range(start[c], start[c + 1]):
+                j = items[k]
+                if stamp[j] != tag and tops[j] > floor:
+                    stamp[j] = tag
+                    found[n] = j
+                    n += 1
+    # insertion sort: few candidates per pair
+    for a in range(1, n):
+        v = found[a]
+        b = a - 1
+        while b >= 0 and found[b] > v:
+            found[b + 1] = found[b]
+            b -= 1
+        found[b + 1] = v
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _polygon_building(verts, v0, v1, top, ax, ay, az, geo, point, ts, us, oks, cross):
+    """Loss of one prism (vertices ``verts[v0:v1]``, roof ``top``) for one path: ``(loss_db, blocks)``,
+    and the point of its least obstructed edge written to ``point [3]`` when it is not empty
+    (module docstring; :func:`ckmtool.channel._direct._building` for a box). ``ts, us, oks`` hold
+    ``v1 - v0 + 4`` points, ``cross`` ``v1 - v0`` crossings."""
+    dx, dy, dz, dh, dist, ex, ey, q = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], geo[6], geo[7]
+    k = v1 - v0
+    dh_safe = max(dh, _SAFE_DH)
+    lo0, hi0, lod, hid = np.float32(np.inf), np.float32(-np.inf), np.float32(np.inf), np.float32(-np.inf)
+    n_cross = 0
+    for c in range(k):
+        px, py = verts[v0 + c, 0] - ax, verts[v0 + c, 1] - ay
+        s_c = px * ex + py * ey
+        u_c = py * ex - px * ey
+        us[c] = u_c
+        oks[c] = s_c >= _F0 and s_c <= dh
+        ts[c] = min(max(s_c / dh_safe, _F0), _F1)
+    for c in range(k):
+        d = c + 1 if c + 1 < k else 0
+        pxc, pyc = verts[v0 + c, 0] - ax, verts[v0 + c, 1] - ay
+        pxd, pyd = verts[v0 + d, 0] - ax, verts[v0 + d, 1] - ay
+        sc, sd = pxc * ex + pyc * ey, pxd * ex + pyd * ey
+        uc, ud = us[c], us[d]
+        # the path's line u = 0 (half-open rule: a vertex on the line counts on the + side)
+        if (uc > _F0) != (ud > _F0):
+            s_x = sc + (sd - sc) * (uc / (uc - ud))
+            cross[n_cross] = s_x / dh_safe
+            n_cross += 1
+        # the slab's lines s = 0 and s = dh: the extreme u of the edges' crossings
+        if (sc > _F0) != (sd > _F0):
+            u_x = uc + (ud - uc) * (sc / (sc - sd))
+            lo0, hi0 = min(lo0, u_x), max(hi0, u_x)
+        if (sc > dh) != (sd > dh):
+            u_x = uc + (ud - uc) * ((sc - dh) / (sc - sd))
+            lod, hid = min(lod, u_x), max(hid, u_x)
+    us[k], us[k + 1], us[k + 2], us[k + 3] = lo0, hi0, lod, hid
+    ts[k], ts[k + 1], ts[k + 2], ts[k + 3] = _F0, _F0, _F1, _F1
+    oks[k] = oks[k + 1] = lo0 <= hi0
+    oks[k + 2] = oks[k + 3] = lod <= hid
+
+    # roof: the first entry and the last exit of the line's inside intervals that meet [0, 1]
+    for a in range(1, n_cross):
+        v = cross[a]
+        b = a - 1
+        while b >= 0 and cross[b] > v:
+            cross[b + 1] = cross[b]
+            b -= 1
+        cross[b + 1] = v
+    t_in, t_out = _F1, _F0
+    crossing = False
+    for m in range(0, n_cross - 1, 2):
+        lo, hi = max(cross[m], _F0), min(cross[m + 1], _F1)
+        if lo <= hi:
+            if not crossing:
+                t_in = lo
+            t_out = hi
+            crossing = True
+    h_in = top - (az + t_in * dz)
+    h_out = top - (az + t_out * dz)
+    blocks = crossing and max(h_in, h_out) > _F0
+    v_in = h_in * np.sqrt(q / _t1t(t_in))
+    v_out = h_out * np.sqrt(q / _t1t(t_out))
+    v_roof_cross = max(v_in, v_out)
+
+    relevant = False
+    k_plus, k_minus, v_plus, v_minus = 0, 0, _NEG_INF, _NEG_INF
+    for c in range(k + 4):
+        if oks[c]:
+            vc = us[c] * np.sqrt(q / _t1t(ts[c]))
+            if not relevant or vc > v_plus:
+                k_plus, v_plus = c, vc
+            if not relevant or -vc > v_minus:
+                k_minus, v_minus = c, -vc
+            relevant = True
+    if not relevant:
+        return _F0, False
+    near = k_minus if v_minus <= v_plus else k_plus
+    t_near = ts[near]
+    v_roof_side = (top - (az + t_near * dz)) * np.sqrt(q / _t1t(t_near))
+    v_roof = v_roof_cross if crossing else v_roof_side
+    power = _edge_power(v_roof) + (_edge_power(v_plus) + _edge_power(v_minus))
+    loss = _MINUS_10 * np.log10(min(power, _F1))
+    if point.shape[0]:
+        t_r = (t_in if v_in >= v_out else t_out) if crossing else t_near
+        if v_roof <= min(v_plus, v_minus):
+            point[0], point[1], point[2] = ax + t_r * dx, ay + t_r * dy, top
+        else:
+            k_side = k_plus if v_plus <= v_minus else k_minus
+            t_s, u_s = ts[k_side], us[k_side]
+            s_s = t_s * dh
+            point[0] = ax + s_s * ex - u_s * ey
+            point[1] = ay + s_s * ey + u_s * ex
+            point[2] = az + t_s * dz
+    return loss, blocks
+
+
+@njit(cache=True, nogil=True)
+def _sub_path_loss(verts, v0, v1, top, a, b, q_scale, no_point, ts, us, oks, cross):
+    """Loss of one prism for the sub-path ``a -- b`` (either end may be the higher). [dB]"""
+    hi, lo = (a, b) if a[2] >= b[2] else (b, a)
+    geo = _geometry(hi[0], hi[1], hi[2], lo[0], lo[1], lo[2], q_scale)
+    loss, _ = _polygon_building(verts, v0, v1, top, hi[0], hi[1], hi[2], geo, no_point, ts, us, oks, cross)
+    return loss
+
+
+@njit(cache=True, nogil=True)
+def direct_path(
+    uav,
+    gu,
+    verts,
+    offsets,
+    boxes,
+    grid,
+    start,
+    items,
+    plants,
+    q_scale,
+    margin_c,
+    deygout,
+    vegetation,
+    tail,
+    table,
+    out,
+    depth,
+):
+    """:func:`ckmtool.channel._direct.direct_path` for prisms: ``verts [V, 2]`` float32 and
+    ``offsets [B + 1]`` (building ``j``'s vertices ``verts[offsets[j]:offsets[j + 1]]``), ``boxes
+    [B, 5]`` float32 their bounding boxes and roofs, tallest first; ``grid, start, items`` the
+    index of :func:`polygon_grid`; ``plants [P, 5]`` float32 boxes, tallest first. Same outputs."""
+    nb = boxes.shape[0]
+    kmax = 0
+    for j in range(nb):
+        kmax = max(kmax, offsets[j + 1] - offsets[j])
+    losses = np.empty(max(nb, 1), np.float32)
+    cands = np.empty(max(nb, 1), np.int64)
+    points = np.empty((max(nb, 1), 3), np.float32)
+    found = np.empty(max(nb, 1), np.int64)
+    stamp = np.full(max(nb, 1), -1, np.int64)
+    tops = boxes[:, 4].copy() if nb else np.zeros(1, np.float32)
+    no_point = np.empty(0, np.float32)
+    ts, us = np.empty(kmax + 4, np.float32), np.empty(kmax + 4, np.float32)
+    oks, cross = np.empty(kmax + 4, np.bool_), np.empty(max(kmax, 1), np.float32)
+    for i in range(uav.shape[0]):
+        pu, pg = uav[i], gu[i]
+        hi, lo = (pu, pg) if pu[2] >= pg[2] else (pg, pu)
+        ax, ay, az = np.float32(hi[0]), np.float32(hi[1]), np.float32(hi[2])
+        bx, by, bz = np.float32(lo[0]), np.float32(lo[1]), np.float32(lo[2])
+        geo = _geometry(ax, ay, az, bx, by, bz, q_scale)
+        dz, dist, ix, iy, iz = geo[2], geo[4], geo[8], geo[9], geo[10]
+        grow = margin_c * np.sqrt(dist) + _MARGIN_CM
+        floor = bz - grow - _HEIGHT_SLACK
+        n_near = 0
+        if nb:
+            n_near = _near_buildings(ax, ay, bx, by, grow, floor, tops, grid, start, items, stamp, i, found)
+        n_c = 0
+        blocked = False
+        total64 = 0.0
+        for m in range(n_near):
+            j = found[m]
+            t_in, t_out = _slab(boxes[j], ax, ay, az, ix, iy, iz, grow)
+            if t_in < t_out:
+                loss, blocks = _polygon_building(
+                    verts,
+                    offsets[j],
+                    offsets[j + 1],
+                    boxes[j, 4],
+                    ax,
+                    ay,
+                    az,
+                    geo,
+                    points[n_c],
+                    ts,
+                    us,
+                    oks,
+                    cross,
+                )
+                blocked = blocked or blocks
+                losses[n_c], cands[n_c] = loss, j
+                n_c += 1
+                total64 += np.float64(loss)
+        diff_i = _F0
+        if not deygout:
+            diff_i = np.float32(total64)
+        elif n_c:
+            main = 0
+            for c in range(1, n_c):
+                if losses[c] > losses[main]:
+                    main = c
+            total = losses[main]
+            a = (ax, ay, az)
+            b = (bx, by, az + dz)
+            mp = (points[main, 0], points[main, 1], points[main, 2])
+            for side in range(2):
+                p0, p1 = (a, mp) if side == 0 else (mp, b)
+                worst = _F0
+                for c in range(n_c):
+                    if c == main or not losses[c] > _F0:
+                        continue
+                    j = cands[c]
+                    sub = _sub_path_loss(
+                        verts,
+                        offsets[j],
+                        offsets[j + 1],
+                        boxes[j, 4],
+                        p0,
+                        p1,
+                        q_scale,
+                        no_point,
+                        ts,
+                        us,
+                        oks,
+                        cross,
+                    )
+                    if not worst >= sub:
+                        worst = sub
+                total = total + worst
+            diff_i = total
+        depth_i = _F0
+        if vegetation and plants.shape[0] and bz < plants[0, 4]:
+            acc = _F0
+            for j in range(plants.shape[0]):
+                if not plants[j, 4] > bz:
+                    break
+                t_in, t_out = _slab(plants[j], ax, ay, az, ix, iy, iz, _F0)
+                acc = acc + max(t_out - t_in, _F0)
+            depth_i = acc * dist
+        depth[i] = depth_i
+        pair_terms(i, pu, pg, blocked, diff_i, depth_i, vegetation, tail, out)
+    if tail[5]:
+        shadow_terms(gu, tail, table, out)

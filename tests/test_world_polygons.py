@@ -1,0 +1,133 @@
+"""The world model on footprint polygons (ckmtool.channel._polygon_direct): a hand-computed knife
+edge behind a rotated wall, concave footprints, and agreement with the box kernel where both apply."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ckmtool.channel import World
+from ckmtool.channel.formulas import knife_edge_loss_db
+from ckmtool.channel.params import ChannelOptions
+from ckmtool.errors import UserError
+from ckmtool.scene import Scene, SceneParams
+from ckmtool.units import wavelength_m
+
+BARE = ChannelOptions(
+    diffraction="epstein", wall_reflections=False, ground_reflection=False, shadowing=False, vegetation=False
+)
+F_HZ = 2e9
+
+
+def _rotate(points, angle, centre):
+    c, s = math.cos(angle), math.sin(angle)
+    p = np.asarray(points, float) - centre
+    return np.column_stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1]]) + centre
+
+
+def test_knife_edge_of_a_rotated_wall_by_hand():
+    """A 1 m thick, 400 m long wall of 110 m, turned by 30 degrees, across the middle of a level
+    200 m path at 100 m (turned too). In path coordinates the wall is square to the path: the roof
+    edge at its near face has v = h sqrt(2 / (lambda d t (1 - t))) with h = 10 m and
+    t = (100 - 0.5) / 200 (ITU-R P.526-15 eq. 26), each side's corners lie 200 m off the path at
+    the same t, so v_side = 200 / 10 v; the three edges add in power (docs/channel.md section 2)."""
+    theta = math.radians(30.0)
+    centre = np.array([300.0, 300.0])
+    wall = _rotate([[-0.5, -200.0], [0.5, -200.0], [0.5, 200.0], [-0.5, 200.0]], theta, [0, 0]) + centre
+    scene = Scene(buildings=[{"footprint_m": wall, "height_m": 110.0}], size_m=(1000, 1000, 750))
+    assert not scene.is_boxes
+    ends = _rotate([[-100.0, 0.0], [100.0, 0.0]], theta, [0, 0]) + centre
+    uav, gu = np.r_[ends[0], 100.0], np.r_[ends[1], 100.0]
+    terms = World(scene, F_HZ, options=BARE).terms(uav, gu)
+    lam, d, t = wavelength_m(F_HZ), 200.0, 99.5 / 200.0
+    v = 10.0 * math.sqrt(2.0 / (lam * d * t * (1 - t)))
+    assert v == pytest.approx(5.1657, abs=1e-3)  # by hand: 10 sqrt(2 / (0.149896 * 200 * 0.24999))
+    power = 10 ** (-float(knife_edge_loss_db(v)) / 10) + 2 * 10 ** (-float(knife_edge_loss_db(20 * v)) / 10)
+    expected = -10 * math.log10(power)
+    assert not terms.los[0]
+    assert terms.diffraction_db[0] == pytest.approx(expected, abs=2e-3)  # float32 kernel
+    assert expected == pytest.approx(27.076, abs=1e-3)  # J(v) = 27.097 dB less the sides' 2 x 1e-5
+
+
+def test_concave_footprint_blocks_only_where_it_stands():
+    """An L of 40 m (its upper-right quarter missing): a low path through the missing quarter is
+    clear of the building's volume, one through an arm is blocked."""
+    ell = [[100, 100], [140, 100], [140, 120], [120, 120], [120, 140], [100, 140]]
+    scene = Scene(buildings=[{"footprint_m": ell, "height_m": 30.0}], size_m=(300, 300, 100))
+    world = World(scene, F_HZ, options=BARE)
+    # across the missing quarter, 5 m from the inner walls, at 10 m (below the roof)
+    notch = world.terms([[125.0, 200.0, 10.0]], [[125.0, 125.0, 10.0]])
+    arm = world.terms([[110.0, 200.0, 10.0]], [[110.0, 60.0, 10.0]])
+    assert notch.los[0] and not arm.los[0]
+    assert arm.diffraction_db[0] > 20.0
+
+
+@pytest.mark.parametrize("diffraction", ["epstein", "deygout"])
+def test_boxes_as_polygons_match_the_box_kernel(diffraction):
+    """A random city's boxes given as polygons (a material takes them off the box path) get the box
+    kernel's terms: the same LoS on every pair, the gain within 1e-3 dB on 99.9 % of the pairs and
+    within 0.1 dB on all (float32 rounding of two formulations, largest where a path grazes a
+    corner with a deep loss; the box kernel also mirrors pairs into octants)."""
+    scene = Scene.random(SceneParams(), np.random.default_rng(3))
+    recs = [
+        {"footprint_m": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]], "height_m": h, "material": "concrete"}
+        for x0, y0, x1, y1, h in scene.buildings
+    ]
+    polys = Scene(buildings=recs, plants=scene.plants, size_m=scene.size_m, seed=scene.seed)
+    assert not polys.is_boxes
+    rng = np.random.default_rng(13)
+    n = 6000
+    uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
+    gu = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(0, 250, n)]
+    gu[: n // 2, 2] = 1.5
+    keep = ~scene.inside_building(gu)
+    uav, gu = uav[keep], gu[keep]
+    options = ChannelOptions(diffraction=diffraction, wall_reflections=False, ground_reflection=False)
+    a = World(scene, F_HZ, options=options).terms(uav, gu)
+    b = World(polys, F_HZ, options=options).terms(uav, gu)
+    np.testing.assert_array_equal(a.los, b.los)
+    np.testing.assert_array_equal(a.vegetation_db, b.vegetation_db)
+    np.testing.assert_array_equal(a.shadow_db, b.shadow_db)
+    d = np.abs(a.gain_db - b.gain_db)
+    assert np.quantile(d, 0.999) < 1e-3 and d.max() < 0.1
+    assert (~a.los).sum() > 1000  # the comparison covers NLoS pairs
+
+
+def test_rotating_everything_changes_nothing():
+    """The model is invariant under a rotation of the whole scene: a box city turned by 37 degrees
+    (polygons) with its pairs turned too gives the box kernel's losses of the unturned city."""
+    scene = Scene.random(SceneParams(n_plants=0), np.random.default_rng(5))
+    angle, centre = math.radians(37.0), np.array([500.0, 500.0])
+    recs = []
+    for x0, y0, x1, y1, h in scene.buildings:
+        ring = _rotate([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], angle, centre) + [300.0, 300.0]
+        recs.append({"footprint_m": ring, "height_m": h})
+    turned = Scene(buildings=recs, size_m=(1600, 1600, 750))
+    rng = np.random.default_rng(17)
+    n = 3000
+    uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
+    gu = np.c_[rng.uniform(0, 1000, (n, 2)), np.full(n, 1.5)]
+    keep = ~scene.inside_building(gu)
+    uav, gu = uav[keep], gu[keep]
+    turn = lambda p: np.c_[_rotate(p[:, :2], angle, centre) + 300.0, p[:, 2]]  # noqa: E731
+    for diffraction in ("epstein", "deygout"):
+        options = ChannelOptions(
+            diffraction=diffraction, wall_reflections=False, ground_reflection=False, shadowing=False
+        )
+        a = World(scene, F_HZ, options=options).terms(uav, gu)
+        b = World(turned, F_HZ, options=options).terms(turn(uav), turn(gu))
+        np.testing.assert_array_equal(a.los, b.los)
+        d = np.abs(a.diffraction_db - b.diffraction_db)
+        assert np.quantile(d, 0.999) < 1e-3 and d.max() < 0.1
+
+
+def test_rays_written_for_boxes_are_refused_on_polygons():
+    scene = Scene(
+        buildings=[{"footprint_m": [[10, 10], [30, 12], [20, 30]], "height_m": 20}], size_m=(100, 100, 100)
+    )
+    for options in (
+        ChannelOptions(),
+        ChannelOptions(diffraction="deygout", wall_reflections=True, ground_reflection=False),
+    ):
+        with pytest.raises(UserError, match="footprint polygons takes"):
+            World(scene, F_HZ, options=options).terms([[0, 0, 50.0]], [[50, 50, 1.5]])
