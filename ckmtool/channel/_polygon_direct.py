@@ -129,7 +129,7 @@ def _polygon_building(verts, v0, v1, top, ax, ay, az, geo, point, ts, us, oks, c
     and the point of its least obstructed edge written to ``point [3]`` when it is not empty
     (module docstring; :func:`ckmtool.channel._direct._building` for a box). ``ts, us, oks`` hold
     ``v1 - v0 + 4`` points, ``cross`` ``v1 - v0`` crossings."""
-    dx, dy, dz, dh, dist, ex, ey, q = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], geo[6], geo[7]
+    dx, dy, dz, dh, ex, ey, q = geo[0], geo[1], geo[2], geo[3], geo[5], geo[6], geo[7]
     k = v1 - v0
     dh_safe = max(dh, _SAFE_DH)
     lo0, hi0, lod, hid = np.float32(np.inf), np.float32(-np.inf), np.float32(np.inf), np.float32(-np.inf)
