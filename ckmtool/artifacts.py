@@ -110,8 +110,17 @@ def run_id(meta: dict, frames: Iterable[pd.DataFrame] = ()) -> str:
     h.update(json.dumps(common, sort_keys=True, default=str).encode())
     for df in frames:
         h.update(json.dumps([[str(c), str(t)] for c, t in df.dtypes.items()]).encode())
-        h.update(pd.util.hash_pandas_object(df, index=False).to_numpy().tobytes())
+        h.update(pd.util.hash_pandas_object(_hashable(df), index=False).to_numpy().tobytes())
     return h.hexdigest()[:16]
+
+
+def _hashable(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with its columns of lists (a scene's footprint vertices) as their JSON text, which
+    :func:`pandas.util.hash_pandas_object` can hash (the other columns as they are)."""
+    lists = [c for c in df.columns if df[c].dtype == object and len(df) and isinstance(df[c].iloc[0], list | np.ndarray)]
+    if not lists:
+        return df
+    return df.assign(**{c: [json.dumps(np.asarray(v).tolist()) for v in df[c]] for c in lists})
 
 
 def check_one_run(metas: Mapping[str | Path, dict], *, stage: str) -> str | None:
