@@ -117,7 +117,11 @@ def run_id(meta: dict, frames: Iterable[pd.DataFrame] = ()) -> str:
 def _hashable(df: pd.DataFrame) -> pd.DataFrame:
     """``df`` with its columns of lists (a scene's footprint vertices) as their JSON text, which
     :func:`pandas.util.hash_pandas_object` can hash (the other columns as they are)."""
-    lists = [c for c in df.columns if df[c].dtype == object and len(df) and isinstance(df[c].iloc[0], list | np.ndarray)]
+    lists = [
+        c
+        for c in df.columns
+        if df[c].dtype == object and len(df) and isinstance(df[c].iloc[0], list | np.ndarray)
+    ]
     if not lists:
         return df
     return df.assign(**{c: [json.dumps(np.asarray(v).tolist()) for v in df[c]] for c in lists})

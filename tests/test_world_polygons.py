@@ -131,3 +131,39 @@ def test_rays_written_for_boxes_are_refused_on_polygons():
     ):
         with pytest.raises(UserError, match="footprint polygons takes"):
             World(scene, F_HZ, options=options).terms([[0, 0, 50.0]], [[50, 50, 1.5]])
+
+
+def test_ground_ray_on_polygons():
+    """The ground ray of two ends at 50 m, 200 m apart, reflects at the midpoint: a 5 m building
+    turned by 45 degrees around that point blocks its legs (not the direct ray); without it the ray
+    adds power. On boxes given as polygons the rays are the box kernel's, bit for bit."""
+    options = ChannelOptions(
+        diffraction="deygout", wall_reflections=False, ground_reflection=True, shadowing=False
+    )
+    diamond = [[500, 490], [510, 500], [500, 510], [490, 500]]
+    low = Scene(buildings=[{"footprint_m": diamond, "height_m": 5.0}], size_m=(1000, 1000, 750))
+    far = Scene(
+        buildings=[{"footprint_m": [[p[0] + 300, p[1]] for p in diamond], "height_m": 5.0}],
+        size_m=(1000, 1000, 750),
+    )
+    uav, gu = [[400.0, 500.0, 50.0]], [[600.0, 500.0, 50.0]]
+    blocked = World(low, F_HZ, options=options).terms(uav, gu)
+    clear = World(far, F_HZ, options=options).terms(uav, gu)
+    assert blocked.los[0] and clear.los[0]
+    assert blocked.reflection_db[0] == 0.0 and clear.reflection_db[0] > 0.1
+
+    scene = Scene.random(SceneParams(), np.random.default_rng(2))
+    recs = [
+        {"footprint_m": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]], "height_m": h, "material": "concrete"}
+        for x0, y0, x1, y1, h in scene.buildings
+    ]
+    polys = Scene(buildings=recs, plants=scene.plants, size_m=scene.size_m, seed=scene.seed)
+    rng = np.random.default_rng(23)
+    n = 5000
+    uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
+    gu = np.c_[rng.uniform(0, 1000, (n, 2)), np.full(n, 1.5)]
+    keep = ~scene.inside_building(gu)
+    a = World(scene, F_HZ, options=options).terms(uav[keep], gu[keep])
+    b = World(polys, F_HZ, options=options).terms(uav[keep], gu[keep])
+    assert (a.reflection_db > 0).sum() > 1000
+    np.testing.assert_array_equal(a.reflection_db, b.reflection_db)

@@ -300,11 +300,10 @@ def evaluate(
 POLYGON_OPTIONS = {
     "diffraction": ("epstein", "deygout"),
     "wall_reflections": (False,),
-    "ground_reflection": (False,),
 }
 """What the world model computes on a scene of footprint polygons: the direct path (LoS, the
-knife edges by Epstein-Peterson or Deygout, foliage, shadowing). The UTD edge rays and the wall
-and ground rays are written for boxes."""
+knife edges by Epstein-Peterson or Deygout, foliage, shadowing) and the ground ray. The UTD edge
+rays and the wall rays are written for boxes."""
 
 
 def _check_polygon_options(options: ChannelOptions) -> None:
@@ -314,7 +313,7 @@ def _check_polygon_options(options: ChannelOptions) -> None:
             raise UserError(
                 f"the world model on footprint polygons takes {name} = "
                 f"{' or '.join(map(str, allowed))}, got {value!r}; set base.channel.{name} "
-                "(the UTD edge rays and the wall and ground rays are computed on box scenes only)"
+                "(the UTD edge rays and the wall rays are computed on box scenes only)"
             )
 
 
@@ -409,14 +408,30 @@ def _reflection_db(model: _Model, uav, gu, los, frequency_hz):
     from ckmtool.channel import _reflections
 
     out = np.zeros(len(uav))
-    b = model.boxes
     uav, gu = np.ascontiguousarray(uav, dtype=float), np.ascontiguousarray(gu, dtype=float)
     los = np.ascontiguousarray(los)
-    grid = model.footprint_grid()
+    if model.polygons is not None:
+        from ckmtool.channel import _polygon_direct
 
-    def search(sl):
-        pair, psi, ratio = _reflections.ground_rays(uav[sl], gu[sl], los[sl], b, _MIN_DISTANCE_M, *grid)
-        return pair + sl.start, psi, ratio
+        def search(sl):
+            pair, psi, ratio = _polygon_direct.ground_rays(
+                uav[sl],
+                gu[sl],
+                los[sl],
+                model.verts,
+                model.offsets,
+                model.polygons,
+                *model.polygon_index,
+                _MIN_DISTANCE_M,
+            )
+            return pair + sl.start, psi, ratio
+    else:
+        b = model.boxes
+        grid = model.footprint_grid()
+
+        def search(sl):
+            pair, psi, ratio = _reflections.ground_rays(uav[sl], gu[sl], los[sl], b, _MIN_DISTANCE_M, *grid)
+            return pair + sl.start, psi, ratio
 
     found = _map_slices(search, len(uav), model.params, 8192)
     pair, psi, ratio = (np.concatenate(x) for x in zip(*found, strict=True))

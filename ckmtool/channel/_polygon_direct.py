@@ -354,3 +354,138 @@ def direct_path(
         pair_terms(i, pu, pg, blocked, diff_i, depth_i, vegetation, tail, out)
     if tail[5]:
         shadow_terms(gu, tail, table, out)
+
+
+# ------------------------------------------------------------------------------------ ground ray
+@njit(cache=True, nogil=True)
+def _inside(verts, v0, v1, x, y):
+    """Whether ``(x, y)`` lies inside the polygon ``verts[v0:v1]`` (crossing number)."""
+    inside = False
+    k = v1 - v0
+    for c in range(k):
+        d = c + 1 if c + 1 < k else 0
+        xc, yc = verts[v0 + c, 0], verts[v0 + c, 1]
+        xd, yd = verts[v0 + d, 0], verts[v0 + d, 1]
+        if (yc > y) != (yd > y):
+            if x < xc + (y - yc) * (xd - xc) / (yd - yc):
+                inside = not inside
+    return inside
+
+
+@njit(cache=True, nogil=True)
+def _hits_prism(p, q, verts, v0, v1, top, cuts):
+    """Whether the segment ``p -> q`` passes through the prism ``verts[v0:v1] x [0, top]`` (float64):
+    the part of the segment below the roof, cut where it crosses the footprint's edges, has a piece
+    whose midpoint lies inside the footprint. ``cuts`` is scratch of ``v1 - v0 + 2``."""
+    dz = q[2] - p[2]
+    ta, tb = 0.0, 1.0
+    if dz > 0.0:
+        tb = min(1.0, (top - p[2]) / dz)
+    elif dz < 0.0:
+        ta = max(0.0, (top - p[2]) / dz)
+    elif p[2] >= top:
+        return False
+    if not ta < tb:
+        return False
+    ax, ay = p[0] + ta * (q[0] - p[0]), p[1] + ta * (q[1] - p[1])
+    bx, by = p[0] + tb * (q[0] - p[0]), p[1] + tb * (q[1] - p[1])
+    ex, ey = bx - ax, by - ay
+    n = 0
+    cuts[n] = 0.0
+    n += 1
+    k = v1 - v0
+    for c in range(k):
+        d = c + 1 if c + 1 < k else 0
+        xc, yc = verts[v0 + c, 0], verts[v0 + c, 1]
+        fx, fy = verts[v0 + d, 0] - xc, verts[v0 + d, 1] - yc
+        den = ex * fy - ey * fx
+        if den == 0.0:
+            continue
+        s = ((xc - ax) * fy - (yc - ay) * fx) / den
+        r = ((xc - ax) * ey - (yc - ay) * ex) / den
+        if 0.0 < s < 1.0 and 0.0 <= r <= 1.0:
+            cuts[n] = s
+            n += 1
+    cuts[n] = 1.0
+    n += 1
+    cuts[:n].sort()
+    for m in range(n - 1):
+        if cuts[m + 1] - cuts[m] <= 1e-12:
+            continue
+        s = 0.5 * (cuts[m] + cuts[m + 1])
+        if _inside(verts, v0, v1, ax + s * ex, ay + s * ey):
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _leg_blocked(p, q, verts, offsets, boxes, grid, start, items, tops, stamp, tag, found, cuts):
+    n = _near_buildings(
+        np.float32(p[0]),
+        np.float32(p[1]),
+        np.float32(q[0]),
+        np.float32(q[1]),
+        np.float32(0.01),
+        np.float32(min(p[2], q[2]) - 1.0),
+        tops,
+        grid,
+        start,
+        items,
+        stamp,
+        tag,
+        found,
+    )
+    for m in range(n):
+        j = found[m]
+        if _hits_prism(p, q, verts, offsets[j], offsets[j + 1], np.float64(boxes[j, 4]), cuts):
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def ground_rays(uav, gu, los, verts, offsets, boxes, grid, start, items, min_distance_m):
+    """:func:`ckmtool.channel._reflections.ground_rays` for prisms (the same image method and
+    outputs; the legs tested against the footprints listed along them in :func:`polygon_grid`)."""
+    n = uav.shape[0]
+    nb = boxes.shape[0]
+    pair = np.empty(n, np.int64)
+    psi = np.empty(n)
+    ratio = np.empty(n)
+    stamp = np.full(max(nb, 1), -1, np.int64)
+    found = np.empty(max(nb, 1), np.int64)
+    tops = boxes[:, 4].copy() if nb else np.zeros(1, np.float32)
+    kmax = 0
+    for j in range(nb):
+        kmax = max(kmax, offsets[j + 1] - offsets[j])
+    cuts = np.empty(kmax + 2)
+    verts64 = verts.astype(np.float64)
+    m = 0
+    for i in range(n):
+        if not los[i]:
+            continue
+        u = (uav[i, 0], uav[i, 1], uav[i, 2])
+        g = (gu[i, 0], gu[i, 1], gu[i, 2])
+        zs = u[2] + g[2]
+        if zs <= 0.0:
+            continue
+        f = u[2] / zs
+        spec = (u[0] + f * (g[0] - u[0]), u[1] + f * (g[1] - u[1]), 0.0)
+        if nb:
+            if f <= 0.0 or f >= 1.0:
+                if _leg_blocked(
+                    u, g, verts64, offsets, boxes, grid, start, items, tops, stamp, 2 * i, found, cuts
+                ):
+                    continue
+            elif _leg_blocked(
+                u, spec, verts64, offsets, boxes, grid, start, items, tops, stamp, 2 * i, found, cuts
+            ) or _leg_blocked(
+                spec, g, verts64, offsets, boxes, grid, start, items, tops, stamp, 2 * i + 1, found, cuts
+            ):
+                continue
+        dh = np.hypot(u[0] - g[0], u[1] - g[1])
+        dist = np.sqrt(dh * dh + (u[2] - g[2]) ** 2)
+        pair[m] = i
+        psi[m] = np.arctan2(zs, dh)
+        ratio[m] = max(dist, min_distance_m) / max(np.hypot(dh, zs), min_distance_m)
+        m += 1
+    return pair[:m], psi[:m], ratio[:m]
