@@ -373,10 +373,12 @@ def _inside(verts, v0, v1, x, y):
 
 
 @njit(cache=True, nogil=True)
-def _hits_prism(p, q, verts, v0, v1, top, cuts):
-    """Whether the segment ``p -> q`` passes through the prism ``verts[v0:v1] x [0, top]`` (float64):
-    the part of the segment below the roof, cut where it crosses the footprint's edges, has a piece
-    whose midpoint lies inside the footprint. ``cuts`` is scratch of ``v1 - v0 + 2``."""
+def _hits_prism(p, q, verts, v0, v1, box, cuts):
+    """Whether the segment ``p -> q`` passes through the prism ``verts[v0:v1] x [0, top]`` (float64;
+    ``box`` its bounding box and ``top``): the part of the segment below the roof, cut where it
+    crosses the footprint's edges, has a piece whose midpoint lies inside the footprint. That part's
+    bounding box is tested against the footprint's first. ``cuts`` is scratch of ``v1 - v0 + 2``."""
+    top = np.float64(box[4])
     dz = q[2] - p[2]
     ta, tb = 0.0, 1.0
     if dz > 0.0:
@@ -389,6 +391,8 @@ def _hits_prism(p, q, verts, v0, v1, top, cuts):
         return False
     ax, ay = p[0] + ta * (q[0] - p[0]), p[1] + ta * (q[1] - p[1])
     bx, by = p[0] + tb * (q[0] - p[0]), p[1] + tb * (q[1] - p[1])
+    if max(ax, bx) <= box[0] or min(ax, bx) >= box[2] or max(ay, by) <= box[1] or min(ay, by) >= box[3]:
+        return False
     ex, ey = bx - ax, by - ay
     n = 0
     cuts[n] = 0.0
@@ -437,7 +441,7 @@ def _leg_blocked(p, q, verts, offsets, boxes, grid, start, items, tops, stamp, t
     )
     for m in range(n):
         j = found[m]
-        if _hits_prism(p, q, verts, offsets[j], offsets[j + 1], np.float64(boxes[j, 4]), cuts):
+        if _hits_prism(p, q, verts, offsets[j], offsets[j + 1], boxes[j], cuts):
             return True
     return False
 

@@ -1,0 +1,107 @@
+"""Cost per pair of the world model on footprint polygons as the city grows, at equal area.
+
+Prints one JSON object per line (``"benchmark": "polygon_world"``): pairs per second of
+``World.terms`` on one thread for random cities of ``--buildings`` buildings on 1 km^2, each box of
+``Scene.random`` (sides scaled by ``sqrt(60 / n)``, so the built fraction stays about 10 %) turned
+by a random angle about its centre and shrunk to stay inside its box (so no two overlap), users at
+street level (1.5 m), UAVs in [0, 1000]^2 x [250, 750] m; the world of the polygon kernel
+(``diffraction: deygout``, the ground ray, foliage, shadowing; no wall rays, no UTD). Beside it the
+same cities unturned through the box kernel (``"kernel": "box"``, same options), which tests every
+building taller than a pair's lower end, so that the index's effect shows in one run. With
+``--scene FILE`` (e.g. an ``import-scene`` crop) that scene is measured too.
+
+    python benchmarks/polygon_world.py [--buildings 60 250 1000 2000] [--pairs 100000] [--scene munich.parquet]
+
+Speed is measured here, never asserted in tests; the best of ``--repeats`` runs is reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+import numpy as np
+
+from ckmtool.channel import ChannelOptions, ChannelParams, World
+from ckmtool.scene import Scene, SceneParams
+
+OPTIONS = ChannelOptions(diffraction="deygout", wall_reflections=False, ground_reflection=True)
+
+
+def turned_city(n: int, seed: int = 0) -> tuple[Scene, Scene]:
+    """``(boxes, turned)``: a random box city of ``n`` buildings and the same with every box turned."""
+    scale = math.sqrt(60.0 / n)
+    params = SceneParams(n_buildings=n, building_side_m=(20.0 * scale, 60.0 * scale), keep_clear_m=50.0)
+    boxes = Scene.random(params, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed + 1)
+    recs = []
+    for x0, y0, x1, y1, h in boxes.buildings:
+        a, b = x1 - x0, y1 - y0
+        th = rng.uniform(0.0, math.pi / 2)
+        c, s = math.cos(th), math.sin(th)
+        k = min(a / (a * c + b * s), b / (a * s + b * c)) * 0.999  # the turned box stays inside its box
+        corners = np.array([[-a, -b], [a, -b], [a, b], [-a, b]]) * (k / 2)
+        ring = corners @ np.array([[c, s], [-s, c]]) + [(x0 + x1) / 2, (y0 + y1) / 2]
+        recs.append({"footprint_m": ring, "height_m": h})
+    return boxes, Scene(buildings=recs, plants=boxes.plants, size_m=boxes.size_m, seed=boxes.seed)
+
+
+def _rate(scene: Scene, uav, gu, repeats: int) -> tuple[float, float]:
+    world = World(scene, options=OPTIONS, params=ChannelParams(workers=1))
+    world.terms(uav[:100], gu[:100])  # compiles on a first run (numba cache) and builds the model
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        terms = world.terms(uav, gu)
+        best = min(best, time.perf_counter() - t)
+    return len(uav) / best, float(terms.los.mean())
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--buildings", type=int, nargs="+", default=[60, 250, 1000, 2000])
+    ap.add_argument("--pairs", type=int, default=100_000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--scene", default=None, help="also measure this scene file (e.g. an imported crop)")
+    args = ap.parse_args(argv)
+    cases = [(f"random_turned_{n}", *turned_city(n)) for n in args.buildings]
+    if args.scene:
+        cases.append((args.scene, None, Scene.from_file(args.scene)))
+    for name, boxes, scene in cases:
+        rng = np.random.default_rng(1)
+        lx, ly, _ = scene.size_m
+        uav = np.column_stack(
+            [
+                rng.uniform(0, lx, args.pairs),
+                rng.uniform(0, ly, args.pairs),
+                rng.uniform(250, 750, args.pairs),
+            ]
+        )
+        gu = scene.sample_ground_users(args.pairs, rng, height_m=(1.5, 1.5))
+        rows = [("polygon", scene)] + ([("box", boxes)] if boxes is not None else [])
+        for kernel, sc in rows:
+            rate, los = _rate(sc, uav, gu, args.repeats)
+            print(
+                json.dumps(
+                    {
+                        "benchmark": "polygon_world",
+                        "city": name,
+                        "kernel": kernel,
+                        "buildings": sc.n_buildings,
+                        "area_km2": round(lx * ly / 1e6, 3),
+                        "users": "street_1.5m",
+                        "n_pairs": args.pairs,
+                        "workers": 1,
+                        "pairs_per_s": round(rate),
+                        "us_per_pair": round(1e6 / rate, 3),
+                        "los_fraction": round(los, 4),
+                    }
+                ),
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
