@@ -121,14 +121,11 @@ def test_rotating_everything_changes_nothing():
         assert np.quantile(d, 0.999) < 1e-3 and d.max() < 0.1
 
 
-def test_rays_written_for_boxes_are_refused_on_polygons():
+def test_utd_rays_are_refused_on_polygons():
     scene = Scene(
         buildings=[{"footprint_m": [[10, 10], [30, 12], [20, 30]], "height_m": 20}], size_m=(100, 100, 100)
     )
-    for options in (
-        ChannelOptions(),
-        ChannelOptions(diffraction="deygout", wall_reflections=True, ground_reflection=False),
-    ):
+    for options in (ChannelOptions(), ChannelOptions(diffraction="utd", wall_reflections=False)):
         with pytest.raises(UserError, match="footprint polygons takes"):
             World(scene, F_HZ, options=options).terms([[0, 0, 50.0]], [[50, 50, 1.5]])
 
@@ -167,3 +164,59 @@ def test_ground_ray_on_polygons():
     b = World(polys, F_HZ, options=options).terms(uav[keep], gu[keep])
     assert (a.reflection_db > 0).sum() > 1000
     np.testing.assert_array_equal(a.reflection_db, b.reflection_db)
+
+
+def test_wall_ray_off_a_rotated_wall_by_hand():
+    """A 300 m wall (2 m thick, 60 m tall) along a line at 30 degrees; the UAV 50 m and the user 30 m
+    in front of its face, 100 m apart along it, at 40 m and 1.5 m. Image method in the wall's frame:
+    d_r = sqrt((50 + 30)^2 + 100^2 + 38.5^2), sin psi = 80 / d_r, and the ray adds
+    |Gamma(psi)|^2 (lambda / (4 pi d_r))^2 to the free-space power of the clear direct ray."""
+    from ckmtool.channel import ChannelParams
+    from ckmtool.channel.formulas import ground_reflection_coefficient
+
+    th = math.radians(30.0)
+    t_hat, n_hat = np.array([math.cos(th), math.sin(th)]), np.array([-math.sin(th), math.cos(th)])
+    o = np.array([500.0, 500.0])
+    face = o + 1.0 * n_hat  # the wall's centre line through o, its face 1 m off
+    wall = [o + a * t_hat + b * n_hat for a, b in ((-150, -1), (150, -1), (150, 1), (-150, 1))]
+    scene = Scene(buildings=[{"footprint_m": np.array(wall), "height_m": 60.0}], size_m=(1000, 1000, 750))
+    uav = np.r_[face + 50 * n_hat - 50 * t_hat, 40.0]
+    gu = np.r_[face + 30 * n_hat + 50 * t_hat, 1.5]
+    options = ChannelOptions(
+        diffraction="deygout",
+        wall_reflections=True,
+        ground_reflection=False,
+        shadowing=False,
+        vegetation=False,
+    )
+    terms = World(scene, F_HZ, options=options).terms(uav, gu)
+    d = math.sqrt(20.0**2 + 100.0**2 + 38.5**2)
+    d_r = math.sqrt(80.0**2 + 100.0**2 + 38.5**2)
+    gamma2 = float(ground_reflection_coefficient(math.asin(80.0 / d_r), F_HZ, ChannelParams().wall_material))
+    expected = 10 * math.log10(1 + gamma2 * (d / d_r) ** 2)
+    assert terms.los[0] and terms.diffraction_db[0] == 0.0
+    assert terms.reflection_db[0] == pytest.approx(expected, abs=1e-6)
+    assert expected > 0.05
+
+
+def test_wall_and_ground_rays_of_boxes_as_polygons_match_the_box_kernel():
+    """Within 1e-3 dB on every pair (the rays are float64; the direct path's float32 rounding enters
+    through the geometric power the wall rays are added to)."""
+    scene = Scene.random(SceneParams(), np.random.default_rng(1))
+    recs = [
+        {"footprint_m": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]], "height_m": h, "material": "concrete"}
+        for x0, y0, x1, y1, h in scene.buildings
+    ]
+    polys = Scene(buildings=recs, plants=scene.plants, size_m=scene.size_m, seed=scene.seed)
+    rng = np.random.default_rng(29)
+    n = 4000
+    uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
+    gu = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(0, 250, n)]
+    gu[: n // 2, 2] = 1.5
+    keep = ~scene.inside_building(gu)
+    options = ChannelOptions(diffraction="deygout", wall_reflections=True, ground_reflection=True)
+    a = World(scene, F_HZ, options=options).terms(uav[keep], gu[keep])
+    b = World(polys, F_HZ, options=options).terms(uav[keep], gu[keep])
+    assert (a.reflection_db > 0).sum() > 1000
+    assert np.abs(a.reflection_db - b.reflection_db).max() < 1e-3
+    assert np.abs(a.gain_db - b.gain_db).max() < 1e-3

@@ -284,7 +284,7 @@ def evaluate(
         refl = _reflection_db(model, uav, gu, out["los"], frequency_hz)
         out["reflection_db"] = refl
         out["gain_db"] += refl
-    if options.wall_reflections and n and len(model.buildings[0]):
+    if options.wall_reflections and n and scene.n_buildings:
         # R = 10 log10((P_geo (1 + ground) + P_walls) / P_geo): every reflected ray added in power;
         # only the pairs that have a wall ray change
         wall = _wall_power(model, uav, gu, frequency_hz)
@@ -297,13 +297,10 @@ def evaluate(
     return out
 
 
-POLYGON_OPTIONS = {
-    "diffraction": ("epstein", "deygout"),
-    "wall_reflections": (False,),
-}
+POLYGON_OPTIONS = {"diffraction": ("epstein", "deygout")}
 """What the world model computes on a scene of footprint polygons: the direct path (LoS, the
-knife edges by Epstein-Peterson or Deygout, foliage, shadowing) and the ground ray. The UTD edge
-rays and the wall rays are written for boxes."""
+knife edges by Epstein-Peterson or Deygout, foliage, shadowing), the ground ray and the wall rays.
+The UTD edge rays are written for boxes."""
 
 
 def _check_polygon_options(options: ChannelOptions) -> None:
@@ -313,7 +310,7 @@ def _check_polygon_options(options: ChannelOptions) -> None:
             raise UserError(
                 f"the world model on footprint polygons takes {name} = "
                 f"{' or '.join(map(str, allowed))}, got {value!r}; set base.channel.{name} "
-                "(the UTD edge rays and the wall rays are computed on box scenes only)"
+                "(the UTD edge rays are computed on box scenes only)"
             )
 
 
@@ -346,16 +343,27 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
     """
     from ckmtool.channel import _reflections
 
-    b = model.boxes  # unmirrored, tallest first
     uav = np.ascontiguousarray(uav, dtype=float)
     gu = np.ascontiguousarray(gu, dtype=float)
     out = np.zeros(len(uav))
-    grid = model.footprint_grid()
+    if model.polygons is not None:
+        from ckmtool.channel import _polygon_direct
 
-    def search(sl):
-        pair, spec, d_r, sin_psi = _reflections.candidates(uav[sl], gu[sl], b)
-        clear = _reflections.legs_clear(uav[sl], gu[sl], pair, spec, b, *grid)
-        return pair + sl.start, d_r, sin_psi, clear
+        verts64 = model.verts.astype(float)
+
+        def search(sl):
+            pair, d_r, sin_psi = _polygon_direct.wall_rays(
+                uav[sl], gu[sl], verts64, model.offsets, model.polygons, *model.polygon_index
+            )
+            return pair + sl.start, d_r, sin_psi, np.ones(len(pair), bool)
+    else:
+        b = model.boxes  # unmirrored, tallest first
+        grid = model.footprint_grid()
+
+        def search(sl):
+            pair, spec, d_r, sin_psi = _reflections.candidates(uav[sl], gu[sl], b)
+            clear = _reflections.legs_clear(uav[sl], gu[sl], pair, spec, b, *grid)
+            return pair + sl.start, d_r, sin_psi, clear
 
     found = _map_slices(search, len(uav), model.params, 8192)
     pair, d_r, sin_psi, clear = (np.concatenate(x) for x in zip(*found, strict=True))

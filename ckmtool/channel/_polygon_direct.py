@@ -493,3 +493,108 @@ def ground_rays(uav, gu, los, verts, offsets, boxes, grid, start, items, min_dis
         ratio[m] = max(dist, min_distance_m) / max(np.hypot(dh, zs), min_distance_m)
         m += 1
     return pair[:m], psi[:m], ratio[:m]
+
+
+# ------------------------------------------------------------------------------------ wall rays
+WALL_OFFSET_M = 0.01
+"""The specular point is moved this far off its wall (outwards) for the legs' test, as for boxes. [m]"""
+
+
+@njit(cache=True, nogil=True)
+def wall_rays(uav, gu, verts, offsets, boxes, grid, start, items):
+    """Every (pair, wall) of the prisms with a clear first-order specular reflection, as
+    :func:`ckmtool.channel._reflections.candidates` and ``legs_clear`` for boxes.
+
+    A wall is an edge ``p -> q`` of a counter-clockwise footprint, its outward normal ``n`` (the
+    edge turned clockwise). It reflects a pair iff both ends lie in front of it (``du = n . (u - p)
+    > 0``, ``dg = n . (g - p) > 0``), the specular point -- at the fraction ``du / (du + dg)`` from
+    the UAV towards the user's image -- lies on the edge (its coordinate along the edge, ``(dg u_t +
+    du g_t) / (du + dg)``, in ``[0, |q - p|]``) and not above the roof, and both legs miss every
+    prism. Returns ``(pair [m], d_r [m], sin_psi [m])``: the reflected length ``sqrt((du + dg)^2 +
+    (g_t - u_t)^2 + (g_z - u_z)^2)`` and the sine of the grazing angle ``(du + dg) / d_r``.
+    Every wall of every building at least as tall as the pair's lower end is examined (like the
+    box search: a reflection needs no proximity).
+    """
+    n = uav.shape[0]
+    nb = boxes.shape[0]
+    cap = max(16, n // 4)
+    pair = np.empty(cap, np.int64)
+    d_r = np.empty(cap)
+    sin_psi = np.empty(cap)
+    stamp = np.full(max(nb, 1), -1, np.int64)
+    found = np.empty(max(nb, 1), np.int64)
+    tops = boxes[:, 4].copy() if nb else np.zeros(1, np.float32)
+    kmax = 0
+    for j in range(nb):
+        kmax = max(kmax, offsets[j + 1] - offsets[j])
+    cuts = np.empty(kmax + 2)
+    tag = 0
+    m = 0
+    for i in range(n):
+        ex, ey, ez = uav[i, 0], uav[i, 1], uav[i, 2]
+        fx, fy, fz = gu[i, 0], gu[i, 1], gu[i, 2]
+        zl = min(ez, fz)
+        for j in range(nb):
+            top = np.float64(boxes[j, 4])
+            if top < zl:
+                break  # tallest first
+            v0, v1 = offsets[j], offsets[j + 1]
+            k = v1 - v0
+            for c in range(k):
+                d = c + 1 if c + 1 < k else 0
+                px, py = verts[v0 + c, 0], verts[v0 + c, 1]
+                tx, ty = verts[v0 + d, 0] - px, verts[v0 + d, 1] - py
+                length = np.sqrt(tx * tx + ty * ty)
+                if length <= 0.0:
+                    continue
+                tx, ty = tx / length, ty / length
+                nx, ny = ty, -tx  # outward for a counter-clockwise ring
+                du = nx * (ex - px) + ny * (ey - py)
+                dg = nx * (fx - px) + ny * (fy - py)
+                if not (du > 0.0 and dg > 0.0):
+                    continue
+                s_ = du + dg
+                if ez * dg + fz * du > top * s_:  # the specular point above the roof
+                    continue
+                ut = tx * (ex - px) + ty * (ey - py)
+                gt = tx * (fx - px) + ty * (fy - py)
+                w_s = ut * dg + gt * du
+                if w_s < 0.0 or w_s > length * s_:
+                    continue
+                t = du / s_
+                w = ut + t * (gt - ut)
+                spec = (
+                    px + w * tx + WALL_OFFSET_M * nx,
+                    py + w * ty + WALL_OFFSET_M * ny,
+                    ez + t * (fz - ez),
+                )
+                u, g = (ex, ey, ez), (fx, fy, fz)
+                if _leg_blocked(
+                    u, spec, verts, offsets, boxes, grid, start, items, tops, stamp, tag, found, cuts
+                ):
+                    tag += 1
+                    continue
+                if _leg_blocked(
+                    spec, g, verts, offsets, boxes, grid, start, items, tops, stamp, tag + 1, found, cuts
+                ):
+                    tag += 2
+                    continue
+                tag += 2
+                if m == cap:
+                    cap *= 2
+                    pair = _grow1(pair, cap)
+                    d_r = _grow1(d_r, cap)
+                    sin_psi = _grow1(sin_psi, cap)
+                dist = np.sqrt(s_ * s_ + (gt - ut) ** 2 + (fz - ez) ** 2)
+                pair[m] = i
+                d_r[m] = dist
+                sin_psi[m] = s_ / dist
+                m += 1
+    return pair[:m], d_r[:m], sin_psi[:m]
+
+
+@njit(cache=True, nogil=True)
+def _grow1(x, cap):
+    out = np.empty(cap, x.dtype)
+    out[: len(x)] = x
+    return out

@@ -205,9 +205,13 @@ class World:
             bound = bound + MAX_REFLECTION_DB
         if options.wall_reflections:
             # each wall ray is longer than the direct one and |Gamma| <= 1; an end outside a box sees
-            # at most 2 of its walls from outside, so P_walls <= 2 n_buildings P_FS(d_min)
+            # at most 2 of its walls from outside, so P_walls <= 2 n_buildings P_FS(d_min); a
+            # polygon may show an end more of its walls: every wall is counted
             base = 10.0 ** ((MAX_REFLECTION_DB if options.ground_reflection else 0.0) / 10.0)
-            extra = 2.0 * self.scene.n_buildings
+            scene = self.scene
+            extra = (
+                2.0 * scene.n_buildings if scene.is_boxes else float(sum(len(p) for p in scene.footprints))
+            )
             bound = bound + 10.0 * np.log10(1.0 + extra / base) if extra else bound
         return bound
 
