@@ -9,7 +9,6 @@ import pytest
 from ckmtool.channel import World
 from ckmtool.channel.formulas import knife_edge_loss_db
 from ckmtool.channel.params import ChannelOptions
-from ckmtool.errors import UserError
 from ckmtool.scene import Scene, SceneParams
 from ckmtool.units import wavelength_m
 
@@ -121,13 +120,67 @@ def test_rotating_everything_changes_nothing():
         assert np.quantile(d, 0.999) < 1e-3 and d.max() < 0.1
 
 
-def test_utd_rays_are_refused_on_polygons():
+def test_utd_ray_round_a_sharp_corner_by_hand():
+    """A 700 m tall triangular prism A(0, 0) B(100, 0) C(50, 300): its tip C has an interior angle
+    of 18.9 deg, so n = 1 + turn / pi = 1.895 (not a box's 1.5). The UAV (20, 280, 10) and the user
+    (80, 280, 10) see each other through the tip only round C (the rays round A and B cross the
+    prism, the roof rays are 1.4 km long): the diffraction loss is that of the one UTD ray by the
+    float64 reference ckmtool.channel.formulas.wedge_diffraction_power at the Keller point
+    (50, 300, 10), within the 0.04 dB the ray search leaves by design."""
+    from ckmtool.channel import ChannelParams
+    from ckmtool.channel.formulas import wedge_diffraction_power
+    from ckmtool.channel.materials import complex_permittivity
+
     scene = Scene(
-        buildings=[{"footprint_m": [[10, 10], [30, 12], [20, 30]], "height_m": 20}], size_m=(100, 100, 100)
+        buildings=[{"footprint_m": [[0, 0], [100, 0], [50, 300]], "height_m": 700.0}],
+        size_m=(1000, 1000, 750),
     )
-    for options in (ChannelOptions(), ChannelOptions(diffraction="utd", wall_reflections=False)):
-        with pytest.raises(UserError, match="footprint polygons takes"):
-            World(scene, F_HZ, options=options).terms([[0, 0, 50.0]], [[50, 50, 1.5]])
+    options = ChannelOptions(
+        diffraction="utd", wall_reflections=False, ground_reflection=False, shadowing=False, vegetation=False
+    )
+    uav, gu = np.array([20.0, 280.0, 10.0]), np.array([80.0, 280.0, 10.0])
+    terms = World(scene, F_HZ, options=options).terms(uav, gu)
+    q = np.array([50.0, 300.0, 10.0])
+    s1, s2 = np.linalg.norm(q - uav), np.linalg.norm(gu - q)
+    ki, ko = (q - uav) / s1, (gu - q) / s2
+    t_prev, t_next = (
+        np.array([-50.0, 300.0]) / math.hypot(50, 300),
+        np.array([-50.0, -300.0]) / math.hypot(50, 300),
+    )
+    n0, nn = np.r_[t_prev[1], -t_prev[0], 0.0], np.r_[t_next[1], -t_next[0], 0.0]
+    turn = math.atan2(t_prev[0] * t_next[1] - t_prev[1] * t_next[0], t_prev @ t_next)
+    n = 1.0 + turn / math.pi
+    assert n == pytest.approx(1.8949, abs=1e-4)
+    eta = complex_permittivity(ChannelParams().wall_material, F_HZ)
+    power = float(
+        wedge_diffraction_power(ki, ko, np.array([0.0, 0.0, 1.0]), n0, nn, s1, s2, wavelength_m(F_HZ), eta, n)
+    )
+    expected = -10 * math.log10(power * (60.0 / (s1 + s2)) ** 2)
+    assert not terms.los[0]
+    assert terms.diffraction_db[0] == pytest.approx(expected, abs=0.04)
+
+
+def test_project_world_of_boxes_as_polygons_matches_the_box_kernel():
+    """The default world (UTD, wall and ground rays) on a random city's boxes given as polygons:
+    the box kernel's gains within 1e-3 dB on 99.9 % of the pairs and 0.1 dB on all."""
+    scene = Scene.random(SceneParams(), np.random.default_rng(2))
+    recs = [
+        {"footprint_m": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]], "height_m": h, "material": "concrete"}
+        for x0, y0, x1, y1, h in scene.buildings
+    ]
+    polys = Scene(buildings=recs, plants=scene.plants, size_m=scene.size_m, seed=scene.seed)
+    rng = np.random.default_rng(31)
+    n = 3000
+    uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
+    gu = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(0, 250, n)]
+    gu[: n // 2, 2] = 1.5
+    keep = ~scene.inside_building(gu)
+    a = World(scene, F_HZ).terms(uav[keep], gu[keep])
+    b = World(polys, F_HZ).terms(uav[keep], gu[keep])
+    np.testing.assert_array_equal(a.los, b.los)
+    d = np.abs(a.gain_db - b.gain_db)
+    assert (~a.los).sum() > 500
+    assert np.quantile(d, 0.999) < 1e-3 and d.max() < 0.1
 
 
 def test_ground_ray_on_polygons():

@@ -24,7 +24,6 @@ from ckmtool.channel.formulas import (
 from ckmtool.channel.materials import complex_permittivity
 from ckmtool.channel.params import ChannelOptions, ChannelParams
 from ckmtool.channel.shadowing import _table_for
-from ckmtool.errors import UserError
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db, wavelength_m
 
@@ -253,8 +252,6 @@ def evaluate(
     shadowing, vegetation = options.shadowing, options.vegetation
     diffraction = options.diffraction
     n = len(uav)
-    if not scene.is_boxes:
-        _check_polygon_options(options)
     if cached:
         model = _model_for(scene, float(frequency_hz), params, bool(shadowing))
     else:
@@ -272,7 +269,7 @@ def evaluate(
             frequency_hz=frequency_hz,
             deygout=deygout,
         )
-    if diffraction == "utd" and n and len(model.buildings[0]):
+    if diffraction == "utd" and n and scene.n_buildings:
         # the clear single-edge UTD rays replace the knife edges where a pair has one
         rows = np.flatnonzero(~out["los"])
         power = np.minimum(_utd_edge_power(model, uav, gu, rows), 1.0)  # NLoS: at most free space
@@ -295,23 +292,6 @@ def evaluate(
         out["gain_db"][hit] += refl - out["reflection_db"][hit]
         out["reflection_db"][hit] = refl
     return out
-
-
-POLYGON_OPTIONS = {"diffraction": ("epstein", "deygout")}
-"""What the world model computes on a scene of footprint polygons: the direct path (LoS, the
-knife edges by Epstein-Peterson or Deygout, foliage, shadowing), the ground ray and the wall rays.
-The UTD edge rays are written for boxes."""
-
-
-def _check_polygon_options(options: ChannelOptions) -> None:
-    for name, allowed in POLYGON_OPTIONS.items():
-        value = getattr(options, name)
-        if value not in allowed:
-            raise UserError(
-                f"the world model on footprint polygons takes {name} = "
-                f"{' or '.join(map(str, allowed))}, got {value!r}; set base.channel.{name} "
-                "(the UTD edge rays are computed on box scenes only)"
-            )
 
 
 def _map_slices(fn, n: int, params: ChannelParams, min_rows: int) -> list:
@@ -392,14 +372,33 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
     """
     from ckmtool.channel import _edges
 
-    b = model.boxes  # unmirrored, tallest first
     uav = np.ascontiguousarray(uav, dtype=float)
     gu = np.ascontiguousarray(gu, dtype=float)
-    grid = model.footprint_grid()
     k, eta = 2.0 * np.pi / model.lam, complex(model.wall_eta)
+    if model.polygons is not None:
+        from ckmtool.channel import _polygon_edges
 
-    def search(sl):
-        return _edges.edge_power(uav, gu, rows[sl], b, *grid, k, eta, EDGE_MIN_POWER)
+        verts64 = model.verts.astype(float)
+
+        def search(sl):
+            return _polygon_edges.edge_power(
+                uav,
+                gu,
+                rows[sl],
+                verts64,
+                model.offsets,
+                model.polygons,
+                *model.polygon_index,
+                k,
+                eta,
+                EDGE_MIN_POWER,
+            )
+    else:
+        b = model.boxes  # unmirrored, tallest first
+        grid = model.footprint_grid()
+
+        def search(sl):
+            return _edges.edge_power(uav, gu, rows[sl], b, *grid, k, eta, EDGE_MIN_POWER)
 
     return np.concatenate(_map_slices(search, len(rows), model.params, 256))
 
