@@ -4,13 +4,14 @@ Prints one JSON object per line (``"benchmark": "polygon_world"``): pairs per se
 ``World.terms`` on one thread for random cities of ``--buildings`` buildings on 1 km^2, each box of
 ``Scene.random`` (sides scaled by ``sqrt(60 / n)``, so the built fraction stays about 10 %) turned
 by a random angle about its centre and shrunk to stay inside its box (so no two overlap), users at
-street level (1.5 m), UAVs in [0, 1000]^2 x [250, 750] m; the world of the polygon kernel
-(``diffraction: deygout``, the ground ray, foliage, shadowing; no wall rays, no UTD). Beside it the
-same cities unturned through the box kernel (``"kernel": "box"``, same options), which tests every
-building taller than a pair's lower end, so that the index's effect shows in one run. With
-``--scene FILE`` (e.g. an ``import-scene`` crop) that scene is measured too.
+street level (1.5 m), UAVs in [0, 1000]^2 x [250, 750] m, for two worlds: ``"knife"`` (the direct
+path with Deygout's knife edges, the ground ray, foliage, shadowing; ``--pairs`` pairs) and
+``"project"`` (``base.channel``: with the wall rays and the single-edge UTD rays; ``--project-pairs``
+pairs, fewer, because its ray searches examine every wall and edge of the city). Beside each, the
+same cities unturned through the box kernel (``"kernel": "box"``), so that the two scale in one run.
+With ``--scene FILE`` (e.g. an ``import-scene`` crop) that scene is measured too.
 
-    python benchmarks/polygon_world.py [--buildings 60 250 1000 2000] [--pairs 100000] [--scene munich.parquet]
+    python benchmarks/polygon_world.py [--buildings 60 250 1000 2000] [--pairs 100000] [--project-pairs 5000] [--scene munich.parquet]
 
 Speed is measured here, never asserted in tests; the best of ``--repeats`` runs is reported.
 """
@@ -27,7 +28,10 @@ import numpy as np
 from ckmtool.channel import ChannelOptions, ChannelParams, World
 from ckmtool.scene import Scene, SceneParams
 
-OPTIONS = ChannelOptions(diffraction="deygout", wall_reflections=False, ground_reflection=True)
+WORLDS = {
+    "knife": ChannelOptions(diffraction="deygout", wall_reflections=False, ground_reflection=True),
+    "project": ChannelOptions(),
+}
 
 
 def turned_city(n: int, seed: int = 0) -> tuple[Scene, Scene]:
@@ -48,8 +52,8 @@ def turned_city(n: int, seed: int = 0) -> tuple[Scene, Scene]:
     return boxes, Scene(buildings=recs, plants=boxes.plants, size_m=boxes.size_m, seed=boxes.seed)
 
 
-def _rate(scene: Scene, uav, gu, repeats: int) -> tuple[float, float]:
-    world = World(scene, options=OPTIONS, params=ChannelParams(workers=1))
+def _rate(scene: Scene, options: ChannelOptions, uav, gu, repeats: int) -> tuple[float, float]:
+    world = World(scene, options=options, params=ChannelParams(workers=1))
     world.terms(uav[:100], gu[:100])  # compiles on a first run (numba cache) and builds the model
     best = np.inf
     for _ in range(repeats):
@@ -63,6 +67,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--buildings", type=int, nargs="+", default=[60, 250, 1000, 2000])
     ap.add_argument("--pairs", type=int, default=100_000)
+    ap.add_argument("--project-pairs", type=int, default=5_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--scene", default=None, help="also measure this scene file (e.g. an imported crop)")
     args = ap.parse_args(argv)
@@ -72,35 +77,33 @@ def main(argv=None) -> None:
     for name, boxes, scene in cases:
         rng = np.random.default_rng(1)
         lx, ly, _ = scene.size_m
-        uav = np.column_stack(
-            [
-                rng.uniform(0, lx, args.pairs),
-                rng.uniform(0, ly, args.pairs),
-                rng.uniform(250, 750, args.pairs),
-            ]
-        )
-        gu = scene.sample_ground_users(args.pairs, rng, height_m=(1.5, 1.5))
-        rows = [("polygon", scene)] + ([("box", boxes)] if boxes is not None else [])
-        for kernel, sc in rows:
-            rate, los = _rate(sc, uav, gu, args.repeats)
-            print(
-                json.dumps(
-                    {
-                        "benchmark": "polygon_world",
-                        "city": name,
-                        "kernel": kernel,
-                        "buildings": sc.n_buildings,
-                        "area_km2": round(lx * ly / 1e6, 3),
-                        "users": "street_1.5m",
-                        "n_pairs": args.pairs,
-                        "workers": 1,
-                        "pairs_per_s": round(rate),
-                        "us_per_pair": round(1e6 / rate, 3),
-                        "los_fraction": round(los, 4),
-                    }
-                ),
-                flush=True,
-            )
+        n = max(args.pairs, args.project_pairs)
+        uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(250, 750, n)])
+        gu = scene.sample_ground_users(n, rng, height_m=(1.5, 1.5))
+        for world, options in WORLDS.items():
+            m = args.pairs if world == "knife" else args.project_pairs
+            rows = [("polygon", scene)] + ([("box", boxes)] if boxes is not None else [])
+            for kernel, sc in rows:
+                rate, los = _rate(sc, options, uav[:m], gu[:m], args.repeats)
+                print(
+                    json.dumps(
+                        {
+                            "benchmark": "polygon_world",
+                            "city": name,
+                            "world": world,
+                            "kernel": kernel,
+                            "buildings": sc.n_buildings,
+                            "area_km2": round(lx * ly / 1e6, 3),
+                            "users": "street_1.5m",
+                            "n_pairs": m,
+                            "workers": 1,
+                            "pairs_per_s": round(rate),
+                            "us_per_pair": round(1e6 / rate, 3),
+                            "los_fraction": round(los, 4),
+                        }
+                    ),
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":
