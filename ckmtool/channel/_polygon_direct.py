@@ -424,25 +424,44 @@ def _hits_prism(p, q, verts, v0, v1, box, cuts):
 
 @njit(cache=True, nogil=True)
 def _leg_blocked(p, q, verts, offsets, boxes, grid, start, items, tops, stamp, tag, found, cuts):
-    n = _near_buildings(
-        np.float32(p[0]),
-        np.float32(p[1]),
-        np.float32(q[0]),
-        np.float32(q[1]),
-        np.float32(0.01),
-        np.float32(min(p[2], q[2]) - 1.0),
-        tops,
-        grid,
-        start,
-        items,
-        stamp,
-        tag,
-        found,
-    )
-    for m in range(n):
-        j = found[m]
-        if _hits_prism(p, q, verts, offsets[j], offsets[j + 1], boxes[j], cuts):
-            return True
+    """Whether the segment ``p -> q`` passes through a prism: the grid cells along its horizontal
+    projection (column by column from ``p``'s end), each listed building taller than the segment's
+    lower end tested once (``stamp``, ``tag``) as it is met, stopping at the first hit. ``found`` is
+    unused (the signature of the direct path's search)."""
+    gx0, gy0, cell, nx, ny = grid[0], grid[1], grid[2], np.int64(grid[3]), np.int64(grid[4])
+    floor = min(p[2], q[2])
+    ax, ay, bx, by = p[0], p[1], q[0], q[1]
+    dx = bx - ax
+    grow = 0.01
+    c_a = min(max(np.int64(np.floor((ax - gx0) / cell)), 0), nx - 1)
+    c_b = min(max(np.int64(np.floor((bx - gx0) / cell)), 0), nx - 1)
+    step = 1 if c_b >= c_a else -1
+    xl, xh = min(ax, bx), max(ax, bx)
+    cx = c_a
+    while True:
+        lo = max(gx0 + cx * cell - grow, xl)
+        hi = min(gx0 + (cx + 1) * cell + grow, xh)
+        if lo <= hi:
+            if abs(dx) > 1e-9:
+                ya = ay + (lo - ax) / dx * (by - ay)
+                yb = ay + (hi - ax) / dx * (by - ay)
+            else:
+                ya, yb = ay, by
+            yl, yh = min(ya, yb) - grow, max(ya, yb) + grow
+            r0 = max(np.int64(np.floor((yl - gy0) / cell)), 0)
+            r1 = min(np.int64(np.floor((yh - gy0) / cell)), ny - 1)
+            for cy in range(r0, r1 + 1):
+                c = cx * ny + cy
+                for kk in range(start[c], start[c + 1]):
+                    j = items[kk]
+                    if stamp[j] == tag or not tops[j] > floor:
+                        continue
+                    stamp[j] = tag
+                    if _hits_prism(p, q, verts, offsets[j], offsets[j + 1], boxes[j], cuts):
+                        return True
+        if cx == c_b:
+            break
+        cx += step
     return False
 
 
@@ -569,17 +588,15 @@ def wall_rays(uav, gu, verts, offsets, boxes, grid, start, items):
                     ez + t * (fz - ez),
                 )
                 u, g = (ex, ey, ez), (fx, fy, fz)
-                if _leg_blocked(
-                    u, spec, verts, offsets, boxes, grid, start, items, tops, stamp, tag, found, cuts
-                ):
-                    tag += 1
-                    continue
-                if _leg_blocked(
-                    spec, g, verts, offsets, boxes, grid, start, items, tops, stamp, tag + 1, found, cuts
-                ):
-                    tag += 2
-                    continue
+                # the user's leg first: shorter, and blocked more often than the UAV's
+                blocked = _leg_blocked(
+                    g, spec, verts, offsets, boxes, grid, start, items, tops, stamp, tag, found, cuts
+                ) or _leg_blocked(
+                    u, spec, verts, offsets, boxes, grid, start, items, tops, stamp, tag + 1, found, cuts
+                )
                 tag += 2
+                if blocked:
+                    continue
                 if m == cap:
                     cap *= 2
                     pair = _grow1(pair, cap)
