@@ -219,20 +219,24 @@ def test_ground_ray_on_polygons():
     np.testing.assert_array_equal(a.reflection_db, b.reflection_db)
 
 
-def test_wall_ray_off_a_rotated_wall_by_hand():
+@pytest.mark.parametrize("material", ["", "metal", "wood"])
+def test_wall_ray_off_a_rotated_wall_by_hand(material):
     """A 300 m wall (2 m thick, 60 m tall) along a line at 30 degrees; the UAV 50 m and the user 30 m
     in front of its face, 100 m apart along it, at 40 m and 1.5 m. Image method in the wall's frame:
     d_r = sqrt((50 + 30)^2 + 100^2 + 38.5^2), sin psi = 80 / d_r, and the ray adds
-    |Gamma(psi)|^2 (lambda / (4 pi d_r))^2 to the free-space power of the clear direct ray."""
+    |Gamma(psi)|^2 (lambda / (4 pi d_r))^2 to the free-space power of the clear direct ray, Gamma of
+    the building's own material (none: ChannelParams.wall_material)."""
     from ckmtool.channel import ChannelParams
     from ckmtool.channel.formulas import ground_reflection_coefficient
+    from ckmtool.channel.materials import material_coefficients
 
     th = math.radians(30.0)
     t_hat, n_hat = np.array([math.cos(th), math.sin(th)]), np.array([-math.sin(th), math.cos(th)])
     o = np.array([500.0, 500.0])
     face = o + 1.0 * n_hat  # the wall's centre line through o, its face 1 m off
     wall = [o + a * t_hat + b * n_hat for a, b in ((-150, -1), (150, -1), (150, 1), (-150, 1))]
-    scene = Scene(buildings=[{"footprint_m": np.array(wall), "height_m": 60.0}], size_m=(1000, 1000, 750))
+    building = {"footprint_m": np.array(wall), "height_m": 60.0, "material": material}
+    scene = Scene(buildings=[building], size_m=(1000, 1000, 750))
     uav = np.r_[face + 50 * n_hat - 50 * t_hat, 40.0]
     gu = np.r_[face + 30 * n_hat + 50 * t_hat, 1.5]
     options = ChannelOptions(
@@ -245,7 +249,10 @@ def test_wall_ray_off_a_rotated_wall_by_hand():
     terms = World(scene, F_HZ, options=options).terms(uav, gu)
     d = math.sqrt(20.0**2 + 100.0**2 + 38.5**2)
     d_r = math.sqrt(80.0**2 + 100.0**2 + 38.5**2)
-    gamma2 = float(ground_reflection_coefficient(math.asin(80.0 / d_r), F_HZ, ChannelParams().wall_material))
+    coeffs = material_coefficients(material, F_HZ) if material else ChannelParams().wall_material
+    gamma2 = float(ground_reflection_coefficient(math.asin(80.0 / d_r), F_HZ, coeffs))
+    if material == "metal":
+        assert gamma2 == pytest.approx(1.0, abs=1e-3)
     expected = 10 * math.log10(1 + gamma2 * (d / d_r) ** 2)
     assert terms.los[0] and terms.diffraction_db[0] == 0.0
     assert terms.reflection_db[0] == pytest.approx(expected, abs=1e-6)

@@ -21,7 +21,7 @@ from ckmtool.channel.formulas import (
     ground_reflection_coefficient,
     weissberger_factors,
 )
-from ckmtool.channel.materials import complex_permittivity
+from ckmtool.channel.materials import complex_permittivity, material_coefficients
 from ckmtool.channel.params import ChannelOptions, ChannelParams
 from ckmtool.channel.shadowing import _table_for
 from ckmtool.scene import Scene
@@ -46,7 +46,7 @@ class _Model:
         self._grid = None
         self.polygons = None
         if not scene.is_boxes:
-            self._init_polygons(scene)
+            self._init_polygons(scene, frequency_hz)
             return
         boxes = scene.boxes("the world model")
         b = boxes[np.argsort(-boxes[:, 4], kind="stable")]
@@ -57,12 +57,23 @@ class _Model:
         # the unmirrored float32 boxes in float64, for the compiled ray loops
         self.boxes = np.ascontiguousarray(self.buildings[0], dtype=float)
 
-    def _init_polygons(self, scene: Scene) -> None:
+    def _init_polygons(self, scene: Scene, frequency_hz: float) -> None:
         """A scene of footprint polygons (:mod:`ckmtool.channel._polygon_direct`): vertices in CSR
-        form, bounding boxes and plants (float32, tallest first) and the footprints' grid."""
+        form, bounding boxes and plants (float32, tallest first), the footprints' grid, and each
+        building's wall material (its own, else ``ChannelParams.wall_material``) as P.2040
+        coefficients and complex permittivity."""
         from ckmtool.channel import _polygon_direct
 
         order = np.argsort(-scene.tops_m, kind="stable")
+        self.wall_coefficients = [
+            material_coefficients(scene.materials[j], frequency_hz)
+            if scene.materials[j]
+            else self.params.wall_material
+            for j in order
+        ]
+        self.wall_etas = np.array(
+            [complex_permittivity(c, frequency_hz) for c in self.wall_coefficients], np.complex128
+        )
         polys = [np.asarray(scene.footprints[j], dtype=np.float32) for j in order]
         self.verts = np.ascontiguousarray(np.concatenate(polys) if polys else np.zeros((0, 2)), np.float32)
         self.offsets = np.concatenate([[0], np.cumsum([len(p) for p in polys])]).astype(np.int64)
@@ -332,10 +343,10 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
         verts64 = model.verts.astype(float)
 
         def search(sl):
-            pair, d_r, sin_psi = _polygon_direct.wall_rays(
+            pair, d_r, sin_psi, which = _polygon_direct.wall_rays(
                 uav[sl], gu[sl], verts64, model.offsets, model.polygons, *model.polygon_index
             )
-            return pair + sl.start, d_r, sin_psi, np.ones(len(pair), bool)
+            return pair + sl.start, d_r, sin_psi, which
     else:
         b = model.boxes  # unmirrored, tallest first
         grid = model.footprint_grid()
@@ -349,9 +360,15 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
     pair, d_r, sin_psi, clear = (np.concatenate(x) for x in zip(*found, strict=True))
     if not len(pair):
         return out
-    gamma2 = ground_reflection_coefficient(
-        np.arcsin(np.clip(sin_psi, 0.0, 1.0)), frequency_hz, model.params.wall_material
-    )
+    psi = np.arcsin(np.clip(sin_psi, 0.0, 1.0))
+    if model.polygons is None:
+        gamma2 = ground_reflection_coefficient(psi, frequency_hz, model.params.wall_material)
+    else:  # each wall of its building's material; every polygon ray found is clear
+        which, clear = clear, np.ones(len(pair), bool)
+        gamma2 = np.empty(len(pair))
+        for coeffs in set(model.wall_coefficients):
+            rows = np.flatnonzero([model.wall_coefficients[j] == coeffs for j in which])
+            gamma2[rows] = ground_reflection_coefficient(psi[rows], frequency_hz, coeffs)
     power = np.where(clear, gamma2 * (model.lam / (4.0 * np.pi * np.maximum(d_r, _MIN_DISTANCE_M))) ** 2, 0.0)
     np.add.at(out, pair, power)
     return out
@@ -390,7 +407,7 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
                 model.polygons,
                 *model.polygon_index,
                 k,
-                eta,
+                model.wall_etas,
                 EDGE_MIN_POWER,
             )
     else:

@@ -532,12 +532,14 @@ def wall_rays(uav, gu, verts, offsets, boxes, grid, start, items):
     prism. Returns ``(pair [m], d_r [m], sin_psi [m])``: the reflected length ``sqrt((du + dg)^2 +
     (g_t - u_t)^2 + (g_z - u_z)^2)`` and the sine of the grazing angle ``(du + dg) / d_r``.
     Every wall of every building at least as tall as the pair's lower end is examined (like the
-    box search: a reflection needs no proximity).
+    box search: a reflection needs no proximity). Also returns ``which [m]``, the building of each
+    ray (its wall material).
     """
     n = uav.shape[0]
     nb = boxes.shape[0]
     cap = max(16, n // 4)
     pair = np.empty(cap, np.int64)
+    which = np.empty(cap, np.int64)
     d_r = np.empty(cap)
     sin_psi = np.empty(cap)
     stamp = np.full(max(nb, 1), -1, np.int64)
@@ -600,14 +602,16 @@ def wall_rays(uav, gu, verts, offsets, boxes, grid, start, items):
                 if m == cap:
                     cap *= 2
                     pair = _grow1(pair, cap)
+                    which = _grow1(which, cap)
                     d_r = _grow1(d_r, cap)
                     sin_psi = _grow1(sin_psi, cap)
                 dist = np.sqrt(s_ * s_ + (gt - ut) ** 2 + (fz - ez) ** 2)
                 pair[m] = i
+                which[m] = j
                 d_r[m] = dist
                 sin_psi[m] = s_ / dist
                 m += 1
-    return pair[:m], d_r[:m], sin_psi[:m]
+    return pair[:m], d_r[:m], sin_psi[:m], which[:m]
 
 
 @njit(cache=True, nogil=True)

@@ -107,10 +107,11 @@ def _roof(verts, v0, k, c, h, a, g):
 
 
 @njit(cache=True, nogil=True)
-def edge_power(uav, gu, rows, verts, offsets, boxes, grid, start, items, k, eta, min_power, rtol=0.01):
+def edge_power(uav, gu, rows, verts, offsets, boxes, grid, start, items, k, etas, min_power, rtol=0.01):
     """:func:`ckmtool.channel._edges.edge_power` for prisms (``verts`` float64, ``offsets``,
     ``boxes`` float32 bounding boxes and roofs, tallest first; ``grid, start, items`` of
-    :func:`ckmtool.channel._polygon_direct.polygon_grid`). [-, len(rows)]"""
+    :func:`ckmtool.channel._polygon_direct.polygon_grid`; ``etas [B]`` each building's complex
+    permittivity, of both faces of its wedges). [-, len(rows)]"""
     nb = boxes.shape[0]
     n_edges = 2 * offsets[nb] if nb else 1
     out = np.zeros(rows.shape[0])
@@ -123,6 +124,7 @@ def edge_power(uav, gu, rows, verts, offsets, boxes, grid, start, items, k, eta,
     cuts = np.empty(kmax + 2)
     bound = np.empty(n_edges)
     ns = np.empty(n_edges)
+    owner = np.empty(n_edges, np.int64)
     rays = np.empty((n_edges, 28))
     sid = 0
     for m in range(rows.shape[0]):
@@ -154,6 +156,7 @@ def edge_power(uav, gu, rows, verts, offsets, boxes, grid, start, items, k, eta,
                 if p >= min_power:
                     bound[n_c] = p
                     ns[n_c] = n
+                    owner[n_c] = j
                     _store(rays[n_c], q, n0, nn, ki, s1, s2, frame)
                     n_c += 1
                     left += p
@@ -173,7 +176,7 @@ def edge_power(uav, gu, rows, verts, offsets, boxes, grid, start, items, k, eta,
                 )
             ):
                 scale = (d / (s1 + s2)) ** 2
-                total += min(_wedge_power_framed(ki, frame, s1, s2, k, eta, ns[c]) * scale, 1.0)
+                total += min(_wedge_power_framed(ki, frame, s1, s2, k, etas[owner[c]], ns[c]) * scale, 1.0)
             sid += 2
         out[m] = total
     return out
