@@ -379,7 +379,7 @@ def _project_wgs84(shapes, path):
         and bounds[:, 3].max() <= 90
     ):
         raise UserError(
-            f"{path}: coordinates are not longitude/latitude in degrees (RFC 7946); for metres pass crs='metres'"
+            f"{path}: coordinates are not longitude/latitude in degrees (RFC 7946); coordinates in metres need crs 'metres' (--crs metres)"
         )
     proj = pyproj.Transformer.from_crs(
         "EPSG:4326", f"+proj=aeqd +lat_0={lat0} +lon_0={lon0} +datum=WGS84 +units=m", always_xy=True
