@@ -81,6 +81,7 @@ class _Model:
         pl = scene.plants[np.argsort(-scene.plants[:, 4], kind="stable")]
         self.plants_flat = np.ascontiguousarray(pl, np.float32)
         self.polygon_index = _polygon_direct.polygon_grid(self.polygons[:, :4].astype(float))
+        self.walls = _polygon_direct.wall_table(self.verts.astype(float), self.offsets, self.polygons)
         self.buildings = None
 
     def footprint_grid(self):
@@ -344,7 +345,7 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
 
         def search(sl):
             pair, d_r, sin_psi, which = _polygon_direct.wall_rays(
-                uav[sl], gu[sl], verts64, model.offsets, model.polygons, *model.polygon_index
+                uav[sl], gu[sl], model.walls, verts64, model.offsets, model.polygons, *model.polygon_index
             )
             return pair + sl.start, d_r, sin_psi, which
     else:

@@ -519,24 +519,55 @@ WALL_OFFSET_M = 0.01
 """The specular point is moved this far off its wall (outwards) for the legs' test, as for boxes. [m]"""
 
 
+def wall_table(verts: np.ndarray, offsets: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Every wall of the prisms as a column ``(p_x, p_y, t_x, t_y, length, n . p, t . p, top, j)``
+    of a ``[9, W]`` float64 array (``t`` the unit edge direction, ``n = (t_y, -t_x)`` its outward
+    normal, ``j`` the building; one contiguous row per quantity, which the search streams), in the
+    buildings' order (tallest first); zero-length edges left out."""
+    rows = []
+    for j in range(len(boxes)):
+        ring = np.asarray(verts[offsets[j] : offsets[j + 1]], dtype=float)
+        d = np.roll(ring, -1, axis=0) - ring
+        length = np.hypot(d[:, 0], d[:, 1])
+        keep = length > 0
+        p, d, length = ring[keep], d[keep], length[keep]
+        t = d / length[:, None]
+        n = np.column_stack([t[:, 1], -t[:, 0]])
+        rows.append(
+            np.column_stack(
+                [
+                    p,
+                    t,
+                    length,
+                    (n * p).sum(1),
+                    (t * p).sum(1),
+                    np.full(len(p), float(boxes[j, 4])),
+                    np.full(len(p), j),
+                ]
+            )
+        )
+    return np.ascontiguousarray((np.concatenate(rows) if rows else np.zeros((0, 9))).T)
+
+
 @njit(cache=True, nogil=True)
-def wall_rays(uav, gu, verts, offsets, boxes, grid, start, items):
+def wall_rays(uav, gu, walls, verts, offsets, boxes, grid, start, items):
     """Every (pair, wall) of the prisms with a clear first-order specular reflection, as
     :func:`ckmtool.channel._reflections.candidates` and ``legs_clear`` for boxes.
 
-    A wall is an edge ``p -> q`` of a counter-clockwise footprint, its outward normal ``n`` (the
-    edge turned clockwise). It reflects a pair iff both ends lie in front of it (``du = n . (u - p)
-    > 0``, ``dg = n . (g - p) > 0``), the specular point -- at the fraction ``du / (du + dg)`` from
-    the UAV towards the user's image -- lies on the edge (its coordinate along the edge, ``(dg u_t +
-    du g_t) / (du + dg)``, in ``[0, |q - p|]``) and not above the roof, and both legs miss every
-    prism. Returns ``(pair [m], d_r [m], sin_psi [m])``: the reflected length ``sqrt((du + dg)^2 +
-    (g_t - u_t)^2 + (g_z - u_z)^2)`` and the sine of the grazing angle ``(du + dg) / d_r``.
-    Every wall of every building at least as tall as the pair's lower end is examined (like the
-    box search: a reflection needs no proximity). Also returns ``which [m]``, the building of each
-    ray (its wall material).
+    A wall (a column of :func:`wall_table`) is an edge ``p -> q`` of a counter-clockwise footprint,
+    its outward normal ``n`` (the edge turned clockwise). It reflects a pair iff both ends lie in
+    front of it (``du = n . (u - p) > 0``, ``dg = n . (g - p) > 0``), the specular point -- at the
+    fraction ``du / (du + dg)`` from the UAV towards the user's image -- lies on the edge (its
+    coordinate along the edge, ``(dg u_t + du g_t) / (du + dg)``, in ``[0, |q - p|]``) and not
+    above the roof, and both legs miss every prism. Returns ``(pair [m], d_r [m], sin_psi [m],
+    which [m])``: the reflected length ``sqrt((du + dg)^2 + (g_t - u_t)^2 + (g_z - u_z)^2)``, the
+    sine of the grazing angle ``(du + dg) / d_r`` and the building (its wall material). Every wall
+    of every building at least as tall as the pair's lower end is examined (like the box search:
+    a reflection needs no proximity).
     """
     n = uav.shape[0]
     nb = boxes.shape[0]
+    nw = walls.shape[1]
     cap = max(16, n // 4)
     pair = np.empty(cap, np.int64)
     which = np.empty(cap, np.int64)
@@ -555,62 +586,55 @@ def wall_rays(uav, gu, verts, offsets, boxes, grid, start, items):
         ex, ey, ez = uav[i, 0], uav[i, 1], uav[i, 2]
         fx, fy, fz = gu[i, 0], gu[i, 1], gu[i, 2]
         zl = min(ez, fz)
-        for j in range(nb):
-            top = np.float64(boxes[j, 4])
+        for w_ in range(nw):
+            top = walls[7, w_]
             if top < zl:
                 break  # tallest first
-            v0, v1 = offsets[j], offsets[j + 1]
-            k = v1 - v0
-            for c in range(k):
-                d = c + 1 if c + 1 < k else 0
-                px, py = verts[v0 + c, 0], verts[v0 + c, 1]
-                tx, ty = verts[v0 + d, 0] - px, verts[v0 + d, 1] - py
-                length = np.sqrt(tx * tx + ty * ty)
-                if length <= 0.0:
-                    continue
-                tx, ty = tx / length, ty / length
-                nx, ny = ty, -tx  # outward for a counter-clockwise ring
-                du = nx * (ex - px) + ny * (ey - py)
-                dg = nx * (fx - px) + ny * (fy - py)
-                if not (du > 0.0 and dg > 0.0):
-                    continue
-                s_ = du + dg
-                if ez * dg + fz * du > top * s_:  # the specular point above the roof
-                    continue
-                ut = tx * (ex - px) + ty * (ey - py)
-                gt = tx * (fx - px) + ty * (fy - py)
-                w_s = ut * dg + gt * du
-                if w_s < 0.0 or w_s > length * s_:
-                    continue
-                t = du / s_
-                w = ut + t * (gt - ut)
-                spec = (
-                    px + w * tx + WALL_OFFSET_M * nx,
-                    py + w * ty + WALL_OFFSET_M * ny,
-                    ez + t * (fz - ez),
-                )
-                u, g = (ex, ey, ez), (fx, fy, fz)
-                # the user's leg first: shorter, and blocked more often than the UAV's
-                blocked = _leg_blocked(
-                    g, spec, verts, offsets, boxes, grid, start, items, tops, stamp, tag, found, cuts
-                ) or _leg_blocked(
-                    u, spec, verts, offsets, boxes, grid, start, items, tops, stamp, tag + 1, found, cuts
-                )
-                tag += 2
-                if blocked:
-                    continue
-                if m == cap:
-                    cap *= 2
-                    pair = _grow1(pair, cap)
-                    which = _grow1(which, cap)
-                    d_r = _grow1(d_r, cap)
-                    sin_psi = _grow1(sin_psi, cap)
-                dist = np.sqrt(s_ * s_ + (gt - ut) ** 2 + (fz - ez) ** 2)
-                pair[m] = i
-                which[m] = j
-                d_r[m] = dist
-                sin_psi[m] = s_ / dist
-                m += 1
+            tx, ty = walls[2, w_], walls[3, w_]
+            nx, ny = ty, -tx  # outward for a counter-clockwise ring
+            du = nx * ex + ny * ey - walls[5, w_]
+            dg = nx * fx + ny * fy - walls[5, w_]
+            if not (du > 0.0 and dg > 0.0):
+                continue
+            s_ = du + dg
+            if ez * dg + fz * du > top * s_:  # the specular point above the roof
+                continue
+            ut = tx * ex + ty * ey - walls[6, w_]
+            gt = tx * fx + ty * fy - walls[6, w_]
+            w_s = ut * dg + gt * du
+            length = walls[4, w_]
+            if w_s < 0.0 or w_s > length * s_:
+                continue
+            t = du / s_
+            w = ut + t * (gt - ut)
+            px, py = walls[0, w_], walls[1, w_]
+            spec = (
+                px + w * tx + WALL_OFFSET_M * nx,
+                py + w * ty + WALL_OFFSET_M * ny,
+                ez + t * (fz - ez),
+            )
+            u, g = (ex, ey, ez), (fx, fy, fz)
+            # the user's leg first: shorter, and blocked more often than the UAV's
+            blocked = _leg_blocked(
+                g, spec, verts, offsets, boxes, grid, start, items, tops, stamp, tag, found, cuts
+            ) or _leg_blocked(
+                u, spec, verts, offsets, boxes, grid, start, items, tops, stamp, tag + 1, found, cuts
+            )
+            tag += 2
+            if blocked:
+                continue
+            if m == cap:
+                cap *= 2
+                pair = _grow1(pair, cap)
+                which = _grow1(which, cap)
+                d_r = _grow1(d_r, cap)
+                sin_psi = _grow1(sin_psi, cap)
+            dist = np.sqrt(s_ * s_ + (gt - ut) ** 2 + (fz - ez) ** 2)
+            pair[m] = i
+            which[m] = np.int64(walls[8, w_])
+            d_r[m] = dist
+            sin_psi[m] = s_ / dist
+            m += 1
     return pair[:m], d_r[:m], sin_psi[:m], which[:m]
 
 
