@@ -166,6 +166,12 @@ def bench_table(rows: list[dict]) -> str:
             )
         elif b == "env_step":
             out.append(f"| env step | {_label(r)[1]} | {r['env_steps_per_s']:.0f} env-steps/s |")
+        elif b == "polygon_world":
+            out.append(
+                f"| world model, city size | {r['world']} world, {r['kernel']} kernel, {r['city']} "
+                f"({r['buildings']} buildings, {r['area_km2']:g} km²), {r['users']}, {r['n_pairs']:.0e} pairs, "
+                f"1 worker | {r['us_per_pair']:.1f} µs/pair ({r['pairs_per_s'] / 1e3:.0f} k pairs/s) |"
+            )
         elif b == "evaluate":
             out.append(
                 f"| evaluate | {r['knowledge']}, batch {r['batch']} | {r['episodes_per_s']:.1f} episodes/s |"
