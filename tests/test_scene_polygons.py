@@ -151,3 +151,20 @@ def test_damage_lowers_polygon_buildings_and_keeps_their_footprints():
     np.testing.assert_array_equal(d.footprints[0], s.footprints[0])
     gone = s.damaged(0.5, np.random.default_rng(0), keep_height_fraction=(0.0, 0.0))
     assert gone.n_buildings == 1 and gone.tops_m[0] == 12.5
+
+
+def test_prism_mesh_is_closed_and_outward():
+    """The Sionna backend's prism of a concave L: every edge shared by two faces (closed), every
+    face's normal pointing out (the divergence theorem gives the volume: 1200 m^2 x 12.5 m)."""
+    from ckmtool.channel.sionna_backend import prism_mesh
+
+    vertices, faces = prism_mesh(np.asarray(ELL, float), 12.5)
+    edges = {}
+    for f in faces:
+        for a, b in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0])):
+            edges[(a, b)] = edges.get((a, b), 0) + 1
+    assert all(edges.get((b, a)) == 1 and n == 1 for (a, b), n in edges.items())  # each edge once each way
+    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    volume = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0
+    assert volume == pytest.approx(1200.0 * 12.5, rel=1e-12)
+    assert len(faces) == 2 * 6 + 2 * 4  # 6 walls of 2 triangles, roof and floor of 4 each

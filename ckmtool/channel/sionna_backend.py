@@ -189,13 +189,62 @@ def _ground_mesh(mi, dr, scene: Scene):
     return mesh
 
 
+def prism_mesh(footprint, top: float) -> tuple[np.ndarray, np.ndarray]:
+    """A closed triangle mesh of the prism ``footprint x [0, top]``: ``(vertices [v, 3], faces [f, 3])``.
+
+    ``footprint`` is a counter-clockwise simple polygon ``[k, 2]``; the walls are two triangles per
+    edge, the roof and the floor the polygon's constrained Delaunay triangles (Shapely), every face
+    wound so that its normal points out of the prism. Vertices are shared between faces (each wall
+    edge, vertical corner and roof edge is an edge of two faces: a wedge Sionna diffracts on).
+    """
+    import shapely
+
+    ring = np.asarray(footprint, dtype=float)
+    k = len(ring)
+    vertices = np.vstack(
+        [np.column_stack([ring, np.zeros(k)]), np.column_stack([ring, np.full(k, float(top))])]
+    )
+    c = np.arange(k)
+    d = (c + 1) % k
+    walls = np.vstack([np.column_stack([c, d, k + d]), np.column_stack([c, k + d, k + c])])
+    index = {tuple(p): i for i, p in enumerate(ring.tolist())}
+    tris = []
+    for t in shapely.get_parts(shapely.constrained_delaunay_triangles(shapely.Polygon(ring))):
+        a, b, e = (index[tuple(p)] for p in np.asarray(t.exterior.coords)[:3].tolist())
+        ab, ae = ring[b] - ring[a], ring[e] - ring[a]
+        if ab[0] * ae[1] - ab[1] * ae[0] < 0:  # counter-clockwise seen from above
+            b, e = e, b
+        tris.append((a, b, e))
+    tris = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    roof = tris + k
+    floor = tris[:, ::-1]
+    return vertices, np.vstack([walls, roof, floor]).astype(np.int64)
+
+
+def _prism_object(mi, dr, name: str, footprint, top: float):
+    vertices, faces = prism_mesh(footprint, top)
+    mesh = mi.Mesh(
+        name,
+        vertex_count=len(vertices),
+        face_count=len(faces),
+        has_vertex_normals=False,
+        has_vertex_texcoords=False,
+    )
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = dr.ravel(mi.Point3f(*(vertices[:, i].tolist() for i in range(3))))
+    params["faces"] = dr.ravel(mi.Vector3u(*(faces[:, i].tolist() for i in range(3))))
+    params.update()
+    return mesh
+
+
 def build_scene(scene: Scene, frequency_hz: float, ground_itu_type: str, settings: SionnaSettings):
     """The Sionna RT scene of ``scene``'s buildings and the ground (plants left out). [sionna.rt.Scene]
 
     Parameters
     ----------
     scene : Scene
-        Buildings ``(x_min, y_min, x_max, y_max, height)`` become boxes. [m]
+        Box buildings become scaled cubes, footprint polygons closed prism meshes
+        (:func:`prism_mesh`) of their own ITU material (the wall material without one). [m]
     frequency_hz : float
         Carrier frequency. [Hz]
     ground_itu_type : str
@@ -209,6 +258,17 @@ def build_scene(scene: Scene, frequency_hz: float, ground_itu_type: str, setting
     wall = rt.ITURadioMaterial("mat_wall", settings.wall_material, thickness=settings.thickness_m)
     ground = rt.ITURadioMaterial("mat_ground", ground_itu_type, thickness=settings.thickness_m)
     objects = [rt.SceneObject(mi_mesh=_ground_mesh(mi, dr, scene), name="ground", radio_material=ground)]
+    if not scene.is_boxes:  # prisms of the footprints, each building of its own material
+        materials = {"": wall}
+        for m in sorted(set(scene.materials) - {""}):
+            materials[m] = rt.ITURadioMaterial(f"mat_{m}", m, thickness=settings.thickness_m)
+        for i, (poly, top, m) in enumerate(zip(scene.footprints, scene.tops_m, scene.materials, strict=True)):
+            mesh = _prism_object(mi, dr, f"b{i}", poly, float(top))
+            objects.append(rt.SceneObject(mi_mesh=mesh, name=f"b{i}", radio_material=materials[m]))
+        sc.edit(add=objects)
+        array = rt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="VH")
+        sc.tx_array, sc.rx_array = array, array
+        return sc
     boxes = scene.boxes("the Sionna RT backend")
     for i in range(len(boxes)):
         cube = mi.load_dict({"type": "cube"})  # [-1, 1]^3; scaled and moved below
