@@ -50,3 +50,40 @@ def test_small_trace_against_the_world(tmp_path):
     again = sionna_backend.trace(scene, uav, gu, frequency_hz=2e9, settings=settings, cache_dir=tmp_path)
     np.testing.assert_array_equal(again.gain_db, df.gain_db)  # from the cache
     assert len(list(tmp_path.glob("sionna-*.parquet"))) == 1
+
+
+def test_polygon_prisms_trace_like_the_turned_boxes():
+    """The same three buildings and pairs turned by 30 degrees about the scene's centre, the
+    buildings as polygon prisms: Sionna RT's gains match the boxes' (its traces are invariant under
+    a rotation; the tolerance covers its ray sampling). The LoS pairs' mechanism is the same."""
+    pytest.importorskip("sionna.rt")
+    if sionna_backend.find_libllvm() is None:
+        pytest.skip("no libLLVM >= 17 (make sionna)")
+    boxes = [
+        [400.0, 400.0, 460.0, 460.0, 60.0],
+        [600.0, 300.0, 640.0, 380.0, 30.0],
+        [200.0, 600.0, 240.0, 700.0, 45.0],
+    ]
+    scene = Scene(buildings=boxes, size_m=(1000.0, 1000.0, 750.0), seed=0)
+    th = np.radians(30.0)
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    turn = lambda p: (np.asarray(p, float)[..., :2] - 500.0) @ rot.T + 500.0  # noqa: E731
+    polys = [
+        {"footprint_m": turn([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]), "height_m": h}
+        for x0, y0, x1, y1, h in boxes
+    ]
+    turned = Scene(buildings=polys, size_m=(1000.0, 1000.0, 750.0), seed=0)
+    assert not turned.is_boxes
+    rng = np.random.default_rng(0)
+    gu = scene.sample_ground_users(12, rng, height_m=(1.5, 1.5))
+    uav = np.repeat([[300.0, 250.0, 300.0]], len(gu), axis=0)
+    settings = sionna_backend.SionnaSettings(samples_per_src=200_000)
+    a = sionna_backend.trace(scene, uav, gu, frequency_hz=2e9, settings=settings)
+    b = sionna_backend.trace(
+        turned, np.c_[turn(uav), uav[:, 2]], np.c_[turn(gu), gu[:, 2]], frequency_hz=2e9, settings=settings
+    )
+    finite = np.isfinite(a.gain_db.to_numpy()) & np.isfinite(b.gain_db.to_numpy())
+    assert finite.sum() >= 10
+    d = np.abs(a.gain_db.to_numpy() - b.gain_db.to_numpy())[finite]
+    assert np.median(d) < 0.5 and d.max() < 3.0
+    np.testing.assert_array_equal(a.mechanism == "los", b.mechanism == "los")
