@@ -14,6 +14,8 @@ stages:
       - ckmtool/channel/_direct.py
       - ckmtool/channel/_edges.py
       - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_polygon_direct.py
+      - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
       - ckmtool/channel/materials.py
@@ -24,6 +26,7 @@ stages:
       - ckmtool/config.py
       - ckmtool/datagen.py
       - ckmtool/errors.py
+      - ckmtool/footprint.py
       - ckmtool/invocation.py
       - ckmtool/layout.py
       - ckmtool/pipeline/__init__.py
@@ -71,6 +74,8 @@ stages:
         - ckmtool/channel/_direct.py
         - ckmtool/channel/_edges.py
         - ckmtool/channel/_kernel.py
+        - ckmtool/channel/_polygon_direct.py
+        - ckmtool/channel/_polygon_edges.py
         - ckmtool/channel/_reflections.py
         - ckmtool/channel/formulas.py
         - ckmtool/channel/materials.py
@@ -91,6 +96,7 @@ stages:
         - ckmtool/ckm/uncertainty.py
         - ckmtool/config.py
         - ckmtool/errors.py
+        - ckmtool/footprint.py
         - ckmtool/invocation.py
         - ckmtool/knowledge.py
         - ckmtool/layout.py
@@ -137,6 +143,8 @@ stages:
       - ckmtool/channel/_direct.py
       - ckmtool/channel/_edges.py
       - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_polygon_direct.py
+      - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
       - ckmtool/channel/materials.py
@@ -157,6 +165,7 @@ stages:
       - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
       - ckmtool/errors.py
+      - ckmtool/footprint.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
@@ -198,6 +207,8 @@ stages:
       - ckmtool/channel/_direct.py
       - ckmtool/channel/_edges.py
       - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_polygon_direct.py
+      - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
       - ckmtool/channel/materials.py
@@ -218,6 +229,7 @@ stages:
       - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
       - ckmtool/errors.py
+      - ckmtool/footprint.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
@@ -263,6 +275,8 @@ stages:
       - ckmtool/channel/_direct.py
       - ckmtool/channel/_edges.py
       - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_polygon_direct.py
+      - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
       - ckmtool/channel/materials.py
@@ -283,6 +297,7 @@ stages:
       - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
       - ckmtool/errors.py
+      - ckmtool/footprint.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
@@ -323,6 +338,8 @@ stages:
       - ckmtool/channel/_direct.py
       - ckmtool/channel/_edges.py
       - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_polygon_direct.py
+      - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
       - ckmtool/channel/materials.py
@@ -343,6 +360,7 @@ stages:
       - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
       - ckmtool/errors.py
+      - ckmtool/footprint.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
@@ -393,6 +411,8 @@ stages:
         - ckmtool/channel/_direct.py
         - ckmtool/channel/_edges.py
         - ckmtool/channel/_kernel.py
+        - ckmtool/channel/_polygon_direct.py
+        - ckmtool/channel/_polygon_edges.py
         - ckmtool/channel/_reflections.py
         - ckmtool/channel/formulas.py
         - ckmtool/channel/materials.py
@@ -420,6 +440,7 @@ stages:
         - ckmtool/env/wrappers.py
         - ckmtool/errors.py
         - ckmtool/evaluation.py
+        - ckmtool/footprint.py
         - ckmtool/imitation.py
         - ckmtool/invocation.py
         - ckmtool/kinematics.py
@@ -471,6 +492,8 @@ stages:
       - ckmtool/channel/_direct.py
       - ckmtool/channel/_edges.py
       - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_polygon_direct.py
+      - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
       - ckmtool/channel/materials.py
@@ -498,6 +521,7 @@ stages:
       - ckmtool/env/wrappers.py
       - ckmtool/errors.py
       - ckmtool/evaluation.py
+      - ckmtool/footprint.py
       - ckmtool/imitation.py
       - ckmtool/invocation.py
       - ckmtool/kinematics.py
@@ -550,6 +574,8 @@ stages:
       - ckmtool/channel/_direct.py
       - ckmtool/channel/_edges.py
       - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_polygon_direct.py
+      - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
       - ckmtool/channel/materials.py
@@ -576,6 +602,7 @@ stages:
       - ckmtool/env/vec.py
       - ckmtool/errors.py
       - ckmtool/evaluation.py
+      - ckmtool/footprint.py
       - ckmtool/invocation.py
       - ckmtool/kinematics.py
       - ckmtool/knowledge.py
@@ -625,6 +652,8 @@ stages:
       - ckmtool/channel/_direct.py
       - ckmtool/channel/_edges.py
       - ckmtool/channel/_kernel.py
+      - ckmtool/channel/_polygon_direct.py
+      - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
       - ckmtool/channel/materials.py
@@ -642,6 +671,7 @@ stages:
       - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
       - ckmtool/errors.py
+      - ckmtool/footprint.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py

@@ -185,6 +185,7 @@ evaluate:
 
 validate_world:                          # embedded world vs Sionna RT (needs `make sionna`), docs/validation.md
   n_cities: 2
+  scene_files: []                        # scene files (e.g. import-scene crops) instead of random cities
   n_pairs: 200
   nlos_fraction: 0.5
   n_uavs: 10                             # UAV positions per city (one Sionna source each)

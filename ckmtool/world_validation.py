@@ -22,6 +22,7 @@ __all__ = ["ValidateWorldParams", "draw_pairs", "compare", "summary", "markdown_
 
 FLAGS: dict[str, str] = {
     "validate_world.n_cities": "--n-cities",
+    "validate_world.scene_files": "--scene-files",
     "validate_world.n_pairs": "--n-pairs",
     "validate_world.nlos_fraction": "--nlos-fraction",
 }
@@ -34,7 +35,10 @@ class ValidateWorldParams:
     """``validate_world`` section: the comparison of the embedded world with Sionna RT."""
 
     n_cities: int = 2
-    """Random cities (``base.scene``, drawn from ``base.seed``). [count]"""
+    """Random cities (``base.scene``, drawn from ``base.seed``); unused with ``scene_files``. [count]"""
+    scene_files: tuple[str, ...] = ()
+    """Scene files (YAML or ``scene.parquet``, e.g. ``import-scene`` crops of real cities) compared
+    instead of the random cities, their plants left out (Sionna RT has no foliage)."""
     n_pairs: int = 200
     """(UAV, user) pairs per city. [count]"""
     nlos_fraction: float = 0.5

@@ -46,9 +46,12 @@ def run(
     default = {k: v for k, v in dataclasses.asdict(traceable).items() if k not in ("shadowing", "vegetation")}
     options = dataclasses.replace(traceable, **params.option_switches())
     frames = []
-    with one_bar(progress, "Sionna RT: UAV positions", params.n_cities * params.n_uavs) as update:
-        for city in range(params.n_cities):
-            scene = Scene.random(scene_params, rng)
+    files = list(params.scene_files)
+    scenes = [_without_plants(Scene.from_file(p)) for p in files]  # read (and checked) before tracing
+    n_cities = len(scenes) if files else params.n_cities
+    with one_bar(progress, "Sionna RT: UAV positions", n_cities * params.n_uavs) as update:
+        for city in range(n_cities):
+            scene = scenes[city] if files else Scene.random(scene_params, rng)
             f, constants = base.radio.frequency_hz, base.channel_model
             worlds = {
                 "default": World(scene, f, traceable, constants),
@@ -85,3 +88,11 @@ def run(
     written["summary"] = atomic_write_bytes(out / "summary.md", lambda tmp: tmp.write_text(text))
     written["figure"] = atomic_write_bytes(out / "comparison.png", lambda tmp: figure(table, tmp))
     return written
+
+
+def _without_plants(scene: Scene) -> Scene:
+    """``scene`` without its plants (Sionna RT has no foliage), buildings unchanged."""
+    if not len(scene.plants):
+        return scene
+    buildings = scene.buildings if scene.is_boxes else scene.to_dict()["buildings"]
+    return Scene(buildings=buildings, size_m=scene.size_m, seed=scene.seed)
