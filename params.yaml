@@ -186,6 +186,7 @@ evaluate:
 validate_world:                          # embedded world vs Sionna RT (needs `make sionna`), docs/validation.md
   n_cities: 2
   scene_files: []                        # scene files (e.g. import-scene crops) instead of random cities
+  trace_source: true                     # an imported Sionna scene: trace its own meshes, not the prisms
   n_pairs: 200
   nlos_fraction: 0.5
   n_uavs: 10                             # UAV positions per city (one Sionna source each)

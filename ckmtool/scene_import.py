@@ -53,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ckmtool.channel.sionna_backend import GROUND_NAMES, sionna_scene_path
 from ckmtool.errors import UserError
 from ckmtool.scene import DEFAULT_SIZE_M, Scene
 
@@ -67,8 +68,6 @@ MERGE_SHARE = 0.05
 is a sliver, cut from the lower one."""
 PRISM_TOLERANCE_M = 0.5
 """A building's roof faces within this height range count as one flat roof. [m]"""
-GROUND_NAMES = ("ground", "floor", "plane", "terrain")
-"""Mesh names (their group key, case-insensitive) that Sionna scenes give the ground."""
 
 
 @dataclass
@@ -102,7 +101,14 @@ class ImportReport:
     built_m2: float = 0.0
     height_m: tuple[float, float] = (0.0, 0.0)
     crop_m: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    ground_z_m: float = 0.0
+    """The source's ground height: a scene point ``(x, y, z)`` is ``(x + x0, y + y0, z + ground_z_m)``
+    in the source's frame (``crop_m``'s lower-left corner ``x0, y0``)."""
     notes: list[str] = field(default_factory=list)
+
+    def source_offset_m(self) -> tuple[float, float, float]:
+        """What a scene point adds to lie in the source's frame. [m]"""
+        return (self.crop_m[0], self.crop_m[1], self.ground_z_m)
 
     def summary(self) -> str:
         """One line for the terminal."""
@@ -391,33 +397,6 @@ def _project_wgs84(shapes, path):
 
 
 # ------------------------------------------------------------------------------------------ Sionna RT
-def sionna_scene_path(source: str) -> Path:
-    """The XML of a Sionna RT scene: ``sionna:<name>`` from the installed package, or a path."""
-    if source.startswith("sionna:"):
-        name = source.removeprefix("sionna:")
-        if not re.fullmatch(r"[A-Za-z0-9_]+", name):
-            raise UserError(f"{source}: a Sionna scene name is letters, digits and _")
-        from importlib import metadata
-
-        try:
-            dist = metadata.distribution("sionna-rt")
-        except metadata.PackageNotFoundError:
-            raise UserError(
-                f"{source} needs the sionna-rt package (make sionna, or pip install '.[sionna]'); "
-                "or give the path of a scene's XML"
-            ) from None
-        path = Path(dist.locate_file(f"sionna/rt/scenes/{name}/{name}.xml"))
-        if not path.is_file():
-            scenes = Path(dist.locate_file("sionna/rt/scenes"))
-            known = sorted(p.name for p in scenes.iterdir() if p.is_dir()) if scenes.is_dir() else []
-            raise UserError(f"{source}: no such Sionna RT scene; installed: {', '.join(known)}")
-        return path
-    path = Path(source)
-    if not path.is_file():
-        raise UserError(f"scene XML not found: {path}")
-    return path
-
-
 def _read_xml(path: Path):
     import xml.etree.ElementTree as ET
 
@@ -515,8 +494,9 @@ def _building_outline(meshes, ground_z: float, name: str) -> Outline | None:
     return Outline(shape, top, material, bool(approximated), name)
 
 
-def sionna_outlines(source: str, *, progress=None) -> tuple[list[Outline], int]:
-    """Outlines of a Sionna RT scene (module docstring): ``(outlines, unknown_material)``."""
+def sionna_outlines(source: str, *, progress=None) -> tuple[list[Outline], int, float]:
+    """Outlines of a Sionna RT scene (module docstring): ``(outlines, unknown_material, ground_z)``,
+    ``ground_z`` the ground's height in the source's frame (0 without a ground mesh). [m]"""
     from ckmtool.channel.materials import ITU_P2040
 
     path = sionna_scene_path(source)
@@ -539,7 +519,7 @@ def sionna_outlines(source: str, *, progress=None) -> tuple[list[Outline], int]:
             unknown += bool(o.material)
             o.material = ""
         outlines.append(o)
-    return outlines, unknown
+    return outlines, unknown, ground_z
 
 
 def import_scene(
@@ -556,9 +536,10 @@ def import_scene(
     """A scene from a GeoJSON file (``.geojson`` / ``.json``) or a Sionna RT scene (``sionna:<name>``
     or an ``.xml`` path), by the rules of the module docstring."""
     if source.startswith("sionna:") or source.endswith(".xml"):
-        outlines, unknown = sionna_outlines(source, progress=progress)
+        outlines, unknown, ground_z = sionna_outlines(source, progress=progress)
         scene, report = assemble(outlines, source=source, crop=crop, size_z_m=size_z_m, seed=seed)
         report.unknown_material = unknown
+        report.ground_z_m = ground_z
         return scene, report
     if source.endswith((".geojson", ".json")):
         outlines, no_height, frame = geojson_outlines(

@@ -39,6 +39,10 @@ class ValidateWorldParams:
     scene_files: tuple[str, ...] = ()
     """Scene files (YAML or ``scene.parquet``, e.g. ``import-scene`` crops of real cities) compared
     instead of the random cities, their plants left out (Sionna RT has no foliage)."""
+    trace_source: bool = True
+    """A scene file written by ``import-scene`` from a Sionna RT scene is traced from that scene's
+    own meshes (the comparison then also measures the import's approximation); False: from the
+    scene file's buildings."""
     n_pairs: int = 200
     """(UAV, user) pairs per city. [count]"""
     nlos_fraction: float = 0.5

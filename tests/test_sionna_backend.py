@@ -87,3 +87,32 @@ def test_polygon_prisms_trace_like_the_turned_boxes():
     d = np.abs(a.gain_db.to_numpy() - b.gain_db.to_numpy())[finite]
     assert np.median(d) < 0.5 and d.max() < 3.0
     np.testing.assert_array_equal(a.mechanism == "los", b.mechanism == "los")
+
+
+def test_imported_scene_traced_from_its_own_meshes(tmp_path):
+    """simple_street_canyon imported (its buildings are boxes, so the import approximates nothing)
+    and traced twice: from the source's own meshes (pairs shifted into its frame) and from the
+    scene's prisms. The two agree to Sionna's sampling noise."""
+    pytest.importorskip("sionna.rt")
+    if sionna_backend.find_libllvm() is None:
+        pytest.skip("no libLLVM >= 17 (make sionna)")
+    from pathlib import Path
+
+    from ckmtool.pipeline.import_scene import run as import_run
+    from ckmtool.pipeline.validate_world import _sionna_source
+
+    xml = Path(__file__).parent / "data" / "sionna_simple_street_canyon" / "simple_street_canyon.xml"
+    written, report = import_run(str(xml), tmp_path / "canyon.parquet", size_z_m=200.0)
+    scene = Scene.from_file(written["scene"])
+    source = _sionna_source(written["scene"])
+    assert source is not None and source.offset_m == report.source_offset_m()
+    rng = np.random.default_rng(1)
+    gu = scene.sample_ground_users(10, rng, height_m=(1.5, 1.5))
+    uav = np.repeat([[60.0, 37.0, 80.0]], len(gu), axis=0)
+    settings = sionna_backend.SionnaSettings(samples_per_src=200_000)
+    own = sionna_backend.trace(scene, uav, gu, frequency_hz=2e9, settings=settings, source=source)
+    prisms = sionna_backend.trace(scene, uav, gu, frequency_hz=2e9, settings=settings)
+    a, b = own.gain_db.to_numpy(), prisms.gain_db.to_numpy()
+    finite = np.isfinite(a) & np.isfinite(b)
+    assert finite.sum() >= 8
+    assert np.median(np.abs(a - b)[finite]) < 1.0

@@ -32,6 +32,7 @@ import hashlib
 import importlib.util
 import json
 import os
+import re
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -44,6 +45,7 @@ from ckmtool.scene import Scene
 
 __all__ = [
     "MECHANISMS",
+    "SionnaSource",
     "SionnaSettings",
     "available",
     "build_scene",
@@ -100,6 +102,48 @@ class SionnaSettings:
             raise UserError("max_depth must be >= 0, samples_per_src and sources_per_call >= 1")
         if not self.thickness_m > 0:
             raise UserError(f"thickness_m must be > 0, got {self.thickness_m}")
+
+
+GROUND_NAMES = ("ground", "floor", "plane", "terrain")
+"""Mesh names (their group key, case-insensitive) that Sionna scenes give the ground."""
+
+
+def sionna_scene_path(source: str) -> Path:
+    """The XML of a Sionna RT scene: ``sionna:<name>`` from the installed package, or a path."""
+    if source.startswith("sionna:"):
+        name = source.removeprefix("sionna:")
+        if not re.fullmatch(r"[A-Za-z0-9_]+", name):
+            raise UserError(f"{source}: a Sionna scene name is letters, digits and _")
+        from importlib import metadata
+
+        try:
+            dist = metadata.distribution("sionna-rt")
+        except metadata.PackageNotFoundError:
+            raise UserError(
+                f"{source} needs the sionna-rt package (make sionna, or pip install '.[sionna]'); "
+                "or give the path of a scene's XML"
+            ) from None
+        path = Path(dist.locate_file(f"sionna/rt/scenes/{name}/{name}.xml"))
+        if not path.is_file():
+            scenes = Path(dist.locate_file("sionna/rt/scenes"))
+            known = sorted(p.name for p in scenes.iterdir() if p.is_dir()) if scenes.is_dir() else []
+            raise UserError(f"{source}: no such Sionna RT scene; installed: {', '.join(known)}")
+        return path
+    path = Path(source)
+    if not path.is_file():
+        raise UserError(f"scene XML not found: {path}")
+    return path
+
+
+@dataclass(frozen=True)
+class SionnaSource:
+    """A Sionna RT scene a ckmtool scene was imported from (``ckmtool import-scene``): trace its own
+    meshes instead of the scene's prisms, so that a comparison also measures the import."""
+
+    scene: str
+    """``sionna:<name>`` of the installed package, or the scene's XML path."""
+    offset_m: tuple[float, float, float]
+    """What a scene point adds to lie in the source's frame (the crop's corner, the ground). [m]"""
 
 
 def itu_type(material, *, key: str) -> str:
@@ -285,9 +329,47 @@ def build_scene(scene: Scene, frequency_hz: float, ground_itu_type: str, setting
     return sc
 
 
-def _cache_key(scene: Scene, uav, gu, frequency_hz, ground_itu_type, settings) -> str:
+def _source_scene(source: SionnaSource, frequency_hz: float, ground_itu_type: str, settings: SionnaSettings):
+    """The source's own scene (every mesh as its XML gives it, ``merge_shapes=False``), and a ground
+    rectangle at the source's ground height when it has no ground mesh: ``(scene, tops, ground_id)``
+    with ``tops`` each object's highest vertex, in the source's frame."""
+    mi, dr, rt = _modules()
+    sc = rt.load_scene(str(sionna_scene_path(source.scene)), merge_shapes=False)
+    sc.frequency = float(frequency_hz)
+    ground_id = None
+    for name, obj in sc.objects.items():
+        stem = name.removeprefix("mesh-")
+        if stem.rsplit("-", 1)[0].lower() in GROUND_NAMES or stem.lower() in GROUND_NAMES:
+            ground_id = obj.object_id
+    if ground_id is None:
+        x0, y0, z0 = source.offset_m
+        half = 5000.0
+        mesh = mi.Mesh(
+            "ground", vertex_count=4, face_count=2, has_vertex_normals=False, has_vertex_texcoords=False
+        )
+        params = mi.traverse(mesh)
+        xs, ys = [x0 - half, x0 + half, x0 + half, x0 - half], [y0 - half, y0 - half, y0 + half, y0 + half]
+        params["vertex_positions"] = dr.ravel(mi.Point3f(xs, ys, [z0] * 4))
+        params["faces"] = dr.ravel(mi.Vector3u([0, 0], [1, 2], [2, 3]))
+        params.update()
+        ground = rt.ITURadioMaterial("mat_ground", ground_itu_type, thickness=settings.thickness_m)
+        sc.edit(add=[rt.SceneObject(mi_mesh=mesh, name="ground", radio_material=ground)])
+        ground_id = sc.objects["ground"].object_id
+    tops = {}
+    for obj in sc.objects.values():
+        z = np.asarray(mi.traverse(obj.mi_mesh)["vertex_positions"]).reshape(-1, 3)[:, 2]
+        if len(z):
+            tops[obj.object_id] = float(z.max())
+    array = rt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="VH")
+    sc.tx_array, sc.rx_array = array, array
+    return sc, tops, ground_id
+
+
+def _cache_key(scene: Scene, uav, gu, frequency_hz, ground_itu_type, settings, source=None) -> str:
     h = hashlib.sha256()
     h.update(scene.scene_id.encode())
+    if source is not None:
+        h.update(json.dumps([source.scene, list(map(float, source.offset_m))]).encode())
     h.update(np.ascontiguousarray(uav, np.float64).tobytes())
     h.update(np.ascontiguousarray(gu, np.float64).tobytes())
     fields = {**asdict(settings), "frequency_hz": float(frequency_hz), "ground": ground_itu_type}
@@ -306,6 +388,7 @@ def trace(
     settings: SionnaSettings | None = None,
     cache_dir: str | Path | None = None,
     progress: Callable[[int, int], None] | None = None,
+    source: SionnaSource | None = None,
 ) -> pd.DataFrame:
     """Sionna RT path gain and dominant mechanism of the pairs ``(uav_m[i], gu_m[i])``.
 
@@ -325,6 +408,9 @@ def trace(
         Folder of the result cache (``sionna-<key>.parquet``); None: no cache.
     progress : callable, optional
         ``progress(done, total)`` in UAV positions.
+    source : SionnaSource, optional
+        Trace the Sionna scene ``scene`` was imported from (its own meshes and materials; the pairs
+        shifted into its frame) instead of ``scene``'s buildings.
 
     Returns
     -------
@@ -339,7 +425,7 @@ def trace(
         raise UserError(f"uav_m and gu_m must both be [n, 3], got {uav.shape} and {gu.shape}")
     path = None
     if cache_dir is not None:
-        key = _cache_key(scene, uav, gu, frequency_hz, ground_itu_type, settings)
+        key = _cache_key(scene, uav, gu, frequency_hz, ground_itu_type, settings, source)
         path = Path(cache_dir) / f"sionna-{key[:24]}.parquet"
         if path.exists():
             from ckmtool.artifacts import read_table
@@ -347,7 +433,7 @@ def trace(
             df, _ = read_table(path, schema="sionna_trace", allow_nan=("gain_db",))
             if len(df) == len(uav):
                 return df
-    df = _trace(scene, uav, gu, frequency_hz, ground_itu_type, settings, progress)
+    df = _trace(scene, uav, gu, frequency_hz, ground_itu_type, settings, progress, source)
     if path is not None:
         from ckmtool.artifacts import write_table
 
@@ -356,11 +442,16 @@ def trace(
     return df
 
 
-def _trace(scene, uav, gu, frequency_hz, ground_itu_type, settings, progress) -> pd.DataFrame:
+def _trace(scene, uav, gu, frequency_hz, ground_itu_type, settings, progress, source=None) -> pd.DataFrame:
     mi, _, rt = _modules()
-    sc = build_scene(scene, frequency_hz, ground_itu_type, settings)
-    tops = {sc.objects[f"b{i}"].object_id: float(h) for i, h in enumerate(scene.tops_m)}
-    ground_id = sc.objects["ground"].object_id
+    if source is not None:
+        sc, tops, ground_id = _source_scene(source, frequency_hz, ground_itu_type, settings)
+        shift = np.asarray(source.offset_m, dtype=float)
+        uav, gu = uav + shift, gu + shift
+    else:
+        sc = build_scene(scene, frequency_hz, ground_itu_type, settings)
+        tops = {sc.objects[f"b{i}"].object_id: float(h) for i, h in enumerate(scene.tops_m)}
+        ground_id = sc.objects["ground"].object_id
     sources, source_of = np.unique(uav, axis=0, return_inverse=True)
     source_of = source_of.reshape(-1)
     gain = np.full(len(uav), -np.inf)

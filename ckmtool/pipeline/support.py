@@ -97,7 +97,7 @@ def check_memory(need_bytes: float, what: str, available_bytes: int | None = Non
         )
 
 
-def sionna_trace(base, scene, uav, gu, *, ground: str, settings, cache_dir: Path, progress):
+def sionna_trace(base, scene, uav, gu, *, ground: str, settings, cache_dir: Path, progress, source=None):
     """Sionna RT's gains of the pairs ``uav, gu`` in ``scene`` at ``base.radio``'s frequency
     (:func:`ckmtool.channel.sionna_backend.trace`; cached under ``cache_dir``; ``progress(done, total)``
     per traced UAV position): the one trace call of gen-data and validate-world."""
@@ -112,6 +112,7 @@ def sionna_trace(base, scene, uav, gu, *, ground: str, settings, cache_dir: Path
         settings=settings,
         cache_dir=cache_dir,
         progress=progress,
+        source=source,
     )
 
 
