@@ -388,8 +388,11 @@ def _polygon_buildings(
     crossed = np.bincount(ipair, weights=inside > 0, minlength=m) > 0
     t_in = np.full(m, np.inf, f32)
     t_out = np.full(m, -np.inf, f32)
-    np.minimum.at(t_in, ipair[meets], lo_c[meets])
-    np.maximum.at(t_out, ipair[meets], hi_c[meets])
+    idx = ipair[meets]  # sorted: the crossings were sorted by pair
+    if len(idx):
+        starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
+        t_in[idx[starts]] = np.minimum.reduceat(lo_c[meets], starts)
+        t_out[idx[starts]] = np.maximum.reduceat(hi_c[meets], starts)
     crossing = t_in <= t_out
     t_in = np.where(crossing, t_in, f32(0))
     t_out = np.where(crossing, t_out, f32(0))
@@ -413,10 +416,8 @@ def _polygon_buildings(
     neg = f32(-np.inf)
     plus = np.where(ok, uc, neg)
     minus = np.where(ok, -uc, neg)
-    v_plus = np.full(m, neg, f32)
-    v_minus = np.full(m, neg, f32)
-    np.maximum.at(v_plus, pair, plus)
-    np.maximum.at(v_minus, pair, minus)
+    v_plus = np.maximum.reduceat(plus, first)  # every pair has its k >= 3 vertices, contiguous
+    v_minus = np.maximum.reduceat(minus, first)
     t_plus = _arg_at(pair, plus, v_plus, t_v, m)
     t_minus = _arg_at(pair, minus, v_minus, t_v, m)
     has_corner = v_plus > neg
