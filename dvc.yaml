@@ -27,6 +27,7 @@ stages:
       - ckmtool/datagen.py
       - ckmtool/errors.py
       - ckmtool/footprint.py
+      - ckmtool/footprint_index.py
       - ckmtool/invocation.py
       - ckmtool/layout.py
       - ckmtool/pipeline/__init__.py
@@ -84,6 +85,7 @@ stages:
         - ckmtool/channel/sionna_backend.py
         - ckmtool/channel/world.py
         - ckmtool/ckm/__init__.py
+        - ckmtool/ckm/_city_polygons.py
         - ckmtool/ckm/architecture.py
         - ckmtool/ckm/city.py
         - ckmtool/ckm/evaluation.py
@@ -97,6 +99,7 @@ stages:
         - ckmtool/config.py
         - ckmtool/errors.py
         - ckmtool/footprint.py
+        - ckmtool/footprint_index.py
         - ckmtool/invocation.py
         - ckmtool/knowledge.py
         - ckmtool/layout.py
@@ -153,6 +156,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/_city_polygons.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
@@ -166,6 +170,7 @@ stages:
       - ckmtool/config.py
       - ckmtool/errors.py
       - ckmtool/footprint.py
+      - ckmtool/footprint_index.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
@@ -217,6 +222,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/_city_polygons.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
@@ -230,6 +236,7 @@ stages:
       - ckmtool/config.py
       - ckmtool/errors.py
       - ckmtool/footprint.py
+      - ckmtool/footprint_index.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
@@ -285,6 +292,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/_city_polygons.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
@@ -298,6 +306,7 @@ stages:
       - ckmtool/config.py
       - ckmtool/errors.py
       - ckmtool/footprint.py
+      - ckmtool/footprint_index.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
@@ -348,6 +357,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/_city_polygons.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
@@ -361,6 +371,7 @@ stages:
       - ckmtool/config.py
       - ckmtool/errors.py
       - ckmtool/footprint.py
+      - ckmtool/footprint_index.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
@@ -421,6 +432,7 @@ stages:
         - ckmtool/channel/sionna_backend.py
         - ckmtool/channel/world.py
         - ckmtool/ckm/__init__.py
+        - ckmtool/ckm/_city_polygons.py
         - ckmtool/ckm/architecture.py
         - ckmtool/ckm/city.py
         - ckmtool/ckm/features.py
@@ -441,6 +453,7 @@ stages:
         - ckmtool/errors.py
         - ckmtool/evaluation.py
         - ckmtool/footprint.py
+        - ckmtool/footprint_index.py
         - ckmtool/imitation.py
         - ckmtool/invocation.py
         - ckmtool/kinematics.py
@@ -502,6 +515,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/_city_polygons.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py
@@ -522,6 +536,7 @@ stages:
       - ckmtool/errors.py
       - ckmtool/evaluation.py
       - ckmtool/footprint.py
+      - ckmtool/footprint_index.py
       - ckmtool/imitation.py
       - ckmtool/invocation.py
       - ckmtool/kinematics.py
@@ -584,6 +599,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/_city_polygons.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py
@@ -603,6 +619,7 @@ stages:
       - ckmtool/errors.py
       - ckmtool/evaluation.py
       - ckmtool/footprint.py
+      - ckmtool/footprint_index.py
       - ckmtool/invocation.py
       - ckmtool/kinematics.py
       - ckmtool/knowledge.py
@@ -662,6 +679,7 @@ stages:
       - ckmtool/channel/sionna_backend.py
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
+      - ckmtool/ckm/_city_polygons.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py
@@ -672,6 +690,7 @@ stages:
       - ckmtool/config.py
       - ckmtool/errors.py
       - ckmtool/footprint.py
+      - ckmtool/footprint_index.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py

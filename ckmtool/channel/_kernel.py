@@ -63,6 +63,7 @@ class _Model:
         building's wall material (its own, else ``ChannelParams.wall_material``) as P.2040
         coefficients and complex permittivity."""
         from ckmtool.channel import _polygon_direct
+        from ckmtool.footprint_index import polygon_grid
 
         order = np.argsort(-scene.tops_m, kind="stable")
         self.wall_coefficients = [
@@ -80,7 +81,7 @@ class _Model:
         self.polygons = np.ascontiguousarray(scene.extents[order], np.float32)
         pl = scene.plants[np.argsort(-scene.plants[:, 4], kind="stable")]
         self.plants_flat = np.ascontiguousarray(pl, np.float32)
-        self.polygon_index = _polygon_direct.polygon_grid(self.polygons[:, :4].astype(float))
+        self.polygon_index = polygon_grid(self.polygons[:, :4].astype(float))
         self.walls = _polygon_direct.wall_table(self.verts.astype(float), self.offsets, self.polygons)
         self.buildings = None
 

@@ -18,7 +18,7 @@ the higher end ``a``, ``u`` across it),
 For an axis-aligned rectangle these are exactly the box kernel's corners and chords, so a box scene
 given as polygons gets the box kernel's losses up to float32 rounding (``tests/test_world_polygons.py``).
 
-**Index.** A uniform grid over the footprints' bounding boxes (a building is listed in every cell
+**Index** (:mod:`ckmtool.footprint_index`). A uniform grid over the footprints' bounding boxes (a building is listed in every cell
 its box touches); a pair visits the cells its horizontal segment, grown by its Fresnel margin,
 passes through (column by column), collects the buildings listed there once each, and tests them
 in the scene's order (tallest first), so the result does not depend on the grid. The cost per pair
@@ -47,80 +47,7 @@ from ckmtool.channel._direct import (
     pair_terms,
     shadow_terms,
 )
-
-GRID_CELLS_PER_BUILDING = 1.0
-"""The grid has about this many cells per building (at least one), square cells over the
-footprints' extent: a city of evenly spread buildings lists about one to four per cell."""
-
-
-def polygon_grid(bbox: np.ndarray):
-    """Uniform grid over bounding boxes ``[B, 4]`` (float64 ``x0, y0, x1, y1``):
-    ``(numbers [5] = (x0, y0, cell, nx, ny), start [nx ny + 1], items)`` (CSR, ascending building
-    index per cell)."""
-    nb = len(bbox)
-    if nb == 0:
-        return np.array([0.0, 0.0, 1.0, 1.0, 1.0]), np.zeros(2, np.int64), np.zeros(0, np.int64)
-    x0, y0 = float(bbox[:, 0].min()), float(bbox[:, 1].min())
-    wx, wy = float(bbox[:, 2].max()) - x0, float(bbox[:, 3].max()) - y0
-    cell = max(np.sqrt(max(wx * wy, 1.0) / max(nb * GRID_CELLS_PER_BUILDING, 1.0)), 1.0)
-    nx, ny = int(wx // cell) + 1, int(wy // cell) + 1
-    cx0 = np.clip(((bbox[:, 0] - x0) // cell).astype(np.int64), 0, nx - 1)
-    cx1 = np.clip(((bbox[:, 2] - x0) // cell).astype(np.int64), 0, nx - 1)
-    cy0 = np.clip(((bbox[:, 1] - y0) // cell).astype(np.int64), 0, ny - 1)
-    cy1 = np.clip(((bbox[:, 3] - y0) // cell).astype(np.int64), 0, ny - 1)
-    cells, owners = [], []
-    for b in range(nb):
-        xs, ys = np.arange(cx0[b], cx1[b] + 1), np.arange(cy0[b], cy1[b] + 1)
-        c = (xs[:, None] * ny + ys[None, :]).ravel()
-        cells.append(c)
-        owners.append(np.full(len(c), b, np.int64))
-    cells, owners = np.concatenate(cells), np.concatenate(owners)
-    order = np.lexsort((owners, cells))
-    cells, owners = cells[order], owners[order]
-    start = np.searchsorted(cells, np.arange(nx * ny + 1)).astype(np.int64)
-    return np.array([x0, y0, cell, nx, ny], float), start, owners
-
-
-@njit(cache=True, nogil=True)
-def _near_buildings(ax, ay, bx, by, grow, floor, tops, grid, start, items, stamp, tag, found):
-    """Indices of the buildings listed in the grid cells within ``grow`` of the horizontal segment
-    ``a b`` and taller than ``floor``, ascending (the scene's order), into ``found``; their number.
-    ``stamp [B]`` marks a building once per pair (``tag``)."""
-    gx0, gy0, cell, nx, ny = grid[0], grid[1], grid[2], np.int64(grid[3]), np.int64(grid[4])
-    xl, xh = min(ax, bx) - grow, max(ax, bx) + grow
-    c0 = max(np.int64(np.floor((xl - gx0) / cell)), 0)
-    c1 = min(np.int64(np.floor((xh - gx0) / cell)), nx - 1)
-    n = 0
-    dx = bx - ax
-    for cx in range(c0, c1 + 1):
-        # the segment's points whose x lies within grow of this column, and their y range
-        lo = max(gx0 + cx * cell - grow, min(ax, bx))
-        hi = min(gx0 + (cx + 1) * cell + grow, max(ax, bx))
-        if abs(dx) > 1e-9:
-            ya = ay + (lo - ax) / dx * (by - ay)
-            yb = ay + (hi - ax) / dx * (by - ay)
-        else:
-            ya, yb = ay, by
-        yl, yh = min(ya, yb) - grow, max(ya, yb) + grow
-        r0 = max(np.int64(np.floor((yl - gy0) / cell)), 0)
-        r1 = min(np.int64(np.floor((yh - gy0) / cell)), ny - 1)
-        for cy in range(r0, r1 + 1):
-            c = cx * ny + cy
-            for k in range(start[c], start[c + 1]):
-                j = items[k]
-                if stamp[j] != tag and tops[j] > floor:
-                    stamp[j] = tag
-                    found[n] = j
-                    n += 1
-    # insertion sort: few candidates per pair
-    for a in range(1, n):
-        v = found[a]
-        b = a - 1
-        while b >= 0 and found[b] > v:
-            found[b + 1] = found[b]
-            b -= 1
-        found[b + 1] = v
-    return n
+from ckmtool.footprint_index import near_buildings as _near_buildings
 
 
 @njit(cache=True, nogil=True)
@@ -252,7 +179,7 @@ def direct_path(
     """:func:`ckmtool.channel._direct.direct_path` for prisms: ``verts [V, 2]`` float32 and
     ``offsets [B + 1]`` (building ``j``'s vertices ``verts[offsets[j]:offsets[j + 1]]``), ``boxes
     [B, 5]`` float32 their bounding boxes and roofs, tallest first; ``grid, start, items`` the
-    index of :func:`polygon_grid`; ``plants [P, 5]`` float32 boxes, tallest first. Same outputs."""
+    index of :func:`ckmtool.footprint_index.polygon_grid`; ``plants [P, 5]`` float32 boxes, tallest first. Same outputs."""
     nb = boxes.shape[0]
     kmax = 0
     for j in range(nb):
@@ -468,7 +395,7 @@ def _leg_blocked(p, q, verts, offsets, boxes, grid, start, items, tops, stamp, t
 @njit(cache=True, nogil=True)
 def ground_rays(uav, gu, los, verts, offsets, boxes, grid, start, items, min_distance_m):
     """:func:`ckmtool.channel._reflections.ground_rays` for prisms (the same image method and
-    outputs; the legs tested against the footprints listed along them in :func:`polygon_grid`)."""
+    outputs; the legs tested against the footprints listed along them in :func:`ckmtool.footprint_index.polygon_grid`)."""
     n = uav.shape[0]
     nb = boxes.shape[0]
     pair = np.empty(n, np.int64)

@@ -53,7 +53,9 @@ concave allowed). The definitions above hold with the box's four corners replace
 footprint's vertices: the segment's inside intervals come from its line's crossings with the
 footprint's edges (half-open rule: a line through a vertex crosses once), the roof edge is taken at
 the first entry or the last exit within the segment, the side edges at the vertices between the
-terminals. For an axis-aligned rectangle these are the box formulas (to float32 rounding).
+terminals. For an axis-aligned rectangle these are the box formulas (to float32 rounding). The
+polygon columns are one compiled loop per row over the footprints' grid
+(:mod:`ckmtool.ckm._city_polygons`, :mod:`ckmtool.footprint_index`).
 
 Only buildings taller than the lower terminal minus ``-V_MIN sqrt(lambda d / 8)`` can reach
 ``v > V_MIN`` (``t (1 - t) <= 1/4``) or be crossed, so the others are skipped: the features do not
@@ -150,6 +152,8 @@ class CityGeometry:
     ``j``'s at ``vertices[offsets[j]:offsets[j + 1]]``, counter-clockwise. [m]"""
     offsets: np.ndarray | None = None
     """``[B + 1]`` int64 (with :attr:`vertices`)."""
+    index: tuple | None = None
+    """The footprints' grid (:func:`ckmtool.footprint_index.polygon_grid`; with :attr:`vertices`)."""
 
     @classmethod
     def from_scene(cls, scene) -> CityGeometry:
@@ -168,7 +172,10 @@ class CityGeometry:
         polys = [np.asarray(scene.footprints[j], dtype=np.float32) for j in order]
         vertices = np.concatenate(polys) if polys else np.zeros((0, 2), np.float32)
         offsets = np.concatenate([[0], np.cumsum([len(p) for p in polys])]).astype(np.int64)
-        return cls(extents, plants, np.ascontiguousarray(vertices), offsets)
+        from ckmtool.footprint_index import polygon_grid
+
+        index = polygon_grid(extents[:, :4].astype(float))
+        return cls(extents, plants, np.ascontiguousarray(vertices), offsets, index)
 
 
 def _inv(x):
@@ -332,124 +339,21 @@ def _buildings(links: _Links, pi: np.ndarray, bi: np.ndarray, boxes: np.ndarray,
         out[rows, column + 1] = knife_edge_j_db(v)
 
 
-def _polygon_buildings(
-    links: _Links, pi: np.ndarray, bi: np.ndarray, geometry: CityGeometry, out: np.ndarray
-) -> None:
-    """:func:`_buildings` for footprint polygons (module docstring, "Polygons").
+def _polygon_columns(links: _Links, hi: np.ndarray, geometry: CityGeometry, out: np.ndarray) -> None:
+    """Building columns of a polygon scene (module docstring, "Polygons"): the compiled loop
+    :func:`ckmtool.ckm._city_polygons.polygon_columns`, then the J columns from the ``v`` columns."""
+    from ckmtool.ckm._city_polygons import polygon_columns
 
-    Vectorised over (candidate pair, footprint vertex): the crossings of the path's line with the
-    edges (half-open rule) give the inside intervals, the vertices the side edges; the results are
-    reduced per pair.
-    """
     f32 = np.float32
-    n = len(out)
-    out[:, 0] = 1.0
-    out[:, 3] = -CLEARANCE_CLIP_M
-    out[:, [5, 7, 9]] = V_MIN
-    if len(pi) == 0:
-        return
-    p = links.take(pi)
-    top = geometry.buildings[bi, 4]
-    start, stop = geometry.offsets[bi], geometry.offsets[bi + 1]
-    k = stop - start
-    m = len(pi)
-    pair = np.repeat(np.arange(m), k)  # one row per (pair, vertex)
-    first = np.r_[0, np.cumsum(k)[:-1]]
-    local = np.arange(len(pair)) - first[pair]
-    v = start[pair] + local
-    nxt = start[pair] + (local + 1) % k[pair]
-    verts = geometry.vertices
-    ax, ay = p.ax[pair], p.ay[pair]
-    ex, ey = p.ex[pair], p.ey[pair]
-
-    def path_coords(idx):
-        rx, ry = verts[idx, 0] - ax, verts[idx, 1] - ay
-        return rx * ex + ry * ey, ry * ex - rx * ey  # (s along, u across)
-
-    s0, u0 = path_coords(v)
-    s1, u1 = path_coords(nxt)
-    dh = np.maximum(p.dh, f32(1e-4))[pair]
-
-    # crossings of the line u = 0 (half-open rule), as parameters t = s / d_h, sorted per pair
-    hit = (u0 > 0) != (u1 > 0)
-    cp = pair[hit]
-    ct = ((s0[hit] + (s1[hit] - s0[hit]) * (u0[hit] / (u0[hit] - u1[hit]))) / dh[hit]).astype(f32)
-    order = np.lexsort((ct, cp))
-    cp, ct = cp[order], ct[order]
-    rank = np.arange(len(cp)) - np.searchsorted(cp, cp, side="left")
-    entry = rank % 2 == 0  # crossings alternate entry / exit (an even number per pair)
-    lo_t, hi_t, ipair = ct[entry], ct[~entry], cp[entry]
-    lo_c, hi_c = np.maximum(lo_t, f32(0)), np.minimum(hi_t, f32(1))
-    meets = lo_c <= hi_c
-    # inside the prism in 3-D: also below the roof, t <= (top - a_z) / dz
-    t_roof = ((top - p.az) * p.iz)[ipair]
-    inside = np.maximum(np.minimum(hi_c, t_roof) - lo_c, f32(0)) * meets
-    inside_m = np.bincount(ipair, weights=inside * p.d[ipair], minlength=m)
-    crossed = np.bincount(ipair, weights=inside > 0, minlength=m) > 0
-    t_in = np.full(m, np.inf, f32)
-    t_out = np.full(m, -np.inf, f32)
-    idx = ipair[meets]  # sorted: the crossings were sorted by pair
-    if len(idx):
-        starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
-        t_in[idx[starts]] = np.minimum.reduceat(lo_c[meets], starts)
-        t_out[idx[starts]] = np.maximum.reduceat(hi_c[meets], starts)
-    crossing = t_in <= t_out
-    t_in = np.where(crossing, t_in, f32(0))
-    t_out = np.where(crossing, t_out, f32(0))
-
-    n_crossed = np.bincount(pi, weights=crossed, minlength=n)
-    out[:, 0] = n_crossed == 0
-    out[:, 1] = n_crossed
-    out[:, 2] = np.bincount(pi, weights=inside_m, minlength=n)
-
-    h_in = top - (p.az + t_in * p.dz)
-    h_out = top - (p.az + t_out * p.dz)
-    v_in, v_out = h_in * _c(p, t_in), h_out * _c(p, t_out)
-    is_entry = v_in >= v_out
-    v_roof = np.where(is_entry, v_in, v_out)
-    h_roof = np.where(is_entry, h_in, h_out)
-
-    # side edges: the vertices between the terminals
-    t_v = s0 * p.inv_dh[pair]
-    ok = (t_v >= 0) & (t_v <= 1)
-    uc = u0 * np.sqrt(p.q[pair] / np.maximum(t_v * (f32(1) - t_v), _MIN_T1T))
-    neg = f32(-np.inf)
-    plus = np.where(ok, uc, neg)
-    minus = np.where(ok, -uc, neg)
-    v_plus = np.maximum.reduceat(plus, first)  # every pair has its k >= 3 vertices, contiguous
-    v_minus = np.maximum.reduceat(minus, first)
-    t_plus = _arg_at(pair, plus, v_plus, t_v, m)
-    t_minus = _arg_at(pair, minus, v_minus, t_v, m)
-    has_corner = v_plus > neg
-    v_near = np.minimum(v_plus, v_minus)
-    v_far = np.maximum(v_plus, v_minus)
-    t_near = np.where(v_minus <= v_plus, t_minus, t_plus)
-    h_side = top - (p.az + t_near * p.dz)
-    v_roof = np.where(crossing, v_roof, h_side * _c(p, t_near))
-    h_roof = np.where(crossing, h_roof, h_side)
-    blocked = np.where(crossing, f32(V_MAX), neg)
-    v_near = np.where(has_corner, v_near, blocked)
-    v_far = np.where(has_corner, v_far, blocked)
-    obstruction = np.where(crossing | has_corner, np.minimum(v_roof, v_near), neg)
-
-    order = np.lexsort((obstruction, pi))
-    last = order[np.r_[pi[order][1:] != pi[order][:-1], True]]
-    last = last[obstruction[last] >= V_MIN]
-    rows = pi[last]
-    out[rows, 3] = np.clip(h_roof[last], -CLEARANCE_CLIP_M, CLEARANCE_CLIP_M)
-    for column, vv in ((5, v_roof), (7, v_near), (9, v_far)):
-        vv = np.clip(vv[last], f32(V_MIN), f32(V_MAX))
-        out[rows, column] = vv
-        out[rows, column + 1] = knife_edge_j_db(vv)
-
-
-def _arg_at(group: np.ndarray, values: np.ndarray, best: np.ndarray, what: np.ndarray, m: int) -> np.ndarray:
-    """``what`` at the first row of each group whose ``values`` equal the group's ``best`` (0 where none)."""
-    at = np.flatnonzero((values == best[group]) & np.isfinite(values))
-    out = np.zeros(m, what.dtype)
-    first = np.r_[True, group[at][1:] != group[at][:-1]]
-    out[group[at][first]] = what[at][first]
-    return out
+    p = links
+    polygon_columns(
+        p.ax, p.ay, p.az, p.dz, p.dh, p.d, p.ex, p.ey, p.inv_dh, p.q, p.iz, p.ix, p.iy, p.margin,
+        np.ascontiguousarray(hi[:, 0], dtype=f32), np.ascontiguousarray(hi[:, 1], dtype=f32),
+        geometry.vertices, geometry.offsets, geometry.buildings, *geometry.index,
+        f32(V_MIN), f32(V_MAX), f32(CLEARANCE_CLIP_M), out,
+    )  # fmt: skip
+    for column in (5, 7, 9):
+        out[:, column + 1] = knife_edge_j_db(out[:, column])
 
 
 def _foliage_m(p: _Links, boxes: np.ndarray) -> np.ndarray:
@@ -506,13 +410,13 @@ def city_features(geometry: CityGeometry, uav_m, gu_m, *, wavelength_m: float) -
     links = _Links(lo, hi, wavelength_m)
 
     b = geometry.buildings
-    # only buildings taller than z_low - margin can be crossed or reach v > V_MIN (module docstring)
-    counts = len(b) - np.searchsorted(b[::-1, 4], links.az - links.margin, side="right")
-    pi, bi = _candidates(links, lo, hi, b, counts)
     if geometry.vertices is None:
+        # only buildings taller than z_low - margin can be crossed or reach v > V_MIN (module docstring)
+        counts = len(b) - np.searchsorted(b[::-1, 4], links.az - links.margin, side="right")
+        pi, bi = _candidates(links, lo, hi, b, counts)
         _buildings(links, pi, bi, b, out)
     else:
-        _polygon_buildings(links, pi, bi, geometry, out)
+        _polygon_columns(links, hi, geometry, out)
 
     plants = geometry.plants
     if len(plants):

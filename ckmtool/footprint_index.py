@@ -1,0 +1,87 @@
+"""The uniform grid index of building footprints and its walk along a segment (compiled).
+
+Shared by the world model's polygon kernels (:mod:`ckmtool.channel._polygon_direct`) and the field
+map's city features (:mod:`ckmtool.ckm.city`), which must not depend on each other. A building is
+listed in every cell its bounding box touches; a segment visits the cells within a margin of its
+horizontal projection, column by column, and collects each listed building once, in ascending
+index (the scenes' order: tallest first), so that a result does not depend on the grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+GRID_CELLS_PER_BUILDING = 1.0
+"""The grid has about this many cells per building (at least one), square cells over the
+footprints' extent: a city of evenly spread buildings lists about one to four per cell."""
+
+
+def polygon_grid(bbox: np.ndarray):
+    """Uniform grid over bounding boxes ``[B, 4]`` (float64 ``x0, y0, x1, y1``):
+    ``(numbers [5] = (x0, y0, cell, nx, ny), start [nx ny + 1], items)`` (CSR, ascending building
+    index per cell)."""
+    nb = len(bbox)
+    if nb == 0:
+        return np.array([0.0, 0.0, 1.0, 1.0, 1.0]), np.zeros(2, np.int64), np.zeros(0, np.int64)
+    x0, y0 = float(bbox[:, 0].min()), float(bbox[:, 1].min())
+    wx, wy = float(bbox[:, 2].max()) - x0, float(bbox[:, 3].max()) - y0
+    cell = max(np.sqrt(max(wx * wy, 1.0) / max(nb * GRID_CELLS_PER_BUILDING, 1.0)), 1.0)
+    nx, ny = int(wx // cell) + 1, int(wy // cell) + 1
+    cx0 = np.clip(((bbox[:, 0] - x0) // cell).astype(np.int64), 0, nx - 1)
+    cx1 = np.clip(((bbox[:, 2] - x0) // cell).astype(np.int64), 0, nx - 1)
+    cy0 = np.clip(((bbox[:, 1] - y0) // cell).astype(np.int64), 0, ny - 1)
+    cy1 = np.clip(((bbox[:, 3] - y0) // cell).astype(np.int64), 0, ny - 1)
+    cells, owners = [], []
+    for b in range(nb):
+        xs, ys = np.arange(cx0[b], cx1[b] + 1), np.arange(cy0[b], cy1[b] + 1)
+        c = (xs[:, None] * ny + ys[None, :]).ravel()
+        cells.append(c)
+        owners.append(np.full(len(c), b, np.int64))
+    cells, owners = np.concatenate(cells), np.concatenate(owners)
+    order = np.lexsort((owners, cells))
+    cells, owners = cells[order], owners[order]
+    start = np.searchsorted(cells, np.arange(nx * ny + 1)).astype(np.int64)
+    return np.array([x0, y0, cell, nx, ny], float), start, owners
+
+
+@njit(cache=True, nogil=True)
+def near_buildings(ax, ay, bx, by, grow, floor, tops, grid, start, items, stamp, tag, found):
+    """Indices of the buildings listed in the grid cells within ``grow`` of the horizontal segment
+    ``a b`` and taller than ``floor``, ascending (the scene's order), into ``found``; their number.
+    ``stamp [B]`` marks a building once per pair (``tag``)."""
+    gx0, gy0, cell, nx, ny = grid[0], grid[1], grid[2], np.int64(grid[3]), np.int64(grid[4])
+    xl, xh = min(ax, bx) - grow, max(ax, bx) + grow
+    c0 = max(np.int64(np.floor((xl - gx0) / cell)), 0)
+    c1 = min(np.int64(np.floor((xh - gx0) / cell)), nx - 1)
+    n = 0
+    dx = bx - ax
+    for cx in range(c0, c1 + 1):
+        # the segment's points whose x lies within grow of this column, and their y range
+        lo = max(gx0 + cx * cell - grow, min(ax, bx))
+        hi = min(gx0 + (cx + 1) * cell + grow, max(ax, bx))
+        if abs(dx) > 1e-9:
+            ya = ay + (lo - ax) / dx * (by - ay)
+            yb = ay + (hi - ax) / dx * (by - ay)
+        else:
+            ya, yb = ay, by
+        yl, yh = min(ya, yb) - grow, max(ya, yb) + grow
+        r0 = max(np.int64(np.floor((yl - gy0) / cell)), 0)
+        r1 = min(np.int64(np.floor((yh - gy0) / cell)), ny - 1)
+        for cy in range(r0, r1 + 1):
+            c = cx * ny + cy
+            for k in range(start[c], start[c + 1]):
+                j = items[k]
+                if stamp[j] != tag and tops[j] > floor:
+                    stamp[j] = tag
+                    found[n] = j
+                    n += 1
+    # insertion sort: few candidates per pair
+    for a in range(1, n):
+        v = found[a]
+        b = a - 1
+        while b >= 0 and found[b] > v:
+            found[b + 1] = found[b]
+            b -= 1
+        found[b + 1] = v
+    return n
