@@ -22,6 +22,7 @@ import argparse
 import json
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -73,7 +74,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     cases = [(f"random_turned_{n}", *turned_city(n)) for n in args.buildings]
     if args.scene:
-        cases.append((args.scene, None, Scene.from_file(args.scene)))
+        cases.append((Path(args.scene).name, None, Scene.from_file(args.scene)))
     for name, boxes, scene in cases:
         rng = np.random.default_rng(1)
         lx, ly, _ = scene.size_m
