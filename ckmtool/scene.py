@@ -509,6 +509,8 @@ class Scene:
             material="",
         )
         df = pd.concat([buildings, plants], ignore_index=True)
+        for c in FOOTPRINT_COLUMNS[:2]:  # lists, also in an empty table (concat would make them floats)
+            df[c] = df[c].astype(object)
         return df[["kind", *BOX_COLUMNS, *FOOTPRINT_COLUMNS]]
 
     def metadata(self) -> dict:

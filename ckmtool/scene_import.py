@@ -34,7 +34,8 @@ when given; a feature without any is dropped. Coordinates are WGS84 longitude / 
 from the installed ``sionna-rt`` package (``sionna:munich``, ``sionna:etoile``, ...; the files are
 read, the package is not imported) or by the XML's path. Meshes are grouped into buildings by their
 file name without its last ``-suffix`` (``X-itu_marble`` + ``X-itu_metal``, ``X-wall`` + ``X-roof``);
-the ground is the group named ground / floor / plane / terrain. A building's outline is the union
+the ground is the group named ground / floor / plane / terrain, and must be flat
+(:data:`GROUND_FLAT_TOLERANCE_M`; a hilly terrain is refused). A building's outline is the union
 of its non-vertical faces projected to the ground plane (its roofs), its height the highest vertex
 above the ground, its material the ITU type of its wall mesh (mapped to
 :data:`ckmtool.channel.materials.ITU_P2040`; an unknown one takes the world's wall material). A
@@ -63,6 +64,10 @@ MIN_AREA_M2 = 1.0
 """Footprint pieces smaller than this are dropped. [m^2]"""
 SIMPLIFY_M = 0.05
 """Tolerance of the topology-preserving simplification of outlines. [m]"""
+GROUND_FLAT_TOLERANCE_M = 1.0
+"""A Sionna scene's ground mesh may span at most this height range: ckmtool's ground is flat (the
+world model's ground ray and every height are above the plane z = 0); hilly terrain (San
+Francisco's spans 0-104 m) is refused rather than flattened. [m]"""
 MERGE_SHARE = 0.05
 """Overlapping outlines sharing more than this fraction of the smaller one's area are merged; less
 is a sliver, cut from the lower one."""
@@ -506,7 +511,14 @@ def sionna_outlines(source: str, *, progress=None) -> tuple[list[Outline], int, 
     ground = [k for k in groups if k.lower() in GROUND_NAMES]
     ground_z = 0.0
     for k in ground:
-        ground_z = min(float(_read_ply(p)[0][:, 2].min()) for p, _ in groups.pop(k))
+        zs = np.concatenate([_read_ply(p)[0][:, 2] for p, _ in groups.pop(k)])
+        lo, hi = float(zs.min()), float(zs.max())
+        if hi - lo > GROUND_FLAT_TOLERANCE_M:
+            raise UserError(
+                f"{source}: its ground {k!r} is not flat (heights {lo:.1f} to {hi:.1f} m); a ckmtool scene "
+                "stands on the plane z = 0, so a hilly city cannot be imported faithfully"
+            )
+        ground_z = lo
     outlines, unknown = [], 0
     for key, items in groups.items():
         meshes = [(*_read_ply(p), itu) for p, itu in items]

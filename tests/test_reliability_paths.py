@@ -323,10 +323,14 @@ GIVEN_PATH_OPTIONS = {
     ("train-policy", "tensorboard"),
     ("export-sb3", "artifacts"),
     ("sweep", "spec"),
+    ("validate-world", "scene_files"),
+    ("import-scene", "source"),  # a GeoJSON or Sionna XML path, or sionna:<name>
 }
 """Paths the user gives as they are (files and folders of theirs, anywhere): not artifacts names."""
 OTHER_STR_OPTIONS = {
     ("*", "profile"),
+    ("import-scene", "crop"),
+    ("import-scene", "crs"),
     ("gen-data", "backend"),
     ("train-ckm", "kind"),
     ("train-ckm", "convention"),
@@ -361,7 +365,7 @@ FOLDER_KEYS = {
     "evaluate.compensated": "input",
 }
 """``params.yaml`` keys that name a folder under the artifacts root."""
-GIVEN_PATH_KEYS = {"base.scenario.scene_file"}
+GIVEN_PATH_KEYS = {"base.scenario.scene_file", "validate_world.scene_files"}
 OTHER_STR_KEYS = {
     "base.channel.diffraction",
     "gen_data.backend",

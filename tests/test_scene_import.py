@@ -210,3 +210,29 @@ def test_sionna_scene_by_name_needs_the_package():
     assert report.buildings == 6 and scene.n_buildings == 6
     with pytest.raises(UserError, match="no such Sionna RT scene"):
         import_scene("sionna:atlantis")
+
+
+def test_hilly_ground_is_refused(tmp_path):
+    """A Sionna scene whose ground mesh is not flat (San Francisco's terrain spans 0-104 m) cannot
+    be a ckmtool scene (flat ground at z = 0): one clear error instead of a flattened city."""
+    from plyfile import PlyData, PlyElement
+
+    def ply(name, xyz, faces):
+        v = np.array([tuple(p) for p in xyz], dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+        f = np.array([(list(t),) for t in faces], dtype=[("vertex_indices", "i4", (3,))])
+        PlyData([PlyElement.describe(v, "vertex"), PlyElement.describe(f, "face")]).write(
+            str(tmp_path / "meshes" / name)
+        )
+
+    (tmp_path / "meshes").mkdir()
+    ply("Terrain.ply", [[0, 0, 0], [100, 0, 0], [100, 100, 12], [0, 100, 3]], [[0, 1, 2], [0, 2, 3]])
+    ply("house-roof.ply", [[40, 40, 10], [60, 40, 10], [60, 60, 10], [40, 60, 10]], [[0, 1, 2], [0, 2, 3]])
+    xml = tmp_path / "hills.xml"
+    xml.write_text(
+        '<scene version="2.1.0"><bsdf type="itu-radio-material" id="c"><string name="type" value="concrete"/></bsdf>'
+        '<shape type="ply" id="t"><string name="filename" value="meshes/Terrain.ply"/><ref id="c" name="bsdf"/></shape>'
+        '<shape type="ply" id="r"><string name="filename" value="meshes/house-roof.ply"/><ref id="c" name="bsdf"/></shape>'
+        "</scene>"
+    )
+    with pytest.raises(UserError, match="'Terrain' is not flat .heights 0.0 to 12.0 m"):
+        import_scene(str(xml))

@@ -112,7 +112,7 @@ def sionna_trace(base, scene, uav, gu, *, ground: str, settings, cache_dir: Path
         settings=settings,
         cache_dir=cache_dir,
         progress=progress,
-        source=source,
+        **({"source": source} if source is not None else {}),
     )
 
 
