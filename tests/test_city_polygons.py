@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from polygon_support import boxes_as_polygons
 
 from ckmtool.ckm.city import FEATURES, CityGeometry, city_features
 from ckmtool.scene import Scene, SceneParams
@@ -56,11 +57,7 @@ def test_concave_l_notch_and_arm():
 def test_boxes_as_polygons_give_the_box_features():
     """Within float32 rounding (1e-3 in every column) on 20 000 random pairs of a random city."""
     scene = Scene.random(SceneParams(), np.random.default_rng(4))
-    recs = [
-        {"footprint_m": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]], "height_m": h, "material": "brick"}
-        for x0, y0, x1, y1, h in scene.buildings
-    ]
-    polys = Scene(buildings=recs, plants=scene.plants, size_m=scene.size_m, seed=scene.seed)
+    polys = boxes_as_polygons(scene, "brick")
     rng = np.random.default_rng(9)
     n = 20000
     uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]

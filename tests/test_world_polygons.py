@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from polygon_support import boxes_as_polygons
 
 from ckmtool.channel import World
 from ckmtool.channel.formulas import knife_edge_loss_db
@@ -68,12 +69,7 @@ def test_boxes_as_polygons_match_the_box_kernel(diffraction):
     within 0.1 dB on all (float32 rounding of two formulations, largest where a path grazes a
     corner with a deep loss; the box kernel also mirrors pairs into octants)."""
     scene = Scene.random(SceneParams(), np.random.default_rng(3))
-    recs = [
-        {"footprint_m": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]], "height_m": h, "material": "concrete"}
-        for x0, y0, x1, y1, h in scene.buildings
-    ]
-    polys = Scene(buildings=recs, plants=scene.plants, size_m=scene.size_m, seed=scene.seed)
-    assert not polys.is_boxes
+    polys = boxes_as_polygons(scene, "concrete")
     rng = np.random.default_rng(13)
     n = 6000
     uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
@@ -164,11 +160,7 @@ def test_project_world_of_boxes_as_polygons_matches_the_box_kernel():
     """The default world (UTD, wall and ground rays) on a random city's boxes given as polygons:
     the box kernel's gains within 1e-3 dB on 99.9 % of the pairs and 0.1 dB on all."""
     scene = Scene.random(SceneParams(), np.random.default_rng(2))
-    recs = [
-        {"footprint_m": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]], "height_m": h, "material": "concrete"}
-        for x0, y0, x1, y1, h in scene.buildings
-    ]
-    polys = Scene(buildings=recs, plants=scene.plants, size_m=scene.size_m, seed=scene.seed)
+    polys = boxes_as_polygons(scene, "concrete")
     rng = np.random.default_rng(31)
     n = 3000
     uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
@@ -203,11 +195,7 @@ def test_ground_ray_on_polygons():
     assert blocked.reflection_db[0] == 0.0 and clear.reflection_db[0] > 0.1
 
     scene = Scene.random(SceneParams(), np.random.default_rng(2))
-    recs = [
-        {"footprint_m": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]], "height_m": h, "material": "concrete"}
-        for x0, y0, x1, y1, h in scene.buildings
-    ]
-    polys = Scene(buildings=recs, plants=scene.plants, size_m=scene.size_m, seed=scene.seed)
+    polys = boxes_as_polygons(scene, "concrete")
     rng = np.random.default_rng(23)
     n = 5000
     uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
@@ -263,11 +251,7 @@ def test_wall_and_ground_rays_of_boxes_as_polygons_match_the_box_kernel():
     """Within 1e-3 dB on every pair (the rays are float64; the direct path's float32 rounding enters
     through the geometric power the wall rays are added to)."""
     scene = Scene.random(SceneParams(), np.random.default_rng(1))
-    recs = [
-        {"footprint_m": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]], "height_m": h, "material": "concrete"}
-        for x0, y0, x1, y1, h in scene.buildings
-    ]
-    polys = Scene(buildings=recs, plants=scene.plants, size_m=scene.size_m, seed=scene.seed)
+    polys = boxes_as_polygons(scene, "concrete")
     rng = np.random.default_rng(29)
     n = 4000
     uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]

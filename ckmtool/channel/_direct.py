@@ -126,7 +126,6 @@ def _building(box, ax, ay, az, bx, by, geo, point, ts, us, oks):
     blocks = crossing and max(h_in, h_out) > _F0
     v_in = h_in * np.sqrt(q / _t1t(t_in))
     v_out = h_out * np.sqrt(q / _t1t(t_out))
-    v_roof_cross = max(v_in, v_out)
 
     # Sides: the footprint clipped to the slab 0 <= s <= dh along the path, in path coordinates
     # (s along, u across): its corners inside the slab and its chords on the lines s = 0, s = dh.
@@ -158,6 +157,39 @@ def _building(box, ax, ay, az, bx, by, geo, point, ts, us, oks):
     if not relevant:
         return _F0, False
 
+    loss = edges_loss(
+        top,
+        ax,
+        ay,
+        az,
+        geo,
+        crossing,
+        t_in,
+        t_out,
+        v_in,
+        v_out,
+        ts,
+        us,
+        k_plus,
+        k_minus,
+        v_plus,
+        v_minus,
+        point,
+    )
+    return loss, blocks
+
+
+@njit(cache=True, nogil=True, inline="always")
+def edges_loss(
+    top, ax, ay, az, geo, crossing, t_in, t_out, v_in, v_out, ts, us, k_plus, k_minus, v_plus, v_minus, point
+):
+    """The three knife edges' loss of one building from its roof crossing (``crossing``, the ends
+    ``t_in, t_out`` and their ``v``) and its side points (``ts, us``; ``k_plus, k_minus`` the ones
+    that set ``v_plus, v_minus``), and the point of its least obstructed edge into ``point`` when
+    it is not empty (Deygout's split point). [dB] The tail of :func:`_building` and of the polygon
+    kernel's ``_polygon_building``."""
+    dx, dy, dz, dh, ex, ey, q = geo[0], geo[1], geo[2], geo[3], geo[5], geo[6], geo[7]
+    v_roof_cross = max(v_in, v_out)
     # A ray beside the footprint: its roof edge is taken at the nearest point on the clear side
     # (continuous with the crossing case as the ray slides off a corner).
     near = k_minus if v_minus <= v_plus else k_plus
@@ -181,7 +213,7 @@ def _building(box, ax, ay, az, bx, by, geo, point, ts, us, oks):
             point[0] = ax + s_s * ex - u_s * ey
             point[1] = ay + s_s * ey + u_s * ex
             point[2] = az + t_s * dz
-    return loss, blocks
+    return loss
 
 
 @njit(cache=True, nogil=True)

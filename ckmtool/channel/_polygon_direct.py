@@ -37,13 +37,12 @@ from ckmtool.channel._direct import (
     _F1,
     _HEIGHT_SLACK,
     _MARGIN_CM,
-    _MINUS_10,
     _NEG_INF,
     _SAFE_DH,
-    _edge_power,
     _geometry,
     _slab,
     _t1t,
+    edges_loss,
     pair_terms,
     shadow_terms,
 )
@@ -56,7 +55,7 @@ def _polygon_building(verts, v0, v1, top, ax, ay, az, geo, point, ts, us, oks, c
     and the point of its least obstructed edge written to ``point [3]`` when it is not empty
     (module docstring; :func:`ckmtool.channel._direct._building` for a box). ``ts, us, oks`` hold
     ``v1 - v0 + 4`` points, ``cross`` ``v1 - v0`` crossings."""
-    dx, dy, dz, dh, ex, ey, q = geo[0], geo[1], geo[2], geo[3], geo[5], geo[6], geo[7]
+    dz, dh, ex, ey, q = geo[2], geo[3], geo[5], geo[6], geo[7]
     k = v1 - v0
     dh_safe = max(dh, _SAFE_DH)
     lo0, hi0, lod, hid = np.float32(np.inf), np.float32(-np.inf), np.float32(np.inf), np.float32(-np.inf)
@@ -113,7 +112,6 @@ def _polygon_building(verts, v0, v1, top, ax, ay, az, geo, point, ts, us, oks, c
     blocks = crossing and max(h_in, h_out) > _F0
     v_in = h_in * np.sqrt(q / _t1t(t_in))
     v_out = h_out * np.sqrt(q / _t1t(t_out))
-    v_roof_cross = max(v_in, v_out)
 
     relevant = False
     k_plus, k_minus, v_plus, v_minus = 0, 0, _NEG_INF, _NEG_INF
@@ -127,23 +125,25 @@ def _polygon_building(verts, v0, v1, top, ax, ay, az, geo, point, ts, us, oks, c
             relevant = True
     if not relevant:
         return _F0, False
-    near = k_minus if v_minus <= v_plus else k_plus
-    t_near = ts[near]
-    v_roof_side = (top - (az + t_near * dz)) * np.sqrt(q / _t1t(t_near))
-    v_roof = v_roof_cross if crossing else v_roof_side
-    power = _edge_power(v_roof) + (_edge_power(v_plus) + _edge_power(v_minus))
-    loss = _MINUS_10 * np.log10(min(power, _F1))
-    if point.shape[0]:
-        t_r = (t_in if v_in >= v_out else t_out) if crossing else t_near
-        if v_roof <= min(v_plus, v_minus):
-            point[0], point[1], point[2] = ax + t_r * dx, ay + t_r * dy, top
-        else:
-            k_side = k_plus if v_plus <= v_minus else k_minus
-            t_s, u_s = ts[k_side], us[k_side]
-            s_s = t_s * dh
-            point[0] = ax + s_s * ex - u_s * ey
-            point[1] = ay + s_s * ey + u_s * ex
-            point[2] = az + t_s * dz
+    loss = edges_loss(
+        top,
+        ax,
+        ay,
+        az,
+        geo,
+        crossing,
+        t_in,
+        t_out,
+        v_in,
+        v_out,
+        ts,
+        us,
+        k_plus,
+        k_minus,
+        v_plus,
+        v_minus,
+        point,
+    )
     return loss, blocks
 
 
@@ -350,6 +350,18 @@ def _hits_prism(p, q, verts, v0, v1, box, cuts):
 
 
 @njit(cache=True, nogil=True)
+def leg_scratch(offsets, boxes):
+    """The scratch of :func:`_leg_blocked` for prisms ``boxes`` (``offsets`` their vertices):
+    ``(stamp [B], found [B], tops [B], cuts [k_max + 2])``."""
+    nb = boxes.shape[0]
+    kmax = 0
+    for j in range(nb):
+        kmax = max(kmax, offsets[j + 1] - offsets[j])
+    tops = boxes[:, 4].copy() if nb else np.zeros(1, np.float32)
+    return np.full(max(nb, 1), -1, np.int64), np.empty(max(nb, 1), np.int64), tops, np.empty(kmax + 2)
+
+
+@njit(cache=True, nogil=True)
 def _leg_blocked(p, q, verts, offsets, boxes, grid, start, items, tops, stamp, tag, found, cuts):
     """Whether the segment ``p -> q`` passes through a prism: the grid cells along its horizontal
     projection (column by column from ``p``'s end), each listed building taller than the segment's
@@ -401,13 +413,7 @@ def ground_rays(uav, gu, los, verts, offsets, boxes, grid, start, items, min_dis
     pair = np.empty(n, np.int64)
     psi = np.empty(n)
     ratio = np.empty(n)
-    stamp = np.full(max(nb, 1), -1, np.int64)
-    found = np.empty(max(nb, 1), np.int64)
-    tops = boxes[:, 4].copy() if nb else np.zeros(1, np.float32)
-    kmax = 0
-    for j in range(nb):
-        kmax = max(kmax, offsets[j + 1] - offsets[j])
-    cuts = np.empty(kmax + 2)
+    stamp, found, tops, cuts = leg_scratch(offsets, boxes)
     verts64 = verts.astype(np.float64)
     m = 0
     for i in range(n):
@@ -493,20 +499,13 @@ def wall_rays(uav, gu, walls, verts, offsets, boxes, grid, start, items):
     a reflection needs no proximity).
     """
     n = uav.shape[0]
-    nb = boxes.shape[0]
     nw = walls.shape[1]
     cap = max(16, n // 4)
     pair = np.empty(cap, np.int64)
     which = np.empty(cap, np.int64)
     d_r = np.empty(cap)
     sin_psi = np.empty(cap)
-    stamp = np.full(max(nb, 1), -1, np.int64)
-    found = np.empty(max(nb, 1), np.int64)
-    tops = boxes[:, 4].copy() if nb else np.zeros(1, np.float32)
-    kmax = 0
-    for j in range(nb):
-        kmax = max(kmax, offsets[j + 1] - offsets[j])
-    cuts = np.empty(kmax + 2)
+    stamp, found, tops, cuts = leg_scratch(offsets, boxes)
     tag = 0
     m = 0
     for i in range(n):

@@ -32,7 +32,7 @@ from ckmtool.channel._edges import (
     _unit,
     _wedge_power_framed,
 )
-from ckmtool.channel._polygon_direct import _leg_blocked
+from ckmtool.channel._polygon_direct import _leg_blocked, leg_scratch
 from ckmtool.channel._reflections import WALL_OFFSET_M
 
 
@@ -115,13 +115,7 @@ def edge_power(uav, gu, rows, verts, offsets, boxes, grid, start, items, k, etas
     nb = boxes.shape[0]
     n_edges = 2 * offsets[nb] if nb else 1
     out = np.zeros(rows.shape[0])
-    stamp = np.full(max(nb, 1), -1, np.int64)
-    found = np.empty(max(nb, 1), np.int64)
-    tops = boxes[:, 4].copy() if nb else np.zeros(1, np.float32)
-    kmax = 0
-    for j in range(nb):
-        kmax = max(kmax, offsets[j + 1] - offsets[j])
-    cuts = np.empty(kmax + 2)
+    stamp, found, tops, cuts = leg_scratch(offsets, boxes)
     bound = np.empty(n_edges)
     ns = np.empty(n_edges)
     owner = np.empty(n_edges, np.int64)
