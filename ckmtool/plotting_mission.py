@@ -136,7 +136,7 @@ def _draw_scene_3d(ax, scene) -> None:
         ax.add_collection3d(Line3DCollection(edges, colors="tab:green", linewidths=0.3, alpha=0.4))
 
 
-def _draw_scene_top(fig, ax, scene):
+def draw_scene_top(fig, ax, scene):
     """Buildings as their footprints shaded by height (with a colour bar), plants in light green."""
     if scene is None:
         return None
@@ -246,7 +246,7 @@ def trajectories_figure(
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     ax2 = fig.add_subplot(1, 2, 2)
     _draw_scene_3d(ax3, scene)
-    _draw_scene_top(fig, ax2, scene)
+    draw_scene_top(fig, ax2, scene)
 
     for p in policies:
         seed, row = chosen[p]

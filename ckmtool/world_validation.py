@@ -247,3 +247,46 @@ def figure(table: pd.DataFrame, path_png):
 def settings_of(params: ValidateWorldParams):
     """The Sionna solver settings of ``params``."""
     return SionnaSettings(max_depth=params.max_depth, samples_per_src=params.samples_per_src)
+
+
+def worst_pairs_figure(scenes, table: pd.DataFrame, path_png, *, k: int = 12):
+    """Top view of each city with its ``k`` worst NLoS pairs of the ``default`` world drawn (UAV to
+    user, coloured by ``d = world - Sionna``) and its NLoS pairs without any Sionna path (grey
+    crosses at the users); PNG. ``scenes`` in the order of ``table.city``."""
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    from ckmtool.plotting_mission import draw_scene_top
+
+    fig, axes = plt.subplots(1, len(scenes), figsize=(6.5 * len(scenes), 7), squeeze=False)
+    for city, (ax, scene) in enumerate(zip(axes[0], scenes, strict=True)):
+        draw_scene_top(fig, ax, scene)
+        g = table[(table.city == city) & (table.world == "default") & ~table.los]
+        none = g[~np.isfinite(g.sionna_gain_db)]
+        ax.scatter(none.gu_x_m, none.gu_y_m, marker="x", s=18, c="0.4", label=f"no Sionna path ({len(none)})")
+        ok = g[np.isfinite(g.sionna_gain_db)]
+        worst = ok.iloc[np.argsort(-np.abs(ok.diff_db.to_numpy()))[:k]]
+        segs = np.stack(
+            [worst[["uav_x_m", "uav_y_m"]].to_numpy(), worst[["gu_x_m", "gu_y_m"]].to_numpy()], axis=1
+        )
+        lim = max(float(np.abs(worst.diff_db).max()) if len(worst) else 1.0, 1.0)
+        lines = LineCollection(segs, cmap="coolwarm", linewidths=1.4)
+        lines.set_array(worst.diff_db.to_numpy())
+        lines.set_clim(-lim, lim)
+        ax.add_collection(lines)
+        ax.scatter(
+            worst.gu_x_m, worst.gu_y_m, s=14, c="k", zorder=3, label=f"the {len(worst)} worst NLoS users"
+        )
+        fig.colorbar(lines, ax=ax, orientation="horizontal", fraction=0.05, pad=0.1).set_label("world - Sionna [dB]")
+        lx, ly, _ = scene.size_m
+        ax.set_xlim(0, lx)
+        ax.set_ylim(0, ly)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_title(f"city {city + 1}: {scene.n_buildings} buildings")
+        ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path_png, dpi=110, format="png")
+    plt.close(fig)
+    return path_png

@@ -1,7 +1,7 @@
 """Step ``validate-world``: the embedded world model against Sionna RT (:mod:`ckmtool.world_validation`).
 
 Writes ``validate_world/pairs.parquet`` (schema ``world_validation``), ``summary.md`` (the README
-table) and ``comparison.png``; Sionna traces are cached in ``validate_world/cache/`` (keyed by scene,
+table), ``comparison.png`` and ``worst_pairs.png`` (each city with its worst NLoS pairs drawn); Sionna traces are cached in ``validate_world/cache/`` (keyed by scene,
 pairs and settings), so a rerun recomputes only the embedded worlds.
 """
 
@@ -18,7 +18,15 @@ from ckmtool.config import BaseParams, to_dict
 from ckmtool.layout import ArtifactLayout
 from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, sionna_trace, stream_rng
 from ckmtool.scene import Scene
-from ckmtool.world_validation import ValidateWorldParams, compare, draw_pairs, figure, markdown_table, summary
+from ckmtool.world_validation import (
+    ValidateWorldParams,
+    compare,
+    draw_pairs,
+    figure,
+    markdown_table,
+    summary,
+    worst_pairs_figure,
+)
 
 STAGE = "validate-world"
 
@@ -45,7 +53,7 @@ def run(
     traceable = dataclasses.replace(base.channel, shadowing=False, vegetation=False)
     default = {k: v for k, v in dataclasses.asdict(traceable).items() if k not in ("shadowing", "vegetation")}
     options = dataclasses.replace(traceable, **params.option_switches())
-    frames = []
+    frames, drawn = [], []
     files = list(params.scene_files)
     scenes = [_without_plants(Scene.from_file(p)) for p in files]  # read (and checked) before tracing
     sources = [_sionna_source(p) if params.trace_source else None for p in files]
@@ -72,6 +80,7 @@ def run(
                 source=sources[city] if files else None,
             )
             frames.append(compare(scene, uav, gu, traced, worlds, city))
+            drawn.append(scene)
     table = pd.concat(frames, ignore_index=True)
     stats = summary(table)
     meta = provenance(
@@ -89,6 +98,9 @@ def run(
     text = markdown_table(stats, params.option_switches(), default) + "\n"
     written["summary"] = atomic_write_bytes(out / "summary.md", lambda tmp: tmp.write_text(text))
     written["figure"] = atomic_write_bytes(out / "comparison.png", lambda tmp: figure(table, tmp))
+    written["worst_pairs"] = atomic_write_bytes(
+        out / "worst_pairs.png", lambda tmp: worst_pairs_figure(drawn, table, tmp)
+    )
     return written
 
 
