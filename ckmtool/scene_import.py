@@ -499,9 +499,10 @@ def _building_outline(meshes, ground_z: float, name: str) -> Outline | None:
     return Outline(shape, top, material, bool(approximated), name)
 
 
-def sionna_outlines(source: str, *, progress=None) -> tuple[list[Outline], int, float]:
-    """Outlines of a Sionna RT scene (module docstring): ``(outlines, unknown_material, ground_z)``,
-    ``ground_z`` the ground's height in the source's frame (0 without a ground mesh). [m]"""
+def sionna_outlines(source: str, *, progress=None) -> tuple[list[Outline], int, float, str]:
+    """Outlines of a Sionna RT scene (module docstring): ``(outlines, unknown_material, ground_z,
+    ground_material)``, ``ground_z`` the ground's height in the source's frame (0 without a ground
+    mesh) [m] and ``ground_material`` its ITU type ("" without one)."""
     from ckmtool.channel.materials import ITU_P2040
 
     path = sionna_scene_path(source)
@@ -509,9 +510,11 @@ def sionna_outlines(source: str, *, progress=None) -> tuple[list[Outline], int, 
     for key, ply, itu in _meshes(path):
         groups.setdefault(key, []).append((ply, itu))
     ground = [k for k in groups if k.lower() in GROUND_NAMES]
-    ground_z = 0.0
+    ground_z, ground_material = 0.0, ""
     for k in ground:
-        zs = np.concatenate([_read_ply(p)[0][:, 2] for p, _ in groups.pop(k)])
+        items = groups.pop(k)
+        ground_material = next((itu for _, itu in items if itu), "")
+        zs = np.concatenate([_read_ply(p)[0][:, 2] for p, _ in items])
         lo, hi = float(zs.min()), float(zs.max())
         if hi - lo > GROUND_FLAT_TOLERANCE_M:
             raise UserError(
@@ -531,7 +534,7 @@ def sionna_outlines(source: str, *, progress=None) -> tuple[list[Outline], int, 
             unknown += bool(o.material)
             o.material = ""
         outlines.append(o)
-    return outlines, unknown, ground_z
+    return outlines, unknown, ground_z, ground_material
 
 
 def import_scene(
@@ -548,10 +551,18 @@ def import_scene(
     """A scene from a GeoJSON file (``.geojson`` / ``.json``) or a Sionna RT scene (``sionna:<name>``
     or an ``.xml`` path), by the rules of the module docstring."""
     if source.startswith("sionna:") or source.endswith(".xml"):
-        outlines, unknown, ground_z = sionna_outlines(source, progress=progress)
+        outlines, unknown, ground_z, ground_material = sionna_outlines(source, progress=progress)
         scene, report = assemble(outlines, source=source, crop=crop, size_z_m=size_z_m, seed=seed)
         report.unknown_material = unknown
         report.ground_z_m = ground_z
+        from ckmtool.channel.materials import ITU_P2040
+
+        if ground_material in ITU_P2040:  # the world's ground is a parameter, not part of the scene
+            coefficients = list(next(iter(ITU_P2040[ground_material].values())))
+            report.notes.append(
+                f"the source's ground is {ground_material}: for the world to match, set "
+                f"base.channel_model.ground_material to {coefficients}"
+            )
         return scene, report
     if source.endswith((".geojson", ".json")):
         outlines, no_height, frame = geojson_outlines(

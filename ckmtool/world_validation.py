@@ -277,7 +277,9 @@ def worst_pairs_figure(scenes, table: pd.DataFrame, path_png, *, k: int = 12):
         ax.scatter(
             worst.gu_x_m, worst.gu_y_m, s=14, c="k", zorder=3, label=f"the {len(worst)} worst NLoS users"
         )
-        fig.colorbar(lines, ax=ax, orientation="horizontal", fraction=0.05, pad=0.1).set_label("world - Sionna [dB]")
+        fig.colorbar(lines, ax=ax, orientation="horizontal", fraction=0.05, pad=0.1).set_label(
+            "world - Sionna [dB]"
+        )
         lx, ly, _ = scene.size_m
         ax.set_xlim(0, lx)
         ax.set_ylim(0, ly)

@@ -57,4 +57,6 @@ def command(
         default_height_m=default_height,
     )
     typer.echo(report.summary())
+    for note in report.notes:
+        typer.echo(f"note: {note}")
     echo_written(written)

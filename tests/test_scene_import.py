@@ -164,6 +164,8 @@ def test_sionna_street_canyon_becomes_its_six_buildings():
     )
     assert got == want
     assert sorted(scene.materials) == ["brick", "glass", "glass", "marble", "marble", "wood"]
+    # the world's ground is a parameter: the report says what the source's ground is made of
+    assert any("ground is concrete" in n and "[5.24, 0.0, 0.0462, 0.7822]" in n for n in report.notes)
 
 
 def test_import_scene_command_writes_a_scene_file(tmp_path):
