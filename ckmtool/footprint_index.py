@@ -76,12 +76,18 @@ def near_buildings(ax, ay, bx, by, grow, floor, tops, grid, start, items, stamp,
                     stamp[j] = tag
                     found[n] = j
                     n += 1
-    # insertion sort: few candidates per pair
-    for a in range(1, n):
-        v = found[a]
-        b = a - 1
-        while b >= 0 and found[b] > v:
-            found[b + 1] = found[b]
-            b -= 1
-        found[b + 1] = v
+    sort_head(found, n)
     return n
+
+
+@njit(cache=True, nogil=True, inline="always")
+def sort_head(a, n):
+    """Sort ``a[:n]`` ascending in place (insertion sort: the few candidates or crossings of one
+    segment)."""
+    for i in range(1, n):
+        v = a[i]
+        j = i - 1
+        while j >= 0 and a[j] > v:
+            a[j + 1] = a[j]
+            j -= 1
+        a[j + 1] = v

@@ -47,6 +47,7 @@ from ckmtool.channel._direct import (
     shadow_terms,
 )
 from ckmtool.footprint_index import near_buildings as _near_buildings
+from ckmtool.footprint_index import sort_head
 
 
 @njit(cache=True, nogil=True)
@@ -91,13 +92,7 @@ def _polygon_building(verts, v0, v1, top, ax, ay, az, geo, point, ts, us, oks, c
     oks[k + 2] = oks[k + 3] = lod <= hid
 
     # roof: the first entry and the last exit of the line's inside intervals that meet [0, 1]
-    for a in range(1, n_cross):
-        v = cross[a]
-        b = a - 1
-        while b >= 0 and cross[b] > v:
-            cross[b + 1] = cross[b]
-            b -= 1
-        cross[b + 1] = v
+    sort_head(cross, n_cross)
     t_in, t_out = _F1, _F0
     crossing = False
     for m in range(0, n_cross - 1, 2):

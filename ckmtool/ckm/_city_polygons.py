@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ckmtool.footprint_index import near_buildings
+from ckmtool.footprint_index import near_buildings, sort_head
 
 _F0 = np.float32(0.0)
 _F1 = np.float32(1.0)
@@ -99,13 +99,7 @@ def polygon_columns(ax, ay, az, dz, dh, d, ex, ey, inv_dh, q, iz, ix, iy, margin
                         v_plus, t_plus = uc, t_v
                     if -uc > v_minus:
                         v_minus, t_minus = -uc, t_v
-            for a in range(1, nc):
-                val = cross[a]
-                b = a - 1
-                while b >= 0 and cross[b] > val:
-                    cross[b + 1] = cross[b]
-                    b -= 1
-                cross[b + 1] = val
+            sort_head(cross, nc)
             t_in, t_out = np.float32(np.inf), np.float32(-np.inf)
             t_roof = (top - az[i]) * iz[i]
             inside = 0.0
