@@ -13,3 +13,16 @@ def boxes_as_polygons(scene: Scene, material: str = "concrete") -> Scene:
     polys = Scene(buildings=recs, plants=scene.plants, size_m=scene.size_m, seed=scene.seed)
     assert not polys.is_boxes
     return polys
+
+
+def random_pairs(rng, n: int, *, street: str = "half"):
+    """``(uav [n, 3], gu [n, 3])`` over 1 km²: UAVs at 60-250 m; users at 0-250 m with the first half
+    at 1.5 m (``street="half"``), or all at 1.5 m (``street="all"``)."""
+    import numpy as np
+
+    uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
+    if street == "all":
+        return uav, np.c_[rng.uniform(0, 1000, (n, 2)), np.full(n, 1.5)]
+    gu = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(0, 250, n)]
+    gu[: n // 2, 2] = 1.5
+    return uav, gu

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from polygon_support import boxes_as_polygons
+from polygon_support import boxes_as_polygons, random_pairs
 
 from ckmtool.ckm.city import FEATURES, CityGeometry, city_features
 from ckmtool.scene import Scene, SceneParams
@@ -59,10 +59,7 @@ def test_boxes_as_polygons_give_the_box_features():
     scene = Scene.random(SceneParams(), np.random.default_rng(4))
     polys = boxes_as_polygons(scene, "brick")
     rng = np.random.default_rng(9)
-    n = 20000
-    uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
-    gu = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(0, 250, n)]
-    gu[: n // 2, 2] = 1.5
+    uav, gu = random_pairs(rng, 20000)
     a = city_features(CityGeometry.from_scene(scene), uav, gu, wavelength_m=LAM)
     b = city_features(CityGeometry.from_scene(polys), uav, gu, wavelength_m=LAM)
     np.testing.assert_array_equal(a[:, COL["los"]], b[:, COL["los"]])

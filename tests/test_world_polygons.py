@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from polygon_support import boxes_as_polygons
+from polygon_support import boxes_as_polygons, random_pairs
 
 from ckmtool.channel import World
 from ckmtool.channel.formulas import knife_edge_loss_db
@@ -71,10 +71,7 @@ def test_boxes_as_polygons_match_the_box_kernel(diffraction):
     scene = Scene.random(SceneParams(), np.random.default_rng(3))
     polys = boxes_as_polygons(scene, "concrete")
     rng = np.random.default_rng(13)
-    n = 6000
-    uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
-    gu = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(0, 250, n)]
-    gu[: n // 2, 2] = 1.5
+    uav, gu = random_pairs(rng, 6000)
     keep = ~scene.inside_building(gu)
     uav, gu = uav[keep], gu[keep]
     options = ChannelOptions(diffraction=diffraction, wall_reflections=False, ground_reflection=False)
@@ -99,9 +96,7 @@ def test_rotating_everything_changes_nothing():
         recs.append({"footprint_m": ring, "height_m": h})
     turned = Scene(buildings=recs, size_m=(1600, 1600, 750))
     rng = np.random.default_rng(17)
-    n = 3000
-    uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
-    gu = np.c_[rng.uniform(0, 1000, (n, 2)), np.full(n, 1.5)]
+    uav, gu = random_pairs(rng, 3000, street="all")
     keep = ~scene.inside_building(gu)
     uav, gu = uav[keep], gu[keep]
     turn = lambda p: np.c_[_rotate(p[:, :2], angle, centre) + 300.0, p[:, 2]]  # noqa: E731
@@ -162,10 +157,7 @@ def test_project_world_of_boxes_as_polygons_matches_the_box_kernel():
     scene = Scene.random(SceneParams(), np.random.default_rng(2))
     polys = boxes_as_polygons(scene, "concrete")
     rng = np.random.default_rng(31)
-    n = 3000
-    uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
-    gu = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(0, 250, n)]
-    gu[: n // 2, 2] = 1.5
+    uav, gu = random_pairs(rng, 3000)
     keep = ~scene.inside_building(gu)
     a = World(scene, F_HZ).terms(uav[keep], gu[keep])
     b = World(polys, F_HZ).terms(uav[keep], gu[keep])
@@ -197,9 +189,7 @@ def test_ground_ray_on_polygons():
     scene = Scene.random(SceneParams(), np.random.default_rng(2))
     polys = boxes_as_polygons(scene, "concrete")
     rng = np.random.default_rng(23)
-    n = 5000
-    uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
-    gu = np.c_[rng.uniform(0, 1000, (n, 2)), np.full(n, 1.5)]
+    uav, gu = random_pairs(rng, 5000, street="all")
     keep = ~scene.inside_building(gu)
     a = World(scene, F_HZ, options=options).terms(uav[keep], gu[keep])
     b = World(polys, F_HZ, options=options).terms(uav[keep], gu[keep])
@@ -253,10 +243,7 @@ def test_wall_and_ground_rays_of_boxes_as_polygons_match_the_box_kernel():
     scene = Scene.random(SceneParams(), np.random.default_rng(1))
     polys = boxes_as_polygons(scene, "concrete")
     rng = np.random.default_rng(29)
-    n = 4000
-    uav = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(60, 250, n)]
-    gu = np.c_[rng.uniform(0, 1000, (n, 2)), rng.uniform(0, 250, n)]
-    gu[: n // 2, 2] = 1.5
+    uav, gu = random_pairs(rng, 4000)
     keep = ~scene.inside_building(gu)
     options = ChannelOptions(diffraction="deygout", wall_reflections=True, ground_reflection=True)
     a = World(scene, F_HZ, options=options).terms(uav[keep], gu[keep])
