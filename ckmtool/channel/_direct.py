@@ -144,16 +144,7 @@ def _building(box, ax, ay, az, bx, by, geo, point, ts, us, oks):
     ts[4], ts[5], ts[6], ts[7] = _F0, _F0, _F1, _F1
     oks[4] = oks[5] = lo0 <= hi0
     oks[6] = oks[7] = lod <= hid
-    relevant = False
-    k_plus, k_minus, v_plus, v_minus = 0, 0, _NEG_INF, _NEG_INF
-    for c in range(8):
-        if oks[c]:
-            relevant = True
-            vc = us[c] * np.sqrt(q / _t1t(ts[c]))  # going round the +u side must clear every point
-            if c == 0 or vc > v_plus:
-                k_plus, v_plus = c, vc
-            if c == 0 or -vc > v_minus:
-                k_minus, v_minus = c, -vc
+    relevant, k_plus, v_plus, k_minus, v_minus = side_extremes(ts, us, oks, 8, q)
     if not relevant:
         return _F0, False
 
@@ -177,6 +168,24 @@ def _building(box, ax, ay, az, bx, by, geo, point, ts, us, oks):
         point,
     )
     return loss, blocks
+
+
+@njit(cache=True, nogil=True, inline="always")
+def side_extremes(ts, us, oks, n, q):
+    """``(relevant, k_plus, v_plus, k_minus, v_minus)`` of the side points ``ts, us`` whose ``oks``
+    hold (of the first ``n``): going round the ``+u`` side must clear every point, so ``v_plus =
+    max u c(t)``, ``v_minus = max (-u) c(t)``, ``k_*`` the points that set them."""
+    relevant = False
+    k_plus, k_minus, v_plus, v_minus = 0, 0, _NEG_INF, _NEG_INF
+    for c in range(n):
+        if oks[c]:
+            relevant = True
+            vc = us[c] * np.sqrt(q / _t1t(ts[c]))
+            if c == 0 or vc > v_plus:
+                k_plus, v_plus = c, vc
+            if c == 0 or -vc > v_minus:
+                k_minus, v_minus = c, -vc
+    return relevant, k_plus, v_plus, k_minus, v_minus
 
 
 @njit(cache=True, nogil=True, inline="always")

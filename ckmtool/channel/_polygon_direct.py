@@ -37,7 +37,6 @@ from ckmtool.channel._direct import (
     _F1,
     _HEIGHT_SLACK,
     _MARGIN_CM,
-    _NEG_INF,
     _SAFE_DH,
     _geometry,
     _slab,
@@ -45,7 +44,9 @@ from ckmtool.channel._direct import (
     edges_loss,
     pair_terms,
     shadow_terms,
+    side_extremes,
 )
+from ckmtool.channel._reflections import WALL_OFFSET_M, ground_ray_terms
 from ckmtool.footprint_index import near_buildings as _near_buildings
 from ckmtool.footprint_index import sort_head
 
@@ -108,16 +109,7 @@ def _polygon_building(verts, v0, v1, top, ax, ay, az, geo, point, ts, us, oks, c
     v_in = h_in * np.sqrt(q / _t1t(t_in))
     v_out = h_out * np.sqrt(q / _t1t(t_out))
 
-    relevant = False
-    k_plus, k_minus, v_plus, v_minus = 0, 0, _NEG_INF, _NEG_INF
-    for c in range(k + 4):
-        if oks[c]:
-            vc = us[c] * np.sqrt(q / _t1t(ts[c]))
-            if not relevant or vc > v_plus:
-                k_plus, v_plus = c, vc
-            if not relevant or -vc > v_minus:
-                k_minus, v_minus = c, -vc
-            relevant = True
+    relevant, k_plus, v_plus, k_minus, v_minus = side_extremes(ts, us, oks, k + 4, q)
     if not relevant:
         return _F0, False
     loss = edges_loss(
@@ -433,20 +425,13 @@ def ground_rays(uav, gu, los, verts, offsets, boxes, grid, start, items, min_dis
                 spec, g, verts64, offsets, boxes, grid, start, items, tops, stamp, 2 * i + 1, found, cuts
             ):
                 continue
-        dh = np.hypot(u[0] - g[0], u[1] - g[1])
-        dist = np.sqrt(dh * dh + (u[2] - g[2]) ** 2)
         pair[m] = i
-        psi[m] = np.arctan2(zs, dh)
-        ratio[m] = max(dist, min_distance_m) / max(np.hypot(dh, zs), min_distance_m)
+        psi[m], ratio[m] = ground_ray_terms(u, g, zs, min_distance_m)
         m += 1
     return pair[:m], psi[:m], ratio[:m]
 
 
 # ------------------------------------------------------------------------------------ wall rays
-WALL_OFFSET_M = 0.01
-"""The specular point is moved this far off its wall (outwards) for the legs' test, as for boxes. [m]"""
-
-
 def wall_table(verts: np.ndarray, offsets: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """Every wall of the prisms as a column ``(p_x, p_y, t_x, t_y, length, n . p, t . p, top, j)``
     of a ``[9, W]`` float64 array (``t`` the unit edge direction, ``n = (t_y, -t_x)`` its outward

@@ -309,13 +309,19 @@ def ground_rays(uav, gu, los, b, min_distance_m, grid, start, items, top):
                 continue
         elif _blocked_path(u, spec, g, f, b, grid, start, items, top, stamp, i):  # both legs, one walk
             continue
-        dh = np.hypot(u[0] - g[0], u[1] - g[1])
-        dist = np.sqrt(dh * dh + (u[2] - g[2]) ** 2)
         pair[m] = i
-        psi[m] = np.arctan2(zs, dh)
-        ratio[m] = max(dist, min_distance_m) / max(np.hypot(dh, zs), min_distance_m)
+        psi[m], ratio[m] = ground_ray_terms(u, g, zs, min_distance_m)
         m += 1
     return pair[:m], psi[:m], ratio[:m]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def ground_ray_terms(u, g, zs, min_distance_m):
+    """``(psi, ratio)`` of a clear ground ray from ``u`` to ``g`` (``zs = z_u + z_g``): the grazing
+    angle ``atan(zs / d_h)`` and ``max(d, d_min) / max(d_r, d_min)``."""
+    dh = np.hypot(u[0] - g[0], u[1] - g[1])
+    dist = np.sqrt(dh * dh + (u[2] - g[2]) ** 2)
+    return np.arctan2(zs, dh), max(dist, min_distance_m) / max(np.hypot(dh, zs), min_distance_m)
 
 
 GRID_CELL_M = 50.0
