@@ -91,3 +91,63 @@ def sort_head(a, n):
             a[j + 1] = a[j]
             j -= 1
         a[j + 1] = v
+
+
+HEIGHT_TIERS = 5
+""":func:`tiered_grid` splits the buildings (tallest first) into this many tiers, each a quarter of
+the next one's size (the last holds the lowest three quarters)."""
+
+
+def tiered_grid(bbox: np.ndarray):
+    """Grids of the buildings by height: the scene's order (tallest first) cut into
+    :data:`HEIGHT_TIERS` ranges ``bounds[t]:bounds[t + 1]`` (each a quarter of the next), each range
+    indexed by :func:`polygon_grid` on its own, so that a search around a point can ask the few tall
+    buildings for a large radius and the many low ones for a small one.
+
+    Returns ``(bounds [T + 1], numbers [T, 5], start, items)``: tier ``t``'s cell ``c`` lists the
+    buildings ``items[start[s + c]:start[s + c + 1]]`` (global indices, ascending), ``s`` the sum
+    of ``nx ny + 1`` over the tiers before it."""
+    nb = len(bbox)
+    cuts = [0] + [int(round(nb / 4.0**m)) for m in range(HEIGHT_TIERS - 1, 0, -1)] + [nb]
+    bounds = np.maximum.accumulate(np.asarray(cuts, np.int64))
+    numbers, starts, items = [], [], []
+    n_items = 0
+    for t in range(HEIGHT_TIERS):
+        lo, hi = int(bounds[t]), int(bounds[t + 1])
+        num, start, own = polygon_grid(bbox[lo:hi])
+        numbers.append(num)
+        starts.append(start + n_items)
+        items.append(own + lo)
+        n_items += len(own)
+    return (
+        bounds,
+        np.ascontiguousarray(np.stack(numbers)),
+        np.concatenate(starts).astype(np.int64),
+        np.concatenate(items).astype(np.int64),
+    )
+
+
+@njit(cache=True, nogil=True)
+def tier_box(t, x0, y0, x1, y1, floor, tops, numbers, start, items, stamp, tag, found, n):
+    """Append to ``found[n:]`` the buildings of height tier ``t`` (:func:`tiered_grid`) listed in the
+    cells that meet the box ``[x0, x1] x [y0, y1]`` and at least ``floor`` tall, each once per ``tag``
+    (``stamp``); the new count. Unsorted."""
+    s = 0
+    for u in range(t):
+        s += np.int64(numbers[u, 3]) * np.int64(numbers[u, 4]) + 1
+    gx0, gy0, cell = numbers[t, 0], numbers[t, 1], numbers[t, 2]
+    nx, ny = np.int64(numbers[t, 3]), np.int64(numbers[t, 4])
+    c0 = max(np.int64(np.floor((x0 - gx0) / cell)), 0)
+    c1 = min(np.int64(np.floor((x1 - gx0) / cell)), nx - 1)
+    r0 = max(np.int64(np.floor((y0 - gy0) / cell)), 0)
+    r1 = min(np.int64(np.floor((y1 - gy0) / cell)), ny - 1)
+    for cx in range(c0, c1 + 1):
+        for cy in range(r0, r1 + 1):
+            c = s + cx * ny + cy
+            for k in range(start[c], start[c + 1]):
+                j = items[k]
+                if stamp[j] != tag and tops[j] >= floor:
+                    stamp[j] = tag
+                    found[n] = j
+                    n += 1
+    return n

@@ -32,6 +32,7 @@ __all__ = ["evaluate"]
 _MIN_DISTANCE_M = 1.0  # FSPL guard: d -> max(d, 1 m)
 _DEFAULT_WORKERS = min(os.cpu_count() or 1, 8)
 _SMALL_BLOCK = 256  # windows up to this size are evaluated unmirrored
+_EXHAUSTIVE = False  # polygon ray searches: examine every wall and edge (the tests' reference)
 
 
 # ---------------------------------------------------------------------------------------- evaluation
@@ -63,7 +64,7 @@ class _Model:
         building's wall material (its own, else ``ChannelParams.wall_material``) as P.2040
         coefficients and complex permittivity."""
         from ckmtool.channel import _polygon_direct
-        from ckmtool.footprint_index import polygon_grid
+        from ckmtool.footprint_index import polygon_grid, tiered_grid
 
         order = np.argsort(-scene.tops_m, kind="stable")
         self.wall_coefficients = [
@@ -83,6 +84,8 @@ class _Model:
         self.plants_flat = np.ascontiguousarray(pl, np.float32)
         self.polygon_index = polygon_grid(self.polygons[:, :4].astype(float))
         self.walls = _polygon_direct.wall_table(self.verts.astype(float), self.offsets, self.polygons)
+        self.wall_start = np.searchsorted(self.walls[8], np.arange(len(order) + 1) - 0.5).astype(np.int64)
+        self.height_tiers = tiered_grid(self.polygons[:, :4].astype(float))
         self.buildings = None
 
     def footprint_grid(self):
@@ -346,7 +349,16 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
 
         def search(sl):
             pair, d_r, sin_psi, which = _polygon_direct.wall_rays(
-                uav[sl], gu[sl], model.walls, verts64, model.offsets, model.polygons, *model.polygon_index
+                uav[sl],
+                gu[sl],
+                model.walls,
+                model.wall_start,
+                verts64,
+                model.offsets,
+                model.polygons,
+                *model.polygon_index,
+                *model.height_tiers,
+                _EXHAUSTIVE,
             )
             return pair + sl.start, d_r, sin_psi, which
     else:

@@ -48,7 +48,7 @@ from ckmtool.channel._direct import (
 )
 from ckmtool.channel._reflections import WALL_OFFSET_M, ground_ray_terms
 from ckmtool.footprint_index import near_buildings as _near_buildings
-from ckmtool.footprint_index import sort_head
+from ckmtool.footprint_index import sort_head, tier_box
 
 
 @njit(cache=True, nogil=True)
@@ -462,8 +462,109 @@ def wall_table(verts: np.ndarray, offsets: np.ndarray, boxes: np.ndarray) -> np.
     return np.ascontiguousarray((np.concatenate(rows) if rows else np.zeros((0, 9))).T)
 
 
+_REACH_SLACK_M = 1e-3
+"""Margin of the reach pruning (:func:`reach_disk`): a building is left out only when its bounding
+box lies this much (plus a relative ``1e-7``) outside the disk, far beyond the rounding of the
+float32 footprints and of the float64 tests it replaces. [m]"""
+
+
+@njit(cache=True, nogil=True, inline="always")
+def reach_disk(lx, ly, lz, hx, hy, hz, top):
+    """Where a point of a path's height profile can lie at most ``top`` high: ``(bounded, cx, cy, r)``.
+
+    A ray from the higher end ``h`` to the lower end ``l`` bent at a point ``X`` (a specular point
+    on a wall, a Keller point on a vertical corner) passes ``X`` at the height
+    ``z_l + (z_h - z_l) |X - l| / (|X - l| + |X - h|)`` (horizontal distances: the unfolded path is
+    straight), which is at most ``top`` iff ``|X - l| <= k |X - h|`` with ``rho = (top - z_l) /
+    (z_h - z_l)`` and ``k = rho / (1 - rho)``. For ``k < 1`` that is Apollonius' disk of centre
+    ``(l - k^2 h) / (1 - k^2)`` and radius ``k |l - h| / (1 - k^2)`` around the lower end; for
+    ``top`` at least the midpoint's height (or a level path) it is unbounded (``bounded`` False).
+    """
+    dz = hz - lz
+    if not dz > 1e-6:
+        return False, lx, ly, np.inf
+    rho = (top - lz) / dz
+    if rho >= 0.5 - 1e-6:
+        return False, lx, ly, np.inf
+    rho = max(rho, 0.0)
+    k = rho / (1.0 - rho)
+    k2 = k * k
+    cx, cy = (lx - k2 * hx) / (1.0 - k2), (ly - k2 * hy) / (1.0 - k2)
+    return True, cx, cy, k * np.hypot(lx - hx, ly - hy) / (1.0 - k2)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def box_outside_disk(box, cx, cy, r):
+    """Whether the bounding box ``box`` (``x0, y0, x1, y1``) lies wholly outside the disk, by the
+    margin :data:`_REACH_SLACK_M`."""
+    px = max(box[0] - cx, 0.0, cx - box[2])
+    py = max(box[1] - cy, 0.0, cy - box[3])
+    return np.hypot(px, py) > r * (1.0 + 1e-7) + _REACH_SLACK_M
+
+
 @njit(cache=True, nogil=True)
-def wall_rays(uav, gu, walls, verts, offsets, boxes, grid, start, items):
+def reach_buildings(lo_end, hi_end, floor, tops, boxes, bounds, numbers, start, items, stamp, tag, found):
+    """The buildings at least ``floor`` tall whose bounding box meets the reach disk of their own
+    roof (:func:`reach_disk` for the path ``hi_end -> lo_end``), ascending (the scene's order), into
+    ``found``; their number. Each height tier (:func:`ckmtool.footprint_index.tiered_grid`) is asked
+    for the disk of its tallest roof (all of it where that disk is unbounded), then each building
+    for its own; so the result is every such building, whatever the grids."""
+    n = 0
+    for t in range(bounds.shape[0] - 1):
+        lo, hi = bounds[t], bounds[t + 1]
+        if lo == hi:
+            continue
+        if tops[lo] < floor:
+            break
+        bounded, cx, cy, r = reach_disk(
+            lo_end[0], lo_end[1], lo_end[2], hi_end[0], hi_end[1], hi_end[2], np.float64(tops[lo])
+        )
+        if bounded:
+            m = r * (1.0 + 1e-7) + _REACH_SLACK_M
+            n = tier_box(
+                t, cx - m, cy - m, cx + m, cy + m, floor, tops, numbers, start, items, stamp, tag, found, n
+            )
+        else:
+            for j in range(lo, hi):
+                if tops[j] >= floor:
+                    stamp[j] = tag
+                    found[n] = j
+                    n += 1
+    if n > 32:
+        found[:n].sort()
+    else:
+        sort_head(found, n)
+    kept = 0
+    for m in range(n):
+        j = found[m]
+        bounded, cx, cy, r = reach_disk(
+            lo_end[0], lo_end[1], lo_end[2], hi_end[0], hi_end[1], hi_end[2], np.float64(tops[j])
+        )
+        if bounded and box_outside_disk(boxes[j], cx, cy, r):
+            continue
+        found[kept] = j
+        kept += 1
+    return kept
+
+
+@njit(cache=True, nogil=True)
+def wall_rays(
+    uav,
+    gu,
+    walls,
+    wall_start,
+    verts,
+    offsets,
+    boxes,
+    grid,
+    start,
+    items,
+    tiers,
+    t_numbers,
+    t_start,
+    t_items,
+    exhaustive,
+):
     """Every (pair, wall) of the prisms with a clear first-order specular reflection, as
     :func:`ckmtool.channel._reflections.candidates` and ``legs_clear`` for boxes.
 
@@ -474,9 +575,15 @@ def wall_rays(uav, gu, walls, verts, offsets, boxes, grid, start, items):
     coordinate along the edge, ``(dg u_t + du g_t) / (du + dg)``, in ``[0, |q - p|]``) and not
     above the roof, and both legs miss every prism. Returns ``(pair [m], d_r [m], sin_psi [m],
     which [m])``: the reflected length ``sqrt((du + dg)^2 + (g_t - u_t)^2 + (g_z - u_z)^2)``, the
-    sine of the grazing angle ``(du + dg) / d_r`` and the building (its wall material). Every wall
-    of every building at least as tall as the pair's lower end is examined (like the box search:
-    a reflection needs no proximity).
+    sine of the grazing angle ``(du + dg) / d_r`` and the building (its wall material), in the
+    order of the walls for each pair.
+
+    The walls examined are those of the buildings at least as tall as the pair's lower end whose
+    bounding box meets the reach disk of their roof (:func:`reach_buildings`; ``wall_start [B + 1]``
+    each building's columns of ``walls``, ``tiers, t_numbers, t_start, t_items`` the index of
+    :func:`ckmtool.footprint_index.tiered_grid`): a wall outside it has its specular point above the
+    roof, so the rays found are those of every wall (``exhaustive`` examines every wall, for the
+    tests).
     """
     n = uav.shape[0]
     nw = walls.shape[1]
@@ -486,61 +593,72 @@ def wall_rays(uav, gu, walls, verts, offsets, boxes, grid, start, items):
     d_r = np.empty(cap)
     sin_psi = np.empty(cap)
     stamp, found, tops, cuts = leg_scratch(offsets, boxes)
+    near = np.empty(found.shape[0], np.int64)
+    near_stamp = np.full(found.shape[0], -1, np.int64)
     tag = 0
     m = 0
     for i in range(n):
         ex, ey, ez = uav[i, 0], uav[i, 1], uav[i, 2]
         fx, fy, fz = gu[i, 0], gu[i, 1], gu[i, 2]
+        u, g = (ex, ey, ez), (fx, fy, fz)
         zl = min(ez, fz)
-        for w_ in range(nw):
-            top = walls[7, w_]
-            if top < zl:
-                break  # tallest first
-            tx, ty = walls[2, w_], walls[3, w_]
-            nx, ny = ty, -tx  # outward for a counter-clockwise ring
-            du = nx * ex + ny * ey - walls[5, w_]
-            dg = nx * fx + ny * fy - walls[5, w_]
-            if not (du > 0.0 and dg > 0.0):
-                continue
-            s_ = du + dg
-            if ez * dg + fz * du > top * s_:  # the specular point above the roof
-                continue
-            ut = tx * ex + ty * ey - walls[6, w_]
-            gt = tx * fx + ty * fy - walls[6, w_]
-            w_s = ut * dg + gt * du
-            length = walls[4, w_]
-            if w_s < 0.0 or w_s > length * s_:
-                continue
-            t = du / s_
-            w = ut + t * (gt - ut)
-            px, py = walls[0, w_], walls[1, w_]
-            spec = (
-                px + w * tx + WALL_OFFSET_M * nx,
-                py + w * ty + WALL_OFFSET_M * ny,
-                ez + t * (fz - ez),
+        if exhaustive:
+            n_near = nw
+        else:
+            lo_end, hi_end = (g, u) if fz <= ez else (u, g)
+            n_near = reach_buildings(
+                lo_end, hi_end, zl, tops, boxes, tiers, t_numbers, t_start, t_items, near_stamp, i, near
             )
-            u, g = (ex, ey, ez), (fx, fy, fz)
-            # the user's leg first: shorter, and blocked more often than the UAV's
-            blocked = _leg_blocked(
-                g, spec, verts, offsets, boxes, grid, start, items, tops, stamp, tag, found, cuts
-            ) or _leg_blocked(
-                u, spec, verts, offsets, boxes, grid, start, items, tops, stamp, tag + 1, found, cuts
-            )
-            tag += 2
-            if blocked:
-                continue
-            if m == cap:
-                cap *= 2
-                pair = _grow1(pair, cap)
-                which = _grow1(which, cap)
-                d_r = _grow1(d_r, cap)
-                sin_psi = _grow1(sin_psi, cap)
-            dist = np.sqrt(s_ * s_ + (gt - ut) ** 2 + (fz - ez) ** 2)
-            pair[m] = i
-            which[m] = np.int64(walls[8, w_])
-            d_r[m] = dist
-            sin_psi[m] = s_ / dist
-            m += 1
+        for b_ in range(n_near):
+            w0, w1 = (b_, b_ + 1) if exhaustive else (wall_start[near[b_]], wall_start[near[b_] + 1])
+            for w_ in range(w0, w1):
+                top = walls[7, w_]
+                if top < zl:
+                    break  # tallest first
+                tx, ty = walls[2, w_], walls[3, w_]
+                nx, ny = ty, -tx  # outward for a counter-clockwise ring
+                du = nx * ex + ny * ey - walls[5, w_]
+                dg = nx * fx + ny * fy - walls[5, w_]
+                if not (du > 0.0 and dg > 0.0):
+                    continue
+                s_ = du + dg
+                if ez * dg + fz * du > top * s_:  # the specular point above the roof
+                    continue
+                ut = tx * ex + ty * ey - walls[6, w_]
+                gt = tx * fx + ty * fy - walls[6, w_]
+                w_s = ut * dg + gt * du
+                length = walls[4, w_]
+                if w_s < 0.0 or w_s > length * s_:
+                    continue
+                t = du / s_
+                w = ut + t * (gt - ut)
+                px, py = walls[0, w_], walls[1, w_]
+                spec = (
+                    px + w * tx + WALL_OFFSET_M * nx,
+                    py + w * ty + WALL_OFFSET_M * ny,
+                    ez + t * (fz - ez),
+                )
+                # the user's leg first: shorter, and blocked more often than the UAV's
+                blocked = _leg_blocked(
+                    g, spec, verts, offsets, boxes, grid, start, items, tops, stamp, tag, found, cuts
+                ) or _leg_blocked(
+                    u, spec, verts, offsets, boxes, grid, start, items, tops, stamp, tag + 1, found, cuts
+                )
+                tag += 2
+                if blocked:
+                    continue
+                if m == cap:
+                    cap *= 2
+                    pair = _grow1(pair, cap)
+                    which = _grow1(which, cap)
+                    d_r = _grow1(d_r, cap)
+                    sin_psi = _grow1(sin_psi, cap)
+                dist = np.sqrt(s_ * s_ + (gt - ut) ** 2 + (fz - ez) ** 2)
+                pair[m] = i
+                which[m] = np.int64(walls[8, w_])
+                d_r[m] = dist
+                sin_psi[m] = s_ / dist
+                m += 1
     return pair[:m], d_r[:m], sin_psi[:m], which[:m]
 
 

@@ -1,0 +1,61 @@
+"""The pruned ray searches of the polygon world (``ckmtool.channel._polygon_direct.wall_rays``,
+``ckmtool.channel._polygon_edges.edge_power``) against the exhaustive ones, which examine every wall
+and edge of the city: on random turned cities and imported scenes, with users and UAVs at many
+heights (the UAV below the user too)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from polygon_support import turned_city
+
+from ckmtool.channel import World, _kernel
+from ckmtool.channel.params import ChannelOptions
+from ckmtool.scene_import import import_scene
+
+DATA = Path(__file__).parent / "data"
+F_HZ = 3.5e9
+WALLS = ChannelOptions(diffraction="deygout", wall_reflections=True, ground_reflection=True, shadowing=False)
+
+
+def _scene(name):
+    if name == "geojson":
+        return import_scene(str(DATA / "footprints.geojson"), crs="metres")[0]
+    if name == "canyon":
+        return import_scene(str(DATA / "sionna_simple_street_canyon" / "simple_street_canyon.xml"))[0]
+    return turned_city(int(name), seed=int(name) % 7)
+
+
+def _pairs(scene, n, seed=0):
+    """UAVs at 2-400 m and users at 1.5-60 m (half at street level) over the scene, outside buildings."""
+    rng = np.random.default_rng(seed)
+    lx, ly, _ = scene.size_m
+    uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(2, 400, n)])
+    gu = scene.sample_ground_users(n, rng, height_m=(1.5, 60.0))
+    gu[: n // 2, 2] = 1.5
+    keep = ~scene.inside_building(uav)
+    return uav[keep], gu[keep]
+
+
+def _both(monkeypatch, world, uav, gu):
+    pruned = world.terms(uav, gu)
+    monkeypatch.setattr(_kernel, "_EXHAUSTIVE", True)
+    full = world.terms(uav, gu)
+    monkeypatch.setattr(_kernel, "_EXHAUSTIVE", False)
+    return pruned, full
+
+
+@pytest.mark.parametrize("name", ["60", "400", "geojson", "canyon"])
+def test_wall_rays_of_the_pruned_search_are_those_of_every_wall(monkeypatch, name):
+    """Bit for bit: the reach pruning leaves out only walls whose specular point is above the roof,
+    and the rays of a pair come in the order of the walls."""
+    scene = _scene(name)
+    assert not scene.is_boxes
+    uav, gu = _pairs(scene, 3000 if name in ("geojson", "canyon") else 1500)
+    world = World(scene, F_HZ, options=WALLS)
+    pruned, full = _both(monkeypatch, world, uav, gu)
+    no_walls = world.with_options(wall_reflections=False).terms(uav, gu)
+    has = full.reflection_db != no_walls.reflection_db
+    assert has.sum() > 50  # many pairs have a wall ray: the comparison means something
+    np.testing.assert_array_equal(pruned.reflection_db, full.reflection_db)
+    np.testing.assert_array_equal(pruned.gain_db, full.gain_db)
