@@ -8,17 +8,21 @@ counted in the :class:`ImportReport`:
 1. **Crop.** Every outline is cut to the crop window ``(x0, y0, x1, y1)`` (metres in the source's
    frame; default: the bounding box of all outlines); the pieces outside are *dropped*, cut ones
    are *clipped*. A cut that leaves several pieces keeps each as a building.
-2. **Simple footprints.** Holes (courtyards) are filled, since a footprint is a simple polygon
-   (counted as *approximated*); vertices closer than :data:`SIMPLIFY_M` to the outline through
-   their neighbours are removed (Shapely's topology-preserving simplification); pieces under
-   :data:`MIN_AREA_M2` are dropped.
+2. **Simple footprints.** A hole (courtyard) of :data:`HOLE_MIN_M2` or more is kept: the outline
+   is cut through it into simple pieces (counted as *with courtyards*), since a footprint is a
+   simple polygon; smaller holes (mesh seams, light wells) are filled. Vertices closer than
+   :data:`SIMPLIFY_M` to the outline through their neighbours are removed (Shapely's
+   topology-preserving simplification); pieces under :data:`MIN_AREA_M2` are dropped, and the
+   convex vertices of edges under :data:`MIN_EDGE_M` and of spikes sharper than
+   :data:`MIN_CORNER_RAD` that overlay operations leave are cut off (this only shrinks a piece).
 3. **Overlaps resolved.** Outlines that share area (:data:`ckmtool.footprint.OVERLAP_TOLERANCE_M2`)
-   are parts of one building when the shared area is more than :data:`MERGE_SHARE` of the smaller:
-   they are replaced by their union at the highest of their roofs with the material of the
-   largest, each absorbed outline counted as *merged*; a smaller share is a sliver between
-   neighbours (the meshes of adjacent houses meet with a few centimetres of overlap), cut from the
-   lower of the two and counted as *trimmed*. Scene files refuse overlaps; importers resolve them,
-   because real footprint data overlap.
+   are parts of one building when the shared area is more than :data:`MERGE_SHARE` of the smaller
+   and their roofs are within :data:`PRISM_TOLERANCE_M`: they are replaced by their union, each
+   absorbed outline counted as *merged*. Otherwise the shared area is cut from the lower of the two
+   (a lower slab of a building under its tower, or a sliver between neighbours: the meshes of
+   adjacent houses meet with a few centimetres of overlap), counted as *trimmed*. So no prism
+   stands higher than the source where it stands. Scene files refuse overlaps; importers resolve
+   them, because real footprint data overlap.
 4. **Re-centred.** The crop's lower-left corner becomes the scene's origin (the UAV's home corner)
    and the scene is the crop: ``size_m = (x1 - x0, y1 - y0, size_z_m)``.
 
@@ -36,13 +40,17 @@ read, the package is not imported) or by the XML's path. Meshes are grouped into
 file name without its last ``-suffix`` (``X-itu_marble`` + ``X-itu_metal``, ``X-wall`` + ``X-roof``);
 the ground is the group named ground / floor / plane / terrain, and must be flat
 (:data:`GROUND_FLAT_TOLERANCE_M`; a hilly terrain is refused). A building's outline is the union
-of its non-vertical faces projected to the ground plane (its roofs), its height the highest vertex
-above the ground, its material the ITU type of its wall mesh (mapped to
-:data:`ckmtool.channel.materials.ITU_P2040`; an unknown one takes the world's wall material). A
-building that is not one flat-roofed prism -- roof faces more than :data:`PRISM_TOLERANCE_M` apart
-in height (pitched or stepped roofs), several separate roof parts, holes, or no roof faces at all
-(then the convex hull of its vertices) -- is approximated by its outline at its highest roof and
-counted. The XML must not declare a DOCTYPE or entities (no entity expansion).
+of its non-vertical faces projected to the ground plane (its roofs), its material the ITU type of
+its wall mesh (mapped to :data:`ckmtool.channel.materials.ITU_P2040`; an unknown one takes the
+world's wall material). Its roof faces are grouped into **levels** (``roof="levels"``, the
+default): from the top, each level holds the faces whose highest vertex lies within
+:data:`LEVEL_BAND_M` below the highest face left, and becomes a prism at that highest vertex over
+the faces' outline (less the levels above it) -- a tower on a lower block is two prisms, a pitched
+roof one prism at its ridge. A building whose level spans more than :data:`PRISM_TOLERANCE_M`
+(pitched roofs), that has no roof faces (then the convex hull of its vertices at its highest
+vertex), or several separate roof parts, is approximated and counted; a building without any
+face above the ground is dropped. ``roof="highest"`` makes every building one prism at its
+highest vertex. The XML must not declare a DOCTYPE or entities (no entity expansion).
 """
 
 from __future__ import annotations
@@ -71,8 +79,24 @@ Francisco's spans 0-104 m) is refused rather than flattened. [m]"""
 MERGE_SHARE = 0.05
 """Overlapping outlines sharing more than this fraction of the smaller one's area are merged; less
 is a sliver, cut from the lower one."""
+ROOF_RULES = ("levels", "highest")
+"""How a Sionna building's roof becomes prisms (module docstring)."""
+MIN_EDGE_M = 1e-3
+"""Footprint edges shorter than this are removed from imported outlines. [m]"""
+MIN_CORNER_RAD = 0.01
+"""Imported convex corners sharper than this (spikes left by overlay operations) are cut off. [rad]"""
+MERGE_ROUNDS = 50
+"""Rounds of :func:`_merge_overlaps` before it gives up (a union can meet a third piece; real data
+settle in a few)."""
 PRISM_TOLERANCE_M = 0.5
 """A building's roof faces within this height range count as one flat roof. [m]"""
+LEVEL_BAND_M = 3.0
+"""Height band of one roof level (about a storey): a Sionna building's roof faces are grouped into
+levels from the top, each a prism at its highest point, so no prism stands more than this above
+the roof it replaces. [m]"""
+HOLE_MIN_M2 = 10.0
+"""Holes in a footprint smaller than this are filled (mesh seams, light wells); larger ones
+(courtyards) are kept by cutting the footprint into simple pieces. [m^2]"""
 
 
 @dataclass
@@ -98,6 +122,9 @@ class ImportReport:
     approximated: int = 0
     merged: int = 0
     trimmed: int = 0
+    courtyards: int = 0
+    """Outlines whose holes (courtyards of :data:`HOLE_MIN_M2` or more) were kept by cutting them
+    into simple pieces."""
     clipped: int = 0
     dropped: int = 0
     no_height: int = 0
@@ -125,6 +152,7 @@ class ImportReport:
         return (
             f"{self.source}: {self.buildings} buildings from {self.read} read "
             f"({self.approximated} approximated, {self.merged} merged, {self.trimmed} trimmed, "
+            f"{self.courtyards} with courtyards, "
             f"{self.clipped} clipped, "
             f"{self.dropped} dropped{tail}); crop [{x0:g}, {x1:g}] x [{y0:g}, {y1:g}] m = "
             f"{self.area_m2 / 1e6:.3f} km^2, {100 * self.built_m2 / max(self.area_m2, 1e-9):.1f} % built; "
@@ -163,6 +191,24 @@ def _parts(geom):
     return out
 
 
+def _simple(poly, min_hole_m2: float = 0.0) -> list:
+    """``poly`` as simple polygons: holes under ``min_hole_m2`` filled, each other one cut through
+    by a line parallel to the y axis (recursively, until no piece has a hole)."""
+    import shapely
+    from shapely.ops import split
+
+    keep = [r for r in poly.interiors if shapely.Polygon(r).area >= min_hole_m2]
+    poly = shapely.Polygon(poly.exterior, keep)
+    if not keep:
+        return [poly]
+    x = shapely.Polygon(keep[0]).representative_point().x
+    _, y0, _, y1 = poly.bounds
+    out = []
+    for piece in _parts(split(poly, shapely.LineString([(x, y0 - 1.0), (x, y1 + 1.0)]))):
+        out.extend(_simple(piece, min_hole_m2))
+    return out
+
+
 def assemble(
     outlines: list[Outline],
     *,
@@ -178,39 +224,44 @@ def assemble(
     """
     import shapely
 
-    report = ImportReport(source=source, read=len(outlines))
-    report.approximated = sum(o.approximated for o in outlines)
+    # one source building may give several outlines (its roof levels): count buildings by name
+    keys = [o.name or k for k, o in enumerate(outlines)]
+    report = ImportReport(source=source, read=len(set(keys)))
+    report.approximated = len({key for key, o in zip(keys, outlines, strict=True) if o.approximated})
     window = _parse_crop(crop)
     if window is None:
         if not outlines:
             raise UserError(f"{source}: no building outlines to import")
-        bounds = np.array([o.shape.bounds for o in outlines])
+        bounds = np.array([o.shape.bounds for o in outlines if not o.shape.is_empty]).reshape(-1, 4)
+        if not len(bounds):
+            raise UserError(f"{source}: no building outlines to import")
         window = (bounds[:, 0].min(), bounds[:, 1].min(), bounds[:, 2].max(), bounds[:, 3].max())
     x0, y0, x1, y1 = window
     if not (np.isfinite(size_z_m) and size_z_m > 0):
         raise UserError(f"size_z_m must be a positive height in metres, got {size_z_m!r}")
     box = shapely.box(x0, y0, x1, y1)
     pieces = []  # (polygon, height, material)
-    for o in outlines:
+    kept, clipped, courtyards = set(), set(), set()
+    for key, o in zip(keys, outlines, strict=True):
         if progress is not None:
             progress(1)
         if not o.shape.intersects(box):
-            report.dropped += 1
             continue
         cut = o.shape.intersection(box) if not box.contains(o.shape) else o.shape
         if cut is not o.shape:
-            report.clipped += 1
-        parts = _parts(cut)
-        holes = any(len(p.interiors) for p in parts)
-        report.approximated += holes and not o.approximated
-        kept = 0
-        for p in parts:
-            p = shapely.Polygon(p.exterior).simplify(SIMPLIFY_M, preserve_topology=True)
-            for q in _parts(p):
+            clipped.add(key)
+        for p in _parts(cut):
+            p = p.simplify(SIMPLIFY_M, preserve_topology=True)
+            for r in _parts(p):
+                if any(shapely.Polygon(h).area >= HOLE_MIN_M2 for h in r.interiors):
+                    courtyards.add(key)
+            for q in (q for r in _parts(p) for q in _simple(r, HOLE_MIN_M2)):
                 if q.area >= MIN_AREA_M2:
                     pieces.append((q, float(o.height_m), o.material))
-                    kept += 1
-        report.dropped += kept == 0
+                    kept.add(key)
+    report.clipped = len(clipped & kept)
+    report.courtyards = len(courtyards & kept)
+    report.dropped = report.read - len(kept)
     merged, report.merged, report.trimmed = _merge_overlaps(pieces)
     tall = [h for _, h, _ in merged if h > size_z_m]
     if tall:
@@ -220,7 +271,10 @@ def assemble(
         )
     buildings = []
     for poly, h, material in merged:
-        ring = np.asarray(poly.exterior.coords)[:-1] - [x0, y0]
+        ring = _clean_ring(np.asarray(poly.exterior.coords)[:-1])
+        if ring is None:
+            continue
+        ring = ring - [x0, y0]
         ring = np.clip(ring, 0.0, [x1 - x0, y1 - y0])  # rounding of the shift stays inside
         buildings.append({"footprint_m": ring, "height_m": h, "material": material})
     scene = Scene(buildings=buildings, size_m=(x1 - x0, y1 - y0, size_z_m), seed=seed)
@@ -233,14 +287,40 @@ def assemble(
     return scene, report
 
 
+def _clean_ring(ring: np.ndarray) -> np.ndarray | None:
+    """``ring`` without the convex vertices that end an edge shorter than :data:`MIN_EDGE_M` or tip
+    a spike (a corner sharper than :data:`MIN_CORNER_RAD`), as overlay operations leave them:
+    removing a convex vertex only shrinks the footprint, so no overlap can appear. None when no
+    valid polygon of three vertices is left."""
+    import shapely
+
+    ring = np.asarray(ring, dtype=float)
+    while len(ring) >= 3:
+        e_in = ring - np.roll(ring, 1, axis=0)
+        e_out = np.roll(ring, -1, axis=0) - ring
+        length = np.hypot(e_in[:, 0], e_in[:, 1])
+        turn = np.arctan2(e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0], (e_in * e_out).sum(axis=1))
+        if not bool(shapely.is_ccw(shapely.LinearRing(ring))):
+            turn = -turn
+        bad = (turn > 0) & ((length < MIN_EDGE_M) | (turn > np.pi - MIN_CORNER_RAD))
+        if not bad.any():
+            break
+        ring = np.delete(ring, int(np.flatnonzero(bad)[0]), axis=0)
+    if len(ring) < 3 or not shapely.Polygon(ring).is_valid or shapely.Polygon(ring).area < MIN_AREA_M2:
+        return None
+    return ring
+
+
 def _merge_overlaps(pieces):
     """Pieces without overlaps (module docstring, rule 3): ``(pieces, merged, trimmed)``.
 
     Over an STR tree, every pair that shares area: when the shared area is more than
-    :data:`MERGE_SHARE` of the smaller piece, the two are parts of one building and are merged (the
-    connected groups of such pairs become their union at the highest roof, with the material of the
-    largest); a smaller share is a sliver between neighbours, cut from the lower piece (the taller
-    keeps its wall). Repeated until no two pieces overlap (a union can meet a third piece).
+    :data:`MERGE_SHARE` of the smaller piece and their roofs are within :data:`PRISM_TOLERANCE_M`,
+    the two are parts of one building and are merged (the connected groups of such pairs become
+    their union at the highest of their roofs, with the material of the largest); otherwise the
+    shared area is cut from the lower piece (the taller keeps its walls: a slab of a building, or a
+    sliver between neighbours). Repeated until no two pieces overlap (a union can meet a third
+    piece). No piece ends up taller than any outline it covers by more than the tolerance.
     """
     import shapely
     from scipy.sparse import coo_matrix
@@ -249,7 +329,7 @@ def _merge_overlaps(pieces):
     from ckmtool.footprint import OVERLAP_TOLERANCE_M2
 
     merged = trimmed = 0
-    while True:
+    for _ in range(MERGE_ROUNDS):
         shapes = np.array([p for p, _, _ in pieces], dtype=object)
         if len(shapes) < 2:
             return pieces, merged, trimmed
@@ -262,8 +342,10 @@ def _merge_overlaps(pieces):
         if len(i) == 0:
             return pieces, merged, trimmed
         area = shapely.area(shapes)
-        big = shared > MERGE_SHARE * np.minimum(area[i], area[j])
         tops = np.array([h for _, h, _ in pieces])
+        big = (shared > MERGE_SHARE * np.minimum(area[i], area[j])) & (
+            np.abs(tops[i] - tops[j]) <= PRISM_TOLERANCE_M
+        )
         cut = {}  # piece -> the geometry to cut from it
         for a, b in zip(i[~big], j[~big], strict=True):
             low, high = (a, b) if (tops[a], area[a]) < (tops[b], area[b]) else (b, a)
@@ -279,7 +361,7 @@ def _merge_overlaps(pieces):
                 union = shapely.union_all(shapes[group])
                 top = max(pieces[g][1] for g in group)
                 material = pieces[max(group, key=lambda g: area[g])][2]
-                out.extend((shapely.Polygon(q.exterior), top, material) for q in _parts(union))
+                out.extend((q, top, material) for p in _parts(union) for q in _simple(p))
                 continue
             g = group[0]
             if g not in cut:
@@ -288,11 +370,15 @@ def _merge_overlaps(pieces):
             trimmed += 1
             rest = shapes[g].difference(shapely.union_all(cut[g]))
             out.extend(
-                (shapely.Polygon(q.exterior), pieces[g][1], pieces[g][2])
-                for q in _parts(rest)
+                (q, pieces[g][1], pieces[g][2])
+                for p in _parts(rest)
+                for q in _simple(p)
                 if q.area >= MIN_AREA_M2
             )
         pieces = out
+    raise UserError(
+        f"overlapping footprints still overlap after {MERGE_ROUNDS} rounds of merging and cutting"
+    )
 
 
 # ------------------------------------------------------------------------------------------ GeoJSON
@@ -459,10 +545,24 @@ def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return xyz, tris
 
 
-def _building_outline(meshes, ground_z: float, name: str) -> Outline | None:
+def _levels(z: np.ndarray) -> np.ndarray:
+    """Level label per roof face from its highest vertex ``z``, by bands from the top: a level holds
+    the faces within :data:`LEVEL_BAND_M` below the highest face not yet in a level; 0 is the highest."""
+    label = np.full(len(z), -1, dtype=np.int64)
+    k = 0
+    while (label < 0).any():
+        free = label < 0
+        label[free & (z >= z[free].max() - LEVEL_BAND_M)] = k
+        k += 1
+    return label
+
+
+def _building_outline(meshes, ground_z: float, name: str, roof: str = "levels") -> list[Outline]:
+    """The outlines of one building's meshes (module docstring): one per roof level with
+    ``roof="levels"``, one at the highest vertex with ``roof="highest"``."""
     import shapely
 
-    roofs, wall_area, roof_z, all_xyz = [], {}, [], []
+    faces, zmin, zmax, wall_area, all_xyz = [], [], [], {}, []
     for xyz, tris, itu in meshes:
         if not len(tris):
             continue
@@ -473,38 +573,61 @@ def _building_outline(meshes, ground_z: float, name: str) -> Outline | None:
         ok = norm > 1e-12
         horizontal = ok & (np.abs(n[:, 2]) > 0.1 * norm)
         wall_area[itu] = wall_area.get(itu, 0.0) + float(0.5 * norm[ok & ~horizontal].sum())
+        top3 = np.maximum(np.maximum(a[:, 2], b[:, 2]), c[:, 2])
+        low3 = np.minimum(np.minimum(a[:, 2], b[:, 2]), c[:, 2])
         # a closed mesh's floor faces lie on the ground: not roofs
-        low = np.maximum(np.maximum(a[:, 2], b[:, 2]), c[:, 2]) <= ground_z + PRISM_TOLERANCE_M
-        flat = horizontal & ~low
+        flat = horizontal & (top3 > ground_z + PRISM_TOLERANCE_M)
         for t in np.flatnonzero(flat):
             tri = shapely.Polygon([a[t, :2], b[t, :2], c[t, :2]])
             if tri.area > 1e-9:
-                roofs.append(tri)
-        roof_z.append(np.r_[a[flat, 2], b[flat, 2], c[flat, 2]])
+                faces.append(tri)
+                zmin.append(low3[t])
+                zmax.append(top3[t])
     if not all_xyz:
-        return None
+        return []
     xyz = np.concatenate(all_xyz)
+    material = max(wall_area, key=wall_area.get) if wall_area else ""
     top = float(xyz[:, 2].max()) - ground_z
     if top <= 0:
-        return None
-    zs = np.concatenate(roof_z)
-    approximated = not roofs or (zs.max() - zs.min() > PRISM_TOLERANCE_M)
-    if roofs:
-        shape = shapely.union_all(roofs).buffer(0)
-    else:
+        return []
+    if not faces:  # walls only: their convex hull at the highest vertex
         shape = shapely.MultiPoint(xyz[:, :2]).convex_hull
-    parts = _parts(shape)
-    approximated |= len(parts) != 1 or any(len(p.interiors) for p in parts)
-    material = max(wall_area, key=wall_area.get) if wall_area else ""
-    return Outline(shape, top, material, bool(approximated), name)
+        return [Outline(shape, top, material, True, name)] if shape.area > 0 else []
+    zmin, zmax = np.asarray(zmin), np.asarray(zmax)
+    faces = np.array(faces, dtype=object)
+    label = _levels(zmax) if roof != "highest" else np.zeros(len(faces), dtype=np.int64)
+    outlines, above = [], None
+    for k in range(label.max() + 1):
+        mine = label == k
+        shape = shapely.union_all(faces[mine]).buffer(0)
+        if above is not None:
+            shape = shape.difference(above)
+        above = shape if above is None else shapely.union(above, shape)
+        if shape.is_empty or shape.area < MIN_AREA_M2:
+            continue
+        height = top if roof == "highest" else float(zmax[mine].max()) - ground_z
+        parts = _parts(shape)
+        approximated = (
+            zmax[mine].max() - zmin[mine].min() > PRISM_TOLERANCE_M
+            or len(parts) != 1
+            or any(len(p.interiors) for p in parts)
+        )
+        outlines.append(Outline(shape, height, material, bool(approximated), name))
+    return outlines
 
 
-def sionna_outlines(source: str, *, progress=None) -> tuple[list[Outline], int, float, str]:
+def sionna_outlines(
+    source: str, *, roof: str = "levels", progress=None
+) -> tuple[list[Outline], int, float, str]:
     """Outlines of a Sionna RT scene (module docstring): ``(outlines, unknown_material, ground_z,
     ground_material)``, ``ground_z`` the ground's height in the source's frame (0 without a ground
     mesh) [m] and ``ground_material`` its ITU type ("" without one)."""
+    import shapely
+
     from ckmtool.channel.materials import ITU_P2040
 
+    if roof not in ROOF_RULES:
+        raise UserError(f"roof must be one of {', '.join(ROOF_RULES)}, got {roof!r}")
     path = sionna_scene_path(source)
     groups: dict[str, list] = {}
     for key, ply, itu in _meshes(path):
@@ -527,13 +650,15 @@ def sionna_outlines(source: str, *, progress=None) -> tuple[list[Outline], int, 
         meshes = [(*_read_ply(p), itu) for p, itu in items]
         if progress is not None:
             progress(1)
-        o = _building_outline(meshes, ground_z, key)
-        if o is None:
+        parts = _building_outline(meshes, ground_z, key, roof)
+        if not parts:  # nothing above the ground: read, and dropped
+            outlines.append(Outline(shapely.Polygon(), 0.0, "", False, key))
             continue
-        if o.material not in ITU_P2040:
-            unknown += bool(o.material)
-            o.material = ""
-        outlines.append(o)
+        if parts[0].material not in ITU_P2040:
+            unknown += bool(parts[0].material)
+            for o in parts:
+                o.material = ""
+        outlines.extend(parts)
     return outlines, unknown, ground_z, ground_material
 
 
@@ -546,12 +671,13 @@ def import_scene(
     crs: str = "wgs84",
     storey_m: float = STOREY_M,
     default_height_m: float | None = None,
+    roof: str = "levels",
     progress=None,
 ) -> tuple[Scene, ImportReport]:
     """A scene from a GeoJSON file (``.geojson`` / ``.json``) or a Sionna RT scene (``sionna:<name>``
     or an ``.xml`` path), by the rules of the module docstring."""
     if source.startswith("sionna:") or source.endswith(".xml"):
-        outlines, unknown, ground_z, ground_material = sionna_outlines(source, progress=progress)
+        outlines, unknown, ground_z, ground_material = sionna_outlines(source, roof=roof, progress=progress)
         scene, report = assemble(outlines, source=source, crop=crop, size_z_m=size_z_m, seed=seed)
         report.unknown_material = unknown
         report.ground_z_m = ground_z

@@ -40,6 +40,13 @@ def command(
     default_height: Annotated[
         float | None, typer.Option(help="Height of GeoJSON footprints without one (default: dropped). [m]")
     ] = None,
+    roof: Annotated[
+        str,
+        typer.Option(
+            help="Sionna meshes' roofs: levels (one prism per roof level, at its highest point) or "
+            "highest (one prism per building, at its highest point)."
+        ),
+    ] = "levels",
 ) -> None:
     """Import a real city (GeoJSON footprints or a Sionna RT scene) as a scene file for gen-data --scene."""
     from ckmtool.pipeline import import_scene
@@ -55,6 +62,7 @@ def command(
         crs=crs,
         storey_m=storey,
         default_height_m=default_height,
+        roof=roof,
     )
     typer.echo(report.summary())
     for note in report.notes:

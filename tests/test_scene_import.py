@@ -31,26 +31,105 @@ def test_geojson_in_metres_by_the_rules():
     scene, report = import_scene(str(GEOJSON), crs="metres")
     # A..H are polygons (the point I is not a building); F has no height
     assert (report.read, report.no_height, report.dropped) == (8, 1, 1)
-    assert (report.merged, report.trimmed, report.approximated, report.clipped) == (1, 1, 1, 0)
+    assert (report.merged, report.trimmed, report.approximated, report.clipped) == (0, 2, 0, 0)
+    assert report.courtyards == 1
     # the crop is the outlines' bounding box, x in [10, 190], y in [10, 200]: re-centred to the origin
     assert scene.size_m == (180.0, 190.0, 750.0) and report.crop_m == (10.0, 10.0, 190.0, 200.0)
-    got = _by_area(scene)
-    # by hand: A 20 x 20; B 40^2 - 20^2; C with its part G: the box [150, 170] x [10, 30] at G's 45 m;
-    # D 20 x 20 (touching C is fine); E 50 x 50 with its courtyard filled; H 10 x 10 after the 2 cm
-    # sliver is cut from it (it is lower than D)
-    assert sorted(got) == [100.0, 400.0, 1200.0, 2500.0]
-    heights = sorted(
-        h
+    got = sorted(
+        (round(shapely.Polygon(p).area, 3), float(h))
         for p, h in zip(scene.footprints, scene.tops_m, strict=True)
-        if round(shapely.Polygon(p).area) == 400
     )
-    assert heights == [25.0, 30.0, 45.0]
-    assert got[1200.0][0] == 12.0  # 4 levels x 3 m
-    assert got[2500.0][0] == 15.0 and got[100.0][0] == 10.0
-    np.testing.assert_allclose(shapely.Polygon(got[100.0][1]).bounds, [165, 20, 175, 30], atol=1e-9)
-    diamond = next(p for p, h in zip(scene.footprints, scene.tops_m, strict=True) if h == 30.0)
+    # by hand: A 20 x 20 at 30 m; B 40^2 - 20^2 at 4 levels x 3 m; C's part G is taller, so the shared
+    # [160, 170] x [10, 30] is cut from C (10 x 20 left at 40 m) and G keeps it at 45 m; D 20 x 20
+    # (touching C is fine); E 50 x 50 minus its 20 x 20 courtyard, cut through the courtyard into two
+    # simple pieces of 1050 m^2; H 10 x 10 after the 2 cm sliver is cut from it (it is lower than D)
+    assert got == [
+        (100.0, 10.0),
+        (200.0, 40.0),
+        (200.0, 45.0),
+        (400.0, 25.0),
+        (400.0, 30.0),
+        (1050.0, 15.0),
+        (1050.0, 15.0),
+        (1200.0, 12.0),
+    ]
+    by_top = {float(h): shapely.Polygon(p) for p, h in zip(scene.footprints, scene.tops_m, strict=True)}
+    np.testing.assert_allclose(by_top[10.0].bounds, [165, 20, 175, 30], atol=1e-9)
+    np.testing.assert_allclose(by_top[40.0].bounds, [140, 0, 150, 20], atol=1e-9)
+    court = shapely.union_all(
+        [shapely.Polygon(p) for p, h in zip(scene.footprints, scene.tops_m, strict=True) if h == 15.0]
+    )
+    assert len(court.interiors) == 1 and court.difference(shapely.box(0, 140, 50, 190)).area < 1e-9
+    np.testing.assert_allclose(shapely.Polygon(court.interiors[0]).bounds, [15, 155, 35, 175], atol=1e-9)
+    diamond = scene.footprints[int(np.flatnonzero(scene.tops_m == 30.0)[0])]
     assert len(diamond) == 4 and not scene.is_boxes  # the rotated square stays rotated
     np.testing.assert_allclose(diamond.mean(axis=0), [40.0, 40.0], atol=1e-9)
+
+
+def test_overlaps_merge_only_at_one_height():
+    """Two squares sharing half their area: at one height they are one building (their union); at
+    two heights the shared part goes to the taller, cut from the lower."""
+    from ckmtool.scene_import import Outline, assemble
+
+    a, b = shapely.box(0, 0, 10, 10), shapely.box(5, 0, 15, 10)
+    same, report = assemble([Outline(a, 20.0), Outline(b, 20.2)], source="t", crop=(0, 0, 20, 20))
+    assert (same.n_buildings, report.merged, report.trimmed) == (1, 1, 0)
+    assert shapely.Polygon(same.footprints[0]).area == pytest.approx(150.0) and same.tops_m[
+        0
+    ] == pytest.approx(20.2)
+    two, report = assemble([Outline(a, 20.0), Outline(b, 30.0)], source="t", crop=(0, 0, 20, 20))
+    assert (two.n_buildings, report.merged, report.trimmed) == (2, 0, 1)
+    got = {float(h): shapely.Polygon(p).bounds for p, h in zip(two.footprints, two.tops_m, strict=True)}
+    assert got == {20.0: (0.0, 0.0, 5.0, 10.0), 30.0: (5.0, 0.0, 15.0, 10.0)}
+
+
+def test_clean_ring_cuts_spikes_and_keeps_the_rest():
+    from ckmtool.scene_import import _clean_ring
+
+    square = np.array([[0, 0], [10, 0], [10, 10], [0, 10]], dtype=float)
+    np.testing.assert_array_equal(_clean_ring(square), square)
+    # a 1e-6 m wide needle tipped at (20, 5), and a 1e-4 m edge at a convex corner
+    spiky = np.array([[0, 0], [10, 0], [10, 5 - 1e-6], [20, 5], [10, 5], [10, 10], [1e-4, 10], [0, 10]])
+    cleaned = _clean_ring(spiky)
+    assert shapely.Polygon(cleaned).area == pytest.approx(100.0, abs=1e-3)
+    assert shapely.Polygon(cleaned).difference(shapely.Polygon(spiky)).area < 1e-12  # only shrinks
+    assert [20.0, 5.0] not in cleaned.tolist()
+
+
+def _roof(x0, y0, x1, y1, z):
+    """Two triangles of a flat roof over ``[x0, x1] x [y0, y1]`` at ``z``: ``(xyz, tris)``."""
+    xyz = np.array([[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]], dtype=float)
+    return xyz, np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def test_sionna_building_of_two_roof_levels_becomes_two_prisms():
+    """A building whose roof has a 10 m part and a 30 m part (a tower): one prism per level, each at
+    its own height (``roof="levels"``), or one at the highest point (``roof="highest"``)."""
+    from ckmtool.scene_import import _building_outline
+
+    base, tower = _roof(0, 0, 10, 10, 10.0), _roof(10, 0, 20, 10, 30.0)
+    meshes = [(*base, "marble"), (*tower, "marble")]
+    levels = _building_outline(meshes, 0.0, "b", roof="levels")
+    assert sorted((o.shape.area, o.height_m, o.approximated) for o in levels) == [
+        (100.0, 10.0, False),
+        (100.0, 30.0, False),
+    ]
+    (one,) = _building_outline(meshes, 0.0, "b", roof="highest")
+    assert (one.shape.area, one.height_m) == (200.0, 30.0)
+
+
+def test_sionna_pitched_roof_is_one_level_at_its_ridge():
+    """A gable roof: eaves at 10 m, ridge at 12.5 m along x = 5 (within one level band): one prism
+    at the ridge height, counted as approximated."""
+    from ckmtool.scene_import import LEVEL_BAND_M, _building_outline
+
+    assert 2.5 < LEVEL_BAND_M
+    xyz = np.array(
+        [[0, 0, 10], [5, 0, 12.5], [5, 10, 12.5], [0, 10, 10], [10, 0, 10], [10, 10, 10]], dtype=float
+    )
+    tris = np.array([[0, 1, 2], [0, 2, 3], [1, 4, 5], [1, 5, 2]])
+    (o,) = _building_outline([(xyz, tris, "brick")], 0.0, "g", roof="levels")
+    assert (o.shape.area, o.height_m, o.approximated) == (pytest.approx(100.0), 12.5, True)
 
 
 def test_geojson_crop_clips_and_drops():
@@ -58,7 +137,7 @@ def test_geojson_crop_clips_and_drops():
     # inside: A, B; cut: C (to [150, 160] x [10, 30], its part G is left with no area), E (to
     # [10, 60] x [150, 160], no courtyard left); outside: D, H; F has no height
     assert scene.size_m[:2] == (160.0, 160.0)
-    assert report.clipped == 3 and report.merged == 0
+    assert report.clipped == 2 and report.merged == 0  # G has nothing inside: dropped, not clipped
     got = _by_area(scene)
     assert sorted(got) == [200.0, 400.0, 500.0, 1200.0]
     assert got[200.0][0] == 40.0  # C's own height: G did not reach the crop
@@ -185,9 +264,9 @@ def test_import_scene_command_writes_a_scene_file(tmp_path):
         cmd, capture_output=True, text=True, env={"CKMTOOL_NO_PROGRESS": "1", "PATH": ""}, check=False
     )
     assert done.returncode == 0, done.stderr
-    assert "6 buildings from 8 read" in done.stdout
+    assert "8 buildings from 8 read" in done.stdout
     scene = Scene.from_file(out)
-    assert scene.n_buildings == 6
+    assert scene.n_buildings == 8
     bad = subprocess.run([*cmd[:-1], str(tmp_path / "city.txt")], capture_output=True, text=True, check=False)
     assert (
         bad.returncode == 2
