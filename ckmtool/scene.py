@@ -253,6 +253,10 @@ class Scene:
         Scene extent (x, y, z). [m]
     seed : int
         Seed of the scene's shadowing field.
+    ground_material : str
+        The ground's material, a name of :data:`ckmtool.channel.materials.ITU_P2040` (an imported
+        city's, e.g. ``"concrete"``); the world model's ground ray and Sionna RT use it in place of
+        ``ChannelParams.ground_material``. Empty (the default): the ground of ``ChannelParams``.
 
     A scene is immutable. Its buildings are :attr:`footprints` with :attr:`tops_m` and
     :attr:`materials`, and :attr:`extents` gives their bounding boxes. A scene whose buildings are
@@ -267,6 +271,7 @@ class Scene:
         "_boxes",
         "extents",
         "footprints",
+        "ground_material",
         "materials",
         "plants",
         "seed",
@@ -274,7 +279,9 @@ class Scene:
         "tops_m",
     )
 
-    def __init__(self, buildings=None, plants=None, size_m=DEFAULT_SIZE_M, seed: int = 0):
+    def __init__(
+        self, buildings=None, plants=None, size_m=DEFAULT_SIZE_M, seed: int = 0, ground_material: str = ""
+    ):
         try:
             size = tuple(float(s) for s in size_m)
         except (TypeError, ValueError):
@@ -283,6 +290,8 @@ class Scene:
             raise UserError(f"size_m must be three positive lengths, got {size_m}")
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < 2**63:
             raise UserError(f"seed must be an integer in [0, 2^63), got {seed!r}")
+        if not isinstance(ground_material, str) or len(ground_material) > 64:
+            raise UserError(f"ground_material must be a material name, got {ground_material!r}")
         footprints, tops, materials, boxes = _building_records(
             np.zeros((0, 5)) if buildings is None else buildings, size
         )
@@ -304,6 +313,7 @@ class Scene:
         set_(self, "footprints", footprints)
         set_(self, "tops_m", tops)
         set_(self, "materials", materials)
+        set_(self, "ground_material", ground_material)
         set_(self, "extents", extents)
         set_(self, "plants", plants)
         set_(self, "_boxes", boxes)
@@ -355,6 +365,8 @@ class Scene:
         h.update(b"|")
         h.update(np.ascontiguousarray(self.plants, dtype="<f8").tobytes())
         h.update(json.dumps([self.size_m, self.seed]).encode())
+        if self.ground_material:  # scenes that name no ground keep their ids
+            h.update(b"|ground:" + self.ground_material.encode())
         if self._boxes is None:
             for poly, material in zip(self.footprints, self.materials, strict=True):
                 h.update(b"|")
@@ -420,9 +432,18 @@ class Scene:
         if self._boxes is not None:
             b = self._boxes.copy()
             b[:, 4] = tops
-            return Scene(buildings=b[keep], plants=self.plants, size_m=self.size_m, seed=self.seed)
-        records = [r for r, k in zip(self._records(tops), keep, strict=True) if k]
-        return Scene(buildings=records, plants=self.plants, size_m=self.size_m, seed=self.seed)
+            return self.with_buildings(b[keep])
+        return self.with_buildings([r for r, k in zip(self._records(tops), keep, strict=True) if k])
+
+    def with_buildings(self, buildings, plants=None) -> Scene:
+        """The same scene (size, seed, ground) with other buildings (and plants: default, the same)."""
+        return Scene(
+            buildings=buildings,
+            plants=self.plants if plants is None else plants,
+            size_m=self.size_m,
+            seed=self.seed,
+            ground_material=self.ground_material,
+        )
 
     def _records(self, tops=None) -> list[dict]:
         """The buildings as scene-file mappings (``tops`` replaces the heights)."""
@@ -515,10 +536,13 @@ class Scene:
 
     def metadata(self) -> dict:
         """What a table needs besides its rows to rebuild the scene."""
-        return {"size_m": list(self.size_m), "seed": self.seed, "scene_id": self.scene_id}
+        meta = {"size_m": list(self.size_m), "seed": self.seed, "scene_id": self.scene_id}
+        if self.ground_material:
+            meta["ground_material"] = self.ground_material
+        return meta
 
     @classmethod
-    def from_frame(cls, df, *, size_m, seed) -> Scene:
+    def from_frame(cls, df, *, size_m, seed, ground_material: str = "") -> Scene:
         """Inverse of :meth:`to_frame` (a table without the footprint columns holds boxes)."""
         missing = [c for c in ("kind", *BOX_COLUMNS) if c not in df.columns]
         if missing:
@@ -543,7 +567,13 @@ class Scene:
                         )
                     fp = np.column_stack([x, y]) if len(x) else box_polygon(box)
                     buildings.append({"footprint_m": fp, "height_m": float(box[4]), "material": m or ""})
-        scene = cls(buildings=buildings, plants=p, size_m=tuple(size_m), seed=int(seed))
+        scene = cls(
+            buildings=buildings,
+            plants=p,
+            size_m=tuple(size_m),
+            seed=int(seed),
+            ground_material=ground_material,
+        )
         if not np.array_equal(scene.extents, b):
             raise UserError("scene table: the bounding-box columns disagree with the footprints")
         return scene
@@ -557,19 +587,17 @@ class Scene:
                 self.footprints, self.materials, self.extents.tolist(), self._records(), strict=True
             )
         ]
-        return {
-            "size_m": list(self.size_m),
-            "seed": self.seed,
-            "buildings": records,
-            "plants": self.plants.tolist(),
-        }
+        out = {"size_m": list(self.size_m), "seed": self.seed}
+        if self.ground_material:
+            out["ground_material"] = self.ground_material
+        return {**out, "buildings": records, "plants": self.plants.tolist()}
 
     @classmethod
     def from_dict(cls, data: dict) -> Scene:
         """Build from the YAML scene-file format (see README, "Your own scene")."""
         if not isinstance(data, dict):
             raise UserError("scene file must be a mapping with keys size_m, seed, buildings, plants")
-        unknown = set(data) - {*SCENE_KEYS, "buildings", "plants"}
+        unknown = set(data) - {*SCENE_KEYS, "ground_material", "buildings", "plants"}
         if unknown:
             raise UserError(f"scene file has unknown key(s) {sorted(map(str, unknown))}")
         # size and seed change the radio environment: never defaulted silently
@@ -591,6 +619,7 @@ class Scene:
             plants=np.zeros((0, 5)) if data.get("plants") is None else data["plants"],
             size_m=tuple(float(v) for v in size),
             seed=data["seed"],
+            ground_material="" if data.get("ground_material") is None else data["ground_material"],
         )
 
     @classmethod
@@ -676,7 +705,9 @@ def read_scene(path: str | Path):
     check_entries(meta, META_ENTRIES, where=str(path), what="ckmtool metadata", required=SCENE_REQUIRED)
     info = meta["scene"]
     try:
-        scene = Scene.from_frame(df, size_m=info["size_m"], seed=info["seed"])
+        scene = Scene.from_frame(
+            df, size_m=info["size_m"], seed=info["seed"], ground_material=info.get("ground_material") or ""
+        )
     except UserError as exc:
         raise ArtifactError(f"{path}: {exc}") from None
     if info.get("scene_id") and info["scene_id"] != scene.scene_id:

@@ -216,9 +216,11 @@ def assemble(
     crop=None,
     size_z_m: float = DEFAULT_SIZE_M[2],
     seed: int = 0,
+    ground_material: str = "",
     progress=None,
 ) -> tuple[Scene, ImportReport]:
-    """A checked scene from ``outlines`` by the rules of the module docstring, and its report.
+    """A checked scene from ``outlines`` by the rules of the module docstring, and its report
+    (``ground_material``: the scene's, :attr:`ckmtool.scene.Scene.ground_material`).
 
     ``progress(advance)`` (optional) is called once per outline handled.
     """
@@ -277,7 +279,9 @@ def assemble(
         ring = ring - [x0, y0]
         ring = np.clip(ring, 0.0, [x1 - x0, y1 - y0])  # rounding of the shift stays inside
         buildings.append({"footprint_m": ring, "height_m": h, "material": material})
-    scene = Scene(buildings=buildings, size_m=(x1 - x0, y1 - y0, size_z_m), seed=seed)
+    scene = Scene(
+        buildings=buildings, size_m=(x1 - x0, y1 - y0, size_z_m), seed=seed, ground_material=ground_material
+    )
     report.buildings = scene.n_buildings
     report.area_m2 = (x1 - x0) * (y1 - y0)
     report.built_m2 = float(sum(p.area for p, _, _ in merged))
@@ -678,16 +682,24 @@ def import_scene(
     or an ``.xml`` path), by the rules of the module docstring."""
     if source.startswith("sionna:") or source.endswith(".xml"):
         outlines, unknown, ground_z, ground_material = sionna_outlines(source, roof=roof, progress=progress)
-        scene, report = assemble(outlines, source=source, crop=crop, size_z_m=size_z_m, seed=seed)
-        report.unknown_material = unknown
-        report.ground_z_m = ground_z
         from ckmtool.channel.materials import ITU_P2040
 
-        if ground_material in ITU_P2040:  # the world's ground is a parameter, not part of the scene
-            coefficients = list(next(iter(ITU_P2040[ground_material].values())))
+        scene, report = assemble(
+            outlines,
+            source=source,
+            crop=crop,
+            size_z_m=size_z_m,
+            seed=seed,
+            ground_material=ground_material if ground_material in ITU_P2040 else "",
+        )
+        report.unknown_material = unknown
+        report.ground_z_m = ground_z
+        if ground_material in ITU_P2040:
+            report.notes.append(f"the ground is {ground_material}, as in the source (Scene.ground_material)")
+        elif ground_material:
             report.notes.append(
-                f"the source's ground is {ground_material}: for the world to match, set "
-                f"base.channel_model.ground_material to {coefficients}"
+                f"the source's ground material {ground_material!r} is not an ITU-R P.2040 material "
+                "here: the world's ground (base.channel_model.ground_material) stands in"
             )
         return scene, report
     if source.endswith((".geojson", ".json")):

@@ -243,8 +243,9 @@ def test_sionna_street_canyon_becomes_its_six_buildings():
     )
     assert got == want
     assert sorted(scene.materials) == ["brick", "glass", "glass", "marble", "marble", "wood"]
-    # the world's ground is a parameter: the report says what the source's ground is made of
-    assert any("ground is concrete" in n and "[5.24, 0.0, 0.0462, 0.7822]" in n for n in report.notes)
+    # the floor mesh's ITU type is the scene's ground, and the report says so
+    assert scene.ground_material == "concrete"
+    assert any("the ground is concrete" in n for n in report.notes)
 
 
 def test_import_scene_command_writes_a_scene_file(tmp_path):

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 from ckmtool.channel import _kernel
+from ckmtool.channel.materials import material_coefficients
 from ckmtool.channel.params import KNIFE_EDGE, ChannelOptions, ChannelParams, ChannelTerms
 from ckmtool.channel.shadowing import shadowing_field
 from ckmtool.errors import UserError
@@ -78,7 +79,8 @@ class World:
     ``None`` means the defaults."""
     params: ChannelParams = field(default_factory=ChannelParams)
     """Model constants (sigma, correlation distance, caps, ground material, blocking, threads);
-    ``None`` means the defaults."""
+    ``None`` means the defaults. A scene that names its ground's material
+    (:attr:`Scene.ground_material`) replaces ``ground_material`` here."""
 
     def __post_init__(self):
         f = self.frequency_hz
@@ -90,6 +92,9 @@ class World:
             raise UserError(f"options must be a ChannelOptions, got {type(self.options).__name__}")
         if self.params is None:
             object.__setattr__(self, "params", ChannelParams())
+        if self.scene.ground_material:  # the scene's own ground wins over the default ground
+            ground = material_coefficients(self.scene.ground_material, f)
+            object.__setattr__(self, "params", replace(self.params, ground_material=ground))
 
     @classmethod
     def from_config(

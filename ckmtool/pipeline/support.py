@@ -100,7 +100,9 @@ def check_memory(need_bytes: float, what: str, available_bytes: int | None = Non
 def sionna_trace(base, scene, uav, gu, *, ground: str, settings, cache_dir: Path, progress, source=None):
     """Sionna RT's gains of the pairs ``uav, gu`` in ``scene`` at ``base.radio``'s frequency
     (:func:`ckmtool.channel.sionna_backend.trace`; cached under ``cache_dir``; ``progress(done, total)``
-    per traced UAV position): the one trace call of gen-data and validate-world."""
+    per traced UAV position): the one trace call of gen-data and validate-world. ``ground`` is the
+    ITU name of ``base.channel_model.ground_material``; a scene that names its own ground
+    (:attr:`~ckmtool.scene.Scene.ground_material`) is traced on that, as the world uses it."""
     from ckmtool.channel import sionna_backend
 
     return sionna_backend.trace(
@@ -108,7 +110,7 @@ def sionna_trace(base, scene, uav, gu, *, ground: str, settings, cache_dir: Path
         uav,
         gu,
         frequency_hz=base.radio.frequency_hz,
-        ground_itu_type=ground,
+        ground_itu_type=scene.ground_material or ground,
         settings=settings,
         cache_dir=cache_dir,
         progress=progress,

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from ckmtool.artifacts import atomic_write_bytes, provenance, write_table
@@ -109,7 +110,7 @@ def _without_plants(scene: Scene) -> Scene:
     if not len(scene.plants):
         return scene
     buildings = scene.buildings if scene.is_boxes else scene.to_dict()["buildings"]
-    return Scene(buildings=buildings, size_m=scene.size_m, seed=scene.seed)
+    return scene.with_buildings(buildings, plants=np.zeros((0, 5)))
 
 
 def _sionna_source(path):
