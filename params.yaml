@@ -239,6 +239,10 @@ profiles:
       policy_seeds: [1]                  # 2 training seeds per policy (CI and the demo fly the replicates)
       n_episodes: 20
       batch: 20
+  city:                                  # a real city's mission (docs/extending.md): the street-level
+    base:                                #   scenario beside the paper's; combine: --profile fast+city
+      scenario:
+        user_height_m: [1.5, 1.5]        # users at street level, outside buildings [m]
   fast:                                  # tuned for a 2-core laptop (see docs/mission.md, "Policy training")
     train_policy:
       episodes: 2000                     # PPO episodes after the warm start

@@ -593,6 +593,18 @@ def _profiles(raw: dict) -> dict[str, dict]:
     return {str(k): v or {} for k, v in profiles.items()}
 
 
+def profile_overlay(raw: dict, profile: str) -> dict:
+    """The overlay of ``--profile``: one profile of ``raw``, or several joined by ``+`` (``fast+city``),
+    merged left to right (a later profile's keys win)."""
+    profiles = _profiles(raw)
+    overlay: dict = {}
+    for name in str(profile).split("+"):
+        if name not in profiles:
+            raise ConfigError(f"unknown profile {short_repr(name)}; defined: {sorted(profiles) or 'none'}")
+        overlay = _deep_merge(overlay, profiles[name])
+    return overlay
+
+
 def check_cep(cep_m: float, base: BaseParams, key: str) -> None:
     """Refuse a CEP larger than the scene (its longest horizontal side): reported positions would be
     noise, clipped to the walls, not a positioning error of the mission (``--cep 1e9``)."""
@@ -675,14 +687,12 @@ def resolver(raw: dict, section: str, *, profile: str | None = None):
     returned resolves one set of ``overrides`` on top of them (a sweep resolves thousands)."""
     top = copy.deepcopy({k: v for k, v in raw.items() if k not in ("profiles", RUNS_KEY, SWEEPS_KEY)})
     profiles = _profiles(raw)
-    if profile and profile not in profiles:
-        raise ConfigError(f"unknown profile {short_repr(profile)}; defined: {sorted(profiles) or 'none'}")
     chosen, merged = _build_layer(top, section), top
     for name, overlay in profiles.items():
-        with_profile = _deep_merge(top, overlay)
-        built = _build_layer(with_profile, section, f"profiles.{name}: ")
-        if name == profile:
-            chosen, merged = built, with_profile
+        _build_layer(_deep_merge(top, overlay), section, f"profiles.{name}: ")
+    if profile:
+        merged = _deep_merge(top, profile_overlay(raw, profile))
+        chosen = _build_layer(merged, section, f"profile {profile}: ")
     merged = {k: merged[k] for k in ("base", section) if k in merged}  # all _build_layer reads
 
     def apply(overrides: dict | None = None):

@@ -442,11 +442,15 @@ def _show(value) -> str:
 def effective_default(raw: dict, key: str, profile: str | None) -> str:
     """What a key is when its flag is not given: the profile's value, the top-level value of the
     parameter file, else the dataclass default (read without importing the section's module)."""
+    from ckmtool.config import ConfigError, profile_overlay
     from ckmtool.pipeline.params_doc import field_default
 
     layers = [raw]
     if profile:
-        layers.append(((raw.get("profiles") or {}).get(profile)) or {})
+        try:
+            layers.append(profile_overlay(raw, profile))
+        except ConfigError:  # an unknown profile: the command itself says so when it runs
+            pass
     value, found = None, False
     for layer in layers:
         try:
@@ -475,7 +479,8 @@ def describe_defaults(command, args: list[str]) -> None:
         if param.name == "profile" and getattr(param, "_ckmtool_help", None) is None:
             param._ckmtool_help = param.help or ""
             param.help = (
-                f"{param.help} Choices: {', '.join(profiles) or 'none'} (the profiles of {path.name})."
+                f"{param.help} Choices: {', '.join(profiles) or 'none'} (the profiles of {path.name}; "
+                "several join with +, e.g. fast+city)."
             )
         key = flags.get(param.name)
         if key is None or getattr(param, "_ckmtool_help", None) is not None:

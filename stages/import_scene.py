@@ -68,3 +68,8 @@ def command(
     for note in report.notes:
         typer.echo(f"note: {note}")
     echo_written(written)
+    x0, y0, x1, y1 = report.crop_m
+    typer.echo(
+        f"use it: --profile city --set base.scenario.scene_file={out} "
+        f"--set 'base.scenario.size_m=[{x1 - x0:g},{y1 - y0:g},{size_z:g}]'"
+    )

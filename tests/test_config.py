@@ -398,3 +398,19 @@ def test_each_flag_is_one_entry_of_its_section_table():
         assert commands[name].callback.flags["train_seed"] == f"{stages[name]}.seed"
     export = {opt for p in commands["export-sb3"].params for opt in p.opts}
     assert "--train-seed" in export and "--seed" not in export
+
+
+def test_profiles_combine_left_to_right(params_file):
+    """``fast+city``: the fast profile's training and the city's street-level users; the same key in
+    two profiles takes the later one's value."""
+    raw = read_params_file(params_file)
+    base, policy = resolve(raw, "train_policy", profile="fast+city")
+    _, fast = resolve(raw, "train_policy", profile="fast")
+    assert policy == fast and base.scenario.user_height_m == (1.5, 1.5)
+    paper_base, _ = resolve(raw, "train_policy")
+    assert paper_base.scenario.user_height_m == (0.0, 250.0)
+    raw["profiles"]["low"] = {"base": {"scenario": {"user_height_m": [0.5, 0.5]}}}
+    assert resolve(raw, "gen_data", profile="city+low")[0].scenario.user_height_m == (0.5, 0.5)
+    assert resolve(raw, "gen_data", profile="low+city")[0].scenario.user_height_m == (1.5, 1.5)
+    with pytest.raises(ConfigError, match="unknown profile 'huge'"):
+        resolve(raw, "gen_data", profile="fast+huge")

@@ -266,6 +266,10 @@ def test_import_scene_command_writes_a_scene_file(tmp_path):
     )
     assert done.returncode == 0, done.stderr
     assert "8 buildings from 8 read" in done.stdout
+    assert (
+        f"use it: --profile city --set base.scenario.scene_file={out} --set 'base.scenario.size_m=[180,190,750]'"
+        in done.stdout
+    )
     scene = Scene.from_file(out)
     assert scene.n_buildings == 8
     bad = subprocess.run([*cmd[:-1], str(tmp_path / "city.txt")], capture_output=True, text=True, check=False)
