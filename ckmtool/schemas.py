@@ -64,9 +64,10 @@ def _pathloss() -> TableSchema:
 
 
 # ------------------------------------------------------------------------------ Sionna RT (validate-world)
-SIONNA_TRACE_COLUMNS = ("gain_db", "mechanism", "n_paths")
+SIONNA_TRACE_COLUMNS = ("gain_db", "mechanism", "order", "n_paths")
 """Cache of :func:`ckmtool.channel.sionna_backend.trace`: path gain [dB] (-inf: no path), the
-mechanism of the strongest path, the number of paths found."""
+mechanism of the strongest path and its number of interactions (0: the direct ray; -1: no path),
+the number of paths found."""
 WORLD_VALIDATION_COLUMNS = (
     "city",
     "pair",
@@ -79,6 +80,7 @@ WORLD_VALIDATION_COLUMNS = (
     "gu_z_m",
     "los",
     "mechanism",
+    "sionna_order",
     "fspl_db",
     "sionna_gain_db",
     "world_gain_db",
@@ -86,17 +88,18 @@ WORLD_VALIDATION_COLUMNS = (
 )
 """``validate_world/pairs.parquet``: one row per (world variant, city, pair); ``world`` names the
 embedded world's options (``default`` or ``options``), ``los`` is the embedded world's geometric LoS
-flag, ``mechanism`` Sionna's strongest path (:data:`ckmtool.channel.sionna_backend.MECHANISMS`),
-``diff_db = world_gain_db - sionna_gain_db``. [dB]"""
+flag, ``mechanism`` Sionna's strongest path (:data:`ckmtool.channel.sionna_backend.MECHANISMS`) and
+``sionna_order`` its number of interactions (-1: no path), ``diff_db = world_gain_db - sionna_gain_db``. [dB]"""
 
 
 def _sionna_trace() -> TableSchema:
-    types = {"mechanism": pa.string(), "n_paths": pa.int64()}
+    types = {"mechanism": pa.string(), "order": pa.int64(), "n_paths": pa.int64()}
     return TableSchema(_typed(SIONNA_TRACE_COLUMNS, types), nonfinite_ok=frozenset({"gain_db"}))
 
 
 def _world_validation() -> TableSchema:
     types = {"city": pa.int64(), "pair": pa.int64(), "world": pa.string(), "mechanism": pa.string()}
+    types["sionna_order"] = pa.int64()
     types["los"] = pa.bool_()
     # -inf where Sionna found no path (its gain, and the difference to it)
     return TableSchema(

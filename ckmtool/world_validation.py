@@ -132,6 +132,7 @@ def compare(scene, uav, gu, sionna: pd.DataFrame, worlds: dict, city: int) -> pd
                     **{c: gu[:, i] for i, c in enumerate(("gu_x_m", "gu_y_m", "gu_z_m"))},
                     "los": t.los,
                     "mechanism": sionna["mechanism"].to_numpy(),
+                    "sionna_order": sionna["order"].to_numpy(),
                     "fspl_db": t.fspl_db,
                     "sionna_gain_db": sionna["gain_db"].to_numpy(),
                     "world_gain_db": t.gain_db,
@@ -169,6 +170,11 @@ def summary(table: pd.DataFrame) -> pd.DataFrame:
         nlos = g[~g.los]
         for mech, m in nlos.groupby("mechanism"):
             rows.append({"world": world, "city": int(city), "class": f"NLoS: {mech}", **_stats(m)})
+        found = nlos[nlos.sionna_order >= 0]
+        for label, sel in (("0-1", found.sionna_order <= 1), ("2+", found.sionna_order >= 2)):
+            rows.append(
+                {"world": world, "city": int(city), "class": f"NLoS order {label}", **_stats(found[sel])}
+            )
     return pd.DataFrame(rows)
 
 
@@ -191,6 +197,14 @@ def markdown_table(stats: pd.DataFrame, switches: dict, default_switches: dict) 
         ("NLoS: P90 \\|d\\| [dB]", "NLoS", lambda r: f"{r.p90_abs_db:.1f}"),
         ("NLoS: median d (bias) [dB]", "NLoS", lambda r: f"{r.bias_db:+.2f}"),
         ("NLoS: excess-loss correlation", "NLoS", lambda r: f"{r.excess_corr:.2f}"),
+    ]
+    spec += [
+        (
+            f"NLoS: Sionna's strongest path of {k} interactions: n, median d (median \\|d\\|) [dB]",
+            f"NLoS order {k}",
+            lambda r: f"{r.n}, {r.bias_db:+.1f} ({r.median_abs_db:.1f})" if r.n else "0",
+        )
+        for k in ("0-1", "2+")
     ]
     mechs = sorted({c for c in stats["class"] if c.startswith("NLoS: ")})
     spec += [

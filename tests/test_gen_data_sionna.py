@@ -51,7 +51,7 @@ def _fake_trace(calls):
         gain = -(free_space_path_loss_db(d, frequency_hz) + 7.0)
         gain[gu[:, 2] > 200.0] = -np.inf
         progress(len(np.unique(uav, axis=0)), len(np.unique(uav, axis=0)))
-        return pd.DataFrame({"gain_db": gain, "mechanism": "none", "n_paths": 1})
+        return pd.DataFrame({"gain_db": gain, "mechanism": "none", "order": 1, "n_paths": 1})
 
     return trace
 
@@ -155,7 +155,11 @@ def test_validate_world_through_the_cli_with_a_stand_in_tracer(tmp_path, params_
     (call,) = calls
     assert call["settings"].wall_material == "concrete" and call["ground"] == "medium_dry_ground"
     assert meta["sionna"]["wall_material"] == "concrete"
-    assert "NLoS: median" in (out / "validate_world" / "summary.md").read_text()
+    text = (out / "validate_world" / "summary.md").read_text()
+    assert "NLoS: median" in text
+    assert (table.sionna_order == 1).all()  # the stand-in's one interaction per path, split by order:
+    assert "of 0-1 interactions: n, median d (median \\|d\\|) [dB] | 10, " in text
+    assert "of 2+ interactions: n, median d (median \\|d\\|) [dB] | 0 | 0 |" in text
     # users the stand-in finds no path to: -inf gains, and the table still reads back
     high = ["--set", "validate_world.user_height_m=210", "--set", "validate_world.nlos_fraction=0"]
     high += ["--out", str(tmp_path / "high")]

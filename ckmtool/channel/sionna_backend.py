@@ -374,8 +374,14 @@ def _cache_key(scene: Scene, uav, gu, frequency_hz, ground_itu_type, settings, s
     h.update(np.ascontiguousarray(gu, np.float64).tobytes())
     fields = {**asdict(settings), "frequency_hz": float(frequency_hz), "ground": ground_itu_type}
     fields.pop("sources_per_call")  # batching does not change what is traced
-    h.update(json.dumps({**fields, "sionna": SIONNA_VERSION}, sort_keys=True).encode())
+    h.update(
+        json.dumps({**fields, "sionna": SIONNA_VERSION, "cache": _CACHE_VERSION}, sort_keys=True).encode()
+    )
     return h.hexdigest()
+
+
+_CACHE_VERSION = 2
+"""Version of a cached trace's columns (2: ``order`` added): older caches are traced again."""
 
 
 def trace(
@@ -416,7 +422,7 @@ def trace(
     -------
     pandas.DataFrame
         ``n`` rows: ``gain_db`` (-inf when no path) [dB], ``mechanism`` (one of :data:`MECHANISMS`),
-        ``n_paths`` [count].
+        ``order`` (the strongest path's number of interactions; -1: no path), ``n_paths`` [count].
     """
     settings = settings or SionnaSettings()
     uav = np.asarray(uav_m, dtype=float).reshape(-1, 3)
@@ -456,6 +462,7 @@ def _trace(scene, uav, gu, frequency_hz, ground_itu_type, settings, progress, so
     source_of = source_of.reshape(-1)
     gain = np.full(len(uav), -np.inf)
     mechanism = np.full(len(uav), "none", dtype=object)
+    order = np.full(len(uav), -1, np.int64)
     n_paths = np.zeros(len(uav), np.int64)
     solver = rt.PathSolver()
     step = settings.sources_per_call
@@ -496,12 +503,15 @@ def _trace(scene, uav, gu, frequency_hz, ground_itu_type, settings, progress, so
             if total > 0:
                 gain[r] = 10.0 * np.log10(total)
                 best = int(np.argmax(p))
+                order[r] = int((inter[:, j, k, best] != 0).sum())  # InteractionType.NONE is 0
                 mechanism[r] = _mechanism(
                     inter[:, j, k, best], objs[:, j, k, best], verts[:, j, k, best], tops, ground_id
                 )
         if progress is not None:
             progress(int(batch[-1]) + 1, len(sources))
-    return pd.DataFrame({"gain_db": gain, "mechanism": mechanism.astype(str), "n_paths": n_paths})
+    return pd.DataFrame(
+        {"gain_db": gain, "mechanism": mechanism.astype(str), "order": order, "n_paths": n_paths}
+    )
 
 
 def _mechanism(inter, objs, verts, tops: dict, ground_id: int) -> str:
