@@ -59,3 +59,46 @@ def test_wall_rays_of_the_pruned_search_are_those_of_every_wall(monkeypatch, nam
     assert has.sum() > 50  # many pairs have a wall ray: the comparison means something
     np.testing.assert_array_equal(pruned.reflection_db, full.reflection_db)
     np.testing.assert_array_equal(pruned.gain_db, full.gain_db)
+
+
+def _edge_powers(scene, uav, gu, rows, exhaustive, rtol):
+    from ckmtool.channel import _polygon_edges
+
+    model = _kernel._model_for(scene, F_HZ, World(scene, F_HZ).params, True)
+    return _polygon_edges.edge_power(
+        uav,
+        gu,
+        rows,
+        model.verts.astype(float),
+        model.offsets,
+        model.polygons,
+        *model.polygon_index,
+        *model.height_tiers,
+        2.0 * np.pi / model.lam,
+        model.wall_etas,
+        _kernel.EDGE_MIN_POWER,
+        exhaustive,
+        rtol,
+    )
+
+
+@pytest.mark.parametrize("name", ["60", "400", "geojson", "canyon"])
+def test_utd_rays_left_out_by_the_pruned_search_are_blocked(name):
+    """Traced to the last, the pruned search finds the clear single-edge rays of every edge (the
+    buildings the horizon hides have only blocked rays); with the trace's stop rule (``rtol`` =
+    1 %) both searches are within 1 % of that full sum (0.043 dB), and agree on most pairs."""
+    scene = _scene(name)
+    uav, gu = _pairs(scene, 3000 if name in ("geojson", "canyon") else 1500, seed=1)
+    los = World(scene, F_HZ, options=WALLS).terms(uav, gu).los
+    rows = np.flatnonzero(~los)
+    assert len(rows) > 100
+    full = _edge_powers(scene, uav, gu, rows, True, -np.inf)
+    assert (full > 0).mean() > 0.3  # many NLoS pairs have a clear single-edge ray
+    pruned_full = _edge_powers(scene, uav, gu, rows, False, -np.inf)
+    np.testing.assert_allclose(pruned_full, full, rtol=1e-12, atol=0)
+    pruned = _edge_powers(scene, uav, gu, rows, False, 0.01)
+    old = _edge_powers(scene, uav, gu, rows, True, 0.01)
+    for got in (pruned, old):
+        assert np.all(got <= full * (1 + 1e-12))
+        assert np.all(full <= got * 1.01 * (1 + 1e-12))
+    assert np.mean(pruned == old) > 0.5

@@ -420,9 +420,11 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
                 model.offsets,
                 model.polygons,
                 *model.polygon_index,
+                *model.height_tiers,
                 k,
                 model.wall_etas,
                 EDGE_MIN_POWER,
+                _EXHAUSTIVE,
             )
     else:
         b = model.boxes  # unmirrored, tallest first

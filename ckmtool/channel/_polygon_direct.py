@@ -490,7 +490,7 @@ def reach_disk(lx, ly, lz, hx, hy, hz, top):
     k = rho / (1.0 - rho)
     k2 = k * k
     cx, cy = (lx - k2 * hx) / (1.0 - k2), (ly - k2 * hy) / (1.0 - k2)
-    return True, cx, cy, k * np.hypot(lx - hx, ly - hy) / (1.0 - k2)
+    return True, cx, cy, k * np.sqrt((lx - hx) ** 2 + (ly - hy) ** 2) / (1.0 - k2)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -499,7 +499,7 @@ def box_outside_disk(box, cx, cy, r):
     margin :data:`_REACH_SLACK_M`."""
     px = max(box[0] - cx, 0.0, cx - box[2])
     py = max(box[1] - cy, 0.0, cy - box[3])
-    return np.hypot(px, py) > r * (1.0 + 1e-7) + _REACH_SLACK_M
+    return np.sqrt(px * px + py * py) > r * (1.0 + 1e-7) + _REACH_SLACK_M
 
 
 @njit(cache=True, nogil=True)
