@@ -18,6 +18,9 @@ import numpy as np
 
 from ckmtool.errors import UserError
 
+MIN_CORNER_RAD = 1e-4
+"""Footprint corners sharper than this (a needle-thin spike, whose two walls are one) are refused:
+a wedge of zero angle has no defined diffraction or wall normal. [rad]"""
 OVERLAP_TOLERANCE_M2 = 1e-6
 """Two footprints *overlap* when they share more than this area; footprints that only touch
 (a shared wall, a shared corner) do not. [m^2]"""
@@ -42,8 +45,8 @@ def as_polygon(points, *, where: str, size_m=None) -> np.ndarray:
 
     A repeated closing vertex and repeated consecutive vertices are dropped, the ring is turned
     counter-clockwise. Refused: fewer than three distinct vertices, values that are not finite
-    numbers, a ring that crosses or touches itself, zero area, and (with ``size_m``) a vertex
-    outside ``[0, Lx] x [0, Ly]``.
+    numbers, a ring that crosses or touches itself, zero area, a spike (a corner sharper than
+    :data:`MIN_CORNER_RAD`), and (with ``size_m``) a vertex outside ``[0, Lx] x [0, Ly]``.
     """
     import shapely
 
@@ -70,6 +73,15 @@ def as_polygon(points, *, where: str, size_m=None) -> np.ndarray:
         raise UserError(f"{where}: footprint has no area")
     if not bool(shapely.is_ccw(poly.exterior)):
         p = p[::-1].copy()
+    e_in, e_out = p - np.roll(p, 1, axis=0), np.roll(p, -1, axis=0) - p
+    turn = np.arctan2(e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0], (e_in * e_out).sum(axis=1))
+    sharp = np.flatnonzero(turn > np.pi - MIN_CORNER_RAD)
+    if len(sharp):
+        k = int(sharp[0])
+        raise UserError(
+            f"{where}: footprint has a spike at vertex {k} {p[k].tolist()} (its corner is sharper than "
+            f"{MIN_CORNER_RAD:g} rad)"
+        )
     if size_m is not None:
         lx, ly = float(size_m[0]), float(size_m[1])
         if p[:, 0].min() < 0 or p[:, 1].min() < 0 or p[:, 0].max() > lx or p[:, 1].max() > ly:

@@ -61,6 +61,14 @@ def test_inside_building_follows_the_polygon_not_its_bounding_box():
         ({"footprint_m": [[10, 10], [30, 10]], "height_m": 5}, "at least 3 distinct vertices"),
         ({"footprint_m": [[10, 10], [20, 10], [30, 10]], "height_m": 5}, "not a simple polygon|no area"),
         ({"footprint_m": [[190, 10], [210, 10], [200, 20]], "height_m": 5}, "outside the scene"),
+        # a needle 1e-6 m wide at (60, 15): its corner is about 2e-7 rad
+        (
+            {
+                "footprint_m": [[10, 10], [20, 10], [20, 15 - 1e-6], [60, 15], [20, 15], [20, 20], [10, 20]],
+                "height_m": 5,
+            },
+            "spike at vertex 3",
+        ),
         ({"footprint_m": [[10, 10], [20, 10], [20, float("nan")]], "height_m": 5}, "NaN"),
         ({"footprint_m": DIAMOND, "height_m": 0}, "height_m must be in"),
         ({"footprint_m": DIAMOND, "height_m": 101}, "height_m must be in"),
