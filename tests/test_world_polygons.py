@@ -151,9 +151,14 @@ def test_utd_ray_round_a_sharp_corner_by_hand():
     assert terms.diffraction_db[0] == pytest.approx(expected, abs=0.04)
 
 
-def test_project_world_of_boxes_as_polygons_matches_the_box_kernel():
+def test_project_world_of_boxes_as_polygons_matches_the_box_kernel(monkeypatch):
     """The default world (UTD, wall and ground rays) on a random city's boxes given as polygons:
-    the box kernel's gains within 1e-3 dB on 99.9 % of the pairs and 0.1 dB on all."""
+    with the polygon searches exhaustive (every wall and edge, as the box kernel's), the box
+    kernel's gains within 1e-3 dB on 99.9 % of the pairs and 0.1 dB on all; with the pruned ones
+    (the default), whose UTD trace may stop at another ray (both within 1 % of the sum of every
+    clear ray), within 10 log10(1.01) = 0.043 dB more."""
+    from ckmtool.channel import _kernel
+
     scene = Scene.random(SceneParams(), np.random.default_rng(2))
     polys = boxes_as_polygons(scene, "concrete")
     rng = np.random.default_rng(31)
@@ -161,10 +166,15 @@ def test_project_world_of_boxes_as_polygons_matches_the_box_kernel():
     keep = ~scene.inside_building(gu)
     a = World(scene, F_HZ).terms(uav[keep], gu[keep])
     b = World(polys, F_HZ).terms(uav[keep], gu[keep])
-    np.testing.assert_array_equal(a.los, b.los)
-    d = np.abs(a.gain_db - b.gain_db)
+    monkeypatch.setattr(_kernel, "_EXHAUSTIVE", True)
+    c = World(polys, F_HZ).terms(uav[keep], gu[keep])
+    np.testing.assert_array_equal(a.los, c.los)
+    d = np.abs(a.gain_db - c.gain_db)
     assert (~a.los).sum() > 500
     assert np.quantile(d, 0.999) < 1e-3 and d.max() < 0.1
+    np.testing.assert_array_equal(a.los, b.los)
+    d = np.abs(a.gain_db - b.gain_db)
+    assert np.quantile(d, 0.999) < 1e-3 + 0.0433 and d.max() < 0.1 + 0.0433
 
 
 def test_ground_ray_on_polygons():
