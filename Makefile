@@ -16,7 +16,7 @@ SMALL := --profile small --out $(OUT)
 POLICIES = $(shell $(BIN)/python -c 'from ckmtool.config import policy_runs, read_params_file; \
   print(*(f"{k}:{c:g}" for k, c in policy_runs(read_params_file("params.yaml")).values()))')
 
-.PHONY: install demo fast test lint format reproduce bench clean readme-figures sionna
+.PHONY: install demo fast city test lint format reproduce bench clean readme-figures sionna
 
 install: $(STAMP)
 
@@ -72,6 +72,20 @@ fast: $(STAMP)
 	$(call pipeline,--out $(FAST_OUT),--profile fast --out $(FAST_OUT),$(FAST_OUT),,fast)
 	ckmtool evaluate --profile fast --out $(FAST_OUT) --truth ckm --folder eval-truth-ckm
 	ckmtool figures --out $(FAST_OUT) --eval eval-truth-ckm
+
+# The chain on a real city (tools/city.py: munich, florence, etoile), imported from Sionna RT's scenes
+# (make sionna): data and CKMs on the `city` profile (street-level users), policies on `fast+city`,
+# evaluated with both truths, into $(CITY_OUT).
+CITY ?= munich
+CITY_OUT ?= artifacts/city-$(CITY)
+CITY_PROFILE ?= city
+CITY_POLICY_PROFILE ?= fast+city
+CITY_SET = $(shell $(BIN)/python tools/city.py flags $(CITY) $(CITY_OUT))
+city: $(STAMP)
+	$(BIN)/python tools/city.py import $(CITY) $(CITY_OUT)
+	$(call pipeline,--profile $(CITY_PROFILE) --out $(CITY_OUT) $(CITY_SET),--profile $(CITY_POLICY_PROFILE) --out $(CITY_OUT) $(CITY_SET),$(CITY_OUT),$(CITY_PROFILE),$(CITY_POLICY_PROFILE))
+	ckmtool evaluate --profile $(CITY_POLICY_PROFILE) --out $(CITY_OUT) $(CITY_SET) --truth ckm --folder eval-truth-ckm
+	ckmtool figures --out $(CITY_OUT) --eval eval-truth-ckm
 
 test: $(STAMP)
 	$(BIN)/python tools/check_torch.py
