@@ -102,3 +102,20 @@ def test_utd_rays_left_out_by_the_pruned_search_are_blocked(name):
         assert np.all(got <= full * (1 + 1e-12))
         assert np.all(full <= got * 1.01 * (1 + 1e-12))
     assert np.mean(pruned == old) > 0.5
+
+
+def test_utd_power_of_a_pair_does_not_depend_on_the_pairs_before_it():
+    """One street-level user against many UAVs (the horizon is built once and reused) gets, pair by
+    pair, what each pair gets alone."""
+    scene = _scene("400")
+    rng = np.random.default_rng(5)
+    n = 200
+    uav = np.column_stack([rng.uniform(0, 1000, (n, 2)), rng.uniform(30, 300, n)])
+    gu = np.tile(scene.sample_ground_users(1, rng, height_m=(1.5, 1.5)), (n, 1))
+    rows = np.arange(n)
+    together = _edge_powers(scene, uav, gu, rows, False, 0.01)
+    alone = np.array(
+        [_edge_powers(scene, uav[i : i + 1], gu[i : i + 1], rows[:1], False, 0.01)[0] for i in rows]
+    )
+    assert (together > 0).sum() > 10
+    np.testing.assert_array_equal(together, alone)

@@ -307,6 +307,22 @@ def _hidden(b, top, lo, slope):
     return True
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _point_hidden(p, lo, slope):
+    """Whether the lower end's horizon hides the point ``p``: the straight leg from ``lo`` to it
+    crosses a facade below its roof (:func:`_add_walls`), so
+    :func:`ckmtool.channel._polygon_direct._leg_blocked` finds it blocked."""
+    dx, dy = p[0] - lo[0], p[1] - lo[1]
+    r = _norm(dx, dy)
+    if not r > 0.0:
+        return False
+    ring = 0
+    while _RINGS[ring + 1] <= r:
+        ring += 1
+    q = np.int64(_diamond(dx, dy) / (4.0 / _SECTORS)) % _SECTORS
+    return (p[2] - lo[2]) / r < slope[q, ring]
+
+
 @njit(cache=True, nogil=True)
 def _polygon_cells(t, px, py, nv, numbers, start, items, stamp, tag, found, n):
     """Append to ``found[n:]`` the buildings of height tier ``t`` listed in the grid cells that meet
@@ -404,7 +420,6 @@ def _visible(lo, verts, offsets, boxes, tops, grid, start, items, slope, stamp, 
             px[3], py[3] = lx + r_in * bx, ly + r_in * by
             n = _polygon_cells(0, px, py, 4, grid, start, items, stamp, tag, found, n)
             s_ = e
-        sort_head(found, n)
         for m in range(n):
             j = found[m]
             if _hidden(boxes[j], tops[j], lo, slope):
@@ -507,11 +522,15 @@ def edge_power(
     grid2 = grid.reshape(1, 5)
     slope = np.empty((_SECTORS, _RINGS.shape[0]))
     sid = 0
+    last = (np.nan, np.nan, np.nan)
+    n_v = 0
     for m in range(rows.shape[0]):
         i = rows[m]
         a, g = (uav[i, 0], uav[i, 1], uav[i, 2]), (gu[i, 0], gu[i, 1], gu[i, 2])
         d = math.sqrt(_dot(_sub(g, a), _sub(g, a)))
         n_c, left = 0, 0.0
+        lo = (g, a) if g[2] <= a[2] else (a, g)
+        lo = lo[0]
         if exhaustive:
             for j in range(nb):
                 n_c, left = _building_edges(
@@ -533,29 +552,32 @@ def edge_power(
                     left,
                 )
         elif nb:
-            lo, hi = (g, a) if g[2] <= a[2] else (a, g)
+            hi = a if g[2] <= a[2] else g
             n_r = reach_buildings(
                 lo, hi, lo[2], tops, boxes, tiers, t_numbers, t_start, t_items, near_stamp, 3 * m, near
             )
             for r in range(n_r):
                 reach_mark[near[r]] = m
-            n_v = _visible(
-                lo,
-                verts,
-                offsets,
-                boxes,
-                tops,
-                grid2,
-                start,
-                items,
-                slope,
-                near_stamp,
-                3 * m + 2,
-                near,
-                kept,
-                ang,
-                rs,
-            )
+            if not (lo[0] == last[0] and lo[1] == last[1] and lo[2] == last[2]):
+                # the horizon and its buildings depend on the lower end only: kept for the next pair
+                n_v = _visible(
+                    lo,
+                    verts,
+                    offsets,
+                    boxes,
+                    tops,
+                    grid2,
+                    start,
+                    items,
+                    slope,
+                    near_stamp,
+                    3 * m + 2,
+                    near,
+                    kept,
+                    ang,
+                    rs,
+                )
+                last = lo
             for r in range(n_v):
                 j = kept[r]
                 corners = reach_mark[j] == m and _corners_possible(boxes[j], a, g)
@@ -585,7 +607,8 @@ def edge_power(
             q, n0, nn, ki, s1, s2, frame = _load(rays[c])
             off = _axpy(WALL_OFFSET_M, _unit((n0[0] + nn[0], n0[1] + nn[1], n0[2] + nn[2])), q)
             if not (
-                _leg_blocked(
+                (not exhaustive and _point_hidden(off, lo, slope))
+                or _leg_blocked(
                     off, g, verts, offsets, boxes, grid, start, items, tops, stamp, sid + 1, found, cuts
                 )
                 or _leg_blocked(
