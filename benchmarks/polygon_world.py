@@ -7,11 +7,13 @@ by a random angle about its centre and shrunk to stay inside its box (so no two 
 street level (1.5 m), UAVs in [0, 1000]^2 x [250, 750] m, for two worlds: ``"knife"`` (the direct
 path with Deygout's knife edges, the ground ray, foliage, shadowing; ``--pairs`` pairs) and
 ``"project"`` (``base.channel``: with the wall rays and the single-edge UTD rays; ``--project-pairs``
-pairs, fewer, because its ray searches examine every wall and edge of the city). Beside each, the
-same cities unturned through the box kernel (``"kernel": "box"``), so that the two scale in one run.
+pairs, fewer, because the box kernel's ray searches examine every wall and edge of the city). Beside
+each, the same cities unturned through the box kernel (``"kernel": "box"``), so that the two scale
+in one run; with ``--exhaustive`` also the polygon kernel with its exhaustive ray searches (every wall
+and edge, as before the pruning: ``"kernel": "polygon_exhaustive"``, project world only).
 With ``--scene FILE`` (e.g. an ``import-scene`` crop) that scene is measured too.
 
-    python benchmarks/polygon_world.py [--buildings 60 250 1000 2000] [--pairs 100000] [--project-pairs 5000] [--scene munich.parquet]
+    python benchmarks/polygon_world.py [--buildings 60 250 1000 2000] [--pairs 100000] [--project-pairs 5000] [--scene munich.parquet] [--exhaustive]
 
 Speed is measured here, never asserted in tests; the best of ``--repeats`` runs is reported.
 """
@@ -26,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ckmtool.channel import ChannelOptions, ChannelParams, World
+from ckmtool.channel import ChannelOptions, ChannelParams, World, _kernel
 from ckmtool.scene import Scene, SceneParams
 
 WORLDS = {
@@ -71,6 +73,11 @@ def main(argv=None) -> None:
     ap.add_argument("--project-pairs", type=int, default=5_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--scene", default=None, help="also measure this scene file (e.g. an imported crop)")
+    ap.add_argument(
+        "--exhaustive",
+        action="store_true",
+        help="also the polygon kernel's exhaustive ray searches (project world)",
+    )
     args = ap.parse_args(argv)
     cases = [(f"random_turned_{n}", *turned_city(n)) for n in args.buildings]
     if args.scene:
@@ -84,8 +91,14 @@ def main(argv=None) -> None:
         for world, options in WORLDS.items():
             m = args.pairs if world == "knife" else args.project_pairs
             rows = [("polygon", scene)] + ([("box", boxes)] if boxes is not None else [])
+            if args.exhaustive and world == "project":
+                rows.append(("polygon_exhaustive", scene))
             for kernel, sc in rows:
-                rate, los = _rate(sc, options, uav[:m], gu[:m], args.repeats)
+                _kernel._EXHAUSTIVE = kernel == "polygon_exhaustive"
+                try:
+                    rate, los = _rate(sc, options, uav[:m], gu[:m], args.repeats)
+                finally:
+                    _kernel._EXHAUSTIVE = False
                 print(
                     json.dumps(
                         {

@@ -5,6 +5,8 @@ map's city features (:mod:`ckmtool.ckm.city`), which must not depend on each oth
 listed in every cell its bounding box touches; a segment visits the cells within a margin of its
 horizontal projection, column by column, and collects each listed building once, in ascending
 index (the scenes' order: tallest first), so that a result does not depend on the grid.
+:func:`tiered_grid` indexes the buildings by height tiers, for the polygon ray searches' reach disks
+(:func:`ckmtool.channel._polygon_direct.reach_buildings`).
 """
 
 from __future__ import annotations

@@ -25,6 +25,10 @@ in the scene's order (tallest first), so the result does not depend on the grid.
 grows with the buildings near the path, not with the city.
 
 Pairs are not mirrored into octants (the box kernel's exact symmetry trick needs boxes).
+
+**Wall rays** (:func:`wall_rays`) examine only the walls of the buildings whose bounding box meets the
+reach disk of their roof (:func:`reach_disk`, :func:`reach_buildings`): a specular point outside it
+lies above the roof, so the rays found are those of every wall, in the same order.
 """
 
 from __future__ import annotations
@@ -350,13 +354,25 @@ def leg_scratch(offsets, boxes):
 
 @njit(cache=True, nogil=True)
 def _leg_blocked(p, q, verts, offsets, boxes, grid, start, items, tops, stamp, tag, found, cuts):
-    """Whether the segment ``p -> q`` passes through a prism: the grid cells along its horizontal
-    projection (column by column from ``p``'s end), each listed building taller than the segment's
-    lower end tested once (``stamp``, ``tag``) as it is met, stopping at the first hit. ``found`` is
-    unused (the signature of the direct path's search)."""
+    """Whether the segment ``p -> q`` passes through a prism: the grid cells along the horizontal
+    projection of its part below the tallest roof (``tops`` tallest first; column by column from
+    ``p``'s end), each listed building taller than the segment's lower end tested once (``stamp``,
+    ``tag``) as it is met, stopping at the first hit. ``found`` is unused (the signature of the
+    direct path's search)."""
     gx0, gy0, cell, nx, ny = grid[0], grid[1], grid[2], np.int64(grid[3]), np.int64(grid[4])
     floor = min(p[2], q[2])
-    ax, ay, bx, by = p[0], p[1], q[0], q[1]
+    # only the part of the segment below the tallest roof can meet a prism: its cells are walked
+    roof = np.float64(tops[0]) * (1.0 + 1e-9) + 1e-9
+    if floor > roof:
+        return False
+    t0, t1 = 0.0, 1.0
+    dz = q[2] - p[2]
+    if p[2] > roof:
+        t0 = (roof - p[2]) / dz
+    elif q[2] > roof:
+        t1 = (roof - p[2]) / dz
+    ax, ay = p[0] + t0 * (q[0] - p[0]), p[1] + t0 * (q[1] - p[1])
+    bx, by = p[0] + t1 * (q[0] - p[0]), p[1] + t1 * (q[1] - p[1])
     dx = bx - ax
     grow = 0.01
     c_a = min(max(np.int64(np.floor((ax - gx0) / cell)), 0), nx - 1)

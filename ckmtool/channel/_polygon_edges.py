@@ -10,6 +10,15 @@ there (``n = 1.5`` for a right angle, as for a box); a roof edge has the roof (u
 faces, ``n = 1.5``. The Keller point, the wedge test (an end behind both faces sees no ray), the
 UTD power, the bounds and the order of the traces are :mod:`ckmtool.channel._edges`'s; the legs are
 tested against the prisms (:func:`ckmtool.channel._polygon_direct._leg_blocked`).
+
+**Search** (``docs/channel.md`` section 8a). Not every edge of the city is examined: a corner only
+where the reach disk of its roof allows a Keller point below it
+(:func:`ckmtool.channel._polygon_direct.reach_buildings`), a building's edges only where the lower
+end's horizon does not hide it (:func:`_visible`: a sweep out from that end, ring by ring, through
+the grid cells where the tallest roof could still be seen, the facades of the buildings kept joining
+the horizon). Every ray left out is above its roof or has a blocked leg; the bounds of the blocked
+ones are left out of the trace's remainder too, so the power stays within ``rtol`` of the sum of
+every clear ray (``exhaustive=True`` examines every edge, as before, for the tests).
 """
 
 from __future__ import annotations
@@ -67,7 +76,7 @@ def _corner(verts, v0, k, c, h, a, g):
     tpx, tpy, tnx, tny = tpx / lp, tpy / lp, tnx / ln, tny / ln
     turn = math.atan2(tpx * tny - tpy * tnx, tpx * tnx + tpy * tny)
     n0, nn = (tpy, -tpx, 0.0), (tny, -tnx, 0.0)
-    if not turn > 1e-9:  # reflex or straight: no wedge
+    if not 1e-9 < turn < math.pi - 1e-6:  # reflex, straight, or a needle (float32 vertices): no wedge
         return False, up, up, n0, nn, 1.5
     n = 1.0 + turn / math.pi
     edge = _unit(_cross(n0, nn))
@@ -117,6 +126,11 @@ _RINGS = np.array(
 )
 """The distances of the horizon's rings, from the lower end: the sweep (:func:`_visible`) goes out
 ring by ring, and a ring's blocking slope counts the walls wholly nearer than its inner radius. [m]"""
+
+_GIVE_UP = 0.5
+"""The sweep (:func:`_visible`) gives up once it has met this fraction of the buildings (a sparse
+city hides little): every building's edges are examined then, the horizon built so far still
+serving the traces (:func:`_point_hidden`)."""
 
 _SLACK_M = 0.02
 """What a diffraction point's traced leg may start outside its building's box or above its roof
@@ -376,7 +390,7 @@ def _visible(lo, verts, offsets, boxes, tops, grid, start, items, slope, stamp, 
     building found that the horizon does not hide (:func:`_hidden`) is kept and its walls join the
     horizon (:func:`_add_walls`). Every building left out is hidden by walls nearer than it, or lies
     wholly where the tallest roof would be hidden, so each of its rays is blocked. ``ang, rs`` are
-    the scratch of :func:`_add_walls`."""
+    the scratch of :func:`_add_walls`. ``-1`` where the sweep gives up (:data:`_GIVE_UP`)."""
     lx, ly, lz = lo
     slope[:, :] = -np.inf
     n_r = _RINGS.shape[0]
@@ -387,6 +401,7 @@ def _visible(lo, verts, offsets, boxes, tops, grid, start, items, slope, stamp, 
             far = max(far, _norm(x_ - lx, y_ - ly))
     px, py = np.empty(4), np.empty(4)
     n_kept = 0
+    n_found = 0
     active = np.empty(_SECTORS, np.bool_)
     h_max = np.float64(tops[0]) + _SLACK_M - lz
     for ring in range(n_r - 1):
@@ -420,6 +435,9 @@ def _visible(lo, verts, offsets, boxes, tops, grid, start, items, slope, stamp, 
             px[3], py[3] = lx + r_in * bx, ly + r_in * by
             n = _polygon_cells(0, px, py, 4, grid, start, items, stamp, tag, found, n)
             s_ = e
+        n_found += n
+        if n_found > boxes.shape[0] * _GIVE_UP:
+            return -1  # hides little here: every building is cheaper
         for m in range(n):
             j = found[m]
             if _hidden(boxes[j], tops[j], lo, slope):
@@ -502,6 +520,8 @@ def edge_power(
     end's horizon hides (:func:`_hidden`: each of their rays has a blocked leg). Left out of the
     bounds' sum too, those blocked rays can only stop the trace earlier: the power is still within
     ``rtol`` of the sum of every clear ray (``exhaustive`` examines every edge, for the tests).
+    A traced ray whose point the horizon hides (:func:`_point_hidden`) is blocked without walking
+    its legs; the horizon is reused while consecutive pairs share the lower end.
     """
     nb = boxes.shape[0]
     n_edges = 2 * offsets[nb] if nb else 1
@@ -578,8 +598,8 @@ def edge_power(
                     rs,
                 )
                 last = lo
-            for r in range(n_v):
-                j = kept[r]
+            for r in range(n_v if n_v >= 0 else nb):
+                j = kept[r] if n_v >= 0 else r
                 corners = reach_mark[j] == m and _corners_possible(boxes[j], a, g)
                 n_c, left = _building_edges(
                     j,
