@@ -399,7 +399,9 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
     Every vertical corner and roof edge of every building (:mod:`ckmtool.channel._edges`): the
     diffraction point by Keller's law, the power of
     :func:`~ckmtool.channel.formulas.wedge_diffraction_power` (walls of ``ChannelParams.wall_material``),
-    both legs free of buildings. The rays are added in power, as :func:`_wall_power`'s are.
+    both legs free of buildings. The rays are added in power, as :func:`_wall_power`'s are. On
+    polygons the search leaves out the edges whose rays are above their roof or blocked (the reach
+    disk, the lower end's horizon: :mod:`ckmtool.channel._polygon_edges`), within the trace's 1 %.
     """
     from ckmtool.channel import _edges
 

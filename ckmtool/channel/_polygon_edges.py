@@ -129,8 +129,8 @@ ring by ring, and a ring's blocking slope counts the walls wholly nearer than it
 
 _GIVE_UP = 0.5
 """The sweep (:func:`_visible`) gives up once it has met this fraction of the buildings (a sparse
-city hides little): every building's edges are examined then, the horizon built so far still
-serving the traces (:func:`_point_hidden`)."""
+city hides little): every building that the horizon built so far does not hide is examined then
+(and the horizon still serves the traces, :func:`_point_hidden`)."""
 
 _SLACK_M = 0.02
 """What a diffraction point's traced leg may start outside its building's box or above its roof
@@ -600,6 +600,8 @@ def edge_power(
                 last = lo
             for r in range(n_v if n_v >= 0 else nb):
                 j = kept[r] if n_v >= 0 else r
+                if n_v < 0 and _hidden(boxes[j], tops[j], lo, slope):
+                    continue
                 corners = reach_mark[j] == m and _corners_possible(boxes[j], a, g)
                 n_c, left = _building_edges(
                     j,
