@@ -61,6 +61,7 @@ gen_data:
   backend: embedded                      # embedded (world model) | sionna (Sionna RT labels, `make sionna`)
   sionna_max_depth: 3                    # backend sionna: interactions per path
   sionna_samples_per_src: 1000000        # backend sionna: rays per UAV position
+  sionna_trace_source: true              # backend sionna: an import of a Sionna scene traced from its meshes
 
 train_ckm:
   split_fractions: [0.8, 0.1, 0.1]       # train / validation / test users (no user in two splits)

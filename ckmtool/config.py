@@ -320,6 +320,9 @@ class GenDataParams:
     """backend sionna: largest number of interactions of a path (at most 64). [count]"""
     sionna_samples_per_src: int = SionnaSettings.samples_per_src
     """backend sionna: rays shot per UAV position (at most 100000000). [count]"""
+    sionna_trace_source: bool = True
+    """backend sionna: a scene file written by ``import-scene`` from a Sionna RT scene is traced from
+    that scene's own meshes (its damaged city, which the meshes cannot hold, from its prisms)."""
 
     def __post_init__(self):
         for name in (

@@ -3,6 +3,8 @@ a stand-in tracer (runs without Sionna), and one real trace (skipped without ``m
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -12,6 +14,7 @@ from ckmtool.artifacts import read_meta, read_table
 from ckmtool.channel import sionna_backend
 from ckmtool.datagen import with_traced_gain
 from ckmtool.errors import UserError
+from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db
 from stages.cli import app
 
@@ -169,3 +172,41 @@ def test_validate_world_through_the_cli_with_a_stand_in_tracer(tmp_path, params_
     assert r.exit_code == 0, r.output
     table, _ = read_table(tmp_path / "high" / "validate_world" / "pairs.parquet", schema="world_validation")
     assert np.isneginf(table.sionna_gain_db).all()
+
+
+def test_backend_sionna_traces_an_imported_sionna_scene_from_its_meshes(tmp_path, params_file, monkeypatch):
+    """A scene file imported from a Sionna scene: the city is traced from the source's meshes (the
+    SionnaSource of its import metadata), the damaged city (which the meshes cannot hold) from its
+    prisms; ``gen_data.sionna_trace_source=false`` traces the prisms of both."""
+    from ckmtool.pipeline import import_scene
+
+    canyon = Path(__file__).parent / "data" / "sionna_simple_street_canyon" / "simple_street_canyon.xml"
+    city = tmp_path / "canyon.parquet"
+    _, report = import_scene.run(str(canyon), city)
+    sources = []
+
+    def trace(scene, uav, gu, *, source=None, **kwargs):
+        sources.append(source)
+        return pd.DataFrame(
+            {"gain_db": np.full(len(uav), -100.0), "mechanism": "none", "order": 1, "n_paths": 1}
+        )
+
+    monkeypatch.setattr(sionna_backend, "require", lambda: None)
+    monkeypatch.setattr(sionna_backend, "trace", trace)
+    lx, ly, lz = Scene.from_file(city).size_m
+    tiny = [a for a in TINY if a != "--no-damaged"] + ["--set", "gen_data.damaged_n_uav_positions=3"]
+    args = ["gen-data", "--params", str(params_file), *tiny, "--scene", str(city), "--backend", "sionna"]
+    args += ["--set", f"base.scenario.size_m=[{lx},{ly},{lz}]", "--set", "base.scenario.altitude_m=[100,200]"]
+    args += ["--set", "base.scenario.user_height_m=[1.5,1.5]"]
+    r = runner.invoke(app, [*args, "--out", str(tmp_path / "a")], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    city_source, damaged_source = sources
+    assert city_source.scene == str(canyon) and damaged_source is None
+    assert city_source.offset_m == report.source_offset_m()
+    meta = read_meta(tmp_path / "a" / "data" / "pathloss.parquet")
+    assert meta["backend"]["traced_source"]["scene"] == str(canyon)
+    sources.clear()
+    off = ["--set", "gen_data.sionna_trace_source=false", "--out", str(tmp_path / "b")]
+    r = runner.invoke(app, [*args, *off], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    assert sources == [None, None]

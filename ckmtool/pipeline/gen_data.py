@@ -20,7 +20,15 @@ from ckmtool.datagen import collect_pathloss, with_traced_gain
 from ckmtool.layout import DAMAGED_SUFFIX, ArtifactLayout
 from ckmtool.pipeline import support
 from ckmtool.pipeline.inputs import build_scene
-from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, sionna_trace, stream_rng
+from ckmtool.pipeline.support import (
+    Progress,
+    Stream,
+    ensure_writable,
+    one_bar,
+    sionna_source,
+    sionna_trace,
+    stream_rng,
+)
 from ckmtool.scene import write_scene
 
 STAGE = "gen-data"
@@ -67,7 +75,7 @@ def run(
             (True, damaged, params.damaged_n_uav_positions, Stream.DAMAGED_CAMPAIGN, DAMAGED_GU_ID_OFFSET)
         )
     check_memory(sum(n_pos for _, _, n_pos, _, _ in jobs) * params.users_per_batch)
-    results = []
+    results, traced_source = [], None
     for is_damaged, sc, n_pos, stream, offset in jobs:
         rows = n_pos * params.users_per_batch
         label = "simulating channel" + (" (damaged city)" if is_damaged else "")
@@ -87,10 +95,18 @@ def run(
                 on_progress=update,
             )
         if params.backend == "sionna":
-            df = _relabel_sionna(df, sc, base, params, layout, progress, damaged=is_damaged)
+            source = None
+            if params.sionna_trace_source and base.scenario.scene_file and not is_damaged:
+                source = traced_source = sionna_source(base.scenario.scene_file)
+            df = _relabel_sionna(df, sc, base, params, layout, progress, damaged=is_damaged, source=source)
         results.append((is_damaged, sc, df))
     meta = provenance(stage=STAGE, schema="pathloss", params=all_params, seed=base.seed, inputs=inputs)
     meta["backend"] = _backend_meta(base, params)
+    if traced_source is not None:  # the city traced from its own meshes, the damaged city from its prisms
+        meta["backend"]["traced_source"] = {
+            "scene": traced_source.scene,
+            "offset_m": list(traced_source.offset_m),
+        }
     meta["run_id"] = run_id(meta, [f for _, sc, df in results for f in (sc.to_frame(), df)])
     written: dict[str, Path] = {}
     # Everything is computed before the first write, so a failure above leaves no artifact.
@@ -136,9 +152,18 @@ def _backend_meta(base: BaseParams, params: GenDataParams) -> dict:
 
 
 def _relabel_sionna(
-    df, scene, base: BaseParams, params: GenDataParams, layout: ArtifactLayout, progress, *, damaged
+    df,
+    scene,
+    base: BaseParams,
+    params: GenDataParams,
+    layout: ArtifactLayout,
+    progress,
+    *,
+    damaged,
+    source=None,
 ):
-    """``df`` relabelled by Sionna RT (one source per UAV position, cached traces)."""
+    """``df`` relabelled by Sionna RT (one source per UAV position, cached traces; ``source``: the
+    Sionna scene the scene was imported from, traced instead of its prisms)."""
     import numpy as np
 
     from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
@@ -157,5 +182,6 @@ def _relabel_sionna(
             settings=settings,
             cache_dir=layout.sionna_cache_dir,
             progress=lambda done, _total: update(done),
+            source=source,
         )
     return with_traced_gain(df, traced["gain_db"].to_numpy(), cap_db=base.channel_model.max_diffraction_db)

@@ -143,3 +143,24 @@ def ensure_writable(folder: Path) -> Path:
     except OSError as exc:
         raise OSError(f"output folder {folder} is not writable ({exc.strerror or exc})") from None
     return folder
+
+
+def sionna_source(path):
+    """The Sionna RT scene a ``scene.parquet`` was imported from (its ``import`` metadata, written by
+    ``ckmtool import-scene``), or None: what gen-data and validate-world trace instead of its prisms."""
+    from ckmtool.artifacts import read_meta
+    from ckmtool.channel.sionna_backend import SionnaSource
+
+    if Path(path).suffix != ".parquet":
+        return None
+    info = read_meta(path).get("import")
+    if (
+        not isinstance(info, dict)
+        or not str(info.get("source", "")).startswith("sionna:")
+        and not str(info.get("source", "")).endswith(".xml")
+    ):
+        return None
+    crop, ground = info.get("crop_m"), info.get("ground_z_m", 0.0)
+    if not (isinstance(crop, list) and len(crop) == 4 and isinstance(ground, int | float)):
+        return None
+    return SionnaSource(scene=str(info["source"]), offset_m=(float(crop[0]), float(crop[1]), float(ground)))

@@ -17,7 +17,15 @@ from ckmtool.artifacts import atomic_write_bytes, provenance, write_table
 from ckmtool.channel import World
 from ckmtool.config import BaseParams, to_dict
 from ckmtool.layout import ArtifactLayout
-from ckmtool.pipeline.support import Progress, Stream, ensure_writable, one_bar, sionna_trace, stream_rng
+from ckmtool.pipeline.support import (
+    Progress,
+    Stream,
+    ensure_writable,
+    one_bar,
+    sionna_source,
+    sionna_trace,
+    stream_rng,
+)
 from ckmtool.scene import Scene
 from ckmtool.world_validation import (
     ValidateWorldParams,
@@ -57,7 +65,7 @@ def run(
     frames, drawn = [], []
     files = list(params.scene_files)
     scenes = [_without_plants(Scene.from_file(p)) for p in files]  # read (and checked) before tracing
-    sources = [_sionna_source(p) if params.trace_source else None for p in files]
+    sources = [sionna_source(p) if params.trace_source else None for p in files]
     n_cities = len(scenes) if files else params.n_cities
     with one_bar(progress, "Sionna RT: UAV positions", n_cities * params.n_uavs) as update:
         for city in range(n_cities):
@@ -111,23 +119,3 @@ def _without_plants(scene: Scene) -> Scene:
         return scene
     buildings = scene.buildings if scene.is_boxes else scene.to_dict()["buildings"]
     return scene.with_buildings(buildings, plants=np.zeros((0, 5)))
-
-
-def _sionna_source(path):
-    """The Sionna RT scene a ``scene.parquet`` was imported from (its ``import`` metadata), or None."""
-    from ckmtool.artifacts import read_meta
-    from ckmtool.channel.sionna_backend import SionnaSource
-
-    if Path(path).suffix != ".parquet":
-        return None
-    info = read_meta(path).get("import")
-    if (
-        not isinstance(info, dict)
-        or not str(info.get("source", "")).startswith("sionna:")
-        and not str(info.get("source", "")).endswith(".xml")
-    ):
-        return None
-    crop, ground = info.get("crop_m"), info.get("ground_z_m", 0.0)
-    if not (isinstance(crop, list) and len(crop) == 4 and isinstance(ground, int | float)):
-        return None
-    return SionnaSource(scene=str(info["source"]), offset_m=(float(crop[0]), float(crop[1]), float(ground)))
