@@ -369,6 +369,7 @@ stages:
       - ckmtool/ckm/training.py
       - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py
+      - ckmtool/datagen.py
       - ckmtool/errors.py
       - ckmtool/footprint.py
       - ckmtool/footprint_index.py

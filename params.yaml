@@ -110,6 +110,8 @@ eval_ckm:
   references: [ref-geometry, ref-kriging, ref-kriging-posterior]  # world-model floors, not maps
   reference_neighbors: 32                # kriging: nearest training users
   reference_draws: 32                    # ref-kriging-posterior: draws of the true position per link
+  sionna_positions: 0                    # >0: test links of that many UAV positions judged by Sionna RT too
+  sionna_samples_per_src: 1000000        # sionna_positions: rays per UAV position
 
 train_policy:                            # paper profile (Table I); `fast` and `small` overlay it
   knowledge: pec                         # oracle, los, ckm, pec, os

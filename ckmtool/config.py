@@ -92,6 +92,8 @@ BOUNDS: dict[str, Bound] = {
     "eval_ckm.prediction_samples": Bound(1_000_000),
     "eval_ckm.reference_neighbors": Bound(10_000),
     "eval_ckm.reference_draws": Bound(10_000),
+    "eval_ckm.sionna_positions": Bound(1_000_000),
+    "eval_ckm.sionna_samples_per_src": Bound(100_000_000),
     # train_policy (the roll-out, n_envs x n_steps, is bounded together: MAX_ROLLOUT)
     "train_policy.episodes": Bound(100_000_000),
     "train_policy.n_envs": Bound(4096),

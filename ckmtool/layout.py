@@ -5,6 +5,7 @@
     data/scene.parquet, pathloss.parquet, scene_damaged.parquet, pathloss_damaged.parquet   gen-data
     ckm/<name>/{model.pt, ckm.json, log.parquet, metrics.json}                             train-ckm
     ckm_eval/{cep_sweep,predictions,seeds}.parquet, metrics.json                           eval-ckm
+    ckm_eval/cep_sweep_sionna.parquet (eval_ckm.sionna_positions > 0)                       eval-ckm
     policy/<run>/{policy.pt, vecnormalize.npz, episodes.parquet, policy.json}             train-policy
     policy/<run>-seed<s>/...                          the same run with train_policy.seed s > 0
     eval/{episodes, trajectories, summary, users, paired}.parquet, summary.md, metrics.json evaluate
@@ -232,6 +233,10 @@ class ArtifactLayout:
     @property
     def cep_sweep(self) -> Path:
         return self.ckm_eval_dir / "cep_sweep.parquet"
+
+    @property
+    def cep_sweep_sionna(self) -> Path:
+        return self.ckm_eval_dir / "cep_sweep_sionna.parquet"
 
     @property
     def ckm_predictions(self) -> Path:

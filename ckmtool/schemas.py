@@ -165,6 +165,11 @@ CEP_SWEEP_COLUMNS = (
 """``ckm_eval/cep_sweep.parquet`` (ckmtool.ckm.evaluation.cep_sweep); ``reference`` is True on the
 rows of a reference that queries the world model (ckmtool.ckm.references), not a map (tables written
 before it read as False)."""
+CEP_SWEEP_SIONNA_COLUMNS = (*CEP_SWEEP_COLUMNS, "labels")
+"""``ckm_eval/cep_sweep_sionna.parquet`` (``eval_ckm.sionna_positions``): the CEP sweep on the test
+links Sionna RT labels too, once per label: ``labels`` is ``embedded`` (the world's, as in
+cep_sweep) or ``sionna`` (Sionna RT's traced field with the world's foliage and shadowing,
+ckmtool.datagen.with_traced_gain); the same links and noise draws in both."""
 CKM_PREDICTION_COLUMNS = (
     "method",
     "cep_m",
@@ -202,6 +207,11 @@ def _ckm_seeds() -> TableSchema:
 def _cep_sweep() -> TableSchema:
     types = {"method": pa.string(), "convention": pa.string(), "n": pa.int64(), "reference": pa.bool_()}
     return TableSchema(_typed(CEP_SWEEP_COLUMNS, types), defaults=(("reference", False),))
+
+
+def _cep_sweep_sionna() -> TableSchema:
+    types = {"method": pa.string(), "convention": pa.string(), "n": pa.int64(), "reference": pa.bool_()}
+    return TableSchema(_typed(CEP_SWEEP_SIONNA_COLUMNS, {**types, "labels": pa.string()}))
 
 
 def _ckm_predictions() -> TableSchema:
@@ -369,6 +379,7 @@ _BUILDERS = {
     "ckm_log": _ckm_log,
     "policy_episodes": _policy_episodes,
     "cep_sweep": _cep_sweep,
+    "cep_sweep_sionna": _cep_sweep_sionna,
     "ckm_seeds": _ckm_seeds,
     "ckm_predictions": _ckm_predictions,
     "eval_summary": _eval_summary,

@@ -7,7 +7,8 @@ Outputs (``<out>/ckm_eval/``): ``cep_sweep.parquet`` (tidy: method, cep_m, conve
 reference: the ``ref-*`` floors that query the world model),
 ``predictions.parquet`` (per-sample predictions for Fig. 7), ``seeds.parquet`` (RMSE over the
 training seeds with intervals, and the paired robust - plain difference) and ``metrics.json`` (for
-``dvc metrics``).
+``dvc metrics``); with ``eval_ckm.sionna_positions`` also ``cep_sweep_sionna.parquet`` (the same
+methods on test links that Sionna RT labels too, against both labels).
 Logic: :mod:`ckmtool.pipeline.eval_ckm`.
 """
 
@@ -61,3 +62,8 @@ def command(
     sweep, _ = read_table(written["cep_sweep"], schema="cep_sweep")
     typer.echo("RMSE [dB] of the predicted gain vs CEP:")
     typer.echo(eval_ckm.format_table(sweep))
+    if "cep_sweep_sionna" in written:
+        judged, _ = read_table(written["cep_sweep_sionna"], schema="cep_sweep_sionna")
+        for labels in ("embedded", "sionna"):
+            typer.echo(f"RMSE [dB] on the links Sionna RT labels too, against the {labels} labels:")
+            typer.echo(eval_ckm.format_table(judged[judged.labels == labels].drop(columns="labels")))

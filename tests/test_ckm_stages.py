@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import pandas as pd
 import pytest
 from cli_args import ok as _ok
 from typer.testing import CliRunner
@@ -345,3 +346,39 @@ def test_replicate_maps_are_checked(pipeline, tmp_path):
     _ok([*args, "--set", "eval_ckm.replicate_seeds=[]"])  # one seed: intervals over test users only
     seeds, _ = read_table(art / "ckm_eval" / "seeds.parquet", schema="ckm_seeds")
     assert (seeds.n_seeds == 1).all() and (seeds.seed_low == seeds.seed_high).all()
+
+
+def test_sionna_judged_links_score_every_method_against_both_labels(pipeline, tmp_path, monkeypatch):
+    """eval_ckm.sionna_positions: the test links of that many UAV positions, traced (a stand-in
+    tracer: free space - 7 dB) and scored against both labels on the same links and noise draws;
+    without it a former table goes."""
+    import numpy as np
+
+    from ckmtool.channel import sionna_backend
+
+    out, common = pipeline
+    here = tmp_path / "art"
+    shutil.copytree(out, here)
+    calls = []
+
+    def trace(scene, uav, gu, *, frequency_hz, ground_itu_type, settings, cache_dir, progress, source=None):
+        calls.append({"positions": len(np.unique(uav, axis=0)), "ground": ground_itu_type, "source": source})
+        fspl = 20 * np.log10(4 * np.pi * np.linalg.norm(uav - gu, axis=1) * frequency_hz / 299_792_458.0)
+        return pd.DataFrame({"gain_db": -(fspl + 7.0), "mechanism": "none", "order": 1, "n_paths": 1})
+
+    monkeypatch.setattr(sionna_backend, "require", lambda: None)
+    monkeypatch.setattr(sionna_backend, "trace", trace)
+    args = ["eval-ckm", *common[:4], "--out", str(here), "--ceps", "0,5"]
+    _ok([*args, "--set", "eval_ckm.sionna_positions=3"])
+    (call,) = calls
+    assert call == {"positions": 3, "ground": "medium_dry_ground", "source": None}
+    judged, _ = read_table(here / "ckm_eval" / "cep_sweep_sionna.parquet", schema="cep_sweep_sionna")
+    sweep, _ = read_table(here / "ckm_eval" / "cep_sweep.parquet", schema="cep_sweep")
+    emb, sio = (judged[judged.labels == k].set_index(["method", "cep_m"]) for k in ("embedded", "sionna"))
+    assert set(emb.index) == set(sio.index) == set(zip(sweep.method, sweep.cep_m, strict=True))
+    assert (emb.n == sio.n).all() and 0 < emb.n.iloc[0] < sweep.n.iloc[0]  # the same links, a subset
+    assert not np.allclose(emb.rmse_db, sio.rmse_db)  # other labels, other errors
+    metrics = json.loads((here / "ckm_eval" / "metrics.json").read_text())
+    assert set(metrics["sionna"]) >= {"robust@embedded", "robust@sionna"}
+    _ok(args)  # without sionna_positions: the former table goes
+    assert not (here / "ckm_eval" / "cep_sweep_sionna.parquet").exists()

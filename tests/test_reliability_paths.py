@@ -331,6 +331,7 @@ OTHER_STR_OPTIONS = {
     ("*", "profile"),
     ("import-scene", "crop"),
     ("import-scene", "crs"),
+    ("import-scene", "roof"),
     ("gen-data", "backend"),
     ("train-ckm", "kind"),
     ("train-ckm", "convention"),

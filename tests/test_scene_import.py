@@ -200,6 +200,8 @@ def test_bad_crop_and_a_missing_file():
         import_scene(str(GEOJSON), crs="metres", crop=(1, 2, 3))
     with pytest.raises(UserError, match="not found"):
         geojson_outlines(DATA / "nope.geojson")
+    with pytest.raises(UserError, match="roof must be one of levels, highest"):
+        import_scene(str(CANYON), roof="mean")
 
 
 def test_sionna_street_canyon_becomes_its_six_buildings():

@@ -106,6 +106,13 @@ class EvalCkmParams:
     """Nearest training positions of the kriging references (at most 10000). [count]"""
     reference_draws: int = 32
     """Draws of the true position per link of ref-kriging-posterior (at most 10000). [count]"""
+    sionna_positions: int = 0
+    """UAV positions of the test links that Sionna RT labels too (``make sionna``; 0: none, at most
+    1000000): every method is scored on those links against both labels, the embedded world's and
+    Sionna's (``ckm_eval/cep_sweep_sionna.parquet``); a scene imported from a Sionna scene is traced
+    from its own meshes. About a second of CPU per position at 10^5 rays. [count]"""
+    sionna_samples_per_src: int = 1_000_000
+    """Rays Sionna RT shoots per UAV position for sionna_positions (at most 100000000). [count]"""
 
     def __post_init__(self):
         from ckmtool.layout import confine
@@ -139,5 +146,6 @@ class EvalCkmParams:
             )
         for name in ("knn_neighbors", "prediction_samples", "reference_neighbors", "reference_draws"):
             check_range(f"eval_ckm.{name}", getattr(self, name), gt=0)
-        for name in ("baseline_train_rows", "max_test_rows"):
+        for name in ("baseline_train_rows", "max_test_rows", "sionna_positions"):
             check_range(f"eval_ckm.{name}", getattr(self, name), ge=0)
+        check_range("eval_ckm.sionna_samples_per_src", self.sionna_samples_per_src, gt=0)

@@ -15,6 +15,7 @@ import contextlib
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from ckmtool.artifacts import (
     ArtifactError,
@@ -32,13 +33,15 @@ from ckmtool.config import BaseParams, ConfigError, to_dict
 from ckmtool.invocation import hint
 from ckmtool.knowledge import load_ckm, make_predictor
 from ckmtool.layout import CKM_MODEL, ArtifactLayout
-from ckmtool.pipeline.inputs import dataset_world, load_dataset
+from ckmtool.pipeline.inputs import dataset_base, dataset_world, load_dataset
 from ckmtool.pipeline.support import (
     Progress,
     Stream,
     ensure_writable,
     no_progress,
     one_bar,
+    sionna_source,
+    sionna_trace,
     stream_rng,
     warn,
 )
@@ -142,6 +145,52 @@ def _references(params: EvalCkmParams, scene, data_meta, data_path, train_df, se
     )
 
 
+def _sionna_links(
+    params: EvalCkmParams, base: BaseParams, layout, scene, data_meta, data_path, test_df, progress
+):
+    """The test links of ``eval_ckm.sionna_positions`` UAV positions (drawn from the test rows'
+    positions, every test user of each): ``(embedded, sionna)``, the same rows with the world's
+    labels and with Sionna RT's (:func:`ckmtool.datagen.with_traced_gain`). A scene file the data
+    were simulated in that was imported from a Sionna scene is traced from its own meshes."""
+    import dataclasses
+
+    from ckmtool.channel import sionna_backend
+    from ckmtool.datagen import with_traced_gain
+    from ckmtool.scene import Scene
+    from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
+
+    uav = test_df[list(UAV_COLUMNS)].to_numpy()
+    positions, which = np.unique(uav, axis=0, return_inverse=True)
+    which = which.reshape(-1)
+    rng = stream_rng(base.seed, Stream.SIONNA_LINKS)
+    chosen = rng.choice(len(positions), min(params.sionna_positions, len(positions)), replace=False)
+    links = test_df[np.isin(which, chosen)]
+    source = None
+    scene_file = dataset_base(data_meta, data_path).scenario.scene_file
+    if scene_file and Path(scene_file).is_file() and Scene.from_file(scene_file) == scene:
+        source = sionna_source(scene_file)
+    ground, walls = sionna_backend.itu_materials(base.channel_model)
+    settings = dataclasses.replace(
+        sionna_backend.SionnaSettings(samples_per_src=params.sionna_samples_per_src), wall_material=walls
+    )
+    with one_bar(progress, "Sionna RT: UAV positions of the test links", len(chosen)) as update:
+        traced = sionna_trace(
+            base,
+            scene,
+            links[list(UAV_COLUMNS)].to_numpy(),
+            links[list(GU_COLUMNS)].to_numpy(),
+            ground=ground,
+            settings=settings,
+            cache_dir=layout.sionna_cache_dir,
+            progress=lambda done, _total: update(done),
+            source=source,
+        )
+    labelled = with_traced_gain(
+        links, traced["gain_db"].to_numpy(), cap_db=base.channel_model.max_diffraction_db
+    )
+    return links, labelled
+
+
 def run(
     base: BaseParams,
     params: EvalCkmParams,
@@ -155,6 +204,10 @@ def run(
     data_path = data_path or layout.pathloss()
     layout.output(layout.ckm_eval_dir, key="eval-ckm output folder")  # before any work
     ensure_writable(layout.root)
+    if params.sionna_positions:
+        from ckmtool.channel import sionna_backend
+
+        sionna_backend.require()  # one clear line before any work when Sionna RT is missing
     df, scene, data_meta = load_dataset(data_path, base=base)
     folders = {
         "robust": layout.resolve(params.robust_ckm, key="eval_ckm.robust_ckm"),
@@ -208,6 +261,32 @@ def run(
             errors_out=errors,
         )
     extra = [seed_methods[key] for key in replicates]
+    sionna_sweep = None
+    if params.sionna_positions:  # the same methods on the links Sionna RT labels too, both labels
+        scored = {m: p for m, p in methods.items() if m not in extra}
+        frames = []
+        for labels, links in zip(
+            ("embedded", "sionna"),
+            _sionna_links(params, base, layout, scene, data_meta, data_path, test_df, progress),
+            strict=True,
+        ):
+            with one_bar(
+                progress, f"CEP sweep ({labels} labels)", len(params.ceps_m) * len(scored)
+            ) as update:
+                part, _ = cep_sweep(
+                    scored,
+                    links,
+                    ceps_m=params.ceps_m,
+                    convention=params.convention,
+                    rng=stream_rng(base.seed, Stream.SIONNA_LINKS, 1),  # the same draws for both labels
+                    size_m=scene.size_m,
+                    p_max_dbm=base.radio.p_max_dbm,
+                    p_min_dbm=base.radio.p_min_dbm,
+                    keep_samples=0,
+                    on_step=update,
+                )
+            frames.append(part.assign(labels=labels))
+        sionna_sweep = pd.concat(frames, ignore_index=True)
     sweep = sweep[~sweep.method.isin(extra)].reset_index(drop=True)
     if len(samples):
         samples = samples[~samples.method.isin(extra)].reset_index(drop=True)
@@ -232,6 +311,13 @@ def run(
         }
         for m, g in sweep.groupby("method", sort=False)
     }
+    if sionna_sweep is not None:
+        metrics["sionna"] = {
+            f"{m}@{labels}": {
+                f"cep{c:g}": round(float(r), 4) for c, r in zip(g.cep_m, g.rmse_db, strict=True)
+            }
+            for (m, labels), g in sionna_sweep.groupby(["method", "labels"], sort=False)
+        }
     if len(seeds):
         metrics["seeds"] = {
             f"{m}@cep{c:g}": {k: round(float(v), 4) for k, v in row.items() if k in SEED_METRIC_KEYS}
@@ -243,11 +329,21 @@ def run(
         "seeds": layout.ckm_seeds,
         "metrics": layout.ckm_eval_metrics,
     }
+    if sionna_sweep is not None:
+        written["cep_sweep_sionna"] = layout.cep_sweep_sionna
     target = layout.ckm_eval_dir
-    with atomic_folder(target, owned=lambda name: name in {p.name for p in written.values()}) as tmp:
+    owned = {p.name for p in written.values()} | {layout.cep_sweep_sionna.name}  # a former one goes
+    with atomic_folder(target, owned=lambda name: name in owned) as tmp:
         write_table(sweep, staged(layout.cep_sweep, tmp, target), schema="cep_sweep", meta=meta)
         write_table(samples, staged(layout.ckm_predictions, tmp, target), schema="ckm_predictions", meta=meta)
         write_table(seeds, staged(layout.ckm_seeds, tmp, target), schema="ckm_seeds", meta=meta)
+        if sionna_sweep is not None:
+            write_table(
+                sionna_sweep,
+                staged(layout.cep_sweep_sionna, tmp, target),
+                schema="cep_sweep_sionna",
+                meta=meta,
+            )
         write_json(metrics, staged(layout.ckm_eval_metrics, tmp, target))
     return written
 

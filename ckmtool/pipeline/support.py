@@ -58,6 +58,7 @@ class Stream(enum.IntEnum):
     SWEEP = 22  # eval-ckm: CEP sweep
     REFERENCE = 23  # eval-ckm: position-posterior draws of the references
     SEEDS = 24  # eval-ckm: bootstrap of the test users (seed statistics)
+    SIONNA_LINKS = 25  # eval-ckm: the test links Sionna RT also labels
     PPO = 31  # train-policy
     VALIDATE_WORLD = 41  # validate-world: cities and pairs
 
