@@ -392,6 +392,11 @@ EDGE_MIN_POWER = 1e-8
 """Single-edge rays weaker than this (80 dB below free space) are not traced (``diffraction: utd``). [-]"""
 
 
+UTD_PRUNE_MIN_BUILDINGS = 200
+"""A polygon scene of fewer buildings has its single-edge rays searched over every edge (the pruned
+search's horizon costs more than it saves there; the results are then the exhaustive ones). [-]"""
+
+
 def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
     """Summed power of the clear single-edge UTD rays of the pairs ``rows``, over free space at the
     direct length. [-, len(rows)]
@@ -426,7 +431,7 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
                 k,
                 model.wall_etas,
                 EDGE_MIN_POWER,
-                _EXHAUSTIVE,
+                _EXHAUSTIVE or len(model.polygons) < UTD_PRUNE_MIN_BUILDINGS,
             )
     else:
         b = model.boxes  # unmirrored, tallest first
