@@ -27,6 +27,7 @@ from ckmtool.channel import ChannelParams
 from ckmtool.channel.params import ChannelOptions
 from ckmtool.channel.sionna_backend import SionnaSettings
 from ckmtool.errors import UserError
+from ckmtool.profiles import combine, deep_merge
 from ckmtool.scene import DEFAULT_SIZE_M, SceneParams
 from ckmtool.units import dbm_to_watt
 from ckmtool.yamlio import short_repr
@@ -546,16 +547,6 @@ def json_safe(value):
     return value
 
 
-def _deep_merge(base: dict, overlay: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in overlay.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
-
 def read_params_file(path: str | Path) -> dict:
     """Read ``params.yaml`` as a raw mapping (one clear error if missing or malformed; read by
     :func:`ckmtool.yamlio.load_file`: no aliases, no duplicate keys, UTF-8, at most 1 MiB)."""
@@ -599,15 +590,12 @@ def _profiles(raw: dict) -> dict[str, dict]:
 
 
 def profile_overlay(raw: dict, profile: str) -> dict:
-    """The overlay of ``--profile``: one profile of ``raw``, or several joined by ``+`` (``fast+city``),
-    merged left to right (a later profile's keys win)."""
-    profiles = _profiles(raw)
-    overlay: dict = {}
-    for name in str(profile).split("+"):
-        if name not in profiles:
-            raise ConfigError(f"unknown profile {short_repr(name)}; defined: {sorted(profiles) or 'none'}")
-        overlay = _deep_merge(overlay, profiles[name])
-    return overlay
+    """The overlay of ``--profile`` on ``raw`` (:func:`ckmtool.profiles.combine`: one profile, or
+    several joined by ``+``, a later one's keys winning)."""
+    try:
+        return combine(_profiles(raw), profile)
+    except UserError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def check_cep(cep_m: float, base: BaseParams, key: str) -> None:
@@ -694,9 +682,9 @@ def resolver(raw: dict, section: str, *, profile: str | None = None):
     profiles = _profiles(raw)
     chosen, merged = _build_layer(top, section), top
     for name, overlay in profiles.items():
-        _build_layer(_deep_merge(top, overlay), section, f"profiles.{name}: ")
+        _build_layer(deep_merge(top, overlay), section, f"profiles.{name}: ")
     if profile:
-        merged = _deep_merge(top, profile_overlay(raw, profile))
+        merged = deep_merge(top, profile_overlay(raw, profile))
         chosen = _build_layer(merged, section, f"profile {profile}: ")
     merged = {k: merged[k] for k in ("base", section) if k in merged}  # all _build_layer reads
 

@@ -442,14 +442,16 @@ def _show(value) -> str:
 def effective_default(raw: dict, key: str, profile: str | None) -> str:
     """What a key is when its flag is not given: the profile's value, the top-level value of the
     parameter file, else the dataclass default (read without importing the section's module)."""
-    from ckmtool.config import ConfigError, profile_overlay
+    from ckmtool.errors import UserError
     from ckmtool.pipeline.params_doc import field_default
+    from ckmtool.profiles import combine
 
     layers = [raw]
     if profile:
+        profiles = raw.get("profiles")
         try:
-            layers.append(profile_overlay(raw, profile))
-        except ConfigError:  # an unknown profile: the command itself says so when it runs
+            layers.append(combine(profiles if isinstance(profiles, dict) else {}, profile))
+        except UserError:  # an unknown profile: the command itself says so when it runs
             pass
     value, found = None, False
     for layer in layers:

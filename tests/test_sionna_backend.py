@@ -99,12 +99,12 @@ def test_imported_scene_traced_from_its_own_meshes(tmp_path):
     from pathlib import Path
 
     from ckmtool.pipeline.import_scene import run as import_run
-    from ckmtool.pipeline.validate_world import _sionna_source
+    from ckmtool.pipeline.support import sionna_source
 
     xml = Path(__file__).parent / "data" / "sionna_simple_street_canyon" / "simple_street_canyon.xml"
     written, report = import_run(str(xml), tmp_path / "canyon.parquet", size_z_m=200.0)
     scene = Scene.from_file(written["scene"])
-    source = _sionna_source(written["scene"])
+    source = sionna_source(written["scene"])
     assert source is not None and source.offset_m == report.source_offset_m()
     rng = np.random.default_rng(1)
     gu = scene.sample_ground_users(10, rng, height_m=(1.5, 1.5))
