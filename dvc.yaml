@@ -35,6 +35,7 @@ stages:
       - ckmtool/pipeline/inputs.py
       - ckmtool/pipeline/params_doc.py
       - ckmtool/pipeline/support.py
+      - ckmtool/profiles.py
       - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
@@ -110,6 +111,7 @@ stages:
         - ckmtool/pipeline/train_ckm.py
         - ckmtool/positioning.py
         - ckmtool/predictor.py
+        - ckmtool/profiles.py
         - ckmtool/registry.py
         - ckmtool/runs.py
         - ckmtool/scene.py
@@ -181,6 +183,7 @@ stages:
       - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/profiles.py
       - ckmtool/registry.py
       - ckmtool/runs.py
       - ckmtool/scene.py
@@ -247,6 +250,7 @@ stages:
       - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/profiles.py
       - ckmtool/registry.py
       - ckmtool/runs.py
       - ckmtool/scene.py
@@ -317,6 +321,7 @@ stages:
       - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/profiles.py
       - ckmtool/registry.py
       - ckmtool/runs.py
       - ckmtool/scene.py
@@ -384,6 +389,7 @@ stages:
       - ckmtool/pipeline/train_ckm.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/profiles.py
       - ckmtool/registry.py
       - ckmtool/runs.py
       - ckmtool/scene.py
@@ -471,6 +477,7 @@ stages:
         - ckmtool/policy_io.py
         - ckmtool/positioning.py
         - ckmtool/predictor.py
+        - ckmtool/profiles.py
         - ckmtool/registry.py
         - ckmtool/resume.py
         - ckmtool/runs.py
@@ -554,6 +561,7 @@ stages:
       - ckmtool/policy_io.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/profiles.py
       - ckmtool/registry.py
       - ckmtool/resume.py
       - ckmtool/runs.py
@@ -635,6 +643,7 @@ stages:
       - ckmtool/policy_io.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/profiles.py
       - ckmtool/registry.py
       - ckmtool/report.py
       - ckmtool/runs.py
@@ -703,6 +712,7 @@ stages:
       - ckmtool/plotting_mission.py
       - ckmtool/positioning.py
       - ckmtool/predictor.py
+      - ckmtool/profiles.py
       - ckmtool/registry.py
       - ckmtool/runs.py
       - ckmtool/scene.py
