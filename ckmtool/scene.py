@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -434,6 +435,21 @@ class Scene:
             b[:, 4] = tops
             return self.with_buildings(b[keep])
         return self.with_buildings([r for r, k in zip(self._records(tops), keep, strict=True) if k])
+
+    def turned(self, rng: np.random.Generator) -> Scene:
+        """This box city with every building turned about its centre by an angle drawn uniform in
+        [0, pi/2) (one draw per building, in order) and shrunk to stay inside its box, so that no two
+        overlap: a city of rotated footprints on the same layout (benchmarks, tests)."""
+        recs = []
+        for x0, y0, x1, y1, h in self.boxes("Scene.turned"):
+            a, b = x1 - x0, y1 - y0
+            th = rng.uniform(0.0, math.pi / 2)
+            c, s = math.cos(th), math.sin(th)
+            k = min(a / (a * c + b * s), b / (a * s + b * c)) * 0.999  # the turned box fits its box
+            corners = np.array([[-a, -b], [a, -b], [a, b], [-a, b]]) * (k / 2)
+            ring = corners @ np.array([[c, s], [-s, c]]) + [(x0 + x1) / 2, (y0 + y1) / 2]
+            recs.append({"footprint_m": ring, "height_m": h})
+        return self.with_buildings(recs)
 
     def with_buildings(self, buildings, plants=None) -> Scene:
         """The same scene (size, seed, ground) with other buildings (and plants: default, the same)."""

@@ -30,7 +30,7 @@ def random_pairs(rng, n: int, *, street: str = "half"):
 
 def turned_city(n: int, seed: int = 0) -> Scene:
     """A random city of ``n`` buildings on 1 km² (``Scene.random``, sides scaled to keep about 10 %
-    built) with every box turned by a random angle about its centre, shrunk to stay inside its box."""
+    built) with every box turned by a random angle about its centre (:meth:`Scene.turned`)."""
     import math
 
     import numpy as np
@@ -39,15 +39,4 @@ def turned_city(n: int, seed: int = 0) -> Scene:
 
     scale = math.sqrt(60.0 / n)
     params = SceneParams(n_buildings=n, building_side_m=(20.0 * scale, 60.0 * scale), keep_clear_m=50.0)
-    boxes = Scene.random(params, np.random.default_rng(seed))
-    rng = np.random.default_rng(seed + 1)
-    recs = []
-    for x0, y0, x1, y1, h in boxes.buildings:
-        a, b = x1 - x0, y1 - y0
-        th = rng.uniform(0.0, math.pi / 2)
-        c, s = math.cos(th), math.sin(th)
-        k = min(a / (a * c + b * s), b / (a * s + b * c)) * 0.999
-        corners = np.array([[-a, -b], [a, -b], [a, b], [-a, b]]) * (k / 2)
-        ring = corners @ np.array([[c, s], [-s, c]]) + [(x0 + x1) / 2, (y0 + y1) / 2]
-        recs.append({"footprint_m": ring, "height_m": h})
-    return Scene(buildings=recs, plants=boxes.plants, size_m=boxes.size_m, seed=boxes.seed)
+    return Scene.random(params, np.random.default_rng(seed)).turned(np.random.default_rng(seed + 1))

@@ -176,3 +176,21 @@ def test_prism_mesh_is_closed_and_outward():
     volume = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0
     assert volume == pytest.approx(1200.0 * 12.5, rel=1e-12)
     assert len(faces) == 2 * 6 + 2 * 4  # 6 walls of 2 triangles, roof and floor of 4 each
+
+
+def test_turned_city_keeps_each_building_inside_its_box():
+    """Scene.turned: the same layout with rotated footprints, each centred in its box and inside it
+    (so no two overlap), the rotation drawn per building; a polygon scene refuses it."""
+    import shapely
+
+    from ckmtool.scene import SceneParams
+
+    boxes = Scene.random(SceneParams(n_buildings=30), np.random.default_rng(3))
+    turned = boxes.turned(np.random.default_rng(4))
+    assert turned.n_buildings == boxes.n_buildings and not turned.is_boxes
+    for (x0, y0, x1, y1, h), ring, top in zip(boxes.buildings, turned.footprints, turned.tops_m, strict=True):
+        poly = shapely.Polygon(ring)
+        assert shapely.box(x0, y0, x1, y1).contains(poly) and top == h
+        np.testing.assert_allclose(np.asarray(ring).mean(axis=0), [(x0 + x1) / 2, (y0 + y1) / 2], atol=1e-9)
+    with pytest.raises(UserError, match="axis-aligned box buildings"):
+        turned.turned(np.random.default_rng(0))
