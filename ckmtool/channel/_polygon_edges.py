@@ -188,6 +188,16 @@ def _wrap(d):
     return d
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _faces(verts, v0, k, c, lx, ly):
+    """Whether wall ``c`` of the prism ``verts[v0:v0 + k]`` (from vertex ``c`` to the next) faces the
+    point ``(lx, ly)``: the point lies strictly on its outer side."""
+    cc, dd = c % k, (c + 1) % k
+    px, py = verts[v0 + cc, 0] - lx, verts[v0 + cc, 1] - ly
+    tx, ty = verts[v0 + dd, 0] - verts[v0 + cc, 0], verts[v0 + dd, 1] - verts[v0 + cc, 1]
+    return ty * px - tx * py < -1e-9 * _norm(tx, ty) * _norm(px, py)
+
+
 @njit(cache=True, nogil=True)
 def _add_walls(j, lo, verts, offsets, tops, slope, ang, rs):
     """Add building ``j``'s walls to the lower end's horizon ``slope [S, R]`` (``ang, rs``
@@ -214,10 +224,7 @@ def _add_walls(j, lo, verts, offsets, tops, slope, ang, rs):
     # a wall that does not face lo, to start the chains after
     first = -1
     for c in range(k):
-        d = c + 1 if c + 1 < k else 0
-        px, py = verts[v0 + c, 0] - lx, verts[v0 + c, 1] - ly
-        tx, ty = verts[v0 + d, 0] - verts[v0 + c, 0], verts[v0 + d, 1] - verts[v0 + c, 1]
-        if not ty * px - tx * py < -1e-9 * _norm(tx, ty) * _norm(px, py):
+        if not _faces(verts, v0, k, c, lx, ly):
             first = c
             break
     if first < 0:
@@ -225,22 +232,14 @@ def _add_walls(j, lo, verts, offsets, tops, slope, ang, rs):
     c = first + 1
     done = 0
     while done < k:
-        cc_ = c % k
-        dd = (c + 1) % k
-        px, py = verts[v0 + cc_, 0] - lx, verts[v0 + cc_, 1] - ly
-        tx, ty = verts[v0 + dd, 0] - verts[v0 + cc_, 0], verts[v0 + dd, 1] - verts[v0 + cc_, 1]
-        if not ty * px - tx * py < -1e-9 * _norm(tx, ty) * _norm(px, py):
+        if not _faces(verts, v0, k, c, lx, ly):
             c += 1
             done += 1
             continue
         # a facade: walls c0 .. c1 - 1 (vertices c0 .. c1), angles decreasing along it
         c0 = c
         while done < k:
-            cc_ = c % k
-            dd = (c + 1) % k
-            px, py = verts[v0 + cc_, 0] - lx, verts[v0 + cc_, 1] - ly
-            tx, ty = verts[v0 + dd, 0] - verts[v0 + cc_, 0], verts[v0 + dd, 1] - verts[v0 + cc_, 1]
-            if not ty * px - tx * py < -1e-9 * _norm(tx, ty) * _norm(px, py):
+            if not _faces(verts, v0, k, c, lx, ly):
                 break
             c += 1
             done += 1
