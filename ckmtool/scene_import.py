@@ -193,19 +193,22 @@ def _parts(geom):
 
 def _simple(poly, min_hole_m2: float = 0.0) -> list:
     """``poly`` as simple polygons: holes under ``min_hole_m2`` filled, each other one cut through
-    by a line parallel to the y axis (recursively, until no piece has a hole)."""
+    by a line parallel to the y axis, until no piece has a hole (depth first, without recursion: a
+    footprint may have thousands of holes)."""
     import shapely
     from shapely.ops import split
 
-    keep = [r for r in poly.interiors if shapely.Polygon(r).area >= min_hole_m2]
-    poly = shapely.Polygon(poly.exterior, keep)
-    if not keep:
-        return [poly]
-    x = shapely.Polygon(keep[0]).representative_point().x
-    _, y0, _, y1 = poly.bounds
-    out = []
-    for piece in _parts(split(poly, shapely.LineString([(x, y0 - 1.0), (x, y1 + 1.0)]))):
-        out.extend(_simple(piece, min_hole_m2))
+    out, todo = [], [poly]
+    while todo:
+        piece = todo.pop()
+        keep = [r for r in piece.interiors if shapely.Polygon(r).area >= min_hole_m2]
+        piece = shapely.Polygon(piece.exterior, keep)
+        if not keep:
+            out.append(piece)
+            continue
+        x = shapely.Polygon(keep[0]).representative_point().x
+        _, y0, _, y1 = piece.bounds
+        todo.extend(reversed(_parts(split(piece, shapely.LineString([(x, y0 - 1.0), (x, y1 + 1.0)])))))
     return out
 
 

@@ -324,3 +324,20 @@ def test_hilly_ground_is_refused(tmp_path):
     )
     with pytest.raises(UserError, match="'Terrain' is not flat .heights 0.0 to 12.0 m"):
         import_scene(str(xml))
+
+
+def test_a_footprint_with_many_courtyards_becomes_simple_pieces():
+    """Hundreds of holes (beyond Python's recursion depth if cut recursively): every piece simple, the
+    area kept, no piece overlapping another."""
+    from ckmtool.scene_import import _simple
+
+    holes = [
+        shapely.box(2 * i + 0.5, 2 * j + 0.5, 2 * i + 1.5, 2 * j + 1.5).exterior
+        for i in range(25)
+        for j in range(25)
+    ]
+    block = shapely.Polygon(shapely.box(0, 0, 50, 50).exterior, holes)
+    pieces = _simple(block)
+    assert all(not p.interiors for p in pieces)
+    assert sum(p.area for p in pieces) == pytest.approx(block.area)
+    assert shapely.union_all(pieces).area == pytest.approx(block.area)
