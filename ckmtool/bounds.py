@@ -5,7 +5,9 @@ the env's discrete kinematics (:mod:`ckmtool.kinematics`).
 
 * :func:`candidate_grid` -- a grid of UAV positions in the allowed volume;
 * :func:`lower_bound_s` / :func:`lower_bound` -- a per-layout bound on the completion time that no
-  policy can beat (see :func:`lower_bound` for the argument and where it is loose).
+  policy can beat (see :func:`lower_bound` for the argument and where it is loose);
+* :func:`tour_bound_s` / :func:`tour_bound` -- the same made tour-aware: one flight passes through
+  every user's coverage region (Held-Karp over the regions), never weaker than :func:`lower_bound`.
 """
 
 from __future__ import annotations
@@ -18,7 +20,15 @@ from ckmtool.errors import UserError
 from ckmtool.kinematics import min_slots
 from ckmtool.units import dbm_to_watt
 
-__all__ = ["LowerBound", "candidate_grid", "lower_bound", "lower_bound_s"]
+__all__ = [
+    "LowerBound",
+    "TourBound",
+    "candidate_grid",
+    "lower_bound",
+    "lower_bound_s",
+    "tour_bound",
+    "tour_bound_s",
+]
 
 
 def candidate_grid(
@@ -137,8 +147,9 @@ def lower_bound(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: flo
     assumption). Only this step is approximate; steps 1-3 hold exactly.
 
     Where it is loose: (a) each user is treated alone -- one trip must visit every ``C_i`` (a
-    travelling-salesman tour), the bound only the farthest; (b) the UAV may keep full speed and turn
-    instantly (the env allows instant turns, but a policy that hovers must brake); (c) service is
+    travelling-salesman tour), the bound only the farthest (:func:`tour_bound` adds the tour);
+    (b) the UAV may keep full speed and turn instantly (the env allows instant turns, but a policy
+    that hovers must brake); (c) service is
     counted at the best received power of the whole volume, reached at the nearest point of ``C_i``
     (in fact near the edge of ``C_i`` the rate is lowest); (d) the grid correction gives away up to a
     cell diagonal.
@@ -160,14 +171,30 @@ def lower_bound(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: flo
         The per-user terms and ``time_s``.
     """
     true = np.asarray(true_m, dtype=float).reshape(-1, 3)
-    kin, radio = config.kinematics, config.radio
+    _, _, _, dist = _coverage(config, true, spacing_m, altitude_step_m)
+    return _per_user_bound(config, true, dist)
+
+
+def _coverage(config, true: np.ndarray, spacing_m: float, altitude_step_m: float):
+    """The bound's grid, its coverage and the conservative distance from home to each region.
+
+    Returns ``(points [P, 3], cell [3], covered [P, U] bool, distance_m [U])``: ``covered`` is
+    ``P_max + G >= P_min`` at each node (ONE world call), ``distance_m`` the distance from home to
+    the nearest lower cell corner ``max(g - cell, low)`` of a covered node ``g`` (``inf``: none).
+    """
+    radio = config.radio
     pts, cell = candidate_grid(config, spacing_m, altitude_step_m=altitude_step_m)
     rx = radio.p_max_dbm + _gain_db(config, pts, true)  # [P, U]
     covered = rx >= radio.p_min_dbm
     corner = np.maximum(pts - cell, config.low_m)
     corner_d = np.linalg.norm(corner - config.home_m, axis=1)  # [P]
     dist = np.where(covered, corner_d[:, None], np.inf).min(axis=0)  # [U]
+    return pts, cell, covered, dist
 
+
+def _per_user_bound(config, true: np.ndarray, dist: np.ndarray) -> LowerBound:
+    """Steps 1-3 of :func:`lower_bound` for each user, from the distances ``dist`` [U] to its region."""
+    kin, radio = config.kinematics, config.radio
     rx_max = _rx_upper_bound_dbm(config, true)
     bits_per_slot = radio.bits_per_slot(dbm_to_watt(rx_max), kin.slot_s)
     service = np.maximum(1, np.ceil(radio.payload_bits / bits_per_slot - 1e-9)).astype(int)
@@ -209,3 +236,189 @@ def lower_bound_s(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: f
         The bound (``inf`` when some user has no covered grid node). [s]
     """
     return lower_bound(config, true_m, spacing_m=spacing_m, altitude_step_m=altitude_step_m).time_s
+
+
+# ---------------------------------------------------------------------------------- tour bound
+@dataclass(frozen=True)
+class TourBound:
+    """Terms of :func:`tour_bound` and the bound itself (``U`` users)."""
+
+    per_user: LowerBound
+    """The per-user bound of :func:`lower_bound` on the same grid (its ``time_s`` is never larger)."""
+    set_distance_m: np.ndarray
+    """``[U, U]`` lower bound of the distance between two users' coverage regions (diagonal 0). [m]"""
+    path_m: np.ndarray
+    """``[U]`` shortest chain home -> every region -> region ``j`` last, over all orders (Held-Karp). [m]"""
+    slots_last: np.ndarray
+    """``[U]`` bound on the success slot if user ``j`` is the last one served. [slots]"""
+    tour_m: float
+    """Shortest closed chain: ``min_j path_m[j] + max(distance_m[j] - R, 0)``. [m]"""
+    time_s: float
+    """The bound: ``max(per-user bound, min_j slots_last[j]) dt`` (at least one slot). [s]"""
+
+
+def _region_distances_m(covered: np.ndarray, shape: tuple[int, int, int], cell: np.ndarray) -> np.ndarray:
+    """Distance between the inflated regions of every pair of users on the grid. [m, U x U]
+
+    Region ``i`` is inflated to ``U_i``, the union of the boxes ``g +- cell`` of its covered nodes
+    ``g`` (the 8 cells that touch ``g``). Two such boxes are ``|| max(|g_i - g_j| - 2 cell, 0) ||``
+    apart (per axis); this is the distance from ``g_i`` to the box ``g_j +- 2 cell``, whose point
+    nearest a node is itself a node (the clamp of ``g_i`` onto it). So ``d(U_i, U_j)`` is the minimum
+    over ``g_i`` of the Euclidean distance transform of region ``j`` dilated by 2 nodes per axis
+    (``scipy.ndimage``, exact on the grid).
+    """
+    from scipy import ndimage
+
+    n_users = covered.shape[1]
+    grids = covered.T.reshape(n_users, *shape)
+    cube = np.ones((5, 5, 5), dtype=bool)
+    out = np.full((n_users, n_users), np.inf)
+    for j in range(n_users):
+        if not grids[j].any():
+            continue
+        grown = ndimage.binary_dilation(grids[j], structure=cube)
+        edt = ndimage.distance_transform_edt(~grown, sampling=cell)
+        for i in range(n_users):
+            if grids[i].any():
+                out[i, j] = float(edt[grids[i]].min())
+    out = np.minimum(out, out.T)  # symmetric up to rounding of the transform
+    np.fill_diagonal(out, 0.0)
+    return out
+
+
+def _held_karp_paths_m(start_m: np.ndarray, between_m: np.ndarray) -> np.ndarray:
+    """Shortest chain from home through every region, ending in region ``j``, for each ``j``. [m, U]
+
+    ``start_m[j]``: distance from home to region ``j``; ``between_m[i, j]``: between regions. The
+    chain's value after region ``j`` is ``max(start_m[j], previous value + between_m[i, j])`` (a
+    flight that reaches region ``j`` has flown at least its distance from home). Held-Karp over the
+    subsets, one popcount layer at a time (numpy: ``2^U x U`` states, ``U^2`` work each).
+    """
+    n = len(start_m)
+    if n == 0:
+        return np.zeros(0)
+    size = 1 << n
+    dp = np.full((size, n), np.inf)
+    for j in range(n):
+        dp[1 << j, j] = start_m[j]
+    masks = np.arange(size)
+    pop = np.zeros(size, dtype=int)
+    for j in range(n):
+        pop += (masks >> j) & 1
+    for k in range(1, n):
+        layer = masks[pop == k]
+        best = (dp[layer][:, :, None] + between_m[None]).min(axis=1)  # [M, n]: the last step into j
+        for j in range(n):
+            free = ((layer >> j) & 1) == 0
+            new = layer[free] | (1 << j)
+            dp[new, j] = np.minimum(dp[new, j], np.maximum(start_m[j], best[free, j]))
+    return dp[size - 1]
+
+
+def tour_bound(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: float = 50.0) -> TourBound:
+    r"""Tour-aware lower bound on the completion time of one layout that no policy can beat.
+
+    :func:`lower_bound` treats each user alone. Here ONE flight must pass through every coverage
+    region ``C_i`` (notation and steps 1-3 of :func:`lower_bound`; ``q[t]``: the UAV after the move
+    of slot ``t``, ``q[0]`` home; ``R``: ``home_radius_m``; ``T``: the success slot):
+
+    1. User ``i`` receives bits in slot ``t`` only if ``q[t]`` is in ``C_i``, and it must receive
+       some (payload > 0); let ``l_i`` be its LAST such slot. Then ``l_i >= t1_i + n_i - 1`` (steps
+       1-2 of :func:`lower_bound`) and ``T >= l_i``.
+    2. Order the users by ``l_i`` (ties in any order): ``sigma``. The flight's length up to slot
+       ``l_sigma(k)`` is at least ``L_k``, with ``L_1 = D_sigma(1)`` and ``L_k = max(D_sigma(k),
+       L_{k-1} + d(C_sigma(k-1), C_sigma(k)))`` (``d``: set-to-set distance; the points ``q[l_i]``
+       lie in ``C_i`` and the path between two of them is no shorter than the straight line, 0 for
+       a tie; the max because ``q[l_j]`` is at least ``D_j`` from home). The exact minimum over all
+       orders that end with user ``j`` is ``P_j`` (Held-Karp, :func:`_held_karp_paths_m`; ``2^U x U``
+       states).
+    3. In ``t`` slots from rest the UAV flies at most ``F(t) = sum_{s<t} min(v_max, a_max s dt) dt``
+       (clipping to the box only shortens a move: projection onto a convex set), so ``l_j >=
+       min_slots(P_j)``; with 1, ``l_j >= t_j = max(1, min_slots(P_j), t1_j + n_j - 1)``.
+    4. From ``q[l_j]`` (at least ``D_j`` from home) back to the home radius: ``T >= t_j +
+       min_slots(D_j - R, start_slot=t_j)`` (``t + min_slots(x, start_slot=t)`` grows with ``t``, so
+       ``t_j`` may stand for ``l_j``). The last user is one of them: ``T >= min_j`` of that.
+
+    The bound is the larger of that and :func:`lower_bound` (so never weaker), times ``dt``.
+
+    Regions on the grid: ``C_i`` is inflated to the union of the boxes ``g +- cell`` of its covered
+    nodes ``g`` -- it contains ``C_i`` under the assumption of :func:`lower_bound` (every grid cell
+    that meets ``C_i`` has a covered corner), so the inflated distances are never larger than the
+    true ones (:func:`_region_distances_m`, exact box-to-box distances); ``D_j`` is
+    :attr:`LowerBound.distance_m`. A user with no covered node makes the bound ``inf``.
+
+    Where it is loose: (a) set-to-set distances let each leg use a different point of a region to
+    arrive and to leave (the flight must go through ONE point per visit), which gives away up to a
+    region's diameter per user -- large with coverage radii of several hundred metres: a region that
+    touches two others bridges them for free, and on the default city's layouts measured the bound
+    equalled :func:`lower_bound` (``docs/mission.md``); (b) regions that overlap cost
+    nothing to visit together (right: FDMA serves them at once) but the service times only enter
+    through the last user's ``n_j`` -- the bits of the other users are assumed to flow during the
+    flight; (c) full speed, instant turns and the best received power of the volume, as in
+    :func:`lower_bound` (c); (d) the grid inflation gives away up to two cells per axis per leg
+    (the boxes are not clipped to the volume: that only shortens the distances).
+
+    Parameters
+    ----------
+    config : MissionConfig
+        The mission (scene, radio, kinematics, channel options, ``home_radius_m``).
+    true_m : array_like [U, 3]
+        True user positions. [m]
+    spacing_m : float
+        Horizontal grid spacing. [m]
+    altitude_step_m : float
+        Vertical grid spacing. [m]
+
+    Returns
+    -------
+    TourBound
+        The terms and ``time_s``.
+    """
+    true = np.asarray(true_m, dtype=float).reshape(-1, 3)
+    kin, radius = config.kinematics, config.home_radius_m
+    pts, cell, covered, dist = _coverage(config, true, spacing_m, altitude_step_m)
+    per_user = _per_user_bound(config, true, dist)
+    n = len(true)
+    if n == 0 or not np.all(np.isfinite(dist)):
+        empty = np.full(n, np.inf)
+        tour = np.inf if n else 0.0
+        return TourBound(per_user, np.full((n, n), np.inf), empty, empty, tour, per_user.time_s)
+    shape = tuple(len(np.unique(pts[:, d])) for d in range(3))
+    between = _region_distances_m(covered, shape, cell)
+    paths = _held_karp_paths_m(dist, between)
+    back_m = np.maximum(dist - radius, 0.0)
+    last = np.empty(n)
+    for j in range(n):
+        served = max(1, min_slots(dist[j], kin)) + int(per_user.service_slots[j]) - 1  # t1_j + n_j - 1
+        t_j = max(1, min_slots(paths[j], kin), served)
+        last[j] = t_j + min_slots(back_m[j], kin, start_slot=t_j)
+    total = max(per_user.time_s / kin.slot_s, float(last.min()), 1.0)
+    return TourBound(
+        per_user=per_user,
+        set_distance_m=between,
+        path_m=paths,
+        slots_last=last,
+        tour_m=float((paths + back_m).min()),
+        time_s=total * kin.slot_s,
+    )
+
+
+def tour_bound_s(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: float = 50.0) -> float:
+    """Tour-aware lower bound on one layout's completion time: :attr:`TourBound.time_s`. [s]
+
+    Parameters
+    ----------
+    config : MissionConfig
+        The mission.
+    true_m : array_like [U, 3]
+        True user positions. [m]
+    spacing_m, altitude_step_m : float
+        Grid spacing, horizontal and vertical. [m]
+
+    Returns
+    -------
+    float
+        The bound (``inf`` when some user has no covered grid node), never below
+        :func:`lower_bound_s` on the same grid. [s]
+    """
+    return tour_bound(config, true_m, spacing_m=spacing_m, altitude_step_m=altitude_step_m).time_s

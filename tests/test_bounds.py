@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
 
-from ckmtool.bounds import candidate_grid, lower_bound, lower_bound_s
+from ckmtool.bounds import (
+    _gain_db,
+    _held_karp_paths_m,
+    _region_distances_m,
+    candidate_grid,
+    lower_bound,
+    lower_bound_s,
+    tour_bound,
+    tour_bound_s,
+)
 from ckmtool.config import ChannelOptions, Radio
 from ckmtool.env.core import default_scene, make_config
 from ckmtool.evaluation import make_layouts, rollout
@@ -93,3 +103,119 @@ def test_bound_never_above_the_oracle_planner():
     assert np.all(bounds >= 2.0)  # at least one service time
     fine = np.array([lower_bound_s(cfg, lay.true_m) for lay in layouts[:2]])  # the default grid
     assert np.all(fine[ok[:2]] <= eps.flight_time_s.to_numpy()[:2][ok[:2]])
+
+
+# ------------------------------------------------------------------------------------ tour bound
+def _small_regions_config(n_users: int):
+    # P_min -62 dBm in free space: a ground user is covered only within ~340 m slant range, so at
+    # the UAV's altitudes (>= 250 m) its region is a cap of a few hundred metres across
+    return make_config(
+        "oracle", scene=Scene(), n_users=n_users, channel_options=FREE, radio=Radio(p_min_dbm=-62.0)
+    )
+
+
+def test_held_karp_is_the_best_order_of_the_clamped_chain():
+    rng = np.random.default_rng(3)
+    n = 6
+    start = rng.uniform(0, 500, n)
+    between = rng.uniform(0, 400, (n, n))
+    between = np.minimum(between, between.T)
+    np.fill_diagonal(between, 0.0)
+    paths = _held_karp_paths_m(start, between)
+    brute = np.full(n, np.inf)
+    for order in itertools.permutations(range(n)):
+        length = start[order[0]]
+        for a, b in itertools.pairwise(order):
+            length = max(start[b], length + between[a, b])
+        brute[order[-1]] = min(brute[order[-1]], length)
+    np.testing.assert_allclose(paths, brute)
+
+
+def test_region_distances_are_the_box_to_box_distances_of_the_grid():
+    rng = np.random.default_rng(5)
+    shape, cell = (7, 6, 4), np.array([10.0, 20.0, 30.0])
+    covered = rng.random((np.prod(shape), 3)) < 0.04
+    got = _region_distances_m(covered, shape, cell)
+    idx = np.stack(np.meshgrid(*map(np.arange, shape), indexing="ij"), axis=-1).reshape(-1, 3)
+    for i in range(3):
+        for j in range(3):
+            gi, gj = idx[covered[:, i]], idx[covered[:, j]]
+            gap = np.maximum(np.abs(gi[:, None] - gj[None]) - 2, 0) * cell  # boxes g +- cell
+            want = 0.0 if i == j else np.linalg.norm(gap, axis=2).min()
+            assert got[i, j] == pytest.approx(want)
+
+
+def test_tour_bound_of_one_user_is_the_per_user_bound():
+    for cfg, user in (
+        (_free_config(1), [1000.0, 1000.0, 0.0]),
+        (_small_regions_config(1), [700.0, 300.0, 0.0]),
+    ):
+        t = tour_bound(cfg, [user])
+        assert t.time_s == lower_bound_s(cfg, [user]) == tour_bound_s(cfg, [user])
+        assert t.path_m[0] == t.per_user.distance_m[0]
+        assert t.tour_m == 2 * t.per_user.distance_m[0] - cfg.home_radius_m
+
+
+def test_tour_bound_of_collinear_users_is_out_and_back_to_the_farthest():
+    cfg = _small_regions_config(3)
+    users = [[300.0, 0.0, 0.0], [600.0, 0.0, 0.0], [900.0, 0.0, 0.0]]
+    t = tour_bound(cfg, users)
+    far = t.per_user.distance_m.max()
+    assert far == t.per_user.distance_m[2] > t.per_user.distance_m[1] > t.per_user.distance_m[0]
+    # the out-and-back flight to the farthest region passes the others: the bound is that flight
+    assert t.time_s == lower_bound_s(cfg, users) == lower_bound(cfg, users[2:]).time_s
+    assert t.path_m[2] == pytest.approx(far)  # reaching the far region last costs nothing more
+    # set-to-set legs are loose: the middle region touches both others, so far -> middle -> near
+    # costs no more than reaching the far one, and the chain ending near home is shorter than 2 far
+    assert t.set_distance_m[0, 1] == t.set_distance_m[1, 2] == 0.0 < t.set_distance_m[0, 2]
+    assert t.tour_m < 2 * far - cfg.home_radius_m
+
+
+def test_tour_bound_does_not_double_count_nested_or_overlapping_regions():
+    cfg = _small_regions_config(2)
+    nested = [[500.0, 500.0, 0.0], [500.0, 500.0, 60.0]]  # the higher user's region holds the lower's
+    overlap = [[500.0, 500.0, 0.0], [560.0, 500.0, 0.0]]
+    for users in (nested, overlap):
+        t = tour_bound(cfg, users)
+        assert t.set_distance_m[0, 1] == t.set_distance_m[1, 0] == 0.0
+        assert t.time_s == t.per_user.time_s == max(lower_bound_s(cfg, [u]) for u in users)
+        np.testing.assert_array_equal(t.path_m, t.per_user.distance_m.max())
+    same = tour_bound(cfg, [nested[0], nested[0]])
+    assert same.time_s == lower_bound_s(cfg, nested[:1])
+
+
+def test_tour_bound_of_two_far_apart_users_adds_the_leg_between_them():
+    cfg = _small_regions_config(2)
+    users = [[1000.0, 0.0, 0.0], [0.0, 1000.0, 0.0]]  # opposite corners, far from each other
+    t = tour_bound(cfg, users)
+    d, gap, radius = t.per_user.distance_m, t.set_distance_m[0, 1], cfg.home_radius_m
+    assert d[0] == d[1] and gap > 0
+    # the true regions at the lowest altitude, sampled every 5 m: the grid's leg is never longer
+    xy = np.stack(np.meshgrid(np.arange(0, 1001, 5.0), np.arange(0, 1001, 5.0)), axis=-1).reshape(-1, 2)
+    pts = np.column_stack([xy, np.full(len(xy), cfg.low_m[2])])
+    ok = cfg.radio.p_max_dbm + _gain_db(cfg, pts, np.asarray(users)) >= cfg.radio.p_min_dbm
+    sampled = np.linalg.norm(pts[ok[:, 0]][:, None] - pts[ok[:, 1]][None], axis=2).min()
+    assert sampled - 4 * 25.0 <= gap <= sampled  # the grid inflation gives away at most 2 cells per side
+    assert t.tour_m == pytest.approx(2 * d[0] + gap - radius)
+    out = min_slots(d[0] + gap)
+    assert t.time_s == out + min_slots(d[1] - radius, start_slot=out)
+    assert t.time_s > lower_bound_s(cfg, users) + 10.0  # the per-user bound flies to one corner only
+
+
+def test_tour_bound_never_above_the_oracle_planner():
+    scene = default_scene()
+    for radio in (Radio(), Radio(p_min_dbm=-64.0)):  # the default regions and smaller ones
+        cfg = make_config("oracle", scene=scene, radio=radio)
+        layouts = make_layouts(scene, 4, 77, n_users=15)
+        eps, _ = rollout(OraclePlanner(), cfg, layouts, batch=4)
+        ok = eps.success.to_numpy()
+        assert ok.sum() >= 3
+        for lay, flown, success in zip(layouts, eps.flight_time_s.to_numpy(), ok, strict=True):
+            t = tour_bound(cfg, lay.true_m, spacing_m=50.0, altitude_step_m=100.0)
+            assert (
+                t.time_s
+                >= t.per_user.time_s
+                == lower_bound_s(cfg, lay.true_m, spacing_m=50.0, altitude_step_m=100.0)
+            )
+            if success:
+                assert t.time_s <= flown
