@@ -20,7 +20,7 @@ from ckmtool.bounds import (
 )
 from ckmtool.config import ChannelOptions, Radio
 from ckmtool.env.core import default_scene, make_config
-from ckmtool.evaluation import make_layouts, rollout
+from ckmtool.evaluation import Layout, make_layouts, rollout
 from ckmtool.kinematics import min_slots
 from ckmtool.planners import OraclePlanner
 from ckmtool.scene import Scene
@@ -200,6 +200,9 @@ def test_tour_bound_of_two_far_apart_users_adds_the_leg_between_them():
     out = min_slots(d[0] + gap)
     assert t.time_s == out + min_slots(d[1] - radius, start_slot=out)
     assert t.time_s > lower_bound_s(cfg, users) + 10.0  # the per-user bound flies to one corner only
+    # and the planner, which flies the tour, still needs longer
+    eps, _ = rollout(OraclePlanner(), cfg, [Layout(0, np.asarray(users), np.zeros((2, 3)))], batch=1)
+    assert eps.success[0] and t.time_s <= eps.flight_time_s[0]
 
 
 def test_tour_bound_never_above_the_oracle_planner():
