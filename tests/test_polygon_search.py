@@ -119,3 +119,22 @@ def test_utd_power_of_a_pair_does_not_depend_on_the_pairs_before_it():
     )
     assert (together > 0).sum() > 10
     np.testing.assert_array_equal(together, alone)
+
+
+def test_pairs_sharing_their_lower_end_give_the_same_powers_in_any_order():
+    """The UTD search visits the pairs by their lower end (so that those sharing one share its
+    horizon) and returns them in the caller's order: each user against many UAV positions, in a
+    shuffled order, gives each pair what it gets alone."""
+    scene = _scene("400")
+    rng = np.random.default_rng(3)
+    lx, ly, _ = scene.size_m
+    users = scene.sample_ground_users(12, rng, height_m=(1.5, 1.5))
+    gu = np.repeat(users, 15, axis=0)
+    uav = np.column_stack(
+        [rng.uniform(0, lx, len(gu)), rng.uniform(0, ly, len(gu)), rng.uniform(250, 400, len(gu))]
+    )
+    perm = rng.permutation(len(gu))
+    world = World(scene, F_HZ)
+    together = world.terms(uav[perm], gu[perm]).gain_db
+    alone = np.array([world.terms(uav[i], gu[i]).gain_db[0] for i in perm])
+    np.testing.assert_array_equal(together, alone)

@@ -417,12 +417,17 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
         from ckmtool.channel import _polygon_edges
 
         verts64 = model.verts.astype(float)
+        # pairs that share their lower end share its horizon (exact: a pair's power does not depend
+        # on the others): searched in the order of the lower ends, put back in the callers' order
+        low = np.where((gu[rows, 2] <= uav[rows, 2])[:, None], gu[rows], uav[rows])
+        order = np.lexsort((low[:, 2], low[:, 1], low[:, 0]))
+        by_low = rows[order]
 
         def search(sl):
             return _polygon_edges.edge_power(
                 uav,
                 gu,
-                rows[sl],
+                by_low[sl],
                 verts64,
                 model.offsets,
                 model.polygons,
@@ -440,7 +445,10 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
         def search(sl):
             return _edges.edge_power(uav, gu, rows[sl], b, *grid, k, eta, EDGE_MIN_POWER)
 
-    return np.concatenate(_map_slices(search, len(rows), model.params, 256))
+        return np.concatenate(_map_slices(search, len(rows), model.params, 256))
+    power = np.empty(len(rows))
+    power[order] = np.concatenate(_map_slices(search, len(rows), model.params, 256))
+    return power
 
 
 def _reflection_db(model: _Model, uav, gu, los, frequency_hz):
