@@ -47,6 +47,25 @@ def polygon_grid(bbox: np.ndarray):
     return np.array([x0, y0, cell, nx, ny], float), start, owners
 
 
+@njit(cache=True, nogil=True, inline="always")
+def column_rows(cx, ax, ay, bx, by, grow, gx0, gy0, cell, ny):
+    """Where the horizontal segment ``a b`` meets grid column ``cx`` (its x range grown by ``grow``):
+    ``(lo, hi, r0, r1)``, the x range of the segment's points there (empty when ``lo > hi``) and
+    the rows ``r0 .. r1`` their y range, grown by ``grow``, touches."""
+    lo = max(gx0 + cx * cell - grow, min(ax, bx))
+    hi = min(gx0 + (cx + 1) * cell + grow, max(ax, bx))
+    dx = bx - ax
+    if abs(dx) > 1e-9:
+        ya = ay + (lo - ax) / dx * (by - ay)
+        yb = ay + (hi - ax) / dx * (by - ay)
+    else:
+        ya, yb = ay, by
+    yl, yh = min(ya, yb) - grow, max(ya, yb) + grow
+    r0 = max(np.int64(np.floor((yl - gy0) / cell)), 0)
+    r1 = min(np.int64(np.floor((yh - gy0) / cell)), ny - 1)
+    return lo, hi, r0, r1
+
+
 @njit(cache=True, nogil=True)
 def near_buildings(ax, ay, bx, by, grow, floor, tops, grid, start, items, stamp, tag, found):
     """Indices of the buildings listed in the grid cells within ``grow`` of the horizontal segment
@@ -57,19 +76,8 @@ def near_buildings(ax, ay, bx, by, grow, floor, tops, grid, start, items, stamp,
     c0 = max(np.int64(np.floor((xl - gx0) / cell)), 0)
     c1 = min(np.int64(np.floor((xh - gx0) / cell)), nx - 1)
     n = 0
-    dx = bx - ax
     for cx in range(c0, c1 + 1):
-        # the segment's points whose x lies within grow of this column, and their y range
-        lo = max(gx0 + cx * cell - grow, min(ax, bx))
-        hi = min(gx0 + (cx + 1) * cell + grow, max(ax, bx))
-        if abs(dx) > 1e-9:
-            ya = ay + (lo - ax) / dx * (by - ay)
-            yb = ay + (hi - ax) / dx * (by - ay)
-        else:
-            ya, yb = ay, by
-        yl, yh = min(ya, yb) - grow, max(ya, yb) + grow
-        r0 = max(np.int64(np.floor((yl - gy0) / cell)), 0)
-        r1 = min(np.int64(np.floor((yh - gy0) / cell)), ny - 1)
+        _, _, r0, r1 = column_rows(cx, ax, ay, bx, by, grow, gx0, gy0, cell, ny)
         for cy in range(r0, r1 + 1):
             c = cx * ny + cy
             for k in range(start[c], start[c + 1]):

@@ -51,8 +51,8 @@ from ckmtool.channel._direct import (
     side_extremes,
 )
 from ckmtool.channel._reflections import WALL_OFFSET_M, ground_ray_terms
+from ckmtool.footprint_index import column_rows, sort_head, tier_box
 from ckmtool.footprint_index import near_buildings as _near_buildings
-from ckmtool.footprint_index import sort_head, tier_box
 
 
 @njit(cache=True, nogil=True)
@@ -373,25 +373,14 @@ def _leg_blocked(p, q, verts, offsets, boxes, grid, start, items, tops, stamp, t
         t1 = (roof - p[2]) / dz
     ax, ay = p[0] + t0 * (q[0] - p[0]), p[1] + t0 * (q[1] - p[1])
     bx, by = p[0] + t1 * (q[0] - p[0]), p[1] + t1 * (q[1] - p[1])
-    dx = bx - ax
     grow = 0.01
     c_a = min(max(np.int64(np.floor((ax - gx0) / cell)), 0), nx - 1)
     c_b = min(max(np.int64(np.floor((bx - gx0) / cell)), 0), nx - 1)
     step = 1 if c_b >= c_a else -1
-    xl, xh = min(ax, bx), max(ax, bx)
     cx = c_a
     while True:
-        lo = max(gx0 + cx * cell - grow, xl)
-        hi = min(gx0 + (cx + 1) * cell + grow, xh)
+        lo, hi, r0, r1 = column_rows(cx, ax, ay, bx, by, grow, gx0, gy0, cell, ny)
         if lo <= hi:
-            if abs(dx) > 1e-9:
-                ya = ay + (lo - ax) / dx * (by - ay)
-                yb = ay + (hi - ax) / dx * (by - ay)
-            else:
-                ya, yb = ay, by
-            yl, yh = min(ya, yb) - grow, max(ya, yb) + grow
-            r0 = max(np.int64(np.floor((yl - gy0) / cell)), 0)
-            r1 = min(np.int64(np.floor((yh - gy0) / cell)), ny - 1)
             for cy in range(r0, r1 + 1):
                 c = cx * ny + cy
                 for kk in range(start[c], start[c + 1]):

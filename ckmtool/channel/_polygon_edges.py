@@ -542,7 +542,8 @@ def edge_power(
     slope = np.empty((_SECTORS, _RINGS.shape[0]))
     sid = 0
     last = (np.nan, np.nan, np.nan)
-    n_v = 0
+    # the number of buildings the horizon keeps; -1: every building (exhaustive, or the sweep gave up)
+    n_v = -1 if exhaustive else 0
     for m in range(rows.shape[0]):
         i = rows[m]
         a, g = (uav[i, 0], uav[i, 1], uav[i, 2]), (gu[i, 0], gu[i, 1], gu[i, 2])
@@ -550,27 +551,7 @@ def edge_power(
         n_c, left = 0, 0.0
         lo = (g, a) if g[2] <= a[2] else (a, g)
         lo = lo[0]
-        if exhaustive:
-            for j in range(nb):
-                n_c, left = _building_edges(
-                    j,
-                    verts,
-                    offsets,
-                    boxes,
-                    a,
-                    g,
-                    d,
-                    k,
-                    min_power,
-                    _corners_possible(boxes[j], a, g),
-                    bound,
-                    ns,
-                    owner,
-                    rays,
-                    n_c,
-                    left,
-                )
-        elif nb:
+        if not exhaustive and nb:
             hi = a if g[2] <= a[2] else g
             n_r = reach_buildings(
                 lo, hi, lo[2], tops, boxes, tiers, t_numbers, t_start, t_items, near_stamp, 3 * m, near
@@ -597,29 +578,29 @@ def edge_power(
                     rs,
                 )
                 last = lo
-            for r in range(n_v if n_v >= 0 else nb):
-                j = kept[r] if n_v >= 0 else r
-                if n_v < 0 and _hidden(boxes[j], tops[j], lo, slope):
-                    continue
-                corners = reach_mark[j] == m and _corners_possible(boxes[j], a, g)
-                n_c, left = _building_edges(
-                    j,
-                    verts,
-                    offsets,
-                    boxes,
-                    a,
-                    g,
-                    d,
-                    k,
-                    min_power,
-                    corners,
-                    bound,
-                    ns,
-                    owner,
-                    rays,
-                    n_c,
-                    left,
-                )
+        for r in range(n_v if n_v >= 0 else nb):
+            j = kept[r] if n_v >= 0 else r
+            if not exhaustive and n_v < 0 and _hidden(boxes[j], tops[j], lo, slope):
+                continue
+            corners = (exhaustive or reach_mark[j] == m) and _corners_possible(boxes[j], a, g)
+            n_c, left = _building_edges(
+                j,
+                verts,
+                offsets,
+                boxes,
+                a,
+                g,
+                d,
+                k,
+                min_power,
+                corners,
+                bound,
+                ns,
+                owner,
+                rays,
+                n_c,
+                left,
+            )
         total = 0.0
         for c in np.argsort(-bound[:n_c]):
             if left < rtol * total:
