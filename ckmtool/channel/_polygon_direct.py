@@ -50,7 +50,7 @@ from ckmtool.channel._direct import (
     shadow_terms,
     side_extremes,
 )
-from ckmtool.channel._reflections import WALL_OFFSET_M, ground_ray_terms
+from ckmtool.channel._reflections import WALL_OFFSET_M, _grow, ground_ray_terms
 from ckmtool.footprint_index import column_rows, sort_head, tier_box
 from ckmtool.footprint_index import near_buildings as _near_buildings
 
@@ -654,10 +654,10 @@ def wall_rays(
                     continue
                 if m == cap:
                     cap *= 2
-                    pair = _grow1(pair, cap)
-                    which = _grow1(which, cap)
-                    d_r = _grow1(d_r, cap)
-                    sin_psi = _grow1(sin_psi, cap)
+                    pair = _grow(pair, cap)
+                    which = _grow(which, cap)
+                    d_r = _grow(d_r, cap)
+                    sin_psi = _grow(sin_psi, cap)
                 dist = np.sqrt(s_ * s_ + (gt - ut) ** 2 + (fz - ez) ** 2)
                 pair[m] = i
                 which[m] = np.int64(walls[8, w_])
@@ -665,10 +665,3 @@ def wall_rays(
                 sin_psi[m] = s_ / dist
                 m += 1
     return pair[:m], d_r[:m], sin_psi[:m], which[:m]
-
-
-@njit(cache=True, nogil=True)
-def _grow1(x, cap):
-    out = np.empty(cap, x.dtype)
-    out[: len(x)] = x
-    return out
