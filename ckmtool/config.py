@@ -682,8 +682,11 @@ def resolver(raw: dict, section: str, *, profile: str | None = None):
     profiles = _profiles(raw)
     chosen, merged = _build_layer(top, section), top
     for name, overlay in profiles.items():
-        _build_layer(deep_merge(top, overlay), section, f"profiles.{name}: ")
-    if profile:
+        with_profile = deep_merge(top, overlay)
+        built = _build_layer(with_profile, section, f"profiles.{name}: ")
+        if name == profile:  # one profile: built once
+            chosen, merged = built, with_profile
+    if profile and profile not in profiles:  # several joined by +, or an unknown one (an error)
         merged = deep_merge(top, profile_overlay(raw, profile))
         chosen = _build_layer(merged, section, f"profile {profile}: ")
     merged = {k: merged[k] for k in ("base", section) if k in merged}  # all _build_layer reads
