@@ -126,17 +126,27 @@ def first_overlap(a, b=None) -> tuple[int, int] | None:
     return int(i[k]), int(j[k])
 
 
-def inside_any(polygons, tops_m: np.ndarray, points_m: np.ndarray) -> np.ndarray:
+def inside_any(polygons, tops_m: np.ndarray, points_m: np.ndarray, tree=None) -> np.ndarray:
     """Whether each point ``[n, 3]`` lies inside or on the boundary of a prism (footprint x
-    ``[0, top]``). [bool, n]"""
+    ``[0, top]``). [bool, n]
+
+    ``tree`` is the footprints' :func:`footprint_tree` when the caller keeps one (a scene asked many
+    times); otherwise it is built here."""
     import shapely
 
     p = np.asarray(points_m, dtype=float).reshape(-1, 3)
     out = np.zeros(len(p), dtype=bool)
     if len(polygons) == 0 or len(p) == 0:
         return out
-    tree = shapely.STRtree(shapes(polygons))
+    tree = footprint_tree(polygons) if tree is None else tree
     pi, bi = tree.query(shapely.points(p[:, :2]), predicate="intersects")
     below = p[pi, 2] <= np.asarray(tops_m, dtype=float)[bi]
     out[pi[below]] = True
     return out
+
+
+def footprint_tree(polygons):
+    """A shapely STR tree over the footprints' polygons (the index of :func:`inside_any`)."""
+    import shapely
+
+    return shapely.STRtree(shapes(polygons))

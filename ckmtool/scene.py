@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ckmtool.errors import UserError
-from ckmtool.footprint import as_polygon, box_polygon, inside_any, is_axis_box
+from ckmtool.footprint import as_polygon, box_polygon, footprint_tree, inside_any, is_axis_box
 from ckmtool.footprint import first_overlap as first_polygon_overlap
 from ckmtool.schemas import SCENE_FOOTPRINT_COLUMNS as FOOTPRINT_COLUMNS
 
@@ -270,6 +270,7 @@ class Scene:
     __slots__ = (
         "__weakref__",
         "_boxes",
+        "_tree",
         "extents",
         "footprints",
         "ground_material",
@@ -318,6 +319,7 @@ class Scene:
         set_(self, "extents", extents)
         set_(self, "plants", plants)
         set_(self, "_boxes", boxes)
+        set_(self, "_tree", None)  # the footprints' STR tree, built on the first inside_building
 
     def __setattr__(self, name, value):
         raise AttributeError("Scene is immutable")
@@ -479,7 +481,9 @@ class Scene:
         if self.n_buildings == 0:
             return np.zeros(len(p), dtype=bool)
         if self._boxes is None:
-            return inside_any(self.footprints, self.tops_m, p)
+            if self._tree is None:
+                object.__setattr__(self, "_tree", footprint_tree(self.footprints))
+            return inside_any(self.footprints, self.tops_m, p, self._tree)
         b = self._boxes
         inside = (
             (p[:, None, 0] >= b[None, :, 0])

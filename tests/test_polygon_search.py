@@ -3,6 +3,7 @@
 and edge of the city: on random turned cities and imported scenes, with users and UAVs at many
 heights (the UAV below the user too)."""
 
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +66,13 @@ def _edge_powers(scene, uav, gu, rows, exhaustive, rtol):
     from ckmtool.channel import _polygon_edges
 
     model = _kernel._model_for(scene, F_HZ, World(scene, F_HZ).params, True)
+    # one horizon per lower end, shared by the rows that have it
+    lows = np.where((gu[rows, 2] <= uav[rows, 2])[:, None], gu[rows], uav[rows])
+    lows, slots = np.unique(lows, axis=0, return_inverse=True)
+    arrays = _polygon_edges.horizon_arrays(len(lows), len(model.polygons))
+    verts = model.verts.astype(float)
+    index = model.polygon_index
+    _polygon_edges.horizons(lows, np.arange(len(lows)), verts, model.offsets, model.polygons, *index, *arrays)
     return _polygon_edges.edge_power(
         uav,
         gu,
@@ -78,6 +86,8 @@ def _edge_powers(scene, uav, gu, rows, exhaustive, rtol):
         model.wall_etas,
         _kernel.EDGE_MIN_POWER,
         exhaustive,
+        slots.ravel(),
+        *arrays,
         rtol,
     )
 
@@ -138,3 +148,26 @@ def test_pairs_sharing_their_lower_end_give_the_same_powers_in_any_order():
     together = world.terms(uav[perm], gu[perm]).gain_db
     alone = np.array([world.terms(uav[i], gu[i]).gain_db[0] for i in perm])
     np.testing.assert_array_equal(together, alone)
+
+
+def test_horizons_kept_across_calls_give_what_a_fresh_world_gives(monkeypatch):
+    """A mission asks for the same users call after call: the horizons kept from earlier calls (and
+    a cache too small for one call, which starts afresh mid-call) give bit for bit what a world that
+    sweeps every horizon anew gives."""
+    from ckmtool.channel import _polygon_edges
+
+    scene = _scene("400")
+    rng = np.random.default_rng(11)
+    users = scene.sample_ground_users(40, rng, height_m=(1.5, 1.5))
+    calls = []
+    for _ in range(4):
+        uav = np.column_stack([rng.uniform(0, 1000, (40, 2)), rng.uniform(30, 300, 40)])
+        calls.append((uav, users[rng.permutation(40)]))
+    # a copy of the scene per call: a world of its own, no horizon kept
+    fresh = [World(pickle.loads(pickle.dumps(scene)), F_HZ).terms(u, g) for u, g in calls]
+    monkeypatch.setattr(_polygon_edges.HorizonCache, "capacity", 16)
+    world = World(scene, F_HZ)
+    for (uav, gu), want in zip(calls, fresh, strict=True):
+        got = world.terms(uav, gu)
+        np.testing.assert_array_equal(got.gain_db, want.gain_db)
+    assert (~want.los).sum() > 10

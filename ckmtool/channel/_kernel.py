@@ -45,6 +45,7 @@ class _Model:
         self.wall_eta = complex_permittivity(params.wall_material, frequency_hz)  # diffraction="utd"
         self.table = _table_for(scene, params) if shadowing else None
         self._grid = None
+        self._horizons = None
         self.polygons = None
         if not scene.is_boxes:
             self._init_polygons(scene, frequency_hz)
@@ -87,6 +88,28 @@ class _Model:
         self.wall_start = np.searchsorted(self.walls[8], np.arange(len(order) + 1) - 0.5).astype(np.int64)
         self.height_tiers = tiered_grid(self.polygons[:, :4].astype(float))
         self.buildings = None
+
+    def horizons(self):
+        """The lower ends' horizons of the single-edge ray search, kept across calls
+        (:class:`ckmtool.channel._polygon_edges.HorizonCache`), built on the first call."""
+        if self._horizons is None:
+            from ckmtool.channel import _polygon_edges
+
+            def lookup(lows, slots, slopes, kept_all, n_kept):
+                _polygon_edges.horizons(
+                    lows,
+                    slots,
+                    self.verts.astype(float),
+                    self.offsets,
+                    self.polygons,
+                    *self.polygon_index,
+                    slopes,
+                    kept_all,
+                    n_kept,
+                )
+
+            self._horizons = _polygon_edges.HorizonCache(lookup)
+        return self._horizons
 
     def footprint_grid(self):
         """``(numbers [5], start, items, top)``: the uniform grid of the unmirrored footprints that the
@@ -413,32 +436,7 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
     uav = np.ascontiguousarray(uav, dtype=float)
     gu = np.ascontiguousarray(gu, dtype=float)
     k, eta = 2.0 * np.pi / model.lam, complex(model.wall_eta)
-    if model.polygons is not None:
-        from ckmtool.channel import _polygon_edges
-
-        verts64 = model.verts.astype(float)
-        # pairs that share their lower end share its horizon (exact: a pair's power does not depend
-        # on the others): searched in the order of the lower ends, put back in the callers' order
-        low = np.where((gu[rows, 2] <= uav[rows, 2])[:, None], gu[rows], uav[rows])
-        order = np.lexsort((low[:, 2], low[:, 1], low[:, 0]))
-        by_low = rows[order]
-
-        def search(sl):
-            return _polygon_edges.edge_power(
-                uav,
-                gu,
-                by_low[sl],
-                verts64,
-                model.offsets,
-                model.polygons,
-                *model.polygon_index,
-                *model.height_tiers,
-                k,
-                model.wall_etas,
-                EDGE_MIN_POWER,
-                _EXHAUSTIVE or len(model.polygons) < UTD_PRUNE_MIN_BUILDINGS,
-            )
-    else:
+    if model.polygons is None:
         b = model.boxes  # unmirrored, tallest first
         grid = model.footprint_grid()
 
@@ -446,8 +444,45 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
             return _edges.edge_power(uav, gu, rows[sl], b, *grid, k, eta, EDGE_MIN_POWER)
 
         return np.concatenate(_map_slices(search, len(rows), model.params, 256))
+    from ckmtool.channel import _polygon_edges
+
+    verts64 = model.verts.astype(float)
+    exhaustive = _EXHAUSTIVE or len(model.polygons) < UTD_PRUNE_MIN_BUILDINGS
+    # pairs that share their lower end share its horizon (exact: a pair's power does not depend on
+    # the others): searched in the order of the lower ends, put back in the callers' order
+    low = np.where((gu[rows, 2] <= uav[rows, 2])[:, None], gu[rows], uav[rows])
+    order = np.lexsort((low[:, 2], low[:, 1], low[:, 0]))
+    by_low = rows[order]
+    horizons = model.horizons()
     power = np.empty(len(rows))
-    power[order] = np.concatenate(_map_slices(search, len(rows), model.params, 256))
+
+    def workers_map(fn, n):
+        _map_slices(fn, n, model.params, 64)
+
+    with horizons.lock:
+        for chunk, hidx in horizons.chunks(low[order], exhaustive, len(model.polygons), workers_map):
+
+            def search(sl, chunk=chunk, hidx=hidx):
+                return _polygon_edges.edge_power(
+                    uav,
+                    gu,
+                    by_low[chunk][sl],
+                    verts64,
+                    model.offsets,
+                    model.polygons,
+                    *model.polygon_index,
+                    *model.height_tiers,
+                    k,
+                    model.wall_etas,
+                    EDGE_MIN_POWER,
+                    exhaustive,
+                    hidx[sl],
+                    *horizons.arrays,
+                )
+
+            power[order[chunk]] = np.concatenate(
+                _map_slices(search, chunk.stop - chunk.start, model.params, 256)
+            )
     return power
 
 

@@ -24,6 +24,7 @@ every clear ray (``exhaustive=True`` examines every edge, as before, for the tes
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 from numba import njit
@@ -486,6 +487,114 @@ def _building_edges(
     return n_c, left
 
 
+def horizon_arrays(n: int, n_buildings: int):
+    """Room for ``n`` horizons of a scene of ``n_buildings`` (:func:`horizons`): ``(slopes [n, S, R],
+    kept_all [n, B] int32, n_kept [n])``."""
+    return (
+        np.full((n, _SECTORS, _RINGS.shape[0]), -np.inf),
+        np.zeros((n, max(n_buildings, 1)), np.int32),
+        np.full(n, -1, np.int64),
+    )
+
+
+class HorizonCache:
+    """The lower ends' horizons (:func:`horizons`) of one scene, kept across calls: a mission asks
+    for the same users slot after slot, so each user's horizon is swept once (exact: a horizon
+    depends on its lower end only). At most :attr:`capacity` are kept; when a call needs more room
+    the cache starts afresh. Hold :attr:`lock` while using :meth:`chunks` and :attr:`arrays`."""
+
+    capacity = 1024
+    """Horizons kept (about 12 kB each, plus 4 bytes per building)."""
+
+    def __init__(self, lookup):
+        self._lookup = lookup  # (lows, slots, slopes, kept_all, n_kept) -> None: fills the slots
+        self._index: dict[bytes, int] = {}
+        self._nb = 0
+        self.arrays = self._allocate(1)
+        self.lock = threading.RLock()
+
+    def _allocate(self, n: int):
+        return horizon_arrays(n, self._nb)
+
+    def chunks(self, lows: np.ndarray, exhaustive: bool, n_buildings: int, workers_map):
+        """``(rows, hidx)`` over runs of the sorted lower ends ``lows [n, 3]``: a slice of the rows and
+        each row's horizon slot, every slot filled (``workers_map(fn, n)`` runs ``fn`` over slices of
+        ``range(n)``, :func:`ckmtool.channel._kernel._map_slices`). ``exhaustive``: one run, no horizons."""
+        n = len(lows)
+        if exhaustive or n == 0:
+            yield slice(0, n), np.zeros(n, np.int64)
+            return
+        if self._nb != n_buildings:
+            self._nb, self._index = n_buildings, {}
+            self.arrays = self._allocate(1)
+        new = np.ones(n, bool)
+        new[1:] = np.any(lows[1:] != lows[:-1], axis=1)
+        group = np.cumsum(new) - 1
+        firsts = np.flatnonzero(new)
+        per = self.capacity // 2
+        for g0 in range(0, len(firsts), per):
+            g1 = min(g0 + per, len(firsts))
+            r0, r1 = firsts[g0], (firsts[g1] if g1 < len(firsts) else n)
+            keys = [lows[i].tobytes() for i in firsts[g0:g1]]
+            missing = [m for m, key in enumerate(keys) if key not in self._index]
+            if len(self._index) + len(missing) > self.capacity:
+                self._index, missing = {}, list(range(len(keys)))
+            need = len(self._index) + len(missing)
+            if need > len(self.arrays[2]):
+                grown = self._allocate(min(self.capacity, max(need, 2 * len(self.arrays[2]))))
+                for old, big in zip(self.arrays, grown, strict=True):
+                    big[: len(old)] = old
+                self.arrays = grown
+            base = len(self._index)
+            for s, m in enumerate(missing):
+                self._index[keys[m]] = base + s
+            if missing:
+                which = firsts[g0:g1][missing]
+                slots = np.arange(base, base + len(missing), dtype=np.int64)
+
+                def fill(sl, which=which, slots=slots):
+                    self._lookup(lows[which[sl]], slots[sl], *self.arrays)
+
+                workers_map(fill, len(missing))
+            slot_of = np.array([self._index[key] for key in keys], np.int64)
+            yield slice(r0, r1), slot_of[group[r0:r1] - g0]
+
+
+@njit(cache=True, nogil=True)
+def horizons(lows, slots, verts, offsets, boxes, grid, start, items, slopes, kept_all, n_kept):
+    """The horizon of each lower end ``lows[i]`` (:func:`_visible`) into ``slopes[slots[i]]``
+    ``[S, R]``, its buildings into ``kept_all[slots[i]]`` and their number (``-1``: the sweep gave
+    up) into ``n_kept[slots[i]]``, for :func:`edge_power`. A horizon depends on its lower end only,
+    so a caller keeps it for every pair and every call with that end."""
+    nb = boxes.shape[0]
+    stamp, found, tops, cuts = leg_scratch(offsets, boxes)
+    kmax = 0
+    for j in range(nb):
+        kmax = max(kmax, offsets[j + 1] - offsets[j])
+    ang, rs = np.empty(kmax + 1), np.empty(_SECTORS + 2)
+    grid2 = grid.reshape(1, 5)
+    for i in range(lows.shape[0]):
+        lo = (lows[i, 0], lows[i, 1], lows[i, 2])
+        s = slots[i]
+        n_kept[s] = _visible(
+            lo,
+            verts,
+            offsets,
+            boxes,
+            tops,
+            grid2,
+            start,
+            items,
+            slopes[s],
+            stamp,
+            i,
+            found,
+            kept_all[s],
+            ang,
+            rs,
+        )
+
+
 @njit(cache=True, nogil=True)
 def edge_power(
     uav,
@@ -505,6 +614,10 @@ def edge_power(
     etas,
     min_power,
     exhaustive,
+    hidx,
+    slopes,
+    kept_all,
+    n_kept,
     rtol=0.01,
 ):
     """:func:`ckmtool.channel._edges.edge_power` for prisms (``verts`` float64, ``offsets``,
@@ -520,7 +633,9 @@ def edge_power(
     bounds' sum too, those blocked rays can only stop the trace earlier: the power is still within
     ``rtol`` of the sum of every clear ray (``exhaustive`` examines every edge, for the tests).
     A traced ray whose point the horizon hides (:func:`_point_hidden`) is blocked without walking
-    its legs; the horizon is reused while consecutive pairs share the lower end.
+    its legs. The lower ends' horizons come computed (:func:`horizons`): pair ``m``'s is
+    ``slopes[hidx[m]]``, its buildings ``kept_all[hidx[m], :n_kept[hidx[m]]]`` (``-1``: every
+    building, each tested against the horizon); ``hidx`` is not read when ``exhaustive``.
     """
     nb = boxes.shape[0]
     n_edges = 2 * offsets[nb] if nb else 1
@@ -533,17 +648,10 @@ def edge_power(
     near = np.empty(max(nb, 1), np.int64)
     near_stamp = np.full(max(nb, 1), -1, np.int64)
     reach_mark = np.full(max(nb, 1), -1, np.int64)
-    kept = np.empty(max(nb, 1), np.int64)
-    kmax = 0
-    for j in range(nb):
-        kmax = max(kmax, offsets[j + 1] - offsets[j])
-    ang, rs = np.empty(kmax + 1), np.empty(_SECTORS + 2)
-    grid2 = grid.reshape(1, 5)
-    slope = np.empty((_SECTORS, _RINGS.shape[0]))
+    slope, kept = slopes[0], kept_all[0]
     sid = 0
-    last = (np.nan, np.nan, np.nan)
     # the number of buildings the horizon keeps; -1: every building (exhaustive, or the sweep gave up)
-    n_v = -1 if exhaustive else 0
+    n_v = -1
     for m in range(rows.shape[0]):
         i = rows[m]
         a, g = (uav[i, 0], uav[i, 1], uav[i, 2]), (gu[i, 0], gu[i, 1], gu[i, 2])
@@ -554,30 +662,12 @@ def edge_power(
         if not exhaustive and nb:
             hi = a if g[2] <= a[2] else g
             n_r = reach_buildings(
-                lo, hi, lo[2], tops, boxes, tiers, t_numbers, t_start, t_items, near_stamp, 3 * m, near
+                lo, hi, lo[2], tops, boxes, tiers, t_numbers, t_start, t_items, near_stamp, m, near
             )
             for r in range(n_r):
                 reach_mark[near[r]] = m
-            if not (lo[0] == last[0] and lo[1] == last[1] and lo[2] == last[2]):
-                # the horizon and its buildings depend on the lower end only: kept for the next pair
-                n_v = _visible(
-                    lo,
-                    verts,
-                    offsets,
-                    boxes,
-                    tops,
-                    grid2,
-                    start,
-                    items,
-                    slope,
-                    near_stamp,
-                    3 * m + 2,
-                    near,
-                    kept,
-                    ang,
-                    rs,
-                )
-                last = lo
+            h = hidx[m]
+            slope, kept, n_v = slopes[h], kept_all[h], n_kept[h]
         for r in range(n_v if n_v >= 0 else nb):
             j = kept[r] if n_v >= 0 else r
             if not exhaustive and n_v < 0 and _hidden(boxes[j], tops[j], lo, slope):
