@@ -74,11 +74,12 @@ fast: $(STAMP)
 	ckmtool figures --out $(FAST_OUT) --eval eval-truth-ckm
 
 # The chain on a real city (tools/city.py: munich, florence, etoile), imported from Sionna RT's scenes
-# (make sionna): data and CKMs on the `city` profile (street-level users), policies on `fast+city`,
+# (make sionna): data and CKMs on the `city` profile (street-level users), the maps judged by Sionna RT
+# too (`sionna`), policies on `fast+city` (3 training seeds; one: CITY_POLICY_PROFILE=fast+city+one-seed),
 # evaluated with both truths, into $(CITY_OUT).
 CITY ?= munich
 CITY_OUT ?= artifacts/city-$(CITY)
-CITY_PROFILE ?= city
+CITY_PROFILE ?= city+sionna
 CITY_POLICY_PROFILE ?= fast+city
 CITY_SET = $(shell $(BIN)/python tools/city.py flags $(CITY) $(CITY_OUT))
 city: $(STAMP)

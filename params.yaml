@@ -246,6 +246,12 @@ profiles:
     base:                                #   scenario beside the paper's; combine: --profile fast+city
       scenario:
         user_height_m: [1.5, 1.5]        # users at street level, outside buildings [m]
+  sionna:                                # eval-ckm judges every map by Sionna RT too (make sionna): the
+    eval_ckm:                            #   test links of 200 UAV positions traced (about 10 min on 2 cores)
+      sionna_positions: 200
+  one-seed:                              # the seed-0 policies only (e.g. --profile fast+city+one-seed)
+    evaluate:
+      policy_seeds: []
   fast:                                  # tuned for a 2-core laptop (see docs/mission.md, "Policy training")
     train_policy:
       episodes: 2000                     # PPO episodes after the warm start
