@@ -11,11 +11,8 @@ OUT ?= artifacts/small
 # pytest-xdist workers of `make test` (each runs one test file at a time: module fixtures stay shared)
 TEST_JOBS ?= 2
 SMALL := --profile small --out $(OUT)
-# The policy runs as <knowledge>:<cep>, read from params.yaml's train_policy_runs (the one list; dvc.yaml
-# loops over it too). Recursive (=): expanded when a recipe runs, after the venv exists.
-POLICIES = $(shell $(BIN)/python -c 'from ckmtool.config import policy_runs, read_params_file; \
-  print(*(f"{k}:{c:g}" for k, c in policy_runs(read_params_file("params.yaml")).values()))')
-
+# stages at a time of `make demo|fast|city|reproduce` (one per core)
+JOBS ?= 2
 .PHONY: install demo fast city test lint format reproduce bench clean readme-figures sionna
 
 install: $(STAMP)
@@ -26,38 +23,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python tools/check_torch.py
 	@touch $(STAMP)
 
-# The training seeds of the replicate CKMs that eval-ckm scores (eval_ckm.replicate_seeds) of the
-# profile $(1) ('' = the paper profile).
-CKM_SEEDS = $(shell $(BIN)/python -c 'import sys; from ckmtool.config import read_params_file, resolve; \
-  print(*resolve(read_params_file("params.yaml"), "eval_ckm", profile=sys.argv[1] or None)[1].replicate_seeds)' '$(1)')
-
-# The training seeds s > 0 of the replicate policies <run>-seed<s> that evaluate flies
-# (evaluate.policy_seeds) of the profile $(1) ('' = the paper profile).
-POLICY_SEEDS = $(shell $(BIN)/python -c 'import sys; from ckmtool.config import read_params_file, resolve; \
-  print(*resolve(read_params_file("params.yaml"), "evaluate", profile=sys.argv[1] or None)[1].policy_seeds)' '$(1)')
-
-# The whole chain, one recipe for every profile: $(1) options of the data and CKM stages,
-# $(2) options of train-policy and evaluate, $(3) the artifacts folder, $(4) the data/CKM profile,
-# $(5) the policy profile.
+# The whole chain, one recipe for every profile (tools/chain.py: the stages of dvc.yaml, JOBS at a time
+# over their graph; each stage's log and time in $(3)/logs/chain/): $(1) options of the data and CKM
+# stages, $(2) options of train-policy and evaluate, $(3) the artifacts folder, $(4) the data/CKM profile,
+# $(5) the policy profile, $(6) --truth-ckm to evaluate with the CKM as truth too (eval-truth-ckm/).
 define pipeline
-	ckmtool gen-data $(1)
-	ckmtool train-ckm $(1) --kind robust
-	ckmtool train-ckm $(1) --kind plain
-	@for s in $(call CKM_SEEDS,$(4)); do for k in robust plain; do \
-	  echo "ckmtool train-ckm $(1) --kind $$k --train-seed $$s"; ckmtool train-ckm $(1) --kind $$k --train-seed $$s || exit 1; \
-	done; done
-	ckmtool eval-ckm $(1)
-	ckmtool train-ckm $(1) --kind robust --init-from $(3)/ckm/robust-cep5 \
-	  --data $(3)/data/pathloss_damaged.parquet --name robust-cep5-updated
-	ckmtool train-ckm $(1) --kind robust --data $(3)/data/pathloss_damaged.parquet --name robust-cep5-damaged
-	@runs="$(POLICIES)"; test -n "$$runs" || { echo "error: no train_policy_runs in params.yaml" >&2; exit 1; }; \
-	for p in $$runs; do ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} || exit 1; \
-	  for s in $(call POLICY_SEEDS,$(5)); do \
-	    echo "ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} --train-seed $$s"; \
-	    ckmtool train-policy $(2) --knowledge $${p%%:*} --cep $${p##*:} --train-seed $$s || exit 1; \
-	  done; done
-	ckmtool evaluate $(2)
-	ckmtool figures --out $(3)
+	$(BIN)/python tools/chain.py --title $@ --jobs $(JOBS) --out $(3) --data "$(1)" --policy "$(2)" \
+	  --data-profile '$(4)' --policy-profile '$(5)' $(6)
 	@echo "artifacts: $(3)/  (figures: $(3)/figures/, summary: $(3)/eval/summary.md, CKM sweep: $(3)/ckm_eval/cep_sweep.parquet)"
 endef
 
@@ -69,9 +41,7 @@ demo: $(STAMP)
 # both truths (eval/: world model; eval-truth-ckm/: the paper's CKM truth).
 FAST_OUT ?= artifacts
 fast: $(STAMP)
-	$(call pipeline,--out $(FAST_OUT),--profile fast --out $(FAST_OUT),$(FAST_OUT),,fast)
-	ckmtool evaluate --profile fast --out $(FAST_OUT) --truth ckm --folder eval-truth-ckm
-	ckmtool figures --out $(FAST_OUT) --eval eval-truth-ckm
+	$(call pipeline,--out $(FAST_OUT),--profile fast --out $(FAST_OUT),$(FAST_OUT),,fast,--truth-ckm)
 
 # The chain on a real city (tools/city.py: munich, florence, etoile), imported from Sionna RT's scenes
 # (make sionna): data and CKMs on the `city` profile (street-level users), the maps judged by Sionna RT
@@ -84,9 +54,7 @@ CITY_POLICY_PROFILE ?= fast+city
 CITY_SET = $(shell $(BIN)/python tools/city.py flags $(CITY) $(CITY_OUT))
 city: $(STAMP)
 	$(BIN)/python tools/city.py import $(CITY) $(CITY_OUT)
-	$(call pipeline,--profile $(CITY_PROFILE) --out $(CITY_OUT) $(CITY_SET),--profile $(CITY_POLICY_PROFILE) --out $(CITY_OUT) $(CITY_SET),$(CITY_OUT),$(CITY_PROFILE),$(CITY_POLICY_PROFILE))
-	ckmtool evaluate --profile $(CITY_POLICY_PROFILE) --out $(CITY_OUT) $(CITY_SET) --truth ckm --folder eval-truth-ckm
-	ckmtool figures --out $(CITY_OUT) --eval eval-truth-ckm
+	$(call pipeline,--profile $(CITY_PROFILE) --out $(CITY_OUT) $(CITY_SET),--profile $(CITY_POLICY_PROFILE) --out $(CITY_OUT) $(CITY_SET),$(CITY_OUT),$(CITY_PROFILE),$(CITY_POLICY_PROFILE),--truth-ckm)
 
 test: $(STAMP)
 	$(BIN)/python tools/check_torch.py
@@ -114,7 +82,6 @@ format: $(STAMP)
 
 # The paper profile through DVC (every stage, every figure), JOBS stages at a time over DVC's graph,
 # with one overall progress bar and ETA (tools/reproduce.py; each stage's log in artifacts/logs/reproduce/).
-JOBS ?= 2
 reproduce: $(STAMP)
 	$(BIN)/python tools/reproduce.py --jobs $(JOBS)
 

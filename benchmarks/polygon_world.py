@@ -11,7 +11,11 @@ pairs, fewer, because the box kernel's ray searches examine every wall and edge 
 each, the same cities unturned through the box kernel (``"kernel": "box"``), so that the two scale
 in one run; with ``--exhaustive`` also the polygon kernel with its exhaustive ray searches (every wall
 and edge, as before the pruning: ``"kernel": "polygon_exhaustive"``, project world only).
-With ``--scene FILE`` (e.g. an ``import-scene`` crop) that scene is measured too.
+With ``--scene FILE`` (e.g. an ``import-scene`` crop) that scene is measured too. Each polygon city
+of the project world also gets a ``"pattern": "mission"`` row: 120 users (8 missions of 15) asked
+slot after slot from new UAV positions, as the env asks, so that each user's horizon is swept once
+and kept (``ckmtool.channel._polygon_edges.HorizonCache``); the other rows draw a new user per pair
+(``"pattern": "pairs"``).
 
     python benchmarks/polygon_world.py [--buildings 60 250 1000 2000] [--pairs 100000] [--project-pairs 5000] [--scene munich.parquet] [--exhaustive]
 
@@ -57,12 +61,32 @@ def _rate(scene: Scene, options: ChannelOptions, uav, gu, repeats: int) -> tuple
     return len(uav) / best, float(terms.los.mean())
 
 
+def _mission_rate(
+    scene: Scene, options: ChannelOptions, rng, slots: int, repeats: int
+) -> tuple[float, float]:
+    """Pairs per second of ``slots`` calls of 120 fixed street-level users against new UAV positions."""
+    lx, ly, _ = scene.size_m
+    users = scene.sample_ground_users(120, rng, height_m=(1.5, 1.5))
+    best, los = np.inf, 0.0
+    for _ in range(repeats):
+        world = World(Scene.from_dict(scene.to_dict()), options=options, params=ChannelParams(workers=1))
+        world.terms(users[:2] + [0.0, 0.0, 250.0], users[:2])  # builds the model (compiled: numba cache)
+        uav = np.column_stack([rng.uniform(0, lx, (slots * 120, 2)), rng.uniform(250, 750, slots * 120)])
+        t = time.perf_counter()
+        for s in range(slots):
+            terms = world.terms(uav[s * 120 : (s + 1) * 120], users)
+            los += float(terms.los.mean()) / slots / repeats
+        best = min(best, time.perf_counter() - t)
+    return slots * 120 / best, los
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--buildings", type=int, nargs="+", default=[60, 250, 1000, 2000])
     ap.add_argument("--pairs", type=int, default=100_000)
     ap.add_argument("--project-pairs", type=int, default=5_000)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--slots", type=int, default=40, help="calls of the mission pattern")
     ap.add_argument("--scene", default=None, help="also measure this scene file (e.g. an imported crop)")
     ap.add_argument(
         "--exhaustive",
@@ -84,19 +108,29 @@ def main(argv=None) -> None:
             rows = [("polygon", scene)] + ([("box", boxes)] if boxes is not None else [])
             if args.exhaustive and world == "project":
                 rows.append(("polygon_exhaustive", scene))
+            if world == "project":
+                rows.append(("polygon_mission", scene))
             for kernel, sc in rows:
                 _kernel._EXHAUSTIVE = kernel == "polygon_exhaustive"
                 try:
-                    rate, los = _rate(sc, options, uav[:m], gu[:m], args.repeats)
+                    if kernel == "polygon_mission":
+                        m = args.slots * 120
+                        rate, los = _mission_rate(
+                            sc, options, np.random.default_rng(2), args.slots, args.repeats
+                        )
+                    else:
+                        rate, los = _rate(sc, options, uav[:m], gu[:m], args.repeats)
                 finally:
                     _kernel._EXHAUSTIVE = False
+                pattern = "mission" if kernel == "polygon_mission" else "pairs"
                 print(
                     json.dumps(
                         {
                             "benchmark": "polygon_world",
                             "city": name,
                             "world": world,
-                            "kernel": kernel,
+                            "kernel": kernel.replace("_mission", ""),
+                            "pattern": pattern,
                             "buildings": sc.n_buildings,
                             "area_km2": round(lx * ly / 1e6, 3),
                             "users": "street_1.5m",

@@ -268,15 +268,6 @@ def test_replicate_maps_are_trained_for_every_replicate_seed():
     assert outs == {f"artifacts/ckm/{m}-seed{s}" for m in ("robust-cep5", "plain") for s in seeds}
 
 
-def test_makefile_reads_the_declared_runs():
-    text = (ROOT / "Makefile").read_text().replace("\\\n", " ")
-    line = re.search(r"^POLICIES\s*=\s*\$\(shell (.*)\)\s*$", text, re.M)
-    assert line, "the Makefile's POLICIES must be read from params.yaml"
-    command = line.group(1).replace("$(BIN)/python", shlex.quote(sys.executable))
-    out = subprocess.run(command, shell=True, cwd=ROOT, capture_output=True, text=True, check=True).stdout
-    assert out.split() == [f"{k}:{c:g}" for k, c in policy_runs(PARAMS).values()]
-
-
 @pytest.mark.parametrize("seeds", [PARAMS["evaluate"]["policy_seeds"], FAST_POLICY_SEEDS])
 def test_policy_replicates_are_trained_for_every_policy_seed(seeds):
     """train-policy-seed: every run of train_policy_runs x every seed of evaluate.policy_seeds, each
@@ -293,12 +284,56 @@ def test_policy_replicates_are_trained_for_every_policy_seed(seeds):
         assert _paths(stage["outs"]) == [f"artifacts/policy/{run}-seed{seed}"]
 
 
-@pytest.mark.parametrize("profile", ["", "small", "fast"])
-def test_makefile_reads_the_policy_seeds(profile):
-    text = (ROOT / "Makefile").read_text().replace("\\\n", " ")
-    line = re.search(r"^POLICY_SEEDS\s*=\s*\$\(shell (.*)\)\s*$", text, re.M)
-    assert line, "the Makefile's POLICY_SEEDS must be read from params.yaml"
-    command = line.group(1).replace("$(BIN)/python", shlex.quote(sys.executable)).replace("$(1)", profile)
-    out = subprocess.run(command, shell=True, cwd=ROOT, capture_output=True, text=True, check=True).stdout
-    want = resolve(PARAMS, "evaluate", profile=profile or None)[1].policy_seeds
-    assert [int(s) for s in out.split()] == list(want)
+def _chain(profile: str, truth_ckm: bool = False):
+    sys.path.insert(0, str(ROOT / "tools"))
+    import chain
+
+    opts = ["--profile", profile] if profile else []
+    return chain.steps(opts, opts, "out", data_profile=profile, policy_profile=profile, truth_ckm=truth_ckm)
+
+
+@pytest.mark.parametrize("profile", ["", "small", "fast", "fast+city+one-seed"])
+def test_the_chain_runs_every_declared_run_and_seed(profile):
+    """tools/chain.py (make demo, fast, city): every run of train_policy_runs, with each training seed
+    of the profile's evaluate.policy_seeds, and the CKM replicates of eval_ckm.replicate_seeds; evaluate
+    waits for all of them and eval-ckm for every CKM."""
+    graph = _chain(profile, truth_ckm=True)
+    seeds = resolve(PARAMS, "evaluate", profile=profile or None)[1].policy_seeds
+    ckm_seeds = resolve(PARAMS, "eval_ckm", profile=profile or None)[1].replicate_seeds
+    runs = policy_runs(PARAMS)
+    want = {f"train-policy@{r}": (r, None) for r in runs}
+    want |= {f"train-policy-seed@{r}-{s}": (r, s) for r in runs for s in seeds}
+    policies = {n for n in graph if n.startswith("train-policy")}
+    assert policies == set(want)
+    for name, (run, seed) in want.items():
+        argv = graph[name][0]
+        knowledge, cep = runs[run]
+        assert argv[argv.index("--knowledge") + 1] == knowledge
+        assert float(argv[argv.index("--cep") + 1]) == cep
+        if seed is None:
+            assert "--train-seed" not in argv
+        else:
+            assert argv[argv.index("--train-seed") + 1] == str(seed)
+    ckms = {n for n in graph if n.startswith("train-ckm-seed")}
+    assert ckms == {f"train-ckm-seed@{k}-{s}" for k in ("robust", "plain") for s in ckm_seeds}
+    assert policies <= graph["evaluate"][1] and policies <= graph["evaluate-truth-ckm"][1]
+    assert ckms | {"train-ckm@robust", "train-ckm@plain"} == graph["eval-ckm"][1]
+
+
+def test_the_chain_has_the_stages_of_dvc_yaml():
+    """The paper profile's chain has DVC's stages (its CKM replicates named by kind, not by matrix index)."""
+    kinds = ("robust", "plain")
+    names = {
+        re.sub(r"^train-ckm-seed@map(\d)-", lambda m: f"train-ckm-seed@{kinds[int(m[1])]}-", n)
+        for n in STAGES
+    }
+    assert set(_chain("")) == names
+
+
+def test_make_demo_fast_and_city_run_the_chain():
+    text = (ROOT / "Makefile").read_text()
+    recipe = re.search(r"^define pipeline\n(.*?)^endef", text, re.M | re.S)
+    assert recipe and "tools/chain.py" in recipe.group(1)
+    for target in ("demo", "fast", "city"):
+        body = re.search(rf"^{target}:.*?\n((?:\t.*\n)+)", text, re.M).group(1)
+        assert "$(call pipeline," in body, target

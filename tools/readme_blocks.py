@@ -56,6 +56,39 @@ def ckm_sweep_block(art: Path) -> str:
     return "\n".join(lines)
 
 
+def ckm_labels_block(art: Path) -> str:
+    """Every method of ``eval-ckm`` on the test links that Sionna RT labelled too
+    (``ckm_eval/cep_sweep_sionna.parquet``): RMSE against the embedded world's labels and against
+    Sionna's, and the LoS share of those links in the whole data set and among the test links."""
+    from ckmtool.artifacts import read_meta, read_table
+    from ckmtool.layout import ArtifactLayout
+
+    layout = ArtifactLayout(art)
+    sweep, _ = read_table(layout.cep_sweep_sionna, schema="cep_sweep_sionna")
+    meta = read_meta(layout.cep_sweep_sionna)
+    data, _ = read_table(layout.pathloss(), schema="pathloss")
+    ceps = sorted(sweep.cep_m.unique())
+    refs = set(sweep.method[sweep.reference])
+    order = [m for m in sweep.method.unique() if m not in refs] + [
+        m for m in sweep.method.unique() if m in refs
+    ]
+    rmse = sweep.set_index(["method", "labels", "cep_m"]).rmse_db
+    n = int(sweep.n.iloc[0])
+    lines = [
+        f"RMSE [dB] on {n} test links of {meta['params']['eval_ckm']['sionna_positions']} UAV positions, "
+        f"each cell *embedded labels / Sionna RT labels* (commit {str(meta['git_commit'])[:8]}); the data "
+        f"set's links are {100 * data.los.mean():.1f} % LoS in the world model:",
+        "",
+        "| method | " + " | ".join(f"CEP {c:g} m" for c in ceps) + " |",
+        "|---|" + "---:|" * len(ceps),
+    ]
+    for m in order:
+        label = f"{m} *(reference)*" if m in refs else m
+        cells = [f"{rmse[(m, 'embedded', c)]:.2f} / {rmse[(m, 'sionna', c)]:.2f}" for c in ceps]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def ab_table(rows: list[dict]) -> str:
     """Markdown table of ``tools/ab_bench.py``'s ratios (the case, both means, new / old)."""
     out = ["| benchmark | case | old | new | new / old |", "|---|---|---:|---:|---:|"]
@@ -337,6 +370,8 @@ def main() -> None:
     elif args.block == "eval-summary":
         text = ArtifactLayout(args.artifacts, evaluation=args.eval).eval_report.read_text()
         body = "\n".join(line.replace("## ", "#### ") for line in text.splitlines()[1:]).strip()
+    elif args.block == "ckm-labels":
+        body = ckm_labels_block(args.artifacts)
     elif args.block == "ckm-update":
         body = ckm_update_block(args.artifacts)
     elif args.block == "validate-world":

@@ -54,9 +54,9 @@ def cost(stage: str) -> float:
     return {"eval-ckm": 0.6, "evaluate": 0.1}.get(name, 0.02)
 
 
-def ranks(graph: dict[str, set[str]]) -> dict[str, float]:
-    """Each stage's cost plus the costliest chain of stages downstream of it (critical path): among
-    the stages ready to start, the highest rank goes first."""
+def ranks(graph: dict[str, set[str]], cost=cost) -> dict[str, float]:
+    """Each stage's ``cost`` plus the costliest chain of stages downstream of it (critical path):
+    among the stages ready to start, the highest rank goes first."""
     below: dict[str, set[str]] = {s: set() for s in graph}
     for stage, ups in graph.items():
         for up in ups:
@@ -114,15 +114,17 @@ class Job:
         return (done / total if total else 0.0), str(tasks[0]["description"]) if tasks else ""
 
 
-def start(stage: str, tries: int = 1) -> Job:
-    LOG_DIR.mkdir(parents=True, exist_ok=True)
-    log = LOG_DIR / f"{log_name(stage)}.log"
-    progress = LOG_DIR / f"{log_name(stage)}.progress.json"
+def start(stage: str, tries: int = 1, *, argv: list[str] | None = None, log_dir: Path = LOG_DIR) -> Job:
+    """Start ``stage`` (``dvc repro --single-item``, or the command ``argv``), its output into
+    ``log_dir/<stage>.log`` and its progress bars into ``log_dir/<stage>.progress.json``."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    log = log_dir / f"{log_name(stage)}.log"
+    progress = log_dir / f"{log_name(stage)}.progress.json"
     progress.unlink(missing_ok=True)
     env = os.environ | {"CKMTOOL_PROGRESS_FILE": str(progress.resolve()), "CKMTOOL_NO_PROGRESS": "1"}
     with log.open("a" if tries > 1 else "w") as out:
         process = subprocess.Popen(
-            ["dvc", "repro", "--single-item", stage],
+            argv or ["dvc", "repro", "--single-item", stage],
             stdout=out,
             stderr=subprocess.STDOUT,
             env=env,
@@ -138,12 +140,30 @@ def met_lock(job: Job) -> bool:
         return False
 
 
-def schedule(graph: dict[str, set[str]], jobs: int, *, dry: bool = False) -> int:
+def _dvc_check(durations: dict[str, float]) -> int:
+    return subprocess.run(["dvc", "repro"]).returncode  # nothing left to run: a quick check
+
+
+def schedule(
+    graph: dict[str, set[str]],
+    jobs: int,
+    *,
+    dry: bool = False,
+    launch=start,
+    finish=_dvc_check,
+    title: str = "reproduce",
+    cost=cost,
+) -> int:
+    """Run the stages of ``graph`` (stage -> the stages it needs), ``jobs`` at a time, the highest
+    :func:`ranks` first; ``launch(stage, tries)`` starts one (a :class:`Job`), ``finish(durations)``
+    runs once all are done (each stage's wall time [s]) and gives the exit status; ``cost(stage)``
+    weighs the stages (:func:`cost`)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     weights = {s: cost(s) for s in graph}
-    priority = ranks(graph)
+    priority = ranks(graph, cost)
     done: set[str] = set()
+    durations: dict[str, float] = {}
     running: dict[str, Job] = {}
     failed: list[Job] = []
     if dry:
@@ -163,7 +183,7 @@ def schedule(graph: dict[str, set[str]], jobs: int, *, dry: bool = False) -> int
         TimeRemainingColumn(),
     )
     with Progress(*columns, disable=os.environ.get("CKMTOOL_NO_PROGRESS") == "1") as bars:
-        overall = bars.add_task(f"reproduce: {len(graph)} stages", total=sum(weights.values()))
+        overall = bars.add_task(f"{title}: {len(graph)} stages", total=sum(weights.values()))
         lanes = {}
         try:
             while len(done) < len(graph):
@@ -175,20 +195,21 @@ def schedule(graph: dict[str, set[str]], jobs: int, *, dry: bool = False) -> int
                     bars.remove_task(lanes.pop(stage))
                     if code != 0 and met_lock(job) and job.tries < LOCK_RETRIES:
                         time.sleep(1.0)
-                        running[stage] = start(stage, job.tries + 1)
+                        running[stage] = launch(stage, job.tries + 1)
                         lanes[stage] = bars.add_task(stage, total=1.0)
                     elif code != 0:
                         failed.append(job)
                     else:
                         done.add(stage)
-                        bars.console.print(f"done: {stage} ({time.monotonic() - job.started:.0f} s)")
+                        durations[stage] = time.monotonic() - job.started
+                        bars.console.print(f"done: {stage} ({durations[stage]:.0f} s)")
                 if failed and not running:
                     break
                 ready = [s for s, up in graph.items() if s not in done and s not in running and up <= done]
                 for stage in sorted(ready, key=lambda s: -priority[s]):
                     if failed or len(running) >= jobs:
                         break
-                    running[stage] = start(stage)
+                    running[stage] = launch(stage, 1)
                     lanes[stage] = bars.add_task(stage, total=1.0)
                 if not running and len(done) < len(graph):
                     raise SystemExit("error: no stage can start (a cycle in dvc dag?)")
@@ -204,16 +225,18 @@ def schedule(graph: dict[str, set[str]], jobs: int, *, dry: bool = False) -> int
                 os.killpg(job.process.pid, signal.SIGINT)
             for job in running.values():
                 job.process.wait()
-            print("interrupted; rerun `make reproduce` to resume", file=sys.stderr)
+            print(f"interrupted; rerun `make {title}` to resume", file=sys.stderr)
             return 130
     if failed:
         job = failed[0]
+        tail = job.log.read_text(errors="replace").splitlines()[-15:]
+        print("\n".join(f"  {line}" for line in tail), file=sys.stderr)
         print(
             f"error: stage {job.stage} failed (exit {job.process.returncode}); log: {job.log}",
             file=sys.stderr,
         )
         return job.process.returncode or 1
-    return subprocess.run(["dvc", "repro"]).returncode  # nothing left to run: a quick check
+    return finish(durations)
 
 
 def main() -> int:
