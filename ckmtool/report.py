@@ -68,9 +68,9 @@ def policy_table(summary: pd.DataFrame) -> str:
     head = (
         "| policy | knowledge | CEP [m] | n | training seeds | success rate | flight time, successes [s] "
         "| flight time, failures = T_max [s] | link energy [J] | transmitter energy [J] | failed attempts "
-        "| time / lower bound |"
+        "| time / lower bound | time / tour bound, median (P90) |"
     )
-    rows = [head, "|---|---|---:|---:|---:|---|---|---|---|---|---|---:|"]
+    rows = [head, "|---|---|---:|---:|---:|---|---|---|---|---|---|---:|---:|"]
     for r in summary.itertuples():
         rows.append(
             f"| {r.policy} | {r.knowledge} | {r.cep_m:g} | {r.n} | {int(getattr(r, 'n_seeds', 1))} "
@@ -81,7 +81,9 @@ def policy_table(summary: pd.DataFrame) -> str:
             f"| {_fmt(r.energy_j, r.energy_j_low, r.energy_j_high)} "
             f"| {_fmt(r.transmitter_energy_j, r.transmitter_energy_j_low, r.transmitter_energy_j_high)} "
             f"| {_fmt(r.failed_attempts, r.failed_attempts_low, r.failed_attempts_high)} "
-            f"| {getattr(r, 'flight_time_over_bound', float('nan')):.2f} |"
+            f"| {getattr(r, 'flight_time_over_bound', float('nan')):.2f} "
+            f"| {getattr(r, 'flight_time_over_tour_bound_median', float('nan')):.2f} "
+            f"({getattr(r, 'flight_time_over_tour_bound_p90', float('nan')):.2f}) |"
         )
     return "\n".join(rows)
 

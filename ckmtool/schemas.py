@@ -235,8 +235,16 @@ SUMMARY_KEYS = ["n", "success_rate", "success_rate_low", "success_rate_high"] + 
 """What ckmtool.evaluation.summarize returns per policy: counts, rates and means with their 95 % CI."""
 SUMMARY_LEAD = ("policy", "knowledge", "cep_m")
 """Identifying columns of ``eval/summary.parquet``, before ckmtool.evaluation.SUMMARY_KEYS."""
-SUMMARY_TAIL = ("flight_time_over_bound",)
-"""Columns of ``eval/summary.parquet`` after ckmtool.evaluation.SUMMARY_KEYS."""
+SUMMARY_TAIL = (
+    "flight_time_over_bound",
+    "flight_time_over_tour_bound",
+    "flight_time_over_tour_bound_median",
+    "flight_time_over_tour_bound_p90",
+)
+"""Columns of ``eval/summary.parquet`` after ckmtool.evaluation.SUMMARY_KEYS: flight time over the
+per-user lower bound (:func:`ckmtool.bounds.lower_bound`) and over the tour bound
+(:func:`ckmtool.bounds.tour_bound`: mean, median and 90th percentile over the successful layouts),
+NaN without a success or with the CKM as truth (the bounds are the world model's)."""
 SUMMARY_SEED_METRICS = ("success_rate", *SUMMARY_MEANS)
 """Summary metrics that also get an interval over training seeds (ckmtool.evaluation.seed_summary)."""
 SUMMARY_SEEDS = (
@@ -270,6 +278,7 @@ EVAL_EPISODE_COLUMNS = (
     "boundary_hits",
     "reward",
     "lower_bound_s",
+    "tour_bound_s",
 )
 """``eval/episodes.parquet``: job, training seed of the policy flown (``train_policy.seed``; 0 for the
 references), knowledge, CEP, world (city) and truth (who decided delivery), then
@@ -351,7 +360,7 @@ def _eval_summary() -> TableSchema:
     # a table of before the training seeds: one seed, its seed interval unknown (NaN)
     defaults = (
         tuple(p for p in _SEED_DEFAULTS if p[0] != "training_seed")
-        + tuple((c, float("nan")) for c in seed_floats)
+        + tuple((c, float("nan")) for c in (*seed_floats, *SUMMARY_TAIL[1:]))
         + tuple((c, "") for c in SUMMARY_TEACHER)
     )  # a table of before the teachers: none recorded
     return TableSchema(_typed(columns, types), nonfinite_ok=floats, defaults=defaults)  # NaN: no success
@@ -359,11 +368,12 @@ def _eval_summary() -> TableSchema:
 
 def _eval_episodes() -> TableSchema:
     types = {**_STRINGS, **_INTS, "success": pa.bool_()}
-    # lower_bound_s is inf when some user of the layout can never be served
+    # the bounds are inf when some user of the layout can never be served (NaN: CKM truth, or a
+    # table of before the tour bound)
     return TableSchema(
         _typed(EVAL_EPISODE_COLUMNS, types),
-        nonfinite_ok=frozenset({"lower_bound_s"}),
-        defaults=_SEED_DEFAULTS[:1],
+        nonfinite_ok=frozenset({"lower_bound_s", "tour_bound_s"}),
+        defaults=(*_SEED_DEFAULTS[:1], ("tour_bound_s", float("nan"))),
     )
 
 

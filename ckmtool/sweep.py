@@ -70,6 +70,7 @@ from ckmtool.pipeline.sweep_spec import (  # noqa: F401  (the spec's API, re-exp
 )
 from ckmtool.schemas import (
     SUMMARY_MEANS,
+    SUMMARY_TAIL,
     SWEEP_ID_COLUMNS,
     SWEEP_METRICS,
     SWEEP_SUMMARY_TAIL,
@@ -82,9 +83,7 @@ _NON_NEGATIVE = SUMMARY_MEANS
 BOUNDED = {
     "success_rate": (0.0, 1.0),
     "decision_accuracy": (0.0, 1.0),
-    **dict.fromkeys(
-        (*_NON_NEGATIVE, "flight_time_over_bound", "rmse_db", "mae_db", "p90_abs_error_db"), (0.0, np.inf)
-    ),
+    **dict.fromkeys((*_NON_NEGATIVE, *SUMMARY_TAIL, "rmse_db", "mae_db", "p90_abs_error_db"), (0.0, np.inf)),
 }
 """Physical ranges the summary's intervals are clipped to (:func:`ckmtool.stats.mean_ci`); the other
 metrics (``bias_db``) have none."""

@@ -6,7 +6,9 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
+import pytest
 from cli_args import ONE_SEED
 from cli_args import ok as _ok
 from typer.testing import CliRunner
@@ -75,6 +77,12 @@ def test_small_pipeline_end_to_end(tmp_path):
     # the lower bound holds for the planner wherever it succeeded
     ok = eps[(eps.policy == "planner") & eps.success]
     assert (ok.lower_bound_s <= ok.flight_time_s).all()
+    # and the tour bound, never below the per-user one; the summary has the planner's certified gap
+    assert (ok.lower_bound_s <= ok.tour_bound_s).all() and (ok.tour_bound_s <= ok.flight_time_s).all()
+    summary = pd.read_parquet(out / "eval" / "summary.parquet").set_index("policy")
+    gap = (ok.flight_time_s / ok.tour_bound_s).to_numpy()
+    assert summary.loc["planner", "flight_time_over_tour_bound_median"] == pytest.approx(np.median(gap))
+    assert summary.loc["planner", "flight_time_over_tour_bound_p90"] == pytest.approx(np.percentile(gap, 90))
     paired = pd.read_parquet(out / "eval" / "paired.parquet")
     assert not (
         (paired.policy_a == "pec-cep5") & (paired.policy_b == "pec-damaged")

@@ -259,7 +259,11 @@ def _write_artifacts(out, traj, episodes, summary, scene, users=None):
     world = ["damaged" if name.endswith("-damaged") else "original" for name in episodes.policy]
     write_table(
         episodes.assign(
-            world=world, truth="world", lower_bound_s=0.7 * episodes.flight_time_s, training_seed=0
+            world=world,
+            truth="world",
+            lower_bound_s=0.7 * episodes.flight_time_s,
+            tour_bound_s=0.75 * episodes.flight_time_s,
+            training_seed=0,
         ),
         out / "eval" / "episodes.parquet",
         schema="eval_episodes",
@@ -267,12 +271,11 @@ def _write_artifacts(out, traj, episodes, summary, scene, users=None):
     )
     write_table(traj, out / "eval" / "trajectories.parquet", schema="eval_trajectories", meta=meta)
     if summary is not None:
-        from ckmtool.schemas import SUMMARY_SEED_METRICS
+        from ckmtool.schemas import SUMMARY_SEED_METRICS, SUMMARY_TAIL
 
         one_seed = {f"{m}_seed{side}": summary[m] for m in SUMMARY_SEED_METRICS for side in ("_low", "_high")}
-        summary = summary.assign(
-            flight_time_over_bound=1.4, n_seeds=1, training_seeds="0", teacher="", **one_seed
-        )
+        tails = dict.fromkeys(SUMMARY_TAIL, 1.4)
+        summary = summary.assign(n_seeds=1, training_seeds="0", teacher="", **tails, **one_seed)
         write_table(summary, out / "eval" / "summary.parquet", schema="eval_summary", meta=meta)
     write_scene(scene, out / "data" / "scene.parquet", meta=meta)
     if users is not None:  # one copy of the layouts' users per policy, as evaluate writes them

@@ -294,21 +294,24 @@ def _world_layouts(base, params, scene, jobs) -> tuple[dict[str, list[Layout]], 
     return layouts, scenes
 
 
-def _lower_bounds(jobs, layouts, scenes, progress) -> dict[str, dict[int, float]]:
-    """Per world, the flight-time lower bound of each layout (the first job's mission settings)."""
+def _lower_bounds(jobs, layouts, scenes, progress) -> dict[str, dict[int, tuple[float, float]]]:
+    """Per world, the flight-time lower bounds ``(per-user, tour)`` of each layout
+    (:func:`ckmtool.bounds.tour_bound`, which gives both; the first job's mission settings). [s]"""
+    from ckmtool.bounds import tour_bound
     from ckmtool.env.core import make_config
-    from ckmtool.planners import lower_bound_s
 
     bounds = {}
     if jobs[0].env_kwargs["truth"] != "world":  # a bound of the world model only
-        return {world: {lay.seed: float("nan") for lay in lays} for world, lays in layouts.items()}
+        nan = (float("nan"), float("nan"))
+        return {world: {lay.seed: nan for lay in lays} for world, lays in layouts.items()}
     for world, lays in layouts.items():
         settings = {k: v for k, v in jobs[0].env_kwargs.items() if k in BOUND_KEYS}
         cfg = make_config(knowledge="oracle", **settings, scene=scenes[world])
         with one_bar(progress, f"lower bounds ({world} city)", len(lays)) as update:
             bounds[world] = {}
             for i, lay in enumerate(lays):
-                bounds[world][lay.seed] = lower_bound_s(cfg, lay.true_m)
+                tb = tour_bound(cfg, lay.true_m)
+                bounds[world][lay.seed] = (tb.per_user.time_s, tb.time_s)
                 update(i + 1)
     return bounds
 
@@ -322,10 +325,16 @@ def reference_policy(run: RunName):
     return OraclePlanner(use_belief=run.knowledge is not None)
 
 
-def _ratio_to_bound(eps: pd.DataFrame) -> float:
-    """Mean flight time / lower bound over the successful episodes (NaN without any)."""
-    ok = eps[eps.success & np.isfinite(eps.lower_bound_s)]
-    return float((ok.flight_time_s / ok.lower_bound_s).mean()) if len(ok) else float("nan")
+def _ratios_to_bound(eps: pd.DataFrame, column: str = "lower_bound_s") -> np.ndarray:
+    """Flight time / the bound ``column`` of each successful episode with a finite bound."""
+    ok = eps[eps.success & np.isfinite(eps[column])]
+    return (ok.flight_time_s / ok[column]).to_numpy(dtype=float)
+
+
+def _mean_over_seeds(eps: pd.DataFrame, column: str) -> float:
+    """Mean over training seeds of each seed's mean flight time / bound (NaN without a success)."""
+    means = [r.mean() for _, g in eps.groupby("training_seed") if len(r := _ratios_to_bound(g, column))]
+    return float(np.mean(means)) if means else float("nan")
 
 
 def _fly(job: EvalJob, layout, lays, bounds, params, progress):
@@ -352,7 +361,8 @@ def _fly(job: EvalJob, layout, lays, bounds, params, progress):
             record={lay.seed for lay in lays} if job.training_seed == 0 else set(),
             on_progress=update,
         )
-    eps["lower_bound_s"] = eps.layout_seed.map(bounds).astype(float)
+    eps["lower_bound_s"] = eps.layout_seed.map({s: b[0] for s, b in bounds.items()}).astype(float)
+    eps["tour_bound_s"] = eps.layout_seed.map({s: b[1] for s, b in bounds.items()}).astype(float)
     eps.insert(0, "truth", job.env_kwargs["truth"])
     eps.insert(0, "world", job.world)
     eps.insert(0, "cep_m", job.cep_m)
@@ -364,14 +374,19 @@ def _fly(job: EvalJob, layout, lays, bounds, params, progress):
 
 def _summary_row(job: EvalJob, eps: pd.DataFrame, t_max_s: float) -> dict:
     """A job's summary row over its training seeds (:func:`ckmtool.evaluation.seed_summary`); the
-    flight time over the lower bound is the mean over seeds of each seed's ratio."""
-    ratios = [_ratio_to_bound(g) for _, g in eps.groupby("training_seed")]
+    flight time over each bound is the mean over seeds of each seed's mean ratio, its median and
+    90th percentile over every successful episode of every seed (the certified gap of a reference:
+    its flight time is an upper bound of the optimum, the tour bound a lower one)."""
+    tour = _ratios_to_bound(eps, "tour_bound_s")
     return {
         "policy": job.name,
         "knowledge": job.knowledge,
         "cep_m": job.cep_m,
         **seed_summary(eps, t_max_s, n_users=job.env_kwargs["n_users"]),
-        "flight_time_over_bound": float(np.mean(ratios)),
+        "flight_time_over_bound": _mean_over_seeds(eps, "lower_bound_s"),
+        "flight_time_over_tour_bound": _mean_over_seeds(eps, "tour_bound_s"),
+        "flight_time_over_tour_bound_median": float(np.median(tour)) if len(tour) else float("nan"),
+        "flight_time_over_tour_bound_p90": float(np.percentile(tour, 90)) if len(tour) else float("nan"),
         "teacher": job.teacher,
     }
 
