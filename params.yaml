@@ -184,6 +184,7 @@ evaluate:
   truth_ckm: ckm/robust-cep5             # truth: ckm in the original city (updated_ckm in the damaged one)
   compensation: none                     # online belief correction of every job: none | offset
   compensated: []                        # runs flown again with compensation: offset, as <run>+offset
+  bound_layouts: 0                       # layouts whose lower bounds are computed (the first; 0: all)
   folder: eval                           # output folder; another name keeps a second evaluation beside it
 
 validate_world:                          # embedded world vs Sionna RT (needs `make sionna`), docs/validation.md
@@ -246,6 +247,8 @@ profiles:
     base:                                #   scenario beside the paper's; combine: --profile fast+city
       scenario:
         user_height_m: [1.5, 1.5]        # users at street level, outside buildings [m]
+    evaluate:
+      bound_layouts: 10                  # a bound costs ~30 s per layout on a thousand buildings
   sionna:                                # eval-ckm judges every map by Sionna RT too (make sionna): the
     eval_ckm:                            #   test links of 200 UAV positions traced (about 10 min on 2 cores)
       sionna_positions: 200

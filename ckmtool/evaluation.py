@@ -84,6 +84,11 @@ class EvaluateParams:
     compensated: tuple[str, ...] = ()
     """Runs flown a second time with the online compensation 'offset' (ckmtool.compensation), as
     ``<run>+offset``, when they are in ``policies``: the same policy with and without it, paired."""
+    bound_layouts: int = 0
+    """Layouts of each city whose completion-time lower bounds are computed (the first ones; 0: all).
+    The bounds cost one world call of the bound's grid x the users per layout (0.3 s on the random
+    city, about 30 s on a real city of a thousand buildings); the others get NaN and the ratios to
+    the bounds are over the bounded layouts."""
     folder: str = "eval"
     """Output folder under the artifacts root; another name keeps a second evaluation (e.g.
     ``eval-truth-ckm``) beside the first, and ``ckmtool figures --eval <folder>`` draws it."""
@@ -113,6 +118,7 @@ class EvaluateParams:
             raise ConfigError(f"evaluate.policy_seeds must be distinct integers > 0, got {seeds}")
         for name in ("n_episodes", "batch"):
             check_range(f"evaluate.{name}", getattr(self, name), gt=0)
+        check_range("evaluate.bound_layouts", self.bound_layouts, ge=0)
 
 
 @dataclass(frozen=True)

@@ -222,3 +222,25 @@ def test_tour_bound_never_above_the_oracle_planner():
             )
             if success:
                 assert t.time_s <= flown
+
+
+def test_evaluate_bounds_only_the_first_bound_layouts():
+    """``evaluate.bound_layouts``: the first N layouts of each city get both bounds (as tour_bound
+    gives them), the others NaN; 0 bounds every layout."""
+    from types import SimpleNamespace
+
+    from ckmtool.bounds import tour_bound
+    from ckmtool.env.core import make_config
+    from ckmtool.evaluation import make_layouts
+    from ckmtool.pipeline.evaluate import _lower_bounds
+
+    cfg = make_config(knowledge="oracle")
+    lays = make_layouts(cfg.scene, 3, 7, n_users=4)
+    job = SimpleNamespace(env_kwargs={"truth": "world", "n_users": 4})
+    scenes = {"original": cfg.scene}
+    some = _lower_bounds([job], {"original": lays}, scenes, None, 2)["original"]
+    every = _lower_bounds([job], {"original": lays}, scenes, None, 0)["original"]
+    for lay in lays[:2]:
+        tb = tour_bound(make_config(knowledge="oracle", n_users=4), lay.true_m)
+        assert some[lay.seed] == every[lay.seed] == (tb.per_user.time_s, tb.time_s)
+    assert np.isnan(some[lays[2].seed]).all() and np.isfinite(every[lays[2].seed]).all()

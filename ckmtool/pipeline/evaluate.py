@@ -294,9 +294,12 @@ def _world_layouts(base, params, scene, jobs) -> tuple[dict[str, list[Layout]], 
     return layouts, scenes
 
 
-def _lower_bounds(jobs, layouts, scenes, progress) -> dict[str, dict[int, tuple[float, float]]]:
+def _lower_bounds(
+    jobs, layouts, scenes, progress, limit: int = 0
+) -> dict[str, dict[int, tuple[float, float]]]:
     """Per world, the flight-time lower bounds ``(per-user, tour)`` of each layout
-    (:func:`ckmtool.bounds.tour_bound`, which gives both; the first job's mission settings). [s]"""
+    (:func:`ckmtool.bounds.tour_bound`, which gives both; the first job's mission settings), of the
+    first ``limit`` layouts only when ``limit`` > 0 (NaN for the others). [s]"""
     from ckmtool.bounds import tour_bound
     from ckmtool.env.core import make_config
 
@@ -304,12 +307,14 @@ def _lower_bounds(jobs, layouts, scenes, progress) -> dict[str, dict[int, tuple[
     if jobs[0].env_kwargs["truth"] != "world":  # a bound of the world model only
         nan = (float("nan"), float("nan"))
         return {world: {lay.seed: nan for lay in lays} for world, lays in layouts.items()}
+    nan = (float("nan"), float("nan"))
     for world, lays in layouts.items():
         settings = {k: v for k, v in jobs[0].env_kwargs.items() if k in BOUND_KEYS}
         cfg = make_config(knowledge="oracle", **settings, scene=scenes[world])
-        with one_bar(progress, f"lower bounds ({world} city)", len(lays)) as update:
-            bounds[world] = {}
-            for i, lay in enumerate(lays):
+        bounded = lays[:limit] if limit else lays
+        bounds[world] = {lay.seed: nan for lay in lays}
+        with one_bar(progress, f"lower bounds ({world} city)", len(bounded)) as update:
+            for i, lay in enumerate(bounded):
                 tb = tour_bound(cfg, lay.true_m)
                 bounds[world][lay.seed] = (tb.per_user.time_s, tb.time_s)
                 update(i + 1)
@@ -491,7 +496,7 @@ def run(
     )
     check_memory(slots * TRAJECTORY_BYTES_PER_SLOT, what)
     layouts, scenes = _world_layouts(base, params, scene, jobs)
-    bounds = _lower_bounds(jobs, layouts, scenes, progress)
+    bounds = _lower_bounds(jobs, layouts, scenes, progress, params.bound_layouts)
     frames, trajectories = [], []
     for job in jobs:
         eps, traj = _fly(job, layout, layouts[job.world], bounds[job.world], params, progress)
