@@ -40,7 +40,7 @@ CASES = [
     ("params-section-not-mapping", "a section that is a number (`gen_data: 5`)", "`error: gen_data: expected a mapping of keys, got 5`, exit 2"),
     ("params-hidden-by-profile", "a bad top-level value that the selected profile overrides", "refused before merging: `error: gen_data.n_uav_positions must be > 0, got -5`, exit 2"),
     ("params-bad-other-profile", "a bad value in a profile other than the one selected", "`error: profiles.fast: gen_data.n_uav_positions must be > 0, got 0`, exit 2"),
-    ("params-unknown-profile", "`--profile huge`", "`error: unknown profile 'huge'; defined: ['city', 'fast', 'small']`, exit 2"),
+    ("params-unknown-profile", "`--profile huge`", "`error: unknown profile 'huge'; defined: ['city', 'fast', 'one-seed', 'sionna', 'small']`, exit 2"),
     ("set-unknown-key", "`--set gen_data.nope=1`", "`error: --set gen_data.nope: unknown key for this stage (...)`, exit 2"),
     ("set-not-key-value", "`--set gen_data.n_uav_positions` (no `=`)", "`error: --set '...': write SECTION.KEY=VALUE`, exit 2"),
     ("altitude-inverted", "`base.scenario.altitude_m: [700, 300]`", "`error: base.scenario: altitude_m: H_min must be < H_max, got [700.0, 300.0]`, exit 2"),
@@ -204,7 +204,7 @@ def _(world):
 def _(world):
     expect_error(
         _gen(world, world.params, "--profile", "huge"),
-        "unknown profile 'huge'; defined: ['city', 'fast', 'small']",
+        "unknown profile 'huge'; defined: ['city', 'fast', 'one-seed', 'sionna', 'small']",
     )
 
 
