@@ -174,7 +174,8 @@ def _(world):
     evaluate = text("evaluate")
     assert "[default: ('' from params.yaml; --profile fast: 1,2, small: 1)]" in evaluate  # --policy-seeds
     assert (
-        "Choices: city, fast, one-seed, sionna, small (the profiles of params.yaml; several join with +" in evaluate
+        "Choices: city, fast, one-seed, sionna, small (the profiles of params.yaml; several join with +"
+        in evaluate
     )  # --profile
     train_ckm, train_policy = text("train-ckm"), text("train-policy")
     assert "[1]" not in train_ckm and "[1]" not in train_policy  # --lr, --learning-rate
