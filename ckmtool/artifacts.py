@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import ctypes
 import errno
+import functools
 import hashlib
 import json
 import math
@@ -69,8 +70,11 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
+@functools.cache
 def git_commit() -> str | None:
-    """Commit of the ckmtool source tree, if it is a git checkout (else None)."""
+    """Commit of the ckmtool source tree when this process first asks, if it is a git checkout
+    (else None). A stage asks at its start (:func:`stages.common.report_errors`), so that a commit
+    made while it runs is not recorded as the code that ran."""
     here = Path(__file__).resolve().parent
     try:
         out = subprocess.run(

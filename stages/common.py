@@ -265,8 +265,9 @@ def report_errors(func):
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
-        from ckmtool.artifacts import record_created
+        from ckmtool.artifacts import git_commit, record_created
 
+        git_commit()  # the commit of the code that runs, before the stage starts (kept for the process)
         with record_created() as created:
             try:
                 return func(*args, **kwargs)

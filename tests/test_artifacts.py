@@ -234,3 +234,23 @@ def test_seal_and_linked_files(tmp_path):
     (tmp_path / "g").symlink_to(tmp_path / "f")
     with pytest.raises(ArtifactError, match=f"^w: g is a symbolic link [(]to {tmp_path / 'f'}[)]"):
         refuse_linked_files(tmp_path, where="w")
+
+
+def test_the_commit_is_the_one_of_the_first_ask(monkeypatch):
+    """A stage pins the commit at its start: a later ask (a table written after a commit was made
+    meanwhile) gets the same answer, even when git would now say otherwise."""
+    import subprocess
+
+    from ckmtool import artifacts
+
+    artifacts.git_commit.cache_clear()
+    first = artifacts.git_commit()
+
+    def moved(*args, **kwargs):
+        return subprocess.CompletedProcess(args, 0, stdout="f" * 40 + "\n", stderr="")
+
+    monkeypatch.setattr(subprocess, "run", moved)
+    assert artifacts.git_commit() == first
+    artifacts.git_commit.cache_clear()
+    assert artifacts.git_commit() == "f" * 40
+    artifacts.git_commit.cache_clear()
