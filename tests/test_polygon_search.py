@@ -70,14 +70,14 @@ def _edge_powers(scene, uav, gu, rows, exhaustive, rtol):
     lows = np.where((gu[rows, 2] <= uav[rows, 2])[:, None], gu[rows], uav[rows])
     lows, slots = np.unique(lows, axis=0, return_inverse=True)
     arrays = _polygon_edges.horizon_arrays(len(lows), len(model.polygons))
-    verts = model.verts.astype(float)
+    verts = model.verts64
     index = model.polygon_index
     _polygon_edges.horizons(lows, np.arange(len(lows)), verts, model.offsets, model.polygons, *index, *arrays)
     return _polygon_edges.edge_power(
         uav,
         gu,
         rows,
-        model.verts.astype(float),
+        model.verts64,
         model.offsets,
         model.polygons,
         *model.polygon_index,

@@ -79,12 +79,13 @@ class _Model:
         )
         polys = [np.asarray(scene.footprints[j], dtype=np.float32) for j in order]
         self.verts = np.ascontiguousarray(np.concatenate(polys) if polys else np.zeros((0, 2)), np.float32)
+        self.verts64 = self.verts.astype(float)  # the same vertices for the float64 ray loops
         self.offsets = np.concatenate([[0], np.cumsum([len(p) for p in polys])]).astype(np.int64)
         self.polygons = np.ascontiguousarray(scene.extents[order], np.float32)
         pl = scene.plants[np.argsort(-scene.plants[:, 4], kind="stable")]
         self.plants_flat = np.ascontiguousarray(pl, np.float32)
         self.polygon_index = polygon_grid(self.polygons[:, :4].astype(float))
-        self.walls = _polygon_direct.wall_table(self.verts.astype(float), self.offsets, self.polygons)
+        self.walls = _polygon_direct.wall_table(self.verts64, self.offsets, self.polygons)
         self.wall_start = np.searchsorted(self.walls[8], np.arange(len(order) + 1) - 0.5).astype(np.int64)
         self.height_tiers = tiered_grid(self.polygons[:, :4].astype(float))
         self.buildings = None
@@ -99,7 +100,7 @@ class _Model:
                 _polygon_edges.horizons(
                     lows,
                     slots,
-                    self.verts.astype(float),
+                    self.verts64,
                     self.offsets,
                     self.polygons,
                     *self.polygon_index,
@@ -108,7 +109,7 @@ class _Model:
                     n_kept,
                 )
 
-            self._horizons = _polygon_edges.HorizonCache(lookup)
+            self._horizons = _polygon_edges.HorizonCache(lookup, len(self.polygons))
         return self._horizons
 
     def footprint_grid(self):
@@ -368,15 +369,13 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
     if model.polygons is not None:
         from ckmtool.channel import _polygon_direct
 
-        verts64 = model.verts.astype(float)
-
         def search(sl):
             pair, d_r, sin_psi, which = _polygon_direct.wall_rays(
                 uav[sl],
                 gu[sl],
                 model.walls,
                 model.wall_start,
-                verts64,
+                model.verts64,
                 model.offsets,
                 model.polygons,
                 *model.polygon_index,
@@ -446,7 +445,6 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
         return np.concatenate(_map_slices(search, len(rows), model.params, 256))
     from ckmtool.channel import _polygon_edges
 
-    verts64 = model.verts.astype(float)
     exhaustive = _EXHAUSTIVE or len(model.polygons) < UTD_PRUNE_MIN_BUILDINGS
     # pairs that share their lower end share its horizon (exact: a pair's power does not depend on
     # the others): searched in the order of the lower ends, put back in the callers' order
@@ -460,14 +458,14 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
         _map_slices(fn, n, model.params, 64)
 
     with horizons.lock:
-        for chunk, hidx in horizons.chunks(low[order], exhaustive, len(model.polygons), workers_map):
+        for chunk, hidx in horizons.chunks(low[order], exhaustive, workers_map):
 
             def search(sl, chunk=chunk, hidx=hidx):
                 return _polygon_edges.edge_power(
                     uav,
                     gu,
                     by_low[chunk][sl],
-                    verts64,
+                    model.verts64,
                     model.offsets,
                     model.polygons,
                     *model.polygon_index,

@@ -506,17 +506,17 @@ class HorizonCache:
     capacity = 1024
     """Horizons kept (about 12 kB each, plus 4 bytes per building)."""
 
-    def __init__(self, lookup):
+    def __init__(self, lookup, n_buildings: int):
         self._lookup = lookup  # (lows, slots, slopes, kept_all, n_kept) -> None: fills the slots
         self._index: dict[bytes, int] = {}
-        self._nb = 0
+        self._nb = n_buildings
         self.arrays = self._allocate(1)
         self.lock = threading.RLock()
 
     def _allocate(self, n: int):
         return horizon_arrays(n, self._nb)
 
-    def chunks(self, lows: np.ndarray, exhaustive: bool, n_buildings: int, workers_map):
+    def chunks(self, lows: np.ndarray, exhaustive: bool, workers_map):
         """``(rows, hidx)`` over runs of the sorted lower ends ``lows [n, 3]``: a slice of the rows and
         each row's horizon slot, every slot filled (``workers_map(fn, n)`` runs ``fn`` over slices of
         ``range(n)``, :func:`ckmtool.channel._kernel._map_slices`). ``exhaustive``: one run, no horizons."""
@@ -524,9 +524,6 @@ class HorizonCache:
         if exhaustive or n == 0:
             yield slice(0, n), np.zeros(n, np.int64)
             return
-        if self._nb != n_buildings:
-            self._nb, self._index = n_buildings, {}
-            self.arrays = self._allocate(1)
         new = np.ones(n, bool)
         new[1:] = np.any(lows[1:] != lows[:-1], axis=1)
         group = np.cumsum(new) - 1
