@@ -73,6 +73,7 @@ train_ckm:
     cep_m: 5.0                           # the paper trains with CEP = 5 m [m]
     convention: paper
     noisy_fraction: 0.5                  # the paper's "half of the input samples"
+    cep_max_m: 25.0                      # field.error_input cep: noisy rows' CEP uniform in (0, 25] m [m]
     epochs: 60
     batch_size: 1024
     lr: 1.0e-3
@@ -86,6 +87,8 @@ train_ckm:
       grid_features: 4
       hidden: [128, 128]                 # MLP on the link and city features
       jitter_m: 3.0                      # training only: jitter of the grid position [m]
+      rays: true                         # + edge and wall rays of blocked links (ckmtool.ckm.rays)
+      error_input: cep                   # cep: the query's CEP is an input (flag: the paper's noise flag)
     architecture:                        # ckmtool.ckm.model.CkmArchitecture (arch: paper)
       width: 256
       n_blocks: 3

@@ -1,7 +1,8 @@
 """Throughput of the CKM: ``predict_gain_db`` rows/s per batch size, ``gain_interval`` and training.
 
-Both architectures (``paper``: residual MLP; ``field``: city features + learned grids) in the same
-run; the field CKM's rows/s include its city-feature computation. Prints one JSON object per line
+Both architectures (``paper``: residual MLP; ``field``: city and ray features + learned grids,
+and ``field-city-only``: without the ray features and with the paper's noise flag) in the same run;
+the field CKM's rows/s include its feature computation. Prints one JSON object per line
 (``arch`` names the architecture). Uses a random city (``Scene.random``), untrained CKMs of the
 default size and synthetic labels (FSPL), so it needs no artifacts::
 
@@ -80,7 +81,12 @@ def main() -> None:
         "cpu_count": os.cpu_count(),
     }
     ctx = QueryContext(scene=scene, cep_m=5.0)  # reported positions (noise flag of a robust map)
-    archs = {"paper": CkmArchitecture(), "field": FieldArchitecture()}
+    archs = {
+        "paper": CkmArchitecture(),
+        "field": FieldArchitecture(),
+        # the field map before the ray features and the CEP input, for the ratio in one run
+        "field-city-only": FieldArchitecture(rays=False, error_input="flag"),
+    }
     for arch_name, arch in archs.items():  # default architectures, untrained
         ckm = Ckm(arch, kind="robust", scene_sizes_m=[scene.size_m], frequency_hz=FREQUENCY_HZ)
         params = sum(p.numel() for p in ckm.model.parameters())

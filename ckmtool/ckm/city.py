@@ -431,3 +431,25 @@ def city_features(geometry: CityGeometry, uav_m, gu_m, *, wavelength_m: float) -
                 depth[sl] = _foliage_m(plinks.take(sl), plants[:k]) if k else 0.0
             out[porder, 4] = depth
     return out
+
+
+def segments_clear(geometry: CityGeometry, p_m, q_m) -> np.ndarray:
+    """Whether each segment ``p -> q`` misses every building: the ``los`` column of
+    :func:`city_features` alone (a box scene skips the edge geometry). [bool, n]"""
+    p = np.asarray(p_m, dtype=np.float64).reshape(-1, 3)
+    q = np.asarray(q_m, dtype=np.float64).reshape(-1, 3)
+    if geometry.vertices is not None or len(p) == 0:
+        return city_features(geometry, p, q, wavelength_m=1.0)[:, 0] > 0.5
+    up = (q[:, 2] >= p[:, 2])[:, None]
+    lo, hi = np.where(up, p, q), np.where(up, q, p)
+    links = _Links(lo, hi, 1e-12)  # a vanishing Fresnel margin: only what the segment touches
+    b = geometry.buildings
+    counts = len(b) - np.searchsorted(b[::-1, 4], links.az - links.margin, side="right")
+    pi, bi = _candidates(links, lo, hi, b, counts)
+    clear = np.ones(len(p), dtype=bool)
+    if len(pi):
+        sub = links.take(pi)
+        t_in, t_out = _crossing(sub, *(b[bi, i] for i in range(4)))
+        t3 = np.minimum(t_out, (b[bi, 4] - sub.az) * sub.iz)
+        clear[pi[t3 - t_in > 0]] = False
+    return clear

@@ -44,7 +44,9 @@ from ckmtool.artifacts import ArtifactError
 from ckmtool.ckm.architecture import MAX_EXTENT_M, WIDE_LABEL_MEAN_DB, ArchitectureDefaults, check_limits
 from ckmtool.ckm.city import CLEARANCE_CLIP_M, FEATURES, CityGeometry, city_features
 from ckmtool.ckm.features import position_features
+from ckmtool.ckm.rays import RAY_FEATURES, RayGeometry, ray_features
 from ckmtool.errors import UserError
+from ckmtool.positioning import error_sigma_m
 from ckmtool.scene import DEFAULT_SIZE_M
 from ckmtool.units import free_space_path_loss_db, wavelength_m
 
@@ -61,12 +63,22 @@ LINK_FEATURES = (
     "uav_height",
     *FEATURES,
 )
-"""The MLP's inputs, after the grid position (columns 2 ..)."""
+"""The MLP's inputs, after the grid position (columns 2 ..); ``rays: true`` appends :data:`RAY_FEATURES`."""
+ERROR_INPUTS = ("flag", "cep")
+"""What the map's first link input says about the reported position's error: ``flag`` (the paper's
+noise flag: 1 for a noisy fix of a robust map) or ``cep`` (its scale,
+:meth:`FieldArchitecture.error_value`)."""
+SIGMA_INPUT_SCALE_M = 10.0
+"""``error_input: cep``: the input is the error's per-axis sigma over this (order one over a sweep). [m]"""
+_RAY_SCALE = np.array([0.05, 0.1, 0.1, 1.0, 1.0, 1.0, 1.0, 0.05, 0.1, 1.0], dtype=np.float32)
+"""Scale of the ray features (RAY_FEATURES order) to order one: dB / 20, counts / 10, v / 10."""
 _CITY_SCALE = np.array(
     [1.0, 0.25, 0.01, 1.0 / CLEARANCE_CLIP_M, 0.05, 0.1, 0.05, 0.1, 0.05, 0.1, 0.05], dtype=np.float32
 )
 """Scale of the city features (FEATURES order) to order one: counts / 4, metres / 100, v / 10, J / 20 dB."""
 _MIN_DISTANCE_M = 1.0
+MAX_QUADRATURE = 7
+"""Most Gauss-Hermite nodes per axis of ``field_quadrature``."""
 MIN_GRID_CELL_M = 0.01
 """Smallest grid cell of a ``field`` CKM. [m]"""
 
@@ -107,6 +119,18 @@ class FieldArchitecture(ArchitectureDefaults):
     """Widths of the MLP's hidden ReLU layers."""
     jitter_m: float = 3.0
     """Training only: Gaussian jitter (per horizontal axis) of the position the grids see; 0 = off. [m]"""
+    rays: bool = True
+    """Append the propagation-geometry features of blocked links (:mod:`ckmtool.ckm.rays`)."""
+    error_input: str = "cep"
+    """``cep``: a robust map takes the query's error scale as an input, is trained over a range of
+    CEPs (``train_ckm.model.cep_max_m``) and averages its field over the position error; ``flag``:
+    the paper's binary noise flag, trained at one CEP."""
+    field_quadrature: int = 3
+    """``error_input: cep``: nodes per axis of the Gauss-Hermite rule of the field's average over the
+    position error."""
+
+    LEGACY = {"rays": False, "error_input": "flag", "field_quadrature": 3}
+    """Values of the fields a ``ckm.json`` written before they existed does not hold."""
 
     def __post_init__(self):
         if not self.grid_cells_m:
@@ -124,6 +148,38 @@ class FieldArchitecture(ArchitectureDefaults):
             or not self.jitter_m >= 0
         ):
             raise UserError(f"field.jitter_m must be >= 0, got {self.jitter_m!r}")
+        if not isinstance(self.rays, bool):
+            raise UserError(f"field.rays must be true or false, got {self.rays!r}")
+        if self.error_input not in ERROR_INPUTS:
+            raise UserError(
+                f"field.error_input must be one of {', '.join(ERROR_INPUTS)}, got {self.error_input!r}"
+            )
+        _check_int("field.field_quadrature", self.field_quadrature, 1)
+        if self.field_quadrature > MAX_QUADRATURE:
+            raise UserError(
+                f"field.field_quadrature must be at most {MAX_QUADRATURE}, got {self.field_quadrature}"
+            )
+
+    @classmethod
+    def from_json(cls, d: dict) -> FieldArchitecture:
+        """The architecture of a ``ckm.json`` entry; fields it lacks take their :attr:`LEGACY` values."""
+        return super().from_json({**cls.LEGACY, **d})
+
+    @property
+    def link_features(self) -> tuple[str, ...]:
+        """Names of the MLP's inputs (columns 2 ..): :data:`LINK_FEATURES`, then the ray features."""
+        return (*LINK_FEATURES, *RAY_FEATURES) if self.rays else LINK_FEATURES
+
+    def error_value(self, kind: str, cep_m: float, convention: str) -> float:
+        """The first link input of a query at ``cep_m`` (0: exact) under ``convention``: the noise
+        flag, or, for a robust map with ``error_input: cep``, the error's per-axis sigma
+        (:func:`ckmtool.positioning.error_sigma_m`) over :data:`SIGMA_INPUT_SCALE_M`; a plain map
+        always gets 0."""
+        if kind != "robust" or not cep_m > 0:
+            return 0.0
+        if self.error_input == "flag":
+            return 1.0
+        return error_sigma_m(float(cep_m), convention) / SIGMA_INPUT_SCALE_M
 
     # -------------------------------------------------------------- the architecture protocol
     def build(self, size_m=None) -> FieldNet:
@@ -134,20 +190,22 @@ class FieldArchitecture(ArchitectureDefaults):
         """
         return FieldNet(self, DEFAULT_SIZE_M if size_m is None else size_m)
 
-    def scene_inputs(self, scene) -> CityGeometry:
-        """What the rows of ``scene`` need: its boxes, prepared once."""
-        return CityGeometry.from_scene(scene)
+    def scene_inputs(self, scene):
+        """What the rows of ``scene`` need: its buildings prepared once (and their edges and walls)."""
+        city = CityGeometry.from_scene(scene)
+        return RayGeometry.from_scene(scene, city) if self.rays else city
 
     @staticmethod
     def stack(scene_inputs) -> None:
         """The per-scene tensor the network sees: none (the city enters through the row features)."""
         return None
 
-    def row_inputs(self, uav_m, gu_m, flag, scene, prepared: CityGeometry, frequency_hz: float):
-        """Network inputs ``[n, 2 + len(LINK_FEATURES)]`` (float32) and the free-space term ``[n]`` (dB).
+    def row_inputs(self, uav_m, gu_m, flag, scene, prepared, frequency_hz: float):
+        """Network inputs ``[n, 2 + len(link_features)]`` (float32) and the free-space term ``[n]`` (dB).
 
-        Columns 0-1 are the user's (x, y) in metres (the grid input), then :data:`LINK_FEATURES`.
-        The free-space term is ``-FSPL(max(d, 1 m))`` at ``frequency_hz``.
+        Columns 0-1 are the user's (x, y) in metres (the grid input), then :attr:`link_features`;
+        ``flag`` is the first of them (:meth:`error_value`). The free-space term is
+        ``-FSPL(max(d, 1 m))`` at ``frequency_hz``.
         """
         if frequency_hz is None or not frequency_hz > 0:
             raise UserError(f"a field CKM needs the carrier frequency (> 0 Hz), got {frequency_hz!r}")
@@ -158,7 +216,7 @@ class FieldArchitecture(ArchitectureDefaults):
         delta = uav - gu
         dh = np.hypot(delta[:, 0], delta[:, 1])
         safe = dh > 1e-6
-        out = np.empty((n, 2 + len(LINK_FEATURES)), dtype=np.float32)
+        out = np.empty((n, 2 + len(self.link_features)), dtype=np.float32)
         out[:, 0:2] = gu[:, 0:2]
         out[:, 2] = pos[:, 6]  # flag
         out[:, 3:6] = pos[:, 7:10]  # log-distance, horizontal distance, sine of elevation
@@ -166,8 +224,15 @@ class FieldArchitecture(ArchitectureDefaults):
         out[:, 7] = np.where(safe, delta[:, 0] / np.where(safe, dh, 1.0), 1.0)
         out[:, 8] = pos[:, 5]  # GU height / Lz
         out[:, 9] = pos[:, 2]  # UAV height / Lz
-        city = city_features(prepared, uav, gu, wavelength_m=wavelength_m(frequency_hz))
-        out[:, 10:] = city * _CITY_SCALE
+        lam = wavelength_m(frequency_hz)
+        city_geometry = prepared.city if self.rays else prepared
+        city = city_features(city_geometry, uav, gu, wavelength_m=lam)
+        k = 10 + len(FEATURES)
+        out[:, 10:k] = city * _CITY_SCALE
+        if self.rays:
+            up = (uav[:, 2] >= gu[:, 2])[:, None]
+            lo, hi = np.where(up, gu, uav), np.where(up, uav, gu)
+            out[:, k:] = ray_features(prepared, lo, hi, city[:, 0] < 0.5, wavelength_m=lam) * _RAY_SCALE
         d = np.maximum(np.sqrt(np.einsum("ij,ij->i", delta, delta)), _MIN_DISTANCE_M)
         return out, -free_space_path_loss_db(d, frequency_hz)
 
@@ -181,7 +246,8 @@ class FieldArchitecture(ArchitectureDefaults):
         """The ``features`` entry of ``ckm.json``: grid input, link features, free-space term."""
         return {
             "grid": "user (x, y) [m], bilinear in learned grids of cells grid_cells_m",
-            "link": list(LINK_FEATURES),
+            "link": list(self.link_features),
+            "error_input": self.error_input,
             "base": "-FSPL(max(d, 1 m)) at frequency_hz (Friis)",
         }
 
@@ -225,8 +291,24 @@ class FieldNet(nn.Module):
         self.register_buffer(
             "_scale", torch.tensor([[2.0 / ex, 2.0 / ey] for ex, ey in extents]), persistent=False
         )
-        self.field_head = nn.Linear(2 * self.n_levels * self.n_features, 1)
-        layers, width = [], len(LINK_FEATURES)
+        self.average = arch.error_input == "cep"
+        if self.average:
+            # Gauss-Hermite nodes and weights of N(0, 1) per axis, as a 2-D product rule
+            t, w = np.polynomial.hermite.hermgauss(arch.field_quadrature)
+            tx, ty = np.meshgrid(t * math.sqrt(2.0), t * math.sqrt(2.0), indexing="ij")
+            self.register_buffer(
+                "_nodes",
+                torch.tensor(np.column_stack([tx.ravel(), ty.ravel()]), dtype=torch.float32),
+                persistent=False,
+            )
+            self.register_buffer(
+                "_weights",
+                torch.tensor(np.outer(w, w).ravel() / math.pi, dtype=torch.float32),
+                persistent=False,
+            )
+        width = self.n_levels * self.n_features
+        self.field_head = nn.Linear(width if self.average else 2 * width, 1)
+        layers, width = [], len(arch.link_features)
         for h in arch.hidden:
             layers += [nn.Linear(width, h), nn.ReLU()]
             width = h
@@ -257,10 +339,26 @@ class FieldNet(nn.Module):
         """Standardised residual ``[n]`` from the row inputs ``[n, 2 + len(LINK_FEATURES)]``."""
         link = x[:, 2:]
         res, gate = self.mlp(link).unbind(dim=1)
-        g = self._grid_values(x[:, :2])
-        flag = link[:, :1]
-        field = self.field_head(torch.cat([g, flag * g], dim=1)).squeeze(1)
+        xy = x[:, :2]
+        if self.average:
+            field = self.field_head(self._average_values(xy, link[:, 0] * SIGMA_INPUT_SCALE_M)).squeeze(1)
+        else:
+            g = self._grid_values(xy)
+            flag = link[:, :1]
+            field = self.field_head(torch.cat([g, flag * g], dim=1)).squeeze(1)
         return res + 2.0 * torch.sigmoid(gate) * field
+
+    def _average_values(self, xy: torch.Tensor, sigma_m: torch.Tensor) -> torch.Tensor:
+        """Grid values ``[n, L * F]`` averaged over ``xy + N(0, sigma^2 I)`` (Gauss-Hermite product
+        rule); rows with ``sigma = 0`` read the grids at ``xy`` itself."""
+        g = self._grid_values(xy)
+        noisy = torch.nonzero(sigma_m > 0).squeeze(1)
+        if len(noisy):
+            k = len(self._weights)
+            where = xy[noisy, None, :] + sigma_m[noisy, None, None] * self._nodes[None]
+            values = self._grid_values(where.reshape(-1, 2)).reshape(len(noisy), k, -1)
+            g = g.index_copy(0, noisy, torch.einsum("nkf,k->nf", values, self._weights))
+        return g
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_rows(x)

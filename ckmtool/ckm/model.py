@@ -560,6 +560,13 @@ class Ckm:
         """Method name of the map (:class:`ckmtool.predictor.GainPredictor`): its kind."""
         return self.kind
 
+    def error_value(self, cep_m: float) -> float:
+        """The map's error input for positions of CEP ``cep_m`` (0: exact): the architecture's
+        ``error_value`` (a field map's CEP input), else the noise flag
+        (:func:`ckmtool.predictor.noise_flag`)."""
+        value = getattr(self.architecture, "error_value", None)
+        return noise_flag(self.kind, cep_m > 0) if value is None else value(self.kind, cep_m, self.convention)
+
     def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
         """Predicted channel gain for UAV-GU position pairs in ``ctx.scene``. [dB, n]
 
@@ -575,14 +582,14 @@ class Ckm:
             ``ctx.scene`` is the city (required); what the map needs of it (the paper encoding, or
             the field CKM's prepared boxes) is computed once and cached by ``scene_id``, and a scene
             the CKM cannot be trusted on raises ``ValueError`` (see :meth:`check_compatible`).
-            ``ctx.cep_m`` sets the noise flag (:func:`ckmtool.predictor.noise_flag`: 1 when
-            ``gu_m`` is a noisy fix and the map is robust; a ``plain`` CKM never saw flag 1 in
-            training and always gets 0).
+            ``ctx.cep_m`` sets the error input (:meth:`error_value`: a robust field map's CEP
+            input, or the noise flag, 1 when ``gu_m`` is a noisy fix and the map is robust; a
+            ``plain`` CKM never saw either in training and always gets 0).
         """
         scene = ctx.scene
         if scene is None:
             raise UserError("Ckm.predict_gain_db needs the city: pass ctx=QueryContext(scene=...)")
-        flag = noise_flag(self.kind, ctx.noisy)
+        flag = self.error_value(ctx.cep_m)
         prepared, stack = self._scene_inputs(scene)
         x, base_db = self.architecture.row_inputs(uav_m, gu_m, flag, scene, prepared, self.frequency_hz)
         x = torch.from_numpy(x)

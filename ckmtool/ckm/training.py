@@ -40,6 +40,10 @@ from ckmtool.positioning import CONVENTIONS, report_positions
 from ckmtool.predictor import noise_flag
 from ckmtool.schemas import GU_COLUMNS, LOG_COLUMNS, LOG_TIMING, UAV_COLUMNS
 
+CEP_STEP_M = 0.5
+"""Step of the training CEPs of a map with a CEP input (rows of one CEP are noised together). [m]"""
+MAX_TRAIN_CEP_M = 1000.0
+"""Largest ``cep_max_m``. [m]"""
 REQUIRED_COLUMNS = (*UAV_COLUMNS, *GU_COLUMNS, "gain_db", "gu_id", "scene_id")
 EVAL_BATCH_ROWS = 8192
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -57,6 +61,9 @@ class CkmTrainConfig:
     """CEP convention: 'paper', 'circular' or 'spherical' (see ckmtool.positioning)."""
     noisy_fraction: float = 0.5
     """Share of each batch given noisy GU positions and flag 1 (robust only; the paper's half)."""
+    cep_max_m: float = 25.0
+    """Robust map with a CEP input (``field.error_input: cep``): each noisy row's CEP is drawn
+    uniformly in (0, cep_max_m] (in steps of :data:`CEP_STEP_M`), and the map is told it. [m]"""
     epochs: int = 60
     """Maximum number of passes over the training data."""
     batch_size: int = 1024
@@ -86,12 +93,14 @@ class CkmTrainConfig:
             raise UserError(f"kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
         if self.convention not in CONVENTIONS:
             raise UserError(f"convention must be one of {', '.join(CONVENTIONS)}, got {self.convention!r}")
-        for name in ("cep_m", "noisy_fraction", "lr", "weight_decay", "lr_decay_factor"):
+        for name in ("cep_m", "cep_max_m", "noisy_fraction", "lr", "weight_decay", "lr_decay_factor"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise UserError(f"{name} must be a finite number, got {value!r}")
         if self.cep_m < 0:
             raise UserError(f"cep_m must be >= 0 m, got {self.cep_m}")
+        if not 0 < self.cep_max_m <= MAX_TRAIN_CEP_M:
+            raise UserError(f"cep_max_m must be in (0, {MAX_TRAIN_CEP_M:g}] m, got {self.cep_max_m}")
         if not 0 <= self.noisy_fraction <= 1:
             raise UserError(f"noisy_fraction must be in [0, 1], got {self.noisy_fraction}")
         if self.lr <= 0:
@@ -363,7 +372,14 @@ def train_ckm(
     val_rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     val_clean = val.inputs(val.gu_m, 0.0)
     val_gu_noisy = val.reported(np.arange(len(val)), config.cep_m, config.convention, val_rng)
-    val_noisy = val.inputs(val_gu_noisy, noise_flag(config.kind, noisy=True))
+    error_value = getattr(arch, "error_value", None)
+    cep_input = error_value is not None and getattr(arch, "error_input", None) == "cep"
+    noisy_value = (
+        error_value(config.kind, config.cep_m, config.convention)
+        if error_value is not None
+        else noise_flag(config.kind, noisy=True)
+    )
+    val_noisy = val.inputs(val_gu_noisy, noisy_value)
     del train_clean
 
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
@@ -401,9 +417,19 @@ def train_ckm(
         lr = optimiser.param_groups[0]["lr"]
         perm = rng.permutation(n)
         gu = train.gu_m[perm]
-        if noisy_mask.any():
+        flags = noisy_mask.astype(np.float64)
+        if noisy_mask.any() and cep_input:
+            # every noisy row its own CEP, uniform in (0, cep_max_m], and the map is told it
+            noisy = np.flatnonzero(noisy_mask)
+            steps = max(1, round(config.cep_max_m / CEP_STEP_M))
+            ceps = rng.integers(1, steps + 1, size=len(noisy)) * (config.cep_max_m / steps)
+            for cep in np.unique(ceps):
+                rows = noisy[ceps == cep]
+                gu[rows] = train.reported(perm[rows], float(cep), config.convention, rng)
+                flags[rows] = error_value(config.kind, float(cep), config.convention)
+        elif noisy_mask.any():
             gu[noisy_mask] = train.reported(perm[noisy_mask], config.cep_m, config.convention, rng)
-        x, base = train.inputs(gu, noisy_mask.astype(np.float64), perm)
+        x, base = train.inputs(gu, flags, perm)
         x = torch.from_numpy(arch.augment(x, rng))
         labels = torch.from_numpy(((train.gain_db[perm] - base - mean) / std).astype(np.float32))
         index, proj_input = train.index[perm], train.stack

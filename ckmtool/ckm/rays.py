@@ -1,0 +1,310 @@
+"""Propagation-geometry features of blocked links: the single-edge and the wall-reflected rays.
+
+The ``field`` CKM's city features (:mod:`ckmtool.ckm.city`) describe the straight segment between
+the two terminals. When a building blocks it, what reaches the user goes *round* something: over a
+roof edge, round a vertical corner, or off a wall. This module finds those rays from the scene's
+footprints alone, as a ray tracer would at first order, and gives the map their geometry; the map
+learns what each geometry costs from its labels. **Boundary:** like :mod:`ckmtool.ckm.city`, it
+never imports the world model (``ckmtool.channel``).
+
+For a link with lower end ``a``, higher end ``b``, ``d = |b - a|``, wavelength ``lambda``; every
+building is a prism of its counter-clockwise footprint ``v_0 .. v_{k-1}`` up to its roof ``h``:
+
+- **Edges.** Each footprint vertex is a vertical edge ``(v, 0) .. (v, h)``; each footprint side
+  ``v_i -> v_{i+1}`` is a roof edge at ``z = h``. The diffraction point on an edge's line is where
+  the path ``a -> P -> b`` is shortest (Keller's law): with ``tau`` the ends' coordinates along the
+  line and ``r`` their distances to it, ``tau_P = tau_a + (tau_b - tau_a) r_a / (r_a + r_b)``; the
+  ray exists when ``P`` lies on the edge and both legs ``a -> P`` and ``P -> b`` miss every
+  building (the point moved :data:`OFFSET_M` off the edge, outwards, for that test).
+- **Excess path and knife-edge power.** ``delta = |a - P| + |P - b| - d``, ``v = 2 sqrt(delta /
+  lambda)`` (the knife-edge ``v`` of an edge with that excess path, ITU-R P.526-15 section 4.1:
+  ``v^2 = 4 delta / lambda`` to first order), power ``10^(-J(v) / 10) (d / (s_1 + s_2))^2``
+  relative to free space at ``d``.
+- **Wedge angles** of the strongest edge ray: the angles of the two ends round the edge, measured
+  from its first face through the outside and divided by the exterior angle (in ``[0, 1]``), and the
+  exterior angle over ``pi`` (``n`` of the UTD wedge: 1.5 at a right-angled corner or a roof edge).
+  The knife edge ignores them; a wedge does not, and the map can learn how.
+- **Walls.** Each footprint side is a wall ``0 <= z <= h``. With the outward normal ``n``, both ends
+  in front of it (``du = n . (a - v_i) > 0``, ``dg = n . (b - v_i) > 0``) and the image ``b'`` of
+  ``b``, the specular point is ``a + (b' - a) du / (du + dg)``; the ray exists when that point lies
+  on the wall and both legs miss every building. Its length ``d_r = |b' - a|``, grazing angle
+  ``sin psi = (du + dg) / d_r``.
+
+Columns (:data:`RAY_FEATURES`), for blocked links (``los == 0``); a link with a clear straight
+segment gets the values of "no such ray" (it does not need one):
+
+=====================  ========================================================================  =====
+feature                definition                                                                unit
+=====================  ========================================================================  =====
+``edge_loss_db``       ``-10 log10`` of the summed knife-edge power of the edge rays, in         dB
+                       ``[0, EDGE_LOSS_CAP_DB]`` (the cap when there is none)
+``n_edge_rays``        number of edge rays                                                       1
+``edge_v``             ``v`` of the strongest edge ray (``V_MAX`` when there is none)            1
+``edge_phi_low``       angle of the lower end round the strongest ray's edge / exterior angle    1
+``edge_phi_high``      the same for the higher end                                               1
+``edge_wedge_n``       exterior angle / ``pi`` of that edge (0 when there is none)               1
+``edge_vertical``      1 when that edge is a vertical corner, 0 a roof edge (or none)            1
+``wall_gain_db``       ``10 log10 sum (d / d_r)^2`` over the wall rays, in ``[-WALL_FLOOR_DB,    dB
+                       0]`` (the floor when there is none)
+``n_wall_rays``        number of wall rays                                                       1
+``wall_sin_psi``       ``sin psi`` of the wall ray of the largest ``(d / d_r)^2`` (0: none)     1
+=====================  ========================================================================  =====
+
+Only edges and walls within :data:`SEARCH_RADIUS_M` of the link (``r_a + r_b <= d_h + radius``, an
+ellipse round the horizontal segment) and edge rays above :data:`MIN_EDGE_POWER` are considered,
+before the legs are tested. Vectorised over rows x vertices in chunks; the leg tests are the LoS
+test of :func:`ckmtool.ckm.city.segments_clear`, so boxes and polygons are handled alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ckmtool.ckm.city import CityGeometry, knife_edge_j_db, segments_clear
+
+RAY_FEATURES = (
+    "edge_loss_db",
+    "n_edge_rays",
+    "edge_v",
+    "edge_phi_low",
+    "edge_phi_high",
+    "edge_wedge_n",
+    "edge_vertical",
+    "wall_gain_db",
+    "n_wall_rays",
+    "wall_sin_psi",
+)
+"""Column names of :func:`ray_features`, in order."""
+EDGE_LOSS_CAP_DB = 60.0
+"""``edge_loss_db`` of a link without edge rays (and its upper clip). [dB]"""
+WALL_FLOOR_DB = 60.0
+"""``wall_gain_db`` of a link without wall rays is ``-WALL_FLOOR_DB`` (and its lower clip). [dB]"""
+V_MAX = 30.0
+"""Upper clip of ``edge_v``, and its value without an edge ray."""
+SEARCH_RADIUS_M = 200.0
+"""Edges and walls farther than this from the link (ellipse ``r_a + r_b <= d_h + radius``) are skipped. [m]"""
+MIN_EDGE_POWER = 1e-6
+"""Edge rays weaker than this (60 dB under free space, knife-edge estimate) are not leg-tested."""
+OFFSET_M = 0.05
+"""The diffraction or reflection point is moved this far off its building for the leg tests. [m]"""
+_CHUNK_ELEMENTS = 1 << 17  # rows x vertices per chunk
+NO_RAY = np.array([EDGE_LOSS_CAP_DB, 0, V_MAX, 0, 0, 0, 0, -WALL_FLOOR_DB, 0, 0], dtype=np.float32)
+"""The row of a link without any such ray (and of a link whose straight segment is clear)."""
+
+
+@dataclass(frozen=True)
+class RayGeometry:
+    """A scene's footprints as edges and walls (:meth:`from_scene`), with the LoS test's geometry."""
+
+    city: CityGeometry
+    """The scene prepared for the legs' LoS tests."""
+    vertex: np.ndarray
+    """``[V, 2]`` footprint vertices, counter-clockwise per building. [m]"""
+    top: np.ndarray
+    """``[V]`` roof height of each vertex's building. [m]"""
+    start: np.ndarray
+    """``[V, 2]`` the side ``vertex -> next vertex``: its start (= :attr:`vertex`). [m]"""
+    along: np.ndarray
+    """``[V, 2]`` unit vector along that side."""
+    length: np.ndarray
+    """``[V]`` its length. [m]"""
+    normal: np.ndarray
+    """``[V, 2]`` its outward unit normal."""
+    bisector: np.ndarray
+    """``[V, 2]`` outward unit bisector at each vertex (the leg tests' offset)."""
+    angle0: np.ndarray
+    """``[V]`` direction of the vertex's first face (towards the previous vertex). [rad]"""
+    exterior: np.ndarray
+    """``[V]`` exterior angle of the corner, from the first face through the outside to the second. [rad]"""
+
+    @classmethod
+    def from_scene(cls, scene, city: CityGeometry | None = None) -> RayGeometry:
+        """Edges and walls of ``scene``'s footprints (``city``: its prepared LoS geometry, if at hand)."""
+        verts, tops, nxt, prv, offset = [], [], [], [], 0
+        for poly, top in zip(scene.footprints, scene.tops_m, strict=True):
+            p = np.asarray(poly, dtype=np.float64).reshape(-1, 2)
+            k = len(p)
+            idx = np.arange(k) + offset
+            verts.append(p)
+            tops.append(np.full(k, float(top)))
+            nxt.append(np.roll(idx, -1))
+            prv.append(np.roll(idx, 1))
+            offset += k
+        if not verts:
+            z2, z1 = np.zeros((0, 2)), np.zeros(0)
+            return cls(city or CityGeometry.from_scene(scene), z2, z1, z2, z2, z1, z2, z2, z1, z1)
+        vertex = np.concatenate(verts)
+        nxt, prv = np.concatenate(nxt), np.concatenate(prv)
+        side = vertex[nxt] - vertex
+        length = np.maximum(np.hypot(side[:, 0], side[:, 1]), 1e-9)
+        along = side / length[:, None]
+        normal = np.column_stack([along[:, 1], -along[:, 0]])  # right of a CCW side: outwards
+        bis = normal + normal[prv]
+        bis /= np.maximum(np.hypot(bis[:, 0], bis[:, 1]), 1e-9)[:, None]
+        back = vertex[prv] - vertex
+        angle0 = np.arctan2(back[:, 1], back[:, 0])
+        exterior = np.mod(np.arctan2(side[:, 1], side[:, 0]) - angle0, 2 * np.pi)
+        return cls(
+            city or CityGeometry.from_scene(scene),
+            vertex,
+            np.concatenate(tops),
+            vertex,
+            along,
+            length,
+            normal,
+            bis,
+            angle0,
+            exterior,
+        )
+
+
+def _clear(geometry: RayGeometry, p: np.ndarray, q: np.ndarray, lam: float) -> np.ndarray:
+    """Whether each segment ``p -> q`` misses every building (the ``los`` feature). [bool, n]"""
+    return segments_clear(geometry.city, p, q)
+
+
+def _edge_candidates(g: RayGeometry, a, b, d, dh, lam):
+    """Edge rays of rows ``a, b`` before the leg tests: ``(row, point, power, v, phi_a, phi_b, n, vertical)``."""
+    # vertical edges
+    ra = np.hypot(a[:, None, 0] - g.vertex[None, :, 0], a[:, None, 1] - g.vertex[None, :, 1])
+    rb = np.hypot(b[:, None, 0] - g.vertex[None, :, 0], b[:, None, 1] - g.vertex[None, :, 1])
+    near = (ra + rb) <= dh[:, None] + SEARCH_RADIUS_M
+    zp = a[:, None, 2] + (b[:, None, 2] - a[:, None, 2]) * ra / np.maximum(ra + rb, 1e-9)
+    i, k = np.nonzero(near & (zp >= 0.0) & (zp <= g.top[None, :]))
+    point_v = np.column_stack([g.vertex[k] + OFFSET_M * g.bisector[k], zp[i, k]])
+
+    def corner_angle(x):
+        ang = np.arctan2(x[:, 1] - g.vertex[k, 1], x[:, 0] - g.vertex[k, 0]) - g.angle0[k]
+        return np.mod(ang, 2 * np.pi) / np.maximum(g.exterior[k], 1e-9)
+
+    phi_a_v, phi_b_v, n_v = corner_angle(a[i]), corner_angle(b[i]), g.exterior[k] / np.pi
+
+    # roof edges: the side vertex -> next at z = top
+    rel_a, rel_b = a[:, None, :2] - g.start[None], b[:, None, :2] - g.start[None]
+    tau_a = np.einsum("nvk,vk->nv", rel_a, g.along)
+    tau_b = np.einsum("nvk,vk->nv", rel_b, g.along)
+    off_a, off_b = np.einsum("nvk,vk->nv", rel_a, g.normal), np.einsum("nvk,vk->nv", rel_b, g.normal)
+    za, zb = a[:, None, 2] - g.top[None], b[:, None, 2] - g.top[None]
+    r_a, r_b = np.hypot(off_a, za), np.hypot(off_b, zb)
+    tau = tau_a + (tau_b - tau_a) * r_a / np.maximum(r_a + r_b, 1e-9)
+    ok = near & (tau >= 0.0) & (tau <= g.length[None]) & (za < 0.0)
+    i2, k2 = np.nonzero(ok)
+    point_r = np.column_stack(
+        [g.start[k2] + tau[i2, k2, None] * g.along[k2] + OFFSET_M * g.normal[k2], g.top[k2] + OFFSET_M]
+    )
+
+    def roof_angle(off, z):
+        # in the plane across the edge: from the roof face (inwards) over the top, outwards, down the wall
+        return np.mod(np.pi - np.arctan2(z, off), 2 * np.pi) / (1.5 * np.pi)
+
+    phi_a_r, phi_b_r = roof_angle(off_a[i2, k2], za[i2, k2]), roof_angle(off_b[i2, k2], zb[i2, k2])
+
+    rows = np.concatenate([i, i2])
+    point = np.concatenate([point_v, point_r])
+    s = np.linalg.norm(point - a[rows], axis=1) + np.linalg.norm(b[rows] - point, axis=1)
+    v = 2.0 * np.sqrt(np.maximum(s - d[rows], 0.0) / lam)
+    power = 10.0 ** (-knife_edge_j_db(v) / 10.0) * (d[rows] / s) ** 2
+    phi_a = np.concatenate([phi_a_v, phi_a_r])
+    phi_b = np.concatenate([phi_b_v, phi_b_r])
+    wedge = np.concatenate([n_v, np.full(len(i2), 1.5)])
+    vertical = np.concatenate([np.ones(len(i)), np.zeros(len(i2))])
+    keep = power > MIN_EDGE_POWER
+    return tuple(x[keep] for x in (rows, point, power, v, phi_a, phi_b, wedge, vertical))
+
+
+def _wall_candidates(g: RayGeometry, a, b, dh):
+    """Wall rays of rows ``a, b`` before the leg tests: ``(row, point, d_r, sin_psi)``."""
+    rel_a, rel_b = a[:, None, :2] - g.start[None], b[:, None, :2] - g.start[None]
+    du = np.einsum("nvk,vk->nv", rel_a, g.normal)
+    dg = np.einsum("nvk,vk->nv", rel_b, g.normal)
+    ok = (du > 0.0) & (dg > 0.0)
+    frac = du / np.where(ok, du + dg, 1.0)
+    image = b[:, None, :2] - 2.0 * dg[..., None] * g.normal[None]
+    spec = a[:, None, :2] + (image - a[:, None, :2]) * frac[..., None]
+    zs = a[:, None, 2] + (b[:, None, 2] - a[:, None, 2]) * frac
+    ts = np.einsum("nvk,vk->nv", spec - g.start[None], g.along)
+    ok &= (ts >= 0.0) & (ts <= g.length[None]) & (zs >= 0.0) & (zs <= g.top[None])
+    i, k = np.nonzero(ok)
+    point = np.column_stack([spec[i, k] + OFFSET_M * g.normal[k], zs[i, k]])
+    horiz = image[i, k] - a[i, :2]
+    d_r = np.sqrt(horiz[:, 0] ** 2 + horiz[:, 1] ** 2 + (b[i, 2] - a[i, 2]) ** 2)
+    sin_psi = (du[i, k] + dg[i, k]) / np.maximum(d_r, 1e-9)
+    return i, point, d_r, sin_psi
+
+
+def _strongest(rows: np.ndarray, value: np.ndarray) -> np.ndarray:
+    """Index (into ``rows``) of the largest ``value`` of each distinct row."""
+    order = np.lexsort((value, rows))
+    return order[np.r_[rows[order][1:] != rows[order][:-1], True]]
+
+
+def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray:
+    n = len(a)
+    out = np.tile(NO_RAY.astype(np.float64), (n, 1))
+    delta = b - a
+    dh = np.hypot(delta[:, 0], delta[:, 1])
+    d = np.maximum(np.sqrt(dh * dh + delta[:, 2] ** 2), 1e-3)
+
+    rows, point, power, v, phi_a, phi_b, wedge, vertical = _edge_candidates(g, a, b, d, dh, lam)
+    ok = _clear(g, point, a[rows], lam)
+    ok[ok] = _clear(g, point[ok], b[rows[ok]], lam)
+    rows, power, v, phi_a, phi_b, wedge, vertical = (
+        x[ok] for x in (rows, power, v, phi_a, phi_b, wedge, vertical)
+    )
+    total = np.bincount(rows, power, minlength=n)
+    has = total > 0
+    out[has, 0] = np.clip(-10.0 * np.log10(total[has]), 0.0, EDGE_LOSS_CAP_DB)
+    out[:, 1] = np.bincount(rows, minlength=n)
+    if len(rows):
+        best = _strongest(rows, power)
+        r = rows[best]
+        out[r, 2] = np.minimum(v[best], V_MAX)
+        out[r, 3], out[r, 4], out[r, 5], out[r, 6] = phi_a[best], phi_b[best], wedge[best], vertical[best]
+
+    rows, point, d_r, sin_psi = _wall_candidates(g, a, b, dh)
+    ok = _clear(g, point, a[rows], lam)
+    ok[ok] = _clear(g, point[ok], b[rows[ok]], lam)
+    rows, d_r, sin_psi = rows[ok], d_r[ok], sin_psi[ok]
+    ratio = (d[rows] / d_r) ** 2
+    total = np.bincount(rows, ratio, minlength=n)
+    has = total > 0
+    out[has, 7] = np.clip(10.0 * np.log10(total[has]), -WALL_FLOOR_DB, 0.0)
+    out[:, 8] = np.bincount(rows, minlength=n)
+    if len(rows):
+        best = _strongest(rows, ratio)
+        out[rows[best], 9] = sin_psi[best]
+    return out
+
+
+def ray_features(geometry: RayGeometry, lo_m, hi_m, blocked, *, wavelength_m: float) -> np.ndarray:
+    """Edge and wall rays of the ``blocked`` links (module docstring). [n, 10] float32
+
+    Parameters
+    ----------
+    geometry : RayGeometry
+        The scene's edges and walls (:meth:`RayGeometry.from_scene`).
+    lo_m, hi_m : array_like [n, 3]
+        Lower and higher end of each link. [m]
+    blocked : array_like [n] bool
+        Links whose straight segment a building blocks (the others get :data:`NO_RAY`).
+    wavelength_m : float
+        Carrier wavelength. [m]
+
+    Returns
+    -------
+    ndarray [n, 10] float32
+        Columns :data:`RAY_FEATURES`.
+    """
+    lo = np.asarray(lo_m, dtype=np.float64).reshape(-1, 3)
+    hi = np.asarray(hi_m, dtype=np.float64).reshape(-1, 3)
+    out = np.tile(NO_RAY, (len(lo), 1))
+    rows = np.flatnonzero(np.asarray(blocked, dtype=bool))
+    if len(rows) == 0 or len(geometry.vertex) == 0:
+        return out
+    step = max(1, _CHUNK_ELEMENTS // len(geometry.vertex))
+    for s in range(0, len(rows), step):
+        r = rows[s : s + step]
+        out[r] = _rays_chunk(geometry, lo[r], hi[r], float(wavelength_m))
+    return out
