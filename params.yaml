@@ -89,6 +89,7 @@ train_ckm:
       jitter_m: 3.0                      # training only: jitter of the grid position [m]
       rays: true                         # + edge and wall rays of blocked links (ckmtool.ckm.rays)
       error_input: cep                   # cep: the query's CEP is an input (flag: the paper's noise flag)
+      field_quadrature: 3                # cep: Gauss-Hermite nodes per axis of the field's error average
     architecture:                        # ckmtool.ckm.model.CkmArchitecture (arch: paper)
       width: 256
       n_blocks: 3

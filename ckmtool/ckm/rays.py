@@ -173,7 +173,8 @@ def _edge_candidates(g: RayGeometry, a, b, d, dh, lam):
     near = (ra + rb) <= dh[:, None] + SEARCH_RADIUS_M
     zp = a[:, None, 2] + (b[:, None, 2] - a[:, None, 2]) * ra / np.maximum(ra + rb, 1e-9)
     i, k = np.nonzero(near & (zp >= 0.0) & (zp <= g.top[None, :]))
-    point_v = np.column_stack([g.vertex[k] + OFFSET_M * g.bisector[k], zp[i, k]])
+    edge_v = np.column_stack([g.vertex[k], zp[i, k]])
+    shift_v = np.column_stack([OFFSET_M * g.bisector[k], np.zeros(len(k))])
 
     def corner_angle(x):
         ang = np.arctan2(x[:, 1] - g.vertex[k, 1], x[:, 0] - g.vertex[k, 0]) - g.angle0[k]
@@ -191,9 +192,8 @@ def _edge_candidates(g: RayGeometry, a, b, d, dh, lam):
     tau = tau_a + (tau_b - tau_a) * r_a / np.maximum(r_a + r_b, 1e-9)
     ok = near & (tau >= 0.0) & (tau <= g.length[None]) & (za < 0.0)
     i2, k2 = np.nonzero(ok)
-    point_r = np.column_stack(
-        [g.start[k2] + tau[i2, k2, None] * g.along[k2] + OFFSET_M * g.normal[k2], g.top[k2] + OFFSET_M]
-    )
+    edge_r = np.column_stack([g.start[k2] + tau[i2, k2, None] * g.along[k2], g.top[k2]])
+    shift_r = np.column_stack([OFFSET_M * g.normal[k2], np.full(len(k2), OFFSET_M)])
 
     def roof_angle(off, z):
         # in the plane across the edge: from the roof face (inwards) over the top, outwards, down the wall
@@ -202,8 +202,9 @@ def _edge_candidates(g: RayGeometry, a, b, d, dh, lam):
     phi_a_r, phi_b_r = roof_angle(off_a[i2, k2], za[i2, k2]), roof_angle(off_b[i2, k2], zb[i2, k2])
 
     rows = np.concatenate([i, i2])
-    point = np.concatenate([point_v, point_r])
+    point = np.concatenate([edge_v, edge_r])  # the diffraction point itself: the path's length
     s = np.linalg.norm(point - a[rows], axis=1) + np.linalg.norm(b[rows] - point, axis=1)
+    point = point + np.concatenate([shift_v, shift_r])  # moved off the building: the legs' tests
     v = 2.0 * np.sqrt(np.maximum(s - d[rows], 0.0) / lam)
     power = 10.0 ** (-knife_edge_j_db(v) / 10.0) * (d[rows] / s) ** 2
     phi_a = np.concatenate([phi_a_v, phi_a_r])
