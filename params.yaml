@@ -72,7 +72,7 @@ train_ckm:
     kind: robust                         # robust (PEC) or plain (the paper's ordinary CKM)
     cep_m: 5.0                           # the paper trains with CEP = 5 m [m]
     convention: paper
-    noisy_fraction: 0.5                  # the paper's "half of the input samples"
+    noisy_fraction: null                 # null: the paper's "half of the input samples" (0.5) for the noise flag, 0.25 for the CEP input
     cep_max_m: 25.0                      # field.error_input cep: noisy rows' CEP uniform in (0, 25] m [m]
     epochs: 60
     batch_size: 1024
@@ -101,7 +101,7 @@ train_ckm:
 eval_ckm:
   ceps_m: [0, 1, 2, 5, 10, 15, 20, 25]
   convention: paper
-  methods: [robust, plain, knn, ann, los-fit, los-preset]
+  methods: [robust, plain, knn, ann, gp, los-fit, los-preset]
   robust_ckm: ckm/robust-cep5
   plain_ckm: ckm/plain
   replicate_seeds: [1, 2]                # + ckm/<map>-seed<s> (train-ckm --seed s): RMSE over 3 training seeds

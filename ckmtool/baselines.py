@@ -26,6 +26,10 @@ Methods (names accepted by :func:`make_baseline`):
     reference [21] (grid / KNN radio maps).
 ``ann``
     Multilayer perceptron (scikit-learn) on standardised positions plus distance and elevation.
+``gp``
+    Gaussian-process (kriging) map with input uncertainty (:class:`GpGainModel`): a least-squares
+    trend in the link's LoS state and distance, plus the users' residuals kriged over their
+    horizontal positions, averaged over the position error of the query.
 
 The LoS model
 -------------
@@ -81,7 +85,7 @@ LOS_PRESETS: dict[str, tuple[float, float, float, float]] = {
 }
 """Al-Hourani et al. (2014), Table I: environment -> ``(a, b, eta_LoS [dB], eta_NLoS [dB])``."""
 
-BASELINE_NAMES: tuple[str, ...] = ("knn", "ann", "los-fit", "los-preset") + tuple(
+BASELINE_NAMES: tuple[str, ...] = ("knn", "ann", "gp", "los-fit", "los-preset") + tuple(
     f"los-{p}" for p in LOS_PRESETS
 )
 """Every name :func:`make_baseline` accepts."""
@@ -563,6 +567,133 @@ class AnnGainModel(_SklearnGainModel):
         )
 
 
+# ------------------------------------------------------------------------------------------ gp
+GP_MAX_LAG_M = 200.0
+"""Largest user distance of the empirical semivariogram that :class:`GpGainModel` fits. [m]"""
+GP_VARIOGRAM_USERS = 4000
+"""Users (at most, a seeded subset) whose pairs make that semivariogram."""
+
+
+class GpGainModel:
+    r"""Kriging radio map with input uncertainty: trend + Gaussian process of the user's position.
+
+    ``gain = trend(link) + z(w_xy)``. **Trend**: least squares of the gain on ``[1, los, log10 d,
+    los log10 d, sin(elevation), los sin(elevation)]``, ``los`` the scene's straight-segment test
+    (:func:`ckmtool.ckm.city.segments_clear`). **Residual field**: the mean residual of each training
+    user (links that share a position) is a sample of a zero-mean Gaussian process with the
+    exponential covariance ``s^2 exp(-h / l)`` plus a nugget ``tau^2`` (measurement noise and all
+    that is not spatial); ``tau^2, s^2, l`` are fitted to the empirical semivariogram of the users'
+    residuals (pairs up to :data:`GP_MAX_LAG_M`, 5-m bins, least squares weighted by pair counts:
+    ``gamma(h) = tau^2 + s^2 (1 - exp(-h / l))``; Cressie 1993, Sec. 2.6). Prediction at a position:
+    simple kriging from the ``neighbors`` nearest users (:func:`ckmtool.ckm.references.
+    simple_kriging_weights` with the nugget). **Input uncertainty**: a query at CEP ``c`` (``ctx``)
+    averages the kriged field over the true position, ``N(w, sigma^2 I)`` horizontally (``sigma``
+    :func:`ckmtool.positioning.error_sigma_m` of ``convention``), by a 3 x 3 Gauss-Hermite rule --
+    the posterior mean under a flat prior, the counterpart of a GP with uncertain inputs (e.g.
+    arXiv 2509.20059); the trend is taken at the reported position.
+
+    Parameters
+    ----------
+    scene : Scene
+        The city (LoS test of the trend).
+    convention : str
+        CEP convention of the queries' errors.
+    neighbors : int
+        Users per kriging prediction.
+    seed : int
+        Seed of the semivariogram's user subset.
+    """
+
+    name = "gp"
+
+    def __init__(self, scene, *, convention: str = "paper", neighbors: int = 32, seed: int = 0):
+        from ckmtool.ckm.city import CityGeometry
+
+        self.scene, self.convention = scene, convention
+        self.neighbors, self.seed = int(neighbors), int(seed)
+        self._city = CityGeometry.from_scene(scene)
+
+    def _design(self, uav, gu) -> np.ndarray:
+        from ckmtool.ckm.city import segments_clear
+
+        d, _, theta = geometry(uav, gu)
+        los = segments_clear(self._city, uav, gu).astype(float)
+        logd, sine = np.log10(d), np.sin(np.radians(theta))
+        return np.column_stack([np.ones(len(d)), los, logd, los * logd, sine, los * sine])
+
+    def fit(self, uav_m, gu_m, gain_db) -> GpGainModel:
+        """Fit trend, semivariogram and the users' residuals; returns ``self``."""
+        from scipy.optimize import least_squares
+        from scipy.spatial import cKDTree
+
+        uav, gu, y = _as_training_data(uav_m, gu_m, gain_db)
+        x = self._design(uav, gu)
+        self.coef_ = np.linalg.lstsq(x, y, rcond=None)[0]
+        residual = y - x @ self.coef_
+        xy, inverse = np.unique(gu[:, :2], axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        self.xy_ = xy
+        self.values_ = np.bincount(inverse, residual) / np.bincount(inverse)
+        if len(xy) < 3:
+            raise UserError(f"the gp baseline needs at least 3 training users, got {len(xy)}")
+        rng = np.random.default_rng(self.seed)
+        sub = rng.choice(len(xy), size=min(len(xy), GP_VARIOGRAM_USERS), replace=False)
+        pairs = cKDTree(xy[sub]).query_pairs(GP_MAX_LAG_M, output_type="ndarray")
+        v = self.values_[sub]
+        lag = np.linalg.norm(xy[sub][pairs[:, 0]] - xy[sub][pairs[:, 1]], axis=1)
+        half_sq = 0.5 * (v[pairs[:, 0]] - v[pairs[:, 1]]) ** 2
+        bins = np.minimum((lag // 5.0).astype(int), int(GP_MAX_LAG_M // 5.0) - 1)
+        count = np.bincount(bins, minlength=int(GP_MAX_LAG_M // 5.0))
+        ok = count > 0
+        h = (np.arange(len(count)) * 5.0 + 2.5)[ok]
+        gamma = (np.bincount(bins, half_sq, minlength=len(count))[ok]) / count[ok]
+        var = float(np.var(self.values_)) or 1.0
+
+        def misfit(p):
+            tau2, s2, ell = np.exp(p)
+            return np.sqrt(count[ok]) * (tau2 + s2 * (1.0 - np.exp(-h / ell)) - gamma)
+
+        fit = least_squares(misfit, np.log([0.1 * var, 0.9 * var, 50.0]))
+        self.nugget_, self.sill_, self.range_m_ = (float(v) for v in np.exp(fit.x))
+        self._tree = cKDTree(xy)
+        return self
+
+    def _field(self, q: np.ndarray) -> np.ndarray:
+        from ckmtool.ckm.references import simple_kriging_weights
+
+        k = min(self.neighbors, len(self.xy_))
+        out = np.empty(len(q))
+        for s in range(0, len(q), 4096):
+            part = q[s : s + 4096]
+            _, idx = self._tree.query(part, k=k)
+            idx = idx.reshape(len(part), k)
+            w = simple_kriging_weights(
+                self.xy_[idx], part, self.range_m_, nugget=self.nugget_ / max(self.sill_, 1e-12)
+            )
+            out[s : s + 4096] = np.einsum("nk,nk->n", w, self.values_[idx])
+        return out
+
+    def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
+        """Trend at the reported position + the kriged field averaged over its error (``ctx.cep_m``). [dB]"""
+        from ckmtool.positioning import error_sigma_m
+
+        if not hasattr(self, "coef_"):
+            raise NotFittedError("GpGainModel is not fitted yet; call fit() first")
+        uav, gu = _as_positions(uav_m, gu_m)
+        trend = self._design(uav, gu) @ self.coef_
+        xy = gu[:, :2]
+        if not ctx.cep_m > 0:
+            return trend + self._field(xy)
+        sigma = error_sigma_m(float(ctx.cep_m), self.convention)
+        t, w = np.polynomial.hermite.hermgauss(3)
+        field = np.zeros(len(xy))
+        for ti, wi in zip(t, w, strict=True):
+            for tj, wj in zip(t, w, strict=True):
+                shift = math.sqrt(2.0) * sigma * np.array([ti, tj])
+                field += wi * wj / math.pi * self._field(xy + shift)
+        return trend + field
+
+
 # ------------------------------------------------------------------------------------- factory
 def make_baseline(name: str, **kw) -> TrainableGainPredictor:
     """Build a baseline by method name (see :data:`BASELINE_NAMES`); ``kw`` go to its constructor.
@@ -580,6 +711,8 @@ def make_baseline(name: str, **kw) -> TrainableGainPredictor:
         return KnnGainModel(**kw)
     if name == "ann":
         return AnnGainModel(**kw)
+    if name == "gp":
+        return GpGainModel(**kw)
     if name == "los-fit":
         preset = kw.pop("preset", "urban")
         return LosProbabilityModel.preset(preset, trainable=True, name="los-fit", **kw)

@@ -569,7 +569,7 @@ def make_predictor(
     ----------
     name : str
         A knowledge variant of :data:`VARIANTS` (built by its :attr:`KnowledgeVariant.build`), or an
-        eval-ckm method (``robust``, ``plain``, ``knn``, ``ann``, ``los-fit``, ``los-preset``,
+        eval-ckm method (``robust``, ``plain``, ``knn``, ``ann``, ``gp``, ``los-fit``, ``los-preset``,
         ``los-<preset>``).
     radio : ckmtool.config.Radio
         Always given: the LoS models' free-space term uses ``radio.frequency_hz``.
@@ -584,7 +584,7 @@ def make_predictor(
         Error model of the reported positions and candidates per user (``pec``).
     train_df : pandas.DataFrame, optional
         Training rows (``uav_x_m .. gu_z_m``, ``gain_db``) the baselines are fitted to; required by
-        ``knn``, ``ann`` and ``los-fit``.
+        ``knn``, ``ann``, ``gp`` and ``los-fit``.
     knn_neighbors, ann_hidden, los_preset
         Baseline settings (``eval_ckm`` section).
 
@@ -614,10 +614,12 @@ def make_predictor(
     if name in CKM_METHODS:
         ckm = resolve_ckm(name, ckm=ckm, ckm_folder=ckm_folder, scene=belief_scene)
         return CkmPoint(ckm, belief_scene, name)
-    return _baseline(name, radio, scene, train_df, knn_neighbors, ann_hidden, los_preset)
+    return _baseline(name, radio, scene, train_df, knn_neighbors, ann_hidden, los_preset, convention)
 
 
-def _baseline(name, radio, scene, train_df, knn_neighbors, ann_hidden, los_preset) -> GainPredictor:
+def _baseline(
+    name, radio, scene, train_df, knn_neighbors, ann_hidden, los_preset, convention
+) -> GainPredictor:
     from ckmtool.baselines import BASELINE_NAMES, make_baseline
 
     if name not in BASELINE_NAMES:
@@ -626,12 +628,14 @@ def _baseline(name, radio, scene, train_df, knn_neighbors, ann_hidden, los_prese
         model = make_baseline(name, n_neighbors=knn_neighbors, size_m=scene.size_m)
     elif name == "ann":
         model = make_baseline(name, hidden_layer_sizes=tuple(ann_hidden), size_m=scene.size_m)
+    elif name == "gp":
+        model = make_baseline(name, scene=scene, convention=convention)
     elif name == "los-preset":
         model = make_baseline(name, preset=los_preset, frequency_hz=radio.frequency_hz)
     else:
         model = make_baseline(name, frequency_hz=radio.frequency_hz)
     if train_df is None:
-        if name in ("knn", "ann", "los-fit"):
+        if name in ("knn", "ann", "gp", "los-fit"):
             raise UserError(f"method {name!r} is fitted to data: pass train_df=<pathloss rows>")
         return model
     from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS

@@ -33,17 +33,17 @@ from ckmtool.units import wavelength_m
 
 LAM = wavelength_m(2e9)
 R = {name: i for i, name in enumerate(RAY_FEATURES)}
-O = 200.0  # offset of the hand geometry
+SHIFT = 200.0  # offset of the hand geometry
 
 
 def _scene(boxes):
-    boxes = [[x0 + O, y0 + O, x1 + O, y1 + O, top] for x0, y0, x1, y1, top in boxes]
+    boxes = [[x0 + SHIFT, y0 + SHIFT, x1 + SHIFT, y1 + SHIFT, top] for x0, y0, x1, y1, top in boxes]
     return Scene(buildings=boxes, size_m=(1000.0, 1000.0, 750.0), seed=0)
 
 
 def _rays(scene, a, b):
-    a = np.asarray(a, float).reshape(-1, 3) + [O, O, 0.0]
-    b = np.asarray(b, float).reshape(-1, 3) + [O, O, 0.0]
+    a = np.asarray(a, float).reshape(-1, 3) + [SHIFT, SHIFT, 0.0]
+    b = np.asarray(b, float).reshape(-1, 3) + [SHIFT, SHIFT, 0.0]
     city = CityGeometry.from_scene(scene)
     blocked = city_features(city, a, b, wavelength_m=LAM)[:, 0] < 0.5
     return ray_features(RayGeometry.from_scene(scene, city), a, b, blocked, wavelength_m=LAM), blocked
@@ -61,8 +61,12 @@ def test_roof_edge_ray_by_hand():
     assert out[0, R["edge_loss_db"]] == pytest.approx(loss, abs=1e-4)
     # angles round the edge from the roof face (pointing into the roof) over the top: a below the
     # roof outside the south wall, b above the roof beyond it; a roof edge is a right-angled wedge
-    assert out[0, R["edge_phi_low"]] == pytest.approx((math.pi + math.atan2(28.5, 10.0)) / (1.5 * math.pi), abs=1e-3)
-    assert out[0, R["edge_phi_high"]] == pytest.approx((math.pi - math.atan2(270.0, -100.0)) / (1.5 * math.pi), abs=1e-3)
+    assert out[0, R["edge_phi_low"]] == pytest.approx(
+        (math.pi + math.atan2(28.5, 10.0)) / (1.5 * math.pi), abs=1e-3
+    )
+    assert out[0, R["edge_phi_high"]] == pytest.approx(
+        (math.pi - math.atan2(270.0, -100.0)) / (1.5 * math.pi), abs=1e-3
+    )
     assert out[0, R["edge_wedge_n"]] == pytest.approx(1.5)
     assert out[0, R["edge_vertical"]] == 0
     assert out[0, R["n_wall_rays"]] == 0 and out[0, R["wall_gain_db"]] == NO_RAY[R["wall_gain_db"]]
@@ -118,13 +122,19 @@ def test_error_input_values():
     assert arch.error_value("plain", 5.0, "paper") == 0.0
     assert arch.error_value("robust", 0.0, "paper") == 0.0
     # paper convention: sigma = CEP / 0.6745 per axis; circular: CEP / 1.1774
-    assert arch.error_value("robust", 5.0, "paper") == pytest.approx(5.0 / 0.6745 / SIGMA_INPUT_SCALE_M, rel=1e-4)
-    assert arch.error_value("robust", 5.0, "circular") == pytest.approx(5.0 / 1.1774 / SIGMA_INPUT_SCALE_M, rel=1e-4)
+    assert arch.error_value("robust", 5.0, "paper") == pytest.approx(
+        5.0 / 0.6745 / SIGMA_INPUT_SCALE_M, rel=1e-4
+    )
+    assert arch.error_value("robust", 5.0, "circular") == pytest.approx(
+        5.0 / 1.1774 / SIGMA_INPUT_SCALE_M, rel=1e-4
+    )
     assert FieldArchitecture(error_input="flag").error_value("robust", 5.0, "paper") == 1.0
 
 
 def test_a_ckm_json_without_the_new_fields_is_the_earlier_map():
-    old = FieldArchitecture.from_json({"grid_cells_m": [100.0], "grid_features": 2, "hidden": [8], "jitter_m": 3.0})
+    old = FieldArchitecture.from_json(
+        {"grid_cells_m": [100.0], "grid_features": 2, "hidden": [8], "jitter_m": 3.0}
+    )
     assert old.rays is False and old.error_input == "flag"
     assert len(old.link_features) == len(FieldArchitecture().link_features) - len(RAY_FEATURES)
 
@@ -138,7 +148,9 @@ def test_field_average_over_the_error_by_hand():
     x = torch.arange(net.grids[0].shape[-1], dtype=torch.float32) * 10.0
     with torch.no_grad():
         net.grids[0][0, 0] = x[None, :] / 100.0  # f0 = x / 100
-        net.grids[0][0, 1] = (x[None, :] - 500.0) ** 2 / 1e4  # f1 = (x - 500)^2 / 1e4 (bilinear: exact at nodes)
+        net.grids[0][0, 1] = (
+            x[None, :] - 500.0
+        ) ** 2 / 1e4  # f1 = (x - 500)^2 / 1e4 (bilinear: exact at nodes)
     xy = torch.tensor([[500.0, 400.0], [500.0, 400.0], [300.0, 600.0]])
     sigma = torch.tensor([0.0, 20.0, 30.0])
     out = net._average_values(xy, sigma).detach().numpy()
@@ -149,3 +161,73 @@ def test_field_average_over_the_error_by_hand():
     assert out[1, 1] == pytest.approx(20.0**2 / 1e4, abs=25.0 / 1e4 + 1e-5)
     assert out[2, 0] == pytest.approx(3.0, abs=1e-4)
     assert out[2, 1] == pytest.approx(((300.0 - 500.0) ** 2 + 30.0**2) / 1e4, abs=25.0 / 1e4 + 1e-4)
+
+
+@pytest.mark.parametrize("h", [1.0, 3.0, 10.0, 30.0])
+def test_utd_of_a_half_plane_is_the_knife_edge_in_its_shadow(h):
+    """A perfectly conducting half-plane (n = 2), source 100 m before it at the edge's height, the
+    observer 100 m behind it and ``h`` below: in the paraxial shadow the UTD and ITU-R P.526's
+    ``J(v)`` (``v = (h / 2) sqrt(2 d / (lambda d1 d2))``, the straight line passes ``h / 2`` under
+    the edge) agree to 0.2 dB (measured: 0.02-0.08 dB)."""
+    from ckmtool.ckm.rays import utd_wedge_power
+
+    s1, s2 = 100.0, math.hypot(100.0, h)
+    # angles from the screen's face below the edge, counter-clockwise: the source at 3 pi / 2 (level),
+    # the observer below the edge's level behind it
+    power = utd_wedge_power(
+        np.array([1.5 * math.pi]),
+        np.array([0.5 * math.pi - math.atan2(h, 100.0)]),
+        np.array([2.0]),
+        s1,
+        s2,
+        1.0,
+        LAM,
+    )
+    d = math.hypot(200.0, h)
+    loss = -10.0 * math.log10(float(power[0]) * (d / (s1 + s2)) ** 2)
+    v = (h / 2.0) * math.sqrt(2.0 * (s1 + s2) / (LAM * s1 * s2))
+    assert loss == pytest.approx(float(knife_edge_j_db(np.float32(v))), abs=0.2)
+
+
+def test_kriging_weights_with_a_nugget_by_hand():
+    from ckmtool.ckm.references import simple_kriging_weights
+
+    # one neighbour 30 m away, range 50 m, nugget 0.25 (over the sill): w = exp(-30 / 50) / 1.25
+    w = simple_kriging_weights(np.array([[[30.0, 0.0]]]), np.array([[0.0, 0.0]]), 50.0, nugget=0.25)
+    assert w[0, 0] == pytest.approx(math.exp(-0.6) / 1.25, rel=1e-12)
+    # no nugget at the neighbour itself: exact interpolation
+    w = simple_kriging_weights(np.array([[[30.0, 0.0], [0.0, 40.0]]]), np.array([[30.0, 0.0]]), 50.0)
+    np.testing.assert_allclose(w[0], [1.0, 0.0], atol=1e-12)
+
+
+def test_gp_baseline_recovers_a_field_and_averages_it_over_the_error():
+    """Open ground, gain = -FSPL + 3 sin(x / 100 m): users on a 10-m grid, two links each. At exact
+    positions the GP recovers the field (RMSE well under its 2.1 dB spread); at CEP c its field is
+    the Gaussian average, ``3 sin(x / L) exp(-sigma^2 / (2 L^2))`` (sigma of the paper convention)."""
+    from ckmtool.baselines import make_baseline
+    from ckmtool.positioning import error_sigma_m
+    from ckmtool.predictor import QueryContext
+    from ckmtool.units import free_space_path_loss_db
+
+    scene = Scene(buildings=[], size_m=(1000.0, 1000.0, 750.0), seed=0)
+    gx, gy = np.meshgrid(np.arange(205.0, 800.0, 10.0), np.arange(205.0, 800.0, 10.0))
+    gu = np.repeat(np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, 1.5)]), 2, axis=0)
+    rng = np.random.default_rng(0)
+    uav = np.column_stack(
+        [rng.uniform(0, 1000, len(gu)), rng.uniform(0, 1000, len(gu)), rng.uniform(250, 750, len(gu))]
+    )
+    field = lambda x: 3.0 * np.sin(x / 100.0)  # noqa: E731
+    fspl = free_space_path_loss_db(np.linalg.norm(uav - gu, axis=1), 2e9)
+    model = make_baseline("gp", scene=scene).fit(uav, gu, -fspl + field(gu[:, 0]))
+    q = np.column_stack([rng.uniform(300, 700, 2000), rng.uniform(300, 700, 2000), np.full(2000, 1.5)])
+    qu = np.column_stack(
+        [rng.uniform(0, 1000, 2000), rng.uniform(0, 1000, 2000), rng.uniform(250, 750, 2000)]
+    )
+    base = -free_space_path_loss_db(np.linalg.norm(qu - q, axis=1), 2e9)
+    exact = model.predict_gain_db(qu, q) - base
+    assert np.sqrt(np.mean((exact - field(q[:, 0])) ** 2)) < 0.3
+    sigma = error_sigma_m(20.0, "paper")
+    smooth = model.predict_gain_db(qu, q, ctx=QueryContext(cep_m=20.0)) - base
+    expected = field(q[:, 0]) * math.exp(-(sigma**2) / (2 * 100.0**2))
+    assert np.sqrt(np.mean((smooth - expected) ** 2)) < 0.3
+    assert np.sqrt(np.mean((smooth - field(q[:, 0])) ** 2)) > 0.05  # it did smooth

@@ -8,25 +8,33 @@ Gain of a link with UAV ``q``, ground user ``w`` (as reported) and noise flag ``
   textbook free-space loss at the carrier frequency the map was trained for;
 - ``mu, sigma``: mean and standard deviation of ``gain + FSPL`` over the training rows (the
   residual the network learns is standardised);
-- ``x``: the link features (:data:`LINK_FEATURES`): the noise flag, the three derived geometry
+- ``x``: the link features (:attr:`FieldArchitecture.link_features`): the error input (``error_input:
+  cep``, the default: the report's per-axis error sigma over :data:`SIGMA_INPUT_SCALE_M`, 0 for
+  exact positions and for a plain map; ``flag``: the paper's noise flag), the three derived geometry
   features of :func:`ckmtool.ckm.features.position_features` (log-distance, horizontal distance,
   sine of the elevation), the azimuth (sine and cosine) of the UAV seen from the user, the user's
-  and the UAV's height, and the city features of :mod:`ckmtool.ckm.city` (LoS flag, buildings
+  and the UAV's height, the city features of :mod:`ckmtool.ckm.city` (LoS flag, buildings
   crossed, length inside buildings, roof clearance, foliage depth, ITU-R P.526 ``v`` and ``J(v)``
-  of the dominant obstacle's roof and side edges), scaled to order one;
+  of the dominant obstacle's roof and side edges) and (``rays: true``) the edge and wall rays of
+  blocked links (:mod:`ckmtool.ckm.rays`), scaled to order one;
 - ``MLP``: ``len(hidden)`` ReLU layers (default 2 x 128) with two outputs, the residual
   ``MLP_res`` and the gate logit; ``gate = 2 sigmoid(logit)`` in (0, 2) lets the link decide how
   much of the position field applies (e.g. more behind a building than in the open);
 - ``field``: multi-resolution learned grids of the user's horizontal position, one per cell size in
   ``grid_cells_m`` (default 100 / 50 / 25 / 12.5 m), ``grid_features`` values per node (default 4),
   bilinear interpolation between the four nodes around ``w_xy``; the ``L x F`` interpolated values
-  ``g`` and ``f g`` go through one linear layer to a scalar, so a noisy fix (flag 1) can weight the
-  coarse levels differently from an exact one. This is what geometry cannot give: shadowing and
+  ``g`` go through one linear layer to a scalar. With ``error_input: cep`` they are first averaged
+  over the position error (``E[g(w + n)]``, ``n ~ N(0, sigma^2 I)``, Gauss-Hermite product rule of
+  ``field_quadrature`` nodes per axis): the field at a noisy fix is the exact-position field
+  smoothed by the error. With ``flag``, ``g`` and ``f g`` go to the layer, so a noisy fix can weight
+  the coarse levels differently. This is what geometry cannot give: shadowing and
   other effects tied to the place.
 
-Training (``ckmtool.ckm.training``): as the paper's robust CKM, half of each batch gets CEP noise on
-the user position and flag 1, with the label at the true position; the flag-1 output therefore
-learns the posterior average of the gain given a reported position in one forward pass. In training
+Training (``ckmtool.ckm.training``): as the paper's robust CKM, a share of each batch
+(``noisy_fraction``) gets CEP noise on the user position, with the label at the true position; the
+noisy output therefore learns the posterior average of the gain given a reported position in one
+forward pass (``error_input: cep``: each noisy row with its own CEP, uniform in (0,
+``cep_max_m``], and told it). In training
 only, the position given to the grids is jittered by ``jitter_m`` (Gaussian per horizontal axis) so
 that grid nodes with few training users are smoothed **(choice, from the issue's prototype)**.
 """
@@ -70,7 +78,7 @@ noise flag: 1 for a noisy fix of a robust map) or ``cep`` (its scale,
 :meth:`FieldArchitecture.error_value`)."""
 SIGMA_INPUT_SCALE_M = 10.0
 """``error_input: cep``: the input is the error's per-axis sigma over this (order one over a sweep). [m]"""
-_RAY_SCALE = np.array([0.05, 0.1, 0.1, 1.0, 1.0, 1.0, 1.0, 0.05, 0.1, 1.0], dtype=np.float32)
+_RAY_SCALE = np.array([0.05, 0.05, 0.1, 0.1, 1.0, 1.0, 1.0, 1.0, 0.05, 0.1, 1.0], dtype=np.float32)
 """Scale of the ray features (RAY_FEATURES order) to order one: dB / 20, counts / 10, v / 10."""
 _CITY_SCALE = np.array(
     [1.0, 0.25, 0.01, 1.0 / CLEARANCE_CLIP_M, 0.05, 0.1, 0.05, 0.1, 0.05, 0.1, 0.05], dtype=np.float32

@@ -9,7 +9,7 @@ from ckmtool.ckm.training import CkmTrainConfig
 from ckmtool.config import ConfigError, check_range, short_repr
 from ckmtool.positioning import CONVENTIONS
 
-METHODS = ("robust", "plain", "knn", "ann", "los-fit", "los-preset")
+METHODS = ("robust", "plain", "knn", "ann", "gp", "los-fit", "los-preset")
 """Gain predictors compared by eval-ckm."""
 
 FLAGS: dict[str, str] = {
@@ -75,7 +75,7 @@ class EvalCkmParams:
     convention: str = "paper"
     """CEP convention of the reported positions (paper, circular, spherical)."""
     methods: tuple[str, ...] = METHODS
-    """Methods to compare (robust, plain, knn, ann, los-fit, los-preset)."""
+    """Methods to compare (robust, plain, knn, ann, gp, los-fit, los-preset)."""
     robust_ckm: str = "ckm/robust-cep5"
     """Robust CKM folder, relative to the artifacts root."""
     plain_ckm: str = "ckm/plain"

@@ -20,6 +20,13 @@ building is a prism of its counter-clockwise footprint ``v_0 .. v_{k-1}`` up to 
   lambda)`` (the knife-edge ``v`` of an edge with that excess path, ITU-R P.526-15 section 4.1:
   ``v^2 = 4 delta / lambda`` to first order), power ``10^(-J(v) / 10) (d / (s_1 + s_2))^2``
   relative to free space at ``d``.
+- **UTD power** of an edge ray: the uniform theory of diffraction for a perfectly conducting wedge
+  of exterior angle ``n pi`` (R. G. Kouyoumjian, P. H. Pathak, Proc. IEEE 62(11), 1974), soft and
+  hard coefficients averaged in power, ``D = -e^{-j pi/4} / (2 n sqrt(2 pi k)) [cot((pi + b-) / 2n)
+  F(kL a+(b-)) + cot((pi - b-) / 2n) F(kL a-(b-)) -+ (the same with b+)]``, ``b-+ = phi -+ phi'``
+  (the ends' angles from the first face), ``L = s_1 s_2 sin^2(beta_0) / (s_1 + s_2)``, ``F`` the
+  transition function; power relative to free space at ``d``: ``|D|^2 d^2 / (s_1 s_2 (s_1 +
+  s_2))``. Real faces (concrete) reflect less than a conductor; the map learns that.
 - **Wedge angles** of the strongest edge ray: the angles of the two ends round the edge, measured
   from its first face through the outside and divided by the exterior angle (in ``[0, 1]``), and the
   exterior angle over ``pi`` (``n`` of the UTD wedge: 1.5 at a right-angled corner or a roof edge).
@@ -38,6 +45,8 @@ feature                definition                                               
 =====================  ========================================================================  =====
 ``edge_loss_db``       ``-10 log10`` of the summed knife-edge power of the edge rays, in         dB
                        ``[0, EDGE_LOSS_CAP_DB]`` (the cap when there is none)
+``utd_loss_db``        the same with each ray's power from the UTD of a perfectly conducting      dB
+                       wedge (below) instead of the knife edge
 ``n_edge_rays``        number of edge rays                                                       1
 ``edge_v``             ``v`` of the strongest edge ray (``V_MAX`` when there is none)            1
 ``edge_phi_low``       angle of the lower end round the strongest ray's edge / exterior angle    1
@@ -58,6 +67,7 @@ test of :func:`ckmtool.ckm.city.segments_clear`, so boxes and polygons are handl
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,6 +76,7 @@ from ckmtool.ckm.city import CityGeometry, knife_edge_j_db, segments_clear
 
 RAY_FEATURES = (
     "edge_loss_db",
+    "utd_loss_db",
     "n_edge_rays",
     "edge_v",
     "edge_phi_low",
@@ -90,7 +101,9 @@ MIN_EDGE_POWER = 1e-6
 OFFSET_M = 0.05
 """The diffraction or reflection point is moved this far off its building for the leg tests. [m]"""
 _CHUNK_ELEMENTS = 1 << 17  # rows x vertices per chunk
-NO_RAY = np.array([EDGE_LOSS_CAP_DB, 0, V_MAX, 0, 0, 0, 0, -WALL_FLOOR_DB, 0, 0], dtype=np.float32)
+NO_RAY = np.array(
+    [EDGE_LOSS_CAP_DB, EDGE_LOSS_CAP_DB, 0, V_MAX, 0, 0, 0, 0, -WALL_FLOOR_DB, 0, 0], dtype=np.float32
+)
 """The row of a link without any such ray (and of a link whose straight segment is clear)."""
 
 
@@ -203,7 +216,10 @@ def _edge_candidates(g: RayGeometry, a, b, d, dh, lam):
 
     rows = np.concatenate([i, i2])
     point = np.concatenate([edge_v, edge_r])  # the diffraction point itself: the path's length
-    s = np.linalg.norm(point - a[rows], axis=1) + np.linalg.norm(b[rows] - point, axis=1)
+    s1, s2 = np.linalg.norm(point - a[rows], axis=1), np.linalg.norm(b[rows] - point, axis=1)
+    s = s1 + s2
+    # sin of the angle between the incident ray and the edge: the end's distance to the edge's line / s1
+    sin_beta = np.concatenate([ra[i, k], r_a[i2, k2]]) / np.maximum(s1, 1e-9)
     point = point + np.concatenate([shift_v, shift_r])  # moved off the building: the legs' tests
     v = 2.0 * np.sqrt(np.maximum(s - d[rows], 0.0) / lam)
     power = 10.0 ** (-knife_edge_j_db(v) / 10.0) * (d[rows] / s) ** 2
@@ -212,7 +228,50 @@ def _edge_candidates(g: RayGeometry, a, b, d, dh, lam):
     wedge = np.concatenate([n_v, np.full(len(i2), 1.5)])
     vertical = np.concatenate([np.ones(len(i)), np.zeros(len(i2))])
     keep = power > MIN_EDGE_POWER
-    return tuple(x[keep] for x in (rows, point, power, v, phi_a, phi_b, wedge, vertical))
+    return tuple(x[keep] for x in (rows, point, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta))
+
+
+def _transition(x: np.ndarray) -> np.ndarray:
+    """UTD transition function ``F(x) = 2 j sqrt(x) e^{jx} int_sqrt(x)^inf e^{-j t^2} dt`` (x >= 0)."""
+    from scipy.special import fresnel
+
+    u = np.sqrt(np.maximum(x, 0.0))
+    sf, cf = fresnel(u * math.sqrt(2.0 / math.pi))
+    tail = math.sqrt(math.pi / 2.0) * ((0.5 - cf) - 1j * (0.5 - sf))
+    return 2j * u * np.exp(1j * x) * tail
+
+
+def utd_wedge_power(phi_src, phi_obs, n, s1, s2, sin_beta, wavelength_m: float) -> np.ndarray:
+    """Power of a ray diffracted by a perfectly conducting wedge, relative to free space at ``s1 + s2``
+    straight (module docstring, "UTD power"), soft and hard averaged. [linear]
+
+    ``phi_src, phi_obs`` are the ends' angles from the first face in ``[0, n pi]`` (radians), ``n`` the
+    exterior angle over ``pi``, ``s1, s2`` the legs, ``sin_beta`` the sine of the ray's angle to the
+    edge. The returned power is ``|D|^2 (s_1 + s_2) / (s_1 s_2)``: multiply by ``(d / (s_1 +
+    s_2))^2`` to refer it to a direct path of length ``d``.
+    """
+    k = 2.0 * math.pi / wavelength_m
+    phi, phip = np.asarray(phi_obs, float), np.asarray(phi_src, float)
+    n = np.asarray(n, float)
+    big_l = s1 * s2 / (s1 + s2) * np.asarray(sin_beta, float) ** 2
+
+    def term(beta, sign):
+        # cot((pi + sign beta) / 2n) F(kL a(beta)): finite at a shadow or reflection boundary (cot
+        # infinite, F zero), where the field is continuous: there beta is moved by 1e-3 n rad
+        boundary = np.abs(np.tan((math.pi + sign * beta) / (2.0 * n))) < 1e-3
+        beta = np.where(boundary, beta + 1e-3 * n, beta)
+        # N the integer nearest to (beta + sign pi) / (2 pi n); a(beta) = 2 cos^2((2 pi n N - beta) / 2)
+        big_n = np.round((beta + sign * math.pi) / (2.0 * math.pi * n))
+        a = 2.0 * np.cos((2.0 * math.pi * n * big_n - beta) / 2.0) ** 2
+        return _transition(k * big_l * a) / np.tan((math.pi + sign * beta) / (2.0 * n))
+
+    minus, plus = phi - phip, phi + phip
+    first = term(minus, 1.0) + term(minus, -1.0)
+    second = term(plus, 1.0) + term(plus, -1.0)
+    scale = 1.0 / (2.0 * n * math.sqrt(2.0 * math.pi * k))
+    d_soft, d_hard = scale * (first - second), scale * (first + second)
+    power = 0.5 * (np.abs(d_soft) ** 2 + np.abs(d_hard) ** 2)
+    return power * (s1 + s2) / np.maximum(s1 * s2, 1e-12)
 
 
 def _wall_candidates(g: RayGeometry, a, b, dh):
@@ -248,21 +307,27 @@ def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.
     dh = np.hypot(delta[:, 0], delta[:, 1])
     d = np.maximum(np.sqrt(dh * dh + delta[:, 2] ** 2), 1e-3)
 
-    rows, point, power, v, phi_a, phi_b, wedge, vertical = _edge_candidates(g, a, b, d, dh, lam)
+    rows, point, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta = _edge_candidates(
+        g, a, b, d, dh, lam
+    )
     ok = _clear(g, point, a[rows], lam)
     ok[ok] = _clear(g, point[ok], b[rows[ok]], lam)
-    rows, power, v, phi_a, phi_b, wedge, vertical = (
-        x[ok] for x in (rows, power, v, phi_a, phi_b, wedge, vertical)
+    rows, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta = (
+        x[ok] for x in (rows, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta)
     )
     total = np.bincount(rows, power, minlength=n)
     has = total > 0
     out[has, 0] = np.clip(-10.0 * np.log10(total[has]), 0.0, EDGE_LOSS_CAP_DB)
-    out[:, 1] = np.bincount(rows, minlength=n)
+    utd = utd_wedge_power(phi_a * wedge * np.pi, phi_b * wedge * np.pi, wedge, s1, s2, sin_beta, lam)
+    utd_total = np.bincount(rows, utd * (d[rows] / (s1 + s2)) ** 2, minlength=n)
+    has = utd_total > 0
+    out[has, 1] = np.clip(-10.0 * np.log10(utd_total[has]), 0.0, EDGE_LOSS_CAP_DB)
+    out[:, 2] = np.bincount(rows, minlength=n)
     if len(rows):
         best = _strongest(rows, power)
         r = rows[best]
-        out[r, 2] = np.minimum(v[best], V_MAX)
-        out[r, 3], out[r, 4], out[r, 5], out[r, 6] = phi_a[best], phi_b[best], wedge[best], vertical[best]
+        out[r, 3] = np.minimum(v[best], V_MAX)
+        out[r, 4], out[r, 5], out[r, 6], out[r, 7] = phi_a[best], phi_b[best], wedge[best], vertical[best]
 
     rows, point, d_r, sin_psi = _wall_candidates(g, a, b, dh)
     ok = _clear(g, point, a[rows], lam)
@@ -271,16 +336,16 @@ def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.
     ratio = (d[rows] / d_r) ** 2
     total = np.bincount(rows, ratio, minlength=n)
     has = total > 0
-    out[has, 7] = np.clip(10.0 * np.log10(total[has]), -WALL_FLOOR_DB, 0.0)
-    out[:, 8] = np.bincount(rows, minlength=n)
+    out[has, 8] = np.clip(10.0 * np.log10(total[has]), -WALL_FLOOR_DB, 0.0)
+    out[:, 9] = np.bincount(rows, minlength=n)
     if len(rows):
         best = _strongest(rows, ratio)
-        out[rows[best], 9] = sin_psi[best]
+        out[rows[best], 10] = sin_psi[best]
     return out
 
 
 def ray_features(geometry: RayGeometry, lo_m, hi_m, blocked, *, wavelength_m: float) -> np.ndarray:
-    """Edge and wall rays of the ``blocked`` links (module docstring). [n, 10] float32
+    """Edge and wall rays of the ``blocked`` links (module docstring). [n, 11] float32
 
     Parameters
     ----------
@@ -295,7 +360,7 @@ def ray_features(geometry: RayGeometry, lo_m, hi_m, blocked, *, wavelength_m: fl
 
     Returns
     -------
-    ndarray [n, 10] float32
+    ndarray [n, 11] float32
         Columns :data:`RAY_FEATURES`.
     """
     lo = np.asarray(lo_m, dtype=np.float64).reshape(-1, 3)

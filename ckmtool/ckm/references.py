@@ -45,11 +45,12 @@ REFERENCES = ("ref-geometry", "ref-kriging", "ref-kriging-posterior")
 _CHUNK = 4096  # kriging queries per batched solve: [4096, 32, 32] float64 is 34 MB
 
 
-def simple_kriging_weights(neighbours_m, query_m, corr_m: float) -> np.ndarray:
+def simple_kriging_weights(neighbours_m, query_m, corr_m: float, *, nugget: float = 0.0) -> np.ndarray:
     """Simple-kriging weights ``[n, k]`` of ``k`` neighbours for each query point, exponential covariance.
 
-    Solves ``C w = c`` per query, ``C_ij = exp(-|p_i - p_j| / corr_m)``, ``c_i = exp(-|q - p_i| / corr_m)``
-    (the sill cancels; no nugget).
+    Solves ``C w = c`` per query, ``C_ij = exp(-|p_i - p_j| / corr_m) + nugget delta_ij``, ``c_i =
+    exp(-|q - p_i| / corr_m)`` (covariances over the sill; ``nugget``: the noise variance over the
+    sill, 0 for exact samples).
 
     Parameters
     ----------
@@ -59,6 +60,8 @@ def simple_kriging_weights(neighbours_m, query_m, corr_m: float) -> np.ndarray:
         Query positions. [m]
     corr_m : float
         Correlation distance. [m]
+    nugget : float
+        Noise variance of the samples over the sill (0: exact samples).
     """
     p = np.asarray(neighbours_m, dtype=float) - np.asarray(query_m, dtype=float)[:, None, :]
     x, y = p[..., 0], p[..., 1]
@@ -66,6 +69,8 @@ def simple_kriging_weights(neighbours_m, query_m, corr_m: float) -> np.ndarray:
     d = np.sqrt(dx * dx + dy * dy)
     d *= -1.0 / corr_m
     cov = np.exp(d, out=d)  # [n, k, k], in place: the largest array of the solve
+    if nugget:
+        cov += nugget * np.eye(cov.shape[-1])
     rhs = np.exp(np.hypot(x, y) * (-1.0 / corr_m))
     return np.linalg.solve(cov, rhs[..., None])[..., 0]
 

@@ -59,8 +59,9 @@ class CkmTrainConfig:
     """CEP of the training noise (robust) and of the noisy validation score (both kinds). [m]"""
     convention: str = "paper"
     """CEP convention: 'paper', 'circular' or 'spherical' (see ckmtool.positioning)."""
-    noisy_fraction: float = 0.5
-    """Share of each batch given noisy GU positions and flag 1 (robust only; the paper's half)."""
+    noisy_fraction: float | None = None
+    """Share of each batch given noisy GU positions (robust only); None: :attr:`noisy_share`'s default,
+    the paper's half for a map with the noise flag, a quarter for a map with the CEP input."""
     cep_max_m: float = 25.0
     """Robust map with a CEP input (``field.error_input: cep``): each noisy row's CEP is drawn
     uniformly in (0, cep_max_m] (in steps of :data:`CEP_STEP_M`), and the map is told it. [m]"""
@@ -93,7 +94,8 @@ class CkmTrainConfig:
             raise UserError(f"kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
         if self.convention not in CONVENTIONS:
             raise UserError(f"convention must be one of {', '.join(CONVENTIONS)}, got {self.convention!r}")
-        for name in ("cep_m", "cep_max_m", "noisy_fraction", "lr", "weight_decay", "lr_decay_factor"):
+        names = ("cep_m", "cep_max_m", "lr", "weight_decay", "lr_decay_factor")
+        for name in (*names, *(("noisy_fraction",) if self.noisy_fraction is not None else ())):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise UserError(f"{name} must be a finite number, got {value!r}")
@@ -101,7 +103,7 @@ class CkmTrainConfig:
             raise UserError(f"cep_m must be >= 0 m, got {self.cep_m}")
         if not 0 < self.cep_max_m <= MAX_TRAIN_CEP_M:
             raise UserError(f"cep_max_m must be in (0, {MAX_TRAIN_CEP_M:g}] m, got {self.cep_max_m}")
-        if not 0 <= self.noisy_fraction <= 1:
+        if self.noisy_fraction is not None and not 0 <= self.noisy_fraction <= 1:
             raise UserError(f"noisy_fraction must be in [0, 1], got {self.noisy_fraction}")
         if self.lr <= 0:
             raise UserError(f"lr must be > 0, got {self.lr}")
@@ -118,6 +120,15 @@ class CkmTrainConfig:
         architecture_class(self.arch)  # a registered architecture, or one line naming them
         if not isinstance(self.field, FieldArchitecture):
             raise UserError(f"field must be a FieldArchitecture, got {type(self.field).__name__}")
+
+    @property
+    def noisy_share(self) -> float:
+        """The share of noisy rows: :attr:`noisy_fraction`, or by default the paper's 0.5 ("half of
+        the input samples") for a map with the binary noise flag and 0.25 for a map with the CEP input
+        (``field.error_input: cep``), whose exact-position accuracy a half costs (docs/ckm.md)."""
+        if self.noisy_fraction is not None:
+            return float(self.noisy_fraction)
+        return 0.25 if getattr(self.network, "error_input", "flag") == "cep" else 0.5
 
     @property
     def network(self) -> MapArchitecture:
@@ -411,7 +422,7 @@ def train_ckm(
             log_rows = list(ckpt["log"])
 
     n, bs = len(train), config.batch_size
-    noisy_mask = _noisy_rows(n, bs, config.noisy_fraction) if robust else np.zeros(n, dtype=bool)
+    noisy_mask = _noisy_rows(n, bs, config.noisy_share) if robust else np.zeros(n, dtype=bool)
     for epoch in range(start_epoch, 0 if finished else config.epochs):
         t0 = time.perf_counter()
         lr = optimiser.param_groups[0]["lr"]

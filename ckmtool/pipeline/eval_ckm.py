@@ -116,6 +116,7 @@ def _fit_baselines(names, base, params, scene, train_df, progress) -> dict:
                     knn_neighbors=params.knn_neighbors,
                     ann_hidden=params.ann_hidden,
                     los_preset=params.los_preset,
+                    convention=params.convention,
                 )
             update(i + 1)
     return methods
