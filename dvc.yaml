@@ -94,6 +94,7 @@ stages:
         - ckmtool/ckm/field.py
         - ckmtool/ckm/model.py
         - ckmtool/ckm/params.py
+        - ckmtool/ckm/rays.py
         - ckmtool/ckm/references.py
         - ckmtool/ckm/training.py
         - ckmtool/ckm/uncertainty.py
@@ -166,6 +167,7 @@ stages:
       - ckmtool/ckm/field.py
       - ckmtool/ckm/model.py
       - ckmtool/ckm/params.py
+      - ckmtool/ckm/rays.py
       - ckmtool/ckm/references.py
       - ckmtool/ckm/training.py
       - ckmtool/ckm/uncertainty.py
@@ -233,6 +235,7 @@ stages:
       - ckmtool/ckm/field.py
       - ckmtool/ckm/model.py
       - ckmtool/ckm/params.py
+      - ckmtool/ckm/rays.py
       - ckmtool/ckm/references.py
       - ckmtool/ckm/training.py
       - ckmtool/ckm/uncertainty.py
@@ -304,6 +307,7 @@ stages:
       - ckmtool/ckm/field.py
       - ckmtool/ckm/model.py
       - ckmtool/ckm/params.py
+      - ckmtool/ckm/rays.py
       - ckmtool/ckm/references.py
       - ckmtool/ckm/training.py
       - ckmtool/ckm/uncertainty.py
@@ -370,6 +374,7 @@ stages:
       - ckmtool/ckm/field.py
       - ckmtool/ckm/model.py
       - ckmtool/ckm/params.py
+      - ckmtool/ckm/rays.py
       - ckmtool/ckm/references.py
       - ckmtool/ckm/training.py
       - ckmtool/ckm/uncertainty.py
@@ -445,6 +450,8 @@ stages:
         - ckmtool/ckm/features.py
         - ckmtool/ckm/field.py
         - ckmtool/ckm/model.py
+        - ckmtool/ckm/rays.py
+        - ckmtool/ckm/references.py
         - ckmtool/ckm/training.py
         - ckmtool/ckm/uncertainty.py
         - ckmtool/compensation.py
@@ -529,6 +536,8 @@ stages:
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
       - ckmtool/ckm/model.py
+      - ckmtool/ckm/rays.py
+      - ckmtool/ckm/references.py
       - ckmtool/ckm/training.py
       - ckmtool/ckm/uncertainty.py
       - ckmtool/compensation.py
@@ -614,6 +623,8 @@ stages:
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
       - ckmtool/ckm/model.py
+      - ckmtool/ckm/rays.py
+      - ckmtool/ckm/references.py
       - ckmtool/ckm/training.py
       - ckmtool/ckm/uncertainty.py
       - ckmtool/compensation.py
@@ -695,6 +706,8 @@ stages:
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
       - ckmtool/ckm/model.py
+      - ckmtool/ckm/rays.py
+      - ckmtool/ckm/references.py
       - ckmtool/ckm/training.py
       - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py

@@ -373,6 +373,7 @@ OTHER_STR_KEYS = {
     "train_ckm.model.kind",
     "train_ckm.model.convention",
     "train_ckm.model.arch",
+    "train_ckm.model.field.error_input",
     "eval_ckm.convention",
     "eval_ckm.methods",
     "eval_ckm.los_preset",
