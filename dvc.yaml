@@ -87,6 +87,7 @@ stages:
         - ckmtool/channel/world.py
         - ckmtool/ckm/__init__.py
         - ckmtool/ckm/_city_polygons.py
+        - ckmtool/ckm/_ray_pairs.py
         - ckmtool/ckm/architecture.py
         - ckmtool/ckm/city.py
         - ckmtool/ckm/evaluation.py
@@ -160,6 +161,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
+      - ckmtool/ckm/_ray_pairs.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
@@ -228,6 +230,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
+      - ckmtool/ckm/_ray_pairs.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
@@ -300,6 +303,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
+      - ckmtool/ckm/_ray_pairs.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
@@ -367,6 +371,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
+      - ckmtool/ckm/_ray_pairs.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
@@ -445,6 +450,7 @@ stages:
         - ckmtool/channel/world.py
         - ckmtool/ckm/__init__.py
         - ckmtool/ckm/_city_polygons.py
+        - ckmtool/ckm/_ray_pairs.py
         - ckmtool/ckm/architecture.py
         - ckmtool/ckm/city.py
         - ckmtool/ckm/features.py
@@ -531,6 +537,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
+      - ckmtool/ckm/_ray_pairs.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py
@@ -618,6 +625,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
+      - ckmtool/ckm/_ray_pairs.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py
@@ -701,6 +709,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
+      - ckmtool/ckm/_ray_pairs.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py

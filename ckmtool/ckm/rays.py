@@ -59,10 +59,15 @@ feature                definition                                               
 ``wall_sin_psi``       ``sin psi`` of the wall ray of the largest ``(d / d_r)^2`` (0: none)     1
 =====================  ========================================================================  =====
 
-Only edges and walls within :data:`SEARCH_RADIUS_M` of the link (``r_a + r_b <= d_h + radius``, an
-ellipse round the horizontal segment) and edge rays above :data:`MIN_EDGE_POWER` are considered,
-before the legs are tested. Vectorised over rows x vertices in chunks; the leg tests are the LoS
-test of :func:`ckmtool.ckm.city.segments_clear`, so boxes and polygons are handled alike.
+The search: the buildings within ``sqrt(R^2 + 2 R d_h) / 2`` of the link's horizontal segment
+(``R`` = :data:`SEARCH_RADIUS_M`; a grid index over the footprints,
+:func:`ckmtool.ckm._ray_pairs.near_vertices`): their walls, and their edges inside the ellipse
+``r_a + r_b <= d_h + R`` (which that band holds whole) whose knife-edge power is above
+:data:`MIN_EDGE_POWER`, are leg-tested. Vectorised over (link, vertex) pairs in NumPy; the leg tests
+are the LoS test of :func:`ckmtool.ckm.city.segments_clear`, so boxes and polygons are handled
+alike. **Cost** grows with the buildings near a link: on the random city (60 buildings) the map
+keeps about 220 k rows/s at batch 1920, on a real city of a thousand buildings a few thousand
+(``benchmarks/ckm_inference.py``), which is why the ``city`` profile turns the ray features off.
 """
 
 from __future__ import annotations
@@ -95,12 +100,15 @@ WALL_FLOOR_DB = 60.0
 V_MAX = 30.0
 """Upper clip of ``edge_v``, and its value without an edge ray."""
 SEARCH_RADIUS_M = 200.0
-"""Edges and walls farther than this from the link (ellipse ``r_a + r_b <= d_h + radius``) are skipped. [m]"""
+"""Edges farther than this from the link (ellipse ``r_a + r_b <= d_h + radius``) are skipped. [m]"""
+# The buildings searched are those within the ellipse's half-width of the link's segment (a grid
+# index over the footprints): every point of the ellipse r_a + r_b <= d_h + R lies within
+# sqrt(R^2 + 2 R d_h) / 2 of the segment, so no edge of the ellipse is missed.
 MIN_EDGE_POWER = 1e-6
 """Edge rays weaker than this (60 dB under free space, knife-edge estimate) are not leg-tested."""
 OFFSET_M = 0.05
 """The diffraction or reflection point is moved this far off its building for the leg tests. [m]"""
-_CHUNK_ELEMENTS = 1 << 17  # rows x vertices per chunk
+_CHUNK_ROWS = 4096  # links per chunk
 NO_RAY = np.array(
     [EDGE_LOSS_CAP_DB, EDGE_LOSS_CAP_DB, 0, V_MAX, 0, 0, 0, 0, -WALL_FLOOR_DB, 0, 0], dtype=np.float32
 )
@@ -131,6 +139,12 @@ class RayGeometry:
     """``[V]`` direction of the vertex's first face (towards the previous vertex). [rad]"""
     exterior: np.ndarray
     """``[V]`` exterior angle of the corner, from the first face through the outside to the second. [rad]"""
+    first: np.ndarray
+    """``[B + 1]`` building ``j``'s vertices are ``first[j] .. first[j + 1] - 1``."""
+    building_top: np.ndarray
+    """``[B]`` roof height of each building. [m]"""
+    index: tuple
+    """The footprints' grid (:func:`ckmtool.footprint_index.polygon_grid`)."""
 
     @classmethod
     def from_scene(cls, scene, city: CityGeometry | None = None) -> RayGeometry:
@@ -145,9 +159,13 @@ class RayGeometry:
             nxt.append(np.roll(idx, -1))
             prv.append(np.roll(idx, 1))
             offset += k
+        from ckmtool.footprint_index import polygon_grid
+
         if not verts:
             z2, z1 = np.zeros((0, 2)), np.zeros(0)
-            return cls(city or CityGeometry.from_scene(scene), z2, z1, z2, z2, z1, z2, z2, z1, z1)
+            index = polygon_grid(np.zeros((0, 4)))
+            geometry = city or CityGeometry.from_scene(scene)
+            return cls(geometry, z2, z1, z2, z2, z1, z2, z2, z1, z1, np.zeros(1, np.int64), z1, index)
         vertex = np.concatenate(verts)
         nxt, prv = np.concatenate(nxt), np.concatenate(prv)
         side = vertex[nxt] - vertex
@@ -159,6 +177,8 @@ class RayGeometry:
         back = vertex[prv] - vertex
         angle0 = np.arctan2(back[:, 1], back[:, 0])
         exterior = np.mod(np.arctan2(side[:, 1], side[:, 0]) - angle0, 2 * np.pi)
+        first = np.concatenate([[0], np.cumsum([len(p) for p in verts])]).astype(np.int64)
+        bbox = np.array([[p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()] for p in verts])
         return cls(
             city or CityGeometry.from_scene(scene),
             vertex,
@@ -170,6 +190,9 @@ class RayGeometry:
             bis,
             angle0,
             exterior,
+            first,
+            np.asarray(scene.tops_m, dtype=np.float64),
+            polygon_grid(bbox),
         )
 
 
@@ -178,55 +201,62 @@ def _clear(geometry: RayGeometry, p: np.ndarray, q: np.ndarray, lam: float) -> n
     return segments_clear(geometry.city, p, q)
 
 
-def _edge_candidates(g: RayGeometry, a, b, d, dh, lam):
-    """Edge rays of rows ``a, b`` before the leg tests: ``(row, point, power, v, phi_a, phi_b, n, vertical)``."""
-    # vertical edges
-    ra = np.hypot(a[:, None, 0] - g.vertex[None, :, 0], a[:, None, 1] - g.vertex[None, :, 1])
-    rb = np.hypot(b[:, None, 0] - g.vertex[None, :, 0], b[:, None, 1] - g.vertex[None, :, 1])
-    near = (ra + rb) <= dh[:, None] + SEARCH_RADIUS_M
-    zp = a[:, None, 2] + (b[:, None, 2] - a[:, None, 2]) * ra / np.maximum(ra + rb, 1e-9)
-    i, k = np.nonzero(near & (zp >= 0.0) & (zp <= g.top[None, :]))
-    edge_v = np.column_stack([g.vertex[k], zp[i, k]])
-    shift_v = np.column_stack([OFFSET_M * g.bisector[k], np.zeros(len(k))])
+def _edge_candidates(g: RayGeometry, a, b, d, dh, lam, i, k):
+    """Edge rays of the (row, vertex) pairs ``i, k`` before the leg tests: ``(row, point, power, v,
+    phi_a, phi_b, n, vertical, s1, s2, sin_beta)`` (vertex ``k``'s corner and the roof edge of the
+    side that starts at it)."""
+    ra = np.hypot(a[i, 0] - g.vertex[k, 0], a[i, 1] - g.vertex[k, 1])
+    rb = np.hypot(b[i, 0] - g.vertex[k, 0], b[i, 1] - g.vertex[k, 1])
+    near = (ra + rb) <= dh[i] + SEARCH_RADIUS_M
+    i, k, ra, rb = i[near], k[near], ra[near], rb[near]
+    near = np.ones(len(i), dtype=bool)
+    top = g.top[k]
+    # vertical edge at the vertex
+    zp = a[i, 2] + (b[i, 2] - a[i, 2]) * ra / np.maximum(ra + rb, 1e-9)
+    on = near & (zp >= 0.0) & (zp <= top)
+    iv, kv = i[on], k[on]
+    edge_v = np.column_stack([g.vertex[kv], zp[on]])
+    shift_v = np.column_stack([OFFSET_M * g.bisector[kv], np.zeros(len(kv))])
 
     def corner_angle(x):
-        ang = np.arctan2(x[:, 1] - g.vertex[k, 1], x[:, 0] - g.vertex[k, 0]) - g.angle0[k]
-        return np.mod(ang, 2 * np.pi) / np.maximum(g.exterior[k], 1e-9)
+        ang = np.arctan2(x[:, 1] - g.vertex[kv, 1], x[:, 0] - g.vertex[kv, 0]) - g.angle0[kv]
+        return np.mod(ang, 2 * np.pi) / np.maximum(g.exterior[kv], 1e-9)
 
-    phi_a_v, phi_b_v, n_v = corner_angle(a[i]), corner_angle(b[i]), g.exterior[k] / np.pi
+    phi_a_v, phi_b_v, n_v = corner_angle(a[iv]), corner_angle(b[iv]), g.exterior[kv] / np.pi
 
-    # roof edges: the side vertex -> next at z = top
-    rel_a, rel_b = a[:, None, :2] - g.start[None], b[:, None, :2] - g.start[None]
-    tau_a = np.einsum("nvk,vk->nv", rel_a, g.along)
-    tau_b = np.einsum("nvk,vk->nv", rel_b, g.along)
-    off_a, off_b = np.einsum("nvk,vk->nv", rel_a, g.normal), np.einsum("nvk,vk->nv", rel_b, g.normal)
-    za, zb = a[:, None, 2] - g.top[None], b[:, None, 2] - g.top[None]
+    # roof edge: the side vertex -> next at z = top
+    rel_a, rel_b = a[i, :2] - g.start[k], b[i, :2] - g.start[k]
+    tau_a = np.einsum("nk,nk->n", rel_a, g.along[k])
+    tau_b = np.einsum("nk,nk->n", rel_b, g.along[k])
+    off_a = np.einsum("nk,nk->n", rel_a, g.normal[k])
+    off_b = np.einsum("nk,nk->n", rel_b, g.normal[k])
+    za, zb = a[i, 2] - top, b[i, 2] - top
     r_a, r_b = np.hypot(off_a, za), np.hypot(off_b, zb)
     tau = tau_a + (tau_b - tau_a) * r_a / np.maximum(r_a + r_b, 1e-9)
-    ok = near & (tau >= 0.0) & (tau <= g.length[None]) & (za < 0.0)
-    i2, k2 = np.nonzero(ok)
-    edge_r = np.column_stack([g.start[k2] + tau[i2, k2, None] * g.along[k2], g.top[k2]])
-    shift_r = np.column_stack([OFFSET_M * g.normal[k2], np.full(len(k2), OFFSET_M)])
+    on_r = near & (tau >= 0.0) & (tau <= g.length[k]) & (za < 0.0)
+    ir, kr = i[on_r], k[on_r]
+    edge_r = np.column_stack([g.start[kr] + tau[on_r, None] * g.along[kr], g.top[kr]])
+    shift_r = np.column_stack([OFFSET_M * g.normal[kr], np.full(len(kr), OFFSET_M)])
 
     def roof_angle(off, z):
         # in the plane across the edge: from the roof face (inwards) over the top, outwards, down the wall
         return np.mod(np.pi - np.arctan2(z, off), 2 * np.pi) / (1.5 * np.pi)
 
-    phi_a_r, phi_b_r = roof_angle(off_a[i2, k2], za[i2, k2]), roof_angle(off_b[i2, k2], zb[i2, k2])
+    phi_a_r, phi_b_r = roof_angle(off_a[on_r], za[on_r]), roof_angle(off_b[on_r], zb[on_r])
 
-    rows = np.concatenate([i, i2])
+    rows = np.concatenate([iv, ir])
     point = np.concatenate([edge_v, edge_r])  # the diffraction point itself: the path's length
     s1, s2 = np.linalg.norm(point - a[rows], axis=1), np.linalg.norm(b[rows] - point, axis=1)
     s = s1 + s2
     # sin of the angle between the incident ray and the edge: the end's distance to the edge's line / s1
-    sin_beta = np.concatenate([ra[i, k], r_a[i2, k2]]) / np.maximum(s1, 1e-9)
+    sin_beta = np.concatenate([ra[on], r_a[on_r]]) / np.maximum(s1, 1e-9)
     point = point + np.concatenate([shift_v, shift_r])  # moved off the building: the legs' tests
     v = 2.0 * np.sqrt(np.maximum(s - d[rows], 0.0) / lam)
     power = 10.0 ** (-knife_edge_j_db(v) / 10.0) * (d[rows] / s) ** 2
     phi_a = np.concatenate([phi_a_v, phi_a_r])
     phi_b = np.concatenate([phi_b_v, phi_b_r])
-    wedge = np.concatenate([n_v, np.full(len(i2), 1.5)])
-    vertical = np.concatenate([np.ones(len(i)), np.zeros(len(i2))])
+    wedge = np.concatenate([n_v, np.full(len(ir), 1.5)])
+    vertical = np.concatenate([np.ones(len(iv)), np.zeros(len(ir))])
     keep = power > MIN_EDGE_POWER
     return tuple(x[keep] for x in (rows, point, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta))
 
@@ -274,24 +304,25 @@ def utd_wedge_power(phi_src, phi_obs, n, s1, s2, sin_beta, wavelength_m: float) 
     return power * (s1 + s2) / np.maximum(s1 * s2, 1e-12)
 
 
-def _wall_candidates(g: RayGeometry, a, b, dh):
-    """Wall rays of rows ``a, b`` before the leg tests: ``(row, point, d_r, sin_psi)``."""
-    rel_a, rel_b = a[:, None, :2] - g.start[None], b[:, None, :2] - g.start[None]
-    du = np.einsum("nvk,vk->nv", rel_a, g.normal)
-    dg = np.einsum("nvk,vk->nv", rel_b, g.normal)
+def _wall_candidates(g: RayGeometry, a, b, i, k):
+    """Wall rays of the (row, vertex) pairs before the leg tests (the wall is the side that starts at
+    vertex ``k``): ``(row, point, d_r, sin_psi)``."""
+    rel_a, rel_b = a[i, :2] - g.start[k], b[i, :2] - g.start[k]
+    du = np.einsum("nk,nk->n", rel_a, g.normal[k])
+    dg = np.einsum("nk,nk->n", rel_b, g.normal[k])
     ok = (du > 0.0) & (dg > 0.0)
     frac = du / np.where(ok, du + dg, 1.0)
-    image = b[:, None, :2] - 2.0 * dg[..., None] * g.normal[None]
-    spec = a[:, None, :2] + (image - a[:, None, :2]) * frac[..., None]
-    zs = a[:, None, 2] + (b[:, None, 2] - a[:, None, 2]) * frac
-    ts = np.einsum("nvk,vk->nv", spec - g.start[None], g.along)
-    ok &= (ts >= 0.0) & (ts <= g.length[None]) & (zs >= 0.0) & (zs <= g.top[None])
-    i, k = np.nonzero(ok)
-    point = np.column_stack([spec[i, k] + OFFSET_M * g.normal[k], zs[i, k]])
-    horiz = image[i, k] - a[i, :2]
+    image = b[i, :2] - 2.0 * dg[:, None] * g.normal[k]
+    spec = a[i, :2] + (image - a[i, :2]) * frac[:, None]
+    zs = a[i, 2] + (b[i, 2] - a[i, 2]) * frac
+    ts = np.einsum("nk,nk->n", spec - g.start[k], g.along[k])
+    ok &= (ts >= 0.0) & (ts <= g.length[k]) & (zs >= 0.0) & (zs <= g.top[k])
+    horiz = image - a[i, :2]
     d_r = np.sqrt(horiz[:, 0] ** 2 + horiz[:, 1] ** 2 + (b[i, 2] - a[i, 2]) ** 2)
-    sin_psi = (du[i, k] + dg[i, k]) / np.maximum(d_r, 1e-9)
-    return i, point, d_r, sin_psi
+    keep = np.flatnonzero(ok)
+    point = np.column_stack([spec[keep] + OFFSET_M * g.normal[k[keep]], zs[keep]])
+    sin_psi = (du[keep] + dg[keep]) / np.maximum(d_r[keep], 1e-9)
+    return i[keep], point, d_r[keep], sin_psi
 
 
 def _strongest(rows: np.ndarray, value: np.ndarray) -> np.ndarray:
@@ -307,8 +338,12 @@ def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.
     dh = np.hypot(delta[:, 0], delta[:, 1])
     d = np.maximum(np.sqrt(dh * dh + delta[:, 2] ** 2), 1e-3)
 
+    from ckmtool.ckm._ray_pairs import near_vertices
+
+    band = 0.5 * np.sqrt(SEARCH_RADIUS_M**2 + 2.0 * SEARCH_RADIUS_M * dh)
+    i, k = near_vertices(a[:, 0], a[:, 1], b[:, 0], b[:, 1], band, g.building_top, *g.index, g.first)
     rows, point, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta = _edge_candidates(
-        g, a, b, d, dh, lam
+        g, a, b, d, dh, lam, i, k
     )
     ok = _clear(g, point, a[rows], lam)
     ok[ok] = _clear(g, point[ok], b[rows[ok]], lam)
@@ -329,7 +364,7 @@ def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.
         out[r, 3] = np.minimum(v[best], V_MAX)
         out[r, 4], out[r, 5], out[r, 6], out[r, 7] = phi_a[best], phi_b[best], wedge[best], vertical[best]
 
-    rows, point, d_r, sin_psi = _wall_candidates(g, a, b, dh)
+    rows, point, d_r, sin_psi = _wall_candidates(g, a, b, i, k)
     ok = _clear(g, point, a[rows], lam)
     ok[ok] = _clear(g, point[ok], b[rows[ok]], lam)
     rows, d_r, sin_psi = rows[ok], d_r[ok], sin_psi[ok]
@@ -369,7 +404,7 @@ def ray_features(geometry: RayGeometry, lo_m, hi_m, blocked, *, wavelength_m: fl
     rows = np.flatnonzero(np.asarray(blocked, dtype=bool))
     if len(rows) == 0 or len(geometry.vertex) == 0:
         return out
-    step = max(1, _CHUNK_ELEMENTS // len(geometry.vertex))
+    step = _CHUNK_ROWS
     for s in range(0, len(rows), step):
         r = rows[s : s + step]
         out[r] = _rays_chunk(geometry, lo[r], hi[r], float(wavelength_m))

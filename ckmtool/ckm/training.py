@@ -391,7 +391,6 @@ def train_ckm(
         else noise_flag(config.kind, noisy=True)
     )
     val_noisy = val.inputs(val_gu_noisy, noisy_value)
-    del train_clean
 
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
@@ -440,7 +439,11 @@ def train_ckm(
                 flags[rows] = error_value(config.kind, float(cep), config.convention)
         elif noisy_mask.any():
             gu[noisy_mask] = train.reported(perm[noisy_mask], config.cep_m, config.convention, rng)
-        x, base = train.inputs(gu, flags, perm)
+        # a row's inputs depend on that row alone: the exact rows' are computed once, the noisy ones anew
+        x, base = train_clean[0][perm], train_clean[1][perm]
+        noisy = np.flatnonzero(noisy_mask)
+        if len(noisy):
+            x[noisy], base[noisy] = train.inputs(gu[noisy], flags[noisy], perm[noisy])
         x = torch.from_numpy(arch.augment(x, rng))
         labels = torch.from_numpy(((train.gain_db[perm] - base - mean) / std).astype(np.float32))
         index, proj_input = train.index[perm], train.stack
