@@ -594,8 +594,8 @@ class GpGainModel:
 
     Parameters
     ----------
-    scene : Scene
-        The city (LoS test of the trend).
+    scene : Scene, optional
+        The city (LoS test of the trend); None: open ground (every link LoS).
     convention : str
         CEP convention of the queries' errors.
     neighbors : int
@@ -606,18 +606,18 @@ class GpGainModel:
 
     name = "gp"
 
-    def __init__(self, scene, *, convention: str = "paper", neighbors: int = 32, seed: int = 0):
+    def __init__(self, scene=None, *, convention: str = "paper", neighbors: int = 32, seed: int = 0):
         from ckmtool.ckm.city import CityGeometry
 
         self.scene, self.convention = scene, convention
         self.neighbors, self.seed = int(neighbors), int(seed)
-        self._city = CityGeometry.from_scene(scene)
+        self._city = None if scene is None else CityGeometry.from_scene(scene)
 
     def _design(self, uav, gu) -> np.ndarray:
         from ckmtool.ckm.city import segments_clear
 
         d, _, theta = geometry(uav, gu)
-        los = segments_clear(self._city, uav, gu).astype(float)
+        los = np.ones(len(d)) if self._city is None else segments_clear(self._city, uav, gu).astype(float)
         logd, sine = np.log10(d), np.sin(np.radians(theta))
         return np.column_stack([np.ones(len(d)), los, logd, los * logd, sine, los * sine])
 

@@ -232,7 +232,7 @@ def test_shared_interface(name):
 
 
 def test_unknown_method():
-    with pytest.raises(ValueError, match=r"unknown method 'x'; choose one of knn, ann, los-fit"):
+    with pytest.raises(ValueError, match=r"unknown method 'x'; choose one of knn, ann, gp, los-fit"):
         make_baseline("x")
     with pytest.raises(ValueError, match="unknown method 'los-rural'"):
         make_baseline("los-rural")

@@ -63,7 +63,7 @@ def test_cep_sweep_table(pipeline):
     out, _ = pipeline
     sweep, meta = read_table(out / "ckm_eval" / "cep_sweep.parquet", schema="cep_sweep")
     refs = {"ref-geometry", "ref-kriging", "ref-kriging-posterior"}  # the world-model floors
-    assert set(sweep.method) == {"robust", "plain", "knn", "ann", "los-fit", "los-preset"} | refs
+    assert set(sweep.method) == {"robust", "plain", "knn", "ann", "gp", "los-fit", "los-preset"} | refs
     assert set(sweep.method[sweep.reference]) == refs
     assert sorted(sweep.cep_m.unique()) == [0.0, 5.0, 10.0]
     at0 = sweep[sweep.cep_m == 0].set_index("method").rmse_db
