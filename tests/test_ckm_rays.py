@@ -231,3 +231,13 @@ def test_gp_baseline_recovers_a_field_and_averages_it_over_the_error():
     expected = field(q[:, 0]) * math.exp(-(sigma**2) / (2 * 100.0**2))
     assert np.sqrt(np.mean((smooth - expected) ** 2)) < 0.3
     assert np.sqrt(np.mean((smooth - field(q[:, 0])) ** 2)) > 0.05  # it did smooth
+
+
+def test_ray_features_refuse_mismatched_rows_and_a_bad_wavelength():
+    from ckmtool.errors import UserError
+
+    geometry = RayGeometry.from_scene(_scene([[0, 0, 20, 20, 30.0]]))
+    with pytest.raises(UserError, match="as many"):
+        ray_features(geometry, np.zeros((3, 3)), np.ones((2, 3)), np.ones(3, bool), wavelength_m=LAM)
+    with pytest.raises(UserError, match="wavelength_m"):
+        ray_features(geometry, np.zeros((2, 3)), np.ones((2, 3)), np.ones(2, bool), wavelength_m=0.0)

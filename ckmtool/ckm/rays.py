@@ -78,6 +78,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ckmtool.ckm.city import CityGeometry, knife_edge_j_db, segments_clear
+from ckmtool.errors import UserError
 
 RAY_FEATURES = (
     "edge_loss_db",
@@ -400,8 +401,15 @@ def ray_features(geometry: RayGeometry, lo_m, hi_m, blocked, *, wavelength_m: fl
     """
     lo = np.asarray(lo_m, dtype=np.float64).reshape(-1, 3)
     hi = np.asarray(hi_m, dtype=np.float64).reshape(-1, 3)
+    blocked = np.asarray(blocked, dtype=bool).reshape(-1)
+    if not len(lo) == len(hi) == len(blocked):
+        raise UserError(
+            f"ray_features needs as many lower and higher ends and blocked flags, got {len(lo)}, {len(hi)}, {len(blocked)}"
+        )
+    if not wavelength_m > 0:
+        raise UserError(f"wavelength_m must be > 0, got {wavelength_m}")
     out = np.tile(NO_RAY, (len(lo), 1))
-    rows = np.flatnonzero(np.asarray(blocked, dtype=bool))
+    rows = np.flatnonzero(blocked)
     if len(rows) == 0 or len(geometry.vertex) == 0:
         return out
     step = _CHUNK_ROWS
