@@ -21,6 +21,7 @@ METHOD_STYLE = {
     "plain": dict(color="tab:blue", marker="s", label="plain CKM"),
     "knn": dict(color="tab:orange", marker="^", label="KNN"),
     "ann": dict(color="tab:purple", marker="v", label="ANN (MLP)"),
+    "gp": dict(color="tab:pink", marker="P", label="GP (kriging, input uncertainty)"),
     "los-fit": dict(color="tab:red", marker="D", label="LoS probability (fitted)"),
     "los-preset": dict(color="tab:brown", marker="x", label="LoS probability (preset)"),
 }
