@@ -585,8 +585,8 @@ class GpGainModel:
     that is not spatial); ``tau^2, s^2, l`` are fitted to the empirical semivariogram of the users'
     residuals (pairs up to :data:`GP_MAX_LAG_M`, 5-m bins, least squares weighted by pair counts:
     ``gamma(h) = tau^2 + s^2 (1 - exp(-h / l))``; Cressie 1993, Sec. 2.6). Prediction at a position:
-    simple kriging from the ``neighbors`` nearest users (:func:`ckmtool.ckm.references.
-    simple_kriging_weights` with the nugget). **Input uncertainty**: a query at CEP ``c`` (``ctx``)
+    simple kriging from the ``neighbors`` nearest users (:class:`ckmtool.ckm.references.
+    ExponentialKriging` with the nugget). **Input uncertainty**: a query at CEP ``c`` (``ctx``)
     averages the kriged field over the true position, ``N(w, sigma^2 I)`` horizontally (``sigma``
     :func:`ckmtool.positioning.error_sigma_m` of ``convention``), by a 3 x 3 Gauss-Hermite rule --
     the posterior mean under a flat prior, the counterpart of a GP with uncertain inputs (e.g.
@@ -626,20 +626,19 @@ class GpGainModel:
         from scipy.optimize import least_squares
         from scipy.spatial import cKDTree
 
+        from ckmtool.ckm.references import ExponentialKriging, mean_per_position
+
         uav, gu, y = _as_training_data(uav_m, gu_m, gain_db)
         x = self._design(uav, gu)
         self.coef_ = np.linalg.lstsq(x, y, rcond=None)[0]
         residual = y - x @ self.coef_
-        xy, inverse = np.unique(gu[:, :2], axis=0, return_inverse=True)
-        inverse = inverse.reshape(-1)
-        self.xy_ = xy
-        self.values_ = np.bincount(inverse, residual) / np.bincount(inverse)
+        xy, values = mean_per_position(gu[:, :2], residual)
         if len(xy) < 3:
             raise UserError(f"the gp baseline needs at least 3 training users, got {len(xy)}")
         rng = np.random.default_rng(self.seed)
         sub = rng.choice(len(xy), size=min(len(xy), GP_VARIOGRAM_USERS), replace=False)
         pairs = cKDTree(xy[sub]).query_pairs(GP_MAX_LAG_M, output_type="ndarray")
-        v = self.values_[sub]
+        v = values[sub]
         lag = np.linalg.norm(xy[sub][pairs[:, 0]] - xy[sub][pairs[:, 1]], axis=1)
         half_sq = 0.5 * (v[pairs[:, 0]] - v[pairs[:, 1]]) ** 2
         bins = np.minimum((lag // 5.0).astype(int), int(GP_MAX_LAG_M // 5.0) - 1)
@@ -647,7 +646,7 @@ class GpGainModel:
         ok = count > 0
         h = (np.arange(len(count)) * 5.0 + 2.5)[ok]
         gamma = (np.bincount(bins, half_sq, minlength=len(count))[ok]) / count[ok]
-        var = float(np.var(self.values_)) or 1.0
+        var = float(np.var(values)) or 1.0
 
         def misfit(p):
             tau2, s2, ell = np.exp(p)
@@ -655,27 +654,18 @@ class GpGainModel:
 
         fit = least_squares(misfit, np.log([0.1 * var, 0.9 * var, 50.0]))
         self.nugget_, self.sill_, self.range_m_ = (float(v) for v in np.exp(fit.x))
-        self._tree = cKDTree(xy)
+        self._kriging = ExponentialKriging(
+            xy,
+            values,
+            corr_m=self.range_m_,
+            neighbors=self.neighbors,
+            nugget=self.nugget_ / max(self.sill_, 1e-12),
+        )
         return self
-
-    def _field(self, q: np.ndarray) -> np.ndarray:
-        from ckmtool.ckm.references import simple_kriging_weights
-
-        k = min(self.neighbors, len(self.xy_))
-        out = np.empty(len(q))
-        for s in range(0, len(q), 4096):
-            part = q[s : s + 4096]
-            _, idx = self._tree.query(part, k=k)
-            idx = idx.reshape(len(part), k)
-            w = simple_kriging_weights(
-                self.xy_[idx], part, self.range_m_, nugget=self.nugget_ / max(self.sill_, 1e-12)
-            )
-            out[s : s + 4096] = np.einsum("nk,nk->n", w, self.values_[idx])
-        return out
 
     def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
         """Trend at the reported position + the kriged field averaged over its error (``ctx.cep_m``). [dB]"""
-        from ckmtool.positioning import error_sigma_m
+        from ckmtool.positioning import error_sigma_m, gauss_hermite_2d
 
         if not hasattr(self, "coef_"):
             raise NotFittedError("GpGainModel is not fitted yet; call fit() first")
@@ -683,14 +673,11 @@ class GpGainModel:
         trend = self._design(uav, gu) @ self.coef_
         xy = gu[:, :2]
         if not ctx.cep_m > 0:
-            return trend + self._field(xy)
+            return trend + self._kriging.predict(xy)
         sigma = error_sigma_m(float(ctx.cep_m), self.convention)
-        t, w = np.polynomial.hermite.hermgauss(3)
         field = np.zeros(len(xy))
-        for ti, wi in zip(t, w, strict=True):
-            for tj, wj in zip(t, w, strict=True):
-                shift = math.sqrt(2.0) * sigma * np.array([ti, tj])
-                field += wi * wj / math.pi * self._field(xy + shift)
+        for node, weight in zip(*gauss_hermite_2d(3), strict=True):
+            field += weight * self._kriging.predict(xy + sigma * node)
         return trend + field
 
 

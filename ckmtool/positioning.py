@@ -20,6 +20,7 @@ the paper, Sec. III-A.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -39,6 +40,15 @@ def error_sigma_m(cep_m: float, convention: str = "paper") -> float:
     """Per-axis standard deviation of the error for a CEP under a convention. [m]"""
     _check(cep_m, convention)
     return float(cep_m) / _DIVISOR[convention]
+
+
+def gauss_hermite_2d(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes ``[n^2, 2]`` and weights ``[n^2]`` of the ``n x n`` Gauss-Hermite product rule of the
+    standard 2-D normal: ``E[f(z)] ~ sum_k w_k f(nodes_k)`` (exact for polynomials of degree up to
+    ``2 n - 1`` per axis); scale the nodes by a horizontal error's sigma."""
+    t, w = np.polynomial.hermite.hermgauss(int(n))
+    tx, ty = np.meshgrid(t * math.sqrt(2.0), t * math.sqrt(2.0), indexing="ij")
+    return np.column_stack([tx.ravel(), ty.ravel()]), np.outer(w, w).ravel() / math.pi
 
 
 def sample_position_error(

@@ -31,6 +31,7 @@ from torch import nn
 
 from ckmtool.artifacts import ArtifactError
 from ckmtool.errors import UserError
+from ckmtool.predictor import noise_flag
 from ckmtool.registry import Registry
 
 MAX_EXTENT_M = 1.0e6
@@ -175,6 +176,22 @@ class ArchitectureDefaults:
     def from_json(cls, d: dict):
         """The dataclass of ``d``'s entries, JSON lists back to tuples."""
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def takes_cep(arch) -> bool:
+    """Whether a map of architecture ``arch`` takes the query's error scale as an input (a field map
+    with ``error_input: cep``) rather than the paper's binary noise flag."""
+    return getattr(arch, "error_input", "flag") == "cep"
+
+
+def error_input_value(arch, kind: str, cep_m: float, convention: str, *, noisy: bool | None = None) -> float:
+    """The error input of a ``kind`` map of architecture ``arch`` for positions of CEP ``cep_m``: the
+    architecture's ``error_value`` (a field map: the noise flag or the CEP input), else the noise
+    flag (:func:`ckmtool.predictor.noise_flag`) of positions that are ``noisy`` (default: CEP > 0)."""
+    value = getattr(arch, "error_value", None)
+    if value is None:
+        return noise_flag(kind, cep_m > 0 if noisy is None else noisy)
+    return value(kind, cep_m, convention)
 
 
 class RowNet(nn.Module):

@@ -328,8 +328,7 @@ def _buildings(links: _Links, pi: np.ndarray, bi: np.ndarray, boxes: np.ndarray,
     obstruction = np.where(crossing | has_corner, np.minimum(v_roof, v_near), neg)
 
     # dominant obstacle of each row: the last of its candidates sorted by obstruction
-    order = np.lexsort((obstruction, pi))
-    last = order[np.r_[pi[order][1:] != pi[order][:-1], True]]
+    last = strongest_per_row(pi, obstruction)
     last = last[obstruction[last] >= V_MIN]
     rows = pi[last]
     out[rows, 3] = np.clip(h_roof[last], -CLEARANCE_CLIP_M, CLEARANCE_CLIP_M)
@@ -365,6 +364,20 @@ def _foliage_m(p: _Links, boxes: np.ndarray) -> np.ndarray:
     t_in, t_out = _crossing(g, *(boxes[None, :, i] for i in range(4)))
     t3 = np.minimum(t_out, (boxes[None, :, 4] - g.az) * g.iz)
     return np.maximum(t3 - t_in, np.float32(0)).sum(axis=1) * p.d
+
+
+def lower_higher(a_m: np.ndarray, b_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two ends of each segment ``a -> b`` ``[n, 3]`` ordered by height: ``(lower, higher)``
+    (``a`` is the lower one on a tie)."""
+    up = (b_m[:, 2] >= a_m[:, 2])[:, None]
+    return np.where(up, a_m, b_m), np.where(up, b_m, a_m)
+
+
+def strongest_per_row(rows: np.ndarray, value: np.ndarray) -> np.ndarray:
+    """Index (into ``rows``) of the largest ``value`` of each distinct row (the last on a tie), rows
+    ascending."""
+    order = np.lexsort((value, rows))
+    return order[np.r_[rows[order][1:] != rows[order][:-1], True]]
 
 
 def _blocks(counts: np.ndarray):
@@ -405,8 +418,7 @@ def city_features(geometry: CityGeometry, uav_m, gu_m, *, wavelength_m: float) -
     out = np.zeros((n, len(FEATURES)), dtype=np.float32)
     if n == 0:
         return out
-    up = (uav[:, 2] >= gu[:, 2])[:, None]
-    lo, hi = np.where(up, gu, uav), np.where(up, uav, gu)
+    lo, hi = lower_higher(gu, uav)
     links = _Links(lo, hi, wavelength_m)
 
     b = geometry.buildings
@@ -440,8 +452,7 @@ def segments_clear(geometry: CityGeometry, p_m, q_m) -> np.ndarray:
     q = np.asarray(q_m, dtype=np.float64).reshape(-1, 3)
     if geometry.vertices is not None or len(p) == 0:
         return city_features(geometry, p, q, wavelength_m=1.0)[:, 0] > 0.5
-    up = (q[:, 2] >= p[:, 2])[:, None]
-    lo, hi = np.where(up, p, q), np.where(up, q, p)
+    lo, hi = lower_higher(p, q)
     links = _Links(lo, hi, 1e-12)  # a vanishing Fresnel margin: only what the segment touches
     b = geometry.buildings
     counts = len(b) - np.searchsorted(b[::-1, 4], links.az - links.margin, side="right")

@@ -50,11 +50,11 @@ from torch import nn
 
 from ckmtool.artifacts import ArtifactError
 from ckmtool.ckm.architecture import MAX_EXTENT_M, WIDE_LABEL_MEAN_DB, ArchitectureDefaults, check_limits
-from ckmtool.ckm.city import CLEARANCE_CLIP_M, FEATURES, CityGeometry, city_features
+from ckmtool.ckm.city import CLEARANCE_CLIP_M, FEATURES, CityGeometry, city_features, lower_higher
 from ckmtool.ckm.features import position_features
 from ckmtool.ckm.rays import RAY_FEATURES, RayGeometry, ray_features
 from ckmtool.errors import UserError
-from ckmtool.positioning import error_sigma_m
+from ckmtool.positioning import error_sigma_m, gauss_hermite_2d
 from ckmtool.scene import DEFAULT_SIZE_M
 from ckmtool.units import free_space_path_loss_db, wavelength_m
 
@@ -238,8 +238,7 @@ class FieldArchitecture(ArchitectureDefaults):
         k = 10 + len(FEATURES)
         out[:, 10:k] = city * _CITY_SCALE
         if self.rays:
-            up = (uav[:, 2] >= gu[:, 2])[:, None]
-            lo, hi = np.where(up, gu, uav), np.where(up, uav, gu)
+            lo, hi = lower_higher(gu, uav)
             out[:, k:] = ray_features(prepared, lo, hi, city[:, 0] < 0.5, wavelength_m=lam) * _RAY_SCALE
         d = np.maximum(np.sqrt(np.einsum("ij,ij->i", delta, delta)), _MIN_DISTANCE_M)
         return out, -free_space_path_loss_db(d, frequency_hz)
@@ -301,19 +300,9 @@ class FieldNet(nn.Module):
         )
         self.average = arch.error_input == "cep"
         if self.average:
-            # Gauss-Hermite nodes and weights of N(0, 1) per axis, as a 2-D product rule
-            t, w = np.polynomial.hermite.hermgauss(arch.field_quadrature)
-            tx, ty = np.meshgrid(t * math.sqrt(2.0), t * math.sqrt(2.0), indexing="ij")
-            self.register_buffer(
-                "_nodes",
-                torch.tensor(np.column_stack([tx.ravel(), ty.ravel()]), dtype=torch.float32),
-                persistent=False,
-            )
-            self.register_buffer(
-                "_weights",
-                torch.tensor(np.outer(w, w).ravel() / math.pi, dtype=torch.float32),
-                persistent=False,
-            )
+            nodes, weights = gauss_hermite_2d(arch.field_quadrature)
+            self.register_buffer("_nodes", torch.tensor(nodes, dtype=torch.float32), persistent=False)
+            self.register_buffer("_weights", torch.tensor(weights, dtype=torch.float32), persistent=False)
         width = self.n_levels * self.n_features
         self.field_head = nn.Linear(width if self.average else 2 * width, 1)
         layers, width = [], len(arch.link_features)

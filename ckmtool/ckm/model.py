@@ -54,6 +54,7 @@ from ckmtool.ckm.architecture import (
     MapArchitecture,
     architecture_names,
     check_limits,
+    error_input_value,
     find_architecture,
     register_architecture,
 )
@@ -68,7 +69,7 @@ from ckmtool.ckm.features import (
 from ckmtool.ckm.field import FieldArchitecture, _check_int
 from ckmtool.errors import UserError
 from ckmtool.positioning import CONVENTIONS
-from ckmtool.predictor import DEFAULT_CONTEXT, QueryContext, noise_flag
+from ckmtool.predictor import DEFAULT_CONTEXT, QueryContext
 
 FORMAT = "ckmtool.ckm"
 KINDS = ("robust", "plain")
@@ -564,8 +565,7 @@ class Ckm:
         """The map's error input for positions of CEP ``cep_m`` (0: exact): the architecture's
         ``error_value`` (a field map's CEP input), else the noise flag
         (:func:`ckmtool.predictor.noise_flag`)."""
-        value = getattr(self.architecture, "error_value", None)
-        return noise_flag(self.kind, cep_m > 0) if value is None else value(self.kind, cep_m, self.convention)
+        return error_input_value(self.architecture, self.kind, cep_m, self.convention)
 
     def predict_gain_db(self, uav_m, gu_m, *, ctx: QueryContext = DEFAULT_CONTEXT) -> np.ndarray:
         """Predicted channel gain for UAV-GU position pairs in ``ctx.scene``. [dB, n]

@@ -77,7 +77,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ckmtool.ckm.city import CityGeometry, knife_edge_j_db, segments_clear
+from ckmtool.ckm.city import CityGeometry, knife_edge_j_db, segments_clear, strongest_per_row
 from ckmtool.errors import UserError
 
 RAY_FEATURES = (
@@ -126,10 +126,8 @@ class RayGeometry:
     """``[V, 2]`` footprint vertices, counter-clockwise per building. [m]"""
     top: np.ndarray
     """``[V]`` roof height of each vertex's building. [m]"""
-    start: np.ndarray
-    """``[V, 2]`` the side ``vertex -> next vertex``: its start (= :attr:`vertex`). [m]"""
     along: np.ndarray
-    """``[V, 2]`` unit vector along that side."""
+    """``[V, 2]`` unit vector along the side ``vertex -> next vertex``."""
     length: np.ndarray
     """``[V]`` its length. [m]"""
     normal: np.ndarray
@@ -166,7 +164,7 @@ class RayGeometry:
             z2, z1 = np.zeros((0, 2)), np.zeros(0)
             index = polygon_grid(np.zeros((0, 4)))
             geometry = city or CityGeometry.from_scene(scene)
-            return cls(geometry, z2, z1, z2, z2, z1, z2, z2, z1, z1, np.zeros(1, np.int64), z1, index)
+            return cls(geometry, z2, z1, z2, z1, z2, z2, z1, z1, np.zeros(1, np.int64), z1, index)
         vertex = np.concatenate(verts)
         nxt, prv = np.concatenate(nxt), np.concatenate(prv)
         side = vertex[nxt] - vertex
@@ -184,7 +182,6 @@ class RayGeometry:
             city or CityGeometry.from_scene(scene),
             vertex,
             np.concatenate(tops),
-            vertex,
             along,
             length,
             normal,
@@ -197,9 +194,12 @@ class RayGeometry:
         )
 
 
-def _clear(geometry: RayGeometry, p: np.ndarray, q: np.ndarray, lam: float) -> np.ndarray:
-    """Whether each segment ``p -> q`` misses every building (the ``los`` feature). [bool, n]"""
-    return segments_clear(geometry.city, p, q)
+def _legs_clear(g: RayGeometry, point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether both legs ``a -> point`` and ``point -> b`` of each ray miss every building (the ``los``
+    test; the second leg only where the first is clear). [bool, n]"""
+    ok = segments_clear(g.city, point, a)
+    ok[ok] = segments_clear(g.city, point[ok], b[ok])
+    return ok
 
 
 def _edge_candidates(g: RayGeometry, a, b, d, dh, lam, i, k):
@@ -210,11 +210,10 @@ def _edge_candidates(g: RayGeometry, a, b, d, dh, lam, i, k):
     rb = np.hypot(b[i, 0] - g.vertex[k, 0], b[i, 1] - g.vertex[k, 1])
     near = (ra + rb) <= dh[i] + SEARCH_RADIUS_M
     i, k, ra, rb = i[near], k[near], ra[near], rb[near]
-    near = np.ones(len(i), dtype=bool)
     top = g.top[k]
     # vertical edge at the vertex
     zp = a[i, 2] + (b[i, 2] - a[i, 2]) * ra / np.maximum(ra + rb, 1e-9)
-    on = near & (zp >= 0.0) & (zp <= top)
+    on = (zp >= 0.0) & (zp <= top)
     iv, kv = i[on], k[on]
     edge_v = np.column_stack([g.vertex[kv], zp[on]])
     shift_v = np.column_stack([OFFSET_M * g.bisector[kv], np.zeros(len(kv))])
@@ -226,7 +225,7 @@ def _edge_candidates(g: RayGeometry, a, b, d, dh, lam, i, k):
     phi_a_v, phi_b_v, n_v = corner_angle(a[iv]), corner_angle(b[iv]), g.exterior[kv] / np.pi
 
     # roof edge: the side vertex -> next at z = top
-    rel_a, rel_b = a[i, :2] - g.start[k], b[i, :2] - g.start[k]
+    rel_a, rel_b = a[i, :2] - g.vertex[k], b[i, :2] - g.vertex[k]
     tau_a = np.einsum("nk,nk->n", rel_a, g.along[k])
     tau_b = np.einsum("nk,nk->n", rel_b, g.along[k])
     off_a = np.einsum("nk,nk->n", rel_a, g.normal[k])
@@ -234,9 +233,9 @@ def _edge_candidates(g: RayGeometry, a, b, d, dh, lam, i, k):
     za, zb = a[i, 2] - top, b[i, 2] - top
     r_a, r_b = np.hypot(off_a, za), np.hypot(off_b, zb)
     tau = tau_a + (tau_b - tau_a) * r_a / np.maximum(r_a + r_b, 1e-9)
-    on_r = near & (tau >= 0.0) & (tau <= g.length[k]) & (za < 0.0)
+    on_r = (tau >= 0.0) & (tau <= g.length[k]) & (za < 0.0)
     ir, kr = i[on_r], k[on_r]
-    edge_r = np.column_stack([g.start[kr] + tau[on_r, None] * g.along[kr], g.top[kr]])
+    edge_r = np.column_stack([g.vertex[kr] + tau[on_r, None] * g.along[kr], g.top[kr]])
     shift_r = np.column_stack([OFFSET_M * g.normal[kr], np.full(len(kr), OFFSET_M)])
 
     def roof_angle(off, z):
@@ -308,7 +307,7 @@ def utd_wedge_power(phi_src, phi_obs, n, s1, s2, sin_beta, wavelength_m: float) 
 def _wall_candidates(g: RayGeometry, a, b, i, k):
     """Wall rays of the (row, vertex) pairs before the leg tests (the wall is the side that starts at
     vertex ``k``): ``(row, point, d_r, sin_psi)``."""
-    rel_a, rel_b = a[i, :2] - g.start[k], b[i, :2] - g.start[k]
+    rel_a, rel_b = a[i, :2] - g.vertex[k], b[i, :2] - g.vertex[k]
     du = np.einsum("nk,nk->n", rel_a, g.normal[k])
     dg = np.einsum("nk,nk->n", rel_b, g.normal[k])
     ok = (du > 0.0) & (dg > 0.0)
@@ -316,7 +315,7 @@ def _wall_candidates(g: RayGeometry, a, b, i, k):
     image = b[i, :2] - 2.0 * dg[:, None] * g.normal[k]
     spec = a[i, :2] + (image - a[i, :2]) * frac[:, None]
     zs = a[i, 2] + (b[i, 2] - a[i, 2]) * frac
-    ts = np.einsum("nk,nk->n", spec - g.start[k], g.along[k])
+    ts = np.einsum("nk,nk->n", spec - g.vertex[k], g.along[k])
     ok &= (ts >= 0.0) & (ts <= g.length[k]) & (zs >= 0.0) & (zs <= g.top[k])
     horiz = image - a[i, :2]
     d_r = np.sqrt(horiz[:, 0] ** 2 + horiz[:, 1] ** 2 + (b[i, 2] - a[i, 2]) ** 2)
@@ -324,12 +323,6 @@ def _wall_candidates(g: RayGeometry, a, b, i, k):
     point = np.column_stack([spec[keep] + OFFSET_M * g.normal[k[keep]], zs[keep]])
     sin_psi = (du[keep] + dg[keep]) / np.maximum(d_r[keep], 1e-9)
     return i[keep], point, d_r[keep], sin_psi
-
-
-def _strongest(rows: np.ndarray, value: np.ndarray) -> np.ndarray:
-    """Index (into ``rows``) of the largest ``value`` of each distinct row."""
-    order = np.lexsort((value, rows))
-    return order[np.r_[rows[order][1:] != rows[order][:-1], True]]
 
 
 def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray:
@@ -346,8 +339,7 @@ def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.
     rows, point, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta = _edge_candidates(
         g, a, b, d, dh, lam, i, k
     )
-    ok = _clear(g, point, a[rows], lam)
-    ok[ok] = _clear(g, point[ok], b[rows[ok]], lam)
+    ok = _legs_clear(g, point, a[rows], b[rows])
     rows, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta = (
         x[ok] for x in (rows, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta)
     )
@@ -360,14 +352,13 @@ def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.
     out[has, 1] = np.clip(-10.0 * np.log10(utd_total[has]), 0.0, EDGE_LOSS_CAP_DB)
     out[:, 2] = np.bincount(rows, minlength=n)
     if len(rows):
-        best = _strongest(rows, power)
+        best = strongest_per_row(rows, power)
         r = rows[best]
         out[r, 3] = np.minimum(v[best], V_MAX)
         out[r, 4], out[r, 5], out[r, 6], out[r, 7] = phi_a[best], phi_b[best], wedge[best], vertical[best]
 
     rows, point, d_r, sin_psi = _wall_candidates(g, a, b, i, k)
-    ok = _clear(g, point, a[rows], lam)
-    ok[ok] = _clear(g, point[ok], b[rows[ok]], lam)
+    ok = _legs_clear(g, point, a[rows], b[rows])
     rows, d_r, sin_psi = rows[ok], d_r[ok], sin_psi[ok]
     ratio = (d[rows] / d_r) ** 2
     total = np.bincount(rows, ratio, minlength=n)
@@ -375,7 +366,7 @@ def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.
     out[has, 8] = np.clip(10.0 * np.log10(total[has]), -WALL_FLOOR_DB, 0.0)
     out[:, 9] = np.bincount(rows, minlength=n)
     if len(rows):
-        best = _strongest(rows, ratio)
+        best = strongest_per_row(rows, ratio)
         out[rows[best], 10] = sin_psi[best]
     return out
 

@@ -75,6 +75,16 @@ def simple_kriging_weights(neighbours_m, query_m, corr_m: float, *, nugget: floa
     return np.linalg.solve(cov, rhs[..., None])[..., 0]
 
 
+def mean_per_position(xy_m, values) -> tuple[np.ndarray, np.ndarray]:
+    """``(positions [m, 2], mean value at each)``: the samples at the same position averaged (several
+    links of one user)."""
+    xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
+    values = np.asarray(values, dtype=float).reshape(-1)
+    unique, inverse = np.unique(xy, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    return unique, np.bincount(inverse, values) / np.bincount(inverse)
+
+
 class ExponentialKriging:
     """Simple kriging (known mean 0) of a field sampled at positions, exponential covariance.
 
@@ -91,19 +101,19 @@ class ExponentialKriging:
         Correlation distance of ``exp(-r / corr_m)``. [m]
     neighbors : int
         Nearest samples used per query (all when there are fewer). [count]
+    nugget : float
+        Noise variance of the (averaged) samples over the sill (0: exact samples).
     """
 
-    def __init__(self, xy_m, values, *, corr_m: float, neighbors: int = 32):
+    def __init__(self, xy_m, values, *, corr_m: float, neighbors: int = 32, nugget: float = 0.0):
         xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
         values = np.asarray(values, dtype=float).reshape(-1)
         if len(xy) != len(values) or len(xy) == 0:
             raise UserError(f"kriging needs samples: {len(xy)} positions and {len(values)} values")
         if not (corr_m > 0 and neighbors >= 1):
             raise UserError(f"kriging needs corr_m > 0 and neighbors >= 1, got {corr_m}, {neighbors}")
-        self.xy_m, inverse = np.unique(xy, axis=0, return_inverse=True)
-        inverse = inverse.reshape(-1)
-        self.values = np.bincount(inverse, values) / np.bincount(inverse)
-        self.corr_m = float(corr_m)
+        self.xy_m, self.values = mean_per_position(xy, values)
+        self.corr_m, self.nugget = float(corr_m), float(nugget)
         self.neighbors = int(min(neighbors, len(self.xy_m)))
         self._tree = cKDTree(self.xy_m)
 
@@ -115,7 +125,7 @@ class ExponentialKriging:
             part = q[s : s + _CHUNK]
             _, idx = self._tree.query(part, k=self.neighbors)
             idx = idx.reshape(len(part), self.neighbors)
-            w = simple_kriging_weights(self.xy_m[idx], part, self.corr_m)
+            w = simple_kriging_weights(self.xy_m[idx], part, self.corr_m, nugget=self.nugget)
             out[s : s + _CHUNK] = np.einsum("nk,nk->n", w, self.values[idx])
         return out
 

@@ -32,12 +32,11 @@ import pandas as pd
 import torch
 
 from ckmtool.artifacts import make_dirs
-from ckmtool.ckm.architecture import MapArchitecture, architecture_class
+from ckmtool.ckm.architecture import MapArchitecture, architecture_class, error_input_value, takes_cep
 from ckmtool.ckm.field import FieldArchitecture
 from ckmtool.ckm.model import KINDS, Ckm, CkmArchitecture, _check_int, state_dict_hash
 from ckmtool.errors import UserError
 from ckmtool.positioning import CONVENTIONS, report_positions
-from ckmtool.predictor import noise_flag
 from ckmtool.schemas import GU_COLUMNS, LOG_COLUMNS, LOG_TIMING, UAV_COLUMNS
 
 CEP_STEP_M = 0.5
@@ -128,7 +127,7 @@ class CkmTrainConfig:
         (``field.error_input: cep``), whose exact-position accuracy a half costs (docs/ckm.md)."""
         if self.noisy_fraction is not None:
             return float(self.noisy_fraction)
-        return 0.25 if getattr(self.network, "error_input", "flag") == "cep" else 0.5
+        return 0.25 if takes_cep(self.network) else 0.5
 
     @property
     def network(self) -> MapArchitecture:
@@ -383,13 +382,7 @@ def train_ckm(
     val_rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     val_clean = val.inputs(val.gu_m, 0.0)
     val_gu_noisy = val.reported(np.arange(len(val)), config.cep_m, config.convention, val_rng)
-    error_value = getattr(arch, "error_value", None)
-    cep_input = error_value is not None and getattr(arch, "error_input", None) == "cep"
-    noisy_value = (
-        error_value(config.kind, config.cep_m, config.convention)
-        if error_value is not None
-        else noise_flag(config.kind, noisy=True)
-    )
+    noisy_value = error_input_value(arch, config.kind, config.cep_m, config.convention, noisy=True)
     val_noisy = val.inputs(val_gu_noisy, noisy_value)
 
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
@@ -422,26 +415,26 @@ def train_ckm(
 
     n, bs = len(train), config.batch_size
     noisy_mask = _noisy_rows(n, bs, config.noisy_share) if robust else np.zeros(n, dtype=bool)
+    noisy = np.flatnonzero(noisy_mask)
+    cep_input = takes_cep(arch)
     for epoch in range(start_epoch, 0 if finished else config.epochs):
         t0 = time.perf_counter()
         lr = optimiser.param_groups[0]["lr"]
         perm = rng.permutation(n)
         gu = train.gu_m[perm]
         flags = noisy_mask.astype(np.float64)
-        if noisy_mask.any() and cep_input:
+        if len(noisy) and cep_input:
             # every noisy row its own CEP, uniform in (0, cep_max_m], and the map is told it
-            noisy = np.flatnonzero(noisy_mask)
             steps = max(1, round(config.cep_max_m / CEP_STEP_M))
             ceps = rng.integers(1, steps + 1, size=len(noisy)) * (config.cep_max_m / steps)
             for cep in np.unique(ceps):
                 rows = noisy[ceps == cep]
                 gu[rows] = train.reported(perm[rows], float(cep), config.convention, rng)
-                flags[rows] = error_value(config.kind, float(cep), config.convention)
-        elif noisy_mask.any():
+                flags[rows] = error_input_value(arch, config.kind, float(cep), config.convention)
+        elif len(noisy):
             gu[noisy_mask] = train.reported(perm[noisy_mask], config.cep_m, config.convention, rng)
         # a row's inputs depend on that row alone: the exact rows' are computed once, the noisy ones anew
         x, base = train_clean[0][perm], train_clean[1][perm]
-        noisy = np.flatnonzero(noisy_mask)
         if len(noisy):
             x[noisy], base[noisy] = train.inputs(gu[noisy], flags[noisy], perm[noisy])
         x = torch.from_numpy(arch.augment(x, rng))
