@@ -12,6 +12,8 @@ the env's discrete kinematics (:mod:`ckmtool.kinematics`).
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -171,14 +173,15 @@ def lower_bound(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: flo
         The per-user terms and ``time_s``.
     """
     true = np.asarray(true_m, dtype=float).reshape(-1, 3)
-    _, _, _, dist = _coverage(config, true, spacing_m, altitude_step_m)
+    _, _, _, _, dist = _coverage(config, true, spacing_m, altitude_step_m)
     return _per_user_bound(config, true, dist)
 
 
 def _coverage(config, true: np.ndarray, spacing_m: float, altitude_step_m: float):
     """The bound's grid, its coverage and the conservative distance from home to each region.
 
-    Returns ``(points [P, 3], cell [3], covered [P, U] bool, distance_m [U])``: ``covered`` is
+    Returns ``(points [P, 3], cell [3], rx_dbm [P, U], covered [P, U] bool, distance_m [U])``: ``rx_dbm``
+    is the received power at P_max, ``covered`` is
     ``P_max + G >= P_min`` at each node (ONE world call), ``distance_m`` the distance from home to
     the nearest lower cell corner ``max(g - cell, low)`` of a covered node ``g`` (``inf``: none).
     """
@@ -189,7 +192,7 @@ def _coverage(config, true: np.ndarray, spacing_m: float, altitude_step_m: float
     corner = np.maximum(pts - cell, config.low_m)
     corner_d = np.linalg.norm(corner - config.home_m, axis=1)  # [P]
     dist = np.where(covered, corner_d[:, None], np.inf).min(axis=0)  # [U]
-    return pts, cell, covered, dist
+    return pts, cell, rx, covered, dist
 
 
 def _per_user_bound(config, true: np.ndarray, dist: np.ndarray) -> LowerBound:
@@ -253,8 +256,17 @@ class TourBound:
     """``[U]`` bound on the success slot if user ``j`` is the last one served. [slots]"""
     tour_m: float
     """Shortest closed chain: ``min_j path_m[j] + max(distance_m[j] - R, 0)``. [m]"""
+    distance_m: np.ndarray
+    """``[U]`` distance from home to each region, refined for the users of ``refined`` (else ``per_user``'s). [m]"""
+    level_distance_m: np.ndarray
+    """``[U, M]`` distance from home to where one slot can carry ``payload / m`` bits (``m = 1 .. M``;
+    column ``M - 1`` is the whole region). [m]"""
+    level_slots: np.ndarray
+    """``[U]`` per-user bound with the service levels: ``min_m max(A_i(m), B_i(m))``. [slots]"""
+    refined: np.ndarray
+    """``[U]`` bool: the user's distances were refined on the fine grid. [-]"""
     time_s: float
-    """The bound: ``max(per-user bound, min_j slots_last[j]) dt`` (at least one slot). [s]"""
+    """The bound: ``max(per-user bound, level bound, min_j slots_last[j]) dt`` (at least one slot). [s]"""
 
 
 def _region_distances_m(covered: np.ndarray, shape: tuple[int, int, int], cell: np.ndarray) -> np.ndarray:
@@ -315,7 +327,108 @@ def _held_karp_paths_m(start_m: np.ndarray, between_m: np.ndarray) -> np.ndarray
     return dp[size - 1]
 
 
-def tour_bound(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: float = 50.0) -> TourBound:
+def _level_thresholds_dbm(config) -> np.ndarray:
+    """``rho_m`` for ``m = 1 .. M``: the received power at which ONE slot carries ``payload / m`` bits,
+    floored at P_min; ``M`` is the first ``m`` with ``rho_m <= P_min`` (at P_min every slot of the
+    region carries at least ``payload / M``). [dBm]"""
+    radio, dt = config.radio, config.kinematics.slot_s
+    at_min = float(radio.bits_per_slot(dbm_to_watt(radio.p_min_dbm), dt))
+    m_max = max(1, math.ceil(radio.payload_bits / at_min - 1e-9))
+    m = np.arange(1, m_max + 1, dtype=float)
+    snr = np.expm1(radio.payload_bits / (m * radio.bandwidth_hz * dt) * np.log(2.0))
+    rho = radio.noise_dbm + 10.0 * np.log10(snr)
+    return np.maximum(rho, radio.p_min_dbm)
+
+
+def _corner_distance_m(config, pts: np.ndarray, cell: np.ndarray) -> np.ndarray:
+    """Distance from home to the lower corner ``max(g - cell, low)`` of each node's cells (home is the
+    volume's lower corner: the point of the 8 cells around ``g`` nearest home). [m]"""
+    corner = np.maximum(pts - cell, config.low_m)
+    return np.linalg.norm(corner - config.home_m, axis=1)
+
+
+def _refined_distances_m(config, user_m, pts, cell, shape, rx_dbm, thresholds, sub: int = 4) -> np.ndarray:
+    """Distance from home to each super-level set ``{rx >= thr}`` of one user, refined on a grid ``sub``
+    times finer in the coarse cells that may hold its nearest point. [m, len(thresholds)]
+
+    ``U``: the distance of the nearest coarse node in the set (a point of it). A point of the set
+    nearer than ``U`` lies (coarse assumption of :func:`lower_bound`) in a coarse cell with a corner
+    in the set whose lower corner is nearer than ``U``: those cells are sampled ``sub + 1`` nodes per
+    axis (ONE world call for all thresholds), and the distance is the fine nodes' corner distance
+    (:func:`_corner_distance_m` with the fine cell) -- exact under the same assumption for the fine
+    cells -- or ``U``. ``inf`` for an empty set.
+    """
+    home = np.asarray(config.home_m, dtype=float)
+    node_d = np.linalg.norm(pts - home, axis=1)
+    grid = rx_dbm.reshape(shape)
+    lower = node_d.reshape(shape)[:-1, :-1, :-1] if min(shape) > 1 else None
+    out = np.full(len(thresholds), np.inf)
+    todo = []
+    for k, thr in enumerate(thresholds):
+        sel = rx_dbm >= thr
+        if not sel.any():
+            continue
+        upper = float(node_d[sel].min())
+        out[k] = upper
+        if upper <= 0.0 or lower is None:
+            out[k] = float(_corner_distance_m(config, pts[sel], cell).min())
+            continue
+        g = (grid >= thr).astype(bool)
+        corner = np.zeros(lower.shape, dtype=bool)
+        for dx, dy, dz in itertools.product((0, 1), repeat=3):
+            corner |= g[dx : dx + lower.shape[0], dy : dy + lower.shape[1], dz : dz + lower.shape[2]]
+        cells = np.argwhere(corner & (lower < upper))
+        todo.append((k, thr, cells))
+    if not todo:
+        return out
+    offs = np.array(list(itertools.product(range(sub + 1), repeat=3)))
+    size = np.array(shape) * sub + 1  # fine nodes per axis
+    per = [(k, thr, (cells[:, None, :] * sub + offs[None]).reshape(-1, 3)) for k, thr, cells in todo]
+    keys = [np.ravel_multi_index(idx.T, size) for _, _, idx in per]
+    union = np.unique(np.concatenate(keys))
+    fine_idx = np.column_stack(np.unravel_index(union, size))
+    fine_cell = cell / sub
+    fine_pts = np.asarray(config.low_m, dtype=float) + fine_idx * fine_cell
+    rx_fine = config.radio.p_max_dbm + _gain_db(config, fine_pts, np.asarray(user_m, dtype=float)[None])[:, 0]
+    fine_d = _corner_distance_m(config, fine_pts, fine_cell)
+    for (k, thr, _), key in zip(per, keys, strict=True):
+        at = np.searchsorted(union, key)
+        hit = rx_fine[at] >= thr
+        if hit.any():
+            out[k] = min(out[k], float(fine_d[at][hit].min()))
+    return out
+
+
+def _level_bound_slots(config, dist: np.ndarray, level_dist: np.ndarray, service: np.ndarray) -> np.ndarray:
+    """Per-user bound with service levels, ``min_m max(A(m), B(m))`` over ``m = n_i .. M``. [slots, U]
+
+    ``A(m)``: the per-user bound of :func:`lower_bound` with ``m`` service slots at ``dist``;
+    ``B(m)``: out to ``level_dist[:, m - 1]`` and back (one slot there).
+    """
+    kin, radius = config.kinematics, config.home_radius_m
+
+    def out_back(d, slots):
+        t = max(1, min_slots(d, kin)) + slots - 1
+        return t + (min_slots(d - radius, kin, start_slot=t) if d > radius else 0)
+
+    res = np.full(len(dist), np.inf)
+    for i, d in enumerate(dist):
+        if not np.isfinite(d):
+            continue
+        m_max = level_dist.shape[1]
+        best = np.inf
+        for m in range(int(service[i]), max(int(service[i]), m_max) + 1):
+            b = level_dist[i, m - 1] if m <= m_max else d
+            if not np.isfinite(b):
+                continue
+            best = min(best, max(out_back(d, m), out_back(b, 1)))
+        res[i] = best
+    return res
+
+
+def tour_bound(
+    config, true_m, *, spacing_m: float = 25.0, altitude_step_m: float = 50.0, refine_users: int = 4
+) -> TourBound:
     r"""Tour-aware lower bound on the completion time of one layout that no policy can beat.
 
     :func:`lower_bound` treats each user alone. Here ONE flight must pass through every coverage
@@ -376,14 +489,41 @@ def tour_bound(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: floa
     """
     true = np.asarray(true_m, dtype=float).reshape(-1, 3)
     kin, radius = config.kinematics, config.home_radius_m
-    pts, cell, covered, dist = _coverage(config, true, spacing_m, altitude_step_m)
-    per_user = _per_user_bound(config, true, dist)
+    pts, cell, rx, covered, coarse = _coverage(config, true, spacing_m, altitude_step_m)
+    per_user = _per_user_bound(config, true, coarse)
     n = len(true)
-    if n == 0 or not np.all(np.isfinite(dist)):
+    thresholds = _level_thresholds_dbm(config)
+    if n == 0 or not np.all(np.isfinite(coarse)):
         empty = np.full(n, np.inf)
         tour = np.inf if n else 0.0
-        return TourBound(per_user, np.full((n, n), np.inf), empty, empty, tour, per_user.time_s)
+        return TourBound(
+            per_user,
+            np.full((n, n), np.inf),
+            empty,
+            empty,
+            tour,
+            coarse,
+            np.full((n, len(thresholds)), np.inf),
+            empty,
+            np.zeros(n, dtype=bool),
+            per_user.time_s,
+        )
     shape = tuple(len(np.unique(pts[:, d])) for d in range(3))
+    corner_d = _corner_distance_m(config, pts, cell)
+    level = np.array(
+        [[corner_d[rx[:, i] >= thr].min(initial=np.inf) for thr in thresholds] for i in range(n)]
+    )
+    level[:, -1] = coarse  # the last level is the coverage region itself
+    first = _level_bound_slots(config, coarse, level, per_user.service_slots)
+    refined = np.zeros(n, dtype=bool)
+    for i in np.argsort(-first, kind="stable")[:refine_users]:
+        if coarse[i] > 0:
+            level[i] = np.maximum(
+                level[i], _refined_distances_m(config, true[i], pts, cell, shape, rx[:, i], thresholds)
+            )
+            refined[i] = True
+    dist = level[:, -1].copy()
+    level_slots = _level_bound_slots(config, dist, level, per_user.service_slots)
     between = _region_distances_m(covered, shape, cell)
     paths = _held_karp_paths_m(dist, between)
     back_m = np.maximum(dist - radius, 0.0)
@@ -392,13 +532,17 @@ def tour_bound(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: floa
         served = max(1, min_slots(dist[j], kin)) + int(per_user.service_slots[j]) - 1  # t1_j + n_j - 1
         t_j = max(1, min_slots(paths[j], kin), served)
         last[j] = t_j + min_slots(back_m[j], kin, start_slot=t_j)
-    total = max(per_user.time_s / kin.slot_s, float(last.min()), 1.0)
+    total = max(per_user.time_s / kin.slot_s, float(level_slots.max()), float(last.min()), 1.0)
     return TourBound(
         per_user=per_user,
         set_distance_m=between,
         path_m=paths,
         slots_last=last,
         tour_m=float((paths + back_m).min()),
+        distance_m=dist,
+        level_distance_m=level,
+        level_slots=level_slots,
+        refined=refined,
         time_s=total * kin.slot_s,
     )
 

@@ -1,0 +1,642 @@
+r"""A near-optimal mission planner with the TRUE channel: visit order, serve points and flight searched together.
+
+:class:`TourPlanner` plans each mission's whole flight before it starts and flies it open-loop
+through the env, like :class:`ckmtool.planners.OraclePlanner` (whose plan it starts from and whose
+re-planning it falls back on). Its time on a layout is therefore an upper bound on the optimum, and
+with :func:`ckmtool.bounds.tour_bound` it certifies how far from the optimum any policy can be.
+
+The flight model is the env's, slot by slot (:mod:`ckmtool.kinematics`: move with the CURRENT speed,
+turn instantly, speed change at most ``a_max dt``, clipped to the allowed volume), and bits flow in
+every slot in which the true received power clears P_min (FDMA: every user its own band, at P_max),
+so delivery on the move is the rule and a stop is a choice. A plan is a list of waypoints, each
+flown THROUGH at full speed or (``hover > 0``) braked for and hovered at for that many slots, then
+home. The search (:meth:`TourPlanner.plan_flight`):
+
+1. **Start** from the reference planner's hover waypoints (greedy cover, tour, relocation), once with
+   its hovers and once flown through.
+2. **Local search** (best improvement, all neighbours of a plan simulated in one vectorised batch):
+   drop a waypoint, move one by 1, 2 or 4 grid cells along an axis, swap two neighbours, hover one
+   slot more or less. The objective is the simulated success slot (a plan that leaves bits
+   undelivered costs ``T_max`` plus a penalty), ties broken by the distance flown.
+3. The search prices the channel by trilinear interpolation of the true received power on the
+   bound's grid, with a margin (``margin_db``); the winner is then simulated with the exact world at
+   its own positions, and the best plan that succeeds there is flown. If none does, the reference
+   planner's plan is flown (it hovers until served).
+
+Flying: each slot the action steers from the observed position to the plan's next position with
+the plan's thrust (closed loop on the position, so float rounding does not accumulate). If the
+plan ends with users left (it should not: the exact simulation succeeded), the reference planner
+re-plans from there.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ckmtool.bounds import _gain_db, candidate_grid
+from ckmtool.env.spaces import ActionCodec
+from ckmtool.errors import UserError
+from ckmtool.planners import OraclePlanner
+
+__all__ = ["FlightPlan", "TourPlanner", "simulate_flights"]
+
+_ARRIVE_M = 0.5  # a hover waypoint is reached when closer than this ...
+_ARRIVE_MPS = 0.5  # ... and slower than this
+_FAIL_PENALTY = 10.0  # objective: slots charged per undelivered payload fraction of a failed plan
+
+
+@dataclass(frozen=True)
+class FlightPlan:
+    """One mission's planned flight, slot by slot (``T`` slots)."""
+
+    positions_m: np.ndarray
+    """``[T, 3]`` planned position after the move of each slot. [m]"""
+    thrust: np.ndarray
+    """``[T]`` planned thrust (the action's first entry, ``a / a_max``). [-]"""
+    waypoints_m: np.ndarray
+    """``[K, 3]`` the plan's waypoints. [m]"""
+    hover_slots: np.ndarray
+    """``[K]`` slots hovered at each waypoint (0: flown through). [slots]"""
+    success_slot: int
+    """Slot at which the exact simulation succeeds (``T``), or 0 when the plan is the fallback's. [slots]"""
+
+
+def _braking_speed(d: np.ndarray, kin) -> np.ndarray:
+    """Vectorised :func:`ckmtool.kinematics.braking_speed_mps` (largest speed that can stop within ``d``). [m/s]"""
+    dv = kin.a_max_mps2 * kin.slot_s
+    r = np.maximum(d, 0.0) / kin.slot_s
+    out = np.full(d.shape, np.nan)
+    todo = np.ones(d.shape, dtype=bool)
+    k = 0
+    while todo.any():
+        v = (r + dv * k * (k + 1) / 2) / (k + 1)
+        ok = todo & (v <= (k + 1) * dv)
+        out[ok] = v[ok]
+        todo &= ~ok
+        k += 1
+    return out
+
+
+def simulate_flights(config, waypoints, n_waypoints, hover, rx_dbm_fn, *, margin_db=0.0, record=False):
+    """Fly ``C`` plans through the env's kinematics and delivery rule at once.
+
+    Parameters
+    ----------
+    config : MissionConfig
+        Mission (kinematics, radio, home, volume, ``t_max_slots``).
+    waypoints : ndarray [C, K, 3]
+        Waypoints of each plan (rows past ``n_waypoints`` are ignored). [m]
+    n_waypoints : ndarray [C]
+        Waypoints used per plan. [-]
+    hover : ndarray [C, K]
+        Slots hovered at each waypoint (0: flown through at full speed). [slots]
+    rx_dbm_fn : callable
+        ``positions [C, 3] -> received power at P_max [C, U]`` (the true channel). [dBm]
+    margin_db : float
+        Bits flow only at ``rx >= P_min + margin`` and are counted at ``rx - margin``. [dB]
+    record : bool
+        Also return each plan's positions and thrust per slot.
+
+    Returns
+    -------
+    success : ndarray [C]
+        Slot of success, ``inf`` where the plan does not succeed within ``t_max_slots``. [slots]
+    flown_m : ndarray [C]
+        Distance flown up to success (or the end). [m]
+    left : ndarray [C]
+        Undelivered payload at the end, summed over users as a fraction of one payload. [-]
+    trace : tuple (positions [C, T, 3], thrust [C, T]) or None
+    """
+    kin, radio = config.kinematics, config.radio
+    wps = np.asarray(waypoints, dtype=float)
+    c_n = len(wps)
+    nwp = np.asarray(n_waypoints, dtype=int)
+    hov = np.asarray(hover, dtype=int)
+    dt, dv, vmax = kin.slot_s, kin.a_max_mps2 * kin.slot_s, kin.v_max_mps
+    home = np.asarray(config.home_m, dtype=float)
+    pos = np.broadcast_to(home, (c_n, 3)).copy()
+    speed = np.zeros(c_n)
+    k = np.zeros(c_n, dtype=int)
+    hovered = np.zeros(c_n, dtype=int)
+    n_users = config.n_users
+    left = np.full((c_n, n_users), float(radio.payload_bits))
+    success = np.full(c_n, np.inf)
+    flown = np.zeros(c_n)
+    live = np.ones(c_n, dtype=bool)
+    rows = np.arange(c_n)
+    p_min = radio.p_min_dbm + margin_db
+    trace_pos, trace_thrust = [], []
+    for t in range(kin.t_max_slots):
+        # pass-through waypoints reached (closer than half this slot's move) are done
+        for _ in range(wps.shape[1] + 1):
+            kk = np.minimum(k, max(wps.shape[1] - 1, 0))
+            wp = wps[rows, kk] if wps.shape[1] else pos
+            d = np.linalg.norm(wp - pos, axis=1)
+            h = hov[rows, kk] if wps.shape[1] else np.zeros(c_n, dtype=int)
+            passed = (k < nwp) & (h == 0) & (d <= 0.5 * speed * dt + 1e-9)
+            if not passed.any():
+                break
+            k = k + passed
+        has_wp = k < nwp
+        kk = np.minimum(k, max(wps.shape[1] - 1, 0))
+        target = np.where(has_wp[:, None], wps[rows, kk] if wps.shape[1] else pos, home)
+        stop = has_wp & ((hov[rows, kk] if wps.shape[1] else 0) > 0)
+        delta = target - pos
+        d = np.linalg.norm(delta, axis=1)
+        want = np.minimum(speed + dv, vmax)
+        want = np.where(stop, np.minimum(want, _braking_speed(d - speed * dt, kin)), want)
+        arrived = stop & (d <= _ARRIVE_M) & (speed <= _ARRIVE_MPS)
+        want = np.where(arrived, 0.0, want)
+        thrust = np.clip((np.maximum(want, 0.0) - speed) / dv, -1.0, 1.0)
+        thrust = np.where(arrived, -1.0, thrust)
+        direction = np.where(
+            (d[:, None] > 1e-9) & ~arrived[:, None], delta / np.maximum(d, 1e-12)[:, None], [1.0, 0.0, 0.0]
+        )
+        new_pos = np.clip(pos + (speed * dt)[:, None] * direction, config.low_m, config.high_m)
+        step = np.linalg.norm(new_pos - pos, axis=1)
+        pos = np.where(live[:, None], new_pos, pos)
+        flown = flown + np.where(live, step, 0.0)
+        speed = np.where(live, np.clip(speed + thrust * kin.a_max_mps2 * dt, 0.0, vmax), speed)
+        hovered = np.where(arrived & live, hovered + 1, hovered)
+        done_hover = arrived & (hovered >= hov[rows, kk]) if wps.shape[1] else np.zeros(c_n, dtype=bool)
+        k = np.where(done_hover & live, k + 1, k)
+        hovered = np.where(done_hover, 0, hovered)
+        if record:
+            trace_pos.append(pos.copy())
+            trace_thrust.append(thrust.copy())
+        rx = rx_dbm_fn(pos[live])
+        got = np.zeros((c_n, n_users))
+        ok = rx >= p_min
+        bits = radio.bits_per_slot(10.0 ** ((rx - margin_db - 30.0) / 10.0), dt)
+        got[live] = np.where(ok, bits, 0.0)
+        left = np.maximum(left - got, 0.0)
+        at_home = np.linalg.norm(pos - home, axis=1) <= config.home_radius_m
+        won = live & at_home & (left <= 0).all(axis=1)
+        success[won] = t + 1
+        live &= ~won
+        if not live.any():
+            break
+    trace = (np.stack(trace_pos, axis=1), np.stack(trace_thrust, axis=1)) if record else None
+    return success, flown, left.sum(axis=1) / radio.payload_bits, trace
+
+
+@njit(cache=True)
+def _grid_rx(grid, lo, step, n, x, y, z, u):
+    """Trilinear interpolation of ``grid [nx, ny, nz, U]`` at one point for user ``u`` (compiled). [dBm]"""
+    p = (x, y, z)
+    i0 = np.empty(3, np.int64)
+    w = np.empty(3)
+    for a in range(3):
+        f = (p[a] - lo[a]) / step[a]
+        top = max(n[a] - 2, 0)
+        i = min(max(int(np.floor(f)), 0), top)
+        i0[a] = i
+        w[a] = min(max(f - i, 0.0), 1.0)
+    out = 0.0
+    for corner in range(8):
+        wt = 1.0
+        idx = np.empty(3, np.int64)
+        for a in range(3):
+            b = (corner >> a) & 1
+            idx[a] = min(i0[a] + b, n[a] - 1)
+            wt *= w[a] if b else 1.0 - w[a]
+        out += wt * grid[idx[0], idx[1], idx[2], u]
+    return out
+
+
+@njit(cache=True)
+def _fly_grid(wps, nwp, hov, grid, lo, step, n, low, high, home, kin, radio, t_max):
+    """Compiled :func:`simulate_flights` on the interpolated channel: ``(success, flown, left)`` per plan.
+
+    ``kin = (dt, a_max, v_max, home_radius)``, ``radio = (payload, bandwidth, noise_w, p_min_dbm,
+    margin_db)``.
+    """
+    dt, a_max, vmax, radius = kin[0], kin[1], kin[2], kin[3]
+    payload, bw, noise_w, p_min, margin = radio[0], radio[1], radio[2], radio[3], radio[4]
+    dv = a_max * dt
+    c_n = wps.shape[0]
+    n_users = grid.shape[3]
+    success = np.full(c_n, np.inf)
+    flown = np.zeros(c_n)
+    left_out = np.zeros(c_n)
+    left = np.empty(n_users)
+    for c in range(c_n):
+        pos = home.copy()
+        speed = 0.0
+        k = 0
+        hovered = 0
+        left[:] = payload
+        dist = 0.0
+        for t in range(t_max):
+            while k < nwp[c] and hov[c, k] == 0:
+                d = np.sqrt(np.sum((wps[c, k] - pos) ** 2))
+                if d <= 0.5 * speed * dt + 1e-9:
+                    k += 1
+                else:
+                    break
+            if k < nwp[c]:
+                target = wps[c, k]
+                stop = hov[c, k] > 0
+            else:
+                target = home
+                stop = False
+            delta = target - pos
+            d = np.sqrt(np.sum(delta**2))
+            want = min(speed + dv, vmax)
+            if stop:
+                # braking speed for d - V dt (kinematics.braking_speed_mps)
+                r = max(d - speed * dt, 0.0) / dt
+                kk = 0
+                while True:
+                    v = (r + dv * kk * (kk + 1) / 2) / (kk + 1)
+                    if v <= (kk + 1) * dv:
+                        break
+                    kk += 1
+                want = min(want, v)
+            arrived = stop and d <= _ARRIVE_M and speed <= _ARRIVE_MPS
+            if arrived:
+                thrust = -1.0
+            else:
+                thrust = min(max((max(want, 0.0) - speed) / dv, -1.0), 1.0)
+            new = np.empty(3)
+            for a in range(3):
+                if d > 1e-9 and not arrived:
+                    e = delta[a] / d
+                else:
+                    e = 1.0 if a == 0 else 0.0
+                new[a] = min(max(pos[a] + speed * dt * e, low[a]), high[a])
+            dist += np.sqrt(np.sum((new - pos) ** 2))
+            pos = new
+            speed = min(max(speed + thrust * a_max * dt, 0.0), vmax)
+            if arrived:
+                hovered += 1
+                if hovered >= hov[c, k]:
+                    k += 1
+                    hovered = 0
+            done = True
+            for u in range(n_users):
+                if left[u] > 0:
+                    rx = _grid_rx(grid, lo, step, n, pos[0], pos[1], pos[2], u)
+                    if rx >= p_min + margin:
+                        rx_w = 10.0 ** ((rx - margin - 30.0) / 10.0)
+                        left[u] = max(left[u] - bw * np.log2(1.0 + rx_w / noise_w) * dt, 0.0)
+                    if left[u] > 0:
+                        done = False
+            if done and np.sqrt(np.sum((pos - home) ** 2)) <= radius:
+                success[c] = t + 1
+                break
+        flown[c] = dist
+        left_out[c] = np.sum(left) / payload
+    return success, flown, left_out
+
+
+class _GridChannel:
+    """Received power at P_max of every user, trilinear in dB between the nodes of a regular grid."""
+
+    def __init__(self, axes: list[np.ndarray], rx_dbm: np.ndarray):
+        self.axes = axes
+        self.lo = np.array([a[0] for a in axes])
+        self.step = np.array([a[1] - a[0] if len(a) > 1 else 1.0 for a in axes])
+        self.n = np.array([len(a) for a in axes])
+        self.grid = np.ascontiguousarray(rx_dbm.reshape(*self.n, -1))  # [nx, ny, nz, U]
+
+    def fly(self, config, wps, nwp, hov, margin_db: float):
+        """:func:`simulate_flights` of ``C`` plans on this channel, compiled: ``(success, flown, left)``."""
+        kin, radio = config.kinematics, config.radio
+        return _fly_grid(
+            np.ascontiguousarray(wps, dtype=float),
+            np.asarray(nwp, dtype=np.int64),
+            np.ascontiguousarray(hov, dtype=np.int64),
+            self.grid,
+            self.lo,
+            self.step,
+            self.n.astype(np.int64),
+            np.asarray(config.low_m, dtype=float),
+            np.asarray(config.high_m, dtype=float),
+            np.asarray(config.home_m, dtype=float),
+            np.array([kin.slot_s, kin.a_max_mps2, kin.v_max_mps, config.home_radius_m]),
+            np.array([radio.payload_bits, radio.bandwidth_hz, radio.noise_w, radio.p_min_dbm, margin_db]),
+            int(kin.t_max_slots),
+        )
+
+    def __call__(self, pos: np.ndarray) -> np.ndarray:
+        f = (np.asarray(pos, dtype=float) - self.lo) / self.step
+        i0 = np.clip(np.floor(f).astype(int), 0, np.maximum(self.n - 2, 0))
+        w = np.clip(f - i0, 0.0, 1.0)
+        out = 0.0
+        for corner in range(8):
+            bit = np.array([(corner >> a) & 1 for a in range(3)])
+            idx = np.minimum(i0 + bit, self.n - 1)
+            weight = np.prod(np.where(bit, w, 1.0 - w), axis=1)
+            out = out + weight[:, None] * self.grid[idx[:, 0], idx[:, 1], idx[:, 2]]
+        return out
+
+
+class TourPlanner:
+    r"""Near-optimal planner with the TRUE channel: the flight searched as a whole (module docstring).
+
+    A policy for :func:`ckmtool.evaluation.rollout` (it learns the layouts through ``begin``); its
+    flight time is an upper bound on the layout's optimum.
+
+    Parameters
+    ----------
+    spacing_m : float
+        Horizontal spacing of the grid of waypoints and of the interpolated channel. [m]
+    altitude_step_m : float
+        Vertical spacing of that grid. [m]
+    margin_db : float
+        The search's margin on the interpolated received power (delivery at ``P_min + margin``,
+        bits at ``rx - margin``). [dB]
+    max_rounds : int
+        Rounds of best-improvement local search per start. [-]
+    reference : OraclePlanner, optional
+        The planner whose plan starts the search and that is flown when no plan succeeds
+        (default: ``OraclePlanner()``).
+    """
+
+    def __init__(
+        self,
+        spacing_m: float = 25.0,
+        altitude_step_m: float = 50.0,
+        margin_db: float = 1.0,
+        max_rounds: int = 40,
+        population: int = 64,
+        cem_rounds: int = 6,
+        reference: OraclePlanner | None = None,
+    ):
+        self.spacing_m = float(spacing_m)
+        self.altitude_step_m = float(altitude_step_m)
+        self.margin_db = float(margin_db)
+        self.max_rounds = int(max_rounds)
+        self.population = int(population)
+        self.cem_rounds = int(cem_rounds)
+        self.reference = reference or OraclePlanner()
+        self.config = None
+        self.plans: list[FlightPlan | None] = []
+        self._t = 0
+        self._fallback: list[bool] = []
+        self.planning_s = 0.0
+        """Wall time of the last :meth:`begin` (the reference's plan and the search of every mission). [s]"""
+
+    # ------------------------------------------------------------------ planning
+    def begin(self, config, true_m, reported_m=None) -> None:
+        """Plan the missions of a batch (called by ``rollout`` right after the reset).
+
+        Parameters
+        ----------
+        config : MissionConfig
+            The mission settings (the planner knows the true channel).
+        true_m : array_like [n, U, 3] or [U, 3]
+            True user positions. [m]
+        reported_m : array_like, optional
+            Unused (the planner knows the truth).
+        """
+        true = np.asarray(true_m, dtype=float)
+        if true.ndim == 2:
+            true = true[None]
+        self.config = config
+        start = time.perf_counter()
+        self.reference.begin(config, true)
+        self.plans = [self.plan_flight(config, lay, self.reference.missions[j]) for j, lay in enumerate(true)]
+        self.planning_s = time.perf_counter() - start
+        self._fallback = [p is None for p in self.plans]
+        self._t = 0
+
+    def plan_flight(self, config, true_m, reference_mission=None) -> FlightPlan | None:
+        """Search one mission's flight (module docstring); ``None`` when no plan succeeds exactly.
+
+        Parameters
+        ----------
+        config : MissionConfig
+            The mission settings.
+        true_m : ndarray [U, 3]
+            True user positions. [m]
+        reference_mission : optional
+            The reference planner's plan of this mission (default: planned here).
+
+        Returns
+        -------
+        FlightPlan or None
+        """
+        true = np.asarray(true_m, dtype=float).reshape(-1, 3)
+        if reference_mission is None:
+            self.reference.begin(config, true[None])
+            reference_mission = self.reference.missions[0]
+        pts, _ = candidate_grid(config, self.spacing_m, altitude_step_m=self.altitude_step_m)
+        axes = [np.unique(pts[:, d]) for d in range(3)]
+        rx = config.radio.p_max_dbm + _gain_db(config, pts, true)  # [P, U], one world call
+        channel = _GridChannel(axes, rx)
+        shape = np.array([len(a) for a in axes])
+
+        def snap(p):
+            return np.clip(np.rint((np.asarray(p) - channel.lo) / channel.step).astype(int), 0, shape - 1)
+
+        ref_nodes = [tuple(snap(w)) for w in reference_mission.waypoints]
+        ref_hover = self._reference_hover(config, reference_mission, channel)
+        starts = [(ref_nodes, ref_hover), (ref_nodes, [0] * len(ref_nodes))]
+        far = self._far_start(config, pts, rx, snap)
+        if far:
+            starts.append((far, [0] * len(far)))
+        found = []
+        for nodes, hov in starts:
+            found.extend(self._search(config, channel, axes, shape, list(nodes), list(hov)))
+        found = [(sc, self._positions(axes, n), h) for sc, n, h in found]
+        found.extend(self._cem(config, channel, starts_m=[self._positions(axes, n) for n, _ in starts]))
+        found.sort(key=lambda s: s[0])
+        exact = _ExactChannel(config, true)
+        tried = set()
+        for _, wps, hov in found:
+            key = (wps.round(6).tobytes(), tuple(hov))
+            if key in tried:
+                continue
+            tried.add(key)
+            t, _, _, trace = simulate_flights(
+                config, wps[None], [len(wps)], np.array(hov, dtype=int)[None], exact, record=True
+            )
+            if np.isfinite(t[0]):
+                n = int(t[0])
+                return FlightPlan(
+                    positions_m=trace[0][0, :n],
+                    thrust=trace[1][0, :n],
+                    waypoints_m=wps,
+                    hover_slots=np.array(hov, dtype=int),
+                    success_slot=n,
+                )
+            if len(tried) >= 4:
+                break
+        return None
+
+    def _cem(self, config, channel, starts_m, rng_seed: int = 0):
+        """Cross-entropy search over flown-through waypoints (continuous), K = 1 .. 4 and each start's K.
+
+        Returns ``[(score, waypoints [K, 3], hover [K])]`` of each run's best plan.
+        """
+        rng = np.random.default_rng(rng_seed)
+        lo, hi = np.asarray(config.low_m, float), np.asarray(config.high_m, float)
+        pop, elite = self.population, max(2, self.population // 8)
+        out = []
+        inits = []
+        for st in starts_m:
+            if len(st):
+                inits.append(st)
+                for kk in range(1, min(4, len(st)) + 1):  # evenly spaced subsets of the start's tour
+                    idx = np.unique(np.linspace(0, len(st) - 1, kk).round().astype(int))
+                    inits.append(st[idx])
+        seen = set()
+        for init in inits:
+            key = init.round(3).tobytes()
+            if key in seen:
+                continue
+            seen.add(key)
+            kk = len(init)
+            mean, std = init.astype(float).copy(), np.broadcast_to([120.0, 120.0, 100.0], init.shape).copy()
+            best = (np.inf, init, np.zeros(kk, dtype=int))
+            for _ in range(self.cem_rounds):
+                cand = np.clip(mean[None] + std[None] * rng.standard_normal((pop, kk, 3)), lo, hi)
+                cand[0] = mean
+                score = self._score_m(config, channel, cand)
+                top = np.argsort(score)[:elite]
+                if score[top[0]] < best[0]:
+                    best = (float(score[top[0]]), cand[top[0]].copy(), np.zeros(kk, dtype=int))
+                mean = cand[top].mean(axis=0)
+                std = np.maximum(cand[top].std(axis=0), 5.0)
+            out.append(best)
+        return out
+
+    def _score_m(self, config, channel, wps):
+        """Objective of flown-through plans ``[C, K, 3]`` (see :meth:`_score`)."""
+        c_n, kk = wps.shape[:2]
+        t, flown, left = channel.fly(
+            config, wps, np.full(c_n, kk), np.zeros((c_n, kk), dtype=int), self.margin_db
+        )
+        base = np.where(np.isfinite(t), t, config.kinematics.t_max_slots + _FAIL_PENALTY * left)
+        return base + 1e-4 * flown
+
+    def _far_start(self, config, pts, rx, snap) -> list:
+        """Flown-through start: the node nearest home of each user's region that home does not cover,
+        in a short tour (nearest neighbour + 2-opt)."""
+        from ckmtool.planners import _tour_order
+
+        covered = rx >= config.radio.p_min_dbm + self.margin_db
+        d_home = np.linalg.norm(pts - config.home_m, axis=1)
+        near_home = d_home <= 2 * config.kinematics.v_max_mps * config.kinematics.slot_s
+        far = [i for i in range(rx.shape[1]) if covered[:, i].any() and not (covered[:, i] & near_home).any()]
+        if not far:
+            return []
+        picks = np.array([pts[np.argmin(np.where(covered[:, i], d_home, np.inf))] for i in far])
+        order = _tour_order(picks, np.asarray(config.home_m, dtype=float))
+        return [tuple(snap(picks[j])) for j in order]
+
+    @staticmethod
+    def _positions(axes, nodes) -> np.ndarray:
+        return np.array([[axes[d][n[d]] for d in range(3)] for n in nodes], dtype=float).reshape(-1, 3)
+
+    def _reference_hover(self, config, m, channel) -> list[int]:
+        """Slots the reference planner's groups need at its waypoints (interpolated power, with the margin)."""
+        radio, kin = config.radio, config.kinematics
+        out = []
+        for w, grp in zip(m.waypoints, m.groups, strict=True):
+            rx = channel(np.asarray(w, dtype=float)[None])[0, grp] - self.margin_db
+            bits = radio.bits_per_slot(10.0 ** ((rx - 30.0) / 10.0), kin.slot_s)
+            need = np.ceil(radio.payload_bits / np.maximum(bits, 1e-9))
+            out.append(int(min(np.max(need) if len(need) else 1, kin.t_max_slots)))
+        return out
+
+    def _score(self, config, channel, axes, cands):
+        """Objective of candidate plans ``[(nodes, hover)]``: success slot (+ penalty) + distance tie-break."""
+        k_max = max(1, max(len(n) for n, _ in cands))
+        c_n = len(cands)
+        wps = np.zeros((c_n, k_max, 3))
+        hov = np.zeros((c_n, k_max), dtype=int)
+        nwp = np.zeros(c_n, dtype=int)
+        for i, (nodes, h) in enumerate(cands):
+            if nodes:
+                wps[i, : len(nodes)] = self._positions(axes, nodes)
+                hov[i, : len(nodes)] = h
+            nwp[i] = len(nodes)
+        t, flown, left = channel.fly(config, wps, nwp, hov, self.margin_db)
+        t_max = config.kinematics.t_max_slots
+        base = np.where(np.isfinite(t), t, t_max + _FAIL_PENALTY * left)
+        return base + 1e-4 * flown
+
+    def _search(self, config, channel, axes, shape, nodes, hov):
+        """Best-improvement local search from one start; returns ``[(score, nodes, hover)]`` of the path taken."""
+        best = self._score(config, channel, axes, [(nodes, hov)])[0]
+        visited = [(best, list(nodes), list(hov))]
+        moves = [(a, s) for a in (0, 1) for s in (1, -1, 2, -2, 4, -4, 8, -8)] + [(2, 1), (2, -1)]
+        for _ in range(self.max_rounds):
+            cands = []
+            for i in range(len(nodes)):
+                cands.append((nodes[:i] + nodes[i + 1 :], hov[:i] + hov[i + 1 :]))
+                for axis, s in moves:
+                    n = list(nodes[i])
+                    n[axis] += s
+                    if 0 <= n[axis] < shape[axis]:
+                        cands.append((nodes[:i] + [tuple(n)] + nodes[i + 1 :], list(hov)))
+                if i + 1 < len(nodes):
+                    sw_n, sw_h = list(nodes), list(hov)
+                    sw_n[i], sw_n[i + 1] = sw_n[i + 1], sw_n[i]
+                    sw_h[i], sw_h[i + 1] = sw_h[i + 1], sw_h[i]
+                    cands.append((sw_n, sw_h))
+                for dh in (1, -1):
+                    if hov[i] + dh >= 0:
+                        h2 = list(hov)
+                        h2[i] += dh
+                        cands.append((list(nodes), h2))
+            if not cands:
+                break
+            scores = self._score(config, channel, axes, cands)
+            j = int(np.argmin(scores))
+            if scores[j] >= best - 1e-9:
+                break
+            best = float(scores[j])
+            nodes, hov = [tuple(x) for x in cands[j][0]], list(cands[j][1])
+            visited.append((best, list(nodes), list(hov)))
+        return visited
+
+    # ------------------------------------------------------------------ acting
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        """Actions for every mission of the batch (SB3-style signature; see :class:`OraclePlanner`)."""
+        if self.config is None:
+            raise RuntimeError("TourPlanner.predict before begin(config, true_m, reported_m)")
+        obs = np.asarray(obs, dtype=float)
+        single = obs.ndim == 1
+        obs = obs.reshape(-1, obs.shape[-1])
+        if len(obs) != len(self.plans):
+            raise UserError(f"got {len(obs)} observations for {len(self.plans)} planned missions")
+        t = self._t
+        self._t += 1
+        out = np.empty((len(obs), 4), dtype=np.float32)
+        for j, (plan, o) in enumerate(zip(self.plans, obs, strict=True)):
+            if not self._fallback[j] and t >= len(plan.thrust):
+                self._fallback[j] = True  # the plan ran out: the reference re-plans from here
+                m = self.reference.missions[j]
+                m.waypoints, m.groups, m.idx, m.k, m.replans = [], [], [], 0, 0
+            if self._fallback[j]:
+                out[j] = self.reference._act(self.reference.missions[j], o)
+                continue
+            pos, _ = self.config.obs_layout.uav_state(o, self.config)
+            delta = plan.positions_m[t] - pos
+            d = float(np.linalg.norm(delta))
+            if d < 1e-6:
+                out[j] = ActionCodec.encode(float(plan.thrust[t]), 0.0, 0.0, 1.0)
+                continue
+            theta = math.atan2(delta[1], delta[0]) % (2 * math.pi)
+            phi = math.atan2(delta[2], math.hypot(delta[0], delta[1]))
+            out[j] = ActionCodec.encode(float(plan.thrust[t]), theta, phi, 1.0)
+        return (out[0] if single else out), None
+
+
+class _ExactChannel:
+    """Received power at P_max from the world model at the true positions (one world call per slot)."""
+
+    def __init__(self, config, true_m):
+        self.config, self.true = config, np.asarray(true_m, dtype=float)
+
+    def __call__(self, pos: np.ndarray) -> np.ndarray:
+        return self.config.radio.p_max_dbm + _gain_db(self.config, np.asarray(pos, dtype=float), self.true)
