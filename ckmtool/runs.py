@@ -4,8 +4,9 @@
 name                      kind       knowledge   cep_m     world
 ========================  =========  ==========  ========  ==========
 ``pec-cep5``              policy     pec         5.0       original
-``planner``, ``greedy``   planner,   None        None      original
-                          greedy
+``planner``, ``greedy``,  planner,   None        None      original
+``tour``                  greedy,
+                          tour
 ``planner-ckm-cep5``      planner    ckm         5.0       original
 ``greedy-los-cep5``       greedy     los         5.0       original
 ``pec-damaged``           policy     pec         None      damaged
@@ -28,7 +29,9 @@ PLANNER = "planner"
 """Kind of the planner reference (ckmtool.planners.OraclePlanner)."""
 GREEDY = "greedy"
 """Kind of the observation-only reference (ckmtool.planners.GreedyPolicy)."""
-REFERENCES = (PLANNER, GREEDY)
+TOUR = "tour"
+"""Kind of the near-optimal planner with the true channel (ckmtool.tour_planner.TourPlanner)."""
+REFERENCES = (PLANNER, GREEDY, TOUR)
 """Kinds of the non-learned references."""
 ORIGINAL, DAMAGED = "original", "damaged"
 """The two worlds a run is flown in."""
@@ -38,13 +41,13 @@ ORACLE = "oracle"
 _KNOWLEDGE = r"[a-z]+"
 _CEP = r"cep(?P<cep>[0-9][0-9.e+-]*)"
 _PATTERNS = (
-    (re.compile(rf"(?P<kind>{PLANNER}|{GREEDY})"), ORIGINAL),
+    (re.compile(rf"(?P<kind>{PLANNER}|{GREEDY}|{TOUR})"), ORIGINAL),
     (re.compile(rf"(?P<kind>{PLANNER}|{GREEDY})-(?P<knowledge>{_KNOWLEDGE})-{_CEP}"), ORIGINAL),
     (re.compile(rf"(?P<knowledge>{_KNOWLEDGE})-{DAMAGED}"), DAMAGED),
     (re.compile(rf"(?P<knowledge>{_KNOWLEDGE})-{_CEP}"), ORIGINAL),
 )
 _GRAMMAR = (
-    "<knowledge>-cep<k>, planner, greedy, planner-<knowledge>-cep<k>, greedy-<knowledge>-cep<k> "
+    "<knowledge>-cep<k>, planner, greedy, tour, planner-<knowledge>-cep<k>, greedy-<knowledge>-cep<k> "
     "or <knowledge>-damaged"
 )
 
@@ -75,6 +78,8 @@ class RunName:
                 raise UserError("a damaged-city run name is <knowledge>-damaged")
         elif self.kind == POLICY and (self.knowledge is None or self.cep_m is None):
             raise UserError("a policy run name needs a knowledge and a CEP (<knowledge>-cep<k>)")
+        elif self.kind == TOUR and not bare:
+            raise UserError(f"the {TOUR} planner knows the true channel: its run name is {TOUR!r} alone")
         elif self.kind in REFERENCES and not bare and (self.knowledge is None or self.cep_m is None):
             raise UserError(f"a reference run name is {self.kind} or {self.kind}-<knowledge>-cep<k>")
         if self.cep_m is not None and not self.cep_m >= 0:

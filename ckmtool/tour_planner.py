@@ -19,9 +19,10 @@ home. The search (:meth:`TourPlanner.plan_flight`):
    slot more or less. The objective is the simulated success slot (a plan that leaves bits
    undelivered costs ``T_max`` plus a penalty), ties broken by the distance flown.
 3. The search prices the channel by trilinear interpolation of the true received power on the
-   bound's grid, with a margin (``margin_db``); the winner is then simulated with the exact world at
-   its own positions, and the best plan that succeeds there is flown. If none does, the reference
-   planner's plan is flown (it hovers until served).
+   bound's grid, with a margin (``margin_db``); its best few plans and the reference's waypoints
+   with their exact hover times are then simulated with the exact world at their own positions,
+   and the fastest that succeeds there is flown. If none does, the reference planner flies (it
+   hovers until served).
 
 Flying: each slot the action steers from the observed position to the plan's next position with
 the plan's thrust (closed loop on the position, so float rounding does not accumulate). If the
@@ -354,6 +355,11 @@ class TourPlanner:
         bits at ``rx - margin``). [dB]
     max_rounds : int
         Rounds of best-improvement local search per start. [-]
+    population, cem_rounds : int
+        Plans per round and rounds of the cross-entropy search per start. [-]
+    exact_checks : int
+        Plans (best by the search's score) simulated with the exact world; the fastest that succeeds
+        is flown (the reference's waypoints with its exact hover times are always checked too). [-]
     reference : OraclePlanner, optional
         The planner whose plan starts the search and that is flown when no plan succeeds
         (default: ``OraclePlanner()``).
@@ -367,6 +373,7 @@ class TourPlanner:
         max_rounds: int = 40,
         population: int = 64,
         cem_rounds: int = 6,
+        exact_checks: int = 6,
         reference: OraclePlanner | None = None,
     ):
         self.spacing_m = float(spacing_m)
@@ -375,6 +382,7 @@ class TourPlanner:
         self.max_rounds = int(max_rounds)
         self.population = int(population)
         self.cem_rounds = int(cem_rounds)
+        self.exact_checks = int(exact_checks)
         self.reference = reference or OraclePlanner()
         self.config = None
         self.plans: list[FlightPlan | None] = []
@@ -449,27 +457,29 @@ class TourPlanner:
         found.extend(self._cem(config, channel, starts_m=[self._positions(axes, n) for n, _ in starts]))
         found.sort(key=lambda s: s[0])
         exact = _ExactChannel(config, true)
-        tried = set()
-        for _, wps, hov in found:
+        exact_hover = self._reference_hover(config, reference_mission, exact, margin_db=0.0)
+        found.append((np.inf, self._positions(axes, ref_nodes), exact_hover))  # the reference, exactly
+        best, tried = None, set()
+        for score, wps, hov in found:  # the best few by the search's score, then the reference: exactly
             key = (wps.round(6).tobytes(), tuple(hov))
             if key in tried:
                 continue
+            if len(tried) >= self.exact_checks and np.isfinite(score):
+                continue
             tried.add(key)
-            t, _, _, trace = simulate_flights(
+            t, _flown, _left, trace = simulate_flights(
                 config, wps[None], [len(wps)], np.array(hov, dtype=int)[None], exact, record=True
             )
-            if np.isfinite(t[0]):
+            if np.isfinite(t[0]) and (best is None or t[0] < best.success_slot):
                 n = int(t[0])
-                return FlightPlan(
+                best = FlightPlan(
                     positions_m=trace[0][0, :n],
                     thrust=trace[1][0, :n],
                     waypoints_m=wps,
                     hover_slots=np.array(hov, dtype=int),
                     success_slot=n,
                 )
-            if len(tried) >= 4:
-                break
-        return None
+        return best
 
     def _cem(self, config, channel, starts_m, rng_seed: int = 0):
         """Cross-entropy search over flown-through waypoints (continuous), K = 1 .. 4 and each start's K.
@@ -536,12 +546,13 @@ class TourPlanner:
     def _positions(axes, nodes) -> np.ndarray:
         return np.array([[axes[d][n[d]] for d in range(3)] for n in nodes], dtype=float).reshape(-1, 3)
 
-    def _reference_hover(self, config, m, channel) -> list[int]:
-        """Slots the reference planner's groups need at its waypoints (interpolated power, with the margin)."""
+    def _reference_hover(self, config, m, channel, margin_db: float | None = None) -> list[int]:
+        """Slots the reference planner's groups need at its waypoints (``channel``'s power, less the margin)."""
         radio, kin = config.radio, config.kinematics
+        margin = self.margin_db if margin_db is None else margin_db
         out = []
         for w, grp in zip(m.waypoints, m.groups, strict=True):
-            rx = channel(np.asarray(w, dtype=float)[None])[0, grp] - self.margin_db
+            rx = channel(np.asarray(w, dtype=float)[None])[0, grp] - margin
             bits = radio.bits_per_slot(10.0 ** ((rx - 30.0) / 10.0), kin.slot_s)
             need = np.ceil(radio.payload_bits / np.maximum(bits, 1e-9))
             out.append(int(min(np.max(need) if len(need) else 1, kin.t_max_slots)))

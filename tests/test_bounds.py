@@ -11,6 +11,7 @@ import pytest
 from ckmtool.bounds import (
     _gain_db,
     _held_karp_paths_m,
+    _level_thresholds_dbm,
     _region_distances_m,
     candidate_grid,
     lower_bound,
@@ -145,15 +146,59 @@ def test_region_distances_are_the_box_to_box_distances_of_the_grid():
             assert got[i, j] == pytest.approx(want)
 
 
-def test_tour_bound_of_one_user_is_the_per_user_bound():
+def test_tour_bound_of_one_user_is_its_level_bound():
     for cfg, user in (
         (_free_config(1), [1000.0, 1000.0, 0.0]),
         (_small_regions_config(1), [700.0, 300.0, 0.0]),
     ):
         t = tour_bound(cfg, [user])
-        assert t.time_s == lower_bound_s(cfg, [user]) == tour_bound_s(cfg, [user])
-        assert t.path_m[0] == t.per_user.distance_m[0]
-        assert t.tour_m == 2 * t.per_user.distance_m[0] - cfg.home_radius_m
+        assert t.time_s == tour_bound_s(cfg, [user]) == max(t.level_slots[0], lower_bound_s(cfg, [user]))
+        assert t.refined[0] and t.distance_m[0] >= t.per_user.distance_m[0]
+        assert t.path_m[0] == t.distance_m[0]
+        assert t.tour_m == 2 * t.distance_m[0] - cfg.home_radius_m
+
+
+def test_service_levels_by_hand():
+    # 26 Mbit in m slots of 1 MHz: 26/m bit/s/Hz, SNR 2^(26/m) - 1 over the -104 dBm noise
+    rho = _level_thresholds_dbm(_free_config(1))
+    np.testing.assert_allclose(rho, [-104 + 78.2678, -104 + 39.1329, -70.0], atol=1e-3)  # m=3: -77.9, floored
+
+
+def _analytic_config(n_users: int):
+    bare = ChannelOptions(shadowing=False, vegetation=False, ground_reflection=False, wall_reflections=False)
+    return make_config("oracle", scene=Scene(), n_users=n_users, channel_options=bare)
+
+
+def test_refined_level_distances_of_a_free_space_user_are_within_a_fine_cell():
+    # free space only: rx >= thr within the slant range r of the user; the user at (1000, 1000, 0) is
+    # below the lowest altitude (250 m), so the nearest point of the set is on the disk of radius
+    # sqrt(r^2 - 250^2) around (1000, 1000, 250): D = 1414.2 - sqrt(r^2 - 250^2)
+    cfg = _analytic_config(1)
+    user = [1000.0, 1000.0, 0.0]
+    t = tour_bound(cfg, [user])
+    r = cfg.radio
+    fspl_at_1m = float(free_space_path_loss_db(1.0, r.frequency_hz))
+    for m, thr in enumerate(_level_thresholds_dbm(cfg)):
+        reach = 10 ** ((r.p_max_dbm - thr - fspl_at_1m) / 20)
+        want = math.hypot(1000, 1000) - math.sqrt(reach**2 - 250**2) if reach > 250 else np.inf
+        got = t.level_distance_m[0, m]
+        if not np.isfinite(want):
+            assert not np.isfinite(got)
+            continue
+        fine_cell = math.hypot(25 / 4, 25 / 4, 50 / 4)
+        assert want - fine_cell - 1e-6 <= got <= want + 1e-6, (m, got, want)
+    assert t.distance_m[0] >= t.per_user.distance_m[0]  # never below the coarse grid's distance
+    # the level bound: min over m of max(m slots at the region's distance, out to level m and back)
+    kin, radius = cfg.kinematics, cfg.home_radius_m
+
+    def out_back(d, slots):
+        s = max(1, min_slots(d)) + slots - 1
+        return s + min_slots(d - radius, start_slot=s)
+
+    d = t.level_distance_m[0]
+    m0 = int(t.per_user.service_slots[0])
+    hand = min(max(out_back(d[-1], m), out_back(d[m - 1], 1)) for m in range(m0, len(d) + 1) if np.isfinite(d[m - 1]))
+    assert t.level_slots[0] == hand and t.time_s == max(hand, t.per_user.time_s / kin.slot_s)
 
 
 def test_tour_bound_of_collinear_users_is_out_and_back_to_the_farthest():
@@ -164,6 +209,8 @@ def test_tour_bound_of_collinear_users_is_out_and_back_to_the_farthest():
     assert far == t.per_user.distance_m[2] > t.per_user.distance_m[1] > t.per_user.distance_m[0]
     # the out-and-back flight to the farthest region passes the others: the bound is that flight
     assert t.time_s == lower_bound_s(cfg, users) == lower_bound(cfg, users[2:]).time_s
+    far = t.distance_m.max()  # the refined distance (never below the coarse one)
+    assert far == t.distance_m[2] >= t.per_user.distance_m[2]
     assert t.path_m[2] == pytest.approx(far)  # reaching the far region last costs nothing more
     # set-to-set legs are loose: the middle region touches both others, so far -> middle -> near
     # costs no more than reaching the far one, and the chain ending near home is shorter than 2 far
@@ -178,17 +225,19 @@ def test_tour_bound_does_not_double_count_nested_or_overlapping_regions():
     for users in (nested, overlap):
         t = tour_bound(cfg, users)
         assert t.set_distance_m[0, 1] == t.set_distance_m[1, 0] == 0.0
-        assert t.time_s == t.per_user.time_s == max(lower_bound_s(cfg, [u]) for u in users)
-        np.testing.assert_array_equal(t.path_m, t.per_user.distance_m.max())
+        assert t.per_user.time_s == max(lower_bound_s(cfg, [u]) for u in users)
+        # the chain adds nothing: the bound is the per-user one with its service levels
+        assert t.time_s == max(t.per_user.time_s, t.level_slots.max() * cfg.kinematics.slot_s)
+        np.testing.assert_array_equal(t.path_m, t.distance_m.max())
     same = tour_bound(cfg, [nested[0], nested[0]])
-    assert same.time_s == lower_bound_s(cfg, nested[:1])
+    assert same.time_s == tour_bound_s(cfg, nested[:1])
 
 
 def test_tour_bound_of_two_far_apart_users_adds_the_leg_between_them():
     cfg = _small_regions_config(2)
     users = [[1000.0, 0.0, 0.0], [0.0, 1000.0, 0.0]]  # opposite corners, far from each other
     t = tour_bound(cfg, users)
-    d, gap, radius = t.per_user.distance_m, t.set_distance_m[0, 1], cfg.home_radius_m
+    d, gap, radius = t.distance_m, t.set_distance_m[0, 1], cfg.home_radius_m
     assert d[0] == d[1] and gap > 0
     # the true regions at the lowest altitude, sampled every 5 m: the grid's leg is never longer
     xy = np.stack(np.meshgrid(np.arange(0, 1001, 5.0), np.arange(0, 1001, 5.0)), axis=-1).reshape(-1, 2)
@@ -198,7 +247,7 @@ def test_tour_bound_of_two_far_apart_users_adds_the_leg_between_them():
     assert sampled - 4 * 25.0 <= gap <= sampled  # the grid inflation gives away at most 2 cells per side
     assert t.tour_m == pytest.approx(2 * d[0] + gap - radius)
     out = min_slots(d[0] + gap)
-    assert t.time_s == out + min_slots(d[1] - radius, start_slot=out)
+    assert t.time_s == max(out + min_slots(d[1] - radius, start_slot=out), t.level_slots.max())
     assert t.time_s > lower_bound_s(cfg, users) + 10.0  # the per-user bound flies to one corner only
     # and the planner, which flies the tour, still needs longer
     eps, _ = rollout(OraclePlanner(), cfg, [Layout(0, np.asarray(users), np.zeros((2, 3)))], batch=1)

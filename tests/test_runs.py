@@ -9,7 +9,7 @@ import pytest
 from ckmtool.errors import UserError
 from ckmtool.layout import ArtifactLayout
 from ckmtool.policy import TrainPolicyParams
-from ckmtool.runs import DAMAGED, GREEDY, ORIGINAL, PLANNER, POLICY, RunName
+from ckmtool.runs import DAMAGED, GREEDY, ORIGINAL, PLANNER, POLICY, TOUR, RunName
 
 
 @pytest.mark.parametrize(
@@ -20,6 +20,7 @@ from ckmtool.runs import DAMAGED, GREEDY, ORIGINAL, PLANNER, POLICY, RunName
         ("ckm-cep0.5", RunName(POLICY, "ckm", 0.5)),
         ("ckm-cep1e+06", RunName(POLICY, "ckm", 1e6)),
         ("planner", RunName(PLANNER)),
+        ("tour", RunName(TOUR)),
         ("greedy", RunName(GREEDY)),
         ("planner-ckm-cep5", RunName(PLANNER, "ckm", 5.0)),
         ("greedy-los-cep10", RunName(GREEDY, "los", 10.0)),
@@ -45,6 +46,7 @@ def test_parse_and_str_are_inverse(text, expected):
         "pec-cep-1",
         "planner-los",
         "planner-cep5",
+        "tour-ckm-cep5",
         "a-b-c-d",
         "damaged",
     ],

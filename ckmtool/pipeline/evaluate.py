@@ -43,7 +43,7 @@ from ckmtool.pipeline.inputs import mission_scene
 from ckmtool.pipeline.mission import env_kwargs_for
 from ckmtool.pipeline.support import Progress, check_memory, ensure_writable, one_bar
 from ckmtool.policy_io import load_policy, read_verified_info
-from ckmtool.runs import DAMAGED, GREEDY, ORIGINAL, RunName
+from ckmtool.runs import DAMAGED, GREEDY, ORIGINAL, TOUR, RunName
 from ckmtool.scene import read_scene
 
 STAGE = "evaluate"
@@ -324,9 +324,12 @@ def _lower_bounds(
 def reference_policy(run: RunName):
     """The non-learned policy object of a reference run."""
     from ckmtool.planners import GreedyPolicy, OraclePlanner
+    from ckmtool.tour_planner import TourPlanner
 
     if run.kind == GREEDY:
         return GreedyPolicy()
+    if run.kind == TOUR:
+        return TourPlanner()
     return OraclePlanner(use_belief=run.knowledge is not None)
 
 

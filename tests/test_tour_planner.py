@@ -1,0 +1,122 @@
+"""The near-optimal planner (ckmtool.tour_planner): its flight model, its plans and its place between bound and planner."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ckmtool.bounds import _gain_db, candidate_grid, tour_bound
+from ckmtool.config import ChannelOptions
+from ckmtool.env.core import default_scene, make_config
+from ckmtool.errors import UserError
+from ckmtool.evaluation import Layout, make_layouts, rollout
+from ckmtool.planners import OraclePlanner
+from ckmtool.scene import Scene
+from ckmtool.tour_planner import TourPlanner, _ExactChannel, _GridChannel, simulate_flights
+
+FREE = ChannelOptions(shadowing=False, vegetation=False, ground_reflection=False, wall_reflections=False)
+
+
+def _free(n_users: int):
+    return make_config("oracle", scene=Scene(), n_users=n_users, channel_options=FREE)
+
+
+def test_flight_model_is_the_envs_kinematics():
+    """A waypoint at 400 m along +x flown through: moves of 0, 20, 40, 50, 50 ... m (speed from rest
+    at a_max = 20 m/s^2, capped at 50 m/s), passed when closer than half a move, then home at full
+    speed until within the home radius. Free space: the user at x = 1000 m is covered where the
+    slant range is <= 752 m (P_max 26 dBm - FSPL >= -70 dBm at 2 GHz), i.e. from x = 291 m at 250 m."""
+    cfg = _free(1)
+    user = np.array([[1000.0, 0.0, 0.0]])
+    wps = np.array([[[400.0, 0.0, 250.0]]])
+    ok, flown, left, (pos, thrust) = simulate_flights(
+        cfg, wps, [1], np.zeros((1, 1), dtype=int), _ExactChannel(cfg, user), record=True
+    )
+    x = pos[0, :, 0]
+    np.testing.assert_allclose(x[:6], [0.0, 20.0, 60.0, 110.0, 160.0, 210.0])
+    np.testing.assert_array_equal(thrust[0, :3], [1.0, 1.0, 0.5])  # the last to the 50 m/s cap
+    assert x.max() == pytest.approx(410.0)  # 360 m is 40 m short of the waypoint, 410 m passes it
+    # served at 310 ... 410 ... 310 m; success on the first slot within the home radius (25 m)
+    assert ok[0] == len(x) == 18 and x[-1] == pytest.approx(10.0) and left[0] == 0.0
+    assert flown[0] == pytest.approx(410.0 + 400.0)
+
+
+def test_hover_waypoint_brakes_to_rest_and_hovers_its_slots():
+    cfg = _free(1)
+    user = np.array([[1000.0, 0.0, 0.0]])  # never covered near the waypoint: the plan runs on
+    wps = np.array([[[90.0, 0.0, 250.0]]])
+    _, _, _, (pos, thrust) = simulate_flights(
+        cfg, wps, [1], np.array([[2]]), _ExactChannel(cfg, user), record=True
+    )
+    x = pos[0, :, 0]
+    # 0, 20, 60 m (speeds 0, 20, 40), then braking lands exactly on 90 m: 20 + 40 + 30 = 90 ... at rest
+    at = np.flatnonzero(np.isclose(x, 90.0))
+    assert len(at) >= 3 and np.all(thrust[0, at[1:3]] == -1.0)  # 2 hover slots at rest on the waypoint
+    speeds = np.diff(np.concatenate([[0.0], x[: at[0] + 1]]))
+    assert np.all(np.abs(np.diff(speeds)) <= 20.0 + 1e-9)  # never more than a_max dt of speed change
+
+
+def test_compiled_flights_equal_the_numpy_flights():
+    scene = default_scene()
+    cfg = make_config("oracle", scene=scene)
+    lay = make_layouts(scene, 1, 1000, n_users=15)[0]
+    pts, _ = candidate_grid(cfg, 25.0, altitude_step_m=50.0)
+    ch = _GridChannel(
+        [np.unique(pts[:, d]) for d in range(3)], cfg.radio.p_max_dbm + _gain_db(cfg, pts, lay.true_m)
+    )
+    rng = np.random.default_rng(1)
+    wps = rng.uniform(cfg.low_m, cfg.high_m, (200, 4, 3))
+    nwp, hov = rng.integers(0, 5, 200), rng.integers(0, 3, (200, 4))
+    a = simulate_flights(cfg, wps, nwp, hov, ch, margin_db=1.0)
+    b = ch.fly(cfg, wps, nwp, hov, 1.0)
+    assert np.isfinite(a[0]).any() and not np.isfinite(a[0]).all()  # both outcomes are exercised
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_allclose(a[1], b[1], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a[2], b[2], rtol=0, atol=1e-12)
+
+
+def test_grid_channel_is_exact_on_nodes_and_linear_between():
+    axes = [np.array([0.0, 10.0]), np.array([0.0, 10.0]), np.array([0.0, 10.0])]
+    vals = np.arange(8, dtype=float).reshape(2, 2, 2, 1)  # f = 4 i + 2 j + k on the unit cube's corners
+    ch = _GridChannel(axes, vals.reshape(-1, 1))
+    np.testing.assert_allclose(
+        ch(np.array([[10.0, 0.0, 10.0], [5.0, 5.0, 5.0], [2.5, 0.0, 0.0]]))[:, 0], [5.0, 3.5, 1.0]
+    )
+
+
+def test_tour_planner_succeeds_between_the_bound_and_the_reference_planner():
+    scene = default_scene()
+    cfg = make_config("oracle", scene=scene)
+    layouts = make_layouts(scene, 3, 11, n_users=15)
+    planner = TourPlanner()
+    eps, _ = rollout(planner, cfg, layouts, batch=3)
+    ref, _ = rollout(OraclePlanner(), cfg, layouts, batch=3)
+    assert eps.success.all() and planner.planning_s > 0
+    for j, lay in enumerate(layouts):
+        plan = planner.plans[j]
+        assert plan is not None and eps.flight_time_s[j] == plan.success_slot  # flown as planned
+        assert tour_bound(cfg, lay.true_m).time_s <= eps.flight_time_s[j]
+    # not always faster than the reference: a plan's hover times are fixed, the reference hovers only
+    # until served (layout 0 here: 61 against 53 s); faster on the others (42 < 48, 26 < 29 s)
+    assert (eps.flight_time_s < ref.flight_time_s).any()
+
+
+def test_tour_planner_in_free_space_flies_out_and_back_through_one_region():
+    cfg = _free(1)
+    lay = Layout(0, np.array([[900.0, 900.0, 0.0]]), np.zeros((1, 3)))
+    planner = TourPlanner()
+    eps, _ = rollout(planner, cfg, [lay], batch=1)
+    plan = planner.plans[0]
+    assert eps.success[0] and np.all(plan.hover_slots == 0)  # delivered on the move, no stop
+    ref, _ = rollout(OraclePlanner(), cfg, [lay], batch=1)
+    assert tour_bound(cfg, lay.true_m).time_s <= eps.flight_time_s[0] < ref.flight_time_s[0]
+
+
+def test_predict_before_begin_or_with_the_wrong_batch_is_refused():
+    planner = TourPlanner()
+    with pytest.raises(RuntimeError, match="before begin"):
+        planner.predict(np.zeros(96))
+    cfg = _free(1)
+    planner.begin(cfg, np.array([[0.0, 0.0, 0.0]]))
+    with pytest.raises(UserError, match="2 observations for 1"):
+        planner.predict(np.zeros((2, cfg.obs_layout.dim if hasattr(cfg.obs_layout, "dim") else 12)))
