@@ -265,6 +265,10 @@ class TourBound:
     """``[U]`` per-user bound with the service levels: ``min_m max(A_i(m), B_i(m))``. [slots]"""
     refined: np.ndarray
     """``[U]`` bool: the user's distances were refined on the fine grid. [-]"""
+    chain_m: float
+    """Shortest closed chain through one point of each of the ``k`` farthest regions, between
+    horizontal grid columns (:func:`_column_chain_m`), the longest over ``k = 2 .. chain_users``
+    (0 with fewer than two regions away from home). [m]"""
     time_s: float
     """The bound: ``max(per-user bound, level bound, min_j slots_last[j]) dt`` (at least one slot). [s]"""
 
@@ -399,6 +403,59 @@ def _refined_distances_m(config, user_m, pts, cell, shape, rx_dbm, thresholds, s
     return out
 
 
+def _column_chain_m(config, covered: np.ndarray, shape, cell: np.ndarray, users) -> float:
+    """Shortest closed chain home -> one point of each region of ``users`` (any order) -> home radius,
+    measured between the horizontal grid columns that may hold those points. [m]
+
+    A flight's position at user ``i``'s last served slot lies in ``C_i``, so (coarse assumption of
+    :func:`lower_bound`) in a grid cell with a covered corner, so in that cell's column (its
+    horizontal footprint ``[x_a, x_a+1] x [y_b, y_b+1]``). Ordered by those slots, the flight passes
+    the points in turn and ends within ``R`` of home; its length is at least the chain's, each leg
+    no shorter than the horizontal distance between the two columns (``||max(|da| - 1, 0) cx,
+    max(|db| - 1, 0) cy||`` in cell units), the first no shorter than home's distance to its column's
+    nearest corner, the last than that less ``R``. The minimum over orders and columns is exact
+    dynamic programming over the subsets of ``users`` (``2^m m^2`` column-to-column min-plus steps).
+    """
+    nx, ny, nz = shape
+    grids = covered.T.reshape(-1, nx, ny, nz)
+    cols = []
+    for i in users:
+        g = grids[i]
+        c = np.zeros((nx - 1, ny - 1), dtype=bool)
+        for dx, dy, dz in itertools.product((0, 1), repeat=3):
+            c |= (
+                g[dx : dx + nx - 1, dy : dy + ny - 1, dz : dz + nz - 1].any(axis=2)
+                if nz > 1
+                else g[dx:, dy:, 0][: nx - 1, : ny - 1]
+            )
+        cols.append(np.argwhere(c))
+    if any(len(c) == 0 for c in cols):
+        return np.inf
+    m = len(users)
+    home = [np.hypot(c[:, 0] * cell[0], c[:, 1] * cell[1]) for c in cols]  # home is the grid's lower corner
+
+    def legs(a, b):
+        d = np.abs(cols[a][:, None, :] - cols[b][None, :, :]) - 1
+        d = np.maximum(d, 0) * cell[:2]
+        return np.hypot(d[..., 0], d[..., 1])
+
+    pair = {(a, b): legs(a, b) for a in range(m) for b in range(m) if a != b}
+    dp = {(1 << a, a): home[a] for a in range(m)}
+    for size in range(1, m):
+        for (mask, a), cost in list(dp.items()):
+            if bin(mask).count("1") != size:
+                continue
+            for b in range(m):
+                if mask >> b & 1:
+                    continue
+                step = (cost[:, None] + pair[(a, b)]).min(axis=0)
+                key = (mask | 1 << b, b)
+                dp[key] = np.minimum(dp[key], step) if key in dp else step
+    full = (1 << m) - 1
+    radius = config.home_radius_m
+    return float(min((dp[(full, b)] + np.maximum(home[b] - radius, 0.0)).min() for b in range(m)))
+
+
 def _level_bound_slots(config, dist: np.ndarray, level_dist: np.ndarray, service: np.ndarray) -> np.ndarray:
     """Per-user bound with service levels, ``min_m max(A(m), B(m))`` over ``m = n_i .. M``. [slots, U]
 
@@ -427,7 +484,13 @@ def _level_bound_slots(config, dist: np.ndarray, level_dist: np.ndarray, service
 
 
 def tour_bound(
-    config, true_m, *, spacing_m: float = 25.0, altitude_step_m: float = 50.0, refine_users: int = 4
+    config,
+    true_m,
+    *,
+    spacing_m: float = 25.0,
+    altitude_step_m: float = 50.0,
+    refine_users: int = 4,
+    chain_users: int = 4,
 ) -> TourBound:
     r"""Tour-aware lower bound on the completion time of one layout that no policy can beat.
 
@@ -506,6 +569,7 @@ def tour_bound(
             np.full((n, len(thresholds)), np.inf),
             empty,
             np.zeros(n, dtype=bool),
+            np.inf if n else 0.0,
             per_user.time_s,
         )
     shape = tuple(len(np.unique(pts[:, d])) for d in range(3))
@@ -532,7 +596,19 @@ def tour_bound(
         served = max(1, min_slots(dist[j], kin)) + int(per_user.service_slots[j]) - 1  # t1_j + n_j - 1
         t_j = max(1, min_slots(paths[j], kin), served)
         last[j] = t_j + min_slots(back_m[j], kin, start_slot=t_j)
-    total = max(per_user.time_s / kin.slot_s, float(level_slots.max()), float(last.min()), 1.0)
+    far = [int(i) for i in np.argsort(-dist, kind="stable")[:chain_users] if dist[i] > 0]
+    # every prefix of the farthest users gives a valid chain; a longer one is not always longer (each
+    # leg gives away up to a cell per axis), so the bound takes the longest
+    chain_m = max(
+        [_column_chain_m(config, covered, shape, cell, far[:k]) for k in range(2, len(far) + 1)] or [0.0]
+    )
+    total = max(
+        per_user.time_s / kin.slot_s,
+        float(level_slots.max()),
+        float(last.min()),
+        min_slots(chain_m, kin),
+        1.0,
+    )
     return TourBound(
         per_user=per_user,
         set_distance_m=between,
@@ -543,6 +619,7 @@ def tour_bound(
         level_distance_m=level,
         level_slots=level_slots,
         refined=refined,
+        chain_m=chain_m,
         time_s=total * kin.slot_s,
     )
 

@@ -67,24 +67,131 @@ class FlightPlan:
     """Slot at which the exact simulation succeeds (``T``), or 0 when the plan is the fallback's. [slots]"""
 
 
-def _braking_speed(d: np.ndarray, kin) -> np.ndarray:
-    """Vectorised :func:`ckmtool.kinematics.braking_speed_mps` (largest speed that can stop within ``d``). [m/s]"""
-    dv = kin.a_max_mps2 * kin.slot_s
-    r = np.maximum(d, 0.0) / kin.slot_s
-    out = np.full(d.shape, np.nan)
-    todo = np.ones(d.shape, dtype=bool)
-    k = 0
-    while todo.any():
-        v = (r + dv * k * (k + 1) / 2) / (k + 1)
-        ok = todo & (v <= (k + 1) * dv)
-        out[ok] = v[ok]
-        todo &= ~ok
-        k += 1
-    return out
+@njit(cache=True)
+def _step(pos, speed, k, hovered, left, wps, nwp, hov, grp, low, high, home, kin):
+    """One slot of a plan's flight (compiled; the env's order: action, move with the current speed,
+    speed update). Returns ``(position [3], speed, k, hovered, thrust)``.
+
+    Waypoint ``k``: skipped once every user of its group ``grp[k]`` is served (a group may be empty);
+    with ``hov[k] == 0`` flown through (done when closer than half this slot's move); with
+    ``hov[k] > 0`` braked for and hovered at for that many slots; with ``hov[k] < 0`` hovered at until
+    its group is served (at most ``kin[4]`` slots). After the last waypoint: home at full speed.
+    ``kin = (dt, a_max, v_max, home_radius, max_hover)``.
+    """
+    dt, a_max, vmax, max_hover = kin[0], kin[1], kin[2], kin[4]
+    dv = a_max * dt
+    while k < nwp:
+        served = False
+        for u in range(grp.shape[1]):
+            if grp[k, u]:
+                served = True
+                break
+        if served:  # a group: skipped when all of it is served
+            for u in range(grp.shape[1]):
+                if grp[k, u] and left[u] > 0:
+                    served = False
+                    break
+        if served:
+            k += 1
+            hovered = 0
+            continue
+        if hov[k] == 0:
+            d = np.sqrt(np.sum((wps[k] - pos) ** 2))
+            if d <= 0.5 * speed * dt + 1e-9:
+                k += 1
+                continue
+        break
+    if k < nwp:
+        target = wps[k]
+        stop = hov[k] != 0
+    else:
+        target = home
+        stop = False
+    delta = target - pos
+    d = np.sqrt(np.sum(delta**2))
+    want = min(speed + dv, vmax)
+    if stop:  # kinematics.braking_speed_mps(d - V dt)
+        r = max(d - speed * dt, 0.0) / dt
+        kk = 0
+        while True:
+            v = (r + dv * kk * (kk + 1) / 2) / (kk + 1)
+            if v <= (kk + 1) * dv:
+                break
+            kk += 1
+        want = min(want, v)
+    arrived = stop and d <= _ARRIVE_M and speed <= _ARRIVE_MPS
+    thrust = -1.0 if arrived else min(max((max(want, 0.0) - speed) / dv, -1.0), 1.0)
+    new = np.empty(3)
+    for a in range(3):
+        e = delta[a] / d if (d > 1e-9 and not arrived) else (1.0 if a == 0 else 0.0)
+        new[a] = min(max(pos[a] + speed * dt * e, low[a]), high[a])
+    speed = min(max(speed + thrust * a_max * dt, 0.0), vmax)
+    if arrived:
+        hovered += 1
+        if (hov[k] > 0 and hovered >= hov[k]) or (hov[k] < 0 and hovered >= max_hover):
+            k += 1
+            hovered = 0
+    return new, speed, k, hovered, thrust
 
 
-def simulate_flights(config, waypoints, n_waypoints, hover, rx_dbm_fn, *, margin_db=0.0, record=False):
-    """Fly ``C`` plans through the env's kinematics and delivery rule at once.
+@njit(cache=True)
+def _deliver(left, rx_dbm, radio):
+    """Bits of one slot at received powers ``rx_dbm [U]`` (at P_max) taken off ``left [U]`` in place;
+    True when every user is served. ``radio = (payload, bandwidth, noise_w, p_min_dbm, margin_db, dt)``:
+    bits flow at ``rx >= P_min + margin`` and count at ``rx - margin``."""
+    bw, noise_w, p_min, margin, dt = radio[1], radio[2], radio[3], radio[4], radio[5]
+    done = True
+    for u in range(left.shape[0]):
+        if left[u] > 0:
+            if rx_dbm[u] >= p_min + margin:
+                rx_w = 10.0 ** ((rx_dbm[u] - margin - 30.0) / 10.0)
+                left[u] = max(left[u] - bw * np.log2(1.0 + rx_w / noise_w) * dt, 0.0)
+            if left[u] > 0:
+                done = False
+    return done
+
+
+def _kin(config, max_hover: int) -> np.ndarray:
+    kin = config.kinematics
+    return np.array([kin.slot_s, kin.a_max_mps2, kin.v_max_mps, config.home_radius_m, float(max_hover)])
+
+
+def _radio(config, margin_db: float) -> np.ndarray:
+    r = config.radio
+    return np.array(
+        [r.payload_bits, r.bandwidth_hz, r.noise_w, r.p_min_dbm, margin_db, config.kinematics.slot_s]
+    )
+
+
+def _plan_arrays(waypoints, n_waypoints, hover, groups, n_users):
+    wps = np.ascontiguousarray(waypoints, dtype=float)
+    c_n, k_n = wps.shape[:2]
+    grp = (
+        np.zeros((c_n, k_n, n_users), dtype=np.bool_)
+        if groups is None
+        else np.asarray(groups, dtype=np.bool_)
+    )
+    return (
+        wps,
+        np.asarray(n_waypoints, dtype=np.int64).reshape(c_n),
+        np.ascontiguousarray(hover, dtype=np.int64).reshape(c_n, k_n),
+        np.ascontiguousarray(grp),
+    )
+
+
+def simulate_flights(
+    config,
+    waypoints,
+    n_waypoints,
+    hover,
+    rx_dbm_fn,
+    *,
+    groups=None,
+    margin_db=0.0,
+    max_hover=20,
+    record=False,
+):
+    """Fly ``C`` plans through the env's kinematics and delivery rule, one slot at a time (:func:`_step`).
 
     Parameters
     ----------
@@ -95,11 +202,16 @@ def simulate_flights(config, waypoints, n_waypoints, hover, rx_dbm_fn, *, margin
     n_waypoints : ndarray [C]
         Waypoints used per plan. [-]
     hover : ndarray [C, K]
-        Slots hovered at each waypoint (0: flown through at full speed). [slots]
+        Per waypoint: 0 flown through, ``h > 0`` hovered ``h`` slots, ``< 0`` hovered until its group
+        is served (at most ``max_hover``). [slots]
     rx_dbm_fn : callable
-        ``positions [C, 3] -> received power at P_max [C, U]`` (the true channel). [dBm]
+        ``position [1, 3] -> received power at P_max [1, U]`` (the true channel). [dBm]
+    groups : ndarray [C, K, U] bool, optional
+        Users of each waypoint: it is skipped once they are all served (default: none).
     margin_db : float
         Bits flow only at ``rx >= P_min + margin`` and are counted at ``rx - margin``. [dB]
+    max_hover : int
+        Cap of a hover until served. [slots]
     record : bool
         Also return each plan's positions and thrust per slot.
 
@@ -111,187 +223,85 @@ def simulate_flights(config, waypoints, n_waypoints, hover, rx_dbm_fn, *, margin
         Distance flown up to success (or the end). [m]
     left : ndarray [C]
         Undelivered payload at the end, summed over users as a fraction of one payload. [-]
-    trace : tuple (positions [C, T, 3], thrust [C, T]) or None
+    trace : list of (positions [T, 3], thrust [T]) per plan, or None
     """
-    kin, radio = config.kinematics, config.radio
-    wps = np.asarray(waypoints, dtype=float)
-    c_n = len(wps)
-    nwp = np.asarray(n_waypoints, dtype=int)
-    hov = np.asarray(hover, dtype=int)
-    dt, dv, vmax = kin.slot_s, kin.a_max_mps2 * kin.slot_s, kin.v_max_mps
-    home = np.asarray(config.home_m, dtype=float)
-    pos = np.broadcast_to(home, (c_n, 3)).copy()
-    speed = np.zeros(c_n)
-    k = np.zeros(c_n, dtype=int)
-    hovered = np.zeros(c_n, dtype=int)
     n_users = config.n_users
-    left = np.full((c_n, n_users), float(radio.payload_bits))
-    success = np.full(c_n, np.inf)
-    flown = np.zeros(c_n)
-    live = np.ones(c_n, dtype=bool)
-    rows = np.arange(c_n)
-    p_min = radio.p_min_dbm + margin_db
-    trace_pos, trace_thrust = [], []
-    for t in range(kin.t_max_slots):
-        # pass-through waypoints reached (closer than half this slot's move) are done
-        for _ in range(wps.shape[1] + 1):
-            kk = np.minimum(k, max(wps.shape[1] - 1, 0))
-            wp = wps[rows, kk] if wps.shape[1] else pos
-            d = np.linalg.norm(wp - pos, axis=1)
-            h = hov[rows, kk] if wps.shape[1] else np.zeros(c_n, dtype=int)
-            passed = (k < nwp) & (h == 0) & (d <= 0.5 * speed * dt + 1e-9)
-            if not passed.any():
+    wps, nwp, hov, grp = _plan_arrays(waypoints, n_waypoints, hover, groups, n_users)
+    kin, radio = _kin(config, max_hover), _radio(config, margin_db)
+    low, high = np.asarray(config.low_m, dtype=float), np.asarray(config.high_m, dtype=float)
+    home = np.asarray(config.home_m, dtype=float)
+    payload = float(config.radio.payload_bits)
+    c_n = len(wps)
+    success, flown, left_out, traces = np.full(c_n, np.inf), np.zeros(c_n), np.zeros(c_n), []
+    for c in range(c_n):
+        pos, speed, k, hovered = home.copy(), 0.0, 0, 0
+        left = np.full(n_users, payload)
+        trace_pos, trace_thrust = [], []
+        for t in range(config.kinematics.t_max_slots):
+            new, speed, k, hovered, thrust = _step(
+                pos, speed, k, hovered, left, wps[c], nwp[c], hov[c], grp[c], low, high, home, kin
+            )
+            flown[c] += float(np.sqrt(np.sum((new - pos) ** 2)))
+            pos = new
+            trace_pos.append(pos)
+            trace_thrust.append(thrust)
+            done = _deliver(left, np.asarray(rx_dbm_fn(pos[None]), dtype=float)[0], radio)
+            if done and np.sqrt(np.sum((pos - home) ** 2)) <= config.home_radius_m:
+                success[c] = t + 1
                 break
-            k = k + passed
-        has_wp = k < nwp
-        kk = np.minimum(k, max(wps.shape[1] - 1, 0))
-        target = np.where(has_wp[:, None], wps[rows, kk] if wps.shape[1] else pos, home)
-        stop = has_wp & ((hov[rows, kk] if wps.shape[1] else 0) > 0)
-        delta = target - pos
-        d = np.linalg.norm(delta, axis=1)
-        want = np.minimum(speed + dv, vmax)
-        want = np.where(stop, np.minimum(want, _braking_speed(d - speed * dt, kin)), want)
-        arrived = stop & (d <= _ARRIVE_M) & (speed <= _ARRIVE_MPS)
-        want = np.where(arrived, 0.0, want)
-        thrust = np.clip((np.maximum(want, 0.0) - speed) / dv, -1.0, 1.0)
-        thrust = np.where(arrived, -1.0, thrust)
-        direction = np.where(
-            (d[:, None] > 1e-9) & ~arrived[:, None], delta / np.maximum(d, 1e-12)[:, None], [1.0, 0.0, 0.0]
-        )
-        new_pos = np.clip(pos + (speed * dt)[:, None] * direction, config.low_m, config.high_m)
-        step = np.linalg.norm(new_pos - pos, axis=1)
-        pos = np.where(live[:, None], new_pos, pos)
-        flown = flown + np.where(live, step, 0.0)
-        speed = np.where(live, np.clip(speed + thrust * kin.a_max_mps2 * dt, 0.0, vmax), speed)
-        hovered = np.where(arrived & live, hovered + 1, hovered)
-        done_hover = arrived & (hovered >= hov[rows, kk]) if wps.shape[1] else np.zeros(c_n, dtype=bool)
-        k = np.where(done_hover & live, k + 1, k)
-        hovered = np.where(done_hover, 0, hovered)
-        if record:
-            trace_pos.append(pos.copy())
-            trace_thrust.append(thrust.copy())
-        rx = rx_dbm_fn(pos[live])
-        got = np.zeros((c_n, n_users))
-        ok = rx >= p_min
-        bits = radio.bits_per_slot(10.0 ** ((rx - margin_db - 30.0) / 10.0), dt)
-        got[live] = np.where(ok, bits, 0.0)
-        left = np.maximum(left - got, 0.0)
-        at_home = np.linalg.norm(pos - home, axis=1) <= config.home_radius_m
-        won = live & at_home & (left <= 0).all(axis=1)
-        success[won] = t + 1
-        live &= ~won
-        if not live.any():
-            break
-    trace = (np.stack(trace_pos, axis=1), np.stack(trace_thrust, axis=1)) if record else None
-    return success, flown, left.sum(axis=1) / radio.payload_bits, trace
+        left_out[c] = left.sum() / payload
+        traces.append((np.array(trace_pos), np.array(trace_thrust)))
+    return success, flown, left_out, (traces if record else None)
 
 
 @njit(cache=True)
-def _grid_rx(grid, lo, step, n, x, y, z, u):
-    """Trilinear interpolation of ``grid [nx, ny, nz, U]`` at one point for user ``u`` (compiled). [dBm]"""
-    p = (x, y, z)
+def _grid_rx_all(grid, lo, step, n, pos, out):
+    """Trilinear interpolation of ``grid [nx, ny, nz, U]`` at ``pos [3]`` for every user, into ``out [U]``."""
     i0 = np.empty(3, np.int64)
     w = np.empty(3)
     for a in range(3):
-        f = (p[a] - lo[a]) / step[a]
-        top = max(n[a] - 2, 0)
-        i = min(max(int(np.floor(f)), 0), top)
+        f = (pos[a] - lo[a]) / step[a]
+        i = min(max(int(np.floor(f)), 0), max(n[a] - 2, 0))
         i0[a] = i
         w[a] = min(max(f - i, 0.0), 1.0)
-    out = 0.0
+    out[:] = 0.0
     for corner in range(8):
         wt = 1.0
-        idx = np.empty(3, np.int64)
         for a in range(3):
             b = (corner >> a) & 1
-            idx[a] = min(i0[a] + b, n[a] - 1)
             wt *= w[a] if b else 1.0 - w[a]
-        out += wt * grid[idx[0], idx[1], idx[2], u]
-    return out
+        ix = min(i0[0] + (corner & 1), n[0] - 1)
+        iy = min(i0[1] + ((corner >> 1) & 1), n[1] - 1)
+        iz = min(i0[2] + ((corner >> 2) & 1), n[2] - 1)
+        for u in range(out.shape[0]):
+            out[u] += wt * grid[ix, iy, iz, u]
 
 
 @njit(cache=True)
-def _fly_grid(wps, nwp, hov, grid, lo, step, n, low, high, home, kin, radio, t_max):
-    """Compiled :func:`simulate_flights` on the interpolated channel: ``(success, flown, left)`` per plan.
-
-    ``kin = (dt, a_max, v_max, home_radius)``, ``radio = (payload, bandwidth, noise_w, p_min_dbm,
-    margin_db)``.
-    """
-    dt, a_max, vmax, radius = kin[0], kin[1], kin[2], kin[3]
-    payload, bw, noise_w, p_min, margin = radio[0], radio[1], radio[2], radio[3], radio[4]
-    dv = a_max * dt
+def _fly_grid(wps, nwp, hov, grp, grid, lo, step, n, low, high, home, kin, radio, payload, t_max):
+    """:func:`simulate_flights` of every plan on the interpolated channel, compiled: ``(success, flown, left)``."""
     c_n = wps.shape[0]
     n_users = grid.shape[3]
     success = np.full(c_n, np.inf)
     flown = np.zeros(c_n)
     left_out = np.zeros(c_n)
     left = np.empty(n_users)
+    rx = np.empty(n_users)
     for c in range(c_n):
         pos = home.copy()
-        speed = 0.0
-        k = 0
-        hovered = 0
+        speed, k, hovered = 0.0, 0, 0
         left[:] = payload
-        dist = 0.0
         for t in range(t_max):
-            while k < nwp[c] and hov[c, k] == 0:
-                d = np.sqrt(np.sum((wps[c, k] - pos) ** 2))
-                if d <= 0.5 * speed * dt + 1e-9:
-                    k += 1
-                else:
-                    break
-            if k < nwp[c]:
-                target = wps[c, k]
-                stop = hov[c, k] > 0
-            else:
-                target = home
-                stop = False
-            delta = target - pos
-            d = np.sqrt(np.sum(delta**2))
-            want = min(speed + dv, vmax)
-            if stop:
-                # braking speed for d - V dt (kinematics.braking_speed_mps)
-                r = max(d - speed * dt, 0.0) / dt
-                kk = 0
-                while True:
-                    v = (r + dv * kk * (kk + 1) / 2) / (kk + 1)
-                    if v <= (kk + 1) * dv:
-                        break
-                    kk += 1
-                want = min(want, v)
-            arrived = stop and d <= _ARRIVE_M and speed <= _ARRIVE_MPS
-            if arrived:
-                thrust = -1.0
-            else:
-                thrust = min(max((max(want, 0.0) - speed) / dv, -1.0), 1.0)
-            new = np.empty(3)
-            for a in range(3):
-                if d > 1e-9 and not arrived:
-                    e = delta[a] / d
-                else:
-                    e = 1.0 if a == 0 else 0.0
-                new[a] = min(max(pos[a] + speed * dt * e, low[a]), high[a])
-            dist += np.sqrt(np.sum((new - pos) ** 2))
+            new, speed, k, hovered, _ = _step(
+                pos, speed, k, hovered, left, wps[c], nwp[c], hov[c], grp[c], low, high, home, kin
+            )
+            flown[c] += np.sqrt(np.sum((new - pos) ** 2))
             pos = new
-            speed = min(max(speed + thrust * a_max * dt, 0.0), vmax)
-            if arrived:
-                hovered += 1
-                if hovered >= hov[c, k]:
-                    k += 1
-                    hovered = 0
-            done = True
-            for u in range(n_users):
-                if left[u] > 0:
-                    rx = _grid_rx(grid, lo, step, n, pos[0], pos[1], pos[2], u)
-                    if rx >= p_min + margin:
-                        rx_w = 10.0 ** ((rx - margin - 30.0) / 10.0)
-                        left[u] = max(left[u] - bw * np.log2(1.0 + rx_w / noise_w) * dt, 0.0)
-                    if left[u] > 0:
-                        done = False
-            if done and np.sqrt(np.sum((pos - home) ** 2)) <= radius:
+            _grid_rx_all(grid, lo, step, n, pos, rx)
+            done = _deliver(left, rx, radio)
+            if done and np.sqrt(np.sum((pos - home) ** 2)) <= kin[3]:
                 success[c] = t + 1
                 break
-        flown[c] = dist
         left_out[c] = np.sum(left) / payload
     return success, flown, left_out
 
@@ -306,13 +316,14 @@ class _GridChannel:
         self.n = np.array([len(a) for a in axes])
         self.grid = np.ascontiguousarray(rx_dbm.reshape(*self.n, -1))  # [nx, ny, nz, U]
 
-    def fly(self, config, wps, nwp, hov, margin_db: float):
+    def fly(self, config, wps, nwp, hov, margin_db: float, groups=None, max_hover: int = 20):
         """:func:`simulate_flights` of ``C`` plans on this channel, compiled: ``(success, flown, left)``."""
-        kin, radio = config.kinematics, config.radio
+        wps, nwp, hov, grp = _plan_arrays(wps, nwp, hov, groups, self.grid.shape[3])
         return _fly_grid(
-            np.ascontiguousarray(wps, dtype=float),
-            np.asarray(nwp, dtype=np.int64),
-            np.ascontiguousarray(hov, dtype=np.int64),
+            wps,
+            nwp,
+            hov,
+            grp,
             self.grid,
             self.lo,
             self.step,
@@ -320,9 +331,10 @@ class _GridChannel:
             np.asarray(config.low_m, dtype=float),
             np.asarray(config.high_m, dtype=float),
             np.asarray(config.home_m, dtype=float),
-            np.array([kin.slot_s, kin.a_max_mps2, kin.v_max_mps, config.home_radius_m]),
-            np.array([radio.payload_bits, radio.bandwidth_hz, radio.noise_w, radio.p_min_dbm, margin_db]),
-            int(kin.t_max_slots),
+            _kin(config, max_hover),
+            _radio(config, margin_db),
+            float(config.radio.payload_bits),
+            int(config.kinematics.t_max_slots),
         )
 
     def __call__(self, pos: np.ndarray) -> np.ndarray:
@@ -444,37 +456,56 @@ class TourPlanner:
         def snap(p):
             return np.clip(np.rint((np.asarray(p) - channel.lo) / channel.step).astype(int), 0, shape - 1)
 
+        n_users = len(true)
         ref_nodes = [tuple(snap(w)) for w in reference_mission.waypoints]
-        ref_hover = self._reference_hover(config, reference_mission, channel)
-        starts = [(ref_nodes, ref_hover), (ref_nodes, [0] * len(ref_nodes))]
+        ref_groups = [np.isin(np.arange(n_users), g) for g in reference_mission.groups]
+        until_served = [-1] * len(ref_nodes)
+        starts = [(ref_nodes, until_served, ref_groups), (ref_nodes, [0] * len(ref_nodes), ref_groups)]
         far = self._far_start(config, pts, rx, snap)
         if far:
-            starts.append((far, [0] * len(far)))
+            starts.append((far, [0] * len(far), [np.zeros(n_users, dtype=bool)] * len(far)))
         found = []
-        for nodes, hov in starts:
-            found.extend(self._search(config, channel, axes, shape, list(nodes), list(hov)))
-        found = [(sc, self._positions(axes, n), h) for sc, n, h in found]
-        found.extend(self._cem(config, channel, starts_m=[self._positions(axes, n) for n, _ in starts]))
-        found.sort(key=lambda s: s[0])
+        for nodes, hov, grps in starts:
+            for score, n, h, g in self._search(
+                config, channel, axes, shape, list(nodes), list(hov), list(grps)
+            ):
+                found.append((score, self._positions(axes, n), h, g))
+        for score, wps, hov in self._cem(
+            config, channel, starts_m=[self._positions(axes, n) for n, _, _ in starts]
+        ):
+            found.append((score, wps, list(hov), [np.zeros(n_users, dtype=bool)] * len(wps)))
+        found.sort(key=lambda f: f[0])
+        # the reference's own plan, exactly (hover until served, as the reference flies it)
+        found.append(
+            (
+                np.inf,
+                np.array(reference_mission.waypoints, dtype=float).reshape(-1, 3),
+                until_served,
+                ref_groups,
+            )
+        )
         exact = _ExactChannel(config, true)
-        exact_hover = self._reference_hover(config, reference_mission, exact, margin_db=0.0)
-        found.append((np.inf, self._positions(axes, ref_nodes), exact_hover))  # the reference, exactly
         best, tried = None, set()
-        for score, wps, hov in found:  # the best few by the search's score, then the reference: exactly
+        for score, wps, hov, grps in found:  # the best few by the search's score, then the reference
             key = (wps.round(6).tobytes(), tuple(hov))
-            if key in tried:
-                continue
-            if len(tried) >= self.exact_checks and np.isfinite(score):
+            if key in tried or (len(tried) >= self.exact_checks and np.isfinite(score)):
                 continue
             tried.add(key)
+            groups = np.array(grps, dtype=bool).reshape(1, len(wps), n_users)
             t, _flown, _left, trace = simulate_flights(
-                config, wps[None], [len(wps)], np.array(hov, dtype=int)[None], exact, record=True
+                config,
+                wps[None],
+                [len(wps)],
+                np.array(hov, dtype=int)[None],
+                exact,
+                groups=groups,
+                record=True,
             )
             if np.isfinite(t[0]) and (best is None or t[0] < best.success_slot):
                 n = int(t[0])
                 best = FlightPlan(
-                    positions_m=trace[0][0, :n],
-                    thrust=trace[1][0, :n],
+                    positions_m=trace[0][0][:n],
+                    thrust=trace[0][1][:n],
                     waypoints_m=wps,
                     hover_slots=np.array(hov, dtype=int),
                     success_slot=n,
@@ -546,59 +577,56 @@ class TourPlanner:
     def _positions(axes, nodes) -> np.ndarray:
         return np.array([[axes[d][n[d]] for d in range(3)] for n in nodes], dtype=float).reshape(-1, 3)
 
-    def _reference_hover(self, config, m, channel, margin_db: float | None = None) -> list[int]:
-        """Slots the reference planner's groups need at its waypoints (``channel``'s power, less the margin)."""
-        radio, kin = config.radio, config.kinematics
-        margin = self.margin_db if margin_db is None else margin_db
-        out = []
-        for w, grp in zip(m.waypoints, m.groups, strict=True):
-            rx = channel(np.asarray(w, dtype=float)[None])[0, grp] - margin
-            bits = radio.bits_per_slot(10.0 ** ((rx - 30.0) / 10.0), kin.slot_s)
-            need = np.ceil(radio.payload_bits / np.maximum(bits, 1e-9))
-            out.append(int(min(np.max(need) if len(need) else 1, kin.t_max_slots)))
-        return out
-
     def _score(self, config, channel, axes, cands):
-        """Objective of candidate plans ``[(nodes, hover)]``: success slot (+ penalty) + distance tie-break."""
-        k_max = max(1, max(len(n) for n, _ in cands))
-        c_n = len(cands)
+        """Objective of candidate plans ``[(nodes, hover, groups)]``: success slot (+ penalty) + distance tie-break."""
+        k_max = max(1, max(len(c[0]) for c in cands))
+        c_n, n_users = len(cands), channel.grid.shape[3]
         wps = np.zeros((c_n, k_max, 3))
         hov = np.zeros((c_n, k_max), dtype=int)
+        grp = np.zeros((c_n, k_max, n_users), dtype=bool)
         nwp = np.zeros(c_n, dtype=int)
-        for i, (nodes, h) in enumerate(cands):
+        for i, (nodes, h, g) in enumerate(cands):
             if nodes:
                 wps[i, : len(nodes)] = self._positions(axes, nodes)
                 hov[i, : len(nodes)] = h
+                grp[i, : len(nodes)] = g
             nwp[i] = len(nodes)
-        t, flown, left = channel.fly(config, wps, nwp, hov, self.margin_db)
+        t, flown, left = channel.fly(
+            config, wps, nwp, hov, self.margin_db, groups=grp, max_hover=self.reference.max_hover_slots
+        )
         t_max = config.kinematics.t_max_slots
         base = np.where(np.isfinite(t), t, t_max + _FAIL_PENALTY * left)
         return base + 1e-4 * flown
 
-    def _search(self, config, channel, axes, shape, nodes, hov):
-        """Best-improvement local search from one start; returns ``[(score, nodes, hover)]`` of the path taken."""
-        best = self._score(config, channel, axes, [(nodes, hov)])[0]
-        visited = [(best, list(nodes), list(hov))]
+    def _search(self, config, channel, axes, shape, nodes, hov, grps):
+        """Best-improvement local search from one start; ``[(score, nodes, hover, groups)]`` of the path taken.
+
+        Moves: drop a waypoint; move one by 1, 2, 4 or 8 cells horizontally or 1 vertically; swap two
+        neighbours; one hover slot more or less (``h >= 0``); hover until served <-> fly through.
+        """
+        best = self._score(config, channel, axes, [(nodes, hov, grps)])[0]
+        visited = [(best, list(nodes), list(hov), list(grps))]
         moves = [(a, s) for a in (0, 1) for s in (1, -1, 2, -2, 4, -4, 8, -8)] + [(2, 1), (2, -1)]
         for _ in range(self.max_rounds):
             cands = []
             for i in range(len(nodes)):
-                cands.append((nodes[:i] + nodes[i + 1 :], hov[:i] + hov[i + 1 :]))
-                for axis, s in moves:
+                cands.append((nodes[:i] + nodes[i + 1 :], hov[:i] + hov[i + 1 :], grps[:i] + grps[i + 1 :]))
+                for axis, step in moves:
                     n = list(nodes[i])
-                    n[axis] += s
+                    n[axis] += step
                     if 0 <= n[axis] < shape[axis]:
-                        cands.append((nodes[:i] + [tuple(n)] + nodes[i + 1 :], list(hov)))
+                        cands.append((nodes[:i] + [tuple(n)] + nodes[i + 1 :], list(hov), list(grps)))
                 if i + 1 < len(nodes):
-                    sw_n, sw_h = list(nodes), list(hov)
-                    sw_n[i], sw_n[i + 1] = sw_n[i + 1], sw_n[i]
-                    sw_h[i], sw_h[i + 1] = sw_h[i + 1], sw_h[i]
-                    cands.append((sw_n, sw_h))
-                for dh in (1, -1):
-                    if hov[i] + dh >= 0:
+                    order = list(range(len(nodes)))
+                    order[i], order[i + 1] = order[i + 1], order[i]
+                    cands.append(
+                        ([nodes[j] for j in order], [hov[j] for j in order], [grps[j] for j in order])
+                    )
+                for h in {hov[i] + 1, hov[i] - 1, 0, -1} - {hov[i]}:
+                    if h >= -1 and (h >= 0 or grps[i].any()):  # "until served" needs a group
                         h2 = list(hov)
-                        h2[i] += dh
-                        cands.append((list(nodes), h2))
+                        h2[i] = h
+                        cands.append((list(nodes), h2, list(grps)))
             if not cands:
                 break
             scores = self._score(config, channel, axes, cands)
@@ -606,8 +634,8 @@ class TourPlanner:
             if scores[j] >= best - 1e-9:
                 break
             best = float(scores[j])
-            nodes, hov = [tuple(x) for x in cands[j][0]], list(cands[j][1])
-            visited.append((best, list(nodes), list(hov)))
+            nodes, hov, grps = [tuple(x) for x in cands[j][0]], list(cands[j][1]), list(cands[j][2])
+            visited.append((best, list(nodes), list(hov), list(grps)))
         return visited
 
     # ------------------------------------------------------------------ acting

@@ -197,7 +197,9 @@ def test_refined_level_distances_of_a_free_space_user_are_within_a_fine_cell():
 
     d = t.level_distance_m[0]
     m0 = int(t.per_user.service_slots[0])
-    hand = min(max(out_back(d[-1], m), out_back(d[m - 1], 1)) for m in range(m0, len(d) + 1) if np.isfinite(d[m - 1]))
+    hand = min(
+        max(out_back(d[-1], m), out_back(d[m - 1], 1)) for m in range(m0, len(d) + 1) if np.isfinite(d[m - 1])
+    )
     assert t.level_slots[0] == hand and t.time_s == max(hand, t.per_user.time_s / kin.slot_s)
 
 

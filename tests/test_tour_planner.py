@@ -29,12 +29,13 @@ def test_flight_model_is_the_envs_kinematics():
     cfg = _free(1)
     user = np.array([[1000.0, 0.0, 0.0]])
     wps = np.array([[[400.0, 0.0, 250.0]]])
-    ok, flown, left, (pos, thrust) = simulate_flights(
+    ok, flown, left, trace = simulate_flights(
         cfg, wps, [1], np.zeros((1, 1), dtype=int), _ExactChannel(cfg, user), record=True
     )
-    x = pos[0, :, 0]
+    pos, thrust = trace[0]
+    x = pos[:, 0]
     np.testing.assert_allclose(x[:6], [0.0, 20.0, 60.0, 110.0, 160.0, 210.0])
-    np.testing.assert_array_equal(thrust[0, :3], [1.0, 1.0, 0.5])  # the last to the 50 m/s cap
+    np.testing.assert_array_equal(thrust[:3], [1.0, 1.0, 0.5])  # the last to the 50 m/s cap
     assert x.max() == pytest.approx(410.0)  # 360 m is 40 m short of the waypoint, 410 m passes it
     # served at 310 ... 410 ... 310 m; success on the first slot within the home radius (25 m)
     assert ok[0] == len(x) == 18 and x[-1] == pytest.approx(10.0) and left[0] == 0.0
@@ -45,34 +46,50 @@ def test_hover_waypoint_brakes_to_rest_and_hovers_its_slots():
     cfg = _free(1)
     user = np.array([[1000.0, 0.0, 0.0]])  # never covered near the waypoint: the plan runs on
     wps = np.array([[[90.0, 0.0, 250.0]]])
-    _, _, _, (pos, thrust) = simulate_flights(
-        cfg, wps, [1], np.array([[2]]), _ExactChannel(cfg, user), record=True
-    )
-    x = pos[0, :, 0]
+    _, _, _, trace = simulate_flights(cfg, wps, [1], np.array([[2]]), _ExactChannel(cfg, user), record=True)
+    pos, thrust = trace[0]
+    x = pos[:, 0]
     # 0, 20, 60 m (speeds 0, 20, 40), then braking lands exactly on 90 m: 20 + 40 + 30 = 90 ... at rest
     at = np.flatnonzero(np.isclose(x, 90.0))
-    assert len(at) >= 3 and np.all(thrust[0, at[1:3]] == -1.0)  # 2 hover slots at rest on the waypoint
+    assert len(at) >= 3 and np.all(thrust[at[1:3]] == -1.0)  # 2 hover slots at rest on the waypoint
     speeds = np.diff(np.concatenate([[0.0], x[: at[0] + 1]]))
     assert np.all(np.abs(np.diff(speeds)) <= 20.0 + 1e-9)  # never more than a_max dt of speed change
 
 
-def test_compiled_flights_equal_the_numpy_flights():
-    scene = default_scene()
-    cfg = make_config("oracle", scene=scene)
-    lay = make_layouts(scene, 1, 1000, n_users=15)[0]
+def test_compiled_flights_equal_the_slot_by_slot_flights():
+    """The compiled batch (interpolated channel inside) and the slot-by-slot loop that the exact checks
+    use give the same flights, with groups, fixed hovers and hovers until served."""
+    cfg = _free(3)
+    users = np.array([[800.0, 0.0, 0.0], [0.0, 800.0, 0.0], [600.0, 600.0, 100.0]])
     pts, _ = candidate_grid(cfg, 25.0, altitude_step_m=50.0)
     ch = _GridChannel(
-        [np.unique(pts[:, d]) for d in range(3)], cfg.radio.p_max_dbm + _gain_db(cfg, pts, lay.true_m)
+        [np.unique(pts[:, d]) for d in range(3)], cfg.radio.p_max_dbm + _gain_db(cfg, pts, users)
     )
     rng = np.random.default_rng(1)
-    wps = rng.uniform(cfg.low_m, cfg.high_m, (200, 4, 3))
-    nwp, hov = rng.integers(0, 5, 200), rng.integers(0, 3, (200, 4))
-    a = simulate_flights(cfg, wps, nwp, hov, ch, margin_db=1.0)
-    b = ch.fly(cfg, wps, nwp, hov, 1.0)
+    wps = rng.uniform(cfg.low_m, cfg.high_m, (120, 4, 3))
+    nwp, hov = rng.integers(0, 5, 120), rng.integers(-1, 3, (120, 4))
+    groups = rng.random((120, 4, 3)) < 0.3
+    a = simulate_flights(cfg, wps, nwp, hov, ch, groups=groups, margin_db=1.0)
+    b = ch.fly(cfg, wps, nwp, hov, 1.0, groups=groups)
     assert np.isfinite(a[0]).any() and not np.isfinite(a[0]).all()  # both outcomes are exercised
     np.testing.assert_array_equal(a[0], b[0])
     np.testing.assert_allclose(a[1], b[1], rtol=0, atol=1e-9)
     np.testing.assert_allclose(a[2], b[2], rtol=0, atol=1e-12)
+
+
+def test_hover_until_served_and_served_waypoints_are_skipped():
+    cfg = _free(1)
+    user = np.array([[1000.0, 0.0, 0.0]])  # covered from x = 291 m at 250 m altitude
+    ex = _ExactChannel(cfg, user)
+    grp = np.ones((1, 2, 1), dtype=bool)
+    # hover until served at 400 m, then a second waypoint of the same group: skipped (served)
+    wps = np.array([[[400.0, 0.0, 250.0], [400.0, 900.0, 250.0]]])
+    ok, _, left, trace = simulate_flights(cfg, wps, [2], np.array([[-1, -1]]), ex, groups=grp, record=True)
+    pos = trace[0][0]
+    assert np.isfinite(ok[0]) and left[0] == 0.0 and pos[:, 1].max() == 0.0  # never flew toward y = 900
+    # through the first and hovering at the second, without a group: it flies there
+    ok2, _, _, trace2 = simulate_flights(cfg, wps, [2], np.array([[0, 1]]), ex, record=True)
+    assert trace2[0][0][:, 1].max() == pytest.approx(900.0) and ok2[0] > ok[0]
 
 
 def test_grid_channel_is_exact_on_nodes_and_linear_between():
@@ -96,9 +113,8 @@ def test_tour_planner_succeeds_between_the_bound_and_the_reference_planner():
         plan = planner.plans[j]
         assert plan is not None and eps.flight_time_s[j] == plan.success_slot  # flown as planned
         assert tour_bound(cfg, lay.true_m).time_s <= eps.flight_time_s[j]
-    # not always faster than the reference: a plan's hover times are fixed, the reference hovers only
-    # until served (layout 0 here: 61 against 53 s); faster on the others (42 < 48, 26 < 29 s)
-    assert (eps.flight_time_s < ref.flight_time_s).any()
+    # the reference's own plan is among those checked exactly: never slower than it
+    assert (eps.flight_time_s <= ref.flight_time_s).all() and (eps.flight_time_s < ref.flight_time_s).any()
 
 
 def test_tour_planner_in_free_space_flies_out_and_back_through_one_region():
@@ -120,3 +136,11 @@ def test_predict_before_begin_or_with_the_wrong_batch_is_refused():
     planner.begin(cfg, np.array([[0.0, 0.0, 0.0]]))
     with pytest.raises(UserError, match="2 observations for 1"):
         planner.predict(np.zeros((2, cfg.obs_layout.dim if hasattr(cfg.obs_layout, "dim") else 12)))
+
+
+def test_evaluate_flies_the_tour_reference():
+    from ckmtool.pipeline.evaluate import reference_policy
+    from ckmtool.runs import RunName
+
+    assert isinstance(reference_policy(RunName.parse("tour")), TourPlanner)
+    assert isinstance(reference_policy(RunName.parse("planner")), OraclePlanner)
