@@ -403,44 +403,61 @@ def _refined_distances_m(config, user_m, pts, cell, shape, rx_dbm, thresholds, s
     return out
 
 
-def _column_chain_m(config, covered: np.ndarray, shape, cell: np.ndarray, users) -> float:
+def _column_chain_m(
+    config, covered: np.ndarray, shape, cell: np.ndarray, users, *, distance_m=None, with_path: bool = False
+):
     """Shortest closed chain home -> one point of each region of ``users`` (any order) -> home radius,
     measured between the horizontal grid columns that may hold those points. [m]
 
     A flight's position at user ``i``'s last served slot lies in ``C_i``, so (coarse assumption of
     :func:`lower_bound`) in a grid cell with a covered corner, so in that cell's column (its
-    horizontal footprint ``[x_a, x_a+1] x [y_b, y_b+1]``). Ordered by those slots, the flight passes
-    the points in turn and ends within ``R`` of home; its length is at least the chain's, each leg
-    no shorter than the horizontal distance between the two columns (``||max(|da| - 1, 0) cx,
-    max(|db| - 1, 0) cy||`` in cell units), the first no shorter than home's distance to its column's
-    nearest corner, the last than that less ``R``. The minimum over orders and columns is exact
+    horizontal footprint ``[x_a, x_a+1] x [y_b, y_b+1]``) between the floor of the column's lowest
+    such cell and the top of its highest. Ordered by those slots, the flight passes the points in
+    turn and ends within ``R`` of home; its length is at least the chain's, each leg no shorter than
+    the distance between the two columns' boxes (horizontally ``||max(|da| - 1, 0) cx, max(|db| - 1,
+    0) cy||`` in cell units, vertically the gap between their altitude ranges), the first no shorter
+    than home's distance to its column's box (and than ``distance_m`` of its user, when given), the
+    last than that less ``R``. The minimum over orders and columns is exact
     dynamic programming over the subsets of ``users`` (``2^m m^2`` column-to-column min-plus steps).
+    With ``with_path``, also the chain: ``[(user, column centre (x, y))]`` in visiting order.
     """
     nx, ny, nz = shape
+    if nz < 2:
+        raise UserError("the chain bound needs at least 2 altitude levels")
     grids = covered.T.reshape(-1, nx, ny, nz)
-    cols = []
+    cols, z_lo, z_hi = [], [], []
     for i in users:
         g = grids[i]
-        c = np.zeros((nx - 1, ny - 1), dtype=bool)
+        cells = np.zeros((nx - 1, ny - 1, nz - 1), dtype=bool)  # cells with a covered corner
         for dx, dy, dz in itertools.product((0, 1), repeat=3):
-            c |= (
-                g[dx : dx + nx - 1, dy : dy + ny - 1, dz : dz + nz - 1].any(axis=2)
-                if nz > 1
-                else g[dx:, dy:, 0][: nx - 1, : ny - 1]
-            )
-        cols.append(np.argwhere(c))
+            cells |= g[dx : dx + nx - 1, dy : dy + ny - 1, dz : dz + nz - 1]
+        idx = np.argwhere(cells.any(axis=2))
+        layer = cells[idx[:, 0], idx[:, 1]]  # [n, nz - 1]: which cells of the column
+        cols.append(idx)
+        z_lo.append(config.low_m[2] + layer.argmax(axis=1) * cell[2])  # the lowest cell's floor
+        z_hi.append(config.low_m[2] + (nz - 1 - layer[:, ::-1].argmax(axis=1)) * cell[2])  # the highest's top
     if any(len(c) == 0 for c in cols):
-        return np.inf
+        return (np.inf, []) if with_path else np.inf
     m = len(users)
-    home = [np.hypot(c[:, 0] * cell[0], c[:, 1] * cell[1]) for c in cols]  # home is the grid's lower corner
+    h0 = config.home_m[2]
+    home = [  # home is the grid's lower corner; a column's points are between its z_lo and z_hi
+        np.hypot(np.hypot(c[:, 0] * cell[0], c[:, 1] * cell[1]), np.maximum(lo - h0, 0.0))
+        for c, lo in zip(cols, z_lo, strict=True)
+    ]
+    if distance_m is not None:  # no point of region i is nearer home than its (refined) distance
+        home = [np.maximum(h, distance_m[i]) for h, i in zip(home, users, strict=True)]
 
     def legs(a, b):
         d = np.abs(cols[a][:, None, :] - cols[b][None, :, :]) - 1
         d = np.maximum(d, 0) * cell[:2]
-        return np.hypot(d[..., 0], d[..., 1])
+        up = np.maximum(
+            np.maximum(z_lo[b][None, :] - z_hi[a][:, None], z_lo[a][:, None] - z_hi[b][None, :]), 0.0
+        )
+        return np.hypot(np.hypot(d[..., 0], d[..., 1]), up)
 
     pair = {(a, b): legs(a, b) for a in range(m) for b in range(m) if a != b}
     dp = {(1 << a, a): home[a] for a in range(m)}
+    back = {}  # (mask, b) -> (previous region, its column) per column of b
     for size in range(1, m):
         for (mask, a), cost in list(dp.items()):
             if bin(mask).count("1") != size:
@@ -448,12 +465,31 @@ def _column_chain_m(config, covered: np.ndarray, shape, cell: np.ndarray, users)
             for b in range(m):
                 if mask >> b & 1:
                     continue
-                step = (cost[:, None] + pair[(a, b)]).min(axis=0)
+                total = cost[:, None] + pair[(a, b)]
+                arg = total.argmin(axis=0)
+                step = total[arg, np.arange(total.shape[1])]
                 key = (mask | 1 << b, b)
-                dp[key] = np.minimum(dp[key], step) if key in dp else step
+                if key not in dp:
+                    dp[key], back[key] = step, (np.full(len(step), a), arg)
+                else:
+                    better = step < dp[key]
+                    dp[key] = np.where(better, step, dp[key])
+                    back[key] = (np.where(better, a, back[key][0]), np.where(better, arg, back[key][1]))
     full = (1 << m) - 1
     radius = config.home_radius_m
-    return float(min((dp[(full, b)] + np.maximum(home[b] - radius, 0.0)).min() for b in range(m)))
+    ends = [dp[(full, b)] + np.maximum(home[b] - radius, 0.0) for b in range(m)]
+    last = int(np.argmin([e.min() for e in ends]))
+    length = float(ends[last].min())
+    if not with_path:
+        return length
+    path, mask, region, col = [], full, last, int(ends[last].argmin())
+    while True:  # walk the back-pointers: the chain's columns, last region first
+        path.append((users[region], (cols[region][col] + 0.5) * cell[:2]))
+        if mask == 1 << region:
+            break
+        prev, pcol = back[(mask, region)]
+        mask, region, col = mask & ~(1 << region), int(prev[col]), int(pcol[col])
+    return length, path[::-1]
 
 
 def _level_bound_slots(config, dist: np.ndarray, level_dist: np.ndarray, service: np.ndarray) -> np.ndarray:
@@ -515,7 +551,19 @@ def tour_bound(
        min_slots(D_j - R, start_slot=t_j)`` (``t + min_slots(x, start_slot=t)`` grows with ``t``, so
        ``t_j`` may stand for ``l_j``). The last user is one of them: ``T >= min_j`` of that.
 
-    The bound is the larger of that and :func:`lower_bound` (so never weaker), times ``dt``.
+    5. **Service levels** (:func:`_level_thresholds_dbm`, :func:`_level_bound_slots`): one slot
+       carries ``payload / m`` bits only where ``P_R >= rho_m``; a user served in ``m`` slots is
+       once in ``S_i^m = {P_R >= rho_m}`` (distance ``D_i^m``) and ``m`` slots in ``C_i``:
+       ``T >= min_m max(A_i(m), B_i(m))`` (``A``: :func:`lower_bound`'s steps with ``m`` service
+       slots; ``B``: out to ``D_i^m`` and back).
+    6. **Refined distances** (:func:`_refined_distances_m`) for the ``refine_users`` users with the
+       largest bound of 5: sampled 4 x finer in the coarse cells that may hold the nearest point.
+    7. **Chains** (:func:`_column_chain_m`): the last served positions of the ``k`` farthest users,
+       in the order of their slots, lie in the horizontal columns of cells with a covered corner;
+       the flight is no shorter than the shortest closed chain through one such column per user
+       (``k = 2 .. chain_users``, the longest kept): ``T >= min_slots(chain)``.
+
+    The bound is the largest of 4, 5, 7 and :func:`lower_bound` (so never weaker), times ``dt``.
 
     Regions on the grid: ``C_i`` is inflated to the union of the boxes ``g +- cell`` of its covered
     nodes ``g`` -- it contains ``C_i`` under the assumption of :func:`lower_bound` (every grid cell
@@ -523,7 +571,7 @@ def tour_bound(
     true ones (:func:`_region_distances_m`, exact box-to-box distances); ``D_j`` is
     :attr:`LowerBound.distance_m`. A user with no covered node makes the bound ``inf``.
 
-    Where it is loose: (a) set-to-set distances let each leg use a different point of a region to
+    Where it is loose: (a) in 2-4, set-to-set distances let each leg use a different point of a region to
     arrive and to leave (the flight must go through ONE point per visit), which gives away up to a
     region's diameter per user -- large with coverage radii of several hundred metres: a region that
     touches two others bridges them for free, and on the default city's layouts measured the bound
@@ -544,6 +592,10 @@ def tour_bound(
         Horizontal grid spacing. [m]
     altitude_step_m : float
         Vertical grid spacing. [m]
+    refine_users : int
+        Users whose distances are refined on the finer grid (those with the largest bound of 5). [-]
+    chain_users : int
+        Largest number of farthest users in a chain of 7. [-]
 
     Returns
     -------
@@ -600,7 +652,11 @@ def tour_bound(
     # every prefix of the farthest users gives a valid chain; a longer one is not always longer (each
     # leg gives away up to a cell per axis), so the bound takes the longest
     chain_m = max(
-        [_column_chain_m(config, covered, shape, cell, far[:k]) for k in range(2, len(far) + 1)] or [0.0]
+        [
+            _column_chain_m(config, covered, shape, cell, far[:k], distance_m=dist)
+            for k in range(2, len(far) + 1)
+        ]
+        or [0.0]
     )
     total = max(
         per_user.time_s / kin.slot_s,

@@ -295,3 +295,35 @@ def test_evaluate_bounds_only_the_first_bound_layouts():
         tb = tour_bound(make_config(knowledge="oracle", n_users=4), lay.true_m)
         assert some[lay.seed] == every[lay.seed] == (tb.per_user.time_s, tb.time_s)
     assert np.isnan(some[lays[2].seed]).all() and np.isfinite(every[lays[2].seed]).all()
+
+
+def test_column_chain_of_two_opposite_users_is_within_a_cell_per_leg_of_the_true_chain():
+    """Free space, P_min -62 dBm: each region is the cap within 300 m slant range of its user; at the
+    lowest altitude (250 m) a disk of radius sqrt(300^2 - 250^2) = 166 m, smaller higher up. The true
+    shortest closed chain home -> A -> B -> home radius over points of the two disks (sampled every
+    degree) bounds the column chain from above; three legs give away at most a cell diagonal each."""
+    from ckmtool.bounds import _column_chain_m, _coverage
+
+    bare = ChannelOptions(shadowing=False, vegetation=False, ground_reflection=False, wall_reflections=False)
+    cfg = make_config("oracle", scene=Scene(), n_users=2, channel_options=bare, radio=Radio(p_min_dbm=-62.0))
+    users = np.array([[900.0, 100.0, 0.0], [100.0, 900.0, 0.0]])
+    pts, cell, _, covered, _ = _coverage(cfg, users, 25.0, 50.0)
+    shape = tuple(len(np.unique(pts[:, d])) for d in range(3))
+    length, path = _column_chain_m(cfg, covered, shape, cell, [0, 1], with_path=True)
+    r = cfg.radio
+    reach = 10 ** ((r.p_max_dbm - r.p_min_dbm - float(free_space_path_loss_db(1.0, r.frequency_hz))) / 20)
+    radius = math.sqrt(reach**2 - 250.0**2)
+    assert 160 < radius < 170
+    ang = np.radians(np.arange(360))
+    ring = radius * np.column_stack([np.cos(ang), np.sin(ang)])
+    a, b = users[0, :2] + ring, users[1, :2] + ring
+    true = (
+        np.linalg.norm(a, axis=1)[:, None]
+        + np.linalg.norm(a[:, None] - b[None], axis=2)
+        + np.linalg.norm(b, axis=1)[None, :]
+    ).min() - cfg.home_radius_m
+    assert true - 3 * math.hypot(25.0, 25.0) <= length <= true + 1e-6
+    assert sorted(u for u, _ in path) == [0, 1]
+    # tour_bound's chain also keeps each first and last leg at least the user's refined distance
+    t = tour_bound(cfg, users)
+    assert t.chain_m >= length and t.time_s >= min_slots(t.chain_m)

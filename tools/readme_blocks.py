@@ -205,6 +205,23 @@ def bench_table(rows: list[dict]) -> str:
                 f"({r['buildings']} buildings, {r['area_km2']:g} km²), {r['users']}, {r['n_pairs']:.0e} pairs, "
                 f"1 worker | {r['us_per_pair']:.1f} µs/pair ({r['pairs_per_s'] / 1e3:.0f} k pairs/s) |"
             )
+        elif b == "certified_gap":
+            city = f"random city of base.seed {r['city_seed']}, {r['layouts']} layouts"
+            for key, label in (
+                ("certified_gap", "certified gap: best planner / tour bound"),
+                ("tour_planner_over_tour_bound", "tour planner / tour bound"),
+                ("planner_over_tour_bound", "planner / tour bound"),
+                ("planner_over_lower_bound", "planner / per-user bound"),
+            ):
+                st = r[key]
+                out.append(
+                    f"| mission optimum | {city}: {label} (n = {st['n']}) | median {st['median']:.3f} (P90 {st['p90']:.3f}) |"
+                )
+            out.append(
+                f"| mission optimum, cost | {city}: tour bound {r['median_bound_cost_s']:.2f} s + tour planner "
+                f"{r['median_tour_planner_cost_s']:.2f} s (medians; the tour planner faster than the planner on "
+                f"{r['tour_planner_wins']}, not planned on {r['tour_planner_fallbacks']}) | {r['median_total_cost_s']:.2f} s per layout |"
+            )
         elif b == "evaluate":
             out.append(
                 f"| evaluate | {r['knowledge']}, batch {r['batch']} | {r['episodes_per_s']:.1f} episodes/s |"
