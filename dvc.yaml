@@ -669,6 +669,7 @@ stages:
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/stats.py
+      - ckmtool/tour_planner.py
       - ckmtool/units.py
       - ckmtool/yamlio.py
       - stages/__init__.py
