@@ -26,6 +26,7 @@ from ckmtool.env.spaces import ActionCodec
 
 __all__ = [
     "braking_speed_mps",
+    "heading_action",
     "max_distance_m",
     "min_slots",
     "steer_action",
@@ -166,8 +167,15 @@ def steer_action(pos, speed: float, target, kin: Kinematics, *, stop: bool) -> n
     if stop:
         want = min(want, braking_speed_mps(max(d - speed * kin.slot_s, 0.0), kin))
     accel = np.clip((max(want, 0.0) - speed) / dv, -1.0, 1.0)
-    if d < 1e-9:
-        return ActionCodec.encode(accel, 0.0, 0.0, 1.0)
+    return heading_action(delta, float(accel), min_norm_m=1e-9)
+
+
+def heading_action(delta, thrust: float, *, min_norm_m: float = 1e-9) -> np.ndarray:
+    """Action ``[4]`` that moves along ``delta`` [m] (heading +x when it is shorter than ``min_norm_m``)
+    with ``thrust`` (``a / a_max``) and full power."""
+    delta = np.asarray(delta, dtype=float)
+    if float(np.linalg.norm(delta)) < min_norm_m:
+        return ActionCodec.encode(thrust, 0.0, 0.0, 1.0)
     theta = math.atan2(delta[1], delta[0]) % (2 * math.pi)
     phi = math.atan2(delta[2], math.hypot(delta[0], delta[1]))
-    return ActionCodec.encode(accel, theta, phi, 1.0)
+    return ActionCodec.encode(thrust, theta, phi, 1.0)

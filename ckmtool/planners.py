@@ -53,6 +53,20 @@ _ARRIVE_MPS = 0.5  # ... and slower than this
 
 
 # ---------------------------------------------------------------------------------------- planner
+def planned_actions(planner, obs, n_missions: int, act) -> tuple[np.ndarray, None]:
+    """The ``predict`` of a planner that planned ``n_missions`` in ``begin``: ``act(j, obs_j) -> [4]``
+    for each row of ``obs [n, D]`` (or ``[D]``); returns ``(actions [n, 4] or [4] float32, None)``."""
+    if planner.config is None:
+        raise RuntimeError(f"{type(planner).__name__}.predict before begin(config, true_m, reported_m)")
+    obs = np.asarray(obs, dtype=float)
+    single = obs.ndim == 1
+    obs = obs.reshape(-1, obs.shape[-1])
+    if len(obs) != n_missions:
+        raise UserError(f"got {len(obs)} observations for {n_missions} planned missions")
+    out = np.array([act(j, o) for j, o in enumerate(obs)], np.float32).reshape(len(obs), -1)
+    return (out[0] if single else out), None
+
+
 def _tour_order(points: np.ndarray, home: np.ndarray) -> list[int]:
     """Nearest-neighbour tour from ``home`` through ``points`` and back, improved by 2-opt. [indices]"""
     n = len(points)
@@ -357,15 +371,7 @@ class OraclePlanner:
             ``(a / a_max, theta / pi - 1, phi / (pi / 2), +1)`` in [-1, 1]. [-]
         state : None
         """
-        if self.config is None:
-            raise RuntimeError("OraclePlanner.predict before begin(config, true_m, reported_m)")
-        obs = np.asarray(obs, dtype=float)
-        single = obs.ndim == 1
-        obs = obs.reshape(-1, obs.shape[-1])
-        if len(obs) != len(self.missions):
-            raise UserError(f"got {len(obs)} observations for {len(self.missions)} planned missions")
-        out = np.array([self._act(m, o) for m, o in zip(self.missions, obs, strict=True)], np.float32)
-        return (out[0] if single else out), None
+        return planned_actions(self, obs, len(self.missions), lambda j, o: self._act(self.missions[j], o))
 
     def _act(self, m: _Mission, obs: np.ndarray) -> np.ndarray:
         c = self.config

@@ -32,7 +32,6 @@ re-plans from there.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -40,9 +39,8 @@ import numpy as np
 from numba import njit
 
 from ckmtool.bounds import _gain_db, candidate_grid
-from ckmtool.env.spaces import ActionCodec
-from ckmtool.errors import UserError
-from ckmtool.planners import OraclePlanner
+from ckmtool.kinematics import heading_action
+from ckmtool.planners import OraclePlanner, planned_actions
 
 __all__ = ["FlightPlan", "TourPlanner", "simulate_flights"]
 
@@ -641,34 +639,20 @@ class TourPlanner:
     # ------------------------------------------------------------------ acting
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
         """Actions for every mission of the batch (SB3-style signature; see :class:`OraclePlanner`)."""
-        if self.config is None:
-            raise RuntimeError("TourPlanner.predict before begin(config, true_m, reported_m)")
-        obs = np.asarray(obs, dtype=float)
-        single = obs.ndim == 1
-        obs = obs.reshape(-1, obs.shape[-1])
-        if len(obs) != len(self.plans):
-            raise UserError(f"got {len(obs)} observations for {len(self.plans)} planned missions")
-        t = self._t
-        self._t += 1
-        out = np.empty((len(obs), 4), dtype=np.float32)
-        for j, (plan, o) in enumerate(zip(self.plans, obs, strict=True)):
-            if not self._fallback[j] and t >= len(plan.thrust):
-                self._fallback[j] = True  # the plan ran out: the reference re-plans from here
-                m = self.reference.missions[j]
-                m.waypoints, m.groups, m.idx, m.k, m.replans = [], [], [], 0, 0
-            if self._fallback[j]:
-                out[j] = self.reference._act(self.reference.missions[j], o)
-                continue
-            pos, _ = self.config.obs_layout.uav_state(o, self.config)
-            delta = plan.positions_m[t] - pos
-            d = float(np.linalg.norm(delta))
-            if d < 1e-6:
-                out[j] = ActionCodec.encode(float(plan.thrust[t]), 0.0, 0.0, 1.0)
-                continue
-            theta = math.atan2(delta[1], delta[0]) % (2 * math.pi)
-            phi = math.atan2(delta[2], math.hypot(delta[0], delta[1]))
-            out[j] = ActionCodec.encode(float(plan.thrust[t]), theta, phi, 1.0)
-        return (out[0] if single else out), None
+        t, self._t = self._t, self._t + 1
+        return planned_actions(self, obs, len(self.plans), lambda j, o: self._act(j, o, t))
+
+    def _act(self, j: int, obs: np.ndarray, t: int) -> np.ndarray:
+        """Mission ``j``'s action at slot ``t``: steer at the plan's next position with its thrust."""
+        plan = self.plans[j]
+        if not self._fallback[j] and t >= len(plan.thrust):
+            self._fallback[j] = True  # the plan ran out: the reference re-plans from here
+            m = self.reference.missions[j]
+            m.waypoints, m.groups, m.idx, m.k, m.replans = [], [], [], 0, 0
+        if self._fallback[j]:
+            return self.reference._act(self.reference.missions[j], obs)
+        pos, _ = self.config.obs_layout.uav_state(obs, self.config)
+        return heading_action(plan.positions_m[t] - pos, float(plan.thrust[t]), min_norm_m=1e-6)
 
 
 class _ExactChannel:
