@@ -9,24 +9,29 @@ The flight model is the env's, slot by slot (:mod:`ckmtool.kinematics`: move wit
 turn instantly, speed change at most ``a_max dt``, clipped to the allowed volume), and bits flow in
 every slot in which the true received power clears P_min (FDMA: every user its own band, at P_max),
 so delivery on the move is the rule and a stop is a choice. A plan is a list of waypoints, each
-flown THROUGH at full speed or (``hover > 0``) braked for and hovered at for that many slots, then
-home. The search (:meth:`TourPlanner.plan_flight`):
+flown THROUGH at full speed, or braked for and hovered at for a number of slots or until its users
+are served; a waypoint whose users are all served is skipped; then home (:func:`_step`, compiled,
+the one flight model of the search and of the exact checks). The search
+(:meth:`TourPlanner.plan_flight`):
 
-1. **Start** from the reference planner's hover waypoints (greedy cover, tour, relocation), once with
-   its hovers and once flown through.
-2. **Local search** (best improvement, all neighbours of a plan simulated in one vectorised batch):
-   drop a waypoint, move one by 1, 2 or 4 grid cells along an axis, swap two neighbours, hover one
-   slot more or less. The objective is the simulated success slot (a plan that leaves bits
-   undelivered costs ``T_max`` plus a penalty), ties broken by the distance flown.
-3. The search prices the channel by trilinear interpolation of the true received power on the
-   bound's grid, with a margin (``margin_db``); its best few plans and the reference's waypoints
-   with their exact hover times are then simulated with the exact world at their own positions,
-   and the fastest that succeeds there is flown. If none does, the reference planner flies (it
-   hovers until served).
+1. **Starts**: the reference planner's plan (its hover points and groups, hovered at until served
+   as the reference flies them, and flown through), and the node nearest home of each region that
+   home does not cover, in a short tour.
+2. **Local search** from each start (best improvement, all neighbours of a plan flown in one
+   compiled batch): drop a waypoint, move one by 1, 2, 4 or 8 cells horizontally or one level
+   vertically, swap two neighbours, one hover slot more or less, hover until served <-> fly through.
+   **Cross-entropy search** over 1-4 flown-through waypoints (continuous), from subsets of the
+   starts. The objective is the flown success slot (a plan that leaves bits undelivered costs
+   ``T_max`` plus a penalty), ties broken by the distance flown.
+3. The search prices the channel by trilinear interpolation (in dB) of the true received power on
+   the bound's grid, with a margin (``margin_db``); its best ``exact_checks`` plans and the
+   reference's own plan are then flown with the exact world, and the fastest that succeeds is the
+   plan (so it is never slower than the reference's plan as this flight model flies it). If none
+   succeeds, the reference planner flies.
 
 Flying: each slot the action steers from the observed position to the plan's next position with
 the plan's thrust (closed loop on the position, so float rounding does not accumulate). If the
-plan ends with users left (it should not: the exact simulation succeeded), the reference planner
+plan ends with users left (it should not: the exact flight succeeded), the reference planner
 re-plans from there.
 """
 
@@ -40,12 +45,10 @@ from numba import njit
 
 from ckmtool.bounds import _gain_db, candidate_grid
 from ckmtool.kinematics import heading_action
-from ckmtool.planners import OraclePlanner, planned_actions
+from ckmtool.planners import _ARRIVE_M, _ARRIVE_MPS, OraclePlanner, planned_actions
 
 __all__ = ["FlightPlan", "TourPlanner", "simulate_flights"]
 
-_ARRIVE_M = 0.5  # a hover waypoint is reached when closer than this ...
-_ARRIVE_MPS = 0.5  # ... and slower than this
 _FAIL_PENALTY = 10.0  # objective: slots charged per undelivered payload fraction of a failed plan
 
 
