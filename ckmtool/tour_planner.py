@@ -47,7 +47,7 @@ from ckmtool.bounds import _gain_db, candidate_grid
 from ckmtool.kinematics import heading_action
 from ckmtool.planners import _ARRIVE_M, _ARRIVE_MPS, OraclePlanner, planned_actions
 
-__all__ = ["FlightPlan", "TourPlanner", "simulate_flights"]
+__all__ = ["DWELL_UNTIL_SERVED", "HOVER_UNTIL_SERVED", "FlightPlan", "TourPlanner", "simulate_flights"]
 
 _FAIL_PENALTY = 10.0  # objective: slots charged per undelivered payload fraction of a failed plan
 
@@ -63,9 +63,16 @@ class FlightPlan:
     waypoints_m: np.ndarray
     """``[K, 3]`` the plan's waypoints. [m]"""
     hover_slots: np.ndarray
-    """``[K]`` slots hovered at each waypoint (0: flown through). [slots]"""
+    """``[K]`` each waypoint's code (:func:`_step`): 0 flown through, ``h > 0`` dwelt at ``h`` slots,
+    :data:`DWELL_UNTIL_SERVED` or :data:`HOVER_UNTIL_SERVED`. [-]"""
     success_slot: int
     """Slot at which the exact simulation succeeds (``T``), or 0 when the plan is the fallback's. [slots]"""
+
+
+HOVER_UNTIL_SERVED = -1
+"""``hover`` code of a waypoint braked for and hovered at until its group is served."""
+DWELL_UNTIL_SERVED = -2
+"""``hover`` code of a waypoint dwelt at (zig-zag at full speed) until its group is served."""
 
 
 @njit(cache=True)
@@ -74,9 +81,12 @@ def _step(pos, speed, k, hovered, left, wps, nwp, hov, grp, low, high, home, kin
     speed update). Returns ``(position [3], speed, k, hovered, thrust)``.
 
     Waypoint ``k``: skipped once every user of its group ``grp[k]`` is served (a group may be empty);
-    with ``hov[k] == 0`` flown through (done when closer than half this slot's move); with
-    ``hov[k] > 0`` braked for and hovered at for that many slots; with ``hov[k] < 0`` hovered at until
-    its group is served (at most ``kin[4]`` slots). After the last waypoint: home at full speed.
+    then by ``hov[k]``: ``0`` flown through (done when closer than half this slot's move); ``h > 0``
+    a dwell at full speed: once reached, ``h`` more slots headed back at it (the UAV zig-zags across
+    it, turning instantly, toward the next target when it is on it, and leaves at full speed); :data:`DWELL_UNTIL_SERVED` the same until its
+    group is served; :data:`HOVER_UNTIL_SERVED` braked for and hovered at until its group is served
+    (as :class:`~ckmtool.planners.OraclePlanner` does). Dwells and hovers last at most ``kin[4]``
+    slots. After the last waypoint: home at full speed.
     ``kin = (dt, a_max, v_max, home_radius, max_hover)``.
     """
     dt, a_max, vmax, max_hover = kin[0], kin[1], kin[2], kin[4]
@@ -96,15 +106,26 @@ def _step(pos, speed, k, hovered, left, wps, nwp, hov, grp, low, high, home, kin
             k += 1
             hovered = 0
             continue
-        if hov[k] == 0:
-            d = np.sqrt(np.sum((wps[k] - pos) ** 2))
-            if d <= 0.5 * speed * dt + 1e-9:
+        mode = hov[k]
+        if mode == HOVER_UNTIL_SERVED:
+            break
+        near = np.sqrt(np.sum((wps[k] - pos) ** 2)) <= 0.5 * speed * dt + 1e-9
+        if mode == 0:
+            if near:
                 k += 1
                 continue
+            break
+        if hovered > 0 or near:  # a dwell: reached, then headed back at it slot after slot
+            limit = mode if mode > 0 else max_hover
+            if hovered >= min(limit, max_hover):
+                k += 1
+                hovered = 0
+                continue
+            hovered += 1
         break
     if k < nwp:
         target = wps[k]
-        stop = hov[k] != 0
+        stop = hov[k] == HOVER_UNTIL_SERVED
     else:
         target = home
         stop = False
@@ -122,6 +143,9 @@ def _step(pos, speed, k, hovered, left, wps, nwp, hov, grp, low, high, home, kin
         want = min(want, v)
     arrived = stop and d <= _ARRIVE_M and speed <= _ARRIVE_MPS
     thrust = -1.0 if arrived else min(max((max(want, 0.0) - speed) / dv, -1.0), 1.0)
+    if d <= 1e-9 and not arrived:  # on the target (a dwell): head for the next one, else +x
+        delta = (wps[k + 1] if k + 1 < nwp else home) - pos
+        d = np.sqrt(np.sum(delta**2))
     new = np.empty(3)
     for a in range(3):
         e = delta[a] / d if (d > 1e-9 and not arrived) else (1.0 if a == 0 else 0.0)
@@ -129,7 +153,7 @@ def _step(pos, speed, k, hovered, left, wps, nwp, hov, grp, low, high, home, kin
     speed = min(max(speed + thrust * a_max * dt, 0.0), vmax)
     if arrived:
         hovered += 1
-        if (hov[k] > 0 and hovered >= hov[k]) or (hov[k] < 0 and hovered >= max_hover):
+        if hovered >= max_hover:
             k += 1
             hovered = 0
     return new, speed, k, hovered, thrust
@@ -203,8 +227,9 @@ def simulate_flights(
     n_waypoints : ndarray [C]
         Waypoints used per plan. [-]
     hover : ndarray [C, K]
-        Per waypoint: 0 flown through, ``h > 0`` hovered ``h`` slots, ``< 0`` hovered until its group
-        is served (at most ``max_hover``). [slots]
+        Per waypoint (:func:`_step`): 0 flown through, ``h > 0`` dwelt at ``h`` slots at full speed,
+        :data:`DWELL_UNTIL_SERVED` dwelt at and :data:`HOVER_UNTIL_SERVED` hovered at until its
+        group is served (at most ``max_hover``). [slots]
     rx_dbm_fn : callable
         ``position [1, 3] -> received power at P_max [1, U]`` (the true channel). [dBm]
     groups : ndarray [C, K, U] bool, optional
@@ -460,11 +485,13 @@ class TourPlanner:
         n_users = len(true)
         ref_nodes = [tuple(snap(w)) for w in reference_mission.waypoints]
         ref_groups = [np.isin(np.arange(n_users), g) for g in reference_mission.groups]
-        until_served = [-1] * len(ref_nodes)
+        until_served = [HOVER_UNTIL_SERVED] * len(ref_nodes)
         starts = [(ref_nodes, until_served, ref_groups), (ref_nodes, [0] * len(ref_nodes), ref_groups)]
         far = self._far_start(config, pts, rx, snap)
         if far:
-            starts.append((far, [0] * len(far), [np.zeros(n_users, dtype=bool)] * len(far)))
+            none = [np.zeros(n_users, dtype=bool)] * len(far)
+            starts.append((far, [0] * len(far), none))
+            starts.append((far, [2] * len(far), none))  # two dwell slots at each: ~3 slots in reach
         found = []
         for nodes, hov, grps in starts:
             for score, n, h, g in self._search(
@@ -603,7 +630,7 @@ class TourPlanner:
         """Best-improvement local search from one start; ``[(score, nodes, hover, groups)]`` of the path taken.
 
         Moves: drop a waypoint; move one by 1, 2, 4 or 8 cells horizontally or 1 vertically; swap two
-        neighbours; one hover slot more or less (``h >= 0``); hover until served <-> fly through.
+        neighbours; one dwell slot more or less; fly through <-> dwell or hover until served.
         """
         best = self._score(config, channel, axes, [(nodes, hov, grps)])[0]
         visited = [(best, list(nodes), list(hov), list(grps))]
@@ -623,8 +650,10 @@ class TourPlanner:
                     cands.append(
                         ([nodes[j] for j in order], [hov[j] for j in order], [grps[j] for j in order])
                     )
-                for h in {hov[i] + 1, hov[i] - 1, 0, -1} - {hov[i]}:
-                    if h >= -1 and (h >= 0 or grps[i].any()):  # "until served" needs a group
+                for h in {hov[i] + 1, hov[i] - 1, 0, HOVER_UNTIL_SERVED, DWELL_UNTIL_SERVED} - {hov[i]}:
+                    if (h >= 0 and hov[i] >= 0) or (
+                        h in (0, HOVER_UNTIL_SERVED, DWELL_UNTIL_SERVED) and grps[i].any()
+                    ):
                         h2 = list(hov)
                         h2[i] = h
                         cands.append((list(nodes), h2, list(grps)))

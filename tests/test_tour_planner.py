@@ -12,7 +12,13 @@ from ckmtool.errors import UserError
 from ckmtool.evaluation import Layout, make_layouts, rollout
 from ckmtool.planners import OraclePlanner
 from ckmtool.scene import Scene
-from ckmtool.tour_planner import TourPlanner, _ExactChannel, _GridChannel, simulate_flights
+from ckmtool.tour_planner import (
+    HOVER_UNTIL_SERVED,
+    TourPlanner,
+    _ExactChannel,
+    _GridChannel,
+    simulate_flights,
+)
 
 FREE = ChannelOptions(shadowing=False, vegetation=False, ground_reflection=False, wall_reflections=False)
 
@@ -42,18 +48,43 @@ def test_flight_model_is_the_envs_kinematics():
     assert flown[0] == pytest.approx(410.0 + 400.0)
 
 
-def test_hover_waypoint_brakes_to_rest_and_hovers_its_slots():
+def test_hover_waypoint_brakes_to_rest_and_hovers_until_served():
     cfg = _free(1)
-    user = np.array([[1000.0, 0.0, 0.0]])  # never covered near the waypoint: the plan runs on
+    user = np.array([[1000.0, 0.0, 0.0]])  # never covered near the waypoint: it hovers to the cap
     wps = np.array([[[90.0, 0.0, 250.0]]])
-    _, _, _, trace = simulate_flights(cfg, wps, [1], np.array([[2]]), _ExactChannel(cfg, user), record=True)
+    grp = np.ones((1, 1, 1), dtype=bool)
+    _, _, _, trace = simulate_flights(
+        cfg,
+        wps,
+        [1],
+        np.array([[HOVER_UNTIL_SERVED]]),
+        _ExactChannel(cfg, user),
+        groups=grp,
+        max_hover=3,
+        record=True,
+    )
     pos, thrust = trace[0]
     x = pos[:, 0]
     # 0, 20, 60 m (speeds 0, 20, 40), then braking lands exactly on 90 m: 20 + 40 + 30 = 90 ... at rest
     at = np.flatnonzero(np.isclose(x, 90.0))
-    assert len(at) >= 3 and np.all(thrust[at[1:3]] == -1.0)  # 2 hover slots at rest on the waypoint
+    assert len(at) >= 4 and np.all(thrust[at[1:4]] == -1.0)  # 3 hover slots (the cap) at rest on it
     speeds = np.diff(np.concatenate([[0.0], x[: at[0] + 1]]))
     assert np.all(np.abs(np.diff(speeds)) <= 20.0 + 1e-9)  # never more than a_max dt of speed change
+    assert x[at[-1] + 1] < 90.0  # then home
+
+
+def test_dwell_zigzags_across_the_waypoint_at_full_speed():
+    cfg = _free(1)
+    user = np.array([[1000.0, 0.0, 0.0]])
+    wps = np.array([[[410.0, 0.0, 250.0]]])
+    _, _, _, trace = simulate_flights(cfg, wps, [1], np.array([[3]]), _ExactChannel(cfg, user), record=True)
+    x = trace[0][0][:, 0]
+    # 0, 20, 60, 110, ..., 360, 410 (reached), then 3 slots headed back at it at 50 m/s, toward home
+    # when on it: 360, 410, 360; then home at full speed
+    i = int(np.flatnonzero(np.isclose(x, 410.0))[0])
+    np.testing.assert_allclose(x[i : i + 6], [410.0, 360.0, 410.0, 360.0, 310.0, 260.0])
+    np.testing.assert_allclose(np.abs(np.diff(x[2:])), 50.0)  # full speed from the third move on
+    assert x[-1] < 25.0  # and home
 
 
 def test_compiled_flights_equal_the_slot_by_slot_flights():
@@ -67,7 +98,7 @@ def test_compiled_flights_equal_the_slot_by_slot_flights():
     )
     rng = np.random.default_rng(1)
     wps = rng.uniform(cfg.low_m, cfg.high_m, (120, 4, 3))
-    nwp, hov = rng.integers(0, 5, 120), rng.integers(-1, 3, (120, 4))
+    nwp, hov = rng.integers(0, 5, 120), rng.integers(-2, 3, (120, 4))
     groups = rng.random((120, 4, 3)) < 0.3
     a = simulate_flights(cfg, wps, nwp, hov, ch, groups=groups, margin_db=1.0)
     b = ch.fly(cfg, wps, nwp, hov, 1.0, groups=groups)
@@ -84,12 +115,13 @@ def test_hover_until_served_and_served_waypoints_are_skipped():
     grp = np.ones((1, 2, 1), dtype=bool)
     # hover until served at 400 m, then a second waypoint of the same group: skipped (served)
     wps = np.array([[[400.0, 0.0, 250.0], [400.0, 900.0, 250.0]]])
-    ok, _, left, trace = simulate_flights(cfg, wps, [2], np.array([[-1, -1]]), ex, groups=grp, record=True)
+    codes = np.array([[HOVER_UNTIL_SERVED, HOVER_UNTIL_SERVED]])
+    ok, _, left, trace = simulate_flights(cfg, wps, [2], codes, ex, groups=grp, record=True)
     pos = trace[0][0]
     assert np.isfinite(ok[0]) and left[0] == 0.0 and pos[:, 1].max() == 0.0  # never flew toward y = 900
-    # through the first and hovering at the second, without a group: it flies there
+    # through the first and dwelling at the second, without a group: it flies there (within a half move)
     ok2, _, _, trace2 = simulate_flights(cfg, wps, [2], np.array([[0, 1]]), ex, record=True)
-    assert trace2[0][0][:, 1].max() == pytest.approx(900.0) and ok2[0] > ok[0]
+    assert trace2[0][0][:, 1].max() >= 875.0 and ok2[0] > ok[0]
 
 
 def test_grid_channel_is_exact_on_nodes_and_linear_between():
@@ -123,7 +155,7 @@ def test_tour_planner_in_free_space_flies_out_and_back_through_one_region():
     planner = TourPlanner()
     eps, _ = rollout(planner, cfg, [lay], batch=1)
     plan = planner.plans[0]
-    assert eps.success[0] and np.all(plan.hover_slots == 0)  # delivered on the move, no stop
+    assert eps.success[0] and np.all(plan.hover_slots != HOVER_UNTIL_SERVED)  # delivered on the move, no stop
     ref, _ = rollout(OraclePlanner(), cfg, [lay], batch=1)
     assert tour_bound(cfg, lay.true_m).time_s <= eps.flight_time_s[0] < ref.flight_time_s[0]
 
