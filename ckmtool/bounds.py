@@ -403,9 +403,7 @@ def _refined_distances_m(config, user_m, pts, cell, shape, rx_dbm, thresholds, s
     return out
 
 
-def _column_chain_m(
-    config, covered: np.ndarray, shape, cell: np.ndarray, users, *, distance_m=None, with_path: bool = False
-):
+def _column_chain_m(config, covered: np.ndarray, shape, cell: np.ndarray, users, *, distance_m=None) -> float:
     """Shortest closed chain home -> one point of each region of ``users`` (any order) -> home radius,
     measured between the horizontal grid columns that may hold those points. [m]
 
@@ -419,7 +417,6 @@ def _column_chain_m(
     than home's distance to its column's box (and than ``distance_m`` of its user, when given), the
     last than that less ``R``. The minimum over orders and columns is exact
     dynamic programming over the subsets of ``users`` (``2^m m^2`` column-to-column min-plus steps).
-    With ``with_path``, also the chain: ``[(user, column centre (x, y))]`` in visiting order.
     """
     nx, ny, nz = shape
     if nz < 2:
@@ -437,7 +434,7 @@ def _column_chain_m(
         z_lo.append(config.low_m[2] + layer.argmax(axis=1) * cell[2])  # the lowest cell's floor
         z_hi.append(config.low_m[2] + (nz - 1 - layer[:, ::-1].argmax(axis=1)) * cell[2])  # the highest's top
     if any(len(c) == 0 for c in cols):
-        return (np.inf, []) if with_path else np.inf
+        return np.inf
     m = len(users)
     h0 = config.home_m[2]
     home = [  # home is the grid's lower corner; a column's points are between its z_lo and z_hi
@@ -457,7 +454,6 @@ def _column_chain_m(
 
     pair = {(a, b): legs(a, b) for a in range(m) for b in range(m) if a != b}
     dp = {(1 << a, a): home[a] for a in range(m)}
-    back = {}  # (mask, b) -> (previous region, its column) per column of b
     for size in range(1, m):
         for (mask, a), cost in list(dp.items()):
             if bin(mask).count("1") != size:
@@ -465,31 +461,12 @@ def _column_chain_m(
             for b in range(m):
                 if mask >> b & 1:
                     continue
-                total = cost[:, None] + pair[(a, b)]
-                arg = total.argmin(axis=0)
-                step = total[arg, np.arange(total.shape[1])]
+                step = (cost[:, None] + pair[(a, b)]).min(axis=0)
                 key = (mask | 1 << b, b)
-                if key not in dp:
-                    dp[key], back[key] = step, (np.full(len(step), a), arg)
-                else:
-                    better = step < dp[key]
-                    dp[key] = np.where(better, step, dp[key])
-                    back[key] = (np.where(better, a, back[key][0]), np.where(better, arg, back[key][1]))
+                dp[key] = np.minimum(dp[key], step) if key in dp else step
     full = (1 << m) - 1
     radius = config.home_radius_m
-    ends = [dp[(full, b)] + np.maximum(home[b] - radius, 0.0) for b in range(m)]
-    last = int(np.argmin([e.min() for e in ends]))
-    length = float(ends[last].min())
-    if not with_path:
-        return length
-    path, mask, region, col = [], full, last, int(ends[last].argmin())
-    while True:  # walk the back-pointers: the chain's columns, last region first
-        path.append((users[region], (cols[region][col] + 0.5) * cell[:2]))
-        if mask == 1 << region:
-            break
-        prev, pcol = back[(mask, region)]
-        mask, region, col = mask & ~(1 << region), int(prev[col]), int(pcol[col])
-    return length, path[::-1]
+    return float(min((dp[(full, b)] + np.maximum(home[b] - radius, 0.0)).min() for b in range(m)))
 
 
 def _level_bound_slots(config, dist: np.ndarray, level_dist: np.ndarray, service: np.ndarray) -> np.ndarray:

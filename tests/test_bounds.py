@@ -309,7 +309,7 @@ def test_column_chain_of_two_opposite_users_is_within_a_cell_per_leg_of_the_true
     users = np.array([[900.0, 100.0, 0.0], [100.0, 900.0, 0.0]])
     pts, cell, _, covered, _ = _coverage(cfg, users, 25.0, 50.0)
     shape = tuple(len(np.unique(pts[:, d])) for d in range(3))
-    length, path = _column_chain_m(cfg, covered, shape, cell, [0, 1], with_path=True)
+    length = _column_chain_m(cfg, covered, shape, cell, [0, 1])
     r = cfg.radio
     reach = 10 ** ((r.p_max_dbm - r.p_min_dbm - float(free_space_path_loss_db(1.0, r.frequency_hz))) / 20)
     radius = math.sqrt(reach**2 - 250.0**2)
@@ -323,7 +323,6 @@ def test_column_chain_of_two_opposite_users_is_within_a_cell_per_leg_of_the_true
         + np.linalg.norm(b, axis=1)[None, :]
     ).min() - cfg.home_radius_m
     assert true - 3 * math.hypot(25.0, 25.0) <= length <= true + 1e-6
-    assert sorted(u for u, _ in path) == [0, 1]
     # tour_bound's chain also keeps each first and last leg at least the user's refined distance
     t = tour_bound(cfg, users)
     assert t.chain_m >= length and t.time_s >= min_slots(t.chain_m)
