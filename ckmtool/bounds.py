@@ -189,10 +189,18 @@ def _coverage(config, true: np.ndarray, spacing_m: float, altitude_step_m: float
     pts, cell = candidate_grid(config, spacing_m, altitude_step_m=altitude_step_m)
     rx = radio.p_max_dbm + _gain_db(config, pts, true)  # [P, U]
     covered = rx >= radio.p_min_dbm
-    corner = np.maximum(pts - cell, config.low_m)
-    corner_d = np.linalg.norm(corner - config.home_m, axis=1)  # [P]
+    corner_d = _corner_distance_m(config, pts, cell)  # [P]
     dist = np.where(covered, corner_d[:, None], np.inf).min(axis=0)  # [U]
     return pts, cell, rx, covered, dist
+
+
+def _out_and_back_slots(config, distance_m: float, service_slots: int) -> int:
+    """Steps 1-3 of :func:`lower_bound` for one region at ``distance_m``: the first slot there
+    ``t1 = max(1, min_slots(D))``, ``service_slots`` slots in it (the last ``t2 = t1 + n - 1``),
+    then back to the home radius from ``t2``. [slots]"""
+    kin, radius = config.kinematics, config.home_radius_m
+    t2 = max(1, min_slots(distance_m, kin)) + service_slots - 1
+    return t2 + (min_slots(distance_m - radius, kin, start_slot=t2) if distance_m > radius else 0)
 
 
 def _per_user_bound(config, true: np.ndarray, dist: np.ndarray) -> LowerBound:
@@ -202,15 +210,13 @@ def _per_user_bound(config, true: np.ndarray, dist: np.ndarray) -> LowerBound:
     bits_per_slot = radio.bits_per_slot(dbm_to_watt(rx_max), kin.slot_s)
     service = np.maximum(1, np.ceil(radio.payload_bits / bits_per_slot - 1e-9)).astype(int)
 
-    slots = np.empty(len(true))
-    for i, (d, n_s) in enumerate(zip(dist, service, strict=True)):
-        if not np.isfinite(d):
-            slots[i] = np.inf
-            continue
-        t1 = max(1, min_slots(d, kin))
-        t2 = t1 + int(n_s) - 1
-        back = min_slots(d - config.home_radius_m, kin, start_slot=t2) if d > config.home_radius_m else 0
-        slots[i] = t2 + back
+    slots = np.array(
+        [
+            _out_and_back_slots(config, d, int(n_s)) if np.isfinite(d) else np.inf
+            for d, n_s in zip(dist, service, strict=True)
+        ],
+        dtype=float,
+    )
     total = max(1.0, float(slots.max())) if len(slots) else 1.0
     return LowerBound(
         distance_m=dist,
@@ -270,7 +276,8 @@ class TourBound:
     horizontal grid columns (:func:`_column_chain_m`), the longest over ``k = 2 .. chain_users``
     (0 with fewer than two regions away from home). [m]"""
     time_s: float
-    """The bound: ``max(per-user bound, level bound, min_j slots_last[j]) dt`` (at least one slot). [s]"""
+    """The bound: ``max(per-user bound, level bound, min_j slots_last[j], slots to fly chain_m) dt`` (at
+    least one slot). [s]"""
 
 
 def _region_distances_m(covered: np.ndarray, shape: tuple[int, int, int], cell: np.ndarray) -> np.ndarray:
@@ -351,6 +358,15 @@ def _corner_distance_m(config, pts: np.ndarray, cell: np.ndarray) -> np.ndarray:
     return np.linalg.norm(corner - config.home_m, axis=1)
 
 
+def _cells_with_corner(grid: np.ndarray) -> np.ndarray:
+    """``[nx - 1, ny - 1, nz - 1]`` bool: the grid cells with at least one corner in ``grid [nx, ny, nz]``."""
+    nx, ny, nz = grid.shape
+    cells = np.zeros((nx - 1, ny - 1, nz - 1), dtype=bool)
+    for dx, dy, dz in itertools.product((0, 1), repeat=3):
+        cells |= grid[dx : dx + nx - 1, dy : dy + ny - 1, dz : dz + nz - 1]
+    return cells
+
+
 def _refined_distances_m(config, user_m, pts, cell, shape, rx_dbm, thresholds, sub: int = 4) -> np.ndarray:
     """Distance from home to each super-level set ``{rx >= thr}`` of one user, refined on a grid ``sub``
     times finer in the coarse cells that may hold its nearest point. [m, len(thresholds)]
@@ -377,11 +393,7 @@ def _refined_distances_m(config, user_m, pts, cell, shape, rx_dbm, thresholds, s
         if upper <= 0.0 or lower is None:
             out[k] = float(_corner_distance_m(config, pts[sel], cell).min())
             continue
-        g = (grid >= thr).astype(bool)
-        corner = np.zeros(lower.shape, dtype=bool)
-        for dx, dy, dz in itertools.product((0, 1), repeat=3):
-            corner |= g[dx : dx + lower.shape[0], dy : dy + lower.shape[1], dz : dz + lower.shape[2]]
-        cells = np.argwhere(corner & (lower < upper))
+        cells = np.argwhere(_cells_with_corner(grid >= thr) & (lower < upper))
         todo.append((k, thr, cells))
     if not todo:
         return out
@@ -424,10 +436,7 @@ def _column_chain_m(config, covered: np.ndarray, shape, cell: np.ndarray, users,
     grids = covered.T.reshape(-1, nx, ny, nz)
     cols, z_lo, z_hi = [], [], []
     for i in users:
-        g = grids[i]
-        cells = np.zeros((nx - 1, ny - 1, nz - 1), dtype=bool)  # cells with a covered corner
-        for dx, dy, dz in itertools.product((0, 1), repeat=3):
-            cells |= g[dx : dx + nx - 1, dy : dy + ny - 1, dz : dz + nz - 1]
+        cells = _cells_with_corner(grids[i])  # cells with a covered corner
         idx = np.argwhere(cells.any(axis=2))
         layer = cells[idx[:, 0], idx[:, 1]]  # [n, nz - 1]: which cells of the column
         cols.append(idx)
@@ -475,12 +484,6 @@ def _level_bound_slots(config, dist: np.ndarray, level_dist: np.ndarray, service
     ``A(m)``: the per-user bound of :func:`lower_bound` with ``m`` service slots at ``dist``;
     ``B(m)``: out to ``level_dist[:, m - 1]`` and back (one slot there).
     """
-    kin, radius = config.kinematics, config.home_radius_m
-
-    def out_back(d, slots):
-        t = max(1, min_slots(d, kin)) + slots - 1
-        return t + (min_slots(d - radius, kin, start_slot=t) if d > radius else 0)
-
     res = np.full(len(dist), np.inf)
     for i, d in enumerate(dist):
         if not np.isfinite(d):
@@ -491,7 +494,7 @@ def _level_bound_slots(config, dist: np.ndarray, level_dist: np.ndarray, service
             b = level_dist[i, m - 1] if m <= m_max else d
             if not np.isfinite(b):
                 continue
-            best = min(best, max(out_back(d, m), out_back(b, 1)))
+            best = min(best, max(_out_and_back_slots(config, d, m), _out_and_back_slots(config, b, 1)))
         res[i] = best
     return res
 

@@ -66,7 +66,7 @@ class FlightPlan:
     """``[K]`` each waypoint's code (:func:`_step`): 0 flown through, ``h > 0`` dwelt at ``h`` slots,
     :data:`DWELL_UNTIL_SERVED` or :data:`HOVER_UNTIL_SERVED`. [-]"""
     success_slot: int
-    """Slot at which the exact simulation succeeds (``T``), or 0 when the plan is the fallback's. [slots]"""
+    """Slot at which the exact flight succeeds (``T``). [slots]"""
 
 
 HOVER_UNTIL_SERVED = -1
@@ -336,7 +336,6 @@ class _GridChannel:
     """Received power at P_max of every user, trilinear in dB between the nodes of a regular grid."""
 
     def __init__(self, axes: list[np.ndarray], rx_dbm: np.ndarray):
-        self.axes = axes
         self.lo = np.array([a[0] for a in axes])
         self.step = np.array([a[1] - a[0] if len(a) > 1 else 1.0 for a in axes])
         self.n = np.array([len(a) for a in axes])
@@ -364,15 +363,12 @@ class _GridChannel:
         )
 
     def __call__(self, pos: np.ndarray) -> np.ndarray:
-        f = (np.asarray(pos, dtype=float) - self.lo) / self.step
-        i0 = np.clip(np.floor(f).astype(int), 0, np.maximum(self.n - 2, 0))
-        w = np.clip(f - i0, 0.0, 1.0)
-        out = 0.0
-        for corner in range(8):
-            bit = np.array([(corner >> a) & 1 for a in range(3)])
-            idx = np.minimum(i0 + bit, self.n - 1)
-            weight = np.prod(np.where(bit, w, 1.0 - w), axis=1)
-            out = out + weight[:, None] * self.grid[idx[:, 0], idx[:, 1], idx[:, 2]]
+        """Received power ``[C, U]`` at positions ``[C, 3]`` (the compiled interpolation). [dBm]"""
+        pos = np.asarray(pos, dtype=float).reshape(-1, 3)
+        out = np.empty((len(pos), self.grid.shape[3]))
+        n = self.n.astype(np.int64)
+        for i, p in enumerate(pos):
+            _grid_rx_all(self.grid, self.lo, self.step, n, p, out[i])
         return out
 
 
@@ -396,8 +392,8 @@ class TourPlanner:
     population, cem_rounds : int
         Plans per round and rounds of the cross-entropy search per start. [-]
     exact_checks : int
-        Plans (best by the search's score) simulated with the exact world; the fastest that succeeds
-        is flown (the reference's waypoints with its exact hover times are always checked too). [-]
+        Plans (best by the search's score) flown with the exact world; the fastest that succeeds is
+        the plan (the reference's own plan is always flown too). [-]
     reference : OraclePlanner, optional
         The planner whose plan starts the search and that is flown when no plan succeeds
         (default: ``OraclePlanner()``).
@@ -578,10 +574,16 @@ class TourPlanner:
         return out
 
     def _score_m(self, config, channel, wps):
-        """Objective of flown-through plans ``[C, K, 3]`` (see :meth:`_score`)."""
+        """Objective of flown-through plans ``[C, K, 3]`` (see :meth:`_fly_score`)."""
         c_n, kk = wps.shape[:2]
+        return self._fly_score(config, channel, wps, np.full(c_n, kk), np.zeros((c_n, kk), dtype=int))
+
+    def _fly_score(self, config, channel, wps, nwp, hov, groups=None) -> np.ndarray:
+        """The search's objective of ``C`` plans flown on ``channel``: the success slot (a plan that
+        leaves bits undelivered: ``T_max`` plus a penalty per payload left), ties broken by the
+        distance flown. [slots, C]"""
         t, flown, left = channel.fly(
-            config, wps, np.full(c_n, kk), np.zeros((c_n, kk), dtype=int), self.margin_db
+            config, wps, nwp, hov, self.margin_db, groups=groups, max_hover=self.reference.max_hover_slots
         )
         base = np.where(np.isfinite(t), t, config.kinematics.t_max_slots + _FAIL_PENALTY * left)
         return base + 1e-4 * flown
@@ -606,7 +608,7 @@ class TourPlanner:
         return np.array([[axes[d][n[d]] for d in range(3)] for n in nodes], dtype=float).reshape(-1, 3)
 
     def _score(self, config, channel, axes, cands):
-        """Objective of candidate plans ``[(nodes, hover, groups)]``: success slot (+ penalty) + distance tie-break."""
+        """Objective of candidate plans ``[(nodes, hover, groups)]`` (see :meth:`_fly_score`)."""
         k_max = max(1, max(len(c[0]) for c in cands))
         c_n, n_users = len(cands), channel.grid.shape[3]
         wps = np.zeros((c_n, k_max, 3))
@@ -619,12 +621,7 @@ class TourPlanner:
                 hov[i, : len(nodes)] = h
                 grp[i, : len(nodes)] = g
             nwp[i] = len(nodes)
-        t, flown, left = channel.fly(
-            config, wps, nwp, hov, self.margin_db, groups=grp, max_hover=self.reference.max_hover_slots
-        )
-        t_max = config.kinematics.t_max_slots
-        base = np.where(np.isfinite(t), t, t_max + _FAIL_PENALTY * left)
-        return base + 1e-4 * flown
+        return self._fly_score(config, channel, wps, nwp, hov, grp)
 
     def _search(self, config, channel, axes, shape, nodes, hov, grps):
         """Best-improvement local search from one start; ``[(score, nodes, hover, groups)]`` of the path taken.
