@@ -87,7 +87,7 @@ stages:
         - ckmtool/channel/world.py
         - ckmtool/ckm/__init__.py
         - ckmtool/ckm/_city_polygons.py
-        - ckmtool/ckm/_ray_pairs.py
+        - ckmtool/ckm/_ray_search.py
         - ckmtool/ckm/architecture.py
         - ckmtool/ckm/city.py
         - ckmtool/ckm/evaluation.py
@@ -161,7 +161,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
-      - ckmtool/ckm/_ray_pairs.py
+      - ckmtool/ckm/_ray_search.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
@@ -230,7 +230,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
-      - ckmtool/ckm/_ray_pairs.py
+      - ckmtool/ckm/_ray_search.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
@@ -303,7 +303,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
-      - ckmtool/ckm/_ray_pairs.py
+      - ckmtool/ckm/_ray_search.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
@@ -371,7 +371,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
-      - ckmtool/ckm/_ray_pairs.py
+      - ckmtool/ckm/_ray_search.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/evaluation.py
@@ -450,7 +450,7 @@ stages:
         - ckmtool/channel/world.py
         - ckmtool/ckm/__init__.py
         - ckmtool/ckm/_city_polygons.py
-        - ckmtool/ckm/_ray_pairs.py
+        - ckmtool/ckm/_ray_search.py
         - ckmtool/ckm/architecture.py
         - ckmtool/ckm/city.py
         - ckmtool/ckm/features.py
@@ -537,7 +537,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
-      - ckmtool/ckm/_ray_pairs.py
+      - ckmtool/ckm/_ray_search.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py
@@ -625,7 +625,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
-      - ckmtool/ckm/_ray_pairs.py
+      - ckmtool/ckm/_ray_search.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py
@@ -710,7 +710,7 @@ stages:
       - ckmtool/channel/world.py
       - ckmtool/ckm/__init__.py
       - ckmtool/ckm/_city_polygons.py
-      - ckmtool/ckm/_ray_pairs.py
+      - ckmtool/ckm/_ray_search.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py

@@ -24,7 +24,9 @@ import math
 import numpy as np
 import pytest
 import torch
+from polygon_support import turned_city
 
+from ckmtool.ckm._ray_search import segment_clear
 from ckmtool.ckm.city import CityGeometry, city_features, knife_edge_j_db, segments_clear
 from ckmtool.ckm.field import SIGMA_INPUT_SCALE_M, FieldArchitecture, FieldNet
 from ckmtool.ckm.rays import NO_RAY, RAY_FEATURES, RayGeometry, ray_features
@@ -115,6 +117,30 @@ def test_segments_clear_is_the_los_feature():
     assert 0.05 < (~los).mean() < 0.95
     np.testing.assert_array_equal(segments_clear(city, p, q), los)
     np.testing.assert_array_equal(segments_clear(city, q, p), los)  # either end may be the lower
+
+
+@pytest.mark.parametrize("turned", [False, True], ids=["boxes", "turned-polygons"])
+def test_compiled_leg_test_is_segments_clear(turned):
+    scene = turned_city(120, seed=2) if turned else Scene.random(rng=np.random.default_rng(5))
+    city = CityGeometry.from_scene(scene)
+    g = RayGeometry.from_scene(scene, city)
+    rng = np.random.default_rng(4)
+    n = 4000
+    p = np.column_stack([rng.uniform(0, 1000, n), rng.uniform(0, 1000, n), rng.uniform(0, 60, n)])
+    q = np.column_stack([rng.uniform(0, 1000, n), rng.uniform(0, 1000, n), rng.uniform(0, 300, n)])
+    q[:50, :2] = p[:50, :2]  # vertical segments: the point-in-footprint rule
+    expected = segments_clear(city, p, q)
+    assert 0.05 < (~expected).mean() < 0.95 and (~expected[:50]).any()
+    nb = len(g.building_top)
+    stamp, found = np.full(nb, -1, np.int64), np.empty(nb, np.int64)
+    cross = np.empty(int(np.diff(g.first).max()) + 1)
+    got = [
+        segment_clear(
+            *p[i], *q[i], g.vertex, g.first, g.bbox, g.building_top, *g.index, stamp, i, found, cross
+        )
+        for i in range(n)
+    ]
+    np.testing.assert_array_equal(np.array(got), expected)
 
 
 def test_error_input_values():

@@ -61,13 +61,12 @@ feature                definition                                               
 
 The search: the buildings within ``sqrt(R^2 + 2 R d_h) / 2`` of the link's horizontal segment
 (``R`` = :data:`SEARCH_RADIUS_M`; a grid index over the footprints,
-:func:`ckmtool.ckm._ray_pairs.near_vertices`): their walls, and their edges inside the ellipse
+:func:`ckmtool.footprint_index.near_buildings`): their walls, and their edges inside the ellipse
 ``r_a + r_b <= d_h + R`` (which that band holds whole) whose knife-edge power is above
-:data:`MIN_EDGE_POWER`, are leg-tested. Vectorised over (link, vertex) pairs in NumPy; the leg tests
-are the LoS test of :func:`ckmtool.ckm.city.segments_clear`, so boxes and polygons are handled
-alike. **Cost** grows with the buildings near a link: on the random city (60 buildings) the map
-keeps about 220 k rows/s at batch 1920, on a real city of a thousand buildings a few thousand
-(``benchmarks/ckm_inference.py``), which is why the ``city`` profile turns the ray features off.
+:data:`MIN_EDGE_POWER`, are leg-tested. Candidates and leg tests are one compiled loop per link
+(:func:`ckmtool.ckm._ray_search.ray_search`, float64; the leg test is the prism test of the LoS
+feature, so boxes and polygons are handled alike); the UTD powers and the per-link sums are NumPy.
+**Cost** grows with the buildings near a link (rates in docs/ckm.md, ``benchmarks/ckm_inference.py``).
 """
 
 from __future__ import annotations
@@ -77,7 +76,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ckmtool.ckm.city import CityGeometry, knife_edge_j_db, segments_clear, strongest_per_row
+from ckmtool.ckm._ray_search import ray_search
+from ckmtool.ckm.city import CityGeometry, strongest_per_row
 from ckmtool.errors import UserError
 
 RAY_FEATURES = (
@@ -142,6 +142,8 @@ class RayGeometry:
     """``[B + 1]`` building ``j``'s vertices are ``first[j] .. first[j + 1] - 1``."""
     building_top: np.ndarray
     """``[B]`` roof height of each building. [m]"""
+    bbox: np.ndarray
+    """``[B, 4]`` bounding box ``x0, y0, x1, y1`` of each footprint. [m]"""
     index: tuple
     """The footprints' grid (:func:`ckmtool.footprint_index.polygon_grid`)."""
 
@@ -164,7 +166,9 @@ class RayGeometry:
             z2, z1 = np.zeros((0, 2)), np.zeros(0)
             index = polygon_grid(np.zeros((0, 4)))
             geometry = city or CityGeometry.from_scene(scene)
-            return cls(geometry, z2, z1, z2, z1, z2, z2, z1, z1, np.zeros(1, np.int64), z1, index)
+            return cls(
+                geometry, z2, z1, z2, z1, z2, z2, z1, z1, np.zeros(1, np.int64), z1, np.zeros((0, 4)), index
+            )
         vertex = np.concatenate(verts)
         nxt, prv = np.concatenate(nxt), np.concatenate(prv)
         side = vertex[nxt] - vertex
@@ -190,75 +194,9 @@ class RayGeometry:
             exterior,
             first,
             np.asarray(scene.tops_m, dtype=np.float64),
+            bbox,
             polygon_grid(bbox),
         )
-
-
-def _legs_clear(g: RayGeometry, point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Whether both legs ``a -> point`` and ``point -> b`` of each ray miss every building (the ``los``
-    test; the second leg only where the first is clear). [bool, n]"""
-    ok = segments_clear(g.city, point, a)
-    ok[ok] = segments_clear(g.city, point[ok], b[ok])
-    return ok
-
-
-def _edge_candidates(g: RayGeometry, a, b, d, dh, lam, i, k):
-    """Edge rays of the (row, vertex) pairs ``i, k`` before the leg tests: ``(row, point, power, v,
-    phi_a, phi_b, n, vertical, s1, s2, sin_beta)`` (vertex ``k``'s corner and the roof edge of the
-    side that starts at it)."""
-    ra = np.hypot(a[i, 0] - g.vertex[k, 0], a[i, 1] - g.vertex[k, 1])
-    rb = np.hypot(b[i, 0] - g.vertex[k, 0], b[i, 1] - g.vertex[k, 1])
-    near = (ra + rb) <= dh[i] + SEARCH_RADIUS_M
-    i, k, ra, rb = i[near], k[near], ra[near], rb[near]
-    top = g.top[k]
-    # vertical edge at the vertex
-    zp = a[i, 2] + (b[i, 2] - a[i, 2]) * ra / np.maximum(ra + rb, 1e-9)
-    on = (zp >= 0.0) & (zp <= top)
-    iv, kv = i[on], k[on]
-    edge_v = np.column_stack([g.vertex[kv], zp[on]])
-    shift_v = np.column_stack([OFFSET_M * g.bisector[kv], np.zeros(len(kv))])
-
-    def corner_angle(x):
-        ang = np.arctan2(x[:, 1] - g.vertex[kv, 1], x[:, 0] - g.vertex[kv, 0]) - g.angle0[kv]
-        return np.mod(ang, 2 * np.pi) / np.maximum(g.exterior[kv], 1e-9)
-
-    phi_a_v, phi_b_v, n_v = corner_angle(a[iv]), corner_angle(b[iv]), g.exterior[kv] / np.pi
-
-    # roof edge: the side vertex -> next at z = top
-    rel_a, rel_b = a[i, :2] - g.vertex[k], b[i, :2] - g.vertex[k]
-    tau_a = np.einsum("nk,nk->n", rel_a, g.along[k])
-    tau_b = np.einsum("nk,nk->n", rel_b, g.along[k])
-    off_a = np.einsum("nk,nk->n", rel_a, g.normal[k])
-    off_b = np.einsum("nk,nk->n", rel_b, g.normal[k])
-    za, zb = a[i, 2] - top, b[i, 2] - top
-    r_a, r_b = np.hypot(off_a, za), np.hypot(off_b, zb)
-    tau = tau_a + (tau_b - tau_a) * r_a / np.maximum(r_a + r_b, 1e-9)
-    on_r = (tau >= 0.0) & (tau <= g.length[k]) & (za < 0.0)
-    ir, kr = i[on_r], k[on_r]
-    edge_r = np.column_stack([g.vertex[kr] + tau[on_r, None] * g.along[kr], g.top[kr]])
-    shift_r = np.column_stack([OFFSET_M * g.normal[kr], np.full(len(kr), OFFSET_M)])
-
-    def roof_angle(off, z):
-        # in the plane across the edge: from the roof face (inwards) over the top, outwards, down the wall
-        return np.mod(np.pi - np.arctan2(z, off), 2 * np.pi) / (1.5 * np.pi)
-
-    phi_a_r, phi_b_r = roof_angle(off_a[on_r], za[on_r]), roof_angle(off_b[on_r], zb[on_r])
-
-    rows = np.concatenate([iv, ir])
-    point = np.concatenate([edge_v, edge_r])  # the diffraction point itself: the path's length
-    s1, s2 = np.linalg.norm(point - a[rows], axis=1), np.linalg.norm(b[rows] - point, axis=1)
-    s = s1 + s2
-    # sin of the angle between the incident ray and the edge: the end's distance to the edge's line / s1
-    sin_beta = np.concatenate([ra[on], r_a[on_r]]) / np.maximum(s1, 1e-9)
-    point = point + np.concatenate([shift_v, shift_r])  # moved off the building: the legs' tests
-    v = 2.0 * np.sqrt(np.maximum(s - d[rows], 0.0) / lam)
-    power = 10.0 ** (-knife_edge_j_db(v) / 10.0) * (d[rows] / s) ** 2
-    phi_a = np.concatenate([phi_a_v, phi_a_r])
-    phi_b = np.concatenate([phi_b_v, phi_b_r])
-    wedge = np.concatenate([n_v, np.full(len(ir), 1.5)])
-    vertical = np.concatenate([np.ones(len(iv)), np.zeros(len(ir))])
-    keep = power > MIN_EDGE_POWER
-    return tuple(x[keep] for x in (rows, point, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta))
 
 
 def _transition(x: np.ndarray) -> np.ndarray:
@@ -304,45 +242,18 @@ def utd_wedge_power(phi_src, phi_obs, n, s1, s2, sin_beta, wavelength_m: float) 
     return power * (s1 + s2) / np.maximum(s1 * s2, 1e-12)
 
 
-def _wall_candidates(g: RayGeometry, a, b, i, k):
-    """Wall rays of the (row, vertex) pairs before the leg tests (the wall is the side that starts at
-    vertex ``k``): ``(row, point, d_r, sin_psi)``."""
-    rel_a, rel_b = a[i, :2] - g.vertex[k], b[i, :2] - g.vertex[k]
-    du = np.einsum("nk,nk->n", rel_a, g.normal[k])
-    dg = np.einsum("nk,nk->n", rel_b, g.normal[k])
-    ok = (du > 0.0) & (dg > 0.0)
-    frac = du / np.where(ok, du + dg, 1.0)
-    image = b[i, :2] - 2.0 * dg[:, None] * g.normal[k]
-    spec = a[i, :2] + (image - a[i, :2]) * frac[:, None]
-    zs = a[i, 2] + (b[i, 2] - a[i, 2]) * frac
-    ts = np.einsum("nk,nk->n", spec - g.vertex[k], g.along[k])
-    ok &= (ts >= 0.0) & (ts <= g.length[k]) & (zs >= 0.0) & (zs <= g.top[k])
-    horiz = image - a[i, :2]
-    d_r = np.sqrt(horiz[:, 0] ** 2 + horiz[:, 1] ** 2 + (b[i, 2] - a[i, 2]) ** 2)
-    keep = np.flatnonzero(ok)
-    point = np.column_stack([spec[keep] + OFFSET_M * g.normal[k[keep]], zs[keep]])
-    sin_psi = (du[keep] + dg[keep]) / np.maximum(d_r[keep], 1e-9)
-    return i[keep], point, d_r[keep], sin_psi
-
-
 def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray:
     n = len(a)
     out = np.tile(NO_RAY.astype(np.float64), (n, 1))
     delta = b - a
     dh = np.hypot(delta[:, 0], delta[:, 1])
     d = np.maximum(np.sqrt(dh * dh + delta[:, 2] ** 2), 1e-3)
-
-    from ckmtool.ckm._ray_pairs import near_vertices
-
     band = 0.5 * np.sqrt(SEARCH_RADIUS_M**2 + 2.0 * SEARCH_RADIUS_M * dh)
-    i, k = near_vertices(a[:, 0], a[:, 1], b[:, 0], b[:, 1], band, g.building_top, *g.index, g.first)
-    rows, point, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta = _edge_candidates(
-        g, a, b, d, dh, lam, i, k
-    )
-    ok = _legs_clear(g, point, a[rows], b[rows])
-    rows, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta = (
-        x[ok] for x in (rows, power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta)
-    )
+    rows, edge, wall_rows, wall = ray_search(
+        a, b, band, lam, SEARCH_RADIUS_M, MIN_EDGE_POWER, OFFSET_M, g.vertex, g.top, g.along, g.length,
+        g.normal, g.bisector, g.angle0, g.exterior, g.first, g.bbox, g.building_top, *g.index,
+    )  # fmt: skip
+    power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta = edge.T
     total = np.bincount(rows, power, minlength=n)
     has = total > 0
     out[has, 0] = np.clip(-10.0 * np.log10(total[has]), 0.0, EDGE_LOSS_CAP_DB)
@@ -357,17 +268,15 @@ def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.
         out[r, 3] = np.minimum(v[best], V_MAX)
         out[r, 4], out[r, 5], out[r, 6], out[r, 7] = phi_a[best], phi_b[best], wedge[best], vertical[best]
 
-    rows, point, d_r, sin_psi = _wall_candidates(g, a, b, i, k)
-    ok = _legs_clear(g, point, a[rows], b[rows])
-    rows, d_r, sin_psi = rows[ok], d_r[ok], sin_psi[ok]
-    ratio = (d[rows] / d_r) ** 2
-    total = np.bincount(rows, ratio, minlength=n)
+    d_r, sin_psi = wall.T
+    ratio = (d[wall_rows] / d_r) ** 2
+    total = np.bincount(wall_rows, ratio, minlength=n)
     has = total > 0
     out[has, 8] = np.clip(10.0 * np.log10(total[has]), -WALL_FLOOR_DB, 0.0)
-    out[:, 9] = np.bincount(rows, minlength=n)
-    if len(rows):
-        best = strongest_per_row(rows, ratio)
-        out[rows[best], 10] = sin_psi[best]
+    out[:, 9] = np.bincount(wall_rows, minlength=n)
+    if len(wall_rows):
+        best = strongest_per_row(wall_rows, ratio)
+        out[wall_rows[best], 10] = sin_psi[best]
     return out
 
 

@@ -1,0 +1,259 @@
+"""Compiled search of :mod:`ckmtool.ckm.rays`: the edge and wall rays of blocked links, leg-tested.
+
+One loop per link (float64): the buildings listed in the footprints' grid cells within ``band`` of
+its horizontal segment (:func:`ckmtool.footprint_index.near_buildings`); for each of their vertices
+the vertical corner's and the roof edge's Keller point and the wall's specular point
+(:mod:`ckmtool.ckm.rays`, module docstring), the candidates that pass the cheap tests (on the edge,
+inside the ellipse, knife-edge power above the floor) leg-tested by :func:`segment_clear`. Returns
+the clear rays' geometry; the UTD powers and the per-link sums stay in NumPy. Never imports the
+world model.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ckmtool.footprint_index import near_buildings
+
+KNIFE_EDGE_V_MIN = -0.78  # J(v) = 0 below (ITU-R P.526-15 eq. (31); ckmtool.ckm.city.knife_edge_j_db)
+_TWO_PI = 2.0 * math.pi
+EDGE_COLUMNS = 9
+"""Columns of a clear edge ray: ``power, v, phi_low, phi_high, wedge_n, vertical, s1, s2, sin_beta``."""
+WALL_COLUMNS = 2
+"""Columns of a clear wall ray: ``d_r, sin_psi``."""
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _knife_edge_j_db(v):
+    """``J(v)`` of :func:`ckmtool.ckm.city.knife_edge_j_db`, one float64 value. [dB]"""
+    if not v > KNIFE_EDGE_V_MIN:
+        return 0.0
+    a = v - 0.1
+    return 6.9 + 20.0 * math.log10(math.sqrt(a * a + 1.0) + a)
+
+
+@njit(cache=True, nogil=True)
+def segment_clear(px, py, pz, qx, qy, qz, vertex, first, bbox, tops, grid, start, items, stamp, tag,
+                  found, cross):  # fmt: skip
+    """Whether the segment ``p -> q`` misses every building (prism of its footprint from 0 to its
+    roof): no positive length of it inside one. The buildings are those of the grid cells the
+    horizontal segment visits and taller than its lower end; ``stamp``/``tag`` mark each once,
+    ``found`` and ``cross`` are work buffers (buildings, one footprint's crossings)."""
+    if pz > qz:
+        px, py, pz, qx, qy, qz = qx, qy, qz, px, py, pz
+    dx, dy, dz = qx - px, qy - py, qz - pz
+    dh = math.sqrt(dx * dx + dy * dy)
+    n = near_buildings(px, py, qx, qy, 0.0, pz, tops, grid, start, items, stamp, tag, found)
+    for m in range(n):
+        j = found[m]
+        top = tops[j]
+        # bounding-box slab test in 2-D
+        if max(px, qx) < bbox[j, 0] or min(px, qx) > bbox[j, 2]:
+            continue
+        if max(py, qy) < bbox[j, 1] or min(py, qy) > bbox[j, 3]:
+            continue
+        # the part of the segment below the roof: t < t_roof
+        if dz > 1e-12:
+            t_roof = (top - pz) / dz
+        else:
+            t_roof = np.inf if pz < top else -np.inf
+        if t_roof <= 0.0:
+            continue
+        v0, v1 = first[j], first[j + 1]
+        k = v1 - v0
+        if dh < 1e-9:  # vertical segment: inside the footprint (even-odd rule)?
+            inside = False
+            for c in range(k):
+                e = c + 1 if c + 1 < k else 0
+                xa, ya = vertex[v0 + c, 0], vertex[v0 + c, 1]
+                xb, yb = vertex[v0 + e, 0], vertex[v0 + e, 1]
+                if (ya > py) != (yb > py):
+                    if px < xa + (py - ya) * (xb - xa) / (yb - ya):
+                        inside = not inside
+            if inside:
+                return False
+            continue
+        ex, ey = dx / dh, dy / dh
+        nc = 0
+        for c in range(k):
+            e = c + 1 if c + 1 < k else 0
+            rx0, ry0 = vertex[v0 + c, 0] - px, vertex[v0 + c, 1] - py
+            rx1, ry1 = vertex[v0 + e, 0] - px, vertex[v0 + e, 1] - py
+            u0, u1 = ry0 * ex - rx0 * ey, ry1 * ex - rx1 * ey
+            if (u0 > 0) != (u1 > 0):  # half-open rule: a line through a vertex crosses once
+                s0, s1 = rx0 * ex + ry0 * ey, rx1 * ex + ry1 * ey
+                t = (s0 + (s1 - s0) * (u0 / (u0 - u1))) / dh
+                # insertion into the sorted crossings
+                i = nc
+                while i > 0 and cross[i - 1] > t:
+                    cross[i] = cross[i - 1]
+                    i -= 1
+                cross[i] = t
+                nc += 1
+        hi_t = min(1.0, t_roof)
+        for p in range(0, nc - 1, 2):
+            lo_c, hi_c = max(cross[p], 0.0), min(cross[p + 1], hi_t)
+            if hi_c - lo_c > 0.0:
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _grow(buf, n):
+    """``buf`` with room for row ``n`` (doubled when full)."""
+    if n < buf.shape[0]:
+        return buf
+    bigger = np.empty((2 * buf.shape[0], buf.shape[1]), buf.dtype)
+    bigger[: buf.shape[0]] = buf
+    return bigger
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _corner_angle(x, y, vx, vy, angle0, exterior):
+    """Angle of ``(x, y)`` round the corner at ``(vx, vy)`` from its first face, over its exterior angle."""
+    ang = math.atan2(y - vy, x - vx) - angle0
+    ang = ang - _TWO_PI * math.floor(ang / _TWO_PI)
+    return ang / max(exterior, 1e-9)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _roof_angle(off, z):
+    """Angle round a roof edge from the roof face over the top, over the right-angled wedge's 1.5 pi."""
+    ang = math.pi - math.atan2(z, off)
+    ang = ang - _TWO_PI * math.floor(ang / _TWO_PI)
+    return ang / (1.5 * math.pi)
+
+
+@njit(cache=True, nogil=True)
+def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, length, normal,
+               bisector, angle0, exterior, first, bbox, tops, grid, start, items):  # fmt: skip
+    """The clear edge and wall rays of the links ``a -> b`` (``[n, 3]``, ``a`` the lower end):
+    ``(edge_rows, edge [m, EDGE_COLUMNS], wall_rows, wall [w, WALL_COLUMNS])``, links in order.
+
+    Per link, the vertices of the buildings within ``band[i]`` of its horizontal segment; a vertex's
+    corner and roof-edge rays inside the ellipse ``r_a + r_b <= d_h + radius`` with knife-edge power
+    above ``min_power``, and its wall's specular ray, each kept when both legs (from the point moved
+    ``offset`` off the building) are clear (:func:`segment_clear`)."""
+    n = a.shape[0]
+    nb = tops.shape[0]
+    kmax = 1
+    for j in range(nb):
+        kmax = max(kmax, first[j + 1] - first[j])
+    stamp = np.full(max(nb, 1), -1, np.int64)
+    found = np.empty(max(nb, 1), np.int64)
+    legs = np.empty(max(nb, 1), np.int64)
+    cross = np.empty(kmax + 1, np.float64)
+    edge = np.empty((256, EDGE_COLUMNS), np.float64)
+    edge_rows = np.empty((256, 1), np.int64)
+    wall = np.empty((64, WALL_COLUMNS), np.float64)
+    wall_rows = np.empty((64, 1), np.int64)
+    ne, nw = 0, 0
+    tag = 0
+    for i in range(n):
+        ax, ay, az = a[i, 0], a[i, 1], a[i, 2]
+        bx, by, bz = b[i, 0], b[i, 1], b[i, 2]
+        dx, dy, dz = bx - ax, by - ay, bz - az
+        dh = math.sqrt(dx * dx + dy * dy)
+        d = max(math.sqrt(dh * dh + dz * dz), 1e-3)
+        tag += 1
+        m = near_buildings(ax, ay, bx, by, band[i], -np.inf, tops, grid, start, items, stamp, tag, found)
+        for q in range(m):
+            j = found[q]
+            for k in range(first[j], first[j + 1]):
+                vx, vy = vertex[k, 0], vertex[k, 1]
+                h = top[k]
+                rax, ray_ = ax - vx, ay - vy
+                rbx, rby = bx - vx, by - vy
+                ra = math.sqrt(rax * rax + ray_ * ray_)
+                rb = math.sqrt(rbx * rbx + rby * rby)
+                # ---- the wall of the side that starts at k (no ellipse rule)
+                du = rax * normal[k, 0] + ray_ * normal[k, 1]
+                dg = rbx * normal[k, 0] + rby * normal[k, 1]
+                if du > 0.0 and dg > 0.0:
+                    frac = du / (du + dg)
+                    imx, imy = bx - 2.0 * dg * normal[k, 0], by - 2.0 * dg * normal[k, 1]
+                    sx, sy = ax + (imx - ax) * frac, ay + (imy - ay) * frac
+                    zs = az + dz * frac
+                    ts = (sx - vx) * along[k, 0] + (sy - vy) * along[k, 1]
+                    if ts >= 0.0 and ts <= length[k] and zs >= 0.0 and zs <= h:
+                        px, py = sx + offset * normal[k, 0], sy + offset * normal[k, 1]
+                        tag += 1
+                        ok = segment_clear(px, py, zs, ax, ay, az, vertex, first, bbox, tops, grid,
+                                           start, items, stamp, tag, legs, cross)  # fmt: skip
+                        if ok:
+                            tag += 1
+                            ok = segment_clear(px, py, zs, bx, by, bz, vertex, first, bbox, tops, grid,
+                                               start, items, stamp, tag, legs, cross)  # fmt: skip
+                        if ok:
+                            hx, hy = imx - ax, imy - ay
+                            d_r = math.sqrt(hx * hx + hy * hy + dz * dz)
+                            wall = _grow(wall, nw)
+                            wall_rows = _grow(wall_rows, nw)
+                            wall[nw, 0] = d_r
+                            wall[nw, 1] = (du + dg) / max(d_r, 1e-9)
+                            wall_rows[nw, 0] = i
+                            nw += 1
+                if ra + rb > dh + radius:
+                    continue
+                for kind in range(2):
+                    if kind == 0:  # the vertical edge at the vertex
+                        zp = az + dz * ra / max(ra + rb, 1e-9)
+                        if not (zp >= 0.0 and zp <= h):
+                            continue
+                        ex_, ey_, ez_ = vx, vy, zp
+                        sx_, sy_, sz_ = offset * bisector[k, 0], offset * bisector[k, 1], 0.0
+                        phi_a = _corner_angle(ax, ay, vx, vy, angle0[k], exterior[k])
+                        phi_b = _corner_angle(bx, by, vx, vy, angle0[k], exterior[k])
+                        wedge = exterior[k] / math.pi
+                        vertical = 1.0
+                        r_edge = ra
+                    else:  # the roof edge of the side k -> next at z = h
+                        tau_a = rax * along[k, 0] + ray_ * along[k, 1]
+                        tau_b = rbx * along[k, 0] + rby * along[k, 1]
+                        za, zb = az - h, bz - h
+                        r_a = math.sqrt(du * du + za * za)
+                        r_b = math.sqrt(dg * dg + zb * zb)
+                        tau = tau_a + (tau_b - tau_a) * r_a / max(r_a + r_b, 1e-9)
+                        if not (tau >= 0.0 and tau <= length[k] and za < 0.0):
+                            continue
+                        ex_, ey_, ez_ = vx + tau * along[k, 0], vy + tau * along[k, 1], h
+                        sx_, sy_, sz_ = offset * normal[k, 0], offset * normal[k, 1], offset
+                        phi_a = _roof_angle(du, za)
+                        phi_b = _roof_angle(dg, zb)
+                        wedge = 1.5
+                        vertical = 0.0
+                        r_edge = r_a
+                    s1 = math.sqrt((ex_ - ax) ** 2 + (ey_ - ay) ** 2 + (ez_ - az) ** 2)
+                    s2 = math.sqrt((bx - ex_) ** 2 + (by - ey_) ** 2 + (bz - ez_) ** 2)
+                    s = s1 + s2
+                    v = 2.0 * math.sqrt(max(s - d, 0.0) / lam)
+                    power = 10.0 ** (-_knife_edge_j_db(v) / 10.0) * (d / s) ** 2
+                    if not power > min_power:
+                        continue
+                    px, py, pz = ex_ + sx_, ey_ + sy_, ez_ + sz_
+                    tag += 1
+                    ok = segment_clear(px, py, pz, ax, ay, az, vertex, first, bbox, tops, grid, start,
+                                       items, stamp, tag, legs, cross)  # fmt: skip
+                    if ok:
+                        tag += 1
+                        ok = segment_clear(px, py, pz, bx, by, bz, vertex, first, bbox, tops, grid,
+                                           start, items, stamp, tag, legs, cross)  # fmt: skip
+                    if not ok:
+                        continue
+                    edge = _grow(edge, ne)
+                    edge_rows = _grow(edge_rows, ne)
+                    edge[ne, 0] = power
+                    edge[ne, 1] = v
+                    edge[ne, 2] = phi_a
+                    edge[ne, 3] = phi_b
+                    edge[ne, 4] = wedge
+                    edge[ne, 5] = vertical
+                    edge[ne, 6] = s1
+                    edge[ne, 7] = s2
+                    edge[ne, 8] = r_edge / max(s1, 1e-9)
+                    edge_rows[ne, 0] = i
+                    ne += 1
+    return edge_rows[:ne, 0].copy(), edge[:ne].copy(), wall_rows[:nw, 0].copy(), wall[:nw].copy()
