@@ -6,7 +6,10 @@ the field CKM's rows/s include its feature computation. Prints one JSON object p
 (``arch`` names the architecture). Uses a random city (``Scene.random``), untrained CKMs of the
 default size and synthetic labels (FSPL), so it needs no artifacts::
 
-    python benchmarks/ckm_inference.py [--threads 1] [--repeats 5]
+    python benchmarks/ckm_inference.py [--threads 1] [--repeats 5] [--scene scene.parquet]
+
+``--scene`` takes an imported scene instead (e.g. ``ckmtool import-scene sionna:munich``) with the
+users at street level (``--user-height``, outside buildings) and the UAV at 250-750 m.
 
 ``cpu_ms_per_call`` is the process CPU time per call (``time.process_time``): on a shared machine it
 is a better estimate of one core's speed than the wall clock (``ms_per_call``).
@@ -28,17 +31,29 @@ from ckmtool.ckm import Ckm, CkmTrainConfig, gain_interval, train_ckm
 from ckmtool.ckm.field import FieldArchitecture
 from ckmtool.ckm.model import CkmArchitecture
 from ckmtool.knowledge import QueryContext
-from ckmtool.scene import Scene
+from ckmtool.scene import Scene, read_scene
 from ckmtool.units import free_space_path_loss_db
 
 FREQUENCY_HZ = 2e9
 
 
+USER_HEIGHT_M: float | None = None
+"""Street-level users at this height (``--user-height`` with ``--scene``); None: 0-250 m."""
+
+
 def _positions(scene: Scene, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     lx, ly, _ = scene.size_m
     uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(250, 750, n)])
-    gu = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(0, 250, n)])
-    return uav, gu
+    if USER_HEIGHT_M is None:
+        gu = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(0, 250, n)])
+        return uav, gu
+    gu = np.empty((0, 3))
+    while len(gu) < n:  # outside buildings
+        more = np.column_stack(
+            [rng.uniform(0, lx, 2 * n), rng.uniform(0, ly, 2 * n), np.full(2 * n, USER_HEIGHT_M)]
+        )
+        gu = np.concatenate([gu, more[~scene.inside_building(more)]])
+    return uav, gu[:n]
 
 
 def _best_seconds(fn, repeats: int, min_seconds: float = 0.2) -> tuple[float, float]:
@@ -70,15 +85,23 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--repeats", type=int, default=5, help="timings per measurement (best is kept)")
     parser.add_argument("--train-rows", type=int, default=20_000, help="rows per training epoch")
+    parser.add_argument("--scene", default=None, help="a scene file (scene.parquet) instead of a random city")
+    parser.add_argument("--user-height", type=float, default=1.5, help="with --scene: users' height [m]")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
-    scene = Scene.random(rng=np.random.default_rng(0))
+    if args.scene is None:
+        scene = Scene.random(rng=np.random.default_rng(0))
+    else:
+        global USER_HEIGHT_M
+        scene, USER_HEIGHT_M = read_scene(args.scene), args.user_height
     common = {
         "torch_threads": torch.get_num_threads(),
         "torch": torch.__version__,
         "machine": platform.machine(),
         "cpu_count": os.cpu_count(),
+        "scene": args.scene or "random",
+        "buildings": len(scene.footprints),
     }
     ctx = QueryContext(scene=scene, cep_m=5.0)  # reported positions (noise flag of a robust map)
     archs = {

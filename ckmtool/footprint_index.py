@@ -66,6 +66,10 @@ def column_rows(cx, ax, ay, bx, by, grow, gx0, gy0, cell, ny):
     return lo, hi, r0, r1
 
 
+SORT_HEAD_MAX = 32
+"""Longer lists of candidates are sorted by NumPy's sort, shorter ones by insertion."""
+
+
 @njit(cache=True, nogil=True)
 def near_buildings(ax, ay, bx, by, grow, floor, tops, grid, start, items, stamp, tag, found):
     """Indices of the buildings listed in the grid cells within ``grow`` of the horizontal segment
@@ -86,7 +90,10 @@ def near_buildings(ax, ay, bx, by, grow, floor, tops, grid, start, items, stamp,
                     stamp[j] = tag
                     found[n] = j
                     n += 1
-    sort_head(found, n)
+    if n > SORT_HEAD_MAX:
+        found[:n].sort()
+    else:
+        sort_head(found, n)
     return n
 
 

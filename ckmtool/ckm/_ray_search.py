@@ -35,70 +35,92 @@ def _knife_edge_j_db(v):
     return 6.9 + 20.0 * math.log10(math.sqrt(a * a + 1.0) + a)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _prism_blocks(j, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cross):
+    """Whether a positive length of the segment ``p -> p + (dx, dy, dz)`` (``dz >= 0``, horizontal
+    length ``dh``) lies inside building ``j``'s prism; ``cross`` a work buffer for the crossings."""
+    qx, qy = px + dx, py + dy
+    # bounding-box slab test in 2-D
+    if max(px, qx) < bbox[j, 0] or min(px, qx) > bbox[j, 2]:
+        return False
+    if max(py, qy) < bbox[j, 1] or min(py, qy) > bbox[j, 3]:
+        return False
+    top = tops[j]
+    # the part of the segment below the roof: t < t_roof
+    if dz > 1e-12:
+        t_roof = (top - pz) / dz
+    else:
+        t_roof = np.inf if pz < top else -np.inf
+    if t_roof <= 0.0:
+        return False
+    v0, v1 = first[j], first[j + 1]
+    k = v1 - v0
+    if dh < 1e-9:  # vertical segment: inside the footprint (even-odd rule)?
+        inside = False
+        for c in range(k):
+            e = c + 1 if c + 1 < k else 0
+            xa, ya = vertex[v0 + c, 0], vertex[v0 + c, 1]
+            xb, yb = vertex[v0 + e, 0], vertex[v0 + e, 1]
+            if (ya > py) != (yb > py):
+                if px < xa + (py - ya) * (xb - xa) / (yb - ya):
+                    inside = not inside
+        return inside
+    ex, ey = dx / dh, dy / dh
+    nc = 0
+    for c in range(k):
+        e = c + 1 if c + 1 < k else 0
+        rx0, ry0 = vertex[v0 + c, 0] - px, vertex[v0 + c, 1] - py
+        rx1, ry1 = vertex[v0 + e, 0] - px, vertex[v0 + e, 1] - py
+        u0, u1 = ry0 * ex - rx0 * ey, ry1 * ex - rx1 * ey
+        if (u0 > 0) != (u1 > 0):  # half-open rule: a line through a vertex crosses once
+            s0, s1 = rx0 * ex + ry0 * ey, rx1 * ex + ry1 * ey
+            t = (s0 + (s1 - s0) * (u0 / (u0 - u1))) / dh
+            # insertion into the sorted crossings
+            i = nc
+            while i > 0 and cross[i - 1] > t:
+                cross[i] = cross[i - 1]
+                i -= 1
+            cross[i] = t
+            nc += 1
+    hi_t = min(1.0, t_roof)
+    for p in range(0, nc - 1, 2):
+        lo_c, hi_c = max(cross[p], 0.0), min(cross[p + 1], hi_t)
+        if hi_c - lo_c > 0.0:
+            return True
+    return False
+
+
 @njit(cache=True, nogil=True)
-def segment_clear(px, py, pz, qx, qy, qz, vertex, first, bbox, tops, grid, start, items, stamp, tag,
-                  found, cross):  # fmt: skip
-    """Whether the segment ``p -> q`` misses every building (prism of its footprint from 0 to its
-    roof): no positive length of it inside one. The buildings are those of the grid cells the
-    horizontal segment visits and taller than its lower end; ``stamp``/``tag`` mark each once,
-    ``found`` and ``cross`` are work buffers (buildings, one footprint's crossings)."""
+def segment_blocker(px, py, pz, qx, qy, qz, hint, vertex, first, bbox, tops, grid, start, items, stamp,
+                    tag, found, cross):  # fmt: skip
+    """A building that blocks the segment ``p -> q`` (a positive length of it inside the prism of
+    its footprint from 0 to its roof), or -1 when it misses every building. Building ``hint`` (-1:
+    none) is tried first: the blocker of the last leg from the same end usually blocks the next
+    (a shadow cache). Then the buildings of the grid cells the horizontal segment visits and taller
+    than its lower end; ``stamp``/``tag`` mark each once, ``found`` and ``cross`` are work buffers
+    (buildings, one footprint's crossings)."""
     if pz > qz:
         px, py, pz, qx, qy, qz = qx, qy, qz, px, py, pz
     dx, dy, dz = qx - px, qy - py, qz - pz
     dh = math.sqrt(dx * dx + dy * dy)
+    if hint >= 0 and _prism_blocks(hint, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cross):
+        return hint
     n = near_buildings(px, py, qx, qy, 0.0, pz, tops, grid, start, items, stamp, tag, found)
     for m in range(n):
         j = found[m]
-        top = tops[j]
-        # bounding-box slab test in 2-D
-        if max(px, qx) < bbox[j, 0] or min(px, qx) > bbox[j, 2]:
-            continue
-        if max(py, qy) < bbox[j, 1] or min(py, qy) > bbox[j, 3]:
-            continue
-        # the part of the segment below the roof: t < t_roof
-        if dz > 1e-12:
-            t_roof = (top - pz) / dz
-        else:
-            t_roof = np.inf if pz < top else -np.inf
-        if t_roof <= 0.0:
-            continue
-        v0, v1 = first[j], first[j + 1]
-        k = v1 - v0
-        if dh < 1e-9:  # vertical segment: inside the footprint (even-odd rule)?
-            inside = False
-            for c in range(k):
-                e = c + 1 if c + 1 < k else 0
-                xa, ya = vertex[v0 + c, 0], vertex[v0 + c, 1]
-                xb, yb = vertex[v0 + e, 0], vertex[v0 + e, 1]
-                if (ya > py) != (yb > py):
-                    if px < xa + (py - ya) * (xb - xa) / (yb - ya):
-                        inside = not inside
-            if inside:
-                return False
-            continue
-        ex, ey = dx / dh, dy / dh
-        nc = 0
-        for c in range(k):
-            e = c + 1 if c + 1 < k else 0
-            rx0, ry0 = vertex[v0 + c, 0] - px, vertex[v0 + c, 1] - py
-            rx1, ry1 = vertex[v0 + e, 0] - px, vertex[v0 + e, 1] - py
-            u0, u1 = ry0 * ex - rx0 * ey, ry1 * ex - rx1 * ey
-            if (u0 > 0) != (u1 > 0):  # half-open rule: a line through a vertex crosses once
-                s0, s1 = rx0 * ex + ry0 * ey, rx1 * ex + ry1 * ey
-                t = (s0 + (s1 - s0) * (u0 / (u0 - u1))) / dh
-                # insertion into the sorted crossings
-                i = nc
-                while i > 0 and cross[i - 1] > t:
-                    cross[i] = cross[i - 1]
-                    i -= 1
-                cross[i] = t
-                nc += 1
-        hi_t = min(1.0, t_roof)
-        for p in range(0, nc - 1, 2):
-            lo_c, hi_c = max(cross[p], 0.0), min(cross[p + 1], hi_t)
-            if hi_c - lo_c > 0.0:
-                return False
-    return True
+        if j != hint and _prism_blocks(j, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cross):
+            return j
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def segment_clear(px, py, pz, qx, qy, qz, vertex, first, bbox, tops, grid, start, items, stamp, tag,
+                  found, cross):  # fmt: skip
+    """Whether the segment ``p -> q`` misses every building (:func:`segment_blocker`)."""
+    return (
+        segment_blocker(px, py, pz, qx, qy, qz, -1, vertex, first, bbox, tops, grid, start, items, stamp,
+                        tag, found, cross) < 0
+    )  # fmt: skip
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -127,6 +149,56 @@ def _roof_angle(off, z):
     return ang / (1.5 * math.pi)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _legs_clear(px, py, pz, ax, ay, az, bx, by, bz, hints, vertex, first, bbox, tops, grid, start, items,
+                stamp, counter, found, cross):  # fmt: skip
+    """Whether both legs ``p -> a`` and ``p -> b`` miss every building (the second tested only when
+    the first is clear); ``hints`` holds each end's last blocker (:func:`segment_blocker`)."""
+    for end in range(2):
+        qx, qy, qz = (ax, ay, az) if end == 0 else (bx, by, bz)
+        counter[0] += 1
+        j = segment_blocker(px, py, pz, qx, qy, qz, hints[end], vertex, first, bbox, tops, grid, start,
+                            items, stamp, counter[0], found, cross)  # fmt: skip
+        if j >= 0:
+            hints[end] = j
+            return False
+    return True
+
+
+_SLACK_M = 1e-3
+"""Margin of :func:`_building_reach`'s bounds (rounding). [m]"""
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _building_reach(ax, ay, az, bx, by, dz, dh, radius, box, h):
+    """Which rays of a building (footprint box ``box``, roof ``h``) can exist for the link ``a -> b``
+    (``a`` the lower end): ``(near_a, in_ellipse, below_roof)``. Bounds only, so a building they rule
+    out has none of those rays (the per-vertex tests would all fail).
+
+    - ``in_ellipse``: some point of the box has ``r_a + r_b <= d_h + R`` (``r >=`` the distance to
+      the box): edge rays.
+    - ``near_a``: a wall's specular point ``S`` (or a vertical edge's Keller point) lies at most
+      ``h`` high, so its fraction of the way from ``a`` is ``f <= F = (h - z_a) / dz``; with
+      ``|S - a| = f |b' - a|`` and ``|b' - a| <= d_h + 2 |S - a|``, ``|S - a| <= F d_h / (1 - 2F)``
+      when ``F < 1/2``, and ``S`` is in the box: wall and vertical-edge rays.
+    - ``below_roof``: ``z_a < h``: roof-edge rays.
+    """
+    ex = max(box[0] - ax, 0.0, ax - box[2])
+    ey = max(box[1] - ay, 0.0, ay - box[3])
+    dist_a = math.sqrt(ex * ex + ey * ey)
+    ex = max(box[0] - bx, 0.0, bx - box[2])
+    ey = max(box[1] - by, 0.0, by - box[3])
+    dist_b = math.sqrt(ex * ex + ey * ey)
+    in_ellipse = dist_a + dist_b <= dh + radius + _SLACK_M
+    below_roof = az < h
+    near_a = az <= h
+    if near_a and dz > 1e-9:
+        f = (h - az) / dz
+        if f < 0.5:
+            near_a = dist_a <= f * dh / (1.0 - 2.0 * f) + _SLACK_M
+    return near_a, in_ellipse, below_roof
+
+
 @njit(cache=True, nogil=True)
 def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, length, normal,
                bisector, angle0, exterior, first, bbox, tops, grid, start, items):  # fmt: skip
@@ -151,17 +223,26 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
     wall = np.empty((64, WALL_COLUMNS), np.float64)
     wall_rows = np.empty((64, 1), np.int64)
     ne, nw = 0, 0
-    tag = 0
+    counter = np.zeros(1, np.int64)  # the stamps' tag: one per building search
+    hints = np.full(2, -1, np.int64)  # the last blockers of the legs to a and to b
     for i in range(n):
         ax, ay, az = a[i, 0], a[i, 1], a[i, 2]
         bx, by, bz = b[i, 0], b[i, 1], b[i, 2]
         dx, dy, dz = bx - ax, by - ay, bz - az
         dh = math.sqrt(dx * dx + dy * dy)
         d = max(math.sqrt(dh * dh + dz * dz), 1e-3)
-        tag += 1
-        m = near_buildings(ax, ay, bx, by, band[i], -np.inf, tops, grid, start, items, stamp, tag, found)
+        counter[0] += 1
+        hints[:] = -1
+        m = near_buildings(
+            ax, ay, bx, by, band[i], -np.inf, tops, grid, start, items, stamp, counter[0], found
+        )
         for q in range(m):
             j = found[q]
+            near_a, in_ellipse, below_roof = _building_reach(
+                ax, ay, az, bx, by, dz, dh, radius, bbox[j], tops[j]
+            )
+            if not (near_a or in_ellipse):
+                continue
             for k in range(first[j], first[j + 1]):
                 vx, vy = vertex[k, 0], vertex[k, 1]
                 h = top[k]
@@ -172,7 +253,7 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                 # ---- the wall of the side that starts at k (no ellipse rule)
                 du = rax * normal[k, 0] + ray_ * normal[k, 1]
                 dg = rbx * normal[k, 0] + rby * normal[k, 1]
-                if du > 0.0 and dg > 0.0:
+                if near_a and du > 0.0 and dg > 0.0:
                     frac = du / (du + dg)
                     imx, imy = bx - 2.0 * dg * normal[k, 0], by - 2.0 * dg * normal[k, 1]
                     sx, sy = ax + (imx - ax) * frac, ay + (imy - ay) * frac
@@ -180,14 +261,8 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                     ts = (sx - vx) * along[k, 0] + (sy - vy) * along[k, 1]
                     if ts >= 0.0 and ts <= length[k] and zs >= 0.0 and zs <= h:
                         px, py = sx + offset * normal[k, 0], sy + offset * normal[k, 1]
-                        tag += 1
-                        ok = segment_clear(px, py, zs, ax, ay, az, vertex, first, bbox, tops, grid,
-                                           start, items, stamp, tag, legs, cross)  # fmt: skip
-                        if ok:
-                            tag += 1
-                            ok = segment_clear(px, py, zs, bx, by, bz, vertex, first, bbox, tops, grid,
-                                               start, items, stamp, tag, legs, cross)  # fmt: skip
-                        if ok:
+                        if _legs_clear(px, py, zs, ax, ay, az, bx, by, bz, hints, vertex, first, bbox,
+                                       tops, grid, start, items, stamp, counter, legs, cross):  # fmt: skip
                             hx, hy = imx - ax, imy - ay
                             d_r = math.sqrt(hx * hx + hy * hy + dz * dz)
                             wall = _grow(wall, nw)
@@ -196,10 +271,12 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                             wall[nw, 1] = (du + dg) / max(d_r, 1e-9)
                             wall_rows[nw, 0] = i
                             nw += 1
-                if ra + rb > dh + radius:
+                if not in_ellipse or ra + rb > dh + radius:
                     continue
                 for kind in range(2):
                     if kind == 0:  # the vertical edge at the vertex
+                        if not near_a:
+                            continue
                         zp = az + dz * ra / max(ra + rb, 1e-9)
                         if not (zp >= 0.0 and zp <= h):
                             continue
@@ -211,6 +288,8 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                         vertical = 1.0
                         r_edge = ra
                     else:  # the roof edge of the side k -> next at z = h
+                        if not below_roof:
+                            continue
                         tau_a = rax * along[k, 0] + ray_ * along[k, 1]
                         tau_b = rbx * along[k, 0] + rby * along[k, 1]
                         za, zb = az - h, bz - h
@@ -234,14 +313,8 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                     if not power > min_power:
                         continue
                     px, py, pz = ex_ + sx_, ey_ + sy_, ez_ + sz_
-                    tag += 1
-                    ok = segment_clear(px, py, pz, ax, ay, az, vertex, first, bbox, tops, grid, start,
-                                       items, stamp, tag, legs, cross)  # fmt: skip
-                    if ok:
-                        tag += 1
-                        ok = segment_clear(px, py, pz, bx, by, bz, vertex, first, bbox, tops, grid,
-                                           start, items, stamp, tag, legs, cross)  # fmt: skip
-                    if not ok:
+                    if not _legs_clear(px, py, pz, ax, ay, az, bx, by, bz, hints, vertex, first, bbox,
+                                       tops, grid, start, items, stamp, counter, legs, cross):  # fmt: skip
                         continue
                     edge = _grow(edge, ne)
                     edge_rows = _grow(edge_rows, ne)
