@@ -267,18 +267,3 @@ def test_ray_features_refuse_mismatched_rows_and_a_bad_wavelength():
         ray_features(geometry, np.zeros((3, 3)), np.ones((2, 3)), np.ones(3, bool), wavelength_m=LAM)
     with pytest.raises(UserError, match="wavelength_m"):
         ray_features(geometry, np.zeros((2, 3)), np.ones((2, 3)), np.ones(2, bool), wavelength_m=0.0)
-
-
-def test_train_ckm_warns_of_slow_ray_features_on_many_buildings():
-    from ckmtool.pipeline.train_ckm import RAYS_SLOW_BUILDINGS, slow_rays_warning
-
-    small = Scene.random(rng=np.random.default_rng(0))
-    step = 1000.0 / 20
-    boxes = [
-        [i * step + 5, j * step + 5, i * step + 15, j * step + 15, 20.0] for i in range(20) for j in range(20)
-    ]
-    big = Scene(buildings=boxes, size_m=(1000.0, 1000.0, 750.0), seed=0)
-    assert len(big.footprints) > RAYS_SLOW_BUILDINGS >= len(small.footprints)
-    assert slow_rays_warning(FieldArchitecture(), [small]) is None
-    assert "rays=false" in slow_rays_warning(FieldArchitecture(), [small, big])
-    assert slow_rays_warning(FieldArchitecture(rays=False), [big]) is None

@@ -31,7 +31,6 @@ from ckmtool.pipeline.support import (
     ensure_writable,
     one_bar,
     stream_rng,
-    warn,
 )
 from ckmtool.schemas import LOG_TIMING
 
@@ -96,24 +95,6 @@ def test_scores(ckm: Ckm, test_df, scene, cep_m: float, convention: str, seed: i
     return {"rmse_clean_db": float(clean), f"rmse_cep{cep_m:g}_db": float(noisy)}
 
 
-RAYS_SLOW_BUILDINGS = 300
-"""Scenes with more buildings than this make the field map's ray features slow (NumPy search)."""
-
-
-def slow_rays_warning(arch, scenes) -> str | None:
-    """The warning for a field map with ray features on a scene of many buildings, or None."""
-    if not getattr(arch, "rays", False):
-        return None
-    big = max((len(s.footprints) for s in scenes), default=0)
-    if big <= RAYS_SLOW_BUILDINGS:
-        return None
-    return (
-        f"the map's ray features search {big} buildings in NumPy (about a thousand links/s on a thousand "
-        "buildings): training will be slow; --set train_ckm.model.field.rays=false (the city profile's "
-        "choice) turns them off"
-    )
-
-
 def run(
     base: BaseParams,
     params: TrainCkmParams,
@@ -161,9 +142,6 @@ def run(
             val_df = _with_replay(val_df, ref_val, params.replay_fraction, rng)
             scenes[ref_scene.scene_id] = ref_scene
             metrics["replayed_rows"] = int((train_df.scene_id == ref_scene.scene_id).sum())
-    slow = slow_rays_warning(cfg.network, scenes.values())
-    if slow:
-        warn(slow)
     ckpt = layout.checkpoint("ckm", name)
     with one_bar(progress, f"training {name} CKM (epochs)", cfg.epochs) as update:
         ckm, log = train_ckm(
