@@ -165,6 +165,17 @@ def _legs_clear(px, py, pz, ax, ay, az, bx, by, bz, hints, vertex, first, bbox, 
     return True
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _inside_any(x, y, z, vertex, first, bbox, tops, grid, start, items, stamp, tag, found, cross):
+    """Whether the point lies inside a building's prism (below its roof, inside its footprint by the
+    even-odd rule of :func:`_prism_blocks`): then every segment from it is blocked."""
+    n = near_buildings(x, y, x, y, 0.0, z, tops, grid, start, items, stamp, tag, found)
+    for m in range(n):
+        if _prism_blocks(found[m], x, y, z, 0.0, 0.0, 1.0, 0.0, vertex, first, bbox, tops, cross):
+            return True
+    return False
+
+
 _SLACK_M = 1e-3
 """Margin of :func:`_building_reach`'s bounds (rounding). [m]"""
 
@@ -231,6 +242,11 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
         dx, dy, dz = bx - ax, by - ay, bz - az
         dh = math.sqrt(dx * dx + dy * dy)
         d = max(math.sqrt(dh * dh + dz * dz), 1e-3)
+        counter[0] += 1
+        if _inside_any(
+            ax, ay, az, vertex, first, bbox, tops, grid, start, items, stamp, counter[0], legs, cross
+        ):
+            continue  # every leg from a starts inside a building: no ray
         counter[0] += 1
         hints[:] = -1
         m = near_buildings(
