@@ -35,6 +35,24 @@ def _knife_edge_j_db(v):
     return 6.9 + 20.0 * math.log10(math.sqrt(a * a + 1.0) + a)
 
 
+SHADOW_CACHE = 4
+"""Blockers remembered per end of a link (:func:`segment_blocker`'s ``hints``)."""
+_NO_HINTS = np.full(1, -1, np.int64)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _to_front(hints, j):
+    """Move building ``j`` to the front of ``hints`` (inserted when absent, the last one dropped)."""
+    k = hints.shape[0] - 1
+    for i in range(hints.shape[0]):
+        if hints[i] == j or hints[i] < 0:
+            k = i
+            break
+    for i in range(k, 0, -1):
+        hints[i] = hints[i - 1]
+    hints[0] = j
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _prism_blocks(j, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cross):
     """Whether a positive length of the segment ``p -> p + (dx, dy, dz)`` (``dz >= 0``, horizontal
@@ -91,24 +109,28 @@ def _prism_blocks(j, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cros
 
 
 @njit(cache=True, nogil=True)
-def segment_blocker(px, py, pz, qx, qy, qz, hint, vertex, first, bbox, tops, grid, start, items, stamp,
+def segment_blocker(px, py, pz, qx, qy, qz, hints, vertex, first, bbox, tops, grid, start, items, stamp,
                     tag, found, cross):  # fmt: skip
     """A building that blocks the segment ``p -> q`` (a positive length of it inside the prism of
-    its footprint from 0 to its roof), or -1 when it misses every building. Building ``hint`` (-1:
-    none) is tried first: the blocker of the last leg from the same end usually blocks the next
-    (a shadow cache). Then the buildings of the grid cells the horizontal segment visits and taller
-    than its lower end; ``stamp``/``tag`` mark each once, ``found`` and ``cross`` are work buffers
-    (buildings, one footprint's crossings)."""
+    its footprint from 0 to its roof), or -1 when it misses every building. The buildings of
+    ``hints`` (-1: none) are tried first: the blockers of the last legs from the same end usually
+    block the next (a shadow cache). Then the buildings of the grid cells the horizontal segment
+    visits and taller than its lower end; ``stamp``/``tag`` mark each once, ``found`` and ``cross``
+    are work buffers (buildings, one footprint's crossings)."""
     if pz > qz:
         px, py, pz, qx, qy, qz = qx, qy, qz, px, py, pz
     dx, dy, dz = qx - px, qy - py, qz - pz
     dh = math.sqrt(dx * dx + dy * dy)
-    if hint >= 0 and _prism_blocks(hint, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cross):
-        return hint
+    for h in range(hints.shape[0]):
+        j = hints[h]
+        if j < 0:
+            break
+        if _prism_blocks(j, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cross):
+            return j
     n = near_buildings(px, py, qx, qy, 0.0, pz, tops, grid, start, items, stamp, tag, found)
     for m in range(n):
         j = found[m]
-        if j != hint and _prism_blocks(j, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cross):
+        if _prism_blocks(j, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cross):
             return j
     return -1
 
@@ -118,7 +140,7 @@ def segment_clear(px, py, pz, qx, qy, qz, vertex, first, bbox, tops, grid, start
                   found, cross):  # fmt: skip
     """Whether the segment ``p -> q`` misses every building (:func:`segment_blocker`)."""
     return (
-        segment_blocker(px, py, pz, qx, qy, qz, -1, vertex, first, bbox, tops, grid, start, items, stamp,
+        segment_blocker(px, py, pz, qx, qy, qz, _NO_HINTS, vertex, first, bbox, tops, grid, start, items, stamp,
                         tag, found, cross) < 0
     )  # fmt: skip
 
@@ -153,14 +175,14 @@ def _roof_angle(off, z):
 def _legs_clear(px, py, pz, ax, ay, az, bx, by, bz, hints, vertex, first, bbox, tops, grid, start, items,
                 stamp, counter, found, cross):  # fmt: skip
     """Whether both legs ``p -> a`` and ``p -> b`` miss every building (the second tested only when
-    the first is clear); ``hints`` holds each end's last blocker (:func:`segment_blocker`)."""
+    the first is clear); ``hints`` holds each end's last blockers, most recent first (:func:`segment_blocker`)."""
     for end in range(2):
         qx, qy, qz = (ax, ay, az) if end == 0 else (bx, by, bz)
         counter[0] += 1
         j = segment_blocker(px, py, pz, qx, qy, qz, hints[end], vertex, first, bbox, tops, grid, start,
                             items, stamp, counter[0], found, cross)  # fmt: skip
         if j >= 0:
-            hints[end] = j
+            _to_front(hints[end], j)
             return False
     return True
 
@@ -210,6 +232,17 @@ def _building_reach(ax, ay, az, bx, by, dz, dh, radius, box, h):
     return near_a, in_ellipse, below_roof
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _box_in_ellipse(ax, ay, bx, by, reach, box):
+    """Whether every corner of ``box`` has ``r_a + r_b <= reach``."""
+    for c in range(4):
+        x = box[0] if c < 2 else box[2]
+        y = box[1] if c % 2 == 0 else box[3]
+        if math.hypot(x - ax, y - ay) + math.hypot(x - bx, y - by) > reach:
+            return False
+    return True
+
+
 @njit(cache=True, nogil=True)
 def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, length, normal,
                bisector, angle0, exterior, first, bbox, tops, grid, start, items):  # fmt: skip
@@ -235,7 +268,7 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
     wall_rows = np.empty((64, 1), np.int64)
     ne, nw = 0, 0
     counter = np.zeros(1, np.int64)  # the stamps' tag: one per building search
-    hints = np.full(2, -1, np.int64)  # the last blockers of the legs to a and to b
+    hints = np.full((2, SHADOW_CACHE), -1, np.int64)  # the last blockers of the legs to a and to b
     for i in range(n):
         ax, ay, az = a[i, 0], a[i, 1], a[i, 2]
         bx, by, bz = b[i, 0], b[i, 1], b[i, 2]
@@ -248,7 +281,7 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
         ):
             continue  # every leg from a starts inside a building: no ray
         counter[0] += 1
-        hints[:] = -1
+        hints[:, :] = -1
         m = near_buildings(
             ax, ay, bx, by, band[i], -np.inf, tops, grid, start, items, stamp, counter[0], found
         )
@@ -259,13 +292,17 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
             )
             if not (near_a or in_ellipse):
                 continue
+            # the whole box inside the ellipse (r_a + r_b is convex: its largest value is at a corner)
+            all_in = in_ellipse and _box_in_ellipse(ax, ay, bx, by, dh + radius - _SLACK_M, bbox[j])
             for k in range(first[j], first[j + 1]):
                 vx, vy = vertex[k, 0], vertex[k, 1]
                 h = top[k]
                 rax, ray_ = ax - vx, ay - vy
                 rbx, rby = bx - vx, by - vy
-                ra = math.sqrt(rax * rax + ray_ * ray_)
-                rb = math.sqrt(rbx * rbx + rby * rby)
+                ra, rb = 0.0, 0.0
+                if near_a or (in_ellipse and not all_in):
+                    ra = math.sqrt(rax * rax + ray_ * ray_)
+                    rb = math.sqrt(rbx * rbx + rby * rby)
                 # ---- the wall of the side that starts at k (no ellipse rule)
                 du = rax * normal[k, 0] + ray_ * normal[k, 1]
                 dg = rbx * normal[k, 0] + rby * normal[k, 1]
@@ -287,7 +324,7 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                             wall[nw, 1] = (du + dg) / max(d_r, 1e-9)
                             wall_rows[nw, 0] = i
                             nw += 1
-                if not in_ellipse or ra + rb > dh + radius:
+                if not in_ellipse or (not all_in and ra + rb > dh + radius):
                     continue
                 for kind in range(2):
                     if kind == 0:  # the vertical edge at the vertex
