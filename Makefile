@@ -52,7 +52,7 @@ CITY_OUT ?= artifacts/city-$(CITY)
 CITY_PROFILE ?= city+sionna
 CITY_POLICY_PROFILE ?= fast+city
 CITY_SET = $(shell $(BIN)/python tools/city.py flags $(CITY) $(CITY_OUT))
-city: $(STAMP)
+city: sionna
 	$(BIN)/python tools/city.py import $(CITY) $(CITY_OUT)
 	$(call pipeline,--profile $(CITY_PROFILE) --out $(CITY_OUT) $(CITY_SET),--profile $(CITY_POLICY_PROFILE) --out $(CITY_OUT) $(CITY_SET),$(CITY_OUT),$(CITY_PROFILE),$(CITY_POLICY_PROFILE),--truth-ckm)
 
