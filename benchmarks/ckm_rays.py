@@ -64,7 +64,7 @@ def main() -> None:
         "bench": "ray_features",
         "scene": args.scene or "random",
         "buildings": len(scene.footprints),
-        "user_height_m": args.user_height,
+        "users": f"at {args.user_height:g} m",
         "links": args.links,
         "blocked_share": round(float(blocked.mean()), 3),
         "rows_per_s": args.links / best,
