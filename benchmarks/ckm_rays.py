@@ -16,6 +16,7 @@ import json
 import os
 import platform
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -62,7 +63,7 @@ def main() -> None:
         best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
     row = {
         "bench": "ray_features",
-        "scene": args.scene or "random",
+        "scene": Path(args.scene).name if args.scene else "random",
         "buildings": len(scene.footprints),
         "users": f"at {args.user_height:g} m",
         "links": args.links,

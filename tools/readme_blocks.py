@@ -109,6 +109,11 @@ def _label(r: dict) -> tuple[str, str]:
     if b == "world_model":
         case = f"{r.get('world', 'default')} world, {r['users']}, {r['n_pairs']:.0e} pairs, {r['workers']} worker(s)"
         return "world model", case
+    if b == "ray_features":
+        return (
+            "map ray features",
+            f"{r['scene']} ({r['buildings']} buildings), users {r['users']}, {r['links']} links",
+        )
     if b == "env_step":
         arch = f" ({r['arch']} CKM)" if r.get("arch") else ""
         return "env step", f"{r['knowledge']}{arch}, {r['impl']} x {r['n_envs']}"
