@@ -251,6 +251,11 @@ profiles:
     base:                                #   scenario beside the paper's; combine: --profile fast+city
       scenario:
         user_height_m: [1.5, 1.5]        # users at street level, outside buildings [m]
+    train_ckm:
+      model:
+        field:
+          rays: false                    # the ray search costs ~0.1 ms per blocked link on munich: the
+                                         #   pec/os policies' 16 queries per user and step would take hours (docs/ckm.md)
     evaluate:
       bound_layouts: 10                  # a bound costs ~30 s per layout on a thousand buildings
   sionna:                                # eval-ckm judges every map by Sionna RT too (make sionna): the

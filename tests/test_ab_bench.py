@@ -35,7 +35,7 @@ def test_ratio_is_the_mean_of_new_over_the_mean_of_old_per_case():
     assert out[(2, "pairs_per_s")]["ratio"] == pytest.approx(1.5)
     table = ab_table(ratios(rows))
     assert (
-        "| world model | project world, paper_0-250m, 1e+05 pairs, 1 worker(s) | 0.45 M | 0.72 M | 1.60× |"
+        "| world model | project world, paper_0-250m, 1e+05 pairs, 1 worker(s): pairs per s | 0.45 M | 0.72 M | 1.60× |"
         in table
     )
 

@@ -99,6 +99,7 @@ def ab_table(rows: list[dict]) -> str:
         def fmt(v, big=big):
             return f"{v / 1e6:.2f} M" if big else f"{v:.0f}"
 
+        case = f"{case}: {r['field'].replace('_', ' ')}"
         out.append(f"| {name} | {case} | {fmt(r['old_mean'])} | {fmt(r['new_mean'])} | {r['ratio']:.2f}× |")
     return "\n".join(out)
 
