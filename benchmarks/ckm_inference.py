@@ -9,7 +9,8 @@ default size and synthetic labels (FSPL), so it needs no artifacts::
     python benchmarks/ckm_inference.py [--threads 1] [--repeats 5] [--scene scene.parquet]
 
 ``--scene`` takes an imported scene instead (e.g. ``ckmtool import-scene sionna:munich``) with the
-users at street level (``--user-height``, outside buildings) and the UAV at 250-750 m.
+users at street level (``--user-height``, outside buildings) and the UAV at 250-750 m (the field
+architectures only when the paper network cannot encode its buildings).
 
 ``cpu_ms_per_call`` is the process CPU time per call (``time.process_time``): on a shared machine it
 is a better estimate of one core's speed than the wall clock (``ms_per_call``).
@@ -110,6 +111,8 @@ def main() -> None:
         # the field map before the ray features and the CEP input, for the ratio in one run
         "field-city-only": FieldArchitecture(rays=False, error_input="flag"),
     }
+    if len(scene.footprints) > archs["paper"].max_buildings:  # the paper network cannot encode it
+        del archs["paper"]
     for arch_name, arch in archs.items():  # default architectures, untrained
         ckm = Ckm(arch, kind="robust", scene_sizes_m=[scene.size_m], frequency_hz=FREQUENCY_HZ)
         params = sum(p.numel() for p in ckm.model.parameters())
@@ -135,7 +138,7 @@ def main() -> None:
         print(json.dumps(row | {"ms_per_call": 1e3 * sec, "cpu_ms_per_call": 1e3 * cpu, **common}))
 
     train_df, val_df = _frame(scene, args.train_rows, rng), _frame(scene, 2048, rng)
-    for arch_name in archs:
+    for arch_name in [a for a in archs if a in ("paper", "field")]:  # the trainable names
         for kind in ("robust", "plain"):
             cfg = CkmTrainConfig(kind=kind, epochs=2, patience=5, arch=arch_name)
             c0 = time.process_time()
