@@ -168,3 +168,19 @@ def tier_box(t, x0, y0, x1, y1, floor, tops, numbers, start, items, stamp, tag, 
                     found[n] = j
                     n += 1
     return n
+
+
+@njit(cache=True, nogil=True, inline="always")
+def inside_polygon(verts, v0, v1, x, y):
+    """Whether ``(x, y)`` lies inside the polygon ``verts[v0:v1]`` (crossing number, even-odd: a
+    horizontal ray to +x crosses the sides that straddle ``y``)."""
+    inside = False
+    k = v1 - v0
+    for c in range(k):
+        d = c + 1 if c + 1 < k else 0
+        xc, yc = verts[v0 + c, 0], verts[v0 + c, 1]
+        xd, yd = verts[v0 + d, 0], verts[v0 + d, 1]
+        if (yc > y) != (yd > y):
+            if x < xc + (y - yc) * (xd - xc) / (yd - yc):
+                inside = not inside
+    return inside

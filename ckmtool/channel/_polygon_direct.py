@@ -51,7 +51,7 @@ from ckmtool.channel._direct import (
     side_extremes,
 )
 from ckmtool.channel._reflections import WALL_OFFSET_M, _grow, ground_ray_terms
-from ckmtool.footprint_index import column_rows, sort_head, tier_box
+from ckmtool.footprint_index import column_rows, inside_polygon, sort_head, tier_box
 from ckmtool.footprint_index import near_buildings as _near_buildings
 
 
@@ -276,21 +276,6 @@ def direct_path(
 
 # ------------------------------------------------------------------------------------ ground ray
 @njit(cache=True, nogil=True)
-def _inside(verts, v0, v1, x, y):
-    """Whether ``(x, y)`` lies inside the polygon ``verts[v0:v1]`` (crossing number)."""
-    inside = False
-    k = v1 - v0
-    for c in range(k):
-        d = c + 1 if c + 1 < k else 0
-        xc, yc = verts[v0 + c, 0], verts[v0 + c, 1]
-        xd, yd = verts[v0 + d, 0], verts[v0 + d, 1]
-        if (yc > y) != (yd > y):
-            if x < xc + (y - yc) * (xd - xc) / (yd - yc):
-                inside = not inside
-    return inside
-
-
-@njit(cache=True, nogil=True)
 def _hits_prism(p, q, verts, v0, v1, box, cuts):
     """Whether the segment ``p -> q`` passes through the prism ``verts[v0:v1] x [0, top]`` (float64;
     ``box`` its bounding box and ``top``): the part of the segment below the roof, cut where it
@@ -335,7 +320,7 @@ def _hits_prism(p, q, verts, v0, v1, box, cuts):
         if cuts[m + 1] - cuts[m] <= 1e-12:
             continue
         s = 0.5 * (cuts[m] + cuts[m + 1])
-        if _inside(verts, v0, v1, ax + s * ex, ay + s * ey):
+        if inside_polygon(verts, v0, v1, ax + s * ex, ay + s * ey):
             return True
     return False
 

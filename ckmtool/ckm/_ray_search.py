@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ckmtool.footprint_index import near_buildings
+from ckmtool.footprint_index import inside_polygon, near_buildings
 
 KNIFE_EDGE_V_MIN = -0.78  # J(v) = 0 below (ITU-R P.526-15 eq. (31); ckmtool.ckm.city.knife_edge_j_db)
 _TWO_PI = 2.0 * math.pi
@@ -74,15 +74,7 @@ def _prism_blocks(j, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cros
     v0, v1 = first[j], first[j + 1]
     k = v1 - v0
     if dh < 1e-9:  # vertical segment: inside the footprint (even-odd rule)?
-        inside = False
-        for c in range(k):
-            e = c + 1 if c + 1 < k else 0
-            xa, ya = vertex[v0 + c, 0], vertex[v0 + c, 1]
-            xb, yb = vertex[v0 + e, 0], vertex[v0 + e, 1]
-            if (ya > py) != (yb > py):
-                if px < xa + (py - ya) * (xb - xa) / (yb - ya):
-                    inside = not inside
-        return inside
+        return inside_polygon(vertex, v0, v1, px, py)
     ex, ey = dx / dh, dy / dh
     nc = 0
     for c in range(k):
