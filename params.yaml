@@ -254,8 +254,8 @@ profiles:
     train_ckm:
       model:
         field:
-          rays: false                    # the ray search costs ~0.1 ms per blocked link on munich: the
-                                         #   pec/os policies' 16 queries per user and step would take hours (docs/ckm.md)
+          rays: false                    # the ray search costs ~0.3 ms per blocked street-level link on munich:
+                                         #   the pec policy's 16 queries per user and step spend 2/3 of its time there (docs/ckm.md)
     evaluate:
       bound_layouts: 10                  # a bound costs ~30 s per layout on a thousand buildings
   sionna:                                # eval-ckm judges every map by Sionna RT too (make sionna): the
