@@ -27,9 +27,10 @@ $(STAMP): pyproject.toml
 # over their graph; each stage's log and time in $(3)/logs/chain/): $(1) options of the data and CKM
 # stages, $(2) options of train-policy and evaluate, $(3) the artifacts folder, $(4) the data/CKM profile,
 # $(5) the policy profile, $(6) --truth-ckm to evaluate with the CKM as truth too (eval-truth-ckm/).
+# RESUME=1 skips the stages that a failed or interrupted run of the same command finished.
 define pipeline
 	$(BIN)/python tools/chain.py --title $@ --jobs $(JOBS) --out $(3) --data "$(1)" --policy "$(2)" \
-	  --data-profile '$(4)' --policy-profile '$(5)' $(6)
+	  --data-profile '$(4)' --policy-profile '$(5)' $(6) $(if $(RESUME),--resume)
 	@echo "artifacts: $(3)/  (figures: $(3)/figures/, summary: $(3)/eval/summary.md, CKM sweep: $(3)/ckm_eval/cep_sweep.parquet)"
 endef
 

@@ -11,8 +11,14 @@ A stage starts once every stage it needs has finished, the costliest chain first
 to ``OUT/logs/chain/<stage>.log``; each stage's wall time, and the whole chain's, to
 ``OUT/logs/chain/timings.json``.
 
+Each finished stage is recorded with its command in ``OUT/logs/chain/done.json``. ``--resume``
+(``make city RESUME=1``) skips the stages a run before finished with the same command, and whose
+upstream stages it skips too: after a failed or interrupted run only the rest is run. It does not see
+changes of the code or of params.yaml (``dvc repro`` does): resume only what those did not touch.
+Without ``--resume`` the record starts anew.
+
     python tools/chain.py --out DIR [--data "OPTIONS"] [--policy "OPTIONS"] [--data-profile P]
-        [--policy-profile Q] [--truth-ckm] [--jobs 2] [--dry] [--title NAME]
+        [--policy-profile Q] [--truth-ckm] [--jobs 2] [--resume] [--dry] [--title NAME]
 
 ``--data``/``--policy`` are the options of the data and CKM stages and of train-policy and
 evaluate (one shell-quoted string each, e.g. ``"--profile small --out artifacts/small"``). Exit
@@ -106,6 +112,30 @@ def steps(
     return graph
 
 
+DONE_FILE = "done.json"
+"""The record of finished stages in ``OUT/logs/chain/``: stage -> its command (argv)."""
+
+
+def finished_before(graph: dict[str, tuple[list[str], set[str]]], record: dict) -> set[str]:
+    """The stages of ``graph`` that ``record`` (:data:`DONE_FILE`) holds with the same command and
+    whose upstream stages are all in this set too (a rerun upstream reruns what depends on it)."""
+    keep: set[str] = set()
+    changed = True
+    while changed:
+        changed = False
+        for stage, (argv, up) in graph.items():
+            if stage not in keep and record.get(stage) == list(argv) and up <= keep:
+                keep.add(stage)
+                changed = True
+    return keep
+
+
+def _write_record(path: Path, record: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record, indent=2) + "\n")
+    tmp.replace(path)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="the artifacts folder of both option sets")
@@ -115,6 +145,7 @@ def main(argv=None) -> int:
     ap.add_argument("--policy-profile", default="", help="the profile in --policy")
     ap.add_argument("--truth-ckm", action="store_true", help="also evaluate with the CKM as truth")
     ap.add_argument("--jobs", type=int, default=2, help="stages at a time (default 2: one per core)")
+    ap.add_argument("--resume", action="store_true", help="skip the stages a run before finished (done.json)")
     ap.add_argument("--dry", action="store_true", help="print each stage's command in a start order")
     ap.add_argument("--title", default="chain", help="the make target, for messages")
     args = ap.parse_args(argv)
@@ -140,7 +171,26 @@ def main(argv=None) -> int:
             print(f"{name}: {shlex.join(graph[name][0])}")
         return 0
     log_dir = Path(args.out) / "logs" / "chain"
+    log_dir.mkdir(parents=True, exist_ok=True)
+    record_path = log_dir / DONE_FILE
+    record: dict = {}
+    if args.resume and record_path.is_file():
+        try:
+            record = json.loads(record_path.read_text())
+        except (OSError, ValueError) as exc:
+            print(f"error: cannot read {record_path} ({exc}); run without --resume", file=sys.stderr)
+            return 2
+    skipped = finished_before(graph, record) if args.resume else set()
+    if skipped:
+        print(f"{args.title}: resuming: {len(skipped)} stages finished before ({', '.join(sorted(skipped))})")
+    record = {s: record[s] for s in skipped}
+    _write_record(record_path, record)
+    needs = {name: up - skipped for name, up in needs.items() if name not in skipped}
     began = time.monotonic()
+
+    def done(stage: str, seconds: float) -> None:
+        record[stage] = list(graph[stage][0])
+        _write_record(record_path, record)
 
     def launch(stage: str, tries: int) -> reproduce.Job:
         return reproduce.start(stage, tries, argv=graph[stage][0], log_dir=log_dir)
@@ -149,11 +199,28 @@ def main(argv=None) -> int:
         total = time.monotonic() - began
         timings = {"jobs": args.jobs, "total_s": round(total, 1)}
         timings["stages_s"] = {k: round(v, 1) for k, v in durations.items()}
+        if skipped:
+            timings["resumed_after"] = sorted(skipped)
         (log_dir / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
         print(f"{args.title}: {len(durations)} stages in {total / 60:.1f} min ({log_dir / 'timings.json'})")
         return 0
 
-    return reproduce.schedule(needs, args.jobs, launch=launch, finish=finish, title=args.title, cost=cost)
+    hint = (
+        f"rerun with RESUME=1 (make {args.title} RESUME=1, or tools/chain.py --resume) to run only the rest"
+    )
+    code = reproduce.schedule(
+        needs,
+        args.jobs,
+        launch=launch,
+        finish=finish,
+        title=args.title,
+        cost=cost,
+        on_done=done,
+        resume_hint=hint,
+    )
+    if code not in (0, 130):
+        print(hint, file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":

@@ -153,11 +153,14 @@ def schedule(
     finish=_dvc_check,
     title: str = "reproduce",
     cost=cost,
+    on_done=None,
+    resume_hint: str | None = None,
 ) -> int:
     """Run the stages of ``graph`` (stage -> the stages it needs), ``jobs`` at a time, the highest
     :func:`ranks` first; ``launch(stage, tries)`` starts one (a :class:`Job`), ``finish(durations)``
     runs once all are done (each stage's wall time [s]) and gives the exit status; ``cost(stage)``
-    weighs the stages (:func:`cost`)."""
+    weighs the stages (:func:`cost`); ``on_done(stage, seconds)`` is called as each one finishes;
+    ``resume_hint`` is what an interrupted run tells (default: rerun ``make TITLE``)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     weights = {s: cost(s) for s in graph}
@@ -203,6 +206,8 @@ def schedule(
                         done.add(stage)
                         durations[stage] = time.monotonic() - job.started
                         bars.console.print(f"done: {stage} ({durations[stage]:.0f} s)")
+                        if on_done is not None:
+                            on_done(stage, durations[stage])
                 if failed and not running:
                     break
                 ready = [s for s, up in graph.items() if s not in done and s not in running and up <= done]
@@ -225,7 +230,7 @@ def schedule(
                 os.killpg(job.process.pid, signal.SIGINT)
             for job in running.values():
                 job.process.wait()
-            print(f"interrupted; rerun `make {title}` to resume", file=sys.stderr)
+            print(f"interrupted; {resume_hint or f'rerun `make {title}` to resume'}", file=sys.stderr)
             return 130
     if failed:
         job = failed[0]
