@@ -23,6 +23,7 @@ import json
 import os
 import platform
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -38,23 +39,15 @@ from ckmtool.units import free_space_path_loss_db
 FREQUENCY_HZ = 2e9
 
 
-USER_HEIGHT_M: float | None = None
-"""Street-level users at this height (``--user-height`` with ``--scene``); None: 0-250 m."""
-
-
-def _positions(scene: Scene, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _positions(scene: Scene, n: int, rng: np.random.Generator, user_height_m: float | None = None):
+    """``n`` UAV positions (250-750 m) and users: at ``user_height_m`` outside buildings, or (None)
+    anywhere at 0-250 m. [m]"""
     lx, ly, _ = scene.size_m
     uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(250, 750, n)])
-    if USER_HEIGHT_M is None:
+    if user_height_m is None:
         gu = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(0, 250, n)])
         return uav, gu
-    gu = np.empty((0, 3))
-    while len(gu) < n:  # outside buildings
-        more = np.column_stack(
-            [rng.uniform(0, lx, 2 * n), rng.uniform(0, ly, 2 * n), np.full(2 * n, USER_HEIGHT_M)]
-        )
-        gu = np.concatenate([gu, more[~scene.inside_building(more)]])
-    return uav, gu[:n]
+    return uav, scene.sample_ground_users(n, rng, height_m=(user_height_m, user_height_m))
 
 
 def _best_seconds(fn, repeats: int, min_seconds: float = 0.2) -> tuple[float, float]:
@@ -73,8 +66,8 @@ def _best_seconds(fn, repeats: int, min_seconds: float = 0.2) -> tuple[float, fl
     return best, best_cpu
 
 
-def _frame(scene: Scene, n: int, rng: np.random.Generator) -> pd.DataFrame:
-    uav, gu = _positions(scene, n, rng)
+def _frame(scene: Scene, n: int, rng: np.random.Generator, user_height_m: float | None) -> pd.DataFrame:
+    uav, gu = _positions(scene, n, rng, user_height_m)
     gain = -free_space_path_loss_db(np.linalg.norm(uav - gu, axis=1), FREQUENCY_HZ)
     cols = ["uav_x_m", "uav_y_m", "uav_z_m", "gu_x_m", "gu_y_m", "gu_z_m"]
     df = pd.DataFrame(np.column_stack([uav, gu]), columns=cols)
@@ -94,14 +87,14 @@ def main() -> None:
     if args.scene is None:
         scene = Scene.random(rng=np.random.default_rng(0))
     else:
-        global USER_HEIGHT_M
-        scene, USER_HEIGHT_M = read_scene(args.scene), args.user_height
+        scene = read_scene(args.scene)
+    height = None if args.scene is None else args.user_height
     common = {
         "torch_threads": torch.get_num_threads(),
         "torch": torch.__version__,
         "machine": platform.machine(),
         "cpu_count": os.cpu_count(),
-        "scene": args.scene or "random",
+        "scene": Path(args.scene).name if args.scene else "random",
         "buildings": len(scene.footprints),
     }
     ctx = QueryContext(scene=scene, cep_m=5.0)  # reported positions (noise flag of a robust map)
@@ -117,7 +110,7 @@ def main() -> None:
         ckm = Ckm(arch, kind="robust", scene_sizes_m=[scene.size_m], frequency_hz=FREQUENCY_HZ)
         params = sum(p.numel() for p in ckm.model.parameters())
         for n in (15, 120, 1920, 100_000):
-            uav, gu = _positions(scene, n, rng)
+            uav, gu = _positions(scene, n, rng, height)
             ckm.predict_gain_db(uav, gu, ctx=ctx)  # warm-up (and scene cache)
             sec, cpu = _best_seconds(
                 lambda u=uav, g=gu, c=ckm: c.predict_gain_db(u, g, ctx=ctx), args.repeats
@@ -126,7 +119,7 @@ def main() -> None:
             row |= {"cpu_rows_per_s": n / cpu, "ms_per_call": 1e3 * sec, "cpu_ms_per_call": 1e3 * cpu}
             print(json.dumps(row | {"parameters": params, **common}))
 
-        uav, gu = _positions(scene, 15, rng)
+        uav, gu = _positions(scene, 15, rng, height)
         irng = np.random.default_rng(1)
         sec, cpu = _best_seconds(
             lambda c=ckm, u=uav[0], g=gu, r=irng: gain_interval(
@@ -137,7 +130,7 @@ def main() -> None:
         row = {"bench": "gain_interval", "arch": arch_name, "users": 15, "k": 32}
         print(json.dumps(row | {"ms_per_call": 1e3 * sec, "cpu_ms_per_call": 1e3 * cpu, **common}))
 
-    train_df, val_df = _frame(scene, args.train_rows, rng), _frame(scene, 2048, rng)
+    train_df, val_df = _frame(scene, args.train_rows, rng, height), _frame(scene, 2048, rng, height)
     for arch_name in [a for a in archs if a in ("paper", "field")]:  # the trainable names
         for kind in ("robust", "plain"):
             cfg = CkmTrainConfig(kind=kind, epochs=2, patience=5, arch=arch_name)

@@ -32,13 +32,7 @@ def links(scene: Scene, n: int, user_height_m: float, rng: np.random.Generator):
     """``n`` UAV and user positions (users outside buildings). [m]"""
     lx, ly, _ = scene.size_m
     uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(250, 750, n)])
-    gu = np.empty((0, 3))
-    while len(gu) < n:
-        more = np.column_stack(
-            [rng.uniform(0, lx, 2 * n), rng.uniform(0, ly, 2 * n), np.full(2 * n, user_height_m)]
-        )
-        gu = np.concatenate([gu, more[~scene.inside_building(more)]])
-    return uav, gu[:n]
+    return uav, scene.sample_ground_users(n, rng, height_m=(user_height_m, user_height_m))
 
 
 def main() -> None:
