@@ -4,7 +4,7 @@ One loop per link (float64): the buildings listed in the footprints' grid cells 
 its horizontal segment (:func:`ckmtool.footprint_index.near_buildings`); for each of their vertices
 the vertical corner's and the roof edge's Keller point and the wall's specular point
 (:mod:`ckmtool.ckm.rays`, module docstring), the candidates that pass the cheap tests (on the edge,
-inside the ellipse, knife-edge power above the floor) leg-tested by :func:`segment_clear`. Returns
+inside the ellipse, knife-edge power above the floor) leg-tested by :func:`segment_blocker`. Returns
 the clear rays' geometry; the UTD powers and the per-link sums stay in NumPy. Never imports the
 world model.
 """
@@ -16,9 +16,9 @@ import math
 import numpy as np
 from numba import njit
 
+from ckmtool.ckm.city import KNIFE_EDGE_V_MIN
 from ckmtool.footprint_index import inside_polygon, near_buildings
 
-KNIFE_EDGE_V_MIN = -0.78  # J(v) = 0 below (ITU-R P.526-15 eq. (31); ckmtool.ckm.city.knife_edge_j_db)
 _TWO_PI = 2.0 * math.pi
 EDGE_COLUMNS = 9
 """Columns of a clear edge ray: ``power, v, phi_low, phi_high, wedge_n, vertical, s1, s2, sin_beta``."""
@@ -244,7 +244,7 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
     Per link, the vertices of the buildings within ``band[i]`` of its horizontal segment; a vertex's
     corner and roof-edge rays inside the ellipse ``r_a + r_b <= d_h + radius`` with knife-edge power
     above ``min_power``, and its wall's specular ray, each kept when both legs (from the point moved
-    ``offset`` off the building) are clear (:func:`segment_clear`)."""
+    ``offset`` off the building) are clear (:func:`segment_blocker`)."""
     n = a.shape[0]
     nb = tops.shape[0]
     kmax = 1
