@@ -64,8 +64,8 @@ The search: the buildings within ``sqrt(R^2 + 2 R d_h) / 2`` of the link's horiz
 :func:`ckmtool.footprint_index.near_buildings`): their walls, and their edges inside the ellipse
 ``r_a + r_b <= d_h + R`` (which that band holds whole) whose knife-edge power is above
 :data:`MIN_EDGE_POWER`, are leg-tested. Candidates and leg tests are one compiled loop per link
-(:func:`ckmtool.ckm._ray_search.ray_search`, float64; the leg test is the prism test of the LoS
-feature, so boxes and polygons are handled alike); the UTD powers and the per-link sums are NumPy.
+(:func:`ckmtool.ckm._ray_search.ray_search`, float64; its leg test agrees with the LoS feature's,
+:func:`ckmtool.ckm.city.segments_clear`, on boxes and polygons alike); the UTD powers and the per-link sums are NumPy.
 **Cost** grows with the buildings near a link (rates in docs/ckm.md, ``benchmarks/ckm_inference.py``).
 """
 
