@@ -35,6 +35,8 @@ import sys
 import time
 from pathlib import Path
 
+from ckmtool.artifacts import write_json
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import reproduce  # noqa: E402  (tools/: the scheduler of make reproduce)
 
@@ -130,12 +132,6 @@ def finished_before(graph: dict[str, tuple[list[str], set[str]]], record: dict) 
     return keep
 
 
-def _write_record(path: Path, record: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(record, indent=2) + "\n")
-    tmp.replace(path)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="the artifacts folder of both option sets")
@@ -184,13 +180,13 @@ def main(argv=None) -> int:
     if skipped:
         print(f"{args.title}: resuming: {len(skipped)} stages finished before ({', '.join(sorted(skipped))})")
     record = {s: record[s] for s in skipped}
-    _write_record(record_path, record)
+    write_json(record, record_path)
     needs = {name: up - skipped for name, up in needs.items() if name not in skipped}
     began = time.monotonic()
 
     def done(stage: str, seconds: float) -> None:
         record[stage] = list(graph[stage][0])
-        _write_record(record_path, record)
+        write_json(record, record_path)
 
     def launch(stage: str, tries: int) -> reproduce.Job:
         return reproduce.start(stage, tries, argv=graph[stage][0], log_dir=log_dir)
