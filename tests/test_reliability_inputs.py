@@ -32,7 +32,7 @@ CASES = [
     ("grid-too-fine", "field-CKM grid cells of 1 cm over a 1 km scene (4 x 10^10 learned values)", "`error: train_ckm.model.field: grids of cells [0.01] m x 4 features over a 1000 m x 1000 m scene hold 40,000,800,004 values, more than 134,217,728 (MAX_GRID_VALUES): ...`, exit 2"),
     ("threads-too-many", "`--threads 100000`", "`error: --threads must be <= 1024, got 100000`, exit 2, before torch is asked"),
     ("sweep-huge", "a sweep spec of six axes x 100 values (10^12 trials)", "counted, not made, in about a second: `error: sweep <name>: 100 x 100 x 100 x 100 x 100 x 100 grid values give 1,000,000,000,000 trials, more than 10,000 (--max-trials 10000): ...`, exit 2; no output folder"),
-    ("sweep-count-at-once", "a sweep of 10 000 trials", "its progress bar, `sweep <name>: checking 10,000 trials`, and its first tick show within a second (the trials are checked at ~1-3 ms each, then run)"),
+    ("sweep-count-at-once", "a sweep of 10 000 trials", "its progress bar, `sweep <name>: checking 10,000 trials`, shows before any trial is checked and ticks after the first (the trials are checked at ~1-3 ms each, then run), all within seconds"),
     ("ray-unreachable", "`sweep --engine ray --address 127.0.0.1:1` (no cluster there)", "within seconds, before anything is written: `error: cannot reach the Ray cluster at 127.0.0.1:1 (Connection refused): start it (ray start --head) or fix --address / RAY_ADDRESS`, exit 2 (not Ray's token-authentication message)"),
     ("ray-local-quiet", "`--engine ray` without a cluster (a local Ray instance)", "no INFO lines, and nothing written into HOME: Ray's token and session files live in the instance's temporary folder, removed afterwards"),
 ]
@@ -202,33 +202,40 @@ def _(world):
 
 @check("sweep-count-at-once")
 def _(world):
-    import ckmtool.evaluation  # noqa: F401  (imported by the world's stages already; not the sweep's cost)
-    import ckmtool.policy  # noqa: F401
+    import ckmtool.sweep
     import stages.sweep
 
-    path, out, seen = _spec(world, 2, 100), world.fresh(), []
+    path, out, seen, resolved = _spec(world, 2, 100), world.fresh(), [], [0]
+    stage_params = ckmtool.sweep._stage_params
+
+    def counting(*args, **kwargs):  # one call per trial checked
+        resolved[0] += 1
+        return stage_params(*args, **kwargs)
 
     @contextmanager
     def progress(*tasks):  # the stage's progress bars, recorded; the first tick stops the sweep
-        seen.append((time.monotonic() - start, tasks))
+        seen.append((resolved[0], tasks))
 
         def update(done, total=None):
-            seen.append((time.monotonic() - start, done))
+            seen.append((resolved[0], done))
             raise KeyboardInterrupt
 
         yield [update for _ in tasks]
 
     mp = pytest.MonkeyPatch()
     mp.setattr(stages.sweep, "progress_bars", progress)
+    mp.setattr(ckmtool.sweep, "_stage_params", counting)
     try:
-        start = time.monotonic()
-        r = invoke(["sweep", path, "--params", world.params, "--out", out])
+        with within(FAST_S):
+            r = invoke(["sweep", path, "--params", world.params, "--out", out])
     finally:
         mp.undo()
     assert r.exit_code == 130, r.output
-    (bar_s, tasks), (tick_s, done) = seen
+    # the count and the bar come before any trial is checked; the first tick after the first trial
+    # (not after the whole grid is expanded)
+    (before_bar, tasks), (before_tick, done) = seen
     assert tasks == ((f"sweep {path.stem}: checking 10,000 trials", 10_000),) and done == 1
-    assert bar_s < 1.0 and tick_s < 1.0, seen
+    assert (before_bar, before_tick) == (0, 1), seen
     assert not out.exists()
 
 

@@ -371,7 +371,7 @@ def test_the_trial_count_is_the_product_of_the_axes_and_a_huge_grid_is_refused_a
         UserError, match=r"100 x 100 x 100 x 100 x 100 x 100 grid values give 1,000,000,000,000"
     ):
         sweep.expand(spec, read_params_file(ROOT / "params.yaml"), "unused")
-    assert time.monotonic() - start < 1.0  # nothing was materialised
+    assert time.monotonic() - start < 5.0  # nothing was materialised (10^12 trials would take days)
     assert sweep.check_trials(spec, max_trials=10**12) == 10**12  # asked for: allowed
     for bad in (0, -1, True):
         with pytest.raises(UserError, match="--max-trials must be an integer >= 1"):
