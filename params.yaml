@@ -204,6 +204,8 @@ validate_world:                          # embedded world vs Sionna RT (needs `m
   options_diffraction: deygout          # the knife-edge world (docs/validation.md)
   max_depth: 3                           # Sionna path solver
   samples_per_src: 1000000
+  weld_source: true                      # a source scene: each building's wall + roof meshes as one (roof edges diffract)
+  keep_source_thickness: false           # a source scene: its materials as half-space layers, not its own 0.1 m slabs
 
 profiles:
   small:                                 # demo and CI: the same stages with smaller numbers

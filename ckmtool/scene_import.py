@@ -62,7 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ckmtool.channel.sionna_backend import GROUND_NAMES, sionna_scene_path
+from ckmtool.channel.sionna_backend import GROUND_NAMES, mesh_group, sionna_scene_path
 from ckmtool.errors import UserError
 from ckmtool.scene import DEFAULT_SIZE_M, Scene
 
@@ -528,9 +528,7 @@ def _meshes(path: Path):
         ref = next((r.get("id") for r in shape.iter("ref") if r.get("name") in ("bsdf", None)), None)
         inner = next((b for b in shape.iter("bsdf")), None)
         itu = types.get(ref, "") if ref else types.get(inner.get("id"), "") if inner is not None else ""
-        stem = Path(filename).stem
-        key = stem.rsplit("-", 1)[0] if "-" in stem else stem
-        out.append((key, ply, itu))
+        out.append((mesh_group(Path(filename).stem), ply, itu))
     return out
 
 

@@ -61,6 +61,12 @@ class ValidateWorldParams:
     """Sionna: largest number of interactions of a path (default: :class:`SionnaSettings`'s). [count]"""
     samples_per_src: int = SionnaSettings.samples_per_src
     """Sionna: rays per UAV position (default: :class:`SionnaSettings`'s). [count]"""
+    weld_source: bool = SionnaSettings.weld_buildings
+    """Sionna, tracing a source scene: each building's wall and roof meshes welded into one, so that
+    Sionna diffracts where they meet (:attr:`SionnaSettings.weld_buildings`); False: as shipped."""
+    keep_source_thickness: bool = SionnaSettings.keep_source_thickness
+    """Sionna, tracing a source scene: keep its materials' own layer thickness (0.1 m in the shipped
+    scenes) instead of the half-space layers (:attr:`SionnaSettings.keep_source_thickness`)."""
 
     def __post_init__(self):
         from ckmtool.config import ConfigError, check_range
@@ -260,7 +266,12 @@ def figure(table: pd.DataFrame, path_png):
 
 def settings_of(params: ValidateWorldParams):
     """The Sionna solver settings of ``params``."""
-    return SionnaSettings(max_depth=params.max_depth, samples_per_src=params.samples_per_src)
+    return SionnaSettings(
+        max_depth=params.max_depth,
+        samples_per_src=params.samples_per_src,
+        weld_buildings=params.weld_source,
+        keep_source_thickness=params.keep_source_thickness,
+    )
 
 
 def worst_pairs_figure(scenes, table: pd.DataFrame, path_png, *, k: int = 12):

@@ -116,3 +116,65 @@ def test_imported_scene_traced_from_its_own_meshes(tmp_path):
     finite = np.isfinite(a) & np.isfinite(b)
     assert finite.sum() >= 8
     assert np.median(np.abs(a - b)[finite]) < 1.0
+
+
+def _split_box_scene(folder):
+    """A Sionna scene XML of one 20 x 20 x 20 m building stored as the shipped city scenes store
+    theirs: a wall mesh (concrete) and a roof mesh (metal) that share only vertex positions."""
+    from plyfile import PlyData, PlyElement
+
+    ring = np.array([[-10.0, -10.0], [10.0, -10.0], [10.0, 10.0], [-10.0, 10.0]])
+    vertices, faces = sionna_backend.prism_mesh(ring, 20.0)
+    k = len(ring)
+    parts = {"house-itu_concrete": faces[: 2 * k], "house-itu_metal": faces[2 * k : 2 * k + k - 2]}
+    (folder / "meshes").mkdir()
+    shapes = []
+    for name, f in parts.items():
+        used, local = np.unique(f, return_inverse=True)
+        v = np.array([tuple(p) for p in vertices[used]], dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+        tri = np.array([(list(t),) for t in local.reshape(-1, 3)], dtype=[("vertex_indices", "i4", (3,))])
+        PlyData([PlyElement.describe(v, "vertex"), PlyElement.describe(tri, "face")]).write(
+            str(folder / "meshes" / f"{name}.ply")
+        )
+        mat = name.rsplit("-itu_", 1)[1]
+        shapes.append(
+            f'<shape type="ply" id="mesh-{name}"><string name="filename" value="meshes/{name}.ply"/>'
+            f'<ref id="{mat}" name="bsdf"/></shape>'
+        )
+    mats = "".join(
+        f'<bsdf type="itu-radio-material" id="{m}"><string name="type" value="{m}"/>'
+        '<float name="thickness" value="0.1"/></bsdf>'
+        for m in ("concrete", "metal")
+    )
+    xml = folder / "house.xml"
+    xml.write_text(f'<scene version="2.1.0">{mats}{"".join(shapes)}</scene>')
+    return xml
+
+
+def test_a_building_of_two_meshes_is_welded_so_that_its_roof_edges_diffract(tmp_path):
+    """Users behind a building of a wall mesh and a roof mesh: traced as the XML gives it, Sionna
+    finds no path to any of them (no wedge where the two meshes meet); welded (the default) it finds
+    the roof-edge diffraction, as for the same building as one closed prism. A user in front of it
+    (LoS, with the ground and wall rays) gets the same gain from the source (its 0.1 m layers made
+    the backend's half-space layers) as from the prism."""
+    pytest.importorskip("sionna.rt")
+    if sionna_backend.find_libllvm() is None:
+        pytest.skip("no libLLVM >= 17 (make sionna)")
+    xml = _split_box_scene(tmp_path)
+    source = sionna_backend.SionnaSource(scene=str(xml), offset_m=(-50.0, -50.0, 0.0))
+    # the same building in the scene's frame (the source frame shifted by offset_m)
+    scene = Scene(buildings=[[40.0, 40.0, 60.0, 60.0, 20.0]], size_m=(100.0, 100.0, 200.0), seed=0)
+    gu = np.array([[x, 51.0, 1.5] for x in (62.0, 65.0, 70.0, 80.0, 20.0)])
+    uav = np.repeat([[-30.0, 53.0, 60.0]], len(gu), axis=0)
+    settings = sionna_backend.SionnaSettings(samples_per_src=200_000)
+    welded = sionna_backend.trace(scene, uav, gu, frequency_hz=3.5e9, settings=settings, source=source)
+    split = sionna_backend.trace(
+        scene, uav, gu, frequency_hz=3.5e9, settings=replace(settings, weld_buildings=False), source=source
+    )
+    prism = sionna_backend.trace(scene, uav, gu, frequency_hz=3.5e9, settings=settings)
+    behind = np.arange(len(gu)) < 4
+    assert np.isneginf(split.gain_db[behind]).all() and split.mechanism[~behind].eq("los").all()
+    assert np.isfinite(welded.gain_db).all() and (welded.mechanism[behind] == "roof_diffraction").all()
+    # the welded wedge has the wall mesh's material, the prism the default wall material (both
+    # concrete): the same wedge
+    np.testing.assert_allclose(welded.gain_db, prism.gain_db, atol=0.5)

@@ -14,7 +14,8 @@ sionna`` would label foliage-free links.
 
 **(choice)** Both materials are 1 m thick layers: at 2 GHz a metre of concrete or ground attenuates
 by ~50 dB one way, so Sionna's layer reflection equals the half-space Fresnel coefficient that the
-embedded world uses. Refraction (transmission into the boxes) is off: buildings are opaque in the
+embedded world uses; a traced source scene's materials (0.1 m in the shipped city scenes) are made
+such layers too (``SionnaSettings.keep_source_thickness``). Refraction (transmission into the boxes) is off: buildings are opaque in the
 world model. Antennas are isotropic with two orthogonal polarisations (V and H) at both ends; the
 gain is ``sum |a|^2 / 2`` over the four polarisation combinations and all paths, i.e. the
 polarisation-averaged incoherent path gain, the quantity the embedded world computes
@@ -96,6 +97,19 @@ class SionnaSettings:
     """UAV positions traced per solver call (memory and progress granularity). [count]"""
     seed: int = 42
     """Sampling seed of the solver (results are still not bit-reproducible with diffraction)."""
+    weld_buildings: bool = True
+    """Tracing a source scene (:func:`trace` with ``source``): each building's meshes (its wall and
+    roof meshes, one group key of :func:`mesh_group`) become one mesh of the wall mesh's material,
+    vertices at the same position merged, so that the edges where wall and roof meet are wedges.
+    The shipped city scenes split every building into a wall mesh and a roof mesh; Sionna diffracts
+    only on an edge of two faces of one mesh, and finds no path behind a building of two meshes
+    (``tests/test_sionna_backend.py``). False: every mesh as the XML gives it."""
+    keep_source_thickness: bool = False
+    """Tracing a source scene: keep the layer thickness its XML gives each material (the shipped
+    city scenes give 0.1 m: a thin slab, whose reflection swings with frequency and angle). False:
+    every material of the source, the ground's included, is a ``thickness_m`` layer, as in the
+    scenes :func:`build_scene` makes (the half-space the embedded world's Fresnel coefficients
+    assume; the module docstring)."""
 
     def __post_init__(self):
         if self.max_depth < 0 or self.samples_per_src < 1 or self.sources_per_call < 1:
@@ -329,17 +343,95 @@ def build_scene(scene: Scene, frequency_hz: float, ground_itu_type: str, setting
     return sc
 
 
+def mesh_group(stem: str) -> str:
+    """The building a mesh of a Sionna scene belongs to, from its file or object name without
+    ``mesh-``: the part before the last ``-`` (``Hofbr_uhaus-itu_marble`` -> ``Hofbr_uhaus``)."""
+    return stem.rsplit("-", 1)[0] if "-" in stem else stem
+
+
+def _mesh_arrays(mi, mesh) -> tuple[np.ndarray, np.ndarray]:
+    params = mi.traverse(mesh)
+    v = np.asarray(params["vertex_positions"], dtype=np.float32).reshape(-1, 3)
+    f = np.asarray(params["faces"], dtype=np.int64).reshape(-1, 3)
+    return v, f
+
+
+def _wall_share(mi, mesh) -> float:
+    """Share of a mesh's area in faces steeper than 45 degrees (walls: 1; a flat roof: 0)."""
+    v, f = _mesh_arrays(mi, mesh)
+    if not len(f):
+        return 0.0
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]).astype(np.float64)
+    area = np.linalg.norm(n, axis=1)
+    steep = np.abs(n[:, 2]) < area * np.sqrt(0.5)
+    return float(area[steep].sum() / max(area.sum(), 1e-300))
+
+
+def _weld_buildings(mi, dr, rt, sc, ground_key: str | None) -> None:
+    """Each group of meshes of ``sc`` (one building, :func:`mesh_group`) replaced by one mesh with
+    duplicate vertices merged, of the material of its member with the largest wall share."""
+    groups: dict[str, list] = {}
+    for name, obj in sc.objects.items():
+        key = mesh_group(name.removeprefix("mesh-"))
+        if key != ground_key:
+            groups.setdefault(key, []).append(obj)
+    remove, add = [], []
+    for key, objs in groups.items():
+        if len(objs) < 2:
+            continue
+        parts = [_mesh_arrays(mi, o.mi_mesh) for o in objs]
+        starts = np.cumsum([0] + [len(v) for v, _ in parts])
+        v = np.vstack([v for v, _ in parts])
+        f = np.vstack([f + s for (_, f), s in zip(parts, starts[:-1], strict=True)])
+        mesh = mi.Mesh(
+            f"weld-{key}",
+            vertex_count=len(v),
+            face_count=len(f),
+            has_vertex_normals=False,
+            has_vertex_texcoords=False,
+        )
+        params = mi.traverse(mesh)
+        params["vertex_positions"] = dr.ravel(mi.Point3f(*(v[:, i].tolist() for i in range(3))))
+        params["faces"] = dr.ravel(mi.Vector3u(*(f[:, i].tolist() for i in range(3))))
+        params.update()
+        walls = max(objs, key=lambda o: _wall_share(mi, o.mi_mesh))
+        add.append(
+            rt.SceneObject(
+                mi_mesh=mesh,
+                name=f"weld-{key}",
+                radio_material=walls.radio_material,
+                remove_duplicate_vertices=True,
+            )
+        )
+        remove.extend(o.name for o in objs)
+    if add:
+        sc.edit(remove=remove, add=add)
+
+
 def _source_scene(source: SionnaSource, frequency_hz: float, ground_itu_type: str, settings: SionnaSettings):
-    """The source's own scene (every mesh as its XML gives it, ``merge_shapes=False``), and a ground
-    rectangle at the source's ground height when it has no ground mesh: ``(scene, tops, ground_id)``
-    with ``tops`` each object's highest vertex, in the source's frame."""
+    """The source's own scene (its meshes as its XML gives them, ``merge_shapes=False``; each
+    building's welded into one mesh with ``settings.weld_buildings``; its materials ``thickness_m``
+    layers unless ``settings.keep_source_thickness``), and a ground rectangle at the
+    source's ground height when it has no ground mesh: ``(scene, tops, ground_id)`` with ``tops``
+    each object's highest vertex, in the source's frame."""
     mi, dr, rt = _modules()
     sc = rt.load_scene(str(sionna_scene_path(source.scene)), merge_shapes=False)
     sc.frequency = float(frequency_hz)
+    ground_key = None
+    for name in sc.objects:
+        stem = name.removeprefix("mesh-")
+        if mesh_group(stem).lower() in GROUND_NAMES or stem.lower() in GROUND_NAMES:
+            ground_key = mesh_group(stem)
+    if settings.weld_buildings:
+        _weld_buildings(mi, dr, rt, sc, ground_key)
+    if not settings.keep_source_thickness:
+        for material in sc.radio_materials.values():
+            if hasattr(material, "thickness"):
+                material.thickness = settings.thickness_m
     ground_id = None
     for name, obj in sc.objects.items():
         stem = name.removeprefix("mesh-")
-        if stem.rsplit("-", 1)[0].lower() in GROUND_NAMES or stem.lower() in GROUND_NAMES:
+        if mesh_group(stem).lower() in GROUND_NAMES or stem.lower() in GROUND_NAMES:
             ground_id = obj.object_id
     if ground_id is None:
         x0, y0, z0 = source.offset_m
