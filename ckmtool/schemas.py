@@ -81,6 +81,7 @@ WORLD_VALIDATION_COLUMNS = (
     "los",
     "mechanism",
     "sionna_order",
+    "edge_ray",
     "fspl_db",
     "sionna_gain_db",
     "world_gain_db",
@@ -89,7 +90,10 @@ WORLD_VALIDATION_COLUMNS = (
 """``validate_world/pairs.parquet``: one row per (world variant, city, pair); ``world`` names the
 embedded world's options (``default`` or ``options``), ``los`` is the embedded world's geometric LoS
 flag, ``mechanism`` Sionna's strongest path (:data:`ckmtool.channel.sionna_backend.MECHANISMS`) and
-``sionna_order`` its number of interactions (-1: no path), ``diff_db = world_gain_db - sionna_gain_db``. [dB]"""
+``sionna_order`` its number of interactions (-1: no path), ``edge_ray`` whether the pair (NLoS) has a
+clear single-edge UTD ray in the embedded world (:meth:`ckmtool.channel.World.single_edge_power`;
+without one ``diffraction: utd`` keeps Deygout's knife edges), ``diff_db = world_gain_db -
+sionna_gain_db``. [dB]"""
 
 
 def _sionna_trace() -> TableSchema:
@@ -101,6 +105,7 @@ def _world_validation() -> TableSchema:
     types = {"city": pa.int64(), "pair": pa.int64(), "world": pa.string(), "mechanism": pa.string()}
     types["sionna_order"] = pa.int64()
     types["los"] = pa.bool_()
+    types["edge_ray"] = pa.bool_()
     # -inf where Sionna found no path (its gain, and the difference to it)
     return TableSchema(
         _typed(WORLD_VALIDATION_COLUMNS, types), nonfinite_ok=frozenset({"sionna_gain_db", "diff_db"})

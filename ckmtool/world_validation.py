@@ -126,6 +126,7 @@ def draw_pairs(scene, params: ValidateWorldParams, altitude_m, rng: np.random.Ge
 def compare(scene, uav, gu, sionna: pd.DataFrame, worlds: dict, city: int) -> pd.DataFrame:
     """Rows of the ``world_validation`` table for one city: one per (world variant, pair)."""
     frames = []
+    edge_ray = next(iter(worlds.values())).single_edge_power(uav, gu) > 0  # a property of the pair
     for name, world in worlds.items():
         t = world.terms(uav, gu)
         frames.append(
@@ -139,6 +140,7 @@ def compare(scene, uav, gu, sionna: pd.DataFrame, worlds: dict, city: int) -> pd
                     "los": t.los,
                     "mechanism": sionna["mechanism"].to_numpy(),
                     "sionna_order": sionna["order"].to_numpy(),
+                    "edge_ray": edge_ray,
                     "fspl_db": t.fspl_db,
                     "sionna_gain_db": sionna["gain_db"].to_numpy(),
                     "world_gain_db": t.gain_db,
@@ -181,6 +183,11 @@ def summary(table: pd.DataFrame) -> pd.DataFrame:
             rows.append(
                 {"world": world, "city": int(city), "class": f"NLoS order {label}", **_stats(found[sel])}
             )
+        if "edge_ray" in nlos:  # tables written before the column have no such rows
+            for label, sel in (("rays", nlos.edge_ray), ("knife", ~nlos.edge_ray)):
+                rows.append(
+                    {"world": world, "city": int(city), "class": f"NLoS edge {label}", **_stats(nlos[sel])}
+                )
     return pd.DataFrame(rows)
 
 
@@ -211,6 +218,21 @@ def markdown_table(stats: pd.DataFrame, switches: dict, default_switches: dict) 
             lambda r: f"{r.n}, {r.bias_db:+.1f} ({r.median_abs_db:.1f})" if r.n else "0",
         )
         for k in ("0-1", "2+")
+    ]
+    spec += [
+        (
+            f"NLoS: {what}: n (no Sionna path), median d (median \\|d\\|) [dB]",
+            f"NLoS edge {k}",
+            lambda r: (
+                f"{r.n} ({r.no_path}), {r.bias_db:+.1f} ({r.median_abs_db:.1f})"
+                if r.n > r.no_path
+                else f"{r.n} ({r.no_path})"
+            ),
+        )
+        for k, what in (
+            ("rays", "the world has a clear single-edge ray"),
+            ("knife", "no clear single-edge ray (the world's Deygout knife edges)"),
+        )
     ]
     mechs = sorted({c for c in stats["class"] if c.startswith("NLoS: ")})
     spec += [

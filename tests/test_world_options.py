@@ -272,3 +272,20 @@ def test_utd_corner_in_the_kernel():
     blocked = _world(city, diffraction="utd").terms(a[None], g[None]).diffraction_db[0]
     assert blocked == _world(city, diffraction="deygout").terms(a[None], g[None]).diffraction_db[0]
     assert blocked != pytest.approx(expected, abs=0.5)
+
+
+def test_single_edge_power_says_which_links_have_a_clear_ray():
+    """World.single_edge_power on the corner link above (one ray: the UTD world's diffraction loss
+    is -10 log10 of it), the same link with that ray blocked (0: the knife-edge fallback), and a
+    LoS link (0)."""
+    tall = [[100.0, 0.0, 140.0, 900.0, 300.0]]
+    a, g = np.array([[0.0, 960.0, 60.0]]), np.array([[200.0, 800.0, 1.5]])
+    world = _world(tall, diffraction="utd")
+    power = world.single_edge_power(a, g)
+    assert power[0] > 0
+    assert -10 * np.log10(power[0]) == pytest.approx(world.terms(a, g).diffraction_db[0], abs=1e-9)
+    blocked = _world(tall + [[150.0, 840.0, 170.0, 870.0, 40.0]], diffraction="utd")
+    assert blocked.single_edge_power(a, g)[0] == 0.0
+    los = world.single_edge_power([0.0, 960.0, 60.0], [[50.0, 990.0, 1.5], [200.0, 800.0, 1.5]])
+    assert world.terms([0.0, 960.0, 60.0], [50.0, 990.0, 1.5]).los[0]
+    assert los[0] == 0.0 and los[1] == power[0]  # one row against two: broadcast

@@ -334,6 +334,22 @@ def evaluate(
     return out
 
 
+def single_edge_power(scene: Scene, uav, gu, *, frequency_hz: float, params: ChannelParams) -> np.ndarray:
+    """Summed power of the clear single-edge UTD rays of checked pairs ``uav, gu [n, 3]`` over free
+    space at the direct length (:func:`_utd_edge_power`), at most 1; 0 for LoS pairs and for NLoS
+    pairs without such a ray (which ``diffraction: utd`` leaves to Deygout's knife edges). [-, n]"""
+    model = _model_for(scene, float(frequency_hz), params, False)
+    out = _outputs(len(uav), vegetation=False, shadowing=False, depth=False)
+    power = np.zeros(len(uav))
+    if len(uav) and scene.n_buildings:
+        _evaluate(
+            model, uav, gu, out, vegetation=False, shadowing=False, frequency_hz=frequency_hz, deygout=False
+        )
+        rows = np.flatnonzero(~out["los"])
+        power[rows] = np.minimum(_utd_edge_power(model, uav, gu, rows), 1.0)
+    return power
+
+
 def _map_slices(fn, n: int, params: ChannelParams, min_rows: int) -> list:
     """``[fn(slice), ...]`` over contiguous slices of ``range(n)`` in order: one slice per thread
     (``params.workers``; ``None``: one per CPU, up to 8), each of at least ``min_rows`` rows. The

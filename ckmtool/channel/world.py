@@ -163,6 +163,16 @@ class World:
         )
         return ChannelTerms(**out)
 
+    def single_edge_power(self, uav_m, gu_m) -> np.ndarray:
+        """Power of the clear single-edge UTD rays of each pair over free space at the direct length,
+        at most 1 (``diffraction: utd``, ``docs/channel.md`` section 5b); 0 for a LoS pair and for an
+        NLoS pair without any such ray, whose building loss ``diffraction: utd`` takes from Deygout's
+        knife edges instead. Independent of ``options``. [-, n]"""
+        uav, gu = _check_points(uav_m, gu_m)
+        return _kernel.single_edge_power(
+            self.scene, uav, gu, frequency_hz=self.frequency_hz, params=self.params
+        )
+
     def gain_db(self, uav_m, gu_m) -> np.ndarray:
         """Channel gain ``[n]`` of the pairs ``(uav_m, gu_m)``, i.e. ``terms(uav_m, gu_m).gain_db``. [dB]"""
         return self.terms(uav_m, gu_m).gain_db
