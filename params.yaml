@@ -27,6 +27,7 @@ base:
     vegetation: true
     ground_reflection: true              # the ground ray: removes the 1.3 dB LoS bias against Sionna RT
     wall_reflections: true               # first-order wall reflections (docs/channel.md section 5a)
+    double_wall_reflections: false       # second-order ones too (two walls: street canyons)
     diffraction: utd                     # utd (single-edge UTD rays; Sionna RT agrees), deygout or epstein
   scene:                                 # random city (ITU-R P.1410 style), see docs/mission.md
     size_m: [1000.0, 1000.0, 750.0]      # must equal scenario.size_m (unless scenario.scene_file)
@@ -201,6 +202,7 @@ validate_world:                          # embedded world vs Sionna RT (needs `m
   user_height_m: 1.5                     # [m]
   options_ground_reflection: true        # the `options` world compared beside base.channel
   options_wall_reflections: true
+  options_double_wall_reflections: false
   options_diffraction: deygout          # the knife-edge world (docs/validation.md)
   max_depth: 3                           # Sionna path solver
   samples_per_src: 1000000

@@ -55,6 +55,8 @@ class ValidateWorldParams:
     """The ``options`` world: ground ray."""
     options_wall_reflections: bool = True
     """The ``options`` world: wall reflections."""
+    options_double_wall_reflections: bool = False
+    """The ``options`` world: second-order wall reflections (with ``options_wall_reflections``)."""
     options_diffraction: str = "deygout"
     """The ``options`` world: diffraction by the buildings (epstein, deygout or utd)."""
     max_depth: int = SionnaSettings.max_depth
@@ -84,6 +86,7 @@ class ValidateWorldParams:
         return {
             "ground_reflection": self.options_ground_reflection,
             "wall_reflections": self.options_wall_reflections,
+            "double_wall_reflections": self.options_double_wall_reflections,
             "diffraction": self.options_diffraction,
         }
 

@@ -62,6 +62,20 @@ def test_wall_rays_of_the_pruned_search_are_those_of_every_wall(monkeypatch, nam
     np.testing.assert_array_equal(pruned.gain_db, full.gain_db)
 
 
+@pytest.mark.parametrize("name", ["60", "400", "geojson", "canyon"])
+def test_double_wall_rays_of_the_pruned_search_are_those_of_every_pair_of_walls(monkeypatch, name):
+    """Bit for bit: the reach of both specular points (``double_reach_m``, each wall's own roof)
+    leaves out only pairs of walls whose rays have a point above a roof."""
+    scene = _scene(name)
+    uav, gu = _pairs(scene, 3000 if name in ("geojson", "canyon") else 600, seed=1)
+    world = World(scene, F_HZ, options=WALLS).with_options(double_wall_reflections=True)
+    pruned, full = _both(monkeypatch, world, uav, gu)
+    single = world.with_options(double_wall_reflections=False).terms(uav, gu)
+    has = (full.reflection_db != single.reflection_db).sum()  # NLoS pairs with such a ray
+    assert has >= (3 if name == "geojson" else 10), has
+    np.testing.assert_array_equal(pruned.reflection_db, full.reflection_db)
+
+
 def _edge_powers(scene, uav, gu, rows, exhaustive, rtol):
     from ckmtool.channel import _polygon_edges
 

@@ -289,3 +289,61 @@ def test_single_edge_power_says_which_links_have_a_clear_ray():
     los = world.single_edge_power([0.0, 960.0, 60.0], [[50.0, 990.0, 1.5], [200.0, 800.0, 1.5]])
     assert world.terms([0.0, 960.0, 60.0], [50.0, 990.0, 1.5]).los[0]
     assert los[0] == 0.0 and los[1] == power[0]  # one row against two: broadcast
+
+
+def _concrete_te_tm(sin_psi: float) -> tuple[complex, complex]:
+    """The complex TE and TM Fresnel coefficients of concrete at 2 GHz (as in :func:`_concrete_gamma2`)."""
+    eta = 5.24 - 1j * 17.98 * 0.0462 * 2.0**0.7822 / 2.0
+    root = np.sqrt(eta - (1.0 - sin_psi**2))
+    return (sin_psi - root) / (sin_psi + root), (eta * sin_psi - root) / (eta * sin_psi + root)
+
+
+# A street canyon: walls x = 100 (building A's east face) and x = 120 (B's west face), 50 m high,
+# and a low box in it that blocks the direct ray near the user (the double rays are searched for
+# NLoS pairs only) but none of the double rays' legs.
+CANYON = [[0.0, 0.0, 100.0, 100.0, 50.0], [120.0, 0.0, 220.0, 100.0, 50.0], [113.5, 84.0, 115.3, 86.0, 5.0]]
+C_UAV, C_GU = np.array([[105.0, 10.0, 30.0]]), np.array([[115.0, 90.0, 1.5]])
+
+
+def test_double_wall_reflections_in_a_street_canyon_by_hand():
+    """Both second-order rays of the canyon: UAV -> x = 100 -> x = 120 -> user (the user mirrored in
+    x = 120 to (125, 90), then in x = 100 to (75, 90): unfolded length sqrt(30^2 + 80^2 + 28.5^2),
+    specular points (100, 23.3, 25.3) and (120, 76.7, 6.3)) and UAV -> x = 120 -> x = 100 -> user
+    (images (85, 90), (155, 90): sqrt(50^2 + 80^2 + 28.5^2); points (120, 34, 21.5), (100, 66,
+    10.1)). Parallel walls: both bounces at the same grazing angle, TE stays TE."""
+    expected = 0.0
+    for dx in (30.0, 50.0):
+        d_r = np.sqrt(dx**2 + 80.0**2 + 28.5**2)
+        te, tm = _concrete_te_tm(dx / d_r)
+        expected += 0.5 * (abs(te) ** 4 + abs(tm) ** 4) * (LAM / (4 * np.pi * d_r)) ** 2
+    d = np.linalg.norm(C_GU[0] - C_UAV[0])
+    single = _world(CANYON, wall_reflections=True).terms(C_UAV, C_GU)
+    double = _world(CANYON, wall_reflections=True, double_wall_reflections=True).terms(C_UAV, C_GU)
+    # the wall rays are added to the direct ray's power after its knife edge
+    p_geo = (LAM / (4 * np.pi * d)) ** 2 * 10 ** (-single.diffraction_db[0] / 10)
+    assert not single.los[0] and double.gain_db[0] > single.gain_db[0]
+    added = 10 ** (double.reflection_db[0] / 10) - 10 ** (single.reflection_db[0] / 10)
+    assert added == pytest.approx(expected / p_geo, rel=1e-9)
+    # building B only 60 m long (y in [0, 60]): the first ray's second point (y = 76.7) is off its
+    # wall, the second ray's points (y = 34 on B, 66 on A) stay: only the second ray is left
+    d_r2 = np.sqrt(50.0**2 + 80.0**2 + 28.5**2)
+    te, tm = _concrete_te_tm(50.0 / d_r2)
+    second = 0.5 * (abs(te) ** 4 + abs(tm) ** 4) * (LAM / (4 * np.pi * d_r2)) ** 2
+    short = [CANYON[0], [120.0, 0.0, 220.0, 60.0, 50.0], CANYON[2]]
+    both = _world(short, wall_reflections=True, double_wall_reflections=True).terms(C_UAV, C_GU)
+    one = _world(short, wall_reflections=True).terms(C_UAV, C_GU)
+    added = 10 ** (both.reflection_db[0] / 10) - 10 ** (one.reflection_db[0] / 10)
+    assert not both.los[0] and added == pytest.approx(second / p_geo, rel=1e-9)
+    # and a box on that ray's middle leg ((120, 34, 21.5) -> (100, 66, 10.1)), off the direct ray and
+    # the first-order rays, takes it away too
+    boxed = short + [[106.5, 51.0, 109.0, 55.0, 30.0]]
+    none = _world(boxed, wall_reflections=True, double_wall_reflections=True).terms(C_UAV, C_GU)
+    ref = _world(boxed, wall_reflections=True).terms(C_UAV, C_GU)
+    assert not none.los[0] and none.reflection_db[0] == ref.reflection_db[0]
+
+
+def test_double_wall_reflections_need_the_first_order():
+    from ckmtool.errors import UserError
+
+    with pytest.raises(UserError, match="double_wall_reflections needs channel.wall_reflections"):
+        replace(KNIFE_EDGE, double_wall_reflections=True)

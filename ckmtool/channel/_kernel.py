@@ -18,6 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from ckmtool.channel.formulas import (
+    _fresnel_reflection,
     ground_reflection_coefficient,
     weissberger_factors,
 )
@@ -325,6 +326,9 @@ def evaluate(
         # R = 10 log10((P_geo (1 + ground) + P_walls) / P_geo): every reflected ray added in power;
         # only the pairs that have a wall ray change
         wall = _wall_power(model, uav, gu, frequency_hz)
+        if options.double_wall_reflections:  # NLoS pairs only: beside a direct ray they add ~nothing
+            nlos = np.flatnonzero(~out["los"])
+            wall[nlos] += _double_wall_power(model, scene, uav[nlos], gu[nlos], frequency_hz)
         hit = np.flatnonzero(wall)
         wall = wall[hit]
         geo_db = out["fspl_db"][hit] + out["diffraction_db"][hit] + out["vegetation_db"][hit]
@@ -423,6 +427,66 @@ def _wall_power(model: _Model, uav, gu, frequency_hz: float) -> np.ndarray:
             gamma2[rows] = ground_reflection_coefficient(psi[rows], frequency_hz, coeffs)
     power = np.where(clear, gamma2 * (model.lam / (4.0 * np.pi * np.maximum(d_r, _MIN_DISTANCE_M))) ** 2, 0.0)
     np.add.at(out, pair, power)
+    return out
+
+
+def _polygon_twin(model: _Model, scene: Scene, frequency_hz: float) -> _Model:
+    """``model`` itself for a scene of footprint polygons; for a box scene, its boxes as polygon
+    prisms (the tables of :meth:`_Model._init_polygons`), built once and kept on ``model``: the
+    searches written for polygons only (the double wall reflections) run on it."""
+    if model.polygons is not None:
+        return model
+    twin = getattr(model, "_twin", None)
+    if twin is None:
+        twin = object.__new__(_Model)
+        twin.lam, twin.params, twin.wall_eta = model.lam, model.params, model.wall_eta
+        twin.table, twin._grid, twin._horizons, twin.polygons = None, None, None, None
+        twin._init_polygons(scene, frequency_hz)
+        model._twin = twin
+    return twin
+
+
+def _double_wall_power(model: _Model, scene: Scene, uav, gu, frequency_hz: float) -> np.ndarray:
+    """Summed power gain of the second-order specular reflections off two building walls (the two
+    walls of a street canyon, a courtyard's corner). [-, n]
+
+    Image method (:func:`ckmtool.channel._polygon_direct.double_wall_rays`): each clear ray has the
+    power ``(|G_TE,1 G_TE,2|^2 + |G_TM,1 G_TM,2|^2) / 2 (lambda / (4 pi d_r))^2``, the Fresnel
+    coefficients of each wall's material at its grazing angle and ``d_r`` the unfolded length. The
+    polarisations are carried from wall to wall as TE to TE and TM to TM: exact for two parallel
+    walls (one plane of incidence), an approximation for others. Box scenes are searched as polygon
+    prisms (:func:`_polygon_twin`).
+    """
+    from ckmtool.channel import _polygon_direct
+
+    poly = _polygon_twin(model, scene, frequency_hz)
+    uav = np.ascontiguousarray(uav, dtype=float)
+    gu = np.ascontiguousarray(gu, dtype=float)
+    out = np.zeros(len(uav))
+
+    def search(sl):
+        pair, d_r, sin1, sin2, w1, w2 = _polygon_direct.double_wall_rays(
+            uav[sl],
+            gu[sl],
+            poly.walls,
+            poly.wall_start,
+            poly.verts64,
+            poly.offsets,
+            poly.polygons,
+            *poly.polygon_index,
+            *poly.height_tiers,
+            _EXHAUSTIVE,
+        )
+        return pair + sl.start, d_r, sin1, sin2, w1, w2
+
+    found = _map_slices(search, len(uav), model.params, 8192)
+    pair, d_r, sin1, sin2, w1, w2 = (np.concatenate(x) for x in zip(*found, strict=True))
+    if not len(pair):
+        return out
+    te1, tm1 = _fresnel_reflection(np.clip(sin1, 0.0, 1.0), poly.wall_etas[w1])
+    te2, tm2 = _fresnel_reflection(np.clip(sin2, 0.0, 1.0), poly.wall_etas[w2])
+    gamma2 = 0.5 * (np.abs(te1 * te2) ** 2 + np.abs(tm1 * tm2) ** 2)
+    np.add.at(out, pair, gamma2 * (model.lam / (4.0 * np.pi * np.maximum(d_r, _MIN_DISTANCE_M))) ** 2)
     return out
 
 

@@ -650,3 +650,289 @@ def wall_rays(
                 sin_psi[m] = s_ / dist
                 m += 1
     return pair[:m], d_r[:m], sin_psi[:m], which[:m]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def double_reach_m(lz, hz, top, d_h):
+    """How far from a path's lower end both specular points of a second-order wall reflection can
+    lie when the first wall (the higher end's) is at most ``top`` high: ``rho d / (1 - 2 rho)``,
+    ``rho = (top - z_l) / (z_h - z_l)``, ``d`` the ends' horizontal distance; inf for ``rho >= 1/2``.
+
+    With ``a, b, c`` the horizontal legs higher end -> ``s_1`` -> ``s_2`` -> lower end, ``s_1`` lies
+    at the height ``z_l + (z_h - z_l) (b + c) / (a + b + c)`` (the unfolded path is straight), at
+    most ``top`` iff ``b + c <= k a``, ``k = rho / (1 - rho)``; with ``a <= d + b + c`` that gives
+    ``b + c <= k d / (1 - k)``, and both points lie within ``b + c`` of the lower end."""
+    dz = hz - lz
+    if not dz > 1e-6:
+        return np.inf
+    rho = max((top - lz) / dz, 0.0)
+    if rho >= 0.5 - 1e-9:
+        return np.inf
+    return rho * d_h / (1.0 - 2.0 * rho)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _own_reach_m(lz, hz, top, length):
+    """How far from the lower end a point of a path's profile at most ``top`` high can lie, the rest
+    of the path being at most ``length`` long horizontally: ``k length / (1 - k)``, ``k = rho / (1 -
+    rho)`` (:func:`double_reach_m`); inf for ``rho >= 1/2``."""
+    dz = hz - lz
+    if not dz > 1e-6:
+        return np.inf
+    rho = max((top - lz) / dz, 0.0)
+    if rho >= 0.5 - 1e-9:
+        return np.inf
+    k = rho / (1.0 - rho)
+    return k * length / (1.0 - k)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _tier_disk(t, lo, hi, lx, ly, floor, r, tops, numbers, start, items, stamp, tag, found, n):
+    """Append the buildings of height tier ``t`` (``lo .. hi``) at least ``floor`` tall whose
+    bounding box may lie within ``r`` of ``(lx, ly)`` (all of them for an infinite ``r``)."""
+    if np.isfinite(r):
+        g_ = r * (1.0 + 1e-7) + 1e-6
+        return tier_box(
+            t, lx - g_, ly - g_, lx + g_, ly + g_, floor, tops, numbers, start, items, stamp, tag, found, n
+        )
+    for j in range(lo, hi):
+        if tops[j] >= floor and stamp[j] != tag:
+            stamp[j] = tag
+            found[n] = j
+            n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def double_wall_rays(
+    uav,
+    gu,
+    walls,
+    wall_start,
+    verts,
+    offsets,
+    boxes,
+    grid,
+    start,
+    items,
+    tiers,
+    t_numbers,
+    t_start,
+    t_items,
+    exhaustive,
+):
+    """Every (pair, wall, wall) of the prisms with a clear second-order specular reflection: higher
+    end -> wall 1 -> wall 2 -> lower end (image method: the lower end mirrored in wall 2, that image
+    in wall 1; the straight line from the higher end to the second image crosses wall 1 at ``s_1``,
+    the line from ``s_1`` to the first image crosses wall 2 at ``s_2``, each on its wall's edge and
+    not above its roof; the three legs miss every prism, ``s_1`` and ``s_2`` moved
+    :data:`WALL_OFFSET_M` off their walls).
+
+    The walls examined are those of the buildings at least as tall as the lower end whose bounding
+    box lies within :func:`double_reach_m` of the lower end (by height tier for the first wall, that
+    tier's reach for the second): every ray outside has a specular point above its roof. Returns
+    ``(pair [m], d_r [m], sin1 [m], sin2 [m], which1 [m], which2 [m])``: the unfolded length
+    ``|h - l''|``, the sines of the grazing angles at the two walls and their buildings
+    (``exhaustive`` examines every pair of walls, for the tests)."""
+    n = uav.shape[0]
+    cap = max(16, n // 4)
+    pair = np.empty(cap, np.int64)
+    which1 = np.empty(cap, np.int64)
+    which2 = np.empty(cap, np.int64)
+    d_r = np.empty(cap)
+    sin1 = np.empty(cap)
+    sin2 = np.empty(cap)
+    stamp, found, tops, cuts = leg_scratch(offsets, boxes)
+    near = np.empty(found.shape[0], np.int64)
+    near2 = np.empty(found.shape[0], np.int64)
+    near_stamp = np.full(found.shape[0], -1, np.int64)
+    near2_stamp = np.full(found.shape[0], -1, np.int64)
+    gap2 = np.empty(found.shape[0])
+    f_start = np.empty(found.shape[0] + 1, np.int64)
+    nw = walls.shape[1]
+    f_w = np.empty(max(nw, 1), np.int64)
+    f_dl = np.empty(max(nw, 1))
+    f_lx = np.empty(max(nw, 1))
+    f_ly = np.empty(max(nw, 1))
+    tag = 0
+    m = 0
+    for i in range(n):
+        if gu[i, 2] <= uav[i, 2]:
+            lx, ly, lz, hx, hy, hz = gu[i, 0], gu[i, 1], gu[i, 2], uav[i, 0], uav[i, 1], uav[i, 2]
+        else:
+            lx, ly, lz, hx, hy, hz = uav[i, 0], uav[i, 1], uav[i, 2], gu[i, 0], gu[i, 1], gu[i, 2]
+        d_h = np.sqrt((hx - lx) ** 2 + (hy - ly) ** 2)
+        # wall 1's candidates: the buildings within the reach of their tier's tallest roof
+        n_near = 0
+        r_max = 0.0
+        for t in range(tiers.shape[0] - 1):
+            lo, hi = tiers[t], tiers[t + 1]
+            if lo == hi:
+                continue
+            if tops[lo] < lz:
+                break
+            r = np.inf if exhaustive else double_reach_m(lz, hz, np.float64(tops[lo]), d_h)
+            m0 = n_near
+            n_near = _tier_disk(
+                t, lo, hi, lx, ly, lz, r, tops, t_numbers, t_start, t_items, near_stamp, i, near, n_near
+            )
+            if n_near > m0:
+                r_max = max(r_max, r)
+        # wall 2's: within r_max, and within k2 (d + 2 r_max) / (1 - k2) of its own roof (s_2 lies
+        # at the height z_l + (z_h - z_l) c / (a + b + c), at most top_2 iff c <= k2 (a + b), with
+        # a <= d + b + c and b <= r_max)
+        n_near2 = 0
+        for t in range(tiers.shape[0] - 1):
+            lo, hi = tiers[t], tiers[t + 1]
+            if lo == hi:
+                continue
+            if tops[lo] < lz or n_near == 0:
+                break
+            r = min(r_max, _own_reach_m(lz, hz, np.float64(tops[lo]), d_h + 2.0 * r_max))
+            n_near2 = _tier_disk(
+                t, lo, hi, lx, ly, lz, r, tops, t_numbers, t_start, t_items, near2_stamp, i, near2, n_near2
+            )
+        # wall 2's walls that face the lower end, with its image l' in each, once per pair
+        n_f = 0
+        for b2 in range(n_near2):
+            j2 = near2[b2]
+            bx = boxes[j2]
+            px = max(bx[0] - lx, 0.0, lx - bx[2])
+            py = max(bx[1] - ly, 0.0, ly - bx[3])
+            gap2[b2] = px * px + py * py
+            f_start[b2] = n_f
+            for w2 in range(wall_start[j2], wall_start[j2 + 1]):
+                nx2, ny2 = walls[3, w2], -walls[2, w2]
+                dl2 = nx2 * lx + ny2 * ly - walls[5, w2]
+                if dl2 > 0.0:
+                    f_w[n_f] = w2
+                    f_dl[n_f] = dl2
+                    f_lx[n_f] = lx - 2.0 * dl2 * nx2
+                    f_ly[n_f] = ly - 2.0 * dl2 * ny2
+                    n_f += 1
+        f_start[n_near2] = n_f
+        for b1 in range(n_near):
+            j1 = near[b1]
+            bx = boxes[j1]
+            px = max(bx[0] - lx, 0.0, lx - bx[2])
+            py = max(bx[1] - ly, 0.0, ly - bx[3])
+            r1 = np.inf if exhaustive else double_reach_m(lz, hz, np.float64(tops[j1]), d_h)  # its own roof
+            if px * px + py * py > (r1 * (1.0 + 1e-7) + 1e-6) ** 2:
+                continue  # s_1 would be above its roof
+            for w1 in range(wall_start[j1], wall_start[j1 + 1]):
+                top1 = walls[7, w1]
+                tx1, ty1 = walls[2, w1], walls[3, w1]
+                nx1, ny1 = ty1, -tx1
+                dh1 = nx1 * hx + ny1 * hy - walls[5, w1]
+                if not dh1 > 0.0:
+                    continue  # the higher end behind wall 1
+                for b2 in range(n_near2):
+                    r2 = min(r1, _own_reach_m(lz, hz, np.float64(tops[near2[b2]]), d_h + 2.0 * r1))
+                    if gap2[b2] > (r2 * (1.0 + 1e-7) + 1e-6) ** 2:
+                        continue  # s_2 would be above wall 2's roof, or out of wall 1's reach
+                    for f in range(f_start[b2], f_start[b2 + 1]):
+                        w2 = f_w[f]
+                        if w2 == w1:
+                            continue
+                        dl2, l1x, l1y = f_dl[f], f_lx[f], f_ly[f]
+                        dl1 = nx1 * l1x + ny1 * l1y - walls[5, w1]
+                        if not dl1 > 0.0:
+                            continue  # l' behind wall 1
+                        # s1: the line h -> l'' meets wall 1's plane at h + t1 (l'' - h), l'' = l' mirrored
+                        l2x, l2y = l1x - 2.0 * dl1 * nx1, l1y - 2.0 * dl1 * ny1
+                        t1 = dh1 / (dh1 + dl1)
+                        s1z = hz + t1 * (lz - hz)
+                        if s1z > top1 or s1z < 0.0:
+                            continue
+                        s1x, s1y = hx + t1 * (l2x - hx), hy + t1 * (l2y - hy)
+                        a1 = tx1 * s1x + ty1 * s1y - walls[6, w1]
+                        if a1 < 0.0 or a1 > walls[4, w1]:
+                            continue
+                        # s2: the line s1 -> l' meets wall 2's plane
+                        tx2, ty2 = walls[2, w2], walls[3, w2]
+                        nx2, ny2 = ty2, -tx2
+                        ds2 = nx2 * s1x + ny2 * s1y - walls[5, w2]
+                        if not ds2 > 0.0:
+                            continue
+                        t2 = ds2 / (ds2 + dl2)
+                        s2z = s1z + t2 * (lz - s1z)
+                        if s2z > walls[7, w2] or s2z < 0.0:
+                            continue
+                        s2x, s2y = s1x + t2 * (l1x - s1x), s1y + t2 * (l1y - s1y)
+                        a2 = tx2 * s2x + ty2 * s2y - walls[6, w2]
+                        if a2 < 0.0 or a2 > walls[4, w2]:
+                            continue
+                        p1 = (s1x + WALL_OFFSET_M * nx1, s1y + WALL_OFFSET_M * ny1, s1z)
+                        p2 = (s2x + WALL_OFFSET_M * nx2, s2y + WALL_OFFSET_M * ny2, s2z)
+                        lo_end, hi_end = (lx, ly, lz), (hx, hy, hz)
+                        blocked = (
+                            _leg_blocked(
+                                lo_end,
+                                p2,
+                                verts,
+                                offsets,
+                                boxes,
+                                grid,
+                                start,
+                                items,
+                                tops,
+                                stamp,
+                                tag,
+                                found,
+                                cuts,
+                            )
+                            or _leg_blocked(
+                                p2,
+                                p1,
+                                verts,
+                                offsets,
+                                boxes,
+                                grid,
+                                start,
+                                items,
+                                tops,
+                                stamp,
+                                tag + 1,
+                                found,
+                                cuts,
+                            )
+                            or _leg_blocked(
+                                hi_end,
+                                p1,
+                                verts,
+                                offsets,
+                                boxes,
+                                grid,
+                                start,
+                                items,
+                                tops,
+                                stamp,
+                                tag + 2,
+                                found,
+                                cuts,
+                            )
+                        )
+                        tag += 3
+                        if blocked:
+                            continue
+                        if m == cap:
+                            cap *= 2
+                            pair = _grow(pair, cap)
+                            which1 = _grow(which1, cap)
+                            which2 = _grow(which2, cap)
+                            d_r = _grow(d_r, cap)
+                            sin1 = _grow(sin1, cap)
+                            sin2 = _grow(sin2, cap)
+                        vx, vy, vz = l2x - hx, l2y - hy, lz - hz
+                        dist = np.sqrt(vx * vx + vy * vy + vz * vz)
+                        c1 = (vx * nx1 + vy * ny1) / dist  # the incident direction on wall 1
+                        # after wall 1 the direction is mirrored: its component along n2
+                        rx, ry = vx / dist - 2.0 * c1 * nx1, vy / dist - 2.0 * c1 * ny1
+                        pair[m] = i
+                        which1[m] = np.int64(walls[8, w1])
+                        which2[m] = np.int64(walls[8, w2])
+                        d_r[m] = dist
+                        sin1[m] = abs(c1)
+                        sin2[m] = abs(rx * nx2 + ry * ny2)
+                        m += 1
+    return pair[:m], d_r[:m], sin1[:m], sin2[:m], which1[:m], which2[:m]

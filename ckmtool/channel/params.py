@@ -32,11 +32,16 @@ class ChannelOptions:
     """Add a ground-reflected ray (two-ray power sum)."""
     wall_reflections: bool = True
     """Add the first-order specular reflections off building walls (image method, power sum)."""
+    double_wall_reflections: bool = False
+    """Add the second-order specular reflections too, off two walls (a street canyon's; image
+    method, power sum; needs ``wall_reflections``)."""
     diffraction: str = "utd"
     """Buildings on a ray: epstein (sum of knife-edge losses), deygout (main edge + sub-paths) or utd
     (clear single-edge UTD rays round corners and roof edges, deygout where a link has none)."""
 
     def __post_init__(self):
+        if self.double_wall_reflections and not self.wall_reflections:
+            raise UserError("channel.double_wall_reflections needs channel.wall_reflections")
         if self.diffraction not in DIFFRACTION_METHODS:
             raise UserError(
                 f"channel.diffraction must be one of {DIFFRACTION_METHODS}, got {str(self.diffraction)[:40]!r}"
