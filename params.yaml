@@ -255,6 +255,8 @@ profiles:
     base:                                #   scenario beside the paper's; combine: --profile fast+city
       scenario:
         user_height_m: [1.5, 1.5]        # users at street level, outside buildings [m]
+      channel:
+        double_wall_reflections: true    # street canyons: the NLoS links' two-wall rays (docs/validation.md)
     train_ckm:
       model:
         field:
