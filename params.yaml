@@ -205,7 +205,7 @@ validate_world:                          # embedded world vs Sionna RT (needs `m
   options_double_wall_reflections: false
   options_diffraction: deygout          # the knife-edge world (docs/validation.md)
   max_depth: 3                           # Sionna path solver
-  samples_per_src: 1000000
+  samples_per_src: 10000000              # 1e6 missed paths on a real city (docs/validation.md); 1e7 and 3e7 agree
   weld_source: true                      # a source scene: each building's wall + roof meshes as one (roof edges diffract)
   keep_source_thickness: false           # a source scene: its materials as half-space layers, not its own 0.1 m slabs
 

@@ -7,7 +7,9 @@ by a random angle about its centre and shrunk to stay inside its box (so no two 
 street level (1.5 m), UAVs in [0, 1000]^2 x [250, 750] m, for two worlds: ``"knife"`` (the direct
 path with Deygout's knife edges, the ground ray, foliage, shadowing; ``--pairs`` pairs) and
 ``"project"`` (``base.channel``: with the wall rays and the single-edge UTD rays; ``--project-pairs``
-pairs, fewer, because the box kernel's ray searches examine every wall and edge of the city). Beside
+pairs, fewer, because the box kernel's ray searches examine every wall and edge of the city) and
+``"city"`` (``profiles.city``'s: the project world with the second-order wall rays; ``--project-pairs``
+pairs, polygon kernel only unless ``--city-boxes``). Beside
 each, the same cities unturned through the box kernel (``"kernel": "box"``), so that the two scale
 in one run; with ``--exhaustive`` also the polygon kernel with its exhaustive ray searches (every wall
 and edge, as before the pruning: ``"kernel": "polygon_exhaustive"``, project world only).
@@ -38,6 +40,7 @@ from ckmtool.scene import Scene, SceneParams
 WORLDS = {
     "knife": ChannelOptions(diffraction="deygout", wall_reflections=False, ground_reflection=True),
     "project": ChannelOptions(),
+    "city": ChannelOptions(double_wall_reflections=True),
 }
 
 
@@ -93,6 +96,8 @@ def main(argv=None) -> None:
         action="store_true",
         help="also the polygon kernel's exhaustive ray searches (project world)",
     )
+    ap.add_argument("--city-boxes", action="store_true", help="the city world on the unturned boxes too")
+    ap.add_argument("--worlds", nargs="+", default=list(WORLDS), choices=list(WORLDS))
     args = ap.parse_args(argv)
     cases = [(f"random_turned_{n}", *turned_city(n)) for n in args.buildings]
     if args.scene:
@@ -103,9 +108,11 @@ def main(argv=None) -> None:
         n = max(args.pairs, args.project_pairs)
         uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(250, 750, n)])
         gu = scene.sample_ground_users(n, rng, height_m=(1.5, 1.5))
-        for world, options in WORLDS.items():
+        for world in args.worlds:
+            options = WORLDS[world]
             m = args.pairs if world == "knife" else args.project_pairs
-            rows = [("polygon", scene)] + ([("box", boxes)] if boxes is not None else [])
+            with_boxes = boxes is not None and (world != "city" or args.city_boxes)
+            rows = [("polygon", scene)] + ([("box", boxes)] if with_boxes else [])
             if args.exhaustive and world == "project":
                 rows.append(("polygon_exhaustive", scene))
             if world == "project":

@@ -233,3 +233,26 @@ def test_the_default_world_is_the_pipelines_world(city):
     assert np.any(knife != expected)  # the two worlds differ on this city
     with pytest.raises(ValueError, match="unknown channel switch"):
         world_gain_db(scene, uav[:1], gu[:1], walls=True)
+
+
+def test_rx_upper_bound_with_double_wall_reflections_by_hand_and_holds(city):
+    """With the two-wall rays: every ordered pair of the walls that can face an end (2 per box) adds
+    at most free space at the nearest distance."""
+    scene, uav, gu = city
+    radio = Radio()
+    opts = ChannelOptions(shadowing=False, double_wall_reflections=True)
+    low, high = np.array([0.0, 0.0, 250.0]), np.array([1000.0, 1000.0, 750.0])
+    users = gu[:15]
+    world = World.from_config(scene, radio, opts)
+    bound = world.rx_upper_bound_dbm(users, radio.p_max_dbm, low, high)
+    d_min = np.maximum(np.linalg.norm(users - np.clip(users, low, high), axis=-1), 1.0)
+    walls = 2.0 * len(scene.buildings)
+    expected = (
+        radio.p_max_dbm
+        - free_space_path_loss_db(d_min, radio.frequency_hz)
+        + 10.0 * np.log10(2.0)
+        + 10.0 * np.log10(1.0 + (walls + walls**2) / 2.0)
+    )
+    np.testing.assert_allclose(bound, expected, rtol=0, atol=1e-12)
+    rx = radio.p_max_dbm + world.gain_db(np.repeat(uav[:200], 15, axis=0), np.tile(users, (200, 1)))
+    assert np.all(rx.reshape(200, 15) <= bound[None, :] + 1e-9)

@@ -227,6 +227,10 @@ class World:
             extra = (
                 2.0 * scene.n_buildings if scene.is_boxes else float(sum(len(p) for p in scene.footprints))
             )
+            if options.double_wall_reflections:
+                # a two-wall ray is no shorter than the direct one either, and each ordered pair of
+                # walls (each facing its end: the same count as above) has at most one
+                extra = extra + extra * extra
             bound = bound + 10.0 * np.log10(1.0 + extra / base) if extra else bound
         return bound
 
