@@ -43,11 +43,12 @@ the ground is the group named ground / floor / plane / terrain, and must be flat
 of its non-vertical faces projected to the ground plane (its roofs), its material the ITU type of
 its wall mesh (mapped to :data:`ckmtool.channel.materials.ITU_P2040`; an unknown one takes the
 world's wall material). Its roof faces are grouped into **levels** (``roof="levels"``, the
-default): from the top, each level holds the faces whose highest vertex lies within
-:data:`LEVEL_BAND_M` below the highest face left, and becomes a prism at that highest vertex over
-the faces' outline (less the levels above it) -- a tower on a lower block is two prisms, a pitched
-roof one prism at its ridge. A building whose level spans more than :data:`PRISM_TOLERANCE_M`
-(pitched roofs), that has no roof faces (then the convex hull of its vertices at its highest
+default): from the top, each level holds the parts of the roof faces at most
+:data:`LEVEL_BAND_M` below the highest point left (a sloped face that spans more is cut at that
+height, its lower part left to the levels below), and becomes a prism at that highest point over
+their outline (less the levels above it) -- a tower on a lower block is two prisms, a pitched roof
+a terrace of prisms, none more than :data:`LEVEL_BAND_M` above the roof it replaces. A building
+with a level that spans more than :data:`PRISM_TOLERANCE_M` (pitched roofs), that has no roof faces (then the convex hull of its vertices at its highest
 vertex), or several separate roof parts, is approximated and counted; a building without any
 face above the ground is dropped. ``roof="highest"`` makes every building one prism at its
 highest vertex. The XML must not declare a DOCTYPE or entities (no entity expansion).
@@ -276,11 +277,11 @@ def assemble(
         )
     buildings = []
     for poly, h, material in merged:
-        ring = _clean_ring(np.asarray(poly.exterior.coords)[:-1])
+        ring = np.asarray(poly.exterior.coords)[:-1] - [x0, y0]
+        ring = np.clip(ring, 0.0, [x1 - x0, y1 - y0])  # rounding of the shift stays inside
+        ring = _clean_ring(ring)  # checked in the scene's frame, after the shift's rounding
         if ring is None:
             continue
-        ring = ring - [x0, y0]
-        ring = np.clip(ring, 0.0, [x1 - x0, y1 - y0])  # rounding of the shift stays inside
         buildings.append({"footprint_m": ring, "height_m": h, "material": material})
     scene = Scene(
         buildings=buildings, size_m=(x1 - x0, y1 - y0, size_z_m), seed=seed, ground_material=ground_material
@@ -550,16 +551,35 @@ def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return xyz, tris
 
 
-def _levels(z: np.ndarray) -> np.ndarray:
-    """Level label per roof face from its highest vertex ``z``, by bands from the top: a level holds
-    the faces within :data:`LEVEL_BAND_M` below the highest face not yet in a level; 0 is the highest."""
-    label = np.full(len(z), -1, dtype=np.int64)
-    k = 0
-    while (label < 0).any():
-        free = label < 0
-        label[free & (z >= z[free].max() - LEVEL_BAND_M)] = k
-        k += 1
-    return label
+def _clip_z(poly: np.ndarray, cut: float, above: bool) -> np.ndarray:
+    """The part of the plane convex polygon ``poly [k, 3]`` at ``z >= cut`` (``above``) or at
+    ``z < cut``: Sutherland-Hodgman against the plane ``z = cut``, the crossings interpolated along
+    the edges; ``[m, 3]`` (m < 3: nothing there)."""
+    inside = poly[:, 2] >= cut if above else poly[:, 2] < cut
+    out = []
+    for i in range(len(poly)):
+        p, q = poly[i], poly[(i + 1) % len(poly)]
+        ip, iq = inside[i], inside[(i + 1) % len(poly)]
+        if ip:
+            out.append(p)
+        if ip != iq and p[2] != q[2]:
+            t = (cut - p[2]) / (q[2] - p[2])
+            out.append(p + t * (q - p))
+    return np.asarray(out, dtype=float).reshape(-1, 3)
+
+
+def _roof_levels(pieces: list[np.ndarray]) -> list[list[np.ndarray]]:
+    """The roof faces ``pieces`` (plane convex polygons ``[k, 3]``) cut into levels from the top:
+    a level holds the parts of the faces at most :data:`LEVEL_BAND_M` below the highest point left
+    (a face that spans more is cut at that height, its lower part left to the levels below); the
+    highest level first."""
+    levels = []
+    while pieces:
+        cut = max(float(p[:, 2].max()) for p in pieces) - LEVEL_BAND_M
+        upper = [q for q in (_clip_z(p, cut, True) for p in pieces) if len(q) >= 3]
+        pieces = [q for q in (_clip_z(p, cut, False) for p in pieces) if len(q) >= 3]
+        levels.append(upper)
+    return levels
 
 
 def _building_outline(meshes, ground_z: float, name: str, roof: str = "levels") -> list[Outline]:
@@ -567,7 +587,7 @@ def _building_outline(meshes, ground_z: float, name: str, roof: str = "levels") 
     ``roof="levels"``, one at the highest vertex with ``roof="highest"``."""
     import shapely
 
-    faces, zmin, zmax, wall_area, all_xyz = [], [], [], {}, []
+    faces, wall_area, all_xyz = [], {}, []
     for xyz, tris, itu in meshes:
         if not len(tris):
             continue
@@ -579,15 +599,11 @@ def _building_outline(meshes, ground_z: float, name: str, roof: str = "levels") 
         horizontal = ok & (np.abs(n[:, 2]) > 0.1 * norm)
         wall_area[itu] = wall_area.get(itu, 0.0) + float(0.5 * norm[ok & ~horizontal].sum())
         top3 = np.maximum(np.maximum(a[:, 2], b[:, 2]), c[:, 2])
-        low3 = np.minimum(np.minimum(a[:, 2], b[:, 2]), c[:, 2])
         # a closed mesh's floor faces lie on the ground: not roofs
         flat = horizontal & (top3 > ground_z + PRISM_TOLERANCE_M)
         for t in np.flatnonzero(flat):
-            tri = shapely.Polygon([a[t, :2], b[t, :2], c[t, :2]])
-            if tri.area > 1e-9:
-                faces.append(tri)
-                zmin.append(low3[t])
-                zmax.append(top3[t])
+            if abs(n[t, 2]) * 0.5 > 1e-9:  # its projection has an area
+                faces.append(np.stack([a[t], b[t], c[t]]))
     if not all_xyz:
         return []
     xyz = np.concatenate(all_xyz)
@@ -598,24 +614,22 @@ def _building_outline(meshes, ground_z: float, name: str, roof: str = "levels") 
     if not faces:  # walls only: their convex hull at the highest vertex
         shape = shapely.MultiPoint(xyz[:, :2]).convex_hull
         return [Outline(shape, top, material, True, name)] if shape.area > 0 else []
-    zmin, zmax = np.asarray(zmin), np.asarray(zmax)
-    faces = np.array(faces, dtype=object)
-    label = _levels(zmax) if roof != "highest" else np.zeros(len(faces), dtype=np.int64)
+    levels = [faces] if roof == "highest" else _roof_levels(faces)
     outlines, above = [], None
-    for k in range(label.max() + 1):
-        mine = label == k
-        shape = shapely.union_all(faces[mine]).buffer(0)
+    for level in levels:
+        parts2d = [shapely.Polygon(q[:, :2]) for q in level]
+        shape = shapely.union_all([q for q in parts2d if q.area > 1e-9]).buffer(0)
         if above is not None:
             shape = shape.difference(above)
         above = shape if above is None else shapely.union(above, shape)
         if shape.is_empty or shape.area < MIN_AREA_M2:
             continue
-        height = top if roof == "highest" else float(zmax[mine].max()) - ground_z
+        z_hi = max(float(q[:, 2].max()) for q in level)
+        z_lo = min(float(q[:, 2].min()) for q in level)
+        height = top if roof == "highest" else z_hi - ground_z
         parts = _parts(shape)
         approximated = (
-            zmax[mine].max() - zmin[mine].min() > PRISM_TOLERANCE_M
-            or len(parts) != 1
-            or any(len(p.interiors) for p in parts)
+            z_hi - z_lo > PRISM_TOLERANCE_M or len(parts) != 1 or any(len(p.interiors) for p in parts)
         )
         outlines.append(Outline(shape, height, material, bool(approximated), name))
     return outlines

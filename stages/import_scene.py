@@ -43,8 +43,9 @@ def command(
     roof: Annotated[
         str,
         typer.Option(
-            help="Sionna meshes' roofs: levels (one prism per roof level, at its highest point) or "
-            "highest (one prism per building, at its highest point)."
+            help="Sionna meshes' roofs: levels (the roof faces cut into levels of 3 m from the top, "
+            "one prism per level at its highest point) or highest (one prism per building, at its "
+            "highest point)."
         ),
     ] = "levels",
 ) -> None:

@@ -132,6 +132,29 @@ def test_sionna_pitched_roof_is_one_level_at_its_ridge():
     assert (o.shape.area, o.height_m, o.approximated) == (pytest.approx(100.0), 12.5, True)
 
 
+def test_sionna_steep_roof_is_cut_into_levels_of_one_band():
+    """A gable roof from eaves at 10 m (x = 0 and 20) to a ridge at 16 m (x = 10), over y in [0, 10]:
+    the faces span 6 m, two level bands (3 m). The top level is the strip where the roof is at least
+    13 m high (x in [5, 15]) at 16 m, the next the two strips below it at 13 m; no prism stands more
+    than one band above the roof under it (the ridge's prism over the whole footprint did)."""
+    from ckmtool.scene_import import LEVEL_BAND_M, _building_outline
+
+    assert LEVEL_BAND_M == 3.0
+    xyz = np.array(
+        [[0, 0, 10], [10, 0, 16], [10, 10, 16], [0, 10, 10], [20, 0, 10], [20, 10, 10]], dtype=float
+    )
+    tris = np.array([[0, 1, 2], [0, 2, 3], [1, 4, 5], [1, 5, 2]])
+    levels = _building_outline([(xyz, tris, "brick")], 0.0, "g", roof="levels")
+    got = sorted(
+        (round(o.height_m, 9), o.shape.bounds, round(o.shape.area, 9), o.approximated) for o in levels
+    )
+    assert got[1] == (16.0, (5.0, 0.0, 15.0, 10.0), 100.0, True)
+    assert got[0][0] == 13.0 and got[0][2] == 100.0 and got[0][3]  # the two 5 m strips, one outline
+    assert shapely.union(levels[0].shape, levels[1].shape).area == pytest.approx(200.0)
+    (one,) = _building_outline([(xyz, tris, "brick")], 0.0, "g", roof="highest")
+    assert (one.shape.area, one.height_m) == (pytest.approx(200.0), 16.0)
+
+
 def test_geojson_crop_clips_and_drops():
     scene, report = import_scene(str(GEOJSON), crs="metres", crop=(0, 0, 160, 160))
     # inside: A, B; cut: C (to [150, 160] x [10, 30], its part G is left with no area), E (to
