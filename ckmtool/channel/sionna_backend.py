@@ -279,8 +279,8 @@ def prism_mesh(footprint, top: float) -> tuple[np.ndarray, np.ndarray]:
     return vertices, np.vstack([walls, roof, floor]).astype(np.int64)
 
 
-def _prism_object(mi, dr, name: str, footprint, top: float):
-    vertices, faces = prism_mesh(footprint, top)
+def _triangle_mesh(mi, dr, name: str, vertices, faces):
+    """A Mitsuba mesh ``name`` of ``vertices [v, 3]`` and triangles ``faces [f, 3]``."""
     mesh = mi.Mesh(
         name,
         vertex_count=len(vertices),
@@ -293,6 +293,10 @@ def _prism_object(mi, dr, name: str, footprint, top: float):
     params["faces"] = dr.ravel(mi.Vector3u(*(faces[:, i].tolist() for i in range(3))))
     params.update()
     return mesh
+
+
+def _prism_object(mi, dr, name: str, footprint, top: float):
+    return _triangle_mesh(mi, dr, name, *prism_mesh(footprint, top))
 
 
 def build_scene(scene: Scene, frequency_hz: float, ground_itu_type: str, settings: SionnaSettings):
@@ -383,17 +387,7 @@ def _weld_buildings(mi, dr, rt, sc, ground_key: str | None) -> None:
         starts = np.cumsum([0] + [len(v) for v, _ in parts])
         v = np.vstack([v for v, _ in parts])
         f = np.vstack([f + s for (_, f), s in zip(parts, starts[:-1], strict=True)])
-        mesh = mi.Mesh(
-            f"weld-{key}",
-            vertex_count=len(v),
-            face_count=len(f),
-            has_vertex_normals=False,
-            has_vertex_texcoords=False,
-        )
-        params = mi.traverse(mesh)
-        params["vertex_positions"] = dr.ravel(mi.Point3f(*(v[:, i].tolist() for i in range(3))))
-        params["faces"] = dr.ravel(mi.Vector3u(*(f[:, i].tolist() for i in range(3))))
-        params.update()
+        mesh = _triangle_mesh(mi, dr, f"weld-{key}", v, f)
         walls = max(objs, key=lambda o: _wall_share(mi, o.mi_mesh))
         add.append(
             rt.SceneObject(
