@@ -188,11 +188,10 @@ def summary(table: pd.DataFrame) -> pd.DataFrame:
             rows.append(
                 {"world": world, "city": int(city), "class": f"NLoS order {label}", **_stats(found[sel])}
             )
-        if "edge_ray" in nlos:  # tables written before the column have no such rows
-            for label, sel in (("rays", nlos.edge_ray), ("knife", ~nlos.edge_ray)):
-                rows.append(
-                    {"world": world, "city": int(city), "class": f"NLoS edge {label}", **_stats(nlos[sel])}
-                )
+        for label, sel in (("rays", nlos.edge_ray), ("knife", ~nlos.edge_ray)):
+            rows.append(
+                {"world": world, "city": int(city), "class": f"NLoS edge {label}", **_stats(nlos[sel])}
+            )
     return pd.DataFrame(rows)
 
 

@@ -40,7 +40,15 @@ _EXHAUSTIVE = False  # polygon ray searches: examine every wall and edge (the te
 class _Model:
     """Everything one call needs besides the pairs: sorted and mirrored boxes, wavelength, table."""
 
-    def __init__(self, scene: Scene, frequency_hz: float, params: ChannelParams, shadowing: bool):
+    def __init__(
+        self,
+        scene: Scene,
+        frequency_hz: float,
+        params: ChannelParams,
+        shadowing: bool,
+        as_polygons: bool = False,
+    ):
+        """``as_polygons``: a box scene's tables as for footprint polygons (its boxes as prisms)."""
         self.lam = wavelength_m(frequency_hz)
         self.params = params
         self.wall_eta = complex_permittivity(params.wall_material, frequency_hz)  # diffraction="utd"
@@ -48,7 +56,7 @@ class _Model:
         self._grid = None
         self._horizons = None
         self.polygons = None
-        if not scene.is_boxes:
+        if as_polygons or not scene.is_boxes:
             self._init_polygons(scene, frequency_hz)
             return
         boxes = scene.boxes("the world model")
@@ -312,8 +320,7 @@ def evaluate(
         )
     if diffraction == "utd" and n and scene.n_buildings:
         # the clear single-edge UTD rays replace the knife edges where a pair has one
-        rows = np.flatnonzero(~out["los"])
-        power = np.minimum(_utd_edge_power(model, uav, gu, rows), 1.0)  # NLoS: at most free space
+        rows, power = _nlos_edge_power(model, uav, gu, out["los"])
         has = power > 0
         rows, new_db = rows[has], -10.0 * np.log10(power[has])
         out["gain_db"][rows] -= new_db - out["diffraction_db"][rows]
@@ -349,9 +356,15 @@ def single_edge_power(scene: Scene, uav, gu, *, frequency_hz: float, params: Cha
         _evaluate(
             model, uav, gu, out, vegetation=False, shadowing=False, frequency_hz=frequency_hz, deygout=False
         )
-        rows = np.flatnonzero(~out["los"])
-        power[rows] = np.minimum(_utd_edge_power(model, uav, gu, rows), 1.0)
+        rows, power[rows] = _nlos_edge_power(model, uav, gu, out["los"])
     return power
+
+
+def _nlos_edge_power(model: _Model, uav, gu, los) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows, power)``: the NLoS pairs and their clear single-edge rays' power (:func:`_utd_edge_power`),
+    at most free space."""
+    rows = np.flatnonzero(~los)
+    return rows, np.minimum(_utd_edge_power(model, uav, gu, rows), 1.0)
 
 
 def _map_slices(fn, n: int, params: ChannelParams, min_rows: int) -> list:
@@ -438,11 +451,7 @@ def _polygon_twin(model: _Model, scene: Scene, frequency_hz: float) -> _Model:
         return model
     twin = getattr(model, "_twin", None)
     if twin is None:
-        twin = object.__new__(_Model)
-        twin.lam, twin.params, twin.wall_eta = model.lam, model.params, model.wall_eta
-        twin.table, twin._grid, twin._horizons, twin.polygons = None, None, None, None
-        twin._init_polygons(scene, frequency_hz)
-        model._twin = twin
+        twin = model._twin = _Model(scene, frequency_hz, model.params, False, as_polygons=True)
     return twin
 
 

@@ -653,37 +653,25 @@ def wall_rays(
 
 
 @njit(cache=True, nogil=True, inline="always")
-def double_reach_m(lz, hz, top, d_h):
-    """How far from a path's lower end both specular points of a second-order wall reflection can
-    lie when the first wall (the higher end's) is at most ``top`` high: ``rho d / (1 - 2 rho)``,
-    ``rho = (top - z_l) / (z_h - z_l)``, ``d`` the ends' horizontal distance; inf for ``rho >= 1/2``.
+def double_reach_m(lz, hz, top, length):
+    """How far from a path's lower end a bounce point at most ``top`` high can lie when the rest of
+    the path is at most ``length`` long horizontally: ``rho length / (1 - 2 rho)``, ``rho = (top -
+    z_l) / (z_h - z_l)``; inf for ``rho >= 1/2``.
 
-    With ``a, b, c`` the horizontal legs higher end -> ``s_1`` -> ``s_2`` -> lower end, ``s_1`` lies
-    at the height ``z_l + (z_h - z_l) (b + c) / (a + b + c)`` (the unfolded path is straight), at
-    most ``top`` iff ``b + c <= k a``, ``k = rho / (1 - rho)``; with ``a <= d + b + c`` that gives
-    ``b + c <= k d / (1 - k)``, and both points lie within ``b + c`` of the lower end."""
+    A second-order wall reflection has the horizontal legs ``a, b, c`` (higher end -> ``s_1`` ->
+    ``s_2`` -> lower end), and the unfolded path is straight, so ``s_1`` lies at the height
+    ``z_l + (z_h - z_l) (b + c) / (a + b + c)``: at most ``top`` iff ``b + c <= k a``, ``k = rho /
+    (1 - rho)``; with ``a <= d + b + c`` (``d`` the ends' horizontal distance) that gives ``b + c <=
+    k d / (1 - k) = rho d / (1 - 2 rho)``, and both points lie within ``b + c`` of the lower end
+    (``length = d``). ``s_2`` at most ``top_2`` high: ``c <= k_2 (a + b)`` with ``a + b <= d + 2 b +
+    c`` and ``b <= r_1``, the same bound with ``length = d + 2 r_1``."""
     dz = hz - lz
     if not dz > 1e-6:
         return np.inf
     rho = max((top - lz) / dz, 0.0)
     if rho >= 0.5 - 1e-9:
         return np.inf
-    return rho * d_h / (1.0 - 2.0 * rho)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _own_reach_m(lz, hz, top, length):
-    """How far from the lower end a point of a path's profile at most ``top`` high can lie, the rest
-    of the path being at most ``length`` long horizontally: ``k length / (1 - k)``, ``k = rho / (1 -
-    rho)`` (:func:`double_reach_m`); inf for ``rho >= 1/2``."""
-    dz = hz - lz
-    if not dz > 1e-6:
-        return np.inf
-    rho = max((top - lz) / dz, 0.0)
-    if rho >= 0.5 - 1e-9:
-        return np.inf
-    k = rho / (1.0 - rho)
-    return k * length / (1.0 - k)
+    return rho * length / (1.0 - 2.0 * rho)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -747,7 +735,6 @@ def double_wall_rays(
     near2 = np.empty(found.shape[0], np.int64)
     near_stamp = np.full(found.shape[0], -1, np.int64)
     near2_stamp = np.full(found.shape[0], -1, np.int64)
-    gap2 = np.empty(found.shape[0])
     f_start = np.empty(found.shape[0] + 1, np.int64)
     nw = walls.shape[1]
     f_w = np.empty(max(nw, 1), np.int64)
@@ -778,9 +765,7 @@ def double_wall_rays(
             )
             if n_near > m0:
                 r_max = max(r_max, r)
-        # wall 2's: within r_max, and within k2 (d + 2 r_max) / (1 - k2) of its own roof (s_2 lies
-        # at the height z_l + (z_h - z_l) c / (a + b + c), at most top_2 iff c <= k2 (a + b), with
-        # a <= d + b + c and b <= r_max)
+        # wall 2's: within r_max, and within the reach of its own roof (double_reach_m, length d + 2 r_max)
         n_near2 = 0
         for t in range(tiers.shape[0] - 1):
             lo, hi = tiers[t], tiers[t + 1]
@@ -788,7 +773,7 @@ def double_wall_rays(
                 continue
             if tops[lo] < lz or n_near == 0:
                 break
-            r = min(r_max, _own_reach_m(lz, hz, np.float64(tops[lo]), d_h + 2.0 * r_max))
+            r = min(r_max, double_reach_m(lz, hz, np.float64(tops[lo]), d_h + 2.0 * r_max))
             n_near2 = _tier_disk(
                 t, lo, hi, lx, ly, lz, r, tops, t_numbers, t_start, t_items, near2_stamp, i, near2, n_near2
             )
@@ -796,10 +781,6 @@ def double_wall_rays(
         n_f = 0
         for b2 in range(n_near2):
             j2 = near2[b2]
-            bx = boxes[j2]
-            px = max(bx[0] - lx, 0.0, lx - bx[2])
-            py = max(bx[1] - ly, 0.0, ly - bx[3])
-            gap2[b2] = px * px + py * py
             f_start[b2] = n_f
             for w2 in range(wall_start[j2], wall_start[j2 + 1]):
                 nx2, ny2 = walls[3, w2], -walls[2, w2]
@@ -813,11 +794,8 @@ def double_wall_rays(
         f_start[n_near2] = n_f
         for b1 in range(n_near):
             j1 = near[b1]
-            bx = boxes[j1]
-            px = max(bx[0] - lx, 0.0, lx - bx[2])
-            py = max(bx[1] - ly, 0.0, ly - bx[3])
             r1 = np.inf if exhaustive else double_reach_m(lz, hz, np.float64(tops[j1]), d_h)  # its own roof
-            if px * px + py * py > (r1 * (1.0 + 1e-7) + 1e-6) ** 2:
+            if box_outside_disk(boxes[j1], lx, ly, r1):
                 continue  # s_1 would be above its roof
             for w1 in range(wall_start[j1], wall_start[j1 + 1]):
                 top1 = walls[7, w1]
@@ -827,8 +805,8 @@ def double_wall_rays(
                 if not dh1 > 0.0:
                     continue  # the higher end behind wall 1
                 for b2 in range(n_near2):
-                    r2 = min(r1, _own_reach_m(lz, hz, np.float64(tops[near2[b2]]), d_h + 2.0 * r1))
-                    if gap2[b2] > (r2 * (1.0 + 1e-7) + 1e-6) ** 2:
+                    r2 = min(r1, double_reach_m(lz, hz, np.float64(tops[near2[b2]]), d_h + 2.0 * r1))
+                    if box_outside_disk(boxes[near2[b2]], lx, ly, r2):
                         continue  # s_2 would be above wall 2's roof, or out of wall 1's reach
                     for f in range(f_start[b2], f_start[b2 + 1]):
                         w2 = f_w[f]

@@ -353,6 +353,12 @@ def mesh_group(stem: str) -> str:
     return stem.rsplit("-", 1)[0] if "-" in stem else stem
 
 
+def _is_ground(name: str) -> bool:
+    """Whether a Sionna scene object (``mesh-<stem>``) is the ground (:data:`GROUND_NAMES`)."""
+    stem = name.removeprefix("mesh-")
+    return mesh_group(stem).lower() in GROUND_NAMES or stem.lower() in GROUND_NAMES
+
+
 def _mesh_arrays(mi, mesh) -> tuple[np.ndarray, np.ndarray]:
     params = mi.traverse(mesh)
     v = np.asarray(params["vertex_positions"], dtype=np.float32).reshape(-1, 3)
@@ -411,11 +417,8 @@ def _source_scene(source: SionnaSource, frequency_hz: float, ground_itu_type: st
     mi, dr, rt = _modules()
     sc = rt.load_scene(str(sionna_scene_path(source.scene)), merge_shapes=False)
     sc.frequency = float(frequency_hz)
-    ground_key = None
-    for name in sc.objects:
-        stem = name.removeprefix("mesh-")
-        if mesh_group(stem).lower() in GROUND_NAMES or stem.lower() in GROUND_NAMES:
-            ground_key = mesh_group(stem)
+    grounds = [name for name in sc.objects if _is_ground(name)]
+    ground_key = mesh_group(grounds[-1].removeprefix("mesh-")) if grounds else None
     if settings.weld_buildings:
         _weld_buildings(mi, dr, rt, sc, ground_key)
     if not settings.keep_source_thickness:
@@ -424,8 +427,7 @@ def _source_scene(source: SionnaSource, frequency_hz: float, ground_itu_type: st
                 material.thickness = settings.thickness_m
     ground_id = None
     for name, obj in sc.objects.items():
-        stem = name.removeprefix("mesh-")
-        if mesh_group(stem).lower() in GROUND_NAMES or stem.lower() in GROUND_NAMES:
+        if _is_ground(name):
             ground_id = obj.object_id
     if ground_id is None:
         x0, y0, z0 = source.offset_m
