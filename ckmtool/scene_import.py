@@ -95,6 +95,8 @@ LEVEL_BAND_M = 3.0
 """Height band of one roof level (about a storey): a Sionna building's roof faces are grouped into
 levels from the top, each a prism at its highest point, so no prism stands more than this above
 the roof it replaces. [m]"""
+MIN_BAND_M, MAX_BAND_M = 0.25, 50.0
+"""Range of the roof band an import accepts (below 0.25 m a pitched roof becomes hundreds of prisms). [m]"""
 HOLE_MIN_M2 = 10.0
 """Holes in a footprint smaller than this are filled (mesh seams, light wells); larger ones
 (courtyards) are kept by cutting the footprint into simple pieces. [m^2]"""
@@ -568,21 +570,23 @@ def _clip_z(poly: np.ndarray, cut: float, above: bool) -> np.ndarray:
     return np.asarray(out, dtype=float).reshape(-1, 3)
 
 
-def _roof_levels(pieces: list[np.ndarray]) -> list[list[np.ndarray]]:
+def _roof_levels(pieces: list[np.ndarray], band_m: float = LEVEL_BAND_M) -> list[list[np.ndarray]]:
     """The roof faces ``pieces`` (plane convex polygons ``[k, 3]``) cut into levels from the top:
-    a level holds the parts of the faces at most :data:`LEVEL_BAND_M` below the highest point left
-    (a face that spans more is cut at that height, its lower part left to the levels below); the
-    highest level first."""
+    a level holds the parts of the faces at most ``band_m`` below the highest point left (a face
+    that spans more is cut at that height, its lower part left to the levels below); the highest
+    level first."""
     levels = []
     while pieces:
-        cut = max(float(p[:, 2].max()) for p in pieces) - LEVEL_BAND_M
+        cut = max(float(p[:, 2].max()) for p in pieces) - band_m
         upper = [q for q in (_clip_z(p, cut, True) for p in pieces) if len(q) >= 3]
         pieces = [q for q in (_clip_z(p, cut, False) for p in pieces) if len(q) >= 3]
         levels.append(upper)
     return levels
 
 
-def _building_outline(meshes, ground_z: float, name: str, roof: str = "levels") -> list[Outline]:
+def _building_outline(
+    meshes, ground_z: float, name: str, roof: str = "levels", band_m: float = LEVEL_BAND_M
+) -> list[Outline]:
     """The outlines of one building's meshes (module docstring): one per roof level with
     ``roof="levels"``, one at the highest vertex with ``roof="highest"``."""
     import shapely
@@ -614,7 +618,7 @@ def _building_outline(meshes, ground_z: float, name: str, roof: str = "levels") 
     if not faces:  # walls only: their convex hull at the highest vertex
         shape = shapely.MultiPoint(xyz[:, :2]).convex_hull
         return [Outline(shape, top, material, True, name)] if shape.area > 0 else []
-    levels = [faces] if roof == "highest" else _roof_levels(faces)
+    levels = [faces] if roof == "highest" else _roof_levels(faces, band_m)
     outlines, above = [], None
     for level in levels:
         parts2d = [shapely.Polygon(q[:, :2]) for q in level]
@@ -636,7 +640,7 @@ def _building_outline(meshes, ground_z: float, name: str, roof: str = "levels") 
 
 
 def sionna_outlines(
-    source: str, *, roof: str = "levels", progress=None
+    source: str, *, roof: str = "levels", band_m: float = LEVEL_BAND_M, progress=None
 ) -> tuple[list[Outline], int, float, str]:
     """Outlines of a Sionna RT scene (module docstring): ``(outlines, unknown_material, ground_z,
     ground_material)``, ``ground_z`` the ground's height in the source's frame (0 without a ground
@@ -647,6 +651,8 @@ def sionna_outlines(
 
     if roof not in ROOF_RULES:
         raise UserError(f"roof must be one of {', '.join(ROOF_RULES)}, got {roof!r}")
+    if not (np.isfinite(band_m) and MIN_BAND_M <= band_m <= MAX_BAND_M):
+        raise UserError(f"the roof band must be between {MIN_BAND_M:g} and {MAX_BAND_M:g} m, got {band_m}")
     path = sionna_scene_path(source)
     groups: dict[str, list] = {}
     for key, ply, itu in _meshes(path):
@@ -669,7 +675,7 @@ def sionna_outlines(
         meshes = [(*_read_ply(p), itu) for p, itu in items]
         if progress is not None:
             progress(1)
-        parts = _building_outline(meshes, ground_z, key, roof)
+        parts = _building_outline(meshes, ground_z, key, roof, band_m)
         if not parts:  # nothing above the ground: read, and dropped
             outlines.append(Outline(shapely.Polygon(), 0.0, "", False, key))
             continue
@@ -691,12 +697,15 @@ def import_scene(
     storey_m: float = STOREY_M,
     default_height_m: float | None = None,
     roof: str = "levels",
+    band_m: float = LEVEL_BAND_M,
     progress=None,
 ) -> tuple[Scene, ImportReport]:
     """A scene from a GeoJSON file (``.geojson`` / ``.json``) or a Sionna RT scene (``sionna:<name>``
     or an ``.xml`` path), by the rules of the module docstring."""
     if source.startswith("sionna:") or source.endswith(".xml"):
-        outlines, unknown, ground_z, ground_material = sionna_outlines(source, roof=roof, progress=progress)
+        outlines, unknown, ground_z, ground_material = sionna_outlines(
+            source, roof=roof, band_m=band_m, progress=progress
+        )
         from ckmtool.channel.materials import ITU_P2040
 
         scene, report = assemble(

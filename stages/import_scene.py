@@ -43,11 +43,19 @@ def command(
     roof: Annotated[
         str,
         typer.Option(
-            help="Sionna meshes' roofs: levels (the roof faces cut into levels of 3 m from the top, "
-            "one prism per level at its highest point) or highest (one prism per building, at its "
-            "highest point)."
+            help="Sionna meshes' roofs: levels (the roof faces cut into levels of --roof-band from "
+            "the top, one prism per level at its highest point) or highest (one prism per building, "
+            "at its highest point)."
         ),
     ] = "levels",
+    roof_band: Annotated[
+        float | None,
+        typer.Option(
+            "--roof-band",
+            help="Height band of one roof level with --roof levels: no prism stands more than this "
+            "above the sloped roof it replaces (default: ckmtool.scene_import.LEVEL_BAND_M). [m]",
+        ),
+    ] = None,
 ) -> None:
     """Import a real city (GeoJSON footprints or a Sionna RT scene) as a scene file for gen-data --scene."""
     from ckmtool.pipeline import import_scene
@@ -64,6 +72,7 @@ def command(
         storey_m=storey,
         default_height_m=default_height,
         roof=roof,
+        **({} if roof_band is None else {"band_m": roof_band}),
     )
     typer.echo(report.summary())
     for note in report.notes:

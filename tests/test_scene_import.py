@@ -155,6 +155,29 @@ def test_sionna_steep_roof_is_cut_into_levels_of_one_band():
     assert (one.shape.area, one.height_m) == (pytest.approx(200.0), 16.0)
 
 
+def test_sionna_roof_band_sets_the_levels_height():
+    """The same 10-16 m gable with a 1 m band: six levels at 16, 15, ..., 11 m, the strip of each
+    where the roof is at least 1 m below its top (x within 10/6 m per level of the ridge), none more
+    than 1 m above the roof under it; a band out of range is refused."""
+    from ckmtool.scene_import import MAX_BAND_M, MIN_BAND_M, _building_outline, sionna_outlines
+
+    xyz = np.array(
+        [[0, 0, 10], [10, 0, 16], [10, 10, 16], [0, 10, 10], [20, 0, 10], [20, 10, 10]], dtype=float
+    )
+    tris = np.array([[0, 1, 2], [0, 2, 3], [1, 4, 5], [1, 5, 2]])
+    levels = _building_outline([(xyz, tris, "brick")], 0.0, "g", roof="levels", band_m=1.0)
+    assert sorted(round(o.height_m, 9) for o in levels) == [11.0, 12.0, 13.0, 14.0, 15.0, 16.0]
+    for o in levels:
+        # the roof is z = 16 - 0.6 |x - 10|: over this level's outline it lies within 1 m below its top
+        x0, _, x1, _ = o.shape.bounds
+        lowest = 16.0 - 0.6 * max(abs(x0 - 10.0), abs(x1 - 10.0))
+        assert o.height_m - lowest == pytest.approx(1.0)
+    assert shapely.union_all([o.shape for o in levels]).area == pytest.approx(200.0)
+    for bad in (MIN_BAND_M / 2, MAX_BAND_M * 2, float("nan")):
+        with pytest.raises(UserError, match="roof band"):
+            sionna_outlines("sionna:munich", band_m=bad)
+
+
 def test_geojson_crop_clips_and_drops():
     scene, report = import_scene(str(GEOJSON), crs="metres", crop=(0, 0, 160, 160))
     # inside: A, B; cut: C (to [150, 160] x [10, 30], its part G is left with no area), E (to
