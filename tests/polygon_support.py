@@ -40,3 +40,31 @@ def turned_city(n: int, seed: int = 0) -> Scene:
     scale = math.sqrt(60.0 / n)
     params = SceneParams(n_buildings=n, building_side_m=(20.0 * scale, 60.0 * scale), keep_clear_m=50.0)
     return Scene.random(params, np.random.default_rng(seed)).turned(np.random.default_rng(seed + 1))
+
+
+def block_city(seed: int = 0, blocks: int = 11) -> Scene:
+    """A dense city of adjoining buildings on 800 m x 800 m: ``blocks`` x ``blocks`` city blocks of
+    36 m between 14-m streets, each block two buildings side by side (heights 8-45 m), the whole
+    grid turned by 20 degrees about the centre (polygons). A street-level user's horizon hides
+    most of it, as in an imported city centre."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    th = np.radians(20.0)
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    pitch, side, size = 50.0, 36.0, 800.0
+    x00 = 0.5 * (size - blocks * pitch + (pitch - side))
+    recs = []
+    for i in range(blocks):
+        for j in range(blocks):
+            x0, y0 = x00 + i * pitch, x00 + j * pitch
+            cut = x0 + rng.uniform(12.0, 24.0)
+            for a, b in ((x0, cut), (cut, x0 + side)):
+                ring = np.array([[a, y0], [b, y0], [b, y0 + side], [a, y0 + side]])
+                recs.append(
+                    {
+                        "footprint_m": ((ring - size / 2) @ rot.T + size / 2).tolist(),
+                        "height_m": rng.uniform(8, 45),
+                    }
+                )
+    return Scene(buildings=recs, size_m=(size, size, 500.0), seed=seed)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from polygon_support import turned_city
+from polygon_support import block_city, turned_city
 
 from ckmtool.channel import World, _kernel
 from ckmtool.channel.params import ChannelOptions
@@ -24,6 +24,8 @@ def _scene(name):
         return import_scene(str(DATA / "footprints.geojson"), crs="metres")[0]
     if name == "canyon":
         return import_scene(str(DATA / "sionna_simple_street_canyon" / "simple_street_canyon.xml"))[0]
+    if name == "blocks":
+        return block_city()
     return turned_city(int(name), seed=int(name) % 7)
 
 
@@ -62,10 +64,11 @@ def test_wall_rays_of_the_pruned_search_are_those_of_every_wall(monkeypatch, nam
     np.testing.assert_array_equal(pruned.gain_db, full.gain_db)
 
 
-@pytest.mark.parametrize("name", ["60", "400", "geojson", "canyon"])
+@pytest.mark.parametrize("name", ["60", "400", "geojson", "canyon", "blocks"])
 def test_double_wall_rays_of_the_pruned_search_are_those_of_every_pair_of_walls(monkeypatch, name):
     """Bit for bit: the reach of both specular points (``double_reach_m``, each wall's own roof)
-    leaves out only pairs of walls whose rays have a point above a roof."""
+    leaves out only pairs of walls whose rays have a point above a roof, and the lower end's horizon
+    only second walls it hides (engaged on the dense block city: it keeps a few of its buildings)."""
     scene = _scene(name)
     uav, gu = _pairs(scene, 3000 if name in ("geojson", "canyon") else 600, seed=1)
     world = World(scene, F_HZ, options=WALLS).with_options(double_wall_reflections=True)
@@ -74,6 +77,10 @@ def test_double_wall_rays_of_the_pruned_search_are_those_of_every_pair_of_walls(
     has = (full.reflection_db != single.reflection_db).sum()  # NLoS pairs with such a ray
     assert has >= (3 if name == "geojson" else 10), has
     np.testing.assert_array_equal(pruned.reflection_db, full.reflection_db)
+    if name == "blocks":
+        n_kept = _kernel._model_for(scene, F_HZ, world.params, False).horizons().arrays[2]
+        kept = n_kept[n_kept >= 0]
+        assert len(kept) > 50 and np.median(kept) < scene.n_buildings / 4, kept
 
 
 def _edge_powers(scene, uav, gu, rows, exhaustive, rtol):

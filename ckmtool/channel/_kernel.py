@@ -472,23 +472,42 @@ def _double_wall_power(model: _Model, scene: Scene, uav, gu, frequency_hz: float
     uav = np.ascontiguousarray(uav, dtype=float)
     gu = np.ascontiguousarray(gu, dtype=float)
     out = np.zeros(len(uav))
+    if not len(uav):
+        return out
+    # searched in the order of the lower ends, whose horizons (the single-edge search's, kept
+    # across calls) leave out the second walls they hide
+    low = np.where((gu[:, 2] <= uav[:, 2])[:, None], gu, uav)
+    order = np.lexsort((low[:, 2], low[:, 1], low[:, 0]))
+    horizons = poly.horizons()
+    no_horizon = _EXHAUSTIVE or len(poly.polygons) < UTD_PRUNE_MIN_BUILDINGS
+    found = []
 
-    def search(sl):
-        pair, d_r, sin1, sin2, w1, w2 = _polygon_direct.double_wall_rays(
-            uav[sl],
-            gu[sl],
-            poly.walls,
-            poly.wall_start,
-            poly.verts64,
-            poly.offsets,
-            poly.polygons,
-            *poly.polygon_index,
-            *poly.height_tiers,
-            _EXHAUSTIVE,
-        )
-        return pair + sl.start, d_r, sin1, sin2, w1, w2
+    def workers_map(fn, n):
+        _map_slices(fn, n, model.params, 64)
 
-    found = _map_slices(search, len(uav), model.params, 8192)
+    with horizons.lock:
+        for chunk, hidx in horizons.chunks(low[order], no_horizon, workers_map):
+            rows = order[chunk]
+
+            def search(sl, rows=rows, hidx=hidx):
+                pair, d_r, sin1, sin2, w1, w2 = _polygon_direct.double_wall_rays(
+                    uav[rows[sl]],
+                    gu[rows[sl]],
+                    poly.walls,
+                    poly.wall_start,
+                    poly.verts64,
+                    poly.offsets,
+                    poly.polygons,
+                    *poly.polygon_index,
+                    *poly.height_tiers,
+                    _EXHAUSTIVE,
+                    hidx[sl] if not no_horizon else np.zeros(sl.stop - sl.start, np.int64),
+                    horizons.arrays[1],
+                    horizons.arrays[2] if not no_horizon else np.full(1, -1, np.int64),
+                )
+                return rows[sl][pair], d_r, sin1, sin2, w1, w2
+
+            found += _map_slices(search, len(rows), model.params, 8192)
     pair, d_r, sin1, sin2, w1, w2 = (np.concatenate(x) for x in zip(*found, strict=True))
     if not len(pair):
         return out

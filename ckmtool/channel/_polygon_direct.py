@@ -708,6 +708,9 @@ def double_wall_rays(
     t_start,
     t_items,
     exhaustive,
+    hidx,
+    kept_all,
+    n_kept,
 ):
     """Every (pair, wall, wall) of the prisms with a clear second-order specular reflection: higher
     end -> wall 1 -> wall 2 -> lower end (image method: the lower end mirrored in wall 2, that image
@@ -718,7 +721,11 @@ def double_wall_rays(
 
     The walls examined are those of the buildings at least as tall as the lower end whose bounding
     box lies within :func:`double_reach_m` of the lower end (by height tier for the first wall, that
-    tier's reach for the second): every ray outside has a specular point above its roof. Returns
+    tier's reach for the second): every ray outside has a specular point above its roof; wall 2
+    only where the lower end's horizon does not hide its building (pair ``i``'s horizon keeps the
+    buildings ``kept_all[hidx[i], :n_kept[hidx[i]]]``, :func:`ckmtool.channel._polygon_edges.horizons`;
+    ``-1``: every building): the leg from the lower end to ``s_2`` crosses a wall below its roof
+    otherwise, so the rays found are the same. Returns
     ``(pair [m], d_r [m], sin1 [m], sin2 [m], which1 [m], which2 [m])``: the unfolded length
     ``|h - l''|``, the sines of the grazing angles at the two walls and their buildings
     (``exhaustive`` examines every pair of walls, for the tests)."""
@@ -741,9 +748,15 @@ def double_wall_rays(
     f_dl = np.empty(max(nw, 1))
     f_lx = np.empty(max(nw, 1))
     f_ly = np.empty(max(nw, 1))
+    seen = np.full(found.shape[0], -1, np.int64)  # seen[j] == i: the horizon of pair i keeps j
     tag = 0
     m = 0
     for i in range(n):
+        h_ = hidx[i]
+        horizon = not exhaustive and n_kept[h_] >= 0
+        if horizon:
+            for r_ in range(n_kept[h_]):
+                seen[kept_all[h_, r_]] = i
         if gu[i, 2] <= uav[i, 2]:
             lx, ly, lz, hx, hy, hz = gu[i, 0], gu[i, 1], gu[i, 2], uav[i, 0], uav[i, 1], uav[i, 2]
         else:
@@ -777,11 +790,15 @@ def double_wall_rays(
             n_near2 = _tier_disk(
                 t, lo, hi, lx, ly, lz, r, tops, t_numbers, t_start, t_items, near2_stamp, i, near2, n_near2
             )
-        # wall 2's walls that face the lower end, with its image l' in each, once per pair
+        # wall 2's walls that face the lower end, with its image l' in each, once per pair; the
+        # buildings without one (or that the lower end's horizon hides) dropped from near2
         n_f = 0
+        n_b2 = 0
         for b2 in range(n_near2):
             j2 = near2[b2]
-            f_start[b2] = n_f
+            if horizon and seen[j2] != i:
+                continue  # the lower end's horizon hides it
+            f0 = n_f
             for w2 in range(wall_start[j2], wall_start[j2 + 1]):
                 nx2, ny2 = walls[3, w2], -walls[2, w2]
                 dl2 = nx2 * lx + ny2 * ly - walls[5, w2]
@@ -791,7 +808,14 @@ def double_wall_rays(
                     f_lx[n_f] = lx - 2.0 * dl2 * nx2
                     f_ly[n_f] = ly - 2.0 * dl2 * ny2
                     n_f += 1
+            if n_f > f0:
+                near2[n_b2] = j2
+                f_start[n_b2] = f0
+                n_b2 += 1
+        n_near2 = n_b2
         f_start[n_near2] = n_f
+        if n_near2 == 0:
+            continue
         for b1 in range(n_near):
             j1 = near[b1]
             r1 = np.inf if exhaustive else double_reach_m(lz, hz, np.float64(tops[j1]), d_h)  # its own roof
