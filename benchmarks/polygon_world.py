@@ -4,7 +4,7 @@ Prints one JSON object per line (``"benchmark": "polygon_world"``): pairs per se
 ``World.terms`` on one thread for random cities of ``--buildings`` buildings on 1 km^2, each box of
 ``Scene.random`` (sides scaled by ``sqrt(60 / n)``, so the built fraction stays about 10 %) turned
 by a random angle about its centre and shrunk to stay inside its box (so no two overlap), users at
-street level (1.5 m), UAVs in [0, 1000]^2 x [250, 750] m, for two worlds: ``"knife"`` (the direct
+street level (1.5 m), UAVs in [0, 1000]^2 x [250, 750] m (``--altitude``), for two worlds: ``"knife"`` (the direct
 path with Deygout's knife edges, the ground ray, foliage, shadowing; ``--pairs`` pairs) and
 ``"project"`` (``base.channel``: with the wall rays and the single-edge UTD rays; ``--project-pairs``
 pairs, fewer, because the box kernel's ray searches examine every wall and edge of the city) and
@@ -98,6 +98,14 @@ def main(argv=None) -> None:
     )
     ap.add_argument("--city-boxes", action="store_true", help="the city world on the unturned boxes too")
     ap.add_argument("--worlds", nargs="+", default=list(WORLDS), choices=list(WORLDS))
+    ap.add_argument(
+        "--altitude",
+        nargs=2,
+        type=float,
+        default=(250.0, 750.0),
+        metavar=("LO", "HI"),
+        help="the UAVs' altitude range of the pairs pattern [m]",
+    )
     args = ap.parse_args(argv)
     cases = [(f"random_turned_{n}", *turned_city(n)) for n in args.buildings]
     if args.scene:
@@ -106,7 +114,7 @@ def main(argv=None) -> None:
         rng = np.random.default_rng(1)
         lx, ly, _ = scene.size_m
         n = max(args.pairs, args.project_pairs)
-        uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(250, 750, n)])
+        uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(*args.altitude, n)])
         gu = scene.sample_ground_users(n, rng, height_m=(1.5, 1.5))
         for world in args.worlds:
             options = WORLDS[world]
@@ -141,6 +149,9 @@ def main(argv=None) -> None:
                             "buildings": sc.n_buildings,
                             "area_km2": round(lx * ly / 1e6, 3),
                             "users": "street_1.5m",
+                            "uav_m": "250-750"
+                            if pattern == "mission"
+                            else "{:g}-{:g}".format(*args.altitude),
                             "n_pairs": m,
                             "workers": 1,
                             "pairs_per_s": round(rate),

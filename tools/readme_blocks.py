@@ -115,6 +115,12 @@ def _label(r: dict) -> tuple[str, str]:
             "map ray features",
             f"{r['scene']} ({r['buildings']} buildings), users {r['users']}, {r['links']} links",
         )
+    if b == "polygon_world":
+        return "world model, city size", (
+            f"{r['world']} world, {r['kernel']} kernel, {r['city']} ({r['buildings']} buildings), "
+            f"{r['users']}, UAV at {r.get('uav_m', '250-750')} m, {r.get('pattern', 'pairs')} pattern, "
+            f"{r['n_pairs']:.0e} pairs"
+        )
     if b == "env_step":
         arch = f" ({r['arch']} CKM)" if r.get("arch") else ""
         return "env step", f"{r['knowledge']}{arch}, {r['impl']} x {r['n_envs']}"
@@ -208,8 +214,10 @@ def bench_table(rows: list[dict]) -> str:
         elif b == "polygon_world":
             out.append(
                 f"| world model, city size | {r['world']} world, {r['kernel']} kernel, {r['city']} "
-                f"({r['buildings']} buildings, {r['area_km2']:g} km²), {r['users']}, {r['n_pairs']:.0e} pairs, "
-                f"1 worker | {r['us_per_pair']:.1f} µs/pair ({r['pairs_per_s'] / 1e3:.0f} k pairs/s) |"
+                f"({r['buildings']} buildings, {r['area_km2']:g} km²), {r['users']}, "
+                + (f"UAV at {r['uav_m']} m, " if "uav_m" in r else "")
+                + f"{r.get('pattern', 'pairs')} pattern, {r['n_pairs']:.0e} pairs, "
+                f"1 worker | {r['us_per_pair']:.1f} µs/pair ({r['pairs_per_s'] / 1e3:.1f} k pairs/s) |"
             )
         elif b == "certified_gap":
             city = f"random city of base.seed {r['city_seed']}, {r['layouts']} layouts"
