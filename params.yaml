@@ -61,7 +61,7 @@ gen_data:
   damaged_n_uav_positions: 4000
   backend: embedded                      # embedded (world model) | sionna (Sionna RT labels, `make sionna`)
   sionna_max_depth: 3                    # backend sionna: interactions per path
-  sionna_samples_per_src: 1000000        # backend sionna: rays per UAV position
+  sionna_samples_per_src: 10000000       # backend sionna: rays per UAV position (10^6 missed paths on a real city)
   sionna_trace_source: true              # backend sionna: an import of a Sionna scene traced from its meshes
 
 train_ckm:
@@ -116,7 +116,7 @@ eval_ckm:
   reference_neighbors: 32                # kriging: nearest training users
   reference_draws: 32                    # ref-kriging-posterior: draws of the true position per link
   sionna_positions: 0                    # >0: test links of that many UAV positions judged by Sionna RT too
-  sionna_samples_per_src: 1000000        # sionna_positions: rays per UAV position
+  sionna_samples_per_src: 10000000       # sionna_positions: rays per UAV position
 
 train_policy:                            # paper profile (Table I); `fast` and `small` overlay it
   knowledge: pec                         # oracle, los, ckm, pec, os
@@ -265,7 +265,7 @@ profiles:
     evaluate:
       bound_layouts: 10                  # a bound costs ~30 s per layout on a thousand buildings
   sionna:                                # eval-ckm judges every map by Sionna RT too (make sionna): the
-    eval_ckm:                            #   test links of 200 UAV positions traced (about 10 min on 2 cores)
+    eval_ckm:                            #   test links of 200 UAV positions traced (about 10 min on 2 cores at 10^6 rays)
       sionna_positions: 200
   one-seed:                              # the seed-0 policies only (e.g. --profile fast+city+one-seed)
     evaluate:

@@ -61,10 +61,8 @@ class ValidateWorldParams:
     """The ``options`` world: diffraction by the buildings (epstein, deygout or utd)."""
     max_depth: int = SionnaSettings.max_depth
     """Sionna: largest number of interactions of a path (default: :class:`SionnaSettings`'s). [count]"""
-    samples_per_src: int = 10_000_000
-    """Sionna: rays per UAV position, ten times :class:`SionnaSettings`'s: with 1e6 the solver missed
-    paths on a real city (a wall reflection 25 dB above what it found, at 1.15 km), and 1e7 and 3e7
-    found the same gains (docs/validation.md). [count]"""
+    samples_per_src: int = SionnaSettings.samples_per_src
+    """Sionna: rays per UAV position (default: :class:`SionnaSettings`'s). [count]"""
     weld_source: bool = SionnaSettings.weld_buildings
     """Sionna, tracing a source scene: each building's wall and roof meshes welded into one, so that
     Sionna diffracts where they meet (:attr:`SionnaSettings.weld_buildings`); False: as shipped."""

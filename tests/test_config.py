@@ -414,3 +414,17 @@ def test_profiles_combine_left_to_right(params_file):
     assert resolve(raw, "gen_data", profile="low+city")[0].scenario.user_height_m == (1.5, 1.5)
     with pytest.raises(ConfigError, match="unknown profile 'huge'"):
         resolve(raw, "gen_data", profile="fast+huge")
+
+
+def test_every_sionna_ray_budget_is_the_backends_default():
+    """The map package may not import the world (ckmtool.channel), so eval-ckm's Sionna ray budget is
+    a literal of its own: it, gen-data's and validate-world's are the backend's default."""
+    from ckmtool.channel.sionna_backend import SionnaSettings
+    from ckmtool.ckm.params import EvalCkmParams
+    from ckmtool.config import GenDataParams
+    from ckmtool.world_validation import ValidateWorldParams
+
+    want = SionnaSettings().samples_per_src
+    assert EvalCkmParams().sionna_samples_per_src == want
+    assert GenDataParams().sionna_samples_per_src == want
+    assert ValidateWorldParams().samples_per_src == want

@@ -83,8 +83,10 @@ class SionnaSettings:
 
     max_depth: int = 3
     """Largest number of interactions of a path. [count]"""
-    samples_per_src: int = 1_000_000
-    """Rays shot per source (UAV position). [count]"""
+    samples_per_src: int = 10_000_000
+    """Rays shot per source (UAV position): with 10^6 the solver missed paths on a real city (a wall
+    reflection 25 dB above what it found, at 1.15 km), 10^7 and 3 x 10^7 found the same gains
+    (docs/validation.md); 10^7 costs about 1.4 times 10^6 per position there. [count]"""
     diffraction: bool = True
     """Wedge diffraction (Sionna's UTD, lit region included)."""
     specular_reflection: bool = True

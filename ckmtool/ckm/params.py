@@ -111,8 +111,9 @@ class EvalCkmParams:
     1000000): every method is scored on those links against both labels, the embedded world's and
     Sionna's (``ckm_eval/cep_sweep_sionna.parquet``); a scene imported from a Sionna scene is traced
     from its own meshes. About a second of CPU per position at 10^5 rays. [count]"""
-    sionna_samples_per_src: int = 1_000_000
-    """Rays Sionna RT shoots per UAV position for sionna_positions (at most 100000000). [count]"""
+    sionna_samples_per_src: int = 10_000_000
+    """Rays Sionna RT shoots per UAV position for sionna_positions (at most 100000000; the default of
+    ``ckmtool.channel.sionna_backend.SionnaSettings``, which this package does not import). [count]"""
 
     def __post_init__(self):
         from ckmtool.layout import confine
