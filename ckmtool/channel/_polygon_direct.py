@@ -725,7 +725,9 @@ def double_wall_rays(
     only where the lower end's horizon does not hide its building (pair ``i``'s horizon keeps the
     buildings ``kept_all[hidx[i], :n_kept[hidx[i]]]``, :func:`ckmtool.channel._polygon_edges.horizons`;
     ``-1``: every building): the leg from the lower end to ``s_2`` crosses a wall below its roof
-    otherwise, so the rays found are the same. Returns
+    otherwise; and for each wall-1 building only the wall-2 buildings whose boxes leave ``c + b``
+    (each leg at least the distance of its ends' boxes) within wall 1's reach. So the rays found are
+    the same. Returns
     ``(pair [m], d_r [m], sin1 [m], sin2 [m], which1 [m], which2 [m])``: the unfolded length
     ``|h - l''|``, the sines of the grazing angles at the two walls and their buildings
     (``exhaustive`` examines every pair of walls, for the tests)."""
@@ -749,6 +751,7 @@ def double_wall_rays(
     f_lx = np.empty(max(nw, 1))
     f_ly = np.empty(max(nw, 1))
     seen = np.full(found.shape[0], -1, np.int64)  # seen[j] == i: the horizon of pair i keeps j
+    pair2 = np.empty(found.shape[0], np.int64)  # near2's entries that may pair with one wall-1 building
     tag = 0
     m = 0
     for i in range(n):
@@ -821,6 +824,29 @@ def double_wall_rays(
             r1 = np.inf if exhaustive else double_reach_m(lz, hz, np.float64(tops[j1]), d_h)  # its own roof
             if box_outside_disk(boxes[j1], lx, ly, r1):
                 continue  # s_1 would be above its roof
+            # wall 2's buildings that can pair with this one: s_2 within its own reach, and the legs
+            # l -> s_2 -> s_1 (c + b, each at least its boxes' distance) within wall 1's reach r_1
+            n_pair = 0
+            for b2 in range(n_near2):
+                j2 = near2[b2]
+                r2 = min(r1, double_reach_m(lz, hz, np.float64(tops[j2]), d_h + 2.0 * r1))
+                if box_outside_disk(boxes[j2], lx, ly, r2):
+                    continue  # s_2 would be above wall 2's roof, or out of wall 1's reach
+                if np.isfinite(r1) and not exhaustive:
+                    bx0, by0, bx1, by1 = boxes[j2, 0], boxes[j2, 1], boxes[j2, 2], boxes[j2, 3]
+                    gx = max(bx0 - lx, 0.0, lx - bx1)
+                    gy = max(by0 - ly, 0.0, ly - by1)
+                    ex = max(bx0 - boxes[j1, 2], 0.0, boxes[j1, 0] - bx1)
+                    ey = max(by0 - boxes[j1, 3], 0.0, boxes[j1, 1] - by1)
+                    if (
+                        np.sqrt(gx * gx + gy * gy) + np.sqrt(ex * ex + ey * ey)
+                        > r1 * (1.0 + 1e-7) + _REACH_SLACK_M
+                    ):
+                        continue
+                pair2[n_pair] = b2
+                n_pair += 1
+            if n_pair == 0:
+                continue
             for w1 in range(wall_start[j1], wall_start[j1 + 1]):
                 top1 = walls[7, w1]
                 tx1, ty1 = walls[2, w1], walls[3, w1]
@@ -828,10 +854,8 @@ def double_wall_rays(
                 dh1 = nx1 * hx + ny1 * hy - walls[5, w1]
                 if not dh1 > 0.0:
                     continue  # the higher end behind wall 1
-                for b2 in range(n_near2):
-                    r2 = min(r1, double_reach_m(lz, hz, np.float64(tops[near2[b2]]), d_h + 2.0 * r1))
-                    if box_outside_disk(boxes[near2[b2]], lx, ly, r2):
-                        continue  # s_2 would be above wall 2's roof, or out of wall 1's reach
+                for p2 in range(n_pair):
+                    b2 = pair2[p2]
                     for f in range(f_start[b2], f_start[b2 + 1]):
                         w2 = f_w[f]
                         if w2 == w1:
