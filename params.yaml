@@ -264,9 +264,9 @@ profiles:
                                          #   the pec policy's 16 queries per user and step spend 2/3 of its time there (docs/ckm.md)
     evaluate:
       bound_layouts: 10                  # a bound costs ~30 s per layout on a thousand buildings
-  sionna:                                # eval-ckm judges every map by Sionna RT too (make sionna): the
-    eval_ckm:                            #   test links of 200 UAV positions traced (about 10 min on 2 cores at 10^6 rays)
-      sionna_positions: 200
+  sionna:                                # eval-ckm judges every map by Sionna RT too (make sionna): the test
+    eval_ckm:                            #   links of 60 UAV positions traced at 10^7 rays (munich: 8 positions
+      sionna_positions: 60               #   per 3 min beside a policy training, so about 25 min; docs/benchmarks.md)
   one-seed:                              # the seed-0 policies only (e.g. --profile fast+city+one-seed)
     evaluate:
       policy_seeds: []

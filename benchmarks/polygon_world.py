@@ -13,7 +13,7 @@ pairs, polygon kernel only unless ``--city-boxes``). Beside
 each, the same cities unturned through the box kernel (``"kernel": "box"``), so that the two scale
 in one run; with ``--exhaustive`` also the polygon kernel with its exhaustive ray searches (every wall
 and edge, as before the pruning: ``"kernel": "polygon_exhaustive"``, project world only).
-With ``--scene FILE`` (e.g. an ``import-scene`` crop) that scene is measured too. Each polygon city
+With ``--scene FILE ...`` (e.g. ``import-scene`` crops) those scenes are measured too, in turn. Each polygon city
 of the project world also gets a ``"pattern": "mission"`` row: 120 users (8 missions of 15) asked
 slot after slot from new UAV positions, as the env asks, so that each user's horizon is swept once
 and kept (``ckmtool.channel._polygon_edges.HorizonCache``); the other rows draw a new user per pair
@@ -90,7 +90,9 @@ def main(argv=None) -> None:
     ap.add_argument("--project-pairs", type=int, default=5_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--slots", type=int, default=40, help="calls of the mission pattern")
-    ap.add_argument("--scene", default=None, help="also measure this scene file (e.g. an imported crop)")
+    ap.add_argument(
+        "--scene", nargs="*", default=[], help="also measure these scene files (e.g. imported crops), in turn"
+    )
     ap.add_argument(
         "--exhaustive",
         action="store_true",
@@ -108,8 +110,8 @@ def main(argv=None) -> None:
     )
     args = ap.parse_args(argv)
     cases = [(f"random_turned_{n}", *turned_city(n)) for n in args.buildings]
-    if args.scene:
-        cases.append((Path(args.scene).name, None, Scene.from_file(args.scene)))
+    for path in args.scene:
+        cases.append((Path(path).name, None, Scene.from_file(path)))
     for name, boxes, scene in cases:
         rng = np.random.default_rng(1)
         lx, ly, _ = scene.size_m
