@@ -498,6 +498,12 @@ def _project_wgs84(shapes, path):
 
 
 # ------------------------------------------------------------------------------------------ Sionna RT
+def check_band(band_m: float) -> None:
+    """Refuse a roof band outside :data:`MIN_BAND_M` .. :data:`MAX_BAND_M` (or not a number)."""
+    if not (np.isfinite(band_m) and MIN_BAND_M <= band_m <= MAX_BAND_M):
+        raise UserError(f"the roof band must be between {MIN_BAND_M:g} and {MAX_BAND_M:g} m, got {band_m}")
+
+
 def _read_xml(path: Path):
     import xml.etree.ElementTree as ET
 
@@ -651,8 +657,7 @@ def sionna_outlines(
 
     if roof not in ROOF_RULES:
         raise UserError(f"roof must be one of {', '.join(ROOF_RULES)}, got {roof!r}")
-    if not (np.isfinite(band_m) and MIN_BAND_M <= band_m <= MAX_BAND_M):
-        raise UserError(f"the roof band must be between {MIN_BAND_M:g} and {MAX_BAND_M:g} m, got {band_m}")
+    check_band(band_m)
     path = sionna_scene_path(source)
     groups: dict[str, list] = {}
     for key, ply, itu in _meshes(path):

@@ -329,6 +329,15 @@ def test_import_scene_command_writes_a_scene_file(tmp_path):
     yml = tmp_path / "city.yaml"
     assert subprocess.run([*cmd[:-1], str(yml)], capture_output=True, check=False).returncode == 0
     assert Scene.from_file(yml) == scene
+    band = tmp_path / "band.parquet"
+    for value in ("0.1", "nan"):
+        done = subprocess.run(
+            [*cmd[:-1], str(band), "--roof-band", value], capture_output=True, text=True, check=False
+        )
+        assert done.returncode == 2 and not band.exists()
+        assert done.stderr.strip().splitlines() == [
+            f"error: the roof band must be between 0.25 and 50 m, got {float(value)}"
+        ], done.stderr
 
 
 def test_sionna_scene_by_name_needs_the_package():

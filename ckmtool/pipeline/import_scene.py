@@ -15,7 +15,7 @@ from ckmtool.artifacts import atomic_write_bytes, provenance
 from ckmtool.errors import UserError
 from ckmtool.pipeline.support import Progress, one_bar
 from ckmtool.scene import write_scene
-from ckmtool.scene_import import ImportReport, import_scene
+from ckmtool.scene_import import ImportReport, check_band, import_scene
 
 STAGE = "import-scene"
 
@@ -31,6 +31,8 @@ def run(source: str, out: Path, *, progress: Progress | None = None, **options) 
         raise UserError(f"--out must name a .parquet or .yaml scene file, got {out.name}")
     if out.is_dir():
         raise UserError(f"--out {out} is a folder; name the scene file to write")
+    if "band_m" in options:
+        check_band(options["band_m"])  # before the bar: a bad value is one error line
     with one_bar(progress, "import buildings", 0) as update:
         done = [0]
 
