@@ -117,9 +117,11 @@ def _label(r: dict) -> tuple[str, str]:
         )
     if b == "polygon_world":
         return "world model, city size", (
-            f"{r['world']} world, {r['kernel']} kernel, {r['city']} ({r['buildings']} buildings), "
-            f"{r['users']}, UAV at {r.get('uav_m', '250-750')} m, {r.get('pattern', 'pairs')} pattern, "
-            f"{r['n_pairs']:.0e} pairs"
+            f"{r['world']} world, {r['kernel']} kernel, {r['city']} ({r['buildings']} buildings"
+            + (f", {r['area_km2']:g} km²" if "area_km2" in r else "")  # not in an ab case (a float)
+            + f"), {r['users']}, "
+            + (f"UAV at {r['uav_m']} m, " if "uav_m" in r else "")
+            + f"{r.get('pattern', 'pairs')} pattern, {r['n_pairs']:.0e} pairs"
         )
     if b == "env_step":
         arch = f" ({r['arch']} CKM)" if r.get("arch") else ""
@@ -212,12 +214,10 @@ def bench_table(rows: list[dict]) -> str:
         elif b == "env_step":
             out.append(f"| env step | {_label(r)[1]} | {r['env_steps_per_s']:.0f} env-steps/s |")
         elif b == "polygon_world":
+            name, case = _label(r)
             out.append(
-                f"| world model, city size | {r['world']} world, {r['kernel']} kernel, {r['city']} "
-                f"({r['buildings']} buildings, {r['area_km2']:g} km²), {r['users']}, "
-                + (f"UAV at {r['uav_m']} m, " if "uav_m" in r else "")
-                + f"{r.get('pattern', 'pairs')} pattern, {r['n_pairs']:.0e} pairs, "
-                f"1 worker | {r['us_per_pair']:.1f} µs/pair ({r['pairs_per_s'] / 1e3:.1f} k pairs/s) |"
+                f"| {name} | {case}, 1 worker | {r['us_per_pair']:.1f} µs/pair "
+                f"({r['pairs_per_s'] / 1e3:.1f} k pairs/s) |"
             )
         elif b == "certified_gap":
             city = f"random city of base.seed {r['city_seed']}, {r['layouts']} layouts"

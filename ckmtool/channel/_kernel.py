@@ -455,6 +455,10 @@ def _polygon_twin(model: _Model, scene: Scene, frequency_hz: float) -> _Model:
     return twin
 
 
+_NO_HORIZON = np.full(1, -1, np.int64)
+"""``n_kept`` of a search without horizons (slot 0 keeps every building)."""
+
+
 def _double_wall_power(model: _Model, scene: Scene, uav, gu, frequency_hz: float) -> np.ndarray:
     """Summed power gain of the second-order specular reflections off two building walls (the two
     walls of a street canyon, a courtyard's corner). [-, n]
@@ -501,9 +505,9 @@ def _double_wall_power(model: _Model, scene: Scene, uav, gu, frequency_hz: float
                     *poly.polygon_index,
                     *poly.height_tiers,
                     _EXHAUSTIVE,
-                    hidx[sl] if not no_horizon else np.zeros(sl.stop - sl.start, np.int64),
+                    hidx[sl],  # all 0 without horizons
                     horizons.arrays[1],
-                    horizons.arrays[2] if not no_horizon else np.full(1, -1, np.int64),
+                    _NO_HORIZON if no_horizon else horizons.arrays[2],
                 )
                 return rows[sl][pair], d_r, sin1, sin2, w1, w2
 

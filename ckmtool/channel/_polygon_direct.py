@@ -484,12 +484,32 @@ def reach_disk(lx, ly, lz, hx, hy, hz, top):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def box_distance(box, cx, cy):
+    """Distance from ``(cx, cy)`` to the bounding box ``box`` (``x0, y0, x1, y1``; 0 inside). [m]"""
+    px = max(box[0] - cx, 0.0, cx - box[2])
+    py = max(box[1] - cy, 0.0, cy - box[3])
+    return np.sqrt(px * px + py * py)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def box_gap(a, b):
+    """Distance between the bounding boxes ``a`` and ``b`` (0 where they meet). [m]"""
+    ex = max(b[0] - a[2], 0.0, a[0] - b[2])
+    ey = max(b[1] - a[3], 0.0, a[1] - b[3])
+    return np.sqrt(ex * ex + ey * ey)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def beyond_reach(distance, r):
+    """Whether ``distance`` exceeds the reach ``r``, by the margin :data:`_REACH_SLACK_M`."""
+    return distance > r * (1.0 + 1e-7) + _REACH_SLACK_M
+
+
+@njit(cache=True, nogil=True, inline="always")
 def box_outside_disk(box, cx, cy, r):
     """Whether the bounding box ``box`` (``x0, y0, x1, y1``) lies wholly outside the disk, by the
     margin :data:`_REACH_SLACK_M`."""
-    px = max(box[0] - cx, 0.0, cx - box[2])
-    py = max(box[1] - cy, 0.0, cy - box[3])
-    return np.sqrt(px * px + py * py) > r * (1.0 + 1e-7) + _REACH_SLACK_M
+    return beyond_reach(box_distance(box, cx, cy), r)
 
 
 @njit(cache=True, nogil=True)
@@ -750,6 +770,7 @@ def double_wall_rays(
     f_dl = np.empty(max(nw, 1))
     f_lx = np.empty(max(nw, 1))
     f_ly = np.empty(max(nw, 1))
+    gap2 = np.empty(found.shape[0])  # the lower end's distance to each of near2's boxes
     seen = np.full(found.shape[0], -1, np.int64)  # seen[j] == i: the horizon of pair i keeps j
     pair2 = np.empty(found.shape[0], np.int64)  # near2's entries that may pair with one wall-1 building
     tag = 0
@@ -814,6 +835,7 @@ def double_wall_rays(
             if n_f > f0:
                 near2[n_b2] = j2
                 f_start[n_b2] = f0
+                gap2[n_b2] = box_distance(boxes[j2], lx, ly)
                 n_b2 += 1
         n_near2 = n_b2
         f_start[n_near2] = n_f
@@ -830,19 +852,10 @@ def double_wall_rays(
             for b2 in range(n_near2):
                 j2 = near2[b2]
                 r2 = min(r1, double_reach_m(lz, hz, np.float64(tops[j2]), d_h + 2.0 * r1))
-                if box_outside_disk(boxes[j2], lx, ly, r2):
+                if beyond_reach(gap2[b2], r2):
                     continue  # s_2 would be above wall 2's roof, or out of wall 1's reach
-                if np.isfinite(r1) and not exhaustive:
-                    bx0, by0, bx1, by1 = boxes[j2, 0], boxes[j2, 1], boxes[j2, 2], boxes[j2, 3]
-                    gx = max(bx0 - lx, 0.0, lx - bx1)
-                    gy = max(by0 - ly, 0.0, ly - by1)
-                    ex = max(bx0 - boxes[j1, 2], 0.0, boxes[j1, 0] - bx1)
-                    ey = max(by0 - boxes[j1, 3], 0.0, boxes[j1, 1] - by1)
-                    if (
-                        np.sqrt(gx * gx + gy * gy) + np.sqrt(ex * ex + ey * ey)
-                        > r1 * (1.0 + 1e-7) + _REACH_SLACK_M
-                    ):
-                        continue
+                if np.isfinite(r1) and beyond_reach(gap2[b2] + box_gap(boxes[j2], boxes[j1]), r1):
+                    continue
                 pair2[n_pair] = b2
                 n_pair += 1
             if n_pair == 0:
