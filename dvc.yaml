@@ -93,6 +93,7 @@ stages:
         - ckmtool/ckm/evaluation.py
         - ckmtool/ckm/features.py
         - ckmtool/ckm/field.py
+        - ckmtool/ckm/kriging.py
         - ckmtool/ckm/model.py
         - ckmtool/ckm/params.py
         - ckmtool/ckm/rays.py
@@ -167,6 +168,7 @@ stages:
       - ckmtool/ckm/evaluation.py
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
+      - ckmtool/ckm/kriging.py
       - ckmtool/ckm/model.py
       - ckmtool/ckm/params.py
       - ckmtool/ckm/rays.py
@@ -236,6 +238,7 @@ stages:
       - ckmtool/ckm/evaluation.py
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
+      - ckmtool/ckm/kriging.py
       - ckmtool/ckm/model.py
       - ckmtool/ckm/params.py
       - ckmtool/ckm/rays.py
@@ -309,6 +312,7 @@ stages:
       - ckmtool/ckm/evaluation.py
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
+      - ckmtool/ckm/kriging.py
       - ckmtool/ckm/model.py
       - ckmtool/ckm/params.py
       - ckmtool/ckm/rays.py
@@ -377,6 +381,7 @@ stages:
       - ckmtool/ckm/evaluation.py
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
+      - ckmtool/ckm/kriging.py
       - ckmtool/ckm/model.py
       - ckmtool/ckm/params.py
       - ckmtool/ckm/rays.py
@@ -455,9 +460,9 @@ stages:
         - ckmtool/ckm/city.py
         - ckmtool/ckm/features.py
         - ckmtool/ckm/field.py
+        - ckmtool/ckm/kriging.py
         - ckmtool/ckm/model.py
         - ckmtool/ckm/rays.py
-        - ckmtool/ckm/references.py
         - ckmtool/ckm/training.py
         - ckmtool/ckm/uncertainty.py
         - ckmtool/compensation.py
@@ -542,9 +547,9 @@ stages:
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
+      - ckmtool/ckm/kriging.py
       - ckmtool/ckm/model.py
       - ckmtool/ckm/rays.py
-      - ckmtool/ckm/references.py
       - ckmtool/ckm/training.py
       - ckmtool/ckm/uncertainty.py
       - ckmtool/compensation.py
@@ -630,9 +635,9 @@ stages:
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
+      - ckmtool/ckm/kriging.py
       - ckmtool/ckm/model.py
       - ckmtool/ckm/rays.py
-      - ckmtool/ckm/references.py
       - ckmtool/ckm/training.py
       - ckmtool/ckm/uncertainty.py
       - ckmtool/compensation.py
@@ -715,9 +720,9 @@ stages:
       - ckmtool/ckm/city.py
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
+      - ckmtool/ckm/kriging.py
       - ckmtool/ckm/model.py
       - ckmtool/ckm/rays.py
-      - ckmtool/ckm/references.py
       - ckmtool/ckm/training.py
       - ckmtool/ckm/uncertainty.py
       - ckmtool/config.py

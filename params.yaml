@@ -91,6 +91,7 @@ train_ckm:
       rays: true                         # + edge and wall rays of blocked links (ckmtool.ckm.rays)
       error_input: cep                   # cep: the query's CEP is an input (flag: the paper's noise flag)
       field_quadrature: 3                # cep: Gauss-Hermite nodes per axis of the field's error average
+      kriged_field: true                 # cep: after training the field is the training users' own, kriged (ckm.md)
     architecture:                        # ckmtool.ckm.model.CkmArchitecture (arch: paper)
       width: 256
       n_blocks: 3

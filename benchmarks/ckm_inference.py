@@ -102,7 +102,7 @@ def main() -> None:
         "paper": CkmArchitecture(),
         "field": FieldArchitecture(),
         # the field map before the ray features and the CEP input, for the ratio in one run
-        "field-city-only": FieldArchitecture(rays=False, error_input="flag"),
+        "field-city-only": FieldArchitecture(rays=False, error_input="flag", kriged_field=False),
     }
     if len(scene.footprints) > archs["paper"].max_buildings:  # the paper network cannot encode it
         del archs["paper"]

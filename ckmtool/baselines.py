@@ -568,12 +568,6 @@ class AnnGainModel(_SklearnGainModel):
 
 
 # ------------------------------------------------------------------------------------------ gp
-GP_MAX_LAG_M = 200.0
-"""Largest user distance of the empirical semivariogram that :class:`GpGainModel` fits. [m]"""
-GP_VARIOGRAM_USERS = 4000
-"""Users (at most, a seeded subset) whose pairs make that semivariogram."""
-
-
 class GpGainModel:
     r"""Kriging radio map with input uncertainty: trend + Gaussian process of the user's position.
 
@@ -583,9 +577,9 @@ class GpGainModel:
     user (links that share a position) is a sample of a zero-mean Gaussian process with the
     exponential covariance ``s^2 exp(-h / l)`` plus a nugget ``tau^2`` (measurement noise and all
     that is not spatial); ``tau^2, s^2, l`` are fitted to the empirical semivariogram of the users'
-    residuals (pairs up to :data:`GP_MAX_LAG_M`, 5-m bins, least squares weighted by pair counts:
+    residuals (:func:`ckmtool.ckm.kriging.fit_exponential_variogram`:
     ``gamma(h) = tau^2 + s^2 (1 - exp(-h / l))``; Cressie 1993, Sec. 2.6). Prediction at a position:
-    simple kriging from the ``neighbors`` nearest users (:class:`ckmtool.ckm.references.
+    simple kriging from the ``neighbors`` nearest users (:class:`ckmtool.ckm.kriging.
     ExponentialKriging` with the nugget). **Input uncertainty**: a query at CEP ``c`` (``ctx``)
     averages the kriged field over the true position, ``N(w, sigma^2 I)`` horizontally (``sigma``
     :func:`ckmtool.positioning.error_sigma_m` of ``convention``), by a 3 x 3 Gauss-Hermite rule --
@@ -623,10 +617,7 @@ class GpGainModel:
 
     def fit(self, uav_m, gu_m, gain_db) -> GpGainModel:
         """Fit trend, semivariogram and the users' residuals; returns ``self``."""
-        from scipy.optimize import least_squares
-        from scipy.spatial import cKDTree
-
-        from ckmtool.ckm.references import ExponentialKriging, mean_per_position
+        from ckmtool.ckm.kriging import ExponentialKriging, fit_exponential_variogram, mean_per_position
 
         uav, gu, y = _as_training_data(uav_m, gu_m, gain_db)
         x = self._design(uav, gu)
@@ -635,25 +626,7 @@ class GpGainModel:
         xy, values = mean_per_position(gu[:, :2], residual)
         if len(xy) < 3:
             raise UserError(f"the gp baseline needs at least 3 training users, got {len(xy)}")
-        rng = np.random.default_rng(self.seed)
-        sub = rng.choice(len(xy), size=min(len(xy), GP_VARIOGRAM_USERS), replace=False)
-        pairs = cKDTree(xy[sub]).query_pairs(GP_MAX_LAG_M, output_type="ndarray")
-        v = values[sub]
-        lag = np.linalg.norm(xy[sub][pairs[:, 0]] - xy[sub][pairs[:, 1]], axis=1)
-        half_sq = 0.5 * (v[pairs[:, 0]] - v[pairs[:, 1]]) ** 2
-        bins = np.minimum((lag // 5.0).astype(int), int(GP_MAX_LAG_M // 5.0) - 1)
-        count = np.bincount(bins, minlength=int(GP_MAX_LAG_M // 5.0))
-        ok = count > 0
-        h = (np.arange(len(count)) * 5.0 + 2.5)[ok]
-        gamma = (np.bincount(bins, half_sq, minlength=len(count))[ok]) / count[ok]
-        var = float(np.var(values)) or 1.0
-
-        def misfit(p):
-            tau2, s2, ell = np.exp(p)
-            return np.sqrt(count[ok]) * (tau2 + s2 * (1.0 - np.exp(-h / ell)) - gamma)
-
-        fit = least_squares(misfit, np.log([0.1 * var, 0.9 * var, 50.0]))
-        self.nugget_, self.sill_, self.range_m_ = (float(v) for v in np.exp(fit.x))
+        self.nugget_, self.sill_, self.range_m_ = fit_exponential_variogram(xy, values, seed=self.seed)
         self._kriging = ExponentialKriging(
             xy,
             values,

@@ -216,10 +216,18 @@ def test_tiny_field_training_learns(tiny_field):
     first, last = log["val_rmse_clean_db"].iloc[0], log["val_rmse_clean_db"].min()
     assert last < 0.7 * first and last < 0.5 * fs_rmse
     assert log["train_loss"].iloc[-1] < 0.5 * log["train_loss"].iloc[0]
-    pred = ckm.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene))
+    # the best epoch's weights are returned: read through the learned grids (the field the
+    # validation scored), the map's validation RMSE is the log's best
+    kriged = ckm.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene))
+    ckm.model.kriged_ready.zero_()
+    try:
+        pred = ckm.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene))
+    finally:
+        ckm.model.kriged_ready.fill_(1.0)
     assert math.sqrt(np.mean((pred - va.gain_db) ** 2)) == pytest.approx(
         log["val_rmse_clean_db"].min(), rel=1e-4
     )
+    assert not np.array_equal(kriged, pred)
 
 
 def test_field_ckm_save_load_round_trip(tiny_field, tmp_path):
@@ -285,3 +293,83 @@ def test_arch_is_checked_and_recorded():
     df = synthetic_frame(scene, 4, 4, np.random.default_rng(0))
     with pytest.raises(ValueError, match="needs the carrier frequency"):
         train_ckm(df, df, {scene.scene_id: scene}, CkmTrainConfig(arch="field", epochs=1), seed=0)
+
+
+# ---------------------------------------------------------------------- the kriged position field
+def _constant_mlp(net, gate_logit: float = 0.0) -> None:
+    """Make the MLP output ``res = 0`` and the gate logit ``gate_logit`` for every row."""
+    last = net.mlp[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([0.0, gate_logit]))
+
+
+def _rows_at(xy) -> np.ndarray:
+    """Row inputs of a field map whose MLP ignores them: the position, then zeros."""
+    n_link = len(FieldArchitecture().link_features)
+    x = np.zeros((len(xy), 2 + n_link), dtype=np.float32)
+    x[:, :2] = xy
+    return x
+
+
+def test_kriged_field_of_a_constant_place_is_that_constant():
+    """Every user's labels are 0.7 and the MLP gives res 0, gate 1: each user's field value is 0.7,
+    the kriged lattice 0.7 everywhere (kriging of zeros, plus the mean), and the network reads 0.7
+    at any position, exact or averaged over an error; before the fit it reads the learned grids."""
+    from ckmtool.ckm.field import FieldNet, fit_kriged_field
+
+    net = FieldNet(FieldArchitecture(), (1000.0, 1000.0, 750.0))
+    _constant_mlp(net)
+    assert not bool(net.kriged_ready)
+    xy = np.random.default_rng(0).uniform(0, 1000, (50, 2))
+    x = _rows_at(np.repeat(xy, 3, axis=0))
+    fit = fit_kriged_field(net, x, np.full(len(x), 0.7))
+    assert fit["users"] == 50 and fit["mean"] == pytest.approx(0.7)
+    assert bool(net.kriged_ready)
+    np.testing.assert_allclose(net.kriged_grid.numpy(), 0.7, atol=1e-6)
+    probe = torch.from_numpy(_rows_at([[3.0, 997.0], [512.3, 48.9], [1000.0, 1000.0]]))
+    probe[1, 2] = 0.8  # an error input: sigma 8 m, the Gauss-Hermite average
+    with torch.no_grad():
+        out = net.forward_rows(probe).numpy()
+    # res 0 + gate (2 sigmoid(0) = 1) x field 0.7
+    np.testing.assert_allclose(out, 0.7, atol=1e-6)
+
+
+def test_kriged_field_divides_by_the_gate_and_follows_a_smooth_place():
+    """Labels ``a f(x)`` with the gate ``a = 2 sigmoid(1) = 1.4621`` and ``f = sin(x / 150)``, 3 000
+    users: the kriged field is ``f`` (within 0.05 at 200 points away from the users; the field of
+    the network is ``a`` times it), the fitted range far above the users' spacing."""
+    from ckmtool.ckm.field import FieldNet, fit_kriged_field
+
+    net = FieldNet(FieldArchitecture(), (1000.0, 1000.0, 750.0))
+    _constant_mlp(net, gate_logit=1.0)
+    a = 2.0 / (1.0 + math.exp(-1.0))
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(0, 1000, (3000, 2))
+    fit = fit_kriged_field(net, _rows_at(xy), a * np.sin(xy[:, 0] / 150.0))
+    assert fit["range_m"] > 50.0
+    probe = rng.uniform(50, 950, (200, 2))
+    with torch.no_grad():
+        field = net._kriged_values(torch.from_numpy(probe.astype(np.float32)))[:, 0].numpy()
+        out = net.forward_rows(torch.from_numpy(_rows_at(probe))).numpy()
+    np.testing.assert_allclose(field, np.sin(probe[:, 0] / 150.0), atol=0.05)
+    np.testing.assert_allclose(out, a * field, rtol=1e-5, atol=1e-6)
+
+
+def test_kriged_field_needs_the_cep_input():
+    with pytest.raises(ValueError, match="kriged_field needs field.error_input: cep"):
+        FieldArchitecture(error_input="flag")
+    assert FieldArchitecture(error_input="flag", kriged_field=False).kriged_field is False
+    assert FieldArchitecture.from_json({"grid_cells_m": [100.0]}).kriged_field is False  # an older map
+
+
+def test_trained_field_map_krigs_its_training_users_and_an_update_krigs_its_own(tiny_field):
+    ckm, scene, va, log = tiny_field
+    fit = ckm.training["kriged_field"]
+    assert fit["users"] == 300 and fit["range_m"] > 0 and bool(ckm.model.kriged_ready)
+    rng = np.random.default_rng(5)
+    new = synthetic_frame(scene, 40, 10, rng, first_id=5000)
+    cfg = CkmTrainConfig(arch="field", field=TINY_FIELD, epochs=2, batch_size=128, lr=1e-3, cep_m=5.0)
+    updated, _ = train_ckm(new, va, {scene.scene_id: scene}, cfg, seed=0, frequency_hz=FREQ, init_from=ckm)
+    assert updated.training["kriged_field"]["users"] == 40 and bool(updated.model.kriged_ready)
+    assert bool(ckm.model.kriged_ready)  # the map updated from is left as it was

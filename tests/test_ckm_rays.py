@@ -154,7 +154,9 @@ def test_error_input_values():
     assert arch.error_value("robust", 5.0, "circular") == pytest.approx(
         5.0 / 1.1774 / SIGMA_INPUT_SCALE_M, rel=1e-4
     )
-    assert FieldArchitecture(error_input="flag").error_value("robust", 5.0, "paper") == 1.0
+    assert (
+        FieldArchitecture(error_input="flag", kriged_field=False).error_value("robust", 5.0, "paper") == 1.0
+    )
 
 
 def test_a_ckm_json_without_the_new_fields_is_the_earlier_map():
@@ -216,7 +218,7 @@ def test_utd_of_a_half_plane_is_the_knife_edge_in_its_shadow(h):
 
 
 def test_kriging_weights_with_a_nugget_by_hand():
-    from ckmtool.ckm.references import simple_kriging_weights
+    from ckmtool.ckm.kriging import simple_kriging_weights
 
     # one neighbour 30 m away, range 50 m, nugget 0.25 (over the sill): w = exp(-30 / 50) / 1.25
     w = simple_kriging_weights(np.array([[[30.0, 0.0]]]), np.array([[0.0, 0.0]]), 50.0, nugget=0.25)

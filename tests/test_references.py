@@ -16,14 +16,13 @@ from scipy.stats import truncnorm
 from ckmtool.artifacts import read_table, write_table
 from ckmtool.channel import World
 from ckmtool.ckm.evaluation import cep_sweep
+from ckmtool.ckm.kriging import ExponentialKriging, simple_kriging_weights
 from ckmtool.ckm.references import (
-    ExponentialKriging,
     GeometryReference,
     KrigingReference,
     PosteriorKrigingReference,
     make_references,
     shadowing_kriging,
-    simple_kriging_weights,
 )
 from ckmtool.errors import UserError
 from ckmtool.knowledge import QueryContext

@@ -52,6 +52,7 @@ from ckmtool.artifacts import ArtifactError
 from ckmtool.ckm.architecture import MAX_EXTENT_M, WIDE_LABEL_MEAN_DB, ArchitectureDefaults, check_limits
 from ckmtool.ckm.city import CLEARANCE_CLIP_M, FEATURES, CityGeometry, city_features, lower_higher
 from ckmtool.ckm.features import position_features
+from ckmtool.ckm.kriging import ExponentialKriging, fit_exponential_variogram
 from ckmtool.ckm.rays import RAY_FEATURES, RayGeometry, ray_features
 from ckmtool.errors import UserError
 from ckmtool.positioning import error_sigma_m, gauss_hermite_2d
@@ -89,6 +90,21 @@ MAX_QUADRATURE = 7
 """Most Gauss-Hermite nodes per axis of ``field_quadrature``."""
 MIN_GRID_CELL_M = 0.01
 """Smallest grid cell of a ``field`` CKM. [m]"""
+KRIGED_STEP_M = 2.5
+"""Node spacing of the kriged position field's lattice (coarser where the scene would need more than
+:data:`KRIGED_MAX_NODES` nodes). [m]"""
+KRIGED_MAX_NODES = 250_000
+"""Most nodes of that lattice (1 MB of float32)."""
+KRIGED_NEIGHBORS = 16
+"""Training users per kriged lattice node (the nearest)."""
+
+
+def kriged_lattice(size_m) -> tuple[int, int, float]:
+    """``(ny, nx, step)`` of the kriged field's lattice over a scene of extent ``size_m``: nodes at
+    ``(i step, j step)`` from the origin to the far edge, ``step`` :data:`KRIGED_STEP_M` or more."""
+    lx, ly = float(size_m[0]), float(size_m[1])
+    step = max(KRIGED_STEP_M, math.sqrt(lx * ly / KRIGED_MAX_NODES))
+    return math.ceil(ly / step) + 1, math.ceil(lx / step) + 1, step
 
 
 def _check_positive(name: str, value) -> None:
@@ -136,8 +152,11 @@ class FieldArchitecture(ArchitectureDefaults):
     field_quadrature: int = 3
     """``error_input: cep``: nodes per axis of the Gauss-Hermite rule of the field's average over the
     position error."""
+    kriged_field: bool = True
+    """``error_input: cep``: after training, the position field is the training users' own field
+    values kriged onto a lattice (:func:`fit_kriged_field`), in place of the learned grids."""
 
-    LEGACY = {"rays": False, "error_input": "flag", "field_quadrature": 3}
+    LEGACY = {"rays": False, "error_input": "flag", "field_quadrature": 3, "kriged_field": False}
     """Values of the fields a ``ckm.json`` written before they existed does not hold."""
 
     def __post_init__(self):
@@ -161,6 +180,14 @@ class FieldArchitecture(ArchitectureDefaults):
         if self.error_input not in ERROR_INPUTS:
             raise UserError(
                 f"field.error_input must be one of {', '.join(ERROR_INPUTS)}, got {self.error_input!r}"
+            )
+        if not isinstance(self.kriged_field, bool):
+            raise UserError(f"field.kriged_field must be true or false, got {self.kriged_field!r}")
+        if self.kriged_field and self.error_input != "cep":
+            raise UserError(
+                "field.kriged_field needs field.error_input: cep (the kriged field is averaged over "
+                "the reported position's error, whose scale the flag does not give); set "
+                "field.kriged_field: false for the flag"
             )
         _check_int("field.field_quadrature", self.field_quadrature, 1)
         if self.field_quadrature > MAX_QUADRATURE:
@@ -252,7 +279,12 @@ class FieldArchitecture(ArchitectureDefaults):
     def describe_features(self) -> dict:
         """The ``features`` entry of ``ckm.json``: grid input, link features, free-space term."""
         return {
-            "grid": "user (x, y) [m], bilinear in learned grids of cells grid_cells_m",
+            "grid": "user (x, y) [m], bilinear in learned grids of cells grid_cells_m"
+            + (
+                " (training), then in the training users' kriged field (kriged_field)"
+                if self.kriged_field
+                else ""
+            ),
             "link": list(self.link_features),
             "error_input": self.error_input,
             "base": "-FSPL(max(d, 1 m)) at frequency_hz (Friis)",
@@ -303,6 +335,18 @@ class FieldNet(nn.Module):
             nodes, weights = gauss_hermite_2d(arch.field_quadrature)
             self.register_buffer("_nodes", torch.tensor(nodes, dtype=torch.float32), persistent=False)
             self.register_buffer("_weights", torch.tensor(weights, dtype=torch.float32), persistent=False)
+        self.kriged = bool(arch.kriged_field)
+        if self.kriged:
+            ny, nx, step = kriged_lattice((lx, ly))
+            self.kriged_step_m = step
+            # the kriged field (fit_kriged_field) and whether it is in use (0 while training)
+            self.register_buffer("kriged_grid", torch.zeros(1, 1, ny, nx))
+            self.register_buffer("kriged_ready", torch.zeros(()))
+            self.register_buffer(
+                "_kriged_scale",
+                torch.tensor([2.0 / ((nx - 1) * step), 2.0 / ((ny - 1) * step)]),
+                persistent=False,
+            )
         width = self.n_levels * self.n_features
         self.field_head = nn.Linear(width if self.average else 2 * width, 1)
         layers, width = [], len(arch.link_features)
@@ -338,24 +382,81 @@ class FieldNet(nn.Module):
         res, gate = self.mlp(link).unbind(dim=1)
         xy = x[:, :2]
         if self.average:
-            field = self.field_head(self._average_values(xy, link[:, 0] * SIGMA_INPUT_SCALE_M)).squeeze(1)
+            sigma_m = link[:, 0] * SIGMA_INPUT_SCALE_M
+            if self.kriged and bool(self.kriged_ready):
+                field = self._average_values(xy, sigma_m, self._kriged_values).squeeze(1)
+            else:
+                field = self.field_head(self._average_values(xy, sigma_m)).squeeze(1)
         else:
             g = self._grid_values(xy)
             flag = link[:, :1]
             field = self.field_head(torch.cat([g, flag * g], dim=1)).squeeze(1)
         return res + 2.0 * torch.sigmoid(gate) * field
 
-    def _average_values(self, xy: torch.Tensor, sigma_m: torch.Tensor) -> torch.Tensor:
-        """Grid values ``[n, L * F]`` averaged over ``xy + N(0, sigma^2 I)`` (Gauss-Hermite product
-        rule); rows with ``sigma = 0`` read the grids at ``xy`` itself."""
-        g = self._grid_values(xy)
+    def _kriged_values(self, xy: torch.Tensor) -> torch.Tensor:
+        """The kriged field ``[n, 1]`` at positions ``xy [n, 2]`` (bilinear between its lattice's
+        nodes, the border value outside)."""
+        where = (xy * self._kriged_scale - 1.0).view(1, len(xy), 1, 2)
+        sampled = torch.nn.functional.grid_sample(
+            self.kriged_grid, where, mode="bilinear", padding_mode="border", align_corners=True
+        )  # [1, 1, n, 1]
+        return sampled[0, :, :, 0].T
+
+    def _average_values(self, xy: torch.Tensor, sigma_m: torch.Tensor, values_at=None) -> torch.Tensor:
+        """Values ``[n, k]`` of ``values_at`` (default: the grids, ``k = L * F``) averaged over
+        ``xy + N(0, sigma^2 I)`` (Gauss-Hermite product rule); rows with ``sigma = 0`` read them at
+        ``xy`` itself."""
+        values_at = self._grid_values if values_at is None else values_at
+        g = values_at(xy)
         noisy = torch.nonzero(sigma_m > 0).squeeze(1)
         if len(noisy):
             k = len(self._weights)
             where = xy[noisy, None, :] + sigma_m[noisy, None, None] * self._nodes[None]
-            values = self._grid_values(where.reshape(-1, 2)).reshape(len(noisy), k, -1)
+            values = values_at(where.reshape(-1, 2)).reshape(len(noisy), k, -1)
             g = g.index_copy(0, noisy, torch.einsum("nkf,k->nf", values, self._weights))
         return g
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_rows(x)
+
+
+def fit_kriged_field(model: FieldNet, x, labels, *, seed: int = 0) -> dict:
+    """Replace ``model``'s learned position field by its training users' field, kriged (in place).
+
+    ``x`` are the training rows' inputs at their exact positions (:meth:`FieldArchitecture.row_inputs`,
+    error input 0), ``labels`` their standardised labels. With the MLP's residual ``r`` and gate
+    ``a = 2 sigmoid(logit)`` of each row, the field value of a user (the rows at one position) is the
+    least-squares fit of ``label - r = a z`` over its rows, ``z = sum a (label - r) / sum a^2``: what
+    its labels say of the place, which the learned grids smooth over (bilinear cells of 12.5 m and
+    more, trained with jitter). The users' values, less their mean, are kriged (simple kriging,
+    exponential covariance with the nugget, sill and range fitted to their semivariogram,
+    :func:`ckmtool.ckm.kriging.fit_exponential_variogram`; the :data:`KRIGED_NEIGHBORS` nearest
+    users) onto the lattice of :func:`kriged_lattice`, and the mean added back; from then on the
+    network's field is that lattice, bilinear between its nodes and averaged over the position
+    error as the grids were. Returns the fit: users, nugget, sill and range.
+    """
+    if not model.kriged:
+        raise UserError("fit_kriged_field needs a field map with kriged_field: true")
+    x = torch.as_tensor(np.asarray(x, dtype=np.float32))
+    with torch.inference_mode():
+        res, logit = model.mlp(x[:, 2:]).unbind(dim=1)
+        a = (2.0 * torch.sigmoid(logit)).double().numpy()
+    r = np.asarray(labels, dtype=np.float64) - res.double().numpy()
+    xy, inverse = np.unique(x[:, :2].double().numpy(), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    z = np.bincount(inverse, a * r) / np.maximum(np.bincount(inverse, a * a), 1e-12)
+    if len(xy) < 3:
+        raise UserError(f"the kriged field needs at least 3 training users, got {len(xy)}")
+    mean = float(z.mean())
+    nugget, sill, range_m = fit_exponential_variogram(xy, z - mean, seed=seed)
+    kriging = ExponentialKriging(
+        xy, z - mean, corr_m=range_m, neighbors=KRIGED_NEIGHBORS, nugget=nugget / max(sill, 1e-12)
+    )
+    _, _, ny, nx = model.kriged_grid.shape
+    step = model.kriged_step_m
+    gx, gy = np.meshgrid(np.arange(nx) * step, np.arange(ny) * step)
+    values = kriging.predict(np.column_stack([gx.ravel(), gy.ravel()])) + mean
+    with torch.no_grad():
+        model.kriged_grid.copy_(torch.from_numpy(values.reshape(1, 1, ny, nx).astype(np.float32)))
+        model.kriged_ready.fill_(1.0)
+    return {"users": int(len(xy)), "nugget": nugget, "sill": sill, "range_m": range_m, "mean": mean}

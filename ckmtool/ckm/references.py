@@ -21,9 +21,8 @@ knows the world's exact shadow-free gain, which no map is given:
     expected squared error for this knowledge, which a robust CKM queried with flag 1 is trained to
     approach in one pass.
 
-References: Gudmundson (1991) for the exponential correlation of shadowing; simple kriging as in
-Cressie, *Statistics for Spatial Data* (1993), Sec. 3.4.5: weights ``w = C^-1 c`` with ``C`` the
-correlation among the neighbours and ``c`` their correlation with the query point.
+References: Gudmundson (1991) for the exponential correlation of shadowing; the simple kriging of
+:mod:`ckmtool.ckm.kriging`.
 """
 
 from __future__ import annotations
@@ -31,9 +30,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ckmtool.channel import World
+from ckmtool.ckm.kriging import ExponentialKriging
 from ckmtool.errors import UserError
 from ckmtool.positioning import sample_true_positions
 from ckmtool.predictor import DEFAULT_CONTEXT, QueryContext
@@ -41,93 +40,6 @@ from ckmtool.schemas import GU_COLUMNS, UAV_COLUMNS
 
 REFERENCES = ("ref-geometry", "ref-kriging", "ref-kriging-posterior")
 """Names of the reference rows of eval-ckm (they query the world model)."""
-
-_CHUNK = 4096  # kriging queries per batched solve: [4096, 32, 32] float64 is 34 MB
-
-
-def simple_kriging_weights(neighbours_m, query_m, corr_m: float, *, nugget: float = 0.0) -> np.ndarray:
-    """Simple-kriging weights ``[n, k]`` of ``k`` neighbours for each query point, exponential covariance.
-
-    Solves ``C w = c`` per query, ``C_ij = exp(-|p_i - p_j| / corr_m) + nugget delta_ij``, ``c_i =
-    exp(-|q - p_i| / corr_m)`` (covariances over the sill; ``nugget``: the noise variance over the
-    sill, 0 for exact samples).
-
-    Parameters
-    ----------
-    neighbours_m : array_like [n, k, 2]
-        Neighbour positions of each query. [m]
-    query_m : array_like [n, 2]
-        Query positions. [m]
-    corr_m : float
-        Correlation distance. [m]
-    nugget : float
-        Noise variance of the samples over the sill (0: exact samples).
-    """
-    p = np.asarray(neighbours_m, dtype=float) - np.asarray(query_m, dtype=float)[:, None, :]
-    x, y = p[..., 0], p[..., 1]
-    dx, dy = x[:, :, None] - x[:, None, :], y[:, :, None] - y[:, None, :]
-    d = np.sqrt(dx * dx + dy * dy)
-    d *= -1.0 / corr_m
-    cov = np.exp(d, out=d)  # [n, k, k], in place: the largest array of the solve
-    if nugget:
-        cov += nugget * np.eye(cov.shape[-1])
-    rhs = np.exp(np.hypot(x, y) * (-1.0 / corr_m))
-    return np.linalg.solve(cov, rhs[..., None])[..., 0]
-
-
-def mean_per_position(xy_m, values) -> tuple[np.ndarray, np.ndarray]:
-    """``(positions [m, 2], mean value at each)``: the samples at the same position averaged (several
-    links of one user)."""
-    xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
-    values = np.asarray(values, dtype=float).reshape(-1)
-    unique, inverse = np.unique(xy, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    return unique, np.bincount(inverse, values) / np.bincount(inverse)
-
-
-class ExponentialKriging:
-    """Simple kriging (known mean 0) of a field sampled at positions, exponential covariance.
-
-    Values at the same position are averaged first (several links of one user), so the covariance of
-    the neighbours is never singular by repetition.
-
-    Parameters
-    ----------
-    xy_m : array_like [m, 2]
-        Sample positions. [m]
-    values : array_like [m]
-        Field values there (zero-mean field).
-    corr_m : float
-        Correlation distance of ``exp(-r / corr_m)``. [m]
-    neighbors : int
-        Nearest samples used per query (all when there are fewer). [count]
-    nugget : float
-        Noise variance of the (averaged) samples over the sill (0: exact samples).
-    """
-
-    def __init__(self, xy_m, values, *, corr_m: float, neighbors: int = 32, nugget: float = 0.0):
-        xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
-        values = np.asarray(values, dtype=float).reshape(-1)
-        if len(xy) != len(values) or len(xy) == 0:
-            raise UserError(f"kriging needs samples: {len(xy)} positions and {len(values)} values")
-        if not (corr_m > 0 and neighbors >= 1):
-            raise UserError(f"kriging needs corr_m > 0 and neighbors >= 1, got {corr_m}, {neighbors}")
-        self.xy_m, self.values = mean_per_position(xy, values)
-        self.corr_m, self.nugget = float(corr_m), float(nugget)
-        self.neighbors = int(min(neighbors, len(self.xy_m)))
-        self._tree = cKDTree(self.xy_m)
-
-    def predict(self, xy_m) -> np.ndarray:
-        """Kriged field ``[n]`` at the positions ``xy_m [n, 2]``."""
-        q = np.asarray(xy_m, dtype=float).reshape(-1, 2)
-        out = np.empty(len(q))
-        for s in range(0, len(q), _CHUNK):
-            part = q[s : s + _CHUNK]
-            _, idx = self._tree.query(part, k=self.neighbors)
-            idx = idx.reshape(len(part), self.neighbors)
-            w = simple_kriging_weights(self.xy_m[idx], part, self.corr_m, nugget=self.nugget)
-            out[s : s + _CHUNK] = np.einsum("nk,nk->n", w, self.values[idx])
-        return out
 
 
 @dataclass(eq=False)

@@ -33,7 +33,7 @@ import torch
 
 from ckmtool.artifacts import make_dirs
 from ckmtool.ckm.architecture import MapArchitecture, architecture_class, error_input_value, takes_cep
-from ckmtool.ckm.field import FieldArchitecture
+from ckmtool.ckm.field import FieldArchitecture, fit_kriged_field
 from ckmtool.ckm.model import KINDS, Ckm, CkmArchitecture, _check_int, state_dict_hash
 from ckmtool.errors import UserError
 from ckmtool.positioning import CONVENTIONS, report_positions
@@ -374,8 +374,11 @@ def train_ckm(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         model = arch.build(tuple(train.sizes[0]))
+    kriged = getattr(model, "kriged", False)
     if init_from is not None:
         model.load_state_dict(init_from.model.state_dict())
+        if kriged:  # an update trains the learned grids again, and krigs its own users afterwards
+            model.kriged_ready.zero_()
     init_hash = state_dict_hash(model.state_dict()) if init_from is not None else None
 
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
@@ -502,6 +505,10 @@ def train_ckm(
 
     model.load_state_dict(best_state)
     model.eval()
+    kriged_fit = None
+    if kriged:
+        labels = (train.gain_db - train_clean[1] - mean) / std
+        kriged_fit = fit_kriged_field(model, train_clean[0], labels, seed=seed)
     best_row = next((r for r in log_rows if r["epoch"] == best_epoch), {})
     training = {
         "config": config.record(),
@@ -511,6 +518,7 @@ def train_ckm(
         "monitor": "mean of val_rmse_clean_db and val_rmse_noisy_db" if robust else "val_rmse_clean_db",
         "val_rmse_clean_db": best_row.get("val_rmse_clean_db"),
         "val_rmse_noisy_db": best_row.get("val_rmse_noisy_db"),
+        "kriged_field": kriged_fit,
         "n_train": len(train),
         "n_val": len(val),
         "init_from": None
