@@ -92,6 +92,7 @@ train_ckm:
       error_input: cep                   # cep: the query's CEP is an input (flag: the paper's noise flag)
       field_quadrature: 3                # cep: Gauss-Hermite nodes per axis of the field's error average
       kriged_field: true                 # cep: after training the field is the training users' own, kriged (ckm.md)
+      kriged_step_m: 2.5                 # its lattice's node spacing [m]
     architecture:                        # ckmtool.ckm.model.CkmArchitecture (arch: paper)
       width: 256
       n_blocks: 3
@@ -221,6 +222,7 @@ profiles:
         batch_size: 512
         field:
           hidden: [64, 64]
+          kriged_step_m: 10.0            # a fraction of its users' spacing (about 30 m)
         architecture:                    # with --set train_ckm.model.arch=paper
           width: 64
           n_blocks: 2

@@ -1,6 +1,6 @@
 """Throughput of the CKM: ``predict_gain_db`` rows/s per batch size, ``gain_interval`` and training.
 
-Both architectures (``paper``: residual MLP; ``field``: city and ray features + learned grids,
+Both architectures (``paper``: residual MLP; ``field``: city and ray features + the kriged field,
 and ``field-city-only``: without the ray features and with the paper's noise flag) in the same run;
 the field CKM's rows/s include its feature computation. Prints one JSON object per line
 (``arch`` names the architecture). Uses a random city (``Scene.random``), untrained CKMs of the
@@ -108,6 +108,8 @@ def main() -> None:
         del archs["paper"]
     for arch_name, arch in archs.items():  # default architectures, untrained
         ckm = Ckm(arch, kind="robust", scene_sizes_m=[scene.size_m], frequency_hz=FREQUENCY_HZ)
+        if getattr(ckm.model, "kriged", False):  # read the kriged lattice, as a trained map does
+            ckm.model.kriged_ready.fill_(1.0)
         params = sum(p.numel() for p in ckm.model.parameters())
         for n in (15, 120, 1920, 100_000):
             uav, gu = _positions(scene, n, rng, height)

@@ -35,7 +35,9 @@ FREQ = 2e9
 LAM = wavelength_m(FREQ)
 BUILDING = [400.0, 470.0, 600.0, 560.0, 120.0]
 PLANT = [320.0, 480.0, 360.0, 520.0, 20.0]
-TINY_FIELD = FieldArchitecture(grid_cells_m=(250.0, 125.0), grid_features=2, hidden=(16,), jitter_m=3.0)
+TINY_FIELD = FieldArchitecture(
+    grid_cells_m=(250.0, 125.0), grid_features=2, hidden=(16,), jitter_m=3.0, kriged_step_m=20.0
+)
 
 
 def one_box_scene(plants=()) -> Scene:

@@ -1,7 +1,7 @@
 """Channel knowledge map (CKM): features, networks, training, incremental update, uncertainty.
 
 Two architectures (``train_ckm.model.arch``): ``paper`` (residual MLP, :mod:`ckmtool.ckm.model`) and
-``field`` (free space + city features + learned position grids, :mod:`ckmtool.ckm.field`,
+``field`` (free space + city features + a position field, learned then kriged, :mod:`ckmtool.ckm.field`,
 :mod:`ckmtool.ckm.city`; ``docs/ckm.md``). Both follow :class:`MapArchitecture`
 (:mod:`ckmtool.ckm.architecture`); another one is added with :func:`register_architecture`
 (``docs/extending.md``).

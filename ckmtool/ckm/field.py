@@ -28,7 +28,9 @@ Gain of a link with UAV ``q``, ground user ``w`` (as reported) and noise flag ``
   ``field_quadrature`` nodes per axis): the field at a noisy fix is the exact-position field
   smoothed by the error. With ``flag``, ``g`` and ``f g`` go to the layer, so a noisy fix can weight
   the coarse levels differently. This is what geometry cannot give: shadowing and
-  other effects tied to the place.
+  other effects tied to the place. With ``kriged_field`` (the default, with ``cep``) the grids are
+  only how the field is learned: after training, ``field(w)`` is the training users' own field
+  values kriged onto a lattice (:func:`fit_kriged_field`), read and averaged the same way.
 
 Training (``ckmtool.ckm.training``): as the paper's robust CKM, a share of each batch
 (``noisy_fraction``) gets CEP noise on the user position, with the label at the true position; the
@@ -90,20 +92,18 @@ MAX_QUADRATURE = 7
 """Most Gauss-Hermite nodes per axis of ``field_quadrature``."""
 MIN_GRID_CELL_M = 0.01
 """Smallest grid cell of a ``field`` CKM. [m]"""
-KRIGED_STEP_M = 2.5
-"""Node spacing of the kriged position field's lattice (coarser where the scene would need more than
-:data:`KRIGED_MAX_NODES` nodes). [m]"""
 KRIGED_MAX_NODES = 250_000
 """Most nodes of that lattice (1 MB of float32)."""
 KRIGED_NEIGHBORS = 16
 """Training users per kriged lattice node (the nearest)."""
 
 
-def kriged_lattice(size_m) -> tuple[int, int, float]:
+def kriged_lattice(size_m, step_m: float) -> tuple[int, int, float]:
     """``(ny, nx, step)`` of the kriged field's lattice over a scene of extent ``size_m``: nodes at
-    ``(i step, j step)`` from the origin to the far edge, ``step`` :data:`KRIGED_STEP_M` or more."""
+    ``(i step, j step)`` from the origin to the far edge, ``step`` ``step_m`` or, where that would
+    need more than :data:`KRIGED_MAX_NODES` nodes, coarser."""
     lx, ly = float(size_m[0]), float(size_m[1])
-    step = max(KRIGED_STEP_M, math.sqrt(lx * ly / KRIGED_MAX_NODES))
+    step = max(float(step_m), math.sqrt(lx * ly / KRIGED_MAX_NODES))
     return math.ceil(ly / step) + 1, math.ceil(lx / step) + 1, step
 
 
@@ -155,8 +155,17 @@ class FieldArchitecture(ArchitectureDefaults):
     kriged_field: bool = True
     """``error_input: cep``: after training, the position field is the training users' own field
     values kriged onto a lattice (:func:`fit_kriged_field`), in place of the learned grids."""
+    kriged_step_m: float = 2.5
+    """``kriged_field``: node spacing of the kriged field's lattice (coarser where the scene would
+    need more than :data:`KRIGED_MAX_NODES` nodes); a fraction of the training users' spacing. [m]"""
 
-    LEGACY = {"rays": False, "error_input": "flag", "field_quadrature": 3, "kriged_field": False}
+    LEGACY = {
+        "rays": False,
+        "error_input": "flag",
+        "field_quadrature": 3,
+        "kriged_field": False,
+        "kriged_step_m": 2.5,
+    }
     """Values of the fields a ``ckm.json`` written before they existed does not hold."""
 
     def __post_init__(self):
@@ -183,6 +192,7 @@ class FieldArchitecture(ArchitectureDefaults):
             )
         if not isinstance(self.kriged_field, bool):
             raise UserError(f"field.kriged_field must be true or false, got {self.kriged_field!r}")
+        _check_positive("field.kriged_step_m", self.kriged_step_m)
         if self.kriged_field and self.error_input != "cep":
             raise UserError(
                 "field.kriged_field needs field.error_input: cep (the kriged field is averaged over "
@@ -304,6 +314,11 @@ class FieldArchitecture(ArchitectureDefaults):
                 f"{where}: ckm.json architecture grid_cells_m {list(self.grid_cells_m)} must lie in "
                 f"[{MIN_GRID_CELL_M:g}, {MAX_EXTENT_M:g}] m"
             )
+        if not MIN_GRID_CELL_M <= self.kriged_step_m <= MAX_EXTENT_M:
+            raise ArtifactError(
+                f"{where}: ckm.json architecture kriged_step_m = {self.kriged_step_m} must lie in "
+                f"[{MIN_GRID_CELL_M:g}, {MAX_EXTENT_M:g}] m"
+            )
         if not self.jitter_m <= MAX_EXTENT_M:
             raise ArtifactError(
                 f"{where}: ckm.json architecture jitter_m = {self.jitter_m} is above {MAX_EXTENT_M:g} m"
@@ -337,7 +352,7 @@ class FieldNet(nn.Module):
             self.register_buffer("_weights", torch.tensor(weights, dtype=torch.float32), persistent=False)
         self.kriged = bool(arch.kriged_field)
         if self.kriged:
-            ny, nx, step = kriged_lattice((lx, ly))
+            ny, nx, step = kriged_lattice((lx, ly), arch.kriged_step_m)
             self.kriged_step_m = step
             # the kriged field (fit_kriged_field) and whether it is in use (0 while training)
             self.register_buffer("kriged_grid", torch.zeros(1, 1, ny, nx))
