@@ -1,7 +1,8 @@
 """Throughput of the CKM: ``predict_gain_db`` rows/s per batch size, ``gain_interval`` and training.
 
 Both architectures (``paper``: residual MLP; ``field``: city and ray features + the kriged field,
-and ``field-city-only``: without the ray features and with the paper's noise flag) in the same run;
+``field-grids``: the same read through its learned grids, and ``field-city-only``: without the ray
+features and with the paper's noise flag) in the same run;
 the field CKM's rows/s include its feature computation. Prints one JSON object per line
 (``arch`` names the architecture). Uses a random city (``Scene.random``), untrained CKMs of the
 default size and synthetic labels (FSPL), so it needs no artifacts::
@@ -101,6 +102,8 @@ def main() -> None:
     archs = {
         "paper": CkmArchitecture(),
         "field": FieldArchitecture(),
+        # the same map read through its learned grids (the field before the kriged lattice)
+        "field-grids": FieldArchitecture(kriged_field=False),
         # the field map before the ray features and the CEP input, for the ratio in one run
         "field-city-only": FieldArchitecture(rays=False, error_input="flag", kriged_field=False),
     }

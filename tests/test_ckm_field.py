@@ -375,3 +375,12 @@ def test_trained_field_map_krigs_its_training_users_and_an_update_krigs_its_own(
     updated, _ = train_ckm(new, va, {scene.scene_id: scene}, cfg, seed=0, frequency_hz=FREQ, init_from=ckm)
     assert updated.training["kriged_field"]["users"] == 40 and bool(updated.model.kriged_ready)
     assert bool(ckm.model.kriged_ready)  # the map updated from is left as it was
+
+
+def test_semivariogram_of_samples_too_sparse_to_fit():
+    """Four users 500 m apart: no pair within the 200 m of the semivariogram, so no fit: no nugget,
+    the values' variance (1.25) as the sill, the largest lag as the range."""
+    from ckmtool.ckm.kriging import VARIOGRAM_MAX_LAG_M, fit_exponential_variogram
+
+    xy = [[0.0, 0.0], [500.0, 0.0], [0.0, 500.0], [500.0, 500.0]]
+    assert fit_exponential_variogram(xy, [1.0, 2.0, 3.0, 4.0]) == (0.0, 1.25, VARIOGRAM_MAX_LAG_M)

@@ -337,3 +337,41 @@ def test_make_demo_fast_and_city_run_the_chain():
     for target in ("demo", "fast", "city"):
         body = re.search(rf"^{target}:.*?\n((?:\t.*\n)+)", text, re.M).group(1)
         assert "$(call pipeline," in body, target
+
+
+# ---------------------------------------------------------------------- make city through DVC
+def test_dvc_exp_run_of_a_city_is_make_citys_parameters():
+    """``python tools/city.py dvc munich`` prints a ``dvc exp run`` whose ``-S`` flags, applied as DVC
+    applies them (each value read as YAML, set at its dotted key of ``params.yaml``), give every
+    stage the parameters ``make city`` gives it: the data and map stages those of ``--profile
+    city+sionna``, the policy stages those of ``--profile fast+city``, both with the city's scene."""
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "city.py"), "dvc", "munich"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    words = shlex.split(out.stdout)
+    assert words[:3] == ["dvc", "exp", "run"]
+    edited = copy.deepcopy(PARAMS)
+    sets = words[3:]
+    assert sets[::2] == ["-S"] * (len(sets) // 2)
+    for flag in sets[1::2]:
+        key, _, text = flag.partition("=")
+        *path, last = key.split(".")
+        node = edited
+        for part in path:
+            node = node[part]
+        node[last] = yaml.safe_load(text)
+    city = {
+        "base.scenario.scene_file": "artifacts/city/scene.parquet",
+        "base.scenario.size_m": [1000, 950, 750],
+    }
+    for section, profile in (
+        ("gen_data", "city+sionna"),
+        ("train_ckm", "city+sionna"),
+        ("eval_ckm", "city+sionna"),
+        ("train_policy", "fast+city"),
+        ("evaluate", "fast+city"),
+    ):
+        assert resolve(edited, section) == resolve(PARAMS, section, profile=profile, overrides=city), section

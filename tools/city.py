@@ -2,6 +2,7 @@
 
     python tools/city.py import CITY ROOT   # ckmtool import-scene into ROOT/city/scene.parquet
     python tools/city.py flags CITY ROOT    # the keys every stage takes for that scene
+    python tools/city.py dvc CITY           # `dvc exp run` of that city (DVC's equivalent of make city)
 
 A city is one of :data:`CITIES` (munich and florence as docs/validation.md compares them with Sionna
 RT, etoile whole); the mission area is the crop (``base.scenario.size_m``), the scene the imported
@@ -10,6 +11,8 @@ file (``base.scenario.scene_file``). Add a row to study another city.
 
 from __future__ import annotations
 
+import json
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -38,9 +41,60 @@ def flags(city: str, root: str) -> list[str]:
     ]
 
 
+DVC_PROFILE = "city+sionna+fast"
+"""The profiles of ``make city`` in one ``params.yaml`` (``dvc.yaml``'s stages all read that file):
+its data and maps run on ``city+sionna``, its policies on ``fast+city``, and no key of ``fast`` is
+one of ``city+sionna``'s."""
+
+
+def _yaml_value(value) -> str:
+    """``value`` as YAML flow text that reads back as the same value (a float keeps its dot: PyYAML
+    reads ``3e-05`` as a string)."""
+    if isinstance(value, float):
+        text = repr(value)
+        mantissa, _, exponent = text.partition("e")
+        return f"{mantissa}.0e{exponent}" if exponent and "." not in mantissa else text
+    if isinstance(value, list):
+        return "[" + ", ".join(_yaml_value(v) for v in value) + "]"
+    return json.dumps(value)
+
+
+def _leaves(tree: dict, prefix: str = ""):
+    for key, value in tree.items():
+        if isinstance(value, dict) and value:
+            yield from _leaves(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
+
+
+def dvc_sets(city: str, params_path: str = "params.yaml") -> list[str]:
+    """The ``-S key=value`` arguments of ``dvc exp run`` that make ``params.yaml`` the ``make city``
+    run of ``city``: every key of :data:`DVC_PROFILE`'s profiles, then the city's scene and extent
+    (``dvc.yaml`` writes into ``artifacts/``, so the scene is ``artifacts/city/scene.parquet``)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from ckmtool.profiles import combine
+    from ckmtool.yamlio import load_file
+
+    overlay = combine(load_file(params_path).get("profiles") or {}, DVC_PROFILE)
+    x0, y0, x1, y1 = CITIES[city][1]
+    sets = [f"{key}={_yaml_value(value)}" for key, value in _leaves(overlay)]
+    sets.append(f"base.scenario.scene_file={scene_path('artifacts')}")
+    sets.append(f"base.scenario.size_m={_yaml_value([x1 - x0, y1 - y0, SIZE_Z_M])}")
+    return sets
+
+
 def main(argv: list[str]) -> int:
+    if len(argv) == 2 and argv[0] == "dvc":
+        if argv[1] not in CITIES:
+            print(
+                f"error: unknown city {argv[1]!r}; known: {', '.join(CITIES)} (tools/city.py)",
+                file=sys.stderr,
+            )
+            return 2
+        print("dvc exp run " + " ".join(f"-S {shlex.quote(s)}" for s in dvc_sets(argv[1])))
+        return 0
     if len(argv) != 3 or argv[0] not in ("import", "flags"):
-        print(__doc__.strip().splitlines()[2:4], file=sys.stderr)
+        print("\n".join(__doc__.strip().splitlines()[2:5]), file=sys.stderr)
         return 2
     command, city, root = argv
     if city not in CITIES:

@@ -120,7 +120,9 @@ def fit_exponential_variogram(xy_m, values, *, seed: int = 0) -> tuple[float, fl
     most :data:`VARIOGRAM_SAMPLES` of them, a subset drawn with ``seed``): half the squared
     difference of every pair closer than :data:`VARIOGRAM_MAX_LAG_M`, in bins of
     :data:`VARIOGRAM_BIN_M`; the three parameters by least squares on the bins' means, weighted by
-    the square root of their pair counts, from ``(0.1 var, 0.9 var, 50 m)``.
+    the square root of their pair counts, from ``(0.1 var, 0.9 var, 50 m)``. Samples too sparse for
+    that (fewer than 3 bins with pairs) give no nugget, the values' variance as the sill and the
+    largest lag as the range.
     """
     from scipy.optimize import least_squares
 
@@ -143,6 +145,8 @@ def fit_exponential_variogram(xy_m, values, *, seed: int = 0) -> tuple[float, fl
     h = (np.arange(len(count)) * VARIOGRAM_BIN_M + 0.5 * VARIOGRAM_BIN_M)[ok]
     gamma = (np.bincount(bins, half_sq, minlength=len(count))[ok]) / count[ok]
     var = float(np.var(values)) or 1.0
+    if ok.sum() < 3:  # too few samples within the largest lag to fit three parameters
+        return 0.0, var, VARIOGRAM_MAX_LAG_M
 
     def misfit(p):
         tau2, s2, ell = np.exp(p)
