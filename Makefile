@@ -86,8 +86,8 @@ format: $(STAMP)
 reproduce: $(STAMP)
 	$(BIN)/python tools/reproduce.py --jobs $(JOBS)
 
-# Copy the figures shown in docs/results.md from the artifacts that made them (see docs/results.md for the commands).
-README_FIGURES := $(addprefix artifacts/figures/,ckm_rmse_vs_cep.png fig7_ckm_predictions.png \
+# Copy the figures shown in docs/results.md from the artifacts that made them ($(FAST_OUT)/figures; see docs/results.md for the commands).
+README_FIGURES := $(addprefix $(FAST_OUT)/figures/,ckm_rmse_vs_cep.png fig7_ckm_predictions.png \
   fig9_convergence_oracle-cep0.png fig9_convergence_pec-cep5.png fig6_ckm_trajectories_shortest.png \
   fig6_ckm_trajectories_median.png fig77_pec_ckm_los.png fig8_damaged_pec_os.png fig10_power_payload.png \
   flight_time_vs_cep.png)
