@@ -93,7 +93,7 @@ MAX_QUADRATURE = 7
 MIN_GRID_CELL_M = 0.01
 """Smallest grid cell of a ``field`` CKM. [m]"""
 KRIGED_MAX_NODES = 250_000
-"""Most nodes of that lattice (1 MB of float32)."""
+"""Most nodes of the kriged field's lattice (1 MB of float32; :func:`kriged_lattice`)."""
 KRIGED_NEIGHBORS = 16
 """Training users per kriged lattice node (the nearest)."""
 
