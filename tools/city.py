@@ -31,13 +31,18 @@ def scene_path(root: str) -> Path:
     return Path(root) / "city" / "scene.parquet"
 
 
-def flags(city: str, root: str) -> list[str]:
+def extent_m(city: str) -> list[float]:
+    """``base.scenario.size_m`` of ``city``: its crop's sides and :data:`SIZE_Z_M`. [m]"""
     x0, y0, x1, y1 = CITIES[city][1]
+    return [x1 - x0, y1 - y0, SIZE_Z_M]
+
+
+def flags(city: str, root: str) -> list[str]:
     return [
         "--set",
         f"base.scenario.scene_file={scene_path(root)}",
         "--set",
-        f"base.scenario.size_m=[{x1 - x0:g},{y1 - y0:g},{SIZE_Z_M:g}]",
+        "base.scenario.size_m=[" + ",".join(f"{v:g}" for v in extent_m(city)) + "]",
     ]
 
 
@@ -76,30 +81,24 @@ def dvc_sets(city: str, params_path: str = "params.yaml") -> list[str]:
     from ckmtool.yamlio import load_file
 
     overlay = combine(load_file(params_path).get("profiles") or {}, DVC_PROFILE)
-    x0, y0, x1, y1 = CITIES[city][1]
     sets = [f"{key}={_yaml_value(value)}" for key, value in _leaves(overlay)]
     sets.append(f"base.scenario.scene_file={scene_path('artifacts')}")
-    sets.append(f"base.scenario.size_m={_yaml_value([x1 - x0, y1 - y0, SIZE_Z_M])}")
+    sets.append(f"base.scenario.size_m={_yaml_value(extent_m(city))}")
     return sets
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) == 2 and argv[0] == "dvc":
-        if argv[1] not in CITIES:
-            print(
-                f"error: unknown city {argv[1]!r}; known: {', '.join(CITIES)} (tools/city.py)",
-                file=sys.stderr,
-            )
-            return 2
-        print("dvc exp run " + " ".join(f"-S {shlex.quote(s)}" for s in dvc_sets(argv[1])))
-        return 0
-    if len(argv) != 3 or argv[0] not in ("import", "flags"):
+    shape = {"import": 3, "flags": 3, "dvc": 2}
+    if not argv or shape.get(argv[0]) != len(argv):
         print("\n".join(__doc__.strip().splitlines()[2:5]), file=sys.stderr)
         return 2
-    command, city, root = argv
+    command, city, root = (*argv, None)[:3]
     if city not in CITIES:
         print(f"error: unknown city {city!r}; known: {', '.join(CITIES)} (tools/city.py)", file=sys.stderr)
         return 2
+    if command == "dvc":
+        print("dvc exp run " + " ".join(f"-S {shlex.quote(s)}" for s in dvc_sets(city)))
+        return 0
     if command == "flags":
         print(" ".join(f"'{f}'" if "[" in f else f for f in flags(city, root)))
         return 0

@@ -328,6 +328,17 @@ class FieldArchitecture(ArchitectureDefaults):
         return f"hidden={list(self.hidden)}"
 
 
+def _bilinear(grid: torch.Tensor, scale: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
+    """Values ``[n, F]`` of ``grid [1, F, ny, nx]`` at positions ``xy [n, 2]`` (metres), bilinear
+    between its nodes, ``scale`` = 2 / (the grid's extent) per axis; positions outside take the
+    border value (``grid_sample`` with ``align_corners=True``, ``padding_mode='border'``)."""
+    where = (xy * scale - 1.0).view(1, len(xy), 1, 2)
+    sampled = torch.nn.functional.grid_sample(
+        grid, where, mode="bilinear", padding_mode="border", align_corners=True
+    )  # [1, F, n, 1]
+    return sampled[0, :, :, 0].T
+
+
 class FieldNet(nn.Module):
     """The field CKM's network: standardised residual ``MLP_res + gate * field`` (module docstring)."""
 
@@ -375,17 +386,11 @@ class FieldNet(nn.Module):
         """Bilinear values ``[n, L * F]`` of every level at positions ``xy [n, 2]`` (metres).
 
         Node ``(i, j)`` of a level with cell ``c`` sits at ``(i c, j c)``; positions outside the grid
-        take the border value (``grid_sample`` with ``align_corners=True``, ``padding_mode='border'``).
+        take the border value (:func:`_bilinear`).
         """
-        n = len(xy)
-        out = []
-        for level, grid in enumerate(self.grids):
-            where = (xy * self._scale[level] - 1.0).view(1, n, 1, 2)
-            sampled = torch.nn.functional.grid_sample(
-                grid, where, mode="bilinear", padding_mode="border", align_corners=True
-            )  # [1, F, n, 1]
-            out.append(sampled[0, :, :, 0].T)
-        return torch.cat(out, dim=1)
+        return torch.cat(
+            [_bilinear(grid, self._scale[level], xy) for level, grid in enumerate(self.grids)], dim=1
+        )
 
     def prepare(self, scenes) -> None:
         """Nothing per scene (the interface of the paper network's scene projection)."""
@@ -411,11 +416,7 @@ class FieldNet(nn.Module):
     def _kriged_values(self, xy: torch.Tensor) -> torch.Tensor:
         """The kriged field ``[n, 1]`` at positions ``xy [n, 2]`` (bilinear between its lattice's
         nodes, the border value outside)."""
-        where = (xy * self._kriged_scale - 1.0).view(1, len(xy), 1, 2)
-        sampled = torch.nn.functional.grid_sample(
-            self.kriged_grid, where, mode="bilinear", padding_mode="border", align_corners=True
-        )  # [1, 1, n, 1]
-        return sampled[0, :, :, 0].T
+        return _bilinear(self.kriged_grid, self._kriged_scale, xy)
 
     def _average_values(self, xy: torch.Tensor, sigma_m: torch.Tensor, values_at=None) -> torch.Tensor:
         """Values ``[n, k]`` of ``values_at`` (default: the grids, ``k = L * F``) averaged over
