@@ -18,7 +18,6 @@ stages:
       - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
-      - ckmtool/channel/materials.py
       - ckmtool/channel/params.py
       - ckmtool/channel/shadowing.py
       - ckmtool/channel/sionna_backend.py
@@ -30,6 +29,7 @@ stages:
       - ckmtool/footprint_index.py
       - ckmtool/invocation.py
       - ckmtool/layout.py
+      - ckmtool/materials.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/gen_data.py
       - ckmtool/pipeline/inputs.py
@@ -40,6 +40,7 @@ stages:
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/units.py
+      - ckmtool/wedge.py
       - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
@@ -80,7 +81,6 @@ stages:
         - ckmtool/channel/_polygon_edges.py
         - ckmtool/channel/_reflections.py
         - ckmtool/channel/formulas.py
-        - ckmtool/channel/materials.py
         - ckmtool/channel/params.py
         - ckmtool/channel/shadowing.py
         - ckmtool/channel/sionna_backend.py
@@ -107,6 +107,7 @@ stages:
         - ckmtool/invocation.py
         - ckmtool/knowledge.py
         - ckmtool/layout.py
+        - ckmtool/materials.py
         - ckmtool/pipeline/__init__.py
         - ckmtool/pipeline/inputs.py
         - ckmtool/pipeline/params_doc.py
@@ -121,6 +122,7 @@ stages:
         - ckmtool/schemas.py
         - ckmtool/stats.py
         - ckmtool/units.py
+        - ckmtool/wedge.py
         - ckmtool/yamlio.py
         - stages/__init__.py
         - stages/common.py
@@ -155,7 +157,6 @@ stages:
       - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
-      - ckmtool/channel/materials.py
       - ckmtool/channel/params.py
       - ckmtool/channel/shadowing.py
       - ckmtool/channel/sionna_backend.py
@@ -182,6 +183,7 @@ stages:
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
+      - ckmtool/materials.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/inputs.py
       - ckmtool/pipeline/params_doc.py
@@ -196,6 +198,7 @@ stages:
       - ckmtool/schemas.py
       - ckmtool/stats.py
       - ckmtool/units.py
+      - ckmtool/wedge.py
       - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
@@ -225,7 +228,6 @@ stages:
       - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
-      - ckmtool/channel/materials.py
       - ckmtool/channel/params.py
       - ckmtool/channel/shadowing.py
       - ckmtool/channel/sionna_backend.py
@@ -252,6 +254,7 @@ stages:
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
+      - ckmtool/materials.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/inputs.py
       - ckmtool/pipeline/params_doc.py
@@ -266,6 +269,7 @@ stages:
       - ckmtool/schemas.py
       - ckmtool/stats.py
       - ckmtool/units.py
+      - ckmtool/wedge.py
       - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
@@ -299,7 +303,6 @@ stages:
       - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
-      - ckmtool/channel/materials.py
       - ckmtool/channel/params.py
       - ckmtool/channel/shadowing.py
       - ckmtool/channel/sionna_backend.py
@@ -326,6 +329,7 @@ stages:
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
+      - ckmtool/materials.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/inputs.py
       - ckmtool/pipeline/params_doc.py
@@ -340,6 +344,7 @@ stages:
       - ckmtool/schemas.py
       - ckmtool/stats.py
       - ckmtool/units.py
+      - ckmtool/wedge.py
       - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
@@ -368,7 +373,6 @@ stages:
       - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
-      - ckmtool/channel/materials.py
       - ckmtool/channel/params.py
       - ckmtool/channel/shadowing.py
       - ckmtool/channel/sionna_backend.py
@@ -396,6 +400,7 @@ stages:
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
+      - ckmtool/materials.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/eval_ckm.py
       - ckmtool/pipeline/inputs.py
@@ -411,6 +416,7 @@ stages:
       - ckmtool/schemas.py
       - ckmtool/stats.py
       - ckmtool/units.py
+      - ckmtool/wedge.py
       - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
@@ -448,7 +454,6 @@ stages:
         - ckmtool/channel/_polygon_edges.py
         - ckmtool/channel/_reflections.py
         - ckmtool/channel/formulas.py
-        - ckmtool/channel/materials.py
         - ckmtool/channel/params.py
         - ckmtool/channel/shadowing.py
         - ckmtool/channel/sionna_backend.py
@@ -484,6 +489,7 @@ stages:
         - ckmtool/kinematics.py
         - ckmtool/knowledge.py
         - ckmtool/layout.py
+        - ckmtool/materials.py
         - ckmtool/pipeline/__init__.py
         - ckmtool/pipeline/inputs.py
         - ckmtool/pipeline/mission.py
@@ -503,6 +509,7 @@ stages:
         - ckmtool/schemas.py
         - ckmtool/stats.py
         - ckmtool/units.py
+        - ckmtool/wedge.py
         - ckmtool/yamlio.py
         - stages/__init__.py
         - stages/common.py
@@ -535,7 +542,6 @@ stages:
       - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
-      - ckmtool/channel/materials.py
       - ckmtool/channel/params.py
       - ckmtool/channel/shadowing.py
       - ckmtool/channel/sionna_backend.py
@@ -571,6 +577,7 @@ stages:
       - ckmtool/kinematics.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
+      - ckmtool/materials.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/inputs.py
       - ckmtool/pipeline/mission.py
@@ -590,6 +597,7 @@ stages:
       - ckmtool/schemas.py
       - ckmtool/stats.py
       - ckmtool/units.py
+      - ckmtool/wedge.py
       - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
@@ -623,7 +631,6 @@ stages:
       - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
-      - ckmtool/channel/materials.py
       - ckmtool/channel/params.py
       - ckmtool/channel/shadowing.py
       - ckmtool/channel/sionna_backend.py
@@ -657,6 +664,7 @@ stages:
       - ckmtool/kinematics.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
+      - ckmtool/materials.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/evaluate.py
       - ckmtool/pipeline/inputs.py
@@ -676,6 +684,7 @@ stages:
       - ckmtool/stats.py
       - ckmtool/tour_planner.py
       - ckmtool/units.py
+      - ckmtool/wedge.py
       - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py
@@ -708,7 +717,6 @@ stages:
       - ckmtool/channel/_polygon_edges.py
       - ckmtool/channel/_reflections.py
       - ckmtool/channel/formulas.py
-      - ckmtool/channel/materials.py
       - ckmtool/channel/params.py
       - ckmtool/channel/shadowing.py
       - ckmtool/channel/sionna_backend.py
@@ -732,6 +740,7 @@ stages:
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
+      - ckmtool/materials.py
       - ckmtool/pipeline/__init__.py
       - ckmtool/pipeline/figures.py
       - ckmtool/pipeline/params_doc.py
@@ -746,6 +755,7 @@ stages:
       - ckmtool/scene.py
       - ckmtool/schemas.py
       - ckmtool/units.py
+      - ckmtool/wedge.py
       - ckmtool/yamlio.py
       - stages/__init__.py
       - stages/common.py

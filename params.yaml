@@ -93,6 +93,10 @@ train_ckm:
       field_quadrature: 3                # cep: Gauss-Hermite nodes per axis of the field's error average
       kriged_field: true                 # cep: after training the field is the training users' own, kriged (ckm.md)
       kriged_step_m: 2.5                 # its lattice's node spacing [m]
+      ray_wedge: wedge                   # rays: utd_loss_db's wedge (wedge: the building's material; pec)
+      ray_wall_material: concrete        # rays: the walls' material where the scene names none
+      ray_search_m: 1000.0               # rays: edges searched within this of a link (ellipse) [m]
+      ray_min_power: 1.0e-09             # rays: knife-edge power floor of the leg-tested edge rays
     architecture:                        # ckmtool.ckm.model.CkmArchitecture (arch: paper)
       width: 256
       n_blocks: 3

@@ -1,7 +1,8 @@
 """Throughput of the CKM: ``predict_gain_db`` rows/s per batch size, ``gain_interval`` and training.
 
 Both architectures (``paper``: residual MLP; ``field``: city and ray features + the kriged field,
-``field-grids``: the same read through its learned grids, and ``field-city-only``: without the ray
+``field-grids``: the same read through its learned grids, ``field-rays-200m``: its edge rays searched
+within 200 m down to 1e-6 and priced on a perfectly conducting wedge, and ``field-city-only``: without the ray
 features and with the paper's noise flag) in the same run;
 the field CKM's rows/s include its feature computation. Prints one JSON object per line
 (``arch`` names the architecture). Uses a random city (``Scene.random``), untrained CKMs of the
@@ -104,6 +105,8 @@ def main() -> None:
         "field": FieldArchitecture(),
         # the same map read through its learned grids (the field before the kriged lattice)
         "field-grids": FieldArchitecture(kriged_field=False),
+        # the same map with the edge rays searched as before the material wedge (200 m, 1e-6, pec)
+        "field-rays-200m": FieldArchitecture(ray_wedge="pec", ray_search_m=200.0, ray_min_power=1e-6),
         # the field map before the ray features and the CEP input, for the ratio in one run
         "field-city-only": FieldArchitecture(rays=False, error_input="flag", kriged_field=False),
     }

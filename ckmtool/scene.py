@@ -247,7 +247,7 @@ class Scene:
         ``(x_min, y_min, x_max, y_max, height_m)`` per box building, or a list whose items are such
         rows or mappings ``{footprint_m: [[x, y], ...], height_m: h, material: name}`` (a simple
         polygon of any orientation, concave allowed, :mod:`ckmtool.footprint`; ``material`` a name of
-        :data:`ckmtool.channel.materials.ITU_P2040`, empty for the world model's wall material). [m]
+        :data:`ckmtool.materials.ITU_P2040`, empty for the world model's wall material). [m]
     plants : ndarray [m, 5]
         Box rows; a plant is a foliage box from the ground to its height. [m]
     size_m : tuple of 3 floats
@@ -255,7 +255,7 @@ class Scene:
     seed : int
         Seed of the scene's shadowing field.
     ground_material : str
-        The ground's material, a name of :data:`ckmtool.channel.materials.ITU_P2040` (an imported
+        The ground's material, a name of :data:`ckmtool.materials.ITU_P2040` (an imported
         city's, e.g. ``"concrete"``); the world model's ground ray and Sionna RT use it in place of
         ``ChannelParams.ground_material``. Empty (the default): the ground of ``ChannelParams``.
 

@@ -41,7 +41,7 @@ file name without its last ``-suffix`` (``X-itu_marble`` + ``X-itu_metal``, ``X-
 the ground is the group named ground / floor / plane / terrain, and must be flat
 (:data:`GROUND_FLAT_TOLERANCE_M`; a hilly terrain is refused). A building's outline is the union
 of its non-vertical faces projected to the ground plane (its roofs), its material the ITU type of
-its wall mesh (mapped to :data:`ckmtool.channel.materials.ITU_P2040`; an unknown one takes the
+its wall mesh (mapped to :data:`ckmtool.materials.ITU_P2040`; an unknown one takes the
 world's wall material). Its roof faces are grouped into **levels** (``roof="levels"``, the
 default): from the top, each level holds the parts of the roof faces at most
 :data:`LEVEL_BAND_M` below the highest point left (a sloped face that spans more is cut at that
@@ -653,7 +653,7 @@ def sionna_outlines(
     mesh) [m] and ``ground_material`` its ITU type ("" without one)."""
     import shapely
 
-    from ckmtool.channel.materials import ITU_P2040
+    from ckmtool.materials import ITU_P2040
 
     if roof not in ROOF_RULES:
         raise UserError(f"roof must be one of {', '.join(ROOF_RULES)}, got {roof!r}")
@@ -711,7 +711,7 @@ def import_scene(
         outlines, unknown, ground_z, ground_material = sionna_outlines(
             source, roof=roof, band_m=band_m, progress=progress
         )
-        from ckmtool.channel.materials import ITU_P2040
+        from ckmtool.materials import ITU_P2040
 
         scene, report = assemble(
             outlines,

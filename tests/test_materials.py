@@ -15,7 +15,7 @@ from ckmtool.channel import (
     material_coefficients,
     material_properties,
 )
-from ckmtool.channel.materials import P2040_CONDUCTIVITY_FACTOR, _derived_conductivity_factor
+from ckmtool.materials import P2040_CONDUCTIVITY_FACTOR, _derived_conductivity_factor
 
 
 def test_medium_dry_ground_is_the_default_ground():

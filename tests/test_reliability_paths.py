@@ -374,6 +374,8 @@ OTHER_STR_KEYS = {
     "train_ckm.model.convention",
     "train_ckm.model.arch",
     "train_ckm.model.field.error_input",
+    "train_ckm.model.field.ray_wedge",
+    "train_ckm.model.field.ray_wall_material",
     "eval_ckm.convention",
     "eval_ckm.methods",
     "eval_ckm.los_preset",

@@ -190,8 +190,8 @@ def test_half_plane_wedge_is_the_knife_edge():
 
 # ------------------------------------------------------------ single-edge UTD rays (diffraction: utd)
 def test_compiled_wedge_matches_the_reference():
-    from ckmtool.channel import _edges
-    from ckmtool.channel.materials import ITU_P2040, complex_permittivity
+    from ckmtool import wedge
+    from ckmtool.materials import ITU_P2040, complex_permittivity
 
     # random corners and roof edges, ends anywhere outside the wedge: the compiled power (Boersma's
     # Fresnel integral) equals the float64 reference (scipy's) within 0.01 dB, and the angle-only
@@ -214,10 +214,10 @@ def test_compiled_wedge_matches_the_reference():
         s1, s2 = np.linalg.norm(a), np.linalg.norm(g)
         ki, ko = -a / s1, g / s2
         t = [tuple(map(float, v)) for v in (ki, ko, edge, n0, nn)]
-        got = _edges.wedge_power(*t, s1, s2, k, eta, 1.5)
+        got = wedge.wedge_power(*t, s1, s2, k, eta, 1.5)
         ref = _wedge_power(ki, ko, edge, n0, nn, s1, s2, eta)
         assert 10 * np.log10(got / ref) == pytest.approx(0.0, abs=0.01)
-        assert _edges.power_bound(*t, s1, s2, k, 1.5) >= got
+        assert wedge.power_bound(*t, s1, s2, k, 1.5) >= got
 
 
 # Sionna RT 2.2.0 (max depth 3, 10^6 rays, concrete, medium-dry ground), traced by
@@ -248,7 +248,7 @@ def test_utd_world_agrees_with_sionna_round_a_corner():
 
 
 def test_utd_corner_in_the_kernel():
-    from ckmtool.channel.materials import ITU_P2040, complex_permittivity
+    from ckmtool.materials import ITU_P2040, complex_permittivity
 
     # a tall (300 m), long building x in [100, 140], y in [0, 900]; the UAV north-west of its
     # north-east corner (140, 900), the user south-east of it: the ray round that corner, by hand

@@ -120,7 +120,7 @@ def test_utd_ray_round_a_sharp_corner_by_hand():
     (50, 300, 10), within the 0.04 dB the ray search leaves by design."""
     from ckmtool.channel import ChannelParams
     from ckmtool.channel.formulas import wedge_diffraction_power
-    from ckmtool.channel.materials import complex_permittivity
+    from ckmtool.materials import complex_permittivity
 
     scene = Scene(
         buildings=[{"footprint_m": [[0, 0], [100, 0], [50, 300]], "height_m": 700.0}],
@@ -216,7 +216,7 @@ def test_wall_ray_off_a_rotated_wall_by_hand(material):
     the building's own material (none: ChannelParams.wall_material)."""
     from ckmtool.channel import ChannelParams
     from ckmtool.channel.formulas import ground_reflection_coefficient
-    from ckmtool.channel.materials import material_coefficients
+    from ckmtool.materials import material_coefficients
 
     th = math.radians(30.0)
     t_hat, n_hat = np.array([math.cos(th), math.sin(th)]), np.array([-math.sin(th), math.cos(th)])

@@ -48,12 +48,6 @@ from ckmtool.channel.formulas import (
     knife_edge_loss_db,
     weissberger_loss_db,
 )
-from ckmtool.channel.materials import (
-    ITU_P2040,
-    complex_permittivity,
-    material_coefficients,
-    material_properties,
-)
 from ckmtool.channel.params import KNIFE_EDGE, ChannelOptions, ChannelParams, ChannelTerms
 from ckmtool.channel.shadowing import shadowing_field
 from ckmtool.channel.world import (
@@ -63,6 +57,12 @@ from ckmtool.channel.world import (
     foliage_depth_m,
     world_channel,
     world_gain_db,
+)
+from ckmtool.materials import (
+    ITU_P2040,
+    complex_permittivity,
+    material_coefficients,
+    material_properties,
 )
 
 __all__ = [

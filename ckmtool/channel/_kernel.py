@@ -22,9 +22,9 @@ from ckmtool.channel.formulas import (
     ground_reflection_coefficient,
     weissberger_factors,
 )
-from ckmtool.channel.materials import complex_permittivity, material_coefficients
 from ckmtool.channel.params import ChannelOptions, ChannelParams
 from ckmtool.channel.shadowing import _table_for
+from ckmtool.materials import complex_permittivity, material_coefficients
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db, wavelength_m
 

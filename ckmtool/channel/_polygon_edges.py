@@ -29,22 +29,11 @@ import threading
 import numpy as np
 from numba import njit
 
-from ckmtool.channel._edges import (
-    _axpy,
-    _cross,
-    _dot,
-    _frame,
-    _load,
-    _maybe_between,
-    _power_bound_framed,
-    _store,
-    _sub,
-    _unit,
-    _wedge_power_framed,
-)
+from ckmtool.channel._edges import _load, _maybe_between, _store
 from ckmtool.channel._polygon_direct import _leg_blocked, leg_scratch, reach_buildings
 from ckmtool.channel._reflections import WALL_OFFSET_M
 from ckmtool.footprint_index import sort_head
+from ckmtool.wedge import _axpy, _cross, _dot, _frame, _power_bound_framed, _sub, _unit, _wedge_power_framed
 
 
 @njit(cache=True, nogil=True, inline="always")

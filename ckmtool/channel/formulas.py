@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ckmtool.channel.materials import ITU_P2040, complex_permittivity
+from ckmtool.materials import ITU_P2040, complex_permittivity
 from ckmtool.units import free_space_path_loss_db
 
 __all__ = [
@@ -145,7 +145,7 @@ def ground_reflection_coefficient(grazing_rad, frequency_hz: float, material=MED
     frequency_hz : float
         Carrier frequency. [Hz]
     material : tuple of 4 floats
-        ITU-R P.2040 ``(a, b, c, d)`` of the ground (:data:`ckmtool.channel.materials.ITU_P2040`);
+        ITU-R P.2040 ``(a, b, c, d)`` of the ground (:data:`ckmtool.materials.ITU_P2040`);
         default "medium dry ground".
 
     Returns
@@ -156,7 +156,7 @@ def ground_reflection_coefficient(grazing_rad, frequency_hz: float, material=MED
     Notes
     -----
     Fresnel coefficients of a dielectric half-space with complex relative permittivity
-    ``eta = eps_r - j sigma / (2 pi f eps0)`` (:func:`~ckmtool.channel.materials.complex_permittivity`):
+    ``eta = eps_r - j sigma / (2 pi f eps0)`` (:func:`~ckmtool.materials.complex_permittivity`):
 
     .. math::
 
@@ -261,7 +261,7 @@ def wedge_diffraction_power(ki, ko, edge, n0, nn, s1, s2, wavelength_m, eta, n=1
         Wavelength. [m]
     eta : complex
         Complex relative permittivity of both faces
-        (:func:`~ckmtool.channel.materials.complex_permittivity`).
+        (:func:`~ckmtool.materials.complex_permittivity`).
     n : float
         Exterior angle over pi: 1.5 for a right-angled building corner.
 

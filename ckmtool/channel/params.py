@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ckmtool.channel.materials import ITU_P2040
 from ckmtool.errors import UserError
+from ckmtool.materials import ITU_P2040
 
 __all__ = ["DIFFRACTION_METHODS", "KNIFE_EDGE", "ChannelOptions", "ChannelParams", "ChannelTerms"]
 
@@ -81,7 +81,7 @@ class ChannelParams:
     ground_material: tuple[float, float, float, float] = ITU_P2040["medium_dry_ground"][(1.0, 10.0)]
     """Ground for the reflected ray: ITU-R P.2040-3 Table 3 ``(a, b, c, d)`` with
     ``eps_r = a f^b``, ``sigma = c f^d`` (f in GHz); default "medium dry ground" (1-10 GHz), i.e.
-    ``ckmtool.channel.materials.ITU_P2040["medium_dry_ground"][(1.0, 10.0)]``."""
+    ``ckmtool.materials.ITU_P2040["medium_dry_ground"][(1.0, 10.0)]``."""
     wall_material: tuple[float, float, float, float] = ITU_P2040["concrete"][(1.0, 100.0)]
     """Building walls for the wall reflections (``ChannelOptions.wall_reflections``): ITU-R P.2040-3 Table 3
     ``(a, b, c, d)``; default "concrete" (1-100 GHz)."""

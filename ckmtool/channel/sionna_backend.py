@@ -165,10 +165,10 @@ class SionnaSource:
 def itu_type(material, *, key: str) -> str:
     """The ITU-R P.2040 name of a material row (Sionna takes materials by name); UserError if none.
 
-    ``material`` is a ``(a, b, c, d)`` row of :data:`ckmtool.channel.materials.ITU_P2040` (e.g.
+    ``material`` is a ``(a, b, c, d)`` row of :data:`ckmtool.materials.ITU_P2040` (e.g.
     ``ChannelParams.ground_material``); ``key`` names the setting in the error message.
     """
-    from ckmtool.channel.materials import ITU_P2040
+    from ckmtool.materials import ITU_P2040
 
     for name, ranges in ITU_P2040.items():
         if any(tuple(material) == tuple(c) for c in ranges.values()):

@@ -10,10 +10,10 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 from ckmtool.channel import _kernel
-from ckmtool.channel.materials import material_coefficients
 from ckmtool.channel.params import KNIFE_EDGE, ChannelOptions, ChannelParams, ChannelTerms
 from ckmtool.channel.shadowing import shadowing_field
 from ckmtool.errors import UserError
+from ckmtool.materials import material_coefficients
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db
 

@@ -18,10 +18,14 @@ from numba import njit
 
 from ckmtool.ckm.city import KNIFE_EDGE_V_MIN
 from ckmtool.footprint_index import inside_polygon, near_buildings
+from ckmtool.wedge import wedge_power
 
 _TWO_PI = 2.0 * math.pi
-EDGE_COLUMNS = 9
-"""Columns of a clear edge ray: ``power, v, phi_low, phi_high, wedge_n, vertical, s1, s2, sin_beta``."""
+EDGE_COLUMNS = 10
+"""Columns of a clear edge ray: ``power, v, phi_low, phi_high, wedge_n, vertical, s1, s2, sin_beta,
+wedge_power``; the last is the ray's UTD power over free space at ``s1 + s2`` for a wedge of its
+building's material, from the higher end (:func:`ckmtool.wedge.wedge_power`; 0 at a reflex corner,
+which is no diffracting wedge)."""
 WALL_COLUMNS = 2
 """Columns of a clear wall ray: ``d_r, sin_psi``."""
 
@@ -237,15 +241,21 @@ def _box_in_ellipse(ax, ay, bx, by, reach, box):
 
 @njit(cache=True, nogil=True)
 def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, length, normal,
-               bisector, angle0, exterior, first, bbox, tops, grid, start, items):  # fmt: skip
+               bisector, angle0, exterior, first, bbox, tops, grid, start, items, etas, wedges):  # fmt: skip
     """The clear edge and wall rays of the links ``a -> b`` (``[n, 3]``, ``a`` the lower end):
     ``(edge_rows, edge [m, EDGE_COLUMNS], wall_rows, wall [w, WALL_COLUMNS])``, links in order.
 
     Per link, the vertices of the buildings within ``band[i]`` of its horizontal segment; a vertex's
     corner and roof-edge rays inside the ellipse ``r_a + r_b <= d_h + radius`` with knife-edge power
     above ``min_power``, and its wall's specular ray, each kept when both legs (from the point moved
-    ``offset`` off the building) are clear (:func:`segment_blocker`)."""
+    ``offset`` off the building) are clear (:func:`segment_blocker`); ``etas [B]`` the complex
+    permittivity of each building's walls and roof (the edge rays' wedge power). ``wedges``: an edge
+    is a wedge -- no ray at a reflex corner, nor where an end lies behind both of its faces (the
+    world model's rule, :func:`ckmtool.channel._edges._wedge`); False keeps every such candidate
+    (maps trained before the material wedge)."""
     n = a.shape[0]
+    wavenumber = 2.0 * math.pi / lam
+    up = (0.0, 0.0, 1.0)
     nb = tops.shape[0]
     kmax = 1
     for j in range(nb):
@@ -332,6 +342,16 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                         wedge = exterior[k] / math.pi
                         vertical = 1.0
                         r_edge = ra
+                        kp = k - 1 if k > first[j] else first[j + 1] - 1  # the side ending at k: face 0
+                        n0 = (normal[kp, 0], normal[kp, 1], 0.0)
+                        nn = (normal[k, 0], normal[k, 1], 0.0)
+                        axis = up
+                        if wedges and (
+                            wedge <= 1.0 + 1e-9
+                            or (rax * n0[0] + ray_ * n0[1] < 0.0 and du < 0.0)
+                            or (rbx * n0[0] + rby * n0[1] < 0.0 and dg < 0.0)
+                        ):
+                            continue  # a reflex corner, or an end behind both faces
                     else:  # the roof edge of the side k -> next at z = h
                         if not below_roof:
                             continue
@@ -350,6 +370,11 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                         wedge = 1.5
                         vertical = 0.0
                         r_edge = r_a
+                        n0 = up  # the roof, then the wall: the edge runs along up x (wall normal)
+                        nn = (normal[k, 0], normal[k, 1], 0.0)
+                        axis = (-normal[k, 1], normal[k, 0], 0.0)
+                        if wedges and (du < 0.0 or (zb < 0.0 and dg < 0.0)):
+                            continue  # an end below the roof and behind the wall (a is below it)
                     s1 = math.sqrt((ex_ - ax) ** 2 + (ey_ - ay) ** 2 + (ez_ - az) ** 2)
                     s2 = math.sqrt((bx - ex_) ** 2 + (by - ey_) ** 2 + (bz - ez_) ** 2)
                     s = s1 + s2
@@ -372,6 +397,14 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                     edge[ne, 6] = s1
                     edge[ne, 7] = s2
                     edge[ne, 8] = r_edge / max(s1, 1e-9)
+                    utd = 0.0
+                    if (
+                        wedge > 1.0 + 1e-9 and s1 > 1e-6 and s2 > 1e-6
+                    ):  # from the higher end b, as the world traces
+                        ki = ((ex_ - bx) / s2, (ey_ - by) / s2, (ez_ - bz) / s2)
+                        ko = ((ax - ex_) / s1, (ay - ey_) / s1, (az - ez_) / s1)
+                        utd = wedge_power(ki, ko, axis, n0, nn, s2, s1, wavenumber, etas[j], wedge)
+                    edge[ne, 9] = utd
                     edge_rows[ne, 0] = i
                     ne += 1
     return edge_rows[:ne, 0].copy(), edge[:ne].copy(), wall_rows[:nw, 0].copy(), wall[:nw].copy()

@@ -55,7 +55,7 @@ from ckmtool.ckm.architecture import MAX_EXTENT_M, WIDE_LABEL_MEAN_DB, Architect
 from ckmtool.ckm.city import CLEARANCE_CLIP_M, FEATURES, CityGeometry, city_features, lower_higher
 from ckmtool.ckm.features import position_features
 from ckmtool.ckm.kriging import ExponentialKriging, fit_exponential_variogram
-from ckmtool.ckm.rays import RAY_FEATURES, RayGeometry, ray_features
+from ckmtool.ckm.rays import DEFAULT_WALL_MATERIAL, RAY_FEATURES, UTD_FORMS, RayGeometry, ray_features
 from ckmtool.errors import UserError
 from ckmtool.positioning import error_sigma_m, gauss_hermite_2d
 from ckmtool.scene import DEFAULT_SIZE_M
@@ -158,6 +158,16 @@ class FieldArchitecture(ArchitectureDefaults):
     kriged_step_m: float = 2.5
     """``kriged_field``: node spacing of the kriged field's lattice (coarser where the scene would
     need more than :data:`KRIGED_MAX_NODES` nodes); a fraction of the training users' spacing. [m]"""
+    ray_wedge: str = "wedge"
+    """``rays``: the wedge whose UTD prices an edge ray in ``utd_loss_db`` (:data:`ckmtool.ckm.rays.UTD_FORMS`):
+    ``wedge``, of its building's material (as the world model and Sionna RT price it), or ``pec``, a
+    perfectly conducting one."""
+    ray_wall_material: str = DEFAULT_WALL_MATERIAL
+    """``rays``: the ITU-R P.2040 material of the walls a scene names none for."""
+    ray_search_m: float = 1000.0
+    """``rays``: edges farther than this from a link (ellipse ``r_a + r_b <= d_h + R``) are not searched. [m]"""
+    ray_min_power: float = 1e-9
+    """``rays``: edge rays whose knife-edge power is below this (over free space) are not leg-tested."""
 
     LEGACY = {
         "rays": False,
@@ -165,6 +175,10 @@ class FieldArchitecture(ArchitectureDefaults):
         "field_quadrature": 3,
         "kriged_field": False,
         "kriged_step_m": 2.5,
+        "ray_wedge": "pec",
+        "ray_wall_material": DEFAULT_WALL_MATERIAL,
+        "ray_search_m": 200.0,
+        "ray_min_power": 1e-6,
     }
     """Values of the fields a ``ckm.json`` written before they existed does not hold."""
 
@@ -199,6 +213,24 @@ class FieldArchitecture(ArchitectureDefaults):
                 "the reported position's error, whose scale the flag does not give); set "
                 "field.kriged_field: false for the flag"
             )
+        if self.ray_wedge not in UTD_FORMS:
+            raise UserError(
+                f"field.ray_wedge must be one of {', '.join(UTD_FORMS)}, got {str(self.ray_wedge)[:40]!r}"
+            )
+        from ckmtool.materials import ITU_P2040
+
+        if self.ray_wall_material not in ITU_P2040:
+            raise UserError(
+                f"field.ray_wall_material must be an ITU-R P.2040 material ({', '.join(sorted(ITU_P2040))}), "
+                f"got {str(self.ray_wall_material)[:40]!r}"
+            )
+        _check_positive("field.ray_search_m", self.ray_search_m)
+        if (
+            isinstance(self.ray_min_power, bool)
+            or not isinstance(self.ray_min_power, (int, float))
+            or not 0 <= self.ray_min_power < 1
+        ):
+            raise UserError(f"field.ray_min_power must be in [0, 1), got {self.ray_min_power!r}")
         _check_int("field.field_quadrature", self.field_quadrature, 1)
         if self.field_quadrature > MAX_QUADRATURE:
             raise UserError(
@@ -238,7 +270,9 @@ class FieldArchitecture(ArchitectureDefaults):
     def scene_inputs(self, scene):
         """What the rows of ``scene`` need: its buildings prepared once (and their edges and walls)."""
         city = CityGeometry.from_scene(scene)
-        return RayGeometry.from_scene(scene, city) if self.rays else city
+        if not self.rays:
+            return city
+        return RayGeometry.from_scene(scene, city, default_material=self.ray_wall_material)
 
     @staticmethod
     def stack(scene_inputs) -> None:
@@ -276,7 +310,17 @@ class FieldArchitecture(ArchitectureDefaults):
         out[:, 10:k] = city * _CITY_SCALE
         if self.rays:
             lo, hi = lower_higher(gu, uav)
-            out[:, k:] = ray_features(prepared, lo, hi, city[:, 0] < 0.5, wavelength_m=lam) * _RAY_SCALE
+            rays = ray_features(
+                prepared,
+                lo,
+                hi,
+                city[:, 0] < 0.5,
+                wavelength_m=lam,
+                utd=self.ray_wedge,
+                search_m=self.ray_search_m,
+                min_power=self.ray_min_power,
+            )
+            out[:, k:] = rays * _RAY_SCALE
         d = np.maximum(np.sqrt(np.einsum("ij,ij->i", delta, delta)), _MIN_DISTANCE_M)
         return out, -free_space_path_loss_db(d, frequency_hz)
 

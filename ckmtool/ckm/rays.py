@@ -20,13 +20,14 @@ building is a prism of its counter-clockwise footprint ``v_0 .. v_{k-1}`` up to 
   lambda)`` (the knife-edge ``v`` of an edge with that excess path, ITU-R P.526-15 section 4.1:
   ``v^2 = 4 delta / lambda`` to first order), power ``10^(-J(v) / 10) (d / (s_1 + s_2))^2``
   relative to free space at ``d``.
-- **UTD power** of an edge ray: the uniform theory of diffraction for a perfectly conducting wedge
-  of exterior angle ``n pi`` (R. G. Kouyoumjian, P. H. Pathak, Proc. IEEE 62(11), 1974), soft and
-  hard coefficients averaged in power, ``D = -e^{-j pi/4} / (2 n sqrt(2 pi k)) [cot((pi + b-) / 2n)
-  F(kL a+(b-)) + cot((pi - b-) / 2n) F(kL a-(b-)) -+ (the same with b+)]``, ``b-+ = phi -+ phi'``
-  (the ends' angles from the first face), ``L = s_1 s_2 sin^2(beta_0) / (s_1 + s_2)``, ``F`` the
-  transition function; power relative to free space at ``d``: ``|D|^2 d^2 / (s_1 s_2 (s_1 +
-  s_2))``. Real faces (concrete) reflect less than a conductor; the map learns that.
+- **UTD power** of an edge ray: the uniform theory of diffraction of a wedge of exterior angle
+  ``n pi`` whose faces are its building's material (:func:`ckmtool.wedge.wedge_power`: Kouyoumjian
+  & Pathak's coefficient with Luebbers' reflection matrices, in the form Sionna RT 2.2 uses, the
+  field vanishing on both faces), traced from the higher end; power relative to free space at
+  ``d``: ``P (s_1 + s_2)^2 / d^2`` scaled by ``(d / (s_1 + s_2))^2``. The material is the scene's
+  (``Scene.materials``), else ``RayGeometry.default_material``. A reflex corner of a concave
+  footprint is no wedge (power 0). Maps trained before this form (``ckm.json`` without
+  ``utd_wedge``) read the perfectly conducting wedge of :func:`utd_wedge_power` instead (``utd="pec"``).
 - **Wedge angles** of the strongest edge ray: the angles of the two ends round the edge, measured
   from its first face through the outside and divided by the exterior angle (in ``[0, 1]``), and the
   exterior angle over ``pi`` (``n`` of the UTD wedge: 1.5 at a right-angled corner or a roof edge).
@@ -45,8 +46,8 @@ feature                definition                                               
 =====================  ========================================================================  =====
 ``edge_loss_db``       ``-10 log10`` of the summed knife-edge power of the edge rays, in         dB
                        ``[0, EDGE_LOSS_CAP_DB]`` (the cap when there is none)
-``utd_loss_db``        the same with each ray's power from the UTD of a perfectly conducting      dB
-                       wedge (below) instead of the knife edge
+``utd_loss_db``        the same with each ray's power from the UTD of a wedge of its building's  dB
+                       material (below) instead of the knife edge
 ``n_edge_rays``        number of edge rays                                                       1
 ``edge_v``             ``v`` of the strongest edge ray (``V_MAX`` when there is none)            1
 ``edge_phi_low``       angle of the lower end round the strongest ray's edge / exterior angle    1
@@ -79,6 +80,7 @@ import numpy as np
 from ckmtool.ckm._ray_search import ray_search
 from ckmtool.ckm.city import CityGeometry, strongest_per_row
 from ckmtool.errors import UserError
+from ckmtool.units import SPEED_OF_LIGHT_MPS
 
 RAY_FEATURES = (
     "edge_loss_db",
@@ -105,6 +107,12 @@ SEARCH_RADIUS_M = 200.0
 # The buildings searched are those within the ellipse's half-width of the link's segment (a grid
 # index over the footprints): every point of the ellipse r_a + r_b <= d_h + R lies within
 # sqrt(R^2 + 2 R d_h) / 2 of the segment, so no edge of the ellipse is missed.
+DEFAULT_WALL_MATERIAL = "concrete"
+"""Material of the walls a scene names none for (the world model's ``ChannelParams.wall_material``
+is concrete too; a labeller with other walls is what the map's training corrects)."""
+UTD_FORMS = ("wedge", "pec")
+"""``utd_loss_db``'s wedge: ``"wedge"`` (the building's material, :func:`ckmtool.wedge.wedge_power`)
+or ``"pec"`` (a perfectly conducting wedge, :func:`utd_wedge_power`: maps trained before the first)."""
 MIN_EDGE_POWER = 1e-6
 """Edge rays weaker than this (60 dB under free space, knife-edge estimate) are not leg-tested."""
 OFFSET_M = 0.05
@@ -146,10 +154,41 @@ class RayGeometry:
     """``[B, 4]`` bounding box ``x0, y0, x1, y1`` of each footprint. [m]"""
     index: tuple
     """The footprints' grid (:func:`ckmtool.footprint_index.polygon_grid`)."""
+    materials: tuple = ()
+    """The distinct material names of the buildings (``""``: the scene names none)."""
+    material_index: np.ndarray = None
+    """``[B]`` each building's entry of :attr:`materials`."""
+    default_material: str = DEFAULT_WALL_MATERIAL
+    """The ITU-R P.2040 material of walls the scene names none for (:data:`DEFAULT_WALL_MATERIAL`)."""
+
+    def etas(self, frequency_hz: float) -> np.ndarray:
+        """``[B]`` complex relative permittivity of each building's faces at ``frequency_hz``."""
+        from ckmtool.materials import complex_permittivity, material_coefficients
+
+        per_name = np.array(
+            [
+                complex_permittivity(
+                    material_coefficients(m or self.default_material, frequency_hz), frequency_hz
+                )
+                for m in self.materials
+            ]
+            or [0j],
+            np.complex128,
+        )
+        index = (
+            self.material_index if self.material_index is not None else np.zeros(len(self.building_top), int)
+        )
+        return np.ascontiguousarray(per_name[index])
 
     @classmethod
-    def from_scene(cls, scene, city: CityGeometry | None = None) -> RayGeometry:
-        """Edges and walls of ``scene``'s footprints (``city``: its prepared LoS geometry, if at hand)."""
+    def from_scene(
+        cls, scene, city: CityGeometry | None = None, *, default_material: str = DEFAULT_WALL_MATERIAL
+    ) -> RayGeometry:
+        """Edges and walls of ``scene``'s footprints (``city``: its prepared LoS geometry, if at hand;
+        ``default_material``: the material of walls the scene names none for)."""
+        names, material_index = np.unique(np.asarray(scene.materials, dtype=str), return_inverse=True)
+        materials = {"materials": tuple(map(str, names)), "material_index": material_index.reshape(-1)}
+        materials["default_material"] = default_material
         verts, tops, nxt, prv, offset = [], [], [], [], 0
         for poly, top in zip(scene.footprints, scene.tops_m, strict=True):
             p = np.asarray(poly, dtype=np.float64).reshape(-1, 2)
@@ -167,8 +206,9 @@ class RayGeometry:
             index = polygon_grid(np.zeros((0, 4)))
             geometry = city or CityGeometry.from_scene(scene)
             return cls(
-                geometry, z2, z1, z2, z1, z2, z2, z1, z1, np.zeros(1, np.int64), z1, np.zeros((0, 4)), index
-            )
+                geometry, z2, z1, z2, z1, z2, z2, z1, z1, np.zeros(1, np.int64), z1, np.zeros((0, 4)), index,
+                **materials,
+            )  # fmt: skip
         vertex = np.concatenate(verts)
         nxt, prv = np.concatenate(nxt), np.concatenate(prv)
         side = vertex[nxt] - vertex
@@ -196,6 +236,7 @@ class RayGeometry:
             np.asarray(scene.tops_m, dtype=np.float64),
             bbox,
             polygon_grid(bbox),
+            **materials,
         )
 
 
@@ -242,22 +283,27 @@ def utd_wedge_power(phi_src, phi_obs, n, s1, s2, sin_beta, wavelength_m: float) 
     return power * (s1 + s2) / np.maximum(s1 * s2, 1e-12)
 
 
-def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray:
+def _rays_chunk(
+    g: RayGeometry, a, b, lam: float, etas, utd_form: str, radius: float, min_power: float
+) -> np.ndarray:
     n = len(a)
     out = np.tile(NO_RAY.astype(np.float64), (n, 1))
     delta = b - a
     dh = np.hypot(delta[:, 0], delta[:, 1])
     d = np.maximum(np.sqrt(dh * dh + delta[:, 2] ** 2), 1e-3)
-    band = 0.5 * np.sqrt(SEARCH_RADIUS_M**2 + 2.0 * SEARCH_RADIUS_M * dh)
+    band = 0.5 * np.sqrt(radius**2 + 2.0 * radius * dh)
     rows, edge, wall_rows, wall = ray_search(
-        a, b, band, lam, SEARCH_RADIUS_M, MIN_EDGE_POWER, OFFSET_M, g.vertex, g.top, g.along, g.length,
-        g.normal, g.bisector, g.angle0, g.exterior, g.first, g.bbox, g.building_top, *g.index,
+        a, b, band, lam, radius, min_power, OFFSET_M, g.vertex, g.top, g.along, g.length,
+        g.normal, g.bisector, g.angle0, g.exterior, g.first, g.bbox, g.building_top, *g.index, etas, utd_form == "wedge",
     )  # fmt: skip
-    power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta = edge.T
+    power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta, wedge_power = edge.T
     total = np.bincount(rows, power, minlength=n)
     has = total > 0
     out[has, 0] = np.clip(-10.0 * np.log10(total[has]), 0.0, EDGE_LOSS_CAP_DB)
-    utd = utd_wedge_power(phi_a * wedge * np.pi, phi_b * wedge * np.pi, wedge, s1, s2, sin_beta, lam)
+    if utd_form == "pec":
+        utd = utd_wedge_power(phi_a * wedge * np.pi, phi_b * wedge * np.pi, wedge, s1, s2, sin_beta, lam)
+    else:
+        utd = wedge_power
     utd_total = np.bincount(rows, utd * (d[rows] / (s1 + s2)) ** 2, minlength=n)
     has = utd_total > 0
     out[has, 1] = np.clip(-10.0 * np.log10(utd_total[has]), 0.0, EDGE_LOSS_CAP_DB)
@@ -280,7 +326,17 @@ def _rays_chunk(g: RayGeometry, a: np.ndarray, b: np.ndarray, lam: float) -> np.
     return out
 
 
-def ray_features(geometry: RayGeometry, lo_m, hi_m, blocked, *, wavelength_m: float) -> np.ndarray:
+def ray_features(
+    geometry: RayGeometry,
+    lo_m,
+    hi_m,
+    blocked,
+    *,
+    wavelength_m: float,
+    utd: str = "wedge",
+    search_m: float = SEARCH_RADIUS_M,
+    min_power: float = MIN_EDGE_POWER,
+) -> np.ndarray:
     """Edge and wall rays of the ``blocked`` links (module docstring). [n, 11] float32
 
     Parameters
@@ -293,6 +349,10 @@ def ray_features(geometry: RayGeometry, lo_m, hi_m, blocked, *, wavelength_m: fl
         Links whose straight segment a building blocks (the others get :data:`NO_RAY`).
     wavelength_m : float
         Carrier wavelength. [m]
+    utd : str
+        The wedge of ``utd_loss_db`` (:data:`UTD_FORMS`).
+    search_m, min_power : float
+        The search's radius (:data:`SEARCH_RADIUS_M`) and knife-edge power floor (:data:`MIN_EDGE_POWER`).
 
     Returns
     -------
@@ -308,12 +368,17 @@ def ray_features(geometry: RayGeometry, lo_m, hi_m, blocked, *, wavelength_m: fl
         )
     if not wavelength_m > 0:
         raise UserError(f"wavelength_m must be > 0, got {wavelength_m}")
+    if utd not in UTD_FORMS:
+        raise UserError(f"ray_features: utd must be one of {UTD_FORMS}, got {str(utd)[:40]!r}")
     out = np.tile(NO_RAY, (len(lo), 1))
     rows = np.flatnonzero(blocked)
     if len(rows) == 0 or len(geometry.vertex) == 0:
         return out
+    etas = geometry.etas(SPEED_OF_LIGHT_MPS / float(wavelength_m))
     step = _CHUNK_ROWS
     for s in range(0, len(rows), step):
         r = rows[s : s + step]
-        out[r] = _rays_chunk(geometry, lo[r], hi[r], float(wavelength_m))
+        out[r] = _rays_chunk(
+            geometry, lo[r], hi[r], float(wavelength_m), etas, utd, float(search_m), float(min_power)
+        )
     return out
