@@ -24,8 +24,9 @@ _TWO_PI = 2.0 * math.pi
 EDGE_COLUMNS = 10
 """Columns of a clear edge ray: ``power, v, phi_low, phi_high, wedge_n, vertical, s1, s2, sin_beta,
 wedge_power``; the last is the ray's UTD power over free space at ``s1 + s2`` for a wedge of its
-building's material, from the higher end (:func:`ckmtool.wedge.wedge_power`; 0 at a reflex corner,
-which is no diffracting wedge)."""
+building's material, from the higher end (:func:`ckmtool.wedge.wedge_power`; 0 when the search
+keeps every candidate, ``wedges=False``: those maps price their rays on a perfectly conducting
+wedge instead)."""
 WALL_COLUMNS = 2
 """Columns of a clear wall ray: ``d_r, sin_psi``."""
 
@@ -398,9 +399,7 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                     edge[ne, 7] = s2
                     edge[ne, 8] = r_edge / max(s1, 1e-9)
                     utd = 0.0
-                    if (
-                        wedge > 1.0 + 1e-9 and s1 > 1e-6 and s2 > 1e-6
-                    ):  # from the higher end b, as the world traces
+                    if wedges and s1 > 1e-6 and s2 > 1e-6:  # from the higher end b, as the world traces
                         ki = ((ex_ - bx) / s2, (ey_ - by) / s2, (ez_ - bz) / s2)
                         ko = ((ax - ex_) / s1, (ay - ey_) / s1, (az - ez_) / s1)
                         utd = wedge_power(ki, ko, axis, n0, nn, s2, s1, wavenumber, etas[j], wedge)

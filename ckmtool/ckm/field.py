@@ -55,7 +55,15 @@ from ckmtool.ckm.architecture import MAX_EXTENT_M, WIDE_LABEL_MEAN_DB, Architect
 from ckmtool.ckm.city import CLEARANCE_CLIP_M, FEATURES, CityGeometry, city_features, lower_higher
 from ckmtool.ckm.features import position_features
 from ckmtool.ckm.kriging import ExponentialKriging, fit_exponential_variogram
-from ckmtool.ckm.rays import DEFAULT_WALL_MATERIAL, RAY_FEATURES, UTD_FORMS, RayGeometry, ray_features
+from ckmtool.ckm.rays import (
+    DEFAULT_WALL_MATERIAL,
+    MIN_EDGE_POWER,
+    RAY_FEATURES,
+    SEARCH_RADIUS_M,
+    UTD_FORMS,
+    RayGeometry,
+    ray_features,
+)
 from ckmtool.errors import UserError
 from ckmtool.positioning import error_sigma_m, gauss_hermite_2d
 from ckmtool.scene import DEFAULT_SIZE_M
@@ -177,8 +185,8 @@ class FieldArchitecture(ArchitectureDefaults):
         "kriged_step_m": 2.5,
         "ray_wedge": "pec",
         "ray_wall_material": DEFAULT_WALL_MATERIAL,
-        "ray_search_m": 200.0,
-        "ray_min_power": 1e-6,
+        "ray_search_m": SEARCH_RADIUS_M,
+        "ray_min_power": MIN_EDGE_POWER,
     }
     """Values of the fields a ``ckm.json`` written before they existed does not hold."""
 

@@ -27,7 +27,7 @@ building is a prism of its counter-clockwise footprint ``v_0 .. v_{k-1}`` up to 
   ``d``: ``P (s_1 + s_2)^2 / d^2`` scaled by ``(d / (s_1 + s_2))^2``. The material is the scene's
   (``Scene.materials``), else ``RayGeometry.default_material``. A reflex corner of a concave
   footprint is no wedge (power 0). Maps trained before this form (``ckm.json`` without
-  ``utd_wedge``) read the perfectly conducting wedge of :func:`utd_wedge_power` instead (``utd="pec"``).
+  ``ray_wedge``) read the perfectly conducting wedge of :func:`utd_wedge_power` instead (``utd="pec"``).
 - **Wedge angles** of the strongest edge ray: the angles of the two ends round the edge, measured
   from its first face through the outside and divided by the exterior angle (in ``[0, 1]``), and the
   exterior angle over ``pi`` (``n`` of the UTD wedge: 1.5 at a right-angled corner or a roof edge).
@@ -103,7 +103,9 @@ WALL_FLOOR_DB = 60.0
 V_MAX = 30.0
 """Upper clip of ``edge_v``, and its value without an edge ray."""
 SEARCH_RADIUS_M = 200.0
-"""Edges farther than this from the link (ellipse ``r_a + r_b <= d_h + radius``) are skipped. [m]"""
+"""Edges farther than this from the link (ellipse ``r_a + r_b <= d_h + radius``) are skipped, by
+default (:func:`ray_features`' ``search_m``): the search of the maps written before the material
+wedge; a field map's own is ``field.ray_search_m``. [m]"""
 # The buildings searched are those within the ellipse's half-width of the link's segment (a grid
 # index over the footprints): every point of the ellipse r_a + r_b <= d_h + R lies within
 # sqrt(R^2 + 2 R d_h) / 2 of the segment, so no edge of the ellipse is missed.
@@ -114,7 +116,9 @@ UTD_FORMS = ("wedge", "pec")
 """``utd_loss_db``'s wedge: ``"wedge"`` (the building's material, :func:`ckmtool.wedge.wedge_power`)
 or ``"pec"`` (a perfectly conducting wedge, :func:`utd_wedge_power`: maps trained before the first)."""
 MIN_EDGE_POWER = 1e-6
-"""Edge rays weaker than this (60 dB under free space, knife-edge estimate) are not leg-tested."""
+"""Edge rays weaker than this (60 dB under free space, knife-edge estimate) are not leg-tested, by
+default (:func:`ray_features`' ``min_power``): as :data:`SEARCH_RADIUS_M`, the maps' before the
+material wedge; a field map's own is ``field.ray_min_power``."""
 OFFSET_M = 0.05
 """The diffraction or reflection point is moved this far off its building for the leg tests. [m]"""
 _CHUNK_ROWS = 4096  # links per chunk
@@ -154,9 +158,9 @@ class RayGeometry:
     """``[B, 4]`` bounding box ``x0, y0, x1, y1`` of each footprint. [m]"""
     index: tuple
     """The footprints' grid (:func:`ckmtool.footprint_index.polygon_grid`)."""
-    materials: tuple = ()
+    materials: tuple
     """The distinct material names of the buildings (``""``: the scene names none)."""
-    material_index: np.ndarray = None
+    material_index: np.ndarray
     """``[B]`` each building's entry of :attr:`materials`."""
     default_material: str = DEFAULT_WALL_MATERIAL
     """The ITU-R P.2040 material of walls the scene names none for (:data:`DEFAULT_WALL_MATERIAL`)."""
@@ -175,10 +179,7 @@ class RayGeometry:
             or [0j],
             np.complex128,
         )
-        index = (
-            self.material_index if self.material_index is not None else np.zeros(len(self.building_top), int)
-        )
-        return np.ascontiguousarray(per_name[index])
+        return np.ascontiguousarray(per_name[self.material_index])
 
     @classmethod
     def from_scene(
