@@ -27,6 +27,7 @@ stages:
       - ckmtool/errors.py
       - ckmtool/footprint.py
       - ckmtool/footprint_index.py
+      - ckmtool/horizon.py
       - ckmtool/invocation.py
       - ckmtool/layout.py
       - ckmtool/materials.py
@@ -104,6 +105,7 @@ stages:
         - ckmtool/errors.py
         - ckmtool/footprint.py
         - ckmtool/footprint_index.py
+        - ckmtool/horizon.py
         - ckmtool/invocation.py
         - ckmtool/knowledge.py
         - ckmtool/layout.py
@@ -180,6 +182,7 @@ stages:
       - ckmtool/errors.py
       - ckmtool/footprint.py
       - ckmtool/footprint_index.py
+      - ckmtool/horizon.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
@@ -251,6 +254,7 @@ stages:
       - ckmtool/errors.py
       - ckmtool/footprint.py
       - ckmtool/footprint_index.py
+      - ckmtool/horizon.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
@@ -326,6 +330,7 @@ stages:
       - ckmtool/errors.py
       - ckmtool/footprint.py
       - ckmtool/footprint_index.py
+      - ckmtool/horizon.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
@@ -397,6 +402,7 @@ stages:
       - ckmtool/errors.py
       - ckmtool/footprint.py
       - ckmtool/footprint_index.py
+      - ckmtool/horizon.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py
@@ -484,6 +490,7 @@ stages:
         - ckmtool/evaluation.py
         - ckmtool/footprint.py
         - ckmtool/footprint_index.py
+        - ckmtool/horizon.py
         - ckmtool/imitation.py
         - ckmtool/invocation.py
         - ckmtool/kinematics.py
@@ -572,6 +579,7 @@ stages:
       - ckmtool/evaluation.py
       - ckmtool/footprint.py
       - ckmtool/footprint_index.py
+      - ckmtool/horizon.py
       - ckmtool/imitation.py
       - ckmtool/invocation.py
       - ckmtool/kinematics.py
@@ -660,6 +668,7 @@ stages:
       - ckmtool/evaluation.py
       - ckmtool/footprint.py
       - ckmtool/footprint_index.py
+      - ckmtool/horizon.py
       - ckmtool/invocation.py
       - ckmtool/kinematics.py
       - ckmtool/knowledge.py
@@ -737,6 +746,7 @@ stages:
       - ckmtool/errors.py
       - ckmtool/footprint.py
       - ckmtool/footprint_index.py
+      - ckmtool/horizon.py
       - ckmtool/invocation.py
       - ckmtool/knowledge.py
       - ckmtool/layout.py

@@ -16,7 +16,7 @@ and edge, as before the pruning: ``"kernel": "polygon_exhaustive"``, project wor
 With ``--scene FILE ...`` (e.g. ``import-scene`` crops) those scenes are measured too, in turn. Each polygon city
 of the project world also gets a ``"pattern": "mission"`` row: 120 users (8 missions of 15) asked
 slot after slot from new UAV positions, as the env asks, so that each user's horizon is swept once
-and kept (``ckmtool.channel._polygon_edges.HorizonCache``); the other rows draw a new user per pair
+and kept (``ckmtool.horizon.HorizonCache``); the other rows draw a new user per pair
 (``"pattern": "pairs"``).
 
     python benchmarks/polygon_world.py [--buildings 60 250 1000 2000] [--pairs 100000] [--project-pairs 5000] [--scene munich.parquet] [--exhaustive]

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from polygon_support import block_city, turned_city
 
+from ckmtool import horizon
 from ckmtool.channel import World, _kernel
 from ckmtool.channel.params import ChannelOptions
 from ckmtool.scene_import import import_scene
@@ -90,7 +91,7 @@ def _edge_powers(scene, uav, gu, rows, exhaustive, rtol):
     # one horizon per lower end, shared by the rows that have it
     lows = np.where((gu[rows, 2] <= uav[rows, 2])[:, None], gu[rows], uav[rows])
     lows, slots = np.unique(lows, axis=0, return_inverse=True)
-    arrays = _polygon_edges.horizon_arrays(len(lows), len(model.polygons))
+    arrays = horizon.horizon_arrays(len(lows), len(model.polygons))
     verts = model.verts64
     index = model.polygon_index
     _polygon_edges.horizons(lows, np.arange(len(lows)), verts, model.offsets, model.polygons, *index, *arrays)
@@ -175,7 +176,6 @@ def test_horizons_kept_across_calls_give_what_a_fresh_world_gives(monkeypatch):
     """A mission asks for the same users call after call: the horizons kept from earlier calls (and
     a cache too small for one call, which starts afresh mid-call) give bit for bit what a world that
     sweeps every horizon anew gives."""
-    from ckmtool.channel import _polygon_edges
 
     scene = _scene("400")
     rng = np.random.default_rng(11)
@@ -186,7 +186,7 @@ def test_horizons_kept_across_calls_give_what_a_fresh_world_gives(monkeypatch):
         calls.append((uav, users[rng.permutation(40)]))
     # a copy of the scene per call: a world of its own, no horizon kept
     fresh = [World(pickle.loads(pickle.dumps(scene)), F_HZ).terms(u, g) for u, g in calls]
-    monkeypatch.setattr(_polygon_edges.HorizonCache, "capacity", 16)
+    monkeypatch.setattr(horizon.HorizonCache, "capacity", 16)
     world = World(scene, F_HZ)
     for (uav, gu), want in zip(calls, fresh, strict=True):
         got = world.terms(uav, gu)

@@ -101,7 +101,7 @@ class _Model:
 
     def horizons(self):
         """The lower ends' horizons of the single-edge ray search, kept across calls
-        (:class:`ckmtool.channel._polygon_edges.HorizonCache`), built on the first call."""
+        (:class:`ckmtool.horizon.HorizonCache`), built on the first call."""
         if self._horizons is None:
             from ckmtool.channel import _polygon_edges
 
@@ -118,7 +118,9 @@ class _Model:
                     n_kept,
                 )
 
-            self._horizons = _polygon_edges.HorizonCache(lookup, len(self.polygons))
+            from ckmtool.horizon import HorizonCache
+
+            self._horizons = HorizonCache(lookup, len(self.polygons))
         return self._horizons
 
     def footprint_grid(self):
