@@ -35,6 +35,10 @@ _RINGS = np.array(
 """The distances of the horizon's rings, from the lower end: the sweep (:func:`_visible`) goes out
 ring by ring, and a ring's blocking slope counts the walls wholly nearer than its inner radius. [m]"""
 
+PRUNE_MIN_BUILDINGS = 200
+"""A scene of fewer buildings is searched without horizons: the sweep costs more than it saves
+there (its small buildings hide little from the street). [-]"""
+
 _GIVE_UP = 0.5
 """The sweep (:func:`_visible`) gives up once it has met this fraction of the buildings (a sparse
 city hides little): every building that the horizon built so far does not hide is examined then

@@ -24,7 +24,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from polygon_support import turned_city
+from polygon_support import block_city, turned_city
 
 from ckmtool.ckm._ray_search import segment_clear
 from ckmtool.ckm.city import CityGeometry, city_features, knife_edge_j_db, segments_clear
@@ -141,6 +141,35 @@ def test_compiled_leg_test_is_segments_clear(turned):
         for i in range(n)
     ]
     np.testing.assert_array_equal(np.array(got), expected)
+
+
+@pytest.mark.parametrize("city_kind", ["blocks", "turned"])
+def test_the_horizon_leaves_out_only_blocked_rays(city_kind):
+    """The search with the lower ends' horizons (a city of >= PRUNE_MIN_BUILDINGS buildings) finds
+    the rays of the exhaustive search bit for bit: street-level and raised users, repeated lower
+    ends (a mission's users), the map's search settings and the legacy ones."""
+    from ckmtool.horizon import PRUNE_MIN_BUILDINGS
+
+    scene = block_city(seed=3) if city_kind == "blocks" else turned_city(260, seed=4)
+    assert len(scene.footprints) >= PRUNE_MIN_BUILDINGS
+    city = CityGeometry.from_scene(scene)
+    g = RayGeometry.from_scene(scene, city)
+    rng = np.random.default_rng(2)
+    n = 600
+    lx, ly, _ = scene.size_m
+    uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(250, 750, n)])
+    users = np.concatenate(
+        [scene.sample_ground_users(n // 2, rng, height_m=(1.5, 1.5)), scene.sample_ground_users(n // 2, rng)]
+    )
+    uav, users = np.concatenate([uav, uav[:60] + 5.0]), np.concatenate([users, users[:60]])
+    blocked = city_features(city, users, uav, wavelength_m=LAM)[:, 0] < 0.5
+    assert blocked.sum() > 60
+    for search_m, min_power in ((1000.0, 1e-9), (200.0, 1e-6)):
+        kw = {"wavelength_m": LAM, "search_m": search_m, "min_power": min_power}
+        pruned = ray_features(g, users, uav, blocked, **kw)
+        exhaustive = ray_features(g, users, uav, blocked, exhaustive=True, **kw)
+        np.testing.assert_array_equal(pruned, exhaustive)
+        assert (pruned[blocked, R["n_edge_rays"]] > 0).mean() > 0.5
 
 
 def test_error_input_values():

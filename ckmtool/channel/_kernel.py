@@ -24,6 +24,7 @@ from ckmtool.channel.formulas import (
 )
 from ckmtool.channel.params import ChannelOptions, ChannelParams
 from ckmtool.channel.shadowing import _table_for
+from ckmtool.horizon import PRUNE_MIN_BUILDINGS
 from ckmtool.materials import complex_permittivity, material_coefficients
 from ckmtool.scene import Scene
 from ckmtool.units import free_space_path_loss_db, wavelength_m
@@ -528,9 +529,10 @@ EDGE_MIN_POWER = 1e-8
 """Single-edge rays weaker than this (80 dB below free space) are not traced (``diffraction: utd``). [-]"""
 
 
-UTD_PRUNE_MIN_BUILDINGS = 200
+UTD_PRUNE_MIN_BUILDINGS = PRUNE_MIN_BUILDINGS
 """A polygon scene of fewer buildings has its single-edge rays searched over every edge (the pruned
-search's horizon costs more than it saves there; the results are then the exhaustive ones). [-]"""
+search's horizon costs more than it saves there, :data:`ckmtool.horizon.PRUNE_MIN_BUILDINGS`; the
+results are then the exhaustive ones). [-]"""
 
 
 def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:

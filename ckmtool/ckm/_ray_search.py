@@ -18,6 +18,7 @@ from numba import njit
 
 from ckmtool.ckm.city import KNIFE_EDGE_V_MIN
 from ckmtool.footprint_index import inside_polygon, near_buildings
+from ckmtool.horizon import _RINGS, _SECTORS, _point_hidden, _visible
 from ckmtool.wedge import wedge_power
 
 _TWO_PI = 2.0 * math.pi
@@ -107,24 +108,32 @@ def _prism_blocks(j, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cros
 
 @njit(cache=True, nogil=True)
 def segment_blocker(px, py, pz, qx, qy, qz, hints, vertex, first, bbox, tops, grid, start, items, stamp,
-                    tag, found, cross):  # fmt: skip
+                    tag, found, cross, roof):  # fmt: skip
     """A building that blocks the segment ``p -> q`` (a positive length of it inside the prism of
     its footprint from 0 to its roof), or -1 when it misses every building. The buildings of
     ``hints`` (-1: none) are tried first: the blockers of the last legs from the same end usually
     block the next (a shadow cache). Then the buildings of the grid cells the horizontal segment
-    visits and taller than its lower end; ``stamp``/``tag`` mark each once, ``found`` and ``cross``
-    are work buffers (buildings, one footprint's crossings)."""
+    visits below ``roof`` (the tallest roof: only that part can meet a prism) and taller than its
+    lower end; ``stamp``/``tag`` mark each once, ``found`` and ``cross`` are work buffers
+    (buildings, one footprint's crossings)."""
     if pz > qz:
         px, py, pz, qx, qy, qz = qx, qy, qz, px, py, pz
     dx, dy, dz = qx - px, qy - py, qz - pz
     dh = math.sqrt(dx * dx + dy * dy)
+    roof = roof * (1.0 + 1e-9) + 1e-9
+    if pz > roof:
+        return -1
+    cx, cy = qx, qy  # the end of the part below the roof
+    if qz > roof:
+        f = (roof - pz) / dz
+        cx, cy = px + f * dx, py + f * dy
     for h in range(hints.shape[0]):
         j = hints[h]
         if j < 0:
             break
         if _prism_blocks(j, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cross):
             return j
-    n = near_buildings(px, py, qx, qy, 0.0, pz, tops, grid, start, items, stamp, tag, found)
+    n = near_buildings(px, py, cx, cy, 0.0, pz, tops, grid, start, items, stamp, tag, found)
     for m in range(n):
         j = found[m]
         if _prism_blocks(j, px, py, pz, dx, dy, dz, dh, vertex, first, bbox, tops, cross):
@@ -138,7 +147,7 @@ def segment_clear(px, py, pz, qx, qy, qz, vertex, first, bbox, tops, grid, start
     """Whether the segment ``p -> q`` misses every building (:func:`segment_blocker`)."""
     return (
         segment_blocker(px, py, pz, qx, qy, qz, _NO_HINTS, vertex, first, bbox, tops, grid, start, items, stamp,
-                        tag, found, cross) < 0
+                        tag, found, cross, np.max(tops) if tops.shape[0] else 0.0) < 0
     )  # fmt: skip
 
 
@@ -170,14 +179,14 @@ def _roof_angle(off, z):
 
 @njit(cache=True, nogil=True, inline="always")
 def _legs_clear(px, py, pz, ax, ay, az, bx, by, bz, hints, vertex, first, bbox, tops, grid, start, items,
-                stamp, counter, found, cross):  # fmt: skip
+                stamp, counter, found, cross, roof):  # fmt: skip
     """Whether both legs ``p -> a`` and ``p -> b`` miss every building (the second tested only when
     the first is clear); ``hints`` holds each end's last blockers, most recent first (:func:`segment_blocker`)."""
     for end in range(2):
         qx, qy, qz = (ax, ay, az) if end == 0 else (bx, by, bz)
         counter[0] += 1
         j = segment_blocker(px, py, pz, qx, qy, qz, hints[end], vertex, first, bbox, tops, grid, start,
-                            items, stamp, counter[0], found, cross)  # fmt: skip
+                            items, stamp, counter[0], found, cross, roof)  # fmt: skip
         if j >= 0:
             _to_front(hints[end], j)
             return False
@@ -242,7 +251,8 @@ def _box_in_ellipse(ax, ay, bx, by, reach, box):
 
 @njit(cache=True, nogil=True)
 def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, length, normal,
-               bisector, angle0, exterior, first, bbox, tops, grid, start, items, etas, wedges):  # fmt: skip
+               bisector, angle0, exterior, first, bbox, tops, grid, start, items, etas, wedges,
+               horizon):  # fmt: skip
     """The clear edge and wall rays of the links ``a -> b`` (``[n, 3]``, ``a`` the lower end):
     ``(edge_rows, edge [m, EDGE_COLUMNS], wall_rows, wall [w, WALL_COLUMNS])``, links in order.
 
@@ -253,7 +263,13 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
     permittivity of each building's walls and roof (the edge rays' wedge power). ``wedges``: an edge
     is a wedge -- no ray at a reflex corner, nor where an end lies behind both of its faces (the
     world model's rule, :func:`ckmtool.channel._edges._wedge`); False keeps every such candidate
-    (maps trained before the material wedge)."""
+    (maps trained before the material wedge).
+
+    ``horizon``: each link's lower end's horizon (:func:`ckmtool.horizon._visible`, swept once per
+    run of equal lower ends) leaves out the buildings it hides and the candidates whose point it
+    hides before their leg tests: every one of them has a blocked leg from ``a`` (the horizon's
+    ``slack`` covers the legs' start ``offset`` off the building), so the rays found are the same,
+    in the same order, as without it."""
     n = a.shape[0]
     wavenumber = 2.0 * math.pi / lam
     up = (0.0, 0.0, 1.0)
@@ -272,6 +288,20 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
     ne, nw = 0, 0
     counter = np.zeros(1, np.int64)  # the stamps' tag: one per building search
     hints = np.full((2, SHADOW_CACHE), -1, np.int64)  # the last blockers of the legs to a and to b
+    # the lower end's horizon: its slopes, the buildings it leaves visible (tagged by link), scratch
+    slope = np.full((_SECTORS, _RINGS.shape[0]), -np.inf)
+    h_stamp = np.full(max(nb, 1), -1, np.int64)
+    h_found = np.empty(max(nb, 1), np.int64)
+    kept = np.empty(max(nb, 1), np.int64)
+    visible = np.full(max(nb, 1), -1, np.int64)
+    ang, rs = np.empty(kmax + 1), np.empty(_SECTORS + 2)
+    grid2 = grid.reshape(1, 5)
+    h_top = -np.inf
+    for j in range(nb):
+        h_top = max(h_top, tops[j])
+    slack = offset * (1.0 + 1e-6) + 1e-3
+    swept = -1  # the link whose lower end the horizon was swept for
+    n_kept = -1
     for i in range(n):
         ax, ay, az = a[i, 0], a[i, 1], a[i, 2]
         bx, by, bz = b[i, 0], b[i, 1], b[i, 2]
@@ -283,6 +313,15 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
             ax, ay, az, vertex, first, bbox, tops, grid, start, items, stamp, counter[0], legs, cross
         ):
             continue  # every leg from a starts inside a building: no ray
+        if horizon and not (swept >= 0 and a[swept, 0] == ax and a[swept, 1] == ay and a[swept, 2] == az):
+            n_kept = _visible(
+                (ax, ay, az), vertex, first, bbox, tops, h_top, slack, grid2, start, items, slope, h_stamp, i,
+                h_found, kept, ang, rs,
+            )  # fmt: skip
+            for q in range(max(n_kept, 0)):
+                visible[kept[q]] = i
+            swept = i
+        lo = (ax, ay, az)
         counter[0] += 1
         hints[:, :] = -1
         m = near_buildings(
@@ -290,6 +329,8 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
         )
         for q in range(m):
             j = found[q]
+            if horizon and n_kept >= 0 and visible[j] != swept:
+                continue  # the horizon hides the whole building: every leg from a to it is blocked
             near_a, in_ellipse, below_roof = _building_reach(
                 ax, ay, az, bx, by, dz, dh, radius, bbox[j], tops[j]
             )
@@ -317,8 +358,8 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                     ts = (sx - vx) * along[k, 0] + (sy - vy) * along[k, 1]
                     if ts >= 0.0 and ts <= length[k] and zs >= 0.0 and zs <= h:
                         px, py = sx + offset * normal[k, 0], sy + offset * normal[k, 1]
-                        if _legs_clear(px, py, zs, ax, ay, az, bx, by, bz, hints, vertex, first, bbox,
-                                       tops, grid, start, items, stamp, counter, legs, cross):  # fmt: skip
+                        if not (horizon and _point_hidden((px, py, zs), lo, slope)) and _legs_clear(px, py, zs, ax, ay, az, bx, by, bz, hints, vertex, first, bbox,
+                                       tops, grid, start, items, stamp, counter, legs, cross, h_top):  # fmt: skip
                             hx, hy = imx - ax, imy - ay
                             d_r = math.sqrt(hx * hx + hy * hy + dz * dz)
                             wall = _grow(wall, nw)
@@ -338,8 +379,6 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                             continue
                         ex_, ey_, ez_ = vx, vy, zp
                         sx_, sy_, sz_ = offset * bisector[k, 0], offset * bisector[k, 1], 0.0
-                        phi_a = _corner_angle(ax, ay, vx, vy, angle0[k], exterior[k])
-                        phi_b = _corner_angle(bx, by, vx, vy, angle0[k], exterior[k])
                         wedge = exterior[k] / math.pi
                         vertical = 1.0
                         r_edge = ra
@@ -366,8 +405,6 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                             continue
                         ex_, ey_, ez_ = vx + tau * along[k, 0], vy + tau * along[k, 1], h
                         sx_, sy_, sz_ = offset * normal[k, 0], offset * normal[k, 1], offset
-                        phi_a = _roof_angle(du, za)
-                        phi_b = _roof_angle(dg, zb)
                         wedge = 1.5
                         vertical = 0.0
                         r_edge = r_a
@@ -376,6 +413,9 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                         axis = (-normal[k, 1], normal[k, 0], 0.0)
                         if wedges and (du < 0.0 or (zb < 0.0 and dg < 0.0)):
                             continue  # an end below the roof and behind the wall (a is below it)
+                    px, py, pz = ex_ + sx_, ey_ + sy_, ez_ + sz_
+                    if horizon and _point_hidden((px, py, pz), lo, slope):
+                        continue  # the leg from a enters a prism below its roof
                     s1 = math.sqrt((ex_ - ax) ** 2 + (ey_ - ay) ** 2 + (ez_ - az) ** 2)
                     s2 = math.sqrt((bx - ex_) ** 2 + (by - ey_) ** 2 + (bz - ez_) ** 2)
                     s = s1 + s2
@@ -383,10 +423,15 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                     power = 10.0 ** (-_knife_edge_j_db(v) / 10.0) * (d / s) ** 2
                     if not power > min_power:
                         continue
-                    px, py, pz = ex_ + sx_, ey_ + sy_, ez_ + sz_
                     if not _legs_clear(px, py, pz, ax, ay, az, bx, by, bz, hints, vertex, first, bbox,
-                                       tops, grid, start, items, stamp, counter, legs, cross):  # fmt: skip
+                                       tops, grid, start, items, stamp, counter, legs, cross, h_top):  # fmt: skip
                         continue
+                    if kind == 0:
+                        phi_a = _corner_angle(ax, ay, vx, vy, angle0[k], exterior[k])
+                        phi_b = _corner_angle(bx, by, vx, vy, angle0[k], exterior[k])
+                    else:
+                        phi_a = _roof_angle(du, az - h)
+                        phi_b = _roof_angle(dg, bz - h)
                     edge = _grow(edge, ne)
                     edge_rows = _grow(edge_rows, ne)
                     edge[ne, 0] = power

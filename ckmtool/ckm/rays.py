@@ -80,6 +80,7 @@ import numpy as np
 from ckmtool.ckm._ray_search import ray_search
 from ckmtool.ckm.city import CityGeometry, strongest_per_row
 from ckmtool.errors import UserError
+from ckmtool.horizon import PRUNE_MIN_BUILDINGS
 from ckmtool.units import SPEED_OF_LIGHT_MPS
 
 RAY_FEATURES = (
@@ -285,7 +286,7 @@ def utd_wedge_power(phi_src, phi_obs, n, s1, s2, sin_beta, wavelength_m: float) 
 
 
 def _rays_chunk(
-    g: RayGeometry, a, b, lam: float, etas, utd_form: str, radius: float, min_power: float
+    g: RayGeometry, a, b, lam: float, etas, utd_form: str, radius: float, min_power: float, horizon: bool
 ) -> np.ndarray:
     n = len(a)
     out = np.tile(NO_RAY.astype(np.float64), (n, 1))
@@ -296,6 +297,7 @@ def _rays_chunk(
     rows, edge, wall_rows, wall = ray_search(
         a, b, band, lam, radius, min_power, OFFSET_M, g.vertex, g.top, g.along, g.length,
         g.normal, g.bisector, g.angle0, g.exterior, g.first, g.bbox, g.building_top, *g.index, etas, utd_form == "wedge",
+        horizon,
     )  # fmt: skip
     power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta, wedge_power = edge.T
     total = np.bincount(rows, power, minlength=n)
@@ -337,6 +339,7 @@ def ray_features(
     utd: str = "wedge",
     search_m: float = SEARCH_RADIUS_M,
     min_power: float = MIN_EDGE_POWER,
+    exhaustive: bool = False,
 ) -> np.ndarray:
     """Edge and wall rays of the ``blocked`` links (module docstring). [n, 11] float32
 
@@ -354,6 +357,9 @@ def ray_features(
         The wedge of ``utd_loss_db`` (:data:`UTD_FORMS`).
     search_m, min_power : float
         The search's radius (:data:`SEARCH_RADIUS_M`) and knife-edge power floor (:data:`MIN_EDGE_POWER`).
+    exhaustive : bool
+        Leg-test every candidate, without the lower ends' horizons (module docstring, "Search"):
+        the same features, slower on a large city (for tests).
 
     Returns
     -------
@@ -376,10 +382,13 @@ def ray_features(
     if len(rows) == 0 or len(geometry.vertex) == 0:
         return out
     etas = geometry.etas(SPEED_OF_LIGHT_MPS / float(wavelength_m))
+    horizon = not exhaustive and len(geometry.building_top) >= PRUNE_MIN_BUILDINGS
+    # links with one lower end in a row share its horizon (the search sweeps it once per run)
+    rows = rows[np.lexsort((lo[rows, 2], lo[rows, 1], lo[rows, 0]))] if horizon else rows
     step = _CHUNK_ROWS
     for s in range(0, len(rows), step):
         r = rows[s : s + step]
         out[r] = _rays_chunk(
-            geometry, lo[r], hi[r], float(wavelength_m), etas, utd, float(search_m), float(min_power)
+            geometry, lo[r], hi[r], float(wavelength_m), etas, utd, float(search_m), float(min_power), horizon
         )
     return out
