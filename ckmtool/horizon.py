@@ -379,7 +379,9 @@ class HorizonCache:
     capacity = 1024
     """Horizons kept (about 12 kB each, plus 4 bytes per building)."""
 
-    def __init__(self, lookup, n_buildings: int):
+    def __init__(self, lookup, n_buildings: int, capacity: int | None = None):
+        if capacity is not None:
+            self.capacity = int(capacity)
         self._lookup = lookup  # (lows, slots, slopes, kept_all, n_kept) -> None: fills the slots
         self._index: dict[bytes, int] = {}
         self._nb = n_buildings

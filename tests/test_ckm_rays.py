@@ -147,7 +147,8 @@ def test_compiled_leg_test_is_segments_clear(turned):
 def test_the_horizon_leaves_out_only_blocked_rays(city_kind):
     """The search with the lower ends' horizons (a city of >= PRUNE_MIN_BUILDINGS buildings) finds
     the rays of the exhaustive search bit for bit: street-level and raised users, repeated lower
-    ends (a mission's users), the map's search settings and the legacy ones."""
+    ends (a mission's users), the map's search settings and the legacy ones, the horizons swept in
+    the call or kept from an earlier one."""
     from ckmtool.horizon import PRUNE_MIN_BUILDINGS
 
     scene = block_city(seed=3) if city_kind == "blocks" else turned_city(260, seed=4)
@@ -170,6 +171,11 @@ def test_the_horizon_leaves_out_only_blocked_rays(city_kind):
         exhaustive = ray_features(g, users, uav, blocked, exhaustive=True, **kw)
         np.testing.assert_array_equal(pruned, exhaustive)
         assert (pruned[blocked, R["n_edge_rays"]] > 0).mean() > 0.5
+        # the horizons kept from the call before, and a cache too small for one call (it starts afresh)
+        np.testing.assert_array_equal(ray_features(g, users, uav, blocked, **kw), exhaustive)
+        small = RayGeometry.from_scene(scene, city)
+        small.horizons.capacity = 16
+        np.testing.assert_array_equal(ray_features(small, users, uav, blocked, **kw), exhaustive)
 
 
 def test_error_input_values():

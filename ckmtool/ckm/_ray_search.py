@@ -18,7 +18,7 @@ from numba import njit
 
 from ckmtool.ckm.city import KNIFE_EDGE_V_MIN
 from ckmtool.footprint_index import inside_polygon, near_buildings
-from ckmtool.horizon import _RINGS, _SECTORS, _point_hidden, _visible
+from ckmtool.horizon import _SECTORS, _point_hidden, _visible
 from ckmtool.wedge import wedge_power
 
 _TWO_PI = 2.0 * math.pi
@@ -249,10 +249,44 @@ def _box_in_ellipse(ax, ay, bx, by, reach, box):
     return True
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _tallest(tops):
+    """The tallest roof of ``tops`` (``-inf`` for none). [m]"""
+    h = -np.inf
+    for j in range(tops.shape[0]):
+        h = max(h, tops[j])
+    return h
+
+
+@njit(cache=True, nogil=True)
+def horizons(lows, slots, offset, vertex, first, bbox, tops, grid, start, items, slopes, kept_all, n_kept):
+    """The horizon of each lower end ``lows[i]`` among the prisms (:func:`ckmtool.horizon._visible`)
+    into ``slopes[slots[i]]``, its visible buildings into ``kept_all[slots[i]]`` and their number
+    (``-1``: the sweep gave up) into ``n_kept[slots[i]]``, for :func:`ray_search`. Its slack covers
+    the legs' start ``offset`` off a building. A horizon depends on its lower end only
+    (:class:`ckmtool.horizon.HorizonCache` keeps it across calls)."""
+    nb = tops.shape[0]
+    kmax = 1
+    for j in range(nb):
+        kmax = max(kmax, first[j + 1] - first[j])
+    stamp = np.full(max(nb, 1), -1, np.int64)
+    found = np.empty(max(nb, 1), np.int64)
+    ang, rs = np.empty(kmax + 1), np.empty(_SECTORS + 2)
+    grid2 = grid.reshape(1, 5)
+    h_top = _tallest(tops)
+    slack = offset * (1.0 + 1e-6) + 1e-3
+    for i in range(lows.shape[0]):
+        s = slots[i]
+        n_kept[s] = _visible(
+            (lows[i, 0], lows[i, 1], lows[i, 2]), vertex, first, bbox, tops, h_top, slack, grid2, start, items,
+            slopes[s], stamp, i, found, kept_all[s], ang, rs,
+        )  # fmt: skip
+
+
 @njit(cache=True, nogil=True)
 def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, length, normal,
                bisector, angle0, exterior, first, bbox, tops, grid, start, items, etas, wedges,
-               horizon):  # fmt: skip
+               horizon, slopes, kept_all, n_kepts, hidx):  # fmt: skip
     """The clear edge and wall rays of the links ``a -> b`` (``[n, 3]``, ``a`` the lower end):
     ``(edge_rows, edge [m, EDGE_COLUMNS], wall_rows, wall [w, WALL_COLUMNS])``, links in order.
 
@@ -265,11 +299,10 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
     world model's rule, :func:`ckmtool.channel._edges._wedge`); False keeps every such candidate
     (maps trained before the material wedge).
 
-    ``horizon``: each link's lower end's horizon (:func:`ckmtool.horizon._visible`, swept once per
-    run of equal lower ends) leaves out the buildings it hides and the candidates whose point it
-    hides before their leg tests: every one of them has a blocked leg from ``a`` (the horizon's
-    ``slack`` covers the legs' start ``offset`` off the building), so the rays found are the same,
-    in the same order, as without it."""
+    ``horizon``: link ``i``'s lower end's horizon, ``slopes[hidx[i]]`` with its visible buildings
+    ``kept_all[hidx[i], :n_kepts[hidx[i]]]`` (:func:`horizons`), leaves out the buildings it hides
+    and the candidates whose point it hides before their leg tests: every one of them has a blocked
+    leg from ``a``, so the rays found are the same, in the same order, as without it."""
     n = a.shape[0]
     wavenumber = 2.0 * math.pi / lam
     up = (0.0, 0.0, 1.0)
@@ -288,19 +321,9 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
     ne, nw = 0, 0
     counter = np.zeros(1, np.int64)  # the stamps' tag: one per building search
     hints = np.full((2, SHADOW_CACHE), -1, np.int64)  # the last blockers of the legs to a and to b
-    # the lower end's horizon: its slopes, the buildings it leaves visible (tagged by link), scratch
-    slope = np.full((_SECTORS, _RINGS.shape[0]), -np.inf)
-    h_stamp = np.full(max(nb, 1), -1, np.int64)
-    h_found = np.empty(max(nb, 1), np.int64)
-    kept = np.empty(max(nb, 1), np.int64)
-    visible = np.full(max(nb, 1), -1, np.int64)
-    ang, rs = np.empty(kmax + 1), np.empty(_SECTORS + 2)
-    grid2 = grid.reshape(1, 5)
-    h_top = -np.inf
-    for j in range(nb):
-        h_top = max(h_top, tops[j])
-    slack = offset * (1.0 + 1e-6) + 1e-3
-    swept = -1  # the link whose lower end the horizon was swept for
+    h_top = _tallest(tops)
+    visible = np.full(max(nb, 1), -1, np.int64)  # the buildings of the current horizon: its slot
+    slot = -1
     n_kept = -1
     for i in range(n):
         ax, ay, az = a[i, 0], a[i, 1], a[i, 2]
@@ -313,14 +336,12 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
             ax, ay, az, vertex, first, bbox, tops, grid, start, items, stamp, counter[0], legs, cross
         ):
             continue  # every leg from a starts inside a building: no ray
-        if horizon and not (swept >= 0 and a[swept, 0] == ax and a[swept, 1] == ay and a[swept, 2] == az):
-            n_kept = _visible(
-                (ax, ay, az), vertex, first, bbox, tops, h_top, slack, grid2, start, items, slope, h_stamp, i,
-                h_found, kept, ang, rs,
-            )  # fmt: skip
+        slope = slopes[hidx[i]]
+        if horizon and hidx[i] != slot:
+            slot = hidx[i]
+            n_kept = n_kepts[slot]
             for q in range(max(n_kept, 0)):
-                visible[kept[q]] = i
-            swept = i
+                visible[kept_all[slot, q]] = slot
         lo = (ax, ay, az)
         counter[0] += 1
         hints[:, :] = -1
@@ -329,7 +350,7 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
         )
         for q in range(m):
             j = found[q]
-            if horizon and n_kept >= 0 and visible[j] != swept:
+            if horizon and n_kept >= 0 and visible[j] != slot:
                 continue  # the horizon hides the whole building: every leg from a to it is blocked
             near_a, in_ellipse, below_roof = _building_reach(
                 ax, ay, az, bx, by, dz, dh, radius, bbox[j], tops[j]

@@ -67,20 +67,26 @@ The search: the buildings within ``sqrt(R^2 + 2 R d_h) / 2`` of the link's horiz
 :data:`MIN_EDGE_POWER`, are leg-tested. Candidates and leg tests are one compiled loop per link
 (:func:`ckmtool.ckm._ray_search.ray_search`, float64; its leg test agrees with the LoS feature's,
 :func:`ckmtool.ckm.city.segments_clear`, on boxes and polygons alike); the UTD powers and the per-link sums are NumPy.
+On a scene of at least :data:`ckmtool.horizon.PRUNE_MIN_BUILDINGS` buildings the lower end's horizon
+(:mod:`ckmtool.horizon`) leaves out the buildings it hides and the candidates whose point it hides
+before their leg tests (each has a blocked leg from the lower end, so the rays found are the
+exhaustive search's, bit for bit), and a leg's grid cells are walked only below the tallest roof;
+the horizons are kept across calls (:attr:`RayGeometry.horizons`: a mission's users are the lower
+ends of every step's links).
 **Cost** grows with the buildings near a link (rates in docs/ckm.md, ``benchmarks/ckm_inference.py``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from ckmtool.ckm._ray_search import ray_search
+from ckmtool.ckm._ray_search import horizons, ray_search
 from ckmtool.ckm.city import CityGeometry, strongest_per_row
 from ckmtool.errors import UserError
-from ckmtool.horizon import PRUNE_MIN_BUILDINGS
+from ckmtool.horizon import _RINGS, _SECTORS, PRUNE_MIN_BUILDINGS, HorizonCache
 from ckmtool.units import SPEED_OF_LIGHT_MPS
 
 RAY_FEATURES = (
@@ -122,6 +128,9 @@ default (:func:`ray_features`' ``min_power``): as :data:`SEARCH_RADIUS_M`, the m
 material wedge; a field map's own is ``field.ray_min_power``."""
 OFFSET_M = 0.05
 """The diffraction or reflection point is moved this far off its building for the leg tests. [m]"""
+HORIZON_CACHE_BYTES = 64 * 2**20
+"""Memory of the horizons a :class:`RayGeometry` keeps across calls (512 to 4 096 of them): a
+vectorised mission of 8 environments with ``pec``'s 16 positions per user asks for 1 920. [B]"""
 _CHUNK_ROWS = 4096  # links per chunk
 NO_RAY = np.array(
     [EDGE_LOSS_CAP_DB, EDGE_LOSS_CAP_DB, 0, V_MAX, 0, 0, 0, 0, -WALL_FLOOR_DB, 0, 0], dtype=np.float32
@@ -165,6 +174,9 @@ class RayGeometry:
     """``[B]`` each building's entry of :attr:`materials`."""
     default_material: str = DEFAULT_WALL_MATERIAL
     """The ITU-R P.2040 material of walls the scene names none for (:data:`DEFAULT_WALL_MATERIAL`)."""
+    horizons: HorizonCache | None = field(default=None, compare=False, repr=False)
+    """The lower ends' horizons, kept across calls (a mission's users are the lower ends of every
+    step's links); ``None`` below :data:`ckmtool.horizon.PRUNE_MIN_BUILDINGS` buildings."""
 
     def etas(self, frequency_hz: float) -> np.ndarray:
         """``[B]`` complex relative permittivity of each building's faces at ``frequency_hz``."""
@@ -224,6 +236,19 @@ class RayGeometry:
         exterior = np.mod(np.arctan2(side[:, 1], side[:, 0]) - angle0, 2 * np.pi)
         first = np.concatenate([[0], np.cumsum([len(p) for p in verts])]).astype(np.int64)
         bbox = np.array([[p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()] for p in verts])
+        building_top = np.asarray(scene.tops_m, dtype=np.float64)
+        index = polygon_grid(bbox)
+        cache = None
+        if len(building_top) >= PRUNE_MIN_BUILDINGS:
+
+            def lookup(lows, slots, slopes, kept_all, n_kept):
+                horizons(
+                    lows, slots, OFFSET_M, vertex, first, bbox, building_top, *index, slopes, kept_all, n_kept
+                )
+
+            per_horizon = 8 * _SECTORS * len(_RINGS) + 4 * len(building_top)
+            capacity = int(np.clip(HORIZON_CACHE_BYTES // per_horizon, 512, 4096))
+            cache = HorizonCache(lookup, len(building_top), capacity)
         return cls(
             city or CityGeometry.from_scene(scene),
             vertex,
@@ -235,10 +260,11 @@ class RayGeometry:
             angle0,
             exterior,
             first,
-            np.asarray(scene.tops_m, dtype=np.float64),
+            building_top,
             bbox,
-            polygon_grid(bbox),
+            index,
             **materials,
+            horizons=cache,
         )
 
 
@@ -285,8 +311,15 @@ def utd_wedge_power(phi_src, phi_obs, n, s1, s2, sin_beta, wavelength_m: float) 
     return power * (s1 + s2) / np.maximum(s1 * s2, 1e-12)
 
 
+_NO_HORIZON = (
+    np.full((1, _SECTORS, len(_RINGS)), -np.inf),
+    np.zeros((1, 1), np.int32),
+    np.full(1, -1, np.int64),
+)
+
+
 def _rays_chunk(
-    g: RayGeometry, a, b, lam: float, etas, utd_form: str, radius: float, min_power: float, horizon: bool
+    g: RayGeometry, a, b, lam: float, etas, utd_form: str, radius: float, min_power: float, horizon, hidx
 ) -> np.ndarray:
     n = len(a)
     out = np.tile(NO_RAY.astype(np.float64), (n, 1))
@@ -297,7 +330,7 @@ def _rays_chunk(
     rows, edge, wall_rows, wall = ray_search(
         a, b, band, lam, radius, min_power, OFFSET_M, g.vertex, g.top, g.along, g.length,
         g.normal, g.bisector, g.angle0, g.exterior, g.first, g.bbox, g.building_top, *g.index, etas, utd_form == "wedge",
-        horizon,
+        horizon is not None, *(horizon if horizon is not None else _NO_HORIZON), hidx,
     )  # fmt: skip
     power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta, wedge_power = edge.T
     total = np.bincount(rows, power, minlength=n)
@@ -382,13 +415,19 @@ def ray_features(
     if len(rows) == 0 or len(geometry.vertex) == 0:
         return out
     etas = geometry.etas(SPEED_OF_LIGHT_MPS / float(wavelength_m))
-    horizon = not exhaustive and len(geometry.building_top) >= PRUNE_MIN_BUILDINGS
-    # links with one lower end in a row share its horizon (the search sweeps it once per run)
-    rows = rows[np.lexsort((lo[rows, 2], lo[rows, 1], lo[rows, 0]))] if horizon else rows
-    step = _CHUNK_ROWS
-    for s in range(0, len(rows), step):
-        r = rows[s : s + step]
-        out[r] = _rays_chunk(
-            geometry, lo[r], hi[r], float(wavelength_m), etas, utd, float(search_m), float(min_power), horizon
-        )
+    args = (float(wavelength_m), etas, utd, float(search_m), float(min_power))
+    cache = None if exhaustive else geometry.horizons
+    if cache is None:
+        zeros = np.zeros(_CHUNK_ROWS, np.int64)
+        for s in range(0, len(rows), _CHUNK_ROWS):
+            r = rows[s : s + _CHUNK_ROWS]
+            out[r] = _rays_chunk(geometry, lo[r], hi[r], *args, None, zeros[: len(r)])
+        return out
+    # links with one lower end in a row share its horizon, swept once and kept across calls
+    rows = rows[np.lexsort((lo[rows, 2], lo[rows, 1], lo[rows, 0]))]
+    with cache.lock:
+        for part, hidx in cache.chunks(lo[rows], False, lambda fn, n: fn(slice(0, n))):
+            for s in range(0, len(hidx), _CHUNK_ROWS):
+                r = rows[part][s : s + _CHUNK_ROWS]
+                out[r] = _rays_chunk(geometry, lo[r], hi[r], *args, cache.arrays, hidx[s : s + _CHUNK_ROWS])
     return out
