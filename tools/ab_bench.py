@@ -5,7 +5,8 @@
 Each revision is checked out into a temporary git worktree (removed afterwards) and every script
 runs there, with that worktree first on ``PYTHONPATH``, in the order OLD, NEW, OLD, NEW, ... (the
 machine is shared and noisy: only ratios measured in one such run are worth comparing). Several
-scripts are separated by ``::`` (``-- a.py --x 1 :: b.py``). Prints every JSON line the scripts
+scripts are separated by ``::`` (``-- a.py --x 1 :: b.py``); ``--scripts-from new`` runs NEW's copy of each script on both
+revisions (a benchmark that gained options, run on OLD's library). Prints every JSON line the scripts
 print with ``"rev"`` added, then one ``"benchmark": "ab_ratio"`` line per case: the mean of NEW's
 values over the mean of OLD's, for every numeric field ending in ``per_s`` (higher is better).
 """
@@ -45,6 +46,13 @@ def main(argv=None) -> None:
     ap.add_argument("old")
     ap.add_argument("new")
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument(
+        "--scripts-from",
+        choices=("each", "new"),
+        default="each",
+        help="run each revision's own copy of the scripts (default), or NEW's copy on both (a script "
+        "that gained options; it must run on OLD's library)",
+    )
     args = ap.parse_args(argv[:cut])
     scripts, current = [], []
     for word in argv[cut + 1 :] + ["::"]:
@@ -67,8 +75,11 @@ def main(argv=None) -> None:
                 for rev, path in trees.items():
                     env = {**os.environ, "PYTHONPATH": str(path), "CKMTOOL_NO_PROGRESS": "1"}
                     for script in scripts:
+                        first = script[0]
+                        if args.scripts_from == "new" and not Path(first).is_absolute():
+                            first = str(trees[args.new] / first)
                         out = subprocess.run(
-                            [sys.executable, *script],
+                            [sys.executable, first, *script[1:]],
                             cwd=path,
                             env=env,
                             check=True,

@@ -113,7 +113,8 @@ def _label(r: dict) -> tuple[str, str]:
     if b == "ray_features":
         return (
             "map ray features",
-            f"{r['scene']} ({r['buildings']} buildings), users {r['users']}, {r['links']} links",
+            f"{r['scene']} ({r['buildings']} buildings), users {r['users']}, {r['links']} links"
+            + (f", {r['pattern']} pattern" if "pattern" in r else ""),
         )
     if b == "polygon_world":
         return "world model, city size", (
