@@ -13,6 +13,9 @@ active and every step evaluates all pairs: the environment only queries users wi
 a policy that serves users makes later steps cheaper.
 
     .venv/bin/python benchmarks/env_step.py [--steps 200] [--cep 5] [--torch-threads 1] [--archs paper,field]
+
+``--scene scene.parquet`` flies an imported city instead (e.g. ``ckmtool import-scene sionna:munich``),
+with ``--user-height`` (street level: 1.5) and ``--double-walls`` (the ``city`` profile's world).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import json
 import os
 import platform
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -58,6 +62,13 @@ def main() -> None:
     parser.add_argument("--torch-threads", type=int, default=1)
     parser.add_argument("--variants", default="oracle,los,ckm,pec,os")
     parser.add_argument("--archs", default="paper,field", help="CKM architectures of the map variants")
+    parser.add_argument(
+        "--scene", default=None, help="a scene file (scene.parquet); default the default city"
+    )
+    parser.add_argument(
+        "--user-height", type=float, default=None, help="users' height [m] (default the scenario's)"
+    )
+    parser.add_argument("--double-walls", action="store_true", help="the world's two-wall rays on")
     args = parser.parse_args()
 
     import torch
@@ -68,14 +79,29 @@ def main() -> None:
     from ckmtool.knowledge import required_ckm_kind
 
     torch.set_num_threads(args.torch_threads)
-    default = make_config("oracle")  # the default city and radio every case flies in
+    import dataclasses
+
+    from ckmtool.channel.params import ChannelOptions
+    from ckmtool.config import Scenario
+    from ckmtool.scene import read_scene
+
+    where = {}
+    if args.scene is not None:
+        scene = read_scene(args.scene)
+        scenario = dataclasses.replace(Scenario(), size_m=tuple(float(v) for v in scene.size_m))
+        if args.user_height is not None:
+            scenario = dataclasses.replace(scenario, user_height_m=(args.user_height, args.user_height))
+        where = {"scene": scene, "scenario": scenario}
+    if args.double_walls:
+        where["channel_options"] = ChannelOptions(double_wall_reflections=True)
+    default = make_config("oracle", **where)  # the city and radio every case flies in
     runs = []
     for knowledge in args.variants.split(","):
         kind = required_ckm_kind(knowledge)
         for arch in args.archs.split(",") if kind is not None else [None]:
             runs.append((knowledge, kind, arch))
     for knowledge, kind, arch in runs:
-        kw = {"knowledge": knowledge, "cep_m": args.cep}
+        kw = {"knowledge": knowledge, "cep_m": args.cep, **where}
         if kind is not None:
             kw["ckm"] = _ckm_for(kind, arch, default.scene, default.radio.frequency_hz)
         cases = []
@@ -102,6 +128,7 @@ def main() -> None:
                 "n_envs": n_envs,
                 "cep_m": args.cep,
                 "uncertainty_k": 16 if knowledge == "pec" else None,
+                "scene": Path(args.scene).name if args.scene else "default",
                 "steps": args.steps,
                 "env_steps_per_s": round(rate, 1),
                 "ms_per_env_step": round(1e3 / rate, 3),

@@ -126,7 +126,8 @@ def _label(r: dict) -> tuple[str, str]:
         )
     if b == "env_step":
         arch = f" ({r['arch']} CKM)" if r.get("arch") else ""
-        return "env step", f"{r['knowledge']}{arch}, {r['impl']} x {r['n_envs']}"
+        where = f", {r['scene']}" if r.get("scene", "default") != "default" else ""
+        return "env step", f"{r['knowledge']}{arch}{where}, {r['impl']} x {r['n_envs']}"
     return str(b).replace("_", " "), ", ".join(f"{k} {v}" for k, v in r.items() if k != "benchmark")
 
 
