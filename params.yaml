@@ -97,6 +97,7 @@ train_ckm:
       ray_wall_material: concrete        # rays: the walls' material where the scene names none
       ray_search_m: 1000.0               # rays: edges searched within this of a link (ellipse) [m]
       ray_min_power: 1.0e-09             # rays: knife-edge power floor of the leg-tested edge rays
+      ray_two_walls: false               # rays: + the two-wall reflections (the city profile's world has them)
     architecture:                        # ckmtool.ckm.model.CkmArchitecture (arch: paper)
       width: 256
       n_blocks: 3
@@ -267,8 +268,8 @@ profiles:
     train_ckm:
       model:
         field:
-          rays: false                    # the ray search costs ~0.3 ms per blocked street-level link on munich:
-                                         #   the pec policy's 16 queries per user and step spend 2/3 of its time there (docs/ckm.md)
+          rays: true                     # the edge and wall rays of blocked links (docs/ckm.md, "Cost" on munich)
+          ray_two_walls: true            #   and the two-wall rays that the city's world has (docs/ckm.md)
     evaluate:
       bound_layouts: 10                  # a bound costs ~30 s per layout on a thousand buildings
   sionna:                                # eval-ckm judges every map by Sionna RT too (make sionna): the test

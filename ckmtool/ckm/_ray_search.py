@@ -473,3 +473,186 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
                     edge_rows[ne, 0] = i
                     ne += 1
     return edge_rows[:ne, 0].copy(), edge[:ne].copy(), wall_rows[:nw, 0].copy(), wall[:nw].copy()
+
+
+TWO_WALL_COLUMNS = 3
+"""Columns of a clear two-wall ray: ``d_r, sin_psi1, sin_psi2``."""
+
+
+@njit(cache=True, nogil=True, inline="always")
+def two_wall_reach(za, zb, top, length):
+    """How far from the lower end ``a`` a bounce point at most ``top`` high can lie when the rest of
+    the unfolded path is at most ``length`` long horizontally: ``rho length / (1 - 2 rho)``, ``rho =
+    (top - z_a) / (z_b - z_a)`` (inf for ``rho >= 1/2`` or ``z_b <= z_a``). [m]
+
+    The path ``b -> s_1 -> s_2 -> a`` unfolded is straight, so with the horizontal legs ``A, B, C``
+    (``b`` to ``s_1``, on to ``s_2``, on to ``a``) the point ``s_1`` lies at ``z_a + (z_b - z_a)
+    (B + C) / (A + B + C)``: at most ``top`` iff ``B + C <= k A``, ``k = rho / (1 - rho)``, and with
+    ``A <= d + B + C`` that is ``B + C <= rho d / (1 - 2 rho)`` (``length = d``); both points lie
+    within ``B + C`` of ``a``. For ``s_2`` (``C <= k_2 (A + B)``, ``A + B <= d + 2 B + C``, ``B <=
+    r_1``) the same bound holds with ``length = d + 2 r_1``."""
+    dz = zb - za
+    if not dz > 1e-6:
+        return np.inf
+    rho = max((top - za) / dz, 0.0)
+    if rho >= 0.5 - 1e-9:
+        return np.inf
+    return rho * length / (1.0 - 2.0 * rho)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _box_distance(box, x, y):
+    """Horizontal distance from ``(x, y)`` to the box ``x0, y0, x1, y1``. [m]"""
+    ex = max(box[0] - x, 0.0, x - box[2])
+    ey = max(box[1] - y, 0.0, y - box[3])
+    return math.sqrt(ex * ex + ey * ey)
+
+
+@njit(cache=True, nogil=True)
+def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, first, bbox, tops, grid, start,
+                    items, horizon, slopes, kept_all, n_kepts, hidx):  # fmt: skip
+    """The clear second-order wall reflections of the links ``a -> b`` (``[n, 3]``, ``a`` the lower
+    end): ``(rows, ray [m, TWO_WALL_COLUMNS])``, links in order, each ray ``b -> s_1 -> s_2 -> a``
+    (image method: ``a`` mirrored in wall 2 is ``a'``, ``a'`` mirrored in wall 1 is ``a''``; the line
+    ``b -> a''`` meets wall 1 at ``s_1``, the line ``s_1 -> a'`` meets wall 2 at ``s_2``; each on its
+    wall and not above its roof; the three legs clear, from the points moved ``offset`` off their
+    walls), with ``d_r = |b - a''|`` and the sines of the grazing angles at the two walls.
+
+    The walls examined are those of the buildings taller than ``a`` whose box lies within
+    :func:`two_wall_reach` of ``a`` (wall 1 by its roof, wall 2 by its roof with ``length = d_h + 2
+    r_1``), at most ``radius``; wall 2 only where the lower end's horizon (as in :func:`ray_search`)
+    does not hide its building or ``s_2``. Each bound leaves out only rays above a roof or with a
+    blocked leg from ``a``."""
+    n = a.shape[0]
+    nb = tops.shape[0]
+    kmax = 1
+    for j in range(nb):
+        kmax = max(kmax, first[j + 1] - first[j])
+    stamp = np.full(max(nb, 1), -1, np.int64)
+    found = np.empty(max(nb, 1), np.int64)
+    legs = np.empty(max(nb, 1), np.int64)
+    reach1 = np.empty(max(nb, 1))
+    gap = np.empty(max(nb, 1))
+    cross = np.empty(kmax + 1, np.float64)
+    out = np.empty((64, TWO_WALL_COLUMNS), np.float64)
+    out_rows = np.empty((64, 1), np.int64)
+    visible = np.full(max(nb, 1), -1, np.int64)
+    h_top = _tallest(tops)
+    counter = np.zeros(1, np.int64)
+    hints = np.full((2, SHADOW_CACHE), -1, np.int64)
+    hints_mid = np.full(SHADOW_CACHE, -1, np.int64)
+    slot = -1
+    n_kept = -1
+    m = 0
+    for i in range(n):
+        ax, ay, az = a[i, 0], a[i, 1], a[i, 2]
+        bx, by, bz = b[i, 0], b[i, 1], b[i, 2]
+        dh = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
+        dz = bz - az
+        slope = slopes[hidx[i]]
+        if horizon and hidx[i] != slot:
+            slot = hidx[i]
+            n_kept = n_kepts[slot]
+            for q in range(max(n_kept, 0)):
+                visible[kept_all[slot, q]] = slot
+        lo = (ax, ay, az)
+        r_all = min(two_wall_reach(az, bz, h_top, dh), radius)
+        counter[0] += 1
+        nf = near_buildings(ax, ay, ax, ay, r_all, az, tops, grid, start, items, stamp, counter[0], found)
+        # wall 1's buildings: within their own reach
+        n1 = 0
+        r1_max = 0.0
+        for q in range(nf):
+            j = found[q]
+            r = min(two_wall_reach(az, bz, tops[j], dh), radius)
+            g = _box_distance(bbox[j], ax, ay)
+            if g <= r * (1.0 + 1e-9) + 1e-6:
+                found[n1] = j
+                reach1[n1] = r
+                gap[n1] = g
+                n1 += 1
+                r1_max = max(r1_max, r)
+        if n1 == 0:
+            continue
+        hints[:, :] = -1
+        hints_mid[:] = -1
+        for q2 in range(n1):
+            j2 = found[q2]
+            if horizon and n_kept >= 0 and visible[j2] != slot:
+                continue  # the horizon hides it: the leg from a to s_2 is blocked
+            r2 = min(two_wall_reach(az, bz, tops[j2], dh + 2.0 * r1_max), radius)
+            if gap[q2] > r2 * (1.0 + 1e-9) + 1e-6:
+                continue  # s_2 would lie above its roof
+            for w2 in range(first[j2], first[j2 + 1]):
+                n2x, n2y = normal[w2, 0], normal[w2, 1]
+                du2 = (ax - vertex[w2, 0]) * n2x + (ay - vertex[w2, 1]) * n2y
+                if not du2 > 0.0:
+                    continue  # a behind wall 2
+                l1x, l1y = ax - 2.0 * du2 * n2x, ay - 2.0 * du2 * n2y  # a'
+                for q1 in range(n1):
+                    j1 = found[q1]
+                    for w1 in range(first[j1], first[j1 + 1]):
+                        if w1 == w2:
+                            continue
+                        n1x, n1y = normal[w1, 0], normal[w1, 1]
+                        dg1 = (bx - vertex[w1, 0]) * n1x + (by - vertex[w1, 1]) * n1y
+                        if not dg1 > 0.0:
+                            continue  # b behind wall 1
+                        dl1 = (l1x - vertex[w1, 0]) * n1x + (l1y - vertex[w1, 1]) * n1y
+                        if not dl1 > 0.0:
+                            continue  # a' behind wall 1
+                        l2x, l2y = l1x - 2.0 * dl1 * n1x, l1y - 2.0 * dl1 * n1y  # a''
+                        t1 = dg1 / (dg1 + dl1)
+                        s1z = bz + t1 * (az - bz)
+                        if s1z > top[w1] or s1z < 0.0:
+                            continue
+                        s1x, s1y = bx + t1 * (l2x - bx), by + t1 * (l2y - by)
+                        a1 = (s1x - vertex[w1, 0]) * along[w1, 0] + (s1y - vertex[w1, 1]) * along[w1, 1]
+                        if a1 < 0.0 or a1 > length[w1]:
+                            continue
+                        ds2 = (s1x - vertex[w2, 0]) * n2x + (s1y - vertex[w2, 1]) * n2y
+                        if not ds2 > 0.0:
+                            continue
+                        t2 = ds2 / (ds2 + du2)
+                        s2z = s1z + t2 * (az - s1z)
+                        if s2z > top[w2] or s2z < 0.0:
+                            continue
+                        s2x, s2y = s1x + t2 * (l1x - s1x), s1y + t2 * (l1y - s1y)
+                        a2 = (s2x - vertex[w2, 0]) * along[w2, 0] + (s2y - vertex[w2, 1]) * along[w2, 1]
+                        if a2 < 0.0 or a2 > length[w2]:
+                            continue
+                        p1x, p1y = s1x + offset * n1x, s1y + offset * n1y
+                        p2x, p2y = s2x + offset * n2x, s2y + offset * n2y
+                        if horizon and _point_hidden((p2x, p2y, s2z), lo, slope):
+                            continue  # the leg from a enters a prism below its roof
+                        # the legs a -> s_2 and s_1 -> b (shadow caches per end), then s_2 -> s_1
+                        counter[0] += 1
+                        blocker = segment_blocker(p2x, p2y, s2z, ax, ay, az, hints[0], vertex, first, bbox, tops,
+                                                  grid, start, items, stamp, counter[0], legs, cross, h_top)  # fmt: skip
+                        if blocker >= 0:
+                            _to_front(hints[0], blocker)
+                            continue
+                        counter[0] += 1
+                        blocker = segment_blocker(p1x, p1y, s1z, bx, by, bz, hints[1], vertex, first, bbox, tops,
+                                                  grid, start, items, stamp, counter[0], legs, cross, h_top)  # fmt: skip
+                        if blocker >= 0:
+                            _to_front(hints[1], blocker)
+                            continue
+                        counter[0] += 1
+                        blocker = segment_blocker(p2x, p2y, s2z, p1x, p1y, s1z, hints_mid, vertex, first, bbox,
+                                                  tops, grid, start, items, stamp, counter[0], legs, cross, h_top)  # fmt: skip
+                        if blocker >= 0:
+                            _to_front(hints_mid, blocker)
+                            continue
+                        vx, vy = l2x - bx, l2y - by
+                        d_r = math.sqrt(vx * vx + vy * vy + dz * dz)
+                        c1 = (vx * n1x + vy * n1y) / max(d_r, 1e-9)
+                        rx, ry = vx / max(d_r, 1e-9) - 2.0 * c1 * n1x, vy / max(d_r, 1e-9) - 2.0 * c1 * n1y
+                        out = _grow(out, m)
+                        out_rows = _grow(out_rows, m)
+                        out[m, 0] = d_r
+                        out[m, 1] = abs(c1)
+                        out[m, 2] = abs(rx * n2x + ry * n2y)
+                        out_rows[m, 0] = i
+                        m += 1
+    return out_rows[:m, 0].copy(), out[:m].copy()

@@ -60,6 +60,7 @@ from ckmtool.ckm.rays import (
     MIN_EDGE_POWER,
     RAY_FEATURES,
     SEARCH_RADIUS_M,
+    TWO_WALL_FEATURES,
     UTD_FORMS,
     RayGeometry,
     ray_features,
@@ -91,6 +92,8 @@ SIGMA_INPUT_SCALE_M = 10.0
 """``error_input: cep``: the input is the error's per-axis sigma over this (order one over a sweep). [m]"""
 _RAY_SCALE = np.array([0.05, 0.05, 0.1, 0.1, 1.0, 1.0, 1.0, 1.0, 0.05, 0.1, 1.0], dtype=np.float32)
 """Scale of the ray features (RAY_FEATURES order) to order one: dB / 20, counts / 10, v / 10."""
+_TWO_WALL_SCALE = np.array([0.05, 0.1, 1.0, 1.0], dtype=np.float32)
+"""Scale of TWO_WALL_FEATURES to order one: dB / 20, counts / 10."""
 _CITY_SCALE = np.array(
     [1.0, 0.25, 0.01, 1.0 / CLEARANCE_CLIP_M, 0.05, 0.1, 0.05, 0.1, 0.05, 0.1, 0.05], dtype=np.float32
 )
@@ -176,6 +179,9 @@ class FieldArchitecture(ArchitectureDefaults):
     """``rays``: edges farther than this from a link (ellipse ``r_a + r_b <= d_h + R``) are not searched. [m]"""
     ray_min_power: float = 1e-9
     """``rays``: edge rays whose knife-edge power is below this (over free space) are not leg-tested."""
+    ray_two_walls: bool = False
+    """``rays``: also the second-order wall reflections (:data:`ckmtool.ckm.rays.TWO_WALL_FEATURES`):
+    a street canyon's, for labels whose world has them (the ``city`` profile)."""
 
     LEGACY = {
         "rays": False,
@@ -187,6 +193,7 @@ class FieldArchitecture(ArchitectureDefaults):
         "ray_wall_material": DEFAULT_WALL_MATERIAL,
         "ray_search_m": SEARCH_RADIUS_M,
         "ray_min_power": MIN_EDGE_POWER,
+        "ray_two_walls": False,
     }
     """Values of the fields a ``ckm.json`` written before they existed does not hold."""
 
@@ -208,6 +215,8 @@ class FieldArchitecture(ArchitectureDefaults):
             raise UserError(f"field.jitter_m must be >= 0, got {self.jitter_m!r}")
         if not isinstance(self.rays, bool):
             raise UserError(f"field.rays must be true or false, got {self.rays!r}")
+        if not isinstance(self.ray_two_walls, bool):
+            raise UserError(f"field.ray_two_walls must be true or false, got {self.ray_two_walls!r}")
         if self.error_input not in ERROR_INPUTS:
             raise UserError(
                 f"field.error_input must be one of {', '.join(ERROR_INPUTS)}, got {self.error_input!r}"
@@ -253,7 +262,9 @@ class FieldArchitecture(ArchitectureDefaults):
     @property
     def link_features(self) -> tuple[str, ...]:
         """Names of the MLP's inputs (columns 2 ..): :data:`LINK_FEATURES`, then the ray features."""
-        return (*LINK_FEATURES, *RAY_FEATURES) if self.rays else LINK_FEATURES
+        if not self.rays:
+            return LINK_FEATURES
+        return (*LINK_FEATURES, *RAY_FEATURES, *(TWO_WALL_FEATURES if self.ray_two_walls else ()))
 
     def error_value(self, kind: str, cep_m: float, convention: str) -> float:
         """The first link input of a query at ``cep_m`` (0: exact) under ``convention``: the noise
@@ -327,8 +338,10 @@ class FieldArchitecture(ArchitectureDefaults):
                 utd=self.ray_wedge,
                 search_m=self.ray_search_m,
                 min_power=self.ray_min_power,
+                two_walls=self.ray_two_walls,
             )
-            out[:, k:] = rays * _RAY_SCALE
+            scale = np.concatenate([_RAY_SCALE, _TWO_WALL_SCALE]) if self.ray_two_walls else _RAY_SCALE
+            out[:, k:] = rays * scale
         d = np.maximum(np.sqrt(np.einsum("ij,ij->i", delta, delta)), _MIN_DISTANCE_M)
         return out, -free_space_path_loss_db(d, frequency_hz)
 

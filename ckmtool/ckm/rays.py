@@ -38,6 +38,15 @@ building is a prism of its counter-clockwise footprint ``v_0 .. v_{k-1}`` up to 
   on the wall and both legs miss every building. Its length ``d_r = |b' - a|``, grazing angle
   ``sin psi = (du + dg) / d_r``.
 
+- **Two walls** (``two_walls=True``, :data:`TWO_WALL_FEATURES`: a street canyon's second-order
+  reflections, which the ``city`` profile's world adds). Wall 1 seen from ``b``, wall 2 from ``a``:
+  ``a`` mirrored in wall 2 is ``a'``, ``a'`` mirrored in wall 1 is ``a''``; the line ``b -> a''``
+  meets wall 1 at ``s_1``, the line ``s_1 -> a'`` meets wall 2 at ``s_2``; the ray exists when both
+  points lie on their walls, not above their roofs, and the legs ``b -> s_1 -> s_2 -> a`` miss every
+  building. ``d_r = |b - a''|``; the grazing angles' sines at the two walls. Searched among the
+  buildings within the reach of their roofs from ``a``
+  (:func:`ckmtool.ckm._ray_search.two_wall_reach`).
+
 Columns (:data:`RAY_FEATURES`), for blocked links (``los == 0``); a link with a clear straight
 segment gets the values of "no such ray" (it does not need one):
 
@@ -58,6 +67,10 @@ feature                definition                                               
                        0]`` (the floor when there is none)
 ``n_wall_rays``        number of wall rays                                                       1
 ``wall_sin_psi``       ``sin psi`` of the wall ray of the largest ``(d / d_r)^2`` (0: none)     1
+``wall2_gain_db``      (two walls) ``10 log10 sum (d / d_r)^2`` over the two-wall rays, clipped   dB
+                       as ``wall_gain_db``
+``n_wall2_rays``       (two walls) number of two-wall rays                                      1
+``wall2_sin_psi1, 2``  (two walls) the grazing sines at wall 1 and 2 of the strongest (0: none)  1
 =====================  ========================================================================  =====
 
 The search: the buildings within ``sqrt(R^2 + 2 R d_h) / 2`` of the link's horizontal segment
@@ -83,7 +96,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ckmtool.ckm._ray_search import horizons, ray_search
+from ckmtool.ckm._ray_search import horizons, ray_search, two_wall_search
 from ckmtool.ckm.city import CityGeometry, strongest_per_row
 from ckmtool.errors import UserError
 from ckmtool.horizon import _RINGS, _SECTORS, PRUNE_MIN_BUILDINGS, HorizonCache
@@ -103,6 +116,8 @@ RAY_FEATURES = (
     "wall_sin_psi",
 )
 """Column names of :func:`ray_features`, in order."""
+TWO_WALL_FEATURES = ("wall2_gain_db", "n_wall2_rays", "wall2_sin_psi1", "wall2_sin_psi2")
+"""Columns :func:`ray_features` appends with ``two_walls=True`` (module docstring, "Two walls")."""
 EDGE_LOSS_CAP_DB = 60.0
 """``edge_loss_db`` of a link without edge rays (and its upper clip). [dB]"""
 WALL_FLOOR_DB = 60.0
@@ -136,6 +151,8 @@ NO_RAY = np.array(
     [EDGE_LOSS_CAP_DB, EDGE_LOSS_CAP_DB, 0, V_MAX, 0, 0, 0, 0, -WALL_FLOOR_DB, 0, 0], dtype=np.float32
 )
 """The row of a link without any such ray (and of a link whose straight segment is clear)."""
+NO_TWO_WALL_RAY = np.array([-WALL_FLOOR_DB, 0, 0, 0], dtype=np.float32)
+"""The :data:`TWO_WALL_FEATURES` of a link without a two-wall ray (and of a clear link)."""
 
 
 @dataclass(frozen=True)
@@ -318,8 +335,40 @@ _NO_HORIZON = (
 )
 
 
+def _two_walls_chunk(g: RayGeometry, a, b, radius: float, horizon, hidx) -> np.ndarray:
+    n = len(a)
+    out = np.tile(NO_TWO_WALL_RAY.astype(np.float64), (n, 1))
+    rows, ray = two_wall_search(
+        a, b, radius, OFFSET_M, g.vertex, g.top, g.along, g.length, g.normal, g.first, g.bbox,
+        g.building_top, *g.index, horizon is not None, *(horizon if horizon is not None else _NO_HORIZON), hidx,
+    )  # fmt: skip
+    if not len(rows):
+        return out
+    delta = b - a
+    d = np.maximum(np.sqrt(np.einsum("ij,ij->i", delta, delta)), 1e-3)
+    ratio = (d[rows] / ray[:, 0]) ** 2
+    total = np.bincount(rows, ratio, minlength=n)
+    has = total > 0
+    out[has, 0] = np.clip(10.0 * np.log10(total[has]), -WALL_FLOOR_DB, 0.0)
+    out[:, 1] = np.bincount(rows, minlength=n)
+    best = strongest_per_row(rows, ratio)
+    out[rows[best], 2] = ray[best, 1]
+    out[rows[best], 3] = ray[best, 2]
+    return out
+
+
 def _rays_chunk(
-    g: RayGeometry, a, b, lam: float, etas, utd_form: str, radius: float, min_power: float, horizon, hidx
+    g: RayGeometry,
+    a,
+    b,
+    lam: float,
+    etas,
+    utd_form: str,
+    radius: float,
+    min_power: float,
+    two_walls: bool,
+    horizon,
+    hidx,
 ) -> np.ndarray:
     n = len(a)
     out = np.tile(NO_RAY.astype(np.float64), (n, 1))
@@ -359,6 +408,8 @@ def _rays_chunk(
     if len(wall_rows):
         best = strongest_per_row(wall_rows, ratio)
         out[wall_rows[best], 10] = sin_psi[best]
+    if two_walls:
+        out = np.concatenate([out, _two_walls_chunk(g, a, b, radius, horizon, hidx)], axis=1)
     return out
 
 
@@ -372,9 +423,10 @@ def ray_features(
     utd: str = "wedge",
     search_m: float = SEARCH_RADIUS_M,
     min_power: float = MIN_EDGE_POWER,
+    two_walls: bool = False,
     exhaustive: bool = False,
 ) -> np.ndarray:
-    """Edge and wall rays of the ``blocked`` links (module docstring). [n, 11] float32
+    """Edge and wall rays of the ``blocked`` links (module docstring). [n, 11] or [n, 15] float32
 
     Parameters
     ----------
@@ -390,14 +442,16 @@ def ray_features(
         The wedge of ``utd_loss_db`` (:data:`UTD_FORMS`).
     search_m, min_power : float
         The search's radius (:data:`SEARCH_RADIUS_M`) and knife-edge power floor (:data:`MIN_EDGE_POWER`).
+    two_walls : bool
+        Append :data:`TWO_WALL_FEATURES` (the second-order wall reflections, within ``search_m``).
     exhaustive : bool
         Leg-test every candidate, without the lower ends' horizons (module docstring, "Search"):
         the same features, slower on a large city (for tests).
 
     Returns
     -------
-    ndarray [n, 11] float32
-        Columns :data:`RAY_FEATURES`.
+    ndarray [n, 11] or [n, 15] float32
+        Columns :data:`RAY_FEATURES` (then :data:`TWO_WALL_FEATURES` with ``two_walls``).
     """
     lo = np.asarray(lo_m, dtype=np.float64).reshape(-1, 3)
     hi = np.asarray(hi_m, dtype=np.float64).reshape(-1, 3)
@@ -410,12 +464,13 @@ def ray_features(
         raise UserError(f"wavelength_m must be > 0, got {wavelength_m}")
     if utd not in UTD_FORMS:
         raise UserError(f"ray_features: utd must be one of {UTD_FORMS}, got {str(utd)[:40]!r}")
-    out = np.tile(NO_RAY, (len(lo), 1))
+    none = np.concatenate([NO_RAY, NO_TWO_WALL_RAY]) if two_walls else NO_RAY
+    out = np.tile(none, (len(lo), 1))
     rows = np.flatnonzero(blocked)
     if len(rows) == 0 or len(geometry.vertex) == 0:
         return out
     etas = geometry.etas(SPEED_OF_LIGHT_MPS / float(wavelength_m))
-    args = (float(wavelength_m), etas, utd, float(search_m), float(min_power))
+    args = (float(wavelength_m), etas, utd, float(search_m), float(min_power), bool(two_walls))
     cache = None if exhaustive else geometry.horizons
     if cache is None:
         zeros = np.zeros(_CHUNK_ROWS, np.int64)
