@@ -508,6 +508,14 @@ def _box_distance(box, x, y):
     return math.sqrt(ex * ex + ey * ey)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _box_gap(p, q):
+    """Horizontal distance between the boxes ``p`` and ``q`` (``x0, y0, x1, y1``; 0 when they meet). [m]"""
+    ex = max(q[0] - p[2], p[0] - q[2], 0.0)
+    ey = max(q[1] - p[3], p[1] - q[3], 0.0)
+    return math.sqrt(ex * ex + ey * ey)
+
+
 @njit(cache=True, nogil=True)
 def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, first, bbox, tops, grid, start,
                     items, horizon, slopes, kept_all, n_kepts, hidx):  # fmt: skip
@@ -520,9 +528,10 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
 
     The walls examined are those of the buildings taller than ``a`` whose box lies within
     :func:`two_wall_reach` of ``a`` (wall 1 by its roof, wall 2 by its roof with ``length = d_h + 2
-    r_1``), at most ``radius``; wall 2 only where the lower end's horizon (as in :func:`ray_search`)
-    does not hide its building or ``s_2``. Each bound leaves out only rays above a roof or with a
-    blocked leg from ``a``."""
+    r_1``), at most ``radius``; a pair of buildings only where the gap of their boxes plus wall 2's
+    box's distance from ``a`` is within wall 1's reach; wall 2 only where the lower end's horizon (as
+    in :func:`ray_search`) does not hide its building or ``s_2``. Each bound leaves out only rays
+    above a roof or with a blocked leg from ``a``."""
     n = a.shape[0]
     nb = tops.shape[0]
     kmax = 1
@@ -533,6 +542,7 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
     legs = np.empty(max(nb, 1), np.int64)
     reach1 = np.empty(max(nb, 1))
     gap = np.empty(max(nb, 1))
+    partner = np.empty(max(nb, 1), np.int64)
     cross = np.empty(kmax + 1, np.float64)
     out = np.empty((64, TWO_WALL_COLUMNS), np.float64)
     out_rows = np.empty((64, 1), np.int64)
@@ -583,14 +593,29 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
             r2 = min(two_wall_reach(az, bz, tops[j2], dh + 2.0 * r1_max), radius)
             if gap[q2] > r2 * (1.0 + 1e-9) + 1e-6:
                 continue  # s_2 would lie above its roof
+            # wall 1's buildings that can pair with it: with B = |s_1 - s_2| at least the boxes' gap and
+            # C = |s_2 - a| at least gap[q2], B + C within wall 1's reach, and s_2 below its own roof
+            # for B <= r_1 (two_wall_reach with length d_h + 2 r_1)
+            n_pair = 0
+            for q1 in range(n1):
+                r1 = reach1[q1]
+                if gap[q2] + _box_gap(bbox[found[q1]], bbox[j2]) > r1 * (1.0 + 1e-9) + 1e-6:
+                    continue
+                if (
+                    gap[q2]
+                    > min(two_wall_reach(az, bz, tops[j2], dh + 2.0 * r1), radius) * (1.0 + 1e-9) + 1e-6
+                ):
+                    continue
+                partner[n_pair] = q1
+                n_pair += 1
             for w2 in range(first[j2], first[j2 + 1]):
                 n2x, n2y = normal[w2, 0], normal[w2, 1]
                 du2 = (ax - vertex[w2, 0]) * n2x + (ay - vertex[w2, 1]) * n2y
                 if not du2 > 0.0:
                     continue  # a behind wall 2
                 l1x, l1y = ax - 2.0 * du2 * n2x, ay - 2.0 * du2 * n2y  # a'
-                for q1 in range(n1):
-                    j1 = found[q1]
+                for pq in range(n_pair):
+                    j1 = found[partner[pq]]
                     for w1 in range(first[j1], first[j1 + 1]):
                         if w1 == w2:
                             continue
