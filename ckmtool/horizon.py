@@ -11,7 +11,8 @@ sector's and ring's slope per metre enters a prism below its roof before the poi
 (:func:`_point_hidden`); a building whose box the horizon covers so has every leg to it blocked
 (:func:`_hidden`). ``slack`` is how far outside its building's box, or above its roof, a leg may
 start (the callers' offsets). The buildings' vertices are counter-clockwise; ``tops`` need not be
-sorted (the sweep is given the tallest roof).
+sorted (the sweep is given the tallest roof). :func:`double_reach_m` bounds how far from the lower
+end a second-order wall reflection can bounce (the world's and the map's two-wall searches).
 """
 
 from __future__ import annotations
@@ -358,6 +359,28 @@ def _visible(lo, verts, offsets, boxes, tops, h_top, slack, grid, start, items, 
     else:
         sort_head(kept, n_kept)
     return n_kept
+
+
+@njit(cache=True, nogil=True, inline="always")
+def double_reach_m(lz, hz, top, length):
+    """How far from a path's lower end a bounce point at most ``top`` high can lie when the rest of
+    the path is at most ``length`` long horizontally: ``rho length / (1 - 2 rho)``, ``rho = (top -
+    z_l) / (z_h - z_l)``; inf for ``rho >= 1/2``.
+
+    A second-order wall reflection has the horizontal legs ``a, b, c`` (higher end -> ``s_1`` ->
+    ``s_2`` -> lower end), and the unfolded path is straight, so ``s_1`` lies at the height
+    ``z_l + (z_h - z_l) (b + c) / (a + b + c)``: at most ``top`` iff ``b + c <= k a``, ``k = rho /
+    (1 - rho)``; with ``a <= d + b + c`` (``d`` the ends' horizontal distance) that gives ``b + c <=
+    k d / (1 - k) = rho d / (1 - 2 rho)``, and both points lie within ``b + c`` of the lower end
+    (``length = d``). ``s_2`` at most ``top_2`` high: ``c <= k_2 (a + b)`` with ``a + b <= d + 2 b +
+    c`` and ``b <= r_1``, the same bound with ``length = d + 2 r_1``."""
+    dz = hz - lz
+    if not dz > 1e-6:
+        return np.inf
+    rho = max((top - lz) / dz, 0.0)
+    if rho >= 0.5 - 1e-9:
+        return np.inf
+    return rho * length / (1.0 - 2.0 * rho)
 
 
 def horizon_arrays(n: int, n_buildings: int):

@@ -53,6 +53,7 @@ from ckmtool.channel._direct import (
 from ckmtool.channel._reflections import WALL_OFFSET_M, _grow, ground_ray_terms
 from ckmtool.footprint_index import column_rows, inside_polygon, sort_head, tier_box
 from ckmtool.footprint_index import near_buildings as _near_buildings
+from ckmtool.horizon import double_reach_m
 
 
 @njit(cache=True, nogil=True)
@@ -670,28 +671,6 @@ def wall_rays(
                 sin_psi[m] = s_ / dist
                 m += 1
     return pair[:m], d_r[:m], sin_psi[:m], which[:m]
-
-
-@njit(cache=True, nogil=True, inline="always")
-def double_reach_m(lz, hz, top, length):
-    """How far from a path's lower end a bounce point at most ``top`` high can lie when the rest of
-    the path is at most ``length`` long horizontally: ``rho length / (1 - 2 rho)``, ``rho = (top -
-    z_l) / (z_h - z_l)``; inf for ``rho >= 1/2``.
-
-    A second-order wall reflection has the horizontal legs ``a, b, c`` (higher end -> ``s_1`` ->
-    ``s_2`` -> lower end), and the unfolded path is straight, so ``s_1`` lies at the height
-    ``z_l + (z_h - z_l) (b + c) / (a + b + c)``: at most ``top`` iff ``b + c <= k a``, ``k = rho /
-    (1 - rho)``; with ``a <= d + b + c`` (``d`` the ends' horizontal distance) that gives ``b + c <=
-    k d / (1 - k) = rho d / (1 - 2 rho)``, and both points lie within ``b + c`` of the lower end
-    (``length = d``). ``s_2`` at most ``top_2`` high: ``c <= k_2 (a + b)`` with ``a + b <= d + 2 b +
-    c`` and ``b <= r_1``, the same bound with ``length = d + 2 r_1``."""
-    dz = hz - lz
-    if not dz > 1e-6:
-        return np.inf
-    rho = max((top - lz) / dz, 0.0)
-    if rho >= 0.5 - 1e-9:
-        return np.inf
-    return rho * length / (1.0 - 2.0 * rho)
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -18,7 +18,7 @@ from numba import njit
 
 from ckmtool.ckm.city import KNIFE_EDGE_V_MIN
 from ckmtool.footprint_index import inside_polygon, near_buildings
-from ckmtool.horizon import _SECTORS, _point_hidden, _visible
+from ckmtool.horizon import _SECTORS, _point_hidden, _visible, double_reach_m
 from ckmtool.wedge import wedge_power
 
 _TWO_PI = 2.0 * math.pi
@@ -480,27 +480,6 @@ TWO_WALL_COLUMNS = 3
 
 
 @njit(cache=True, nogil=True, inline="always")
-def two_wall_reach(za, zb, top, length):
-    """How far from the lower end ``a`` a bounce point at most ``top`` high can lie when the rest of
-    the unfolded path is at most ``length`` long horizontally: ``rho length / (1 - 2 rho)``, ``rho =
-    (top - z_a) / (z_b - z_a)`` (inf for ``rho >= 1/2`` or ``z_b <= z_a``). [m]
-
-    The path ``b -> s_1 -> s_2 -> a`` unfolded is straight, so with the horizontal legs ``A, B, C``
-    (``b`` to ``s_1``, on to ``s_2``, on to ``a``) the point ``s_1`` lies at ``z_a + (z_b - z_a)
-    (B + C) / (A + B + C)``: at most ``top`` iff ``B + C <= k A``, ``k = rho / (1 - rho)``, and with
-    ``A <= d + B + C`` that is ``B + C <= rho d / (1 - 2 rho)`` (``length = d``); both points lie
-    within ``B + C`` of ``a``. For ``s_2`` (``C <= k_2 (A + B)``, ``A + B <= d + 2 B + C``, ``B <=
-    r_1``) the same bound holds with ``length = d + 2 r_1``."""
-    dz = zb - za
-    if not dz > 1e-6:
-        return np.inf
-    rho = max((top - za) / dz, 0.0)
-    if rho >= 0.5 - 1e-9:
-        return np.inf
-    return rho * length / (1.0 - 2.0 * rho)
-
-
-@njit(cache=True, nogil=True, inline="always")
 def _box_distance(box, x, y):
     """Horizontal distance from ``(x, y)`` to the box ``x0, y0, x1, y1``. [m]"""
     ex = max(box[0] - x, 0.0, x - box[2])
@@ -527,7 +506,7 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
     walls), with ``d_r = |b - a''|`` and the sines of the grazing angles at the two walls.
 
     The walls examined are those of the buildings taller than ``a`` whose box lies within
-    :func:`two_wall_reach` of ``a`` (wall 1 by its roof, wall 2 by its roof with ``length = d_h + 2
+    :func:`ckmtool.horizon.double_reach_m` of ``a`` (wall 1 by its roof, wall 2 by its roof with ``length = d_h + 2
     r_1``), at most ``radius``; a pair of buildings only where the gap of their boxes plus wall 2's
     box's distance from ``a`` is within wall 1's reach; wall 2 only where the lower end's horizon (as
     in :func:`ray_search`) does not hide its building or ``s_2``. Each bound leaves out only rays
@@ -566,7 +545,7 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
             for q in range(max(n_kept, 0)):
                 visible[kept_all[slot, q]] = slot
         lo = (ax, ay, az)
-        r_all = min(two_wall_reach(az, bz, h_top, dh), radius)
+        r_all = min(double_reach_m(az, bz, h_top, dh), radius)
         counter[0] += 1
         nf = near_buildings(ax, ay, ax, ay, r_all, az, tops, grid, start, items, stamp, counter[0], found)
         # wall 1's buildings: within their own reach
@@ -574,7 +553,7 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
         r1_max = 0.0
         for q in range(nf):
             j = found[q]
-            r = min(two_wall_reach(az, bz, tops[j], dh), radius)
+            r = min(double_reach_m(az, bz, tops[j], dh), radius)
             g = _box_distance(bbox[j], ax, ay)
             if g <= r * (1.0 + 1e-9) + 1e-6:
                 found[n1] = j
@@ -590,12 +569,12 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
             j2 = found[q2]
             if horizon and n_kept >= 0 and visible[j2] != slot:
                 continue  # the horizon hides it: the leg from a to s_2 is blocked
-            r2 = min(two_wall_reach(az, bz, tops[j2], dh + 2.0 * r1_max), radius)
+            r2 = min(double_reach_m(az, bz, tops[j2], dh + 2.0 * r1_max), radius)
             if gap[q2] > r2 * (1.0 + 1e-9) + 1e-6:
                 continue  # s_2 would lie above its roof
             # wall 1's buildings that can pair with it: with B = |s_1 - s_2| at least the boxes' gap and
             # C = |s_2 - a| at least gap[q2], B + C within wall 1's reach, and s_2 below its own roof
-            # for B <= r_1 (two_wall_reach with length d_h + 2 r_1)
+            # for B <= r_1 (double_reach_m with length d_h + 2 r_1)
             n_pair = 0
             for q1 in range(n1):
                 r1 = reach1[q1]
@@ -603,7 +582,7 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
                     continue
                 if (
                     gap[q2]
-                    > min(two_wall_reach(az, bz, tops[j2], dh + 2.0 * r1), radius) * (1.0 + 1e-9) + 1e-6
+                    > min(double_reach_m(az, bz, tops[j2], dh + 2.0 * r1), radius) * (1.0 + 1e-9) + 1e-6
                 ):
                     continue
                 partner[n_pair] = q1

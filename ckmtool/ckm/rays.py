@@ -45,7 +45,7 @@ building is a prism of its counter-clockwise footprint ``v_0 .. v_{k-1}`` up to 
   points lie on their walls, not above their roofs, and the legs ``b -> s_1 -> s_2 -> a`` miss every
   building. ``d_r = |b - a''|``; the grazing angles' sines at the two walls. Searched among the
   buildings within the reach of their roofs from ``a``
-  (:func:`ckmtool.ckm._ray_search.two_wall_reach`).
+  (:func:`ckmtool.horizon.double_reach_m`).
 
 Columns (:data:`RAY_FEATURES`), for blocked links (``los == 0``); a link with a clear straight
 segment gets the values of "no such ray" (it does not need one):
