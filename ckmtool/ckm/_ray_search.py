@@ -184,13 +184,24 @@ def _legs_clear(px, py, pz, ax, ay, az, bx, by, bz, hints, vertex, first, bbox, 
     the first is clear); ``hints`` holds each end's last blockers, most recent first (:func:`segment_blocker`)."""
     for end in range(2):
         qx, qy, qz = (ax, ay, az) if end == 0 else (bx, by, bz)
-        counter[0] += 1
-        j = segment_blocker(px, py, pz, qx, qy, qz, hints[end], vertex, first, bbox, tops, grid, start,
-                            items, stamp, counter[0], found, cross, roof)  # fmt: skip
-        if j >= 0:
-            _to_front(hints[end], j)
+        if _hinted_blocked(px, py, pz, qx, qy, qz, hints[end], vertex, first, bbox, tops, grid, start, items,
+                           stamp, counter, found, cross, roof):  # fmt: skip
             return False
     return True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _hinted_blocked(px, py, pz, qx, qy, qz, hints, vertex, first, bbox, tops, grid, start, items, stamp, counter,
+                    found, cross, roof):  # fmt: skip
+    """Whether a building blocks the segment ``p -> q`` (:func:`segment_blocker` with a new tag),
+    its blocker moved to the front of ``hints``."""
+    counter[0] += 1
+    j = segment_blocker(px, py, pz, qx, qy, qz, hints, vertex, first, bbox, tops, grid, start, items, stamp,
+                        counter[0], found, cross, roof)  # fmt: skip
+    if j >= 0:
+        _to_front(hints, j)
+        return True
+    return False
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -630,23 +641,14 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
                         if horizon and _point_hidden((p2x, p2y, s2z), lo, slope):
                             continue  # the leg from a enters a prism below its roof
                         # the legs a -> s_2 and s_1 -> b (shadow caches per end), then s_2 -> s_1
-                        counter[0] += 1
-                        blocker = segment_blocker(p2x, p2y, s2z, ax, ay, az, hints[0], vertex, first, bbox, tops,
-                                                  grid, start, items, stamp, counter[0], legs, cross, h_top)  # fmt: skip
-                        if blocker >= 0:
-                            _to_front(hints[0], blocker)
-                            continue
-                        counter[0] += 1
-                        blocker = segment_blocker(p1x, p1y, s1z, bx, by, bz, hints[1], vertex, first, bbox, tops,
-                                                  grid, start, items, stamp, counter[0], legs, cross, h_top)  # fmt: skip
-                        if blocker >= 0:
-                            _to_front(hints[1], blocker)
-                            continue
-                        counter[0] += 1
-                        blocker = segment_blocker(p2x, p2y, s2z, p1x, p1y, s1z, hints_mid, vertex, first, bbox,
-                                                  tops, grid, start, items, stamp, counter[0], legs, cross, h_top)  # fmt: skip
-                        if blocker >= 0:
-                            _to_front(hints_mid, blocker)
+                        if (
+                            _hinted_blocked(p2x, p2y, s2z, ax, ay, az, hints[0], vertex, first, bbox, tops, grid,
+                                            start, items, stamp, counter, legs, cross, h_top)
+                            or _hinted_blocked(p1x, p1y, s1z, bx, by, bz, hints[1], vertex, first, bbox, tops, grid,
+                                               start, items, stamp, counter, legs, cross, h_top)
+                            or _hinted_blocked(p2x, p2y, s2z, p1x, p1y, s1z, hints_mid, vertex, first, bbox, tops,
+                                               grid, start, items, stamp, counter, legs, cross, h_top)
+                        ):  # fmt: skip
                             continue
                         vx, vy = l2x - bx, l2y - by
                         d_r = math.sqrt(vx * vx + vy * vy + dz * dz)
