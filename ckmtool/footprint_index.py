@@ -184,3 +184,19 @@ def inside_polygon(verts, v0, v1, x, y):
             if x < xc + (y - yc) * (xd - xc) / (yd - yc):
                 inside = not inside
     return inside
+
+
+@njit(cache=True, nogil=True, inline="always")
+def box_distance(box, cx, cy):
+    """Distance from ``(cx, cy)`` to the bounding box ``box`` (``x0, y0, x1, y1``; 0 inside). [m]"""
+    px = max(box[0] - cx, 0.0, cx - box[2])
+    py = max(box[1] - cy, 0.0, cy - box[3])
+    return np.sqrt(px * px + py * py)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def box_gap(a, b):
+    """Distance between the bounding boxes ``a`` and ``b`` (0 where they meet). [m]"""
+    ex = max(b[0] - a[2], 0.0, a[0] - b[2])
+    ey = max(b[1] - a[3], 0.0, a[1] - b[3])
+    return np.sqrt(ex * ex + ey * ey)

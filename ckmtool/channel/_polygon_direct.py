@@ -51,7 +51,7 @@ from ckmtool.channel._direct import (
     side_extremes,
 )
 from ckmtool.channel._reflections import WALL_OFFSET_M, _grow, ground_ray_terms
-from ckmtool.footprint_index import column_rows, inside_polygon, sort_head, tier_box
+from ckmtool.footprint_index import box_distance, box_gap, column_rows, inside_polygon, sort_head, tier_box
 from ckmtool.footprint_index import near_buildings as _near_buildings
 from ckmtool.horizon import double_reach_m
 
@@ -482,22 +482,6 @@ def reach_disk(lx, ly, lz, hx, hy, hz, top):
     k2 = k * k
     cx, cy = (lx - k2 * hx) / (1.0 - k2), (ly - k2 * hy) / (1.0 - k2)
     return True, cx, cy, k * np.sqrt((lx - hx) ** 2 + (ly - hy) ** 2) / (1.0 - k2)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def box_distance(box, cx, cy):
-    """Distance from ``(cx, cy)`` to the bounding box ``box`` (``x0, y0, x1, y1``; 0 inside). [m]"""
-    px = max(box[0] - cx, 0.0, cx - box[2])
-    py = max(box[1] - cy, 0.0, cy - box[3])
-    return np.sqrt(px * px + py * py)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def box_gap(a, b):
-    """Distance between the bounding boxes ``a`` and ``b`` (0 where they meet). [m]"""
-    ex = max(b[0] - a[2], 0.0, a[0] - b[2])
-    ey = max(b[1] - a[3], 0.0, a[1] - b[3])
-    return np.sqrt(ex * ex + ey * ey)
 
 
 @njit(cache=True, nogil=True, inline="always")

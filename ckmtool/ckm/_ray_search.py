@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from ckmtool.ckm.city import KNIFE_EDGE_V_MIN
-from ckmtool.footprint_index import inside_polygon, near_buildings
+from ckmtool.footprint_index import box_distance, box_gap, inside_polygon, near_buildings
 from ckmtool.horizon import _SECTORS, _point_hidden, _visible, double_reach_m
 from ckmtool.wedge import wedge_power
 
@@ -490,22 +490,6 @@ TWO_WALL_COLUMNS = 3
 """Columns of a clear two-wall ray: ``d_r, sin_psi1, sin_psi2``."""
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _box_distance(box, x, y):
-    """Horizontal distance from ``(x, y)`` to the box ``x0, y0, x1, y1``. [m]"""
-    ex = max(box[0] - x, 0.0, x - box[2])
-    ey = max(box[1] - y, 0.0, y - box[3])
-    return math.sqrt(ex * ex + ey * ey)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _box_gap(p, q):
-    """Horizontal distance between the boxes ``p`` and ``q`` (``x0, y0, x1, y1``; 0 when they meet). [m]"""
-    ex = max(q[0] - p[2], p[0] - q[2], 0.0)
-    ey = max(q[1] - p[3], p[1] - q[3], 0.0)
-    return math.sqrt(ex * ex + ey * ey)
-
-
 @njit(cache=True, nogil=True)
 def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, first, bbox, tops, grid, start,
                     items, horizon, slopes, kept_all, n_kepts, hidx):  # fmt: skip
@@ -565,7 +549,7 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
         for q in range(nf):
             j = found[q]
             r = min(double_reach_m(az, bz, tops[j], dh), radius)
-            g = _box_distance(bbox[j], ax, ay)
+            g = box_distance(bbox[j], ax, ay)
             if g <= r * (1.0 + 1e-9) + 1e-6:
                 found[n1] = j
                 reach1[n1] = r
@@ -589,7 +573,7 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
             n_pair = 0
             for q1 in range(n1):
                 r1 = reach1[q1]
-                if gap[q2] + _box_gap(bbox[found[q1]], bbox[j2]) > r1 * (1.0 + 1e-9) + 1e-6:
+                if gap[q2] + box_gap(bbox[found[q1]], bbox[j2]) > r1 * (1.0 + 1e-9) + 1e-6:
                     continue
                 if (
                     gap[q2]
