@@ -490,6 +490,20 @@ TWO_WALL_COLUMNS = 3
 """Columns of a clear two-wall ray: ``d_r, sin_psi1, sin_psi2``."""
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _bounce(px, py, pz, dp, qx, qy, dq, az, k, vertex, top, along, length):
+    """Where the ray from ``p`` (``dp`` in front of wall ``k``) to the image ``q`` (``dq`` behind it,
+    horizontally) crosses the wall's plane, its height going from ``pz`` to the lower end's ``az``
+    along the unfolded path: ``(on the wall and not above its roof, x, y, z)``."""
+    t = dp / (dp + dq)
+    z = pz + t * (az - pz)
+    if z > top[k] or z < 0.0:
+        return False, 0.0, 0.0, z
+    x, y = px + t * (qx - px), py + t * (qy - py)
+    s = (x - vertex[k, 0]) * along[k, 0] + (y - vertex[k, 1]) * along[k, 1]
+    return 0.0 <= s <= length[k], x, y, z
+
+
 @njit(cache=True, nogil=True)
 def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, first, bbox, tops, grid, start,
                     items, horizon, slopes, kept_all, n_kepts, hidx):  # fmt: skip
@@ -601,24 +615,18 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
                         if not dl1 > 0.0:
                             continue  # a' behind wall 1
                         l2x, l2y = l1x - 2.0 * dl1 * n1x, l1y - 2.0 * dl1 * n1y  # a''
-                        t1 = dg1 / (dg1 + dl1)
-                        s1z = bz + t1 * (az - bz)
-                        if s1z > top[w1] or s1z < 0.0:
-                            continue
-                        s1x, s1y = bx + t1 * (l2x - bx), by + t1 * (l2y - by)
-                        a1 = (s1x - vertex[w1, 0]) * along[w1, 0] + (s1y - vertex[w1, 1]) * along[w1, 1]
-                        if a1 < 0.0 or a1 > length[w1]:
+                        ok, s1x, s1y, s1z = _bounce(
+                            bx, by, bz, dg1, l2x, l2y, dl1, az, w1, vertex, top, along, length
+                        )
+                        if not ok:
                             continue
                         ds2 = (s1x - vertex[w2, 0]) * n2x + (s1y - vertex[w2, 1]) * n2y
                         if not ds2 > 0.0:
                             continue
-                        t2 = ds2 / (ds2 + du2)
-                        s2z = s1z + t2 * (az - s1z)
-                        if s2z > top[w2] or s2z < 0.0:
-                            continue
-                        s2x, s2y = s1x + t2 * (l1x - s1x), s1y + t2 * (l1y - s1y)
-                        a2 = (s2x - vertex[w2, 0]) * along[w2, 0] + (s2y - vertex[w2, 1]) * along[w2, 1]
-                        if a2 < 0.0 or a2 > length[w2]:
+                        ok, s2x, s2y, s2z = _bounce(
+                            s1x, s1y, s1z, ds2, l1x, l1y, du2, az, w2, vertex, top, along, length
+                        )
+                        if not ok:
                             continue
                         p1x, p1y = s1x + offset * n1x, s1y + offset * n1y
                         p2x, p2y = s2x + offset * n2x, s2y + offset * n2y
