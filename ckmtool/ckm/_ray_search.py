@@ -294,6 +294,16 @@ def horizons(lows, slots, offset, vertex, first, bbox, tops, grid, start, items,
         )  # fmt: skip
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _mark_visible(slot, kept_all, n_kepts, visible):
+    """Tag the buildings that horizon ``slot`` keeps visible (``visible[j] = slot``): ``(slot, their
+    number)``, ``-1`` where its sweep gave up (every building then counts as visible)."""
+    n_kept = n_kepts[slot]
+    for q in range(max(n_kept, 0)):
+        visible[kept_all[slot, q]] = slot
+    return slot, n_kept
+
+
 @njit(cache=True, nogil=True)
 def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, length, normal,
                bisector, angle0, exterior, first, bbox, tops, grid, start, items, etas, wedges,
@@ -349,10 +359,7 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
             continue  # every leg from a starts inside a building: no ray
         slope = slopes[hidx[i]]
         if horizon and hidx[i] != slot:
-            slot = hidx[i]
-            n_kept = n_kepts[slot]
-            for q in range(max(n_kept, 0)):
-                visible[kept_all[slot, q]] = slot
+            slot, n_kept = _mark_visible(hidx[i], kept_all, n_kepts, visible)
         lo = (ax, ay, az)
         counter[0] += 1
         hints[:, :] = -1
@@ -549,10 +556,7 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
         dz = bz - az
         slope = slopes[hidx[i]]
         if horizon and hidx[i] != slot:
-            slot = hidx[i]
-            n_kept = n_kepts[slot]
-            for q in range(max(n_kept, 0)):
-                visible[kept_all[slot, q]] = slot
+            slot, n_kept = _mark_visible(hidx[i], kept_all, n_kepts, visible)
         lo = (ax, ay, az)
         r_all = min(double_reach_m(az, bz, h_top, dh), radius)
         counter[0] += 1
