@@ -335,26 +335,18 @@ _NO_HORIZON = (
 )
 
 
-def _two_walls_chunk(g: RayGeometry, a, b, radius: float, horizon, hidx) -> np.ndarray:
-    n = len(a)
-    out = np.tile(NO_TWO_WALL_RAY.astype(np.float64), (n, 1))
-    rows, ray = two_wall_search(
-        a, b, radius, OFFSET_M, g.vertex, g.top, g.along, g.length, g.normal, g.first, g.bbox,
-        g.building_top, *g.index, horizon is not None, *(horizon if horizon is not None else _NO_HORIZON), hidx,
-    )  # fmt: skip
-    if not len(rows):
-        return out
-    delta = b - a
-    d = np.maximum(np.sqrt(np.einsum("ij,ij->i", delta, delta)), 1e-3)
-    ratio = (d[rows] / ray[:, 0]) ** 2
-    total = np.bincount(rows, ratio, minlength=n)
+def _wall_columns(out, col: int, rows, d_r, d, sines) -> None:
+    """Fill ``out[:, col]`` with ``10 log10 sum (d / d_r)^2`` over each link's reflected rays
+    (``rows``: their links; clipped to ``[-WALL_FLOOR_DB, 0]``), ``out[:, col + 1]`` with their
+    number and the next columns with ``sines [m, k]`` of each link's strongest ray."""
+    ratio = (d[rows] / d_r) ** 2
+    total = np.bincount(rows, ratio, minlength=len(out))
     has = total > 0
-    out[has, 0] = np.clip(10.0 * np.log10(total[has]), -WALL_FLOOR_DB, 0.0)
-    out[:, 1] = np.bincount(rows, minlength=n)
-    best = strongest_per_row(rows, ratio)
-    out[rows[best], 2] = ray[best, 1]
-    out[rows[best], 3] = ray[best, 2]
-    return out
+    out[has, col] = np.clip(10.0 * np.log10(total[has]), -WALL_FLOOR_DB, 0.0)
+    out[:, col + 1] = np.bincount(rows, minlength=len(out))
+    if len(rows):
+        best = strongest_per_row(rows, ratio)
+        out[rows[best], col + 2 : col + 2 + sines.shape[1]] = sines[best]
 
 
 def _rays_chunk(
@@ -376,10 +368,11 @@ def _rays_chunk(
     dh = np.hypot(delta[:, 0], delta[:, 1])
     d = np.maximum(np.sqrt(dh * dh + delta[:, 2] ** 2), 1e-3)
     band = 0.5 * np.sqrt(radius**2 + 2.0 * radius * dh)
+    search_horizon = (horizon is not None, *(_NO_HORIZON if horizon is None else horizon), hidx)
     rows, edge, wall_rows, wall = ray_search(
         a, b, band, lam, radius, min_power, OFFSET_M, g.vertex, g.top, g.along, g.length,
         g.normal, g.bisector, g.angle0, g.exterior, g.first, g.bbox, g.building_top, *g.index, etas, utd_form == "wedge",
-        horizon is not None, *(horizon if horizon is not None else _NO_HORIZON), hidx,
+        *search_horizon,
     )  # fmt: skip
     power, v, phi_a, phi_b, wedge, vertical, s1, s2, sin_beta, wedge_power = edge.T
     total = np.bincount(rows, power, minlength=n)
@@ -399,18 +392,16 @@ def _rays_chunk(
         out[r, 3] = np.minimum(v[best], V_MAX)
         out[r, 4], out[r, 5], out[r, 6], out[r, 7] = phi_a[best], phi_b[best], wedge[best], vertical[best]
 
-    d_r, sin_psi = wall.T
-    ratio = (d[wall_rows] / d_r) ** 2
-    total = np.bincount(wall_rows, ratio, minlength=n)
-    has = total > 0
-    out[has, 8] = np.clip(10.0 * np.log10(total[has]), -WALL_FLOOR_DB, 0.0)
-    out[:, 9] = np.bincount(wall_rows, minlength=n)
-    if len(wall_rows):
-        best = strongest_per_row(wall_rows, ratio)
-        out[wall_rows[best], 10] = sin_psi[best]
-    if two_walls:
-        out = np.concatenate([out, _two_walls_chunk(g, a, b, radius, horizon, hidx)], axis=1)
-    return out
+    _wall_columns(out, 8, wall_rows, wall[:, 0], d, wall[:, 1:])
+    if not two_walls:
+        return out
+    more = np.tile(NO_TWO_WALL_RAY.astype(np.float64), (n, 1))
+    rows2, ray2 = two_wall_search(
+        a, b, radius, OFFSET_M, g.vertex, g.top, g.along, g.length, g.normal, g.first, g.bbox,
+        g.building_top, *g.index, *search_horizon,
+    )  # fmt: skip
+    _wall_columns(more, 0, rows2, ray2[:, 0], d, ray2[:, 1:])
+    return np.concatenate([out, more], axis=1)
 
 
 def ray_features(
