@@ -261,6 +261,25 @@ def _box_in_ellipse(ax, ay, bx, by, reach, box):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _search_scratch(first, nb):
+    """The work buffers of a search over ``nb`` prisms (vertices ``first``): ``(stamp, found, legs
+    [nb], cross [k_max + 1], visible [nb], counter [1])`` -- the stamps and their tag (one per
+    building search), the found buildings, one footprint's crossings, each building's horizon slot."""
+    kmax = 1
+    for j in range(nb):
+        kmax = max(kmax, first[j + 1] - first[j])
+    size = max(nb, 1)
+    return (
+        np.full(size, -1, np.int64),
+        np.empty(size, np.int64),
+        np.empty(size, np.int64),
+        np.empty(kmax + 1, np.float64),
+        np.full(size, -1, np.int64),
+        np.zeros(1, np.int64),
+    )
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _tallest(tops):
     """The tallest roof of ``tops`` (``-inf`` for none). [m]"""
     h = -np.inf
@@ -276,13 +295,8 @@ def horizons(lows, slots, offset, vertex, first, bbox, tops, grid, start, items,
     (``-1``: the sweep gave up) into ``n_kept[slots[i]]``, for :func:`ray_search`. Its slack covers
     the legs' start ``offset`` off a building. A horizon depends on its lower end only
     (:class:`ckmtool.horizon.HorizonCache` keeps it across calls)."""
-    nb = tops.shape[0]
-    kmax = 1
-    for j in range(nb):
-        kmax = max(kmax, first[j + 1] - first[j])
-    stamp = np.full(max(nb, 1), -1, np.int64)
-    found = np.empty(max(nb, 1), np.int64)
-    ang, rs = np.empty(kmax + 1), np.empty(_SECTORS + 2)
+    stamp, found, _, cross, _, _ = _search_scratch(first, tops.shape[0])
+    ang, rs = np.empty_like(cross), np.empty(_SECTORS + 2)  # a footprint's walls, the sectors
     grid2 = grid.reshape(1, 5)
     h_top = _tallest(tops)
     slack = offset * (1.0 + 1e-6) + 1e-3
@@ -328,22 +342,14 @@ def ray_search(a, b, band, lam, radius, min_power, offset, vertex, top, along, l
     wavenumber = 2.0 * math.pi / lam
     up = (0.0, 0.0, 1.0)
     nb = tops.shape[0]
-    kmax = 1
-    for j in range(nb):
-        kmax = max(kmax, first[j + 1] - first[j])
-    stamp = np.full(max(nb, 1), -1, np.int64)
-    found = np.empty(max(nb, 1), np.int64)
-    legs = np.empty(max(nb, 1), np.int64)
-    cross = np.empty(kmax + 1, np.float64)
+    stamp, found, legs, cross, visible, counter = _search_scratch(first, nb)
     edge = np.empty((256, EDGE_COLUMNS), np.float64)
     edge_rows = np.empty((256, 1), np.int64)
     wall = np.empty((64, WALL_COLUMNS), np.float64)
     wall_rows = np.empty((64, 1), np.int64)
     ne, nw = 0, 0
-    counter = np.zeros(1, np.int64)  # the stamps' tag: one per building search
     hints = np.full((2, SHADOW_CACHE), -1, np.int64)  # the last blockers of the legs to a and to b
     h_top = _tallest(tops)
-    visible = np.full(max(nb, 1), -1, np.int64)  # the buildings of the current horizon: its slot
     slot = -1
     n_kept = -1
     for i in range(n):
@@ -529,21 +535,13 @@ def two_wall_search(a, b, radius, offset, vertex, top, along, length, normal, fi
     above a roof or with a blocked leg from ``a``."""
     n = a.shape[0]
     nb = tops.shape[0]
-    kmax = 1
-    for j in range(nb):
-        kmax = max(kmax, first[j + 1] - first[j])
-    stamp = np.full(max(nb, 1), -1, np.int64)
-    found = np.empty(max(nb, 1), np.int64)
-    legs = np.empty(max(nb, 1), np.int64)
+    stamp, found, legs, cross, visible, counter = _search_scratch(first, nb)
     reach1 = np.empty(max(nb, 1))
     gap = np.empty(max(nb, 1))
     partner = np.empty(max(nb, 1), np.int64)
-    cross = np.empty(kmax + 1, np.float64)
     out = np.empty((64, TWO_WALL_COLUMNS), np.float64)
     out_rows = np.empty((64, 1), np.int64)
-    visible = np.full(max(nb, 1), -1, np.int64)
     h_top = _tallest(tops)
-    counter = np.zeros(1, np.int64)
     hints = np.full((2, SHADOW_CACHE), -1, np.int64)
     hints_mid = np.full(SHADOW_CACHE, -1, np.int64)
     slot = -1
