@@ -28,6 +28,16 @@ def random_pairs(rng, n: int, *, street: str = "half"):
     return uav, gu
 
 
+def sky_and_street(scene: Scene, n: int, rng, n_users: int | None = None):
+    """``(uav [n, 3], gu [n_users, 3])``: UAVs over ``scene`` at 250-750 m (the mission's altitudes)
+    and users outside its buildings at street level (1.5 m; ``n_users`` default ``n``)."""
+    import numpy as np
+
+    lx, ly, _ = scene.size_m
+    uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(250, 750, n)])
+    return uav, scene.sample_ground_users(n if n_users is None else n_users, rng, height_m=(1.5, 1.5))
+
+
 def turned_city(n: int, seed: int = 0) -> Scene:
     """A random city of ``n`` buildings on 1 km² (``Scene.random``, sides scaled to keep about 10 %
     built) with every box turned by a random angle about its centre (:meth:`Scene.turned`)."""

@@ -24,7 +24,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from polygon_support import block_city, turned_city
+from polygon_support import block_city, sky_and_street, turned_city
 
 from ckmtool.ckm._ray_search import segment_clear
 from ckmtool.ckm.city import CityGeometry, city_features, knife_edge_j_db, segments_clear
@@ -157,11 +157,8 @@ def test_the_horizon_leaves_out_only_blocked_rays(city_kind):
     g = RayGeometry.from_scene(scene, city)
     rng = np.random.default_rng(2)
     n = 600
-    lx, ly, _ = scene.size_m
-    uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(250, 750, n)])
-    users = np.concatenate(
-        [scene.sample_ground_users(n // 2, rng, height_m=(1.5, 1.5)), scene.sample_ground_users(n // 2, rng)]
-    )
+    uav, street = sky_and_street(scene, n, rng, n_users=n // 2)
+    users = np.concatenate([street, scene.sample_ground_users(n // 2, rng)])
     uav, users = np.concatenate([uav, uav[:60] + 5.0]), np.concatenate([users, users[:60]])
     blocked = city_features(city, users, uav, wavelength_m=LAM)[:, 0] < 0.5
     assert blocked.sum() > 60

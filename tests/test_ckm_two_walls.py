@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 import pytest
-from polygon_support import block_city
+from polygon_support import block_city, sky_and_street
 
 from ckmtool.ckm._ray_search import two_wall_search
 from ckmtool.ckm.city import CityGeometry, city_features, lower_higher
@@ -96,9 +96,7 @@ def test_the_maps_two_wall_rays_are_the_worlds():
     scene = block_city(seed=2)
     rng = np.random.default_rng(5)
     n = 800
-    lx, ly, _ = scene.size_m
-    uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(250, 750, n)])
-    gu = scene.sample_ground_users(n, rng, height_m=(1.5, 1.5))
+    uav, gu = sky_and_street(scene, n, rng)
     found = []
     search = _polygon_direct.double_wall_rays
 
@@ -136,9 +134,7 @@ def test_two_wall_features_with_the_horizon_are_the_exhaustive_ones():
     g = RayGeometry.from_scene(scene, city)
     rng = np.random.default_rng(2)
     n = 600
-    lx, ly, _ = scene.size_m
-    uav = np.column_stack([rng.uniform(0, lx, n), rng.uniform(0, ly, n), rng.uniform(250, 750, n)])
-    gu = scene.sample_ground_users(n, rng, height_m=(1.5, 1.5))
+    uav, gu = sky_and_street(scene, n, rng)
     blocked = city_features(city, gu, uav, wavelength_m=LAM)[:, 0] < 0.5
     kw = {"wavelength_m": LAM, "search_m": 1000.0, "min_power": 1e-9, "two_walls": True}
     pruned = ray_features(g, gu, uav, blocked, **kw)
