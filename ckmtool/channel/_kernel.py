@@ -486,7 +486,7 @@ def _double_wall_power(model: _Model, scene: Scene, uav, gu, frequency_hz: float
     low = np.where((gu[:, 2] <= uav[:, 2])[:, None], gu, uav)
     order = np.lexsort((low[:, 2], low[:, 1], low[:, 0]))
     horizons = poly.horizons()
-    no_horizon = _EXHAUSTIVE or len(poly.polygons) < UTD_PRUNE_MIN_BUILDINGS
+    no_horizon = _EXHAUSTIVE or len(poly.polygons) < PRUNE_MIN_BUILDINGS
     found = []
 
     def workers_map(fn, n):
@@ -529,12 +529,6 @@ EDGE_MIN_POWER = 1e-8
 """Single-edge rays weaker than this (80 dB below free space) are not traced (``diffraction: utd``). [-]"""
 
 
-UTD_PRUNE_MIN_BUILDINGS = PRUNE_MIN_BUILDINGS
-"""A polygon scene of fewer buildings has its single-edge rays searched over every edge (the pruned
-search's horizon costs more than it saves there, :data:`ckmtool.horizon.PRUNE_MIN_BUILDINGS`; the
-results are then the exhaustive ones). [-]"""
-
-
 def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
     """Summed power of the clear single-edge UTD rays of the pairs ``rows``, over free space at the
     direct length. [-, len(rows)]
@@ -561,7 +555,7 @@ def _utd_edge_power(model: _Model, uav, gu, rows: np.ndarray) -> np.ndarray:
         return np.concatenate(_map_slices(search, len(rows), model.params, 256))
     from ckmtool.channel import _polygon_edges
 
-    exhaustive = _EXHAUSTIVE or len(model.polygons) < UTD_PRUNE_MIN_BUILDINGS
+    exhaustive = _EXHAUSTIVE or len(model.polygons) < PRUNE_MIN_BUILDINGS
     # pairs that share their lower end share its horizon (exact: a pair's power does not depend on
     # the others): searched in the order of the lower ends, put back in the callers' order
     low = np.where((gu[rows, 2] <= uav[rows, 2])[:, None], gu[rows], uav[rows])
