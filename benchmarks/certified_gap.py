@@ -6,7 +6,8 @@ For ``--layouts`` evaluation layouts of a random city (the pipeline's city of ``
 :func:`ckmtool.bounds.tour_bound` (the tour-aware bound with service levels), flies
 :class:`ckmtool.planners.OraclePlanner` and :class:`ckmtool.tour_planner.TourPlanner` through the env
 (true channel, :func:`ckmtool.evaluation.rollout`), and prints one JSON line per layout (both bounds,
-both flight times, the cost of the bound and of the tour planner's planning on one thread) and a
+both flight times, the cost of the tour bound and of the tour planner's planning on one thread; the
+layout's grid of received powers, which both read, is one world call, counted in the bound's cost) and a
 summary line: median and 90th percentile of the certified gap (best successful planner / tour bound)
 and of each planner over each bound, and the median costs.
 
@@ -76,11 +77,13 @@ def main() -> None:
     lower_bound(cfg, layouts[0].true_m)  # warm-up: shadowing table, compiled kernels
     rows = []
     for lay in layouts:
-        t0 = time.perf_counter()
-        old = lower_bound(cfg, lay.true_m).time_s
+        # the tour bound first: its cost includes the layout's grid world call, which the per-user
+        # bound and the tour planner then read (ckmtool.bounds.grid_received_dbm)
         t1 = time.perf_counter()
         tb = tour_bound(cfg, lay.true_m)
         t2 = time.perf_counter()
+        old = lower_bound(cfg, lay.true_m).time_s
+        t3 = time.perf_counter()
         planner, _ = rollout(OraclePlanner(), cfg, [lay], batch=1)
         tour = TourPlanner()
         flown, _ = rollout(tour, cfg, [lay], batch=1)
@@ -99,7 +102,7 @@ def main() -> None:
             "tour_planner_fallback": tour.plans[0] is None,
             "certified_gap": _finite(best / tb.time_s),
             "bound_cost_s": round(t2 - t1, 3),
-            "old_bound_cost_s": round(t1 - t0, 3),
+            "old_bound_cost_s": round(t3 - t2, 3),
             "tour_planner_cost_s": round(tour.planning_s, 3),
         }
         rows.append(row)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +27,7 @@ __all__ = [
     "LowerBound",
     "TourBound",
     "candidate_grid",
+    "grid_received_dbm",
     "lower_bound",
     "lower_bound_s",
     "tour_bound",
@@ -177,17 +179,68 @@ def lower_bound(config, true_m, *, spacing_m: float = 25.0, altitude_step_m: flo
     return _per_user_bound(config, true, dist)
 
 
+_GRID_RX_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+"""Per world model: the last :data:`GRID_RX_CACHE_SIZE` results of :func:`grid_received_dbm`."""
+GRID_RX_CACHE_SIZE = 4
+"""Layouts whose grid received power :func:`grid_received_dbm` keeps per world model (the bound and the
+tour planner of one layout share one world call)."""
+
+
+def grid_received_dbm(
+    config, true_m, spacing_m: float, *, altitude_step_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Received power at P_max of every user at every node of :func:`candidate_grid` (ONE world call).
+
+    The bound (:func:`tour_bound`) and the tour planner (:class:`ckmtool.tour_planner.TourPlanner`)
+    read the same grid of one layout; the result is kept for the last :data:`GRID_RX_CACHE_SIZE`
+    layouts of each world model (keyed by the world object, the user positions, the grid, the
+    volume and P_max), so the second reader does not call the world again. The arrays are read-only.
+
+    Returns
+    -------
+    points : ndarray [P, 3]
+        Grid nodes. [m]
+    cell : ndarray [3]
+        Node spacing per axis. [m]
+    rx_dbm : ndarray [P, U]
+        ``P_max + G`` at each node for each user. [dBm]
+    """
+    true = np.ascontiguousarray(true_m, dtype=float).reshape(-1, 3)
+    key = (
+        true.tobytes(),
+        float(spacing_m),
+        float(altitude_step_m),
+        float(config.radio.p_max_dbm),
+        np.asarray(config.low_m, dtype=float).tobytes(),
+        np.asarray(config.high_m, dtype=float).tobytes(),
+    )
+    try:
+        kept = _GRID_RX_CACHE.setdefault(config.world, {})
+    except TypeError:  # a world model that cannot be weakly referenced: no cache
+        kept = {}
+    if key in kept:
+        kept[key] = kept.pop(key)  # most recent last
+        return kept[key]
+    pts, cell = candidate_grid(config, spacing_m, altitude_step_m=altitude_step_m)
+    rx = config.radio.p_max_dbm + _gain_db(config, pts, true)  # [P, U]
+    for a in (pts, cell, rx):
+        a.flags.writeable = False
+    kept[key] = (pts, cell, rx)
+    while len(kept) > GRID_RX_CACHE_SIZE:
+        kept.pop(next(iter(kept)))
+    return pts, cell, rx
+
+
 def _coverage(config, true: np.ndarray, spacing_m: float, altitude_step_m: float):
     """The bound's grid, its coverage and the conservative distance from home to each region.
 
     Returns ``(points [P, 3], cell [3], rx_dbm [P, U], covered [P, U] bool, distance_m [U])``: ``rx_dbm``
-    is the received power at P_max, ``covered`` is
+    is the received power at P_max (:func:`grid_received_dbm`), ``covered`` is
     ``P_max + G >= P_min`` at each node (ONE world call), ``distance_m`` the distance from home to
     the nearest lower cell corner ``max(g - cell, low)`` of a covered node ``g`` (``inf``: none).
     """
     radio = config.radio
-    pts, cell = candidate_grid(config, spacing_m, altitude_step_m=altitude_step_m)
-    rx = radio.p_max_dbm + _gain_db(config, pts, true)  # [P, U]
+    pts, cell, rx = grid_received_dbm(config, true, spacing_m, altitude_step_m=altitude_step_m)
     covered = rx >= radio.p_min_dbm
     corner_d = _corner_distance_m(config, pts, cell)  # [P]
     dist = np.where(covered, corner_d[:, None], np.inf).min(axis=0)  # [U]

@@ -24,13 +24,18 @@ the one flight model of the search and of the exact checks). The search
    starts. The objective is the flown success slot (a plan that leaves bits undelivered costs
    ``T_max`` plus a penalty), ties broken by the distance flown.
 3. The search prices the channel by trilinear interpolation (in dB) of the true received power on
-   the bound's grid, with a margin (``margin_db``); its best ``exact_checks`` plans and the
-   reference's own plan are then flown with the exact world, and the fastest that succeeds is the
-   plan (so it is never slower than the reference's plan as this flight model flies it). If none
-   succeeds, the reference planner flies.
+   the bound's grid (:func:`ckmtool.bounds.grid_received_dbm`, the bound's own world call), with a
+   margin; it runs once per margin of ``margins_db`` (0 dB: the fastest plans of the interpolated
+   channel; 1 dB: plans with a reserve at the regions' edges, which the exact channel serves more
+   often). The best ``exact_checks`` plans of each run and the reference's own plan are then flown
+   with the exact world in one batch, and the fastest that succeeds is the plan (so it is never
+   slower than the reference's plan as this flight model flies it). If none succeeds, the reference
+   planner flies.
 
-Flying: each slot the action steers from the observed position to the plan's next position with
-the plan's thrust (closed loop on the position, so float rounding does not accumulate). If the
+Flying: each slot the action steers from the observed position at the point the plan's move of
+that slot heads for (its aim, before the volume's walls clip it; so a clipped move is flown as
+planned) with the plan's thrust (closed loop on the position, so float rounding does not
+accumulate). If the
 plan ends with users left (it should not: the exact flight succeeded), the reference planner
 re-plans from there.
 """
@@ -43,7 +48,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ckmtool.bounds import _gain_db, candidate_grid
+from ckmtool.bounds import _gain_db, grid_received_dbm
+from ckmtool.errors import UserError
 from ckmtool.kinematics import heading_action
 from ckmtool.planners import _ARRIVE_M, _ARRIVE_MPS, OraclePlanner, planned_actions
 
@@ -58,6 +64,9 @@ class FlightPlan:
 
     positions_m: np.ndarray
     """``[T, 3]`` planned position after the move of each slot. [m]"""
+    aims_m: np.ndarray
+    """``[T, 3]`` where each slot's move heads before the volume clips it: the flight steers at it,
+    so a move that the volume's walls clip is flown as planned. [m]"""
     thrust: np.ndarray
     """``[T]`` planned thrust (the action's first entry, ``a / a_max``). [-]"""
     waypoints_m: np.ndarray
@@ -78,7 +87,8 @@ DWELL_UNTIL_SERVED = -2
 @njit(cache=True)
 def _step(pos, speed, k, hovered, left, wps, nwp, hov, grp, low, high, home, kin):
     """One slot of a plan's flight (compiled; the env's order: action, move with the current speed,
-    speed update). Returns ``(position [3], speed, k, hovered, thrust)``.
+    speed update). Returns ``(position [3], aim [3], speed, k, hovered, thrust)``: ``aim`` is where
+    the move heads before the volume clips it (``position`` is ``aim`` clipped to the volume).
 
     Waypoint ``k``: skipped once every user of its group ``grp[k]`` is served (a group may be empty);
     then by ``hov[k]``: ``0`` flown through (done when closer than half this slot's move); ``h > 0``
@@ -147,16 +157,18 @@ def _step(pos, speed, k, hovered, left, wps, nwp, hov, grp, low, high, home, kin
         delta = (wps[k + 1] if k + 1 < nwp else home) - pos
         d = np.sqrt(np.sum(delta**2))
     new = np.empty(3)
+    aim = np.empty(3)
     for a in range(3):
         e = delta[a] / d if (d > 1e-9 and not arrived) else (1.0 if a == 0 else 0.0)
-        new[a] = min(max(pos[a] + speed * dt * e, low[a]), high[a])
+        aim[a] = pos[a] + speed * dt * e
+        new[a] = min(max(aim[a], low[a]), high[a])
     speed = min(max(speed + thrust * a_max * dt, 0.0), vmax)
     if arrived:
         hovered += 1
         if hovered >= max_hover:
             k += 1
             hovered = 0
-    return new, speed, k, hovered, thrust
+    return new, aim, speed, k, hovered, thrust
 
 
 @njit(cache=True)
@@ -249,7 +261,8 @@ def simulate_flights(
         Distance flown up to success (or the end). [m]
     left : ndarray [C]
         Undelivered payload at the end, summed over users as a fraction of one payload. [-]
-    trace : list of (positions [T, 3], thrust [T]) per plan, or None
+    trace : list of (positions [T, 3], thrust [T], aims [T, 3]) per plan, or None
+        ``aims``: where each slot's move heads before the volume clips it (:func:`_step`).
     """
     n_users = config.n_users
     wps, nwp, hov, grp = _plan_arrays(waypoints, n_waypoints, hover, groups, n_users)
@@ -258,25 +271,48 @@ def simulate_flights(
     home = np.asarray(config.home_m, dtype=float)
     payload = float(config.radio.payload_bits)
     c_n = len(wps)
-    success, flown, left_out, traces = np.full(c_n, np.inf), np.zeros(c_n), np.zeros(c_n), []
-    for c in range(c_n):
-        pos, speed, k, hovered = home.copy(), 0.0, 0, 0
-        left = np.full(n_users, payload)
-        trace_pos, trace_thrust = [], []
-        for t in range(config.kinematics.t_max_slots):
-            new, speed, k, hovered, thrust = _step(
-                pos, speed, k, hovered, left, wps[c], nwp[c], hov[c], grp[c], low, high, home, kin
+    success, flown, left_out = np.full(c_n, np.inf), np.zeros(c_n), np.zeros(c_n)
+    pos = np.tile(home, (c_n, 1))
+    speed, k, hovered = np.zeros(c_n), np.zeros(c_n, dtype=np.int64), np.zeros(c_n, dtype=np.int64)
+    left = np.full((c_n, n_users), payload)
+    trace_pos, trace_aim, trace_thrust = ([[] for _ in range(c_n)] for _ in range(3))
+    active = np.ones(c_n, dtype=bool)
+    for t in range(config.kinematics.t_max_slots):
+        rows = np.flatnonzero(active)
+        if not len(rows):
+            break
+        for c in rows:  # every active plan moves, then ONE channel call for all of them
+            new, aim, speed[c], k[c], hovered[c], thrust = _step(
+                pos[c],
+                speed[c],
+                k[c],
+                hovered[c],
+                left[c],
+                wps[c],
+                nwp[c],
+                hov[c],
+                grp[c],
+                low,
+                high,
+                home,
+                kin,
             )
-            flown[c] += float(np.sqrt(np.sum((new - pos) ** 2)))
-            pos = new
-            trace_pos.append(pos)
-            trace_thrust.append(thrust)
-            done = _deliver(left, np.asarray(rx_dbm_fn(pos[None]), dtype=float)[0], radio)
-            if done and np.sqrt(np.sum((pos - home) ** 2)) <= config.home_radius_m:
+            flown[c] += float(np.sqrt(np.sum((new - pos[c]) ** 2)))
+            pos[c] = new
+            trace_pos[c].append(new)
+            trace_aim[c].append(aim)
+            trace_thrust[c].append(thrust)
+        rx = np.asarray(rx_dbm_fn(pos[rows]), dtype=float).reshape(len(rows), n_users)
+        for i, c in enumerate(rows):
+            done = _deliver(left[c], rx[i], radio)
+            if done and np.sqrt(np.sum((pos[c] - home) ** 2)) <= config.home_radius_m:
                 success[c] = t + 1
-                break
-        left_out[c] = left.sum() / payload
-        traces.append((np.array(trace_pos), np.array(trace_thrust)))
+                active[c] = False
+    left_out[:] = left.sum(axis=1) / payload
+    traces = [
+        (np.array(p).reshape(-1, 3), np.array(h), np.array(a).reshape(-1, 3))
+        for p, h, a in zip(trace_pos, trace_thrust, trace_aim, strict=True)
+    ]
     return success, flown, left_out, (traces if record else None)
 
 
@@ -318,7 +354,7 @@ def _fly_grid(wps, nwp, hov, grp, grid, lo, step, n, low, high, home, kin, radio
         speed, k, hovered = 0.0, 0, 0
         left[:] = payload
         for t in range(t_max):
-            new, speed, k, hovered, _ = _step(
+            new, _, speed, k, hovered, _ = _step(
                 pos, speed, k, hovered, left, wps[c], nwp[c], hov[c], grp[c], low, high, home, kin
             )
             flown[c] += np.sqrt(np.sum((new - pos) ** 2))
@@ -384,16 +420,19 @@ class TourPlanner:
         Horizontal spacing of the grid of waypoints and of the interpolated channel. [m]
     altitude_step_m : float
         Vertical spacing of that grid. [m]
-    margin_db : float
-        The search's margin on the interpolated received power (delivery at ``P_min + margin``,
-        bits at ``rx - margin``). [dB]
+    margins_db : tuple of float
+        The search's margins on the interpolated received power (delivery at ``P_min + margin``,
+        bits at ``rx - margin``): the whole search runs once per margin and the best plans of every
+        run are flown exactly. A margin of 0 finds the fastest plans of the interpolated channel,
+        some of which the exact channel does not serve; a margin of 1 dB finds plans that keep a
+        reserve at the regions' edges. [dB]
     max_rounds : int
         Rounds of best-improvement local search per start. [-]
     population, cem_rounds : int
         Plans per round and rounds of the cross-entropy search per start. [-]
     exact_checks : int
-        Plans (best by the search's score) flown with the exact world; the fastest that succeeds is
-        the plan (the reference's own plan is always flown too). [-]
+        Plans per margin (best by the search's score) flown with the exact world, in one batch; the
+        fastest that succeeds is the plan (the reference's own plan is always flown too). [-]
     reference : OraclePlanner, optional
         The planner whose plan starts the search and that is flown when no plan succeeds
         (default: ``OraclePlanner()``).
@@ -403,7 +442,7 @@ class TourPlanner:
         self,
         spacing_m: float = 25.0,
         altitude_step_m: float = 50.0,
-        margin_db: float = 1.0,
+        margins_db: tuple[float, ...] = (0.0, 1.0),
         max_rounds: int = 40,
         population: int = 64,
         cem_rounds: int = 6,
@@ -412,7 +451,9 @@ class TourPlanner:
     ):
         self.spacing_m = float(spacing_m)
         self.altitude_step_m = float(altitude_step_m)
-        self.margin_db = float(margin_db)
+        self.margins_db = tuple(float(m) for m in margins_db)
+        if not self.margins_db or min(self.margins_db) < 0:
+            raise UserError(f"margins_db must be one or more margins >= 0 dB, got {margins_db!r}")
         self.max_rounds = int(max_rounds)
         self.population = int(population)
         self.cem_rounds = int(cem_rounds)
@@ -469,9 +510,8 @@ class TourPlanner:
         if reference_mission is None:
             self.reference.begin(config, true[None])
             reference_mission = self.reference.missions[0]
-        pts, _ = candidate_grid(config, self.spacing_m, altitude_step_m=self.altitude_step_m)
+        pts, _, rx = grid_received_dbm(config, true, self.spacing_m, altitude_step_m=self.altitude_step_m)
         axes = [np.unique(pts[:, d]) for d in range(3)]
-        rx = config.radio.p_max_dbm + _gain_db(config, pts, true)  # [P, U], one world call
         channel = _GridChannel(axes, rx)
         shape = np.array([len(a) for a in axes])
 
@@ -482,61 +522,75 @@ class TourPlanner:
         ref_nodes = [tuple(snap(w)) for w in reference_mission.waypoints]
         ref_groups = [np.isin(np.arange(n_users), g) for g in reference_mission.groups]
         until_served = [HOVER_UNTIL_SERVED] * len(ref_nodes)
-        starts = [(ref_nodes, until_served, ref_groups), (ref_nodes, [0] * len(ref_nodes), ref_groups)]
-        far = self._far_start(config, pts, rx, snap)
-        if far:
-            none = [np.zeros(n_users, dtype=bool)] * len(far)
-            starts.append((far, [0] * len(far), none))
-            starts.append((far, [2] * len(far), none))  # two dwell slots at each: ~3 slots in reach
-        found = []
-        for nodes, hov, grps in starts:
-            for score, n, h, g in self._search(
-                config, channel, axes, shape, list(nodes), list(hov), list(grps)
-            ):
-                found.append((score, self._positions(axes, n), h, g))
-        for score, wps, hov in self._cem(
-            config, channel, starts_m=[self._positions(axes, n) for n, _, _ in starts]
-        ):
-            found.append((score, wps, list(hov), [np.zeros(n_users, dtype=bool)] * len(wps)))
-        found.sort(key=lambda f: f[0])
         # the reference's own plan, exactly (hover until served, as the reference flies it)
-        found.append(
-            (
-                np.inf,
-                np.array(reference_mission.waypoints, dtype=float).reshape(-1, 3),
-                until_served,
-                ref_groups,
-            )
+        reference_plan = (
+            np.array(reference_mission.waypoints, dtype=float).reshape(-1, 3),
+            until_served,
+            ref_groups,
         )
-        exact = _ExactChannel(config, true)
-        best, tried = None, set()
-        for score, wps, hov, grps in found:  # the best few by the search's score, then the reference
-            key = (wps.round(6).tobytes(), tuple(hov))
-            if key in tried or (len(tried) >= self.exact_checks and np.isfinite(score)):
-                continue
-            tried.add(key)
-            groups = np.array(grps, dtype=bool).reshape(1, len(wps), n_users)
-            t, _flown, _left, trace = simulate_flights(
-                config,
-                wps[None],
-                [len(wps)],
-                np.array(hov, dtype=int)[None],
-                exact,
-                groups=groups,
-                record=True,
-            )
-            if np.isfinite(t[0]) and (best is None or t[0] < best.success_slot):
-                n = int(t[0])
-                best = FlightPlan(
-                    positions_m=trace[0][0][:n],
-                    thrust=trace[0][1][:n],
-                    waypoints_m=wps,
-                    hover_slots=np.array(hov, dtype=int),
-                    success_slot=n,
-                )
-        return best
+        candidates = {}  # (waypoints, hover) -> (waypoints, hover, groups): the plans flown exactly
+        for margin in self.margins_db:
+            starts = [(ref_nodes, until_served, ref_groups), (ref_nodes, [0] * len(ref_nodes), ref_groups)]
+            far = self._far_start(config, pts, rx, snap, margin)
+            if far:
+                none = [np.zeros(n_users, dtype=bool)] * len(far)
+                starts.append((far, [0] * len(far), none))
+                starts.append((far, [2] * len(far), none))  # two dwell slots at each: ~3 slots in reach
+            found = []
+            for nodes, hov, grps in starts:
+                for score, n, h, g in self._search(
+                    config, channel, axes, shape, list(nodes), list(hov), list(grps), margin
+                ):
+                    found.append((score, self._positions(axes, n), h, g))
+            for score, wps, hov in self._cem(
+                config, channel, [self._positions(axes, n) for n, _, _ in starts], margin
+            ):
+                found.append((score, wps, list(hov), [np.zeros(n_users, dtype=bool)] * len(wps)))
+            found.sort(key=lambda f: f[0])
+            kept = 0
+            for _score, wps, hov, grps in found:  # the best few of this margin's search
+                key = (wps.round(6).tobytes(), tuple(hov))
+                if key not in candidates:
+                    candidates[key] = (wps, hov, grps)
+                    kept += 1
+                if kept >= self.exact_checks:
+                    break
+        key = (reference_plan[0].round(6).tobytes(), tuple(until_served))
+        candidates.setdefault(key, reference_plan)
+        plans = list(candidates.values())
+        k_max = max(1, max(len(w) for w, _, _ in plans))
+        wps = np.zeros((len(plans), k_max, 3))
+        hov = np.zeros((len(plans), k_max), dtype=int)
+        grp = np.zeros((len(plans), k_max, n_users), dtype=bool)
+        for i, (w, h, g) in enumerate(plans):
+            wps[i, : len(w)], hov[i, : len(w)] = w, h
+            if len(w):
+                grp[i, : len(w)] = np.array(g, dtype=bool).reshape(len(w), n_users)
+        t, _flown, _left, trace = simulate_flights(
+            config,
+            wps,
+            [len(w) for w, _, _ in plans],
+            hov,
+            _ExactChannel(config, true),
+            groups=grp,
+            max_hover=self.reference.max_hover_slots,
+            record=True,
+        )
+        if not np.isfinite(t).any():
+            return None
+        i = int(np.argmin(t))  # the fastest that succeeds (the first of equals: the search's order)
+        n = int(t[i])
+        w, h, _ = plans[i]
+        return FlightPlan(
+            positions_m=trace[i][0][:n],
+            aims_m=trace[i][2][:n],
+            thrust=trace[i][1][:n],
+            waypoints_m=w,
+            hover_slots=np.array(h, dtype=int),
+            success_slot=n,
+        )
 
-    def _cem(self, config, channel, starts_m, rng_seed: int = 0):
+    def _cem(self, config, channel, starts_m, margin_db: float, rng_seed: int = 0):
         """Cross-entropy search over flown-through waypoints (continuous), K = 1 .. 4 and each start's K.
 
         Returns ``[(score, waypoints [K, 3], hover [K])]`` of each run's best plan.
@@ -564,7 +618,7 @@ class TourPlanner:
             for _ in range(self.cem_rounds):
                 cand = np.clip(mean[None] + std[None] * rng.standard_normal((pop, kk, 3)), lo, hi)
                 cand[0] = mean
-                score = self._score_m(config, channel, cand)
+                score = self._score_m(config, channel, cand, margin_db)
                 top = np.argsort(score)[:elite]
                 if score[top[0]] < best[0]:
                     best = (float(score[top[0]]), cand[top[0]].copy(), np.zeros(kk, dtype=int))
@@ -573,27 +627,29 @@ class TourPlanner:
             out.append(best)
         return out
 
-    def _score_m(self, config, channel, wps):
+    def _score_m(self, config, channel, wps, margin_db: float):
         """Objective of flown-through plans ``[C, K, 3]`` (see :meth:`_fly_score`)."""
         c_n, kk = wps.shape[:2]
-        return self._fly_score(config, channel, wps, np.full(c_n, kk), np.zeros((c_n, kk), dtype=int))
+        return self._fly_score(
+            config, channel, wps, np.full(c_n, kk), np.zeros((c_n, kk), dtype=int), margin_db
+        )
 
-    def _fly_score(self, config, channel, wps, nwp, hov, groups=None) -> np.ndarray:
+    def _fly_score(self, config, channel, wps, nwp, hov, margin_db: float, groups=None) -> np.ndarray:
         """The search's objective of ``C`` plans flown on ``channel``: the success slot (a plan that
         leaves bits undelivered: ``T_max`` plus a penalty per payload left), ties broken by the
         distance flown. [slots, C]"""
         t, flown, left = channel.fly(
-            config, wps, nwp, hov, self.margin_db, groups=groups, max_hover=self.reference.max_hover_slots
+            config, wps, nwp, hov, margin_db, groups=groups, max_hover=self.reference.max_hover_slots
         )
         base = np.where(np.isfinite(t), t, config.kinematics.t_max_slots + _FAIL_PENALTY * left)
         return base + 1e-4 * flown
 
-    def _far_start(self, config, pts, rx, snap) -> list:
+    def _far_start(self, config, pts, rx, snap, margin_db: float) -> list:
         """Flown-through start: the node nearest home of each user's region that home does not cover,
         in a short tour (nearest neighbour + 2-opt)."""
         from ckmtool.planners import _tour_order
 
-        covered = rx >= config.radio.p_min_dbm + self.margin_db
+        covered = rx >= config.radio.p_min_dbm + margin_db
         d_home = np.linalg.norm(pts - config.home_m, axis=1)
         near_home = d_home <= 2 * config.kinematics.v_max_mps * config.kinematics.slot_s
         far = [i for i in range(rx.shape[1]) if covered[:, i].any() and not (covered[:, i] & near_home).any()]
@@ -607,7 +663,7 @@ class TourPlanner:
     def _positions(axes, nodes) -> np.ndarray:
         return np.array([[axes[d][n[d]] for d in range(3)] for n in nodes], dtype=float).reshape(-1, 3)
 
-    def _score(self, config, channel, axes, cands):
+    def _score(self, config, channel, axes, cands, margin_db: float):
         """Objective of candidate plans ``[(nodes, hover, groups)]`` (see :meth:`_fly_score`)."""
         k_max = max(1, max(len(c[0]) for c in cands))
         c_n, n_users = len(cands), channel.grid.shape[3]
@@ -621,15 +677,15 @@ class TourPlanner:
                 hov[i, : len(nodes)] = h
                 grp[i, : len(nodes)] = g
             nwp[i] = len(nodes)
-        return self._fly_score(config, channel, wps, nwp, hov, grp)
+        return self._fly_score(config, channel, wps, nwp, hov, margin_db, grp)
 
-    def _search(self, config, channel, axes, shape, nodes, hov, grps):
+    def _search(self, config, channel, axes, shape, nodes, hov, grps, margin_db: float):
         """Best-improvement local search from one start; ``[(score, nodes, hover, groups)]`` of the path taken.
 
         Moves: drop a waypoint; move one by 1, 2, 4 or 8 cells horizontally or 1 vertically; swap two
         neighbours; one dwell slot more or less; fly through <-> dwell or hover until served.
         """
-        best = self._score(config, channel, axes, [(nodes, hov, grps)])[0]
+        best = self._score(config, channel, axes, [(nodes, hov, grps)], margin_db)[0]
         visited = [(best, list(nodes), list(hov), list(grps))]
         moves = [(a, s) for a in (0, 1) for s in (1, -1, 2, -2, 4, -4, 8, -8)] + [(2, 1), (2, -1)]
         for _ in range(self.max_rounds):
@@ -656,7 +712,7 @@ class TourPlanner:
                         cands.append((list(nodes), h2, list(grps)))
             if not cands:
                 break
-            scores = self._score(config, channel, axes, cands)
+            scores = self._score(config, channel, axes, cands, margin_db)
             j = int(np.argmin(scores))
             if scores[j] >= best - 1e-9:
                 break
@@ -681,7 +737,7 @@ class TourPlanner:
         if self._fallback[j]:
             return self.reference._act(self.reference.missions[j], obs)
         pos, _ = self.config.obs_layout.uav_state(obs, self.config)
-        return heading_action(plan.positions_m[t] - pos, float(plan.thrust[t]), min_norm_m=1e-6)
+        return heading_action(plan.aims_m[t] - pos, float(plan.thrust[t]), min_norm_m=1e-6)
 
 
 class _ExactChannel:

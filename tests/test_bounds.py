@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 
 from ckmtool.bounds import (
+    GRID_RX_CACHE_SIZE,
     _gain_db,
     _held_karp_paths_m,
     _level_thresholds_dbm,
     _region_distances_m,
     candidate_grid,
+    grid_received_dbm,
     lower_bound,
     lower_bound_s,
     tour_bound,
@@ -35,6 +37,38 @@ def _free_config(n_users: int):
 
 
 # ------------------------------------------------------------------------------------ grid
+def test_grid_received_power_is_one_world_call_per_layout_kept_for_the_next_reader(monkeypatch):
+    """The bound and the tour planner read one layout's grid: the second reader gets the same
+    (read-only) arrays without a world call; other users, another grid or another world are computed."""
+    cfg = _free_config(2)
+    calls = []
+    cls = type(cfg.world)
+    original = cls.gain_db
+
+    def counted(self, uav_m, gu_m):
+        calls.append(len(uav_m))
+        return original(self, uav_m, gu_m)
+
+    monkeypatch.setattr(cls, "gain_db", counted)
+    users = np.array([[300.0, 400.0, 0.0], [800.0, 100.0, 20.0]])
+    pts, cell, rx = grid_received_dbm(cfg, users, 100.0, altitude_step_m=250.0)
+    np.testing.assert_array_equal(pts, candidate_grid(cfg, 100.0, altitude_step_m=250.0)[0])
+    np.testing.assert_allclose(rx, cfg.radio.p_max_dbm + _gain_db(cfg, pts, users))
+    assert not rx.flags.writeable and len(calls) == 2  # one for the grid, one for the check above
+    again = grid_received_dbm(cfg, users.copy(), 100.0, altitude_step_m=250.0)
+    assert again[2] is rx and len(calls) == 2
+    grid_received_dbm(cfg, users + 1.0, 100.0, altitude_step_m=250.0)
+    grid_received_dbm(cfg, users, 50.0, altitude_step_m=250.0)
+    assert len(calls) == 4
+    for k in range(GRID_RX_CACHE_SIZE):  # older layouts leave the cache
+        grid_received_dbm(cfg, users + 2.0 + k, 100.0, altitude_step_m=250.0)
+    grid_received_dbm(cfg, users, 100.0, altitude_step_m=250.0)
+    assert len(calls) == 5 + GRID_RX_CACHE_SIZE
+    other = _free_config(2)  # another world model object
+    assert grid_received_dbm(other, users, 100.0, altitude_step_m=250.0)[2] is not rx
+    assert len(calls) == 6 + GRID_RX_CACHE_SIZE
+
+
 def test_candidate_grid_by_level_count_or_by_altitude_step():
     cfg = _free_config(1)  # x, y in [0, 1000], altitude in [250, 750]
     pts, cell = candidate_grid(cfg, 250.0, n_altitudes=3)

@@ -14,6 +14,7 @@ from ckmtool.planners import OraclePlanner
 from ckmtool.scene import Scene
 from ckmtool.tour_planner import (
     HOVER_UNTIL_SERVED,
+    FlightPlan,
     TourPlanner,
     _ExactChannel,
     _GridChannel,
@@ -38,7 +39,7 @@ def test_flight_model_is_the_envs_kinematics():
     ok, flown, left, trace = simulate_flights(
         cfg, wps, [1], np.zeros((1, 1), dtype=int), _ExactChannel(cfg, user), record=True
     )
-    pos, thrust = trace[0]
+    pos, thrust, _ = trace[0]
     x = pos[:, 0]
     np.testing.assert_allclose(x[:6], [0.0, 20.0, 60.0, 110.0, 160.0, 210.0])
     np.testing.assert_array_equal(thrust[:3], [1.0, 1.0, 0.5])  # the last to the 50 m/s cap
@@ -63,7 +64,7 @@ def test_hover_waypoint_brakes_to_rest_and_hovers_until_served():
         max_hover=3,
         record=True,
     )
-    pos, thrust = trace[0]
+    pos, thrust, _ = trace[0]
     x = pos[:, 0]
     # 0, 20, 60 m (speeds 0, 20, 40), then braking lands exactly on 90 m: 20 + 40 + 30 = 90 ... at rest
     at = np.flatnonzero(np.isclose(x, 90.0))
@@ -158,6 +159,55 @@ def test_tour_planner_in_free_space_flies_out_and_back_through_one_region():
     assert eps.success[0] and np.all(plan.hover_slots != HOVER_UNTIL_SERVED)  # delivered on the move, no stop
     ref, _ = rollout(OraclePlanner(), cfg, [lay], batch=1)
     assert tour_bound(cfg, lay.true_m).time_s <= eps.flight_time_s[0] < ref.flight_time_s[0]
+
+
+def _fixed_plan(cfg, user, wps, hover, *, aims: bool = True) -> FlightPlan:
+    t, _, _, trace = simulate_flights(
+        cfg, wps[None], [len(wps)], np.array([hover]), _ExactChannel(cfg, user), record=True
+    )
+    n = int(t[0])
+    pos, thrust, aim = trace[0]
+    return FlightPlan(pos[:n], (aim if aims else pos)[:n], thrust[:n], wps, np.array(hover), n)
+
+
+class _Fixed(TourPlanner):
+    """Flies one given plan (no search)."""
+
+    def __init__(self, plan):
+        super().__init__()
+        self.fixed = plan
+
+    def plan_flight(self, config, true_m, reference_mission=None):
+        return self.fixed
+
+
+def test_a_move_clipped_by_the_volume_is_flown_as_planned():
+    """A dwell at a waypoint on the wall x = 0, reached obliquely: the move after it heads back at
+    it across the wall and the volume clips it to x = 0 (50 m along -x and 6 m along y, clipped to 6 m).
+    Steering at the clipped position would turn the move into 50 m along the wall; steering at the
+    move's aim flies the plan slot for slot, and the mission ends on the planned slot."""
+    cfg = _free(1)
+    user = np.array([[100.0, 700.0, 0.0]])
+    wps = np.array([[60.0, 560.0, 250.0], [0.0, 640.0, 250.0]])
+    plan = _fixed_plan(cfg, user, wps, [0, 1])
+    clipped = np.abs(plan.aims_m - plan.positions_m).max(axis=1) > 1.0
+    assert clipped.any()  # the plan has a clipped move
+    for fixed, flown_as_planned in ((plan, True), (_fixed_plan(cfg, user, wps, [0, 1], aims=False), False)):
+        planner = _Fixed(fixed)
+        eps, traj = rollout(planner, cfg, [Layout(0, user, np.zeros((1, 3)))], batch=1, record={0})
+        flown = traj[["x_m", "y_m", "z_m"]].to_numpy()
+        n = min(len(flown), len(fixed.positions_m))
+        same = (
+            np.abs(flown[:n] - fixed.positions_m[:n]).max() < 1e-3
+            and eps.flight_time_s[0] == fixed.success_slot
+        )
+        assert same == flown_as_planned
+
+
+def test_margins_of_the_search_are_checked():
+    for bad in ((), (-1.0,), (0.0, -0.5)):
+        with pytest.raises(UserError, match="margins_db"):
+            TourPlanner(margins_db=bad)
 
 
 def test_predict_before_begin_or_with_the_wrong_batch_is_refused():
