@@ -472,6 +472,15 @@ def _column_chain_m(config, covered: np.ndarray, shape, cell: np.ndarray, users,
     """Shortest closed chain home -> one point of each region of ``users`` (any order) -> home radius,
     measured between the horizontal grid columns that may hold those points. [m]
 
+    :func:`_column_chains_m` of ``users`` itself (the argument is there).
+    """
+    return _column_chains_m(config, covered, shape, cell, users, distance_m=distance_m)[-1]
+
+
+def _column_chains_m(config, covered: np.ndarray, shape, cell: np.ndarray, users, *, distance_m=None) -> list:
+    """:func:`_column_chain_m` of each prefix ``users[:k]``, ``k = 2 .. len(users)`` (``k = 1`` when
+    there is one user), the columns and their leg lengths computed once for all of them. [m]
+
     A flight's position at user ``i``'s last served slot lies in ``C_i``, so (coarse assumption of
     :func:`lower_bound`) in a grid cell with a covered corner, so in that cell's column (its
     horizontal footprint ``[x_a, x_a+1] x [y_b, y_b+1]``) between the floor of the column's lowest
@@ -495,9 +504,10 @@ def _column_chain_m(config, covered: np.ndarray, shape, cell: np.ndarray, users,
         cols.append(idx)
         z_lo.append(config.low_m[2] + layer.argmax(axis=1) * cell[2])  # the lowest cell's floor
         z_hi.append(config.low_m[2] + (nz - 1 - layer[:, ::-1].argmax(axis=1)) * cell[2])  # the highest's top
+    n_users = len(users)
+    sizes = list(range(min(2, n_users), n_users + 1))
     if any(len(c) == 0 for c in cols):
-        return np.inf
-    m = len(users)
+        return [np.inf] * len(sizes)
     h0 = config.home_m[2]
     home = [  # home is the grid's lower corner; a column's points are between its z_lo and z_hi
         np.hypot(np.hypot(c[:, 0] * cell[0], c[:, 1] * cell[1]), np.maximum(lo - h0, 0.0))
@@ -514,21 +524,24 @@ def _column_chain_m(config, covered: np.ndarray, shape, cell: np.ndarray, users,
         )
         return np.hypot(np.hypot(d[..., 0], d[..., 1]), up)
 
-    pair = {(a, b): legs(a, b) for a in range(m) for b in range(m) if a != b}
-    dp = {(1 << a, a): home[a] for a in range(m)}
-    for size in range(1, m):
-        for (mask, a), cost in list(dp.items()):
-            if bin(mask).count("1") != size:
-                continue
-            for b in range(m):
-                if mask >> b & 1:
-                    continue
-                step = (cost[:, None] + pair[(a, b)]).min(axis=0)
-                key = (mask | 1 << b, b)
-                dp[key] = np.minimum(dp[key], step) if key in dp else step
-    full = (1 << m) - 1
+    pair = {(a, b): legs(a, b) for a in range(n_users) for b in range(n_users) if a != b}
     radius = config.home_radius_m
-    return float(min((dp[(full, b)] + np.maximum(home[b] - radius, 0.0)).min() for b in range(m)))
+    out = []
+    for m in sizes:
+        dp = {(1 << a, a): home[a] for a in range(m)}
+        for size in range(1, m):
+            for (mask, a), cost in list(dp.items()):
+                if bin(mask).count("1") != size:
+                    continue
+                for b in range(m):
+                    if mask >> b & 1:
+                        continue
+                    step = (cost[:, None] + pair[(a, b)]).min(axis=0)
+                    key = (mask | 1 << b, b)
+                    dp[key] = np.minimum(dp[key], step) if key in dp else step
+        full = (1 << m) - 1
+        out.append(float(min((dp[(full, b)] + np.maximum(home[b] - radius, 0.0)).min() for b in range(m))))
+    return out
 
 
 def _level_bound_slots(config, dist: np.ndarray, level_dist: np.ndarray, service: np.ndarray) -> np.ndarray:
@@ -684,12 +697,8 @@ def tour_bound(
     far = [int(i) for i in np.argsort(-dist, kind="stable")[:chain_users] if dist[i] > 0]
     # every prefix of the farthest users gives a valid chain; a longer one is not always longer (each
     # leg gives away up to a cell per axis), so the bound takes the longest
-    chain_m = max(
-        [
-            _column_chain_m(config, covered, shape, cell, far[:k], distance_m=dist)
-            for k in range(2, len(far) + 1)
-        ]
-        or [0.0]
+    chain_m = (
+        max(_column_chains_m(config, covered, shape, cell, far, distance_m=dist)) if len(far) >= 2 else 0.0
     )
     total = max(
         per_user.time_s / kin.slot_s,

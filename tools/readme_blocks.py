@@ -233,10 +233,20 @@ def bench_table(rows: list[dict]) -> str:
                 out.append(
                     f"| mission optimum | {city}: {label} (n = {st['n']}) | median {st['median']:.3f} (P90 {st['p90']:.3f}) |"
                 )
+            import numpy as np  # the benchmark's own percentile rule
+
+            # the 90th percentile of the per-layout cost, from the layouts' own lines of this city
+            costs = [
+                q["bound_cost_s"] + q["tour_planner_cost_s"]
+                for q in rows
+                if "layout_seed" in q and "bound_cost_s" in q and q.get("city_seed") == r["city_seed"]
+            ]
+            p90 = f", P90 {np.percentile(costs, 90):.2f} s" if costs else ""
             out.append(
                 f"| mission optimum, cost | {city}: tour bound {r['median_bound_cost_s']:.2f} s + tour planner "
                 f"{r['median_tour_planner_cost_s']:.2f} s (medians; the tour planner faster than the planner on "
-                f"{r['tour_planner_wins']}, not planned on {r['tour_planner_fallbacks']}) | {r['median_total_cost_s']:.2f} s per layout |"
+                f"{r['tour_planner_wins']}, not planned on {r['tour_planner_fallbacks']}) | "
+                f"{r['median_total_cost_s']:.2f} s per layout (median{p90}) |"
             )
         elif b == "evaluate":
             out.append(
