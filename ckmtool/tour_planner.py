@@ -377,8 +377,11 @@ class _GridChannel:
         self.n = np.array([len(a) for a in axes])
         self.grid = np.ascontiguousarray(rx_dbm.reshape(*self.n, -1))  # [nx, ny, nz, U]
 
-    def fly(self, config, wps, nwp, hov, margin_db: float, groups=None, max_hover: int = 20):
-        """:func:`simulate_flights` of ``C`` plans on this channel, compiled: ``(success, flown, left)``."""
+    def fly(self, config, wps, nwp, hov, margin_db: float, groups=None, max_hover: int = 20, t_limit=None):
+        """:func:`simulate_flights` of ``C`` plans on this channel, compiled: ``(success, flown, left)``.
+
+        ``t_limit``: slots flown at most (default ``T_max``); a plan not done by then counts as failed,
+        with the payload left at that slot."""
         wps, nwp, hov, grp = _plan_arrays(wps, nwp, hov, groups, self.grid.shape[3])
         return _fly_grid(
             wps,
@@ -395,7 +398,11 @@ class _GridChannel:
             _kin(config, max_hover),
             _radio(config, margin_db),
             float(config.radio.payload_bits),
-            int(config.kinematics.t_max_slots),
+            int(
+                config.kinematics.t_max_slots
+                if t_limit is None
+                else min(t_limit, config.kinematics.t_max_slots)
+            ),
         )
 
     def __call__(self, pos: np.ndarray) -> np.ndarray:
@@ -634,12 +641,24 @@ class TourPlanner:
             config, channel, wps, np.full(c_n, kk), np.zeros((c_n, kk), dtype=int), margin_db
         )
 
-    def _fly_score(self, config, channel, wps, nwp, hov, margin_db: float, groups=None) -> np.ndarray:
+    def _fly_score(
+        self, config, channel, wps, nwp, hov, margin_db: float, groups=None, t_limit=None
+    ) -> np.ndarray:
         """The search's objective of ``C`` plans flown on ``channel``: the success slot (a plan that
         leaves bits undelivered: ``T_max`` plus a penalty per payload left), ties broken by the
-        distance flown. [slots, C]"""
+        distance flown (``1e-4`` per metre: less than a slot while ``v_max dt T_max < 10 km``). With
+        ``t_limit`` a plan not done by that slot scores as a failure (its payload left at that slot):
+        the local search passes its best plan's slot, so only the candidates that can replace it are
+        flown to the end. [slots, C]"""
         t, flown, left = channel.fly(
-            config, wps, nwp, hov, margin_db, groups=groups, max_hover=self.reference.max_hover_slots
+            config,
+            wps,
+            nwp,
+            hov,
+            margin_db,
+            groups=groups,
+            max_hover=self.reference.max_hover_slots,
+            t_limit=t_limit,
         )
         base = np.where(np.isfinite(t), t, config.kinematics.t_max_slots + _FAIL_PENALTY * left)
         return base + 1e-4 * flown
@@ -663,7 +682,7 @@ class TourPlanner:
     def _positions(axes, nodes) -> np.ndarray:
         return np.array([[axes[d][n[d]] for d in range(3)] for n in nodes], dtype=float).reshape(-1, 3)
 
-    def _score(self, config, channel, axes, cands, margin_db: float):
+    def _score(self, config, channel, axes, cands, margin_db: float, t_limit=None):
         """Objective of candidate plans ``[(nodes, hover, groups)]`` (see :meth:`_fly_score`)."""
         k_max = max(1, max(len(c[0]) for c in cands))
         c_n, n_users = len(cands), channel.grid.shape[3]
@@ -677,7 +696,7 @@ class TourPlanner:
                 hov[i, : len(nodes)] = h
                 grp[i, : len(nodes)] = g
             nwp[i] = len(nodes)
-        return self._fly_score(config, channel, wps, nwp, hov, margin_db, grp)
+        return self._fly_score(config, channel, wps, nwp, hov, margin_db, grp, t_limit)
 
     def _search(self, config, channel, axes, shape, nodes, hov, grps, margin_db: float):
         """Best-improvement local search from one start; ``[(score, nodes, hover, groups)]`` of the path taken.
@@ -712,7 +731,11 @@ class TourPlanner:
                         cands.append((list(nodes), h2, list(grps)))
             if not cands:
                 break
-            scores = self._score(config, channel, axes, cands, margin_db)
+            # a candidate replaces the best only if it succeeds by the best's slot (the distance flown
+            # breaks ties and adds less than a slot), so flights stop there once the best succeeds
+            kin = config.kinematics
+            done = best < kin.t_max_slots and 1e-4 * kin.v_max_mps * kin.slot_s * kin.t_max_slots < 1.0
+            scores = self._score(config, channel, axes, cands, margin_db, int(best) if done else None)
             j = int(np.argmin(scores))
             if scores[j] >= best - 1e-9:
                 break
