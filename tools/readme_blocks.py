@@ -235,10 +235,15 @@ def bench_table(rows: list[dict]) -> str:
                 )
             import numpy as np  # the benchmark's own percentile rule
 
-            # the 90th percentile of the per-layout cost, from the layouts' own lines of this city
+            # the 90th percentile of the per-layout cost, from the layout lines printed before this
+            # summary line (since the one before it: one run of the benchmark)
+            at = next(k for k, q in enumerate(rows) if q is r)
+            start = max(
+                (k for k, q in enumerate(rows[:at]) if q.get("benchmark") == "certified_gap"), default=-1
+            )
             costs = [
                 q["bound_cost_s"] + q["tour_planner_cost_s"]
-                for q in rows
+                for q in rows[start + 1 : at]
                 if "layout_seed" in q and "bound_cost_s" in q and q.get("city_seed") == r["city_seed"]
             ]
             p90 = f", P90 {np.percentile(costs, 90):.2f} s" if costs else ""
