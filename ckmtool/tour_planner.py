@@ -56,6 +56,7 @@ from ckmtool.planners import _ARRIVE_M, _ARRIVE_MPS, OraclePlanner, planned_acti
 __all__ = ["DWELL_UNTIL_SERVED", "HOVER_UNTIL_SERVED", "FlightPlan", "TourPlanner", "simulate_flights"]
 
 _FAIL_PENALTY = 10.0  # objective: slots charged per undelivered payload fraction of a failed plan
+_FLOWN_WEIGHT = 1e-4  # objective: slots charged per metre flown (the tie-break between equal slots)
 
 
 @dataclass(frozen=True)
@@ -214,6 +215,22 @@ def _plan_arrays(waypoints, n_waypoints, hover, groups, n_users):
         np.ascontiguousarray(hover, dtype=np.int64).reshape(c_n, k_n),
         np.ascontiguousarray(grp),
     )
+
+
+def _stack_plans(plans, n_users: int):
+    """Plans ``[(waypoints [K, 3], hover [K], groups [K] of [U] bool)]`` of any lengths as the arrays of
+    :func:`simulate_flights`: ``(waypoints [C, K_max, 3], n_waypoints [C], hover [C, K_max], groups
+    [C, K_max, U])``, zero past each plan's end."""
+    k_max = max(1, max(len(w) for w, _, _ in plans))
+    wps = np.zeros((len(plans), k_max, 3))
+    hov = np.zeros((len(plans), k_max), dtype=int)
+    grp = np.zeros((len(plans), k_max, n_users), dtype=bool)
+    nwp = np.array([len(w) for w, _, _ in plans], dtype=int)
+    for i, (w, h, g) in enumerate(plans):
+        if len(w):
+            wps[i, : len(w)], hov[i, : len(w)] = w, h
+            grp[i, : len(w)] = np.array(g, dtype=bool).reshape(len(w), n_users)
+    return wps, nwp, hov, grp
 
 
 def simulate_flights(
@@ -565,18 +582,11 @@ class TourPlanner:
         key = (reference_plan[0].round(6).tobytes(), tuple(until_served))
         candidates.setdefault(key, reference_plan)
         plans = list(candidates.values())
-        k_max = max(1, max(len(w) for w, _, _ in plans))
-        wps = np.zeros((len(plans), k_max, 3))
-        hov = np.zeros((len(plans), k_max), dtype=int)
-        grp = np.zeros((len(plans), k_max, n_users), dtype=bool)
-        for i, (w, h, g) in enumerate(plans):
-            wps[i, : len(w)], hov[i, : len(w)] = w, h
-            if len(w):
-                grp[i, : len(w)] = np.array(g, dtype=bool).reshape(len(w), n_users)
+        wps, nwp, hov, grp = _stack_plans(plans, n_users)
         t, _flown, _left, trace = simulate_flights(
             config,
             wps,
-            [len(w) for w, _, _ in plans],
+            nwp,
             hov,
             _ExactChannel(config, true),
             groups=grp,
@@ -646,7 +656,7 @@ class TourPlanner:
     ) -> np.ndarray:
         """The search's objective of ``C`` plans flown on ``channel``: the success slot (a plan that
         leaves bits undelivered: ``T_max`` plus a penalty per payload left), ties broken by the
-        distance flown (``1e-4`` per metre: less than a slot while ``v_max dt T_max < 10 km``). With
+        distance flown (:data:`_FLOWN_WEIGHT` per metre: less than a slot while ``v_max dt T_max < 10 km``). With
         ``t_limit`` a plan not done by that slot scores as a failure (its payload left at that slot):
         the local search passes its best plan's slot, so only the candidates that can replace it are
         flown to the end. [slots, C]"""
@@ -661,7 +671,7 @@ class TourPlanner:
             t_limit=t_limit,
         )
         base = np.where(np.isfinite(t), t, config.kinematics.t_max_slots + _FAIL_PENALTY * left)
-        return base + 1e-4 * flown
+        return base + _FLOWN_WEIGHT * flown
 
     def _far_start(self, config, pts, rx, snap, margin_db: float) -> list:
         """Flown-through start: the node nearest home of each user's region that home does not cover,
@@ -684,18 +694,8 @@ class TourPlanner:
 
     def _score(self, config, channel, axes, cands, margin_db: float, t_limit=None):
         """Objective of candidate plans ``[(nodes, hover, groups)]`` (see :meth:`_fly_score`)."""
-        k_max = max(1, max(len(c[0]) for c in cands))
-        c_n, n_users = len(cands), channel.grid.shape[3]
-        wps = np.zeros((c_n, k_max, 3))
-        hov = np.zeros((c_n, k_max), dtype=int)
-        grp = np.zeros((c_n, k_max, n_users), dtype=bool)
-        nwp = np.zeros(c_n, dtype=int)
-        for i, (nodes, h, g) in enumerate(cands):
-            if nodes:
-                wps[i, : len(nodes)] = self._positions(axes, nodes)
-                hov[i, : len(nodes)] = h
-                grp[i, : len(nodes)] = g
-            nwp[i] = len(nodes)
+        plans = [(self._positions(axes, nodes), h, g) for nodes, h, g in cands]
+        wps, nwp, hov, grp = _stack_plans(plans, channel.grid.shape[3])
         return self._fly_score(config, channel, wps, nwp, hov, margin_db, grp, t_limit)
 
     def _search(self, config, channel, axes, shape, nodes, hov, grps, margin_db: float):
@@ -705,6 +705,10 @@ class TourPlanner:
         neighbours; one dwell slot more or less; fly through <-> dwell or hover until served.
         """
         best = self._score(config, channel, axes, [(nodes, hov, grps)], margin_db)[0]
+        # a candidate replaces the best only if it succeeds by the best's slot when the distance
+        # flown adds less than a slot to any flight, so then flights stop there once the best succeeds
+        kin = config.kinematics
+        can_cut = _FLOWN_WEIGHT * kin.v_max_mps * kin.slot_s * kin.t_max_slots < 1.0
         visited = [(best, list(nodes), list(hov), list(grps))]
         moves = [(a, s) for a in (0, 1) for s in (1, -1, 2, -2, 4, -4, 8, -8)] + [(2, 1), (2, -1)]
         for _ in range(self.max_rounds):
@@ -731,11 +735,8 @@ class TourPlanner:
                         cands.append((list(nodes), h2, list(grps)))
             if not cands:
                 break
-            # a candidate replaces the best only if it succeeds by the best's slot (the distance flown
-            # breaks ties and adds less than a slot), so flights stop there once the best succeeds
-            kin = config.kinematics
-            done = best < kin.t_max_slots and 1e-4 * kin.v_max_mps * kin.slot_s * kin.t_max_slots < 1.0
-            scores = self._score(config, channel, axes, cands, margin_db, int(best) if done else None)
+            cut = can_cut and best < kin.t_max_slots
+            scores = self._score(config, channel, axes, cands, margin_db, int(best) if cut else None)
             j = int(np.argmin(scores))
             if scores[j] >= best - 1e-9:
                 break
