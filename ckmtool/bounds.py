@@ -326,7 +326,7 @@ class TourBound:
     """``[U]`` bool: the user's distances were refined on the fine grid. [-]"""
     chain_m: float
     """Shortest closed chain through one point of each of the ``k`` farthest regions, between
-    horizontal grid columns (:func:`_column_chain_m`), the longest over ``k = 2 .. chain_users``
+    horizontal grid columns (:func:`_column_chains_m`), the longest over ``k = 2 .. chain_users``
     (0 with fewer than two regions away from home). [m]"""
     time_s: float
     """The bound: ``max(per-user bound, level bound, min_j slots_last[j], slots to fly chain_m) dt`` (at
@@ -468,18 +468,11 @@ def _refined_distances_m(config, user_m, pts, cell, shape, rx_dbm, thresholds, s
     return out
 
 
-def _column_chain_m(config, covered: np.ndarray, shape, cell: np.ndarray, users, *, distance_m=None) -> float:
-    """Shortest closed chain home -> one point of each region of ``users`` (any order) -> home radius,
-    measured between the horizontal grid columns that may hold those points. [m]
-
-    :func:`_column_chains_m` of ``users`` itself (the argument is there).
-    """
-    return _column_chains_m(config, covered, shape, cell, users, distance_m=distance_m)[-1]
-
-
 def _column_chains_m(config, covered: np.ndarray, shape, cell: np.ndarray, users, *, distance_m=None) -> list:
-    """:func:`_column_chain_m` of each prefix ``users[:k]``, ``k = 2 .. len(users)`` (``k = 1`` when
-    there is one user), the columns and their leg lengths computed once for all of them. [m]
+    """Shortest closed chain home -> one point of each region of ``users[:k]`` (any order) -> home
+    radius, measured between the horizontal grid columns that may hold those points, for each prefix
+    ``k = 2 .. len(users)`` (``k = 1`` when there is one user); the columns and their leg lengths are
+    computed once for all of them. [m, list]
 
     A flight's position at user ``i``'s last served slot lies in ``C_i``, so (coarse assumption of
     :func:`lower_bound`) in a grid cell with a covered corner, so in that cell's column (its
@@ -604,7 +597,7 @@ def tour_bound(
        slots; ``B``: out to ``D_i^m`` and back).
     6. **Refined distances** (:func:`_refined_distances_m`) for the ``refine_users`` users with the
        largest bound of 5: sampled 4 x finer in the coarse cells that may hold the nearest point.
-    7. **Chains** (:func:`_column_chain_m`): the last served positions of the ``k`` farthest users,
+    7. **Chains** (:func:`_column_chains_m`): the last served positions of the ``k`` farthest users,
        in the order of their slots, lie in the horizontal columns of cells with a covered corner;
        the flight is no shorter than the shortest closed chain through one such column per user
        (``k = 2 .. chain_users``, the longest kept): ``T >= min_slots(chain)``.

@@ -336,14 +336,14 @@ def test_column_chain_of_two_opposite_users_is_within_a_cell_per_leg_of_the_true
     lowest altitude (250 m) a disk of radius sqrt(300^2 - 250^2) = 166 m, smaller higher up. The true
     shortest closed chain home -> A -> B -> home radius over points of the two disks (sampled every
     degree) bounds the column chain from above; three legs give away at most a cell diagonal each."""
-    from ckmtool.bounds import _column_chain_m, _coverage
+    from ckmtool.bounds import _column_chains_m, _coverage
 
     bare = ChannelOptions(shadowing=False, vegetation=False, ground_reflection=False, wall_reflections=False)
     cfg = make_config("oracle", scene=Scene(), n_users=2, channel_options=bare, radio=Radio(p_min_dbm=-62.0))
     users = np.array([[900.0, 100.0, 0.0], [100.0, 900.0, 0.0]])
     pts, cell, _, covered, _ = _coverage(cfg, users, 25.0, 50.0)
     shape = tuple(len(np.unique(pts[:, d])) for d in range(3))
-    length = _column_chain_m(cfg, covered, shape, cell, [0, 1])
+    (length,) = _column_chains_m(cfg, covered, shape, cell, [0, 1])
     r = cfg.radio
     reach = 10 ** ((r.p_max_dbm - r.p_min_dbm - float(free_space_path_loss_db(1.0, r.frequency_hz))) / 20)
     radius = math.sqrt(reach**2 - 250.0**2)
