@@ -152,8 +152,11 @@ def _ppo_settings(r: dict) -> str:
 def bench_table(rows: list[dict]) -> str:
     """Markdown table of the JSON lines printed by ``make bench``."""
     out = ["| benchmark | case | result |", "|---|---|---:|"]
+    layout_costs = []  # certified_gap: the cost of each layout line since the last summary line
     for r in rows:
         b = r.get("benchmark") or r.get("bench")
+        if "layout_seed" in r and "bound_cost_s" in r:
+            layout_costs.append(r["bound_cost_s"] + r["tour_planner_cost_s"])
         if b == "world_model":
             out.append(f"| world model | {_label(r)[1]} | {r['pairs_per_s'] / 1e6:.2f} M pairs/s |")
         elif b == "world_model_components":
@@ -235,18 +238,10 @@ def bench_table(rows: list[dict]) -> str:
                 )
             import numpy as np  # the benchmark's own percentile rule
 
-            # the 90th percentile of the per-layout cost, from the layout lines printed before this
-            # summary line (since the one before it: one run of the benchmark)
-            at = next(k for k, q in enumerate(rows) if q is r)
-            start = max(
-                (k for k, q in enumerate(rows[:at]) if q.get("benchmark") == "certified_gap"), default=-1
-            )
-            costs = [
-                q["bound_cost_s"] + q["tour_planner_cost_s"]
-                for q in rows[start + 1 : at]
-                if "layout_seed" in q and "bound_cost_s" in q and q.get("city_seed") == r["city_seed"]
-            ]
-            p90 = f", P90 {np.percentile(costs, 90):.2f} s" if costs else ""
+            # the 90th percentile of the per-layout cost: the layout lines of this run, printed before
+            # its summary line
+            p90 = f", P90 {np.percentile(layout_costs, 90):.2f} s" if layout_costs else ""
+            layout_costs = []
             out.append(
                 f"| mission optimum, cost | {city}: tour bound {r['median_bound_cost_s']:.2f} s + tour planner "
                 f"{r['median_tour_planner_cost_s']:.2f} s (medians; the tour planner faster than the planner on "
