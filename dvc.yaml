@@ -469,6 +469,7 @@ stages:
         - ckmtool/ckm/_ray_search.py
         - ckmtool/ckm/architecture.py
         - ckmtool/ckm/city.py
+        - ckmtool/ckm/evaluation.py
         - ckmtool/ckm/features.py
         - ckmtool/ckm/field.py
         - ckmtool/ckm/kriging.py
@@ -558,6 +559,7 @@ stages:
       - ckmtool/ckm/_ray_search.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
+      - ckmtool/ckm/evaluation.py
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
       - ckmtool/ckm/kriging.py
@@ -648,6 +650,7 @@ stages:
       - ckmtool/ckm/_ray_search.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
+      - ckmtool/ckm/evaluation.py
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
       - ckmtool/ckm/kriging.py
@@ -735,6 +738,7 @@ stages:
       - ckmtool/ckm/_ray_search.py
       - ckmtool/ckm/architecture.py
       - ckmtool/ckm/city.py
+      - ckmtool/ckm/evaluation.py
       - ckmtool/ckm/features.py
       - ckmtool/ckm/field.py
       - ckmtool/ckm/kriging.py
@@ -764,6 +768,7 @@ stages:
       - ckmtool/runs.py
       - ckmtool/scene.py
       - ckmtool/schemas.py
+      - ckmtool/stats.py
       - ckmtool/units.py
       - ckmtool/wedge.py
       - ckmtool/yamlio.py

@@ -98,6 +98,7 @@ train_ckm:
       ray_search_m: 1000.0               # rays: edges searched within this of a link (ellipse) [m]
       ray_min_power: 1.0e-09             # rays: knife-edge power floor of the leg-tested edge rays
       ray_two_walls: false               # rays: + the two-wall reflections (the city profile's world has them)
+      exact_average: true                # cep, robust: its exact-position network averaged over small errors (ckm.md)
     architecture:                        # ckmtool.ckm.model.CkmArchitecture (arch: paper)
       width: 256
       n_blocks: 3

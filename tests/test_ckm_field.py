@@ -9,6 +9,7 @@ Hand values: one building ``x 400-600 m, y 470-560 m, 120 m`` tall (and one plan
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -36,7 +37,12 @@ LAM = wavelength_m(FREQ)
 BUILDING = [400.0, 470.0, 600.0, 560.0, 120.0]
 PLANT = [320.0, 480.0, 360.0, 520.0, 20.0]
 TINY_FIELD = FieldArchitecture(
-    grid_cells_m=(250.0, 125.0), grid_features=2, hidden=(16,), jitter_m=3.0, kriged_step_m=20.0
+    grid_cells_m=(250.0, 125.0),
+    grid_features=2,
+    hidden=(16,),
+    jitter_m=3.0,
+    kriged_step_m=20.0,
+    exact_average=False,
 )
 
 
@@ -361,7 +367,9 @@ def test_kriged_field_divides_by_the_gate_and_follows_a_smooth_place():
 def test_kriged_field_needs_the_cep_input():
     with pytest.raises(ValueError, match="kriged_field needs field.error_input: cep"):
         FieldArchitecture(error_input="flag")
-    assert FieldArchitecture(error_input="flag", kriged_field=False).kriged_field is False
+    assert (
+        FieldArchitecture(error_input="flag", kriged_field=False, exact_average=False).kriged_field is False
+    )
     assert FieldArchitecture.from_json({"grid_cells_m": [100.0]}).kriged_field is False  # an older map
 
 
@@ -384,3 +392,109 @@ def test_semivariogram_of_samples_too_sparse_to_fit():
 
     xy = [[0.0, 0.0], [500.0, 0.0], [0.0, 500.0], [500.0, 500.0]]
     assert fit_exponential_variogram(xy, [1.0, 2.0, 3.0, 4.0]) == (0.0, 1.25, VARIOGRAM_MAX_LAG_M)
+
+
+# ---------------------------------------------------------------------- the exact-position part
+@pytest.fixture(scope="module")
+def exact_pair():
+    """A robust map with its exact-position part and the plain map of the same seed, on one box."""
+    scene = Scene(buildings=[[300, 300, 700, 700, 200.0]], size_m=(1000.0, 1000.0, 750.0), seed=0)
+    rng = np.random.default_rng(0)
+    tr, va = synthetic_frame(scene, 300, 10, rng), synthetic_frame(scene, 60, 10, rng, first_id=1000)
+    arch = dataclasses.replace(TINY_FIELD, exact_average=True)
+    cfg = CkmTrainConfig(arch="field", field=arch, epochs=6, batch_size=128, lr=3e-3, cep_m=5.0)
+    scenes = {scene.scene_id: scene}
+    robust, _ = train_ckm(tr, va, scenes, cfg, seed=3, frequency_hz=FREQ)
+    plain, _ = train_ckm(tr, va, scenes, dataclasses.replace(cfg, kind="plain"), seed=3, frequency_hz=FREQ)
+    return robust, plain, scene, va, cfg
+
+
+def test_robust_map_holds_the_plain_map_of_its_seed_and_serves_exact_fixes_with_it(exact_pair, tmp_path):
+    robust, plain, scene, va, _ = exact_pair
+    assert plain.architecture.exact_average is False and not hasattr(plain.model, "exact")
+    mine, theirs = robust.model.exact.state_dict(), plain.model.state_dict()
+    assert list(mine) == list(theirs) and all(torch.equal(mine[k], theirs[k]) for k in mine)
+    assert not any(p.requires_grad for p in robust.model.exact.parameters())
+    uav, gu = va[UAV_COLUMNS].to_numpy(), va[GU_COLUMNS].to_numpy()
+    ctx0 = QueryContext(scene=scene, cep_m=0.0)
+    np.testing.assert_array_equal(
+        robust.predict_gain_db(uav, gu, ctx=ctx0), plain.predict_gain_db(uav, gu, ctx=ctx0)
+    )
+    # the limit is the rule applied to the validation table it records: CEPs 0.5 .. 4.5 m
+    choice = robust.training["exact_part"]["choice"]
+    table = choice["validation"]
+    assert [r["cep_m"] for r in table] == [0.5 * i for i in range(1, 10)]
+    limit = 0.0
+    for r in table:
+        if r["difference_users_high_db"] < 0:  # the learned output better with 95 % confidence
+            break
+        limit = r["cep_m"]
+    assert choice["max_cep_m"] == limit == robust.exact_max_cep_m
+    robust.save(tmp_path / "r")
+    loaded = Ckm.load(tmp_path / "r")
+    assert loaded.exact_max_cep_m == limit
+    for cep in (0.0, limit, 5.0):
+        ctx = QueryContext(scene=scene, cep_m=cep)
+        np.testing.assert_array_equal(
+            loaded.predict_gain_db(uav, gu, ctx=ctx), robust.predict_gain_db(uav, gu, ctx=ctx)
+        )
+
+
+def test_exact_average_is_the_gauss_hermite_mean_over_the_outdoor_nodes(exact_pair):
+    """By hand: sigma = CEP / 0.6745 (paper convention), nodes sqrt(2) sigma t_i of numpy's 3-point
+    Gauss-Hermite rule per axis with weights w_i w_j / pi, the nodes inside the building dropped and
+    the rest renormalised; the plain map read at each node."""
+    robust, plain, scene, _, _ = exact_pair
+    saved = float(robust.model.exact_max_cep_m)
+    robust.model.exact_max_cep_m.fill_(10.0)
+    try:
+        uav = np.array([[100.0, 900.0, 400.0], [500.0, 800.0, 300.0], [850.0, 150.0, 500.0]])
+        gu = np.array([[296.0, 500.0, 1.5], [500.0, 704.0, 1.5], [200.0, 200.0, 1.5]])  # two by a wall
+        cep = 3.0
+        got = robust.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene, cep_m=cep))
+        t, w = np.polynomial.hermite.hermgauss(3)
+        sigma = cep / 0.6745
+        want = []
+        for q, g in zip(uav, gu, strict=True):
+            num = den = 0.0
+            for ti, wi in zip(t, w, strict=True):
+                for tj, wj in zip(t, w, strict=True):
+                    p = g + [math.sqrt(2) * sigma * ti, math.sqrt(2) * sigma * tj, 0.0]
+                    if 300 <= p[0] <= 700 and 300 <= p[1] <= 700:
+                        continue  # inside the building: no weight
+                    num += wi * wj / math.pi * plain.predict_gain_db(q, p, ctx=QueryContext(scene=scene))[0]
+                    den += wi * wj / math.pi
+            want.append(num / den)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)  # float32 network, other batches
+        # above the limit the learned noisy output answers
+        robust.model.exact_max_cep_m.fill_(2.0)
+        assert robust.exact_serves(2.0) and not robust.exact_serves(2.5)
+        learned = robust._network_db(robust.model, uav, gu, robust.error_value(cep), scene)
+        np.testing.assert_array_equal(
+            robust.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene, cep_m=cep)), learned
+        )
+        assert not np.allclose(learned, want)
+    finally:
+        robust.model.exact_max_cep_m.fill_(saved)
+
+
+def test_an_update_of_a_robust_map_updates_its_exact_part_as_the_plain_map_is_updated(exact_pair):
+    robust, plain, scene, va, cfg = exact_pair
+    new = synthetic_frame(scene, 40, 10, np.random.default_rng(5), first_id=5000)
+    scenes = {scene.scene_id: scene}
+    short = dataclasses.replace(cfg, epochs=2)
+    r2, _ = train_ckm(new, va, scenes, short, seed=1, frequency_hz=FREQ, init_from=robust)
+    p2, _ = train_ckm(
+        new, va, scenes, dataclasses.replace(short, kind="plain"), seed=1, frequency_hz=FREQ, init_from=plain
+    )
+    mine, theirs = r2.model.exact.state_dict(), p2.model.state_dict()
+    assert all(torch.equal(mine[k], theirs[k]) for k in mine)
+    assert not torch.equal(mine["mlp.0.weight"], robust.model.exact.state_dict()["mlp.0.weight"])
+
+
+def test_exact_average_needs_the_cep_input():
+    with pytest.raises(ValueError, match="field.exact_average needs field.error_input: cep"):
+        FieldArchitecture(error_input="flag", kriged_field=False, exact_average=True)
+    assert (
+        FieldArchitecture(error_input="flag", kriged_field=False, exact_average=False).exact_average is False
+    )

@@ -187,7 +187,10 @@ def test_error_input_values():
         5.0 / 1.1774 / SIGMA_INPUT_SCALE_M, rel=1e-4
     )
     assert (
-        FieldArchitecture(error_input="flag", kriged_field=False).error_value("robust", 5.0, "paper") == 1.0
+        FieldArchitecture(error_input="flag", kriged_field=False, exact_average=False).error_value(
+            "robust", 5.0, "paper"
+        )
+        == 1.0
     )
 
 

@@ -44,7 +44,7 @@ that grid nodes with few training users are smoothed **(choice, from the issue's
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -182,6 +182,11 @@ class FieldArchitecture(ArchitectureDefaults):
     ray_two_walls: bool = False
     """``rays``: also the second-order wall reflections (:data:`ckmtool.ckm.rays.TWO_WALL_FEATURES`):
     a street canyon's, for labels whose world has them (the ``city`` profile)."""
+    exact_average: bool = True
+    """``error_input: cep``, robust maps: the map also holds its exact-position network (trained as
+    the plain map of its seed is) and, for queries whose CEP is at most the one its validation users
+    chose (below ``train_ckm.model.cep_m``), predicts that network's average over the position error
+    (:meth:`ckmtool.ckm.model.Ckm.predict_gain_db`); larger errors go to the learned noisy output."""
 
     LEGACY = {
         "rays": False,
@@ -194,6 +199,7 @@ class FieldArchitecture(ArchitectureDefaults):
         "ray_search_m": SEARCH_RADIUS_M,
         "ray_min_power": MIN_EDGE_POWER,
         "ray_two_walls": False,
+        "exact_average": False,
     }
     """Values of the fields a ``ckm.json`` written before they existed does not hold."""
 
@@ -229,6 +235,14 @@ class FieldArchitecture(ArchitectureDefaults):
                 "field.kriged_field needs field.error_input: cep (the kriged field is averaged over "
                 "the reported position's error, whose scale the flag does not give); set "
                 "field.kriged_field: false for the flag"
+            )
+        if not isinstance(self.exact_average, bool):
+            raise UserError(f"field.exact_average must be true or false, got {self.exact_average!r}")
+        if self.exact_average and self.error_input != "cep":
+            raise UserError(
+                "field.exact_average needs field.error_input: cep (the exact-position network is "
+                "averaged over the query's error scale, which the flag does not give); set "
+                "field.exact_average: false for the flag"
             )
         if self.ray_wedge not in UTD_FORMS:
             raise UserError(
@@ -278,6 +292,11 @@ class FieldArchitecture(ArchitectureDefaults):
         return error_sigma_m(float(cep_m), convention) / SIGMA_INPUT_SCALE_M
 
     # -------------------------------------------------------------- the architecture protocol
+    @property
+    def exact_network(self) -> FieldArchitecture:
+        """The architecture of the exact-position part (and of a plain map): no exact part of its own."""
+        return replace(self, exact_average=False)
+
     def build(self, size_m=None) -> FieldNet:
         """A freshly initialised network whose grids cover a scene of extent ``size_m`` [m].
 
@@ -446,6 +465,11 @@ class FieldNet(nn.Module):
             width = h
         layers.append(nn.Linear(width, 2))
         self.mlp = nn.Sequential(*layers)
+        if arch.exact_average:  # built last: the learned part's initial weights do not depend on it
+            self.exact = FieldNet(arch.exact_network, size_m)
+            self.exact.requires_grad_(False)
+            # the largest query CEP [m, the map's convention] served by the exact part's average (-1: none)
+            self.register_buffer("exact_max_cep_m", torch.tensor(-1.0))
 
     def _grid_values(self, xy: torch.Tensor) -> torch.Tensor:
         """Bilinear values ``[n, L * F]`` of every level at positions ``xy [n, 2]`` (metres).

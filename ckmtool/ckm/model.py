@@ -68,7 +68,7 @@ from ckmtool.ckm.features import (
 )
 from ckmtool.ckm.field import FieldArchitecture, _check_int
 from ckmtool.errors import UserError
-from ckmtool.positioning import CONVENTIONS
+from ckmtool.positioning import CONVENTIONS, error_sigma_m, gauss_hermite_2d
 from ckmtool.predictor import DEFAULT_CONTEXT, QueryContext
 
 FORMAT = "ckmtool.ckm"
@@ -589,19 +589,68 @@ class Ckm:
         scene = ctx.scene
         if scene is None:
             raise UserError("Ckm.predict_gain_db needs the city: pass ctx=QueryContext(scene=...)")
-        flag = self.error_value(ctx.cep_m)
+        if self.exact_serves(ctx.cep_m):
+            return self._exact_average_db(uav_m, gu_m, scene, float(ctx.cep_m))
+        return self._network_db(self.model, uav_m, gu_m, self.error_value(ctx.cep_m), scene)
+
+    def _network_db(self, net, uav_m, gu_m, flag, scene) -> np.ndarray:
+        """The gain [dB] that network ``net`` (the map's, or its exact part) predicts for the rows."""
         prepared, stack = self._scene_inputs(scene)
         x, base_db = self.architecture.row_inputs(uav_m, gu_m, flag, scene, prepared, self.frequency_hz)
         x = torch.from_numpy(x)
         out = np.empty(len(x), dtype=np.float64)
-        if self.model.training:
-            self.model.eval()
+        if net.training:
+            net.eval()
         with torch.inference_mode():
-            proj = self.model.prepare(stack)
+            proj = net.prepare(stack)
             for start in range(0, len(x), PREDICT_BATCH_ROWS):
                 chunk = x[start : start + PREDICT_BATCH_ROWS]
-                out[start : start + len(chunk)] = self.model.forward_rows(chunk, proj).numpy()
+                out[start : start + len(chunk)] = net.forward_rows(chunk, proj).numpy()
         return out * self.label_std_db + self.label_mean_db + base_db
+
+    # ------------------------------------------------------------------ the exact-position part
+    @property
+    def exact_max_cep_m(self) -> float | None:
+        """The largest query CEP [m, the map's convention] its exact part serves (``field.exact_average``
+        of a robust map; -1 before its validation users chose), None without one."""
+        if self.kind != "robust" or getattr(self.model, "exact", None) is None:
+            return None
+        return float(self.model.exact_max_cep_m)
+
+    def exact_serves(self, cep_m: float) -> bool:
+        """Whether a query at ``cep_m`` is answered by the exact part's average over the error."""
+        limit = self.exact_max_cep_m
+        return limit is not None and float(cep_m) <= limit
+
+    def _exact_average_db(self, uav_m, gu_m, scene, cep_m: float) -> np.ndarray:
+        """The exact-position network's gain averaged over the position error of a report at CEP
+        ``cep_m``. [dB, n]
+
+        ``E[G(q, w + n)]``, ``n ~ N(0, sigma^2 I)`` horizontally (``sigma`` of the map's
+        convention), by the Gauss-Hermite product rule of ``field_quadrature`` nodes per axis (as the
+        field's own average), each node clipped to the scene; nodes inside a building get no weight
+        (users stand outdoors: the prior of the true position), unless all of a row's do. CEP 0
+        reads the network at the report itself.
+        """
+        gu = np.asarray(gu_m, dtype=np.float64).reshape(-1, 3)
+        uav = np.asarray(uav_m, dtype=np.float64).reshape(-1, 3)
+        n = max(len(gu), len(uav))
+        gu, uav = np.broadcast_to(gu, (n, 3)), np.broadcast_to(uav, (n, 3))
+        sigma = error_sigma_m(cep_m, self.convention) if cep_m > 0 else 0.0
+        if sigma == 0.0:
+            return self._network_db(self.model.exact, uav, gu, 0.0, scene)
+        nodes, weights = gauss_hermite_2d(self.architecture.field_quadrature)
+        k = len(weights)
+        pts = np.repeat(gu[:, None, :], k, axis=1)
+        pts[:, :, :2] += sigma * nodes[None]
+        pts[:, :, 0] = np.clip(pts[:, :, 0], 0.0, scene.size_m[0])
+        pts[:, :, 1] = np.clip(pts[:, :, 1], 0.0, scene.size_m[1])
+        pts = pts.reshape(-1, 3)
+        w = np.where(scene.inside_building(pts).reshape(n, k), 0.0, weights[None])
+        w = np.where(w.sum(axis=1, keepdims=True) > 0, w, weights[None])
+        w /= w.sum(axis=1, keepdims=True)
+        gain = self._network_db(self.model.exact, np.repeat(uav, k, axis=0), pts, 0.0, scene)
+        return np.einsum("nk,nk->n", gain.reshape(n, k), w)
 
     # ------------------------------------------------------------------ persistence
     def metadata(self) -> dict:

@@ -23,7 +23,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from dataclasses import field as dataclass_field
 from pathlib import Path
 
@@ -134,7 +134,10 @@ class CkmTrainConfig:
         """The architecture ``arch`` selects: the section its ``config_section`` names
         (``architecture`` for paper, ``field`` for field), or the registered class's defaults."""
         cls = architecture_class(self.arch)
-        return getattr(self, cls.config_section) if cls.config_section else cls()
+        arch = getattr(self, cls.config_section) if cls.config_section else cls()
+        if self.kind != "robust" and getattr(arch, "exact_average", False):
+            arch = arch.exact_network  # a plain map has no exact-position part: it is one
+        return arch
 
     def record(self) -> dict:
         """The parameters as one flat dict, as ``training.config`` of ``ckm.json`` and the checkpoint fingerprint.
@@ -361,6 +364,20 @@ def train_ckm(
     if arch.one_extent and len(sizes) > 1:
         raise UserError(f"a {arch.arch} CKM's grids cover one scene extent; the data have {sorted(sizes)} m")
     robust = config.kind == "robust"
+    exact_part = robust and bool(getattr(arch, "exact_average", False))
+    exact = None
+    if exact_part:  # the exact-position part: trained exactly as the plain map of this seed
+        exact, _ = train_ckm(
+            train_df,
+            val_df,
+            scenes,
+            replace(config, kind="plain"),
+            init_from=None if init_from is None else _exact_of(init_from),
+            checkpoint_dir=None if checkpoint_dir is None else Path(checkpoint_dir) / "exact",
+            on_epoch=on_epoch,
+            seed=seed,
+            frequency_hz=frequency_hz,
+        )
 
     # the label is gain = base(x) + mean + std * output, base the architecture's fixed term of the
     # row (0 for paper, -FSPL(d) for field)
@@ -380,6 +397,9 @@ def train_ckm(
         if kriged:  # an update trains the learned grids again, and krigs its own users afterwards
             model.kriged_ready.zero_()
     init_hash = state_dict_hash(model.state_dict()) if init_from is not None else None
+    if exact is not None:
+        model.exact.load_state_dict(exact.model.state_dict())
+    exact_hash = None if exact is None else state_dict_hash(model.exact.state_dict())
 
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
     val_rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
@@ -388,7 +408,9 @@ def train_ckm(
     noisy_value = error_input_value(arch, config.kind, config.cep_m, config.convention, noisy=True)
     val_noisy = val.inputs(val_gu_noisy, noisy_value)
 
-    optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    optimiser = torch.optim.AdamW(
+        [p for p in model.parameters() if p.requires_grad], lr=config.lr, weight_decay=config.weight_decay
+    )
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimiser, mode="min", factor=config.lr_decay_factor, patience=config.lr_decay_patience
     )
@@ -396,7 +418,8 @@ def train_ckm(
     tables_hash = data_hash(train_df, val_df)
     fingerprint = hashlib.sha256(
         json.dumps(
-            {"config": config.record(), "seed": seed, "data": tables_hash, "init": init_hash},
+            {"config": config.record(), "seed": seed, "data": tables_hash, "init": init_hash}
+            | ({"exact": exact_hash} if exact_hash else {}),
             sort_keys=True,
         ).encode()
     ).hexdigest()
@@ -510,6 +533,9 @@ def train_ckm(
         labels = (train.gain_db - train_clean[1] - mean) / std
         kriged_fit = fit_kriged_field(model, train_clean[0], labels, seed=seed)
     best_row = next((r for r in log_rows if r["epoch"] == best_epoch), {})
+    exact_record = None
+    if exact is not None:
+        exact_record = {k: exact.training[k] for k in ("epochs_run", "best_epoch", "val_rmse_clean_db")}
     training = {
         "config": config.record(),
         "seed": seed,
@@ -519,6 +545,7 @@ def train_ckm(
         "val_rmse_clean_db": best_row.get("val_rmse_clean_db"),
         "val_rmse_noisy_db": best_row.get("val_rmse_noisy_db"),
         "kriged_field": kriged_fit,
+        "exact_part": exact_record,
         "n_train": len(train),
         "n_val": len(val),
         "init_from": None
@@ -541,8 +568,88 @@ def train_ckm(
         training=training,
         frequency_hz=frequency_hz,
     )
+    if exact is not None:
+        ckm.training["exact_part"]["choice"] = choose_exact_limit(ckm, val_df, scenes, seed=seed)
     log = pd.DataFrame(log_rows, columns=[*LOG_COLUMNS, LOG_TIMING])
     return ckm, log
+
+
+def _exact_of(ckm: Ckm) -> Ckm:
+    """The exact-position part of a robust map as a plain map of its own (what an update starts it from)."""
+    if getattr(ckm.model, "exact", None) is None:
+        raise UserError(f"init_from is a {ckm.kind} CKM without an exact-position part")
+    return Ckm(
+        ckm.architecture.exact_network,
+        ckm.model.exact,
+        label_mean_db=ckm.label_mean_db,
+        label_std_db=ckm.label_std_db,
+        kind="plain",
+        cep_m=ckm.cep_m,
+        convention=ckm.convention,
+        scene_ids=ckm.scene_ids,
+        scene_sizes_m=ckm.scene_sizes_m,
+        data_hash=ckm.data_hash,
+        frequency_hz=ckm.frequency_hz,
+    )
+
+
+def choose_exact_limit(ckm: Ckm, val_df: pd.DataFrame, scenes: dict, *, seed: int) -> dict:
+    """Set the largest query CEP its exact part serves (``field.exact_average``) from the validation users.
+
+    At every CEP of :data:`CEP_STEP_M` steps below the map's training CEP ``cep_m``, the validation
+    links get one draw of reported positions (seeded by ``seed``) and are predicted both by the exact
+    part's average over the error and by the learned noisy output. The average serves every step up
+    to the first one where the learned output is better with 95 % confidence (the upper end of the
+    paired bootstrap interval over validation users of ``RMSE_learned - RMSE_average`` below 0,
+    :func:`ckmtool.ckm.evaluation.seed_statistics`), the limit being the step before it (0: exact fixes
+    only). Why this rule: the average is the plain map's own prediction averaged over the error, so
+    it is never worse than the plain map by more than its quadrature; the learned output, a network of
+    its own, replaces it only where the data show it is better. Returns the limit and the table.
+    """
+    from ckmtool.ckm.evaluation import seed_statistics
+
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 2]))
+    steps = int(math.floor(ckm.cep_m / CEP_STEP_M - 1e-9))
+    ceps = [CEP_STEP_M * i for i in range(1, steps + 1)]
+    groups = [(scenes[sid], part) for sid, part in val_df.groupby("scene_id", sort=True)]
+    truth = np.concatenate([part["gain_db"].to_numpy(np.float64) for _, part in groups])
+    users = np.concatenate([part["gu_id"].to_numpy() for _, part in groups])
+    errors = {}
+    for cep in ceps:
+        average, learned = [], []
+        for scene, part in groups:
+            uav = part[UAV_COLUMNS].to_numpy(np.float64)
+            rep = report_positions(
+                part[GU_COLUMNS].to_numpy(np.float64), cep, ckm.convention, rng, scene.size_m
+            )
+            average.append(ckm._exact_average_db(uav, rep, scene, cep))
+            learned.append(ckm._network_db(ckm.model, uav, rep, ckm.error_value(cep), scene))
+        errors[("average", 0, cep)] = np.concatenate(average) - truth
+        errors[("learned", 0, cep)] = np.concatenate(learned) - truth
+    rows, limit = [], 0.0
+    if ceps:
+        stats = seed_statistics(
+            errors,
+            users,
+            pair=("learned", "average"),
+            rng=np.random.default_rng(np.random.SeedSequence([seed, 3])),
+        ).set_index(["method", "cep_m"])
+        below = True
+        for cep in ceps:
+            diff = stats.loc[("learned-average", cep)]
+            rows.append(
+                {
+                    "cep_m": cep,
+                    "exact_average_rmse_db": float(stats.loc[("average", cep), "rmse_db"]),
+                    "learned_rmse_db": float(stats.loc[("learned", cep), "rmse_db"]),
+                    "difference_users_high_db": float(diff.users_high),
+                }
+            )
+            below = below and not diff.users_high < 0
+            if below:
+                limit = cep
+    ckm.model.exact_max_cep_m.fill_(limit)
+    return {"max_cep_m": limit, "validation": rows}
 
 
 def split_by_user(
