@@ -2,8 +2,9 @@
 
 Both architectures (``paper``: residual MLP; ``field``: city and ray features + the kriged field,
 ``field-grids``: the same read through its learned grids, ``field-rays-200m``: its edge rays searched
-within 200 m down to 1e-6 and priced on a perfectly conducting wedge, and ``field-city-only``: without the ray
-features and with the paper's noise flag) in the same run;
+within 200 m down to 1e-6 and priced on a perfectly conducting wedge, ``field-city-only``: without the ray
+features and with the paper's noise flag, and ``field-exact-average``: the default map at a CEP its
+exact-position part serves, i.e. that network read at the error's Gauss-Hermite nodes) in the same run;
 the field CKM's rows/s include its feature computation. Prints one JSON object per line
 (``arch`` names the architecture). Uses a random city (``Scene.random``), untrained CKMs of the
 default size and synthetic labels (FSPL), so it needs no artifacts::
@@ -108,7 +109,11 @@ def main() -> None:
         # the same map with the edge rays searched as before the material wedge (200 m, 1e-6, pec)
         "field-rays-200m": FieldArchitecture(ray_wedge="pec", ray_search_m=200.0, ray_min_power=1e-6),
         # the field map before the ray features and the CEP input, for the ratio in one run
-        "field-city-only": FieldArchitecture(rays=False, error_input="flag", kriged_field=False),
+        "field-city-only": FieldArchitecture(
+            rays=False, error_input="flag", kriged_field=False, exact_average=False
+        ),
+        # the default map at a CEP its exact part serves: that network averaged over the error's nodes
+        "field-exact-average": FieldArchitecture(),
     }
     if len(scene.footprints) > archs["paper"].max_buildings:  # the paper network cannot encode it
         del archs["paper"]
@@ -116,6 +121,10 @@ def main() -> None:
         ckm = Ckm(arch, kind="robust", scene_sizes_m=[scene.size_m], frequency_hz=FREQUENCY_HZ)
         if getattr(ckm.model, "kriged", False):  # read the kriged lattice, as a trained map does
             ckm.model.kriged_ready.fill_(1.0)
+            if hasattr(ckm.model, "exact"):
+                ckm.model.exact.kriged_ready.fill_(1.0)
+        if arch_name == "field-exact-average":  # its validation users chose to serve CEP 5 with it
+            ckm.model.exact_max_cep_m.fill_(ctx.cep_m)
         params = sum(p.numel() for p in ckm.model.parameters())
         for n in (15, 120, 1920, 100_000):
             uav, gu = _positions(scene, n, rng, height)

@@ -440,31 +440,29 @@ def test_robust_map_holds_the_plain_map_of_its_seed_and_serves_exact_fixes_with_
         )
 
 
-def test_exact_average_is_the_gauss_hermite_mean_over_the_outdoor_nodes(exact_pair):
+def test_exact_average_is_the_gauss_hermite_mean_over_the_error(exact_pair):
     """By hand: sigma = CEP / 0.6745 (paper convention), nodes sqrt(2) sigma t_i of numpy's 3-point
-    Gauss-Hermite rule per axis with weights w_i w_j / pi, the nodes inside the building dropped and
-    the rest renormalised; the plain map read at each node."""
+    Gauss-Hermite rule per axis with weights w_i w_j / pi, clipped to the scene (also the nodes
+    inside the building keep their weight); the plain map read at each node."""
     robust, plain, scene, _, _ = exact_pair
     saved = float(robust.model.exact_max_cep_m)
     robust.model.exact_max_cep_m.fill_(10.0)
     try:
         uav = np.array([[100.0, 900.0, 400.0], [500.0, 800.0, 300.0], [850.0, 150.0, 500.0]])
-        gu = np.array([[296.0, 500.0, 1.5], [500.0, 704.0, 1.5], [200.0, 200.0, 1.5]])  # two by a wall
+        gu = np.array([[296.0, 500.0, 1.5], [500.0, 704.0, 1.5], [2.0, 200.0, 1.5]])  # by a wall, an edge
         cep = 3.0
         got = robust.predict_gain_db(uav, gu, ctx=QueryContext(scene=scene, cep_m=cep))
         t, w = np.polynomial.hermite.hermgauss(3)
         sigma = cep / 0.6745
         want = []
         for q, g in zip(uav, gu, strict=True):
-            num = den = 0.0
+            total = 0.0
             for ti, wi in zip(t, w, strict=True):
                 for tj, wj in zip(t, w, strict=True):
                     p = g + [math.sqrt(2) * sigma * ti, math.sqrt(2) * sigma * tj, 0.0]
-                    if 300 <= p[0] <= 700 and 300 <= p[1] <= 700:
-                        continue  # inside the building: no weight
-                    num += wi * wj / math.pi * plain.predict_gain_db(q, p, ctx=QueryContext(scene=scene))[0]
-                    den += wi * wj / math.pi
-            want.append(num / den)
+                    p[:2] = np.clip(p[:2], 0.0, 1000.0)
+                    total += wi * wj / math.pi * plain.predict_gain_db(q, p, ctx=QueryContext(scene=scene))[0]
+            want.append(total)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)  # float32 network, other batches
         # above the limit the learned noisy output answers
         robust.model.exact_max_cep_m.fill_(2.0)

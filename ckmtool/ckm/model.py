@@ -628,9 +628,8 @@ class Ckm:
 
         ``E[G(q, w + n)]``, ``n ~ N(0, sigma^2 I)`` horizontally (``sigma`` of the map's
         convention), by the Gauss-Hermite product rule of ``field_quadrature`` nodes per axis (as the
-        field's own average), each node clipped to the scene; nodes inside a building get no weight
-        (users stand outdoors: the prior of the true position), unless all of a row's do. CEP 0
-        reads the network at the report itself.
+        field's own average), each node clipped to the scene; a node inside a building keeps its
+        weight (docs/ckm.md, "Exact-position part"). CEP 0 reads the network at the report itself.
         """
         gu = np.asarray(gu_m, dtype=np.float64).reshape(-1, 3)
         uav = np.asarray(uav_m, dtype=np.float64).reshape(-1, 3)
@@ -645,12 +644,8 @@ class Ckm:
         pts[:, :, :2] += sigma * nodes[None]
         pts[:, :, 0] = np.clip(pts[:, :, 0], 0.0, scene.size_m[0])
         pts[:, :, 1] = np.clip(pts[:, :, 1], 0.0, scene.size_m[1])
-        pts = pts.reshape(-1, 3)
-        w = np.where(scene.inside_building(pts).reshape(n, k), 0.0, weights[None])
-        w = np.where(w.sum(axis=1, keepdims=True) > 0, w, weights[None])
-        w /= w.sum(axis=1, keepdims=True)
-        gain = self._network_db(self.model.exact, np.repeat(uav, k, axis=0), pts, 0.0, scene)
-        return np.einsum("nk,nk->n", gain.reshape(n, k), w)
+        gain = self._network_db(self.model.exact, np.repeat(uav, k, axis=0), pts.reshape(-1, 3), 0.0, scene)
+        return gain.reshape(n, k) @ weights
 
     # ------------------------------------------------------------------ persistence
     def metadata(self) -> dict:
