@@ -602,9 +602,10 @@ def choose_exact_limit(ckm: Ckm, val_df: pd.DataFrame, scenes: dict, *, seed: in
     to the first one where the learned output is better with 95 % confidence (the upper end of the
     paired bootstrap interval over validation users of ``RMSE_learned - RMSE_average`` below 0,
     :func:`ckmtool.ckm.evaluation.seed_statistics`), the limit being the step before it (0: exact fixes
-    only). Why this rule: the average is the plain map's own prediction averaged over the error, so
-    it is never worse than the plain map by more than its quadrature; the learned output, a network of
-    its own, replaces it only where the data show it is better. Returns the limit and the table.
+    only). Why this rule: the average is the plain map's own prediction smoothed by the error, so its
+    errors move with the plain map's; the learned output, a network of its own, replaces it only
+    where the data show it is better (docs/ckm.md, "Exact-position part"). Returns the limit and the
+    table.
     """
     from ckmtool.ckm.evaluation import seed_statistics
 
