@@ -404,8 +404,13 @@ def exact_pair():
     arch = dataclasses.replace(TINY_FIELD, exact_average=True)
     cfg = CkmTrainConfig(arch="field", field=arch, epochs=6, batch_size=128, lr=3e-3, cep_m=5.0)
     scenes = {scene.scene_id: scene}
-    robust, _ = train_ckm(tr, va, scenes, cfg, seed=3, frequency_hz=FREQ)
-    plain, _ = train_ckm(tr, va, scenes, dataclasses.replace(cfg, kind="plain"), seed=3, frequency_hz=FREQ)
+    robust_s, plain_s = {}, {}
+    robust, _ = train_ckm(tr, va, scenes, cfg, seed=3, frequency_hz=FREQ, timings=robust_s)
+    plain_cfg = dataclasses.replace(cfg, kind="plain")
+    plain, _ = train_ckm(tr, va, scenes, plain_cfg, seed=3, frequency_hz=FREQ, timings=plain_s)
+    # the wall seconds the log does not hold: the exact part's epochs and the limit's choice
+    assert set(robust_s) == {"exact_part_s", "exact_choice_s"} and min(robust_s.values()) > 0
+    assert plain_s == {}
     return robust, plain, scene, va, cfg
 
 

@@ -243,6 +243,12 @@ def test_field_arch_trains_evaluates_and_updates_through_the_cli(pipeline, tmp_p
     meta = json.loads((art / "ckm" / "field-r" / "ckm.json").read_text())
     assert (ckm.arch, meta["arch"], meta["training"]["config"]["arch"]) == ("field", "field", "field")
     assert ckm.frequency_hz == 2e9
+    # the robust map's exact-position part: its time in the timings beside the learned part's epochs
+    times = json.loads((art / "timings" / "train-ckm-field-r.json").read_text())
+    assert times["exact_part_s"] > 0 and times["exact_choice_s"] > 0
+    epochs = sum(e["seconds"] for e in times["epochs"])
+    assert times["seconds"] == pytest.approx(epochs + times["exact_part_s"] + times["exact_choice_s"])
+    assert "exact_part_s" not in json.loads((art / "timings" / "train-ckm-field-p.json").read_text())
     sets = ["--set", "eval_ckm.robust_ckm=ckm/field-r", "--set", "eval_ckm.plain_ckm=ckm/field-p"]
     sets += ["--set", "eval_ckm.replicate_seeds=[]"]
     _ok(["eval-ckm", *here, "--ceps", "0,5", "--methods", "robust,plain", *sets])

@@ -306,6 +306,7 @@ def train_ckm(
     on_epoch: Callable[[dict], None] | None = None,
     seed: int,
     frequency_hz: float | None = None,
+    timings: dict | None = None,
 ) -> tuple[Ckm, pd.DataFrame]:
     """Train a CKM (or update one) and return it with the per-epoch log.
 
@@ -333,6 +334,9 @@ def train_ckm(
     frequency_hz : float, optional
         Carrier frequency of the data (``base.radio.frequency_hz``); required with ``arch: field``
         (its free-space term and knife-edge features), recorded in the CKM. [Hz]
+    timings : dict, optional
+        Filled with the wall seconds the log does not hold: a robust map's exact-position part
+        (``exact_part_s``: its epochs) and the choice of its limit (``exact_choice_s``).
 
     Returns
     -------
@@ -367,7 +371,7 @@ def train_ckm(
     exact_part = robust and bool(getattr(arch, "exact_average", False))
     exact = None
     if exact_part:  # the exact-position part: trained exactly as the plain map of this seed
-        exact, _ = train_ckm(
+        exact, exact_log = train_ckm(
             train_df,
             val_df,
             scenes,
@@ -378,6 +382,8 @@ def train_ckm(
             seed=seed,
             frequency_hz=frequency_hz,
         )
+        if timings is not None:
+            timings["exact_part_s"] = float(exact_log[LOG_TIMING].sum())
 
     # the label is gain = base(x) + mean + std * output, base the architecture's fixed term of the
     # row (0 for paper, -FSPL(d) for field)
@@ -569,7 +575,10 @@ def train_ckm(
         frequency_hz=frequency_hz,
     )
     if exact is not None:
+        t0 = time.perf_counter()
         ckm.training["exact_part"]["choice"] = choose_exact_limit(ckm, val_df, scenes, seed=seed)
+        if timings is not None:
+            timings["exact_choice_s"] = time.perf_counter() - t0
     log = pd.DataFrame(log_rows, columns=[*LOG_COLUMNS, LOG_TIMING])
     return ckm, log
 

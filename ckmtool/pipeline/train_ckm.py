@@ -143,6 +143,7 @@ def run(
             scenes[ref_scene.scene_id] = ref_scene
             metrics["replayed_rows"] = int((train_df.scene_id == ref_scene.scene_id).sum())
     ckpt = layout.checkpoint("ckm", name)
+    extra: dict = {}  # the wall seconds outside the log (a robust map's exact-position part)
     with one_bar(progress, f"training {name} CKM (epochs)", cfg.epochs) as update:
         ckm, log = train_ckm(
             train_df,
@@ -154,6 +155,7 @@ def run(
             on_epoch=lambda row: update(int(row["epoch"]) + 1),  # "epoch" is 0-based
             seed=training_seed(base.seed, params.seed),
             frequency_hz=base.radio.frequency_hz,
+            timings=extra,
         )
         update(len(log), len(log))  # early stopping: the bar ends at N/N, N the epochs run
     metrics["test"] = test_scores(ckm, test_df, scene, *args)
@@ -182,9 +184,10 @@ def run(
         write_json(metrics, tmp / CKM_METRICS)
     discard_checkpoint(ckpt)
     epochs = [{"epoch": int(e), "seconds": float(t)} for e, t in zip(log.epoch, log[LOG_TIMING], strict=True)]
-    total = sum(e["seconds"] for e in epochs)
+    total = sum(e["seconds"] for e in epochs) + sum(extra.values())
     write_json(
-        {"stage": STAGE, "name": name, "epochs": epochs, "seconds": total}, layout.timings(STAGE, name)
+        {"stage": STAGE, "name": name, "epochs": epochs, **extra, "seconds": total},
+        layout.timings(STAGE, name),
     )
     return target
 
