@@ -642,8 +642,7 @@ class Ckm:
         k = len(weights)
         pts = np.repeat(gu[:, None, :], k, axis=1)
         pts[:, :, :2] += sigma * nodes[None]
-        pts[:, :, 0] = np.clip(pts[:, :, 0], 0.0, scene.size_m[0])
-        pts[:, :, 1] = np.clip(pts[:, :, 1], 0.0, scene.size_m[1])
+        pts[:, :, :2] = np.clip(pts[:, :, :2], 0.0, np.asarray(scene.size_m[:2], dtype=np.float64))
         gain = self._network_db(self.model.exact, np.repeat(uav, k, axis=0), pts.reshape(-1, 3), 0.0, scene)
         return gain.reshape(n, k) @ weights
 
